@@ -1,0 +1,130 @@
+# radbake - one non-recursive Makefile.
+#
+#   make            build everything into build/
+#   make test       run the whole suite (ends with "N passed, N failed")
+#   make test SANITIZE=1   the same suite under ASan + UBSan (build/asan/)
+#   make sample     bake/inspect the bundled sample scene
+#   make bench      the benchmark (table on stdout, CSV in build/bench/)
+#   make fuzz       build the libFuzzer target for the OBJ loader (clang)
+#   make deps       install missing Debian packages (as root)
+
+# ---- settings ---------------------------------------------------------------
+CC       ?= cc
+SANITIZE ?= 0
+WERROR   ?= 0
+OPT      ?= -O2
+# Embree 3 is optional: detected from its header unless EMBREE=0/1 is given.
+EMBREE   ?= $(shell printf '\043include <embree3/rtcore.h>\n' | $(CC) -E -x c - >/dev/null 2>&1 && echo 1 || echo 0)
+
+DEB_PKGS := build-essential pkg-config libuv1-dev libprotobuf-c-dev protobuf-c-compiler \
+            libsqlite3-dev libpng-dev libsodium-dev libembree-dev clang libclang-rt-dev
+
+ifeq ($(SANITIZE),1)
+O        ?= build/asan
+OPT      := -O1
+SANFLAGS := -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer
+else
+O        ?= build
+SANFLAGS :=
+endif
+
+WARN     := -Wall -Wextra -Wshadow -Wstrict-prototypes -Wmissing-prototypes -Wno-unused-parameter
+ifeq ($(WERROR),1)
+WARN     += -Werror
+endif
+CPPFLAGS := -Icommon -Itools -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE -MMD -MP
+CFLAGS   := -std=c11 $(OPT) -g -pthread $(WARN) $(SANFLAGS)
+LDFLAGS  := -pthread $(SANFLAGS)
+LDLIBS   := -lm
+ifeq ($(EMBREE),1)
+CPPFLAGS += -DRB_HAVE_EMBREE=1
+LDLIBS   += -lembree3
+endif
+
+# ---- sources ----------------------------------------------------------------
+COMMON_SRC := $(wildcard common/*.c)
+TOOLS_SRC  := $(filter-out tools/%-main.c,$(wildcard tools/*.c))
+CLIENT_SRC := $(wildcard client/*.c)
+TEST_SRC   := tests/runner.c $(wildcard tests/test-*.c) tests/fuzz-obj.c
+BENCH_SRC  := $(wildcard bench/*.c)
+
+obj = $(patsubst %.c,$(O)/obj/%.o,$(1))
+
+COMMON_OBJ := $(call obj,$(COMMON_SRC))
+TOOLS_OBJ  := $(call obj,$(TOOLS_SRC))
+LIBRB      := $(O)/librbcommon.a
+
+BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-bench $(O)/tests
+
+# ---- targets ----------------------------------------------------------------
+.PHONY: all test sample bench fuzz deps check-deps clean
+all: $(BINS)
+
+$(O)/obj/%.o: %.c
+	@mkdir -p $(dir $@)
+	$(CC) $(CPPFLAGS) $(CFLAGS) -c $< -o $@
+
+$(LIBRB): $(COMMON_OBJ) $(TOOLS_OBJ)
+	@rm -f $@
+	ar rcs $@ $^
+
+$(O)/radbake: $(call obj,$(CLIENT_SRC)) $(LIBRB)
+	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
+
+$(O)/radbake-genlevel: $(call obj,tools/genlevel-main.c) $(LIBRB)
+	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
+
+$(O)/radbake-bench: $(call obj,$(BENCH_SRC)) $(LIBRB)
+	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
+
+# Test objects are linked directly (not from an archive) so that every
+# TEST() constructor is kept.
+$(O)/tests: $(call obj,$(TEST_SRC)) $(LIBRB)
+	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
+
+# The suite. Dependencies are checked (and installed when root) first, then
+# the build is re-read so that what was just installed is detected.
+test:
+	@$(MAKE) --no-print-directory check-deps
+	@$(MAKE) --no-print-directory all
+	RB_BINDIR=$(O) RB_SRCDIR=. $(O)/tests $(T)
+
+SAMPLE := scenes/cornell/CornellBox-Original.obj
+sample:
+	@$(MAKE) --no-print-directory check-deps
+	@$(MAKE) --no-print-directory all
+	$(O)/radbake inspect $(SAMPLE)
+
+bench:
+	@$(MAKE) --no-print-directory check-deps
+	@$(MAKE) --no-print-directory all
+	@mkdir -p build/bench
+	$(O)/radbake-bench --csv build/bench/geometry.csv $(BENCH_ARGS)
+
+# libFuzzer build of the OBJ loader: build/fuzz/fuzz-obj tests/corpus/obj
+fuzz:
+	@mkdir -p build/fuzz
+	clang -std=c11 -g -O1 -fsanitize=fuzzer,address,undefined -DRB_FUZZ_LIBFUZZER=1 \
+	    -Icommon -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE \
+	    tests/fuzz-obj.c $(filter-out common/trace_embree.c,$(COMMON_SRC)) -lm -o build/fuzz/fuzz-obj
+	@echo "run: build/fuzz/fuzz-obj -max_total_time=60 tests/corpus/obj"
+
+# Installs missing packages when root; otherwise prints the apt-get line.
+check-deps deps:
+	@missing=""; for p in $(DEB_PKGS); do \
+	    dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q 'ok installed' || missing="$$missing $$p"; \
+	done; \
+	if [ -n "$$missing" ]; then \
+	    if [ "$$(id -u)" = 0 ]; then \
+	        echo "installing:$$missing"; \
+	        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
+	    else \
+	        echo "missing packages; run as root:"; \
+	        echo "  apt-get update && apt-get install -y$$missing"; exit 1; \
+	    fi; \
+	fi
+
+clean:
+	rm -rf build
+
+-include $(shell find build -name '*.d' 2>/dev/null)

@@ -1,0 +1,63 @@
+/*
+ * pvs.h - the potentially visible set of every leaf (TRACE-VISIBILITY).
+ *
+ * Computed on portals, as Quake's vis does: sight lines from a leaf are
+ * followed through chains of open portals and clipped by the separating
+ * planes between the portals on the way. The result is conservative: if an
+ * unobstructed segment joins a point of leaf A to a point of leaf B, B is in
+ * A's PVS (and the relation is made symmetric). Solid leaves see nothing.
+ *
+ * Rows are stored compressed (Quake's run-length encoding of zero bytes) so
+ * that memory follows what the level's visibility is, not leaves squared.
+ */
+#ifndef RB_PVS_H
+#define RB_PVS_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "bsp.h"
+#include "portal.h"
+#include "rb.h"
+
+typedef struct pvs {
+    int nleaves;
+    int row_bytes;        /* (nleaves + 7) / 8 */
+    uint8_t *data;        /* compressed rows, concatenated */
+    size_t *row_offset;   /* nleaves + 1 offsets into data */
+    double build_s;
+    long long visible_pairs; /* sum over empty leaves of PVS size */
+} pvs_t;
+
+/* Progress callback: done of total work units; called from one thread. */
+typedef void (*pvs_progress_fn)(void *ud, int done, int total);
+
+typedef struct pvs_opts {
+    int threads;          /* 0: all cores */
+    pvs_progress_fn progress;
+    void *progress_ud;
+} pvs_opts_t;
+
+pvs_t *pvs_build(const bsp_t *b, const portal_set_t *ps, const pvs_opts_t *opts, rb_err_t *err);
+void pvs_free(pvs_t *v);
+
+/* Decompress leaf's row into row (row_bytes bytes). */
+void pvs_row(const pvs_t *v, int leaf, uint8_t *row);
+
+/* Is b in a's PVS? (Decompresses; use pvs_row for loops.) */
+int pvs_visible(const pvs_t *v, int a, int b);
+
+/* Quake-style compression: a zero byte is followed by a count of zero bytes.
+ * Returns the compressed size; out must hold 2 * row_bytes bytes. */
+size_t pvs_compress_row(const uint8_t *row, int row_bytes, uint8_t *out);
+
+/* Inverse of the above; returns 0, or RB_EPARSE if in is malformed
+ * (never reads past in_len nor writes past row_bytes). */
+int pvs_decompress_row(const uint8_t *in, size_t in_len, uint8_t *row, int row_bytes);
+
+/* Mean number of leaves visible from an empty leaf. */
+double pvs_density(const pvs_t *v, const bsp_t *b);
+
+size_t pvs_memory(const pvs_t *v);
+
+#endif

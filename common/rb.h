@@ -1,0 +1,57 @@
+/*
+ * rb.h - the few things every module of the baker library shares: error
+ * codes, the caller-supplied error buffer, and the one place that turns an
+ * out-of-memory condition into an abort.
+ *
+ * Conventions: functions return 0 on success and a negative RB_E* code on
+ * failure; a function that can fail for a reason worth telling a user takes
+ * an rb_err_t * and fills it with a one-line message (file:line: what).
+ * Only main() exits.
+ */
+#ifndef RB_H
+#define RB_H
+
+#include <stddef.h>
+
+enum {
+    RB_OK = 0,
+    RB_ENOMEM = -1,  /* never returned: rb_malloc aborts, see below */
+    RB_EIO = -2,     /* a file could not be read or written */
+    RB_EPARSE = -3,  /* malformed input */
+    RB_EINVAL = -4,  /* bad argument or option */
+    RB_ELIMIT = -5,  /* input exceeds a documented limit */
+    RB_EEMPTY = -6   /* nothing to work on (no polygons, ...) */
+};
+
+typedef struct rb_err {
+    char msg[256];
+} rb_err_t;
+
+/* Format a message into err (may be NULL). Always returns `code`, so that
+ * `return rb_err_set(err, RB_EPARSE, "%s:%d: ...", ...)` reads naturally. */
+int rb_err_set(rb_err_t *err, int code, const char *fmt, ...)
+    __attribute__((format(printf, 3, 4)));
+
+/* Allocation that never returns NULL. Job state lives in the store and
+ * workers are disposable, so out-of-memory aborts here, in one place,
+ * instead of being threaded through every call. */
+void *rb_malloc(size_t n);
+void *rb_calloc(size_t n, size_t size);
+void *rb_realloc(void *p, size_t n);
+char *rb_strdup(const char *s);
+
+/* Grow *p (an array of elem-sized items with capacity *cap) so that it can
+ * hold at least `need` items. Doubles; aborts on overflow. */
+void rb_grow(void *pp, int *cap, int need, size_t elem);
+
+/* Monotonic wall clock in seconds, for phase timings. */
+double rb_now(void);
+
+/* Peak resident set size of this process in bytes (0 if unknown). */
+size_t rb_peak_rss(void);
+
+#define RB_MIN(a, b) ((a) < (b) ? (a) : (b))
+#define RB_MAX(a, b) ((a) > (b) ? (a) : (b))
+#define RB_COUNTOF(a) (sizeof(a) / sizeof((a)[0]))
+
+#endif

@@ -1,0 +1,120 @@
+/*
+ * scene.h - the scene model: planar convex polygons with materials, point
+ * lights and bounds. Loaders (obj.c, later map.c) fill it; everything after
+ * loading reads it and never changes it.
+ *
+ * Units: a material's ke is emitted radiance. Every radiance radbake prints
+ * or writes is in the same units, so an emitter with Ke 1 1 1 facing the
+ * void reads 1.0. A point light's intensity is radiant intensity (W/sr) in
+ * those units. See docs/formats.md.
+ *
+ * scene_add_polygon validates and normalises what a loader hands it: it
+ * drops degenerate input (counted in stats), splits non-planar or
+ * non-convex n-gons, and stores convex planar polygons only.
+ */
+#ifndef RB_SCENE_H
+#define RB_SCENE_H
+
+#include "rb.h"
+#include "vec.h"
+#include "winding.h"
+
+/* Limits that keep a hostile file from making the loader allocate without
+ * bound (beyond what the file's own size implies). */
+#define SCENE_MAX_POLY_VERTS 4096
+#define SCENE_MAX_MATERIALS 65536
+#define SCENE_MAX_LIGHTS 65536
+#define SCENE_MAX_NAME 64
+#define SCENE_MAX_WARNINGS 64 /* kept verbatim; the rest are counted */
+
+typedef struct scene_material {
+    char name[SCENE_MAX_NAME];
+    vec3_t kd; /* diffuse reflectance, each channel in [0, 0.99] */
+    vec3_t ke; /* emitted radiance */
+} scene_material_t;
+
+typedef struct scene_poly {
+    int first;    /* index of the first vertex in scene->verts */
+    int n;        /* vertex count, >= 3; convex, counter-clockwise from the front */
+    int material; /* index into scene->mats */
+    int src_line; /* line of the input that defined it (0 if none) */
+    plane_t plane;
+    double area;
+} scene_poly_t;
+
+typedef struct scene_light {
+    vec3_t pos;
+    vec3_t intensity; /* radiant intensity, W/sr in radiance units */
+} scene_light_t;
+
+typedef struct scene_stats {
+    int input_faces;    /* faces read from the file */
+    int dropped;        /* degenerate faces dropped (zero area, repeated vertices, NaN/Inf) */
+    int split_faces;    /* non-planar or non-convex faces that were split */
+    int duplicates;     /* exact duplicate faces (same vertices), dropped */
+    int coincident;     /* coplanar overlapping faces (kept, reported) */
+    int clamped_kd;     /* materials whose Kd was clamped to 0.99 */
+    int missing_mtl;    /* usemtl names with no definition */
+} scene_stats_t;
+
+typedef struct scene {
+    vec3_t *verts;
+    int nverts, cap_verts;
+    scene_poly_t *polys;
+    int npolys, cap_polys;
+    scene_material_t *mats;
+    int nmats, cap_mats;
+    scene_light_t *lights;
+    int nlights, cap_lights;
+    vec3_t mins, maxs; /* bounds of polygons and lights, valid after scene_finish */
+    scene_stats_t stats;
+    char *warnings[SCENE_MAX_WARNINGS];
+    int nwarnings;      /* kept in warnings[] */
+    int warnings_total; /* including the ones not kept */
+} scene_t;
+
+/* Lifecycle. scene_free accepts NULL. */
+scene_t *scene_new(void);
+void scene_free(scene_t *s);
+
+/* Record a warning for the user ("file:line: what"); kept up to
+ * SCENE_MAX_WARNINGS, counted beyond. */
+void scene_warn(scene_t *s, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
+
+/* Add a material; returns its index, or an existing one with the same name.
+ * Kd above 0.99 is clamped (counted, and warned once per material). Returns
+ * RB_ELIMIT past SCENE_MAX_MATERIALS. */
+int scene_add_material(scene_t *s, const char *name, vec3_t kd, vec3_t ke);
+
+/* Index of the material called name, or -1. */
+int scene_find_material(const scene_t *s, const char *name);
+
+/* The default material (0.5 grey, no emission), created on first use. */
+int scene_default_material(scene_t *s);
+
+/* Add an input face of n points. Degenerate faces are dropped and counted;
+ * non-planar or non-convex ones are split into convex planar pieces.
+ * Returns the number of polygons added (0 if dropped), or RB_ELIMIT if
+ * n > SCENE_MAX_POLY_VERTS. */
+int scene_add_face(scene_t *s, const vec3_t *p, int n, int material, int src_line);
+
+/* Add a point light. Returns 0 or RB_EINVAL for non-finite values. */
+int scene_add_light(scene_t *s, vec3_t pos, vec3_t intensity);
+
+/* Parse "X,Y,Z,R,G,B" (the --light option). */
+int scene_parse_light(const char *spec, scene_light_t *out, rb_err_t *err);
+
+/* Finish loading: compute bounds, detect duplicate (dropped) and coincident
+ * (reported) faces. Returns RB_EEMPTY if no polygon is left. */
+int scene_finish(scene_t *s, rb_err_t *err);
+
+/* Plane epsilon scaled to the scene: distances below it count as zero. */
+double scene_epsilon(const scene_t *s);
+
+/* A new winding holding polygon i's points. */
+winding_t *scene_poly_winding(const scene_t *s, int i);
+
+/* Total polygon area. */
+double scene_area(const scene_t *s);
+
+#endif

@@ -1,0 +1,72 @@
+/*
+ * test.h - the test runner's interface. A test is a function declared with
+ * TEST(name) in any tests/test-*.c file; it registers itself at start-up
+ * and the runner (tests/runner.c) runs each in a forked process under a
+ * timeout, so a crash or a hang fails that test only.
+ *
+ * A failed ASSERT prints file:line and the expression and aborts the
+ * test's process.
+ */
+#ifndef RB_TEST_H
+#define RB_TEST_H
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+
+typedef void (*test_fn)(void);
+void test_register(const char *name, test_fn fn);
+
+#define TEST(name)                                                          \
+    static void test_##name(void);                                          \
+    __attribute__((constructor)) static void test_reg_##name(void)          \
+    {                                                                       \
+        test_register(#name, test_##name);                                  \
+    }                                                                       \
+    static void test_##name(void)
+
+#define ASSERT(expr)                                                        \
+    do {                                                                    \
+        if (!(expr)) {                                                      \
+            fprintf(stderr, "%s:%d: assertion failed: %s\n", __FILE__,      \
+                    __LINE__, #expr);                                       \
+            abort();                                                        \
+        }                                                                   \
+    } while (0)
+
+#define ASSERT_EQ(a, b)                                                     \
+    do {                                                                    \
+        long long a_ = (long long)(a), b_ = (long long)(b);                 \
+        if (a_ != b_) {                                                     \
+            fprintf(stderr, "%s:%d: %s == %s failed: %lld != %lld\n",       \
+                    __FILE__, __LINE__, #a, #b, a_, b_);                    \
+            abort();                                                        \
+        }                                                                   \
+    } while (0)
+
+/* |a - b| <= tol */
+#define ASSERT_NEAR(a, b, tol)                                              \
+    do {                                                                    \
+        double a_ = (a), b_ = (b), t_ = (tol);                              \
+        if (!(fabs(a_ - b_) <= t_)) {                                       \
+            fprintf(stderr, "%s:%d: %s ~ %s failed: %.12g vs %.12g (tol %g)\n", \
+                    __FILE__, __LINE__, #a, #b, a_, b_, t_);                \
+            abort();                                                        \
+        }                                                                   \
+    } while (0)
+
+/* Path of a file in the source tree (tests run from the project root,
+ * or from $RB_SRCDIR). Returns a static buffer. */
+const char *test_path(const char *rel);
+
+/* Path of a built binary (build/radbake ...): $RB_BINDIR or build/. */
+const char *test_bin(const char *name);
+
+/* Run a shell command; returns its exit status (or -1), and if out is not
+ * NULL, a malloc'd copy of its stdout and stderr (caller frees). */
+int test_run(const char *cmd, char **out);
+
+/* A fresh temporary directory (removed by the runner after the test). */
+const char *test_tmpdir(void);
+
+#endif
