@@ -45,7 +45,7 @@ endif
 COMMON_SRC := $(wildcard common/*.c)
 TOOLS_SRC  := $(filter-out tools/%-main.c,$(wildcard tools/*.c))
 CLIENT_SRC := $(wildcard client/*.c)
-TEST_SRC   := tests/runner.c $(wildcard tests/test-*.c) tests/fuzz-obj.c
+TEST_SRC   := tests/runner.c $(wildcard tests/test-*.c tests/fuzz-*.c)
 BENCH_SRC  := $(wildcard bench/*.c)
 
 obj = $(patsubst %.c,$(O)/obj/%.o,$(1))
