@@ -54,7 +54,11 @@ COMMON_OBJ := $(call obj,$(COMMON_SRC))
 TOOLS_OBJ  := $(call obj,$(TOOLS_SRC))
 LIBRB      := $(O)/librbcommon.a
 
-BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-bench $(O)/tests
+BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-bench $(O)/tests $(O)/librbproto.a
+
+# The wire messages: generated into build/proto at build time, never committed.
+PROTO_GEN := build/proto/radbake.pb-c.c
+PROTO_OBJ := $(O)/obj/proto/radbake.pb-c.o
 
 # ---- targets ----------------------------------------------------------------
 .PHONY: all test sample bench fuzz deps check-deps clean
@@ -63,6 +67,18 @@ all: $(BINS)
 $(O)/obj/%.o: %.c
 	@mkdir -p $(dir $@)
 	$(CC) $(CPPFLAGS) $(CFLAGS) -c $< -o $@
+
+build/proto/radbake.pb-c.c build/proto/radbake.pb-c.h: proto/radbake.proto
+	@mkdir -p build/proto
+	protoc-c --proto_path=proto --c_out=build/proto $<
+
+$(PROTO_OBJ): $(PROTO_GEN)
+	@mkdir -p $(dir $@)
+	$(CC) -Ibuild/proto $(CFLAGS) -Wno-missing-prototypes -c $< -o $@
+
+$(O)/librbproto.a: $(PROTO_OBJ)
+	@rm -f $@
+	ar rcs $@ $^
 
 $(LIBRB): $(COMMON_OBJ) $(TOOLS_OBJ)
 	@rm -f $@

@@ -1,0 +1,187 @@
+/*
+ * cli.c - helpers shared by the radbake subcommands (cli.h).
+ */
+#include "cli.h"
+#include "obj.h"
+
+#include <errno.h>
+#include <limits.h>
+#include <stdlib.h>
+#include <string.h>
+#include <strings.h>
+#include <unistd.h>
+
+static int cli__has_ext(const char *path, const char *ext)
+{
+    size_t n = strlen(path), e = strlen(ext);
+    return n >= e && strcasecmp(path + n - e, ext) == 0;
+}
+
+scene_t *cli_load_scene(const char *path, char **light_specs, int nlights, rb_err_t *err)
+{
+    scene_t *s = scene_new();
+    int rc;
+    if (cli__has_ext(path, ".obj")) {
+        rc = obj_load(s, path, err);
+    } else {
+        rc = rb_err_set(err, RB_EINVAL, "%s: unknown scene format (expected .obj)", path);
+    }
+    for (int i = 0; rc == 0 && i < nlights; i++) {
+        scene_light_t l;
+        rc = scene_parse_light(light_specs[i], &l, err);
+        if (rc == 0 && scene_add_light(s, l.pos, l.intensity) != 0)
+            rc = rb_err_set(err, RB_ELIMIT, "--light: too many lights");
+    }
+    if (rc == 0)
+        rc = scene_finish(s, err);
+    if (rc != 0) {
+        if (rc == RB_EEMPTY) {
+            char msg[sizeof err->msg];
+            snprintf(msg, sizeof msg, "%s", err->msg);
+            rb_err_set(err, rc, "%s: %s", path, msg);
+        }
+        scene_free(s);
+        return NULL;
+    }
+    return s;
+}
+
+void cli_print_warnings(const scene_t *s)
+{
+    for (int i = 0; i < s->nwarnings; i++)
+        fprintf(stderr, "warning: %s\n", s->warnings[i]);
+    if (s->warnings_total > s->nwarnings)
+        fprintf(stderr, "warning: ... and %d more warnings\n", s->warnings_total - s->nwarnings);
+}
+
+int cli_parse_int(const char *opt, const char *val, int lo, int hi, int *out)
+{
+    if (!val) {
+        fprintf(stderr, "radbake: %s needs a value\n", opt);
+        return -1;
+    }
+    char *end;
+    errno = 0;
+    long v = strtol(val, &end, 10);
+    if (errno || end == val || *end || v < lo || v > hi) {
+        fprintf(stderr, "radbake: %s '%s': want an integer in [%d, %d]\n", opt, val, lo, hi);
+        return -1;
+    }
+    *out = (int)v;
+    return 0;
+}
+
+static int cli__progress_shown;
+
+void cli_progress(const char *phase, int done, int total)
+{
+    if (!isatty(STDERR_FILENO) || total <= 0)
+        return;
+    fprintf(stderr, "\r%s: %3d%% (%d/%d)", phase, (int)(100.0 * done / total), done, total);
+    fflush(stderr);
+    cli__progress_shown = 1;
+}
+
+void cli_progress_done(void)
+{
+    if (cli__progress_shown) {
+        fprintf(stderr, "\r\033[K");
+        fflush(stderr);
+        cli__progress_shown = 0;
+    }
+}
+
+/* ---- JSON ---------------------------------------------------------------- */
+
+static void cli__json_key(cli_json_t *j, const char *key)
+{
+    if (!j->first[j->depth])
+        fputc(',', j->f);
+    j->first[j->depth] = 0;
+    fprintf(j->f, "\n%*s", 2 * j->depth, "");
+    if (key)
+        fprintf(j->f, "\"%s\": ", key);
+}
+
+static void cli__json_string(FILE *f, const char *s)
+{
+    fputc('"', f);
+    for (const unsigned char *p = (const unsigned char *)s; *p; p++) {
+        if (*p == '"' || *p == '\\')
+            fprintf(f, "\\%c", *p);
+        else if (*p < 0x20)
+            fprintf(f, "\\u%04x", *p);
+        else
+            fputc(*p, f);
+    }
+    fputc('"', f);
+}
+
+void cli_json_begin(cli_json_t *j, FILE *f)
+{
+    memset(j, 0, sizeof *j);
+    j->f = f;
+    j->first[0] = 1;
+    fputc('{', f);
+    j->depth = 1;
+    j->first[1] = 1;
+}
+
+void cli_json_end(cli_json_t *j)
+{
+    fputs("\n}\n", j->f);
+}
+
+void cli_json_obj(cli_json_t *j, const char *key)
+{
+    cli__json_key(j, key);
+    fputc('{', j->f);
+    if (j->depth + 1 < (int)RB_COUNTOF(j->first))
+        j->depth++;
+    j->first[j->depth] = 1;
+}
+
+void cli_json_close(cli_json_t *j)
+{
+    j->depth--;
+    fprintf(j->f, "\n%*s}", 2 * j->depth, "");
+}
+
+void cli_json_num(cli_json_t *j, const char *key, double v)
+{
+    cli__json_key(j, key);
+    if (isfinite(v))
+        fprintf(j->f, "%.9g", v);
+    else
+        fputs("null", j->f);
+}
+
+void cli_json_int(cli_json_t *j, const char *key, long long v)
+{
+    cli__json_key(j, key);
+    fprintf(j->f, "%lld", v);
+}
+
+void cli_json_str(cli_json_t *j, const char *key, const char *v)
+{
+    cli__json_key(j, key);
+    cli__json_string(j->f, v);
+}
+
+void cli_json_vec(cli_json_t *j, const char *key, vec3_t v)
+{
+    cli__json_key(j, key);
+    fprintf(j->f, "[%.9g, %.9g, %.9g]", v.x, v.y, v.z);
+}
+
+void cli_json_str_array(cli_json_t *j, const char *key, char *const *v, int n)
+{
+    cli__json_key(j, key);
+    fputc('[', j->f);
+    for (int i = 0; i < n; i++) {
+        if (i)
+            fputs(", ", j->f);
+        cli__json_string(j->f, v[i]);
+    }
+    fputc(']', j->f);
+}

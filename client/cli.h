@@ -1,0 +1,53 @@
+/*
+ * cli.h - what the radbake subcommands share: option helpers, scene loading
+ * by file type, a terminal progress line, and a small JSON writer.
+ *
+ * Exit codes: 0 success, 1 the work failed (bad input file, I/O error),
+ * 2 bad usage (unknown option, malformed value).
+ */
+#ifndef RB_CLI_H
+#define RB_CLI_H
+
+#include <stdio.h>
+
+#include "scene.h"
+
+#define CLI_EXIT_FAIL 1
+#define CLI_EXIT_USAGE 2
+
+int cmd_inspect(int argc, char **argv);
+
+/* Load the scene at path (by extension: .obj) and add the lights given as
+ * --light specs; scene_finish is called. Returns NULL with err set. */
+scene_t *cli_load_scene(const char *path, char **light_specs, int nlights, rb_err_t *err);
+
+/* Print the scene's warnings to stderr (the first ones, then a count). */
+void cli_print_warnings(const scene_t *s);
+
+/* Parse a positive integer option value; returns 0 or prints the error
+ * naming the option and returns -1. */
+int cli_parse_int(const char *opt, const char *val, int lo, int hi, int *out);
+
+/* Progress line on stderr, only when stderr is a terminal. */
+void cli_progress(const char *phase, int done, int total);
+void cli_progress_done(void);
+
+/* A minimal JSON writer: enough for flat and nested objects of numbers
+ * and strings. */
+typedef struct cli_json {
+    FILE *f;
+    int depth;
+    int first[16];
+} cli_json_t;
+
+void cli_json_begin(cli_json_t *j, FILE *f);
+void cli_json_end(cli_json_t *j);
+void cli_json_obj(cli_json_t *j, const char *key);  /* opens a nested object */
+void cli_json_close(cli_json_t *j);
+void cli_json_num(cli_json_t *j, const char *key, double v);
+void cli_json_int(cli_json_t *j, const char *key, long long v);
+void cli_json_str(cli_json_t *j, const char *key, const char *v);
+void cli_json_vec(cli_json_t *j, const char *key, vec3_t v);
+void cli_json_str_array(cli_json_t *j, const char *key, char *const *v, int n);
+
+#endif

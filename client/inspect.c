@@ -1,0 +1,219 @@
+/*
+ * inspect.c - `radbake inspect SCENE`: runs the geometry pipeline (load,
+ * BSP, portals, PVS) and reports what it built and what each phase cost.
+ */
+#include "bsp.h"
+#include "cli.h"
+#include "portal.h"
+#include "pvs.h"
+#include "rb.h"
+#include "scene.h"
+
+#include <getopt.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define INSPECT_MAX_LIGHTS 4096
+
+typedef struct inspect_result {
+    scene_t *scene;
+    bsp_t *bsp;
+    portal_set_t *portals;
+    pvs_t *pvs;
+    double t_load, t_bsp, t_portals, t_pvs;
+    int open_portals;
+} inspect_result_t;
+
+static void inspect__progress(void *ud, int done, int total)
+{
+    (void)ud;
+    cli_progress("pvs", done, total);
+}
+
+static void inspect__text(const inspect_result_t *r, const char *path)
+{
+    const scene_t *s = r->scene;
+    const bsp_t *b = r->bsp;
+    const scene_stats_t *st = &s->stats;
+    printf("scene        %s\n", path);
+    printf("polygons     %d (from %d faces: %d dropped, %d split, %d duplicates removed, %d coincident)\n",
+           s->npolys, st->input_faces, st->dropped, st->split_faces, st->duplicates, st->coincident);
+    printf("materials    %d\n", s->nmats);
+    printf("lights       %d\n", s->nlights);
+    printf("bounds       (%g %g %g) - (%g %g %g)\n", s->mins.x, s->mins.y, s->mins.z,
+           s->maxs.x, s->maxs.y, s->maxs.z);
+    printf("area         %g\n", scene_area(s));
+    printf("bsp          %d nodes, %d planes, %d leaves (%d empty, %d solid), depth %d, %d splits\n",
+           b->nnodes, b->nplanes, b->nleaves, r->portals->empty_leaves, r->portals->solid_leaves,
+           b->stats.depth, b->stats.splits);
+    printf("fragments    %d (area %g)\n", b->nfrags, bsp_frag_area(b));
+    printf("portals      %d (%d open)\n", r->portals->n, r->open_portals);
+    printf("pvs          %.1f leaves visible on average (%.1f%% of empty leaves), %zu bytes compressed\n",
+           pvs_density(r->pvs, b),
+           r->portals->empty_leaves ? 100.0 * pvs_density(r->pvs, b) / r->portals->empty_leaves : 0.0,
+           r->pvs->row_offset[r->pvs->nleaves]);
+    printf("memory       bsp %zu, portals %zu, pvs %zu bytes; peak rss %zu bytes\n", bsp_memory(b),
+           portal_memory(r->portals), pvs_memory(r->pvs), rb_peak_rss());
+    printf("time         load %.3f s, bsp %.3f s, portals %.3f s, pvs %.3f s\n", r->t_load, r->t_bsp,
+           r->t_portals, r->t_pvs);
+}
+
+static void inspect__json(const inspect_result_t *r, const char *path)
+{
+    const scene_t *s = r->scene;
+    const bsp_t *b = r->bsp;
+    const scene_stats_t *st = &s->stats;
+    cli_json_t j;
+    cli_json_begin(&j, stdout);
+    cli_json_str(&j, "scene", path);
+    cli_json_int(&j, "polygons", s->npolys);
+    cli_json_obj(&j, "faces");
+    cli_json_int(&j, "input", st->input_faces);
+    cli_json_int(&j, "dropped", st->dropped);
+    cli_json_int(&j, "split", st->split_faces);
+    cli_json_int(&j, "duplicates", st->duplicates);
+    cli_json_int(&j, "coincident", st->coincident);
+    cli_json_close(&j);
+    cli_json_int(&j, "materials", s->nmats);
+    cli_json_int(&j, "lights", s->nlights);
+    cli_json_obj(&j, "bounds");
+    cli_json_vec(&j, "min", s->mins);
+    cli_json_vec(&j, "max", s->maxs);
+    cli_json_close(&j);
+    cli_json_num(&j, "area", scene_area(s));
+    cli_json_obj(&j, "bsp");
+    cli_json_int(&j, "nodes", b->nnodes);
+    cli_json_int(&j, "planes", b->nplanes);
+    cli_json_int(&j, "depth", b->stats.depth);
+    cli_json_int(&j, "splits", b->stats.splits);
+    cli_json_int(&j, "fragments", b->nfrags);
+    cli_json_num(&j, "fragment_area", bsp_frag_area(b));
+    cli_json_close(&j);
+    cli_json_obj(&j, "leaves");
+    cli_json_int(&j, "total", b->nleaves);
+    cli_json_int(&j, "empty", r->portals->empty_leaves);
+    cli_json_int(&j, "solid", r->portals->solid_leaves);
+    cli_json_close(&j);
+    cli_json_obj(&j, "portals");
+    cli_json_int(&j, "total", r->portals->n);
+    cli_json_int(&j, "open", r->open_portals);
+    cli_json_close(&j);
+    cli_json_obj(&j, "pvs");
+    cli_json_num(&j, "mean_visible_leaves", pvs_density(r->pvs, b));
+    cli_json_int(&j, "visible_pairs", r->pvs->visible_pairs);
+    cli_json_int(&j, "compressed_bytes", (long long)r->pvs->row_offset[r->pvs->nleaves]);
+    cli_json_close(&j);
+    cli_json_obj(&j, "memory");
+    cli_json_int(&j, "bsp", (long long)bsp_memory(b));
+    cli_json_int(&j, "portals", (long long)portal_memory(r->portals));
+    cli_json_int(&j, "pvs", (long long)pvs_memory(r->pvs));
+    cli_json_int(&j, "peak_rss", (long long)rb_peak_rss());
+    cli_json_close(&j);
+    cli_json_obj(&j, "time");
+    cli_json_num(&j, "load", r->t_load);
+    cli_json_num(&j, "bsp", r->t_bsp);
+    cli_json_num(&j, "portals", r->t_portals);
+    cli_json_num(&j, "pvs", r->t_pvs);
+    cli_json_close(&j);
+    cli_json_str_array(&j, "warnings", s->warnings, s->nwarnings);
+    cli_json_int(&j, "warnings_total", s->warnings_total);
+    cli_json_end(&j);
+}
+
+static void inspect__usage(FILE *f)
+{
+    fprintf(f, "usage: radbake inspect SCENE [--light X,Y,Z,R,G,B]... [--json] [--threads N]\n");
+}
+
+int cmd_inspect(int argc, char **argv)
+{
+    static const struct option opts[] = {
+        {"light", required_argument, NULL, 'l'},
+        {"json", no_argument, NULL, 'j'},
+        {"threads", required_argument, NULL, 't'},
+        {"help", no_argument, NULL, 'h'},
+        {NULL, 0, NULL, 0},
+    };
+    char **lights = calloc(INSPECT_MAX_LIGHTS, sizeof *lights);
+    int nlights = 0, json = 0, threads = 0, c, rc = 0;
+    optind = 1;
+    opterr = 0;
+    while ((c = getopt_long(argc, argv, "h", opts, NULL)) != -1) {
+        switch (c) {
+        case 'l':
+            if (nlights >= INSPECT_MAX_LIGHTS) {
+                fprintf(stderr, "radbake: too many --light options (at most %d)\n", INSPECT_MAX_LIGHTS);
+                free(lights);
+                return CLI_EXIT_USAGE;
+            }
+            lights[nlights++] = optarg;
+            break;
+        case 'j':
+            json = 1;
+            break;
+        case 't':
+            if (cli_parse_int("--threads", optarg, 1, 1024, &threads) != 0) {
+                free(lights);
+                return CLI_EXIT_USAGE;
+            }
+            break;
+        case 'h':
+            inspect__usage(stdout);
+            free(lights);
+            return 0;
+        default:
+            fprintf(stderr, "radbake inspect: unknown or incomplete option '%s'\n", argv[optind - 1]);
+            inspect__usage(stderr);
+            free(lights);
+            return CLI_EXIT_USAGE;
+        }
+    }
+    if (optind != argc - 1) {
+        inspect__usage(stderr);
+        free(lights);
+        return CLI_EXIT_USAGE;
+    }
+    const char *path = argv[optind];
+    rb_err_t err = {{0}};
+    inspect_result_t r = {0};
+
+    double t0 = rb_now();
+    r.scene = cli_load_scene(path, lights, nlights, &err);
+    free(lights);
+    if (!r.scene) {
+        fprintf(stderr, "radbake: %s\n", err.msg);
+        return CLI_EXIT_FAIL;
+    }
+    cli_print_warnings(r.scene);
+    double t1 = rb_now();
+    r.t_load = t1 - t0;
+    r.bsp = bsp_build(r.scene, NULL, &err);
+    double t2 = rb_now();
+    r.t_bsp = t2 - t1;
+    if (r.bsp)
+        r.portals = portal_build(r.bsp, &err);
+    double t3 = rb_now();
+    r.t_portals = t3 - t2;
+    if (r.portals) {
+        pvs_opts_t po = {.threads = threads, .progress = inspect__progress};
+        r.pvs = pvs_build(r.bsp, r.portals, &po, &err);
+        cli_progress_done();
+    }
+    r.t_pvs = rb_now() - t3;
+    if (!r.pvs) {
+        fprintf(stderr, "radbake: %s: %s\n", path, err.msg);
+        rc = CLI_EXIT_FAIL;
+    } else {
+        for (int i = 0; i < r.portals->n; i++)
+            r.open_portals += r.portals->p[i].open;
+        if (json)
+            inspect__json(&r, path);
+        else
+            inspect__text(&r, path);
+    }
+    pvs_free(r.pvs);
+    portal_free(r.portals);
+    bsp_free(r.bsp);
+    scene_free(r.scene);
+    return rc;
+}
