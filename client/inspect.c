@@ -146,6 +146,15 @@ int cmd_inspect(int argc, char **argv)
                 free(lights);
                 return CLI_EXIT_USAGE;
             }
+            {
+                scene_light_t l;
+                rb_err_t lerr;
+                if (scene_parse_light(optarg, &l, &lerr) != 0) {
+                    fprintf(stderr, "radbake: %s\n", lerr.msg);
+                    free(lights);
+                    return CLI_EXIT_USAGE;
+                }
+            }
             lights[nlights++] = optarg;
             break;
         case 'j':
