@@ -15,6 +15,10 @@
 #include "rb.h"
 #include "scene.h"
 
+/* Files (and buffers) larger than this are refused with RB_ELIMIT: the
+ * loader holds the whole file in memory. */
+#define OBJ_MAX_FILE_BYTES ((size_t)1 << 30)
+
 /* Load path into s (which may already hold lights). On failure err says
  * file:line and s must be freed by the caller. */
 int obj_load(scene_t *s, const char *path, rb_err_t *err);

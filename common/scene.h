@@ -71,11 +71,20 @@ typedef struct scene {
     char *warnings[SCENE_MAX_WARNINGS];
     int nwarnings;      /* kept in warnings[] */
     int warnings_total; /* including the ones not kept */
+    /* Added for duplicate detection and messages (scene.c owns both). */
+    char *name;     /* input file name used in warnings, or NULL; owned */
+    int *poly_face; /* per polygon: index of the input face it came from
+                     * (the pieces of one split face share it); parallel
+                     * to polys, capacity cap_poly_face */
+    int cap_poly_face;
 } scene_t;
 
 /* Lifecycle. scene_free accepts NULL. */
 scene_t *scene_new(void);
 void scene_free(scene_t *s);
+
+/* Set the file name used in warnings (copied; NULL clears it). */
+void scene_set_name(scene_t *s, const char *name);
 
 /* Record a warning for the user ("file:line: what"); kept up to
  * SCENE_MAX_WARNINGS, counted beyond. */
