@@ -600,9 +600,13 @@ int scene_add_face(scene_t *s, const vec3_t *p, int n, int material, int src_lin
     if (n > SCENE_MAX_POLY_VERTS)
         return RB_ELIMIT;
     s->stats.input_faces++;
-    for (int i = 0; i < n; i++)
+    for (int i = 0; i < n; i++) {
         if (!v3_finite(p[i]))
             return scene__drop(s, src_line, "non-finite coordinate");
+        if (fabs(p[i].x) > SCENE_MAX_COORD || fabs(p[i].y) > SCENE_MAX_COORD ||
+            fabs(p[i].z) > SCENE_MAX_COORD)
+            return scene__drop(s, src_line, "coordinate beyond the 1e30 limit");
+    }
     if (n < 3)
         return scene__drop(s, src_line, "fewer than 3 vertices");
     /* Scratch: cleaned points and their 2D projection. */

@@ -26,6 +26,9 @@
 #define SCENE_MAX_LIGHTS 65536
 #define SCENE_MAX_NAME 64
 #define SCENE_MAX_WARNINGS 64 /* kept verbatim; the rest are counted */
+/* Added: faces with a coordinate beyond +-SCENE_MAX_COORD are dropped as
+ * degenerate, so that squared distances and areas stay finite. */
+#define SCENE_MAX_COORD 1e30
 
 typedef struct scene_material {
     char name[SCENE_MAX_NAME];

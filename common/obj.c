@@ -1,0 +1,573 @@
+/*
+ * obj.c - Wavefront OBJ + MTL loader (obj.h).
+ *
+ * The whole file is read into one NUL-terminated buffer and parsed in
+ * place: each line is cut at its newline and at a '#', then split into
+ * whitespace-separated tokens. Memory is the file itself plus the vertex
+ * positions (at most ~4 times the file, a vertex line being >= 7 bytes)
+ * and one face's worth of scratch; lines may be of any length.
+ *
+ * Only what radiosity needs is kept: positions, faces and the Kd/Ke of
+ * materials. Texture and normal indices are checked for syntax only (we
+ * never use them, so a file is not refused over their range).
+ *
+ * Limits: files up to OBJ_MAX_FILE_BYTES, faces up to SCENE_MAX_POLY_VERTS
+ * vertices, names up to SCENE_MAX_NAME - 1 bytes. Not supported: line
+ * continuations with a trailing '\', names containing '#', mtllib file
+ * names containing spaces, usemtl before the mtllib that defines it.
+ */
+#include "obj.h"
+
+#include <errno.h>
+#include <fcntl.h>
+#include <limits.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+typedef struct obj__parser {
+    scene_t *s;
+    rb_err_t *err;
+    const char *name; /* file being parsed, for messages */
+    int line;
+    const char *dir;  /* where mtllib files are, or NULL */
+    vec3_t *v;        /* vertex positions so far */
+    int nv, cap_v;
+    vec3_t *face;     /* scratch for one face */
+    int cap_face;
+    int material;     /* current material, -1 until the default is needed */
+    char **missing;   /* usemtl names already warned about */
+    int nmissing, cap_missing;
+    int warned_unknown, warned_nodir;
+} obj__parser_t;
+
+/* ---- reading ------------------------------------------------------------ */
+
+/* Read a regular file of at most OBJ_MAX_FILE_BYTES into a malloc'd,
+ * NUL-terminated buffer. On failure returns RB_EIO (errno kept in *errnum,
+ * 0 if the problem is not an errno one) or RB_ELIMIT, with a message. */
+static int obj__read_file(const char *path, char **out, size_t *len, int *errnum, rb_err_t *err)
+{
+    *errnum = 0;
+    int fd = open(path, O_RDONLY);
+    if (fd < 0) {
+        *errnum = errno;
+        return rb_err_set(err, RB_EIO, "%s: cannot open: %s", path, strerror(errno));
+    }
+    struct stat st;
+    if (fstat(fd, &st) < 0 || !S_ISREG(st.st_mode)) {
+        close(fd);
+        return rb_err_set(err, RB_EIO, "%s: not a regular file", path);
+    }
+    if ((unsigned long long)st.st_size > OBJ_MAX_FILE_BYTES) {
+        close(fd);
+        return rb_err_set(err, RB_ELIMIT, "%s: file of %lld bytes exceeds the limit of %zu bytes (1 GiB)",
+                          path, (long long)st.st_size, OBJ_MAX_FILE_BYTES);
+    }
+    size_t cap = (size_t)st.st_size, n = 0;
+    char *buf = rb_malloc(cap + 1);
+    for (;;) {
+        if (n == cap) {
+            /* The file grew while we read it: keep going up to the limit. */
+            char probe;
+            ssize_t r = read(fd, &probe, 1);
+            if (r <= 0)
+                break;
+            if (cap + 1 > OBJ_MAX_FILE_BYTES) {
+                free(buf);
+                close(fd);
+                return rb_err_set(err, RB_ELIMIT, "%s: file exceeds the limit of %zu bytes (1 GiB)",
+                                  path, OBJ_MAX_FILE_BYTES);
+            }
+            cap = cap * 2 + 4096;
+            if (cap > OBJ_MAX_FILE_BYTES)
+                cap = OBJ_MAX_FILE_BYTES;
+            buf = rb_realloc(buf, cap + 1);
+            buf[n++] = probe;
+            continue;
+        }
+        ssize_t r = read(fd, buf + n, cap - n);
+        if (r < 0 && errno == EINTR)
+            continue;
+        if (r < 0) {
+            *errnum = errno;
+            free(buf);
+            close(fd);
+            return rb_err_set(err, RB_EIO, "%s: read error: %s", path, strerror(*errnum));
+        }
+        if (r == 0)
+            break;
+        n += (size_t)r;
+    }
+    close(fd);
+    buf[n] = 0;
+    *out = buf;
+    *len = n;
+    return 0;
+}
+
+/* ---- lines and tokens ---------------------------------------------------- */
+
+static int obj__space(char c)
+{
+    return c == ' ' || c == '\t' || c == '\r' || c == '\v' || c == '\f';
+}
+
+static char *obj__skip(char *p)
+{
+    while (obj__space(*p))
+        p++;
+    return p;
+}
+
+/* The next token of the line at *pp (NUL-terminated in place, *pp moved
+ * past it), or NULL at the end of the line. */
+static char *obj__token(char **pp)
+{
+    char *p = obj__skip(*pp);
+    if (!*p) {
+        *pp = p;
+        return NULL;
+    }
+    char *t = p;
+    while (*p && !obj__space(*p))
+        p++;
+    if (*p)
+        *p++ = 0;
+    *pp = p;
+    return t;
+}
+
+/* The rest of the line without surrounding blanks (a name), or "". */
+static char *obj__rest(char *p)
+{
+    p = obj__skip(p);
+    size_t n = strlen(p);
+    while (n > 0 && obj__space(p[n - 1]))
+        p[--n] = 0;
+    return p;
+}
+
+/* A printable, bounded copy of a token for messages: the input may be
+ * arbitrary bytes. */
+static const char *obj__show(char *buf, size_t cap, const char *t)
+{
+    size_t i = 0;
+    for (; t[i] && i + 4 < cap; i++)
+        buf[i] = (t[i] >= 0x20 && t[i] < 0x7f) ? t[i] : '?';
+    if (t[i]) {
+        buf[i++] = '.';
+        buf[i++] = '.';
+        buf[i++] = '.';
+    }
+    buf[i] = 0;
+    return buf;
+}
+
+static int obj__fail(obj__parser_t *P, int code, const char *fmt, ...)
+    __attribute__((format(printf, 3, 4)));
+static int obj__fail(obj__parser_t *P, int code, const char *fmt, ...)
+{
+    char what[200];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(what, sizeof what, fmt, ap);
+    va_end(ap);
+    return rb_err_set(P->err, code, "%s:%d: %s", P->name, P->line, what);
+}
+
+static void obj__warn(obj__parser_t *P, const char *what, const char *arg)
+{
+    char b[48];
+    scene_warn(P->s, "%s:%d: %s '%s'", P->name, P->line, what, obj__show(b, sizeof b, arg));
+}
+
+/* Call fn on every line of buf (len bytes, NUL at buf[len]), cut at its
+ * newline and comment, with P->line set; stops at the first error. */
+static int obj__lines(obj__parser_t *P, char *buf, size_t len,
+                      int (*fn)(obj__parser_t *P, char *line, void *ud), void *ud)
+{
+    char *p = buf, *end = buf + len;
+    P->line = 0;
+    while (p < end) {
+        P->line++;
+        char *nl = memchr(p, '\n', (size_t)(end - p));
+        char *e = nl ? nl : end;
+        if (memchr(p, 0, (size_t)(e - p)))
+            return obj__fail(P, RB_EPARSE, "NUL byte in line (not a text file?)");
+        *e = 0;
+        char *hash = strchr(p, '#');
+        if (hash)
+            *hash = 0;
+        int rc = fn(P, p, ud);
+        if (rc < 0)
+            return rc;
+        p = e + 1;
+    }
+    return 0;
+}
+
+/* Parse the next token as a finite number into *out. Returns 1 if a number
+ * was read, 0 at the end of the line, or a negative error. */
+static int obj__number(obj__parser_t *P, char **pp, double *out, const char *what)
+{
+    char *t = obj__token(pp), b[48];
+    if (!t)
+        return 0;
+    char *end;
+    errno = 0;
+    double d = strtod(t, &end);
+    if (end == t || *end)
+        return obj__fail(P, RB_EPARSE, "%s: '%s' is not a number", what, obj__show(b, sizeof b, t));
+    if (!isfinite(d) || (errno == ERANGE && fabs(d) > 1))
+        return obj__fail(P, RB_EPARSE, "%s: '%s' is not a finite number", what,
+                         obj__show(b, sizeof b, t));
+    *out = d;
+    return 1;
+}
+
+/* Exactly three numbers (the rest of the line) into *out. */
+static int obj__three(obj__parser_t *P, char *p, vec3_t *out, const char *key)
+{
+    double v[3], extra;
+    char what[16];
+    snprintf(what, sizeof what, "%s", key);
+    for (int i = 0; i < 3; i++) {
+        int rc = obj__number(P, &p, &v[i], what);
+        if (rc < 0)
+            return rc;
+        if (rc == 0)
+            return obj__fail(P, RB_EPARSE, "%s needs 3 numbers", key);
+    }
+    int rc = obj__number(P, &p, &extra, what);
+    if (rc < 0)
+        return rc;
+    if (rc > 0)
+        return obj__fail(P, RB_EPARSE, "%s needs 3 numbers", key);
+    *out = v3(v[0], v[1], v[2]);
+    return 0;
+}
+
+/* ---- MTL ----------------------------------------------------------------- */
+
+typedef struct obj__mtl {
+    int open;
+    char name[SCENE_MAX_NAME];
+    vec3_t kd, ke;
+} obj__mtl_t;
+
+static int obj__mtl_flush(obj__parser_t *P, obj__mtl_t *m)
+{
+    if (!m->open)
+        return 0;
+    m->open = 0;
+    if (scene_find_material(P->s, m->name) >= 0) {
+        obj__warn(P, "material defined again, first definition kept:", m->name);
+        return 0;
+    }
+    if (scene_add_material(P->s, m->name, m->kd, m->ke) < 0)
+        return obj__fail(P, RB_ELIMIT, "more than %d materials", SCENE_MAX_MATERIALS);
+    return 0;
+}
+
+/* A material or group name: non-empty, shorter than SCENE_MAX_NAME. */
+static int obj__name(obj__parser_t *P, char *p, const char *key, char **out)
+{
+    char *n = obj__rest(p);
+    if (!*n)
+        return obj__fail(P, RB_EPARSE, "%s needs a material name", key);
+    if (strlen(n) >= SCENE_MAX_NAME)
+        return obj__fail(P, RB_ELIMIT, "material name longer than %d bytes (limit)",
+                         SCENE_MAX_NAME - 1);
+    *out = n;
+    return 0;
+}
+
+static int obj__mtl_line(obj__parser_t *P, char *p, void *ud)
+{
+    obj__mtl_t *m = ud;
+    char *key = obj__token(&p);
+    if (!key)
+        return 0;
+    if (!strcmp(key, "newmtl")) {
+        char *n;
+        int rc = obj__mtl_flush(P, m);
+        if (rc < 0 || (rc = obj__name(P, p, "newmtl", &n)) < 0)
+            return rc;
+        m->open = 1;
+        snprintf(m->name, sizeof m->name, "%s", n);
+        /* Unspecified Kd: the same grey as the default material. */
+        m->kd = v3(0.5, 0.5, 0.5);
+        m->ke = v3(0, 0, 0);
+        return 0;
+    }
+    if (!strcmp(key, "Kd") || !strcmp(key, "Ke")) {
+        if (!m->open)
+            return obj__fail(P, RB_EPARSE, "%s before any newmtl", key);
+        return obj__three(P, p, key[1] == 'd' ? &m->kd : &m->ke, key);
+    }
+    return 0; /* Ka, Ks, Ns, illum, maps, ...: not needed for radiosity */
+}
+
+static int obj__load_mtl(obj__parser_t *P, const char *file)
+{
+    char path[4096], *buf;
+    size_t len;
+    int errnum;
+    rb_err_t rerr;
+    if (file[0] == '/' || !P->dir)
+        snprintf(path, sizeof path, "%s", file);
+    else
+        snprintf(path, sizeof path, "%s/%s", P->dir, file);
+    int rc = obj__read_file(path, &buf, &len, &errnum, &rerr);
+    if (rc == RB_EIO) {
+        /* A missing library is survivable: its materials fall back to the
+         * default, each with its own warning at usemtl. */
+        scene_warn(P->s, "%s:%d: material library skipped: %s", P->name, P->line, rerr.msg);
+        return 0;
+    }
+    if (rc < 0)
+        return rb_err_set(P->err, rc, "%s:%d: %s", P->name, P->line, rerr.msg);
+    obj__parser_t M = *P;
+    obj__mtl_t m;
+    memset(&m, 0, sizeof m);
+    M.name = path;
+    rc = obj__lines(&M, buf, len, obj__mtl_line, &m);
+    if (rc == 0)
+        rc = obj__mtl_flush(&M, &m);
+    free(buf);
+    return rc;
+}
+
+/* ---- OBJ ----------------------------------------------------------------- */
+
+static int obj__vertex(obj__parser_t *P, char *p)
+{
+    double c[3], extra;
+    for (int i = 0; i < 3; i++) {
+        int rc = obj__number(P, &p, &c[i], "vertex coordinate");
+        if (rc < 0)
+            return rc;
+        if (rc == 0)
+            return obj__fail(P, RB_EPARSE, "v needs 3 numbers (x y z)");
+    }
+    /* w, or the vertex colours some exporters append: read, not used. */
+    int rc;
+    while ((rc = obj__number(P, &p, &extra, "vertex value")) > 0)
+        ;
+    if (rc < 0)
+        return rc;
+    if (P->nv == INT_MAX)
+        return obj__fail(P, RB_ELIMIT, "too many vertices");
+    rb_grow(&P->v, &P->cap_v, P->nv + 1, sizeof *P->v);
+    P->v[P->nv++] = v3(c[0], c[1], c[2]);
+    return 0;
+}
+
+/* An optionally signed decimal integer at *pp; moves *pp past it. Values
+ * beyond +-1e15 are clamped (they are out of range anyway). Returns 0 if
+ * there are no digits. */
+static int obj__int(const char **pp, long long *out)
+{
+    const char *p = *pp;
+    int neg = 0;
+    if (*p == '-' || *p == '+')
+        neg = *p++ == '-';
+    if (*p < '0' || *p > '9')
+        return 0;
+    long long v = 0;
+    for (; *p >= '0' && *p <= '9'; p++)
+        if (v < 1000000000000000LL)
+            v = v * 10 + (*p - '0');
+    *out = neg ? -v : v;
+    *pp = p;
+    return 1;
+}
+
+/* One face vertex "v", "v/vt", "v//vn" or "v/vt/vn": the position index,
+ * resolved (negative indices count back from the last vertex). */
+static int obj__face_vertex(obj__parser_t *P, const char *t, int *idx)
+{
+    const char *p = t;
+    long long v, aux;
+    char b[48];
+    if (!obj__int(&p, &v))
+        goto bad;
+    if (*p == '/') {
+        p++;
+        if (*p != '/' && !obj__int(&p, &aux))
+            goto bad; /* "1/" */
+        if (*p == '/') {
+            p++;
+            if (!obj__int(&p, &aux))
+                goto bad; /* "1//", "1/2/" */
+        }
+    }
+    if (*p)
+        goto bad;
+    if (v == 0)
+        return obj__fail(P, RB_EPARSE, "face index 0 is invalid (indices start at 1)");
+    long long i = v > 0 ? v - 1 : P->nv + v;
+    if (i < 0 || i >= P->nv)
+        return obj__fail(P, RB_EPARSE, "face index %s out of range (%d vertices so far)",
+                         obj__show(b, sizeof b, t), P->nv);
+    *idx = (int)i;
+    return 0;
+bad:
+    return obj__fail(P, RB_EPARSE, "bad face vertex '%s' (want v, v/vt, v//vn or v/vt/vn)",
+                     obj__show(b, sizeof b, t));
+}
+
+static int obj__material(obj__parser_t *P)
+{
+    if (P->material < 0)
+        P->material = scene_default_material(P->s);
+    return P->material;
+}
+
+static int obj__face(obj__parser_t *P, char *p)
+{
+    int n = 0;
+    char *t;
+    while ((t = obj__token(&p))) {
+        int idx = 0;
+        if (n >= SCENE_MAX_POLY_VERTS)
+            return obj__fail(P, RB_ELIMIT, "face has more than %d vertices (limit)",
+                             SCENE_MAX_POLY_VERTS);
+        int rc = obj__face_vertex(P, t, &idx);
+        if (rc < 0)
+            return rc;
+        rb_grow(&P->face, &P->cap_face, n + 1, sizeof *P->face);
+        P->face[n++] = P->v[idx];
+    }
+    if (n == 0)
+        return obj__fail(P, RB_EPARSE, "face with no vertices");
+    int m = obj__material(P);
+    if (m < 0)
+        return obj__fail(P, RB_ELIMIT, "more than %d materials", SCENE_MAX_MATERIALS);
+    int rc = scene_add_face(P->s, P->face, n, m, P->line);
+    return rc < 0 ? obj__fail(P, rc, "face rejected") : 0;
+}
+
+static int obj__usemtl(obj__parser_t *P, char *p)
+{
+    char *name;
+    int rc = obj__name(P, p, "usemtl", &name);
+    if (rc < 0)
+        return rc;
+    int m = scene_find_material(P->s, name);
+    if (m >= 0) {
+        P->material = m;
+        return 0;
+    }
+    P->material = -1;
+    for (int i = 0; i < P->nmissing; i++)
+        if (!strcmp(P->missing[i], name))
+            return 0;
+    rb_grow(&P->missing, &P->cap_missing, P->nmissing + 1, sizeof *P->missing);
+    P->missing[P->nmissing++] = rb_strdup(name);
+    P->s->stats.missing_mtl++;
+    obj__warn(P, "undefined material, using the default:", name);
+    return 0;
+}
+
+static int obj__mtllib(obj__parser_t *P, char *p)
+{
+    char *t;
+    int any = 0;
+    while ((t = obj__token(&p))) {
+        any = 1;
+        if (!P->dir) {
+            if (!P->warned_nodir++)
+                obj__warn(P, "mtllib ignored (no directory to look in):", t);
+            continue;
+        }
+        int rc = obj__load_mtl(P, t);
+        if (rc < 0)
+            return rc;
+    }
+    return any ? 0 : obj__fail(P, RB_EPARSE, "mtllib needs a file name");
+}
+
+static int obj__line(obj__parser_t *P, char *p, void *ud)
+{
+    char *key = obj__token(&p);
+    if (!key)
+        return 0;
+    if (!strcmp(key, "v"))
+        return obj__vertex(P, p);
+    if (!strcmp(key, "f"))
+        return obj__face(P, p);
+    if (!strcmp(key, "usemtl"))
+        return obj__usemtl(P, p);
+    if (!strcmp(key, "mtllib"))
+        return obj__mtllib(P, p);
+    static const char *const known[] = {"vt", "vn", "vp", "o", "g", "s", "l", "p", "mg",
+                                        "cstype", "deg", "curv", "curv2", "surf", "end"};
+    for (size_t i = 0; i < RB_COUNTOF(known); i++)
+        if (!strcmp(key, known[i]))
+            return 0;
+    if (!P->warned_unknown++)
+        obj__warn(P, "unknown keyword ignored (further ones not reported):", key);
+    return 0;
+}
+
+/* Parse buf (len bytes, mutable, NUL at buf[len]) into s. */
+static int obj__parse(scene_t *s, char *buf, size_t len, const char *name, const char *dir,
+                      rb_err_t *err)
+{
+    obj__parser_t P;
+    memset(&P, 0, sizeof P);
+    P.s = s;
+    P.err = err;
+    P.name = name ? name : "<obj>";
+    P.dir = dir;
+    P.material = -1;
+    scene_set_name(s, P.name);
+    int rc = obj__lines(&P, buf, len, obj__line, NULL);
+    free(P.v);
+    free(P.face);
+    for (int i = 0; i < P.nmissing; i++)
+        free(P.missing[i]);
+    free(P.missing);
+    return rc;
+}
+
+int obj_load_mem(scene_t *s, const char *buf, size_t len, const char *name, const char *dir,
+                 rb_err_t *err)
+{
+    if (len > OBJ_MAX_FILE_BYTES)
+        return rb_err_set(err, RB_ELIMIT, "%s: %zu bytes exceeds the limit of %zu bytes (1 GiB)",
+                          name ? name : "<obj>", len, OBJ_MAX_FILE_BYTES);
+    /* One copy, so that lines can be cut in place. */
+    char *copy = rb_malloc(len + 1);
+    memcpy(copy, buf, len);
+    copy[len] = 0;
+    int rc = obj__parse(s, copy, len, name, dir, err);
+    free(copy);
+    return rc;
+}
+
+int obj_load(scene_t *s, const char *path, rb_err_t *err)
+{
+    char *buf, dir[4096];
+    size_t len;
+    int errnum;
+    int rc = obj__read_file(path, &buf, &len, &errnum, err);
+    if (rc < 0)
+        return rc;
+    /* mtllib names are relative to the OBJ's own directory. */
+    const char *slash = strrchr(path, '/');
+    if (!slash)
+        snprintf(dir, sizeof dir, ".");
+    else if (slash == path)
+        snprintf(dir, sizeof dir, "/");
+    else
+        snprintf(dir, sizeof dir, "%.*s", (int)(slash - path), path);
+    rc = obj__parse(s, buf, len, path, dir, err);
+    free(buf);
+    return rc;
+}

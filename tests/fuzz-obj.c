@@ -1,0 +1,152 @@
+/*
+ * fuzz-obj.c - the OBJ loader under hostile input.
+ *
+ * Built with RB_FUZZ_LIBFUZZER (make fuzz) it is a libFuzzer target; in the
+ * test suite it is TEST(obj_corpus), which replays every file of
+ * tests/corpus/obj through the same function. Either way each input must
+ * load, or fail with a "file:line:" message (or one naming a limit), and
+ * whatever loads must satisfy the scene's invariants: finite points,
+ * polygons of >= 3 points with positive area, planar and convex.
+ */
+#include <assert.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "obj.h"
+#include "scene.h"
+
+/* Abort (a crash the fuzzer reports) if polygon i breaks an invariant. */
+static void fuzz__check_poly(const scene_t *s, int i)
+{
+    const scene_poly_t *p = &s->polys[i];
+    if (p->n < 3 || p->first < 0 || p->first + p->n > s->nverts || !(p->area > 0))
+        abort();
+    const vec3_t *v = &s->verts[p->first];
+    double size = 0;
+    for (int k = 0; k < p->n; k++) {
+        if (!v3_finite(v[k]))
+            abort();
+        size = fmax(size, v3_dist(v[0], v[k]));
+    }
+    /* Planar and convex, with room for rounding beyond the loader's own
+     * tolerances (1e-5 of the size off the plane, straight turns). */
+    for (int k = 0; k < p->n; k++) {
+        if (fabs(plane_dist(p->plane, v[k])) > 2e-5 * size + 1e-12)
+            abort();
+        vec3_t a = v[k], b = v[(k + 1) % p->n], c = v[(k + 2) % p->n];
+        vec3_t e = v3_sub(b, a), f = v3_sub(c, b);
+        double turn = v3_dot(v3_cross(e, f), p->plane.n);
+        if (turn < -1e-6 * v3_len(e) * v3_len(f))
+            abort();
+    }
+}
+
+/* Load one input; returns the loader's result, its message in msg. */
+static int fuzz_obj_one(const uint8_t *data, size_t size, char *msg, size_t msgsz)
+{
+    scene_t *s = scene_new();
+    rb_err_t err;
+    err.msg[0] = 0;
+    int rc = obj_load_mem(s, (const char *)data, size, "fuzz.obj", NULL, &err);
+    if (rc == 0) {
+        rb_err_t ferr;
+        int frc = scene_finish(s, &ferr);
+        if (frc != 0 && frc != RB_EEMPTY)
+            abort();
+        double total = 0;
+        for (int i = 0; i < s->npolys; i++) {
+            fuzz__check_poly(s, i);
+            total += s->polys[i].area;
+        }
+        if (!isfinite(total))
+            abort();
+    } else if (!err.msg[0]) {
+        abort(); /* a failure must say why */
+    }
+    if (msg)
+        snprintf(msg, msgsz, "%s", err.msg);
+    scene_free(s);
+    return rc;
+}
+
+#ifdef RB_FUZZ_LIBFUZZER
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
+{
+    fuzz_obj_one(data, size, NULL, 0);
+    return 0;
+}
+
+#else
+
+#include <ctype.h>
+#include <dirent.h>
+
+#include "test.h"
+
+/* A message naming its line: contains ":<digits>:". */
+static int has_file_line(const char *m)
+{
+    for (const char *p = strchr(m, ':'); p; p = strchr(p + 1, ':')) {
+        const char *q = p + 1;
+        while (isdigit((unsigned char)*q))
+            q++;
+        if (q > p + 1 && *q == ':')
+            return 1;
+    }
+    return 0;
+}
+
+static char *read_all(const char *path, size_t *len)
+{
+    FILE *f = fopen(path, "rb");
+    ASSERT(f);
+    size_t cap = 1 << 16, n = 0, r;
+    char *buf = malloc(cap);
+    while ((r = fread(buf + n, 1, cap - n, f)) > 0) {
+        n += r;
+        if (n == cap)
+            buf = realloc(buf, cap *= 2);
+    }
+    fclose(f);
+    *len = n;
+    return buf;
+}
+
+TEST(obj_corpus)
+{
+    char dir[4096];
+    snprintf(dir, sizeof dir, "%s", test_path("tests/corpus/obj"));
+    DIR *d = opendir(dir);
+    ASSERT(d);
+    struct dirent *de;
+    int files = 0, loaded = 0;
+    while ((de = readdir(d))) {
+        if (de->d_name[0] == '.')
+            continue;
+        char path[8192], msg[256];
+        snprintf(path, sizeof path, "%s/%s", dir, de->d_name);
+        size_t len;
+        char *buf = read_all(path, &len);
+        int rc = fuzz_obj_one((const uint8_t *)buf, len, msg, sizeof msg);
+        free(buf);
+        files++;
+        if (rc == 0) {
+            loaded++;
+            continue;
+        }
+        if (!has_file_line(msg) && !strstr(msg, "limit")) {
+            fprintf(stderr, "%s: message without file:line: %s\n", de->d_name, msg);
+            ASSERT(0);
+        }
+    }
+    closedir(d);
+    ASSERT(files >= 25);
+    ASSERT(loaded > 0 && loaded < files);
+}
+
+#endif
