@@ -544,7 +544,8 @@ int obj_load_mem(scene_t *s, const char *buf, size_t len, const char *name, cons
                           name ? name : "<obj>", len, OBJ_MAX_FILE_BYTES);
     /* One copy, so that lines can be cut in place. */
     char *copy = rb_malloc(len + 1);
-    memcpy(copy, buf, len);
+    if (len)
+        memcpy(copy, buf, len);
     copy[len] = 0;
     int rc = obj__parse(s, copy, len, name, dir, err);
     free(copy);

@@ -276,6 +276,58 @@ static int scene__convex(const scene__face_t *f)
     return fabs(total - 2 * M_PI) < 1.0;
 }
 
+/* ---- self-intersection -------------------------------------------------- */
+
+typedef struct scene__span {
+    double lo, hi;
+    int e;
+} scene__span_t;
+
+static int scene__cmp_span(const void *a, const void *b)
+{
+    const scene__span_t *x = a, *y = b;
+    if (x->lo != y->lo)
+        return x->lo < y->lo ? -1 : 1;
+    return x->e - y->e;
+}
+
+/* Do edges (a, b) and (c, d) cross at a point interior to both? Touching
+ * at a vertex or running along each other does not count. */
+static int scene__cross(const scene__face_t *f, int a, int b, int c, int d)
+{
+    double t = f->area_eps;
+    double o1 = scene__orient(f, a, b, c), o2 = scene__orient(f, a, b, d);
+    double o3 = scene__orient(f, c, d, a), o4 = scene__orient(f, c, d, b);
+    return ((o1 > t && o2 < -t) || (o1 < -t && o2 > t)) &&
+           ((o3 > t && o4 < -t) || (o3 < -t && o4 > t));
+}
+
+/* Does the boundary cross itself (a bow-tie, a pentagram)? Such a face has
+ * no well-defined inside, so it is dropped rather than guessed at. A face
+ * that only touches itself at a repeated vertex is not crossing. Edges are
+ * swept by their x extent, so only edges overlapping in x are compared. */
+static int scene__self_crossing(const scene__face_t *f)
+{
+    int n = f->n, hit = 0;
+    scene__span_t *sp = rb_malloc((size_t)n * sizeof *sp);
+    for (int i = 0; i < n; i++) {
+        int j = (i + 1) % n;
+        sp[i].lo = fmin(f->x[i], f->x[j]);
+        sp[i].hi = fmax(f->x[i], f->x[j]);
+        sp[i].e = i;
+    }
+    qsort(sp, (size_t)n, sizeof *sp, scene__cmp_span);
+    for (int k = 0; k < n && !hit; k++)
+        for (int l = k + 1; l < n && sp[l].lo <= sp[k].hi && !hit; l++) {
+            int a = sp[k].e, c = sp[l].e;
+            if ((a + 1) % n == c || (c + 1) % n == a)
+                continue;
+            hit = scene__cross(f, a, (a + 1) % n, c, (c + 1) % n);
+        }
+    free(sp);
+    return hit;
+}
+
 /* ---- ear clipping ------------------------------------------------------- */
 
 typedef struct scene__ears {
@@ -377,12 +429,21 @@ static int scene__earclip(const scene__face_t *f, int *tri)
     /* Scanning from the lexicographically smallest point makes the result
      * independent of where the input's vertex list began. */
     int head = f->start, m = n;
-    while (m > 3) {
+    /* Twice the area still to cover. Cutting vertex i changes it by its
+     * triangle, ear or not; once it is zero what is left of a polygon that
+     * touches itself is two-sided slivers, and triangulating those would
+     * cover area outside the face. */
+    double rem = 0;
+    for (int i = 0; i < n; i++)
+        rem += scene__orient(f, f->start, i, (i + 1) % n);
+    while (m > 3 && rem > f->area_eps) {
         int emit, i = scene__pick(f, &e, head, &emit);
         if (i < 0)
             break;
         int a = e.prev[i], c = e.next[i];
-        if (emit && scene__orient(f, a, i, c) > f->area_eps) {
+        double ar = scene__orient(f, a, i, c);
+        rem -= ar;
+        if (emit && ar > f->area_eps) {
             assert(nt < n - 2);
             tri[3 * nt] = a;
             tri[3 * nt + 1] = i;
@@ -397,7 +458,7 @@ static int scene__earclip(const scene__face_t *f, int *tri)
         scene__ear_update(f, &e, a);
         scene__ear_update(f, &e, c);
     }
-    if (m == 3) {
+    if (m == 3 && rem > f->area_eps) {
         int a = head, b = e.next[a], c = e.next[b];
         if (scene__orient(f, a, b, c) > f->area_eps) {
             tri[3 * nt] = a;
@@ -586,6 +647,9 @@ static int scene__add_valid(scene_t *s, const vec3_t *p, int n, int material, in
         scene__store(s, q, m, material, src_line);
         return 1;
     }
+    if (scene__self_crossing(&f))
+        return scene__drop(s, src_line, planar ? "self-intersecting"
+                                               : "self-intersecting seen along its normal");
     int pieces = scene__split(s, &f, planar, material, src_line);
     if (pieces == 0)
         return scene__drop(s, src_line, "nothing left after splitting");
@@ -992,7 +1056,8 @@ static void scene__report(scene_t *s, scene__dupctx_t *c)
             continue; /* a dropped duplicate is not also reported here */
         c->pairs[np++] = pr;
     }
-    qsort(c->pairs, (size_t)np, sizeof *c->pairs, scene__cmp_pair);
+    if (np > 1) /* c->pairs is NULL when nothing was found */
+        qsort(c->pairs, (size_t)np, sizeof *c->pairs, scene__cmp_pair);
     for (int k = 0; k < np; k++) {
         scene__pair_t *pr = &c->pairs[k];
         if (k > 0 && !scene__cmp_pair(pr, &c->pairs[k - 1]))
