@@ -498,6 +498,29 @@ static int scene__uf_find(int *parent, int i)
     return i;
 }
 
+/* Is the half-edge cycle through e planar within the tolerance relative to
+ * its own size? pts is scratch for f->n points. */
+static int scene__cycle_planar(const scene__face_t *f, const int *org, const int *nxt, int e,
+                               vec3_t *pts)
+{
+    int m = 0, h = e;
+    do {
+        if (m == f->n)
+            return 0; /* not a simple cycle: never merge into it */
+        pts[m++] = f->p[org[h]];
+        h = nxt[h];
+    } while (h != e);
+    vec3_t nrm = v3_norm(scene__newell(pts, m, 0));
+    double lo = INFINITY, hi = -INFINITY;
+    for (int i = 0; i < m; i++) {
+        double d = v3_dot(nrm, v3_sub(pts[i], pts[0]));
+        lo = fmin(lo, d);
+        hi = fmax(hi, d);
+    }
+    /* The spread about the best offset is half of hi - lo. */
+    return 0.5 * (hi - lo) <= SCENE__PLANAR_REL * scene__size(pts, m);
+}
+
 /* Store the triangles of a planar face merged greedily into convex pieces
  * (Hertel-Mehlhorn: drop every diagonal whose removal leaves both of its
  * ends convex). The triangles are kept as a half-edge structure whose
@@ -531,6 +554,7 @@ static int scene__merge_store(scene_t *s, const scene__face_t *f, const int *tri
         keys[h].key = (long long)RB_MIN(a, b) * f->n + RB_MAX(a, b);
         keys[h].h = h;
     }
+    vec3_t *pts = rb_malloc((size_t)f->n * sizeof *pts);
     qsort(keys, (size_t)ne, sizeof *keys, scene__cmp_edge);
     for (int k = 0; k + 1 < ne; k++) {
         int h = keys[k].h, g = keys[k + 1].h;
@@ -554,14 +578,23 @@ static int scene__merge_store(scene_t *s, const scene__face_t *f, const int *tri
         int tb = scene__turn(f, org[prv[g]], b, org[nxt[nxt[h]]], NULL);
         if (ta < 0 || tb < 0)
             continue;
-        nxt[prv[h]] = nxt[g];
-        prv[nxt[g]] = prv[h];
-        nxt[prv[g]] = nxt[h];
-        prv[nxt[h]] = prv[g];
+        int ph_ = prv[h], pg_ = prv[g], nh = nxt[h], ng = nxt[g];
+        nxt[ph_] = ng;
+        prv[ng] = ph_;
+        nxt[pg_] = nh;
+        prv[nh] = pg_;
+        if (!scene__cycle_planar(f, org, nxt, ng, pts)) {
+            /* The face was planar relative to its own size; a small piece
+             * of it need not be relative to the piece's. Undo. */
+            nxt[ph_] = h;
+            prv[ng] = g;
+            nxt[pg_] = g;
+            prv[nh] = h;
+            continue;
+        }
         dead[h] = dead[g] = 1;
         parent[ph] = pg;
     }
-    vec3_t *pts = rb_malloc((size_t)f->n * sizeof *pts);
     int pieces = 0;
     for (int h = 0; h < ne; h++) {
         if (dead[h])

@@ -24,16 +24,19 @@ static void fuzz__check_poly(const scene_t *s, int i)
     if (p->n < 3 || p->first < 0 || p->first + p->n > s->nverts || !(p->area > 0))
         abort();
     const vec3_t *v = &s->verts[p->first];
-    double size = 0;
+    vec3_t lo = v[0], hi = v[0];
     for (int k = 0; k < p->n; k++) {
         if (!v3_finite(v[k]))
             abort();
-        size = fmax(size, v3_dist(v[0], v[k]));
+        lo = v3_min(lo, v[k]);
+        hi = v3_max(hi, v[k]);
     }
-    /* Planar and convex, with room for rounding beyond the loader's own
-     * tolerances (1e-5 of the size off the plane, straight turns). */
+    double size = v3_dist(lo, hi);
+    /* Planar and convex, with room beyond the loader's own tolerances: a
+     * spread of 1e-5 of the bounding-box diagonal either side of the
+     * plane, and turns straight within a sine of 1e-9. */
     for (int k = 0; k < p->n; k++) {
-        if (fabs(plane_dist(p->plane, v[k])) > 2e-5 * size + 1e-12)
+        if (fabs(plane_dist(p->plane, v[k])) > 4e-5 * size)
             abort();
         vec3_t a = v[k], b = v[(k + 1) % p->n], c = v[(k + 2) % p->n];
         vec3_t e = v3_sub(b, a), f = v3_sub(c, b);
