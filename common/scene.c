@@ -568,8 +568,8 @@ static int scene__merge_store(scene_t *s, const scene__face_t *f, const int *tri
         int g = twin[h];
         if (g < h || dead[h])
             continue;
-        int ph = scene__uf_find(parent, h / 3), pg = scene__uf_find(parent, g / 3);
-        if (ph == pg)
+        int th = scene__uf_find(parent, h / 3), tg = scene__uf_find(parent, g / 3);
+        if (th == tg)
             continue; /* only possible for non-simple input */
         int a = org[h], b = org[g];
         /* After the splice a is entered along prv[h] and left along nxt[g];
@@ -578,22 +578,22 @@ static int scene__merge_store(scene_t *s, const scene__face_t *f, const int *tri
         int tb = scene__turn(f, org[prv[g]], b, org[nxt[nxt[h]]], NULL);
         if (ta < 0 || tb < 0)
             continue;
-        int ph_ = prv[h], pg_ = prv[g], nh = nxt[h], ng = nxt[g];
-        nxt[ph_] = ng;
-        prv[ng] = ph_;
-        nxt[pg_] = nh;
-        prv[nh] = pg_;
-        if (!scene__cycle_planar(f, org, nxt, ng, pts)) {
+        int hp = prv[h], gp = prv[g], hn = nxt[h], gn = nxt[g];
+        nxt[hp] = gn;
+        prv[gn] = hp;
+        nxt[gp] = hn;
+        prv[hn] = gp;
+        if (!scene__cycle_planar(f, org, nxt, gn, pts)) {
             /* The face was planar relative to its own size; a small piece
              * of it need not be relative to the piece's. Undo. */
-            nxt[ph_] = h;
-            prv[ng] = g;
-            nxt[pg_] = g;
-            prv[nh] = h;
+            nxt[hp] = h;
+            prv[gn] = g;
+            nxt[gp] = g;
+            prv[hn] = h;
             continue;
         }
         dead[h] = dead[g] = 1;
-        parent[ph] = pg;
+        parent[th] = tg;
     }
     int pieces = 0;
     for (int h = 0; h < ne; h++) {
