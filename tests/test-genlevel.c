@@ -481,6 +481,13 @@ TEST(genlevel_polygons_well_formed)
      * the longest side is its width). */
     ASSERT(min_width >= S / 64 * (1 - 1e-9));
 
+    /* The scene's own checks agree (a cross-check, not the truth: the
+     * brute-force pass below is). */
+    ASSERT_EQ(s->stats.dropped, 0);
+    ASSERT_EQ(s->stats.split_faces, 0);
+    ASSERT_EQ(s->stats.duplicates, 0);
+    ASSERT_EQ(s->stats.coincident, 0);
+
     /* Coplanar overlap, all pairs (bounds first). */
     for (int a = 0; a < m.n; a++)
         for (int b = a + 1; b < m.n; b++) {
