@@ -1,0 +1,605 @@
+/*
+ * trace.c - segment occlusion and first hit (trace.h): backend dispatch,
+ * the BSP walk and the brute-force reference. The Embree backend lives in
+ * trace_embree.c; the struct both share is in trace_impl.h.
+ *
+ * Workload: every form factor of the radiosity solve asks one occlusion
+ * question, so the walk is written for that: an iterative front-to-back
+ * descent with an explicit stack on the C stack, reading one flat array of
+ * 48-byte nodes, allocating nothing.
+ *
+ * The walk. A polygon fragment only ever lies on a node's plane, so a
+ * segment can only hit the faces of the nodes whose planes it crosses, at
+ * the crossing point. At a node the walk holds a sub-interval [t0, t1] of
+ * the segment a + t (b - a). Points within `slab` of the plane count as
+ * both sides' neighbours: the front child gets the part of [t0, t1] whose
+ * distance is >= -slab, the back child the part <= +slab, so a crossing
+ * that lands just beside a splitting plane is still seen by the subtree
+ * holding the fragment (BSP splits snap points within eps onto the plane,
+ * so fragments stick out of their cell by up to about eps). Testing a few
+ * faces too many can never give a wrong answer, only a missed one could.
+ * A segment lying in the plane (both ends within eps) goes to both sides
+ * and tests no face: a hit there would be grazing anyway.
+ *
+ * Open segments: a hit within eps (world units) of either end point does
+ * not count, i.e. only t in (eps/len, 1 - eps/len) is a hit.
+ *
+ * Limits: the tree may be at most BSP_MAX_DEPTH deep (trace_new checks);
+ * at most 2^30 - 1 faces on one node.
+ */
+#include "trace.h"
+#include "trace_impl.h"
+
+#include <assert.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* ---- backends ------------------------------------------------------------ */
+
+static const char *const trace__names[] = {"bsp", "embree", "brute"};
+
+const char *trace_backend_name(trace_backend_t be)
+{
+    if ((unsigned)be < RB_COUNTOF(trace__names))
+        return trace__names[be];
+    return "?";
+}
+
+int trace_available(trace_backend_t be)
+{
+    switch (be) {
+    case TRACE_BSP:
+    case TRACE_BRUTE:
+        return 1;
+    case TRACE_EMBREE:
+        return trace__embree_available();
+    }
+    return 0;
+}
+
+trace_backend_t trace_default_backend(void)
+{
+    return trace_available(TRACE_EMBREE) ? TRACE_EMBREE : TRACE_BSP;
+}
+
+int trace_parse_backend(const char *s, trace_backend_t *out, rb_err_t *err)
+{
+    for (int i = 0; i < (int)RB_COUNTOF(trace__names); i++)
+        if (s && !strcmp(s, trace__names[i])) {
+            *out = (trace_backend_t)i;
+            return 0;
+        }
+    return rb_err_set(err, RB_EINVAL, "unknown trace backend '%s' (choose bsp, embree or brute)",
+                      s ? s : "(null)");
+}
+
+/* ---- building ------------------------------------------------------------ */
+
+static int trace__dominant_axis(vec3_t n)
+{
+    double x = fabs(n.x), y = fabs(n.y), z = fabs(n.z);
+    if (x >= y && x >= z)
+        return 0;
+    return y >= z ? 1 : 2;
+}
+
+/* Edge equations of winding w on the plane with unit normal n, dominant
+ * axis k, appended to t->edges. Returns the number of edges written. */
+static int trace__add_edges(tracer_t *t, int *cap, const winding_t *w, vec3_t n, int k)
+{
+    int u = (k + 1) % 3, v = (k + 2) % 3;
+    double nk = v3_comp(n, k), nu = v3_comp(n, u), nv = v3_comp(n, v);
+    /* Orientation from the winding itself: a face flipped against the node
+     * plane may be wound either way. */
+    double s = v3_dot(winding_normal(w), n) < 0 ? -1 : 1;
+    int added = 0;
+    for (int i = 0; i < w->n; i++) {
+        vec3_t p = w->p[i], q = w->p[(i + 1) % w->n];
+        vec3_t in = v3_scale(v3_cross(n, v3_sub(q, p)), s);
+        double l = v3_len(in);
+        if (!(l > 0))
+            continue;
+        in = v3_scale(in, 1 / l);
+        /* in . (x - p) restricted to the plane, where the dropped
+         * coordinate is x_k = (d - nu x_u - nv x_v) / nk. */
+        double iu = v3_comp(in, u), iv = v3_comp(in, v), ik = v3_comp(in, k);
+        trace__edge_t e;
+        e.a = iu - ik * nu / nk;
+        e.b = iv - ik * nv / nk;
+        e.c = -(e.a * v3_comp(p, u) + e.b * v3_comp(p, v));
+        rb_grow(&t->edges, cap, t->nedges + 1, sizeof *t->edges);
+        t->edges[t->nedges++] = e;
+        added++;
+    }
+    return added;
+}
+
+/* Copy the tree into the walk's layout, renumbering nodes in depth-first
+ * order (front child first) so that a descent reads nearby memory. */
+static int trace__build_bsp(tracer_t *t, rb_err_t *err)
+{
+    const bsp_t *b = t->b;
+    t->nnodes = b->nnodes;
+    t->nodes = rb_calloc((size_t)RB_MAX(b->nnodes, 1), sizeof *t->nodes);
+    t->faces = rb_calloc((size_t)RB_MAX(b->nfaces, 1), sizeof *t->faces);
+    int cap_edges = 0;
+    if (b->root < 0) {
+        t->root = b->root;
+        return 0;
+    }
+    int *newid = rb_malloc((size_t)b->nnodes * sizeof *newid);
+    for (int i = 0; i < b->nnodes; i++)
+        newid[i] = -1;
+    /* Depth-first over (old node, depth); each push is one child. */
+    typedef struct {
+        int node, depth;
+    } item_t;
+    item_t *stack = rb_malloc((size_t)(b->nnodes + 1) * sizeof *stack);
+    int sp = 0, next = 0;
+    stack[sp++] = (item_t){b->root, 1};
+    while (sp) {
+        item_t it = stack[--sp];
+        if (it.depth > BSP_MAX_DEPTH) {
+            free(newid);
+            free(stack);
+            return rb_err_set(err, RB_ELIMIT, "trace: BSP deeper than %d", BSP_MAX_DEPTH);
+        }
+        if (newid[it.node] >= 0) {
+            free(newid);
+            free(stack);
+            return rb_err_set(err, RB_EINVAL, "trace: BSP node %d reached twice", it.node);
+        }
+        newid[it.node] = next++;
+        const bsp_node_t *bn = &b->nodes[it.node];
+        for (int side = 1; side >= 0; side--)
+            if (bn->child[side] >= 0)
+                stack[sp++] = (item_t){bn->child[side], it.depth + 1};
+    }
+    free(stack);
+    for (int i = 0; i < b->nnodes; i++) {
+        if (newid[i] < 0)
+            continue; /* unreachable from the root */
+        const bsp_node_t *bn = &b->nodes[i];
+        trace__node_t *nd = &t->nodes[newid[i]];
+        plane_t pl = b->planes[bn->plane];
+        nd->n[0] = pl.n.x;
+        nd->n[1] = pl.n.y;
+        nd->n[2] = pl.n.z;
+        nd->d = pl.d;
+        for (int side = 0; side < 2; side++) {
+            int c = bn->child[side];
+            nd->child[side] = c >= 0 ? newid[c] : c;
+        }
+        int k = trace__dominant_axis(pl.n);
+        nd->axis = (unsigned)k;
+        nd->first_face = t->nfaces;
+        for (int j = 0; j < bn->nfaces; j++) {
+            const bsp_face_t *bf = &b->faces[bn->first_face + j];
+            if (!bf->w || bf->w->n < 3)
+                continue;
+            trace__face_t *f = &t->faces[t->nfaces];
+            f->poly = bf->poly;
+            f->first_edge = t->nedges;
+            f->nedges = trace__add_edges(t, &cap_edges, bf->w, pl.n, k);
+            t->nfaces++;
+        }
+        nd->nfaces = (unsigned)(t->nfaces - nd->first_face);
+        assert((int)nd->nfaces == t->nfaces - nd->first_face);
+    }
+    t->root = newid[b->root];
+    free(newid);
+    return 0;
+}
+
+static void trace__build_brute(tracer_t *t)
+{
+    const scene_t *s = t->s;
+    int cap = 0;
+    t->nbpolys = s->npolys;
+    t->bpolys = rb_calloc((size_t)RB_MAX(s->npolys, 1), sizeof *t->bpolys);
+    for (int i = 0; i < s->npolys; i++) {
+        const scene_poly_t *sp = &s->polys[i];
+        const vec3_t *p = &s->verts[sp->first];
+        trace__bpoly_t *bp = &t->bpolys[i];
+        bp->pl = sp->plane;
+        bp->first_edge = t->nbedges;
+        for (int j = 0; j < sp->n; j++) {
+            vec3_t in = v3_cross(sp->plane.n, v3_sub(p[(j + 1) % sp->n], p[j]));
+            double l = v3_len(in);
+            if (!(l > 0))
+                continue;
+            rb_grow(&t->bedges, &cap, t->nbedges + 1, sizeof *t->bedges);
+            trace__bedge_t *e = &t->bedges[t->nbedges++];
+            e->in = v3_scale(in, 1 / l);
+            e->off = v3_dot(e->in, p[j]);
+        }
+        bp->nedges = t->nbedges - bp->first_edge;
+    }
+}
+
+tracer_t *trace_new(const scene_t *s, const bsp_t *b, trace_backend_t be, rb_err_t *err)
+{
+    if (!s || s->npolys < 0) {
+        rb_err_set(err, RB_EINVAL, "trace: no scene");
+        return NULL;
+    }
+    if ((unsigned)be >= RB_COUNTOF(trace__names)) {
+        rb_err_set(err, RB_EINVAL, "trace: unknown backend %d", (int)be);
+        return NULL;
+    }
+    if (be == TRACE_BSP && !b) {
+        rb_err_set(err, RB_EINVAL, "trace: the bsp backend needs a BSP tree");
+        return NULL;
+    }
+    if (!trace_available(be)) {
+        rb_err_set(err, RB_EINVAL, "trace: backend '%s' is not compiled in (build with libembree-dev 3 installed)",
+                   trace_backend_name(be));
+        return NULL;
+    }
+    tracer_t *t = rb_calloc(1, sizeof *t);
+    t->be = be;
+    t->s = s;
+    t->b = b;
+    t->eps = b ? b->eps : scene_epsilon(s);
+    /* Twice eps: a fragment's points were snapped by up to eps at each
+     * split, so they can sit a little beyond eps outside their cell. */
+    t->slab = 2 * t->eps;
+    t->root = -1;
+    int rc = 0;
+    switch (be) {
+    case TRACE_BSP:
+        rc = trace__build_bsp(t, err);
+        break;
+    case TRACE_BRUTE:
+        trace__build_brute(t);
+        break;
+    case TRACE_EMBREE:
+        rc = trace__embree_new(t, err);
+        break;
+    }
+    if (rc < 0) {
+        trace_free(t);
+        return NULL;
+    }
+    return t;
+}
+
+void trace_free(tracer_t *t)
+{
+    if (!t)
+        return;
+    if (t->emb)
+        trace__embree_free(t);
+    free(t->nodes);
+    free(t->faces);
+    free(t->edges);
+    free(t->bpolys);
+    free(t->bedges);
+    free(t);
+}
+
+size_t trace_memory(const tracer_t *t)
+{
+    if (!t)
+        return 0;
+    size_t m = sizeof *t;
+    m += (size_t)t->nnodes * sizeof *t->nodes + (size_t)t->nfaces * sizeof *t->faces;
+    m += (size_t)t->nedges * sizeof *t->edges;
+    m += (size_t)t->nbpolys * sizeof *t->bpolys + (size_t)t->nbedges * sizeof *t->bedges;
+    if (t->emb)
+        m += trace__embree_memory(t);
+    return m;
+}
+
+/* ---- shared -------------------------------------------------------------- */
+
+void trace__refine_hit(const tracer_t *t, vec3_t a, vec3_t b, int poly, trace_hit_t *hit)
+{
+    plane_t pl = t->s->polys[poly].plane;
+    double da = plane_dist(pl, a), db = plane_dist(pl, b);
+    hit->poly = poly;
+    if (da != db) {
+        double tt = da / (da - db);
+        if (tt >= 0 && tt <= 1)
+            hit->t = tt;
+    }
+    hit->point = v3_lerp(a, b, hit->t);
+}
+
+/* ---- brute force --------------------------------------------------------- */
+
+/* t of the crossing of polygon i's plane, or -1 if the open segment does
+ * not cross it inside the polygon. */
+static double trace__brute_poly(const tracer_t *t, int i, vec3_t a, vec3_t b, double tmin, double tmax)
+{
+    const trace__bpoly_t *bp = &t->bpolys[i];
+    double da = plane_dist(bp->pl, a), db = plane_dist(bp->pl, b);
+    if (!((da > 0 && db < 0) || (da < 0 && db > 0)))
+        return -1;
+    double tt = da / (da - db);
+    if (!(tt > tmin && tt < tmax))
+        return -1;
+    vec3_t p = v3_lerp(a, b, tt);
+    const trace__bedge_t *e = &t->bedges[bp->first_edge];
+    for (int j = 0; j < bp->nedges; j++)
+        if (v3_dot(e[j].in, p) - e[j].off < -t->eps)
+            return -1;
+    return tt;
+}
+
+static int trace__brute_occluded(const tracer_t *t, vec3_t a, vec3_t b)
+{
+    double len = v3_dist(a, b);
+    if (!(len > 2 * t->eps))
+        return 0;
+    double tmin = t->eps / len, tmax = 1 - tmin;
+    for (int i = 0; i < t->nbpolys; i++)
+        if (trace__brute_poly(t, i, a, b, tmin, tmax) >= 0)
+            return 1;
+    return 0;
+}
+
+static int trace__brute_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *hit)
+{
+    double len = v3_dist(a, b);
+    if (!(len > 2 * t->eps))
+        return 0;
+    double tmin = t->eps / len, tmax = 1 - tmin;
+    double best = 2;
+    int besti = -1;
+    for (int i = 0; i < t->nbpolys; i++) {
+        double tt = trace__brute_poly(t, i, a, b, tmin, tmax);
+        if (tt >= 0 && tt < best) {
+            best = tt;
+            besti = i;
+        }
+    }
+    if (besti < 0)
+        return 0;
+    hit->t = best;
+    trace__refine_hit(t, a, b, besti, hit);
+    return 1;
+}
+
+/* ---- BSP walk ------------------------------------------------------------ */
+
+/* A far side waiting on the stack: subtree c over [t0, t1], and for the
+ * first-hit walk the node whose faces are to be tested at tc first. */
+typedef struct trace__span {
+    int c;
+    int fnode;
+    double t0, t1, tc;
+} trace__span_t;
+
+/* First face of node nd containing the point a + tc ab (within eps of its
+ * edges), or -1. */
+static inline int trace__node_faces(const tracer_t *t, const trace__node_t *nd, vec3_t a, vec3_t ab,
+                                    double tc)
+{
+    static const unsigned char next[5] = {1, 2, 0, 1, 2};
+    double p[3] = {a.x + tc * ab.x, a.y + tc * ab.y, a.z + tc * ab.z};
+    double pu = p[next[nd->axis]], pv = p[next[nd->axis + 1]];
+    double neps = -t->eps;
+    const trace__face_t *f = &t->faces[nd->first_face];
+    for (unsigned i = 0; i < nd->nfaces; i++) {
+        const trace__edge_t *e = &t->edges[f[i].first_edge];
+        int j = 0, n = f[i].nedges;
+        while (j < n && e[j].a * pu + e[j].b * pv + e[j].c >= neps)
+            j++;
+        if (j == n)
+            return f[i].poly;
+    }
+    return -1;
+}
+
+/* Does the segment cross the plane (da, db: its ends' distances) at a point
+ * that can be a hit, and not lie in it? */
+static inline int trace__crosses(double da, double db, double eps)
+{
+    return ((da > 0 && db < 0) || (da < 0 && db > 0)) && !(fabs(da) <= eps && fabs(db) <= eps);
+}
+
+/* Split [t0, t1] at node nd between near and far children (see the file
+ * comment). Returns the near child code and its interval in *n0, *n1; the
+ * far child and interval in *far, *f0, *f1. ds = db - da. */
+static inline int trace__split(const trace__node_t *nd, double da, double ds, double slab, double t0,
+                               double t1, double *n0, double *n1, int *far, double *f0, double *f1)
+{
+    if (ds > 0) { /* back to front */
+        double tb = (slab - da) / ds, tf = (-slab - da) / ds;
+        *n0 = t0;
+        *n1 = RB_MIN(t1, tb);
+        *far = nd->child[0];
+        *f0 = RB_MAX(t0, tf);
+        *f1 = t1;
+        return nd->child[1];
+    }
+    if (ds < 0) { /* front to back */
+        double tf = (-slab - da) / ds, tb = (slab - da) / ds;
+        *n0 = t0;
+        *n1 = RB_MIN(t1, tf);
+        *far = nd->child[1];
+        *f0 = RB_MAX(t0, tb);
+        *f1 = t1;
+        return nd->child[0];
+    }
+    /* parallel, inside the slab: both sides whole */
+    *n0 = *f0 = t0;
+    *n1 = *f1 = t1;
+    *far = nd->child[1];
+    return nd->child[0];
+}
+
+static int trace__bsp_occluded(const tracer_t *t, vec3_t a, vec3_t b)
+{
+    vec3_t ab = v3_sub(b, a);
+    double len = v3_len(ab);
+    const double eps = t->eps, slab = t->slab;
+    if (!(len > 2 * eps))
+        return 0;
+    const double tmin = eps / len, tmax = 1 - tmin;
+    const trace__node_t *nodes = t->nodes;
+    trace__span_t stack[BSP_MAX_DEPTH];
+    int sp = 0;
+    int c = t->root;
+    double t0 = tmin, t1 = tmax;
+    for (;;) {
+        while (c >= 0) {
+            const trace__node_t *nd = &nodes[c];
+            double da = nd->n[0] * a.x + nd->n[1] * a.y + nd->n[2] * a.z - nd->d;
+            double db = nd->n[0] * b.x + nd->n[1] * b.y + nd->n[2] * b.z - nd->d;
+            double ds = db - da;
+            double d0 = da + t0 * ds, d1 = da + t1 * ds;
+            if (d0 > slab && d1 > slab) {
+                c = nd->child[0];
+                continue;
+            }
+            if (d0 < -slab && d1 < -slab) {
+                c = nd->child[1];
+                continue;
+            }
+            /* Order does not matter for occlusion: the faces first. */
+            if (nd->nfaces && trace__crosses(da, db, eps)) {
+                double tc = da / (da - db);
+                if (tc > tmin && tc < tmax && trace__node_faces(t, nd, a, ab, tc) >= 0)
+                    return 1;
+            }
+            int far;
+            double n0, n1, f0, f1;
+            c = trace__split(nd, da, ds, slab, t0, t1, &n0, &n1, &far, &f0, &f1);
+            if (far >= 0) {
+                assert(sp < BSP_MAX_DEPTH);
+                stack[sp].c = far;
+                stack[sp].t0 = f0;
+                stack[sp].t1 = f1;
+                sp++;
+            }
+            t0 = n0;
+            t1 = n1;
+        }
+        if (sp == 0)
+            return 0;
+        sp--;
+        c = stack[sp].c;
+        t0 = stack[sp].t0;
+        t1 = stack[sp].t1;
+    }
+}
+
+static int trace__bsp_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *hit)
+{
+    vec3_t ab = v3_sub(b, a);
+    double len = v3_len(ab);
+    const double eps = t->eps, slab = t->slab;
+    if (!(len > 2 * eps))
+        return 0;
+    const double tmin = eps / len, tmax = 1 - tmin;
+    const trace__node_t *nodes = t->nodes;
+    trace__span_t stack[BSP_MAX_DEPTH];
+    int sp = 0;
+    int c = t->root;
+    double t0 = tmin, t1 = tmax;
+    /* Nearest hit so far. The slab makes the near and far intervals
+     * overlap a little, so a hit does not end the walk: it prunes every
+     * interval and plane beyond it. */
+    double best = 2;
+    int bestpoly = -1;
+    for (;;) {
+        while (c >= 0 && t0 < best) {
+            const trace__node_t *nd = &nodes[c];
+            double da = nd->n[0] * a.x + nd->n[1] * a.y + nd->n[2] * a.z - nd->d;
+            double db = nd->n[0] * b.x + nd->n[1] * b.y + nd->n[2] * b.z - nd->d;
+            double ds = db - da;
+            double d0 = da + t0 * ds, d1 = da + t1 * ds;
+            if (d0 > slab && d1 > slab) {
+                c = nd->child[0];
+                continue;
+            }
+            if (d0 < -slab && d1 < -slab) {
+                c = nd->child[1];
+                continue;
+            }
+            int fnode = -1;
+            double tc = 2;
+            if (nd->nfaces && trace__crosses(da, db, eps)) {
+                tc = da / (da - db);
+                if (tc > tmin && tc < tmax)
+                    fnode = c;
+            }
+            int far;
+            double n0, n1, f0, f1;
+            c = trace__split(nd, da, ds, slab, t0, t1, &n0, &n1, &far, &f0, &f1);
+            if (far >= 0 || fnode >= 0) {
+                assert(sp < BSP_MAX_DEPTH);
+                stack[sp] = (trace__span_t){far, fnode, f0, f1, tc};
+                sp++;
+            }
+            t0 = n0;
+            t1 = n1;
+        }
+        if (sp == 0)
+            break;
+        sp--;
+        const trace__span_t *e = &stack[sp];
+        if (e->fnode >= 0 && e->tc < best) {
+            int poly = trace__node_faces(t, &nodes[e->fnode], a, ab, e->tc);
+            if (poly >= 0) {
+                best = e->tc;
+                bestpoly = poly;
+            }
+        }
+        c = e->c;
+        t0 = e->t0;
+        t1 = e->t1;
+    }
+    if (bestpoly < 0)
+        return 0;
+    hit->t = best;
+    trace__refine_hit(t, a, b, bestpoly, hit);
+    return 1;
+}
+
+/* ---- dispatch ------------------------------------------------------------ */
+
+int trace_occluded(const tracer_t *t, vec3_t a, vec3_t b)
+{
+    switch (t->be) {
+    case TRACE_BSP:
+        return trace__bsp_occluded(t, a, b);
+    case TRACE_EMBREE:
+        return trace__embree_occluded(t, a, b);
+    case TRACE_BRUTE:
+        return trace__brute_occluded(t, a, b);
+    }
+    return 0;
+}
+
+int trace_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *hit)
+{
+    switch (t->be) {
+    case TRACE_BSP:
+        return trace__bsp_first_hit(t, a, b, hit);
+    case TRACE_EMBREE:
+        return trace__embree_first_hit(t, a, b, hit);
+    case TRACE_BRUTE:
+        return trace__brute_first_hit(t, a, b, hit);
+    }
+    return 0;
+}
+
+void trace_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, uint8_t *out)
+{
+    switch (t->be) {
+    case TRACE_EMBREE:
+        trace__embree_occluded_many(t, a, b, n, out);
+        return;
+    case TRACE_BSP:
+        for (int i = 0; i < n; i++)
+            out[i] = (uint8_t)trace__bsp_occluded(t, a, b[i]);
+        return;
+    case TRACE_BRUTE:
+        for (int i = 0; i < n; i++)
+            out[i] = (uint8_t)trace__brute_occluded(t, a, b[i]);
+        return;
+    }
+}

@@ -1,0 +1,267 @@
+/*
+ * trace_embree.c - the Embree 3 backend of trace.h. The only file that
+ * includes Embree's headers; compiled always, with its body only when the
+ * build found them (RB_HAVE_EMBREE).
+ *
+ * One device and one committed scene per tracer, holding each convex
+ * polygon fan-triangulated; primID maps back to the polygon. Embree works
+ * in floats, so vertices and rays are taken relative to the centre of the
+ * scene's bounds (halving the largest coordinate) and a reported hit is
+ * refined in double against the polygon's own plane. The scene is
+ * read-only once committed and every call builds its own context and rays
+ * on the stack, so calls are safe from any number of threads.
+ *
+ * The open segment a-b is the ray a + t (b - a) with t in
+ * (eps/len, 1 - eps/len); hits Embree finds outside that range in float
+ * rounding terms are grazing by definition.
+ */
+#include "trace_impl.h"
+
+#include <string.h>
+
+#ifdef RB_HAVE_EMBREE
+
+#include <embree3/rtcore.h>
+#include <stdatomic.h>
+#include <stdio.h>
+#include <stdlib.h>
+
+struct trace__embree {
+    RTCDevice dev;
+    RTCScene scene;
+    int *tri_poly;      /* triangle -> scene polygon */
+    int ntris;
+    vec3_t centre;      /* subtracted from every point handed to Embree */
+    atomic_llong bytes; /* Embree's own allocations (memory monitor) */
+    char error[160];    /* first error Embree reported */
+};
+
+static void trace__embree_error(void *ud, enum RTCError code, const char *str)
+{
+    struct trace__embree *e = ud;
+    if (!e->error[0])
+        snprintf(e->error, sizeof e->error, "embree error %d: %s", (int)code, str ? str : "?");
+}
+
+static bool trace__embree_monitor(void *ud, ssize_t bytes, bool post)
+{
+    /* Called once per allocation (bytes > 0) and per release (< 0),
+     * including the undo of an allocation that failed. */
+    struct trace__embree *e = ud;
+    atomic_fetch_add(&e->bytes, (long long)bytes);
+    return true;
+}
+
+int trace__embree_available(void)
+{
+    return 1;
+}
+
+int trace__embree_new(tracer_t *t, rb_err_t *err)
+{
+    const scene_t *s = t->s;
+    struct trace__embree *e = rb_calloc(1, sizeof *e);
+    atomic_init(&e->bytes, 0);
+    t->emb = e;
+    e->centre = v3_scale(v3_add(s->mins, s->maxs), 0.5);
+    if (!v3_finite(e->centre))
+        e->centre = v3(0, 0, 0);
+    e->dev = rtcNewDevice(NULL);
+    if (!e->dev)
+        return rb_err_set(err, RB_EINVAL, "trace: embree device creation failed (error %d)",
+                          (int)rtcGetDeviceError(NULL));
+    rtcSetDeviceErrorFunction(e->dev, trace__embree_error, e);
+    rtcSetDeviceMemoryMonitorFunction(e->dev, trace__embree_monitor, e);
+
+    for (int i = 0; i < s->npolys; i++)
+        e->ntris += s->polys[i].n - 2;
+    e->tri_poly = rb_malloc((size_t)RB_MAX(e->ntris, 1) * sizeof *e->tri_poly);
+
+    e->scene = rtcNewScene(e->dev);
+    rtcSetSceneBuildQuality(e->scene, RTC_BUILD_QUALITY_HIGH);
+    /* Robust traversal: no shortcuts that lose hits on shared edges. */
+    rtcSetSceneFlags(e->scene, RTC_SCENE_FLAG_ROBUST);
+    RTCGeometry g = rtcNewGeometry(e->dev, RTC_GEOMETRY_TYPE_TRIANGLE);
+    rtcSetGeometryBuildQuality(g, RTC_BUILD_QUALITY_HIGH);
+    float *vb = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, 3 * sizeof(float),
+                                        (size_t)RB_MAX(s->nverts, 1));
+    unsigned *ib = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(unsigned),
+                                           (size_t)RB_MAX(e->ntris, 1));
+    if (!vb || !ib) {
+        rtcReleaseGeometry(g);
+        return rb_err_set(err, RB_EINVAL, "trace: embree buffers: %s", e->error);
+    }
+    for (int i = 0; i < s->nverts; i++) {
+        vec3_t p = v3_sub(s->verts[i], e->centre);
+        vb[3 * i + 0] = (float)p.x;
+        vb[3 * i + 1] = (float)p.y;
+        vb[3 * i + 2] = (float)p.z;
+    }
+    int k = 0;
+    for (int i = 0; i < s->npolys; i++) {
+        const scene_poly_t *sp = &s->polys[i];
+        for (int j = 1; j + 1 < sp->n; j++) {
+            ib[3 * k + 0] = (unsigned)sp->first;
+            ib[3 * k + 1] = (unsigned)(sp->first + j);
+            ib[3 * k + 2] = (unsigned)(sp->first + j + 1);
+            e->tri_poly[k++] = i;
+        }
+    }
+    rtcCommitGeometry(g);
+    rtcAttachGeometry(e->scene, g);
+    rtcReleaseGeometry(g);
+    rtcCommitScene(e->scene);
+    if (e->error[0])
+        return rb_err_set(err, RB_EINVAL, "trace: %s", e->error);
+    return 0;
+}
+
+void trace__embree_free(tracer_t *t)
+{
+    struct trace__embree *e = t->emb;
+    if (!e)
+        return;
+    if (e->scene)
+        rtcReleaseScene(e->scene);
+    if (e->dev)
+        rtcReleaseDevice(e->dev);
+    free(e->tri_poly);
+    free(e);
+    t->emb = NULL;
+}
+
+size_t trace__embree_memory(const tracer_t *t)
+{
+    const struct trace__embree *e = t->emb;
+    long long b = atomic_load(&((struct trace__embree *)e)->bytes);
+    return sizeof *e + (size_t)e->ntris * sizeof *e->tri_poly + (size_t)(b > 0 ? b : 0);
+}
+
+/* Fill ray with the open segment a-b; returns 0 if it is too short to be
+ * blocked at all. */
+static inline int trace__embree_ray(const tracer_t *t, vec3_t a, vec3_t b, struct RTCRay *r)
+{
+    const struct trace__embree *e = t->emb;
+    vec3_t ab = v3_sub(b, a);
+    double len = v3_len(ab);
+    if (!(len > 2 * t->eps))
+        return 0;
+    vec3_t o = v3_sub(a, e->centre);
+    r->org_x = (float)o.x;
+    r->org_y = (float)o.y;
+    r->org_z = (float)o.z;
+    r->dir_x = (float)ab.x;
+    r->dir_y = (float)ab.y;
+    r->dir_z = (float)ab.z;
+    r->tnear = (float)(t->eps / len);
+    r->tfar = (float)(1 - t->eps / len);
+    r->time = 0;
+    r->mask = 0xffffffffu;
+    r->id = 0;
+    r->flags = 0;
+    return 1;
+}
+
+int trace__embree_occluded(const tracer_t *t, vec3_t a, vec3_t b)
+{
+    struct RTCRay r;
+    if (!trace__embree_ray(t, a, b, &r))
+        return 0;
+    struct RTCIntersectContext ctx;
+    rtcInitIntersectContext(&ctx);
+    rtcOccluded1(t->emb->scene, &ctx, &r);
+    return r.tfar < 0;
+}
+
+int trace__embree_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *hit)
+{
+    struct RTCRayHit rh;
+    if (!trace__embree_ray(t, a, b, &rh.ray))
+        return 0;
+    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+    rh.hit.primID = RTC_INVALID_GEOMETRY_ID;
+    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+    struct RTCIntersectContext ctx;
+    rtcInitIntersectContext(&ctx);
+    rtcIntersect1(t->emb->scene, &ctx, &rh);
+    if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID || rh.hit.primID >= (unsigned)t->emb->ntris)
+        return 0;
+    hit->t = rh.ray.tfar;
+    trace__refine_hit(t, a, b, t->emb->tri_poly[rh.hit.primID], hit);
+    return 1;
+}
+
+void trace__embree_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, uint8_t *out)
+{
+    /* One origin, many targets: coherent rays, traced as 16-wide packets. */
+    struct RTCIntersectContext ctx;
+    rtcInitIntersectContext(&ctx);
+    ctx.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+    for (int i0 = 0; i0 < n; i0 += 16) {
+        struct RTCRay16 p;
+        int valid[16];
+        int m = RB_MIN(16, n - i0);
+        for (int j = 0; j < 16; j++) {
+            struct RTCRay r;
+            valid[j] = j < m && trace__embree_ray(t, a, b[i0 + j], &r) ? -1 : 0;
+            if (!valid[j]) {
+                memset(&r, 0, sizeof r);
+                r.tfar = 1; /* untraced: stays "not blocked" */
+            }
+            p.org_x[j] = r.org_x;
+            p.org_y[j] = r.org_y;
+            p.org_z[j] = r.org_z;
+            p.dir_x[j] = r.dir_x;
+            p.dir_y[j] = r.dir_y;
+            p.dir_z[j] = r.dir_z;
+            p.tnear[j] = r.tnear;
+            p.tfar[j] = r.tfar;
+            p.time[j] = 0;
+            p.mask[j] = 0xffffffffu;
+            p.id[j] = (unsigned)j;
+            p.flags[j] = 0;
+        }
+        rtcOccluded16(valid, t->emb->scene, &ctx, &p);
+        for (int j = 0; j < m; j++)
+            out[i0 + j] = p.tfar[j] < 0;
+    }
+}
+
+#else /* !RB_HAVE_EMBREE */
+
+int trace__embree_available(void)
+{
+    return 0;
+}
+
+int trace__embree_new(tracer_t *t, rb_err_t *err)
+{
+    return rb_err_set(err, RB_EINVAL,
+                      "trace: the embree backend is not compiled in (install libembree-dev 3 and rebuild)");
+}
+
+void trace__embree_free(tracer_t *t)
+{
+}
+
+int trace__embree_occluded(const tracer_t *t, vec3_t a, vec3_t b)
+{
+    return 0;
+}
+
+int trace__embree_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *hit)
+{
+    return 0;
+}
+
+void trace__embree_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, uint8_t *out)
+{
+    memset(out, 0, (size_t)(n > 0 ? n : 0));
+}
+
+size_t trace__embree_memory(const tracer_t *t)
+{
+    return 0;
+}
+
+#endif
