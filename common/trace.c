@@ -15,11 +15,15 @@
  * both sides' neighbours: the front child gets the part of [t0, t1] whose
  * distance is >= -slab, the back child the part <= +slab, so a crossing
  * that lands just beside a splitting plane is still seen by the subtree
- * holding the fragment (BSP splits snap points within eps onto the plane,
- * so fragments stick out of their cell by up to about eps). Testing a few
- * faces too many can never give a wrong answer, only a missed one could.
- * A segment lying in the plane (both ends within eps) goes to both sides
- * and tests no face: a hit there would be grazing anyway.
+ * holding the fragment (fragments stick out of their cell by a few eps,
+ * see TRACE_SLAB_EPS). Whenever the interval reaches the slab, the node's
+ * faces are tested, each against its own polygon's plane with exactly the
+ * brute force's arithmetic (trace__cross, then the edge functions), so a
+ * walk can only differ from the reference where a fragment's edge and its
+ * polygon's edge disagree by rounding. Testing a face too many can never
+ * give a wrong answer, only a face too few could. A segment lying in a
+ * polygon's plane (both ends within eps) is not blocked by that polygon,
+ * in every backend.
  *
  * Open segments: a hit within eps (world units) of either end point does
  * not count, i.e. only t in (eps/len, 1 - eps/len) is a hit.
@@ -33,6 +37,14 @@
 #include <assert.h>
 #include <stdlib.h>
 #include <string.h>
+
+/* Half-width of a node plane's two-sided band, in eps. A face may stick out
+ * of its node's cell: bsp.c does not cut a polygon that crosses a plane by
+ * less than 4 eps (it goes whole to its larger side), splits snap points
+ * within eps onto the plane, and a face on a node may belong to a coplanar
+ * neighbour's plane up to 4 eps away. 6 covers all of that with a margin;
+ * a wider band costs a few node visits, never a wrong answer. */
+#define TRACE_SLAB_EPS 6.0
 
 /* ---- backends ------------------------------------------------------------ */
 
@@ -89,8 +101,7 @@ static int trace__add_edges(tracer_t *t, int *cap, const winding_t *w, vec3_t n,
 {
     int u = (k + 1) % 3, v = (k + 2) % 3;
     double nk = v3_comp(n, k), nu = v3_comp(n, u), nv = v3_comp(n, v);
-    /* Orientation from the winding itself: a face flipped against the node
-     * plane may be wound either way. */
+    /* Orientation from the winding itself, whichever way it was wound. */
     double s = v3_dot(winding_normal(w), n) < 0 ? -1 : 1;
     int added = 0;
     for (int i = 0; i < w->n; i++) {
@@ -170,21 +181,25 @@ static int trace__build_bsp(tracer_t *t, rb_err_t *err)
             int c = bn->child[side];
             nd->child[side] = c >= 0 ? newid[c] : c;
         }
-        int k = trace__dominant_axis(pl.n);
-        nd->axis = (unsigned)k;
         nd->first_face = t->nfaces;
         for (int j = 0; j < bn->nfaces; j++) {
             const bsp_face_t *bf = &b->faces[bn->first_face + j];
             if (!bf->w || bf->w->n < 3)
                 continue;
+            plane_t fp = t->s->polys[bf->poly].plane;
+            int k = trace__dominant_axis(fp.n);
             trace__face_t *f = &t->faces[t->nfaces];
+            f->n[0] = fp.n.x;
+            f->n[1] = fp.n.y;
+            f->n[2] = fp.n.z;
+            f->d = fp.d;
             f->poly = bf->poly;
+            f->axis = (unsigned)k;
             f->first_edge = t->nedges;
-            f->nedges = trace__add_edges(t, &cap_edges, bf->w, pl.n, k);
+            f->nedges = (unsigned)trace__add_edges(t, &cap_edges, bf->w, fp.n, k);
             t->nfaces++;
         }
-        nd->nfaces = (unsigned)(t->nfaces - nd->first_face);
-        assert((int)nd->nfaces == t->nfaces - nd->first_face);
+        nd->nfaces = t->nfaces - nd->first_face;
     }
     t->root = newid[b->root];
     free(newid);
@@ -241,9 +256,7 @@ tracer_t *trace_new(const scene_t *s, const bsp_t *b, trace_backend_t be, rb_err
     t->s = s;
     t->b = b;
     t->eps = b ? b->eps : scene_epsilon(s);
-    /* Twice eps: a fragment's points were snapped by up to eps at each
-     * split, so they can sit a little beyond eps outside their cell. */
-    t->slab = 2 * t->eps;
+    t->slab = TRACE_SLAB_EPS * t->eps;
     t->root = -1;
     int rc = 0;
     switch (be) {
@@ -314,10 +327,8 @@ static double trace__brute_poly(const tracer_t *t, int i, vec3_t a, vec3_t b, do
 {
     const trace__bpoly_t *bp = &t->bpolys[i];
     double da = plane_dist(bp->pl, a), db = plane_dist(bp->pl, b);
-    if (!((da > 0 && db < 0) || (da < 0 && db > 0)))
-        return -1;
-    double tt = da / (da - db);
-    if (!(tt > tmin && tt < tmax))
+    double tt = trace__cross(da, db, t->eps, tmin, tmax);
+    if (tt < 0)
         return -1;
     vec3_t p = v3_lerp(a, b, tt);
     const trace__bedge_t *e = &t->bedges[bp->first_edge];
@@ -364,44 +375,49 @@ static int trace__brute_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_h
 /* ---- BSP walk ------------------------------------------------------------ */
 
 /* A far side waiting on the stack: subtree c over [t0, t1], and for the
- * first-hit walk the node whose faces are to be tested at tc first. */
+ * first-hit walk the node whose faces are to be tested first (-1: none). */
 typedef struct trace__span {
     int c;
     int fnode;
-    double t0, t1, tc;
+    double t0, t1;
 } trace__span_t;
 
-/* First face of node nd containing the point a + tc ab (within eps of its
- * edges), or -1. */
-static inline int trace__node_faces(const tracer_t *t, const trace__node_t *nd, vec3_t a, vec3_t ab,
-                                    double tc)
+/* Does face f contain the crossing of the open segment a-b with its plane?
+ * Returns that crossing's t, or -1. The arithmetic is the brute force's. */
+static inline double trace__face_hit(const tracer_t *t, const trace__face_t *f, vec3_t a, vec3_t b,
+                                     double tmin, double tmax)
 {
-    static const unsigned char next[5] = {1, 2, 0, 1, 2};
-    double p[3] = {a.x + tc * ab.x, a.y + tc * ab.y, a.z + tc * ab.z};
-    double pu = p[next[nd->axis]], pv = p[next[nd->axis + 1]];
-    double neps = -t->eps;
-    const trace__face_t *f = &t->faces[nd->first_face];
-    for (unsigned i = 0; i < nd->nfaces; i++) {
-        const trace__edge_t *e = &t->edges[f[i].first_edge];
-        int j = 0, n = f[i].nedges;
-        while (j < n && e[j].a * pu + e[j].b * pv + e[j].c >= neps)
-            j++;
-        if (j == n)
-            return f[i].poly;
+    double da = f->n[0] * a.x + f->n[1] * a.y + f->n[2] * a.z - f->d;
+    double db = f->n[0] * b.x + f->n[1] * b.y + f->n[2] * b.z - f->d;
+    double tt = trace__cross(da, db, t->eps, tmin, tmax);
+    if (tt < 0)
+        return -1;
+    double pu, pv;
+    switch (f->axis) {
+    case 0:
+        pu = a.y + (b.y - a.y) * tt;
+        pv = a.z + (b.z - a.z) * tt;
+        break;
+    case 1:
+        pu = a.z + (b.z - a.z) * tt;
+        pv = a.x + (b.x - a.x) * tt;
+        break;
+    default:
+        pu = a.x + (b.x - a.x) * tt;
+        pv = a.y + (b.y - a.y) * tt;
+        break;
     }
-    return -1;
-}
-
-/* Does the segment cross the plane (da, db: its ends' distances) at a point
- * that can be a hit, and not lie in it? */
-static inline int trace__crosses(double da, double db, double eps)
-{
-    return ((da > 0 && db < 0) || (da < 0 && db > 0)) && !(fabs(da) <= eps && fabs(db) <= eps);
+    const trace__edge_t *e = &t->edges[f->first_edge];
+    const double neps = -t->eps;
+    for (unsigned j = 0; j < f->nedges; j++)
+        if (e[j].a * pu + e[j].b * pv + e[j].c < neps)
+            return -1;
+    return tt;
 }
 
 /* Split [t0, t1] at node nd between near and far children (see the file
- * comment). Returns the near child code and its interval in *n0, *n1; the
- * far child and interval in *far, *f0, *f1. ds = db - da. */
+ * comment): the near child's code is returned with its interval in *n0, *n1,
+ * the far child's in *far, *f0, *f1. da: distance of a; ds = db - da. */
 static inline int trace__split(const trace__node_t *nd, double da, double ds, double slab, double t0,
                                double t1, double *n0, double *n1, int *far, double *f0, double *f1)
 {
@@ -458,12 +474,12 @@ static int trace__bsp_occluded(const tracer_t *t, vec3_t a, vec3_t b)
                 c = nd->child[1];
                 continue;
             }
-            /* Order does not matter for occlusion: the faces first. */
-            if (nd->nfaces && trace__crosses(da, db, eps)) {
-                double tc = da / (da - db);
-                if (tc > tmin && tc < tmax && trace__node_faces(t, nd, a, ab, tc) >= 0)
+            /* The interval reaches the plane's slab. Order does not matter
+             * for occlusion: the faces first. */
+            const trace__face_t *f = &t->faces[nd->first_face];
+            for (int i = 0; i < nd->nfaces; i++)
+                if (trace__face_hit(t, &f[i], a, b, tmin, tmax) >= 0)
                     return 1;
-            }
             int far;
             double n0, n1, f0, f1;
             c = trace__split(nd, da, ds, slab, t0, t1, &n0, &n1, &far, &f0, &f1);
@@ -499,13 +515,13 @@ static int trace__bsp_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit
     int sp = 0;
     int c = t->root;
     double t0 = tmin, t1 = tmax;
-    /* Nearest hit so far. The slab makes the near and far intervals
-     * overlap a little, so a hit does not end the walk: it prunes every
-     * interval and plane beyond it. */
+    /* Nearest hit so far (ties to the lower polygon index, as the brute
+     * force). The slab makes near and far intervals overlap a little, so a
+     * hit does not end the walk: it prunes every interval beyond it. */
     double best = 2;
     int bestpoly = -1;
     for (;;) {
-        while (c >= 0 && t0 < best) {
+        while (c >= 0 && t0 <= best) {
             const trace__node_t *nd = &nodes[c];
             double da = nd->n[0] * a.x + nd->n[1] * a.y + nd->n[2] * a.z - nd->d;
             double db = nd->n[0] * b.x + nd->n[1] * b.y + nd->n[2] * b.z - nd->d;
@@ -519,21 +535,17 @@ static int trace__bsp_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit
                 c = nd->child[1];
                 continue;
             }
-            int fnode = -1;
-            double tc = 2;
-            if (nd->nfaces && trace__crosses(da, db, eps)) {
-                tc = da / (da - db);
-                if (tc > tmin && tc < tmax)
-                    fnode = c;
-            }
+            /* Near side, then this plane's faces, then the far side: the
+             * faces ride on the far side's stack entry. */
             int far;
             double n0, n1, f0, f1;
-            c = trace__split(nd, da, ds, slab, t0, t1, &n0, &n1, &far, &f0, &f1);
-            if (far >= 0 || fnode >= 0) {
+            int near = trace__split(nd, da, ds, slab, t0, t1, &n0, &n1, &far, &f0, &f1);
+            if (far >= 0 || nd->nfaces) {
                 assert(sp < BSP_MAX_DEPTH);
-                stack[sp] = (trace__span_t){far, fnode, f0, f1, tc};
+                stack[sp] = (trace__span_t){far, nd->nfaces ? c : -1, f0, f1};
                 sp++;
             }
+            c = near;
             t0 = n0;
             t1 = n1;
         }
@@ -541,11 +553,15 @@ static int trace__bsp_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit
             break;
         sp--;
         const trace__span_t *e = &stack[sp];
-        if (e->fnode >= 0 && e->tc < best) {
-            int poly = trace__node_faces(t, &nodes[e->fnode], a, ab, e->tc);
-            if (poly >= 0) {
-                best = e->tc;
-                bestpoly = poly;
+        if (e->fnode >= 0) {
+            const trace__node_t *nd = &nodes[e->fnode];
+            const trace__face_t *f = &t->faces[nd->first_face];
+            for (int i = 0; i < nd->nfaces; i++) {
+                double tt = trace__face_hit(t, &f[i], a, b, tmin, tmax);
+                if (tt >= 0 && (tt < best || (tt == best && f[i].poly < bestpoly))) {
+                    best = tt;
+                    bestpoly = f[i].poly;
+                }
             }
         }
         c = e->c;

@@ -12,7 +12,13 @@
  *
  * Segments are open: a hit within eps of either end point does not count,
  * so a segment between two points on surfaces is not blocked by those
- * surfaces themselves.
+ * surfaces themselves. Likewise a segment lying in a polygon's plane (both
+ * ends within eps of it) is not blocked by that polygon. eps is the tree's
+ * (b->eps) when one is given, else scene_epsilon(s); it is the same number.
+ * Polygons block from both sides. Backends agree except in grazing cases:
+ * a crossing within a few eps of a polygon's edge, or of the eps cut-off
+ * at an end point (Embree works in floats, so its margins are wider and
+ * grow as the segment turns parallel to the plane).
  */
 #ifndef RB_TRACE_H
 #define RB_TRACE_H

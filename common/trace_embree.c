@@ -12,8 +12,11 @@
  * on the stack, so calls are safe from any number of threads.
  *
  * The open segment a-b is the ray a + t (b - a) with t in
- * (eps/len, 1 - eps/len); hits Embree finds outside that range in float
- * rounding terms are grazing by definition.
+ * (eps/len, 1 - eps/len). Embree is asked for a slightly wider range and
+ * a filter function decides each candidate hit in double with the rule
+ * every backend uses (trace__cross against the polygon's own plane), so
+ * the end-point cut-off and the in-plane rule are exact here too; only the
+ * inside test is Embree's (float, no eps margin).
  */
 #include "trace_impl.h"
 
@@ -35,6 +38,35 @@ struct trace__embree {
     atomic_llong bytes; /* Embree's own allocations (memory monitor) */
     char error[160];    /* first error Embree reported */
 };
+
+/* What the filter needs to redo a hit in double: the context Embree hands
+ * it is this struct's first member. Ray ids index b[]. */
+typedef struct trace__ectx {
+    struct RTCIntersectContext ctx;
+    const tracer_t *t;
+    vec3_t a;
+    const vec3_t *b;
+} trace__ectx_t;
+
+static void trace__embree_filter(const struct RTCFilterFunctionNArguments *args)
+{
+    const trace__ectx_t *c = (const trace__ectx_t *)args->context;
+    const tracer_t *t = c->t;
+    const struct trace__embree *e = t->emb;
+    unsigned n = args->N;
+    const unsigned *ray = (const unsigned *)args->ray;
+    const unsigned *hit = (const unsigned *)args->hit;
+    for (unsigned i = 0; i < n; i++) {
+        if (!args->valid[i])
+            continue;
+        unsigned id = ray[10 * n + i], prim = hit[5 * n + i];
+        vec3_t b = c->b[id];
+        plane_t pl = t->s->polys[e->tri_poly[prim]].plane;
+        double len = v3_dist(c->a, b), tmin = t->eps / len;
+        if (trace__cross(plane_dist(pl, c->a), plane_dist(pl, b), t->eps, tmin, 1 - tmin) < 0)
+            args->valid[i] = 0;
+    }
+}
 
 static void trace__embree_error(void *ud, enum RTCError code, const char *str)
 {
@@ -83,6 +115,8 @@ int trace__embree_new(tracer_t *t, rb_err_t *err)
     rtcSetSceneFlags(e->scene, RTC_SCENE_FLAG_ROBUST);
     RTCGeometry g = rtcNewGeometry(e->dev, RTC_GEOMETRY_TYPE_TRIANGLE);
     rtcSetGeometryBuildQuality(g, RTC_BUILD_QUALITY_HIGH);
+    rtcSetGeometryIntersectFilterFunction(g, trace__embree_filter);
+    rtcSetGeometryOccludedFilterFunction(g, trace__embree_filter);
     float *vb = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, 3 * sizeof(float),
                                         (size_t)RB_MAX(s->nverts, 1));
     unsigned *ib = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(unsigned),
@@ -153,8 +187,9 @@ static inline int trace__embree_ray(const tracer_t *t, vec3_t a, vec3_t b, struc
     r->dir_x = (float)ab.x;
     r->dir_y = (float)ab.y;
     r->dir_z = (float)ab.z;
-    r->tnear = (float)(t->eps / len);
-    r->tfar = (float)(1 - t->eps / len);
+    /* Half the cut-off on each side: the filter applies the exact one. */
+    r->tnear = (float)(0.5 * t->eps / len);
+    r->tfar = (float)(1 - 0.5 * t->eps / len);
     r->time = 0;
     r->mask = 0xffffffffu;
     r->id = 0;
@@ -162,14 +197,24 @@ static inline int trace__embree_ray(const tracer_t *t, vec3_t a, vec3_t b, struc
     return 1;
 }
 
+static void trace__embree_ctx(trace__ectx_t *c, const tracer_t *t, vec3_t a, const vec3_t *b, int coherent)
+{
+    rtcInitIntersectContext(&c->ctx);
+    if (coherent)
+        c->ctx.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+    c->t = t;
+    c->a = a;
+    c->b = b;
+}
+
 int trace__embree_occluded(const tracer_t *t, vec3_t a, vec3_t b)
 {
     struct RTCRay r;
     if (!trace__embree_ray(t, a, b, &r))
         return 0;
-    struct RTCIntersectContext ctx;
-    rtcInitIntersectContext(&ctx);
-    rtcOccluded1(t->emb->scene, &ctx, &r);
+    trace__ectx_t c;
+    trace__embree_ctx(&c, t, a, &b, 0);
+    rtcOccluded1(t->emb->scene, &c.ctx, &r);
     return r.tfar < 0;
 }
 
@@ -181,9 +226,9 @@ int trace__embree_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *
     rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
     rh.hit.primID = RTC_INVALID_GEOMETRY_ID;
     rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-    struct RTCIntersectContext ctx;
-    rtcInitIntersectContext(&ctx);
-    rtcIntersect1(t->emb->scene, &ctx, &rh);
+    trace__ectx_t c;
+    trace__embree_ctx(&c, t, a, &b, 0);
+    rtcIntersect1(t->emb->scene, &c.ctx, &rh);
     if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID || rh.hit.primID >= (unsigned)t->emb->ntris)
         return 0;
     hit->t = rh.ray.tfar;
@@ -194,10 +239,9 @@ int trace__embree_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *
 void trace__embree_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, uint8_t *out)
 {
     /* One origin, many targets: coherent rays, traced as 16-wide packets. */
-    struct RTCIntersectContext ctx;
-    rtcInitIntersectContext(&ctx);
-    ctx.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
     for (int i0 = 0; i0 < n; i0 += 16) {
+        trace__ectx_t c;
+        trace__embree_ctx(&c, t, a, b + i0, 1);
         struct RTCRay16 p;
         int valid[16];
         int m = RB_MIN(16, n - i0);
@@ -221,7 +265,7 @@ void trace__embree_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, i
             p.id[j] = (unsigned)j;
             p.flags[j] = 0;
         }
-        rtcOccluded16(valid, t->emb->scene, &ctx, &p);
+        rtcOccluded16(valid, t->emb->scene, &c.ctx, &p);
         for (int j = 0; j < m; j++)
             out[i0 + j] = p.tfar[j] < 0;
     }

@@ -11,25 +11,31 @@
 
 #include "trace.h"
 
-/* A BSP node as the walk reads it: 48 bytes, the plane first. The faces'
- * edge equations are in the two coordinates (u, v) left when the normal's
- * dominant axis is dropped: u = (axis + 1) % 3, v = (axis + 2) % 3. */
+#include <math.h>
+
+/* A BSP node as the walk reads it: 48 bytes, the plane first. */
 typedef struct trace__node {
     double n[3], d;   /* plane n.x = d, unit n, front positive */
     int child[2];     /* [0] front, [1] back; < 0 is a leaf (no polygons) */
     int first_face;   /* into tracer->faces */
-    unsigned nfaces : 30;
-    unsigned axis : 2; /* dominant axis of n; u, v are the other two */
+    int nfaces;
 } trace__node_t;
 
-/* A face on a node's plane: edges[first_edge .. + nedges]. */
+/* A face on a node's plane, tested against its polygon's own plane (the
+ * node's may be a coplanar neighbour's, a few eps away), so that the
+ * crossing point and t are exactly the brute-force reference's. The edge
+ * equations edges[first_edge .. + nedges] are in the two coordinates
+ * (u, v) left when the plane normal's dominant axis is dropped:
+ * u = (axis + 1) % 3, v = (axis + 2) % 3. 48 bytes. */
 typedef struct trace__face {
+    double n[3], d;
     int poly;         /* scene polygon */
     int first_edge;
-    int nedges;
+    unsigned nedges : 30;
+    unsigned axis : 2;
 } trace__face_t;
 
-/* A 2D edge function in the node's (u, v) projection, normalised so that
+/* A 2D edge function in the face's (u, v) projection, normalised so that
  * a*u + b*v + c is the signed in-plane distance in world units from the
  * edge's line of a point on the plane, positive inside. */
 typedef struct trace__edge {
@@ -84,6 +90,20 @@ int trace__embree_occluded(const tracer_t *t, vec3_t a, vec3_t b);
 int trace__embree_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *hit);
 void trace__embree_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, uint8_t *out);
 size_t trace__embree_memory(const tracer_t *t);
+
+/* The rule every backend applies to a polygon's own plane, da and db being
+ * the segment ends' signed distances from it: the t of the crossing if the
+ * open segment crosses the plane strictly inside (tmin, tmax), else -1. A
+ * segment lying in the plane (both ends within eps) does not cross it. */
+static inline double trace__cross(double da, double db, double eps, double tmin, double tmax)
+{
+    if (!((da > 0 && db < 0) || (da < 0 && db > 0)))
+        return -1;
+    if (fabs(da) <= eps && fabs(db) <= eps)
+        return -1;
+    double t = da / (da - db);
+    return t > tmin && t < tmax ? t : -1;
+}
 
 /* Refine a hit on scene polygon `poly` to double precision against the
  * polygon's own plane: updates hit->t and hit->point when the segment
