@@ -501,6 +501,49 @@ TEST(trace_room_closed_form)
     scene_free(s);
 }
 
+/* bsp.c does not cut a polygon that crosses a plane by less than a few
+ * eps: it goes whole to one side and so sticks out of its cell. Segments
+ * that cross it there, just on the other side of the splitting plane, must
+ * still find it (the walk's two-sided band). */
+TEST(trace_bsp_face_beyond_its_cell)
+{
+    scene_t *s = scene_new();
+    double e = 3e-6; /* about the scene's eps: its extent is about 3 */
+    /* Q: x = 0, big; P: z = 0, reaching 3e past Q to x < 0 */
+    add_quad(s, v3(0, -1, -1), v3(0, 1, -1), v3(0, 1, 1), v3(0, -1, 1));
+    add_quad(s, v3(-3 * e, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(-3 * e, 1, 0));
+    finish(s);
+    rb_err_t err = {{0}};
+    bsp_t *b = bsp_build(s, NULL, &err);
+    ASSERT(b);
+    double eps = b->eps;
+    ASSERT(3 * e > 1.5 * eps && 3 * e < 3.5 * eps);
+    /* the premise: Q splits first and P was not cut, it lies in front */
+    ASSERT(b->root >= 0);
+    ASSERT_NEAR(fabs(b->planes[b->nodes[b->root].plane].n.x), 1, 1e-12);
+    ASSERT(b->nodes[b->root].child[0] >= 0);
+    tracer_t *t[3];
+    int n = nbackends(s, b, t);
+    for (int k = 0; k < n; k++) {
+        if (trace_available(TRACE_EMBREE) && k == 1)
+            continue; /* Embree has no eps margin: -2e is outside for it */
+        /* parallel to Q, 2e behind it; and slanted, crossing P at x = -2e */
+        ASSERT_EQ(trace_occluded(t[k], v3(-2 * e, 0.5, -1), v3(-2 * e, 0.5, 1)), 1);
+        ASSERT_EQ(trace_occluded(t[k], v3(-2 * e - 0.5, 0.5, -1), v3(-2 * e + 0.5, 0.5, 1)), 1);
+        ASSERT_EQ(trace_occluded(t[k], v3(-2 * e + 0.5, 0.5, -1), v3(-2 * e - 0.5, 0.5, 1)), 1);
+        trace_hit_t h;
+        ASSERT_EQ(trace_first_hit(t[k], v3(-2 * e - 0.5, 0.5, -1), v3(-2 * e + 0.5, 0.5, 1), &h), 1);
+        ASSERT_EQ(h.poly, 1);
+        ASSERT_NEAR(h.t, 0.5, 1e-12);
+        /* well past its edge: free */
+        ASSERT_EQ(trace_occluded(t[k], v3(-0.01, 0.5, -1), v3(-0.01, 0.5, 1)), 0);
+    }
+    for (int k = 0; k < n; k++)
+        trace_free(t[k]);
+    bsp_free(b);
+    scene_free(s);
+}
+
 /* ---- many, threads, errors ----------------------------------------------- */
 
 TEST(trace_occluded_many_matches_single)
