@@ -243,7 +243,7 @@ void trace__embree_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, i
         trace__ectx_t c;
         trace__embree_ctx(&c, t, a, b + i0, 1);
         struct RTCRay16 p;
-        int valid[16];
+        _Alignas(64) int valid[16]; /* Embree loads it as one vector */
         int m = RB_MIN(16, n - i0);
         for (int j = 0; j < 16; j++) {
             struct RTCRay r;
