@@ -236,38 +236,63 @@ int trace__embree_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *
     return 1;
 }
 
+/* Targets handled per batch of trace__embree_occluded_many. */
+#define TRACE_EMBREE_BATCH 1024
+
 void trace__embree_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, uint8_t *out)
 {
-    /* One origin, many targets: coherent rays, traced as 16-wide packets. */
-    for (int i0 = 0; i0 < n; i0 += 16) {
-        trace__ectx_t c;
-        trace__embree_ctx(&c, t, a, b + i0, 1);
-        struct RTCRay16 p;
-        _Alignas(64) int valid[16]; /* Embree loads it as one vector */
-        int m = RB_MIN(16, n - i0);
-        for (int j = 0; j < 16; j++) {
-            struct RTCRay r;
-            valid[j] = j < m && trace__embree_ray(t, a, b[i0 + j], &r) ? -1 : 0;
-            if (!valid[j]) {
-                memset(&r, 0, sizeof r);
-                r.tfar = 1; /* untraced: stays "not blocked" */
-            }
-            p.org_x[j] = r.org_x;
-            p.org_y[j] = r.org_y;
-            p.org_z[j] = r.org_z;
-            p.dir_x[j] = r.dir_x;
-            p.dir_y[j] = r.dir_y;
-            p.dir_z[j] = r.dir_z;
-            p.tnear[j] = r.tnear;
-            p.tfar[j] = r.tfar;
-            p.time[j] = 0;
-            p.mask[j] = 0xffffffffu;
-            p.id[j] = (unsigned)j;
-            p.flags[j] = 0;
+    /* One origin, many targets, as 16-wide packets (measured on a level of
+     * 3.8k polygons, one origin to 64 targets 0.5-6 m away: 16-wide packets
+     * ~6 M/s, rtcOccluded1M streams ~5.7, single rays ~5.4, 8-wide ~4.6).
+     * Sorting each batch by the octant of the direction first, so that a
+     * packet's rays head the same way, brings packets to ~7 M/s. */
+    int order[TRACE_EMBREE_BATCH];
+    for (int i0 = 0; i0 < n; i0 += TRACE_EMBREE_BATCH) {
+        int m = RB_MIN(TRACE_EMBREE_BATCH, n - i0);
+        unsigned char oct[TRACE_EMBREE_BATCH];
+        int start[9] = {0};
+        for (int j = 0; j < m; j++) {
+            vec3_t d = v3_sub(b[i0 + j], a);
+            oct[j] = (unsigned char)((d.x < 0) | (d.y < 0) << 1 | (d.z < 0) << 2);
+            start[oct[j] + 1]++;
         }
-        rtcOccluded16(valid, t->emb->scene, &c.ctx, &p);
+        for (int k = 0; k < 8; k++)
+            start[k + 1] += start[k];
         for (int j = 0; j < m; j++)
-            out[i0 + j] = p.tfar[j] < 0;
+            order[start[oct[j]]++] = i0 + j;
+
+        for (int q0 = 0; q0 < m; q0 += 16) {
+            int np = RB_MIN(16, m - q0);
+            struct RTCRay16 p;
+            _Alignas(64) int valid[16]; /* Embree loads it as one vector */
+            vec3_t tb[16];
+            for (int j = 0; j < 16; j++) {
+                struct RTCRay r;
+                tb[j] = j < np ? b[order[q0 + j]] : a;
+                valid[j] = j < np && trace__embree_ray(t, a, tb[j], &r) ? -1 : 0;
+                if (!valid[j]) {
+                    memset(&r, 0, sizeof r);
+                    r.tfar = 1; /* untraced: stays "not blocked" */
+                }
+                p.org_x[j] = r.org_x;
+                p.org_y[j] = r.org_y;
+                p.org_z[j] = r.org_z;
+                p.dir_x[j] = r.dir_x;
+                p.dir_y[j] = r.dir_y;
+                p.dir_z[j] = r.dir_z;
+                p.tnear[j] = r.tnear;
+                p.tfar[j] = r.tfar;
+                p.time[j] = 0;
+                p.mask[j] = 0xffffffffu;
+                p.id[j] = (unsigned)j; /* the filter's index into tb */
+                p.flags[j] = 0;
+            }
+            trace__ectx_t c;
+            trace__embree_ctx(&c, t, a, tb, 1);
+            rtcOccluded16(valid, t->emb->scene, &c.ctx, &p);
+            for (int j = 0; j < np; j++)
+                out[order[q0 + j]] = p.tfar[j] < 0;
+        }
     }
 }
 
