@@ -33,6 +33,7 @@ struct trace__embree {
     RTCDevice dev;
     RTCScene scene;
     int *tri_poly;      /* triangle -> scene polygon */
+    plane_t *tri_plane; /* triangle -> its polygon's plane (for the filter) */
     int ntris;
     vec3_t centre;      /* subtracted from every point handed to Embree */
     atomic_llong bytes; /* Embree's own allocations (memory monitor) */
@@ -40,12 +41,13 @@ struct trace__embree {
 };
 
 /* What the filter needs to redo a hit in double: the context Embree hands
- * it is this struct's first member. Ray ids index b[]. */
+ * it is this struct's first member. Ray ids index b[] and tmin[]. */
 typedef struct trace__ectx {
     struct RTCIntersectContext ctx;
     const tracer_t *t;
     vec3_t a;
     const vec3_t *b;
+    const double *tmin; /* eps / len of each segment */
 } trace__ectx_t;
 
 static void trace__embree_filter(const struct RTCFilterFunctionNArguments *args)
@@ -60,10 +62,9 @@ static void trace__embree_filter(const struct RTCFilterFunctionNArguments *args)
         if (!args->valid[i])
             continue;
         unsigned id = ray[10 * n + i], prim = hit[5 * n + i];
-        vec3_t b = c->b[id];
-        plane_t pl = t->s->polys[e->tri_poly[prim]].plane;
-        double len = v3_dist(c->a, b), tmin = t->eps / len;
-        if (trace__cross(plane_dist(pl, c->a), plane_dist(pl, b), t->eps, tmin, 1 - tmin) < 0)
+        plane_t pl = e->tri_plane[prim];
+        double tmin = c->tmin[id];
+        if (trace__cross(plane_dist(pl, c->a), plane_dist(pl, c->b[id]), t->eps, tmin, 1 - tmin) < 0)
             args->valid[i] = 0;
     }
 }
@@ -108,6 +109,7 @@ int trace__embree_new(tracer_t *t, rb_err_t *err)
     for (int i = 0; i < s->npolys; i++)
         e->ntris += s->polys[i].n - 2;
     e->tri_poly = rb_malloc((size_t)RB_MAX(e->ntris, 1) * sizeof *e->tri_poly);
+    e->tri_plane = rb_malloc((size_t)RB_MAX(e->ntris, 1) * sizeof *e->tri_plane);
 
     e->scene = rtcNewScene(e->dev);
     rtcSetSceneBuildQuality(e->scene, RTC_BUILD_QUALITY_HIGH);
@@ -138,7 +140,8 @@ int trace__embree_new(tracer_t *t, rb_err_t *err)
             ib[3 * k + 0] = (unsigned)sp->first;
             ib[3 * k + 1] = (unsigned)(sp->first + j);
             ib[3 * k + 2] = (unsigned)(sp->first + j + 1);
-            e->tri_poly[k++] = i;
+            e->tri_poly[k] = i;
+            e->tri_plane[k++] = sp->plane;
         }
     }
     rtcCommitGeometry(g);
@@ -160,6 +163,7 @@ void trace__embree_free(tracer_t *t)
     if (e->dev)
         rtcReleaseDevice(e->dev);
     free(e->tri_poly);
+    free(e->tri_plane);
     free(e);
     t->emb = NULL;
 }
@@ -168,18 +172,19 @@ size_t trace__embree_memory(const tracer_t *t)
 {
     const struct trace__embree *e = t->emb;
     long long b = atomic_load(&((struct trace__embree *)e)->bytes);
-    return sizeof *e + (size_t)e->ntris * sizeof *e->tri_poly + (size_t)(b > 0 ? b : 0);
+    return sizeof *e + (size_t)e->ntris * (sizeof *e->tri_poly + sizeof *e->tri_plane) + (size_t)(b > 0 ? b : 0);
 }
 
-/* Fill ray with the open segment a-b; returns 0 if it is too short to be
- * blocked at all. */
-static inline int trace__embree_ray(const tracer_t *t, vec3_t a, vec3_t b, struct RTCRay *r)
+/* Fill ray with the open segment a-b and *tmin with eps / len; returns 0
+ * if it is too short to be blocked at all. */
+static inline int trace__embree_ray(const tracer_t *t, vec3_t a, vec3_t b, struct RTCRay *r, double *tmin)
 {
     const struct trace__embree *e = t->emb;
     vec3_t ab = v3_sub(b, a);
     double len = v3_len(ab);
     if (!(len > 2 * t->eps))
         return 0;
+    *tmin = t->eps / len;
     vec3_t o = v3_sub(a, e->centre);
     r->org_x = (float)o.x;
     r->org_y = (float)o.y;
@@ -197,7 +202,8 @@ static inline int trace__embree_ray(const tracer_t *t, vec3_t a, vec3_t b, struc
     return 1;
 }
 
-static void trace__embree_ctx(trace__ectx_t *c, const tracer_t *t, vec3_t a, const vec3_t *b, int coherent)
+static void trace__embree_ctx(trace__ectx_t *c, const tracer_t *t, vec3_t a, const vec3_t *b,
+                              const double *tmin, int coherent)
 {
     rtcInitIntersectContext(&c->ctx);
     if (coherent)
@@ -205,15 +211,17 @@ static void trace__embree_ctx(trace__ectx_t *c, const tracer_t *t, vec3_t a, con
     c->t = t;
     c->a = a;
     c->b = b;
+    c->tmin = tmin;
 }
 
 int trace__embree_occluded(const tracer_t *t, vec3_t a, vec3_t b)
 {
     struct RTCRay r;
-    if (!trace__embree_ray(t, a, b, &r))
+    double tmin;
+    if (!trace__embree_ray(t, a, b, &r, &tmin))
         return 0;
     trace__ectx_t c;
-    trace__embree_ctx(&c, t, a, &b, 0);
+    trace__embree_ctx(&c, t, a, &b, &tmin, 0);
     rtcOccluded1(t->emb->scene, &c.ctx, &r);
     return r.tfar < 0;
 }
@@ -221,13 +229,14 @@ int trace__embree_occluded(const tracer_t *t, vec3_t a, vec3_t b)
 int trace__embree_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *hit)
 {
     struct RTCRayHit rh;
-    if (!trace__embree_ray(t, a, b, &rh.ray))
+    double tmin;
+    if (!trace__embree_ray(t, a, b, &rh.ray, &tmin))
         return 0;
     rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
     rh.hit.primID = RTC_INVALID_GEOMETRY_ID;
     rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
     trace__ectx_t c;
-    trace__embree_ctx(&c, t, a, &b, 0);
+    trace__embree_ctx(&c, t, a, &b, &tmin, 0);
     rtcIntersect1(t->emb->scene, &c.ctx, &rh);
     if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID || rh.hit.primID >= (unsigned)t->emb->ntris)
         return 0;
@@ -266,10 +275,11 @@ void trace__embree_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, i
             struct RTCRay16 p;
             _Alignas(64) int valid[16]; /* Embree loads it as one vector */
             vec3_t tb[16];
+            double tmin[16];
             for (int j = 0; j < 16; j++) {
                 struct RTCRay r;
                 tb[j] = j < np ? b[order[q0 + j]] : a;
-                valid[j] = j < np && trace__embree_ray(t, a, tb[j], &r) ? -1 : 0;
+                valid[j] = j < np && trace__embree_ray(t, a, tb[j], &r, &tmin[j]) ? -1 : 0;
                 if (!valid[j]) {
                     memset(&r, 0, sizeof r);
                     r.tfar = 1; /* untraced: stays "not blocked" */
@@ -288,7 +298,7 @@ void trace__embree_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, i
                 p.flags[j] = 0;
             }
             trace__ectx_t c;
-            trace__embree_ctx(&c, t, a, tb, 1);
+            trace__embree_ctx(&c, t, a, tb, tmin, 1);
             rtcOccluded16(valid, t->emb->scene, &c.ctx, &p);
             for (int j = 0; j < np; j++)
                 out[order[q0 + j]] = p.tfar[j] < 0;

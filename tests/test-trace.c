@@ -554,7 +554,7 @@ TEST(trace_occluded_many_matches_single)
     ASSERT(b);
     tracer_t *t[3];
     int n = nbackends(s, b, t);
-    enum { M = 1001 };
+    enum { M = 2500 }; /* more than one Embree batch */
     vec3_t *tg = malloc(M * sizeof *tg);
     uint8_t *out = malloc(M);
     rng_t r = {12345};
