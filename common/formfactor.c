@@ -28,13 +28,18 @@
 #include <assert.h>
 
 /* The tolerance: distances below FF__EPS times the largest coordinate of
- * the configuration count as zero. That is a few dozen units of the
- * rounding in v - p, so a point put on an edge or a plane by arithmetic is
- * recognised as on it, and it scales with the geometry, so a configuration
- * scaled by any factor is classified the same way. It is kept this small
- * because snapping p onto a plane moves it: near a polygon's corner F
- * varies on the scale of the distance to that corner, and a snap of d
- * there costs d / distance. */
+ * the configuration count as zero (p on a vertex, on an edge's line, a
+ * vertex on p's horizon). That is a few dozen units of the rounding in
+ * v - p, so a point put on an edge or a plane by arithmetic is recognised
+ * as on it, and it scales with the geometry, so a configuration scaled by
+ * any factor is classified the same way. It is kept this small because a
+ * point taken as on an edge gets the edge's limit: near a polygon's corner
+ * F varies on the scale of the distance to that corner, and treating an
+ * offset d as zero there costs d / distance.
+ *
+ * Below about 1e-8 of the configuration's size from an edge (but not on
+ * it), F is ill-conditioned in double precision: the direction of p from
+ * the edge, which F depends on, is known only to 1e-16 / distance. */
 #define FF__EPS 1e-14
 
 static double ff__absmax(vec3_t a)
@@ -68,23 +73,27 @@ double ff_point_polygon(vec3_t p, vec3_t n, const vec3_t *pts, int npts)
     double tol = FF__EPS * cmax;
 
     /* Height of p above the polygon's plane (mean over the points, the
-     * least-squares plane for this normal). */
-    double h = 0;
-    for (int k = 0; k < npts; k++)
-        h -= v3_dot(r[k], nq);
-    h /= npts;
-    if (h < -tol)
-        return 0;
-    if (h <= tol) {
-        /* p is on the plane: put it there exactly, so that the in-plane
-         * edges give g_k = +-nq and the limits below apply. */
-        vec3_t off = v3_scale(nq, h);
-        for (int k = 0; k < npts; k++)
-            r[k] = v3_add(r[k], off);
+     * least-squares plane for this normal). The points' spread about that
+     * plane is the uncertainty of "on the plane": the rounding of a
+     * sliver's normal tilts it by up to 1e-16 / (its smallest angle), and a
+     * vertex far from p then sits visibly off it. Capped, so that a warped
+     * input polygon is not taken as flat. */
+    double h = 0, spread = 0;
+    for (int k = 0; k < npts; k++) {
+        s[k] = v3_dot(r[k], nq);
+        h -= s[k];
     }
+    h /= npts;
+    for (int k = 0; k < npts; k++)
+        spread = fmax(spread, fabs(s[k] + h));
+    double tolh = tol + fmin(spread, 1e4 * tol);
+    if (h < -tolh)
+        return 0;
+    int on_plane = h <= tolh;
 
     /* Horizon clip: keep the part with r . n >= 0; points within tol of
-     * the tangent plane are on it and kept (they bound the clipped part). */
+     * the tangent plane are on it and kept (they bound the clipped part).
+     * hz[] marks the points of the result that lie on the horizon. */
     int npos = 0, nneg = 0;
     for (int k = 0; k < npts; k++) {
         double d = v3_dot(r[k], n);
@@ -95,6 +104,7 @@ double ff_point_polygon(vec3_t p, vec3_t n, const vec3_t *pts, int npts)
         nneg += d < 0;
     }
     int m = 0;
+    unsigned char hz[RB_COUNTOF(q)];
     if (!npos) {
         /* Nothing strictly above the horizon. Only a polygon lying in the
          * tangent plane and facing p (two coincident surfaces face to face)
@@ -103,19 +113,24 @@ double ff_point_polygon(vec3_t p, vec3_t n, const vec3_t *pts, int npts)
             return 0;
     }
     if (!nneg) {
-        for (int k = 0; k < npts; k++)
+        for (int k = 0; k < npts; k++) {
+            hz[m] = s[k] == 0;
             q[m++] = r[k];
+        }
     } else {
         for (int i = 0; i < npts; i++) {
             int j = i + 1 == npts ? 0 : i + 1;
-            if (s[i] >= 0)
+            if (s[i] >= 0) {
+                hz[m] = s[i] == 0;
                 q[m++] = r[i];
+            }
             if ((s[i] > 0 && s[j] < 0) || (s[i] < 0 && s[j] > 0)) {
                 /* An edge through p crosses the horizon at p itself. Say
                  * so exactly: when the edge nearly lies in the tangent
                  * plane the interpolated crossing is ill-conditioned and
                  * would land beside p, where the limits below go wrong. */
                 vec3_t e = v3_sub(r[j], r[i]);
+                hz[m] = 1;
                 if (v3_len(v3_cross(r[i], e)) <= tol * v3_len(e))
                     q[m++] = v3(0, 0, 0);
                 else
@@ -134,10 +149,16 @@ double ff_point_polygon(vec3_t p, vec3_t n, const vec3_t *pts, int npts)
     vec3_t t = v3_sub(nq, v3_scale(n, v3_dot(nq, n)));
     double tl = v3_len(t);
     t = tl > 1e-9 ? v3_scale(t, 1.0 / tl) : nq;
+    /* With p on the polygon's plane and the two planes distinct, an edge
+     * lying on the horizon lies on the planes' intersection, a line
+     * through p -- whatever the rounding of its interpolated end points
+     * says. */
+    int cut_through_p = on_plane && tl > 1e-9;
 
     double sum = 0;
     for (int k = 0; k < m; k++) {
-        vec3_t a = q[k], b = q[k + 1 == m ? 0 : k + 1];
+        int k1 = k + 1 == m ? 0 : k + 1;
+        vec3_t a = q[k], b = q[k1];
         double la = v3_len(a), lb = v3_len(b);
         int da = la <= tol, db = lb <= tol;
         vec3_t c;
@@ -163,7 +184,7 @@ double ff_point_polygon(vec3_t p, vec3_t n, const vec3_t *pts, int npts)
              * (anti)parallel long vectors: |c| = |e| * dist(p, edge line). */
             c = v3_cross(a, e);
             cl = v3_len(c);
-            if (cl <= tol * el) {
+            if (cl <= tol * el || (cut_through_p && hz[k] && hz[k1])) {
                 /* p is on the edge's line. Outside the segment the edge
                  * subtends no angle; inside it subtends pi and its plane
                  * is, in the limit from p + e t, the one spanned by e and t:

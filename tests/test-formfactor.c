@@ -706,6 +706,7 @@ TEST(formfactor_scale_invariance)
     cursor_t cu = {rng_hash(14, 0, 0, 0, 0), 0};
     enum { NCFG = 64 };
     vec3_t base[16], sc[16];
+    double worst_shift = 0;
     for (int cfg = 0; cfg < NCFG; cfg++) {
         vec3_t p, n;
         int np;
@@ -736,7 +737,17 @@ TEST(formfactor_scale_invariance)
             double fs = ff_point_polygon(v3_scale(p, scales[s]), n, sc, np);
             ASSERT(fabs(fs - f1) <= 1e-9 * f1 + 1e-15);
         }
+        /* Moved 1e3 from the origin, the coordinates carry 1e-13 of
+         * rounding: the points on an edge or a plane are still recognised
+         * as on it, and F agrees to what that rounding allows. */
+        vec3_t shift = v3(1e3, -2e3, 5e2);
+        for (int k = 0; k < np; k++)
+            sc[k] = v3_add(base[k], shift);
+        double ft = ff_point_polygon(v3_add(p, shift), n, sc, np);
+        worst_shift = fmax(worst_shift, fabs(ft - f1));
+        ASSERT(fabs(ft - f1) <= 1e-9);
     }
+    fprintf(stderr, "  moved 1e3 away: worst |dF| = %.1e\n", worst_shift);
 }
 
 /* ---- robustness -------------------------------------------------------------- */
@@ -887,17 +898,18 @@ TEST(formfactor_degenerate_positions)
         double g = ff_point_polygon(v3_add(p, v3_scale(t, 1e-9)), n, pts, np);
         /* Near a vertex or an edge F varies on the scale of the distance
          * to it, so 1e-9 away along t moves it by about 1e-9 / that
-         * distance: keep the other points 1e-3 from the vertices and from
-         * every edge but their own. At a vertex the picture is
-         * self-similar and the limit is approached linearly. */
+         * distance: keep p 1e-3 from every edge but its own (for a vertex,
+         * the two that meet there). At its own vertex or edge the picture
+         * is self-similar and the limit is approached linearly. */
         double dv = INFINITY;
         for (int j = 0; j < np; j++) {
             vec3_t a = pts[j], e = v3_sub(pts[(j + 1) % np], a);
             double u = fmin(1, fmax(0, v3_dot(v3_sub(p, a), e) / v3_dot(e, e)));
-            if (!(i % 3 == 1 && j == k))
+            int own = (i % 3 == 1 && j == k) || (i % 3 == 0 && (j == k || (j + 1) % np == k));
+            if (!own)
                 dv = fmin(dv, v3_dist(p, v3_add(a, v3_scale(e, u))));
         }
-        if (i % 3 != 0 && dv < 1e-3)
+        if (dv < 1e-3)
             continue;
         ASSERT_NEAR(f, g, 2e-6);
         checked++;
