@@ -443,7 +443,9 @@ TEST(formfactor_parallel_squares)
 TEST(formfactor_perpendicular_squares)
 {
     double want = howell_perp(1, 1, 1);
-    /* F(p) has a log-type kink at the shared edge: grade the cells there. */
+    /* F(p) is smooth along the shared edge (1/2 on it) but singular at
+     * its ends, where it depends on the direction of approach: grade the
+     * cells towards both corners. */
     double got = area_method(FLOOR, WALL, 16, 8, 4);
     fprintf(stderr, "  perpendicular unit squares: area method %.9f, Howell %.9f, rel err %.2e\n",
             got, want, rel_err(got, want));
