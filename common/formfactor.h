@@ -54,7 +54,14 @@
  * limit from inside the receiver). If the two planes coincide the limit is
  * taken along the polygon's normal: 0 when n faces the same way as the
  * polygon, the covered fraction of the hemisphere (1 inside, 1/2 on an
- * edge) when they face each other. Never NaN for finite input. */
+ * edge) when they face each other. Never NaN for finite input.
+ *
+ * Each polygon's limit is its own: at a point where two polygons' planes
+ * meet the receiver (a room's corner) the values of the walls need not add
+ * up the way they do everywhere else, so samples should not be placed
+ * exactly on patch corners. Within about 1e-8 of an edge (but not on it)
+ * the value is only as accurate as 1e-16 * coordinates / distance allows.
+ * See docs/formfactors.md. */
 double ff_point_polygon(vec3_t p, vec3_t n, const vec3_t *pts, int npts);
 
 /* The point-to-point kernel cos_i cos_j A_j / (pi d^2) from the point pi
