@@ -25,11 +25,18 @@
  * polygon's plane (both ends within eps) is not blocked by that polygon,
  * in every backend.
  *
+ * Occlusion stops at the first face hit, testing a node's faces before
+ * either side. First hit goes near side, the node's faces, far side (the
+ * faces ride on the far side's stack entry); the slab makes near and far
+ * overlap slightly, so a hit prunes later intervals instead of ending the
+ * walk.
+ *
  * Open segments: a hit within eps (world units) of either end point does
  * not count, i.e. only t in (eps/len, 1 - eps/len) is a hit.
  *
- * Limits: the tree may be at most BSP_MAX_DEPTH deep (trace_new checks);
- * at most 2^30 - 1 faces on one node.
+ * Limits: the tree may be at most BSP_MAX_DEPTH deep (trace_new checks),
+ * which bounds the stack (one entry per level, 32 bytes); a face may have
+ * at most 2^30 - 1 edges.
  */
 #include "trace.h"
 #include "trace_impl.h"
