@@ -1,0 +1,200 @@
+/*
+ * patch.c - CREATE-PATCHES: grid subdivision of leaf fragments (patch.h).
+ *
+ * Workload: linear in the number of patches produced; each fragment is cut
+ * into strips along u, each strip into cells along v, by exact winding
+ * clips (no resampling, so no area is lost).
+ */
+#include "patch.h"
+
+#include <assert.h>
+#include <limits.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define PATCH_DIAGONAL_FRACTION 0.04
+
+double patch_default_size(const scene_t *s)
+{
+    double d = v3_len(v3_sub(s->maxs, s->mins));
+    return d > 0 ? d * PATCH_DIAGONAL_FRACTION : 1.0;
+}
+
+void patch_basis(vec3_t n, vec3_t *u, vec3_t *v)
+{
+    /* The world axis least aligned with n, projected onto the plane. */
+    double ax = fabs(n.x), ay = fabs(n.y), az = fabs(n.z);
+    vec3_t a = (ax <= ay && ax <= az) ? v3(1, 0, 0) : (ay <= az ? v3(0, 1, 0) : v3(0, 0, 1));
+    *u = v3_norm(v3_sub(a, v3_scale(n, v3_dot(n, a))));
+    *v = v3_cross(n, *u);
+}
+
+static void patch__add(patch_set_t *ps, const winding_t *w, int poly, int leaf, vec3_t n)
+{
+    if (ps->n == INT_MAX || ps->npts > INT_MAX - w->n)
+        abort(); /* guarded by the caller's size check */
+    rb_grow(&ps->p, &ps->cap, ps->n + 1, sizeof *ps->p);
+    rb_grow(&ps->pts, &ps->cap_pts, ps->npts + w->n, sizeof *ps->pts);
+    patch_t *p = &ps->p[ps->n++];
+    p->c = winding_centroid(w);
+    p->n = n;
+    p->area = winding_area(w);
+    p->poly = poly;
+    p->leaf = leaf;
+    p->first = ps->npts;
+    p->npts = w->n;
+    memcpy(&ps->pts[ps->npts], w->p, (size_t)w->n * sizeof *w->p);
+    ps->npts += w->n;
+}
+
+/* Add w (consumed), halving it first while it has more points than a
+ * patch may (only polygons with very many vertices get there). */
+static void patch__add_split(patch_set_t *ps, winding_t *w, int poly, int leaf, vec3_t n, vec3_t u,
+                             double eps)
+{
+    if (w->n < 3) {
+        winding_free(w);
+        return;
+    }
+    if (w->n <= PATCH_MAX_POINTS) {
+        patch__add(ps, w, poly, leaf, n);
+        winding_free(w);
+        return;
+    }
+    plane_t half = {u, v3_dot(u, winding_centroid(w))};
+    winding_t *f, *k;
+    winding_split(w, half, eps, &f, &k);
+    winding_free(w);
+    vec3_t v = v3_cross(n, u); /* alternate the cut direction */
+    if (f)
+        patch__add_split(ps, f, poly, leaf, n, v, eps);
+    if (k)
+        patch__add_split(ps, k, poly, leaf, n, v, eps);
+}
+
+/* Range of grid indices k with k * size inside [lo, hi] along axis d. */
+static void patch__range(const winding_t *w, vec3_t d, double size, long *k0, long *k1)
+{
+    double lo = INFINITY, hi = -INFINITY;
+    for (int i = 0; i < w->n; i++) {
+        double t = v3_dot(d, w->p[i]);
+        lo = fmin(lo, t);
+        hi = fmax(hi, t);
+    }
+    *k0 = (long)floor(lo / size);
+    *k1 = (long)floor(hi / size);
+}
+
+/* Cut w (consumed) into cells; keep pieces above a negligible area. */
+static void patch__cut(patch_set_t *ps, winding_t *w, int poly, int leaf, vec3_t n, double size, double eps)
+{
+    vec3_t u, v;
+    patch_basis(n, &u, &v);
+    long u0, u1;
+    patch__range(w, u, size, &u0, &u1);
+    winding_t *rest = w;
+    for (long i = u0; i <= u1 && rest; i++) {
+        /* strip = rest below the line u = (i+1) size; rest = above it */
+        winding_t *strip = NULL, *above = NULL;
+        if (i == u1) {
+            strip = rest;
+        } else {
+            plane_t cut = {u, (double)(i + 1) * size};
+            winding_split(rest, cut, eps, &above, &strip);
+            winding_free(rest);
+        }
+        rest = above;
+        if (!strip)
+            continue;
+        long v0, v1;
+        patch__range(strip, v, size, &v0, &v1);
+        winding_t *srest = strip;
+        for (long j = v0; j <= v1 && srest; j++) {
+            winding_t *cell = NULL, *sabove = NULL;
+            if (j == v1) {
+                cell = srest;
+            } else {
+                plane_t cut = {v, (double)(j + 1) * size};
+                winding_split(srest, cut, eps, &sabove, &cell);
+                winding_free(srest);
+            }
+            srest = sabove;
+            if (!cell)
+                continue;
+            winding_clean(cell, eps * 1e-3);
+            patch__add_split(ps, cell, poly, leaf, n, u, eps);
+        }
+        winding_free(srest);
+    }
+    winding_free(rest);
+}
+
+static int patch__cmp_leaf(const void *a, const void *b)
+{
+    const patch_t *x = a, *y = b;
+    if (x->leaf != y->leaf)
+        return x->leaf < y->leaf ? -1 : 1;
+    return x->first < y->first ? -1 : x->first > y->first;
+}
+
+patch_set_t *patch_build(const bsp_t *b, double size, rb_err_t *err)
+{
+    if (!(size > 0) || !isfinite(size)) {
+        rb_err_set(err, RB_EINVAL, "patch size must be a positive number (got %g)", size);
+        return NULL;
+    }
+    const scene_t *s = b->scene;
+    /* Bound the count before cutting: each fragment yields at most
+     * (extent/size + 2)^2 cells. */
+    double estimate = 0;
+    for (int i = 0; i < b->nfrags; i++) {
+        vec3_t lo, hi;
+        winding_bounds(b->frags[i].w, &lo, &hi);
+        double e = v3_len(v3_sub(hi, lo)) / size + 2;
+        estimate += fmin(e * e, winding_area(b->frags[i].w) / (size * size) * 4 + 4 * e);
+    }
+    if (estimate > (double)INT_MAX / 2) {
+        rb_err_set(err, RB_ELIMIT, "patch size %g gives too many patches (~%.3g) for this scene", size, estimate);
+        return NULL;
+    }
+    patch_set_t *ps = rb_calloc(1, sizeof *ps);
+    ps->size = size;
+    ps->nleaves = b->nleaves;
+    for (int i = 0; i < b->nfrags; i++) {
+        const bsp_frag_t *f = &b->frags[i];
+        patch__cut(ps, winding_copy(f->w), f->poly, f->leaf, s->polys[f->poly].plane.n, size, b->eps);
+    }
+    /* Fragments are already grouped by leaf; the sort keeps that order
+     * explicit and deterministic. Fix up the point ranges afterwards. */
+    qsort(ps->p, (size_t)ps->n, sizeof *ps->p, patch__cmp_leaf);
+    ps->leaf_first = rb_calloc((size_t)b->nleaves + 1, sizeof *ps->leaf_first);
+    for (int i = 0; i < ps->n; i++)
+        ps->leaf_first[ps->p[i].leaf + 1]++;
+    for (int l = 0; l < b->nleaves; l++)
+        ps->leaf_first[l + 1] += ps->leaf_first[l];
+    return ps;
+}
+
+void patch_free(patch_set_t *ps)
+{
+    if (!ps)
+        return;
+    free(ps->p);
+    free(ps->pts);
+    free(ps->leaf_first);
+    free(ps);
+}
+
+double patch_total_area(const patch_set_t *ps)
+{
+    double a = 0;
+    for (int i = 0; i < ps->n; i++)
+        a += ps->p[i].area;
+    return a;
+}
+
+size_t patch_memory(const patch_set_t *ps)
+{
+    return sizeof *ps + (size_t)ps->cap * sizeof *ps->p + (size_t)ps->cap_pts * sizeof *ps->pts +
+           ((size_t)ps->nleaves + 1) * sizeof *ps->leaf_first;
+}

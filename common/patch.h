@@ -1,0 +1,64 @@
+/*
+ * patch.h - patches (CREATE-PATCHES): the leaf fragments of the BSP cut into
+ * pieces no larger than the patch size, the unit radiosity is solved on.
+ *
+ * Each fragment is cut by a square grid laid on its polygon's plane: the
+ * grid's axes are the world axis most parallel to the plane (projected onto
+ * it) and its cross product with the normal, and its lines sit at multiples
+ * of the patch size from the origin, so all fragments of one polygon (and
+ * of coplanar polygons) share one grid. Pieces are clipped exactly, so the
+ * patch areas sum to the scene's area.
+ *
+ * Storage is a flat array sorted by leaf (a leaf's patches are contiguous:
+ * what the solver's per-leaf shooter choice and the service's partition
+ * want), with each patch's polygon in a shared point pool, so that a patch
+ * can later be split in place of its parent (adaptive subdivision).
+ */
+#ifndef RB_PATCH_H
+#define RB_PATCH_H
+
+#include "bsp.h"
+#include "rb.h"
+#include "scene.h"
+
+#define PATCH_MAX_POINTS 64 /* = FF_MAX_POINTS; larger cells are halved */
+
+typedef struct patch {
+    vec3_t c;       /* centroid */
+    vec3_t n;       /* unit normal (its polygon's) */
+    double area;
+    int poly;       /* scene polygon it belongs to */
+    int leaf;       /* BSP leaf on its front side */
+    int first;      /* its polygon: ps->pts[first .. first + npts) */
+    int npts;
+} patch_t;
+
+typedef struct patch_set {
+    patch_t *p;
+    int n, cap;
+    vec3_t *pts;
+    int npts, cap_pts;
+    double size;        /* the grid spacing used */
+    int nleaves;
+    int *leaf_first;    /* nleaves + 1 entries: leaf l's patches are [leaf_first[l], leaf_first[l+1]) */
+} patch_set_t;
+
+/* The default patch size for s: a fixed fraction of its bounding-box
+ * diagonal, so the patch count follows the scene's shape, not its units. */
+double patch_default_size(const scene_t *s);
+
+/* Cut every fragment of b into patches of at most size x size. Returns NULL
+ * with err set if size is not positive or the patch count would exceed
+ * INT32_MAX. */
+patch_set_t *patch_build(const bsp_t *b, double size, rb_err_t *err);
+void patch_free(patch_set_t *ps);
+
+/* The grid basis patch_build uses for a plane with unit normal n. */
+void patch_basis(vec3_t n, vec3_t *u, vec3_t *v);
+
+/* Sum of patch areas. */
+double patch_total_area(const patch_set_t *ps);
+
+size_t patch_memory(const patch_set_t *ps);
+
+#endif
