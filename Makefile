@@ -35,7 +35,7 @@ endif
 CPPFLAGS := -Icommon -Itools -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE -MMD -MP
 CFLAGS   := -std=c11 $(OPT) -g -pthread $(WARN) $(SANFLAGS)
 LDFLAGS  := -pthread $(SANFLAGS)
-LDLIBS   := -lm
+LDLIBS   := -lpng -lm
 ifeq ($(EMBREE),1)
 CPPFLAGS += -DRB_HAVE_EMBREE=1
 LDLIBS   += -lembree3
