@@ -122,7 +122,7 @@ fuzz:
 	@mkdir -p build/fuzz
 	clang -std=c11 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all -DRB_FUZZ_LIBFUZZER=1 \
 	    -Icommon -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE \
-	    tests/fuzz-obj.c $(filter-out common/trace_embree.c,$(COMMON_SRC)) -lm -o build/fuzz/fuzz-obj
+	    tests/fuzz-obj.c common/obj.c common/scene.c common/winding.c common/rb.c -lm -o build/fuzz/fuzz-obj
 	@echo "run: build/fuzz/fuzz-obj -max_total_time=60 tests/corpus/obj"
 
 # Installs missing packages when root; otherwise prints the apt-get line.
