@@ -386,7 +386,11 @@ static void bench_grid_free(bench_grid_t *g)
     free(g->polys);
 }
 
-static void bench_make_segs(bench_segs_t *g, const scene_t *s, int want, double dist, unsigned seed)
+/* Fill g with `want` segments (rounded up to whole groups). Returns how
+ * far the rules had to be relaxed for scenes where they cannot be met
+ * (0: facing pairs within dist; 1: any pairs within dist; 2: any pairs),
+ * which only degenerate scenes need. */
+static int bench_make_segs(bench_segs_t *g, const scene_t *s, int want, double dist, unsigned seed)
 {
     bench_rng_t r = {0x9E3779B97F4A7C15ull ^ ((uint64_t)seed * 0x100000001B3ull) ^ (uint64_t)s->npolys};
     if (r.s == 0)
@@ -399,46 +403,58 @@ static void bench_make_segs(bench_segs_t *g, const scene_t *s, int want, double 
     g->a = rb_malloc((size_t)g->n * sizeof *g->a);
     g->b = rb_malloc((size_t)g->n * sizeof *g->b);
     double min_d = dist * 1e-4;
-    for (int gi = 0; gi < g->ngroups; gi++) {
-        vec3_t o;
-        int got;
-        /* An origin whose neighbourhood yields targets (almost any). */
-        do {
-            int op = bench_below(&r, s->npolys);
-            vec3_t on = s->polys[op].plane.n;
-            o = bench_point_on(s, op, &r);
-            int c[3];
-            bench_grid_cell(&grid, o, c);
-            got = 0;
-            for (int tries = 0; tries < 64 * SEG_GROUP && got < SEG_GROUP; tries++) {
+    int relax = 0, failed_origins = 0;
+    for (int gi = 0; gi < g->ngroups;) {
+        int op = bench_below(&r, s->npolys);
+        vec3_t on = s->polys[op].plane.n;
+        vec3_t o = bench_point_on(s, op, &r);
+        int c[3], got = 0;
+        bench_grid_cell(&grid, o, c);
+        for (int tries = 0; tries < 64 * SEG_GROUP && got < SEG_GROUP; tries++) {
+            int cell, poly;
+            if (relax < 2) {
+                /* A neighbouring cell (within the grid), a polygon in it. */
                 int n[3];
-                for (int k = 0; k < 3; k++)
-                    n[k] = c[k] + bench_below(&r, 3) - 1;
-                if (n[0] < 0 || n[1] < 0 || n[2] < 0 || n[0] >= grid.dim[0] || n[1] >= grid.dim[1] ||
-                    n[2] >= grid.dim[2])
-                    continue;
-                int cell = n[0] + grid.dim[0] * (n[1] + grid.dim[1] * n[2]);
+                for (int k = 0; k < 3; k++) {
+                    int lo = c[k] > 0 ? c[k] - 1 : 0, hi = c[k] + 1 < grid.dim[k] ? c[k] + 1 : c[k];
+                    n[k] = lo + bench_below(&r, hi - lo + 1);
+                }
+                cell = n[0] + grid.dim[0] * (n[1] + grid.dim[1] * n[2]);
                 int cnt = grid.first[cell + 1] - grid.first[cell];
                 if (!cnt)
                     continue;
-                int poly = grid.polys[grid.first[cell] + bench_below(&r, cnt)];
-                vec3_t p = bench_point_on(s, poly, &r);
-                double d = v3_dist(o, p);
-                if (d > dist || d < min_d)
-                    continue;
-                /* Only pairs facing each other: the ones a form factor
-                 * needs a visibility test for. */
-                vec3_t op_dir = v3_sub(p, o);
-                if (!(v3_dot(on, op_dir) > 0 && v3_dot(s->polys[poly].plane.n, op_dir) < 0))
-                    continue;
-                g->a[gi * SEG_GROUP + got] = o;
-                g->b[gi * SEG_GROUP + got] = p;
-                got++;
+                poly = grid.polys[grid.first[cell] + bench_below(&r, cnt)];
+            } else {
+                poly = bench_below(&r, s->npolys);
             }
-        } while (got < SEG_GROUP);
-        g->origin[gi] = o;
+            vec3_t p = bench_point_on(s, poly, &r);
+            double d = v3_dist(o, p);
+            if (d < min_d || (relax < 2 && d > dist))
+                continue;
+            /* Only pairs facing each other: the ones a form factor needs a
+             * visibility test for. */
+            vec3_t dir = v3_sub(p, o);
+            if (relax < 1 && !(v3_dot(on, dir) > 0 && v3_dot(s->polys[poly].plane.n, dir) < 0))
+                continue;
+            g->a[gi * SEG_GROUP + got] = o;
+            g->b[gi * SEG_GROUP + got] = p;
+            got++;
+        }
+        if (got < SEG_GROUP) {
+            /* Origins that cannot find targets are dropped; if that keeps
+             * happening, the scene cannot meet the rules: relax them. */
+            if (++failed_origins > 1000 + gi) {
+                relax++;
+                failed_origins = 0;
+            }
+            if (relax > 2)
+                relax = 2;
+            continue;
+        }
+        g->origin[gi++] = o;
     }
     bench_grid_free(&grid);
+    return relax;
 }
 
 /* ---- tracing ------------------------------------------------------------- */
@@ -672,8 +688,11 @@ static void bench_scene(bench_t *B, const char *name, scene_t *s, double gen_s)
     double dist = fmin(B->o.seg_dist, diag);
     bench_segs_t g;
     double t0 = rb_now();
-    bench_make_segs(&g, s, B->o.segments, dist, B->o.seed);
-    snprintf(note, sizeof note, "origins on random polygons, %d facing targets each within %.3g", SEG_GROUP, dist);
+    int relax = bench_make_segs(&g, s, B->o.segments, dist, B->o.seed);
+    snprintf(note, sizeof note, "origins on random polygons, %d %s each%s%.3g", SEG_GROUP,
+             relax ? "targets" : "facing targets", relax > 1 ? " (too few pairs within " : " within ", dist);
+    if (relax > 1)
+        strcat(note, ": anywhere)");
     bench_row(B, "segments", g.n, "", 1, note);
     bench_row(B, "segments_gen_s", rb_now() - t0, "s", 1, NULL);
 
@@ -946,7 +965,8 @@ int main(int argc, char **argv)
             snprintf(path, sizeof path, "%s/%s", o->scenes_dir, samples[k][1]);
             scene_t *s = scene_new();
             rb_err_t err = {{0}};
-            if (obj_load(s, path, &err) < 0) {
+            /* obj_load leaves scene_finish (bounds, duplicates) to the caller. */
+            if (obj_load(s, path, &err) < 0 || scene_finish(s, &err) < 0) {
                 B.scene = samples[k][0];
                 B.polys = 0;
                 char note[300];
