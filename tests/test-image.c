@@ -1,0 +1,307 @@
+/*
+ * test-image.c - the image files against independent truths: the RGBE
+ * header and flat pixels decoded by hand here, a write/read round trip
+ * within RGBE precision, PNGs read back by libpng's own reader, the tone
+ * curve against its formula (monotonic, exposure = doubling), and failed
+ * writes that name the path and leave no file behind.
+ */
+#include "image.h"
+#include "test.h"
+
+#include <dirent.h>
+#include <png.h>
+#include <string.h>
+#include <sys/stat.h>
+
+static unsigned test__lcg(unsigned *s)
+{
+    *s = *s * 1664525u + 1013904223u;
+    return *s >> 8;
+}
+
+/* A test image with a wide dynamic range, zeros, pure colours and runs. */
+static image_t *make_image(int w, int h, unsigned seed)
+{
+    image_t *im = image_new(w, h);
+    ASSERT(im);
+    unsigned s = seed;
+    for (int y = 0; y < h; y++)
+        for (int x = 0; x < w; x++) {
+            float *p = image_at(im, x, y);
+            if (y == 1) { /* a constant row: long runs */
+                p[0] = 0.25f, p[1] = 0.5f, p[2] = 1.0f;
+                continue;
+            }
+            for (int k = 0; k < 3; k++) {
+                double e = (double)(test__lcg(&s) % 2000) / 2000.0 * 14 - 7; /* 2^-7 .. 2^7 */
+                p[k] = (float)exp2(e);
+            }
+            if ((x + y) % 7 == 0)
+                p[1] = 0; /* a zero channel */
+            if ((x + y) % 11 == 0)
+                p[0] = p[1] = p[2] = 0;
+        }
+    return im;
+}
+
+static void check_roundtrip(const image_t *a, const image_t *b)
+{
+    ASSERT_EQ(a->w, b->w);
+    ASSERT_EQ(a->h, b->h);
+    for (int y = 0; y < a->h; y++)
+        for (int x = 0; x < a->w; x++) {
+            const float *p = image_at(a, x, y), *q = image_at(b, x, y);
+            double m = fmax(p[0], fmax(p[1], p[2]));
+            for (int k = 0; k < 3; k++)
+                ASSERT(fabs(p[k] - q[k]) <= m / 256.0 * (1 + 1e-6));
+        }
+}
+
+static unsigned char *slurp(const char *path, long *len)
+{
+    FILE *f = fopen(path, "rb");
+    ASSERT(f);
+    fseek(f, 0, SEEK_END);
+    *len = ftell(f);
+    fseek(f, 0, SEEK_SET);
+    unsigned char *d = malloc((size_t)*len + 1);
+    ASSERT(fread(d, 1, (size_t)*len, f) == (size_t)*len);
+    d[*len] = 0;
+    fclose(f);
+    return d;
+}
+
+/* Offset just past the "-Y h +X w\n" line, checking the header on the way
+ * (written from the Radiance file format description, not from image.c). */
+static long check_header(const unsigned char *d, long len, int w, int h)
+{
+    ASSERT(len > 11 && memcmp(d, "#?RADIANCE\n", 11) == 0);
+    const char *blank = strstr((const char *)d, "\n\n");
+    ASSERT(blank);
+    /* FORMAT= must be in the header part, before the blank line. */
+    const char *fmt = strstr((const char *)d, "\nFORMAT=32-bit_rle_rgbe\n");
+    ASSERT(fmt && fmt < blank);
+    char want[64];
+    snprintf(want, sizeof want, "-Y %d +X %d\n", h, w);
+    ASSERT(strncmp(blank + 2, want, strlen(want)) == 0);
+    return (long)(blank + 2 - (const char *)d) + (long)strlen(want);
+}
+
+TEST(image_hdr_flat_decoded_by_hand)
+{
+    /* Width 5 is below the RLE minimum (8): flat 4-byte pixels. */
+    image_t *im = make_image(5, 3, 7);
+    char path[512];
+    snprintf(path, sizeof path, "%s/flat.hdr", test_tmpdir());
+    ASSERT(image_write_hdr(im, path, NULL) == 0);
+    long len;
+    unsigned char *d = slurp(path, &len);
+    long off = check_header(d, len, 5, 3);
+    ASSERT_EQ(len - off, 5 * 3 * 4);
+    for (int i = 0; i < 15; i++) {
+        const unsigned char *q = d + off + i * 4;
+        const float *p = im->px + i * 3;
+        double m = fmax(p[0], fmax(p[1], p[2]));
+        if (m == 0) {
+            ASSERT_EQ(q[3], 0);
+            continue;
+        }
+        /* The exponent byte is e + 128 with m in [2^(e-1), 2^e). */
+        double e = q[3] - 128.0;
+        ASSERT(m >= ldexp(1, (int)e - 1) && m < ldexp(1, (int)e));
+        for (int k = 0; k < 3; k++) {
+            double v = (q[k] + 0.5) * ldexp(1, (int)e - 8);
+            ASSERT(fabs(v - p[k]) <= m / 256.0);
+        }
+    }
+    image_t *back = image_read_hdr(path, NULL);
+    ASSERT(back);
+    check_roundtrip(im, back);
+    image_free(back);
+    free(d);
+    image_free(im);
+}
+
+TEST(image_hdr_rle_roundtrip)
+{
+    int sizes[][2] = {{8, 2}, {37, 5}, {300, 4}, {1, 1}, {7, 9}};
+    for (int i = 0; i < (int)RB_COUNTOF(sizes); i++) {
+        image_t *im = make_image(sizes[i][0], sizes[i][1], (unsigned)i + 1);
+        char path[512];
+        snprintf(path, sizeof path, "%s/rt%d.hdr", test_tmpdir(), i);
+        ASSERT(image_write_hdr(im, path, NULL) == 0);
+        long len;
+        unsigned char *d = slurp(path, &len);
+        long off = check_header(d, len, im->w, im->h);
+        if (im->w >= 8) {
+            /* A new-style RLE scanline starts 2 2 hi(w) lo(w). */
+            ASSERT(d[off] == 2 && d[off + 1] == 2);
+            ASSERT_EQ(d[off + 2] * 256 + d[off + 3], im->w);
+        }
+        free(d);
+        image_t *back = image_read_hdr(path, NULL);
+        ASSERT(back);
+        check_roundtrip(im, back);
+        image_free(back);
+        image_free(im);
+    }
+    /* A constant image compresses: far fewer bytes than flat. */
+    image_t *c = image_new(256, 64);
+    for (int i = 0; i < 256 * 64 * 3; i++)
+        c->px[i] = 0.75f;
+    char path[512];
+    snprintf(path, sizeof path, "%s/const.hdr", test_tmpdir());
+    ASSERT(image_write_hdr(c, path, NULL) == 0);
+    struct stat st;
+    ASSERT(stat(path, &st) == 0);
+    ASSERT(st.st_size < 256 * 64 * 4 / 10);
+    image_t *back = image_read_hdr(path, NULL);
+    ASSERT(back);
+    check_roundtrip(c, back);
+    image_free(back);
+    image_free(c);
+}
+
+TEST(image_hdr_reader_rejects_bad_files)
+{
+    char path[512];
+    snprintf(path, sizeof path, "%s/bad.hdr", test_tmpdir());
+#define BAD(lit) {lit, sizeof lit - 1}
+    struct { const char *d; size_t n; } bad[] = {
+        BAD("P6\n1 1\n255\n"),                                        /* not Radiance */
+        BAD("#?RADIANCE\nFORMAT=32-bit_rle_xyze\n\n-Y 1 +X 1\n\1\1\1\1"), /* other format */
+        BAD("#?RADIANCE\n\n+X 1 -Y 1\n\1\1\1\1"),                     /* orientation */
+        BAD("#?RADIANCE\n\n-Y 2 +X 1\n\1\1\1\1"),                     /* truncated */
+        BAD("#?RADIANCE\n\n-Y 1 +X 8\n\2\2\0\10\377\1"),              /* truncated RLE */
+        BAD("#?RADIANCE\n\n-Y 1 +X 8\n\2\2\0\10\0"),                  /* zero count */
+        BAD("#?RADIANCE\n\n-Y 0 +X 4\n"),                             /* empty */
+        BAD("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n"),                   /* no resolution */
+    };
+#undef BAD
+    for (int i = 0; i < (int)RB_COUNTOF(bad); i++) {
+        FILE *f = fopen(path, "wb");
+        fwrite(bad[i].d, 1, bad[i].n, f);
+        fclose(f);
+        rb_err_t err = {{0}};
+        ASSERT(image_read_hdr(path, &err) == NULL);
+        ASSERT(strstr(err.msg, path));
+    }
+    rb_err_t err = {{0}};
+    ASSERT(image_read_hdr("/nonexistent/x.hdr", &err) == NULL);
+    ASSERT(strstr(err.msg, "/nonexistent/x.hdr"));
+}
+
+/* The curve, written again from its definition in image.h. */
+static double ref_curve(double radiance, double stops)
+{
+    double x = radiance * pow(2.0, stops);
+    if (!(x > 0))
+        return 0;
+    double y = x / (1 + x);
+    return y <= 0.0031308 ? 12.92 * y : 1.055 * pow(y, 1 / 2.4) - 0.055;
+}
+
+TEST(image_tonemap_curve)
+{
+    ASSERT(image_tonemap(0, 0) == 0);
+    ASSERT(image_tonemap(-1, 0) == 0);
+    ASSERT(image_tonemap(NAN, 0) == 0);
+    ASSERT(image_tonemap(INFINITY, 0) <= 1.0 + 1e-12);
+    ASSERT_EQ(image_tonemap8(1e30, 0), 255);
+    /* Radiance 1 at exposure 0 is Reinhard 0.5: sRGB(0.5) = 0.7354 -> 188. */
+    ASSERT_EQ(image_tonemap8(1.0, 0), 188);
+    double prev = -1;
+    int prev8 = -1;
+    for (int i = 0; i <= 4000; i++) {
+        double r = pow(10, -5 + i * 0.0025); /* 1e-5 .. 1e5 */
+        double v = image_tonemap(r, 0);
+        ASSERT(v > prev); /* strictly increasing */
+        ASSERT(v >= 0 && v < 1);
+        ASSERT(image_tonemap8(r, 0) >= prev8);
+        prev = v;
+        prev8 = image_tonemap8(r, 0);
+        ASSERT_NEAR(v, ref_curve(r, 0), 1e-12);
+        /* One stop of exposure doubles the linear value before the curve. */
+        ASSERT_NEAR(image_tonemap(r, 1), image_tonemap(2 * r, 0), 1e-12);
+        ASSERT_NEAR(image_tonemap(r, -2), image_tonemap(r / 4, 0), 1e-12);
+        ASSERT_NEAR(image_tonemap(r, 1.5), ref_curve(r, 1.5), 1e-12);
+    }
+}
+
+TEST(image_png_read_back_by_libpng)
+{
+    int w = 13, h = 7;
+    image_t *im = image_new(w, h);
+    for (int y = 0; y < h; y++)
+        for (int x = 0; x < w; x++) {
+            float *p = image_at(im, x, y);
+            p[0] = (float)(x * 0.3);
+            p[1] = (float)(y * 0.5);
+            p[2] = (float)((x + y) * 0.01);
+        }
+    char path[512];
+    snprintf(path, sizeof path, "%s/t.png", test_tmpdir());
+    for (int stops = -1; stops <= 2; stops++) {
+        ASSERT(image_write_png(im, path, stops, NULL) == 0);
+        png_image pi;
+        memset(&pi, 0, sizeof pi);
+        pi.version = PNG_IMAGE_VERSION;
+        ASSERT(png_image_begin_read_from_file(&pi, path));
+        ASSERT_EQ(pi.width, (unsigned)w);
+        ASSERT_EQ(pi.height, (unsigned)h);
+        pi.format = PNG_FORMAT_RGB;
+        unsigned char *buf = malloc(PNG_IMAGE_SIZE(pi));
+        ASSERT(png_image_finish_read(&pi, NULL, buf, 0, NULL));
+        for (int y = 0; y < h; y++)
+            for (int x = 0; x < w; x++)
+                for (int k = 0; k < 3; k++) {
+                    double want = ref_curve(image_at(im, x, y)[k], stops) * 255;
+                    ASSERT(fabs(buf[(y * w + x) * 3 + k] - want) <= 0.5 + 1e-9);
+                }
+        free(buf);
+        png_image_free(&pi);
+    }
+    image_free(im);
+}
+
+static int count_entries(const char *dir)
+{
+    DIR *d = opendir(dir);
+    ASSERT(d);
+    int n = 0;
+    struct dirent *e;
+    while ((e = readdir(d)))
+        if (strcmp(e->d_name, ".") && strcmp(e->d_name, ".."))
+            n++;
+    closedir(d);
+    return n;
+}
+
+TEST(image_unwritable_paths)
+{
+    image_t *im = make_image(16, 4, 3);
+    char path[600], dir[512];
+    /* A directory that does not exist. */
+    snprintf(path, sizeof path, "%s/missing/out.hdr", test_tmpdir());
+    rb_err_t err = {{0}};
+    ASSERT_EQ(image_write_hdr(im, path, &err), RB_EIO);
+    ASSERT(strstr(err.msg, path));
+    memset(&err, 0, sizeof err);
+    snprintf(path, sizeof path, "%s/missing/out.png", test_tmpdir());
+    ASSERT_EQ(image_write_png(im, path, 0, &err), RB_EIO);
+    ASSERT(strstr(err.msg, path));
+    /* The final name is a directory: everything is written, the rename
+     * fails, and the temporary must not be left behind. */
+    snprintf(dir, sizeof dir, "%s/sub", test_tmpdir());
+    ASSERT(mkdir(dir, 0755) == 0);
+    snprintf(path, sizeof path, "%s/taken", dir);
+    ASSERT(mkdir(path, 0755) == 0);
+    memset(&err, 0, sizeof err);
+    ASSERT_EQ(image_write_hdr(im, path, &err), RB_EIO);
+    ASSERT(strstr(err.msg, path));
+    memset(&err, 0, sizeof err);
+    ASSERT_EQ(image_write_png(im, path, 0, &err), RB_EIO);
+    ASSERT(strstr(err.msg, path));
+    ASSERT_EQ(count_entries(dir), 1);
+    image_free(im);
+}
