@@ -1,0 +1,635 @@
+/*
+ * pvs.c - the potentially visible set of every leaf (pvs.h), by Quake vis's
+ * portal flow.
+ *
+ * Sight passes only through open portals between empty leaves; each such
+ * portal is used in both directions ("directed portals", plane normal
+ * pointing into the leaf it leads to). Two passes per directed portal:
+ *
+ *   base    which portals might be seen through it at all: those with a
+ *           point beyond its plane, while it has a point behind theirs,
+ *           reachable through leaves by such portals (BasePortalVis and
+ *           SimpleFlood). A valid, loose PVS on its own.
+ *   flow    the chains of portals a sight line from the source could take
+ *           (RecursiveLeafFlow): the next portal is clipped to the front of
+ *           the source and of the portal just passed, and by the separating
+ *           planes between the source and the passed portal; if anything is
+ *           left, the leaf behind it is visible and the flow goes on.
+ *
+ * Conservativeness under rounding: every clip keeps what lies within eps
+ * behind its plane (the plane is moved back by eps before cutting, and
+ * points within tau of the moved plane are kept as they are), a separating
+ * plane is only used when the source is behind it and the pass in front of
+ * it to within tau, and a portal whose windings could not be clipped
+ * robustly is simply not clipped. Windings therefore only grow. The base
+ * pass drops a portal only when it lies within tau of the source's plane,
+ * which removes lines that would graze the plane to within tau.
+ *
+ * Determinism: each source portal's flow reads the shared base result and
+ * writes its own row; rows are merged in leaf order. Nothing depends on the
+ * thread schedule. The one pruning used ("nothing new can be seen through
+ * p") looks only at the source's own row, which its thread alone writes.
+ *
+ * Memory: two bit vectors over directed portals per directed portal (P^2/4
+ * bytes: 100 MB at 20,000 directed portals), plus an uncompressed leaf
+ * matrix while the rows are merged.
+ */
+#include "pvs.h"
+#include "threads.h"
+
+#include <assert.h>
+#include <stdatomic.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* A portal seen from the leaf it leaves. */
+typedef struct vportal {
+    winding_t *w;  /* wound with pl */
+    plane_t pl;    /* normal points into `to` */
+    int from, to;
+    vec3_t center;
+    double radius;
+    int nflood;
+} vportal_t;
+
+typedef struct vthread {
+    uint64_t **might; /* per recursion depth */
+    int ndepth;
+    int *stack;       /* leaves to flood */
+    uint64_t *tested, *passed; /* base-pass cache of the portal front test */
+} vthread_t;
+
+typedef struct vis {
+    const bsp_t *b;
+    vportal_t *vp;
+    int nvp;
+    int *leaf_first; /* directed portals leaving each leaf (CSR) */
+    int *leaf_vp;
+    int words;       /* 64-bit words per portal bit vector */
+    uint64_t *flood; /* nvp x words: might see (base pass) */
+    uint64_t *seen;  /* nvp x words: does see (flow) */
+    int *order;      /* flow order: largest flood first */
+    double margin, tau;
+    vthread_t *th;
+    atomic_int done;
+    int total, last_pct;
+    pvs_progress_fn progress;
+    void *progress_ud;
+} vis_t;
+
+static inline int bit_get(const uint64_t *v, int i)
+{
+    return (int)((v[i >> 6] >> (i & 63)) & 1);
+}
+
+static inline void bit_set(uint64_t *v, int i)
+{
+    v[i >> 6] |= 1ull << (i & 63);
+}
+
+/* ---- clipping ------------------------------------------------------------ */
+
+/* The part of w with plane_dist(pl) >= -margin, as a new winding, or NULL
+ * if it has no area; *cut = 0 if nothing was removed (and NULL returned
+ * only for a winding entirely behind). Points within tau of the moved
+ * plane are kept where they are: they can only enlarge the result. */
+static winding_t *vis__clip_new(const winding_t *w, plane_t pl, double margin, double tau, int *cut)
+{
+    double dstack[64], *d = w->n < 64 ? dstack : rb_malloc((size_t)(w->n + 1) * sizeof *d);
+    int front = 0, back = 0;
+    double shift = pl.d - margin;
+    for (int i = 0; i < w->n; i++) {
+        d[i] = v3_dot(pl.n, w->p[i]) - shift;
+        if (d[i] > tau)
+            front++;
+        else if (d[i] < -tau)
+            back++;
+    }
+    winding_t *r = NULL;
+    *cut = back > 0;
+    if (!back) {
+        r = winding_copy(w);
+    } else if (front) {
+        r = winding_new(2 * w->n + 2);
+        for (int i = 0; i < w->n; i++) {
+            int j = (i + 1) % w->n;
+            double di = d[i], dj = d[j];
+            if (di >= -tau)
+                r->p[r->n++] = w->p[i];
+            /* A crossing from clearly in front to clearly behind, or back. */
+            if ((di > tau && dj < -tau) || (di < -tau && dj > tau)) {
+                double t = di / (di - dj);
+                r->p[r->n++] = v3_lerp(w->p[i], w->p[j], t);
+            }
+        }
+        if (r->n < 3) {
+            winding_free(r);
+            r = NULL;
+        }
+    }
+    if (d != dstack)
+        free(d);
+    return r;
+}
+
+/* The same, taking w: returns w itself when nothing is cut. */
+static winding_t *vis__clip(winding_t *w, plane_t pl, double margin, double tau)
+{
+    int cut;
+    /* Cheap pre-check: nothing behind means nothing to do. */
+    double shift = pl.d - margin;
+    int behind = 0;
+    for (int i = 0; i < w->n && !behind; i++)
+        behind = v3_dot(pl.n, w->p[i]) - shift < -tau;
+    if (!behind)
+        return w;
+    winding_t *r = vis__clip_new(w, pl, margin, tau, &cut);
+    winding_free(w);
+    return r;
+}
+
+/* Clip target by the planes through an edge of `source` and a point of
+ * `pass` that have source behind and pass in front: every line from source
+ * through pass ends in front of them. With flip, keep the other side (the
+ * roles of the two windings exchanged by the caller). Takes target. */
+static winding_t *vis__separate(const vis_t *v, const winding_t *source, const winding_t *pass,
+                                winding_t *target, int flip)
+{
+    double tau = v->tau;
+    for (int i = 0; i < source->n; i++) {
+        int l = (i + 1) % source->n;
+        vec3_t v1 = v3_sub(source->p[l], source->p[i]);
+        double l1 = v3_len(v1);
+        if (l1 <= tau)
+            continue;
+        for (int j = 0; j < pass->n; j++) {
+            vec3_t v2 = v3_sub(pass->p[j], source->p[i]);
+            vec3_t n = v3_cross(v1, v2);
+            double len = v3_len(n);
+            if (!(len > 1e-9 * l1 * v3_len(v2)))
+                continue; /* the point is on the edge's line */
+            n = v3_scale(n, 1.0 / len);
+            plane_t pl = {n, v3_dot(n, pass->p[j])};
+            double smin = INFINITY, smax = -INFINITY;
+            for (int k = 0; k < source->n; k++) {
+                double d = plane_dist(pl, source->p[k]);
+                smin = fmin(smin, d);
+                smax = fmax(smax, d);
+            }
+            if (smax <= tau && smin >= -tau)
+                continue; /* the source's own plane */
+            if (smax > tau && smin < -tau)
+                continue; /* source on both sides: not an edge plane after all */
+            if (smax > tau)
+                pl = plane_flip(pl); /* now the source is behind */
+            int ok = 1, ahead = 0;
+            for (int k = 0; k < pass->n && ok; k++) {
+                double d = plane_dist(pl, pass->p[k]);
+                if (d < -tau)
+                    ok = 0;
+                else if (d > tau)
+                    ahead = 1;
+            }
+            if (!ok || !ahead)
+                continue; /* not separating, or the pass lies on it */
+            if (flip)
+                pl = plane_flip(pl);
+            target = vis__clip(target, pl, v->margin, tau);
+            if (!target)
+                return NULL;
+        }
+    }
+    return target;
+}
+
+/* ---- base pass ------------------------------------------------------------ */
+
+/* Might a line through p (forward) reach q? q has a point beyond p's plane
+ * and p a point behind q's. */
+static int vis__front(const vis_t *v, const vportal_t *p, const vportal_t *q)
+{
+    double tau = v->tau;
+    if (plane_dist(p->pl, q->center) + q->radius <= tau)
+        return 0;
+    if (plane_dist(q->pl, p->center) - p->radius >= -tau)
+        return 0;
+    int k;
+    for (k = 0; k < q->w->n; k++)
+        if (plane_dist(p->pl, q->w->p[k]) > tau)
+            break;
+    if (k == q->w->n)
+        return 0;
+    for (k = 0; k < p->w->n; k++)
+        if (plane_dist(q->pl, p->w->p[k]) < -tau)
+            break;
+    return k < p->w->n;
+}
+
+static void vis__progress(vis_t *v, int thread)
+{
+    int d = atomic_fetch_add(&v->done, 1) + 1;
+    if (thread != 0 || !v->progress || v->total <= 0)
+        return;
+    int pct = (int)((long long)d * 100 / v->total);
+    if (pct > v->last_pct) {
+        v->last_pct = pct;
+        v->progress(v->progress_ud, d, v->total);
+    }
+}
+
+static void vis__base(void *ud, int pi, int thread)
+{
+    vis_t *v = ud;
+    vthread_t *th = &v->th[thread];
+    const vportal_t *p = &v->vp[pi];
+    uint64_t *flood = v->flood + (size_t)pi * v->words;
+    memset(th->tested, 0, (size_t)v->words * sizeof *th->tested);
+    int sp = 0, n = 0;
+    th->stack[sp++] = p->to;
+    while (sp) {
+        int leaf = th->stack[--sp];
+        for (int k = v->leaf_first[leaf]; k < v->leaf_first[leaf + 1]; k++) {
+            int qi = v->leaf_vp[k];
+            if (qi == pi || bit_get(flood, qi))
+                continue;
+            if (!bit_get(th->tested, qi)) {
+                bit_set(th->tested, qi);
+                if (vis__front(v, p, &v->vp[qi]))
+                    bit_set(th->passed, qi);
+                else
+                    th->passed[qi >> 6] &= ~(1ull << (qi & 63));
+            }
+            if (!bit_get(th->passed, qi))
+                continue;
+            bit_set(flood, qi);
+            n++;
+            /* Each portal is pushed once (its bit guards it), so the stack
+             * never holds more than nvp leaves. */
+            assert(sp < v->nvp + 1);
+            th->stack[sp++] = v->vp[qi].to;
+        }
+    }
+    v->vp[pi].nflood = n;
+    vis__progress(v, thread);
+}
+
+/* ---- flow ------------------------------------------------------------------ */
+
+typedef struct vstack {
+    const winding_t *source;
+    const winding_t *pass;  /* NULL before the first portal beyond the source */
+    plane_t pass_plane;     /* plane of the last portal passed */
+    const uint64_t *might;
+} vstack_t;
+
+static uint64_t *vis__might(vis_t *v, vthread_t *th, int depth)
+{
+    if (depth >= th->ndepth) {
+        int n = RB_MAX(depth + 1, th->ndepth * 2);
+        th->might = rb_realloc(th->might, (size_t)n * sizeof *th->might);
+        for (int i = th->ndepth; i < n; i++)
+            th->might[i] = rb_malloc((size_t)v->words * sizeof(uint64_t));
+        th->ndepth = n;
+    }
+    return th->might[depth];
+}
+
+static void vis__flow(vis_t *v, vthread_t *th, const vportal_t *src, uint64_t *seen, int leaf,
+                      int depth, const vstack_t *prev)
+{
+    uint64_t *might = vis__might(v, th, depth);
+    for (int k = v->leaf_first[leaf]; k < v->leaf_first[leaf + 1]; k++) {
+        int pi = v->leaf_vp[k];
+        if (!bit_get(prev->might, pi))
+            continue;
+        const uint64_t *pf = v->flood + (size_t)pi * v->words;
+        uint64_t more = 0;
+        for (int w = 0; w < v->words; w++) {
+            might[w] = prev->might[w] & pf[w];
+            more |= might[w] & ~seen[w];
+        }
+        /* Everything p could lead to is already seen, and p itself. */
+        if (!more && bit_get(seen, pi))
+            continue;
+        const vportal_t *p = &v->vp[pi];
+        int cut;
+        winding_t *target = vis__clip_new(p->w, src->pl, v->margin, v->tau, &cut);
+        if (!target)
+            continue;
+        winding_t *source = vis__clip_new(prev->source, plane_flip(p->pl), v->margin, v->tau, &cut);
+        if (!source) {
+            winding_free(target);
+            continue;
+        }
+        if (prev->pass) {
+            target = vis__clip(target, prev->pass_plane, v->margin, v->tau);
+            if (target)
+                target = vis__separate(v, source, prev->pass, target, 0);
+            if (target)
+                target = vis__separate(v, prev->pass, source, target, 1);
+            if (!target) {
+                winding_free(source);
+                continue;
+            }
+        }
+        bit_set(seen, pi);
+        vstack_t next = {source, target, p->pl, might};
+        vis__flow(v, th, src, seen, p->to, depth + 1, &next);
+        winding_free(source);
+        winding_free(target);
+    }
+}
+
+static void vis__flow_one(void *ud, int index, int thread)
+{
+    vis_t *v = ud;
+    int pi = v->order[index];
+    const vportal_t *src = &v->vp[pi];
+    uint64_t *seen = v->seen + (size_t)pi * v->words;
+    vstack_t first = {src->w, NULL, src->pl, v->flood + (size_t)pi * v->words};
+    vis__flow(v, &v->th[thread], src, seen, src->to, 0, &first);
+    vis__progress(v, thread);
+}
+
+/* qsort has no user pointer in C11: sort (key, index) pairs instead. */
+typedef struct vkey {
+    int key, index;
+} vkey_t;
+
+static int vis__cmp_key(const void *a, const void *b)
+{
+    const vkey_t *x = a, *y = b;
+    if (x->key != y->key)
+        return x->key > y->key ? -1 : 1;
+    return x->index < y->index ? -1 : x->index > y->index;
+}
+
+/* ---- setup ----------------------------------------------------------------- */
+
+static void vis__add(vis_t *v, const winding_t *w, plane_t pl, int from, int to, int reverse)
+{
+    vportal_t *p = &v->vp[v->nvp++];
+    p->w = reverse ? winding_reverse(w) : winding_copy(w);
+    p->pl = pl;
+    p->from = from;
+    p->to = to;
+    p->center = winding_centroid(p->w);
+    double r = 0;
+    for (int i = 0; i < p->w->n; i++)
+        r = fmax(r, v3_dist(p->center, p->w->p[i]));
+    p->radius = r * (1 + 1e-9);
+    p->nflood = 0;
+}
+
+static void vis__setup(vis_t *v, const bsp_t *b, const portal_set_t *ps)
+{
+    v->b = b;
+    v->vp = rb_malloc((size_t)(2 * ps->n + 1) * sizeof *v->vp);
+    v->nvp = 0;
+    for (int i = 0; i < ps->n; i++) {
+        const portal_t *p = &ps->p[i];
+        if (!p->open || p->leaf[0] < 0 || p->leaf[1] < 0)
+            continue;
+        if (b->leaves[p->leaf[0]].solid || b->leaves[p->leaf[1]].solid)
+            continue;
+        /* p->plane points from leaf[1] into leaf[0]. */
+        vis__add(v, p->w, p->plane, p->leaf[1], p->leaf[0], 0);
+        vis__add(v, p->w, plane_flip(p->plane), p->leaf[0], p->leaf[1], 1);
+    }
+    v->leaf_first = rb_calloc((size_t)b->nleaves + 1, sizeof *v->leaf_first);
+    for (int i = 0; i < v->nvp; i++)
+        v->leaf_first[v->vp[i].from + 1]++;
+    for (int l = 0; l < b->nleaves; l++)
+        v->leaf_first[l + 1] += v->leaf_first[l];
+    v->leaf_vp = rb_malloc((size_t)(v->nvp + 1) * sizeof *v->leaf_vp);
+    int *fill = rb_malloc((size_t)b->nleaves * sizeof *fill);
+    memcpy(fill, v->leaf_first, (size_t)b->nleaves * sizeof *fill);
+    for (int i = 0; i < v->nvp; i++)
+        v->leaf_vp[fill[v->vp[i].from]++] = i;
+    free(fill);
+    v->words = (v->nvp + 63) / 64;
+    if (v->words == 0)
+        v->words = 1;
+    v->flood = rb_calloc((size_t)v->nvp * v->words + 1, sizeof *v->flood);
+    v->seen = rb_calloc((size_t)v->nvp * v->words + 1, sizeof *v->seen);
+    v->margin = b->eps;
+    v->tau = b->eps * 1e-3;
+}
+
+static void vis__free(vis_t *v, int nthreads)
+{
+    for (int i = 0; i < v->nvp; i++)
+        winding_free(v->vp[i].w);
+    free(v->vp);
+    free(v->leaf_first);
+    free(v->leaf_vp);
+    free(v->flood);
+    free(v->seen);
+    free(v->order);
+    if (v->th)
+        for (int t = 0; t < nthreads; t++) {
+            for (int d = 0; d < v->th[t].ndepth; d++)
+                free(v->th[t].might[d]);
+            free(v->th[t].might);
+            free(v->th[t].stack);
+            free(v->th[t].tested);
+            free(v->th[t].passed);
+        }
+    free(v->th);
+}
+
+/* ---- rows ------------------------------------------------------------------ */
+
+size_t pvs_compress_row(const uint8_t *row, int row_bytes, uint8_t *out)
+{
+    size_t o = 0;
+    for (int j = 0; j < row_bytes; j++) {
+        out[o++] = row[j];
+        if (row[j])
+            continue;
+        int rep = 1;
+        while (j + 1 < row_bytes && !row[j + 1] && rep < 255) {
+            rep++;
+            j++;
+        }
+        out[o++] = (uint8_t)rep;
+    }
+    return o;
+}
+
+int pvs_decompress_row(const uint8_t *in, size_t in_len, uint8_t *row, int row_bytes)
+{
+    size_t i = 0;
+    int o = 0;
+    int rc = 0;
+    while (o < row_bytes) {
+        if (i >= in_len) {
+            rc = RB_EPARSE;
+            break;
+        }
+        uint8_t c = in[i++];
+        if (c) {
+            row[o++] = c;
+            continue;
+        }
+        if (i >= in_len) {
+            rc = RB_EPARSE;
+            break;
+        }
+        int rep = in[i++];
+        if (rep == 0 || rep > row_bytes - o) {
+            rc = RB_EPARSE;
+            break;
+        }
+        memset(row + o, 0, (size_t)rep);
+        o += rep;
+    }
+    if (rc && o < row_bytes)
+        memset(row + o, 0, (size_t)(row_bytes - o));
+    return rc;
+}
+
+void pvs_row(const pvs_t *v, int leaf, uint8_t *row)
+{
+    assert(leaf >= 0 && leaf < v->nleaves);
+    int rc = pvs_decompress_row(v->data + v->row_offset[leaf],
+                                v->row_offset[leaf + 1] - v->row_offset[leaf], row, v->row_bytes);
+    assert(rc == 0);
+    (void)rc;
+}
+
+int pvs_visible(const pvs_t *v, int a, int b)
+{
+    if (a < 0 || b < 0 || a >= v->nleaves || b >= v->nleaves)
+        return 0;
+    uint8_t stack[512], *row = v->row_bytes <= 512 ? stack : rb_malloc((size_t)v->row_bytes);
+    pvs_row(v, a, row);
+    int r = (row[b >> 3] >> (b & 7)) & 1;
+    if (row != stack)
+        free(row);
+    return r;
+}
+
+double pvs_density(const pvs_t *v, const bsp_t *b)
+{
+    int empty = 0;
+    for (int l = 0; l < b->nleaves; l++)
+        empty += !b->leaves[l].solid;
+    return empty ? (double)v->visible_pairs / empty : 0;
+}
+
+size_t pvs_memory(const pvs_t *v)
+{
+    if (!v)
+        return 0;
+    return sizeof *v + v->row_offset[v->nleaves] + (size_t)(v->nleaves + 1) * sizeof *v->row_offset;
+}
+
+void pvs_free(pvs_t *v)
+{
+    if (!v)
+        return;
+    free(v->data);
+    free(v->row_offset);
+    free(v);
+}
+
+/* ---- build ----------------------------------------------------------------- */
+
+pvs_t *pvs_build(const bsp_t *b, const portal_set_t *ps, const pvs_opts_t *opts, rb_err_t *err)
+{
+    if (!b || !ps || ps->nleaves != b->nleaves) {
+        rb_err_set(err, RB_EINVAL, "pvs_build: portals do not belong to this tree");
+        return NULL;
+    }
+    double t0 = rb_now();
+    int nthreads = threads_count(opts ? opts->threads : 0);
+    vis_t v;
+    memset(&v, 0, sizeof v);
+    vis__setup(&v, b, ps);
+    v.progress = opts ? opts->progress : NULL;
+    v.progress_ud = opts ? opts->progress_ud : NULL;
+    v.total = 2 * v.nvp;
+    v.last_pct = -1;
+    atomic_init(&v.done, 0);
+    v.th = rb_calloc((size_t)nthreads, sizeof *v.th);
+    for (int t = 0; t < nthreads; t++) {
+        v.th[t].stack = rb_malloc((size_t)(v.nvp + 2) * sizeof *v.th[t].stack);
+        v.th[t].tested = rb_calloc((size_t)v.words, sizeof(uint64_t));
+        v.th[t].passed = rb_calloc((size_t)v.words, sizeof(uint64_t));
+    }
+
+    /* Base pass, then the flow, largest candidate sets first so that the
+     * long ones do not end up last on one thread. */
+    threads_run(v.nvp, nthreads, vis__base, &v);
+    vkey_t *keys = rb_malloc((size_t)(v.nvp + 1) * sizeof *keys);
+    for (int i = 0; i < v.nvp; i++)
+        keys[i] = (vkey_t){v.vp[i].nflood, i};
+    qsort(keys, (size_t)v.nvp, sizeof *keys, vis__cmp_key);
+    v.order = rb_malloc((size_t)(v.nvp + 1) * sizeof *v.order);
+    for (int i = 0; i < v.nvp; i++)
+        v.order[i] = keys[i].index;
+    free(keys);
+    threads_run(v.nvp, nthreads, vis__flow_one, &v);
+
+    /* Leaf rows: the leaf, the leaves behind its portals, and every leaf
+     * behind a portal its portals' flows reached; then made symmetric. */
+    int nl = b->nleaves, rb = (nl + 7) / 8;
+    uint8_t *m = rb_calloc((size_t)nl * rb, 1);
+    for (int l = 0; l < nl; l++) {
+        if (b->leaves[l].solid)
+            continue;
+        uint8_t *row = m + (size_t)l * rb;
+        row[l >> 3] |= (uint8_t)(1u << (l & 7));
+        for (int k = v.leaf_first[l]; k < v.leaf_first[l + 1]; k++) {
+            int pi = v.leaf_vp[k];
+            int to = v.vp[pi].to;
+            row[to >> 3] |= (uint8_t)(1u << (to & 7));
+            const uint64_t *s = v.seen + (size_t)pi * v.words;
+            for (int w = 0; w < v.words; w++)
+                for (uint64_t x = s[w]; x; x &= x - 1) {
+                    int q = w * 64 + __builtin_ctzll(x);
+                    int t = v.vp[q].to;
+                    row[t >> 3] |= (uint8_t)(1u << (t & 7));
+                }
+        }
+    }
+    for (int a = 0; a < nl; a++) {
+        const uint8_t *row = m + (size_t)a * rb;
+        for (int j = 0; j < rb; j++)
+            for (unsigned x = row[j]; x; x &= x - 1) {
+                int c = j * 8 + __builtin_ctz(x);
+                m[(size_t)c * rb + (a >> 3)] |= (uint8_t)(1u << (a & 7));
+            }
+    }
+
+    pvs_t *pv = rb_calloc(1, sizeof *pv);
+    pv->nleaves = nl;
+    pv->row_bytes = rb;
+    pv->row_offset = rb_malloc((size_t)(nl + 1) * sizeof *pv->row_offset);
+    size_t cap = 1024, len = 0;
+    pv->data = rb_malloc(cap);
+    uint8_t *tmp = rb_malloc((size_t)2 * rb + 2);
+    for (int l = 0; l < nl; l++) {
+        uint8_t *row = m + (size_t)l * rb;
+        if (b->leaves[l].solid)
+            memset(row, 0, (size_t)rb);
+        for (int j = 0; j < rb; j++)
+            pv->visible_pairs += __builtin_popcount(row[j]);
+        size_t n = pvs_compress_row(row, rb, tmp);
+        while (len + n > cap)
+            cap *= 2;
+        pv->data = rb_realloc(pv->data, cap);
+        memcpy(pv->data + len, tmp, n);
+        pv->row_offset[l] = len;
+        len += n;
+    }
+    pv->row_offset[nl] = len;
+    free(tmp);
+    free(m);
+    vis__free(&v, nthreads);
+    if (opts && opts->progress)
+        opts->progress(opts->progress_ud, v.total, v.total);
+    pv->build_s = rb_now() - t0;
+    return pv;
+}
