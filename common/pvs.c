@@ -42,6 +42,10 @@
 #include <stdlib.h>
 #include <string.h>
 
+/* Flow waves (see pvs_build). More waves prune more and cost one thread
+ * start-up each. */
+#define PVS_WAVES 64
+
 /* A portal seen from the leaf it leaves. */
 typedef struct vportal {
     winding_t *w;  /* wound with pl */
@@ -50,10 +54,15 @@ typedef struct vportal {
     vec3_t center;
     double radius;
     int nflood;
+    int wave;      /* flow wave; earlier waves' results are final */
 } vportal_t;
+
+typedef struct vsep vsep_t;
 
 typedef struct vthread {
     uint64_t **might; /* per recursion depth */
+    uint64_t **fmight; /* per depth: the candidates after pruning */
+    vsep_t **sep;     /* per recursion depth: separators of its source and pass */
     int ndepth;
     int *stack;       /* leaves to flood */
     uint64_t *tested, *passed; /* base-pass cache of the portal front test */
@@ -68,7 +77,9 @@ typedef struct vis {
     int words;       /* 64-bit words per portal bit vector */
     uint64_t *flood; /* nvp x words: might see (base pass) */
     uint64_t *seen;  /* nvp x words: does see (flow) */
-    int *order;      /* flow order: largest flood first */
+    int *order;      /* flow order: by wave, largest flood first within one */
+    int nwaves, cur_wave;
+    int *wave_first; /* order[wave_first[w] ..] is wave w */
     double margin, tau;
     vthread_t *th;
     atomic_int done;
@@ -148,57 +159,140 @@ static winding_t *vis__clip(winding_t *w, plane_t pl, double margin, double tau)
     return r;
 }
 
-/* Clip target by the planes through an edge of `source` and a point of
- * `pass` that have source behind and pass in front: every line from source
- * through pass ends in front of them. With flip, keep the other side (the
- * roles of the two windings exchanged by the caller). Takes target. */
-static winding_t *vis__separate(const vis_t *v, const winding_t *source, const winding_t *pass,
-                                winding_t *target, int flip)
+/* A list of clipping planes (the separators of one source and pass). */
+struct vsep {
+    plane_t *pl;
+    int n, cap;
+    int valid;
+};
+
+/* The planes through an edge of `source` and a point of `pass` that have
+ * source behind and pass in front: every line from source through pass
+ * ends in front of them. With flip, the other side is kept (the caller
+ * exchanges the roles of the two windings). If out is NULL each plane
+ * clips *target as soon as it is found; otherwise planes are appended to
+ * out. Returns 0 if *target was clipped away. */
+static int vis__separators(const vis_t *v, const winding_t *source, const winding_t *pass, int flip,
+                           vsep_t *out, winding_t **target)
 {
     double tau = v->tau;
     for (int i = 0; i < source->n; i++) {
         int l = (i + 1) % source->n;
-        vec3_t v1 = v3_sub(source->p[l], source->p[i]);
+        vec3_t a = source->p[i], v1 = v3_sub(source->p[l], a);
         double l1 = v3_len(v1);
         if (l1 <= tau)
             continue;
+        /* Of the planes through this edge, only those touching the pass at
+         * an extreme vertex (seen along the edge, the pass spans an angle
+         * below 180 degrees) can have the whole pass on one side: find the
+         * two extremes by 2-D cross products in a basis across the edge.
+         * Whatever is chosen is verified below, so a poor choice can only
+         * lose a plane, never add a wrong one. */
+        vec3_t e = v3_scale(v1, 1.0 / l1);
+        vec3_t ax = fabs(e.x) < 0.6 ? v3(1, 0, 0) : fabs(e.y) < 0.6 ? v3(0, 1, 0) : v3(0, 0, 1);
+        vec3_t bu = v3_norm(v3_cross(e, ax)), bw = v3_cross(e, bu);
+        int jmin = -1, jmax = -1;
+        double umin = 0, wmin = 0, umax = 0, wmax = 0;
         for (int j = 0; j < pass->n; j++) {
-            vec3_t v2 = v3_sub(pass->p[j], source->p[i]);
-            vec3_t n = v3_cross(v1, v2);
-            double len = v3_len(n);
-            if (!(len > 1e-9 * l1 * v3_len(v2)))
-                continue; /* the point is on the edge's line */
-            n = v3_scale(n, 1.0 / len);
-            plane_t pl = {n, v3_dot(n, pass->p[j])};
-            double smin = INFINITY, smax = -INFINITY;
-            for (int k = 0; k < source->n; k++) {
-                double d = plane_dist(pl, source->p[k]);
-                smin = fmin(smin, d);
-                smax = fmax(smax, d);
+            vec3_t r = v3_sub(pass->p[j], a);
+            double ru = v3_dot(r, bu), rw = v3_dot(r, bw);
+            if (ru * ru + rw * rw <= tau * tau)
+                continue; /* on the edge's line */
+            if (jmin < 0 || umin * rw - wmin * ru < 0) {
+                jmin = j;
+                umin = ru;
+                wmin = rw;
             }
-            if (smax <= tau && smin >= -tau)
+            if (jmax < 0 || umax * rw - wmax * ru > 0) {
+                jmax = j;
+                umax = ru;
+                wmax = rw;
+            }
+        }
+        for (int c = 0; c < 2; c++) {
+            int j = c == 0 ? jmin : jmax;
+            if (j < 0 || (c == 1 && j == jmin))
+                continue;
+            vec3_t v2 = v3_sub(pass->p[j], a);
+            /* Unnormalised: distances are compared with tau * len and the
+             * plane is normalised only when it is used. */
+            vec3_t n = v3_cross(v1, v2);
+            double len2 = v3_dot(n, n), l2 = v3_dot(v2, v2);
+            if (!(len2 > 1e-18 * l1 * l1 * l2))
+                continue; /* the point is on the edge's line */
+            double len = sqrt(len2), t = tau * len;
+            double dist = v3_dot(n, pass->p[j]);
+            /* Which side the source is on: the first vertex off the plane
+             * tells (the plane holds an edge of a convex polygon); every
+             * other vertex must agree to within tau, or the plane is not
+             * used. */
+            int k, sgn = 0;
+            for (k = 0; k < source->n; k++) {
+                double d = v3_dot(n, source->p[k]) - dist;
+                if (d > t || d < -t) {
+                    sgn = d > 0 ? 1 : -1;
+                    break;
+                }
+            }
+            if (!sgn)
                 continue; /* the source's own plane */
-            if (smax > tau && smin < -tau)
+            for (k++; k < source->n; k++) {
+                double d = (v3_dot(n, source->p[k]) - dist) * sgn;
+                if (d < -t)
+                    break;
+            }
+            if (k < source->n)
                 continue; /* source on both sides: not an edge plane after all */
-            if (smax > tau)
-                pl = plane_flip(pl); /* now the source is behind */
-            int ok = 1, ahead = 0;
-            for (int k = 0; k < pass->n && ok; k++) {
-                double d = plane_dist(pl, pass->p[k]);
-                if (d < -tau)
-                    ok = 0;
-                else if (d > tau)
+            /* Turn it so the source is behind; the pass must be in front
+             * (to within tau) and not lie on it. */
+            if (sgn > 0) {
+                n = v3_neg(n);
+                dist = -dist;
+            }
+            int ahead = 0;
+            for (k = 0; k < pass->n; k++) {
+                double d = v3_dot(n, pass->p[k]) - dist;
+                if (d < -t)
+                    break;
+                if (d > t)
                     ahead = 1;
             }
-            if (!ok || !ahead)
-                continue; /* not separating, or the pass lies on it */
+            if (k < pass->n || !ahead)
+                continue;
+            plane_t pl = {v3_scale(n, 1.0 / len), dist / len};
             if (flip)
                 pl = plane_flip(pl);
-            target = vis__clip(target, pl, v->margin, tau);
-            if (!target)
-                return NULL;
+            if (out) {
+                rb_grow(&out->pl, &out->cap, out->n + 1, sizeof *out->pl);
+                out->pl[out->n++] = pl;
+            } else {
+                *target = vis__clip(*target, pl, v->margin, tau);
+                if (!*target)
+                    return 0;
+            }
         }
     }
+    return 1;
+}
+
+/* Clip target (taken) by the separating planes of source and pass, both
+ * ways round. With a cache, the planes are computed once into it. */
+static winding_t *vis__separate(const vis_t *v, const winding_t *source, const winding_t *pass,
+                                winding_t *target, vsep_t *cache)
+{
+    if (!cache) {
+        if (vis__separators(v, source, pass, 0, NULL, &target))
+            vis__separators(v, pass, source, 1, NULL, &target);
+        return target;
+    }
+    if (!cache->valid) {
+        cache->n = 0;
+        vis__separators(v, source, pass, 0, cache, NULL);
+        vis__separators(v, pass, source, 1, cache, NULL);
+        cache->valid = 1;
+    }
+    for (int i = 0; i < cache->n && target; i++)
+        target = vis__clip(target, cache->pl[i], v->margin, v->tau);
     return target;
 }
 
@@ -287,8 +381,13 @@ static uint64_t *vis__might(vis_t *v, vthread_t *th, int depth)
     if (depth >= th->ndepth) {
         int n = RB_MAX(depth + 1, th->ndepth * 2);
         th->might = rb_realloc(th->might, (size_t)n * sizeof *th->might);
-        for (int i = th->ndepth; i < n; i++)
+        th->sep = rb_realloc(th->sep, (size_t)n * sizeof *th->sep);
+        th->fmight = rb_realloc(th->fmight, (size_t)n * sizeof *th->fmight);
+        for (int i = th->ndepth; i < n; i++) {
             th->might[i] = rb_malloc((size_t)v->words * sizeof(uint64_t));
+            th->fmight[i] = rb_malloc((size_t)v->words * sizeof(uint64_t));
+            th->sep[i] = rb_calloc(1, sizeof *th->sep[i]);
+        }
         th->ndepth = n;
     }
     return th->might[depth];
@@ -298,25 +397,64 @@ static void vis__flow(vis_t *v, vthread_t *th, const vportal_t *src, uint64_t *s
                       int depth, const vstack_t *prev)
 {
     uint64_t *might = vis__might(v, th, depth);
+    const uint64_t *pm = prev->might;
+    /* Anything to do here? A candidate portal leaving this leaf. */
+    int any = 0;
+    for (int k = v->leaf_first[leaf]; k < v->leaf_first[leaf + 1] && !any; k++)
+        any = bit_get(pm, v->leaf_vp[k]);
+    if (!any)
+        return;
+    /* The separators of prev's source and pass serve every portal that
+     * does not cut the source: computed once per frame. */
+    vsep_t *sep = th->sep[depth]; /* stable: the array holds pointers */
+    sep->valid = 0;
+    if (prev->pass) {
+        sep->n = 0;
+        vis__separators(v, prev->source, prev->pass, 0, sep, NULL);
+        vis__separators(v, prev->pass, prev->source, 1, sep, NULL);
+        sep->valid = 1;
+        /* Prune the candidates: a portal entirely behind a separator (by
+         * more than the margin) cannot be seen through this pass nor any
+         * pass beyond it, since those lines are a subset of these. */
+        if (sep->n) {
+            uint64_t *fm = th->fmight[depth];
+            for (int w = 0; w < v->words; w++) {
+                uint64_t x = pm[w], keep = x;
+                for (; x; x &= x - 1) {
+                    int q = w * 64 + __builtin_ctzll(x);
+                    const vportal_t *vq = &v->vp[q];
+                    for (int i = 0; i < sep->n; i++)
+                        if (plane_dist(sep->pl[i], vq->center) + vq->radius < -v->margin) {
+                            keep &= ~(1ull << (q & 63));
+                            break;
+                        }
+                }
+                fm[w] = keep;
+            }
+            pm = fm;
+        }
+    }
     for (int k = v->leaf_first[leaf]; k < v->leaf_first[leaf + 1]; k++) {
         int pi = v->leaf_vp[k];
-        if (!bit_get(prev->might, pi))
+        if (!bit_get(pm, pi))
             continue;
-        const uint64_t *pf = v->flood + (size_t)pi * v->words;
+        /* What p itself sees, if final (an earlier wave), bounds what
+         * can be seen through it; else what it might see. */
+        const uint64_t *pf = (v->vp[pi].wave < v->cur_wave ? v->seen : v->flood) + (size_t)pi * v->words;
         uint64_t more = 0;
         for (int w = 0; w < v->words; w++) {
-            might[w] = prev->might[w] & pf[w];
+            might[w] = pm[w] & pf[w];
             more |= might[w] & ~seen[w];
         }
         /* Everything p could lead to is already seen, and p itself. */
         if (!more && bit_get(seen, pi))
             continue;
         const vportal_t *p = &v->vp[pi];
-        int cut;
+        int cut, scut;
         winding_t *target = vis__clip_new(p->w, src->pl, v->margin, v->tau, &cut);
         if (!target)
             continue;
-        winding_t *source = vis__clip_new(prev->source, plane_flip(p->pl), v->margin, v->tau, &cut);
+        winding_t *source = vis__clip_new(prev->source, plane_flip(p->pl), v->margin, v->tau, &scut);
         if (!source) {
             winding_free(target);
             continue;
@@ -324,17 +462,18 @@ static void vis__flow(vis_t *v, vthread_t *th, const vportal_t *src, uint64_t *s
         if (prev->pass) {
             target = vis__clip(target, prev->pass_plane, v->margin, v->tau);
             if (target)
-                target = vis__separate(v, source, prev->pass, target, 0);
-            if (target)
-                target = vis__separate(v, prev->pass, source, target, 1);
+                target = vis__separate(v, source, prev->pass, target, scut ? NULL : sep);
             if (!target) {
                 winding_free(source);
                 continue;
             }
         }
         bit_set(seen, pi);
-        vstack_t next = {source, target, p->pl, might};
-        vis__flow(v, th, src, seen, p->to, depth + 1, &next);
+        /* Beyond p lies nothing unseen: marking p was all there was. */
+        if (more) {
+            vstack_t next = {source, target, p->pl, might};
+            vis__flow(v, th, src, seen, p->to, depth + 1, &next);
+        }
         winding_free(source);
         winding_free(target);
     }
@@ -343,7 +482,7 @@ static void vis__flow(vis_t *v, vthread_t *th, const vportal_t *src, uint64_t *s
 static void vis__flow_one(void *ud, int index, int thread)
 {
     vis_t *v = ud;
-    int pi = v->order[index];
+    int pi = v->order[v->wave_first[v->cur_wave] + index];
     const vportal_t *src = &v->vp[pi];
     uint64_t *seen = v->seen + (size_t)pi * v->words;
     vstack_t first = {src->w, NULL, src->pl, v->flood + (size_t)pi * v->words};
@@ -426,11 +565,18 @@ static void vis__free(vis_t *v, int nthreads)
     free(v->flood);
     free(v->seen);
     free(v->order);
+    free(v->wave_first);
     if (v->th)
         for (int t = 0; t < nthreads; t++) {
-            for (int d = 0; d < v->th[t].ndepth; d++)
+            for (int d = 0; d < v->th[t].ndepth; d++) {
                 free(v->th[t].might[d]);
+                free(v->th[t].fmight[d]);
+                free(v->th[t].sep[d]->pl);
+                free(v->th[t].sep[d]);
+            }
             free(v->th[t].might);
+            free(v->th[t].fmight);
+            free(v->th[t].sep);
             free(v->th[t].stack);
             free(v->th[t].tested);
             free(v->th[t].passed);
@@ -559,18 +705,35 @@ pvs_t *pvs_build(const bsp_t *b, const portal_set_t *ps, const pvs_opts_t *opts,
         v.th[t].passed = rb_calloc((size_t)v.words, sizeof(uint64_t));
     }
 
-    /* Base pass, then the flow, largest candidate sets first so that the
-     * long ones do not end up last on one thread. */
+    /* Base pass, then the flow in waves of growing candidate sets (as vis
+     * sorts its portals): a portal of a later wave may use the final
+     * results of the earlier ones to bound what is seen through them,
+     * which prunes most of the recursion. The waves are fixed before the
+     * flow starts, so the result does not depend on the schedule. Within a
+     * wave the largest go first, so that they do not end up last. */
     threads_run(v.nvp, nthreads, vis__base, &v);
     vkey_t *keys = rb_malloc((size_t)(v.nvp + 1) * sizeof *keys);
     for (int i = 0; i < v.nvp; i++)
         keys[i] = (vkey_t){v.vp[i].nflood, i};
-    qsort(keys, (size_t)v.nvp, sizeof *keys, vis__cmp_key);
+    qsort(keys, (size_t)v.nvp, sizeof *keys, vis__cmp_key); /* descending */
+    v.nwaves = RB_MAX(1, RB_MIN(PVS_WAVES, v.nvp));
     v.order = rb_malloc((size_t)(v.nvp + 1) * sizeof *v.order);
-    for (int i = 0; i < v.nvp; i++)
-        v.order[i] = keys[i].index;
+    v.wave_first = rb_malloc((size_t)(v.nwaves + 1) * sizeof *v.wave_first);
+    /* Wave w holds ranks [n*w/W, n*(w+1)/W) of the ascending order. */
+    int o = 0;
+    for (int w = 0; w < v.nwaves; w++) {
+        int lo = (int)((long long)v.nvp * w / v.nwaves), hi = (int)((long long)v.nvp * (w + 1) / v.nwaves);
+        v.wave_first[w] = o;
+        /* ascending ranks lo..hi-1 are descending positions nvp-hi..nvp-lo-1 */
+        for (int k = v.nvp - hi; k < v.nvp - lo; k++) {
+            v.vp[keys[k].index].wave = w;
+            v.order[o++] = keys[k].index;
+        }
+    }
+    v.wave_first[v.nwaves] = o;
     free(keys);
-    threads_run(v.nvp, nthreads, vis__flow_one, &v);
+    for (v.cur_wave = 0; v.cur_wave < v.nwaves; v.cur_wave++)
+        threads_run(v.wave_first[v.cur_wave + 1] - v.wave_first[v.cur_wave], nthreads, vis__flow_one, &v);
 
     /* Leaf rows: the leaf, the leaves behind its portals, and every leaf
      * behind a portal its portals' flows reached; then made symmetric. */

@@ -247,4 +247,66 @@ GS_UNUSED static int seg_clear(const scene_t *s, vec3_t a, vec3_t b, double marg
     return 1;
 }
 
+/* A random dungeon of w x h cells (w, h <= GRID_MAX): rooms joined in a
+ * chain by L-shaped corridors, a few pillars, cell sizes varying from 0.5
+ * to 1.5. Deterministic for a seed. */
+GS_UNUSED static void grid_dungeon(grid_t *g, int w, int h, int nz, int rooms, uint64_t seed)
+{
+    rng_t r = {seed};
+    memset(g, 0, sizeof *g);
+    g->nx = w;
+    g->ny = h;
+    g->nz = nz;
+    g->c[0][0] = g->c[1][0] = 0;
+    for (int i = 1; i <= w; i++)
+        g->c[0][i] = g->c[0][i - 1] + rng_range(&r, 0.5, 1.5);
+    for (int i = 1; i <= h; i++)
+        g->c[1][i] = g->c[1][i - 1] + rng_range(&r, 0.5, 1.5);
+    for (int i = 0; i <= nz; i++)
+        g->c[2][i] = 2.5 * i + (i > 0 ? rng_range(&r, -0.5, 0.5) : 0);
+    for (int z = 0; z < nz; z++) {
+    int px = -1, py = -1;
+    for (int k = 0; k < rooms; k++) {
+        int rw = 2 + (int)(rng_unit(&r) * 5), rh = 2 + (int)(rng_unit(&r) * 5);
+        int x0 = 1 + (int)(rng_unit(&r) * (w - rw - 2)), y0 = 1 + (int)(rng_unit(&r) * (h - rh - 2));
+        for (int y = y0; y < y0 + rh; y++)
+            for (int x = x0; x < x0 + rw; x++)
+                g->air[grid_idx(g, x, y, z)] = 1;
+        for (int k2 = 0; rw >= 4 && rh >= 4 && k2 < rw * rh / 8; k2++) {
+            int x = x0 + 1 + (int)(rng_unit(&r) * (rw - 2)), y = y0 + 1 + (int)(rng_unit(&r) * (rh - 2));
+            g->air[grid_idx(g, x, y, z)] = 0;
+        }
+        int cx = x0 + rw / 2, cy = y0 + rh / 2;
+        if (px >= 0) {
+            int x = px, y = py;
+            int xfirst = rng_unit(&r) < 0.5;
+            for (int pass = 0; pass < 2; pass++) {
+                if ((pass == 0) == xfirst)
+                    while (x != cx) {
+                        g->air[grid_idx(g, x, y, z)] = 1;
+                        x += cx > x ? 1 : -1;
+                    }
+                else
+                    while (y != cy) {
+                        g->air[grid_idx(g, x, y, z)] = 1;
+                        y += cy > y ? 1 : -1;
+                    }
+            }
+            g->air[grid_idx(g, x, y, z)] = 1;
+        }
+        px = cx;
+        py = cy;
+    }
+    }
+    /* Stairwells: holes between floors where both are air. */
+    for (int z = 0; z + 1 < nz; z++)
+        for (int k = 0; k < rooms / 2; k++) {
+            int x = (int)(rng_unit(&r) * w), y = (int)(rng_unit(&r) * h);
+            if (g->air[grid_idx(g, x, y, z)] && g->air[grid_idx(g, x, y, z + 1)])
+                continue; /* already open */
+            if (g->air[grid_idx(g, x, y, z)] || g->air[grid_idx(g, x, y, z + 1)])
+                g->air[grid_idx(g, x, y, z)] = g->air[grid_idx(g, x, y, z + 1)] = 1;
+        }
+}
+
 #endif
