@@ -29,6 +29,8 @@ typedef struct grid {
     int nx, ny, nz;
     double c[3][GRID_MAX + 1]; /* cell boundaries per axis */
     unsigned char air[GRID_MAX * GRID_MAX * GRID_MAX];
+    int rotated;   /* world = R x grid (so no plane is axial) */
+    double R[3][3];
 } grid_t;
 
 typedef struct rng {
@@ -48,6 +50,38 @@ GS_UNUSED static double rng_unit(rng_t *r)
 GS_UNUSED static double rng_range(rng_t *r, double a, double b)
 {
     return a + (b - a) * rng_unit(r);
+}
+
+GS_UNUSED static vec3_t grid_to_world(const grid_t *g, vec3_t p)
+{
+    if (!g->rotated)
+        return p;
+    const double(*R)[3] = g->R;
+    return v3(R[0][0] * p.x + R[0][1] * p.y + R[0][2] * p.z, R[1][0] * p.x + R[1][1] * p.y + R[1][2] * p.z,
+              R[2][0] * p.x + R[2][1] * p.y + R[2][2] * p.z);
+}
+
+GS_UNUSED static vec3_t grid_from_world(const grid_t *g, vec3_t p)
+{
+    if (!g->rotated)
+        return p;
+    const double(*R)[3] = g->R;
+    return v3(R[0][0] * p.x + R[1][0] * p.y + R[2][0] * p.z, R[0][1] * p.x + R[1][1] * p.y + R[2][1] * p.z,
+              R[0][2] * p.x + R[1][2] * p.y + R[2][2] * p.z);
+}
+
+/* Turn the grid by a random rotation (orthonormalised random frame). */
+GS_UNUSED static void grid_rotate(grid_t *g, rng_t *r)
+{
+    vec3_t a = v3_norm(v3(rng_range(r, -1, 1), rng_range(r, -1, 1), rng_range(r, -1, 1)));
+    vec3_t b = v3(rng_range(r, -1, 1), rng_range(r, -1, 1), rng_range(r, -1, 1));
+    b = v3_norm(v3_sub(b, v3_scale(a, v3_dot(a, b))));
+    vec3_t c = v3_cross(a, b);
+    vec3_t col[3] = {a, b, c};
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            g->R[i][j] = v3_comp(col[j], i);
+    g->rotated = 1;
 }
 
 GS_UNUSED static int grid_idx(const grid_t *g, int x, int y, int z)
@@ -97,17 +131,26 @@ GS_UNUSED static vec3_t gs_vec(int axis, double a, double b, double c)
 
 /* Quad on the plane coordinate[axis] = at, spanning [u0,u1] x [v0,v1] in
  * the next two axes (cyclic), facing +axis if dir > 0 else -axis. */
-GS_UNUSED static void gs_quad(scene_t *s, int mat, int axis, double at, double u0, double u1,
-                              double v0, double v1, int dir)
+GS_UNUSED static void gs_quad_g(scene_t *s, const grid_t *g, int mat, int axis, double at, double u0,
+                                double u1, double v0, double v1, int dir)
 {
     vec3_t p[4] = {gs_vec(axis, at, u0, v0), gs_vec(axis, at, u1, v0), gs_vec(axis, at, u1, v1),
                    gs_vec(axis, at, u0, v1)};
+    if (g)
+        for (int i = 0; i < 4; i++)
+            p[i] = grid_to_world(g, p[i]);
     if (dir < 0) {
         vec3_t t = p[1];
         p[1] = p[3];
         p[3] = t;
     }
     ASSERT(scene_add_face(s, p, 4, mat, 0) == 1);
+}
+
+GS_UNUSED static void gs_quad(scene_t *s, int mat, int axis, double at, double u0, double u1,
+                              double v0, double v1, int dir)
+{
+    gs_quad_g(s, NULL, mat, axis, at, u0, u1, v0, v1, dir);
 }
 
 /* The six faces of a box, facing inward (a room) or outward (a solid). */
@@ -140,7 +183,7 @@ GS_UNUSED static scene_t *grid_scene(const grid_t *g)
                             continue;
                         int b = (a + 1) % 3, c = (a + 2) % 3;
                         double at = g->c[a][cell[a] + (dir > 0)];
-                        gs_quad(s, mat, a, at, g->c[b][cell[b]], g->c[b][cell[b] + 1],
+                        gs_quad_g(s, g, mat, a, at, g->c[b][cell[b]], g->c[b][cell[b] + 1],
                                 g->c[c][cell[c]], g->c[c][cell[c] + 1], -dir);
                     }
             }
@@ -166,6 +209,7 @@ GS_UNUSED static int grid_coord(const grid_t *g, int axis, double v, double *mar
  * where the answer could be either. */
 GS_UNUSED static int grid_point_air(const grid_t *g, vec3_t p, double tol)
 {
+    p = grid_from_world(g, p);
     int c[3];
     double m[3];
     for (int a = 0; a < 3; a++) {
@@ -210,7 +254,7 @@ GS_UNUSED static vec3_t grid_sample_air(const grid_t *g, rng_t *r)
                     double lo = g->c[a][c[a]], hi = g->c[a][c[a] + 1], in = (hi - lo) * 1e-3;
                     q[a] = rng_range(r, lo + in, hi - in);
                 }
-                return v3(q[0], q[1], q[2]);
+                return grid_to_world(g, v3(q[0], q[1], q[2]));
             }
     return grid_sample_air(g, r); /* rounding at the end of the range */
 }

@@ -330,3 +330,19 @@ TEST(portal_cell_bounds_inside_world)
     portal_free(NULL);
     built_free(&r);
 }
+
+TEST(portal_dungeons_rotated_and_not)
+{
+    /* Bigger multi-storey scenes, one turned so that no plane is axial. */
+    static grid_t g;
+    rng_t rng = {31};
+    for (int k = 0; k < 2; k++) {
+        grid_dungeon(&g, 28, 24, 2, 10, 500 + k);
+        if (k)
+            grid_rotate(&g, &rng);
+        built_t r = build(grid_scene(&g));
+        check_geometry(&r);
+        check_points(&g, &r, 6000, &rng);
+        built_free(&r);
+    }
+}

@@ -193,30 +193,45 @@ TEST(pvs_conservative_grid_scenes)
     printf("  %d pairs, %d clear\n", total, clear);
 }
 
-TEST(pvs_conservative_slit_aimed)
+static void slit_aimed(int rotate)
 {
     /* Lines aimed through the slit: A in the left room, S in the slit, B
      * on the far side of the line from A through S. */
     grid_t g;
-    grid_from_plan(&g, plan_slit, 5, slit_xs, slit_ys, 0, 2.5);
-    world_t w = world_build(grid_scene(&g), 2);
     rng_t r = {99};
+    grid_from_plan(&g, plan_slit, 5, slit_xs, slit_ys, 0, 2.5);
+    if (rotate)
+        grid_rotate(&g, &r);
+    world_t w = world_build(grid_scene(&g), 2);
     int clear = 0, through = 0;
-    for (int i = 0; i < 20000; i++) {
+    for (int i = 0; i < 30000; i++) {
         vec3_t s = v3(rng_range(&r, 3.0, 3.1), rng_range(&r, 2.0005, 2.0195), rng_range(&r, 0.01, 2.49));
         vec3_t a = v3(rng_range(&r, 0.01, 2.99), rng_range(&r, 0.01, 4.01), rng_range(&r, 0.01, 2.49));
         vec3_t b = v3_add(s, v3_scale(v3_sub(s, a), rng_range(&r, 0.05, 3)));
+        int far = b.x > 3.1;
+        a = grid_to_world(&g, a);
+        b = grid_to_world(&g, b);
         if (grid_point_air(&g, a, 1e-4) != 1 || grid_point_air(&g, b, 1e-4) != 1)
             continue;
         if (check_pair(&w, a, b)) {
             clear++;
-            through += b.x > 3.1;
+            through += far;
         }
     }
     /* Enough sight lines really pass the slit for this to mean something. */
     ASSERT(through > 500);
     printf("  %d clear aimed lines, %d through the slit\n", clear, through);
     world_free(&w);
+}
+
+TEST(pvs_conservative_slit_aimed)
+{
+    slit_aimed(0);
+}
+
+TEST(pvs_conservative_slit_aimed_rotated)
+{
+    slit_aimed(1);
 }
 
 TEST(pvs_conservative_open_scenes)
@@ -444,4 +459,28 @@ TEST(pvs_decompress_malformed_safe)
     }
     ASSERT(ok > 0 && bad > 0);
     free(row);
+}
+
+TEST(pvs_conservative_dungeons)
+{
+    /* Multi-storey dungeons: hundreds of leaves, long portal chains. */
+    static grid_t g;
+    rng_t r = {2024};
+    int clear = 0, pairs = 0;
+    for (int k = 0; k < 3; k++) {
+        grid_dungeon(&g, 24 + 4 * k, 24, 2, 8 + 2 * k, 100 + k);
+        if (k == 2)
+            grid_rotate(&g, &r); /* no plane axial */
+        world_t w = world_build(grid_scene(&g), 2);
+        check_structure(&w);
+        int c = check_random_pairs(&g, &w, 3000, &r);
+        ASSERT(c > 100);
+        clear += c;
+        pairs += 3000;
+        printf("  dungeon %d: %d empty leaves, %d clear of 3000, density %.1f\n", k,
+               w.ps->empty_leaves, c, pvs_density(w.v, w.b));
+        world_free(&w);
+    }
+    (void)clear;
+    (void)pairs;
 }
