@@ -226,14 +226,14 @@ static const char *const plan_rooms[] = {
 };
 
 /* Random points: a leaf is solid exactly when the point is in rock. */
-static void check_points(const grid_t *g, const built_t *r, int n, rng_t *rng)
+static void check_points(const grid_t *g, const built_t *r, int n, gs_rng_t *rng)
 {
     const bsp_t *b = r->b;
     int tested = 0, air = 0;
     for (int i = 0; i < n; i++) {
-        vec3_t p = v3(rng_range(rng, b->world_mins.x, b->world_maxs.x),
-                      rng_range(rng, b->world_mins.y, b->world_maxs.y),
-                      rng_range(rng, b->world_mins.z, b->world_maxs.z));
+        vec3_t p = v3(gs_range(rng, b->world_mins.x, b->world_maxs.x),
+                      gs_range(rng, b->world_mins.y, b->world_maxs.y),
+                      gs_range(rng, b->world_mins.z, b->world_maxs.z));
         int truth = grid_point_air(g, p, 1e-6);
         if (truth < 0)
             continue;
@@ -246,7 +246,7 @@ static void check_points(const grid_t *g, const built_t *r, int n, rng_t *rng)
 
 TEST(portal_grid_scenes_solidity)
 {
-    rng_t rng = {42};
+    gs_rng_t rng = {42};
     grid_t g;
     grid_from_plan(&g, plan_pillars, 7, NULL, NULL, 0, 2.5);
     built_t r = build(grid_scene(&g));
@@ -284,7 +284,7 @@ TEST(portal_two_storeys)
         }
     built_t r = build(grid_scene(&g));
     check_geometry(&r);
-    rng_t rng = {7};
+    gs_rng_t rng = {7};
     check_points(&g, &r, 4000, &rng);
     built_free(&r);
 }
@@ -335,7 +335,7 @@ TEST(portal_dungeons_rotated_and_not)
 {
     /* Bigger multi-storey scenes, one turned so that no plane is axial. */
     static grid_t g;
-    rng_t rng = {31};
+    gs_rng_t rng = {31};
     for (int k = 0; k < 2; k++) {
         grid_dungeon(&g, 28, 24, 2, 10, 500 + k);
         if (k)
