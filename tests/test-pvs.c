@@ -484,3 +484,37 @@ TEST(pvs_conservative_dungeons)
     (void)clear;
     (void)pairs;
 }
+
+TEST(pvs_room_with_cube)
+{
+    /* A closed room with a closed cube in it: the cube's inside and the
+     * outside see nothing; clear pairs in the room see each other. */
+    scene_t *s = scene_new();
+    int m = scene_default_material(s);
+    gs_box(s, m, v3(0, 0, 0), v3(10, 8, 4), 1);
+    gs_box(s, m, v3(3, 2, 0.5), v3(5, 4, 2), 0);
+    ASSERT(scene_finish(s, NULL) == 0);
+    world_t w = world_build(s, 1);
+    check_structure(&w);
+    int in_cube = bsp_point_leaf(w.b, v3(4, 3, 1)), outside = bsp_point_leaf(w.b, v3(11, 4, 2));
+    ASSERT(w.b->leaves[in_cube].solid && w.b->leaves[outside].solid);
+    uint8_t *row = malloc((size_t)w.v->row_bytes);
+    pvs_row(w.v, in_cube, row);
+    for (int j = 0; j < w.v->row_bytes; j++)
+        ASSERT_EQ(row[j], 0);
+    free(row);
+    gs_rng_t r = {8};
+    int clear = 0;
+    for (int i = 0; i < 4000; i++) {
+        vec3_t p[2];
+        for (int k = 0; k < 2; k++) {
+            do
+                p[k] = v3(gs_range(&r, 0.01, 9.99), gs_range(&r, 0.01, 7.99), gs_range(&r, 0.01, 3.99));
+            while (p[k].x > 2.99 && p[k].x < 5.01 && p[k].y > 1.99 && p[k].y < 4.01 && p[k].z > 0.49 &&
+                   p[k].z < 2.01);
+        }
+        clear += check_pair(&w, p[0], p[1]);
+    }
+    ASSERT(clear > 1000);
+    world_free(&w);
+}
