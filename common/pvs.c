@@ -101,10 +101,11 @@ static inline void bit_set(uint64_t *v, int i)
 /* ---- clipping ------------------------------------------------------------ */
 
 /* The part of w with plane_dist(pl) >= -margin, as a new winding, or NULL
- * if it has no area; *cut = 0 if nothing was removed (and NULL returned
- * only for a winding entirely behind). Points within tau of the moved
+ * if it has no area; *cut = 0 if nothing was removed, and then with borrow
+ * w itself is returned (not to be freed). Points within tau of the moved
  * plane are kept where they are: they can only enlarge the result. */
-static winding_t *vis__clip_new(const winding_t *w, plane_t pl, double margin, double tau, int *cut)
+static winding_t *vis__clip_new(const winding_t *w, plane_t pl, double margin, double tau, int borrow,
+                                int *cut)
 {
     double dstack[64], *d = w->n < 64 ? dstack : rb_malloc((size_t)(w->n + 1) * sizeof *d);
     int front = 0, back = 0;
@@ -119,7 +120,7 @@ static winding_t *vis__clip_new(const winding_t *w, plane_t pl, double margin, d
     winding_t *r = NULL;
     *cut = back > 0;
     if (!back) {
-        r = winding_copy(w);
+        r = borrow ? (winding_t *)w : winding_copy(w);
     } else if (front) {
         r = winding_new(2 * w->n + 2);
         for (int i = 0; i < w->n; i++) {
@@ -154,7 +155,7 @@ static winding_t *vis__clip(winding_t *w, plane_t pl, double margin, double tau)
         behind = v3_dot(pl.n, w->p[i]) - shift < -tau;
     if (!behind)
         return w;
-    winding_t *r = vis__clip_new(w, pl, margin, tau, &cut);
+    winding_t *r = vis__clip_new(w, pl, margin, tau, 0, &cut);
     winding_free(w);
     return r;
 }
@@ -451,10 +452,11 @@ static void vis__flow(vis_t *v, vthread_t *th, const vportal_t *src, uint64_t *s
             continue;
         const vportal_t *p = &v->vp[pi];
         int cut, scut;
-        winding_t *target = vis__clip_new(p->w, src->pl, v->margin, v->tau, &cut);
+        winding_t *target = vis__clip_new(p->w, src->pl, v->margin, v->tau, 0, &cut);
         if (!target)
             continue;
-        winding_t *source = vis__clip_new(prev->source, plane_flip(p->pl), v->margin, v->tau, &scut);
+        /* The source behind p (shared with prev when nothing is cut). */
+        winding_t *source = vis__clip_new(prev->source, plane_flip(p->pl), v->margin, v->tau, 1, &scut);
         if (!source) {
             winding_free(target);
             continue;
@@ -464,7 +466,8 @@ static void vis__flow(vis_t *v, vthread_t *th, const vportal_t *src, uint64_t *s
             if (target)
                 target = vis__separate(v, source, prev->pass, target, scut ? NULL : sep);
             if (!target) {
-                winding_free(source);
+                if (scut)
+                    winding_free(source);
                 continue;
             }
         }
@@ -474,7 +477,8 @@ static void vis__flow(vis_t *v, vthread_t *th, const vportal_t *src, uint64_t *s
             vstack_t next = {source, target, p->pl, might};
             vis__flow(v, th, src, seen, p->to, depth + 1, &next);
         }
-        winding_free(source);
+        if (scut)
+            winding_free(source);
         winding_free(target);
     }
 }
