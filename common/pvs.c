@@ -424,11 +424,23 @@ static void vis__flow(vis_t *v, vthread_t *th, const vportal_t *src, uint64_t *s
                 for (; x; x &= x - 1) {
                     int q = w * 64 + __builtin_ctzll(x);
                     const vportal_t *vq = &v->vp[q];
-                    for (int i = 0; i < sep->n; i++)
-                        if (plane_dist(sep->pl[i], vq->center) + vq->radius < -v->margin) {
+                    for (int i = 0; i < sep->n; i++) {
+                        double dc = plane_dist(sep->pl[i], vq->center);
+                        if (dc + vq->radius < -v->margin) {
                             keep &= ~(1ull << (q & 63));
                             break;
                         }
+                        if (dc - vq->radius > -v->margin)
+                            continue;
+                        int k;
+                        for (k = 0; k < vq->w->n; k++)
+                            if (plane_dist(sep->pl[i], vq->w->p[k]) >= -v->margin)
+                                break;
+                        if (k == vq->w->n) {
+                            keep &= ~(1ull << (q & 63));
+                            break;
+                        }
+                    }
                 }
                 fm[w] = keep;
             }
