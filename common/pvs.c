@@ -25,10 +25,30 @@
  * pass drops a portal only when it lies within tau of the source's plane,
  * which removes lines that would graze the plane to within tau.
  *
- * Determinism: each source portal's flow reads the shared base result and
- * writes its own row; rows are merged in leaf order. Nothing depends on the
- * thread schedule. The one pruning used ("nothing new can be seen through
- * p") looks only at the source's own row, which its thread alone writes.
+ * Pruning (none of it changes what a conservative flow must find):
+ *   - a portal of an earlier wave (below) bounds what can be seen through
+ *     it by its own final result instead of its base result (vis's
+ *     "stat_done" test);
+ *   - "nothing new beyond p": if p and everything p could lead to is
+ *     already seen from the source, p is skipped;
+ *   - at each step the candidate set is cut down to the portals not
+ *     entirely behind one of the separating planes of the current source
+ *     and pass (lines through later passes are a subset of these lines);
+ *   - the separators of a step are computed once and shared by every
+ *     portal of the leaf that does not cut the source.
+ *
+ * Determinism: the flow runs in PVS_WAVES waves of source portals, ordered
+ * by base-result size; within a wave the sources run in parallel, each
+ * reading only the base results and the final results of earlier waves and
+ * writing its own row. The waves are fixed before the flow starts, so
+ * nothing depends on the thread schedule (threads=1 and threads=N give the
+ * same bytes).
+ *
+ * Cost: the flow is exponential in the worst case (open areas cut into
+ * many cells: every chain of portals a sight line could take is followed).
+ * Measured on 2 cores: a generated level of 2,952 empty leaves in 1.1 s,
+ * 5,765 in 2.6 s; an open four-storey dungeon of 1,831 empty leaves that
+ * each see a quarter of the level, 20 s.
  *
  * Memory: two bit vectors over directed portals per directed portal (P^2/4
  * bytes: 100 MB at 20,000 directed portals), plus an uncompressed leaf
