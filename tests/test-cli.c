@@ -31,9 +31,11 @@ TEST(cli_inspect_cornell_json)
     char *out = NULL;
     int rc = run(&out, "inspect %s --json", test_path("scenes/cornell/CornellBox-Original.obj"));
     ASSERT_EQ(rc, 0);
-    /* The Cornell OBJ has 36 faces (6 room quads, a light, 2 blocks of 5 + 6...)
-     * -- checked loosely here; the loader's own tests pin the counts. */
-    ASSERT(json_int(out, "polygons") > 20);
+    /* The file has 18 face lines; two block faces repeat others (dropped)
+     * and the non-planar left wall becomes two triangles: 17 polygons. */
+    ASSERT_EQ(json_int(out, "input"), 18);
+    ASSERT_EQ(json_int(out, "duplicates"), 2);
+    ASSERT_EQ(json_int(out, "polygons"), 17);
     ASSERT(strstr(out, "\"leaves\": {"));
     ASSERT(strstr(out, "\"pvs\": {"));
     ASSERT(json_int(out, "empty") > 0);
