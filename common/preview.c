@@ -7,9 +7,11 @@
 #include "preview.h"
 
 #include <errno.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
+#include "patch.h"
 #include "threads.h"
 
 #define PREVIEW_PROBE_W 32
@@ -83,6 +85,65 @@ static double preview__far(const scene_t *s, vec3_t pos)
     return 2 * (v3_dist(pos, c) + v3_dist(s->maxs, s->mins)) + 1;
 }
 
+/* A closed level shows only back faces from outside: stand in it instead,
+ * half-way up above the middle of the largest floor (the largest polygon
+ * facing up, else the largest one), looking along the horizontal
+ * direction with the longest free sight line. */
+static int preview__inside_camera(const scene_t *s, const tracer_t *tr, preview_camera_t *cam)
+{
+    int pick = -1, pick_floor = 0;
+    for (int i = 0; i < s->npolys; i++) {
+        int floor = s->polys[i].plane.n.y > 0.7;
+        if (pick < 0 || floor > pick_floor || (floor == pick_floor && s->polys[i].area > s->polys[pick].area)) {
+            pick = i;
+            pick_floor = floor;
+        }
+    }
+    if (pick < 0)
+        return 0;
+    winding_t *w = scene_poly_winding(s, pick);
+    vec3_t base = winding_centroid(w), n = s->polys[pick].plane.n;
+    winding_free(w);
+    double far = preview__far(s, base);
+    trace_hit_t h;
+    vec3_t from = v3_add(base, v3_scale(n, 1e-6 * far));
+    double up = trace_first_hit(tr, from, v3_add(from, v3_scale(n, far)), &h) ? h.t * far : 0.25 * far;
+    vec3_t pos = v3_add(base, v3_scale(n, 0.5 * up));
+    /* Horizontal directions in the polygon's plane basis. */
+    vec3_t u, v;
+    patch_basis(n, &u, &v);
+    double best = -1;
+    vec3_t look = u;
+    for (int k = 0; k < 8; k++) {
+        double a = k * M_PI / 4;
+        vec3_t d = v3_add(v3_scale(u, cos(a)), v3_scale(v, sin(a)));
+        double free = trace_first_hit(tr, pos, v3_add(pos, v3_scale(d, far)), &h) ? h.t * far : far;
+        if (free > best + 1e-9 * far) {
+            best = free;
+            look = d;
+        }
+    }
+    cam->pos = pos;
+    cam->target = v3_add(pos, v3_scale(look, fmax(best * 0.5, 1e-3 * far)));
+    return 1;
+}
+
+/* How many of a coarse grid of the camera's rays hit a polygon's front. */
+static int preview__score(const scene_t *s, const tracer_t *tr, const preview_camera_t *k, double aspect)
+{
+    int score = 0;
+    double far = preview__far(s, k->pos);
+    for (int j = 0; j < PREVIEW_PROBE_H; j++)
+        for (int i = 0; i < PREVIEW_PROBE_W; i++) {
+            vec3_t dir = preview_ray(k, aspect, (i + 0.5) / PREVIEW_PROBE_W, (j + 0.5) / PREVIEW_PROBE_H);
+            trace_hit_t h;
+            if (trace_first_hit(tr, k->pos, v3_add(k->pos, v3_scale(dir, far)), &h) &&
+                v3_dot(s->polys[h.poly].plane.n, dir) < 0)
+                score++;
+        }
+    return score;
+}
+
 void preview_default_camera(const scene_t *s, const tracer_t *tr, double fov, double aspect,
                             preview_camera_t *cam)
 {
@@ -101,16 +162,7 @@ void preview_default_camera(const scene_t *s, const tracer_t *tr, double fov, do
     int best = 0, best_score = -1;
     for (int d = 0; d < 6 && tr; d++) {
         preview_camera_t k = {v3_add(c, v3_scale(dirs[d], dist)), c, fov};
-        int score = 0;
-        double far = preview__far(s, k.pos);
-        for (int j = 0; j < PREVIEW_PROBE_H; j++)
-            for (int i = 0; i < PREVIEW_PROBE_W; i++) {
-                vec3_t dir = preview_ray(&k, aspect, (i + 0.5) / PREVIEW_PROBE_W, (j + 0.5) / PREVIEW_PROBE_H);
-                trace_hit_t h;
-                if (trace_first_hit(tr, k.pos, v3_add(k.pos, v3_scale(dir, far)), &h) &&
-                    v3_dot(s->polys[h.poly].plane.n, dir) < 0)
-                    score++;
-            }
+        int score = preview__score(s, tr, &k, aspect);
         if (score > best_score) {
             best_score = score;
             best = d;
@@ -119,6 +171,14 @@ void preview_default_camera(const scene_t *s, const tracer_t *tr, double fov, do
     cam->pos = v3_add(c, v3_scale(dirs[best], dist));
     cam->target = c;
     cam->fov = fov;
+    if (tr) {
+        preview_camera_t in = *cam;
+        /* Only when outside views are poor: a room open on one side is
+         * better seen through that side than from within. */
+        if (best_score < PREVIEW_PROBE_W * PREVIEW_PROBE_H / 8 && preview__inside_camera(s, tr, &in) &&
+            preview__score(s, tr, &in, aspect) > best_score)
+            *cam = in;
+    }
 }
 
 typedef struct preview_ctx {

@@ -16,7 +16,13 @@
  * direction is the one whose coarse test render (32 x 24 rays) sees the
  * most front faces, ties going to +Z, -Z, +X, -X, +Y, -Y in that order;
  * so a room with one open side (the Cornell box, open towards +Z) is
- * looked into through that side, and a closed object is seen from +Z.
+ * looked into through that side, and an object is seen from +Z. One more
+ * candidate stands inside: half-way up above the middle of the largest
+ * floor (polygon facing +Y; else the largest polygon), looking along the
+ * longest free horizontal sight line of eight; it is taken when the best
+ * outside view sees front faces on fewer than 1/8 of its test rays and the
+ * inside one sees more: a closed level (from outside only back faces
+ * show), while a room open on one side is still looked into from outside.
  *
  * Rows are rendered on threads; every pixel is computed on its own, so
  * the image does not depend on the thread count.

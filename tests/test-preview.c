@@ -301,6 +301,24 @@ TEST(preview_default_camera_looks_in)
         bsp_free(b);
         scene_free(s);
     }
+    /* A closed box (open_box(6) leaves nothing out): every outside view
+     * sees back faces only, so the camera stands inside, half-way up, and
+     * looks at a front face. */
+    s = open_box(6);
+    ASSERT_EQ(s->npolys, 6);
+    b = bsp_build(s, NULL, NULL);
+    tr = trace_new(s, b, TRACE_BSP, NULL);
+    preview_default_camera(s, tr, 50, 4.0 / 3, &cam);
+    ASSERT(fabs(cam.pos.x) < 1 && fabs(cam.pos.y) < 1 && fabs(cam.pos.z) < 1);
+    ASSERT_NEAR(cam.pos.y, 0, 1e-4);
+    ASSERT_NEAR(cam.target.y, cam.pos.y, 1e-9);
+    vec3_t d = v3_norm(v3_sub(cam.target, cam.pos));
+    trace_hit_t hit;
+    ASSERT(trace_first_hit(tr, cam.pos, v3_add(cam.pos, v3_scale(d, 10)), &hit));
+    ASSERT(v3_dot(s->polys[hit.poly].plane.n, d) < 0);
+    trace_free(tr);
+    bsp_free(b);
+    scene_free(s);
 }
 
 TEST(preview_parse_camera_errors)
