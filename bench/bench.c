@@ -88,7 +88,7 @@ typedef struct bench_row {
     int runs;
     char target[24];
     char status[8];   /* "ok", "MISS" or "" when no target applies */
-    char note[112];
+    char note[320];
 } bench_row_t;
 
 typedef struct bench {
@@ -502,7 +502,7 @@ static void bench_backend(bench_t *B, const scene_t *s, const bsp_t *b, trace_ba
                           uint8_t *out)
 {
     const char *name = trace_backend_name(be);
-    char m[64], note[128];
+    char m[64], note[320];
     if (!trace_available(be)) {
         snprintf(m, sizeof m, "trace_%s", name);
         bench_row(B, m, NAN, "", 0, "skipped: backend not compiled in");
@@ -589,7 +589,7 @@ static void bench_scene(bench_t *B, const char *name, scene_t *s, double gen_s)
 {
     B->scene = name;
     B->polys = s->npolys;
-    char note[160], rn[96];
+    char note[320], rn[96];
     if (gen_s >= 0)
         bench_row(B, "genlevel_s", gen_s, "s", 1, NULL);
 
