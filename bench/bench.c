@@ -546,9 +546,11 @@ static void bench_backend(bench_t *B, const scene_t *s, const bsp_t *b, trace_ba
     bench_runs_note(B, runs[0], rn, sizeof rn);
     snprintf(m, sizeof m, "trace_%s_1t", name);
     bench_row_target(B, m, rate[0], "seg/s", runs[0], goal > 0 ? target : "", goal, 1, goal > 0 && level, rn);
-    snprintf(m, sizeof m, "trace_%s_%dt", name, B->nthreads);
+    /* A stable name whatever the machine; the count is in the note. */
+    snprintf(m, sizeof m, "trace_%s_all_threads", name);
     bench_runs_note(B, runs[1], rn, sizeof rn);
-    bench_row(B, m, rate[1], "seg/s", runs[1], rn);
+    snprintf(note, sizeof note, "%d threads, a slice each%s%s", B->nthreads, rn[0] ? "; " : "", rn);
+    bench_row(B, m, rate[1], "seg/s", runs[1], note);
     snprintf(m, sizeof m, "trace_%s_per_core", name);
     snprintf(note, sizeof note, "%d-thread rate / %d", B->nthreads, B->nthreads);
     bench_row_target(B, m, rate[1] / B->nthreads, "seg/s", runs[1], goal > 0 ? target : "", goal, 1,
