@@ -1,6 +1,7 @@
 /*
  * main.c - the radbake command line: dispatches to a subcommand.
  */
+#include "bake.h"
 #include "cli.h"
 
 #include <stdio.h>
@@ -14,6 +15,8 @@ static void usage(FILE *f)
             "usage: radbake COMMAND [options]\n"
             "\n"
             "commands:\n"
+            "  bake SCENE -o OUTDIR [options]\n"
+            "                 bake lightmaps (radbake bake --help for the options)\n"
             "  inspect SCENE [--light X,Y,Z,R,G,B]... [--json] [--threads N]\n"
             "                 load a scene, build its BSP, portals and PVS, print statistics\n"
             "  help           this text\n"
@@ -29,6 +32,8 @@ int main(int argc, char **argv)
         return CLI_EXIT_USAGE;
     }
     const char *cmd = argv[1];
+    if (!strcmp(cmd, "bake"))
+        return cmd_bake(argc - 1, argv + 1);
     if (!strcmp(cmd, "inspect"))
         return cmd_inspect(argc - 1, argv + 1);
     if (!strcmp(cmd, "help") || !strcmp(cmd, "--help") || !strcmp(cmd, "-h")) {
