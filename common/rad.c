@@ -1,0 +1,750 @@
+/*
+ * rad.c - progressive-refinement radiosity (rad.h).
+ *
+ * Workload: an iteration shoots from at most (leaves x shooters_per_leaf)
+ * patches (plus, once, every point light); each shooter visits the patches
+ * of the leaves in its leaf's PVS, computes a form factor for those that
+ * face it and traces visibility rays in batches (trace_occluded_many: one
+ * sample point on the shooter to many receiver centres). The rays are the
+ * cost; everything else is a few loads and multiplies per receiver.
+ *
+ * Form factors. What receiver r gets from shooter s, as a radiance-like
+ * quantity q (irradiance / pi), per channel:
+ *
+ *   area   q = U_s * F(c_r -> polygon s) * (unblocked rays / K), where F is
+ *          ff_point_polygon (exact for the unoccluded pair, <= 1) and the K
+ *          rays go from stratified points on s to r's centre. The points are
+ *          shared by all of s's receivers in one iteration (key: seed,
+ *          iteration, shooter, RAD__ALL, purpose), which is what lets them
+ *          be traced as one origin to many targets.
+ *   point  q = U_s * min(1, cos cos A_s / (pi d^2)) * H, H one ray between
+ *          the centres (the article's Fij).
+ *   light  q = I * Omega_r * (unblocked rays / K) / (pi A_r): Omega_r the
+ *          exact solid angle of r's polygon seen from the light (Van
+ *          Oosterom-Strackee over a fan), the K rays from the light to
+ *          stratified points on r. I Omega_r is exactly the flux r would
+ *          catch unoccluded, so a closed, empty room receives 4 pi I.
+ *
+ * Fixed point. q is accumulated per receiver and channel in an int64 as
+ * floor(q * 2^exp), added atomically, so the sum is exact and does not
+ * depend on the order of the adds. exp is chosen from the state only (the
+ * sum over patches of the largest unshot channel, plus the bound
+ * I / (pi h_min^2) of each light not shot yet), so that even if every
+ * shooter gave every receiver all it has (f <= 1), no sum reaches 2^62.
+ *
+ * Energy bookkeeping, exact by construction. Shooter s sends
+ * shot = pi U_s A_s (a light 4 pi I); receiver r takes in
+ * delivered = pi A_r q_r, with q_r read back from the fixed point. The
+ * estimates above need not sum to what was shot (receiver-centre form
+ * factors over- or under-count the patch-to-patch ones), so:
+ *   - a shooter whose receivers would take more than it sends
+ *     (sum of f_r A_r > A_s, or of Omega_r V_r > 4 pi for a light) has all
+ *     its deliveries scaled by A_s / sum (times 1 - 1e-12) -- in a second
+ *     pass that retraces exactly the same rays and adds
+ *     floor(c v) - floor(v), so no per-shooter buffer is needed; floor
+ *     keeps every quantised delivery at or below its exact value;
+ *   - escaped := shot - delivered, per iteration: what reached no patch
+ *     (the void, a solid leaf, a receiver the estimate under-counts);
+ *     it is >= 0 up to rounding;
+ *   - a receiver's unshot and radiance gain rho q; absorbed takes
+ *     incident - (the change of pi A unshot actually stored), so
+ *     emitted = absorbed + unshot + escaped holds to double rounding.
+ *
+ * Determinism: the shooters' order, the thread count and the split of
+ * shooters over deltas change nothing: received light is integer sums,
+ * random numbers are keyed by (seed, iteration, shooter, receiver), and
+ * rad_apply walks shooters sorted and receivers by index.
+ *
+ * Memory: state 48 bytes per patch (radiance, unshot), a delta 24 (the
+ * fixed point), per thread a batch of RAD__BATCH receivers; per leaf its
+ * PVS as patch ranges. Limits: at most RAD_MAX_VIS_RAYS rays per pair.
+ */
+#include "rad.h"
+
+#include "formfactor.h"
+#include "rng.h"
+#include "threads.h"
+
+#include <assert.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define RAD__BATCH 256          /* receivers per batch of rays */
+#define RAD__LIGHT_POINTS 4096  /* light sample points per batch */
+#define RAD__ALL UINT64_MAX     /* key word: shared by all receivers */
+#define RAD__PURPOSE_VIS 1
+#define RAD__PURPOSE_LIGHT 2
+#define RAD__MARGIN (1 - 1e-12) /* deliveries scaled to at most this x shot */
+
+struct rad_scene {
+    const scene_t *s;
+    const bsp_t *b;
+    const pvs_t *pvs;
+    const patch_set_t *ps;
+    const tracer_t *t;
+    double eps;
+    int nleaves;
+    int *range_first;  /* nleaves + 1: leaf l's ranges are range[range_first[l] ..] */
+    int (*range)[2];   /* [begin, end) patch ranges of the leaves it sees */
+    int nranges;
+    int *light_leaf;
+    double *light_bound; /* max over channels and receivers of q from the light */
+};
+
+/* ---- options ------------------------------------------------------------------- */
+
+rad_opts_t rad_opts_default(void)
+{
+    rad_opts_t o = {
+        .ff = RAD_FF_AREA,
+        .vis_rays = 4,
+        .shooters_per_leaf = 1,
+        .threads = 0,
+        .max_iterations = 0,
+        .threshold = 1e-3,
+        .no_pvs = 0,
+        .seed = 1,
+    };
+    return o;
+}
+
+int rad_opts_check(const rad_opts_t *o, rb_err_t *err)
+{
+    if (o->ff != RAD_FF_AREA && o->ff != RAD_FF_POINT)
+        return rb_err_set(err, RB_EINVAL, "rad: unknown form factor method %d", (int)o->ff);
+    if (o->vis_rays < 1 || o->vis_rays > RAD_MAX_VIS_RAYS)
+        return rb_err_set(err, RB_EINVAL, "rad: vis_rays must be in 1..%d (got %d)", RAD_MAX_VIS_RAYS,
+                          o->vis_rays);
+    if (o->shooters_per_leaf < 1 || o->shooters_per_leaf > RAD_MAX_SHOOTERS_PER_LEAF)
+        return rb_err_set(err, RB_EINVAL, "rad: shooters_per_leaf must be in 1..%d (got %d)",
+                          RAD_MAX_SHOOTERS_PER_LEAF, o->shooters_per_leaf);
+    if (o->max_iterations < 0)
+        return rb_err_set(err, RB_EINVAL, "rad: max_iterations must be >= 0 (got %d)", o->max_iterations);
+    if (!(o->threshold >= 0) || !isfinite(o->threshold))
+        return rb_err_set(err, RB_EINVAL, "rad: threshold must be a number >= 0 (got %g)", o->threshold);
+    return 0;
+}
+
+/* ---- the prepared scene --------------------------------------------------------- */
+
+static const scene_material_t *rad__mat(const rad_scene_t *rs, int i)
+{
+    return &rs->s->mats[rs->s->polys[rs->ps->p[i].poly].material];
+}
+
+/* Append [a, b) to the list that starts at range[first]. */
+static void rad__add_range(rad_scene_t *rs, int *cap, int first, int a, int b)
+{
+    if (a >= b)
+        return;
+    /* Leaves are visited in index order and patches are sorted by leaf, so
+     * neighbours merge. */
+    if (rs->nranges > first && rs->range[rs->nranges - 1][1] == a) {
+        rs->range[rs->nranges - 1][1] = b;
+        return;
+    }
+    rb_grow(&rs->range, cap, rs->nranges + 1, sizeof *rs->range);
+    rs->range[rs->nranges][0] = a;
+    rs->range[rs->nranges][1] = b;
+    rs->nranges++;
+}
+
+/* Leaf l's ranges (pvs NULL or no_pvs: every patch). */
+static void rad__ranges(const rad_scene_t *rs, int no_pvs, int l, const int (**r)[2], int *n)
+{
+    static const int none[1][2] = {{0, 0}};
+    if (l < 0 || l >= rs->nleaves) {
+        *r = none;
+        *n = 0;
+        return;
+    }
+    *r = (const int(*)[2])&rs->range[rs->range_first[l]];
+    *n = rs->range_first[l + 1] - rs->range_first[l];
+    if (no_pvs && !rs->b->leaves[l].solid) {
+        /* The last range is the all-patches one (see rad_prepare). */
+        *r = (const int(*)[2])&rs->range[rs->nranges - 1];
+        *n = rs->ps->n > 0;
+    }
+}
+
+rad_scene_t *rad_prepare(const scene_t *s, const bsp_t *b, const pvs_t *pvs, const patch_set_t *ps,
+                         const tracer_t *t, rb_err_t *err)
+{
+    if (!s || !b || !ps || !t) {
+        rb_err_set(err, RB_EINVAL, "rad: scene, tree, patches and tracer are required");
+        return NULL;
+    }
+    if (ps->nleaves != b->nleaves || (pvs && pvs->nleaves != b->nleaves)) {
+        rb_err_set(err, RB_EINVAL, "rad: patches (%d leaves) or pvs (%d leaves) do not match the tree (%d)",
+                   ps->nleaves, pvs ? pvs->nleaves : -1, b->nleaves);
+        return NULL;
+    }
+    rad_scene_t *rs = rb_calloc(1, sizeof *rs);
+    rs->s = s;
+    rs->b = b;
+    rs->pvs = pvs;
+    rs->ps = ps;
+    rs->t = t;
+    rs->eps = b->eps;
+    rs->nleaves = b->nleaves;
+    rs->range_first = rb_calloc((size_t)rs->nleaves + 1, sizeof *rs->range_first);
+    int cap = 0;
+    uint8_t *row = pvs ? rb_malloc((size_t)pvs->row_bytes) : NULL;
+    for (int l = 0; l < rs->nleaves; l++) {
+        rs->range_first[l] = rs->nranges;
+        if (!pvs) {
+            rad__add_range(rs, &cap, rs->nranges, 0, ps->n);
+            continue;
+        }
+        if (b->leaves[l].solid)
+            continue; /* sees nothing */
+        pvs_row(pvs, l, row);
+        for (int v = 0; v < rs->nleaves; v++) {
+            /* A leaf always sees itself, whether or not its row says so. */
+            if (v == l || (row[v >> 3] >> (v & 7) & 1))
+                rad__add_range(rs, &cap, rs->range_first[l], ps->leaf_first[v], ps->leaf_first[v + 1]);
+        }
+    }
+    rs->range_first[rs->nleaves] = rs->nranges;
+    /* The all-patches range used by no_pvs, last. */
+    rb_grow(&rs->range, &cap, rs->nranges + 1, sizeof *rs->range);
+    rs->range[rs->nranges][0] = 0;
+    rs->range[rs->nranges][1] = ps->n;
+    rs->nranges++;
+    free(row);
+
+    rs->light_leaf = rb_calloc((size_t)RB_MAX(s->nlights, 1), sizeof *rs->light_leaf);
+    rs->light_bound = rb_calloc((size_t)RB_MAX(s->nlights, 1), sizeof *rs->light_bound);
+    for (int l = 0; l < s->nlights; l++) {
+        vec3_t x = s->lights[l].pos, I = s->lights[l].intensity;
+        rs->light_leaf[l] = bsp_point_leaf(b, x);
+        /* q = I Omega V / (pi A) <= I / (pi h^2): a patch's solid angle is
+         * at most its area over the squared distance to its plane. Only
+         * patches the light is in front of by more than eps receive. */
+        double hmin = INFINITY;
+        for (int i = 0; i < ps->n; i++) {
+            double h = v3_dot(ps->p[i].n, v3_sub(x, ps->p[i].c));
+            if (h > rs->eps && h < hmin)
+                hmin = h;
+        }
+        double imax = fmax(fabs(I.x), fmax(fabs(I.y), fabs(I.z)));
+        rs->light_bound[l] = isfinite(hmin) ? imax / (M_PI * hmin * hmin) : 0;
+    }
+    return rs;
+}
+
+void rad_scene_free(rad_scene_t *rs)
+{
+    if (!rs)
+        return;
+    free(rs->range_first);
+    free(rs->range);
+    free(rs->light_leaf);
+    free(rs->light_bound);
+    free(rs);
+}
+
+size_t rad_scene_memory(const rad_scene_t *rs)
+{
+    return sizeof *rs + ((size_t)rs->nleaves + 1) * sizeof *rs->range_first +
+           (size_t)rs->nranges * sizeof *rs->range +
+           (size_t)RB_MAX(rs->s->nlights, 1) * (sizeof *rs->light_leaf + sizeof *rs->light_bound);
+}
+
+/* ---- the state ------------------------------------------------------------------- */
+
+rad_state_t *rad_state_new(const rad_scene_t *rs)
+{
+    const patch_set_t *ps = rs->ps;
+    const scene_t *s = rs->s;
+    rad_state_t *st = rb_calloc(1, sizeof *st);
+    st->npatches = ps->n;
+    st->nlights = s->nlights;
+    st->radiance = rb_calloc((size_t)RB_MAX(ps->n, 1), sizeof *st->radiance);
+    st->unshot = rb_calloc((size_t)RB_MAX(ps->n, 1), sizeof *st->unshot);
+    st->light_shot = rb_calloc((size_t)RB_MAX(s->nlights, 1), 1);
+    vec3_t e = v3(0, 0, 0);
+    for (int i = 0; i < ps->n; i++) {
+        vec3_t ke = rad__mat(rs, i)->ke;
+        st->radiance[i] = ke;
+        st->unshot[i] = ke;
+        e = v3_add(e, v3_scale(ke, M_PI * ps->p[i].area));
+    }
+    for (int l = 0; l < s->nlights; l++)
+        e = v3_add(e, v3_scale(s->lights[l].intensity, 4 * M_PI));
+    st->emitted = e;
+    st->unshot_power = e;
+    return st;
+}
+
+void rad_state_free(rad_state_t *st)
+{
+    if (!st)
+        return;
+    free(st->radiance);
+    free(st->unshot);
+    free(st->light_shot);
+    free(st);
+}
+
+double rad_residual(const rad_state_t *st)
+{
+    double e = st->emitted.x + st->emitted.y + st->emitted.z;
+    double u = st->unshot_power.x + st->unshot_power.y + st->unshot_power.z;
+    return e > 0 ? u / e : 0;
+}
+
+void rad_patch_radiance(const rad_state_t *st, int i, double rgb[3])
+{
+    assert(i >= 0 && i < st->npatches);
+    rgb[0] = st->radiance[i].x;
+    rgb[1] = st->radiance[i].y;
+    rgb[2] = st->radiance[i].z;
+}
+
+size_t rad_bytes_per_patch(void)
+{
+    rad_state_t st;
+    return sizeof *st.radiance + sizeof *st.unshot + 3 * sizeof(int64_t);
+}
+
+/* ---- selection ---------------------------------------------------------------------- */
+
+int rad_select_max(const rad_scene_t *rs, const rad_opts_t *o)
+{
+    return rs->s->nlights + rs->nleaves * RB_MAX(o->shooters_per_leaf, 1);
+}
+
+static double rad__power(const rad_scene_t *rs, const rad_state_t *st, int i)
+{
+    vec3_t u = st->unshot[i];
+    return (u.x + u.y + u.z) * rs->ps->p[i].area;
+}
+
+int rad_select(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o, int *out)
+{
+    int n = 0, k = RB_MAX(1, RB_MIN(o->shooters_per_leaf, RAD_MAX_SHOOTERS_PER_LEAF));
+    for (int l = 0; l < rs->s->nlights; l++) {
+        vec3_t I = rs->s->lights[l].intensity;
+        if (!st->light_shot[l] && (I.x != 0 || I.y != 0 || I.z != 0))
+            out[n++] = RAD_LIGHT_ID(l);
+    }
+    int best[RAD_MAX_SHOOTERS_PER_LEAF];
+    double bp[RAD_MAX_SHOOTERS_PER_LEAF];
+    for (int l = 0; l < rs->nleaves; l++) {
+        int m = 0;
+        for (int i = rs->ps->leaf_first[l]; i < rs->ps->leaf_first[l + 1]; i++) {
+            double p = rad__power(rs, st, i);
+            if (!(p > 0))
+                continue;
+            /* Insert keeping bp descending; equal powers keep index order
+             * (strict comparison: an equal later index goes after). */
+            if (m == k && !(p > bp[k - 1]))
+                continue;
+            int j = m < k ? m++ : k - 1;
+            while (j > 0 && p > bp[j - 1]) {
+                bp[j] = bp[j - 1];
+                best[j] = best[j - 1];
+                j--;
+            }
+            bp[j] = p;
+            best[j] = i;
+        }
+        for (int j = 0; j < m; j++)
+            out[n++] = best[j];
+    }
+    return n;
+}
+
+/* ---- deltas ------------------------------------------------------------------------------ */
+
+/* The fixed-point exponent for the next iteration of st: a bound on what
+ * any receiver can get in one iteration, times 2^exp, stays below 2^62. */
+static int rad__exp(const rad_scene_t *rs, const rad_state_t *st)
+{
+    double bound = 0;
+    for (int i = 0; i < st->npatches; i++) {
+        vec3_t u = st->unshot[i];
+        bound += fmax(u.x, fmax(u.y, u.z));
+    }
+    for (int l = 0; l < st->nlights; l++)
+        if (!st->light_shot[l])
+            bound += rs->light_bound[l];
+    if (!(bound > 0) || !isfinite(bound))
+        return 0;
+    int e;
+    frexp(bound, &e); /* bound < 2^e */
+    return 62 - e;
+}
+
+rad_delta_t *rad_delta_new(const rad_scene_t *rs, const rad_state_t *st)
+{
+    rad_delta_t *d = rb_calloc(1, sizeof *d);
+    d->npatches = st->npatches;
+    d->iteration = st->iteration;
+    d->exp = rad__exp(rs, st);
+    d->acc = rb_calloc((size_t)RB_MAX(st->npatches, 1) * 3, sizeof *d->acc);
+    return d;
+}
+
+void rad_delta_free(rad_delta_t *d)
+{
+    if (!d)
+        return;
+    free(d->acc);
+    free(d->shooters);
+    free(d);
+}
+
+static void rad__delta_add_shooters(rad_delta_t *d, const int *ids, int n)
+{
+    rb_grow(&d->shooters, &d->cap_shooters, d->nshooters + n, sizeof *d->shooters);
+    memcpy(d->shooters + d->nshooters, ids, (size_t)n * sizeof *ids);
+    d->nshooters += n;
+}
+
+int rad_delta_merge(rad_delta_t *dst, const rad_delta_t *src)
+{
+    if (dst->iteration != src->iteration || dst->exp != src->exp || dst->npatches != src->npatches)
+        return RB_EINVAL;
+    for (size_t i = 0; i < (size_t)dst->npatches * 3; i++)
+        dst->acc[i] += src->acc[i];
+    rad__delta_add_shooters(dst, src->shooters, src->nshooters);
+    dst->rays += src->rays;
+    return 0;
+}
+
+/* ---- shooting --------------------------------------------------------------------------- */
+
+typedef struct rad__scratch {
+    int idx[RAD__BATCH];
+    double f[RAD__BATCH];      /* form factor (area, point) or solid angle (light) */
+    vec3_t tgt[RAD__BATCH];
+    int cnt[RAD__BATCH];
+    uint8_t out[RAD__LIGHT_POINTS];
+    vec3_t pts[RAD__LIGHT_POINTS]; /* light: sample points of a batch of receivers */
+    vec3_t samples[RAD_MAX_VIS_RAYS];
+    uint64_t rays;
+} rad__scratch_t;
+
+typedef struct rad__shoot {
+    const rad_scene_t *rs;
+    const rad_state_t *st;
+    const rad_opts_t *o;
+    const int *ids;
+    rad_delta_t *d;
+    double scale; /* 2^exp */
+    rad__scratch_t **scratch;
+} rad__shoot_t;
+
+/* Add floor(v * scale) per channel to receiver r (mode 0), or the
+ * correction floor(c v scale) - floor(v scale) (mode 1). */
+static void rad__add(rad__shoot_t *sh, int r, vec3_t v, int mode, double c)
+{
+    double a[3] = {v.x * sh->scale, v.y * sh->scale, v.z * sh->scale};
+    int64_t *acc = &sh->d->acc[3 * (size_t)r];
+    for (int k = 0; k < 3; k++) {
+        int64_t q = (int64_t)floor(a[k]);
+        if (mode)
+            q = (int64_t)floor(a[k] * c) - q;
+        if (q != 0)
+            __atomic_fetch_add(&acc[k], q, __ATOMIC_RELAXED);
+    }
+}
+
+/* Trace the batch of a patch shooter and deliver; returns sum of f * A_r. */
+static double rad__flush_patch(rad__shoot_t *sh, rad__scratch_t *sc, int m, int nsamp, vec3_t u, int mode,
+                               double c)
+{
+    const patch_t *p = sh->rs->ps->p;
+    for (int j = 0; j < m; j++)
+        sc->cnt[j] = 0;
+    for (int k = 0; k < nsamp; k++) {
+        trace_occluded_many(sh->rs->t, sc->samples[k], sc->tgt, m, sc->out);
+        for (int j = 0; j < m; j++)
+            sc->cnt[j] += !sc->out[j];
+    }
+    sc->rays += (uint64_t)m * (uint64_t)nsamp;
+    double sum = 0, inv = 1.0 / nsamp;
+    for (int j = 0; j < m; j++) {
+        if (!sc->cnt[j])
+            continue;
+        double f = sc->f[j] * (sc->cnt[j] * inv);
+        sum += f * p[sc->idx[j]].area;
+        rad__add(sh, sc->idx[j], v3_scale(u, f), mode, c);
+    }
+    return sum;
+}
+
+static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int s, int mode, double c)
+{
+    const rad_scene_t *rs = sh->rs;
+    const patch_set_t *ps = rs->ps;
+    const patch_t *P = &ps->p[s];
+    const vec3_t *pts = &ps->pts[P->first];
+    vec3_t u = sh->st->unshot[s];
+    int area = sh->o->ff == RAD_FF_AREA;
+    int nsamp = area ? sh->o->vis_rays : 1;
+    if (area) {
+        uint64_t key = rng_hash(sh->o->seed, (uint64_t)sh->st->iteration, (uint64_t)s, RAD__ALL,
+                                RAD__PURPOSE_VIS);
+        ff_sample_polygon(pts, P->npts, nsamp, key, sc->samples);
+    } else {
+        sc->samples[0] = P->c;
+    }
+    double ds = v3_dot(P->n, P->c), eps = rs->eps, sum = 0;
+    const int(*r)[2];
+    int nr, m = 0;
+    rad__ranges(rs, sh->o->no_pvs, P->leaf, &r, &nr);
+    for (int k = 0; k < nr; k++)
+        for (int i = r[k][0]; i < r[k][1]; i++) {
+            const patch_t *R = &ps->p[i];
+            /* Receivers whose centre is not in front of the shooter get
+             * nothing from either kernel. */
+            if (i == s || v3_dot(P->n, R->c) - ds <= eps)
+                continue;
+            double f = area ? ff_point_polygon(R->c, R->n, pts, P->npts)
+                            : fmin(1.0, ff_point_point(R->c, R->n, P->c, P->n, P->area));
+            if (!(f > 0))
+                continue;
+            sc->idx[m] = i;
+            sc->f[m] = f;
+            sc->tgt[m] = R->c;
+            if (++m == RAD__BATCH) {
+                sum += rad__flush_patch(sh, sc, m, nsamp, u, mode, c);
+                m = 0;
+            }
+        }
+    if (m)
+        sum += rad__flush_patch(sh, sc, m, nsamp, u, mode, c);
+    return sum;
+}
+
+/* Solid angle of the convex polygon p[0..n) seen from x (Van Oosterom and
+ * Strackee's triangle formula over the fan from p[0]). */
+static double rad__solid_angle(vec3_t x, const vec3_t *p, int n)
+{
+    vec3_t a = v3_sub(p[0], x);
+    double la = v3_len(a), sum = 0;
+    for (int i = 1; i + 1 < n; i++) {
+        vec3_t b = v3_sub(p[i], x), c = v3_sub(p[i + 1], x);
+        double lb = v3_len(b), lc = v3_len(c);
+        double num = v3_dot(a, v3_cross(b, c));
+        double den = la * lb * lc + v3_dot(a, b) * lc + v3_dot(a, c) * lb + v3_dot(b, c) * la;
+        sum += 2 * atan2(num, den);
+    }
+    return fabs(sum);
+}
+
+static double rad__flush_light(rad__shoot_t *sh, rad__scratch_t *sc, int m, int K, vec3_t x, vec3_t I,
+                               int mode, double c)
+{
+    const patch_t *p = sh->rs->ps->p;
+    trace_occluded_many(sh->rs->t, x, sc->pts, m * K, sc->out);
+    sc->rays += (uint64_t)m * (uint64_t)K;
+    double sum = 0;
+    for (int j = 0; j < m; j++) {
+        int cnt = 0;
+        for (int k = 0; k < K; k++)
+            cnt += !sc->out[j * K + k];
+        if (!cnt)
+            continue;
+        double f = sc->f[j] * ((double)cnt / K);
+        sum += f;
+        rad__add(sh, sc->idx[j], v3_scale(I, f / (M_PI * p[sc->idx[j]].area)), mode, c);
+    }
+    return sum;
+}
+
+static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int mode, double c)
+{
+    const rad_scene_t *rs = sh->rs;
+    const patch_set_t *ps = rs->ps;
+    vec3_t x = rs->s->lights[l].pos, I = rs->s->lights[l].intensity;
+    int K = sh->o->vis_rays;
+    int per = RB_MAX(1, RB_MIN(RAD__BATCH, RAD__LIGHT_POINTS / K));
+    const int(*r)[2];
+    int nr, m = 0;
+    double sum = 0;
+    rad__ranges(rs, sh->o->no_pvs, rs->light_leaf[l], &r, &nr);
+    for (int k = 0; k < nr; k++)
+        for (int i = r[k][0]; i < r[k][1]; i++) {
+            const patch_t *R = &ps->p[i];
+            if (v3_dot(R->n, v3_sub(x, R->c)) <= rs->eps)
+                continue;
+            double om = rad__solid_angle(x, &ps->pts[R->first], R->npts);
+            if (!(om > 0))
+                continue;
+            uint64_t key = rng_hash(sh->o->seed, (uint64_t)sh->st->iteration, (uint64_t)(int64_t)RAD_LIGHT_ID(l),
+                                    (uint64_t)i, RAD__PURPOSE_LIGHT);
+            ff_sample_polygon(&ps->pts[R->first], R->npts, K, key, &sc->pts[m * K]);
+            sc->idx[m] = i;
+            sc->f[m] = om;
+            if (++m == per) {
+                sum += rad__flush_light(sh, sc, m, K, x, I, mode, c);
+                m = 0;
+            }
+        }
+    if (m)
+        sum += rad__flush_light(sh, sc, m, K, x, I, mode, c);
+    return sum;
+}
+
+static void rad__shoot_one(void *ud, int index, int thread)
+{
+    rad__shoot_t *sh = ud;
+    rad__scratch_t *sc = sh->scratch[thread];
+    int id = sh->ids[index];
+    if (id >= 0) {
+        double a = sh->rs->ps->p[id].area * RAD__MARGIN;
+        double sum = rad__shoot_patch(sh, sc, id, 0, 1);
+        if (sum > a)
+            rad__shoot_patch(sh, sc, id, 1, a / sum);
+    } else {
+        int l = RAD_ID_LIGHT(id);
+        double a = 4 * M_PI * RAD__MARGIN;
+        double sum = rad__shoot_light(sh, sc, l, 0, 1);
+        if (sum > a)
+            rad__shoot_light(sh, sc, l, 1, a / sum);
+    }
+}
+
+int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o, const int *ids, int n,
+              rad_delta_t *d)
+{
+    if (rad_opts_check(o, NULL) || d->iteration != st->iteration || d->npatches != st->npatches ||
+        d->exp != rad__exp(rs, st))
+        return RB_EINVAL;
+    for (int i = 0; i < n; i++) {
+        int id = ids[i];
+        if (id >= st->npatches || (id < 0 && RAD_ID_LIGHT(id) >= st->nlights))
+            return RB_EINVAL;
+    }
+    if (n == 0)
+        return 0;
+    int nt = RB_MIN(threads_count(o->threads), n);
+    rad__shoot_t sh = {rs, st, o, ids, d, ldexp(1.0, d->exp), NULL};
+    sh.scratch = rb_malloc((size_t)nt * sizeof *sh.scratch);
+    for (int i = 0; i < nt; i++) {
+        sh.scratch[i] = rb_malloc(sizeof **sh.scratch);
+        sh.scratch[i]->rays = 0;
+    }
+    threads_run(n, nt, rad__shoot_one, &sh);
+    for (int i = 0; i < nt; i++) {
+        d->rays += sh.scratch[i]->rays;
+        free(sh.scratch[i]);
+    }
+    free(sh.scratch);
+    rad__delta_add_shooters(d, ids, n);
+    return 0;
+}
+
+/* ---- applying ------------------------------------------------------------------------------ */
+
+static int rad__cmp_int(const void *a, const void *b)
+{
+    int x = *(const int *)a, y = *(const int *)b;
+    return (x > y) - (x < y);
+}
+
+int rad_apply(const rad_scene_t *rs, rad_state_t *st, const rad_delta_t *d)
+{
+    if (d->iteration != st->iteration || d->npatches != st->npatches)
+        return RB_EINVAL;
+    int n = d->nshooters;
+    int *ids = rb_malloc((size_t)RB_MAX(n, 1) * sizeof *ids);
+    memcpy(ids, d->shooters, (size_t)n * sizeof *ids);
+    qsort(ids, (size_t)n, sizeof *ids, rad__cmp_int);
+    for (int i = 0; i < n; i++) {
+        int id = ids[i];
+        if ((i > 0 && ids[i - 1] == id) || id >= st->npatches || (id < 0 && RAD_ID_LIGHT(id) >= st->nlights) ||
+            (id < 0 && st->light_shot[RAD_ID_LIGHT(id)])) {
+            free(ids);
+            return RB_EINVAL;
+        }
+    }
+    const patch_set_t *ps = rs->ps;
+    vec3_t shot = v3(0, 0, 0);
+    for (int i = 0; i < n; i++) {
+        int id = ids[i];
+        if (id >= 0) {
+            vec3_t p = v3_scale(st->unshot[id], M_PI * ps->p[id].area);
+            shot = v3_add(shot, p);
+            st->unshot_power = v3_sub(st->unshot_power, p);
+            st->unshot[id] = v3(0, 0, 0);
+        } else {
+            int l = RAD_ID_LIGHT(id);
+            vec3_t p = v3_scale(rs->s->lights[l].intensity, 4 * M_PI);
+            shot = v3_add(shot, p);
+            st->unshot_power = v3_sub(st->unshot_power, p);
+            st->light_shot[l] = 1;
+        }
+    }
+    free(ids);
+    vec3_t delivered = v3(0, 0, 0), absorbed = v3(0, 0, 0), stored = v3(0, 0, 0);
+    for (int i = 0; i < st->npatches; i++) {
+        const int64_t *a = &d->acc[3 * (size_t)i];
+        if (!a[0] && !a[1] && !a[2])
+            continue;
+        double pa = M_PI * ps->p[i].area;
+        vec3_t q = v3(ldexp((double)a[0], -d->exp), ldexp((double)a[1], -d->exp), ldexp((double)a[2], -d->exp));
+        vec3_t rho = rad__mat(rs, i)->kd;
+        vec3_t refl = v3_mul(rho, q);
+        vec3_t u0 = st->unshot[i], u1 = v3_add(u0, refl);
+        st->unshot[i] = u1;
+        st->radiance[i] = v3_add(st->radiance[i], refl);
+        vec3_t in = v3_scale(q, pa), kept = v3_scale(v3_sub(u1, u0), pa);
+        delivered = v3_add(delivered, in);
+        stored = v3_add(stored, kept);
+        absorbed = v3_add(absorbed, v3_sub(in, kept));
+    }
+    st->unshot_power = v3_add(st->unshot_power, stored);
+    st->absorbed = v3_add(st->absorbed, absorbed);
+    st->escaped = v3_add(st->escaped, v3_sub(shot, delivered));
+    st->rays += d->rays;
+    st->iteration++;
+    return 0;
+}
+
+int rad_iterate(const rad_scene_t *rs, rad_state_t *st, const rad_opts_t *o)
+{
+    if (rad_opts_check(o, NULL))
+        return RB_EINVAL;
+    int *ids = rb_malloc((size_t)RB_MAX(rad_select_max(rs, o), 1) * sizeof *ids);
+    int n = rad_select(rs, st, o, ids);
+    int rc = n;
+    if (n > 0) {
+        rad_delta_t *d = rad_delta_new(rs, st);
+        rc = rad_shoot(rs, st, o, ids, n, d);
+        if (rc == 0)
+            rc = rad_apply(rs, st, d);
+        if (rc == 0)
+            rc = n;
+        rad_delta_free(d);
+    }
+    free(ids);
+    return rc;
+}
+
+/* ---- the solve -------------------------------------------------------------------------------- */
+
+int rad_solve(const rad_scene_t *rs, rad_state_t *st, const rad_opts_t *o, rad_progress_fn cb, void *ud)
+{
+    if (rad_opts_check(o, NULL))
+        return RB_EINVAL;
+    double t0 = rb_now();
+    for (;;) {
+        if (rad_residual(st) < o->threshold)
+            return RAD_CONVERGED;
+        if (o->max_iterations > 0 && st->iteration >= o->max_iterations)
+            return RAD_MAX_ITERATIONS;
+        int n = rad_iterate(rs, st, o);
+        if (n < 0)
+            return n;
+        if (n == 0)
+            return RAD_CONVERGED;
+        if (cb && cb(ud, st->iteration, rad_residual(st), st->rays, rb_now() - t0))
+            return RAD_STOPPED;
+    }
+}
