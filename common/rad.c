@@ -103,6 +103,7 @@ rad_opts_t rad_opts_default(void)
         .threads = 0,
         .max_iterations = 0,
         .threshold = 1e-3,
+        .clamp = RAD_CLAMP_AUTO,
         .no_pvs = 0,
         .seed = 1,
     };
@@ -119,6 +120,8 @@ int rad_opts_check(const rad_opts_t *o, rb_err_t *err)
     if (o->shooters_per_leaf < 1 || o->shooters_per_leaf > RAD_MAX_SHOOTERS_PER_LEAF)
         return rb_err_set(err, RB_EINVAL, "rad: shooters_per_leaf must be in 1..%d (got %d)",
                           RAD_MAX_SHOOTERS_PER_LEAF, o->shooters_per_leaf);
+    if (o->clamp != RAD_CLAMP_AUTO && o->clamp != RAD_CLAMP_NEVER && o->clamp != RAD_CLAMP_ALWAYS)
+        return rb_err_set(err, RB_EINVAL, "rad: unknown clamp mode %d", (int)o->clamp);
     if (o->max_iterations < 0)
         return rb_err_set(err, RB_EINVAL, "rad: max_iterations must be >= 0 (got %d)", o->max_iterations);
     if (!(o->threshold >= 0) || !isfinite(o->threshold))
@@ -417,6 +420,66 @@ int rad_delta_merge(rad_delta_t *dst, const rad_delta_t *src)
 
 /* ---- shooting --------------------------------------------------------------------------- */
 
+/* atan2(y, x) for y >= 0, to about 1e-12 absolute: reduced to [0, 1] by
+ * symmetry, then to |t| <= tan(pi/12) by atan(t) = pi/6 + atan((t sqrt3 - 1)
+ * / (t + sqrt3)), then the Taylor series to t^17. The contour formula's
+ * shared edges cancel exactly whatever the accuracy (the same edge seen
+ * from both polygons gives the same angle), so a closed room still sums to
+ * 1 to rounding. */
+static inline double rad__atan2(double y, double x)
+{
+    double ax = fabs(x), base = 0;
+    int swap = y > ax;
+    double t = swap ? ax / y : y / ax;
+    if (t > 0.26794919243112270) {
+        t = (t * 1.7320508075688772 - 1) / (t + 1.7320508075688772);
+        base = M_PI / 6;
+    }
+    double t2 = t * t;
+    double a = base + t * (1 + t2 * (-1.0 / 3 + t2 * (1.0 / 5 + t2 * (-1.0 / 7 + t2 * (1.0 / 9 + t2 * (-1.0 / 11 +
+               t2 * (1.0 / 13 + t2 * (-1.0 / 15 + t2 * (1.0 / 17)))))))));
+    if (swap)
+        a = M_PI / 2 - a;
+    return x < 0 ? M_PI - a : a;
+}
+
+/* ff_point_polygon(p, n, pts, np), faster where it is easy: when the whole
+ * polygon is on or above p's horizon and p is well off every edge's line,
+ * the contour formula needs no clipping and no contact limits, and is
+ * evaluated here directly; otherwise ff_point_polygon decides. Agrees with
+ * it to about 1e-12 (tested). */
+double rad__ff_area(vec3_t p, vec3_t n, const vec3_t *pts, int np)
+{
+    vec3_t r[FF_MAX_POINTS];
+    for (int k = 0; k < np; k++) {
+        r[k] = v3_sub(pts[k], p);
+        if (v3_dot(n, r[k]) < 0)
+            return ff_point_polygon(p, n, pts, np);
+    }
+    double sum = 0;
+    for (int k = 0; k < np; k++) {
+        vec3_t a = r[k], b = r[k + 1 < np ? k + 1 : 0];
+        vec3_t c = v3_cross(a, b);
+        double c2 = v3_dot(c, c);
+        /* sin^2 of the angle the edge subtends below 1e-20: p is on (or
+         * next to) the edge's line, where the contact limits apply. */
+        if (!(c2 > 1e-20 * v3_dot(a, a) * v3_dot(b, b)))
+            return ff_point_polygon(p, n, pts, np);
+        double lc = sqrt(c2);
+        sum += rad__atan2(lc, v3_dot(a, b)) * (v3_dot(n, c) / lc);
+    }
+    double f = -sum * (0.5 / M_PI);
+    return f < 0 ? 0 : f > 1 ? 1 : f;
+}
+
+/* Receivers are visited in windows of RAD__CHUNK patch indices, one task
+ * per (shooter, window) that meets the shooter's ranges, so that even an
+ * iteration with few shooters keeps every thread busy. Windows are fixed
+ * in index space, not in the range list, so a shooter's sum of deliveries
+ * (partials added in window order) is the same bits with or without the
+ * PVS: windows the PVS drops hold only receivers that get exactly 0. */
+#define RAD__CHUNK 512
+
 typedef struct rad__scratch {
     int idx[RAD__BATCH];
     double f[RAD__BATCH];      /* form factor (area, point) or solid angle (light) */
@@ -428,13 +491,22 @@ typedef struct rad__scratch {
     uint64_t rays;
 } rad__scratch_t;
 
+typedef struct rad__task {
+    int shooter; /* index into ids */
+    int first;   /* first patch index of its window */
+} rad__task_t;
+
 typedef struct rad__shoot {
     const rad_scene_t *rs;
     const rad_state_t *st;
     const rad_opts_t *o;
     const int *ids;
     rad_delta_t *d;
-    double scale; /* 2^exp */
+    double scale;        /* 2^exp */
+    rad__task_t *tasks;
+    double *partial;     /* per task: sum of f A (patch) or Omega V (light) */
+    double *corr;        /* per shooter: 1, or the scale of the second pass */
+    int mode;            /* 0: first pass; 1: corrections */
     rad__scratch_t **scratch;
 } rad__shoot_t;
 
@@ -477,7 +549,19 @@ static double rad__flush_patch(rad__shoot_t *sh, rad__scratch_t *sc, int m, int 
     return sum;
 }
 
-static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int s, int mode, double c)
+/* Run body for every receiver i of the range list r[0..nr) in the index
+ * window [w0, w0 + RAD__CHUNK). */
+#define RAD__FOR_WINDOW(r, nr, w0, i, body)                                   \
+    do {                                                                      \
+        int w1_ = (w0) + RAD__CHUNK;                                          \
+        for (int k_ = 0; k_ < (nr); k_++) {                                   \
+            int lo_ = RB_MAX((r)[k_][0], (w0)), hi_ = RB_MIN((r)[k_][1], w1_); \
+            for (int i = lo_; i < hi_; i++)                                   \
+                body;                                                         \
+        }                                                                     \
+    } while (0)
+
+static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int s, int first, int mode, double c)
 {
     const rad_scene_t *rs = sh->rs;
     const patch_set_t *ps = rs->ps;
@@ -497,25 +581,24 @@ static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int s, int 
     const int(*r)[2];
     int nr, m = 0;
     rad__ranges(rs, sh->o->no_pvs, P->leaf, &r, &nr);
-    for (int k = 0; k < nr; k++)
-        for (int i = r[k][0]; i < r[k][1]; i++) {
-            const patch_t *R = &ps->p[i];
-            /* Receivers whose centre is not in front of the shooter get
-             * nothing from either kernel. */
-            if (i == s || v3_dot(P->n, R->c) - ds <= eps)
-                continue;
-            double f = area ? ff_point_polygon(R->c, R->n, pts, P->npts)
-                            : fmin(1.0, ff_point_point(R->c, R->n, P->c, P->n, P->area));
-            if (!(f > 0))
-                continue;
-            sc->idx[m] = i;
-            sc->f[m] = f;
-            sc->tgt[m] = R->c;
-            if (++m == RAD__BATCH) {
-                sum += rad__flush_patch(sh, sc, m, nsamp, u, mode, c);
-                m = 0;
-            }
+    RAD__FOR_WINDOW(r, nr, first, i, {
+        const patch_t *R = &ps->p[i];
+        /* Receivers whose centre is not in front of the shooter get
+         * nothing from either kernel. */
+        if (i == s || v3_dot(P->n, R->c) - ds <= eps)
+            continue;
+        double f = area ? rad__ff_area(R->c, R->n, pts, P->npts)
+                        : fmin(1.0, ff_point_point(R->c, R->n, P->c, P->n, P->area));
+        if (!(f > 0))
+            continue;
+        sc->idx[m] = i;
+        sc->f[m] = f;
+        sc->tgt[m] = R->c;
+        if (++m == RAD__BATCH) {
+            sum += rad__flush_patch(sh, sc, m, nsamp, u, mode, c);
+            m = 0;
         }
+    });
     if (m)
         sum += rad__flush_patch(sh, sc, m, nsamp, u, mode, c);
     return sum;
@@ -557,7 +640,7 @@ static double rad__flush_light(rad__shoot_t *sh, rad__scratch_t *sc, int m, int 
     return sum;
 }
 
-static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int mode, double c)
+static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int first, int mode, double c)
 {
     const rad_scene_t *rs = sh->rs;
     const patch_set_t *ps = rs->ps;
@@ -568,46 +651,62 @@ static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int 
     int nr, m = 0;
     double sum = 0;
     rad__ranges(rs, sh->o->no_pvs, rs->light_leaf[l], &r, &nr);
-    for (int k = 0; k < nr; k++)
-        for (int i = r[k][0]; i < r[k][1]; i++) {
-            const patch_t *R = &ps->p[i];
-            if (v3_dot(R->n, v3_sub(x, R->c)) <= rs->eps)
-                continue;
-            double om = rad__solid_angle(x, &ps->pts[R->first], R->npts);
-            if (!(om > 0))
-                continue;
-            uint64_t key = rng_hash(sh->o->seed, (uint64_t)sh->st->iteration, (uint64_t)(int64_t)RAD_LIGHT_ID(l),
-                                    (uint64_t)i, RAD__PURPOSE_LIGHT);
-            ff_sample_polygon(&ps->pts[R->first], R->npts, K, key, &sc->pts[m * K]);
-            sc->idx[m] = i;
-            sc->f[m] = om;
-            if (++m == per) {
-                sum += rad__flush_light(sh, sc, m, K, x, I, mode, c);
-                m = 0;
-            }
+    RAD__FOR_WINDOW(r, nr, first, i, {
+        const patch_t *R = &ps->p[i];
+        if (v3_dot(R->n, v3_sub(x, R->c)) <= rs->eps)
+            continue;
+        double om = rad__solid_angle(x, &ps->pts[R->first], R->npts);
+        if (!(om > 0))
+            continue;
+        uint64_t key = rng_hash(sh->o->seed, (uint64_t)sh->st->iteration, (uint64_t)(int64_t)RAD_LIGHT_ID(l),
+                                (uint64_t)i, RAD__PURPOSE_LIGHT);
+        ff_sample_polygon(&ps->pts[R->first], R->npts, K, key, &sc->pts[m * K]);
+        sc->idx[m] = i;
+        sc->f[m] = om;
+        if (++m == per) {
+            sum += rad__flush_light(sh, sc, m, K, x, I, mode, c);
+            m = 0;
         }
+    });
     if (m)
         sum += rad__flush_light(sh, sc, m, K, x, I, mode, c);
     return sum;
 }
 
-static void rad__shoot_one(void *ud, int index, int thread)
+static void rad__task(void *ud, int index, int thread)
 {
     rad__shoot_t *sh = ud;
     rad__scratch_t *sc = sh->scratch[thread];
-    int id = sh->ids[index];
-    if (id >= 0) {
-        double a = sh->rs->ps->p[id].area * RAD__MARGIN;
-        double sum = rad__shoot_patch(sh, sc, id, 0, 1);
-        if (sum > a)
-            rad__shoot_patch(sh, sc, id, 1, a / sum);
-    } else {
-        int l = RAD_ID_LIGHT(id);
-        double a = 4 * M_PI * RAD__MARGIN;
-        double sum = rad__shoot_light(sh, sc, l, 0, 1);
-        if (sum > a)
-            rad__shoot_light(sh, sc, l, 1, a / sum);
-    }
+    const rad__task_t *t = &sh->tasks[index];
+    int id = sh->ids[t->shooter];
+    double c = sh->corr[t->shooter];
+    if (sh->mode && c == 1)
+        return; /* this shooter needs no correction */
+    if (id >= 0)
+        sh->partial[index] = rad__shoot_patch(sh, sc, id, t->first, sh->mode, c);
+    else
+        sh->partial[index] = rad__shoot_light(sh, sc, RAD_ID_LIGHT(id), t->first, sh->mode, c);
+}
+
+/* Append the tasks of shooter index si (id): the windows its ranges meet,
+ * in index order. */
+static void rad__add_tasks(const rad_scene_t *rs, const rad_opts_t *o, int si, int id, rad__task_t **tasks, int *n,
+                           int *cap)
+{
+    int leaf = id >= 0 ? rs->ps->p[id].leaf : rs->light_leaf[RAD_ID_LIGHT(id)];
+    const int(*r)[2];
+    int nr, last = -1;
+    rad__ranges(rs, o->no_pvs, leaf, &r, &nr);
+    for (int k = 0; k < nr; k++)
+        for (int w = r[k][0] / RAD__CHUNK; w <= (r[k][1] - 1) / RAD__CHUNK; w++) {
+            if (w <= last)
+                continue; /* ranges are ascending; a window shared by two */
+            last = w;
+            rb_grow(tasks, cap, *n + 1, sizeof **tasks);
+            (*tasks)[*n].shooter = si;
+            (*tasks)[*n].first = w * RAD__CHUNK;
+            (*n)++;
+        }
 }
 
 int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o, const int *ids, int n,
@@ -623,19 +722,57 @@ int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o,
     }
     if (n == 0)
         return 0;
-    int nt = RB_MIN(threads_count(o->threads), n);
-    rad__shoot_t sh = {rs, st, o, ids, d, ldexp(1.0, d->exp), NULL};
+    rad__shoot_t sh = {rs, st, o, ids, d, ldexp(1.0, d->exp), NULL, NULL, NULL, 0, NULL};
+    /* Tasks: (shooter, slice), shooters in the order given. */
+    int ntasks = 0, cap = 0;
+    int *task_first = rb_malloc(((size_t)n + 1) * sizeof *task_first);
+    for (int i = 0; i < n; i++) {
+        task_first[i] = ntasks;
+        rad__add_tasks(rs, o, i, ids[i], &sh.tasks, &ntasks, &cap);
+    }
+    task_first[n] = ntasks;
+    sh.partial = rb_calloc((size_t)RB_MAX(ntasks, 1), sizeof *sh.partial);
+    sh.corr = rb_malloc((size_t)n * sizeof *sh.corr);
+    for (int i = 0; i < n; i++)
+        sh.corr[i] = 1;
+    int nt = RB_MAX(1, RB_MIN(threads_count(o->threads), ntasks));
     sh.scratch = rb_malloc((size_t)nt * sizeof *sh.scratch);
     for (int i = 0; i < nt; i++) {
         sh.scratch[i] = rb_malloc(sizeof **sh.scratch);
         sh.scratch[i]->rays = 0;
     }
-    threads_run(n, nt, rad__shoot_one, &sh);
+    threads_run(ntasks, nt, rad__task, &sh);
+
+    /* Shooters whose receivers would take more than they sent: a second
+     * pass adds the corrections to c times the first pass. Sums in task
+     * order, so c does not depend on the schedule. */
+    int ncorr = 0;
+    int clamp = o->clamp == RAD_CLAMP_ALWAYS || (o->clamp == RAD_CLAMP_AUTO && o->ff == RAD_FF_POINT);
+    for (int i = 0; i < n; i++) {
+        double sum = 0;
+        for (int t = task_first[i]; t < task_first[i + 1]; t++)
+            sum += sh.partial[t];
+        double lim = (ids[i] >= 0 ? rs->ps->p[ids[i]].area : 4 * M_PI) * RAD__MARGIN;
+        /* Lights are always clamped: their solid angles are exact, so only
+         * overlapping receivers could over-count. */
+        if (sum > lim && (ids[i] < 0 || clamp)) {
+            sh.corr[i] = lim / sum;
+            ncorr++;
+        }
+    }
+    if (ncorr) {
+        sh.mode = 1;
+        threads_run(ntasks, nt, rad__task, &sh);
+    }
     for (int i = 0; i < nt; i++) {
         d->rays += sh.scratch[i]->rays;
         free(sh.scratch[i]);
     }
     free(sh.scratch);
+    free(sh.tasks);
+    free(sh.partial);
+    free(sh.corr);
+    free(task_first);
     rad__delta_add_shooters(d, ids, n);
     return 0;
 }

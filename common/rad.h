@@ -69,6 +69,14 @@ typedef enum rad_ff {
     RAD_FF_POINT = 1
 } rad_ff_t;
 
+/* What to do when a shooter's receivers would take more than it sent (the
+ * receiver-centre estimates over-count; see rad.c). */
+typedef enum rad_clamp {
+    RAD_CLAMP_AUTO = 0,   /* RAD_CLAMP_NEVER for the area method, ALWAYS for point */
+    RAD_CLAMP_NEVER = 1,  /* deliver the estimate: exact in a closed furnace */
+    RAD_CLAMP_ALWAYS = 2  /* scale the deliveries down to what was shot */
+} rad_clamp_t;
+
 #define RAD_MAX_VIS_RAYS 1024
 #define RAD_MAX_SHOOTERS_PER_LEAF 64
 
@@ -80,12 +88,13 @@ typedef struct rad_opts {
     int threads;              /* 0: all cores */
     int max_iterations;       /* stop when state->iteration reaches it; 0: no limit */
     double threshold;         /* converged when unshot < threshold * emitted */
+    rad_clamp_t clamp;        /* default RAD_CLAMP_AUTO */
     int no_pvs;               /* 1: every leaf sees every leaf (same answer, slower) */
     uint64_t seed;            /* the random numbers' job seed */
 } rad_opts_t;
 
 /* The defaults: area method, 4 rays, 1 shooter per leaf, all cores, no
- * iteration limit, threshold 1e-3, seed 1. */
+ * iteration limit, threshold 1e-3, clamp auto, seed 1. */
 rad_opts_t rad_opts_default(void);
 
 /* 0, or RB_EINVAL with err naming the bad field. */
@@ -126,7 +135,8 @@ typedef struct rad_state {
     vec3_t emitted;      /* patches' pi Ke A plus lights' 4 pi I */
     vec3_t absorbed;     /* (1 - rho) of everything received */
     vec3_t unshot_power;
-    vec3_t escaped;      /* shot but received by no patch (see rad.c) */
+    vec3_t escaped;      /* shot minus delivered: reached no patch, net of
+                          * what the estimates over-count (see rad.c) */
 } rad_state_t;
 
 /* A state before any iteration: radiance = unshot = Ke. */
@@ -209,5 +219,12 @@ typedef int (*rad_progress_fn)(void *ud, int iteration, double residual, uint64_
  * solve (it continues). Returns RAD_CONVERGED, RAD_MAX_ITERATIONS,
  * RAD_STOPPED, or RB_EINVAL for bad options (err-less: see rad_opts_check). */
 int rad_solve(const rad_scene_t *rs, rad_state_t *st, const rad_opts_t *o, rad_progress_fn cb, void *ud);
+
+/* ---- internal, exposed for the tests ------------------------------------------------ */
+
+/* The area kernel: ff_point_polygon(p, n, pts, np), evaluated directly
+ * (no clip) when the polygon is above p's horizon and p is off its edge
+ * lines, else by ff_point_polygon. */
+double rad__ff_area(vec3_t p, vec3_t n, const vec3_t *pts, int np);
 
 #endif

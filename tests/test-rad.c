@@ -1,0 +1,692 @@
+/*
+ * test-rad.c - the radiosity solver (rad.h) against independent truths: a
+ * closed furnace (every surface emits E and reflects rho: E / (1 - rho)
+ * everywhere), Howell's form factors for two squares, the inverse-square
+ * cosine law under a point light, a closed room catching exactly 4 pi I, a
+ * sealed wall; energy balance after every iteration; the PVS, the thread
+ * count and the split of shooters over deltas change nothing.
+ */
+#include "bsp.h"
+#include "formfactor.h"
+#include "obj.h"
+#include "patch.h"
+#include "portal.h"
+#include "pvs.h"
+#include "rad.h"
+#include "rng.h"
+#include "test.h"
+#include "trace.h"
+
+#include <stdint.h>
+#include <string.h>
+#include <unistd.h>
+
+/* Howell's catalogue: unit squares, parallel and directly opposed at
+ * distance 1 (C-11), perpendicular sharing an edge (C-14). */
+#define F_PARALLEL 0.199825
+#define F_PERPENDICULAR 0.200044
+
+/* ---- scenes --------------------------------------------------------------------- */
+
+static void quad(scene_t *s, vec3_t a, vec3_t b, vec3_t c, vec3_t d, int m)
+{
+    vec3_t p[4] = {a, b, c, d};
+    ASSERT(scene_add_face(s, p, 4, m, 0) == 1);
+}
+
+/* The six faces of the box lo..hi, normals outward (inward = 0) or into
+ * the box (inward = 1). Faces listed in skip_mask (bit 2*axis+side) are
+ * left out. */
+static void box(scene_t *s, vec3_t lo, vec3_t hi, int m, int inward, int skip_mask)
+{
+    vec3_t c = v3_scale(v3_add(lo, hi), 0.5), h = v3_scale(v3_sub(hi, lo), 0.5);
+    for (int a = 0; a < 3; a++)
+        for (int side = 0; side < 2; side++) {
+            if (skip_mask >> (2 * a + side) & 1)
+                continue;
+            int ua = (a + 1) % 3, va = (a + 2) % 3; /* e_ua x e_va = e_a */
+            double sg = side ? 1 : -1;
+            vec3_t n = v3(a == 0 ? sg : 0, a == 1 ? sg : 0, a == 2 ? sg : 0);
+            vec3_t f = v3_add(c, v3_mul(n, h));
+            vec3_t u = v3(ua == 0 ? h.x : 0, ua == 1 ? h.y : 0, ua == 2 ? h.z : 0);
+            vec3_t v = v3(va == 0 ? h.x : 0, va == 1 ? h.y : 0, va == 2 ? h.z : 0);
+            /* (u, v) is counter-clockwise around +e_a; flip for -e_a and
+             * again for an inward-facing face. */
+            if ((sg < 0) != (inward != 0)) {
+                vec3_t t = u;
+                u = v;
+                v = t;
+            }
+            quad(s, v3_sub(v3_sub(f, u), v), v3_sub(v3_add(f, u), v), v3_add(v3_add(f, u), v),
+                 v3_add(v3_sub(f, u), v), m);
+        }
+}
+
+typedef struct bake {
+    scene_t *s;
+    bsp_t *b;
+    portal_set_t *po;
+    pvs_t *pvs;
+    patch_set_t *ps;
+    tracer_t *t;
+    rad_scene_t *rs;
+} bake_t;
+
+/* Build the pipeline for s (taken); size > 0: the patch size, size <= 0:
+ * -size times the default patch size (0: the default). */
+static bake_t bake_open(scene_t *s, double size, int with_pvs)
+{
+    bake_t k = {s, NULL, NULL, NULL, NULL, NULL, NULL};
+    rb_err_t err = {{0}};
+    ASSERT(scene_finish(s, &err) == 0);
+    k.b = bsp_build(s, NULL, &err);
+    ASSERT(k.b);
+    if (with_pvs) {
+        k.po = portal_build(k.b, &err);
+        ASSERT(k.po);
+        pvs_opts_t po = {.threads = 2};
+        k.pvs = pvs_build(k.b, k.po, &po, &err);
+        ASSERT(k.pvs);
+    }
+    k.ps = patch_build(k.b, size > 0 ? size : patch_default_size(s) * (size < 0 ? -size : 1), &err);
+    ASSERT(k.ps);
+    k.t = trace_new(s, k.b, trace_default_backend(), &err);
+    ASSERT(k.t);
+    k.rs = rad_prepare(s, k.b, k.pvs, k.ps, k.t, &err);
+    if (!k.rs)
+        fprintf(stderr, "%s\n", err.msg);
+    ASSERT(k.rs);
+    return k;
+}
+
+static void bake_close(bake_t *k)
+{
+    rad_scene_free(k->rs);
+    trace_free(k->t);
+    patch_free(k->ps);
+    pvs_free(k->pvs);
+    portal_free(k->po);
+    bsp_free(k->b);
+    scene_free(k->s);
+}
+
+static scene_t *load_obj(const char *rel)
+{
+    scene_t *s = scene_new();
+    rb_err_t err = {{0}};
+    if (obj_load(s, test_path(rel), &err) != 0) {
+        fprintf(stderr, "%s\n", err.msg);
+        ASSERT(0);
+    }
+    return s;
+}
+
+static double comp(vec3_t v, int c)
+{
+    return v3_comp(v, c);
+}
+
+/* Area-weighted mean radiance (channel c) of the patches of material m. */
+static double mean_radiance(const bake_t *k, const rad_state_t *st, int m, int c)
+{
+    double sum = 0, area = 0;
+    for (int i = 0; i < k->ps->n; i++) {
+        if (k->s->polys[k->ps->p[i].poly].material != m)
+            continue;
+        sum += comp(st->radiance[i], c) * k->ps->p[i].area;
+        area += k->ps->p[i].area;
+    }
+    ASSERT(area > 0);
+    return sum / area;
+}
+
+/* ---- energy --------------------------------------------------------------------- */
+
+/* emitted = absorbed + unshot + escaped per channel; unshot equals the sum
+ * over the state's arrays; nothing negative. */
+static void check_balance(const bake_t *k, const rad_state_t *st)
+{
+    for (int c = 0; c < 3; c++) {
+        double e = comp(st->emitted, c), a = comp(st->absorbed, c), u = comp(st->unshot_power, c),
+               x = comp(st->escaped, c);
+        double tol = 1e-6 * (e > 0 ? e : 1);
+        ASSERT_NEAR(e, a + u + x, tol);
+        ASSERT(a >= -tol && u >= -tol && x >= -tol);
+        double us = 0;
+        for (int i = 0; i < k->ps->n; i++) {
+            ASSERT(comp(st->unshot[i], c) >= 0);
+            us += M_PI * k->ps->p[i].area * comp(st->unshot[i], c);
+        }
+        for (int l = 0; l < k->s->nlights; l++)
+            if (!st->light_shot[l])
+                us += 4 * M_PI * comp(k->s->lights[l].intensity, c);
+        ASSERT_NEAR(u, us, tol);
+    }
+}
+
+typedef struct watch {
+    const bake_t *k;
+    const rad_state_t *st;
+    int calls;
+    int last_iteration;
+    int stop_at;
+} watch_t;
+
+static int on_iteration(void *ud, int iteration, double residual, uint64_t rays, double elapsed)
+{
+    watch_t *w = ud;
+    w->calls++;
+    ASSERT_EQ(iteration, w->st->iteration);
+    ASSERT(iteration > w->last_iteration);
+    w->last_iteration = iteration;
+    ASSERT_NEAR(residual, rad_residual(w->st), 1e-15);
+    ASSERT(rays == w->st->rays);
+    ASSERT(elapsed >= 0);
+    check_balance(w->k, w->st);
+    return w->stop_at > 0 && iteration >= w->stop_at;
+}
+
+/* ---- the furnace ------------------------------------------------------------------ */
+
+/* A closed 4 x 3 x 5 room with a floating 1.5 x 1 x 2 box in it, every
+ * surface emitting E and reflecting rho (per channel). In equilibrium every
+ * patch reads E / (1 - rho): whatever a patch sees, it sees surfaces of
+ * that radiance over its whole hemisphere. */
+static scene_t *furnace_scene(vec3_t e, vec3_t rho)
+{
+    scene_t *s = scene_new();
+    int m = scene_add_material(s, "furnace", rho, e);
+    box(s, v3(0, 0, 0), v3(4, 3, 5), m, 1, 0);
+    box(s, v3(1.2, 0.9, 1.5), v3(2.7, 1.9, 3.5), m, 0, 0);
+    return s;
+}
+
+TEST(rad_furnace)
+{
+    vec3_t e = v3(1, 2, 0.5), rho = v3(0.3, 0.6, 0.9);
+    bake_t k = bake_open(furnace_scene(e, rho), 0.5, 1);
+    rad_state_t *st = rad_state_new(k.rs);
+    rad_opts_t o = rad_opts_default();
+    ASSERT_EQ(rad_solve(k.rs, st, &o, NULL, NULL), RAD_CONVERGED);
+    ASSERT(rad_residual(st) < o.threshold);
+    check_balance(&k, st);
+    double worst[3] = {0, 0, 0};
+    for (int i = 0; i < k.ps->n; i++)
+        for (int c = 0; c < 3; c++) {
+            double want = comp(e, c) / (1 - comp(rho, c));
+            double err = fabs(comp(st->radiance[i], c) / want - 1);
+            worst[c] = fmax(worst[c], err);
+        }
+    printf("furnace: %d patches, %d iterations, worst relative error rho 0.3: %.2e, 0.6: %.2e, 0.9: %.2e\n",
+           k.ps->n, st->iteration, worst[0], worst[1], worst[2]);
+    for (int c = 0; c < 3; c++)
+        ASSERT(worst[c] < 0.01);
+    /* Closed: what escapes is only what receiver-centre form factors
+     * under-count (a few per cent of what was shot at most). */
+    rad_state_free(st);
+    bake_close(&k);
+}
+
+/* ---- analytic configurations ------------------------------------------------------ */
+
+enum { PARALLEL, PERPENDICULAR };
+
+/* A unit-square emitter (Ke 1, black) and a unit-square receiver (rho),
+ * nothing else: the receiver's mean radiance is rho F Le. Returns the
+ * estimated F. */
+static double two_squares(int config, rad_ff_t ff, double size, int *npatches)
+{
+    scene_t *s = scene_new();
+    double rho = 0.5;
+    int em = scene_add_material(s, "emitter", v3(0, 0, 0), v3(1, 1, 1));
+    int re = scene_add_material(s, "receiver", v3(rho, rho, rho), v3(0, 0, 0));
+    quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), re); /* z = 0, facing +z */
+    if (config == PARALLEL) /* z = 1, facing -z */
+        quad(s, v3(0, 0, 1), v3(0, 1, 1), v3(1, 1, 1), v3(1, 0, 1), em);
+    else /* x = 0, facing +x */
+        quad(s, v3(0, 0, 0), v3(0, 1, 0), v3(0, 1, 1), v3(0, 0, 1), em);
+    bake_t k = bake_open(s, size, 0);
+    rad_state_t *st = rad_state_new(k.rs);
+    rad_opts_t o = rad_opts_default();
+    o.ff = ff;
+    ASSERT_EQ(rad_solve(k.rs, st, &o, NULL, NULL), RAD_CONVERGED);
+    check_balance(&k, st);
+    /* The emitter is black: it reads exactly its emission. */
+    for (int i = 0; i < k.ps->n; i++)
+        if (k.s->polys[k.ps->p[i].poly].material == em)
+            ASSERT(st->radiance[i].x == 1 && st->radiance[i].y == 1 && st->radiance[i].z == 1);
+    double f = mean_radiance(&k, st, re, 1) / rho;
+    if (npatches)
+        *npatches = k.ps->n;
+    rad_state_free(st);
+    bake_close(&k);
+    return f;
+}
+
+TEST(rad_howell_squares)
+{
+    int n;
+    double fp = two_squares(PARALLEL, RAD_FF_AREA, 0, &n);
+    double fq = two_squares(PERPENDICULAR, RAD_FF_AREA, 0, NULL);
+    printf("area method, default patches (%d): parallel F %.6f (%+.3f%%), perpendicular F %.6f (%+.3f%%)\n", n,
+           fp, 100 * (fp / F_PARALLEL - 1), fq, 100 * (fq / F_PERPENDICULAR - 1));
+    ASSERT(fabs(fp / F_PARALLEL - 1) < 0.01);
+    ASSERT(fabs(fq / F_PERPENDICULAR - 1) < 0.01);
+}
+
+/* The point method at contact, recorded: the same two perpendicular
+ * squares, as one patch each and at the default patch size. */
+TEST(rad_point_vs_area_contact)
+{
+    double a1 = two_squares(PERPENDICULAR, RAD_FF_AREA, 2, NULL);
+    double p1 = two_squares(PERPENDICULAR, RAD_FF_POINT, 2, NULL);
+    double ad = two_squares(PERPENDICULAR, RAD_FF_AREA, 0, NULL);
+    double pd = two_squares(PERPENDICULAR, RAD_FF_POINT, 0, NULL);
+    double pp = two_squares(PARALLEL, RAD_FF_POINT, 0, NULL);
+    printf("contact, one patch each: area %+.2f%%, point %+.2f%% (1/pi: %+.2f%%)\n", 100 * (a1 / F_PERPENDICULAR - 1),
+           100 * (p1 / F_PERPENDICULAR - 1), 100 * (1 / M_PI / F_PERPENDICULAR - 1));
+    printf("contact, default patches: area %+.3f%%, point %+.3f%%; parallel, point %+.3f%%\n",
+           100 * (ad / F_PERPENDICULAR - 1), 100 * (pd / F_PERPENDICULAR - 1), 100 * (pp / F_PARALLEL - 1));
+    /* One patch each: the point kernel between the centres is 1/pi
+     * exactly (cosines 1/sqrt2, distance^2 1/2, area 1). */
+    ASSERT_NEAR(p1, 1 / M_PI, 1e-9);
+    /* Point overestimates at contact and converges slower than area. */
+    ASSERT(pd > F_PERPENDICULAR);
+    ASSERT(fabs(pd / F_PERPENDICULAR - 1) > fabs(ad / F_PERPENDICULAR - 1));
+}
+
+/* An emitter facing the void reads its Ke. */
+TEST(rad_emitter_in_void)
+{
+    scene_t *s = scene_new();
+    int em = scene_add_material(s, "emitter", v3(0.5, 0.5, 0.5), v3(1, 1, 1));
+    quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), em);
+    bake_t k = bake_open(s, 0, 0);
+    rad_state_t *st = rad_state_new(k.rs);
+    rad_opts_t o = rad_opts_default();
+    ASSERT_EQ(rad_solve(k.rs, st, &o, NULL, NULL), RAD_CONVERGED);
+    for (int i = 0; i < k.ps->n; i++) {
+        double rgb[3];
+        rad_patch_radiance(st, i, rgb);
+        ASSERT(rgb[0] == 1.0 && rgb[1] == 1.0 && rgb[2] == 1.0);
+    }
+    /* Everything escapes. */
+    ASSERT_NEAR(st->escaped.y, st->emitted.y, 1e-12 * st->emitted.y);
+    rad_state_free(st);
+    bake_close(&k);
+}
+
+/* ---- point lights ----------------------------------------------------------------- */
+
+/* Gauss-Legendre (8 points on [-1, 1]). */
+static const double GL_X[8] = {-0.9602898564975363, -0.7966664774136267, -0.5255324099163290,
+                               -0.1834346424956498, 0.1834346424956498,  0.5255324099163290,
+                               0.7966664774136267,  0.9602898564975363};
+static const double GL_W[8] = {0.1012285362903763, 0.2223810344533745, 0.3137066458778873, 0.3626837833783620,
+                               0.3626837833783620, 0.3137066458778873, 0.2223810344533745, 0.1012285362903763};
+
+/* Mean of I h / d^3 over the axis-aligned rectangle [x0,x1] x [y0,y1] of
+ * the plane z = 0, light at (lx, ly, h): product Gauss-Legendre on a 4 x 4
+ * grid of cells. */
+static double mean_irradiance(double x0, double x1, double y0, double y1, double lx, double ly, double h)
+{
+    double sum = 0;
+    for (int cx = 0; cx < 4; cx++)
+        for (int cy = 0; cy < 4; cy++) {
+            double ax = x0 + (x1 - x0) * cx / 4, bx = x0 + (x1 - x0) * (cx + 1) / 4;
+            double ay = y0 + (y1 - y0) * cy / 4, by = y0 + (y1 - y0) * (cy + 1) / 4;
+            for (int i = 0; i < 8; i++)
+                for (int j = 0; j < 8; j++) {
+                    double x = 0.5 * (ax + bx) + 0.5 * (bx - ax) * GL_X[i];
+                    double y = 0.5 * (ay + by) + 0.5 * (by - ay) * GL_X[j];
+                    double d2 = (x - lx) * (x - lx) + (y - ly) * (y - ly) + h * h;
+                    sum += GL_W[i] * GL_W[j] * 0.25 * h / (d2 * sqrt(d2)) / 16;
+                }
+        }
+    return sum;
+}
+
+TEST(rad_point_light_inverse_square)
+{
+    scene_t *s = scene_new();
+    double rho = 0.6, h = 1.0;
+    vec3_t I = v3(2, 3, 4), L = v3(0.37, -0.21, h);
+    int m = scene_add_material(s, "floor", v3(rho, rho, rho), v3(0, 0, 0));
+    quad(s, v3(-4, -4, 0), v3(4, -4, 0), v3(4, 4, 0), v3(-4, 4, 0), m);
+    ASSERT(scene_add_light(s, L, I) == 0);
+    bake_t k = bake_open(s, 0.1, 0);
+    rad_state_t *st = rad_state_new(k.rs);
+    rad_opts_t o = rad_opts_default();
+    ASSERT_EQ(rad_iterate(k.rs, st, &o), 1); /* the light alone */
+    check_balance(&k, st);
+    double worst_centre = 0, worst_mean = 0;
+    for (int i = 0; i < k.ps->n; i++) {
+        const patch_t *p = &k.ps->p[i];
+        double x0 = INFINITY, x1 = -INFINITY, y0 = INFINITY, y1 = -INFINITY;
+        for (int j = 0; j < p->npts; j++) {
+            vec3_t q = k.ps->pts[p->first + j];
+            x0 = fmin(x0, q.x), x1 = fmax(x1, q.x), y0 = fmin(y0, q.y), y1 = fmax(y1, q.y);
+        }
+        ASSERT_NEAR((x1 - x0) * (y1 - y0), p->area, 1e-9); /* grid cells: rectangles */
+        double d2 = v3_dot(v3_sub(p->c, L), v3_sub(p->c, L));
+        double centre = h / (d2 * sqrt(d2)), mean = mean_irradiance(x0, x1, y0, y1, L.x, L.y, h);
+        for (int c = 0; c < 3; c++) {
+            double got = comp(st->radiance[i], c), Ic = comp(I, c);
+            worst_centre = fmax(worst_centre, fabs(got / (rho * Ic * centre / M_PI) - 1));
+            worst_mean = fmax(worst_mean, fabs(got / (rho * Ic * mean / M_PI) - 1));
+        }
+    }
+    printf("point light: %d patches, vs I h / d^3 at centres %.2e, vs patch means %.2e\n", k.ps->n, worst_centre,
+           worst_mean);
+    ASSERT(worst_centre < 0.01);
+    ASSERT(worst_mean < 1e-6);
+    rad_state_free(st);
+    bake_close(&k);
+}
+
+/* A closed empty room catches exactly 4 pi I in the light's iteration. */
+TEST(rad_point_light_closed_room)
+{
+    scene_t *s = scene_new();
+    int m = scene_add_material(s, "wall", v3(0.5, 0.5, 0.5), v3(0, 0, 0));
+    box(s, v3(0, 0, 0), v3(3, 2, 4), m, 1, 0);
+    ASSERT(scene_add_light(s, v3(0.7, 1.3, 2.9), v3(1, 1, 1)) == 0);
+    bake_t k = bake_open(s, 0.5, 1);
+    rad_state_t *st = rad_state_new(k.rs);
+    rad_opts_t o = rad_opts_default();
+    ASSERT_EQ(rad_iterate(k.rs, st, &o), 1);
+    check_balance(&k, st);
+    ASSERT_NEAR(st->escaped.x, 0, 1e-9 * st->emitted.x);
+    ASSERT_NEAR(st->absorbed.x + st->unshot_power.x, 4 * M_PI, 1e-9);
+    rad_state_free(st);
+    bake_close(&k);
+}
+
+/* Two closed rooms sharing a wall, the light in one: the other stays
+ * exactly black, with and without the PVS. */
+TEST(rad_sealed_wall)
+{
+    for (int no_pvs = 0; no_pvs < 2; no_pvs++) {
+        scene_t *s = scene_new();
+        int a = scene_add_material(s, "lit", v3(0.7, 0.7, 0.7), v3(0, 0, 0));
+        int b = scene_add_material(s, "dark", v3(0.7, 0.7, 0.7), v3(0, 0, 0));
+        box(s, v3(0, 0, 0), v3(2, 2, 2), a, 1, 0);
+        box(s, v3(2, 0, 0), v3(4, 2, 2), b, 1, 0);
+        ASSERT(scene_add_light(s, v3(1.9, 1, 1), v3(5, 5, 5)) == 0);
+        bake_t k = bake_open(s, 0.4, 1);
+        rad_state_t *st = rad_state_new(k.rs);
+        rad_opts_t o = rad_opts_default();
+        o.no_pvs = no_pvs;
+        watch_t w = {&k, st, 0, 0, 0};
+        ASSERT_EQ(rad_solve(k.rs, st, &o, on_iteration, &w), RAD_CONVERGED);
+        int lit = 0, dark = 0;
+        for (int i = 0; i < k.ps->n; i++) {
+            if (k.s->polys[k.ps->p[i].poly].material == b) {
+                ASSERT(st->radiance[i].x == 0 && st->radiance[i].y == 0 && st->radiance[i].z == 0);
+                dark++;
+            } else {
+                lit += st->radiance[i].x > 0;
+            }
+        }
+        ASSERT(dark > 0 && lit > 0);
+        rad_state_free(st);
+        bake_close(&k);
+    }
+}
+
+/* ---- energy on the sample scenes --------------------------------------------------- */
+
+static void balance_run(scene_t *s, double size_factor, int with_pvs, int iterations)
+{
+    bake_t k = bake_open(s, -size_factor, with_pvs);
+    rad_state_t *st = rad_state_new(k.rs);
+    check_balance(&k, st);
+    rad_opts_t o = rad_opts_default();
+    o.max_iterations = iterations;
+    watch_t w = {&k, st, 0, 0, 0};
+    int why = rad_solve(k.rs, st, &o, on_iteration, &w);
+    ASSERT(why == RAD_MAX_ITERATIONS || why == RAD_CONVERGED);
+    ASSERT(w.calls == st->iteration && st->iteration > 0);
+    printf("balance: %d patches, %d iterations, residual %.3g, escaped %.3g of emitted\n", k.ps->n, st->iteration,
+           rad_residual(st), (st->escaped.x + st->escaped.y + st->escaped.z) /
+                                 (st->emitted.x + st->emitted.y + st->emitted.z));
+    rad_state_free(st);
+    bake_close(&k);
+}
+
+TEST(rad_energy_balance_cornell)
+{
+    scene_t *s = load_obj("scenes/cornell/CornellBox-Original.obj");
+    ASSERT(scene_add_light(s, v3(0, 1.0, 0.2), v3(0.5, 0.4, 0.3)) == 0);
+    balance_run(s, 1.5, 1, 150);
+}
+
+TEST(rad_energy_balance_rooms)
+{
+    if (access(test_path("scenes/rooms/rooms.obj"), R_OK) != 0) {
+        printf("scenes/rooms/rooms.obj missing: skipped\n");
+        return;
+    }
+    balance_run(load_obj("scenes/rooms/rooms.obj"), 2, 1, 8);
+}
+
+TEST(rad_energy_balance_furnace)
+{
+    scene_t *s = furnace_scene(v3(1, 1, 1), v3(0.5, 0.7, 0.9));
+    ASSERT(scene_add_light(s, v3(3.1, 2.2, 0.4), v3(2, 1, 0.5)) == 0);
+    balance_run(s, 1, 1, 200);
+}
+
+/* ---- invariance ------------------------------------------------------------------ */
+
+static int same_state(const rad_state_t *a, const rad_state_t *b)
+{
+    size_t n = (size_t)a->npatches * sizeof *a->radiance;
+    return a->npatches == b->npatches && a->iteration == b->iteration && a->rays == b->rays &&
+           !memcmp(a->radiance, b->radiance, n) && !memcmp(a->unshot, b->unshot, n) &&
+           !memcmp(&a->absorbed, &b->absorbed, sizeof a->absorbed) &&
+           !memcmp(&a->escaped, &b->escaped, sizeof a->escaped) &&
+           !memcmp(&a->unshot_power, &b->unshot_power, sizeof a->unshot_power);
+}
+
+TEST(rad_threads_bit_identical)
+{
+    scene_t *s = load_obj("scenes/cornell/CornellBox-Original.obj");
+    ASSERT(scene_add_light(s, v3(0.2, 1.2, 0.1), v3(0.3, 0.3, 0.3)) == 0);
+    bake_t k = bake_open(s, -1.5, 1);
+    rad_state_t *a = rad_state_new(k.rs), *b = rad_state_new(k.rs), *c = rad_state_new(k.rs);
+    rad_opts_t o1 = rad_opts_default(), o2 = o1, o3 = o1;
+    o1.threads = 1;
+    o2.threads = 2;
+    o3.threads = 5;
+    o1.max_iterations = o2.max_iterations = o3.max_iterations = 40;
+    rad_solve(k.rs, a, &o1, NULL, NULL);
+    rad_solve(k.rs, b, &o2, NULL, NULL);
+    rad_solve(k.rs, c, &o3, NULL, NULL);
+    ASSERT_EQ(a->iteration, 40);
+    ASSERT(same_state(a, b));
+    ASSERT(same_state(a, c));
+    rad_state_free(a);
+    rad_state_free(b);
+    rad_state_free(c);
+    bake_close(&k);
+}
+
+/* Two workers' deltas for the two halves of an iteration's shooters,
+ * merged, equal one delta for all of them; so do the applied states. */
+TEST(rad_delta_halves_sum)
+{
+    scene_t *s = load_obj("scenes/cornell/CornellBox-Original.obj");
+    ASSERT(scene_add_light(s, v3(-0.3, 1.0, 0.3), v3(0.2, 0.3, 0.4)) == 0);
+    bake_t k = bake_open(s, -1.5, 1);
+    rad_state_t *a = rad_state_new(k.rs), *b = rad_state_new(k.rs);
+    rad_opts_t o = rad_opts_default();
+    o.shooters_per_leaf = 3;
+    for (int round = 0; round < 4; round++) {
+        int *ids = malloc((size_t)rad_select_max(k.rs, &o) * sizeof *ids);
+        int n = rad_select(k.rs, a, &o, ids);
+        ASSERT(n >= 2);
+        ASSERT_EQ(rad_select(k.rs, b, &o, ids), n);
+        /* all at once, one thread */
+        o.threads = 1;
+        rad_delta_t *all = rad_delta_new(k.rs, a);
+        ASSERT(rad_shoot(k.rs, a, &o, ids, n, all) == 0);
+        /* odd and even positions on two "workers", two threads each,
+         * merged in the opposite order */
+        int *h[2];
+        int hn[2] = {0, 0};
+        h[0] = malloc((size_t)n * sizeof(int));
+        h[1] = malloc((size_t)n * sizeof(int));
+        for (int i = 0; i < n; i++)
+            h[i & 1][hn[i & 1]++] = ids[i];
+        o.threads = 2;
+        rad_delta_t *d0 = rad_delta_new(k.rs, b), *d1 = rad_delta_new(k.rs, b);
+        ASSERT(rad_shoot(k.rs, b, &o, h[0], hn[0], d0) == 0);
+        ASSERT(rad_shoot(k.rs, b, &o, h[1], hn[1], d1) == 0);
+        ASSERT(rad_delta_merge(d1, d0) == 0);
+        ASSERT(!memcmp(all->acc, d1->acc, (size_t)k.ps->n * 3 * sizeof *all->acc));
+        ASSERT(all->rays == d1->rays && all->exp == d1->exp);
+        int nonzero = 0;
+        for (int i = 0; i < k.ps->n * 3; i++)
+            nonzero += all->acc[i] != 0;
+        ASSERT(nonzero > k.ps->n);
+        ASSERT(rad_apply(k.rs, a, all) == 0);
+        ASSERT(rad_apply(k.rs, b, d1) == 0);
+        ASSERT(same_state(a, b));
+        /* A delta cannot be applied twice. */
+        ASSERT(rad_apply(k.rs, a, all) == RB_EINVAL);
+        rad_delta_free(all);
+        rad_delta_free(d0);
+        rad_delta_free(d1);
+        free(h[0]);
+        free(h[1]);
+        free(ids);
+    }
+    check_balance(&k, a);
+    rad_state_free(a);
+    rad_state_free(b);
+    bake_close(&k);
+}
+
+static double pvs_difference(scene_t *s, double size_factor, int iterations)
+{
+    bake_t k = bake_open(s, -size_factor, 1);
+    rad_state_t *a = rad_state_new(k.rs), *b = rad_state_new(k.rs);
+    rad_opts_t o = rad_opts_default();
+    o.max_iterations = iterations;
+    rad_solve(k.rs, a, &o, NULL, NULL);
+    o.no_pvs = 1;
+    rad_solve(k.rs, b, &o, NULL, NULL);
+    ASSERT_EQ(a->iteration, b->iteration);
+    ASSERT(a->rays <= b->rays);
+    double worst = 0, maxv = 0;
+    for (int i = 0; i < k.ps->n; i++)
+        for (int c = 0; c < 3; c++)
+            maxv = fmax(maxv, comp(a->radiance[i], c));
+    for (int i = 0; i < k.ps->n; i++)
+        for (int c = 0; c < 3; c++) {
+            double x = comp(a->radiance[i], c), y = comp(b->radiance[i], c);
+            worst = fmax(worst, fabs(x - y) / fmax(fmax(fabs(x), fabs(y)), 1e-300));
+        }
+    printf("pvs vs no_pvs: %d patches, %d iterations, rays %llu vs %llu, max relative difference %.3g\n", k.ps->n,
+           a->iteration, (unsigned long long)a->rays, (unsigned long long)b->rays, worst);
+    rad_state_free(a);
+    rad_state_free(b);
+    bake_close(&k);
+    return worst;
+}
+
+TEST(rad_pvs_changes_nothing)
+{
+    scene_t *s = load_obj("scenes/cornell/CornellBox-Original.obj");
+    ASSERT(pvs_difference(s, 1.5, 30) < 1e-9);
+    scene_t *f = furnace_scene(v3(1, 1, 1), v3(0.5, 0.5, 0.5));
+    ASSERT(pvs_difference(f, 1, 30) < 1e-9);
+    if (access(test_path("scenes/rooms/rooms.obj"), R_OK) == 0)
+        ASSERT(pvs_difference(load_obj("scenes/rooms/rooms.obj"), 2, 4) < 1e-9);
+}
+
+/* ---- stopping ---------------------------------------------------------------------- */
+
+TEST(rad_stop_reasons)
+{
+    bake_t k = bake_open(furnace_scene(v3(1, 1, 1), v3(0.5, 0.5, 0.5)), 1, 1);
+    rad_opts_t o = rad_opts_default();
+    /* by the callback after 3 iterations */
+    rad_state_t *st = rad_state_new(k.rs);
+    watch_t w = {&k, st, 0, 0, 3};
+    ASSERT_EQ(rad_solve(k.rs, st, &o, on_iteration, &w), RAD_STOPPED);
+    ASSERT_EQ(st->iteration, 3);
+    ASSERT_EQ(w.calls, 3);
+    /* continued to an iteration limit */
+    o.max_iterations = 7;
+    w.stop_at = 0;
+    ASSERT_EQ(rad_solve(k.rs, st, &o, on_iteration, &w), RAD_MAX_ITERATIONS);
+    ASSERT_EQ(st->iteration, 7);
+    /* to the threshold, for two thresholds */
+    double th[2] = {1e-2, 1e-3};
+    for (int i = 0; i < 2; i++) {
+        o.max_iterations = 0;
+        o.threshold = th[i];
+        ASSERT_EQ(rad_solve(k.rs, st, &o, on_iteration, &w), RAD_CONVERGED);
+        ASSERT(rad_residual(st) < th[i]);
+        check_balance(&k, st);
+    }
+    rad_state_free(st);
+    bake_close(&k);
+}
+
+TEST(rad_bad_options)
+{
+    rad_opts_t o = rad_opts_default();
+    rb_err_t err = {{0}};
+    ASSERT(rad_opts_check(&o, &err) == 0);
+    o.vis_rays = 0;
+    ASSERT(rad_opts_check(&o, &err) == RB_EINVAL);
+    ASSERT(strstr(err.msg, "vis_rays"));
+    o = rad_opts_default();
+    o.shooters_per_leaf = 0;
+    ASSERT(rad_opts_check(&o, &err) == RB_EINVAL);
+    o = rad_opts_default();
+    o.threshold = -1;
+    ASSERT(rad_opts_check(&o, &err) == RB_EINVAL);
+    o = rad_opts_default();
+    o.ff = (rad_ff_t)7;
+    ASSERT(rad_opts_check(&o, &err) == RB_EINVAL);
+}
+
+/* ---- kernels and memory -------------------------------------------------------------- */
+
+/* The direct evaluation agrees with ff_point_polygon, including polygons
+ * crossing the horizon and points next to edges. */
+TEST(rad_area_kernel_matches_formfactor)
+{
+    double worst = 0;
+    for (int i = 0; i < 20000; i++) {
+        uint64_t key = rng_hash(7, (uint64_t)i, 0, 0, 0);
+        vec3_t pts[4];
+        vec3_t o = v3(rng_unit_at(key, 0) * 4 - 2, rng_unit_at(key, 1) * 4 - 2, rng_unit_at(key, 2) * 2 + 0.01);
+        double sx = 0.1 + rng_unit_at(key, 3), sy = 0.1 + rng_unit_at(key, 4);
+        /* a rectangle in z = o.z, tilted about x, facing down-ish */
+        double tilt = (rng_unit_at(key, 5) - 0.5) * 2;
+        vec3_t u = v3(sx, 0, 0), v = v3(0, sy * cos(tilt), sy * sin(tilt));
+        pts[0] = o;
+        pts[1] = v3_add(o, v);
+        pts[2] = v3_add(v3_add(o, u), v);
+        pts[3] = v3_add(o, u);
+        vec3_t p = v3(rng_unit_at(key, 6) * 2 - 1, rng_unit_at(key, 7) * 2 - 1, 0);
+        if (i % 10 == 0)
+            p = v3_lerp(pts[0], pts[3], rng_unit_at(key, 8)); /* on an edge's line */
+        vec3_t n = v3_norm(v3(rng_unit_at(key, 9) - 0.5, rng_unit_at(key, 10) - 0.5, 1));
+        double a = rad__ff_area(p, n, pts, 4), b = ff_point_polygon(p, n, pts, 4);
+        worst = fmax(worst, fabs(a - b));
+    }
+    printf("area kernel vs ff_point_polygon: max difference %.2e\n", worst);
+    ASSERT(worst < 1e-10);
+}
+
+TEST(rad_memory_per_patch)
+{
+    printf("solver bytes per patch: %zu\n", rad_bytes_per_patch());
+    ASSERT(rad_bytes_per_patch() <= 256);
+}
