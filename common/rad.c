@@ -76,6 +76,8 @@
 #define RAD__PURPOSE_VIS 1
 #define RAD__PURPOSE_LIGHT 2
 #define RAD__MARGIN (1 - 1e-12) /* deliveries scaled to at most this x shot */
+#define RAD__OVER 0.1            /* area method: over-count tolerated before scaling */
+#define RAD__SWAP 4.0           /* receiver / shooter area above which F is taken from the shooter */
 
 struct rad_scene {
     const scene_t *s;
@@ -485,7 +487,7 @@ typedef struct rad__scratch {
     double f[RAD__BATCH];      /* form factor (area, point) or solid angle (light) */
     vec3_t tgt[RAD__BATCH];
     int cnt[RAD__BATCH];
-    uint8_t out[RAD__LIGHT_POINTS];
+    uint8_t out[RAD__BATCH * RAD_MAX_VIS_RAYS]; /* sample k of receiver j: out[k * m + j] */
     vec3_t pts[RAD__LIGHT_POINTS]; /* light: sample points of a batch of receivers */
     vec3_t samples[RAD_MAX_VIS_RAYS];
     uint64_t rays;
@@ -525,25 +527,52 @@ static void rad__add(rad__shoot_t *sh, int r, vec3_t v, int mode, double c)
     }
 }
 
+/* The visible fraction of a partly blocked pair: the samples weighted by
+ * the kernel cos_r cos_s / d^2 between the receiver point r (normal nr)
+ * and each sample (normal ns), so that a shooter hidden on its near side
+ * loses more than one hidden on its far side. Uniform samples alone
+ * estimate the visible area, which biases a closed furnace low by about a
+ * per cent at rho 0.9. Falls back to the unweighted fraction if every
+ * weight is 0. */
+static double rad__weighted_fraction(vec3_t r, vec3_t nr, const vec3_t *samples, vec3_t ns, const uint8_t *out,
+                                     int stride, int K, int cnt)
+{
+    double all = 0, vis = 0;
+    for (int k = 0; k < K; k++) {
+        vec3_t d = v3_sub(samples[k], r);
+        double d2 = v3_dot(d, d), cr = v3_dot(nr, d), cs = -v3_dot(ns, d);
+        double w = cr > 0 && cs > 0 && d2 > 0 ? cr * cs / (d2 * d2) : 0;
+        all += w;
+        if (!out[k * stride])
+            vis += w;
+    }
+    return all > 0 ? vis / all : (double)cnt / K;
+}
+
 /* Trace the batch of a patch shooter and deliver; returns sum of f * A_r. */
-static double rad__flush_patch(rad__shoot_t *sh, rad__scratch_t *sc, int m, int nsamp, vec3_t u, int mode,
-                               double c)
+static double rad__flush_patch(rad__shoot_t *sh, rad__scratch_t *sc, int m, int nsamp, const patch_t *P, vec3_t u,
+                               int mode, double c)
 {
     const patch_t *p = sh->rs->ps->p;
     for (int j = 0; j < m; j++)
         sc->cnt[j] = 0;
     for (int k = 0; k < nsamp; k++) {
-        trace_occluded_many(sh->rs->t, sc->samples[k], sc->tgt, m, sc->out);
+        uint8_t *out = &sc->out[k * m];
+        trace_occluded_many(sh->rs->t, sc->samples[k], sc->tgt, m, out);
         for (int j = 0; j < m; j++)
-            sc->cnt[j] += !sc->out[j];
+            sc->cnt[j] += !out[j];
     }
     sc->rays += (uint64_t)m * (uint64_t)nsamp;
-    double sum = 0, inv = 1.0 / nsamp;
+    double sum = 0;
     for (int j = 0; j < m; j++) {
-        if (!sc->cnt[j])
+        int cnt = sc->cnt[j];
+        if (!cnt)
             continue;
-        double f = sc->f[j] * (sc->cnt[j] * inv);
-        sum += f * p[sc->idx[j]].area;
+        const patch_t *R = &p[sc->idx[j]];
+        double vis = cnt == nsamp ? 1
+                                  : rad__weighted_fraction(R->c, R->n, sc->samples, P->n, &sc->out[j], m, nsamp, cnt);
+        double f = sc->f[j] * vis;
+        sum += f * R->area;
         rad__add(sh, sc->idx[j], v3_scale(u, f), mode, c);
     }
     return sum;
@@ -587,20 +616,26 @@ static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int s, int 
          * nothing from either kernel. */
         if (i == s || v3_dot(P->n, R->c) - ds <= eps)
             continue;
-        double f = area ? rad__ff_area(R->c, R->n, pts, P->npts)
-                        : fmin(1.0, ff_point_point(R->c, R->n, P->c, P->n, P->area));
+        double f;
+        if (!area)
+            f = fmin(1.0, ff_point_point(R->c, R->n, P->c, P->n, P->area));
+        else if (R->area <= RAD__SWAP * P->area)
+            f = rad__ff_area(R->c, R->n, pts, P->npts);
+        else /* a receiver much larger than the shooter: from the
+              * shooter's centre, by reciprocity (see the file comment) */
+            f = rad__ff_area(P->c, P->n, &ps->pts[R->first], R->npts) * (P->area / R->area);
         if (!(f > 0))
             continue;
         sc->idx[m] = i;
         sc->f[m] = f;
         sc->tgt[m] = R->c;
         if (++m == RAD__BATCH) {
-            sum += rad__flush_patch(sh, sc, m, nsamp, u, mode, c);
+            sum += rad__flush_patch(sh, sc, m, nsamp, P, u, mode, c);
             m = 0;
         }
     });
     if (m)
-        sum += rad__flush_patch(sh, sc, m, nsamp, u, mode, c);
+        sum += rad__flush_patch(sh, sc, m, nsamp, P, u, mode, c);
     return sum;
 }
 
@@ -633,7 +668,23 @@ static double rad__flush_light(rad__shoot_t *sh, rad__scratch_t *sc, int m, int 
             cnt += !sc->out[j * K + k];
         if (!cnt)
             continue;
-        double f = sc->f[j] * ((double)cnt / K);
+        /* Partly blocked: weigh each sample by its solid angle density
+         * cos_r / d^2, as rad__weighted_fraction does for patches. */
+        double vis = 1;
+        if (cnt < K) {
+            vec3_t n = p[sc->idx[j]].n;
+            double all = 0, seen = 0;
+            for (int k = 0; k < K; k++) {
+                vec3_t d = v3_sub(x, sc->pts[j * K + k]);
+                double d2 = v3_dot(d, d), cr = v3_dot(n, d);
+                double w = cr > 0 && d2 > 0 ? cr / (d2 * sqrt(d2)) : 0;
+                all += w;
+                if (!sc->out[j * K + k])
+                    seen += w;
+            }
+            vis = all > 0 ? seen / all : (double)cnt / K;
+        }
+        double f = sc->f[j] * vis;
         sum += f;
         rad__add(sh, sc->idx[j], v3_scale(I, f / (M_PI * p[sc->idx[j]].area)), mode, c);
     }
@@ -747,16 +798,18 @@ int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o,
      * pass adds the corrections to c times the first pass. Sums in task
      * order, so c does not depend on the schedule. */
     int ncorr = 0;
-    int clamp = o->clamp == RAD_CLAMP_ALWAYS || (o->clamp == RAD_CLAMP_AUTO && o->ff == RAD_FF_POINT);
+    rad_clamp_t clamp = o->clamp != RAD_CLAMP_AUTO ? o->clamp : o->ff == RAD_FF_POINT ? RAD_CLAMP_ALWAYS : RAD_CLAMP_AUTO;
     for (int i = 0; i < n; i++) {
         double sum = 0;
         for (int t = task_first[i]; t < task_first[i + 1]; t++)
             sum += sh.partial[t];
         double lim = (ids[i] >= 0 ? rs->ps->p[ids[i]].area : 4 * M_PI) * RAD__MARGIN;
-        /* Lights are always clamped: their solid angles are exact, so only
-         * overlapping receivers could over-count. */
-        if (sum > lim && (ids[i] < 0 || clamp)) {
-            sh.corr[i] = lim / sum;
+        /* The tolerated over-count: none for lights (exact solid angles:
+         * only overlapping receivers could over-count) and RAD_CLAMP_ALWAYS, RAD__OVER for the area method's estimate,
+         * unbounded for RAD_CLAMP_NEVER. */
+        double tol = ids[i] < 0 || clamp == RAD_CLAMP_ALWAYS ? 1 : clamp == RAD_CLAMP_NEVER ? INFINITY : 1 + RAD__OVER;
+        if (sum > lim * tol) {
+            sh.corr[i] = lim * tol / sum;
             ncorr++;
         }
     }
@@ -839,6 +892,7 @@ int rad_apply(const rad_scene_t *rs, rad_state_t *st, const rad_delta_t *d)
     st->unshot_power = v3_add(st->unshot_power, stored);
     st->absorbed = v3_add(st->absorbed, absorbed);
     st->escaped = v3_add(st->escaped, v3_sub(shot, delivered));
+    st->shot = v3_add(st->shot, shot);
     st->rays += d->rays;
     st->iteration++;
     return 0;

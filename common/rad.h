@@ -72,9 +72,11 @@ typedef enum rad_ff {
 /* What to do when a shooter's receivers would take more than it sent (the
  * receiver-centre estimates over-count; see rad.c). */
 typedef enum rad_clamp {
-    RAD_CLAMP_AUTO = 0,   /* RAD_CLAMP_NEVER for the area method, ALWAYS for point */
-    RAD_CLAMP_NEVER = 1,  /* deliver the estimate: exact in a closed furnace */
-    RAD_CLAMP_ALWAYS = 2  /* scale the deliveries down to what was shot */
+    RAD_CLAMP_AUTO = 0,   /* area: scale down only past 10% over what was shot;
+                           * point: RAD_CLAMP_ALWAYS */
+    RAD_CLAMP_NEVER = 1,  /* deliver the estimate as it is */
+    RAD_CLAMP_ALWAYS = 2  /* never deliver more than was shot (biases closed
+                           * scenes low: a furnace at rho 0.9 by ~7%) */
 } rad_clamp_t;
 
 #define RAD_MAX_VIS_RAYS 1024
@@ -135,8 +137,10 @@ typedef struct rad_state {
     vec3_t emitted;      /* patches' pi Ke A plus lights' 4 pi I */
     vec3_t absorbed;     /* (1 - rho) of everything received */
     vec3_t unshot_power;
+    vec3_t shot;         /* everything shot so far */
     vec3_t escaped;      /* shot minus delivered: reached no patch, net of
-                          * what the estimates over-count (see rad.c) */
+                          * what the estimates over-count, which is at most
+                          * a tenth of what was shot (see rad.c) */
 } rad_state_t;
 
 /* A state before any iteration: radiance = unshot = Ke. */
