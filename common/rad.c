@@ -11,19 +11,28 @@
  * Form factors. What receiver r gets from shooter s, as a radiance-like
  * quantity q (irradiance / pi), per channel:
  *
- *   area   q = U_s * F(c_r -> polygon s) * (unblocked rays / K), where F is
- *          ff_point_polygon (exact for the unoccluded pair, <= 1) and the K
- *          rays go from stratified points on s to r's centre. The points are
- *          shared by all of s's receivers in one iteration (key: seed,
- *          iteration, shooter, RAD__ALL, purpose), which is what lets them
- *          be traced as one origin to many targets.
+ *   area   q = U_s * F(c_r -> polygon s) * V, where F is the exact
+ *          unoccluded point-to-polygon factor (rad__ff_area, the contour
+ *          formula; <= 1) and V the visible fraction from K rays from
+ *          stratified points on s to r's centre. The points are shared by
+ *          all of s's receivers in one iteration (key: seed, iteration,
+ *          shooter, RAD__ALL, purpose), which is what lets them be traced
+ *          as one origin to many targets. V weighs each unblocked sample by
+ *          the kernel cos cos / d^2 (only when some but not all are
+ *          blocked): the unweighted fraction estimates the visible area and
+ *          left a closed furnace with an occluder 1.4% low at rho 0.9.
+ *          A receiver more than RAD__SWAP times larger than the shooter
+ *          takes F from the shooter's centre instead, by reciprocity
+ *          (F_rs = F(c_s -> r) A_s / A_r): the centre of a big patch next
+ *          to a sliver over-counts it many times over.
  *   point  q = U_s * min(1, cos cos A_s / (pi d^2)) * H, H one ray between
  *          the centres (the article's Fij).
- *   light  q = I * Omega_r * (unblocked rays / K) / (pi A_r): Omega_r the
- *          exact solid angle of r's polygon seen from the light (Van
- *          Oosterom-Strackee over a fan), the K rays from the light to
- *          stratified points on r. I Omega_r is exactly the flux r would
- *          catch unoccluded, so a closed, empty room receives 4 pi I.
+ *   light  q = I * Omega_r * V / (pi A_r): Omega_r the exact solid angle of
+ *          r's polygon seen from the light (Van Oosterom-Strackee over a
+ *          fan), V from K rays from the light to stratified points on r
+ *          (weighted by cos / d^2 when partly blocked). I Omega_r is exactly
+ *          the flux r would catch unoccluded, so a closed, empty room
+ *          receives 4 pi I.
  *
  * Fixed point. q is accumulated per receiver and channel in an int64 as
  * floor(q * 2^exp), added atomically, so the sum is exact and does not
@@ -32,23 +41,28 @@
  * I / (pi h_min^2) of each light not shot yet), so that even if every
  * shooter gave every receiver all it has (f <= 1), no sum reaches 2^62.
  *
- * Energy bookkeeping, exact by construction. Shooter s sends
- * shot = pi U_s A_s (a light 4 pi I); receiver r takes in
- * delivered = pi A_r q_r, with q_r read back from the fixed point. The
- * estimates above need not sum to what was shot (receiver-centre form
- * factors over- or under-count the patch-to-patch ones), so:
- *   - a shooter whose receivers would take more than it sends
- *     (sum of f_r A_r > A_s, or of Omega_r V_r > 4 pi for a light) has all
- *     its deliveries scaled by A_s / sum (times 1 - 1e-12) -- in a second
- *     pass that retraces exactly the same rays and adds
- *     floor(c v) - floor(v), so no per-shooter buffer is needed; floor
- *     keeps every quantised delivery at or below its exact value;
- *   - escaped := shot - delivered, per iteration: what reached no patch
- *     (the void, a solid leaf, a receiver the estimate under-counts);
- *     it is >= 0 up to rounding;
+ * Energy bookkeeping, exact by construction. Units: flux = pi x radiance
+ * x area per channel (4 pi I for a light). Shooter s sends
+ * shot = pi U_s A_s; receiver r takes in delivered = pi A_r q_r, q_r read
+ * back from the fixed point; then
+ *   - escaped := shot - delivered, per iteration;
  *   - a receiver's unshot and radiance gain rho q; absorbed takes
- *     incident - (the change of pi A unshot actually stored), so
- *     emitted = absorbed + unshot + escaped holds to double rounding.
+ *     incident - (the change of pi A unshot actually stored),
+ * so emitted = absorbed + unshot + escaped holds to double rounding
+ * whatever the estimates do. Receiver-centre estimates do not sum to what
+ * the shooter sent, either way. The gathering sum that decides the answer,
+ * sum over s of F(c_r -> s), is exact (1 in a closed room), so clamping
+ * every over-delivering shooter to what it shot (the obvious rule) biases
+ * a closed furnace low: measured 7% at rho 0.9. Instead (RAD_CLAMP_AUTO)
+ * the area method delivers its estimate unless the receivers would take
+ * more than 1 + RAD__OVER times the shot, and is scaled down to that; the
+ * point method and lights never deliver more than was shot
+ * (RAD_CLAMP_ALWAYS). So escaped is net: light that reached no patch minus
+ * what the estimates over-counted, >= -RAD__OVER x shot, ~0 in a closed
+ * furnace (measured within 0.05% of emitted). Scaling is a second pass
+ * that retraces exactly the same rays and adds floor(c v) - floor(v), so
+ * no per-shooter buffer is needed; floor keeps every quantised delivery at
+ * or below its exact value.
  *
  * Determinism: the shooters' order, the thread count and the split of
  * shooters over deltas change nothing: received light is integer sums,

@@ -225,8 +225,9 @@ TEST(rad_furnace)
            k.ps->n, st->iteration, worst[0], worst[1], worst[2]);
     for (int c = 0; c < 3; c++)
         ASSERT(worst[c] < 0.01);
-    /* Closed: what escapes is only what receiver-centre form factors
-     * under-count (a few per cent of what was shot at most). */
+    /* Closed: nothing escapes but the net error of the estimates. */
+    for (int c = 0; c < 3; c++)
+        ASSERT(fabs(comp(st->escaped, c)) < 0.01 * comp(st->emitted, c));
     rad_state_free(st);
     bake_close(&k);
 }
