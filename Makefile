@@ -3,7 +3,7 @@
 #   make            build everything into build/
 #   make test       run the whole suite (ends with "N passed, N failed")
 #   make test SANITIZE=1   the same suite under ASan + UBSan (build/asan/)
-#   make sample     bake/inspect the bundled sample scene
+#   make sample     inspect and bake the bundled sample scene into build/sample/
 #   make bench      the benchmark (table on stdout, CSV in build/bench/)
 #   make fuzz       build the libFuzzer target for the OBJ loader (clang)
 #   make deps       install missing Debian packages (as root)
@@ -110,6 +110,8 @@ sample:
 	@$(MAKE) --no-print-directory check-deps
 	@$(MAKE) --no-print-directory all
 	$(O)/radbake inspect $(SAMPLE)
+	$(O)/radbake bake $(SAMPLE) -o build/sample
+	@echo "sample bake written to build/sample/ (open preview.png, or scene.obj in any OBJ viewer)"
 
 bench:
 	@$(MAKE) --no-print-directory check-deps
