@@ -1,0 +1,236 @@
+/*
+ * test-bake-cli.c - `radbake bake` end to end: the files a designer gets,
+ * their formats, physics read back from patches.csv against a closed form,
+ * and what bad options and failing outputs do to OUTDIR.
+ */
+#include "rb.h"
+#include "test.h"
+
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+static char *slurp(const char *path, size_t *len)
+{
+    FILE *f = fopen(path, "rb");
+    if (!f)
+        return NULL;
+    fseek(f, 0, SEEK_END);
+    long n = ftell(f);
+    fseek(f, 0, SEEK_SET);
+    char *b = malloc((size_t)n + 1);
+    ASSERT(fread(b, 1, (size_t)n, f) == (size_t)n);
+    b[n] = 0;
+    fclose(f);
+    if (len)
+        *len = (size_t)n;
+    return b;
+}
+
+static int bake(char **out, const char *scene, const char *outdir, const char *extra)
+{
+    char cmd[8192];
+    snprintf(cmd, sizeof cmd, "%s bake '%s' -o '%s' --quiet %s", test_bin("radbake"), scene, outdir, extra);
+    return test_run(cmd, out);
+}
+
+static double json_num(const char *json, const char *key)
+{
+    char pat[128];
+    snprintf(pat, sizeof pat, "\"%s\": ", key);
+    const char *p = strstr(json, pat);
+    ASSERT(p);
+    return strtod(p + strlen(pat), NULL);
+}
+
+static int exists(const char *dir, const char *name)
+{
+    char p[4096];
+    snprintf(p, sizeof p, "%s/%s", dir, name);
+    struct stat st;
+    return stat(p, &st) == 0 && st.st_size > 0;
+}
+
+TEST(bake_cli_cornell_outputs)
+{
+    char dir[1024];
+    snprintf(dir, sizeof dir, "%s/out", test_tmpdir());
+    char *out = NULL;
+    int rc = bake(&out, test_path("scenes/cornell/CornellBox-Original.obj"), dir, "--threshold 1e-2 --patch-size 0.3 --size 160x120");
+    if (rc != 0)
+        fprintf(stderr, "%s\n", out);
+    ASSERT_EQ(rc, 0);
+    free(out);
+    const char *files[] = {"patches.csv", "lightmap.hdr", "lightmap.png", "scene.obj",
+                           "scene.mtl", "preview.png", "report.json"};
+    for (size_t i = 0; i < RB_COUNTOF(files); i++)
+        ASSERT(exists(dir, files[i]));
+    char p[4096];
+    /* Nothing of the staging area is left behind. */
+    snprintf(p, sizeof p, "ls -a '%s' | grep -c stage", dir);
+    char *ls = NULL;
+    test_run(p, &ls);
+    ASSERT(atoi(ls) == 0);
+    free(ls);
+
+    snprintf(p, sizeof p, "%s/patches.csv", dir);
+    char *csv = slurp(p, NULL);
+    ASSERT(!strncmp(csv, "patch,face,material,cx,cy,cz,nx,ny,nz,area,r,g,b\n", 49));
+    /* Rows: the patch count of the report; areas sum to the scene area
+     * (25.4678 m^2 for this file, by the loader test's hand computation);
+     * radiance is finite and non-negative, and the light reads its Ke. */
+    snprintf(p, sizeof p, "%s/report.json", dir);
+    char *rep = slurp(p, NULL);
+    int rows = 0;
+    double area = 0, light_r = 0;
+    for (char *line = strchr(csv, '\n') + 1; *line; line = strchr(line, '\n') + 1) {
+        int id, face;
+        char mat[64];
+        double v[10];
+        ASSERT(sscanf(line, "%d,%d,%63[^,],%lf,%lf,%lf,%lf,%lf,%lf,%lf,%lf,%lf,%lf", &id, &face, mat, &v[0],
+                      &v[1], &v[2], &v[3], &v[4], &v[5], &v[6], &v[7], &v[8], &v[9]) == 13);
+        ASSERT_EQ(id, rows);
+        rows++;
+        area += v[6];
+        for (int k = 7; k < 10; k++)
+            ASSERT(isfinite(v[k]) && v[k] >= 0);
+        if (!strcmp(mat, "light"))
+            light_r = v[7];
+    }
+    ASSERT_EQ(rows, (int)json_num(rep, "patches"));
+    ASSERT_NEAR(area, json_num(rep, "area"), 1e-6 * area);
+    ASSERT_NEAR(area, 25.4678, 1e-3);
+    /* The Cornell light has Ke 17 12 4 and Kd 0.78: it reads at least Ke. */
+    ASSERT(light_r >= 17.0 - 1e-9);
+    ASSERT(json_num(rep, "balance_error") < 1e-6);
+    ASSERT(json_num(rep, "residual") < 1e-2);
+    free(csv);
+    free(rep);
+
+    snprintf(p, sizeof p, "%s/lightmap.hdr", dir);
+    char *hdr = slurp(p, NULL);
+    ASSERT(!strncmp(hdr, "#?RADIANCE", 10));
+    free(hdr);
+    snprintf(p, sizeof p, "%s/preview.png", dir);
+    size_t n;
+    char *png = slurp(p, &n);
+    ASSERT(n > 24 && !memcmp(png, "\x89PNG\r\n\x1a\n", 8));
+    /* IHDR: width and height big-endian at bytes 16 and 20. */
+    const unsigned char *u = (const unsigned char *)png;
+    ASSERT_EQ((u[16] << 24) | (u[17] << 16) | (u[18] << 8) | u[19], 160);
+    ASSERT_EQ((u[20] << 24) | (u[21] << 16) | (u[22] << 8) | u[23], 120);
+    free(png);
+    snprintf(p, sizeof p, "%s/scene.obj", dir);
+    char *obj = slurp(p, NULL);
+    ASSERT(strstr(obj, "mtllib scene.mtl"));
+    ASSERT(strstr(obj, "\nvt "));
+    free(obj);
+}
+
+/* A point light of intensity I at height h over a large grey floor: the
+ * floor's radiance at horizontal distance r is rho I h / (pi d^3),
+ * d^2 = h^2 + r^2 (nothing else in the scene, so no bounce). */
+TEST(bake_cli_point_light_inverse_square)
+{
+    char obj[1024], dir[1024];
+    snprintf(obj, sizeof obj, "%s/floor.obj", test_tmpdir());
+    snprintf(dir, sizeof dir, "%s/out", test_tmpdir());
+    FILE *f = fopen(obj, "w");
+    ASSERT(f);
+    fprintf(f, "mtllib floor.mtl\nv -10 0 -10\nv -10 0 10\nv 10 0 10\nv 10 0 -10\nusemtl grey\nf 1 2 3 4\n");
+    fclose(f);
+    char mtl[1024];
+    snprintf(mtl, sizeof mtl, "%s/floor.mtl", test_tmpdir());
+    f = fopen(mtl, "w");
+    ASSERT(f);
+    fprintf(f, "newmtl grey\nKd 0.5 0.5 0.5\n");
+    fclose(f);
+    const double h = 2, I = 10, rho = 0.5;
+    char *out = NULL;
+    int rc = bake(&out, obj, dir, "--light 0,2,0,10,10,10 --patch-size 0.25 --size 64x48 --max-iterations 1");
+    if (rc != 0)
+        fprintf(stderr, "%s\n", out);
+    ASSERT_EQ(rc, 0);
+    free(out);
+    char p[4096];
+    snprintf(p, sizeof p, "%s/patches.csv", dir);
+    char *csv = slurp(p, NULL);
+    int checked = 0;
+    double worst = 0;
+    for (char *line = strchr(csv, '\n') + 1; *line; line = strchr(line, '\n') + 1) {
+        int id, face;
+        char mat[64];
+        double v[10];
+        ASSERT(sscanf(line, "%d,%d,%63[^,],%lf,%lf,%lf,%lf,%lf,%lf,%lf,%lf,%lf,%lf", &id, &face, mat, &v[0],
+                      &v[1], &v[2], &v[3], &v[4], &v[5], &v[6], &v[7], &v[8], &v[9]) == 13);
+        double r2 = v[0] * v[0] + v[2] * v[2];
+        if (r2 > 36)
+            continue; /* within 6 units: patches small against the distance */
+        double d = sqrt(h * h + r2);
+        double expect = rho * I * h / (M_PI * d * d * d);
+        double err = fabs(v[7] - expect) / expect;
+        worst = fmax(worst, err);
+        checked++;
+    }
+    fprintf(stderr, "  %d patches, worst relative error %.4f%%\n", checked, worst * 100);
+    ASSERT(checked > 1000);
+    ASSERT(worst < 0.01); /* the patch mean vs its centre value: O((size/d)^2) */
+    free(csv);
+}
+
+TEST(bake_cli_bad_options_exit_2)
+{
+    char dir[1024];
+    snprintf(dir, sizeof dir, "%s/out", test_tmpdir());
+    const char *scene = test_path("scenes/cornell/CornellBox-Original.obj");
+    const char *bad[] = {"--form-factor bogus", "--threshold abc", "--vis-rays 0", "--patch-size -1",
+                         "--camera 1,2,3", "--size 10", "--trace nope", "--frobnicate"};
+    for (size_t i = 0; i < RB_COUNTOF(bad); i++) {
+        char *out = NULL;
+        ASSERT_EQ(bake(&out, scene, dir, bad[i]), 2);
+        ASSERT(strlen(out) > 0);
+        free(out);
+        ASSERT(!exists(dir, "report.json"));
+    }
+    char cmd[4096], *out = NULL;
+    snprintf(cmd, sizeof cmd, "%s bake '%s'", test_bin("radbake"), scene);
+    ASSERT_EQ(test_run(cmd, &out), 2); /* no -o */
+    ASSERT(strstr(out, "-o"));
+    free(out);
+}
+
+TEST(bake_cli_failures_leave_outdir_alone)
+{
+    const char *scene = test_path("scenes/cornell/CornellBox-Original.obj");
+    char file[1024], dir[2048], p[4096];
+    /* OUTDIR under a regular file cannot be created: exit 1, message names it. */
+    snprintf(file, sizeof file, "%s/plain", test_tmpdir());
+    FILE *f = fopen(file, "w");
+    fclose(f);
+    snprintf(dir, sizeof dir, "%s/sub", file);
+    char *out = NULL;
+    ASSERT_EQ(bake(&out, scene, dir, ""), 1);
+    ASSERT(strstr(out, dir));
+    free(out);
+    /* A failure after the solve (an atlas too large for the luxel size)
+     * leaves a previous bake's files as they were. */
+    snprintf(dir, sizeof dir, "%s/out", test_tmpdir());
+    ASSERT_EQ(bake(&out, scene, dir, "--max-iterations 2 --size 32x24"), 0);
+    free(out);
+    snprintf(p, sizeof p, "%s/report.json", dir);
+    char *before = slurp(p, NULL);
+    ASSERT(strstr(before, "\"max_iterations\""));
+    ASSERT_EQ((int)json_num(before, "iterations"), 2);
+    ASSERT_EQ(bake(&out, scene, dir, "--max-iterations 3 --luxel-size 0.0001"), 1);
+    ASSERT(strstr(out, "luxel"));
+    free(out);
+    char *after = slurp(p, NULL);
+    ASSERT(!strcmp(before, after));
+    snprintf(p, sizeof p, "ls -a '%s' | grep -c -v '^\\.\\.\\?$'", dir);
+    char *ls = NULL;
+    test_run(p, &ls);
+    ASSERT_EQ(atoi(ls), 7); /* the seven outputs, no staging left */
+    free(ls);
+    free(before);
+    free(after);
+}
