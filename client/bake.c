@@ -246,17 +246,20 @@ typedef struct bake_progress {
     const bake_opts_t *o;
     int tty;
     double first_residual, first_t;
+    double last_print;
     int shown;
 } bake_progress_t;
 
 static int bake__progress(void *ud, int iteration, double residual, uint64_t rays, double elapsed)
 {
     bake_progress_t *p = ud;
-    if (!p->o->quiet && p->tty) {
+    /* At most ten updates a second: iterations can be far faster. */
+    if (!p->o->quiet && p->tty && (elapsed - p->last_print >= 0.1 || iteration == 1)) {
+        p->last_print = elapsed;
         /* ETA: the residual falls roughly geometrically, so extrapolate
          * its logarithm linearly from the first iteration to now. */
         char eta[32] = "?";
-        if (iteration == 1) {
+        if (p->first_residual == 0) {
             p->first_residual = residual;
             p->first_t = elapsed;
         } else if (residual > 0 && p->first_residual > residual && elapsed > p->first_t) {
