@@ -6,6 +6,7 @@
 #   make sample     inspect and bake the bundled sample scene into build/sample/
 #   make bench      the benchmark (table on stdout, CSV in build/bench/)
 #   make fuzz       build the libFuzzer target for the OBJ loader (clang)
+#   make fuzz-wire  build the libFuzzer target for the frame reader + decoder (clang)
 #   make deps       install missing Debian packages (as root)
 
 # ---- settings ---------------------------------------------------------------
@@ -32,7 +33,7 @@ WARN     := -Wall -Wextra -Wshadow -Wstrict-prototypes -Wmissing-prototypes -Wno
 ifeq ($(WERROR),1)
 WARN     += -Werror
 endif
-CPPFLAGS := -Icommon -Itools -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE -MMD -MP
+CPPFLAGS := -Icommon -Itools -Iproto -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE -MMD -MP
 CFLAGS   := -std=c11 $(OPT) -g -pthread $(WARN) $(SANFLAGS)
 LDFLAGS  := -pthread $(SANFLAGS)
 LDLIBS   := -lpng -lm
@@ -40,6 +41,8 @@ ifeq ($(EMBREE),1)
 CPPFLAGS += -DRB_HAVE_EMBREE=1
 LDLIBS   += -lembree3
 endif
+# What links librbproto.a (the tests; the coordinator and workers next).
+PROTO_LIBS := -lprotobuf-c -lsodium
 
 # ---- sources ----------------------------------------------------------------
 COMMON_SRC := $(wildcard common/*.c)
@@ -57,26 +60,37 @@ LIBRB      := $(O)/librbcommon.a
 BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-bench $(O)/tests $(O)/librbproto.a
 
 # The wire messages: generated into build/proto at build time, never committed.
+# proto/*.c (the wire layer) include the generated header: it is made first
+# (order-only), and -MMD records it for the rebuilds after that.
 PROTO_GEN := build/proto/radbake.pb-c.c
+PROTO_HDR := build/proto/radbake.pb-c.h
 PROTO_OBJ := $(O)/obj/proto/radbake.pb-c.o
+WIRE_SRC  := $(wildcard proto/*.c)
+WIRE_OBJ  := $(call obj,$(WIRE_SRC))
+LIBPROTO  := $(O)/librbproto.a
 
 # ---- targets ----------------------------------------------------------------
-.PHONY: all test sample bench fuzz deps check-deps clean
+.PHONY: all test sample bench fuzz fuzz-wire deps check-deps clean
 all: $(BINS)
 
 $(O)/obj/%.o: %.c
 	@mkdir -p $(dir $@)
 	$(CC) $(CPPFLAGS) $(CFLAGS) -c $< -o $@
 
-build/proto/radbake.pb-c.c build/proto/radbake.pb-c.h: proto/radbake.proto
+# One recipe makes both files (a grouped target: never run twice under -j).
+$(PROTO_GEN) $(PROTO_HDR) &: proto/radbake.proto
 	@mkdir -p build/proto
 	protoc-c --proto_path=proto --c_out=build/proto $<
 
-$(PROTO_OBJ): $(PROTO_GEN)
+$(PROTO_OBJ): $(PROTO_GEN) $(PROTO_HDR)
 	@mkdir -p $(dir $@)
 	$(CC) -Ibuild/proto $(CFLAGS) -Wno-missing-prototypes -c $< -o $@
 
-$(O)/librbproto.a: $(PROTO_OBJ)
+$(WIRE_OBJ): $(O)/obj/proto/%.o: proto/%.c | $(PROTO_HDR)
+	@mkdir -p $(dir $@)
+	$(CC) -Ibuild/proto $(CPPFLAGS) $(CFLAGS) -c $< -o $@
+
+$(LIBPROTO): $(PROTO_OBJ) $(WIRE_OBJ)
 	@rm -f $@
 	ar rcs $@ $^
 
@@ -95,8 +109,8 @@ $(O)/radbake-bench: $(call obj,$(BENCH_SRC)) $(LIBRB)
 
 # Test objects are linked directly (not from an archive) so that every
 # TEST() constructor is kept.
-$(O)/tests: $(call obj,$(TEST_SRC)) $(LIBRB)
-	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
+$(O)/tests: $(call obj,$(TEST_SRC)) $(LIBPROTO) $(LIBRB)
+	$(CC) $(LDFLAGS) -o $@ $^ $(PROTO_LIBS) $(LDLIBS)
 
 # The suite. Dependencies are checked (and installed when root) first, then
 # the build is re-read so that what was just installed is detected.
@@ -126,6 +140,15 @@ fuzz:
 	    -Icommon -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE \
 	    tests/fuzz-obj.c common/obj.c common/scene.c common/winding.c common/rb.c -lm -o build/fuzz/fuzz-obj
 	@echo "run: build/fuzz/fuzz-obj -max_total_time=60 tests/corpus/obj"
+
+# libFuzzer build of the frame reader + decoder: build/fuzz/fuzz-wire tests/corpus/wire
+fuzz-wire: $(PROTO_GEN) $(PROTO_HDR)
+	@mkdir -p build/fuzz
+	clang -std=c11 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all -DRB_FUZZ_LIBFUZZER=1 \
+	    -Icommon -Itools -Iproto -Ibuild/proto -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE \
+	    tests/fuzz-wire.c proto/*.c $(PROTO_GEN) $(COMMON_SRC) \
+	    $(PROTO_LIBS) -lpng -lm -pthread -o build/fuzz/fuzz-wire
+	@echo "run: build/fuzz/fuzz-wire -max_total_time=60 tests/corpus/wire"
 
 # Installs missing packages when root; otherwise prints the apt-get line.
 check-deps deps:
