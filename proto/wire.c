@@ -545,10 +545,10 @@ int wire_decode(const uint8_t *payload, size_t len, uint64_t frame_no, const wir
     uint32_t unknown;
     if (env->version != WIRE_VERSION)
         rc = rb_err_set(&e, RB_EINVAL, "Envelope.version=%u, this peer speaks %d", env->version, WIRE_VERSION);
-    else if (env->body_case == RADBAKE__ENVELOPE__BODY__NOT_SET)
-        rc = rb_err_set(&e, RB_EPARSE, "Envelope: no body");
     else if ((unknown = wire__unknown(&env->base, &where)) != 0)
         rc = rb_err_set(&e, RB_EPARSE, "%s: unknown field %u", where, unknown);
+    else if (env->body_case == RADBAKE__ENVELOPE__BODY__NOT_SET)
+        rc = rb_err_set(&e, RB_EPARSE, "Envelope: no body");
     else if ((rc = wire__body_in(env, out, &e)) == 0)
         rc = wire_check(out, dims, &e);
     radbake__envelope__free_unpacked(env, &alloc);

@@ -585,8 +585,9 @@ int wire_result_from_delta(const rad_delta_t *d, uint64_t job_id, wire_msg_t *ou
     qsort(ids, (size_t)n, sizeof *ids, wire__cmp_int);
     for (int i = 1; i < n; i++)
         if (ids[i] == ids[i - 1]) {
+            int id = ids[i];
             free(ids);
-            return rb_err_set(err, RB_EINVAL, "delta: shooter %d named twice", ids[i]);
+            return rb_err_set(err, RB_EINVAL, "delta: shooter %d named twice", id);
         }
     /* Sorted ascending, lights (negative ids) come first, in decreasing
      * light index. */

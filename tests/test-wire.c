@@ -1,0 +1,1573 @@
+/*
+ * test-wire.c - the wire layer (proto/wire.h): every message type round
+ * trips with random content; the reader gives the same frames for any
+ * split of the stream and refuses an oversized frame before buffering it;
+ * truncation, garbage, a wrong version, no body, two bodies, unknown
+ * fields, out-of-range and repeated indices and huge counts are refused
+ * with messages naming the field; the HMAC handshake; the token file; and
+ * the sparse delta: exact round trip, order-independent sums, and its size
+ * on a real bake of the Cornell box.
+ *
+ * Independent truths: frames built byte by byte here from the protobuf
+ * encoding rules (pb_* below), not by the encoder under test; HMAC from
+ * libsodium's one-shot function over the concatenation the protocol
+ * specifies; deltas merged by rad_delta_merge.
+ */
+#include "test.h"
+
+#include <arpa/inet.h>
+#include <fcntl.h>
+#include <netinet/in.h>
+#include <sodium.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <sys/un.h>
+#include <unistd.h>
+
+#include "obj.h"
+#include "portal.h"
+#include "rad.h"
+#include "wire.h"
+
+/* ---- helpers ------------------------------------------------------------------- */
+
+static uint64_t rng_state = 0x9e3779b97f4a7c15ull;
+
+static uint64_t rnd(void)
+{
+    uint64_t z = (rng_state += 0x9e3779b97f4a7c15ull);
+    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
+    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
+    return z ^ (z >> 31);
+}
+
+static int rndi(int lo, int hi) /* [lo, hi] */
+{
+    return lo + (int)(rnd() % (uint64_t)(hi - lo + 1));
+}
+
+static double rndd(double lo, double hi)
+{
+    return lo + (hi - lo) * ((double)(rnd() >> 11) * 0x1.0p-53);
+}
+
+static void rnd_name(char *s, int file)
+{
+    static const char fchars[] = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._+-";
+    int n = rndi(1, WIRE_MAX_NAME);
+    for (int i = 0; i < n; i++)
+        s[i] = file ? fchars[rnd() % (sizeof fchars - 1)] : (char)rndi(0x21, 0x7e);
+    if (file && s[0] == '.')
+        s[0] = 'x';
+    s[n] = 0;
+}
+
+static void rnd_text(char *s)
+{
+    /* ASCII, tabs, newlines and a few multi-byte characters. */
+    static const char *const parts[] = {"a", "Z", " ", "\t", "\n", "\xc3\xa9", "\xe2\x82\xac", "\xf0\x9f\x92\xa1", "7"};
+    size_t n = 0, want = (size_t)rndi(0, 200);
+    while (n < want) {
+        const char *p = parts[rnd() % RB_COUNTOF(parts)];
+        memcpy(s + n, p, strlen(p));
+        n += strlen(p);
+    }
+    s[n] = 0;
+}
+
+static uint8_t *rnd_bytes(size_t n)
+{
+    uint8_t *b = malloc(n ? n : 1);
+    for (size_t i = 0; i < n; i++)
+        b[i] = (uint8_t)rnd();
+    return b;
+}
+
+/* A strictly increasing random subset of [0, limit), malloc'd. */
+static int *rnd_list(int limit, int *n)
+{
+    int *a = malloc((size_t)(limit ? limit : 1) * sizeof *a), k = 0;
+    int density = rndi(1, 100);
+    for (int i = 0; i < limit; i++)
+        if (rndi(1, 100) <= density)
+            a[k++] = i;
+    *n = k;
+    return a;
+}
+
+static wire_params_t rnd_params(void)
+{
+    wire_params_t p;
+    memset(&p, 0, sizeof p);
+    p.ff = rndi(0, 1) ? RAD_FF_POINT : RAD_FF_AREA;
+    p.vis_rays = rndi(1, RAD_MAX_VIS_RAYS);
+    p.shooters_per_leaf = rndi(1, RAD_MAX_SHOOTERS_PER_LEAF);
+    p.max_iterations = rndi(0, WIRE_MAX_ITERATION);
+    p.threshold = rndd(0, 1);
+    p.clamp = (rad_clamp_t)rndi(0, 2);
+    p.no_pvs = rndi(0, 1);
+    p.seed = rnd();
+    p.patch_size = rndi(0, 1) ? 0 : rndd(1e-3, 1e3);
+    p.luxel_size = rndi(0, 1) ? 0 : rndd(1e-3, 1e3);
+    return p;
+}
+
+static const wire_dims_t test_dims = {1200, 40, 7};
+
+/* A random valid message of type t (arrays malloc'd, wire_msg_clear frees). */
+static void rnd_msg(wire_type_t t, wire_msg_t *m)
+{
+    memset(m, 0, sizeof *m);
+    m->type = t;
+    switch (t) {
+    case WIRE_HELLO:
+        m->hello.role = rndi(0, 1) ? WIRE_ROLE_WORKER : WIRE_ROLE_CLIENT;
+        rnd_name(m->hello.name, 0);
+        rnd_name(m->hello.software, 0);
+        m->hello.threads = m->hello.role == WIRE_ROLE_WORKER ? rndi(1, WIRE_MAX_THREADS) : 0;
+        break;
+    case WIRE_CHALLENGE:
+        for (int i = 0; i < WIRE_NONCE_BYTES; i++)
+            m->challenge.nonce[i] = (uint8_t)rnd();
+        m->challenge.token_required = rndi(0, 1);
+        break;
+    case WIRE_AUTH:
+        m->auth.has_mac = rndi(0, 1);
+        if (m->auth.has_mac)
+            for (int i = 0; i < WIRE_MAC_BYTES; i++)
+                m->auth.mac[i] = (uint8_t)rnd();
+        break;
+    case WIRE_WELCOME:
+        m->welcome.session = rnd() | 1;
+        rnd_name(m->welcome.software, 0);
+        m->welcome.heartbeat_ms = (uint32_t)rndi(100, 3600000);
+        m->welcome.max_frame = (uint32_t)rndi(WIRE_MIN_FRAME, WIRE_MAX_FRAME_LIMIT);
+        break;
+    case WIRE_ERROR:
+        m->error.code = (wire_code_t)rndi(WIRE_CODE_PROTOCOL, WIRE_CODE_CANCELLED);
+        m->error.job_id = rndi(0, 1) ? rnd() : 0;
+        rnd_text(m->error.text);
+        break;
+    case WIRE_HEARTBEAT:
+        m->heartbeat.seq = rnd();
+        break;
+    case WIRE_SUBMIT: {
+        wire_submit_t *s = &m->submit;
+        rnd_name(s->scene_name, 1);
+        s->format = WIRE_FORMAT_OBJ;
+        s->scene_len = (size_t)rndi(1, 5000);
+        s->scene = rnd_bytes(s->scene_len);
+        s->nextra = rndi(0, 3);
+        s->extra = calloc((size_t)s->nextra + 1, sizeof *s->extra);
+        for (int i = 0; i < s->nextra; i++) {
+            snprintf(s->extra[i].name, sizeof s->extra[i].name, "lib%d.mtl", i);
+            s->extra[i].len = (size_t)rndi(0, 300);
+            s->extra[i].data = rnd_bytes(s->extra[i].len);
+        }
+        s->params = rnd_params();
+        s->nlights = rndi(0, 20);
+        s->lights = calloc((size_t)s->nlights + 1, sizeof *s->lights);
+        for (int i = 0; i < s->nlights; i++) {
+            s->lights[i].pos = v3(rndd(-1e3, 1e3), rndd(-1e3, 1e3), rndd(-1e3, 1e3));
+            s->lights[i].intensity = v3(rndd(0, 100), rndd(0, 100), rndi(0, 1) ? 0 : rndd(0, 100));
+        }
+        break;
+    }
+    case WIRE_STATUS: case WIRE_STOP: case WIRE_CANCEL: case WIRE_RESUME: case WIRE_READY: case WIRE_RELEASE:
+        m->job_id = rnd() | 1;
+        break;
+    case WIRE_LIST: case WIRE_WORKERS:
+        break;
+    case WIRE_FETCH:
+        m->fetch.job_id = rnd() | 1;
+        if (rndi(0, 1))
+            rnd_name(m->fetch.file, 1);
+        break;
+    case WIRE_JOB_INFO:
+    case WIRE_JOB_LIST: {
+        int n = t == WIRE_JOB_INFO ? 1 : rndi(0, 30);
+        wire_job_info_t *jobs = calloc((size_t)n + 1, sizeof *jobs);
+        for (int i = 0; i < n; i++) {
+            jobs[i].job_id = rnd() | 1;
+            jobs[i].state = (wire_job_state_t)rndi(WIRE_JOB_QUEUED, WIRE_JOB_FAILED);
+            rnd_name(jobs[i].scene_name, 1);
+            jobs[i].iteration = rndi(0, WIRE_MAX_ITERATION);
+            jobs[i].residual = rndd(0, 10);
+            jobs[i].patches = rndi(0, WIRE_MAX_PATCHES);
+            jobs[i].workers = rndi(0, 65536);
+            jobs[i].rays = rnd();
+            jobs[i].submitted_unix = (int64_t)(rnd() >> 1);
+            rnd_text(jobs[i].text);
+        }
+        if (t == WIRE_JOB_INFO) {
+            m->job_info = jobs[0];
+            free(jobs);
+        } else {
+            m->job_list.jobs = jobs;
+            m->job_list.n = n;
+        }
+        break;
+    }
+    case WIRE_WORKER_LIST: {
+        int n = rndi(0, 30);
+        wire_worker_info_t *w = calloc((size_t)n + 1, sizeof *w);
+        for (int i = 0; i < n; i++) {
+            rnd_name(w[i].name, 0);
+            w[i].state = (wire_worker_state_t)rndi(WIRE_WORKER_IDLE, WIRE_WORKER_RUNNING);
+            w[i].job_id = w[i].state == WIRE_WORKER_IDLE ? 0 : rnd() | 1;
+            w[i].threads = rndi(1, WIRE_MAX_THREADS);
+            w[i].session = rnd() | 1;
+        }
+        m->worker_list.workers = w;
+        m->worker_list.n = n;
+        break;
+    }
+    case WIRE_FETCH_CHUNK: {
+        wire_fetch_chunk_t *f = &m->fetch_chunk;
+        f->job_id = rnd() | 1;
+        rnd_name(f->file, 1);
+        f->len = (size_t)rndi(0, 4000);
+        f->data = rnd_bytes(f->len);
+        f->eof = rndi(0, 1);
+        f->done = f->eof && rndi(0, 1);
+        f->offset = (uint64_t)rndi(0, 1 << 20);
+        f->total_size = f->offset + f->len + (f->eof ? 0 : (uint64_t)rndi(0, 1 << 20));
+        break;
+    }
+    case WIRE_ASSIGN: {
+        wire_assign_t *a = &m->assign;
+        a->job_id = rnd() | 1;
+        a->dims = test_dims;
+        a->leaves = rnd_list(a->dims.nleaves, &a->nleaves);
+        a->lights = rnd_list(a->dims.nlights, &a->nlights);
+        if (a->nleaves == 0)
+            a->leaves[a->nleaves++] = 3;
+        a->params = rnd_params();
+        a->geometry_len = (size_t)rndi(1, 3000);
+        a->geometry = rnd_bytes(a->geometry_len);
+        a->pvs_len = a->params.no_pvs ? 0 : (size_t)rndi(0, 3000);
+        a->pvs = rnd_bytes(a->pvs_len);
+        break;
+    }
+    case WIRE_ITERATE: {
+        wire_iterate_t *it = &m->iterate;
+        it->job_id = rnd() | 1;
+        it->iteration = rndi(0, WIRE_MAX_ITERATION);
+        it->exp = rndi(WIRE_EXP_MIN, WIRE_EXP_MAX);
+        it->shooters = rnd_list(test_dims.npatches, &it->nshooters);
+        it->light_shooters = rnd_list(test_dims.nlights, &it->nlight_shooters);
+        it->changed = rnd_list(test_dims.npatches, &it->nchanged);
+        it->unshot = malloc(((size_t)it->nchanged + 1) * sizeof *it->unshot);
+        for (int i = 0; i < it->nchanged; i++)
+            it->unshot[i] = v3(rndd(0, 50), rndi(0, 3) ? rndd(0, 1e-300) : 0, rndd(0, 1e300));
+        break;
+    }
+    case WIRE_RESULT: {
+        wire_result_t *r = &m->result;
+        r->job_id = rnd() | 1;
+        r->iteration = rndi(0, WIRE_MAX_ITERATION);
+        r->exp = rndi(WIRE_EXP_MIN, WIRE_EXP_MAX);
+        r->shooters = rnd_list(test_dims.npatches, &r->nshooters);
+        r->light_shooters = rnd_list(test_dims.nlights, &r->nlight_shooters);
+        r->rays = rnd();
+        r->receivers = rnd_list(test_dims.npatches, &r->nreceivers);
+        r->acc = malloc(((size_t)r->nreceivers + 1) * 3 * sizeof *r->acc);
+        for (int i = 0; i < r->nreceivers; i++) {
+            int64_t *a = r->acc + 3 * i;
+            for (int c = 0; c < 3; c++) {
+                int kind = rndi(0, 3);
+                a[c] = kind == 0 ? 0 : kind == 1 ? (int64_t)(rnd() % 1000) : (int64_t)(rnd() >> 2);
+            }
+            if (!a[0] && !a[1] && !a[2])
+                a[1] = WIRE_ACC_LIMIT - 1;
+        }
+        break;
+    }
+    default:
+        ASSERT(0);
+    }
+}
+
+static int same_params(const wire_params_t *a, const wire_params_t *b)
+{
+    return a->ff == b->ff && a->vis_rays == b->vis_rays && a->shooters_per_leaf == b->shooters_per_leaf &&
+           a->max_iterations == b->max_iterations && !memcmp(&a->threshold, &b->threshold, sizeof(double)) &&
+           a->clamp == b->clamp && a->no_pvs == b->no_pvs && a->seed == b->seed &&
+           !memcmp(&a->patch_size, &b->patch_size, sizeof(double)) &&
+           !memcmp(&a->luxel_size, &b->luxel_size, sizeof(double));
+}
+
+static int same_ints(const int *a, int na, const int *b, int nb)
+{
+    return na == nb && (na == 0 || !memcmp(a, b, (size_t)na * sizeof *a));
+}
+
+static int same_bytes(const uint8_t *a, size_t na, const uint8_t *b, size_t nb)
+{
+    return na == nb && (na == 0 || !memcmp(a, b, na));
+}
+
+static int same_job(const wire_job_info_t *a, const wire_job_info_t *b)
+{
+    return a->job_id == b->job_id && a->state == b->state && !strcmp(a->scene_name, b->scene_name) &&
+           a->iteration == b->iteration && !memcmp(&a->residual, &b->residual, sizeof(double)) &&
+           a->patches == b->patches && a->workers == b->workers && a->rays == b->rays &&
+           a->submitted_unix == b->submitted_unix && !strcmp(a->text, b->text);
+}
+
+/* Field by field, doubles bit for bit. */
+static int same_msg(const wire_msg_t *a, const wire_msg_t *b)
+{
+    if (a->type != b->type)
+        return 0;
+    switch (a->type) {
+    case WIRE_HELLO:
+        return a->hello.role == b->hello.role && !strcmp(a->hello.name, b->hello.name) &&
+               !strcmp(a->hello.software, b->hello.software) && a->hello.threads == b->hello.threads;
+    case WIRE_CHALLENGE:
+        return !memcmp(a->challenge.nonce, b->challenge.nonce, WIRE_NONCE_BYTES) &&
+               a->challenge.token_required == b->challenge.token_required;
+    case WIRE_AUTH:
+        return a->auth.has_mac == b->auth.has_mac &&
+               (!a->auth.has_mac || !memcmp(a->auth.mac, b->auth.mac, WIRE_MAC_BYTES));
+    case WIRE_WELCOME:
+        return a->welcome.session == b->welcome.session && !strcmp(a->welcome.software, b->welcome.software) &&
+               a->welcome.heartbeat_ms == b->welcome.heartbeat_ms && a->welcome.max_frame == b->welcome.max_frame;
+    case WIRE_ERROR:
+        return a->error.code == b->error.code && a->error.job_id == b->error.job_id &&
+               !strcmp(a->error.text, b->error.text);
+    case WIRE_HEARTBEAT:
+        return a->heartbeat.seq == b->heartbeat.seq;
+    case WIRE_SUBMIT: {
+        const wire_submit_t *x = &a->submit, *y = &b->submit;
+        if (strcmp(x->scene_name, y->scene_name) || x->format != y->format ||
+            !same_bytes(x->scene, x->scene_len, y->scene, y->scene_len) || x->nextra != y->nextra ||
+            !same_params(&x->params, &y->params) || x->nlights != y->nlights)
+            return 0;
+        for (int i = 0; i < x->nextra; i++)
+            if (strcmp(x->extra[i].name, y->extra[i].name) ||
+                !same_bytes(x->extra[i].data, x->extra[i].len, y->extra[i].data, y->extra[i].len))
+                return 0;
+        return x->nlights == 0 || !memcmp(x->lights, y->lights, (size_t)x->nlights * sizeof *x->lights);
+    }
+    case WIRE_STATUS: case WIRE_STOP: case WIRE_CANCEL: case WIRE_RESUME: case WIRE_READY: case WIRE_RELEASE:
+        return a->job_id == b->job_id;
+    case WIRE_LIST: case WIRE_WORKERS:
+        return 1;
+    case WIRE_FETCH:
+        return a->fetch.job_id == b->fetch.job_id && !strcmp(a->fetch.file, b->fetch.file);
+    case WIRE_JOB_INFO:
+        return same_job(&a->job_info, &b->job_info);
+    case WIRE_JOB_LIST:
+        if (a->job_list.n != b->job_list.n)
+            return 0;
+        for (int i = 0; i < a->job_list.n; i++)
+            if (!same_job(&a->job_list.jobs[i], &b->job_list.jobs[i]))
+                return 0;
+        return 1;
+    case WIRE_WORKER_LIST:
+        if (a->worker_list.n != b->worker_list.n)
+            return 0;
+        for (int i = 0; i < a->worker_list.n; i++) {
+            const wire_worker_info_t *x = &a->worker_list.workers[i], *y = &b->worker_list.workers[i];
+            if (strcmp(x->name, y->name) || x->state != y->state || x->job_id != y->job_id ||
+                x->threads != y->threads || x->session != y->session)
+                return 0;
+        }
+        return 1;
+    case WIRE_FETCH_CHUNK: {
+        const wire_fetch_chunk_t *x = &a->fetch_chunk, *y = &b->fetch_chunk;
+        return x->job_id == y->job_id && !strcmp(x->file, y->file) && x->offset == y->offset &&
+               x->total_size == y->total_size && same_bytes(x->data, x->len, y->data, y->len) && x->eof == y->eof &&
+               x->done == y->done;
+    }
+    case WIRE_ASSIGN: {
+        const wire_assign_t *x = &a->assign, *y = &b->assign;
+        return x->job_id == y->job_id && !memcmp(&x->dims, &y->dims, sizeof x->dims) &&
+               same_ints(x->leaves, x->nleaves, y->leaves, y->nleaves) &&
+               same_ints(x->lights, x->nlights, y->lights, y->nlights) && same_params(&x->params, &y->params) &&
+               same_bytes(x->geometry, x->geometry_len, y->geometry, y->geometry_len) &&
+               same_bytes(x->pvs, x->pvs_len, y->pvs, y->pvs_len);
+    }
+    case WIRE_ITERATE: {
+        const wire_iterate_t *x = &a->iterate, *y = &b->iterate;
+        return x->job_id == y->job_id && x->iteration == y->iteration && x->exp == y->exp &&
+               same_ints(x->shooters, x->nshooters, y->shooters, y->nshooters) &&
+               same_ints(x->light_shooters, x->nlight_shooters, y->light_shooters, y->nlight_shooters) &&
+               same_ints(x->changed, x->nchanged, y->changed, y->nchanged) &&
+               (x->nchanged == 0 || !memcmp(x->unshot, y->unshot, (size_t)x->nchanged * sizeof *x->unshot));
+    }
+    case WIRE_RESULT: {
+        const wire_result_t *x = &a->result, *y = &b->result;
+        return x->job_id == y->job_id && x->iteration == y->iteration && x->exp == y->exp && x->rays == y->rays &&
+               same_ints(x->shooters, x->nshooters, y->shooters, y->nshooters) &&
+               same_ints(x->light_shooters, x->nlight_shooters, y->light_shooters, y->nlight_shooters) &&
+               same_ints(x->receivers, x->nreceivers, y->receivers, y->nreceivers) &&
+               (x->nreceivers == 0 || !memcmp(x->acc, y->acc, (size_t)x->nreceivers * 3 * sizeof *x->acc));
+    }
+    default:
+        return 0;
+    }
+}
+
+/* Decode the single frame in b (length + payload). */
+static int decode_frame(const wire_buf_t *b, const wire_dims_t *dims, wire_msg_t *m, rb_err_t *err)
+{
+    ASSERT(b->len >= 4);
+    uint32_t n = (uint32_t)b->data[0] << 24 | (uint32_t)b->data[1] << 16 | (uint32_t)b->data[2] << 8 | b->data[3];
+    ASSERT_EQ(n, b->len - 4);
+    return wire_decode(b->data + 4, n, 1, dims, m, err);
+}
+
+/* Expect payload p[0..n) refused with a message containing want. */
+static void expect_reject(const uint8_t *p, size_t n, const wire_dims_t *dims, const char *want)
+{
+    wire_msg_t m;
+    rb_err_t err = {{0}};
+    int rc = wire_decode(p, n, 3, dims, &m, &err);
+    if (rc >= 0 || !strstr(err.msg, want) || strncmp(err.msg, "frame 3: ", 9) != 0) {
+        fprintf(stderr, "want a rejection containing \"%s\", got rc %d \"%s\"\n", want, rc, err.msg);
+        ASSERT(0);
+    }
+    ASSERT_EQ(m.type, WIRE_NONE);
+}
+
+/* ---- a protobuf writer, from the encoding rules ---------------------------------------- */
+
+typedef struct pb {
+    uint8_t *b;
+    size_t n, cap;
+} pb_t;
+
+static void pb_raw(pb_t *p, const void *d, size_t n)
+{
+    if (p->n + n > p->cap) {
+        p->cap = (p->n + n) * 2 + 64;
+        p->b = realloc(p->b, p->cap);
+    }
+    memcpy(p->b + p->n, d, n);
+    p->n += n;
+}
+
+static void pb_varint(pb_t *p, uint64_t v)
+{
+    do {
+        uint8_t c = (uint8_t)(v & 0x7f);
+        v >>= 7;
+        if (v)
+            c |= 0x80;
+        pb_raw(p, &c, 1);
+    } while (v);
+}
+
+static void pb_uint(pb_t *p, int field, uint64_t v)
+{
+    pb_varint(p, (uint64_t)field << 3 | 0);
+    pb_varint(p, v);
+}
+
+static uint64_t zigzag(int64_t v)
+{
+    return ((uint64_t)v << 1) ^ (uint64_t)(v >> 63);
+}
+
+static void pb_lenfield(pb_t *p, int field, const void *d, size_t n)
+{
+    pb_varint(p, (uint64_t)field << 3 | 2);
+    pb_varint(p, n);
+    pb_raw(p, d, n);
+}
+
+static void pb_sub(pb_t *p, int field, pb_t *sub)
+{
+    pb_lenfield(p, field, sub->b, sub->n);
+    free(sub->b);
+    memset(sub, 0, sizeof *sub);
+}
+
+/* Packed varints (zz: zigzag them). */
+static void pb_packed(pb_t *p, int field, const int64_t *v, size_t n, int zz)
+{
+    pb_t s = {0};
+    for (size_t i = 0; i < n; i++)
+        pb_varint(&s, zz ? zigzag(v[i]) : (uint64_t)v[i]);
+    pb_sub(p, field, &s);
+}
+
+/* Envelope {version, body field = sub}. */
+static pb_t pb_envelope(uint64_t version, int body, pb_t *sub)
+{
+    pb_t e = {0};
+    pb_uint(&e, 1, version);
+    pb_sub(&e, body, sub);
+    return e;
+}
+
+/* ---- round trips ----------------------------------------------------------------- */
+
+TEST(wire_roundtrip_every_type)
+{
+    for (int t = WIRE_HELLO; t < WIRE_NTYPES; t++) {
+        size_t total = 0;
+        for (int round = 0; round < 40; round++) {
+            wire_msg_t m, d;
+            rb_err_t err = {{0}};
+            rnd_msg((wire_type_t)t, &m);
+            if (wire_check(&m, &test_dims, &err) != 0) {
+                fprintf(stderr, "%s: %s\n", wire_type_name((wire_type_t)t), err.msg);
+                ASSERT(0);
+            }
+            wire_buf_t b = {0};
+            ASSERT_EQ(wire_frame_encode(&m, &test_dims, 0, &b, &err), 0);
+            int rc = decode_frame(&b, &test_dims, &d, &err);
+            if (rc != 0)
+                fprintf(stderr, "%s: %s\n", wire_type_name((wire_type_t)t), err.msg);
+            ASSERT_EQ(rc, 0);
+            ASSERT(same_msg(&m, &d));
+            /* The same bytes again from the decoded copy. */
+            wire_buf_t b2 = {0};
+            ASSERT_EQ(wire_frame_encode(&d, &test_dims, 0, &b2, &err), 0);
+            ASSERT(same_bytes(b.data, b.len, b2.data, b2.len));
+            total += b.len;
+            wire_buf_free(&b);
+            wire_buf_free(&b2);
+            wire_msg_clear(&m);
+            wire_msg_clear(&d);
+        }
+        ASSERT(total > 0);
+    }
+    ASSERT(!strcmp(wire_type_name(WIRE_RESULT), "IterationResult"));
+}
+
+/* Our encoder writes what the proto says, byte for byte: compare with the
+ * frames written here from the encoding rules (protobuf-c writes fields in
+ * number order, as below). */
+TEST(wire_encoding_matches_the_proto)
+{
+    /* IterationResult: receivers 3, 5, 10 as gaps 3, 2, 5; r values 7, 4, 4
+     * as differences 7, -3, 0; g 0, 2^62-1, 1; b 1, 1, 1. */
+    wire_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_RESULT;
+    int shooters[] = {4, 5}, lights[] = {1}, recv[] = {3, 5, 10};
+    int64_t acc[] = {7, 0, 1, 4, WIRE_ACC_LIMIT - 1, 1, 4, 1, 1};
+    m.result = (wire_result_t){.job_id = 77, .iteration = 9, .exp = -3, .shooters = shooters, .nshooters = 2,
+                               .light_shooters = lights, .nlight_shooters = 1, .rays = 1000, .receivers = recv,
+                               .nreceivers = 3, .acc = acc};
+    pb_t r = {0};
+    pb_uint(&r, 1, 77);
+    pb_uint(&r, 2, 9);
+    pb_uint(&r, 3, zigzag(-3));
+    pb_packed(&r, 4, (int64_t[]){4, 1}, 2, 0);
+    pb_packed(&r, 5, (int64_t[]){1}, 1, 0);
+    pb_uint(&r, 6, 1000);
+    pb_packed(&r, 7, (int64_t[]){3, 2, 5}, 3, 0);
+    pb_packed(&r, 8, (int64_t[]){7, -3, 0}, 3, 1);
+    pb_packed(&r, 9, (int64_t[]){0, WIRE_ACC_LIMIT - 1, 1 - (WIRE_ACC_LIMIT - 1)}, 3, 1);
+    pb_packed(&r, 10, (int64_t[]){1, 0, 0}, 3, 1);
+    pb_t e = pb_envelope(1, 43, &r);
+    wire_buf_t b = {0};
+    rb_err_t err;
+    ASSERT_EQ(wire_frame_encode(&m, NULL, 0, &b, &err), 0);
+    ASSERT_EQ(b.len, e.n + 4);
+    ASSERT(b.data[0] == 0 && b.data[1] == 0 && b.data[2] == (e.n >> 8) && b.data[3] == (e.n & 0xff));
+    ASSERT(!memcmp(b.data + 4, e.b, e.n));
+    wire_msg_t d;
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, &test_dims, &d, &err), 0);
+    ASSERT(same_msg(&m, &d));
+    wire_msg_clear(&d);
+    free(e.b);
+    wire_buf_free(&b);
+
+    /* Hello {role worker, name "w1", software "", threads 8}: proto3 leaves
+     * out empty strings. */
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_HELLO;
+    m.hello.role = WIRE_ROLE_WORKER;
+    strcpy(m.hello.name, "w1");
+    m.hello.threads = 8;
+    pb_t h = {0};
+    pb_uint(&h, 1, 2);
+    pb_lenfield(&h, 2, "w1", 2);
+    pb_uint(&h, 4, 8);
+    e = pb_envelope(1, 10, &h);
+    ASSERT_EQ(wire_frame_encode(&m, NULL, 0, &b, &err), 0);
+    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
+    free(e.b);
+    wire_buf_free(&b);
+}
+
+TEST(wire_encode_limits)
+{
+    wire_msg_t m;
+    rb_err_t err = {{0}};
+    rnd_msg(WIRE_HEARTBEAT, &m);
+    uint8_t small[6], big[64];
+    size_t len = 0;
+    ASSERT_EQ(wire_frame_encode_to(&m, NULL, 0, small, sizeof small, &len, &err), RB_ELIMIT);
+    ASSERT(len > sizeof small && strstr(err.msg, "does not fit"));
+    size_t need = len;
+    ASSERT_EQ(wire_frame_encode_to(&m, NULL, 0, big, sizeof big, &len, &err), 0);
+    ASSERT_EQ(len, need);
+    wire_buf_t b = {0};
+    ASSERT_EQ(wire_frame_encode(&m, NULL, 0, &b, &err), 0);
+    ASSERT(same_bytes(b.data, b.len, big, len));
+    /* Two frames append. */
+    ASSERT_EQ(wire_frame_encode(&m, NULL, 0, &b, &err), 0);
+    ASSERT_EQ(b.len, 2 * len);
+    wire_buf_free(&b);
+
+    /* Over the frame limit. */
+    rnd_msg(WIRE_SUBMIT, &m);
+    free(m.submit.scene);
+    m.submit.scene_len = 5000;
+    m.submit.scene = calloc(5000, 1);
+    ASSERT_EQ(wire_frame_encode(&m, NULL, 4096, &b, &err), RB_ELIMIT);
+    ASSERT(strstr(err.msg, "Submit") && strstr(err.msg, "4096"));
+    ASSERT_EQ(b.len, 0);
+    wire_msg_clear(&m);
+
+    /* What a peer would refuse is not sent. */
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_HELLO;
+    m.hello.role = WIRE_ROLE_CLIENT;
+    ASSERT_EQ(wire_frame_encode(&m, NULL, 0, &b, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "Hello.name is empty"));
+    strcpy(m.hello.name, "bad\x01name");
+    ASSERT(wire_frame_encode(&m, NULL, 0, &b, &err) < 0 && strstr(err.msg, "Hello.name"));
+    ASSERT_EQ(b.len, 0);
+}
+
+/* ---- the reader ---------------------------------------------------------------------- */
+
+/* A stream of frames of every type, and the payload offsets. */
+static wire_buf_t make_stream(int nframes, size_t *starts, size_t *lens)
+{
+    wire_buf_t b = {0};
+    for (int i = 0; i < nframes; i++) {
+        wire_msg_t m;
+        rb_err_t err;
+        rnd_msg((wire_type_t)(WIRE_HELLO + i % (WIRE_NTYPES - WIRE_HELLO)), &m);
+        size_t at = b.len;
+        ASSERT_EQ(wire_frame_encode(&m, &test_dims, 0, &b, &err), 0);
+        starts[i] = at + 4;
+        lens[i] = b.len - at - 4;
+        wire_msg_clear(&m);
+    }
+    return b;
+}
+
+/* Feed stream s in chunks from chunk(); check each frame against the
+ * expected payloads, and the buffer against the limit. */
+static void feed_all(const wire_buf_t *s, const size_t *starts, const size_t *lens, int nframes, size_t (*chunk)(void))
+{
+    wire_reader_t rd;
+    wire_reader_init(&rd, 0);
+    size_t off = 0;
+    int got = 0;
+    while (off < s->len) {
+        size_t want = chunk(), n = RB_MIN(want, s->len - off), used;
+        rb_err_t err;
+        while (n > 0) {
+            int rc = wire_reader_feed(&rd, s->data + off, n, &used, &err);
+            ASSERT(rc == 0 || rc == 1);
+            ASSERT(used <= n);
+            ASSERT(wire_reader_buffered(&rd) <= rd.max_frame);
+            off += used;
+            n -= used;
+            if (rc == 1) {
+                size_t len;
+                const uint8_t *f = wire_reader_frame(&rd, &len);
+                if (got >= nframes || !f || len != lens[got] || memcmp(f, s->data + starts[got], len))
+                    fprintf(stderr, "frame %d: len %zu, want %zu\n", got, len, got < nframes ? lens[got] : 0);
+                ASSERT(got < nframes);
+                ASSERT(f && len == lens[got] && !memcmp(f, s->data + starts[got], len));
+                wire_msg_t m;
+                ASSERT_EQ(wire_decode(f, len, rd.frames, &test_dims, &m, &err), 0);
+                ASSERT_EQ(rd.frames, got + 1);
+                wire_msg_clear(&m);
+                got++;
+            } else {
+                ASSERT_EQ(n, 0);
+            }
+        }
+    }
+    ASSERT_EQ(got, nframes);
+    ASSERT_EQ(rd.offset, s->len);
+    rb_err_t err;
+    ASSERT_EQ(wire_reader_eof(&rd, &err), 0);
+    wire_reader_free(&rd);
+}
+
+static size_t chunk_one(void)
+{
+    return 1;
+}
+static size_t chunk_all(void)
+{
+    return SIZE_MAX;
+}
+static size_t chunk_random(void)
+{
+    return (size_t)rndi(1, 700);
+}
+
+TEST(wire_reader_any_split)
+{
+    enum { N = 60 };
+    size_t starts[N], lens[N];
+    wire_buf_t s = make_stream(N, starts, lens);
+    feed_all(&s, starts, lens, N, chunk_all);
+    feed_all(&s, starts, lens, N, chunk_one);
+    for (int k = 0; k < 5; k++)
+        feed_all(&s, starts, lens, N, chunk_random);
+    wire_buf_free(&s);
+}
+
+TEST(wire_reader_oversized_refused_before_buffering)
+{
+    rb_err_t err = {{0}};
+    size_t used;
+    /* 4 GiB - 1 announced: refused on the header's last byte. */
+    wire_reader_t rd;
+    wire_reader_init(&rd, 0);
+    uint8_t huge[] = {0xff, 0xff, 0xff, 0xff, 1, 2, 3};
+    ASSERT_EQ(wire_reader_feed(&rd, huge, sizeof huge, &used, &err), RB_ELIMIT);
+    ASSERT_EQ(used, 4);
+    ASSERT_EQ(wire_reader_buffered(&rd), 0);
+    ASSERT(strstr(err.msg, "frame 1") && strstr(err.msg, "4294967295") && strstr(err.msg, "67108864"));
+    ASSERT_EQ(wire_reader_feed(&rd, huge + 4, 3, &used, &err), RB_EPARSE); /* stays failed */
+    wire_reader_free(&rd);
+
+    /* One byte over a 1 KiB limit, fed byte by byte; exactly the limit is fine. */
+    wire_reader_init(&rd, 1024);
+    ASSERT_EQ(rd.max_frame, 1024);
+    uint8_t over[] = {0, 0, 4, 1};
+    int rc = 0;
+    for (int i = 0; i < 4; i++) {
+        rc = wire_reader_feed(&rd, over + i, 1, &used, &err);
+        ASSERT(i == 3 ? rc == RB_ELIMIT : rc == 0);
+    }
+    ASSERT_EQ(wire_reader_buffered(&rd), 0);
+    wire_reader_free(&rd);
+    wire_reader_init(&rd, 1024);
+    uint8_t *at = calloc(1028, 1);
+    at[2] = 4; /* 1024 */
+    for (int i = 0; i < 1028; i++) {
+        rc = wire_reader_feed(&rd, at + i, 1, &used, &err);
+        ASSERT(rc == (i == 1027 ? 1 : 0));
+        ASSERT(wire_reader_buffered(&rd) <= 1024);
+    }
+    free(at);
+    wire_reader_free(&rd);
+
+    /* A peer that announces 60 MiB and sends 100 bytes costs what it sent
+     * (rounded up to the first 4 KiB), not 60 MiB. */
+    wire_reader_init(&rd, 0);
+    uint8_t head[104] = {0x03, 0xc0, 0, 0};
+    ASSERT_EQ(wire_reader_feed(&rd, head, sizeof head, &used, &err), 0);
+    ASSERT(wire_reader_buffered(&rd) <= 4096);
+    ASSERT_EQ(wire_reader_eof(&rd, &err), RB_EPARSE);
+    ASSERT(strstr(err.msg, "truncated frame 1: 100 of 62914560 payload bytes"));
+    wire_reader_free(&rd);
+}
+
+TEST(wire_reader_truncated_at_eof)
+{
+    size_t starts[3], lens[3];
+    wire_buf_t s = make_stream(3, starts, lens);
+    for (size_t cut = 0; cut <= s.len; cut++) {
+        wire_reader_t rd;
+        wire_reader_init(&rd, 0);
+        size_t off = 0, used;
+        rb_err_t err = {{0}};
+        int frames = 0;
+        while (off < cut) {
+            int rc = wire_reader_feed(&rd, s.data + off, cut - off, &used, &err);
+            ASSERT(rc >= 0);
+            frames += rc;
+            off += used;
+        }
+        /* The boundaries are the frame starts less their headers, and the end. */
+        int boundary = cut == s.len || cut == starts[0] - 4 || cut == starts[1] - 4 || cut == starts[2] - 4;
+        int rc = wire_reader_eof(&rd, &err);
+        if (boundary) {
+            ASSERT_EQ(rc, 0);
+        } else {
+            ASSERT_EQ(rc, RB_EPARSE);
+            char want[32];
+            snprintf(want, sizeof want, "truncated frame %d: ", frames + 1);
+            ASSERT(strstr(err.msg, want));
+            size_t into = cut - (starts[frames] - 4);
+            ASSERT(strstr(err.msg, into < 4 ? "of 4 header bytes" : "payload bytes"));
+        }
+        wire_reader_free(&rd);
+    }
+    wire_buf_free(&s);
+}
+
+/* ---- hostile frames --------------------------------------------------------------------- */
+
+TEST(wire_garbage_never_crashes)
+{
+    int rejected = 0, frames = 0;
+    for (int round = 0; round < 3000; round++) {
+        size_t n = (size_t)rndi(0, 600);
+        uint8_t *g = rnd_bytes(n);
+        if (round % 2) { /* a plausible header, so the payload reaches the decoder */
+            if (n >= 4) {
+                g[0] = g[1] = 0;
+                g[2] = (uint8_t)((n - 4) >> 8);
+                g[3] = (uint8_t)(n - 4);
+            }
+            if (round % 4 == 1 && n >= 6) {
+                g[4] = 0x08; /* version 1, then garbage */
+                g[5] = 0x01;
+            }
+        }
+        wire_reader_t rd;
+        wire_reader_init(&rd, 4096);
+        size_t off = 0, used;
+        rb_err_t err = {{0}};
+        while (off < n) {
+            int rc = wire_reader_feed(&rd, g + off, n - off, &used, &err);
+            off += used;
+            if (rc < 0) {
+                ASSERT(err.msg[0]);
+                rejected++;
+                break;
+            }
+            if (rc == 1) {
+                size_t len;
+                const uint8_t *f = wire_reader_frame(&rd, &len);
+                wire_msg_t m;
+                frames++;
+                err.msg[0] = 0;
+                if (wire_decode(f, len, rd.frames, NULL, &m, &err) < 0) {
+                    ASSERT(!strncmp(err.msg, "frame ", 6));
+                    ASSERT_EQ(m.type, WIRE_NONE);
+                    rejected++;
+                    break;
+                }
+                ASSERT_EQ(wire_check(&m, NULL, &err), 0);
+                wire_msg_clear(&m);
+            }
+        }
+        wire_reader_free(&rd);
+        free(g);
+    }
+    printf("garbage: %d frames reached the decoder, %d streams refused\n", frames, rejected);
+    ASSERT(frames > 1000 && rejected > 2000);
+
+    /* Valid frames with bytes flipped: decoded or refused, never a crash,
+     * and whatever decodes passes the checks. */
+    int ok = 0, bad = 0;
+    for (int round = 0; round < 3000; round++) {
+        wire_msg_t m, d;
+        rb_err_t err;
+        rnd_msg((wire_type_t)rndi(WIRE_HELLO, WIRE_NTYPES - 1), &m);
+        wire_buf_t b = {0};
+        ASSERT_EQ(wire_frame_encode(&m, &test_dims, 0, &b, &err), 0);
+        wire_msg_clear(&m);
+        for (int k = rndi(1, 4); k > 0; k--)
+            b.data[4 + rnd() % (b.len - 4)] ^= (uint8_t)(1u << rndi(0, 7));
+        if (wire_decode(b.data + 4, b.len - 4, 1, &test_dims, &d, &err) == 0) {
+            ASSERT_EQ(wire_check(&d, &test_dims, &err), 0);
+            wire_msg_clear(&d);
+            ok++;
+        } else {
+            bad++;
+        }
+        wire_buf_free(&b);
+    }
+    printf("flipped bits: %d still valid, %d refused\n", ok, bad);
+    ASSERT(bad > 100);
+}
+
+TEST(wire_reject_version_and_body)
+{
+    /* Version 2, with a valid Heartbeat. */
+    pb_t hb = {0};
+    pb_uint(&hb, 1, 5);
+    pb_t e = pb_envelope(2, 15, &hb);
+    expect_reject(e.b, e.n, NULL, "Envelope.version=2, this peer speaks 1");
+    free(e.b);
+    /* Version 0: an empty frame. */
+    expect_reject((const uint8_t *)"", 0, NULL, "Envelope.version=0");
+    /* No body. */
+    expect_reject((const uint8_t[]){0x08, 0x01}, 2, NULL, "no body");
+    /* Two bodies: a Heartbeat and a Status; and one body twice. */
+    pb_t a = {0}, b = {0};
+    pb_uint(&a, 1, 5);
+    pb_uint(&b, 1, 9);
+    e = pb_envelope(1, 15, &a);
+    pb_sub(&e, 21, &b);
+    expect_reject(e.b, e.n, NULL, "two bodies (heartbeat and status)");
+    free(e.b);
+    pb_uint(&a, 1, 5);
+    pb_uint(&b, 1, 6);
+    e = pb_envelope(1, 15, &a);
+    pb_sub(&e, 15, &b);
+    expect_reject(e.b, e.n, NULL, "field heartbeat (15) appears twice");
+    free(e.b);
+    /* Version twice. */
+    pb_uint(&a, 1, 5);
+    e = pb_envelope(1, 15, &a);
+    pb_uint(&e, 1, 1);
+    expect_reject(e.b, e.n, NULL, "field version (1) appears twice");
+    free(e.b);
+    /* An unknown body and an unknown field inside a known body. */
+    pb_uint(&a, 1, 5);
+    e = pb_envelope(1, 16, &a);
+    expect_reject(e.b, e.n, NULL, "Envelope: unknown field 16");
+    free(e.b);
+    pb_uint(&a, 1, 1);
+    pb_lenfield(&a, 2, "a", 1);
+    pb_uint(&a, 9, 5);
+    e = pb_envelope(1, 10, &a);
+    expect_reject(e.b, e.n, NULL, "Hello: unknown field 9");
+    free(e.b);
+    /* Malformed protobuf: a length past the end, inside the body. */
+    expect_reject((const uint8_t[]){0x08, 0x01, 0x7a, 0x05, 0x08}, 5, NULL, "runs past the frame");
+    expect_reject((const uint8_t[]){0x08, 0x01, 0x7a, 0x02, 0x0a, 0x09}, 6, NULL, "malformed protobuf");
+    /* A body that is there but empty where content is required. */
+    pb_t s = {0};
+    pb_lenfield(&s, 1, "x.obj", 5);
+    pb_uint(&s, 2, 1);
+    pb_lenfield(&s, 3, "v", 1);
+    e = pb_envelope(1, 20, &s);
+    expect_reject(e.b, e.n, NULL, "Submit.params missing");
+    free(e.b);
+}
+
+/* An IterationResult frame from raw gaps and r/g/b differences. */
+static pb_t raw_result(const int64_t *gaps, size_t n, size_t nvalues, int64_t value)
+{
+    pb_t r = {0};
+    pb_uint(&r, 1, 1);
+    pb_uint(&r, 2, 3);
+    pb_packed(&r, 7, gaps, n, 0);
+    int64_t *v = calloc(nvalues + 1, sizeof *v);
+    for (size_t i = 0; i < nvalues; i++)
+        v[i] = i ? 0 : value;
+    pb_packed(&r, 8, v, nvalues, 1);
+    pb_packed(&r, 9, v, n, 1);
+    pb_packed(&r, 10, v, n, 1);
+    free(v);
+    return pb_envelope(1, 43, &r);
+}
+
+TEST(wire_reject_bad_fields)
+{
+    wire_dims_t dims = {1200, 40, 7};
+    /* receivers[17] = 9999: gaps of 1 to 16, then 9983. */
+    int64_t gaps[40];
+    for (int i = 0; i < 40; i++)
+        gaps[i] = 1;
+    gaps[17] = 9999 - 17;
+    pb_t e = raw_result(gaps, 18, 18, 5);
+    expect_reject(e.b, e.n, &dims, "IterationResult.receivers[17]=9999 out of range (patches 1200)");
+    /* Unknown dims: checked against the protocol's bound only, so accepted. */
+    wire_msg_t m;
+    rb_err_t err;
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &m, &err), 0);
+    ASSERT_EQ(m.result.receivers[17], 9999);
+    wire_msg_clear(&m);
+    free(e.b);
+    /* Not increasing: a gap of 0 at [5]. */
+    gaps[17] = 1;
+    gaps[5] = 0;
+    e = raw_result(gaps, 10, 10, 5);
+    expect_reject(e.b, e.n, &dims, "IterationResult.receivers[5]=5 not above receivers[4]=5");
+    free(e.b);
+    gaps[5] = 1;
+    /* An index past INT_MAX. */
+    int64_t big[2] = {0x7fffffff, 1};
+    e = raw_result(big, 2, 2, 5);
+    expect_reject(e.b, e.n, NULL, "IterationResult.receivers[1]=2147483648 out of range");
+    free(e.b);
+    /* Counts that disagree, and more receivers than patches. */
+    e = raw_result(gaps, 10, 9, 5);
+    expect_reject(e.b, e.n, &dims, "10 receivers but 9 r, 10 g, 10 b values");
+    free(e.b);
+    wire_dims_t tiny = {8, 4, 0};
+    e = raw_result(gaps, 10, 10, 5);
+    expect_reject(e.b, e.n, &tiny, "IterationResult.receivers: 10 entries, more than the patches 8");
+    free(e.b);
+    /* Values: negative, 2^62, all zero. */
+    e = raw_result(gaps, 3, 3, -1);
+    expect_reject(e.b, e.n, &dims, "IterationResult.r[0]=-1 (receiver 1) out of range");
+    free(e.b);
+    e = raw_result(gaps, 3, 3, WIRE_ACC_LIMIT);
+    expect_reject(e.b, e.n, &dims, "IterationResult.r[0]=4611686018427387904");
+    free(e.b);
+    e = raw_result(gaps, 3, 3, 0);
+    expect_reject(e.b, e.n, &dims, "IterationResult.receivers[0]=1 received nothing");
+    free(e.b);
+
+    /* Iterate: 5 unshot values for 2 changed patches; a NaN; a light out of range. */
+    pb_t it = {0};
+    pb_uint(&it, 1, 1);
+    pb_packed(&it, 6, (int64_t[]){2, 3}, 2, 0);
+    pb_t d = {0};
+    for (int i = 0; i < 5; i++)
+        pb_raw(&d, &(double){1.0}, 8);
+    pb_sub(&it, 7, &d);
+    e = pb_envelope(1, 42, &it);
+    expect_reject(e.b, e.n, &dims, "Iterate.unshot: 5 values for 2 changed patches");
+    free(e.b);
+    pb_uint(&it, 1, 1);
+    pb_packed(&it, 6, (int64_t[]){2}, 1, 0);
+    double nan3[3] = {1, NAN, 2};
+    pb_lenfield(&it, 7, nan3, sizeof nan3);
+    e = pb_envelope(1, 42, &it);
+    expect_reject(e.b, e.n, &dims, "Iterate.unshot[0].g=nan");
+    free(e.b);
+    pb_uint(&it, 1, 1);
+    pb_packed(&it, 5, (int64_t[]){2, 5}, 2, 0);
+    e = pb_envelope(1, 42, &it);
+    expect_reject(e.b, e.n, &dims, "Iterate.light_shooters[1]=7 out of range (lights 7)");
+    free(e.b);
+    pb_uint(&it, 1, 1);
+    pb_uint(&it, 3, zigzag(5000));
+    e = pb_envelope(1, 42, &it);
+    expect_reject(e.b, e.n, &dims, "Iterate.exp=5000 out of range");
+    free(e.b);
+    /* job id 0. */
+    pb_uint(&it, 2, 1);
+    e = pb_envelope(1, 42, &it);
+    expect_reject(e.b, e.n, &dims, "Iterate.job_id is 0");
+    free(e.b);
+
+    /* Huge counts: 5000 lights, 5000 jobs (each with one double field,
+     * 11 bytes, so that decoding stays within its budget). */
+    uint8_t one_double[9] = {0x09, 0, 0, 0, 0, 0, 0, 0xf0, 0x3f}; /* field 1 = 1.0 */
+    pb_t s = {0};
+    for (int i = 0; i < 5000; i++)
+        pb_lenfield(&s, 6, one_double, sizeof one_double);
+    e = pb_envelope(1, 20, &s);
+    expect_reject(e.b, e.n, NULL, "Submit.lights: 5000, at most 4096");
+    free(e.b);
+    pb_t j = {0};
+    uint8_t residual[9] = {0x29, 0, 0, 0, 0, 0, 0, 0xf0, 0x3f}; /* field 5 = 1.0 */
+    for (int i = 0; i < 5000; i++)
+        pb_lenfield(&j, 1, residual, sizeof residual);
+    e = pb_envelope(1, 31, &j);
+    expect_reject(e.b, e.n, NULL, "JobList.jobs: 5000, at most 4096");
+    free(e.b);
+    /* 500000 empty lights: decoding them would take ~60 x the frame. */
+    for (int i = 0; i < 500000; i++)
+        pb_lenfield(&s, 6, "", 0);
+    e = pb_envelope(1, 20, &s);
+    expect_reject(e.b, e.n, NULL, "decoding needs more than");
+    free(e.b);
+
+    /* Assign: leaves past nleaves, no geometry, a PVS with no_pvs. */
+    wire_msg_t a;
+    rnd_msg(WIRE_ASSIGN, &a);
+    a.assign.leaves[a.assign.nleaves - 1] = 40;
+    wire_buf_t b = {0};
+    ASSERT(wire_frame_encode(&a, NULL, 0, &b, &err) < 0);
+    ASSERT(strstr(err.msg, "Assign.leaves[") && strstr(err.msg, "=40 out of range (leaves 40)"));
+    a.assign.leaves[a.assign.nleaves - 1] = 39;
+    if (a.assign.nleaves > 1)
+        a.assign.leaves[a.assign.nleaves - 1] = a.assign.leaves[a.assign.nleaves - 2];
+    else
+        a.assign.dims.nleaves = 39;
+    ASSERT(wire_frame_encode(&a, NULL, 0, &b, &err) < 0);
+    ASSERT(strstr(err.msg, "Assign.leaves["));
+    wire_msg_clear(&a);
+    /* Texts, names and file names. */
+    memset(&a, 0, sizeof a);
+    a.type = WIRE_ERROR;
+    a.error.code = WIRE_CODE_PROTOCOL;
+    strcpy(a.error.text, "bad \xc3\x28 utf-8");
+    ASSERT(wire_check(&a, NULL, &err) < 0 && strstr(err.msg, "Error.text: invalid UTF-8 at byte 4"));
+    strcpy(a.error.text, "overlong \xc0\xaf");
+    ASSERT(wire_check(&a, NULL, &err) < 0 && strstr(err.msg, "invalid UTF-8"));
+    strcpy(a.error.text, "cut \xe2\x82");
+    ASSERT(wire_check(&a, NULL, &err) < 0 && strstr(err.msg, "invalid UTF-8"));
+    strcpy(a.error.text, "bell \a");
+    ASSERT(wire_check(&a, NULL, &err) < 0 && strstr(err.msg, "control character 0x07"));
+    a.error.code = 0;
+    ASSERT(wire_check(&a, NULL, &err) < 0 && strstr(err.msg, "Error.code=0"));
+    memset(&a, 0, sizeof a);
+    a.type = WIRE_FETCH;
+    a.fetch.job_id = 1;
+    strcpy(a.fetch.file, "../etc");
+    ASSERT(wire_check(&a, NULL, &err) < 0 && strstr(err.msg, "Fetch.file '../etc' starts with '.'"));
+    strcpy(a.fetch.file, "a/b");
+    ASSERT(wire_check(&a, NULL, &err) < 0 && strstr(err.msg, "not allowed in a file name"));
+    /* Bake parameters go through the solver's own check. */
+    rnd_msg(WIRE_SUBMIT, &a);
+    a.submit.params.vis_rays = 0;
+    ASSERT(wire_check(&a, NULL, &err) < 0 && strstr(err.msg, "Submit.params: rad: vis_rays must be in 1..1024"));
+    a.submit.params.vis_rays = 4;
+    a.submit.params.threshold = INFINITY;
+    ASSERT(wire_check(&a, NULL, &err) < 0 && strstr(err.msg, "Submit.params.threshold=inf"));
+    a.submit.params.threshold = 0.5;
+    if (a.submit.nlights > 0) {
+        a.submit.lights[0].intensity.y = -1;
+        ASSERT(wire_check(&a, NULL, &err) < 0 && strstr(err.msg, "Submit.lights[0].g=-1"));
+    }
+    wire_msg_clear(&a);
+}
+
+/* ---- the message order ------------------------------------------------------------------- */
+
+static int recv_type(wire_order_t *o, wire_type_t t, wire_role_t role, rb_err_t *err)
+{
+    wire_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = t;
+    if (t == WIRE_HELLO)
+        m.hello.role = role;
+    return wire_order_recv(o, &m, err);
+}
+
+TEST(wire_order_of_a_connection)
+{
+    rb_err_t err;
+    wire_order_t o;
+    wire_order_init(&o, WIRE_SIDE_SERVER, 0);
+    ASSERT(recv_type(&o, WIRE_SUBMIT, 0, &err) < 0 && strstr(err.msg, "Submit before Hello"));
+    ASSERT(recv_type(&o, WIRE_HEARTBEAT, 0, &err) < 0);
+    ASSERT_EQ(recv_type(&o, WIRE_ERROR, 0, &err), 0);
+    ASSERT_EQ(recv_type(&o, WIRE_HELLO, WIRE_ROLE_CLIENT, &err), 0);
+    ASSERT(!wire_order_open(&o));
+    ASSERT(recv_type(&o, WIRE_HELLO, WIRE_ROLE_CLIENT, &err) < 0 && strstr(err.msg, "Hello where Auth was due"));
+    ASSERT_EQ(recv_type(&o, WIRE_AUTH, 0, &err), 0);
+    ASSERT(wire_order_open(&o));
+    ASSERT_EQ(recv_type(&o, WIRE_SUBMIT, 0, &err), 0);
+    ASSERT_EQ(recv_type(&o, WIRE_FETCH, 0, &err), 0);
+    ASSERT_EQ(recv_type(&o, WIRE_HEARTBEAT, 0, &err), 0);
+    ASSERT(recv_type(&o, WIRE_RESULT, 0, &err) < 0 && strstr(err.msg, "IterationResult not expected from a client"));
+    ASSERT(recv_type(&o, WIRE_AUTH, 0, &err) < 0);
+    ASSERT(recv_type(&o, WIRE_JOB_INFO, 0, &err) < 0);
+
+    wire_order_init(&o, WIRE_SIDE_SERVER, 0);
+    ASSERT_EQ(recv_type(&o, WIRE_HELLO, WIRE_ROLE_WORKER, &err), 0);
+    ASSERT_EQ(recv_type(&o, WIRE_AUTH, 0, &err), 0);
+    ASSERT_EQ(recv_type(&o, WIRE_READY, 0, &err), 0);
+    ASSERT_EQ(recv_type(&o, WIRE_RESULT, 0, &err), 0);
+    ASSERT(recv_type(&o, WIRE_SUBMIT, 0, &err) < 0 && strstr(err.msg, "Submit not expected from a worker"));
+
+    wire_order_init(&o, WIRE_SIDE_PEER, WIRE_ROLE_WORKER);
+    ASSERT(recv_type(&o, WIRE_WELCOME, 0, &err) < 0 && strstr(err.msg, "Welcome before Challenge"));
+    ASSERT_EQ(recv_type(&o, WIRE_CHALLENGE, 0, &err), 0);
+    ASSERT(recv_type(&o, WIRE_ASSIGN, 0, &err) < 0 && strstr(err.msg, "where Welcome was due"));
+    ASSERT_EQ(recv_type(&o, WIRE_WELCOME, 0, &err), 0);
+    ASSERT_EQ(recv_type(&o, WIRE_ASSIGN, 0, &err), 0);
+    ASSERT_EQ(recv_type(&o, WIRE_ITERATE, 0, &err), 0);
+    ASSERT_EQ(recv_type(&o, WIRE_RELEASE, 0, &err), 0);
+    ASSERT(recv_type(&o, WIRE_JOB_LIST, 0, &err) < 0 && strstr(err.msg, "JobList not expected from the server to a worker"));
+
+    wire_order_init(&o, WIRE_SIDE_PEER, WIRE_ROLE_CLIENT);
+    ASSERT_EQ(recv_type(&o, WIRE_CHALLENGE, 0, &err), 0);
+    ASSERT_EQ(recv_type(&o, WIRE_WELCOME, 0, &err), 0);
+    ASSERT_EQ(recv_type(&o, WIRE_JOB_LIST, 0, &err), 0);
+    ASSERT_EQ(recv_type(&o, WIRE_FETCH_CHUNK, 0, &err), 0);
+    ASSERT(recv_type(&o, WIRE_ITERATE, 0, &err) < 0);
+}
+
+/* ---- authentication ------------------------------------------------------------------------ */
+
+static void write_file(const char *path, const void *data, size_t n, mode_t mode)
+{
+    int fd = open(path, O_WRONLY | O_CREAT | O_TRUNC, 0600);
+    ASSERT(fd >= 0);
+    ASSERT_EQ(write(fd, data, n), (long long)n);
+    close(fd);
+    ASSERT_EQ(chmod(path, mode), 0);
+}
+
+TEST(wire_token_file)
+{
+    char path[512];
+    wire_token_t tok;
+    rb_err_t err, warn;
+    snprintf(path, sizeof path, "%s/token", test_tmpdir());
+    ASSERT_EQ(wire_token_load(path, &tok, &warn, &err), RB_EIO);
+    ASSERT(strstr(err.msg, path) && strstr(err.msg, "No such file"));
+    write_file(path, "", 0, 0600);
+    ASSERT_EQ(wire_token_load(path, &tok, &warn, &err), RB_EEMPTY);
+    ASSERT(strstr(err.msg, "is empty"));
+    write_file(path, "\n\n", 2, 0600);
+    ASSERT_EQ(wire_token_load(path, &tok, &warn, &err), RB_EEMPTY);
+    write_file(path, "0123456789abcde\n", 16, 0600); /* 15 bytes + newline */
+    ASSERT_EQ(wire_token_load(path, &tok, &warn, &err), RB_ELIMIT);
+    ASSERT(strstr(err.msg, "15 bytes, want at least 16"));
+    write_file(path, "0123456789abcdef\r\n", 18, 0600);
+    ASSERT_EQ(wire_token_load(path, &tok, &warn, &err), 0);
+    ASSERT_EQ(tok.len, 16);
+    ASSERT(!memcmp(tok.key, "0123456789abcdef", 16));
+    ASSERT_EQ(warn.msg[0], 0);
+    write_file(path, "0123456789abcdef", 16, 0644);
+    ASSERT_EQ(wire_token_load(path, &tok, &warn, &err), 0);
+    ASSERT(strstr(warn.msg, "accessible to everyone (mode 644)"));
+    write_file(path, "0123456789abcdef", 16, 0640);
+    ASSERT_EQ(wire_token_load(path, &tok, &warn, &err), 0);
+    ASSERT(strstr(warn.msg, "its group"));
+    char *big = malloc(WIRE_TOKEN_MAX + 10);
+    memset(big, 'k', WIRE_TOKEN_MAX + 10);
+    write_file(path, big, WIRE_TOKEN_MAX + 1, 0600);
+    ASSERT_EQ(wire_token_load(path, &tok, &warn, &err), RB_ELIMIT);
+    ASSERT(strstr(err.msg, "longer than 4096"));
+    write_file(path, big, WIRE_TOKEN_MAX, 0600);
+    ASSERT_EQ(wire_token_load(path, &tok, NULL, &err), 0);
+    ASSERT_EQ(tok.len, WIRE_TOKEN_MAX);
+    free(big);
+    ASSERT_EQ(wire_token_load(test_tmpdir(), &tok, NULL, &err), RB_EIO); /* a directory */
+    wire_token_wipe(&tok);
+    ASSERT_EQ(tok.len, 0);
+
+    unsetenv("RADBAKE_TOKEN_FILE");
+    ASSERT(wire_token_path(NULL) == NULL);
+    setenv("RADBAKE_TOKEN_FILE", "/x/env", 1);
+    ASSERT(!strcmp(wire_token_path(NULL), "/x/env"));
+    ASSERT(!strcmp(wire_token_path("/x/opt"), "/x/opt"));
+}
+
+TEST(wire_hmac_handshake)
+{
+    wire_token_t tok = {{0}, 0}, other;
+    memcpy(tok.key, "0123456789abcdef0123456789abcdef", 32);
+    tok.len = 32;
+    other = tok;
+    other.key[31] ^= 1;
+    uint8_t nonce[WIRE_NONCE_BYTES], nonce2[WIRE_NONCE_BYTES], mac[WIRE_MAC_BYTES];
+    ASSERT_EQ(wire_nonce(nonce), 0);
+    ASSERT_EQ(wire_nonce(nonce2), 0);
+    ASSERT(memcmp(nonce, nonce2, sizeof nonce) != 0); /* 2^-256 to fail */
+    ASSERT_EQ(wire_auth_mac(&tok, nonce, WIRE_ROLE_WORKER, "worker-7", mac), 0);
+
+    /* The MAC is HMAC-SHA256 over nonce || role || version (big-endian) ||
+     * name: libsodium's one-shot function over that concatenation (a key
+     * of exactly 32 bytes) agrees. */
+    uint8_t msg[WIRE_NONCE_BYTES + 5 + 8], want[WIRE_MAC_BYTES];
+    memcpy(msg, nonce, WIRE_NONCE_BYTES);
+    msg[32] = 2;
+    msg[33] = msg[34] = msg[35] = 0;
+    msg[36] = 1;
+    memcpy(msg + 37, "worker-7", 8);
+    ASSERT_EQ(sodium_init() >= 0, 1);
+    crypto_auth_hmacsha256(want, msg, sizeof msg, tok.key);
+    ASSERT(!memcmp(mac, want, sizeof mac));
+
+    ASSERT_EQ(wire_auth_verify(&tok, nonce, WIRE_ROLE_WORKER, "worker-7", mac), 0);
+    ASSERT_EQ(wire_auth_verify(&other, nonce, WIRE_ROLE_WORKER, "worker-7", mac), RB_EINVAL); /* wrong token */
+    ASSERT_EQ(wire_auth_verify(&tok, nonce2, WIRE_ROLE_WORKER, "worker-7", mac), RB_EINVAL);  /* replayed */
+    ASSERT_EQ(wire_auth_verify(&tok, nonce, WIRE_ROLE_CLIENT, "worker-7", mac), RB_EINVAL);   /* other role */
+    ASSERT_EQ(wire_auth_verify(&tok, nonce, WIRE_ROLE_WORKER, "worker-8", mac), RB_EINVAL);   /* other name */
+    mac[0] ^= 0x80;
+    ASSERT_EQ(wire_auth_verify(&tok, nonce, WIRE_ROLE_WORKER, "worker-7", mac), RB_EINVAL);
+
+    /* A token of any length (a short HMAC key is hashed by no one: it is
+     * padded), here the 16-byte minimum. */
+    tok.len = 16;
+    ASSERT_EQ(wire_auth_mac(&tok, nonce, WIRE_ROLE_CLIENT, "c", mac), 0);
+    ASSERT_EQ(wire_auth_verify(&tok, nonce, WIRE_ROLE_CLIENT, "c", mac), 0);
+    tok.len = 17;
+    ASSERT_EQ(wire_auth_verify(&tok, nonce, WIRE_ROLE_CLIENT, "c", mac), RB_EINVAL);
+
+    /* The whole exchange through frames: Challenge, then Auth. */
+    wire_msg_t ch = {.type = WIRE_CHALLENGE}, au = {.type = WIRE_AUTH}, d;
+    rb_err_t err;
+    memcpy(ch.challenge.nonce, nonce, sizeof nonce);
+    ch.challenge.token_required = 1;
+    wire_buf_t b = {0};
+    ASSERT_EQ(wire_frame_encode(&ch, NULL, 0, &b, &err), 0);
+    ASSERT_EQ(decode_frame(&b, NULL, &d, &err), 0);
+    tok.len = 16;
+    au.auth.has_mac = 1;
+    ASSERT_EQ(wire_auth_mac(&tok, d.challenge.nonce, WIRE_ROLE_CLIENT, "cli", au.auth.mac), 0);
+    wire_buf_free(&b);
+    ASSERT_EQ(wire_frame_encode(&au, NULL, 0, &b, &err), 0);
+    ASSERT_EQ(decode_frame(&b, NULL, &d, &err), 0);
+    ASSERT_EQ(wire_auth_verify(&tok, nonce, WIRE_ROLE_CLIENT, "cli", d.auth.mac), 0);
+    wire_buf_free(&b);
+}
+
+TEST(wire_loopback_peers)
+{
+    struct sockaddr_in in4 = {.sin_family = AF_INET};
+    struct sockaddr_in6 in6 = {.sin6_family = AF_INET6};
+    const char *yes4[] = {"127.0.0.1", "127.255.3.4"}, *no4[] = {"10.0.0.1", "0.0.0.0", "128.0.0.1", "192.168.1.1"};
+    for (size_t i = 0; i < RB_COUNTOF(yes4); i++) {
+        ASSERT_EQ(inet_pton(AF_INET, yes4[i], &in4.sin_addr), 1);
+        ASSERT_EQ(wire_peer_is_loopback((struct sockaddr *)&in4), 1);
+    }
+    for (size_t i = 0; i < RB_COUNTOF(no4); i++) {
+        ASSERT_EQ(inet_pton(AF_INET, no4[i], &in4.sin_addr), 1);
+        ASSERT_EQ(wire_peer_is_loopback((struct sockaddr *)&in4), 0);
+    }
+    const char *yes6[] = {"::1", "::ffff:127.0.0.1"}, *no6[] = {"::", "::2", "::ffff:10.0.0.1", "2001:db8::1", "fe80::1"};
+    for (size_t i = 0; i < RB_COUNTOF(yes6); i++) {
+        ASSERT_EQ(inet_pton(AF_INET6, yes6[i], &in6.sin6_addr), 1);
+        ASSERT_EQ(wire_peer_is_loopback((struct sockaddr *)&in6), 1);
+    }
+    for (size_t i = 0; i < RB_COUNTOF(no6); i++) {
+        ASSERT_EQ(inet_pton(AF_INET6, no6[i], &in6.sin6_addr), 1);
+        ASSERT_EQ(wire_peer_is_loopback((struct sockaddr *)&in6), 0);
+    }
+    struct sockaddr_un un = {.sun_family = AF_UNIX};
+    ASSERT_EQ(wire_peer_is_loopback((struct sockaddr *)&un), 0);
+    ASSERT_EQ(wire_peer_is_loopback(NULL), 0);
+}
+
+/* ---- the delta ---------------------------------------------------------------------------- */
+
+static rad_delta_t *delta_new(int npatches, int iteration, int exp)
+{
+    rad_delta_t *d = rb_calloc(1, sizeof *d);
+    d->npatches = npatches;
+    d->iteration = iteration;
+    d->exp = exp;
+    d->acc = rb_calloc((size_t)npatches * 3 + 1, sizeof *d->acc);
+    return d;
+}
+
+static int cmp_int(const void *a, const void *b)
+{
+    int x = *(const int *)a, y = *(const int *)b;
+    return (x > y) - (x < y);
+}
+
+/* Equal acc bits, rays, and shooters as sets. */
+static int same_delta(const rad_delta_t *a, const rad_delta_t *b)
+{
+    if (a->npatches != b->npatches || a->iteration != b->iteration || a->exp != b->exp || a->rays != b->rays ||
+        a->nshooters != b->nshooters || memcmp(a->acc, b->acc, (size_t)a->npatches * 3 * sizeof *a->acc))
+        return 0;
+    int *x = malloc(((size_t)a->nshooters + 1) * sizeof *x), *y = malloc(((size_t)a->nshooters + 1) * sizeof *y);
+    memcpy(x, a->shooters, (size_t)a->nshooters * sizeof *x);
+    memcpy(y, b->shooters, (size_t)a->nshooters * sizeof *y);
+    qsort(x, (size_t)a->nshooters, sizeof *x, cmp_int);
+    qsort(y, (size_t)a->nshooters, sizeof *y, cmp_int);
+    int same = !memcmp(x, y, (size_t)a->nshooters * sizeof *x);
+    free(x);
+    free(y);
+    return same;
+}
+
+/* d -> IterationResult -> frame -> decode -> merge into a zero delta;
+ * returns the frame's size, and the receivers in *nrecv. */
+static size_t delta_roundtrip(const rad_delta_t *d, const wire_dims_t *dims, int *nrecv)
+{
+    wire_msg_t m, back;
+    rb_err_t err;
+    ASSERT_EQ(wire_result_from_delta(d, 42, &m, &err), 0);
+    wire_buf_t b = {0};
+    if (wire_frame_encode(&m, dims, 0, &b, &err) != 0)
+        fprintf(stderr, "%s\n", err.msg);
+    ASSERT(b.len > 0);
+    ASSERT_EQ(decode_frame(&b, dims, &back, &err), 0);
+    ASSERT(same_msg(&m, &back));
+    rad_delta_t *z = delta_new(d->npatches, d->iteration, d->exp);
+    ASSERT_EQ(wire_result_merge(&back.result, z, &err), 0);
+    ASSERT(same_delta(d, z));
+    *nrecv = m.result.nreceivers;
+    size_t n = b.len;
+    rad_delta_free(z);
+    wire_msg_clear(&m);
+    wire_msg_clear(&back);
+    wire_buf_free(&b);
+    return n;
+}
+
+TEST(wire_delta_roundtrip_exact)
+{
+    for (int round = 0; round < 50; round++) {
+        int np = rndi(1, 3000), nl = rndi(0, 5);
+        rad_delta_t *d = delta_new(np, rndi(0, 1000), rndi(-50, 200));
+        for (int i = 0; i < np; i++)
+            if (rndi(0, 3) == 0)
+                for (int c = 0; c < 3; c++)
+                    d->acc[3 * i + c] = rndi(0, 1) ? (int64_t)(rnd() >> 2) : (int64_t)(rnd() % 100);
+        for (int i = 0; i < np; i++) /* shooters in the order added: lights and patches mixed */
+            if (rndi(0, 20) == 0) {
+                rb_grow(&d->shooters, &d->cap_shooters, d->nshooters + 2, sizeof *d->shooters);
+                d->shooters[d->nshooters++] = i;
+                if (nl && rndi(0, 3) == 0) {
+                    int l = rndi(0, nl - 1), dup = 0;
+                    for (int k = 0; k < d->nshooters; k++)
+                        dup |= d->shooters[k] == RAD_LIGHT_ID(l);
+                    if (!dup)
+                        d->shooters[d->nshooters++] = RAD_LIGHT_ID(l);
+                }
+            }
+        d->rays = rnd();
+        wire_dims_t dims = {np, 10, nl};
+        int nrecv;
+        delta_roundtrip(d, &dims, &nrecv);
+        int want = 0;
+        for (int i = 0; i < np; i++)
+            want += (d->acc[3 * i] | d->acc[3 * i + 1] | d->acc[3 * i + 2]) != 0;
+        ASSERT_EQ(nrecv, want);
+        rad_delta_free(d);
+    }
+
+    /* Refusals: a value of 2^62, a shooter twice, a merge into another
+     * iteration, a sum that would reach 2^62. */
+    rb_err_t err;
+    wire_msg_t m;
+    rad_delta_t *d = delta_new(4, 3, 10);
+    d->acc[5] = WIRE_ACC_LIMIT;
+    ASSERT_EQ(wire_result_from_delta(d, 1, &m, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "patch 1 channel 2"));
+    ASSERT_EQ(m.type, WIRE_NONE);
+    d->acc[5] = WIRE_ACC_LIMIT - 1;
+    int ids[] = {2, RAD_LIGHT_ID(0), 2};
+    rb_grow(&d->shooters, &d->cap_shooters, 3, sizeof *d->shooters);
+    memcpy(d->shooters, ids, sizeof ids);
+    d->nshooters = 3;
+    ASSERT_EQ(wire_result_from_delta(d, 1, &m, &err), RB_EINVAL);
+    if (!strstr(err.msg, "shooter 2 named twice"))
+        fprintf(stderr, "%s\n", err.msg);
+    ASSERT(strstr(err.msg, "shooter 2 named twice"));
+    d->nshooters = 2;
+    ASSERT_EQ(wire_result_from_delta(d, 1, &m, &err), 0);
+    ASSERT_EQ(m.result.nlight_shooters, 1);
+    ASSERT_EQ(m.result.light_shooters[0], 0);
+    ASSERT_EQ(m.result.nshooters, 1);
+    rad_delta_t *other = delta_new(4, 4, 10);
+    ASSERT_EQ(wire_result_merge(&m.result, other, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "iteration 3"));
+    rad_delta_free(other);
+    other = delta_new(4, 3, 10);
+    ASSERT_EQ(wire_result_merge(&m.result, other, &err), 0);
+    ASSERT_EQ(wire_result_merge(&m.result, other, &err), RB_EINVAL); /* the same again: 2 x (2^62 - 1) */
+    ASSERT(strstr(err.msg, "reaches 2^62"));
+    ASSERT_EQ(other->acc[5], WIRE_ACC_LIMIT - 1); /* unchanged by the refusal */
+    ASSERT_EQ(other->nshooters, 2);
+    rad_delta_t *few = delta_new(1, 3, 10);
+    ASSERT_EQ(wire_result_merge(&m.result, few, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "out of range (patches 1)"));
+    rad_delta_free(few);
+    rad_delta_free(other);
+    rad_delta_free(d);
+    wire_msg_clear(&m);
+}
+
+typedef struct cornell {
+    scene_t *s;
+    bsp_t *b;
+    portal_set_t *po;
+    pvs_t *pvs;
+    patch_set_t *ps;
+    tracer_t *t;
+    rad_scene_t *rs;
+} cornell_t;
+
+static cornell_t cornell_open(void)
+{
+    cornell_t k;
+    rb_err_t err = {{0}};
+    k.s = scene_new();
+    if (obj_load(k.s, test_path("scenes/cornell/CornellBox-Original.obj"), &err) != 0)
+        fprintf(stderr, "%s\n", err.msg);
+    ASSERT(scene_finish(k.s, &err) == 0);
+    k.b = bsp_build(k.s, NULL, &err);
+    ASSERT(k.b);
+    k.po = portal_build(k.b, &err);
+    ASSERT(k.po);
+    pvs_opts_t po = {.threads = 2};
+    k.pvs = pvs_build(k.b, k.po, &po, &err);
+    ASSERT(k.pvs);
+    k.ps = patch_build(k.b, patch_default_size(k.s), &err); /* what radbake bake uses */
+    ASSERT(k.ps);
+    k.t = trace_new(k.s, k.b, trace_default_backend(), &err);
+    ASSERT(k.t);
+    k.rs = rad_prepare(k.s, k.b, k.pvs, k.ps, k.t, &err);
+    ASSERT(k.rs);
+    return k;
+}
+
+static void cornell_close(cornell_t *k)
+{
+    rad_scene_free(k->rs);
+    trace_free(k->t);
+    patch_free(k->ps);
+    pvs_free(k->pvs);
+    portal_free(k->po);
+    bsp_free(k->b);
+    scene_free(k->s);
+}
+
+/* The bytes per receiving patch of the IterationResult frame (everything:
+ * length, envelope, shooters, receivers, values) on the deltas of a real
+ * bake of the Cornell box at radbake bake's defaults; the deltas of two
+ * workers merged in either order equal the single-process delta. */
+TEST(wire_delta_cornell_bytes_per_patch)
+{
+    cornell_t k = cornell_open();
+    rad_state_t *st = rad_state_new(k.rs);
+    rad_opts_t o = rad_opts_default();
+    o.threads = 2;
+    int *ids = malloc((size_t)rad_select_max(k.rs, &o) * sizeof *ids);
+    wire_dims_t dims = {k.ps->n, k.b->nleaves, k.s->nlights};
+    double worst = 0, worst_shifted = 0;
+    size_t total = 0, total_recv = 0;
+    for (int it = 0; it < 6; it++) {
+        int n = rad_select(k.rs, st, &o, ids);
+        ASSERT(n > 0);
+        rad_delta_t *d = rad_delta_new(k.rs, st);
+        ASSERT_EQ(rad_shoot(k.rs, st, &o, ids, n, d), 0);
+        int nrecv;
+        size_t bytes = delta_roundtrip(d, &dims, &nrecv);
+        ASSERT(nrecv > 0);
+        double per = (double)bytes / nrecv;
+        total += bytes;
+        total_recv += (size_t)nrecv;
+        worst = fmax(worst, per);
+
+        /* The same delta on a scale 2^20 coarser (a fixed-point headroom of
+         * 2^42 instead of rad.c's 2^62): what the target needs. */
+        rad_delta_t *c = delta_new(d->npatches, d->iteration, d->exp - 20);
+        for (int i = 0; i < 3 * d->npatches; i++)
+            c->acc[i] = d->acc[i] >> 20;
+        int nrecv_c;
+        size_t bytes_c = delta_roundtrip(c, &dims, &nrecv_c);
+        worst_shifted = fmax(worst_shifted, (double)bytes_c / nrecv_c);
+
+        /* Two workers: halves of the shooters, merged in both orders. */
+        rad_delta_t *h1 = rad_delta_new(k.rs, st), *h2 = rad_delta_new(k.rs, st);
+        ASSERT_EQ(rad_shoot(k.rs, st, &o, ids, n / 2, h1), 0);
+        ASSERT_EQ(rad_shoot(k.rs, st, &o, ids + n / 2, n - n / 2, h2), 0);
+        wire_msg_t r1, r2;
+        rb_err_t err;
+        ASSERT_EQ(wire_result_from_delta(h1, 1, &r1, &err), 0);
+        ASSERT_EQ(wire_result_from_delta(h2, 1, &r2, &err), 0);
+        rad_delta_t *ab = delta_new(d->npatches, d->iteration, d->exp), *ba = delta_new(d->npatches, d->iteration, d->exp);
+        ASSERT_EQ(wire_result_merge(&r1.result, ab, &err), 0);
+        ASSERT_EQ(wire_result_merge(&r2.result, ab, &err), 0);
+        ASSERT_EQ(wire_result_merge(&r2.result, ba, &err), 0);
+        ASSERT_EQ(wire_result_merge(&r1.result, ba, &err), 0);
+        ASSERT(same_delta(ab, d));
+        ASSERT(same_delta(ba, d));
+        printf("iteration %d: %d shooters, %d of %d patches receive, %zu bytes: %.2f bytes per receiving patch "
+               "(%.2f on a 2^20 coarser scale)\n",
+               it, n, nrecv, k.ps->n, bytes, per, (double)bytes_c / nrecv_c);
+        ASSERT_EQ(rad_apply(k.rs, st, d), 0);
+        wire_msg_clear(&r1);
+        wire_msg_clear(&r2);
+        rad_delta_free(ab);
+        rad_delta_free(ba);
+        rad_delta_free(h1);
+        rad_delta_free(h2);
+        rad_delta_free(c);
+        rad_delta_free(d);
+    }
+    printf("cornell: %.2f bytes per receiving patch over 6 iterations (worst %.2f; fixed width would be 28); "
+           "%.2f at 2^42 headroom\n",
+           (double)total / total_recv, worst, worst_shifted);
+    /* rad.c's scale leaves ~50 significant bits per channel: 3 x 50 bits
+     * is 19 bytes before any framing, so 16 cannot be met losslessly at
+     * that scale (see docs/protocol.md). The compact coding must still beat
+     * fixed width (4 + 3 x 8 bytes), and meets 16 on the coarser scale. */
+    ASSERT(worst < 24);
+    ASSERT(worst_shifted <= 16);
+    free(ids);
+    rad_state_free(st);
+    cornell_close(&k);
+}
