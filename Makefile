@@ -141,14 +141,15 @@ fuzz:
 	    tests/fuzz-obj.c common/obj.c common/scene.c common/winding.c common/rb.c -lm -o build/fuzz/fuzz-obj
 	@echo "run: build/fuzz/fuzz-obj -max_total_time=60 tests/corpus/obj"
 
-# libFuzzer build of the frame reader + decoder: build/fuzz/fuzz-wire tests/corpus/wire
+# libFuzzer build of the frame reader + decoder (tests/fuzz-wire.c), seeded by tests/corpus/wire
 fuzz-wire: $(PROTO_GEN) $(PROTO_HDR)
 	@mkdir -p build/fuzz
 	clang -std=c11 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all -DRB_FUZZ_LIBFUZZER=1 \
 	    -Icommon -Itools -Iproto -Ibuild/proto -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE \
 	    tests/fuzz-wire.c proto/*.c $(PROTO_GEN) $(COMMON_SRC) \
 	    $(PROTO_LIBS) -lpng -lm -pthread -o build/fuzz/fuzz-wire
-	@echo "run: build/fuzz/fuzz-wire -max_total_time=60 tests/corpus/wire"
+	@echo "run: mkdir -p build/fuzz/wire && build/fuzz/fuzz-wire -max_total_time=60 build/fuzz/wire tests/corpus/wire"
+	@echo "(new inputs go to the first directory; tests/corpus/wire holds only the ok-/bad- seeds)"
 
 # Installs missing packages when root; otherwise prints the apt-get line.
 check-deps deps:

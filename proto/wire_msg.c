@@ -581,7 +581,8 @@ int wire_result_from_delta(const rad_delta_t *d, uint64_t job_id, wire_msg_t *ou
     memset(out, 0, sizeof *out);
     int n = d->nshooters;
     int *ids = rb_malloc((size_t)RB_MAX(n, 1) * sizeof *ids);
-    memcpy(ids, d->shooters, (size_t)n * sizeof *ids);
+    if (n > 0)
+        memcpy(ids, d->shooters, (size_t)n * sizeof *ids);
     qsort(ids, (size_t)n, sizeof *ids, wire__cmp_int);
     for (int i = 1; i < n; i++)
         if (ids[i] == ids[i - 1]) {

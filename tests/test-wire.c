@@ -1340,8 +1340,10 @@ static int same_delta(const rad_delta_t *a, const rad_delta_t *b)
         a->nshooters != b->nshooters || memcmp(a->acc, b->acc, (size_t)a->npatches * 3 * sizeof *a->acc))
         return 0;
     int *x = malloc(((size_t)a->nshooters + 1) * sizeof *x), *y = malloc(((size_t)a->nshooters + 1) * sizeof *y);
-    memcpy(x, a->shooters, (size_t)a->nshooters * sizeof *x);
-    memcpy(y, b->shooters, (size_t)a->nshooters * sizeof *y);
+    if (a->nshooters > 0) {
+        memcpy(x, a->shooters, (size_t)a->nshooters * sizeof *x);
+        memcpy(y, b->shooters, (size_t)a->nshooters * sizeof *y);
+    }
     qsort(x, (size_t)a->nshooters, sizeof *x, cmp_int);
     qsort(y, (size_t)a->nshooters, sizeof *y, cmp_int);
     int same = !memcmp(x, y, (size_t)a->nshooters * sizeof *x);
@@ -1526,6 +1528,10 @@ TEST(wire_delta_cornell_bytes_per_patch)
         rad_delta_t *c = delta_new(d->npatches, d->iteration, d->exp - 20);
         for (int i = 0; i < 3 * d->npatches; i++)
             c->acc[i] = d->acc[i] >> 20;
+        rb_grow(&c->shooters, &c->cap_shooters, d->nshooters, sizeof *c->shooters);
+        memcpy(c->shooters, d->shooters, (size_t)d->nshooters * sizeof *c->shooters);
+        c->nshooters = d->nshooters;
+        c->rays = d->rays;
         int nrecv_c;
         size_t bytes_c = delta_roundtrip(c, &dims, &nrecv_c);
         worst_shifted = fmax(worst_shifted, (double)bytes_c / nrecv_c);
@@ -1549,6 +1555,31 @@ TEST(wire_delta_cornell_bytes_per_patch)
                "(%.2f on a 2^20 coarser scale)\n",
                it, n, nrecv, k.ps->n, bytes, per, (double)bytes_c / nrecv_c);
         ASSERT_EQ(rad_apply(k.rs, st, d), 0);
+
+        /* The other direction: the next Iterate to one worker holding every
+         * patch, with the unshot radiance of each patch that changed (it
+         * received, or it shot). */
+        wire_msg_t im = {.type = WIRE_ITERATE};
+        im.iterate.job_id = 1;
+        im.iterate.iteration = st->iteration;
+        im.iterate.exp = d->exp;
+        im.iterate.changed = malloc((size_t)k.ps->n * sizeof(int));
+        im.iterate.unshot = malloc((size_t)k.ps->n * sizeof(vec3_t));
+        for (int i = 0; i < k.ps->n; i++) {
+            int shot = 0;
+            for (int j = 0; j < d->nshooters; j++)
+                shot |= d->shooters[j] == i;
+            if (shot || (d->acc[3 * i] | d->acc[3 * i + 1] | d->acc[3 * i + 2])) {
+                im.iterate.changed[im.iterate.nchanged] = i;
+                im.iterate.unshot[im.iterate.nchanged++] = st->unshot[i];
+            }
+        }
+        wire_buf_t ib = {0};
+        ASSERT_EQ(wire_frame_encode(&im, &dims, 0, &ib, &err), 0);
+        printf("  next Iterate: %d changed patches, %.2f bytes per changed patch\n", im.iterate.nchanged,
+               (double)ib.len / im.iterate.nchanged);
+        wire_buf_free(&ib);
+        wire_msg_clear(&im);
         wire_msg_clear(&r1);
         wire_msg_clear(&r2);
         rad_delta_free(ab);

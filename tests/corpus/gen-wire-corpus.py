@@ -1,0 +1,156 @@
+#!/usr/bin/env python3
+"""Write tests/corpus/wire: byte streams of radbake frames (4-byte big-endian
+length + Envelope), encoded here by hand from the protobuf rules and
+proto/radbake.proto, independently of proto/wire.c. Files named ok-* must be
+accepted whole (every frame decodes, the stream ends on a frame boundary);
+files named bad-* must be refused somewhere (reader, decoder or at EOF).
+The replay test (tests/fuzz-wire.c) checks both; libFuzzer starts from them.
+Run from the project root: python3 tests/corpus/gen-wire-corpus.py"""
+import os
+import struct
+
+d = os.path.join("tests", "corpus", "wire")
+os.makedirs(d, exist_ok=True)
+for f in os.listdir(d):
+    os.remove(os.path.join(d, f))
+
+
+def varint(v):
+    out = b""
+    while True:
+        c = v & 0x7F
+        v >>= 7
+        if v:
+            out += bytes([c | 0x80])
+        else:
+            return out + bytes([c])
+
+
+def zz(v):
+    return (v << 1) ^ (v >> 63) if v >= 0 else ((-v) << 1) - 1
+
+
+def u(field, v):
+    return varint(field << 3) + varint(v)
+
+
+def s(field, data):
+    if isinstance(data, str):
+        data = data.encode()
+    return varint(field << 3 | 2) + varint(len(data)) + data
+
+
+def dbl(field, v):
+    return varint(field << 3 | 1) + struct.pack("<d", v)
+
+
+def packed(field, values, sint=False):
+    return s(field, b"".join(varint(zz(v) if sint else v) for v in values))
+
+
+def packed_double(field, values):
+    return s(field, b"".join(struct.pack("<d", v) for v in values))
+
+
+def env(body_field, body, version=1):
+    return u(1, version) + s(body_field, body)
+
+
+def frame(payload):
+    return struct.pack(">I", len(payload)) + payload
+
+
+def write(name, data):
+    with open(os.path.join(d, name), "wb") as f:
+        f.write(data)
+
+
+params = u(2, 4) + u(3, 1) + dbl(5, 1e-3) + u(8, 1)
+nonce = bytes(range(32))
+
+ok = {
+    "hello-client": env(10, u(1, 1) + s(2, "cli host") + s(3, "radbake 0.1.0")),
+    "hello-worker": env(10, u(1, 2) + s(2, "w1") + u(4, 8)),
+    "challenge": env(11, s(1, nonce) + u(2, 1)),
+    "auth-mac": env(12, s(1, bytes(32))),
+    "auth-none": env(12, b""),
+    "welcome": env(13, u(1, 7) + s(2, "radbaked") + u(3, 5000) + u(4, 64 << 20)),
+    "error": env(14, u(1, 4) + s(2, "no job 9\n\tsee the log \u00e9") + u(3, 9)),
+    "heartbeat": env(15, u(1, 123456789)),
+    "submit": env(20, s(1, "box.obj") + u(2, 1) + s(3, "v 0 0 0\n") +
+                  s(4, s(1, "box.mtl") + s(2, "newmtl a\n")) + s(5, params) +
+                  s(6, dbl(1, 1) + dbl(2, 2) + dbl(3, 3) + dbl(4, 0.5) + dbl(5, 0.5) + dbl(6, 0.5))),
+    "status": env(21, u(1, 5)),
+    "list": env(22, b""),
+    "workers": env(23, b""),
+    "stop": env(24, u(1, 5)),
+    "cancel": env(25, u(1, 5)),
+    "resume": env(26, u(1, 5)),
+    "fetch": env(27, u(1, 5) + s(2, "lightmap.hdr")),
+    "job-info": env(30, u(1, 5) + u(2, 3) + s(3, "box.obj") + u(4, 12) + dbl(5, 0.02)),
+    "job-list": env(31, s(1, u(1, 5) + u(2, 5) + s(3, "a.obj")) + s(1, u(1, 6) + u(2, 1) + s(3, "b.obj"))),
+    "worker-list": env(32, s(1, s(1, "w1") + u(2, 1) + u(4, 8) + u(5, 3)) +
+                       s(1, s(1, "w2") + u(2, 3) + u(3, 5) + u(4, 2) + u(5, 4))),
+    "fetch-chunk": env(33, u(1, 5) + s(2, "report.json") + u(4, 4) + s(5, "{}\n\n") + u(6, 1) + u(7, 1)),
+    "assign": env(40, u(1, 5) + u(2, 1200) + u(3, 40) + u(4, 2) + packed(5, [0, 1, 1, 7]) +
+                  packed(6, [1]) + s(7, params) + s(8, b"\x00geometry") + s(9, b"pvs")),
+    "ready": env(41, u(1, 5)),
+    "iterate": env(42, u(1, 5) + u(2, 3) + u(3, zz(-7)) + packed(4, [10, 1, 1]) + packed(5, [0]) +
+                   packed(6, [10, 2]) + packed_double(7, [0.5, 0.25, 0, 0, 0, 1e-3])),
+    "result": env(43, u(1, 5) + u(2, 3) + u(3, zz(-7)) + packed(4, [10, 1, 1]) + u(6, 4000) +
+                  packed(7, [3, 2, 5]) + packed(8, [7, -3, 0], True) + packed(9, [0, 9, 1], True) +
+                  packed(10, [1, 0, -1], True)),
+    "release": env(44, u(1, 5)),
+}
+for name, p in ok.items():
+    write("ok-" + name, frame(p))
+write("ok-stream", b"".join(frame(ok[k]) for k in ("hello-worker", "welcome", "assign", "iterate",
+                                                     "result", "heartbeat", "release")))
+write("ok-empty-stream", b"")
+
+bad = {
+    "version-2": frame(env(15, u(1, 1), version=2)),
+    "version-0": frame(b""),
+    "no-body": frame(u(1, 1)),
+    "two-bodies": frame(env(15, u(1, 1)) + s(21, u(1, 2))),
+    "body-twice": frame(env(15, u(1, 1)) + s(15, u(1, 2))),
+    "unknown-body": frame(env(16, u(1, 1))),
+    "unknown-field": frame(env(10, u(1, 1) + s(2, "a") + u(9, 5))),
+    "hello-no-role": frame(env(10, s(2, "a"))),
+    "hello-bad-name": frame(env(10, u(1, 1) + s(2, "a\x01b"))),
+    "challenge-short-nonce": frame(env(11, s(1, nonce[:31]))),
+    "auth-short-mac": frame(env(12, s(1, bytes(31)))),
+    "error-bad-utf8": frame(env(14, u(1, 1) + s(2, b"\xc3\x28"))),
+    "submit-no-params": frame(env(20, s(1, "box.obj") + u(2, 1) + s(3, "v"))),
+    "submit-path-name": frame(env(20, s(1, "../box.obj") + u(2, 1) + s(3, "v") + s(5, params))),
+    "submit-nan-light": frame(env(20, s(1, "box.obj") + u(2, 1) + s(3, "v") + s(5, params) +
+                                  s(6, dbl(1, float("nan"))))),
+    "status-zero-id": frame(env(21, b"")),
+    "fetch-chunk-past-end": frame(env(33, u(1, 5) + s(2, "a.hdr") + u(3, 3) + u(4, 4) + s(5, "xy"))),
+    "assign-leaf-out-of-range": frame(env(40, u(1, 5) + u(2, 10) + u(3, 4) + packed(5, [1, 3]) +
+                                          s(7, params) + s(8, "g"))),
+    "iterate-unshot-count": frame(env(42, u(1, 5) + packed(6, [1, 1]) + packed_double(7, [1, 2, 3, 4]))),
+    "iterate-negative-unshot": frame(env(42, u(1, 5) + packed(6, [1]) + packed_double(7, [1, -2, 3]))),
+    "result-receiver-out-of-range": frame(env(43, u(1, 5) + packed(7, [1199, 1]) + packed(8, [1, 0], True) +
+                                              packed(9, [0, 0], True) + packed(10, [0, 0], True))),
+    "result-receivers-repeat": frame(env(43, u(1, 5) + packed(7, [4, 0]) + packed(8, [1, 0], True) +
+                                         packed(9, [0, 0], True) + packed(10, [0, 0], True))),
+    "result-zero-receiver": frame(env(43, u(1, 5) + packed(7, [4]) + packed(8, [0], True) +
+                                      packed(9, [0], True) + packed(10, [0], True))),
+    "result-negative-value": frame(env(43, u(1, 5) + packed(7, [4]) + packed(8, [-1], True) +
+                                       packed(9, [0], True) + packed(10, [0], True))),
+    "result-count-mismatch": frame(env(43, u(1, 5) + packed(7, [4, 1]) + packed(8, [1], True) +
+                                       packed(9, [0, 0], True) + packed(10, [0, 0], True))),
+    "truncated-header": frame(ok["heartbeat"])[:3],
+    "truncated-payload": frame(ok["submit"])[:-5],
+    "oversized-4gib": b"\xff\xff\xff\xff" + b"\x08\x01",
+    "oversized-1gib-plus": struct.pack(">I", (1 << 30) + 1) + b"\x08",
+    "malformed-varint": frame(b"\x08\xff\xff\xff\xff\xff\xff\xff\xff\xff\xff\x01"),
+    "length-past-end": frame(b"\x08\x01\x7a\x05\x08"),
+    "group-wire-type": frame(b"\x08\x01\x7b\x7c"),
+    "garbage": bytes((i * 37 + 11) & 0xFF for i in range(300)),
+    "good-then-bad": frame(ok["hello-client"]) + frame(env(15, u(1, 1), version=3)),
+}
+for name, data in bad.items():
+    write("bad-" + name, data)
+print("wrote %d files to %s" % (len(ok) + 2 + len(bad), d))
