@@ -54,7 +54,7 @@ COMMON_OBJ := $(call obj,$(COMMON_SRC))
 TOOLS_OBJ  := $(call obj,$(TOOLS_SRC))
 LIBRB      := $(O)/librbcommon.a
 
-BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-bench $(O)/tests $(O)/librbproto.a
+BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-pathtrace $(O)/radbake-bench $(O)/tests $(O)/librbproto.a
 
 # The wire messages: generated into build/proto at build time, never committed.
 PROTO_GEN := build/proto/radbake.pb-c.c
@@ -88,6 +88,9 @@ $(O)/radbake: $(call obj,$(CLIENT_SRC)) $(LIBRB)
 	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
 
 $(O)/radbake-genlevel: $(call obj,tools/genlevel-main.c) $(LIBRB)
+	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
+
+$(O)/radbake-pathtrace: $(call obj,tools/pathtrace-main.c) $(LIBRB)
 	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
 
 $(O)/radbake-bench: $(call obj,$(BENCH_SRC)) $(LIBRB)
