@@ -8,8 +8,8 @@
  * path tracer on the Cornell box.
  *
  * Tolerances are in standard errors of the tracer (3 where one number is
- * compared, 4 where many are, so that a correct tracer fails by chance on
- * well under 1% of seeds), and the sample counts shrink under ASan or with
+ * compared, 4 where dozens are, so that a correct tracer does not fail by
+ * chance on one of them), and the sample counts shrink under ASan or with
  * RB_TEST_QUICK set, which widens the standard errors but not the tests'
  * honesty: every assertion scales with them.
  */
@@ -42,13 +42,18 @@
 #define F_PARALLEL 0.199825
 #define F_PERPENDICULAR 0.200044
 
-/* n samples, divided by 8 under ASan or RB_TEST_QUICK. */
-static int samples(int n)
+/* n samples, divided by div under ASan or with RB_TEST_QUICK set. */
+static int samples_div(int n, int div)
 {
     const char *q = getenv("RB_TEST_QUICK");
     if (PTT_SANITIZED || (q && *q && strcmp(q, "0")))
-        n /= 8;
+        n /= div;
     return n > 16 ? n : 16;
+}
+
+static int samples(int n)
+{
+    return samples_div(n, 8);
 }
 
 static double comp(vec3_t v, int c)
@@ -320,7 +325,8 @@ TEST(pathtrace_howell_squares)
         printf("parallel squares (%s): rho F Le %.6f, path traced %.6f +- %.6f (%.2f se)\n", name[si], want, got,
                se, (got - want) / se);
         ASSERT(fabs(got - want) <= 3 * se);
-        ASSERT(se < 0.01 * want);
+        /* Small: 0.5% at 262144 samples (sqrt 8 times that with an eighth). */
+        ASSERT(se < 0.005 * want * sqrt(262144.0 / res[0].samples));
         /* The black emitter reads exactly its emission. */
         ASSERT(res[1].mean.x == 1 && res[1].mean.y == 1 && res[1].mean.z == 1 && res[1].se.y == 0);
     }
@@ -352,7 +358,7 @@ TEST(pathtrace_threads_bit_identical)
     static const int threads[3] = {1, 2, 5};
     for (int i = 0; i < 3; i++) {
         pt_opts_t o = pt_opts_default();
-        o.samples = 3000; /* not a multiple of the block */
+        o.samples = 3001; /* blocks of 1001: the last one is short */
         o.threads = threads[i];
         r[i] = calloc((size_t)ng, sizeof *r[i]);
         ASSERT(pt_estimate(s, k.t, group, ng, &o, r[i], &err) == 0);
@@ -363,10 +369,11 @@ TEST(pathtrace_threads_bit_identical)
             ASSERT(memcmp(&r[i][g].se, &r[0][g].se, sizeof r[0][g].se) == 0);
             ASSERT(r[i][g].samples == r[0][g].samples && r[i][g].rays == r[0][g].rays);
         }
-    /* A face nobody samples is empty; the others took 3000 samples. */
+    /* The dropped duplicate faces' groups are empty; the others took
+     * every sample. */
     int nonempty = 0;
     for (int g = 0; g < ng; g++)
-        nonempty += r[0][g].samples == 3000;
+        nonempty += r[0][g].samples == 3001;
     ASSERT(nonempty == s->npolys - 1); /* the left wall's two triangles are one face */
     for (int i = 0; i < 3; i++)
         free(r[i]);
@@ -511,7 +518,9 @@ TEST(pathtrace_cornell_vs_radiosity)
     tracer_t *pt = trace_new(s, b, TRACE_BSP, &err);
     ASSERT(pt);
     pt_opts_t o = pt_opts_default();
-    o.samples = samples(131072);
+    /* Under ASan the solve is the slow part; the tracer keeps half its
+     * samples, so that 4 standard errors stay below the allowances. */
+    o.samples = samples_div(131072, 2);
     o.seed = 7;
     pt_result_t *res = calloc((size_t)ng, sizeof *res);
     t0 = rb_now();

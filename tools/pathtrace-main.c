@@ -219,10 +219,12 @@ int main(int argc, char **argv)
     printf("%-20s %10s %9s  %-26s %-26s %-26s %6s %8s\n", by_material ? "material" : "face", "area", "samples",
            "r +- se", "g +- se", "b +- se", "verts", "time s");
     char label[SCENE_MAX_NAME + 16], cell[3][40];
+    int rows = 0;
     for (int g = 0; g < ng; g++) {
         const pt_result_t *r = &res[g];
         if (r->samples == 0)
             continue;
+        rows++;
         row_label(s, group, g, by_material, label, sizeof label);
         for (int ch = 0; ch < 3; ch++)
             snprintf(cell[ch], sizeof cell[ch], "%.6g +- %.2g", v3_comp(r->mean, ch), v3_comp(r->se, ch));
@@ -233,7 +235,7 @@ int main(int argc, char **argv)
                     r->samples, r->mean.x, r->mean.y, r->mean.z, r->se.x, r->se.y, r->se.z, r->mean_vertices,
                     (unsigned long long)r->rays, r->time);
     }
-    printf("%d %s, %d samples each, %s tracer, %.3f s (setup %.3f s)\n", ng, by_material ? "materials" : "faces",
+    printf("%d %s, %d samples each, %s tracer, %.3f s (setup %.3f s)\n", rows, by_material ? "materials" : "faces",
            o.samples, trace_backend_name(be), t2 - t1, t1 - t0);
     if (cf && fclose(cf) != 0) {
         fprintf(stderr, "radbake-pathtrace: cannot write %s: %s\n", csv, strerror(errno));

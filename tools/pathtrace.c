@@ -39,7 +39,14 @@
 #include <stdlib.h>
 #include <string.h>
 
-#define PT__BLOCK 1024   /* samples per task: the unit of work and of reduction */
+/* Work is cut into blocks of samples of one group, the unit of work and
+ * of reduction: at least PT__BLOCK_MIN samples each, and no more blocks
+ * than it takes to give about PT__TASKS tasks in all (a scene of many
+ * faces gets one block per face, so memory stays one accumulator per
+ * face). The cut depends on the sample and group counts only, never on
+ * the threads. */
+#define PT__BLOCK_MIN 1024
+#define PT__TASKS 4096
 #define PT__RR_MAX 0.95  /* Russian roulette survival at most this */
 #define PT__PURPOSE 0x7074 /* "pt": the last key word */
 
@@ -84,6 +91,7 @@ typedef struct pt__ctx {
     int *task_group;   /* per task */
     int *task_block;
     pt__acc_t *acc;    /* per task */
+    long long block;   /* samples per block (the last one of a group may have fewer) */
 } pt__ctx_t;
 
 pt_opts_t pt_opts_default(void)
@@ -336,8 +344,8 @@ static void pt__task(void *ud, int index, int thread)
     pt__ctx_t *c = ud;
     double t0 = rb_now();
     int g = c->task_group[index];
-    long long first = (long long)c->task_block[index] * PT__BLOCK;
-    long long end = RB_MIN(first + PT__BLOCK, (long long)c->o->samples);
+    long long first = (long long)c->task_block[index] * c->block;
+    long long end = RB_MIN(first + c->block, (long long)c->o->samples);
     pt__acc_t *a = &c->acc[index];
     memset(a, 0, sizeof *a);
     for (long long i = first; i < end; i++)
@@ -360,7 +368,6 @@ int pt_estimate(const scene_t *s, const tracer_t *t, const int *group, int ngrou
                               group[i], ngroups);
         ntri_max += 2 * (s->polys[i].n - 2); /* its group's set and perhaps the emitters' */
     }
-    int blocks = (int)((o->samples + (long long)PT__BLOCK - 1) / PT__BLOCK);
 
     pt__ctx_t c;
     memset(&c, 0, sizeof c);
@@ -382,9 +389,6 @@ int pt_estimate(const scene_t *s, const tracer_t *t, const int *group, int ngrou
         c.groups[g].first = count[g];
         count[g + 1] += count[g];
     }
-    int ntri = 0;
-    for (int g = 0; g < ngroups; g++)
-        c.groups[g].n = 0;
     int *fill = rb_malloc((size_t)RB_MAX(ngroups, 1) * sizeof *fill);
     for (int g = 0; g < ngroups; g++)
         fill[g] = c.groups[g].first;
@@ -396,7 +400,7 @@ int pt_estimate(const scene_t *s, const tracer_t *t, const int *group, int ngrou
         pt__add_fan(&c, &fill[g], i);
         c.groups[g].n += fill[g] - before;
     }
-    ntri = ngroups > 0 ? count[ngroups] : 0;
+    int ntri = ngroups > 0 ? count[ngroups] : 0;
     for (int g = 0; g < ngroups; g++)
         pt__finish_set(&c, &c.groups[g]);
     free(fill);
@@ -418,19 +422,17 @@ int pt_estimate(const scene_t *s, const tracer_t *t, const int *group, int ngrou
     vec3_t ext = v3_sub(s->maxs, s->mins);
     c.far = 2 * v3_len(ext) + 1e-300;
 
-    /* Tasks: (group, block) for the non-empty groups. */
-    long long ntasks = 0;
+    /* Tasks: (group, block) for the non-empty groups; at most
+     * live x ceil(PT__TASKS / live) < live + PT__TASKS of them. */
+    int live = 0;
     for (int g = 0; g < ngroups; g++)
-        if (c.groups[g].n > 0 && c.groups[g].area > 0)
-            ntasks += blocks;
-    if (ntasks > INT_MAX) {
-        free(c.tri);
-        free(c.cdf);
-        free(c.groups);
-        free(c.emissive);
-        return rb_err_set(err, RB_ELIMIT, "pathtrace: %lld tasks (groups x samples / %d) is too many", ntasks,
-                          PT__BLOCK);
-    }
+        live += c.groups[g].n > 0 && c.groups[g].area > 0;
+    long long blocks = (o->samples + PT__BLOCK_MIN - 1) / PT__BLOCK_MIN;
+    blocks = RB_MAX(1, RB_MIN(blocks, (PT__TASKS + RB_MAX(live, 1) - 1) / RB_MAX(live, 1)));
+    c.block = (o->samples + blocks - 1) / blocks;
+    blocks = (o->samples + c.block - 1) / c.block;
+    long long ntasks = (long long)live * blocks;
+    assert(ntasks < (long long)live + PT__TASKS && ntasks <= INT_MAX);
     c.task_group = rb_malloc((size_t)RB_MAX(ntasks, 1) * sizeof *c.task_group);
     c.task_block = rb_malloc((size_t)RB_MAX(ntasks, 1) * sizeof *c.task_block);
     c.acc = rb_calloc((size_t)RB_MAX(ntasks, 1), sizeof *c.acc);

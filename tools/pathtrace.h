@@ -57,8 +57,10 @@
  *
  * Workload: per path vertex one bounce ray (first hit), one shadow ray to
  * an area emitter and one per point light; a path is on average about
- * 1 / (1 - rho) vertices long. Memory: two triangles' worth of data per
- * polygon vertex and one small accumulator per block of samples.
+ * 1 / (1 - rho) vertices long. Memory: a triangle and its cumulative
+ * area (88 bytes) per polygon vertex, twice for emitters, and an
+ * accumulator (80 bytes) per block of samples: about 4096 blocks in all,
+ * or one per group when there are more groups than that.
  */
 #ifndef RB_PATHTRACE_H
 #define RB_PATHTRACE_H
