@@ -36,6 +36,9 @@ CPPFLAGS := -Icommon -Itools -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE -MMD -M
 CFLAGS   := -std=c11 $(OPT) -g -pthread $(WARN) $(SANFLAGS)
 LDFLAGS  := -pthread $(SANFLAGS)
 LDLIBS   := -lpng -lm
+# The job store (server/store.c) and what links it: the coordinator, the tests.
+SQLITE_CFLAGS := $(shell pkg-config --cflags sqlite3 2>/dev/null)
+SQLITE_LIBS   := $(or $(shell pkg-config --libs sqlite3 2>/dev/null),-lsqlite3)
 ifeq ($(EMBREE),1)
 CPPFLAGS += -DRB_HAVE_EMBREE=1
 LDLIBS   += -lembree3
@@ -47,14 +50,17 @@ TOOLS_SRC  := $(filter-out tools/%-main.c,$(wildcard tools/*.c))
 CLIENT_SRC := $(wildcard client/*.c)
 TEST_SRC   := tests/runner.c $(wildcard tests/test-*.c tests/fuzz-*.c)
 BENCH_SRC  := $(wildcard bench/*.c)
+# The coordinator's library (its main.c will link it); explicit, not a wildcard.
+SERVER_LIB_SRC := server/store.c
 
 obj = $(patsubst %.c,$(O)/obj/%.o,$(1))
 
 COMMON_OBJ := $(call obj,$(COMMON_SRC))
 TOOLS_OBJ  := $(call obj,$(TOOLS_SRC))
 LIBRB      := $(O)/librbcommon.a
+LIBSERVER  := $(O)/libradserver.a
 
-BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-bench $(O)/tests $(O)/librbproto.a
+BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-bench $(O)/tests $(O)/librbproto.a $(LIBSERVER)
 
 # The wire messages: generated into build/proto at build time, never committed.
 PROTO_GEN := build/proto/radbake.pb-c.c
@@ -84,6 +90,14 @@ $(LIBRB): $(COMMON_OBJ) $(TOOLS_OBJ)
 	@rm -f $@
 	ar rcs $@ $^
 
+# Only the server and the tests see server/ headers; only store.c sees SQLite's.
+$(call obj,$(SERVER_LIB_SRC) $(TEST_SRC)): CPPFLAGS += -Iserver
+$(call obj,$(SERVER_LIB_SRC)): CPPFLAGS += $(SQLITE_CFLAGS)
+
+$(LIBSERVER): $(call obj,$(SERVER_LIB_SRC))
+	@rm -f $@
+	ar rcs $@ $^
+
 $(O)/radbake: $(call obj,$(CLIENT_SRC)) $(LIBRB)
 	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
 
@@ -95,8 +109,8 @@ $(O)/radbake-bench: $(call obj,$(BENCH_SRC)) $(LIBRB)
 
 # Test objects are linked directly (not from an archive) so that every
 # TEST() constructor is kept.
-$(O)/tests: $(call obj,$(TEST_SRC)) $(LIBRB)
-	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
+$(O)/tests: $(call obj,$(TEST_SRC)) $(LIBSERVER) $(LIBRB)
+	$(CC) $(LDFLAGS) -o $@ $^ $(SQLITE_LIBS) $(LDLIBS)
 
 # The suite. Dependencies are checked (and installed when root) first, then
 # the build is re-read so that what was just installed is detected.
