@@ -90,9 +90,11 @@ $(LIBRB): $(COMMON_OBJ) $(TOOLS_OBJ)
 	@rm -f $@
 	ar rcs $@ $^
 
-# Only the server and the tests see server/ headers; only store.c sees SQLite's.
+# Only the server and the tests see server/ headers; of the product, only
+# store.c sees SQLite's.
 $(call obj,$(SERVER_LIB_SRC) $(TEST_SRC)): CPPFLAGS += -Iserver
-$(call obj,$(SERVER_LIB_SRC)): CPPFLAGS += $(SQLITE_CFLAGS)
+# test-store.c also opens raw connections (old schemas, a second locker).
+$(call obj,$(SERVER_LIB_SRC) tests/test-store.c): CPPFLAGS += $(SQLITE_CFLAGS)
 
 $(LIBSERVER): $(call obj,$(SERVER_LIB_SRC))
 	@rm -f $@

@@ -273,6 +273,11 @@ static int db_fail(store_t *st, rb_err_t *err, int rc, const char *what)
                           "%s: %s: database is busy (locked by another connection for more than %d ms)",
                           st->path, what, st->opts.busy_timeout_ms);
     case SQLITE_READONLY:
+        if (rc == SQLITE_READONLY_CANTINIT || rc == SQLITE_READONLY_RECOVERY || rc == SQLITE_READONLY_DIRECTORY)
+            return rb_err_set(err, RB_EIO,
+                              "%s: %s: database is read-only and its WAL files (-wal, -shm) cannot be "
+                              "created: the directory must be writable (%s)",
+                              st->path, what, msg);
         return rb_err_set(err, RB_EIO, "%s: %s: database is read-only (%s)", st->path, what, msg);
     case SQLITE_FULL:
         return rb_err_set(err, RB_EIO, "%s: %s: disk full (%s)", st->path, what, msg);
@@ -444,39 +449,47 @@ static int exec_sql(store_t *st, const char *sql, rb_err_t *err, const char *wha
     return rc == SQLITE_OK ? 0 : db_fail(st, err, rc, what);
 }
 
-/* Create or migrate the schema to STORE_SCHEMA_VERSION (read-write), or
- * check it is current (read-only). */
-static int schema_setup(store_t *st, rb_err_t *err)
+/* Is this a store we can open? *ver is its user_version. Only reads, so
+ * that a refused file is left exactly as it was. */
+static int schema_check(store_t *st, int64_t *ver, rb_err_t *err)
 {
-    int64_t ver = 0, app = 0, ntables = 0;
+    int64_t app = 0, ntables = 0;
     int rc;
-    if (!st->opts.readonly && (rc = tx_begin(st, 1, err, "open")) < 0)
-        return rc;
-    if ((rc = query_int(st, "PRAGMA user_version", &ver, err, "open")) < 0 ||
+    if ((rc = query_int(st, "PRAGMA user_version", ver, err, "open")) < 0 ||
         (rc = query_int(st, "PRAGMA application_id", &app, err, "open")) < 0 ||
         (rc = query_int(st, "SELECT count(*) FROM sqlite_schema WHERE type = 'table'", &ntables, err, "open")) < 0)
-        return tx_abort(st, rc);
+        return rc;
     if (app != 0 && app != APP_ID)
-        return tx_abort(st, rb_err_set(err, RB_EINVAL, "%s: not a radbake job store (application_id %#llx)",
-                                       st->path, (unsigned long long)app));
-    if (ver == 0 && ntables > 0)
-        return tx_abort(st, rb_err_set(err, RB_EINVAL,
-                                       "%s: not a radbake job store (user_version 0 but %lld tables)", st->path,
-                                       (long long)ntables));
-    if (ver > STORE_SCHEMA_VERSION)
-        return tx_abort(st, rb_err_set(err, RB_EINVAL,
-                                       "%s: schema version %lld is newer than this radbake's (%d): "
-                                       "refusing to open it; use a newer radbake-server",
-                                       st->path, (long long)ver, STORE_SCHEMA_VERSION));
-    if (ver < 0)
-        return tx_abort(st, rb_err_set(err, RB_EINVAL, "%s: bad schema version %lld", st->path, (long long)ver));
-    if (st->opts.readonly) {
-        if (ver != STORE_SCHEMA_VERSION)
-            return rb_err_set(err, RB_EINVAL,
-                              "%s: schema version %lld, this radbake needs %d: open it read-write once to migrate",
-                              st->path, (long long)ver, STORE_SCHEMA_VERSION);
-        return 0;
-    }
+        return rb_err_set(err, RB_EINVAL, "%s: not a radbake job store (application_id %#llx)", st->path,
+                          (unsigned long long)app);
+    if (*ver == 0 && ntables > 0)
+        return rb_err_set(err, RB_EINVAL, "%s: not a radbake job store (user_version 0 but %lld tables)",
+                          st->path, (long long)ntables);
+    if (*ver > STORE_SCHEMA_VERSION)
+        return rb_err_set(err, RB_EINVAL,
+                          "%s: schema version %lld is newer than this radbake's (%d): refusing to open it; "
+                          "use a newer radbake-server",
+                          st->path, (long long)*ver, STORE_SCHEMA_VERSION);
+    if (*ver < 0)
+        return rb_err_set(err, RB_EINVAL, "%s: bad schema version %lld", st->path, (long long)*ver);
+    if (st->opts.readonly && *ver != STORE_SCHEMA_VERSION)
+        return rb_err_set(err, RB_EINVAL,
+                          "%s: schema version %lld, this radbake needs %d: open it read-write once to migrate",
+                          st->path, (long long)*ver, STORE_SCHEMA_VERSION);
+    return 0;
+}
+
+/* Create or migrate the schema to STORE_SCHEMA_VERSION, in one write
+ * transaction (checked again inside it: another process may have
+ * migrated meanwhile). */
+static int schema_migrate(store_t *st, rb_err_t *err)
+{
+    int64_t ver = 0;
+    int rc;
+    if ((rc = tx_begin(st, 1, err, "open")) < 0)
+        return rc;
+    if ((rc = schema_check(st, &ver, err)) < 0)
+        return tx_abort(st, rc);
     for (int64_t v = ver; v < STORE_SCHEMA_VERSION; v++) {
         char what[64];
         snprintf(what, sizeof what, "migrate schema %lld -> %lld", (long long)v, (long long)v + 1);
@@ -511,10 +524,19 @@ store_t *store_open_opts(const char *path, const store_opts_t *o, rb_err_t *err)
     }
     sqlite3_extended_result_codes(st->db, 1);
     sqlite3_busy_timeout(st->db, st->opts.busy_timeout_ms);
-
-    /* WAL: a reader never blocks the writer and a commit is one append.
-     * A read-only connection keeps whatever mode the file has. */
+    /* SQLite opens a file it may not write read-only without saying so; a
+     * coordinator must learn that now, not at its first commit. */
+    if (!st->opts.readonly && sqlite3_db_readonly(st->db, "main") == 1) {
+        rb_err_set(err, RB_EIO, "%s: database is read-only (no write permission); "
+                   "store_open_readonly can inspect it", st->path);
+        goto fail;
+    }
+    int64_t ver = 0;
+    if (schema_check(st, &ver, err) < 0)
+        goto fail;
     if (!st->opts.readonly) {
+        /* WAL: a reader never blocks the writer and a commit is one
+         * append. (A read-only connection keeps the file's mode.) */
         sqlite3_stmt *s = NULL;
         rc = sqlite3_prepare_v2(st->db, "PRAGMA journal_mode = WAL", -1, &s, NULL);
         if (rc == SQLITE_OK && (rc = sqlite3_step(s)) == SQLITE_ROW) {
@@ -524,22 +546,22 @@ store_t *store_open_opts(const char *path, const store_opts_t *o, rb_err_t *err)
         sqlite3_finalize(s);
         if (rc == -1) {
             rb_err_set(err, RB_EIO, "%s: cannot switch to WAL journal mode", st->path);
-            store_close(st);
-            return NULL;
+            goto fail;
         }
         if (rc != SQLITE_OK) {
             db_fail(st, err, rc, "open (journal_mode=WAL)");
-            store_close(st);
-            return NULL;
+            goto fail;
         }
     }
     /* FULL: durable once acknowledged, even across a power cut. */
-    if (exec_sql(st, "PRAGMA synchronous = FULL; PRAGMA foreign_keys = ON", err, "open") < 0 ||
-        schema_setup(st, err) < 0) {
-        store_close(st);
-        return NULL;
-    }
+    if (exec_sql(st, "PRAGMA synchronous = FULL; PRAGMA foreign_keys = ON", err, "open") < 0)
+        goto fail;
+    if (!st->opts.readonly && schema_migrate(st, err) < 0)
+        goto fail;
     return st;
+fail:
+    store_close(st);
+    return NULL;
 }
 
 store_t *store_open(const char *path, rb_err_t *err)
