@@ -553,8 +553,10 @@ store_t *store_open_opts(const char *path, const store_opts_t *o, rb_err_t *err)
             goto fail;
         }
     }
-    /* FULL: durable once acknowledged, even across a power cut. */
-    if (exec_sql(st, "PRAGMA synchronous = FULL; PRAGMA foreign_keys = ON", err, "open") < 0)
+    /* FULL: durable once acknowledged, even across a power cut. The WAL is
+     * truncated back to 64 MB after a checkpoint of a large blob. */
+    if (exec_sql(st, "PRAGMA synchronous = FULL; PRAGMA foreign_keys = ON; PRAGMA journal_size_limit = 67108864",
+                 err, "open") < 0)
         goto fail;
     if (!st->opts.readonly && schema_migrate(st, err) < 0)
         goto fail;

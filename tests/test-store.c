@@ -953,14 +953,18 @@ TEST(store_crash_kill9)
             _exit(0);
         }
         close(fds[1]);
-        /* Let it commit for a random while, then kill it mid-whatever. */
+        /* Wait for its first acknowledged checkpoint (however slow the
+         * disk), let it commit for a random while more, then kill it
+         * mid-whatever. */
         int acked = -1, v;
-        double until = now_s() + 0.08 + 0.25 * rnd_unit();
         fcntl(fds[0], F_SETFL, O_NONBLOCK);
-        while (now_s() < until) {
+        double deadline = now_s() + 10, until = 0;
+        while (now_s() < (until ? until : deadline)) {
             while (read(fds[0], &v, sizeof v) == sizeof v)
                 acked = v;
-            usleep(1000);
+            if (!until && acked > last_ckpt)
+                until = now_s() + 0.2 * rnd_unit();
+            usleep(500);
         }
         kill(pid, SIGKILL);
         int wst;
