@@ -69,16 +69,19 @@ store_opts_t store_opts_default(void);
 
 /* Open (creating if needed) the database at path: WAL, synchronous=FULL,
  * foreign keys on, busy timeout, then the schema is created or migrated
- * to STORE_SCHEMA_VERSION in one transaction. Returns NULL with err set if
- * the file cannot be opened, is not a database, comes from a newer
- * radbake (user_version > STORE_SCHEMA_VERSION: refused, untouched), or a
- * migration fails (rolled back). o NULL: store_opts_default(). */
+ * to STORE_SCHEMA_VERSION in one transaction. Returns NULL with err set
+ * (RB_EIO or RB_EINVAL) if the file cannot be opened or written (a 0444
+ * file is refused here, not at the first commit), is not a database or
+ * not ours (application_id), comes from a newer radbake (user_version >
+ * STORE_SCHEMA_VERSION: refused, left untouched), or a migration fails
+ * (rolled back). o NULL: store_opts_default(). */
 store_t *store_open(const char *path, rb_err_t *err);
 store_t *store_open_opts(const char *path, const store_opts_t *o, rb_err_t *err);
 
 /* Open read-only (for inspection): nothing is created or migrated; a
  * database of another schema version is refused. Every write then fails
- * with RB_EIO ("read-only"). */
+ * with RB_EIO ("read-only"). A WAL database needs its -wal/-shm files, so
+ * one in a read-only directory is refused (RB_EIO, saying so). */
 store_t *store_open_readonly(const char *path, rb_err_t *err);
 
 /* Finalize every statement and close. Accepts NULL. */
