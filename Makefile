@@ -51,7 +51,7 @@ CLIENT_SRC := $(wildcard client/*.c)
 TEST_SRC   := tests/runner.c $(wildcard tests/test-*.c tests/fuzz-*.c)
 BENCH_SRC  := $(wildcard bench/*.c)
 # The coordinator's library (its main.c will link it); explicit, not a wildcard.
-SERVER_LIB_SRC := server/store.c
+SERVER_LIB_SRC := server/store.c server/store_pack.c
 
 obj = $(patsubst %.c,$(O)/obj/%.o,$(1))
 
