@@ -40,7 +40,8 @@ static void bake__usage(FILE *f)
             "  --vis-rays K             visibility rays per patch pair, area method (default 4)\n"
             "  --threshold T            stop when unshot < T x emitted (default 1e-3)\n"
             "  --max-iterations N       stop after N iterations (default: no limit)\n"
-            "  --shooters-per-leaf N    shooters per leaf per iteration (default 1)\n"
+            "  --shooters-per-leaf N|auto  shooters per leaf per iteration (default auto: the patches\n"
+            "                           holding a good share of the largest unshot power, a few per leaf)\n"
             "  --no-pvs                 every leaf shoots to every leaf (same answer, slower)\n"
             "  --threads N              threads (default: all cores)\n"
             "  --seed N                 random seed of the visibility rays (default 1)\n"
@@ -139,8 +140,10 @@ static int bake__parse(int argc, char **argv, bake_opts_t *o)
                 return -1;
             break;
         case O_SPL:
-            if (cli_parse_int("--shooters-per-leaf", optarg, 1, RAD_MAX_SHOOTERS_PER_LEAF,
-                              &o->rad.shooters_per_leaf) != 0)
+            if (!strcmp(optarg, "auto"))
+                o->rad.shooters_per_leaf = RAD_SHOOTERS_AUTO;
+            else if (cli_parse_int("--shooters-per-leaf", optarg, 1, RAD_MAX_SHOOTERS_PER_LEAF,
+                                   &o->rad.shooters_per_leaf) != 0)
                 return -1;
             break;
         case O_NOPVS:

@@ -70,7 +70,10 @@ static int bake__write_report(const bake_t *bk, const char *path, rb_err_t *err)
     cli_json_num(&j, "luxel_size", bk->lm->luxel);
     cli_json_num(&j, "threshold", o->rad.threshold);
     cli_json_int(&j, "max_iterations", o->rad.max_iterations);
-    cli_json_int(&j, "shooters_per_leaf", o->rad.shooters_per_leaf);
+    if (o->rad.shooters_per_leaf == RAD_SHOOTERS_AUTO)
+        cli_json_str(&j, "shooters_per_leaf", "auto");
+    else
+        cli_json_int(&j, "shooters_per_leaf", o->rad.shooters_per_leaf);
     cli_json_int(&j, "threads", threads_count(o->rad.threads));
     cli_json_int(&j, "seed", (long long)o->rad.seed);
     cli_json_int(&j, "pvs", !o->rad.no_pvs);

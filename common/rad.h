@@ -81,12 +81,14 @@ typedef enum rad_clamp {
 
 #define RAD_MAX_VIS_RAYS 1024
 #define RAD_MAX_SHOOTERS_PER_LEAF 64
+#define RAD_SHOOTERS_AUTO (-1) /* shooters_per_leaf: chosen from the unshot power */
 
 typedef struct rad_opts {
     rad_ff_t ff;              /* default RAD_FF_AREA */
     int vis_rays;             /* rays per pair for the area method and per
                                * receiver for point lights, 1..RAD_MAX_VIS_RAYS */
-    int shooters_per_leaf;    /* top-k patches per leaf per iteration, 1..64 */
+    int shooters_per_leaf;    /* top-k patches per leaf per iteration, 1..64, or
+                               * RAD_SHOOTERS_AUTO (the default; see rad_select) */
     int threads;              /* 0: all cores */
     int max_iterations;       /* stop when state->iteration reaches it; 0: no limit */
     double threshold;         /* converged when unshot < threshold * emitted */
@@ -95,8 +97,8 @@ typedef struct rad_opts {
     uint64_t seed;            /* the random numbers' job seed */
 } rad_opts_t;
 
-/* The defaults: area method, 4 rays, 1 shooter per leaf, all cores, no
- * iteration limit, threshold 1e-3, clamp auto, seed 1. */
+/* The defaults: area method, 4 rays, shooters per leaf auto, all cores,
+ * no iteration limit, threshold 1e-3, clamp auto, seed 1. */
 rad_opts_t rad_opts_default(void);
 
 /* 0, or RB_EINVAL with err naming the bad field. */
@@ -176,7 +178,11 @@ typedef struct rad_delta {
  * rad_select_max(rs, o)): every light not shot yet, then per leaf the
  * shooters_per_leaf patches with the most unshot power (unshot radiance x
  * area summed over channels; ties to the lower index), skipping patches
- * with none. Returns the count (0: nothing left to shoot). */
+ * with none. RAD_SHOOTERS_AUTO: per leaf its (at most 4) patches with the
+ * most unshot power among those holding at least 0.3 of the largest
+ * patch's, so a leaf with only a negligible share waits and a leaf with
+ * several strong patches shoots them together. A pure function of the
+ * state. Returns the count (0: nothing left to shoot). */
 int rad_select(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o, int *out);
 int rad_select_max(const rad_scene_t *rs, const rad_opts_t *o);
 

@@ -611,6 +611,111 @@ TEST(rad_pvs_changes_nothing)
         ASSERT(pvs_difference(load_obj("scenes/rooms/rooms.obj"), 2, 4) < 1e-9);
 }
 
+/* ---- selection and free visibility ------------------------------------------------ */
+
+/* Auto shooters against a brute-force model of rad.h's rule: per leaf, by
+ * descending unshot power (ties to the lower index), the patches holding at
+ * least 0.3 of the largest patch's power, at most 4 of them. */
+TEST(rad_select_auto_model)
+{
+    scene_t *s = load_obj("scenes/cornell/CornellBox-Original.obj");
+    bake_t k = bake_open(s, -1.5, 1);
+    rad_state_t *st = rad_state_new(k.rs);
+    rad_opts_t o = rad_opts_default();
+    ASSERT_EQ(o.shooters_per_leaf, RAD_SHOOTERS_AUTO);
+    ASSERT(rad_opts_check(&o, NULL) == 0);
+    int n = k.ps->n, *ids = malloc((size_t)rad_select_max(k.rs, &o) * sizeof *ids);
+    char *want = malloc((size_t)n), *got = malloc((size_t)n);
+    for (int round = 0; round < 40; round++) {
+        /* Random unshot: many zeros, a few ties, a spread of magnitudes. */
+        for (int i = 0; i < n; i++) {
+            uint64_t key = rng_hash(11, (uint64_t)round, (uint64_t)i, 0, 0);
+            double r = rng_unit_at(key, 0);
+            double v = r < 0.5 ? 0 : r < 0.6 ? 1.0 : pow(10, -3 * rng_unit_at(key, 1));
+            st->unshot[i] = v3(v, 0.5 * v, round & 1 ? v : 0);
+        }
+        double pmax = 0;
+        for (int i = 0; i < n; i++) {
+            vec3_t u = st->unshot[i];
+            pmax = fmax(pmax, (u.x + u.y + u.z) * k.ps->p[i].area);
+        }
+        memset(want, 0, (size_t)n);
+        for (int l = 0; l < k.ps->nleaves; l++)
+            for (int take = 0; take < 4; take++) {
+                int bi = -1;
+                double bp = 0;
+                for (int i = k.ps->leaf_first[l]; i < k.ps->leaf_first[l + 1]; i++) {
+                    vec3_t u = st->unshot[i];
+                    double p = (u.x + u.y + u.z) * k.ps->p[i].area;
+                    if (!want[i] && p > 0 && p >= 0.3 * pmax && (bi < 0 || p > bp))
+                        bi = i, bp = p;
+                }
+                if (bi >= 0)
+                    want[bi] = 1;
+            }
+        int m = rad_select(k.rs, st, &o, ids);
+        memset(got, 0, (size_t)n);
+        for (int j = 0; j < m; j++) {
+            ASSERT(ids[j] >= 0 && ids[j] < n && !got[ids[j]]);
+            got[ids[j]] = 1;
+        }
+        ASSERT(!memcmp(want, got, (size_t)n));
+        ASSERT(m >= 1);
+    }
+    /* Explicit counts still mean top-k per leaf, however small the share. */
+    o.shooters_per_leaf = 1;
+    int nonempty = 0;
+    for (int l = 0; l < k.ps->nleaves; l++) {
+        for (int i = k.ps->leaf_first[l]; i < k.ps->leaf_first[l + 1]; i++)
+            st->unshot[i] = v3(l == 0 ? 1 : 1e-9, 0, 0);
+        nonempty += k.ps->leaf_first[l + 1] > k.ps->leaf_first[l];
+    }
+    ASSERT_EQ(rad_select(k.rs, st, &o, ids), nonempty);
+    free(ids);
+    free(want);
+    free(got);
+    rad_state_free(st);
+    bake_close(&k);
+}
+
+/* A closed, empty, convex room is one cell: every pair sees each other
+ * without a ray (a point light inside included), and the answers stay the
+ * closed forms: the furnace reads E / (1 - rho), the light's 4 pi I is
+ * caught exactly. */
+TEST(rad_convex_room_traces_nothing)
+{
+    scene_t *s = scene_new();
+    double E = 1, rho = 0.5;
+    int m = scene_add_material(s, "furnace", v3(rho, rho, rho), v3(E, E, E));
+    box(s, v3(0, 0, 0), v3(3, 2, 4), m, 1, 0);
+    bake_t k = bake_open(s, 0.5, 1);
+    rad_state_t *st = rad_state_new(k.rs);
+    rad_opts_t o = rad_opts_default();
+    watch_t w = {&k, st, 0, 0, 0};
+    ASSERT_EQ(rad_solve(k.rs, st, &o, on_iteration, &w), RAD_CONVERGED);
+    ASSERT(st->rays == 0);
+    double worst = 0;
+    for (int i = 0; i < k.ps->n; i++)
+        worst = fmax(worst, fabs(st->radiance[i].y / (E / (1 - rho)) - 1));
+    printf("convex furnace: %d patches, %d iterations, no rays, worst relative error %.2e\n", k.ps->n,
+           st->iteration, worst);
+    ASSERT(worst < 0.01);
+    rad_state_free(st);
+    bake_close(&k);
+
+    s = scene_new();
+    m = scene_add_material(s, "wall", v3(0.5, 0.5, 0.5), v3(0, 0, 0));
+    box(s, v3(0, 0, 0), v3(3, 2, 4), m, 1, 0);
+    ASSERT(scene_add_light(s, v3(0.7, 1.3, 2.9), v3(1, 1, 1)) == 0);
+    k = bake_open(s, 0.5, 1);
+    st = rad_state_new(k.rs);
+    ASSERT_EQ(rad_iterate(k.rs, st, &o), 1);
+    ASSERT(st->rays == 0);
+    ASSERT_NEAR(st->absorbed.x + st->unshot_power.x, 4 * M_PI, 1e-9);
+    rad_state_free(st);
+    bake_close(&k);
+}
+
 /* ---- stopping ---------------------------------------------------------------------- */
 
 TEST(rad_stop_reasons)
