@@ -495,33 +495,126 @@ static inline double rad__atan2(double y, double x)
     return x < 0 ? M_PI - a : a;
 }
 
+/* A vertex this far below p's horizon (h^2 > RAD__HORIZON x |r|^2, h < 0)
+ * sends rad__ff_area to the clipping kernel; closer, it counts as on the
+ * horizon, where the contour formula is continuous (the part below is of
+ * second order in h). Patches that meet at a room's corner put vertices
+ * on each other's planes, a rounding error to either side. */
+#define RAD__HORIZON 1e-24
+
 /* ff_point_polygon(p, n, pts, np), faster where it is easy: when the whole
  * polygon is on or above p's horizon and p is well off every edge's line,
  * the contour formula needs no clipping and no contact limits, and is
  * evaluated here directly; otherwise ff_point_polygon decides. Agrees with
- * it to about 1e-12 (tested). */
+ * it to about 1e-12 (tested). rad__ff_area_many does the same operations
+ * in the same order four receivers at a time: change both together. */
 double rad__ff_area(vec3_t p, vec3_t n, const vec3_t *pts, int np)
 {
     vec3_t r[FF_MAX_POINTS];
+    double rr[FF_MAX_POINTS];
     for (int k = 0; k < np; k++) {
         r[k] = v3_sub(pts[k], p);
-        if (v3_dot(n, r[k]) < 0)
+        rr[k] = v3_dot(r[k], r[k]);
+        double h = v3_dot(n, r[k]);
+        if (h < 0 && h * h > RAD__HORIZON * rr[k])
             return ff_point_polygon(p, n, pts, np);
     }
     double sum = 0;
     for (int k = 0; k < np; k++) {
-        vec3_t a = r[k], b = r[k + 1 < np ? k + 1 : 0];
+        int k1 = k + 1 < np ? k + 1 : 0;
+        vec3_t a = r[k], b = r[k1];
         vec3_t c = v3_cross(a, b);
         double c2 = v3_dot(c, c);
         /* sin^2 of the angle the edge subtends below 1e-20: p is on (or
          * next to) the edge's line, where the contact limits apply. */
-        if (!(c2 > 1e-20 * v3_dot(a, a) * v3_dot(b, b)))
+        if (!(c2 > 1e-20 * rr[k] * rr[k1]))
             return ff_point_polygon(p, n, pts, np);
         double lc = sqrt(c2);
         sum += rad__atan2(lc, v3_dot(a, b)) * (v3_dot(n, c) / lc);
     }
     double f = -sum * (0.5 / M_PI);
     return f < 0 ? 0 : f > 1 ? 1 : f;
+}
+
+/* Four lanes of doubles and their masks (GCC/Clang vector extensions:
+ * element-wise IEEE operations, so each lane gets the bits the scalar code
+ * would; compiled for AVX2 where the CPU has it, else as SSE2 pairs, with
+ * the same results, since neither contracts into FMA under -std=c11). */
+typedef double rad__v4 __attribute__((vector_size(32)));
+typedef long long rad__m4 __attribute__((vector_size(32)));
+
+/* Lane-wise m ? a : b (C has no ?: on vectors). Helpers take pointers:
+ * 32-byte vectors passed by value would draw GCC's ABI note. */
+#define RAD__SEL(m, a, b) ((rad__v4)(((rad__m4)(a) & (m)) | ((rad__m4)(b) & ~(m))))
+
+static inline void rad__sqrt4(rad__v4 *x)
+{
+    for (int l = 0; l < 4; l++)
+        (*x)[l] = sqrt((*x)[l]);
+}
+
+/* *a = rad__atan2(y, x) on four lanes (y >= 0), both branches computed
+ * and selected. */
+static inline void rad__atan2_4(rad__v4 *out, const rad__v4 *py, const rad__v4 *px)
+{
+    const rad__v4 zero = {0, 0, 0, 0};
+    rad__v4 y = *py, x = *px;
+    rad__m4 neg = x < zero;
+    rad__v4 ax = RAD__SEL(neg, -x, x);
+    rad__m4 swap = y > ax;
+    rad__v4 t = RAD__SEL(swap, ax, y) / RAD__SEL(swap, y, ax);
+    rad__m4 big = t > 0.26794919243112270;
+    rad__v4 tr = (t * 1.7320508075688772 - 1) / (t + 1.7320508075688772);
+    t = RAD__SEL(big, tr, t);
+    rad__v4 base = RAD__SEL(big, zero + M_PI / 6, zero);
+    rad__v4 t2 = t * t;
+    rad__v4 a = base + t * (1 + t2 * (-1.0 / 3 + t2 * (1.0 / 5 + t2 * (-1.0 / 7 + t2 * (1.0 / 9 + t2 * (-1.0 / 11 +
+                t2 * (1.0 / 13 + t2 * (-1.0 / 15 + t2 * (1.0 / 17)))))))));
+    a = RAD__SEL(swap, M_PI / 2 - a, a);
+    *out = RAD__SEL(neg, M_PI - a, a);
+}
+
+/* out[j] = rad__ff_area(p[j], n[j], pts, np) for j < m, bit for bit. */
+__attribute__((target_clones("avx2", "default")))
+void rad__ff_area_many(const vec3_t *p, const vec3_t *n, int m, const vec3_t *pts, int np, double *out)
+{
+    const rad__v4 zero = {0, 0, 0, 0};
+    for (int j0 = 0; j0 < m; j0 += 4) {
+        rad__v4 px, py, pz, nx, ny, nz;
+        for (int l = 0; l < 4; l++) {
+            int j = j0 + l < m ? j0 + l : m - 1; /* pad with the last */
+            px[l] = p[j].x, py[l] = p[j].y, pz[l] = p[j].z;
+            nx[l] = n[j].x, ny[l] = n[j].y, nz[l] = n[j].z;
+        }
+        rad__m4 bad = {0, 0, 0, 0};
+        rad__v4 x0 = pts[0].x - px, y0 = pts[0].y - py, z0 = pts[0].z - pz;
+        rad__v4 rr0 = x0 * x0 + y0 * y0 + z0 * z0;
+        rad__v4 ax = x0, ay = y0, az = z0, aa = rr0, sum = zero;
+        for (int k = 0; k < np; k++) {
+            rad__v4 h = nx * ax + ny * ay + nz * az;
+            bad |= (h < zero) & (h * h > RAD__HORIZON * aa);
+            rad__v4 bx, by, bz, bb;
+            if (k + 1 < np) {
+                bx = pts[k + 1].x - px, by = pts[k + 1].y - py, bz = pts[k + 1].z - pz;
+                bb = bx * bx + by * by + bz * bz;
+            } else {
+                bx = x0, by = y0, bz = z0, bb = rr0;
+            }
+            rad__v4 cx = ay * bz - az * by, cy = az * bx - ax * bz, cz = ax * by - ay * bx;
+            rad__v4 c2 = cx * cx + cy * cy + cz * cz;
+            bad |= ~(c2 > 1e-20 * aa * bb);
+            rad__v4 lc = c2, d = ax * bx + ay * by + az * bz, at;
+            rad__sqrt4(&lc);
+            rad__atan2_4(&at, &lc, &d);
+            sum += at * ((nx * cx + ny * cy + nz * cz) / lc);
+            ax = bx, ay = by, az = bz, aa = bb;
+        }
+        rad__v4 f = -sum * (0.5 / M_PI);
+        f = RAD__SEL(f < zero, zero, f);
+        f = RAD__SEL(f > 1, zero + 1, f);
+        for (int l = 0; l < 4 && j0 + l < m; l++)
+            out[j0 + l] = bad[l] ? ff_point_polygon(p[j0 + l], n[j0 + l], pts, np) : f[l];
+    }
 }
 
 /* Receivers are visited in windows of RAD__CHUNK patch indices, one task
@@ -540,6 +633,10 @@ typedef struct rad__scratch {
     uint8_t out[RAD__BATCH * RAD_MAX_VIS_RAYS]; /* sample k of receiver j: out[k * m + j] */
     vec3_t pts[RAD__LIGHT_POINTS]; /* light: sample points of a batch of receivers */
     vec3_t samples[RAD_MAX_VIS_RAYS];
+    int cand_idx[RAD__BATCH];  /* area method: receivers waiting for their form factor */
+    vec3_t cand_c[RAD__BATCH], cand_n[RAD__BATCH];
+    double cand_f[RAD__BATCH];
+    int ncand;
     uint64_t rays;
 } rad__scratch_t;
 
@@ -642,6 +739,44 @@ static double rad__flush_patch(rad__shoot_t *sh, rad__scratch_t *sc, int m, int 
         }                                                                     \
     } while (0)
 
+/* Receiver i with form factor f from the shooter: delivered at once if it
+ * shares the shooter's cell, else queued for rays (flushing full batches).
+ * Returns what was delivered (sum of f A). */
+static double rad__receive(rad__shoot_t *sh, rad__scratch_t *sc, int *m, int nsamp, const patch_t *P, vec3_t u,
+                           int i, double f, int mode, double c)
+{
+    const patch_t *R = &sh->rs->ps->p[i];
+    if (!(f > 0))
+        return 0;
+    if (R->leaf == P->leaf) {
+        /* The same cell: convex and empty, with both patches on its
+         * boundary, so every segment between them is clear. */
+        rad__add(sh, i, v3_scale(u, f), mode, c);
+        return f * R->area;
+    }
+    sc->idx[*m] = i;
+    sc->f[*m] = f;
+    sc->tgt[*m] = R->c;
+    if (++*m < RAD__BATCH)
+        return 0;
+    *m = 0;
+    return rad__flush_patch(sh, sc, RAD__BATCH, nsamp, P, u, mode, c);
+}
+
+/* The queued area-method receivers: their form factors four at a time,
+ * then on to rad__receive. */
+static double rad__flush_candidates(rad__shoot_t *sh, rad__scratch_t *sc, int *m, int nsamp, const patch_t *P,
+                                    vec3_t u, int mode, double c)
+{
+    const vec3_t *pts = &sh->rs->ps->pts[P->first];
+    rad__ff_area_many(sc->cand_c, sc->cand_n, sc->ncand, pts, P->npts, sc->cand_f);
+    double sum = 0;
+    for (int j = 0; j < sc->ncand; j++)
+        sum += rad__receive(sh, sc, m, nsamp, P, u, sc->cand_idx[j], sc->cand_f[j], mode, c);
+    sc->ncand = 0;
+    return sum;
+}
+
 static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int s, int first, int mode, double c)
 {
     const rad_scene_t *rs = sh->rs;
@@ -661,6 +796,7 @@ static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int s, int 
     double ds = v3_dot(P->n, P->c), eps = rs->eps, sum = 0;
     const int(*r)[2];
     int nr, m = 0;
+    sc->ncand = 0;
     rad__ranges(rs, sh->o->no_pvs, P->leaf, &r, &nr);
     RAD__FOR_WINDOW(r, nr, first, i, {
         const patch_t *R = &ps->p[i];
@@ -668,31 +804,24 @@ static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int s, int 
          * nothing from either kernel. */
         if (i == s || v3_dot(P->n, R->c) - ds <= eps)
             continue;
-        double f;
-        if (!area)
-            f = fmin(1.0, ff_point_point(R->c, R->n, P->c, P->n, P->area));
-        else if (R->area <= RAD__SWAP * P->area)
-            f = rad__ff_area(R->c, R->n, pts, P->npts);
-        else /* a receiver much larger than the shooter: from the
-              * shooter's centre, by reciprocity (see the file comment) */
-            f = rad__ff_area(P->c, P->n, &ps->pts[R->first], R->npts) * (P->area / R->area);
-        if (!(f > 0))
-            continue;
-        if (R->leaf == P->leaf) {
-            /* The same cell: convex and empty, with both patches on its
-             * boundary, so every segment between them is clear. */
-            sum += f * R->area;
-            rad__add(sh, i, v3_scale(u, f), mode, c);
-            continue;
-        }
-        sc->idx[m] = i;
-        sc->f[m] = f;
-        sc->tgt[m] = R->c;
-        if (++m == RAD__BATCH) {
-            sum += rad__flush_patch(sh, sc, m, nsamp, P, u, mode, c);
-            m = 0;
+        if (!area) {
+            sum += rad__receive(sh, sc, &m, nsamp, P, u, i,
+                                fmin(1.0, ff_point_point(R->c, R->n, P->c, P->n, P->area)), mode, c);
+        } else if (R->area > RAD__SWAP * P->area) {
+            /* a receiver much larger than the shooter: from the
+             * shooter's centre, by reciprocity (see the file comment) */
+            double f = rad__ff_area(P->c, P->n, &ps->pts[R->first], R->npts) * (P->area / R->area);
+            sum += rad__receive(sh, sc, &m, nsamp, P, u, i, f, mode, c);
+        } else {
+            sc->cand_idx[sc->ncand] = i;
+            sc->cand_c[sc->ncand] = R->c;
+            sc->cand_n[sc->ncand] = R->n;
+            if (++sc->ncand == RAD__BATCH)
+                sum += rad__flush_candidates(sh, sc, &m, nsamp, P, u, mode, c);
         }
     });
+    if (sc->ncand)
+        sum += rad__flush_candidates(sh, sc, &m, nsamp, P, u, mode, c);
     if (m)
         sum += rad__flush_patch(sh, sc, m, nsamp, P, u, mode, c);
     return sum;

@@ -795,6 +795,47 @@ TEST(rad_area_kernel_matches_formfactor)
     ASSERT(worst < 1e-10);
 }
 
+/* The four-lane kernel is the scalar one, bit for bit: on random points
+ * facing random polygons (horizon crossings, points on edge lines and at
+ * corners included), for every count modulo four. */
+TEST(rad_area_kernel_many_bits)
+{
+    enum { M = 203, NP = 5 };
+    vec3_t p[M], n[M], pts[NP];
+    double got[M];
+    long checked = 0;
+    for (int round = 0; round < 200; round++) {
+        uint64_t key = rng_hash(9, (uint64_t)round, 0, 0, 0);
+        /* A convex polygon in a tilted plane: a regular triangle, square
+         * or pentagon, scaled per axis. */
+        int np = 3 + round % 3;
+        double tilt = (rng_unit_at(key, 0) - 0.5) * 2, sx = 0.1 + rng_unit_at(key, 1), sy = 0.1 + rng_unit_at(key, 2);
+        vec3_t o = v3(rng_unit_at(key, 3) - 0.5, rng_unit_at(key, 4) - 0.5, 0.2 + rng_unit_at(key, 5));
+        for (int k = 0; k < np; k++) {
+            double a = -2 * M_PI * k / np; /* clockwise from above: facing down */
+            double u = sx * cos(a), v = sy * sin(a);
+            pts[k] = v3_add(o, v3(u, v * cos(tilt), v * sin(tilt)));
+        }
+        int m = M - round % 4;
+        for (int j = 0; j < m; j++) {
+            uint64_t kj = rng_hash(9, (uint64_t)round, (uint64_t)j + 1, 0, 0);
+            p[j] = v3(rng_unit_at(kj, 0) * 3 - 1.5, rng_unit_at(kj, 1) * 3 - 1.5, rng_unit_at(kj, 2) * 0.4 - 0.1);
+            if (j % 7 == 0)
+                p[j] = v3_lerp(pts[0], pts[1], rng_unit_at(kj, 3) * 3 - 1); /* on an edge's line */
+            if (j % 11 == 0)
+                p[j] = pts[j % np]; /* at a corner */
+            n[j] = v3_norm(v3(rng_unit_at(kj, 4) - 0.5, rng_unit_at(kj, 5) - 0.5, rng_unit_at(kj, 6) - 0.2));
+        }
+        rad__ff_area_many(p, n, m, pts, np, got);
+        for (int j = 0; j < m; j++) {
+            double want = rad__ff_area(p[j], n[j], pts, np);
+            ASSERT(memcmp(&want, &got[j], sizeof want) == 0);
+            checked++;
+        }
+    }
+    printf("four-lane area kernel: %ld receivers, identical to the scalar kernel\n", checked);
+}
+
 TEST(rad_memory_per_patch)
 {
     printf("solver bytes per patch: %zu\n", rad_bytes_per_patch());
