@@ -95,6 +95,9 @@
 
 #include <assert.h>
 #include <math.h>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 #include <stdlib.h>
 #include <string.h>
 
@@ -547,10 +550,21 @@ typedef long long rad__m4 __attribute__((vector_size(32)));
  * 32-byte vectors passed by value would draw GCC's ABI note. */
 #define RAD__SEL(m, a, b) ((rad__v4)(((rad__m4)(a) & (m)) | ((rad__m4)(b) & ~(m))))
 
+/* Lane-wise sqrt (correctly rounded, as sqrt is). On x86-64 as two SSE2
+ * vector square roots, valid in both clones below: lane by lane, the
+ * store-to-load round trip cost more than all of the kernel's divisions. */
 static inline void rad__sqrt4(rad__v4 *x)
 {
+#if defined(__SSE2__)
+    __m128d lo = {(*x)[0], (*x)[1]}, hi = {(*x)[2], (*x)[3]};
+    lo = _mm_sqrt_pd(lo);
+    hi = _mm_sqrt_pd(hi);
+    rad__v4 r = {lo[0], lo[1], hi[0], hi[1]};
+    *x = r;
+#else
     for (int l = 0; l < 4; l++)
         (*x)[l] = sqrt((*x)[l]);
+#endif
 }
 
 /* *a = rad__atan2(y, x) on four lanes (y >= 0), both branches computed
