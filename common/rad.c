@@ -631,13 +631,16 @@ void rad__ff_area_many(const vec3_t *p, const vec3_t *n, int m, const vec3_t *pt
     }
 }
 
-/* Receivers are visited in windows of RAD__CHUNK patch indices, one task
- * per (shooter, window) that meets the shooter's ranges, so that even an
- * iteration with few shooters keeps every thread busy. Windows are fixed
- * in index space, not in the range list, so a shooter's sum of deliveries
- * (partials added in window order) is the same bits with or without the
- * PVS: windows the PVS drops hold only receivers that get exactly 0. */
-#define RAD__CHUNK 512
+/* Receivers are visited in windows of RAD__CHUNK patch indices. A work
+ * item is one window with every (shooter, window) pair that meets it, the
+ * shooters in the order given: only the thread that holds a window writes
+ * its receivers' sums (plain adds, no atomics, no per-thread copies), and
+ * windows are small enough that even an iteration with one shooter keeps
+ * every thread busy. Windows are fixed in index space, not in the range
+ * list, so a shooter's sum of deliveries (partials added in window order)
+ * is the same bits with or without the PVS: windows the PVS drops hold
+ * only receivers that get exactly 0. */
+#define RAD__CHUNK 128
 
 typedef struct rad__scratch {
     int idx[RAD__BATCH];
@@ -657,7 +660,7 @@ typedef struct rad__scratch {
 typedef struct rad__task {
     int shooter; /* index into ids */
     int first;   /* first patch index of its window */
-} rad__task_t;
+} rad__task_t;  /* one (shooter, window) pair */
 
 typedef struct rad__shoot {
     const rad_scene_t *rs;
@@ -666,8 +669,10 @@ typedef struct rad__shoot {
     const int *ids;
     rad_delta_t *d;
     double scale;        /* 2^exp */
-    rad__task_t *tasks;
-    double *partial;     /* per task: sum of f A (patch) or Omega V (light) */
+    rad__task_t *tasks;  /* the pairs, shooter by shooter, windows ascending */
+    int *by_window;      /* pair indices grouped by window, shooters in order */
+    int *window_first;   /* work item w: by_window[window_first[w] .. window_first[w + 1]) */
+    double *partial;     /* per pair: sum of f A (patch) or Omega V (light) */
     double *corr;        /* per shooter: 1, or the scale of the second pass */
     int mode;            /* 0: first pass; 1: corrections */
     rad__scratch_t **scratch;
@@ -685,8 +690,7 @@ static void rad__add(rad__shoot_t *sh, int r, vec3_t v, int mode, double c)
         int64_t q = (int64_t)a[k];
         if (mode)
             q = (int64_t)(a[k] * c) - q;
-        if (q != 0)
-            __atomic_fetch_add(&acc[k], q, __ATOMIC_RELAXED);
+        acc[k] += q; /* only this window's thread writes r (rad__task) */
     }
 }
 
@@ -936,15 +940,18 @@ static void rad__task(void *ud, int index, int thread)
 {
     rad__shoot_t *sh = ud;
     rad__scratch_t *sc = sh->scratch[thread];
-    const rad__task_t *t = &sh->tasks[index];
-    int id = sh->ids[t->shooter];
-    double c = sh->corr[t->shooter];
-    if (sh->mode && c == 1)
-        return; /* this shooter needs no correction */
-    if (id >= 0)
-        sh->partial[index] = rad__shoot_patch(sh, sc, id, t->first, sh->mode, c);
-    else
-        sh->partial[index] = rad__shoot_light(sh, sc, RAD_ID_LIGHT(id), t->first, sh->mode, c);
+    for (int k = sh->window_first[index]; k < sh->window_first[index + 1]; k++) {
+        int pair = sh->by_window[k];
+        const rad__task_t *t = &sh->tasks[pair];
+        int id = sh->ids[t->shooter];
+        double c = sh->corr[t->shooter];
+        if (sh->mode && c == 1)
+            continue; /* this shooter needs no correction */
+        if (id >= 0)
+            sh->partial[pair] = rad__shoot_patch(sh, sc, id, t->first, sh->mode, c);
+        else
+            sh->partial[pair] = rad__shoot_light(sh, sc, RAD_ID_LIGHT(id), t->first, sh->mode, c);
+    }
 }
 
 /* Append the tasks of shooter index si (id): the windows its ranges meet,
@@ -981,7 +988,7 @@ int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o,
     }
     if (n == 0)
         return 0;
-    rad__shoot_t sh = {rs, st, o, ids, d, ldexp(1.0, d->exp), NULL, NULL, NULL, 0, NULL};
+    rad__shoot_t sh = {rs, st, o, ids, d, ldexp(1.0, d->exp), NULL, NULL, NULL, NULL, NULL, 0, NULL};
     /* Tasks: (shooter, slice), shooters in the order given. */
     int ntasks = 0, cap = 0;
     int *task_first = rb_malloc(((size_t)n + 1) * sizeof *task_first);
@@ -990,17 +997,34 @@ int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o,
         rad__add_tasks(rs, o, i, ids[i], &sh.tasks, &ntasks, &cap);
     }
     task_first[n] = ntasks;
+    /* Group the pairs by window (a stable counting sort). */
+    int nwin = (st->npatches + RAD__CHUNK - 1) / RAD__CHUNK;
+    sh.window_first = rb_calloc((size_t)nwin + 2, sizeof *sh.window_first);
+    sh.by_window = rb_malloc((size_t)RB_MAX(ntasks, 1) * sizeof *sh.by_window);
+    for (int t = 0; t < ntasks; t++)
+        sh.window_first[sh.tasks[t].first / RAD__CHUNK + 2]++;
+    for (int w = 0; w < nwin; w++)
+        sh.window_first[w + 2] += sh.window_first[w + 1];
+    for (int t = 0; t < ntasks; t++)
+        sh.by_window[sh.window_first[sh.tasks[t].first / RAD__CHUNK + 1]++] = t;
+    /* Now window_first[w] .. window_first[w + 1] is window w; drop the
+     * empty windows from the work items. */
+    int nitems = 0;
+    for (int w = 0; w < nwin; w++)
+        if (sh.window_first[w + 1] > sh.window_first[w])
+            sh.window_first[nitems++] = sh.window_first[w];
+    sh.window_first[nitems] = ntasks;
     sh.partial = rb_calloc((size_t)RB_MAX(ntasks, 1), sizeof *sh.partial);
     sh.corr = rb_malloc((size_t)n * sizeof *sh.corr);
     for (int i = 0; i < n; i++)
         sh.corr[i] = 1;
-    int nt = RB_MAX(1, RB_MIN(threads_count(o->threads), ntasks));
+    int nt = RB_MAX(1, RB_MIN(threads_count(o->threads), nitems));
     sh.scratch = rb_malloc((size_t)nt * sizeof *sh.scratch);
     for (int i = 0; i < nt; i++) {
         sh.scratch[i] = rb_malloc(sizeof **sh.scratch);
         sh.scratch[i]->rays = 0;
     }
-    threads_run(ntasks, nt, rad__task, &sh);
+    threads_run(nitems, nt, rad__task, &sh);
 
     /* Shooters whose receivers would take more than they sent: a second
      * pass adds the corrections to c times the first pass. Sums in task
@@ -1023,7 +1047,7 @@ int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o,
     }
     if (ncorr) {
         sh.mode = 1;
-        threads_run(ntasks, nt, rad__task, &sh);
+        threads_run(nitems, nt, rad__task, &sh);
     }
     for (int i = 0; i < nt; i++) {
         d->rays += sh.scratch[i]->rays;
@@ -1031,6 +1055,8 @@ int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o,
     }
     free(sh.scratch);
     free(sh.tasks);
+    free(sh.by_window);
+    free(sh.window_first);
     free(sh.partial);
     free(sh.corr);
     free(task_first);
