@@ -477,7 +477,8 @@ int rad_delta_merge(rad_delta_t *dst, const rad_delta_t *src)
 
 /* atan2(y, x) for y >= 0, to about 1e-12 absolute: reduced to [0, 1] by
  * symmetry, then to |t| <= tan(pi/12) by atan(t) = pi/6 + atan((t sqrt3 - 1)
- * / (t + sqrt3)), then the Taylor series to t^17. The contour formula's
+ * / (t + sqrt3)) (with t = num / den, as one division), then the Taylor
+ * series to t^17. The contour formula's
  * shared edges cancel exactly whatever the accuracy (the same edge seen
  * from both polygons gives the same angle), so a closed room still sums to
  * 1 to rounding. */
@@ -485,10 +486,12 @@ static inline double rad__atan2(double y, double x)
 {
     double ax = fabs(x), base = 0;
     int swap = y > ax;
-    double t = swap ? ax / y : y / ax;
-    if (t > 0.26794919243112270) {
-        t = (t * 1.7320508075688772 - 1) / (t + 1.7320508075688772);
+    double num = swap ? ax : y, den = swap ? y : ax, t; /* t = num / den in [0, 1] */
+    if (num > 0.26794919243112270 * den) { /* t > tan(pi/12): one division either way */
+        t = (num * 1.7320508075688772 - den) / (num + den * 1.7320508075688772);
         base = M_PI / 6;
+    } else {
+        t = num / den;
     }
     double t2 = t * t;
     double a = base + t * (1 + t2 * (-1.0 / 3 + t2 * (1.0 / 5 + t2 * (-1.0 / 7 + t2 * (1.0 / 9 + t2 * (-1.0 / 11 +
@@ -576,10 +579,9 @@ static inline void rad__atan2_4(rad__v4 *out, const rad__v4 *py, const rad__v4 *
     rad__m4 neg = x < zero;
     rad__v4 ax = RAD__SEL(neg, -x, x);
     rad__m4 swap = y > ax;
-    rad__v4 t = RAD__SEL(swap, ax, y) / RAD__SEL(swap, y, ax);
-    rad__m4 big = t > 0.26794919243112270;
-    rad__v4 tr = (t * 1.7320508075688772 - 1) / (t + 1.7320508075688772);
-    t = RAD__SEL(big, tr, t);
+    rad__v4 num = RAD__SEL(swap, ax, y), den = RAD__SEL(swap, y, ax);
+    rad__m4 big = num > 0.26794919243112270 * den;
+    rad__v4 t = RAD__SEL(big, num * 1.7320508075688772 - den, num) / RAD__SEL(big, num + den * 1.7320508075688772, den);
     rad__v4 base = RAD__SEL(big, zero + M_PI / 6, zero);
     rad__v4 t2 = t * t;
     rad__v4 a = base + t * (1 + t2 * (-1.0 / 3 + t2 * (1.0 / 5 + t2 * (-1.0 / 7 + t2 * (1.0 / 9 + t2 * (-1.0 / 11 +
