@@ -5,8 +5,13 @@
  * patches (plus, once, every point light); each shooter visits the patches
  * of the leaves in its leaf's PVS, computes a form factor for those that
  * face it and traces visibility rays in batches (trace_occluded_many: one
- * sample point on the shooter to many receiver centres). The rays are the
- * cost; everything else is a few loads and multiplies per receiver.
+ * sample point on the shooter to many receiver centres). The rays should
+ * be the cost. Measured on the Cornell box (one thread, 1895 patches, 4
+ * rays per pair): the loop runs at ~69% of the tracer's own rate on the
+ * same batches (63% before the four-lane kernel and the window-owned
+ * sums); the rest is mostly the area kernel (~15% of the time, 13% of its
+ * receivers clipped at the horizon by ff_point_polygon) and the tracer
+ * wrapper's own setup is counted as tracing.
  *
  * Free visibility: a BSP cell is convex and empty, and a patch lies on the
  * boundary of the cell in front of it, so two patches of the same leaf (a
@@ -84,7 +89,8 @@
  * rad_apply walks shooters sorted and receivers by index.
  *
  * Memory: state 48 bytes per patch (radiance, unshot), a delta 24 (the
- * fixed point), per thread a batch of RAD__BATCH receivers; per leaf its
+ * fixed point, written without atomics: see RAD__CHUNK), per thread a
+ * batch of RAD__BATCH receivers and their candidates; per leaf its
  * PVS as patch ranges. Limits: at most RAD_MAX_VIS_RAYS rays per pair.
  */
 #include "rad.h"
@@ -642,7 +648,7 @@ void rad__ff_area_many(const vec3_t *p, const vec3_t *n, int m, const vec3_t *pt
  * list, so a shooter's sum of deliveries (partials added in window order)
  * is the same bits with or without the PVS: windows the PVS drops hold
  * only receivers that get exactly 0. */
-#define RAD__CHUNK 128
+#define RAD__CHUNK 256
 
 typedef struct rad__scratch {
     int idx[RAD__BATCH];
