@@ -524,13 +524,18 @@ double rad__ff_area(vec3_t p, vec3_t n, const vec3_t *pts, int np)
 {
     vec3_t r[FF_MAX_POINTS];
     double rr[FF_MAX_POINTS];
+    int below = 0, above = 0;
     for (int k = 0; k < np; k++) {
         r[k] = v3_sub(pts[k], p);
         rr[k] = v3_dot(r[k], r[k]);
         double h = v3_dot(n, r[k]);
-        if (h < 0 && h * h > RAD__HORIZON * rr[k])
-            return ff_point_polygon(p, n, pts, np);
+        below |= h < 0 && h * h > RAD__HORIZON * rr[k];
+        above |= h > 0;
     }
+    if (!above) /* on or below the horizon: nothing reaches p's front */
+        return 0;
+    if (below)
+        return ff_point_polygon(p, n, pts, np);
     double sum = 0;
     for (int k = 0; k < np; k++) {
         int k1 = k + 1 < np ? k + 1 : 0;
@@ -608,13 +613,14 @@ void rad__ff_area_many(const vec3_t *p, const vec3_t *n, int m, const vec3_t *pt
             px[l] = p[j].x, py[l] = p[j].y, pz[l] = p[j].z;
             nx[l] = n[j].x, ny[l] = n[j].y, nz[l] = n[j].z;
         }
-        rad__m4 bad = {0, 0, 0, 0};
+        rad__m4 bad = {0, 0, 0, 0}, above = {0, 0, 0, 0};
         rad__v4 x0 = pts[0].x - px, y0 = pts[0].y - py, z0 = pts[0].z - pz;
         rad__v4 rr0 = x0 * x0 + y0 * y0 + z0 * z0;
         rad__v4 ax = x0, ay = y0, az = z0, aa = rr0, sum = zero;
         for (int k = 0; k < np; k++) {
             rad__v4 h = nx * ax + ny * ay + nz * az;
             bad |= (h < zero) & (h * h > RAD__HORIZON * aa);
+            above |= h > zero;
             rad__v4 bx, by, bz, bb;
             if (k + 1 < np) {
                 bx = pts[k + 1].x - px, by = pts[k + 1].y - py, bz = pts[k + 1].z - pz;
@@ -635,7 +641,7 @@ void rad__ff_area_many(const vec3_t *p, const vec3_t *n, int m, const vec3_t *pt
         f = RAD__SEL(f < zero, zero, f);
         f = RAD__SEL(f > 1, zero + 1, f);
         for (int l = 0; l < 4 && j0 + l < m; l++)
-            out[j0 + l] = bad[l] ? ff_point_polygon(p[j0 + l], n[j0 + l], pts, np) : f[l];
+            out[j0 + l] = !above[l] ? 0 : bad[l] ? ff_point_polygon(p[j0 + l], n[j0 + l], pts, np) : f[l];
     }
 }
 
