@@ -5,8 +5,27 @@
  * patches (plus, once, every point light); each shooter visits the patches
  * of the leaves in its leaf's PVS, computes a form factor for those that
  * face it and traces visibility rays in batches (trace_occluded_many: one
- * sample point on the shooter to many receiver centres). The rays are the
- * cost; everything else is a few loads and multiplies per receiver.
+ * sample point on the shooter to many receiver centres). The rays should
+ * be the cost. Measured on the Cornell box (one thread, 1895 patches, 4
+ * rays per pair): the loop runs at ~69% of the tracer's own rate on the
+ * same batches (63% before the four-lane kernel and the window-owned
+ * sums); the rest is mostly the area kernel (~15% of the time, 13% of its
+ * receivers clipped at the horizon by ff_point_polygon) and the tracer
+ * wrapper's own setup is counted as tracing.
+ *
+ * Free visibility: a BSP cell is convex and empty, and a patch lies on the
+ * boundary of the cell in front of it, so two patches of the same leaf (a
+ * light and the patches of its leaf) see each other whole: V = 1 with no
+ * ray. Exact, not an estimate; on the Cornell box it saves a seventh of
+ * the rays.
+ *
+ * Shooter choice (RAD_SHOOTERS_AUTO, rad_select): a shot costs about as
+ * many rays whatever it carries, so a leaf whose best patch holds a
+ * negligible share of the unshot power does not shoot this iteration;
+ * measured on the Cornell box, skipping those below 0.3 of the largest
+ * halves the rays to a residual of 1e-3 with no loss of accuracy against a
+ * converged reference, and up to 4 strong patches per leaf shooting
+ * together cut the iterations from ~1700 to ~430.
  *
  * Form factors. What receiver r gets from shooter s, as a radiance-like
  * quantity q (irradiance / pi), per channel:
@@ -70,7 +89,8 @@
  * rad_apply walks shooters sorted and receivers by index.
  *
  * Memory: state 48 bytes per patch (radiance, unshot), a delta 24 (the
- * fixed point), per thread a batch of RAD__BATCH receivers; per leaf its
+ * fixed point, written without atomics: see RAD__CHUNK), per thread a
+ * batch of RAD__BATCH receivers and their candidates; per leaf its
  * PVS as patch ranges. Limits: at most RAD_MAX_VIS_RAYS rays per pair.
  */
 #include "rad.h"
@@ -81,6 +101,9 @@
 
 #include <assert.h>
 #include <math.h>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 #include <stdlib.h>
 #include <string.h>
 
@@ -92,6 +115,8 @@
 #define RAD__MARGIN (1 - 1e-12) /* deliveries scaled to at most this x shot */
 #define RAD__OVER 0.1            /* area method: over-count tolerated before scaling */
 #define RAD__SWAP 4.0           /* receiver / shooter area above which F is taken from the shooter */
+#define RAD__AUTO_FRAC 0.3      /* auto shooters: at least this share of the largest unshot power */
+#define RAD__AUTO_CAP 4         /* auto shooters: at most this many per leaf and iteration */
 
 struct rad_scene {
     const scene_t *s;
@@ -115,7 +140,7 @@ rad_opts_t rad_opts_default(void)
     rad_opts_t o = {
         .ff = RAD_FF_AREA,
         .vis_rays = 4,
-        .shooters_per_leaf = 1,
+        .shooters_per_leaf = RAD_SHOOTERS_AUTO,
         .threads = 0,
         .max_iterations = 0,
         .threshold = 1e-3,
@@ -133,7 +158,8 @@ int rad_opts_check(const rad_opts_t *o, rb_err_t *err)
     if (o->vis_rays < 1 || o->vis_rays > RAD_MAX_VIS_RAYS)
         return rb_err_set(err, RB_EINVAL, "rad: vis_rays must be in 1..%d (got %d)", RAD_MAX_VIS_RAYS,
                           o->vis_rays);
-    if (o->shooters_per_leaf < 1 || o->shooters_per_leaf > RAD_MAX_SHOOTERS_PER_LEAF)
+    if (o->shooters_per_leaf != RAD_SHOOTERS_AUTO &&
+        (o->shooters_per_leaf < 1 || o->shooters_per_leaf > RAD_MAX_SHOOTERS_PER_LEAF))
         return rb_err_set(err, RB_EINVAL, "rad: shooters_per_leaf must be in 1..%d (got %d)",
                           RAD_MAX_SHOOTERS_PER_LEAF, o->shooters_per_leaf);
     if (o->clamp != RAD_CLAMP_AUTO && o->clamp != RAD_CLAMP_NEVER && o->clamp != RAD_CLAMP_ALWAYS)
@@ -332,7 +358,8 @@ size_t rad_bytes_per_patch(void)
 
 int rad_select_max(const rad_scene_t *rs, const rad_opts_t *o)
 {
-    return rs->s->nlights + rs->nleaves * RB_MAX(o->shooters_per_leaf, 1);
+    int k = o->shooters_per_leaf == RAD_SHOOTERS_AUTO ? RAD__AUTO_CAP : o->shooters_per_leaf;
+    return rs->s->nlights + rs->nleaves * RB_MAX(k, 1);
 }
 
 static double rad__power(const rad_scene_t *rs, const rad_state_t *st, int i)
@@ -343,7 +370,25 @@ static double rad__power(const rad_scene_t *rs, const rad_state_t *st, int i)
 
 int rad_select(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o, int *out)
 {
-    int n = 0, k = RB_MAX(1, RB_MIN(o->shooters_per_leaf, RAD_MAX_SHOOTERS_PER_LEAF));
+    int n = 0, k;
+    double pfloor = 0;
+    if (o->shooters_per_leaf == RAD_SHOOTERS_AUTO) {
+        /* Only patches holding at least RAD__AUTO_FRAC of the largest
+         * unshot power shoot: a leaf whose best is negligible waits (its
+         * shot would cost as many rays as the best leaf's and move next
+         * to nothing), and a leaf with several strong patches shoots up
+         * to RAD__AUTO_CAP of them at once. */
+        double pmax = 0;
+        for (int i = 0; i < rs->ps->n; i++) {
+            double p = rad__power(rs, st, i);
+            if (p > pmax)
+                pmax = p;
+        }
+        k = RAD__AUTO_CAP;
+        pfloor = RAD__AUTO_FRAC * pmax;
+    } else {
+        k = RB_MAX(1, RB_MIN(o->shooters_per_leaf, RAD_MAX_SHOOTERS_PER_LEAF));
+    }
     for (int l = 0; l < rs->s->nlights; l++) {
         vec3_t I = rs->s->lights[l].intensity;
         if (!st->light_shot[l] && (I.x != 0 || I.y != 0 || I.z != 0))
@@ -355,7 +400,7 @@ int rad_select(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o
         int m = 0;
         for (int i = rs->ps->leaf_first[l]; i < rs->ps->leaf_first[l + 1]; i++) {
             double p = rad__power(rs, st, i);
-            if (!(p > 0))
+            if (!(p > 0) || p < pfloor)
                 continue;
             /* Insert keeping bp descending; equal powers keep index order
              * (strict comparison: an equal later index goes after). */
@@ -438,7 +483,8 @@ int rad_delta_merge(rad_delta_t *dst, const rad_delta_t *src)
 
 /* atan2(y, x) for y >= 0, to about 1e-12 absolute: reduced to [0, 1] by
  * symmetry, then to |t| <= tan(pi/12) by atan(t) = pi/6 + atan((t sqrt3 - 1)
- * / (t + sqrt3)), then the Taylor series to t^17. The contour formula's
+ * / (t + sqrt3)) (with t = num / den, as one division), then the Taylor
+ * series to t^17. The contour formula's
  * shared edges cancel exactly whatever the accuracy (the same edge seen
  * from both polygons gives the same angle), so a closed room still sums to
  * 1 to rounding. */
@@ -446,10 +492,12 @@ static inline double rad__atan2(double y, double x)
 {
     double ax = fabs(x), base = 0;
     int swap = y > ax;
-    double t = swap ? ax / y : y / ax;
-    if (t > 0.26794919243112270) {
-        t = (t * 1.7320508075688772 - 1) / (t + 1.7320508075688772);
+    double num = swap ? ax : y, den = swap ? y : ax, t; /* t = num / den in [0, 1] */
+    if (num > 0.26794919243112270 * den) { /* t > tan(pi/12): one division either way */
+        t = (num * 1.7320508075688772 - den) / (num + den * 1.7320508075688772);
         base = M_PI / 6;
+    } else {
+        t = num / den;
     }
     double t2 = t * t;
     double a = base + t * (1 + t2 * (-1.0 / 3 + t2 * (1.0 / 5 + t2 * (-1.0 / 7 + t2 * (1.0 / 9 + t2 * (-1.0 / 11 +
@@ -459,27 +507,44 @@ static inline double rad__atan2(double y, double x)
     return x < 0 ? M_PI - a : a;
 }
 
+/* A vertex this far below p's horizon (h^2 > RAD__HORIZON x |r|^2, h < 0)
+ * sends rad__ff_area to the clipping kernel; closer, it counts as on the
+ * horizon, where the contour formula is continuous (the part below is of
+ * second order in h). Patches that meet at a room's corner put vertices
+ * on each other's planes, a rounding error to either side. */
+#define RAD__HORIZON 1e-24
+
 /* ff_point_polygon(p, n, pts, np), faster where it is easy: when the whole
  * polygon is on or above p's horizon and p is well off every edge's line,
  * the contour formula needs no clipping and no contact limits, and is
  * evaluated here directly; otherwise ff_point_polygon decides. Agrees with
- * it to about 1e-12 (tested). */
+ * it to about 1e-12 (tested). rad__ff_area_many does the same operations
+ * in the same order four receivers at a time: change both together. */
 double rad__ff_area(vec3_t p, vec3_t n, const vec3_t *pts, int np)
 {
     vec3_t r[FF_MAX_POINTS];
+    double rr[FF_MAX_POINTS];
+    int below = 0, above = 0;
     for (int k = 0; k < np; k++) {
         r[k] = v3_sub(pts[k], p);
-        if (v3_dot(n, r[k]) < 0)
-            return ff_point_polygon(p, n, pts, np);
+        rr[k] = v3_dot(r[k], r[k]);
+        double h = v3_dot(n, r[k]);
+        below |= h < 0 && h * h > RAD__HORIZON * rr[k];
+        above |= h > 0;
     }
+    if (!above) /* on or below the horizon: nothing reaches p's front */
+        return 0;
+    if (below)
+        return ff_point_polygon(p, n, pts, np);
     double sum = 0;
     for (int k = 0; k < np; k++) {
-        vec3_t a = r[k], b = r[k + 1 < np ? k + 1 : 0];
+        int k1 = k + 1 < np ? k + 1 : 0;
+        vec3_t a = r[k], b = r[k1];
         vec3_t c = v3_cross(a, b);
         double c2 = v3_dot(c, c);
         /* sin^2 of the angle the edge subtends below 1e-20: p is on (or
          * next to) the edge's line, where the contact limits apply. */
-        if (!(c2 > 1e-20 * v3_dot(a, a) * v3_dot(b, b)))
+        if (!(c2 > 1e-20 * rr[k] * rr[k1]))
             return ff_point_polygon(p, n, pts, np);
         double lc = sqrt(c2);
         sum += rad__atan2(lc, v3_dot(a, b)) * (v3_dot(n, c) / lc);
@@ -488,13 +553,108 @@ double rad__ff_area(vec3_t p, vec3_t n, const vec3_t *pts, int np)
     return f < 0 ? 0 : f > 1 ? 1 : f;
 }
 
-/* Receivers are visited in windows of RAD__CHUNK patch indices, one task
- * per (shooter, window) that meets the shooter's ranges, so that even an
- * iteration with few shooters keeps every thread busy. Windows are fixed
- * in index space, not in the range list, so a shooter's sum of deliveries
- * (partials added in window order) is the same bits with or without the
- * PVS: windows the PVS drops hold only receivers that get exactly 0. */
-#define RAD__CHUNK 512
+/* Four lanes of doubles and their masks (GCC/Clang vector extensions:
+ * element-wise IEEE operations, so each lane gets the bits the scalar code
+ * would; compiled for AVX2 where the CPU has it, else as SSE2 pairs, with
+ * the same results, since neither contracts into FMA under -std=c11). */
+typedef double rad__v4 __attribute__((vector_size(32)));
+typedef long long rad__m4 __attribute__((vector_size(32)));
+
+/* Lane-wise m ? a : b (C has no ?: on vectors). Helpers take pointers:
+ * 32-byte vectors passed by value would draw GCC's ABI note. */
+#define RAD__SEL(m, a, b) ((rad__v4)(((rad__m4)(a) & (m)) | ((rad__m4)(b) & ~(m))))
+
+/* Lane-wise sqrt (correctly rounded, as sqrt is). On x86-64 as two SSE2
+ * vector square roots, valid in both clones below: lane by lane, the
+ * store-to-load round trip cost more than all of the kernel's divisions. */
+static inline void rad__sqrt4(rad__v4 *x)
+{
+#if defined(__SSE2__)
+    __m128d lo = {(*x)[0], (*x)[1]}, hi = {(*x)[2], (*x)[3]};
+    lo = _mm_sqrt_pd(lo);
+    hi = _mm_sqrt_pd(hi);
+    rad__v4 r = {lo[0], lo[1], hi[0], hi[1]};
+    *x = r;
+#else
+    for (int l = 0; l < 4; l++)
+        (*x)[l] = sqrt((*x)[l]);
+#endif
+}
+
+/* *a = rad__atan2(y, x) on four lanes (y >= 0), both branches computed
+ * and selected. */
+static inline void rad__atan2_4(rad__v4 *out, const rad__v4 *py, const rad__v4 *px)
+{
+    const rad__v4 zero = {0, 0, 0, 0};
+    rad__v4 y = *py, x = *px;
+    rad__m4 neg = x < zero;
+    rad__v4 ax = RAD__SEL(neg, -x, x);
+    rad__m4 swap = y > ax;
+    rad__v4 num = RAD__SEL(swap, ax, y), den = RAD__SEL(swap, y, ax);
+    rad__m4 big = num > 0.26794919243112270 * den;
+    rad__v4 t = RAD__SEL(big, num * 1.7320508075688772 - den, num) / RAD__SEL(big, num + den * 1.7320508075688772, den);
+    rad__v4 base = RAD__SEL(big, zero + M_PI / 6, zero);
+    rad__v4 t2 = t * t;
+    rad__v4 a = base + t * (1 + t2 * (-1.0 / 3 + t2 * (1.0 / 5 + t2 * (-1.0 / 7 + t2 * (1.0 / 9 + t2 * (-1.0 / 11 +
+                t2 * (1.0 / 13 + t2 * (-1.0 / 15 + t2 * (1.0 / 17)))))))));
+    a = RAD__SEL(swap, M_PI / 2 - a, a);
+    *out = RAD__SEL(neg, M_PI - a, a);
+}
+
+/* out[j] = rad__ff_area(p[j], n[j], pts, np) for j < m, bit for bit. */
+__attribute__((target_clones("avx2", "default")))
+void rad__ff_area_many(const vec3_t *p, const vec3_t *n, int m, const vec3_t *pts, int np, double *out)
+{
+    const rad__v4 zero = {0, 0, 0, 0};
+    for (int j0 = 0; j0 < m; j0 += 4) {
+        rad__v4 px, py, pz, nx, ny, nz;
+        for (int l = 0; l < 4; l++) {
+            int j = j0 + l < m ? j0 + l : m - 1; /* pad with the last */
+            px[l] = p[j].x, py[l] = p[j].y, pz[l] = p[j].z;
+            nx[l] = n[j].x, ny[l] = n[j].y, nz[l] = n[j].z;
+        }
+        rad__m4 bad = {0, 0, 0, 0}, above = {0, 0, 0, 0};
+        rad__v4 x0 = pts[0].x - px, y0 = pts[0].y - py, z0 = pts[0].z - pz;
+        rad__v4 rr0 = x0 * x0 + y0 * y0 + z0 * z0;
+        rad__v4 ax = x0, ay = y0, az = z0, aa = rr0, sum = zero;
+        for (int k = 0; k < np; k++) {
+            rad__v4 h = nx * ax + ny * ay + nz * az;
+            bad |= (h < zero) & (h * h > RAD__HORIZON * aa);
+            above |= h > zero;
+            rad__v4 bx, by, bz, bb;
+            if (k + 1 < np) {
+                bx = pts[k + 1].x - px, by = pts[k + 1].y - py, bz = pts[k + 1].z - pz;
+                bb = bx * bx + by * by + bz * bz;
+            } else {
+                bx = x0, by = y0, bz = z0, bb = rr0;
+            }
+            rad__v4 cx = ay * bz - az * by, cy = az * bx - ax * bz, cz = ax * by - ay * bx;
+            rad__v4 c2 = cx * cx + cy * cy + cz * cz;
+            bad |= ~(c2 > 1e-20 * aa * bb);
+            rad__v4 lc = c2, d = ax * bx + ay * by + az * bz, at;
+            rad__sqrt4(&lc);
+            rad__atan2_4(&at, &lc, &d);
+            sum += at * ((nx * cx + ny * cy + nz * cz) / lc);
+            ax = bx, ay = by, az = bz, aa = bb;
+        }
+        rad__v4 f = -sum * (0.5 / M_PI);
+        f = RAD__SEL(f < zero, zero, f);
+        f = RAD__SEL(f > 1, zero + 1, f);
+        for (int l = 0; l < 4 && j0 + l < m; l++)
+            out[j0 + l] = !above[l] ? 0 : bad[l] ? ff_point_polygon(p[j0 + l], n[j0 + l], pts, np) : f[l];
+    }
+}
+
+/* Receivers are visited in windows of RAD__CHUNK patch indices. A work
+ * item is one window with every (shooter, window) pair that meets it, the
+ * shooters in the order given: only the thread that holds a window writes
+ * its receivers' sums (plain adds, no atomics, no per-thread copies), and
+ * windows are small enough that even an iteration with one shooter keeps
+ * every thread busy. Windows are fixed in index space, not in the range
+ * list, so a shooter's sum of deliveries (partials added in window order)
+ * is the same bits with or without the PVS: windows the PVS drops hold
+ * only receivers that get exactly 0. */
+#define RAD__CHUNK 256
 
 typedef struct rad__scratch {
     int idx[RAD__BATCH];
@@ -504,13 +664,17 @@ typedef struct rad__scratch {
     uint8_t out[RAD__BATCH * RAD_MAX_VIS_RAYS]; /* sample k of receiver j: out[k * m + j] */
     vec3_t pts[RAD__LIGHT_POINTS]; /* light: sample points of a batch of receivers */
     vec3_t samples[RAD_MAX_VIS_RAYS];
+    int cand_idx[RAD__BATCH];  /* area method: receivers waiting for their form factor */
+    vec3_t cand_c[RAD__BATCH], cand_n[RAD__BATCH];
+    double cand_f[RAD__BATCH];
+    int ncand;
     uint64_t rays;
 } rad__scratch_t;
 
 typedef struct rad__task {
     int shooter; /* index into ids */
     int first;   /* first patch index of its window */
-} rad__task_t;
+} rad__task_t;  /* one (shooter, window) pair */
 
 typedef struct rad__shoot {
     const rad_scene_t *rs;
@@ -519,8 +683,10 @@ typedef struct rad__shoot {
     const int *ids;
     rad_delta_t *d;
     double scale;        /* 2^exp */
-    rad__task_t *tasks;
-    double *partial;     /* per task: sum of f A (patch) or Omega V (light) */
+    rad__task_t *tasks;  /* the pairs, shooter by shooter, windows ascending */
+    int *by_window;      /* pair indices grouped by window, shooters in order */
+    int *window_first;   /* work item w: by_window[window_first[w] .. window_first[w + 1]) */
+    double *partial;     /* per pair: sum of f A (patch) or Omega V (light) */
     double *corr;        /* per shooter: 1, or the scale of the second pass */
     int mode;            /* 0: first pass; 1: corrections */
     rad__scratch_t **scratch;
@@ -533,11 +699,12 @@ static void rad__add(rad__shoot_t *sh, int r, vec3_t v, int mode, double c)
     double a[3] = {v.x * sh->scale, v.y * sh->scale, v.z * sh->scale};
     int64_t *acc = &sh->d->acc[3 * (size_t)r];
     for (int k = 0; k < 3; k++) {
-        int64_t q = (int64_t)floor(a[k]);
+        /* a >= 0 (unshot and f are), so truncation is floor. */
+        assert(a[k] >= 0);
+        int64_t q = (int64_t)a[k];
         if (mode)
-            q = (int64_t)floor(a[k] * c) - q;
-        if (q != 0)
-            __atomic_fetch_add(&acc[k], q, __ATOMIC_RELAXED);
+            q = (int64_t)(a[k] * c) - q;
+        acc[k] += q; /* only this window's thread writes r (rad__task) */
     }
 }
 
@@ -604,6 +771,44 @@ static double rad__flush_patch(rad__shoot_t *sh, rad__scratch_t *sc, int m, int 
         }                                                                     \
     } while (0)
 
+/* Receiver i with form factor f from the shooter: delivered at once if it
+ * shares the shooter's cell, else queued for rays (flushing full batches).
+ * Returns what was delivered (sum of f A). */
+static double rad__receive(rad__shoot_t *sh, rad__scratch_t *sc, int *m, int nsamp, const patch_t *P, vec3_t u,
+                           int i, double f, int mode, double c)
+{
+    const patch_t *R = &sh->rs->ps->p[i];
+    if (!(f > 0))
+        return 0;
+    if (R->leaf == P->leaf) {
+        /* The same cell: convex and empty, with both patches on its
+         * boundary, so every segment between them is clear. */
+        rad__add(sh, i, v3_scale(u, f), mode, c);
+        return f * R->area;
+    }
+    sc->idx[*m] = i;
+    sc->f[*m] = f;
+    sc->tgt[*m] = R->c;
+    if (++*m < RAD__BATCH)
+        return 0;
+    *m = 0;
+    return rad__flush_patch(sh, sc, RAD__BATCH, nsamp, P, u, mode, c);
+}
+
+/* The queued area-method receivers: their form factors four at a time,
+ * then on to rad__receive. */
+static double rad__flush_candidates(rad__shoot_t *sh, rad__scratch_t *sc, int *m, int nsamp, const patch_t *P,
+                                    vec3_t u, int mode, double c)
+{
+    const vec3_t *pts = &sh->rs->ps->pts[P->first];
+    rad__ff_area_many(sc->cand_c, sc->cand_n, sc->ncand, pts, P->npts, sc->cand_f);
+    double sum = 0;
+    for (int j = 0; j < sc->ncand; j++)
+        sum += rad__receive(sh, sc, m, nsamp, P, u, sc->cand_idx[j], sc->cand_f[j], mode, c);
+    sc->ncand = 0;
+    return sum;
+}
+
 static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int s, int first, int mode, double c)
 {
     const rad_scene_t *rs = sh->rs;
@@ -623,6 +828,7 @@ static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int s, int 
     double ds = v3_dot(P->n, P->c), eps = rs->eps, sum = 0;
     const int(*r)[2];
     int nr, m = 0;
+    sc->ncand = 0;
     rad__ranges(rs, sh->o->no_pvs, P->leaf, &r, &nr);
     RAD__FOR_WINDOW(r, nr, first, i, {
         const patch_t *R = &ps->p[i];
@@ -630,24 +836,24 @@ static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int s, int 
          * nothing from either kernel. */
         if (i == s || v3_dot(P->n, R->c) - ds <= eps)
             continue;
-        double f;
-        if (!area)
-            f = fmin(1.0, ff_point_point(R->c, R->n, P->c, P->n, P->area));
-        else if (R->area <= RAD__SWAP * P->area)
-            f = rad__ff_area(R->c, R->n, pts, P->npts);
-        else /* a receiver much larger than the shooter: from the
-              * shooter's centre, by reciprocity (see the file comment) */
-            f = rad__ff_area(P->c, P->n, &ps->pts[R->first], R->npts) * (P->area / R->area);
-        if (!(f > 0))
-            continue;
-        sc->idx[m] = i;
-        sc->f[m] = f;
-        sc->tgt[m] = R->c;
-        if (++m == RAD__BATCH) {
-            sum += rad__flush_patch(sh, sc, m, nsamp, P, u, mode, c);
-            m = 0;
+        if (!area) {
+            sum += rad__receive(sh, sc, &m, nsamp, P, u, i,
+                                fmin(1.0, ff_point_point(R->c, R->n, P->c, P->n, P->area)), mode, c);
+        } else if (R->area > RAD__SWAP * P->area) {
+            /* a receiver much larger than the shooter: from the
+             * shooter's centre, by reciprocity (see the file comment) */
+            double f = rad__ff_area(P->c, P->n, &ps->pts[R->first], R->npts) * (P->area / R->area);
+            sum += rad__receive(sh, sc, &m, nsamp, P, u, i, f, mode, c);
+        } else {
+            sc->cand_idx[sc->ncand] = i;
+            sc->cand_c[sc->ncand] = R->c;
+            sc->cand_n[sc->ncand] = R->n;
+            if (++sc->ncand == RAD__BATCH)
+                sum += rad__flush_candidates(sh, sc, &m, nsamp, P, u, mode, c);
         }
     });
+    if (sc->ncand)
+        sum += rad__flush_candidates(sh, sc, &m, nsamp, P, u, mode, c);
     if (m)
         sum += rad__flush_patch(sh, sc, m, nsamp, P, u, mode, c);
     return sum;
@@ -723,6 +929,12 @@ static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int 
         double om = rad__solid_angle(x, &ps->pts[R->first], R->npts);
         if (!(om > 0))
             continue;
+        if (R->leaf == rs->light_leaf[l]) {
+            /* In the light's own (convex, empty) cell: nothing between. */
+            sum += om;
+            rad__add(sh, i, v3_scale(I, om / (M_PI * R->area)), mode, c);
+            continue;
+        }
         uint64_t key = rng_hash(sh->o->seed, (uint64_t)sh->st->iteration, (uint64_t)(int64_t)RAD_LIGHT_ID(l),
                                 (uint64_t)i, RAD__PURPOSE_LIGHT);
         ff_sample_polygon(&ps->pts[R->first], R->npts, K, key, &sc->pts[m * K]);
@@ -742,15 +954,18 @@ static void rad__task(void *ud, int index, int thread)
 {
     rad__shoot_t *sh = ud;
     rad__scratch_t *sc = sh->scratch[thread];
-    const rad__task_t *t = &sh->tasks[index];
-    int id = sh->ids[t->shooter];
-    double c = sh->corr[t->shooter];
-    if (sh->mode && c == 1)
-        return; /* this shooter needs no correction */
-    if (id >= 0)
-        sh->partial[index] = rad__shoot_patch(sh, sc, id, t->first, sh->mode, c);
-    else
-        sh->partial[index] = rad__shoot_light(sh, sc, RAD_ID_LIGHT(id), t->first, sh->mode, c);
+    for (int k = sh->window_first[index]; k < sh->window_first[index + 1]; k++) {
+        int pair = sh->by_window[k];
+        const rad__task_t *t = &sh->tasks[pair];
+        int id = sh->ids[t->shooter];
+        double c = sh->corr[t->shooter];
+        if (sh->mode && c == 1)
+            continue; /* this shooter needs no correction */
+        if (id >= 0)
+            sh->partial[pair] = rad__shoot_patch(sh, sc, id, t->first, sh->mode, c);
+        else
+            sh->partial[pair] = rad__shoot_light(sh, sc, RAD_ID_LIGHT(id), t->first, sh->mode, c);
+    }
 }
 
 /* Append the tasks of shooter index si (id): the windows its ranges meet,
@@ -787,7 +1002,7 @@ int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o,
     }
     if (n == 0)
         return 0;
-    rad__shoot_t sh = {rs, st, o, ids, d, ldexp(1.0, d->exp), NULL, NULL, NULL, 0, NULL};
+    rad__shoot_t sh = {rs, st, o, ids, d, ldexp(1.0, d->exp), NULL, NULL, NULL, NULL, NULL, 0, NULL};
     /* Tasks: (shooter, slice), shooters in the order given. */
     int ntasks = 0, cap = 0;
     int *task_first = rb_malloc(((size_t)n + 1) * sizeof *task_first);
@@ -796,17 +1011,34 @@ int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o,
         rad__add_tasks(rs, o, i, ids[i], &sh.tasks, &ntasks, &cap);
     }
     task_first[n] = ntasks;
+    /* Group the pairs by window (a stable counting sort). */
+    int nwin = (st->npatches + RAD__CHUNK - 1) / RAD__CHUNK;
+    sh.window_first = rb_calloc((size_t)nwin + 2, sizeof *sh.window_first);
+    sh.by_window = rb_malloc((size_t)RB_MAX(ntasks, 1) * sizeof *sh.by_window);
+    for (int t = 0; t < ntasks; t++)
+        sh.window_first[sh.tasks[t].first / RAD__CHUNK + 2]++;
+    for (int w = 0; w < nwin; w++)
+        sh.window_first[w + 2] += sh.window_first[w + 1];
+    for (int t = 0; t < ntasks; t++)
+        sh.by_window[sh.window_first[sh.tasks[t].first / RAD__CHUNK + 1]++] = t;
+    /* Now window_first[w] .. window_first[w + 1] is window w; drop the
+     * empty windows from the work items. */
+    int nitems = 0;
+    for (int w = 0; w < nwin; w++)
+        if (sh.window_first[w + 1] > sh.window_first[w])
+            sh.window_first[nitems++] = sh.window_first[w];
+    sh.window_first[nitems] = ntasks;
     sh.partial = rb_calloc((size_t)RB_MAX(ntasks, 1), sizeof *sh.partial);
     sh.corr = rb_malloc((size_t)n * sizeof *sh.corr);
     for (int i = 0; i < n; i++)
         sh.corr[i] = 1;
-    int nt = RB_MAX(1, RB_MIN(threads_count(o->threads), ntasks));
+    int nt = RB_MAX(1, RB_MIN(threads_count(o->threads), nitems));
     sh.scratch = rb_malloc((size_t)nt * sizeof *sh.scratch);
     for (int i = 0; i < nt; i++) {
         sh.scratch[i] = rb_malloc(sizeof **sh.scratch);
         sh.scratch[i]->rays = 0;
     }
-    threads_run(ntasks, nt, rad__task, &sh);
+    threads_run(nitems, nt, rad__task, &sh);
 
     /* Shooters whose receivers would take more than they sent: a second
      * pass adds the corrections to c times the first pass. Sums in task
@@ -829,7 +1061,7 @@ int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o,
     }
     if (ncorr) {
         sh.mode = 1;
-        threads_run(ntasks, nt, rad__task, &sh);
+        threads_run(nitems, nt, rad__task, &sh);
     }
     for (int i = 0; i < nt; i++) {
         d->rays += sh.scratch[i]->rays;
@@ -837,6 +1069,8 @@ int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o,
     }
     free(sh.scratch);
     free(sh.tasks);
+    free(sh.by_window);
+    free(sh.window_first);
     free(sh.partial);
     free(sh.corr);
     free(task_first);
@@ -941,15 +1175,16 @@ int rad_solve(const rad_scene_t *rs, rad_state_t *st, const rad_opts_t *o, rad_p
     double t0 = rb_now();
     for (;;) {
         if (rad_residual(st) < o->threshold)
-            return RAD_CONVERGED;
+            break;
         if (o->max_iterations > 0 && st->iteration >= o->max_iterations)
             return RAD_MAX_ITERATIONS;
         int n = rad_iterate(rs, st, o);
         if (n < 0)
             return n;
         if (n == 0)
-            return RAD_CONVERGED;
+            break;
         if (cb && cb(ud, st->iteration, rad_residual(st), st->rays, rb_now() - t0))
             return RAD_STOPPED;
     }
+    return RAD_CONVERGED;
 }
