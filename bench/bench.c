@@ -5,6 +5,9 @@
  *   radbake-bench [--sizes N,N,...] [--quick] [--runs N] [--csv FILE]
  *                 [--pvs-limit N] [--segments N] [--threads N] [--seed S]
  *                 [--seg-dist U] [--budget S] [--no-samples] [--scenes-dir DIR]
+ *                 [--no-geometry] [--no-bake] [--bake-sizes N,N,...|none]
+ *                 [--bake-full N] [--bake-cap-patches N] [--bake-cap N]
+ *                 [--bake-budget S] [--bake-rays N]
  *
  * Per scene: BSP build (nodes, leaves, splits, depth), portals, PVS (time,
  * density; skipped above --pvs-limit polygons), then occlusion throughput of
@@ -18,6 +21,9 @@
  * other's polygon: the pairs radiosity asks about). Every backend traces the same set, so their
  * answers are compared segment by segment (brute force is the reference on
  * small scenes, on a prefix of the set).
+ *
+ * Then the radiosity bake (bench_bake.c): the Cornell box and generated
+ * levels sized by patch count, solved on one thread and on all threads.
  *
  * Every timing is the median of --runs runs; a measure whose runs add up to
  * more than --budget seconds stops early, and its row says how many runs it
@@ -35,6 +41,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "bench.h"
 #include "bsp.h"
 #include "genlevel.h"
 #include "obj.h"
@@ -45,8 +52,6 @@
 #include "threads.h"
 #include "trace.h"
 
-#define BENCH_MAX_SIZES 32
-#define BENCH_MAX_RUNS 101
 #define SEG_GROUP 16 /* targets per origin: one shooter, many receivers */
 #define BRUTE_MAX_POLYS 5000
 #define BRUTE_MAX_SEGS 20000
@@ -59,61 +64,18 @@
 #define TARGET_PVS_LEAVES_HI 4000
 #define LEVEL_SIZED_POLYS 1000    /* below this a scene is not "level-sized" */
 
-/* ---- options ------------------------------------------------------------- */
-
-typedef struct bench_opts {
-    int sizes[BENCH_MAX_SIZES];
-    int nsizes;
-    int runs;
-    const char *csv;
-    int pvs_limit;
-    int segments;
-    int threads;
-    unsigned seed;
-    double seg_dist;
-    double budget;
-    int samples;
-    const char *scenes_dir;
-} bench_opts_t;
-
-/* ---- result rows --------------------------------------------------------- */
-
-typedef struct bench_row {
-    char scene[48];
-    int polys;
-    char measure[40];
-    double value;
-    int has_value;
-    char unit[12];
-    int runs;
-    char target[24];
-    char status[8];   /* "ok", "MISS" or "" when no target applies */
-    char note[320];
-} bench_row_t;
-
-typedef struct bench {
-    bench_opts_t o;
-    int nthreads;
-    bench_row_t *rows;
-    int nrows, cap_rows;
-    const char *scene;   /* current scene's name and size, for new rows */
-    int polys;
-    int failures;
-    int defer_print;     /* set while a row is being completed */
-} bench_t;
-
 /* Human form of a value for the table; the CSV keeps the raw number. */
 static void bench_fmt_value(const bench_row_t *r, char *buf, size_t n)
 {
     if (!r->has_value) {
         snprintf(buf, n, "-");
-    } else if (!strcmp(r->unit, "seg/s")) {
+    } else if (!strcmp(r->unit, "seg/s") || !strcmp(r->unit, "rays/s")) {
         snprintf(buf, n, "%.3f M", r->value / 1e6);
     } else if (!strcmp(r->unit, "bytes")) {
         snprintf(buf, n, "%.2f MiB", r->value / (1024.0 * 1024.0));
     } else if (!strcmp(r->unit, "s")) {
         snprintf(buf, n, "%.4g", r->value);
-    } else if (!strcmp(r->unit, "fraction")) {
+    } else if (!strcmp(r->unit, "fraction") || !strcmp(r->unit, "ratio")) {
         snprintf(buf, n, "%.4f", r->value);
     } else if (r->value == floor(r->value) && fabs(r->value) < 1e15) {
         snprintf(buf, n, "%.0f", r->value);
@@ -122,7 +84,7 @@ static void bench_fmt_value(const bench_row_t *r, char *buf, size_t n)
     }
 }
 
-static void bench_print_header(void)
+void bench_print_header(void)
 {
     printf("%-14s %8s  %-30s %14s %-9s %4s  %-16s %-5s %s\n", "scene", "polys", "measure", "value", "unit",
            "runs", "target", "", "note");
@@ -139,7 +101,7 @@ static void bench_print_row(const bench_row_t *r)
 }
 
 /* Add (and print) a row. value NAN means "no value" (a skipped measure). */
-static bench_row_t *bench_row(bench_t *B, const char *measure, double value, const char *unit, int runs,
+bench_row_t *bench_row(bench_t *B, const char *measure, double value, const char *unit, int runs,
                               const char *note)
 {
     rb_grow(&B->rows, &B->cap_rows, B->nrows + 1, sizeof *B->rows);
@@ -160,7 +122,7 @@ static bench_row_t *bench_row(bench_t *B, const char *measure, double value, con
 
 /* The same with a target: met when value >= goal (higher_better) or
  * value <= goal; applies = 0 shows the target without judging. */
-static void bench_row_target(bench_t *B, const char *measure, double value, const char *unit, int runs,
+void bench_row_target(bench_t *B, const char *measure, double value, const char *unit, int runs,
                              const char *target, double goal, int higher_better, int applies, const char *note)
 {
     B->defer_print = 1;
@@ -231,21 +193,26 @@ static int bench_cmp_double(const void *a, const void *b)
     return (x > y) - (x < y);
 }
 
-static double bench_median(double *v, int n)
+double bench_median(double *v, int n)
 {
     qsort(v, (size_t)n, sizeof *v, bench_cmp_double);
     return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
 }
 
 /* Should another run of a measure happen, given the times so far? */
-static int bench_more(const bench_t *B, const double *t, int n)
+int bench_more_budget(const bench_t *B, const double *t, int n, double budget)
 {
     if (n >= B->o.runs)
         return 0;
     double sum = 0;
     for (int i = 0; i < n; i++)
         sum += t[i];
-    return n == 0 || sum < B->o.budget;
+    return n == 0 || sum < budget;
+}
+
+static int bench_more(const bench_t *B, const double *t, int n)
+{
+    return bench_more_budget(B, t, n, B->o.budget);
 }
 
 static void bench_runs_note(const bench_t *B, int runs, char *buf, size_t n)
@@ -731,7 +698,7 @@ static void bench_scene(bench_t *B, const char *name, scene_t *s, double gen_s)
 
 /* ---- summary ------------------------------------------------------------- */
 
-static const bench_row_t *bench_find(const bench_t *B, const char *scene, const char *measure)
+const bench_row_t *bench_find(const bench_t *B, const char *scene, const char *measure)
 {
     for (int i = 0; i < B->nrows; i++)
         if (!strcmp(B->rows[i].scene, scene) && !strcmp(B->rows[i].measure, measure) && B->rows[i].has_value)
@@ -777,6 +744,52 @@ static void bench_summary(const bench_t *B)
     }
 }
 
+/* The geometry part: the generated levels of --sizes, then the samples. */
+static void bench_geometry(bench_t *B)
+{
+    char names[BENCH_MAX_SIZES][32];
+    for (int k = 0; k < B->o.nsizes; k++) {
+        scene_t *s = scene_new();
+        rb_err_t err = {{0}};
+        genlevel_opts_t go = {.target_polys = B->o.sizes[k], .seed = B->o.seed};
+        snprintf(names[k], sizeof names[k], "gen-%d", B->o.sizes[k]);
+        double t0 = rb_now();
+        int rc = genlevel_build(s, &go, &err);
+        double gen_s = rb_now() - t0;
+        if (rc < 0) {
+            B->scene = names[k];
+            B->polys = 0;
+            bench_row(B, "genlevel_s", NAN, "s", 0, err.msg);
+            B->failures++;
+        } else {
+            bench_scene(B, names[k], s, gen_s);
+        }
+        scene_free(s);
+    }
+    if (B->o.samples) {
+        static const char *samples[][2] = {{"cornell", "scenes/cornell/CornellBox-Original.obj"},
+                                           {"rooms", "scenes/rooms/rooms.obj"}};
+        for (size_t k = 0; k < RB_COUNTOF(samples); k++) {
+            char path[4096];
+            snprintf(path, sizeof path, "%s/%s", B->o.scenes_dir, samples[k][1]);
+            scene_t *s = scene_new();
+            rb_err_t err = {{0}};
+            /* obj_load leaves scene_finish (bounds, duplicates) to the caller. */
+            if (obj_load(s, path, &err) < 0 || scene_finish(s, &err) < 0) {
+                B->scene = samples[k][0];
+                B->polys = 0;
+                char note[300];
+                snprintf(note, sizeof note, "skipped: %s", err.msg);
+                bench_row(B, "load", NAN, "", 0, note);
+            } else {
+                bench_scene(B, samples[k][0], s, -1);
+            }
+            scene_free(s);
+        }
+    }
+
+}
+
 /* ---- main ---------------------------------------------------------------- */
 
 static void usage(FILE *f)
@@ -794,7 +807,18 @@ static void usage(FILE *f)
             "  --seg-dist U      longest segment (default 24: three room sizes)\n"
             "  --budget S        stop repeating a measure after S seconds (default 60)\n"
             "  --no-samples      skip the sample scenes\n"
-            "  --scenes-dir DIR  where scenes/ is (default .)\n");
+            "  --scenes-dir DIR  where scenes/ is (default .)\n"
+            "  --no-geometry     skip the geometry part (BSP, portals, PVS, tracing)\n"
+            "  --no-bake         skip the bake part (radiosity solves)\n"
+            "  --bake-sizes N,.. generated levels for the bake, in patches (default 1000,5000,20000,50000,200000;\n"
+            "                    'none': the Cornell box only)\n"
+            "  --bake-full N     levels above N patches are solved to 1e-2 only (default 5000)\n"
+            "  --bake-cap-patches N  above N patches the 1-thread solve is capped (default 20000)\n"
+            "  --bake-cap N      that cap, in iterations (default 10)\n"
+            "  --bake-budget S   stop repeating a solve after S seconds (default 20)\n"
+            "  --bake-rays N     rays of the raw trace reference (default 2000000)\n"
+            "  --quick           also: bake sizes 300,1000, Cornell at twice the default patch size,\n"
+            "                    200000 raw rays\n");
 }
 
 static int parse_long(const char *s, long lo, long hi, long *out)
@@ -818,20 +842,34 @@ static int parse_double(const char *s, double lo, double hi, double *out)
     return 0;
 }
 
-static int parse_sizes(const char *s, bench_opts_t *o)
+static int parse_list(const char *s, int *out, int *count)
 {
-    o->nsizes = 0;
+    *count = 0;
     char buf[512];
     if (strlen(s) >= sizeof buf)
         return -1;
     strcpy(buf, s);
     for (char *tok = strtok(buf, ","); tok; tok = strtok(NULL, ",")) {
         long v;
-        if (o->nsizes >= BENCH_MAX_SIZES || parse_long(tok, 1, 20000000, &v))
+        if (*count >= BENCH_MAX_SIZES || parse_long(tok, 1, 20000000, &v))
             return -1;
-        o->sizes[o->nsizes++] = (int)v;
+        out[(*count)++] = (int)v;
     }
-    return o->nsizes > 0 ? 0 : -1;
+    return *count > 0 ? 0 : -1;
+}
+
+static int parse_sizes(const char *s, bench_opts_t *o)
+{
+    return parse_list(s, o->sizes, &o->nsizes);
+}
+
+static int parse_bake_sizes(const char *s, bench_opts_t *o)
+{
+    if (!strcmp(s, "none")) {
+        o->nbake_sizes = 0;
+        return 0;
+    }
+    return parse_list(s, o->bake_sizes, &o->nbake_sizes);
 }
 
 static int bad_value(const char *opt, const char *val, const char *want)
@@ -854,7 +892,15 @@ int main(int argc, char **argv)
     o->budget = 60;
     o->samples = 1;
     o->scenes_dir = ".";
-    int quick = 0, sizes_given = 0, runs_given = 0, segs_given = 0;
+    o->geometry = 1;
+    o->bake = 1;
+    parse_bake_sizes("1000,5000,20000,50000,200000", o);
+    o->bake_full_patches = 5000;
+    o->bake_cap_patches = 20000;
+    o->bake_cap = 10;
+    o->bake_budget = 20;
+    o->bake_rays = 2000000;
+    int quick = 0, sizes_given = 0, runs_given = 0, segs_given = 0, bake_sizes_given = 0, bake_rays_given = 0;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
         if (!strcmp(a, "-h") || !strcmp(a, "--help")) {
@@ -869,8 +915,14 @@ int main(int argc, char **argv)
             o->samples = 0;
             continue;
         }
+        if (!strcmp(a, "--no-geometry") || !strcmp(a, "--no-bake")) {
+            *(a[5] == 'g' ? &o->geometry : &o->bake) = 0;
+            continue;
+        }
         static const char *valued[] = {"--sizes", "--runs", "--csv", "--pvs-limit", "--segments", "--threads",
-                                       "--seed", "--seg-dist", "--budget", "--scenes-dir"};
+                                       "--seed", "--seg-dist", "--budget", "--scenes-dir", "--bake-sizes",
+                                       "--bake-full", "--bake-cap-patches", "--bake-cap", "--bake-budget",
+                                       "--bake-rays"};
         int known = 0;
         for (size_t k = 0; k < RB_COUNTOF(valued); k++)
             known |= !strcmp(a, valued[k]);
@@ -919,6 +971,26 @@ int main(int argc, char **argv)
         } else if (!strcmp(a, "--budget")) {
             if (parse_double(v, 0, 1e9, &o->budget))
                 return bad_value(a, v, "want seconds >= 0");
+        } else if (!strcmp(a, "--bake-sizes")) {
+            if (parse_bake_sizes(v, o))
+                return bad_value(a, v, "want 'none' or a comma-separated list of patch counts in 1..20000000");
+            bake_sizes_given = 1;
+        } else if (!strcmp(a, "--bake-full") || !strcmp(a, "--bake-cap-patches")) {
+            if (parse_long(v, 0, INT_MAX, &n))
+                return bad_value(a, v, "want a patch count");
+            *(!strcmp(a, "--bake-full") ? &o->bake_full_patches : &o->bake_cap_patches) = (int)n;
+        } else if (!strcmp(a, "--bake-cap")) {
+            if (parse_long(v, 1, 100000000, &n))
+                return bad_value(a, v, "want an iteration count >= 1");
+            o->bake_cap = (int)n;
+        } else if (!strcmp(a, "--bake-budget")) {
+            if (parse_double(v, 0, 1e9, &o->bake_budget))
+                return bad_value(a, v, "want seconds >= 0");
+        } else if (!strcmp(a, "--bake-rays")) {
+            if (parse_long(v, 1, 1000000000, &n))
+                return bad_value(a, v, "want a ray count in 1..1000000000");
+            o->bake_rays = (int)n;
+            bake_rays_given = 1;
         } else {
             o->scenes_dir = v;
         }
@@ -930,6 +1002,11 @@ int main(int argc, char **argv)
             o->runs = 1;
         if (!segs_given)
             o->segments = 50000;
+        if (!bake_sizes_given)
+            parse_bake_sizes("300,1000", o);
+        if (!bake_rays_given)
+            o->bake_rays = 200000;
+        o->quick = 1;
     }
     B.nthreads = threads_count(o->threads);
 
@@ -938,50 +1015,16 @@ int main(int argc, char **argv)
     printf("targets: BSP walk >= %.1f M seg/s per core on a level-sized scene; Embree >= %.1f M seg/s per core; "
            "PVS of a ~2,000-leaf level < %.0f s\n\n",
            TARGET_BSP_PER_CORE / 1e6, TARGET_EMBREE_PER_CORE / 1e6, TARGET_PVS_S);
-    bench_print_header();
 
-    char names[BENCH_MAX_SIZES][32];
-    for (int k = 0; k < o->nsizes; k++) {
-        scene_t *s = scene_new();
-        rb_err_t err = {{0}};
-        genlevel_opts_t go = {.target_polys = o->sizes[k], .seed = o->seed};
-        snprintf(names[k], sizeof names[k], "gen-%d", o->sizes[k]);
-        double t0 = rb_now();
-        int rc = genlevel_build(s, &go, &err);
-        double gen_s = rb_now() - t0;
-        if (rc < 0) {
-            B.scene = names[k];
-            B.polys = 0;
-            bench_row(&B, "genlevel_s", NAN, "s", 0, err.msg);
-            B.failures++;
-        } else {
-            bench_scene(&B, names[k], s, gen_s);
-        }
-        scene_free(s);
+    if (o->geometry) {
+        bench_print_header();
+        bench_geometry(&B);
+        bench_summary(&B);
     }
-    if (o->samples) {
-        static const char *samples[][2] = {{"cornell", "scenes/cornell/CornellBox-Original.obj"},
-                                           {"rooms", "scenes/rooms/rooms.obj"}};
-        for (size_t k = 0; k < RB_COUNTOF(samples); k++) {
-            char path[4096];
-            snprintf(path, sizeof path, "%s/%s", o->scenes_dir, samples[k][1]);
-            scene_t *s = scene_new();
-            rb_err_t err = {{0}};
-            /* obj_load leaves scene_finish (bounds, duplicates) to the caller. */
-            if (obj_load(s, path, &err) < 0 || scene_finish(s, &err) < 0) {
-                B.scene = samples[k][0];
-                B.polys = 0;
-                char note[300];
-                snprintf(note, sizeof note, "skipped: %s", err.msg);
-                bench_row(&B, "load", NAN, "", 0, note);
-            } else {
-                bench_scene(&B, samples[k][0], s, -1);
-            }
-            scene_free(s);
-        }
+    if (o->bake) {
+        bench_print_header();
+        bench_bake(&B, o->samples);
     }
-
-    bench_summary(&B);
     int rc = B.failures ? 1 : 0;
     if (o->csv && bench_write_csv(&B, o->csv) < 0)
         rc = 1;

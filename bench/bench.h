@@ -1,0 +1,101 @@
+/*
+ * bench.h - what the parts of radbake-bench share: the options, the result
+ * rows (one per scene x measure, printed as they are added and written to
+ * the CSV at the end) and the run-repetition rules.
+ *
+ * bench.c measures the geometry stages (BSP, portals, PVS, tracing) and
+ * owns main(); bench_bake.c measures the radiosity bake.
+ */
+#ifndef RB_BENCH_H
+#define RB_BENCH_H
+
+#include <stddef.h>
+
+#define BENCH_MAX_SIZES 32
+#define BENCH_MAX_RUNS 101
+
+/* ---- options ------------------------------------------------------------- */
+
+typedef struct bench_opts {
+    int sizes[BENCH_MAX_SIZES];
+    int nsizes;
+    int runs;
+    const char *csv;
+    int pvs_limit;
+    int segments;
+    int threads;
+    unsigned seed;
+    double seg_dist;
+    double budget;
+    int samples;
+    const char *scenes_dir;
+    /* the bake (bench_bake.c) */
+    int geometry;           /* 0: --no-geometry */
+    int bake;               /* 0: --no-bake */
+    int bake_sizes[BENCH_MAX_SIZES]; /* patch counts of the generated levels */
+    int nbake_sizes;
+    int bake_cap;           /* iteration cap of the capped solves */
+    int bake_cap_patches;   /* levels above this many patches are capped */
+    int bake_full_patches;  /* levels above this many patches solve to the slope residual only */
+    double bake_budget;     /* stop repeating a solve after this many seconds */
+    int bake_rays;          /* rays of the raw trace reference */
+    int quick;
+} bench_opts_t;
+
+/* ---- result rows --------------------------------------------------------- */
+
+typedef struct bench_row {
+    char scene[48];
+    int polys;
+    char measure[40];
+    double value;
+    int has_value;
+    char unit[12];
+    int runs;
+    char target[24];
+    char status[8];   /* "ok", "MISS" or "" when no target applies */
+    char note[320];
+} bench_row_t;
+
+typedef struct bench {
+    bench_opts_t o;
+    int nthreads;
+    bench_row_t *rows;
+    int nrows, cap_rows;
+    const char *scene;   /* current scene's name and size, for new rows */
+    int polys;
+    int failures;
+    int defer_print;     /* set while a row is being completed */
+} bench_t;
+
+/* The table's column heads (stdout). */
+void bench_print_header(void);
+
+/* Add (and print) a row for the current scene. value NAN means "no value"
+ * (a skipped measure). Returns the row (valid until the next row). */
+bench_row_t *bench_row(bench_t *B, const char *measure, double value, const char *unit, int runs,
+                       const char *note);
+
+/* The same with a target: met when value >= goal (higher_better) or
+ * value <= goal; applies = 0 shows the target without judging. */
+void bench_row_target(bench_t *B, const char *measure, double value, const char *unit, int runs,
+                      const char *target, double goal, int higher_better, int applies, const char *note);
+
+/* The row of (scene, measure) that has a value, or NULL. */
+const bench_row_t *bench_find(const bench_t *B, const char *scene, const char *measure);
+
+/* Median of v[0..n) (sorts v); n >= 1. */
+double bench_median(double *v, int n);
+
+/* Should another run of a measure happen, given the times t[0..n) so far
+ * and a budget in seconds? (n < runs, and the runs so far add up to less
+ * than the budget.) */
+int bench_more_budget(const bench_t *B, const double *t, int n, double budget);
+
+/* ---- the bake (bench_bake.c) ------------------------------------------------ */
+
+/* Every bake measure on the Cornell box (when with_cornell) and on the
+ * generated levels of o.bake_sizes, then the scaling rows and a summary. */
+void bench_bake(bench_t *B, int with_cornell);
+
+#endif
