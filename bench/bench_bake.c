@@ -419,13 +419,13 @@ static int bbake_reset_peak(void)
 static void bbake_rows(bench_t *B, const bbake_scene_t *sc, const bbake_result_t *r, const char *suffix,
                        double raw, int raw_runs)
 {
-    char m[64], note[320], base[200], target[32];
+    char m[64], note[512], base[128], target[32];
     int is_all = strcmp(suffix, "1t") != 0;
     if (r->runs < B->o.runs)
         snprintf(base, sizeof base, "%d of %d runs (--bake-budget %g s)", r->runs, B->o.runs, B->o.bake_budget);
     else
         base[0] = 0;
-    char how[200];
+    char how[128];
     if (r->cap)
         snprintf(how, sizeof how, "capped at %d iterations (> %d patches)", r->cap, B->o.bake_cap_patches);
     else if (r->threshold != BAKE_R2)
