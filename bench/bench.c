@@ -812,8 +812,8 @@ static void usage(FILE *f)
             "  --no-bake         skip the bake part (radiosity solves)\n"
             "  --bake-sizes N,.. generated levels for the bake, in patches (default 1000,5000,20000,50000,200000;\n"
             "                    'none': the Cornell box only)\n"
-            "  --bake-full N     levels above N patches are solved to 1e-2 only (default 5000)\n"
-            "  --bake-cap-patches N  above N patches the 1-thread solve is capped (default 20000)\n"
+            "  --bake-full N     levels above N patches are solved to 1e-2 only (default 10000)\n"
+            "  --bake-cap-patches N  above N patches the 1-thread solve is capped (default 30000)\n"
             "  --bake-cap N      that cap, in iterations (default 10)\n"
             "  --bake-budget S   stop repeating a solve after S seconds (default 20)\n"
             "  --bake-rays N     rays of the raw trace reference (default 2000000)\n"
@@ -895,8 +895,8 @@ int main(int argc, char **argv)
     o->geometry = 1;
     o->bake = 1;
     parse_bake_sizes("1000,5000,20000,50000,200000", o);
-    o->bake_full_patches = 5000;
-    o->bake_cap_patches = 20000;
+    o->bake_full_patches = 10000;
+    o->bake_cap_patches = 30000;
     o->bake_cap = 10;
     o->bake_budget = 20;
     o->bake_rays = 2000000;

@@ -33,8 +33,10 @@
  * until --bake-rays rays are queued.
  *
  * Peak memory: the kernel's high-water mark is reset (/proc/self/clear_refs)
- * before each scene, so a scene's peak is its own; the RSS at that moment
- * is reported beside it (what earlier scenes left resident).
+ * before each scene and again after its setup, so a scene's peak is its
+ * own, and what the setup (PVS build above all) and the solves add over
+ * the RSS before them are reported apart. Without the reset (not Linux, or
+ * /proc read-only) only the process peak so far is reported.
  */
 #include "bench.h"
 
@@ -377,7 +379,7 @@ static double bbake_raw_rate(const bench_t *B, const bbake_scene_t *sc, const bb
     free(j.tgt);
     free(j.blocked);
     double t = bench_median(tm, n);
-    return t > 0 ? (double)g->nrays / t : NAN;
+    return t > 0 && g->nrays > 0 ? (double)g->nrays / t : NAN;
 }
 
 /* ---- memory ------------------------------------------------------------------- */
@@ -485,6 +487,10 @@ typedef struct bbake_point {
 
 static void bbake_scene(bench_t *B, bbake_scene_t *sc, int peak_ok, size_t rss0, bbake_point_t *pt)
 {
+    /* The setup's peak, then a fresh mark for the solves. */
+    size_t setup_peak = peak_ok ? bbake_status_bytes("VmHWM") : 0;
+    size_t rss1 = bbake_status_bytes("VmRSS");
+    peak_ok = peak_ok && bbake_reset_peak() == 0;
     const patch_set_t *ps = sc->ps;
     char note[320];
     B->scene = sc->name;
@@ -506,7 +512,8 @@ static void bbake_scene(bench_t *B, bbake_scene_t *sc, int peak_ok, size_t rss0,
     double solver = (double)rad_bytes_per_patch(), storage = (double)patch_memory(ps) / n;
     bench_row(B, "bake_solver_bytes_per_patch", solver, "B/patch", 1, "rad_bytes_per_patch: state + one delta");
     bench_row(B, "bake_patch_bytes_per_patch", storage, "B/patch", 1, "patch_memory / patches");
-    snprintf(note, sizeof note, "%.0f solver + %.1f patch storage", solver, storage);
+    snprintf(note, sizeof note, "%.0f solver + %.1f patch storage (%zu patch_t + %.2f points x %zu, the rest "
+             "growth slack)", solver, storage, sizeof(patch_t), (double)ps->npts / n, sizeof(vec3_t));
     bench_row_target(B, "bake_bytes_per_patch", solver + storage, "B/patch", 1, "<= 256 w/o PVS",
                      TARGET_BYTES_PER_PATCH, 0, 1, note);
     bench_row(B, "bake_pvs_bytes_per_patch", (double)(pvs_memory(sc->pvs) + rad_scene_memory(sc->rs)) / n,
@@ -546,12 +553,16 @@ static void bbake_scene(bench_t *B, bbake_scene_t *sc, int peak_ok, size_t rss0,
         B->failures++;
     }
     if (peak_ok) {
-        size_t peak = bbake_status_bytes("VmHWM");
+        size_t solve_peak = bbake_status_bytes("VmHWM"), peak = RB_MAX(setup_peak, solve_peak);
         snprintf(note, sizeof note, "this scene's peak (high-water mark reset before it); %.1f MiB resident before",
                  rss0 / (1024.0 * 1024.0));
         bench_row(B, "bake_peak_rss", (double)peak, "bytes", 1, note);
-        bench_row(B, "bake_peak_rss_delta", (double)(peak > rss0 ? peak - rss0 : 0), "bytes", 1,
-                  "peak minus what was resident before the scene");
+        bench_row(B, "bake_setup_peak_delta", (double)(setup_peak > rss0 ? setup_peak - rss0 : 0), "bytes", 1,
+                  "setup's peak (level, BSP, portals, PVS, patches, tracer) minus the RSS before it");
+        snprintf(note, sizeof note, "solves' and raw traces' peak minus the RSS after setup (%.1f MiB)",
+                 rss1 / (1024.0 * 1024.0));
+        bench_row(B, "bake_solve_peak_delta", (double)(solve_peak > rss1 ? solve_peak - rss1 : 0), "bytes", 1,
+                  note);
     } else {
         bench_row(B, "bake_peak_rss", (double)rb_peak_rss(), "bytes", 1,
                   "process peak so far (high-water mark reset unavailable)");

@@ -109,7 +109,16 @@ TEST(bench_bake_quick_csv)
         double patches = bake_val(csv, sc, "bake_patches");
         ASSERT(patches >= 100);
         ASSERT(bake_val(csv, sc, "bake_raw_rays") > 0);
-        ASSERT(bake_val(csv, sc, "bake_peak_rss") > 0);
+        double peak = bake_val(csv, sc, "bake_peak_rss");
+        ASSERT(peak > 0);
+        /* With the high-water mark reset (Linux): the parts fit in the peak. */
+        int found_delta;
+        double setup = bake_csv(csv, sc, "bake_setup_peak_delta", &found_delta);
+        if (found_delta) {
+            ASSERT(setup >= 0 && setup <= peak);
+            double solve_delta = bake_val(csv, sc, "bake_solve_peak_delta");
+            ASSERT(solve_delta >= 0 && solve_delta <= peak);
+        }
 
         /* Bytes per patch: the formula. */
         double solver = bake_val(csv, sc, "bake_solver_bytes_per_patch");
