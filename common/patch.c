@@ -167,6 +167,16 @@ patch_set_t *patch_build(const bsp_t *b, double size, rb_err_t *err)
     /* Fragments are already grouped by leaf; the sort keeps that order
      * explicit and deterministic. Fix up the point ranges afterwards. */
     qsort(ps->p, (size_t)ps->n, sizeof *ps->p, patch__cmp_leaf);
+    /* Give back the doubling slack: patches are the bulk of a bake's
+     * memory and their count is final here. */
+    if (ps->n > 0 && ps->cap > ps->n) {
+        ps->p = rb_realloc(ps->p, (size_t)ps->n * sizeof *ps->p);
+        ps->cap = ps->n;
+    }
+    if (ps->npts > 0 && ps->cap_pts > ps->npts) {
+        ps->pts = rb_realloc(ps->pts, (size_t)ps->npts * sizeof *ps->pts);
+        ps->cap_pts = ps->npts;
+    }
     ps->leaf_first = rb_calloc((size_t)b->nleaves + 1, sizeof *ps->leaf_first);
     for (int i = 0; i < ps->n; i++)
         ps->leaf_first[ps->p[i].leaf + 1]++;
