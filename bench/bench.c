@@ -1021,10 +1021,8 @@ int main(int argc, char **argv)
         bench_geometry(&B);
         bench_summary(&B);
     }
-    if (o->bake) {
-        bench_print_header();
+    if (o->bake)
         bench_bake(&B, o->samples);
-    }
     int rc = B.failures ? 1 : 0;
     if (o->csv && bench_write_csv(&B, o->csv) < 0)
         rc = 1;

@@ -489,8 +489,8 @@ static void bbake_scene(bench_t *B, bbake_scene_t *sc, int peak_ok, size_t rss0,
 {
     /* The setup's peak, then a fresh mark for the solves. */
     size_t setup_peak = peak_ok ? bbake_status_bytes("VmHWM") : 0;
+    peak_ok = peak_ok && bbake_reset_peak() == 0; /* trims what the setup freed first */
     size_t rss1 = bbake_status_bytes("VmRSS");
-    peak_ok = peak_ok && bbake_reset_peak() == 0;
     const patch_set_t *ps = sc->ps;
     char note[320];
     B->scene = sc->name;
@@ -530,6 +530,8 @@ static void bbake_scene(bench_t *B, bbake_scene_t *sc, int peak_ok, size_t rss0,
         bbake_solve(B, sc, 1, threshold, capped ? B->o.bake_cap : 0, &one);
     else
         one = all;
+    /* The solves' peak, before the raw reference allocates its ray set. */
+    size_t solve_peak = peak_ok ? bbake_status_bytes("VmHWM") : 0;
 
     bbake_rays_t g;
     bbake_make_rays(sc, B->o.bake_rays, B->o.seed, &g);
@@ -553,16 +555,18 @@ static void bbake_scene(bench_t *B, bbake_scene_t *sc, int peak_ok, size_t rss0,
         B->failures++;
     }
     if (peak_ok) {
-        size_t solve_peak = bbake_status_bytes("VmHWM"), peak = RB_MAX(setup_peak, solve_peak);
+        size_t peak = RB_MAX(setup_peak, RB_MAX(solve_peak, bbake_status_bytes("VmHWM")));
         snprintf(note, sizeof note, "this scene's peak (high-water mark reset before it); %.1f MiB resident before",
                  rss0 / (1024.0 * 1024.0));
         bench_row(B, "bake_peak_rss", (double)peak, "bytes", 1, note);
         bench_row(B, "bake_setup_peak_delta", (double)(setup_peak > rss0 ? setup_peak - rss0 : 0), "bytes", 1,
                   "setup's peak (level, BSP, portals, PVS, patches, tracer) minus the RSS before it");
-        snprintf(note, sizeof note, "solves' and raw traces' peak minus the RSS after setup (%.1f MiB)",
+        snprintf(note, sizeof note, "the solves' peak minus the RSS after setup (%.1f MiB)",
                  rss1 / (1024.0 * 1024.0));
-        bench_row(B, "bake_solve_peak_delta", (double)(solve_peak > rss1 ? solve_peak - rss1 : 0), "bytes", 1,
-                  note);
+        double solve_delta = (double)(solve_peak > rss1 ? solve_peak - rss1 : 0);
+        bench_row(B, "bake_solve_peak_delta", solve_delta, "bytes", 1, note);
+        bench_row(B, "bake_solve_peak_per_patch", solve_delta / n, "B/patch", 1,
+                  "the same per patch: compare bake_solver_bytes_per_patch (page-granular, coarse when small)");
     } else {
         bench_row(B, "bake_peak_rss", (double)rb_peak_rss(), "bytes", 1,
                   "process peak so far (high-water mark reset unavailable)");
@@ -673,6 +677,7 @@ void bench_bake(bench_t *B, int with_cornell)
     printf("bake targets: Cornell box (default settings) to 1e-3 < %.0f s on 2 cores; <= %d bytes per patch "
            "besides the PVS; shooting loop >= %.0f%% of raw trace rays/s\n\n",
            TARGET_CORNELL_S, TARGET_BYTES_PER_PATCH, TARGET_SHOOT_VS_RAW * 100);
+    bench_print_header();
     char names[BENCH_MAX_SIZES + 1][32];
     int nscenes = 0;
     bbake_point_t pts[BENCH_MAX_SIZES];
