@@ -425,7 +425,7 @@ int rad_select(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o
 
 /* The fixed-point exponent for the next iteration of st: a bound on what
  * any receiver can get in one iteration, times 2^exp, stays below 2^62. */
-static int rad__exp(const rad_scene_t *rs, const rad_state_t *st)
+int rad_delta_exp(const rad_scene_t *rs, const rad_state_t *st)
 {
     double bound = 0;
     for (int i = 0; i < st->npatches; i++) {
@@ -442,14 +442,19 @@ static int rad__exp(const rad_scene_t *rs, const rad_state_t *st)
     return 62 - e;
 }
 
-rad_delta_t *rad_delta_new(const rad_scene_t *rs, const rad_state_t *st)
+rad_delta_t *rad_delta_alloc(int npatches, int iteration, int exp)
 {
     rad_delta_t *d = rb_calloc(1, sizeof *d);
-    d->npatches = st->npatches;
-    d->iteration = st->iteration;
-    d->exp = rad__exp(rs, st);
-    d->acc = rb_calloc((size_t)RB_MAX(st->npatches, 1) * 3, sizeof *d->acc);
+    d->npatches = npatches;
+    d->iteration = iteration;
+    d->exp = exp;
+    d->acc = rb_calloc((size_t)RB_MAX(npatches, 1) * 3, sizeof *d->acc);
     return d;
+}
+
+rad_delta_t *rad_delta_new(const rad_scene_t *rs, const rad_state_t *st)
+{
+    return rad_delta_alloc(st->npatches, st->iteration, rad_delta_exp(rs, st));
 }
 
 void rad_delta_free(rad_delta_t *d)
@@ -992,8 +997,7 @@ static void rad__add_tasks(const rad_scene_t *rs, const rad_opts_t *o, int si, i
 int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o, const int *ids, int n,
               rad_delta_t *d)
 {
-    if (rad_opts_check(o, NULL) || d->iteration != st->iteration || d->npatches != st->npatches ||
-        d->exp != rad__exp(rs, st))
+    if (rad_opts_check(o, NULL) || d->iteration != st->iteration || d->npatches != st->npatches)
         return RB_EINVAL;
     for (int i = 0; i < n; i++) {
         int id = ids[i];

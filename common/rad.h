@@ -189,12 +189,24 @@ int rad_select_max(const rad_scene_t *rs, const rad_opts_t *o);
 /* A zero delta for the next iteration of st (its fixed-point scale is
  * chosen from st's unshot radiance so that no sum can overflow). */
 rad_delta_t *rad_delta_new(const rad_scene_t *rs, const rad_state_t *st);
+
+/* The exponent rad_delta_new chooses for st: 62 minus the binary exponent
+ * of a bound on everything the next iteration can deliver to one patch
+ * (all unshot radiance plus the unshot lights' bounds). */
+int rad_delta_exp(const rad_scene_t *rs, const rad_state_t *st);
+
+/* A zero delta with a given scale: for a worker that holds only its
+ * shooters' unshot radiance and gets the iteration's exponent from the
+ * coordinator (which computed it with rad_delta_exp on the whole state). */
+rad_delta_t *rad_delta_alloc(int npatches, int iteration, int exp);
 void rad_delta_free(rad_delta_t *d);
 
 /* Shoot: add what the shooters ids[0..n) deliver from st to d. A pure
- * function of (rs, st, o, ids) into d; st is not modified. Uses o->threads
- * threads. Returns 0, or RB_EINVAL (nothing added) if d was not made for
- * st's iteration or an id is out of range. */
+ * function of (rs, st, o, ids, d->exp) into d that reads of st only the
+ * iteration and the shooters' unshot radiance; st is not modified. Uses
+ * o->threads threads. d->exp must come from rad_delta_exp of the whole
+ * state (else sums may overflow). Returns 0, or RB_EINVAL (nothing added)
+ * if d was not made for st's iteration or an id is out of range. */
 int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o, const int *ids, int n,
               rad_delta_t *d);
 

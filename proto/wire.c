@@ -256,6 +256,12 @@ static int wire__params_in(const Radbake__BakeParams *p, wire_params_t *o, const
         (rc = wire__int_in(p->shooters_per_leaf, &o->shooters_per_leaf, msg, "params.shooters_per_leaf", err)) ||
         (rc = wire__int_in(p->max_iterations, &o->max_iterations, msg, "params.max_iterations", err)))
         return rc;
+    if (o->shooters_per_leaf == 0)
+        o->shooters_per_leaf = RAD_SHOOTERS_AUTO;
+    if ((rc = wire__str_in(o->materials, sizeof o->materials, p->materials, msg, "params.materials", err)))
+        return rc;
+    o->entities = p->entities ? 1 : 0;
+    o->allow_leak = p->allow_leak ? 1 : 0;
     o->threshold = p->threshold;
     o->no_pvs = p->no_pvs ? 1 : 0;
     o->seed = p->seed;
@@ -379,7 +385,8 @@ static int wire__body_in(const Radbake__Envelope *env, wire_msg_t *m, rb_err_t *
     case RADBAKE__ENVELOPE__BODY_RESUME:
         m->type = WIRE_RESUME;
         m->job_id = env->resume->job_id;
-        return 0;
+        m->ref_threshold = env->resume->threshold;
+        return wire__int_in(env->resume->max_iterations, &m->ref_max_iterations, "Resume", "max_iterations", err);
     case RADBAKE__ENVELOPE__BODY_READY:
         m->type = WIRE_READY;
         m->job_id = env->ready->job_id;
@@ -601,7 +608,7 @@ static void wire__params_out(const wire_params_t *p, Radbake__BakeParams *o)
     radbake__bake_params__init(o);
     o->form_factor = (Radbake__BakeParams__FormFactor)p->ff;
     o->vis_rays = (uint32_t)p->vis_rays;
-    o->shooters_per_leaf = (uint32_t)p->shooters_per_leaf;
+    o->shooters_per_leaf = p->shooters_per_leaf == RAD_SHOOTERS_AUTO ? 0 : (uint32_t)p->shooters_per_leaf;
     o->max_iterations = (uint32_t)p->max_iterations;
     o->threshold = p->threshold;
     o->clamp = (Radbake__BakeParams__Clamp)p->clamp;
@@ -609,6 +616,9 @@ static void wire__params_out(const wire_params_t *p, Radbake__BakeParams *o)
     o->seed = p->seed;
     o->patch_size = p->patch_size;
     o->luxel_size = p->luxel_size;
+    o->materials = (char *)p->materials;
+    o->entities = p->entities ? 1 : 0;
+    o->allow_leak = p->allow_leak ? 1 : 0;
 }
 
 static void wire__job_info_out(const wire_job_info_t *j, Radbake__JobInfo *o)
@@ -750,6 +760,10 @@ static void wire__env_out(const wire_msg_t *m, Radbake__Envelope *env, wire__bod
     case WIRE_RELEASE:
         radbake__job_ref__init(&b->ref);
         b->ref.job_id = m->job_id;
+        if (m->type == WIRE_RESUME) {
+            b->ref.threshold = m->ref_threshold;
+            b->ref.max_iterations = (uint32_t)m->ref_max_iterations;
+        }
         env->body_case = m->type == WIRE_STATUS   ? RADBAKE__ENVELOPE__BODY_STATUS
                          : m->type == WIRE_STOP   ? RADBAKE__ENVELOPE__BODY_STOP
                          : m->type == WIRE_CANCEL ? RADBAKE__ENVELOPE__BODY_CANCEL

@@ -112,7 +112,7 @@ typedef enum wire_job_state {
 
 typedef enum wire_worker_state { WIRE_WORKER_IDLE = 1, WIRE_WORKER_LOADING, WIRE_WORKER_RUNNING } wire_worker_state_t;
 
-typedef enum wire_format { WIRE_FORMAT_OBJ = 1 } wire_format_t;
+typedef enum wire_format { WIRE_FORMAT_OBJ = 1, WIRE_FORMAT_MAP = 2 } wire_format_t;
 
 /* A job's sizes, against which indices are checked. A zero member is
  * unknown: its indices are checked against the WIRE_MAX_* limits only. */
@@ -154,7 +154,8 @@ typedef struct wire_heartbeat {
     uint64_t seq;
 } wire_heartbeat_t;
 
-/* The bake parameters that decide the result (rad_opts_t less threads). */
+/* The bake parameters that decide the result (rad_opts_t less threads).
+ * shooters_per_leaf is rad_opts_t's: RAD_SHOOTERS_AUTO travels as 0. */
 typedef struct wire_params {
     rad_ff_t ff;
     int vis_rays, shooters_per_leaf, max_iterations;
@@ -163,6 +164,8 @@ typedef struct wire_params {
     int no_pvs;
     uint64_t seed;
     double patch_size, luxel_size;    /* 0: default, else 1e-9..1e12 */
+    char materials[WIRE_MAX_NAME + 1]; /* an extra file's name, or "" */
+    int entities, allow_leak;         /* 0 or 1 */
 } wire_params_t;
 
 typedef struct wire_file {
@@ -282,7 +285,11 @@ typedef struct wire_msg {
         wire_error_t error;
         wire_heartbeat_t heartbeat;
         wire_submit_t submit;
-        uint64_t job_id;
+        struct {                      /* the JobRef bodies */
+            uint64_t job_id;
+            double ref_threshold;     /* Resume: 0 or 1e-12..1 */
+            int ref_max_iterations;   /* Resume: 0..WIRE_MAX_ITERATION */
+        };
         wire_fetch_t fetch;
         wire_job_info_t job_info;
         wire_job_list_t job_list;

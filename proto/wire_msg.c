@@ -230,6 +230,10 @@ static int wire__params(const wire_params_t *p, const char *msg, rb_err_t *err)
         return rb_err_set(err, RB_EINVAL, "%s.params: %s", msg, e.msg);
     if (p->no_pvs != 0 && p->no_pvs != 1)
         return rb_err_set(err, RB_EINVAL, "%s.params.no_pvs=%d: want 0 or 1", msg, p->no_pvs);
+    if ((p->entities != 0 && p->entities != 1) || (p->allow_leak != 0 && p->allow_leak != 1))
+        return rb_err_set(err, RB_EINVAL, "%s.params: entities and allow_leak want 0 or 1", msg);
+    if ((rc = wire__file_name(p->materials, 1, msg, "params.materials", err)))
+        return rc;
     return 0;
 }
 
@@ -263,7 +267,7 @@ static int wire__submit(const wire_submit_t *s, rb_err_t *err)
     const char *msg = "Submit";
     int rc;
     if ((rc = wire__file_name(s->scene_name, 0, msg, "scene_name", err)) ||
-        (rc = wire__range(s->format, WIRE_FORMAT_OBJ, WIRE_FORMAT_OBJ, msg, "format", err)))
+        (rc = wire__range(s->format, WIRE_FORMAT_OBJ, WIRE_FORMAT_MAP, msg, "format", err)))
         return rc;
     if (s->scene_len == 0 || !s->scene)
         return rb_err_set(err, RB_EINVAL, "Submit.scene is empty");
@@ -285,6 +289,14 @@ static int wire__submit(const wire_submit_t *s, rb_err_t *err)
     }
     if ((rc = wire__params(&s->params, msg, err)))
         return rc;
+    if (s->params.materials[0]) {
+        int found = 0;
+        for (int i = 0; i < s->nextra; i++)
+            found |= !strcmp(s->extra[i].name, s->params.materials);
+        if (!found)
+            return rb_err_set(err, RB_EINVAL, "Submit.params.materials '%s' is not among extra_files",
+                              s->params.materials);
+    }
     if (s->nlights < 0 || s->nlights > WIRE_MAX_LIGHTS)
         return rb_err_set(err, RB_ELIMIT, "Submit.lights: %d, at most %d", s->nlights, WIRE_MAX_LIGHTS);
     for (int i = 0; i < s->nlights; i++) {
@@ -420,10 +432,15 @@ int wire_check(const wire_msg_t *m, const wire_dims_t *dims, rb_err_t *err)
         return 0;
     case WIRE_SUBMIT:
         return wire__submit(&m->submit, err);
+    case WIRE_RESUME:
+        if (m->ref_threshold != 0 && !(m->ref_threshold >= 1e-12 && m->ref_threshold <= 1))
+            return rb_err_set(err, RB_EINVAL, "Resume.threshold=%g: want 0 or 1e-12..1", m->ref_threshold);
+        if ((rc = wire__range(m->ref_max_iterations, 0, WIRE_MAX_ITERATION, "Resume", "max_iterations", err)))
+            return rc;
+        /* fall through */
     case WIRE_STATUS:
     case WIRE_STOP:
     case WIRE_CANCEL:
-    case WIRE_RESUME:
     case WIRE_READY:
     case WIRE_RELEASE:
         return wire__id(m->job_id, wire_type_name(m->type), "job_id", err);
