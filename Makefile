@@ -44,8 +44,12 @@ ifeq ($(EMBREE),1)
 CPPFLAGS += -DRB_HAVE_EMBREE=1
 LDLIBS   += -lembree3
 endif
-# What links librbproto.a (the tests; the coordinator and workers next).
+# What links librbproto.a (the CLI, the coordinator, the workers, the tests).
 PROTO_LIBS := -lprotobuf-c -lsodium
+UV_CFLAGS  := $(shell pkg-config --cflags libuv 2>/dev/null)
+UV_LIBS    := $(or $(shell pkg-config --libs libuv 2>/dev/null),-luv)
+# What the service's binaries link besides librbcommon.a.
+SERVICE_LIBS = $(SQLITE_LIBS) $(UV_LIBS) $(PROTO_LIBS)
 
 # ---- sources ----------------------------------------------------------------
 COMMON_SRC := $(wildcard common/*.c)
@@ -53,8 +57,10 @@ TOOLS_SRC  := $(filter-out tools/%-main.c,$(wildcard tools/*.c))
 CLIENT_SRC := $(wildcard client/*.c)
 TEST_SRC   := tests/runner.c $(wildcard tests/test-*.c tests/fuzz-*.c)
 BENCH_SRC  := $(wildcard bench/*.c)
-# The coordinator's library (its main.c will link it); explicit, not a wildcard.
-SERVER_LIB_SRC := server/store.c server/store_pack.c
+# The coordinator's and the worker's libraries: everything but their main.c
+# (the CLI links both to run `radbake bake` on an embedded service).
+SERVER_LIB_SRC := $(filter-out server/main.c,$(wildcard server/*.c))
+WORKER_LIB_SRC := $(filter-out worker/main.c,$(wildcard worker/*.c))
 
 obj = $(patsubst %.c,$(O)/obj/%.o,$(1))
 
@@ -62,9 +68,11 @@ COMMON_OBJ := $(call obj,$(COMMON_SRC))
 TOOLS_OBJ  := $(call obj,$(TOOLS_SRC))
 LIBRB      := $(O)/librbcommon.a
 LIBSERVER  := $(O)/libradserver.a
+LIBWORKER  := $(O)/libradworker.a
 
 BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-pathtrace $(O)/radbake-bench $(O)/tests \
-        $(O)/librbproto.a $(LIBSERVER)
+        $(O)/librbproto.a $(LIBSERVER) $(LIBWORKER) \
+        $(if $(wildcard server/main.c),$(O)/radbake-server) $(if $(wildcard worker/main.c),$(O)/radbake-worker)
 
 # The wire messages: generated into build/proto at build time, never committed.
 # proto/*.c (the wire layer) include the generated header: it is made first
@@ -105,9 +113,10 @@ $(LIBRB): $(COMMON_OBJ) $(TOOLS_OBJ)
 	@rm -f $@
 	ar rcs $@ $^
 
-# Only the server and the tests see server/ headers; of the product, only
-# store.c sees SQLite's.
-$(call obj,$(SERVER_LIB_SRC) $(TEST_SRC)): CPPFLAGS += -Iserver
+# server/ and worker/ headers are seen by their own code, the CLI (which
+# embeds both) and the tests; of the product, only store.c sees SQLite's.
+SERVICE_USERS := $(SERVER_LIB_SRC) server/main.c $(WORKER_LIB_SRC) worker/main.c $(CLIENT_SRC) $(TEST_SRC)
+$(call obj,$(SERVICE_USERS)): CPPFLAGS += -Iserver -Iworker $(UV_CFLAGS)
 # test-store.c also opens raw connections (old schemas, a second locker).
 $(call obj,$(SERVER_LIB_SRC) tests/test-store.c): CPPFLAGS += $(SQLITE_CFLAGS)
 
@@ -115,8 +124,18 @@ $(LIBSERVER): $(call obj,$(SERVER_LIB_SRC))
 	@rm -f $@
 	ar rcs $@ $^
 
-$(O)/radbake: $(call obj,$(CLIENT_SRC)) $(LIBRB)
-	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
+$(LIBWORKER): $(call obj,$(WORKER_LIB_SRC))
+	@rm -f $@
+	ar rcs $@ $^
+
+$(O)/radbake: $(call obj,$(CLIENT_SRC)) $(LIBSERVER) $(LIBWORKER) $(LIBPROTO) $(LIBRB)
+	$(CC) $(LDFLAGS) -o $@ $^ $(SERVICE_LIBS) $(LDLIBS)
+
+$(O)/radbake-server: $(call obj,server/main.c) $(LIBSERVER) $(LIBPROTO) $(LIBRB)
+	$(CC) $(LDFLAGS) -o $@ $^ $(SERVICE_LIBS) $(LDLIBS)
+
+$(O)/radbake-worker: $(call obj,worker/main.c) $(LIBWORKER) $(LIBPROTO) $(LIBRB)
+	$(CC) $(LDFLAGS) -o $@ $^ $(SERVICE_LIBS) $(LDLIBS)
 
 $(O)/radbake-genlevel: $(call obj,tools/genlevel-main.c) $(LIBRB)
 	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
@@ -129,8 +148,8 @@ $(O)/radbake-bench: $(call obj,$(BENCH_SRC)) $(LIBRB)
 
 # Test objects are linked directly (not from an archive) so that every
 # TEST() constructor is kept.
-$(O)/tests: $(call obj,$(TEST_SRC)) $(LIBSERVER) $(LIBPROTO) $(LIBRB)
-	$(CC) $(LDFLAGS) -o $@ $^ $(SQLITE_LIBS) $(PROTO_LIBS) $(LDLIBS)
+$(O)/tests: $(call obj,$(TEST_SRC)) $(LIBSERVER) $(LIBWORKER) $(LIBPROTO) $(LIBRB)
+	$(CC) $(LDFLAGS) -o $@ $^ $(SERVICE_LIBS) $(LDLIBS)
 
 # The suite. Dependencies are checked (and installed when root) first, then
 # the build is re-read so that what was just installed is detected.

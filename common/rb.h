@@ -20,7 +20,9 @@ enum {
     RB_EPARSE = -3,  /* malformed input */
     RB_EINVAL = -4,  /* bad argument or option */
     RB_ELIMIT = -5,  /* input exceeds a documented limit */
-    RB_EEMPTY = -6   /* nothing to work on (no polygons, ...) */
+    RB_EEMPTY = -6,  /* nothing to work on (no polygons, ...) */
+    RB_ETIMEOUT = -7, /* a peer did not answer in time */
+    RB_ECONN = -8     /* a connection could not be made, or closed */
 };
 
 typedef struct rb_err {

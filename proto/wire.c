@@ -262,6 +262,16 @@ static int wire__params_in(const Radbake__BakeParams *p, wire_params_t *o, const
         return rc;
     o->entities = p->entities ? 1 : 0;
     o->allow_leak = p->allow_leak ? 1 : 0;
+    o->trace = (int)p->trace;
+    o->exposure = p->exposure;
+    if (p->n_camera != 0 && p->n_camera != 7)
+        return rb_err_set(err, RB_EINVAL, "%s.params.camera: %zu numbers, want 0 or 7", msg, p->n_camera);
+    o->has_camera = p->n_camera == 7;
+    for (size_t i = 0; i < p->n_camera; i++)
+        o->camera[i] = p->camera[i];
+    if ((rc = wire__int_in(p->width, &o->width, msg, "params.width", err)) ||
+        (rc = wire__int_in(p->height, &o->height, msg, "params.height", err)))
+        return rc;
     o->threshold = p->threshold;
     o->no_pvs = p->no_pvs ? 1 : 0;
     o->seed = p->seed;
@@ -619,6 +629,12 @@ static void wire__params_out(const wire_params_t *p, Radbake__BakeParams *o)
     o->materials = (char *)p->materials;
     o->entities = p->entities ? 1 : 0;
     o->allow_leak = p->allow_leak ? 1 : 0;
+    o->trace = (Radbake__BakeParams__Trace)p->trace;
+    o->exposure = p->exposure;
+    o->n_camera = p->has_camera ? 7 : 0;
+    o->camera = (double *)p->camera;
+    o->width = (uint32_t)p->width;
+    o->height = (uint32_t)p->height;
 }
 
 static void wire__job_info_out(const wire_job_info_t *j, Radbake__JobInfo *o)

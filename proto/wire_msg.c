@@ -234,6 +234,25 @@ static int wire__params(const wire_params_t *p, const char *msg, rb_err_t *err)
         return rb_err_set(err, RB_EINVAL, "%s.params: entities and allow_leak want 0 or 1", msg);
     if ((rc = wire__file_name(p->materials, 1, msg, "params.materials", err)))
         return rc;
+    if ((rc = wire__range(p->trace, 0, 2, msg, "params.trace", err)))
+        return rc;
+    if (!isfinite(p->exposure) || p->exposure < -64 || p->exposure > 64)
+        return rb_err_set(err, RB_EINVAL, "%s.params.exposure=%g: want -64..64", msg, p->exposure);
+    if ((rc = wire__range(p->has_camera, 0, 1, msg, "params.has_camera", err)))
+        return rc;
+    if (p->has_camera) {
+        for (int i = 0; i < 7; i++)
+            if (!isfinite(p->camera[i]))
+                return rb_err_set(err, RB_EINVAL, "%s.params.camera[%d] not finite", msg, i);
+        if (!(p->camera[6] > 0 && p->camera[6] < 180))
+            return rb_err_set(err, RB_EINVAL, "%s.params.camera FOV %g: want (0, 180)", msg, p->camera[6]);
+        if (p->camera[0] == p->camera[3] && p->camera[1] == p->camera[4] && p->camera[2] == p->camera[5])
+            return rb_err_set(err, RB_EINVAL, "%s.params.camera: position equals target", msg);
+    }
+    if ((p->width == 0) != (p->height == 0) || p->width < 0 || p->height < 0 || p->width > 32767 ||
+        p->height > 32767)
+        return rb_err_set(err, RB_EINVAL, "%s.params: preview size %dx%d: want both 0 or both 1..32767", msg,
+                          p->width, p->height);
     return 0;
 }
 
