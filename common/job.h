@@ -123,7 +123,14 @@ typedef struct job_out_opts {
     int threads;             /* lightmap and preview threads; 0: all cores */
     const rad_opts_t *rad;   /* the solve's parameters, for report.json */
     double solve_s;          /* solve seconds, for report.json */
-    int workers;             /* for report.json; 0: not reported */
+    /* The service's figures for report.json's "service" object (left out
+     * when workers is 0). */
+    int workers;             /* workers that took part */
+    uint64_t bytes_sent, bytes_received; /* coordinator <-> workers, all iterations */
+    uint64_t receivers;      /* receiving patches summed over the iterations' results */
+    int checkpoints;
+    double checkpoint_s;     /* time spent writing them */
+    int redone;              /* worker shares redone after a failure */
 } job_out_opts_t;
 
 /* The names of the outputs, report.json last; *n their count. */
