@@ -10,6 +10,7 @@
 
 #include <stdio.h>
 
+#include "json.h"
 #include "scene.h"
 
 #define CLI_EXIT_FAIL 1
@@ -31,23 +32,5 @@ int cli_parse_int(const char *opt, const char *val, int lo, int hi, int *out);
 /* Progress line on stderr, only when stderr is a terminal. */
 void cli_progress(const char *phase, int done, int total);
 void cli_progress_done(void);
-
-/* A minimal JSON writer: enough for flat and nested objects of numbers
- * and strings. */
-typedef struct cli_json {
-    FILE *f;
-    int depth;
-    int first[16];
-} cli_json_t;
-
-void cli_json_begin(cli_json_t *j, FILE *f);
-void cli_json_end(cli_json_t *j);
-void cli_json_obj(cli_json_t *j, const char *key);  /* opens a nested object */
-void cli_json_close(cli_json_t *j);
-void cli_json_num(cli_json_t *j, const char *key, double v);
-void cli_json_int(cli_json_t *j, const char *key, long long v);
-void cli_json_str(cli_json_t *j, const char *key, const char *v);
-void cli_json_vec(cli_json_t *j, const char *key, vec3_t v);
-void cli_json_str_array(cli_json_t *j, const char *key, char *const *v, int n);
 
 #endif

@@ -1,0 +1,548 @@
+/*
+ * job.c - a bake job prepared from bytes (job.h): loading through a private
+ * temporary directory, the pipeline up to rad_prepare, and the byte forms
+ * of the input and of the PVS that travel to workers and into the cache.
+ *
+ * Both byte forms are little-endian, start with a 4-byte magic and a
+ * version, and are parsed defensively: every length is checked against
+ * what is left before it is used, every count against a limit, every
+ * number for range, so a corrupt cache entry or a hostile peer gets an
+ * error naming the field, never a crash.
+ */
+#include "job.h"
+
+#include "obj.h"
+#include "sha256.h"
+
+#include <dirent.h>
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#define JOB_INPUT_MAGIC "RBJI"
+#define JOB_INPUT_VERSION 1
+#define JOB_PVS_MAGIC "RBPV"
+#define JOB_PVS_VERSION 1
+#define JOB_MAX_EXTRA 64
+#define JOB_MAX_LIGHTS (1 << 20)
+#define JOB_MAX_NAME 255
+
+/* ---- little-endian byte buffers ---------------------------------------------- */
+
+typedef struct job__buf {
+    uint8_t *p;
+    size_t len, cap;
+} job__buf_t;
+
+static void job__put(job__buf_t *b, const void *data, size_t n)
+{
+    if (b->len + n > b->cap) {
+        size_t cap = b->cap ? b->cap : 256;
+        while (cap < b->len + n)
+            cap *= 2;
+        b->p = rb_realloc(b->p, cap);
+        b->cap = cap;
+    }
+    if (n)
+        memcpy(b->p + b->len, data, n);
+    b->len += n;
+}
+
+static void job__u32(job__buf_t *b, uint32_t v)
+{
+    uint8_t x[4] = {(uint8_t)v, (uint8_t)(v >> 8), (uint8_t)(v >> 16), (uint8_t)(v >> 24)};
+    job__put(b, x, 4);
+}
+
+static void job__u64(job__buf_t *b, uint64_t v)
+{
+    job__u32(b, (uint32_t)v);
+    job__u32(b, (uint32_t)(v >> 32));
+}
+
+static void job__f64(job__buf_t *b, double v)
+{
+    uint64_t u;
+    memcpy(&u, &v, 8);
+    job__u64(b, u);
+}
+
+static void job__bytes(job__buf_t *b, const void *data, size_t n)
+{
+    job__u64(b, n);
+    job__put(b, data, n);
+}
+
+static void job__str(job__buf_t *b, const char *s)
+{
+    job__bytes(b, s ? s : "", s ? strlen(s) : 0);
+}
+
+typedef struct job__rd {
+    const uint8_t *p;
+    size_t left;
+    const char *what; /* "job input", "PVS" */
+    rb_err_t *err;
+    int failed;
+} job__rd_t;
+
+static int job__fail(job__rd_t *r, const char *field, const char *why)
+{
+    if (!r->failed)
+        rb_err_set(r->err, RB_EPARSE, "%s: %s %s", r->what, field, why);
+    r->failed = 1;
+    return RB_EPARSE;
+}
+
+static const uint8_t *job__take(job__rd_t *r, size_t n, const char *field)
+{
+    if (r->failed)
+        return NULL;
+    if (n > r->left) {
+        job__fail(r, field, "truncated");
+        return NULL;
+    }
+    const uint8_t *p = r->p;
+    r->p += n;
+    r->left -= n;
+    return p;
+}
+
+static uint32_t job__get_u32(job__rd_t *r, const char *field)
+{
+    const uint8_t *x = job__take(r, 4, field);
+    return x ? (uint32_t)x[0] | (uint32_t)x[1] << 8 | (uint32_t)x[2] << 16 | (uint32_t)x[3] << 24 : 0;
+}
+
+static uint64_t job__get_u64(job__rd_t *r, const char *field)
+{
+    uint64_t lo = job__get_u32(r, field);
+    return lo | (uint64_t)job__get_u32(r, field) << 32;
+}
+
+static double job__get_f64(job__rd_t *r, const char *field)
+{
+    uint64_t u = job__get_u64(r, field);
+    double v;
+    memcpy(&v, &u, 8);
+    if (!r->failed && !isfinite(v))
+        job__fail(r, field, "is not a finite number");
+    return v;
+}
+
+static const uint8_t *job__get_bytes(job__rd_t *r, size_t *n, const char *field)
+{
+    uint64_t len = job__get_u64(r, field);
+    if (!r->failed && len > r->left) {
+        job__fail(r, field, "truncated");
+        return NULL;
+    }
+    *n = (size_t)len;
+    return job__take(r, (size_t)len, field);
+}
+
+/* A NUL-terminated copy would need an allocation; names are validated and
+ * copied into fixed buffers by the caller instead. */
+static int job__get_name(job__rd_t *r, char *out, size_t cap, int empty_ok, const char *field)
+{
+    size_t n;
+    const uint8_t *p = job__get_bytes(r, &n, field);
+    if (r->failed)
+        return RB_EPARSE;
+    if ((n == 0 && !empty_ok) || n >= cap)
+        return job__fail(r, field, "has a bad length");
+    for (size_t i = 0; i < n; i++)
+        if (p[i] < 0x20 || p[i] >= 0x7f || p[i] == '/')
+            return job__fail(r, field, "is not a plain file name");
+    if (n && (p[0] == '.'))
+        return job__fail(r, field, "starts with '.'");
+    memcpy(out, p, n);
+    out[n] = 0;
+    return 0;
+}
+
+static uint32_t job__crc32(uint32_t crc, const uint8_t *p, size_t n)
+{
+    crc = ~crc;
+    for (size_t i = 0; i < n; i++) {
+        crc ^= p[i];
+        for (int k = 0; k < 8; k++)
+            crc = (crc >> 1) ^ (0xEDB88320u & (0u - (crc & 1)));
+    }
+    return ~crc;
+}
+
+/* ---- the input as bytes --------------------------------------------------------- */
+
+void *job_input_pack(const job_input_t *in, size_t *len)
+{
+    job__buf_t b = {0};
+    job__put(&b, JOB_INPUT_MAGIC, 4);
+    job__u32(&b, JOB_INPUT_VERSION);
+    job__u32(&b, (uint32_t)in->format);
+    job__f64(&b, in->patch_size);
+    job__f64(&b, in->luxel_size);
+    job__u32(&b, (uint32_t)in->no_pvs);
+    job__u32(&b, (uint32_t)in->entities);
+    job__u32(&b, (uint32_t)in->allow_leak);
+    job__u32(&b, (uint32_t)in->trace);
+    job__str(&b, in->scene_name);
+    job__bytes(&b, in->scene, in->scene_len);
+    job__str(&b, in->materials);
+    job__u32(&b, (uint32_t)in->nextra);
+    for (int i = 0; i < in->nextra; i++) {
+        job__str(&b, in->extra[i].name);
+        job__bytes(&b, in->extra[i].data, in->extra[i].len);
+    }
+    job__u32(&b, (uint32_t)in->nlights);
+    for (int i = 0; i < in->nlights; i++) {
+        const scene_light_t *l = &in->lights[i];
+        job__f64(&b, l->pos.x);
+        job__f64(&b, l->pos.y);
+        job__f64(&b, l->pos.z);
+        job__f64(&b, l->intensity.x);
+        job__f64(&b, l->intensity.y);
+        job__f64(&b, l->intensity.z);
+    }
+    job__u32(&b, job__crc32(0, b.p, b.len));
+    *len = b.len;
+    return b.p;
+}
+
+/* The names of an unpacked input live in one allocation hung on
+ * owned_extra: [JOB_MAX_EXTRA + 2] fixed slots would waste memory, so each
+ * job_file_t's name points into a names block placed after the array. */
+int job_input_unpack(const void *blob, size_t len, job_input_t *in, job_file_t **owned_extra,
+                     scene_light_t **owned_lights, rb_err_t *err)
+{
+    job__rd_t r = {blob, len, "job input", err, 0};
+    *owned_extra = NULL;
+    *owned_lights = NULL;
+    if (len < 8 || memcmp(blob, JOB_INPUT_MAGIC, 4) != 0)
+        return rb_err_set(err, RB_EPARSE, "job input: bad magic");
+    if (len < 12 || job__crc32(0, blob, len - 4) !=
+                        ((uint32_t)((const uint8_t *)blob)[len - 4] | (uint32_t)((const uint8_t *)blob)[len - 3] << 8 |
+                         (uint32_t)((const uint8_t *)blob)[len - 2] << 16 |
+                         (uint32_t)((const uint8_t *)blob)[len - 1] << 24))
+        return rb_err_set(err, RB_EPARSE, "job input: checksum mismatch");
+    r.left = len - 4;
+    job__take(&r, 4, "magic");
+    if (job__get_u32(&r, "version") != JOB_INPUT_VERSION)
+        return job__fail(&r, "version", "is not 1");
+    job_input_t o;
+    memset(&o, 0, sizeof o);
+    o.format = (job_format_t)job__get_u32(&r, "format");
+    o.patch_size = job__get_f64(&r, "patch_size");
+    o.luxel_size = job__get_f64(&r, "luxel_size");
+    uint32_t no_pvs = job__get_u32(&r, "no_pvs"), ent = job__get_u32(&r, "entities");
+    uint32_t leak = job__get_u32(&r, "allow_leak"), trace = job__get_u32(&r, "trace");
+    if (r.failed)
+        return RB_EPARSE;
+    if (o.format != JOB_FORMAT_OBJ && o.format != JOB_FORMAT_MAP)
+        return job__fail(&r, "format", "is unknown");
+    if (o.patch_size < 0 || o.luxel_size < 0)
+        return job__fail(&r, "patch_size/luxel_size", "is negative");
+    if (no_pvs > 1 || ent > 1 || leak > 1)
+        return job__fail(&r, "flags", "are not 0 or 1");
+    if (trace > TRACE_BRUTE)
+        return job__fail(&r, "trace", "is unknown");
+    o.no_pvs = (int)no_pvs;
+    o.entities = (int)ent;
+    o.allow_leak = (int)leak;
+    o.trace = (trace_backend_t)trace;
+
+    /* One block: the file array, then the names (scene, materials, extras). */
+    size_t names_at = sizeof(job_file_t) * JOB_MAX_EXTRA;
+    char *block = rb_calloc(1, names_at + (size_t)(JOB_MAX_EXTRA + 2) * (JOB_MAX_NAME + 1));
+    job_file_t *files = (job_file_t *)(void *)block;
+    char *names = block + names_at;
+    int rc = job__get_name(&r, names, JOB_MAX_NAME + 1, 0, "scene_name");
+    o.scene_name = names;
+    if (rc == 0)
+        o.scene = job__get_bytes(&r, &o.scene_len, "scene");
+    if (rc == 0 && !r.failed && o.scene_len == 0)
+        rc = job__fail(&r, "scene", "is empty");
+    char *mat = names + (JOB_MAX_NAME + 1);
+    if (rc == 0)
+        rc = job__get_name(&r, mat, JOB_MAX_NAME + 1, 1, "materials");
+    o.materials = mat[0] ? mat : NULL;
+    uint32_t nextra = rc == 0 ? job__get_u32(&r, "extra count") : 0;
+    if (rc == 0 && !r.failed && nextra > JOB_MAX_EXTRA)
+        rc = job__fail(&r, "extra count", "exceeds 64");
+    for (uint32_t i = 0; rc == 0 && !r.failed && i < nextra; i++) {
+        char *nm = names + (size_t)(i + 2) * (JOB_MAX_NAME + 1);
+        rc = job__get_name(&r, nm, JOB_MAX_NAME + 1, 0, "extra file name");
+        files[i].name = nm;
+        files[i].data = job__get_bytes(&r, &files[i].len, "extra file");
+        for (uint32_t k = 0; rc == 0 && k < i; k++)
+            if (!strcmp(files[k].name, nm))
+                rc = job__fail(&r, "extra file name", "repeats");
+    }
+    o.extra = files;
+    o.nextra = (int)nextra;
+    uint32_t nl = rc == 0 ? job__get_u32(&r, "light count") : 0;
+    if (rc == 0 && !r.failed && (nl > JOB_MAX_LIGHTS || (size_t)nl * 48 > r.left))
+        rc = job__fail(&r, "light count", "exceeds what follows");
+    scene_light_t *lights = NULL;
+    if (rc == 0 && !r.failed) {
+        lights = rb_calloc(nl ? nl : 1, sizeof *lights);
+        for (uint32_t i = 0; i < nl && !r.failed; i++) {
+            lights[i].pos.x = job__get_f64(&r, "light");
+            lights[i].pos.y = job__get_f64(&r, "light");
+            lights[i].pos.z = job__get_f64(&r, "light");
+            lights[i].intensity.x = job__get_f64(&r, "light");
+            lights[i].intensity.y = job__get_f64(&r, "light");
+            lights[i].intensity.z = job__get_f64(&r, "light");
+            if (!r.failed && (lights[i].intensity.x < 0 || lights[i].intensity.y < 0 || lights[i].intensity.z < 0))
+                job__fail(&r, "light", "has a negative intensity");
+        }
+    }
+    if (rc == 0 && !r.failed && r.left != 0)
+        job__fail(&r, "end", "has trailing bytes");
+    if (rc != 0 || r.failed) {
+        free(block);
+        free(lights);
+        return RB_EPARSE;
+    }
+    o.lights = lights;
+    o.nlights = (int)nl;
+    *in = o;
+    *owned_extra = files;
+    *owned_lights = lights;
+    return 0;
+}
+
+void job_hash(const job_input_t *in, char hex[65])
+{
+    job_input_t h = *in;
+    h.threads = 0;
+    size_t len;
+    uint8_t *p = job_input_pack(&h, &len);
+    uint8_t d[32];
+    sha256(p, len, d);
+    free(p);
+    for (int i = 0; i < 32; i++)
+        snprintf(hex + 2 * i, 3, "%02x", d[i]);
+}
+
+/* ---- the PVS as bytes ------------------------------------------------------------- */
+
+void *job_pack_pvs(const job_t *j, size_t *len)
+{
+    const pvs_t *v = j->pvs;
+    if (!v)
+        return NULL;
+    job__buf_t b = {0};
+    job__put(&b, JOB_PVS_MAGIC, 4);
+    job__u32(&b, JOB_PVS_VERSION);
+    job__u32(&b, (uint32_t)v->nleaves);
+    for (int l = 0; l < v->nleaves; l++)
+        job__bytes(&b, v->data + v->row_offset[l], v->row_offset[l + 1] - v->row_offset[l]);
+    job__u32(&b, job__crc32(0, b.p, b.len));
+    *len = b.len;
+    return b.p;
+}
+
+static pvs_t *job__unpack_pvs(const void *blob, size_t len, int nleaves, rb_err_t *err)
+{
+    const uint8_t *u = blob;
+    if (len < 16 || memcmp(blob, JOB_PVS_MAGIC, 4) != 0)
+        return rb_err_set(err, RB_EPARSE, "PVS: bad magic"), NULL;
+    uint32_t crc = (uint32_t)u[len - 4] | (uint32_t)u[len - 3] << 8 | (uint32_t)u[len - 2] << 16 |
+                   (uint32_t)u[len - 1] << 24;
+    if (job__crc32(0, u, len - 4) != crc)
+        return rb_err_set(err, RB_EPARSE, "PVS: checksum mismatch"), NULL;
+    job__rd_t r = {u + 4, len - 8, "PVS", err, 0};
+    if (job__get_u32(&r, "version") != JOB_PVS_VERSION)
+        return job__fail(&r, "version", "is not 1"), NULL;
+    uint32_t n = job__get_u32(&r, "leaf count");
+    if (r.failed)
+        return NULL;
+    if ((int64_t)n != nleaves)
+        return rb_err_set(err, RB_EPARSE, "PVS: %u leaves, the tree has %d", n, nleaves), NULL;
+    pvs_t *v = rb_calloc(1, sizeof *v);
+    v->nleaves = nleaves;
+    v->row_bytes = (nleaves + 7) / 8;
+    v->row_offset = rb_malloc(((size_t)nleaves + 1) * sizeof *v->row_offset);
+    v->data = rb_malloc(r.left ? r.left : 1);
+    uint8_t *row = rb_malloc((size_t)v->row_bytes + 1);
+    size_t at = 0;
+    for (int l = 0; l < nleaves; l++) {
+        size_t rl;
+        const uint8_t *p = job__get_bytes(&r, &rl, "row");
+        if (r.failed || pvs_decompress_row(p, rl, row, v->row_bytes) != 0) {
+            job__fail(&r, "row", "is malformed");
+            free(row);
+            pvs_free(v);
+            return NULL;
+        }
+        for (int k = 0; k < v->row_bytes; k++)
+            v->visible_pairs += __builtin_popcount(row[k]);
+        v->row_offset[l] = at;
+        memcpy(v->data + at, p, rl);
+        at += rl;
+    }
+    v->row_offset[nleaves] = at;
+    free(row);
+    if (r.left != 0) {
+        job__fail(&r, "end", "has trailing bytes");
+        pvs_free(v);
+        return NULL;
+    }
+    return v;
+}
+
+/* ---- preparing ---------------------------------------------------------------------- */
+
+static void job__rmdir(const char *dir)
+{
+    DIR *d = opendir(dir);
+    if (d) {
+        struct dirent *e;
+        char p[4096 + 512];
+        while ((e = readdir(d)) != NULL) {
+            if (!strcmp(e->d_name, ".") || !strcmp(e->d_name, ".."))
+                continue;
+            snprintf(p, sizeof p, "%s/%s", dir, e->d_name);
+            unlink(p);
+        }
+        closedir(d);
+    }
+    rmdir(dir);
+}
+
+static int job__write_file(const char *dir, const char *name, const void *data, size_t len, rb_err_t *err)
+{
+    char path[4096 + 512];
+    snprintf(path, sizeof path, "%s/%s", dir, name);
+    FILE *f = fopen(path, "wb");
+    if (!f)
+        return rb_err_set(err, RB_EIO, "%s: %s", path, strerror(errno));
+    int ok = fwrite(data, 1, len, f) == len;
+    ok &= fclose(f) == 0;
+    return ok ? 0 : rb_err_set(err, RB_EIO, "%s: write failed", path);
+}
+
+/* The scene from its bytes: extra files go into a private directory where
+ * the loader finds them (an OBJ's mtllib), and only there. */
+static scene_t *job__load(const job_input_t *in, rb_err_t *err)
+{
+    char dir[4096];
+    const char *tmp = getenv("TMPDIR");
+    snprintf(dir, sizeof dir, "%s/radbake-job.XXXXXX", tmp && *tmp ? tmp : "/tmp");
+    if (!mkdtemp(dir))
+        return rb_err_set(err, RB_EIO, "cannot create a temporary directory: %s", strerror(errno)), NULL;
+    scene_t *s = scene_new();
+    int rc = 0;
+    for (int i = 0; rc == 0 && i < in->nextra; i++) {
+        if (strchr(in->extra[i].name, '/') || in->extra[i].name[0] == '.' || !in->extra[i].name[0])
+            rc = rb_err_set(err, RB_EINVAL, "extra file '%s': not a plain file name", in->extra[i].name);
+        else
+            rc = job__write_file(dir, in->extra[i].name, in->extra[i].data, in->extra[i].len, err);
+    }
+    if (rc == 0) {
+        if (in->format == JOB_FORMAT_OBJ)
+            rc = obj_load_mem(s, in->scene, in->scene_len, in->scene_name, dir, err);
+        else
+            rc = rb_err_set(err, RB_EINVAL, "%s: .map scenes are not supported by this build", in->scene_name);
+    }
+    for (int i = 0; rc == 0 && i < in->nlights; i++)
+        if (scene_add_light(s, in->lights[i].pos, in->lights[i].intensity) != 0)
+            rc = rb_err_set(err, RB_ELIMIT, "%s: too many lights", in->scene_name);
+    if (rc == 0)
+        rc = scene_finish(s, err);
+    if (rc == RB_EEMPTY) {
+        char msg[sizeof err->msg];
+        snprintf(msg, sizeof msg, "%s", err->msg);
+        rb_err_set(err, rc, "%s: %s", in->scene_name, msg);
+    }
+    job__rmdir(dir);
+    if (rc != 0) {
+        scene_free(s);
+        return NULL;
+    }
+    return s;
+}
+
+job_t *job_prepare(const job_input_t *in, const void *pvs_blob, size_t pvs_len, rb_err_t *err)
+{
+    if (!in->scene || in->scene_len == 0 || !in->scene_name || !in->scene_name[0])
+        return rb_err_set(err, RB_EINVAL, "job: no scene"), NULL;
+    if (!trace_available(in->trace))
+        return rb_err_set(err, RB_EINVAL, "job: trace backend %s is not compiled into this build",
+                          trace_backend_name(in->trace)), NULL;
+    job_t *j = rb_calloc(1, sizeof *j);
+    j->trace = in->trace;
+    double t0 = rb_now(), t = t0;
+    j->scene = job__load(in, err);
+    j->t.load = rb_now() - t;
+    if (!j->scene)
+        goto fail;
+
+    t = rb_now();
+    j->bsp = bsp_build(j->scene, NULL, err);
+    j->t.bsp = rb_now() - t;
+    if (!j->bsp)
+        goto fail_named;
+    t = rb_now();
+    j->portals = portal_build(j->bsp, err);
+    j->t.portals = rb_now() - t;
+    if (!j->portals)
+        goto fail_named;
+    t = rb_now();
+    if (!in->no_pvs) {
+        if (pvs_blob) {
+            j->pvs = job__unpack_pvs(pvs_blob, pvs_len, j->bsp->nleaves, err);
+            j->pvs_from_cache = j->pvs != NULL;
+        } else {
+            pvs_opts_t po = {.threads = in->threads};
+            j->pvs = pvs_build(j->bsp, j->portals, &po, err);
+        }
+        if (!j->pvs)
+            goto fail_named;
+    }
+    j->t.pvs = rb_now() - t;
+
+    t = rb_now();
+    j->patch_size = in->patch_size > 0 ? in->patch_size : patch_default_size(j->scene);
+    j->patches = patch_build(j->bsp, j->patch_size, err);
+    j->t.patches = rb_now() - t;
+    if (!j->patches)
+        goto fail_named;
+    j->luxel_size = in->luxel_size > 0 ? in->luxel_size : lightmap_default_luxel(j->scene, j->patch_size);
+    j->tracer = trace_new(j->scene, j->bsp, in->trace, err);
+    if (!j->tracer)
+        goto fail_named;
+    j->rs = rad_prepare(j->scene, j->bsp, j->pvs, j->patches, j->tracer, err);
+    if (!j->rs)
+        goto fail_named;
+    j->t.prepare = rb_now() - t0;
+    return j;
+
+fail_named:
+    if (err && strncmp(err->msg, in->scene_name, strlen(in->scene_name)) != 0) {
+        char msg[sizeof err->msg];
+        snprintf(msg, sizeof msg, "%s", err->msg);
+        rb_err_set(err, RB_EINVAL, "%s: %s", in->scene_name, msg);
+    }
+fail:
+    job_free(j);
+    return NULL;
+}
+
+void job_free(job_t *j)
+{
+    if (!j)
+        return;
+    rad_scene_free(j->rs);
+    trace_free(j->tracer);
+    patch_free(j->patches);
+    pvs_free(j->pvs);
+    portal_free(j->portals);
+    bsp_free(j->bsp);
+    scene_free(j->scene);
+    free(j);
+}

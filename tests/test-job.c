@@ -1,0 +1,216 @@
+/*
+ * test-job.c - a job prepared from bytes: SHA-256 against the FIPS 180-4
+ * examples, the byte forms of the input and the PVS (round trips, every
+ * truncation and corruption refused), and a job prepared from bytes
+ * matching one prepared from a PVS it packed.
+ */
+#include "test.h"
+
+#include "job.h"
+#include "sha256.h"
+
+#include <string.h>
+
+static void hex(const uint8_t *d, char *out)
+{
+    for (int i = 0; i < 32; i++)
+        sprintf(out + 2 * i, "%02x", d[i]);
+}
+
+TEST(sha256_fips_examples)
+{
+    uint8_t d[32];
+    char h[65];
+    sha256("abc", 3, d);
+    hex(d, h);
+    ASSERT(!strcmp(h, "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"));
+    sha256("", 0, d);
+    hex(d, h);
+    ASSERT(!strcmp(h, "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855"));
+    const char *two = "abcdbcdecdefdefgefghfghighijhijkijkljklmklmnlmnomnopnopq";
+    sha256(two, strlen(two), d);
+    hex(d, h);
+    ASSERT(!strcmp(h, "248d6a61d20638b8e5c026930c3e6039a33ce45964ff2167f6ecedd419db06c1"));
+    char *mil = malloc(1000000);
+    memset(mil, 'a', 1000000);
+    sha256(mil, 1000000, d);
+    free(mil);
+    hex(d, h);
+    ASSERT(!strcmp(h, "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0"));
+}
+
+static char *slurp(const char *path, size_t *len)
+{
+    FILE *f = fopen(path, "rb");
+    ASSERT(f);
+    fseek(f, 0, SEEK_END);
+    long n = ftell(f);
+    fseek(f, 0, SEEK_SET);
+    char *p = malloc((size_t)n + 1);
+    ASSERT(fread(p, 1, (size_t)n, f) == (size_t)n);
+    fclose(f);
+    *len = (size_t)n;
+    return p;
+}
+
+typedef struct cornell {
+    char *obj, *mtl;
+    size_t obj_len, mtl_len;
+    job_file_t extra[1];
+    scene_light_t light;
+    job_input_t in;
+} cornell_t;
+
+static void cornell_input(cornell_t *c)
+{
+    memset(c, 0, sizeof *c);
+    c->obj = slurp(test_path("scenes/cornell/CornellBox-Original.obj"), &c->obj_len);
+    c->mtl = slurp(test_path("scenes/cornell/CornellBox-Original.mtl"), &c->mtl_len);
+    c->extra[0] = (job_file_t){"CornellBox-Original.mtl", c->mtl, c->mtl_len};
+    c->light = (scene_light_t){v3(0, 1.5, 0), v3(1, 2, 3)};
+    c->in = (job_input_t){.scene = c->obj, .scene_len = c->obj_len, .scene_name = "CornellBox-Original.obj",
+                          .format = JOB_FORMAT_OBJ, .extra = c->extra, .nextra = 1, .lights = &c->light,
+                          .nlights = 1, .patch_size = 0.25, .trace = TRACE_BSP, .threads = 2};
+}
+
+static void cornell_free(cornell_t *c)
+{
+    free(c->obj);
+    free(c->mtl);
+}
+
+TEST(job_input_round_trip_and_corruption)
+{
+    cornell_t c;
+    cornell_input(&c);
+    size_t len;
+    uint8_t *p = job_input_pack(&c.in, &len);
+    job_input_t o;
+    job_file_t *ex;
+    scene_light_t *li;
+    rb_err_t err;
+    ASSERT_EQ(job_input_unpack(p, len, &o, &ex, &li, &err), 0);
+    ASSERT(o.scene_len == c.obj_len && !memcmp(o.scene, c.obj, c.obj_len));
+    ASSERT(!strcmp(o.scene_name, c.in.scene_name));
+    ASSERT_EQ(o.nextra, 1);
+    ASSERT(!strcmp(o.extra[0].name, "CornellBox-Original.mtl") && o.extra[0].len == c.mtl_len);
+    ASSERT_EQ(o.nlights, 1);
+    ASSERT(o.lights[0].pos.y == 1.5 && o.lights[0].intensity.z == 3);
+    ASSERT(o.patch_size == 0.25 && o.trace == TRACE_BSP && o.materials == NULL);
+    /* The same input packs to the same bytes (the cache key relies on it). */
+    size_t len2;
+    uint8_t *p2 = job_input_pack(&o, &len2);
+    ASSERT(len2 == len && !memcmp(p, p2, len));
+    free(p2);
+    free(ex);
+    free(li);
+    /* Every truncation and a flipped byte anywhere are refused. */
+    for (size_t n = 0; n < len; n += 1 + n / 64) {
+        ASSERT(job_input_unpack(p, n, &o, &ex, &li, &err) == RB_EPARSE);
+        ASSERT(ex == NULL && li == NULL);
+    }
+    for (size_t i = 0; i < len; i += 1 + i / 32) {
+        p[i] ^= 0x40;
+        ASSERT(job_input_unpack(p, len, &o, &ex, &li, &err) == RB_EPARSE);
+        p[i] ^= 0x40;
+    }
+    /* The hash follows the input. */
+    char h1[65], h2[65];
+    job_hash(&c.in, h1);
+    c.in.threads = 1; /* threads do not decide the result */
+    job_hash(&c.in, h2);
+    ASSERT(!strcmp(h1, h2));
+    c.in.patch_size = 0.3;
+    job_hash(&c.in, h2);
+    ASSERT(strcmp(h1, h2) != 0);
+    free(p);
+    cornell_free(&c);
+}
+
+TEST(job_prepare_from_packed_pvs)
+{
+    cornell_t c;
+    cornell_input(&c);
+    rb_err_t err;
+    job_t *a = job_prepare(&c.in, NULL, 0, &err);
+    ASSERT(a);
+    ASSERT(!a->pvs_from_cache && a->pvs);
+    size_t len;
+    uint8_t *blob = job_pack_pvs(a, &len);
+    job_t *b = job_prepare(&c.in, blob, len, &err);
+    ASSERT(b && b->pvs_from_cache);
+    ASSERT_EQ(b->patches->n, a->patches->n);
+    ASSERT_EQ(b->pvs->nleaves, a->pvs->nleaves);
+    for (int i = 0; i < a->bsp->nleaves; i++)
+        for (int k = 0; k < a->bsp->nleaves; k++)
+            ASSERT_EQ(pvs_visible(a->pvs, i, k), pvs_visible(b->pvs, i, k));
+    ASSERT_EQ(b->pvs->visible_pairs, a->pvs->visible_pairs);
+    /* A corrupt or truncated PVS is refused with a message. */
+    blob[len / 2] ^= 1;
+    ASSERT(job_prepare(&c.in, blob, len, &err) == NULL);
+    ASSERT(strstr(err.msg, "PVS"));
+    blob[len / 2] ^= 1;
+    ASSERT(job_prepare(&c.in, blob, len - 5, &err) == NULL);
+    free(blob);
+    job_free(a);
+    job_free(b);
+    cornell_free(&c);
+}
+
+TEST(job_prepare_errors_name_the_scene)
+{
+    const char *bad = "v 0 0 0\nv 1 0 0\nf 1 2 9\n";
+    job_input_t in = {.scene = bad, .scene_len = strlen(bad), .scene_name = "broken.obj", .format = JOB_FORMAT_OBJ,
+                      .trace = TRACE_BSP};
+    rb_err_t err;
+    ASSERT(job_prepare(&in, NULL, 0, &err) == NULL);
+    ASSERT(strstr(err.msg, "broken.obj:3"));
+    /* An mtllib is looked up among the extra files only. */
+    const char *withmtl = "mtllib /etc/passwd\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n";
+    in.scene = withmtl;
+    in.scene_len = strlen(withmtl);
+    job_t *j = job_prepare(&in, NULL, 0, &err);
+    if (j) {
+        ASSERT_EQ(j->scene->nmats >= 1, 1);
+        job_free(j);
+    }
+}
+
+TEST(job_outputs_are_complete)
+{
+    cornell_t c;
+    cornell_input(&c);
+    rb_err_t err;
+    job_t *j = job_prepare(&c.in, NULL, 0, &err);
+    ASSERT(j);
+    rad_state_t *st = rad_state_new(j->rs);
+    rad_opts_t ro = rad_opts_default();
+    ro.threads = 2;
+    ro.max_iterations = 5;
+    int why = rad_solve(j->rs, st, &ro, NULL, NULL);
+    ASSERT(why == RAD_MAX_ITERATIONS || why == RAD_CONVERGED);
+    job_out_opts_t oo = {.scene_label = "cornell", .rad = &ro, .width = 64, .height = 48, .threads = 2};
+    const char *dir = test_tmpdir();
+    ASSERT_EQ(job_write_outputs(j, st, why, &oo, dir, &err), 0);
+    int n;
+    const char *const *names = job_output_names(&n);
+    ASSERT_EQ(n, 7);
+    for (int i = 0; i < n; i++) {
+        char p[4096];
+        snprintf(p, sizeof p, "%s/%s", dir, names[i]);
+        size_t len;
+        char *data = slurp(p, &len);
+        ASSERT(len > 0);
+        if (!strcmp(names[i], "patches.csv")) {
+            /* one row per patch plus the header */
+            int rows = 0;
+            for (size_t k = 0; k < len; k++)
+                rows += data[k] == '\n';
+            ASSERT_EQ(rows, j->patches->n + 1);
+        }
+        free(data);
+    }
+    rad_state_free(st);
+    job_free(j);
+    cornell_free(&c);
+}
