@@ -294,6 +294,7 @@ static int wire__job_info_in(const Radbake__JobInfo *j, wire_job_info_t *o, cons
     o->residual = j->residual;
     o->rays = j->rays;
     o->submitted_unix = j->submitted_unix;
+    o->threshold = j->threshold;
     return 0;
 }
 
@@ -649,6 +650,7 @@ static void wire__job_info_out(const wire_job_info_t *j, Radbake__JobInfo *o)
     o->workers = (uint32_t)j->workers;
     o->rays = j->rays;
     o->submitted_unix = j->submitted_unix;
+    o->threshold = j->threshold;
     o->text = (char *)j->text;
 }
 

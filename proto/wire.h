@@ -206,6 +206,7 @@ typedef struct wire_job_info {
     uint64_t rays;
     int64_t submitted_unix;
     char text[WIRE_MAX_TEXT + 1];
+    double threshold;                 /* 0..1 */
 } wire_job_info_t;
 
 typedef struct wire_job_list {

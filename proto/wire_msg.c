@@ -278,6 +278,8 @@ static int wire__job_info(const wire_job_info_t *j, const char *msg, rb_err_t *e
         return rc;
     if (!isfinite(j->residual) || j->residual < 0)
         return rb_err_set(err, RB_EINVAL, "%s.residual=%g: want a finite number >= 0", msg, j->residual);
+    if (!isfinite(j->threshold) || j->threshold < 0 || j->threshold > 1)
+        return rb_err_set(err, RB_EINVAL, "%s.threshold=%g: want 0..1", msg, j->threshold);
     return 0;
 }
 
