@@ -1,26 +1,33 @@
 /*
- * bake.c - `radbake bake SCENE -o OUTDIR`: the whole pipeline in one
- * process (load, BSP, portals, PVS, patches, radiosity) and the outputs a
- * level designer gets (bake_out.c writes them).
+ * bake.c - `radbake bake SCENE -o OUTDIR`: the whole service on this
+ * machine. An embedded coordinator (its database OUTDIR/radbake.db)
+ * listens on an ephemeral loopback port, --workers local workers connect
+ * to it, and the bake is submitted, watched and fetched through the same
+ * protocol and code paths as a LAN deployment; only the processes are
+ * threads of this one.
  *
- * Ctrl-C during the solve stops it after the current iteration and writes
- * the outputs of the state reached: the designer "breaks when it looks
- * good enough". A second Ctrl-C exits at once, leaving nothing written.
+ * Ctrl-C during the solve asks the coordinator to stop after the current
+ * iteration and write the outputs of the state reached: the designer
+ * "breaks when it looks good enough". A second Ctrl-C exits at once,
+ * leaving OUTDIR's outputs as they were (the job stays in the database).
  */
 #include "bake.h"
 #include "cli.h"
+#include "coord.h"
+#include "remote.h"
+#include "threads.h"
+#include "worker.h"
 
 #include <errno.h>
-#include <getopt.h>
+#include <pthread.h>
 #include <signal.h>
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
-#define BAKE_MAX_LIGHTS 4096
-
 static volatile sig_atomic_t bake__interrupted;
+static volatile int bake__stop;
 
 static void bake__on_sigint(int sig)
 {
@@ -28,199 +35,7 @@ static void bake__on_sigint(int sig)
     if (bake__interrupted)
         _exit(130);
     bake__interrupted = 1;
-}
-
-static void bake__usage(FILE *f)
-{
-    fprintf(f,
-            "usage: radbake bake SCENE -o OUTDIR [options]\n"
-            "  --light X,Y,Z,R,G,B      point light, radiant intensity in W/sr (repeatable)\n"
-            "  --patch-size S           patch size in world units (default: from the scene's size)\n"
-            "  --form-factor area|point form factor method (default area)\n"
-            "  --vis-rays K             visibility rays per patch pair, area method (default 4)\n"
-            "  --threshold T            stop when unshot < T x emitted (default 1e-3)\n"
-            "  --max-iterations N       stop after N iterations (default: no limit)\n"
-            "  --shooters-per-leaf N|auto  shooters per leaf per iteration (default auto: the patches\n"
-            "                           holding a good share of the largest unshot power, a few per leaf)\n"
-            "  --no-pvs                 every leaf shoots to every leaf (same answer, slower)\n"
-            "  --threads N              threads (default: all cores)\n"
-            "  --seed N                 random seed of the visibility rays (default 1)\n"
-            "  --trace bsp|embree       ray tracer (default: embree when built in)\n"
-            "  --luxel-size S           lightmap texel size in world units (default: from the patch size)\n"
-            "  --exposure STOPS         exposure of lightmap.png and preview.png (default 0)\n"
-            "  --camera X,Y,Z,TX,TY,TZ,FOV  preview camera (default: framed on the bounds)\n"
-            "  --size WxH               preview size (default 800x600)\n"
-            "  --quiet                  no progress line\n");
-}
-
-static int bake__parse_double(const char *opt, const char *val, double lo, double hi, double *out)
-{
-    char *end;
-    errno = 0;
-    double v = strtod(val, &end);
-    if (errno || end == val || *end || !isfinite(v) || v < lo || v > hi) {
-        fprintf(stderr, "radbake: %s '%s': want a number in [%g, %g]\n", opt, val, lo, hi);
-        return -1;
-    }
-    *out = v;
-    return 0;
-}
-
-/* Parse argv into *o. Returns 0, or prints the problem and returns -1. */
-static int bake__parse(int argc, char **argv, bake_opts_t *o)
-{
-    enum { O_LIGHT = 256, O_PATCH, O_FF, O_VIS, O_THR, O_MAXIT, O_SPL, O_NOPVS, O_THREADS, O_SEED,
-           O_TRACE, O_LUXEL, O_EXPO, O_CAM, O_SIZE, O_QUIET, O_HELP };
-    static const struct option opts[] = {
-        {"light", required_argument, NULL, O_LIGHT},
-        {"patch-size", required_argument, NULL, O_PATCH},
-        {"form-factor", required_argument, NULL, O_FF},
-        {"vis-rays", required_argument, NULL, O_VIS},
-        {"threshold", required_argument, NULL, O_THR},
-        {"max-iterations", required_argument, NULL, O_MAXIT},
-        {"shooters-per-leaf", required_argument, NULL, O_SPL},
-        {"no-pvs", no_argument, NULL, O_NOPVS},
-        {"threads", required_argument, NULL, O_THREADS},
-        {"seed", required_argument, NULL, O_SEED},
-        {"trace", required_argument, NULL, O_TRACE},
-        {"luxel-size", required_argument, NULL, O_LUXEL},
-        {"exposure", required_argument, NULL, O_EXPO},
-        {"camera", required_argument, NULL, O_CAM},
-        {"size", required_argument, NULL, O_SIZE},
-        {"quiet", no_argument, NULL, O_QUIET},
-        {"help", no_argument, NULL, O_HELP},
-        {NULL, 0, NULL, 0},
-    };
-    rb_err_t err;
-    int c, v;
-    optind = 1;
-    opterr = 0;
-    while ((c = getopt_long(argc, argv, "o:h", opts, NULL)) != -1) {
-        switch (c) {
-        case 'o':
-            o->outdir = optarg;
-            break;
-        case O_LIGHT: {
-            scene_light_t l;
-            if (o->nlights >= BAKE_MAX_LIGHTS) {
-                fprintf(stderr, "radbake: too many --light options (at most %d)\n", BAKE_MAX_LIGHTS);
-                return -1;
-            }
-            if (scene_parse_light(optarg, &l, &err) != 0) {
-                fprintf(stderr, "radbake: %s\n", err.msg);
-                return -1;
-            }
-            o->lights[o->nlights++] = optarg;
-            break;
-        }
-        case O_PATCH:
-            if (bake__parse_double("--patch-size", optarg, 1e-9, 1e12, &o->patch_size) != 0)
-                return -1;
-            break;
-        case O_FF:
-            if (!strcmp(optarg, "area"))
-                o->rad.ff = RAD_FF_AREA;
-            else if (!strcmp(optarg, "point"))
-                o->rad.ff = RAD_FF_POINT;
-            else {
-                fprintf(stderr, "radbake: --form-factor '%s': want area or point\n", optarg);
-                return -1;
-            }
-            break;
-        case O_VIS:
-            if (cli_parse_int("--vis-rays", optarg, 1, RAD_MAX_VIS_RAYS, &o->rad.vis_rays) != 0)
-                return -1;
-            break;
-        case O_THR:
-            if (bake__parse_double("--threshold", optarg, 0, 1, &o->rad.threshold) != 0)
-                return -1;
-            break;
-        case O_MAXIT:
-            if (cli_parse_int("--max-iterations", optarg, 1, 100000000, &o->rad.max_iterations) != 0)
-                return -1;
-            break;
-        case O_SPL:
-            if (!strcmp(optarg, "auto"))
-                o->rad.shooters_per_leaf = RAD_SHOOTERS_AUTO;
-            else if (cli_parse_int("--shooters-per-leaf", optarg, 1, RAD_MAX_SHOOTERS_PER_LEAF,
-                                   &o->rad.shooters_per_leaf) != 0)
-                return -1;
-            break;
-        case O_NOPVS:
-            o->rad.no_pvs = 1;
-            break;
-        case O_THREADS:
-            if (cli_parse_int("--threads", optarg, 1, 1024, &o->rad.threads) != 0)
-                return -1;
-            break;
-        case O_SEED:
-            if (cli_parse_int("--seed", optarg, 0, 2147483647, &v) != 0)
-                return -1;
-            o->rad.seed = (uint64_t)v;
-            break;
-        case O_TRACE:
-            if (trace_parse_backend(optarg, &o->trace, &err) != 0) {
-                fprintf(stderr, "radbake: --trace: %s\n", err.msg);
-                return -1;
-            }
-            if (!trace_available(o->trace)) {
-                fprintf(stderr, "radbake: --trace %s: not compiled into this build\n", optarg);
-                return -1;
-            }
-            break;
-        case O_LUXEL:
-            if (bake__parse_double("--luxel-size", optarg, 1e-9, 1e12, &o->luxel_size) != 0)
-                return -1;
-            break;
-        case O_EXPO:
-            if (bake__parse_double("--exposure", optarg, -64, 64, &o->exposure) != 0)
-                return -1;
-            break;
-        case O_CAM:
-            if (preview_parse_camera(optarg, &o->camera, &err) != 0) {
-                fprintf(stderr, "radbake: --camera: %s\n", err.msg);
-                return -1;
-            }
-            o->has_camera = 1;
-            break;
-        case O_SIZE: {
-            int w, h;
-            char tail;
-            if (sscanf(optarg, "%dx%d%c", &w, &h, &tail) != 2 || w < 1 || h < 1 || w > IMAGE_MAX_DIM ||
-                h > IMAGE_MAX_DIM) {
-                fprintf(stderr, "radbake: --size '%s': want WxH, each in [1, %d]\n", optarg, IMAGE_MAX_DIM);
-                return -1;
-            }
-            o->width = w;
-            o->height = h;
-            break;
-        }
-        case O_QUIET:
-            o->quiet = 1;
-            break;
-        case O_HELP:
-        case 'h':
-            bake__usage(stdout);
-            exit(0);
-        default:
-            fprintf(stderr, "radbake bake: unknown or incomplete option '%s'\n", argv[optind - 1]);
-            return -1;
-        }
-    }
-    if (optind != argc - 1) {
-        fprintf(stderr, "radbake bake: want exactly one SCENE\n");
-        return -1;
-    }
-    o->scene_path = argv[optind];
-    if (!o->outdir) {
-        fprintf(stderr, "radbake bake: -o OUTDIR is required\n");
-        return -1;
-    }
-    if (rad_opts_check(&o->rad, &err) != 0) {
-        fprintf(stderr, "radbake: %s\n", err.msg);
-        return -1;
-    }
-    return 0;
+    bake__stop = 1;
 }
 
 /* OUTDIR exists (created if missing, one level) and is writable. */
@@ -243,166 +58,165 @@ static int bake__check_outdir(const char *dir)
     return 0;
 }
 
-/* ---- progress ------------------------------------------------------------ */
-
-typedef struct bake_progress {
-    const bake_opts_t *o;
-    int tty;
-    double first_residual, first_t;
-    double last_print;
-    int shown;
-} bake_progress_t;
-
-static int bake__progress(void *ud, int iteration, double residual, uint64_t rays, double elapsed)
+static void *bake__coord_main(void *ud)
 {
-    bake_progress_t *p = ud;
-    /* At most ten updates a second: iterations can be far faster. */
-    if (!p->o->quiet && p->tty && (elapsed - p->last_print >= 0.1 || iteration == 1)) {
-        p->last_print = elapsed;
-        /* ETA: the residual falls roughly geometrically, so extrapolate
-         * its logarithm linearly from the first iteration to now. */
-        char eta[32] = "?";
-        if (p->first_residual == 0) {
-            p->first_residual = residual;
-            p->first_t = elapsed;
-        } else if (residual > 0 && p->first_residual > residual && elapsed > p->first_t) {
-            double rate = log(p->first_residual / residual) / (elapsed - p->first_t);
-            double left = log(residual / p->o->rad.threshold) / rate;
-            snprintf(eta, sizeof eta, "%.1f s", left > 0 ? left : 0);
+    coord_run(ud);
+    return NULL;
+}
+
+static void *bake__worker_main(void *ud)
+{
+    worker_run(ud);
+    return NULL;
+}
+
+/* Jobs an earlier, interrupted bake left unfinished in OUTDIR's database
+ * would run before ours: cancel them (their checkpoints stay). */
+static int bake__cancel_leftovers(wire_conn_t *c, int quiet)
+{
+    wire_msg_t req = {.type = WIRE_LIST}, rep;
+    int rc = remote_request(c, &req, &rep);
+    if (rc)
+        return rc;
+    for (int i = 0; rc == 0 && i < rep.job_list.n; i++) {
+        const wire_job_info_t *ji = &rep.job_list.jobs[i];
+        if (ji->state > WIRE_JOB_STOPPING)
+            continue;
+        wire_msg_t cr = {.type = WIRE_CANCEL, .job_id = ji->job_id}, crep;
+        rc = remote_request(c, &cr, &crep);
+        if (rc == 0) {
+            if (!quiet)
+                fprintf(stderr, "bake: cancelled job %llu an earlier bake left unfinished in this directory\n",
+                        (unsigned long long)ji->job_id);
+            wire_msg_clear(&crep);
         }
-        fprintf(stderr, "\rbake: iteration %d  residual %.3e  %.2f Mrays/s  ETA %s\033[K", iteration,
-                residual, elapsed > 0 ? (double)rays / elapsed * 1e-6 : 0.0, eta);
-        fflush(stderr);
-        p->shown = 1;
     }
-    return bake__interrupted ? 1 : 0;
+    wire_msg_clear(&rep);
+    return rc;
 }
 
-/* ---- the pipeline ---------------------------------------------------------- */
-
-static void bake__free(bake_t *bk)
+static int bake__run(const bake_opts_t *o, const bake_scene_file_t *f)
 {
-    lightmap_free(bk->lm);
-    rad_state_free(bk->state);
-    rad_scene_free(bk->rs);
-    trace_free(bk->tracer);
-    patch_free(bk->patches);
-    pvs_free(bk->pvs);
-    portal_free(bk->portals);
-    bsp_free(bk->bsp);
-    scene_free(bk->scene);
-}
-
-static void bake__pvs_progress(void *ud, int done, int total)
-{
-    const bake_opts_t *o = ud;
-    if (!o->quiet)
-        cli_progress("pvs", done, total);
-}
-
-/* Run every phase up to the solved state. Returns 0 or CLI_EXIT_*. */
-static int bake__run(bake_t *bk)
-{
-    const bake_opts_t *o = &bk->opts;
     rb_err_t err = {{0}};
-    double t = rb_now();
-    bk->scene = cli_load_scene(o->scene_path, (char **)o->lights, o->nlights, &err);
-    if (!bk->scene) {
+    char db[4200], addr[64];
+    snprintf(db, sizeof db, "%s/radbake.db", o->outdir);
+    coord_opts_t co = coord_opts_default();
+    co.listen = "127.0.0.1:0";
+    co.db = db;
+    co.quiet = 1;
+    coord_t *coord = coord_new(&co, &err);
+    if (!coord) {
         fprintf(stderr, "radbake: %s\n", err.msg);
         return CLI_EXIT_FAIL;
     }
-    cli_print_warnings(bk->scene);
-    bk->t.load = rb_now() - t;
-
-    t = rb_now();
-    bk->bsp = bsp_build(bk->scene, NULL, &err);
-    bk->t.bsp = rb_now() - t;
-    t = rb_now();
-    if (bk->bsp)
-        bk->portals = portal_build(bk->bsp, &err);
-    bk->t.portals = rb_now() - t;
-    t = rb_now();
-    if (bk->portals && !o->rad.no_pvs) {
-        pvs_opts_t po = {.threads = o->rad.threads, .progress = bake__pvs_progress, .progress_ud = (void *)o};
-        bk->pvs = pvs_build(bk->bsp, bk->portals, &po, &err);
-        cli_progress_done();
-    }
-    bk->t.pvs = rb_now() - t;
-    if (!bk->portals || (!bk->pvs && !o->rad.no_pvs)) {
-        fprintf(stderr, "radbake: %s: %s\n", o->scene_path, err.msg);
+    pthread_t ct;
+    if (pthread_create(&ct, NULL, bake__coord_main, coord) != 0) {
+        coord_free(coord);
+        fprintf(stderr, "radbake: cannot start the coordinator thread\n");
         return CLI_EXIT_FAIL;
     }
+    snprintf(addr, sizeof addr, "127.0.0.1:%d", coord_port(coord));
 
-    t = rb_now();
-    bk->patch_size = o->patch_size > 0 ? o->patch_size : patch_default_size(bk->scene);
-    bk->patches = patch_build(bk->bsp, bk->patch_size, &err);
-    bk->t.patches = rb_now() - t;
-    if (!bk->patches) {
-        fprintf(stderr, "radbake: %s: %s (try a larger --patch-size)\n", o->scene_path, err.msg);
-        return o->patch_size > 0 ? CLI_EXIT_USAGE : CLI_EXIT_FAIL;
+    int nw = o->workers > 0 ? o->workers : threads_count(0);
+    int per = o->rad.threads > 0 ? o->rad.threads : RB_MAX(1, threads_count(0) / nw);
+    worker_t **w = calloc((size_t)nw, sizeof *w);
+    pthread_t *wt = calloc((size_t)nw, sizeof *wt);
+    int started = 0;
+    for (int i = 0; i < nw; i++) {
+        worker_opts_t wo = worker_opts_default();
+        char name[64];
+        snprintf(name, sizeof name, "local-%d", i + 1);
+        wo.server = addr;
+        wo.name = name;
+        wo.threads = per;
+        wo.reconnect = 0;
+        wo.quiet = 1;
+        w[i] = worker_new(&wo);
+        if (!w[i] || pthread_create(&wt[i], NULL, bake__worker_main, w[i]) != 0) {
+            worker_free(w[i]);
+            w[i] = NULL;
+            break;
+        }
+        started++;
     }
-    if (!o->quiet)
-        fprintf(stderr, "bake: %d polygons, %d leaves, %d patches of at most %g%s\n", bk->scene->npolys,
-                bk->bsp->nleaves, bk->patches->n, bk->patch_size,
-                o->patch_size > 0 ? "" : " (default: 4% of the scene's diagonal)");
 
-    bk->tracer = trace_new(bk->scene, bk->bsp, o->trace, &err);
-    if (!bk->tracer) {
-        fprintf(stderr, "radbake: %s\n", err.msg);
-        return CLI_EXIT_FAIL;
+    int rc = started == nw ? 0 : CLI_EXIT_FAIL;
+    if (rc)
+        fprintf(stderr, "radbake: cannot start %d local workers\n", nw);
+    wire_conn_t *c = rc == 0 ? remote_connect(addr, NULL) : NULL;
+    if (rc == 0 && !c)
+        rc = CLI_EXIT_FAIL;
+    if (rc == 0)
+        rc = bake__cancel_leftovers(c, o->quiet);
+    if (rc == 0) {
+        scene_light_t *lights = calloc((size_t)o->nlights + 1, sizeof *lights);
+        wire_msg_t m, rep;
+        bake_submit_msg(o, f, lights, &m);
+        rc = remote_request(c, &m, &rep);
+        free(lights);
+        if (rc == 0) {
+            uint64_t id = rep.job_info.job_id;
+            wire_msg_clear(&rep);
+            if (!o->quiet)
+                fprintf(stderr, "bake: %s on %d local workers x %d threads (job %llu in %s)\n", f->name, nw, per,
+                        (unsigned long long)id, db);
+            struct sigaction sa, old;
+            memset(&sa, 0, sizeof sa);
+            sa.sa_handler = bake__on_sigint;
+            sigaction(SIGINT, &sa, &old);
+            wire_job_info_t last;
+            rc = remote_watch(c, id, o->quiet, &bake__stop, &last);
+            sigaction(SIGINT, &old, NULL);
+            if (rc == 0)
+                rc = remote_fetch(c, id, NULL, o->outdir, 0, 1);
+            if (rc == 0 && !o->quiet)
+                fprintf(stderr,
+                        "bake: wrote %s/{patches.csv,lightmap.hdr,lightmap.png,scene.obj,scene.mtl,preview.png,"
+                        "report.json}\n",
+                        o->outdir);
+        }
     }
-    bk->rs = rad_prepare(bk->scene, bk->bsp, bk->pvs, bk->patches, bk->tracer, &err);
-    if (!bk->rs) {
-        fprintf(stderr, "radbake: %s\n", err.msg);
-        return CLI_EXIT_FAIL;
+    wire_conn_close(c);
+    for (int i = 0; i < started; i++)
+        worker_stop(w[i]);
+    for (int i = 0; i < started; i++) {
+        pthread_join(wt[i], NULL);
+        worker_free(w[i]);
     }
-    bk->state = rad_state_new(bk->rs);
-
-    t = rb_now();
-    bake_progress_t prog = {.o = o, .tty = isatty(STDERR_FILENO)};
-    struct sigaction sa, old;
-    memset(&sa, 0, sizeof sa);
-    sa.sa_handler = bake__on_sigint;
-    sigaction(SIGINT, &sa, &old);
-    bk->why = rad_solve(bk->rs, bk->state, &o->rad, bake__progress, &prog);
-    sigaction(SIGINT, &old, NULL);
-    if (prog.shown)
-        fprintf(stderr, "\r\033[K");
-    bk->t.solve = rb_now() - t;
-    if (bk->why < 0) {
-        fprintf(stderr, "radbake: the solver failed (%d)\n", bk->why);
-        return CLI_EXIT_FAIL;
-    }
-    if (!o->quiet)
-        fprintf(stderr, "bake: %s after %d iterations, residual %.3e, %llu rays, %.2f s\n",
-                bk->why == RAD_CONVERGED ? "converged" : bk->why == RAD_STOPPED ? "stopped" : "iteration limit",
-                bk->state->iteration, rad_residual(bk->state), (unsigned long long)bk->state->rays,
-                bk->t.solve);
-    return 0;
+    coord_stop(coord);
+    pthread_join(ct, NULL);
+    coord_free(coord);
+    free(w);
+    free(wt);
+    return rc;
 }
 
 int cmd_bake(int argc, char **argv)
 {
-    bake_t bk;
-    memset(&bk, 0, sizeof bk);
-    bk.opts.rad = rad_opts_default();
-    bk.opts.trace = trace_default_backend();
-    bk.opts.lights = calloc(BAKE_MAX_LIGHTS, sizeof *bk.opts.lights);
-    int rc = bake__parse(argc, argv, &bk.opts);
+    bake_opts_t o;
+    memset(&o, 0, sizeof o);
+    o.rad = rad_opts_default();
+    o.trace = trace_default_backend();
+    o.lights = calloc(BAKE_MAX_LIGHTS, sizeof *o.lights);
+    int rc = bake_parse_opts(BAKE_CMD_BAKE, argc, argv, &o);
     if (rc != 0) {
-        bake__usage(stderr);
-        free(bk.opts.lights);
+        bake_usage(BAKE_CMD_BAKE, stderr);
+        free(o.lights);
         return CLI_EXIT_USAGE;
     }
-    if (bake__check_outdir(bk.opts.outdir) != 0) {
-        free(bk.opts.lights);
+    if (bake__check_outdir(o.outdir) != 0) {
+        free(o.lights);
         return CLI_EXIT_FAIL;
     }
-    double t0 = rb_now();
-    rc = bake__run(&bk);
-    if (rc == 0)
-        rc = bake_write_outputs(&bk, t0);
-    bake__free(&bk);
-    free(bk.opts.lights);
+    rb_err_t err = {{0}};
+    bake_scene_file_t f;
+    if (bake_scene_file_read(&o, &f, &err) != 0) {
+        fprintf(stderr, "radbake: %s\n", err.msg);
+        free(o.lights);
+        return CLI_EXIT_FAIL;
+    }
+    rc = bake__run(&o, &f);
+    bake_scene_file_free(&f);
+    free(o.lights);
     return rc;
 }

@@ -1,63 +1,78 @@
 /*
- * bake.h - the state of one `radbake bake` run, shared by the pipeline
- * (bake.c) and the output writers (bake_out.c).
+ * bake.h - what `radbake bake` and `radbake submit` share: the bake
+ * options (one parser for both, so a job submitted to a server and a job
+ * baked here take the same flags), the scene file read with the files it
+ * refers to, and the Submit message built from both.
  */
 #ifndef RB_BAKE_H
 #define RB_BAKE_H
 
-#include "bsp.h"
-#include "export.h"
-#include "lightmap.h"
-#include "patch.h"
-#include "portal.h"
+#include <stdio.h>
+
+#include "job.h"
 #include "preview.h"
-#include "pvs.h"
 #include "rad.h"
-#include "scene.h"
 #include "trace.h"
+#include "wire.h"
+
+#define BAKE_MAX_LIGHTS WIRE_MAX_LIGHTS
 
 typedef struct bake_opts {
     const char *scene_path;
-    const char *outdir;
-    const char **lights;  /* --light specs, validated */
+    const char *outdir;       /* bake: -o */
+    const char **lights;      /* --light specs, validated */
     int nlights;
-    double patch_size;    /* 0: default */
-    double luxel_size;    /* 0: default */
+    double patch_size;        /* 0: default */
+    double luxel_size;        /* 0: default */
     double exposure;
-    int width, height;    /* preview; 0: default */
+    int width, height;        /* preview; 0: default */
     preview_camera_t camera;
     int has_camera;
     int quiet;
+    int has_trace;            /* --trace given */
     trace_backend_t trace;
     rad_opts_t rad;
+    const char *materials;    /* --materials FILE (.map) */
+    int entities, allow_leak; /* .map flags */
+    /* bake only */
+    int workers;              /* --workers N; 0: the number of cores */
+    /* submit only */
+    int wait;                 /* --wait */
+    int json;                 /* --json */
+    const char *server;       /* --server */
+    const char *token_file;   /* --token-file */
 } bake_opts_t;
 
-typedef struct bake_times {
-    double load, bsp, portals, pvs, patches, solve, lightmap, outputs, total;
-} bake_times_t;
+enum { BAKE_CMD_BAKE = 0, BAKE_CMD_SUBMIT = 1 };
 
-typedef struct bake {
-    bake_opts_t opts;
-    scene_t *scene;
-    bsp_t *bsp;
-    portal_set_t *portals;
-    pvs_t *pvs;           /* NULL with --no-pvs */
-    patch_set_t *patches;
-    double patch_size;
-    tracer_t *tracer;
-    rad_scene_t *rs;
-    rad_state_t *state;
-    int why;              /* RAD_CONVERGED, ... */
-    lightmap_t *lm;
-    bake_times_t t;
-} bake_t;
+/* Parse argv (argv[0] is the command) into *o for cmd. Returns 0, or
+ * prints the problem and returns -1 (usage error). --help prints the
+ * usage and exits 0. */
+int bake_parse_opts(int cmd, int argc, char **argv, bake_opts_t *o);
+void bake_usage(int cmd, FILE *f);
+
+/* A scene file read whole, with the files it refers to (an OBJ's mtllib
+ * files from its directory, a map's --materials file). */
+typedef struct bake_scene_file {
+    char *data;
+    size_t len;
+    char name[WIRE_MAX_NAME + 1];     /* the file's base name */
+    job_format_t format;
+    wire_file_t extra[WIRE_MAX_EXTRA_FILES];
+    int nextra;
+    char materials[WIRE_MAX_NAME + 1]; /* the extra file holding --materials, or "" */
+} bake_scene_file_t;
+
+/* Read o->scene_path (and what it refers to). RB_EIO / RB_EINVAL with err
+ * naming the file on failure (nothing to free then). */
+int bake_scene_file_read(const bake_opts_t *o, bake_scene_file_t *f, rb_err_t *err);
+void bake_scene_file_free(bake_scene_file_t *f);
+
+/* The Submit of o and f into *m (type WIRE_SUBMIT; m's arrays borrow
+ * from f and from lights[], which must hold o->nlights entries). */
+void bake_submit_msg(const bake_opts_t *o, const bake_scene_file_t *f, scene_light_t *lights, wire_msg_t *m);
 
 int cmd_bake(int argc, char **argv);
-
-/* Write every output into OUTDIR: staged in a temporary directory inside
- * it and moved into place only when all are complete, report.json last.
- * Returns 0 or CLI_EXIT_FAIL (message printed; OUTDIR's previous contents
- * untouched). t0 is when the bake started, for the report's total. */
-int bake_write_outputs(bake_t *bk, double t0);
+int cmd_submit(int argc, char **argv);
 
 #endif

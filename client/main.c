@@ -3,27 +3,49 @@
  */
 #include "bake.h"
 #include "cli.h"
+#include "remote.h"
 
 #include <stdio.h>
 #include <string.h>
 
-#define RADBAKE_VERSION "0.1.0"
+#define RADBAKE_VERSION "0.2.0"
 
 static void usage(FILE *f)
 {
     fprintf(f,
-            "usage: radbake COMMAND [options]\n"
+            "usage: radbake COMMAND [options]   (radbake COMMAND --help for each)\n"
             "\n"
-            "commands:\n"
-            "  bake SCENE -o OUTDIR [options]\n"
-            "                 bake lightmaps (radbake bake --help for the options)\n"
-            "  inspect SCENE [--light X,Y,Z,R,G,B]... [--json] [--threads N]\n"
-            "                 load a scene, build its BSP, portals and PVS, print statistics\n"
-            "  help           this text\n"
-            "  version        print the version\n"
+            "on this machine:\n"
+            "  bake SCENE -o OUTDIR [options]   bake lightmaps: embedded coordinator + local workers\n"
+            "  inspect SCENE [options]          BSP, portals and PVS statistics of a scene\n"
             "\n"
-            "Scenes: Wavefront .obj (+ .mtl). See README.md and docs/.\n");
+            "with a radbake-server (--server HOST:PORT or $RADBAKE_SERVER, default 127.0.0.1:7733):\n"
+            "  submit SCENE [options] [--wait]  queue a bake; prints the job id\n"
+            "  status [JOB]                     one job, or every job\n"
+            "  list                             every job\n"
+            "  workers                          the connected workers\n"
+            "  watch JOB                        live progress until the job ends\n"
+            "  fetch JOB -o OUTDIR              the outputs of a finished or stopped job\n"
+            "  preview JOB -o FILE.png          render the current state of a bake\n"
+            "  stop JOB                         finish now with the current solution\n"
+            "  cancel JOB                       abandon a job (no outputs)\n"
+            "  resume JOB [--threshold T]       continue from its checkpoint, or refine further\n"
+            "\n"
+            "  help, version\n"
+            "\n"
+            "Scenes: Wavefront .obj (+ .mtl), Quake .map. Exit status: 0 ok, 1 failure, 2 usage.\n");
 }
+
+typedef struct command {
+    const char *name;
+    int (*fn)(int, char **);
+} command_t;
+
+static const command_t commands[] = {
+    {"bake", cmd_bake},       {"inspect", cmd_inspect}, {"submit", cmd_submit}, {"status", cmd_status},
+    {"list", cmd_list},       {"workers", cmd_workers}, {"watch", cmd_watch},   {"fetch", cmd_fetch},
+    {"preview", cmd_preview}, {"stop", cmd_stop},       {"cancel", cmd_cancel}, {"resume", cmd_resume},
+};
 
 int main(int argc, char **argv)
 {
@@ -32,10 +54,9 @@ int main(int argc, char **argv)
         return CLI_EXIT_USAGE;
     }
     const char *cmd = argv[1];
-    if (!strcmp(cmd, "bake"))
-        return cmd_bake(argc - 1, argv + 1);
-    if (!strcmp(cmd, "inspect"))
-        return cmd_inspect(argc - 1, argv + 1);
+    for (size_t i = 0; i < sizeof commands / sizeof commands[0]; i++)
+        if (!strcmp(cmd, commands[i].name))
+            return commands[i].fn(argc - 1, argv + 1);
     if (!strcmp(cmd, "help") || !strcmp(cmd, "--help") || !strcmp(cmd, "-h")) {
         usage(stdout);
         return 0;

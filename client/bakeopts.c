@@ -1,0 +1,470 @@
+/*
+ * bakeopts.c - the options of `radbake bake` and `radbake submit`, the
+ * scene file with the files it refers to, and the Submit message.
+ */
+#include "bake.h"
+#include "cli.h"
+
+#include <errno.h>
+#include <getopt.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include <strings.h>
+
+static const char *bake__cmd_name(int cmd)
+{
+    return cmd == BAKE_CMD_BAKE ? "bake" : "submit";
+}
+
+void bake_usage(int cmd, FILE *f)
+{
+    if (cmd == BAKE_CMD_BAKE)
+        fprintf(f, "usage: radbake bake SCENE -o OUTDIR [options]\n"
+                   "  bakes on this machine: an embedded coordinator (its database in OUTDIR) and local workers\n"
+                   "  --workers N              local worker processes (default: the number of cores)\n");
+    else
+        fprintf(f, "usage: radbake submit SCENE [options]\n"
+                   "  submits a bake job to a radbake-server and prints its id on stdout\n"
+                   "  --wait                   then show its progress on stderr until it ends (exit status by outcome)\n"
+                   "  --server HOST:PORT       the coordinator (default $RADBAKE_SERVER, else 127.0.0.1:7733)\n"
+                   "  --token-file F           the shared token (default $RADBAKE_TOKEN_FILE)\n"
+                   "  --json                   print the job as JSON instead of its id\n");
+    fprintf(f,
+            "  --light X,Y,Z,R,G,B      point light, radiant intensity in W/sr (repeatable)\n"
+            "  --materials FILE         .map scenes: TEXTURE_PATTERN Kd R G B [Ke R G B] lines\n"
+            "  --entities               .map scenes: bake brush entities (doors, platforms) too\n"
+            "  --allow-leak             .map scenes: bake a map that leaks\n"
+            "  --patch-size S           patch size in world units (default: from the scene's size)\n"
+            "  --form-factor area|point form factor method (default area)\n"
+            "  --vis-rays K             visibility rays per patch pair, area method (default 4)\n"
+            "  --threshold T            stop when unshot < T x emitted (default 1e-3)\n"
+            "  --max-iterations N       stop after N iterations (default: no limit)\n"
+            "  --shooters-per-leaf N|auto  shooters per leaf per iteration (default auto: the patches\n"
+            "                           holding a good share of the largest unshot power, a few per leaf)\n"
+            "  --no-pvs                 every leaf shoots to every leaf (same answer, slower)\n"
+            "  --threads N              threads per local worker (bake; default: cores / workers)\n"
+            "  --seed N                 random seed of the visibility rays (default 1)\n"
+            "  --trace bsp|embree       ray tracer (default: embree when built in)\n"
+            "  --luxel-size S           lightmap texel size in world units (default: from the patch size)\n"
+            "  --exposure STOPS         exposure of lightmap.png and preview.png (default 0)\n"
+            "  --camera X,Y,Z,TX,TY,TZ,FOV  preview camera (default: framed on the bounds)\n"
+            "  --size WxH               preview size (default 800x600)\n"
+            "  --quiet                  no progress line\n");
+}
+
+static int bake__parse_double(const char *opt, const char *val, double lo, double hi, double *out)
+{
+    char *end;
+    errno = 0;
+    double v = strtod(val, &end);
+    if (errno || end == val || *end || !isfinite(v) || v < lo || v > hi) {
+        fprintf(stderr, "radbake: %s '%s': want a number in [%g, %g]\n", opt, val, lo, hi);
+        return -1;
+    }
+    *out = v;
+    return 0;
+}
+
+int bake_parse_opts(int cmd, int argc, char **argv, bake_opts_t *o)
+{
+    enum { O_LIGHT = 256, O_PATCH, O_FF, O_VIS, O_THR, O_MAXIT, O_SPL, O_NOPVS, O_THREADS, O_SEED,
+           O_TRACE, O_LUXEL, O_EXPO, O_CAM, O_SIZE, O_QUIET, O_HELP, O_MAT, O_ENT, O_LEAK, O_WORKERS,
+           O_WAIT, O_JSON, O_SERVER, O_TOKEN };
+    static const struct option opts[] = {
+        {"light", required_argument, NULL, O_LIGHT},
+        {"patch-size", required_argument, NULL, O_PATCH},
+        {"form-factor", required_argument, NULL, O_FF},
+        {"vis-rays", required_argument, NULL, O_VIS},
+        {"threshold", required_argument, NULL, O_THR},
+        {"max-iterations", required_argument, NULL, O_MAXIT},
+        {"shooters-per-leaf", required_argument, NULL, O_SPL},
+        {"no-pvs", no_argument, NULL, O_NOPVS},
+        {"threads", required_argument, NULL, O_THREADS},
+        {"seed", required_argument, NULL, O_SEED},
+        {"trace", required_argument, NULL, O_TRACE},
+        {"luxel-size", required_argument, NULL, O_LUXEL},
+        {"exposure", required_argument, NULL, O_EXPO},
+        {"camera", required_argument, NULL, O_CAM},
+        {"size", required_argument, NULL, O_SIZE},
+        {"quiet", no_argument, NULL, O_QUIET},
+        {"help", no_argument, NULL, O_HELP},
+        {"materials", required_argument, NULL, O_MAT},
+        {"entities", no_argument, NULL, O_ENT},
+        {"allow-leak", no_argument, NULL, O_LEAK},
+        {"workers", required_argument, NULL, O_WORKERS},
+        {"wait", no_argument, NULL, O_WAIT},
+        {"json", no_argument, NULL, O_JSON},
+        {"server", required_argument, NULL, O_SERVER},
+        {"token-file", required_argument, NULL, O_TOKEN},
+        {NULL, 0, NULL, 0},
+    };
+    const char *name = bake__cmd_name(cmd);
+    rb_err_t err;
+    int c, v;
+    optind = 1;
+    opterr = 0;
+    while ((c = getopt_long(argc, argv, "o:h", opts, NULL)) != -1) {
+        int bake_only = c == 'o' || c == O_WORKERS;
+        int submit_only = c == O_WAIT || c == O_JSON || c == O_SERVER || c == O_TOKEN;
+        if ((bake_only && cmd != BAKE_CMD_BAKE) || (submit_only && cmd != BAKE_CMD_SUBMIT)) {
+            fprintf(stderr, "radbake %s: option '%s' belongs to radbake %s\n", name, argv[optind - 1],
+                    bake_only ? "bake" : "submit");
+            return -1;
+        }
+        switch (c) {
+        case 'o':
+            o->outdir = optarg;
+            break;
+        case O_LIGHT: {
+            scene_light_t l;
+            if (o->nlights >= BAKE_MAX_LIGHTS) {
+                fprintf(stderr, "radbake: too many --light options (at most %d)\n", BAKE_MAX_LIGHTS);
+                return -1;
+            }
+            if (scene_parse_light(optarg, &l, &err) != 0) {
+                fprintf(stderr, "radbake: %s\n", err.msg);
+                return -1;
+            }
+            o->lights[o->nlights++] = optarg;
+            break;
+        }
+        case O_PATCH:
+            if (bake__parse_double("--patch-size", optarg, 1e-9, 1e12, &o->patch_size) != 0)
+                return -1;
+            break;
+        case O_FF:
+            if (!strcmp(optarg, "area"))
+                o->rad.ff = RAD_FF_AREA;
+            else if (!strcmp(optarg, "point"))
+                o->rad.ff = RAD_FF_POINT;
+            else {
+                fprintf(stderr, "radbake: --form-factor '%s': want area or point\n", optarg);
+                return -1;
+            }
+            break;
+        case O_VIS:
+            if (cli_parse_int("--vis-rays", optarg, 1, RAD_MAX_VIS_RAYS, &o->rad.vis_rays) != 0)
+                return -1;
+            break;
+        case O_THR:
+            if (bake__parse_double("--threshold", optarg, 0, 1, &o->rad.threshold) != 0)
+                return -1;
+            break;
+        case O_MAXIT:
+            if (cli_parse_int("--max-iterations", optarg, 1, WIRE_MAX_ITERATION, &o->rad.max_iterations) != 0)
+                return -1;
+            break;
+        case O_SPL:
+            if (!strcmp(optarg, "auto"))
+                o->rad.shooters_per_leaf = RAD_SHOOTERS_AUTO;
+            else if (cli_parse_int("--shooters-per-leaf", optarg, 1, RAD_MAX_SHOOTERS_PER_LEAF,
+                                   &o->rad.shooters_per_leaf) != 0)
+                return -1;
+            break;
+        case O_NOPVS:
+            o->rad.no_pvs = 1;
+            break;
+        case O_THREADS:
+            if (cli_parse_int("--threads", optarg, 1, 1024, &o->rad.threads) != 0)
+                return -1;
+            break;
+        case O_SEED:
+            if (cli_parse_int("--seed", optarg, 0, 2147483647, &v) != 0)
+                return -1;
+            o->rad.seed = (uint64_t)v;
+            break;
+        case O_TRACE:
+            if (trace_parse_backend(optarg, &o->trace, &err) != 0 || o->trace == TRACE_BRUTE) {
+                fprintf(stderr, "radbake: --trace '%s': want bsp or embree\n", optarg);
+                return -1;
+            }
+            if (!trace_available(o->trace)) {
+                fprintf(stderr, "radbake: --trace %s: not compiled into this build\n", optarg);
+                return -1;
+            }
+            o->has_trace = 1;
+            break;
+        case O_LUXEL:
+            if (bake__parse_double("--luxel-size", optarg, 1e-9, 1e12, &o->luxel_size) != 0)
+                return -1;
+            break;
+        case O_EXPO:
+            if (bake__parse_double("--exposure", optarg, -64, 64, &o->exposure) != 0)
+                return -1;
+            break;
+        case O_CAM:
+            if (preview_parse_camera(optarg, &o->camera, &err) != 0) {
+                fprintf(stderr, "radbake: --camera: %s\n", err.msg);
+                return -1;
+            }
+            o->has_camera = 1;
+            break;
+        case O_SIZE: {
+            int w, h;
+            char tail;
+            if (sscanf(optarg, "%dx%d%c", &w, &h, &tail) != 2 || w < 1 || h < 1 || w > IMAGE_MAX_DIM ||
+                h > IMAGE_MAX_DIM) {
+                fprintf(stderr, "radbake: --size '%s': want WxH, each in [1, %d]\n", optarg, IMAGE_MAX_DIM);
+                return -1;
+            }
+            o->width = w;
+            o->height = h;
+            break;
+        }
+        case O_QUIET:
+            o->quiet = 1;
+            break;
+        case O_MAT:
+            o->materials = optarg;
+            break;
+        case O_ENT:
+            o->entities = 1;
+            break;
+        case O_LEAK:
+            o->allow_leak = 1;
+            break;
+        case O_WORKERS:
+            if (cli_parse_int("--workers", optarg, 1, 256, &o->workers) != 0)
+                return -1;
+            break;
+        case O_WAIT:
+            o->wait = 1;
+            break;
+        case O_JSON:
+            o->json = 1;
+            break;
+        case O_SERVER:
+            o->server = optarg;
+            break;
+        case O_TOKEN:
+            o->token_file = optarg;
+            break;
+        case O_HELP:
+        case 'h':
+            bake_usage(cmd, stdout);
+            exit(0);
+        default:
+            fprintf(stderr, "radbake %s: unknown or incomplete option '%s'\n", name, argv[optind - 1]);
+            return -1;
+        }
+    }
+    if (optind != argc - 1) {
+        fprintf(stderr, "radbake %s: want exactly one SCENE\n", name);
+        return -1;
+    }
+    o->scene_path = argv[optind];
+    if (cmd == BAKE_CMD_BAKE && !o->outdir) {
+        fprintf(stderr, "radbake bake: -o OUTDIR is required\n");
+        return -1;
+    }
+    if (rad_opts_check(&o->rad, &err) != 0) {
+        fprintf(stderr, "radbake: %s\n", err.msg);
+        return -1;
+    }
+    return 0;
+}
+
+/* ---- the scene file ------------------------------------------------------------ */
+
+static int bake__ends_with(const char *s, const char *ext)
+{
+    size_t n = strlen(s), m = strlen(ext);
+    return n >= m && !strcasecmp(s + n - m, ext);
+}
+
+/* The wire's file names: 1..64 bytes of [A-Za-z0-9._+-], not starting with '.'. */
+static int bake__wire_name(const char *path, char out[WIRE_MAX_NAME + 1], rb_err_t *err)
+{
+    const char *base = strrchr(path, '/');
+    base = base ? base + 1 : path;
+    size_t n = strlen(base);
+    if (n == 0 || n > WIRE_MAX_NAME || base[0] == '.')
+        return rb_err_set(err, RB_EINVAL, "%s: file names must be 1..%d characters, not starting with '.'", path,
+                          WIRE_MAX_NAME);
+    for (size_t i = 0; i < n; i++) {
+        char c = base[i];
+        if (!((c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z') || (c >= '0' && c <= '9') || c == '.' ||
+              c == '_' || c == '-' || c == '+'))
+            return rb_err_set(err, RB_EINVAL, "%s: file names may hold only A-Z a-z 0-9 . _ + -", path);
+    }
+    memcpy(out, base, n + 1);
+    return 0;
+}
+
+static int bake__slurp(const char *path, char **data, size_t *len, rb_err_t *err)
+{
+    FILE *f = fopen(path, "rb");
+    if (!f)
+        return rb_err_set(err, RB_EIO, "%s: %s", path, strerror(errno));
+    size_t cap = 1 << 16, n = 0;
+    char *p = rb_malloc(cap);
+    for (;;) {
+        if (n == cap) {
+            if (cap >= ((size_t)1 << 30)) {
+                free(p);
+                fclose(f);
+                return rb_err_set(err, RB_ELIMIT, "%s: larger than 1 GiB", path);
+            }
+            cap *= 2;
+            p = rb_realloc(p, cap);
+        }
+        size_t got = fread(p + n, 1, cap - n, f);
+        n += got;
+        if (got == 0)
+            break;
+    }
+    int bad = ferror(f);
+    fclose(f);
+    if (bad) {
+        free(p);
+        return rb_err_set(err, RB_EIO, "%s: read error", path);
+    }
+    *data = p;
+    *len = n;
+    return 0;
+}
+
+static int bake__add_extra(bake_scene_file_t *f, const char *path, rb_err_t *err)
+{
+    char name[WIRE_MAX_NAME + 1];
+    int rc = bake__wire_name(path, name, err);
+    if (rc)
+        return rc;
+    if (!strcmp(name, f->name))
+        return rb_err_set(err, RB_EINVAL, "%s: has the scene's own file name", path);
+    for (int i = 0; i < f->nextra; i++)
+        if (!strcmp(f->extra[i].name, name))
+            return 0; /* named twice */
+    if (f->nextra >= WIRE_MAX_EXTRA_FILES)
+        return rb_err_set(err, RB_ELIMIT, "%s: more than %d files referred to", f->name, WIRE_MAX_EXTRA_FILES);
+    wire_file_t *e = &f->extra[f->nextra];
+    char *data;
+    size_t len;
+    if ((rc = bake__slurp(path, &data, &len, err)))
+        return rc;
+    memcpy(e->name, name, sizeof e->name);
+    e->data = (uint8_t *)data;
+    e->len = len;
+    f->nextra++;
+    return 0;
+}
+
+/* The mtllib names of an OBJ, looked up beside it. A name that is not a
+ * plain file name is left to the loader, which reports it. */
+static int bake__mtllibs(bake_scene_file_t *f, const char *scene_path, rb_err_t *err)
+{
+    char dir[4096];
+    const char *slash = strrchr(scene_path, '/');
+    snprintf(dir, sizeof dir, "%.*s", slash ? (int)(slash - scene_path) : 1, slash ? scene_path : ".");
+    const char *p = f->data, *end = f->data + f->len;
+    while (p < end) {
+        const char *eol = memchr(p, '\n', (size_t)(end - p));
+        if (!eol)
+            eol = end;
+        while (p < eol && (*p == ' ' || *p == '\t'))
+            p++;
+        if (eol - p > 7 && !strncmp(p, "mtllib", 6) && (p[6] == ' ' || p[6] == '\t')) {
+            const char *q = p + 7;
+            while (q < eol) {
+                while (q < eol && (*q == ' ' || *q == '\t' || *q == '\r'))
+                    q++;
+                const char *s = q;
+                while (q < eol && *q != ' ' && *q != '\t' && *q != '\r')
+                    q++;
+                if (q > s && q - s < 1024 && !memchr(s, '/', (size_t)(q - s))) {
+                    char path[4096 + 1100];
+                    snprintf(path, sizeof path, "%s/%.*s", dir, (int)(q - s), s);
+                    int rc = bake__add_extra(f, path, err);
+                    if (rc == RB_EIO)
+                        return rb_err_set(err, RB_EIO, "%s: mtllib %.*s: cannot read %s", f->name, (int)(q - s), s,
+                                          path);
+                    if (rc)
+                        return rc;
+                }
+            }
+        }
+        p = eol + 1;
+    }
+    return 0;
+}
+
+int bake_scene_file_read(const bake_opts_t *o, bake_scene_file_t *f, rb_err_t *err)
+{
+    memset(f, 0, sizeof *f);
+    const char *path = o->scene_path;
+    int rc;
+    if (bake__ends_with(path, ".obj"))
+        f->format = JOB_FORMAT_OBJ;
+    else if (bake__ends_with(path, ".map"))
+        f->format = JOB_FORMAT_MAP;
+    else
+        return rb_err_set(err, RB_EINVAL, "%s: unknown scene format (expected .obj or .map)", path);
+    if ((rc = bake__wire_name(path, f->name, err)))
+        return rc;
+    if ((rc = bake__slurp(path, &f->data, &f->len, err)))
+        return rc;
+    if (f->len == 0) {
+        bake_scene_file_free(f);
+        return rb_err_set(err, RB_EEMPTY, "%s: empty file", path);
+    }
+    if (f->format == JOB_FORMAT_OBJ)
+        rc = bake__mtllibs(f, path, err);
+    if (rc == 0 && o->materials) {
+        rc = bake__add_extra(f, o->materials, err);
+        if (rc == 0)
+            bake__wire_name(o->materials, f->materials, err);
+    }
+    if (rc)
+        bake_scene_file_free(f);
+    return rc;
+}
+
+void bake_scene_file_free(bake_scene_file_t *f)
+{
+    free(f->data);
+    for (int i = 0; i < f->nextra; i++)
+        free(f->extra[i].data);
+    memset(f, 0, sizeof *f);
+}
+
+void bake_submit_msg(const bake_opts_t *o, const bake_scene_file_t *f, scene_light_t *lights, wire_msg_t *m)
+{
+    memset(m, 0, sizeof *m);
+    m->type = WIRE_SUBMIT;
+    wire_submit_t *s = &m->submit;
+    memcpy(s->scene_name, f->name, sizeof s->scene_name);
+    s->format = f->format == JOB_FORMAT_MAP ? WIRE_FORMAT_MAP : WIRE_FORMAT_OBJ;
+    s->scene = (uint8_t *)f->data;
+    s->scene_len = f->len;
+    s->extra = (wire_file_t *)f->extra;
+    s->nextra = f->nextra;
+    for (int i = 0; i < o->nlights; i++)
+        scene_parse_light(o->lights[i], &lights[i], NULL);
+    s->lights = lights;
+    s->nlights = o->nlights;
+    wire_params_t *p = &s->params;
+    p->ff = o->rad.ff;
+    p->vis_rays = o->rad.vis_rays;
+    p->shooters_per_leaf = o->rad.shooters_per_leaf;
+    p->max_iterations = o->rad.max_iterations;
+    p->threshold = o->rad.threshold;
+    p->clamp = o->rad.clamp;
+    p->no_pvs = o->rad.no_pvs;
+    p->seed = o->rad.seed;
+    p->patch_size = o->patch_size;
+    p->luxel_size = o->luxel_size;
+    memcpy(p->materials, f->materials, sizeof p->materials);
+    p->entities = o->entities;
+    p->allow_leak = o->allow_leak;
+    p->trace = o->has_trace ? 1 + (int)o->trace : 0;
+    p->exposure = o->exposure;
+    p->has_camera = o->has_camera;
+    if (o->has_camera) {
+        double c[7] = {o->camera.pos.x,    o->camera.pos.y,    o->camera.pos.z, o->camera.target.x,
+                       o->camera.target.y, o->camera.target.z, o->camera.fov};
+        memcpy(p->camera, c, sizeof c);
+    }
+    p->width = o->width;
+    p->height = o->height;
+}
