@@ -45,6 +45,7 @@ struct wire_conn {
     wire_reader_t rd;
     wire_order_t order;
     int recv_broken;
+    double last_recv;           /* rb_now() of the last complete frame */
     rb_err_t recv_err;          /* why, once recv_broken */
     uint8_t *in;                /* bytes read but not fed yet: in[inpos..inlen) */
     size_t inpos, inlen;
@@ -314,6 +315,11 @@ const wire_welcome_t *wire_conn_welcome(const wire_conn_t *c)
     return &c->welcome;
 }
 
+double wire_conn_last_recv(const wire_conn_t *c)
+{
+    return c->last_recv;
+}
+
 int wire_conn_fd(const wire_conn_t *c)
 {
     return c->fd;
@@ -383,6 +389,7 @@ static int recv_any(wire_conn_t *c, const wire_dims_t *dims, double deadline, wi
             if (rc == 1) {
                 size_t len;
                 const uint8_t *f = wire_reader_frame(&c->rd, &len);
+                c->last_recv = rb_now();
                 rc = wire_decode(f, len, c->rd.frames, dims, m, err);
                 if (rc == 0 && (rc = wire_order_recv(&c->order, m, err)) != 0)
                     wire_msg_clear(m);

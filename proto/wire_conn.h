@@ -83,6 +83,12 @@ int wire_conn_heartbeat(wire_conn_t *c, rb_err_t *err);
  * thread may receive. */
 int wire_conn_recv(wire_conn_t *c, const wire_dims_t *dims, int timeout_ms, wire_msg_t *m, rb_err_t *err);
 
+/* rb_now() when the last complete frame arrived (Heartbeats included;
+ * the Welcome's time right after wire_conn_open): a peer that must notice
+ * a silent server compares it with the heartbeat period. Read by the
+ * receiving thread. */
+double wire_conn_last_recv(const wire_conn_t *c);
+
 /* The socket, for poll() (readable = a frame may be coming). */
 int wire_conn_fd(const wire_conn_t *c);
 

@@ -1,0 +1,561 @@
+/*
+ * worker.c - the worker side of the service (worker.h,
+ * /work/briefs/service-protocol.md): connect, load the assigned job, shoot
+ * what each Iterate names, send the delta back; reconnect with backoff.
+ *
+ * Workload: one job at a time, held whole (scene, BSP, PVS, patches,
+ * tracer, a rad_state_t of which only the shooters' unshot radiance and the
+ * iteration are ever read). An Iterate is stateless: it carries the
+ * iteration, the fixed-point exponent and the shooters' unshot radiance,
+ * so the delta is a pure function of the message and the job and is the
+ * same bits on every worker (rad.h).
+ *
+ * Threads: the thread in worker_run receives and computes; a heartbeat
+ * thread per connection sends Heartbeat every heartbeat_ms / 2 (sends are
+ * serialised inside wire_conn), so the coordinator sees us alive while a
+ * job loads or a shot runs. Nothing global: all state is in worker_t.
+ *
+ * Validation: every message is decoded and checked by wire_conn against
+ * the protocol's bounds; an Iterate is then checked here against the
+ * loaded job (its id, and wire_check with the job's dims). The dims are
+ * checked here rather than inside wire_conn_recv on purpose: a message
+ * that fails them is answered with Error{INVALID, job_id, text} and the
+ * connection is kept, where a decode failure would leave it unusable.
+ */
+#include "worker.h"
+
+#include <errno.h>
+#include <pthread.h>
+#include <stdarg.h>
+#include <stdatomic.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "job.h"
+#include "rad.h"
+#include "rb.h"
+#include "threads.h"
+#include "wire.h"
+#include "wire_conn.h"
+
+#define WORKER_POLL_MS 200          /* recv slice: how often stop is checked */
+#define WORKER_CONNECT_MS 3000      /* connect and each handshake step */
+#define WORKER_BACKOFF_MIN 0.2
+#define WORKER_BACKOFF_MAX 5.0
+#define WORKER_SILENT_MIN_S 5.0     /* a server silent this long (or 10 heartbeats) is dead */
+
+/* The loaded job. */
+typedef struct worker_job {
+    uint64_t id;
+    job_t *job;
+    rad_state_t *st;
+    rad_opts_t ro;
+    wire_dims_t dims;
+    int iterations;                 /* Iterates answered */
+    uint64_t rays;
+    double t_start;
+} worker_job_t;
+
+struct worker {
+    char *server, *name, *token_file;
+    int threads, reconnect, quiet;
+    FILE *log;
+    atomic_int stop;
+    rb_err_t last;                  /* the last error logged */
+    worker_job_t *slot;             /* NULL: idle */
+};
+
+/* ---- options and logging ------------------------------------------------------- */
+
+worker_opts_t worker_opts_default(void)
+{
+    worker_opts_t o = {0};
+    o.reconnect = 1;
+    return o;
+}
+
+static void wlog(worker_t *w, int is_error, const char *fmt, ...) __attribute__((format(printf, 3, 4)));
+
+static void wlog(worker_t *w, int is_error, const char *fmt, ...)
+{
+    char line[sizeof w->last.msg + 64];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(line, sizeof line, fmt, ap);
+    va_end(ap);
+    if (is_error) { /* kept whole up to the buffer's size */
+        size_t n = strnlen(line, sizeof w->last.msg - 1);
+        memcpy(w->last.msg, line, n);
+        w->last.msg[n] = 0;
+    }
+    if (is_error || !w->quiet) {
+        /* one fprintf per line: stdio locks the stream, so lines of
+         * workers sharing a log do not interleave */
+        fprintf(w->log, "radbake-worker: %s\n", line);
+        fflush(w->log);
+    }
+}
+
+/* hostname-pid, cut to a valid Hello.name. */
+static char *default_name(void)
+{
+    char h[256], out[WIRE_MAX_NAME + 1];
+    if (gethostname(h, sizeof h) != 0)
+        h[0] = 0;
+    h[sizeof h - 1] = 0;
+    char pid[24];
+    int np = snprintf(pid, sizeof pid, "-%ld", (long)getpid());
+    size_t n = 0;
+    for (size_t i = 0; h[i] && n + (size_t)np < WIRE_MAX_NAME; i++)
+        if ((unsigned char)h[i] > ' ' && (unsigned char)h[i] <= 0x7e)
+            out[n++] = h[i];
+    if (n == 0)
+        n = (size_t)snprintf(out, sizeof out, "worker");
+    snprintf(out + n, sizeof out - n, "%s", pid);
+    return rb_strdup(out);
+}
+
+worker_t *worker_new(const worker_opts_t *o)
+{
+    FILE *log = o->log ? o->log : stderr;
+    if (o->threads < 0 || o->threads > WIRE_MAX_THREADS) {
+        fprintf(log, "radbake-worker: threads %d: want 0 (all cores) or 1..%d\n", o->threads, WIRE_MAX_THREADS);
+        return NULL;
+    }
+    worker_t *w = rb_calloc(1, sizeof *w);
+    w->server = rb_strdup(wire_server_addr(o->server));
+    w->name = o->name && *o->name ? rb_strdup(o->name) : default_name();
+    w->token_file = o->token_file ? rb_strdup(o->token_file) : NULL;
+    w->threads = RB_MIN(threads_count(o->threads), WIRE_MAX_THREADS);
+    w->reconnect = o->reconnect;
+    w->quiet = o->quiet;
+    w->log = log;
+    atomic_init(&w->stop, 0);
+    return w;
+}
+
+void worker_stop(worker_t *w)
+{
+    atomic_store(&w->stop, 1);
+}
+
+const char *worker_last_error(const worker_t *w)
+{
+    return w->last.msg;
+}
+
+static void slot_free(worker_job_t *j)
+{
+    if (!j)
+        return;
+    rad_state_free(j->st);
+    job_free(j->job);
+    free(j);
+}
+
+void worker_free(worker_t *w)
+{
+    if (!w)
+        return;
+    slot_free(w->slot);
+    free(w->server);
+    free(w->name);
+    free(w->token_file);
+    free(w);
+}
+
+/* ---- the heartbeat thread -------------------------------------------------------- */
+
+typedef struct hb {
+    wire_conn_t *c;
+    int period_ms;
+    pthread_mutex_t mu;
+    pthread_cond_t cv;              /* CLOCK_MONOTONIC */
+    int quit;
+    atomic_int failed;              /* a heartbeat could not be sent */
+    rb_err_t err;
+    pthread_t th;
+} hb_t;
+
+static void *hb_main(void *ud)
+{
+    hb_t *h = ud;
+    pthread_mutex_lock(&h->mu);
+    while (!h->quit) {
+        struct timespec ts;
+        clock_gettime(CLOCK_MONOTONIC, &ts);
+        long ns = ts.tv_nsec + (long)(h->period_ms % 1000) * 1000000L;
+        ts.tv_sec += h->period_ms / 1000 + ns / 1000000000L;
+        ts.tv_nsec = ns % 1000000000L;
+        while (!h->quit && pthread_cond_timedwait(&h->cv, &h->mu, &ts) != ETIMEDOUT)
+            ;
+        if (h->quit)
+            break;
+        pthread_mutex_unlock(&h->mu);
+        rb_err_t e;
+        int rc = wire_conn_heartbeat(h->c, &e);
+        pthread_mutex_lock(&h->mu);
+        if (rc != 0) {
+            h->err = e;
+            atomic_store(&h->failed, 1);
+            /* wake the receiving thread at once */
+            shutdown(wire_conn_fd(h->c), SHUT_RDWR);
+            break;
+        }
+    }
+    pthread_mutex_unlock(&h->mu);
+    return NULL;
+}
+
+static int hb_start(hb_t *h, wire_conn_t *c)
+{
+    memset(h, 0, sizeof *h);
+    h->c = c;
+    uint32_t hb = wire_conn_welcome(c)->heartbeat_ms;
+    h->period_ms = (int)RB_MAX(hb / 2, 10u);
+    pthread_mutex_init(&h->mu, NULL);
+    pthread_condattr_t ca;
+    pthread_condattr_init(&ca);
+    pthread_condattr_setclock(&ca, CLOCK_MONOTONIC);
+    pthread_cond_init(&h->cv, &ca);
+    pthread_condattr_destroy(&ca);
+    atomic_init(&h->failed, 0);
+    if (pthread_create(&h->th, NULL, hb_main, h) != 0) {
+        pthread_cond_destroy(&h->cv);
+        pthread_mutex_destroy(&h->mu);
+        return -1;
+    }
+    return 0;
+}
+
+static void hb_stop(hb_t *h)
+{
+    pthread_mutex_lock(&h->mu);
+    h->quit = 1;
+    pthread_cond_signal(&h->cv);
+    pthread_mutex_unlock(&h->mu);
+    pthread_join(h->th, NULL);
+    pthread_cond_destroy(&h->cv);
+    pthread_mutex_destroy(&h->mu);
+}
+
+/* ---- messages ---------------------------------------------------------------------- */
+
+/* Send Error{code, job_id, text}. The send's own failure surfaces on the
+ * next receive; only the return code is passed up. */
+static int send_error(worker_t *w, wire_conn_t *c, wire_code_t code, uint64_t job_id, const char *text)
+{
+    wire_msg_t e = {.type = WIRE_ERROR};
+    e.error.code = code;
+    e.error.job_id = job_id;
+    /* the text must be valid on the wire: printable ASCII here */
+    size_t n = 0;
+    for (size_t i = 0; text[i] && n < WIRE_MAX_TEXT; i++)
+        e.error.text[n++] = (unsigned char)text[i] >= 0x20 && (unsigned char)text[i] < 0x7f ? text[i] : '?';
+    e.error.text[n] = 0;
+    rb_err_t err;
+    int rc = wire_conn_send(c, &e, NULL, &err);
+    if (rc)
+        wlog(w, 1, "cannot send Error to %s: %s", w->server, err.msg);
+    return rc;
+}
+
+static rad_opts_t opts_from_params(const wire_params_t *p, int threads)
+{
+    rad_opts_t o = rad_opts_default();
+    o.ff = p->ff;
+    o.vis_rays = p->vis_rays;
+    o.shooters_per_leaf = p->shooters_per_leaf;
+    o.max_iterations = p->max_iterations;
+    o.threshold = p->threshold;
+    o.clamp = p->clamp;
+    o.no_pvs = p->no_pvs;
+    o.seed = p->seed;
+    o.threads = threads;
+    return o;
+}
+
+/* Assign: load the job (replacing any), check it against the dims, Ready.
+ * On failure the worker is idle and the coordinator gets Error{INVALID}. */
+static int on_assign(worker_t *w, wire_conn_t *c, const wire_assign_t *a)
+{
+    slot_free(w->slot);
+    w->slot = NULL;
+    double t0 = rb_now();
+    wlog(w, 0, "job %llu: loading (%d patches, %d leaves, %d lights; %zu + %zu bytes)", (unsigned long long)a->job_id,
+         a->dims.npatches, a->dims.nleaves, a->dims.nlights, a->geometry_len, a->pvs_len);
+    rb_err_t err = {{0}};
+    job_input_t in;
+    job_file_t *extra = NULL;
+    scene_light_t *lights = NULL;
+    job_t *job = NULL;
+    char why[sizeof err.msg + 64] = "";
+    if (job_input_unpack(a->geometry, a->geometry_len, &in, &extra, &lights, &err) != 0) {
+        snprintf(why, sizeof why, "Assign.geometry: %s", err.msg);
+    } else if (in.no_pvs != (a->params.no_pvs ? 1 : 0)) {
+        snprintf(why, sizeof why, "Assign: params.no_pvs=%d but the geometry says %d", a->params.no_pvs, in.no_pvs);
+    } else if (!in.no_pvs && a->pvs_len == 0) {
+        snprintf(why, sizeof why, "Assign: no PVS for a job with one");
+    } else {
+        in.threads = w->threads;
+        job = job_prepare(&in, a->pvs_len ? a->pvs : NULL, a->pvs_len, &err);
+        if (!job)
+            snprintf(why, sizeof why, "preparing the job: %s", err.msg);
+    }
+    free(extra);
+    free(lights);
+    if (job && (job->patches->n != a->dims.npatches || job->bsp->nleaves != a->dims.nleaves ||
+                job->scene->nlights != a->dims.nlights)) {
+        snprintf(why, sizeof why,
+                 "Assign.dims {patches %d, leaves %d, lights %d} differ from the prepared job's {%d, %d, %d}",
+                 a->dims.npatches, a->dims.nleaves, a->dims.nlights, job->patches->n, job->bsp->nleaves,
+                 job->scene->nlights);
+        job_free(job);
+        job = NULL;
+    }
+    if (!job) {
+        wlog(w, 1, "job %llu: %s", (unsigned long long)a->job_id, why);
+        return send_error(w, c, WIRE_CODE_INVALID, a->job_id, why);
+    }
+    worker_job_t *s = rb_calloc(1, sizeof *s);
+    s->id = a->job_id;
+    s->job = job;
+    s->st = rad_state_new(job->rs);
+    s->ro = opts_from_params(&a->params, w->threads);
+    s->dims = a->dims;
+    s->t_start = rb_now();
+    w->slot = s;
+    wlog(w, 0, "job %llu: ready in %.2f s", (unsigned long long)a->job_id, rb_now() - t0);
+    wire_msg_t r = {.type = WIRE_READY, .job_id = a->job_id};
+    if (wire_conn_send(c, &r, NULL, &err) != 0) {
+        wlog(w, 1, "job %llu: cannot send Ready: %s", (unsigned long long)a->job_id, err.msg);
+        return RB_ECONN;
+    }
+    return 0;
+}
+
+/* Iterate: shoot into a fresh delta, send it. A message that does not fit
+ * the loaded job gets Error{INVALID} (the connection stays). */
+static int on_iterate(worker_t *w, wire_conn_t *c, const wire_msg_t *m)
+{
+    const wire_iterate_t *it = &m->iterate;
+    worker_job_t *s = w->slot;
+    rb_err_t err = {{0}};
+    char why[sizeof err.msg + 64];
+    if (!s || s->id != it->job_id) {
+        if (s)
+            snprintf(why, sizeof why, "Iterate for job %llu, but job %llu is loaded", (unsigned long long)it->job_id,
+                     (unsigned long long)s->id);
+        else
+            snprintf(why, sizeof why, "Iterate for job %llu, but no job is loaded", (unsigned long long)it->job_id);
+        wlog(w, 1, "%s", why);
+        return send_error(w, c, WIRE_CODE_INVALID, it->job_id, why);
+    }
+    if (wire_check(m, &s->dims, &err) != 0) {
+        snprintf(why, sizeof why, "job %llu: %s", (unsigned long long)it->job_id, err.msg);
+        wlog(w, 1, "%s", why);
+        return send_error(w, c, WIRE_CODE_INVALID, it->job_id, why);
+    }
+    /* Every patch shooter's unshot radiance must come with the message
+     * (changed is a superset of shooters, both increasing): the stale
+     * value of an earlier iteration would give a wrong delta silently. */
+    for (int i = 0, k = 0; i < it->nshooters; i++) {
+        while (k < it->nchanged && it->changed[k] < it->shooters[i])
+            k++;
+        if (k == it->nchanged || it->changed[k] != it->shooters[i]) {
+            snprintf(why, sizeof why, "job %llu: Iterate.shooters[%d]=%d has no unshot radiance in changed",
+                     (unsigned long long)it->job_id, i, it->shooters[i]);
+            wlog(w, 1, "%s", why);
+            return send_error(w, c, WIRE_CODE_INVALID, it->job_id, why);
+        }
+    }
+    /* The coordinator's state, as far as these shooters read it. */
+    s->st->iteration = it->iteration;
+    for (int i = 0; i < it->nchanged; i++)
+        s->st->unshot[it->changed[i]] = it->unshot[i];
+    int n = it->nshooters + it->nlight_shooters;
+    int *ids = rb_malloc(sizeof *ids * (size_t)RB_MAX(n, 1));
+    memcpy(ids, it->shooters, sizeof *ids * (size_t)it->nshooters);
+    for (int i = 0; i < it->nlight_shooters; i++)
+        ids[it->nshooters + i] = RAD_LIGHT_ID(it->light_shooters[i]);
+    rad_delta_t *d = rad_delta_alloc(s->dims.npatches, it->iteration, it->exp);
+    int rc = rad_shoot(s->job->rs, s->st, &s->ro, ids, n, d);
+    free(ids);
+    wire_msg_t r = {.type = WIRE_NONE};
+    if (rc == 0)
+        rc = wire_result_from_delta(d, it->job_id, &r, &err);
+    else
+        rb_err_set(&err, rc, "rad_shoot refused the shooters");
+    uint64_t rays = d->rays;
+    rad_delta_free(d);
+    if (rc != 0) {
+        snprintf(why, sizeof why, "job %llu iteration %d: %s", (unsigned long long)it->job_id, it->iteration,
+                 err.msg);
+        wlog(w, 1, "%s", why);
+        return send_error(w, c, WIRE_CODE_INVALID, it->job_id, why);
+    }
+    rc = wire_conn_send(c, &r, &s->dims, &err);
+    wire_msg_clear(&r);
+    if (rc != 0) {
+        wlog(w, 1, "job %llu iteration %d: cannot send the result: %s", (unsigned long long)it->job_id,
+             it->iteration, err.msg);
+        /* a result too large for the server's frame limit is the job's
+         * problem, not the connection's */
+        if (rc == RB_ELIMIT || rc == RB_EINVAL)
+            return send_error(w, c, WIRE_CODE_INTERNAL, it->job_id, err.msg);
+        return rc;
+    }
+    s->iterations++;
+    s->rays += rays;
+    return 0;
+}
+
+static void release(worker_t *w, uint64_t job_id, const char *how)
+{
+    worker_job_t *s = w->slot;
+    if (!s || s->id != job_id)
+        return; /* not ours (an old job, or one we failed to load) */
+    wlog(w, 0, "job %llu: %s after %d iterations, %llu rays, %.1f s", (unsigned long long)s->id, how, s->iterations,
+         (unsigned long long)s->rays, rb_now() - s->t_start);
+    slot_free(s);
+    w->slot = NULL;
+}
+
+/* ---- one connection ------------------------------------------------------------------ */
+
+/* Serve one connection until stop (0), the server's clean close (1), or
+ * another end (negative). */
+static int serve(worker_t *w, wire_conn_t *c)
+{
+    hb_t hb;
+    if (hb_start(&hb, c) != 0) {
+        wlog(w, 1, "cannot start the heartbeat thread");
+        return RB_ECONN;
+    }
+    uint32_t hb_ms = wire_conn_welcome(c)->heartbeat_ms;
+    double silent_s = RB_MAX(WORKER_SILENT_MIN_S, 10.0 * hb_ms / 1000.0);
+    int rc = 0;
+    while (!atomic_load(&w->stop)) {
+        if (atomic_load(&hb.failed)) {
+            wlog(w, 1, "lost %s: %s", w->server, hb.err.msg);
+            rc = RB_ECONN;
+            break;
+        }
+        wire_msg_t m;
+        rb_err_t err = {{0}};
+        rc = wire_conn_recv(c, NULL, WORKER_POLL_MS, &m, &err);
+        if (rc == RB_ETIMEOUT) {
+            rc = 0;
+            if (rb_now() - wire_conn_last_recv(c) > silent_s) {
+                wlog(w, 1, "%s silent for %.0f s: dropping the connection", w->server, silent_s);
+                rc = RB_ECONN;
+                break;
+            }
+            continue;
+        }
+        if (rc) {
+            if (atomic_load(&hb.failed)) {
+                wlog(w, 1, "lost %s: %s", w->server, hb.err.msg);
+            } else if (rc == RB_ECONN && strstr(err.msg, "the server closed the connection")) {
+                /* EOF at a frame boundary: the server let us go */
+                wlog(w, 0, "%s closed the connection", w->server);
+                rc = 1;
+            } else {
+                wlog(w, 1, "%s", err.msg);
+            }
+            break;
+        }
+        switch (m.type) {
+        case WIRE_ASSIGN:
+            rc = on_assign(w, c, &m.assign);
+            break;
+        case WIRE_ITERATE:
+            rc = on_iterate(w, c, &m);
+            break;
+        case WIRE_RELEASE:
+            release(w, m.job_id, "released");
+            break;
+        case WIRE_ERROR:
+            if (m.error.code == WIRE_CODE_CANCELLED && w->slot && w->slot->id == m.error.job_id) {
+                release(w, m.error.job_id, "cancelled");
+            } else {
+                wlog(w, 1, "%s says (code %d, job %llu): %s", w->server, (int)m.error.code,
+                     (unsigned long long)m.error.job_id, m.error.text);
+            }
+            break;
+        default: /* wire_conn's order check lets nothing else through */
+            break;
+        }
+        wire_msg_clear(&m);
+        if (rc)
+            break;
+    }
+    hb_stop(&hb);
+    return rc;
+}
+
+/* Sleep up to s seconds, waking early on stop. */
+static void nap(worker_t *w, double s)
+{
+    double end = rb_now() + s;
+    while (!atomic_load(&w->stop) && rb_now() < end) {
+        double left = end - rb_now();
+        usleep((useconds_t)(RB_MIN(left, 0.05) * 1e6) + 1);
+    }
+}
+
+int worker_run(worker_t *w)
+{
+    w->last.msg[0] = 0;
+    double backoff = WORKER_BACKOFF_MIN;
+    char prev[sizeof w->last.msg] = "";
+    while (!atomic_load(&w->stop)) {
+        wire_conn_opts_t o = wire_conn_opts_default(WIRE_ROLE_WORKER);
+        o.server = w->server;
+        o.name = w->name;
+        o.threads = w->threads;
+        o.token_file = w->token_file;
+        o.timeout_ms = WORKER_CONNECT_MS;
+        rb_err_t err = {{0}};
+        int rc;
+        wire_conn_t *c = wire_conn_open(&o, &err);
+        if (!c) {
+            /* the reason is in err; wire_conn_open has no code out, so
+             * classify by what it says */
+            rc = strstr(err.msg, "cannot connect") ? RB_ECONN : RB_EINVAL;
+            if (strcmp(err.msg, prev) != 0 || !w->reconnect)
+                wlog(w, 1, "%s%s", err.msg, w->reconnect ? " (retrying)" : "");
+            else
+                snprintf(w->last.msg, sizeof w->last.msg, "%s", err.msg);
+            snprintf(prev, sizeof prev, "%s", err.msg);
+        } else {
+            prev[0] = 0;
+            backoff = WORKER_BACKOFF_MIN;
+            wlog(w, 0, "connected to %s as %s (%d threads, session %llu)", w->server, w->name, w->threads,
+                 (unsigned long long)wire_conn_welcome(c)->session);
+            rc = serve(w, c);
+            wire_conn_close(c);
+            if (w->slot) {
+                wlog(w, 0, "job %llu: dropped with the connection", (unsigned long long)w->slot->id);
+                slot_free(w->slot);
+                w->slot = NULL;
+            }
+            if (rc == 1)
+                rc = 0; /* a clean close: worker_run's 0 without reconnect */
+            else if (rc == 0 && !atomic_load(&w->stop))
+                rc = RB_ECONN;
+        }
+        if (atomic_load(&w->stop))
+            break;
+        if (!w->reconnect)
+            return rc;
+        nap(w, backoff);
+        backoff = RB_MIN(backoff * 2, WORKER_BACKOFF_MAX);
+    }
+    slot_free(w->slot);
+    w->slot = NULL;
+    return 0;
+}
