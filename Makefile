@@ -115,7 +115,8 @@ $(LIBRB): $(COMMON_OBJ) $(TOOLS_OBJ)
 
 # server/ and worker/ headers are seen by their own code, the CLI (which
 # embeds both) and the tests; of the product, only store.c sees SQLite's.
-SERVICE_USERS := $(SERVER_LIB_SRC) server/main.c $(WORKER_LIB_SRC) worker/main.c $(CLIENT_SRC) $(TEST_SRC)
+SERVICE_USERS := $(SERVER_LIB_SRC) server/main.c $(WORKER_LIB_SRC) worker/main.c $(CLIENT_SRC) $(TEST_SRC) \
+                 $(BENCH_SRC)
 $(call obj,$(SERVICE_USERS)): CPPFLAGS += -Iserver -Iworker $(UV_CFLAGS)
 # test-store.c also opens raw connections (old schemas, a second locker).
 $(call obj,$(SERVER_LIB_SRC) tests/test-store.c): CPPFLAGS += $(SQLITE_CFLAGS)
@@ -143,8 +144,8 @@ $(O)/radbake-genlevel: $(call obj,tools/genlevel-main.c) $(LIBRB)
 $(O)/radbake-pathtrace: $(call obj,tools/pathtrace-main.c) $(LIBRB)
 	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
 
-$(O)/radbake-bench: $(call obj,$(BENCH_SRC)) $(LIBRB)
-	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
+$(O)/radbake-bench: $(call obj,$(BENCH_SRC)) $(LIBSERVER) $(LIBWORKER) $(LIBPROTO) $(LIBRB)
+	$(CC) $(LDFLAGS) -o $@ $^ $(SERVICE_LIBS) $(LDLIBS)
 
 # Test objects are linked directly (not from an archive) so that every
 # TEST() constructor is kept.

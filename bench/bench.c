@@ -810,6 +810,7 @@ static void usage(FILE *f)
             "  --scenes-dir DIR  where scenes/ is (default .)\n"
             "  --no-geometry     skip the geometry part (BSP, portals, PVS, tracing)\n"
             "  --no-bake         skip the bake part (radiosity solves)\n"
+            "  --no-service      skip the service part (coordinator + workers on loopback)\n"
             "  --bake-sizes N,.. generated levels for the bake, in patches (default 1000,5000,20000,50000,200000;\n"
             "                    'none': the Cornell box only)\n"
             "  --bake-full N     levels above N patches are solved to 1e-2 only (default 10000)\n"
@@ -892,6 +893,7 @@ int main(int argc, char **argv)
     o->budget = 60;
     o->samples = 1;
     o->scenes_dir = ".";
+    o->service = 1;
     o->geometry = 1;
     o->bake = 1;
     parse_bake_sizes("1000,5000,20000,50000,200000", o);
@@ -917,6 +919,10 @@ int main(int argc, char **argv)
         }
         if (!strcmp(a, "--no-geometry") || !strcmp(a, "--no-bake")) {
             *(a[5] == 'g' ? &o->geometry : &o->bake) = 0;
+            continue;
+        }
+        if (!strcmp(a, "--no-service")) {
+            o->service = 0;
             continue;
         }
         static const char *valued[] = {"--sizes", "--runs", "--csv", "--pvs-limit", "--segments", "--threads",
@@ -1023,6 +1029,8 @@ int main(int argc, char **argv)
     }
     if (o->bake)
         bench_bake(&B, o->samples);
+    if (o->service)
+        bench_service(&B);
     int rc = B.failures ? 1 : 0;
     if (o->csv && bench_write_csv(&B, o->csv) < 0)
         rc = 1;

@@ -32,6 +32,7 @@ typedef struct bench_opts {
     /* the bake (bench_bake.c) */
     int geometry;           /* 0: --no-geometry */
     int bake;               /* 0: --no-bake */
+    int service;            /* 0: --no-service */
     int bake_sizes[BENCH_MAX_SIZES]; /* patch counts of the generated levels */
     int nbake_sizes;
     int bake_cap;           /* iteration cap of the capped solves */
@@ -97,5 +98,12 @@ int bench_more_budget(const bench_t *B, const double *t, int n, double budget);
 /* Every bake measure on the Cornell box (when with_cornell) and on the
  * generated levels of o.bake_sizes, then the scaling rows and a summary. */
 void bench_bake(bench_t *B, int with_cornell);
+
+/* ---- the service (bench_service.c) ------------------------------------------- */
+
+/* The bake through an embedded coordinator and worker threads: scaling
+ * over workers, bytes per receiving patch, iterations per second,
+ * checkpoint time. */
+void bench_service(bench_t *B);
 
 #endif

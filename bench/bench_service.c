@@ -1,0 +1,333 @@
+/*
+ * bench_service.c - the bake through the service: an embedded coordinator
+ * and worker threads on loopback, the same code paths as a LAN cluster
+ * (only the processes are threads). Measured against the single-process
+ * solve of the same job:
+ *
+ *   - solve time with one 1-thread worker, two 1-thread workers and one
+ *     2-thread worker on the largest bench scene: two workers should give
+ *     >= 1.8x one, and >= 90% of one worker with both threads (the
+ *     distribution costs at most 10%);
+ *   - bytes exchanged per receiving patch (target <= 16);
+ *   - iterations per second on a small scene (the exchange's overhead);
+ *   - checkpoint time.
+ *
+ * The figures come from the job's report.json (its "time.solve" and
+ * "service" objects), fetched through the protocol like any client would.
+ */
+#include "bench.h"
+
+#include "coord.h"
+#include "job.h"
+#include "worker.h"
+#include "wire_conn.h"
+
+#include <math.h>
+#include <pthread.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#define SVC_MAX_WORKERS 8
+
+typedef struct bsvc_file {
+    char *data;
+    size_t len;
+} bsvc_file_t;
+
+static int bsvc_slurp(const char *path, bsvc_file_t *f)
+{
+    FILE *fp = fopen(path, "rb");
+    if (!fp)
+        return -1;
+    fseek(fp, 0, SEEK_END);
+    long n = ftell(fp);
+    fseek(fp, 0, SEEK_SET);
+    f->data = malloc((size_t)n + 1);
+    f->len = fread(f->data, 1, (size_t)n, fp);
+    fclose(fp);
+    return f->len == (size_t)n ? 0 : -1;
+}
+
+/* One scene: an OBJ and the MTL it names (one mtllib beside it). */
+typedef struct bsvc_scene {
+    const char *label;
+    char name[64], mtl_name[64];
+    bsvc_file_t obj, mtl;
+    double patch_size, threshold;
+} bsvc_scene_t;
+
+static int bsvc_scene_load(bsvc_scene_t *s, const char *dir, const char *obj, const char *mtl)
+{
+    char p[4096];
+    snprintf(s->name, sizeof s->name, "%s", obj);
+    snprintf(s->mtl_name, sizeof s->mtl_name, "%s", mtl);
+    snprintf(p, sizeof p, "%s/%s", dir, obj);
+    if (bsvc_slurp(p, &s->obj) != 0)
+        return -1;
+    snprintf(p, sizeof p, "%s/%s", dir, mtl);
+    return bsvc_slurp(p, &s->mtl);
+}
+
+static void *bsvc_coord_main(void *ud)
+{
+    coord_run(ud);
+    return NULL;
+}
+
+static void *bsvc_worker_main(void *ud)
+{
+    worker_run(ud);
+    return NULL;
+}
+
+typedef struct bsvc_result {
+    double solve_s, bytes_per_patch, checkpoint_s, wall_s;
+    int iterations, checkpoints, ok;
+} bsvc_result_t;
+
+static double bsvc_json_num(const char *js, const char *key)
+{
+    char k[64];
+    snprintf(k, sizeof k, "\"%s\": ", key);
+    const char *p = strstr(js, k);
+    return p ? strtod(p + strlen(k), NULL) : NAN;
+}
+
+/* Submit s to a fresh coordinator with nw workers of nt threads, wait for
+ * the end, fetch report.json. */
+static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, bsvc_result_t *r)
+{
+    memset(r, 0, sizeof *r);
+    char dir[256], db[300], addr[64];
+    snprintf(dir, sizeof dir, "/tmp/radbake-bench-svc.XXXXXX");
+    if (!mkdtemp(dir))
+        return -1;
+    snprintf(db, sizeof db, "%s/radbake.db", dir);
+    rb_err_t err = {{0}};
+    coord_opts_t co = coord_opts_default();
+    co.listen = "127.0.0.1:0";
+    co.db = db;
+    co.quiet = 1;
+    coord_t *c = coord_new(&co, &err);
+    if (!c) {
+        fprintf(stderr, "bench: coordinator: %s\n", err.msg);
+        return -1;
+    }
+    pthread_t ct, wt[SVC_MAX_WORKERS];
+    worker_t *w[SVC_MAX_WORKERS];
+    pthread_create(&ct, NULL, bsvc_coord_main, c);
+    snprintf(addr, sizeof addr, "127.0.0.1:%d", coord_port(c));
+    for (int i = 0; i < nw; i++) {
+        worker_opts_t wo = worker_opts_default();
+        wo.server = addr;
+        wo.threads = nt;
+        wo.quiet = 1;
+        wo.reconnect = 0;
+        w[i] = worker_new(&wo);
+        pthread_create(&wt[i], NULL, bsvc_worker_main, w[i]);
+    }
+    wire_conn_opts_t o = wire_conn_opts_default(WIRE_ROLE_CLIENT);
+    o.server = addr;
+    wire_conn_t *cn = wire_conn_open(&o, &err);
+    int rc = cn ? 0 : -1;
+    uint64_t id = 0;
+    double t0 = rb_now();
+    if (rc == 0) {
+        wire_msg_t m = {.type = WIRE_SUBMIT}, rep;
+        wire_submit_t *sb = &m.submit;
+        snprintf(sb->scene_name, sizeof sb->scene_name, "%s", s->name);
+        sb->format = WIRE_FORMAT_OBJ;
+        sb->scene = (uint8_t *)s->obj.data;
+        sb->scene_len = s->obj.len;
+        wire_file_t ex;
+        memset(&ex, 0, sizeof ex);
+        snprintf(ex.name, sizeof ex.name, "%s", s->mtl_name);
+        ex.data = (uint8_t *)s->mtl.data;
+        ex.len = s->mtl.len;
+        sb->extra = &ex;
+        sb->nextra = 1;
+        rad_opts_t ro = rad_opts_default();
+        sb->params.ff = ro.ff;
+        sb->params.vis_rays = ro.vis_rays;
+        sb->params.shooters_per_leaf = ro.shooters_per_leaf;
+        sb->params.threshold = s->threshold;
+        sb->params.clamp = ro.clamp;
+        sb->params.seed = ro.seed;
+        sb->params.patch_size = s->patch_size;
+        sb->params.width = 64;
+        sb->params.height = 48;
+        rc = wire_conn_send(cn, &m, NULL, &err) == 0 && wire_conn_recv(cn, NULL, 30000, &rep, &err) == 0 &&
+                     rep.type == WIRE_JOB_INFO
+                 ? 0
+                 : -1;
+        if (rc == 0)
+            id = rep.job_info.job_id;
+        wire_msg_clear(&rep);
+    }
+    /* Poll until it ends. */
+    while (rc == 0) {
+        wire_msg_t m = {.type = WIRE_STATUS, .job_id = id}, rep;
+        if (wire_conn_send(cn, &m, NULL, &err) != 0 || wire_conn_recv(cn, NULL, 30000, &rep, &err) != 0 ||
+            rep.type != WIRE_JOB_INFO) {
+            wire_msg_clear(&rep);
+            rc = -1;
+            break;
+        }
+        wire_job_state_t stt = rep.job_info.state;
+        wire_msg_clear(&rep);
+        if (stt == WIRE_JOB_DONE)
+            break;
+        if (stt > WIRE_JOB_DONE) {
+            rc = -1;
+            break;
+        }
+        usleep(20000);
+    }
+    r->wall_s = rb_now() - t0;
+    /* report.json */
+    char *report = NULL;
+    size_t rlen = 0;
+    if (rc == 0) {
+        wire_msg_t m = {.type = WIRE_FETCH};
+        m.fetch.job_id = id;
+        snprintf(m.fetch.file, sizeof m.fetch.file, "report.json");
+        rc = wire_conn_send(cn, &m, NULL, &err);
+        while (rc == 0) {
+            wire_msg_t ch;
+            if (wire_conn_recv(cn, NULL, 60000, &ch, &err) != 0 || ch.type != WIRE_FETCH_CHUNK) {
+                wire_msg_clear(&ch);
+                rc = -1;
+                break;
+            }
+            report = realloc(report, rlen + ch.fetch_chunk.len + 1);
+            memcpy(report + rlen, ch.fetch_chunk.data, ch.fetch_chunk.len);
+            rlen += ch.fetch_chunk.len;
+            report[rlen] = 0;
+            int done = ch.fetch_chunk.done || ch.fetch_chunk.eof;
+            wire_msg_clear(&ch);
+            if (done)
+                break;
+        }
+    }
+    if (rc == 0 && report) {
+        r->solve_s = bsvc_json_num(report, "solve");
+        r->bytes_per_patch = bsvc_json_num(report, "bytes_per_receiving_patch");
+        r->checkpoint_s = bsvc_json_num(report, "checkpoint_s");
+        r->checkpoints = (int)bsvc_json_num(report, "checkpoints");
+        r->iterations = (int)bsvc_json_num(report, "iterations");
+        r->ok = isfinite(r->solve_s);
+    }
+    free(report);
+    wire_conn_close(cn);
+    for (int i = 0; i < nw; i++)
+        worker_stop(w[i]);
+    for (int i = 0; i < nw; i++) {
+        pthread_join(wt[i], NULL);
+        worker_free(w[i]);
+    }
+    coord_stop(c);
+    pthread_join(ct, NULL);
+    coord_free(c);
+    char cmd[400];
+    snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
+    if (system(cmd) != 0)
+        fprintf(stderr, "bench: could not remove %s\n", dir);
+    if (rc != 0)
+        fprintf(stderr, "bench: service run failed: %s\n", err.msg);
+    return rc;
+}
+
+/* The single-process solve of the same job, seconds. */
+static double bsvc_single(const bsvc_scene_t *s, int threads, int *iterations)
+{
+    job_file_t ex = {s->mtl_name, s->mtl.data, s->mtl.len};
+    job_input_t in = {.scene = s->obj.data, .scene_len = s->obj.len, .scene_name = s->name,
+                      .format = JOB_FORMAT_OBJ, .extra = &ex, .nextra = 1, .patch_size = s->patch_size,
+                      .trace = trace_default_backend(), .threads = threads};
+    rb_err_t err;
+    job_t *j = job_prepare(&in, NULL, 0, &err);
+    if (!j)
+        return NAN;
+    rad_state_t *st = rad_state_new(j->rs);
+    rad_opts_t ro = rad_opts_default();
+    ro.threads = threads;
+    ro.threshold = s->threshold;
+    double t = rb_now();
+    rad_solve(j->rs, st, &ro, NULL, NULL);
+    t = rb_now() - t;
+    *iterations = st->iteration;
+    rad_state_free(st);
+    job_free(j);
+    return t;
+}
+
+static double bsvc_median_run(bench_t *B, const bsvc_scene_t *s, int nw, int nt, bsvc_result_t *last)
+{
+    double t[BENCH_MAX_RUNS];
+    int n = 0;
+    while (n == 0 || bench_more_budget(B, t, n, B->o.bake_budget)) {
+        if (bsvc_run(s, nw, nt, last) != 0 || !last->ok)
+            return NAN;
+        t[n++] = last->solve_s;
+    }
+    return bench_median(t, n);
+}
+
+void bench_service(bench_t *B)
+{
+    char dir_rooms[4096], dir_cornell[4096];
+    snprintf(dir_rooms, sizeof dir_rooms, "%s/scenes/rooms", B->o.scenes_dir);
+    snprintf(dir_cornell, sizeof dir_cornell, "%s/scenes/cornell", B->o.scenes_dir);
+    bsvc_scene_t big = {.label = "svc-rooms", .patch_size = 0, .threshold = 1e-2};
+    bsvc_scene_t small = {.label = "svc-cornell", .patch_size = 0, .threshold = 1e-3};
+    if (bsvc_scene_load(&big, dir_rooms, "rooms.obj", "rooms.mtl") != 0 ||
+        bsvc_scene_load(&small, dir_cornell, "CornellBox-Original.obj", "CornellBox-Original.mtl") != 0) {
+        fprintf(stderr, "bench: service: cannot read the bench scenes under %s\n", B->o.scenes_dir);
+        B->failures++;
+        return;
+    }
+    printf("\nthe service: embedded coordinator + worker threads on loopback, solve time from report.json\n");
+    bench_print_header();
+
+    B->scene = big.label;
+    B->polys = 2047;
+    int it1 = 0, it2 = 0;
+    double s1 = bsvc_single(&big, 1, &it1), s2 = bsvc_single(&big, 2, &it2);
+    char note[128];
+    snprintf(note, sizeof note, "single process, %d iterations to %g", it1, big.threshold);
+    bench_row(B, "single_solve_s_1_thread", s1, "s", 1, note);
+    bench_row(B, "single_solve_s_2_threads", s2, "s", 1, NULL);
+    bsvc_result_t r11, r21, r12;
+    double t11 = bsvc_median_run(B, &big, 1, 1, &r11);
+    double t21 = bsvc_median_run(B, &big, 2, 1, &r21);
+    double t12 = bsvc_median_run(B, &big, 1, 2, &r12);
+    bench_row(B, "service_solve_s_1x1", t11, "s", 1, "one worker, 1 thread");
+    bench_row(B, "service_solve_s_2x1", t21, "s", 1, "two workers, 1 thread each");
+    bench_row(B, "service_solve_s_1x2", t12, "s", 1, "one worker, 2 threads");
+    bench_row_target(B, "service_speedup_2x1_vs_1x1", t11 / t21, "ratio", 1, ">= 1.8", 1.8, 1, 1, NULL);
+    bench_row_target(B, "service_2x1_vs_1x2", t12 / t21, "ratio", 1, ">= 0.9", 0.9, 1, 1,
+                     "the distribution's cost: 1 - this");
+    bench_row(B, "service_1x1_vs_single_1t", s1 / t11, "ratio", 1, "the service's overhead on one worker");
+    bench_row_target(B, "service_bytes_per_receiving_patch", r21.bytes_per_patch, "B", 1, "<= 16", 16, 0, 1,
+                     "coordinator <-> workers, both directions, 2 workers");
+    bench_row(B, "service_checkpoint_ms", r21.checkpoints ? 1e3 * r21.checkpoint_s / r21.checkpoints : NAN, "ms",
+              r21.checkpoints, "mean per checkpoint");
+
+    B->scene = small.label;
+    B->polys = 32;
+    bsvc_result_t rs;
+    double ts = bsvc_median_run(B, &small, 2, 1, &rs);
+    bench_row(B, "service_iterations_per_s", ts > 0 ? rs.iterations / ts : NAN, "it/s", 1,
+              "Cornell box, two 1-thread workers: the exchange's overhead");
+    int its = 0;
+    double single = bsvc_single(&small, 2, &its);
+    bench_row(B, "single_iterations_per_s", single > 0 ? its / single : NAN, "it/s", 1, "single process, 2 threads");
+    bench_row(B, "service_checkpoint_ms", rs.checkpoints ? 1e3 * rs.checkpoint_s / rs.checkpoints : NAN, "ms",
+              rs.checkpoints, "mean per checkpoint");
+    free(big.obj.data);
+    free(big.mtl.data);
+    free(small.obj.data);
+    free(small.mtl.data);
+}

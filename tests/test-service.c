@@ -1,0 +1,447 @@
+/*
+ * test-service.c - the bake service end to end, as users run it: a
+ * radbake-server process, radbake-worker processes, and the radbake CLI,
+ * on loopback. The outputs must be bit-identical to the single-process
+ * solve (job_prepare + rad_solve + job_write_outputs in this process)
+ * whatever the number of workers, when a worker is killed with SIGKILL
+ * mid-bake, when one joins mid-bake, and when the coordinator itself is
+ * killed and restarted on its database.
+ */
+#include "test.h"
+
+#include "job.h"
+#include "store.h"
+
+#include <arpa/inet.h>
+#include <errno.h>
+#include <fcntl.h>
+#include <netinet/in.h>
+#include <signal.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <sys/stat.h>
+#include <sys/wait.h>
+#include <time.h>
+#include <unistd.h>
+
+#define SVC_SCENE "scenes/cornell/CornellBox-Original.obj"
+#define SVC_PATCH "0.2"
+
+static void svc_sleep_ms(int ms)
+{
+    struct timespec ts = {ms / 1000, (long)(ms % 1000) * 1000000L};
+    nanosleep(&ts, NULL);
+}
+
+static int svc_free_port(void)
+{
+    int fd = socket(AF_INET, SOCK_STREAM, 0);
+    struct sockaddr_in a = {.sin_family = AF_INET, .sin_addr.s_addr = htonl(INADDR_LOOPBACK)};
+    ASSERT(bind(fd, (struct sockaddr *)&a, sizeof a) == 0);
+    socklen_t len = sizeof a;
+    ASSERT(getsockname(fd, (struct sockaddr *)&a, &len) == 0);
+    close(fd);
+    return ntohs(a.sin_port);
+}
+
+static int svc_port_open(int port)
+{
+    int fd = socket(AF_INET, SOCK_STREAM, 0);
+    struct sockaddr_in a = {.sin_family = AF_INET, .sin_port = htons((uint16_t)port),
+                            .sin_addr.s_addr = htonl(INADDR_LOOPBACK)};
+    int ok = connect(fd, (struct sockaddr *)&a, sizeof a) == 0;
+    close(fd);
+    return ok;
+}
+
+/* Start argv[0] (a built binary's name) with its output in log. */
+static pid_t svc_spawn(const char *log, char *const argv[])
+{
+    pid_t pid = fork();
+    ASSERT(pid >= 0);
+    if (pid == 0) {
+        int fd = open(log, O_WRONLY | O_CREAT | O_APPEND, 0644);
+        if (fd >= 0) {
+            dup2(fd, 1);
+            dup2(fd, 2);
+            close(fd);
+        }
+        execv(test_bin(argv[0]), argv);
+        _exit(127);
+    }
+    return pid;
+}
+
+typedef struct svc {
+    char dir[4096], db[4200], addr[64], log[4200];
+    int port;
+    pid_t server;
+    pid_t workers[8];
+    int nworkers;
+} svc_t;
+
+static void svc_start_server(svc_t *s)
+{
+    char *argv[] = {"radbake-server", "--listen", s->addr, "--db", s->db, "--heartbeat-ms", "200",
+                    "--worker-timeout-ms", "2000", "--checkpoint-interval", "0", NULL};
+    s->server = svc_spawn(s->log, argv);
+    for (int i = 0; i < 200 && !svc_port_open(s->port); i++)
+        svc_sleep_ms(25);
+    ASSERT(svc_port_open(s->port));
+}
+
+static void svc_init(svc_t *s)
+{
+    memset(s, 0, sizeof *s);
+    snprintf(s->dir, sizeof s->dir, "%s", test_tmpdir());
+    snprintf(s->db, sizeof s->db, "%s/radbake.db", s->dir);
+    snprintf(s->log, sizeof s->log, "%s/service.log", s->dir);
+    s->port = svc_free_port();
+    snprintf(s->addr, sizeof s->addr, "127.0.0.1:%d", s->port);
+    svc_start_server(s);
+}
+
+static pid_t svc_add_worker(svc_t *s)
+{
+    char name[32];
+    snprintf(name, sizeof name, "w%d", s->nworkers + 1);
+    char *argv[] = {"radbake-worker", "--server", s->addr, "--threads", "1", "--name", name, "--quiet", NULL};
+    pid_t p = svc_spawn(s->log, argv);
+    s->workers[s->nworkers++] = p;
+    return p;
+}
+
+static void svc_kill(pid_t p, int sig)
+{
+    if (p > 0) {
+        kill(p, sig);
+        waitpid(p, NULL, 0);
+    }
+}
+
+static void svc_done(svc_t *s)
+{
+    for (int i = 0; i < s->nworkers; i++)
+        svc_kill(s->workers[i], SIGTERM);
+    svc_kill(s->server, SIGTERM);
+}
+
+/* radbake ARGS against s; returns the exit status, output in *out. */
+static int svc_cli(const svc_t *s, char **out, const char *args)
+{
+    char cmd[8192];
+    snprintf(cmd, sizeof cmd, "RADBAKE_SERVER=%s %s %s", s->addr, test_bin("radbake"), args);
+    return test_run(cmd, out);
+}
+
+static long svc_submit(const svc_t *s, const char *extra)
+{
+    char args[4096], *out = NULL;
+    snprintf(args, sizeof args, "submit %s --patch-size %s --quiet %s", test_path(SVC_SCENE), SVC_PATCH, extra);
+    int rc = svc_cli(s, &out, args);
+    if (rc != 0)
+        fprintf(stderr, "submit: %s\n", out);
+    ASSERT_EQ(rc, 0);
+    long id = strtol(out, NULL, 10);
+    free(out);
+    ASSERT(id > 0);
+    return id;
+}
+
+/* The job's iteration and state from `status --json`. */
+static int svc_iteration(const svc_t *s, long id, char *state, size_t cap)
+{
+    char args[64], *out = NULL;
+    snprintf(args, sizeof args, "status %ld --json", id);
+    if (svc_cli(s, &out, args) != 0) {
+        free(out);
+        return -1;
+    }
+    const char *it = strstr(out, "\"iteration\": ");
+    int n = it ? atoi(it + 13) : -1;
+    const char *st = strstr(out, "\"state\": \"");
+    if (st && state) {
+        st += 10;
+        size_t k = 0;
+        while (st[k] && st[k] != '"' && k + 1 < cap) {
+            state[k] = st[k];
+            k++;
+        }
+        state[k] = 0;
+    }
+    free(out);
+    return n;
+}
+
+static void svc_wait_iteration(const svc_t *s, long id, int at_least)
+{
+    for (int i = 0; i < 2400; i++) {
+        if (svc_iteration(s, id, NULL, 0) >= at_least)
+            return;
+        svc_sleep_ms(25);
+    }
+    ASSERT(!"the job did not reach the iteration");
+}
+
+static int svc_watch(const svc_t *s, long id)
+{
+    char args[64], *out = NULL;
+    snprintf(args, sizeof args, "watch %ld --quiet", id);
+    int rc = svc_cli(s, &out, args);
+    if (rc != 0)
+        fprintf(stderr, "watch: %s\n", out);
+    free(out);
+    return rc;
+}
+
+static void svc_fetch(const svc_t *s, long id, const char *dir)
+{
+    char args[4400], *out = NULL;
+    snprintf(args, sizeof args, "fetch %ld -o %s --quiet", id, dir);
+    int rc = svc_cli(s, &out, args);
+    if (rc != 0)
+        fprintf(stderr, "fetch: %s\n", out);
+    free(out);
+    ASSERT_EQ(rc, 0);
+}
+
+static char *svc_slurp(const char *path, size_t *len)
+{
+    FILE *f = fopen(path, "rb");
+    if (!f)
+        return NULL;
+    fseek(f, 0, SEEK_END);
+    long n = ftell(f);
+    fseek(f, 0, SEEK_SET);
+    char *p = malloc((size_t)n + 1);
+    ASSERT(fread(p, 1, (size_t)n, f) == (size_t)n);
+    fclose(f);
+    p[n] = 0;
+    *len = (size_t)n;
+    return p;
+}
+
+static void svc_same_file(const char *a_dir, const char *b_dir, const char *name)
+{
+    char pa[4200], pb[4200];
+    snprintf(pa, sizeof pa, "%s/%s", a_dir, name);
+    snprintf(pb, sizeof pb, "%s/%s", b_dir, name);
+    size_t la, lb;
+    char *a = svc_slurp(pa, &la), *b = svc_slurp(pb, &lb);
+    ASSERT(a && b);
+    if (la != lb || memcmp(a, b, la) != 0)
+        fprintf(stderr, "%s and %s differ\n", pa, pb);
+    ASSERT(la == lb && memcmp(a, b, la) == 0);
+    free(a);
+    free(b);
+}
+
+/* The single-process result of the same job into dir. */
+static void svc_reference(const char *dir, double threshold)
+{
+    size_t ol, ml;
+    char *obj = svc_slurp(test_path(SVC_SCENE), &ol);
+    char *mtl = svc_slurp(test_path("scenes/cornell/CornellBox-Original.mtl"), &ml);
+    ASSERT(obj && mtl);
+    job_file_t ex = {"CornellBox-Original.mtl", mtl, ml};
+    job_input_t in = {.scene = obj, .scene_len = ol, .scene_name = "CornellBox-Original.obj",
+                      .format = JOB_FORMAT_OBJ, .extra = &ex, .nextra = 1, .patch_size = atof(SVC_PATCH),
+                      .trace = trace_default_backend(), .threads = 2};
+    rb_err_t err;
+    job_t *j = job_prepare(&in, NULL, 0, &err);
+    ASSERT(j);
+    rad_state_t *st = rad_state_new(j->rs);
+    rad_opts_t ro = rad_opts_default();
+    ro.threads = 2;
+    ro.threshold = threshold;
+    int why = rad_solve(j->rs, st, &ro, NULL, NULL);
+    ASSERT(why == RAD_CONVERGED);
+    job_out_opts_t oo = {.rad = &ro};
+    mkdir(dir, 0777);
+    ASSERT_EQ(job_write_outputs(j, st, why, &oo, dir, &err), 0);
+    rad_state_free(st);
+    job_free(j);
+    free(obj);
+    free(mtl);
+}
+
+static void svc_same_as(const char *ref, const char *got)
+{
+    svc_same_file(ref, got, "patches.csv");
+    svc_same_file(ref, got, "lightmap.hdr");
+}
+
+TEST(service_identical_for_1_2_3_workers)
+{
+    svc_t s;
+    svc_init(&s);
+    char ref[4200];
+    snprintf(ref, sizeof ref, "%s/ref", s.dir);
+    svc_reference(ref, 1e-3);
+    for (int n = 1; n <= 3; n++) {
+        while (s.nworkers < n)
+            svc_add_worker(&s);
+        long id = svc_submit(&s, "");
+        ASSERT_EQ(svc_watch(&s, id), 0);
+        char out[4200];
+        snprintf(out, sizeof out, "%s/out%d", s.dir, n);
+        svc_fetch(&s, id, out);
+        svc_same_as(ref, out);
+        /* report.json says how many took part */
+        char rp[4300];
+        snprintf(rp, sizeof rp, "%s/report.json", out);
+        size_t len;
+        char *rep = svc_slurp(rp, &len);
+        ASSERT(rep && strstr(rep, "\"service\""));
+        free(rep);
+    }
+    char *out = NULL;
+    ASSERT_EQ(svc_cli(&s, &out, "workers"), 0);
+    ASSERT(strstr(out, "w1") && strstr(out, "w3"));
+    free(out);
+    ASSERT_EQ(svc_cli(&s, &out, "list"), 0);
+    ASSERT(strstr(out, "done"));
+    free(out);
+    svc_done(&s);
+}
+
+TEST(service_survives_worker_kill_and_join)
+{
+    svc_t s;
+    svc_init(&s);
+    char ref[4200];
+    snprintf(ref, sizeof ref, "%s/ref", s.dir);
+    svc_reference(ref, 1e-4);
+    pid_t w1 = svc_add_worker(&s);
+    svc_add_worker(&s);
+    long id = svc_submit(&s, "--threshold 1e-4");
+    svc_wait_iteration(&s, id, 3);
+    /* SIGKILL one worker mid-bake, then add a fresh one. */
+    kill(w1, SIGKILL);
+    waitpid(w1, NULL, 0);
+    s.workers[0] = -1;
+    int it = svc_iteration(&s, id, NULL, 0);
+    svc_add_worker(&s);
+    svc_wait_iteration(&s, id, it + 2);
+    ASSERT_EQ(svc_watch(&s, id), 0);
+    char out[4200];
+    snprintf(out, sizeof out, "%s/out", s.dir);
+    svc_fetch(&s, id, out);
+    svc_same_as(ref, out);
+    svc_done(&s);
+}
+
+TEST(service_resumes_after_coordinator_kill)
+{
+    svc_t s;
+    svc_init(&s);
+    char ref[4200];
+    snprintf(ref, sizeof ref, "%s/ref", s.dir);
+    svc_reference(ref, 1e-4);
+    svc_add_worker(&s);
+    svc_add_worker(&s);
+    long id = svc_submit(&s, "--threshold 1e-4");
+    svc_wait_iteration(&s, id, 4);
+    kill(s.server, SIGKILL);
+    waitpid(s.server, NULL, 0);
+    /* The database is consistent as the crash left it. */
+    rb_err_t err;
+    store_t *st = store_open(s.db, &err);
+    ASSERT(st);
+    ASSERT_EQ(store_integrity_check(st, &err), 0);
+    store_close(st);
+    svc_start_server(&s); /* the workers reconnect by themselves */
+    ASSERT_EQ(svc_watch(&s, id), 0);
+    char out[4200];
+    snprintf(out, sizeof out, "%s/out", s.dir);
+    svc_fetch(&s, id, out);
+    svc_same_as(ref, out);
+    char *log = NULL;
+    size_t len;
+    log = svc_slurp(s.log, &len);
+    free(log);
+    svc_done(&s);
+}
+
+TEST(service_stop_cancel_resume)
+{
+    svc_t s;
+    svc_init(&s);
+    char ref[4200];
+    snprintf(ref, sizeof ref, "%s/ref", s.dir);
+    svc_reference(ref, 1e-4);
+    svc_add_worker(&s);
+    svc_add_worker(&s);
+    char *out = NULL;
+    /* stop: a complete result of the state reached */
+    long id = svc_submit(&s, "--threshold 1e-4");
+    svc_wait_iteration(&s, id, 3);
+    char args[128];
+    snprintf(args, sizeof args, "stop %ld", id);
+    ASSERT_EQ(svc_cli(&s, &out, args), 0);
+    free(out);
+    ASSERT_EQ(svc_watch(&s, id), 0);
+    char state[32];
+    svc_iteration(&s, id, state, sizeof state);
+    ASSERT(!strcmp(state, "stopped"));
+    char stopped[4200];
+    snprintf(stopped, sizeof stopped, "%s/stopped", s.dir);
+    svc_fetch(&s, id, stopped);
+    char p[4300];
+    snprintf(p, sizeof p, "%s/report.json", stopped);
+    size_t len;
+    char *rep = svc_slurp(p, &len);
+    ASSERT(rep && strstr(rep, "\"stopped_by\": \"caller\""));
+    free(rep);
+    /* resume: continues from the checkpoint to the same result as a
+     * bake that never stopped */
+    snprintf(args, sizeof args, "resume %ld --wait --quiet", id);
+    ASSERT_EQ(svc_cli(&s, &out, args), 0);
+    free(out);
+    char resumed[4200];
+    snprintf(resumed, sizeof resumed, "%s/resumed", s.dir);
+    svc_fetch(&s, id, resumed);
+    svc_same_as(ref, resumed);
+    /* cancel: no outputs */
+    long id2 = svc_submit(&s, "--threshold 1e-6");
+    snprintf(args, sizeof args, "cancel %ld", id2);
+    ASSERT_EQ(svc_cli(&s, &out, args), 0);
+    free(out);
+    ASSERT(svc_watch(&s, id2) != 0);
+    svc_iteration(&s, id2, state, sizeof state);
+    ASSERT(!strcmp(state, "cancelled"));
+    /* unknown job, bad usage, unreachable server */
+    ASSERT_EQ(svc_cli(&s, &out, "status 999999"), 1);
+    ASSERT(strstr(out, "999999"));
+    free(out);
+    ASSERT_EQ(svc_cli(&s, &out, "status banana"), 2);
+    free(out);
+    char cmd[4400];
+    snprintf(cmd, sizeof cmd, "%s status 1 --server 127.0.0.1:1", test_bin("radbake"));
+    ASSERT_EQ(test_run(cmd, &out), 1);
+    ASSERT(strstr(out, "127.0.0.1:1"));
+    free(out);
+    svc_done(&s);
+}
+
+TEST(service_preview_of_a_running_bake)
+{
+    svc_t s;
+    svc_init(&s);
+    svc_add_worker(&s);
+    long id = svc_submit(&s, "--threshold 1e-6 --size 64x48");
+    svc_wait_iteration(&s, id, 2);
+    char png[4200], args[4400], *out = NULL;
+    snprintf(png, sizeof png, "%s/now.png", s.dir);
+    snprintf(args, sizeof args, "preview %ld -o %s", id, png);
+    ASSERT_EQ(svc_cli(&s, &out, args), 0);
+    free(out);
+    size_t len;
+    char *data = svc_slurp(png, &len);
+    ASSERT(data && len > 8 && !memcmp(data, "\x89PNG\r\n\x1a\n", 8));
+    free(data);
+    snprintf(args, sizeof args, "cancel %ld", id);
+    ASSERT_EQ(svc_cli(&s, &out, args), 0);
+    free(out);
+    svc_done(&s);
+}
