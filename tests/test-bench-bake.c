@@ -72,7 +72,7 @@ TEST(bench_bake_quick_csv)
         return;
     }
     snprintf(csv_path, sizeof csv_path, "%s/bake.csv", test_tmpdir());
-    snprintf(cmd, sizeof cmd, "%s --quick --no-geometry --threads 2 --bake-sizes 300,600 --scenes-dir %s --csv %s",
+    snprintf(cmd, sizeof cmd, "%s --quick --no-geometry --no-service --threads 2 --bake-sizes 300,600 --scenes-dir %s --csv %s",
              bin, srcdir, csv_path);
     char *out = NULL;
     int rc = test_run(cmd, &out);

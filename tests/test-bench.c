@@ -40,7 +40,7 @@ TEST(bench_small_level_csv)
     char cmd[4096], csv_path[1024];
     snprintf(csv_path, sizeof csv_path, "%s/bench.csv", test_tmpdir());
     snprintf(cmd, sizeof cmd,
-             "%s --sizes 400 --runs 1 --segments 2000 --threads 2 --no-samples --no-bake --csv %s", bin, csv_path);
+             "%s --sizes 400 --runs 1 --segments 2000 --threads 2 --no-samples --no-bake --no-service --csv %s", bin, csv_path);
     char *out = NULL;
     int rc = test_run(cmd, &out);
     if (rc != 0)
