@@ -1,0 +1,134 @@
+/*
+ * coord_int.h - the coordinator's private state, shared by coord.c (setup,
+ * connections, client requests) and coord_job.c (the job being run: its
+ * preparation, iterations, checkpoints, outputs).
+ */
+#ifndef RB_COORD_INT_H
+#define RB_COORD_INT_H
+
+#include <stdint.h>
+#include <uv.h>
+
+#include "conn.h"
+#include "coord.h"
+#include "job.h"
+#include "sched.h"
+#include "store.h"
+#include "wire.h"
+
+/* What coord keeps per worker connection (conn->user). */
+typedef struct worker {
+    conn_t *conn;
+    uint64_t job_id;  /* the job it was sent Assign for, 0: none */
+    int ready;        /* Ready received for job_id */
+    int failed;       /* it answered job_id's Assign with an Error */
+    int *fifo;        /* indices of its shares still out, in the order sent */
+    int nfifo, cap_fifo;
+    int took_part;    /* returned a result for the current job */
+} worker_t;
+
+/* What coord keeps per client connection: a Fetch being sent. */
+typedef struct client {
+    conn_t *conn;
+    int fetching;
+    uint64_t job_id;
+    char **names;     /* the files still to send (owned) */
+    int nnames, next;
+    uint8_t *data;    /* the current file (owned) */
+    size_t len, off;
+    int started;      /* the current file's first chunk is out */
+} client_t;
+
+typedef enum run_phase { RUN_PREPARING = 1, RUN_RUNNING, RUN_OUTPUT } run_phase_t;
+
+/* The job being worked on (one at a time). */
+typedef struct run {
+    struct coord *c;
+    int64_t id;
+    run_phase_t phase;
+    int stop_req, cancel_req;
+    int works;                 /* uv works in flight that use job (prepare, previews, outputs) */
+    int dead;                  /* ended while works were in flight: freed by the last */
+    char scene_name[WIRE_MAX_NAME + 1];
+    wire_params_t params;
+    rad_opts_t ro;
+    void *blob;                /* job_input_pack bytes (the scene column; Assign.geometry) */
+    size_t blob_len;
+    char hash[65];
+    void *cached_pvs;          /* from the prepared-scene cache, or NULL */
+    size_t cached_pvs_len;
+    job_t *job;
+    rb_err_t prep_err;
+    void *pvs;                 /* packed PVS for Assign (NULL with no_pvs) */
+    size_t pvs_len;
+    rad_state_t *st;
+    wire_dims_t dims;
+    double *leaf_cost;
+    int *light_leaf;
+    /* the iteration in flight */
+    int in_iter, waiting;
+    rad_delta_t *delta;
+    sched_iter_t it;
+    int *ids;
+    int *orphans;              /* shooters of voided shares nobody could take yet */
+    int norphans;
+    int workers_seen;          /* workers that returned a result for this job */
+    /* timing and figures */
+    double t_run, base_elapsed, ck_total, last_ck;
+    int checkpoints, redone;
+    uint64_t bytes_sent, bytes_received, receivers;
+    int why;                   /* RAD_* when outputs are written */
+    char outdir[512];
+    rb_err_t out_err;
+    int out_rc;
+} run_t;
+
+struct coord {
+    coord_opts_t o;
+    uv_loop_t loop;
+    uv_tcp_t tcp;
+    uv_async_t async;
+    uv_timer_t iter_timer;
+    conn_cfg_t ccfg;
+    conn_cbs_t cbs;
+    wire_token_t token;
+    int has_token;
+    store_t *store;
+    int port;
+    uint64_t next_session;
+    conn_t **conns;
+    int nconns, cap_conns;
+    run_t *run;
+    int stopping;
+    int kick_pending;
+    uv_idle_t kick;
+};
+
+/* ---- coord.c ---- */
+void coord__log(struct coord *c, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
+/* The conn with this session, or NULL. */
+conn_t *coord__find(struct coord *c, uint64_t session);
+/* Pump the client's Fetch (called on drain too). */
+void coord__fetch_pump(struct coord *c, client_t *cl);
+void coord__send_file(struct coord *c, conn_t *conn, uint64_t job_id, const char *name, void *data, size_t len);
+
+/* ---- coord_job.c ---- */
+/* Start the next queued job if none is being worked on (deferred to an idle callback). */
+void coord__kick(struct coord *c);
+/* A worker's handshake is done / it sent msg / it is gone. */
+void coord__worker_open(struct coord *c, conn_t *conn);
+void coord__worker_msg(struct coord *c, conn_t *conn, wire_msg_t *m, size_t bytes);
+void coord__worker_gone(struct coord *c, conn_t *conn);
+/* JobInfo of job id: from the run when it is the one being worked on. */
+int coord__job_info(struct coord *c, int64_t id, wire_job_info_t *ji, rb_err_t *err);
+/* Stop / Cancel requests on the running job: 1 if it handled them, 0 if
+ * the job is not the one being worked on. */
+int coord__run_stop(struct coord *c, int64_t id);
+int coord__run_cancel(struct coord *c, int64_t id);
+/* Fetch of preview.png on the running job: 1 if started, 0 if not running. */
+int coord__run_preview(struct coord *c, conn_t *conn, int64_t id);
+/* Graceful stop: checkpoint the running job and drop it from memory. */
+void coord__run_shutdown(struct coord *c);
+void coord__run_free(run_t *r);
+
+#endif

@@ -1,0 +1,972 @@
+/*
+ * coord_job.c - the job being run: one at a time, in queue order
+ * (store_job_next). Its life:
+ *
+ *   queued -> preparing: scene and params from the store, job_prepare in a
+ *             uv work thread (the PVS from the prepared-scene cache when the
+ *             job's hash is there, else computed and cached after);
+ *   running:  Assign to every worker; each iteration rad_select, split over
+ *             the ready workers (sched.c), Iterate, merge the results
+ *             (wire_result_merge), rad_apply, checkpoint or progress;
+ *   the end:  converged / max_iterations / stop -> Release, a final
+ *             checkpoint, job_write_outputs in a work thread into a
+ *             temporary directory, each file into the store, done or
+ *             stopped; cancel -> Release, cancelled, nothing written.
+ *
+ * A worker that fails while it holds shares (gone, dropped for silence,
+ * late past the iteration deadline, a bad result, an Error) has them voided
+ * and their shooters split again over the ready workers; with none ready
+ * they wait ("waiting for workers"). The merged delta is bit-identical
+ * whatever the split (rad.h), so the result does not depend on any of it.
+ *
+ * Ownership: run_t and its job live until the end of the run and of every
+ * work using them (run->works); a run ended while works are in flight is
+ * marked dead and freed by the last one.
+ */
+#include "coord_int.h"
+
+#include <dirent.h>
+#include <errno.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#include "params.h"
+
+#define PVS_CACHE_KEY "pvs-v1"
+
+static void iter_begin(run_t *r);
+static void finish(run_t *r, int why);
+
+/* ---- helpers ------------------------------------------------------------------ */
+
+static double solve_elapsed(const run_t *r)
+{
+    return r->base_elapsed + (rb_now() - r->t_run);
+}
+
+static worker_t *worker_of(conn_t *k)
+{
+    return (k->open && !k->closing && k->role == WIRE_ROLE_WORKER) ? k->user : NULL;
+}
+
+static void fifo_push(worker_t *w, int k)
+{
+    if (w->nfifo == w->cap_fifo)
+        rb_grow(&w->fifo, &w->cap_fifo, w->nfifo + 1, sizeof *w->fifo);
+    w->fifo[w->nfifo++] = k;
+}
+
+static void rmdir_all(const char *dir)
+{
+    DIR *d = opendir(dir);
+    if (d) {
+        struct dirent *e;
+        char p[1024];
+        while ((e = readdir(d)))
+            if (strcmp(e->d_name, ".") && strcmp(e->d_name, "..")) {
+                snprintf(p, sizeof p, "%s/%s", dir, e->d_name);
+                unlink(p);
+            }
+        closedir(d);
+    }
+    rmdir(dir);
+}
+
+static int read_file(const char *path, void **data, size_t *len)
+{
+    FILE *f = fopen(path, "rb");
+    if (!f)
+        return RB_EIO;
+    size_t cap = 65536, n = 0;
+    uint8_t *b = rb_malloc(cap);
+    size_t k;
+    while ((k = fread(b + n, 1, cap - n, f)) > 0) {
+        n += k;
+        if (n == cap)
+            b = rb_realloc(b, cap *= 2);
+    }
+    int bad = ferror(f);
+    fclose(f);
+    if (bad) {
+        free(b);
+        return RB_EIO;
+    }
+    *data = b;
+    *len = n;
+    return 0;
+}
+
+static int make_tmpdir(char *out, size_t cap)
+{
+    const char *t = getenv("TMPDIR");
+    snprintf(out, cap, "%s/radbake-server.XXXXXX", t && *t ? t : "/tmp");
+    return mkdtemp(out) ? 0 : RB_EIO;
+}
+
+void coord__run_free(run_t *r)
+{
+    if (!r)
+        return;
+    rad_delta_free(r->delta);
+    sched_iter_clear(&r->it);
+    free(r->ids);
+    free(r->orphans);
+    rad_state_free(r->st);
+    job_free(r->job);
+    free(r->pvs);
+    free(r->cached_pvs);
+    free(r->blob);
+    free(r->leaf_cost);
+    free(r->light_leaf);
+    free(r);
+}
+
+/* The run is over (the store already says how): forget it, start the next. */
+static void end_run(run_t *r)
+{
+    struct coord *c = r->c;
+    if (c->run == r)
+        c->run = NULL;
+    uv_timer_stop(&c->iter_timer);
+    if (r->works > 0)
+        r->dead = 1;
+    else
+        coord__run_free(r);
+    coord__kick(c);
+}
+
+static void fail_run(run_t *r, const char *msg)
+{
+    rb_err_t err;
+    coord__log(r->c, "job %lld failed: %s", (long long)r->id, msg);
+    if (store_job_set_state(r->c->store, r->id, STORE_FAILED, msg, &err) < 0)
+        coord__log(r->c, "job %lld: %s", (long long)r->id, err.msg);
+    end_run(r);
+}
+
+/* Release the job on every worker that holds it. */
+static void release_all(run_t *r)
+{
+    struct coord *c = r->c;
+    for (int i = 0; i < c->nconns; i++) {
+        worker_t *w = worker_of(c->conns[i]);
+        if (!w || w->job_id != (uint64_t)r->id)
+            continue;
+        wire_msg_t m = {.type = WIRE_RELEASE, .job_id = (uint64_t)r->id};
+        conn_send(w->conn, &m, NULL);
+        w->job_id = 0;
+        w->ready = w->failed = w->took_part = 0;
+        w->nfifo = 0;
+        w->conn->dims = (wire_dims_t){0};
+    }
+}
+
+static int ready_workers(run_t *r, uint64_t *sessions, int *threads)
+{
+    struct coord *c = r->c;
+    int n = 0;
+    for (int i = 0; i < c->nconns; i++) {
+        worker_t *w = worker_of(c->conns[i]);
+        if (w && w->job_id == (uint64_t)r->id && w->ready && !w->failed) {
+            sessions[n] = c->conns[i]->session;
+            threads[n] = c->conns[i]->threads;
+            n++;
+        }
+    }
+    return n;
+}
+
+/* ---- assign ---------------------------------------------------------------------- */
+
+static void send_assign(run_t *r, worker_t *w)
+{
+    wire_msg_t m = {.type = WIRE_ASSIGN};
+    wire_assign_t *a = &m.assign;
+    a->job_id = (uint64_t)r->id;
+    a->dims = r->dims;
+    a->params = r->params;
+    a->geometry = r->blob;
+    a->geometry_len = r->blob_len;
+    a->pvs = r->pvs;
+    a->pvs_len = r->pvs ? r->pvs_len : 0;
+    /* The initial share, informational: this worker alone over all leaves
+     * and lights; the real shares come with each Iterate. */
+    a->leaves = rb_malloc((size_t)r->dims.nleaves * sizeof(int));
+    for (int l = 0; l < r->dims.nleaves; l++)
+        a->leaves[l] = l;
+    a->nleaves = r->dims.nleaves;
+    a->lights = rb_malloc((size_t)RB_MAX(r->dims.nlights, 1) * sizeof(int));
+    for (int l = 0; l < r->dims.nlights; l++)
+        a->lights[l] = l;
+    a->nlights = r->dims.nlights;
+    w->job_id = (uint64_t)r->id;
+    w->ready = w->failed = w->took_part = 0;
+    w->nfifo = 0;
+    w->conn->dims = r->dims;
+    long n = conn_send(w->conn, &m, &r->dims);
+    if (n > 0)
+        r->bytes_sent += (uint64_t)n;
+    free(a->leaves);
+    free(a->lights);
+}
+
+void coord__worker_open(struct coord *c, conn_t *conn)
+{
+    run_t *r = c->run;
+    if (r && r->phase == RUN_RUNNING)
+        send_assign(r, conn->user);
+}
+
+/* ---- one iteration -------------------------------------------------------------- */
+
+static void send_share(run_t *r, int k)
+{
+    sched_share_t *s = &r->it.s[k];
+    conn_t *conn = coord__find(r->c, s->worker);
+    worker_t *w = conn ? conn->user : NULL;
+    if (!w) {
+        /* cannot happen: shares go to ready workers only */
+        sched_void(&r->it, k);
+        return;
+    }
+    fifo_push(w, k);
+    wire_msg_t m = {.type = WIRE_ITERATE};
+    wire_iterate_t *it = &m.iterate;
+    it->job_id = (uint64_t)r->id;
+    it->iteration = r->st->iteration;
+    it->exp = r->delta->exp;
+    it->shooters = s->patches;
+    it->nshooters = s->npatches;
+    it->light_shooters = s->lights;
+    it->nlight_shooters = s->nlights;
+    it->changed = s->patches;
+    it->nchanged = s->npatches;
+    it->unshot = rb_malloc((size_t)RB_MAX(s->npatches, 1) * sizeof(vec3_t));
+    for (int i = 0; i < s->npatches; i++)
+        it->unshot[i] = r->st->unshot[s->patches[i]];
+    long n = conn_send(conn, &m, &r->dims);
+    if (n > 0)
+        r->bytes_sent += (uint64_t)n;
+    /* on failure conn.c is closing it: worker_gone redoes the share */
+    free(it->unshot);
+}
+
+/* Hand out ids[0..n) over the ready workers; 0 if there are none. */
+static int hand_out(run_t *r, const int *ids, int n)
+{
+    struct coord *c = r->c;
+    uint64_t *sessions = rb_malloc((size_t)RB_MAX(c->nconns, 1) * sizeof *sessions);
+    int *threads = rb_malloc((size_t)RB_MAX(c->nconns, 1) * sizeof *threads);
+    int nw = ready_workers(r, sessions, threads);
+    if (nw > 0) {
+        int *owner = rb_malloc((size_t)r->dims.nleaves * sizeof *owner);
+        sched_partition(r->leaf_cost, r->dims.nleaves, threads, nw, owner);
+        int first = sched_split(&r->it, r->job, r->light_leaf, owner, sessions, nw, ids, n);
+        int end = r->it.n;
+        for (int k = first; k < end; k++)
+            send_share(r, k);
+        free(owner);
+    }
+    free(sessions);
+    free(threads);
+    return nw;
+}
+
+
+static void on_iter_timeout(uv_timer_t *t)
+{
+    struct coord *c = t->data;
+    run_t *r = c->run;
+    if (!r || !r->in_iter)
+        return;
+    for (int i = 0; i < c->nconns; i++) {
+        worker_t *w = worker_of(c->conns[i]);
+        if (w && w->nfifo > 0)
+            conn_fail(w->conn, 0, "worker \"%s\": no result for iteration %d of job %lld within %g s: dropped",
+                      w->conn->name, r->st->iteration, (long long)r->id, c->o.iteration_timeout_s);
+    }
+}
+
+static void checkpoint(run_t *r)
+{
+    rb_err_t err;
+    double t0 = rb_now();
+    if (store_checkpoint_put_state(r->c->store, r->id, r->st, solve_elapsed(r), &err) < 0) {
+        coord__log(r->c, "job %lld: checkpoint failed: %s", (long long)r->id, err.msg);
+        return;
+    }
+    double dt = rb_now() - t0;
+    r->ck_total += dt;
+    r->checkpoints++;
+    r->last_ck = rb_now();
+}
+
+static void after_apply(run_t *r)
+{
+    struct coord *c = r->c;
+    double now = rb_now();
+    int due;
+    if (c->o.checkpoint_interval_s > 0)
+        due = now - r->last_ck >= c->o.checkpoint_interval_s;
+    else /* every iteration while checkpoints cost < 10% of the solve time */
+        due = r->ck_total <= 0.1 * (now - r->t_run);
+    if (due) {
+        checkpoint(r);
+    } else {
+        store_progress_t p = {.iteration = r->st->iteration, .residual = rad_residual(r->st), .rays = r->st->rays,
+                              .elapsed_s = solve_elapsed(r)};
+        rb_err_t err;
+        if (store_job_progress(c->store, r->id, &p, &err) < 0)
+            coord__log(c, "job %lld: %s", (long long)r->id, err.msg);
+    }
+}
+
+static void iter_end(run_t *r)
+{
+    struct coord *c = r->c;
+    uv_timer_stop(&c->iter_timer);
+    int rc = rad_apply(r->job->rs, r->st, r->delta);
+    rad_delta_free(r->delta);
+    r->delta = NULL;
+    r->redone += r->it.redone;
+    sched_iter_clear(&r->it);
+    r->in_iter = 0;
+    if (rc < 0) {
+        fail_run(r, "internal: the merged delta does not apply");
+        return;
+    }
+    after_apply(r);
+    iter_begin(r);
+}
+
+static void maybe_iter_end(run_t *r)
+{
+    if (r->in_iter && r->it.out == 0 && r->norphans == 0)
+        iter_end(r);
+}
+
+/* Give the orphaned shooters to the ready workers, if any now. */
+static void redo_orphans(run_t *r)
+{
+    if (r->norphans == 0)
+        return;
+    int n = r->norphans;
+    int *ids = r->orphans;
+    r->norphans = 0;
+    r->orphans = NULL;
+    if (!hand_out(r, ids, n)) {
+        r->orphans = ids;
+        r->norphans = n;
+        return;
+    }
+    free(ids);
+}
+
+static void iter_begin(run_t *r)
+{
+    struct coord *c = r->c;
+    if (r->in_iter || r->phase != RUN_RUNNING)
+        return;
+    if (r->stop_req) {
+        finish(r, RAD_STOPPED);
+        return;
+    }
+    if (rad_residual(r->st) < r->ro.threshold) {
+        finish(r, RAD_CONVERGED);
+        return;
+    }
+    if (r->ro.max_iterations > 0 && r->st->iteration >= r->ro.max_iterations) {
+        finish(r, RAD_MAX_ITERATIONS);
+        return;
+    }
+    int n = rad_select(r->job->rs, r->st, &r->ro, r->ids);
+    if (n == 0) {
+        finish(r, RAD_CONVERGED);
+        return;
+    }
+    uint64_t *sessions = rb_malloc((size_t)RB_MAX(c->nconns, 1) * sizeof *sessions);
+    int *threads = rb_malloc((size_t)RB_MAX(c->nconns, 1) * sizeof *threads);
+    int nw = ready_workers(r, sessions, threads);
+    free(sessions);
+    free(threads);
+    if (nw == 0) {
+        r->waiting = 1;
+        return;
+    }
+    r->waiting = 0;
+    r->delta = rad_delta_new(r->job->rs, r->st);
+    r->in_iter = 1;
+    hand_out(r, r->ids, n);
+    uv_timer_start(&c->iter_timer, on_iter_timeout, (uint64_t)(c->o.iteration_timeout_s * 1000), 0);
+}
+
+/* Void w's outstanding shares and hand their shooters out again. */
+static void redo_worker(run_t *r, worker_t *w)
+{
+    if (!r->in_iter || w->nfifo == 0) {
+        w->nfifo = 0;
+        return;
+    }
+    int nf = w->nfifo;
+    int *fifo = rb_malloc((size_t)nf * sizeof *fifo);
+    memcpy(fifo, w->fifo, (size_t)nf * sizeof *fifo);
+    w->nfifo = 0;
+    for (int i = 0; i < nf; i++) {
+        int n;
+        int *ids = sched_share_ids(&r->it, fifo[i], &n);
+        sched_void(&r->it, fifo[i]);
+        coord__log(r->c, "job %lld iteration %d: share of %d shooters of \"%s\" handed out again", (long long)r->id,
+                   r->st->iteration, n, w->conn->name);
+        r->orphans = rb_realloc(r->orphans, (size_t)(r->norphans + n) * sizeof *r->orphans);
+        memcpy(r->orphans + r->norphans, ids, (size_t)n * sizeof *ids);
+        r->norphans += n;
+        free(ids);
+    }
+    free(fifo);
+    redo_orphans(r);
+    if (r->stop_req && r->norphans > 0) {
+        /* stopping and nobody can finish this iteration: stop at the state reached */
+        finish(r, RAD_STOPPED);
+        return;
+    }
+    maybe_iter_end(r);
+}
+
+void coord__worker_gone(struct coord *c, conn_t *conn)
+{
+    worker_t *w = conn->user;
+    run_t *r = c->run;
+    if (!r || r->phase != RUN_RUNNING || w->job_id != (uint64_t)r->id) {
+        w->nfifo = 0;
+        return;
+    }
+    /* worker_of() no longer sees it (closing), so redo skips it */
+    conn->closing = 1;
+    redo_worker(r, w);
+}
+
+void coord__worker_msg(struct coord *c, conn_t *conn, wire_msg_t *m, size_t bytes)
+{
+    worker_t *w = conn->user;
+    run_t *r = c->run;
+    int ours = r && r->phase == RUN_RUNNING && w->job_id == (uint64_t)r->id;
+    switch (m->type) {
+    case WIRE_READY:
+        if (!ours || m->job_id != (uint64_t)r->id)
+            return; /* a Ready for a job released meanwhile */
+        w->ready = 1;
+        coord__log(c, "%s (session %llu): worker \"%s\" ready for job %lld", conn->peer,
+                   (unsigned long long)conn->session, conn->name, (long long)r->id);
+        if (r->waiting)
+            iter_begin(r);
+        else if (r->in_iter)
+            redo_orphans(r), maybe_iter_end(r);
+        return;
+    case WIRE_ERROR:
+        if (ours && (m->error.job_id == (uint64_t)r->id || m->error.job_id == 0)) {
+            if (!w->ready) {
+                w->failed = 1;
+                conn_log(conn, "worker \"%s\" cannot load job %lld: %s", conn->name, (long long)r->id, m->error.text);
+            } else {
+                conn_fail(conn, 0, "worker \"%s\" failed on job %lld: %s", conn->name, (long long)r->id, m->error.text);
+            }
+        } else {
+            conn_log(conn, "worker \"%s\" says: %s", conn->name, m->error.text);
+        }
+        return;
+    case WIRE_RESULT: {
+        const wire_result_t *res = &m->result;
+        if (!ours || res->job_id != (uint64_t)r->id)
+            return; /* a late result of a job released meanwhile */
+        if (!r->in_iter || w->nfifo == 0) {
+            conn_fail(conn, WIRE_CODE_PROTOCOL, "IterationResult for job %lld without an Iterate", (long long)r->id);
+            return;
+        }
+        int k = w->fifo[0];
+        if (res->iteration != r->st->iteration || res->exp != r->delta->exp ||
+            !sched_matches(&r->it, k, res->shooters, res->nshooters, res->light_shooters, res->nlight_shooters)) {
+            conn_fail(conn, WIRE_CODE_PROTOCOL,
+                      "IterationResult (iteration %d, exp %d, %d+%d shooters) does not answer its Iterate (iteration %d, exp %d, %d+%d shooters)",
+                      res->iteration, res->exp, res->nshooters, res->nlight_shooters, r->st->iteration, r->delta->exp,
+                      r->it.s[k].npatches, r->it.s[k].nlights);
+            return;
+        }
+        rb_err_t err;
+        if (wire_result_merge(res, r->delta, &err) < 0) {
+            conn_fail(conn, WIRE_CODE_PROTOCOL, "IterationResult: %s", err.msg);
+            return;
+        }
+        memmove(w->fifo, w->fifo + 1, (size_t)(--w->nfifo) * sizeof *w->fifo);
+        r->it.s[k].state = SHARE_DONE;
+        r->it.out--;
+        r->bytes_received += bytes;
+        r->receivers += (uint64_t)res->nreceivers;
+        if (!w->took_part)
+            r->workers_seen++;
+        w->took_part = 1;
+        maybe_iter_end(r);
+        return;
+    }
+    default:
+        conn_fail(conn, WIRE_CODE_PROTOCOL, "unexpected %s from a worker", wire_type_name(m->type));
+        return;
+    }
+}
+
+/* ---- outputs --------------------------------------------------------------------- */
+
+typedef struct out_work {
+    uv_work_t req;
+    run_t *r;
+} out_work_t;
+
+static job_out_opts_t out_opts(run_t *r)
+{
+    job_out_opts_t o = params_out_opts(&r->params);
+    o.scene_label = r->scene_name;
+    o.rad = &r->ro;
+    o.solve_s = solve_elapsed(r);
+    o.bytes_sent = r->bytes_sent;
+    o.bytes_received = r->bytes_received;
+    o.receivers = r->receivers;
+    o.checkpoints = r->checkpoints;
+    o.checkpoint_s = r->ck_total;
+    o.redone = r->redone;
+    return o;
+}
+
+static void out_work(uv_work_t *req)
+{
+    out_work_t *ow = req->data;
+    run_t *r = ow->r;
+    job_out_opts_t o = out_opts(r);
+    o.workers = r->workers_seen;
+    if (make_tmpdir(r->outdir, sizeof r->outdir) < 0) {
+        r->out_rc = rb_err_set(&r->out_err, RB_EIO, "cannot make a temporary directory: %s", strerror(errno));
+        r->outdir[0] = 0;
+        return;
+    }
+    r->out_rc = job_write_outputs(r->job, r->st, r->why, &o, r->outdir, &r->out_err);
+}
+
+static void out_done(uv_work_t *req, int status)
+{
+    out_work_t *ow = req->data;
+    run_t *r = ow->r;
+    struct coord *c = r->c;
+    free(ow);
+    r->works--;
+    if (r->dead) {
+        if (r->outdir[0])
+            rmdir_all(r->outdir);
+        if (r->works == 0)
+            coord__run_free(r);
+        return;
+    }
+    rb_err_t err;
+    int rc = r->out_rc;
+    if (rc < 0)
+        err = r->out_err;
+    int n = 0;
+    const char *const *names = job_output_names(&n);
+    for (int i = 0; rc == 0 && i < n; i++) {
+        char path[1200];
+        void *data;
+        size_t len;
+        snprintf(path, sizeof path, "%s/%s", r->outdir, names[i]);
+        rc = read_file(path, &data, &len);
+        if (rc < 0) {
+            rb_err_set(&err, rc, "cannot read the output %s", path);
+            break;
+        }
+        rc = store_result_put(c->store, r->id, names[i], data, len, &err);
+        free(data);
+    }
+    if (r->outdir[0])
+        rmdir_all(r->outdir);
+    if (rc < 0) {
+        fail_run(r, err.msg);
+        return;
+    }
+    char stats[512];
+    snprintf(stats, sizeof stats,
+             "workers=%d bytes_sent=%llu bytes_received=%llu receivers=%llu checkpoints=%d checkpoint_s=%.3f redone=%d",
+             r->workers_seen, (unsigned long long)r->bytes_sent, (unsigned long long)r->bytes_received,
+             (unsigned long long)r->receivers, r->checkpoints, r->ck_total, r->redone);
+    store_event_add(c->store, r->id, "stats", stats, &err);
+    store_state_t to = r->why == RAD_STOPPED ? STORE_STOPPED : STORE_DONE;
+    if (store_job_set_state(c->store, r->id, to, NULL, &err) < 0)
+        coord__log(c, "job %lld: %s", (long long)r->id, err.msg);
+    coord__log(c, "job %lld %s after %d iterations (residual %.3g)", (long long)r->id, store_state_name(to),
+               r->st->iteration, rad_residual(r->st));
+    end_run(r);
+}
+
+static void finish(run_t *r, int why)
+{
+    struct coord *c = r->c;
+    release_all(r);
+    uv_timer_stop(&c->iter_timer);
+    if (r->in_iter) {
+        rad_delta_free(r->delta);
+        r->delta = NULL;
+        r->redone += r->it.redone;
+        sched_iter_clear(&r->it);
+        r->in_iter = 0;
+    }
+    free(r->orphans);
+    r->orphans = NULL;
+    r->norphans = 0;
+    r->waiting = 0;
+    checkpoint(r);
+    r->why = why;
+    r->phase = RUN_OUTPUT;
+    out_work_t *ow = rb_calloc(1, sizeof *ow);
+    ow->r = r;
+    ow->req.data = ow;
+    r->works++;
+    if (uv_queue_work(&c->loop, &ow->req, out_work, out_done) < 0) {
+        r->works--;
+        free(ow);
+        fail_run(r, "cannot queue the output work");
+    }
+}
+
+/* ---- prepare ---------------------------------------------------------------------- */
+
+typedef struct prep_work {
+    uv_work_t req;
+    run_t *r;
+} prep_work_t;
+
+static void prep_work(uv_work_t *req)
+{
+    run_t *r = ((prep_work_t *)req->data)->r;
+    job_input_t in;
+    job_file_t *extra = NULL;
+    scene_light_t *lights = NULL;
+    if (job_input_unpack(r->blob, r->blob_len, &in, &extra, &lights, &r->prep_err) < 0)
+        return;
+    in.threads = 0;
+    r->job = job_prepare(&in, r->cached_pvs, r->cached_pvs_len, &r->prep_err);
+    free(extra);
+    free(lights);
+    if (!r->job)
+        return;
+    if (r->cached_pvs) {
+        r->pvs = r->cached_pvs;
+        r->pvs_len = r->cached_pvs_len;
+        r->cached_pvs = NULL;
+    } else {
+        r->pvs = job_pack_pvs(r->job, &r->pvs_len);
+        r->cached_pvs_len = 0; /* marks: put it into the cache */
+    }
+    r->leaf_cost = sched_leaf_costs(r->job);
+    r->light_leaf = sched_light_leaves(r->job);
+}
+
+static void prep_done(uv_work_t *req, int status)
+{
+    prep_work_t *pw = req->data;
+    run_t *r = pw->r;
+    struct coord *c = r->c;
+    free(pw);
+    r->works--;
+    if (r->dead) {
+        if (r->works == 0)
+            coord__run_free(r);
+        return;
+    }
+    rb_err_t err;
+    if (!r->job) {
+        fail_run(r, r->prep_err.msg);
+        return;
+    }
+    if (r->pvs && !r->job->pvs_from_cache &&
+        store_prepared_put(c->store, r->hash, PVS_CACHE_KEY, r->pvs, r->pvs_len, &err) < 0)
+        coord__log(c, "job %lld: not cached: %s", (long long)r->id, err.msg);
+    if (store_job_set_state(c->store, r->id, STORE_RUNNING, NULL, &err) < 0) {
+        coord__log(c, "job %lld: %s", (long long)r->id, err.msg);
+        end_run(r);
+        return;
+    }
+    r->st = rad_state_new(r->job->rs);
+    int rc = store_checkpoint_load_state(c->store, r->id, r->st, &err);
+    if (rc < 0 && rc != RB_EEMPTY) {
+        fail_run(r, err.msg);
+        return;
+    }
+    if (rc == 0)
+        coord__log(c, "job %lld resumes from its checkpoint at iteration %d", (long long)r->id, r->st->iteration);
+    r->dims = (wire_dims_t){.npatches = r->job->patches->n, .nleaves = r->job->bsp->nleaves,
+                            .nlights = r->job->scene->nlights};
+    r->ids = rb_malloc((size_t)RB_MAX(rad_select_max(r->job->rs, &r->ro), 1) * sizeof *r->ids);
+    r->phase = RUN_RUNNING;
+    r->t_run = rb_now();
+    r->last_ck = r->t_run;
+    coord__log(c, "job %lld running: %d patches, %d leaves, %d lights%s", (long long)r->id, r->dims.npatches,
+               r->dims.nleaves, r->dims.nlights, r->job->pvs_from_cache ? " (PVS from the cache)" : "");
+    for (int i = 0; i < c->nconns; i++) {
+        worker_t *w = worker_of(c->conns[i]);
+        if (w)
+            send_assign(r, w);
+    }
+    iter_begin(r);
+}
+
+static void start_next(struct coord *c)
+{
+    int64_t id;
+    rb_err_t err;
+    if (c->run || c->stopping)
+        return;
+    if (store_job_next(c->store, &id, &err) < 0)
+        return;
+    store_job_t j = {0};
+    if (store_job_get(c->store, id, &j, &err) < 0) {
+        coord__log(c, "job %lld: %s", (long long)id, err.msg);
+        return;
+    }
+    run_t *r = rb_calloc(1, sizeof *r);
+    r->c = c;
+    r->id = id;
+    r->phase = RUN_PREPARING;
+    snprintf(r->scene_name, sizeof r->scene_name, "%s", j.scene_name);
+    snprintf(r->hash, sizeof r->hash, "%s", j.scene_hash ? j.scene_hash : "");
+    r->base_elapsed = j.progress.elapsed_s;
+    c->run = r;
+    int rc = params_parse(j.params, &r->params, &err);
+    if (rc == 0)
+        rc = store_job_scene(c->store, id, &r->blob, &r->blob_len, &err);
+    store_job_clear(&j);
+    if (rc == 0)
+        rc = store_job_set_state(c->store, id, STORE_PREPARING, NULL, &err);
+    if (rc < 0) {
+        store_job_set_state(c->store, id, STORE_PREPARING, NULL, NULL); /* queued -> preparing -> failed */
+        fail_run(r, err.msg);
+        return;
+    }
+    r->ro = params_rad_opts(&r->params);
+    if (r->hash[0] && !r->params.no_pvs &&
+        store_prepared_get(c->store, r->hash, PVS_CACHE_KEY, &r->cached_pvs, &r->cached_pvs_len, &err) < 0)
+        r->cached_pvs = NULL;
+    coord__log(c, "job %lld preparing: %s", (long long)id, r->scene_name);
+    prep_work_t *pw = rb_calloc(1, sizeof *pw);
+    pw->r = r;
+    pw->req.data = pw;
+    r->works++;
+    if (uv_queue_work(&c->loop, &pw->req, prep_work, prep_done) < 0) {
+        r->works--;
+        free(pw);
+        fail_run(r, "cannot queue the prepare work");
+    }
+}
+
+static void on_kick(uv_idle_t *h)
+{
+    struct coord *c = h->data;
+    uv_idle_stop(h);
+    start_next(c);
+}
+
+void coord__kick(struct coord *c)
+{
+    if (!c->stopping && !c->run)
+        uv_idle_start(&c->kick, on_kick);
+}
+
+/* ---- requests on the running job ----------------------------------------------------- */
+
+int coord__job_info(struct coord *c, int64_t id, wire_job_info_t *ji, rb_err_t *err)
+{
+    store_job_t j = {0};
+    if (store_job_get(c->store, id, &j, err) < 0)
+        return RB_EINVAL;
+    static const wire_job_state_t map[STORE_NSTATES] = {
+        [STORE_QUEUED] = WIRE_JOB_QUEUED, [STORE_PREPARING] = WIRE_JOB_PREPARING, [STORE_RUNNING] = WIRE_JOB_RUNNING,
+        [STORE_DONE] = WIRE_JOB_DONE, [STORE_STOPPED] = WIRE_JOB_STOPPED, [STORE_FAILED] = WIRE_JOB_FAILED,
+        [STORE_CANCELLED] = WIRE_JOB_CANCELLED,
+    };
+    memset(ji, 0, sizeof *ji);
+    ji->job_id = (uint64_t)id;
+    ji->state = map[j.state];
+    snprintf(ji->scene_name, sizeof ji->scene_name, "%s", j.scene_name);
+    ji->iteration = j.progress.iteration;
+    ji->residual = j.progress.residual;
+    ji->rays = j.progress.rays;
+    ji->patches = j.npatches > 0 ? j.npatches : 0;
+    ji->submitted_unix = j.submitted > 0 ? (int64_t)j.submitted : 0;
+    if (j.state == STORE_FAILED && j.error)
+        snprintf(ji->text, sizeof ji->text, "%s", j.error);
+    wire_params_t p;
+    if (params_parse(j.params, &p, NULL) == 0)
+        ji->threshold = p.threshold;
+    store_job_clear(&j);
+    run_t *r = c->run;
+    if (r && r->id == id) {
+        if (r->st) {
+            ji->iteration = r->st->iteration;
+            ji->residual = rad_residual(r->st);
+            ji->rays = r->st->rays;
+            ji->patches = r->dims.npatches;
+        }
+        uint64_t *s = rb_malloc((size_t)RB_MAX(c->nconns, 1) * sizeof *s);
+        int *t = rb_malloc((size_t)RB_MAX(c->nconns, 1) * sizeof *t);
+        ji->workers = r->phase == RUN_RUNNING ? ready_workers(r, s, t) : 0;
+        free(s);
+        free(t);
+        if (r->stop_req)
+            ji->state = WIRE_JOB_STOPPING;
+        if (r->waiting || (r->in_iter && r->norphans > 0))
+            snprintf(ji->text, sizeof ji->text, "waiting for workers");
+    }
+    return 0;
+}
+
+int coord__run_stop(struct coord *c, int64_t id)
+{
+    run_t *r = c->run;
+    if (!r || r->id != id)
+        return 0;
+    if (!r->stop_req)
+        coord__log(c, "job %lld: stop requested", (long long)id);
+    r->stop_req = 1;
+    if (r->phase == RUN_RUNNING && (r->waiting || (r->in_iter && r->norphans > 0)))
+        finish(r, RAD_STOPPED);
+    return 1;
+}
+
+int coord__run_cancel(struct coord *c, int64_t id)
+{
+    run_t *r = c->run;
+    if (!r || r->id != id)
+        return 0;
+    rb_err_t err;
+    release_all(r);
+    free(r->orphans);
+    r->orphans = NULL;
+    r->norphans = 0;
+    r->cancel_req = 1;
+    if (store_job_set_state(c->store, id, STORE_CANCELLED, NULL, &err) < 0)
+        coord__log(c, "job %lld: %s", (long long)id, err.msg);
+    coord__log(c, "job %lld cancelled", (long long)id);
+    end_run(r);
+    return 1;
+}
+
+/* ---- preview --------------------------------------------------------------------------- */
+
+typedef struct prev_work {
+    uv_work_t req;
+    run_t *r;
+    rad_state_t *st;
+    uint64_t session;
+    char dir[512];
+    int rc;
+    rb_err_t err;
+} prev_work_t;
+
+static void prev_work(uv_work_t *req)
+{
+    prev_work_t *pw = req->data;
+    char path[600];
+    if (make_tmpdir(pw->dir, sizeof pw->dir) < 0) {
+        pw->dir[0] = 0;
+        pw->rc = rb_err_set(&pw->err, RB_EIO, "cannot make a temporary directory");
+        return;
+    }
+    snprintf(path, sizeof path, "%s/preview.png", pw->dir);
+    job_out_opts_t o = params_out_opts(&pw->r->params);
+    pw->rc = job_write_preview(pw->r->job, pw->st, &o, path, &pw->err);
+}
+
+static void prev_done(uv_work_t *req, int status)
+{
+    prev_work_t *pw = req->data;
+    run_t *r = pw->r;
+    struct coord *c = r->c;
+    r->works--;
+    conn_t *conn = c->stopping ? NULL : coord__find(c, pw->session);
+    if (conn && !conn->closing) {
+        void *data = NULL;
+        size_t len = 0;
+        char path[600];
+        snprintf(path, sizeof path, "%s/preview.png", pw->dir);
+        if (pw->rc == 0 && read_file(path, &data, &len) == 0) {
+            coord__send_file(c, conn, (uint64_t)r->id, "preview.png", data, len);
+        } else {
+            wire_msg_t m = {.type = WIRE_ERROR};
+            m.error.code = WIRE_CODE_INTERNAL;
+            m.error.job_id = (uint64_t)r->id;
+            snprintf(m.error.text, sizeof m.error.text, "preview: %s", pw->rc ? pw->err.msg : "cannot read it");
+            conn_send(conn, &m, NULL);
+        }
+    }
+    if (pw->dir[0])
+        rmdir_all(pw->dir);
+    rad_state_free(pw->st);
+    free(pw);
+    if (r->dead && r->works == 0)
+        coord__run_free(r);
+}
+
+static rad_state_t *state_copy(const rad_scene_t *rs, const rad_state_t *s)
+{
+    rad_state_t *d = rad_state_new(rs);
+    memcpy(d->radiance, s->radiance, (size_t)s->npatches * sizeof *d->radiance);
+    memcpy(d->unshot, s->unshot, (size_t)s->npatches * sizeof *d->unshot);
+    if (s->nlights)
+        memcpy(d->light_shot, s->light_shot, (size_t)s->nlights);
+    d->iteration = s->iteration;
+    d->rays = s->rays;
+    d->emitted = s->emitted;
+    d->absorbed = s->absorbed;
+    d->unshot_power = s->unshot_power;
+    d->shot = s->shot;
+    d->escaped = s->escaped;
+    return d;
+}
+
+int coord__run_preview(struct coord *c, conn_t *conn, int64_t id)
+{
+    run_t *r = c->run;
+    if (!r || r->id != id || r->phase != RUN_RUNNING || !r->st)
+        return 0;
+    prev_work_t *pw = rb_calloc(1, sizeof *pw);
+    pw->r = r;
+    pw->st = state_copy(r->job->rs, r->st);
+    pw->session = conn->session;
+    pw->req.data = pw;
+    r->works++;
+    if (uv_queue_work(&c->loop, &pw->req, prev_work, prev_done) < 0) {
+        r->works--;
+        rad_state_free(pw->st);
+        free(pw);
+        return 0;
+    }
+    return 1;
+}
+
+/* ---- graceful stop ------------------------------------------------------------------------ */
+
+void coord__run_shutdown(struct coord *c)
+{
+    run_t *r = c->run;
+    if (!r)
+        return;
+    if (r->phase == RUN_RUNNING && r->st) {
+        checkpoint(r);
+        coord__log(c, "job %lld checkpointed at iteration %d; it resumes on the next start", (long long)r->id,
+                   r->st->iteration);
+    }
+    free(r->orphans);
+    r->orphans = NULL;
+    r->norphans = 0;
+    c->run = NULL;
+    if (r->works > 0)
+        r->dead = 1;
+    else
+        coord__run_free(r);
+}

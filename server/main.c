@@ -1,0 +1,125 @@
+/*
+ * main.c - radbake-server: argv into coord_opts_t, SIGTERM/SIGINT into
+ * coord_stop, coord_run. Exit 0 after a graceful stop, 1 on failure, 2 on
+ * a usage error.
+ */
+#include <errno.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "coord.h"
+#include "wire.h"
+
+static coord_t *the_coord;
+
+static void on_signal(int sig)
+{
+    (void)sig;
+    if (the_coord)
+        coord_stop(the_coord); /* uv_async_send: async-signal safe */
+}
+
+static void usage(FILE *f)
+{
+    fprintf(f,
+            "usage: radbake-server [--listen HOST:PORT] [--db FILE] [--token-file F] [--max-frame N]\n"
+            "                      [--heartbeat-ms N] [--worker-timeout-ms N] [--iteration-timeout S]\n"
+            "                      [--checkpoint-interval S] [--quiet] [--help]\n"
+            "\n"
+            "  --listen HOST:PORT        address to listen on (default 127.0.0.1:7733; port 0: any)\n"
+            "  --db FILE                 the job store (default radbake.db)\n"
+            "  --token-file F            shared token (default $RADBAKE_TOKEN_FILE; none: loopback peers only)\n"
+            "  --max-frame N             largest frame accepted, bytes (default 64 MiB)\n"
+            "  --heartbeat-ms N          heartbeat period (default 1000)\n"
+            "  --worker-timeout-ms N     drop a worker silent this long (default 5000)\n"
+            "  --iteration-timeout S     drop a worker whose result is this late (default 600)\n"
+            "  --checkpoint-interval S   at most one checkpoint every S seconds (default 0: adaptive,\n"
+            "                            checkpoints kept under 10%% of the solve time)\n"
+            "  --quiet                   no log lines\n");
+}
+
+static int num(const char *opt, const char *v, double lo, double hi, double *out)
+{
+    char *end;
+    errno = 0;
+    double x = v ? strtod(v, &end) : 0;
+    if (!v || end == v || *end || errno || !(x >= lo && x <= hi)) {
+        fprintf(stderr, "radbake-server: %s: expected a number in %g..%g, got '%s'\n", opt, lo, hi, v ? v : "");
+        return -1;
+    }
+    *out = x;
+    return 0;
+}
+
+int main(int argc, char **argv)
+{
+    coord_opts_t o = coord_opts_default();
+    for (int i = 1; i < argc; i++) {
+        const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
+        double x;
+        if (!strcmp(a, "--help") || !strcmp(a, "-h")) {
+            usage(stdout);
+            return 0;
+        } else if (!strcmp(a, "--quiet")) {
+            o.quiet = 1;
+            continue;
+        }
+        if (!v) {
+            fprintf(stderr, "radbake-server: %s: missing value (or unknown option)\n", a);
+            usage(stderr);
+            return 2;
+        }
+        i++;
+        if (!strcmp(a, "--listen"))
+            o.listen = v;
+        else if (!strcmp(a, "--db"))
+            o.db = v;
+        else if (!strcmp(a, "--token-file"))
+            o.token_file = v;
+        else if (!strcmp(a, "--max-frame")) {
+            if (num(a, v, WIRE_MIN_FRAME, WIRE_MAX_FRAME_LIMIT, &x) < 0)
+                return 2;
+            o.max_frame = (uint32_t)x;
+        } else if (!strcmp(a, "--heartbeat-ms")) {
+            if (num(a, v, 100, 3600000, &x) < 0)
+                return 2;
+            o.heartbeat_ms = (int)x;
+        } else if (!strcmp(a, "--worker-timeout-ms")) {
+            if (num(a, v, 100, 86400000, &x) < 0)
+                return 2;
+            o.worker_timeout_ms = (int)x;
+        } else if (!strcmp(a, "--iteration-timeout")) {
+            if (num(a, v, 0.001, 1e7, &x) < 0)
+                return 2;
+            o.iteration_timeout_s = x;
+        } else if (!strcmp(a, "--checkpoint-interval")) {
+            if (num(a, v, 0, 1e7, &x) < 0)
+                return 2;
+            o.checkpoint_interval_s = x;
+        } else {
+            fprintf(stderr, "radbake-server: unknown option %s\n", a);
+            usage(stderr);
+            return 2;
+        }
+    }
+    rb_err_t err;
+    coord_t *c = coord_new(&o, &err);
+    if (!c) {
+        fprintf(stderr, "radbake-server: %s\n", err.msg);
+        return 1;
+    }
+    the_coord = c;
+    struct sigaction sa;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_signal;
+    sigemptyset(&sa.sa_mask);
+    sigaction(SIGTERM, &sa, NULL);
+    sigaction(SIGINT, &sa, NULL);
+    signal(SIGPIPE, SIG_IGN);
+    int rc = coord_run(c);
+    the_coord = NULL;
+    coord_free(c);
+    return rc == 0 ? 0 : 1;
+}

@@ -1,0 +1,74 @@
+/*
+ * sched.h - the coordinator's partition of a job over its workers and the
+ * bookkeeping of one iteration: which worker holds which share of the
+ * shooters, which shares are still out, and the redo of a share whose
+ * worker failed.
+ *
+ * Partition (docs/protocol.md): leaves are split into contiguous ranges of
+ * leaf index, one per worker, of equal estimated cost weighted by thread
+ * count, cost(leaf) = patches in the leaf x patches in the leaves of its
+ * PVS. A patch shooter goes to the worker owning its leaf, a light to the
+ * worker owning the leaf the light is in.
+ *
+ * The result never depends on the split (rad.h: deltas of disjoint shooter
+ * sets add exactly), so everything here only has to be complete and
+ * disjoint: every selected shooter in exactly one live share.
+ */
+#ifndef RB_SCHED_H
+#define RB_SCHED_H
+
+#include <stdint.h>
+
+#include "job.h"
+
+/* cost(leaf) for every leaf of j (malloc'd, j->bsp->nleaves entries). */
+double *sched_leaf_costs(const job_t *j);
+
+/* The leaf each light of j is in (malloc'd, nlights entries, NULL if none). */
+int *sched_light_leaves(const job_t *j);
+
+/* owner[l] in 0..nw-1 for every leaf: contiguous ranges, worker k's share
+ * of the total cost proportional to threads[k] (>= 1). nw >= 1. */
+void sched_partition(const double *cost, int nleaves, const int *threads, int nw, int *owner);
+
+typedef enum share_state { SHARE_OUT = 0, SHARE_DONE, SHARE_VOID } share_state_t;
+
+typedef struct sched_share {
+    uint64_t worker;  /* the worker's session */
+    int *patches;     /* strictly increasing */
+    int npatches;
+    int *lights;      /* strictly increasing */
+    int nlights;
+    share_state_t state;
+} sched_share_t;
+
+/* One iteration's shares. {0} is empty. */
+typedef struct sched_iter {
+    sched_share_t *s;
+    int n, cap;
+    int out;          /* shares in SHARE_OUT */
+    int redone;       /* shares voided and handed out again */
+} sched_iter_t;
+
+/* Split the shooters ids[0..n) (patches >= 0, RAD_LIGHT_ID(l) lights) over
+ * the workers sessions[0..nw) by owner (a leaf -> worker index map), one
+ * new SHARE_OUT share per worker that gets anything. Returns the index of
+ * the first new share (the new ones are [first, it->n)). */
+int sched_split(sched_iter_t *it, const job_t *j, const int *light_leaf, const int *owner, const uint64_t *sessions,
+                int nw, const int *ids, int n);
+
+/* The shooter ids of share k (patches then lights as RAD_LIGHT_ID) into a
+ * malloc'd array; *n its length. */
+int *sched_share_ids(const sched_iter_t *it, int k, int *n);
+
+/* Void share k (its worker failed): it no longer counts. The caller hands
+ * its ids out again with sched_split. */
+void sched_void(sched_iter_t *it, int k);
+
+/* 1 if the result's shooter sets equal share k's exactly. */
+int sched_matches(const sched_iter_t *it, int k, const int *patches, int npatches, const int *lights, int nlights);
+
+/* Free the shares and zero it. */
+void sched_iter_clear(sched_iter_t *it);
+
+#endif
