@@ -356,9 +356,14 @@ TEST(service_resumes_after_coordinator_kill)
     snprintf(out, sizeof out, "%s/out", s.dir);
     svc_fetch(&s, id, out);
     svc_same_as(ref, out);
-    char *log = NULL;
+    /* ... from its checkpoint, not from the start */
     size_t len;
-    log = svc_slurp(s.log, &len);
+    char *log = svc_slurp(s.log, &len);
+    const char *key = "resumes from its checkpoint at iteration ";
+    const char *at = log ? strstr(log, key) : NULL;
+    if (!at)
+        fprintf(stderr, "server log:\n%s\n", log ? log : "(none)");
+    ASSERT(at && atoi(at + strlen(key)) >= 1);
     free(log);
     svc_done(&s);
 }
