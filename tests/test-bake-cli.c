@@ -226,10 +226,10 @@ TEST(bake_cli_failures_leave_outdir_alone)
     free(out);
     char *after = slurp(p, NULL);
     ASSERT(!strcmp(before, after));
-    snprintf(p, sizeof p, "ls -a '%s' | grep -c -v '^\\.\\.\\?$'", dir);
+    snprintf(p, sizeof p, "ls -a '%s' | grep -v '^\\.\\.\\?$' | grep -c -v '^radbake\\.db'", dir);
     char *ls = NULL;
     test_run(p, &ls);
-    ASSERT_EQ(atoi(ls), 7); /* the seven outputs, no staging left */
+    ASSERT_EQ(atoi(ls), 7); /* the seven outputs beside the embedded coordinator's database, no staging left */
     free(ls);
     free(before);
     free(after);
