@@ -42,7 +42,9 @@
 #include "wire_conn.h"
 
 #define WORKER_POLL_MS 200          /* recv slice: how often stop is checked */
-#define WORKER_CONNECT_MS 3000      /* connect and each handshake step */
+/* Connect, each handshake step, and a send that makes no progress (the
+ * server not reading): the coordinator's own --worker-timeout default. */
+#define WORKER_CONNECT_MS 5000
 #define WORKER_BACKOFF_MIN 0.2
 #define WORKER_BACKOFF_MAX 5.0
 #define WORKER_SILENT_MIN_S 5.0     /* a server silent this long (or 10 heartbeats) is dead */

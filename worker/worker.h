@@ -69,7 +69,7 @@ int worker_run(worker_t *w);
 /* Ask worker_run to return. Thread and async-signal safe (sets an atomic
  * flag). worker_run returns within ~250 ms, or once the current job load
  * or rad_shoot completes, or a connection attempt in progress gives up
- * (at most 3 s). */
+ * (at most 5 s, against a host that does not answer). */
 void worker_stop(worker_t *w);
 
 /* The last error worker_run logged ("" if none). Valid until the next
