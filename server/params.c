@@ -201,7 +201,7 @@ rad_opts_t params_rad_opts(const wire_params_t *p)
     rad_opts_t o = rad_opts_default();
     o.ff = p->ff;
     o.vis_rays = p->vis_rays;
-    o.shooters_per_leaf = p->shooters_per_leaf == 0 ? RAD_SHOOTERS_AUTO : p->shooters_per_leaf;
+    o.shooters_per_leaf = p->shooters_per_leaf == 0 ? RAD_SHOOTERS_AUTO : p->shooters_per_leaf; /* wire_params_t holds RAD_SHOOTERS_AUTO; 0 read defensively */
     o.threads = 0;
     o.max_iterations = p->max_iterations;
     o.threshold = p->threshold;

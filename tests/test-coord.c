@@ -1,0 +1,981 @@
+/*
+ * test-coord.c - the coordinator (server/coord.h) end to end on loopback:
+ * a coordinator in a thread on a temporary database and an ephemeral port,
+ * clients and workers that are plain sockets speaking wire.h frames (the
+ * fake worker here follows docs/protocol.md: Assign -> job_prepare from the
+ * geometry bytes -> Ready; Iterate -> rad_shoot -> IterationResult).
+ *
+ * Checked: the handshake (loopback without a token, a token required and
+ * verified), bad frames (garbage, oversized, wrong version, a worker
+ * message from a client, truncated) close that connection with an Error
+ * while the server keeps serving others; NOT_FOUND / INVALID keep the
+ * connection; a bake with 1 and 2 workers, with a worker dying mid-job,
+ * and across a coordinator restart gives patches.csv byte-identical to
+ * the in-process reference (job_prepare + rad_solve + job_write_outputs);
+ * cancel; stop with complete outputs; the store's integrity afterwards.
+ */
+#include "coord.h"
+#include "job.h"
+#include "store.h"
+#include "test.h"
+#include "wire.h"
+
+#include <arpa/inet.h>
+#include <errno.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <pthread.h>
+#include <signal.h>
+#include <stdint.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <sys/stat.h>
+#include <time.h>
+#include <unistd.h>
+
+#define DEADLINE_S 15.0
+#define TEST_PATCH_SIZE 0.12
+#define TEST_MAX_IT 6
+
+/* ---- files ------------------------------------------------------------------- */
+
+static void *slurp(const char *path, size_t *len)
+{
+    FILE *f = fopen(path, "rb");
+    ASSERT(f);
+    fseek(f, 0, SEEK_END);
+    long n = ftell(f);
+    fseek(f, 0, SEEK_SET);
+    void *b = malloc((size_t)n + 1);
+    ASSERT(fread(b, 1, (size_t)n, f) == (size_t)n);
+    fclose(f);
+    *len = (size_t)n;
+    return b;
+}
+
+static const char *tpath(const char *name)
+{
+    static char buf[8][512];
+    static int k;
+    k = (k + 1) % 8;
+    snprintf(buf[k], sizeof buf[k], "%s/%s", test_tmpdir(), name);
+    return buf[k];
+}
+
+/* ---- a coordinator in a thread --------------------------------------------------- */
+
+typedef struct srv {
+    coord_t *c;
+    pthread_t th;
+    int port;
+} srv_t;
+
+static void *srv_main(void *p)
+{
+    srv_t *s = p;
+    ASSERT(coord_run(s->c) == 0);
+    return NULL;
+}
+
+static void srv_start_opts(srv_t *s, coord_opts_t *o)
+{
+    rb_err_t err = {{0}};
+    o->listen = "127.0.0.1:0";
+    if (!o->db || strcmp(o->db, coord_opts_default().db) == 0)
+        o->db = tpath("coord.db");
+    o->quiet = getenv("RB_TEST_VERBOSE") ? 0 : 1;
+    s->c = coord_new(o, &err);
+    if (!s->c)
+        fprintf(stderr, "coord_new: %s\n", err.msg);
+    ASSERT(s->c);
+    s->port = coord_port(s->c);
+    ASSERT(s->port > 0);
+    ASSERT(pthread_create(&s->th, NULL, srv_main, s) == 0);
+}
+
+static void srv_start(srv_t *s)
+{
+    coord_opts_t o = coord_opts_default();
+    srv_start_opts(s, &o);
+}
+
+static void srv_stop(srv_t *s)
+{
+    coord_stop(s->c);
+    ASSERT(pthread_join(s->th, NULL) == 0);
+    coord_free(s->c);
+    s->c = NULL;
+}
+
+/* ---- a blocking peer ------------------------------------------------------------- */
+
+typedef struct peer {
+    int fd;
+    wire_reader_t rd;
+    wire_order_t order;
+    wire_dims_t dims;
+    uint64_t session;
+    uint8_t in[65536];   /* received, not yet fed */
+    size_t inlen, inoff;
+} peer_t;
+
+static int tcp_connect(int port)
+{
+    int fd = socket(AF_INET, SOCK_STREAM, 0);
+    ASSERT(fd >= 0);
+    struct sockaddr_in a = {.sin_family = AF_INET, .sin_port = htons((uint16_t)port)};
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    ASSERT(connect(fd, (struct sockaddr *)&a, sizeof a) == 0);
+    return fd;
+}
+
+static int write_all(int fd, const void *p, size_t n)
+{
+    const uint8_t *b = p;
+    while (n > 0) {
+        ssize_t k = send(fd, b, n, MSG_NOSIGNAL);
+        if (k < 0 && errno == EINTR)
+            continue;
+        if (k <= 0)
+            return -1;
+        b += k;
+        n -= (size_t)k;
+    }
+    return 0;
+}
+
+static int peer_send(peer_t *p, const wire_msg_t *m)
+{
+    wire_buf_t b = {0};
+    rb_err_t err;
+    int rc = wire_frame_encode(m, &p->dims, 0, &b, &err);
+    if (rc < 0)
+        fprintf(stderr, "encode %s: %s\n", wire_type_name(m->type), err.msg);
+    ASSERT(rc == 0);
+    rc = write_all(p->fd, b.data, b.len);
+    wire_buf_free(&b);
+    return rc;
+}
+
+/* The next message other than a Heartbeat within timeout_ms: 0, -1 on a
+ * timeout, -2 at EOF (m WIRE_NONE). Decoding and order failures fail the test:
+ * the server must send only valid frames, in order. */
+static int peer_recv(peer_t *p, wire_msg_t *m, int timeout_ms)
+{
+    double end = rb_now() + timeout_ms / 1000.0;
+    m->type = WIRE_NONE;
+    for (;;) {
+        while (p->inoff < p->inlen) {
+            size_t used;
+            rb_err_t err;
+            int rc = wire_reader_feed(&p->rd, p->in + p->inoff, p->inlen - p->inoff, &used, &err);
+            ASSERT(rc >= 0);
+            p->inoff += used;
+            if (rc == 1) {
+                size_t len;
+                const uint8_t *f = wire_reader_frame(&p->rd, &len);
+                if (wire_decode(f, len, p->rd.frames, &p->dims, m, &err) < 0) {
+                    fprintf(stderr, "decode: %s\n", err.msg);
+                    ASSERT(0);
+                }
+                if (wire_order_recv(&p->order, m, &err) < 0) {
+                    fprintf(stderr, "order: %s\n", err.msg);
+                    ASSERT(0);
+                }
+                if (m->type != WIRE_HEARTBEAT)
+                    return 0;
+                wire_msg_clear(m);
+            }
+        }
+        double left = end - rb_now();
+        if (left <= 0)
+            return -1;
+        struct pollfd pf = {.fd = p->fd, .events = POLLIN};
+        if (poll(&pf, 1, (int)(left * 1000) + 1) <= 0)
+            continue;
+        ssize_t n = recv(p->fd, p->in, sizeof p->in, 0);
+        if (n <= 0)
+            return -2;
+        p->inlen = (size_t)n;
+        p->inoff = 0;
+    }
+}
+
+/* 1 if the peer closed the connection within timeout_ms (messages before
+ * the close are skipped; an Error's code goes to *code if not NULL). */
+static int peer_closed(peer_t *p, int timeout_ms, int *code)
+{
+    wire_msg_t m;
+    double end = rb_now() + timeout_ms / 1000.0;
+    while (rb_now() < end) {
+        int rc = peer_recv(p, &m, (int)((end - rb_now()) * 1000) + 1);
+        if (rc == -2)
+            return 1;
+        if (rc < 0)
+            return 0;
+        if (m.type == WIRE_ERROR && code)
+            *code = m.error.code;
+        wire_msg_clear(&m);
+    }
+    return 0;
+}
+
+static void peer_free(peer_t *p)
+{
+    if (p->fd >= 0)
+        close(p->fd);
+    wire_reader_free(&p->rd);
+    p->fd = -1;
+}
+
+/* Connect and handshake. tok NULL: no MAC. Returns 0 with the Welcome
+ * received, or the Error code the server refused with (> 0), or -1. */
+static int peer_open(peer_t *p, int port, wire_role_t role, const char *name, const wire_token_t *tok)
+{
+    memset(p, 0, sizeof *p);
+    p->fd = tcp_connect(port);
+    wire_reader_init(&p->rd, 0);
+    wire_order_init(&p->order, WIRE_SIDE_PEER, role);
+    wire_msg_t m = {.type = WIRE_HELLO};
+    m.hello.role = role;
+    snprintf(m.hello.name, sizeof m.hello.name, "%s", name);
+    snprintf(m.hello.software, sizeof m.hello.software, "test-coord");
+    m.hello.threads = role == WIRE_ROLE_WORKER ? 1 : 0;
+    ASSERT(peer_send(p, &m) == 0);
+    wire_msg_t r;
+    if (peer_recv(p, &r, 5000) < 0)
+        return -1;
+    if (r.type == WIRE_ERROR)
+        return (int)r.error.code;
+    ASSERT(r.type == WIRE_CHALLENGE);
+    ASSERT(r.challenge.token_required == (tok != NULL));
+    wire_msg_t a = {.type = WIRE_AUTH};
+    if (tok) {
+        a.auth.has_mac = 1;
+        ASSERT(wire_auth_mac(tok, r.challenge.nonce, role, name, a.auth.mac) == 0);
+    }
+    ASSERT(peer_send(p, &a) == 0);
+    if (peer_recv(p, &r, 5000) < 0)
+        return -1;
+    if (r.type == WIRE_ERROR)
+        return (int)r.error.code;
+    ASSERT(r.type == WIRE_WELCOME);
+    p->session = r.welcome.session;
+    return 0;
+}
+
+static void client_open(peer_t *p, int port)
+{
+    ASSERT(peer_open(p, port, WIRE_ROLE_CLIENT, "tester", NULL) == 0);
+}
+
+/* Send a request, expect one reply of type want (or an Error, returned). */
+static void request(peer_t *p, const wire_msg_t *m, wire_msg_t *r)
+{
+    ASSERT(peer_send(p, m) == 0);
+    ASSERT(peer_recv(p, r, 10000) == 0);
+}
+
+static wire_job_info_t status(peer_t *p, uint64_t id)
+{
+    wire_msg_t m = {.type = WIRE_STATUS, .job_id = id}, r;
+    request(p, &m, &r);
+    ASSERT(r.type == WIRE_JOB_INFO);
+    return r.job_info;
+}
+
+static int is_final(wire_job_state_t s)
+{
+    return s == WIRE_JOB_DONE || s == WIRE_JOB_STOPPED || s == WIRE_JOB_CANCELLED || s == WIRE_JOB_FAILED;
+}
+
+static wire_job_info_t wait_state(peer_t *p, uint64_t id, int (*pred)(const wire_job_info_t *))
+{
+    double end = rb_now() + DEADLINE_S;
+    for (;;) {
+        wire_job_info_t ji = status(p, id);
+        if (pred(ji.state == 0 ? NULL : &ji))
+            return ji;
+        if (rb_now() > end) {
+            fprintf(stderr, "job %llu: state %d iteration %d text '%s'\n", (unsigned long long)id, ji.state,
+                    ji.iteration, ji.text);
+            ASSERT(!"deadline passed");
+        }
+        usleep(20000);
+    }
+}
+
+static int pred_final(const wire_job_info_t *ji)
+{
+    return is_final(ji->state);
+}
+
+static int pred_waiting(const wire_job_info_t *ji)
+{
+    return ji->state == WIRE_JOB_RUNNING && strstr(ji->text, "waiting for workers") != NULL;
+}
+
+static int pred_iter2(const wire_job_info_t *ji)
+{
+    return ji->state == WIRE_JOB_RUNNING && ji->iteration >= 2;
+}
+
+/* Fetch one file (or all: name ""); returns the named file's bytes. */
+static uint8_t *fetch(peer_t *p, uint64_t id, const char *name, size_t *len, int *nfiles)
+{
+    wire_msg_t m = {.type = WIRE_FETCH};
+    m.fetch.job_id = id;
+    snprintf(m.fetch.file, sizeof m.fetch.file, "%s", name);
+    ASSERT(peer_send(p, &m) == 0);
+    uint8_t *out = NULL;
+    *len = 0;
+    int files = 0;
+    for (;;) {
+        wire_msg_t r;
+        ASSERT(peer_recv(p, &r, 10000) == 0);
+        if (r.type == WIRE_ERROR) {
+            fprintf(stderr, "fetch: %s\n", r.error.text);
+            ASSERT(0);
+        }
+        ASSERT(r.type == WIRE_FETCH_CHUNK);
+        const wire_fetch_chunk_t *fc = &r.fetch_chunk;
+        ASSERT(fc->job_id == id);
+        ASSERT(fc->len <= (1u << 20));
+        int want = !*name || strcmp(fc->file, name) == 0 || (strcmp(name, "") == 0);
+        if (want && (!*name ? strcmp(fc->file, "patches.csv") == 0 : 1)) {
+            if (fc->offset == 0) {
+                free(out);
+                out = malloc(fc->total_size + 1);
+            }
+            memcpy(out + fc->offset, fc->data, fc->len);
+            *len = fc->offset + fc->len;
+        }
+        if (fc->eof)
+            files++;
+        int done = fc->done;
+        wire_msg_clear(&r);
+        if (done)
+            break;
+    }
+    if (nfiles)
+        *nfiles = files;
+    return out;
+}
+
+/* ---- the job ------------------------------------------------------------------- */
+
+typedef struct scene_files {
+    void *obj, *mtl;
+    size_t obj_len, mtl_len;
+} scene_files_t;
+
+static void cornell(scene_files_t *f)
+{
+    f->obj = slurp(test_path("scenes/cornell/CornellBox-Original.obj"), &f->obj_len);
+    f->mtl = slurp(test_path("scenes/cornell/CornellBox-Original.mtl"), &f->mtl_len);
+}
+
+static wire_params_t test_params(int max_it)
+{
+    wire_params_t p;
+    memset(&p, 0, sizeof p);
+    rad_opts_t d = rad_opts_default();
+    p.ff = d.ff;
+    p.vis_rays = d.vis_rays;
+    p.shooters_per_leaf = d.shooters_per_leaf;
+    p.max_iterations = max_it;
+    p.threshold = d.threshold;
+    p.clamp = d.clamp;
+    p.seed = d.seed;
+    p.patch_size = TEST_PATCH_SIZE;
+    p.trace = 1 + TRACE_BSP;
+    p.width = 64;
+    p.height = 48;
+    return p;
+}
+
+static uint64_t submit(peer_t *p, const scene_files_t *f, const wire_params_t *params)
+{
+    wire_msg_t m = {.type = WIRE_SUBMIT};
+    wire_submit_t *s = &m.submit;
+    snprintf(s->scene_name, sizeof s->scene_name, "CornellBox-Original.obj");
+    s->format = WIRE_FORMAT_OBJ;
+    s->scene = f->obj;
+    s->scene_len = f->obj_len;
+    wire_file_t extra = {.data = f->mtl, .len = f->mtl_len};
+    snprintf(extra.name, sizeof extra.name, "CornellBox-Original.mtl");
+    s->extra = &extra;
+    s->nextra = 1;
+    s->params = *params;
+    wire_msg_t r;
+    request(p, &m, &r);
+    if (r.type == WIRE_ERROR)
+        fprintf(stderr, "submit: %s\n", r.error.text);
+    ASSERT(r.type == WIRE_JOB_INFO);
+    ASSERT(r.job_info.state == WIRE_JOB_QUEUED);
+    return r.job_info.job_id;
+}
+
+/* The in-process reference: patches.csv of the same job solved to
+ * max_it iterations (or of the initial state when max_it < 0). */
+static uint8_t *reference(const scene_files_t *f, const wire_params_t *p, int max_it, size_t *len)
+{
+    job_file_t extra = {.name = "CornellBox-Original.mtl", .data = f->mtl, .len = f->mtl_len};
+    job_input_t in = {.scene = f->obj, .scene_len = f->obj_len, .scene_name = "CornellBox-Original.obj",
+                      .format = JOB_FORMAT_OBJ, .extra = &extra, .nextra = 1, .patch_size = p->patch_size,
+                      .trace = (trace_backend_t)(p->trace - 1)};
+    rb_err_t err;
+    job_t *j = job_prepare(&in, NULL, 0, &err);
+    ASSERT(j);
+    rad_state_t *st = rad_state_new(j->rs);
+    rad_opts_t o = rad_opts_default();
+    o.max_iterations = max_it;
+    o.threads = 2;
+    if (max_it >= 0)
+        ASSERT(rad_solve(j->rs, st, &o, NULL, NULL) >= 0);
+    char dir[600];
+    snprintf(dir, sizeof dir, "%s/ref-%d", test_tmpdir(), max_it);
+    mkdir(dir, 0700);
+    job_out_opts_t oo = {.scene_label = "CornellBox-Original.obj", .width = 64, .height = 48, .rad = &o};
+    ASSERT(job_write_outputs(j, st, RAD_MAX_ITERATIONS, &oo, dir, &err) == 0);
+    char path[700];
+    snprintf(path, sizeof path, "%s/patches.csv", dir);
+    uint8_t *b = slurp(path, len);
+    rad_state_free(st);
+    job_free(j);
+    return b;
+}
+
+/* ---- a fake worker ----------------------------------------------------------------- */
+
+typedef struct fake {
+    pthread_t th;
+    int port;
+    char name[32];
+    int die_at_iterate;   /* close without answering the Nth Iterate (0: never) */
+    volatile int quit;
+    int iterates, results;
+} fake_t;
+
+static void *fake_main(void *arg)
+{
+    fake_t *fw = arg;
+    peer_t p;
+    if (peer_open(&p, fw->port, WIRE_ROLE_WORKER, fw->name, NULL) != 0) {
+        peer_free(&p);
+        return NULL;
+    }
+    job_t *job = NULL;
+    rad_state_t *st = NULL;
+    rad_opts_t ro = rad_opts_default();
+    uint64_t job_id = 0;
+    void *geom = NULL;
+    job_file_t *ox = NULL;
+    scene_light_t *ol = NULL;
+    double last_hb = rb_now();
+    while (!fw->quit) {
+        if (rb_now() - last_hb > 0.2) {
+            wire_msg_t hb = {.type = WIRE_HEARTBEAT};
+            if (peer_send(&p, &hb) < 0)
+                break;
+            last_hb = rb_now();
+        }
+        wire_msg_t m;
+        int rc = peer_recv(&p, &m, 100);
+        if (rc == -2)
+            break; /* the server closed */
+        if (rc < 0)
+            continue;
+        if (m.type == WIRE_ASSIGN) {
+            wire_assign_t *a = &m.assign;
+            rad_state_free(st);
+            job_free(job);
+            free(geom);
+            free(ox);
+            free(ol);
+            st = NULL;
+            job = NULL;
+            geom = malloc(a->geometry_len);
+            memcpy(geom, a->geometry, a->geometry_len);
+            job_input_t in;
+            rb_err_t err;
+            ASSERT(job_input_unpack(geom, a->geometry_len, &in, &ox, &ol, &err) == 0);
+            job = job_prepare(&in, a->pvs_len ? a->pvs : NULL, a->pvs_len, &err);
+            ASSERT(job);
+            ASSERT(job->patches->n == a->dims.npatches && job->bsp->nleaves == a->dims.nleaves);
+            st = rad_state_new(job->rs);
+            ro = rad_opts_default();
+            ro.ff = a->params.ff;
+            ro.vis_rays = a->params.vis_rays;
+            ro.shooters_per_leaf = a->params.shooters_per_leaf;
+            ro.clamp = a->params.clamp;
+            ro.no_pvs = a->params.no_pvs;
+            ro.seed = a->params.seed;
+            ro.threads = 1;
+            job_id = a->job_id;
+            p.dims = a->dims;
+            wire_msg_t r = {.type = WIRE_READY, .job_id = job_id};
+            peer_send(&p, &r);
+        } else if (m.type == WIRE_ITERATE) {
+            wire_iterate_t *it = &m.iterate;
+            ASSERT(job && it->job_id == job_id);
+            if (++fw->iterates == fw->die_at_iterate) {
+                wire_msg_clear(&m);
+                break;
+            }
+            st->iteration = it->iteration;
+            for (int i = 0; i < it->nchanged; i++)
+                st->unshot[it->changed[i]] = it->unshot[i];
+            int n = it->nshooters + it->nlight_shooters;
+            int *ids = malloc((size_t)(n + 1) * sizeof *ids);
+            memcpy(ids, it->shooters, (size_t)it->nshooters * sizeof *ids);
+            for (int i = 0; i < it->nlight_shooters; i++)
+                ids[it->nshooters + i] = RAD_LIGHT_ID(it->light_shooters[i]);
+            rad_delta_t *d = rad_delta_alloc(st->npatches, it->iteration, it->exp);
+            ASSERT(rad_shoot(job->rs, st, &ro, ids, n, d) == 0);
+            wire_msg_t r;
+            rb_err_t err;
+            ASSERT(wire_result_from_delta(d, job_id, &r, &err) == 0);
+            peer_send(&p, &r);
+            wire_msg_clear(&r);
+            rad_delta_free(d);
+            free(ids);
+            fw->results++;
+        } else if (m.type == WIRE_RELEASE) {
+            rad_state_free(st);
+            job_free(job);
+            st = NULL;
+            job = NULL;
+            p.dims = (wire_dims_t){0};
+        }
+        wire_msg_clear(&m);
+    }
+    rad_state_free(st);
+    job_free(job);
+    free(geom);
+    free(ox);
+    free(ol);
+    peer_free(&p);
+    return NULL;
+}
+
+static void fake_start(fake_t *f, int port, const char *name, int die_at)
+{
+    memset(f, 0, sizeof *f);
+    f->port = port;
+    snprintf(f->name, sizeof f->name, "%s", name);
+    f->die_at_iterate = die_at;
+    ASSERT(pthread_create(&f->th, NULL, fake_main, f) == 0);
+}
+
+static void fake_stop(fake_t *f)
+{
+    f->quit = 1;
+    ASSERT(pthread_join(f->th, NULL) == 0);
+}
+
+static void integrity(const char *db)
+{
+    rb_err_t err;
+    store_t *st = store_open(db, &err);
+    ASSERT(st);
+    ASSERT(store_integrity_check(st, &err) == 0);
+    store_close(st);
+}
+
+/* ---- tests ---------------------------------------------------------------------- */
+
+TEST(coord_handshake_and_requests)
+{
+    srv_t s;
+    srv_start(&s);
+    peer_t c;
+    client_open(&c, s.port); /* loopback without a token: allowed */
+    ASSERT(c.session != 0);
+    wire_msg_t m = {.type = WIRE_LIST}, r;
+    request(&c, &m, &r);
+    ASSERT(r.type == WIRE_JOB_LIST && r.job_list.n == 0);
+    wire_msg_clear(&r);
+    /* unknown ids: NOT_FOUND, and the connection stays open */
+    wire_msg_t st = {.type = WIRE_STATUS, .job_id = 99};
+    request(&c, &st, &r);
+    ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_NOT_FOUND);
+    wire_msg_t types[] = {{.type = WIRE_STOP, .job_id = 5}, {.type = WIRE_CANCEL, .job_id = 5},
+                          {.type = WIRE_RESUME, .job_id = 5}, {.type = WIRE_FETCH, .fetch = {.job_id = 5}}};
+    for (size_t i = 0; i < RB_COUNTOF(types); i++) {
+        request(&c, &types[i], &r);
+        ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_NOT_FOUND);
+    }
+    wire_msg_t wk = {.type = WIRE_WORKERS};
+    request(&c, &wk, &r);
+    ASSERT(r.type == WIRE_WORKER_LIST && r.worker_list.n == 0);
+    wire_msg_clear(&r);
+    /* a worker appears in the list */
+    peer_t w;
+    ASSERT(peer_open(&w, s.port, WIRE_ROLE_WORKER, "w1", NULL) == 0);
+    double end = rb_now() + DEADLINE_S;
+    for (;;) {
+        request(&c, &wk, &r);
+        ASSERT(r.type == WIRE_WORKER_LIST);
+        int n = r.worker_list.n;
+        if (n == 1) {
+            ASSERT(strcmp(r.worker_list.workers[0].name, "w1") == 0);
+            ASSERT(r.worker_list.workers[0].state == WIRE_WORKER_IDLE);
+            ASSERT(r.worker_list.workers[0].session == w.session);
+        }
+        wire_msg_clear(&r);
+        if (n == 1)
+            break;
+        ASSERT(rb_now() < end);
+        usleep(10000);
+    }
+    peer_free(&w);
+    peer_free(&c);
+    srv_stop(&s);
+    integrity(tpath("coord.db"));
+}
+
+TEST(coord_token)
+{
+    const char *tf = tpath("token");
+    FILE *f = fopen(tf, "w");
+    ASSERT(f);
+    fputs("0123456789abcdef0123456789abcdef\n", f);
+    fclose(f);
+    chmod(tf, 0600);
+    srv_t s;
+    coord_opts_t o = coord_opts_default();
+    o.token_file = tf;
+    srv_start_opts(&s, &o);
+    rb_err_t err;
+    wire_token_t good, bad;
+    ASSERT(wire_token_load(tf, &good, NULL, &err) == 0);
+    memcpy(&bad, &good, sizeof bad);
+    bad.key[0] ^= 1;
+    peer_t p;
+    /* no MAC while a token is required: refused, even from loopback */
+    wire_token_t *none = NULL;
+    memset(&p, 0, sizeof p);
+    p.fd = tcp_connect(s.port);
+    wire_reader_init(&p.rd, 0);
+    wire_order_init(&p.order, WIRE_SIDE_PEER, WIRE_ROLE_CLIENT);
+    wire_msg_t h = {.type = WIRE_HELLO, .hello = {.role = WIRE_ROLE_CLIENT, .name = "x"}}, r;
+    ASSERT(peer_send(&p, &h) == 0);
+    ASSERT(peer_recv(&p, &r, 5000) == 0 && r.type == WIRE_CHALLENGE && r.challenge.token_required);
+    wire_msg_t a = {.type = WIRE_AUTH};
+    (void)none;
+    ASSERT(peer_send(&p, &a) == 0);
+    ASSERT(peer_recv(&p, &r, 5000) == 0 && r.type == WIRE_ERROR && r.error.code == WIRE_CODE_AUTH);
+    ASSERT(peer_closed(&p, 5000, NULL));
+    peer_free(&p);
+    /* a wrong token */
+    ASSERT(peer_open(&p, s.port, WIRE_ROLE_WORKER, "w", &bad) == WIRE_CODE_AUTH);
+    ASSERT(peer_closed(&p, 5000, NULL));
+    peer_free(&p);
+    /* the right one */
+    ASSERT(peer_open(&p, s.port, WIRE_ROLE_CLIENT, "c", &good) == 0);
+    wire_msg_t m = {.type = WIRE_LIST};
+    request(&p, &m, &r);
+    ASSERT(r.type == WIRE_JOB_LIST);
+    wire_msg_clear(&r);
+    peer_free(&p);
+    srv_stop(&s);
+    /* no token: a non-loopback listen address is refused */
+    coord_opts_t o2 = coord_opts_default();
+    o2.listen = "0.0.0.0:0";
+    o2.db = tpath("other.db");
+    o2.quiet = 1;
+    unsetenv("RADBAKE_TOKEN_FILE");
+    ASSERT(coord_new(&o2, &err) == NULL);
+    ASSERT(strstr(err.msg, "loopback"));
+}
+
+static void raw_then_expect_close(int port, const void *bytes, size_t n, int want_code)
+{
+    peer_t p;
+    client_open(&p, port);
+    ASSERT(write_all(p.fd, bytes, n) == 0);
+    int code = 0;
+    ASSERT(peer_closed(&p, 5000, &code));
+    ASSERT_EQ(code, want_code);
+    peer_free(&p);
+}
+
+TEST(coord_bad_frames)
+{
+    srv_t s;
+    coord_opts_t o = coord_opts_default();
+    o.max_frame = 4096;
+    srv_start_opts(&s, &o);
+    peer_t keep; /* a client that stays served throughout */
+    client_open(&keep, s.port);
+    /* garbage: a frame whose payload is not an Envelope */
+    uint8_t garbage[] = {0, 0, 0, 6, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff};
+    raw_then_expect_close(s.port, garbage, sizeof garbage, WIRE_CODE_PROTOCOL);
+    /* oversized: announces 1 MiB against a 4 KiB limit */
+    uint8_t big[] = {0, 0x10, 0, 0};
+    raw_then_expect_close(s.port, big, sizeof big, WIRE_CODE_PROTOCOL);
+    /* version 2: Envelope{version = 2, list {}} */
+    uint8_t ver[] = {0, 0, 0, 5, 0x08, 0x02, 0xb2, 0x01, 0x00};
+    raw_then_expect_close(s.port, ver, sizeof ver, WIRE_CODE_VERSION);
+    /* a worker's message from a client */
+    {
+        peer_t p;
+        client_open(&p, s.port);
+        wire_msg_t m = {.type = WIRE_READY, .job_id = 1};
+        ASSERT(peer_send(&p, &m) == 0);
+        int code = 0;
+        ASSERT(peer_closed(&p, 5000, &code));
+        ASSERT_EQ(code, WIRE_CODE_PROTOCOL);
+        peer_free(&p);
+    }
+    /* before the handshake: a request instead of Hello */
+    {
+        peer_t p;
+        memset(&p, 0, sizeof p);
+        p.fd = tcp_connect(s.port);
+        wire_reader_init(&p.rd, 0);
+        wire_order_init(&p.order, WIRE_SIDE_PEER, WIRE_ROLE_CLIENT);
+        wire_msg_t m = {.type = WIRE_LIST};
+        ASSERT(peer_send(&p, &m) == 0);
+        int code = 0;
+        ASSERT(peer_closed(&p, 5000, &code));
+        ASSERT_EQ(code, WIRE_CODE_PROTOCOL);
+        peer_free(&p);
+    }
+    /* truncated: half a frame, then the peer closes */
+    {
+        peer_t p;
+        client_open(&p, s.port);
+        uint8_t half[] = {0, 0, 0, 100, 1, 2, 3};
+        ASSERT(write_all(p.fd, half, sizeof half) == 0);
+        peer_free(&p);
+    }
+    /* the first client is still served */
+    wire_msg_t m = {.type = WIRE_STATUS, .job_id = 3}, r;
+    request(&keep, &m, &r);
+    ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_NOT_FOUND);
+    wire_msg_t l = {.type = WIRE_LIST};
+    request(&keep, &l, &r);
+    ASSERT(r.type == WIRE_JOB_LIST);
+    wire_msg_clear(&r);
+    peer_free(&keep);
+    srv_stop(&s);
+}
+
+static void bake_with_workers(int nworkers, int die_at)
+{
+    scene_files_t f;
+    cornell(&f);
+    wire_params_t p = test_params(TEST_MAX_IT);
+    size_t ref_len;
+    uint8_t *ref = reference(&f, &p, TEST_MAX_IT, &ref_len);
+    srv_t s;
+    srv_start(&s);
+    fake_t w[3];
+    for (int i = 0; i < nworkers; i++) {
+        char name[16];
+        snprintf(name, sizeof name, "w%d", i);
+        fake_start(&w[i], s.port, name, i == 0 ? die_at : 0);
+    }
+    peer_t c;
+    client_open(&c, s.port);
+    uint64_t id = submit(&c, &f, &p);
+    wire_job_info_t ji = wait_state(&c, id, pred_final);
+    if (ji.state != WIRE_JOB_DONE)
+        fprintf(stderr, "state %d: %s\n", ji.state, ji.text);
+    ASSERT(ji.state == WIRE_JOB_DONE);
+    ASSERT_EQ(ji.iteration, TEST_MAX_IT);
+    size_t len;
+    int nfiles = 0;
+    uint8_t *got = fetch(&c, id, "", &len, &nfiles);
+    int nout;
+    job_output_names(&nout);
+    ASSERT_EQ(nfiles, nout);
+    ASSERT(got && len == ref_len && memcmp(got, ref, len) == 0);
+    free(got);
+    got = fetch(&c, id, "patches.csv", &len, &nfiles);
+    ASSERT(nfiles == 1 && len == ref_len && memcmp(got, ref, len) == 0);
+    free(got);
+    /* a file that is not there */
+    wire_msg_t m = {.type = WIRE_FETCH, .fetch = {.job_id = id, .file = "nope.txt"}}, r;
+    request(&c, &m, &r);
+    ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_NOT_FOUND);
+    /* a done job cannot be stopped */
+    wire_msg_t stop = {.type = WIRE_STOP, .job_id = id};
+    request(&c, &stop, &r);
+    ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_INVALID);
+    peer_free(&c);
+    for (int i = 0; i < nworkers; i++)
+        fake_stop(&w[i]);
+    if (die_at)
+        ASSERT_EQ(w[0].results, die_at - 1);
+    else
+        for (int i = 0; i < nworkers; i++)
+            ASSERT(w[i].results > 0);
+    srv_stop(&s);
+    /* the stats event, and the redo when a worker died */
+    rb_err_t err;
+    store_t *st = store_open(tpath("coord.db"), &err);
+    ASSERT(st);
+    ASSERT(store_integrity_check(st, &err) == 0);
+    store_event_t *ev;
+    int nev;
+    ASSERT(store_event_list(st, (int64_t)id, 0, 0, &ev, &nev, &err) == 0);
+    int found = 0;
+    for (int i = 0; i < nev; i++)
+        if (strcmp(ev[i].kind, "stats") == 0) {
+            found = 1;
+            int redone = -1;
+            const char *q = strstr(ev[i].msg, "redone=");
+            ASSERT(q);
+            redone = atoi(q + 7);
+            ASSERT(die_at ? redone >= 1 : redone == 0);
+        }
+    ASSERT(found);
+    store_events_free(ev, nev);
+    store_close(st);
+    free(ref);
+    free(f.obj);
+    free(f.mtl);
+}
+
+TEST(coord_bake_one_worker)
+{
+    bake_with_workers(1, 0);
+}
+
+TEST(coord_bake_two_workers)
+{
+    bake_with_workers(2, 0);
+}
+
+TEST(coord_bake_worker_dies)
+{
+    bake_with_workers(2, 3);
+}
+
+TEST(coord_cancel_and_stop)
+{
+    scene_files_t f;
+    cornell(&f);
+    wire_params_t p = test_params(TEST_MAX_IT);
+    srv_t s;
+    srv_start(&s);
+    peer_t c;
+    client_open(&c, s.port);
+    /* no workers: the job waits; cancel it */
+    uint64_t a = submit(&c, &f, &p);
+    wait_state(&c, a, pred_waiting);
+    wire_msg_t m = {.type = WIRE_CANCEL, .job_id = a}, r;
+    request(&c, &m, &r);
+    ASSERT(r.type == WIRE_JOB_INFO && r.job_info.state == WIRE_JOB_CANCELLED);
+    wire_msg_t fe = {.type = WIRE_FETCH, .fetch = {.job_id = a}};
+    request(&c, &fe, &r);
+    ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_INVALID);
+    request(&c, &m, &r); /* twice: wrong state */
+    ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_INVALID);
+    /* a second job waits for workers; Stop gives the outputs of the state
+     * reached (iteration 0), complete */
+    uint64_t b = submit(&c, &f, &p);
+    wait_state(&c, b, pred_waiting);
+    wire_msg_t st = {.type = WIRE_STOP, .job_id = b};
+    request(&c, &st, &r);
+    ASSERT(r.type == WIRE_JOB_INFO);
+    ASSERT(r.job_info.state == WIRE_JOB_STOPPING || r.job_info.state == WIRE_JOB_STOPPED);
+    wire_job_info_t ji = wait_state(&c, b, pred_final);
+    ASSERT(ji.state == WIRE_JOB_STOPPED);
+    size_t len, ref_len;
+    int nfiles, nout;
+    job_output_names(&nout);
+    uint8_t *got = fetch(&c, b, "", &len, &nfiles);
+    ASSERT_EQ(nfiles, nout);
+    uint8_t *ref = reference(&f, &p, -1, &ref_len);
+    ASSERT(len == ref_len && memcmp(got, ref, len) == 0);
+    free(got);
+    free(ref);
+    /* a third one with a worker, stopped mid-run: its outputs are those of
+     * the iteration it stopped at */
+    wire_params_t p2 = test_params(0);
+    p2.threshold = 1e-9;
+    uint64_t d = submit(&c, &f, &p2);
+    fake_t w;
+    fake_start(&w, s.port, "w", 0);
+    wait_state(&c, d, pred_iter2);
+    st.job_id = d;
+    request(&c, &st, &r);
+    ASSERT(r.type == WIRE_JOB_INFO);
+    ji = wait_state(&c, d, pred_final);
+    ASSERT(ji.state == WIRE_JOB_STOPPED);
+    ASSERT(ji.iteration >= 2);
+    got = fetch(&c, d, "patches.csv", &len, &nfiles);
+    p2.max_iterations = ji.iteration;
+    ref = reference(&f, &p2, ji.iteration, &ref_len);
+    ASSERT(len == ref_len && memcmp(got, ref, len) == 0);
+    free(got);
+    free(ref);
+    /* the list, newest first */
+    wire_msg_t l = {.type = WIRE_LIST};
+    request(&c, &l, &r);
+    ASSERT(r.type == WIRE_JOB_LIST && r.job_list.n == 3);
+    ASSERT(r.job_list.jobs[0].job_id == d && r.job_list.jobs[2].job_id == a);
+    wire_msg_clear(&r);
+    peer_free(&c);
+    fake_stop(&w);
+    srv_stop(&s);
+    integrity(tpath("coord.db"));
+    free(f.obj);
+    free(f.mtl);
+}
+
+TEST(coord_restart_resumes)
+{
+    scene_files_t f;
+    cornell(&f);
+    wire_params_t p = test_params(TEST_MAX_IT + 2);
+    size_t ref_len;
+    uint8_t *ref = reference(&f, &p, TEST_MAX_IT + 2, &ref_len);
+    srv_t s;
+    srv_start(&s);
+    fake_t w;
+    fake_start(&w, s.port, "w", 0);
+    peer_t c;
+    client_open(&c, s.port);
+    uint64_t id = submit(&c, &f, &p);
+    wait_state(&c, id, pred_iter2);
+    peer_free(&c);
+    srv_stop(&s); /* graceful: checkpoint, close */
+    fake_stop(&w);
+    integrity(tpath("coord.db"));
+    /* the store still says running; a new coordinator recovers it */
+    rb_err_t err;
+    store_t *st = store_open(tpath("coord.db"), &err);
+    store_job_t j;
+    ASSERT(store_job_get(st, (int64_t)id, &j, &err) == 0);
+    ASSERT(j.state == STORE_RUNNING);
+    ASSERT(j.progress.iteration >= 2);
+    int ck_it = j.progress.iteration;
+    store_job_clear(&j);
+    store_close(st);
+    srv_start(&s);
+    client_open(&c, s.port);
+    wire_job_info_t ji = status(&c, id);
+    ASSERT(ji.iteration >= ck_it || ji.state == WIRE_JOB_QUEUED || ji.state == WIRE_JOB_PREPARING);
+    fake_start(&w, s.port, "w2", 0);
+    ji = wait_state(&c, id, pred_final);
+    ASSERT(ji.state == WIRE_JOB_DONE);
+    size_t len;
+    uint8_t *got = fetch(&c, id, "patches.csv", &len, NULL);
+    ASSERT(len == ref_len && memcmp(got, ref, len) == 0);
+    free(got);
+    /* the second worker shot only the iterations after the checkpoint */
+    peer_free(&c);
+    fake_stop(&w);
+    ASSERT(w.iterates <= TEST_MAX_IT + 2 - ck_it);
+    /* Resume a done job to a lower threshold: refined further */
+    srv_stop(&s);
+    integrity(tpath("coord.db"));
+    free(ref);
+    free(f.obj);
+    free(f.mtl);
+}
