@@ -323,7 +323,7 @@ conn_t *conn_accept(uv_loop_t *loop, uv_stream_t *server, const conn_cfg_t *cfg,
     struct sockaddr_storage ss;
     int sl = sizeof ss;
     if (uv_tcp_getpeername(&c->tcp, (struct sockaddr *)&ss, &sl) == 0) {
-        char host[64] = "?";
+        char host[48] = "?";
         int port = 0;
         if (ss.ss_family == AF_INET6) {
             uv_ip6_name((struct sockaddr_in6 *)&ss, host, sizeof host);

@@ -53,7 +53,7 @@ struct conn {
     /* read-only for the owner */
     uv_tcp_t tcp;
     uint64_t session;
-    char peer[64];              /* "127.0.0.1:53422" */
+    char peer[80];              /* "127.0.0.1:53422", "[::1]:53422" */
     wire_role_t role;           /* valid once open */
     char name[WIRE_MAX_NAME + 1];
     int threads;

@@ -73,7 +73,7 @@ static void send_error(conn_t *conn, wire_code_t code, uint64_t job_id, const ch
 
 /* ---- fetch ------------------------------------------------------------------ */
 
-static void fetch_reset(client_t *cl)
+static void fetch_reset(coord_client_t *cl)
 {
     for (int i = 0; i < cl->nnames; i++)
         free(cl->names[i]);
@@ -86,7 +86,7 @@ static void fetch_reset(client_t *cl)
     cl->fetching = cl->started = 0;
 }
 
-void coord__fetch_pump(struct coord *c, client_t *cl)
+void coord__fetch_pump(struct coord *c, coord_client_t *cl)
 {
     conn_t *conn = cl->conn;
     while (cl->fetching && !conn->closing && conn->write_pending < FETCH_QUEUE) {
@@ -129,7 +129,7 @@ void coord__fetch_pump(struct coord *c, client_t *cl)
 
 void coord__send_file(struct coord *c, conn_t *conn, uint64_t job_id, const char *name, void *data, size_t len)
 {
-    client_t *cl = conn->user;
+    coord_client_t *cl = conn->user;
     if (!cl || cl->fetching) {
         free(data);
         return;
@@ -146,7 +146,7 @@ void coord__send_file(struct coord *c, conn_t *conn, uint64_t job_id, const char
     coord__fetch_pump(c, cl);
 }
 
-static void do_fetch(struct coord *c, client_t *cl, const wire_fetch_t *f)
+static void do_fetch(struct coord *c, coord_client_t *cl, const wire_fetch_t *f)
 {
     conn_t *conn = cl->conn;
     rb_err_t err;
@@ -357,7 +357,7 @@ static void do_workers(struct coord *c, conn_t *conn)
     m.worker_list.workers = rb_calloc((size_t)RB_MAX(c->nconns, 1), sizeof *m.worker_list.workers);
     for (int i = 0; i < c->nconns && m.worker_list.n < WIRE_MAX_LIST; i++) {
         conn_t *k = c->conns[i];
-        worker_t *w = k->user;
+        coord_worker_t *w = k->user;
         if (!k->open || k->closing || k->role != WIRE_ROLE_WORKER || !w)
             continue;
         wire_worker_info_t *wi = &m.worker_list.workers[m.worker_list.n++];
@@ -375,7 +375,7 @@ static void do_workers(struct coord *c, conn_t *conn)
 
 static void client_msg(struct coord *c, conn_t *conn, wire_msg_t *m)
 {
-    client_t *cl = conn->user;
+    coord_client_t *cl = conn->user;
     switch (m->type) {
     case WIRE_SUBMIT: do_submit(c, conn, &m->submit); break;
     case WIRE_STATUS: reply_info(c, conn, (int64_t)m->job_id); break;
@@ -396,14 +396,14 @@ static void on_open(void *ud, conn_t *conn)
 {
     struct coord *c = ud;
     if (conn->role == WIRE_ROLE_WORKER) {
-        worker_t *w = rb_calloc(1, sizeof *w);
+        coord_worker_t *w = rb_calloc(1, sizeof *w);
         w->conn = conn;
         conn->user = w;
         coord__log(c, "%s (session %llu): worker \"%s\" joined, %d threads", conn->peer,
                    (unsigned long long)conn->session, conn->name, conn->threads);
         coord__worker_open(c, conn);
     } else {
-        client_t *cl = rb_calloc(1, sizeof *cl);
+        coord_client_t *cl = rb_calloc(1, sizeof *cl);
         cl->conn = conn;
         conn->user = cl;
     }
@@ -438,13 +438,13 @@ static void on_closed(void *ud, conn_t *conn)
     if (!conn->user)
         return;
     if (conn->open && conn->role == WIRE_ROLE_WORKER) {
-        worker_t *w = conn->user;
+        coord_worker_t *w = conn->user;
         if (!c->stopping)
             coord__worker_gone(c, conn);
         free(w->fifo);
         free(w);
     } else {
-        client_t *cl = conn->user;
+        coord_client_t *cl = conn->user;
         fetch_reset(cl);
         free(cl);
     }

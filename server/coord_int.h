@@ -25,7 +25,7 @@ typedef struct worker {
     int *fifo;        /* indices of its shares still out, in the order sent */
     int nfifo, cap_fifo;
     int took_part;    /* returned a result for the current job */
-} worker_t;
+} coord_worker_t;
 
 /* What coord keeps per client connection: a Fetch being sent. */
 typedef struct client {
@@ -37,7 +37,7 @@ typedef struct client {
     uint8_t *data;    /* the current file (owned) */
     size_t len, off;
     int started;      /* the current file's first chunk is out */
-} client_t;
+} coord_client_t;
 
 typedef enum run_phase { RUN_PREPARING = 1, RUN_RUNNING, RUN_OUTPUT } run_phase_t;
 
@@ -109,7 +109,7 @@ void coord__log(struct coord *c, const char *fmt, ...) __attribute__((format(pri
 /* The conn with this session, or NULL. */
 conn_t *coord__find(struct coord *c, uint64_t session);
 /* Pump the client's Fetch (called on drain too). */
-void coord__fetch_pump(struct coord *c, client_t *cl);
+void coord__fetch_pump(struct coord *c, coord_client_t *cl);
 void coord__send_file(struct coord *c, conn_t *conn, uint64_t job_id, const char *name, void *data, size_t len);
 
 /* ---- coord_job.c ---- */

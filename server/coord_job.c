@@ -46,12 +46,12 @@ static double solve_elapsed(const run_t *r)
     return r->base_elapsed + (rb_now() - r->t_run);
 }
 
-static worker_t *worker_of(conn_t *k)
+static coord_worker_t *worker_of(conn_t *k)
 {
     return (k->open && !k->closing && k->role == WIRE_ROLE_WORKER) ? k->user : NULL;
 }
 
-static void fifo_push(worker_t *w, int k)
+static void fifo_push(coord_worker_t *w, int k)
 {
     if (w->nfifo == w->cap_fifo)
         rb_grow(&w->fifo, &w->cap_fifo, w->nfifo + 1, sizeof *w->fifo);
@@ -151,7 +151,7 @@ static void release_all(run_t *r)
 {
     struct coord *c = r->c;
     for (int i = 0; i < c->nconns; i++) {
-        worker_t *w = worker_of(c->conns[i]);
+        coord_worker_t *w = worker_of(c->conns[i]);
         if (!w || w->job_id != (uint64_t)r->id)
             continue;
         wire_msg_t m = {.type = WIRE_RELEASE, .job_id = (uint64_t)r->id};
@@ -168,7 +168,7 @@ static int ready_workers(run_t *r, uint64_t *sessions, int *threads)
     struct coord *c = r->c;
     int n = 0;
     for (int i = 0; i < c->nconns; i++) {
-        worker_t *w = worker_of(c->conns[i]);
+        coord_worker_t *w = worker_of(c->conns[i]);
         if (w && w->job_id == (uint64_t)r->id && w->ready && !w->failed) {
             sessions[n] = c->conns[i]->session;
             threads[n] = c->conns[i]->threads;
@@ -180,7 +180,7 @@ static int ready_workers(run_t *r, uint64_t *sessions, int *threads)
 
 /* ---- assign ---------------------------------------------------------------------- */
 
-static void send_assign(run_t *r, worker_t *w)
+static void send_assign(run_t *r, coord_worker_t *w)
 {
     wire_msg_t m = {.type = WIRE_ASSIGN};
     wire_assign_t *a = &m.assign;
@@ -225,7 +225,7 @@ static void send_share(run_t *r, int k)
 {
     sched_share_t *s = &r->it.s[k];
     conn_t *conn = coord__find(r->c, s->worker);
-    worker_t *w = conn ? conn->user : NULL;
+    coord_worker_t *w = conn ? conn->user : NULL;
     if (!w) {
         /* cannot happen: shares go to ready workers only */
         sched_void(&r->it, k);
@@ -282,7 +282,7 @@ static void on_iter_timeout(uv_timer_t *t)
     if (!r || !r->in_iter)
         return;
     for (int i = 0; i < c->nconns; i++) {
-        worker_t *w = worker_of(c->conns[i]);
+        coord_worker_t *w = worker_of(c->conns[i]);
         if (w && w->nfifo > 0)
             conn_fail(w->conn, 0, "worker \"%s\": no result for iteration %d of job %lld within %g s: dropped",
                       w->conn->name, r->st->iteration, (long long)r->id, c->o.iteration_timeout_s);
@@ -403,7 +403,7 @@ static void iter_begin(run_t *r)
 }
 
 /* Void w's outstanding shares and hand their shooters out again. */
-static void redo_worker(run_t *r, worker_t *w)
+static void redo_worker(run_t *r, coord_worker_t *w)
 {
     if (!r->in_iter || w->nfifo == 0) {
         w->nfifo = 0;
@@ -436,7 +436,7 @@ static void redo_worker(run_t *r, worker_t *w)
 
 void coord__worker_gone(struct coord *c, conn_t *conn)
 {
-    worker_t *w = conn->user;
+    coord_worker_t *w = conn->user;
     run_t *r = c->run;
     if (!r || r->phase != RUN_RUNNING || w->job_id != (uint64_t)r->id) {
         w->nfifo = 0;
@@ -449,7 +449,7 @@ void coord__worker_gone(struct coord *c, conn_t *conn)
 
 void coord__worker_msg(struct coord *c, conn_t *conn, wire_msg_t *m, size_t bytes)
 {
-    worker_t *w = conn->user;
+    coord_worker_t *w = conn->user;
     run_t *r = c->run;
     int ours = r && r->phase == RUN_RUNNING && w->job_id == (uint64_t)r->id;
     switch (m->type) {
@@ -709,7 +709,7 @@ static void prep_done(uv_work_t *req, int status)
     coord__log(c, "job %lld running: %d patches, %d leaves, %d lights%s", (long long)r->id, r->dims.npatches,
                r->dims.nleaves, r->dims.nlights, r->job->pvs_from_cache ? " (PVS from the cache)" : "");
     for (int i = 0; i < c->nconns; i++) {
-        worker_t *w = worker_of(c->conns[i]);
+        coord_worker_t *w = worker_of(c->conns[i]);
         if (w)
             send_assign(r, w);
     }
