@@ -19,6 +19,7 @@
 #include "store.h"
 #include "test.h"
 #include "wire.h"
+#include "worker.h"
 
 #include <arpa/inet.h>
 #include <errno.h>
@@ -976,6 +977,153 @@ TEST(coord_restart_resumes)
     srv_stop(&s);
     integrity(tpath("coord.db"));
     free(ref);
+    free(f.obj);
+    free(f.mtl);
+}
+
+/* ---- real workers (worker/worker.h) ------------------------------------------------- */
+
+typedef struct realw {
+    worker_t *w;
+    pthread_t th;
+} realw_t;
+
+static void *realw_main(void *p)
+{
+    realw_t *r = p;
+    worker_run(r->w);
+    return NULL;
+}
+
+static void realw_start(realw_t *r, int port, const char *name)
+{
+    char addr[64];
+    snprintf(addr, sizeof addr, "127.0.0.1:%d", port);
+    worker_opts_t o = worker_opts_default();
+    o.server = addr;
+    o.name = name;
+    o.threads = 1;
+    o.reconnect = 0;
+    o.quiet = getenv("RB_TEST_VERBOSE") ? 0 : 1;
+    r->w = worker_new(&o);
+    ASSERT(r->w);
+    ASSERT(pthread_create(&r->th, NULL, realw_main, r) == 0);
+}
+
+static void realw_stop(realw_t *r)
+{
+    worker_stop(r->w);
+    ASSERT(pthread_join(r->th, NULL) == 0);
+    worker_free(r->w);
+}
+
+static int pred_iter1(const wire_job_info_t *ji)
+{
+    return ji->state == WIRE_JOB_RUNNING && ji->iteration >= 1;
+}
+
+TEST(coord_real_workers_resume_preview)
+{
+    scene_files_t f;
+    cornell(&f);
+    wire_params_t p = test_params(TEST_MAX_IT);
+    srv_t s;
+    srv_start(&s);
+    realw_t w[2];
+    realw_start(&w[0], s.port, "real0");
+    realw_start(&w[1], s.port, "real1");
+    peer_t c;
+    client_open(&c, s.port);
+    uint64_t id = submit(&c, &f, &p);
+    wire_job_info_t ji = wait_state(&c, id, pred_final);
+    ASSERT(ji.state == WIRE_JOB_DONE);
+    size_t len, ref_len;
+    uint8_t *got = fetch(&c, id, "patches.csv", &len, NULL);
+    uint8_t *ref = reference(&f, &p, TEST_MAX_IT, &ref_len);
+    ASSERT(len == ref_len && memcmp(got, ref, len) == 0);
+    free(got);
+    free(ref);
+    /* Resume the done job with a higher iteration limit: it continues from
+     * its checkpoint and ends where a longer in-process solve ends */
+    wire_msg_t m = {.type = WIRE_RESUME, .job_id = id, .ref_max_iterations = TEST_MAX_IT + 2}, r;
+    request(&c, &m, &r);
+    ASSERT(r.type == WIRE_JOB_INFO && r.job_info.state == WIRE_JOB_QUEUED);
+    request(&c, &m, &r); /* not while queued or running */
+    ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_INVALID);
+    ji = wait_state(&c, id, pred_final);
+    ASSERT(ji.state == WIRE_JOB_DONE);
+    ASSERT_EQ(ji.iteration, TEST_MAX_IT + 2);
+    got = fetch(&c, id, "patches.csv", &len, NULL);
+    ref = reference(&f, &p, TEST_MAX_IT + 2, &ref_len);
+    ASSERT(len == ref_len && memcmp(got, ref, len) == 0);
+    free(got);
+    free(ref);
+    /* a long job: a preview of the current state while it runs, then cancel */
+    wire_params_t lp = test_params(0);
+    lp.threshold = 1e-12;
+    uint64_t id2 = submit(&c, &f, &lp);
+    wait_state(&c, id2, pred_iter1);
+    got = fetch(&c, id2, "preview.png", &len, NULL);
+    ASSERT(got && len > 8 && memcmp(got, "\x89PNG\r\n\x1a\n", 8) == 0);
+    free(got);
+    wire_msg_t wk = {.type = WIRE_WORKERS};
+    request(&c, &wk, &r);
+    ASSERT(r.type == WIRE_WORKER_LIST && r.worker_list.n == 2);
+    for (int i = 0; i < 2; i++)
+        ASSERT(r.worker_list.workers[i].job_id == id2);
+    wire_msg_clear(&r);
+    wire_msg_t cancel = {.type = WIRE_CANCEL, .job_id = id2};
+    request(&c, &cancel, &r);
+    ASSERT(r.type == WIRE_JOB_INFO && r.job_info.state == WIRE_JOB_CANCELLED);
+    peer_free(&c);
+    realw_stop(&w[0]);
+    realw_stop(&w[1]);
+    srv_stop(&s);
+    integrity(tpath("coord.db"));
+    free(f.obj);
+    free(f.mtl);
+}
+
+TEST(coord_silent_worker_dropped)
+{
+    scene_files_t f;
+    cornell(&f);
+    wire_params_t p = test_params(TEST_MAX_IT);
+    srv_t s;
+    coord_opts_t o = coord_opts_default();
+    o.heartbeat_ms = 100;
+    o.worker_timeout_ms = 700;
+    srv_start_opts(&s, &o);
+    peer_t c;
+    client_open(&c, s.port);
+    /* a worker that says Ready and then never answers nor beats */
+    peer_t mute;
+    ASSERT(peer_open(&mute, s.port, WIRE_ROLE_WORKER, "mute", NULL) == 0);
+    uint64_t id = submit(&c, &f, &p);
+    wire_msg_t m;
+    ASSERT(peer_recv(&mute, &m, 10000) == 0 && m.type == WIRE_ASSIGN);
+    mute.dims = m.assign.dims;
+    wire_msg_clear(&m);
+    wire_msg_t ready = {.type = WIRE_READY, .job_id = id};
+    ASSERT(peer_send(&mute, &ready) == 0);
+    ASSERT(peer_recv(&mute, &m, 10000) == 0 && m.type == WIRE_ITERATE);
+    wire_msg_clear(&m);
+    /* a good worker joins; the mute one is dropped and its share redone */
+    fake_t w;
+    fake_start(&w, s.port, "good", 0);
+    wire_job_info_t ji = wait_state(&c, id, pred_final);
+    ASSERT(ji.state == WIRE_JOB_DONE);
+    ASSERT(peer_closed(&mute, 5000, NULL));
+    size_t len, ref_len;
+    uint8_t *got = fetch(&c, id, "patches.csv", &len, NULL);
+    uint8_t *ref = reference(&f, &p, TEST_MAX_IT, &ref_len);
+    ASSERT(len == ref_len && memcmp(got, ref, len) == 0);
+    free(got);
+    free(ref);
+    peer_free(&mute);
+    peer_free(&c);
+    fake_stop(&w);
+    srv_stop(&s);
     free(f.obj);
     free(f.mtl);
 }
