@@ -16,6 +16,7 @@
 #include <string.h>
 
 #define CONN_CLOSE_GRACE_MS 1000
+#define CONN_WRITE_SLACK (16u << 20)
 
 typedef struct wreq {
     uv_write_t req;
@@ -116,6 +117,13 @@ long conn_send(conn_t *c, const wire_msg_t *m, const wire_dims_t *dims)
 {
     if (c->closing)
         return RB_ECONN;
+    /* A peer that does not read would make the queue grow without bound
+     * (heartbeats alone, forever): past a frame plus slack it is dropped. */
+    if (c->write_pending > (size_t)WIRE_DEFAULT_MAX_FRAME + CONN_WRITE_SLACK) {
+        conn_log(c, "peer does not read: %zu bytes queued; dropped", c->write_pending);
+        close_handles(c);
+        return RB_ECONN;
+    }
     rb_err_t err;
     long n = send_raw(c, m, dims, &err);
     if (n < 0) {

@@ -31,6 +31,7 @@
 #include <string.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
+#include <sys/wait.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -383,7 +384,9 @@ static wire_params_t test_params(int max_it)
     rad_opts_t d = rad_opts_default();
     p.ff = d.ff;
     p.vis_rays = d.vis_rays;
-    p.shooters_per_leaf = d.shooters_per_leaf;
+    /* two per leaf (not auto): every leaf holding unshot light shoots, so
+     * every worker's range has shooters from the second iteration on */
+    p.shooters_per_leaf = 2;
     p.max_iterations = max_it;
     p.threshold = d.threshold;
     p.clamp = d.clamp;
@@ -430,6 +433,8 @@ static uint8_t *reference(const scene_files_t *f, const wire_params_t *p, int ma
     ASSERT(j);
     rad_state_t *st = rad_state_new(j->rs);
     rad_opts_t o = rad_opts_default();
+    o.shooters_per_leaf = p->shooters_per_leaf;
+    o.threshold = p->threshold;
     o.max_iterations = max_it;
     o.threads = 2;
     if (max_it >= 0)
@@ -456,6 +461,7 @@ typedef struct fake {
     int die_at_iterate;   /* close without answering the Nth Iterate (0: never) */
     volatile int quit;
     int iterates, results;
+    int *gate, gate_n;    /* Ready only once gate_n workers have the job loaded (gate shared) */
 } fake_t;
 
 static void *fake_main(void *arg)
@@ -515,6 +521,13 @@ static void *fake_main(void *arg)
             ro.threads = 1;
             job_id = a->job_id;
             p.dims = a->dims;
+            if (fw->gate) {
+                /* so that every worker takes part from the first iterations */
+                __atomic_add_fetch(fw->gate, 1, __ATOMIC_SEQ_CST);
+                double end = rb_now() + DEADLINE_S;
+                while (__atomic_load_n(fw->gate, __ATOMIC_SEQ_CST) < fw->gate_n && rb_now() < end)
+                    usleep(1000);
+            }
             wire_msg_t r = {.type = WIRE_READY, .job_id = job_id};
             peer_send(&p, &r);
         } else if (m.type == WIRE_ITERATE) {
@@ -560,13 +573,20 @@ static void *fake_main(void *arg)
     return NULL;
 }
 
-static void fake_start(fake_t *f, int port, const char *name, int die_at)
+static void fake_start_gated(fake_t *f, int port, const char *name, int die_at, int *gate, int gate_n)
 {
     memset(f, 0, sizeof *f);
     f->port = port;
     snprintf(f->name, sizeof f->name, "%s", name);
     f->die_at_iterate = die_at;
+    f->gate = gate;
+    f->gate_n = gate_n;
     ASSERT(pthread_create(&f->th, NULL, fake_main, f) == 0);
+}
+
+static void fake_start(fake_t *f, int port, const char *name, int die_at)
+{
+    fake_start_gated(f, port, name, die_at, NULL, 0);
 }
 
 static void fake_stop(fake_t *f)
@@ -774,10 +794,12 @@ static void bake_with_workers(int nworkers, int die_at)
     srv_t s;
     srv_start(&s);
     fake_t w[3];
+    static int gate;
+    gate = 0;
     for (int i = 0; i < nworkers; i++) {
         char name[16];
         snprintf(name, sizeof name, "w%d", i);
-        fake_start(&w[i], s.port, name, i == 0 ? die_at : 0);
+        fake_start_gated(&w[i], s.port, name, i == 0 ? die_at : 0, &gate, nworkers);
     }
     peer_t c;
     client_open(&c, s.port);
@@ -1126,4 +1148,61 @@ TEST(coord_silent_worker_dropped)
     srv_stop(&s);
     free(f.obj);
     free(f.mtl);
+}
+
+TEST(coord_bad_scene_fails_naming_it)
+{
+    srv_t s;
+    srv_start(&s);
+    peer_t c;
+    client_open(&c, s.port);
+    static char bad[] = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 zz\n";
+    scene_files_t f = {.obj = bad, .obj_len = sizeof bad - 1, .mtl = (void *)"", .mtl_len = 0};
+    wire_params_t p = test_params(TEST_MAX_IT);
+    uint64_t id = submit(&c, &f, &p);
+    wire_job_info_t ji = wait_state(&c, id, pred_final);
+    ASSERT(ji.state == WIRE_JOB_FAILED);
+    ASSERT(strstr(ji.text, "CornellBox-Original.obj"));
+    ASSERT(strstr(ji.text, ":5") || strstr(ji.text, "line 5"));
+    wire_msg_t fe = {.type = WIRE_FETCH, .fetch = {.job_id = id}}, r;
+    request(&c, &fe, &r);
+    ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_INVALID);
+    peer_free(&c);
+    srv_stop(&s);
+}
+
+/* radbake-server itself: usage exit codes, SIGTERM -> graceful exit 0 */
+TEST(coord_server_binary)
+{
+    char cmd[1024];
+    snprintf(cmd, sizeof cmd, "%s --help >/dev/null", test_bin("radbake-server"));
+    ASSERT_EQ(test_run(cmd, NULL), 0);
+    snprintf(cmd, sizeof cmd, "%s --bogus 2>/dev/null", test_bin("radbake-server"));
+    ASSERT_EQ(test_run(cmd, NULL), 2);
+    snprintf(cmd, sizeof cmd, "%s --listen 127.0.0.1:0 --db %s/x/y/z.db --quiet 2>/dev/null",
+             test_bin("radbake-server"), test_tmpdir());
+    ASSERT_EQ(test_run(cmd, NULL), 1);
+    pid_t pid = fork();
+    ASSERT(pid >= 0);
+    if (pid == 0) {
+        execl(test_bin("radbake-server"), "radbake-server", "--listen", "127.0.0.1:0", "--db", tpath("bin.db"),
+              "--quiet", (char *)NULL);
+        _exit(127);
+    }
+    /* wait until it has created its database, then stop it */
+    double end = rb_now() + DEADLINE_S;
+    struct stat sb;
+    while (stat(tpath("bin.db"), &sb) != 0) {
+        ASSERT(rb_now() < end);
+        usleep(10000);
+    }
+    usleep(100000);
+    kill(pid, SIGTERM);
+    int st = 0;
+    while (waitpid(pid, &st, WNOHANG) == 0) {
+        ASSERT(rb_now() < end);
+        usleep(10000);
+    }
+    ASSERT(WIFEXITED(st) && WEXITSTATUS(st) == 0);
+    integrity(tpath("bin.db"));
 }
