@@ -784,6 +784,18 @@ TEST(coord_bad_frames)
     srv_stop(&s);
 }
 
+/* The integer value of "key" after p in a JSON text (-1 if absent). */
+static long long json_int_after(const char *p, const char *key)
+{
+    char k[64];
+    snprintf(k, sizeof k, "\"%s\"", key);
+    const char *q = strstr(p, k);
+    if (!q)
+        return -1;
+    q = strchr(q + strlen(k), ':');
+    return q ? atoll(q + 1) : -1;
+}
+
 static void bake_with_workers(int nworkers, int die_at)
 {
     scene_files_t f;
@@ -820,6 +832,21 @@ static void bake_with_workers(int nworkers, int die_at)
     got = fetch(&c, id, "patches.csv", &len, &nfiles);
     ASSERT(nfiles == 1 && len == ref_len && memcmp(got, ref, len) == 0);
     free(got);
+    /* report.json's "service" figures: every worker took part, shares
+     * were redone exactly when a worker died */
+    char *rep = (char *)fetch(&c, id, "report.json", &len, NULL);
+    rep = realloc(rep, len + 1);
+    rep[len] = 0;
+    const char *svc = strstr(rep, "\"service\"");
+    ASSERT(svc);
+    ASSERT_EQ(json_int_after(svc, "workers"), nworkers);
+    ASSERT(json_int_after(svc, "bytes_sent") > 0 && json_int_after(svc, "bytes_received") > 0);
+    ASSERT(json_int_after(svc, "checkpoints") >= 1);
+    if (die_at)
+        ASSERT(json_int_after(svc, "redone_shares") >= 1);
+    else
+        ASSERT_EQ(json_int_after(svc, "redone_shares"), 0);
+    free(rep);
     /* a file that is not there */
     wire_msg_t m = {.type = WIRE_FETCH, .fetch = {.job_id = id, .file = "nope.txt"}}, r;
     request(&c, &m, &r);
