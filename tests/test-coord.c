@@ -1233,3 +1233,41 @@ TEST(coord_server_binary)
     ASSERT(WIFEXITED(st) && WEXITSTATUS(st) == 0);
     integrity(tpath("bin.db"));
 }
+
+TEST(coord_limits)
+{
+    srv_t s;
+    coord_opts_t o = coord_opts_default();
+    o.max_conns = 2;
+    o.heartbeat_ms = 100;
+    o.client_idle_ms = 500;
+    srv_start_opts(&s, &o);
+    peer_t a, b, x;
+    client_open(&a, s.port);
+    client_open(&b, s.port);
+    /* a third connection is refused with BUSY */
+    ASSERT_EQ(peer_open(&x, s.port, WIRE_ROLE_CLIENT, "third", NULL), WIRE_CODE_BUSY);
+    peer_free(&x);
+    /* a silent client is dropped after client_idle_ms; one that sends
+     * heartbeats is kept */
+    double end = rb_now() + 1.5;
+    while (rb_now() < end) {
+        wire_msg_t hb = {.type = WIRE_HEARTBEAT, .heartbeat = {.seq = 1}};
+        ASSERT(peer_send(&b, &hb) == 0);
+        wire_msg_t m;
+        int rc = peer_recv(&b, &m, 100);
+        ASSERT(rc != -2);
+    }
+    ASSERT(peer_closed(&a, 5000, NULL));
+    wire_msg_t l = {.type = WIRE_LIST}, r;
+    request(&b, &l, &r);
+    ASSERT(r.type == WIRE_JOB_LIST);
+    wire_msg_clear(&r);
+    /* the freed slot takes a new connection */
+    peer_t d;
+    client_open(&d, s.port);
+    peer_free(&d);
+    peer_free(&a);
+    peer_free(&b);
+    srv_stop(&s);
+}
