@@ -12,13 +12,17 @@
 #include "coord.h"
 #include "wire.h"
 
-static coord_t *the_coord;
+static coord_t *volatile the_coord;
+static volatile sig_atomic_t stop_early; /* a signal before the coordinator existed */
 
 static void on_signal(int sig)
 {
     (void)sig;
-    if (the_coord)
-        coord_stop(the_coord); /* uv_async_send: async-signal safe */
+    coord_t *c = the_coord;
+    if (c)
+        coord_stop(c); /* uv_async_send: async-signal safe */
+    else
+        stop_early = 1;
 }
 
 static void usage(FILE *f)
@@ -104,13 +108,7 @@ int main(int argc, char **argv)
             return 2;
         }
     }
-    rb_err_t err;
-    coord_t *c = coord_new(&o, &err);
-    if (!c) {
-        fprintf(stderr, "radbake-server: %s\n", err.msg);
-        return 1;
-    }
-    the_coord = c;
+    /* Handlers first: a SIGTERM while the store opens is not lost. */
     struct sigaction sa;
     memset(&sa, 0, sizeof sa);
     sa.sa_handler = on_signal;
@@ -118,6 +116,15 @@ int main(int argc, char **argv)
     sigaction(SIGTERM, &sa, NULL);
     sigaction(SIGINT, &sa, NULL);
     signal(SIGPIPE, SIG_IGN);
+    rb_err_t err;
+    coord_t *c = coord_new(&o, &err);
+    if (!c) {
+        fprintf(stderr, "radbake-server: %s\n", err.msg);
+        return 1;
+    }
+    the_coord = c;
+    if (stop_early)
+        coord_stop(c);
     int rc = coord_run(c);
     the_coord = NULL;
     coord_free(c);

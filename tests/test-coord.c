@@ -1230,6 +1230,8 @@ TEST(coord_server_binary)
         ASSERT(rb_now() < end);
         usleep(10000);
     }
+    if (!WIFEXITED(st) || WEXITSTATUS(st) != 0)
+        fprintf(stderr, "radbake-server: status %#x\n", st);
     ASSERT(WIFEXITED(st) && WEXITSTATUS(st) == 0);
     integrity(tpath("bin.db"));
 }
