@@ -1273,3 +1273,96 @@ TEST(coord_limits)
     peer_free(&b);
     srv_stop(&s);
 }
+
+/* A free loopback port (bound and released: another process could take it
+ * meanwhile, which would fail the test loudly, not silently). */
+static int free_port(void)
+{
+    int fd = socket(AF_INET, SOCK_STREAM, 0);
+    struct sockaddr_in a = {.sin_family = AF_INET};
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    ASSERT(bind(fd, (struct sockaddr *)&a, sizeof a) == 0);
+    socklen_t l = sizeof a;
+    ASSERT(getsockname(fd, (struct sockaddr *)&a, &l) == 0);
+    close(fd);
+    return ntohs(a.sin_port);
+}
+
+static pid_t server_spawn(int port, const char *db)
+{
+    char listen[64];
+    snprintf(listen, sizeof listen, "127.0.0.1:%d", port);
+    pid_t pid = fork();
+    ASSERT(pid >= 0);
+    if (pid == 0) {
+        execl(test_bin("radbake-server"), "radbake-server", "--listen", listen, "--db", db, "--quiet", (char *)NULL);
+        _exit(127);
+    }
+    return pid;
+}
+
+static void client_open_retry(peer_t *c, int port)
+{
+    double end = rb_now() + DEADLINE_S;
+    for (;;) {
+        int fd = socket(AF_INET, SOCK_STREAM, 0);
+        struct sockaddr_in a = {.sin_family = AF_INET, .sin_port = htons((uint16_t)port)};
+        a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+        int ok = connect(fd, (struct sockaddr *)&a, sizeof a) == 0;
+        close(fd);
+        if (ok)
+            break;
+        ASSERT(rb_now() < end);
+        usleep(20000);
+    }
+    client_open(c, port);
+}
+
+/* kill -9 of radbake-server mid-job: the restarted server recovers the job
+ * from its last checkpoint and ends bit-identical to the in-process solve. */
+TEST(coord_killed_server_recovers)
+{
+    scene_files_t f;
+    cornell(&f);
+    const int its = TEST_MAX_IT + 4;
+    wire_params_t p = test_params(its);
+    size_t ref_len;
+    uint8_t *ref = reference(&f, &p, its, &ref_len);
+    const char *db = tpath("killed.db");
+    int port = free_port();
+    pid_t pid = server_spawn(port, db);
+    peer_t c;
+    client_open_retry(&c, port);
+    fake_t w;
+    fake_start(&w, port, "w", 0);
+    uint64_t id = submit(&c, &f, &p);
+    wait_state(&c, id, pred_iter2);
+    ASSERT(kill(pid, SIGKILL) == 0);
+    int st;
+    ASSERT(waitpid(pid, &st, 0) == pid && WIFSIGNALED(st));
+    peer_free(&c);
+    fake_stop(&w);
+    pid = server_spawn(port, db);
+    client_open_retry(&c, port);
+    fake_start(&w, port, "w2", 0);
+    wire_job_info_t ji = wait_state(&c, id, pred_final);
+    ASSERT(ji.state == WIRE_JOB_DONE);
+    ASSERT_EQ(ji.iteration, its);
+    size_t len;
+    uint8_t *got = fetch(&c, id, "patches.csv", &len, NULL);
+    ASSERT(len == ref_len && memcmp(got, ref, len) == 0);
+    free(got);
+    /* Stop of a finished job and of an unknown one */
+    wire_msg_t m = {.type = WIRE_STOP, .job_id = id}, r;
+    request(&c, &m, &r);
+    ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_INVALID);
+    peer_free(&c);
+    fake_stop(&w);
+    ASSERT(w.iterates < its); /* it continued from a checkpoint, not from the start */
+    kill(pid, SIGTERM);
+    ASSERT(waitpid(pid, &st, 0) == pid && WIFEXITED(st) && WEXITSTATUS(st) == 0);
+    integrity(db);
+    free(ref);
+    free(f.obj);
+    free(f.mtl);
+}
