@@ -40,11 +40,12 @@ typedef struct coord_opts {
     double checkpoint_interval_s; /* 0 (default): every iteration while checkpoints take < 10% of the
                                    * solve time, else spaced so they do; > 0: at most every S seconds;
                                    * always at the end and on a graceful stop */
-    int client_idle_ms;           /* a client without a request (heartbeats count) for this long is
-                                   * dropped; default 600000 */
-    int max_conns;                /* default 1024; further connections are refused */
     int quiet;
     FILE *log;                    /* NULL: stderr */
+    /* beyond the brief's fields (0: the default) */
+    int client_idle_ms;           /* a client without a frame (heartbeats count) for this long is
+                                   * dropped; default 600000 (10 minutes) */
+    int max_conns;                /* default 1024; further connections get Error{BUSY} */
 } coord_opts_t;
 
 coord_opts_t coord_opts_default(void);
