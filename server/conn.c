@@ -16,6 +16,7 @@
 #include <string.h>
 
 #define CONN_CLOSE_GRACE_MS 1000
+#define CONN_WRITE_SLACK (16u << 20)
 
 typedef struct wreq {
     uv_write_t req;
@@ -116,6 +117,13 @@ long conn_send(conn_t *c, const wire_msg_t *m, const wire_dims_t *dims)
 {
     if (c->closing)
         return RB_ECONN;
+    /* A peer that does not read would make the queue grow without bound
+     * (heartbeats alone, forever): past a frame plus slack it is dropped. */
+    if (c->write_pending > (size_t)WIRE_DEFAULT_MAX_FRAME + CONN_WRITE_SLACK) {
+        conn_log(c, "peer does not read: %zu bytes queued; dropped", c->write_pending);
+        close_handles(c);
+        return RB_ECONN;
+    }
     rb_err_t err;
     long n = send_raw(c, m, dims, &err);
     if (n < 0) {
@@ -323,7 +331,7 @@ conn_t *conn_accept(uv_loop_t *loop, uv_stream_t *server, const conn_cfg_t *cfg,
     struct sockaddr_storage ss;
     int sl = sizeof ss;
     if (uv_tcp_getpeername(&c->tcp, (struct sockaddr *)&ss, &sl) == 0) {
-        char host[64] = "?";
+        char host[48] = "?";
         int port = 0;
         if (ss.ss_family == AF_INET6) {
             uv_ip6_name((struct sockaddr_in6 *)&ss, host, sizeof host);
