@@ -64,6 +64,8 @@ typedef struct run {
     rad_state_t *st;
     wire_dims_t dims;
     double *leaf_cost;
+    double last_progress; /* when store_job_progress last ran */
+    double *leaf_seen;  /* per leaf: the patches its PVS holds (sched_leaf_costs) */
     int *light_leaf;
     /* the iteration in flight */
     int in_iter, waiting;

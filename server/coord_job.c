@@ -119,6 +119,7 @@ void coord__run_free(run_t *r)
     free(r->cached_pvs);
     free(r->blob);
     free(r->leaf_cost);
+    free(r->leaf_seen);
     free(r->light_leaf);
     free(r);
 }
@@ -263,7 +264,7 @@ static int hand_out(run_t *r, const int *ids, int n)
     if (nw > 0) {
         int *owner = rb_malloc((size_t)r->dims.nleaves * sizeof *owner);
         sched_partition(r->leaf_cost, r->dims.nleaves, threads, nw, owner);
-        int first = sched_split(&r->it, r->job, r->light_leaf, owner, sessions, nw, ids, n);
+        int first = sched_split(&r->it, r->job, r->light_leaf, owner, r->leaf_seen, threads, sessions, nw, ids, n);
         int end = r->it.n;
         for (int k = first; k < end; k++)
             send_share(r, k);
@@ -314,7 +315,11 @@ static void after_apply(run_t *r)
         due = r->ck_total <= 0.1 * (now - r->t_run);
     if (due) {
         checkpoint(r);
-    } else {
+    } else if (now - r->last_progress >= 1.0) {
+        /* Progress between checkpoints is a commit (an fsync) too, and a
+         * crash rolls it back to the checkpoint's anyway: clients read the
+         * live state, so once a second is plenty. */
+        r->last_progress = now;
         store_progress_t p = {.iteration = r->st->iteration, .residual = rad_residual(r->st), .rays = r->st->rays,
                               .elapsed_s = solve_elapsed(r)};
         rb_err_t err;
@@ -663,7 +668,7 @@ static void prep_work(uv_work_t *req)
         r->pvs = job_pack_pvs(r->job, &r->pvs_len);
         r->cached_pvs_len = 0; /* marks: put it into the cache */
     }
-    r->leaf_cost = sched_leaf_costs(r->job);
+    r->leaf_cost = sched_leaf_costs(r->job, &r->leaf_seen);
     r->light_leaf = sched_light_leaves(r->job);
 }
 

@@ -9,30 +9,30 @@
 #include <stdlib.h>
 #include <string.h>
 
-double *sched_leaf_costs(const job_t *j)
+double *sched_leaf_costs(const job_t *j, double **seen_out)
 {
     int nl = j->bsp->nleaves;
     const int *lf = j->patches->leaf_first;
     double *cost = rb_calloc((size_t)RB_MAX(nl, 1), sizeof *cost);
-    if (!j->pvs) {
-        double all = (double)j->patches->n;
-        for (int l = 0; l < nl; l++)
-            cost[l] = (double)(lf[l + 1] - lf[l]) * all;
-        return cost;
-    }
-    uint8_t *row = rb_malloc((size_t)RB_MAX(j->pvs->row_bytes, 1));
+    double *seen = rb_calloc((size_t)RB_MAX(nl, 1), sizeof *seen);
+    uint8_t *row = j->pvs ? rb_malloc((size_t)RB_MAX(j->pvs->row_bytes, 1)) : NULL;
     for (int l = 0; l < nl; l++) {
         int own = lf[l + 1] - lf[l];
-        if (own == 0)
-            continue;
-        pvs_row(j->pvs, l, row);
-        double seen = 0;
-        for (int m = 0; m < nl; m++)
-            if (row[m >> 3] & (1u << (m & 7)))
-                seen += lf[m + 1] - lf[m];
-        cost[l] = (double)own * seen;
+        if (!j->pvs) {
+            seen[l] = (double)j->patches->n;
+        } else {
+            pvs_row(j->pvs, l, row);
+            for (int m = 0; m < nl; m++)
+                if (row[m >> 3] & (1u << (m & 7)))
+                    seen[l] += lf[m + 1] - lf[m];
+        }
+        cost[l] = (double)own * seen[l];
     }
     free(row);
+    if (seen_out)
+        *seen_out = seen;
+    else
+        free(seen);
     return cost;
 }
 
@@ -77,16 +77,53 @@ static int cmp_int(const void *a, const void *b)
     return (x > y) - (x < y);
 }
 
-int sched_split(sched_iter_t *it, const job_t *j, const int *light_leaf, const int *owner, const uint64_t *sessions,
-                int nw, const int *ids, int n)
+typedef struct sched__item {
+    double cost;
+    int i;
+} sched__item_t;
+
+static int sched__by_cost(const void *a, const void *b)
+{
+    const sched__item_t *x = a, *y = b;
+    if (x->cost != y->cost)
+        return x->cost > y->cost ? -1 : 1;
+    return (x->i > y->i) - (x->i < y->i);
+}
+
+int sched_split(sched_iter_t *it, const job_t *j, const int *light_leaf, const int *owner, const double *seen,
+                const int *threads, const uint64_t *sessions, int nw, const int *ids, int n)
 {
     int first = it->n;
     int *who = rb_malloc((size_t)RB_MAX(n, 1) * sizeof *who);
+    sched__item_t *items = rb_malloc((size_t)RB_MAX(n, 1) * sizeof *items);
+    double *load = rb_calloc((size_t)nw, sizeof *load);
     for (int i = 0; i < n; i++) {
         int leaf = ids[i] >= 0 ? j->patches->p[ids[i]].leaf : light_leaf[RAD_ID_LIGHT(ids[i])];
-        who[i] = owner[leaf];
+        items[i].cost = leaf >= 0 ? seen[leaf] + 1 : (double)j->patches->n;
+        items[i].i = i;
+        who[i] = leaf >= 0 ? owner[leaf] : 0;
         assert(who[i] >= 0 && who[i] < nw);
     }
+    /* Largest first, each to the worker that would finish it soonest
+     * (load over threads); its home wins ties. A pure function of the
+     * shooters and the ready workers, so a redo splits the same way. */
+    qsort(items, (size_t)n, sizeof *items, sched__by_cost);
+    for (int q = 0; q < n; q++) {
+        int i = items[q].i, best = who[i];
+        double c = items[q].cost;
+        double tb = (load[best] + c) / RB_MAX(threads[best], 1);
+        for (int k = 0; k < nw; k++) {
+            double tk = (load[k] + c) / RB_MAX(threads[k], 1);
+            if (tk < tb * (1 - 1e-12)) {
+                tb = tk;
+                best = k;
+            }
+        }
+        who[i] = best;
+        load[best] += c;
+    }
+    free(items);
+    free(load);
     for (int k = 0; k < nw; k++) {
         int np = 0, nl = 0;
         for (int i = 0; i < n; i++)

@@ -7,8 +7,12 @@
  * Partition (docs/protocol.md): leaves are split into contiguous ranges of
  * leaf index, one per worker, of equal estimated cost weighted by thread
  * count, cost(leaf) = patches in the leaf x patches in the leaves of its
- * PVS. A patch shooter goes to the worker owning its leaf, a light to the
- * worker owning the leaf the light is in.
+ * PVS: a shooter's home is the worker owning its leaf (a light's, the
+ * leaf the light is in). One iteration shoots only a few patches per leaf
+ * with energy, though, so homes alone often leave a worker idle; every
+ * worker holds the whole job, so each iteration's shooters are balanced
+ * by their own cost (the patches their leaf sees) over the workers'
+ * threads, largest first, each staying home when that is no worse.
  *
  * The result never depends on the split (rad.h: deltas of disjoint shooter
  * sets add exactly), so everything here only has to be complete and
@@ -21,8 +25,10 @@
 
 #include "job.h"
 
-/* cost(leaf) for every leaf of j (malloc'd, j->bsp->nleaves entries). */
-double *sched_leaf_costs(const job_t *j);
+/* cost(leaf) for every leaf of j (malloc'd, j->bsp->nleaves entries);
+ * seen (may be NULL) gets a malloc'd array of the patches each leaf's PVS
+ * holds (what one shooter there costs). */
+double *sched_leaf_costs(const job_t *j, double **seen);
 
 /* The leaf each light of j is in (malloc'd, nlights entries, NULL if none). */
 int *sched_light_leaves(const job_t *j);
@@ -54,8 +60,8 @@ typedef struct sched_iter {
  * the workers sessions[0..nw) by owner (a leaf -> worker index map), one
  * new SHARE_OUT share per worker that gets anything. Returns the index of
  * the first new share (the new ones are [first, it->n)). */
-int sched_split(sched_iter_t *it, const job_t *j, const int *light_leaf, const int *owner, const uint64_t *sessions,
-                int nw, const int *ids, int n);
+int sched_split(sched_iter_t *it, const job_t *j, const int *light_leaf, const int *owner, const double *seen,
+                const int *threads, const uint64_t *sessions, int nw, const int *ids, int n);
 
 /* The shooter ids of share k (patches then lights as RAD_LIGHT_ID) into a
  * malloc'd array; *n its length. */
