@@ -147,6 +147,7 @@ rad_opts_t rad_opts_default(void)
         .clamp = RAD_CLAMP_AUTO,
         .no_pvs = 0,
         .seed = 1,
+        .overshoot = 0,
     };
     return o;
 }
@@ -166,6 +167,8 @@ int rad_opts_check(const rad_opts_t *o, rb_err_t *err)
         return rb_err_set(err, RB_EINVAL, "rad: unknown clamp mode %d", (int)o->clamp);
     if (o->max_iterations < 0)
         return rb_err_set(err, RB_EINVAL, "rad: max_iterations must be >= 0 (got %d)", o->max_iterations);
+    if (o->overshoot != 0 && o->overshoot != 1)
+        return rb_err_set(err, RB_EINVAL, "rad: overshoot must be 0 or 1 (got %d)", o->overshoot);
     if (!(o->threshold >= 0) || !isfinite(o->threshold))
         return rb_err_set(err, RB_EINVAL, "rad: threshold must be a number >= 0 (got %g)", o->threshold);
     return 0;
@@ -337,6 +340,8 @@ double rad_residual(const rad_state_t *st)
 {
     double e = st->emitted.x + st->emitted.y + st->emitted.z;
     double u = st->unshot_power.x + st->unshot_power.y + st->unshot_power.z;
+    if (st->overshot) /* positive and negative unshot must not cancel */
+        u = st->unshot_abs;
     return e > 0 ? u / e : 0;
 }
 
@@ -362,10 +367,43 @@ int rad_select_max(const rad_scene_t *rs, const rad_opts_t *o)
     return rs->s->nlights + rs->nleaves * RB_MAX(k, 1);
 }
 
-static double rad__power(const rad_scene_t *rs, const rad_state_t *st, int i)
+static double rad__power(const rad_scene_t *rs, const rad_state_t *st, int i, int absolute)
 {
     vec3_t u = st->unshot[i];
+    if (absolute) /* overshooting: negative unshot must be shot back too */
+        return (fabs(u.x) + fabs(u.y) + fabs(u.z)) * rs->ps->p[i].area;
     return (u.x + u.y + u.z) * rs->ps->p[i].area;
+}
+
+/* What patch shooter i sends (radiance per channel) with the ambient a of
+ * its delta: its unshot U, plus under overshooting (a not zero, U's power
+ * positive) rho x min(a, U) per channel -- the first bounce of light it
+ * will get back, estimated from the scene's mean unshot and never more
+ * than its own (a dim patch in a bright scene must not shoot the scene's
+ * light). Exactly U when a is zero. */
+static vec3_t rad__shot_u(const rad_scene_t *rs, const rad_state_t *st, vec3_t a, int i)
+{
+    vec3_t u = st->unshot[i];
+    if ((a.x == 0 && a.y == 0 && a.z == 0) || !(u.x + u.y + u.z > 0))
+        return u;
+    vec3_t rho = rad__mat(rs, i)->kd;
+    return v3(u.x + rho.x * fmax(0, fmin(a.x, u.x)), u.y + rho.y * fmax(0, fmin(a.y, u.y)),
+              u.z + rho.z * fmax(0, fmin(a.z, u.z)));
+}
+
+/* The overshooting ambient of st: the area-weighted mean of the positive
+ * unshot radiance, per channel. */
+static vec3_t rad__ambient(const rad_scene_t *rs, const rad_state_t *st)
+{
+    vec3_t sum = v3(0, 0, 0);
+    double area = 0;
+    for (int i = 0; i < st->npatches; i++) {
+        vec3_t u = st->unshot[i];
+        double A = rs->ps->p[i].area;
+        sum = v3_add(sum, v3(fmax(u.x, 0) * A, fmax(u.y, 0) * A, fmax(u.z, 0) * A));
+        area += A;
+    }
+    return area > 0 ? v3_scale(sum, 1 / area) : sum;
 }
 
 int rad_select(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o, int *out)
@@ -380,7 +418,7 @@ int rad_select(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o
          * to RAD__AUTO_CAP of them at once. */
         double pmax = 0;
         for (int i = 0; i < rs->ps->n; i++) {
-            double p = rad__power(rs, st, i);
+            double p = rad__power(rs, st, i, o->overshoot);
             if (p > pmax)
                 pmax = p;
         }
@@ -399,7 +437,7 @@ int rad_select(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o
     for (int l = 0; l < rs->nleaves; l++) {
         int m = 0;
         for (int i = rs->ps->leaf_first[l]; i < rs->ps->leaf_first[l + 1]; i++) {
-            double p = rad__power(rs, st, i);
+            double p = rad__power(rs, st, i, o->overshoot);
             if (!(p > 0) || p < pfloor)
                 continue;
             /* Insert keeping bp descending; equal powers keep index order
@@ -429,8 +467,12 @@ int rad_delta_exp(const rad_scene_t *rs, const rad_state_t *st)
 {
     double bound = 0;
     for (int i = 0; i < st->npatches; i++) {
+        /* |u|: overshooting leaves negative unshot, shot like the rest.
+         * An overshooting shooter sends at most 2|U| (rad__shot_u), and
+         * a receiver gets f <= 1 of each shooter, so its sum stays below
+         * 2 x 2^62 = 2^63: the headroom the bound keeps covers it. */
         vec3_t u = st->unshot[i];
-        bound += fmax(u.x, fmax(u.y, u.z));
+        bound += fmax(fabs(u.x), fmax(fabs(u.y), fabs(u.z)));
     }
     for (int l = 0; l < st->nlights; l++)
         if (!st->light_shot[l])
@@ -466,6 +508,12 @@ void rad_delta_free(rad_delta_t *d)
     free(d);
 }
 
+/* Bitwise equality of two vectors (the ambient deltas must agree on). */
+static int rad__eq_bits(vec3_t a, vec3_t b)
+{
+    return memcmp(&a, &b, sizeof a) == 0;
+}
+
 static void rad__delta_add_shooters(rad_delta_t *d, const int *ids, int n)
 {
     rb_grow(&d->shooters, &d->cap_shooters, d->nshooters + n, sizeof *d->shooters);
@@ -477,6 +525,11 @@ int rad_delta_merge(rad_delta_t *dst, const rad_delta_t *src)
 {
     if (dst->iteration != src->iteration || dst->exp != src->exp || dst->npatches != src->npatches)
         return RB_EINVAL;
+    /* Overshooting: both shot with the same ambient (or one shot nothing). */
+    if (dst->nshooters && src->nshooters && !rad__eq_bits(dst->ambient, src->ambient))
+        return RB_EINVAL;
+    if (!dst->nshooters)
+        dst->ambient = src->ambient;
     for (size_t i = 0; i < (size_t)dst->npatches * 3; i++)
         dst->acc[i] += src->acc[i];
     rad__delta_add_shooters(dst, src->shooters, src->nshooters);
@@ -697,6 +750,12 @@ typedef struct rad__shoot {
     rad__scratch_t **scratch;
 } rad__shoot_t;
 
+/* floor(x) as an int64 (x within range): truncation when x >= 0. */
+static inline int64_t rad__floor64(double x)
+{
+    return x >= 0 ? (int64_t)x : (int64_t)floor(x);
+}
+
 /* Add floor(v * scale) per channel to receiver r (mode 0), or the
  * correction floor(c v scale) - floor(v scale) (mode 1). */
 static void rad__add(rad__shoot_t *sh, int r, vec3_t v, int mode, double c)
@@ -704,11 +763,12 @@ static void rad__add(rad__shoot_t *sh, int r, vec3_t v, int mode, double c)
     double a[3] = {v.x * sh->scale, v.y * sh->scale, v.z * sh->scale};
     int64_t *acc = &sh->d->acc[3 * (size_t)r];
     for (int k = 0; k < 3; k++) {
-        /* a >= 0 (unshot and f are), so truncation is floor. */
-        assert(a[k] >= 0);
-        int64_t q = (int64_t)a[k];
+        /* a >= 0 (unshot and f are) unless overshooting left negative
+         * unshot: truncation is floor for the former, which keeps every
+         * path of the non-overshooting solve as it was. */
+        int64_t q = rad__floor64(a[k]);
         if (mode)
-            q = (int64_t)(a[k] * c) - q;
+            q = rad__floor64(a[k] * c) - q;
         acc[k] += q; /* only this window's thread writes r (rad__task) */
     }
 }
@@ -820,7 +880,7 @@ static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int s, int 
     const patch_set_t *ps = rs->ps;
     const patch_t *P = &ps->p[s];
     const vec3_t *pts = &ps->pts[P->first];
-    vec3_t u = sh->st->unshot[s];
+    vec3_t u = rad__shot_u(rs, sh->st, sh->d->ambient, s);
     int area = sh->o->ff == RAD_FF_AREA;
     int nsamp = area ? sh->o->vis_rays : 1;
     if (area) {
@@ -1006,6 +1066,15 @@ int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o,
     }
     if (n == 0)
         return 0;
+    if (o->overshoot) {
+        /* Every delta of an iteration must shoot with the same ambient. */
+        vec3_t a = rad__ambient(rs, st);
+        if (d->nshooters && !rad__eq_bits(a, d->ambient))
+            return RB_EINVAL;
+        d->ambient = a;
+    } else if (d->nshooters && !rad__eq_bits(v3(0, 0, 0), d->ambient)) {
+        return RB_EINVAL;
+    }
     rad__shoot_t sh = {rs, st, o, ids, d, ldexp(1.0, d->exp), NULL, NULL, NULL, NULL, NULL, 0, NULL};
     /* Tasks: (shooter, slice), shooters in the order given. */
     int ntasks = 0, cap = 0;
@@ -1111,10 +1180,14 @@ int rad_apply(const rad_scene_t *rs, rad_state_t *st, const rad_delta_t *d)
     for (int i = 0; i < n; i++) {
         int id = ids[i];
         if (id >= 0) {
-            vec3_t p = v3_scale(st->unshot[id], M_PI * ps->p[id].area);
+            /* u: what it sent; overshooting leaves U - u (negative). */
+            vec3_t u = rad__shot_u(rs, st, d->ambient, id);
+            vec3_t p = v3_scale(u, M_PI * ps->p[id].area);
             shot = v3_add(shot, p);
             st->unshot_power = v3_sub(st->unshot_power, p);
-            st->unshot[id] = v3(0, 0, 0);
+            st->unshot[id] = rad__eq_bits(u, st->unshot[id]) ? v3(0, 0, 0) : v3_sub(st->unshot[id], u);
+            if (st->unshot[id].x < 0 || st->unshot[id].y < 0 || st->unshot[id].z < 0)
+                st->overshot = 1;
         } else {
             int l = RAD_ID_LIGHT(id);
             vec3_t p = v3_scale(rs->s->lights[l].intensity, 4 * M_PI);
@@ -1135,6 +1208,8 @@ int rad_apply(const rad_scene_t *rs, rad_state_t *st, const rad_delta_t *d)
         vec3_t refl = v3_mul(rho, q);
         vec3_t u0 = st->unshot[i], u1 = v3_add(u0, refl);
         st->unshot[i] = u1;
+        if (u1.x < 0 || u1.y < 0 || u1.z < 0)
+            st->overshot = 1;
         st->radiance[i] = v3_add(st->radiance[i], refl);
         vec3_t in = v3_scale(q, pa), kept = v3_scale(v3_sub(u1, u0), pa);
         delivered = v3_add(delivered, in);
@@ -1147,6 +1222,21 @@ int rad_apply(const rad_scene_t *rs, rad_state_t *st, const rad_delta_t *d)
     st->shot = v3_add(st->shot, shot);
     st->rays += d->rays;
     st->iteration++;
+    if (st->overshot) {
+        /* The residual then counts |unshot|: positive and negative
+         * unshot cancel in unshot_power. */
+        double ua = 0;
+        for (int i = 0; i < st->npatches; i++) {
+            vec3_t u = st->unshot[i];
+            ua += M_PI * ps->p[i].area * (fabs(u.x) + fabs(u.y) + fabs(u.z));
+        }
+        for (int l = 0; l < st->nlights; l++)
+            if (!st->light_shot[l]) {
+                vec3_t I = rs->s->lights[l].intensity;
+                ua += 4 * M_PI * (fabs(I.x) + fabs(I.y) + fabs(I.z));
+            }
+        st->unshot_abs = ua;
+    }
     return 0;
 }
 

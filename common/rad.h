@@ -95,6 +95,15 @@ typedef struct rad_opts {
     rad_clamp_t clamp;        /* default RAD_CLAMP_AUTO */
     int no_pvs;               /* 1: every leaf sees every leaf (same answer, slower) */
     uint64_t seed;            /* the random numbers' job seed */
+    /* 1: overshooting (Feda & Purgathofer): a patch shooter sends its
+     * unshot U plus rho x min(U, the scene's mean unshot) per channel, an
+     * estimate of the light it will get back; what it sent beyond U stays
+     * as negative unshot and is shot back later (shooters are then chosen
+     * by |unshot| and the residual counts |unshot|). Needs the whole state
+     * in rad_shoot (the ambient is a mean over every patch), so the
+     * service does not carry it yet. Default 0: off, and with it off every
+     * result is the same bits as without the option. */
+    int overshoot;
 } rad_opts_t;
 
 /* The defaults: area method, 4 rays, shooters per leaf auto, all cores,
@@ -143,13 +152,18 @@ typedef struct rad_state {
     vec3_t escaped;      /* shot minus delivered: reached no patch, net of
                           * what the estimates over-count, which is at most
                           * a tenth of what was shot (see rad.c) */
+    int overshot;        /* 1 once some patch's unshot went negative
+                          * (overshooting only) */
+    double unshot_abs;   /* while overshot: sum over channels of pi |U| A
+                          * plus the unshot lights, what rad_residual uses */
 } rad_state_t;
 
 /* A state before any iteration: radiance = unshot = Ke. */
 rad_state_t *rad_state_new(const rad_scene_t *rs);
 void rad_state_free(rad_state_t *st);
 
-/* unshot / emitted summed over channels (0 when nothing is emitted). */
+/* unshot / emitted summed over channels (0 when nothing is emitted);
+ * once st->overshot, |unshot| / emitted. */
 double rad_residual(const rad_state_t *st);
 
 /* Patch i's radiance as RGB doubles (for lightmap writers). */
@@ -172,6 +186,11 @@ typedef struct rad_delta {
     int *shooters;       /* the ids shot, in the order added */
     int nshooters, cap_shooters;
     uint64_t rays;
+    /* Overshooting (rad_opts_t.overshoot): the scene's mean unshot
+     * radiance per channel when the shooters shot, from which each shot's
+     * overshoot follows; all zero otherwise. A function of the state, so
+     * deltas of one iteration agree on it (rad_delta_merge checks). */
+    vec3_t ambient;
 } rad_delta_t;
 
 /* The shooters of the next iteration into out (capacity
