@@ -5,6 +5,8 @@
 #   make test SANITIZE=1   the same suite under ASan + UBSan (build/asan/)
 #   make sample     inspect and bake the bundled sample scene into build/sample/
 #   make bench      the benchmark (table on stdout, CSV in build/bench/)
+#   make chart      the speed/accuracy sweep: build/chart/{sweep.csv,*.png} (~15 min;
+#                   QUICK=1: ~2 min); docs/accuracy.md reads the charts
 #   make fuzz       build the libFuzzer target for the OBJ loader (clang)
 #   make fuzz-wire  build the libFuzzer target for the frame reader + decoder (clang)
 #   make deps       install missing Debian packages (as root)
@@ -18,7 +20,7 @@ OPT      ?= -O2
 EMBREE   ?= $(shell printf '\043include <embree3/rtcore.h>\n' | $(CC) -E -x c - >/dev/null 2>&1 && echo 1 || echo 0)
 
 DEB_PKGS := build-essential pkg-config libuv1-dev libprotobuf-c-dev protobuf-c-compiler \
-            libsqlite3-dev libpng-dev libsodium-dev libembree-dev clang libclang-rt-dev
+            libsqlite3-dev libpng-dev libsodium-dev libembree-dev clang libclang-rt-dev gnuplot-nox
 
 ifeq ($(SANITIZE),1)
 O        ?= build/asan
@@ -63,7 +65,7 @@ TOOLS_OBJ  := $(call obj,$(TOOLS_SRC))
 LIBRB      := $(O)/librbcommon.a
 LIBSERVER  := $(O)/libradserver.a
 
-BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-pathtrace $(O)/radbake-bench $(O)/tests \
+BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-pathtrace $(O)/radbake-chart $(O)/radbake-bench $(O)/tests \
         $(O)/librbproto.a $(LIBSERVER)
 
 # The wire messages: generated into build/proto at build time, never committed.
@@ -77,7 +79,7 @@ WIRE_OBJ  := $(call obj,$(WIRE_SRC))
 LIBPROTO  := $(O)/librbproto.a
 
 # ---- targets ----------------------------------------------------------------
-.PHONY: all test sample bench fuzz fuzz-wire deps check-deps clean
+.PHONY: all test sample bench chart fuzz fuzz-wire deps check-deps clean
 all: $(BINS)
 
 $(O)/obj/%.o: %.c
@@ -124,6 +126,9 @@ $(O)/radbake-genlevel: $(call obj,tools/genlevel-main.c) $(LIBRB)
 $(O)/radbake-pathtrace: $(call obj,tools/pathtrace-main.c) $(LIBRB)
 	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
 
+$(O)/radbake-chart: $(call obj,tools/chart-main.c) $(LIBRB)
+	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
+
 $(O)/radbake-bench: $(call obj,$(BENCH_SRC)) $(LIBRB)
 	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
 
@@ -152,6 +157,18 @@ bench:
 	@$(MAKE) --no-print-directory all
 	@mkdir -p build/bench
 	$(O)/radbake-bench --csv build/bench/geometry.csv $(BENCH_ARGS)
+
+# The speed/accuracy sweep (tools/chart-main.c) and its charts (tools/chart.gp).
+# References are cached in build/chart/ref/ (rm it to recompute them).
+# QUICK=1: fewer settings, coarser references, for CI.
+CHART_DIR := build/chart
+chart:
+	@$(MAKE) --no-print-directory check-deps
+	@$(MAKE) --no-print-directory all
+	@mkdir -p $(CHART_DIR)
+	$(O)/radbake-chart --out $(CHART_DIR) $(if $(filter 1,$(QUICK)),--quick) $(CHART_ARGS)
+	gnuplot -e "dir='$(CHART_DIR)'" tools/chart.gp
+	@echo "charts: $(CHART_DIR)/speed-accuracy.png $(CHART_DIR)/convergence.png (docs/ holds the committed copies)"
 
 # libFuzzer build of the OBJ loader: build/fuzz/fuzz-obj tests/corpus/obj
 fuzz:

@@ -1,0 +1,568 @@
+/*
+ * chart-main.c - radbake-chart: the speed/accuracy sweep of `make chart`.
+ *
+ *     radbake-chart [--quick] [--out DIR] [--threads N] [--scene NAME]
+ *
+ * Per bench scene (the Cornell box, a generated 4 x 3 room level, a
+ * closed furnace room at rho 0.95), a reference independent of the
+ * method measured:
+ *
+ *   furnace  the closed form e / (1 - rho) on every patch;
+ *   others   a converged fine solution (patches half the default size,
+ *            16 visibility rays, threshold 1e-6; --quick: the default
+ *            size, 8 rays, 1e-5), computed once and cached under
+ *            DIR/ref/ keyed by its settings;
+ *   cornell  also the path tracer's face means (pt_estimate), written
+ *            beside the converged radiosity's with the tracer's standard
+ *            error (DIR/cornell-pathtrace.csv).
+ *
+ * Then the sweep: every combination of form factor (area, point),
+ * overshooting (off, on), visibility rays (area: 1, 4, 16) and patch size
+ * (2, 1.4, 1, 0.7 x the default, the furnace's twice that; --quick 2, 1),
+ * and at the defaults
+ * otherwise one setting changed at a time: PVS off, each other trace
+ * backend (brute force on the Cornell box only, not --quick), one
+ * thread, shooters per leaf 4, 1, 16 (--quick: 4). A run is solved to the
+ * smallest threshold (1e-4; --quick 1e-3) and a row is written each time
+ * the residual first falls below 1e-1, 1e-2, 1e-3, 1e-4: rad_solve stops
+ * at exactly that state when given that threshold, so each row is the run
+ * with that threshold. Its time is the setup (BSP, portals, PVS, patches,
+ * tracer) plus the solve up to that iteration, less the time the chart
+ * spent measuring errors. Rays, iterations, errors (tools/chart.h) and the
+ * peak resident memory of the run are recorded.
+ *
+ * The runs at default size and rays of each method also record residual
+ * and true error after every iteration (DIR/convergence.csv). The Pareto
+ * front of (time, RMS error) per scene goes to DIR/front.csv and a summary
+ * (default, fastest, most accurate) to stdout.
+ *
+ * Runs are capped (--quick 20 s, else 120 s of solve each): a capped run
+ * has rows only for the thresholds it reached.
+ */
+#include "chart.h"
+#include "genlevel.h"
+#include "obj.h"
+#include "pathtrace.h"
+
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+
+#define NTHRESH 4
+static const double THRESH[NTHRESH] = {1e-1, 1e-2, 1e-3, 1e-4};
+
+typedef struct cfg {
+    rad_ff_t ff;
+    int overshoot;
+    int vis_rays;
+    double size;        /* x the default patch size */
+    int pvs;
+    trace_backend_t be;
+    int threads;
+    int spl;            /* shooters per leaf */
+    const char *vary;   /* what this run changes from its method's grid ("" for grid runs) */
+} cfg_t;
+
+typedef struct scene_def {
+    const char *name;
+    scene_t *(*make)(const char *src);
+    int closed_form;    /* reference: rho/e of the furnace */
+    double base;        /* patch sizes are this x the sweep's factors x the default */
+} scene_def_t;
+
+static scene_t *make_cornell(const char *src)
+{
+    char path[4096];
+    snprintf(path, sizeof path, "%s/scenes/cornell/CornellBox-Original.obj", src);
+    scene_t *s = scene_new();
+    rb_err_t err = {{0}};
+    if (obj_load(s, path, &err) < 0) {
+        fprintf(stderr, "radbake-chart: %s\n", err.msg);
+        exit(1);
+    }
+    return s;
+}
+
+static scene_t *make_level(const char *src)
+{
+    scene_t *s = scene_new();
+    rb_err_t err = {{0}};
+    genlevel_opts_t go = {.rooms_x = 4, .rooms_y = 3, .seed = 1};
+    if (genlevel_build(s, &go, &err) < 0) {
+        fprintf(stderr, "radbake-chart: %s\n", err.msg);
+        exit(1);
+    }
+    return s;
+}
+
+#define FURNACE_RHO 0.95
+#define FURNACE_E 1.0
+
+static scene_t *make_furnace(const char *src)
+{
+    return chart_scene_furnace(FURNACE_RHO, FURNACE_E);
+}
+
+static const scene_def_t SCENES[] = {
+    {"cornell", make_cornell, 0, 1},
+    {"level", make_level, 0, 1},
+    /* twice the default patch size: the answer is uniform, and at rho 0.95
+     * a default-size solve to 1e-4 alone takes minutes */
+    {"furnace", make_furnace, 1, 2},
+};
+#define NSCENES ((int)(sizeof SCENES / sizeof SCENES[0]))
+
+/* ---- the output ------------------------------------------------------------ */
+
+typedef struct row {
+    int scene;
+    char method[32];
+    cfg_t c;
+    double threshold, time, setup, rays, residual;
+    int patches, iterations;
+    chart_err_t e;
+    double balance, escaped;
+    double peak_mb;
+    int is_default;
+} row_t;
+
+typedef struct chart {
+    int quick;
+    const char *out, *src;
+    int threads;
+    row_t *rows;
+    int nrows, cap;
+    FILE *conv;
+    const char *only;
+} chart_t;
+
+static const char *method_name(const cfg_t *c, char *buf, size_t n)
+{
+    snprintf(buf, n, "%s%s", c->ff == RAD_FF_AREA ? "area" : "point", c->overshoot ? "+overshoot" : "");
+    return buf;
+}
+
+static void die(const char *what, const rb_err_t *err)
+{
+    fprintf(stderr, "radbake-chart: %s: %s\n", what, err ? err->msg : strerror(errno));
+    exit(1);
+}
+
+/* ---- one run ------------------------------------------------------------------ */
+
+typedef struct run {
+    chart_t *ch;
+    int scene;
+    const cfg_t *c;
+    chart_bake_t *k;
+    const rad_state_t *st;
+    const vec3_t *ref;     /* per patch of k->ps */
+    double measure_s;      /* time spent measuring, subtracted */
+    double cap_s;
+    int next;              /* next threshold to record */
+    int record;            /* write the convergence curve */
+    int is_default;
+    char method[32];
+} run_t;
+
+static void run_row(run_t *r, double threshold, double elapsed)
+{
+    chart_t *ch = r->ch;
+    rb_grow(&ch->rows, &ch->cap, ch->nrows + 1, sizeof *ch->rows);
+    row_t *w = &ch->rows[ch->nrows++];
+    memset(w, 0, sizeof *w);
+    w->scene = r->scene;
+    snprintf(w->method, sizeof w->method, "%s", r->method);
+    w->c = *r->c;
+    w->threshold = threshold;
+    w->time = r->k->setup_s + elapsed;
+    w->setup = r->k->setup_s;
+    w->rays = (double)r->st->rays;
+    w->residual = rad_residual(r->st);
+    w->patches = r->k->ps->n;
+    w->iterations = r->st->iteration;
+    chart_errors(r->k->s, r->k->ps, r->st->radiance, r->ref, &w->e);
+    w->balance = chart_balance_error(r->st);
+    vec3_t x = r->st->escaped, e = r->st->emitted;
+    w->escaped = (x.x + x.y + x.z) / (e.x + e.y + e.z);
+    w->peak_mb = (double)chart_peak_rss() / (1 << 20);
+    w->is_default = r->is_default && threshold == rad_opts_default().threshold;
+}
+
+static int run_progress(void *ud, int iteration, double residual, uint64_t rays, double elapsed)
+{
+    run_t *r = ud;
+    double t0 = rb_now();
+    double solve = elapsed - r->measure_s;
+    while (r->next < NTHRESH && residual < THRESH[r->next] && THRESH[r->next] >= (r->ch->quick ? 1e-3 : 1e-4))
+        run_row(r, THRESH[r->next++], solve);
+    if (r->record) {
+        chart_err_t e;
+        chart_errors(r->k->s, r->k->ps, r->st->radiance, r->ref, &e);
+        fprintf(r->ch->conv, "%s,%s,%d,%.6g,%.6g,%.6g,%.6g\n", SCENES[r->scene].name, r->method, iteration,
+                r->k->setup_s + solve, residual, e.rms, (double)rays);
+    }
+    r->measure_s += rb_now() - t0;
+    return solve > r->cap_s;
+}
+
+/* The reference per patch of k->ps. */
+typedef struct reference {
+    patch_set_t *ps;   /* the fine patching (NULL: closed form) */
+    vec3_t *L;
+    chart_bake_t k;    /* what ps belongs to */
+} reference_t;
+
+static void run_one(chart_t *ch, int si, const cfg_t *c, const reference_t *ref, int record, int is_default)
+{
+    rb_err_t err = {{0}};
+    chart_peak_reset();
+    chart_bake_t k;
+    if (chart_bake_open(&k, SCENES[si].make(ch->src), c->size * SCENES[si].base, c->pvs, c->be, &err) < 0)
+        die(SCENES[si].name, &err);
+    vec3_t *rv = rb_malloc((size_t)RB_MAX(k.ps->n, 1) * sizeof *rv);
+    if (ref->ps)
+        chart_resample(k.ps, ref->ps, ref->L, rv);
+    else
+        for (int i = 0; i < k.ps->n; i++)
+            rv[i] = v3_scale(v3(1, 1, 1), FURNACE_E / (1 - FURNACE_RHO));
+    rad_opts_t o = rad_opts_default();
+    o.ff = c->ff;
+    o.overshoot = c->overshoot;
+    o.vis_rays = c->vis_rays;
+    o.no_pvs = !c->pvs;
+    o.threads = c->threads;
+    o.shooters_per_leaf = c->spl;
+    o.threshold = ch->quick ? 1e-3 : 1e-4;
+    rad_state_t *st = rad_state_new(k.rs);
+    run_t r = {ch, si, c, &k, st, rv, 0, ch->quick ? 20 : 120, 0, record, is_default, {0}};
+    method_name(c, r.method, sizeof r.method);
+    double t0 = rb_now();
+    int why = rad_solve(k.rs, st, &o, run_progress, &r);
+    double wall = rb_now() - t0;
+    fprintf(stderr, "  %-8s %-16s rays %2d size x%-4g pvs %d %-6s thr %d spl %2d %-10s %6d patches %6d it  %7.2f s%s\n",
+            SCENES[si].name, r.method, c->vis_rays, c->size * SCENES[si].base, c->pvs, trace_backend_name(c->be), c->threads, c->spl,
+            c->vary, k.ps->n, st->iteration, wall, why == RAD_STOPPED ? "  (capped)" : "");
+    rad_state_free(st);
+    free(rv);
+    chart_bake_close(&k);
+}
+
+/* ---- references ------------------------------------------------------------------ */
+
+static void ref_build(chart_t *ch, int si, reference_t *ref)
+{
+    memset(ref, 0, sizeof *ref);
+    if (SCENES[si].closed_form)
+        return;
+    double size = ch->quick ? 1.0 : 0.5, thr = ch->quick ? 1e-5 : 1e-6;
+    int rays = ch->quick ? 8 : 16;
+    rb_err_t err = {{0}};
+    if (chart_bake_open(&ref->k, SCENES[si].make(ch->src), size * SCENES[si].base, 1, trace_default_backend(), &err) < 0)
+        die(SCENES[si].name, &err);
+    ref->ps = ref->k.ps;
+    ref->L = rb_malloc((size_t)RB_MAX(ref->ps->n, 1) * sizeof *ref->L);
+    char path[4096];
+    snprintf(path, sizeof path, "%s/ref/%s-s%g-r%d-t%g.bin", ch->out, SCENES[si].name, size, rays, thr);
+    if (chart_ref_load(path, ref->ps, ref->L, &err) == 0) {
+        fprintf(stderr, "  %s: reference from %s (%d patches)\n", SCENES[si].name, path, ref->ps->n);
+        return;
+    }
+    double t0 = rb_now();
+    rad_opts_t o = rad_opts_default();
+    o.vis_rays = rays;
+    o.threshold = thr;
+    o.threads = ch->threads;
+    rad_state_t *st = rad_state_new(ref->k.rs);
+    int why = rad_solve(ref->k.rs, st, &o, NULL, NULL);
+    memcpy(ref->L, st->radiance, (size_t)ref->ps->n * sizeof *ref->L);
+    fprintf(stderr, "  %s: reference %d patches, %d iterations, residual %.2e, %.1f s%s -> %s\n", SCENES[si].name,
+            ref->ps->n, st->iteration, rad_residual(st), rb_now() - t0, why == RAD_CONVERGED ? "" : " (NOT converged)",
+            path);
+    rad_state_free(st);
+    if (chart_ref_save(path, ref->ps, ref->L, &err) < 0)
+        die("reference", &err);
+}
+
+static void ref_free(reference_t *ref)
+{
+    free(ref->L);
+    if (ref->ps)
+        chart_bake_close(&ref->k);
+}
+
+/* The Cornell box: the converged reference's face means against the path
+ * tracer's, with its standard error. */
+static void cornell_pathtrace(chart_t *ch, const reference_t *ref)
+{
+    const scene_t *s = ref->k.s;
+    rb_err_t err = {{0}};
+    int *group = rb_malloc((size_t)s->npolys * sizeof *group);
+    int ng = pt_groups_by_face(s, group);
+    vec3_t *sum = rb_calloc((size_t)ng, sizeof *sum);
+    double *area = rb_calloc((size_t)ng, sizeof *area);
+    for (int i = 0; i < ref->ps->n; i++) {
+        int g = group[ref->ps->p[i].poly];
+        sum[g] = v3_add(sum[g], v3_scale(ref->L[i], ref->ps->p[i].area));
+        area[g] += ref->ps->p[i].area;
+    }
+    pt_opts_t o = pt_opts_default();
+    o.samples = ch->quick ? 1 << 14 : 1 << 18;
+    o.threads = ch->threads;
+    o.seed = 11;
+    pt_result_t *res = rb_calloc((size_t)ng, sizeof *res);
+    double t0 = rb_now();
+    if (pt_estimate(s, ref->k.t, group, ng, &o, res, &err) < 0)
+        die("pathtrace", &err);
+    char path[4096];
+    snprintf(path, sizeof path, "%s/cornell-pathtrace.csv", ch->out);
+    FILE *f = fopen(path, "w");
+    if (!f)
+        die(path, NULL);
+    fprintf(f, "face,material,radiosity,pathtrace,se,diff_in_se,rel_diff\n");
+    int within = 0, faces = 0;
+    double worst = 0;
+    for (int g = 0; g < ng; g++) {
+        if (!res[g].samples)
+            continue;
+        int poly = 0;
+        while (group[poly] != g)
+            poly++;
+        double r = chart_grey(sum[g]) / area[g], p = chart_grey(res[g].mean), se = chart_grey(res[g].se);
+        double z = se > 0 ? (r - p) / se : 0;
+        faces++;
+        within += fabs(z) <= 3;
+        worst = fmax(worst, fabs(z));
+        fprintf(f, "%d,%s,%.6g,%.6g,%.3g,%.2f,%.4f\n", g, s->mats[s->polys[poly].material].name, r, p, se, z,
+                p != 0 ? r / p - 1 : 0);
+    }
+    fclose(f);
+    fprintf(stderr, "  cornell: path tracer %d samples per face, %.1f s: %d of %d faces within 3 se of the reference "
+                    "(worst %.1f se) -> %s\n",
+            o.samples, rb_now() - t0, within, faces, worst, path);
+    free(res);
+    free(sum);
+    free(area);
+    free(group);
+}
+
+/* ---- the sweep ------------------------------------------------------------------------ */
+
+static cfg_t cfg_default(void)
+{
+    rad_opts_t o = rad_opts_default();
+    cfg_t c = {o.ff, o.overshoot, o.vis_rays, 1.0, !o.no_pvs, trace_default_backend(), o.threads,
+               o.shooters_per_leaf, ""};
+    return c;
+}
+
+static void sweep_scene(chart_t *ch, int si)
+{
+    reference_t ref;
+    ref_build(ch, si, &ref);
+    if (!strcmp(SCENES[si].name, "cornell"))
+        cornell_pathtrace(ch, &ref);
+    static const double sizes_full[] = {2, 1.4, 1, 0.7}, sizes_quick[] = {2, 1};
+    static const int rays_full[] = {1, 4, 16}, rays_quick[] = {1, 4};
+    const double *sizes = ch->quick ? sizes_quick : sizes_full;
+    const int *rays = ch->quick ? rays_quick : rays_full;
+    int nsizes = ch->quick ? 2 : 4, nrays = ch->quick ? 2 : 3;
+    cfg_t d = cfg_default();
+    d.threads = ch->threads;
+    for (int ff = 0; ff < 2; ff++)
+        for (int os = 0; os < 2; os++)
+            for (int ri = 0; ri < (ff == RAD_FF_AREA ? nrays : 1); ri++)
+                for (int zi = 0; zi < nsizes; zi++) {
+                    cfg_t c = d;
+                    c.ff = ff ? RAD_FF_POINT : RAD_FF_AREA;
+                    c.overshoot = os;
+                    /* the point method traces one ray per pair whatever vis_rays is
+                     * (vis_rays still counts for point lights: left at the default) */
+                    c.vis_rays = c.ff == RAD_FF_AREA ? rays[ri] : d.vis_rays;
+                    c.size = sizes[zi];
+                    int at_default = c.size == 1 && c.vis_rays == d.vis_rays;
+                    run_one(ch, si, &c, &ref, at_default, at_default && c.ff == d.ff && !os);
+                }
+    /* One setting at a time, at the defaults. */
+    cfg_t c = d;
+    c.pvs = 0, c.vary = "no-pvs";
+    run_one(ch, si, &c, &ref, 0, 0);
+    for (int be = 0; be < 3; be++) {
+        if ((trace_backend_t)be == d.be || !trace_available((trace_backend_t)be))
+            continue;
+        /* brute force is linear in the polygons per ray: the Cornell box only */
+        if ((trace_backend_t)be == TRACE_BRUTE && (ch->quick || strcmp(SCENES[si].name, "cornell")))
+            continue;
+        c = d, c.be = (trace_backend_t)be, c.vary = trace_backend_name(c.be);
+        run_one(ch, si, &c, &ref, 0, 0);
+    }
+    if (d.threads != 1) {
+        c = d, c.threads = 1, c.vary = "threads-1";
+        run_one(ch, si, &c, &ref, 0, 0);
+    }
+    static const int spl[] = {4, 1, 16};
+    for (int k = 0; k < (ch->quick ? 1 : 3); k++) {
+        c = d, c.spl = spl[k];
+        static char names[3][16];
+        snprintf(names[k], sizeof names[k], "spl-%d", spl[k]);
+        c.vary = names[k];
+        run_one(ch, si, &c, &ref, 0, 0);
+    }
+    ref_free(&ref);
+}
+
+/* ---- writing ---------------------------------------------------------------------------- */
+
+static void write_sweep(chart_t *ch)
+{
+    char path[4096];
+    snprintf(path, sizeof path, "%s/sweep.csv", ch->out);
+    FILE *f = fopen(path, "w");
+    if (!f)
+        die(path, NULL);
+    fprintf(f, "scene,method,ff,overshoot,vis_rays,patch_factor,pvs,trace,threads,shooters_per_leaf,vary,threshold,"
+               "time_s,setup_s,rays,patches,iterations,residual,rms,max,face_rms,face_max,balance,escaped,peak_mb,"
+               "is_default,on_front\n");
+    int *front = rb_calloc((size_t)RB_MAX(ch->nrows, 1), sizeof *front);
+    double *t = rb_malloc((size_t)RB_MAX(ch->nrows, 1) * sizeof *t);
+    double *e = rb_malloc((size_t)RB_MAX(ch->nrows, 1) * sizeof *e);
+    for (int si = 0; si < NSCENES; si++) {
+        int n = 0;
+        int *idx = rb_malloc((size_t)RB_MAX(ch->nrows, 1) * sizeof *idx);
+        for (int i = 0; i < ch->nrows; i++)
+            if (ch->rows[i].scene == si) {
+                idx[n] = i;
+                t[n] = ch->rows[i].time;
+                e[n] = ch->rows[i].e.rms;
+                n++;
+            }
+        int *fr = rb_calloc((size_t)RB_MAX(n, 1), sizeof *fr);
+        chart_pareto(n, t, e, fr);
+        for (int j = 0; j < n; j++)
+            front[idx[j]] = fr[j];
+        free(fr);
+        free(idx);
+    }
+    char sp[32];
+    for (int i = 0; i < ch->nrows; i++) {
+        const row_t *w = &ch->rows[i];
+        if (w->c.spl == RAD_SHOOTERS_AUTO)
+            snprintf(sp, sizeof sp, "auto");
+        else
+            snprintf(sp, sizeof sp, "%d", w->c.spl);
+        fprintf(f, "%s,%s,%s,%d,%d,%g,%d,%s,%d,%s,%s,%g,%.6g,%.6g,%.0f,%d,%d,%.4g,%.6g,%.6g,%.6g,%.6g,%.3g,%.4g,%.1f,%d,%d\n",
+                SCENES[w->scene].name, w->method, w->c.ff == RAD_FF_AREA ? "area" : "point", w->c.overshoot,
+                w->c.vis_rays, w->c.size * SCENES[w->scene].base, w->c.pvs, trace_backend_name(w->c.be), w->c.threads, sp,
+                w->c.vary[0] ? w->c.vary : "-", w->threshold, w->time, w->setup, w->rays, w->patches, w->iterations,
+                w->residual, w->e.rms, w->e.max, w->e.face_rms, w->e.face_max, w->balance, w->escaped, w->peak_mb,
+                w->is_default, front[i]);
+    }
+    fclose(f);
+    /* The front, per scene by time, and the summary. */
+    snprintf(path, sizeof path, "%s/front.csv", ch->out);
+    f = fopen(path, "w");
+    if (!f)
+        die(path, NULL);
+    fprintf(f, "scene,time_s,rms,method,vis_rays,patch_factor,threshold,vary\n");
+    printf("%-8s %-10s %9s %9s  %s\n", "scene", "point", "time s", "RMS err", "settings");
+    for (int si = 0; si < NSCENES; si++) {
+        int *ord = rb_malloc((size_t)RB_MAX(ch->nrows, 1) * sizeof *ord), n = 0;
+        for (int i = 0; i < ch->nrows; i++)
+            if (ch->rows[i].scene == si && front[i])
+                ord[n++] = i;
+        for (int a = 1; a < n; a++) /* insertion sort by time */
+            for (int b = a; b > 0 && ch->rows[ord[b]].time < ch->rows[ord[b - 1]].time; b--) {
+                int x = ord[b];
+                ord[b] = ord[b - 1];
+                ord[b - 1] = x;
+            }
+        for (int j = 0; j < n; j++) {
+            const row_t *w = &ch->rows[ord[j]];
+            fprintf(f, "%s,%.6g,%.6g,%s,%d,%g,%g,%s\n", SCENES[si].name, w->time, w->e.rms, w->method, w->c.vis_rays,
+                    w->c.size * SCENES[si].base, w->threshold, w->c.vary[0] ? w->c.vary : "-");
+        }
+        int def = -1;
+        for (int i = 0; i < ch->nrows; i++)
+            if (ch->rows[i].scene == si && ch->rows[i].is_default)
+                def = i;
+        const char *label[3] = {"default", "fastest", "accurate"};
+        int pick[3] = {def, n ? ord[0] : -1, n ? ord[n - 1] : -1};
+        for (int k = 0; k < 3; k++) {
+            if (pick[k] < 0)
+                continue;
+            const row_t *w = &ch->rows[pick[k]];
+            /* how far the default is from the front: the front's best
+             * error at no more time, and its time at no more error */
+            char extra[128] = "";
+            if (k == 0) {
+                double be = INFINITY, bt = INFINITY;
+                for (int j = 0; j < n; j++) {
+                    const row_t *v = &ch->rows[ord[j]];
+                    if (v->time <= w->time)
+                        be = fmin(be, v->e.rms);
+                    if (v->e.rms <= w->e.rms)
+                        bt = fmin(bt, v->time);
+                }
+                snprintf(extra, sizeof extra, "  [front: %.3g err at its time, %.3g s at its error]", be, bt);
+            }
+            printf("%-8s %-10s %9.3f %9.3g  %s rays %d size x%g thr %g %s%s%s\n", SCENES[si].name, label[k], w->time,
+                   w->e.rms, w->method, w->c.vis_rays, w->c.size * SCENES[si].base, w->threshold, w->c.vary[0] ? w->c.vary : "",
+                   front[pick[k]] ? " (on the front)" : "", extra);
+        }
+        free(ord);
+    }
+    fclose(f);
+    free(front);
+    free(t);
+    free(e);
+}
+
+static void usage(void)
+{
+    fprintf(stderr, "usage: radbake-chart [--quick] [--out DIR] [--src DIR] [--threads N] [--scene NAME]\n");
+    exit(2);
+}
+
+int main(int argc, char **argv)
+{
+    chart_t ch = {0};
+    ch.out = "build/chart";
+    ch.src = ".";
+    for (int i = 1; i < argc; i++) {
+        if (!strcmp(argv[i], "--quick"))
+            ch.quick = 1;
+        else if (!strcmp(argv[i], "--out") && i + 1 < argc)
+            ch.out = argv[++i];
+        else if (!strcmp(argv[i], "--src") && i + 1 < argc)
+            ch.src = argv[++i];
+        else if (!strcmp(argv[i], "--threads") && i + 1 < argc)
+            ch.threads = atoi(argv[++i]);
+        else if (!strcmp(argv[i], "--scene") && i + 1 < argc)
+            ch.only = argv[++i];
+        else
+            usage();
+    }
+    char path[4096];
+    snprintf(path, sizeof path, "%s/ref", ch.out);
+    mkdir(ch.out, 0777);
+    mkdir(path, 0777);
+    snprintf(path, sizeof path, "%s/convergence.csv", ch.out);
+    ch.conv = fopen(path, "w");
+    if (!ch.conv)
+        die(path, NULL);
+    fprintf(ch.conv, "scene,method,iteration,time_s,residual,rms,rays\n");
+    double t0 = rb_now();
+    for (int si = 0; si < NSCENES; si++) {
+        if (ch.only && strcmp(ch.only, SCENES[si].name))
+            continue;
+        sweep_scene(&ch, si);
+    }
+    fclose(ch.conv);
+    write_sweep(&ch);
+    fprintf(stderr, "radbake-chart: %d rows in %.0f s -> %s/sweep.csv\n", ch.nrows, rb_now() - t0, ch.out);
+    free(ch.rows);
+    return 0;
+}
