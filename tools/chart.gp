@@ -8,6 +8,8 @@ if (!exists("dir")) dir = 'build/chart'
 set datafile separator ","
 set terminal pngcairo size 1500,500 font ",10" noenhanced
 set logscale xy
+set format x "%g"
+set format y "%g"
 set grid
 set key top right font ",9"
 scenes = "cornell level furnace"
