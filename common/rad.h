@@ -222,7 +222,9 @@ void rad_delta_free(rad_delta_t *d);
 
 /* Shoot: add what the shooters ids[0..n) deliver from st to d. A pure
  * function of (rs, st, o, ids, d->exp) into d that reads of st only the
- * iteration and the shooters' unshot radiance; st is not modified. Uses
+ * iteration and the shooters' unshot radiance (with o->overshoot, every
+ * patch's: d->ambient is their mean; RB_EINVAL if d already holds shots
+ * of another ambient); st is not modified. Uses
  * o->threads threads. d->exp must come from rad_delta_exp of the whole
  * state (else sums may overflow). Returns 0, or RB_EINVAL (nothing added)
  * if d was not made for st's iteration or an id is out of range. */
