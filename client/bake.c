@@ -50,7 +50,10 @@ static void bake__usage(FILE *f)
             "  --exposure STOPS         exposure of lightmap.png and preview.png (default 0)\n"
             "  --camera X,Y,Z,TX,TY,TZ,FOV  preview camera (default: framed on the bounds)\n"
             "  --size WxH               preview size (default 800x600)\n"
-            "  --quiet                  no progress line\n");
+            "  --quiet                  no progress line\n"
+            "  --materials FILE         .map: Kd/Ke by texture name (docs/map.md)\n"
+            "  --entities               .map: bake brush entities (doors, platforms) too\n"
+            "  --allow-leak             .map: bake a level that leaks (the pointfile is still written)\n");
 }
 
 static int bake__parse_double(const char *opt, const char *val, double lo, double hi, double *out)
@@ -70,7 +73,7 @@ static int bake__parse_double(const char *opt, const char *val, double lo, doubl
 static int bake__parse(int argc, char **argv, bake_opts_t *o)
 {
     enum { O_LIGHT = 256, O_PATCH, O_FF, O_VIS, O_THR, O_MAXIT, O_SPL, O_NOPVS, O_THREADS, O_SEED,
-           O_TRACE, O_LUXEL, O_EXPO, O_CAM, O_SIZE, O_QUIET, O_HELP };
+           O_TRACE, O_LUXEL, O_EXPO, O_CAM, O_SIZE, O_QUIET, O_HELP, O_MATS, O_ENTS, O_LEAK };
     static const struct option opts[] = {
         {"light", required_argument, NULL, O_LIGHT},
         {"patch-size", required_argument, NULL, O_PATCH},
@@ -89,6 +92,9 @@ static int bake__parse(int argc, char **argv, bake_opts_t *o)
         {"size", required_argument, NULL, O_SIZE},
         {"quiet", no_argument, NULL, O_QUIET},
         {"help", no_argument, NULL, O_HELP},
+        {"materials", required_argument, NULL, O_MATS},
+        {"entities", no_argument, NULL, O_ENTS},
+        {"allow-leak", no_argument, NULL, O_LEAK},
         {NULL, 0, NULL, 0},
     };
     rb_err_t err;
@@ -198,6 +204,15 @@ static int bake__parse(int argc, char **argv, bake_opts_t *o)
         case O_QUIET:
             o->quiet = 1;
             break;
+        case O_MATS:
+            o->materials = optarg;
+            break;
+        case O_ENTS:
+            o->entities = 1;
+            break;
+        case O_LEAK:
+            o->allow_leak = 1;
+            break;
         case O_HELP:
         case 'h':
             bake__usage(stdout);
@@ -306,7 +321,8 @@ static int bake__run(bake_t *bk)
     const bake_opts_t *o = &bk->opts;
     rb_err_t err = {{0}};
     double t = rb_now();
-    bk->scene = cli_load_scene(o->scene_path, (char **)o->lights, o->nlights, &err);
+    cli_scene_opts_t so = {.materials = o->materials, .entities = o->entities, .allow_leak = o->allow_leak};
+    bk->scene = cli_load_scene_opts(o->scene_path, (char **)o->lights, o->nlights, &so, &err);
     if (!bk->scene) {
         fprintf(stderr, "radbake: %s\n", err.msg);
         return CLI_EXIT_FAIL;

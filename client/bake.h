@@ -30,6 +30,9 @@ typedef struct bake_opts {
     int quiet;
     trace_backend_t trace;
     rad_opts_t rad;
+    const char *materials; /* --materials FILE (.map), or NULL */
+    int entities;          /* --entities */
+    int allow_leak;        /* --allow-leak */
 } bake_opts_t;
 
 typedef struct bake_times {

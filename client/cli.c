@@ -2,6 +2,7 @@
  * cli.c - helpers shared by the radbake subcommands (cli.h).
  */
 #include "cli.h"
+#include "materials.h"
 #include "obj.h"
 
 #include <errno.h>
@@ -19,12 +20,32 @@ static int cli__has_ext(const char *path, const char *ext)
 
 scene_t *cli_load_scene(const char *path, char **light_specs, int nlights, rb_err_t *err)
 {
+    return cli_load_scene_opts(path, light_specs, nlights, NULL, err);
+}
+
+scene_t *cli_load_scene_opts(const char *path, char **light_specs, int nlights, const cli_scene_opts_t *o,
+                             rb_err_t *err)
+{
     scene_t *s = scene_new();
     int rc;
     if (cli__has_ext(path, ".obj")) {
         rc = obj_load(s, path, err);
+    } else if (cli__has_ext(path, ".map")) {
+        materials_t *mats = NULL;
+        rc = o && o->materials ? materials_load(o->materials, &mats, err) : 0;
+        if (rc == 0) {
+            char pts[4096];
+            snprintf(pts, sizeof pts, "%.*s.pts", (int)(strlen(path) - 4), path);
+            map_opts_t mo = {.entities = o ? o->entities : 0,
+                             .allow_leak = o ? o->allow_leak : 0,
+                             .materials = mats,
+                             .pointfile = pts,
+                             .info = o ? o->info : NULL};
+            rc = map_load(s, path, &mo, err);
+        }
+        materials_free(mats);
     } else {
-        rc = rb_err_set(err, RB_EINVAL, "%s: unknown scene format (expected .obj)", path);
+        rc = rb_err_set(err, RB_EINVAL, "%s: unknown scene format (expected .obj or .map)", path);
     }
     for (int i = 0; rc == 0 && i < nlights; i++) {
         scene_light_t l;

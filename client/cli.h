@@ -10,6 +10,7 @@
 
 #include <stdio.h>
 
+#include "mapscene.h"
 #include "scene.h"
 
 #define CLI_EXIT_FAIL 1
@@ -17,9 +18,22 @@
 
 int cmd_inspect(int argc, char **argv);
 
-/* Load the scene at path (by extension: .obj) and add the lights given as
+/* Load the scene at path (by extension: .obj, .map) and add the lights given as
  * --light specs; scene_finish is called. Returns NULL with err set. */
 scene_t *cli_load_scene(const char *path, char **light_specs, int nlights, rb_err_t *err);
+
+/* Options of the level loaders (.map: docs/map.md). */
+typedef struct cli_scene_opts {
+    const char *materials;   /* --materials FILE, or NULL */
+    int entities;            /* --entities: brush entities too */
+    int allow_leak;          /* --allow-leak */
+    map_info_t *info;        /* .map: filled if not NULL (map_info_free) */
+} cli_scene_opts_t;
+
+/* cli_load_scene with loader options (o may be NULL). A .map's leak trail
+ * is written beside it as NAME.pts. */
+scene_t *cli_load_scene_opts(const char *path, char **light_specs, int nlights, const cli_scene_opts_t *o,
+                             rb_err_t *err);
 
 /* Print the scene's warnings to stderr (the first ones, then a count). */
 void cli_print_warnings(const scene_t *s);

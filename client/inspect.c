@@ -12,6 +12,7 @@
 #include <getopt.h>
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
 
 #define INSPECT_MAX_LIGHTS 4096
 
@@ -22,6 +23,8 @@ typedef struct inspect_result {
     pvs_t *pvs;
     double t_load, t_bsp, t_portals, t_pvs;
     int open_portals;
+    int is_map;
+    map_info_t map; /* .map levels */
 } inspect_result_t;
 
 static void inspect__progress(void *ud, int done, int total)
@@ -38,6 +41,18 @@ static void inspect__text(const inspect_result_t *r, const char *path)
     printf("scene        %s\n", path);
     printf("polygons     %d (from %d faces: %d dropped, %d split, %d duplicates removed, %d coincident)\n",
            s->npolys, st->input_faces, st->dropped, st->split_faces, st->duplicates, st->coincident);
+    if (r->is_map) {
+        const map_info_t *m = &r->map;
+        printf("map          %d entities, %d brushes: %d used, %d invalid, %d nonsolid (clip, trigger, ...)\n",
+               m->entities, m->brushes, m->brushes_used, m->brushes_invalid, m->brushes_nonsolid);
+        printf("csg          %d brush faces -> %d visible pieces, %d facing the outside removed%s\n",
+               m->faces_brush, m->faces_csg, m->faces_outside, m->leaked ? " (LEAK: outside kept)" : "");
+        printf("left out     %d brush entities (bake them with --entities)\n", m->left_total);
+        for (int i = 0; i < m->nleft; i++)
+            printf("             entity %d %s, %d brush%s (line %d)\n", m->left[i].entity, m->left[i].classname,
+                   m->left[i].brushes, m->left[i].brushes == 1 ? "" : "es", m->left[i].line);
+        printf("map time     parse %.3f s, csg %.3f s, outside flood %.3f s\n", m->t_parse, m->t_csg, m->t_flood);
+    }
     printf("materials    %d\n", s->nmats);
     printf("lights       %d\n", s->nlights);
     printf("bounds       (%g %g %g) - (%g %g %g)\n", s->mins.x, s->mins.y, s->mins.z,
@@ -74,6 +89,28 @@ static void inspect__json(const inspect_result_t *r, const char *path)
     cli_json_int(&j, "duplicates", st->duplicates);
     cli_json_int(&j, "coincident", st->coincident);
     cli_json_close(&j);
+    if (r->is_map) {
+        const map_info_t *m = &r->map;
+        cli_json_obj(&j, "map");
+        cli_json_int(&j, "entities", m->entities);
+        cli_json_int(&j, "brushes", m->brushes);
+        cli_json_int(&j, "brushes_used", m->brushes_used);
+        cli_json_int(&j, "brushes_invalid", m->brushes_invalid);
+        cli_json_int(&j, "brushes_nonsolid", m->brushes_nonsolid);
+        cli_json_int(&j, "faces_brush", m->faces_brush);
+        cli_json_int(&j, "faces_csg", m->faces_csg);
+        cli_json_int(&j, "faces_outside", m->faces_outside);
+        cli_json_int(&j, "leaked", m->leaked);
+        cli_json_int(&j, "left_out_total", m->left_total);
+        cli_json_obj(&j, "left_out");
+        for (int i = 0; i < m->nleft; i++) {
+            char key[32];
+            snprintf(key, sizeof key, "%d", m->left[i].entity);
+            cli_json_str(&j, key, m->left[i].classname);
+        }
+        cli_json_close(&j);
+        cli_json_close(&j);
+    }
     cli_json_int(&j, "materials", s->nmats);
     cli_json_int(&j, "lights", s->nlights);
     cli_json_obj(&j, "bounds");
@@ -122,7 +159,8 @@ static void inspect__json(const inspect_result_t *r, const char *path)
 
 static void inspect__usage(FILE *f)
 {
-    fprintf(f, "usage: radbake inspect SCENE [--light X,Y,Z,R,G,B]... [--json] [--threads N]\n");
+    fprintf(f, "usage: radbake inspect SCENE [--light X,Y,Z,R,G,B]... [--json] [--threads N]\n"
+               "                       [--materials FILE] [--entities] [--allow-leak]   (.map levels)\n");
 }
 
 int cmd_inspect(int argc, char **argv)
@@ -132,10 +170,14 @@ int cmd_inspect(int argc, char **argv)
         {"json", no_argument, NULL, 'j'},
         {"threads", required_argument, NULL, 't'},
         {"help", no_argument, NULL, 'h'},
+        {"materials", required_argument, NULL, 'm'},
+        {"entities", no_argument, NULL, 'e'},
+        {"allow-leak", no_argument, NULL, 'a'},
         {NULL, 0, NULL, 0},
     };
     char **lights = calloc(INSPECT_MAX_LIGHTS, sizeof *lights);
     int nlights = 0, json = 0, threads = 0, c, rc = 0;
+    cli_scene_opts_t so = {0};
     optind = 1;
     opterr = 0;
     while ((c = getopt_long(argc, argv, "h", opts, NULL)) != -1) {
@@ -159,6 +201,15 @@ int cmd_inspect(int argc, char **argv)
             break;
         case 'j':
             json = 1;
+            break;
+        case 'm':
+            so.materials = optarg;
+            break;
+        case 'e':
+            so.entities = 1;
+            break;
+        case 'a':
+            so.allow_leak = 1;
             break;
         case 't':
             if (cli_parse_int("--threads", optarg, 1, 1024, &threads) != 0) {
@@ -187,10 +238,13 @@ int cmd_inspect(int argc, char **argv)
     inspect_result_t r = {0};
 
     double t0 = rb_now();
-    r.scene = cli_load_scene(path, lights, nlights, &err);
+    so.info = &r.map;
+    r.is_map = strlen(path) > 4 && !strcasecmp(path + strlen(path) - 4, ".map");
+    r.scene = cli_load_scene_opts(path, lights, nlights, &so, &err);
     free(lights);
     if (!r.scene) {
         fprintf(stderr, "radbake: %s\n", err.msg);
+        map_info_free(&r.map);
         return CLI_EXIT_FAIL;
     }
     cli_print_warnings(r.scene);
@@ -224,5 +278,6 @@ int cmd_inspect(int argc, char **argv)
     portal_free(r.portals);
     bsp_free(r.bsp);
     scene_free(r.scene);
+    map_info_free(&r.map);
     return rc;
 }

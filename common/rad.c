@@ -51,7 +51,9 @@
  *          fan), V from K rays from the light to stratified points on r
  *          (weighted by cos / d^2 when partly blocked). I Omega_r is exactly
  *          the flux r would catch unoccluded, so a closed, empty room
- *          receives 4 pi I.
+ *          receives 4 pi I. A light with a non-physical falloff or a spot
+ *          cone (map lights) multiplies Omega_r by its factor at r's centre
+ *          (scene_light_scale); what it delivers is still capped at 4 pi I.
  *
  * Fixed point. q is accumulated per receiver and channel in an int64 as
  * floor(q * 2^exp), added atomically, so the sum is exact and does not
@@ -267,14 +269,22 @@ rad_scene_t *rad_prepare(const scene_t *s, const bsp_t *b, const pvs_t *pvs, con
         /* q = I Omega V / (pi A) <= I / (pi h^2): a patch's solid angle is
          * at most its area over the squared distance to its plane. Only
          * patches the light is in front of by more than eps receive. */
-        double hmin = INFINITY;
+        /* A falloff or spot factor m (scene_light_scale, taken at the
+         * receiver's centre by rad__shoot_light) scales it: the bound is
+         * the largest m / h^2. */
+        const scene_light_t *L = &s->lights[l];
+        int physical = L->falloff == SCENE_FALLOFF_INVERSE_SQUARE && L->spot_dir.x == 0 && L->spot_dir.y == 0 &&
+                       L->spot_dir.z == 0;
+        double bmax = 0;
         for (int i = 0; i < ps->n; i++) {
             double h = v3_dot(ps->p[i].n, v3_sub(x, ps->p[i].c));
-            if (h > rs->eps && h < hmin)
-                hmin = h;
+            if (h > rs->eps) {
+                double m = physical ? 1 : scene_light_scale(L, ps->p[i].c);
+                bmax = fmax(bmax, m / (h * h));
+            }
         }
         double imax = fmax(fabs(I.x), fmax(fabs(I.y), fabs(I.z)));
-        rs->light_bound[l] = isfinite(hmin) ? imax / (M_PI * hmin * hmin) : 0;
+        rs->light_bound[l] = imax * bmax / M_PI;
     }
     return rs;
 }
@@ -916,6 +926,9 @@ static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int 
     const rad_scene_t *rs = sh->rs;
     const patch_set_t *ps = rs->ps;
     vec3_t x = rs->s->lights[l].pos, I = rs->s->lights[l].intensity;
+    const scene_light_t *L = &rs->s->lights[l];
+    int physical = L->falloff == SCENE_FALLOFF_INVERSE_SQUARE && L->spot_dir.x == 0 && L->spot_dir.y == 0 &&
+                   L->spot_dir.z == 0;
     int K = sh->o->vis_rays;
     int per = RB_MAX(1, RB_MIN(RAD__BATCH, RAD__LIGHT_POINTS / K));
     const int(*r)[2];
@@ -927,6 +940,8 @@ static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int 
         if (v3_dot(R->n, v3_sub(x, R->c)) <= rs->eps)
             continue;
         double om = rad__solid_angle(x, &ps->pts[R->first], R->npts);
+        if (!physical)
+            om *= scene_light_scale(&rs->s->lights[l], R->c); /* falloff and cone, at the centre */
         if (!(om > 0))
             continue;
         if (R->leaf == rs->light_leaf[l]) {

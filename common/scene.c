@@ -722,10 +722,57 @@ int scene_add_light(scene_t *s, vec3_t pos, vec3_t intensity)
     if (s->nlights >= SCENE_MAX_LIGHTS)
         return RB_ELIMIT;
     rb_grow(&s->lights, &s->cap_lights, s->nlights + 1, sizeof *s->lights);
+    memset(&s->lights[s->nlights], 0, sizeof s->lights[s->nlights]);
     s->lights[s->nlights].pos = pos;
     s->lights[s->nlights].intensity = intensity;
     s->nlights++;
     return 0;
+}
+
+int scene_add_light_full(scene_t *s, const scene_light_t *l)
+{
+    if (!v3_finite(l->pos) || !v3_finite(l->intensity) || !v3_finite(l->spot_dir) || !isfinite(l->ref) ||
+        !isfinite(l->range) || !isfinite(l->spot_cos) || !isfinite(l->spot_soft_cos))
+        return RB_EINVAL;
+    if (l->falloff < SCENE_FALLOFF_INVERSE_SQUARE || l->falloff > SCENE_FALLOFF_NONE ||
+        (l->falloff != SCENE_FALLOFF_INVERSE_SQUARE && !(l->ref > 0)) ||
+        (l->falloff == SCENE_FALLOFF_LINEAR && !(l->range > 0)))
+        return RB_EINVAL;
+    double dl = v3_len(l->spot_dir);
+    if (dl != 0 && (fabs(dl - 1) > 1e-9 || l->spot_cos < -1 || l->spot_cos > 1 || l->spot_soft_cos < l->spot_cos ||
+                    l->spot_soft_cos > 1))
+        return RB_EINVAL;
+    int rc = scene_add_light(s, l->pos, l->intensity);
+    if (rc == 0)
+        s->lights[s->nlights - 1] = *l;
+    return rc;
+}
+
+double scene_light_scale(const scene_light_t *l, vec3_t p)
+{
+    vec3_t d = v3_sub(p, l->pos);
+    double dist = v3_len(d), m = 1;
+    switch (l->falloff) {
+    case SCENE_FALLOFF_LINEAR:
+        m = fmax(0, 1 - dist / l->range) * dist * dist / (l->ref * l->ref);
+        break;
+    case SCENE_FALLOFF_INVERSE:
+        m = dist / l->ref;
+        break;
+    case SCENE_FALLOFF_NONE:
+        m = dist * dist / (l->ref * l->ref);
+        break;
+    default:
+        break;
+    }
+    if (l->spot_dir.x != 0 || l->spot_dir.y != 0 || l->spot_dir.z != 0) {
+        double c = dist > 0 ? v3_dot(d, l->spot_dir) / dist : 1;
+        if (c < l->spot_cos)
+            return 0;
+        if (c < l->spot_soft_cos) /* a linear ramp in cos across the soft edge */
+            m *= (c - l->spot_cos) / (l->spot_soft_cos - l->spot_cos);
+    }
+    return m;
 }
 
 int scene_parse_light(const char *spec, scene_light_t *out, rb_err_t *err)
@@ -749,6 +796,7 @@ int scene_parse_light(const char *spec, scene_light_t *out, rb_err_t *err)
         return rb_err_set(err, RB_EINVAL, "--light '%s': trailing characters after B", spec);
     if (v[3] < 0 || v[4] < 0 || v[5] < 0)
         return rb_err_set(err, RB_EINVAL, "--light '%s': intensity must not be negative", spec);
+    memset(out, 0, sizeof *out);
     out->pos = v3(v[0], v[1], v[2]);
     out->intensity = v3(v[3], v[4], v[5]);
     return 0;

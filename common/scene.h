@@ -45,9 +45,28 @@ typedef struct scene_poly {
     double area;
 } scene_poly_t;
 
+/* How a light's irradiance falls with distance d. Inverse-square is the
+ * physical model (and the zero value); the others are Quake's (map lights,
+ * docs/map.md), written as a factor on the inverse-square law:
+ * E = I cos / d^2 x scene_light_scale(). */
+typedef enum scene_falloff {
+    SCENE_FALLOFF_INVERSE_SQUARE = 0, /* E = I cos / d^2 */
+    SCENE_FALLOFF_LINEAR = 1,         /* E = I cos / ref^2 x max(0, 1 - d / range) */
+    SCENE_FALLOFF_INVERSE = 2,        /* E = I cos / (ref d) */
+    SCENE_FALLOFF_NONE = 3            /* E = I cos / ref^2 */
+} scene_falloff_t;
+
 typedef struct scene_light {
     vec3_t pos;
     vec3_t intensity; /* radiant intensity, W/sr in radiance units */
+    /* Added for map lights; all zero is an isotropic, physical point light
+     * (what --light and every earlier scene make). */
+    int falloff;      /* scene_falloff_t */
+    double ref;       /* reference distance of the non-physical falloffs (> 0 for them) */
+    double range;     /* SCENE_FALLOFF_LINEAR: the distance where it reaches 0 */
+    vec3_t spot_dir;  /* unit axis of a spotlight; zero: omni */
+    double spot_cos;  /* spotlight: cos of the cone's half angle */
+    double spot_soft_cos; /* spotlight: cos of the inner (full strength) half angle, >= spot_cos */
 } scene_light_t;
 
 typedef struct scene_stats {
@@ -112,6 +131,14 @@ int scene_add_face(scene_t *s, const vec3_t *p, int n, int material, int src_lin
 
 /* Add a point light. Returns 0 or RB_EINVAL for non-finite values. */
 int scene_add_light(scene_t *s, vec3_t pos, vec3_t intensity);
+
+/* Add a light with every field (falloff, spot). Returns 0, RB_EINVAL for
+ * non-finite or inconsistent values, RB_ELIMIT past SCENE_MAX_LIGHTS. */
+int scene_add_light_full(scene_t *s, const scene_light_t *l);
+
+/* The factor on the inverse-square law of light l at point p: 1 for a
+ * physical omni light; the falloff and the spot cone otherwise (>= 0). */
+double scene_light_scale(const scene_light_t *l, vec3_t p);
 
 /* Parse "X,Y,Z,R,G,B" (the --light option). */
 int scene_parse_light(const char *spec, scene_light_t *out, rb_err_t *err);

@@ -1,0 +1,558 @@
+/*
+ * mapscene.c - a parsed .map to a scene (mapscene.h).
+ *
+ * Phases: pick the entities and brushes that make static geometry, build
+ * each brush's faces and the union (brush.c), put the visible pieces in a
+ * scratch scene, build its BSP and portals, flood from every point entity
+ * through open portals: a flood that reaches the world box is a leak (the
+ * trail goes to the pointfile); otherwise the pieces whose front leaf was
+ * not reached face the outside of the level and are dropped, the way
+ * qbsp's FillOutside drops them. The kept pieces, the lights and the
+ * materials go into the caller's scene.
+ *
+ * Cost: the union (see brush.c) plus one extra BSP and portal build of
+ * the level before the outside is removed (the caller builds the final
+ * one). Memory: the map, the brush set and the scratch scene, all
+ * proportional to the file.
+ */
+#include "mapscene.h"
+
+#include "brush.h"
+#include "bsp.h"
+#include "portal.h"
+
+#include <ctype.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <strings.h>
+
+#define MAPSCENE_DEFAULT_LIGHT 300.0
+#define MAPSCENE_DEFAULT_CONE 40.0 /* degrees, the whole cone */
+
+/* ---- textures and entities ---------------------------------------------------- */
+
+/* The texture's name without a Quake 2 "dir/" prefix. */
+static const char *mapscene__base(const char *tex)
+{
+    const char *s = strrchr(tex, '/');
+    return s ? s + 1 : tex;
+}
+
+/* Sides that bound a brush but are no surface. */
+static int mapscene__nodraw(const char *tex)
+{
+    static const char *const names[] = {"skip", "hint", "hintskip", "nodraw", "null", "caulk"};
+    const char *b = mapscene__base(tex);
+    for (size_t i = 0; i < RB_COUNTOF(names); i++)
+        if (!strcasecmp(b, names[i]))
+            return 1;
+    return 0;
+}
+
+/* Sides that make a brush cast and receive nothing at all. */
+static int mapscene__nonsolid(const char *tex)
+{
+    const char *b = mapscene__base(tex);
+    return !strcasecmp(b, "clip") || !strcasecmp(b, "origin") || !strncasecmp(b, "trigger", 7) ||
+           !strcasecmp(b, "aaatrigger") || !strcasecmp(b, "playerclip") || !strcasecmp(b, "monsterclip");
+}
+
+static int mapscene__liquid(const map_side_t *sd)
+{
+    /* Quake: a leading '*'; Quake 2: CONTENTS_LAVA | SLIME | WATER. */
+    return mapscene__base(sd->texture)[0] == '*' || (sd->contents & (8 | 16 | 32)) != 0;
+}
+
+enum { ENT_POINT, ENT_STATIC, ENT_BRUSH, ENT_TRIGGER };
+
+static int mapscene__kind(const map_t *m, int e)
+{
+    const char *c = map_classname(m, e);
+    if (m->ents[e].nbrushes == 0)
+        return ENT_POINT;
+    if (e == 0 || !strcmp(c, "worldspawn") || !strcmp(c, "func_group") || !strncmp(c, "func_detail", 11))
+        return ENT_STATIC;
+    if (!strncmp(c, "trigger_", 8))
+        return ENT_TRIGGER;
+    return ENT_BRUSH;
+}
+
+/* ---- lights ---------------------------------------------------------------------- */
+
+static vec3_t mapscene__angles_dir(double yaw_deg, double pitch_deg)
+{
+    double y = yaw_deg * M_PI / 180, p = pitch_deg * M_PI / 180;
+    return v3(cos(y) * cos(p), sin(y) * cos(p), sin(p));
+}
+
+static int mapscene__find_target(const map_t *m, const char *name)
+{
+    for (int e = 0; e < m->nents; e++) {
+        const char *t = map_value(m, e, "targetname");
+        if (t && !strcmp(t, name))
+            return e;
+    }
+    return -1;
+}
+
+/* Entity e (a light*) as a scene light; returns 1 if made, 0 if skipped
+ * (with a warning). */
+static int mapscene__light(scene_t *s, const map_t *m, int e, scene_light_t *out)
+{
+    double o[3], v[3];
+    memset(out, 0, sizeof *out);
+    if (map_numbers(m, e, "origin", o, 3) != 3) {
+        scene_warn(s, "%s:%d: entity %d (%s) has no origin: ignored", m->name, m->ents[e].line, e,
+                   map_classname(m, e));
+        return 0;
+    }
+    out->pos = v3(o[0], o[1], o[2]);
+    double L = MAPSCENE_DEFAULT_LIGHT;
+    if (map_numbers(m, e, "light", v, 1) == 1 || map_numbers(m, e, "_light", v, 1) == 1)
+        L = v[0];
+    if (!(L > 0))
+        return 0; /* negative ("dark") lights are not modelled */
+    vec3_t color = v3(1, 1, 1);
+    int nc = map_numbers(m, e, "_color", v, 3);
+    if (nc == 3 && v[0] >= 0 && v[1] >= 0 && v[2] >= 0) {
+        if (v[0] > 1 || v[1] > 1 || v[2] > 1) /* 0-255 */
+            v[0] /= 255, v[1] /= 255, v[2] /= 255;
+        color = v3(v[0], v[1], v[2]);
+    }
+    out->intensity = v3_scale(color, MAP_LIGHT_SCALE * L);
+    double wait = 1, delay = 0;
+    if (map_numbers(m, e, "wait", v, 1) == 1 && v[0] > 0)
+        wait = v[0];
+    if (map_numbers(m, e, "delay", v, 1) == 1)
+        delay = v[0];
+    out->ref = MAP_LIGHT_REF;
+    switch ((int)delay) {
+    case 0:
+        out->falloff = SCENE_FALLOFF_LINEAR;
+        out->range = L / wait;
+        break;
+    case 1:
+        out->falloff = SCENE_FALLOFF_INVERSE;
+        /* wait scales distance: B = L 128 / (wait d) */
+        out->ref = MAP_LIGHT_REF / wait;
+        break;
+    case 2:
+        out->falloff = SCENE_FALLOFF_INVERSE_SQUARE;
+        out->intensity = v3_scale(out->intensity, 1 / (wait * wait));
+        out->ref = 0;
+        break;
+    case 3:
+        out->falloff = SCENE_FALLOFF_NONE;
+        break;
+    default:
+        scene_warn(s, "%s:%d: light %d: delay %g not supported, using inverse-square (2)", m->name,
+                   m->ents[e].line, e, delay);
+        out->falloff = SCENE_FALLOFF_INVERSE_SQUARE;
+        out->ref = 0;
+        break;
+    }
+    /* Spotlights: aimed at the target entity, or along mangle. */
+    vec3_t dir = v3(0, 0, 0);
+    const char *target = map_value(m, e, "target");
+    if (target && *target) {
+        int t = mapscene__find_target(m, target);
+        double to[3];
+        if (t >= 0 && map_numbers(m, t, "origin", to, 3) == 3)
+            dir = v3_norm(v3_sub(v3(to[0], to[1], to[2]), out->pos));
+    } else if (map_numbers(m, e, "mangle", v, 3) >= 2) {
+        dir = mapscene__angles_dir(v[0], v[1]);
+    }
+    if (v3_len(dir) > 0.5) {
+        double cone = MAPSCENE_DEFAULT_CONE;
+        if (map_numbers(m, e, "_cone", v, 1) == 1 || map_numbers(m, e, "angle", v, 1) == 1)
+            cone = v[0];
+        cone = fmin(fmax(cone, 0.1), 359.9);
+        double soft = 0;
+        if (map_numbers(m, e, "_softangle", v, 1) == 1 && v[0] > 0 && v[0] < cone)
+            soft = v[0];
+        out->spot_dir = dir;
+        out->spot_cos = cos(cone * 0.5 * M_PI / 180);
+        out->spot_soft_cos = soft > 0 ? cos(soft * 0.5 * M_PI / 180) : out->spot_cos;
+    }
+    return 1;
+}
+
+/* ---- the flood -------------------------------------------------------------------- */
+
+typedef struct mapscene__flood {
+    int *from;     /* per leaf: portal it was reached through, -2 unreached, -1 a seed */
+    int *queue;
+} mapscene__flood_t;
+
+/* Flood from the seed leaves; returns the portal into PORTAL_OUTSIDE that
+ * was reached (>= 0), or -1 if sealed. */
+static int mapscene__flood(const bsp_t *b, const portal_set_t *ps, const int *seeds, int nseeds, mapscene__flood_t *f)
+{
+    int head = 0, tail = 0;
+    for (int l = 0; l < b->nleaves; l++)
+        f->from[l] = -2;
+    for (int i = 0; i < nseeds; i++)
+        if (f->from[seeds[i]] == -2) {
+            f->from[seeds[i]] = -1;
+            f->queue[tail++] = seeds[i];
+        }
+    while (head < tail) {
+        int l = f->queue[head++];
+        for (int k = ps->leaf_first[l]; k < ps->leaf_first[l + 1]; k++) {
+            int pi = ps->leaf_portals[k];
+            const portal_t *p = &ps->p[pi];
+            if (!p->open)
+                continue;
+            int other = p->leaf[0] == l ? p->leaf[1] : p->leaf[0];
+            if (other == PORTAL_OUTSIDE)
+                return pi;
+            if (f->from[other] != -2)
+                continue;
+            f->from[other] = pi;
+            f->queue[tail++] = other;
+        }
+    }
+    return -1;
+}
+
+/* Write the trail from the seed to the outside: the seed, then the centre
+ * of every portal crossed, one "x y z" per line as qbsp writes. */
+static int mapscene__pointfile(const char *path, const bsp_t *b, const portal_set_t *ps, const mapscene__flood_t *f,
+                               int out_portal, const vec3_t *seed_pos, const int *seed_leaf, int nseeds,
+                               int *npoints, rb_err_t *err)
+{
+    /* Walk back from the portal to the outside. */
+    int cap = 0, n = 0;
+    vec3_t *pts = NULL;
+    const portal_t *p = &ps->p[out_portal];
+    int l = p->leaf[0] == PORTAL_OUTSIDE ? p->leaf[1] : p->leaf[0];
+    /* A point beyond the world box, then the portal on it. */
+    vec3_t c = winding_centroid(p->w);
+    vec3_t into_l = v3_sub(v3_scale(v3_add(b->leaves[l].mins, b->leaves[l].maxs), 0.5), c);
+    rb_grow(&pts, &cap, n + 2, sizeof *pts);
+    pts[n++] = v3_sub(c, v3_scale(v3_norm(into_l), 64));
+    pts[n++] = c;
+    for (int guard = 0; l >= 0 && f->from[l] >= 0 && guard < b->nleaves; guard++) {
+        const portal_t *q = &ps->p[f->from[l]];
+        rb_grow(&pts, &cap, n + 1, sizeof *pts);
+        pts[n++] = winding_centroid(q->w);
+        l = q->leaf[0] == l ? q->leaf[1] : q->leaf[0];
+    }
+    for (int i = 0; i < nseeds; i++)
+        if (seed_leaf[i] == l) {
+            rb_grow(&pts, &cap, n + 1, sizeof *pts);
+            pts[n++] = seed_pos[i];
+            break;
+        }
+    *npoints = n;
+    if (!path) {
+        free(pts);
+        return 0;
+    }
+    FILE *fp = fopen(path, "w");
+    if (!fp) {
+        free(pts);
+        return rb_err_set(err, RB_EIO, "%s: cannot write the pointfile", path);
+    }
+    for (int i = n - 1; i >= 0; i--) /* from the entity to the outside */
+        fprintf(fp, "%g %g %g\n", pts[i].x, pts[i].y, pts[i].z);
+    int bad = fclose(fp) != 0;
+    free(pts);
+    return bad ? rb_err_set(err, RB_EIO, "%s: cannot write the pointfile", path) : 0;
+}
+
+/* ---- the whole conversion ---------------------------------------------------------- */
+
+static int mapscene__material(scene_t *s, const map_opts_t *o, const char *tex)
+{
+    int mi = scene_find_material(s, tex);
+    if (mi >= 0)
+        return mi;
+    vec3_t kd, ke;
+    materials_lookup(o->materials, tex, &kd, &ke);
+    return scene_add_material(s, tex, kd, ke);
+}
+
+static void mapscene__left_out(map_info_t *info, const map_t *m, int e)
+{
+    if (!info)
+        return;
+    info->left_total++;
+    if (info->nleft >= MAP_MAX_LEFT_OUT)
+        return;
+    info->left = rb_realloc(info->left, (size_t)(info->nleft + 1) * sizeof *info->left);
+    map_left_out_t *L = &info->left[info->nleft++];
+    L->entity = e;
+    snprintf(L->classname, sizeof L->classname, "%s", map_classname(m, e));
+    L->brushes = m->ents[e].nbrushes;
+    L->line = m->ents[e].line;
+}
+
+int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *err)
+{
+    map_opts_t dflt = {0};
+    const map_opts_t *o = opts ? opts : &dflt;
+    map_info_t scratch_info = {0};
+    map_info_t *info = o->info ? o->info : &scratch_info;
+    double t0 = rb_now();
+    info->entities = m->nents;
+    info->brushes = m->nbrushes;
+    scene_set_name(s, m->name);
+    if (m->skipped)
+        scene_warn(s, "%s:%d: %d Quake 3 brushDef/patchDef block%s skipped (not supported)", m->name,
+                   m->skipped_line, m->skipped, m->skipped == 1 ? "" : "s");
+    /* The plane epsilon from the extent of the brushes, as scene_epsilon
+     * does from the polygons. */
+    vec3_t lo = v3(INFINITY, INFINITY, INFINITY), hi = v3(-INFINITY, -INFINITY, -INFINITY);
+    for (int i = 0; i < m->nsides; i++)
+        for (int k = 0; k < 3; k++) {
+            lo = v3_min(lo, m->sides[i].p[k]);
+            hi = v3_max(hi, m->sides[i].p[k]);
+        }
+    double eps = m->nsides ? fmax(1e-6 * v3_dist(lo, hi), 1e-9) : 1e-6;
+
+    brush_set_t set;
+    brush_set_init(&set, eps);
+    plane_t *pl = NULL;
+    int *tags = NULL, *emit = NULL, cap = 0, rc = 0;
+    for (int e = 0; e < m->nents; e++) {
+        int kind = mapscene__kind(m, e);
+        if (kind == ENT_POINT)
+            continue;
+        if (kind == ENT_TRIGGER || (kind == ENT_BRUSH && !o->entities)) {
+            if (kind == ENT_BRUSH)
+                mapscene__left_out(info, m, e);
+            continue;
+        }
+        const map_entity_t *E = &m->ents[e];
+        for (int bi = E->first_brush; bi < E->first_brush + E->nbrushes; bi++) {
+            const map_brush_t *B = &m->brushes[bi];
+            int ns = B->nsides, nonsolid = 0, drawn = 0, liquid = 0;
+            rb_grow(&pl, &cap, ns, sizeof *pl);
+            tags = rb_realloc(tags, (size_t)cap * sizeof *tags);
+            emit = rb_realloc(emit, (size_t)cap * sizeof *emit);
+            for (int k = 0; k < ns; k++) {
+                const map_side_t *sd = &m->sides[B->first_side + k];
+                pl[k] = sd->plane;
+                tags[k] = B->first_side + k;
+                emit[k] = !mapscene__nodraw(sd->texture) && !mapscene__nonsolid(sd->texture);
+                nonsolid |= !strcasecmp(mapscene__base(sd->texture), "origin");
+                drawn += emit[k];
+                liquid |= mapscene__liquid(sd);
+            }
+            if (nonsolid || drawn == 0) {
+                info->brushes_nonsolid++;
+                continue;
+            }
+            char why[160];
+            int r = brush_add(&set, pl, tags, emit, ns, bi, !liquid, why, sizeof why);
+            if (r < 0) {
+                info->brushes_invalid++;
+                scene_warn(s, "%s:%d: entity %d (%s) brush %d %s: skipped", m->name, B->line, e,
+                           map_classname(m, e), B->index, why);
+                continue;
+            }
+            info->brushes_used++;
+            for (int k = 0; k < set.b[r].nfaces; k++)
+                info->faces_brush += set.f[set.b[r].first_face + k].emit;
+        }
+    }
+    free(pl);
+    free(tags);
+    free(emit);
+
+    brush_piece_t *pieces = NULL;
+    int np = brush_csg(&set, &pieces);
+    info->faces_csg = np;
+    info->t_csg = rb_now() - t0;
+
+    /* The scratch scene of every piece, to find the outside. */
+    double t1 = rb_now();
+    scene_t *T = scene_new();
+    scene_set_name(T, m->name);
+    for (int i = 0; i < np && rc == 0; i++) {
+        int side = set.f[pieces[i].face].tag;
+        int liquid = !set.b[pieces[i].brush].hides;
+        int mi = mapscene__material(T, o, m->sides[side].texture);
+        if (mi < 0) {
+            rc = rb_err_set(err, RB_ELIMIT, "%s: more than %d textures", m->name, SCENE_MAX_MATERIALS);
+            break;
+        }
+        for (int pass = 0; pass < 1 + liquid; pass++) {
+            winding_t *w = pass ? winding_reverse(pieces[i].w) : pieces[i].w;
+            int n = scene_add_face(T, w->p, w->n, mi, m->sides[side].line);
+            if (pass)
+                winding_free(w);
+            if (n < 0) {
+                rc = rb_err_set(err, n, "%s:%d: face rejected", m->name, m->sides[side].line);
+                break;
+            }
+        }
+    }
+    brush_pieces_free(pieces, np);
+    brush_set_free(&set);
+    rb_err_t ferr;
+    if (rc == 0 && scene_finish(T, &ferr) != 0)
+        rc = rb_err_set(err, RB_EEMPTY, "%s: no visible brush faces (every brush rejected or hidden)", m->name);
+
+    /* Lights, and the seeds of the flood: every point entity with an
+     * origin. */
+    int nlights0 = s->nlights;
+    vec3_t *seed_pos = NULL;
+    int *seed_ent = NULL, nseeds = 0, cap_seed = 0, cap_se = 0;
+    for (int e = 0; e < m->nents && rc == 0; e++) {
+        if (mapscene__kind(m, e) != ENT_POINT)
+            continue;
+        const char *cls = map_classname(m, e);
+        double org[3];
+        if (map_numbers(m, e, "origin", org, 3) == 3) {
+            rb_grow(&seed_pos, &cap_seed, nseeds + 1, sizeof *seed_pos);
+            rb_grow(&seed_ent, &cap_se, nseeds + 1, sizeof *seed_ent);
+            seed_pos[nseeds] = v3(org[0], org[1], org[2]);
+            seed_ent[nseeds++] = e;
+        }
+        if (!strncmp(cls, "light", 5)) {
+            scene_light_t L;
+            if (mapscene__light(s, m, e, &L)) {
+                int lr = scene_add_light_full(s, &L);
+                if (lr == RB_ELIMIT)
+                    rc = rb_err_set(err, RB_ELIMIT, "%s:%d: more than %d lights", m->name, m->ents[e].line,
+                                    SCENE_MAX_LIGHTS);
+                else if (lr < 0)
+                    scene_warn(s, "%s:%d: light %d has invalid values: ignored", m->name, m->ents[e].line, e);
+            }
+        }
+    }
+    info->lights = s->nlights - nlights0;
+    if (map_value(m, 0, "_sunlight") || map_value(m, 0, "_sun_mangle"))
+        scene_warn(s, "%s: worldspawn _sunlight: sunlight is not supported yet (no sun in this bake)", m->name);
+
+    /* The flood. */
+    char *keep = NULL;
+    if (rc == 0 && nseeds > 0) {
+        bsp_t *b = bsp_build(T, NULL, err);
+        portal_set_t *ps = b ? portal_build(b, err) : NULL;
+        if (!ps) {
+            rc = RB_EINVAL;
+        } else {
+            mapscene__flood_t f;
+            f.from = rb_malloc((size_t)b->nleaves * sizeof *f.from);
+            f.queue = rb_malloc((size_t)b->nleaves * sizeof *f.queue);
+            int *seed_leaf = rb_malloc((size_t)nseeds * sizeof *seed_leaf);
+            for (int i = 0; i < nseeds; i++)
+                seed_leaf[i] = bsp_point_leaf(b, seed_pos[i]);
+            int out = mapscene__flood(b, ps, seed_leaf, nseeds, &f);
+            if (out >= 0) {
+                info->leaked = 1;
+                int npts = 0;
+                int wr = mapscene__pointfile(o->pointfile, b, ps, &f, out, seed_pos, seed_leaf, nseeds, &npts, err);
+                /* Which entity: the seed whose leaf the trail starts in. */
+                int l = -1, who = -1;
+                const portal_t *p = &ps->p[out];
+                l = p->leaf[0] == PORTAL_OUTSIDE ? p->leaf[1] : p->leaf[0];
+                for (int guard = 0; l >= 0 && f.from[l] >= 0 && guard < b->nleaves; guard++) {
+                    const portal_t *q = &ps->p[f.from[l]];
+                    l = q->leaf[0] == l ? q->leaf[1] : q->leaf[0];
+                }
+                for (int i = 0; i < nseeds && who < 0; i++)
+                    if (seed_leaf[i] == l)
+                        who = i;
+                char msg[200];
+                snprintf(msg, sizeof msg, "leak: the outside is reachable from entity %d (%s) at (%g %g %g)%s%s",
+                         who >= 0 ? seed_ent[who] : -1, who >= 0 ? map_classname(m, seed_ent[who]) : "?",
+                         who >= 0 ? seed_pos[who].x : 0, who >= 0 ? seed_pos[who].y : 0,
+                         who >= 0 ? seed_pos[who].z : 0, o->pointfile && wr == 0 ? "; trail in " : "",
+                         o->pointfile && wr == 0 ? o->pointfile : "");
+                if (wr < 0) /* the leak is the news; an unwritable pointfile only a warning */
+                    scene_warn(s, "%s", err->msg);
+                if (!o->allow_leak)
+                    rc = rb_err_set(err, RB_EINVAL, "%s:%d: %s (--allow-leak bakes anyway)", m->name,
+                                    who >= 0 ? m->ents[seed_ent[who]].line : 1, msg);
+                else
+                    scene_warn(s, "%s: %s; baking anyway (--allow-leak): the outside is kept", m->name, msg);
+            } else {
+                /* Sealed: keep the pieces that face a reached leaf. */
+                keep = rb_calloc((size_t)RB_MAX(T->npolys, 1), 1);
+                for (int i = 0; i < b->nfrags; i++)
+                    if (f.from[b->frags[i].leaf] != -2)
+                        keep[b->frags[i].poly] = 1;
+            }
+            free(seed_leaf);
+            free(f.from);
+            free(f.queue);
+        }
+        portal_free(ps);
+        bsp_free(b);
+    } else if (rc == 0) {
+        scene_warn(s, "%s: no point entities: the outside of the level cannot be told from its inside and is kept",
+                   m->name);
+    }
+    free(seed_pos);
+    free(seed_ent);
+    info->t_flood = rb_now() - t1;
+
+    /* The kept polygons into the caller's scene. */
+    for (int i = 0; i < T->npolys && rc == 0; i++) {
+        if (keep && !keep[i]) {
+            info->faces_outside++;
+            continue;
+        }
+        const scene_poly_t *P = &T->polys[i];
+        const scene_material_t *M = &T->mats[P->material];
+        int mi = scene_find_material(s, M->name);
+        if (mi < 0)
+            mi = scene_add_material(s, M->name, M->kd, M->ke);
+        if (mi < 0) {
+            rc = rb_err_set(err, RB_ELIMIT, "%s: more than %d materials", m->name, SCENE_MAX_MATERIALS);
+            break;
+        }
+        int n = scene_add_face(s, &T->verts[P->first], P->n, mi, P->src_line);
+        if (n < 0)
+            rc = rb_err_set(err, n, "%s:%d: face rejected", m->name, P->src_line);
+    }
+    /* Pieces of one face were split by the union, not by the loader. */
+    s->stats.split_faces = 0;
+    /* Warnings of the scratch scene (degenerate pieces) are not the user's. */
+    free(keep);
+    scene_free(T);
+    if (!o->info)
+        map_info_free(&scratch_info);
+    return rc;
+}
+
+int map_load_mem(scene_t *s, const char *buf, size_t len, const char *name, const map_opts_t *opts, rb_err_t *err)
+{
+    map_t *m;
+    double t0 = rb_now();
+    int rc = map_parse_mem(buf, len, name, &m, err);
+    if (rc)
+        return rc;
+    double tp = rb_now() - t0;
+    rc = map_to_scene(s, m, opts, err);
+    if (opts && opts->info)
+        opts->info->t_parse = tp;
+    map_free(m);
+    return rc;
+}
+
+int map_load(scene_t *s, const char *path, const map_opts_t *opts, rb_err_t *err)
+{
+    char *buf;
+    size_t len;
+    int rc = map__read_file(path, MAP_MAX_FILE_BYTES, &buf, &len, err);
+    if (rc)
+        return rc;
+    rc = map_load_mem(s, buf, len, path, opts, err);
+    free(buf);
+    return rc;
+}
+
+void map_info_free(map_info_t *info)
+{
+    if (!info)
+        return;
+    free(info->left);
+    info->left = NULL;
+    info->nleft = 0;
+}
