@@ -120,19 +120,22 @@ static void brush__cut(const brush_set_t *set, int ai, plane_t fp, int bi, windi
 {
     const brush_t *B = &set->b[bi];
     double eps = set->eps;
+    /* On a plane of B facing the same way, the face cannot be inside B:
+     * the brush added first keeps the face whole (no cut at all), the
+     * later one loses the part under B's face. */
+    for (int k = 0; k < B->nfaces && ai < bi; k++) {
+        plane_t p = set->f[B->first_face + k].plane;
+        if (v3_dot(fp.n, p.n) > 1 - 1e-9 && fabs(fp.d - p.d) <= eps) {
+            rb_grow(out, cap, *n + 1, sizeof **out);
+            (*out)[(*n)++] = w;
+            return;
+        }
+    }
     for (int k = 0; k < B->nfaces && w; k++) {
         plane_t p = set->f[B->first_face + k].plane;
         double dot = v3_dot(fp.n, p.n);
-        if (dot > 1 - 1e-9 && fabs(fp.d - p.d) <= eps) {
-            /* Coplanar, facing the same way: the brush added first keeps
-             * its face, the other's is hidden under it. */
-            if (ai < bi) {
-                rb_grow(out, cap, *n + 1, sizeof **out);
-                (*out)[(*n)++] = w;
-                return;
-            }
-            continue;
-        }
+        if (dot > 1 - 1e-9 && fabs(fp.d - p.d) <= eps)
+            continue; /* (ai > bi) hidden under B's face */
         if (dot < -1 + 1e-9 && fabs(fp.d + p.d) <= eps)
             continue; /* the brushes touch here: the face is between them */
         winding_t *front = NULL, *back = NULL;

@@ -312,10 +312,42 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
         }
     double eps = m->nsides ? fmax(1e-6 * v3_dist(lo, hi), 1e-9) : 1e-6;
 
+    /* Lights, and the seeds of the flood: every point entity with an
+     * origin. */
+    int rc = 0, nlights0 = s->nlights;
+    vec3_t *seed_pos = NULL;
+    int *seed_ent = NULL, nseeds = 0, cap_seed = 0, cap_se = 0;
+    for (int e = 0; e < m->nents; e++) {
+        if (mapscene__kind(m, e) != ENT_POINT)
+            continue;
+        const char *cls = map_classname(m, e);
+        double org[3];
+        if (map_numbers(m, e, "origin", org, 3) == 3) {
+            rb_grow(&seed_pos, &cap_seed, nseeds + 1, sizeof *seed_pos);
+            rb_grow(&seed_ent, &cap_se, nseeds + 1, sizeof *seed_ent);
+            seed_pos[nseeds] = v3(org[0], org[1], org[2]);
+            seed_ent[nseeds++] = e;
+        }
+        if (!strncmp(cls, "light", 5)) {
+            scene_light_t L;
+            if (mapscene__light(s, m, e, &L)) {
+                int lr = scene_add_light_full(s, &L);
+                if (lr == RB_ELIMIT && rc == 0)
+                    rc = rb_err_set(err, RB_ELIMIT, "%s:%d: more than %d lights", m->name, m->ents[e].line,
+                                    SCENE_MAX_LIGHTS);
+                else if (lr < 0)
+                    scene_warn(s, "%s:%d: light %d has invalid values: ignored", m->name, m->ents[e].line, e);
+            }
+        }
+    }
+    info->lights = s->nlights - nlights0;
+    if (map_value(m, 0, "_sunlight") || map_value(m, 0, "_sun_mangle"))
+        scene_warn(s, "%s: worldspawn _sunlight: sunlight is not supported yet (no sun in this bake)", m->name);
+
     brush_set_t set;
     brush_set_init(&set, eps);
     plane_t *pl = NULL;
-    int *tags = NULL, *emit = NULL, cap = 0, rc = 0;
+    int *tags = NULL, *emit = NULL, cap = 0;
     for (int e = 0; e < m->nents; e++) {
         int kind = mapscene__kind(m, e);
         if (kind == ENT_POINT)
@@ -395,38 +427,6 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
     rb_err_t ferr;
     if (rc == 0 && scene_finish(T, &ferr) != 0)
         rc = rb_err_set(err, RB_EEMPTY, "%s: no visible brush faces (every brush rejected or hidden)", m->name);
-
-    /* Lights, and the seeds of the flood: every point entity with an
-     * origin. */
-    int nlights0 = s->nlights;
-    vec3_t *seed_pos = NULL;
-    int *seed_ent = NULL, nseeds = 0, cap_seed = 0, cap_se = 0;
-    for (int e = 0; e < m->nents && rc == 0; e++) {
-        if (mapscene__kind(m, e) != ENT_POINT)
-            continue;
-        const char *cls = map_classname(m, e);
-        double org[3];
-        if (map_numbers(m, e, "origin", org, 3) == 3) {
-            rb_grow(&seed_pos, &cap_seed, nseeds + 1, sizeof *seed_pos);
-            rb_grow(&seed_ent, &cap_se, nseeds + 1, sizeof *seed_ent);
-            seed_pos[nseeds] = v3(org[0], org[1], org[2]);
-            seed_ent[nseeds++] = e;
-        }
-        if (!strncmp(cls, "light", 5)) {
-            scene_light_t L;
-            if (mapscene__light(s, m, e, &L)) {
-                int lr = scene_add_light_full(s, &L);
-                if (lr == RB_ELIMIT)
-                    rc = rb_err_set(err, RB_ELIMIT, "%s:%d: more than %d lights", m->name, m->ents[e].line,
-                                    SCENE_MAX_LIGHTS);
-                else if (lr < 0)
-                    scene_warn(s, "%s:%d: light %d has invalid values: ignored", m->name, m->ents[e].line, e);
-            }
-        }
-    }
-    info->lights = s->nlights - nlights0;
-    if (map_value(m, 0, "_sunlight") || map_value(m, 0, "_sun_mangle"))
-        scene_warn(s, "%s: worldspawn _sunlight: sunlight is not supported yet (no sun in this bake)", m->name);
 
     /* The flood. */
     char *keep = NULL;

@@ -53,7 +53,9 @@
  *          the flux r would catch unoccluded, so a closed, empty room
  *          receives 4 pi I. A light with a non-physical falloff or a spot
  *          cone (map lights) multiplies Omega_r by its factor at r's centre
- *          (scene_light_scale); what it delivers is still capped at 4 pi I.
+ *          (scene_light_scale); the over-delivery clamp sums Omega_r alone
+ *          (it guards the geometry), so such a light may deliver more than
+ *          4 pi I, and escaped goes negative by as much.
  *
  * Fixed point. q is accumulated per receiver and channel in an int64 as
  * floor(q * 2^exp), added atomically, so the sum is exact and does not
@@ -673,6 +675,7 @@ typedef struct rad__scratch {
     int cnt[RAD__BATCH];
     uint8_t out[RAD__BATCH * RAD_MAX_VIS_RAYS]; /* sample k of receiver j: out[k * m + j] */
     vec3_t pts[RAD__LIGHT_POINTS]; /* light: sample points of a batch of receivers */
+    double lscale[RAD__BATCH];     /* light: falloff and cone factor (scene_light_scale) */
     vec3_t samples[RAD_MAX_VIS_RAYS];
     int cand_idx[RAD__BATCH];  /* area method: receivers waiting for their form factor */
     vec3_t cand_c[RAD__BATCH], cand_n[RAD__BATCH];
@@ -915,8 +918,11 @@ static double rad__flush_light(rad__shoot_t *sh, rad__scratch_t *sc, int m, int 
             vis = all > 0 ? seen / all : (double)cnt / K;
         }
         double f = sc->f[j] * vis;
+        /* The sum checks the geometry (overlapping receivers), so it takes
+         * the solid angle alone; a non-physical falloff may deliver more
+         * than 4 pi I by design (escaped goes negative by as much). */
         sum += f;
-        rad__add(sh, sc->idx[j], v3_scale(I, f / (M_PI * p[sc->idx[j]].area)), mode, c);
+        rad__add(sh, sc->idx[j], v3_scale(I, f * sc->lscale[j] / (M_PI * p[sc->idx[j]].area)), mode, c);
     }
     return sum;
 }
@@ -940,14 +946,14 @@ static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int 
         if (v3_dot(R->n, v3_sub(x, R->c)) <= rs->eps)
             continue;
         double om = rad__solid_angle(x, &ps->pts[R->first], R->npts);
-        if (!physical)
-            om *= scene_light_scale(&rs->s->lights[l], R->c); /* falloff and cone, at the centre */
-        if (!(om > 0))
+        /* falloff and cone, at the receiver's centre */
+        double ls = physical ? 1 : scene_light_scale(L, R->c);
+        if (!(om > 0) || !(ls > 0))
             continue;
         if (R->leaf == rs->light_leaf[l]) {
             /* In the light's own (convex, empty) cell: nothing between. */
             sum += om;
-            rad__add(sh, i, v3_scale(I, om / (M_PI * R->area)), mode, c);
+            rad__add(sh, i, v3_scale(I, om * ls / (M_PI * R->area)), mode, c);
             continue;
         }
         uint64_t key = rng_hash(sh->o->seed, (uint64_t)sh->st->iteration, (uint64_t)(int64_t)RAD_LIGHT_ID(l),
@@ -955,6 +961,7 @@ static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int 
         ff_sample_polygon(&ps->pts[R->first], R->npts, K, key, &sc->pts[m * K]);
         sc->idx[m] = i;
         sc->f[m] = om;
+        sc->lscale[m] = ls;
         if (++m == per) {
             sum += rad__flush_light(sh, sc, m, K, x, I, mode, c);
             m = 0;
