@@ -6,6 +6,7 @@
 #   make sample     inspect and bake the bundled sample scene into build/sample/
 #   make bench      the benchmark (table on stdout, CSV in build/bench/)
 #   make fuzz       build the libFuzzer target for the OBJ loader (clang)
+#   make fuzz-map   build the libFuzzer target for the .map loader (clang)
 #   make fuzz-wire  build the libFuzzer target for the frame reader + decoder (clang)
 #   make deps       install missing Debian packages (as root)
 
@@ -77,7 +78,7 @@ WIRE_OBJ  := $(call obj,$(WIRE_SRC))
 LIBPROTO  := $(O)/librbproto.a
 
 # ---- targets ----------------------------------------------------------------
-.PHONY: all test sample bench fuzz fuzz-wire deps check-deps clean
+.PHONY: all test sample bench fuzz fuzz-map fuzz-wire deps check-deps clean
 all: $(BINS)
 
 $(O)/obj/%.o: %.c
@@ -161,6 +162,15 @@ fuzz:
 	    tests/fuzz-obj.c common/obj.c common/scene.c common/winding.c common/rb.c -lm -o build/fuzz/fuzz-obj
 	@mkdir -p build/fuzz/corpus
 	@echo "run: build/fuzz/fuzz-obj -max_total_time=60 build/fuzz/corpus tests/corpus/obj (new inputs go to build/fuzz/corpus)"
+
+# libFuzzer build of the .map loader (tests/fuzz-map.c), seeded by tests/corpus/map
+fuzz-map:
+	@mkdir -p build/fuzz/map
+	clang -std=c11 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all -DRB_FUZZ_LIBFUZZER=1 \
+	    -Icommon -Itools -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE \
+	    tests/fuzz-map.c $(COMMON_SRC) -lpng -lm -pthread \
+	    $(if $(filter 1,$(EMBREE)),-DRB_HAVE_EMBREE=1 -lembree3,) -o build/fuzz/fuzz-map
+	@echo "run: build/fuzz/fuzz-map -max_total_time=60 build/fuzz/map tests/corpus/map (new inputs go to build/fuzz/map)"
 
 # libFuzzer build of the frame reader + decoder (tests/fuzz-wire.c), seeded by tests/corpus/wire
 fuzz-wire: $(PROTO_GEN) $(PROTO_HDR)

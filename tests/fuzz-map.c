@@ -1,0 +1,156 @@
+/*
+ * fuzz-map.c - the .map loader under hostile input.
+ *
+ * Built with RB_FUZZ_LIBFUZZER (make fuzz-map) it is a libFuzzer target;
+ * in the test suite it is TEST(map_corpus), which replays every file of
+ * tests/corpus/map through the same function. Each input must load, or
+ * fail with a "file:line:" message (or one naming a limit, a leak or an
+ * empty level), and whatever loads must satisfy the scene's invariants:
+ * finite points, polygons of >= 3 points with positive area, planar and
+ * convex, finite lights.
+ */
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "mapscene.h"
+#include "scene.h"
+
+static void fuzz_map__check_poly(const scene_t *s, int i)
+{
+    const scene_poly_t *p = &s->polys[i];
+    if (p->n < 3 || p->first < 0 || p->first + p->n > s->nverts || !(p->area > 0))
+        abort();
+    const vec3_t *v = &s->verts[p->first];
+    vec3_t lo = v[0], hi = v[0];
+    for (int k = 0; k < p->n; k++) {
+        if (!v3_finite(v[k]))
+            abort();
+        lo = v3_min(lo, v[k]);
+        hi = v3_max(hi, v[k]);
+    }
+    double size = v3_dist(lo, hi);
+    for (int k = 0; k < p->n; k++) {
+        if (fabs(plane_dist(p->plane, v[k])) > 4e-5 * size)
+            abort();
+        vec3_t a = v[k], b = v[(k + 1) % p->n], c = v[(k + 2) % p->n];
+        vec3_t e = v3_sub(b, a), f = v3_sub(c, b);
+        if (v3_dot(v3_cross(e, f), p->plane.n) < -1e-6 * v3_len(e) * v3_len(f))
+            abort();
+    }
+}
+
+static int fuzz_map_one(const uint8_t *data, size_t size, char *msg, size_t msgsz)
+{
+    scene_t *s = scene_new();
+    rb_err_t err;
+    err.msg[0] = 0;
+    map_info_t info = {0};
+    map_opts_t o = {.entities = (size & 1) != 0, .info = &info};
+    int rc = map_load_mem(s, (const char *)data, size, "fuzz.map", &o, &err);
+    if (rc == 0) {
+        rb_err_t ferr;
+        int frc = scene_finish(s, &ferr);
+        if (frc != 0 && frc != RB_EEMPTY)
+            abort();
+        for (int i = 0; i < s->npolys; i++)
+            fuzz_map__check_poly(s, i);
+        for (int i = 0; i < s->nlights; i++)
+            if (!v3_finite(s->lights[i].pos) || !v3_finite(s->lights[i].intensity))
+                abort();
+    } else if (!err.msg[0]) {
+        abort(); /* a failure must say why */
+    }
+    if (msg)
+        snprintf(msg, msgsz, "%s", err.msg);
+    map_info_free(&info);
+    scene_free(s);
+    return rc;
+}
+
+#ifdef RB_FUZZ_LIBFUZZER
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
+{
+    fuzz_map_one(data, size, NULL, 0);
+    return 0;
+}
+
+#else
+
+#include <ctype.h>
+#include <dirent.h>
+
+#include "test.h"
+
+static int fuzz_map__has_file_line(const char *m)
+{
+    for (const char *p = strchr(m, ':'); p; p = strchr(p + 1, ':')) {
+        const char *q = p + 1;
+        while (isdigit((unsigned char)*q))
+            q++;
+        if (q > p + 1 && *q == ':')
+            return 1;
+    }
+    return 0;
+}
+
+static char *fuzz_map__read(const char *path, size_t *len)
+{
+    FILE *f = fopen(path, "rb");
+    ASSERT(f);
+    size_t cap = 1 << 16, n = 0, r;
+    char *buf = malloc(cap);
+    while ((r = fread(buf + n, 1, cap - n, f)) > 0) {
+        n += r;
+        if (n == cap)
+            buf = realloc(buf, cap *= 2);
+    }
+    fclose(f);
+    *len = n;
+    return buf;
+}
+
+TEST(map_corpus)
+{
+    char dir[4096];
+    snprintf(dir, sizeof dir, "%s", test_path("tests/corpus/map"));
+    DIR *d = opendir(dir);
+    ASSERT(d);
+    struct dirent *de;
+    int files = 0, loaded = 0;
+    while ((de = readdir(d))) {
+        if (de->d_name[0] == '.')
+            continue;
+        char path[8192], msg[256];
+        snprintf(path, sizeof path, "%s/%s", dir, de->d_name);
+        size_t len;
+        char *buf = fuzz_map__read(path, &len);
+        int rc = fuzz_map_one((const uint8_t *)buf, len, msg, sizeof msg);
+        free(buf);
+        files++;
+        /* ok-* files parse (they may still leak or be empty); bad-* fail
+         * in the parser with file:line */
+        if (!strncmp(de->d_name, "bad-", 4)) {
+            if (rc == 0 || (!fuzz_map__has_file_line(msg) && !strstr(msg, "limit"))) {
+                fprintf(stderr, "%s: rc %d, message '%s'\n", de->d_name, rc, msg);
+                ASSERT(0);
+            }
+            continue;
+        }
+        if (rc == 0) {
+            loaded++;
+        } else if (!fuzz_map__has_file_line(msg) && !strstr(msg, "no visible")) {
+            fprintf(stderr, "%s: message without file:line: %s\n", de->d_name, msg);
+            ASSERT(0);
+        }
+    }
+    closedir(d);
+    ASSERT(files >= 25);
+    ASSERT(loaded >= 8);
+}
+
+#endif
