@@ -393,6 +393,17 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
     free(pl);
     free(tags);
     free(emit);
+    /* Lights buried in a solid brush light nothing (every ray from them
+     * meets a wall's back): say so, as qbsp does of entities in solid. */
+    for (int l = nlights0; l < s->nlights; l++)
+        for (int bi = 0; bi < set.n; bi++)
+            if (set.b[bi].hides && brush_contains(&set, bi, s->lights[l].pos)) {
+                const map_brush_t *B = &m->brushes[set.b[bi].id];
+                scene_warn(s, "%s:%d: light at (%g %g %g) is inside a solid brush (entity %d brush %d): it lights nothing",
+                           m->name, B->line, s->lights[l].pos.x, s->lights[l].pos.y, s->lights[l].pos.z, B->entity,
+                           B->index);
+                break;
+            }
 
     brush_piece_t *pieces = NULL;
     int np = brush_csg(&set, &pieces);
