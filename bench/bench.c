@@ -810,6 +810,9 @@ static void usage(FILE *f)
             "  --scenes-dir DIR  where scenes/ is (default .)\n"
             "  --no-geometry     skip the geometry part (BSP, portals, PVS, tracing)\n"
             "  --no-bake         skip the bake part (radiosity solves)\n"
+            "  --no-map          skip the .map part (E1M1 from the .map to lightmaps; --quick and\n"
+            "                    --no-samples skip it too)\n"
+            "  --map-patch S     patch size of the E1M1 bake (default: the bake's default)\n"
             "  --bake-sizes N,.. generated levels for the bake, in patches (default 1000,5000,20000,50000,200000;\n"
             "                    'none': the Cornell box only)\n"
             "  --bake-full N     levels above N patches are solved to 1e-2 only (default 10000)\n"
@@ -894,6 +897,7 @@ int main(int argc, char **argv)
     o->scenes_dir = ".";
     o->geometry = 1;
     o->bake = 1;
+    o->map = 1;
     parse_bake_sizes("1000,5000,20000,50000,200000", o);
     o->bake_full_patches = 10000;
     o->bake_cap_patches = 30000;
@@ -909,6 +913,19 @@ int main(int argc, char **argv)
         }
         if (!strcmp(a, "--quick")) {
             quick = 1;
+            continue;
+        }
+        if (!strcmp(a, "--no-map")) {
+            o->map = 0;
+            continue;
+        }
+        if (!strcmp(a, "--map-patch") && i + 1 < argc) {
+            char *end;
+            o->map_patch = strtod(argv[++i], &end);
+            if (*end || !(o->map_patch >= 0) || !isfinite(o->map_patch)) {
+                fprintf(stderr, "radbake-bench: --map-patch '%s': want a size >= 0\n", argv[i]);
+                return 2;
+            }
             continue;
         }
         if (!strcmp(a, "--no-samples")) {
@@ -1023,6 +1040,9 @@ int main(int argc, char **argv)
     }
     if (o->bake)
         bench_bake(&B, o->samples);
+    /* E1M1 is a full bake of ~20 s: not in the quick runs the tests make. */
+    if (o->map && o->samples && !o->quick)
+        bench_map(&B, o->map_patch);
     int rc = B.failures ? 1 : 0;
     if (o->csv && bench_write_csv(&B, o->csv) < 0)
         rc = 1;

@@ -40,6 +40,8 @@ typedef struct bench_opts {
     double bake_budget;     /* stop repeating a solve after this many seconds */
     int bake_rays;          /* rays of the raw trace reference */
     int quick;
+    int map;                /* 0: --no-map */
+    double map_patch;       /* --map-patch S, 0: the bake's default */
 } bench_opts_t;
 
 /* ---- result rows --------------------------------------------------------- */
@@ -97,5 +99,9 @@ int bench_more_budget(const bench_t *B, const double *t, int n, double budget);
 /* Every bake measure on the Cornell box (when with_cornell) and on the
  * generated levels of o.bake_sizes, then the scaling rows and a summary. */
 void bench_bake(bench_t *B, int with_cornell);
+
+/* The .map part (bench_map.c): E1M1 from the .map to converged lightmaps,
+ * every phase timed. patch_size 0: the bake's default. */
+void bench_map(bench_t *B, double patch_size);
 
 #endif

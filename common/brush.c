@@ -236,3 +236,112 @@ double brush_volume(const brush_set_t *set, int i)
     }
     return v;
 }
+
+/* ---- merging ------------------------------------------------------------------ */
+
+typedef struct brush__key {
+    int group;
+    long long q[4]; /* the plane, quantised */
+    int idx;
+} brush__key_t;
+
+static int brush__cmp_key(const void *a, const void *b)
+{
+    const brush__key_t *x = a, *y = b;
+    if (x->group != y->group)
+        return x->group < y->group ? -1 : 1;
+    for (int k = 0; k < 4; k++)
+        if (x->q[k] != y->q[k])
+            return x->q[k] < y->q[k] ? -1 : 1;
+    return (x->idx > y->idx) - (x->idx < y->idx);
+}
+
+static int brush__near(vec3_t a, vec3_t b, double eps)
+{
+    return fabs(a.x - b.x) <= eps && fabs(a.y - b.y) <= eps && fabs(a.z - b.z) <= eps;
+}
+
+/* The union of a and b if they share an edge (in opposite directions) and
+ * it is convex, else NULL. */
+static winding_t *brush__try_merge(const winding_t *a, const winding_t *b, vec3_t n, double eps)
+{
+    for (int i = 0; i < a->n; i++) {
+        vec3_t p1 = a->p[i], p2 = a->p[(i + 1) % a->n];
+        for (int j = 0; j < b->n; j++) {
+            if (!brush__near(b->p[j], p2, eps) || !brush__near(b->p[(j + 1) % b->n], p1, eps))
+                continue;
+            /* a from p2 round to p1, then b after p1 up to before p2 */
+            winding_t *w = winding_new(a->n + b->n - 2);
+            for (int k = 0; k < a->n; k++)
+                w->p[w->n++] = a->p[(i + 1 + k) % a->n];
+            for (int k = 2; k < b->n; k++)
+                w->p[w->n++] = b->p[(j + k) % b->n];
+            winding_clean(w, eps);
+            int convex = w->n >= 3;
+            for (int k = 0; k < w->n && convex; k++) {
+                vec3_t e = v3_sub(w->p[(k + 1) % w->n], w->p[k]), f = v3_sub(w->p[(k + 2) % w->n], w->p[(k + 1) % w->n]);
+                /* a left turn about n, or straight within eps of the edge */
+                convex = v3_dot(v3_cross(e, f), n) > -eps * v3_len(f);
+            }
+            if (convex)
+                return w;
+            winding_free(w);
+            return NULL;
+        }
+    }
+    return NULL;
+}
+
+int brush_merge(const brush_set_t *set, brush_piece_t *p, int *group, int n)
+{
+    double eps = set->eps;
+    brush__key_t *k = rb_malloc((size_t)RB_MAX(n, 1) * sizeof *k);
+    for (int i = 0; i < n; i++) {
+        plane_t pl = set->f[p[i].face].plane;
+        k[i].group = group[i];
+        k[i].q[0] = llround(pl.n.x * 1e6);
+        k[i].q[1] = llround(pl.n.y * 1e6);
+        k[i].q[2] = llround(pl.n.z * 1e6);
+        k[i].q[3] = llround(pl.d / (16 * eps));
+        k[i].idx = i;
+    }
+    qsort(k, (size_t)n, sizeof *k, brush__cmp_key);
+    for (int a = 0; a < n;) {
+        int b = a + 1;
+        while (b < n && !brush__cmp_key(&(brush__key_t){k[a].group, {k[a].q[0], k[a].q[1], k[a].q[2], k[a].q[3]}, k[b].idx},
+                                        &k[b]))
+            b++;
+        /* k[a..b) share a plane and group: merge pairs until none merges */
+        vec3_t nrm = set->f[p[k[a].idx].face].plane.n;
+        for (int changed = 1; changed && b - a > 1;) {
+            changed = 0;
+            for (int x = a; x < b; x++) {
+                brush_piece_t *P = &p[k[x].idx];
+                if (!P->w)
+                    continue;
+                for (int y = x + 1; y < b; y++) {
+                    brush_piece_t *Q = &p[k[y].idx];
+                    if (!Q->w)
+                        continue;
+                    winding_t *m = brush__try_merge(P->w, Q->w, nrm, eps);
+                    if (!m)
+                        continue;
+                    winding_free(P->w);
+                    winding_free(Q->w);
+                    P->w = m;
+                    Q->w = NULL;
+                    changed = 1;
+                }
+            }
+        }
+        a = b;
+    }
+    free(k);
+    int m = 0;
+    for (int i = 0; i < n; i++)
+        if (p[i].w) {
+            group[m] = group[i];
+            p[m++] = p[i];
+        }
+    return m;
+}

@@ -78,6 +78,13 @@ int brush_add(brush_set_t *set, const plane_t *pl, const int *tags, const int *e
 int brush_csg(const brush_set_t *set, brush_piece_t **out);
 void brush_pieces_free(brush_piece_t *p, int n);
 
+/* Merge pieces that lie on the same plane, share an edge, have the same
+ * group[] value (e.g. the material) and whose union is convex, as qbsp's
+ * MergeFaces does: fewer, larger polygons, the same surface. p[0..n) is
+ * compacted in place (a merged piece keeps the brush and face of the
+ * first); group[] is compacted with it. Returns the new count. */
+int brush_merge(const brush_set_t *set, brush_piece_t *p, int *group, int n);
+
 /* 1 if p lies strictly inside brush i (deeper than eps behind every plane). */
 int brush_contains(const brush_set_t *set, int i, vec3_t p);
 

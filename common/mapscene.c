@@ -407,13 +407,25 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
 
     brush_piece_t *pieces = NULL;
     int np = brush_csg(&set, &pieces);
+    /* Merge coplanar neighbours of one texture (and one kind: a liquid's
+     * pieces are two-sided); the group is the material. */
+    scene_t *T = scene_new();
+    scene_set_name(T, m->name);
+    int *group = rb_malloc((size_t)RB_MAX(np, 1) * sizeof *group);
+    for (int i = 0; i < np; i++) {
+        int mi = mapscene__material(T, o, m->sides[set.f[pieces[i].face].tag].texture);
+        if (mi < 0 && rc == 0)
+            rc = rb_err_set(err, RB_ELIMIT, "%s: more than %d textures", m->name, SCENE_MAX_MATERIALS);
+        group[i] = 2 * RB_MAX(mi, 0) + set.b[pieces[i].brush].hides;
+    }
     info->faces_csg = np;
+    np = brush_merge(&set, pieces, group, np);
+    free(group);
+    info->faces_merged = np;
     info->t_csg = rb_now() - t0;
 
     /* The scratch scene of every piece, to find the outside. */
     double t1 = rb_now();
-    scene_t *T = scene_new();
-    scene_set_name(T, m->name);
     for (int i = 0; i < np && rc == 0; i++) {
         int side = set.f[pieces[i].face].tag;
         int liquid = !set.b[pieces[i].brush].hides;

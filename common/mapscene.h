@@ -44,6 +44,7 @@ typedef struct map_info {
     int brushes_nonsolid;         /* clip, trigger, skip, origin, hint: dropped */
     int faces_brush;              /* faces of the brushes used */
     int faces_csg;                /* visible pieces after the union */
+    int faces_merged;             /* after merging coplanar neighbours */
     int faces_outside;            /* pieces removed as facing the outside */
     int lights;
     int leaked;                   /* 1 if the outside was reachable */

@@ -1,0 +1,137 @@
+/*
+ * bench_map.c - radbake-bench's .map part: id's E1M1 (scenes/quake/) taken
+ * from the .map to lightmaps converged to a residual of 1e-3, the way
+ * `radbake bake` runs it, every phase timed: parse, CSG (brushes to faces
+ * and their union), the outside flood (a BSP + portals of the pieces),
+ * then the final BSP, portals, PVS, patches, the solve and the lightmap;
+ * with the faces, leaves, PVS density, patches and peak memory.
+ *
+ * The comparison is ericw-tools on the same 2-core machine: qbsp 3.0 s,
+ * vis 5.2 s, light -bounce 4.7 s, 13 s together: the target is the whole
+ * bake under that. The patch size is the bake's default unless
+ * --map-patch gives one.
+ */
+#include "bench.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "bsp.h"
+#include "lightmap.h"
+#include "mapscene.h"
+#include "patch.h"
+#include "portal.h"
+#include "pvs.h"
+#include "rad.h"
+#include "rb.h"
+#include "scene.h"
+#include "threads.h"
+#include "trace.h"
+
+#define TARGET_E1M1_S 13.0 /* ericw-tools qbsp + vis + light -bounce on 2 cores */
+
+static void bmap_fail(bench_t *B, const char *what, const char *msg)
+{
+    char note[300];
+    snprintf(note, sizeof note, "%s: %s", what, msg);
+    bench_row(B, "total_s", NAN, "s", 0, note);
+    B->failures++;
+}
+
+void bench_map(bench_t *B, double patch_size)
+{
+    char path[4096];
+    snprintf(path, sizeof path, "%s/scenes/quake/E1M1-edited-ents.map", B->o.scenes_dir);
+    B->scene = "e1m1";
+    B->polys = 0;
+    printf("\n.map: E1M1 from the .map to lightmaps at residual 1e-3, %d threads; target < %.0f s "
+           "(ericw-tools qbsp 3.0 + vis 5.2 + light -bounce 4.7 s)\n\n",
+           B->nthreads, TARGET_E1M1_S);
+    bench_print_header();
+    rb_err_t err = {{0}};
+    map_info_t info = {0};
+    map_opts_t mo = {.info = &info};
+    scene_t *s = scene_new();
+    double t0 = rb_now();
+    int rc = map_load(s, path, &mo, &err);
+    if (rc == 0)
+        rc = scene_finish(s, &err);
+    double t_load = rb_now() - t0;
+    if (rc) {
+        bmap_fail(B, "load", err.msg);
+        map_info_free(&info);
+        scene_free(s);
+        return;
+    }
+    B->polys = s->npolys;
+    double t = rb_now();
+    bsp_t *b = bsp_build(s, NULL, &err);
+    double t_bsp = rb_now() - t;
+    t = rb_now();
+    portal_set_t *po = b ? portal_build(b, &err) : NULL;
+    double t_portals = rb_now() - t;
+    t = rb_now();
+    pvs_opts_t pvo = {.threads = B->o.threads};
+    pvs_t *pvs = po ? pvs_build(b, po, &pvo, &err) : NULL;
+    double t_pvs = rb_now() - t;
+    double size = patch_size > 0 ? patch_size : patch_default_size(s);
+    t = rb_now();
+    patch_set_t *ps = pvs ? patch_build(b, size, &err) : NULL;
+    double t_patches = rb_now() - t;
+    tracer_t *tr = ps ? trace_new(s, b, trace_default_backend(), &err) : NULL;
+    rad_scene_t *rs = tr ? rad_prepare(s, b, pvs, ps, tr, &err) : NULL;
+    if (!rs) {
+        bmap_fail(B, "pipeline", err.msg);
+    } else {
+        rad_state_t *st = rad_state_new(rs);
+        rad_opts_t ro = rad_opts_default();
+        ro.threads = B->o.threads;
+        t = rb_now();
+        int why = rad_solve(rs, st, &ro, NULL, NULL);
+        double t_solve = rb_now() - t;
+        t = rb_now();
+        lightmap_t *lm = lightmap_build(s, b, ps, st->radiance, tr, lightmap_default_luxel(s, size), &err);
+        double t_lm = rb_now() - t;
+        double total = rb_now() - t0;
+        char note[320];
+        bench_row(B, "parse_s", info.t_parse, "s", 1, "");
+        snprintf(note, sizeof note, "%d brushes used of %d, %d brush faces -> %d pieces", info.brushes_used,
+                 info.brushes, info.faces_brush, info.faces_csg);
+        bench_row(B, "csg_s", info.t_csg, "s", 1, note);
+        snprintf(note, sizeof note, "BSP + portals of the pieces: %d facing the outside removed", info.faces_outside);
+        bench_row(B, "outside_flood_s", info.t_flood, "s", 1, note);
+        bench_row(B, "load_s", t_load, "s", 1, "parse + csg + flood + scene");
+        bench_row(B, "bsp_s", t_bsp, "s", 1, "");
+        bench_row(B, "portals_s", t_portals, "s", 1, "");
+        bench_row(B, "pvs_s", t_pvs, "s", 1, "");
+        bench_row(B, "patches_s", t_patches, "s", 1, "");
+        snprintf(note, sizeof note, "%s after %d iterations, residual %.2e, %.1f M rays",
+                 why == RAD_CONVERGED ? "converged" : "stopped", st->iteration, rad_residual(st),
+                 (double)st->rays * 1e-6);
+        bench_row(B, "bake_s", t_solve, "s", 1, note);
+        bench_row(B, "lightmap_s", lm ? t_lm : NAN, "s", 1, lm ? "" : err.msg);
+        snprintf(note, sizeof note, "patch size %g%s", size, patch_size > 0 ? "" : " (the bake's default)");
+        bench_row_target(B, "total_s", total, "s", 1, "< 13 s", TARGET_E1M1_S, 0, why == RAD_CONVERGED, note);
+        bench_row(B, "faces", s->npolys, "", 1, "scene polygons after CSG and the outside removal");
+        snprintf(note, sizeof note, "%d empty, %d solid", po->empty_leaves, po->solid_leaves);
+        bench_row(B, "leaves", b->nleaves, "", 1, note);
+        snprintf(note, sizeof note, "%.1f%% of the empty leaves",
+                 po->empty_leaves ? 100.0 * pvs_density(pvs, b) / po->empty_leaves : 0.0);
+        bench_row(B, "pvs_density", pvs_density(pvs, b), "leaves", 1, note);
+        bench_row(B, "patches", ps->n, "", 1, "");
+        bench_row(B, "lights", s->nlights, "", 1, "");
+        bench_row(B, "peak_rss", (double)rb_peak_rss() / (1 << 20), "MiB", 1, "process peak so far");
+        lightmap_free(lm);
+        rad_state_free(st);
+    }
+    rad_scene_free(rs);
+    trace_free(tr);
+    patch_free(ps);
+    pvs_free(pvs);
+    portal_free(po);
+    bsp_free(b);
+    map_info_free(&info);
+    scene_free(s);
+}
