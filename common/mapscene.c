@@ -407,8 +407,8 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
 
     brush_piece_t *pieces = NULL;
     int np = brush_csg(&set, &pieces);
-    /* Merge coplanar neighbours of one texture (and one kind: a liquid's
-     * pieces are two-sided); the group is the material. */
+    /* Per piece its material and kind (a liquid's pieces are two-sided):
+     * the group merging works within, after the flood. */
     scene_t *T = scene_new();
     scene_set_name(T, m->name);
     int *group = rb_malloc((size_t)RB_MAX(np, 1) * sizeof *group);
@@ -419,13 +419,12 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
         group[i] = 2 * RB_MAX(mi, 0) + set.b[pieces[i].brush].hides;
     }
     info->faces_csg = np;
-    np = brush_merge(&set, pieces, group, np);
-    free(group);
-    info->faces_merged = np;
     info->t_csg = rb_now() - t0;
 
     /* The scratch scene of every piece, to find the outside. */
     double t1 = rb_now();
+    int *face_piece = rb_malloc((size_t)RB_MAX(2 * np, 1) * sizeof *face_piece); /* T input face -> piece */
+    int nfaces_in = 0;
     for (int i = 0; i < np && rc == 0; i++) {
         int side = set.f[pieces[i].face].tag;
         int liquid = !set.b[pieces[i].brush].hides;
@@ -435,8 +434,15 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
             break;
         }
         for (int pass = 0; pass < 1 + liquid; pass++) {
-            winding_t *w = pass ? winding_reverse(pieces[i].w) : pieces[i].w;
+            winding_t *w = pieces[i].w;
+            if (pass) { /* as below: the underside 16 eps down */
+                w = winding_reverse(w);
+                vec3_t off = v3_scale(set.f[pieces[i].face].plane.n, -16 * eps);
+                for (int k = 0; k < w->n; k++)
+                    w->p[k] = v3_add(w->p[k], off);
+            }
             int n = scene_add_face(T, w->p, w->n, mi, m->sides[side].line);
+            face_piece[nfaces_in++] = i;
             if (pass)
                 winding_free(w);
             if (n < 0) {
@@ -445,8 +451,6 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
             }
         }
     }
-    brush_pieces_free(pieces, np);
-    brush_set_free(&set);
     rb_err_t ferr;
     if (rc == 0 && scene_finish(T, &ferr) != 0)
         rc = rb_err_set(err, RB_EEMPTY, "%s: no visible brush faces (every brush rejected or hidden)", m->name);
@@ -496,10 +500,10 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
                     scene_warn(s, "%s: %s; baking anyway (--allow-leak): the outside is kept", m->name, msg);
             } else {
                 /* Sealed: keep the pieces that face a reached leaf. */
-                keep = rb_calloc((size_t)RB_MAX(T->npolys, 1), 1);
+                keep = rb_calloc((size_t)RB_MAX(np, 1), 1);
                 for (int i = 0; i < b->nfrags; i++)
                     if (f.from[b->frags[i].leaf] != -2)
-                        keep[b->frags[i].poly] = 1;
+                        keep[face_piece[T->poly_face[b->frags[i].poly]]] = 1;
             }
             free(seed_leaf);
             free(f.from);
@@ -515,14 +519,25 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
     free(seed_ent);
     info->t_flood = rb_now() - t1;
 
-    /* The kept polygons into the caller's scene. */
-    for (int i = 0; i < T->npolys && rc == 0; i++) {
+    /* Merge the kept pieces (the flood saw them unmerged, so that no
+     * merged polygon straddles the inside and the outside), then into the
+     * caller's scene. */
+    int nkept = 0;
+    for (int i = 0; i < np; i++) {
         if (keep && !keep[i]) {
+            winding_free(pieces[i].w);
             info->faces_outside++;
             continue;
         }
-        const scene_poly_t *P = &T->polys[i];
-        const scene_material_t *M = &T->mats[P->material];
+        group[nkept] = group[i];
+        pieces[nkept++] = pieces[i];
+    }
+    np = brush_merge(&set, pieces, group, nkept);
+    info->faces_merged = np;
+    for (int i = 0; i < np && rc == 0; i++) {
+        int side = set.f[pieces[i].face].tag;
+        int liquid = !set.b[pieces[i].brush].hides;
+        const scene_material_t *M = &T->mats[group[i] / 2];
         int mi = scene_find_material(s, M->name);
         if (mi < 0)
             mi = scene_add_material(s, M->name, M->kd, M->ke);
@@ -530,10 +545,28 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
             rc = rb_err_set(err, RB_ELIMIT, "%s: more than %d materials", m->name, SCENE_MAX_MATERIALS);
             break;
         }
-        int n = scene_add_face(s, &T->verts[P->first], P->n, mi, P->src_line);
-        if (n < 0)
-            rc = rb_err_set(err, n, "%s:%d: face rejected", m->name, P->src_line);
+        for (int pass = 0; pass < 1 + liquid && rc == 0; pass++) {
+            winding_t *w = pieces[i].w;
+            if (pass) {
+                /* A liquid's underside: reversed, and 16 eps below the top
+                 * so that the scene does not take the pair for duplicates
+                 * (the scene compares polygons regardless of facing). */
+                w = winding_reverse(w);
+                vec3_t off = v3_scale(set.f[pieces[i].face].plane.n, -16 * eps);
+                for (int k = 0; k < w->n; k++)
+                    w->p[k] = v3_add(w->p[k], off);
+            }
+            int n = scene_add_face(s, w->p, w->n, mi, m->sides[side].line);
+            if (pass)
+                winding_free(w);
+            if (n < 0)
+                rc = rb_err_set(err, n, "%s:%d: face rejected", m->name, m->sides[side].line);
+        }
     }
+    brush_pieces_free(pieces, np);
+    brush_set_free(&set);
+    free(group);
+    free(face_piece);
     /* Pieces of one face were split by the union, not by the loader. */
     s->stats.split_faces = 0;
     /* Warnings of the scratch scene (degenerate pieces) are not the user's. */

@@ -193,7 +193,7 @@ static void t_box_planes(vec3_t lo, vec3_t hi, plane_t pl[6])
     }
 }
 
-static double t_union(const vec3_t (*boxes)[2], int n, int *npieces)
+static double t_union_merge(const vec3_t (*boxes)[2], int n, int *npieces, int merge)
 {
     brush_set_t set;
     brush_set_init(&set, 1e-6);
@@ -207,6 +207,11 @@ static double t_union(const vec3_t (*boxes)[2], int n, int *npieces)
     }
     brush_piece_t *p;
     int np = brush_csg(&set, &p);
+    if (merge) {
+        int *group = calloc((size_t)np + 1, sizeof *group);
+        np = brush_merge(&set, p, group, np);
+        free(group);
+    }
     double area = 0;
     for (int i = 0; i < np; i++) {
         area += winding_area(p[i].w);
@@ -220,6 +225,11 @@ static double t_union(const vec3_t (*boxes)[2], int n, int *npieces)
     brush_set_free(&set);
     *npieces = np;
     return area;
+}
+
+static double t_union(const vec3_t (*boxes)[2], int n, int *npieces)
+{
+    return t_union_merge(boxes, n, npieces, 0);
 }
 
 TEST(map_csg_areas_and_counts)
@@ -251,6 +261,21 @@ TEST(map_csg_areas_and_counts)
                                {{-0.5, -1.5, -0.5}, {0.5, 1.5, 0.5}},
                                {{-0.5, -0.5, -1.5}, {0.5, 0.5, 1.5}}};
     ASSERT_NEAR(t_union(plus, 3, &np), 30, 1e-9);
+    /* Merged, the touching and the overlapping pairs are boxes: 6 faces
+     * each, the same areas; the plus keeps its area. */
+    ASSERT_NEAR(t_union_merge(touch, 2, &np, 1), 10, 1e-9);
+    ASSERT_EQ(np, 6);
+    ASSERT_NEAR(t_union_merge(over, 2, &np, 1), 32, 1e-9);
+    ASSERT_EQ(np, 6);
+    ASSERT_NEAR(t_union_merge(plus, 3, &np, 1), 30, 1e-9);
+    /* A row of 8 unit cubes along x: one box 8 x 1 x 1, 6 faces, area 34. */
+    vec3_t row[8][2];
+    for (int i = 0; i < 8; i++) {
+        row[i][0] = v3(i, 0, 0);
+        row[i][1] = v3(i + 1, 1, 1);
+    }
+    ASSERT_NEAR(t_union_merge((const vec3_t(*)[2])row, 8, &np, 1), 34, 1e-9);
+    ASSERT_EQ(np, 6);
 }
 
 TEST(map_csg_wedge_and_invalid_brushes)
