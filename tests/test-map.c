@@ -651,3 +651,133 @@ TEST(map_falloff_over_a_plane)
         scene_free(s);
     }
 }
+
+/* ---- the real levels ------------------------------------------------------------- */
+
+/* Light entities of a .map counted by a plain text scan (an independent
+ * reading of the file): "classname" lines whose value starts with light. */
+static int t_count_lights(const char *path)
+{
+    FILE *f = fopen(path, "r");
+    ASSERT(f);
+    char line[4096];
+    int n = 0;
+    while (fgets(line, sizeof line, f)) {
+        const char *p = strstr(line, "\"classname\"");
+        if (!p)
+            continue;
+        p = strchr(p + 11, '"');
+        n += p && !strncmp(p + 1, "light", 5);
+    }
+    fclose(f);
+    return n;
+}
+
+TEST(map_real_levels)
+{
+    static const struct {
+        const char *name;
+        int sealed;
+    } maps[] = {
+        {"E1M1-edited-ents", 1},
+        {"deprecated_bouncecolorscaletest", 1},
+        {"deprecated_light_near_wall", 1},
+        {"deprecated_nobounce", 1},
+        {"deprecated_testminlight", 0},
+        {"deprecated_testsurfacelight", 1},
+        {"q1_cube", 0},
+        {"q1_cubes", 0},
+        {"q1_light_bounce_noshadow", 1},
+        {"q1_light_sun_artifact", 1},
+        {"q1_sunlight", 1},
+        {"q1_surflight_minlight", 0},
+    };
+    for (size_t i = 0; i < RB_COUNTOF(maps); i++) {
+        char rel[256];
+        snprintf(rel, sizeof rel, "scenes/quake/%s.map", maps[i].name);
+        const char *path = test_path(rel);
+        int want_lights = t_count_lights(path);
+        scene_t *s = scene_new();
+        rb_err_t err = {{0}};
+        map_info_t info = {0};
+        map_opts_t o = {.info = &info};
+        int rc = map_load(s, path, &o, &err);
+        if ((rc == 0) != maps[i].sealed)
+            fprintf(stderr, "%s: rc %d: %s\n", maps[i].name, rc, err.msg);
+        ASSERT_EQ(rc == 0, maps[i].sealed);
+        ASSERT_EQ(info.leaked, !maps[i].sealed);
+        if (rc == 0) {
+            ASSERT_EQ(scene_finish(s, &err), 0);
+            ASSERT_EQ(info.brushes_invalid, 0);
+            ASSERT(info.faces_outside > 0);
+            ASSERT_EQ(s->nlights, want_lights);
+            /* every polygon lies within the brushes' extent */
+            for (int k = 0; k < s->nverts; k++)
+                ASSERT(fabs(s->verts[k].x) < 65536 && fabs(s->verts[k].y) < 65536 && fabs(s->verts[k].z) < 65536);
+        } else {
+            ASSERT(strstr(err.msg, "leak"));
+        }
+        map_info_free(&info);
+        scene_free(s);
+    }
+}
+
+/* ---- the command line ----------------------------------------------------------------- */
+
+static void t_write_file(const char *path, const char *text)
+{
+    FILE *f = fopen(path, "w");
+    ASSERT(f);
+    ASSERT(fputs(text, f) >= 0);
+    ASSERT(fclose(f) == 0);
+}
+
+TEST(map_cli_inspect_and_leak)
+{
+    char dir[1024], path[1200], cmd[4096], pts[1200];
+    snprintf(dir, sizeof dir, "%s", test_tmpdir());
+    /* inspect lists the door it left out; with --entities it is in */
+    char *text = t_two_rooms();
+    snprintf(path, sizeof path, "%s/rooms.map", dir);
+    t_write_file(path, text);
+    free(text);
+    char *out = NULL;
+    snprintf(cmd, sizeof cmd, "%s inspect %s", test_bin("radbake"), path);
+    ASSERT_EQ(test_run(cmd, &out), 0);
+    ASSERT(strstr(out, "left out     1 brush entities"));
+    ASSERT(strstr(out, "func_door"));
+    free(out);
+    snprintf(cmd, sizeof cmd, "%s inspect %s --entities --json", test_bin("radbake"), path);
+    ASSERT_EQ(test_run(cmd, &out), 0);
+    ASSERT(strstr(out, "\"left_out_total\": 0"));
+    free(out);
+    /* a leaking room: bake refuses (exit 1) naming file:line, the pointfile
+     * is written beside the map; --allow-leak bakes */
+    t_buf_t b = {0};
+    t_add(&b, "{\n\"classname\" \"worldspawn\"\n");
+    t_room(&b, v3(0, 0, 0), v3(128, 128, 96), 16, 1);
+    t_add(&b, "}\n{\n\"classname\" \"light\"\n\"origin\" \"64 64 48\"\n\"delay\" \"2\"\n}\n");
+    snprintf(path, sizeof path, "%s/leaky.map", dir);
+    t_write_file(path, b.p);
+    free(b.p);
+    snprintf(cmd, sizeof cmd, "%s bake %s -o %s/out --quiet", test_bin("radbake"), path, dir);
+    ASSERT_EQ(test_run(cmd, &out), 1);
+    ASSERT(strstr(out, "leaky.map:"));
+    ASSERT(strstr(out, "leak"));
+    free(out);
+    snprintf(pts, sizeof pts, "%s/leaky.pts", dir);
+    ASSERT(access(pts, R_OK) == 0);
+    snprintf(cmd, sizeof cmd, "%s bake %s -o %s/out --quiet --allow-leak --patch-size 32", test_bin("radbake"), path,
+             dir);
+    ASSERT_EQ(test_run(cmd, &out), 0);
+    free(out);
+    snprintf(pts, sizeof pts, "%s/out/report.json", dir);
+    ASSERT(access(pts, R_OK) == 0);
+    /* a malformed materials file: exit 1, file:line */
+    snprintf(pts, sizeof pts, "%s/bad.mat", dir);
+    t_write_file(pts, "* Kd 0.5 0.5\n");
+    snprintf(cmd, sizeof cmd, "%s inspect %s --materials %s", test_bin("radbake"), path, pts);
+    ASSERT_EQ(test_run(cmd, &out), 1);
+    ASSERT(strstr(out, "bad.mat:1:"));
+    free(out);
+}
