@@ -264,13 +264,33 @@ static int mapscene__pointfile(const char *path, const bsp_t *b, const portal_se
 
 /* ---- the whole conversion ---------------------------------------------------------- */
 
-static int mapscene__material(scene_t *s, const map_opts_t *o, const char *tex)
+/* A surface light: light entities with "_surface" "TEX" (ericw-tools)
+ * make every face of that texture glow instead of lighting from their
+ * origin. radbake makes those faces emitters (docs/map.md). */
+typedef struct mapscene__surflight {
+    char texture[MAP_MAX_TEXTURE];
+    vec3_t ke;
+} mapscene__surflight_t;
+
+typedef struct mapscene__surflights {
+    mapscene__surflight_t *v;
+    int n, cap;
+} mapscene__surflights_t;
+
+static int mapscene__material(scene_t *s, const map_opts_t *o, const mapscene__surflights_t *sl, const char *tex)
 {
     int mi = scene_find_material(s, tex);
     if (mi >= 0)
         return mi;
     vec3_t kd, ke;
-    materials_lookup(o->materials, tex, &kd, &ke);
+    int rule = materials_lookup(o->materials, tex, &kd, &ke);
+    /* An explicit Ke in the materials file wins over a surface light. */
+    if (rule < 0 || (ke.x == 0 && ke.y == 0 && ke.z == 0))
+        for (int i = 0; i < sl->n; i++)
+            if (!strcasecmp(sl->v[i].texture, tex)) {
+                ke = sl->v[i].ke;
+                break;
+            }
     return scene_add_material(s, tex, kd, ke);
 }
 
@@ -317,10 +337,32 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
     int rc = 0, nlights0 = s->nlights;
     vec3_t *seed_pos = NULL;
     int *seed_ent = NULL, nseeds = 0, cap_seed = 0, cap_se = 0;
+    mapscene__surflights_t surf = {0};
     for (int e = 0; e < m->nents; e++) {
         if (mapscene__kind(m, e) != ENT_POINT)
             continue;
         const char *cls = map_classname(m, e);
+        const char *stex = map_value(m, e, "_surface");
+        if (!strncmp(cls, "light", 5) && stex && *stex) {
+            /* A template, often parked outside the level: no point light
+             * and no seed of the flood. Radiance color x L / 128: next to
+             * a large glowing face, Quake brightness ~L (docs/map.md). */
+            double v[3], L = MAPSCENE_DEFAULT_LIGHT;
+            if (map_numbers(m, e, "light", v, 1) == 1 || map_numbers(m, e, "_light", v, 1) == 1)
+                L = v[0];
+            vec3_t c = v3(1, 1, 1);
+            if (map_numbers(m, e, "_color", v, 3) == 3 && v[0] >= 0 && v[1] >= 0 && v[2] >= 0) {
+                if (v[0] > 1 || v[1] > 1 || v[2] > 1)
+                    v[0] /= 255, v[1] /= 255, v[2] /= 255;
+                c = v3(v[0], v[1], v[2]);
+            }
+            if (L > 0 && strlen(stex) < MAP_MAX_TEXTURE && surf.n < 4096) {
+                rb_grow(&surf.v, &surf.cap, surf.n + 1, sizeof *surf.v);
+                snprintf(surf.v[surf.n].texture, sizeof surf.v[surf.n].texture, "%s", stex);
+                surf.v[surf.n++].ke = v3_scale(c, L / MAP_LIGHT_REF);
+            }
+            continue;
+        }
         double org[3];
         if (map_numbers(m, e, "origin", org, 3) == 3) {
             rb_grow(&seed_pos, &cap_seed, nseeds + 1, sizeof *seed_pos);
@@ -413,7 +455,7 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
     scene_set_name(T, m->name);
     int *group = rb_malloc((size_t)RB_MAX(np, 1) * sizeof *group);
     for (int i = 0; i < np; i++) {
-        int mi = mapscene__material(T, o, m->sides[set.f[pieces[i].face].tag].texture);
+        int mi = mapscene__material(T, o, &surf, m->sides[set.f[pieces[i].face].tag].texture);
         if (mi < 0 && rc == 0)
             rc = rb_err_set(err, RB_ELIMIT, "%s: more than %d textures", m->name, SCENE_MAX_MATERIALS);
         group[i] = 2 * RB_MAX(mi, 0) + set.b[pieces[i].brush].hides;
@@ -428,7 +470,7 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
     for (int i = 0; i < np && rc == 0; i++) {
         int side = set.f[pieces[i].face].tag;
         int liquid = !set.b[pieces[i].brush].hides;
-        int mi = mapscene__material(T, o, m->sides[side].texture);
+        int mi = mapscene__material(T, o, &surf, m->sides[side].texture);
         if (mi < 0) {
             rc = rb_err_set(err, RB_ELIMIT, "%s: more than %d textures", m->name, SCENE_MAX_MATERIALS);
             break;
@@ -567,6 +609,7 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
     brush_set_free(&set);
     free(group);
     free(face_piece);
+    free(surf.v);
     /* Pieces of one face were split by the union, not by the loader. */
     s->stats.split_faces = 0;
     /* Warnings of the scratch scene (degenerate pieces) are not the user's. */

@@ -10,7 +10,8 @@
  * hint or nodraw sides (or with an origin side) cast and receive nothing;
  * skip/hint/nodraw sides of other brushes are not surfaces. Liquids ('*'
  * textures, Quake 2 liquid contents) and sky are surfaces: liquids hide
- * nothing and are two-sided. See docs/map.md for the lights.
+ * nothing and are two-sided. See docs/map.md for the lights; light
+ * entities with "_surface" make the faces of that texture emit instead.
  *
  * Leaks: if the outside of the level (beyond the world box) can be reached
  * from a point entity, the trail (entity, then the portals crossed) is

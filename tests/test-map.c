@@ -654,20 +654,33 @@ TEST(map_falloff_over_a_plane)
 
 /* ---- the real levels ------------------------------------------------------------- */
 
-/* Light entities of a .map counted by a plain text scan (an independent
- * reading of the file): "classname" lines whose value starts with light. */
+/* Point lights of a .map counted by a plain text scan (an independent
+ * reading of the file): entities whose classname starts with "light",
+ * less the surface-light templates (a "_surface" key). Entity and brush
+ * braces stand alone on their lines in these files. */
 static int t_count_lights(const char *path)
 {
     FILE *f = fopen(path, "r");
     ASSERT(f);
     char line[4096];
-    int n = 0;
+    int n = 0, depth = 0, light = 0, surface = 0;
     while (fgets(line, sizeof line, f)) {
-        const char *p = strstr(line, "\"classname\"");
-        if (!p)
+        if (line[0] == '{') {
+            if (depth++ == 0)
+                light = surface = 0;
             continue;
-        p = strchr(p + 11, '"');
-        n += p && !strncmp(p + 1, "light", 5);
+        }
+        if (line[0] == '}') {
+            if (--depth == 0)
+                n += light && !surface;
+            continue;
+        }
+        const char *p = strstr(line, "\"classname\"");
+        if (p && depth == 1) {
+            p = strchr(p + 11, '"');
+            light = p && !strncmp(p + 1, "light", 5);
+        }
+        surface |= depth == 1 && strstr(line, "\"_surface\"") != NULL;
     }
     fclose(f);
     return n;
@@ -690,7 +703,7 @@ TEST(map_real_levels)
         {"q1_light_bounce_noshadow", 1},
         {"q1_light_sun_artifact", 1},
         {"q1_sunlight", 1},
-        {"q1_surflight_minlight", 0},
+        {"q1_surflight_minlight", 1},
     };
     for (size_t i = 0; i < RB_COUNTOF(maps); i++) {
         char rel[256];
@@ -780,4 +793,38 @@ TEST(map_cli_inspect_and_leak)
     ASSERT_EQ(test_run(cmd, &out), 1);
     ASSERT(strstr(out, "bad.mat:1:"));
     free(out);
+}
+
+TEST(map_surface_light_template)
+{
+    /* A sealed room with a glowing block inside; the template light sits
+     * far outside the room, as editors park them: no leak, no point light,
+     * the block's texture emits color x L / 128. */
+    t_buf_t b = {0};
+    t_add(&b, "{\n\"classname\" \"worldspawn\"\n");
+    t_room(&b, v3(0, 0, 0), v3(256, 256, 128), 16, 0);
+    t_box(&b, v3(96, 96, 0), v3(160, 160, 32), "glow");
+    t_add(&b, "}\n{\n\"classname\" \"light\"\n\"origin\" \"-5000 0 0\"\n\"_surface\" \"GLOW\"\n\"light\" \"64\"\n"
+              "\"_color\" \"1 0.5 0\"\n}\n{\n\"classname\" \"info_player_start\"\n\"origin\" \"32 32 64\"\n}\n");
+    scene_t *s = scene_new();
+    rb_err_t err;
+    ASSERT_EQ(t_load(s, b.p, NULL, &err), 0);
+    ASSERT_EQ(s->nlights, 0);
+    int g = scene_find_material(s, "glow");
+    ASSERT(g >= 0);
+    ASSERT_NEAR(s->mats[g].ke.x, 64.0 / 128, 1e-12);
+    ASSERT_NEAR(s->mats[g].ke.y, 32.0 / 128, 1e-12);
+    ASSERT_NEAR(s->mats[g].ke.z, 0, 0);
+    ASSERT_NEAR(s->mats[scene_find_material(s, "wall")].ke.x, 0, 0);
+    /* The materials file's Ke wins. */
+    scene_free(s);
+    materials_t *mt;
+    ASSERT_EQ(materials_parse_mem("glow Kd 0.5 0.5 0.5 Ke 3 3 3\n", 29, "m", &mt, &err), 0);
+    map_opts_t o = {.materials = mt};
+    s = scene_new();
+    ASSERT_EQ(t_load(s, b.p, &o, &err), 0);
+    ASSERT_NEAR(s->mats[scene_find_material(s, "glow")].ke.x, 3, 0);
+    scene_free(s);
+    materials_free(mt);
+    free(b.p);
 }
