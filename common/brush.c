@@ -122,8 +122,10 @@ static void brush__cut(const brush_set_t *set, int ai, plane_t fp, int bi, windi
     double eps = set->eps;
     /* On a plane of B facing the same way, the face cannot be inside B:
      * the brush added first keeps the face whole (no cut at all), the
-     * later one loses the part under B's face. */
-    for (int k = 0; k < B->nfaces && ai < bi; k++) {
+     * later one loses the part under B's face. A solid always wins over
+     * a liquid's face. */
+    int first = ai < bi && !(!set->b[ai].hides && B->hides);
+    for (int k = 0; k < B->nfaces && first; k++) {
         plane_t p = set->f[B->first_face + k].plane;
         if (v3_dot(fp.n, p.n) > 1 - 1e-9 && fabs(fp.d - p.d) <= eps) {
             rb_grow(out, cap, *n + 1, sizeof **out);
@@ -135,7 +137,7 @@ static void brush__cut(const brush_set_t *set, int ai, plane_t fp, int bi, windi
         plane_t p = set->f[B->first_face + k].plane;
         double dot = v3_dot(fp.n, p.n);
         if (dot > 1 - 1e-9 && fabs(fp.d - p.d) <= eps)
-            continue; /* (ai > bi) hidden under B's face */
+            continue; /* (not first) hidden under B's face */
         if (dot < -1 + 1e-9 && fabs(fp.d + p.d) <= eps)
             continue; /* the brushes touch here: the face is between them */
         winding_t *front = NULL, *back = NULL;
@@ -171,7 +173,9 @@ int brush_csg(const brush_set_t *set, brush_piece_t **out)
             cur[0] = winding_copy(F->w);
             for (int bi = 0; bi < set->n && nc > 0; bi++) {
                 const brush_t *B = &set->b[bi];
-                if (bi == ai || !B->hides || !brush__boxes_touch(fmin, fmax, B->mins, B->maxs, eps))
+                /* Solids hide everything; a liquid hides other liquids'
+                 * faces (two water brushes side by side are one pool). */
+                if (bi == ai || (!B->hides && A->hides) || !brush__boxes_touch(fmin, fmax, B->mins, B->maxs, eps))
                     continue;
                 int nn = 0;
                 for (int c = 0; c < nc; c++)

@@ -15,7 +15,8 @@
  * lies on a plane of B facing the other way (the two brushes touch) it is
  * inside; on a plane of B facing the same way (overlapping coplanar faces)
  * it is kept by exactly one of the two: the brush added first. Non-hiding
- * brushes (liquids) are clipped by solid ones but clip nothing.
+ * brushes (liquids) are clipped by solid ones and by each other, and clip
+ * no solid's faces.
  *
  * Cost: the faces of each brush against the brushes whose bounds touch
  * its own, each clip a linear pass over a face's points.

@@ -828,3 +828,39 @@ TEST(map_surface_light_template)
     materials_free(mt);
     free(b.p);
 }
+
+TEST(map_csg_liquids)
+{
+    /* Two water boxes side by side are one pool: 2 x 1 x 1, area 10. A
+     * solid unit cube half in the water keeps all its faces (the water
+     * hides nothing) and takes its volume out of the pool: the pool
+     * [0,2]x[0,1]x[0,1] minus the cube [1.5,2.5]x[0,1]x[0,1] keeps 1.5 x 1 x 1
+     * of water, whose surface is its -x end and four 1.5 x 1 sides: 7 (its
+     * +x end is the cube's face). Where the water's sides lie on the
+     * cube's, the cube's face wins although the water came first. */
+    brush_set_t set;
+    brush_set_init(&set, 1e-6);
+    char why[128];
+    plane_t pl[6];
+    t_box_planes(v3(0, 0, 0), v3(1, 1, 1), pl);
+    ASSERT_EQ(brush_add(&set, pl, NULL, NULL, 6, 0, 0, why, sizeof why), 0);
+    t_box_planes(v3(1, 0, 0), v3(2, 1, 1), pl);
+    ASSERT_EQ(brush_add(&set, pl, NULL, NULL, 6, 1, 0, why, sizeof why), 1);
+    brush_piece_t *p;
+    int np = brush_csg(&set, &p);
+    double area = 0;
+    for (int i = 0; i < np; i++)
+        area += winding_area(p[i].w);
+    ASSERT_NEAR(area, 10, 1e-9);
+    brush_pieces_free(p, np);
+    t_box_planes(v3(1.5, 0, 0), v3(2.5, 1, 1), pl);
+    ASSERT_EQ(brush_add(&set, pl, NULL, NULL, 6, 2, 1, why, sizeof why), 2);
+    np = brush_csg(&set, &p);
+    double water = 0, solid = 0;
+    for (int i = 0; i < np; i++)
+        *(set.b[p[i].brush].hides ? &solid : &water) += winding_area(p[i].w);
+    ASSERT_NEAR(water, 7, 1e-9);
+    ASSERT_NEAR(solid, 6, 1e-9);
+    brush_pieces_free(p, np);
+    brush_set_free(&set);
+}
