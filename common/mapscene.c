@@ -80,6 +80,12 @@ static int mapscene__kind(const map_t *m, int e)
 
 /* ---- lights ---------------------------------------------------------------------- */
 
+static int mapscene__is_sun_entity(const map_t *m, int e)
+{
+    const char *v = map_value(m, e, "_sun");
+    return m->ents[e].nbrushes == 0 && !strncmp(map_classname(m, e), "light", 5) && v && atoi(v) == 1;
+}
+
 static vec3_t mapscene__angles_dir(double yaw_deg, double pitch_deg)
 {
     double y = yaw_deg * M_PI / 180, p = pitch_deg * M_PI / 180;
@@ -178,6 +184,95 @@ static int mapscene__light(scene_t *s, const map_t *m, int e, scene_light_t *out
     return 1;
 }
 
+/* Worldspawn's colour key (0-1, or 0-255 if any exceeds 1), default white. */
+static vec3_t mapscene__color(const map_t *m, int e, const char *key)
+{
+    double v[3];
+    if (map_numbers(m, e, key, v, 3) == 3 && v[0] >= 0 && v[1] >= 0 && v[2] >= 0) {
+        if (v[0] > 1 || v[1] > 1 || v[2] > 1)
+            v[0] /= 255, v[1] /= 255, v[2] /= 255;
+        return v3(v[0], v[1], v[2]);
+    }
+    return v3(1, 1, 1);
+}
+
+/* Worldspawn's sun (_sunlight, _sun_mangle, _sunlight_color) as a
+ * SCENE_LIGHT_SUN through the sky polygons from npolys0 on, and its sky
+ * dome (_sunlight2, _sunlight2_color) as the sky's emission. */
+static int mapscene__add_sun(scene_t *s, const map_t *m, int npolys0, double B, vec3_t color, vec3_t dir,
+                             rb_err_t *err);
+
+/* The sky dome (_sunlight2) and worldspawn's sun; then the light entities
+ * marked "_sun" "1" (ericw-tools), whose light value, _color and mangle
+ * or target make a sun the same way. */
+static int mapscene__sun(scene_t *s, const map_t *m, int npolys0, rb_err_t *err)
+{
+    double v[3];
+    int rc = 0;
+    if (map_numbers(m, 0, "_sunlight2", v, 1) == 1 && v[0] > 0) {
+        vec3_t ke = v3_scale(mapscene__color(m, 0, "_sunlight2_color"), v[0] / MAP_LIGHT_REF);
+        for (int i = 0; i < s->nmats; i++)
+            if (s->mats[i].sky)
+                s->mats[i].ke = v3_add(s->mats[i].ke, ke);
+    }
+    if (map_numbers(m, 0, "_sunlight", v, 1) == 1 && v[0] > 0) {
+        double B = v[0], ang[3] = {0, -90, 0};
+        if (map_numbers(m, 0, "_sun_mangle", v, 3) >= 2 || map_numbers(m, 0, "_sunlight_mangle", v, 3) >= 2)
+            ang[0] = v[0], ang[1] = v[1];
+        rc = mapscene__add_sun(s, m, npolys0, B, mapscene__color(m, 0, "_sunlight_color"),
+                               mapscene__angles_dir(ang[0], ang[1]), err);
+    }
+    for (int e = 1; e < m->nents && rc == 0; e++) {
+        if (!mapscene__is_sun_entity(m, e))
+            continue;
+        scene_light_t L;
+        if (!mapscene__light(s, m, e, &L))
+            continue;
+        vec3_t dir = v3_len(L.spot_dir) > 0.5 ? L.spot_dir : v3(0, 0, -1);
+        double B = L.intensity.x + L.intensity.y + L.intensity.z; /* L x color x scale, summed */
+        vec3_t c = v3_scale(L.intensity, B > 0 ? 3 / B : 0);
+        rc = mapscene__add_sun(s, m, npolys0, B / (3 * MAP_LIGHT_SCALE), c, dir, err);
+    }
+    return rc;
+}
+
+static int mapscene__add_sun(scene_t *s, const map_t *m, int npolys0, double B, vec3_t color, vec3_t dir,
+                             rb_err_t *err)
+{
+    scene_light_t L = {0};
+    L.falloff = SCENE_LIGHT_SUN;
+    L.spot_dir = v3_norm(dir);
+    L.sun_e = v3_scale(color, M_PI * B / MAP_LIGHT_REF);
+    /* What the sky lets in: sun_e x the sky's area across the beam. */
+    double across = 0;
+    int first = -1;
+    for (int i = npolys0; i < s->npolys; i++) {
+        const scene_poly_t *P = &s->polys[i];
+        double c = v3_dot(P->plane.n, L.spot_dir);
+        if (s->mats[P->material].sky && c > 0) {
+            across += P->area * c;
+            if (first < 0)
+                first = i;
+        }
+    }
+    if (first < 0) {
+        scene_warn(s, "%s: worldspawn _sunlight: no sky face lets the sun in: no sun", m->name);
+        return 0;
+    }
+    L.intensity = v3_scale(L.sun_e, across / (4 * M_PI));
+    const scene_poly_t *P = &s->polys[first];
+    vec3_t c = v3(0, 0, 0);
+    for (int k = 0; k < P->n; k++)
+        c = v3_add(c, s->verts[P->first + k]);
+    L.pos = v3_scale(c, 1.0 / P->n);
+    int rc = scene_add_light_full(s, &L);
+    if (rc == RB_ELIMIT)
+        return rb_err_set(err, rc, "%s: more than %d lights", m->name, SCENE_MAX_LIGHTS);
+    if (rc < 0)
+        scene_warn(s, "%s: worldspawn _sunlight: invalid values: no sun", m->name);
+    return 0;
+}
+
 /* ---- the flood -------------------------------------------------------------------- */
 
 typedef struct mapscene__flood {
@@ -264,6 +359,11 @@ static int mapscene__pointfile(const char *path, const bsp_t *b, const portal_se
 
 /* ---- the whole conversion ---------------------------------------------------------- */
 
+static int mapscene__sky(const char *tex)
+{
+    return !strncasecmp(mapscene__base(tex), "sky", 3);
+}
+
 /* A surface light: light entities with "_surface" "TEX" (ericw-tools)
  * make every face of that texture glow instead of lighting from their
  * origin. radbake makes those faces emitters (docs/map.md). */
@@ -284,6 +384,8 @@ static int mapscene__material(scene_t *s, const map_opts_t *o, const mapscene__s
         return mi;
     vec3_t kd, ke;
     int rule = materials_lookup(o->materials, tex, &kd, &ke);
+    if (rule < 0 && mapscene__sky(tex))
+        kd = v3(0, 0, 0); /* an opening onto the sky reflects nothing */
     /* An explicit Ke in the materials file wins over a surface light. */
     if (rule < 0 || (ke.x == 0 && ke.y == 0 && ke.z == 0))
         for (int i = 0; i < sl->n; i++)
@@ -334,7 +436,7 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
 
     /* Lights, and the seeds of the flood: every point entity with an
      * origin. */
-    int rc = 0, nlights0 = s->nlights;
+    int rc = 0, nlights0 = s->nlights, npolys0 = s->npolys;
     vec3_t *seed_pos = NULL;
     int *seed_ent = NULL, nseeds = 0, cap_seed = 0, cap_se = 0;
     mapscene__surflights_t surf = {0};
@@ -342,6 +444,8 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
         if (mapscene__kind(m, e) != ENT_POINT)
             continue;
         const char *cls = map_classname(m, e);
+        if (mapscene__is_sun_entity(m, e))
+            continue; /* a sun (mapscene__sun), wherever it is parked */
         const char *stex = map_value(m, e, "_surface");
         if (!strncmp(cls, "light", 5) && stex && *stex) {
             /* A template, often parked outside the level: no point light
@@ -383,8 +487,6 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
         }
     }
     info->lights = s->nlights - nlights0;
-    if (map_value(m, 0, "_sunlight") || map_value(m, 0, "_sun_mangle"))
-        scene_warn(s, "%s: worldspawn _sunlight: sunlight is not supported yet (no sun in this bake)", m->name);
 
     brush_set_t set;
     brush_set_init(&set, eps);
@@ -605,6 +707,10 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
                 rc = rb_err_set(err, n, "%s:%d: face rejected", m->name, m->sides[side].line);
         }
     }
+    for (int i = 0; i < s->nmats; i++)
+        s->mats[i].sky |= mapscene__sky(s->mats[i].name) && scene_find_material(T, s->mats[i].name) >= 0;
+    if (rc == 0)
+        rc = mapscene__sun(s, m, npolys0, err);
     brush_pieces_free(pieces, np);
     brush_set_free(&set);
     free(group);

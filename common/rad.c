@@ -275,6 +275,11 @@ rad_scene_t *rad_prepare(const scene_t *s, const bsp_t *b, const pvs_t *pvs, con
          * receiver's centre by rad__shoot_light) scales it: the bound is
          * the largest m / h^2. */
         const scene_light_t *L = &s->lights[l];
+        if (L->falloff == SCENE_LIGHT_SUN) {
+            /* q = sun_e cos V / pi <= sun_e / pi */
+            rs->light_bound[l] = fmax(L->sun_e.x, fmax(L->sun_e.y, L->sun_e.z)) / M_PI;
+            continue;
+        }
         int physical = L->falloff == SCENE_FALLOFF_INVERSE_SQUARE && L->spot_dir.x == 0 && L->spot_dir.y == 0 &&
                        L->spot_dir.z == 0;
         double bmax = 0;
@@ -927,8 +932,66 @@ static double rad__flush_light(rad__shoot_t *sh, rad__scratch_t *sc, int m, int 
     return sum;
 }
 
+/* The receivers of light l: its leaf's PVS; every patch for a sun, which
+ * has no leaf (it enters through every sky face). */
+static void rad__light_ranges(const rad_scene_t *rs, int no_pvs, int l, const int (**r)[2], int *n)
+{
+    if (rs->s->lights[l].falloff == SCENE_LIGHT_SUN) {
+        *r = (const int(*)[2])&rs->range[rs->nranges - 1]; /* the all-patches range, last */
+        *n = 1;
+        return;
+    }
+    rad__ranges(rs, no_pvs, rs->light_leaf[l], r, n);
+}
+
+/* A sun: each receiver facing it gets q = E cos V / pi, V the fraction of
+ * K stratified points on it whose ray against the light's direction
+ * first meets a sky polygon. The sum returned is in the units of the
+ * lights' (4 pi for all the sun lets in): the clamp of rad_shoot keeps
+ * the centre estimates from delivering more than the sky admits. */
+static double rad__shoot_sun(rad__shoot_t *sh, rad__scratch_t *sc, int l, int first, int mode, double c)
+{
+    const rad_scene_t *rs = sh->rs;
+    const patch_set_t *ps = rs->ps;
+    const scene_t *s = rs->s;
+    const scene_light_t *L = &s->lights[l];
+    vec3_t E = L->sun_e, I = L->intensity, back = v3_neg(L->spot_dir);
+    double emax = fmax(E.x, fmax(E.y, E.z)), imax = fmax(I.x, fmax(I.y, I.z));
+    double far = 4 * v3_dist(s->mins, s->maxs) + 1;
+    int K = RB_MIN(sh->o->vis_rays, RAD__LIGHT_POINTS);
+    const int(*r)[2];
+    int nr;
+    double sum = 0;
+    rad__light_ranges(rs, sh->o->no_pvs, l, &r, &nr);
+    RAD__FOR_WINDOW(r, nr, first, i, {
+        const patch_t *R = &ps->p[i];
+        double cs = v3_dot(R->n, back);
+        if (cs <= 1e-9 || rad__mat(rs, i)->sky)
+            continue;
+        uint64_t key = rng_hash(sh->o->seed, (uint64_t)sh->st->iteration, (uint64_t)(int64_t)RAD_LIGHT_ID(l),
+                                (uint64_t)i, RAD__PURPOSE_LIGHT);
+        ff_sample_polygon(&ps->pts[R->first], R->npts, K, key, sc->pts);
+        int seen = 0;
+        for (int k = 0; k < K; k++) {
+            trace_hit_t hit;
+            if (trace_first_hit(rs->t, sc->pts[k], v3_add(sc->pts[k], v3_scale(back, far)), &hit) &&
+                s->mats[s->polys[hit.poly].material].sky)
+                seen++;
+        }
+        sc->rays += (uint64_t)K;
+        if (!seen)
+            continue;
+        double f = cs * seen / K;
+        sum += imax > 0 ? f * R->area * emax / imax : 0;
+        rad__add(sh, i, v3_scale(E, f / M_PI), mode, c);
+    });
+    return sum;
+}
+
 static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int first, int mode, double c)
 {
+    if (sh->rs->s->lights[l].falloff == SCENE_LIGHT_SUN)
+        return rad__shoot_sun(sh, sc, l, first, mode, c);
     const rad_scene_t *rs = sh->rs;
     const patch_set_t *ps = rs->ps;
     vec3_t x = rs->s->lights[l].pos, I = rs->s->lights[l].intensity;
@@ -995,10 +1058,12 @@ static void rad__task(void *ud, int index, int thread)
 static void rad__add_tasks(const rad_scene_t *rs, const rad_opts_t *o, int si, int id, rad__task_t **tasks, int *n,
                            int *cap)
 {
-    int leaf = id >= 0 ? rs->ps->p[id].leaf : rs->light_leaf[RAD_ID_LIGHT(id)];
     const int(*r)[2];
     int nr, last = -1;
-    rad__ranges(rs, o->no_pvs, leaf, &r, &nr);
+    if (id >= 0)
+        rad__ranges(rs, o->no_pvs, rs->ps->p[id].leaf, &r, &nr);
+    else
+        rad__light_ranges(rs, o->no_pvs, RAD_ID_LIGHT(id), &r, &nr);
     for (int k = 0; k < nr; k++)
         for (int w = r[k][0] / RAD__CHUNK; w <= (r[k][1] - 1) / RAD__CHUNK; w++) {
             if (w <= last)

@@ -734,6 +734,15 @@ int scene_add_light_full(scene_t *s, const scene_light_t *l)
     if (!v3_finite(l->pos) || !v3_finite(l->intensity) || !v3_finite(l->spot_dir) || !isfinite(l->ref) ||
         !isfinite(l->range) || !isfinite(l->spot_cos) || !isfinite(l->spot_soft_cos))
         return RB_EINVAL;
+    if (l->falloff == SCENE_LIGHT_SUN) {
+        if (!v3_finite(l->sun_e) || l->sun_e.x < 0 || l->sun_e.y < 0 || l->sun_e.z < 0 ||
+            fabs(v3_len(l->spot_dir) - 1) > 1e-9)
+            return RB_EINVAL;
+        int rc = scene_add_light(s, l->pos, l->intensity);
+        if (rc == 0)
+            s->lights[s->nlights - 1] = *l;
+        return rc;
+    }
     if (l->falloff < SCENE_FALLOFF_INVERSE_SQUARE || l->falloff > SCENE_FALLOFF_NONE ||
         (l->falloff != SCENE_FALLOFF_INVERSE_SQUARE && !(l->ref > 0)) ||
         (l->falloff == SCENE_FALLOFF_LINEAR && !(l->range > 0)))
@@ -752,6 +761,8 @@ double scene_light_scale(const scene_light_t *l, vec3_t p)
 {
     vec3_t d = v3_sub(p, l->pos);
     double dist = v3_len(d), m = 1;
+    if (l->falloff == SCENE_LIGHT_SUN)
+        return 1; /* not a point light: rad.c shoots it on its own */
     switch (l->falloff) {
     case SCENE_FALLOFF_LINEAR:
         m = fmax(0, 1 - dist / l->range) * dist * dist / (l->ref * l->ref);

@@ -34,6 +34,7 @@ typedef struct scene_material {
     char name[SCENE_MAX_NAME];
     vec3_t kd; /* diffuse reflectance, each channel in [0, 0.99] */
     vec3_t ke; /* emitted radiance */
+    int sky;   /* added for sun lights: 1 if a SCENE_LIGHT_SUN enters through it */
 } scene_material_t;
 
 typedef struct scene_poly {
@@ -53,7 +54,8 @@ typedef enum scene_falloff {
     SCENE_FALLOFF_INVERSE_SQUARE = 0, /* E = I cos / d^2 */
     SCENE_FALLOFF_LINEAR = 1,         /* E = I cos / ref^2 x max(0, 1 - d / range) */
     SCENE_FALLOFF_INVERSE = 2,        /* E = I cos / (ref d) */
-    SCENE_FALLOFF_NONE = 3            /* E = I cos / ref^2 */
+    SCENE_FALLOFF_NONE = 3,           /* E = I cos / ref^2 */
+    SCENE_LIGHT_SUN = 4               /* directional, see sun_e */
 } scene_falloff_t;
 
 typedef struct scene_light {
@@ -67,6 +69,13 @@ typedef struct scene_light {
     vec3_t spot_dir;  /* unit axis of a spotlight; zero: omni */
     double spot_cos;  /* spotlight: cos of the cone's half angle */
     double spot_soft_cos; /* spotlight: cos of the inner (full strength) half angle, >= spot_cos */
+    /* SCENE_LIGHT_SUN: parallel light travelling along spot_dir that
+     * arrives only through polygons of sky materials: a surface facing it
+     * through the sky gets irradiance sun_e (E = sun_e cos). intensity is
+     * then only its energy bookkeeping: the flux the sky openings let in,
+     * sun_e x their area across the beam, over 4 pi (so that 4 pi I is
+     * what it emits); pos is any point in the level. */
+    vec3_t sun_e;
 } scene_light_t;
 
 typedef struct scene_stats {

@@ -654,9 +654,10 @@ TEST(map_falloff_over_a_plane)
 
 /* ---- the real levels ------------------------------------------------------------- */
 
-/* Point lights of a .map counted by a plain text scan (an independent
- * reading of the file): entities whose classname starts with "light",
- * less the surface-light templates (a "_surface" key). Entity and brush
+/* Lights of a .map counted by a plain text scan (an independent reading
+ * of the file): entities whose classname starts with "light", less the
+ * surface-light templates (a "_surface" key), plus worldspawn's sun
+ * ("_sunlight"; its sky faces let it in in these maps). Entity and brush
  * braces stand alone on their lines in these files. */
 static int t_count_lights(const char *path)
 {
@@ -681,6 +682,7 @@ static int t_count_lights(const char *path)
             light = p && !strncmp(p + 1, "light", 5);
         }
         surface |= depth == 1 && strstr(line, "\"_surface\"") != NULL;
+        n += depth == 1 && strstr(line, "\"_sunlight\"") != NULL; /* worldspawn's sun */
     }
     fclose(f);
     return n;
@@ -863,4 +865,79 @@ TEST(map_csg_liquids)
     ASSERT_NEAR(solid, 6, 1e-9);
     brush_pieces_free(p, np);
     brush_set_free(&set);
+}
+
+/* A sun 30 degrees off vertical over an 8 x 8 floor under a 4 x 4 sky
+ * opening at height 4: a floor point p is lit iff the ray from p against
+ * the sun's direction meets the opening, |p.x - 4 tan 30| < 2 and |p.y| < 2,
+ * and then gets E cos 30 (radiance rho / pi of that). */
+TEST(map_sun_through_the_sky)
+{
+    scene_t *s = scene_new();
+    int floor = scene_add_material(s, "floor", v3(0.5, 0.5, 0.5), v3(0, 0, 0));
+    int sky = scene_add_material(s, "sky1", v3(0, 0, 0), v3(0, 0, 0));
+    s->mats[sky].sky = 1;
+    vec3_t f[4] = {{-4, -4, 0}, {4, -4, 0}, {4, 4, 0}, {-4, 4, 0}};
+    vec3_t k[4] = {{-2, -2, 4}, {-2, 2, 4}, {2, 2, 4}, {2, -2, 4}}; /* facing down */
+    ASSERT_EQ(scene_add_face(s, f, 4, floor, 0), 1);
+    ASSERT_EQ(scene_add_face(s, k, 4, sky, 0), 1);
+    double a = M_PI / 6, E = 3;
+    scene_light_t L = {0};
+    L.falloff = SCENE_LIGHT_SUN;
+    L.spot_dir = v3(sin(a), 0, -cos(a));
+    L.sun_e = v3(E, E, E);
+    L.intensity = v3_scale(L.sun_e, 16 * cos(a) / (4 * M_PI));
+    L.pos = v3(0, 0, 2);
+    ASSERT_EQ(scene_add_light_full(s, &L), 0);
+    rb_err_t err;
+    ASSERT_EQ(scene_finish(s, &err), 0);
+    bsp_t *b = bsp_build(s, NULL, &err);
+    patch_set_t *ps = patch_build(b, 0.25, &err);
+    tracer_t *t = trace_new(s, b, trace_default_backend(), &err);
+    rad_scene_t *rs = rad_prepare(s, b, NULL, ps, t, &err);
+    ASSERT(rs);
+    rad_state_t *st = rad_state_new(rs);
+    rad_opts_t o = rad_opts_default();
+    o.no_pvs = 1;
+    ASSERT(rad_solve(rs, st, &o, NULL, NULL) >= 0);
+    int lit = 0, dark = 0;
+    double want = 0.5 / M_PI * E * cos(a), xc = 4 * tan(a);
+    for (int i = 0; i < ps->n; i++) {
+        vec3_t c = ps->p[i].c;
+        if (c.z > 1)
+            continue; /* the sky */
+        double dx = fabs(c.x - xc), dy = fabs(c.y);
+        if (fabs(dx - 2) < 0.2 || fabs(dy - 2) < 0.2)
+            continue; /* patches across the edge of the light */
+        if (dx < 2 && dy < 2) {
+            lit++;
+            ASSERT_NEAR(st->radiance[i].x, want, 1e-9 * want);
+        } else {
+            dark++;
+            ASSERT_EQ(st->radiance[i].x, 0);
+        }
+    }
+    ASSERT(lit > 100 && dark > 300);
+    rad_state_free(st);
+    rad_scene_free(rs);
+    trace_free(t);
+    patch_free(ps);
+    bsp_free(b);
+    scene_free(s);
+
+    /* From a map: worldspawn's _sunlight and a "_sun" light entity. */
+    const char *path = test_path("scenes/quake/q1_sunlight.map");
+    s = scene_new();
+    ASSERT_EQ(map_load(s, path, NULL, &err), 0);
+    int suns = 0;
+    for (int i = 0; i < s->nlights; i++)
+        if (s->lights[i].falloff == SCENE_LIGHT_SUN) {
+            suns++;
+            /* _sun_mangle 0 -80 0: pitch -80 (down); _sunlight 100 */
+            ASSERT_NEAR(s->lights[i].spot_dir.z, -sin(80 * M_PI / 180), 1e-12);
+            ASSERT_NEAR(s->lights[i].sun_e.x, M_PI * 100 / 128, 1e-12);
+        }
+    ASSERT_EQ(suns, 1);
+    ASSERT(s->mats[scene_find_material(s, "sky3")].sky);
+    scene_free(s);
 }
