@@ -17,6 +17,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #include "bsp.h"
 #include "lightmap.h"
@@ -31,6 +32,16 @@
 #include "trace.h"
 
 #define TARGET_E1M1_S 13.0 /* ericw-tools qbsp + vis + light -bounce on 2 cores */
+
+/* Process CPU seconds (all threads): on a shared machine the wall clock
+ * says little, and CPU / threads is what an idle machine would take at
+ * best. */
+static double bmap_cpu(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
 
 static void bmap_fail(bench_t *B, const char *what, const char *msg)
 {
@@ -54,7 +65,7 @@ void bench_map(bench_t *B, double patch_size)
     map_info_t info = {0};
     map_opts_t mo = {.info = &info};
     scene_t *s = scene_new();
-    double t0 = rb_now();
+    double t0 = rb_now(), c0 = bmap_cpu();
     int rc = map_load(s, path, &mo, &err);
     if (rc == 0)
         rc = scene_finish(s, &err);
@@ -73,9 +84,10 @@ void bench_map(bench_t *B, double patch_size)
     portal_set_t *po = b ? portal_build(b, &err) : NULL;
     double t_portals = rb_now() - t;
     t = rb_now();
+    double c = bmap_cpu();
     pvs_opts_t pvo = {.threads = B->o.threads};
     pvs_t *pvs = po ? pvs_build(b, po, &pvo, &err) : NULL;
-    double t_pvs = rb_now() - t;
+    double t_pvs = rb_now() - t, c_pvs = bmap_cpu() - c;
     double size = patch_size > 0 ? patch_size : patch_default_size(s);
     t = rb_now();
     patch_set_t *ps = pvs ? patch_build(b, size, &err) : NULL;
@@ -89,12 +101,13 @@ void bench_map(bench_t *B, double patch_size)
         rad_opts_t ro = rad_opts_default();
         ro.threads = B->o.threads;
         t = rb_now();
+        c = bmap_cpu();
         int why = rad_solve(rs, st, &ro, NULL, NULL);
-        double t_solve = rb_now() - t;
+        double t_solve = rb_now() - t, c_solve = bmap_cpu() - c;
         t = rb_now();
         lightmap_t *lm = lightmap_build(s, b, ps, st->radiance, tr, lightmap_default_luxel(s, size), &err);
         double t_lm = rb_now() - t;
-        double total = rb_now() - t0;
+        double total = rb_now() - t0, c_total = bmap_cpu() - c0;
         char note[320];
         bench_row(B, "parse_s", info.t_parse, "s", 1, "");
         snprintf(note, sizeof note, "%d brushes used of %d, %d brush faces -> %d pieces", info.brushes_used,
@@ -106,14 +119,19 @@ void bench_map(bench_t *B, double patch_size)
         bench_row(B, "bsp_s", t_bsp, "s", 1, "");
         bench_row(B, "portals_s", t_portals, "s", 1, "");
         bench_row(B, "pvs_s", t_pvs, "s", 1, "");
+        bench_row(B, "pvs_cpu_s", c_pvs, "s", 1, "CPU seconds, all threads");
         bench_row(B, "patches_s", t_patches, "s", 1, "");
         snprintf(note, sizeof note, "%s after %d iterations, residual %.2e, %.1f M rays",
                  why == RAD_CONVERGED ? "converged" : "stopped", st->iteration, rad_residual(st),
                  (double)st->rays * 1e-6);
         bench_row(B, "bake_s", t_solve, "s", 1, note);
+        bench_row(B, "bake_cpu_s", c_solve, "s", 1, "CPU seconds, all threads");
         bench_row(B, "lightmap_s", lm ? t_lm : NAN, "s", 1, lm ? "" : err.msg);
         snprintf(note, sizeof note, "patch size %g%s", size, patch_size > 0 ? "" : " (the bake's default)");
         bench_row_target(B, "total_s", total, "s", 1, "< 13 s", TARGET_E1M1_S, 0, why == RAD_CONVERGED, note);
+        snprintf(note, sizeof note, "CPU seconds, all threads; / %d threads = %.1f s (an idle machine's best)",
+                 B->nthreads, c_total / B->nthreads);
+        bench_row(B, "total_cpu_s", c_total, "s", 1, note);
         bench_row(B, "faces", s->npolys, "", 1, "scene polygons after CSG and the outside removal");
         snprintf(note, sizeof note, "%d empty, %d solid", po->empty_leaves, po->solid_leaves);
         bench_row(B, "leaves", b->nleaves, "", 1, note);
