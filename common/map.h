@@ -27,7 +27,7 @@
 #include "vec.h"
 
 #define MAP_MAX_FILE_BYTES ((size_t)1 << 30)
-#define MAP_MAX_BRUSH_SIDES 1024   /* planes of one brush */
+#define MAP_MAX_BRUSH_SIDES 256    /* planes of one brush: building one costs O(sides^3) */
 #define MAP_MAX_KEY 1024           /* bytes of a key or value, NUL included */
 #define MAP_MAX_TEXTURE 64         /* bytes of a texture name, NUL included */
 #define MAP_MAX_COORD 1e6          /* |coordinate| of a plane point */

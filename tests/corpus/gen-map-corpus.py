@@ -94,5 +94,17 @@ BAD = {
     "bad-word-as-key.map": '{\nclassname "worldspawn"\n}\n',
     "bad-q3-block-unclosed.map": '{\n"a" "b"\n{\nbrushDef\n{\n( 0 0 1 0 )\n',
 }
+# 257 sides, one over the limit (planes tangent to a sphere, all valid).
+import math
+sides = ""
+for i in range(257):
+    a = 2 * math.pi * i / 257
+    ca, sa = math.cos(a), math.sin(a)
+    # three points on the plane x ca + y sa = 64, counter-clockwise seen from outside
+    p1 = (64 * ca, 64 * sa, 0)
+    p0 = (p1[0], p1[1], 16)
+    p2 = (p1[0] - 16 * sa, p1[1] + 16 * ca, 0)
+    sides += "( %g %g %g ) ( %g %g %g ) ( %g %g %g ) t 0 0 0 1 1\n" % (p0 + p1 + p2)
+BAD["bad-brush-257-sides-over-limit.map"] = '{\n"classname" "worldspawn"\n{\n' + sides + "}\n}\n"
 for k, v in BAD.items():
     write(k, v)
