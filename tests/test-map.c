@@ -941,3 +941,40 @@ TEST(map_sun_through_the_sky)
     ASSERT(s->mats[scene_find_material(s, "sky3")].sky);
     scene_free(s);
 }
+
+/* A real level, sealed, lit by one physical ("delay" "2") light: a closed
+ * level catches all 4 pi I it emits, so escaped is ~0 (the area method's
+ * estimates over- and under-count a little); the default light value 300
+ * gives I = 128 pi 300. */
+TEST(map_real_level_closed_energy)
+{
+    scene_t *s = scene_new();
+    rb_err_t err = {{0}};
+    ASSERT_EQ(map_load(s, test_path("scenes/quake/q1_light_bounce_noshadow.map"), NULL, &err), 0);
+    ASSERT_EQ(scene_finish(s, &err), 0);
+    ASSERT_EQ(s->nlights, 1);
+    ASSERT_EQ(s->lights[0].falloff, SCENE_FALLOFF_INVERSE_SQUARE);
+    ASSERT_NEAR(s->lights[0].intensity.x, 128 * M_PI * 300, 1e-6);
+    bsp_t *b = bsp_build(s, NULL, &err);
+    portal_set_t *po = portal_build(b, &err);
+    pvs_opts_t pvo = {.threads = 2};
+    pvs_t *pvs = pvs_build(b, po, &pvo, &err);
+    patch_set_t *ps = patch_build(b, 2 * patch_default_size(s), &err);
+    tracer_t *t = trace_new(s, b, trace_default_backend(), &err);
+    rad_scene_t *rs = rad_prepare(s, b, pvs, ps, t, &err);
+    ASSERT(rs);
+    rad_state_t *st = rad_state_new(rs);
+    rad_opts_t o = rad_opts_default();
+    o.threshold = 1e-2;
+    ASSERT_EQ(rad_solve(rs, st, &o, NULL, NULL), RAD_CONVERGED);
+    ASSERT(fabs(st->escaped.x) < 0.01 * st->emitted.x);
+    ASSERT_NEAR(st->emitted.x, 4 * M_PI * 128 * M_PI * 300, 1e-3);
+    rad_state_free(st);
+    rad_scene_free(rs);
+    trace_free(t);
+    patch_free(ps);
+    pvs_free(pvs);
+    portal_free(po);
+    bsp_free(b);
+    scene_free(s);
+}
