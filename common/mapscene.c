@@ -567,7 +567,7 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
 
     /* The scratch scene of every piece, to find the outside. */
     double t1 = rb_now();
-    int *face_piece = rb_malloc((size_t)RB_MAX(2 * np, 1) * sizeof *face_piece); /* T input face -> piece */
+    int *face_piece = rb_malloc((size_t)RB_MAX(np, 1) * sizeof *face_piece); /* T input face -> piece */
     int nfaces_in = 0;
     for (int i = 0; i < np && rc == 0; i++) {
         int side = set.f[pieces[i].face].tag;
@@ -577,22 +577,15 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
             rc = rb_err_set(err, RB_ELIMIT, "%s: more than %d textures", m->name, SCENE_MAX_MATERIALS);
             break;
         }
-        for (int pass = 0; pass < 1 + liquid; pass++) {
-            winding_t *w = pieces[i].w;
-            if (pass) { /* as below: the underside 16 eps down */
-                w = winding_reverse(w);
-                vec3_t off = v3_scale(set.f[pieces[i].face].plane.n, -16 * eps);
-                for (int k = 0; k < w->n; k++)
-                    w->p[k] = v3_add(w->p[k], off);
-            }
-            int n = scene_add_face(T, w->p, w->n, mi, m->sides[side].line);
-            face_piece[nfaces_in++] = i;
-            if (pass)
-                winding_free(w);
-            if (n < 0) {
-                rc = rb_err_set(err, n, "%s:%d: face rejected", m->name, m->sides[side].line);
-                break;
-            }
+        /* Liquids stop no flood (qbsp floods through water): they are
+         * left out here and classified by a point beside them below. */
+        if (liquid)
+            continue;
+        int n = scene_add_face(T, pieces[i].w->p, pieces[i].w->n, mi, m->sides[side].line);
+        face_piece[nfaces_in++] = i;
+        if (n < 0) {
+            rc = rb_err_set(err, n, "%s:%d: face rejected", m->name, m->sides[side].line);
+            break;
         }
     }
     rb_err_t ferr;
@@ -648,6 +641,16 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
                 for (int i = 0; i < b->nfrags; i++)
                     if (f.from[b->frags[i].leaf] != -2)
                         keep[face_piece[T->poly_face[b->frags[i].poly]]] = 1;
+                /* A liquid's piece is seen from both sides: kept if the
+                 * space on either side of its centre was reached. */
+                for (int i = 0; i < np; i++) {
+                    if (set.b[pieces[i].brush].hides)
+                        continue;
+                    vec3_t c = winding_centroid(pieces[i].w), n = set.f[pieces[i].face].plane.n;
+                    int l0 = bsp_point_leaf(b, v3_add(c, v3_scale(n, 4 * eps)));
+                    int l1 = bsp_point_leaf(b, v3_sub(c, v3_scale(n, 4 * eps)));
+                    keep[i] = f.from[l0] != -2 || f.from[l1] != -2;
+                }
             }
             free(seed_leaf);
             free(f.from);
