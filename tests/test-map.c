@@ -978,3 +978,33 @@ TEST(map_real_level_closed_energy)
     bsp_free(b);
     scene_free(s);
 }
+
+TEST(map_flood_passes_through_water)
+{
+    /* A sealed room half full of water, the only entity above it: the
+     * floor under the water is inside the level (the flood passes through
+     * liquids), and the water's surface shows from both sides. Area by
+     * hand: the room's inside, 2 x 256^2 + 4 x 256 x 128, plus the
+     * surface twice, 2 x 256^2; the water's other faces lie on walls. */
+    t_buf_t b = {0};
+    t_add(&b, "{\n\"classname\" \"worldspawn\"\n");
+    t_room(&b, v3(0, 0, 0), v3(256, 256, 128), 16, 0);
+    t_box(&b, v3(0, 0, 0), v3(256, 256, 64), "*water1");
+    t_add(&b, "}\n{\n\"classname\" \"light\"\n\"origin\" \"128 128 100\"\n}\n");
+    scene_t *s = scene_new();
+    rb_err_t err;
+    ASSERT_EQ(t_load(s, b.p, NULL, &err), 0);
+    ASSERT_EQ(scene_finish(s, &err), 0);
+    ASSERT_NEAR(scene_area(s), 4 * 256.0 * 256 + 4 * 256.0 * 128, 1e-6);
+    int floor = 0, up = 0, down = 0;
+    for (int i = 0; i < s->npolys; i++) {
+        const scene_poly_t *P = &s->polys[i];
+        double z = s->verts[P->first].z;
+        floor += fabs(z) < 1e-9 && P->plane.n.z > 0.5;
+        up += !strcmp(s->mats[P->material].name, "*water1") && P->plane.n.z > 0.5;
+        down += !strcmp(s->mats[P->material].name, "*water1") && P->plane.n.z < -0.5;
+    }
+    ASSERT(floor > 0 && up > 0 && down > 0);
+    scene_free(s);
+    free(b.p);
+}
