@@ -358,6 +358,24 @@ TEST(map_sealed_room_keeps_its_inside)
     ASSERT_EQ(info.leaked, 0);
     ASSERT_EQ(info.lights, 1);
     ASSERT_EQ(s->nlights, 1);
+    /* Leaves inside the brushes (and beyond them) are solid, the room's
+     * are empty: points sampled on a grid, classified by hand. */
+    bsp_t *bt = bsp_build(s, NULL, &err);
+    ASSERT(bt);
+    portal_set_t *po = portal_build(bt, &err);
+    ASSERT(po);
+    int checked = 0;
+    for (double x = -12; x <= 268; x += 20)
+        for (double y = -12; y <= 268; y += 20)
+            for (double z = -12; z <= 140; z += 19) {
+                int in_room = x > 0 && x < 256 && y > 0 && y < 256 && z > 0 && z < 128;
+                int l = bsp_point_leaf(bt, v3(x, y, z));
+                ASSERT_EQ(bt->leaves[l].solid, !in_room);
+                checked++;
+            }
+    ASSERT(checked > 1000);
+    portal_free(po);
+    bsp_free(bt);
     map_info_free(&info);
     scene_free(s);
     free(b.p);
