@@ -8,6 +8,7 @@
 #   make chart      the speed/accuracy sweep: build/chart/{sweep.csv,*.png} (~15 min;
 #                   QUICK=1: ~2 min); docs/accuracy.md reads the charts
 #   make fuzz       build the libFuzzer target for the OBJ loader (clang)
+#   make fuzz-map   build the libFuzzer target for the .map loader (clang)
 #   make fuzz-wire  build the libFuzzer target for the frame reader + decoder (clang)
 #   make deps       install missing Debian packages (as root)
 
@@ -86,7 +87,7 @@ WIRE_OBJ  := $(call obj,$(WIRE_SRC))
 LIBPROTO  := $(O)/librbproto.a
 
 # ---- targets ----------------------------------------------------------------
-.PHONY: all test sample bench chart fuzz fuzz-wire deps check-deps clean
+.PHONY: all test sample bench chart fuzz fuzz-map fuzz-wire deps check-deps clean
 all: $(BINS)
 
 $(O)/obj/%.o: %.c
@@ -197,6 +198,15 @@ fuzz:
 	    tests/fuzz-obj.c common/obj.c common/scene.c common/winding.c common/rb.c -lm -o build/fuzz/fuzz-obj
 	@mkdir -p build/fuzz/corpus
 	@echo "run: build/fuzz/fuzz-obj -max_total_time=60 build/fuzz/corpus tests/corpus/obj (new inputs go to build/fuzz/corpus)"
+
+# libFuzzer build of the .map loader (tests/fuzz-map.c), seeded by tests/corpus/map
+fuzz-map:
+	@mkdir -p build/fuzz/map
+	clang -std=c11 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all -DRB_FUZZ_LIBFUZZER=1 \
+	    -Icommon -Itools -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE \
+	    tests/fuzz-map.c $(COMMON_SRC) -lpng -lm -pthread \
+	    $(if $(filter 1,$(EMBREE)),-DRB_HAVE_EMBREE=1 -lembree3,) -o build/fuzz/fuzz-map
+	@echo "run: build/fuzz/fuzz-map -max_total_time=60 build/fuzz/map tests/corpus/map (new inputs go to build/fuzz/map)"
 
 # libFuzzer build of the frame reader + decoder (tests/fuzz-wire.c), seeded by tests/corpus/wire
 fuzz-wire: $(PROTO_GEN) $(PROTO_HDR)

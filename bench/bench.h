@@ -41,6 +41,8 @@ typedef struct bench_opts {
     double bake_budget;     /* stop repeating a solve after this many seconds */
     int bake_rays;          /* rays of the raw trace reference */
     int quick;
+    int map;                /* 0: --no-map */
+    double map_patch;       /* --map-patch S, 0: the bake's default */
 } bench_opts_t;
 
 /* ---- result rows --------------------------------------------------------- */
@@ -105,5 +107,9 @@ void bench_bake(bench_t *B, int with_cornell);
  * over workers, bytes per receiving patch, iterations per second,
  * checkpoint time. */
 void bench_service(bench_t *B);
+
+/* The .map part (bench_map.c): E1M1 from the .map to converged lightmaps,
+ * every phase timed. patch_size 0: the bake's default. */
+void bench_map(bench_t *B, double patch_size);
 
 #endif

@@ -210,6 +210,10 @@ int cmd_bake(int argc, char **argv)
     }
     rb_err_t err = {{0}};
     bake_scene_file_t f;
+    if (bake_check_scene(&o) != 0) {
+        free(o.lights);
+        return CLI_EXIT_FAIL;
+    }
     if (bake_scene_file_read(&o, &f, &err) != 0) {
         fprintf(stderr, "radbake: %s\n", err.msg);
         free(o.lights);

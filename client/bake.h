@@ -72,6 +72,11 @@ void bake_scene_file_free(bake_scene_file_t *f);
  * from f and from lights[], which must hold o->nlights entries). */
 void bake_submit_msg(const bake_opts_t *o, const bake_scene_file_t *f, scene_light_t *lights, wire_msg_t *m);
 
+/* Load the scene here first: its errors (file:line), warnings and, for a
+ * leaking map, the pointfile beside it reach the user before anything is
+ * submitted. Returns 0, or prints why and returns CLI_EXIT_FAIL. */
+int bake_check_scene(const bake_opts_t *o);
+
 int cmd_bake(int argc, char **argv);
 int cmd_submit(int argc, char **argv);
 

@@ -420,6 +420,21 @@ int bake_scene_file_read(const bake_opts_t *o, bake_scene_file_t *f, rb_err_t *e
     return rc;
 }
 
+int bake_check_scene(const bake_opts_t *o)
+{
+    rb_err_t err = {{0}};
+    cli_scene_opts_t so = {.materials = o->materials, .entities = o->entities, .allow_leak = o->allow_leak};
+    scene_t *s = cli_load_scene_opts(o->scene_path, (char **)o->lights, o->nlights, &so, &err);
+    if (!s) {
+        fprintf(stderr, "radbake: %s\n", err.msg);
+        return CLI_EXIT_FAIL;
+    }
+    if (!o->quiet)
+        cli_print_warnings(s);
+    scene_free(s);
+    return 0;
+}
+
 void bake_scene_file_free(bake_scene_file_t *f)
 {
     free(f->data);

@@ -11,6 +11,8 @@
  */
 #include "job.h"
 
+#include "mapscene.h"
+#include "materials.h"
 #include "obj.h"
 #include "sha256.h"
 
@@ -444,10 +446,26 @@ static scene_t *job__load(const job_input_t *in, rb_err_t *err)
             rc = job__write_file(dir, in->extra[i].name, in->extra[i].data, in->extra[i].len, err);
     }
     if (rc == 0) {
-        if (in->format == JOB_FORMAT_OBJ)
+        if (in->format == JOB_FORMAT_OBJ) {
             rc = obj_load_mem(s, in->scene, in->scene_len, in->scene_name, dir, err);
-        else
-            rc = rb_err_set(err, RB_EINVAL, "%s: .map scenes are not supported by this build", in->scene_name);
+        } else {
+            /* A map's materials table is one of the extra files. A leak
+             * trail has nowhere useful to go here: the client writes the
+             * pointfile beside the user's map before it submits. */
+            materials_t *mats = NULL;
+            if (in->materials) {
+                const job_file_t *mf = NULL;
+                for (int i = 0; i < in->nextra; i++)
+                    if (!strcmp(in->extra[i].name, in->materials))
+                        mf = &in->extra[i];
+                rc = mf ? materials_parse_mem(mf->data, mf->len, mf->name, &mats, err)
+                        : rb_err_set(err, RB_EINVAL, "materials file '%s' is not among the job's files", in->materials);
+            }
+            map_opts_t mo = {.entities = in->entities, .allow_leak = in->allow_leak, .materials = mats};
+            if (rc == 0)
+                rc = map_load_mem(s, in->scene, in->scene_len, in->scene_name, &mo, err);
+            materials_free(mats);
+        }
     }
     for (int i = 0; rc == 0 && i < in->nlights; i++)
         if (scene_add_light(s, in->lights[i].pos, in->lights[i].intensity) != 0)

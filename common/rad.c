@@ -51,7 +51,11 @@
  *          fan), V from K rays from the light to stratified points on r
  *          (weighted by cos / d^2 when partly blocked). I Omega_r is exactly
  *          the flux r would catch unoccluded, so a closed, empty room
- *          receives 4 pi I.
+ *          receives 4 pi I. A light with a non-physical falloff or a spot
+ *          cone (map lights) multiplies Omega_r by its factor at r's centre
+ *          (scene_light_scale); the over-delivery clamp sums Omega_r alone
+ *          (it guards the geometry), so such a light may deliver more than
+ *          4 pi I, and escaped goes negative by as much.
  *
  * Fixed point. q is accumulated per receiver and channel in an int64 as
  * floor(q * 2^exp), added atomically, so the sum is exact and does not
@@ -270,14 +274,27 @@ rad_scene_t *rad_prepare(const scene_t *s, const bsp_t *b, const pvs_t *pvs, con
         /* q = I Omega V / (pi A) <= I / (pi h^2): a patch's solid angle is
          * at most its area over the squared distance to its plane. Only
          * patches the light is in front of by more than eps receive. */
-        double hmin = INFINITY;
+        /* A falloff or spot factor m (scene_light_scale, taken at the
+         * receiver's centre by rad__shoot_light) scales it: the bound is
+         * the largest m / h^2. */
+        const scene_light_t *L = &s->lights[l];
+        if (L->falloff == SCENE_LIGHT_SUN) {
+            /* q = sun_e cos V / pi <= sun_e / pi */
+            rs->light_bound[l] = fmax(L->sun_e.x, fmax(L->sun_e.y, L->sun_e.z)) / M_PI;
+            continue;
+        }
+        int physical = L->falloff == SCENE_FALLOFF_INVERSE_SQUARE && L->spot_dir.x == 0 && L->spot_dir.y == 0 &&
+                       L->spot_dir.z == 0;
+        double bmax = 0;
         for (int i = 0; i < ps->n; i++) {
             double h = v3_dot(ps->p[i].n, v3_sub(x, ps->p[i].c));
-            if (h > rs->eps && h < hmin)
-                hmin = h;
+            if (h > rs->eps) {
+                double m = physical ? 1 : scene_light_scale(L, ps->p[i].c);
+                bmax = fmax(bmax, m / (h * h));
+            }
         }
         double imax = fmax(fabs(I.x), fmax(fabs(I.y), fabs(I.z)));
-        rs->light_bound[l] = isfinite(hmin) ? imax / (M_PI * hmin * hmin) : 0;
+        rs->light_bound[l] = imax * bmax / M_PI;
     }
     return rs;
 }
@@ -721,6 +738,7 @@ typedef struct rad__scratch {
     int cnt[RAD__BATCH];
     uint8_t out[RAD__BATCH * RAD_MAX_VIS_RAYS]; /* sample k of receiver j: out[k * m + j] */
     vec3_t pts[RAD__LIGHT_POINTS]; /* light: sample points of a batch of receivers */
+    double lscale[RAD__BATCH];     /* light: falloff and cone factor (scene_light_scale) */
     vec3_t samples[RAD_MAX_VIS_RAYS];
     int cand_idx[RAD__BATCH];  /* area method: receivers waiting for their form factor */
     vec3_t cand_c[RAD__BATCH], cand_n[RAD__BATCH];
@@ -970,17 +988,81 @@ static double rad__flush_light(rad__shoot_t *sh, rad__scratch_t *sc, int m, int 
             vis = all > 0 ? seen / all : (double)cnt / K;
         }
         double f = sc->f[j] * vis;
+        /* The sum checks the geometry (overlapping receivers), so it takes
+         * the solid angle alone; a non-physical falloff may deliver more
+         * than 4 pi I by design (escaped goes negative by as much). */
         sum += f;
-        rad__add(sh, sc->idx[j], v3_scale(I, f / (M_PI * p[sc->idx[j]].area)), mode, c);
+        rad__add(sh, sc->idx[j], v3_scale(I, f * sc->lscale[j] / (M_PI * p[sc->idx[j]].area)), mode, c);
     }
+    return sum;
+}
+
+/* The receivers of light l: its leaf's PVS; every patch for a sun, which
+ * has no leaf (it enters through every sky face). */
+static void rad__light_ranges(const rad_scene_t *rs, int no_pvs, int l, const int (**r)[2], int *n)
+{
+    if (rs->s->lights[l].falloff == SCENE_LIGHT_SUN) {
+        *r = (const int(*)[2])&rs->range[rs->nranges - 1]; /* the all-patches range, last */
+        *n = 1;
+        return;
+    }
+    rad__ranges(rs, no_pvs, rs->light_leaf[l], r, n);
+}
+
+/* A sun: each receiver facing it gets q = E cos V / pi, V the fraction of
+ * K stratified points on it whose ray against the light's direction
+ * first meets a sky polygon. The sum returned is in the units of the
+ * lights' (4 pi for all the sun lets in): the clamp of rad_shoot keeps
+ * the centre estimates from delivering more than the sky admits. */
+static double rad__shoot_sun(rad__shoot_t *sh, rad__scratch_t *sc, int l, int first, int mode, double c)
+{
+    const rad_scene_t *rs = sh->rs;
+    const patch_set_t *ps = rs->ps;
+    const scene_t *s = rs->s;
+    const scene_light_t *L = &s->lights[l];
+    vec3_t E = L->sun_e, I = L->intensity, back = v3_neg(L->spot_dir);
+    double emax = fmax(E.x, fmax(E.y, E.z)), imax = fmax(I.x, fmax(I.y, I.z));
+    double far = 4 * v3_dist(s->mins, s->maxs) + 1;
+    int K = RB_MIN(sh->o->vis_rays, RAD__LIGHT_POINTS);
+    const int(*r)[2];
+    int nr;
+    double sum = 0;
+    rad__light_ranges(rs, sh->o->no_pvs, l, &r, &nr);
+    RAD__FOR_WINDOW(r, nr, first, i, {
+        const patch_t *R = &ps->p[i];
+        double cs = v3_dot(R->n, back);
+        if (cs <= 1e-9 || rad__mat(rs, i)->sky)
+            continue;
+        uint64_t key = rng_hash(sh->o->seed, (uint64_t)sh->st->iteration, (uint64_t)(int64_t)RAD_LIGHT_ID(l),
+                                (uint64_t)i, RAD__PURPOSE_LIGHT);
+        ff_sample_polygon(&ps->pts[R->first], R->npts, K, key, sc->pts);
+        int seen = 0;
+        for (int k = 0; k < K; k++) {
+            trace_hit_t hit;
+            if (trace_first_hit(rs->t, sc->pts[k], v3_add(sc->pts[k], v3_scale(back, far)), &hit) &&
+                s->mats[s->polys[hit.poly].material].sky)
+                seen++;
+        }
+        sc->rays += (uint64_t)K;
+        if (!seen)
+            continue;
+        double f = cs * seen / K;
+        sum += imax > 0 ? f * R->area * emax / imax : 0;
+        rad__add(sh, i, v3_scale(E, f / M_PI), mode, c);
+    });
     return sum;
 }
 
 static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int first, int mode, double c)
 {
+    if (sh->rs->s->lights[l].falloff == SCENE_LIGHT_SUN)
+        return rad__shoot_sun(sh, sc, l, first, mode, c);
     const rad_scene_t *rs = sh->rs;
     const patch_set_t *ps = rs->ps;
     vec3_t x = rs->s->lights[l].pos, I = rs->s->lights[l].intensity;
+    const scene_light_t *L = &rs->s->lights[l];
+    int physical = L->falloff == SCENE_FALLOFF_INVERSE_SQUARE && L->spot_dir.x == 0 && L->spot_dir.y == 0 &&
+                   L->spot_dir.z == 0;
     int K = sh->o->vis_rays;
     int per = RB_MAX(1, RB_MIN(RAD__BATCH, RAD__LIGHT_POINTS / K));
     const int(*r)[2];
@@ -992,12 +1074,14 @@ static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int 
         if (v3_dot(R->n, v3_sub(x, R->c)) <= rs->eps)
             continue;
         double om = rad__solid_angle(x, &ps->pts[R->first], R->npts);
-        if (!(om > 0))
+        /* falloff and cone, at the receiver's centre */
+        double ls = physical ? 1 : scene_light_scale(L, R->c);
+        if (!(om > 0) || !(ls > 0))
             continue;
         if (R->leaf == rs->light_leaf[l]) {
             /* In the light's own (convex, empty) cell: nothing between. */
             sum += om;
-            rad__add(sh, i, v3_scale(I, om / (M_PI * R->area)), mode, c);
+            rad__add(sh, i, v3_scale(I, om * ls / (M_PI * R->area)), mode, c);
             continue;
         }
         uint64_t key = rng_hash(sh->o->seed, (uint64_t)sh->st->iteration, (uint64_t)(int64_t)RAD_LIGHT_ID(l),
@@ -1005,6 +1089,7 @@ static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int 
         ff_sample_polygon(&ps->pts[R->first], R->npts, K, key, &sc->pts[m * K]);
         sc->idx[m] = i;
         sc->f[m] = om;
+        sc->lscale[m] = ls;
         if (++m == per) {
             sum += rad__flush_light(sh, sc, m, K, x, I, mode, c);
             m = 0;
@@ -1038,10 +1123,12 @@ static void rad__task(void *ud, int index, int thread)
 static void rad__add_tasks(const rad_scene_t *rs, const rad_opts_t *o, int si, int id, rad__task_t **tasks, int *n,
                            int *cap)
 {
-    int leaf = id >= 0 ? rs->ps->p[id].leaf : rs->light_leaf[RAD_ID_LIGHT(id)];
     const int(*r)[2];
     int nr, last = -1;
-    rad__ranges(rs, o->no_pvs, leaf, &r, &nr);
+    if (id >= 0)
+        rad__ranges(rs, o->no_pvs, rs->ps->p[id].leaf, &r, &nr);
+    else
+        rad__light_ranges(rs, o->no_pvs, RAD_ID_LIGHT(id), &r, &nr);
     for (int k = 0; k < nr; k++)
         for (int w = r[k][0] / RAD__CHUNK; w <= (r[k][1] - 1) / RAD__CHUNK; w++) {
             if (w <= last)

@@ -34,6 +34,7 @@ typedef struct scene_material {
     char name[SCENE_MAX_NAME];
     vec3_t kd; /* diffuse reflectance, each channel in [0, 0.99] */
     vec3_t ke; /* emitted radiance */
+    int sky;   /* added for sun lights: 1 if a SCENE_LIGHT_SUN enters through it */
 } scene_material_t;
 
 typedef struct scene_poly {
@@ -45,9 +46,36 @@ typedef struct scene_poly {
     double area;
 } scene_poly_t;
 
+/* How a light's irradiance falls with distance d. Inverse-square is the
+ * physical model (and the zero value); the others are Quake's (map lights,
+ * docs/map.md), written as a factor on the inverse-square law:
+ * E = I cos / d^2 x scene_light_scale(). */
+typedef enum scene_falloff {
+    SCENE_FALLOFF_INVERSE_SQUARE = 0, /* E = I cos / d^2 */
+    SCENE_FALLOFF_LINEAR = 1,         /* E = I cos / ref^2 x max(0, 1 - d / range) */
+    SCENE_FALLOFF_INVERSE = 2,        /* E = I cos / (ref d) */
+    SCENE_FALLOFF_NONE = 3,           /* E = I cos / ref^2 */
+    SCENE_LIGHT_SUN = 4               /* directional, see sun_e */
+} scene_falloff_t;
+
 typedef struct scene_light {
     vec3_t pos;
     vec3_t intensity; /* radiant intensity, W/sr in radiance units */
+    /* Added for map lights; all zero is an isotropic, physical point light
+     * (what --light and every earlier scene make). */
+    int falloff;      /* scene_falloff_t */
+    double ref;       /* reference distance of the non-physical falloffs (> 0 for them) */
+    double range;     /* SCENE_FALLOFF_LINEAR: the distance where it reaches 0 */
+    vec3_t spot_dir;  /* unit axis of a spotlight; zero: omni */
+    double spot_cos;  /* spotlight: cos of the cone's half angle */
+    double spot_soft_cos; /* spotlight: cos of the inner (full strength) half angle, >= spot_cos */
+    /* SCENE_LIGHT_SUN: parallel light travelling along spot_dir that
+     * arrives only through polygons of sky materials: a surface facing it
+     * through the sky gets irradiance sun_e (E = sun_e cos). intensity is
+     * then only its energy bookkeeping: the flux the sky openings let in,
+     * sun_e x their area across the beam, over 4 pi (so that 4 pi I is
+     * what it emits); pos is any point in the level. */
+    vec3_t sun_e;
 } scene_light_t;
 
 typedef struct scene_stats {
@@ -112,6 +140,14 @@ int scene_add_face(scene_t *s, const vec3_t *p, int n, int material, int src_lin
 
 /* Add a point light. Returns 0 or RB_EINVAL for non-finite values. */
 int scene_add_light(scene_t *s, vec3_t pos, vec3_t intensity);
+
+/* Add a light with every field (falloff, spot). Returns 0, RB_EINVAL for
+ * non-finite or inconsistent values, RB_ELIMIT past SCENE_MAX_LIGHTS. */
+int scene_add_light_full(scene_t *s, const scene_light_t *l);
+
+/* The factor on the inverse-square law of light l at point p: 1 for a
+ * physical omni light; the falloff and the spot cone otherwise (>= 0). */
+double scene_light_scale(const scene_light_t *l, vec3_t p);
 
 /* Parse "X,Y,Z,R,G,B" (the --light option). */
 int scene_parse_light(const char *spec, scene_light_t *out, rb_err_t *err);

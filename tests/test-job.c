@@ -67,7 +67,7 @@ static void cornell_input(cornell_t *c)
     c->obj = slurp(test_path("scenes/cornell/CornellBox-Original.obj"), &c->obj_len);
     c->mtl = slurp(test_path("scenes/cornell/CornellBox-Original.mtl"), &c->mtl_len);
     c->extra[0] = (job_file_t){"CornellBox-Original.mtl", c->mtl, c->mtl_len};
-    c->light = (scene_light_t){v3(0, 1.5, 0), v3(1, 2, 3)};
+    c->light = (scene_light_t){.pos = v3(0, 1.5, 0), .intensity = v3(1, 2, 3)};
     c->in = (job_input_t){.scene = c->obj, .scene_len = c->obj_len, .scene_name = "CornellBox-Original.obj",
                           .format = JOB_FORMAT_OBJ, .extra = c->extra, .nextra = 1, .lights = &c->light,
                           .nlights = 1, .patch_size = 0.25, .trace = TRACE_BSP, .threads = 2};

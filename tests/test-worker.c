@@ -63,7 +63,7 @@ static void room_open(room_t *r)
     obj_box(r->obj, sizeof r->obj, &len, &nv, v3(1.2, 0.4, 1.5), v3(2.7, 1.4, 3.5), 0);
     snprintf(r->mtl, sizeof r->mtl, "newmtl white\nKd 0.7 0.6 0.5\n");
     r->extra[0] = (job_file_t){"room.mtl", r->mtl, strlen(r->mtl)};
-    r->light = (scene_light_t){v3(0.7, 2.4, 0.8), v3(3, 2, 1)};
+    r->light = (scene_light_t){.pos = v3(0.7, 2.4, 0.8), .intensity = v3(3, 2, 1)};
     r->in = (job_input_t){.scene = r->obj, .scene_len = len, .scene_name = "room.obj", .format = JOB_FORMAT_OBJ,
                           .extra = r->extra, .nextra = 1, .lights = &r->light, .nlights = 1, .patch_size = 0.5,
                           .trace = TRACE_BSP, .threads = 2};
