@@ -468,6 +468,22 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
             continue;
         }
         double org[3];
+        if (!s->has_view && !strcmp(cls, "info_player_start") && map_numbers(m, e, "origin", org, 3) == 3) {
+            /* Quake's eye is 22 units above the origin; "angle" is the yaw
+             * in degrees (-1 up, -2 down), "mangle" pitch yaw roll. */
+            double a[3], yaw = 0, pitch = 0;
+            if (map_numbers(m, e, "mangle", a, 3) == 3) {
+                pitch = a[0];
+                yaw = a[1];
+            } else if (map_numbers(m, e, "angle", a, 1) == 1) {
+                yaw = a[0] == -1 ? 0 : a[0] == -2 ? 0 : a[0];
+                pitch = a[0] == -1 ? 89 : a[0] == -2 ? -89 : 0;
+            }
+            double y = yaw * M_PI / 180, p = pitch * M_PI / 180;
+            s->has_view = 1;
+            s->view_pos = v3(org[0], org[1], org[2] + 22);
+            s->view_dir = v3(cos(p) * cos(y), cos(p) * sin(y), sin(p));
+        }
         if (map_numbers(m, e, "origin", org, 3) == 3) {
             rb_grow(&seed_pos, &cap_seed, nseeds + 1, sizeof *seed_pos);
             rb_grow(&seed_ent, &cap_se, nseeds + 1, sizeof *seed_ent);

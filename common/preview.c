@@ -151,6 +151,13 @@ void preview_default_camera(const scene_t *s, const tracer_t *tr, double fov, do
         fov = PREVIEW_DEFAULT_FOV;
     if (!(aspect > 0) || !isfinite(aspect))
         aspect = 4.0 / 3.0;
+    if (s->has_view) {
+        /* The input says where a player stands (a map's start). */
+        cam->pos = s->view_pos;
+        cam->target = v3_add(s->view_pos, s->view_dir);
+        cam->fov = fov;
+        return;
+    }
     vec3_t c = v3_scale(v3_add(s->mins, s->maxs), 0.5);
     double radius = 0.5 * v3_dist(s->maxs, s->mins);
     if (!(radius > 0))

@@ -108,6 +108,10 @@ typedef struct scene {
                      * (the pieces of one split face share it); parallel
                      * to polys, capacity cap_poly_face */
     int cap_poly_face;
+    /* Where a player would first look from, when the input says (a map's
+     * info_player_start): the preview's default camera. */
+    int has_view;
+    vec3_t view_pos, view_dir;
 } scene_t;
 
 /* Lifecycle. scene_free accepts NULL. */

@@ -21,6 +21,8 @@
 #include "rad.h"
 #include "scene.h"
 #include "test.h"
+
+#include "preview.h"
 #include "trace.h"
 
 /* ---- map text ---------------------------------------------------------------- */
@@ -1023,6 +1025,33 @@ TEST(map_flood_passes_through_water)
         down += !strcmp(s->mats[P->material].name, "*water1") && P->plane.n.z < -0.5;
     }
     ASSERT(floor > 0 && up > 0 && down > 0);
+    scene_free(s);
+    free(b.p);
+}
+
+/* The preview looks from where the player starts: info_player_start's
+ * origin, 22 units up (Quake's eye height), along its yaw. */
+TEST(map_player_start_is_the_view)
+{
+    t_buf_t b = {0};
+    t_add(&b, "{\n\"classname\" \"worldspawn\"\n");
+    t_room(&b, v3(0, 0, 0), v3(256, 256, 128), 16, 0);
+    t_add(&b, "}\n{\n\"classname\" \"info_player_start\"\n\"origin\" \"64 32 24\"\n\"angle\" \"90\"\n}\n");
+    scene_t *s = scene_new();
+    rb_err_t err;
+    ASSERT_EQ(t_load(s, b.p, NULL, &err), 0);
+    ASSERT_EQ(scene_finish(s, &err), 0);
+    ASSERT(s->has_view);
+    ASSERT_NEAR(s->view_pos.x, 64, 1e-12);
+    ASSERT_NEAR(s->view_pos.y, 32, 1e-12);
+    ASSERT_NEAR(s->view_pos.z, 46, 1e-12);
+    ASSERT_NEAR(s->view_dir.x, 0, 1e-12);
+    ASSERT_NEAR(s->view_dir.y, 1, 1e-12);
+    ASSERT_NEAR(s->view_dir.z, 0, 1e-12);
+    preview_camera_t cam;
+    preview_default_camera(s, NULL, 50, 4.0 / 3, &cam);
+    ASSERT(cam.pos.x == 64 && cam.pos.y == 32 && cam.pos.z == 46);
+    ASSERT(cam.target.y > cam.pos.y && cam.target.x == cam.pos.x);
     scene_free(s);
     free(b.p);
 }
