@@ -118,6 +118,12 @@
 #define RAD__PURPOSE_LIGHT 2
 #define RAD__MARGIN (1 - 1e-12) /* deliveries scaled to at most this x shot */
 #define RAD__OVER 0.1            /* area method: over-count tolerated before scaling */
+/* Bits of the fixed point below the iteration's bound (rad_delta_exp): the
+ * bound is < 2^RAD__FIXED_BITS, so sums cannot overflow (2^63 even under
+ * overshooting), and the resolution is 2^-48 of the bound, far below what
+ * a double holds of any patch the bound is made of; fewer bits would make
+ * the deltas shorter on the wire still, more only longer. */
+#define RAD__FIXED_BITS 48
 #define RAD__SWAP 4.0           /* receiver / shooter area above which F is taken from the shooter */
 #define RAD__AUTO_FRAC 0.3      /* auto shooters: at least this share of the largest unshot power */
 #define RAD__AUTO_CAP 4         /* auto shooters: at most this many per leaf and iteration */
@@ -498,7 +504,7 @@ int rad_delta_exp(const rad_scene_t *rs, const rad_state_t *st)
         return 0;
     int e;
     frexp(bound, &e); /* bound < 2^e */
-    return 62 - e;
+    return RAD__FIXED_BITS - e;
 }
 
 rad_delta_t *rad_delta_alloc(int npatches, int iteration, int exp)
