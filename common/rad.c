@@ -62,7 +62,9 @@
  * depend on the order of the adds. exp is chosen from the state only (the
  * sum over patches of the largest unshot channel, plus the bound
  * I / (pi h_min^2) of each light not shot yet), so that even if every
- * shooter gave every receiver all it has (f <= 1), no sum reaches 2^62.
+ * shooter gave every receiver all it has (f <= 1), no sum reaches
+ * 2^RAD__FIXED_BITS (2^48; the resolution, 2^-48 of the bound, is what
+ * keeps the deltas short on the wire: docs/protocol.md).
  *
  * Energy bookkeeping, exact by construction. Units: flux = pi x radiance
  * x area per channel (4 pi I for a light). Shooter s sends
@@ -485,7 +487,7 @@ int rad_select(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o
 /* ---- deltas ------------------------------------------------------------------------------ */
 
 /* The fixed-point exponent for the next iteration of st: a bound on what
- * any receiver can get in one iteration, times 2^exp, stays below 2^62. */
+ * any receiver can get in one iteration, times 2^exp, stays below 2^RAD__FIXED_BITS. */
 int rad_delta_exp(const rad_scene_t *rs, const rad_state_t *st)
 {
     double bound = 0;
