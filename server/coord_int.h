@@ -6,6 +6,9 @@
 #ifndef RB_COORD_INT_H
 #define RB_COORD_INT_H
 
+/* How long the first iteration of a run waits for workers still loading. */
+#define COORD_LOAD_GRACE_MS 5000
+
 #include <stdint.h>
 #include <uv.h>
 
@@ -69,6 +72,7 @@ typedef struct run {
     int *light_leaf;
     /* the iteration in flight */
     int in_iter, waiting;
+    int load_grace_armed, load_grace_over; /* the first iteration's wait for loading workers */
     rad_delta_t *delta;
     sched_iter_t it;
     int *ids;

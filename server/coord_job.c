@@ -369,6 +369,31 @@ static void redo_orphans(run_t *r)
     free(ids);
 }
 
+/* Workers that hold the job's Assign but have not answered it yet. */
+static int loading_workers(run_t *r)
+{
+    struct coord *c = r->c;
+    int n = 0;
+    for (int i = 0; i < c->nconns; i++) {
+        coord_worker_t *w = worker_of(c->conns[i]);
+        n += w && w->job_id == (uint64_t)r->id && !w->ready && !w->failed && !c->conns[i]->closing;
+    }
+    return n;
+}
+
+static void iter_begin(run_t *r);
+
+static void on_load_grace(uv_timer_t *t)
+{
+    struct coord *c = t->data;
+    run_t *r = c->run;
+    if (!r || r->in_iter || r->load_grace_over)
+        return;
+    r->load_grace_over = 1;
+    if (r->waiting)
+        iter_begin(r);
+}
+
 static void iter_begin(run_t *r)
 {
     struct coord *c = r->c;
@@ -396,9 +421,27 @@ static void iter_begin(run_t *r)
     int nw = ready_workers(r, sessions, threads);
     free(sessions);
     free(threads);
+    /* The first iteration of a run waits (a few seconds at most) for the
+     * workers that got the job with it: else the first Ready one shoots
+     * it alone while the others are still loading the same scene. */
+    if (!r->load_grace_over && loading_workers(r) > 0) {
+        if (!r->load_grace_armed) {
+            r->load_grace_armed = 1;
+            uv_timer_start(&c->iter_timer, on_load_grace, COORD_LOAD_GRACE_MS, 0);
+        }
+        r->waiting = 1;
+        return;
+    }
     if (nw == 0) {
         r->waiting = 1;
         return;
+    }
+    if (!r->load_grace_over) {
+        /* The solve's clock starts with its first iteration: loading the
+         * job on the workers is preparation, not solving. */
+        r->load_grace_over = 1;
+        r->t_run = rb_now();
+        r->last_ck = r->t_run;
     }
     r->waiting = 0;
     r->delta = rad_delta_new(r->job->rs, r->st);
