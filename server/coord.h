@@ -37,7 +37,7 @@ typedef struct coord_opts {
     int heartbeat_ms;             /* default 1000 */
     int worker_timeout_ms;        /* default 5000 */
     double iteration_timeout_s;   /* default 600 */
-    double checkpoint_interval_s; /* 0 (default): every iteration while checkpoints take < 10% of the
+    double checkpoint_interval_s; /* 0 (default): every iteration while checkpoints take < 3% of the
                                    * solve time, else spaced so they do; > 0: at most every S seconds;
                                    * always at the end and on a graceful stop */
     int quiet;

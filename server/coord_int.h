@@ -9,6 +9,13 @@
 /* How long the first iteration of a run waits for workers still loading. */
 #define COORD_LOAD_GRACE_MS 5000
 
+/* The share of the solve time checkpoints may take with the default
+ * --checkpoint-interval 0. The workers wait while one is written (the
+ * iterations are bulk-synchronous), so this is what the distribution pays
+ * for being able to resume; a resume redoes at most the iterations since,
+ * to the same bits. */
+#define COORD_CHECKPOINT_SHARE 0.03
+
 #include <stdint.h>
 #include <uv.h>
 

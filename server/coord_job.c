@@ -311,8 +311,8 @@ static void after_apply(run_t *r)
     int due;
     if (c->o.checkpoint_interval_s > 0)
         due = now - r->last_ck >= c->o.checkpoint_interval_s;
-    else /* every iteration while checkpoints cost < 10% of the solve time */
-        due = r->ck_total <= 0.1 * (now - r->t_run);
+    else /* every iteration while checkpoints cost < COORD_CHECKPOINT_SHARE of the solve time */
+        due = r->ck_total <= COORD_CHECKPOINT_SHARE * (now - r->t_run);
     if (due) {
         checkpoint(r);
     } else if (now - r->last_progress >= 1.0) {

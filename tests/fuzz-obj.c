@@ -86,68 +86,24 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 
 #else
 
-#include <ctype.h>
-#include <dirent.h>
-
 #include "test.h"
 
-/* A message naming its line: contains ":<digits>:". */
-static int has_file_line(const char *m)
+static void obj_corpus_file(const char *name, const char *data, size_t len, void *ud)
 {
-    for (const char *p = strchr(m, ':'); p; p = strchr(p + 1, ':')) {
-        const char *q = p + 1;
-        while (isdigit((unsigned char)*q))
-            q++;
-        if (q > p + 1 && *q == ':')
-            return 1;
+    int *loaded = ud;
+    char msg[256];
+    if (fuzz_obj_one((const uint8_t *)data, len, msg, sizeof msg) == 0) {
+        (*loaded)++;
+    } else if (!test_has_file_line(msg) && !strstr(msg, "limit")) {
+        fprintf(stderr, "%s: message without file:line: %s\n", name, msg);
+        ASSERT(0);
     }
-    return 0;
-}
-
-static char *read_all(const char *path, size_t *len)
-{
-    FILE *f = fopen(path, "rb");
-    ASSERT(f);
-    size_t cap = 1 << 16, n = 0, r;
-    char *buf = malloc(cap);
-    while ((r = fread(buf + n, 1, cap - n, f)) > 0) {
-        n += r;
-        if (n == cap)
-            buf = realloc(buf, cap *= 2);
-    }
-    fclose(f);
-    *len = n;
-    return buf;
 }
 
 TEST(obj_corpus)
 {
-    char dir[4096];
-    snprintf(dir, sizeof dir, "%s", test_path("tests/corpus/obj"));
-    DIR *d = opendir(dir);
-    ASSERT(d);
-    struct dirent *de;
-    int files = 0, loaded = 0;
-    while ((de = readdir(d))) {
-        if (de->d_name[0] == '.')
-            continue;
-        char path[8192], msg[256];
-        snprintf(path, sizeof path, "%s/%s", dir, de->d_name);
-        size_t len;
-        char *buf = read_all(path, &len);
-        int rc = fuzz_obj_one((const uint8_t *)buf, len, msg, sizeof msg);
-        free(buf);
-        files++;
-        if (rc == 0) {
-            loaded++;
-            continue;
-        }
-        if (!has_file_line(msg) && !strstr(msg, "limit")) {
-            fprintf(stderr, "%s: message without file:line: %s\n", de->d_name, msg);
-            ASSERT(0);
-        }
-    }
-    closedir(d);
+    int loaded = 0;
+    int files = test_corpus_each("tests/corpus/obj", obj_corpus_file, &loaded);
     ASSERT(files >= 25);
     ASSERT(loaded > 0 && loaded < files);
 }

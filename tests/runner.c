@@ -7,6 +7,7 @@
  */
 #include "test.h"
 
+#include <dirent.h>
 #include <errno.h>
 #include <signal.h>
 #include <stdarg.h>
@@ -57,6 +58,61 @@ const char *test_bin(const char *name)
 const char *test_tmpdir(void)
 {
     return tmpdir;
+}
+
+char *test_read_file(const char *path, size_t *len)
+{
+    FILE *f = fopen(path, "rb");
+    if (!f)
+        return NULL;
+    size_t cap = 1 << 16, n = 0, r;
+    char *buf = malloc(cap);
+    while (buf && (r = fread(buf + n, 1, cap - n - 1, f)) > 0) {
+        n += r;
+        if (cap - n < 2)
+            buf = realloc(buf, cap *= 2);
+    }
+    fclose(f);
+    if (buf)
+        buf[n] = 0;
+    *len = n;
+    return buf;
+}
+
+int test_has_file_line(const char *m)
+{
+    for (const char *p = strchr(m, ':'); p; p = strchr(p + 1, ':')) {
+        const char *q = p + 1;
+        while (*q >= '0' && *q <= '9')
+            q++;
+        if (q > p + 1 && *q == ':')
+            return 1;
+    }
+    return 0;
+}
+
+int test_corpus_each(const char *rel, test_corpus_fn fn, void *ud)
+{
+    char dir[4096];
+    snprintf(dir, sizeof dir, "%s", test_path(rel));
+    DIR *d = opendir(dir);
+    ASSERT(d);
+    struct dirent *de;
+    int files = 0;
+    while ((de = readdir(d))) {
+        if (de->d_name[0] == '.')
+            continue;
+        char path[8192];
+        snprintf(path, sizeof path, "%s/%s", dir, de->d_name);
+        size_t len;
+        char *buf = test_read_file(path, &len);
+        ASSERT(buf);
+        fn(de->d_name, buf, len, ud);
+        free(buf);
+        files++;
+    }
+    closedir(d);
+    return files;
 }
 
 int test_run(const char *cmd, char **out)

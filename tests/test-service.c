@@ -205,21 +205,6 @@ static void svc_fetch(const svc_t *s, long id, const char *dir)
     ASSERT_EQ(rc, 0);
 }
 
-static char *svc_slurp(const char *path, size_t *len)
-{
-    FILE *f = fopen(path, "rb");
-    if (!f)
-        return NULL;
-    fseek(f, 0, SEEK_END);
-    long n = ftell(f);
-    fseek(f, 0, SEEK_SET);
-    char *p = malloc((size_t)n + 1);
-    ASSERT(fread(p, 1, (size_t)n, f) == (size_t)n);
-    fclose(f);
-    p[n] = 0;
-    *len = (size_t)n;
-    return p;
-}
 
 static void svc_same_file(const char *a_dir, const char *b_dir, const char *name)
 {
@@ -227,7 +212,7 @@ static void svc_same_file(const char *a_dir, const char *b_dir, const char *name
     snprintf(pa, sizeof pa, "%s/%s", a_dir, name);
     snprintf(pb, sizeof pb, "%s/%s", b_dir, name);
     size_t la, lb;
-    char *a = svc_slurp(pa, &la), *b = svc_slurp(pb, &lb);
+    char *a = test_read_file(pa, &la), *b = test_read_file(pb, &lb);
     ASSERT(a && b);
     if (la != lb || memcmp(a, b, la) != 0)
         fprintf(stderr, "%s and %s differ\n", pa, pb);
@@ -240,8 +225,8 @@ static void svc_same_file(const char *a_dir, const char *b_dir, const char *name
 static void svc_reference(const char *dir, double threshold)
 {
     size_t ol, ml;
-    char *obj = svc_slurp(test_path(SVC_SCENE), &ol);
-    char *mtl = svc_slurp(test_path("scenes/cornell/CornellBox-Original.mtl"), &ml);
+    char *obj = test_read_file(test_path(SVC_SCENE), &ol);
+    char *mtl = test_read_file(test_path("scenes/cornell/CornellBox-Original.mtl"), &ml);
     ASSERT(obj && mtl);
     job_file_t ex = {"CornellBox-Original.mtl", mtl, ml};
     job_input_t in = {.scene = obj, .scene_len = ol, .scene_name = "CornellBox-Original.obj",
@@ -291,7 +276,7 @@ TEST(service_identical_for_1_2_3_workers)
         char rp[4300];
         snprintf(rp, sizeof rp, "%s/report.json", out);
         size_t len;
-        char *rep = svc_slurp(rp, &len);
+        char *rep = test_read_file(rp, &len);
         ASSERT(rep && strstr(rep, "\"service\""));
         free(rep);
     }
@@ -358,7 +343,7 @@ TEST(service_resumes_after_coordinator_kill)
     svc_same_as(ref, out);
     /* ... from its checkpoint, not from the start */
     size_t len;
-    char *log = svc_slurp(s.log, &len);
+    char *log = test_read_file(s.log, &len);
     const char *key = "resumes from its checkpoint at iteration ";
     const char *at = log ? strstr(log, key) : NULL;
     if (!at)
@@ -395,7 +380,7 @@ TEST(service_stop_cancel_resume)
     char p[4300];
     snprintf(p, sizeof p, "%s/report.json", stopped);
     size_t len;
-    char *rep = svc_slurp(p, &len);
+    char *rep = test_read_file(p, &len);
     ASSERT(rep && strstr(rep, "\"stopped_by\": \"caller\""));
     free(rep);
     /* resume: continues from the checkpoint to the same result as a
@@ -442,7 +427,7 @@ TEST(service_preview_of_a_running_bake)
     ASSERT_EQ(svc_cli(&s, &out, args), 0);
     free(out);
     size_t len;
-    char *data = svc_slurp(png, &len);
+    char *data = test_read_file(png, &len);
     ASSERT(data && len > 8 && !memcmp(data, "\x89PNG\r\n\x1a\n", 8));
     free(data);
     snprintf(args, sizeof args, "cancel %ld", id);

@@ -69,4 +69,16 @@ int test_run(const char *cmd, char **out);
 /* A fresh temporary directory (removed by the runner after the test). */
 const char *test_tmpdir(void);
 
+/* The whole file at path, NUL-terminated (malloc'd; *len its size
+ * without the NUL), or NULL if it cannot be opened. */
+char *test_read_file(const char *path, size_t *len);
+
+/* 1 if message m names a line: it contains ":<digits>:". */
+int test_has_file_line(const char *m);
+
+/* Call fn on every file of the source tree's directory rel (names not
+ * starting with '.'), with its bytes. Returns the number of files. */
+typedef void (*test_corpus_fn)(const char *name, const char *data, size_t len, void *ud);
+int test_corpus_each(const char *rel, test_corpus_fn fn, void *ud);
+
 #endif
