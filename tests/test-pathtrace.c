@@ -14,15 +14,14 @@
  * honesty: every assertion scales with them.
  */
 #include "bsp.h"
+#include "chart.h"
 #include "obj.h"
-#include "pathtrace.h"
 #include "patch.h"
+#include "pathtrace.h"
 #include "portal.h"
 #include "pvs.h"
 #include "rad.h"
 #include "test.h"
-
-#include "chart.h"
 #include "trace.h"
 
 #include <stdint.h>

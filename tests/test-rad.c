@@ -7,6 +7,7 @@
  * count and the split of shooters over deltas change nothing.
  */
 #include "bsp.h"
+#include "chart.h"
 #include "formfactor.h"
 #include "obj.h"
 #include "patch.h"
@@ -15,8 +16,6 @@
 #include "rad.h"
 #include "rng.h"
 #include "test.h"
-
-#include "chart.h"
 #include "trace.h"
 
 #include <stdint.h>
