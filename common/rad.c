@@ -63,7 +63,7 @@
  * sum over patches of the largest unshot channel, plus the bound
  * I / (pi h_min^2) of each light not shot yet), so that even if every
  * shooter gave every receiver all it has (f <= 1), no sum reaches
- * 2^RAD__FIXED_BITS (2^48; the resolution, 2^-48 of the bound, is what
+ * 2^RAD__FIXED_BITS (2^47; the resolution, 2^-47 of the bound, is what
  * keeps the deltas short on the wire: docs/protocol.md).
  *
  * Energy bookkeeping, exact by construction. Units: flux = pi x radiance
@@ -122,10 +122,10 @@
 #define RAD__OVER 0.1            /* area method: over-count tolerated before scaling */
 /* Bits of the fixed point below the iteration's bound (rad_delta_exp): the
  * bound is < 2^RAD__FIXED_BITS, so sums cannot overflow (2^63 even under
- * overshooting), and the resolution is 2^-48 of the bound, far below what
+ * overshooting), and the resolution is 2^-47 of the bound, far below what
  * a double holds of any patch the bound is made of; fewer bits would make
  * the deltas shorter on the wire still, more only longer. */
-#define RAD__FIXED_BITS 48
+#define RAD__FIXED_BITS 47
 #define RAD__SWAP 4.0           /* receiver / shooter area above which F is taken from the shooter */
 #define RAD__AUTO_FRAC 0.3      /* auto shooters: at least this share of the largest unshot power */
 #define RAD__AUTO_CAP 4         /* auto shooters: at most this many per leaf and iteration */

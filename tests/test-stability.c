@@ -575,10 +575,10 @@ TEST(stability_point_light_close_and_grazing)
             worst = fmax(worst, fabs(st->radiance[i].x / want - 1));
         }
         printf("point light at height %g over %d patches of 2: worst %.2e of I Omega / (pi A)\n", h, k.ps->n, worst);
-        /* Exact but for the fixed point: its resolution is 2^-48 of the
+        /* Exact but for the fixed point: its resolution is 2^-47 of the
          * iteration's bound (rad.c RAD__FIXED_BITS), here the light's
          * I / (pi h^2) at h = 0.01, against which the grazing far patches
-         * receive ~1e-8: 3.4e-7 measured (9e-12 with 62 bits). */
+         * receive ~1e-8: 5.6e-7 measured (9e-12 with 62 bits). */
         ASSERT(worst < 1e-6);
         rad_state_free(st);
         chart_bake_close(&k);
