@@ -263,15 +263,17 @@ static double bsvc_single(const bsvc_scene_t *s, int threads, int *iterations)
     return t;
 }
 
-static double bsvc_median_run(bench_t *B, const bsvc_scene_t *s, int nw, int nt, bsvc_result_t *last)
+static double bsvc_median_run(bench_t *B, const bsvc_scene_t *s, int nw, int nt, bsvc_result_t *last, int *runs)
 {
     double t[BENCH_MAX_RUNS];
     int n = 0;
+    *runs = 0;
     while (n == 0 || bench_more_budget(B, t, n, B->o.bake_budget)) {
         if (bsvc_run(s, nw, nt, last) != 0 || !last->ok)
             return NAN;
         t[n++] = last->solve_s;
     }
+    *runs = n;
     return bench_median(t, n);
 }
 
@@ -280,7 +282,9 @@ void bench_service(bench_t *B)
     char dir_rooms[4096], dir_cornell[4096];
     snprintf(dir_rooms, sizeof dir_rooms, "%s/scenes/rooms", B->o.scenes_dir);
     snprintf(dir_cornell, sizeof dir_cornell, "%s/scenes/cornell", B->o.scenes_dir);
-    bsvc_scene_t big = {.label = "svc-rooms", .patch_size = 0, .threshold = 1e-2};
+    /* rooms at 3 units (the default is 4.5: 6737 patches): long enough
+     * iterations that the ratios are not the noise of a shared machine */
+    bsvc_scene_t big = {.label = "svc-rooms", .patch_size = 3.0, .threshold = 1e-2};
     bsvc_scene_t small = {.label = "svc-cornell", .patch_size = 0, .threshold = 1e-3};
     if (bsvc_scene_load(&big, dir_rooms, "rooms.obj", "rooms.mtl") != 0 ||
         bsvc_scene_load(&small, dir_cornell, "CornellBox-Original.obj", "CornellBox-Original.mtl") != 0) {
@@ -293,19 +297,25 @@ void bench_service(bench_t *B)
 
     B->scene = big.label;
     B->polys = 2047;
-    int it1 = 0, it2 = 0;
-    double s1 = bsvc_single(&big, 1, &it1), s2 = bsvc_single(&big, 2, &it2);
+    int it1 = 0, it2 = 0, ns1 = 0, ns2 = 0;
+    double v1[BENCH_MAX_RUNS], v2[BENCH_MAX_RUNS];
+    while (ns1 == 0 || bench_more_budget(B, v1, ns1, B->o.bake_budget))
+        v1[ns1++] = bsvc_single(&big, 1, &it1);
+    while (ns2 == 0 || bench_more_budget(B, v2, ns2, B->o.bake_budget))
+        v2[ns2++] = bsvc_single(&big, 2, &it2);
+    double s1 = bench_median(v1, ns1), s2 = bench_median(v2, ns2);
     char note[128];
     snprintf(note, sizeof note, "single process, %d iterations to %g", it1, big.threshold);
-    bench_row(B, "single_solve_s_1_thread", s1, "s", 1, note);
-    bench_row(B, "single_solve_s_2_threads", s2, "s", 1, NULL);
+    bench_row(B, "single_solve_s_1_thread", s1, "s", ns1, note);
+    bench_row(B, "single_solve_s_2_threads", s2, "s", ns2, NULL);
     bsvc_result_t r11, r21, r12;
-    double t11 = bsvc_median_run(B, &big, 1, 1, &r11);
-    double t21 = bsvc_median_run(B, &big, 2, 1, &r21);
-    double t12 = bsvc_median_run(B, &big, 1, 2, &r12);
-    bench_row(B, "service_solve_s_1x1", t11, "s", 1, "one worker, 1 thread");
-    bench_row(B, "service_solve_s_2x1", t21, "s", 1, "two workers, 1 thread each");
-    bench_row(B, "service_solve_s_1x2", t12, "s", 1, "one worker, 2 threads");
+    int n11, n21, n12;
+    double t11 = bsvc_median_run(B, &big, 1, 1, &r11, &n11);
+    double t21 = bsvc_median_run(B, &big, 2, 1, &r21, &n21);
+    double t12 = bsvc_median_run(B, &big, 1, 2, &r12, &n12);
+    bench_row(B, "service_solve_s_1x1", t11, "s", n11, "one worker, 1 thread");
+    bench_row(B, "service_solve_s_2x1", t21, "s", n21, "two workers, 1 thread each");
+    bench_row(B, "service_solve_s_1x2", t12, "s", n12, "one worker, 2 threads");
     bench_row_target(B, "service_speedup_2x1_vs_1x1", t11 / t21, "ratio", 1, ">= 1.8", 1.8, 1, 1, NULL);
     bench_row_target(B, "service_2x1_vs_1x2", t12 / t21, "ratio", 1, ">= 0.9", 0.9, 1, 1,
                      "the distribution's cost: 1 - this");
@@ -318,8 +328,9 @@ void bench_service(bench_t *B)
     B->scene = small.label;
     B->polys = 32;
     bsvc_result_t rs;
-    double ts = bsvc_median_run(B, &small, 2, 1, &rs);
-    bench_row(B, "service_iterations_per_s", ts > 0 ? rs.iterations / ts : NAN, "it/s", 1,
+    int ns;
+    double ts = bsvc_median_run(B, &small, 2, 1, &rs, &ns);
+    bench_row(B, "service_iterations_per_s", ts > 0 ? rs.iterations / ts : NAN, "it/s", ns,
               "Cornell box, two 1-thread workers: the exchange's overhead");
     int its = 0;
     double single = bsvc_single(&small, 2, &its);
