@@ -40,10 +40,13 @@
  *          the kernel cos cos / d^2 (only when some but not all are
  *          blocked): the unweighted fraction estimates the visible area and
  *          left a closed furnace with an occluder 1.4% low at rho 0.9.
- *          A receiver more than RAD__SWAP times larger than the shooter
- *          takes F from the shooter's centre instead, by reciprocity
- *          (F_rs = F(c_s -> r) A_s / A_r): the centre of a big patch next
- *          to a sliver over-counts it many times over.
+ *          Every receiver takes F at its own centre, also one much
+ *          larger than its shooter: taking that one by reciprocity from
+ *          the shooter's centre instead (a mean over the receiver) let a
+ *          receiver's form factors sum past 1 near contact (+13% in a
+ *          furnace with a 1e-3 slot); where a big receiver's centre
+ *          over-counts a sliver beside it, the clamp below scales the
+ *          shot down.
  *   point  q = U_s * min(1, cos cos A_s / (pi d^2)) * H, H one ray between
  *          the centres (the article's Fij).
  *   light  q = I * Omega_r * V / (pi A_r): Omega_r the exact solid angle of
@@ -126,7 +129,6 @@
  * a double holds of any patch the bound is made of; fewer bits would make
  * the deltas shorter on the wire still, more only longer. */
 #define RAD__FIXED_BITS 47
-#define RAD__SWAP 4.0           /* receiver / shooter area above which F is taken from the shooter */
 #define RAD__AUTO_FRAC 0.3      /* auto shooters: at least this share of the largest unshot power */
 #define RAD__AUTO_CAP 4         /* auto shooters: at most this many per leaf and iteration */
 
@@ -930,11 +932,6 @@ static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int s, int 
         if (!area) {
             sum += rad__receive(sh, sc, &m, nsamp, P, u, i,
                                 fmin(1.0, ff_point_point(R->c, R->n, P->c, P->n, P->area)), mode, c);
-        } else if (R->area > RAD__SWAP * P->area) {
-            /* a receiver much larger than the shooter: from the
-             * shooter's centre, by reciprocity (see the file comment) */
-            double f = rad__ff_area(P->c, P->n, &ps->pts[R->first], R->npts) * (P->area / R->area);
-            sum += rad__receive(sh, sc, &m, nsamp, P, u, i, f, mode, c);
         } else {
             sc->cand_idx[sc->ncand] = i;
             sc->cand_c[sc->ncand] = R->c;

@@ -156,17 +156,12 @@ TEST(stability_contact_furnace)
         printf("contact furnace (box on the floor, 1e-3 slot), %s: %d patches, worst %.3f%%, most above 2: %+.3f%%\n",
                ff_name(f), k.ps->n, 100 * worst, 100 * above);
         if (f == RAD_FF_AREA) {
-            /* KNOWN BUG, pinned: the issue asks for 1%, the default reads
-             * up to +13% on the wall patches that straddle the slot's
-             * mouth. rad.c takes F from the shooter's centre (RAD__SWAP)
-             * for receivers 4x larger than the shooter: that is a mean
-             * over the receiver, which near contact is far larger than
-             * the value at the receiver's centre that every other
-             * shooter's F is, so the gathering sum passes 1 (measured
-             * 1.23). Without the swap the worst is 0.55%; taking the
-             * smaller of the two estimates, 0.63% (docs/accuracy.md). */
-            ASSERT(worst < 0.15);
-            ASSERT(above < 0.15);
+            /* Within 1% of the closed form everywhere, and no patch above
+             * it by more: no receiver's form factors sum past 1. (With
+             * the reciprocal form factor rad.c used to take for receivers
+             * 4x larger than their shooter, the slot's mouth read +13%.) */
+            ASSERT(worst < 0.01);
+            ASSERT(above < 0.01);
         } else {
             /* point: the 1/d^2 kernel is clamped at 1 per pair but not
              * per receiver: far above the closed form at the contacts */
