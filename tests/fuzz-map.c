@@ -14,32 +14,9 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "fuzzcheck.h"
 #include "mapscene.h"
 #include "scene.h"
-
-static void fuzz_map__check_poly(const scene_t *s, int i)
-{
-    const scene_poly_t *p = &s->polys[i];
-    if (p->n < 3 || p->first < 0 || p->first + p->n > s->nverts || !(p->area > 0))
-        abort();
-    const vec3_t *v = &s->verts[p->first];
-    vec3_t lo = v[0], hi = v[0];
-    for (int k = 0; k < p->n; k++) {
-        if (!v3_finite(v[k]))
-            abort();
-        lo = v3_min(lo, v[k]);
-        hi = v3_max(hi, v[k]);
-    }
-    double size = v3_dist(lo, hi);
-    for (int k = 0; k < p->n; k++) {
-        if (fabs(plane_dist(p->plane, v[k])) > 4e-5 * size)
-            abort();
-        vec3_t a = v[k], b = v[(k + 1) % p->n], c = v[(k + 2) % p->n];
-        vec3_t e = v3_sub(b, a), f = v3_sub(c, b);
-        if (v3_dot(v3_cross(e, f), p->plane.n) < -1e-6 * v3_len(e) * v3_len(f))
-            abort();
-    }
-}
 
 static int fuzz_map_one(const uint8_t *data, size_t size, char *msg, size_t msgsz)
 {
@@ -54,11 +31,7 @@ static int fuzz_map_one(const uint8_t *data, size_t size, char *msg, size_t msgs
         int frc = scene_finish(s, &ferr);
         if (frc != 0 && frc != RB_EEMPTY)
             abort();
-        for (int i = 0; i < s->npolys; i++)
-            fuzz_map__check_poly(s, i);
-        for (int i = 0; i < s->nlights; i++)
-            if (!v3_finite(s->lights[i].pos) || !v3_finite(s->lights[i].intensity))
-                abort();
+        fuzz_check_scene(s);
     } else if (!err.msg[0]) {
         abort(); /* a failure must say why */
     }

@@ -14,37 +14,9 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "fuzzcheck.h"
 #include "obj.h"
 #include "scene.h"
-
-/* Abort (a crash the fuzzer reports) if polygon i breaks an invariant. */
-static void fuzz__check_poly(const scene_t *s, int i)
-{
-    const scene_poly_t *p = &s->polys[i];
-    if (p->n < 3 || p->first < 0 || p->first + p->n > s->nverts || !(p->area > 0))
-        abort();
-    const vec3_t *v = &s->verts[p->first];
-    vec3_t lo = v[0], hi = v[0];
-    for (int k = 0; k < p->n; k++) {
-        if (!v3_finite(v[k]))
-            abort();
-        lo = v3_min(lo, v[k]);
-        hi = v3_max(hi, v[k]);
-    }
-    double size = v3_dist(lo, hi);
-    /* Planar and convex, with room beyond the loader's own tolerances: a
-     * spread of 1e-5 of the bounding-box diagonal either side of the
-     * plane, and turns straight within a sine of 1e-9. */
-    for (int k = 0; k < p->n; k++) {
-        if (fabs(plane_dist(p->plane, v[k])) > 4e-5 * size)
-            abort();
-        vec3_t a = v[k], b = v[(k + 1) % p->n], c = v[(k + 2) % p->n];
-        vec3_t e = v3_sub(b, a), f = v3_sub(c, b);
-        double turn = v3_dot(v3_cross(e, f), p->plane.n);
-        if (turn < -1e-6 * v3_len(e) * v3_len(f))
-            abort();
-    }
-}
 
 /* Load one input; returns the loader's result, its message in msg. */
 static int fuzz_obj_one(const uint8_t *data, size_t size, char *msg, size_t msgsz)
@@ -58,13 +30,7 @@ static int fuzz_obj_one(const uint8_t *data, size_t size, char *msg, size_t msgs
         int frc = scene_finish(s, &ferr);
         if (frc != 0 && frc != RB_EEMPTY)
             abort();
-        double total = 0;
-        for (int i = 0; i < s->npolys; i++) {
-            fuzz__check_poly(s, i);
-            total += s->polys[i].area;
-        }
-        if (!isfinite(total))
-            abort();
+        fuzz_check_scene(s);
     } else if (!err.msg[0]) {
         abort(); /* a failure must say why */
     }
