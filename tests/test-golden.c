@@ -1,0 +1,124 @@
+/*
+ * test-golden.c - a regression pin, not a truth: `radbake bake` on the
+ * Cornell box, scenes/rooms and E1M1 must keep producing byte-identical
+ * patches.csv, lightmap.hdr and report.json physics (stats, parameters but
+ * threads, result, energy) while the code around the pipeline is
+ * restructured. The physics themselves are checked against independent
+ * truths elsewhere (test-rad.c, test-pathtrace.c, test-bake-cli.c); this
+ * only says "nothing moved". A change meant to alter results updates the
+ * digests below in the same commit and says why.
+ *
+ * The digests hold for the Embree tracer, the default where it is built
+ * in; other builds skip (the BSP walk's hit order differs in the last bit).
+ */
+#include "sha256.h"
+#include "test.h"
+#include "trace.h"
+
+#include <string.h>
+
+static void hex_of(const void *p, size_t n, char hex[65])
+{
+    uint8_t d[32];
+    sha256(p, n, d);
+    for (int i = 0; i < 32; i++)
+        snprintf(hex + 2 * i, 3, "%02x", d[i]);
+}
+
+/* report.json from "stats" up to "time", the "threads" line left out (the
+ * result is the same for any thread count; the report records the count). */
+static char *report_physics(const char *json)
+{
+    const char *a = strstr(json, "\"stats\"");
+    const char *b = strstr(json, "\"time\"");
+    ASSERT(a && b && b > a);
+    char *out = malloc((size_t)(b - a) + 1);
+    size_t n = 0;
+    for (const char *p = a; p < b;) {
+        const char *eol = memchr(p, '\n', (size_t)(b - p));
+        const char *end = eol ? eol + 1 : b;
+        char line[512];
+        snprintf(line, sizeof line, "%.*s", (int)(end - p), p);
+        if (!strstr(line, "\"threads\"")) {
+            memcpy(out + n, p, (size_t)(end - p));
+            n += (size_t)(end - p);
+        }
+        p = end;
+    }
+    out[n] = 0;
+    return out;
+}
+
+static void golden(const char *scene, const char *opts, const char *csv_hex, const char *hdr_hex,
+                   const char *phys_hex)
+{
+    if (trace_default_backend() != TRACE_EMBREE) {
+        fprintf(stderr, "skipped: the digests are for the Embree tracer, not built in\n");
+        return;
+    }
+    char dir[1024], cmd[8192], path[1200], hex[65];
+    snprintf(dir, sizeof dir, "%s/out", test_tmpdir());
+    snprintf(cmd, sizeof cmd, "%s bake '%s' -o '%s' --quiet %s", test_bin("radbake"), test_path(scene), dir, opts);
+    char *out = NULL;
+    int rc = test_run(cmd, &out);
+    if (rc != 0)
+        fprintf(stderr, "%s\n", out);
+    ASSERT_EQ(rc, 0);
+    free(out);
+
+    size_t n;
+    int bad = 0;
+    snprintf(path, sizeof path, "%s/patches.csv", dir);
+    char *b = test_read_file(path, &n);
+    ASSERT(b);
+    hex_of(b, n, hex);
+    free(b);
+    if (strcmp(hex, csv_hex))
+        bad = 1, fprintf(stderr, "%s: patches.csv digest %s, pinned %s\n", scene, hex, csv_hex);
+    snprintf(path, sizeof path, "%s/lightmap.hdr", dir);
+    b = test_read_file(path, &n);
+    ASSERT(b);
+    hex_of(b, n, hex);
+    free(b);
+    if (strcmp(hex, hdr_hex))
+        bad = 1, fprintf(stderr, "%s: lightmap.hdr digest %s, pinned %s\n", scene, hex, hdr_hex);
+    snprintf(path, sizeof path, "%s/report.json", dir);
+    b = test_read_file(path, &n);
+    ASSERT(b);
+    char *phys = report_physics(b);
+    hex_of(phys, strlen(phys), hex);
+    if (strcmp(hex, phys_hex))
+        bad = 1, fprintf(stderr, "%s: report.json physics digest %s, pinned %s\n%s", scene, hex, phys_hex, phys);
+    free(phys);
+    free(b);
+    ASSERT(!bad);
+}
+
+TEST(golden_cornell_default)
+{
+    golden("scenes/cornell/CornellBox-Original.obj", "", 
+           "6ae03fd105382169f1a936904b288588ffc9b60b543d4d651d05a27b4bc44d03",
+           "7bdd27e198cf838c9546a4b3f6e34dd1beb3fd096ab00fb581707d0e73b0f7aa",
+           "0837d13a4007adc7c42184c67c23911f6ad0346aeec46318c9b741be1dbb3132");
+}
+
+TEST(golden_rooms_default)
+{
+    golden("scenes/rooms/rooms.obj", "", 
+           "16d5d7f7da9df522c5ca390b15639edbf6bc066ff3c3ac6ffaf64b0a2733acd3",
+           "b385d83e041dbcef59d93c7c9e43c2c87e9d9452b506277542bc4f6b38c4d492",
+           "2d00aa98d2e6e2ab3c5a6b10bc46325f4cc880424ea51c4c084a18dbdb65d376");
+}
+
+/* E1M1 at its default patches, the first 8 iterations (the whole bake is
+ * 23; 8 keep the suite fast under the sanitizers and still pass through
+ * every phase). */
+TEST(golden_e1m1_default)
+{
+    char opts[1200];
+    snprintf(opts, sizeof opts, "--materials '%s' --max-iterations 8", test_path("scenes/quake/quake.mat"));
+    golden("scenes/quake/E1M1-edited-ents.map", opts, 
+           "82965034ad88999494f57e8b7ea03d9441b21b46ea3c463244ebe7c2f5ad1ad1",
+           "b66f024948aa2e30c11b31c63a574b88d2a53e866b4b86a51204ae61ed8577b4",
+           "94585ec90ff01e1acf80104bfa587227e29338ca09cdea1d3302b436bc97471b");
+}
