@@ -18,7 +18,7 @@
 #include "bench.h"
 
 #include "coord.h"
-#include "job.h"
+#include "bake.h"
 #include "worker.h"
 #include "wire_conn.h"
 
@@ -247,7 +247,7 @@ static double bsvc_single(const bsvc_scene_t *s, int threads, int *iterations)
                       .format = JOB_FORMAT_OBJ, .extra = &ex, .nextra = 1, .patch_size = s->patch_size,
                       .trace = trace_default_backend(), .threads = threads};
     rb_err_t err;
-    job_t *j = job_prepare(&in, NULL, 0, &err);
+    bake_t *j = bake_open_job(&in, NULL, 0, &err);
     if (!j)
         return NAN;
     rad_state_t *st = rad_state_new(j->rs);
@@ -259,7 +259,7 @@ static double bsvc_single(const bsvc_scene_t *s, int threads, int *iterations)
     t = rb_now() - t;
     *iterations = st->iteration;
     rad_state_free(st);
-    job_free(j);
+    bake_free(j);
     return t;
 }
 

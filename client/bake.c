@@ -11,7 +11,7 @@
  * "breaks when it looks good enough". A second Ctrl-C exits at once,
  * leaving OUTDIR's outputs as they were (the job stays in the database).
  */
-#include "bake.h"
+#include "bakeopts.h"
 #include "cli.h"
 #include "coord.h"
 #include "remote.h"
@@ -95,7 +95,7 @@ static int bake__cancel_leftovers(wire_conn_t *c, int quiet)
     return rc;
 }
 
-static int bake__run(const bake_opts_t *o, const bake_scene_file_t *f)
+static int bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
 {
     rb_err_t err = {{0}};
     char db[4200], addr[64];
@@ -151,7 +151,7 @@ static int bake__run(const bake_opts_t *o, const bake_scene_file_t *f)
     if (rc == 0) {
         scene_light_t *lights = calloc((size_t)o->nlights + 1, sizeof *lights);
         wire_msg_t m, rep;
-        bake_submit_msg(o, f, lights, &m);
+        bakeopts_submit_msg(o, f, lights, &m);
         rc = remote_request(c, &m, &rep);
         free(lights);
         if (rc == 0) {
@@ -193,14 +193,14 @@ static int bake__run(const bake_opts_t *o, const bake_scene_file_t *f)
 
 int cmd_bake(int argc, char **argv)
 {
-    bake_opts_t o;
+    bakeopts_t o;
     memset(&o, 0, sizeof o);
     o.rad = rad_opts_default();
     o.trace = trace_default_backend();
-    o.lights = calloc(BAKE_MAX_LIGHTS, sizeof *o.lights);
-    int rc = bake_parse_opts(BAKE_CMD_BAKE, argc, argv, &o);
+    o.lights = calloc(BAKEOPTS_MAX_LIGHTS, sizeof *o.lights);
+    int rc = bakeopts_parse(BAKEOPTS_CMD_BAKE, argc, argv, &o);
     if (rc != 0) {
-        bake_usage(BAKE_CMD_BAKE, stderr);
+        bakeopts_usage(BAKEOPTS_CMD_BAKE, stderr);
         free(o.lights);
         return CLI_EXIT_USAGE;
     }
@@ -209,18 +209,18 @@ int cmd_bake(int argc, char **argv)
         return CLI_EXIT_FAIL;
     }
     rb_err_t err = {{0}};
-    bake_scene_file_t f;
-    if (bake_check_scene(&o) != 0) {
+    bakeopts_file_t f;
+    if (bakeopts_check_scene(&o) != 0) {
         free(o.lights);
         return CLI_EXIT_FAIL;
     }
-    if (bake_scene_file_read(&o, &f, &err) != 0) {
+    if (bakeopts_file_read(&o, &f, &err) != 0) {
         fprintf(stderr, "radbake: %s\n", err.msg);
         free(o.lights);
         return CLI_EXIT_FAIL;
     }
     rc = bake__run(&o, &f);
-    bake_scene_file_free(&f);
+    bakeopts_file_free(&f);
     free(o.lights);
     return rc;
 }

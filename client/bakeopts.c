@@ -2,7 +2,7 @@
  * bakeopts.c - the options of `radbake bake` and `radbake submit`, the
  * scene file with the files it refers to, and the Submit message.
  */
-#include "bake.h"
+#include "bakeopts.h"
 #include "cli.h"
 
 #include <errno.h>
@@ -14,12 +14,12 @@
 
 static const char *bake__cmd_name(int cmd)
 {
-    return cmd == BAKE_CMD_BAKE ? "bake" : "submit";
+    return cmd == BAKEOPTS_CMD_BAKE ? "bake" : "submit";
 }
 
-void bake_usage(int cmd, FILE *f)
+void bakeopts_usage(int cmd, FILE *f)
 {
-    if (cmd == BAKE_CMD_BAKE)
+    if (cmd == BAKEOPTS_CMD_BAKE)
         fprintf(f, "usage: radbake bake SCENE -o OUTDIR [options]\n"
                    "  bakes on this machine: an embedded coordinator (its database in OUTDIR) and local workers\n"
                    "  --workers N              local worker processes (default: the number of cores)\n");
@@ -66,7 +66,7 @@ static int bake__parse_double(const char *opt, const char *val, double lo, doubl
     return 0;
 }
 
-int bake_parse_opts(int cmd, int argc, char **argv, bake_opts_t *o)
+int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
 {
     enum { O_LIGHT = 256, O_PATCH, O_FF, O_VIS, O_THR, O_MAXIT, O_SPL, O_NOPVS, O_THREADS, O_SEED,
            O_TRACE, O_LUXEL, O_EXPO, O_CAM, O_SIZE, O_QUIET, O_HELP, O_MAT, O_ENT, O_LEAK, O_WORKERS,
@@ -107,7 +107,7 @@ int bake_parse_opts(int cmd, int argc, char **argv, bake_opts_t *o)
     while ((c = getopt_long(argc, argv, "o:h", opts, NULL)) != -1) {
         int bake_only = c == 'o' || c == O_WORKERS;
         int submit_only = c == O_WAIT || c == O_JSON || c == O_SERVER || c == O_TOKEN;
-        if ((bake_only && cmd != BAKE_CMD_BAKE) || (submit_only && cmd != BAKE_CMD_SUBMIT)) {
+        if ((bake_only && cmd != BAKEOPTS_CMD_BAKE) || (submit_only && cmd != BAKEOPTS_CMD_SUBMIT)) {
             fprintf(stderr, "radbake %s: option '%s' belongs to radbake %s\n", name, argv[optind - 1],
                     bake_only ? "bake" : "submit");
             return -1;
@@ -118,8 +118,8 @@ int bake_parse_opts(int cmd, int argc, char **argv, bake_opts_t *o)
             break;
         case O_LIGHT: {
             scene_light_t l;
-            if (o->nlights >= BAKE_MAX_LIGHTS) {
-                fprintf(stderr, "radbake: too many --light options (at most %d)\n", BAKE_MAX_LIGHTS);
+            if (o->nlights >= BAKEOPTS_MAX_LIGHTS) {
+                fprintf(stderr, "radbake: too many --light options (at most %d)\n", BAKEOPTS_MAX_LIGHTS);
                 return -1;
             }
             if (scene_parse_light(optarg, &l, &err) != 0) {
@@ -242,7 +242,7 @@ int bake_parse_opts(int cmd, int argc, char **argv, bake_opts_t *o)
             break;
         case O_HELP:
         case 'h':
-            bake_usage(cmd, stdout);
+            bakeopts_usage(cmd, stdout);
             exit(0);
         default:
             fprintf(stderr, "radbake %s: unknown or incomplete option '%s'\n", name, argv[optind - 1]);
@@ -254,7 +254,7 @@ int bake_parse_opts(int cmd, int argc, char **argv, bake_opts_t *o)
         return -1;
     }
     o->scene_path = argv[optind];
-    if (cmd == BAKE_CMD_BAKE && !o->outdir) {
+    if (cmd == BAKEOPTS_CMD_BAKE && !o->outdir) {
         fprintf(stderr, "radbake bake: -o OUTDIR is required\n");
         return -1;
     }
@@ -325,7 +325,7 @@ static int bake__slurp(const char *path, char **data, size_t *len, rb_err_t *err
     return 0;
 }
 
-static int bake__add_extra(bake_scene_file_t *f, const char *path, rb_err_t *err)
+static int bake__add_extra(bakeopts_file_t *f, const char *path, rb_err_t *err)
 {
     char name[WIRE_MAX_NAME + 1];
     int rc = bake__wire_name(path, name, err);
@@ -352,7 +352,7 @@ static int bake__add_extra(bake_scene_file_t *f, const char *path, rb_err_t *err
 
 /* The mtllib names of an OBJ, looked up beside it. A name that is not a
  * plain file name is left to the loader, which reports it. */
-static int bake__mtllibs(bake_scene_file_t *f, const char *scene_path, rb_err_t *err)
+static int bake__mtllibs(bakeopts_file_t *f, const char *scene_path, rb_err_t *err)
 {
     char dir[4096];
     const char *slash = strrchr(scene_path, '/');
@@ -389,7 +389,7 @@ static int bake__mtllibs(bake_scene_file_t *f, const char *scene_path, rb_err_t 
     return 0;
 }
 
-int bake_scene_file_read(const bake_opts_t *o, bake_scene_file_t *f, rb_err_t *err)
+int bakeopts_file_read(const bakeopts_t *o, bakeopts_file_t *f, rb_err_t *err)
 {
     memset(f, 0, sizeof *f);
     const char *path = o->scene_path;
@@ -405,7 +405,7 @@ int bake_scene_file_read(const bake_opts_t *o, bake_scene_file_t *f, rb_err_t *e
     if ((rc = bake__slurp(path, &f->data, &f->len, err)))
         return rc;
     if (f->len == 0) {
-        bake_scene_file_free(f);
+        bakeopts_file_free(f);
         return rb_err_set(err, RB_EEMPTY, "%s: empty file", path);
     }
     if (f->format == JOB_FORMAT_OBJ)
@@ -416,11 +416,11 @@ int bake_scene_file_read(const bake_opts_t *o, bake_scene_file_t *f, rb_err_t *e
             bake__wire_name(o->materials, f->materials, err);
     }
     if (rc)
-        bake_scene_file_free(f);
+        bakeopts_file_free(f);
     return rc;
 }
 
-int bake_check_scene(const bake_opts_t *o)
+int bakeopts_check_scene(const bakeopts_t *o)
 {
     rb_err_t err = {{0}};
     cli_scene_opts_t so = {.materials = o->materials, .entities = o->entities, .allow_leak = o->allow_leak};
@@ -435,7 +435,7 @@ int bake_check_scene(const bake_opts_t *o)
     return 0;
 }
 
-void bake_scene_file_free(bake_scene_file_t *f)
+void bakeopts_file_free(bakeopts_file_t *f)
 {
     free(f->data);
     for (int i = 0; i < f->nextra; i++)
@@ -443,7 +443,7 @@ void bake_scene_file_free(bake_scene_file_t *f)
     memset(f, 0, sizeof *f);
 }
 
-void bake_submit_msg(const bake_opts_t *o, const bake_scene_file_t *f, scene_light_t *lights, wire_msg_t *m)
+void bakeopts_submit_msg(const bakeopts_t *o, const bakeopts_file_t *f, scene_light_t *lights, wire_msg_t *m)
 {
     memset(m, 0, sizeof *m);
     m->type = WIRE_SUBMIT;

@@ -1,7 +1,7 @@
 /*
  * main.c - the radbake command line: dispatches to a subcommand.
  */
-#include "bake.h"
+#include "bakeopts.h"
 #include "cli.h"
 #include "remote.h"
 

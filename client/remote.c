@@ -9,7 +9,7 @@
  */
 #include "remote.h"
 
-#include "bake.h"
+#include "bakeopts.h"
 #include "cli.h"
 #include "json.h"
 #include "outfile.h"
@@ -613,22 +613,22 @@ int cmd_preview(int argc, char **argv)
 
 int cmd_submit(int argc, char **argv)
 {
-    bake_opts_t o;
+    bakeopts_t o;
     memset(&o, 0, sizeof o);
     o.rad = rad_opts_default();
-    o.lights = calloc(BAKE_MAX_LIGHTS, sizeof *o.lights);
-    if (bake_parse_opts(BAKE_CMD_SUBMIT, argc, argv, &o) != 0) {
-        bake_usage(BAKE_CMD_SUBMIT, stderr);
+    o.lights = calloc(BAKEOPTS_MAX_LIGHTS, sizeof *o.lights);
+    if (bakeopts_parse(BAKEOPTS_CMD_SUBMIT, argc, argv, &o) != 0) {
+        bakeopts_usage(BAKEOPTS_CMD_SUBMIT, stderr);
         free(o.lights);
         return CLI_EXIT_USAGE;
     }
     rb_err_t err = {{0}};
-    bake_scene_file_t f;
-    if (bake_check_scene(&o) != 0) {
+    bakeopts_file_t f;
+    if (bakeopts_check_scene(&o) != 0) {
         free(o.lights);
         return CLI_EXIT_FAIL;
     }
-    if (bake_scene_file_read(&o, &f, &err) != 0) {
+    if (bakeopts_file_read(&o, &f, &err) != 0) {
         fprintf(stderr, "radbake: %s\n", err.msg);
         free(o.lights);
         return CLI_EXIT_FAIL;
@@ -638,7 +638,7 @@ int cmd_submit(int argc, char **argv)
     wire_conn_t *c = remote_connect(o.server, o.token_file);
     if (c) {
         wire_msg_t m, rep;
-        bake_submit_msg(&o, &f, lights, &m);
+        bakeopts_submit_msg(&o, &f, lights, &m);
         rc = remote_request(c, &m, &rep);
         if (rc == 0 && rep.type != WIRE_JOB_INFO) {
             fprintf(stderr, "radbake: unexpected %s reply\n", wire_type_name(rep.type));
@@ -659,7 +659,7 @@ int cmd_submit(int argc, char **argv)
         wire_conn_close(c);
     }
     free(lights);
-    bake_scene_file_free(&f);
+    bakeopts_file_free(&f);
     free(o.lights);
     return rc;
 }

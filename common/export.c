@@ -32,12 +32,8 @@ static const char *export__base(const char *path)
     return b ? b + 1 : path;
 }
 
-static int export__mtl(const scene_t *s, const char *path, const char *map_name, rb_err_t *err)
+void export_mtl_stream(const scene_t *s, FILE *f, const char *map_name)
 {
-    outfile_t of;
-    if (outfile_open(&of, path, err) < 0)
-        return RB_EIO;
-    FILE *f = of.f;
     fprintf(f, "# radbake lightmap bake\n"
                "# map_Kd is the baked outgoing radiance (Kd already applied):\n"
                "# show it unlit (emission / shadeless), not multiplied by Kd.\n");
@@ -48,6 +44,14 @@ static int export__mtl(const scene_t *s, const char *path, const char *map_name,
         fprintf(f, "Ke %.6g %.6g %.6g\n", m->ke.x, m->ke.y, m->ke.z);
         fprintf(f, "map_Kd %s\n", map_name);
     }
+}
+
+static int export__mtl(const scene_t *s, const char *path, const char *map_name, rb_err_t *err)
+{
+    outfile_t of;
+    if (outfile_open(&of, path, err) < 0)
+        return RB_EIO;
+    export_mtl_stream(s, of.f, map_name);
     return outfile_commit(&of, err);
 }
 
@@ -67,11 +71,16 @@ int export_obj(const scene_t *s, const lightmap_t *lm, const char *obj_path,
         free(mtl);
         return RB_EIO;
     }
-    FILE *f = of.f;
+    export_obj_stream(s, lm, of.f, export__base(mtl));
+    free(mtl);
+    return outfile_commit(&of, err);
+}
+
+void export_obj_stream(const scene_t *s, const lightmap_t *lm, FILE *f, const char *mtl_name)
+{
     fprintf(f, "# radbake lightmap bake: %d polygons, atlas %dx%d, luxel %.6g\n", s->npolys, lm->w,
             lm->h, lm->luxel);
-    fprintf(f, "mtllib %s\n", export__base(mtl));
-    free(mtl);
+    fprintf(f, "mtllib %s\n", mtl_name);
     for (int i = 0; i < s->npolys; i++) {
         const scene_poly_t *p = &s->polys[i];
         for (int k = 0; k < p->n; k++) {
@@ -105,7 +114,6 @@ int export_obj(const scene_t *s, const lightmap_t *lm, const char *obj_path,
         fputc('\n', f);
         base += p->n;
     }
-    return outfile_commit(&of, err);
 }
 
 int export_bake(const scene_t *s, const lightmap_t *lm, const char *dir, double exposure_stops,

@@ -21,6 +21,8 @@
 #ifndef RB_EXPORT_H
 #define RB_EXPORT_H
 
+#include <stdio.h>
+
 #include "lightmap.h"
 #include "rb.h"
 #include "scene.h"
@@ -31,6 +33,12 @@
  * if the OBJ then fails, the MTL stays (a valid file on its own). */
 int export_obj(const scene_t *s, const lightmap_t *lm, const char *obj_path,
                const char *map_name, rb_err_t *err);
+
+/* The same files into open streams: the OBJ naming its MTL mtl_name, the
+ * MTL naming its map map_name (the caller checks the streams for errors;
+ * lm must belong to s). */
+void export_obj_stream(const scene_t *s, const lightmap_t *lm, FILE *f, const char *mtl_name);
+void export_mtl_stream(const scene_t *s, FILE *f, const char *map_name);
 
 /* Write dir/lightmap.hdr, dir/lightmap.png (tone mapped at exposure_stops),
  * dir/scene.mtl and dir/scene.obj. Stops at the first failure. */

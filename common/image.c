@@ -125,13 +125,10 @@ static void image__rle(FILE *f, const uint8_t *d, int w)
     }
 }
 
-int image_write_hdr(const image_t *im, const char *path, rb_err_t *err)
+void image_write_hdr_stream(const image_t *im, FILE *f)
 {
-    outfile_t of;
-    if (outfile_open(&of, path, err) < 0)
-        return RB_EIO;
-    fprintf(of.f, "#?RADIANCE\n# written by radbake\nFORMAT=32-bit_rle_rgbe\nEXPOSURE=1.0\n\n");
-    fprintf(of.f, "-Y %d +X %d\n", im->h, im->w);
+    fprintf(f, "#?RADIANCE\n# written by radbake\nFORMAT=32-bit_rle_rgbe\nEXPOSURE=1.0\n\n");
+    fprintf(f, "-Y %d +X %d\n", im->h, im->w);
     int rle = im->w >= 8 && im->w <= 32767;
     uint8_t *line = rb_malloc((size_t)im->w * 4);
     uint8_t *comp = rb_malloc((size_t)im->w);
@@ -139,19 +136,27 @@ int image_write_hdr(const image_t *im, const char *path, rb_err_t *err)
         for (int x = 0; x < im->w; x++)
             image__rgbe(image_at(im, x, y), line + (size_t)x * 4);
         if (!rle) {
-            fwrite(line, 4, (size_t)im->w, of.f);
+            fwrite(line, 4, (size_t)im->w, f);
             continue;
         }
         uint8_t hdr[4] = {2, 2, (uint8_t)(im->w >> 8), (uint8_t)(im->w & 255)};
-        fwrite(hdr, 1, 4, of.f);
+        fwrite(hdr, 1, 4, f);
         for (int k = 0; k < 4; k++) {
             for (int x = 0; x < im->w; x++)
                 comp[x] = line[(size_t)x * 4 + (size_t)k];
-            image__rle(of.f, comp, im->w);
+            image__rle(f, comp, im->w);
         }
     }
     free(line);
     free(comp);
+}
+
+int image_write_hdr(const image_t *im, const char *path, rb_err_t *err)
+{
+    outfile_t of;
+    if (outfile_open(&of, path, err) < 0)
+        return RB_EIO;
+    image_write_hdr_stream(im, of.f);
     return outfile_commit(&of, err);
 }
 
@@ -289,7 +294,7 @@ static void image__png_warning(png_structp png, png_const_charp msg)
     (void)msg;
 }
 
-int image_write_png(const image_t *im, const char *path, double exposure_stops, rb_err_t *err)
+int image_write_png_stream(const image_t *im, FILE *f, double exposure_stops, const char *what, rb_err_t *err)
 {
     /* Convert first, so that nothing allocated by us crosses the longjmp. */
     size_t stride = (size_t)im->w * 3;
@@ -297,28 +302,21 @@ int image_write_png(const image_t *im, const char *path, double exposure_stops, 
     for (size_t i = 0; i < stride * (size_t)im->h; i++)
         bytes[i] = image_tonemap8(im->px[i], exposure_stops);
 
-    outfile_t of;
-    if (outfile_open(&of, path, err) < 0) {
-        free(bytes);
-        return RB_EIO;
-    }
     image_png_err_t pe = {{0}};
     png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, &pe, image__png_error,
                                               image__png_warning);
     png_infop info = png ? png_create_info_struct(png) : NULL;
     if (!info) {
         png_destroy_write_struct(&png, NULL);
-        outfile_abort(&of);
         free(bytes);
-        return rb_err_set(err, RB_EIO, "%s: libpng initialisation failed", path);
+        return rb_err_set(err, RB_EIO, "%s: libpng initialisation failed", what);
     }
     if (setjmp(png_jmpbuf(png))) {
         png_destroy_write_struct(&png, &info);
-        outfile_abort(&of);
         free(bytes);
-        return rb_err_set(err, RB_EIO, "%s: cannot write PNG: %s", path, pe.msg);
+        return rb_err_set(err, RB_EIO, "%s: cannot write PNG: %s", what, pe.msg);
     }
-    png_init_io(png, of.f);
+    png_init_io(png, f);
     png_set_IHDR(png, info, (png_uint_32)im->w, (png_uint_32)im->h, 8, PNG_COLOR_TYPE_RGB,
                  PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
     png_set_sRGB_gAMA_and_cHRM(png, info, PNG_sRGB_INTENT_PERCEPTUAL);
@@ -328,5 +326,17 @@ int image_write_png(const image_t *im, const char *path, double exposure_stops, 
     png_write_end(png, info);
     png_destroy_write_struct(&png, &info);
     free(bytes);
+    return 0;
+}
+
+int image_write_png(const image_t *im, const char *path, double exposure_stops, rb_err_t *err)
+{
+    outfile_t of;
+    if (outfile_open(&of, path, err) < 0)
+        return RB_EIO;
+    if (image_write_png_stream(im, of.f, exposure_stops, path, err) < 0) {
+        outfile_abort(&of);
+        return RB_EIO;
+    }
     return outfile_commit(&of, err);
 }

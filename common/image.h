@@ -25,6 +25,7 @@
 #define RB_IMAGE_H
 
 #include <stdint.h>
+#include <stdio.h>
 
 #include "rb.h"
 
@@ -53,11 +54,17 @@ uint8_t image_tonemap8(double radiance, double exposure_stops);
  * run-length encoded scanlines (flat when w is outside [8, 32767]). */
 int image_write_hdr(const image_t *im, const char *path, rb_err_t *err);
 
+/* The same bytes into an open stream (the caller checks it for errors). */
+void image_write_hdr_stream(const image_t *im, FILE *f);
+
 /* Read a .hdr written by us or by other tools (flat or new-style RLE
  * scanlines, -Y h +X w orientation only). Returns NULL with err set. */
 image_t *image_read_hdr(const char *path, rb_err_t *err);
 
 /* 8-bit sRGB PNG through the curve above (libpng). */
 int image_write_png(const image_t *im, const char *path, double exposure_stops, rb_err_t *err);
+
+/* The same bytes into an open stream; what names it in errors. */
+int image_write_png_stream(const image_t *im, FILE *f, double exposure_stops, const char *what, rb_err_t *err);
 
 #endif

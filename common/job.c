@@ -1,7 +1,7 @@
 /*
- * job.c - a bake job prepared from bytes (job.h): loading through a private
- * temporary directory, the pipeline up to rad_prepare, and the byte forms
- * of the input and of the PVS that travel to workers and into the cache.
+ * job.c - a bake job as bytes (job.h): the byte forms of the input and of
+ * the PVS that travel to workers and into the cache, and the scene loaded
+ * from the input's bytes (the pipeline itself is bake.c's).
  *
  * Both byte forms are little-endian, start with a 4-byte magic and a
  * version, and are parsed defensively: every length is checked against
@@ -332,9 +332,8 @@ void job_hash(const job_input_t *in, char hex[65])
 
 /* ---- the PVS as bytes ------------------------------------------------------------- */
 
-void *job_pack_pvs(const job_t *j, size_t *len)
+void *job_pack_pvs(const pvs_t *v, size_t *len)
 {
-    const pvs_t *v = j->pvs;
     if (!v)
         return NULL;
     job__buf_t b = {0};
@@ -348,7 +347,7 @@ void *job_pack_pvs(const job_t *j, size_t *len)
     return b.p;
 }
 
-static pvs_t *job__unpack_pvs(const void *blob, size_t len, int nleaves, rb_err_t *err)
+pvs_t *job_unpack_pvs(const void *blob, size_t len, int nleaves, rb_err_t *err)
 {
     const uint8_t *u = blob;
     if (len < 16 || memcmp(blob, JOB_PVS_MAGIC, 4) != 0)
@@ -430,7 +429,7 @@ static int job__write_file(const char *dir, const char *name, const void *data, 
 
 /* The scene from its bytes: extra files go into a private directory where
  * the loader finds them (an OBJ's mtllib), and only there. */
-static scene_t *job__load(const job_input_t *in, rb_err_t *err)
+scene_t *job_load_scene(const job_input_t *in, rb_err_t *err)
 {
     char dir[4096];
     const char *tmp = getenv("TMPDIR");
@@ -483,84 +482,4 @@ static scene_t *job__load(const job_input_t *in, rb_err_t *err)
         return NULL;
     }
     return s;
-}
-
-job_t *job_prepare(const job_input_t *in, const void *pvs_blob, size_t pvs_len, rb_err_t *err)
-{
-    if (!in->scene || in->scene_len == 0 || !in->scene_name || !in->scene_name[0])
-        return rb_err_set(err, RB_EINVAL, "job: no scene"), NULL;
-    if (!trace_available(in->trace))
-        return rb_err_set(err, RB_EINVAL, "job: trace backend %s is not compiled into this build",
-                          trace_backend_name(in->trace)), NULL;
-    job_t *j = rb_calloc(1, sizeof *j);
-    j->trace = in->trace;
-    double t0 = rb_now(), t = t0;
-    j->scene = job__load(in, err);
-    j->t.load = rb_now() - t;
-    if (!j->scene)
-        goto fail;
-
-    t = rb_now();
-    j->bsp = bsp_build(j->scene, NULL, err);
-    j->t.bsp = rb_now() - t;
-    if (!j->bsp)
-        goto fail_named;
-    t = rb_now();
-    j->portals = portal_build(j->bsp, err);
-    j->t.portals = rb_now() - t;
-    if (!j->portals)
-        goto fail_named;
-    t = rb_now();
-    if (!in->no_pvs) {
-        if (pvs_blob) {
-            j->pvs = job__unpack_pvs(pvs_blob, pvs_len, j->bsp->nleaves, err);
-            j->pvs_from_cache = j->pvs != NULL;
-        } else {
-            pvs_opts_t po = {.threads = in->threads};
-            j->pvs = pvs_build(j->bsp, j->portals, &po, err);
-        }
-        if (!j->pvs)
-            goto fail_named;
-    }
-    j->t.pvs = rb_now() - t;
-
-    t = rb_now();
-    j->patch_size = in->patch_size > 0 ? in->patch_size : patch_default_size(j->scene);
-    j->patches = patch_build(j->bsp, j->patch_size, err);
-    j->t.patches = rb_now() - t;
-    if (!j->patches)
-        goto fail_named;
-    j->luxel_size = in->luxel_size > 0 ? in->luxel_size : lightmap_default_luxel(j->scene, j->patch_size);
-    j->tracer = trace_new(j->scene, j->bsp, in->trace, err);
-    if (!j->tracer)
-        goto fail_named;
-    j->rs = rad_prepare(j->scene, j->bsp, j->pvs, j->patches, j->tracer, err);
-    if (!j->rs)
-        goto fail_named;
-    j->t.prepare = rb_now() - t0;
-    return j;
-
-fail_named:
-    if (err && strncmp(err->msg, in->scene_name, strlen(in->scene_name)) != 0) {
-        char msg[sizeof err->msg];
-        snprintf(msg, sizeof msg, "%s", err->msg);
-        rb_err_set(err, RB_EINVAL, "%s: %s", in->scene_name, msg);
-    }
-fail:
-    job_free(j);
-    return NULL;
-}
-
-void job_free(job_t *j)
-{
-    if (!j)
-        return;
-    rad_scene_free(j->rs);
-    trace_free(j->tracer);
-    patch_free(j->patches);
-    pvs_free(j->pvs);
-    portal_free(j->portals);
-    bsp_free(j->bsp);
-    scene_free(j->scene);
-    free(j);
 }

@@ -1354,16 +1354,24 @@ int rad_iterate(const rad_scene_t *rs, rad_state_t *st, const rad_opts_t *o)
 
 /* ---- the solve -------------------------------------------------------------------------------- */
 
+int rad_stop(const rad_state_t *st, const rad_opts_t *o)
+{
+    if (rad_residual(st) < o->threshold)
+        return RAD_CONVERGED;
+    if (o->max_iterations > 0 && st->iteration >= o->max_iterations)
+        return RAD_MAX_ITERATIONS;
+    return -1;
+}
+
 int rad_solve(const rad_scene_t *rs, rad_state_t *st, const rad_opts_t *o, rad_progress_fn cb, void *ud)
 {
     if (rad_opts_check(o, NULL))
         return RB_EINVAL;
     double t0 = rb_now();
     for (;;) {
-        if (rad_residual(st) < o->threshold)
-            break;
-        if (o->max_iterations > 0 && st->iteration >= o->max_iterations)
-            return RAD_MAX_ITERATIONS;
+        int why = rad_stop(st, o);
+        if (why >= 0)
+            return why;
         int n = rad_iterate(rs, st, o);
         if (n < 0)
             return n;

@@ -253,6 +253,13 @@ enum {
     RAD_STOPPED = 2         /* the callback returned non-zero */
 };
 
+/* The stop rule, asked before every iteration by rad_solve and by the
+ * coordinator: RAD_CONVERGED once the residual is under o->threshold,
+ * RAD_MAX_ITERATIONS once st->iteration reached a set o->max_iterations,
+ * else -1 (go on). An iteration with nothing left to shoot also ends a
+ * solve as RAD_CONVERGED. */
+int rad_stop(const rad_state_t *st, const rad_opts_t *o);
+
 /* Called after every iteration: the iteration just applied, the residual
  * (unshot / emitted), rays traced so far, seconds since rad_solve started.
  * Return non-zero to stop. */

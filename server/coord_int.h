@@ -21,7 +21,7 @@
 
 #include "conn.h"
 #include "coord.h"
-#include "job.h"
+#include "bake.h"
 #include "sched.h"
 #include "store.h"
 #include "wire.h"
@@ -67,7 +67,7 @@ typedef struct run {
     char hash[65];
     void *cached_pvs;          /* from the prepared-scene cache, or NULL */
     size_t cached_pvs_len;
-    job_t *job;
+    bake_t *job;
     rb_err_t prep_err;
     void *pvs;                 /* packed PVS for Assign (NULL with no_pvs) */
     size_t pvs_len;
@@ -91,7 +91,7 @@ typedef struct run {
     int checkpoints, redone;
     uint64_t bytes_sent, bytes_received, receivers;
     int why;                   /* RAD_* when outputs are written */
-    char outdir[512];
+    sink_mem_t out;        /* the outputs, between the work thread and the store */
     rb_err_t out_err;
     int out_rc;
 } run_t;

@@ -58,53 +58,6 @@ static void fifo_push(coord_worker_t *w, int k)
     w->fifo[w->nfifo++] = k;
 }
 
-static void rmdir_all(const char *dir)
-{
-    DIR *d = opendir(dir);
-    if (d) {
-        struct dirent *e;
-        char p[1024];
-        while ((e = readdir(d)))
-            if (strcmp(e->d_name, ".") && strcmp(e->d_name, "..")) {
-                snprintf(p, sizeof p, "%s/%s", dir, e->d_name);
-                unlink(p);
-            }
-        closedir(d);
-    }
-    rmdir(dir);
-}
-
-static int read_file(const char *path, void **data, size_t *len)
-{
-    FILE *f = fopen(path, "rb");
-    if (!f)
-        return RB_EIO;
-    size_t cap = 65536, n = 0;
-    uint8_t *b = rb_malloc(cap);
-    size_t k;
-    while ((k = fread(b + n, 1, cap - n, f)) > 0) {
-        n += k;
-        if (n == cap)
-            b = rb_realloc(b, cap *= 2);
-    }
-    int bad = ferror(f);
-    fclose(f);
-    if (bad) {
-        free(b);
-        return RB_EIO;
-    }
-    *data = b;
-    *len = n;
-    return 0;
-}
-
-static int make_tmpdir(char *out, size_t cap)
-{
-    const char *t = getenv("TMPDIR");
-    snprintf(out, cap, "%s/radbake-server.XXXXXX", t && *t ? t : "/tmp");
-    return mkdtemp(out) ? 0 : RB_EIO;
-}
-
 void coord__run_free(run_t *r)
 {
     if (!r)
@@ -114,7 +67,8 @@ void coord__run_free(run_t *r)
     free(r->ids);
     free(r->orphans);
     rad_state_free(r->st);
-    job_free(r->job);
+    bake_free(r->job);
+    sink_mem_clear(&r->out);
     free(r->pvs);
     free(r->cached_pvs);
     free(r->blob);
@@ -403,12 +357,9 @@ static void iter_begin(run_t *r)
         finish(r, RAD_STOPPED);
         return;
     }
-    if (rad_residual(r->st) < r->ro.threshold) {
-        finish(r, RAD_CONVERGED);
-        return;
-    }
-    if (r->ro.max_iterations > 0 && r->st->iteration >= r->ro.max_iterations) {
-        finish(r, RAD_MAX_ITERATIONS);
+    int why = rad_stop(r->st, &r->ro);
+    if (why >= 0) {
+        finish(r, why);
         return;
     }
     int n = rad_select(r->job->rs, r->st, &r->ro, r->ids);
@@ -570,9 +521,9 @@ typedef struct out_work {
     run_t *r;
 } out_work_t;
 
-static job_out_opts_t out_opts(run_t *r)
+static bake_out_opts_t out_opts(run_t *r)
 {
-    job_out_opts_t o = params_out_opts(&r->params);
+    bake_out_opts_t o = params_out_opts(&r->params);
     o.scene_label = r->scene_name;
     o.rad = &r->ro;
     o.solve_s = solve_elapsed(r);
@@ -589,14 +540,11 @@ static void out_work(uv_work_t *req)
 {
     out_work_t *ow = req->data;
     run_t *r = ow->r;
-    job_out_opts_t o = out_opts(r);
+    bake_out_opts_t o = out_opts(r);
     o.workers = r->workers_seen;
-    if (make_tmpdir(r->outdir, sizeof r->outdir) < 0) {
-        r->out_rc = rb_err_set(&r->out_err, RB_EIO, "cannot make a temporary directory: %s", strerror(errno));
-        r->outdir[0] = 0;
-        return;
-    }
-    r->out_rc = job_write_outputs(r->job, r->st, r->why, &o, r->outdir, &r->out_err);
+    /* In memory: the loop thread hands the files to the store, which
+     * alone may touch SQLite. */
+    r->out_rc = bake_write(r->job, r->st, r->why, &o, &r->out.base, &r->out_err);
 }
 
 static void out_done(uv_work_t *req, int status)
@@ -607,8 +555,7 @@ static void out_done(uv_work_t *req, int status)
     free(ow);
     r->works--;
     if (r->dead) {
-        if (r->outdir[0])
-            rmdir_all(r->outdir);
+        sink_mem_clear(&r->out);
         if (r->works == 0)
             coord__run_free(r);
         return;
@@ -617,23 +564,11 @@ static void out_done(uv_work_t *req, int status)
     int rc = r->out_rc;
     if (rc < 0)
         err = r->out_err;
-    int n = 0;
-    const char *const *names = job_output_names(&n);
-    for (int i = 0; rc == 0 && i < n; i++) {
-        char path[1200];
-        void *data;
-        size_t len;
-        snprintf(path, sizeof path, "%s/%s", r->outdir, names[i]);
-        rc = read_file(path, &data, &len);
-        if (rc < 0) {
-            rb_err_set(&err, rc, "cannot read the output %s", path);
-            break;
-        }
-        rc = store_result_put(c->store, r->id, names[i], data, len, &err);
-        free(data);
+    for (int i = 0; rc == 0 && i < r->out.n; i++) {
+        const sink_file_t *f = &r->out.files[i];
+        rc = store_result_put(c->store, r->id, f->name, f->data, f->len, &err);
     }
-    if (r->outdir[0])
-        rmdir_all(r->outdir);
+    sink_mem_clear(&r->out);
     if (rc < 0) {
         fail_run(r, err.msg);
         return;
@@ -698,7 +633,7 @@ static void prep_work(uv_work_t *req)
     if (job_input_unpack(r->blob, r->blob_len, &in, &extra, &lights, &r->prep_err) < 0)
         return;
     in.threads = 0;
-    r->job = job_prepare(&in, r->cached_pvs, r->cached_pvs_len, &r->prep_err);
+    r->job = bake_open_job(&in, r->cached_pvs, r->cached_pvs_len, &r->prep_err);
     free(extra);
     free(lights);
     if (!r->job)
@@ -708,7 +643,7 @@ static void prep_work(uv_work_t *req)
         r->pvs_len = r->cached_pvs_len;
         r->cached_pvs = NULL;
     } else {
-        r->pvs = job_pack_pvs(r->job, &r->pvs_len);
+        r->pvs = job_pack_pvs(r->job->pvs, &r->pvs_len);
         r->cached_pvs_len = 0; /* marks: put it into the cache */
     }
     r->leaf_cost = sched_leaf_costs(r->job, &r->leaf_seen);
@@ -778,6 +713,7 @@ static void start_next(struct coord *c)
         return;
     }
     run_t *r = rb_calloc(1, sizeof *r);
+    sink_mem_init(&r->out);
     r->c = c;
     r->id = id;
     r->phase = RUN_PREPARING;
@@ -911,7 +847,8 @@ typedef struct prev_work {
     run_t *r;
     rad_state_t *st;
     uint64_t session;
-    char dir[512];
+    void *png;
+    size_t len;
     int rc;
     rb_err_t err;
 } prev_work_t;
@@ -919,15 +856,8 @@ typedef struct prev_work {
 static void prev_work(uv_work_t *req)
 {
     prev_work_t *pw = req->data;
-    char path[600];
-    if (make_tmpdir(pw->dir, sizeof pw->dir) < 0) {
-        pw->dir[0] = 0;
-        pw->rc = rb_err_set(&pw->err, RB_EIO, "cannot make a temporary directory");
-        return;
-    }
-    snprintf(path, sizeof path, "%s/preview.png", pw->dir);
-    job_out_opts_t o = params_out_opts(&pw->r->params);
-    pw->rc = job_write_preview(pw->r->job, pw->st, &o, path, &pw->err);
+    bake_out_opts_t o = params_out_opts(&pw->r->params);
+    pw->rc = bake_preview_png(pw->r->job, pw->st, &o, &pw->png, &pw->len, &pw->err);
 }
 
 static void prev_done(uv_work_t *req, int status)
@@ -938,22 +868,18 @@ static void prev_done(uv_work_t *req, int status)
     r->works--;
     conn_t *conn = c->stopping ? NULL : coord__find(c, pw->session);
     if (conn && !conn->closing) {
-        void *data = NULL;
-        size_t len = 0;
-        char path[600];
-        snprintf(path, sizeof path, "%s/preview.png", pw->dir);
-        if (pw->rc == 0 && read_file(path, &data, &len) == 0) {
-            coord__send_file(c, conn, (uint64_t)r->id, "preview.png", data, len);
+        if (pw->rc == 0) {
+            coord__send_file(c, conn, (uint64_t)r->id, "preview.png", pw->png, pw->len);
+            pw->png = NULL; /* coord__send_file took it */
         } else {
             wire_msg_t m = {.type = WIRE_ERROR};
             m.error.code = WIRE_CODE_INTERNAL;
             m.error.job_id = (uint64_t)r->id;
-            snprintf(m.error.text, sizeof m.error.text, "preview: %s", pw->rc ? pw->err.msg : "cannot read it");
+            snprintf(m.error.text, sizeof m.error.text, "preview: %s", pw->err.msg);
             conn_send(conn, &m, NULL);
         }
     }
-    if (pw->dir[0])
-        rmdir_all(pw->dir);
+    free(pw->png);
     rad_state_free(pw->st);
     free(pw);
     if (r->dead && r->works == 0)

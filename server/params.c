@@ -211,9 +211,9 @@ rad_opts_t params_rad_opts(const wire_params_t *p)
     return o;
 }
 
-job_out_opts_t params_out_opts(const wire_params_t *p)
+bake_out_opts_t params_out_opts(const wire_params_t *p)
 {
-    job_out_opts_t o;
+    bake_out_opts_t o;
     memset(&o, 0, sizeof o);
     o.exposure = p->exposure;
     o.width = p->width;

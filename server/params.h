@@ -16,7 +16,7 @@
 
 #include <stddef.h>
 
-#include "job.h"
+#include "bake.h"
 #include "rad.h"
 #include "rb.h"
 #include "wire.h"
@@ -36,7 +36,7 @@ int params_parse(const char *text, wire_params_t *p, rb_err_t *err);
 rad_opts_t params_rad_opts(const wire_params_t *p);
 
 /* The output options of p (exposure, preview size and camera). */
-job_out_opts_t params_out_opts(const wire_params_t *p);
+bake_out_opts_t params_out_opts(const wire_params_t *p);
 
 /* The tracer p asks for: its trace field, or trace_default_backend() for 0. */
 trace_backend_t params_trace(const wire_params_t *p);

@@ -9,7 +9,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-double *sched_leaf_costs(const job_t *j, double **seen_out)
+double *sched_leaf_costs(const bake_t *j, double **seen_out)
 {
     int nl = j->bsp->nleaves;
     const int *lf = j->patches->leaf_first;
@@ -36,7 +36,7 @@ double *sched_leaf_costs(const job_t *j, double **seen_out)
     return cost;
 }
 
-int *sched_light_leaves(const job_t *j)
+int *sched_light_leaves(const bake_t *j)
 {
     int n = j->scene->nlights;
     if (n == 0)
@@ -90,7 +90,7 @@ static int sched__by_cost(const void *a, const void *b)
     return (x->i > y->i) - (x->i < y->i);
 }
 
-int sched_split(sched_iter_t *it, const job_t *j, const int *light_leaf, const int *owner, const double *seen,
+int sched_split(sched_iter_t *it, const bake_t *j, const int *light_leaf, const int *owner, const double *seen,
                 const int *threads, const uint64_t *sessions, int nw, const int *ids, int n)
 {
     int first = it->n;

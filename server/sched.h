@@ -23,15 +23,15 @@
 
 #include <stdint.h>
 
-#include "job.h"
+#include "bake.h"
 
 /* cost(leaf) for every leaf of j (malloc'd, j->bsp->nleaves entries);
  * seen (may be NULL) gets a malloc'd array of the patches each leaf's PVS
  * holds (what one shooter there costs). */
-double *sched_leaf_costs(const job_t *j, double **seen);
+double *sched_leaf_costs(const bake_t *j, double **seen);
 
 /* The leaf each light of j is in (malloc'd, nlights entries, NULL if none). */
-int *sched_light_leaves(const job_t *j);
+int *sched_light_leaves(const bake_t *j);
 
 /* owner[l] in 0..nw-1 for every leaf: contiguous ranges, worker k's share
  * of the total cost proportional to threads[k] (>= 1). nw >= 1. */
@@ -60,7 +60,7 @@ typedef struct sched_iter {
  * the workers sessions[0..nw) by owner (a leaf -> worker index map), one
  * new SHARE_OUT share per worker that gets anything. Returns the index of
  * the first new share (the new ones are [first, it->n)). */
-int sched_split(sched_iter_t *it, const job_t *j, const int *light_leaf, const int *owner, const double *seen,
+int sched_split(sched_iter_t *it, const bake_t *j, const int *light_leaf, const int *owner, const double *seen,
                 const int *threads, const uint64_t *sessions, int nw, const int *ids, int n);
 
 /* The shooter ids of share k (patches then lights as RAD_LIGHT_ID) into a

@@ -15,7 +15,7 @@
  * cancel; stop with complete outputs; the store's integrity afterwards.
  */
 #include "coord.h"
-#include "job.h"
+#include "bake.h"
 #include "store.h"
 #include "test.h"
 #include "wire.h"
@@ -429,7 +429,7 @@ static uint8_t *reference(const scene_files_t *f, const wire_params_t *p, int ma
                       .format = JOB_FORMAT_OBJ, .extra = &extra, .nextra = 1, .patch_size = p->patch_size,
                       .trace = (trace_backend_t)(p->trace - 1)};
     rb_err_t err;
-    job_t *j = job_prepare(&in, NULL, 0, &err);
+    bake_t *j = bake_open_job(&in, NULL, 0, &err);
     ASSERT(j);
     rad_state_t *st = rad_state_new(j->rs);
     rad_opts_t o = rad_opts_default();
@@ -442,13 +442,13 @@ static uint8_t *reference(const scene_files_t *f, const wire_params_t *p, int ma
     char dir[600];
     snprintf(dir, sizeof dir, "%s/ref-%d", test_tmpdir(), max_it);
     mkdir(dir, 0700);
-    job_out_opts_t oo = {.scene_label = "CornellBox-Original.obj", .width = 64, .height = 48, .rad = &o};
-    ASSERT(job_write_outputs(j, st, RAD_MAX_ITERATIONS, &oo, dir, &err) == 0);
+    bake_out_opts_t oo = {.scene_label = "CornellBox-Original.obj", .width = 64, .height = 48, .rad = &o};
+    ASSERT(bake_write_dir(j, st, RAD_MAX_ITERATIONS, &oo, dir, &err) == 0);
     char path[700];
     snprintf(path, sizeof path, "%s/patches.csv", dir);
     uint8_t *b = slurp(path, len);
     rad_state_free(st);
-    job_free(j);
+    bake_free(j);
     return b;
 }
 
@@ -472,7 +472,7 @@ static void *fake_main(void *arg)
         peer_free(&p);
         return NULL;
     }
-    job_t *job = NULL;
+    bake_t *job = NULL;
     rad_state_t *st = NULL;
     rad_opts_t ro = rad_opts_default();
     uint64_t job_id = 0;
@@ -496,7 +496,7 @@ static void *fake_main(void *arg)
         if (m.type == WIRE_ASSIGN) {
             wire_assign_t *a = &m.assign;
             rad_state_free(st);
-            job_free(job);
+            bake_free(job);
             free(geom);
             free(ox);
             free(ol);
@@ -507,7 +507,7 @@ static void *fake_main(void *arg)
             job_input_t in;
             rb_err_t err;
             ASSERT(job_input_unpack(geom, a->geometry_len, &in, &ox, &ol, &err) == 0);
-            job = job_prepare(&in, a->pvs_len ? a->pvs : NULL, a->pvs_len, &err);
+            job = bake_open_job(&in, a->pvs_len ? a->pvs : NULL, a->pvs_len, &err);
             ASSERT(job);
             ASSERT(job->patches->n == a->dims.npatches && job->bsp->nleaves == a->dims.nleaves);
             st = rad_state_new(job->rs);
@@ -557,7 +557,7 @@ static void *fake_main(void *arg)
             fw->results++;
         } else if (m.type == WIRE_RELEASE) {
             rad_state_free(st);
-            job_free(job);
+            bake_free(job);
             st = NULL;
             job = NULL;
             p.dims = (wire_dims_t){0};
@@ -565,7 +565,7 @@ static void *fake_main(void *arg)
         wire_msg_clear(&m);
     }
     rad_state_free(st);
-    job_free(job);
+    bake_free(job);
     free(geom);
     free(ox);
     free(ol);
@@ -825,7 +825,7 @@ static void bake_with_workers(int nworkers, int die_at)
     int nfiles = 0;
     uint8_t *got = fetch(&c, id, "", &len, &nfiles);
     int nout;
-    job_output_names(&nout);
+    bake_output_names(&nout);
     ASSERT_EQ(nfiles, nout);
     ASSERT(got && len == ref_len && memcmp(got, ref, len) == 0);
     free(got);
@@ -937,7 +937,7 @@ TEST(coord_cancel_and_stop)
     ASSERT(ji.state == WIRE_JOB_STOPPED);
     size_t len, ref_len;
     int nfiles, nout;
-    job_output_names(&nout);
+    bake_output_names(&nout);
     uint8_t *got = fetch(&c, b, "", &len, &nfiles);
     ASSERT_EQ(nfiles, nout);
     uint8_t *ref = reference(&f, &p, -1, &ref_len);

@@ -6,7 +6,7 @@
  */
 #include "test.h"
 
-#include "job.h"
+#include "bake.h"
 #include "sha256.h"
 
 #include <string.h>
@@ -125,12 +125,12 @@ TEST(job_prepare_from_packed_pvs)
     cornell_t c;
     cornell_input(&c);
     rb_err_t err;
-    job_t *a = job_prepare(&c.in, NULL, 0, &err);
+    bake_t *a = bake_open_job(&c.in, NULL, 0, &err);
     ASSERT(a);
     ASSERT(!a->pvs_from_cache && a->pvs);
     size_t len;
-    uint8_t *blob = job_pack_pvs(a, &len);
-    job_t *b = job_prepare(&c.in, blob, len, &err);
+    uint8_t *blob = job_pack_pvs(a->pvs, &len);
+    bake_t *b = bake_open_job(&c.in, blob, len, &err);
     ASSERT(b && b->pvs_from_cache);
     ASSERT_EQ(b->patches->n, a->patches->n);
     ASSERT_EQ(b->pvs->nleaves, a->pvs->nleaves);
@@ -140,13 +140,13 @@ TEST(job_prepare_from_packed_pvs)
     ASSERT_EQ(b->pvs->visible_pairs, a->pvs->visible_pairs);
     /* A corrupt or truncated PVS is refused with a message. */
     blob[len / 2] ^= 1;
-    ASSERT(job_prepare(&c.in, blob, len, &err) == NULL);
+    ASSERT(bake_open_job(&c.in, blob, len, &err) == NULL);
     ASSERT(strstr(err.msg, "PVS"));
     blob[len / 2] ^= 1;
-    ASSERT(job_prepare(&c.in, blob, len - 5, &err) == NULL);
+    ASSERT(bake_open_job(&c.in, blob, len - 5, &err) == NULL);
     free(blob);
-    job_free(a);
-    job_free(b);
+    bake_free(a);
+    bake_free(b);
     cornell_free(&c);
 }
 
@@ -156,16 +156,16 @@ TEST(job_prepare_errors_name_the_scene)
     job_input_t in = {.scene = bad, .scene_len = strlen(bad), .scene_name = "broken.obj", .format = JOB_FORMAT_OBJ,
                       .trace = TRACE_BSP};
     rb_err_t err;
-    ASSERT(job_prepare(&in, NULL, 0, &err) == NULL);
+    ASSERT(bake_open_job(&in, NULL, 0, &err) == NULL);
     ASSERT(strstr(err.msg, "broken.obj:3"));
     /* An mtllib is looked up among the extra files only. */
     const char *withmtl = "mtllib /etc/passwd\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n";
     in.scene = withmtl;
     in.scene_len = strlen(withmtl);
-    job_t *j = job_prepare(&in, NULL, 0, &err);
+    bake_t *j = bake_open_job(&in, NULL, 0, &err);
     if (j) {
         ASSERT_EQ(j->scene->nmats >= 1, 1);
-        job_free(j);
+        bake_free(j);
     }
 }
 
@@ -174,7 +174,7 @@ TEST(job_outputs_are_complete)
     cornell_t c;
     cornell_input(&c);
     rb_err_t err;
-    job_t *j = job_prepare(&c.in, NULL, 0, &err);
+    bake_t *j = bake_open_job(&c.in, NULL, 0, &err);
     ASSERT(j);
     rad_state_t *st = rad_state_new(j->rs);
     rad_opts_t ro = rad_opts_default();
@@ -182,11 +182,11 @@ TEST(job_outputs_are_complete)
     ro.max_iterations = 5;
     int why = rad_solve(j->rs, st, &ro, NULL, NULL);
     ASSERT(why == RAD_MAX_ITERATIONS || why == RAD_CONVERGED);
-    job_out_opts_t oo = {.scene_label = "cornell", .rad = &ro, .width = 64, .height = 48, .threads = 2};
+    bake_out_opts_t oo = {.scene_label = "cornell", .rad = &ro, .width = 64, .height = 48, .threads = 2};
     const char *dir = test_tmpdir();
-    ASSERT_EQ(job_write_outputs(j, st, why, &oo, dir, &err), 0);
+    ASSERT_EQ(bake_write_dir(j, st, why, &oo, dir, &err), 0);
     int n;
-    const char *const *names = job_output_names(&n);
+    const char *const *names = bake_output_names(&n);
     ASSERT_EQ(n, 7);
     for (int i = 0; i < n; i++) {
         char p[4096];
@@ -204,6 +204,6 @@ TEST(job_outputs_are_complete)
         free(data);
     }
     rad_state_free(st);
-    job_free(j);
+    bake_free(j);
     cornell_free(&c);
 }

@@ -9,7 +9,7 @@
  */
 #include "test.h"
 
-#include "job.h"
+#include "bake.h"
 #include "store.h"
 
 #include <arpa/inet.h>
@@ -233,7 +233,7 @@ static void svc_reference(const char *dir, double threshold)
                       .format = JOB_FORMAT_OBJ, .extra = &ex, .nextra = 1, .patch_size = atof(SVC_PATCH),
                       .trace = trace_default_backend(), .threads = 2};
     rb_err_t err;
-    job_t *j = job_prepare(&in, NULL, 0, &err);
+    bake_t *j = bake_open_job(&in, NULL, 0, &err);
     ASSERT(j);
     rad_state_t *st = rad_state_new(j->rs);
     rad_opts_t ro = rad_opts_default();
@@ -241,11 +241,11 @@ static void svc_reference(const char *dir, double threshold)
     ro.threshold = threshold;
     int why = rad_solve(j->rs, st, &ro, NULL, NULL);
     ASSERT(why == RAD_CONVERGED);
-    job_out_opts_t oo = {.rad = &ro};
+    bake_out_opts_t oo = {.rad = &ro};
     mkdir(dir, 0777);
-    ASSERT_EQ(job_write_outputs(j, st, why, &oo, dir, &err), 0);
+    ASSERT_EQ(bake_write_dir(j, st, why, &oo, dir, &err), 0);
     rad_state_free(st);
-    job_free(j);
+    bake_free(j);
     free(obj);
     free(mtl);
 }

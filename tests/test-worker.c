@@ -11,7 +11,7 @@
  */
 #include "test.h"
 
-#include "job.h"
+#include "bake.h"
 #include "wire.h"
 #include "wire_conn.h"
 #include "wirepeer.h"
@@ -46,7 +46,7 @@ typedef struct room {
     job_file_t extra[1];
     scene_light_t light;
     job_input_t in;
-    job_t *job;
+    bake_t *job;
     rad_opts_t ro;
     void *geometry, *pvs;
     size_t geometry_len, pvs_len;
@@ -68,7 +68,7 @@ static void room_open(room_t *r)
                           .extra = r->extra, .nextra = 1, .lights = &r->light, .nlights = 1, .patch_size = 0.5,
                           .trace = TRACE_BSP, .threads = 2};
     rb_err_t err;
-    r->job = job_prepare(&r->in, NULL, 0, &err);
+    r->job = bake_open_job(&r->in, NULL, 0, &err);
     if (!r->job)
         fprintf(stderr, "%s\n", err.msg);
     ASSERT(r->job);
@@ -77,7 +77,7 @@ static void room_open(room_t *r)
     r->ro.threads = 2;
     r->ro.max_iterations = 6;
     r->geometry = job_input_pack(&r->in, &r->geometry_len);
-    r->pvs = job_pack_pvs(r->job, &r->pvs_len);
+    r->pvs = job_pack_pvs(r->job->pvs, &r->pvs_len);
     ASSERT(r->geometry && r->pvs);
     r->leaves = malloc(sizeof *r->leaves * (size_t)r->job->bsp->nleaves);
     for (int i = 0; i < r->job->bsp->nleaves; i++)
@@ -89,7 +89,7 @@ static void room_close(room_t *r)
     free(r->geometry);
     free(r->pvs);
     free(r->leaves);
-    job_free(r->job);
+    bake_free(r->job);
 }
 
 static wire_dims_t room_dims(const room_t *r)

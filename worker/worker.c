@@ -34,7 +34,7 @@
 #include <time.h>
 #include <unistd.h>
 
-#include "job.h"
+#include "bake.h"
 #include "rad.h"
 #include "rb.h"
 #include "threads.h"
@@ -52,7 +52,7 @@
 /* The loaded job. */
 typedef struct worker_job {
     uint64_t id;
-    job_t *job;
+    bake_t *job;
     rad_state_t *st;
     rad_opts_t ro;
     wire_dims_t dims;
@@ -154,7 +154,7 @@ static void slot_free(worker_job_t *j)
     if (!j)
         return;
     rad_state_free(j->st);
-    job_free(j->job);
+    bake_free(j->job);
     free(j);
 }
 
@@ -293,7 +293,7 @@ static int on_assign(worker_t *w, wire_conn_t *c, const wire_assign_t *a)
     job_input_t in;
     job_file_t *extra = NULL;
     scene_light_t *lights = NULL;
-    job_t *job = NULL;
+    bake_t *job = NULL;
     char why[sizeof err.msg + 64] = "";
     if (job_input_unpack(a->geometry, a->geometry_len, &in, &extra, &lights, &err) != 0) {
         snprintf(why, sizeof why, "Assign.geometry: %s", err.msg);
@@ -303,7 +303,7 @@ static int on_assign(worker_t *w, wire_conn_t *c, const wire_assign_t *a)
         snprintf(why, sizeof why, "Assign: no PVS for a job with one");
     } else {
         in.threads = w->threads;
-        job = job_prepare(&in, a->pvs_len ? a->pvs : NULL, a->pvs_len, &err);
+        job = bake_open_job(&in, a->pvs_len ? a->pvs : NULL, a->pvs_len, &err);
         if (!job)
             snprintf(why, sizeof why, "preparing the job: %s", err.msg);
     }
@@ -315,7 +315,7 @@ static int on_assign(worker_t *w, wire_conn_t *c, const wire_assign_t *a)
                  "Assign.dims {patches %d, leaves %d, lights %d} differ from the prepared job's {%d, %d, %d}",
                  a->dims.npatches, a->dims.nleaves, a->dims.nlights, job->patches->n, job->bsp->nleaves,
                  job->scene->nlights);
-        job_free(job);
+        bake_free(job);
         job = NULL;
     }
     if (!job) {

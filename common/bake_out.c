@@ -1,72 +1,93 @@
 /*
- * job_out.c - the outputs of a job (job.h): patches.csv, lightmap.hdr,
- * lightmap.png, scene.obj + scene.mtl, preview.png and report.json
- * (docs/formats.md describes each).
- *
- * Everything is written into a staging directory inside the output
- * directory first and renamed into place once all of it exists,
- * report.json last: a job that fails half-way leaves the directory as it
- * was, and a report.json always describes the files beside it.
+ * bake_out.c - the write stage of the bake (bake.h): the lightmap, then
+ * patches.csv, lightmap.hdr, lightmap.png, scene.obj + scene.mtl,
+ * preview.png and report.json (docs/formats.md describes each), each made
+ * in memory and handed to a sink (sink.h), report.json last, so a report
+ * always describes outputs that exist.
  *
  * patches.csv and lightmap.hdr depend on the state alone (never on times,
  * threads or workers), so they are the files the determinism tests
  * compare bit for bit.
  */
-#include "job.h"
+#include "bake.h"
 
 #include "export.h"
+#include "image.h"
 #include "json.h"
-#include "outfile.h"
+#include "lightmap.h"
 #include "threads.h"
 
-#include <dirent.h>
 #include <errno.h>
 #include <math.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <unistd.h>
 
-static const char *const job__files[] = {"patches.csv", "lightmap.hdr", "lightmap.png", "scene.obj",
-                                         "scene.mtl",   "preview.png",  "report.json"};
+static const char *const bake__files[] = {"patches.csv", "lightmap.hdr", "lightmap.png", "scene.obj",
+                                          "scene.mtl",   "preview.png",  "report.json"};
 
-const char *const *job_output_names(int *n)
+const char *const *bake_output_names(int *n)
 {
-    *n = (int)RB_COUNTOF(job__files);
-    return job__files;
+    *n = (int)RB_COUNTOF(bake__files);
+    return bake__files;
 }
 
-static int job__write_csv(const job_t *j, const rad_state_t *st, const char *path, rb_err_t *err)
+/* ---- one output in memory ---------------------------------------------------------- */
+
+typedef struct bake__mem {
+    FILE *f;
+    char *buf;
+    size_t len;
+} bake__mem_t;
+
+static int bake__open(bake__mem_t *m, rb_err_t *err)
 {
-    outfile_t of;
-    if (outfile_open(&of, path, err) != 0)
-        return RB_EIO;
-    fprintf(of.f, "patch,face,material,cx,cy,cz,nx,ny,nz,area,r,g,b\n");
+    m->buf = NULL;
+    m->len = 0;
+    m->f = open_memstream(&m->buf, &m->len);
+    return m->f ? 0 : rb_err_set(err, RB_EIO, "cannot open a memory stream: %s", strerror(errno));
+}
+
+/* Close m and, if rc is 0 and the stream took every byte, put it into k
+ * as name. Returns the first failure. */
+static int bake__put(bake__mem_t *m, int rc, sink_t *k, const char *name, rb_err_t *err)
+{
+    int bad = ferror(m->f) != 0;
+    bad |= fclose(m->f) != 0;
+    if (rc == 0 && bad)
+        rc = rb_err_set(err, RB_EIO, "%s: cannot write it in memory", name);
+    if (rc == 0)
+        rc = k->put(k, name, m->buf, m->len, err);
+    free(m->buf);
+    m->buf = NULL;
+    return rc;
+}
+
+static void bake__csv(const bake_t *j, const rad_state_t *st, FILE *f)
+{
+    fprintf(f, "patch,face,material,cx,cy,cz,nx,ny,nz,area,r,g,b\n");
     const patch_set_t *ps = j->patches;
     for (int i = 0; i < ps->n; i++) {
         const patch_t *p = &ps->p[i];
         double rgb[3];
         rad_patch_radiance(st, i, rgb);
         const char *mat = j->scene->mats[j->scene->polys[p->poly].material].name;
-        fprintf(of.f, "%d,%d,%s,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g\n", i, p->poly, mat, p->c.x,
+        fprintf(f, "%d,%d,%s,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g\n", i, p->poly, mat, p->c.x,
                 p->c.y, p->c.z, p->n.x, p->n.y, p->n.z, p->area, rgb[0], rgb[1], rgb[2]);
     }
-    return outfile_commit(&of, err);
 }
 
-typedef struct job__times {
+typedef struct bake__times {
     double lightmap, outputs, total;
-} job__times_t;
+} bake__times_t;
 
-static int job__write_report(const job_t *j, const rad_state_t *st, int why, const job_out_opts_t *o,
-                             const lightmap_t *lm, const job__times_t *t, const char *path, rb_err_t *err)
+static void bake__report(const bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t *o,
+                         const lightmap_t *lm, const bake__times_t *t, FILE *f)
 {
-    outfile_t of;
-    if (outfile_open(&of, path, err) != 0)
-        return RB_EIO;
     const scene_t *s = j->scene;
     rad_opts_t ro = o->rad ? *o->rad : rad_opts_default();
     json_t js;
-    json_begin(&js, of.f);
+    json_begin(&js, f);
     json_str(&js, "scene", o->scene_label ? o->scene_label : "");
     json_obj(&js, "stats");
     json_int(&js, "polygons", s->npolys);
@@ -144,86 +165,107 @@ static int job__write_report(const job_t *j, const rad_state_t *st, int why, con
     json_int(&js, "solver_bytes_per_patch", (long long)rad_bytes_per_patch());
     json_close(&js);
     json_end(&js);
-    return outfile_commit(&of, err);
 }
 
-static void job__rmdir_stage(const char *dir)
-{
-    DIR *d = opendir(dir);
-    if (d) {
-        struct dirent *e;
-        char p[4096 + 512];
-        while ((e = readdir(d)) != NULL) {
-            if (!strcmp(e->d_name, ".") || !strcmp(e->d_name, ".."))
-                continue;
-            snprintf(p, sizeof p, "%s/%s", dir, e->d_name);
-            unlink(p);
-        }
-        closedir(d);
-    }
-    rmdir(dir);
-}
-
-static int job__preview(const job_t *j, const lightmap_t *lm, const job_out_opts_t *o, const char *path,
-                        rb_err_t *err)
+static int bake__preview(const bake_t *j, const lightmap_t *lm, const bake_out_opts_t *o, FILE *f,
+                         rb_err_t *err)
 {
     preview_camera_t cam = o->camera;
     preview_opts_t po = {.width = o->width, .height = o->height, .threads = o->threads, .exposure = o->exposure};
     int w = o->width ? o->width : PREVIEW_DEFAULT_W, h = o->height ? o->height : PREVIEW_DEFAULT_H;
     if (!o->has_camera)
         preview_default_camera(j->scene, j->tracer, PREVIEW_DEFAULT_FOV, (double)w / h, &cam);
-    return preview_write_png(lm, j->tracer, &cam, &po, path, err);
+    image_t *im = preview_render(lm, j->tracer, &cam, &po, err);
+    if (!im)
+        return RB_EINVAL;
+    int rc = image_write_png_stream(im, f, o->exposure, "preview.png", err);
+    image_free(im);
+    return rc;
 }
 
-int job_write_preview(job_t *j, const rad_state_t *st, const job_out_opts_t *o, const char *path, rb_err_t *err)
+static lightmap_t *bake__lightmap(const bake_t *j, const rad_state_t *st, rb_err_t *err)
 {
-    lightmap_t *lm = lightmap_build(j->scene, j->bsp, j->patches, st->radiance, j->tracer, j->luxel_size, err);
+    return lightmap_build(j->scene, j->bsp, j->patches, st->radiance, j->tracer, j->luxel_size, err);
+}
+
+int bake_preview_png(bake_t *j, const rad_state_t *st, const bake_out_opts_t *o, void **png, size_t *len,
+                     rb_err_t *err)
+{
+    lightmap_t *lm = bake__lightmap(j, st, err);
     if (!lm)
         return RB_EINVAL;
-    int rc = job__preview(j, lm, o, path, err);
+    bake__mem_t m;
+    int rc = bake__open(&m, err);
+    if (rc == 0) {
+        rc = bake__preview(j, lm, o, m.f, err);
+        int bad = ferror(m.f) != 0;
+        bad |= fclose(m.f) != 0;
+        if (rc == 0 && bad)
+            rc = rb_err_set(err, RB_EIO, "preview.png: cannot write it in memory");
+        if (rc == 0) {
+            *png = m.buf;
+            *len = m.len;
+        } else {
+            free(m.buf);
+        }
+    }
     lightmap_free(lm);
     return rc;
 }
 
-int job_write_outputs(job_t *j, const rad_state_t *st, int why, const job_out_opts_t *o, const char *dir,
-                      rb_err_t *err)
+int bake_write(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t *o, sink_t *k, rb_err_t *err)
 {
-    char stage[4096], path[4200];
-    job__times_t t = {0};
+    bake__times_t t = {0};
     double t0 = rb_now();
-    lightmap_t *lm = lightmap_build(j->scene, j->bsp, j->patches, st->radiance, j->tracer, j->luxel_size, err);
+    /* the lightmap: patch radiance gathered into the atlas's luxels */
+    lightmap_t *lm = bake__lightmap(j, st, err);
     t.lightmap = rb_now() - t0;
     if (!lm)
         return RB_EINVAL;
-    snprintf(stage, sizeof stage, "%s/.radbake-stage.XXXXXX", dir);
-    if (!mkdtemp(stage)) {
-        lightmap_free(lm);
-        return rb_err_set(err, RB_EIO, "cannot write into %s: %s", dir, strerror(errno));
-    }
     double t1 = rb_now();
-    snprintf(path, sizeof path, "%s/patches.csv", stage);
-    int rc = job__write_csv(j, st, path, err);
-    if (rc == 0)
-        rc = export_bake(j->scene, lm, stage, o->exposure, err);
+    bake__mem_t m;
+    int rc = bake__open(&m, err);
     if (rc == 0) {
-        snprintf(path, sizeof path, "%s/preview.png", stage);
-        rc = job__preview(j, lm, o, path, err);
+        bake__csv(j, st, m.f);
+        rc = bake__put(&m, 0, k, "patches.csv", err);
     }
+    if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
+        image_write_hdr_stream(lm->atlas, m.f);
+        rc = bake__put(&m, 0, k, "lightmap.hdr", err);
+    }
+    if (rc == 0 && (rc = bake__open(&m, err)) == 0)
+        rc = bake__put(&m, image_write_png_stream(lm->atlas, m.f, o->exposure, "lightmap.png", err), k,
+                       "lightmap.png", err);
+    if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
+        export_obj_stream(j->scene, lm, m.f, "scene.mtl");
+        rc = bake__put(&m, 0, k, "scene.obj", err);
+    }
+    if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
+        export_mtl_stream(j->scene, m.f, "lightmap.png");
+        rc = bake__put(&m, 0, k, "scene.mtl", err);
+    }
+    if (rc == 0 && (rc = bake__open(&m, err)) == 0)
+        rc = bake__put(&m, bake__preview(j, lm, o, m.f, err), k, "preview.png", err);
     t.outputs = rb_now() - t1;
     t.total = j->t.prepare + o->solve_s + (rb_now() - t0);
-    if (rc == 0) {
-        snprintf(path, sizeof path, "%s/report.json", stage);
-        rc = job__write_report(j, st, why, o, lm, &t, path, err);
+    if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
+        bake__report(j, st, why, o, lm, &t, m.f);
+        rc = bake__put(&m, 0, k, "report.json", err);
     }
-    /* Move into place; report.json is last in the list. */
-    for (size_t i = 0; rc == 0 && i < RB_COUNTOF(job__files); i++) {
-        char from[4200], to[4200];
-        snprintf(from, sizeof from, "%s/%s", stage, job__files[i]);
-        snprintf(to, sizeof to, "%s/%s", dir, job__files[i]);
-        if (rename(from, to) != 0)
-            rc = rb_err_set(err, RB_EIO, "%s: %s", to, strerror(errno));
-    }
-    job__rmdir_stage(stage);
     lightmap_free(lm);
     return rc;
+}
+
+int bake_write_dir(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t *o, const char *dir,
+                   rb_err_t *err)
+{
+    sink_dir_t d;
+    if (sink_dir_open(&d, dir, err) < 0)
+        return RB_EIO;
+    int rc = bake_write(j, st, why, o, &d.base, err);
+    if (rc < 0) {
+        sink_dir_abort(&d);
+        return rc;
+    }
+    return sink_dir_commit(&d, err);
 }

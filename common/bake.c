@@ -1,0 +1,198 @@
+/*
+ * bake.c - the pipeline (bake.h): one function per stage group, one line
+ * per phase. This is the only place the phase sequence is spelled out;
+ * the coordinator, the workers, the CLI, the benchmark, the chart tool and
+ * the tests all come through here.
+ *
+ * Workload: the phases' own (bsp.h, portal.h, pvs.h, patch.h, trace.h,
+ * rad.h); this file adds timing and error naming only.
+ */
+#include "bake.h"
+
+#include "lightmap.h"
+#include "patch.h"
+
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* ---- the phases ------------------------------------------------------------------- */
+
+static int bake__scene(bake_t *b, rb_err_t *err)
+{
+    if (b->job) {
+        b->scene = job_load_scene(b->job, err);
+        b->job = NULL; /* borrowed until here */
+        return b->scene ? 0 : RB_EINVAL;
+    }
+    return scene_finish(b->scene, err);
+}
+
+static int bake__bsp(bake_t *b, rb_err_t *err)
+{
+    b->bsp = bsp_build(b->scene, NULL, err);
+    return b->bsp ? 0 : RB_EINVAL;
+}
+
+static int bake__portals(bake_t *b, rb_err_t *err)
+{
+    b->portals = portal_build(b->bsp, err);
+    return b->portals ? 0 : RB_EINVAL;
+}
+
+static int bake__pvs(bake_t *b, rb_err_t *err)
+{
+    if (b->o.no_pvs)
+        return 0;
+    if (b->o.pvs_blob) {
+        b->pvs = job_unpack_pvs(b->o.pvs_blob, b->o.pvs_len, b->bsp->nleaves, err);
+        b->pvs_from_cache = b->pvs != NULL;
+        b->o.pvs_blob = NULL; /* borrowed until here */
+    } else {
+        pvs_opts_t po = {.threads = b->o.threads, .progress = b->o.pvs_progress};
+        b->pvs = pvs_build(b->bsp, b->portals, &po, err);
+    }
+    return b->pvs ? 0 : RB_EINVAL;
+}
+
+static int bake__patches(bake_t *b, rb_err_t *err)
+{
+    double scale = b->o.patch_scale > 0 ? b->o.patch_scale : 1;
+    b->patch_size = b->o.patch_size > 0 ? b->o.patch_size : patch_default_size(b->scene) * scale;
+    b->luxel_size = b->o.luxel_size > 0 ? b->o.luxel_size : lightmap_default_luxel(b->scene, b->patch_size);
+    b->patches = patch_build(b->bsp, b->patch_size, err);
+    return b->patches ? 0 : RB_EINVAL;
+}
+
+static int bake__tracer(bake_t *b, rb_err_t *err)
+{
+    b->tracer = trace_new(b->scene, b->bsp, b->trace, err);
+    return b->tracer ? 0 : RB_EINVAL;
+}
+
+static int bake__solver(bake_t *b, rb_err_t *err)
+{
+    b->rs = rad_prepare(b->scene, b->bsp, b->pvs, b->patches, b->tracer, err);
+    return b->rs ? 0 : RB_EINVAL;
+}
+
+/* Run phase p if it is due: after b->done, at most until. Its seconds go
+ * to *secs. A failure's message is prefixed with the scene's name unless
+ * it already starts with it (a loader's "box.obj:12: ..."). */
+static int bake__step(bake_t *b, bake_phase_t until, bake_phase_t p, int (*fn)(bake_t *, rb_err_t *),
+                      double *secs, rb_err_t *err)
+{
+    if (b->done >= p || p > until)
+        return 0;
+    double t = rb_now();
+    int rc = fn(b, err);
+    *secs = rb_now() - t;
+    b->t.prepare += *secs;
+    if (rc < 0) {
+        /* The loaders name their file and line themselves. */
+        if (err && p != BAKE_SCENE && b->name[0] && strncmp(err->msg, b->name, strlen(b->name)) != 0) {
+            char msg[sizeof err->msg];
+            snprintf(msg, sizeof msg, "%s", err->msg);
+            rb_err_set(err, rc, "%s: %s", b->name, msg);
+        }
+        return rc;
+    }
+    b->done = p;
+    return 0;
+}
+
+/* ---- prepare ------------------------------------------------------------------------ */
+
+int bake_prepare(bake_t *b, bake_phase_t until, rb_err_t *err)
+{
+    bake_times_t *t = &b->t;
+    int rc = 0;
+    /* load a job's bytes (or finish the given scene): bounds, duplicates */
+    rc = rc ? rc : bake__step(b, until, BAKE_SCENE, bake__scene, &t->load, err);
+    /* GENERATE-BSP-TREE and PUSH-POLYGON: faces on splitting planes, into leaves */
+    rc = rc ? rc : bake__step(b, until, BAKE_BSP, bake__bsp, &t->bsp, err);
+    /* leaf boundaries, open or closed; solid and empty leaves by flooding */
+    rc = rc ? rc : bake__step(b, until, BAKE_PORTALS, bake__portals, &t->portals, err);
+    /* TRACE-VISIBILITY: each leaf's PVS by portal flow (or the cached one) */
+    rc = rc ? rc : bake__step(b, until, BAKE_PVS, bake__pvs, &t->pvs, err);
+    /* CREATE-PATCHES: fragments cut on each plane's grid, sorted by leaf */
+    rc = rc ? rc : bake__step(b, until, BAKE_PATCHES, bake__patches, &t->patches, err);
+    /* visibility rays: the BSP walk or Embree, the same for every peer */
+    rc = rc ? rc : bake__step(b, until, BAKE_TRACER, bake__tracer, &t->tracer, err);
+    /* the solver's view: per leaf, the patch ranges of the leaves it sees */
+    rc = rc ? rc : bake__step(b, until, BAKE_READY, bake__solver, &t->solver, err);
+    return rc;
+}
+
+static bake_t *bake__alloc(const bake_opts_t *o)
+{
+    bake_t *b = rb_calloc(1, sizeof *b);
+    if (o)
+        b->o = *o;
+    b->trace = b->o.trace;
+    return b;
+}
+
+bake_t *bake_new(scene_t *s, const bake_opts_t *o)
+{
+    bake_t *b = bake__alloc(o);
+    b->scene = s;
+    if (s && s->name)
+        snprintf(b->name, sizeof b->name, "%s", s->name);
+    return b;
+}
+
+bake_t *bake_new_job(const job_input_t *in, const void *pvs_blob, size_t pvs_len)
+{
+    bake_opts_t o = {
+        .patch_size = in->patch_size,
+        .luxel_size = in->luxel_size,
+        .no_pvs = in->no_pvs,
+        .trace = in->trace,
+        .threads = in->threads,
+        .pvs_blob = pvs_blob,
+        .pvs_len = pvs_len,
+    };
+    bake_t *b = bake__alloc(&o);
+    b->job = in;
+    snprintf(b->name, sizeof b->name, "%s", in->scene_name ? in->scene_name : "");
+    return b;
+}
+
+bake_t *bake_open_job(const job_input_t *in, const void *pvs_blob, size_t pvs_len, rb_err_t *err)
+{
+    if (!in->scene || in->scene_len == 0 || !in->scene_name || !in->scene_name[0])
+        return rb_err_set(err, RB_EINVAL, "job: no scene"), NULL;
+    if (!trace_available(in->trace))
+        return rb_err_set(err, RB_EINVAL, "job: trace backend %s is not compiled into this build",
+                          trace_backend_name(in->trace)), NULL;
+    bake_t *b = bake_new_job(in, pvs_blob, pvs_len);
+    if (bake_prepare(b, BAKE_READY, err) < 0) {
+        bake_free(b);
+        return NULL;
+    }
+    return b;
+}
+
+void bake_free(bake_t *b)
+{
+    if (!b)
+        return;
+    rad_scene_free(b->rs);
+    trace_free(b->tracer);
+    patch_free(b->patches);
+    pvs_free(b->pvs);
+    portal_free(b->portals);
+    bsp_free(b->bsp);
+    scene_free(b->scene);
+    free(b);
+}
+
+/* ---- solve ---------------------------------------------------------------------------- */
+
+int bake_solve(bake_t *b, rad_state_t *st, const rad_opts_t *o, rad_progress_fn cb, void *ud)
+{
+    if (b->done < BAKE_READY)
+        return RB_EINVAL;
+    return rad_solve(b->rs, st, o, cb, ud);
+}

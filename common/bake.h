@@ -1,0 +1,168 @@
+/*
+ * bake.h - the whole bake as one object: the pipeline that turns a scene
+ * into lightmaps, each phase once, in one place (bake.c).
+ *
+ *     prepare   load -> BSP -> portals -> PVS -> patches -> tracer -> solver
+ *     solve     progressive refinement (rad.h), here or spread over workers
+ *     write     lightmap, then every output handed to a sink by name
+ *
+ * Every caller -- the CLI's embedded coordinator, a worker, the benchmark,
+ * the chart tool, the tests -- prepares through bake_prepare, so the patch
+ * numbering and every bit of the result are the same wherever a bake runs.
+ * The phases can be taken a few at a time (inspect stops after the PVS;
+ * the benchmark sizes a level by its patch count before going on), and a
+ * phase already done is never redone.
+ *
+ * Usage:
+ *
+ *     bake_t *b = bake_open_job(&in, NULL, 0, &err);     // bytes -> ready to solve
+ *     rad_state_t *st = rad_state_new(b->rs);
+ *     int why = bake_solve(b, st, &ro, NULL, NULL);
+ *     bake_write_dir(b, st, why, &oo, "outdir", &err);  // or bake_write(..., sink, ...)
+ *     rad_state_free(st);
+ *     bake_free(b);
+ *
+ * The outputs are produced in memory and given to a bake_sink_t (sink.h:
+ * a directory staged then renamed, memory for the coordinator's job store
+ * and for tests). Nothing here touches sockets, SQL or protobuf.
+ */
+#ifndef RB_BAKE_H
+#define RB_BAKE_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "bsp.h"
+#include "job.h"
+#include "portal.h"
+#include "preview.h"
+#include "pvs.h"
+#include "rad.h"
+#include "rb.h"
+#include "scene.h"
+#include "sink.h"
+#include "trace.h"
+
+/* The phases in order; bake_t.done is the last one completed. */
+typedef enum bake_phase {
+    BAKE_NONE = 0,
+    BAKE_SCENE,   /* the scene loaded and finished (bounds, duplicates) */
+    BAKE_BSP,     /* polygon-aligned BSP, faces pushed into leaves */
+    BAKE_PORTALS, /* leaf boundaries; solid and empty leaves */
+    BAKE_PVS,     /* potentially visible leaves per leaf (skipped with no_pvs) */
+    BAKE_PATCHES, /* faces cut into patches, sorted by leaf */
+    BAKE_TRACER,  /* visibility rays */
+    BAKE_READY    /* the solver's per-leaf ranges: ready to solve */
+} bake_phase_t;
+
+/* What shapes a bake besides its scene. Zero means the default. */
+typedef struct bake_opts {
+    double patch_size;   /* > 0: world units; 0: patch_default_size x patch_scale */
+    double patch_scale;  /* with patch_size 0: the default size times this; 0: 1 */
+    double luxel_size;   /* 0: lightmap_default_luxel */
+    int no_pvs;          /* 1: no PVS (every leaf sees every leaf) */
+    trace_backend_t trace; /* 0 (TRACE_BSP) is a valid backend: set it */
+    int threads;         /* PVS threads; 0: all cores */
+    pvs_progress_fn pvs_progress; /* optional, passed to pvs_build */
+    const void *pvs_blob; /* a packed PVS of this scene (job_pack_pvs): the PVS phase unpacks it */
+    size_t pvs_len;
+} bake_opts_t;
+
+typedef struct bake_times {
+    double load, bsp, portals, pvs, patches, tracer, solver; /* seconds per phase */
+    double prepare;                                           /* all of them */
+} bake_times_t;
+
+/* Read-only for callers; the phases fill it in order. */
+typedef struct bake {
+    scene_t *scene;
+    bsp_t *bsp;
+    portal_set_t *portals;
+    pvs_t *pvs;            /* NULL with no_pvs */
+    patch_set_t *patches;
+    tracer_t *tracer;
+    rad_scene_t *rs;
+    double patch_size, luxel_size; /* resolved once the patches exist */
+    trace_backend_t trace;
+    int pvs_from_cache;    /* 1: the PVS came from opts.pvs_blob */
+    bake_phase_t done;
+    bake_times_t t;
+    bake_opts_t o;
+    const job_input_t *job; /* the bytes the scene phase loads, or NULL; borrowed until BAKE_SCENE */
+    char name[256];        /* the scene's name for messages ("box.obj") */
+} bake_t;
+
+/* ---- prepare ------------------------------------------------------------------ */
+
+/* A bake of scene s (taken: freed by bake_free), loaded but not finished
+ * (the scene phase runs scene_finish). o may be NULL. Nothing runs yet. */
+bake_t *bake_new(scene_t *s, const bake_opts_t *o);
+
+/* A bake of a job's bytes: the scene phase loads them (job.h). in, and
+ * pvs_blob if not NULL, are borrowed until the scene and PVS phases ran.
+ * The options come from in (patch and luxel size, PVS, tracer, threads). */
+bake_t *bake_new_job(const job_input_t *in, const void *pvs_blob, size_t pvs_len);
+
+/* Run every phase after b->done up to and including `until`. Returns 0, or
+ * a negative RB_E* code with err naming the scene file (and line) or the
+ * phase that failed; b keeps what was done before the failure. */
+int bake_prepare(bake_t *b, bake_phase_t until, rb_err_t *err);
+
+/* bake_new_job + bake_prepare(BAKE_READY); NULL (and nothing left) on
+ * failure. */
+bake_t *bake_open_job(const job_input_t *in, const void *pvs_blob, size_t pvs_len, rb_err_t *err);
+
+/* Accepts NULL. */
+void bake_free(bake_t *b);
+
+/* ---- solve ----------------------------------------------------------------------- */
+
+/* Progressive refinement on this machine until rad_stop says stop or cb
+ * returns non-zero (rad_solve); b must be ready. Returns RAD_CONVERGED,
+ * RAD_MAX_ITERATIONS, RAD_STOPPED or a negative RB_E* code. */
+int bake_solve(bake_t *b, rad_state_t *st, const rad_opts_t *o, rad_progress_fn cb, void *ud);
+
+/* ---- write ------------------------------------------------------------------------ */
+
+typedef struct bake_out_opts {
+    const char *scene_label; /* what report.json names as the scene */
+    double exposure;
+    int width, height;       /* preview; 0: default */
+    preview_camera_t camera;
+    int has_camera;
+    int threads;             /* lightmap and preview threads; 0: all cores */
+    const rad_opts_t *rad;   /* the solve's parameters, for report.json */
+    double solve_s;          /* solve seconds, for report.json */
+    /* The service's figures for report.json's "service" object (left out
+     * when workers is 0). */
+    int workers;             /* workers that took part */
+    uint64_t bytes_sent, bytes_received; /* coordinator <-> workers, all iterations */
+    uint64_t receivers;      /* receiving patches summed over the iterations' results */
+    int checkpoints;
+    double checkpoint_s;     /* time spent writing them */
+    int redone;              /* worker shares redone after a failure */
+} bake_out_opts_t;
+
+/* The names of the outputs in the order bake_write puts them, report.json
+ * last; *n their count. */
+const char *const *bake_output_names(int *n);
+
+/* Build the lightmap of state st (why: RAD_CONVERGED, RAD_MAX_ITERATIONS
+ * or RAD_STOPPED) and hand every output to sink, report.json last (a
+ * report always describes outputs that exist). Returns 0, or the first
+ * failure's code with err set; the sink may then hold some outputs (a
+ * directory sink discards them on abort). */
+int bake_write(bake_t *b, const rad_state_t *st, int why, const bake_out_opts_t *o, sink_t *sink,
+               rb_err_t *err);
+
+/* bake_write into directory dir (which must exist) through a staging
+ * directory inside it, renamed into place once all are complete: a
+ * failure leaves dir as it was. */
+int bake_write_dir(bake_t *b, const rad_state_t *st, int why, const bake_out_opts_t *o, const char *dir,
+                   rb_err_t *err);
+
+/* The preview of state st as PNG bytes (malloc'd into *png, *len). */
+int bake_preview_png(bake_t *b, const rad_state_t *st, const bake_out_opts_t *o, void **png, size_t *len,
+                     rb_err_t *err);
+
+#endif
