@@ -11,29 +11,32 @@
 #include "obj.h"
 #include "patch.h"
 #include "test.h"
+#include "testbake.h"
 
 #include <dirent.h>
 #include <string.h>
 #include <sys/stat.h>
 
-typedef struct bake {
+/* A lightmap of made-up radiance over a bake's patches; s, b and ps are
+ * the bake's (shorthands, owned by bk). */
+typedef struct lmbake {
+    bake_t *bk;
     scene_t *s;
     bsp_t *b;
     patch_set_t *ps;
     vec3_t *rad;
     lightmap_t *lm;
-} bake_t;
+} lmbake_t;
 
-static void bake_cornell(bake_t *k)
+static void bake_cornell(lmbake_t *k)
 {
     memset(k, 0, sizeof *k);
-    k->s = scene_new();
-    ASSERT(obj_load(k->s, test_path("scenes/cornell/CornellBox-Original.obj"), NULL) == 0);
-    ASSERT(scene_finish(k->s, NULL) == 0);
-    k->b = bsp_build(k->s, NULL, NULL);
-    ASSERT(k->b);
-    k->ps = patch_build(k->b, 0.2, NULL);
-    ASSERT(k->ps);
+    scene_t *s = scene_new();
+    ASSERT(obj_load(s, test_path("scenes/cornell/CornellBox-Original.obj"), NULL) == 0);
+    k->bk = test_bake(s, 0.2, 0, BAKE_PATCHES);
+    k->s = k->bk->scene;
+    k->b = k->bk->bsp;
+    k->ps = k->bk->patches;
     k->rad = calloc((size_t)k->ps->n, sizeof *k->rad);
     for (int i = 0; i < k->ps->n; i++)
         k->rad[i] = v3(k->ps->p[i].c.y * 0.5, 0.3, 0.1);
@@ -41,13 +44,11 @@ static void bake_cornell(bake_t *k)
     ASSERT(k->lm);
 }
 
-static void bake_free(bake_t *k)
+static void lmbake_free(lmbake_t *k)
 {
     lightmap_free(k->lm);
     free(k->rad);
-    patch_free(k->ps);
-    bsp_free(k->b);
-    scene_free(k->s);
+    bake_free(k->bk);
 }
 
 typedef struct objfile {
@@ -135,7 +136,7 @@ static void objfile_free(objfile_t *o)
 
 TEST(export_obj_read_back)
 {
-    bake_t k;
+    lmbake_t k;
     bake_cornell(&k);
     const scene_t *s = k.s;
     const char *dir = test_tmpdir();
@@ -239,7 +240,7 @@ TEST(export_obj_read_back)
         ASSERT_NEAR(a->ke.y, b->ke.y, 1e-5);
     }
     scene_free(back);
-    bake_free(&k);
+    lmbake_free(&k);
 }
 
 static int count_entries(const char *dir)
@@ -257,7 +258,7 @@ static int count_entries(const char *dir)
 
 TEST(export_unwritable_paths)
 {
-    bake_t k;
+    lmbake_t k;
     bake_cornell(&k);
     char dir[600], path[700];
     snprintf(dir, sizeof dir, "%s/missing", test_tmpdir());
@@ -273,5 +274,5 @@ TEST(export_unwritable_paths)
     ASSERT_EQ(export_obj(k.s, k.lm, path, "lightmap.png", &err), RB_EIO);
     ASSERT(strstr(err.msg, path));
     ASSERT_EQ(count_entries(test_tmpdir()), 2); /* scene.obj/ and scene.mtl */
-    bake_free(&k);
+    lmbake_free(&k);
 }

@@ -11,17 +11,19 @@
 #include "obj.h"
 #include "patch.h"
 #include "test.h"
+#include "testbake.h"
 #include "trace.h"
 
 #include <string.h>
 
-typedef struct bake {
+typedef struct lmbake {
+    bake_t *bk; /* owns s, b, ps (and tr); the others are shorthands */
     scene_t *s;
     bsp_t *b;
     patch_set_t *ps;
     vec3_t *rad;
     lightmap_t *lm;
-} bake_t;
+} lmbake_t;
 
 static void add_quad(scene_t *s, int m, vec3_t a, vec3_t b, vec3_t c, vec3_t d)
 {
@@ -35,25 +37,21 @@ static void add_floor(scene_t *s, int m, double x0, double x1, double z0, double
     add_quad(s, m, v3(x0, 0, z1), v3(x1, 0, z1), v3(x1, 0, z0), v3(x0, 0, z0));
 }
 
-static void bake_geometry(bake_t *k, scene_t *s, double patch)
+static void bake_geometry(lmbake_t *k, scene_t *s, double patch)
 {
     memset(k, 0, sizeof *k);
+    k->bk = test_bake(s, patch, 0, BAKE_TRACER);
     k->s = s;
-    ASSERT(scene_finish(s, NULL) == 0);
-    k->b = bsp_build(s, NULL, NULL);
-    ASSERT(k->b);
-    k->ps = patch_build(k->b, patch, NULL);
-    ASSERT(k->ps);
+    k->b = k->bk->bsp;
+    k->ps = k->bk->patches;
     k->rad = calloc((size_t)k->ps->n, sizeof *k->rad);
 }
 
-static void bake_free(bake_t *k)
+static void lmbake_free(lmbake_t *k)
 {
     lightmap_free(k->lm);
     free(k->rad);
-    patch_free(k->ps);
-    bsp_free(k->b);
-    scene_free(k->s);
+    bake_free(k->bk);
 }
 
 static scene_t *load_cornell(void)
@@ -191,7 +189,7 @@ static void check_atlas(const lightmap_t *lm)
 
 TEST(lightmap_atlas_cornell)
 {
-    bake_t k;
+    lmbake_t k;
     scene_t *s = load_cornell();
     bake_geometry(&k, s, 0.2);
     for (int i = 0; i < k.ps->n; i++)
@@ -212,12 +210,12 @@ TEST(lightmap_atlas_cornell)
             ASSERT(lm->stats.fill_ratio > 0.5);
         lightmap_free(lm);
     }
-    bake_free(&k);
+    lmbake_free(&k);
 }
 
 TEST(lightmap_constant_field_is_exact)
 {
-    bake_t k;
+    lmbake_t k;
     scene_t *s = load_cornell();
     bake_geometry(&k, s, 0.15);
     const float c[3] = {0.3f, 0.6f, 0.9f};
@@ -243,7 +241,7 @@ TEST(lightmap_constant_field_is_exact)
     vec3_t rgb;
     ASSERT(lightmap_sample(lm, -1, v3(0, 0, 0), &rgb) == RB_EINVAL);
     ASSERT(lightmap_sample(lm, s->npolys, v3(0, 0, 0), &rgb) == RB_EINVAL);
-    bake_free(&k);
+    lmbake_free(&k);
 }
 
 /* The linear field of the seam test. */
@@ -270,7 +268,7 @@ TEST(lightmap_linear_field_no_seams)
             }
             add_floor(s, m, xs[i], xs[i + 1], zs[j], zs[j + 1]);
         }
-    bake_t k;
+    lmbake_t k;
     bake_geometry(&k, s, 0.5);
     for (int i = 0; i < k.ps->n; i++)
         k.rad[i] = linear_field(k.ps->p[i].c);
@@ -328,7 +326,7 @@ TEST(lightmap_linear_field_no_seams)
     ASSERT(checked > 200);
     /* Both charts hold the same values at the same points. */
     ASSERT(worst < 1e-6);
-    bake_free(&k);
+    lmbake_free(&k);
 }
 
 static double poly_min_x(const scene_t *s, int i)
@@ -369,7 +367,7 @@ static void leak_case(int split_floor)
     add_quad(s, m, v3(-h, 0, -1), v3(-h, 0, 1), v3(-h, 1, 1), v3(-h, 1, -1)); /* faces -x */
     add_quad(s, m, v3(h, 0, 1), v3(h, 0, -1), v3(h, 1, -1), v3(h, 1, 1));     /* faces +x */
     add_quad(s, m, v3(-h, 1, 1), v3(h, 1, 1), v3(h, 1, -1), v3(-h, 1, -1));   /* cap */
-    bake_t k;
+    lmbake_t k;
     bake_geometry(&k, s, 0.25);
     int wall_dark = -1, wall_lit = -1;
     for (int i = 0; i < s->npolys; i++) {
@@ -434,7 +432,7 @@ static void leak_case(int split_floor)
         lightmap_free(lm);
         trace_free(tr);
     }
-    bake_free(&k);
+    lmbake_free(&k);
 }
 
 TEST(lightmap_no_leak_one_floor_under_wall)
@@ -455,7 +453,7 @@ TEST(lightmap_crease_keeps_each_side)
     int m = scene_default_material(s);
     add_floor(s, m, -1, 1, -1, 1);
     add_quad(s, m, v3(-1, 0, -1), v3(1, 0, -1), v3(1, 2, -1), v3(-1, 2, -1)); /* faces +z */
-    bake_t k;
+    lmbake_t k;
     bake_geometry(&k, s, 0.3);
     for (int i = 0; i < k.ps->n; i++) {
         double v = k.s->polys[k.ps->p[i].poly].plane.n.y > 0.5 ? 1 : 0.25;
@@ -471,12 +469,12 @@ TEST(lightmap_crease_keeps_each_side)
             ASSERT_NEAR(v.x, want, 1e-6);
         }
     }
-    bake_free(&k);
+    lmbake_free(&k);
 }
 
 TEST(lightmap_threads_do_not_change_the_result)
 {
-    bake_t k;
+    lmbake_t k;
     scene_t *s = load_cornell();
     bake_geometry(&k, s, 0.15);
     for (int i = 0; i < k.ps->n; i++) {
@@ -492,12 +490,12 @@ TEST(lightmap_threads_do_not_change_the_result)
     ASSERT(memcmp(a->uv, b->uv, (size_t)s->nverts * sizeof *a->uv) == 0);
     lightmap_free(a);
     lightmap_free(b);
-    bake_free(&k);
+    lmbake_free(&k);
 }
 
 TEST(lightmap_limits_and_errors)
 {
-    bake_t k;
+    lmbake_t k;
     scene_t *s = load_cornell();
     bake_geometry(&k, s, 0.2);
     rb_err_t err = {{0}};
@@ -531,7 +529,7 @@ TEST(lightmap_limits_and_errors)
     ASSERT(lm);
     check_atlas(lm);
     lightmap_free(lm);
-    bake_free(&k);
+    lmbake_free(&k);
 }
 
 TEST(lightmap_default_luxel_grows_for_huge_levels)

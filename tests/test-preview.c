@@ -13,6 +13,7 @@
 #include "patch.h"
 #include "preview.h"
 #include "test.h"
+#include "testbake.h"
 #include "trace.h"
 
 #include <dirent.h>
@@ -20,41 +21,36 @@
 #include <string.h>
 #include <sys/stat.h>
 
-typedef struct bake {
+typedef struct lmbake {
+    bake_t *bk; /* owns s, b, ps (and tr); the others are shorthands */
     scene_t *s;
     bsp_t *b;
     patch_set_t *ps;
     vec3_t *rad;
     lightmap_t *lm;
     tracer_t *tr;
-} bake_t;
+} lmbake_t;
 
-static void bake(bake_t *k, scene_t *s, double patch, vec3_t (*field)(const scene_t *, const patch_t *))
+static void bake(lmbake_t *k, scene_t *s, double patch, vec3_t (*field)(const scene_t *, const patch_t *))
 {
     memset(k, 0, sizeof *k);
+    k->bk = test_bake(s, patch, 0, BAKE_TRACER);
     k->s = s;
-    ASSERT(scene_finish(s, NULL) == 0);
-    k->b = bsp_build(s, NULL, NULL);
-    ASSERT(k->b);
-    k->ps = patch_build(k->b, patch, NULL);
-    ASSERT(k->ps);
+    k->b = k->bk->bsp;
+    k->ps = k->bk->patches;
     k->rad = calloc((size_t)k->ps->n, sizeof *k->rad);
     for (int i = 0; i < k->ps->n; i++)
         k->rad[i] = field(s, &k->ps->p[i]);
-    k->tr = trace_new(s, k->b, trace_default_backend(), NULL);
-    ASSERT(k->tr);
+    k->tr = k->bk->tracer;
     k->lm = lightmap_build(s, k->b, k->ps, k->rad, k->tr, patch / 4, NULL);
     ASSERT(k->lm);
 }
 
-static void bake_free(bake_t *k)
+static void lmbake_free(lmbake_t *k)
 {
     lightmap_free(k->lm);
-    trace_free(k->tr);
     free(k->rad);
-    patch_free(k->ps);
-    bsp_free(k->b);
-    scene_free(k->s);
+    bake_free(k->bk);
 }
 
 static vec3_t const_field(const scene_t *s, const patch_t *p)
@@ -102,7 +98,7 @@ static scene_t *quad_scene(void)
 
 TEST(preview_lit_quad)
 {
-    bake_t k;
+    lmbake_t k;
     bake(&k, quad_scene(), 0.25, const_field);
     /* From z = 3 with a 60 degree field the view is 3.46 units tall at the
      * quad: the centre sees the quad, the corners miss it. */
@@ -162,7 +158,7 @@ TEST(preview_lit_quad)
     ASSERT_NEAR(image_at(im, 32, 24)[0], 0.5, 1e-7);
     ASSERT_NEAR(image_at(im, 0, 0)[0], 0.1, 1e-7);
     image_free(im);
-    bake_free(&k);
+    lmbake_free(&k);
 }
 
 static vec3_t cornell_field(const scene_t *s, const patch_t *p)
@@ -179,7 +175,7 @@ TEST(preview_threads_and_supersampling_deterministic)
 {
     scene_t *s = scene_new();
     ASSERT(obj_load(s, test_path("scenes/cornell/CornellBox-Original.obj"), NULL) == 0);
-    bake_t k;
+    lmbake_t k;
     bake(&k, s, 0.1, cornell_field);
     preview_camera_t cam;
     preview_default_camera(k.s, k.tr, PREVIEW_DEFAULT_FOV, 4.0 / 3, &cam);
@@ -202,7 +198,7 @@ TEST(preview_threads_and_supersampling_deterministic)
     const char *keep = getenv("RB_PREVIEW_KEEP");
     if (keep && *keep)
         ASSERT(preview_write_png(k.lm, k.tr, &cam, &o, keep, NULL) == 0);
-    bake_free(&k);
+    lmbake_free(&k);
 }
 
 /* Is point p inside the camera's view (|ndc| <= 1)? */
@@ -369,7 +365,7 @@ static int count_entries(const char *dir)
 
 TEST(preview_unwritable_and_bad_options)
 {
-    bake_t k;
+    lmbake_t k;
     bake(&k, quad_scene(), 0.5, const_field);
     preview_camera_t cam;
     ASSERT(preview_parse_camera("0,0,3,0,0,0,60", &cam, NULL) == 0);
@@ -391,5 +387,5 @@ TEST(preview_unwritable_and_bad_options)
     o.supersample = 1;
     o.width = -5;
     ASSERT(preview_render(k.lm, k.tr, &cam, &o, &err) == NULL);
-    bake_free(&k);
+    lmbake_free(&k);
 }

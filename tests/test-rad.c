@@ -16,6 +16,7 @@
 #include "rad.h"
 #include "rng.h"
 #include "test.h"
+#include "testbake.h"
 #include "trace.h"
 
 #include <stdint.h>
@@ -43,54 +44,6 @@ static void box(scene_t *s, vec3_t lo, vec3_t hi, int m, int inward, int skip_ma
     chart_box(s, lo, hi, m, inward, skip_mask);
 }
 
-typedef struct bake {
-    scene_t *s;
-    bsp_t *b;
-    portal_set_t *po;
-    pvs_t *pvs;
-    patch_set_t *ps;
-    tracer_t *t;
-    rad_scene_t *rs;
-} bake_t;
-
-/* Build the pipeline for s (taken); size > 0: the patch size, size <= 0:
- * -size times the default patch size (0: the default). */
-static bake_t bake_open(scene_t *s, double size, int with_pvs)
-{
-    bake_t k = {s, NULL, NULL, NULL, NULL, NULL, NULL};
-    rb_err_t err = {{0}};
-    ASSERT(scene_finish(s, &err) == 0);
-    k.b = bsp_build(s, NULL, &err);
-    ASSERT(k.b);
-    if (with_pvs) {
-        k.po = portal_build(k.b, &err);
-        ASSERT(k.po);
-        pvs_opts_t po = {.threads = 2};
-        k.pvs = pvs_build(k.b, k.po, &po, &err);
-        ASSERT(k.pvs);
-    }
-    k.ps = patch_build(k.b, size > 0 ? size : patch_default_size(s) * (size < 0 ? -size : 1), &err);
-    ASSERT(k.ps);
-    k.t = trace_new(s, k.b, trace_default_backend(), &err);
-    ASSERT(k.t);
-    k.rs = rad_prepare(s, k.b, k.pvs, k.ps, k.t, &err);
-    if (!k.rs)
-        fprintf(stderr, "%s\n", err.msg);
-    ASSERT(k.rs);
-    return k;
-}
-
-static void bake_close(bake_t *k)
-{
-    rad_scene_free(k->rs);
-    trace_free(k->t);
-    patch_free(k->ps);
-    pvs_free(k->pvs);
-    portal_free(k->po);
-    bsp_free(k->b);
-    scene_free(k->s);
-}
-
 static scene_t *load_obj(const char *rel)
 {
     scene_t *s = scene_new();
@@ -111,11 +64,11 @@ static double comp(vec3_t v, int c)
 static double mean_radiance(const bake_t *k, const rad_state_t *st, int m, int c)
 {
     double sum = 0, area = 0;
-    for (int i = 0; i < k->ps->n; i++) {
-        if (k->s->polys[k->ps->p[i].poly].material != m)
+    for (int i = 0; i < k->patches->n; i++) {
+        if (k->scene->polys[k->patches->p[i].poly].material != m)
             continue;
-        sum += comp(st->radiance[i], c) * k->ps->p[i].area;
-        area += k->ps->p[i].area;
+        sum += comp(st->radiance[i], c) * k->patches->p[i].area;
+        area += k->patches->p[i].area;
     }
     ASSERT(area > 0);
     return sum / area;
@@ -138,13 +91,13 @@ static void check_balance(const bake_t *k, const rad_state_t *st)
          * (rad.c); it dips below 0 only transiently, and never further. */
         ASSERT(x >= -0.1 * comp(st->shot, c) - tol);
         double us = 0;
-        for (int i = 0; i < k->ps->n; i++) {
+        for (int i = 0; i < k->patches->n; i++) {
             ASSERT(comp(st->unshot[i], c) >= 0);
-            us += M_PI * k->ps->p[i].area * comp(st->unshot[i], c);
+            us += M_PI * k->patches->p[i].area * comp(st->unshot[i], c);
         }
-        for (int l = 0; l < k->s->nlights; l++)
+        for (int l = 0; l < k->scene->nlights; l++)
             if (!st->light_shot[l])
-                us += 4 * M_PI * comp(k->s->lights[l].intensity, c);
+                us += 4 * M_PI * comp(k->scene->lights[l].intensity, c);
         ASSERT_NEAR(u, us, tol);
     }
 }
@@ -189,28 +142,28 @@ static scene_t *furnace_scene(vec3_t e, vec3_t rho)
 TEST(rad_furnace)
 {
     vec3_t e = v3(1, 2, 0.5), rho = v3(0.3, 0.6, 0.9);
-    bake_t k = bake_open(furnace_scene(e, rho), 0.5, 1);
-    rad_state_t *st = rad_state_new(k.rs);
+    bake_t *k = test_bake(furnace_scene(e, rho), 0.5, 1, BAKE_READY);
+    rad_state_t *st = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
-    ASSERT_EQ(rad_solve(k.rs, st, &o, NULL, NULL), RAD_CONVERGED);
+    ASSERT_EQ(rad_solve(k->rs, st, &o, NULL, NULL), RAD_CONVERGED);
     ASSERT(rad_residual(st) < o.threshold);
-    check_balance(&k, st);
+    check_balance(k, st);
     double worst[3] = {0, 0, 0};
-    for (int i = 0; i < k.ps->n; i++)
+    for (int i = 0; i < k->patches->n; i++)
         for (int c = 0; c < 3; c++) {
             double want = comp(e, c) / (1 - comp(rho, c));
             double err = fabs(comp(st->radiance[i], c) / want - 1);
             worst[c] = fmax(worst[c], err);
         }
     printf("furnace: %d patches, %d iterations, worst relative error rho 0.3: %.2e, 0.6: %.2e, 0.9: %.2e\n",
-           k.ps->n, st->iteration, worst[0], worst[1], worst[2]);
+           k->patches->n, st->iteration, worst[0], worst[1], worst[2]);
     for (int c = 0; c < 3; c++)
         ASSERT(worst[c] < 0.01);
     /* Closed: nothing escapes but the net error of the estimates. */
     for (int c = 0; c < 3; c++)
         ASSERT(fabs(comp(st->escaped, c)) < 0.01 * comp(st->emitted, c));
     rad_state_free(st);
-    bake_close(&k);
+    bake_free(k);
 }
 
 /* ---- analytic configurations ------------------------------------------------------ */
@@ -231,21 +184,21 @@ static double two_squares(int config, rad_ff_t ff, double size, int *npatches)
         quad(s, v3(0, 0, 1), v3(0, 1, 1), v3(1, 1, 1), v3(1, 0, 1), em);
     else /* x = 0, facing +x */
         quad(s, v3(0, 0, 0), v3(0, 1, 0), v3(0, 1, 1), v3(0, 0, 1), em);
-    bake_t k = bake_open(s, size, 0);
-    rad_state_t *st = rad_state_new(k.rs);
+    bake_t *k = test_bake(s, size, 0, BAKE_READY);
+    rad_state_t *st = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
     o.ff = ff;
-    ASSERT_EQ(rad_solve(k.rs, st, &o, NULL, NULL), RAD_CONVERGED);
-    check_balance(&k, st);
+    ASSERT_EQ(rad_solve(k->rs, st, &o, NULL, NULL), RAD_CONVERGED);
+    check_balance(k, st);
     /* The emitter is black: it reads exactly its emission. */
-    for (int i = 0; i < k.ps->n; i++)
-        if (k.s->polys[k.ps->p[i].poly].material == em)
+    for (int i = 0; i < k->patches->n; i++)
+        if (k->scene->polys[k->patches->p[i].poly].material == em)
             ASSERT(st->radiance[i].x == 1 && st->radiance[i].y == 1 && st->radiance[i].z == 1);
-    double f = mean_radiance(&k, st, re, 1) / rho;
+    double f = mean_radiance(k, st, re, 1) / rho;
     if (npatches)
-        *npatches = k.ps->n;
+        *npatches = k->patches->n;
     rad_state_free(st);
-    bake_close(&k);
+    bake_free(k);
     return f;
 }
 
@@ -287,11 +240,11 @@ TEST(rad_emitter_in_void)
     scene_t *s = scene_new();
     int em = scene_add_material(s, "emitter", v3(0.5, 0.5, 0.5), v3(1, 1, 1));
     quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), em);
-    bake_t k = bake_open(s, 0, 0);
-    rad_state_t *st = rad_state_new(k.rs);
+    bake_t *k = test_bake(s, 0, 0, BAKE_READY);
+    rad_state_t *st = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
-    ASSERT_EQ(rad_solve(k.rs, st, &o, NULL, NULL), RAD_CONVERGED);
-    for (int i = 0; i < k.ps->n; i++) {
+    ASSERT_EQ(rad_solve(k->rs, st, &o, NULL, NULL), RAD_CONVERGED);
+    for (int i = 0; i < k->patches->n; i++) {
         double rgb[3];
         rad_patch_radiance(st, i, rgb);
         ASSERT(rgb[0] == 1.0 && rgb[1] == 1.0 && rgb[2] == 1.0);
@@ -299,7 +252,7 @@ TEST(rad_emitter_in_void)
     /* Everything escapes. */
     ASSERT_NEAR(st->escaped.y, st->emitted.y, 1e-12 * st->emitted.y);
     rad_state_free(st);
-    bake_close(&k);
+    bake_free(k);
 }
 
 /* ---- point lights ----------------------------------------------------------------- */
@@ -340,17 +293,17 @@ TEST(rad_point_light_inverse_square)
     int m = scene_add_material(s, "floor", v3(rho, rho, rho), v3(0, 0, 0));
     quad(s, v3(-4, -4, 0), v3(4, -4, 0), v3(4, 4, 0), v3(-4, 4, 0), m);
     ASSERT(scene_add_light(s, L, I) == 0);
-    bake_t k = bake_open(s, 0.1, 0);
-    rad_state_t *st = rad_state_new(k.rs);
+    bake_t *k = test_bake(s, 0.1, 0, BAKE_READY);
+    rad_state_t *st = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
-    ASSERT_EQ(rad_iterate(k.rs, st, &o), 1); /* the light alone */
-    check_balance(&k, st);
+    ASSERT_EQ(rad_iterate(k->rs, st, &o), 1); /* the light alone */
+    check_balance(k, st);
     double worst_centre = 0, worst_mean = 0;
-    for (int i = 0; i < k.ps->n; i++) {
-        const patch_t *p = &k.ps->p[i];
+    for (int i = 0; i < k->patches->n; i++) {
+        const patch_t *p = &k->patches->p[i];
         double x0 = INFINITY, x1 = -INFINITY, y0 = INFINITY, y1 = -INFINITY;
         for (int j = 0; j < p->npts; j++) {
-            vec3_t q = k.ps->pts[p->first + j];
+            vec3_t q = k->patches->pts[p->first + j];
             x0 = fmin(x0, q.x), x1 = fmax(x1, q.x), y0 = fmin(y0, q.y), y1 = fmax(y1, q.y);
         }
         ASSERT_NEAR((x1 - x0) * (y1 - y0), p->area, 1e-9); /* grid cells: rectangles */
@@ -362,12 +315,12 @@ TEST(rad_point_light_inverse_square)
             worst_mean = fmax(worst_mean, fabs(got / (rho * Ic * mean / M_PI) - 1));
         }
     }
-    printf("point light: %d patches, vs I h / d^3 at centres %.2e, vs patch means %.2e\n", k.ps->n, worst_centre,
+    printf("point light: %d patches, vs I h / d^3 at centres %.2e, vs patch means %.2e\n", k->patches->n, worst_centre,
            worst_mean);
     ASSERT(worst_centre < 0.01);
     ASSERT(worst_mean < 1e-6);
     rad_state_free(st);
-    bake_close(&k);
+    bake_free(k);
 }
 
 /* A closed empty room catches exactly 4 pi I in the light's iteration. */
@@ -377,15 +330,15 @@ TEST(rad_point_light_closed_room)
     int m = scene_add_material(s, "wall", v3(0.5, 0.5, 0.5), v3(0, 0, 0));
     box(s, v3(0, 0, 0), v3(3, 2, 4), m, 1, 0);
     ASSERT(scene_add_light(s, v3(0.7, 1.3, 2.9), v3(1, 1, 1)) == 0);
-    bake_t k = bake_open(s, 0.5, 1);
-    rad_state_t *st = rad_state_new(k.rs);
+    bake_t *k = test_bake(s, 0.5, 1, BAKE_READY);
+    rad_state_t *st = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
-    ASSERT_EQ(rad_iterate(k.rs, st, &o), 1);
-    check_balance(&k, st);
+    ASSERT_EQ(rad_iterate(k->rs, st, &o), 1);
+    check_balance(k, st);
     ASSERT_NEAR(st->escaped.x, 0, 1e-9 * st->emitted.x);
     ASSERT_NEAR(st->absorbed.x + st->unshot_power.x, 4 * M_PI, 1e-9);
     rad_state_free(st);
-    bake_close(&k);
+    bake_free(k);
 }
 
 /* Two closed rooms sharing a wall, the light in one: the other stays
@@ -399,15 +352,15 @@ TEST(rad_sealed_wall)
         box(s, v3(0, 0, 0), v3(2, 2, 2), a, 1, 0);
         box(s, v3(2, 0, 0), v3(4, 2, 2), b, 1, 0);
         ASSERT(scene_add_light(s, v3(1.9, 1, 1), v3(5, 5, 5)) == 0);
-        bake_t k = bake_open(s, 0.4, 1);
-        rad_state_t *st = rad_state_new(k.rs);
+        bake_t *k = test_bake(s, 0.4, 1, BAKE_READY);
+        rad_state_t *st = rad_state_new(k->rs);
         rad_opts_t o = rad_opts_default();
         o.no_pvs = no_pvs;
-        watch_t w = {&k, st, 0, 0, 0};
-        ASSERT_EQ(rad_solve(k.rs, st, &o, on_iteration, &w), RAD_CONVERGED);
+        watch_t w = {k, st, 0, 0, 0};
+        ASSERT_EQ(rad_solve(k->rs, st, &o, on_iteration, &w), RAD_CONVERGED);
         int lit = 0, dark = 0;
-        for (int i = 0; i < k.ps->n; i++) {
-            if (k.s->polys[k.ps->p[i].poly].material == b) {
+        for (int i = 0; i < k->patches->n; i++) {
+            if (k->scene->polys[k->patches->p[i].poly].material == b) {
                 ASSERT(st->radiance[i].x == 0 && st->radiance[i].y == 0 && st->radiance[i].z == 0);
                 dark++;
             } else {
@@ -416,7 +369,7 @@ TEST(rad_sealed_wall)
         }
         ASSERT(dark > 0 && lit > 0);
         rad_state_free(st);
-        bake_close(&k);
+        bake_free(k);
     }
 }
 
@@ -424,20 +377,20 @@ TEST(rad_sealed_wall)
 
 static void balance_run(scene_t *s, double size_factor, int with_pvs, int iterations)
 {
-    bake_t k = bake_open(s, -size_factor, with_pvs);
-    rad_state_t *st = rad_state_new(k.rs);
-    check_balance(&k, st);
+    bake_t *k = test_bake(s, -size_factor, with_pvs, BAKE_READY);
+    rad_state_t *st = rad_state_new(k->rs);
+    check_balance(k, st);
     rad_opts_t o = rad_opts_default();
     o.max_iterations = iterations;
-    watch_t w = {&k, st, 0, 0, 0};
-    int why = rad_solve(k.rs, st, &o, on_iteration, &w);
+    watch_t w = {k, st, 0, 0, 0};
+    int why = rad_solve(k->rs, st, &o, on_iteration, &w);
     ASSERT(why == RAD_MAX_ITERATIONS || why == RAD_CONVERGED);
     ASSERT(w.calls == st->iteration && st->iteration > 0);
-    printf("balance: %d patches, %d iterations, residual %.3g, escaped %.3g of emitted\n", k.ps->n, st->iteration,
+    printf("balance: %d patches, %d iterations, residual %.3g, escaped %.3g of emitted\n", k->patches->n, st->iteration,
            rad_residual(st), (st->escaped.x + st->escaped.y + st->escaped.z) /
                                  (st->emitted.x + st->emitted.y + st->emitted.z));
     rad_state_free(st);
-    bake_close(&k);
+    bake_free(k);
 }
 
 TEST(rad_energy_balance_cornell)
@@ -479,23 +432,23 @@ TEST(rad_threads_bit_identical)
 {
     scene_t *s = load_obj("scenes/cornell/CornellBox-Original.obj");
     ASSERT(scene_add_light(s, v3(0.2, 1.2, 0.1), v3(0.3, 0.3, 0.3)) == 0);
-    bake_t k = bake_open(s, -1.5, 1);
-    rad_state_t *a = rad_state_new(k.rs), *b = rad_state_new(k.rs), *c = rad_state_new(k.rs);
+    bake_t *k = test_bake(s, -1.5, 1, BAKE_READY);
+    rad_state_t *a = rad_state_new(k->rs), *b = rad_state_new(k->rs), *c = rad_state_new(k->rs);
     rad_opts_t o1 = rad_opts_default(), o2 = o1, o3 = o1;
     o1.threads = 1;
     o2.threads = 2;
     o3.threads = 5;
     o1.max_iterations = o2.max_iterations = o3.max_iterations = 40;
-    rad_solve(k.rs, a, &o1, NULL, NULL);
-    rad_solve(k.rs, b, &o2, NULL, NULL);
-    rad_solve(k.rs, c, &o3, NULL, NULL);
+    rad_solve(k->rs, a, &o1, NULL, NULL);
+    rad_solve(k->rs, b, &o2, NULL, NULL);
+    rad_solve(k->rs, c, &o3, NULL, NULL);
     ASSERT_EQ(a->iteration, 40);
     ASSERT(same_state(a, b));
     ASSERT(same_state(a, c));
     rad_state_free(a);
     rad_state_free(b);
     rad_state_free(c);
-    bake_close(&k);
+    bake_free(k);
 }
 
 /* Two workers' deltas for the two halves of an iteration's shooters,
@@ -504,19 +457,19 @@ TEST(rad_delta_halves_sum)
 {
     scene_t *s = load_obj("scenes/cornell/CornellBox-Original.obj");
     ASSERT(scene_add_light(s, v3(-0.3, 1.0, 0.3), v3(0.2, 0.3, 0.4)) == 0);
-    bake_t k = bake_open(s, -1.5, 1);
-    rad_state_t *a = rad_state_new(k.rs), *b = rad_state_new(k.rs);
+    bake_t *k = test_bake(s, -1.5, 1, BAKE_READY);
+    rad_state_t *a = rad_state_new(k->rs), *b = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
     o.shooters_per_leaf = 3;
     for (int round = 0; round < 4; round++) {
-        int *ids = malloc((size_t)rad_select_max(k.rs, &o) * sizeof *ids);
-        int n = rad_select(k.rs, a, &o, ids);
+        int *ids = malloc((size_t)rad_select_max(k->rs, &o) * sizeof *ids);
+        int n = rad_select(k->rs, a, &o, ids);
         ASSERT(n >= 2);
-        ASSERT_EQ(rad_select(k.rs, b, &o, ids), n);
+        ASSERT_EQ(rad_select(k->rs, b, &o, ids), n);
         /* all at once, one thread */
         o.threads = 1;
-        rad_delta_t *all = rad_delta_new(k.rs, a);
-        ASSERT(rad_shoot(k.rs, a, &o, ids, n, all) == 0);
+        rad_delta_t *all = rad_delta_new(k->rs, a);
+        ASSERT(rad_shoot(k->rs, a, &o, ids, n, all) == 0);
         /* odd and even positions on two "workers", two threads each,
          * merged in the opposite order */
         int *h[2];
@@ -526,21 +479,21 @@ TEST(rad_delta_halves_sum)
         for (int i = 0; i < n; i++)
             h[i & 1][hn[i & 1]++] = ids[i];
         o.threads = 2;
-        rad_delta_t *d0 = rad_delta_new(k.rs, b), *d1 = rad_delta_new(k.rs, b);
-        ASSERT(rad_shoot(k.rs, b, &o, h[0], hn[0], d0) == 0);
-        ASSERT(rad_shoot(k.rs, b, &o, h[1], hn[1], d1) == 0);
+        rad_delta_t *d0 = rad_delta_new(k->rs, b), *d1 = rad_delta_new(k->rs, b);
+        ASSERT(rad_shoot(k->rs, b, &o, h[0], hn[0], d0) == 0);
+        ASSERT(rad_shoot(k->rs, b, &o, h[1], hn[1], d1) == 0);
         ASSERT(rad_delta_merge(d1, d0) == 0);
-        ASSERT(!memcmp(all->acc, d1->acc, (size_t)k.ps->n * 3 * sizeof *all->acc));
+        ASSERT(!memcmp(all->acc, d1->acc, (size_t)k->patches->n * 3 * sizeof *all->acc));
         ASSERT(all->rays == d1->rays && all->exp == d1->exp);
         int nonzero = 0;
-        for (int i = 0; i < k.ps->n * 3; i++)
+        for (int i = 0; i < k->patches->n * 3; i++)
             nonzero += all->acc[i] != 0;
-        ASSERT(nonzero > k.ps->n);
-        ASSERT(rad_apply(k.rs, a, all) == 0);
-        ASSERT(rad_apply(k.rs, b, d1) == 0);
+        ASSERT(nonzero > k->patches->n);
+        ASSERT(rad_apply(k->rs, a, all) == 0);
+        ASSERT(rad_apply(k->rs, b, d1) == 0);
         ASSERT(same_state(a, b));
         /* A delta cannot be applied twice. */
-        ASSERT(rad_apply(k.rs, a, all) == RB_EINVAL);
+        ASSERT(rad_apply(k->rs, a, all) == RB_EINVAL);
         rad_delta_free(all);
         rad_delta_free(d0);
         rad_delta_free(d1);
@@ -548,37 +501,37 @@ TEST(rad_delta_halves_sum)
         free(h[1]);
         free(ids);
     }
-    check_balance(&k, a);
+    check_balance(k, a);
     rad_state_free(a);
     rad_state_free(b);
-    bake_close(&k);
+    bake_free(k);
 }
 
 static double pvs_difference(scene_t *s, double size_factor, int iterations)
 {
-    bake_t k = bake_open(s, -size_factor, 1);
-    rad_state_t *a = rad_state_new(k.rs), *b = rad_state_new(k.rs);
+    bake_t *k = test_bake(s, -size_factor, 1, BAKE_READY);
+    rad_state_t *a = rad_state_new(k->rs), *b = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
     o.max_iterations = iterations;
-    rad_solve(k.rs, a, &o, NULL, NULL);
+    rad_solve(k->rs, a, &o, NULL, NULL);
     o.no_pvs = 1;
-    rad_solve(k.rs, b, &o, NULL, NULL);
+    rad_solve(k->rs, b, &o, NULL, NULL);
     ASSERT_EQ(a->iteration, b->iteration);
     ASSERT(a->rays <= b->rays);
     double worst = 0, maxv = 0;
-    for (int i = 0; i < k.ps->n; i++)
+    for (int i = 0; i < k->patches->n; i++)
         for (int c = 0; c < 3; c++)
             maxv = fmax(maxv, comp(a->radiance[i], c));
-    for (int i = 0; i < k.ps->n; i++)
+    for (int i = 0; i < k->patches->n; i++)
         for (int c = 0; c < 3; c++) {
             double x = comp(a->radiance[i], c), y = comp(b->radiance[i], c);
             worst = fmax(worst, fabs(x - y) / fmax(fmax(fabs(x), fabs(y)), 1e-300));
         }
-    printf("pvs vs no_pvs: %d patches, %d iterations, rays %llu vs %llu, max relative difference %.3g\n", k.ps->n,
+    printf("pvs vs no_pvs: %d patches, %d iterations, rays %llu vs %llu, max relative difference %.3g\n", k->patches->n,
            a->iteration, (unsigned long long)a->rays, (unsigned long long)b->rays, worst);
     rad_state_free(a);
     rad_state_free(b);
-    bake_close(&k);
+    bake_free(k);
     return worst;
 }
 
@@ -600,12 +553,12 @@ TEST(rad_pvs_changes_nothing)
 TEST(rad_select_auto_model)
 {
     scene_t *s = load_obj("scenes/cornell/CornellBox-Original.obj");
-    bake_t k = bake_open(s, -1.5, 1);
-    rad_state_t *st = rad_state_new(k.rs);
+    bake_t *k = test_bake(s, -1.5, 1, BAKE_READY);
+    rad_state_t *st = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
     ASSERT_EQ(o.shooters_per_leaf, RAD_SHOOTERS_AUTO);
     ASSERT(rad_opts_check(&o, NULL) == 0);
-    int n = k.ps->n, *ids = malloc((size_t)rad_select_max(k.rs, &o) * sizeof *ids);
+    int n = k->patches->n, *ids = malloc((size_t)rad_select_max(k->rs, &o) * sizeof *ids);
     char *want = malloc((size_t)n), *got = malloc((size_t)n);
     for (int round = 0; round < 40; round++) {
         /* Random unshot: many zeros, a few ties, a spread of magnitudes. */
@@ -618,23 +571,23 @@ TEST(rad_select_auto_model)
         double pmax = 0;
         for (int i = 0; i < n; i++) {
             vec3_t u = st->unshot[i];
-            pmax = fmax(pmax, (u.x + u.y + u.z) * k.ps->p[i].area);
+            pmax = fmax(pmax, (u.x + u.y + u.z) * k->patches->p[i].area);
         }
         memset(want, 0, (size_t)n);
-        for (int l = 0; l < k.ps->nleaves; l++)
+        for (int l = 0; l < k->patches->nleaves; l++)
             for (int take = 0; take < 4; take++) {
                 int bi = -1;
                 double bp = 0;
-                for (int i = k.ps->leaf_first[l]; i < k.ps->leaf_first[l + 1]; i++) {
+                for (int i = k->patches->leaf_first[l]; i < k->patches->leaf_first[l + 1]; i++) {
                     vec3_t u = st->unshot[i];
-                    double p = (u.x + u.y + u.z) * k.ps->p[i].area;
+                    double p = (u.x + u.y + u.z) * k->patches->p[i].area;
                     if (!want[i] && p > 0 && p >= 0.3 * pmax && (bi < 0 || p > bp))
                         bi = i, bp = p;
                 }
                 if (bi >= 0)
                     want[bi] = 1;
             }
-        int m = rad_select(k.rs, st, &o, ids);
+        int m = rad_select(k->rs, st, &o, ids);
         memset(got, 0, (size_t)n);
         for (int j = 0; j < m; j++) {
             ASSERT(ids[j] >= 0 && ids[j] < n && !got[ids[j]]);
@@ -646,17 +599,17 @@ TEST(rad_select_auto_model)
     /* Explicit counts still mean top-k per leaf, however small the share. */
     o.shooters_per_leaf = 1;
     int nonempty = 0;
-    for (int l = 0; l < k.ps->nleaves; l++) {
-        for (int i = k.ps->leaf_first[l]; i < k.ps->leaf_first[l + 1]; i++)
+    for (int l = 0; l < k->patches->nleaves; l++) {
+        for (int i = k->patches->leaf_first[l]; i < k->patches->leaf_first[l + 1]; i++)
             st->unshot[i] = v3(l == 0 ? 1 : 1e-9, 0, 0);
-        nonempty += k.ps->leaf_first[l + 1] > k.ps->leaf_first[l];
+        nonempty += k->patches->leaf_first[l + 1] > k->patches->leaf_first[l];
     }
-    ASSERT_EQ(rad_select(k.rs, st, &o, ids), nonempty);
+    ASSERT_EQ(rad_select(k->rs, st, &o, ids), nonempty);
     free(ids);
     free(want);
     free(got);
     rad_state_free(st);
-    bake_close(&k);
+    bake_free(k);
 }
 
 /* A closed, empty, convex room is one cell: every pair sees each other
@@ -669,62 +622,62 @@ TEST(rad_convex_room_traces_nothing)
     double E = 1, rho = 0.5;
     int m = scene_add_material(s, "furnace", v3(rho, rho, rho), v3(E, E, E));
     box(s, v3(0, 0, 0), v3(3, 2, 4), m, 1, 0);
-    bake_t k = bake_open(s, 0.5, 1);
-    rad_state_t *st = rad_state_new(k.rs);
+    bake_t *k = test_bake(s, 0.5, 1, BAKE_READY);
+    rad_state_t *st = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
-    watch_t w = {&k, st, 0, 0, 0};
-    ASSERT_EQ(rad_solve(k.rs, st, &o, on_iteration, &w), RAD_CONVERGED);
+    watch_t w = {k, st, 0, 0, 0};
+    ASSERT_EQ(rad_solve(k->rs, st, &o, on_iteration, &w), RAD_CONVERGED);
     ASSERT(st->rays == 0);
     double worst = 0;
-    for (int i = 0; i < k.ps->n; i++)
+    for (int i = 0; i < k->patches->n; i++)
         worst = fmax(worst, fabs(st->radiance[i].y / (E / (1 - rho)) - 1));
-    printf("convex furnace: %d patches, %d iterations, no rays, worst relative error %.2e\n", k.ps->n,
+    printf("convex furnace: %d patches, %d iterations, no rays, worst relative error %.2e\n", k->patches->n,
            st->iteration, worst);
     ASSERT(worst < 0.01);
     rad_state_free(st);
-    bake_close(&k);
+    bake_free(k);
 
     s = scene_new();
     m = scene_add_material(s, "wall", v3(0.5, 0.5, 0.5), v3(0, 0, 0));
     box(s, v3(0, 0, 0), v3(3, 2, 4), m, 1, 0);
     ASSERT(scene_add_light(s, v3(0.7, 1.3, 2.9), v3(1, 1, 1)) == 0);
-    k = bake_open(s, 0.5, 1);
-    st = rad_state_new(k.rs);
-    ASSERT_EQ(rad_iterate(k.rs, st, &o), 1);
+    k = test_bake(s, 0.5, 1, BAKE_READY);
+    st = rad_state_new(k->rs);
+    ASSERT_EQ(rad_iterate(k->rs, st, &o), 1);
     ASSERT(st->rays == 0);
     ASSERT_NEAR(st->absorbed.x + st->unshot_power.x, 4 * M_PI, 1e-9);
     rad_state_free(st);
-    bake_close(&k);
+    bake_free(k);
 }
 
 /* ---- stopping ---------------------------------------------------------------------- */
 
 TEST(rad_stop_reasons)
 {
-    bake_t k = bake_open(furnace_scene(v3(1, 1, 1), v3(0.5, 0.5, 0.5)), 1, 1);
+    bake_t *k = test_bake(furnace_scene(v3(1, 1, 1), v3(0.5, 0.5, 0.5)), 1, 1, BAKE_READY);
     rad_opts_t o = rad_opts_default();
     /* by the callback after 3 iterations */
-    rad_state_t *st = rad_state_new(k.rs);
-    watch_t w = {&k, st, 0, 0, 3};
-    ASSERT_EQ(rad_solve(k.rs, st, &o, on_iteration, &w), RAD_STOPPED);
+    rad_state_t *st = rad_state_new(k->rs);
+    watch_t w = {k, st, 0, 0, 3};
+    ASSERT_EQ(rad_solve(k->rs, st, &o, on_iteration, &w), RAD_STOPPED);
     ASSERT_EQ(st->iteration, 3);
     ASSERT_EQ(w.calls, 3);
     /* continued to an iteration limit */
     o.max_iterations = 7;
     w.stop_at = 0;
-    ASSERT_EQ(rad_solve(k.rs, st, &o, on_iteration, &w), RAD_MAX_ITERATIONS);
+    ASSERT_EQ(rad_solve(k->rs, st, &o, on_iteration, &w), RAD_MAX_ITERATIONS);
     ASSERT_EQ(st->iteration, 7);
     /* to the threshold, for two thresholds */
     double th[2] = {1e-2, 1e-3};
     for (int i = 0; i < 2; i++) {
         o.max_iterations = 0;
         o.threshold = th[i];
-        ASSERT_EQ(rad_solve(k.rs, st, &o, on_iteration, &w), RAD_CONVERGED);
+        ASSERT_EQ(rad_solve(k->rs, st, &o, on_iteration, &w), RAD_CONVERGED);
         ASSERT(rad_residual(st) < th[i]);
-        check_balance(&k, st);
+        check_balance(k, st);
     }
     rad_state_free(st);
-    bake_close(&k);
+    bake_free(k);
 }
 
 TEST(rad_bad_options)

@@ -26,42 +26,41 @@ static double comp(vec3_t v, int c)
     return v3_comp(v, c);
 }
 
-static chart_bake_t open_scene(scene_t *s, double size_factor)
+static bake_t *open_scene(scene_t *s, double size_factor)
 {
-    chart_bake_t k;
     rb_err_t err = {{0}};
-    int rc = chart_bake_open(&k, s, size_factor, 1, trace_default_backend(), &err);
-    if (rc < 0)
+    bake_t *k = chart_bake_open(s, size_factor, 1, trace_default_backend(), &err);
+    if (!k)
         fprintf(stderr, "%s\n", err.msg);
-    ASSERT(rc == 0);
+    ASSERT(k);
     return k;
 }
 
 /* emitted = absorbed + unshot + escaped; unshot_power the sum over the
  * patches (signed: overshooting leaves negative unshot) and the lights. */
-static void check_balance(const chart_bake_t *k, const rad_state_t *st)
+static void check_balance(const bake_t *k, const rad_state_t *st)
 {
     ASSERT(chart_balance_error(st) < 1e-9);
     for (int c = 0; c < 3; c++) {
         double e = comp(st->emitted, c), us = 0;
-        for (int i = 0; i < k->ps->n; i++) {
+        for (int i = 0; i < k->patches->n; i++) {
             ASSERT(isfinite(comp(st->unshot[i], c)) && isfinite(comp(st->radiance[i], c)));
-            us += M_PI * k->ps->p[i].area * comp(st->unshot[i], c);
+            us += M_PI * k->patches->p[i].area * comp(st->unshot[i], c);
         }
-        for (int l = 0; l < k->s->nlights; l++)
+        for (int l = 0; l < k->scene->nlights; l++)
             if (!st->light_shot[l])
-                us += 4 * M_PI * comp(k->s->lights[l].intensity, c);
+                us += 4 * M_PI * comp(k->scene->lights[l].intensity, c);
         ASSERT_NEAR(comp(st->unshot_power, c), us, 1e-9 * (e > 0 ? e : 1));
     }
 }
 
 /* Largest |L / want - 1| over the patches not in solid leaves (which no
  * light reaches: the floor under a box standing on it). */
-static double furnace_worst(const chart_bake_t *k, const rad_state_t *st, double want, double *above)
+static double furnace_worst(const bake_t *k, const rad_state_t *st, double want, double *above)
 {
     double worst = 0, hi = 0;
-    for (int i = 0; i < k->ps->n; i++) {
-        if (k->b->leaves[k->ps->p[i].leaf].solid)
+    for (int i = 0; i < k->patches->n; i++) {
+        if (k->bsp->leaves[k->patches->p[i].leaf].solid)
             continue;
         for (int c = 0; c < 3; c++) {
             double r = comp(st->radiance[i], c) / want - 1;
@@ -91,20 +90,20 @@ static double perpendicular_squares(rad_ff_t ff, double size_factor)
     int re = scene_add_material(s, "receiver", v3(0.5, 0.5, 0.5), v3(0, 0, 0));
     chart_quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), re);
     chart_quad(s, v3(0, 0, 0), v3(0, 1, 0), v3(0, 1, 1), v3(0, 0, 1), em);
-    chart_bake_t k = open_scene(s, size_factor);
-    rad_state_t *st = rad_state_new(k.rs);
+    bake_t *k = open_scene(s, size_factor);
+    rad_state_t *st = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
     o.ff = ff;
-    ASSERT_EQ(rad_solve(k.rs, st, &o, NULL, NULL), RAD_CONVERGED);
-    check_balance(&k, st);
+    ASSERT_EQ(rad_solve(k->rs, st, &o, NULL, NULL), RAD_CONVERGED);
+    check_balance(k, st);
     double sum = 0, area = 0;
-    for (int i = 0; i < k.ps->n; i++)
-        if (k.s->polys[k.ps->p[i].poly].material == re) {
-            sum += st->radiance[i].y * k.ps->p[i].area;
-            area += k.ps->p[i].area;
+    for (int i = 0; i < k->patches->n; i++)
+        if (k->scene->polys[k->patches->p[i].poly].material == re) {
+            sum += st->radiance[i].y * k->patches->p[i].area;
+            area += k->patches->p[i].area;
         }
     rad_state_free(st);
-    chart_bake_close(&k);
+    bake_free(k);
     return sum / area / 0.5;
 }
 
@@ -146,15 +145,15 @@ TEST(stability_contact_furnace)
     for (int ff = 0; ff < 2; ff++) {
         rad_ff_t f = ff ? RAD_FF_POINT : RAD_FF_AREA;
         /* the default at its patch size; point (recorded) at 1.4x */
-        chart_bake_t k = open_scene(contact_furnace(0.5, 1e-3), f == RAD_FF_AREA ? 1.0 : 1.4);
-        rad_state_t *st = rad_state_new(k.rs);
+        bake_t *k = open_scene(contact_furnace(0.5, 1e-3), f == RAD_FF_AREA ? 1.0 : 1.4);
+        rad_state_t *st = rad_state_new(k->rs);
         rad_opts_t o = rad_opts_default();
         o.ff = f;
-        ASSERT_EQ(rad_solve(k.rs, st, &o, NULL, NULL), RAD_CONVERGED);
-        check_balance(&k, st);
-        double above, worst = furnace_worst(&k, st, 2.0, &above);
+        ASSERT_EQ(rad_solve(k->rs, st, &o, NULL, NULL), RAD_CONVERGED);
+        check_balance(k, st);
+        double above, worst = furnace_worst(k, st, 2.0, &above);
         printf("contact furnace (box on the floor, 1e-3 slot), %s: %d patches, worst %.3f%%, most above 2: %+.3f%%\n",
-               ff_name(f), k.ps->n, 100 * worst, 100 * above);
+               ff_name(f), k->patches->n, 100 * worst, 100 * above);
         if (f == RAD_FF_AREA) {
             /* Within 1% of the closed form everywhere, and no patch above
              * it by more: no receiver's form factors sum past 1. (With
@@ -168,7 +167,7 @@ TEST(stability_contact_furnace)
             ASSERT(above > 0.05);
         }
         rad_state_free(st);
-        chart_bake_close(&k);
+        bake_free(k);
     }
 }
 
@@ -218,18 +217,18 @@ TEST(stability_high_albedo)
     for (int r = 0; r < 3; r++)
         for (int os = 0; os < 2; os++) {
             double rho = rhos[r], want = 1 / (1 - rho);
-            chart_bake_t k = open_scene(chart_scene_furnace(rho, 1), 4.0);
-            rad_state_t *st = rad_state_new(k.rs);
+            bake_t *k = open_scene(chart_scene_furnace(rho, 1), 4.0);
+            rad_state_t *st = rad_state_new(k->rs);
             rad_opts_t o = rad_opts_default();
             o.overshoot = os;
             trail_t t = {0, 0, NULL, NULL, 1, 0};
-            ASSERT_EQ(rad_solve(k.rs, st, &o, on_trail, &t), RAD_CONVERGED);
-            check_balance(&k, st);
-            double worst = furnace_worst(&k, st, want, NULL);
+            ASSERT_EQ(rad_solve(k->rs, st, &o, on_trail, &t), RAD_CONVERGED);
+            check_balance(k, st);
+            double worst = furnace_worst(k, st, want, NULL);
             double eta = eta_ratio(&t, o.threshold);
             printf("furnace rho %.2f%s: %d patches, %d iterations, %.3g rays, worst %.3f%% of 1/(1-rho), residual %s, "
                    "(largest rise x%.4f), ETA at halfway %.2f x the truth, escaped %.2e\n",
-                   rho, os ? " overshoot" : "", k.ps->n, st->iteration, (double)st->rays, 100 * worst,
+                   rho, os ? " overshoot" : "", k->patches->n, st->iteration, (double)st->rays, 100 * worst,
                    t.monotone ? "monotone" : "NOT monotone", t.rise, eta,
                    (st->escaped.x + st->escaped.y + st->escaped.z) / (st->emitted.x + st->emitted.y + st->emitted.z));
             /* Reaches e / (1 - rho) to the residual left (1e-3) plus the
@@ -255,7 +254,7 @@ TEST(stability_high_albedo)
             free(t.res);
             free(t.rays);
             rad_state_free(st);
-            chart_bake_close(&k);
+            bake_free(k);
         }
     printf("rays to 1e-3: rho 0.99 / rho 0.5 = %.0f; overshooting saves %.2fx at 0.95, %.2fx at 0.99\n",
            rays_def[2] / rays_def[0], rays_def[1] / rays_os[1], rays_def[2] / rays_os[2]);
@@ -269,44 +268,44 @@ TEST(stability_high_albedo)
  * halves gives the same bits as rad_iterate (as without the option). */
 TEST(stability_overshoot_off_invariants)
 {
-    chart_bake_t k = open_scene(chart_scene_furnace(0.9, 1), 4.0);
+    bake_t *k = open_scene(chart_scene_furnace(0.9, 1), 4.0);
     rad_opts_t o = rad_opts_default();
-    rad_state_t *a = rad_state_new(k.rs), *b = rad_state_new(k.rs);
-    int *ids = rb_malloc((size_t)rad_select_max(k.rs, &o) * sizeof *ids);
+    rad_state_t *a = rad_state_new(k->rs), *b = rad_state_new(k->rs);
+    int *ids = rb_malloc((size_t)rad_select_max(k->rs, &o) * sizeof *ids);
     for (int it = 0; it < 40; it++) {
-        ASSERT(rad_iterate(k.rs, a, &o) > 0);
-        int n = rad_select(k.rs, b, &o, ids);
-        rad_delta_t *d1 = rad_delta_new(k.rs, b), *d2 = rad_delta_new(k.rs, b);
-        ASSERT(rad_shoot(k.rs, b, &o, ids, n / 2, d1) == 0);
-        ASSERT(rad_shoot(k.rs, b, &o, ids + n / 2, n - n / 2, d2) == 0);
+        ASSERT(rad_iterate(k->rs, a, &o) > 0);
+        int n = rad_select(k->rs, b, &o, ids);
+        rad_delta_t *d1 = rad_delta_new(k->rs, b), *d2 = rad_delta_new(k->rs, b);
+        ASSERT(rad_shoot(k->rs, b, &o, ids, n / 2, d1) == 0);
+        ASSERT(rad_shoot(k->rs, b, &o, ids + n / 2, n - n / 2, d2) == 0);
         ASSERT(rad_delta_merge(d1, d2) == 0);
         ASSERT(d1->ambient.x == 0 && d1->ambient.y == 0 && d1->ambient.z == 0);
-        ASSERT(rad_apply(k.rs, b, d1) == 0);
+        ASSERT(rad_apply(k->rs, b, d1) == 0);
         rad_delta_free(d1);
         rad_delta_free(d2);
         ASSERT(!a->overshot && !b->overshot);
-        ASSERT(memcmp(a->radiance, b->radiance, (size_t)k.ps->n * sizeof *a->radiance) == 0);
-        ASSERT(memcmp(a->unshot, b->unshot, (size_t)k.ps->n * sizeof *a->unshot) == 0);
-        for (int i = 0; i < k.ps->n; i++)
+        ASSERT(memcmp(a->radiance, b->radiance, (size_t)k->patches->n * sizeof *a->radiance) == 0);
+        ASSERT(memcmp(a->unshot, b->unshot, (size_t)k->patches->n * sizeof *a->unshot) == 0);
+        for (int i = 0; i < k->patches->n; i++)
             ASSERT(a->unshot[i].x >= 0 && a->unshot[i].y >= 0 && a->unshot[i].z >= 0);
     }
     /* With overshooting, deltas of one iteration must agree on the ambient. */
     o.overshoot = 1;
-    int n = rad_select(k.rs, b, &o, ids);
-    rad_delta_t *d1 = rad_delta_new(k.rs, b), *d2 = rad_delta_new(k.rs, b);
-    ASSERT(rad_shoot(k.rs, b, &o, ids, n / 2, d1) == 0);
-    ASSERT(rad_shoot(k.rs, b, &o, ids + n / 2, n - n / 2, d2) == 0);
+    int n = rad_select(k->rs, b, &o, ids);
+    rad_delta_t *d1 = rad_delta_new(k->rs, b), *d2 = rad_delta_new(k->rs, b);
+    ASSERT(rad_shoot(k->rs, b, &o, ids, n / 2, d1) == 0);
+    ASSERT(rad_shoot(k->rs, b, &o, ids + n / 2, n - n / 2, d2) == 0);
     ASSERT(rad_delta_merge(d1, d2) == 0);
     d2->ambient.x *= 2;
     ASSERT(rad_delta_merge(d1, d2) == RB_EINVAL);
-    ASSERT(rad_apply(k.rs, b, d1) == 0);
-    check_balance(&k, b);
+    ASSERT(rad_apply(k->rs, b, d1) == 0);
+    check_balance(k, b);
     rad_delta_free(d1);
     rad_delta_free(d2);
     free(ids);
     rad_state_free(a);
     rad_state_free(b);
-    chart_bake_close(&k);
+    bake_free(k);
 }
 
 /* ---- degenerate geometry ----------------------------------------------------------- */
@@ -355,19 +354,19 @@ TEST(stability_degenerate_furnace)
                 if (dflt == (scales[z] == 1))
                     continue;
                 scene_t *s = bad_furnace(scales[z], ov);
-                chart_bake_t k = open_scene(s, dflt ? 1.0 : 1.4);
+                bake_t *k = open_scene(s, dflt ? 1.0 : 1.4);
                 /* no lost area: the patches tile every polygon */
-                double pa = patch_total_area(k.ps), sa = scene_area(k.s);
+                double pa = patch_total_area(k->patches), sa = scene_area(k->scene);
                 ASSERT(fabs(pa / sa - 1) < 1e-9);
-                rad_state_t *st = rad_state_new(k.rs);
+                rad_state_t *st = rad_state_new(k->rs);
                 rad_opts_t o = rad_opts_default();
                 o.ff = f;
-                ASSERT_EQ(rad_solve(k.rs, st, &o, NULL, NULL), RAD_CONVERGED);
-                check_balance(&k, st);
-                double above, worst = furnace_worst(&k, st, 2.0, &above);
+                ASSERT_EQ(rad_solve(k->rs, st, &o, NULL, NULL), RAD_CONVERGED);
+                check_balance(k, st);
+                double above, worst = furnace_worst(k, st, 2.0, &above);
                 double esc = st->escaped.y / st->emitted.y;
                 printf("degenerate furnace x%g%s, %s: %d patches, worst %.3f%% (most above %+.3f%%), escaped %.2e\n",
-                       scales[z], ov ? " + overlapping tile" : "", ff_name(f), k.ps->n, 100 * worst, 100 * above,
+                       scales[z], ov ? " + overlapping tile" : "", ff_name(f), k->patches->n, 100 * worst, 100 * above,
                        esc);
                 if (dflt) {
                     /* no seam, no leak: closed to rounding at every scale */
@@ -377,7 +376,7 @@ TEST(stability_degenerate_furnace)
                     ASSERT(fabs(esc) < 0.01);
                 }
                 rad_state_free(st);
-                chart_bake_close(&k);
+                bake_free(k);
             }
 }
 
@@ -412,19 +411,19 @@ TEST(stability_tjunction_leak)
                 ASSERT(scene_add_light(s, P(1.9, 1.0, 1.0), v3(5 * sc * sc, 5 * sc * sc, 5 * sc * sc)) == 0);
 #undef P
                 rb_err_t err = {{0}};
-                chart_bake_t k;
-                ASSERT(chart_bake_open(&k, s, 2.5, !nopvs, be, &err) == 0);
-                rad_state_t *st = rad_state_new(k.rs);
+                bake_t *k = chart_bake_open(s, 2.5, !nopvs, be, &err);
+                ASSERT(k);
+                rad_state_t *st = rad_state_new(k->rs);
                 rad_opts_t o = rad_opts_default();
                 o.ff = ff ? RAD_FF_POINT : RAD_FF_AREA;
                 o.no_pvs = nopvs;
-                ASSERT_EQ(rad_solve(k.rs, st, &o, NULL, NULL), RAD_CONVERGED);
+                ASSERT_EQ(rad_solve(k->rs, st, &o, NULL, NULL), RAD_CONVERGED);
                 double L[2] = {0, 0}, A[2] = {0, 0};
-                for (int i = 0; i < k.ps->n; i++) {
-                    int d = k.s->polys[k.ps->p[i].poly].material == dark;
+                for (int i = 0; i < k->patches->n; i++) {
+                    int d = k->scene->polys[k->patches->p[i].poly].material == dark;
                     ASSERT(v3_finite(st->radiance[i]));
-                    L[d] += chart_grey(st->radiance[i]) * k.ps->p[i].area;
-                    A[d] += k.ps->p[i].area;
+                    L[d] += chart_grey(st->radiance[i]) * k->patches->p[i].area;
+                    A[d] += k->patches->p[i].area;
                 }
                 double ratio = (L[1] / A[1]) / (L[0] / A[0]);
                 printf("T-junction wall x%g, %s%s, %s tracer: dark / lit %.3g\n", sc, ff_name(o.ff),
@@ -437,7 +436,7 @@ TEST(stability_tjunction_leak)
                 if (!(nopvs && be == TRACE_EMBREE && sc < 1))
                     ASSERT(ratio < 1e-6);
                 rad_state_free(st);
-                chart_bake_close(&k);
+                bake_free(k);
             }
 }
 
@@ -491,27 +490,27 @@ TEST(stability_narrow_slit)
                 }
             ASSERT(scene_add_light(s, Lp, v3(I, I, I)) == 0);
             rb_err_t err = {{0}};
-            chart_bake_t k;
-            ASSERT(chart_bake_open(&k, s, 1.0, !nopvs, trace_default_backend(), &err) == 0);
-            rad_state_t *st = rad_state_new(k.rs);
+            bake_t *k = chart_bake_open(s, 1.0, !nopvs, trace_default_backend(), &err);
+            ASSERT(k);
+            rad_state_t *st = rad_state_new(k->rs);
             rad_opts_t o = rad_opts_default();
             o.vis_rays = rays;
             o.no_pvs = nopvs;
-            ASSERT_EQ(rad_iterate(k.rs, st, &o), 1); /* the light alone */
+            ASSERT_EQ(rad_iterate(k->rs, st, &o), 1); /* the light alone */
             /* What B caught: pi A q, q = L / rho after the light's shot;
              * the sampling's standard deviation from the exact covered
              * fraction p of each far-wall patch (binomial over its K
              * samples, an upper bound for stratified ones). */
             double got = 0, var = 0;
-            for (int i = 0; i < k.ps->n; i++) {
-                const patch_t *p = &k.ps->p[i];
-                if (k.s->polys[p->poly].material != b)
+            for (int i = 0; i < k->patches->n; i++) {
+                const patch_t *p = &k->patches->p[i];
+                if (k->scene->polys[p->poly].material != b)
                     continue;
                 got += M_PI * p->area * st->radiance[i].y / 0.5;
                 if (p->n.x < -0.5) { /* the far wall x = 6 */
                     double py0 = INFINITY, py1 = -INFINITY, pz0 = INFINITY, pz1 = -INFINITY;
                     for (int j = 0; j < p->npts; j++) {
-                        vec3_t q = k.ps->pts[p->first + j];
+                        vec3_t q = k->patches->pts[p->first + j];
                         py0 = fmin(py0, q.y), py1 = fmax(py1, q.y), pz0 = fmin(pz0, q.z), pz1 = fmax(pz1, q.z);
                     }
                     /* image: y in 1 + 5 (y0 - 1) .. 1 + 5 (y1 - 1), z in 1 + 5 (z0 - 1) .. */
@@ -530,7 +529,7 @@ TEST(stability_narrow_slit)
             ASSERT(got > 0);
             ASSERT(fabs(got - want) <= 4 * sd + 1e-9 * want);
             rad_state_free(st);
-            chart_bake_close(&k);
+            bake_free(k);
         }
 }
 
@@ -550,32 +549,32 @@ TEST(stability_point_light_close_and_grazing)
         chart_quad(s, v3(-4, -4, 0), v3(4, -4, 0), v3(4, 4, 0), v3(-4, 4, 0), m);
         ASSERT(scene_add_light(s, v3(lx, ly, h), v3(I, I, I)) == 0);
         rb_err_t err = {{0}};
-        chart_bake_t k;
         /* patch size 2: the default is 0.04 of the diagonal */
         double diag = v3_len(v3(8, 8, h));
-        ASSERT(chart_bake_open(&k, s, 2.0 / (0.04 * diag), 0, trace_default_backend(), &err) == 0);
-        rad_state_t *st = rad_state_new(k.rs);
+        bake_t *k = chart_bake_open(s, 2.0 / (0.04 * diag), 0, trace_default_backend(), &err);
+        ASSERT(k);
+        rad_state_t *st = rad_state_new(k->rs);
         rad_opts_t o = rad_opts_default();
-        ASSERT_EQ(rad_iterate(k.rs, st, &o), 1);
+        ASSERT_EQ(rad_iterate(k->rs, st, &o), 1);
         double worst = 0;
-        for (int i = 0; i < k.ps->n; i++) {
-            const patch_t *p = &k.ps->p[i];
+        for (int i = 0; i < k->patches->n; i++) {
+            const patch_t *p = &k->patches->p[i];
             double x0 = INFINITY, x1 = -INFINITY, y0 = INFINITY, y1 = -INFINITY;
             for (int j = 0; j < p->npts; j++) {
-                vec3_t q = k.ps->pts[p->first + j];
+                vec3_t q = k->patches->pts[p->first + j];
                 x0 = fmin(x0, q.x), x1 = fmax(x1, q.x), y0 = fmin(y0, q.y), y1 = fmax(y1, q.y);
             }
             double om = rect_solid_angle(h, x0 - lx, x1 - lx, y0 - ly, y1 - ly);
             double want = rho * I * om / (M_PI * p->area);
             worst = fmax(worst, fabs(st->radiance[i].x / want - 1));
         }
-        printf("point light at height %g over %d patches of 2: worst %.2e of I Omega / (pi A)\n", h, k.ps->n, worst);
+        printf("point light at height %g over %d patches of 2: worst %.2e of I Omega / (pi A)\n", h, k->patches->n, worst);
         /* Exact but for the fixed point: its resolution is 2^-47 of the
          * iteration's bound (rad.c RAD__FIXED_BITS), here the light's
          * I / (pi h^2) at h = 0.01, against which the grazing far patches
          * receive ~1e-8: 5.6e-7 measured (9e-12 with 62 bits). */
         ASSERT(worst < 1e-6);
         rad_state_free(st);
-        chart_bake_close(&k);
+        bake_free(k);
     }
 }

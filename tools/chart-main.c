@@ -157,9 +157,9 @@ typedef struct run {
     chart_t *ch;
     int scene;
     const cfg_t *c;
-    chart_bake_t *k;
+    bake_t *k;
     const rad_state_t *st;
-    const vec3_t *ref;     /* per patch of k->ps */
+    const vec3_t *ref;     /* per patch of k->patches */
     double measure_s;      /* time spent measuring, subtracted */
     double cap_s;
     int next;              /* next threshold to record */
@@ -178,13 +178,13 @@ static void run_row(run_t *r, double threshold, double elapsed)
     snprintf(w->method, sizeof w->method, "%s", r->method);
     w->c = *r->c;
     w->threshold = threshold;
-    w->time = r->k->setup_s + elapsed;
-    w->setup = r->k->setup_s;
+    w->time = r->k->t.prepare + elapsed;
+    w->setup = r->k->t.prepare;
     w->rays = (double)r->st->rays;
     w->residual = rad_residual(r->st);
-    w->patches = r->k->ps->n;
+    w->patches = r->k->patches->n;
     w->iterations = r->st->iteration;
-    chart_errors(r->k->s, r->k->ps, r->st->radiance, r->ref, &w->e);
+    chart_errors(r->k->scene, r->k->patches, r->st->radiance, r->ref, &w->e);
     w->balance = chart_balance_error(r->st);
     vec3_t x = r->st->escaped, e = r->st->emitted;
     w->escaped = (x.x + x.y + x.z) / (e.x + e.y + e.z);
@@ -201,33 +201,33 @@ static int run_progress(void *ud, int iteration, double residual, uint64_t rays,
         run_row(r, THRESH[r->next++], solve);
     if (r->record) {
         chart_err_t e;
-        chart_errors(r->k->s, r->k->ps, r->st->radiance, r->ref, &e);
+        chart_errors(r->k->scene, r->k->patches, r->st->radiance, r->ref, &e);
         fprintf(r->ch->conv, "%s,%s,%d,%.6g,%.6g,%.6g,%.6g\n", SCENES[r->scene].name, r->method, iteration,
-                r->k->setup_s + solve, residual, e.rms, (double)rays);
+                r->k->t.prepare + solve, residual, e.rms, (double)rays);
     }
     r->measure_s += rb_now() - t0;
     return solve > r->cap_s;
 }
 
-/* The reference per patch of k->ps. */
+/* The reference per patch of k->patches. */
 typedef struct reference {
     patch_set_t *ps;   /* the fine patching (NULL: closed form) */
     vec3_t *L;
-    chart_bake_t k;    /* what ps belongs to */
+    bake_t *k;         /* what ps belongs to */
 } reference_t;
 
 static void run_one(chart_t *ch, int si, const cfg_t *c, const reference_t *ref, int record, int is_default)
 {
     rb_err_t err = {{0}};
     chart_peak_reset();
-    chart_bake_t k;
-    if (chart_bake_open(&k, SCENES[si].make(ch->src), c->size * SCENES[si].base, c->pvs, c->be, &err) < 0)
+    bake_t *k = chart_bake_open(SCENES[si].make(ch->src), c->size * SCENES[si].base, c->pvs, c->be, &err);
+    if (!k)
         die(SCENES[si].name, &err);
-    vec3_t *rv = rb_malloc((size_t)RB_MAX(k.ps->n, 1) * sizeof *rv);
+    vec3_t *rv = rb_malloc((size_t)RB_MAX(k->patches->n, 1) * sizeof *rv);
     if (ref->ps)
-        chart_resample(k.ps, ref->ps, ref->L, rv);
+        chart_resample(k->patches, ref->ps, ref->L, rv);
     else
-        for (int i = 0; i < k.ps->n; i++)
+        for (int i = 0; i < k->patches->n; i++)
             rv[i] = v3_scale(v3(1, 1, 1), FURNACE_E / (1 - FURNACE_RHO));
     rad_opts_t o = rad_opts_default();
     o.ff = c->ff;
@@ -237,18 +237,18 @@ static void run_one(chart_t *ch, int si, const cfg_t *c, const reference_t *ref,
     o.threads = c->threads;
     o.shooters_per_leaf = c->spl;
     o.threshold = ch->quick ? 1e-3 : 1e-4;
-    rad_state_t *st = rad_state_new(k.rs);
-    run_t r = {ch, si, c, &k, st, rv, 0, ch->quick ? 20 : 120, 0, record, is_default, {0}};
+    rad_state_t *st = rad_state_new(k->rs);
+    run_t r = {ch, si, c, k, st, rv, 0, ch->quick ? 20 : 120, 0, record, is_default, {0}};
     method_name(c, r.method, sizeof r.method);
     double t0 = rb_now();
-    int why = rad_solve(k.rs, st, &o, run_progress, &r);
+    int why = rad_solve(k->rs, st, &o, run_progress, &r);
     double wall = rb_now() - t0;
     fprintf(stderr, "  %-8s %-16s rays %2d size x%-4g pvs %d %-6s thr %d spl %2d %-10s %6d patches %6d it  %7.2f s%s\n",
             SCENES[si].name, r.method, c->vis_rays, c->size * SCENES[si].base, c->pvs, trace_backend_name(c->be), c->threads, c->spl,
-            c->vary, k.ps->n, st->iteration, wall, why == RAD_STOPPED ? "  (capped)" : "");
+            c->vary, k->patches->n, st->iteration, wall, why == RAD_STOPPED ? "  (capped)" : "");
     rad_state_free(st);
     free(rv);
-    chart_bake_close(&k);
+    bake_free(k);
 }
 
 /* ---- references ------------------------------------------------------------------ */
@@ -261,9 +261,10 @@ static void ref_build(chart_t *ch, int si, reference_t *ref)
     double size = ch->quick ? 1.0 : 0.5, thr = ch->quick ? 1e-5 : 1e-6;
     int rays = ch->quick ? 8 : 16;
     rb_err_t err = {{0}};
-    if (chart_bake_open(&ref->k, SCENES[si].make(ch->src), size * SCENES[si].base, 1, trace_default_backend(), &err) < 0)
+    ref->k = chart_bake_open(SCENES[si].make(ch->src), size * SCENES[si].base, 1, trace_default_backend(), &err);
+    if (!ref->k)
         die(SCENES[si].name, &err);
-    ref->ps = ref->k.ps;
+    ref->ps = ref->k->patches;
     ref->L = rb_malloc((size_t)RB_MAX(ref->ps->n, 1) * sizeof *ref->L);
     char path[4096];
     snprintf(path, sizeof path, "%s/ref/%s-s%g-r%d-t%g.bin", ch->out, SCENES[si].name, size, rays, thr);
@@ -276,8 +277,8 @@ static void ref_build(chart_t *ch, int si, reference_t *ref)
     o.vis_rays = rays;
     o.threshold = thr;
     o.threads = ch->threads;
-    rad_state_t *st = rad_state_new(ref->k.rs);
-    int why = rad_solve(ref->k.rs, st, &o, NULL, NULL);
+    rad_state_t *st = rad_state_new(ref->k->rs);
+    int why = rad_solve(ref->k->rs, st, &o, NULL, NULL);
     memcpy(ref->L, st->radiance, (size_t)ref->ps->n * sizeof *ref->L);
     fprintf(stderr, "  %s: reference %d patches, %d iterations, residual %.2e, %.1f s%s -> %s\n", SCENES[si].name,
             ref->ps->n, st->iteration, rad_residual(st), rb_now() - t0, why == RAD_CONVERGED ? "" : " (NOT converged)",
@@ -291,14 +292,14 @@ static void ref_free(reference_t *ref)
 {
     free(ref->L);
     if (ref->ps)
-        chart_bake_close(&ref->k);
+        bake_free(ref->k);
 }
 
 /* The Cornell box: the converged reference's face means against the path
  * tracer's, with its standard error. */
 static void cornell_pathtrace(chart_t *ch, const reference_t *ref)
 {
-    const scene_t *s = ref->k.s;
+    const scene_t *s = ref->k->scene;
     rb_err_t err = {{0}};
     int *group = rb_malloc((size_t)s->npolys * sizeof *group);
     int ng = pt_groups_by_face(s, group);
@@ -315,7 +316,7 @@ static void cornell_pathtrace(chart_t *ch, const reference_t *ref)
     o.seed = 11;
     pt_result_t *res = rb_calloc((size_t)ng, sizeof *res);
     double t0 = rb_now();
-    if (pt_estimate(s, ref->k.t, group, ng, &o, res, &err) < 0)
+    if (pt_estimate(s, ref->k->tracer, group, ng, &o, res, &err) < 0)
         die("pathtrace", &err);
     char path[4096];
     snprintf(path, sizeof path, "%s/cornell-pathtrace.csv", ch->out);

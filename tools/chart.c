@@ -61,49 +61,15 @@ scene_t *chart_scene_furnace(double rho, double e)
 
 /* ---- the pipeline ------------------------------------------------------------- */
 
-int chart_bake_open(chart_bake_t *k, scene_t *s, double size_factor, int with_pvs, trace_backend_t be,
-                    rb_err_t *err)
+bake_t *chart_bake_open(scene_t *s, double size_factor, int with_pvs, trace_backend_t be, rb_err_t *err)
 {
-    memset(k, 0, sizeof *k);
-    k->s = s;
-    double t0 = rb_now();
-    int rc = scene_finish(s, err);
-    if (rc < 0)
-        goto fail;
-    rc = RB_EINVAL;
-    if (!(k->b = bsp_build(s, NULL, err)))
-        goto fail;
-    if (with_pvs) {
-        if (!(k->po = portal_build(k->b, err)))
-            goto fail;
-        pvs_opts_t po = {.threads = 0};
-        if (!(k->pvs = pvs_build(k->b, k->po, &po, err)))
-            goto fail;
+    bake_opts_t o = {.patch_scale = size_factor, .no_pvs = !with_pvs, .trace = be};
+    bake_t *k = bake_new(s, &o);
+    if (bake_prepare(k, BAKE_READY, err) < 0) {
+        bake_free(k);
+        return NULL;
     }
-    k->patch_size = patch_default_size(s) * size_factor;
-    if (!(k->ps = patch_build(k->b, k->patch_size, err)))
-        goto fail;
-    if (!(k->t = trace_new(s, k->b, be, err)))
-        goto fail;
-    if (!(k->rs = rad_prepare(s, k->b, k->pvs, k->ps, k->t, err)))
-        goto fail;
-    k->setup_s = rb_now() - t0;
-    return 0;
-fail:
-    chart_bake_close(k);
-    return rc < 0 ? rc : RB_EINVAL;
-}
-
-void chart_bake_close(chart_bake_t *k)
-{
-    rad_scene_free(k->rs);
-    trace_free(k->t);
-    patch_free(k->ps);
-    pvs_free(k->pvs);
-    portal_free(k->po);
-    bsp_free(k->b);
-    scene_free(k->s);
-    memset(k, 0, sizeof *k);
+    return k;
 }
 
 /* ---- resampling ----------------------------------------------------------------- */

@@ -6,14 +6,13 @@
  *
  * Usage:
  *
- *     chart_bake_t k;
- *     if (chart_bake_open(&k, chart_scene_furnace(0.95, 1), 1.0, 1, TRACE_EMBREE, &err) < 0) ...
- *     ... rad_solve(k.rs, st, &o, ...) ...
- *     vec3_t *ref = malloc(k.ps->n * sizeof *ref);
- *     chart_resample(k.ps, ref_ps, ref_L, ref);       // or a closed form per patch
+ *     bake_t *k = chart_bake_open(chart_scene_furnace(0.95, 1), 1.0, 1, TRACE_EMBREE, &err);
+ *     ... bake_solve(k, st, &o, ...) ...
+ *     vec3_t *ref = malloc(k->patches->n * sizeof *ref);
+ *     chart_resample(k->patches, ref_ps, ref_L, ref);  // or a closed form per patch
  *     chart_err_t e;
- *     chart_errors(k.s, k.ps, st->radiance, ref, &e);
- *     chart_bake_close(&k);
+ *     chart_errors(k->scene, k->patches, st->radiance, ref, &e);
+ *     bake_free(k);
  *
  * Radiance is compared on its grey value (the mean of the three channels):
  * the metrics are about the solver, not about colour.
@@ -21,6 +20,7 @@
 #ifndef RB_CHART_H
 #define RB_CHART_H
 
+#include "bake.h"
 #include "bsp.h"
 #include "patch.h"
 #include "portal.h"
@@ -45,25 +45,10 @@ void chart_quad(scene_t *s, vec3_t p0, vec3_t p1, vec3_t p2, vec3_t p3, int m);
  * less the faces in skip_mask (bit 2 * axis + side, side 1 the high one). */
 void chart_box(scene_t *s, vec3_t lo, vec3_t hi, int m, int inward, int skip_mask);
 
-typedef struct chart_bake {
-    scene_t *s;
-    bsp_t *b;
-    portal_set_t *po;
-    pvs_t *pvs;
-    patch_set_t *ps;
-    tracer_t *t;
-    rad_scene_t *rs;
-    double patch_size;
-    double setup_s; /* bsp, portals, PVS, patches, tracer, rad_prepare */
-} chart_bake_t;
-
-/* Finish s (taken: freed by chart_bake_close, or here on failure) and
- * build its pipeline: patches of size_factor x patch_default_size, the
- * PVS when with_pvs, the tracer be. Returns 0, or a negative RB_E* with
- * err set and k zeroed. */
-int chart_bake_open(chart_bake_t *k, scene_t *s, double size_factor, int with_pvs, trace_backend_t be,
-                    rb_err_t *err);
-void chart_bake_close(chart_bake_t *k);
+/* A bake of s (taken: freed by bake_free, or here on failure) ready to
+ * solve: patches of size_factor x patch_default_size, the PVS when
+ * with_pvs, the tracer be. NULL with err set on failure. */
+bake_t *chart_bake_open(scene_t *s, double size_factor, int with_pvs, trace_backend_t be, rb_err_t *err);
 
 /* ---- references and metrics ----------------------------------------------- */
 
