@@ -57,6 +57,7 @@
 #include "portal.h"
 #include "pvs.h"
 #include "rad.h"
+#include "bake.h"
 #include "rb.h"
 #include "rng.h"
 #include "scene.h"
@@ -82,6 +83,7 @@ typedef struct bbake_scene {
     const char *name;
     int is_level;
     int want;           /* patch count asked for (levels) */
+    bake_t *bk;         /* owns what the shorthands below point to */
     scene_t *s;
     bsp_t *b;
     portal_set_t *portals;
@@ -95,54 +97,43 @@ typedef struct bbake_scene {
 
 static void bbake_scene_free(bbake_scene_t *sc)
 {
-    rad_scene_free(sc->rs);
-    trace_free(sc->t);
-    patch_free(sc->ps);
-    pvs_free(sc->pvs);
-    portal_free(sc->portals);
-    bsp_free(sc->b);
-    scene_free(sc->s);
+    bake_free(sc->bk);
     memset(sc, 0, sizeof *sc);
 }
 
-/* Portals, PVS, tracer and the prepared solve for sc->s, sc->b, sc->ps.
- * Returns 0, or -1 with err set. */
-static int bbake_prepare(bench_t *B, bbake_scene_t *sc, rb_err_t *err)
+/* The bake of scene (taken) at sc->patch_size, prepared up to `until`;
+ * the shorthands follow. Returns 0, or -1 with err set. */
+static int bbake_prepare(bench_t *B, bbake_scene_t *sc, scene_t *scene, bake_phase_t until, rb_err_t *err)
 {
-    double t0 = rb_now();
-    sc->portals = portal_build(sc->b, err);
-    if (!sc->portals)
-        return -1;
-    pvs_opts_t po = {.threads = B->o.threads};
-    sc->pvs = pvs_build(sc->b, sc->portals, &po, err);
-    sc->pvs_s = rb_now() - t0;
-    if (!sc->pvs)
-        return -1;
-    sc->t = trace_new(sc->s, sc->b, trace_default_backend(), err);
-    if (!sc->t)
-        return -1;
-    sc->rs = rad_prepare(sc->s, sc->b, sc->pvs, sc->ps, sc->t, err);
-    return sc->rs ? 0 : -1;
+    if (!sc->bk) {
+        bake_opts_t o = {.patch_size = sc->patch_size, .trace = trace_default_backend(), .threads = B->o.threads};
+        sc->bk = bake_new(scene, &o);
+    }
+    int rc = bake_prepare(sc->bk, until, err);
+    sc->s = sc->bk->scene;
+    sc->b = sc->bk->bsp;
+    sc->portals = sc->bk->portals;
+    sc->pvs = sc->bk->pvs;
+    sc->ps = sc->bk->patches;
+    sc->t = sc->bk->tracer;
+    sc->rs = sc->bk->rs;
+    sc->pvs_s = sc->bk->t.pvs;
+    return rc < 0 ? -1 : 0;
 }
 
 /* The Cornell box as `radbake bake` loads it, default patch size. */
 static int bbake_cornell(bench_t *B, bbake_scene_t *sc, const char *path, rb_err_t *err)
 {
     double t0 = rb_now();
-    sc->s = scene_new();
-    /* obj_load leaves scene_finish (bounds, duplicates) to the caller. */
-    if (obj_load(sc->s, path, err) < 0 || scene_finish(sc->s, err) < 0)
+    scene_t *s = scene_new();
+    /* Finished here: the default patch size follows from its bounds. */
+    if (obj_load(s, path, err) < 0 || scene_finish(s, err) < 0) {
+        scene_free(s);
         return -1;
-    sc->b = bsp_build(sc->s, NULL, err);
-    if (!sc->b)
-        return -1;
-    sc->patch_size = patch_default_size(sc->s);
-    if (B->o.quick)
-        sc->patch_size *= 2; /* a quarter of the patches: see bench_bake */
-    sc->ps = patch_build(sc->b, sc->patch_size, err);
-    if (!sc->ps)
-        return -1;
-    int rc = bbake_prepare(B, sc, err);
+    }
+    /* The default size, a quarter of the patches in quick mode: see bench_bake. */
+    sc->patch_size = patch_default_size(s) * (B->o.quick ? 2 : 1);
+    int rc = bbake_prepare(B, sc, s, BAKE_READY, err);
     sc->setup_s = rb_now() - t0;
     return rc;
 }
@@ -157,27 +148,22 @@ static int bbake_level(bench_t *B, bbake_scene_t *sc, int want, rb_err_t *err)
     sc->patch_size = BAKE_LEVEL_PATCH;
     sc->want = want;
     for (int tries = 0; tries < BAKE_SIZING_TRIES; tries++) {
-        bsp_free(sc->b);
-        patch_free(sc->ps);
-        scene_free(sc->s);
-        sc->b = NULL;
-        sc->ps = NULL;
-        sc->s = scene_new();
+        bake_free(sc->bk);
+        sc->bk = NULL;
+        scene_t *s = scene_new();
         genlevel_opts_t go = {.target_polys = (int)fmin(polys, 2e7), .seed = B->o.seed};
-        if (genlevel_build(sc->s, &go, err) < 0)
+        if (genlevel_build(s, &go, err) < 0) {
+            scene_free(s);
             return -1;
-        sc->b = bsp_build(sc->s, NULL, err);
-        if (!sc->b)
-            return -1;
-        sc->ps = patch_build(sc->b, sc->patch_size, err);
-        if (!sc->ps)
+        }
+        if (bbake_prepare(B, sc, s, BAKE_PATCHES, err) < 0)
             return -1;
         double miss = (double)sc->ps->n / want;
         if (fabs(miss - 1) <= BAKE_SIZING_TOL || sc->ps->n == 0)
             break;
         polys = fmax(40, polys / miss);
     }
-    int rc = bbake_prepare(B, sc, err);
+    int rc = bbake_prepare(B, sc, NULL, BAKE_READY, err);
     sc->setup_s = rb_now() - t0;
     return rc;
 }

@@ -19,6 +19,7 @@
 #include <string.h>
 #include <time.h>
 
+#include "bake.h"
 #include "bsp.h"
 #include "lightmap.h"
 #include "mapscene.h"
@@ -77,23 +78,25 @@ void bench_map(bench_t *B, double patch_size)
         return;
     }
     B->polys = s->npolys;
-    double t = rb_now();
-    bsp_t *b = bsp_build(s, NULL, &err);
-    double t_bsp = rb_now() - t;
-    t = rb_now();
-    portal_set_t *po = b ? portal_build(b, &err) : NULL;
-    double t_portals = rb_now() - t;
-    t = rb_now();
+    /* The CPU seconds of the PVS phase alone: the bake is taken up to it
+     * first, then the rest of the way. */
+    bake_opts_t bo = {.patch_size = patch_size, .trace = trace_default_backend(), .threads = B->o.threads};
+    bake_t *k = bake_new(s, &bo);
     double c = bmap_cpu();
-    pvs_opts_t pvo = {.threads = B->o.threads};
-    pvs_t *pvs = po ? pvs_build(b, po, &pvo, &err) : NULL;
-    double t_pvs = rb_now() - t, c_pvs = bmap_cpu() - c;
-    double size = patch_size > 0 ? patch_size : patch_default_size(s);
-    t = rb_now();
-    patch_set_t *ps = pvs ? patch_build(b, size, &err) : NULL;
-    double t_patches = rb_now() - t;
-    tracer_t *tr = ps ? trace_new(s, b, trace_default_backend(), &err) : NULL;
-    rad_scene_t *rs = tr ? rad_prepare(s, b, pvs, ps, tr, &err) : NULL;
+    rc = bake_prepare(k, BAKE_PORTALS, &err);
+    c = bmap_cpu();
+    rc = rc ? rc : bake_prepare(k, BAKE_PVS, &err);
+    double c_pvs = bmap_cpu() - c;
+    rc = rc ? rc : bake_prepare(k, BAKE_READY, &err);
+    double t_bsp = k->t.bsp, t_portals = k->t.portals, t_pvs = k->t.pvs, t_patches = k->t.patches;
+    double size = k->patch_size;
+    const bsp_t *b = k->bsp;
+    const portal_set_t *po = k->portals;
+    const pvs_t *pvs = k->pvs;
+    const patch_set_t *ps = k->patches;
+    const tracer_t *tr = k->tracer;
+    const rad_scene_t *rs = k->rs;
+    double t;
     if (!rs) {
         bmap_fail(B, "pipeline", err.msg);
     } else {
@@ -144,12 +147,6 @@ void bench_map(bench_t *B, double patch_size)
         lightmap_free(lm);
         rad_state_free(st);
     }
-    rad_scene_free(rs);
-    trace_free(tr);
-    patch_free(ps);
-    pvs_free(pvs);
-    portal_free(po);
-    bsp_free(b);
+    bake_free(k); /* and s */
     map_info_free(&info);
-    scene_free(s);
 }

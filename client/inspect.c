@@ -1,7 +1,8 @@
 /*
- * inspect.c - `radbake inspect SCENE`: runs the geometry pipeline (load,
+ * inspect.c - `radbake inspect SCENE`: runs the bake's geometry phases (load,
  * BSP, portals, PVS) and reports what it built and what each phase cost.
  */
+#include "bake.h"
 #include "bsp.h"
 #include "cli.h"
 #include "portal.h"
@@ -250,19 +251,20 @@ int cmd_inspect(int argc, char **argv)
     cli_print_warnings(r.scene);
     double t1 = rb_now();
     r.t_load = t1 - t0;
-    r.bsp = bsp_build(r.scene, NULL, &err);
-    double t2 = rb_now();
-    r.t_bsp = t2 - t1;
-    if (r.bsp)
-        r.portals = portal_build(r.bsp, &err);
-    double t3 = rb_now();
-    r.t_portals = t3 - t2;
-    if (r.portals) {
-        pvs_opts_t po = {.threads = threads, .progress = inspect__progress};
-        r.pvs = pvs_build(r.bsp, r.portals, &po, &err);
-        cli_progress_done();
-    }
-    r.t_pvs = rb_now() - t3;
+    /* The bake's first phases, up to the PVS: what inspect reports on.
+     * The shorthands below point into k, which owns the scene from here. */
+    bake_opts_t bo = {.threads = threads, .pvs_progress = inspect__progress};
+    bake_t *k = bake_new(r.scene, &bo);
+    int prc = bake_prepare(k, BAKE_PVS, &err);
+    cli_progress_done();
+    r.bsp = k->bsp;
+    r.portals = k->portals;
+    r.pvs = k->pvs;
+    r.t_bsp = k->t.bsp;
+    r.t_portals = k->t.portals;
+    r.t_pvs = k->t.pvs;
+    if (prc < 0)
+        r.pvs = NULL;
     if (!r.pvs) {
         fprintf(stderr, "radbake: %s: %s\n", path, err.msg);
         rc = CLI_EXIT_FAIL;
@@ -274,10 +276,7 @@ int cmd_inspect(int argc, char **argv)
         else
             inspect__text(&r, path);
     }
-    pvs_free(r.pvs);
-    portal_free(r.portals);
-    bsp_free(r.bsp);
-    scene_free(r.scene);
+    bake_free(k);
     map_info_free(&r.map);
     return rc;
 }

@@ -136,9 +136,7 @@ static bake_t *bake__alloc(const bake_opts_t *o)
 bake_t *bake_new(scene_t *s, const bake_opts_t *o)
 {
     bake_t *b = bake__alloc(o);
-    b->scene = s;
-    if (s && s->name)
-        snprintf(b->name, sizeof b->name, "%s", s->name);
+    b->scene = s; /* unnamed: the caller names its errors */
     return b;
 }
 

@@ -89,7 +89,7 @@ typedef struct bake {
     bake_times_t t;
     bake_opts_t o;
     const job_input_t *job; /* the bytes the scene phase loads, or NULL; borrowed until BAKE_SCENE */
-    char name[256];        /* the scene's name for messages ("box.obj") */
+    char name[256];        /* a job's scene name, prefixed to phase errors ("box.obj: ..."); "" for bake_new */
 } bake_t;
 
 /* ---- prepare ------------------------------------------------------------------ */

@@ -1232,6 +1232,10 @@ static void scene__bounds(scene_t *s)
 
 int scene_finish(scene_t *s, rb_err_t *err)
 {
+    /* Loaders that finish their scene hand it to a bake, which finishes
+     * whatever it is given: the second call must change nothing. */
+    if (s->finished)
+        return 0;
     /* Bounds first: the duplicate test's epsilon is scaled to them. */
     scene__bounds(s);
     if (s->npolys == 0)
@@ -1240,6 +1244,7 @@ int scene_finish(scene_t *s, rb_err_t *err)
         scene__find_duplicates(s);
         scene__bounds(s);
     }
+    s->finished = 1;
     return 0;
 }
 

@@ -98,6 +98,7 @@ typedef struct scene {
     scene_light_t *lights;
     int nlights, cap_lights;
     vec3_t mins, maxs; /* bounds of polygons and lights, valid after scene_finish */
+    int finished;      /* 1 once scene_finish succeeded */
     scene_stats_t stats;
     char *warnings[SCENE_MAX_WARNINGS];
     int nwarnings;      /* kept in warnings[] */
@@ -157,7 +158,8 @@ double scene_light_scale(const scene_light_t *l, vec3_t p);
 int scene_parse_light(const char *spec, scene_light_t *out, rb_err_t *err);
 
 /* Finish loading: compute bounds, detect duplicate (dropped) and coincident
- * (reported) faces. Returns RB_EEMPTY if no polygon is left. */
+ * (reported) faces. Returns RB_EEMPTY if no polygon is left. Once it
+ * succeeded, later calls return 0 and change nothing. */
 int scene_finish(scene_t *s, rb_err_t *err);
 
 /* Plane epsilon scaled to the scene: distances below it count as zero. */

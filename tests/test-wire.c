@@ -14,6 +14,7 @@
  * specifies; deltas merged by rad_delta_merge.
  */
 #include "test.h"
+#include "testbake.h"
 
 #include <arpa/inet.h>
 #include <fcntl.h>
@@ -1451,49 +1452,14 @@ TEST(wire_delta_roundtrip_exact)
     wire_msg_clear(&m);
 }
 
-typedef struct cornell {
-    scene_t *s;
-    bsp_t *b;
-    portal_set_t *po;
-    pvs_t *pvs;
-    patch_set_t *ps;
-    tracer_t *t;
-    rad_scene_t *rs;
-} cornell_t;
-
-static cornell_t cornell_open(void)
+/* The Cornell box as radbake bake prepares it (default patch size, PVS). */
+static bake_t *cornell_open(void)
 {
-    cornell_t k;
+    scene_t *s = scene_new();
     rb_err_t err = {{0}};
-    k.s = scene_new();
-    if (obj_load(k.s, test_path("scenes/cornell/CornellBox-Original.obj"), &err) != 0)
+    if (obj_load(s, test_path("scenes/cornell/CornellBox-Original.obj"), &err) != 0)
         fprintf(stderr, "%s\n", err.msg);
-    ASSERT(scene_finish(k.s, &err) == 0);
-    k.b = bsp_build(k.s, NULL, &err);
-    ASSERT(k.b);
-    k.po = portal_build(k.b, &err);
-    ASSERT(k.po);
-    pvs_opts_t po = {.threads = 2};
-    k.pvs = pvs_build(k.b, k.po, &po, &err);
-    ASSERT(k.pvs);
-    k.ps = patch_build(k.b, patch_default_size(k.s), &err); /* what radbake bake uses */
-    ASSERT(k.ps);
-    k.t = trace_new(k.s, k.b, trace_default_backend(), &err);
-    ASSERT(k.t);
-    k.rs = rad_prepare(k.s, k.b, k.pvs, k.ps, k.t, &err);
-    ASSERT(k.rs);
-    return k;
-}
-
-static void cornell_close(cornell_t *k)
-{
-    rad_scene_free(k->rs);
-    trace_free(k->t);
-    patch_free(k->ps);
-    pvs_free(k->pvs);
-    portal_free(k->po);
-    bsp_free(k->b);
-    scene_free(k->s);
+    return test_bake(s, 0, 1, BAKE_READY);
 }
 
 /* The bytes per receiving patch of the IterationResult frame (everything:
@@ -1502,19 +1468,19 @@ static void cornell_close(cornell_t *k)
  * workers merged in either order equal the single-process delta. */
 TEST(wire_delta_cornell_bytes_per_patch)
 {
-    cornell_t k = cornell_open();
-    rad_state_t *st = rad_state_new(k.rs);
+    bake_t *k = cornell_open();
+    rad_state_t *st = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
     o.threads = 2;
-    int *ids = malloc((size_t)rad_select_max(k.rs, &o) * sizeof *ids);
-    wire_dims_t dims = {k.ps->n, k.b->nleaves, k.s->nlights};
+    int *ids = malloc((size_t)rad_select_max(k->rs, &o) * sizeof *ids);
+    wire_dims_t dims = {k->patches->n, k->bsp->nleaves, k->scene->nlights};
     double worst = 0, worst_shifted = 0;
     size_t total = 0, total_recv = 0;
     for (int it = 0; it < 6; it++) {
-        int n = rad_select(k.rs, st, &o, ids);
+        int n = rad_select(k->rs, st, &o, ids);
         ASSERT(n > 0);
-        rad_delta_t *d = rad_delta_new(k.rs, st);
-        ASSERT_EQ(rad_shoot(k.rs, st, &o, ids, n, d), 0);
+        rad_delta_t *d = rad_delta_new(k->rs, st);
+        ASSERT_EQ(rad_shoot(k->rs, st, &o, ids, n, d), 0);
         int nrecv;
         size_t bytes = delta_roundtrip(d, &dims, &nrecv);
         ASSERT(nrecv > 0);
@@ -1537,9 +1503,9 @@ TEST(wire_delta_cornell_bytes_per_patch)
         worst_shifted = fmax(worst_shifted, (double)bytes_c / nrecv_c);
 
         /* Two workers: halves of the shooters, merged in both orders. */
-        rad_delta_t *h1 = rad_delta_new(k.rs, st), *h2 = rad_delta_new(k.rs, st);
-        ASSERT_EQ(rad_shoot(k.rs, st, &o, ids, n / 2, h1), 0);
-        ASSERT_EQ(rad_shoot(k.rs, st, &o, ids + n / 2, n - n / 2, h2), 0);
+        rad_delta_t *h1 = rad_delta_new(k->rs, st), *h2 = rad_delta_new(k->rs, st);
+        ASSERT_EQ(rad_shoot(k->rs, st, &o, ids, n / 2, h1), 0);
+        ASSERT_EQ(rad_shoot(k->rs, st, &o, ids + n / 2, n - n / 2, h2), 0);
         wire_msg_t r1, r2;
         rb_err_t err;
         ASSERT_EQ(wire_result_from_delta(h1, 1, &r1, &err), 0);
@@ -1553,8 +1519,8 @@ TEST(wire_delta_cornell_bytes_per_patch)
         ASSERT(same_delta(ba, d));
         printf("iteration %d: %d shooters, %d of %d patches receive, %zu bytes: %.2f bytes per receiving patch "
                "(%.2f on a 2^20 coarser scale)\n",
-               it, n, nrecv, k.ps->n, bytes, per, (double)bytes_c / nrecv_c);
-        ASSERT_EQ(rad_apply(k.rs, st, d), 0);
+               it, n, nrecv, k->patches->n, bytes, per, (double)bytes_c / nrecv_c);
+        ASSERT_EQ(rad_apply(k->rs, st, d), 0);
 
         /* The other direction: the next Iterate to one worker holding every
          * patch, with the unshot radiance of each patch that changed (it
@@ -1563,9 +1529,9 @@ TEST(wire_delta_cornell_bytes_per_patch)
         im.iterate.job_id = 1;
         im.iterate.iteration = st->iteration;
         im.iterate.exp = d->exp;
-        im.iterate.changed = malloc((size_t)k.ps->n * sizeof(int));
-        im.iterate.unshot = malloc((size_t)k.ps->n * sizeof(vec3_t));
-        for (int i = 0; i < k.ps->n; i++) {
+        im.iterate.changed = malloc((size_t)k->patches->n * sizeof(int));
+        im.iterate.unshot = malloc((size_t)k->patches->n * sizeof(vec3_t));
+        for (int i = 0; i < k->patches->n; i++) {
             int shot = 0;
             for (int j = 0; j < d->nshooters; j++)
                 shot |= d->shooters[j] == i;
@@ -1600,5 +1566,5 @@ TEST(wire_delta_cornell_bytes_per_patch)
     ASSERT(worst_shifted <= 16);
     free(ids);
     rad_state_free(st);
-    cornell_close(&k);
+    bake_free(k);
 }
