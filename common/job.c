@@ -1,7 +1,8 @@
 /*
- * job.c - a bake job prepared from bytes (job.h): loading through a private
- * temporary directory, the pipeline up to rad_prepare, and the byte forms
- * of the input and of the PVS that travel to workers and into the cache.
+ * job.c - a bake job prepared from bytes (job.h): loading from memory (the
+ * scene's referenced files are the job's extra files, never the host's),
+ * the pipeline up to rad_prepare, and the byte forms of the input and of
+ * the PVS that travel to workers and into the cache.
  *
  * Both byte forms are little-endian, start with a 4-byte magic and a
  * version, and are parsed defensively: every length is checked against
@@ -16,13 +17,10 @@
 #include "obj.h"
 #include "sha256.h"
 
-#include <dirent.h>
-#include <errno.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <unistd.h>
 
 #define JOB_INPUT_MAGIC "RBJI"
 #define JOB_INPUT_VERSION 1
@@ -399,55 +397,34 @@ static pvs_t *job__unpack_pvs(const void *blob, size_t len, int nleaves, rb_err_
 
 /* ---- preparing ---------------------------------------------------------------------- */
 
-static void job__rmdir(const char *dir)
+/* The loader's lookup for a job: an OBJ's mtllib names are found among the
+ * job's extra files, in memory, and nowhere else (obj_files_t). */
+static int job__open_extra(void *ud, const char *name, const void **data, size_t *len, rb_err_t *err)
 {
-    DIR *d = opendir(dir);
-    if (d) {
-        struct dirent *e;
-        char p[4096 + 512];
-        while ((e = readdir(d)) != NULL) {
-            if (!strcmp(e->d_name, ".") || !strcmp(e->d_name, ".."))
-                continue;
-            snprintf(p, sizeof p, "%s/%s", dir, e->d_name);
-            unlink(p);
+    const job_input_t *in = ud;
+    for (int i = 0; i < in->nextra; i++)
+        if (!strcmp(in->extra[i].name, name)) {
+            *data = in->extra[i].data;
+            *len = in->extra[i].len;
+            return 0;
         }
-        closedir(d);
-    }
-    rmdir(dir);
+    return rb_err_set(err, RB_EIO, "'%s' is not among the job's files", name);
 }
 
-static int job__write_file(const char *dir, const char *name, const void *data, size_t len, rb_err_t *err)
-{
-    char path[4096 + 512];
-    snprintf(path, sizeof path, "%s/%s", dir, name);
-    FILE *f = fopen(path, "wb");
-    if (!f)
-        return rb_err_set(err, RB_EIO, "%s: %s", path, strerror(errno));
-    int ok = fwrite(data, 1, len, f) == len;
-    ok &= fclose(f) == 0;
-    return ok ? 0 : rb_err_set(err, RB_EIO, "%s: write failed", path);
-}
-
-/* The scene from its bytes: extra files go into a private directory where
- * the loader finds them (an OBJ's mtllib), and only there. */
+/* The scene from its bytes. The loaders get the job's extra files from
+ * memory (an OBJ's mtllib, a map's materials table): nothing is written
+ * to disk and no name in a scene reaches the host's filesystem. */
 static scene_t *job__load(const job_input_t *in, rb_err_t *err)
 {
-    char dir[4096];
-    const char *tmp = getenv("TMPDIR");
-    snprintf(dir, sizeof dir, "%s/radbake-job.XXXXXX", tmp && *tmp ? tmp : "/tmp");
-    if (!mkdtemp(dir))
-        return rb_err_set(err, RB_EIO, "cannot create a temporary directory: %s", strerror(errno)), NULL;
     scene_t *s = scene_new();
     int rc = 0;
-    for (int i = 0; rc == 0 && i < in->nextra; i++) {
+    for (int i = 0; rc == 0 && i < in->nextra; i++)
         if (strchr(in->extra[i].name, '/') || in->extra[i].name[0] == '.' || !in->extra[i].name[0])
             rc = rb_err_set(err, RB_EINVAL, "extra file '%s': not a plain file name", in->extra[i].name);
-        else
-            rc = job__write_file(dir, in->extra[i].name, in->extra[i].data, in->extra[i].len, err);
-    }
     if (rc == 0) {
         if (in->format == JOB_FORMAT_OBJ) {
-            rc = obj_load_mem(s, in->scene, in->scene_len, in->scene_name, dir, err);
+            obj_files_t files = {.open = job__open_extra, .ud = (void *)in, .where = "among the job's files"};
+            rc = obj_load_mem(s, in->scene, in->scene_len, in->scene_name, &files, err);
         } else {
             /* A map's materials table is one of the extra files. A leak
              * trail has nowhere useful to go here: the client writes the
@@ -477,7 +454,6 @@ static scene_t *job__load(const job_input_t *in, rb_err_t *err)
         snprintf(msg, sizeof msg, "%s", err->msg);
         rb_err_set(err, rc, "%s: %s", in->scene_name, msg);
     }
-    job__rmdir(dir);
     if (rc != 0) {
         scene_free(s);
         return NULL;

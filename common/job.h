@@ -16,10 +16,12 @@
  *     rad_state_free(st);
  *     job_free(j);
  *
- * Nothing here touches sockets, SQL or protobuf; the scene bytes are
- * loaded through a private temporary directory (removed before
- * job_prepare returns), so an OBJ's mtllib finds its MTL among the extra
- * files and never anything else on the host.
+ * Nothing here touches sockets, SQL or protobuf, nor the filesystem on
+ * the way in: the scene is loaded from its bytes, and the files it refers
+ * to (an OBJ's mtllib, a map's materials table) are looked up by plain
+ * name among the extra files in memory. An mtllib naming a path ('/',
+ * "..") fails the job with file:line; one not among the extra files is
+ * skipped with a warning, as a missing MTL is on the command line.
  */
 #ifndef RB_JOB_H
 #define RB_JOB_H

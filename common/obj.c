@@ -14,7 +14,9 @@
  * Limits: files up to OBJ_MAX_FILE_BYTES, faces up to SCENE_MAX_POLY_VERTS
  * vertices, names up to SCENE_MAX_NAME - 1 bytes. Not supported: line
  * continuations with a trailing '\', names containing '#', mtllib file
- * names containing spaces, usemtl before the mtllib that defines it.
+ * names containing spaces, usemtl before the mtllib that defines it, and
+ * mtllib names that are not plain file names (obj.h): a subdirectory or a
+ * path elsewhere is refused, never followed.
  */
 #include "obj.h"
 
@@ -33,7 +35,7 @@ typedef struct obj__parser {
     rb_err_t *err;
     const char *name; /* file being parsed, for messages */
     int line;
-    const char *dir;  /* where mtllib files are, or NULL */
+    const obj_files_t *files; /* where mtllib files come from, or NULL */
     vec3_t *v;        /* vertex positions so far */
     int nv, cap_v;
     vec3_t *face;     /* scratch for one face */
@@ -41,7 +43,7 @@ typedef struct obj__parser {
     int material;     /* current material, -1 until the default is needed */
     char **missing;   /* usemtl names already warned about */
     int nmissing, cap_missing;
-    int warned_unknown, warned_nodir;
+    int warned_unknown, warned_nofiles;
 } obj__parser_t;
 
 /* ---- reading ------------------------------------------------------------ */
@@ -312,17 +314,22 @@ static int obj__mtl_line(obj__parser_t *P, char *p, void *ud)
     return 0; /* Ka, Ks, Ns, illum, maps, ...: not needed for radiosity */
 }
 
+/* The name MTL messages use: the library's name beside the OBJ's, so the
+ * CLI's say "dir/box.mtl:3:" as the OBJ's say "dir/box.obj:7:". */
+static void obj__mtl_display(const obj__parser_t *P, const char *file, char *out, size_t cap)
+{
+    const char *slash = strrchr(P->name, '/');
+    snprintf(out, cap, "%.*s%s", slash ? (int)(slash - P->name + 1) : 0, P->name, file);
+}
+
+/* file is a plain name (obj__mtllib checked it) and P->files is set. */
 static int obj__load_mtl(obj__parser_t *P, const char *file)
 {
-    char path[4096], *buf;
+    const void *data;
     size_t len;
-    int errnum;
     rb_err_t rerr;
-    if (file[0] == '/' || !P->dir)
-        snprintf(path, sizeof path, "%s", file);
-    else
-        snprintf(path, sizeof path, "%s/%s", P->dir, file);
-    int rc = obj__read_file(path, &buf, &len, &errnum, &rerr);
+    rerr.msg[0] = 0;
+    int rc = P->files->open(P->files->ud, file, &data, &len, &rerr);
     if (rc == RB_EIO) {
         /* A missing library is survivable: its materials fall back to the
          * default, each with its own warning at usemtl. */
@@ -331,6 +338,16 @@ static int obj__load_mtl(obj__parser_t *P, const char *file)
     }
     if (rc < 0)
         return rb_err_set(P->err, rc, "%s:%d: %s", P->name, P->line, rerr.msg);
+    char show[48];
+    if (len > OBJ_MAX_FILE_BYTES)
+        return obj__fail(P, RB_ELIMIT, "mtllib '%s': %zu bytes exceeds the limit of %zu bytes (1 GiB)",
+                         obj__show(show, sizeof show, file), len, OBJ_MAX_FILE_BYTES);
+    /* A copy: lines are cut in place, and the lookup's bytes are not ours. */
+    char *buf = rb_malloc(len + 1), path[4096];
+    if (len)
+        memcpy(buf, data, len);
+    buf[len] = 0;
+    obj__mtl_display(P, file, path, sizeof path);
     obj__parser_t M = *P;
     obj__mtl_t m;
     memset(&m, 0, sizeof m);
@@ -474,15 +491,27 @@ static int obj__usemtl(obj__parser_t *P, char *p)
     return 0;
 }
 
+/* A plain file name: what a job's extra files are called. Refusing '/'
+ * keeps out absolute paths and subdirectories, and a backslash (the other
+ * separator) with it; a leading '.' keeps out "..", "." and hidden files
+ * (a job's files never start with '.'). */
+static int obj__plain_name(const char *t)
+{
+    return t[0] && t[0] != '.' && !strchr(t, '/') && !strchr(t, '\\');
+}
+
 static int obj__mtllib(obj__parser_t *P, char *p)
 {
-    char *t;
+    char *t, b[48];
     int any = 0;
     while ((t = obj__token(&p))) {
         any = 1;
-        if (!P->dir) {
-            if (!P->warned_nodir++)
-                obj__warn(P, "mtllib ignored (no directory to look in):", t);
+        if (!obj__plain_name(t))
+            return obj__fail(P, RB_EPARSE, "mtllib '%s': not a plain file name %s", obj__show(b, sizeof b, t),
+                             P->files && P->files->where ? P->files->where : "(a scene names its files plainly)");
+        if (!P->files) {
+            if (!P->warned_nofiles++)
+                obj__warn(P, "mtllib ignored (no files to look in):", t);
             continue;
         }
         int rc = obj__load_mtl(P, t);
@@ -516,7 +545,7 @@ static int obj__line(obj__parser_t *P, char *p, void *ud)
 }
 
 /* Parse buf (len bytes, mutable, NUL at buf[len]) into s. */
-static int obj__parse(scene_t *s, char *buf, size_t len, const char *name, const char *dir,
+static int obj__parse(scene_t *s, char *buf, size_t len, const char *name, const obj_files_t *files,
                       rb_err_t *err)
 {
     obj__parser_t P;
@@ -524,7 +553,7 @@ static int obj__parse(scene_t *s, char *buf, size_t len, const char *name, const
     P.s = s;
     P.err = err;
     P.name = name ? name : "<obj>";
-    P.dir = dir;
+    P.files = files;
     P.material = -1;
     scene_set_name(s, P.name);
     int rc = obj__lines(&P, buf, len, obj__line, NULL);
@@ -536,7 +565,7 @@ static int obj__parse(scene_t *s, char *buf, size_t len, const char *name, const
     return rc;
 }
 
-int obj_load_mem(scene_t *s, const char *buf, size_t len, const char *name, const char *dir,
+int obj_load_mem(scene_t *s, const char *buf, size_t len, const char *name, const obj_files_t *files,
                  rb_err_t *err)
 {
     if (len > OBJ_MAX_FILE_BYTES)
@@ -547,28 +576,60 @@ int obj_load_mem(scene_t *s, const char *buf, size_t len, const char *name, cons
     if (len)
         memcpy(copy, buf, len);
     copy[len] = 0;
-    int rc = obj__parse(s, copy, len, name, dir, err);
+    int rc = obj__parse(s, copy, len, name, files, err);
     free(copy);
     return rc;
 }
 
+/* obj_load's lookup: plain names in the OBJ's directory. The buffers it
+ * reads are kept until the load returns (obj_files_t's contract). */
+typedef struct obj__dir {
+    char dir[4096];
+    char **bufs;
+    int n, cap;
+} obj__dir_t;
+
+static int obj__dir_open(void *ud, const char *name, const void **data, size_t *len, rb_err_t *err)
+{
+    obj__dir_t *d = ud;
+    char path[8192], *buf;
+    int errnum;
+    if ((size_t)snprintf(path, sizeof path, "%s/%s", d->dir, name) >= sizeof path)
+        return rb_err_set(err, RB_ELIMIT, "mtllib path longer than %zu bytes (limit)", sizeof path - 1);
+    int rc = obj__read_file(path, &buf, len, &errnum, err);
+    if (rc < 0)
+        return rc;
+    rb_grow(&d->bufs, &d->cap, d->n + 1, sizeof *d->bufs);
+    d->bufs[d->n++] = buf;
+    *data = buf;
+    return 0;
+}
+
 int obj_load(scene_t *s, const char *path, rb_err_t *err)
 {
-    char *buf, dir[4096];
+    char *buf;
     size_t len;
     int errnum;
     int rc = obj__read_file(path, &buf, &len, &errnum, err);
     if (rc < 0)
         return rc;
-    /* mtllib names are relative to the OBJ's own directory. */
+    /* mtllib names are plain names beside the OBJ: the same the service
+     * accepts, where the client packs exactly those files into the job. */
+    obj__dir_t d;
+    memset(&d, 0, sizeof d);
     const char *slash = strrchr(path, '/');
     if (!slash)
-        snprintf(dir, sizeof dir, ".");
+        snprintf(d.dir, sizeof d.dir, ".");
     else if (slash == path)
-        snprintf(dir, sizeof dir, "/");
+        snprintf(d.dir, sizeof d.dir, "/");
     else
-        snprintf(dir, sizeof dir, "%.*s", (int)(slash - path), path);
-    rc = obj__parse(s, buf, len, path, dir, err);
+        snprintf(d.dir, sizeof d.dir, "%.*s", (int)(slash - path), path);
+    obj_files_t files = {.open = obj__dir_open, .ud = &d,
+                         .where = "(an MTL must sit beside the OBJ: subdirectories and other paths are not followed)"};
+    rc = obj__parse(s, buf, len, path, &files, err);
+    for (int i = 0; i < d.n; i++)
+        free(d.bufs[i]);
+    free(d.bufs);
     free(buf);
     return rc;
 }

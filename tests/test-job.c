@@ -1,15 +1,20 @@
 /*
  * test-job.c - a job prepared from bytes: SHA-256 against the FIPS 180-4
  * examples, the byte forms of the input and the PVS (round trips, every
- * truncation and corruption refused), and a job prepared from bytes
- * matching one prepared from a PVS it packed.
+ * truncation and corruption refused), a job prepared from bytes
+ * matching one prepared from a PVS it packed, and a job's scene reading
+ * its referenced files from the job alone, never from the host.
  */
 #include "test.h"
 
 #include "job.h"
 #include "sha256.h"
 
+#include <dirent.h>
+#include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
 
 static void hex(const uint8_t *d, char *out)
 {
@@ -158,15 +163,145 @@ TEST(job_prepare_errors_name_the_scene)
     rb_err_t err;
     ASSERT(job_prepare(&in, NULL, 0, &err) == NULL);
     ASSERT(strstr(err.msg, "broken.obj:3"));
-    /* An mtllib is looked up among the extra files only. */
-    const char *withmtl = "mtllib /etc/passwd\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n";
-    in.scene = withmtl;
-    in.scene_len = strlen(withmtl);
-    job_t *j = job_prepare(&in, NULL, 0, &err);
-    if (j) {
-        ASSERT_EQ(j->scene->nmats >= 1, 1);
-        job_free(j);
+}
+
+/* ---- a job reads its files from memory ------------------------------------------ */
+
+static void write_text(const char *path, const char *text)
+{
+    FILE *f = fopen(path, "wb");
+    ASSERT(f);
+    ASSERT(fwrite(text, 1, strlen(text), f) == strlen(text));
+    ASSERT(fclose(f) == 0);
+}
+
+static int dir_is_empty(const char *path)
+{
+    DIR *d = opendir(path);
+    ASSERT(d);
+    struct dirent *e;
+    int n = 0;
+    while ((e = readdir(d)) != NULL)
+        n += strcmp(e->d_name, ".") != 0 && strcmp(e->d_name, "..") != 0;
+    closedir(d);
+    return n == 0;
+}
+
+/* A one-room scene whose first line is `first` (an mtllib), the rest using
+ * the material "evil": a box, so that it prepares when it loads. */
+static char *room_obj(const char *first, size_t *len)
+{
+    static const char body[] = "usemtl evil\n"
+                               "v 0 0 0\nv 2 0 0\nv 2 2 0\nv 0 2 0\nv 0 0 2\nv 2 0 2\nv 2 2 2\nv 0 2 2\n"
+                               "f 1 2 3 4\nf 5 8 7 6\nf 1 5 6 2\nf 2 6 7 3\nf 3 7 8 4\nf 4 8 5 1\n";
+    char *p = malloc(strlen(first) + sizeof body + 2);
+    ASSERT(p);
+    *len = (size_t)sprintf(p, "%s\n%s", first, body);
+    return p;
+}
+
+/* An OBJ that names a file on the host, by absolute path or by climbing
+ * out with "..", fails with its file:line, and the host file's material
+ * is not applied. The old loader wrote the job's files into
+ * $TMPDIR/radbake-job.XXXXXX and opened mtllib relative to it, so both
+ * references reached $TMPDIR/evil.mtl. */
+TEST(job_mtllib_outside_the_job_is_refused)
+{
+    char host[1024], first[1200];
+    snprintf(host, sizeof host, "%s/evil.mtl", test_tmpdir());
+    write_text(host, "newmtl evil\nKd 0.9 0.1 0.1\nKe 5 5 5\n");
+    ASSERT_EQ(setenv("TMPDIR", test_tmpdir(), 1), 0);
+    static const char good_mtl[] = "newmtl evil\nKd 0.2 0.2 0.2\n";
+    job_file_t ex = {"room.mtl", good_mtl, strlen(good_mtl)};
+    const char *refs[] = {host, "../evil.mtl", "sub/evil.mtl", "./evil.mtl", ".evil.mtl", "..\\evil.mtl"};
+    for (size_t i = 0; i < RB_COUNTOF(refs); i++) {
+        /* The host reference first: in the old loader its "evil" won. */
+        snprintf(first, sizeof first, "mtllib %s room.mtl", refs[i]);
+        size_t len;
+        char *obj = room_obj(first, &len);
+        job_input_t in = {.scene = obj, .scene_len = len, .scene_name = "box.obj", .format = JOB_FORMAT_OBJ,
+                          .extra = &ex, .nextra = 1, .patch_size = 0.5, .trace = TRACE_BSP, .threads = 1};
+        rb_err_t err = {{0}};
+        job_t *j = job_prepare(&in, NULL, 0, &err);
+        if (j) {
+            int m = scene_find_material(j->scene, "evil");
+            fprintf(stderr, "mtllib %s: loaded (evil Ke %g)\n", refs[i], m >= 0 ? j->scene->mats[m].ke.x : -1.0);
+            for (int k = 0; m >= 0 && k < j->scene->npolys; k++)
+                ASSERT(j->scene->mats[j->scene->polys[k].material].ke.x == 0); /* not the host's */
+            job_free(j);
+        }
+        ASSERT(j == NULL);
+        char want[1200];
+        snprintf(want, sizeof want, "box.obj:1: mtllib '%s': not a plain file name among the job's files", refs[i]);
+        if (!strstr(err.msg, want))
+            fprintf(stderr, "got '%s'\nwant '%s'\n", err.msg, want);
+        ASSERT(strstr(err.msg, want));
+        free(obj);
     }
+
+    /* A plain name that is not among the job's files is skipped with a
+     * warning, as a missing MTL is on the command line, even though a file
+     * of that name sits in the working directory. */
+    char cwd[4096];
+    ASSERT(getcwd(cwd, sizeof cwd));
+    ASSERT(chdir(test_tmpdir()) == 0);
+    size_t len;
+    char *obj = room_obj("mtllib evil.mtl", &len);
+    job_input_t in = {.scene = obj, .scene_len = len, .scene_name = "box.obj", .format = JOB_FORMAT_OBJ,
+                      .patch_size = 0.5, .trace = TRACE_BSP, .threads = 1};
+    rb_err_t err;
+    job_t *j = job_prepare(&in, NULL, 0, &err);
+    ASSERT(chdir(cwd) == 0);
+    ASSERT(j);
+    ASSERT(scene_find_material(j->scene, "evil") < 0);
+    int warned = 0;
+    for (int i = 0; i < j->scene->nwarnings; i++)
+        warned |= strstr(j->scene->warnings[i], "box.obj:1: material library skipped") &&
+                  strstr(j->scene->warnings[i], "'evil.mtl' is not among the job's files");
+    ASSERT(warned);
+    job_free(j);
+    free(obj);
+
+    /* The job's own MTL, by its plain name, is applied. */
+    obj = room_obj("mtllib room.mtl", &len);
+    in.scene = obj;
+    in.scene_len = len;
+    in.extra = &ex;
+    in.nextra = 1;
+    j = job_prepare(&in, NULL, 0, &err);
+    ASSERT(j);
+    int m = scene_find_material(j->scene, "evil");
+    ASSERT(m >= 0 && j->scene->mats[m].kd.x == 0.2 && j->scene->mats[m].ke.x == 0);
+    job_free(j);
+    free(obj);
+}
+
+/* Preparing a job writes nothing: it works with $TMPDIR missing or
+ * read-only, and leaves an empty one empty. */
+TEST(job_prepare_writes_no_files)
+{
+    char tmp[1024], gone[1200];
+    snprintf(tmp, sizeof tmp, "%s/tmp", test_tmpdir());
+    ASSERT(mkdir(tmp, 0755) == 0);
+    snprintf(gone, sizeof gone, "%s/none", tmp);
+    cornell_t c;
+    cornell_input(&c);
+    c.in.threads = 1;
+    const char *tmpdirs[] = {gone, tmp};
+    for (size_t i = 0; i < RB_COUNTOF(tmpdirs); i++) {
+        ASSERT_EQ(setenv("TMPDIR", tmpdirs[i], 1), 0);
+        ASSERT(chmod(tmp, i == 0 ? 0755 : 0555) == 0); /* root can still write: the emptiness check stays */
+        rb_err_t err = {{0}};
+        job_t *j = job_prepare(&c.in, NULL, 0, &err);
+        if (!j)
+            fprintf(stderr, "TMPDIR=%s: %s\n", tmpdirs[i], err.msg);
+        ASSERT(j);
+        ASSERT(scene_find_material(j->scene, "light") >= 0); /* the MTL came from the extra file */
+        job_free(j);
+        ASSERT(dir_is_empty(tmp));
+    }
+    ASSERT(chmod(tmp, 0755) == 0);
+    cornell_free(&c);
 }
 
 TEST(job_outputs_are_complete)

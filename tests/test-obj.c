@@ -240,22 +240,20 @@ TEST(obj_limits)
 
 /* ---- materials ------------------------------------------------------------------ */
 
-/* tmp/sub/scene.obj using tmp/sub/a.mtl and tmp/sub/lib/b.mtl. */
+/* tmp/sub/scene.obj using tmp/sub/a.mtl and tmp/sub/b.mtl. */
 static void t_write_material_scene(char *dir, size_t cap)
 {
     char path[2048];
     snprintf(dir, cap, "%s/sub", test_tmpdir());
     ASSERT(mkdir(dir, 0755) == 0);
-    snprintf(path, sizeof path, "%s/lib", dir);
-    ASSERT(mkdir(path, 0755) == 0);
     snprintf(path, sizeof path, "%s/a.mtl", dir);
     t_write(path, "# comment\nnewmtl red\n  Ns 10\n  Ka 0.63 0.065 0.05 # Red\n"
                   "  Kd 0.63 0.065 0.05 # also red\n  Ke 0 0 0\n\nnewmtl lamp\nKd 0.78 0.78 0.78\r\n"
                   "Ke 17 12 4\r\nillum 2\n");
-    snprintf(path, sizeof path, "%s/lib/b.mtl", dir);
+    snprintf(path, sizeof path, "%s/b.mtl", dir);
     t_write(path, "newmtl white\nKd 1 1 1\n");
     snprintf(path, sizeof path, "%s/scene.obj", dir);
-    t_write(path, "mtllib a.mtl lib/b.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\n"
+    t_write(path, "mtllib a.mtl b.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\n"
                   "f 1 2 3\nusemtl red\nf 1 2 3\nusemtl lamp\nf 1 2 3\nusemtl white\nf 1 2 3\n");
 }
 
@@ -306,6 +304,111 @@ TEST(obj_mtllib_relative_to_obj)
     ASSERT(chdir(cwd) == 0);
 }
 
+/* The CLI's loader follows the service: an mtllib is a plain name beside
+ * the OBJ. A subdirectory, a parent or an absolute path is an error naming
+ * the line, though the file exists (and would have been read before). */
+TEST(obj_mtllib_plain_names_only)
+{
+    char dir[1024], path[2048], abs[2048], text[4200];
+    snprintf(dir, sizeof dir, "%s/sub", test_tmpdir());
+    ASSERT(mkdir(dir, 0755) == 0);
+    snprintf(path, sizeof path, "%s/lib", dir);
+    ASSERT(mkdir(path, 0755) == 0);
+    snprintf(path, sizeof path, "%s/lib/b.mtl", dir);
+    t_write(path, "newmtl red\nKd 1 0 0\n");
+    snprintf(abs, sizeof abs, "%s/up.mtl", test_tmpdir());
+    t_write(abs, "newmtl red\nKd 1 0 0\n");
+    const char *refs[] = {"lib/b.mtl", "../up.mtl", abs, "./up.mtl", "..", ".hidden.mtl"};
+    for (size_t i = 0; i < RB_COUNTOF(refs); i++) {
+        snprintf(path, sizeof path, "%s/scene.obj", dir);
+        snprintf(text, sizeof text, "v 0 0 0\nmtllib %s\nusemtl red\nf 1 1 1\n", refs[i]);
+        t_write(path, text);
+        scene_t *s = scene_new();
+        rb_err_t err;
+        ASSERT_EQ(obj_load(s, path, &err), RB_EPARSE);
+        char want[2200];
+        snprintf(want, sizeof want, "scene.obj:2: mtllib '%s': not a plain file name (an MTL must sit beside the OBJ",
+                 refs[i]);
+        if (!strstr(err.msg, want))
+            fprintf(stderr, "got '%s'\nwant '%s'\n", err.msg, want);
+        ASSERT(strstr(err.msg, want));
+        ASSERT(scene_find_material(s, "red") < 0);
+        scene_free(s);
+    }
+    /* From memory too, with no files at all: the name is refused first. */
+    rb_err_t err;
+    scene_t *s = t_load_mem("mtllib /etc/x.mtl\n", RB_EPARSE, &err);
+    ASSERT(strstr(err.msg, "t.obj:1: mtllib '/etc/x.mtl': not a plain file name"));
+    scene_free(s);
+}
+
+/* A lookup over a table of files, counting what it is asked for. */
+typedef struct t_files {
+    const char *name[4], *data[4];
+    int n;
+    int asked;
+    char last[64];
+    int fail_with; /* nonzero: return this for every name */
+} t_files_t;
+
+static int t_files_open(void *ud, const char *name, const void **data, size_t *len, rb_err_t *err)
+{
+    t_files_t *t = ud;
+    t->asked++;
+    snprintf(t->last, sizeof t->last, "%s", name);
+    if (t->fail_with)
+        return rb_err_set(err, t->fail_with, "lookup says no to '%s'", name);
+    for (int i = 0; i < t->n; i++)
+        if (!strcmp(t->name[i], name)) {
+            *data = t->data[i];
+            *len = strlen(t->data[i]);
+            return 0;
+        }
+    return rb_err_set(err, RB_EIO, "'%s' is not here", name);
+}
+
+TEST(obj_load_mem_files_lookup)
+{
+    t_files_t t = {.name = {"a.mtl", "bad.mtl"},
+                   .data = {"newmtl red\nKd 0.63 0.065 0.05\nnewmtl lamp\nKe 17 12 4\n", "newmtl x\nKd 1 2\n"},
+                   .n = 2};
+    obj_files_t files = {.open = t_files_open, .ud = &t, .where = "in the table"};
+    const char *text = "mtllib a.mtl gone.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl lamp\nf 1 2 3\n";
+    scene_t *s = scene_new();
+    rb_err_t err;
+    ASSERT_EQ(obj_load_mem(s, text, strlen(text), "dir/t.obj", &files, &err), 0);
+    ASSERT_EQ(t.asked, 2);
+    int lamp = scene_find_material(s, "lamp"), red = scene_find_material(s, "red");
+    ASSERT(lamp >= 0 && red >= 0);
+    ASSERT(s->mats[lamp].ke.x == 17 && s->mats[red].kd.y == 0.065);
+    ASSERT_EQ(s->polys[0].material, lamp);
+    /* The missing one is a warning carrying the lookup's message. */
+    ASSERT(t_has_warning(s, "dir/t.obj:1: material library skipped: 'gone.mtl' is not here"));
+    scene_free(s);
+
+    /* An MTL's errors are named beside the OBJ. */
+    s = scene_new();
+    ASSERT_EQ(obj_load_mem(s, "mtllib bad.mtl\n", 15, "dir/t.obj", &files, &err), RB_EPARSE);
+    ASSERT(strstr(err.msg, "dir/bad.mtl:2: Kd needs 3 numbers"));
+    scene_free(s);
+
+    /* A refused name never reaches the lookup; the message uses where. */
+    t.asked = 0;
+    s = scene_new();
+    ASSERT_EQ(obj_load_mem(s, "mtllib a.mtl ../a.mtl\n", 22, "t.obj", &files, &err), RB_EPARSE);
+    ASSERT(strstr(err.msg, "t.obj:1: mtllib '../a.mtl': not a plain file name in the table"));
+    ASSERT_EQ(t.asked, 1);
+    ASSERT(!strcmp(t.last, "a.mtl"));
+    scene_free(s);
+
+    /* A lookup failure other than RB_EIO fails the load, at the line. */
+    t.fail_with = RB_ELIMIT;
+    s = scene_new();
+    ASSERT_EQ(obj_load_mem(s, "\nmtllib a.mtl\n", 14, "t.obj", &files, &err), RB_ELIMIT);
+    ASSERT(strstr(err.msg, "t.obj:2: lookup says no to 'a.mtl'"));
+    scene_free(s);
+}
+
 TEST(obj_missing_materials_default)
 {
     char path[1024];
@@ -328,7 +431,7 @@ TEST(obj_missing_materials_default)
     ASSERT(!t_has_warning(s, "m.obj:8:"));
     scene_free(s);
 
-    /* From memory without a directory, mtllib is skipped with a warning. */
+    /* From memory without files, mtllib is skipped with a warning. */
     s = t_load_mem("mtllib x.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 0, NULL);
     ASSERT(t_has_warning(s, "t.obj:1: mtllib ignored"));
     scene_free(s);
