@@ -6,7 +6,12 @@
  * pipeline that prepares, solves and writes a job is bake.h's:
  * bake_open_job(&in, ...) takes a job_input_t.
  *
- * Nothing here touches sockets, SQL or protobuf.
+ * Nothing here touches sockets, SQL or protobuf, nor the filesystem on
+ * the way in: the scene is loaded from its bytes, and the files it refers
+ * to (an OBJ's mtllib, a map's materials table) are looked up by plain
+ * name among the extra files in memory. An mtllib naming a path ('/',
+ * "..") fails the job with file:line; one not among the extra files is
+ * skipped with a warning, as a missing MTL is on the command line.
  */
 #ifndef RB_JOB_H
 #define RB_JOB_H
