@@ -21,6 +21,7 @@
 #include "rad.h"
 #include "scene.h"
 #include "test.h"
+#include "testbake.h"
 
 #include "preview.h"
 #include "trace.h"
@@ -470,19 +471,9 @@ static void t_bake_rooms(const char *text, int entities, double *max_b, double *
         ASSERT(!strcmp(info.left[0].classname, "func_door"));
     map_info_free(&info);
     ASSERT_EQ(scene_finish(s, &err), 0);
-    bsp_t *b = bsp_build(s, NULL, &err);
-    ASSERT(b);
-    portal_set_t *po = portal_build(b, &err);
-    ASSERT(po);
-    pvs_opts_t pvo = {.threads = 2};
-    pvs_t *pvs = pvs_build(b, po, &pvo, &err);
-    ASSERT(pvs);
-    patch_set_t *ps = patch_build(b, 32, &err);
-    ASSERT(ps);
-    tracer_t *t = trace_new(s, b, trace_default_backend(), &err);
-    ASSERT(t);
-    rad_scene_t *rs = rad_prepare(s, b, pvs, ps, t, &err);
-    ASSERT(rs);
+    bake_t *k = test_bake(s, 32, 1, BAKE_READY);
+    const patch_set_t *ps = k->patches;
+    const rad_scene_t *rs = k->rs;
     rad_state_t *st = rad_state_new(rs);
     rad_opts_t ro = rad_opts_default();
     ro.threshold = 1e-2;
@@ -498,13 +489,7 @@ static void t_bake_rooms(const char *text, int entities, double *max_b, double *
             *min_a = fmin(*min_a, m);
     }
     rad_state_free(st);
-    rad_scene_free(rs);
-    trace_free(t);
-    patch_free(ps);
-    pvs_free(pvs);
-    portal_free(po);
-    bsp_free(b);
-    scene_free(s);
+    bake_free(k); /* and s */
 }
 
 TEST(map_closed_door_leaves_the_other_room_dark)
@@ -623,11 +608,9 @@ TEST(map_falloff_over_a_plane)
         ASSERT_EQ(scene_add_light_full(s, &L), 0);
         rb_err_t err;
         ASSERT_EQ(scene_finish(s, &err), 0);
-        bsp_t *b = bsp_build(s, NULL, &err);
-        patch_set_t *ps = patch_build(b, 0.25, &err);
-        tracer_t *t = trace_new(s, b, trace_default_backend(), &err);
-        rad_scene_t *rs = rad_prepare(s, b, NULL, ps, t, &err);
-        ASSERT(rs);
+        bake_t *k = test_bake(s, 0.25, 0, BAKE_READY);
+        const patch_set_t *ps = k->patches;
+        const rad_scene_t *rs = k->rs;
         rad_state_t *st = rad_state_new(rs);
         rad_opts_t o = rad_opts_default();
         o.no_pvs = 1;
@@ -664,11 +647,7 @@ TEST(map_falloff_over_a_plane)
         ASSERT(lit > 150);
         ASSERT(fo == 1 || fo == 4 ? dark > 100 : dark == 0);
         rad_state_free(st);
-        rad_scene_free(rs);
-        trace_free(t);
-        patch_free(ps);
-        bsp_free(b);
-        scene_free(s);
+        bake_free(k); /* and s */
     }
 }
 
@@ -911,11 +890,9 @@ TEST(map_sun_through_the_sky)
     ASSERT_EQ(scene_add_light_full(s, &L), 0);
     rb_err_t err;
     ASSERT_EQ(scene_finish(s, &err), 0);
-    bsp_t *b = bsp_build(s, NULL, &err);
-    patch_set_t *ps = patch_build(b, 0.25, &err);
-    tracer_t *t = trace_new(s, b, trace_default_backend(), &err);
-    rad_scene_t *rs = rad_prepare(s, b, NULL, ps, t, &err);
-    ASSERT(rs);
+    bake_t *bk = test_bake(s, 0.25, 0, BAKE_READY);
+    const patch_set_t *ps = bk->patches;
+    const rad_scene_t *rs = bk->rs;
     rad_state_t *st = rad_state_new(rs);
     rad_opts_t o = rad_opts_default();
     o.no_pvs = 1;
@@ -939,11 +916,7 @@ TEST(map_sun_through_the_sky)
     }
     ASSERT(lit > 100 && dark > 300);
     rad_state_free(st);
-    rad_scene_free(rs);
-    trace_free(t);
-    patch_free(ps);
-    bsp_free(b);
-    scene_free(s);
+    bake_free(bk); /* and s */
 
     /* From a map: worldspawn's _sunlight and a "_sun" light entity. */
     const char *path = test_path("scenes/quake/q1_sunlight.map");
@@ -975,14 +948,8 @@ TEST(map_real_level_closed_energy)
     ASSERT_EQ(s->nlights, 1);
     ASSERT_EQ(s->lights[0].falloff, SCENE_FALLOFF_INVERSE_SQUARE);
     ASSERT_NEAR(s->lights[0].intensity.x, 128 * M_PI * 300, 1e-6);
-    bsp_t *b = bsp_build(s, NULL, &err);
-    portal_set_t *po = portal_build(b, &err);
-    pvs_opts_t pvo = {.threads = 2};
-    pvs_t *pvs = pvs_build(b, po, &pvo, &err);
-    patch_set_t *ps = patch_build(b, 2 * patch_default_size(s), &err);
-    tracer_t *t = trace_new(s, b, trace_default_backend(), &err);
-    rad_scene_t *rs = rad_prepare(s, b, pvs, ps, t, &err);
-    ASSERT(rs);
+    bake_t *k = test_bake(s, 2 * patch_default_size(s), 1, BAKE_READY);
+    const rad_scene_t *rs = k->rs;
     rad_state_t *st = rad_state_new(rs);
     rad_opts_t o = rad_opts_default();
     o.threshold = 1e-2;
@@ -990,13 +957,7 @@ TEST(map_real_level_closed_energy)
     ASSERT(fabs(st->escaped.x) < 0.01 * st->emitted.x);
     ASSERT_NEAR(st->emitted.x, 4 * M_PI * 128 * M_PI * 300, 1e-3);
     rad_state_free(st);
-    rad_scene_free(rs);
-    trace_free(t);
-    patch_free(ps);
-    pvs_free(pvs);
-    portal_free(po);
-    bsp_free(b);
-    scene_free(s);
+    bake_free(k); /* and s */
 }
 
 TEST(map_flood_passes_through_water)

@@ -22,6 +22,7 @@
 #include "pvs.h"
 #include "rad.h"
 #include "test.h"
+#include "testbake.h"
 #include "trace.h"
 
 #include <stdint.h>
@@ -468,19 +469,10 @@ TEST(pathtrace_cornell_vs_radiosity)
 
     /* The radiosity bake, as radbake bake runs it. */
     double t0 = rb_now();
-    bsp_t *b = bsp_build(s, NULL, &err);
-    ASSERT(b);
-    portal_set_t *po = portal_build(b, &err);
-    ASSERT(po);
-    pvs_opts_t pvo = {.threads = 0};
-    pvs_t *pvs = pvs_build(b, po, &pvo, &err);
-    ASSERT(pvs);
-    patch_set_t *ps = patch_build(b, CORNELL_PATCH, &err);
-    ASSERT(ps);
-    tracer_t *rt = trace_new(s, b, trace_default_backend(), &err);
-    ASSERT(rt);
-    rad_scene_t *rs = rad_prepare(s, b, pvs, ps, rt, &err);
-    ASSERT(rs);
+    bake_t *k = test_bake(s, CORNELL_PATCH, 1, BAKE_READY);
+    const bsp_t *b = k->bsp;
+    const patch_set_t *ps = k->patches;
+    const rad_scene_t *rs = k->rs;
     rad_state_t *st = rad_state_new(rs);
     rad_opts_t ro = rad_opts_default();
     ro.threshold = 1e-4;
@@ -548,11 +540,5 @@ TEST(pathtrace_cornell_vs_radiosity)
     free(rad);
     free(group);
     rad_state_free(st);
-    rad_scene_free(rs);
-    trace_free(rt);
-    patch_free(ps);
-    pvs_free(pvs);
-    portal_free(po);
-    bsp_free(b);
-    scene_free(s);
+    bake_free(k); /* and s */
 }
