@@ -199,6 +199,10 @@ int cmd_bake(int argc, char **argv)
     o.trace = trace_default_backend();
     o.lights = calloc(BAKE_MAX_LIGHTS, sizeof *o.lights);
     int rc = bake_parse_opts(BAKE_CMD_BAKE, argc, argv, &o);
+    if (rc == CLI_HELP_SHOWN) {
+        free(o.lights);
+        return 0;
+    }
     if (rc != 0) {
         bake_usage(BAKE_CMD_BAKE, stderr);
         free(o.lights);

@@ -46,8 +46,8 @@ typedef struct bake_opts {
 enum { BAKE_CMD_BAKE = 0, BAKE_CMD_SUBMIT = 1 };
 
 /* Parse argv (argv[0] is the command) into *o for cmd. Returns 0, or
- * prints the problem and returns -1 (usage error). --help prints the
- * usage and exits 0. */
+ * prints the problem and returns -1 (usage error), or CLI_HELP_SHOWN
+ * after --help printed the usage to stdout (the command returns 0). */
 int bake_parse_opts(int cmd, int argc, char **argv, bake_opts_t *o);
 void bake_usage(int cmd, FILE *f);
 

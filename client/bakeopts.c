@@ -243,7 +243,7 @@ int bake_parse_opts(int cmd, int argc, char **argv, bake_opts_t *o)
         case O_HELP:
         case 'h':
             bake_usage(cmd, stdout);
-            exit(0);
+            return CLI_HELP_SHOWN;
         default:
             fprintf(stderr, "radbake %s: unknown or incomplete option '%s'\n", name, argv[optind - 1]);
             return -1;

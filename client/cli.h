@@ -17,6 +17,11 @@
 #define CLI_EXIT_FAIL 1
 #define CLI_EXIT_USAGE 2
 
+/* What an option parser returns after printing --help to stdout: not an
+ * error, but nothing more to do; the command returns 0. Parsers never
+ * exit (only main() does). */
+#define CLI_HELP_SHOWN 1
+
 int cmd_inspect(int argc, char **argv);
 
 /* Load the scene at path (by extension: .obj, .map) and add the lights given as

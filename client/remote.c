@@ -316,6 +316,8 @@ static int remote__parse_job(const char *s, uint64_t *out)
     return 0;
 }
 
+/* Returns 0, CLI_HELP_SHOWN after --help (printed to stdout), or -1 after
+ * printing a usage error. */
 static int remote__parse(const char *cmd, int flags, int argc, char **argv, remote_args_t *a)
 {
     enum { O_SERVER = 256, O_TOKEN, O_JSON, O_THR, O_MAXIT, O_WAIT, O_FILE, O_QUIET, O_HELP };
@@ -359,7 +361,7 @@ static int remote__parse(const char *cmd, int flags, int argc, char **argv, remo
         case O_HELP:
         case 'h':
             remote__usage(cmd, flags, stdout);
-            exit(0);
+            return CLI_HELP_SHOWN;
         default:
             ok = 0;
         }
@@ -389,7 +391,10 @@ static int remote__parse(const char *cmd, int flags, int argc, char **argv, remo
 static int remote__job_cmd(const char *cmd, wire_type_t type, int flags, int argc, char **argv)
 {
     remote_args_t a;
-    if (remote__parse(cmd, flags, argc, argv, &a) != 0) {
+    int prc = remote__parse(cmd, flags, argc, argv, &a);
+    if (prc == CLI_HELP_SHOWN)
+        return 0;
+    if (prc != 0) {
         remote__usage(cmd, flags, stderr);
         return CLI_EXIT_USAGE;
     }
@@ -420,7 +425,10 @@ static int remote__job_cmd(const char *cmd, wire_type_t type, int flags, int arg
 static int remote__list(int argc, char **argv, const char *cmd)
 {
     remote_args_t a;
-    if (remote__parse(cmd, RA_JSON, argc, argv, &a) != 0) {
+    int prc = remote__parse(cmd, RA_JSON, argc, argv, &a);
+    if (prc == CLI_HELP_SHOWN)
+        return 0;
+    if (prc != 0) {
         remote__usage(cmd, RA_JSON, stderr);
         return CLI_EXIT_USAGE;
     }
@@ -499,7 +507,10 @@ int cmd_resume(int argc, char **argv)
 int cmd_workers(int argc, char **argv)
 {
     remote_args_t a;
-    if (remote__parse("workers", RA_JSON, argc, argv, &a) != 0) {
+    int prc = remote__parse("workers", RA_JSON, argc, argv, &a);
+    if (prc == CLI_HELP_SHOWN)
+        return 0;
+    if (prc != 0) {
         remote__usage("workers", RA_JSON, stderr);
         return CLI_EXIT_USAGE;
     }
@@ -549,7 +560,10 @@ int cmd_workers(int argc, char **argv)
 int cmd_watch(int argc, char **argv)
 {
     remote_args_t a;
-    if (remote__parse("watch", RA_JOB, argc, argv, &a) != 0) {
+    int prc = remote__parse("watch", RA_JOB, argc, argv, &a);
+    if (prc == CLI_HELP_SHOWN)
+        return 0;
+    if (prc != 0) {
         remote__usage("watch", RA_JOB, stderr);
         return CLI_EXIT_USAGE;
     }
@@ -580,7 +594,10 @@ static int remote__mkdir(const char *dir)
 int cmd_fetch(int argc, char **argv)
 {
     remote_args_t a;
-    if (remote__parse("fetch", RA_JOB | RA_OUT | RA_FILE, argc, argv, &a) != 0) {
+    int prc = remote__parse("fetch", RA_JOB | RA_OUT | RA_FILE, argc, argv, &a);
+    if (prc == CLI_HELP_SHOWN)
+        return 0;
+    if (prc != 0) {
         remote__usage("fetch", RA_JOB | RA_OUT | RA_FILE, stderr);
         return CLI_EXIT_USAGE;
     }
@@ -597,7 +614,10 @@ int cmd_fetch(int argc, char **argv)
 int cmd_preview(int argc, char **argv)
 {
     remote_args_t a;
-    if (remote__parse("preview", RA_JOB | RA_OUT, argc, argv, &a) != 0) {
+    int prc = remote__parse("preview", RA_JOB | RA_OUT, argc, argv, &a);
+    if (prc == CLI_HELP_SHOWN)
+        return 0;
+    if (prc != 0) {
         remote__usage("preview", RA_JOB | RA_OUT, stderr);
         return CLI_EXIT_USAGE;
     }
@@ -617,7 +637,12 @@ int cmd_submit(int argc, char **argv)
     memset(&o, 0, sizeof o);
     o.rad = rad_opts_default();
     o.lights = calloc(BAKE_MAX_LIGHTS, sizeof *o.lights);
-    if (bake_parse_opts(BAKE_CMD_SUBMIT, argc, argv, &o) != 0) {
+    int prc = bake_parse_opts(BAKE_CMD_SUBMIT, argc, argv, &o);
+    if (prc == CLI_HELP_SHOWN) {
+        free(o.lights);
+        return 0;
+    }
+    if (prc != 0) {
         bake_usage(BAKE_CMD_SUBMIT, stderr);
         free(o.lights);
         return CLI_EXIT_USAGE;

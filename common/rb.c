@@ -14,6 +14,7 @@
 int rb_err_set(rb_err_t *err, int code, const char *fmt, ...)
 {
     if (err) {
+        err->code = code;
         va_list ap;
         va_start(ap, fmt);
         vsnprintf(err->msg, sizeof err->msg, fmt, ap);

@@ -25,12 +25,20 @@ enum {
     RB_ECONN = -8     /* a connection could not be made, or closed */
 };
 
+/* What failed and why. code is the RB_E* code rb_err_set was given, so a
+ * constructor that returns NULL (job_prepare, store_open, ...) still tells
+ * its caller which failure it was: read err->code instead of guessing one.
+ * A zeroed rb_err_t ({0}) is "no error" (code RB_OK, empty message). */
 typedef struct rb_err {
-    char msg[256];
+    struct {           /* one anonymous member that starts with a scalar, so */
+        int code;      /* both `rb_err_t e = {{0}}` (the codebase's idiom) and */
+        char msg[256]; /* `= {0}` zero it without a -Wextra warning */
+    };
 } rb_err_t;
 
-/* Format a message into err (may be NULL). Always returns `code`, so that
- * `return rb_err_set(err, RB_EPARSE, "%s:%d: ...", ...)` reads naturally. */
+/* Store code and format a message into err (may be NULL). Always returns
+ * `code`, so that `return rb_err_set(err, RB_EPARSE, "%s:%d: ...", ...)`
+ * reads naturally. */
 int rb_err_set(rb_err_t *err, int code, const char *fmt, ...)
     __attribute__((format(printf, 3, 4)));
 

@@ -523,7 +523,6 @@ static void write_sweep(chart_t *ch)
 static void usage(void)
 {
     fprintf(stderr, "usage: radbake-chart [--quick] [--out DIR] [--src DIR] [--threads N] [--scene NAME]\n");
-    exit(2);
 }
 
 int main(int argc, char **argv)
@@ -542,8 +541,10 @@ int main(int argc, char **argv)
             ch.threads = atoi(argv[++i]);
         else if (!strcmp(argv[i], "--scene") && i + 1 < argc)
             ch.only = argv[++i];
-        else
+        else {
             usage();
+            return 2;
+        }
     }
     char path[4096];
     snprintf(path, sizeof path, "%s/ref", ch.out);

@@ -525,9 +525,9 @@ int worker_run(worker_t *w)
         int rc;
         wire_conn_t *c = wire_conn_open(&o, &err);
         if (!c) {
-            /* the reason is in err; wire_conn_open has no code out, so
-             * classify by what it says */
-            rc = strstr(err.msg, "cannot connect") ? RB_ECONN : RB_EINVAL;
+            /* err.code says which failure: RB_ECONN (unreachable),
+             * RB_ETIMEOUT, RB_EINVAL (refused, bad token), ... */
+            rc = err.code < 0 ? err.code : RB_EINVAL;
             if (strcmp(err.msg, prev) != 0 || !w->reconnect)
                 wlog(w, 1, "%s%s", err.msg, w->reconnect ? " (retrying)" : "");
             else
