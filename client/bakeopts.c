@@ -459,20 +459,13 @@ void bake_submit_msg(const bake_opts_t *o, const bake_scene_file_t *f, scene_lig
     s->lights = lights;
     s->nlights = o->nlights;
     wire_params_t *p = &s->params;
-    p->ff = o->rad.ff;
-    p->vis_rays = o->rad.vis_rays;
-    p->shooters_per_leaf = o->rad.shooters_per_leaf;
-    p->max_iterations = o->rad.max_iterations;
-    p->threshold = o->rad.threshold;
-    p->clamp = o->rad.clamp;
-    p->no_pvs = o->rad.no_pvs;
-    p->seed = o->rad.seed;
+    wire_params_from_rad_opts(p, &o->rad);
     p->patch_size = o->patch_size;
     p->luxel_size = o->luxel_size;
     memcpy(p->materials, f->materials, sizeof p->materials);
     p->entities = o->entities;
     p->allow_leak = o->allow_leak;
-    p->trace = o->has_trace ? 1 + (int)o->trace : 0;
+    p->trace = o->has_trace ? wire_trace_code(o->trace) : 0;
     p->exposure = o->exposure;
     p->has_camera = o->has_camera;
     if (o->has_camera) {

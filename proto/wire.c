@@ -256,8 +256,7 @@ static int wire__params_in(const Radbake__BakeParams *p, wire_params_t *o, const
         (rc = wire__int_in(p->shooters_per_leaf, &o->shooters_per_leaf, msg, "params.shooters_per_leaf", err)) ||
         (rc = wire__int_in(p->max_iterations, &o->max_iterations, msg, "params.max_iterations", err)))
         return rc;
-    if (o->shooters_per_leaf == 0)
-        o->shooters_per_leaf = RAD_SHOOTERS_AUTO;
+    o->shooters_per_leaf = wire_shooters_to_rad(o->shooters_per_leaf);
     if ((rc = wire__str_in(o->materials, sizeof o->materials, p->materials, msg, "params.materials", err)))
         return rc;
     o->entities = p->entities ? 1 : 0;
@@ -619,7 +618,7 @@ static void wire__params_out(const wire_params_t *p, Radbake__BakeParams *o)
     radbake__bake_params__init(o);
     o->form_factor = (Radbake__BakeParams__FormFactor)p->ff;
     o->vis_rays = (uint32_t)p->vis_rays;
-    o->shooters_per_leaf = p->shooters_per_leaf == RAD_SHOOTERS_AUTO ? 0 : (uint32_t)p->shooters_per_leaf;
+    o->shooters_per_leaf = wire_shooters_to_wire(p->shooters_per_leaf);
     o->max_iterations = (uint32_t)p->max_iterations;
     o->threshold = p->threshold;
     o->clamp = (Radbake__BakeParams__Clamp)p->clamp;

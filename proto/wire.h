@@ -53,6 +53,7 @@
 #include <stdint.h>
 #include <sys/socket.h>
 
+#include "job.h"
 #include "rad.h"
 #include "rb.h"
 #include "scene.h"
@@ -154,8 +155,12 @@ typedef struct wire_heartbeat {
     uint64_t seq;
 } wire_heartbeat_t;
 
-/* The bake parameters that decide the result (rad_opts_t less threads).
- * shooters_per_leaf is rad_opts_t's: RAD_SHOOTERS_AUTO travels as 0. */
+/* The bake parameters that decide the result: the solve side (rad_opts_t
+ * less threads and overshoot), the prepare side (job_input_t's sizes,
+ * flags and tracer) and the look of the outputs. shooters_per_leaf is
+ * rad_opts_t's: RAD_SHOOTERS_AUTO, which travels as 0 (0 here is read as
+ * auto too). Convert with wire_params_to_rad_opts / _to_job_input below,
+ * never field by field. */
 typedef struct wire_params {
     rad_ff_t ff;
     int vis_rays, shooters_per_leaf, max_iterations;
@@ -246,9 +251,9 @@ typedef struct wire_assign {
     int *lights;
     int nlights;
     wire_params_t params;
-    uint8_t *geometry;                /* opaque, >= 1 byte */
+    uint8_t *geometry;                /* the packed job (job_input_pack), >= 1 byte */
     size_t geometry_len;
-    uint8_t *pvs;                     /* opaque, empty with params.no_pvs */
+    uint8_t *pvs;                     /* job_pack_pvs's bytes, empty with params.no_pvs */
     size_t pvs_len;
 } wire_assign_t;
 
@@ -394,6 +399,56 @@ int wire_reader_eof(const wire_reader_t *r, rb_err_t *err);
 
 /* Bytes the reader holds allocated (never more than max_frame). */
 size_t wire_reader_buffered(const wire_reader_t *r);
+
+/* ---- parameters <-> the library's options (wire_params.c) ----------------------- */
+
+/* The one conversion between a job's wire_params_t and the solver's and
+ * the job's options; the coordinator, the workers and the CLI all use it.
+ *
+ *     rad_opts_t ro;
+ *     wire_params_to_rad_opts(&p, &ro);           // then ro.threads = ...
+ *     job_input_t in = {.scene = ..., ...};
+ *     wire_params_to_job_input(&p, &in);          // in.materials points into p
+ *
+ * The auto-shooters mapping is pinned here: BakeParams.shooters_per_leaf 0
+ * on the wire is RAD_SHOOTERS_AUTO in wire_params_t and rad_opts_t. The
+ * tracer travels as 0 (the receiver's default) or 1 + trace_backend_t. */
+
+/* shooters_per_leaf: 0 or RAD_SHOOTERS_AUTO -> RAD_SHOOTERS_AUTO, else v. */
+int wire_shooters_to_rad(int v);
+
+/* shooters_per_leaf on the wire: RAD_SHOOTERS_AUTO (or 0) -> 0, else v. */
+uint32_t wire_shooters_to_wire(int v);
+
+/* wire_params_t.trace (0, or 1 + trace_backend_t) as a backend: 0 is
+ * trace_default_backend() of this build. */
+trace_backend_t wire_trace_backend(int trace);
+
+/* A backend as wire_params_t.trace: 1 + b (never 0). */
+int wire_trace_code(trace_backend_t b);
+
+/* *o = rad_opts_default() with every solve field p carries: ff, vis_rays,
+ * shooters_per_leaf (wire_shooters_to_rad), max_iterations, threshold,
+ * clamp, no_pvs, seed. threads (0) and overshoot (0) do not travel. */
+void wire_params_to_rad_opts(const wire_params_t *p, rad_opts_t *o);
+
+/* The inverse: those fields of *p from o (shooters as RAD_SHOOTERS_AUTO
+ * for auto); the other fields of *p are left alone. */
+void wire_params_from_rad_opts(wire_params_t *p, const rad_opts_t *o);
+
+/* The prepare-side fields of p into *in: patch_size, luxel_size, no_pvs,
+ * materials (NULL for "", else pointing into p: keep p alive), entities,
+ * allow_leak, and trace (wire_trace_backend). Nothing else of *in changes. */
+void wire_params_to_job_input(const wire_params_t *p, job_input_t *in);
+
+/* The inverse: those fields of *p from in, trace as wire_trace_code. 0, or
+ * RB_ELIMIT (p unchanged) if in->materials is longer than WIRE_MAX_NAME. */
+int wire_params_from_job_input(wire_params_t *p, const job_input_t *in, rb_err_t *err);
+
+/* 0 if every prepare-side field of p equals in's (p's trace 0 matching
+ * this build's default backend), else RB_EINVAL with err naming the first
+ * that differs: "params.patch_size=0.5 but the job says 0.25". */
+int wire_params_match_job_input(const wire_params_t *p, const job_input_t *in, rb_err_t *err);
 
 /* ---- the message order of a connection ----------------------------------------- */
 

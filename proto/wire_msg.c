@@ -216,15 +216,8 @@ static int wire__params(const wire_params_t *p, const char *msg, rb_err_t *err)
         return rc;
     /* The solver's own rules for the rest (form factor, rays, shooters,
      * clamp), so the service accepts exactly what radbake bake does. */
-    rad_opts_t o = rad_opts_default();
-    o.ff = p->ff;
-    o.vis_rays = p->vis_rays;
-    o.shooters_per_leaf = p->shooters_per_leaf;
-    o.max_iterations = p->max_iterations;
-    o.threshold = p->threshold;
-    o.clamp = p->clamp;
-    o.no_pvs = p->no_pvs ? 1 : 0;
-    o.seed = p->seed;
+    rad_opts_t o;
+    wire_params_to_rad_opts(p, &o);
     rb_err_t e;
     if (rad_opts_check(&o, &e) != 0)
         return rb_err_set(err, RB_EINVAL, "%s.params: %s", msg, e.msg);

@@ -225,15 +225,16 @@ static void do_submit(struct coord *c, conn_t *conn, const wire_submit_t *s)
         extra[i] = (job_file_t){.name = s->extra[i].name, .data = s->extra[i].data, .len = s->extra[i].len};
     /* The tracer is fixed at submission, so a restart on another build (or
      * a worker) can only use the same one or refuse. */
-    p.trace = 1 + (int)params_trace(&s->params);
+    p.trace = wire_trace_code(wire_trace_backend(s->params.trace));
     job_input_t in = {
         .scene = s->scene, .scene_len = s->scene_len, .scene_name = s->scene_name,
         .format = s->format == WIRE_FORMAT_MAP ? JOB_FORMAT_MAP : JOB_FORMAT_OBJ,
         .extra = extra, .nextra = s->nextra, .lights = s->lights, .nlights = s->nlights,
-        .patch_size = p.patch_size, .luxel_size = p.luxel_size, .no_pvs = p.no_pvs,
-        .materials = p.materials[0] ? p.materials : NULL, .entities = p.entities, .allow_leak = p.allow_leak,
-        .trace = params_trace(&p), .threads = 0,
+        .threads = 0,
     };
+    /* The prepare-side parameters live in the packed job only; the params
+     * text keeps the rest (docs/store.md). */
+    wire_params_to_job_input(&p, &in);
     size_t blen = 0;
     void *blob = job_input_pack(&in, &blen);
     char hash[65];
@@ -244,7 +245,7 @@ static void do_submit(struct coord *c, conn_t *conn, const wire_submit_t *s)
     int64_t id = 0;
     int rc = params_format(&p, text, sizeof text);
     if (rc >= 0) {
-        store_submit_t sub = {.scene = blob, .scene_len = blen, .scene_name = s->scene_name, .scene_hash = hash,
+        store_submit_t sub = {.job = blob, .job_len = blen, .scene_name = s->scene_name, .job_hash = hash,
                               .params = text};
         rc = store_job_submit(c->store, &sub, &id, &err);
     } else {

@@ -733,7 +733,7 @@ static void prep_done(uv_work_t *req, int status)
         return;
     }
     if (r->pvs && !r->job->pvs_from_cache &&
-        store_prepared_put(c->store, r->hash, PVS_CACHE_KEY, r->pvs, r->pvs_len, &err) < 0)
+        store_pvs_put(c->store, r->hash, PVS_CACHE_KEY, r->pvs, r->pvs_len, &err) < 0)
         coord__log(c, "job %lld: not cached: %s", (long long)r->id, err.msg);
     if (store_job_set_state(c->store, r->id, STORE_RUNNING, NULL, &err) < 0) {
         coord__log(c, "job %lld: %s", (long long)r->id, err.msg);
@@ -782,12 +782,12 @@ static void start_next(struct coord *c)
     r->id = id;
     r->phase = RUN_PREPARING;
     snprintf(r->scene_name, sizeof r->scene_name, "%s", j.scene_name);
-    snprintf(r->hash, sizeof r->hash, "%s", j.scene_hash ? j.scene_hash : "");
+    snprintf(r->hash, sizeof r->hash, "%s", j.job_hash ? j.job_hash : "");
     r->base_elapsed = j.progress.elapsed_s;
     c->run = r;
-    int rc = params_parse(j.params, &r->params, &err);
+    int rc = store_job_input(c->store, id, &r->blob, &r->blob_len, &err);
     if (rc == 0)
-        rc = store_job_scene(c->store, id, &r->blob, &r->blob_len, &err);
+        rc = params_load(j.params, r->blob, r->blob_len, &r->params, &err);
     store_job_clear(&j);
     if (rc == 0)
         rc = store_job_set_state(c->store, id, STORE_PREPARING, NULL, &err);
@@ -796,9 +796,9 @@ static void start_next(struct coord *c)
         fail_run(r, err.msg);
         return;
     }
-    r->ro = params_rad_opts(&r->params);
+    wire_params_to_rad_opts(&r->params, &r->ro);
     if (r->hash[0] && !r->params.no_pvs &&
-        store_prepared_get(c->store, r->hash, PVS_CACHE_KEY, &r->cached_pvs, &r->cached_pvs_len, &err) < 0)
+        store_pvs_get(c->store, r->hash, PVS_CACHE_KEY, &r->cached_pvs, &r->cached_pvs_len, &err) < 0)
         r->cached_pvs = NULL;
     coord__log(c, "job %lld preparing: %s", (long long)id, r->scene_name);
     prep_work_t *pw = rb_calloc(1, sizeof *pw);

@@ -2,6 +2,8 @@
  * params.c - wire_params_t <-> the text of the store's params column (see
  * params.h). Small and strict: the coordinator wrote the text itself, so
  * anything unexpected in it is a corrupt row and is reported, not guessed.
+ * The text holds the solve-side and output fields only; the prepare side
+ * lives in the packed job and params_load joins the two.
  */
 #include "params.h"
 
@@ -12,7 +14,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-enum { P_INT, P_U64, P_DBL, P_STR, P_CAMERA };
+enum { P_INT, P_U64, P_DBL, P_CAMERA };
 
 typedef struct pfield {
     const char *key;
@@ -28,14 +30,10 @@ static const pfield_t fields[] = {
     F("max_iterations", P_INT, max_iterations),
     F("threshold", P_DBL, threshold),
     F("clamp", P_INT, clamp),
-    F("no_pvs", P_INT, no_pvs),
     F("seed", P_U64, seed),
-    F("patch_size", P_DBL, patch_size),
-    F("luxel_size", P_DBL, luxel_size),
-    F("materials", P_STR, materials),
-    F("entities", P_INT, entities),
-    F("allow_leak", P_INT, allow_leak),
-    F("trace", P_INT, trace),
+    /* not here: no_pvs, patch_size, luxel_size, materials, entities,
+     * allow_leak, trace. They live in the packed job (job_input_pack) only
+     * since schema v3; params_load takes them from there. */
     F("exposure", P_DBL, exposure),
     F("camera", P_CAMERA, camera),
     F("width", P_INT, width),
@@ -75,7 +73,6 @@ int params_format(const wire_params_t *p, char *buf, size_t cap)
         case P_INT: rc = put(buf, cap, &len, "%s=%d\n", f->key, *(const int *)base); break;
         case P_U64: rc = put(buf, cap, &len, "%s=%" PRIu64 "\n", f->key, *(const uint64_t *)base); break;
         case P_DBL: rc = put(buf, cap, &len, "%s=%a\n", f->key, *(const double *)base); break;
-        case P_STR: rc = put(buf, cap, &len, "%s=%s\n", f->key, base); break;
         case P_CAMERA:
             if (!p->has_camera) {
                 rc = put(buf, cap, &len, "camera=\n");
@@ -127,11 +124,6 @@ static int parse_value(const pfield_t *f, const char *v, wire_params_t *p)
     }
     case P_DBL:
         return parse_double(v, (double *)base);
-    case P_STR:
-        if (strlen(v) > WIRE_MAX_NAME)
-            return -1;
-        strcpy(base, v);
-        return 0;
     case P_CAMERA: {
         if (!*v) {
             p->has_camera = 0;
@@ -192,23 +184,29 @@ int params_parse(const char *text, wire_params_t *p, rb_err_t *err)
     for (size_t i = 0; i < RB_COUNTOF(fields); i++)
         if (!(seen & (1u << i)))
             return rb_err_set(err, RB_EPARSE, "params: %s missing", fields[i].key);
-    rad_opts_t o = params_rad_opts(p);
+    rad_opts_t o;
+    wire_params_to_rad_opts(p, &o);
     return rad_opts_check(&o, err);
 }
 
-rad_opts_t params_rad_opts(const wire_params_t *p)
+int params_load(const char *text, const void *job, size_t job_len, wire_params_t *p, rb_err_t *err)
 {
-    rad_opts_t o = rad_opts_default();
-    o.ff = p->ff;
-    o.vis_rays = p->vis_rays;
-    o.shooters_per_leaf = p->shooters_per_leaf == 0 ? RAD_SHOOTERS_AUTO : p->shooters_per_leaf; /* wire_params_t holds RAD_SHOOTERS_AUTO; 0 read defensively */
-    o.threads = 0;
-    o.max_iterations = p->max_iterations;
-    o.threshold = p->threshold;
-    o.clamp = p->clamp;
-    o.no_pvs = p->no_pvs;
-    o.seed = p->seed;
-    return o;
+    int rc = params_parse(text, p, err);
+    if (rc < 0)
+        return rc;
+    job_input_t in;
+    job_file_t *extra = NULL;
+    scene_light_t *lights = NULL;
+    rc = job_input_unpack(job, job_len, &in, &extra, &lights, err);
+    if (rc == 0)
+        rc = wire_params_from_job_input(p, &in, err);
+    free(extra);
+    free(lights);
+    if (rc < 0)
+        return rc;
+    rad_opts_t o;
+    wire_params_to_rad_opts(p, &o); /* now with no_pvs */
+    return rad_opts_check(&o, err);
 }
 
 job_out_opts_t params_out_opts(const wire_params_t *p)
@@ -225,9 +223,4 @@ job_out_opts_t params_out_opts(const wire_params_t *p)
         o.camera.fov = p->camera[6];
     }
     return o;
-}
-
-trace_backend_t params_trace(const wire_params_t *p)
-{
-    return p->trace == 0 ? trace_default_backend() : (trace_backend_t)(p->trace - 1);
 }

@@ -7,7 +7,7 @@
  *
  * Workload: a handful of small writes per iteration (progress, events), one
  * checkpoint of 48 bytes per patch per iteration or per interval (a million
- * patches: 48 MB), scenes, results and prepared scenes of up to hundreds of
+ * patches: 48 MB), packed jobs, results and cached PVSs of up to hundreds of
  * MB written once and read a few times. Large values live in tables of
  * their own (an UPDATE rewrites the whole row, so a blob never shares a row
  * with a column that changes) and move by incremental blob I/O: a row is
@@ -23,11 +23,13 @@
  * foreign_keys=ON, busy_timeout (default 5 s). Every write transaction is
  * BEGIN IMMEDIATE, so a busy database fails at BEGIN, never half way.
  *
- * ---- schema (user_version 2) ------------------------------------------------
+ * ---- schema (user_version 3) ------------------------------------------------
  *
  *   jobs        id INTEGER PRIMARY KEY AUTOINCREMENT  submission order, never reused
  *               state TEXT CHECK(one of the seven)
- *               scene_name, scene_hash (NULL), scene_size, params TEXT, error TEXT (NULL)
+ *               scene_name, job_hash (NULL) [v3, was scene_hash],
+ *               job_size [v3, was scene_size], params TEXT (the solve-side
+ *               and output fields only [v3]), error TEXT (NULL)
  *               npatches, nlights (NULL until the first checkpoint)
  *               iteration, residual, rays, elapsed    the latest progress
  *               submitted, started, finished, updated unix seconds (REAL)
@@ -35,21 +37,25 @@
  *                                  the queue when resumed
  *               resumes INTEGER    [v2] requeues by resume or recovery
  *               index jobs_state(state), [v2] jobs_queue(state, queue_seq)
- *   job_scenes  job PRIMARY KEY -> jobs, data BLOB      the submitted bytes
+ *   job_inputs  job PRIMARY KEY -> jobs, data BLOB      the packed job (job_input_pack's
+ *               bytes: scene, extra files, lights, prepare-side parameters)
+ *               [v3, was job_scenes]
  *   events      seq INTEGER PRIMARY KEY AUTOINCREMENT, job -> jobs, t, kind, msg
  *               index events_job(job, seq)
  *   checkpoints job PRIMARY KEY -> jobs, iteration, residual, rays, elapsed,
  *               size, created, data BLOB                one per job: the latest
  *   results     id PRIMARY KEY, job -> jobs, name, size, created, data BLOB,
  *               UNIQUE(job, name)
- *   prepared    id PRIMARY KEY, scene_hash, params_hash, size, created,
- *               last_used [v2] (a counter: LRU order), UNIQUE(scene_hash, params_hash)
- *               [v2] index prepared_lru(last_used)
- *   prepared_data  id PRIMARY KEY -> prepared, data BLOB
+ *   pvs_cache   id PRIMARY KEY, job_hash, params_hash, size, created,   [v3, was prepared]
+ *               last_used [v2] (a counter: LRU order), UNIQUE(job_hash, params_hash)
+ *               [v3] index pvs_cache_lru(last_used) (was prepared_lru)
+ *   pvs_cache_data  id PRIMARY KEY -> pvs_cache, data BLOB  [v3, was prepared_data]
  *
  * Every -> is a foreign key ON DELETE CASCADE. application_id 0x52424b53
  * ("RBKS") marks the file. v1 was the first schema; v2 added the queue
- * order, the resume count and the cache's LRU order. Migrations run in
+ * order, the resume count and the cache's LRU order; v3 renamed what held
+ * the packed job and the PVS cache, and moved the prepare-side parameters
+ * out of the params text (the packed job holds them). Migrations run in
  * one transaction on open; a newer user_version is refused untouched.
  *
  * ---- the state machine ----------------------------------------------------------
@@ -156,6 +162,21 @@ static const char *const migrations[STORE_SCHEMA_VERSION] = {
     "ALTER TABLE prepared ADD COLUMN last_used INTEGER NOT NULL DEFAULT 0;"
     "UPDATE prepared SET last_used = id;"
     "CREATE INDEX prepared_lru ON prepared(last_used);",
+
+    /* 2 -> 3: names that say what things hold. The job's blob is the
+     * packed job (job_input_pack's bytes), not the scene file: job_scenes
+     * -> job_inputs, scene_hash -> job_hash, scene_size -> job_size. The
+     * cache holds only PVSs: prepared -> pvs_cache (its scene_hash ->
+     * job_hash). The params text loses the prepare-side keys, which the
+     * packed job already holds (migrate_v3_params, after this SQL). */
+    "ALTER TABLE job_scenes RENAME TO job_inputs;"
+    "ALTER TABLE jobs RENAME COLUMN scene_hash TO job_hash;"
+    "ALTER TABLE jobs RENAME COLUMN scene_size TO job_size;"
+    "DROP INDEX prepared_lru;"
+    "ALTER TABLE prepared RENAME TO pvs_cache;"
+    "ALTER TABLE prepared_data RENAME TO pvs_cache_data;"
+    "ALTER TABLE pvs_cache RENAME COLUMN scene_hash TO job_hash;"
+    "CREATE INDEX pvs_cache_lru ON pvs_cache(last_used);",
 };
 
 enum {
@@ -164,8 +185,8 @@ enum {
     S_COMMIT,
     S_ROLLBACK,
     S_JOB_INSERT,
-    S_SCENE_INSERT,
-    S_SCENE_ROWID,
+    S_INPUT_INSERT,
+    S_INPUT_ROWID,
     S_EVENT_INSERT,
     S_JOB_GET,
     S_JOB_LIST,
@@ -202,12 +223,12 @@ static const char *const sql_text[NSTMT] = {
     [S_COMMIT] = "COMMIT",
     [S_ROLLBACK] = "ROLLBACK",
     [S_JOB_INSERT] =
-        "INSERT INTO jobs (state, scene_name, scene_hash, scene_size, params, submitted, updated, queue_seq)"
+        "INSERT INTO jobs (state, scene_name, job_hash, job_size, params, submitted, updated, queue_seq)"
         " VALUES ('queued', ?1, ?2, ?3, ?4, ?5, ?5, (SELECT coalesce(max(queue_seq), 0) + 1 FROM jobs))",
-    [S_SCENE_INSERT] = "INSERT INTO job_scenes (job, data) VALUES (?1, zeroblob(?2))",
-    [S_SCENE_ROWID] = "SELECT job FROM job_scenes WHERE job = ?1",
+    [S_INPUT_INSERT] = "INSERT INTO job_inputs (job, data) VALUES (?1, zeroblob(?2))",
+    [S_INPUT_ROWID] = "SELECT job FROM job_inputs WHERE job = ?1",
     [S_EVENT_INSERT] = "INSERT INTO events (job, t, kind, msg) VALUES (?1, ?2, ?3, ?4)",
-    [S_JOB_GET] = "SELECT id, state, scene_name, scene_hash, params, error, scene_size,"
+    [S_JOB_GET] = "SELECT id, state, scene_name, job_hash, params, error, job_size,"
                   " coalesce(npatches, -1), coalesce(nlights, -1), iteration, residual, rays, elapsed,"
                   " resumes, submitted, coalesce(started, 0), coalesce(finished, 0), updated"
                   " FROM jobs WHERE id = ?1",
@@ -243,15 +264,15 @@ static const char *const sql_text[NSTMT] = {
     [S_CKPT_REPLACE] = "INSERT OR REPLACE INTO checkpoints (job, iteration, residual, rays, elapsed, size, created, data)"
                        " VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, zeroblob(?6))",
     [S_CKPT_GET] = "SELECT iteration, residual, rays, elapsed FROM checkpoints WHERE job = ?1",
-    [S_PREP_DELETE] = "DELETE FROM prepared WHERE scene_hash = ?1 AND params_hash = ?2",
-    [S_PREP_INSERT] = "INSERT INTO prepared (scene_hash, params_hash, size, created, last_used)"
-                      " VALUES (?1, ?2, ?3, ?4, (SELECT coalesce(max(last_used), 0) + 1 FROM prepared))",
-    [S_PREP_DATA_INSERT] = "INSERT INTO prepared_data (id, data) VALUES (?1, zeroblob(?2))",
-    [S_PREP_GET] = "SELECT id FROM prepared WHERE scene_hash = ?1 AND params_hash = ?2",
-    [S_PREP_TOUCH] = "UPDATE prepared SET last_used = (SELECT max(last_used) + 1 FROM prepared) WHERE id = ?1",
-    [S_PREP_STATS] = "SELECT count(*), coalesce(sum(size), 0) FROM prepared",
-    [S_PREP_OLDEST] = "SELECT id FROM prepared WHERE id != ?1 ORDER BY last_used LIMIT 1",
-    [S_PREP_DELETE_ID] = "DELETE FROM prepared WHERE id = ?1",
+    [S_PREP_DELETE] = "DELETE FROM pvs_cache WHERE job_hash = ?1 AND params_hash = ?2",
+    [S_PREP_INSERT] = "INSERT INTO pvs_cache (job_hash, params_hash, size, created, last_used)"
+                      " VALUES (?1, ?2, ?3, ?4, (SELECT coalesce(max(last_used), 0) + 1 FROM pvs_cache))",
+    [S_PREP_DATA_INSERT] = "INSERT INTO pvs_cache_data (id, data) VALUES (?1, zeroblob(?2))",
+    [S_PREP_GET] = "SELECT id FROM pvs_cache WHERE job_hash = ?1 AND params_hash = ?2",
+    [S_PREP_TOUCH] = "UPDATE pvs_cache SET last_used = (SELECT max(last_used) + 1 FROM pvs_cache) WHERE id = ?1",
+    [S_PREP_STATS] = "SELECT count(*), coalesce(sum(size), 0) FROM pvs_cache",
+    [S_PREP_OLDEST] = "SELECT id FROM pvs_cache WHERE id != ?1 ORDER BY last_used LIMIT 1",
+    [S_PREP_DELETE_ID] = "DELETE FROM pvs_cache WHERE id = ?1",
 };
 
 struct store {
@@ -481,6 +502,51 @@ static int schema_check(store_t *st, int64_t *ver, rb_err_t *err)
     return 0;
 }
 
+/* 2 -> 3, the part SQL cannot say: drop the lines of every job's params
+ * text whose key moved to the packed job alone (docs/store.md: each field
+ * is stored once). Lossless: v2 wrote both from the same values at
+ * submission. The text is "key=value" lines (server/params.c); the store
+ * knows only which keys left it. */
+static int migrate_v3_params(store_t *st, rb_err_t *err)
+{
+    static const char *const moved[] = {"no_pvs", "patch_size", "luxel_size", "materials",
+                                        "entities", "allow_leak", "trace"};
+    const char *what = "migrate schema 2 -> 3: params";
+    sqlite3_stmt *sel = NULL, *upd = NULL;
+    int rc = sqlite3_prepare_v2(st->db, "SELECT id, params FROM jobs", -1, &sel, NULL);
+    if (rc == SQLITE_OK)
+        rc = sqlite3_prepare_v2(st->db, "UPDATE jobs SET params = ?2 WHERE id = ?1", -1, &upd, NULL);
+    while (rc == SQLITE_OK && (rc = sqlite3_step(sel)) == SQLITE_ROW) {
+        const char *text = (const char *)sqlite3_column_text(sel, 1);
+        size_t n = text ? strlen(text) : 0, len = 0;
+        char *out = rb_malloc(n + 1);
+        for (const char *s = text ? text : ""; *s;) {
+            const char *nl = strchr(s, '\n');
+            size_t ln = nl ? (size_t)(nl - s) + 1 : strlen(s);
+            int drop = 0;
+            for (size_t k = 0; k < RB_COUNTOF(moved) && !drop; k++) {
+                size_t kl = strlen(moved[k]);
+                drop = ln > kl && !strncmp(s, moved[k], kl) && s[kl] == '=';
+            }
+            if (!drop) {
+                memcpy(out + len, s, ln);
+                len += ln;
+            }
+            s += ln;
+        }
+        out[len] = 0;
+        sqlite3_bind_int64(upd, 1, sqlite3_column_int64(sel, 0));
+        sqlite3_bind_text(upd, 2, out, (int)len, SQLITE_TRANSIENT);
+        rc = sqlite3_step(upd);
+        free(out);
+        sqlite3_reset(upd);
+        rc = rc == SQLITE_DONE ? SQLITE_OK : rc;
+    }
+    sqlite3_finalize(sel);
+    sqlite3_finalize(upd);
+    return rc == SQLITE_DONE || rc == SQLITE_OK ? 0 : db_fail(st, err, rc, what);
+}
+
 /* Create or migrate the schema to STORE_SCHEMA_VERSION, in one write
  * transaction (checked again inside it: another process may have
  * migrated meanwhile). */
@@ -495,7 +561,7 @@ static int schema_migrate(store_t *st, rb_err_t *err)
     for (int64_t v = ver; v < STORE_SCHEMA_VERSION; v++) {
         char what[64];
         snprintf(what, sizeof what, "migrate schema %lld -> %lld", (long long)v, (long long)v + 1);
-        if ((rc = exec_sql(st, migrations[v], err, what)) < 0)
+        if ((rc = exec_sql(st, migrations[v], err, what)) < 0 || (v == 2 && (rc = migrate_v3_params(st, err)) < 0))
             return tx_abort(st, rc);
     }
     if (ver != STORE_SCHEMA_VERSION) {
@@ -661,7 +727,7 @@ void store_job_clear(store_job_t *j)
     if (!j)
         return;
     free(j->scene_name);
-    free(j->scene_hash);
+    free(j->job_hash);
     free(j->params);
     free(j->error);
     memset(j, 0, sizeof *j);
@@ -681,10 +747,10 @@ static int event_insert(store_t *st, int64_t id, double t, const char *kind, con
 
 int store_job_submit(store_t *st, const store_submit_t *sub, int64_t *id, rb_err_t *err)
 {
-    if (!sub || !sub->scene || sub->scene_len == 0)
-        return rb_err_set(err, RB_EINVAL, "submit: empty scene");
-    if (sub->scene_len > STORE_MAX_BLOB)
-        return rb_err_set(err, RB_ELIMIT, "submit: scene of %zu bytes exceeds the limit of %d", sub->scene_len,
+    if (!sub || !sub->job || sub->job_len == 0)
+        return rb_err_set(err, RB_EINVAL, "submit: empty job");
+    if (sub->job_len > STORE_MAX_BLOB)
+        return rb_err_set(err, RB_ELIMIT, "submit: packed job of %zu bytes exceeds the limit of %d", sub->job_len,
                           STORE_MAX_BLOB);
     if (!sub->scene_name || !*sub->scene_name)
         return rb_err_set(err, RB_EINVAL, "submit: no scene name");
@@ -695,24 +761,24 @@ int store_job_submit(store_t *st, const store_submit_t *sub, int64_t *id, rb_err
     sqlite3_stmt *s = stm(st, S_JOB_INSERT);
     if (s) {
         sqlite3_bind_text(s, 1, sub->scene_name, -1, SQLITE_STATIC);
-        if (sub->scene_hash)
-            sqlite3_bind_text(s, 2, sub->scene_hash, -1, SQLITE_STATIC);
-        sqlite3_bind_int64(s, 3, (sqlite3_int64)sub->scene_len);
+        if (sub->job_hash)
+            sqlite3_bind_text(s, 2, sub->job_hash, -1, SQLITE_STATIC);
+        sqlite3_bind_int64(s, 3, (sqlite3_int64)sub->job_len);
         sqlite3_bind_text(s, 4, sub->params ? sub->params : "", -1, SQLITE_STATIC);
         sqlite3_bind_double(s, 5, t);
     }
     if ((rc = exec1(st, s, err, "submit")) < 0)
         return tx_abort(st, rc);
     int64_t jid = sqlite3_last_insert_rowid(st->db);
-    s = stm(st, S_SCENE_INSERT);
+    s = stm(st, S_INPUT_INSERT);
     if (s) {
         sqlite3_bind_int64(s, 1, jid);
-        sqlite3_bind_int64(s, 2, (sqlite3_int64)sub->scene_len);
+        sqlite3_bind_int64(s, 2, (sqlite3_int64)sub->job_len);
     }
     char msg[200];
-    snprintf(msg, sizeof msg, "scene %.120s (%zu bytes)", sub->scene_name, sub->scene_len);
+    snprintf(msg, sizeof msg, "scene %.120s (%zu bytes)", sub->scene_name, sub->job_len);
     if ((rc = exec1(st, s, err, "submit")) < 0 ||
-        (rc = blob_fill(st, "job_scenes", jid, sub->scene, sub->scene_len, err, "submit: write scene")) < 0 ||
+        (rc = blob_fill(st, "job_inputs", jid, sub->job, sub->job_len, err, "submit: write job")) < 0 ||
         (rc = event_insert(st, jid, t, "submitted", msg, err)) < 0 || (rc = tx_commit(st, err, "submit")) < 0)
         return tx_abort(st, rc);
     *id = jid;
@@ -736,10 +802,10 @@ int store_job_get(store_t *st, int64_t id, store_job_t *j, rb_err_t *err)
     j->id = sqlite3_column_int64(s, 0);
     j->state = (store_state_t)state_parse((const char *)sqlite3_column_text(s, 1));
     j->scene_name = col_dup(s, 2);
-    j->scene_hash = col_dup(s, 3);
+    j->job_hash = col_dup(s, 3);
     j->params = col_dup(s, 4);
     j->error = col_dup(s, 5);
-    j->scene_size = sqlite3_column_int64(s, 6);
+    j->job_size = sqlite3_column_int64(s, 6);
     j->npatches = sqlite3_column_int(s, 7);
     j->nlights = sqlite3_column_int(s, 8);
     j->progress.iteration = sqlite3_column_int(s, 9);
@@ -756,21 +822,21 @@ int store_job_get(store_t *st, int64_t id, store_job_t *j, rb_err_t *err)
     return 0;
 }
 
-int store_job_scene(store_t *st, int64_t id, void **data, size_t *len, rb_err_t *err)
+int store_job_input(store_t *st, int64_t id, void **data, size_t *len, rb_err_t *err)
 {
-    int rc = tx_begin(st, 0, err, "read scene");
+    int rc = tx_begin(st, 0, err, "read job");
     if (rc < 0)
         return rc;
     int64_t rowid = 0;
-    sqlite3_stmt *s = stm(st, S_SCENE_ROWID);
+    sqlite3_stmt *s = stm(st, S_INPUT_ROWID);
     if (s)
         sqlite3_bind_int64(s, 1, id);
-    rc = query_rowid(st, s, &rowid, err, "read scene");
+    rc = query_rowid(st, s, &rowid, err, "read job");
     if (rc == RB_EEMPTY)
         rc = rb_err_set(err, RB_EINVAL, "no job %lld", (long long)id);
-    if (rc < 0 || (rc = blob_slurp(st, "job_scenes", rowid, data, len, err, "read scene")) < 0)
+    if (rc < 0 || (rc = blob_slurp(st, "job_inputs", rowid, data, len, err, "read job")) < 0)
         return tx_abort(st, rc);
-    if ((rc = tx_commit(st, err, "read scene")) < 0) {
+    if ((rc = tx_commit(st, err, "read job")) < 0) {
         free(*data);
         *data = NULL;
         return tx_abort(st, rc);
@@ -1334,7 +1400,7 @@ int store_checkpoint_load_state(store_t *st, int64_t id, rad_state_t *s, rb_err_
     return 0;
 }
 
-/* ---- the prepared-scene cache ----------------------------------------------------------------------------------- */
+/* ---- the PVS cache ---------------------------------------------------------------------------------------------- */
 
 static int prep_stats(store_t *st, int *count, int64_t *bytes, rb_err_t *err)
 {
@@ -1353,36 +1419,36 @@ static int prep_stats(store_t *st, int *count, int64_t *bytes, rb_err_t *err)
     return rc == SQLITE_OK ? 0 : db_fail(st, err, rc, "cache stats");
 }
 
-static int check_key(const char *scene_hash, const char *params_hash, rb_err_t *err)
+static int check_key(const char *job_hash, const char *params_hash, rb_err_t *err)
 {
-    if (!scene_hash || !*scene_hash || !params_hash || !*params_hash)
-        return rb_err_set(err, RB_EINVAL, "prepared cache: empty key");
+    if (!job_hash || !*job_hash || !params_hash || !*params_hash)
+        return rb_err_set(err, RB_EINVAL, "PVS cache: empty key");
     return 0;
 }
 
-int store_prepared_put(store_t *st, const char *scene_hash, const char *params_hash, const void *data, size_t len,
-                       rb_err_t *err)
+int store_pvs_put(store_t *st, const char *job_hash, const char *params_hash, const void *data, size_t len,
+                  rb_err_t *err)
 {
-    int rc = check_key(scene_hash, params_hash, err);
+    int rc = check_key(job_hash, params_hash, err);
     if (rc < 0)
         return rc;
     if (!data || len == 0)
-        return rb_err_set(err, RB_EINVAL, "prepared cache: empty entry");
+        return rb_err_set(err, RB_EINVAL, "PVS cache: empty entry");
     if ((int64_t)len > st->opts.cache_max_bytes || len > STORE_MAX_BLOB)
-        return rb_err_set(err, RB_ELIMIT, "prepared cache: %zu bytes exceeds the cache bound of %lld", len,
+        return rb_err_set(err, RB_ELIMIT, "PVS cache: %zu bytes exceeds the cache bound of %lld", len,
                           (long long)RB_MIN(st->opts.cache_max_bytes, (int64_t)STORE_MAX_BLOB));
     if ((rc = tx_begin(st, 1, err, "cache put")) < 0)
         return rc;
     sqlite3_stmt *s = stm(st, S_PREP_DELETE);
     if (s) {
-        sqlite3_bind_text(s, 1, scene_hash, -1, SQLITE_STATIC);
+        sqlite3_bind_text(s, 1, job_hash, -1, SQLITE_STATIC);
         sqlite3_bind_text(s, 2, params_hash, -1, SQLITE_STATIC);
     }
     if ((rc = exec1(st, s, err, "cache put")) < 0)
         return tx_abort(st, rc);
     s = stm(st, S_PREP_INSERT);
     if (s) {
-        sqlite3_bind_text(s, 1, scene_hash, -1, SQLITE_STATIC);
+        sqlite3_bind_text(s, 1, job_hash, -1, SQLITE_STATIC);
         sqlite3_bind_text(s, 2, params_hash, -1, SQLITE_STATIC);
         sqlite3_bind_int64(s, 3, (sqlite3_int64)len);
         sqlite3_bind_double(s, 4, now_unix());
@@ -1396,7 +1462,7 @@ int store_prepared_put(store_t *st, const char *scene_hash, const char *params_h
         sqlite3_bind_int64(s, 2, (sqlite3_int64)len);
     }
     if ((rc = exec1(st, s, err, "cache put")) < 0 ||
-        (rc = blob_fill(st, "prepared_data", pid, data, len, err, "cache put")) < 0)
+        (rc = blob_fill(st, "pvs_cache_data", pid, data, len, err, "cache put")) < 0)
         return tx_abort(st, rc);
     /* Evict the least recently used until within the bound; the new entry
      * alone fits (checked above). */
@@ -1422,10 +1488,10 @@ int store_prepared_put(store_t *st, const char *scene_hash, const char *params_h
     return 0;
 }
 
-int store_prepared_get(store_t *st, const char *scene_hash, const char *params_hash, void **data, size_t *len,
-                       rb_err_t *err)
+int store_pvs_get(store_t *st, const char *job_hash, const char *params_hash, void **data, size_t *len,
+                  rb_err_t *err)
 {
-    int rc = check_key(scene_hash, params_hash, err);
+    int rc = check_key(job_hash, params_hash, err);
     if (rc < 0)
         return rc;
     /* A read-write store marks the hit (a write); a read-only one cannot. */
@@ -1434,12 +1500,12 @@ int store_prepared_get(store_t *st, const char *scene_hash, const char *params_h
     int64_t pid = 0;
     sqlite3_stmt *s = stm(st, S_PREP_GET);
     if (s) {
-        sqlite3_bind_text(s, 1, scene_hash, -1, SQLITE_STATIC);
+        sqlite3_bind_text(s, 1, job_hash, -1, SQLITE_STATIC);
         sqlite3_bind_text(s, 2, params_hash, -1, SQLITE_STATIC);
     }
     rc = query_rowid(st, s, &pid, err, "cache get");
     if (rc == RB_EEMPTY)
-        rb_err_set(err, rc, "prepared cache: no entry for %.64s / %.64s", scene_hash, params_hash);
+        rb_err_set(err, rc, "PVS cache: no entry for %.64s / %.64s", job_hash, params_hash);
     if (rc < 0)
         return tx_abort(st, rc);
     if (!st->opts.readonly) {
@@ -1449,7 +1515,7 @@ int store_prepared_get(store_t *st, const char *scene_hash, const char *params_h
         if ((rc = exec1(st, s, err, "cache get")) < 0)
             return tx_abort(st, rc);
     }
-    if ((rc = blob_slurp(st, "prepared_data", pid, data, len, err, "cache get")) < 0)
+    if ((rc = blob_slurp(st, "pvs_cache_data", pid, data, len, err, "cache get")) < 0)
         return tx_abort(st, rc);
     if ((rc = tx_commit(st, err, "cache get")) < 0) {
         free(*data);
@@ -1459,7 +1525,7 @@ int store_prepared_get(store_t *st, const char *scene_hash, const char *params_h
     return 0;
 }
 
-int store_prepared_stats(store_t *st, int *count, int64_t *bytes, rb_err_t *err)
+int store_pvs_stats(store_t *st, int *count, int64_t *bytes, rb_err_t *err)
 {
     return prep_stats(st, count, bytes, err);
 }

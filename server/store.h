@@ -1,6 +1,6 @@
 /*
- * store.h - the coordinator's job store: every job, its scene, progress,
- * event log, latest checkpoint and results, and the prepared-scene cache,
+ * store.h - the coordinator's job store: every job, its packed input,
+ * progress, event log, latest checkpoint and results, and the PVS cache,
  * kept in one SQLite database (WAL) so that a coordinator killed at any
  * moment resumes where the last commit left it.
  *
@@ -34,7 +34,7 @@
  * the database refused (busy past the timeout, read-only, disk full,
  * corrupt), the message saying which.
  *
- * Limits: one blob (scene, checkpoint, result, prepared scene) is at most
+ * Limits: one blob (packed job, checkpoint, result, cached PVS) is at most
  * STORE_MAX_BLOB bytes (SQLite's SQLITE_MAX_LENGTH); blobs are written and
  * read in place with incremental blob I/O, so the store never holds a
  * second copy of one. One store_t per thread; several processes may open
@@ -56,13 +56,13 @@
 
 typedef struct store store_t;
 
-#define STORE_SCHEMA_VERSION 2
+#define STORE_SCHEMA_VERSION 3
 #define STORE_MAX_BLOB 1000000000 /* bytes; SQLite's default SQLITE_MAX_LENGTH */
 
 typedef struct store_opts {
     int readonly;            /* 1: SQLITE_OPEN_READONLY; no schema changes */
     int busy_timeout_ms;     /* how long a write waits for a lock; default 5000 */
-    int64_t cache_max_bytes; /* prepared-scene cache bound; default 2 GiB */
+    int64_t cache_max_bytes; /* PVS cache bound; default 2 GiB */
 } store_opts_t;
 
 store_opts_t store_opts_default(void);
@@ -131,21 +131,21 @@ typedef struct store_progress {
 } store_progress_t;
 
 typedef struct store_submit {
-    const void *scene;      /* the submitted scene file's bytes (borrowed) */
-    size_t scene_len;       /* 1..STORE_MAX_BLOB */
+    const void *job;        /* the packed job (the coordinator's job_input_pack bytes; borrowed) */
+    size_t job_len;         /* 1..STORE_MAX_BLOB */
     const char *scene_name; /* e.g. "cornell.obj"; not empty */
-    const char *scene_hash; /* the caller's content hash of the bytes (hex), or NULL */
-    const char *params;     /* the job's parameters as text (e.g. JSON); NULL = "" */
+    const char *job_hash;   /* the caller's content hash of the job (hex, the PVS cache key), or NULL */
+    const char *params;     /* the job's other parameters as text; NULL = "" */
 } store_submit_t;
 
 typedef struct store_job {
     int64_t id;             /* > 0, in submission order */
     store_state_t state;
     char *scene_name;       /* owned (store_job_clear frees) */
-    char *scene_hash;       /* owned, NULL if none was given */
+    char *job_hash;         /* owned, NULL if none was given */
     char *params;           /* owned */
     char *error;            /* owned; the failure message while failed, else NULL */
-    int64_t scene_size;
+    int64_t job_size;       /* bytes of the packed job */
     int npatches, nlights;  /* -1 until the first checkpoint */
     store_progress_t progress;
     int resumes;            /* times store_job_resume or store_recover requeued it */
@@ -158,15 +158,15 @@ typedef struct store_job {
 /* Free the strings of j (not j) and zero it. Accepts NULL. */
 void store_job_clear(store_job_t *j);
 
-/* Add a queued job (scene bytes written in place, not copied) and its
+/* Add a queued job (the packed job written in place, not copied) and its
  * "submitted" event; *id is its id. */
 int store_job_submit(store_t *st, const store_submit_t *sub, int64_t *id, rb_err_t *err);
 
 /* Fill *j (caller clears it). RB_EINVAL if there is no such job. */
 int store_job_get(store_t *st, int64_t id, store_job_t *j, rb_err_t *err);
 
-/* The scene bytes: *data malloc'd (caller frees), *len its size. */
-int store_job_scene(store_t *st, int64_t id, void **data, size_t *len, rb_err_t *err);
+/* The packed job: *data malloc'd (caller frees), *len its size. */
+int store_job_input(store_t *st, int64_t id, void **data, size_t *len, rb_err_t *err);
 
 /* Every job id in submission order: *ids malloc'd (NULL if none), *n. */
 int store_job_list(store_t *st, int64_t **ids, int *n, rb_err_t *err);
@@ -282,22 +282,22 @@ int store_unpack_state(const void *blob, size_t len, rad_state_t *s, rb_err_t *e
  * continuing from crc (0 to start). */
 uint32_t store_crc32(uint32_t crc, const void *data, size_t len);
 
-/* ---- the prepared-scene cache ----------------------------------------------------------------- */
+/* ---- the PVS cache ----------------------------------------------------------------------------- */
 
-/* Cache a prepared scene (BSP, PVS, patches: the caller's serialization)
- * under (scene hash, parameters hash), replacing an entry with that key,
+/* Cache a PVS (the caller's serialization: job_pack_pvs) under (job hash,
+ * format key), replacing an entry with that key,
  * then evict least recently used entries until the total is within
  * cache_max_bytes. RB_ELIMIT (nothing stored) if the blob alone exceeds
  * the bound. */
-int store_prepared_put(store_t *st, const char *scene_hash, const char *params_hash, const void *data,
-                       size_t len, rb_err_t *err);
+int store_pvs_put(store_t *st, const char *job_hash, const char *params_hash, const void *data, size_t len,
+                  rb_err_t *err);
 
-/* A cached prepared scene: *data malloc'd; marks it most recently used.
- * RB_EEMPTY on a miss. */
-int store_prepared_get(store_t *st, const char *scene_hash, const char *params_hash, void **data,
-                       size_t *len, rb_err_t *err);
+/* A cached PVS: *data malloc'd; marks it most recently used. RB_EEMPTY on
+ * a miss. */
+int store_pvs_get(store_t *st, const char *job_hash, const char *params_hash, void **data, size_t *len,
+                  rb_err_t *err);
 
 /* Entries and total bytes in the cache. */
-int store_prepared_stats(store_t *st, int *count, int64_t *bytes, rb_err_t *err);
+int store_pvs_stats(store_t *st, int *count, int64_t *bytes, rb_err_t *err);
 
 #endif

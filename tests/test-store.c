@@ -312,7 +312,7 @@ TEST(store_job_fields_and_timestamps)
     ASSERT_EQ(j.id, id);
     ASSERT_EQ(j.state, STORE_QUEUED);
     ASSERT(!strcmp(j.scene_name, "room.obj") && !strcmp(j.params, "{\"iterations\": 5}"));
-    ASSERT(j.scene_hash == NULL && j.error == NULL);
+    ASSERT(j.job_hash == NULL && j.error == NULL);
     ASSERT_EQ(j.npatches, -1);
     ASSERT(j.submitted >= t0 && j.submitted <= t0 + 60);
     ASSERT(j.started == 0 && j.finished == 0);
@@ -335,7 +335,7 @@ TEST(store_job_fields_and_timestamps)
     store_submit_t sub = {"x", 0, "a.obj", NULL, NULL};
     int64_t nid;
     ASSERT_EQ(store_job_submit(st, &sub, &nid, &err), RB_EINVAL);
-    sub.scene_len = 1;
+    sub.job_len = 1;
     sub.scene_name = "";
     ASSERT_EQ(store_job_submit(st, &sub, &nid, &err), RB_EINVAL);
     ASSERT_EQ(store_job_get(st, 12345, &j, &err), RB_EINVAL);
@@ -376,7 +376,7 @@ TEST(store_persistence_across_reopen)
     /* Independently: the scene bytes are in the file. */
     sqlite3 *db = raw_open(path);
     sqlite3_stmt *s = NULL;
-    ASSERT(sqlite3_prepare_v2(db, "SELECT data FROM job_scenes WHERE job = ?", -1, &s, NULL) == SQLITE_OK);
+    ASSERT(sqlite3_prepare_v2(db, "SELECT data FROM job_inputs WHERE job = ?", -1, &s, NULL) == SQLITE_OK);
     sqlite3_bind_int64(s, 1, ids[1]);
     ASSERT(sqlite3_step(s) == SQLITE_ROW);
     ASSERT_EQ(sqlite3_column_bytes(s, 0), (long long)len[1]);
@@ -394,14 +394,14 @@ TEST(store_persistence_across_reopen)
         ASSERT_EQ(list[i], ids[i]);
         void *data = NULL;
         size_t dl = 0;
-        ASSERT_EQ(store_job_scene(st, ids[i], &data, &dl, NULL), 0);
+        ASSERT_EQ(store_job_input(st, ids[i], &data, &dl, NULL), 0);
         ASSERT_EQ(dl, len[i]);
         ASSERT(!memcmp(data, scene[i], dl));
         free(data);
         store_job_t j;
         ASSERT_EQ(store_job_get(st, ids[i], &j, NULL), 0);
-        ASSERT_EQ(j.scene_size, (long long)len[i]);
-        ASSERT(j.scene_hash && strlen(j.scene_hash) == 16);
+        ASSERT_EQ(j.job_size, (long long)len[i]);
+        ASSERT(j.job_hash && strlen(j.job_hash) == 16);
         char params[32];
         snprintf(params, sizeof params, "{\"n\": %d}", i);
         ASSERT(!strcmp(j.params, params));
@@ -767,7 +767,7 @@ TEST(store_migrate_from_empty)
         ASSERT_EQ(raw_int(db, "PRAGMA user_version"), STORE_SCHEMA_VERSION);
         ASSERT_EQ(raw_int(db, "PRAGMA application_id"), 0x52424b53);
         ASSERT_EQ(raw_int(db, "SELECT count(*) FROM pragma_table_info('jobs') WHERE name = 'queue_seq'"), 1);
-        ASSERT_EQ(raw_int(db, "SELECT count(*) FROM sqlite_schema WHERE name = 'prepared_lru'"), 1);
+        ASSERT_EQ(raw_int(db, "SELECT count(*) FROM sqlite_schema WHERE name = 'pvs_cache_lru'"), 1);
         sqlite3_close(db);
         /* Opening again changes nothing. */
         st = open_ok(paths[i]);
@@ -794,7 +794,7 @@ TEST(store_migrate_from_v1)
     sqlite3_close(db);
 
     store_t *st = open_ok(path);
-    ASSERT_EQ(store_schema_version(st), 2);
+    ASSERT_EQ(store_schema_version(st), STORE_SCHEMA_VERSION);
     /* The old rows are all there, in order, with the new columns filled. */
     int64_t *ids;
     int n;
@@ -803,7 +803,7 @@ TEST(store_migrate_from_v1)
     free(ids);
     void *data;
     size_t len;
-    ASSERT_EQ(store_job_scene(st, 2, &data, &len, NULL), 0);
+    ASSERT_EQ(store_job_input(st, 2, &data, &len, NULL), 0);
     ASSERT(len == 3 && !memcmp(data, "def", 3));
     free(data);
     int64_t next;
@@ -822,36 +822,98 @@ TEST(store_migrate_from_v1)
     ASSERT_EQ(store_job_next(st, &next, NULL), 0);
     ASSERT_EQ(next, 2);
     /* The cache entries migrated with an LRU order. */
-    ASSERT_EQ(store_prepared_get(st, "s2", "p", &data, &len, NULL), 0);
+    ASSERT_EQ(store_pvs_get(st, "s2", "p", &data, &len, NULL), 0);
     ASSERT(len == 2 && !memcmp(data, "\x22\x22", 2));
     free(data);
     int cnt;
     int64_t bytes;
-    ASSERT_EQ(store_prepared_stats(st, &cnt, &bytes, NULL), 0);
+    ASSERT_EQ(store_pvs_stats(st, &cnt, &bytes, NULL), 0);
     ASSERT(cnt == 2 && bytes == 4);
     ASSERT_EQ(store_integrity_check(st, NULL), 0);
     store_close(st);
     db = raw_open(path);
     ASSERT_EQ(raw_int(db, "SELECT group_concat(queue_seq) = '1,2,3' FROM (SELECT queue_seq FROM jobs ORDER BY id)"), 1);
-    ASSERT_EQ(raw_int(db, "SELECT last_used FROM prepared WHERE scene_hash = 's2'"), 3);
+    ASSERT_EQ(raw_int(db, "SELECT last_used FROM pvs_cache WHERE job_hash = 's2'"), 3);
     ASSERT_EQ(raw_int(db, "SELECT count(*) FROM pragma_foreign_key_check"), 0);
+    sqlite3_close(db);
+}
+
+/* The second schema: v1 plus what v2 added, verbatim as v2 wrote it. */
+static const char *const schema_v2_steps =
+    "ALTER TABLE jobs ADD COLUMN queue_seq INTEGER NOT NULL DEFAULT 0;"
+    "ALTER TABLE jobs ADD COLUMN resumes INTEGER NOT NULL DEFAULT 0;"
+    "CREATE INDEX jobs_queue ON jobs(state, queue_seq);"
+    "ALTER TABLE prepared ADD COLUMN last_used INTEGER NOT NULL DEFAULT 0;"
+    "CREATE INDEX prepared_lru ON prepared(last_used);"
+    "PRAGMA user_version = 2;";
+
+TEST(store_migrate_from_v2)
+{
+    const char *path = tpath("v2.db");
+    sqlite3 *db = raw_open(path);
+    raw_exec(db, schema_v1);
+    raw_exec(db, schema_v2_steps);
+    /* A job as v2 stored it: params text with the prepare-side keys (which
+     * the packed job also held), the packed job in job_scenes, a cache entry. */
+    raw_exec(db, "INSERT INTO jobs (state, scene_name, scene_hash, scene_size, params, submitted, updated, queue_seq)"
+                 " VALUES ('done', 'a.obj', 'h1', 3,"
+                 "  'ff=0\nvis_rays=4\nshooters_per_leaf=-1\nmax_iterations=0\nthreshold=0x1.0624dd2f1a9fcp-10\n"
+                 "clamp=0\nno_pvs=1\nseed=1\npatch_size=0x1p-1\nluxel_size=0x0p+0\nmaterials=\nentities=0\n"
+                 "allow_leak=1\ntrace=1\nexposure=0x0p+0\ncamera=\nwidth=0\nheight=0\n', 1, 1, 1);"
+                 "INSERT INTO job_scenes VALUES (1, x'616263');"
+                 "INSERT INTO prepared (scene_hash, params_hash, size, created, last_used)"
+                 " VALUES ('h1', 'pvs-v1', 2, 1, 1);"
+                 "INSERT INTO prepared_data VALUES (1, x'1111');");
+    sqlite3_close(db);
+
+    store_t *st = open_ok(path);
+    ASSERT_EQ(store_schema_version(st), 3);
+    store_job_t j;
+    ASSERT_EQ(store_job_get(st, 1, &j, NULL), 0);
+    ASSERT(j.job_hash && !strcmp(j.job_hash, "h1"));
+    ASSERT_EQ(j.job_size, 3);
+    /* The prepare-side keys are gone from the text, the rest is intact,
+     * in order, byte for byte. */
+    ASSERT(!strcmp(j.params, "ff=0\nvis_rays=4\nshooters_per_leaf=-1\nmax_iterations=0\n"
+                             "threshold=0x1.0624dd2f1a9fcp-10\nclamp=0\nseed=1\nexposure=0x0p+0\ncamera=\n"
+                             "width=0\nheight=0\n"));
+    store_job_clear(&j);
+    void *data;
+    size_t len;
+    ASSERT_EQ(store_job_input(st, 1, &data, &len, NULL), 0);
+    ASSERT(len == 3 && !memcmp(data, "abc", 3));
+    free(data);
+    ASSERT_EQ(store_pvs_get(st, "h1", "pvs-v1", &data, &len, NULL), 0);
+    ASSERT(len == 2 && !memcmp(data, "\x11\x11", 2));
+    free(data);
+    ASSERT_EQ(store_integrity_check(st, NULL), 0);
+    store_close(st);
+    db = raw_open(path);
+    ASSERT_EQ(raw_int(db, "SELECT count(*) FROM sqlite_schema WHERE name IN ('job_scenes', 'prepared',"
+                          " 'prepared_data', 'prepared_lru')"), 0);
+    ASSERT_EQ(raw_int(db, "SELECT count(*) FROM sqlite_schema WHERE name IN ('job_inputs', 'pvs_cache',"
+                          " 'pvs_cache_data', 'pvs_cache_lru')"), 4);
+    ASSERT_EQ(raw_int(db, "SELECT count(*) FROM pragma_foreign_key_check"), 0);
+    /* the foreign keys follow the renamed tables */
+    ASSERT_EQ(raw_int(db, "SELECT count(*) FROM pragma_foreign_key_list('pvs_cache_data') WHERE \"table\" = 'pvs_cache'"), 1);
+    ASSERT_EQ(raw_int(db, "SELECT count(*) FROM pragma_foreign_key_list('job_inputs') WHERE \"table\" = 'jobs'"), 1);
     sqlite3_close(db);
 }
 
 TEST(store_refuses_newer_and_foreign)
 {
-    const char *path = tpath("v3.db");
+    const char *path = tpath("v4.db");
     sqlite3 *db = raw_open(path);
-    raw_exec(db, "CREATE TABLE future (x); PRAGMA user_version = 3;");
+    raw_exec(db, "CREATE TABLE future (x); PRAGMA user_version = 4;");
     sqlite3_close(db);
     rb_err_t err = {{0}};
     ASSERT(store_open(path, &err) == NULL);
-    ASSERT(strstr(err.msg, "schema version 3") && strstr(err.msg, "newer"));
+    ASSERT(strstr(err.msg, "schema version 4") && strstr(err.msg, "newer"));
     ASSERT(store_open_readonly(path, &err) == NULL);
     ASSERT(strstr(err.msg, "newer"));
-    /* Untouched: still version 3, no tables of ours. */
+    /* Untouched: still version 4, no tables of ours. */
     db = raw_open(path);
-    ASSERT_EQ(raw_int(db, "PRAGMA user_version"), 3);
+    ASSERT_EQ(raw_int(db, "PRAGMA user_version"), 4);
     ASSERT_EQ(raw_int(db, "SELECT count(*) FROM sqlite_schema"), 1);
     ASSERT(raw_text_is(db, "PRAGMA journal_mode", "delete"));
     sqlite3_close(db);
@@ -1083,7 +1145,7 @@ static void try_writes(store_t *st, const char *word)
     rad_state_free(s);
     expect_eio(store_event_add(st, 1, "note", "x", &err), &err, word);
     expect_eio(store_result_put(st, 1, "a.csv", "x", 1, &err), &err, word);
-    expect_eio(store_prepared_put(st, "s", "p", "x", 1, &err), &err, word);
+    expect_eio(store_pvs_put(st, "s", "p", "x", 1, &err), &err, word);
     int64_t *ids;
     int n;
     expect_eio(store_recover(st, &ids, &n, &err), &err, word);
@@ -1402,7 +1464,7 @@ TEST(store_resume_refines_done_job)
     store_close(st);
 }
 
-/* ---- the prepared-scene cache ------------------------------------------------------------------------- */
+/* ---- the PVS cache ------------------------------------------------------------------------- */
 
 /* The reference: entries with a use stamp; evict the least recently used
  * (never the newest) until within the bound. */
@@ -1412,7 +1474,7 @@ typedef struct ref_entry {
     long stamp;
 } ref_entry_t;
 
-TEST(store_prepared_cache_lru)
+TEST(store_pvs_cache_lru)
 {
     const char *path = tpath("cache.db");
     store_opts_t o = store_opts_default();
@@ -1432,7 +1494,7 @@ TEST(store_prepared_cache_lru)
             int size = 1 + (int)(rnd() % 400);
             memset(buf, k + 1, (size_t)size);
             buf[0] = (unsigned char)size;
-            ASSERT_EQ(store_prepared_put(st, key, "p", buf, (size_t)size, NULL), 0);
+            ASSERT_EQ(store_pvs_put(st, key, "p", buf, (size_t)size, NULL), 0);
             ref[k].present = 1;
             ref[k].size = size;
             ref[k].stamp = ++clock;
@@ -1452,7 +1514,7 @@ TEST(store_prepared_cache_lru)
         } else {
             void *d = NULL;
             size_t n = 0;
-            int rc = store_prepared_get(st, key, "p", &d, &n, NULL);
+            int rc = store_pvs_get(st, key, "p", &d, &n, NULL);
             ASSERT_EQ(rc, ref[k].present ? 0 : RB_EEMPTY);
             if (ref[k].present) {
                 ASSERT_EQ(n, ref[k].size);
@@ -1469,7 +1531,7 @@ TEST(store_prepared_cache_lru)
                 want_cnt++;
                 want_bytes += ref[i].size;
             }
-        ASSERT_EQ(store_prepared_stats(st, &cnt, &bytes, NULL), 0);
+        ASSERT_EQ(store_pvs_stats(st, &cnt, &bytes, NULL), 0);
         ASSERT_EQ(cnt, want_cnt);
         ASSERT_EQ(bytes, want_bytes);
     }
@@ -1477,22 +1539,22 @@ TEST(store_prepared_cache_lru)
     void *d;
     size_t n;
     rb_err_t err;
-    ASSERT_EQ(store_prepared_put(st, "s0", "q", "abc", 3, NULL), 0);
-    ASSERT_EQ(store_prepared_get(st, "s0", "q", &d, &n, NULL), 0);
+    ASSERT_EQ(store_pvs_put(st, "s0", "q", "abc", 3, NULL), 0);
+    ASSERT_EQ(store_pvs_get(st, "s0", "q", &d, &n, NULL), 0);
     ASSERT(n == 3 && !memcmp(d, "abc", 3));
     free(d);
-    ASSERT_EQ(store_prepared_get(st, "s0", "zz", &d, &n, &err), RB_EEMPTY);
+    ASSERT_EQ(store_pvs_get(st, "s0", "zz", &d, &n, &err), RB_EEMPTY);
     /* Bigger than the bound: refused, nothing evicted. */
     int cnt0, cnt1;
-    ASSERT_EQ(store_prepared_stats(st, &cnt0, NULL, NULL), 0);
+    ASSERT_EQ(store_pvs_stats(st, &cnt0, NULL, NULL), 0);
     unsigned char huge[1001] = {0};
-    ASSERT_EQ(store_prepared_put(st, "h", "p", huge, sizeof huge, &err), RB_ELIMIT);
-    ASSERT_EQ(store_prepared_stats(st, &cnt1, NULL, NULL), 0);
+    ASSERT_EQ(store_pvs_put(st, "h", "p", huge, sizeof huge, &err), RB_ELIMIT);
+    ASSERT_EQ(store_pvs_stats(st, &cnt1, NULL, NULL), 0);
     ASSERT_EQ(cnt0, cnt1);
     store_close(st);
     /* Blobs leave with their entries. */
     sqlite3 *db = raw_open(path);
-    ASSERT_EQ(raw_int(db, "SELECT count(*) FROM prepared_data"), raw_int(db, "SELECT count(*) FROM prepared"));
+    ASSERT_EQ(raw_int(db, "SELECT count(*) FROM pvs_cache_data"), raw_int(db, "SELECT count(*) FROM pvs_cache"));
     sqlite3_close(db);
 }
 
@@ -1512,7 +1574,7 @@ TEST(store_large_blob_memory)
     size_t after_put = rb_peak_rss();
     void *d;
     size_t n;
-    ASSERT_EQ(store_job_scene(st, id, &d, &n, NULL), 0);
+    ASSERT_EQ(store_job_input(st, id, &d, &n, NULL), 0);
     size_t after_get = rb_peak_rss();
     ASSERT(n == BIG && !memcmp(d, scene, BIG));
     fprintf(stderr, "peak rss: base %zu MB, +%zu MB after submit, +%zu MB after read\n", base >> 20,

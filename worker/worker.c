@@ -265,21 +265,6 @@ static int send_error(worker_t *w, wire_conn_t *c, wire_code_t code, uint64_t jo
     return rc;
 }
 
-static rad_opts_t opts_from_params(const wire_params_t *p, int threads)
-{
-    rad_opts_t o = rad_opts_default();
-    o.ff = p->ff;
-    o.vis_rays = p->vis_rays;
-    o.shooters_per_leaf = p->shooters_per_leaf;
-    o.max_iterations = p->max_iterations;
-    o.threshold = p->threshold;
-    o.clamp = p->clamp;
-    o.no_pvs = p->no_pvs;
-    o.seed = p->seed;
-    o.threads = threads;
-    return o;
-}
-
 /* Assign: load the job (replacing any), check it against the dims, Ready.
  * On failure the worker is idle and the coordinator gets Error{INVALID}. */
 static int on_assign(worker_t *w, wire_conn_t *c, const wire_assign_t *a)
@@ -296,9 +281,11 @@ static int on_assign(worker_t *w, wire_conn_t *c, const wire_assign_t *a)
     job_t *job = NULL;
     char why[sizeof err.msg + 64] = "";
     if (job_input_unpack(a->geometry, a->geometry_len, &in, &extra, &lights, &err) != 0) {
-        snprintf(why, sizeof why, "Assign.geometry: %s", err.msg);
-    } else if (in.no_pvs != (a->params.no_pvs ? 1 : 0)) {
-        snprintf(why, sizeof why, "Assign: params.no_pvs=%d but the geometry says %d", a->params.no_pvs, in.no_pvs);
+        snprintf(why, sizeof why, "Assign.geometry (the packed job): %s", err.msg);
+    } else if (wire_params_match_job_input(&a->params, &in, &err) != 0) {
+        /* every prepare-side parameter the Assign carries must be the
+         * packed job's: a mismatch is a coordinator bug or a mixed-up job */
+        snprintf(why, sizeof why, "Assign: %s", err.msg);
     } else if (!in.no_pvs && a->pvs_len == 0) {
         snprintf(why, sizeof why, "Assign: no PVS for a job with one");
     } else {
@@ -326,7 +313,8 @@ static int on_assign(worker_t *w, wire_conn_t *c, const wire_assign_t *a)
     s->id = a->job_id;
     s->job = job;
     s->st = rad_state_new(job->rs);
-    s->ro = opts_from_params(&a->params, w->threads);
+    wire_params_to_rad_opts(&a->params, &s->ro);
+    s->ro.threads = w->threads;
     s->dims = a->dims;
     s->t_start = rb_now();
     w->slot = s;
