@@ -28,6 +28,7 @@
 #include "portal.h"
 #include "rad.h"
 #include "wire.h"
+#include "wire_conn.h"
 
 /* ---- helpers ------------------------------------------------------------------- */
 
@@ -504,6 +505,113 @@ static pb_t pb_envelope(uint64_t version, int body, pb_t *sub)
 }
 
 /* ---- round trips ----------------------------------------------------------------- */
+
+/* ---- parameters <-> the library's options ---------------------------------------- */
+
+static int rad_opts_same(const rad_opts_t *a, const rad_opts_t *b)
+{
+    return a->ff == b->ff && a->vis_rays == b->vis_rays && a->shooters_per_leaf == b->shooters_per_leaf &&
+           a->threads == b->threads && a->max_iterations == b->max_iterations &&
+           !memcmp(&a->threshold, &b->threshold, sizeof a->threshold) && a->clamp == b->clamp &&
+           a->no_pvs == b->no_pvs && a->seed == b->seed && a->overshoot == b->overshoot;
+}
+
+/* rad_opts -> wire_params -> the wire -> wire_params -> rad_opts is the
+ * identity for every field the service carries (threads and overshoot do
+ * not travel: they come back as rad_opts_default's), auto shooters
+ * included, and the prepare side and the trace code likewise through a
+ * job_input_t, for every backend the wire can name. */
+TEST(wire_params_roundtrip_is_identity)
+{
+    static const int spl[] = {RAD_SHOOTERS_AUTO, 1, 2, 17, RAD_MAX_SHOOTERS_PER_LEAF};
+    static const trace_backend_t backends[] = {TRACE_BSP, TRACE_EMBREE};
+    rng_state = 7;
+    for (int round = 0; round < 200; round++) {
+        rad_opts_t o = rad_opts_default();
+        o.ff = (rad_ff_t)rndi(0, 1);
+        o.vis_rays = rndi(1, RAD_MAX_VIS_RAYS);
+        o.shooters_per_leaf = spl[round % RB_COUNTOF(spl)];
+        o.max_iterations = rndi(0, WIRE_MAX_ITERATION);
+        o.threshold = round == 0 ? 0.0 : rndd(0, 1);
+        o.clamp = (rad_clamp_t)rndi(0, 2);
+        o.no_pvs = rndi(0, 1);
+        o.seed = rnd();
+        ASSERT_EQ(rad_opts_check(&o, NULL), 0);
+        job_input_t in = {0};
+        in.patch_size = rndi(0, 1) ? rndd(1e-3, 10) : 0;
+        in.luxel_size = rndi(0, 1) ? rndd(1e-3, 10) : 0;
+        in.no_pvs = o.no_pvs;
+        in.materials = rndi(0, 1) ? "mat.txt" : NULL;
+        in.entities = rndi(0, 1);
+        in.allow_leak = rndi(0, 1);
+        in.trace = backends[round % RB_COUNTOF(backends)];
+
+        wire_msg_t m = {.type = WIRE_SUBMIT};
+        static uint8_t scene[] = "v 0 0 0\n";
+        static wire_file_t mat = {.name = "mat.txt", .data = scene, .len = 1};
+        m.submit = (wire_submit_t){.scene_name = "a.obj", .format = WIRE_FORMAT_OBJ, .scene = scene,
+                                   .scene_len = sizeof scene, .extra = &mat, .nextra = 1};
+        wire_params_from_rad_opts(&m.submit.params, &o);
+        ASSERT_EQ(wire_params_from_job_input(&m.submit.params, &in, NULL), 0);
+        ASSERT(m.submit.params.trace == wire_trace_code(in.trace) && m.submit.params.trace != 0);
+        wire_buf_t b = {0};
+        rb_err_t err = {{0}};
+        ASSERT_EQ(wire_frame_encode(&m, NULL, 0, &b, &err), 0);
+        wire_msg_t got;
+        ASSERT_EQ(wire_decode(b.data + WIRE_HEADER_BYTES, b.len - WIRE_HEADER_BYTES, 1, NULL, &got, &err), 0);
+        wire_buf_free(&b);
+        rad_opts_t back;
+        wire_params_to_rad_opts(&got.submit.params, &back);
+        ASSERT(rad_opts_same(&o, &back));
+        job_input_t in2 = {0};
+        wire_params_to_job_input(&got.submit.params, &in2);
+        ASSERT_EQ(wire_params_match_job_input(&got.submit.params, &in, &err), 0);
+        ASSERT(!memcmp(&in.patch_size, &in2.patch_size, sizeof in.patch_size) &&
+               !memcmp(&in.luxel_size, &in2.luxel_size, sizeof in.luxel_size) && in2.no_pvs == in.no_pvs &&
+               in2.entities == in.entities && in2.allow_leak == in.allow_leak && in2.trace == in.trace);
+        ASSERT(in.materials ? in2.materials && !strcmp(in.materials, in2.materials) : !in2.materials);
+        wire_msg_clear(&got);
+    }
+    /* The pinned mappings themselves. */
+    ASSERT_EQ(wire_shooters_to_rad(0), RAD_SHOOTERS_AUTO);
+    ASSERT_EQ(wire_shooters_to_rad(RAD_SHOOTERS_AUTO), RAD_SHOOTERS_AUTO);
+    ASSERT_EQ(wire_shooters_to_rad(5), 5);
+    ASSERT_EQ(wire_shooters_to_wire(RAD_SHOOTERS_AUTO), 0);
+    ASSERT_EQ(wire_shooters_to_wire(5), 5);
+    ASSERT_EQ(wire_trace_backend(0), trace_default_backend());
+    for (size_t i = 0; i < RB_COUNTOF(backends); i++)
+        ASSERT_EQ(wire_trace_backend(wire_trace_code(backends[i])), backends[i]);
+    /* A wire_params_t holding 0 shooters (a zeroed struct) means auto too,
+     * the same in every peer. */
+    wire_params_t z = {.vis_rays = 4, .threshold = 1e-3};
+    rad_opts_t zo;
+    wire_params_to_rad_opts(&z, &zo);
+    ASSERT_EQ(zo.shooters_per_leaf, RAD_SHOOTERS_AUTO);
+    /* A mismatch names the field. */
+    wire_params_t p = {0};
+    job_input_t in = {.patch_size = 0.5, .trace = TRACE_BSP};
+    ASSERT_EQ(wire_params_from_job_input(&p, &in, NULL), 0);
+    in.luxel_size = 0.25;
+    rb_err_t err = {{0}};
+    ASSERT_EQ(wire_params_match_job_input(&p, &in, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "luxel_size"));
+    ASSERT_EQ(err.code, RB_EINVAL);
+}
+
+/* rb_err_set keeps the code beside the message, so a constructor that
+ * returns NULL still tells which failure it was. */
+TEST(wire_rb_err_keeps_the_code)
+{
+    rb_err_t err = {{0}};
+    ASSERT_EQ(err.code, RB_OK);
+    ASSERT_EQ(rb_err_set(&err, RB_ELIMIT, "x %d", 1), RB_ELIMIT);
+    ASSERT(err.code == RB_ELIMIT && !strcmp(err.msg, "x 1"));
+    ASSERT_EQ(rb_err_set(NULL, RB_EIO, "nothing"), RB_EIO);
+    wire_conn_opts_t o = wire_conn_opts_default(WIRE_ROLE_CLIENT);
+    o.server = "127.0.0.1:"; /* an empty port */
+    ASSERT(wire_conn_open(&o, &err) == NULL);
+    ASSERT_EQ(err.code, RB_EINVAL);
+}
 
 TEST(wire_roundtrip_every_type)
 {

@@ -347,6 +347,24 @@ TEST(worker_refuses_what_does_not_fit)
     a.assign.geometry_len = sizeof junk;
     ASSERT_EQ(tp_send(&p, &a), 0);
     expect_invalid(&p, 23, "geometry");
+    /* every prepare-side parameter the Assign carries is checked against
+     * the packed job: each mismatch is refused, naming the field */
+    for (int f = 0; f < 6; f++) {
+        static const char *const field[] = {"patch_size", "luxel_size", "materials", "entities", "allow_leak",
+                                            "trace"};
+        a = room_assign(&r, 30 + (uint64_t)f);
+        wire_params_t *q = &a.assign.params;
+        switch (f) {
+        case 0: q->patch_size *= 2; break;
+        case 1: q->luxel_size = 0.125; break;
+        case 2: snprintf(q->materials, sizeof q->materials, "other.txt"); break;
+        case 3: q->entities = !q->entities; break;
+        case 4: q->allow_leak = !q->allow_leak; break;
+        case 5: q->trace = wire_trace_code(wire_trace_backend(q->trace) == TRACE_BSP ? TRACE_EMBREE : TRACE_BSP); break;
+        }
+        ASSERT_EQ(tp_send(&p, &a), 0);
+        expect_invalid(&p, 30 + (uint64_t)f, field[f]);
+    }
 
     int sh[2] = {0, 1};
     vec3_t un[2] = {{1, 1, 1}, {1, 1, 1}};
