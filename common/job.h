@@ -91,7 +91,7 @@ job_t *job_prepare(const job_input_t *in, const void *pvs_blob, size_t pvs_len, 
 void job_free(job_t *j);
 
 /* The PVS as bytes ("RBPV", leaf count, compressed rows, CRC-32), for the
- * prepared-scene cache and for workers: malloc'd, *len its size. NULL if
+ * PVS cache and for workers: malloc'd, *len its size. NULL if
  * j has no PVS. */
 void *job_pack_pvs(const job_t *j, size_t *len);
 

@@ -1,6 +1,6 @@
 /*
- * sha256.h - SHA-256 (FIPS 180-4), for content keys: the prepared-scene
- * cache is keyed by the hash of a job's input, and a key that a submitter
+ * sha256.h - SHA-256 (FIPS 180-4), for content keys: the PVS cache is
+ * keyed by the hash of a job's input, and a key that a submitter
  * could collide on purpose would let one job poison another's cache entry.
  */
 #ifndef RB_SHA256_H

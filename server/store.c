@@ -154,7 +154,7 @@ static const char *const migrations[STORE_SCHEMA_VERSION] = {
     "  data BLOB NOT NULL);",
 
     /* 1 -> 2: queue order (resume sends a job to the back), resume count,
-     * LRU order of the prepared-scene cache */
+     * LRU order of the cache (then "prepared", the PVS cache since v3) */
     "ALTER TABLE jobs ADD COLUMN queue_seq INTEGER NOT NULL DEFAULT 0;"
     "UPDATE jobs SET queue_seq = id;"
     "ALTER TABLE jobs ADD COLUMN resumes INTEGER NOT NULL DEFAULT 0;"
