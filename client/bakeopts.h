@@ -46,8 +46,8 @@ typedef struct bakeopts {
 enum { BAKEOPTS_CMD_BAKE = 0, BAKEOPTS_CMD_SUBMIT = 1 };
 
 /* Parse argv (argv[0] is the command) into *o for cmd. Returns 0, or
- * prints the problem and returns -1 (usage error). --help prints the
- * usage and exits 0. */
+ * prints the problem and returns -1 (usage error), or CLI_HELP_SHOWN
+ * after --help printed the usage to stdout (the command returns 0). */
 int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o);
 void bakeopts_usage(int cmd, FILE *f);
 
