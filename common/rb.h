@@ -26,7 +26,7 @@ enum {
 };
 
 /* What failed and why. code is the RB_E* code rb_err_set was given, so a
- * constructor that returns NULL (job_prepare, store_open, ...) still tells
+ * constructor that returns NULL (bake_open_job, store_open, ...) still tells
  * its caller which failure it was: read err->code instead of guessing one.
  * A zeroed rb_err_t ({0}) is "no error" (code RB_OK, empty message). */
 typedef struct rb_err {

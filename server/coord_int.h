@@ -65,7 +65,7 @@ typedef struct run {
     void *blob;                /* job_input_pack bytes (the scene column; Assign.geometry) */
     size_t blob_len;
     char hash[65];
-    void *cached_pvs;          /* from the prepared-scene cache, or NULL */
+    void *cached_pvs;          /* from the PVS cache, or NULL */
     size_t cached_pvs_len;
     bake_t *job;
     rb_err_t prep_err;

@@ -2,16 +2,17 @@
  * coord_job.c - the job being run: one at a time, in queue order
  * (store_job_next). Its life:
  *
- *   queued -> preparing: scene and params from the store, job_prepare in a
- *             uv work thread (the PVS from the prepared-scene cache when the
- *             job's hash is there, else computed and cached after);
+ *   queued -> preparing: the packed job and params from the store,
+ *             bake_open_job in a uv work thread (the PVS from the PVS
+ *             cache when the job's hash is there, else computed and
+ *             cached after);
  *   running:  Assign to every worker; each iteration rad_select, split over
  *             the ready workers (sched.c), Iterate, merge the results
  *             (wire_result_merge), rad_apply, checkpoint or progress;
  *   the end:  converged / max_iterations / stop -> Release, a final
- *             checkpoint, job_write_outputs in a work thread into a
- *             temporary directory, each file into the store, done or
- *             stopped; cancel -> Release, cancelled, nothing written.
+ *             checkpoint, bake_write in a work thread into a memory sink,
+ *             each file from it into the store, done or stopped;
+ *             cancel -> Release, cancelled, nothing written.
  *
  * A worker that fails while it holds shares (gone, dropped for silence,
  * late past the iteration deadline, a bad result, an Error) has them voided

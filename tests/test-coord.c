@@ -2,7 +2,7 @@
  * test-coord.c - the coordinator (server/coord.h) end to end on loopback:
  * a coordinator in a thread on a temporary database and an ephemeral port,
  * clients and workers that are plain sockets speaking wire.h frames (the
- * fake worker here follows docs/protocol.md: Assign -> job_prepare from the
+ * fake worker here follows docs/protocol.md: Assign -> bake_open_job from the
  * geometry bytes -> Ready; Iterate -> rad_shoot -> IterationResult).
  *
  * Checked: the handshake (loopback without a token, a token required and
@@ -11,7 +11,7 @@
  * while the server keeps serving others; NOT_FOUND / INVALID keep the
  * connection; a bake with 1 and 2 workers, with a worker dying mid-job,
  * and across a coordinator restart gives patches.csv byte-identical to
- * the in-process reference (job_prepare + rad_solve + job_write_outputs);
+ * the in-process reference (bake_open_job + rad_solve + bake_write_dir);
  * cancel; stop with complete outputs; the store's integrity afterwards.
  */
 #include "coord.h"

@@ -2,7 +2,7 @@
  * test-service.c - the bake service end to end, as users run it: a
  * radbake-server process, radbake-worker processes, and the radbake CLI,
  * on loopback. The outputs must be bit-identical to the single-process
- * solve (job_prepare + rad_solve + job_write_outputs in this process)
+ * solve (bake_open_job + bake_solve + bake_write_dir in this process)
  * whatever the number of workers, when a worker is killed with SIGKILL
  * mid-bake, when one joins mid-bake, and when the coordinator itself is
  * killed and restarted on its database.

@@ -16,7 +16,7 @@
  *     worker_free(w);
  *
  * Protocol (docs/protocol.md, "Worker"): Assign -> job_input_unpack +
- * job_prepare + dims check -> Ready (or Error{INVALID}, staying idle);
+ * bake_open_job + dims check -> Ready (or Error{INVALID}, staying idle);
  * Iterate -> rad_shoot -> IterationResult (or Error{INVALID} when it does
  * not fit the loaded job; the connection is kept); Release or
  * Error{CANCELLED} -> the job is freed. Heartbeats go out from a thread of
