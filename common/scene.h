@@ -102,7 +102,7 @@ typedef struct scene {
     char *warnings[SCENE_MAX_WARNINGS];
     int nwarnings;      /* kept in warnings[] */
     int warnings_total; /* including the ones not kept */
-    /* Added for duplicate detection and messages (scene.c owns both). */
+    /* Added for duplicate detection (scenedup.c) and messages. */
     char *name;     /* input file name used in warnings, or NULL; owned */
     int *poly_face; /* per polygon: index of the input face it came from
                      * (the pieces of one split face share it); parallel
@@ -124,6 +124,10 @@ void scene_set_name(scene_t *s, const char *name);
 /* Record a warning for the user ("file:line: what"); kept up to
  * SCENE_MAX_WARNINGS, counted beyond. */
 void scene_warn(scene_t *s, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
+
+/* The same about input line `line`, prefixed "name:line: " (the name set
+ * by scene_set_name, else "scene"). */
+void scene_warn_at(scene_t *s, int line, const char *fmt, ...) __attribute__((format(printf, 3, 4)));
 
 /* Add a material; returns its index, or an existing one with the same name.
  * Kd above 0.99 is clamped (counted, and warned once per material). Returns
