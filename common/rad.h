@@ -263,15 +263,4 @@ typedef int (*rad_progress_fn)(void *ud, int iteration, double residual, uint64_
  * RAD_STOPPED, or RB_EINVAL for bad options (err-less: see rad_opts_check). */
 int rad_solve(const rad_scene_t *rs, rad_state_t *st, const rad_opts_t *o, rad_progress_fn cb, void *ud);
 
-/* ---- internal, exposed for the tests ------------------------------------------------ */
-
-/* The area kernel: ff_point_polygon(p, n, pts, np), evaluated directly
- * (no clip) when the polygon is above p's horizon and p is off its edge
- * lines, else by ff_point_polygon. */
-double rad__ff_area(vec3_t p, vec3_t n, const vec3_t *pts, int np);
-
-/* out[j] = rad__ff_area(p[j], n[j], pts, np) for j in [0, m), the same
- * bits, four receivers at a time. */
-void rad__ff_area_many(const vec3_t *p, const vec3_t *n, int m, const vec3_t *pts, int np, double *out);
-
 #endif

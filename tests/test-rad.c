@@ -8,6 +8,7 @@
  */
 #include "bsp.h"
 #include "chart.h"
+#include "ffkernel.h"
 #include "formfactor.h"
 #include "obj.h"
 #include "patch.h"
@@ -769,7 +770,7 @@ TEST(rad_area_kernel_matches_formfactor)
         if (i % 10 == 0)
             p = v3_lerp(pts[0], pts[3], rng_unit_at(key, 8)); /* on an edge's line */
         vec3_t n = v3_norm(v3(rng_unit_at(key, 9) - 0.5, rng_unit_at(key, 10) - 0.5, 1));
-        double a = rad__ff_area(p, n, pts, 4), b = ff_point_polygon(p, n, pts, 4);
+        double a = ffkernel_area(p, n, pts, 4), b = ff_point_polygon(p, n, pts, 4);
         worst = fmax(worst, fabs(a - b));
     }
     printf("area kernel vs ff_point_polygon: max difference %.2e\n", worst);
@@ -807,9 +808,9 @@ TEST(rad_area_kernel_many_bits)
                 p[j] = pts[j % np]; /* at a corner */
             n[j] = v3_norm(v3(rng_unit_at(kj, 4) - 0.5, rng_unit_at(kj, 5) - 0.5, rng_unit_at(kj, 6) - 0.2));
         }
-        rad__ff_area_many(p, n, m, pts, np, got);
+        ffkernel_area_many(p, n, m, pts, np, got);
         for (int j = 0; j < m; j++) {
-            double want = rad__ff_area(p[j], n[j], pts, np);
+            double want = ffkernel_area(p[j], n[j], pts, np);
             ASSERT(memcmp(&want, &got[j], sizeof want) == 0);
             checked++;
         }
