@@ -1,13 +1,13 @@
 /*
- * lightmap.c - per-polygon charts, shelf-packed into one atlas, texels
- * interpolated from the patch radiance without seams or leaks
- * (lightmap.h has the contract and the definitions).
+ * lightmap.c - gathering: the atlas's texels interpolated from the patch
+ * radiance without seams or leaks (lightmap.h has the contract and the
+ * definitions; atlas.c lays the charts out).
  *
  * Phases (lightmap_build_opts):
- *   chart sizes    each polygon's extent in its plane grid, rounded out;
+ *   charts         each polygon's extent in its plane grid, rounded out,
+ *                  shelf-packed into the atlas (atlas_layout);
  *   surfaces       coplanar same-facing polygons joined through shared
  *                  edges (union-find over a sweep of overlapping boxes);
- *   packing        shelf packing by decreasing height, a few widths tried;
  *   patch grid     patch centres in a sorted 3-D cell list (cell = R);
  *   texels         per chart, on threads: kernel averages, visibility
  *                  checked by leaf or ray, then dilation inside the chart.
@@ -23,9 +23,8 @@
  * in a fixed order (cells sorted, patches by index), so the atlas does not
  * depend on the thread count.
  *
- * Limits: charts may be at most max_size texels a side, the atlas
- * max_size x max_size; plane-grid coordinates must stay below 1e15
- * texels (they are held in longs). Texel centres within the lift distance
+ * Limits: the atlas's (atlas.c); patch-cell coordinates must stay below
+ * 1e15 cells (they are held in longs). Texel centres within the lift distance
  * (about 1/1000 of a luxel) of a wall crossing their polygon may see both
  * sides of it.
  */
@@ -36,20 +35,12 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "atlas.h"
 #include "threads.h"
 
 #define LM_SQRT2 1.4142135623730951
-#define LM_COORD_LIMIT 1e15
+#define LM_COORD_LIMIT 1e15 /* patch cells are held in longs */
 #define LM_WIDENINGS 2  /* retries at 2R and 4R */
-
-typedef struct lm_poly {
-    vec3_t n;       /* plane normal */
-    double d;
-    vec3_t u, v;    /* patch_basis(n) */
-    vec3_t c;       /* centroid */
-    vec3_t mins, maxs;
-    double smin, smax, tmin, tmax; /* extent in luxels along u, v */
-} lm_poly_t;
 
 typedef struct lm_cell {
     long ix, iy, iz;
@@ -67,7 +58,7 @@ typedef struct lm_ctx {
     const vec3_t *rad;
     const tracer_t *tr;
     lightmap_t *lm;
-    lm_poly_t *polys;
+    atlas_poly_t *polys;
     vec3_t *edge_n;     /* per scene vertex: inward unit normal of the edge from it */
     int *surface;       /* per polygon */
     int *near_first;    /* CSR, npolys + 1: same-surface polygons near each polygon */
@@ -84,43 +75,6 @@ typedef struct lm_ctx {
 } lm_ctx_t;
 
 /* ---- geometry helpers --------------------------------------------------- */
-
-static void lm__poly_setup(const scene_t *s, int i, double luxel, lm_poly_t *p)
-{
-    const scene_poly_t *sp = &s->polys[i];
-    p->n = sp->plane.n;
-    p->d = sp->plane.d;
-    patch_basis(p->n, &p->u, &p->v);
-    p->smin = p->tmin = INFINITY;
-    p->smax = p->tmax = -INFINITY;
-    p->mins = v3(INFINITY, INFINITY, INFINITY);
-    p->maxs = v3(-INFINITY, -INFINITY, -INFINITY);
-    for (int k = 0; k < sp->n; k++) {
-        vec3_t q = s->verts[sp->first + k];
-        double a = v3_dot(p->u, q) / luxel, b = v3_dot(p->v, q) / luxel;
-        p->smin = fmin(p->smin, a);
-        p->smax = fmax(p->smax, a);
-        p->tmin = fmin(p->tmin, b);
-        p->tmax = fmax(p->tmax, b);
-        p->mins = v3_min(p->mins, q);
-        p->maxs = v3_max(p->maxs, q);
-    }
-    winding_t *w = scene_poly_winding(s, i);
-    p->c = winding_centroid(w);
-    winding_free(w);
-}
-
-/* Texel counts of a chart along u and v (border included), in doubles so
- * that absurd sizes are caught before any conversion. */
-static void lm__chart_dims(const lm_poly_t *p, int border, double *w, double *h)
-{
-    *w = ceil(p->smax) - floor(p->smin) + 2.0 * border;
-    *h = ceil(p->tmax) - floor(p->tmin) + 2.0 * border;
-    if (*w < 1 + 2.0 * border)
-        *w = 1 + 2.0 * border;
-    if (*h < 1 + 2.0 * border)
-        *h = 1 + 2.0 * border;
-}
 
 /* The point of polygon P closest to x (x on P's plane); *inside tells
  * whether x itself is on P (within eps). */
@@ -165,7 +119,7 @@ static vec3_t lm__nudge(const lm_ctx_t *c, int P, vec3_t q)
         dmin = fmin(dmin, v3_dot(en[i], v3_sub(q, pv[i])));
     if (dmin >= c->delta)
         return q;
-    const lm_poly_t *p = &c->polys[P];
+    const atlas_poly_t *p = &c->polys[P];
     vec3_t w = v3_sub(p->c, q);
     double l = v3_len(w);
     if (l > 0)
@@ -335,7 +289,7 @@ static void lm__chart(void *ud, int P, int thread)
     lm_ctx_t *c = ud;
     lightmap_t *lm = c->lm;
     const lightmap_chart_t *ch = &lm->charts[P];
-    const lm_poly_t *p = &c->polys[P];
+    const atlas_poly_t *p = &c->polys[P];
     lm_count_t *cnt = &c->counts[P];
     int *stage = rb_calloc((size_t)ch->w * (size_t)ch->h, sizeof *stage);
     double reach = LM_SQRT2 * lm->luxel * (1 + 1e-9) + c->eps;
@@ -511,11 +465,11 @@ static int lm__surfaces(lm_ctx_t *c, double margin)
     int npairs = 0, cap = 0;
     for (int ii = 0; ii < n; ii++) {
         int i = order[ii].idx;
-        const lm_poly_t *a = &c->polys[i];
+        const atlas_poly_t *a = &c->polys[i];
         double hi = v3_comp(a->maxs, axis) + margin;
         for (int jj = ii + 1; jj < n && order[jj].lo <= hi; jj++) {
             int j = order[jj].idx;
-            const lm_poly_t *b = &c->polys[j];
+            const atlas_poly_t *b = &c->polys[j];
             int apart = 0;
             for (int k = 0; k < 3; k++)
                 if (v3_comp(b->mins, k) > v3_comp(a->maxs, k) + margin ||
@@ -571,95 +525,6 @@ static int lm__surfaces(lm_ctx_t *c, double margin)
     free(parent);
     free(order);
     return nsurf;
-}
-
-/* ---- packing --------------------------------------------------------------- */
-
-typedef struct lm_order {
-    int idx, w, h;
-} lm_order_t;
-
-static int lm__pack_cmp(const void *x, const void *y)
-{
-    const lm_order_t *a = x, *b = y;
-    if (a->h != b->h)
-        return b->h - a->h;
-    if (a->w != b->w)
-        return b->w - a->w;
-    return a->idx - b->idx;
-}
-
-static long lm__pow2(long v)
-{
-    long p = 1;
-    while (p < v)
-        p *= 2;
-    return p;
-}
-
-/* Shelf-pack the sorted charts into width W; returns the height used and,
- * if ch is not NULL, stores the positions. */
-static long lm__shelf(const lm_order_t *o, int n, long W, lightmap_chart_t *ch)
-{
-    long x = 0, y = 0, shelf = 0;
-    for (int k = 0; k < n; k++) {
-        if (x + o[k].w > W) {
-            y += shelf;
-            x = 0;
-            shelf = 0;
-        }
-        if (ch) {
-            ch[o[k].idx].x = (int)x;
-            ch[o[k].idx].y = (int)y;
-        }
-        x += o[k].w;
-        shelf = RB_MAX(shelf, (long)o[k].h);
-    }
-    return y + shelf;
-}
-
-/* Choose the atlas width: near square, small. Returns 0 or RB_ELIMIT. */
-static int lm__pack(lightmap_t *lm, int n, const lightmap_opts_t *o, rb_err_t *err)
-{
-    lm_order_t *ord = rb_malloc((size_t)n * sizeof *ord);
-    double area = 0;
-    long wmax = 1;
-    for (int i = 0; i < n; i++) {
-        ord[i].idx = i;
-        ord[i].w = lm->charts[i].w;
-        ord[i].h = lm->charts[i].h;
-        area += (double)ord[i].w * ord[i].h;
-        wmax = RB_MAX(wmax, (long)ord[i].w);
-    }
-    qsort(ord, (size_t)n, sizeof *ord, lm__pack_cmp);
-    long base = RB_MAX(wmax, (long)ceil(sqrt(area)));
-    long bestW = 0, bestH = 0;
-    for (int k = 0; k <= 12; k++) {
-        long W = RB_MAX(wmax, (long)ceil(base * (1 + 0.04 * k)));
-        if (o->pow2)
-            W = lm__pow2(W);
-        long H = lm__shelf(ord, n, W, NULL);
-        if (o->pow2)
-            H = lm__pow2(H);
-        long side = RB_MAX(W, H), bside = RB_MAX(bestW, bestH);
-        if (!bestW || side < bside || (side == bside && W * H < bestW * bestH)) {
-            bestW = W;
-            bestH = H;
-        }
-    }
-    if (bestW > o->max_size || bestH > o->max_size) {
-        double want = lm->luxel * sqrt((double)bestW * bestH / ((double)o->max_size * o->max_size)) * 1.25;
-        free(ord);
-        return rb_err_set(err, RB_ELIMIT,
-                          "lightmap atlas would be %ldx%ld texels at luxel size %g, over the %dx%d "
-                          "limit; use a larger luxel size (about %.3g)",
-                          bestW, bestH, lm->luxel, o->max_size, o->max_size, want);
-    }
-    lm__shelf(ord, n, bestW, lm->charts);
-    lm->w = (int)bestW;
-    lm->h = (int)bestH;
-    free(ord);
-    return 0;
 }
 
 /* ---- patch cells ------------------------------------------------------------ */
@@ -727,57 +592,21 @@ lightmap_t *lightmap_build_opts(const scene_t *s, const bsp_t *b, const patch_se
     c.eps = b ? b->eps : scene_epsilon(s);
     c.polys = rb_malloc((size_t)n * sizeof *c.polys);
 
-    /* Chart sizes, checked in doubles before anything is allocated. */
-    double area = 0;
-    for (int i = 0; i < n; i++) {
-        lm_poly_t *p = &c.polys[i];
-        lm__poly_setup(s, i, luxel_size, p);
-        double w, h;
-        lm__chart_dims(p, o.border, &w, &h);
-        double far = fmax(fmax(fabs(p->smin), fabs(p->smax)), fmax(fabs(p->tmin), fabs(p->tmax)));
-        if (!(far < LM_COORD_LIMIT) || w > o.max_size || h > o.max_size) {
-            double want = luxel_size * fmax(w, h) / o.max_size * 1.25;
-            rb_err_set(err, RB_ELIMIT,
-                       "polygon %d would need a %.0fx%.0f texel lightmap at luxel size %g (limit "
-                       "%d); use a larger luxel size (about %.3g)",
-                       i, w, h, luxel_size, o.max_size, want);
-            lm__ctx_free(&c);
-            return NULL;
-        }
-        area += w * h;
-    }
-    if (area > (double)o.max_size * o.max_size) {
-        double want = luxel_size * sqrt(area / ((double)o.max_size * o.max_size)) * 1.25;
-        rb_err_set(err, RB_ELIMIT,
-                   "lightmap charts need %.3g texels at luxel size %g, more than a %dx%d atlas "
-                   "holds; use a larger luxel size (about %.3g)",
-                   area, luxel_size, o.max_size, o.max_size, want);
+    /* Charts, sized and packed. */
+    lightmap_chart_t *charts = rb_calloc((size_t)n, sizeof *charts);
+    int aw, ah;
+    if (atlas_layout(s, luxel_size, &o, c.polys, charts, &aw, &ah, err) < 0) {
+        free(charts);
         lm__ctx_free(&c);
         return NULL;
     }
-
     lightmap_t *lm = rb_calloc(1, sizeof *lm);
     lm->scene = s;
     lm->luxel = luxel_size;
     lm->border = o.border;
-    lm->charts = rb_calloc((size_t)n, sizeof *lm->charts);
-    for (int i = 0; i < n; i++) {
-        const lm_poly_t *p = &c.polys[i];
-        lightmap_chart_t *ch = &lm->charts[i];
-        double w, h;
-        lm__chart_dims(p, o.border, &w, &h);
-        ch->w = (int)w;
-        ch->h = (int)h;
-        ch->s0 = (long)floor(p->smin) - o.border;
-        ch->t0 = (long)floor(p->tmin) - o.border;
-        ch->u = p->u;
-        ch->v = p->v;
-    }
-    if (lm__pack(lm, n, &o, err) < 0) {
-        lightmap_free(lm);
-        lm__ctx_free(&c);
-        return NULL;
-    }
+    lm->charts = charts;
+    lm->w = aw;
+    lm->h = ah;
     lm->atlas = image_new(lm->w, lm->h);
     assert(lm->atlas);
     size_t texels = (size_t)lm->w * (size_t)lm->h;
@@ -940,10 +769,10 @@ double lightmap_default_luxel(const scene_t *s, double patch_size)
     for (int iter = 0; iter < 200; iter++) {
         double area = 0;
         for (int i = 0; i < s->npolys && area <= budget; i++) {
-            lm_poly_t p;
-            lm__poly_setup(s, i, l, &p);
+            atlas_poly_t p;
+            atlas_poly_setup(s, i, l, &p);
             double w, h;
-            lm__chart_dims(&p, 1, &w, &h);
+            atlas_chart_dims(&p, 1, &w, &h);
             area += (w + 1) * (h + 1);
         }
         if (area <= budget)
