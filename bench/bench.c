@@ -34,6 +34,7 @@
  * stage failed, 2 bad usage.
  */
 #include <errno.h>
+#include <float.h>
 #include <limits.h>
 #include <math.h>
 #include <stdint.h>
@@ -825,25 +826,20 @@ static void usage(FILE *f)
             "                    200000 raw rays\n");
 }
 
+/* Whole-string numbers in [lo, hi] (rb_parse_int, rb_parse_double; the
+ * callers print their own message); return 0 or -1. */
 static int parse_long(const char *s, long lo, long hi, long *out)
 {
-    char *end;
-    errno = 0;
-    long v = strtol(s, &end, 10);
-    if (end == s || *end || errno || v < lo || v > hi)
+    long long v;
+    if (rb_parse_int("value", s, lo, hi, &v, NULL) != 0)
         return -1;
-    *out = v;
+    *out = (long)v;
     return 0;
 }
 
 static int parse_double(const char *s, double lo, double hi, double *out)
 {
-    char *end;
-    double v = strtod(s, &end);
-    if (end == s || *end || !isfinite(v) || v < lo || v > hi)
-        return -1;
-    *out = v;
-    return 0;
+    return rb_parse_double("value", s, lo, hi, out, NULL) != 0 ? -1 : 0;
 }
 
 static int parse_list(const char *s, int *out, int *count)
@@ -922,9 +918,7 @@ int main(int argc, char **argv)
             continue;
         }
         if (!strcmp(a, "--map-patch") && i + 1 < argc) {
-            char *end;
-            o->map_patch = strtod(argv[++i], &end);
-            if (*end || !(o->map_patch >= 0) || !isfinite(o->map_patch)) {
+            if (parse_double(argv[++i], 0, DBL_MAX, &o->map_patch) != 0) {
                 fprintf(stderr, "radbake-bench: --map-patch '%s': want a size >= 0\n", argv[i]);
                 return 2;
             }

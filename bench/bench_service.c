@@ -18,6 +18,7 @@
 #include "bench.h"
 
 #include "coord.h"
+#include "fs.h"
 #include "job.h"
 #include "worker.h"
 #include "wire_conn.h"
@@ -38,16 +39,7 @@ typedef struct bsvc_file {
 
 static int bsvc_slurp(const char *path, bsvc_file_t *f)
 {
-    FILE *fp = fopen(path, "rb");
-    if (!fp)
-        return -1;
-    fseek(fp, 0, SEEK_END);
-    long n = ftell(fp);
-    fseek(fp, 0, SEEK_SET);
-    f->data = malloc((size_t)n + 1);
-    f->len = fread(f->data, 1, (size_t)n, fp);
-    fclose(fp);
-    return f->len == (size_t)n ? 0 : -1;
+    return fs_read_file(path, (size_t)1 << 30, &f->data, &f->len, NULL) == 0 ? 0 : -1;
 }
 
 /* One scene: an OBJ and the MTL it names (one mtllib beside it). */

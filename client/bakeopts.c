@@ -4,6 +4,7 @@
  */
 #include "bake.h"
 #include "cli.h"
+#include "fs.h"
 
 #include <errno.h>
 #include <getopt.h>
@@ -51,19 +52,6 @@ void bake_usage(int cmd, FILE *f)
             "  --camera X,Y,Z,TX,TY,TZ,FOV  preview camera (default: framed on the bounds)\n"
             "  --size WxH               preview size (default 800x600)\n"
             "  --quiet                  no progress line\n");
-}
-
-static int bake__parse_double(const char *opt, const char *val, double lo, double hi, double *out)
-{
-    char *end;
-    errno = 0;
-    double v = strtod(val, &end);
-    if (errno || end == val || *end || !isfinite(v) || v < lo || v > hi) {
-        fprintf(stderr, "radbake: %s '%s': want a number in [%g, %g]\n", opt, val, lo, hi);
-        return -1;
-    }
-    *out = v;
-    return 0;
 }
 
 int bake_parse_opts(int cmd, int argc, char **argv, bake_opts_t *o)
@@ -130,7 +118,7 @@ int bake_parse_opts(int cmd, int argc, char **argv, bake_opts_t *o)
             break;
         }
         case O_PATCH:
-            if (bake__parse_double("--patch-size", optarg, 1e-9, 1e12, &o->patch_size) != 0)
+            if (cli_parse_double("--patch-size", optarg, 1e-9, 1e12, &o->patch_size) != 0)
                 return -1;
             break;
         case O_FF:
@@ -148,7 +136,7 @@ int bake_parse_opts(int cmd, int argc, char **argv, bake_opts_t *o)
                 return -1;
             break;
         case O_THR:
-            if (bake__parse_double("--threshold", optarg, 0, 1, &o->rad.threshold) != 0)
+            if (cli_parse_double("--threshold", optarg, 0, 1, &o->rad.threshold) != 0)
                 return -1;
             break;
         case O_MAXIT:
@@ -186,11 +174,11 @@ int bake_parse_opts(int cmd, int argc, char **argv, bake_opts_t *o)
             o->has_trace = 1;
             break;
         case O_LUXEL:
-            if (bake__parse_double("--luxel-size", optarg, 1e-9, 1e12, &o->luxel_size) != 0)
+            if (cli_parse_double("--luxel-size", optarg, 1e-9, 1e12, &o->luxel_size) != 0)
                 return -1;
             break;
         case O_EXPO:
-            if (bake__parse_double("--exposure", optarg, -64, 64, &o->exposure) != 0)
+            if (cli_parse_double("--exposure", optarg, -64, 64, &o->exposure) != 0)
                 return -1;
             break;
         case O_CAM:
@@ -292,37 +280,10 @@ static int bake__wire_name(const char *path, char out[WIRE_MAX_NAME + 1], rb_err
     return 0;
 }
 
+/* A scene or extra file, whole (a regular file of at most 1 GiB). */
 static int bake__slurp(const char *path, char **data, size_t *len, rb_err_t *err)
 {
-    FILE *f = fopen(path, "rb");
-    if (!f)
-        return rb_err_set(err, RB_EIO, "%s: %s", path, strerror(errno));
-    size_t cap = 1 << 16, n = 0;
-    char *p = rb_malloc(cap);
-    for (;;) {
-        if (n == cap) {
-            if (cap >= ((size_t)1 << 30)) {
-                free(p);
-                fclose(f);
-                return rb_err_set(err, RB_ELIMIT, "%s: larger than 1 GiB", path);
-            }
-            cap *= 2;
-            p = rb_realloc(p, cap);
-        }
-        size_t got = fread(p + n, 1, cap - n, f);
-        n += got;
-        if (got == 0)
-            break;
-    }
-    int bad = ferror(f);
-    fclose(f);
-    if (bad) {
-        free(p);
-        return rb_err_set(err, RB_EIO, "%s: read error", path);
-    }
-    *data = p;
-    *len = n;
-    return 0;
+    return fs_read_file(path, (size_t)1 << 30, data, len, err);
 }
 
 static int bake__add_extra(bake_scene_file_t *f, const char *path, rb_err_t *err)

@@ -5,7 +5,6 @@
 #include "materials.h"
 #include "obj.h"
 
-#include <errno.h>
 #include <limits.h>
 #include <stdlib.h>
 #include <string.h>
@@ -77,18 +76,23 @@ void cli_print_warnings(const scene_t *s)
 
 int cli_parse_int(const char *opt, const char *val, int lo, int hi, int *out)
 {
-    if (!val) {
-        fprintf(stderr, "radbake: %s needs a value\n", opt);
-        return -1;
-    }
-    char *end;
-    errno = 0;
-    long v = strtol(val, &end, 10);
-    if (errno || end == val || *end || v < lo || v > hi) {
-        fprintf(stderr, "radbake: %s '%s': want an integer in [%d, %d]\n", opt, val, lo, hi);
+    rb_err_t err;
+    long long v;
+    if (rb_parse_int(opt, val, lo, hi, &v, &err) != 0) {
+        fprintf(stderr, "radbake: %s\n", err.msg);
         return -1;
     }
     *out = (int)v;
+    return 0;
+}
+
+int cli_parse_double(const char *opt, const char *val, double lo, double hi, double *out)
+{
+    rb_err_t err;
+    if (rb_parse_double(opt, val, lo, hi, out, &err) != 0) {
+        fprintf(stderr, "radbake: %s\n", err.msg);
+        return -1;
+    }
     return 0;
 }
 

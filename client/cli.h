@@ -39,9 +39,11 @@ scene_t *cli_load_scene_opts(const char *path, char **light_specs, int nlights, 
 /* Print the scene's warnings to stderr (the first ones, then a count). */
 void cli_print_warnings(const scene_t *s);
 
-/* Parse a positive integer option value; returns 0 or prints the error
- * naming the option and returns -1. */
+/* Parse an option's value as an integer or a finite number in [lo, hi]
+ * (rb_parse_int, rb_parse_double); returns 0, or prints the error naming
+ * the option ("radbake: ...") and returns -1. */
 int cli_parse_int(const char *opt, const char *val, int lo, int hi, int *out);
+int cli_parse_double(const char *opt, const char *val, double lo, double hi, double *out);
 
 /* Progress line on stderr, only when stderr is a terminal. */
 void cli_progress(const char *phase, int done, int total);

@@ -305,14 +305,13 @@ static void remote__usage(const char *cmd, int flags, FILE *f)
 
 static int remote__parse_job(const char *s, uint64_t *out)
 {
-    char *end;
-    errno = 0;
-    unsigned long long v = strtoull(s, &end, 10);
-    if (errno || end == s || *end || v == 0 || s[0] == '-') {
+    rb_err_t err;
+    long long v;
+    if (rb_parse_int("job id", s, 1, INT64_MAX, &v, &err) != 0) {
         fprintf(stderr, "radbake: '%s' is not a job id (a positive integer)\n", s);
         return -1;
     }
-    *out = v;
+    *out = (uint64_t)v;
     return 0;
 }
 
@@ -340,17 +339,11 @@ static int remote__parse(const char *cmd, int flags, int argc, char **argv, remo
         case 'o': ok = flags & RA_OUT; a->out = optarg; break;
         case O_FILE: ok = flags & RA_FILE; a->file = optarg; break;
         case O_WAIT: ok = flags & RA_WAIT; a->wait = 1; break;
-        case O_THR: {
-            char *end;
-            double v = strtod(optarg, &end);
+        case O_THR:
             ok = flags & RA_RESUME;
-            if (ok && (end == optarg || *end || !(v >= 1e-12 && v <= 1))) {
-                fprintf(stderr, "radbake: --threshold '%s': want a number in [1e-12, 1]\n", optarg);
+            if (ok && cli_parse_double("--threshold", optarg, 1e-12, 1, &a->threshold) != 0)
                 return -1;
-            }
-            a->threshold = v;
             break;
-        }
         case O_MAXIT:
             ok = flags & RA_RESUME;
             if (ok && cli_parse_int("--max-iterations", optarg, 1, WIRE_MAX_ITERATION, &a->max_iterations) != 0)

@@ -12,6 +12,7 @@
 #define RB_H
 
 #include <stddef.h>
+#include <stdint.h>
 
 enum {
     RB_OK = 0,
@@ -51,6 +52,18 @@ double rb_now(void);
 
 /* Peak resident set size of this process in bytes (0 if unknown). */
 size_t rb_peak_rss(void);
+
+/* CRC-32 (IEEE 802.3, reflected, the same as zlib's crc32) of len bytes,
+ * continuing from crc (0 to start). Thread-safe: the table is const. */
+uint32_t rb_crc32(uint32_t crc, const void *data, size_t len);
+
+/* Whole-string numbers from argv. val is the option's value (NULL: "opt
+ * needs a value"); leading blanks are allowed, nothing may follow the
+ * number. Returns 0 with *out set, or RB_EINVAL with err naming opt, val
+ * and the range [lo, hi] (the caller prints it and decides the exit). A
+ * double must be finite; out-of-range strtoll/strtod input is refused. */
+int rb_parse_int(const char *opt, const char *val, long long lo, long long hi, long long *out, rb_err_t *err);
+int rb_parse_double(const char *opt, const char *val, double lo, double hi, double *out, rb_err_t *err);
 
 #define RB_MIN(a, b) ((a) < (b) ? (a) : (b))
 #define RB_MAX(a, b) ((a) > (b) ? (a) : (b))

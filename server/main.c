@@ -46,14 +46,11 @@ static void usage(FILE *f)
 
 static int num(const char *opt, const char *v, double lo, double hi, double *out)
 {
-    char *end;
-    errno = 0;
-    double x = v ? strtod(v, &end) : 0;
-    if (!v || end == v || *end || errno || !(x >= lo && x <= hi)) {
-        fprintf(stderr, "radbake-server: %s: expected a number in %g..%g, got '%s'\n", opt, lo, hi, v ? v : "");
+    rb_err_t err;
+    if (rb_parse_double(opt, v, lo, hi, out, &err) != 0) {
+        fprintf(stderr, "radbake-server: %s\n", err.msg);
         return -1;
     }
-    *out = x;
     return 0;
 }
 

@@ -21,29 +21,12 @@
 #define PACK_MAGIC "RBCK"
 #define PACK_HEADER 160
 
-static uint32_t crc_table[256];
-
-static void crc_init(void)
-{
-    /* Idempotent and deterministic: racing threads write the same values. */
-    if (crc_table[1])
-        return;
-    for (uint32_t i = 0; i < 256; i++) {
-        uint32_t c = i;
-        for (int k = 0; k < 8; k++)
-            c = c & 1 ? 0xedb88320u ^ (c >> 1) : c >> 1;
-        crc_table[i] = c;
-    }
-}
-
+/* The store's name for rb_crc32 (store.h): one table, const, so the
+ * threads that pack and unpack checkpoints at once share it safely (the
+ * lazily filled global it replaces was written by racing threads). */
 uint32_t store_crc32(uint32_t crc, const void *data, size_t len)
 {
-    crc_init();
-    const uint8_t *p = data;
-    crc = ~crc;
-    for (size_t i = 0; i < len; i++)
-        crc = crc_table[(crc ^ p[i]) & 0xff] ^ (crc >> 8);
-    return ~crc;
+    return rb_crc32(crc, data, len);
 }
 
 size_t store_pack_size(int npatches, int nlights)

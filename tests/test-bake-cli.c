@@ -10,20 +10,13 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+/* The file's bytes (NUL-terminated), or NULL if it cannot be read. */
 static char *slurp(const char *path, size_t *len)
 {
-    FILE *f = fopen(path, "rb");
-    if (!f)
-        return NULL;
-    fseek(f, 0, SEEK_END);
-    long n = ftell(f);
-    fseek(f, 0, SEEK_SET);
-    char *b = malloc((size_t)n + 1);
-    ASSERT(fread(b, 1, (size_t)n, f) == (size_t)n);
-    b[n] = 0;
-    fclose(f);
+    size_t n = 0;
+    char *b = test_read_file(path, &n);
     if (len)
-        *len = (size_t)n;
+        *len = b ? n : 0;
     return b;
 }
 

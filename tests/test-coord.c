@@ -43,15 +43,8 @@
 
 static void *slurp(const char *path, size_t *len)
 {
-    FILE *f = fopen(path, "rb");
-    ASSERT(f);
-    fseek(f, 0, SEEK_END);
-    long n = ftell(f);
-    fseek(f, 0, SEEK_SET);
-    void *b = malloc((size_t)n + 1);
-    ASSERT(fread(b, 1, (size_t)n, f) == (size_t)n);
-    fclose(f);
-    *len = (size_t)n;
+    char *b = test_read_file(path, len);
+    ASSERT(b);
     return b;
 }
 

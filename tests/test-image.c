@@ -59,16 +59,11 @@ static void check_roundtrip(const image_t *a, const image_t *b)
 
 static unsigned char *slurp(const char *path, long *len)
 {
-    FILE *f = fopen(path, "rb");
-    ASSERT(f);
-    fseek(f, 0, SEEK_END);
-    *len = ftell(f);
-    fseek(f, 0, SEEK_SET);
-    unsigned char *d = malloc((size_t)*len + 1);
-    ASSERT(fread(d, 1, (size_t)*len, f) == (size_t)*len);
-    d[*len] = 0;
-    fclose(f);
-    return d;
+    size_t n;
+    char *d = test_read_file(path, &n);
+    ASSERT(d);
+    *len = (long)n;
+    return (unsigned char *)d;
 }
 
 /* Offset just past the "-Y h +X w\n" line, checking the header on the way

@@ -538,8 +538,16 @@ int main(int argc, char **argv)
             ch.out = argv[++i];
         else if (!strcmp(argv[i], "--src") && i + 1 < argc)
             ch.src = argv[++i];
-        else if (!strcmp(argv[i], "--threads") && i + 1 < argc)
-            ch.threads = atoi(argv[++i]);
+        else if (!strcmp(argv[i], "--threads") && i + 1 < argc) {
+            rb_err_t err;
+            long long n;
+            if (rb_parse_int(argv[i], argv[i + 1], 0, 1024, &n, &err) != 0) {
+                fprintf(stderr, "radbake-chart: %s\n", err.msg);
+                usage();
+            }
+            ch.threads = (int)n;
+            i++;
+        }
         else if (!strcmp(argv[i], "--scene") && i + 1 < argc)
             ch.only = argv[++i];
         else

@@ -29,18 +29,6 @@ static void usage(FILE *f)
             GENLEVEL_DEFAULT_POLYS);
 }
 
-/* Whole-string integer in [lo, hi]; returns 0 or -1. */
-static int parse_int(const char *s, long lo, long hi, long *out)
-{
-    char *end;
-    errno = 0;
-    long v = strtol(s, &end, 10);
-    if (end == s || *end || errno || v < lo || v > hi)
-        return -1;
-    *out = v;
-    return 0;
-}
-
 static int bad(const char *opt, const char *val, const char *want)
 {
     fprintf(stderr, "radbake-genlevel: %s '%s': %s\n", opt, val ? val : "", want);
@@ -69,35 +57,34 @@ int main(int argc, char **argv)
             return 2;
         }
         const char *v = argv[++i];
-        long n;
+        long long n;
         if (!strcmp(a, "--polys")) {
-            if (parse_int(v, 1, 50000000, &n))
+            if (rb_parse_int(a, v, 1, 50000000, &n, NULL))
                 return bad(a, v, "want a polygon count in 1..50000000");
             o.target_polys = (int)n;
         } else if (!strcmp(a, "--rooms")) {
-            long nx, ny;
+            long long nx, ny;
             char buf[64];
             const char *x = strchr(v, 'x');
             if (!x || (size_t)(x - v) >= sizeof buf)
                 return bad(a, v, "want NXxNY, e.g. 8x6");
             memcpy(buf, v, (size_t)(x - v));
             buf[x - v] = 0;
-            if (parse_int(buf, 1, 4096, &nx) || parse_int(x + 1, 1, 4096, &ny))
+            if (rb_parse_int(a, buf, 1, 4096, &nx, NULL) || rb_parse_int(a, x + 1, 1, 4096, &ny, NULL))
                 return bad(a, v, "want NXxNY with each side in 1..4096");
             o.rooms_x = (int)nx;
             o.rooms_y = (int)ny;
         } else if (!strcmp(a, "--floors")) {
-            if (parse_int(v, 1, 1024, &n))
+            if (rb_parse_int(a, v, 1, 1024, &n, NULL))
                 return bad(a, v, "want a storey count in 1..1024");
             o.floors = (int)n;
         } else if (!strcmp(a, "--seed")) {
-            if (parse_int(v, 0, (long)UINT_MAX, &n))
+            if (rb_parse_int(a, v, 0, UINT_MAX, &n, NULL))
                 return bad(a, v, "want an unsigned integer");
             o.seed = (unsigned)n;
         } else if (!strcmp(a, "--room-size")) {
-            char *end;
-            double u = strtod(v, &end);
-            if (end == v || *end || !isfinite(u) || !(u > 0) || u > 1e6)
+            double u;
+            if (rb_parse_double(a, v, 0, 1e6, &u, NULL) || !(u > 0))
                 return bad(a, v, "want a size in (0, 1e6]");
             o.room_size = u;
         } else {

@@ -39,16 +39,17 @@ static void usage(FILE *f)
                "  --csv FILE            also write the rows as CSV\n");
 }
 
+/* An integer option; prints the error and returns -1 if val is not one
+ * in [lo, hi]. */
 static int parse_long(const char *opt, const char *v, long lo, long hi, long *out)
 {
-    char *end;
-    errno = 0;
-    long x = v ? strtol(v, &end, 10) : 0;
-    if (!v || end == v || *end || errno || x < lo || x > hi) {
-        fprintf(stderr, "radbake-pathtrace: %s '%s': want an integer in [%ld, %ld]\n", opt, v ? v : "", lo, hi);
+    rb_err_t err;
+    long long x;
+    if (rb_parse_int(opt, v, lo, hi, &x, &err) != 0) {
+        fprintf(stderr, "radbake-pathtrace: %s\n", err.msg);
         return -1;
     }
-    *out = x;
+    *out = (long)x;
     return 0;
 }
 

@@ -46,17 +46,6 @@ static void usage(FILE *f)
             WIRE_DEFAULT_SERVER);
 }
 
-static int parse_int(const char *s, int lo, int hi, int *out)
-{
-    char *end;
-    errno = 0;
-    long v = strtol(s, &end, 10);
-    if (errno || end == s || *end || v < lo || v > hi)
-        return -1;
-    *out = (int)v;
-    return 0;
-}
-
 int main(int argc, char **argv)
 {
     worker_opts_t o = worker_opts_default();
@@ -87,11 +76,13 @@ int main(int argc, char **argv)
                 }
                 o.server = v;
             } else if (!strcmp(a, "--threads")) {
-                if (parse_int(v, 0, WIRE_MAX_THREADS, &o.threads) != 0) {
-                    fprintf(stderr, "radbake-worker: --threads %s: want 0 (all cores) or 1..%d\n", v,
-                            WIRE_MAX_THREADS);
+                rb_err_t err;
+                long long n;
+                if (rb_parse_int(a, v, 0, WIRE_MAX_THREADS, &n, &err) != 0) {
+                    fprintf(stderr, "radbake-worker: %s (0: all cores)\n", err.msg);
                     return 2;
                 }
+                o.threads = (int)n;
             } else if (!strcmp(a, "--name")) {
                 o.name = v;
             } else {
