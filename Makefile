@@ -197,7 +197,8 @@ fuzz:
 	    -Icommon -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE \
 	    tests/fuzz-obj.c common/obj.c common/scene.c common/polydecomp.c common/scenedup.c common/winding.c common/rb.c -lm -o build/fuzz/fuzz-obj
 	@mkdir -p build/fuzz/corpus
-	@echo "run: build/fuzz/fuzz-obj -max_total_time=60 build/fuzz/corpus tests/corpus/obj (new inputs go to build/fuzz/corpus)"
+	@echo "run: build/fuzz/fuzz-obj -artifact_prefix=build/fuzz/ -max_total_time=60 build/fuzz/corpus tests/corpus/obj"
+	@echo "(new inputs go to build/fuzz/corpus; crash-/slow-unit-/leak-/timeout-/oom- files to build/fuzz/)"
 
 # libFuzzer build of the .map loader (tests/fuzz-map.c), seeded by tests/corpus/map
 fuzz-map:
@@ -206,7 +207,8 @@ fuzz-map:
 	    -Icommon -Itools -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE \
 	    tests/fuzz-map.c $(COMMON_SRC) -lpng -lm -pthread \
 	    $(if $(filter 1,$(EMBREE)),-DRB_HAVE_EMBREE=1 -lembree3,) -o build/fuzz/fuzz-map
-	@echo "run: build/fuzz/fuzz-map -max_total_time=60 build/fuzz/map tests/corpus/map (new inputs go to build/fuzz/map)"
+	@echo "run: build/fuzz/fuzz-map -artifact_prefix=build/fuzz/ -max_total_time=60 build/fuzz/map tests/corpus/map"
+	@echo "(new inputs go to build/fuzz/map; crash-/slow-unit-/leak-/timeout-/oom- files to build/fuzz/)"
 
 # libFuzzer build of the frame reader + decoder (tests/fuzz-wire.c), seeded by tests/corpus/wire
 fuzz-wire: $(PROTO_GEN) $(PROTO_HDR)
@@ -215,7 +217,7 @@ fuzz-wire: $(PROTO_GEN) $(PROTO_HDR)
 	    -Icommon -Itools -Iproto -Ibuild/proto -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE \
 	    tests/fuzz-wire.c proto/*.c $(PROTO_GEN) $(COMMON_SRC) \
 	    $(PROTO_LIBS) -lpng -lm -pthread -o build/fuzz/fuzz-wire
-	@echo "run: mkdir -p build/fuzz/wire && build/fuzz/fuzz-wire -max_total_time=60 build/fuzz/wire tests/corpus/wire"
+	@echo "run: mkdir -p build/fuzz/wire && build/fuzz/fuzz-wire -artifact_prefix=build/fuzz/ -max_total_time=60 build/fuzz/wire tests/corpus/wire"
 	@echo "(new inputs go to the first directory; tests/corpus/wire holds only the ok-/bad- seeds)"
 
 # Installs missing packages when root; otherwise prints the apt-get line.
