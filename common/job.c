@@ -163,17 +163,6 @@ static int job__get_name(job__rd_t *r, char *out, size_t cap, int empty_ok, cons
     return 0;
 }
 
-static uint32_t job__crc32(uint32_t crc, const uint8_t *p, size_t n)
-{
-    crc = ~crc;
-    for (size_t i = 0; i < n; i++) {
-        crc ^= p[i];
-        for (int k = 0; k < 8; k++)
-            crc = (crc >> 1) ^ (0xEDB88320u & (0u - (crc & 1)));
-    }
-    return ~crc;
-}
-
 /* ---- the input as bytes --------------------------------------------------------- */
 
 void *job_input_pack(const job_input_t *in, size_t *len)
@@ -206,7 +195,7 @@ void *job_input_pack(const job_input_t *in, size_t *len)
         job__f64(&b, l->intensity.y);
         job__f64(&b, l->intensity.z);
     }
-    job__u32(&b, job__crc32(0, b.p, b.len));
+    job__u32(&b, rb_crc32(0, b.p, b.len));
     *len = b.len;
     return b.p;
 }
@@ -222,7 +211,7 @@ int job_input_unpack(const void *blob, size_t len, job_input_t *in, job_file_t *
     *owned_lights = NULL;
     if (len < 8 || memcmp(blob, JOB_INPUT_MAGIC, 4) != 0)
         return rb_err_set(err, RB_EPARSE, "job input: bad magic");
-    if (len < 12 || job__crc32(0, blob, len - 4) !=
+    if (len < 12 || rb_crc32(0, blob, len - 4) !=
                         ((uint32_t)((const uint8_t *)blob)[len - 4] | (uint32_t)((const uint8_t *)blob)[len - 3] << 8 |
                          (uint32_t)((const uint8_t *)blob)[len - 2] << 16 |
                          (uint32_t)((const uint8_t *)blob)[len - 1] << 24))
@@ -339,7 +328,7 @@ void *job_pack_pvs(const pvs_t *v, size_t *len)
     job__u32(&b, (uint32_t)v->nleaves);
     for (int l = 0; l < v->nleaves; l++)
         job__bytes(&b, v->data + v->row_offset[l], v->row_offset[l + 1] - v->row_offset[l]);
-    job__u32(&b, job__crc32(0, b.p, b.len));
+    job__u32(&b, rb_crc32(0, b.p, b.len));
     *len = b.len;
     return b.p;
 }
@@ -351,7 +340,7 @@ pvs_t *job_unpack_pvs(const void *blob, size_t len, int nleaves, rb_err_t *err)
         return rb_err_set(err, RB_EPARSE, "PVS: bad magic"), NULL;
     uint32_t crc = (uint32_t)u[len - 4] | (uint32_t)u[len - 3] << 8 | (uint32_t)u[len - 2] << 16 |
                    (uint32_t)u[len - 1] << 24;
-    if (job__crc32(0, u, len - 4) != crc)
+    if (rb_crc32(0, u, len - 4) != crc)
         return rb_err_set(err, RB_EPARSE, "PVS: checksum mismatch"), NULL;
     job__rd_t r = {u + 4, len - 8, "PVS", err, 0};
     if (job__get_u32(&r, "version") != JOB_PVS_VERSION)

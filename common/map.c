@@ -10,14 +10,13 @@
  */
 #include "map.h"
 
+#include "fs.h"
+
 #include <errno.h>
-#include <fcntl.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <sys/stat.h>
-#include <unistd.h>
 
 enum { TOK_EOF, TOK_PUNCT, TOK_STRING, TOK_WORD };
 
@@ -451,56 +450,12 @@ int map_parse_mem(const char *buf, size_t len, const char *name, map_t **out, rb
     return 0;
 }
 
-int map__read_file(const char *path, size_t max, char **out, size_t *len, rb_err_t *err)
-{
-    int fd = open(path, O_RDONLY);
-    if (fd < 0)
-        return rb_err_set(err, RB_EIO, "%s: cannot open: %s", path, strerror(errno));
-    struct stat st;
-    if (fstat(fd, &st) < 0 || !S_ISREG(st.st_mode)) {
-        close(fd);
-        return rb_err_set(err, RB_EIO, "%s: not a regular file", path);
-    }
-    if ((unsigned long long)st.st_size > max) {
-        close(fd);
-        return rb_err_set(err, RB_ELIMIT, "%s: file of %lld bytes exceeds the limit of %zu bytes", path,
-                          (long long)st.st_size, max);
-    }
-    size_t cap = (size_t)st.st_size, n = 0;
-    char *buf = rb_malloc(cap + 1);
-    for (;;) {
-        if (n == cap) {
-            if (cap >= max)
-                break; /* grew past the limit while we read: take what the limit allows */
-            cap = RB_MIN(max, cap * 2 + 4096);
-            buf = rb_realloc(buf, cap + 1);
-        }
-        ssize_t r = read(fd, buf + n, cap - n);
-        if (r < 0 && errno == EINTR)
-            continue;
-        if (r < 0) {
-            int e = errno;
-            free(buf);
-            close(fd);
-            return rb_err_set(err, RB_EIO, "%s: read error: %s", path, strerror(e));
-        }
-        if (r == 0)
-            break;
-        n += (size_t)r;
-    }
-    close(fd);
-    buf[n] = 0;
-    *out = buf;
-    *len = n;
-    return 0;
-}
-
 int map_parse_file(const char *path, map_t **out, rb_err_t *err)
 {
     char *buf;
     size_t len;
     *out = NULL;
-    int rc = map__read_file(path, MAP_MAX_FILE_BYTES, &buf, &len, err);
+    int rc = fs_read_file(path, MAP_MAX_FILE_BYTES, &buf, &len, err);
     if (rc)
         return rc;
     rc = map_parse_mem(buf, len, path, out, err);

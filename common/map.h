@@ -93,8 +93,5 @@ const char *map_classname(const map_t *m, int e);
  * Returns how many were read (0 if the key is absent or not numeric). */
 int map_numbers(const map_t *m, int e, const char *key, double *v, int n);
 
-/* Read a whole regular file of at most max bytes into a malloc'd,
- * NUL-terminated buffer (shared with materials.c). */
-int map__read_file(const char *path, size_t max, char **out, size_t *len, rb_err_t *err);
 
 #endif

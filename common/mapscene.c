@@ -18,6 +18,7 @@
 #include "mapscene.h"
 
 #include "brush.h"
+#include "fs.h"
 #include "bsp.h"
 #include "portal.h"
 
@@ -764,7 +765,7 @@ int map_load(scene_t *s, const char *path, const map_opts_t *opts, rb_err_t *err
 {
     char *buf;
     size_t len;
-    int rc = map__read_file(path, MAP_MAX_FILE_BYTES, &buf, &len, err);
+    int rc = fs_read_file(path, MAP_MAX_FILE_BYTES, &buf, &len, err);
     if (rc)
         return rc;
     rc = map_load_mem(s, buf, len, path, opts, err);

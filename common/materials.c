@@ -6,6 +6,7 @@
  * per texture (mapscene.c caches it in the scene's materials).
  */
 #include "materials.h"
+#include "fs.h"
 #include "map.h"
 
 #include <ctype.h>
@@ -151,7 +152,7 @@ int materials_load(const char *path, materials_t **out, rb_err_t *err)
     char *buf;
     size_t len;
     *out = NULL;
-    int rc = map__read_file(path, MATERIALS_MAX_FILE_BYTES, &buf, &len, err);
+    int rc = fs_read_file(path, MATERIALS_MAX_FILE_BYTES, &buf, &len, err);
     if (rc)
         return rc;
     rc = materials_parse_mem(buf, len, path, out, err);

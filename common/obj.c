@@ -20,15 +20,14 @@
  */
 #include "obj.h"
 
+#include "fs.h"
+
 #include <errno.h>
-#include <fcntl.h>
 #include <limits.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <sys/stat.h>
-#include <unistd.h>
 
 typedef struct obj__parser {
     scene_t *s;
@@ -47,69 +46,6 @@ typedef struct obj__parser {
 } obj__parser_t;
 
 /* ---- reading ------------------------------------------------------------ */
-
-/* Read a regular file of at most OBJ_MAX_FILE_BYTES into a malloc'd,
- * NUL-terminated buffer. On failure returns RB_EIO (errno kept in *errnum,
- * 0 if the problem is not an errno one) or RB_ELIMIT, with a message. */
-static int obj__read_file(const char *path, char **out, size_t *len, int *errnum, rb_err_t *err)
-{
-    *errnum = 0;
-    int fd = open(path, O_RDONLY);
-    if (fd < 0) {
-        *errnum = errno;
-        return rb_err_set(err, RB_EIO, "%s: cannot open: %s", path, strerror(errno));
-    }
-    struct stat st;
-    if (fstat(fd, &st) < 0 || !S_ISREG(st.st_mode)) {
-        close(fd);
-        return rb_err_set(err, RB_EIO, "%s: not a regular file", path);
-    }
-    if ((unsigned long long)st.st_size > OBJ_MAX_FILE_BYTES) {
-        close(fd);
-        return rb_err_set(err, RB_ELIMIT, "%s: file of %lld bytes exceeds the limit of %zu bytes (1 GiB)",
-                          path, (long long)st.st_size, OBJ_MAX_FILE_BYTES);
-    }
-    size_t cap = (size_t)st.st_size, n = 0;
-    char *buf = rb_malloc(cap + 1);
-    for (;;) {
-        if (n == cap) {
-            /* The file grew while we read it: keep going up to the limit. */
-            char probe;
-            ssize_t r = read(fd, &probe, 1);
-            if (r <= 0)
-                break;
-            if (cap + 1 > OBJ_MAX_FILE_BYTES) {
-                free(buf);
-                close(fd);
-                return rb_err_set(err, RB_ELIMIT, "%s: file exceeds the limit of %zu bytes (1 GiB)",
-                                  path, OBJ_MAX_FILE_BYTES);
-            }
-            cap = cap * 2 + 4096;
-            if (cap > OBJ_MAX_FILE_BYTES)
-                cap = OBJ_MAX_FILE_BYTES;
-            buf = rb_realloc(buf, cap + 1);
-            buf[n++] = probe;
-            continue;
-        }
-        ssize_t r = read(fd, buf + n, cap - n);
-        if (r < 0 && errno == EINTR)
-            continue;
-        if (r < 0) {
-            *errnum = errno;
-            free(buf);
-            close(fd);
-            return rb_err_set(err, RB_EIO, "%s: read error: %s", path, strerror(*errnum));
-        }
-        if (r == 0)
-            break;
-        n += (size_t)r;
-    }
-    close(fd);
-    buf[n] = 0;
-    *out = buf;
-    *len = n;
-    return 0;
-}
 
 /* ---- lines and tokens ---------------------------------------------------- */
 
@@ -593,10 +529,9 @@ static int obj__dir_open(void *ud, const char *name, const void **data, size_t *
 {
     obj__dir_t *d = ud;
     char path[8192], *buf;
-    int errnum;
     if ((size_t)snprintf(path, sizeof path, "%s/%s", d->dir, name) >= sizeof path)
         return rb_err_set(err, RB_ELIMIT, "mtllib path longer than %zu bytes (limit)", sizeof path - 1);
-    int rc = obj__read_file(path, &buf, len, &errnum, err);
+    int rc = fs_read_file(path, OBJ_MAX_FILE_BYTES, &buf, len, err);
     if (rc < 0)
         return rc;
     rb_grow(&d->bufs, &d->cap, d->n + 1, sizeof *d->bufs);
@@ -609,8 +544,7 @@ int obj_load(scene_t *s, const char *path, rb_err_t *err)
 {
     char *buf;
     size_t len;
-    int errnum;
-    int rc = obj__read_file(path, &buf, &len, &errnum, err);
+    int rc = fs_read_file(path, OBJ_MAX_FILE_BYTES, &buf, &len, err);
     if (rc < 0)
         return rc;
     /* mtllib names are plain names beside the OBJ: the same the service

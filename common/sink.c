@@ -3,9 +3,9 @@
  */
 #include "sink.h"
 
+#include "fs.h"
 #include "outfile.h"
 
-#include <dirent.h>
 #include <errno.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -20,23 +20,6 @@ static int sink__plain(const char *name)
 }
 
 /* ---- directory ------------------------------------------------------------------ */
-
-/* The stage holds plain files only (sink__dir_put makes nothing else). */
-static void sink__rmstage(const char *dir)
-{
-    DIR *dp = opendir(dir);
-    if (dp) {
-        struct dirent *e;
-        char p[4500];
-        while ((e = readdir(dp)) != NULL)
-            if (strcmp(e->d_name, ".") && strcmp(e->d_name, "..")) {
-                snprintf(p, sizeof p, "%s/%s", dir, e->d_name);
-                unlink(p);
-            }
-        closedir(dp);
-    }
-    rmdir(dir);
-}
 
 static int sink__dir_put(sink_t *k, const char *name, const void *data, size_t len, rb_err_t *err)
 {
@@ -85,7 +68,7 @@ static void sink__dir_release(sink_dir_t *d)
         free(d->names[i]);
     d->n = 0;
     if (d->stage[0])
-        sink__rmstage(d->stage);
+        fs_rmtree(d->stage);
     d->stage[0] = 0;
 }
 
