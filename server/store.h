@@ -278,9 +278,6 @@ void *store_pack_state(const rad_state_t *s, size_t *len);
  * non-finite value or a light_shot flag other than 0/1. */
 int store_unpack_state(const void *blob, size_t len, rad_state_t *s, rb_err_t *err);
 
-/* CRC-32 (IEEE 802.3, reflected, as zlib's crc32) of len bytes,
- * continuing from crc (0 to start). */
-uint32_t store_crc32(uint32_t crc, const void *data, size_t len);
 
 /* ---- the PVS cache ----------------------------------------------------------------------------- */
 

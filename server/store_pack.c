@@ -21,14 +21,6 @@
 #define PACK_MAGIC "RBCK"
 #define PACK_HEADER 160
 
-/* The store's name for rb_crc32 (store.h): one table, const, so the
- * threads that pack and unpack checkpoints at once share it safely (the
- * lazily filled global it replaces was written by racing threads). */
-uint32_t store_crc32(uint32_t crc, const void *data, size_t len)
-{
-    return rb_crc32(crc, data, len);
-}
-
 size_t store_pack_size(int npatches, int nlights)
 {
     assert(npatches >= 0 && nlights >= 0);
@@ -47,7 +39,7 @@ static void sink_drain(store__sink_t *k)
 static void sink_bytes(store__sink_t *k, const void *p, size_t n, int in_crc)
 {
     if (in_crc)
-        k->crc = store_crc32(k->crc, p, n);
+        k->crc = rb_crc32(k->crc, p, n);
     const uint8_t *b = p;
     while (n) {
         size_t m = RB_MIN(n, sizeof k->buf - k->n);
@@ -163,7 +155,7 @@ static void src_bytes(store__source_t *r, void *dst, size_t n, int in_crc)
         }
         size_t m = RB_MIN(n, r->n - r->pos);
         if (in_crc)
-            r->crc = store_crc32(r->crc, r->buf + r->pos, m);
+            r->crc = rb_crc32(r->crc, r->buf + r->pos, m);
         memcpy(d, r->buf + r->pos, m);
         r->pos += m;
         d += m;

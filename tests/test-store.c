@@ -593,10 +593,6 @@ static uint64_t le64(const unsigned char *p)
 
 TEST(store_pack_roundtrip)
 {
-    /* CRC-32's check value (the IEEE polynomial, as zlib). */
-    ASSERT_EQ(store_crc32(0, "123456789", 9), 0xcbf43926u);
-    ASSERT_EQ(store_crc32(store_crc32(0, "1234", 4), "56789", 5), 0xcbf43926u);
-    ASSERT_EQ(store_crc32(0, "", 0), 0);
     static const int sizes[][2] = {{0, 0}, {1, 0}, {0, 1}, {3, 2}, {17, 5}, {1000, 40}, {20000, 1}};
     for (int t = 0; t < (int)RB_COUNTOF(sizes); t++)
         for (int rep = 0; rep < 3; rep++) {
@@ -625,7 +621,7 @@ TEST(store_pack_roundtrip)
             }
             if (nl)
                 ASSERT_EQ(b[160 + 48 * (size_t)np + (size_t)nl - 1], a->light_shot[nl - 1]);
-            ASSERT_EQ(le32(b + len - 4), store_crc32(0, b, len - 4));
+            ASSERT_EQ(le32(b + len - 4), rb_crc32(0, b, len - 4));
             rad_state_t *c = blank_state(np, nl);
             rb_err_t err;
             int rc = store_unpack_state(b, len, c, &err);
@@ -642,7 +638,7 @@ TEST(store_pack_roundtrip)
 /* Rewrite the trailing CRC so that only the content check can object. */
 static void fix_crc(unsigned char *b, size_t len)
 {
-    uint32_t c = store_crc32(0, b, len - 4);
+    uint32_t c = rb_crc32(0, b, len - 4);
     for (int i = 0; i < 4; i++)
         b[len - 4 + (size_t)i] = (unsigned char)(c >> (8 * i));
 }
