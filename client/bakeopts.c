@@ -13,7 +13,7 @@
 #include <string.h>
 #include <strings.h>
 
-static const char *bake__cmd_name(int cmd)
+static const char *bakeopts__cmd_name(int cmd)
 {
     return cmd == BAKEOPTS_CMD_BAKE ? "bake" : "submit";
 }
@@ -87,7 +87,7 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
         {"token-file", required_argument, NULL, O_TOKEN},
         {NULL, 0, NULL, 0},
     };
-    const char *name = bake__cmd_name(cmd);
+    const char *name = bakeopts__cmd_name(cmd);
     rb_err_t err;
     int c, v;
     optind = 1;
@@ -255,14 +255,14 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
 
 /* ---- the scene file ------------------------------------------------------------ */
 
-static int bake__ends_with(const char *s, const char *ext)
+static int bakeopts__ends_with(const char *s, const char *ext)
 {
     size_t n = strlen(s), m = strlen(ext);
     return n >= m && !strcasecmp(s + n - m, ext);
 }
 
 /* The wire's file names: 1..64 bytes of [A-Za-z0-9._+-], not starting with '.'. */
-static int bake__wire_name(const char *path, char out[WIRE_MAX_NAME + 1], rb_err_t *err)
+static int bakeopts__wire_name(const char *path, char out[WIRE_MAX_NAME + 1], rb_err_t *err)
 {
     const char *base = strrchr(path, '/');
     base = base ? base + 1 : path;
@@ -281,15 +281,15 @@ static int bake__wire_name(const char *path, char out[WIRE_MAX_NAME + 1], rb_err
 }
 
 /* A scene or extra file, whole (a regular file of at most 1 GiB). */
-static int bake__slurp(const char *path, char **data, size_t *len, rb_err_t *err)
+static int bakeopts__slurp(const char *path, char **data, size_t *len, rb_err_t *err)
 {
     return fs_read_file(path, (size_t)1 << 30, data, len, err);
 }
 
-static int bake__add_extra(bakeopts_file_t *f, const char *path, rb_err_t *err)
+static int bakeopts__add_extra(bakeopts_file_t *f, const char *path, rb_err_t *err)
 {
     char name[WIRE_MAX_NAME + 1];
-    int rc = bake__wire_name(path, name, err);
+    int rc = bakeopts__wire_name(path, name, err);
     if (rc)
         return rc;
     if (!strcmp(name, f->name))
@@ -302,7 +302,7 @@ static int bake__add_extra(bakeopts_file_t *f, const char *path, rb_err_t *err)
     wire_file_t *e = &f->extra[f->nextra];
     char *data;
     size_t len;
-    if ((rc = bake__slurp(path, &data, &len, err)))
+    if ((rc = bakeopts__slurp(path, &data, &len, err)))
         return rc;
     memcpy(e->name, name, sizeof e->name);
     e->data = (uint8_t *)data;
@@ -313,7 +313,7 @@ static int bake__add_extra(bakeopts_file_t *f, const char *path, rb_err_t *err)
 
 /* The mtllib names of an OBJ, looked up beside it. A name that is not a
  * plain file name is left to the loader, which reports it. */
-static int bake__mtllibs(bakeopts_file_t *f, const char *scene_path, rb_err_t *err)
+static int bakeopts__mtllibs(bakeopts_file_t *f, const char *scene_path, rb_err_t *err)
 {
     char dir[4096];
     const char *slash = strrchr(scene_path, '/');
@@ -336,7 +336,7 @@ static int bake__mtllibs(bakeopts_file_t *f, const char *scene_path, rb_err_t *e
                 if (q > s && q - s < 1024 && !memchr(s, '/', (size_t)(q - s))) {
                     char path[4096 + 1100];
                     snprintf(path, sizeof path, "%s/%.*s", dir, (int)(q - s), s);
-                    int rc = bake__add_extra(f, path, err);
+                    int rc = bakeopts__add_extra(f, path, err);
                     if (rc == RB_EIO)
                         return rb_err_set(err, RB_EIO, "%s: mtllib %.*s: cannot read %s", f->name, (int)(q - s), s,
                                           path);
@@ -355,26 +355,26 @@ int bakeopts_file_read(const bakeopts_t *o, bakeopts_file_t *f, rb_err_t *err)
     memset(f, 0, sizeof *f);
     const char *path = o->scene_path;
     int rc;
-    if (bake__ends_with(path, ".obj"))
+    if (bakeopts__ends_with(path, ".obj"))
         f->format = JOB_FORMAT_OBJ;
-    else if (bake__ends_with(path, ".map"))
+    else if (bakeopts__ends_with(path, ".map"))
         f->format = JOB_FORMAT_MAP;
     else
         return rb_err_set(err, RB_EINVAL, "%s: unknown scene format (expected .obj or .map)", path);
-    if ((rc = bake__wire_name(path, f->name, err)))
+    if ((rc = bakeopts__wire_name(path, f->name, err)))
         return rc;
-    if ((rc = bake__slurp(path, &f->data, &f->len, err)))
+    if ((rc = bakeopts__slurp(path, &f->data, &f->len, err)))
         return rc;
     if (f->len == 0) {
         bakeopts_file_free(f);
         return rb_err_set(err, RB_EEMPTY, "%s: empty file", path);
     }
     if (f->format == JOB_FORMAT_OBJ)
-        rc = bake__mtllibs(f, path, err);
+        rc = bakeopts__mtllibs(f, path, err);
     if (rc == 0 && o->materials) {
-        rc = bake__add_extra(f, o->materials, err);
+        rc = bakeopts__add_extra(f, o->materials, err);
         if (rc == 0)
-            bake__wire_name(o->materials, f->materials, err);
+            bakeopts__wire_name(o->materials, f->materials, err);
     }
     if (rc)
         bakeopts_file_free(f);

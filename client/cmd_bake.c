@@ -1,5 +1,5 @@
 /*
- * bake.c - `radbake bake SCENE -o OUTDIR`: the whole service on this
+ * cmd_bake.c - `radbake bake SCENE -o OUTDIR`: the whole service on this
  * machine. An embedded coordinator (its database OUTDIR/radbake.db)
  * listens on an ephemeral loopback port, --workers local workers connect
  * to it, and the bake is submitted, watched and fetched through the same
@@ -26,20 +26,20 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
-static volatile sig_atomic_t bake__interrupted;
-static volatile int bake__stop;
+static volatile sig_atomic_t cmd_bake__interrupted;
+static volatile int cmd_bake__stop;
 
-static void bake__on_sigint(int sig)
+static void cmd_bake__on_sigint(int sig)
 {
     (void)sig;
-    if (bake__interrupted)
+    if (cmd_bake__interrupted)
         _exit(130);
-    bake__interrupted = 1;
-    bake__stop = 1;
+    cmd_bake__interrupted = 1;
+    cmd_bake__stop = 1;
 }
 
 /* OUTDIR exists (created if missing, one level) and is writable. */
-static int bake__check_outdir(const char *dir)
+static int cmd_bake__check_outdir(const char *dir)
 {
     struct stat st;
     if (stat(dir, &st) != 0) {
@@ -58,13 +58,13 @@ static int bake__check_outdir(const char *dir)
     return 0;
 }
 
-static void *bake__coord_main(void *ud)
+static void *cmd_bake__coord_main(void *ud)
 {
     coord_run(ud);
     return NULL;
 }
 
-static void *bake__worker_main(void *ud)
+static void *cmd_bake__worker_main(void *ud)
 {
     worker_run(ud);
     return NULL;
@@ -72,7 +72,7 @@ static void *bake__worker_main(void *ud)
 
 /* Jobs an earlier, interrupted bake left unfinished in OUTDIR's database
  * would run before ours: cancel them (their checkpoints stay). */
-static int bake__cancel_leftovers(wire_conn_t *c, int quiet)
+static int cmd_bake__cancel_leftovers(wire_conn_t *c, int quiet)
 {
     wire_msg_t req = {.type = WIRE_LIST}, rep;
     int rc = remote_request(c, &req, &rep);
@@ -95,7 +95,7 @@ static int bake__cancel_leftovers(wire_conn_t *c, int quiet)
     return rc;
 }
 
-static int bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
+static int cmd_bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
 {
     rb_err_t err = {{0}};
     char db[4200], addr[64];
@@ -110,7 +110,7 @@ static int bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
         return CLI_EXIT_FAIL;
     }
     pthread_t ct;
-    if (pthread_create(&ct, NULL, bake__coord_main, coord) != 0) {
+    if (pthread_create(&ct, NULL, cmd_bake__coord_main, coord) != 0) {
         coord_free(coord);
         fprintf(stderr, "radbake: cannot start the coordinator thread\n");
         return CLI_EXIT_FAIL;
@@ -132,7 +132,7 @@ static int bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
         wo.reconnect = 0;
         wo.quiet = 1;
         w[i] = worker_new(&wo);
-        if (!w[i] || pthread_create(&wt[i], NULL, bake__worker_main, w[i]) != 0) {
+        if (!w[i] || pthread_create(&wt[i], NULL, cmd_bake__worker_main, w[i]) != 0) {
             worker_free(w[i]);
             w[i] = NULL;
             break;
@@ -147,7 +147,7 @@ static int bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
     if (rc == 0 && !c)
         rc = CLI_EXIT_FAIL;
     if (rc == 0)
-        rc = bake__cancel_leftovers(c, o->quiet);
+        rc = cmd_bake__cancel_leftovers(c, o->quiet);
     if (rc == 0) {
         scene_light_t *lights = calloc((size_t)o->nlights + 1, sizeof *lights);
         wire_msg_t m, rep;
@@ -162,10 +162,10 @@ static int bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
                         (unsigned long long)id, db);
             struct sigaction sa, old;
             memset(&sa, 0, sizeof sa);
-            sa.sa_handler = bake__on_sigint;
+            sa.sa_handler = cmd_bake__on_sigint;
             sigaction(SIGINT, &sa, &old);
             wire_job_info_t last;
-            rc = remote_watch(c, id, o->quiet, &bake__stop, &last);
+            rc = remote_watch(c, id, o->quiet, &cmd_bake__stop, &last);
             sigaction(SIGINT, &old, NULL);
             if (rc == 0)
                 rc = remote_fetch(c, id, NULL, o->outdir, 0, 1);
@@ -208,7 +208,7 @@ int cmd_bake(int argc, char **argv)
         free(o.lights);
         return CLI_EXIT_USAGE;
     }
-    if (bake__check_outdir(o.outdir) != 0) {
+    if (cmd_bake__check_outdir(o.outdir) != 0) {
         free(o.lights);
         return CLI_EXIT_FAIL;
     }
@@ -223,7 +223,7 @@ int cmd_bake(int argc, char **argv)
         free(o.lights);
         return CLI_EXIT_FAIL;
     }
-    rc = bake__run(&o, &f);
+    rc = cmd_bake__run(&o, &f);
     bakeopts_file_free(&f);
     free(o.lights);
     return rc;
