@@ -437,3 +437,42 @@ void bakeopts_submit_msg(const bakeopts_t *o, const bakeopts_file_t *f, scene_li
     p->width = o->width;
     p->height = o->height;
 }
+
+int bakeopts_begin(int cmd, int argc, char **argv, bakeopts_t *o)
+{
+    memset(o, 0, sizeof *o);
+    o->rad = rad_opts_default();
+    if (cmd == BAKEOPTS_CMD_BAKE)
+        o->trace = trace_default_backend(); /* a submit leaves it to the server */
+    o->lights = calloc(BAKEOPTS_MAX_LIGHTS, sizeof *o->lights);
+    int rc = bakeopts_parse(cmd, argc, argv, o);
+    if (rc == 0)
+        return -1;
+    if (rc != CLI_HELP_SHOWN)
+        bakeopts_usage(cmd, stderr);
+    bakeopts_end(o, NULL);
+    return rc == CLI_HELP_SHOWN ? 0 : CLI_EXIT_USAGE;
+}
+
+int bakeopts_load(bakeopts_t *o, bakeopts_file_t *f)
+{
+    rb_err_t err = {{0}};
+    if (bakeopts_check_scene(o) != 0) {
+        bakeopts_end(o, NULL);
+        return CLI_EXIT_FAIL;
+    }
+    if (bakeopts_file_read(o, f, &err) != 0) {
+        fprintf(stderr, "radbake: %s\n", err.msg);
+        bakeopts_end(o, NULL);
+        return CLI_EXIT_FAIL;
+    }
+    return -1;
+}
+
+void bakeopts_end(bakeopts_t *o, bakeopts_file_t *f)
+{
+    if (f)
+        bakeopts_file_free(f);
+    free(o->lights);
+    o->lights = NULL;
+}

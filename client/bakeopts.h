@@ -77,6 +77,16 @@ void bakeopts_submit_msg(const bakeopts_t *o, const bakeopts_file_t *f, scene_li
  * submitted. Returns 0, or prints why and returns CLI_EXIT_FAIL. */
 int bakeopts_check_scene(const bakeopts_t *o);
 
+/* What bake and submit do first. bakeopts_begin: o's defaults for cmd,
+ * then argv; returns -1 to go on, or the exit status (0 after --help, 2
+ * after a usage error, printed) with o released. bakeopts_load: the
+ * scene checked here (bakeopts_check_scene) and read with its files into
+ * f; -1 to go on, or CLI_EXIT_FAIL (printed) with o released.
+ * bakeopts_end releases o and, if not NULL, f. */
+int bakeopts_begin(int cmd, int argc, char **argv, bakeopts_t *o);
+int bakeopts_load(bakeopts_t *o, bakeopts_file_t *f);
+void bakeopts_end(bakeopts_t *o, bakeopts_file_t *f);
+
 int cmd_bake(int argc, char **argv);
 int cmd_submit(int argc, char **argv);
 

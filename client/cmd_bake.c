@@ -194,37 +194,17 @@ static int cmd_bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
 int cmd_bake(int argc, char **argv)
 {
     bakeopts_t o;
-    memset(&o, 0, sizeof o);
-    o.rad = rad_opts_default();
-    o.trace = trace_default_backend();
-    o.lights = calloc(BAKEOPTS_MAX_LIGHTS, sizeof *o.lights);
-    int rc = bakeopts_parse(BAKEOPTS_CMD_BAKE, argc, argv, &o);
-    if (rc == CLI_HELP_SHOWN) {
-        free(o.lights);
-        return 0;
-    }
-    if (rc != 0) {
-        bakeopts_usage(BAKEOPTS_CMD_BAKE, stderr);
-        free(o.lights);
-        return CLI_EXIT_USAGE;
-    }
-    if (cmd_bake__check_outdir(o.outdir) != 0) {
-        free(o.lights);
-        return CLI_EXIT_FAIL;
-    }
-    rb_err_t err = {{0}};
     bakeopts_file_t f;
-    if (bakeopts_check_scene(&o) != 0) {
-        free(o.lights);
+    int rc = bakeopts_begin(BAKEOPTS_CMD_BAKE, argc, argv, &o);
+    if (rc >= 0)
+        return rc;
+    if (cmd_bake__check_outdir(o.outdir) != 0) {
+        bakeopts_end(&o, NULL);
         return CLI_EXIT_FAIL;
     }
-    if (bakeopts_file_read(&o, &f, &err) != 0) {
-        fprintf(stderr, "radbake: %s\n", err.msg);
-        free(o.lights);
-        return CLI_EXIT_FAIL;
-    }
+    if ((rc = bakeopts_load(&o, &f)) >= 0)
+        return rc;
     rc = cmd_bake__run(&o, &f);
-    bakeopts_file_free(&f);
-    free(o.lights);
+    bakeopts_end(&o, &f);
     return rc;
 }

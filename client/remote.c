@@ -627,31 +627,13 @@ int cmd_preview(int argc, char **argv)
 int cmd_submit(int argc, char **argv)
 {
     bakeopts_t o;
-    memset(&o, 0, sizeof o);
-    o.rad = rad_opts_default();
-    o.lights = calloc(BAKEOPTS_MAX_LIGHTS, sizeof *o.lights);
-    int prc = bakeopts_parse(BAKEOPTS_CMD_SUBMIT, argc, argv, &o);
-    if (prc == CLI_HELP_SHOWN) {
-        free(o.lights);
-        return 0;
-    }
-    if (prc != 0) {
-        bakeopts_usage(BAKEOPTS_CMD_SUBMIT, stderr);
-        free(o.lights);
-        return CLI_EXIT_USAGE;
-    }
-    rb_err_t err = {{0}};
     bakeopts_file_t f;
-    if (bakeopts_check_scene(&o) != 0) {
-        free(o.lights);
-        return CLI_EXIT_FAIL;
-    }
-    if (bakeopts_file_read(&o, &f, &err) != 0) {
-        fprintf(stderr, "radbake: %s\n", err.msg);
-        free(o.lights);
-        return CLI_EXIT_FAIL;
-    }
-    int rc = CLI_EXIT_FAIL;
+    int rc = bakeopts_begin(BAKEOPTS_CMD_SUBMIT, argc, argv, &o);
+    if (rc >= 0)
+        return rc;
+    if ((rc = bakeopts_load(&o, &f)) >= 0)
+        return rc;
+    rc = CLI_EXIT_FAIL;
     scene_light_t *lights = calloc((size_t)o.nlights + 1, sizeof *lights);
     wire_conn_t *c = remote_connect(o.server, o.token_file);
     if (c) {
@@ -677,7 +659,6 @@ int cmd_submit(int argc, char **argv)
         wire_conn_close(c);
     }
     free(lights);
-    bakeopts_file_free(&f);
-    free(o.lights);
+    bakeopts_end(&o, &f);
     return rc;
 }
