@@ -1,7 +1,9 @@
 # radbake - one non-recursive Makefile.
 #
 #   make            build everything into build/
-#   make test       run the whole suite (ends with "N passed, N failed")
+#   make test       run the whole suite: both test binaries, then one combined
+#                   line "N passed, N failed" (T=NAME runs the tests whose name
+#                   contains NAME)
 #   make test SANITIZE=1   the same suite under ASan + UBSan (build/asan/)
 #   make sample     inspect and bake the bundled sample scene into build/sample/
 #   make bench      the benchmark (table on stdout, CSV in build/bench/)
@@ -36,7 +38,7 @@ WARN     := -Wall -Wextra -Wshadow -Wstrict-prototypes -Wmissing-prototypes -Wno
 ifeq ($(WERROR),1)
 WARN     += -Werror
 endif
-CPPFLAGS := -Icommon -Itools -Iproto -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE -MMD -MP
+CPPFLAGS := -Icommon -Itools -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE -MMD -MP
 CFLAGS   := -std=c11 $(OPT) -g -pthread $(WARN) $(SANFLAGS)
 LDFLAGS  := -pthread $(SANFLAGS)
 LDLIBS   := -lpng -lm
@@ -58,7 +60,14 @@ SERVICE_LIBS = $(SQLITE_LIBS) $(UV_LIBS) $(PROTO_LIBS)
 COMMON_SRC := $(wildcard common/*.c)
 TOOLS_SRC  := $(filter-out tools/%-main.c,$(wildcard tools/*.c))
 CLIENT_SRC := $(wildcard client/*.c)
-TEST_SRC   := tests/runner.c $(wildcard tests/test-*.c tests/fuzz-*.c)
+# The tests: two binaries from one runner. See "---- tests" below.
+TEST_SUPPORT_SRC := tests/runner.c tests/fixtures.c
+SERVICE_TEST_SRC := tests/test-coord.c tests/test-service.c tests/test-store.c tests/test-wire.c \
+                    tests/test-wire-conn.c tests/test-worker.c tests/fuzz-wire.c \
+                    tests/test-cli.c tests/test-bake-cli.c tests/test-golden.c tests/test-bench.c \
+                    tests/test-bench-bake.c
+COMMON_TEST_SRC  := $(filter-out $(SERVICE_TEST_SRC),$(wildcard tests/test-*.c tests/fuzz-*.c))
+TEST_SRC   := $(TEST_SUPPORT_SRC) $(COMMON_TEST_SRC) $(SERVICE_TEST_SRC)
 BENCH_SRC  := $(wildcard bench/*.c)
 # The coordinator's and the worker's libraries: everything but their main.c
 # (the CLI links both to run `radbake bake` on an embedded service).
@@ -73,7 +82,7 @@ LIBRB      := $(O)/librbcommon.a
 LIBSERVER  := $(O)/libradserver.a
 LIBWORKER  := $(O)/libradworker.a
 
-BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-pathtrace $(O)/radbake-chart $(O)/radbake-bench $(O)/tests \
+BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-pathtrace $(O)/radbake-chart $(O)/radbake-bench $(O)/tests-common $(O)/tests \
         $(O)/librbproto.a $(LIBSERVER) $(LIBWORKER) $(O)/radbake-server $(O)/radbake-worker
 
 # The wire messages: generated into build/proto at build time, never committed.
@@ -105,7 +114,7 @@ $(PROTO_OBJ): $(PROTO_GEN) $(PROTO_HDR)
 
 $(WIRE_OBJ): $(O)/obj/proto/%.o: proto/%.c | $(PROTO_HDR)
 	@mkdir -p $(dir $@)
-	$(CC) -Ibuild/proto $(CPPFLAGS) $(CFLAGS) -c $< -o $@
+	$(CC) -Ibuild/proto -Iproto $(CPPFLAGS) $(CFLAGS) -c $< -o $@
 
 $(LIBPROTO): $(PROTO_OBJ) $(WIRE_OBJ)
 	@rm -f $@
@@ -115,11 +124,12 @@ $(LIBRB): $(COMMON_OBJ) $(TOOLS_OBJ)
 	@rm -f $@
 	ar rcs $@ $^
 
-# server/ and worker/ headers are seen by their own code, the CLI (which
-# embeds both) and the tests; of the product, only store.c sees SQLite's.
-SERVICE_USERS := $(SERVER_LIB_SRC) server/main.c $(WORKER_LIB_SRC) worker/main.c $(CLIENT_SRC) $(TEST_SRC) \
-                 $(BENCH_SRC)
-$(call obj,$(SERVICE_USERS)): CPPFLAGS += -Iserver -Iworker $(UV_CFLAGS)
+# server/, worker/ and proto/ headers are seen by their own code, the CLI
+# (which embeds both) and the service's tests, never by common/, tools/ or
+# common/'s tests; of the product, only store.c sees SQLite's.
+SERVICE_USERS := $(SERVER_LIB_SRC) server/main.c $(WORKER_LIB_SRC) worker/main.c $(CLIENT_SRC) \
+                 $(SERVICE_TEST_SRC) $(BENCH_SRC)
+$(call obj,$(SERVICE_USERS)): CPPFLAGS += -Iserver -Iworker -Iproto $(UV_CFLAGS)
 # test-store.c also opens raw connections (old schemas, a second locker).
 $(call obj,$(SERVER_LIB_SRC) tests/test-store.c): CPPFLAGS += $(SQLITE_CFLAGS)
 
@@ -152,17 +162,49 @@ $(O)/radbake-chart: $(call obj,tools/chart-main.c) $(LIBRB)
 $(O)/radbake-bench: $(call obj,$(BENCH_SRC)) $(LIBSERVER) $(LIBWORKER) $(LIBPROTO) $(LIBRB)
 	$(CC) $(LDFLAGS) -o $@ $^ $(SERVICE_LIBS) $(LDLIBS)
 
+# ---- tests ------------------------------------------------------------------
+# Two binaries, each tests/runner.c (fork per test under a timeout, one
+# "N passed, N failed" line) with tests/fixtures.c and a set of test files:
+#
+#   $(O)/tests-common  COMMON_TEST_SRC: the baker's tests. Links librbcommon.a
+#                      (common/ and tools/) and nothing of server/, worker/,
+#                      proto/, SQLite, libuv or protobuf-c; its objects do
+#                      not even get -Iserver -Iworker -Iproto.
+#   $(O)/tests         SERVICE_TEST_SRC: the service's tests (coordinator,
+#                      store, wire, worker, fuzz-wire's corpus replay) and
+#                      the end-to-end tests of the binaries that embed the
+#                      service (radbake, radbake-bench).
+#
+# A new tests/test-*.c or tests/fuzz-*.c goes into tests-common by default;
+# add it to SERVICE_TEST_SRC (above, under sources) when it includes a
+# server/, worker/ or proto/ header or drives radbake / radbake-bench.
 # Test objects are linked directly (not from an archive) so that every
 # TEST() constructor is kept.
-$(O)/tests: $(call obj,$(TEST_SRC)) $(LIBSERVER) $(LIBWORKER) $(LIBPROTO) $(LIBRB)
+$(O)/tests-common: $(call obj,$(TEST_SUPPORT_SRC) $(COMMON_TEST_SRC)) $(LIBRB)
+	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
+
+$(O)/tests: $(call obj,$(TEST_SUPPORT_SRC) $(SERVICE_TEST_SRC)) $(LIBSERVER) $(LIBWORKER) $(LIBPROTO) $(LIBRB)
 	$(CC) $(LDFLAGS) -o $@ $^ $(SERVICE_LIBS) $(LDLIBS)
 
 # The suite. Dependencies are checked (and installed when root) first, then
-# the build is re-read so that what was just installed is detected.
+# the build is re-read so that what was just installed is detected. Both
+# binaries run (the second even if the first fails); each ends with
+# "N passed, N failed", and the last line adds them up. The exit status is
+# 1 if a test failed, 2 if a binary could not run its tests.
+TEST_BINS := $(O)/tests-common $(O)/tests
 test:
 	@$(MAKE) --no-print-directory check-deps
 	@$(MAKE) --no-print-directory all
-	RB_BINDIR=$(O) RB_SRCDIR=. $(O)/tests $(T)
+	@p=0; f=0; st=0; \
+	for b in $(TEST_BINS); do \
+	    echo "== $$b $(T)"; \
+	    (RB_BINDIR=$(O) RB_SRCDIR=. $$b $(T); echo $$? > $(O)/test-rc.txt) | tee $(O)/test-out.txt; \
+	    rc=$$(cat $(O)/test-rc.txt); line=$$(tail -n 1 $(O)/test-out.txt); \
+	    case "$$line" in *" passed, "*" failed") ;; *) echo "$$b: no summary line (exit $$rc)"; st=2; continue;; esac; \
+	    set -- $$line; p=$$((p + $$1)); f=$$((f + $$3)); \
+	    if [ $$rc -ne 0 ] && [ $$st -eq 0 ]; then st=1; fi; \
+	done; \
+	echo "$$p passed, $$f failed"; exit $$st
 
 SAMPLE := scenes/cornell/CornellBox-Original.obj
 sample:

@@ -715,6 +715,42 @@ int scene_add_face(scene_t *s, const vec3_t *p, int n, int material, int src_lin
     return r;
 }
 
+int scene_add_quad(scene_t *s, vec3_t p0, vec3_t p1, vec3_t p2, vec3_t p3, int m)
+{
+    vec3_t p[4] = {p0, p1, p2, p3};
+    return scene_add_face(s, p, 4, m, 0);
+}
+
+int scene_add_box(scene_t *s, vec3_t lo, vec3_t hi, int m, int inward, int skip_mask)
+{
+    vec3_t c = v3_scale(v3_add(lo, hi), 0.5), h = v3_scale(v3_sub(hi, lo), 0.5);
+    int added = 0;
+    for (int a = 0; a < 3; a++)
+        for (int side = 0; side < 2; side++) {
+            if (skip_mask >> (2 * a + side) & 1)
+                continue;
+            int ua = (a + 1) % 3, va = (a + 2) % 3; /* e_ua x e_va = e_a */
+            double sg = side ? 1 : -1;
+            vec3_t n = v3(a == 0 ? sg : 0, a == 1 ? sg : 0, a == 2 ? sg : 0);
+            vec3_t f = v3_add(c, v3_mul(n, h));
+            vec3_t u = v3(ua == 0 ? h.x : 0, ua == 1 ? h.y : 0, ua == 2 ? h.z : 0);
+            vec3_t v = v3(va == 0 ? h.x : 0, va == 1 ? h.y : 0, va == 2 ? h.z : 0);
+            /* (u, v) is counter-clockwise around +e_a: flip for -e_a, and
+             * again for a face looking into the box. */
+            if ((sg < 0) != (inward != 0)) {
+                vec3_t t = u;
+                u = v;
+                v = t;
+            }
+            int r = scene_add_quad(s, v3_sub(v3_sub(f, u), v), v3_sub(v3_add(f, u), v), v3_add(v3_add(f, u), v),
+                                   v3_add(v3_sub(f, u), v), m);
+            if (r < 0)
+                return r;
+            added += r;
+        }
+    return added;
+}
+
 int scene_add_light(scene_t *s, vec3_t pos, vec3_t intensity)
 {
     if (!v3_finite(pos) || !v3_finite(intensity))

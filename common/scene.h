@@ -142,6 +142,17 @@ int scene_default_material(scene_t *s);
  * n > SCENE_MAX_POLY_VERTS. */
 int scene_add_face(scene_t *s, const vec3_t *p, int n, int material, int src_line);
 
+/* Add the quad p0..p3 (counter-clockwise seen from its front) of material
+ * m: scene_add_face of four points, with its return value. */
+int scene_add_quad(scene_t *s, vec3_t p0, vec3_t p1, vec3_t p2, vec3_t p3, int m);
+
+/* Add the six faces of the axis-aligned box lo..hi of material m, facing
+ * into it (inward) or out of it, less the faces in skip_mask (bit
+ * 2 * axis + side, side 1 the high one). Faces go in axis order, low side
+ * first. Returns the number of polygons added (one per face kept of a box
+ * with positive extents), or the first negative scene_add_face code. */
+int scene_add_box(scene_t *s, vec3_t lo, vec3_t hi, int m, int inward, int skip_mask);
+
 /* Add a point light. Returns 0 or RB_EINVAL for non-finite values. */
 int scene_add_light(scene_t *s, vec3_t pos, vec3_t intensity);
 

@@ -10,7 +10,8 @@
  * therefore known without the program under test, and so is whether a
  * segment is clear: seg_clear() tests it against every polygon.
  *
- * Included by tests/test-portal.c and tests/test-pvs.c (static helpers).
+ * Included by tests/test-portal.c, test-pvs.c and test-pvs-level.c (static
+ * helpers; the random generator is fixtures.h's SplitMix64).
  */
 #ifndef RB_TEST_GRIDSCENE_H
 #define RB_TEST_GRIDSCENE_H
@@ -19,6 +20,7 @@
 #include <string.h>
 
 #include "bsp.h"
+#include "fixtures.h"
 #include "scene.h"
 #include "test.h"
 
@@ -33,23 +35,9 @@ typedef struct grid {
     double R[3][3];
 } grid_t;
 
-typedef struct gs_rng {
-    uint64_t s;
-} gs_rng_t;
-
-GS_UNUSED static double gs_unit(gs_rng_t *r)
+GS_UNUSED static double gs_range(fx_rng_t *r, double a, double b)
 {
-    /* splitmix64 */
-    uint64_t z = (r->s += 0x9e3779b97f4a7c15ull);
-    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
-    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
-    z ^= z >> 31;
-    return (double)(z >> 11) * (1.0 / 9007199254740992.0);
-}
-
-GS_UNUSED static double gs_range(gs_rng_t *r, double a, double b)
-{
-    return a + (b - a) * gs_unit(r);
+    return a + (b - a) * fx_splitmix_unit(r);
 }
 
 GS_UNUSED static vec3_t grid_to_world(const grid_t *g, vec3_t p)
@@ -71,7 +59,7 @@ GS_UNUSED static vec3_t grid_from_world(const grid_t *g, vec3_t p)
 }
 
 /* Turn the grid by a random rotation (orthonormalised random frame). */
-GS_UNUSED static void grid_rotate(grid_t *g, gs_rng_t *r)
+GS_UNUSED static void grid_rotate(grid_t *g, fx_rng_t *r)
 {
     vec3_t a = v3_norm(v3(gs_range(r, -1, 1), gs_range(r, -1, 1), gs_range(r, -1, 1)));
     vec3_t b = v3(gs_range(r, -1, 1), gs_range(r, -1, 1), gs_range(r, -1, 1));
@@ -227,7 +215,7 @@ GS_UNUSED static int grid_point_air(const grid_t *g, vec3_t p, double tol)
 
 /* A random point in air, at least `inset` (relative to the cell size) from
  * the cell's faces. Cells are chosen by volume, so points are uniform. */
-GS_UNUSED static vec3_t grid_sample_air(const grid_t *g, gs_rng_t *r)
+GS_UNUSED static vec3_t grid_sample_air(const grid_t *g, fx_rng_t *r)
 {
     double total = 0;
     for (int z = 0; z < g->nz; z++)
@@ -236,7 +224,7 @@ GS_UNUSED static vec3_t grid_sample_air(const grid_t *g, gs_rng_t *r)
                 if (grid_is_air(g, x, y, z))
                     total += (g->c[0][x + 1] - g->c[0][x]) * (g->c[1][y + 1] - g->c[1][y]) *
                              (g->c[2][z + 1] - g->c[2][z]);
-    double pick = gs_unit(r) * total;
+    double pick = fx_splitmix_unit(r) * total;
     for (int z = 0; z < g->nz; z++)
         for (int y = 0; y < g->ny; y++)
             for (int x = 0; x < g->nx; x++) {
@@ -296,7 +284,7 @@ GS_UNUSED static int seg_clear(const scene_t *s, vec3_t a, vec3_t b, double marg
  * to 1.5. Deterministic for a seed. */
 GS_UNUSED static void grid_dungeon(grid_t *g, int w, int h, int nz, int rooms, uint64_t seed)
 {
-    gs_rng_t r = {seed};
+    fx_rng_t r = {seed};
     memset(g, 0, sizeof *g);
     g->nx = w;
     g->ny = h;
@@ -311,19 +299,20 @@ GS_UNUSED static void grid_dungeon(grid_t *g, int w, int h, int nz, int rooms, u
     for (int z = 0; z < nz; z++) {
     int px = -1, py = -1;
     for (int k = 0; k < rooms; k++) {
-        int rw = 2 + (int)(gs_unit(&r) * 5), rh = 2 + (int)(gs_unit(&r) * 5);
-        int x0 = 1 + (int)(gs_unit(&r) * (w - rw - 2)), y0 = 1 + (int)(gs_unit(&r) * (h - rh - 2));
+        int rw = 2 + (int)(fx_splitmix_unit(&r) * 5), rh = 2 + (int)(fx_splitmix_unit(&r) * 5);
+        int x0 = 1 + (int)(fx_splitmix_unit(&r) * (w - rw - 2)), y0 = 1 + (int)(fx_splitmix_unit(&r) * (h - rh - 2));
         for (int y = y0; y < y0 + rh; y++)
             for (int x = x0; x < x0 + rw; x++)
                 g->air[grid_idx(g, x, y, z)] = 1;
         for (int k2 = 0; rw >= 4 && rh >= 4 && k2 < rw * rh / 8; k2++) {
-            int x = x0 + 1 + (int)(gs_unit(&r) * (rw - 2)), y = y0 + 1 + (int)(gs_unit(&r) * (rh - 2));
+            int x = x0 + 1 + (int)(fx_splitmix_unit(&r) * (rw - 2));
+            int y = y0 + 1 + (int)(fx_splitmix_unit(&r) * (rh - 2));
             g->air[grid_idx(g, x, y, z)] = 0;
         }
         int cx = x0 + rw / 2, cy = y0 + rh / 2;
         if (px >= 0) {
             int x = px, y = py;
-            int xfirst = gs_unit(&r) < 0.5;
+            int xfirst = fx_splitmix_unit(&r) < 0.5;
             for (int pass = 0; pass < 2; pass++) {
                 if ((pass == 0) == xfirst)
                     while (x != cx) {
@@ -345,7 +334,7 @@ GS_UNUSED static void grid_dungeon(grid_t *g, int w, int h, int nz, int rooms, u
     /* Stairwells: holes between floors where both are air. */
     for (int z = 0; z + 1 < nz; z++)
         for (int k = 0; k < rooms / 2; k++) {
-            int x = (int)(gs_unit(&r) * w), y = (int)(gs_unit(&r) * h);
+            int x = (int)(fx_splitmix_unit(&r) * w), y = (int)(fx_splitmix_unit(&r) * h);
             if (g->air[grid_idx(g, x, y, z)] && g->air[grid_idx(g, x, y, z + 1)])
                 continue; /* already open */
             if (g->air[grid_idx(g, x, y, z)] || g->air[grid_idx(g, x, y, z + 1)])

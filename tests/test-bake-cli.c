@@ -3,29 +3,13 @@
  * their formats, physics read back from patches.csv against a closed form,
  * and what bad options and failing outputs do to OUTDIR.
  */
+#include "fixtures.h"
 #include "rb.h"
 #include "test.h"
 
 #include <string.h>
 #include <sys/stat.h>
 #include <unistd.h>
-
-static char *slurp(const char *path, size_t *len)
-{
-    FILE *f = fopen(path, "rb");
-    if (!f)
-        return NULL;
-    fseek(f, 0, SEEK_END);
-    long n = ftell(f);
-    fseek(f, 0, SEEK_SET);
-    char *b = malloc((size_t)n + 1);
-    ASSERT(fread(b, 1, (size_t)n, f) == (size_t)n);
-    b[n] = 0;
-    fclose(f);
-    if (len)
-        *len = (size_t)n;
-    return b;
-}
 
 static int bake(char **out, const char *scene, const char *outdir, const char *extra)
 {
@@ -74,13 +58,13 @@ TEST(bake_cli_cornell_outputs)
     free(ls);
 
     snprintf(p, sizeof p, "%s/patches.csv", dir);
-    char *csv = slurp(p, NULL);
+    char *csv = fx_slurp(p, NULL);
     ASSERT(!strncmp(csv, "patch,face,material,cx,cy,cz,nx,ny,nz,area,r,g,b\n", 49));
     /* Rows: the patch count of the report; areas sum to the scene area
      * (25.4678 m^2 for this file, by the loader test's hand computation);
      * radiance is finite and non-negative, and the light reads its Ke. */
     snprintf(p, sizeof p, "%s/report.json", dir);
-    char *rep = slurp(p, NULL);
+    char *rep = fx_slurp(p, NULL);
     int rows = 0;
     double area = 0, light_r = 0;
     for (char *line = strchr(csv, '\n') + 1; *line; line = strchr(line, '\n') + 1) {
@@ -108,12 +92,12 @@ TEST(bake_cli_cornell_outputs)
     free(rep);
 
     snprintf(p, sizeof p, "%s/lightmap.hdr", dir);
-    char *hdr = slurp(p, NULL);
+    char *hdr = fx_slurp(p, NULL);
     ASSERT(!strncmp(hdr, "#?RADIANCE", 10));
     free(hdr);
     snprintf(p, sizeof p, "%s/preview.png", dir);
     size_t n;
-    char *png = slurp(p, &n);
+    char *png = fx_slurp(p, &n);
     ASSERT(n > 24 && !memcmp(png, "\x89PNG\r\n\x1a\n", 8));
     /* IHDR: width and height big-endian at bytes 16 and 20. */
     const unsigned char *u = (const unsigned char *)png;
@@ -121,7 +105,7 @@ TEST(bake_cli_cornell_outputs)
     ASSERT_EQ((u[20] << 24) | (u[21] << 16) | (u[22] << 8) | u[23], 120);
     free(png);
     snprintf(p, sizeof p, "%s/scene.obj", dir);
-    char *obj = slurp(p, NULL);
+    char *obj = fx_slurp(p, NULL);
     ASSERT(strstr(obj, "mtllib scene.mtl"));
     ASSERT(strstr(obj, "\nvt "));
     free(obj);
@@ -154,7 +138,7 @@ TEST(bake_cli_point_light_inverse_square)
     free(out);
     char p[4096];
     snprintf(p, sizeof p, "%s/patches.csv", dir);
-    char *csv = slurp(p, NULL);
+    char *csv = fx_slurp(p, NULL);
     int checked = 0;
     double worst = 0;
     for (char *line = strchr(csv, '\n') + 1; *line; line = strchr(line, '\n') + 1) {
@@ -218,13 +202,13 @@ TEST(bake_cli_failures_leave_outdir_alone)
     ASSERT_EQ(bake(&out, scene, dir, "--max-iterations 2 --size 32x24"), 0);
     free(out);
     snprintf(p, sizeof p, "%s/report.json", dir);
-    char *before = slurp(p, NULL);
+    char *before = fx_slurp(p, NULL);
     ASSERT(strstr(before, "\"max_iterations\""));
     ASSERT_EQ((int)json_num(before, "iterations"), 2);
     ASSERT_EQ(bake(&out, scene, dir, "--max-iterations 3 --luxel-size 0.0001"), 1);
     ASSERT(strstr(out, "luxel"));
     free(out);
-    char *after = slurp(p, NULL);
+    char *after = fx_slurp(p, NULL);
     ASSERT(!strcmp(before, after));
     snprintf(p, sizeof p, "ls -a '%s' | grep -v '^\\.\\.\\?$' | grep -c -v '^radbake\\.db'", dir);
     char *ls = NULL;

@@ -5,42 +5,19 @@
  * nearly coplanar input leaves no slivers, at every scale.
  */
 #include "bsp.h"
+#include "fixtures.h"
 #include "scene.h"
 #include "test.h"
 
 #include <stdint.h>
 #include <string.h>
 
-static uint64_t rng_state = 88172645463325252ull;
+/* Every test runs in its own fork, so each starts from this seed. */
+static fx_rng_t rng = {88172645463325252ull};
+
 static double rnd(void)
 {
-    rng_state ^= rng_state << 13;
-    rng_state ^= rng_state >> 7;
-    rng_state ^= rng_state << 17;
-    return (double)(rng_state >> 11) * (1.0 / 9007199254740992.0);
-}
-
-static void add_quad(scene_t *s, vec3_t a, vec3_t b, vec3_t c, vec3_t d, int m)
-{
-    vec3_t p[4] = {a, b, c, d};
-    ASSERT(scene_add_face(s, p, 4, m, 0) == 1);
-}
-
-/* Axis-aligned box [lo, hi]; inward = faces point into the box. */
-static void add_box(scene_t *s, vec3_t lo, vec3_t hi, int inward, int m)
-{
-    vec3_t c[8];
-    for (int i = 0; i < 8; i++)
-        c[i] = v3(i & 1 ? hi.x : lo.x, i & 2 ? hi.y : lo.y, i & 4 ? hi.z : lo.z);
-    /* Outward-facing, counter-clockwise seen from outside. */
-    static const int f[6][4] = {{0, 4, 6, 2}, {1, 3, 7, 5}, {0, 1, 5, 4},
-                                {2, 6, 7, 3}, {0, 2, 3, 1}, {4, 5, 7, 6}};
-    for (int i = 0; i < 6; i++) {
-        if (inward)
-            add_quad(s, c[f[i][3]], c[f[i][2]], c[f[i][1]], c[f[i][0]], m);
-        else
-            add_quad(s, c[f[i][0]], c[f[i][1]], c[f[i][2]], c[f[i][3]], m);
-    }
+    return fx_xorshift_unit(&rng);
 }
 
 /* A Cornell-like room with two boxes, scaled by k. */
@@ -48,9 +25,9 @@ static scene_t *room_scene(double k)
 {
     scene_t *s = scene_new();
     int m = scene_default_material(s);
-    add_box(s, v3(0, 0, 0), v3(5 * k, 5 * k, 5 * k), 1, m);
-    add_box(s, v3(1 * k, 0, 1 * k), v3(2 * k, 3 * k, 2 * k), 0, m);
-    add_box(s, v3(3 * k, 0, 2.5 * k), v3(4.2 * k, 1.5 * k, 3.7 * k), 0, m);
+    fx_box(s, v3(0, 0, 0), v3(5 * k, 5 * k, 5 * k), m, 1, 0);
+    fx_box(s, v3(1 * k, 0, 1 * k), v3(2 * k, 3 * k, 2 * k), m, 0, 0);
+    fx_box(s, v3(3 * k, 0, 2.5 * k), v3(4.2 * k, 1.5 * k, 3.7 * k), m, 0, 0);
     ASSERT(scene_finish(s, NULL) == 0);
     return s;
 }
@@ -174,12 +151,12 @@ TEST(bsp_nearly_coplanar_no_slivers)
     for (int i = 0; i < 10; i++)
         for (int j = 0; j < 10; j++) {
             double z = (rnd() - 0.5) * 1e-9;
-            add_quad(s, v3(i, j, z), v3(i + 1, j, z), v3(i + 1, j + 1, z), v3(i, j + 1, z), m);
+            fx_quad(s, v3(i, j, z), v3(i + 1, j, z), v3(i + 1, j + 1, z), v3(i, j + 1, z), m);
         }
     /* Walls standing on the floor, slightly tilted. */
     for (int i = 0; i < 5; i++) {
         double x = 1.5 + i * 1.7;
-        add_quad(s, v3(x, 0, 0), v3(x + 1e-7, 10, 0), v3(x + 1e-7, 10, 3), v3(x, 0, 3), m);
+        fx_quad(s, v3(x, 0, 0), v3(x + 1e-7, 10, 0), v3(x + 1e-7, 10, 3), v3(x, 0, 3), m);
     }
     ASSERT(scene_finish(s, NULL) == 0);
     bsp_t *b = bsp_build(s, NULL, NULL);

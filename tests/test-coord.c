@@ -15,6 +15,7 @@
  * cancel; stop with complete outputs; the store's integrity afterwards.
  */
 #include "coord.h"
+#include "fixtures.h"
 #include "job.h"
 #include "store.h"
 #include "test.h"
@@ -41,29 +42,6 @@
 
 /* ---- files ------------------------------------------------------------------- */
 
-static void *slurp(const char *path, size_t *len)
-{
-    FILE *f = fopen(path, "rb");
-    ASSERT(f);
-    fseek(f, 0, SEEK_END);
-    long n = ftell(f);
-    fseek(f, 0, SEEK_SET);
-    void *b = malloc((size_t)n + 1);
-    ASSERT(fread(b, 1, (size_t)n, f) == (size_t)n);
-    fclose(f);
-    *len = (size_t)n;
-    return b;
-}
-
-static const char *tpath(const char *name)
-{
-    static char buf[8][512];
-    static int k;
-    k = (k + 1) % 8;
-    snprintf(buf[k], sizeof buf[k], "%s/%s", test_tmpdir(), name);
-    return buf[k];
-}
-
 /* ---- a coordinator in a thread --------------------------------------------------- */
 
 typedef struct srv {
@@ -84,7 +62,7 @@ static void srv_start_opts(srv_t *s, coord_opts_t *o)
     rb_err_t err = {{0}};
     o->listen = "127.0.0.1:0";
     if (!o->db || strcmp(o->db, coord_opts_default().db) == 0)
-        o->db = tpath("coord.db");
+        o->db = fx_tmp_path("coord.db");
     o->quiet = getenv("RB_TEST_VERBOSE") ? 0 : 1;
     s->c = coord_new(o, &err);
     if (!s->c)
@@ -373,8 +351,8 @@ typedef struct scene_files {
 
 static void cornell(scene_files_t *f)
 {
-    f->obj = slurp(test_path("scenes/cornell/CornellBox-Original.obj"), &f->obj_len);
-    f->mtl = slurp(test_path("scenes/cornell/CornellBox-Original.mtl"), &f->mtl_len);
+    f->obj = fx_slurp(test_path("scenes/cornell/CornellBox-Original.obj"), &f->obj_len);
+    f->mtl = fx_slurp(test_path("scenes/cornell/CornellBox-Original.mtl"), &f->mtl_len);
 }
 
 static wire_params_t test_params(int max_it)
@@ -446,7 +424,7 @@ static uint8_t *reference(const scene_files_t *f, const wire_params_t *p, int ma
     ASSERT(job_write_outputs(j, st, RAD_MAX_ITERATIONS, &oo, dir, &err) == 0);
     char path[700];
     snprintf(path, sizeof path, "%s/patches.csv", dir);
-    uint8_t *b = slurp(path, len);
+    uint8_t *b = (uint8_t *)fx_slurp(path, len);
     rad_state_free(st);
     job_free(j);
     return b;
@@ -653,12 +631,12 @@ TEST(coord_handshake_and_requests)
     peer_free(&w);
     peer_free(&c);
     srv_stop(&s);
-    integrity(tpath("coord.db"));
+    integrity(fx_tmp_path("coord.db"));
 }
 
 TEST(coord_token)
 {
-    const char *tf = tpath("token");
+    const char *tf = fx_tmp_path("token");
     FILE *f = fopen(tf, "w");
     ASSERT(f);
     fputs("0123456789abcdef0123456789abcdef\n", f);
@@ -704,7 +682,7 @@ TEST(coord_token)
     /* no token: a non-loopback listen address is refused */
     coord_opts_t o2 = coord_opts_default();
     o2.listen = "0.0.0.0:0";
-    o2.db = tpath("other.db");
+    o2.db = fx_tmp_path("other.db");
     o2.quiet = 1;
     unsetenv("RADBAKE_TOKEN_FILE");
     ASSERT(coord_new(&o2, &err) == NULL);
@@ -866,7 +844,7 @@ static void bake_with_workers(int nworkers, int die_at)
     srv_stop(&s);
     /* the stats event, and the redo when a worker died */
     rb_err_t err;
-    store_t *st = store_open(tpath("coord.db"), &err);
+    store_t *st = store_open(fx_tmp_path("coord.db"), &err);
     ASSERT(st);
     ASSERT(store_integrity_check(st, &err) == 0);
     store_event_t *ev;
@@ -973,7 +951,7 @@ TEST(coord_cancel_and_stop)
     peer_free(&c);
     fake_stop(&w);
     srv_stop(&s);
-    integrity(tpath("coord.db"));
+    integrity(fx_tmp_path("coord.db"));
     free(f.obj);
     free(f.mtl);
 }
@@ -996,10 +974,10 @@ TEST(coord_restart_resumes)
     peer_free(&c);
     srv_stop(&s); /* graceful: checkpoint, close */
     fake_stop(&w);
-    integrity(tpath("coord.db"));
+    integrity(fx_tmp_path("coord.db"));
     /* the store still says running; a new coordinator recovers it */
     rb_err_t err;
-    store_t *st = store_open(tpath("coord.db"), &err);
+    store_t *st = store_open(fx_tmp_path("coord.db"), &err);
     store_job_t j;
     ASSERT(store_job_get(st, (int64_t)id, &j, &err) == 0);
     ASSERT(j.state == STORE_RUNNING);
@@ -1024,7 +1002,7 @@ TEST(coord_restart_resumes)
     ASSERT(w.iterates <= TEST_MAX_IT + 2 - ck_it);
     /* Resume a done job to a lower threshold: refined further */
     srv_stop(&s);
-    integrity(tpath("coord.db"));
+    integrity(fx_tmp_path("coord.db"));
     free(ref);
     free(f.obj);
     free(f.mtl);
@@ -1128,7 +1106,7 @@ TEST(coord_real_workers_resume_preview)
     realw_stop(&w[0]);
     realw_stop(&w[1]);
     srv_stop(&s);
-    integrity(tpath("coord.db"));
+    integrity(fx_tmp_path("coord.db"));
     free(f.obj);
     free(f.mtl);
 }
@@ -1212,14 +1190,14 @@ TEST(coord_server_binary)
     pid_t pid = fork();
     ASSERT(pid >= 0);
     if (pid == 0) {
-        execl(test_bin("radbake-server"), "radbake-server", "--listen", "127.0.0.1:0", "--db", tpath("bin.db"),
+        execl(test_bin("radbake-server"), "radbake-server", "--listen", "127.0.0.1:0", "--db", fx_tmp_path("bin.db"),
               "--quiet", (char *)NULL);
         _exit(127);
     }
     /* wait until it has created its database, then stop it */
     double end = rb_now() + DEADLINE_S;
     struct stat sb;
-    while (stat(tpath("bin.db"), &sb) != 0) {
+    while (stat(fx_tmp_path("bin.db"), &sb) != 0) {
         ASSERT(rb_now() < end);
         usleep(10000);
     }
@@ -1233,7 +1211,7 @@ TEST(coord_server_binary)
     if (!WIFEXITED(st) || WEXITSTATUS(st) != 0)
         fprintf(stderr, "radbake-server: status %#x\n", st);
     ASSERT(WIFEXITED(st) && WEXITSTATUS(st) == 0);
-    integrity(tpath("bin.db"));
+    integrity(fx_tmp_path("bin.db"));
 }
 
 TEST(coord_limits)
@@ -1328,7 +1306,7 @@ TEST(coord_killed_server_recovers)
     wire_params_t p = test_params(its);
     size_t ref_len;
     uint8_t *ref = reference(&f, &p, its, &ref_len);
-    const char *db = tpath("killed.db");
+    const char *db = fx_tmp_path("killed.db");
     int port = free_port();
     pid_t pid = server_spawn(port, db);
     peer_t c;

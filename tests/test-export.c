@@ -7,6 +7,7 @@
  */
 #include "bsp.h"
 #include "export.h"
+#include "fixtures.h"
 #include "lightmap.h"
 #include "obj.h"
 #include "patch.h"
@@ -242,19 +243,6 @@ TEST(export_obj_read_back)
     bake_free(&k);
 }
 
-static int count_entries(const char *dir)
-{
-    DIR *d = opendir(dir);
-    ASSERT(d);
-    int n = 0;
-    struct dirent *e;
-    while ((e = readdir(d)))
-        if (strcmp(e->d_name, ".") && strcmp(e->d_name, ".."))
-            n++;
-    closedir(d);
-    return n;
-}
-
 TEST(export_unwritable_paths)
 {
     bake_t k;
@@ -264,7 +252,7 @@ TEST(export_unwritable_paths)
     rb_err_t err = {{0}};
     ASSERT_EQ(export_bake(k.s, k.lm, dir, 0, &err), RB_EIO);
     ASSERT(strstr(err.msg, dir));
-    ASSERT_EQ(count_entries(test_tmpdir()), 0);
+    ASSERT_EQ(fx_count_entries(test_tmpdir()), 0);
     /* The OBJ's name is taken by a directory: the MTL was written, the OBJ
      * fails with its path and leaves no temporary. */
     snprintf(path, sizeof path, "%s/scene.obj", test_tmpdir());
@@ -272,6 +260,6 @@ TEST(export_unwritable_paths)
     memset(&err, 0, sizeof err);
     ASSERT_EQ(export_obj(k.s, k.lm, path, "lightmap.png", &err), RB_EIO);
     ASSERT(strstr(err.msg, path));
-    ASSERT_EQ(count_entries(test_tmpdir()), 2); /* scene.obj/ and scene.mtl */
+    ASSERT_EQ(fx_count_entries(test_tmpdir()), 2); /* scene.obj/ and scene.mtl */
     bake_free(&k);
 }

@@ -5,6 +5,7 @@
  * curve against its formula (monotonic, exposure = doubling), and failed
  * writes that name the path and leave no file behind.
  */
+#include "fixtures.h"
 #include "image.h"
 #include "test.h"
 
@@ -57,20 +58,6 @@ static void check_roundtrip(const image_t *a, const image_t *b)
         }
 }
 
-static unsigned char *slurp(const char *path, long *len)
-{
-    FILE *f = fopen(path, "rb");
-    ASSERT(f);
-    fseek(f, 0, SEEK_END);
-    *len = ftell(f);
-    fseek(f, 0, SEEK_SET);
-    unsigned char *d = malloc((size_t)*len + 1);
-    ASSERT(fread(d, 1, (size_t)*len, f) == (size_t)*len);
-    d[*len] = 0;
-    fclose(f);
-    return d;
-}
-
 /* Offset just past the "-Y h +X w\n" line, checking the header on the way
  * (written from the Radiance file format description, not from image.c). */
 static long check_header(const unsigned char *d, long len, int w, int h)
@@ -94,8 +81,9 @@ TEST(image_hdr_flat_decoded_by_hand)
     char path[512];
     snprintf(path, sizeof path, "%s/flat.hdr", test_tmpdir());
     ASSERT(image_write_hdr(im, path, NULL) == 0);
-    long len;
-    unsigned char *d = slurp(path, &len);
+    size_t n;
+    unsigned char *d = (unsigned char *)fx_slurp(path, &n);
+    long len = (long)n;
     long off = check_header(d, len, 5, 3);
     ASSERT_EQ(len - off, 5 * 3 * 4);
     for (int i = 0; i < 15; i++) {
@@ -130,8 +118,9 @@ TEST(image_hdr_rle_roundtrip)
         char path[512];
         snprintf(path, sizeof path, "%s/rt%d.hdr", test_tmpdir(), i);
         ASSERT(image_write_hdr(im, path, NULL) == 0);
-        long len;
-        unsigned char *d = slurp(path, &len);
+        size_t n;
+        unsigned char *d = (unsigned char *)fx_slurp(path, &n);
+        long len = (long)n;
         long off = check_header(d, len, im->w, im->h);
         if (im->w >= 8) {
             /* A new-style RLE scanline starts 2 2 hi(w) lo(w). */
@@ -264,19 +253,6 @@ TEST(image_png_read_back_by_libpng)
     image_free(im);
 }
 
-static int count_entries(const char *dir)
-{
-    DIR *d = opendir(dir);
-    ASSERT(d);
-    int n = 0;
-    struct dirent *e;
-    while ((e = readdir(d)))
-        if (strcmp(e->d_name, ".") && strcmp(e->d_name, ".."))
-            n++;
-    closedir(d);
-    return n;
-}
-
 TEST(image_unwritable_paths)
 {
     image_t *im = make_image(16, 4, 3);
@@ -302,6 +278,6 @@ TEST(image_unwritable_paths)
     memset(&err, 0, sizeof err);
     ASSERT_EQ(image_write_png(im, path, 0, &err), RB_EIO);
     ASSERT(strstr(err.msg, path));
-    ASSERT_EQ(count_entries(dir), 1);
+    ASSERT_EQ(fx_count_entries(dir), 1);
     image_free(im);
 }

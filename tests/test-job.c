@@ -4,6 +4,7 @@
  * truncation and corruption refused), and a job prepared from bytes
  * matching one prepared from a PVS it packed.
  */
+#include "fixtures.h"
 #include "test.h"
 
 #include "job.h"
@@ -39,13 +40,6 @@ TEST(sha256_fips_examples)
     ASSERT(!strcmp(h, "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0"));
 }
 
-static char *slurp(const char *path, size_t *len)
-{
-    char *p = test_read_file(path, len);
-    ASSERT(p);
-    return p;
-}
-
 typedef struct cornell {
     char *obj, *mtl;
     size_t obj_len, mtl_len;
@@ -57,8 +51,8 @@ typedef struct cornell {
 static void cornell_input(cornell_t *c)
 {
     memset(c, 0, sizeof *c);
-    c->obj = slurp(test_path("scenes/cornell/CornellBox-Original.obj"), &c->obj_len);
-    c->mtl = slurp(test_path("scenes/cornell/CornellBox-Original.mtl"), &c->mtl_len);
+    c->obj = fx_slurp(test_path("scenes/cornell/CornellBox-Original.obj"), &c->obj_len);
+    c->mtl = fx_slurp(test_path("scenes/cornell/CornellBox-Original.mtl"), &c->mtl_len);
     c->extra[0] = (job_file_t){"CornellBox-Original.mtl", c->mtl, c->mtl_len};
     c->light = (scene_light_t){.pos = v3(0, 1.5, 0), .intensity = v3(1, 2, 3)};
     c->in = (job_input_t){.scene = c->obj, .scene_len = c->obj_len, .scene_name = "CornellBox-Original.obj",
@@ -192,7 +186,7 @@ TEST(job_outputs_are_complete)
         char p[4096];
         snprintf(p, sizeof p, "%s/%s", dir, names[i]);
         size_t len;
-        char *data = slurp(p, &len);
+        char *data = fx_slurp(p, &len);
         ASSERT(len > 0);
         if (!strcmp(names[i], "patches.csv")) {
             /* one row per patch plus the header */

@@ -7,8 +7,8 @@
  * depend on the thread count; oversized atlases fail with a suggestion.
  */
 #include "bsp.h"
+#include "fixtures.h"
 #include "lightmap.h"
-#include "obj.h"
 #include "patch.h"
 #include "test.h"
 #include "trace.h"
@@ -23,16 +23,10 @@ typedef struct bake {
     lightmap_t *lm;
 } bake_t;
 
-static void add_quad(scene_t *s, int m, vec3_t a, vec3_t b, vec3_t c, vec3_t d)
-{
-    vec3_t q[4] = {a, b, c, d};
-    ASSERT(scene_add_face(s, q, 4, m, 0) == 1);
-}
-
 /* Floor rectangle [x0,x1] x [z0,z1] at y = 0, facing +y. */
 static void add_floor(scene_t *s, int m, double x0, double x1, double z0, double z1)
 {
-    add_quad(s, m, v3(x0, 0, z1), v3(x1, 0, z1), v3(x1, 0, z0), v3(x0, 0, z0));
+    fx_quad(s, v3(x0, 0, z1), v3(x1, 0, z1), v3(x1, 0, z0), v3(x0, 0, z0), m);
 }
 
 static void bake_geometry(bake_t *k, scene_t *s, double patch)
@@ -54,13 +48,6 @@ static void bake_free(bake_t *k)
     patch_free(k->ps);
     bsp_free(k->b);
     scene_free(k->s);
-}
-
-static scene_t *load_cornell(void)
-{
-    scene_t *s = scene_new();
-    ASSERT(obj_load(s, test_path("scenes/cornell/CornellBox-Original.obj"), NULL) == 0);
-    return s;
 }
 
 /* World position of atlas texel (ax, ay) in polygon poly's chart. */
@@ -192,7 +179,7 @@ static void check_atlas(const lightmap_t *lm)
 TEST(lightmap_atlas_cornell)
 {
     bake_t k;
-    scene_t *s = load_cornell();
+    scene_t *s = fx_load_obj(FX_CORNELL);
     bake_geometry(&k, s, 0.2);
     for (int i = 0; i < k.ps->n; i++)
         k.rad[i] = v3(0.5, 0.5, 0.5);
@@ -218,7 +205,7 @@ TEST(lightmap_atlas_cornell)
 TEST(lightmap_constant_field_is_exact)
 {
     bake_t k;
-    scene_t *s = load_cornell();
+    scene_t *s = fx_load_obj(FX_CORNELL);
     bake_geometry(&k, s, 0.15);
     const float c[3] = {0.3f, 0.6f, 0.9f};
     for (int i = 0; i < k.ps->n; i++)
@@ -366,9 +353,9 @@ static void leak_case(int split_floor)
     } else {
         add_floor(s, m, -2, 2, -1, 1);
     }
-    add_quad(s, m, v3(-h, 0, -1), v3(-h, 0, 1), v3(-h, 1, 1), v3(-h, 1, -1)); /* faces -x */
-    add_quad(s, m, v3(h, 0, 1), v3(h, 0, -1), v3(h, 1, -1), v3(h, 1, 1));     /* faces +x */
-    add_quad(s, m, v3(-h, 1, 1), v3(h, 1, 1), v3(h, 1, -1), v3(-h, 1, -1));   /* cap */
+    fx_quad(s, v3(-h, 0, -1), v3(-h, 0, 1), v3(-h, 1, 1), v3(-h, 1, -1), m); /* faces -x */
+    fx_quad(s, v3(h, 0, 1), v3(h, 0, -1), v3(h, 1, -1), v3(h, 1, 1), m);     /* faces +x */
+    fx_quad(s, v3(-h, 1, 1), v3(h, 1, 1), v3(h, 1, -1), v3(-h, 1, -1), m);   /* cap */
     bake_t k;
     bake_geometry(&k, s, 0.25);
     int wall_dark = -1, wall_lit = -1;
@@ -454,7 +441,7 @@ TEST(lightmap_crease_keeps_each_side)
     scene_t *s = scene_new();
     int m = scene_default_material(s);
     add_floor(s, m, -1, 1, -1, 1);
-    add_quad(s, m, v3(-1, 0, -1), v3(1, 0, -1), v3(1, 2, -1), v3(-1, 2, -1)); /* faces +z */
+    fx_quad(s, v3(-1, 0, -1), v3(1, 0, -1), v3(1, 2, -1), v3(-1, 2, -1), m); /* faces +z */
     bake_t k;
     bake_geometry(&k, s, 0.3);
     for (int i = 0; i < k.ps->n; i++) {
@@ -477,7 +464,7 @@ TEST(lightmap_crease_keeps_each_side)
 TEST(lightmap_threads_do_not_change_the_result)
 {
     bake_t k;
-    scene_t *s = load_cornell();
+    scene_t *s = fx_load_obj(FX_CORNELL);
     bake_geometry(&k, s, 0.15);
     for (int i = 0; i < k.ps->n; i++) {
         vec3_t c = k.ps->p[i].c;
@@ -498,7 +485,7 @@ TEST(lightmap_threads_do_not_change_the_result)
 TEST(lightmap_limits_and_errors)
 {
     bake_t k;
-    scene_t *s = load_cornell();
+    scene_t *s = fx_load_obj(FX_CORNELL);
     bake_geometry(&k, s, 0.2);
     rb_err_t err = {{0}};
     ASSERT(lightmap_build(s, k.b, k.ps, k.rad, NULL, 0, &err) == NULL);

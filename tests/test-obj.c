@@ -9,6 +9,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include "fixtures.h"
 #include "obj.h"
 #include "scene.h"
 #include "test.h"
@@ -46,14 +47,6 @@ static void t_same_scene(const scene_t *a, const scene_t *b)
         ASSERT(!strcmp(a->mats[a->polys[i].material].name, b->mats[b->polys[i].material].name));
     }
     ASSERT(!memcmp(a->verts, b->verts, (size_t)a->nverts * sizeof *a->verts));
-}
-
-static int t_has_warning(const scene_t *s, const char *text)
-{
-    for (int i = 0; i < s->nwarnings; i++)
-        if (strstr(s->warnings[i], text))
-            return 1;
-    return 0;
 }
 
 /* ---- syntax ---------------------------------------------------------------- */
@@ -146,7 +139,7 @@ TEST(obj_unknown_keyword_warns_once)
     scene_t *s = t_load_mem("v 0 0 0\nv 1 0 0\nv 0 1 0\nfoo 1\nbar 2\nfoo 3\nf 1 2 3\n", 0, NULL);
     ASSERT_EQ(s->npolys, 1);
     ASSERT_EQ(s->warnings_total, 1);
-    ASSERT(t_has_warning(s, "t.obj:4:") && t_has_warning(s, "foo"));
+    ASSERT(fx_has_warning(s, "t.obj:4:") && fx_has_warning(s, "foo"));
     scene_free(s);
 }
 
@@ -157,7 +150,7 @@ TEST(obj_degenerate_faces_counted)
     ASSERT_EQ(s->stats.input_faces, 5);
     ASSERT_EQ(s->stats.dropped, 4);
     ASSERT_EQ(s->npolys, 1);
-    ASSERT(t_has_warning(s, "t.obj:7: degenerate face dropped"));
+    ASSERT(fx_has_warning(s, "t.obj:7: degenerate face dropped"));
     scene_free(s);
 }
 
@@ -274,7 +267,7 @@ static void t_check_materials(const scene_t *s)
     ASSERT_NEAR(s->mats[lamp].ke.z, 4, 0);
     ASSERT_NEAR(s->mats[white].kd.x, 0.99, 0); /* clamped */
     ASSERT_EQ(s->stats.clamped_kd, 1);
-    ASSERT(t_has_warning(s, "'white'") && t_has_warning(s, "clamped"));
+    ASSERT(fx_has_warning(s, "'white'") && fx_has_warning(s, "clamped"));
     ASSERT_EQ(s->stats.missing_mtl, 0);
     /* The face before any usemtl has the default material. */
     ASSERT(!strcmp(s->mats[s->polys[0].material].name, "default"));
@@ -322,15 +315,15 @@ TEST(obj_missing_materials_default)
         ASSERT_EQ(s->polys[i].material, def);
     ASSERT_NEAR(s->mats[def].kd.x, 0.5, 0);
     ASSERT_EQ(s->stats.missing_mtl, 2); /* ghost, spook: once per name */
-    ASSERT(t_has_warning(s, "m.obj:1: material library skipped") && t_has_warning(s, "nowhere.mtl"));
-    ASSERT(t_has_warning(s, "m.obj:6:") && t_has_warning(s, "'ghost'"));
-    ASSERT(t_has_warning(s, "m.obj:10:") && t_has_warning(s, "'spook'"));
-    ASSERT(!t_has_warning(s, "m.obj:8:"));
+    ASSERT(fx_has_warning(s, "m.obj:1: material library skipped") && fx_has_warning(s, "nowhere.mtl"));
+    ASSERT(fx_has_warning(s, "m.obj:6:") && fx_has_warning(s, "'ghost'"));
+    ASSERT(fx_has_warning(s, "m.obj:10:") && fx_has_warning(s, "'spook'"));
+    ASSERT(!fx_has_warning(s, "m.obj:8:"));
     scene_free(s);
 
     /* From memory without a directory, mtllib is skipped with a warning. */
     s = t_load_mem("mtllib x.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 0, NULL);
-    ASSERT(t_has_warning(s, "t.obj:1: mtllib ignored"));
+    ASSERT(fx_has_warning(s, "t.obj:1: mtllib ignored"));
     scene_free(s);
 }
 
@@ -415,8 +408,8 @@ TEST(obj_cornell_box)
      * is "f -8 -7 -6 -5", its "Front Face" (line 148) again. Neither box
      * has a real bottom. */
     ASSERT_EQ(s->stats.duplicates, 2);
-    ASSERT(t_has_warning(s, "CornellBox-Original.obj:107: face duplicates line 93"));
-    ASSERT(t_has_warning(s, "CornellBox-Original.obj:155: face duplicates line 148"));
+    ASSERT(fx_has_warning(s, "CornellBox-Original.obj:107: face duplicates line 93"));
+    ASSERT(fx_has_warning(s, "CornellBox-Original.obj:155: face duplicates line 148"));
     ASSERT_EQ(s->stats.coincident, 0);
 
     /* The left wall (line 62): x runs -1.01, -0.99, -1.02, -1.02 over a

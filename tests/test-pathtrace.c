@@ -14,7 +14,7 @@
  * honesty: every assertion scales with them.
  */
 #include "bsp.h"
-#include "chart.h"
+#include "fixtures.h"
 #include "obj.h"
 #include "patch.h"
 #include "pathtrace.h"
@@ -55,24 +55,6 @@ static int samples_div(int n, int div)
 static int samples(int n)
 {
     return samples_div(n, 8);
-}
-
-static double comp(vec3_t v, int c)
-{
-    return v3_comp(v, c);
-}
-
-static void quad(scene_t *s, vec3_t a, vec3_t b, vec3_t c, vec3_t d, int m)
-{
-    vec3_t p[4] = {a, b, c, d};
-    ASSERT(scene_add_face(s, p, 4, m, 0) == 1);
-}
-
-/* The six faces of the box lo..hi, normals outward (inward = 0) or into
- * the box (inward = 1). */
-static void box(scene_t *s, vec3_t lo, vec3_t hi, int m, int inward)
-{
-    chart_box(s, lo, hi, m, inward, 0);
 }
 
 /* A finished scene and a tracer over it (the BSP walk: double precision,
@@ -129,7 +111,7 @@ static double z_score(vec3_t got, vec3_t se, vec3_t want)
 {
     double worst = 0;
     for (int c = 0; c < 3; c++) {
-        double s = comp(se, c), d = fabs(comp(got, c) - comp(want, c));
+        double s = v3_comp(se, c), d = fabs(v3_comp(got, c) - v3_comp(want, c));
         worst = fmax(worst, s > 0 ? d / s : (d > 0 ? INFINITY : 0));
     }
     return worst;
@@ -137,23 +119,11 @@ static double z_score(vec3_t got, vec3_t se, vec3_t want)
 
 /* ---- closed forms ------------------------------------------------------------------ */
 
-/* A closed box (normals inward) with an outward box inside: every ray from
- * a front face meets a front face, so with every surface emitting E and
- * reflecting rho the radiance is E / (1 - rho) everywhere. */
-static scene_t *furnace_scene(vec3_t e, vec3_t rho)
-{
-    scene_t *s = scene_new();
-    int m = scene_add_material(s, "furnace", rho, e);
-    box(s, v3(0, 0, 0), v3(4, 3, 5), m, 1);
-    box(s, v3(1.2, 0.9, 1.5), v3(2.7, 1.9, 3.5), m, 0);
-    return s;
-}
-
 TEST(pathtrace_furnace)
 {
     vec3_t e = v3(1, 2, 0.5), rho = v3(0.3, 0.6, 0.9);
     vec3_t want = v3(1 / 0.7, 2 / 0.4, 0.5 / 0.1);
-    ptt_scene_t k = ptt_open(furnace_scene(e, rho));
+    ptt_scene_t k = ptt_open(fx_furnace_scene(e, rho));
     pt_opts_t o = pt_opts_default();
     static const pt_strategy_t strat[] = {PT_MIS, PT_BSDF};
     static const char *const name[] = {"mis", "bsdf"};
@@ -167,8 +137,8 @@ TEST(pathtrace_furnace)
             ASSERT(res[i].samples == o.samples);
             worst_z = fmax(worst_z, z_score(res[i].mean, res[i].se, want));
             for (int c = 0; c < 3; c++) {
-                worst_rel = fmax(worst_rel, fabs(comp(res[i].mean, c) / comp(want, c) - 1));
-                worst_se = fmax(worst_se, comp(res[i].se, c) / comp(want, c));
+                worst_rel = fmax(worst_rel, fabs(v3_comp(res[i].mean, c) / v3_comp(want, c) - 1));
+                worst_se = fmax(worst_se, v3_comp(res[i].se, c) / v3_comp(want, c));
             }
             verts += res[i].mean_vertices / 12;
         }
@@ -187,7 +157,7 @@ TEST(pathtrace_furnace)
         double widen = sqrt(65536.0 / o.samples);
         ASSERT(worst_se < 0.01 * widen);
         for (int c = 0; c < 3; c++)
-            ASSERT(comp(all.se, c) / comp(want, c) < 0.005 * widen);
+            ASSERT(v3_comp(all.se, c) / v3_comp(want, c) < 0.005 * widen);
     }
     ptt_close(&k);
 }
@@ -198,7 +168,7 @@ TEST(pathtrace_standard_error_honest)
 {
     vec3_t e = v3(1, 2, 0.5), rho = v3(0.3, 0.6, 0.9);
     vec3_t want = v3(1 / 0.7, 2 / 0.4, 0.5 / 0.1);
-    ptt_scene_t k = ptt_open(furnace_scene(e, rho));
+    ptt_scene_t k = ptt_open(fx_furnace_scene(e, rho));
     pt_opts_t o = pt_opts_default();
     o.samples = samples(4096);
     enum { SEEDS = 40 };
@@ -207,7 +177,7 @@ TEST(pathtrace_standard_error_honest)
         o.seed = 1000 + (uint64_t)seed;
         pt_result_t r = run_all(&k, &o);
         for (int c = 0; c < 3; c++) {
-            double z = (comp(r.mean, c) - comp(want, c)) / comp(r.se, c);
+            double z = (v3_comp(r.mean, c) - v3_comp(want, c)) / v3_comp(r.se, c);
             chi2 += z * z;
         }
     }
@@ -221,23 +191,6 @@ TEST(pathtrace_standard_error_honest)
     ptt_close(&k);
 }
 
-/* Solid angle of the rectangle [x1,x2] x [y1,y2] of the plane z = 0 seen
- * from (lx, ly, h): the signed sum of the corner rectangles,
- * atan(x y / (h sqrt(x^2 + y^2 + h^2))). Its integral form is
- * Omega = integral of h / d^3 dA, so the mean irradiance over the face is
- * I Omega / A. */
-static double rect_solid_angle(double x1, double x2, double y1, double y2, double lx, double ly, double h)
-{
-    double xs[2] = {x1 - lx, x2 - lx}, ys[2] = {y1 - ly, y2 - ly}, sum = 0;
-    for (int i = 0; i < 2; i++)
-        for (int j = 0; j < 2; j++) {
-            double x = xs[i], y = ys[j];
-            double f = atan(x * y / (h * sqrt(x * x + y * y + h * h)));
-            sum += (i == j) ? f : -f;
-        }
-    return sum;
-}
-
 TEST(pathtrace_point_light_plane)
 {
     /* A 10 x 10 plane at z = 0 in five pieces: a small face [-a, a]^2
@@ -248,7 +201,7 @@ TEST(pathtrace_point_light_plane)
     scene_t *s = scene_new();
     int m = scene_add_material(s, "floor", v3(rho, rho, rho), v3(0, 0, 0));
     for (int i = 0; i < 5; i++)
-        quad(s, v3(r[i][0], r[i][2], 0), v3(r[i][1], r[i][2], 0), v3(r[i][1], r[i][3], 0), v3(r[i][0], r[i][3], 0),
+        fx_quad(s, v3(r[i][0], r[i][2], 0), v3(r[i][1], r[i][2], 0), v3(r[i][1], r[i][3], 0), v3(r[i][0], r[i][3], 0),
              m);
     ASSERT(scene_add_light(s, v3(0, 0, h), I) == 0);
     ptt_scene_t k = ptt_open(s);
@@ -259,7 +212,7 @@ TEST(pathtrace_point_light_plane)
     double worst = 0;
     for (int i = 0; i < 5; i++) {
         double area = (r[i][1] - r[i][0]) * (r[i][3] - r[i][2]);
-        double om = rect_solid_angle(r[i][0], r[i][1], r[i][2], r[i][3], 0, 0, h);
+        double om = fx_rect_solid_angle(h, r[i][0], r[i][1], r[i][2], r[i][3]);
         vec3_t want = v3_scale(I, rho * om / (M_PI * area));
         ASSERT_NEAR(res[i].area, area, 1e-9);
         double z = z_score(res[i].mean, res[i].se, want);
@@ -286,11 +239,11 @@ static void two_squares(int parallel, pt_strategy_t strategy, int nsamples, pt_r
     double rho = 0.5;
     int em = scene_add_material(s, "emitter", v3(0, 0, 0), v3(1, 1, 1));
     int re = scene_add_material(s, "receiver", v3(rho, rho, rho), v3(0, 0, 0));
-    quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), re); /* z = 0, facing +z */
+    fx_quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), re); /* z = 0, facing +z */
     if (parallel) /* z = 1, facing -z */
-        quad(s, v3(0, 0, 1), v3(0, 1, 1), v3(1, 1, 1), v3(1, 0, 1), em);
+        fx_quad(s, v3(0, 0, 1), v3(0, 1, 1), v3(1, 1, 1), v3(1, 0, 1), em);
     else /* x = 0, facing +x */
-        quad(s, v3(0, 0, 0), v3(0, 1, 0), v3(0, 1, 1), v3(0, 0, 1), em);
+        fx_quad(s, v3(0, 0, 0), v3(0, 1, 0), v3(0, 1, 1), v3(0, 0, 1), em);
     ptt_scene_t k = ptt_open(s);
     pt_opts_t o = pt_opts_default();
     o.strategy = strategy;
@@ -385,7 +338,7 @@ TEST(pathtrace_bad_options)
 
     scene_t *s = scene_new();
     int m = scene_add_material(s, "m", v3(0.5, 0.5, 0.5), v3(0, 0, 0));
-    quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), m);
+    fx_quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), m);
     ptt_scene_t k = ptt_open(s);
     int group[1] = {3};
     pt_result_t res[2];
@@ -533,7 +486,7 @@ TEST(pathtrace_cornell_vs_radiosity)
         char label[96];
         snprintf(label, sizeof label, "%s:%d", mname, s->polys[poly].src_line);
         for (int c = 0; c < 3; c++) {
-            double r = comp(rad[g], c) / area[g], p = comp(res[g].mean, c), se = comp(res[g].se, c);
+            double r = v3_comp(rad[g], c) / area[g], p = v3_comp(res[g].mean, c), se = v3_comp(res[g].se, c);
             double tol = fmax(4 * se, allow * p);
             printf("  %-13s %2c %11.6g %11.6g %9.2g %+7.2f%% %+7.2f %5.1f%%%s\n", label, "rgb"[c], r, p, se,
                    100 * (r / p - 1), (r - p) / se, 100 * allow, fabs(r - p) <= tol ? "" : "  <- disagree");

@@ -226,7 +226,7 @@ static const char *const plan_rooms[] = {
 };
 
 /* Random points: a leaf is solid exactly when the point is in rock. */
-static void check_points(const grid_t *g, const built_t *r, int n, gs_rng_t *rng)
+static void check_points(const grid_t *g, const built_t *r, int n, fx_rng_t *rng)
 {
     const bsp_t *b = r->b;
     int tested = 0, air = 0;
@@ -246,7 +246,7 @@ static void check_points(const grid_t *g, const built_t *r, int n, gs_rng_t *rng
 
 TEST(portal_grid_scenes_solidity)
 {
-    gs_rng_t rng = {42};
+    fx_rng_t rng = {42};
     grid_t g;
     grid_from_plan(&g, plan_pillars, 7, NULL, NULL, 0, 2.5);
     built_t r = build(grid_scene(&g));
@@ -284,7 +284,7 @@ TEST(portal_two_storeys)
         }
     built_t r = build(grid_scene(&g));
     check_geometry(&r);
-    gs_rng_t rng = {7};
+    fx_rng_t rng = {7};
     check_points(&g, &r, 4000, &rng);
     built_free(&r);
 }
@@ -335,7 +335,7 @@ TEST(portal_dungeons_rotated_and_not)
 {
     /* Bigger multi-storey scenes, one turned so that no plane is axial. */
     static grid_t g;
-    gs_rng_t rng = {31};
+    fx_rng_t rng = {31};
     for (int k = 0; k < 2; k++) {
         grid_dungeon(&g, 28, 24, 2, 10, 500 + k);
         if (k)

@@ -8,6 +8,7 @@
  * the path and leave nothing.
  */
 #include "bsp.h"
+#include "fixtures.h"
 #include "lightmap.h"
 #include "obj.h"
 #include "patch.h"
@@ -354,19 +355,6 @@ TEST(preview_parse_camera_errors)
     ASSERT(preview_parse_camera(NULL, &cam, NULL) == RB_EINVAL);
 }
 
-static int count_entries(const char *dir)
-{
-    DIR *d = opendir(dir);
-    ASSERT(d);
-    int n = 0;
-    struct dirent *e;
-    while ((e = readdir(d)))
-        if (strcmp(e->d_name, ".") && strcmp(e->d_name, ".."))
-            n++;
-    closedir(d);
-    return n;
-}
-
 TEST(preview_unwritable_and_bad_options)
 {
     bake_t k;
@@ -384,7 +372,7 @@ TEST(preview_unwritable_and_bad_options)
     memset(&err, 0, sizeof err);
     ASSERT_EQ(preview_write_png(k.lm, k.tr, &cam, &o, path, &err), RB_EIO);
     ASSERT(strstr(err.msg, path));
-    ASSERT_EQ(count_entries(test_tmpdir()), 1);
+    ASSERT_EQ(fx_count_entries(test_tmpdir()), 1);
     o.supersample = 3;
     ASSERT(preview_render(k.lm, k.tr, &cam, &o, &err) == NULL);
     ASSERT(strstr(err.msg, "supersampling"));

@@ -50,7 +50,7 @@ static int level_air(const scene_t *s, vec3_t p, vec3_t dir)
     return front;
 }
 
-static vec3_t random_dir(gs_rng_t *r)
+static vec3_t random_dir(fx_rng_t *r)
 {
     for (;;) {
         vec3_t d = v3(gs_range(r, -1, 1), gs_range(r, -1, 1), gs_range(r, -1, 1));
@@ -60,7 +60,7 @@ static vec3_t random_dir(gs_rng_t *r)
     }
 }
 
-static vec3_t random_in(gs_rng_t *r, vec3_t lo, vec3_t hi)
+static vec3_t random_in(fx_rng_t *r, vec3_t lo, vec3_t hi)
 {
     return v3(gs_range(r, lo.x, hi.x), gs_range(r, lo.y, hi.y), gs_range(r, lo.z, hi.z));
 }
@@ -78,7 +78,7 @@ TEST(pvs_conservative_generated_level)
     pvs_opts_t po = {.threads = 2};
     pvs_t *v = pvs_build(b, ps, &po, &err);
     ASSERT(v);
-    gs_rng_t r = {4242};
+    fx_rng_t r = {4242};
     double size = v3_len(v3_sub(s->maxs, s->mins));
     /* Air points (by the ray test, which agrees with the leaf's solidity:
      * a check of portal.c on a scene it did not make). */

@@ -61,7 +61,7 @@ static int check_pair(const world_t *w, vec3_t a, vec3_t b)
 }
 
 /* n random pairs of air points of g; returns the number of clear ones. */
-static int check_random_pairs(const grid_t *g, const world_t *w, int n, gs_rng_t *r)
+static int check_random_pairs(const grid_t *g, const world_t *w, int n, fx_rng_t *r)
 {
     int clear = 0;
     for (int i = 0; i < n; i++) {
@@ -163,7 +163,7 @@ static const char *const plan_bend[] = {
 
 TEST(pvs_conservative_grid_scenes)
 {
-    gs_rng_t r = {1234};
+    fx_rng_t r = {1234};
     grid_t g;
     int total = 0, clear = 0;
     struct {
@@ -198,7 +198,7 @@ static void slit_aimed(int rotate)
     /* Lines aimed through the slit: A in the left room, S in the slit, B
      * on the far side of the line from A through S. */
     grid_t g;
-    gs_rng_t r = {99};
+    fx_rng_t r = {99};
     grid_from_plan(&g, plan_slit, 5, slit_xs, slit_ys, 0, 2.5);
     if (rotate)
         grid_rotate(&g, &r);
@@ -254,7 +254,7 @@ TEST(pvs_conservative_open_scenes)
     ASSERT(scene_finish(s, NULL) == 0);
     world_t w = world_build(s, 2);
     check_structure(&w);
-    gs_rng_t r = {5};
+    fx_rng_t r = {5};
     int clear = 0;
     const bsp_t *b = w.b;
     for (int i = 0; i < 4000; i++) {
@@ -294,7 +294,7 @@ TEST(pvs_tight_rooms_behind_bend)
             in2[l] = 1;
     }
     ASSERT(n1 >= 1 && n3 >= 1);
-    gs_rng_t r = {77};
+    fx_rng_t r = {77};
     /* The truth: no segment from anywhere in those leaves' cells (not just
      * the rooms: a cell may reach into a tunnel) to the other's is clear. */
     vec3_t *pa = malloc(sizeof(vec3_t) * 40000), *pb = malloc(sizeof(vec3_t) * 40000);
@@ -391,13 +391,13 @@ TEST(pvs_progress_reported)
 
 TEST(pvs_compress_roundtrip)
 {
-    gs_rng_t r = {3};
+    fx_rng_t r = {3};
     for (int it = 0; it < 2000; it++) {
-        int n = 1 + (int)(gs_unit(&r) * (it % 10 == 0 ? 2000 : 64));
-        double density = gs_unit(&r) * gs_unit(&r);
+        int n = 1 + (int)(fx_splitmix_unit(&r) * (it % 10 == 0 ? 2000 : 64));
+        double density = fx_splitmix_unit(&r) * fx_splitmix_unit(&r);
         uint8_t *row = malloc((size_t)n), *back = malloc((size_t)n), *out = malloc((size_t)2 * n);
         for (int i = 0; i < n; i++)
-            row[i] = gs_unit(&r) < density ? (uint8_t)(1 + gs_unit(&r) * 255) : 0;
+            row[i] = fx_splitmix_unit(&r) < density ? (uint8_t)(1 + fx_splitmix_unit(&r) * 255) : 0;
         size_t len = pvs_compress_row(row, n, out);
         ASSERT(len <= (size_t)2 * n && len >= 1);
         memset(back, 0xab, (size_t)n);
@@ -430,7 +430,7 @@ TEST(pvs_compress_roundtrip)
 TEST(pvs_decompress_malformed_safe)
 {
     /* Exactly sized heap buffers: any overrun trips ASan. */
-    gs_rng_t r = {11};
+    fx_rng_t r = {11};
     int rb = 40;
     uint8_t *row = malloc((size_t)rb);
     const uint8_t zero_count[] = {0, 0};
@@ -445,10 +445,10 @@ TEST(pvs_decompress_malformed_safe)
     ASSERT_EQ(pvs_decompress_row(NULL, 0, row, rb), RB_EPARSE);
     int ok = 0, bad = 0;
     for (int it = 0; it < 20000; it++) {
-        size_t n = (size_t)(gs_unit(&r) * 60);
+        size_t n = (size_t)(fx_splitmix_unit(&r) * 60);
         uint8_t *in = malloc(n ? n : 1);
         for (size_t i = 0; i < n; i++)
-            in[i] = gs_unit(&r) < 0.4 ? 0 : (uint8_t)(gs_unit(&r) * 256);
+            in[i] = fx_splitmix_unit(&r) < 0.4 ? 0 : (uint8_t)(fx_splitmix_unit(&r) * 256);
         int rc = pvs_decompress_row(in, n, row, rb);
         ASSERT(rc == 0 || rc == RB_EPARSE);
         if (rc == 0)
@@ -465,7 +465,7 @@ TEST(pvs_conservative_dungeons)
 {
     /* Multi-storey dungeons: hundreds of leaves, long portal chains. */
     static grid_t g;
-    gs_rng_t r = {2024};
+    fx_rng_t r = {2024};
     int clear = 0, pairs = 0;
     for (int k = 0; k < 3; k++) {
         grid_dungeon(&g, 24 + 4 * k, 24, 2, 8 + 2 * k, 100 + k);
@@ -503,7 +503,7 @@ TEST(pvs_room_with_cube)
     for (int j = 0; j < w.v->row_bytes; j++)
         ASSERT_EQ(row[j], 0);
     free(row);
-    gs_rng_t r = {8};
+    fx_rng_t r = {8};
     int clear = 0;
     for (int i = 0; i < 4000; i++) {
         vec3_t p[2];

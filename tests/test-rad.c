@@ -7,9 +7,8 @@
  * count and the split of shooters over deltas change nothing.
  */
 #include "bsp.h"
-#include "chart.h"
+#include "fixtures.h"
 #include "formfactor.h"
-#include "obj.h"
 #include "patch.h"
 #include "portal.h"
 #include "pvs.h"
@@ -28,20 +27,6 @@
 #define F_PERPENDICULAR 0.200044
 
 /* ---- scenes --------------------------------------------------------------------- */
-
-static void quad(scene_t *s, vec3_t a, vec3_t b, vec3_t c, vec3_t d, int m)
-{
-    vec3_t p[4] = {a, b, c, d};
-    ASSERT(scene_add_face(s, p, 4, m, 0) == 1);
-}
-
-/* The six faces of the box lo..hi, normals outward (inward = 0) or into
- * the box (inward = 1). Faces listed in skip_mask (bit 2*axis+side) are
- * left out. */
-static void box(scene_t *s, vec3_t lo, vec3_t hi, int m, int inward, int skip_mask)
-{
-    chart_box(s, lo, hi, m, inward, skip_mask);
-}
 
 typedef struct bake {
     scene_t *s;
@@ -91,22 +76,6 @@ static void bake_close(bake_t *k)
     scene_free(k->s);
 }
 
-static scene_t *load_obj(const char *rel)
-{
-    scene_t *s = scene_new();
-    rb_err_t err = {{0}};
-    if (obj_load(s, test_path(rel), &err) != 0) {
-        fprintf(stderr, "%s\n", err.msg);
-        ASSERT(0);
-    }
-    return s;
-}
-
-static double comp(vec3_t v, int c)
-{
-    return v3_comp(v, c);
-}
-
 /* Area-weighted mean radiance (channel c) of the patches of material m. */
 static double mean_radiance(const bake_t *k, const rad_state_t *st, int m, int c)
 {
@@ -114,7 +83,7 @@ static double mean_radiance(const bake_t *k, const rad_state_t *st, int m, int c
     for (int i = 0; i < k->ps->n; i++) {
         if (k->s->polys[k->ps->p[i].poly].material != m)
             continue;
-        sum += comp(st->radiance[i], c) * k->ps->p[i].area;
+        sum += v3_comp(st->radiance[i], c) * k->ps->p[i].area;
         area += k->ps->p[i].area;
     }
     ASSERT(area > 0);
@@ -128,24 +97,18 @@ static double mean_radiance(const bake_t *k, const rad_state_t *st, int m, int c
 static void check_balance(const bake_t *k, const rad_state_t *st)
 {
     for (int c = 0; c < 3; c++) {
-        double e = comp(st->emitted, c), a = comp(st->absorbed, c), u = comp(st->unshot_power, c),
-               x = comp(st->escaped, c);
+        double e = v3_comp(st->emitted, c), a = v3_comp(st->absorbed, c), u = v3_comp(st->unshot_power, c),
+               x = v3_comp(st->escaped, c);
         double tol = 1e-6 * (e > 0 ? e : 1);
         ASSERT_NEAR(e, a + u + x, tol);
         ASSERT(a >= -tol && u >= -tol);
         /* escaped is net of what receiver-centre estimates over-count,
          * which the area method tolerates up to a tenth of what was shot
          * (rad.c); it dips below 0 only transiently, and never further. */
-        ASSERT(x >= -0.1 * comp(st->shot, c) - tol);
-        double us = 0;
-        for (int i = 0; i < k->ps->n; i++) {
-            ASSERT(comp(st->unshot[i], c) >= 0);
-            us += M_PI * k->ps->p[i].area * comp(st->unshot[i], c);
-        }
-        for (int l = 0; l < k->s->nlights; l++)
-            if (!st->light_shot[l])
-                us += 4 * M_PI * comp(k->s->lights[l].intensity, c);
-        ASSERT_NEAR(u, us, tol);
+        ASSERT(x >= -0.1 * v3_comp(st->shot, c) - tol);
+        for (int i = 0; i < k->ps->n; i++)
+            ASSERT(v3_comp(st->unshot[i], c) >= 0);
+        ASSERT_NEAR(u, fx_unshot_sum(k->s, k->ps, st, c), tol);
     }
 }
 
@@ -173,23 +136,10 @@ static int on_iteration(void *ud, int iteration, double residual, uint64_t rays,
 
 /* ---- the furnace ------------------------------------------------------------------ */
 
-/* A closed 4 x 3 x 5 room with a floating 1.5 x 1 x 2 box in it, every
- * surface emitting E and reflecting rho (per channel). In equilibrium every
- * patch reads E / (1 - rho): whatever a patch sees, it sees surfaces of
- * that radiance over its whole hemisphere. */
-static scene_t *furnace_scene(vec3_t e, vec3_t rho)
-{
-    scene_t *s = scene_new();
-    int m = scene_add_material(s, "furnace", rho, e);
-    box(s, v3(0, 0, 0), v3(4, 3, 5), m, 1, 0);
-    box(s, v3(1.2, 0.9, 1.5), v3(2.7, 1.9, 3.5), m, 0, 0);
-    return s;
-}
-
 TEST(rad_furnace)
 {
     vec3_t e = v3(1, 2, 0.5), rho = v3(0.3, 0.6, 0.9);
-    bake_t k = bake_open(furnace_scene(e, rho), 0.5, 1);
+    bake_t k = bake_open(fx_furnace_scene(e, rho), 0.5, 1);
     rad_state_t *st = rad_state_new(k.rs);
     rad_opts_t o = rad_opts_default();
     ASSERT_EQ(rad_solve(k.rs, st, &o, NULL, NULL), RAD_CONVERGED);
@@ -198,8 +148,8 @@ TEST(rad_furnace)
     double worst[3] = {0, 0, 0};
     for (int i = 0; i < k.ps->n; i++)
         for (int c = 0; c < 3; c++) {
-            double want = comp(e, c) / (1 - comp(rho, c));
-            double err = fabs(comp(st->radiance[i], c) / want - 1);
+            double want = v3_comp(e, c) / (1 - v3_comp(rho, c));
+            double err = fabs(v3_comp(st->radiance[i], c) / want - 1);
             worst[c] = fmax(worst[c], err);
         }
     printf("furnace: %d patches, %d iterations, worst relative error rho 0.3: %.2e, 0.6: %.2e, 0.9: %.2e\n",
@@ -208,7 +158,7 @@ TEST(rad_furnace)
         ASSERT(worst[c] < 0.01);
     /* Closed: nothing escapes but the net error of the estimates. */
     for (int c = 0; c < 3; c++)
-        ASSERT(fabs(comp(st->escaped, c)) < 0.01 * comp(st->emitted, c));
+        ASSERT(fabs(v3_comp(st->escaped, c)) < 0.01 * v3_comp(st->emitted, c));
     rad_state_free(st);
     bake_close(&k);
 }
@@ -226,11 +176,11 @@ static double two_squares(int config, rad_ff_t ff, double size, int *npatches)
     double rho = 0.5;
     int em = scene_add_material(s, "emitter", v3(0, 0, 0), v3(1, 1, 1));
     int re = scene_add_material(s, "receiver", v3(rho, rho, rho), v3(0, 0, 0));
-    quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), re); /* z = 0, facing +z */
+    fx_quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), re); /* z = 0, facing +z */
     if (config == PARALLEL) /* z = 1, facing -z */
-        quad(s, v3(0, 0, 1), v3(0, 1, 1), v3(1, 1, 1), v3(1, 0, 1), em);
+        fx_quad(s, v3(0, 0, 1), v3(0, 1, 1), v3(1, 1, 1), v3(1, 0, 1), em);
     else /* x = 0, facing +x */
-        quad(s, v3(0, 0, 0), v3(0, 1, 0), v3(0, 1, 1), v3(0, 0, 1), em);
+        fx_quad(s, v3(0, 0, 0), v3(0, 1, 0), v3(0, 1, 1), v3(0, 0, 1), em);
     bake_t k = bake_open(s, size, 0);
     rad_state_t *st = rad_state_new(k.rs);
     rad_opts_t o = rad_opts_default();
@@ -286,7 +236,7 @@ TEST(rad_emitter_in_void)
 {
     scene_t *s = scene_new();
     int em = scene_add_material(s, "emitter", v3(0.5, 0.5, 0.5), v3(1, 1, 1));
-    quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), em);
+    fx_quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), em);
     bake_t k = bake_open(s, 0, 0);
     rad_state_t *st = rad_state_new(k.rs);
     rad_opts_t o = rad_opts_default();
@@ -338,7 +288,7 @@ TEST(rad_point_light_inverse_square)
     double rho = 0.6, h = 1.0;
     vec3_t I = v3(2, 3, 4), L = v3(0.37, -0.21, h);
     int m = scene_add_material(s, "floor", v3(rho, rho, rho), v3(0, 0, 0));
-    quad(s, v3(-4, -4, 0), v3(4, -4, 0), v3(4, 4, 0), v3(-4, 4, 0), m);
+    fx_quad(s, v3(-4, -4, 0), v3(4, -4, 0), v3(4, 4, 0), v3(-4, 4, 0), m);
     ASSERT(scene_add_light(s, L, I) == 0);
     bake_t k = bake_open(s, 0.1, 0);
     rad_state_t *st = rad_state_new(k.rs);
@@ -357,7 +307,7 @@ TEST(rad_point_light_inverse_square)
         double d2 = v3_dot(v3_sub(p->c, L), v3_sub(p->c, L));
         double centre = h / (d2 * sqrt(d2)), mean = mean_irradiance(x0, x1, y0, y1, L.x, L.y, h);
         for (int c = 0; c < 3; c++) {
-            double got = comp(st->radiance[i], c), Ic = comp(I, c);
+            double got = v3_comp(st->radiance[i], c), Ic = v3_comp(I, c);
             worst_centre = fmax(worst_centre, fabs(got / (rho * Ic * centre / M_PI) - 1));
             worst_mean = fmax(worst_mean, fabs(got / (rho * Ic * mean / M_PI) - 1));
         }
@@ -375,7 +325,7 @@ TEST(rad_point_light_closed_room)
 {
     scene_t *s = scene_new();
     int m = scene_add_material(s, "wall", v3(0.5, 0.5, 0.5), v3(0, 0, 0));
-    box(s, v3(0, 0, 0), v3(3, 2, 4), m, 1, 0);
+    fx_box(s, v3(0, 0, 0), v3(3, 2, 4), m, 1, 0);
     ASSERT(scene_add_light(s, v3(0.7, 1.3, 2.9), v3(1, 1, 1)) == 0);
     bake_t k = bake_open(s, 0.5, 1);
     rad_state_t *st = rad_state_new(k.rs);
@@ -396,8 +346,8 @@ TEST(rad_sealed_wall)
         scene_t *s = scene_new();
         int a = scene_add_material(s, "lit", v3(0.7, 0.7, 0.7), v3(0, 0, 0));
         int b = scene_add_material(s, "dark", v3(0.7, 0.7, 0.7), v3(0, 0, 0));
-        box(s, v3(0, 0, 0), v3(2, 2, 2), a, 1, 0);
-        box(s, v3(2, 0, 0), v3(4, 2, 2), b, 1, 0);
+        fx_box(s, v3(0, 0, 0), v3(2, 2, 2), a, 1, 0);
+        fx_box(s, v3(2, 0, 0), v3(4, 2, 2), b, 1, 0);
         ASSERT(scene_add_light(s, v3(1.9, 1, 1), v3(5, 5, 5)) == 0);
         bake_t k = bake_open(s, 0.4, 1);
         rad_state_t *st = rad_state_new(k.rs);
@@ -442,7 +392,7 @@ static void balance_run(scene_t *s, double size_factor, int with_pvs, int iterat
 
 TEST(rad_energy_balance_cornell)
 {
-    scene_t *s = load_obj("scenes/cornell/CornellBox-Original.obj");
+    scene_t *s = fx_load_obj(FX_CORNELL);
     ASSERT(scene_add_light(s, v3(0, 1.0, 0.2), v3(0.5, 0.4, 0.3)) == 0);
     balance_run(s, 1.5, 1, 150);
 }
@@ -453,31 +403,21 @@ TEST(rad_energy_balance_rooms)
         printf("scenes/rooms/rooms.obj missing: skipped\n");
         return;
     }
-    balance_run(load_obj("scenes/rooms/rooms.obj"), 2, 1, 8);
+    balance_run(fx_load_obj("scenes/rooms/rooms.obj"), 2, 1, 8);
 }
 
 TEST(rad_energy_balance_furnace)
 {
-    scene_t *s = furnace_scene(v3(1, 1, 1), v3(0.5, 0.7, 0.9));
+    scene_t *s = fx_furnace_scene(v3(1, 1, 1), v3(0.5, 0.7, 0.9));
     ASSERT(scene_add_light(s, v3(3.1, 2.2, 0.4), v3(2, 1, 0.5)) == 0);
     balance_run(s, 1, 1, 200);
 }
 
 /* ---- invariance ------------------------------------------------------------------ */
 
-static int same_state(const rad_state_t *a, const rad_state_t *b)
-{
-    size_t n = (size_t)a->npatches * sizeof *a->radiance;
-    return a->npatches == b->npatches && a->iteration == b->iteration && a->rays == b->rays &&
-           !memcmp(a->radiance, b->radiance, n) && !memcmp(a->unshot, b->unshot, n) &&
-           !memcmp(&a->absorbed, &b->absorbed, sizeof a->absorbed) &&
-           !memcmp(&a->escaped, &b->escaped, sizeof a->escaped) &&
-           !memcmp(&a->unshot_power, &b->unshot_power, sizeof a->unshot_power);
-}
-
 TEST(rad_threads_bit_identical)
 {
-    scene_t *s = load_obj("scenes/cornell/CornellBox-Original.obj");
+    scene_t *s = fx_load_obj(FX_CORNELL);
     ASSERT(scene_add_light(s, v3(0.2, 1.2, 0.1), v3(0.3, 0.3, 0.3)) == 0);
     bake_t k = bake_open(s, -1.5, 1);
     rad_state_t *a = rad_state_new(k.rs), *b = rad_state_new(k.rs), *c = rad_state_new(k.rs);
@@ -490,8 +430,8 @@ TEST(rad_threads_bit_identical)
     rad_solve(k.rs, b, &o2, NULL, NULL);
     rad_solve(k.rs, c, &o3, NULL, NULL);
     ASSERT_EQ(a->iteration, 40);
-    ASSERT(same_state(a, b));
-    ASSERT(same_state(a, c));
+    ASSERT(fx_same_state(a, b));
+    ASSERT(fx_same_state(a, c));
     rad_state_free(a);
     rad_state_free(b);
     rad_state_free(c);
@@ -502,7 +442,7 @@ TEST(rad_threads_bit_identical)
  * merged, equal one delta for all of them; so do the applied states. */
 TEST(rad_delta_halves_sum)
 {
-    scene_t *s = load_obj("scenes/cornell/CornellBox-Original.obj");
+    scene_t *s = fx_load_obj(FX_CORNELL);
     ASSERT(scene_add_light(s, v3(-0.3, 1.0, 0.3), v3(0.2, 0.3, 0.4)) == 0);
     bake_t k = bake_open(s, -1.5, 1);
     rad_state_t *a = rad_state_new(k.rs), *b = rad_state_new(k.rs);
@@ -538,7 +478,7 @@ TEST(rad_delta_halves_sum)
         ASSERT(nonzero > k.ps->n);
         ASSERT(rad_apply(k.rs, a, all) == 0);
         ASSERT(rad_apply(k.rs, b, d1) == 0);
-        ASSERT(same_state(a, b));
+        ASSERT(fx_same_state(a, b));
         /* A delta cannot be applied twice. */
         ASSERT(rad_apply(k.rs, a, all) == RB_EINVAL);
         rad_delta_free(all);
@@ -568,10 +508,10 @@ static double pvs_difference(scene_t *s, double size_factor, int iterations)
     double worst = 0, maxv = 0;
     for (int i = 0; i < k.ps->n; i++)
         for (int c = 0; c < 3; c++)
-            maxv = fmax(maxv, comp(a->radiance[i], c));
+            maxv = fmax(maxv, v3_comp(a->radiance[i], c));
     for (int i = 0; i < k.ps->n; i++)
         for (int c = 0; c < 3; c++) {
-            double x = comp(a->radiance[i], c), y = comp(b->radiance[i], c);
+            double x = v3_comp(a->radiance[i], c), y = v3_comp(b->radiance[i], c);
             worst = fmax(worst, fabs(x - y) / fmax(fmax(fabs(x), fabs(y)), 1e-300));
         }
     printf("pvs vs no_pvs: %d patches, %d iterations, rays %llu vs %llu, max relative difference %.3g\n", k.ps->n,
@@ -584,12 +524,12 @@ static double pvs_difference(scene_t *s, double size_factor, int iterations)
 
 TEST(rad_pvs_changes_nothing)
 {
-    scene_t *s = load_obj("scenes/cornell/CornellBox-Original.obj");
+    scene_t *s = fx_load_obj(FX_CORNELL);
     ASSERT(pvs_difference(s, 1.5, 30) < 1e-9);
-    scene_t *f = furnace_scene(v3(1, 1, 1), v3(0.5, 0.5, 0.5));
+    scene_t *f = fx_furnace_scene(v3(1, 1, 1), v3(0.5, 0.5, 0.5));
     ASSERT(pvs_difference(f, 1, 30) < 1e-9);
     if (access(test_path("scenes/rooms/rooms.obj"), R_OK) == 0)
-        ASSERT(pvs_difference(load_obj("scenes/rooms/rooms.obj"), 2, 4) < 1e-9);
+        ASSERT(pvs_difference(fx_load_obj("scenes/rooms/rooms.obj"), 2, 4) < 1e-9);
 }
 
 /* ---- selection and free visibility ------------------------------------------------ */
@@ -599,7 +539,7 @@ TEST(rad_pvs_changes_nothing)
  * least 0.3 of the largest patch's power, at most 4 of them. */
 TEST(rad_select_auto_model)
 {
-    scene_t *s = load_obj("scenes/cornell/CornellBox-Original.obj");
+    scene_t *s = fx_load_obj(FX_CORNELL);
     bake_t k = bake_open(s, -1.5, 1);
     rad_state_t *st = rad_state_new(k.rs);
     rad_opts_t o = rad_opts_default();
@@ -668,7 +608,7 @@ TEST(rad_convex_room_traces_nothing)
     scene_t *s = scene_new();
     double E = 1, rho = 0.5;
     int m = scene_add_material(s, "furnace", v3(rho, rho, rho), v3(E, E, E));
-    box(s, v3(0, 0, 0), v3(3, 2, 4), m, 1, 0);
+    fx_box(s, v3(0, 0, 0), v3(3, 2, 4), m, 1, 0);
     bake_t k = bake_open(s, 0.5, 1);
     rad_state_t *st = rad_state_new(k.rs);
     rad_opts_t o = rad_opts_default();
@@ -686,7 +626,7 @@ TEST(rad_convex_room_traces_nothing)
 
     s = scene_new();
     m = scene_add_material(s, "wall", v3(0.5, 0.5, 0.5), v3(0, 0, 0));
-    box(s, v3(0, 0, 0), v3(3, 2, 4), m, 1, 0);
+    fx_box(s, v3(0, 0, 0), v3(3, 2, 4), m, 1, 0);
     ASSERT(scene_add_light(s, v3(0.7, 1.3, 2.9), v3(1, 1, 1)) == 0);
     k = bake_open(s, 0.5, 1);
     st = rad_state_new(k.rs);
@@ -701,7 +641,7 @@ TEST(rad_convex_room_traces_nothing)
 
 TEST(rad_stop_reasons)
 {
-    bake_t k = bake_open(furnace_scene(v3(1, 1, 1), v3(0.5, 0.5, 0.5)), 1, 1);
+    bake_t k = bake_open(fx_furnace_scene(v3(1, 1, 1), v3(0.5, 0.5, 0.5)), 1, 1);
     rad_opts_t o = rad_opts_default();
     /* by the callback after 3 iterations */
     rad_state_t *st = rad_state_new(k.rs);

@@ -6,6 +6,7 @@
  */
 #include <string.h>
 
+#include "fixtures.h"
 #include "scene.h"
 #include "test.h"
 
@@ -343,14 +344,6 @@ static scene_t *t_scene_of(const vec3_t (*faces)[4], const int *nv, int nf)
     return s;
 }
 
-static int t_has_warning(const scene_t *s, const char *text)
-{
-    for (int i = 0; i < s->nwarnings; i++)
-        if (strstr(s->warnings[i], text))
-            return 1;
-    return 0;
-}
-
 TEST(scene_duplicates_dropped)
 {
     vec3_t a = {0, 0, 0}, b = {1, 0, 0}, c = {1, 1, 0}, d = {0, 1, 0};
@@ -368,9 +361,9 @@ TEST(scene_duplicates_dropped)
     ASSERT_EQ(s->npolys, 2);
     ASSERT_EQ(s->polys[0].src_line, 100);
     ASSERT_EQ(s->polys[1].src_line, 101);
-    ASSERT(t_has_warning(s, "dup.obj:102: face duplicates line 100"));
-    ASSERT(t_has_warning(s, "dup.obj:103: face duplicates line 100"));
-    ASSERT(t_has_warning(s, "dup.obj:104: face duplicates line 100"));
+    ASSERT(fx_has_warning(s, "dup.obj:102: face duplicates line 100"));
+    ASSERT(fx_has_warning(s, "dup.obj:103: face duplicates line 100"));
+    ASSERT(fx_has_warning(s, "dup.obj:104: face duplicates line 100"));
     /* Compaction kept the survivors' points. */
     ASSERT_EQ(s->nverts, 8);
     ASSERT(!memcmp(t_pts(s, 1), f[1], sizeof f[1]));
@@ -391,8 +384,8 @@ TEST(scene_coincident_reported)
     ASSERT_EQ(s->stats.coincident, 1);
     ASSERT_EQ(s->stats.duplicates, 0);
     ASSERT_EQ(s->npolys, 4); /* kept */
-    ASSERT(t_has_warning(s, "dup.obj:101: face overlaps coplanar face at line 100"));
-    ASSERT(!t_has_warning(s, "line 102"));
+    ASSERT(fx_has_warning(s, "dup.obj:101: face overlaps coplanar face at line 100"));
+    ASSERT(!fx_has_warning(s, "line 102"));
     scene_free(s);
 
     /* Reversed and overlapping (a back-to-back pair) is coincident too;
@@ -405,7 +398,7 @@ TEST(scene_coincident_reported)
     int nv3[3] = {4, 4, 4};
     s = t_scene_of((const vec3_t(*)[4])g, nv3, 3);
     ASSERT_EQ(s->stats.coincident, 1);
-    ASSERT(t_has_warning(s, "dup.obj:101: face overlaps coplanar face at line 100"));
+    ASSERT(fx_has_warning(s, "dup.obj:101: face overlaps coplanar face at line 100"));
     scene_free(s);
 }
 

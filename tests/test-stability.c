@@ -11,6 +11,7 @@
  * a few seconds.
  */
 #include "chart.h"
+#include "fixtures.h"
 #include "formfactor.h"
 #include "rad.h"
 #include "test.h"
@@ -20,11 +21,6 @@
 
 /* Howell C-14: unit squares, perpendicular, sharing an edge. */
 #define F_PERPENDICULAR 0.200044
-
-static double comp(vec3_t v, int c)
-{
-    return v3_comp(v, c);
-}
 
 static chart_bake_t open_scene(scene_t *s, double size_factor)
 {
@@ -43,15 +39,10 @@ static void check_balance(const chart_bake_t *k, const rad_state_t *st)
 {
     ASSERT(chart_balance_error(st) < 1e-9);
     for (int c = 0; c < 3; c++) {
-        double e = comp(st->emitted, c), us = 0;
-        for (int i = 0; i < k->ps->n; i++) {
-            ASSERT(isfinite(comp(st->unshot[i], c)) && isfinite(comp(st->radiance[i], c)));
-            us += M_PI * k->ps->p[i].area * comp(st->unshot[i], c);
-        }
-        for (int l = 0; l < k->s->nlights; l++)
-            if (!st->light_shot[l])
-                us += 4 * M_PI * comp(k->s->lights[l].intensity, c);
-        ASSERT_NEAR(comp(st->unshot_power, c), us, 1e-9 * (e > 0 ? e : 1));
+        double e = v3_comp(st->emitted, c);
+        for (int i = 0; i < k->ps->n; i++)
+            ASSERT(isfinite(v3_comp(st->unshot[i], c)) && isfinite(v3_comp(st->radiance[i], c)));
+        ASSERT_NEAR(v3_comp(st->unshot_power, c), fx_unshot_sum(k->s, k->ps, st, c), 1e-9 * (e > 0 ? e : 1));
     }
 }
 
@@ -64,7 +55,7 @@ static double furnace_worst(const chart_bake_t *k, const rad_state_t *st, double
         if (k->b->leaves[k->ps->p[i].leaf].solid)
             continue;
         for (int c = 0; c < 3; c++) {
-            double r = comp(st->radiance[i], c) / want - 1;
+            double r = v3_comp(st->radiance[i], c) / want - 1;
             ASSERT(isfinite(r));
             worst = fmax(worst, fabs(r));
             hi = fmax(hi, r);
@@ -89,8 +80,8 @@ static double perpendicular_squares(rad_ff_t ff, double size_factor)
     scene_t *s = scene_new();
     int em = scene_add_material(s, "emitter", v3(0, 0, 0), v3(1, 1, 1));
     int re = scene_add_material(s, "receiver", v3(0.5, 0.5, 0.5), v3(0, 0, 0));
-    chart_quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), re);
-    chart_quad(s, v3(0, 0, 0), v3(0, 1, 0), v3(0, 1, 1), v3(0, 0, 1), em);
+    fx_quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), re);
+    fx_quad(s, v3(0, 0, 0), v3(0, 1, 0), v3(0, 1, 1), v3(0, 0, 1), em);
     chart_bake_t k = open_scene(s, size_factor);
     rad_state_t *st = rad_state_new(k.rs);
     rad_opts_t o = rad_opts_default();
@@ -133,11 +124,11 @@ static scene_t *contact_furnace(double rho, double gap)
 {
     scene_t *s = scene_new();
     int m = scene_add_material(s, "furnace", v3(rho, rho, rho), v3(1, 1, 1));
-    chart_box(s, v3(0, 0, 0), v3(4, 3, 5), m, 1, 0);
+    fx_box(s, v3(0, 0, 0), v3(4, 3, 5), m, 1, 0);
     /* on the floor (y = 0): no bottom face */
-    chart_box(s, v3(0.8, 0, 0.8), v3(1.8, 1, 2.0), m, 0, 1 << 2);
+    fx_box(s, v3(0.8, 0, 0.8), v3(1.8, 1, 2.0), m, 0, 1 << 2);
     /* beside the x = 4 wall, gap away */
-    chart_box(s, v3(2.5, 0.5, 2.8), v3(4 - gap, 1.7, 4.2), m, 0, 0);
+    fx_box(s, v3(2.5, 0.5, 2.8), v3(4 - gap, 1.7, 4.2), m, 0, 0);
     return s;
 }
 
@@ -322,22 +313,22 @@ static scene_t *bad_furnace(double sc, int overlap)
     int m = scene_add_material(s, "furnace", v3(0.5, 0.5, 0.5), v3(1, 1, 1));
 #define P(x, y, z) v3((x) * sc, (y) * sc, (z) * sc)
     /* floor y = 0 facing +y: two halves split at z = 1 */
-    chart_quad(s, P(0, 0, 0), P(0, 0, 1), P(2, 0, 1), P(2, 0, 0), m);
-    chart_quad(s, P(0, 0, 1), P(0, 0, 2), P(2, 0, 2), P(2, 0, 1), m);
+    fx_quad(s, P(0, 0, 0), P(0, 0, 1), P(2, 0, 1), P(2, 0, 0), m);
+    fx_quad(s, P(0, 0, 1), P(0, 0, 2), P(2, 0, 2), P(2, 0, 1), m);
     /* ceiling y = 2 facing -y: a triangle pair over half, a warped quad */
     vec3_t t1[3] = {P(0, 2, 0), P(1, 2, 0), P(1, 2, 2)}, t2[3] = {P(0, 2, 0), P(1, 2, 2), P(0, 2, 2)};
     scene_add_face(s, t1, 3, m, 0);
     scene_add_face(s, t2, 3, m, 0);
-    chart_quad(s, P(1, 2, 0), P(2, 2, 0), P(2, 2 + 1e-9, 2), P(1, 2, 2), m);
+    fx_quad(s, P(1, 2, 0), P(2, 2, 0), P(2, 2 + 1e-9, 2), P(1, 2, 2), m);
     /* x = 0 facing +x: a sliver 1e-4 high and the rest */
-    chart_quad(s, P(0, 0, 0), P(0, 1e-4, 0), P(0, 1e-4, 2), P(0, 0, 2), m);
-    chart_quad(s, P(0, 1e-4, 0), P(0, 2, 0), P(0, 2, 2), P(0, 1e-4, 2), m);
+    fx_quad(s, P(0, 0, 0), P(0, 1e-4, 0), P(0, 1e-4, 2), P(0, 0, 2), m);
+    fx_quad(s, P(0, 1e-4, 0), P(0, 2, 0), P(0, 2, 2), P(0, 1e-4, 2), m);
     /* x = 2 facing -x, z = 0 facing +z, z = 2 facing -z */
-    chart_quad(s, P(2, 0, 0), P(2, 0, 2), P(2, 2, 2), P(2, 2, 0), m);
-    chart_quad(s, P(0, 0, 0), P(2, 0, 0), P(2, 2, 0), P(0, 2, 0), m);
-    chart_quad(s, P(0, 0, 2), P(0, 2, 2), P(2, 2, 2), P(2, 0, 2), m);
+    fx_quad(s, P(2, 0, 0), P(2, 0, 2), P(2, 2, 2), P(2, 2, 0), m);
+    fx_quad(s, P(0, 0, 0), P(2, 0, 0), P(2, 2, 0), P(0, 2, 0), m);
+    fx_quad(s, P(0, 0, 2), P(0, 2, 2), P(2, 2, 2), P(2, 0, 2), m);
     if (overlap) /* coplanar with the floor, over both halves */
-        chart_quad(s, P(0.5, 0, 0.5), P(0.5, 0, 1.5), P(1.5, 0, 1.5), P(1.5, 0, 0.5), m);
+        fx_quad(s, P(0.5, 0, 0.5), P(0.5, 0, 1.5), P(1.5, 0, 1.5), P(1.5, 0, 0.5), m);
 #undef P
     return s;
 }
@@ -402,13 +393,13 @@ TEST(stability_tjunction_leak)
                 int dark = scene_add_material(s, "dark", v3(0.7, 0.7, 0.7), v3(0, 0, 0));
 #define P(x, y, zz) v3((x) * sc, (y) * sc, (zz) * sc)
                 /* lit room [0,2]^3, inward; its x = 2 wall and floor split */
-                chart_box(s, P(0, 0, 0), P(2, 2, 2), lit, 1, (1 << 1) | (1 << 2));
-                chart_quad(s, P(2, 0, 0), P(2, 0, 2), P(2, 1, 2), P(2, 1, 0), lit);
-                chart_quad(s, P(2, 1, 0), P(2, 1, 2), P(2, 2, 2), P(2, 2, 0), lit);
-                chart_quad(s, P(0, 0, 0), P(0, 0, 1), P(2, 0, 1), P(2, 0, 0), lit);
-                chart_quad(s, P(0, 0, 1), P(0, 0, 2), P(2, 0, 2), P(2, 0, 1), lit);
+                fx_box(s, P(0, 0, 0), P(2, 2, 2), lit, 1, (1 << 1) | (1 << 2));
+                fx_quad(s, P(2, 0, 0), P(2, 0, 2), P(2, 1, 2), P(2, 1, 0), lit);
+                fx_quad(s, P(2, 1, 0), P(2, 1, 2), P(2, 2, 2), P(2, 2, 0), lit);
+                fx_quad(s, P(0, 0, 0), P(0, 0, 1), P(2, 0, 1), P(2, 0, 0), lit);
+                fx_quad(s, P(0, 0, 1), P(0, 0, 2), P(2, 0, 2), P(2, 0, 1), lit);
                 /* dark room [2,4] x [0,2]^2, inward, one quad a side */
-                chart_box(s, P(2, 0, 0), P(4, 2, 2), dark, 1, 0);
+                fx_box(s, P(2, 0, 0), P(4, 2, 2), dark, 1, 0);
                 ASSERT(scene_add_light(s, P(1.9, 1.0, 1.0), v3(5 * sc * sc, 5 * sc * sc, 5 * sc * sc)) == 0);
 #undef P
                 rb_err_t err = {{0}};
@@ -443,22 +434,6 @@ TEST(stability_tjunction_leak)
 
 /* ---- a slit narrower than the samples ------------------------------------------------ */
 
-/* The solid angle of the rectangle [y0,y1] x [z0,z1] of a plane at
- * perpendicular distance d from the point, the point's foot at (0, 0):
- * the corner formula atan(a b / (d sqrt(d^2 + a^2 + b^2))) combined by
- * inclusion-exclusion (independent of rad.c's triangle fan). */
-static double rect_solid_angle(double d, double y0, double y1, double z0, double z1)
-{
-    double ys[2] = {y0, y1}, zs[2] = {z0, z1}, sum = 0;
-    for (int i = 0; i < 2; i++)
-        for (int j = 0; j < 2; j++) {
-            double a = ys[i], b = zs[j];
-            double sg = (i == j) ? 1 : -1;
-            sum += sg * atan(a * b / (d * sqrt(d * d + a * a + b * b)));
-        }
-    return fabs(sum);
-}
-
 /* Rooms A = [0,2]^3 (lit) and B = [2,6] x [0,2]^2 (dark) share the wall
  * x = 2, open in a slit y in [1 - w/2, 1 + w/2], z in [0.8, 1.2]: w =
  * 0.004, a twentieth of the spacing of the receivers' samples. The light
@@ -468,7 +443,7 @@ TEST(stability_narrow_slit)
 {
     double w = 0.004, y0 = 1 - w / 2, y1 = 1 + w / 2, z0 = 0.8, z1 = 1.2, I = 10;
     vec3_t Lp = v3(1, 1, 1);
-    double want = I * rect_solid_angle(1.0, y0 - 1, y1 - 1, z0 - 1, z1 - 1);
+    double want = I * fx_rect_solid_angle(1.0, y0 - 1, y1 - 1, z0 - 1, z1 - 1);
     static const int ray_counts[] = {4, 64, 1024};
     for (int ri = 0; ri < 3; ri++)
         for (int nopvs = 0; nopvs < 2; nopvs++) {
@@ -476,17 +451,17 @@ TEST(stability_narrow_slit)
             scene_t *s = scene_new();
             int a = scene_add_material(s, "lit", v3(0.5, 0.5, 0.5), v3(0, 0, 0));
             int b = scene_add_material(s, "dark", v3(0.5, 0.5, 0.5), v3(0, 0, 0));
-            chart_box(s, v3(0, 0, 0), v3(2, 2, 2), a, 1, 1 << 1); /* all but x = 2 */
-            chart_box(s, v3(2, 0, 0), v3(6, 2, 2), b, 1, 1 << 0); /* all but x = 2 */
+            fx_box(s, v3(0, 0, 0), v3(2, 2, 2), a, 1, 1 << 1); /* all but x = 2 */
+            fx_box(s, v3(2, 0, 0), v3(6, 2, 2), b, 1, 1 << 0); /* all but x = 2 */
             /* the wall x = 2 around the slit, from each side (A's faces -x, B's +x) */
             double ys[4] = {0, y0, y1, 2}, zs[4] = {0, z0, z1, 2};
             for (int i = 0; i < 3; i++)
                 for (int j = 0; j < 3; j++) {
                     if (i == 1 && j == 1)
                         continue; /* the slit */
-                    chart_quad(s, v3(2, ys[i], zs[j]), v3(2, ys[i], zs[j + 1]), v3(2, ys[i + 1], zs[j + 1]),
+                    fx_quad(s, v3(2, ys[i], zs[j]), v3(2, ys[i], zs[j + 1]), v3(2, ys[i + 1], zs[j + 1]),
                                v3(2, ys[i + 1], zs[j]), a);
-                    chart_quad(s, v3(2, ys[i], zs[j]), v3(2, ys[i + 1], zs[j]), v3(2, ys[i + 1], zs[j + 1]),
+                    fx_quad(s, v3(2, ys[i], zs[j]), v3(2, ys[i + 1], zs[j]), v3(2, ys[i + 1], zs[j + 1]),
                                v3(2, ys[i], zs[j + 1]), b);
                 }
             ASSERT(scene_add_light(s, Lp, v3(I, I, I)) == 0);
@@ -518,7 +493,7 @@ TEST(stability_narrow_slit)
                     double iy0 = 1 + 5 * (y0 - 1), iy1 = 1 + 5 * (y1 - 1), iz0 = 1 + 5 * (z0 - 1), iz1 = 1 + 5 * (z1 - 1);
                     double cov = fmax(0, fmin(py1, iy1) - fmax(py0, iy0)) * fmax(0, fmin(pz1, iz1) - fmax(pz0, iz0)) /
                                  ((py1 - py0) * (pz1 - pz0));
-                    double full = I * rect_solid_angle(5.0, py0 - 1, py1 - 1, pz0 - 1, pz1 - 1);
+                    double full = I * fx_rect_solid_angle(5.0, py0 - 1, py1 - 1, pz0 - 1, pz1 - 1);
                     var += full * full * cov * (1 - cov) / rays;
                 }
             }
@@ -547,7 +522,7 @@ TEST(stability_point_light_close_and_grazing)
         double h = hs[z], rho = 0.6, I = 2, lx = 0.37, ly = -0.21;
         scene_t *s = scene_new();
         int m = scene_add_material(s, "floor", v3(rho, rho, rho), v3(0, 0, 0));
-        chart_quad(s, v3(-4, -4, 0), v3(4, -4, 0), v3(4, 4, 0), v3(-4, 4, 0), m);
+        fx_quad(s, v3(-4, -4, 0), v3(4, -4, 0), v3(4, 4, 0), v3(-4, 4, 0), m);
         ASSERT(scene_add_light(s, v3(lx, ly, h), v3(I, I, I)) == 0);
         rb_err_t err = {{0}};
         chart_bake_t k;
@@ -565,7 +540,7 @@ TEST(stability_point_light_close_and_grazing)
                 vec3_t q = k.ps->pts[p->first + j];
                 x0 = fmin(x0, q.x), x1 = fmax(x1, q.x), y0 = fmin(y0, q.y), y1 = fmax(y1, q.y);
             }
-            double om = rect_solid_angle(h, x0 - lx, x1 - lx, y0 - ly, y1 - ly);
+            double om = fx_rect_solid_angle(h, x0 - lx, x1 - lx, y0 - ly, y1 - ly);
             double want = rho * I * om / (M_PI * p->area);
             worst = fmax(worst, fabs(st->radiance[i].x / want - 1));
         }

@@ -11,6 +11,7 @@
  * hand-written old schema; the product code (coordinator, worker) never
  * does: store.c alone owns SQL there.
  */
+#include "fixtures.h"
 #include "store.h"
 #include "test.h"
 
@@ -28,28 +29,16 @@
 
 /* ---- helpers ---------------------------------------------------------------------- */
 
-static uint64_t rnd_state = 0x9e3779b97f4a7c15ull;
+static fx_rng_t rnd_state = {0x9e3779b97f4a7c15ull};
 
 static uint64_t rnd(void)
 {
-    uint64_t z = (rnd_state += 0x9e3779b97f4a7c15ull);
-    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
-    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
-    return z ^ (z >> 31);
+    return fx_splitmix(&rnd_state);
 }
 
 static double rnd_unit(void)
 {
-    return (double)(rnd() >> 11) / 9007199254740992.0;
-}
-
-static const char *tpath(const char *name)
-{
-    static char buf[4][512];
-    static int k;
-    k = (k + 1) % 4;
-    snprintf(buf[k], sizeof buf[k], "%s/%s", test_tmpdir(), name);
-    return buf[k];
+    return fx_splitmix_unit(&rnd_state);
 }
 
 static store_t *open_ok(const char *path)
@@ -140,8 +129,8 @@ static int raw_text_is(sqlite3 *db, const char *sql, const char *want)
  * wild: any finite bit pattern (subnormals, -0, huge); else [0, 10). */
 static rad_state_t *gen_state(int np, int nl, uint64_t seed, int wild)
 {
-    uint64_t save = rnd_state;
-    rnd_state = seed * 0x2545f4914f6cdd1dull + 1;
+    fx_rng_t save = rnd_state;
+    rnd_state.s = seed * 0x2545f4914f6cdd1dull + 1;
     rad_state_t *s = calloc(1, sizeof *s);
     s->npatches = np;
     s->nlights = nl;
@@ -186,19 +175,6 @@ static rad_state_t *blank_state(int np, int nl)
     s->unshot = calloc((size_t)(np ? np : 1), sizeof *s->unshot);
     s->light_shot = calloc((size_t)(nl ? nl : 1), 1);
     return s;
-}
-
-/* Bit-identical, field by field. */
-static int same_state(const rad_state_t *a, const rad_state_t *b)
-{
-    return a->npatches == b->npatches && a->nlights == b->nlights && a->iteration == b->iteration &&
-           a->rays == b->rays && !memcmp(&a->emitted, &b->emitted, sizeof a->emitted) &&
-           !memcmp(&a->absorbed, &b->absorbed, sizeof a->absorbed) &&
-           !memcmp(&a->unshot_power, &b->unshot_power, sizeof a->unshot_power) &&
-           !memcmp(&a->shot, &b->shot, sizeof a->shot) && !memcmp(&a->escaped, &b->escaped, sizeof a->escaped) &&
-           !memcmp(a->radiance, b->radiance, sizeof(vec3_t) * (size_t)a->npatches) &&
-           !memcmp(a->unshot, b->unshot, sizeof(vec3_t) * (size_t)a->npatches) &&
-           !memcmp(a->light_shot, b->light_shot, (size_t)a->nlights);
 }
 
 static double now_s(void)
@@ -248,7 +224,7 @@ TEST(store_state_machine)
         for (int b = 0; b < NS; b++)
             ASSERT_EQ(store_transition_ok((store_state_t)a, (store_state_t)b), legal[a][b]);
     }
-    store_t *st = open_ok(tpath("sm.db"));
+    store_t *st = open_ok(fx_tmp_path("sm.db"));
     /* Every pair, against a real database: legal ones take effect and are
      * logged, illegal ones are refused naming both states and change
      * nothing. */
@@ -304,7 +280,7 @@ TEST(store_state_machine)
 
 TEST(store_job_fields_and_timestamps)
 {
-    store_t *st = open_ok(tpath("f.db"));
+    store_t *st = open_ok(fx_tmp_path("f.db"));
     double t0 = (double)time(NULL) - 1;
     int64_t id = submit(st, "room.obj", "{\"iterations\": 5}");
     store_job_t j;
@@ -347,7 +323,7 @@ TEST(store_job_fields_and_timestamps)
 
 TEST(store_persistence_across_reopen)
 {
-    const char *path = tpath("p.db");
+    const char *path = fx_tmp_path("p.db");
     store_t *st = open_ok(path);
     enum { N = 3, BIG = 3 << 20 };
     int64_t ids[N];
@@ -441,7 +417,7 @@ TEST(store_persistence_across_reopen)
 
 TEST(store_submission_order)
 {
-    store_t *st = open_ok(tpath("o.db"));
+    store_t *st = open_ok(fx_tmp_path("o.db"));
     int64_t id[5];
     for (int i = 0; i < 5; i++)
         id[i] = submit(st, "o.obj", NULL);
@@ -489,7 +465,7 @@ static int64_t running_job(store_t *st)
 
 TEST(store_checkpoint_latest_wins)
 {
-    const char *path = tpath("c.db");
+    const char *path = fx_tmp_path("c.db");
     store_t *st = open_ok(path);
     int64_t id = running_job(st), other = running_job(st);
     rb_err_t err;
@@ -504,9 +480,9 @@ TEST(store_checkpoint_latest_wins)
     rad_state_t *o = gen_state(500, 3, 7, 0);
     ASSERT_EQ(store_checkpoint_put_state(st, other, o, 0, NULL), 0);
     ASSERT_EQ(store_checkpoint_load_state(st, id, got, NULL), 0);
-    ASSERT(same_state(got, s[2]));
+    ASSERT(fx_same_state(got, s[2]));
     ASSERT_EQ(store_checkpoint_load_state(st, other, got, NULL), 0);
-    ASSERT(same_state(got, o));
+    ASSERT(fx_same_state(got, o));
     /* The raw blob is the packed state, and the progress came with it. */
     void *blob;
     size_t len, plen;
@@ -553,9 +529,9 @@ TEST(store_checkpoint_latest_wins)
     store_progress_t bad = {-1, 0, 0, 0};
     ASSERT_EQ(store_checkpoint_put(st, id, &bad, "x", 1, &err), RB_EINVAL);
     ASSERT_EQ(store_checkpoint_load_state(st, id, got, NULL), 0);
-    ASSERT(same_state(got, s4));
+    ASSERT(fx_same_state(got, s4));
     ASSERT_EQ(store_checkpoint_load_state(st, other, got, NULL), 0);
-    ASSERT(same_state(got, o));
+    ASSERT(fx_same_state(got, o));
     /* Loading into a state of other counts is refused, state untouched. */
     rad_state_t *small = blank_state(10, 3);
     ASSERT_EQ(store_checkpoint_load_state(st, id, small, &err), RB_EPARSE);
@@ -567,7 +543,7 @@ TEST(store_checkpoint_latest_wins)
     ASSERT(len == 6 && !memcmp(blob, "opaque", 6) && p.iteration == 41 && p.rays == 77);
     free(blob);
     ASSERT_EQ(store_checkpoint_load_state(st, id, got, &err), RB_EPARSE);
-    ASSERT(same_state(got, o)); /* unchanged */
+    ASSERT(fx_same_state(got, o)); /* unchanged */
     sqlite3_close(db);
     for (int k = 0; k < 3; k++)
         rad_state_free(s[k]);
@@ -632,7 +608,7 @@ TEST(store_pack_roundtrip)
             if (rc)
                 fprintf(stderr, "unpack: %s\n", err.msg);
             ASSERT_EQ(rc, 0);
-            ASSERT(same_state(a, c));
+            ASSERT(fx_same_state(a, c));
             free(b);
             rad_state_free(a);
             rad_state_free(c);
@@ -664,7 +640,7 @@ TEST(store_pack_rejects_corruption)
             memcpy(b, good, len);
             b[i] ^= flips[f];
             ASSERT_EQ(store_unpack_state(b, len, c, &err), RB_EPARSE);
-            ASSERT(same_state(c, ref));
+            ASSERT(fx_same_state(c, ref));
             detected++;
         }
     ASSERT_EQ(detected, 3 * (int)len);
@@ -675,7 +651,7 @@ TEST(store_pack_rejects_corruption)
     b[len] = 0;
     ASSERT_EQ(store_unpack_state(b, len + 1, c, &err), RB_EPARSE);
     ASSERT_EQ(store_unpack_state(NULL, 0, c, &err), RB_EPARSE);
-    ASSERT(same_state(c, ref));
+    ASSERT(fx_same_state(c, ref));
     /* Well-formed but wrong: counts of another job, a NaN, an infinity, a
      * light flag of 2, a future version, a negative iteration (all with a
      * valid checksum). */
@@ -709,11 +685,11 @@ TEST(store_pack_rejects_corruption)
         if (!strstr(err.msg, bad[k].what))
             fprintf(stderr, "case %d: %s\n", k, err.msg);
         ASSERT(strstr(err.msg, bad[k].what));
-        ASSERT(same_state(c, ref));
+        ASSERT(fx_same_state(c, ref));
     }
     /* The untouched blob still unpacks. */
     ASSERT_EQ(store_unpack_state(good, len, c, NULL), 0);
-    ASSERT(same_state(c, a));
+    ASSERT(fx_same_state(c, a));
     free(good);
     free(b);
     rad_state_free(a);
@@ -753,7 +729,7 @@ static const char *const schema_v1 =
 TEST(store_migrate_from_empty)
 {
     /* No file, and a zero-byte file: both become a current store. */
-    const char *a = tpath("new.db"), *b = tpath("zero.db");
+    const char *a = fx_tmp_path("new.db"), *b = fx_tmp_path("zero.db");
     int fd = open(b, O_CREAT | O_WRONLY | O_TRUNC, 0644);
     ASSERT(fd >= 0);
     close(fd);
@@ -778,7 +754,7 @@ TEST(store_migrate_from_empty)
 
 TEST(store_migrate_from_v1)
 {
-    const char *path = tpath("v1.db");
+    const char *path = fx_tmp_path("v1.db");
     sqlite3 *db = raw_open(path);
     raw_exec(db, schema_v1);
     /* Three jobs as v1 stored them: one queued, one running with a
@@ -840,7 +816,7 @@ TEST(store_migrate_from_v1)
 
 TEST(store_refuses_newer_and_foreign)
 {
-    const char *path = tpath("v3.db");
+    const char *path = fx_tmp_path("v3.db");
     sqlite3 *db = raw_open(path);
     raw_exec(db, "CREATE TABLE future (x); PRAGMA user_version = 3;");
     sqlite3_close(db);
@@ -856,20 +832,20 @@ TEST(store_refuses_newer_and_foreign)
     ASSERT(raw_text_is(db, "PRAGMA journal_mode", "delete"));
     sqlite3_close(db);
     /* A database of something else. */
-    path = tpath("other.db");
+    path = fx_tmp_path("other.db");
     db = raw_open(path);
     raw_exec(db, "CREATE TABLE stuff (x);");
     sqlite3_close(db);
     ASSERT(store_open(path, &err) == NULL);
     ASSERT(strstr(err.msg, "not a radbake job store"));
-    path = tpath("app.db");
+    path = fx_tmp_path("app.db");
     db = raw_open(path);
     raw_exec(db, "PRAGMA application_id = 7; PRAGMA user_version = 1;");
     sqlite3_close(db);
     ASSERT(store_open(path, &err) == NULL);
     ASSERT(strstr(err.msg, "not a radbake job store"));
     /* A file that is not a database at all. */
-    path = tpath("text.db");
+    path = fx_tmp_path("text.db");
     FILE *f = fopen(path, "w");
     ASSERT(f);
     for (int i = 0; i < 200; i++)
@@ -935,13 +911,13 @@ static void crash_child(const char *path, int fd)
 
 TEST(store_crash_kill9)
 {
-    const char *path = tpath("crash.db");
+    const char *path = fx_tmp_path("crash.db");
     store_t *st = open_ok(path);
     int64_t id = submit(st, "crash.obj", NULL);
     ASSERT_EQ(id, 1);
     store_close(st);
     int last_ckpt = 0, total_ckpts = 0;
-    rnd_state = 12345;
+    rnd_state.s = 12345;
     for (int round = 0; round < 8; round++) {
         int fds[2];
         ASSERT(pipe(fds) == 0);
@@ -988,7 +964,7 @@ TEST(store_crash_kill9)
         int k = s->iteration;
         ASSERT(k >= acked && k <= acked + 2); /* +1: committed, not yet acked */
         rad_state_t *want = crash_state(k);
-        ASSERT(same_state(s, want));
+        ASSERT(fx_same_state(s, want));
         store_progress_t cp;
         void *blob;
         size_t len;
@@ -1052,7 +1028,7 @@ static void check_unchanged(const char *path)
     ASSERT_EQ(state_of(st, 2), STORE_QUEUED);
     rad_state_t *s = blank_state(10, 1), *want = gen_state(10, 1, 3, 0);
     ASSERT_EQ(store_checkpoint_load_state(st, 1, s, NULL), 0);
-    ASSERT(same_state(s, want));
+    ASSERT(fx_same_state(s, want));
     rad_state_free(s);
     rad_state_free(want);
     ASSERT_EQ(store_integrity_check(st, NULL), 0);
@@ -1091,7 +1067,7 @@ static void try_writes(store_t *st, const char *word)
 
 TEST(store_readonly_open)
 {
-    const char *path = tpath("ro.db");
+    const char *path = fx_tmp_path("ro.db");
     make_db(path);
     rb_err_t err = {{0}};
     store_t *st = store_open_readonly(path, &err);
@@ -1110,7 +1086,7 @@ TEST(store_readonly_open)
     store_close(st);
     check_unchanged(path);
     /* A read-only open does not migrate an old database. */
-    const char *old = tpath("ro-v1.db");
+    const char *old = fx_tmp_path("ro-v1.db");
     sqlite3 *db = raw_open(old);
     raw_exec(db, schema_v1);
     sqlite3_close(db);
@@ -1179,7 +1155,7 @@ TEST(store_readonly_file)
 
 TEST(store_busy_database)
 {
-    const char *path = tpath("busy.db");
+    const char *path = fx_tmp_path("busy.db");
     make_db(path);
     store_opts_t o = store_opts_default();
     o.busy_timeout_ms = 300;
@@ -1216,7 +1192,7 @@ TEST(store_busy_database)
 
 TEST(store_results)
 {
-    store_t *st = open_ok(tpath("r.db"));
+    store_t *st = open_ok(fx_tmp_path("r.db"));
     int64_t id = running_job(st), other = running_job(st);
     enum { BIG = 5 << 20 };
     unsigned char *big = malloc(BIG);
@@ -1261,7 +1237,7 @@ TEST(store_results)
 
 TEST(store_events)
 {
-    store_t *st = open_ok(tpath("e.db"));
+    store_t *st = open_ok(fx_tmp_path("e.db"));
     int64_t a = submit(st, "a.obj", NULL), b = submit(st, "b.obj", NULL);
     for (int i = 0; i < 10; i++) {
         char m[16];
@@ -1295,7 +1271,7 @@ TEST(store_events)
 
 TEST(store_recover_on_start)
 {
-    const char *path = tpath("rec.db");
+    const char *path = fx_tmp_path("rec.db");
     store_t *st = open_ok(path);
     int64_t q1 = submit(st, "q1.obj", NULL);         /* stays queued */
     int64_t run = running_job(st);                  /* running, checkpointed, then progressed */
@@ -1344,7 +1320,7 @@ TEST(store_recover_on_start)
     ASSERT_EQ(n, 0);
     rad_state_t *got = blank_state(50, 2);
     ASSERT_EQ(store_checkpoint_load_state(st, run, got, NULL), 0);
-    ASSERT(same_state(got, s));
+    ASSERT(fx_same_state(got, s));
     rad_state_free(got);
     rad_state_free(s);
     store_close(st);
@@ -1352,7 +1328,7 @@ TEST(store_recover_on_start)
 
 TEST(store_resume_refines_done_job)
 {
-    store_t *st = open_ok(tpath("res.db"));
+    store_t *st = open_ok(fx_tmp_path("res.db"));
     int64_t id = running_job(st);
     rad_state_t *s = gen_state(20, 1, 21, 0);
     s->iteration = 15;
@@ -1376,7 +1352,7 @@ TEST(store_resume_refines_done_job)
     set_state(st, id, STORE_RUNNING);
     rad_state_t *got = blank_state(20, 1);
     ASSERT_EQ(store_checkpoint_load_state(st, id, got, NULL), 0);
-    ASSERT(same_state(got, s));
+    ASSERT(fx_same_state(got, s));
     /* Results stay until replaced. */
     void *d;
     size_t n;
@@ -1414,7 +1390,7 @@ typedef struct ref_entry {
 
 TEST(store_prepared_cache_lru)
 {
-    const char *path = tpath("cache.db");
+    const char *path = fx_tmp_path("cache.db");
     store_opts_t o = store_opts_default();
     o.cache_max_bytes = 1000;
     store_t *st = store_open_opts(path, &o, NULL);
@@ -1423,7 +1399,7 @@ TEST(store_prepared_cache_lru)
     ref_entry_t ref[K] = {{0}};
     long clock = 0;
     unsigned char buf[400];
-    rnd_state = 777;
+    rnd_state.s = 777;
     for (int op = 0; op < OPS; op++) {
         int k = (int)(rnd() % K);
         char key[8];
@@ -1500,7 +1476,7 @@ TEST(store_prepared_cache_lru)
  * second copy: peak memory grows by about one copy per direction. */
 TEST(store_large_blob_memory)
 {
-    store_t *st = open_ok(tpath("big.db"));
+    store_t *st = open_ok(fx_tmp_path("big.db"));
     enum { BIG = 48 << 20 };
     unsigned char *scene = malloc(BIG);
     for (size_t i = 0; i < BIG; i += 4096)

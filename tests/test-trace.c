@@ -9,6 +9,7 @@
  * else fails, and differences must be rare (< 0.1% of segments).
  */
 #include "bsp.h"
+#include "fixtures.h"
 #include "scene.h"
 #include "test.h"
 #include "threads.h"
@@ -19,21 +20,9 @@
 
 /* ---- scenes -------------------------------------------------------------- */
 
-typedef struct rng {
-    uint64_t s;
-} rng_t;
-
-static double rnd(rng_t *r)
+static double rnd_in(fx_rng_t *r, double lo, double hi)
 {
-    r->s ^= r->s << 13;
-    r->s ^= r->s >> 7;
-    r->s ^= r->s << 17;
-    return (double)(r->s >> 11) * (1.0 / 9007199254740992.0);
-}
-
-static double rnd_in(rng_t *r, double lo, double hi)
-{
-    return lo + (hi - lo) * rnd(r);
+    return lo + (hi - lo) * fx_xorshift_unit(r);
 }
 
 static void add_face(scene_t *s, const vec3_t *p, int n)
@@ -41,11 +30,6 @@ static void add_face(scene_t *s, const vec3_t *p, int n)
     ASSERT_EQ(scene_add_face(s, p, n, scene_default_material(s), 0), 1);
 }
 
-static void add_quad(scene_t *s, vec3_t a, vec3_t b, vec3_t c, vec3_t d)
-{
-    vec3_t p[4] = {a, b, c, d};
-    add_face(s, p, 4);
-}
 
 /* A box with corners lo, hi, turned by `angle` about the vertical (y) axis
  * through its centre, scaled by k. Faces point out (or in, for a room);
@@ -63,14 +47,15 @@ static void add_box(scene_t *s, vec3_t lo, vec3_t hi, double angle, int inward, 
     static const int f[6][4] = {{0, 4, 6, 2}, {1, 3, 7, 5}, {0, 1, 5, 4},
                                 {2, 6, 7, 3}, {0, 2, 3, 1}, {4, 5, 7, 6}};
     static const int order[6] = {0, 1, 3, 5, 2, 4};
+    int m = scene_default_material(s);
     for (int j = 0; j < 6; j++) {
         int i = order[j];
         if (i == 2 && !bottom)
             continue;
         if (inward)
-            add_quad(s, c[f[i][3]], c[f[i][2]], c[f[i][1]], c[f[i][0]]);
+            fx_quad(s, c[f[i][3]], c[f[i][2]], c[f[i][1]], c[f[i][0]], m);
         else
-            add_quad(s, c[f[i][0]], c[f[i][1]], c[f[i][2]], c[f[i][3]]);
+            fx_quad(s, c[f[i][0]], c[f[i][1]], c[f[i][2]], c[f[i][3]], m);
     }
 }
 
@@ -84,7 +69,7 @@ static void add_room(scene_t *s, double k)
 }
 
 /* A random unit vector. */
-static vec3_t rnd_dir(rng_t *r)
+static vec3_t rnd_dir(fx_rng_t *r)
 {
     for (;;) {
         vec3_t v = v3(rnd_in(r, -1, 1), rnd_in(r, -1, 1), rnd_in(r, -1, 1));
@@ -96,7 +81,7 @@ static vec3_t rnd_dir(rng_t *r)
 
 /* n random triangles and convex quads (points on an ellipse, in order) at
  * random orientations in the box [lo, hi] scaled by k. */
-static void add_soup(scene_t *s, rng_t *r, int n, vec3_t lo, vec3_t hi, double k)
+static void add_soup(scene_t *s, fx_rng_t *r, int n, vec3_t lo, vec3_t hi, double k)
 {
     for (int i = 0; i < n; i++) {
         vec3_t c = v3(rnd_in(r, lo.x, hi.x), rnd_in(r, lo.y, hi.y), rnd_in(r, lo.z, hi.z));
@@ -148,7 +133,7 @@ static scene_t *scene_room(void)
 static scene_t *scene_soup(void)
 {
     scene_t *s = scene_new();
-    rng_t r = {0x9e3779b97f4a7c15ull};
+    fx_rng_t r = {0x9e3779b97f4a7c15ull};
     add_soup(s, &r, 300, v3(0, 0, 0), v3(10, 10, 10), 1);
     return finish(s);
 }
@@ -158,12 +143,13 @@ static scene_t *scene_soup(void)
 static scene_t *scene_grid(void)
 {
     scene_t *s = scene_new();
+    int m = scene_default_material(s);
     for (int i = 0; i < 24; i++)
         for (int j = 0; j < 24; j++)
-            add_quad(s, v3(i, 0, j), v3(i, 0, j + 1), v3(i + 1, 0, j + 1), v3(i + 1, 0, j));
+            fx_quad(s, v3(i, 0, j), v3(i, 0, j + 1), v3(i + 1, 0, j + 1), v3(i + 1, 0, j), m);
     for (int i = 0; i < 24; i += 2)
         for (int j = 0; j < 24; j += 2)
-            add_quad(s, v3(i, 3, j), v3(i + 2, 3, j), v3(i + 2, 3, j + 2), v3(i, 3, j + 2));
+            fx_quad(s, v3(i, 3, j), v3(i + 2, 3, j), v3(i + 2, 3, j + 2), v3(i, 3, j + 2), m);
     for (int i = 0; i < 5; i++)
         add_box(s, v3(3 + 4 * i, 0, 5 + 3 * i), v3(3.5 + 4 * i, 3, 5.5 + 3 * i), 0.3 * i, 0, 0, 1);
     return finish(s);
@@ -173,7 +159,7 @@ static scene_t *scene_grid(void)
 static scene_t *scene_scaled(double k)
 {
     scene_t *s = scene_new();
-    rng_t r = {0x2545f4914f6cdd1dull};
+    fx_rng_t r = {0x2545f4914f6cdd1dull};
     add_room(s, k);
     add_soup(s, &r, 60, v3(0.5, 0.5, 0.5), v3(4.5, 4.5, 4.5), k);
     return finish(s);
@@ -182,7 +168,7 @@ static scene_t *scene_scaled(double k)
 /* ---- segments ------------------------------------------------------------ */
 
 /* A uniform random point on polygon i. */
-static vec3_t rnd_on_poly(const scene_t *s, int i, rng_t *r)
+static vec3_t rnd_on_poly(const scene_t *s, int i, fx_rng_t *r)
 {
     const scene_poly_t *sp = &s->polys[i];
     const vec3_t *p = &s->verts[sp->first];
@@ -191,13 +177,13 @@ static vec3_t rnd_on_poly(const scene_t *s, int i, rng_t *r)
         area[j] = v3_len(v3_cross(v3_sub(p[j], p[0]), v3_sub(p[j + 1], p[0])));
         total += area[j];
     }
-    double x = rnd(r) * total;
+    double x = fx_xorshift_unit(r) * total;
     int j = 1;
     while (j + 2 < sp->n && x > area[j]) {
         x -= area[j];
         j++;
     }
-    double u = rnd(r), v = rnd(r);
+    double u = fx_xorshift_unit(r), v = fx_xorshift_unit(r);
     if (u + v > 1) {
         u = 1 - u;
         v = 1 - v;
@@ -211,7 +197,7 @@ static vec3_t rnd_on_poly(const scene_t *s, int i, rng_t *r)
  * segment the baker traces does: two patches in one plane have a zero form
  * factor and are never traced (in-plane segments have their closed-form
  * test below). */
-static void rnd_segment(const scene_t *s, rng_t *r, int kind, vec3_t *a, vec3_t *b)
+static void rnd_segment(const scene_t *s, fx_rng_t *r, int kind, vec3_t *a, vec3_t *b)
 {
     vec3_t ext = v3_sub(s->maxs, s->mins);
     vec3_t lo = v3_sub(s->mins, v3_scale(ext, 0.1)), hi = v3_add(s->maxs, v3_scale(ext, 0.1));
@@ -221,7 +207,7 @@ static void rnd_segment(const scene_t *s, rng_t *r, int kind, vec3_t *a, vec3_t 
         for (int k = 0; k < 2; k++) {
             int on = kind == 2 || (kind == 1 && k == 0);
             if (on) {
-                poly[k] = (int)(rnd(r) * s->npolys);
+                poly[k] = (int)(fx_xorshift_unit(r) * s->npolys);
                 *pt[k] = rnd_on_poly(s, poly[k], r);
             } else {
                 *pt[k] = v3(rnd_in(r, lo.x, hi.x), rnd_in(r, lo.y, hi.y), rnd_in(r, lo.z, hi.z));
@@ -310,7 +296,7 @@ static cmp_stats_t compare(const char *name, const scene_t *s, const bsp_t *bsp,
     tracer_t *ref = trace_new(s, bsp, TRACE_BRUTE, &err);
     tracer_t *t = trace_new(s, bsp, be, &err);
     ASSERT(ref && t);
-    rng_t r = {0xdeadbeefcafef00dull ^ (uint64_t)n};
+    fx_rng_t r = {0xdeadbeefcafef00dull ^ (uint64_t)n};
     cmp_stats_t st = {0};
     double eps = bsp->eps;
     for (int i = 0; i < n; i++) {
@@ -415,8 +401,9 @@ TEST(trace_quad_closed_form)
     /* The unit square on z = 0, facing +z, and one far away so that the
      * tree has more than one node. */
     scene_t *s = scene_new();
-    add_quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0));
-    add_quad(s, v3(10, 10, 5), v3(11, 10, 5), v3(11, 11, 6), v3(10, 11, 6));
+    int m = scene_default_material(s);
+    fx_quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), m);
+    fx_quad(s, v3(10, 10, 5), v3(11, 10, 5), v3(11, 11, 6), v3(10, 11, 6), m);
     finish(s);
     rb_err_t err = {{0}};
     bsp_t *b = bsp_build(s, NULL, &err);
@@ -508,10 +495,11 @@ TEST(trace_room_closed_form)
 TEST(trace_bsp_face_beyond_its_cell)
 {
     scene_t *s = scene_new();
+    int m = scene_default_material(s);
     double e = 3e-6; /* about the scene's eps: its extent is about 3 */
     /* Q: x = 0, big; P: z = 0, reaching 3e past Q to x < 0 */
-    add_quad(s, v3(0, -1, -1), v3(0, 1, -1), v3(0, 1, 1), v3(0, -1, 1));
-    add_quad(s, v3(-3 * e, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(-3 * e, 1, 0));
+    fx_quad(s, v3(0, -1, -1), v3(0, 1, -1), v3(0, 1, 1), v3(0, -1, 1), m);
+    fx_quad(s, v3(-3 * e, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(-3 * e, 1, 0), m);
     finish(s);
     rb_err_t err = {{0}};
     bsp_t *b = bsp_build(s, NULL, &err);
@@ -557,7 +545,7 @@ TEST(trace_occluded_many_matches_single)
     enum { M = 2500 }; /* more than one Embree batch */
     vec3_t *tg = malloc(M * sizeof *tg);
     uint8_t *out = malloc(M);
-    rng_t r = {12345};
+    fx_rng_t r = {12345};
     for (int rep = 0; rep < 20; rep++) {
         vec3_t a, dummy;
         rnd_segment(s, &r, 1, &a, &dummy);
@@ -607,7 +595,7 @@ TEST(trace_threads_same_answers)
     int nb = nbackends(s, b, t);
     enum { N = 20000 };
     vec3_t *pa = malloc(N * sizeof *pa), *pb = malloc(N * sizeof *pb);
-    rng_t r = {777};
+    fx_rng_t r = {777};
     for (int i = 0; i < N; i++)
         rnd_segment(s, &r, i % 3, &pa[i], &pb[i]);
     for (int k = 0; k < nb; k++) {

@@ -24,6 +24,7 @@
 #include <sys/un.h>
 #include <unistd.h>
 
+#include "fixtures.h"
 #include "obj.h"
 #include "portal.h"
 #include "rad.h"
@@ -31,14 +32,11 @@
 
 /* ---- helpers ------------------------------------------------------------------- */
 
-static uint64_t rng_state = 0x9e3779b97f4a7c15ull;
+static fx_rng_t rng_state = {0x9e3779b97f4a7c15ull};
 
 static uint64_t rnd(void)
 {
-    uint64_t z = (rng_state += 0x9e3779b97f4a7c15ull);
-    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
-    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
-    return z ^ (z >> 31);
+    return fx_splitmix(&rng_state);
 }
 
 static int rndi(int lo, int hi) /* [lo, hi] */
@@ -1327,12 +1325,6 @@ static rad_delta_t *delta_new(int npatches, int iteration, int exp)
     return d;
 }
 
-static int cmp_int(const void *a, const void *b)
-{
-    int x = *(const int *)a, y = *(const int *)b;
-    return (x > y) - (x < y);
-}
-
 /* Equal acc bits, rays, and shooters as sets. */
 static int same_delta(const rad_delta_t *a, const rad_delta_t *b)
 {
@@ -1344,8 +1336,8 @@ static int same_delta(const rad_delta_t *a, const rad_delta_t *b)
         memcpy(x, a->shooters, (size_t)a->nshooters * sizeof *x);
         memcpy(y, b->shooters, (size_t)a->nshooters * sizeof *y);
     }
-    qsort(x, (size_t)a->nshooters, sizeof *x, cmp_int);
-    qsort(y, (size_t)a->nshooters, sizeof *y, cmp_int);
+    qsort(x, (size_t)a->nshooters, sizeof *x, fx_cmp_int);
+    qsort(y, (size_t)a->nshooters, sizeof *y, fx_cmp_int);
     int same = !memcmp(x, y, (size_t)a->nshooters * sizeof *x);
     free(x);
     free(y);

@@ -9,6 +9,7 @@
  * loaded job are refused the same way; Release and Error{CANCELLED} free the
  * job; heartbeats flow while idle; worker_stop returns promptly.
  */
+#include "fixtures.h"
 #include "test.h"
 
 #include "job.h"
@@ -170,12 +171,6 @@ static wire_msg_t expect(tp_peer_t *p, wire_type_t type)
     return m;
 }
 
-static int cmp_int(const void *a, const void *b)
-{
-    int x = *(const int *)a, y = *(const int *)b;
-    return (x > y) - (x < y);
-}
-
 /* ---- the distributed bake ---------------------------------------------------------- */
 
 /* Bake the room over nw workers the coordinator's way; shooter k of an
@@ -206,8 +201,8 @@ static rad_state_t *bake_over(room_t *r, tp_peer_t *peers, int nw, int iteration
                 else
                     lsh[nl++] = RAD_ID_LIGHT(ids[i]);
             }
-            qsort(sh, (size_t)ns, sizeof *sh, cmp_int);
-            qsort(lsh, (size_t)nl, sizeof *lsh, cmp_int);
+            qsort(sh, (size_t)ns, sizeof *sh, fx_cmp_int);
+            qsort(lsh, (size_t)nl, sizeof *lsh, fx_cmp_int);
             for (int i = 0; i < ns; i++)
                 un[i] = st->unshot[sh[i]];
             wire_msg_t m = {.type = WIRE_ITERATE};

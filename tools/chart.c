@@ -18,35 +18,15 @@
 
 /* ---- scenes ------------------------------------------------------------------ */
 
+/* The scene builders moved to common/scene.c; these forward to them. */
 void chart_quad(scene_t *s, vec3_t p0, vec3_t p1, vec3_t p2, vec3_t p3, int m)
 {
-    vec3_t p[4] = {p0, p1, p2, p3};
-    scene_add_face(s, p, 4, m, 0);
+    scene_add_quad(s, p0, p1, p2, p3, m);
 }
 
 void chart_box(scene_t *s, vec3_t lo, vec3_t hi, int m, int inward, int skip_mask)
 {
-    vec3_t c = v3_scale(v3_add(lo, hi), 0.5), h = v3_scale(v3_sub(hi, lo), 0.5);
-    for (int a = 0; a < 3; a++)
-        for (int side = 0; side < 2; side++) {
-            if (skip_mask >> (2 * a + side) & 1)
-                continue;
-            int ua = (a + 1) % 3, va = (a + 2) % 3; /* e_ua x e_va = e_a */
-            double sg = side ? 1 : -1;
-            vec3_t n = v3(a == 0 ? sg : 0, a == 1 ? sg : 0, a == 2 ? sg : 0);
-            vec3_t f = v3_add(c, v3_mul(n, h));
-            vec3_t u = v3(ua == 0 ? h.x : 0, ua == 1 ? h.y : 0, ua == 2 ? h.z : 0);
-            vec3_t v = v3(va == 0 ? h.x : 0, va == 1 ? h.y : 0, va == 2 ? h.z : 0);
-            /* (u, v) is counter-clockwise around +e_a: flip for -e_a, and
-             * again for a face looking into the box. */
-            if ((sg < 0) != (inward != 0)) {
-                vec3_t t = u;
-                u = v;
-                v = t;
-            }
-            chart_quad(s, v3_sub(v3_sub(f, u), v), v3_sub(v3_add(f, u), v), v3_add(v3_add(f, u), v),
-                       v3_add(v3_sub(f, u), v), m);
-        }
+    scene_add_box(s, lo, hi, m, inward, skip_mask);
 }
 
 scene_t *chart_scene_furnace(double rho, double e)

@@ -38,7 +38,9 @@
  * in equilibrium. Returns the scene (not finished). */
 scene_t *chart_scene_furnace(double rho, double e);
 
-/* A quad p0..p3 (counter-clockwise from its front) of material m. */
+/* Forwards to scene_add_quad and scene_add_box (scene.h), kept for the
+ * chart's own callers. A quad p0..p3 (counter-clockwise from its front) of
+ * material m. */
 void chart_quad(scene_t *s, vec3_t p0, vec3_t p1, vec3_t p2, vec3_t p3, int m);
 
 /* The six faces of the box lo..hi, facing into it (inward) or out of it,

@@ -1,0 +1,159 @@
+/*
+ * fixtures.c - the tests' shared helpers (fixtures.h).
+ */
+#include "fixtures.h"
+
+#include <dirent.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "obj.h"
+#include "test.h"
+
+/* ---- scenes ------------------------------------------------------------- */
+
+void fx_quad(scene_t *s, vec3_t a, vec3_t b, vec3_t c, vec3_t d, int m)
+{
+    ASSERT_EQ(scene_add_quad(s, a, b, c, d, m), 1);
+}
+
+void fx_box(scene_t *s, vec3_t lo, vec3_t hi, int m, int inward, int skip_mask)
+{
+    int faces = 0;
+    for (int i = 0; i < 6; i++)
+        faces += !(skip_mask >> i & 1);
+    ASSERT_EQ(scene_add_box(s, lo, hi, m, inward, skip_mask), faces);
+}
+
+scene_t *fx_furnace_scene(vec3_t e, vec3_t rho)
+{
+    scene_t *s = scene_new();
+    int m = scene_add_material(s, "furnace", rho, e);
+    fx_box(s, v3(0, 0, 0), v3(4, 3, 5), m, 1, 0);
+    fx_box(s, v3(1.2, 0.9, 1.5), v3(2.7, 1.9, 3.5), m, 0, 0);
+    return s;
+}
+
+scene_t *fx_load_obj(const char *rel)
+{
+    scene_t *s = scene_new();
+    rb_err_t err = {{0}};
+    if (obj_load(s, test_path(rel), &err) != 0) {
+        fprintf(stderr, "%s\n", err.msg);
+        ASSERT(0);
+    }
+    return s;
+}
+
+int fx_has_warning(const scene_t *s, const char *text)
+{
+    for (int i = 0; i < s->nwarnings; i++)
+        if (strstr(s->warnings[i], text))
+            return 1;
+    return 0;
+}
+
+/* ---- random numbers ----------------------------------------------------- */
+
+double fx_xorshift_unit(fx_rng_t *r)
+{
+    r->s ^= r->s << 13;
+    r->s ^= r->s >> 7;
+    r->s ^= r->s << 17;
+    return (double)(r->s >> 11) * (1.0 / 9007199254740992.0);
+}
+
+uint64_t fx_splitmix(fx_rng_t *r)
+{
+    uint64_t z = (r->s += 0x9e3779b97f4a7c15ull);
+    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
+    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
+    return z ^ (z >> 31);
+}
+
+double fx_splitmix_unit(fx_rng_t *r)
+{
+    return (double)(fx_splitmix(r) >> 11) * (1.0 / 9007199254740992.0);
+}
+
+/* ---- files -------------------------------------------------------------- */
+
+char *fx_slurp(const char *path, size_t *len)
+{
+    size_t n;
+    char *p = test_read_file(path, &n);
+    if (!p)
+        fprintf(stderr, "cannot read %s\n", path);
+    ASSERT(p);
+    if (len)
+        *len = n;
+    return p;
+}
+
+const char *fx_tmp_path(const char *name)
+{
+    static char buf[8][512];
+    static int k;
+    k = (k + 1) % 8;
+    snprintf(buf[k], sizeof buf[k], "%s/%s", test_tmpdir(), name);
+    return buf[k];
+}
+
+int fx_count_entries(const char *dir)
+{
+    DIR *d = opendir(dir);
+    ASSERT(d);
+    int n = 0;
+    struct dirent *e;
+    while ((e = readdir(d)))
+        if (strcmp(e->d_name, ".") && strcmp(e->d_name, ".."))
+            n++;
+    closedir(d);
+    return n;
+}
+
+/* ---- closed forms and comparisons --------------------------------------- */
+
+double fx_rect_solid_angle(double h, double x0, double x1, double y0, double y1)
+{
+    /* The corner terms, + on the diagonal (x0, y0), (x1, y1). */
+    double xs[2] = {x0, x1}, ys[2] = {y0, y1}, sum = 0;
+    for (int i = 0; i < 2; i++)
+        for (int j = 0; j < 2; j++) {
+            double x = xs[i], y = ys[j];
+            double f = atan(x * y / (h * sqrt(x * x + y * y + h * h)));
+            sum += (i == j) ? f : -f;
+        }
+    return fabs(sum);
+}
+
+double fx_unshot_sum(const scene_t *s, const patch_set_t *ps, const rad_state_t *st, int c)
+{
+    double us = 0;
+    for (int i = 0; i < ps->n; i++)
+        us += M_PI * ps->p[i].area * v3_comp(st->unshot[i], c);
+    for (int l = 0; l < s->nlights; l++)
+        if (!st->light_shot[l])
+            us += 4 * M_PI * v3_comp(s->lights[l].intensity, c);
+    return us;
+}
+
+int fx_same_state(const rad_state_t *a, const rad_state_t *b)
+{
+    return a->npatches == b->npatches && a->nlights == b->nlights && a->iteration == b->iteration &&
+           a->rays == b->rays && !memcmp(&a->emitted, &b->emitted, sizeof a->emitted) &&
+           !memcmp(&a->absorbed, &b->absorbed, sizeof a->absorbed) &&
+           !memcmp(&a->unshot_power, &b->unshot_power, sizeof a->unshot_power) &&
+           !memcmp(&a->shot, &b->shot, sizeof a->shot) && !memcmp(&a->escaped, &b->escaped, sizeof a->escaped) &&
+           !memcmp(a->radiance, b->radiance, sizeof(vec3_t) * (size_t)a->npatches) &&
+           !memcmp(a->unshot, b->unshot, sizeof(vec3_t) * (size_t)a->npatches) &&
+           !memcmp(a->light_shot, b->light_shot, (size_t)a->nlights);
+}
+
+int fx_cmp_int(const void *a, const void *b)
+{
+    int x = *(const int *)a, y = *(const int *)b;
+    return (x > y) - (x < y);
+}

@@ -1,0 +1,106 @@
+/*
+ * fixtures.h - what several test files share: small scene builders, the
+ * tests' random generators, file and directory helpers and the rad_state_t
+ * comparison. Everything here uses common/ only, so it is linked into both
+ * test binaries (build/tests-common and build/tests; see the Makefile).
+ *
+ * Usage:
+ *
+ *     scene_t *s = fx_furnace_scene(v3(1, 1, 1), v3(0.5, 0.5, 0.5));
+ *     fx_quad(s, a, b, c, d, m);             // asserts one polygon added
+ *     fx_rng_t r = {42};
+ *     double u = fx_xorshift_unit(&r);        // [0, 1)
+ *     char *text = fx_slurp(fx_tmp_path("out.json"), NULL);
+ *
+ * A helper that fails ASSERTs (aborting the test's process) instead of
+ * returning an error, so a test reads as its steps. The scene builders
+ * proper live in common/scene.c (scene_add_quad, scene_add_box): the chart
+ * tool builds its scenes with them too.
+ */
+#ifndef RB_TEST_FIXTURES_H
+#define RB_TEST_FIXTURES_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "rad.h"
+#include "scene.h"
+#include "vec.h"
+
+/* ---- scenes ------------------------------------------------------------- */
+
+/* The Cornell box bundled with the sources (relative to the tree). */
+#define FX_CORNELL "scenes/cornell/CornellBox-Original.obj"
+
+/* scene_add_quad, asserting that it adds exactly one polygon. */
+void fx_quad(scene_t *s, vec3_t a, vec3_t b, vec3_t c, vec3_t d, int m);
+
+/* scene_add_box, asserting that every face not skipped is added. */
+void fx_box(scene_t *s, vec3_t lo, vec3_t hi, int m, int inward, int skip_mask);
+
+/* The furnace: a closed 4 x 3 x 5 room holding a floating 1.5 x 1 x 2 box,
+ * every face emitting e and reflecting rho, so that every patch reads
+ * e / (1 - rho) in equilibrium (the same geometry as
+ * chart_scene_furnace). Returns the scene, not finished (caller frees). */
+scene_t *fx_furnace_scene(vec3_t e, vec3_t rho);
+
+/* A new scene loaded from the OBJ file rel (relative to the source tree),
+ * not finished; prints the loader's message and fails if it does not load. */
+scene_t *fx_load_obj(const char *rel);
+
+/* 1 if one of s's warnings contains text. */
+int fx_has_warning(const scene_t *s, const char *text);
+
+/* ---- random numbers ----------------------------------------------------- */
+
+/* A test's own generator state (the solver's draws are counter-based,
+ * rng.h; these only make test inputs). Seed it with any value but 0 for
+ * the xorshift generator. */
+typedef struct fx_rng {
+    uint64_t s;
+} fx_rng_t;
+
+/* Marsaglia's xorshift64 (13, 7, 17): a double in [0, 1). */
+double fx_xorshift_unit(fx_rng_t *r);
+
+/* SplitMix64: the next 64-bit word, and a double in [0, 1) from it. */
+uint64_t fx_splitmix(fx_rng_t *r);
+double fx_splitmix_unit(fx_rng_t *r);
+
+/* ---- files -------------------------------------------------------------- */
+
+/* The file at path, NUL-terminated (test_read_file), asserting that it
+ * opens; *len (if len is not NULL) its size. Caller frees. */
+char *fx_slurp(const char *path, size_t *len);
+
+/* test_tmpdir()/name, in one of eight static buffers used in turn (so up to
+ * eight can be alive in one expression). */
+const char *fx_tmp_path(const char *name);
+
+/* The number of entries of directory dir, less "." and ".."; asserts that
+ * it opens. */
+int fx_count_entries(const char *dir);
+
+/* ---- closed forms and comparisons --------------------------------------- */
+
+/* The solid angle of the rectangle [x0, x1] x [y0, y1] of a plane seen
+ * from a point at distance h > 0 from it, the coordinates taken from the
+ * point's foot on the plane: the signed sum over the corners of
+ * atan(x y / (h sqrt(x^2 + y^2 + h^2))). Omega is the integral of h / d^3
+ * over the rectangle, so a point light of intensity I there gives the
+ * rectangle a mean irradiance of I Omega / A. */
+double fx_rect_solid_angle(double h, double x0, double x1, double y0, double y1);
+
+/* The unshot power of channel c that st's bookkeeping must equal: pi A B
+ * summed over ps's patches (B their unshot radiance) plus 4 pi I for each
+ * of s's lights not yet shot. */
+double fx_unshot_sum(const scene_t *s, const patch_set_t *ps, const rad_state_t *st, int c);
+
+/* 1 if a and b hold the same solver state bit for bit: counters, power
+ * totals, per-patch radiance and unshot radiance, lights shot. */
+int fx_same_state(const rad_state_t *a, const rad_state_t *b);
+
+/* qsort comparator of ints, ascending. */
+int fx_cmp_int(const void *a, const void *b);
+
+#endif
