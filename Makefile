@@ -67,7 +67,6 @@ SERVICE_TEST_SRC := tests/test-coord.c tests/test-service.c tests/test-store.c t
                     tests/test-cli.c tests/test-bake-cli.c tests/test-golden.c tests/test-bench.c \
                     tests/test-bench-bake.c
 COMMON_TEST_SRC  := $(filter-out $(SERVICE_TEST_SRC),$(wildcard tests/test-*.c tests/fuzz-*.c))
-TEST_SRC   := $(TEST_SUPPORT_SRC) $(COMMON_TEST_SRC) $(SERVICE_TEST_SRC)
 BENCH_SRC  := $(wildcard bench/*.c)
 # The coordinator's and the worker's libraries: everything but their main.c
 # (the CLI links both to run `radbake bake` on an embedded service).
@@ -82,8 +81,8 @@ LIBRB      := $(O)/librbcommon.a
 LIBSERVER  := $(O)/libradserver.a
 LIBWORKER  := $(O)/libradworker.a
 
-BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-pathtrace $(O)/radbake-chart $(O)/radbake-bench $(O)/tests-common $(O)/tests \
-        $(O)/librbproto.a $(LIBSERVER) $(LIBWORKER) $(O)/radbake-server $(O)/radbake-worker
+BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-pathtrace $(O)/radbake-chart $(O)/radbake-bench \
+        $(O)/tests-common $(O)/tests $(O)/librbproto.a $(LIBSERVER) $(LIBWORKER) $(O)/radbake-server $(O)/radbake-worker
 
 # The wire messages: generated into build/proto at build time, never committed.
 # proto/*.c (the wire layer) include the generated header: it is made first
@@ -189,8 +188,8 @@ $(O)/tests: $(call obj,$(TEST_SUPPORT_SRC) $(SERVICE_TEST_SRC)) $(LIBSERVER) $(L
 # The suite. Dependencies are checked (and installed when root) first, then
 # the build is re-read so that what was just installed is detected. Both
 # binaries run (the second even if the first fails); each ends with
-# "N passed, N failed", and the last line adds them up. The exit status is
-# 1 if a test failed, 2 if a binary could not run its tests.
+# "N passed, N failed", and the last line adds them up. make test fails
+# if a test failed or a binary ended without its summary line (a crash).
 TEST_BINS := $(O)/tests-common $(O)/tests
 test:
 	@$(MAKE) --no-print-directory check-deps

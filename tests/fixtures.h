@@ -38,10 +38,12 @@ void fx_quad(scene_t *s, vec3_t a, vec3_t b, vec3_t c, vec3_t d, int m);
 /* scene_add_box, asserting that every face not skipped is added. */
 void fx_box(scene_t *s, vec3_t lo, vec3_t hi, int m, int inward, int skip_mask);
 
-/* The furnace: a closed 4 x 3 x 5 room holding a floating 1.5 x 1 x 2 box,
- * every face emitting e and reflecting rho, so that every patch reads
- * e / (1 - rho) in equilibrium (the same geometry as
- * chart_scene_furnace). Returns the scene, not finished (caller frees). */
+/* The furnace: a closed 4 x 3 x 5 room (normals inward) holding a floating
+ * 1.5 x 1 x 2 box (normals outward), every face emitting e and reflecting
+ * rho per channel. Every ray from a front face meets a front face, so in
+ * equilibrium every patch reads e / (1 - rho): whatever it sees, it sees
+ * surfaces of that radiance over its whole hemisphere. The same geometry
+ * as chart_scene_furnace. Returns the scene, not finished (caller frees). */
 scene_t *fx_furnace_scene(vec3_t e, vec3_t rho);
 
 /* A new scene loaded from the OBJ file rel (relative to the source tree),
@@ -88,7 +90,8 @@ int fx_count_entries(const char *dir);
  * point's foot on the plane: the signed sum over the corners of
  * atan(x y / (h sqrt(x^2 + y^2 + h^2))). Omega is the integral of h / d^3
  * over the rectangle, so a point light of intensity I there gives the
- * rectangle a mean irradiance of I Omega / A. */
+ * rectangle a mean irradiance of I Omega / A. Independent of rad.c's
+ * triangle fan, so a truth for it. */
 double fx_rect_solid_angle(double h, double x0, double x1, double y0, double y1);
 
 /* The unshot power of channel c that st's bookkeeping must equal: pi A B
