@@ -7,8 +7,8 @@
  * depend on the thread count; oversized atlases fail with a suggestion.
  */
 #include "bsp.h"
+#include "fixtures.h"
 #include "lightmap.h"
-#include "obj.h"
 #include "patch.h"
 #include "test.h"
 #include "testbake.h"
@@ -17,7 +17,7 @@
 #include <string.h>
 
 typedef struct lmbake {
-    bake_t *bk; /* owns s, b, ps (and tr); the others are shorthands */
+    bake_t *bk; /* owns s, b, ps; the others are shorthands */
     scene_t *s;
     bsp_t *b;
     patch_set_t *ps;
@@ -25,16 +25,10 @@ typedef struct lmbake {
     lightmap_t *lm;
 } lmbake_t;
 
-static void add_quad(scene_t *s, int m, vec3_t a, vec3_t b, vec3_t c, vec3_t d)
-{
-    vec3_t q[4] = {a, b, c, d};
-    ASSERT(scene_add_face(s, q, 4, m, 0) == 1);
-}
-
 /* Floor rectangle [x0,x1] x [z0,z1] at y = 0, facing +y. */
 static void add_floor(scene_t *s, int m, double x0, double x1, double z0, double z1)
 {
-    add_quad(s, m, v3(x0, 0, z1), v3(x1, 0, z1), v3(x1, 0, z0), v3(x0, 0, z0));
+    fx_quad(s, v3(x0, 0, z1), v3(x1, 0, z1), v3(x1, 0, z0), v3(x0, 0, z0), m);
 }
 
 static void bake_geometry(lmbake_t *k, scene_t *s, double patch)
@@ -52,13 +46,6 @@ static void lmbake_free(lmbake_t *k)
     lightmap_free(k->lm);
     free(k->rad);
     bake_free(k->bk);
-}
-
-static scene_t *load_cornell(void)
-{
-    scene_t *s = scene_new();
-    ASSERT(obj_load(s, test_path("scenes/cornell/CornellBox-Original.obj"), NULL) == 0);
-    return s;
 }
 
 /* World position of atlas texel (ax, ay) in polygon poly's chart. */
@@ -190,7 +177,7 @@ static void check_atlas(const lightmap_t *lm)
 TEST(lightmap_atlas_cornell)
 {
     lmbake_t k;
-    scene_t *s = load_cornell();
+    scene_t *s = fx_load_obj(FX_CORNELL);
     bake_geometry(&k, s, 0.2);
     for (int i = 0; i < k.ps->n; i++)
         k.rad[i] = v3(0.5, 0.5, 0.5);
@@ -216,7 +203,7 @@ TEST(lightmap_atlas_cornell)
 TEST(lightmap_constant_field_is_exact)
 {
     lmbake_t k;
-    scene_t *s = load_cornell();
+    scene_t *s = fx_load_obj(FX_CORNELL);
     bake_geometry(&k, s, 0.15);
     const float c[3] = {0.3f, 0.6f, 0.9f};
     for (int i = 0; i < k.ps->n; i++)
@@ -364,9 +351,9 @@ static void leak_case(int split_floor)
     } else {
         add_floor(s, m, -2, 2, -1, 1);
     }
-    add_quad(s, m, v3(-h, 0, -1), v3(-h, 0, 1), v3(-h, 1, 1), v3(-h, 1, -1)); /* faces -x */
-    add_quad(s, m, v3(h, 0, 1), v3(h, 0, -1), v3(h, 1, -1), v3(h, 1, 1));     /* faces +x */
-    add_quad(s, m, v3(-h, 1, 1), v3(h, 1, 1), v3(h, 1, -1), v3(-h, 1, -1));   /* cap */
+    fx_quad(s, v3(-h, 0, -1), v3(-h, 0, 1), v3(-h, 1, 1), v3(-h, 1, -1), m); /* faces -x */
+    fx_quad(s, v3(h, 0, 1), v3(h, 0, -1), v3(h, 1, -1), v3(h, 1, 1), m);     /* faces +x */
+    fx_quad(s, v3(-h, 1, 1), v3(h, 1, 1), v3(h, 1, -1), v3(-h, 1, -1), m);   /* cap */
     lmbake_t k;
     bake_geometry(&k, s, 0.25);
     int wall_dark = -1, wall_lit = -1;
@@ -452,7 +439,7 @@ TEST(lightmap_crease_keeps_each_side)
     scene_t *s = scene_new();
     int m = scene_default_material(s);
     add_floor(s, m, -1, 1, -1, 1);
-    add_quad(s, m, v3(-1, 0, -1), v3(1, 0, -1), v3(1, 2, -1), v3(-1, 2, -1)); /* faces +z */
+    fx_quad(s, v3(-1, 0, -1), v3(1, 0, -1), v3(1, 2, -1), v3(-1, 2, -1), m); /* faces +z */
     lmbake_t k;
     bake_geometry(&k, s, 0.3);
     for (int i = 0; i < k.ps->n; i++) {
@@ -475,7 +462,7 @@ TEST(lightmap_crease_keeps_each_side)
 TEST(lightmap_threads_do_not_change_the_result)
 {
     lmbake_t k;
-    scene_t *s = load_cornell();
+    scene_t *s = fx_load_obj(FX_CORNELL);
     bake_geometry(&k, s, 0.15);
     for (int i = 0; i < k.ps->n; i++) {
         vec3_t c = k.ps->p[i].c;
@@ -496,7 +483,7 @@ TEST(lightmap_threads_do_not_change_the_result)
 TEST(lightmap_limits_and_errors)
 {
     lmbake_t k;
-    scene_t *s = load_cornell();
+    scene_t *s = fx_load_obj(FX_CORNELL);
     bake_geometry(&k, s, 0.2);
     rb_err_t err = {{0}};
     ASSERT(lightmap_build(s, k.b, k.ps, k.rad, NULL, 0, &err) == NULL);

@@ -25,6 +25,7 @@
 #include <sys/un.h>
 #include <unistd.h>
 
+#include "fixtures.h"
 #include "obj.h"
 #include "portal.h"
 #include "rad.h"
@@ -33,14 +34,11 @@
 
 /* ---- helpers ------------------------------------------------------------------- */
 
-static uint64_t rng_state = 0x9e3779b97f4a7c15ull;
+static fx_rng_t rng_state = {0x9e3779b97f4a7c15ull};
 
 static uint64_t rnd(void)
 {
-    uint64_t z = (rng_state += 0x9e3779b97f4a7c15ull);
-    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
-    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
-    return z ^ (z >> 31);
+    return fx_splitmix(&rng_state);
 }
 
 static int rndi(int lo, int hi) /* [lo, hi] */
@@ -526,7 +524,7 @@ TEST(wire_params_roundtrip_is_identity)
 {
     static const int spl[] = {RAD_SHOOTERS_AUTO, 1, 2, 17, RAD_MAX_SHOOTERS_PER_LEAF};
     static const trace_backend_t backends[] = {TRACE_BSP, TRACE_EMBREE};
-    rng_state = 7;
+    rng_state.s = 7;
     for (int round = 0; round < 200; round++) {
         rad_opts_t o = rad_opts_default();
         o.ff = (rad_ff_t)rndi(0, 1);
@@ -1436,12 +1434,6 @@ static rad_delta_t *delta_new(int npatches, int iteration, int exp)
     return d;
 }
 
-static int cmp_int(const void *a, const void *b)
-{
-    int x = *(const int *)a, y = *(const int *)b;
-    return (x > y) - (x < y);
-}
-
 /* Equal acc bits, rays, and shooters as sets. */
 static int same_delta(const rad_delta_t *a, const rad_delta_t *b)
 {
@@ -1453,8 +1445,8 @@ static int same_delta(const rad_delta_t *a, const rad_delta_t *b)
         memcpy(x, a->shooters, (size_t)a->nshooters * sizeof *x);
         memcpy(y, b->shooters, (size_t)a->nshooters * sizeof *y);
     }
-    qsort(x, (size_t)a->nshooters, sizeof *x, cmp_int);
-    qsort(y, (size_t)a->nshooters, sizeof *y, cmp_int);
+    qsort(x, (size_t)a->nshooters, sizeof *x, fx_cmp_int);
+    qsort(y, (size_t)a->nshooters, sizeof *y, fx_cmp_int);
     int same = !memcmp(x, y, (size_t)a->nshooters * sizeof *x);
     free(x);
     free(y);
