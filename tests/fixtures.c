@@ -157,3 +157,21 @@ int fx_cmp_int(const void *a, const void *b)
     int x = *(const int *)a, y = *(const int *)b;
     return (x > y) - (x < y);
 }
+
+bake_t *fx_bake(scene_t *s, double size, int with_pvs, bake_phase_t until)
+{
+    bake_opts_t o = {
+        .patch_size = size > 0 ? size : 0,
+        .patch_scale = size < 0 ? -size : 1,
+        .no_pvs = !with_pvs,
+        .trace = trace_default_backend(),
+        .threads = 2,
+    };
+    bake_t *k = bake_new(s, &o);
+    rb_err_t err = {{0}};
+    if (bake_prepare(k, until, &err) < 0) {
+        fprintf(stderr, "%s\n", err.msg);
+        ASSERT(0);
+    }
+    return k;
+}

@@ -8,6 +8,7 @@
  *
  *     scene_t *s = fx_furnace_scene(v3(1, 1, 1), v3(0.5, 0.5, 0.5));
  *     fx_quad(s, a, b, c, d, m);             // asserts one polygon added
+ *     bake_t *k = fx_bake(s, 0, 1, BAKE_READY); // ready to solve
  *     fx_rng_t r = {42};
  *     double u = fx_xorshift_unit(&r);        // [0, 1)
  *     char *text = fx_slurp(fx_tmp_path("out.json"), NULL);
@@ -23,6 +24,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "bake.h"
 #include "rad.h"
 #include "scene.h"
 #include "vec.h"
@@ -31,6 +33,13 @@
 
 /* The Cornell box bundled with the sources (relative to the tree). */
 #define FX_CORNELL "scenes/cornell/CornellBox-Original.obj"
+
+/* The tests' way into the pipeline: a bake of s (taken: bake_free frees
+ * it) prepared through bake_prepare up to `until`, never phase by phase;
+ * the test fails with the error otherwise. size > 0: the patch size;
+ * size <= 0: -size times the default (0: the default). The PVS (2
+ * threads) when with_pvs; the default tracer. */
+bake_t *fx_bake(scene_t *s, double size, int with_pvs, bake_phase_t until);
 
 /* scene_add_quad, asserting that it adds exactly one polygon. */
 void fx_quad(scene_t *s, vec3_t a, vec3_t b, vec3_t c, vec3_t d, int m);

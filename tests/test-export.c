@@ -12,7 +12,6 @@
 #include "obj.h"
 #include "patch.h"
 #include "test.h"
-#include "testbake.h"
 
 #include <dirent.h>
 #include <string.h>
@@ -32,7 +31,7 @@ typedef struct lmbake {
 static void bake_cornell(lmbake_t *k)
 {
     memset(k, 0, sizeof *k);
-    k->bk = test_bake(fx_load_obj(FX_CORNELL), 0.2, 0, BAKE_PATCHES);
+    k->bk = fx_bake(fx_load_obj(FX_CORNELL), 0.2, 0, BAKE_PATCHES);
     k->s = k->bk->scene;
     k->b = k->bk->bsp;
     k->ps = k->bk->patches;

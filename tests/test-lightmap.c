@@ -11,7 +11,6 @@
 #include "lightmap.h"
 #include "patch.h"
 #include "test.h"
-#include "testbake.h"
 #include "trace.h"
 
 #include <string.h>
@@ -34,7 +33,7 @@ static void add_floor(scene_t *s, int m, double x0, double x1, double z0, double
 static void bake_geometry(lmbake_t *k, scene_t *s, double patch)
 {
     memset(k, 0, sizeof *k);
-    k->bk = test_bake(s, patch, 0, BAKE_TRACER);
+    k->bk = fx_bake(s, patch, 0, BAKE_TRACER);
     k->s = s;
     k->b = k->bk->bsp;
     k->ps = k->bk->patches;

@@ -20,8 +20,8 @@
 #include "pvs.h"
 #include "rad.h"
 #include "scene.h"
+#include "fixtures.h"
 #include "test.h"
-#include "testbake.h"
 
 #include "preview.h"
 #include "trace.h"
@@ -471,7 +471,7 @@ static void t_bake_rooms(const char *text, int entities, double *max_b, double *
         ASSERT(!strcmp(info.left[0].classname, "func_door"));
     map_info_free(&info);
     ASSERT_EQ(scene_finish(s, &err), 0);
-    bake_t *k = test_bake(s, 32, 1, BAKE_READY);
+    bake_t *k = fx_bake(s, 32, 1, BAKE_READY);
     const patch_set_t *ps = k->patches;
     const rad_scene_t *rs = k->rs;
     rad_state_t *st = rad_state_new(rs);
@@ -608,7 +608,7 @@ TEST(map_falloff_over_a_plane)
         ASSERT_EQ(scene_add_light_full(s, &L), 0);
         rb_err_t err;
         ASSERT_EQ(scene_finish(s, &err), 0);
-        bake_t *k = test_bake(s, 0.25, 0, BAKE_READY);
+        bake_t *k = fx_bake(s, 0.25, 0, BAKE_READY);
         const patch_set_t *ps = k->patches;
         const rad_scene_t *rs = k->rs;
         rad_state_t *st = rad_state_new(rs);
@@ -890,7 +890,7 @@ TEST(map_sun_through_the_sky)
     ASSERT_EQ(scene_add_light_full(s, &L), 0);
     rb_err_t err;
     ASSERT_EQ(scene_finish(s, &err), 0);
-    bake_t *bk = test_bake(s, 0.25, 0, BAKE_READY);
+    bake_t *bk = fx_bake(s, 0.25, 0, BAKE_READY);
     const patch_set_t *ps = bk->patches;
     const rad_scene_t *rs = bk->rs;
     rad_state_t *st = rad_state_new(rs);
@@ -948,7 +948,7 @@ TEST(map_real_level_closed_energy)
     ASSERT_EQ(s->nlights, 1);
     ASSERT_EQ(s->lights[0].falloff, SCENE_FALLOFF_INVERSE_SQUARE);
     ASSERT_NEAR(s->lights[0].intensity.x, 128 * M_PI * 300, 1e-6);
-    bake_t *k = test_bake(s, 2 * patch_default_size(s), 1, BAKE_READY);
+    bake_t *k = fx_bake(s, 2 * patch_default_size(s), 1, BAKE_READY);
     const rad_scene_t *rs = k->rs;
     rad_state_t *st = rad_state_new(rs);
     rad_opts_t o = rad_opts_default();

@@ -22,7 +22,6 @@
 #include "pvs.h"
 #include "rad.h"
 #include "test.h"
-#include "testbake.h"
 #include "trace.h"
 
 #include <stdint.h>
@@ -422,7 +421,7 @@ TEST(pathtrace_cornell_vs_radiosity)
 
     /* The radiosity bake, as radbake bake runs it. */
     double t0 = rb_now();
-    bake_t *k = test_bake(s, CORNELL_PATCH, 1, BAKE_READY);
+    bake_t *k = fx_bake(s, CORNELL_PATCH, 1, BAKE_READY);
     const bsp_t *b = k->bsp;
     const patch_set_t *ps = k->patches;
     const rad_scene_t *rs = k->rs;

@@ -14,7 +14,6 @@
 #include "patch.h"
 #include "preview.h"
 #include "test.h"
-#include "testbake.h"
 #include "trace.h"
 
 #include <dirent.h>
@@ -35,7 +34,7 @@ typedef struct lmbake {
 static void bake(lmbake_t *k, scene_t *s, double patch, vec3_t (*field)(const scene_t *, const patch_t *))
 {
     memset(k, 0, sizeof *k);
-    k->bk = test_bake(s, patch, 0, BAKE_TRACER);
+    k->bk = fx_bake(s, patch, 0, BAKE_TRACER);
     k->s = s;
     k->b = k->bk->bsp;
     k->ps = k->bk->patches;

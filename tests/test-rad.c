@@ -16,7 +16,6 @@
 #include "rad.h"
 #include "rng.h"
 #include "test.h"
-#include "testbake.h"
 #include "trace.h"
 
 #include <stdint.h>
@@ -94,7 +93,7 @@ static int on_iteration(void *ud, int iteration, double residual, uint64_t rays,
 TEST(rad_furnace)
 {
     vec3_t e = v3(1, 2, 0.5), rho = v3(0.3, 0.6, 0.9);
-    bake_t *k = test_bake(fx_furnace_scene(e, rho), 0.5, 1, BAKE_READY);
+    bake_t *k = fx_bake(fx_furnace_scene(e, rho), 0.5, 1, BAKE_READY);
     rad_state_t *st = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
     ASSERT_EQ(rad_solve(k->rs, st, &o, NULL, NULL), RAD_CONVERGED);
@@ -136,7 +135,7 @@ static double two_squares(int config, rad_ff_t ff, double size, int *npatches)
         fx_quad(s, v3(0, 0, 1), v3(0, 1, 1), v3(1, 1, 1), v3(1, 0, 1), em);
     else /* x = 0, facing +x */
         fx_quad(s, v3(0, 0, 0), v3(0, 1, 0), v3(0, 1, 1), v3(0, 0, 1), em);
-    bake_t *k = test_bake(s, size, 0, BAKE_READY);
+    bake_t *k = fx_bake(s, size, 0, BAKE_READY);
     rad_state_t *st = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
     o.ff = ff;
@@ -192,7 +191,7 @@ TEST(rad_emitter_in_void)
     scene_t *s = scene_new();
     int em = scene_add_material(s, "emitter", v3(0.5, 0.5, 0.5), v3(1, 1, 1));
     fx_quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), em);
-    bake_t *k = test_bake(s, 0, 0, BAKE_READY);
+    bake_t *k = fx_bake(s, 0, 0, BAKE_READY);
     rad_state_t *st = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
     ASSERT_EQ(rad_solve(k->rs, st, &o, NULL, NULL), RAD_CONVERGED);
@@ -245,7 +244,7 @@ TEST(rad_point_light_inverse_square)
     int m = scene_add_material(s, "floor", v3(rho, rho, rho), v3(0, 0, 0));
     fx_quad(s, v3(-4, -4, 0), v3(4, -4, 0), v3(4, 4, 0), v3(-4, 4, 0), m);
     ASSERT(scene_add_light(s, L, I) == 0);
-    bake_t *k = test_bake(s, 0.1, 0, BAKE_READY);
+    bake_t *k = fx_bake(s, 0.1, 0, BAKE_READY);
     rad_state_t *st = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
     ASSERT_EQ(rad_iterate(k->rs, st, &o), 1); /* the light alone */
@@ -282,7 +281,7 @@ TEST(rad_point_light_closed_room)
     int m = scene_add_material(s, "wall", v3(0.5, 0.5, 0.5), v3(0, 0, 0));
     fx_box(s, v3(0, 0, 0), v3(3, 2, 4), m, 1, 0);
     ASSERT(scene_add_light(s, v3(0.7, 1.3, 2.9), v3(1, 1, 1)) == 0);
-    bake_t *k = test_bake(s, 0.5, 1, BAKE_READY);
+    bake_t *k = fx_bake(s, 0.5, 1, BAKE_READY);
     rad_state_t *st = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
     ASSERT_EQ(rad_iterate(k->rs, st, &o), 1);
@@ -304,7 +303,7 @@ TEST(rad_sealed_wall)
         fx_box(s, v3(0, 0, 0), v3(2, 2, 2), a, 1, 0);
         fx_box(s, v3(2, 0, 0), v3(4, 2, 2), b, 1, 0);
         ASSERT(scene_add_light(s, v3(1.9, 1, 1), v3(5, 5, 5)) == 0);
-        bake_t *k = test_bake(s, 0.4, 1, BAKE_READY);
+        bake_t *k = fx_bake(s, 0.4, 1, BAKE_READY);
         rad_state_t *st = rad_state_new(k->rs);
         rad_opts_t o = rad_opts_default();
         o.no_pvs = no_pvs;
@@ -329,7 +328,7 @@ TEST(rad_sealed_wall)
 
 static void balance_run(scene_t *s, double size_factor, int with_pvs, int iterations)
 {
-    bake_t *k = test_bake(s, -size_factor, with_pvs, BAKE_READY);
+    bake_t *k = fx_bake(s, -size_factor, with_pvs, BAKE_READY);
     rad_state_t *st = rad_state_new(k->rs);
     check_balance(k, st);
     rad_opts_t o = rad_opts_default();
@@ -374,7 +373,7 @@ TEST(rad_threads_bit_identical)
 {
     scene_t *s = fx_load_obj(FX_CORNELL);
     ASSERT(scene_add_light(s, v3(0.2, 1.2, 0.1), v3(0.3, 0.3, 0.3)) == 0);
-    bake_t *k = test_bake(s, -1.5, 1, BAKE_READY);
+    bake_t *k = fx_bake(s, -1.5, 1, BAKE_READY);
     rad_state_t *a = rad_state_new(k->rs), *b = rad_state_new(k->rs), *c = rad_state_new(k->rs);
     rad_opts_t o1 = rad_opts_default(), o2 = o1, o3 = o1;
     o1.threads = 1;
@@ -399,7 +398,7 @@ TEST(rad_delta_halves_sum)
 {
     scene_t *s = fx_load_obj(FX_CORNELL);
     ASSERT(scene_add_light(s, v3(-0.3, 1.0, 0.3), v3(0.2, 0.3, 0.4)) == 0);
-    bake_t *k = test_bake(s, -1.5, 1, BAKE_READY);
+    bake_t *k = fx_bake(s, -1.5, 1, BAKE_READY);
     rad_state_t *a = rad_state_new(k->rs), *b = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
     o.shooters_per_leaf = 3;
@@ -451,7 +450,7 @@ TEST(rad_delta_halves_sum)
 
 static double pvs_difference(scene_t *s, double size_factor, int iterations)
 {
-    bake_t *k = test_bake(s, -size_factor, 1, BAKE_READY);
+    bake_t *k = fx_bake(s, -size_factor, 1, BAKE_READY);
     rad_state_t *a = rad_state_new(k->rs), *b = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
     o.max_iterations = iterations;
@@ -495,7 +494,7 @@ TEST(rad_pvs_changes_nothing)
 TEST(rad_select_auto_model)
 {
     scene_t *s = fx_load_obj(FX_CORNELL);
-    bake_t *k = test_bake(s, -1.5, 1, BAKE_READY);
+    bake_t *k = fx_bake(s, -1.5, 1, BAKE_READY);
     rad_state_t *st = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
     ASSERT_EQ(o.shooters_per_leaf, RAD_SHOOTERS_AUTO);
@@ -564,7 +563,7 @@ TEST(rad_convex_room_traces_nothing)
     double E = 1, rho = 0.5;
     int m = scene_add_material(s, "furnace", v3(rho, rho, rho), v3(E, E, E));
     fx_box(s, v3(0, 0, 0), v3(3, 2, 4), m, 1, 0);
-    bake_t *k = test_bake(s, 0.5, 1, BAKE_READY);
+    bake_t *k = fx_bake(s, 0.5, 1, BAKE_READY);
     rad_state_t *st = rad_state_new(k->rs);
     rad_opts_t o = rad_opts_default();
     watch_t w = {k, st, 0, 0, 0};
@@ -583,7 +582,7 @@ TEST(rad_convex_room_traces_nothing)
     m = scene_add_material(s, "wall", v3(0.5, 0.5, 0.5), v3(0, 0, 0));
     fx_box(s, v3(0, 0, 0), v3(3, 2, 4), m, 1, 0);
     ASSERT(scene_add_light(s, v3(0.7, 1.3, 2.9), v3(1, 1, 1)) == 0);
-    k = test_bake(s, 0.5, 1, BAKE_READY);
+    k = fx_bake(s, 0.5, 1, BAKE_READY);
     st = rad_state_new(k->rs);
     ASSERT_EQ(rad_iterate(k->rs, st, &o), 1);
     ASSERT(st->rays == 0);
@@ -596,7 +595,7 @@ TEST(rad_convex_room_traces_nothing)
 
 TEST(rad_stop_reasons)
 {
-    bake_t *k = test_bake(fx_furnace_scene(v3(1, 1, 1), v3(0.5, 0.5, 0.5)), 1, 1, BAKE_READY);
+    bake_t *k = fx_bake(fx_furnace_scene(v3(1, 1, 1), v3(0.5, 0.5, 0.5)), 1, 1, BAKE_READY);
     rad_opts_t o = rad_opts_default();
     /* by the callback after 3 iterations */
     rad_state_t *st = rad_state_new(k->rs);

@@ -14,7 +14,6 @@
  * specifies; deltas merged by rad_delta_merge.
  */
 #include "test.h"
-#include "testbake.h"
 
 #include <arpa/inet.h>
 #include <fcntl.h>
@@ -1559,7 +1558,7 @@ static bake_t *cornell_open(void)
     rb_err_t err = {{0}};
     if (obj_load(s, test_path("scenes/cornell/CornellBox-Original.obj"), &err) != 0)
         fprintf(stderr, "%s\n", err.msg);
-    return test_bake(s, 0, 1, BAKE_READY);
+    return fx_bake(s, 0, 1, BAKE_READY);
 }
 
 /* The bytes per receiving patch of the IterationResult frame (everything:
