@@ -175,3 +175,23 @@ bake_t *fx_bake(scene_t *s, double size, int with_pvs, bake_phase_t until)
     }
     return k;
 }
+
+void fx_lmbake_open(fx_lmbake_t *k, scene_t *s, double patch)
+{
+    memset(k, 0, sizeof *k);
+    k->bk = fx_bake(s, patch, 0, BAKE_TRACER);
+    k->s = k->bk->scene;
+    k->b = k->bk->bsp;
+    k->ps = k->bk->patches;
+    k->tr = k->bk->tracer;
+    k->rad = calloc((size_t)RB_MAX(k->ps->n, 1), sizeof *k->rad);
+    ASSERT(k->rad);
+}
+
+void fx_lmbake_free(fx_lmbake_t *k)
+{
+    lightmap_free(k->lm);
+    free(k->rad);
+    bake_free(k->bk);
+    memset(k, 0, sizeof *k);
+}

@@ -25,6 +25,7 @@
 #include <stdint.h>
 
 #include "bake.h"
+#include "lightmap.h"
 #include "rad.h"
 #include "scene.h"
 #include "vec.h"
@@ -40,6 +41,22 @@
  * size <= 0: -size times the default (0: the default). The PVS (2
  * threads) when with_pvs; the default tracer. */
 bake_t *fx_bake(scene_t *s, double size, int with_pvs, bake_phase_t until);
+
+/* A lightmap test's bake: s baked up to its tracer at patch size `patch`
+ * (no PVS), a zeroed radiance per patch for the test to fill, and room
+ * for the lightmap it builds. s, b, ps and tr are shorthands into bk. */
+typedef struct fx_lmbake {
+    bake_t *bk;
+    scene_t *s;
+    bsp_t *b;
+    patch_set_t *ps;
+    tracer_t *tr;
+    vec3_t *rad;
+    lightmap_t *lm;
+} fx_lmbake_t;
+
+void fx_lmbake_open(fx_lmbake_t *k, scene_t *s, double patch);
+void fx_lmbake_free(fx_lmbake_t *k); /* lm (if any), rad and the bake */
 
 /* scene_add_quad, asserting that it adds exactly one polygon. */
 void fx_quad(scene_t *s, vec3_t a, vec3_t b, vec3_t c, vec3_t d, int m);

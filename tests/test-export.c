@@ -17,36 +17,13 @@
 #include <string.h>
 #include <sys/stat.h>
 
-/* A lightmap of made-up radiance over a bake's patches; s, b and ps are
- * the bake's (shorthands, owned by bk). */
-typedef struct lmbake {
-    bake_t *bk;
-    scene_t *s;
-    bsp_t *b;
-    patch_set_t *ps;
-    vec3_t *rad;
-    lightmap_t *lm;
-} lmbake_t;
-
-static void bake_cornell(lmbake_t *k)
+static void bake_cornell(fx_lmbake_t *k)
 {
-    memset(k, 0, sizeof *k);
-    k->bk = fx_bake(fx_load_obj(FX_CORNELL), 0.2, 0, BAKE_PATCHES);
-    k->s = k->bk->scene;
-    k->b = k->bk->bsp;
-    k->ps = k->bk->patches;
-    k->rad = calloc((size_t)k->ps->n, sizeof *k->rad);
+    fx_lmbake_open(k, fx_load_obj(FX_CORNELL), 0.2);
     for (int i = 0; i < k->ps->n; i++)
         k->rad[i] = v3(k->ps->p[i].c.y * 0.5, 0.3, 0.1);
     k->lm = lightmap_build(k->s, k->b, k->ps, k->rad, NULL, 0.05, NULL);
     ASSERT(k->lm);
-}
-
-static void lmbake_free(lmbake_t *k)
-{
-    lightmap_free(k->lm);
-    free(k->rad);
-    bake_free(k->bk);
 }
 
 typedef struct objfile {
@@ -134,7 +111,7 @@ static void objfile_free(objfile_t *o)
 
 TEST(export_obj_read_back)
 {
-    lmbake_t k;
+    fx_lmbake_t k;
     bake_cornell(&k);
     const scene_t *s = k.s;
     const char *dir = test_tmpdir();
@@ -238,12 +215,12 @@ TEST(export_obj_read_back)
         ASSERT_NEAR(a->ke.y, b->ke.y, 1e-5);
     }
     scene_free(back);
-    lmbake_free(&k);
+    fx_lmbake_free(&k);
 }
 
 TEST(export_unwritable_paths)
 {
-    lmbake_t k;
+    fx_lmbake_t k;
     bake_cornell(&k);
     char dir[600], path[700];
     snprintf(dir, sizeof dir, "%s/missing", test_tmpdir());
@@ -259,5 +236,5 @@ TEST(export_unwritable_paths)
     ASSERT_EQ(export_obj(k.s, k.lm, path, "lightmap.png", &err), RB_EIO);
     ASSERT(strstr(err.msg, path));
     ASSERT_EQ(fx_count_entries(test_tmpdir()), 2); /* scene.obj/ and scene.mtl */
-    lmbake_free(&k);
+    fx_lmbake_free(&k);
 }

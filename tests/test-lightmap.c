@@ -15,37 +15,12 @@
 
 #include <string.h>
 
-typedef struct lmbake {
-    bake_t *bk; /* owns s, b, ps; the others are shorthands */
-    scene_t *s;
-    bsp_t *b;
-    patch_set_t *ps;
-    vec3_t *rad;
-    lightmap_t *lm;
-} lmbake_t;
-
 /* Floor rectangle [x0,x1] x [z0,z1] at y = 0, facing +y. */
 static void add_floor(scene_t *s, int m, double x0, double x1, double z0, double z1)
 {
     fx_quad(s, v3(x0, 0, z1), v3(x1, 0, z1), v3(x1, 0, z0), v3(x0, 0, z0), m);
 }
 
-static void bake_geometry(lmbake_t *k, scene_t *s, double patch)
-{
-    memset(k, 0, sizeof *k);
-    k->bk = fx_bake(s, patch, 0, BAKE_TRACER);
-    k->s = s;
-    k->b = k->bk->bsp;
-    k->ps = k->bk->patches;
-    k->rad = calloc((size_t)k->ps->n, sizeof *k->rad);
-}
-
-static void lmbake_free(lmbake_t *k)
-{
-    lightmap_free(k->lm);
-    free(k->rad);
-    bake_free(k->bk);
-}
 
 /* World position of atlas texel (ax, ay) in polygon poly's chart. */
 static vec3_t texel_world(const lightmap_t *lm, int poly, int ax, int ay)
@@ -175,9 +150,9 @@ static void check_atlas(const lightmap_t *lm)
 
 TEST(lightmap_atlas_cornell)
 {
-    lmbake_t k;
+    fx_lmbake_t k;
     scene_t *s = fx_load_obj(FX_CORNELL);
-    bake_geometry(&k, s, 0.2);
+    fx_lmbake_open(&k, s, 0.2);
     for (int i = 0; i < k.ps->n; i++)
         k.rad[i] = v3(0.5, 0.5, 0.5);
     double sizes[] = {0.05, 0.031, 0.11};
@@ -196,14 +171,14 @@ TEST(lightmap_atlas_cornell)
             ASSERT(lm->stats.fill_ratio > 0.5);
         lightmap_free(lm);
     }
-    lmbake_free(&k);
+    fx_lmbake_free(&k);
 }
 
 TEST(lightmap_constant_field_is_exact)
 {
-    lmbake_t k;
+    fx_lmbake_t k;
     scene_t *s = fx_load_obj(FX_CORNELL);
-    bake_geometry(&k, s, 0.15);
+    fx_lmbake_open(&k, s, 0.15);
     const float c[3] = {0.3f, 0.6f, 0.9f};
     for (int i = 0; i < k.ps->n; i++)
         k.rad[i] = v3(c[0], c[1], c[2]);
@@ -227,7 +202,7 @@ TEST(lightmap_constant_field_is_exact)
     vec3_t rgb;
     ASSERT(lightmap_sample(lm, -1, v3(0, 0, 0), &rgb) == RB_EINVAL);
     ASSERT(lightmap_sample(lm, s->npolys, v3(0, 0, 0), &rgb) == RB_EINVAL);
-    lmbake_free(&k);
+    fx_lmbake_free(&k);
 }
 
 /* The linear field of the seam test. */
@@ -254,8 +229,8 @@ TEST(lightmap_linear_field_no_seams)
             }
             add_floor(s, m, xs[i], xs[i + 1], zs[j], zs[j + 1]);
         }
-    lmbake_t k;
-    bake_geometry(&k, s, 0.5);
+    fx_lmbake_t k;
+    fx_lmbake_open(&k, s, 0.5);
     for (int i = 0; i < k.ps->n; i++)
         k.rad[i] = linear_field(k.ps->p[i].c);
     rb_err_t err = {{0}};
@@ -312,7 +287,7 @@ TEST(lightmap_linear_field_no_seams)
     ASSERT(checked > 200);
     /* Both charts hold the same values at the same points. */
     ASSERT(worst < 1e-6);
-    lmbake_free(&k);
+    fx_lmbake_free(&k);
 }
 
 static double poly_min_x(const scene_t *s, int i)
@@ -353,8 +328,8 @@ static void leak_case(int split_floor)
     fx_quad(s, v3(-h, 0, -1), v3(-h, 0, 1), v3(-h, 1, 1), v3(-h, 1, -1), m); /* faces -x */
     fx_quad(s, v3(h, 0, 1), v3(h, 0, -1), v3(h, 1, -1), v3(h, 1, 1), m);     /* faces +x */
     fx_quad(s, v3(-h, 1, 1), v3(h, 1, 1), v3(h, 1, -1), v3(-h, 1, -1), m);   /* cap */
-    lmbake_t k;
-    bake_geometry(&k, s, 0.25);
+    fx_lmbake_t k;
+    fx_lmbake_open(&k, s, 0.25);
     int wall_dark = -1, wall_lit = -1;
     for (int i = 0; i < s->npolys; i++) {
         if (s->polys[i].plane.n.x > 0.5)
@@ -418,7 +393,7 @@ static void leak_case(int split_floor)
         lightmap_free(lm);
         trace_free(tr);
     }
-    lmbake_free(&k);
+    fx_lmbake_free(&k);
 }
 
 TEST(lightmap_no_leak_one_floor_under_wall)
@@ -439,8 +414,8 @@ TEST(lightmap_crease_keeps_each_side)
     int m = scene_default_material(s);
     add_floor(s, m, -1, 1, -1, 1);
     fx_quad(s, v3(-1, 0, -1), v3(1, 0, -1), v3(1, 2, -1), v3(-1, 2, -1), m); /* faces +z */
-    lmbake_t k;
-    bake_geometry(&k, s, 0.3);
+    fx_lmbake_t k;
+    fx_lmbake_open(&k, s, 0.3);
     for (int i = 0; i < k.ps->n; i++) {
         double v = k.s->polys[k.ps->p[i].poly].plane.n.y > 0.5 ? 1 : 0.25;
         k.rad[i] = v3(v, v, v);
@@ -455,14 +430,14 @@ TEST(lightmap_crease_keeps_each_side)
             ASSERT_NEAR(v.x, want, 1e-6);
         }
     }
-    lmbake_free(&k);
+    fx_lmbake_free(&k);
 }
 
 TEST(lightmap_threads_do_not_change_the_result)
 {
-    lmbake_t k;
+    fx_lmbake_t k;
     scene_t *s = fx_load_obj(FX_CORNELL);
-    bake_geometry(&k, s, 0.15);
+    fx_lmbake_open(&k, s, 0.15);
     for (int i = 0; i < k.ps->n; i++) {
         vec3_t c = k.ps->p[i].c;
         k.rad[i] = v3(fabs(sin(c.x * 3)), c.y * c.y, 0.5 + 0.5 * cos(c.z * 5));
@@ -476,14 +451,14 @@ TEST(lightmap_threads_do_not_change_the_result)
     ASSERT(memcmp(a->uv, b->uv, (size_t)s->nverts * sizeof *a->uv) == 0);
     lightmap_free(a);
     lightmap_free(b);
-    lmbake_free(&k);
+    fx_lmbake_free(&k);
 }
 
 TEST(lightmap_limits_and_errors)
 {
-    lmbake_t k;
+    fx_lmbake_t k;
     scene_t *s = fx_load_obj(FX_CORNELL);
-    bake_geometry(&k, s, 0.2);
+    fx_lmbake_open(&k, s, 0.2);
     rb_err_t err = {{0}};
     ASSERT(lightmap_build(s, k.b, k.ps, k.rad, NULL, 0, &err) == NULL);
     ASSERT(strstr(err.msg, "luxel"));
@@ -515,7 +490,7 @@ TEST(lightmap_limits_and_errors)
     ASSERT(lm);
     check_atlas(lm);
     lightmap_free(lm);
-    lmbake_free(&k);
+    fx_lmbake_free(&k);
 }
 
 TEST(lightmap_default_luxel_grows_for_huge_levels)

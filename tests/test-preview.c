@@ -21,36 +21,13 @@
 #include <string.h>
 #include <sys/stat.h>
 
-typedef struct lmbake {
-    bake_t *bk; /* owns s, b, ps (and tr); the others are shorthands */
-    scene_t *s;
-    bsp_t *b;
-    patch_set_t *ps;
-    vec3_t *rad;
-    lightmap_t *lm;
-    tracer_t *tr;
-} lmbake_t;
-
-static void bake(lmbake_t *k, scene_t *s, double patch, vec3_t (*field)(const scene_t *, const patch_t *))
+static void bake(fx_lmbake_t *k, scene_t *s, double patch, vec3_t (*field)(const scene_t *, const patch_t *))
 {
-    memset(k, 0, sizeof *k);
-    k->bk = fx_bake(s, patch, 0, BAKE_TRACER);
-    k->s = s;
-    k->b = k->bk->bsp;
-    k->ps = k->bk->patches;
-    k->rad = calloc((size_t)k->ps->n, sizeof *k->rad);
+    fx_lmbake_open(k, s, patch);
     for (int i = 0; i < k->ps->n; i++)
         k->rad[i] = field(s, &k->ps->p[i]);
-    k->tr = k->bk->tracer;
     k->lm = lightmap_build(s, k->b, k->ps, k->rad, k->tr, patch / 4, NULL);
     ASSERT(k->lm);
-}
-
-static void lmbake_free(lmbake_t *k)
-{
-    lightmap_free(k->lm);
-    free(k->rad);
-    bake_free(k->bk);
 }
 
 static vec3_t const_field(const scene_t *s, const patch_t *p)
@@ -98,7 +75,7 @@ static scene_t *quad_scene(void)
 
 TEST(preview_lit_quad)
 {
-    lmbake_t k;
+    fx_lmbake_t k;
     bake(&k, quad_scene(), 0.25, const_field);
     /* From z = 3 with a 60 degree field the view is 3.46 units tall at the
      * quad: the centre sees the quad, the corners miss it. */
@@ -158,7 +135,7 @@ TEST(preview_lit_quad)
     ASSERT_NEAR(image_at(im, 32, 24)[0], 0.5, 1e-7);
     ASSERT_NEAR(image_at(im, 0, 0)[0], 0.1, 1e-7);
     image_free(im);
-    lmbake_free(&k);
+    fx_lmbake_free(&k);
 }
 
 static vec3_t cornell_field(const scene_t *s, const patch_t *p)
@@ -175,7 +152,7 @@ TEST(preview_threads_and_supersampling_deterministic)
 {
     scene_t *s = scene_new();
     ASSERT(obj_load(s, test_path("scenes/cornell/CornellBox-Original.obj"), NULL) == 0);
-    lmbake_t k;
+    fx_lmbake_t k;
     bake(&k, s, 0.1, cornell_field);
     preview_camera_t cam;
     preview_default_camera(k.s, k.tr, PREVIEW_DEFAULT_FOV, 4.0 / 3, &cam);
@@ -198,7 +175,7 @@ TEST(preview_threads_and_supersampling_deterministic)
     const char *keep = getenv("RB_PREVIEW_KEEP");
     if (keep && *keep)
         ASSERT(preview_write_png(k.lm, k.tr, &cam, &o, keep, NULL) == 0);
-    lmbake_free(&k);
+    fx_lmbake_free(&k);
 }
 
 /* Is point p inside the camera's view (|ndc| <= 1)? */
@@ -352,7 +329,7 @@ TEST(preview_parse_camera_errors)
 
 TEST(preview_unwritable_and_bad_options)
 {
-    lmbake_t k;
+    fx_lmbake_t k;
     bake(&k, quad_scene(), 0.5, const_field);
     preview_camera_t cam;
     ASSERT(preview_parse_camera("0,0,3,0,0,0,60", &cam, NULL) == 0);
@@ -374,5 +351,5 @@ TEST(preview_unwritable_and_bad_options)
     o.supersample = 1;
     o.width = -5;
     ASSERT(preview_render(k.lm, k.tr, &cam, &o, &err) == NULL);
-    lmbake_free(&k);
+    fx_lmbake_free(&k);
 }
