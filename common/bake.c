@@ -18,12 +18,19 @@
 
 /* ---- the phases ------------------------------------------------------------------- */
 
+/* The code of a constructor's failure: what it set in err (rb_err_t keeps
+ * it), or RB_EINVAL when the caller passed no err. */
+static int bake__failed(const rb_err_t *err)
+{
+    return err && err->code < 0 ? err->code : RB_EINVAL;
+}
+
 static int bake__scene(bake_t *b, rb_err_t *err)
 {
     if (b->job) {
         b->scene = job_load_scene(b->job, err);
         b->job = NULL; /* borrowed until here */
-        return b->scene ? 0 : RB_EINVAL;
+        return b->scene ? 0 : bake__failed(err);
     }
     return scene_finish(b->scene, err);
 }
@@ -31,13 +38,13 @@ static int bake__scene(bake_t *b, rb_err_t *err)
 static int bake__bsp(bake_t *b, rb_err_t *err)
 {
     b->bsp = bsp_build(b->scene, NULL, err);
-    return b->bsp ? 0 : RB_EINVAL;
+    return b->bsp ? 0 : bake__failed(err);
 }
 
 static int bake__portals(bake_t *b, rb_err_t *err)
 {
     b->portals = portal_build(b->bsp, err);
-    return b->portals ? 0 : RB_EINVAL;
+    return b->portals ? 0 : bake__failed(err);
 }
 
 static int bake__pvs(bake_t *b, rb_err_t *err)
@@ -52,7 +59,7 @@ static int bake__pvs(bake_t *b, rb_err_t *err)
         pvs_opts_t po = {.threads = b->o.threads, .progress = b->o.pvs_progress};
         b->pvs = pvs_build(b->bsp, b->portals, &po, err);
     }
-    return b->pvs ? 0 : RB_EINVAL;
+    return b->pvs ? 0 : bake__failed(err);
 }
 
 static int bake__patches(bake_t *b, rb_err_t *err)
@@ -61,19 +68,19 @@ static int bake__patches(bake_t *b, rb_err_t *err)
     b->patch_size = b->o.patch_size > 0 ? b->o.patch_size : patch_default_size(b->scene) * scale;
     b->luxel_size = b->o.luxel_size > 0 ? b->o.luxel_size : lightmap_default_luxel(b->scene, b->patch_size);
     b->patches = patch_build(b->bsp, b->patch_size, err);
-    return b->patches ? 0 : RB_EINVAL;
+    return b->patches ? 0 : bake__failed(err);
 }
 
 static int bake__tracer(bake_t *b, rb_err_t *err)
 {
     b->tracer = trace_new(b->scene, b->bsp, b->trace, err);
-    return b->tracer ? 0 : RB_EINVAL;
+    return b->tracer ? 0 : bake__failed(err);
 }
 
 static int bake__solver(bake_t *b, rb_err_t *err)
 {
     b->rs = rad_prepare(b->scene, b->bsp, b->pvs, b->patches, b->tracer, err);
-    return b->rs ? 0 : RB_EINVAL;
+    return b->rs ? 0 : bake__failed(err);
 }
 
 /* Run phase p if it is due: after b->done, at most until. Its seconds go
