@@ -1,0 +1,188 @@
+/*
+ * test-bake.c - the pipeline object (common/bake.h) and the sinks
+ * (common/sink.h): a bake prepared a few phases at a time is the same as
+ * one prepared at once, a done phase is never redone, the memory and the
+ * directory sinks receive the same bytes in the same order, a failed write
+ * leaves the directory as it was, and a failing phase keeps its code and
+ * names the job's scene.
+ */
+#include "fixtures.h"
+#include "test.h"
+
+#include "bake.h"
+#include "sink.h"
+
+#include <errno.h>
+#include <string.h>
+#include <sys/stat.h>
+
+/* A small closed room with a light: every phase has work to do. */
+static scene_t *room(void)
+{
+    scene_t *s = fx_furnace_scene(v3(0, 0, 0), v3(0.6, 0.5, 0.4));
+    ASSERT_EQ(scene_add_light(s, v3(0.6, 2.5, 0.7), v3(3, 3, 3)), 0);
+    return s;
+}
+
+static rad_state_t *solve(bake_t *k, int max_iterations)
+{
+    rad_state_t *st = rad_state_new(k->rs);
+    rad_opts_t o = rad_opts_default();
+    o.threads = 2;
+    o.max_iterations = max_iterations;
+    int why = bake_solve(k, st, &o, NULL, NULL);
+    ASSERT(why == RAD_CONVERGED || why == RAD_MAX_ITERATIONS);
+    return st;
+}
+
+TEST(bake_in_steps_equals_bake_at_once)
+{
+    bake_t *a = fx_bake(room(), 0, 1, BAKE_READY);
+    bake_t *b = fx_bake(room(), 0, 1, BAKE_SCENE);
+    ASSERT_EQ(b->done, BAKE_SCENE);
+    ASSERT(b->bsp == NULL);
+    rb_err_t err = {{0}};
+    ASSERT_EQ(bake_prepare(b, BAKE_PVS, &err), 0);
+    ASSERT_EQ(b->done, BAKE_PVS);
+    ASSERT(b->pvs && !b->patches);
+    const pvs_t *pvs = b->pvs;
+    const bsp_t *bsp = b->bsp;
+    ASSERT_EQ(bake_prepare(b, BAKE_READY, &err), 0);
+    /* What was done stays: the same objects, not rebuilt. */
+    ASSERT(b->pvs == pvs && b->bsp == bsp);
+    ASSERT_EQ(bake_prepare(b, BAKE_READY, &err), 0);
+    ASSERT(b->pvs == pvs && b->bsp == bsp);
+
+    ASSERT_EQ(a->patches->n, b->patches->n);
+    ASSERT_EQ(a->bsp->nleaves, b->bsp->nleaves);
+    ASSERT_EQ(a->pvs->visible_pairs, b->pvs->visible_pairs);
+    rad_state_t *sa = solve(a, 30), *sb = solve(b, 30);
+    ASSERT(fx_same_state(sa, sb));
+    /* A solve before the bake is ready is refused, not attempted. */
+    bake_t *c = fx_bake(room(), 0, 1, BAKE_PATCHES);
+    rad_opts_t o = rad_opts_default();
+    ASSERT_EQ(bake_solve(c, sa, &o, NULL, NULL), RB_EINVAL);
+    bake_free(c);
+    rad_state_free(sa);
+    rad_state_free(sb);
+    bake_free(a);
+    bake_free(b);
+}
+
+/* A memory sink's copy of every output, in put order. */
+TEST(bake_sinks_get_the_same_bytes)
+{
+    bake_t *k = fx_bake(room(), -2, 1, BAKE_READY);
+    rad_state_t *st = solve(k, 40);
+    rad_opts_t ro = rad_opts_default();
+    bake_out_opts_t oo = {.scene_label = "room", .rad = &ro, .width = 48, .height = 32, .threads = 2};
+    sink_mem_t m;
+    sink_mem_init(&m);
+    rb_err_t err = {{0}};
+    ASSERT_EQ(bake_write(k, st, RAD_MAX_ITERATIONS, &oo, &m.base, &err), 0);
+    int n;
+    const char *const *names = bake_output_names(&n);
+    ASSERT_EQ(m.n, n);
+    ASSERT(!strcmp(names[n - 1], "report.json"));
+    for (int i = 0; i < n; i++)
+        ASSERT(!strcmp(m.files[i].name, names[i]) && m.files[i].len > 0);
+
+    const char *dir = test_tmpdir();
+    ASSERT_EQ(bake_write_dir(k, st, RAD_MAX_ITERATIONS, &oo, dir, &err), 0);
+    ASSERT_EQ(fx_count_entries(dir), n); /* the stage is gone */
+    for (int i = 0; i < n; i++) {
+        size_t len;
+        char *b = fx_slurp(fx_tmp_path(names[i]), &len);
+        const sink_file_t *f = sink_mem_find(&m, names[i]);
+        ASSERT(f);
+        if (strcmp(names[i], "report.json") == 0) {
+            /* Times and peak memory differ run to run; the results do not. */
+            const char *cut = "\"time\"";
+            ASSERT(strstr(b, cut) && strstr(f->data, cut));
+            ASSERT_EQ(strstr(b, cut) - b, strstr(f->data, cut) - (char *)f->data);
+            ASSERT(memcmp(b, f->data, (size_t)(strstr(b, cut) - b)) == 0);
+        } else {
+            ASSERT_EQ(len, f->len);
+            ASSERT(memcmp(b, f->data, len) == 0);
+        }
+        free(b);
+    }
+    sink_mem_clear(&m);
+    ASSERT_EQ(m.n, 0);
+    rad_state_free(st);
+    bake_free(k);
+}
+
+/* A sink that fails at its k-th put, after handing the earlier ones on. */
+typedef struct failing {
+    sink_t base;
+    sink_dir_t *dir;
+    int left;
+} failing_t;
+
+static int failing_put(sink_t *s, const char *name, const void *data, size_t len, rb_err_t *err)
+{
+    failing_t *f = (failing_t *)s;
+    if (f->left-- == 0)
+        return rb_err_set(err, RB_EIO, "%s: the disk is full (injected)", name);
+    return f->dir->base.put(&f->dir->base, name, data, len, err);
+}
+
+TEST(bake_failed_write_leaves_the_directory_as_it_was)
+{
+    bake_t *k = fx_bake(room(), 0, 0, BAKE_READY);
+    rad_state_t *st = solve(k, 5);
+    rad_opts_t ro = rad_opts_default();
+    bake_out_opts_t oo = {.rad = &ro, .width = 32, .height = 24, .threads = 2};
+    const char *dir = test_tmpdir();
+    FILE *old = fopen(fx_tmp_path("patches.csv"), "w");
+    ASSERT(old);
+    fputs("an earlier bake's file\n", old);
+    fclose(old);
+    int n;
+    bake_output_names(&n);
+    for (int fail_at = 0; fail_at < n; fail_at++) {
+        sink_dir_t d;
+        rb_err_t err = {{0}};
+        ASSERT_EQ(sink_dir_open(&d, dir, &err), 0);
+        failing_t f = {{failing_put}, &d, fail_at};
+        ASSERT_EQ(bake_write(k, st, RAD_MAX_ITERATIONS, &oo, &f.base, &err), RB_EIO);
+        ASSERT(strstr(err.msg, "injected"));
+        ASSERT_EQ(err.code, RB_EIO);
+        sink_dir_abort(&d);
+        /* Only the earlier file: nothing staged is left, nothing replaced. */
+        ASSERT_EQ(fx_count_entries(dir), 1);
+        char *b = fx_slurp(fx_tmp_path("patches.csv"), NULL);
+        ASSERT(!strcmp(b, "an earlier bake's file\n"));
+        free(b);
+    }
+    /* A directory that cannot be written: the error names it. */
+    rb_err_t err = {{0}};
+    ASSERT(bake_write_dir(k, st, RAD_MAX_ITERATIONS, &oo, fx_tmp_path("missing/dir"), &err) < 0);
+    ASSERT(strstr(err.msg, "missing/dir"));
+    rad_state_free(st);
+    bake_free(k);
+}
+
+TEST(bake_job_errors_keep_code_and_name)
+{
+    /* No polygon survives: the scene phase fails with RB_EEMPTY, named. */
+    const char *flat = "v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n";
+    job_input_t in = {.scene = flat, .scene_len = strlen(flat), .scene_name = "flat.obj",
+                      .format = JOB_FORMAT_OBJ, .trace = TRACE_BSP, .threads = 1};
+    rb_err_t err = {{0}};
+    ASSERT(bake_open_job(&in, NULL, 0, &err) == NULL);
+    ASSERT_EQ(err.code, RB_EEMPTY);
+    ASSERT(!strncmp(err.msg, "flat.obj", 8));
+    /* A corrupt cached PVS fails the PVS phase, named after the scene. */
+    size_t len;
+    char *obj = fx_slurp(test_path(FX_CORNELL), &len);
+    in.scene = obj;
+    in.scene_len = len;
+    in.scene_name = "box.obj";
+    static const char junk[] = "RBPVjunkjunkjunkjunk";
+    ASSERT(bake_open_job(&in, junk, sizeof junk - 1, &err) == NULL);
+    ASSERT_EQ(err.code, RB_EPARSE);
+    ASSERT(!strncmp(err.msg, "box.obj: PVS", 12));
+    free(obj);
+}
