@@ -68,32 +68,30 @@ typedef struct cfg {
 
 typedef struct scene_def {
     const char *name;
-    scene_t *(*make)(const char *src);
+    scene_t *(*make)(const char *src, rb_err_t *err); /* NULL with err set on failure */
     int closed_form;    /* reference: rho/e of the furnace */
     double base;        /* patch sizes are this x the sweep's factors x the default */
 } scene_def_t;
 
-static scene_t *make_cornell(const char *src)
+static scene_t *make_cornell(const char *src, rb_err_t *err)
 {
     char path[4096];
     snprintf(path, sizeof path, "%s/scenes/cornell/CornellBox-Original.obj", src);
     scene_t *s = scene_new();
-    rb_err_t err = {{0}};
-    if (obj_load(s, path, &err) < 0) {
-        fprintf(stderr, "radbake-chart: %s\n", err.msg);
-        exit(1);
+    if (obj_load(s, path, err) < 0) {
+        scene_free(s);
+        return NULL;
     }
     return s;
 }
 
-static scene_t *make_level(const char *src)
+static scene_t *make_level(const char *src, rb_err_t *err)
 {
     scene_t *s = scene_new();
-    rb_err_t err = {{0}};
     genlevel_opts_t go = {.rooms_x = 4, .rooms_y = 3, .seed = 1};
-    if (genlevel_build(s, &go, &err) < 0) {
-        fprintf(stderr, "radbake-chart: %s\n", err.msg);
-        exit(1);
+    if (genlevel_build(s, &go, err) < 0) {
+        scene_free(s);
+        return NULL;
     }
     return s;
 }
@@ -101,7 +99,7 @@ static scene_t *make_level(const char *src)
 #define FURNACE_RHO 0.95
 #define FURNACE_E 1.0
 
-static scene_t *make_furnace(const char *src)
+static scene_t *make_furnace(const char *src, rb_err_t *err)
 {
     return chart_scene_furnace(FURNACE_RHO, FURNACE_E);
 }
@@ -145,10 +143,20 @@ static const char *method_name(const cfg_t *c, char *buf, size_t n)
     return buf;
 }
 
-static void die(const char *what, const rb_err_t *err)
+/* Put what in front of err's message (a failure code of a callee that
+ * filled err), so that main can print "radbake-chart: <what>: <why>".
+ * Returns code. */
+static int fail(rb_err_t *err, int code, const char *what)
 {
-    fprintf(stderr, "radbake-chart: %s: %s\n", what, err ? err->msg : strerror(errno));
-    exit(1);
+    char why[sizeof err->msg];
+    snprintf(why, sizeof why, "%s", err->msg);
+    return rb_err_set(err, code, "%s: %s", what, why);
+}
+
+/* The same for a failed call that set errno (fopen): RB_EIO. */
+static int fail_errno(rb_err_t *err, const char *what)
+{
+    return rb_err_set(err, RB_EIO, "%s: %s", what, strerror(errno));
 }
 
 /* ---- one run ------------------------------------------------------------------ */
@@ -216,13 +224,18 @@ typedef struct reference {
     bake_t *k;         /* what ps belongs to */
 } reference_t;
 
-static void run_one(chart_t *ch, int si, const cfg_t *c, const reference_t *ref, int record, int is_default)
+/* One run of c on scene si: its rows (and convergence curve when record).
+ * Returns 0, or the failure code with err set. */
+static int run_one(chart_t *ch, int si, const cfg_t *c, const reference_t *ref, int record, int is_default,
+                   rb_err_t *err)
 {
-    rb_err_t err = {{0}};
     chart_peak_reset();
-    bake_t *k = chart_bake_open(SCENES[si].make(ch->src), c->size * SCENES[si].base, c->pvs, c->be, &err);
+    scene_t *s = SCENES[si].make(ch->src, err);
+    if (!s)
+        return fail(err, err->code, SCENES[si].name);
+    bake_t *k = chart_bake_open(s, c->size * SCENES[si].base, c->pvs, c->be, err);
     if (!k)
-        die(SCENES[si].name, &err);
+        return fail(err, err->code, SCENES[si].name);
     vec3_t *rv = rb_malloc((size_t)RB_MAX(k->patches->n, 1) * sizeof *rv);
     if (ref->ps)
         chart_resample(k->patches, ref->ps, ref->L, rv);
@@ -249,28 +262,38 @@ static void run_one(chart_t *ch, int si, const cfg_t *c, const reference_t *ref,
     rad_state_free(st);
     free(rv);
     bake_free(k);
+    return 0;
 }
 
 /* ---- references ------------------------------------------------------------------ */
 
-static void ref_build(chart_t *ch, int si, reference_t *ref)
+static void ref_free(reference_t *ref);
+
+/* The reference of scene si into ref (from the cache under ch->out when it
+ * holds one, else solved and cached). Returns 0, or the failure code with
+ * err set and ref freed. A cache that cannot be read is not a failure: it
+ * is recomputed. */
+static int ref_build(chart_t *ch, int si, reference_t *ref, rb_err_t *err)
 {
     memset(ref, 0, sizeof *ref);
     if (SCENES[si].closed_form)
-        return;
+        return 0;
     double size = ch->quick ? 1.0 : 0.5, thr = ch->quick ? 1e-5 : 1e-6;
     int rays = ch->quick ? 8 : 16;
-    rb_err_t err = {{0}};
-    ref->k = chart_bake_open(SCENES[si].make(ch->src), size * SCENES[si].base, 1, trace_default_backend(), &err);
+    scene_t *s = SCENES[si].make(ch->src, err);
+    if (!s)
+        return fail(err, err->code, SCENES[si].name);
+    ref->k = chart_bake_open(s, size * SCENES[si].base, 1, trace_default_backend(), err);
     if (!ref->k)
-        die(SCENES[si].name, &err);
+        return fail(err, err->code, SCENES[si].name);
     ref->ps = ref->k->patches;
     ref->L = rb_malloc((size_t)RB_MAX(ref->ps->n, 1) * sizeof *ref->L);
     char path[4096];
     snprintf(path, sizeof path, "%s/ref/%s-s%g-r%d-t%g.bin", ch->out, SCENES[si].name, size, rays, thr);
-    if (chart_ref_load(path, ref->ps, ref->L, &err) == 0) {
+    rb_err_t lerr = {{0}};
+    if (chart_ref_load(path, ref->ps, ref->L, &lerr) == 0) {
         fprintf(stderr, "  %s: reference from %s (%d patches)\n", SCENES[si].name, path, ref->ps->n);
-        return;
+        return 0;
     }
     double t0 = rb_now();
     rad_opts_t o = rad_opts_default();
@@ -284,8 +307,12 @@ static void ref_build(chart_t *ch, int si, reference_t *ref)
             ref->ps->n, st->iteration, rad_residual(st), rb_now() - t0, why == RAD_CONVERGED ? "" : " (NOT converged)",
             path);
     rad_state_free(st);
-    if (chart_ref_save(path, ref->ps, ref->L, &err) < 0)
-        die("reference", &err);
+    int rc = chart_ref_save(path, ref->ps, ref->L, err);
+    if (rc < 0) {
+        ref_free(ref);
+        return fail(err, rc, "reference");
+    }
+    return 0;
 }
 
 static void ref_free(reference_t *ref)
@@ -293,14 +320,16 @@ static void ref_free(reference_t *ref)
     free(ref->L);
     if (ref->ps)
         bake_free(ref->k);
+    memset(ref, 0, sizeof *ref);
 }
 
 /* The Cornell box: the converged reference's face means against the path
- * tracer's, with its standard error. */
-static void cornell_pathtrace(chart_t *ch, const reference_t *ref)
+ * tracer's, with its standard error. Returns 0, or the failure code with
+ * err set. */
+static int cornell_pathtrace(chart_t *ch, const reference_t *ref, rb_err_t *err)
 {
     const scene_t *s = ref->k->scene;
-    rb_err_t err = {{0}};
+    int rc = 0;
     int *group = rb_malloc((size_t)s->npolys * sizeof *group);
     int ng = pt_groups_by_face(s, group);
     vec3_t *sum = rb_calloc((size_t)ng, sizeof *sum);
@@ -316,13 +345,17 @@ static void cornell_pathtrace(chart_t *ch, const reference_t *ref)
     o.seed = 11;
     pt_result_t *res = rb_calloc((size_t)ng, sizeof *res);
     double t0 = rb_now();
-    if (pt_estimate(s, ref->k->tracer, group, ng, &o, res, &err) < 0)
-        die("pathtrace", &err);
+    if ((rc = pt_estimate(s, ref->k->tracer, group, ng, &o, res, err)) < 0) {
+        fail(err, rc, "pathtrace");
+        goto out;
+    }
     char path[4096];
     snprintf(path, sizeof path, "%s/cornell-pathtrace.csv", ch->out);
     FILE *f = fopen(path, "w");
-    if (!f)
-        die(path, NULL);
+    if (!f) {
+        rc = fail_errno(err, path);
+        goto out;
+    }
     fprintf(f, "face,material,radiosity,pathtrace,se,diff_in_se,rel_diff\n");
     int within = 0, faces = 0;
     double worst = 0;
@@ -344,10 +377,12 @@ static void cornell_pathtrace(chart_t *ch, const reference_t *ref)
     fprintf(stderr, "  cornell: path tracer %d samples per face, %.1f s: %d of %d faces within 3 se of the reference "
                     "(worst %.1f se) -> %s\n",
             o.samples, rb_now() - t0, within, faces, worst, path);
+out:
     free(res);
     free(sum);
     free(area);
     free(group);
+    return rc;
 }
 
 /* ---- the sweep ------------------------------------------------------------------------ */
@@ -360,12 +395,17 @@ static cfg_t cfg_default(void)
     return c;
 }
 
-static void sweep_scene(chart_t *ch, int si)
+/* The reference and every run of scene si. Returns 0, or the failure code
+ * of the first step that failed (the runs after it are not made) with err
+ * set. */
+static int sweep_scene(chart_t *ch, int si, rb_err_t *err)
 {
     reference_t ref;
-    ref_build(ch, si, &ref);
-    if (!strcmp(SCENES[si].name, "cornell"))
-        cornell_pathtrace(ch, &ref);
+    int rc = ref_build(ch, si, &ref, err);
+    if (rc < 0)
+        return rc;
+    if (!strcmp(SCENES[si].name, "cornell") && (rc = cornell_pathtrace(ch, &ref, err)) < 0)
+        goto out;
     static const double sizes_full[] = {2, 1.4, 1, 0.7}, sizes_quick[] = {2, 1};
     static const int rays_full[] = {1, 4, 16}, rays_quick[] = {1, 4};
     const double *sizes = ch->quick ? sizes_quick : sizes_full;
@@ -385,12 +425,14 @@ static void sweep_scene(chart_t *ch, int si)
                     c.vis_rays = c.ff == RAD_FF_AREA ? rays[ri] : d.vis_rays;
                     c.size = sizes[zi];
                     int at_default = c.size == 1 && c.vis_rays == d.vis_rays;
-                    run_one(ch, si, &c, &ref, at_default, at_default && c.ff == d.ff && !os);
+                    if ((rc = run_one(ch, si, &c, &ref, at_default, at_default && c.ff == d.ff && !os, err)) < 0)
+                        goto out;
                 }
     /* One setting at a time, at the defaults. */
     cfg_t c = d;
     c.pvs = 0, c.vary = "no-pvs";
-    run_one(ch, si, &c, &ref, 0, 0);
+    if ((rc = run_one(ch, si, &c, &ref, 0, 0, err)) < 0)
+        goto out;
     for (int be = 0; be < 3; be++) {
         if ((trace_backend_t)be == d.be || !trace_available((trace_backend_t)be))
             continue;
@@ -398,11 +440,13 @@ static void sweep_scene(chart_t *ch, int si)
         if ((trace_backend_t)be == TRACE_BRUTE && (ch->quick || strcmp(SCENES[si].name, "cornell")))
             continue;
         c = d, c.be = (trace_backend_t)be, c.vary = trace_backend_name(c.be);
-        run_one(ch, si, &c, &ref, 0, 0);
+        if ((rc = run_one(ch, si, &c, &ref, 0, 0, err)) < 0)
+            goto out;
     }
     if (d.threads != 1) {
         c = d, c.threads = 1, c.vary = "threads-1";
-        run_one(ch, si, &c, &ref, 0, 0);
+        if ((rc = run_one(ch, si, &c, &ref, 0, 0, err)) < 0)
+            goto out;
     }
     static const int spl[] = {4, 1, 16};
     for (int k = 0; k < (ch->quick ? 1 : 3); k++) {
@@ -410,20 +454,25 @@ static void sweep_scene(chart_t *ch, int si)
         static char names[3][16];
         snprintf(names[k], sizeof names[k], "spl-%d", spl[k]);
         c.vary = names[k];
-        run_one(ch, si, &c, &ref, 0, 0);
+        if ((rc = run_one(ch, si, &c, &ref, 0, 0, err)) < 0)
+            goto out;
     }
+out:
     ref_free(&ref);
+    return rc;
 }
 
 /* ---- writing ---------------------------------------------------------------------------- */
 
-static void write_sweep(chart_t *ch)
+/* DIR/sweep.csv, DIR/front.csv and the summary on stdout. Returns 0, or
+ * RB_EIO with err set when a file cannot be opened. */
+static int write_sweep(chart_t *ch, rb_err_t *err)
 {
     char path[4096];
     snprintf(path, sizeof path, "%s/sweep.csv", ch->out);
     FILE *f = fopen(path, "w");
     if (!f)
-        die(path, NULL);
+        return fail_errno(err, path);
     fprintf(f, "scene,method,ff,overshoot,vis_rays,patch_factor,pvs,trace,threads,shooters_per_leaf,vary,threshold,"
                "time_s,setup_s,rays,patches,iterations,residual,rms,max,face_rms,face_max,balance,escaped,peak_mb,"
                "is_default,on_front\n");
@@ -465,8 +514,13 @@ static void write_sweep(chart_t *ch)
     /* The front, per scene by time, and the summary. */
     snprintf(path, sizeof path, "%s/front.csv", ch->out);
     f = fopen(path, "w");
-    if (!f)
-        die(path, NULL);
+    if (!f) {
+        int rc = fail_errno(err, path);
+        free(front);
+        free(t);
+        free(e);
+        return rc;
+    }
     fprintf(f, "scene,time_s,rms,method,vis_rays,patch_factor,threshold,vary\n");
     printf("%-8s %-10s %9s %9s  %s\n", "scene", "point", "time s", "RMS err", "settings");
     for (int si = 0; si < NSCENES; si++) {
@@ -519,6 +573,7 @@ static void write_sweep(chart_t *ch)
     free(front);
     free(t);
     free(e);
+    return 0;
 }
 
 static void usage(void)
@@ -544,6 +599,7 @@ int main(int argc, char **argv)
             if (rb_parse_int(argv[i], argv[i + 1], 0, 1024, &n, &err) != 0) {
                 fprintf(stderr, "radbake-chart: %s\n", err.msg);
                 usage();
+                return 2; /* n is unset */
             }
             ch.threads = (int)n;
             i++;
@@ -560,19 +616,32 @@ int main(int argc, char **argv)
     mkdir(ch.out, 0777);
     mkdir(path, 0777);
     snprintf(path, sizeof path, "%s/convergence.csv", ch.out);
+    rb_err_t err = {{0}};
     ch.conv = fopen(path, "w");
-    if (!ch.conv)
-        die(path, NULL);
+    if (!ch.conv) {
+        fail_errno(&err, path);
+        goto failed;
+    }
     fprintf(ch.conv, "scene,method,iteration,time_s,residual,rms,rays\n");
     double t0 = rb_now();
     for (int si = 0; si < NSCENES; si++) {
         if (ch.only && strcmp(ch.only, SCENES[si].name))
             continue;
-        sweep_scene(&ch, si);
+        if (sweep_scene(&ch, si, &err) < 0)
+            goto failed;
     }
     fclose(ch.conv);
-    write_sweep(&ch);
+    ch.conv = NULL;
+    if (write_sweep(&ch, &err) < 0)
+        goto failed;
     fprintf(stderr, "radbake-chart: %d rows in %.0f s -> %s/sweep.csv\n", ch.nrows, rb_now() - t0, ch.out);
     free(ch.rows);
     return 0;
+failed:
+    /* err's message already reads "<what>: <why>" (see fail) */
+    fprintf(stderr, "radbake-chart: %s\n", err.msg);
+    if (ch.conv)
+        fclose(ch.conv);
+    free(ch.rows);
+    return 1;
 }
