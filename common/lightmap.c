@@ -72,6 +72,9 @@ typedef struct lm_ctx {
     double delta;       /* lift off the plane and inset from edges */
     double eps;
     lm_count_t *counts; /* per polygon */
+    lightmap_shade_fn shade; /* NULL: texels hold the interpolated values */
+    void *shade_ud;
+    int extra;
 } lm_ctx_t;
 
 /* ---- geometry helpers --------------------------------------------------- */
@@ -234,6 +237,38 @@ static int lm__value(const lm_ctx_t *c, int P, vec3_t x, vec3_t *out, lm_count_t
 
 /* ---- texels of one chart ------------------------------------------------- */
 
+/* The texel centred at x (on chart P's plane), evaluated on polygon E at
+ * q, through the shade callback: its extra x extra footprint points, each
+ * moved onto E and nudged in from E's edges. */
+static vec3_t lm__shade(const lm_ctx_t *c, int P, int E, vec3_t x, vec3_t q, long texel, int thread, vec3_t val)
+{
+    vec3_t pts[LIGHTMAP_MAX_EXTRA * LIGHTMAP_MAX_EXTRA];
+    const atlas_poly_t *p = &c->polys[P], *e = &c->polys[E];
+    int k = c->extra, n = 0;
+    if (k <= 1) {
+        pts[n++] = lm__nudge(c, E, q);
+    } else {
+        for (int b = 0; b < k; b++)
+            for (int a = 0; a < k; a++) {
+                double du = ((a + 0.5) / k - 0.5) * c->lm->luxel, dv = ((b + 0.5) / k - 0.5) * c->lm->luxel;
+                vec3_t y = v3_add(x, v3_add(v3_scale(p->u, du), v3_scale(p->v, dv)));
+                y = v3_sub(y, v3_scale(e->n, plane_dist(c->s->polys[E].plane, y)));
+                int in;
+                pts[n++] = lm__nudge(c, E, lm__closest(c, E, y, &in));
+            }
+    }
+    lightmap_luxel_t lx = {
+        .poly = E,
+        .texel = texel,
+        .n = n,
+        .pts = pts,
+        .normal = e->n,
+        .leaf = lm__leaf(c, v3_add(pts[0], v3_scale(e->n, c->delta))),
+        .thread = thread,
+    };
+    return c->shade(c->shade_ud, &lx, val);
+}
+
 static void lm__put(lightmap_t *lm, int ax, int ay, vec3_t v)
 {
     float *px = image_at(lm->atlas, ax, ay);
@@ -285,7 +320,6 @@ static int lm__dilate(lightmap_t *lm, const lightmap_chart_t *ch, int *stage)
 
 static void lm__chart(void *ud, int P, int thread)
 {
-    (void)thread;
     lm_ctx_t *c = ud;
     lightmap_t *lm = c->lm;
     const lightmap_chart_t *ch = &lm->charts[P];
@@ -302,11 +336,12 @@ static void lm__chart(void *ud, int P, int thread)
                               v3_scale(p->n, p->d));
             int inside;
             vec3_t q = lm__closest(c, P, x, &inside), val = v3(0, 0, 0);
-            int ok;
+            int ok, E = P; /* the polygon the value is evaluated on, at q */
             if (inside) {
                 lm->kind[at] = LIGHTMAP_INSIDE;
                 cnt->inside++;
                 ok = lm__value(c, P, x, &val, cnt);
+                q = x;
             } else if (v3_dist(q, x) <= reach) {
                 lm->kind[at] = LIGHTMAP_EDGE;
                 cnt->edge++;
@@ -337,6 +372,10 @@ static void lm__chart(void *ud, int P, int thread)
                     vec3_t bq = v3_add(lm__nudge(c, best, bestq), v3_scale(c->polys[best].n, c->delta));
                     if (lm__visible(c, a, lm__leaf(c, a), bq, lm__leaf(c, bq), cnt))
                         ok = lm__value(c, best, bestq, &val, cnt);
+                    if (ok) {
+                        E = best;
+                        q = bestq;
+                    }
                 }
                 if (!ok)
                     ok = lm__value(c, P, q, &val, cnt);
@@ -346,6 +385,8 @@ static void lm__chart(void *ud, int P, int thread)
                 continue;
             }
             if (ok) {
+                if (c->shade)
+                    val = lm__shade(c, P, E, x, q, (long)at, thread, val);
                 lm__put(lm, ch->x + i, ch->y + j, val);
                 stage[j * ch->w + i] = 1;
             } else {
@@ -363,6 +404,8 @@ static void lm__chart(void *ud, int P, int thread)
                 wsum += a;
             }
         vec3_t m = wsum > 0 ? v3(acc[0] / wsum, acc[1] / wsum, acc[2] / wsum) : v3(0, 0, 0);
+        if (c->shade) /* once, at the polygon's centroid */
+            m = lm__shade(c, P, P, p->c, p->c, (long)ch->y * lm->w + ch->x, thread, m);
         for (int j = 0; j < ch->h; j++)
             for (int i = 0; i < ch->w; i++)
                 if (!stage[j * ch->w + i])
@@ -672,6 +715,17 @@ lightmap_t *lightmap_build_opts(const scene_t *s, const bsp_t *b, const patch_se
     c.tr = tr;
     c.lm = lm;
     c.counts = rb_calloc((size_t)n, sizeof *c.counts);
+    if (o.extra < 0 || o.extra > LIGHTMAP_MAX_EXTRA) {
+        rb_err_set(err, RB_EINVAL, "lightmap: extra samples must be 1..%d a side (got %d)", LIGHTMAP_MAX_EXTRA,
+                   o.extra);
+        trace_free(own);
+        lightmap_free(lm);
+        lm__ctx_free(&c);
+        return NULL;
+    }
+    c.shade = o.shade;
+    c.shade_ud = o.shade_ud;
+    c.extra = o.extra > 0 ? o.extra : 1;
     threads_run(n, o.threads, lm__chart, &c);
 
     /* UVs of the vertices. */

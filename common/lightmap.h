@@ -75,11 +75,43 @@ enum {
     LIGHTMAP_FILL = 3
 };
 
+#define LIGHTMAP_MAX_EXTRA 8     /* supersamples a side per texel, at most */
+
+/* One lit texel as a shade callback sees it (lightmap_opts_t.shade): the
+ * points where the texel samples its surface, n = extra x extra of them on
+ * a regular grid over the texel's footprint, each moved onto the polygon
+ * the texel is evaluated on (the texel's own, or for an EDGE texel the
+ * neighbour of its surface that holds the point) and nudged in from its
+ * edges, so that no sample lies off the face, in solid space, or behind a
+ * wall standing on an edge. */
+typedef struct lightmap_luxel {
+    int poly;            /* the polygon the points lie on */
+    long texel;          /* atlas texel index (y * w + x): a key for the caller's samples */
+    int n;               /* points, 1..LIGHTMAP_MAX_EXTRA^2 */
+    const vec3_t *pts;   /* on poly */
+    vec3_t normal;       /* poly's plane normal */
+    int leaf;            /* BSP leaf of pts[0] lifted off the face (-1 without a tree) */
+    int thread;          /* the calling thread, 0..threads-1 (threads_count) */
+} lightmap_luxel_t;
+
+/* What a texel holds: given the value interpolated from the patches at the
+ * luxel (the kernel average below of the per-patch values passed to
+ * lightmap_build), the texel's final value. Called from several threads at
+ * once; must be a pure function of its arguments for the atlas to be the
+ * same for any thread count. */
+typedef vec3_t (*lightmap_shade_fn)(void *ud, const lightmap_luxel_t *x, vec3_t interpolated);
+
 typedef struct lightmap_opts {
     int border;   /* texels around each chart, 1..4 (0: default 1) */
     int max_size; /* atlas side limit (0: LIGHTMAP_MAX_SIZE) */
     int pow2;     /* round the atlas sides up to powers of two */
     int threads;  /* 0: all cores; the result does not depend on it */
+    /* Optional: the INSIDE and EDGE texels' values pass through shade
+     * (FILL texels are then dilated from the shaded ones), sampled at
+     * extra x extra points (0: 1). */
+    lightmap_shade_fn shade;
+    void *shade_ud;
+    int extra;
 } lightmap_opts_t;
 
 typedef struct lightmap_chart {
