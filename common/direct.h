@@ -55,6 +55,10 @@
 
 #define DIRECT_MIN_SAMPLES 4    /* emitter samples at the least per point and emitter patch */
 #define DIRECT_MAX_SAMPLES 64   /* and at the most */
+/* The lift of a shadow ray's start off its face, in units of the tree's
+ * plane epsilon (b->eps): a caller that finds direct_point_t.leaf itself
+ * should lift by as much (or at least land in the same cell). */
+#define DIRECT_LIFT 16
 
 typedef struct direct direct_t;
 typedef struct direct_scratch direct_scratch_t;
@@ -76,8 +80,9 @@ typedef struct direct_point {
     int leaf;
 } direct_point_t;
 
-/* Everything is borrowed and must outlive the result; pvs may be NULL
- * (every leaf sees every leaf). Returns NULL with err set on bad input. */
+/* Everything is borrowed and must outlive the result (o is copied); pvs
+ * may be NULL (every leaf sees every leaf). Returns NULL with err set on
+ * bad input (a NULL argument other than pvs, leaf counts that differ). */
 direct_t *direct_new(const scene_t *s, const bsp_t *b, const pvs_t *pvs, const patch_set_t *ps,
                      const tracer_t *t, const direct_opts_t *o, rb_err_t *err);
 void direct_free(direct_t *d);
@@ -96,7 +101,7 @@ vec3_t direct_at(const direct_t *d, direct_scratch_t *sc, const direct_point_t *
                  uint64_t *rays);
 
 /* The same, averaged over k stratified points of patch i (ff_sample_polygon
- * on its polygon, keyed by key): the direct part of what the solver's patch
+ * on its polygon, keyed by key; k < 1 or i out of range: zero): the direct part of what the solver's patch
  * received, estimated the way luxels estimate theirs, so that the bounced
  * part (patch minus direct) cancels the estimator's own error on average. */
 vec3_t direct_patch(const direct_t *d, direct_scratch_t *sc, int i, int k, uint64_t key, uint64_t *rays);

@@ -1,0 +1,379 @@
+/*
+ * direct.c - direct light at a surface point (direct.h has the contract).
+ *
+ * The model is rad.c's, term by term, so that a face's luxels and its
+ * patches agree on average:
+ *   - a point or spot light is considered where rad__shoot_light would
+ *     deliver to a patch there: the light's leaf sees the point's leaf
+ *     (rad__ranges: a solid light leaf sees nothing when there is a PVS,
+ *     a leaf always sees itself, no PVS or no_pvs sees everything), the
+ *     light is in front of the polygon's plane by more than eps, and its
+ *     intensity is not zero (rad_select never shoots such a light);
+ *   - a sun reaches every non-sky polygon facing it through a sky polygon
+ *     (rad__shoot_sun);
+ *   - an emitter patch (Ke > 0) is rad__shoot_patch's shooter: the point
+ *     must be in front of it by more than eps, its leaf must see the
+ *     point's, and two points of one leaf see each other whole (V = 1, no
+ *     ray: rad__receive's rule), else V is rad__weighted_fraction's.
+ *
+ * Lift: shadow rays start DIRECT_LIFT x eps off the face along the
+ * polygon's plane normal: beyond the tracer's end-point cut-off (eps) and
+ * the tree's plane epsilon, so the point is unambiguously in the cell in
+ * front of its face, and far below any feature a level models.
+ *
+ * Emitter samples: k = clamp(ceil(DIRECT_MAX_SAMPLES sqrt(omega / 2 pi)),
+ * DIRECT_MIN_SAMPLES, DIRECT_MAX_SAMPLES), omega the emitter's solid angle
+ * from x. sqrt(omega) is the emitter's angular size, which is what sets a
+ * penumbra's width seen from x, and a stratified set of k points has
+ * sqrt(k) strata across it: an emitter filling the hemisphere gets the
+ * maximum, one of 1/64 of it 8, a small far one the minimum.
+ *
+ * PVS: the point's leaf's row is decompressed once into the scratch (kept
+ * while consecutive points share a leaf) and the source's bit looked up
+ * in it. The PVS is symmetric (pvs.h) and solid rows are empty, so that is
+ * rad's row(source)[point]; a solid source leaf is refused explicitly.
+ *
+ * Workload per point: one shadow ray per light that passes the PVS and is
+ * not in the point's leaf; one first-hit ray per sun facing the point; k
+ * rays per emitter patch in another visible leaf that the point faces.
+ * Emitters are scanned linearly (a few dozen operations each before the
+ * form factor), which is fine for scenes whose emitters are a few hundred
+ * patches; a per-leaf index would be the next step beyond that.
+ */
+#include "direct.h"
+
+#include "ffkernel.h"
+#include "formfactor.h"
+#include "rng.h"
+
+#include <assert.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define DIRECT__PURPOSE_EMIT 0x656d6974u  /* emitter samples of one point */
+#define DIRECT__PURPOSE_PATCH 0x70617463u /* direct_patch: its points, and their key */
+
+struct direct {
+    const scene_t *s;
+    const bsp_t *b;
+    const pvs_t *pvs;
+    const patch_set_t *ps;
+    const tracer_t *t;
+    direct_opts_t o;
+    double eps, lift, far;
+    int *light;      /* scene light indices considered, ascending */
+    int *light_leaf; /* their leaves (bsp_point_leaf of the position), -1 for a sun */
+    int nlights;
+    int *emit;       /* emitting patch indices, ascending (so grouped by leaf) */
+    int nemit;
+};
+
+struct direct_scratch {
+    uint8_t *row;    /* the PVS row of row_leaf */
+    int row_leaf;    /* -1: none held */
+    vec3_t samples[DIRECT_MAX_SAMPLES];
+    uint8_t out[DIRECT_MAX_SAMPLES];
+    direct_point_t *pts; /* direct_patch's points */
+    vec3_t *pos;
+    int cap;
+};
+
+/* ---- lifecycle ------------------------------------------------------------------ */
+
+static int direct__nonzero(vec3_t v)
+{
+    return v.x != 0 || v.y != 0 || v.z != 0;
+}
+
+static int direct__emits(vec3_t ke)
+{
+    return ke.x > 0 || ke.y > 0 || ke.z > 0;
+}
+
+direct_t *direct_new(const scene_t *s, const bsp_t *b, const pvs_t *pvs, const patch_set_t *ps,
+                     const tracer_t *t, const direct_opts_t *o, rb_err_t *err)
+{
+    if (!s || !b || !ps || !t || !o) {
+        rb_err_set(err, RB_EINVAL, "direct: scene, tree, patches, tracer and options are required");
+        return NULL;
+    }
+    if (ps->nleaves != b->nleaves || (pvs && pvs->nleaves != b->nleaves)) {
+        rb_err_set(err, RB_EINVAL, "direct: patches (%d leaves) or pvs (%d leaves) do not match the tree (%d)",
+                   ps->nleaves, pvs ? pvs->nleaves : -1, b->nleaves);
+        return NULL;
+    }
+    direct_t *d = rb_calloc(1, sizeof *d);
+    d->s = s;
+    d->b = b;
+    d->pvs = pvs;
+    d->ps = ps;
+    d->t = t;
+    d->o = *o;
+    d->eps = b->eps;
+    d->lift = DIRECT_LIFT * b->eps;
+    d->far = 4 * v3_dist(s->mins, s->maxs) + 1; /* rad__shoot_sun's */
+    d->light = rb_malloc((size_t)RB_MAX(s->nlights, 1) * sizeof *d->light);
+    d->light_leaf = rb_malloc((size_t)RB_MAX(s->nlights, 1) * sizeof *d->light_leaf);
+    for (int l = 0; l < s->nlights; l++) {
+        const scene_light_t *L = &s->lights[l];
+        /* rad_select shoots no light of zero intensity (for a sun, its
+         * bookkeeping flux), so neither does the direct part. */
+        if (!direct__nonzero(L->intensity))
+            continue;
+        if (L->falloff == SCENE_LIGHT_SUN && !direct__nonzero(L->sun_e))
+            continue;
+        d->light[d->nlights] = l;
+        d->light_leaf[d->nlights] = L->falloff == SCENE_LIGHT_SUN ? -1 : bsp_point_leaf(b, L->pos);
+        d->nlights++;
+    }
+    d->emit = rb_malloc((size_t)RB_MAX(ps->n, 1) * sizeof *d->emit);
+    if (!o->no_emitters)
+        for (int i = 0; i < ps->n; i++)
+            if (direct__emits(s->mats[s->polys[ps->p[i].poly].material].ke))
+                d->emit[d->nemit++] = i;
+    return d;
+}
+
+void direct_free(direct_t *d)
+{
+    if (!d)
+        return;
+    free(d->light);
+    free(d->light_leaf);
+    free(d->emit);
+    free(d);
+}
+
+direct_scratch_t *direct_scratch_new(const direct_t *d)
+{
+    direct_scratch_t *sc = rb_calloc(1, sizeof *sc);
+    sc->row = d->pvs ? rb_calloc((size_t)RB_MAX(d->pvs->row_bytes, 1), 1) : NULL;
+    sc->row_leaf = -1;
+    return sc;
+}
+
+void direct_scratch_free(direct_scratch_t *sc)
+{
+    if (!sc)
+        return;
+    free(sc->row);
+    free(sc->pts);
+    free(sc->pos);
+    free(sc);
+}
+
+int direct_lights(const direct_t *d)
+{
+    return d->nlights;
+}
+
+int direct_emitters(const direct_t *d)
+{
+    return d->nemit;
+}
+
+/* ---- visibility ----------------------------------------------------------------- */
+
+/* Does a source in leaf src reach a point in leaf leaf? rad__ranges' rule
+ * (see the file comment), with the point's row held in sc. */
+static int direct__sees(const direct_t *d, direct_scratch_t *sc, int src, int leaf)
+{
+    if (src < 0 || src >= d->b->nleaves)
+        return 0;
+    if (!d->pvs)
+        return 1;
+    if (d->b->leaves[src].solid)
+        return 0; /* sees nothing, even under no_pvs (rad__ranges) */
+    if (d->o.no_pvs || src == leaf)
+        return 1;
+    if (leaf < 0 || leaf >= d->b->nleaves)
+        return 0;
+    if (sc->row_leaf != leaf) {
+        pvs_row(d->pvs, leaf, sc->row);
+        sc->row_leaf = leaf;
+    }
+    return (sc->row[src >> 3] >> (src & 7)) & 1;
+}
+
+/* Solid angle of the convex polygon p[0..n) seen from x (Van Oosterom and
+ * Strackee's triangle formula over the fan from p[0], as rad.c has it). */
+static double direct__solid_angle(vec3_t x, const vec3_t *p, int n)
+{
+    vec3_t a = v3_sub(p[0], x);
+    double la = v3_len(a), sum = 0;
+    for (int i = 1; i + 1 < n; i++) {
+        vec3_t b = v3_sub(p[i], x), c = v3_sub(p[i + 1], x);
+        double lb = v3_len(b), lc = v3_len(c);
+        double num = v3_dot(a, v3_cross(b, c));
+        double den = la * lb * lc + v3_dot(a, b) * lc + v3_dot(a, c) * lb + v3_dot(b, c) * la;
+        sum += 2 * atan2(num, den);
+    }
+    return fabs(sum);
+}
+
+/* Emitter samples for a point seeing solid angle omega of it. */
+static int direct__samples(double omega)
+{
+    double k = ceil(DIRECT_MAX_SAMPLES * sqrt(fmax(0, omega) / (2 * M_PI)));
+    if (!(k >= DIRECT_MIN_SAMPLES)) /* also NaN */
+        return DIRECT_MIN_SAMPLES;
+    return k > DIRECT_MAX_SAMPLES ? DIRECT_MAX_SAMPLES : (int)k;
+}
+
+/* ---- one point ------------------------------------------------------------------ */
+
+/* What the lights deliver to point p (lifted to o, in leaf leaf). */
+static vec3_t direct__lights(const direct_t *d, direct_scratch_t *sc, const direct_point_t *p, vec3_t o, int leaf,
+                             uint64_t *rays)
+{
+    const scene_t *s = d->s;
+    plane_t pl = s->polys[p->poly].plane;
+    int sky = s->mats[s->polys[p->poly].material].sky;
+    vec3_t q = v3(0, 0, 0);
+    for (int j = 0; j < d->nlights; j++) {
+        const scene_light_t *L = &s->lights[d->light[j]];
+        if (L->falloff == SCENE_LIGHT_SUN) {
+            /* Sky polygons are where the sun comes in, not receivers; the
+             * face must turn to the sun (rad__shoot_sun's cut-off) and the
+             * shading normal gives the cosine. */
+            vec3_t back = v3_neg(L->spot_dir);
+            double c = v3_dot(p->n, back);
+            if (sky || v3_dot(pl.n, back) <= 1e-9 || c <= 0)
+                continue;
+            trace_hit_t hit;
+            int h = trace_first_hit(d->t, o, v3_add(o, v3_scale(back, d->far)), &hit);
+            (*rays)++;
+            if (h && s->mats[s->polys[hit.poly].material].sky)
+                q = v3_add(q, v3_scale(L->sun_e, c / M_PI));
+            continue;
+        }
+        int ll = d->light_leaf[j];
+        /* Light behind (or on) the face's plane: none through the face. */
+        if (plane_dist(pl, L->pos) <= d->eps || !direct__sees(d, sc, ll, leaf))
+            continue;
+        vec3_t v = v3_sub(L->pos, p->x);
+        double d2 = v3_dot(v, v), cr = v3_dot(p->n, v);
+        if (!(cr > 0) || !(d2 > 0))
+            continue;
+        double ls = scene_light_scale(L, p->x);
+        if (!(ls > 0))
+            continue;
+        if (ll != leaf) {
+            /* Another cell: one ray. In the point's own (convex, empty)
+             * cell nothing lies between. */
+            (*rays)++;
+            if (trace_occluded(d->t, o, L->pos))
+                continue;
+        }
+        q = v3_add(q, v3_scale(L->intensity, cr / (d2 * sqrt(d2)) * ls / M_PI));
+    }
+    return q;
+}
+
+/* What the emitter patches deliver to point p (lifted to o, in leaf
+ * leaf); sample positions keyed by key. */
+static vec3_t direct__emitters(const direct_t *d, direct_scratch_t *sc, const direct_point_t *p, vec3_t o,
+                               int leaf, uint64_t key, uint64_t *rays)
+{
+    const scene_t *s = d->s;
+    const patch_set_t *ps = d->ps;
+    plane_t pl = s->polys[p->poly].plane;
+    vec3_t q = v3(0, 0, 0);
+    for (int j = 0; j < d->nemit; j++) {
+        int e = d->emit[j];
+        const patch_t *P = &ps->p[e];
+        const vec3_t *pts = &ps->pts[P->first];
+        if (P->poly == p->poly || !direct__sees(d, sc, P->leaf, leaf))
+            continue;
+        /* The point in front of the emitter (rad__shoot_patch's test on a
+         * receiver centre), and the emitter not wholly behind the point's
+         * face (no light through it, whatever the shading normal says). */
+        if (v3_dot(P->n, v3_sub(p->x, P->c)) <= d->eps)
+            continue;
+        int front = 0;
+        for (int k = 0; k < P->npts && !front; k++)
+            front = plane_dist(pl, pts[k]) > d->eps;
+        if (!front)
+            continue;
+        double f = ffkernel_area(p->x, p->n, pts, P->npts);
+        if (!(f > 0))
+            continue;
+        double vis = 1;
+        if (P->leaf != leaf) {
+            int K = direct__samples(direct__solid_angle(p->x, pts, P->npts));
+            ff_sample_polygon(pts, P->npts, K, rng_hash(key, (uint64_t)e, 0, 0, DIRECT__PURPOSE_EMIT),
+                              sc->samples);
+            trace_occluded_many(d->t, o, sc->samples, K, sc->out);
+            *rays += (uint64_t)K;
+            /* rad__weighted_fraction: each clear sample weighed by the
+             * kernel cos_r cos_e / d^2, the unweighted fraction if every
+             * weight is 0. */
+            double all = 0, seen = 0;
+            int cnt = 0;
+            for (int k = 0; k < K; k++) {
+                vec3_t v = v3_sub(sc->samples[k], p->x);
+                double d2 = v3_dot(v, v), cr = v3_dot(p->n, v), ce = -v3_dot(P->n, v);
+                double w = cr > 0 && ce > 0 && d2 > 0 ? cr * ce / (d2 * d2) : 0;
+                all += w;
+                if (!sc->out[k]) {
+                    seen += w;
+                    cnt++;
+                }
+            }
+            if (!cnt)
+                continue;
+            if (cnt < K)
+                vis = all > 0 ? seen / all : (double)cnt / K;
+        }
+        q = v3_add(q, v3_scale(s->mats[s->polys[P->poly].material].ke, f * vis));
+    }
+    return q;
+}
+
+vec3_t direct_at(const direct_t *d, direct_scratch_t *sc, const direct_point_t *pts, int n, uint64_t key,
+                 uint64_t *rays)
+{
+    uint64_t nr = 0;
+    vec3_t sum = v3(0, 0, 0);
+    if (n < 1)
+        return sum;
+    for (int i = 0; i < n; i++) {
+        const direct_point_t *p = &pts[i];
+        assert(p->poly >= 0 && p->poly < d->s->npolys);
+        vec3_t o = v3_add(p->x, v3_scale(d->s->polys[p->poly].plane.n, d->lift));
+        int leaf = p->leaf >= 0 ? p->leaf : bsp_point_leaf(d->b, o);
+        /* Sample i's own stream: supersamples of one luxel are independent. */
+        uint64_t k = rng_hash(d->o.seed, key, (uint64_t)i, 0, 0);
+        vec3_t q = direct__lights(d, sc, p, o, leaf, &nr);
+        if (d->nemit)
+            q = v3_add(q, direct__emitters(d, sc, p, o, leaf, k, &nr));
+        sum = v3_add(sum, q);
+    }
+    if (rays)
+        *rays += nr;
+    return v3_scale(sum, 1.0 / n);
+}
+
+vec3_t direct_patch(const direct_t *d, direct_scratch_t *sc, int i, int k, uint64_t key, uint64_t *rays)
+{
+    if (i < 0 || i >= d->ps->n || k < 1)
+        return v3(0, 0, 0);
+    const patch_t *P = &d->ps->p[i];
+    if (k > sc->cap) {
+        sc->pts = rb_realloc(sc->pts, (size_t)k * sizeof *sc->pts);
+        sc->pos = rb_realloc(sc->pos, (size_t)k * sizeof *sc->pos);
+        sc->cap = k;
+    }
+    int rc = ff_sample_polygon(&d->ps->pts[P->first], P->npts, k,
+                               rng_hash(d->o.seed, key, (uint64_t)i, 0, DIRECT__PURPOSE_PATCH), sc->pos);
+    assert(rc == k);
+    (void)rc;
+    for (int j = 0; j < k; j++) {
+        sc->pts[j].x = sc->pos[j];
+        sc->pts[j].n = P->n;
+        sc->pts[j].poly = P->poly;
+        sc->pts[j].leaf = P->leaf;
+    }
+    return direct_at(d, sc, sc->pts, k, rng_hash(d->o.seed, key, (uint64_t)i, 1, DIRECT__PURPOSE_PATCH), rays);
+}
