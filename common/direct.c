@@ -21,12 +21,14 @@
  * the tree's plane epsilon, so the point is unambiguously in the cell in
  * front of its face, and far below any feature a level models.
  *
- * Emitter samples: k = clamp(ceil(DIRECT_MAX_SAMPLES sqrt(omega / 2 pi)),
- * DIRECT_MIN_SAMPLES, DIRECT_MAX_SAMPLES), omega the emitter's solid angle
- * from x. sqrt(omega) is the emitter's angular size, which is what sets a
- * penumbra's width seen from x, and a stratified set of k points has
- * sqrt(k) strata across it: an emitter filling the hemisphere gets the
- * maximum, one of 1/64 of it 8, a small far one the minimum.
+ * Emitter samples: k = clamp(ceil(DIRECT__DENSITY omega), DIRECT_MIN_SAMPLES,
+ * DIRECT_MAX_SAMPLES), omega the emitter patch's solid angle from x: a
+ * fixed density of samples on the sphere of directions (16 x
+ * DIRECT_MAX_SAMPLES per hemisphere, ~163 per sr), so a shadow is as
+ * smooth whichever way the emitter was cut into patches and the rays per
+ * point follow the emitters' total solid angle, not their patch count
+ * (above the minimum). A patch of 1/16 of the hemisphere or more gets the
+ * maximum; far ones the minimum.
  *
  * PVS: the point's leaf's row is decompressed once into the scratch (kept
  * while consecutive points share a leaf) and the source's bit looked up
@@ -53,6 +55,7 @@
 
 #define DIRECT__PURPOSE_EMIT 0x656d6974u  /* emitter samples of one point */
 #define DIRECT__PURPOSE_PATCH 0x70617463u /* direct_patch: its points, and their key */
+#define DIRECT__DENSITY (16 * DIRECT_MAX_SAMPLES / (2 * M_PI)) /* emitter samples per sr */
 
 struct direct {
     const scene_t *s;
@@ -215,7 +218,7 @@ static double direct__solid_angle(vec3_t x, const vec3_t *p, int n)
 /* Emitter samples for a point seeing solid angle omega of it. */
 static int direct__samples(double omega)
 {
-    double k = ceil(DIRECT_MAX_SAMPLES * sqrt(fmax(0, omega) / (2 * M_PI)));
+    double k = ceil(DIRECT__DENSITY * omega);
     if (!(k >= DIRECT_MIN_SAMPLES)) /* also NaN */
         return DIRECT_MIN_SAMPLES;
     return k > DIRECT_MAX_SAMPLES ? DIRECT_MAX_SAMPLES : (int)k;
