@@ -101,9 +101,10 @@ vec3_t direct_at(const direct_t *d, direct_scratch_t *sc, const direct_point_t *
                  uint64_t *rays);
 
 /* The same, averaged over k stratified points of patch i (ff_sample_polygon
- * on its polygon, keyed by key; k < 1 or i out of range: zero): the direct part of what the solver's patch
- * received, estimated the way luxels estimate theirs, so that the bounced
- * part (patch minus direct) cancels the estimator's own error on average. */
+ * on its polygon, keyed by key; k < 1 or i out of range: zero): the direct
+ * part of what the solver's patch received, estimated the way luxels
+ * estimate theirs, so that the bounced part (patch minus direct) cancels
+ * the estimator's own error on average. */
 vec3_t direct_patch(const direct_t *d, direct_scratch_t *sc, int i, int k, uint64_t key, uint64_t *rays);
 
 /* Number of lights and emitter patches considered (for reports). */
