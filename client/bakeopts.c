@@ -5,6 +5,7 @@
 #include "bakeopts.h"
 #include "cli.h"
 #include "fs.h"
+#include "lightmap.h"
 
 #include <errno.h>
 #include <getopt.h>
@@ -48,6 +49,9 @@ void bakeopts_usage(int cmd, FILE *f)
             "  --seed N                 random seed of the visibility rays (default 1)\n"
             "  --trace bsp|embree       ray tracer (default: embree when built in)\n"
             "  --luxel-size S           lightmap texel size in world units (default: from the patch size)\n"
+            "  --lighting luxel|patch   luxel: direct light per luxel, the bounce from the patches (default);\n"
+            "                           patch: every luxel interpolated from the patches\n"
+            "  --extra N                N x N direct-light samples per luxel, 1..8 (default 1)\n"
             "  --exposure STOPS         exposure of lightmap.png and preview.png (default 0)\n"
             "  --camera X,Y,Z,TX,TY,TZ,FOV  preview camera (default: framed on the bounds)\n"
             "  --size WxH               preview size (default 800x600)\n"
@@ -58,7 +62,7 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
 {
     enum { O_LIGHT = 256, O_PATCH, O_FF, O_VIS, O_THR, O_MAXIT, O_SPL, O_NOPVS, O_THREADS, O_SEED,
            O_TRACE, O_LUXEL, O_EXPO, O_CAM, O_SIZE, O_QUIET, O_HELP, O_MAT, O_ENT, O_LEAK, O_WORKERS,
-           O_WAIT, O_JSON, O_SERVER, O_TOKEN };
+           O_WAIT, O_JSON, O_SERVER, O_TOKEN, O_LIGHTING, O_EXTRA };
     static const struct option opts[] = {
         {"light", required_argument, NULL, O_LIGHT},
         {"patch-size", required_argument, NULL, O_PATCH},
@@ -72,6 +76,8 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
         {"seed", required_argument, NULL, O_SEED},
         {"trace", required_argument, NULL, O_TRACE},
         {"luxel-size", required_argument, NULL, O_LUXEL},
+        {"lighting", required_argument, NULL, O_LIGHTING},
+        {"extra", required_argument, NULL, O_EXTRA},
         {"exposure", required_argument, NULL, O_EXPO},
         {"camera", required_argument, NULL, O_CAM},
         {"size", required_argument, NULL, O_SIZE},
@@ -176,6 +182,21 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
         case O_LUXEL:
             if (cli_parse_double("--luxel-size", optarg, 1e-9, 1e12, &o->luxel_size) != 0)
                 return -1;
+            break;
+        case O_LIGHTING:
+            if (!strcmp(optarg, "luxel")) {
+                o->lighting = BAKE_LIGHTING_LUXEL;
+            } else if (!strcmp(optarg, "patch")) {
+                o->lighting = BAKE_LIGHTING_PATCH;
+            } else {
+                fprintf(stderr, "radbake: --lighting '%s': want luxel or patch\n", optarg);
+                return -1;
+            }
+            break;
+        case O_EXTRA:
+            if (cli_parse_int("--extra", optarg, 1, LIGHTMAP_MAX_EXTRA, &v) != 0)
+                return -1;
+            o->extra = v;
             break;
         case O_EXPO:
             if (cli_parse_double("--exposure", optarg, -64, 64, &o->exposure) != 0)
@@ -428,6 +449,8 @@ void bakeopts_submit_msg(const bakeopts_t *o, const bakeopts_file_t *f, scene_li
     p->allow_leak = o->allow_leak;
     p->trace = o->has_trace ? wire_trace_code(o->trace) : 0;
     p->exposure = o->exposure;
+    p->lighting = (int)o->lighting;
+    p->extra = o->extra;
     p->has_camera = o->has_camera;
     if (o->has_camera) {
         double c[7] = {o->camera.pos.x,    o->camera.pos.y,    o->camera.pos.z, o->camera.target.x,

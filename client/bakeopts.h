@@ -9,6 +9,7 @@
 
 #include <stdio.h>
 
+#include "bake.h"
 #include "job.h"
 #include "preview.h"
 #include "rad.h"
@@ -25,6 +26,8 @@ typedef struct bakeopts {
     double patch_size;        /* 0: default */
     double luxel_size;        /* 0: default */
     double exposure;
+    bake_lighting_t lighting; /* --lighting */
+    int extra;                /* --extra N; 0: 1 */
     int width, height;        /* preview; 0: default */
     preview_camera_t camera;
     int has_camera;

@@ -124,8 +124,16 @@ int bake_solve(bake_t *b, rad_state_t *st, const rad_opts_t *o, rad_progress_fn 
 
 /* ---- write ------------------------------------------------------------------------ */
 
+/* How the lightmap is lit from the solution. */
+typedef enum bake_lighting {
+    BAKE_LIGHTING_LUXEL = 0, /* direct light per luxel, the bounce from the patches (luxel.h) */
+    BAKE_LIGHTING_PATCH = 1  /* every luxel interpolated from the patches (lightmap.h) */
+} bake_lighting_t;
+
 typedef struct bake_out_opts {
     const char *scene_label; /* what report.json names as the scene */
+    bake_lighting_t lighting;
+    int extra;               /* luxel supersamples a side (0: 1) */
     double exposure;
     int width, height;       /* preview; 0: default */
     preview_camera_t camera;

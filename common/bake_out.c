@@ -15,6 +15,7 @@
 #include "image.h"
 #include "json.h"
 #include "lightmap.h"
+#include "luxel.h"
 #include "threads.h"
 
 #include <errno.h>
@@ -82,7 +83,7 @@ typedef struct bake__times {
 } bake__times_t;
 
 static void bake__report(const bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t *o,
-                         const lightmap_t *lm, const bake__times_t *t, FILE *f)
+                         const lightmap_t *lm, const luxel_stats_t *ls, const bake__times_t *t, FILE *f)
 {
     const scene_t *s = j->scene;
     rad_opts_t ro = o->rad ? *o->rad : rad_opts_default();
@@ -124,6 +125,19 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
     json_num(&js, "residual", rad_residual(st));
     json_int(&js, "rays", (long long)st->rays);
     json_close(&js);
+    json_obj(&js, "lighting");
+    json_str(&js, "method", o->lighting == BAKE_LIGHTING_PATCH ? "patch" : "luxel");
+    if (o->lighting != BAKE_LIGHTING_PATCH) {
+        json_int(&js, "extra", o->extra > 0 ? o->extra : 1);
+        json_int(&js, "luxels", ls->luxels);
+        json_int(&js, "samples", ls->samples);
+        json_int(&js, "rays", (long long)ls->rays);
+        json_int(&js, "faces", ls->faces);
+        json_num(&js, "face_mean_rms", ls->face_rms);
+        json_num(&js, "face_mean_max", ls->face_max);
+        json_int(&js, "face_mean_worst", ls->face_worst);
+    }
+    json_close(&js);
     json_obj(&js, "energy");
     json_vec(&js, "emitted", st->emitted);
     json_vec(&js, "absorbed", st->absorbed);
@@ -144,6 +158,10 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
     json_num(&js, "patches", j->t.patches);
     json_num(&js, "solve", o->solve_s);
     json_num(&js, "lightmap", t->lightmap);
+    if (o->lighting != BAKE_LIGHTING_PATCH) {
+        json_num(&js, "bounce", ls->bounce_s);
+        json_num(&js, "luxels", ls->luxel_s);
+    }
     json_num(&js, "outputs", t->outputs);
     json_num(&js, "total", t->total);
     json_close(&js);
@@ -183,15 +201,28 @@ static int bake__preview(const bake_t *j, const lightmap_t *lm, const bake_out_o
     return rc;
 }
 
-static lightmap_t *bake__lightmap(const bake_t *j, const rad_state_t *st, rb_err_t *err)
+/* The luxel phase: the atlas lit from state st as o asks (luxel.h or
+ * lightmap.h); *ls (if not NULL) gets the luxel figures, zero for patch
+ * lighting. */
+static lightmap_t *bake__lightmap(const bake_t *j, const rad_state_t *st, const bake_out_opts_t *o,
+                                  luxel_stats_t *ls, rb_err_t *err)
 {
-    return lightmap_build(j->scene, j->bsp, j->patches, st->radiance, j->tracer, j->luxel_size, err);
+    if (ls)
+        memset(ls, 0, sizeof *ls);
+    if (o->lighting == BAKE_LIGHTING_PATCH) {
+        lightmap_opts_t lo = {.threads = o->threads};
+        return lightmap_build_opts(j->scene, j->bsp, j->patches, st->radiance, j->tracer, j->luxel_size, &lo, err);
+    }
+    rad_opts_t ro = o->rad ? *o->rad : rad_opts_default();
+    luxel_opts_t lo = {.extra = o->extra, .threads = o->threads, .seed = ro.seed, .no_pvs = j->pvs == NULL};
+    return luxel_lightmap(j->scene, j->bsp, j->pvs, j->patches, j->tracer, st->radiance, j->luxel_size, &lo, ls,
+                          err);
 }
 
 int bake_preview_png(bake_t *j, const rad_state_t *st, const bake_out_opts_t *o, void **png, size_t *len,
                      rb_err_t *err)
 {
-    lightmap_t *lm = bake__lightmap(j, st, err);
+    lightmap_t *lm = bake__lightmap(j, st, o, NULL, err);
     if (!lm)
         return RB_EINVAL;
     bake__mem_t m;
@@ -217,8 +248,9 @@ int bake_write(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t 
 {
     bake__times_t t = {0};
     double t0 = rb_now();
-    /* the lightmap: patch radiance gathered into the atlas's luxels */
-    lightmap_t *lm = bake__lightmap(j, st, err);
+    /* the luxel phase: direct light per luxel, the bounce from the patches */
+    luxel_stats_t ls;
+    lightmap_t *lm = bake__lightmap(j, st, o, &ls, err);
     t.lightmap = rb_now() - t0;
     if (!lm)
         return RB_EINVAL;
@@ -249,7 +281,7 @@ int bake_write(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t 
     t.outputs = rb_now() - t1;
     t.total = j->t.prepare + o->solve_s + (rb_now() - t0);
     if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
-        bake__report(j, st, why, o, lm, &t, m.f);
+        bake__report(j, st, why, o, lm, &ls, &t, m.f);
         rc = bake__put(&m, 0, k, "report.json", err);
     }
     lightmap_free(lm);

@@ -228,7 +228,7 @@ static int direct__samples(double omega)
 
 /* What the lights deliver to point p (lifted to o, in leaf leaf). */
 static vec3_t direct__lights(const direct_t *d, direct_scratch_t *sc, const direct_point_t *p, vec3_t o, int leaf,
-                             uint64_t *rays)
+                             int points, uint64_t *rays)
 {
     const scene_t *s = d->s;
     plane_t pl = s->polys[p->poly].plane;
@@ -251,6 +251,8 @@ static vec3_t direct__lights(const direct_t *d, direct_scratch_t *sc, const dire
                 q = v3_add(q, v3_scale(L->sun_e, c / M_PI));
             continue;
         }
+        if (!points)
+            continue;
         int ll = d->light_leaf[j];
         /* Light behind (or on) the face's plane: none through the face. */
         if (plane_dist(pl, L->pos) <= d->eps || !direct__sees(d, sc, ll, leaf))
@@ -334,8 +336,9 @@ static vec3_t direct__emitters(const direct_t *d, direct_scratch_t *sc, const di
     return q;
 }
 
-vec3_t direct_at(const direct_t *d, direct_scratch_t *sc, const direct_point_t *pts, int n, uint64_t key,
-                 uint64_t *rays)
+/* direct_at, the point lights left out unless points. */
+static vec3_t direct__at(const direct_t *d, direct_scratch_t *sc, const direct_point_t *pts, int n, uint64_t key,
+                         int points, uint64_t *rays)
 {
     uint64_t nr = 0;
     vec3_t sum = v3(0, 0, 0);
@@ -348,7 +351,7 @@ vec3_t direct_at(const direct_t *d, direct_scratch_t *sc, const direct_point_t *
         int leaf = p->leaf >= 0 ? p->leaf : bsp_point_leaf(d->b, o);
         /* Sample i's own stream: supersamples of one luxel are independent. */
         uint64_t k = rng_hash(d->o.seed, key, (uint64_t)i, 0, 0);
-        vec3_t q = direct__lights(d, sc, p, o, leaf, &nr);
+        vec3_t q = direct__lights(d, sc, p, o, leaf, points, &nr);
         if (d->nemit)
             q = v3_add(q, direct__emitters(d, sc, p, o, leaf, k, &nr));
         sum = v3_add(sum, q);
@@ -356,6 +359,51 @@ vec3_t direct_at(const direct_t *d, direct_scratch_t *sc, const direct_point_t *
     if (rays)
         *rays += nr;
     return v3_scale(sum, 1.0 / n);
+}
+
+vec3_t direct_at(const direct_t *d, direct_scratch_t *sc, const direct_point_t *pts, int n, uint64_t key,
+                 uint64_t *rays)
+{
+    return direct__at(d, sc, pts, n, key, 1, rays);
+}
+
+/* What the point lights deliver to patch i as the solver delivers it
+ * (rad__shoot_light): the exact solid angle of the patch from the light,
+ * the falloff and cone at its centre, times the fraction of the sample
+ * points pts[0..k) that see the light, each weighed by cos / d^2. */
+static vec3_t direct__patch_lights(const direct_t *d, direct_scratch_t *sc, const patch_t *P, const vec3_t *pts, int k,
+                                   uint64_t *rays)
+{
+    const scene_t *s = d->s;
+    vec3_t q = v3(0, 0, 0);
+    for (int j = 0; j < d->nlights; j++) {
+        const scene_light_t *L = &s->lights[d->light[j]];
+        int ll = d->light_leaf[j];
+        if (L->falloff == SCENE_LIGHT_SUN || v3_dot(P->n, v3_sub(L->pos, P->c)) <= d->eps ||
+            !direct__sees(d, sc, ll, P->leaf))
+            continue;
+        double om = direct__solid_angle(L->pos, &d->ps->pts[P->first], P->npts);
+        double ls = scene_light_scale(L, P->c);
+        if (!(om > 0) || !(ls > 0))
+            continue;
+        double vis = 1;
+        if (ll != P->leaf) {
+            double all = 0, seen = 0;
+            for (int m = 0; m < k; m++) {
+                vec3_t o = v3_add(pts[m], v3_scale(P->n, d->lift));
+                vec3_t v = v3_sub(L->pos, pts[m]);
+                double d2 = v3_dot(v, v), cr = v3_dot(P->n, v);
+                double w = cr > 0 && d2 > 0 ? cr / (d2 * sqrt(d2)) : 0;
+                all += w;
+                (*rays)++;
+                if (!trace_occluded(d->t, o, L->pos))
+                    seen += w;
+            }
+            vis = all > 0 ? seen / all : 0;
+        }
+        q = v3_add(q, v3_scale(L->intensity, om * ls * vis / (M_PI * P->area)));
+    }
+    return q;
 }
 
 vec3_t direct_patch(const direct_t *d, direct_scratch_t *sc, int i, int k, uint64_t key, uint64_t *rays)
@@ -378,5 +426,11 @@ vec3_t direct_patch(const direct_t *d, direct_scratch_t *sc, int i, int k, uint6
         sc->pts[j].poly = P->poly;
         sc->pts[j].leaf = P->leaf;
     }
-    return direct_at(d, sc, sc->pts, k, rng_hash(d->o.seed, key, (uint64_t)i, 1, DIRECT__PURPOSE_PATCH), rays);
+    uint64_t nr = 0;
+    vec3_t q = direct__patch_lights(d, sc, P, sc->pos, k, &nr);
+    q = v3_add(q, direct__at(d, sc, sc->pts, k, rng_hash(d->o.seed, key, (uint64_t)i, 1, DIRECT__PURPOSE_PATCH), 0,
+                             &nr));
+    if (rays)
+        *rays += nr;
+    return q;
 }

@@ -100,11 +100,13 @@ void direct_scratch_free(direct_scratch_t *sc);
 vec3_t direct_at(const direct_t *d, direct_scratch_t *sc, const direct_point_t *pts, int n, uint64_t key,
                  uint64_t *rays);
 
-/* The same, averaged over k stratified points of patch i (ff_sample_polygon
- * on its polygon, keyed by key; k < 1 or i out of range: zero): the direct
- * part of what the solver's patch received, estimated the way luxels
- * estimate theirs, so that the bounced part (patch minus direct) cancels
- * the estimator's own error on average. */
+/* The direct part of what the solver's patch i received, estimated over
+ * k stratified points of it (ff_sample_polygon, keyed by key): point and
+ * spot lights as the solver shoots them (the patch's exact solid angle
+ * from the light times the weighted fraction of the points that see it),
+ * suns and emitters as luxels estimate theirs, averaged over the points.
+ * The luxel phase subtracts it from the patch's solution to get the
+ * bounced part, so what the estimators share cancels on average. */
 vec3_t direct_patch(const direct_t *d, direct_scratch_t *sc, int i, int k, uint64_t key, uint64_t *rays);
 
 /* Number of lights and emitter patches considered (for reports). */

@@ -263,6 +263,9 @@ static int wire__params_in(const Radbake__BakeParams *p, wire_params_t *o, const
     o->allow_leak = p->allow_leak ? 1 : 0;
     o->trace = (int)p->trace;
     o->exposure = p->exposure;
+    o->lighting = (int)p->lighting;
+    if ((rc = wire__int_in(p->extra, &o->extra, msg, "params.extra", err)))
+        return rc;
     if (p->n_camera != 0 && p->n_camera != 7)
         return rb_err_set(err, RB_EINVAL, "%s.params.camera: %zu numbers, want 0 or 7", msg, p->n_camera);
     o->has_camera = p->n_camera == 7;
@@ -631,6 +634,8 @@ static void wire__params_out(const wire_params_t *p, Radbake__BakeParams *o)
     o->allow_leak = p->allow_leak ? 1 : 0;
     o->trace = (Radbake__BakeParams__Trace)p->trace;
     o->exposure = p->exposure;
+    o->lighting = (Radbake__BakeParams__Lighting)p->lighting;
+    o->extra = (uint32_t)p->extra;
     o->n_camera = p->has_camera ? 7 : 0;
     o->camera = (double *)p->camera;
     o->width = (uint32_t)p->width;

@@ -11,6 +11,8 @@
  */
 #include "wire.h"
 
+#include "lightmap.h"
+
 #include <assert.h>
 #include <inttypes.h>
 #include <math.h>
@@ -231,6 +233,9 @@ static int wire__params(const wire_params_t *p, const char *msg, rb_err_t *err)
         return rc;
     if (!isfinite(p->exposure) || p->exposure < -64 || p->exposure > 64)
         return rb_err_set(err, RB_EINVAL, "%s.params.exposure=%g: want -64..64", msg, p->exposure);
+    if ((rc = wire__range(p->lighting, 0, 1, msg, "params.lighting", err)) ||
+        (rc = wire__range(p->extra, 0, LIGHTMAP_MAX_EXTRA, msg, "params.extra", err)))
+        return rc;
     if ((rc = wire__range(p->has_camera, 0, 1, msg, "params.has_camera", err)))
         return rc;
     if (p->has_camera) {

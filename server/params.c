@@ -38,6 +38,8 @@ static const pfield_t fields[] = {
     F("camera", P_CAMERA, camera),
     F("width", P_INT, width),
     F("height", P_INT, height),
+    F("lighting", P_INT, lighting),
+    F("extra", P_INT, extra),
 };
 #undef F
 
@@ -214,6 +216,8 @@ bake_out_opts_t params_out_opts(const wire_params_t *p)
     bake_out_opts_t o;
     memset(&o, 0, sizeof o);
     o.exposure = p->exposure;
+    o.lighting = (bake_lighting_t)p->lighting;
+    o.extra = p->extra;
     o.width = p->width;
     o.height = p->height;
     o.has_camera = p->has_camera;

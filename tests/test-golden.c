@@ -3,13 +3,18 @@
  * Cornell box, scenes/rooms and E1M1 must keep producing byte-identical
  * patches.csv, lightmap.hdr and report.json physics (stats, parameters but
  * threads, result, energy) while the code around the pipeline is
- * restructured. The physics themselves are checked against independent
+ * restructured (issue 10). The physics themselves are checked against independent
  * truths elsewhere (test-rad.c, test-pathtrace.c, test-bake-cli.c); this
  * only says "nothing moved". A change meant to alter results updates the
  * digests below in the same commit and says why.
  *
  * The digests hold for the Embree tracer, the default where it is built
  * in; other builds skip (the BSP walk's hit order differs in the last bit).
+ *
+ * History: the default lightmaps changed once on purpose, when luxels got
+ * their own direct light (issue 11); patches.csv did not, and
+ * `--lighting patch` still gives the lightmap.hdr pinned before that
+ * (golden_cornell_patch_lighting).
  */
 #include "sha256.h"
 #include "test.h"
@@ -98,16 +103,16 @@ TEST(golden_cornell_default)
 {
     golden("scenes/cornell/CornellBox-Original.obj", "", 
            "6ae03fd105382169f1a936904b288588ffc9b60b543d4d651d05a27b4bc44d03",
-           "7bdd27e198cf838c9546a4b3f6e34dd1beb3fd096ab00fb581707d0e73b0f7aa",
-           "0837d13a4007adc7c42184c67c23911f6ad0346aeec46318c9b741be1dbb3132");
+           "d06a5decb117bb75d79036cb08a889c4a89665f45734cf795b9264e280cbeb29",
+           "ac24323449ff0afe554503c529b8ca37c64ce9dbd0cbf667714395c0b35a0d5c");
 }
 
 TEST(golden_rooms_default)
 {
     golden("scenes/rooms/rooms.obj", "", 
            "16d5d7f7da9df522c5ca390b15639edbf6bc066ff3c3ac6ffaf64b0a2733acd3",
-           "b385d83e041dbcef59d93c7c9e43c2c87e9d9452b506277542bc4f6b38c4d492",
-           "2d00aa98d2e6e2ab3c5a6b10bc46325f4cc880424ea51c4c084a18dbdb65d376");
+           "c70cbcd2153cdec5794f0f5f89cbeb54268a93fe06a22fca79da6203a3b5ad47",
+           "34671fbe49a157d1bbb5f4fec6445f4d47df3e4869232969bdbce245f01d2a2f");
 }
 
 /* E1M1 at its default patches, the first 8 iterations (the whole bake is
@@ -119,6 +124,16 @@ TEST(golden_e1m1_default)
     snprintf(opts, sizeof opts, "--materials '%s' --max-iterations 8", test_path("scenes/quake/quake.mat"));
     golden("scenes/quake/E1M1-edited-ents.map", opts, 
            "82965034ad88999494f57e8b7ea03d9441b21b46ea3c463244ebe7c2f5ad1ad1",
-           "b66f024948aa2e30c11b31c63a574b88d2a53e866b4b86a51204ae61ed8577b4",
-           "94585ec90ff01e1acf80104bfa587227e29338ca09cdea1d3302b436bc97471b");
+           "4e136d76014db296af36699c67188a6d39ab493019c763b6cc996370a719eb97",
+           "a464d12ce6da38575bee00f9a3d20c2f1f1a65684cb859f173f2be18822f6e41");
+}
+
+/* The patch lighting of before the luxel phase, bit for bit: the same
+ * patches.csv and lightmap.hdr as the first pin of this file. */
+TEST(golden_cornell_patch_lighting)
+{
+    golden("scenes/cornell/CornellBox-Original.obj", "--lighting patch",
+           "6ae03fd105382169f1a936904b288588ffc9b60b543d4d651d05a27b4bc44d03",
+           "7bdd27e198cf838c9546a4b3f6e34dd1beb3fd096ab00fb581707d0e73b0f7aa",
+           "a06980598217688e62553ecbff2aff084c93148e4f32b5b15ffca347e44539fd");
 }

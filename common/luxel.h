@@ -1,0 +1,70 @@
+/*
+ * luxel.h - the luxel phase: lightmap texels lit one by one, after the
+ * radiosity solve. Game bakers light each luxel directly and take only the
+ * bounce from patches; this does the same with radbake's solution:
+ *
+ *     L(luxel) = Ke + rho (q_direct(luxel) + q_bounce(luxel))
+ *
+ *   q_direct  direct.h at the luxel's footprint points (extra x extra of
+ *             them): point, spot and sun lights with a shadow ray each,
+ *             emitting surfaces by stratified samples with visibility;
+ *             so light pools and shadow edges resolve at the luxel size.
+ *   q_bounce  per patch, what the solver says it received minus the
+ *             direct part estimated the way luxels estimate theirs
+ *             ((L - Ke) / rho - q_direct(patch)), interpolated to the luxel
+ *             by the lightmap's kernel (lightmap.h). The bounced light is
+ *             smooth, so the patch size resolves it; and because the
+ *             patch's own direct estimate is subtracted, the estimator's
+ *             error cancels in a face's mean: a face's luxels integrate
+ *             to its patches' mean.
+ *
+ * Where a channel has rho = 0 there is nothing to reflect: L = Ke.
+ *
+ * The result is a lightmap_t like lightmap_build's (same charts, UVs and
+ * texel kinds), so every writer and the preview take it unchanged; it is
+ * the same bits for any thread count (samples are keyed by texel).
+ */
+#ifndef RB_LUXEL_H
+#define RB_LUXEL_H
+
+#include <stdint.h>
+
+#include "bsp.h"
+#include "lightmap.h"
+#include "patch.h"
+#include "pvs.h"
+#include "rb.h"
+#include "scene.h"
+#include "trace.h"
+
+#define LUXEL_PATCH_SAMPLES 16 /* points per patch for its direct estimate */
+
+typedef struct luxel_opts {
+    int extra;        /* footprint samples a side per luxel, 1..LIGHTMAP_MAX_EXTRA (0: 1) */
+    int threads;      /* 0: all cores */
+    uint64_t seed;    /* the job's seed */
+    int no_pvs;       /* 1: lights are not gated by the PVS */
+} luxel_opts_t;
+
+typedef struct luxel_stats {
+    long luxels;          /* texels lit (INSIDE and EDGE) */
+    long samples;         /* footprint points lit */
+    uint64_t rays;        /* shadow rays of the phase (luxels and patches) */
+    double bounce_s;      /* the patches' direct estimates and bounce field */
+    double luxel_s;       /* lighting the texels */
+    /* Per face: the mean of its INSIDE luxels against the area-weighted
+     * mean of its patches' radiance, relative (grey), over faces with
+     * both; RMS weighted by area, and the worst. */
+    int faces;
+    double face_rms, face_max;
+    int face_worst;       /* the polygon of face_max, -1 if none */
+} luxel_stats_t;
+
+/* Light the luxels of an atlas at luxel_size for the solution radiance[]
+ * (per patch of ps). Everything is borrowed; pvs may be NULL. stats may be
+ * NULL. Returns NULL with err set as lightmap_build does. */
+lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, const patch_set_t *ps,
+                           const tracer_t *t, const vec3_t *radiance, double luxel_size, const luxel_opts_t *o,
+                           luxel_stats_t *stats, rb_err_t *err);
+
+#endif

@@ -1,0 +1,167 @@
+/*
+ * test-luxel.c - the luxel phase (common/luxel.h) against closed forms:
+ * the light under a point light per luxel (where the patch lightmap only
+ * has patch means), a shadow edge where the geometry puts it (within one
+ * luxel), each face's luxels integrating to its patches' mean, and the
+ * atlas the same bits for any thread count.
+ */
+#include "fixtures.h"
+#include "test.h"
+
+#include "bake.h"
+#include "luxel.h"
+
+#include <math.h>
+#include <string.h>
+
+#define PLANE 8.0  /* the floor is [-PLANE/2, PLANE/2]^2 at z = 0 */
+#define H 2.0      /* the light's height */
+#define I 10.0     /* its intensity */
+#define RHO 0.5
+
+/* A floor under a point light, optionally with a square occluder of half
+ * side `half` at height zo (facing down: it only casts a shadow), centred
+ * on x = ox. Nothing else: no bounce reaches the floor, so its radiance
+ * is rho I cos / (pi d^2) exactly where the light is seen. */
+static scene_t *floor_scene(double half, double zo, double ox)
+{
+    scene_t *s = scene_new();
+    int m = scene_add_material(s, "floor", v3(RHO, RHO, RHO), v3(0, 0, 0));
+    int k = scene_add_material(s, "black", v3(0, 0, 0), v3(0, 0, 0));
+    double h = PLANE / 2;
+    fx_quad(s, v3(-h, -h, 0), v3(h, -h, 0), v3(h, h, 0), v3(-h, h, 0), m);
+    if (half > 0)
+        fx_quad(s, v3(ox - half, -half, zo), v3(ox - half, half, zo), v3(ox + half, half, zo),
+                v3(ox + half, -half, zo), k);
+    ASSERT_EQ(scene_add_light(s, v3(0, 0, H), v3(I, I, I)), 0);
+    return s;
+}
+
+static double closed_form(double x, double y)
+{
+    double d2 = x * x + y * y + H * H;
+    return RHO * I * (H / sqrt(d2)) / d2 / M_PI;
+}
+
+static rad_state_t *solve(bake_t *k)
+{
+    rad_state_t *st = rad_state_new(k->rs);
+    rad_opts_t o = rad_opts_default();
+    o.threads = 2;
+    ASSERT(bake_solve(k, st, &o, NULL, NULL) >= 0);
+    return st;
+}
+
+static lightmap_t *relight(bake_t *k, const rad_state_t *st, double luxel, int extra, int threads,
+                           luxel_stats_t *ls)
+{
+    luxel_opts_t lo = {.extra = extra, .threads = threads, .seed = 1};
+    rb_err_t err = {{0}};
+    lightmap_t *lm = luxel_lightmap(k->scene, k->bsp, k->pvs, k->patches, k->tracer, st->radiance, luxel, &lo, ls, &err);
+    if (!lm)
+        fprintf(stderr, "%s\n", err.msg);
+    ASSERT(lm);
+    return lm;
+}
+
+static lightmap_t *light(bake_t *k, rad_state_t **st_out, double luxel, int extra, int threads, luxel_stats_t *ls)
+{
+    *st_out = solve(k);
+    return relight(k, *st_out, luxel, extra, threads, ls);
+}
+
+/* Patches of half the light's height (coarse on purpose), luxels of an
+ * eighth of that: the luxels must follow the closed form where the patches
+ * cannot. */
+TEST(luxel_point_light_pool_at_luxel_resolution)
+{
+    bake_t *k = fx_bake(floor_scene(0, 0, 0), 1.0, 1, BAKE_READY);
+    rad_state_t *st;
+    luxel_stats_t ls;
+    lightmap_t *lm = light(k, &st, 0.125, 1, 2, &ls);
+    double worst = 0;
+    for (double x = -3.5; x <= 3.5; x += 0.37)
+        for (double y = -3.5; y <= 3.5; y += 0.41) {
+            vec3_t v;
+            ASSERT_EQ(lightmap_sample(lm, 0, v3(x, y, 0), &v), 0);
+            double want = closed_form(x, y);
+            worst = fmax(worst, fabs(v.x - want) / want);
+        }
+    /* Bilinear between luxel centres of a smooth field: the curvature
+     * under the light bounds it (a few 1e-3 at this luxel size). */
+    fprintf(stderr, "point light pool: worst %.3g%% off the closed form, %ld luxels, %llu rays\n", 100 * worst,
+            ls.luxels, (unsigned long long)ls.rays);
+    ASSERT(worst < 0.005);
+    ASSERT(ls.luxels > 1000);
+    lightmap_free(lm);
+    rad_state_free(st);
+    bake_free(k);
+}
+
+/* The shadow of an occluder's edge on the floor lies where the ray from
+ * the light over that edge meets it: x_e = ox_edge * H / (H - zo). Scan
+ * along a line across it and find the transition within one luxel. */
+TEST(luxel_shadow_edge_within_one_luxel)
+{
+    const double half = 0.4, zo = 1.0, ox = 1.0, luxel = 0.0625;
+    bake_t *k = fx_bake(floor_scene(half, zo, ox), 0.5, 1, BAKE_READY);
+    rad_state_t *st;
+    lightmap_t *lm = light(k, &st, luxel, 1, 2, NULL);
+    /* The floor is polygon 0; the shadow spans x in [lo, hi] at y = 0. */
+    double lo = (ox - half) * H / (H - zo), hi = (ox + half) * H / (H - zo);
+    ASSERT(hi < PLANE / 2 - 0.5);
+    double step = luxel / 8, first_dark = NAN, last_dark = NAN;
+    for (double x = 0.5; x < PLANE / 2 - 0.2; x += step) {
+        vec3_t v;
+        ASSERT_EQ(lightmap_sample(lm, 0, v3(x, 0, 0), &v), 0);
+        int dark = v.x < 0.5 * closed_form(x, 0);
+        if (dark && isnan(first_dark))
+            first_dark = x;
+        if (dark)
+            last_dark = x;
+    }
+    fprintf(stderr, "shadow [%.4f, %.4f], predicted [%.4f, %.4f], luxel %g\n", first_dark, last_dark, lo, hi, luxel);
+    ASSERT(!isnan(first_dark));
+    ASSERT(fabs(first_dark - lo) <= luxel);
+    ASSERT(fabs(last_dark - hi) <= luxel);
+    /* Deep in the shadow: no direct light, only what the occluder's black
+     * back and the floor bounce could give (nothing here). */
+    vec3_t v;
+    ASSERT_EQ(lightmap_sample(lm, 0, v3(0.5 * (lo + hi), 0, 0), &v), 0);
+    ASSERT(v.x < 1e-3 * closed_form(0.5 * (lo + hi), 0));
+    lightmap_free(lm);
+    rad_state_free(st);
+    bake_free(k);
+}
+
+/* A face's luxels integrate to its patches' mean (the bounce field takes
+ * the patch's own direct estimate off), and the atlas has the same bits on
+ * 1 and 2 threads and with more footprint samples is still that mean. */
+TEST(luxel_face_means_and_threads)
+{
+    scene_t *s = fx_load_obj(FX_CORNELL);
+    bake_t *k = fx_bake(s, -2, 1, BAKE_READY); /* twice the default patch (and luxel) size: fast */
+    rad_state_t *st = solve(k);
+    luxel_stats_t a, b;
+    lightmap_t *l1 = relight(k, st, k->luxel_size, 1, 1, &a);
+    lightmap_t *l2 = relight(k, st, k->luxel_size, 1, 2, &b);
+    ASSERT_EQ(l1->w, l2->w);
+    ASSERT_EQ(l1->h, l2->h);
+    ASSERT(memcmp(l1->atlas->px, l2->atlas->px, (size_t)l1->w * l1->h * 3 * sizeof(float)) == 0);
+    ASSERT_EQ(a.rays, b.rays);
+    fprintf(stderr, "Cornell luxels: %d faces, face means %.3g%% RMS, worst %.3g%% (face %d), %ld luxels\n",
+            a.faces, 100 * a.face_rms, 100 * a.face_max, a.face_worst, a.luxels);
+    ASSERT(a.faces >= 10);
+    ASSERT(a.face_rms < 0.02);
+    luxel_stats_t c;
+    lightmap_t *l3 = relight(k, st, k->luxel_size, 3, 2, &c);
+    /* 9 points per lit texel (a few dilated texels are not lit, a few
+     * faces lit once at their centroid) */
+    ASSERT(c.samples > 8 * c.luxels && c.samples <= 9 * (c.luxels + k->scene->npolys));
+    ASSERT(c.face_rms < 0.02);
+    lightmap_free(l1);
+    lightmap_free(l2);
+    lightmap_free(l3);
+    rad_state_free(st);
+    bake_free(k);
+}
