@@ -48,7 +48,8 @@
 #define PT__BLOCK_MIN 1024
 #define PT__TASKS 4096
 #define PT__RR_MAX 0.95  /* Russian roulette survival at most this */
-#define PT__PURPOSE 0x7074 /* "pt": the last key word */
+#define PT__PURPOSE 0x7074 /* "pt": the last key word (groups) */
+#define PT__PURPOSE_POINTS 0x707470 /* "ptp": the last key word (points): other streams than groups' */
 
 /* Dimensions of one vertex's stream. */
 enum {
@@ -88,7 +89,9 @@ typedef struct pt__ctx {
     pt__set_t emit;
     uint8_t *emissive; /* per polygon */
     double far;        /* bounce ray length: longer than any path inside the bounds */
-    int *task_group;   /* per task */
+    const pt_point_t *pts; /* pt_points: the points (projected onto their planes), else NULL */
+    uint64_t purpose;  /* the last key word: PT__PURPOSE or PT__PURPOSE_POINTS */
+    int *task_group;   /* per task: the group, or the point */
     int *task_block;
     pt__acc_t *acc;    /* per task */
     long long block;   /* samples per block (the last one of a group may have fewer) */
@@ -221,8 +224,10 @@ static double pt__power(double a, double b)
     return a2 + b2 > 0 ? a2 / (a2 + b2) : 0;
 }
 
-/* One sample of group g: the radiance estimate; *vertices and *rays
- * count the work. */
+/* One sample of item g (a group, or a point when c->pts is set): the
+ * radiance estimate; *vertices and *rays count the work. A group's sample
+ * starts at a uniform point of it; a point's at the point itself (and
+ * leaves PT__D_START unused). */
 static vec3_t pt__path(const pt__ctx_t *c, int g, uint64_t sample, long long *vertices, uint64_t *rays)
 {
     const scene_t *s = c->s;
@@ -230,15 +235,21 @@ static vec3_t pt__path(const pt__ctx_t *c, int g, uint64_t sample, long long *ve
     const double aE = c->emit.area;
     const int use_light = o->strategy != PT_BSDF && c->emit.n > 0;
     const int use_hits = o->strategy != PT_NEE;
-    uint64_t key = rng_hash(o->seed, (uint64_t)g, sample, 0, PT__PURPOSE);
+    uint64_t key = rng_hash(o->seed, (uint64_t)g, sample, 0, c->purpose);
     int poly;
-    vec3_t x = pt__sample(c, &c->groups[g], rng_unit_at(key, PT__D_START), rng_unit_at(key, PT__D_START + 1),
-                          rng_unit_at(key, PT__D_START + 2), &poly);
+    vec3_t x;
+    if (c->pts) {
+        x = c->pts[g].x;
+        poly = c->pts[g].poly;
+    } else {
+        x = pt__sample(c, &c->groups[g], rng_unit_at(key, PT__D_START), rng_unit_at(key, PT__D_START + 1),
+                       rng_unit_at(key, PT__D_START + 2), &poly);
+    }
     const scene_material_t *m = &s->mats[s->polys[poly].material];
     vec3_t L = m->ke, T = v3(1, 1, 1);
     for (int k = 0;; k++) {
         if (k > 0)
-            key = rng_hash(o->seed, (uint64_t)g, sample, (uint64_t)k, PT__PURPOSE);
+            key = rng_hash(o->seed, (uint64_t)g, sample, (uint64_t)k, c->purpose);
         (*vertices)++;
         vec3_t n = s->polys[poly].plane.n, rho = m->kd;
         vec3_t Trho = v3_mul(T, rho);
@@ -353,6 +364,81 @@ static void pt__task(void *ud, int index, int thread)
     a->time = rb_now() - t0;
 }
 
+/* The emitters' set, after the ntri triangles already in c->tri, and the
+ * bounce ray length. */
+static void pt__setup_emitters(pt__ctx_t *c, int ntri)
+{
+    const scene_t *s = c->s;
+    c->emit.first = ntri;
+    for (int i = 0; i < s->npolys; i++) {
+        vec3_t ke = s->mats[s->polys[i].material].ke;
+        if (pt__maxc(ke) > 0) {
+            c->emissive[i] = 1;
+            pt__add_fan(c, &ntri, i);
+        }
+    }
+    c->emit.n = ntri - c->emit.first;
+    pt__finish_set(c, &c->emit);
+    vec3_t ext = v3_sub(s->maxs, s->mins);
+    c->far = 2 * v3_len(ext) + 1e-300;
+}
+
+/* Trace items [0, nitems) (groups or points), those with live[i] set,
+ * o->samples each, and fill out[0 .. nitems) (a dead item gets zeros;
+ * area is left to the caller). */
+static void pt__run(pt__ctx_t *c, const uint8_t *live_item, int nitems, pt_result_t *out)
+{
+    const pt_opts_t *o = c->o;
+    /* Tasks: (item, block) for the live items; at most
+     * live x ceil(PT__TASKS / live) < live + PT__TASKS of them. */
+    int live = 0;
+    for (int g = 0; g < nitems; g++)
+        live += live_item[g] != 0;
+    long long blocks = (o->samples + PT__BLOCK_MIN - 1) / PT__BLOCK_MIN;
+    blocks = RB_MAX(1, RB_MIN(blocks, (PT__TASKS + RB_MAX(live, 1) - 1) / RB_MAX(live, 1)));
+    c->block = (o->samples + blocks - 1) / blocks;
+    blocks = (o->samples + c->block - 1) / c->block;
+    long long ntasks = (long long)live * blocks;
+    assert(ntasks < (long long)live + PT__TASKS && ntasks <= INT_MAX);
+    c->task_group = rb_malloc((size_t)RB_MAX(ntasks, 1) * sizeof *c->task_group);
+    c->task_block = rb_malloc((size_t)RB_MAX(ntasks, 1) * sizeof *c->task_block);
+    c->acc = rb_calloc((size_t)RB_MAX(ntasks, 1), sizeof *c->acc);
+    int k = 0;
+    for (int g = 0; g < nitems; g++)
+        if (live_item[g])
+            for (int b = 0; b < blocks; b++) {
+                c->task_group[k] = g;
+                c->task_block[k] = b;
+                k++;
+            }
+    threads_run((int)ntasks, o->threads, pt__task, c);
+
+    /* Reduce in task order: the same bits whatever ran where. */
+    k = 0;
+    for (int g = 0; g < nitems; g++) {
+        pt_result_t *r = &out[g];
+        memset(r, 0, sizeof *r);
+        if (!live_item[g])
+            continue;
+        pt__acc_t a;
+        memset(&a, 0, sizeof a);
+        for (int b = 0; b < blocks; b++, k++)
+            pt__acc_merge(&a, &c->acc[k]);
+        r->samples = a.n;
+        r->mean = a.mean;
+        if (a.n > 1) {
+            double f = 1.0 / ((double)(a.n - 1) * (double)a.n);
+            r->se = v3(sqrt(a.m2.x * f), sqrt(a.m2.y * f), sqrt(a.m2.z * f));
+        }
+        r->mean_vertices = (double)a.vertices / (double)a.n;
+        r->rays = a.rays;
+        r->time = a.time;
+    }
+    free(c->task_group);
+    free(c->task_block);
+    free(c->acc);
+}
+
 int pt_estimate(const scene_t *s, const tracer_t *t, const int *group, int ngroups, const pt_opts_t *o,
                 pt_result_t *out, rb_err_t *err)
 {
@@ -374,6 +460,7 @@ int pt_estimate(const scene_t *s, const tracer_t *t, const int *group, int ngrou
     c.s = s;
     c.t = t;
     c.o = o;
+    c.purpose = PT__PURPOSE;
     c.tri = rb_malloc((size_t)RB_MAX(ntri_max, 1) * sizeof *c.tri);
     c.cdf = rb_malloc((size_t)RB_MAX(ntri_max, 1) * sizeof *c.cdf);
     c.groups = rb_calloc((size_t)RB_MAX(ngroups, 1), sizeof *c.groups);
@@ -405,75 +492,71 @@ int pt_estimate(const scene_t *s, const tracer_t *t, const int *group, int ngrou
         pt__finish_set(&c, &c.groups[g]);
     free(fill);
     free(count);
+    pt__setup_emitters(&c, ntri);
+    assert(c.emit.first + c.emit.n <= ntri_max);
 
-    /* The emitters' set after them. */
-    c.emit.first = ntri;
-    for (int i = 0; i < s->npolys; i++) {
-        vec3_t ke = s->mats[s->polys[i].material].ke;
-        if (pt__maxc(ke) > 0) {
-            c.emissive[i] = 1;
-            pt__add_fan(&c, &ntri, i);
-        }
-    }
-    c.emit.n = ntri - c.emit.first;
-    pt__finish_set(&c, &c.emit);
-    assert(ntri <= ntri_max);
-
-    vec3_t ext = v3_sub(s->maxs, s->mins);
-    c.far = 2 * v3_len(ext) + 1e-300;
-
-    /* Tasks: (group, block) for the non-empty groups; at most
-     * live x ceil(PT__TASKS / live) < live + PT__TASKS of them. */
-    int live = 0;
+    uint8_t *live = rb_calloc((size_t)RB_MAX(ngroups, 1), 1);
     for (int g = 0; g < ngroups; g++)
-        live += c.groups[g].n > 0 && c.groups[g].area > 0;
-    long long blocks = (o->samples + PT__BLOCK_MIN - 1) / PT__BLOCK_MIN;
-    blocks = RB_MAX(1, RB_MIN(blocks, (PT__TASKS + RB_MAX(live, 1) - 1) / RB_MAX(live, 1)));
-    c.block = (o->samples + blocks - 1) / blocks;
-    blocks = (o->samples + c.block - 1) / c.block;
-    long long ntasks = (long long)live * blocks;
-    assert(ntasks < (long long)live + PT__TASKS && ntasks <= INT_MAX);
-    c.task_group = rb_malloc((size_t)RB_MAX(ntasks, 1) * sizeof *c.task_group);
-    c.task_block = rb_malloc((size_t)RB_MAX(ntasks, 1) * sizeof *c.task_block);
-    c.acc = rb_calloc((size_t)RB_MAX(ntasks, 1), sizeof *c.acc);
-    int k = 0;
+        live[g] = c.groups[g].n > 0 && c.groups[g].area > 0;
+    pt__run(&c, live, ngroups, out);
     for (int g = 0; g < ngroups; g++)
-        if (c.groups[g].n > 0 && c.groups[g].area > 0)
-            for (int b = 0; b < blocks; b++) {
-                c.task_group[k] = g;
-                c.task_block[k] = b;
-                k++;
-            }
-    threads_run((int)ntasks, o->threads, pt__task, &c);
-
-    /* Reduce in task order: the same bits whatever ran where. */
-    k = 0;
-    for (int g = 0; g < ngroups; g++) {
-        pt_result_t *r = &out[g];
-        memset(r, 0, sizeof *r);
-        r->area = c.groups[g].area;
-        if (!(c.groups[g].n > 0 && c.groups[g].area > 0))
-            continue;
-        pt__acc_t a;
-        memset(&a, 0, sizeof a);
-        for (int b = 0; b < blocks; b++, k++)
-            pt__acc_merge(&a, &c.acc[k]);
-        r->samples = a.n;
-        r->mean = a.mean;
-        if (a.n > 1) {
-            double f = 1.0 / ((double)(a.n - 1) * (double)a.n);
-            r->se = v3(sqrt(a.m2.x * f), sqrt(a.m2.y * f), sqrt(a.m2.z * f));
-        }
-        r->mean_vertices = (double)a.vertices / (double)a.n;
-        r->rays = a.rays;
-        r->time = a.time;
-    }
-    free(c.task_group);
-    free(c.task_block);
-    free(c.acc);
+        out[g].area = c.groups[g].area;
+    free(live);
     free(c.tri);
     free(c.cdf);
     free(c.groups);
+    free(c.emissive);
+    return 0;
+}
+
+int pt_points(const scene_t *s, const tracer_t *t, const pt_point_t *pts, int n, const pt_opts_t *o,
+              pt_result_t *out, rb_err_t *err)
+{
+    int rc = pt_opts_check(o, err);
+    if (rc < 0)
+        return rc;
+    if (!s || !t || n < 0 || (n > 0 && (!pts || !out)))
+        return rb_err_set(err, RB_EINVAL, "pathtrace: scene, tracer, points and results are required");
+    for (int i = 0; i < n; i++) {
+        vec3_t x = pts[i].x;
+        if (pts[i].poly < 0 || pts[i].poly >= s->npolys)
+            return rb_err_set(err, RB_EINVAL, "pathtrace: point %d: polygon %d out of range (%d polygons)", i,
+                              pts[i].poly, s->npolys);
+        if (!isfinite(x.x) || !isfinite(x.y) || !isfinite(x.z))
+            return rb_err_set(err, RB_EINVAL, "pathtrace: point %d: coordinates not finite", i);
+    }
+    int ntri_max = 0;
+    for (int i = 0; i < s->npolys; i++)
+        ntri_max += s->polys[i].n - 2;
+
+    pt__ctx_t c;
+    memset(&c, 0, sizeof c);
+    c.s = s;
+    c.t = t;
+    c.o = o;
+    c.purpose = PT__PURPOSE_POINTS;
+    c.tri = rb_malloc((size_t)RB_MAX(ntri_max, 1) * sizeof *c.tri);
+    c.cdf = rb_malloc((size_t)RB_MAX(ntri_max, 1) * sizeof *c.cdf);
+    c.emissive = rb_calloc((size_t)RB_MAX(s->npolys, 1), 1);
+    pt__setup_emitters(&c, 0);
+    assert(c.emit.n <= ntri_max);
+
+    /* The points onto their planes, exactly as sampled points lie: the
+     * shadow and bounce rays then leave the surface as a group's do. */
+    pt_point_t *p = rb_malloc((size_t)RB_MAX(n, 1) * sizeof *p);
+    uint8_t *live = rb_malloc((size_t)RB_MAX(n, 1));
+    for (int i = 0; i < n; i++) {
+        const plane_t *pl = &s->polys[pts[i].poly].plane;
+        p[i].poly = pts[i].poly;
+        p[i].x = v3_sub(pts[i].x, v3_scale(pl->n, v3_dot(pl->n, pts[i].x) - pl->d));
+        live[i] = 1;
+    }
+    c.pts = p;
+    pt__run(&c, live, n, out);
+    free(live);
+    free(p);
+    free(c.tri);
+    free(c.cdf);
     free(c.emissive);
     return 0;
 }

@@ -15,6 +15,10 @@
  *     if (pt_estimate(s, tracer, group, ng, &o, res, &err) < 0) ...
  *     // res[g].mean +- res[g].se: the mean outgoing radiance of group g
  *
+ *     pt_point_t pt = {v3(0, 0, 0), 3};          // a point on polygon 3
+ *     if (pt_points(s, tracer, &pt, 1, &o, res, &err) < 0) ...
+ *     // res[0].mean +- res[0].se: the outgoing radiance at that point
+ *
  * What is estimated. The mean over the area of a group of polygons (a
  * face, the pieces of a split face, every face of a material) of the
  * outgoing radiance of their front sides,
@@ -49,8 +53,12 @@
  * Error: samples are independent and identically distributed, so the
  * standard error of a mean is sqrt(sample variance / n), per channel.
  *
+ * Points (pt_points): the same path from a given point x instead of a
+ * uniform one, estimating L(x) itself; the lightmap check
+ * (tools/lmcheck.h) compares a bake with it point by point.
+ *
  * Determinism: every random number is a pure function of (seed, group,
- * sample, vertex, dimension) (rng.h). Samples are handed out to threads in
+ * sample, vertex, dimension) (rng.h), or (seed, point, ...) for points. Samples are handed out to threads in
  * fixed blocks, each block accumulates into its own slot, and the blocks
  * are reduced in index order, so the result has the same bits whatever the
  * thread count or the schedule (only the timings change).
@@ -115,6 +123,29 @@ typedef struct pt_result {
  * range; out untouched) with err set. */
 int pt_estimate(const scene_t *s, const tracer_t *t, const int *group, int ngroups, const pt_opts_t *o,
                 pt_result_t *out, rb_err_t *err);
+
+/* Points. The outgoing radiance L(x) of the front side of polygon poly at
+ * x itself (not a mean over an area), by the same paths as a group's
+ * samples: each sample is a path starting at x, so Ke(x) is exact and
+ * the rest is next-event estimation + the chosen strategy at every
+ * vertex. x should lie on the polygon (a point off it is traced as if it
+ * were on the polygon's plane there: the caller validates); it is
+ * projected onto the plane first. */
+typedef struct pt_point {
+    vec3_t x;
+    int poly; /* index into s->polys */
+} pt_point_t;
+
+/* Estimate pts[0 .. n): out[i] gets point i's radiance, its standard
+ * error and the work counters (area 0). Random numbers are a pure
+ * function of (seed, point index, sample, vertex, dimension), streams
+ * apart from pt_estimate's; samples are cut into blocks and reduced in
+ * order as for groups, so the bits do not depend on the threads. s, t and
+ * pts are borrowed. Returns 0, or RB_EINVAL (bad options, a polygon index
+ * out of range, coordinates not finite; out untouched) with err naming
+ * the point. */
+int pt_points(const scene_t *s, const tracer_t *t, const pt_point_t *pts, int n, const pt_opts_t *o,
+              pt_result_t *out, rb_err_t *err);
 
 /* Groups for pt_estimate. By face: the input face (s->poly_face) so that
  * the pieces of a split face are one group; by material: the material
