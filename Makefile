@@ -81,7 +81,7 @@ LIBRB      := $(O)/librbcommon.a
 LIBSERVER  := $(O)/libradserver.a
 LIBWORKER  := $(O)/libradworker.a
 
-BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-pathtrace $(O)/radbake-chart $(O)/radbake-bench \
+BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-pathtrace $(O)/radbake-lmcheck $(O)/radbake-chart $(O)/radbake-bench \
         $(O)/tests-common $(O)/tests $(O)/librbproto.a $(LIBSERVER) $(LIBWORKER) $(O)/radbake-server $(O)/radbake-worker
 
 # The wire messages: generated into build/proto at build time, never committed.
@@ -153,6 +153,9 @@ $(O)/radbake-genlevel: $(call obj,tools/genlevel-main.c) $(LIBRB)
 	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
 
 $(O)/radbake-pathtrace: $(call obj,tools/pathtrace-main.c) $(LIBRB)
+	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
+
+$(O)/radbake-lmcheck: $(call obj,tools/lmcheck-main.c) $(LIBRB)
 	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
 
 $(O)/radbake-chart: $(call obj,tools/chart-main.c) $(LIBRB)
