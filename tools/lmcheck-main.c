@@ -14,8 +14,8 @@
  * --facing X,Y,Z one more (faces whose normal is within 1 degree of that
  * direction); a face goes to the first group that takes it; with neither,
  * one group per material. Per face an N x N grid (default 24), kept
- * --margin world units off the face's outline (default 1% of the scene's
- * diagonal); buried points (under a box standing on the floor) are left
+ * --margin world units off the face's outline (default one luxel of
+ * the bake, from scene.obj's header; 1% of the scene's diagonal without it); buried points (under a box standing on the floor) are left
  * out. The reference: pt_points with --samples paths per point (default
  * 16384).
  *
@@ -55,7 +55,7 @@ static void usage(FILE *f)
                "  --facing X,Y,Z        a face group: faces with that normal, within 1 degree (repeatable)\n"
                "                        (neither: one group per material)\n"
                "  --grid N              points a side per face (default 24)\n"
-               "  --margin M            world units kept off a face's outline (default 1%% of the diagonal)\n"
+               "  --margin M            world units kept off a face's outline (default: one luxel)\n"
                "  --samples N           reference paths per point (default 16384)\n"
                "  --threads N           threads (default: all cores)\n"
                "  --seed S              reference seed (default 1)\n"
@@ -296,8 +296,8 @@ int main(int argc, char **argv)
                                         : v3_dot(s->polys[i].plane.n, groups[g].facing) >= LMM_FACING_COS)
                 face_group[f] = g;
     }
-    if (go.margin < 0)
-        go.margin = 0.01 * v3_len(v3_sub(s->maxs, s->mins));
+    if (go.margin < 0) /* one texel: the bilinear footprint of the outline */
+        go.margin = bk->luxel > 0 ? bk->luxel : 0.01 * v3_len(v3_sub(s->maxs, s->mins));
 
     lmc_point_t *p = NULL;
     int n = 0;
