@@ -65,7 +65,7 @@ TEST_SUPPORT_SRC := tests/runner.c tests/fixtures.c
 SERVICE_TEST_SRC := tests/test-coord.c tests/test-service.c tests/test-store.c tests/test-wire.c \
                     tests/test-wire-conn.c tests/test-worker.c tests/fuzz-wire.c \
                     tests/test-cli.c tests/test-bake-cli.c tests/test-golden.c tests/test-bench.c \
-                    tests/test-bench-bake.c
+                    tests/test-bench-bake.c tests/test-lmcheck-cli.c
 COMMON_TEST_SRC  := $(filter-out $(SERVICE_TEST_SRC),$(wildcard tests/test-*.c tests/fuzz-*.c))
 BENCH_SRC  := $(wildcard bench/*.c)
 # The coordinator's and the worker's libraries: everything but their main.c
@@ -81,7 +81,7 @@ LIBRB      := $(O)/librbcommon.a
 LIBSERVER  := $(O)/libradserver.a
 LIBWORKER  := $(O)/libradworker.a
 
-BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-pathtrace $(O)/radbake-chart $(O)/radbake-bench \
+BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-pathtrace $(O)/radbake-lmcheck $(O)/radbake-chart $(O)/radbake-bench \
         $(O)/tests-common $(O)/tests $(O)/librbproto.a $(LIBSERVER) $(LIBWORKER) $(O)/radbake-server $(O)/radbake-worker
 
 # The wire messages: generated into build/proto at build time, never committed.
@@ -153,6 +153,9 @@ $(O)/radbake-genlevel: $(call obj,tools/genlevel-main.c) $(LIBRB)
 	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
 
 $(O)/radbake-pathtrace: $(call obj,tools/pathtrace-main.c) $(LIBRB)
+	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
+
+$(O)/radbake-lmcheck: $(call obj,tools/lmcheck-main.c) $(LIBRB)
 	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
 
 $(O)/radbake-chart: $(call obj,tools/chart-main.c) $(LIBRB)
