@@ -131,6 +131,7 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
         json_int(&js, "extra", o->extra > 0 ? o->extra : 1);
         json_int(&js, "luxels", ls->luxels);
         json_int(&js, "samples", ls->samples);
+        json_int(&js, "gathered", ls->gathered);
         json_int(&js, "rays", (long long)ls->rays);
         json_int(&js, "faces", ls->faces);
         json_num(&js, "face_mean_rms", ls->face_rms);
@@ -213,10 +214,13 @@ static lightmap_t *bake__lightmap(const bake_t *j, const rad_state_t *st, const 
         lightmap_opts_t lo = {.threads = o->threads};
         return lightmap_build_opts(j->scene, j->bsp, j->patches, st->radiance, j->tracer, j->luxel_size, &lo, err);
     }
+    /* Luxels lit one by one resolve light finer than the patches do: by
+     * default twice as fine as patch lighting's (an eighth of a patch). */
+    double luxel = j->luxel_default ? lightmap_fit_luxel(j->scene, j->patch_size / LUXEL_DEFAULT_DIV) : j->luxel_size;
     rad_opts_t ro = o->rad ? *o->rad : rad_opts_default();
-    luxel_opts_t lo = {.extra = o->extra, .threads = o->threads, .seed = ro.seed, .no_pvs = j->pvs == NULL};
-    return luxel_lightmap(j->scene, j->bsp, j->pvs, j->patches, j->tracer, st->radiance, j->luxel_size, &lo, ls,
-                          err);
+    luxel_opts_t lo = {.extra = o->extra, .threads = o->threads, .seed = ro.seed, .no_pvs = j->pvs == NULL,
+                       .gather = LUXEL_GATHER};
+    return luxel_lightmap(j->scene, j->bsp, j->pvs, j->patches, j->tracer, st->radiance, luxel, &lo, ls, err);
 }
 
 int bake_preview_png(bake_t *j, const rad_state_t *st, const bake_out_opts_t *o, void **png, size_t *len,

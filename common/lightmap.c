@@ -48,7 +48,7 @@ typedef struct lm_cell {
 } lm_cell_t;
 
 typedef struct lm_count {
-    long inside, edge, fill, widened, dilated, traces;
+    long inside, edge, fill, widened, dilated, traces, buried;
 } lm_count_t;
 
 typedef struct lm_ctx {
@@ -237,6 +237,16 @@ static int lm__value(const lm_ctx_t *c, int P, vec3_t x, vec3_t *out, lm_count_t
 
 /* ---- texels of one chart ------------------------------------------------- */
 
+/* Is the point x of polygon P in solid space (its front, lifted a hair,
+ * in a solid leaf: the floor under a box)? */
+static int lm__buried(const lm_ctx_t *c, int P, vec3_t x)
+{
+    if (!c->b)
+        return 0;
+    int leaf = lm__leaf(c, v3_add(lm__nudge(c, P, x), v3_scale(c->polys[P].n, c->delta)));
+    return leaf >= 0 && c->b->leaves[leaf].solid;
+}
+
 /* The texel centred at x (on chart P's plane), evaluated on polygon E at
  * q, through the shade callback: its extra x extra footprint points, each
  * moved onto E and nudged in from E's edges. */
@@ -337,6 +347,15 @@ static void lm__chart(void *ud, int P, int thread)
             int inside;
             vec3_t q = lm__closest(c, P, x, &inside), val = v3(0, 0, 0);
             int ok, E = P; /* the polygon the value is evaluated on, at q */
+            if (inside && c->shade && lm__buried(c, P, x)) {
+                /* Under a box standing on the floor: no light reaches it
+                 * and no darkness should leak out of it into bilinear
+                 * lookups beside the box, so the texel is filled from its
+                 * lit neighbours (dilation) like the chart's border. */
+                lm->kind[at] = LIGHTMAP_FILL;
+                cnt->buried++;
+                continue;
+            }
             if (inside) {
                 lm->kind[at] = LIGHTMAP_INSIDE;
                 cnt->inside++;
@@ -746,6 +765,7 @@ lightmap_t *lightmap_build_opts(const scene_t *s, const bsp_t *b, const patch_se
         lm->stats.widened += c.counts[i].widened;
         lm->stats.dilated += c.counts[i].dilated;
         lm->stats.traces += c.counts[i].traces;
+        lm->stats.buried += c.counts[i].buried;
     }
     lm->stats.texels = lm->stats.inside + lm->stats.edge + lm->stats.fill;
     lm->stats.fill_ratio = (double)lm->stats.texels / (double)texels;
@@ -818,7 +838,11 @@ double lightmap_default_luxel(const scene_t *s, double patch_size)
 {
     if (!(patch_size > 0) || !isfinite(patch_size))
         patch_size = patch_default_size(s);
-    double l = patch_size / 4;
+    return lightmap_fit_luxel(s, patch_size / 4);
+}
+
+double lightmap_fit_luxel(const scene_t *s, double l)
+{
     double budget = 0.25 * (double)LIGHTMAP_MAX_SIZE * LIGHTMAP_MAX_SIZE;
     for (int iter = 0; iter < 200; iter++) {
         double area = 0;

@@ -129,6 +129,8 @@ typedef struct lightmap_stats {
     long widened;       /* texels that needed a wider kernel radius */
     long dilated;       /* INSIDE/EDGE texels that saw no patch at all */
     long traces;        /* visibility rays cast */
+    long buried;        /* texels on their polygon but in solid space, made FILL (with a shade
+                         * callback only; not counted in inside) */
     int surfaces;
     double fill_ratio;  /* chart texels / atlas texels */
     double build_s;
@@ -176,6 +178,10 @@ int lightmap_sample(const lightmap_t *lm, int poly, vec3_t point, vec3_t *rgb);
 /* A luxel size for s: a quarter of the patch size, enlarged until the
  * atlas comfortably fits LIGHTMAP_MAX_SIZE. */
 double lightmap_default_luxel(const scene_t *s, double patch_size);
+
+/* Luxel size l, enlarged by 1.25 at a time until the charts fit the same
+ * quarter of the largest atlas. */
+double lightmap_fit_luxel(const scene_t *s, double l);
 
 size_t lightmap_memory(const lightmap_t *lm);
 

@@ -18,6 +18,15 @@
 
 #define LUXEL__PURPOSE_PATCH 0x6c757870u /* "luxp": a patch's direct estimate */
 #define LUXEL__PURPOSE_TEXEL 0x6c757874u /* "luxt": a texel's */
+#define LUXEL__PURPOSE_GATHER 0x6c757867u /* "luxg": a texel's final gather */
+
+/* A patch by the grid cell of its centroid on its polygon's plane
+ * (patch.h: cells of ps->size in patch_basis), for the gather's hits. */
+typedef struct luxel__cell {
+    int poly;
+    long i, j;
+    int patch;
+} luxel__cell_t;
 
 typedef struct luxel__ctx {
     const scene_t *s;
@@ -27,9 +36,129 @@ typedef struct luxel__ctx {
     direct_scratch_t **sc; /* per thread */
     uint64_t *rays;        /* per thread */
     long *samples;         /* per thread */
+    long *gathered;        /* per thread: luxels that gathered */
     vec3_t *bounce;        /* per patch: q_bounce */
     uint64_t seed;
+    const tracer_t *t;
+    luxel__cell_t *cells;  /* every patch, sorted by (poly, i, j) */
+    int *poly_first;       /* per polygon + 1: its range of cells */
+    vec3_t *reflected;     /* per patch: L - Ke, what a gather ray brings back */
+    double far, lift, near;
+    int gather_side;       /* strata a side; 0: no gather (the bounce interpolated) */
 } luxel__ctx_t;
+
+static int luxel__cell_cmp(const void *x, const void *y)
+{
+    const luxel__cell_t *a = x, *b = y;
+    if (a->poly != b->poly)
+        return a->poly < b->poly ? -1 : 1;
+    if (a->i != b->i)
+        return a->i < b->i ? -1 : 1;
+    if (a->j != b->j)
+        return a->j < b->j ? -1 : 1;
+    return a->patch < b->patch ? -1 : a->patch > b->patch;
+}
+
+static void luxel__cell_of(const luxel__ctx_t *c, int poly, vec3_t p, long *i, long *j)
+{
+    vec3_t u, v;
+    patch_basis(c->s->polys[poly].plane.n, &u, &v);
+    *i = (long)floor(v3_dot(p, u) / c->ps->size);
+    *j = (long)floor(v3_dot(p, v) / c->ps->size);
+}
+
+/* The patch of polygon poly holding point p: the nearest centroid among
+ * the patches of p's grid cell, else among all of the polygon's; -1 if
+ * the polygon has none. */
+static int luxel__patch_at(const luxel__ctx_t *c, int poly, vec3_t p)
+{
+    int lo = c->poly_first[poly], hi = c->poly_first[poly + 1];
+    if (lo == hi)
+        return -1;
+    long i, j;
+    luxel__cell_of(c, poly, p, &i, &j);
+    int a = lo, b = hi;
+    while (a < b) { /* the first cell not below (poly, i, j) */
+        int m = a + (b - a) / 2;
+        const luxel__cell_t *e = &c->cells[m];
+        if (e->i < i || (e->i == i && e->j < j))
+            a = m + 1;
+        else
+            b = m;
+    }
+    int best = -1;
+    double bd = INFINITY;
+    for (int k = a; k < hi && c->cells[k].i == i && c->cells[k].j == j; k++) {
+        double d = v3_dist(c->ps->p[c->cells[k].patch].c, p);
+        if (d < bd)
+            bd = d, best = c->cells[k].patch;
+    }
+    if (best < 0) /* no patch in that cell (an edge's rounding): the nearest of the polygon's */
+        for (int m = lo; m < hi; m++) {
+            double d = v3_dist(c->ps->p[c->cells[m].patch].c, p);
+            if (d < bd)
+                bd = d, best = c->cells[m].patch;
+        }
+    return best;
+}
+
+/* A cosine-distributed direction around n (u, v its tangents) for the
+ * unit-square point (r1, r2). */
+static vec3_t luxel__cosine_dir(vec3_t n, vec3_t u, vec3_t v, double r1, double r2)
+{
+    double r = sqrt(r1), phi = 2 * M_PI * r2;
+    return v3_add(v3_add(v3_scale(u, r * cos(phi)), v3_scale(v, r * sin(phi))), v3_scale(n, sqrt(1 - r1)));
+}
+
+/* How much of x's hemisphere is closed within c->near (a patch size):
+ * the fraction of LUXEL_PROBES^2 stratified cosine rays of that length
+ * that are blocked. Where it is 0 nothing stands close enough to shade
+ * the bounce below what the patches' kernel gives. */
+static double luxel__closed(luxel__ctx_t *c, int poly, vec3_t x, uint64_t key, int thread)
+{
+    vec3_t n = c->s->polys[poly].plane.n, u, v;
+    patch_basis(n, &u, &v);
+    vec3_t o = v3_add(x, v3_scale(n, c->lift));
+    int hits = 0, side = LUXEL_PROBES;
+    for (int a = 0; a < side; a++)
+        for (int b = 0; b < side; b++) {
+            uint64_t k = (uint64_t)(a * side + b);
+            vec3_t d = luxel__cosine_dir(n, u, v, (a + rng_unit_at(key, 2 * k)) / side,
+                                         (b + rng_unit_at(key, 2 * k + 1)) / side);
+            hits += trace_occluded(c->t, o, v3_add(o, v3_scale(d, c->near)));
+        }
+    c->rays[thread] += (uint64_t)side * side;
+    return (double)hits / (side * side);
+}
+
+/* The final gather at x on polygon poly: the reflected radiance of the
+ * patches first hit along side^2 cosine-distributed, stratified
+ * directions, averaged (E / pi of the light reflected once by the scene,
+ * with the visibility of x itself). Backs of polygons send nothing. */
+static vec3_t luxel__gather(luxel__ctx_t *c, int poly, vec3_t x, uint64_t key, int thread)
+{
+    vec3_t n = c->s->polys[poly].plane.n, u, v;
+    patch_basis(n, &u, &v);
+    vec3_t o = v3_add(x, v3_scale(n, c->lift));
+    int side = c->gather_side;
+    vec3_t sum = v3(0, 0, 0);
+    for (int a = 0; a < side; a++)
+        for (int b = 0; b < side; b++) {
+            uint64_t k = (uint64_t)(a * side + b);
+            vec3_t d = luxel__cosine_dir(n, u, v, (a + rng_unit_at(key, 2 * k)) / side,
+                                         (b + rng_unit_at(key, 2 * k + 1)) / side);
+            trace_hit_t h;
+            if (!trace_first_hit(c->t, o, v3_add(o, v3_scale(d, c->far)), &h))
+                continue;
+            if (v3_dot(c->s->polys[h.poly].plane.n, d) >= 0)
+                continue; /* its back */
+            int pi = luxel__patch_at(c, h.poly, h.point);
+            if (pi >= 0)
+                sum = v3_add(sum, c->reflected[pi]);
+        }
+    c->rays[thread] += (uint64_t)side * (uint64_t)side;
+    return v3_scale(sum, 1.0 / (side * side));
+}
 
 static const scene_material_t *luxel__mat(const scene_t *s, int poly)
 {
@@ -69,6 +198,18 @@ static vec3_t luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t bounce)
         pts[k] = (direct_point_t){.x = x->pts[k], .n = x->normal, .poly = x->poly, .leaf = k ? -1 : x->leaf};
     uint64_t key = rng_hash(c->seed, LUXEL__PURPOSE_TEXEL, (uint64_t)x->poly, (uint64_t)x->texel, 0);
     vec3_t qd = direct_at(c->d, c->sc[x->thread], pts, x->n, key, &c->rays[x->thread]);
+    if (c->gather_side > 0) {
+        /* Near other surfaces (contact, corners) the bounce varies faster
+         * than the patches resolve: gather it there, blending in over the
+         * first quarter of closure so that no seam marks the change. */
+        uint64_t gk = rng_hash(c->seed, LUXEL__PURPOSE_GATHER, (uint64_t)x->poly, (uint64_t)x->texel, 0);
+        double w = fmin(1, 4 * luxel__closed(c, x->poly, x->pts[0], rng_at(gk, 1), x->thread));
+        if (w > 0) {
+            vec3_t g = luxel__gather(c, x->poly, x->pts[0], gk, x->thread);
+            bounce = v3_add(v3_scale(bounce, 1 - w), v3_scale(g, w));
+            c->gathered[x->thread]++;
+        }
+    }
     c->samples[x->thread] += x->n;
     /* The interpolated bounce may dip below zero where the patch's direct
      * estimate exceeded what the solver delivered; light does not. */
@@ -82,8 +223,8 @@ static double luxel__grey(vec3_t v)
 }
 
 /* Face means of the INSIDE luxels against the patches' (luxel.h). */
-static void luxel__faces(const scene_t *s, const patch_set_t *ps, const vec3_t *radiance, const lightmap_t *lm,
-                         luxel_stats_t *st)
+static void luxel__faces(const scene_t *s, const bsp_t *b, const patch_set_t *ps, const vec3_t *radiance,
+                         const lightmap_t *lm, luxel_stats_t *st)
 {
     int n = s->npolys;
     double *lsum = rb_calloc((size_t)n, sizeof *lsum), *psum = rb_calloc((size_t)n, sizeof *psum);
@@ -97,9 +238,20 @@ static void luxel__faces(const scene_t *s, const patch_set_t *ps, const vec3_t *
         lcount[lm->owner[t]]++;
     }
     for (int i = 0; i < ps->n; i++) {
+        if (b->leaves[ps->p[i].leaf].solid)
+            continue; /* under a box: its luxels are filled, not lit */
         psum[ps->p[i].poly] += ps->p[i].area * luxel__grey(radiance[i]);
         parea[ps->p[i].poly] += ps->p[i].area;
     }
+    /* Relative to the face's patch mean, but never to less than a
+     * hundredth of the scene's mean: a face the patches leave black (a
+     * Quake falloff that ends between its patch centres and its luxels)
+     * must not swamp the figure. */
+    double tot = 0, tarea = 0;
+    for (int f = 0; f < n; f++)
+        if (lcount[f] && parea[f] > 0)
+            tot += psum[f], tarea += parea[f];
+    double floor_ = tarea > 0 ? 1e-2 * tot / tarea : 0;
     double wsum = 0, esum = 0;
     st->faces = 0;
     st->face_max = 0;
@@ -108,9 +260,10 @@ static void luxel__faces(const scene_t *s, const patch_set_t *ps, const vec3_t *
         if (!lcount[f] || !(parea[f] > 0))
             continue;
         double pm = psum[f] / parea[f], lmn = lsum[f] / (double)lcount[f];
-        if (!(pm > 0))
+        double den = fmax(pm, floor_);
+        if (!(den > 0))
             continue;
-        double e = fabs(lmn - pm) / pm;
+        double e = fabs(lmn - pm) / den;
         st->faces++;
         wsum += parea[f];
         esum += parea[f] * e * e;
@@ -142,9 +295,29 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     c.sc = rb_calloc((size_t)nt, sizeof *c.sc);
     c.rays = rb_calloc((size_t)nt, sizeof *c.rays);
     c.samples = rb_calloc((size_t)nt, sizeof *c.samples);
+    c.gathered = rb_calloc((size_t)nt, sizeof *c.gathered);
     for (int k = 0; k < nt; k++)
         c.sc[k] = direct_scratch_new(d);
     c.bounce = rb_malloc((size_t)RB_MAX(ps->n, 1) * sizeof *c.bounce);
+    c.t = t;
+    c.gather_side = lo.gather;
+    c.far = 4 * v3_dist(s->mins, s->maxs) + 1;
+    c.lift = DIRECT_LIFT * (b ? b->eps : scene_epsilon(s));
+    c.near = LUXEL_NEAR * ps->size;
+    c.cells = rb_malloc((size_t)RB_MAX(ps->n, 1) * sizeof *c.cells);
+    c.reflected = rb_malloc((size_t)RB_MAX(ps->n, 1) * sizeof *c.reflected);
+    c.poly_first = rb_calloc((size_t)s->npolys + 1, sizeof *c.poly_first);
+    for (int i = 0; i < ps->n; i++) {
+        const patch_t *P = &ps->p[i];
+        c.cells[i].poly = P->poly;
+        c.cells[i].patch = i;
+        luxel__cell_of(&c, P->poly, P->c, &c.cells[i].i, &c.cells[i].j);
+        c.reflected[i] = v3_max(v3_sub(radiance[i], luxel__mat(s, P->poly)->ke), v3(0, 0, 0));
+        c.poly_first[P->poly + 1]++;
+    }
+    for (int f = 0; f < s->npolys; f++)
+        c.poly_first[f + 1] += c.poly_first[f];
+    qsort(c.cells, (size_t)ps->n, sizeof *c.cells, luxel__cell_cmp);
 
     /* the bounce field: each patch's solution less its direct part */
     double t0 = rb_now();
@@ -161,17 +334,22 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
         for (int k = 0; k < nt; k++) {
             stats->rays += c.rays[k];
             stats->samples += c.samples[k];
+            stats->gathered += c.gathered[k];
         }
         stats->bounce_s = t1 - t0;
         stats->luxel_s = t2 - t1;
-        luxel__faces(s, ps, radiance, lm, stats);
+        luxel__faces(s, b, ps, radiance, lm, stats);
     }
     for (int k = 0; k < nt; k++)
         direct_scratch_free(c.sc[k]);
     free(c.sc);
     free(c.rays);
     free(c.samples);
+    free(c.gathered);
     free(c.bounce);
+    free(c.cells);
+    free(c.reflected);
+    free(c.poly_first);
     direct_free(d);
     return lm;
 }

@@ -10,13 +10,18 @@
  *             emitting surfaces by stratified samples with visibility;
  *             so light pools and shadow edges resolve at the luxel size.
  *   q_bounce  per patch, what the solver says it received minus the
- *             direct part estimated the way luxels estimate theirs
+ *             direct part estimated the way the solver shoots it
  *             ((L - Ke) / rho - q_direct(patch)), interpolated to the luxel
- *             by the lightmap's kernel (lightmap.h). The bounced light is
- *             smooth, so the patch size resolves it; and because the
- *             patch's own direct estimate is subtracted, the estimator's
- *             error cancels in a face's mean: a face's luxels integrate
- *             to its patches' mean.
+ *             by the lightmap's kernel (lightmap.h): away from other
+ *             surfaces the bounced light is smooth and the patch size
+ *             resolves it, and a face's luxels integrate to its patches'
+ *             mean. Near other surfaces (a box on a floor, a corner) it
+ *             is not: where any of LUXEL_PROBES^2 short rays (LUXEL_NEAR
+ *             patch sizes) is blocked, the luxel gathers instead --
+ *             gather^2 stratified cosine rays, each bringing back the
+ *             reflected radiance (L - Ke) of the patch it first hits,
+ *             the backs of polygons nothing -- blended in over the first
+ *             quarter of closure so no seam marks the change.
  *
  * Where a channel has rho = 0 there is nothing to reflect: L = Ke.
  *
@@ -38,23 +43,30 @@
 #include "trace.h"
 
 #define LUXEL_PATCH_SAMPLES 16 /* points per patch for its direct estimate */
+#define LUXEL_PROBES 4         /* probe rays a side deciding whether a luxel gathers */
+#define LUXEL_NEAR 3.0         /* their length, in patch sizes */
+#define LUXEL_GATHER 16        /* the bake's gather: 16 x 16 rays */
+#define LUXEL_DEFAULT_DIV 8    /* the bake's default luxel: an eighth of the patch size */
 
 typedef struct luxel_opts {
     int extra;        /* footprint samples a side per luxel, 1..LIGHTMAP_MAX_EXTRA (0: 1) */
     int threads;      /* 0: all cores */
     uint64_t seed;    /* the job's seed */
     int no_pvs;       /* 1: lights are not gated by the PVS */
+    int gather;       /* final gather: gather^2 rays per luxel (0: the bounce interpolated) */
 } luxel_opts_t;
 
 typedef struct luxel_stats {
     long luxels;          /* texels lit (INSIDE and EDGE) */
     long samples;         /* footprint points lit */
+    long gathered;        /* luxels whose bounce came from a final gather */
     uint64_t rays;        /* shadow rays of the phase (luxels and patches) */
     double bounce_s;      /* the patches' direct estimates and bounce field */
     double luxel_s;       /* lighting the texels */
     /* Per face: the mean of its INSIDE luxels against the area-weighted
-     * mean of its patches' radiance, relative (grey), over faces with
-     * both; RMS weighted by area, and the worst. */
+     * mean of its patches' radiance, relative (grey; to at least 1% of the
+     * scene's mean), over faces with both; RMS weighted by area, and the
+     * worst. */
     int faces;
     double face_rms, face_max;
     int face_worst;       /* the polygon of face_max, -1 if none */

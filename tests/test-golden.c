@@ -103,29 +103,30 @@ TEST(golden_cornell_default)
 {
     golden("scenes/cornell/CornellBox-Original.obj", "", 
            "6ae03fd105382169f1a936904b288588ffc9b60b543d4d651d05a27b4bc44d03",
-           "d06a5decb117bb75d79036cb08a889c4a89665f45734cf795b9264e280cbeb29",
-           "ac24323449ff0afe554503c529b8ca37c64ce9dbd0cbf667714395c0b35a0d5c");
+           "352763340a7b9d33fd73012f3301f750ce4e3e3fb0385a5006b81f2a2152af8d",
+           "bdb4898cbec8339998fb13bf2c2794305aaa85845f80fe7004c4398bde0132b3");
 }
 
 TEST(golden_rooms_default)
 {
     golden("scenes/rooms/rooms.obj", "", 
            "16d5d7f7da9df522c5ca390b15639edbf6bc066ff3c3ac6ffaf64b0a2733acd3",
-           "c70cbcd2153cdec5794f0f5f89cbeb54268a93fe06a22fca79da6203a3b5ad47",
-           "34671fbe49a157d1bbb5f4fec6445f4d47df3e4869232969bdbce245f01d2a2f");
+           "48c81314ad9e47aee8df14760a4f7c510422ec03d330977489b366b6c7df8102",
+           "7654e9707ccc98f88c3e045baca6da0c8d25315e25f0e54a5e299c925c8da871");
 }
 
 /* E1M1 at its default patches, the first 8 iterations (the whole bake is
- * 23; 8 keep the suite fast under the sanitizers and still pass through
- * every phase). */
+ * 23) and 48-unit luxels: fast under the sanitizers, and still through
+ * every phase. */
 TEST(golden_e1m1_default)
 {
     char opts[1200];
-    snprintf(opts, sizeof opts, "--materials '%s' --max-iterations 8", test_path("scenes/quake/quake.mat"));
+    snprintf(opts, sizeof opts, "--materials '%s' --max-iterations 8 --luxel-size 48",
+             test_path("scenes/quake/quake.mat"));
     golden("scenes/quake/E1M1-edited-ents.map", opts, 
            "82965034ad88999494f57e8b7ea03d9441b21b46ea3c463244ebe7c2f5ad1ad1",
-           "4e136d76014db296af36699c67188a6d39ab493019c763b6cc996370a719eb97",
-           "a464d12ce6da38575bee00f9a3d20c2f1f1a65684cb859f173f2be18822f6e41");
+           "5dbad1add10f1e25033e23d6ec7f488eaaadc520dbfb85167c1d452a56467fa2",
+           "43e413458db166f04c97633b19cb97ed4285340a35f3fc2399ff5c42d871bd95");
 }
 
 /* The patch lighting of before the luxel phase, bit for bit: the same

@@ -126,3 +126,50 @@ TEST(lmcheck_cli_furnace)
     snprintf(cmd, sizeof cmd, "%s '%s/bake' '%s/furnace.obj' --facing 0,0,0", test_bin("radbake-lmcheck"), tmp, tmp);
     ASSERT(test_run(cmd, NULL) == 2);
 }
+
+/* The RMS column of radbake-lmcheck's summary row for group, as a
+ * fraction (e.g. "2.90%" -> 0.029), or NAN. */
+static double lmct_rms(const char *out, const char *group)
+{
+    char pat[64];
+    snprintf(pat, sizeof pat, "\n%s ", group);
+    const char *p = strstr(out, pat);
+    if (!p)
+        return NAN;
+    int points, black;
+    double rms;
+    char name[64];
+    if (sscanf(p + 1, "%63s %d %d %lf%%", name, &points, &black, &rms) != 4)
+        return NAN;
+    return rms / 100;
+}
+
+/* The Cornell box at default settings, read the way a viewer reads it
+ * (scene.obj's UVs into lightmap.hdr, bilinear) against the path tracer
+ * at 1,000 points of its floor and back wall: within 3% RMS (issue 11's
+ * target; the patch lightmap of before was 15%). The reference's own
+ * noise at 16,384 samples is about 0.7% (printed). */
+TEST(lmcheck_cornell_luxels_within_3_percent)
+{
+    const char *tmp = test_tmpdir();
+    char cmd[8192], *out = NULL;
+    snprintf(cmd, sizeof cmd, "%s bake '%s' -o '%s/cb' --quiet --size 64x48", test_bin("radbake"),
+             test_path(FX_CORNELL), tmp);
+    int rc = test_run(cmd, &out);
+    if (rc != 0)
+        fprintf(stderr, "%s\n", out ? out : "");
+    ASSERT(rc == 0);
+    free(out);
+    snprintf(cmd, sizeof cmd, "%s '%s/cb' '%s' --material floor --material backWall --samples 16384 --threads 2",
+             test_bin("radbake-lmcheck"), tmp, test_path(FX_CORNELL));
+    rc = test_run(cmd, &out);
+    if (rc != 0)
+        fprintf(stderr, "%s\n", out ? out : "");
+    ASSERT(rc == 0);
+    double all = lmct_rms(out, "all"), floor_ = lmct_rms(out, "floor"), wall = lmct_rms(out, "backWall");
+    fprintf(stderr, "Cornell lightmap vs path tracer: all %.2f%%, floor %.2f%%, back wall %.2f%% RMS\n",
+            100 * all, 100 * floor_, 100 * wall);
+    ASSERT(all < 0.03);
+    ASSERT(wall < 0.025);
+    free(out);
+}

@@ -52,16 +52,22 @@ static rad_state_t *solve(bake_t *k)
     return st;
 }
 
-static lightmap_t *relight(bake_t *k, const rad_state_t *st, double luxel, int extra, int threads,
-                           luxel_stats_t *ls)
+static lightmap_t *relight_g(bake_t *k, const rad_state_t *st, double luxel, int extra, int threads, int gather,
+                             luxel_stats_t *ls)
 {
-    luxel_opts_t lo = {.extra = extra, .threads = threads, .seed = 1};
+    luxel_opts_t lo = {.extra = extra, .threads = threads, .seed = 1, .gather = gather};
     rb_err_t err = {{0}};
     lightmap_t *lm = luxel_lightmap(k->scene, k->bsp, k->pvs, k->patches, k->tracer, st->radiance, luxel, &lo, ls, &err);
     if (!lm)
         fprintf(stderr, "%s\n", err.msg);
     ASSERT(lm);
     return lm;
+}
+
+static lightmap_t *relight(bake_t *k, const rad_state_t *st, double luxel, int extra, int threads,
+                           luxel_stats_t *ls)
+{
+    return relight_g(k, st, luxel, extra, threads, LUXEL_GATHER, ls);
 }
 
 static lightmap_t *light(bake_t *k, rad_state_t **st_out, double luxel, int extra, int threads, luxel_stats_t *ls)
@@ -134,9 +140,11 @@ TEST(luxel_shadow_edge_within_one_luxel)
     bake_free(k);
 }
 
-/* A face's luxels integrate to its patches' mean (the bounce field takes
- * the patch's own direct estimate off), and the atlas has the same bits on
- * 1 and 2 threads and with more footprint samples is still that mean. */
+/* With the bounce interpolated, a face's luxels integrate to its patches'
+ * mean (the bounce field takes the patch's own direct estimate off), with
+ * 1 or 3 x 3 footprint samples; with the gather (which sees the contact
+ * the patches blur) they stay close to it; and the atlas has the same bits
+ * on 1 and 2 threads. */
 TEST(luxel_face_means_and_threads)
 {
     scene_t *s = fx_load_obj(FX_CORNELL);
@@ -149,16 +157,23 @@ TEST(luxel_face_means_and_threads)
     ASSERT_EQ(l1->h, l2->h);
     ASSERT(memcmp(l1->atlas->px, l2->atlas->px, (size_t)l1->w * l1->h * 3 * sizeof(float)) == 0);
     ASSERT_EQ(a.rays, b.rays);
-    fprintf(stderr, "Cornell luxels: %d faces, face means %.3g%% RMS, worst %.3g%% (face %d), %ld luxels\n",
+    ASSERT(a.gathered > 0 && a.gathered <= a.luxels);
+    fprintf(stderr, "Cornell luxels, gathered: %d faces, face means %.3g%% RMS, worst %.3g%% (face %d), %ld luxels\n",
             a.faces, 100 * a.face_rms, 100 * a.face_max, a.face_worst, a.luxels);
     ASSERT(a.faces >= 10);
-    ASSERT(a.face_rms < 0.02);
-    luxel_stats_t c;
-    lightmap_t *l3 = relight(k, st, k->luxel_size, 3, 2, &c);
+    ASSERT(a.face_rms < 0.03);
+    luxel_stats_t c, e;
+    lightmap_t *l3 = relight_g(k, st, k->luxel_size, 3, 2, 0, &c);
+    lightmap_t *l4 = relight_g(k, st, k->luxel_size, 1, 2, 0, &e);
+    fprintf(stderr, "interpolated: face means %.3g%% RMS (extra 1), %.3g%% (extra 3)\n", 100 * e.face_rms,
+            100 * c.face_rms);
+    ASSERT(c.gathered == 0);
     /* 9 points per lit texel (a few dilated texels are not lit, a few
      * faces lit once at their centroid) */
     ASSERT(c.samples > 8 * c.luxels && c.samples <= 9 * (c.luxels + k->scene->npolys));
     ASSERT(c.face_rms < 0.02);
+    ASSERT(e.face_rms < 0.02);
+    lightmap_free(l4);
     lightmap_free(l1);
     lightmap_free(l2);
     lightmap_free(l3);
