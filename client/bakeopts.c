@@ -6,6 +6,7 @@
 #include "cli.h"
 #include "fs.h"
 #include "lightmap.h"
+#include "luxel.h"
 
 #include <errno.h>
 #include <getopt.h>
@@ -52,6 +53,8 @@ void bakeopts_usage(int cmd, FILE *f)
             "  --lighting luxel|patch   luxel: direct light per luxel, the bounce from the patches (default);\n"
             "                           patch: every luxel interpolated from the patches\n"
             "  --extra N                N x N direct-light samples per luxel, 1..8 (default 1)\n"
+            "  --gather N|off           N x N final-gather rays for the bounce near other surfaces, 1..64\n"
+            "                           (default 16); off: the bounce interpolated from the patches\n"
             "  --exposure STOPS         exposure of lightmap.png and preview.png (default 0)\n"
             "  --camera X,Y,Z,TX,TY,TZ,FOV  preview camera (default: framed on the bounds)\n"
             "  --size WxH               preview size (default 800x600)\n"
@@ -62,7 +65,7 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
 {
     enum { O_LIGHT = 256, O_PATCH, O_FF, O_VIS, O_THR, O_MAXIT, O_SPL, O_NOPVS, O_THREADS, O_SEED,
            O_TRACE, O_LUXEL, O_EXPO, O_CAM, O_SIZE, O_QUIET, O_HELP, O_MAT, O_ENT, O_LEAK, O_WORKERS,
-           O_WAIT, O_JSON, O_SERVER, O_TOKEN, O_LIGHTING, O_EXTRA };
+           O_WAIT, O_JSON, O_SERVER, O_TOKEN, O_LIGHTING, O_EXTRA, O_GATHER };
     static const struct option opts[] = {
         {"light", required_argument, NULL, O_LIGHT},
         {"patch-size", required_argument, NULL, O_PATCH},
@@ -78,6 +81,7 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
         {"luxel-size", required_argument, NULL, O_LUXEL},
         {"lighting", required_argument, NULL, O_LIGHTING},
         {"extra", required_argument, NULL, O_EXTRA},
+        {"gather", required_argument, NULL, O_GATHER},
         {"exposure", required_argument, NULL, O_EXPO},
         {"camera", required_argument, NULL, O_CAM},
         {"size", required_argument, NULL, O_SIZE},
@@ -197,6 +201,15 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
             if (cli_parse_int("--extra", optarg, 1, LIGHTMAP_MAX_EXTRA, &v) != 0)
                 return -1;
             o->extra = v;
+            break;
+        case O_GATHER:
+            if (!strcmp(optarg, "off")) {
+                o->gather = -1;
+                break;
+            }
+            if (cli_parse_int("--gather", optarg, 1, LUXEL_MAX_GATHER, &v) != 0)
+                return -1;
+            o->gather = v;
             break;
         case O_EXPO:
             if (cli_parse_double("--exposure", optarg, -64, 64, &o->exposure) != 0)
@@ -451,6 +464,8 @@ void bakeopts_submit_msg(const bakeopts_t *o, const bakeopts_file_t *f, scene_li
     p->exposure = o->exposure;
     p->lighting = (int)o->lighting;
     p->extra = o->extra;
+    p->gather = o->gather > 0 ? o->gather : 0;
+    p->no_gather = o->gather < 0;
     p->has_camera = o->has_camera;
     if (o->has_camera) {
         double c[7] = {o->camera.pos.x,    o->camera.pos.y,    o->camera.pos.z, o->camera.target.x,

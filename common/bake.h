@@ -136,6 +136,7 @@ typedef struct bake_out_opts {
     const char *scene_label; /* what report.json names as the scene */
     bake_lighting_t lighting;
     int extra;               /* luxel supersamples a side (0: 1) */
+    int gather;              /* final gather rays a side near surfaces (0: LUXEL_GATHER; < 0: none) */
     double exposure;
     int width, height;       /* preview; 0: default */
     preview_camera_t camera;

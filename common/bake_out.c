@@ -129,6 +129,7 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
     json_str(&js, "method", o->lighting == BAKE_LIGHTING_PATCH ? "patch" : "luxel");
     if (o->lighting != BAKE_LIGHTING_PATCH) {
         json_int(&js, "extra", o->extra > 0 ? o->extra : 1);
+        json_int(&js, "gather", o->gather < 0 ? 0 : o->gather > 0 ? o->gather : LUXEL_GATHER);
         json_int(&js, "luxels", ls->luxels);
         json_int(&js, "samples", ls->samples);
         json_int(&js, "gathered", ls->gathered);
@@ -219,7 +220,7 @@ static lightmap_t *bake__lightmap(const bake_t *j, const rad_state_t *st, const 
     double luxel = j->luxel_default ? lightmap_fit_luxel(j->scene, j->patch_size / LUXEL_DEFAULT_DIV) : j->luxel_size;
     rad_opts_t ro = o->rad ? *o->rad : rad_opts_default();
     luxel_opts_t lo = {.extra = o->extra, .threads = o->threads, .seed = ro.seed, .no_pvs = j->pvs == NULL,
-                       .gather = LUXEL_GATHER};
+                       .gather = o->gather < 0 ? 0 : o->gather > 0 ? o->gather : LUXEL_GATHER};
     return luxel_lightmap(j->scene, j->bsp, j->pvs, j->patches, j->tracer, st->radiance, luxel, &lo, ls, err);
 }
 

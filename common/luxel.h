@@ -46,6 +46,7 @@
 #define LUXEL_PROBES 4         /* probe rays a side deciding whether a luxel gathers */
 #define LUXEL_NEAR 3.0         /* their length, in patch sizes */
 #define LUXEL_GATHER 16        /* the bake's gather: 16 x 16 rays */
+#define LUXEL_MAX_GATHER 64    /* at most 64 x 64 */
 #define LUXEL_DEFAULT_DIV 8    /* the bake's default luxel: an eighth of the patch size */
 
 typedef struct luxel_opts {

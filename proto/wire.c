@@ -264,8 +264,10 @@ static int wire__params_in(const Radbake__BakeParams *p, wire_params_t *o, const
     o->trace = (int)p->trace;
     o->exposure = p->exposure;
     o->lighting = (int)p->lighting;
-    if ((rc = wire__int_in(p->extra, &o->extra, msg, "params.extra", err)))
+    if ((rc = wire__int_in(p->extra, &o->extra, msg, "params.extra", err)) ||
+        (rc = wire__int_in(p->gather, &o->gather, msg, "params.gather", err)))
         return rc;
+    o->no_gather = p->no_gather ? 1 : 0;
     if (p->n_camera != 0 && p->n_camera != 7)
         return rb_err_set(err, RB_EINVAL, "%s.params.camera: %zu numbers, want 0 or 7", msg, p->n_camera);
     o->has_camera = p->n_camera == 7;
@@ -636,6 +638,8 @@ static void wire__params_out(const wire_params_t *p, Radbake__BakeParams *o)
     o->exposure = p->exposure;
     o->lighting = (Radbake__BakeParams__Lighting)p->lighting;
     o->extra = (uint32_t)p->extra;
+    o->gather = (uint32_t)p->gather;
+    o->no_gather = p->no_gather != 0;
     o->n_camera = p->has_camera ? 7 : 0;
     o->camera = (double *)p->camera;
     o->width = (uint32_t)p->width;

@@ -178,6 +178,8 @@ typedef struct wire_params {
     int width, height;                /* 0 0, or both 1..32767 */
     int lighting;                     /* bake_lighting_t: 0 luxel, 1 patch */
     int extra;                        /* 0, or 1..LIGHTMAP_MAX_EXTRA */
+    int gather;                       /* 0 (the default), or 1..LUXEL_MAX_GATHER */
+    int no_gather;                    /* 0 or 1 */
 } wire_params_t;
 
 typedef struct wire_file {

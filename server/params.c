@@ -40,6 +40,8 @@ static const pfield_t fields[] = {
     F("height", P_INT, height),
     F("lighting", P_INT, lighting),
     F("extra", P_INT, extra),
+    F("gather", P_INT, gather),
+    F("no_gather", P_INT, no_gather),
 };
 #undef F
 
@@ -218,6 +220,7 @@ bake_out_opts_t params_out_opts(const wire_params_t *p)
     o.exposure = p->exposure;
     o.lighting = (bake_lighting_t)p->lighting;
     o.extra = p->extra;
+    o.gather = p->no_gather ? -1 : p->gather;
     o.width = p->width;
     o.height = p->height;
     o.has_camera = p->has_camera;

@@ -168,11 +168,16 @@ TEST(bake_cli_bad_options_exit_2)
     snprintf(dir, sizeof dir, "%s/out", test_tmpdir());
     const char *scene = test_path("scenes/cornell/CornellBox-Original.obj");
     const char *bad[] = {"--form-factor bogus", "--threshold abc", "--vis-rays 0", "--patch-size -1",
-                         "--camera 1,2,3", "--size 10", "--trace nope", "--frobnicate"};
+                         "--camera 1,2,3", "--size 10", "--trace nope", "--frobnicate", "--lighting flat",
+                         "--extra 9", "--extra 0", "--gather 0", "--gather 65", "--gather on"};
     for (size_t i = 0; i < RB_COUNTOF(bad); i++) {
         char *out = NULL;
         ASSERT_EQ(bake(&out, scene, dir, bad[i]), 2);
         ASSERT(strlen(out) > 0);
+        char opt[64];
+        sscanf(bad[i], "%63s", opt);
+        if (i >= 8) /* the lighting options' messages name the option */
+            ASSERT(strstr(out, opt));
         free(out);
         ASSERT(!exists(dir, "report.json"));
     }
@@ -217,4 +222,31 @@ TEST(bake_cli_failures_leave_outdir_alone)
     free(ls);
     free(before);
     free(after);
+}
+
+/* The lighting options reach report.json through the service: the
+ * method, the footprint samples and the gather as given. */
+TEST(bake_cli_lighting_options)
+{
+    const char *scene = test_path("scenes/cornell/CornellBox-Original.obj");
+    const char *runs[][2] = {{"--lighting patch", "\"method\": \"patch\""},
+                             {"--extra 2 --gather off", "\"gather\": 0"},
+                             {"--extra 2 --gather 4", "\"gather\": 4"}};
+    for (size_t i = 0; i < RB_COUNTOF(runs); i++) {
+        char dir[1024], opts[256], *out = NULL;
+        snprintf(dir, sizeof dir, "%s/out%zu", test_tmpdir(), i);
+        snprintf(opts, sizeof opts, "--patch-size 0.4 --threshold 1e-2 --size 32x24 %s", runs[i][0]);
+        int rc = bake(&out, scene, dir, opts);
+        if (rc != 0)
+            fprintf(stderr, "%s\n", out);
+        ASSERT_EQ(rc, 0);
+        free(out);
+        char p[1200];
+        snprintf(p, sizeof p, "%s/report.json", dir);
+        char *json = fx_slurp(p, NULL);
+        ASSERT(strstr(json, runs[i][1]));
+        if (i > 0)
+            ASSERT(strstr(json, "\"extra\": 2"));
+        free(json);
+    }
 }

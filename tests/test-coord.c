@@ -17,6 +17,7 @@
 #include "coord.h"
 #include "bake.h"
 #include "fixtures.h"
+#include "params.h"
 #include "store.h"
 #include "test.h"
 #include "wire.h"
@@ -1343,4 +1344,35 @@ TEST(coord_killed_server_recovers)
     free(ref);
     free(f.obj);
     free(f.mtl);
+}
+
+/* The lighting parameters are output parameters: they travel in the
+ * params text only, round trip bit for bit, and become the outputs'
+ * options (no_gather as a negative gather). */
+TEST(coord_params_lighting_roundtrip)
+{
+    wire_params_t p;
+    memset(&p, 0, sizeof p);
+    p.threshold = 1e-3;
+    p.vis_rays = 4;
+    p.lighting = BAKE_LIGHTING_PATCH;
+    p.extra = 3;
+    p.gather = 7;
+    p.no_gather = 1;
+    char buf[4096];
+    ASSERT(params_format(&p, buf, sizeof buf) > 0);
+    ASSERT(strstr(buf, "lighting") && strstr(buf, "extra") && strstr(buf, "gather"));
+    wire_params_t q;
+    rb_err_t err = {{0}};
+    ASSERT_EQ(params_parse(buf, &q, &err), 0);
+    ASSERT_EQ(q.lighting, BAKE_LIGHTING_PATCH);
+    ASSERT_EQ(q.extra, 3);
+    ASSERT_EQ(q.gather, 7);
+    ASSERT_EQ(q.no_gather, 1);
+    bake_out_opts_t o = params_out_opts(&q);
+    ASSERT_EQ(o.lighting, BAKE_LIGHTING_PATCH);
+    ASSERT_EQ(o.extra, 3);
+    ASSERT(o.gather < 0);
+    q.no_gather = 0;
+    ASSERT_EQ(params_out_opts(&q).gather, 7);
 }
