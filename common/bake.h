@@ -29,6 +29,7 @@
 #ifndef RB_BAKE_H
 #define RB_BAKE_H
 
+#include <stdatomic.h>
 #include <stddef.h>
 #include <stdint.h>
 
@@ -137,6 +138,7 @@ typedef struct bake_out_opts {
     bake_lighting_t lighting;
     int extra;               /* luxel supersamples a side (0: 1) */
     int gather;              /* final gather rays a side near surfaces (0: LUXEL_GATHER; < 0: none) */
+    atomic_long *luxels_lit; /* optional: the luxel phase's progress, readable from other threads */
     double exposure;
     int width, height;       /* preview; 0: default */
     preview_camera_t camera;

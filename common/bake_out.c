@@ -220,7 +220,8 @@ static lightmap_t *bake__lightmap(const bake_t *j, const rad_state_t *st, const 
     double luxel = j->luxel_default ? lightmap_fit_luxel(j->scene, j->patch_size / LUXEL_DEFAULT_DIV) : j->luxel_size;
     rad_opts_t ro = o->rad ? *o->rad : rad_opts_default();
     luxel_opts_t lo = {.extra = o->extra, .threads = o->threads, .seed = ro.seed, .no_pvs = j->pvs == NULL,
-                       .gather = o->gather < 0 ? 0 : o->gather > 0 ? o->gather : LUXEL_GATHER};
+                       .gather = o->gather < 0 ? 0 : o->gather > 0 ? o->gather : LUXEL_GATHER,
+                       .progress = o->luxels_lit};
     return luxel_lightmap(j->scene, j->bsp, j->pvs, j->patches, j->tracer, st->radiance, luxel, &lo, ls, err);
 }
 

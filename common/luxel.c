@@ -45,6 +45,7 @@ typedef struct luxel__ctx {
     vec3_t *reflected;     /* per patch: L - Ke, what a gather ray brings back */
     double far, lift, near;
     int gather_side;       /* strata a side; 0: no gather (the bounce interpolated) */
+    atomic_long *progress;
 } luxel__ctx_t;
 
 static int luxel__cell_cmp(const void *x, const void *y)
@@ -211,6 +212,8 @@ static vec3_t luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t bounce)
         }
     }
     c->samples[x->thread] += x->n;
+    if (c->progress)
+        atomic_fetch_add_explicit(c->progress, 1, memory_order_relaxed);
     /* The interpolated bounce may dip below zero where the patch's direct
      * estimate exceeded what the solver delivered; light does not. */
     vec3_t q = v3_max(v3_add(qd, bounce), v3(0, 0, 0));
@@ -301,6 +304,7 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     c.bounce = rb_malloc((size_t)RB_MAX(ps->n, 1) * sizeof *c.bounce);
     c.t = t;
     c.gather_side = lo.gather;
+    c.progress = lo.progress;
     c.far = 4 * v3_dist(s->mins, s->maxs) + 1;
     c.lift = DIRECT_LIFT * (b ? b->eps : scene_epsilon(s));
     c.near = LUXEL_NEAR * ps->size;

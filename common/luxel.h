@@ -32,6 +32,7 @@
 #ifndef RB_LUXEL_H
 #define RB_LUXEL_H
 
+#include <stdatomic.h>
 #include <stdint.h>
 
 #include "bsp.h"
@@ -55,6 +56,7 @@ typedef struct luxel_opts {
     uint64_t seed;    /* the job's seed */
     int no_pvs;       /* 1: lights are not gated by the PVS */
     int gather;       /* final gather: gather^2 rays per luxel (0: the bounce interpolated) */
+    atomic_long *progress; /* optional: increased by one per luxel lit, from any thread */
 } luxel_opts_t;
 
 typedef struct luxel_stats {

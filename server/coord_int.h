@@ -16,6 +16,7 @@
  * to the same bits. */
 #define COORD_CHECKPOINT_SHARE 0.03
 
+#include <stdatomic.h>
 #include <stdint.h>
 #include <uv.h>
 
@@ -92,6 +93,7 @@ typedef struct run {
     uint64_t bytes_sent, bytes_received, receivers;
     int why;                   /* RAD_* when outputs are written */
     sink_mem_t out;        /* the outputs, between the work thread and the store */
+    atomic_long luxels_lit; /* the output step's progress (its work thread counts) */
     rb_err_t out_err;
     int out_rc;
 } run_t;

@@ -534,6 +534,7 @@ static bake_out_opts_t out_opts(run_t *r)
     o.checkpoints = r->checkpoints;
     o.checkpoint_s = r->ck_total;
     o.redone = r->redone;
+    o.luxels_lit = &r->luxels_lit;
     return o;
 }
 
@@ -806,6 +807,9 @@ int coord__job_info(struct coord *c, int64_t id, wire_job_info_t *ji, rb_err_t *
             ji->state = WIRE_JOB_STOPPING;
         if (r->waiting || (r->in_iter && r->norphans > 0))
             snprintf(ji->text, sizeof ji->text, "waiting for workers");
+        if (r->phase == RUN_OUTPUT)
+            snprintf(ji->text, sizeof ji->text, "lighting luxels: %ld lit",
+                     atomic_load_explicit(&r->luxels_lit, memory_order_relaxed));
     }
     return 0;
 }
