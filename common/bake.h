@@ -174,7 +174,10 @@ int bake_write(bake_t *b, const rad_state_t *st, int why, const bake_out_opts_t 
 int bake_write_dir(bake_t *b, const rad_state_t *st, int why, const bake_out_opts_t *o, const char *dir,
                    rb_err_t *err);
 
-/* The preview of state st as PNG bytes (malloc'd into *png, *len). */
+/* The preview of state st as PNG bytes (malloc'd into *png, *len), for a
+ * look at a running bake: lit from the patches (--lighting patch), which
+ * takes a fraction of the luxel phase's time; the preview.png bake_write
+ * puts is lit as o says. */
 int bake_preview_png(bake_t *b, const rad_state_t *st, const bake_out_opts_t *o, void **png, size_t *len,
                      rb_err_t *err);
 

@@ -228,7 +228,12 @@ static lightmap_t *bake__lightmap(const bake_t *j, const rad_state_t *st, const 
 int bake_preview_png(bake_t *j, const rad_state_t *st, const bake_out_opts_t *o, void **png, size_t *len,
                      rb_err_t *err)
 {
-    lightmap_t *lm = bake__lightmap(j, st, o, NULL, err);
+    /* A look at a state still changing: the patches interpolated, in a
+     * fraction of the luxel phase's time (the final preview.png is lit
+     * per luxel). */
+    bake_out_opts_t po = *o;
+    po.lighting = BAKE_LIGHTING_PATCH;
+    lightmap_t *lm = bake__lightmap(j, st, &po, NULL, err);
     if (!lm)
         return RB_EINVAL;
     bake__mem_t m;
