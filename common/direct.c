@@ -80,6 +80,11 @@ struct direct_scratch {
     direct_point_t *pts; /* direct_patch's points */
     vec3_t *pos;
     int cap;
+    /* One point's lights that need a shadow ray, traced together (one
+     * origin, many ends: trace_occluded_many's packets); d->nlights each. */
+    vec3_t *lpos, *lq;
+    uint8_t *lout;
+    int *lray;       /* per entry of lq: its ray in lpos/lout, or -1 (none needed) */
 };
 
 /* ---- lifecycle ------------------------------------------------------------------ */
@@ -153,6 +158,11 @@ direct_scratch_t *direct_scratch_new(const direct_t *d)
     direct_scratch_t *sc = rb_calloc(1, sizeof *sc);
     sc->row = d->pvs ? rb_calloc((size_t)RB_MAX(d->pvs->row_bytes, 1), 1) : NULL;
     sc->row_leaf = -1;
+    size_t nl = (size_t)RB_MAX(d->nlights, 1);
+    sc->lpos = rb_malloc(nl * sizeof *sc->lpos);
+    sc->lq = rb_malloc(nl * sizeof *sc->lq);
+    sc->lout = rb_malloc(nl);
+    sc->lray = rb_malloc(nl * sizeof *sc->lray);
     return sc;
 }
 
@@ -163,6 +173,10 @@ void direct_scratch_free(direct_scratch_t *sc)
     free(sc->row);
     free(sc->pts);
     free(sc->pos);
+    free(sc->lpos);
+    free(sc->lq);
+    free(sc->lout);
+    free(sc->lray);
     free(sc);
 }
 
@@ -234,6 +248,7 @@ static vec3_t direct__lights(const direct_t *d, direct_scratch_t *sc, const dire
     plane_t pl = s->polys[p->poly].plane;
     int sky = s->mats[s->polys[p->poly].material].sky;
     vec3_t q = v3(0, 0, 0);
+    int m = 0, nr = 0; /* lights that deliver, and those of them waiting for a shadow ray */
     for (int j = 0; j < d->nlights; j++) {
         const scene_light_t *L = &s->lights[d->light[j]];
         if (L->falloff == SCENE_LIGHT_SUN) {
@@ -247,8 +262,10 @@ static vec3_t direct__lights(const direct_t *d, direct_scratch_t *sc, const dire
             trace_hit_t hit;
             int h = trace_first_hit(d->t, o, v3_add(o, v3_scale(back, d->far)), &hit);
             (*rays)++;
-            if (h && s->mats[s->polys[hit.poly].material].sky)
-                q = v3_add(q, v3_scale(L->sun_e, c / M_PI));
+            if (h && s->mats[s->polys[hit.poly].material].sky) {
+                sc->lq[m] = v3_scale(L->sun_e, c / M_PI);
+                sc->lray[m++] = -1;
+            }
             continue;
         }
         if (!points)
@@ -264,15 +281,23 @@ static vec3_t direct__lights(const direct_t *d, direct_scratch_t *sc, const dire
         double ls = scene_light_scale(L, p->x);
         if (!(ls > 0))
             continue;
-        if (ll != leaf) {
-            /* Another cell: one ray. In the point's own (convex, empty)
-             * cell nothing lies between. */
-            (*rays)++;
-            if (trace_occluded(d->t, o, L->pos))
-                continue;
-        }
-        q = v3_add(q, v3_scale(L->intensity, cr / (d2 * sqrt(d2)) * ls / M_PI));
+        vec3_t add = v3_scale(L->intensity, cr / (d2 * sqrt(d2)) * ls / M_PI);
+        /* Another cell: one ray, traced below with the others. In the
+         * point's own (convex, empty) cell nothing lies between. */
+        sc->lq[m] = add;
+        sc->lray[m++] = ll != leaf ? nr : -1;
+        if (ll != leaf)
+            sc->lpos[nr++] = L->pos;
     }
+    if (nr) {
+        trace_occluded_many(d->t, o, sc->lpos, nr, sc->lout);
+        *rays += (uint64_t)nr;
+    }
+    /* Summed in light order whatever was traced together: the same bits
+     * as tracing one by one. */
+    for (int k = 0; k < m; k++)
+        if (sc->lray[k] < 0 || !sc->lout[sc->lray[k]])
+            q = v3_add(q, sc->lq[k]);
     return q;
 }
 

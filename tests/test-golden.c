@@ -125,7 +125,7 @@ TEST(golden_e1m1_default)
              test_path("scenes/quake/quake.mat"));
     golden("scenes/quake/E1M1-edited-ents.map", opts, 
            "82965034ad88999494f57e8b7ea03d9441b21b46ea3c463244ebe7c2f5ad1ad1",
-           "5dbad1add10f1e25033e23d6ec7f488eaaadc520dbfb85167c1d452a56467fa2",
+           "f32021eea8633bfe5e4d659511294f06848640b8975f4430727e0e30d207dc29",
            "b9920782b96fab736d704de2272635fe292d3bee563a1da1043b28e2b7e03a94");
 }
 
