@@ -23,7 +23,7 @@
  * foreign_keys=ON, busy_timeout (default 5 s). Every write transaction is
  * BEGIN IMMEDIATE, so a busy database fails at BEGIN, never half way.
  *
- * ---- schema (user_version 3) ------------------------------------------------
+ * ---- schema (user_version 4) ------------------------------------------------
  *
  *   jobs        id INTEGER PRIMARY KEY AUTOINCREMENT  submission order, never reused
  *               state TEXT CHECK(one of the seven)
@@ -177,6 +177,12 @@ static const char *const migrations[STORE_SCHEMA_VERSION] = {
     "ALTER TABLE prepared_data RENAME TO pvs_cache_data;"
     "ALTER TABLE pvs_cache RENAME COLUMN scene_hash TO job_hash;"
     "CREATE INDEX pvs_cache_lru ON pvs_cache(last_used);",
+
+    /* 3 -> 4: the lightmap is lit per luxel (output keys lighting, extra,
+     * gather, no_gather in the params text). A job submitted before keeps
+     * the lighting it was baked with (lighting=1: from the patches), so a
+     * resume or a refetch gives what it gave. */
+    "UPDATE jobs SET params = params || 'lighting=1\nextra=0\ngather=0\nno_gather=0\n';",
 };
 
 enum {

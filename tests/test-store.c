@@ -12,6 +12,7 @@
  * does: store.c alone owns SQL there.
  */
 #include "fixtures.h"
+#include "params.h"
 #include "store.h"
 #include "test.h"
 
@@ -839,16 +840,20 @@ TEST(store_migrate_from_v2)
     sqlite3_close(db);
 
     store_t *st = open_ok(path);
-    ASSERT_EQ(store_schema_version(st), 3);
+    ASSERT_EQ(store_schema_version(st), 4);
     store_job_t j;
     ASSERT_EQ(store_job_get(st, 1, &j, NULL), 0);
     ASSERT(j.job_hash && !strcmp(j.job_hash, "h1"));
     ASSERT_EQ(j.job_size, 3);
-    /* The prepare-side keys are gone from the text, the rest is intact,
-     * in order, byte for byte. */
+    /* 2 -> 3: the prepare-side keys are gone from the text, the rest is
+     * intact, in order, byte for byte; 3 -> 4: the lighting keys follow,
+     * pinning a job of before to the patch lighting it was baked with. */
     ASSERT(!strcmp(j.params, "ff=0\nvis_rays=4\nshooters_per_leaf=-1\nmax_iterations=0\n"
                              "threshold=0x1.0624dd2f1a9fcp-10\nclamp=0\nseed=1\nexposure=0x0p+0\ncamera=\n"
-                             "width=0\nheight=0\n"));
+                             "width=0\nheight=0\nlighting=1\nextra=0\ngather=0\nno_gather=0\n"));
+    wire_params_t wp;
+    ASSERT_EQ(params_parse(j.params, &wp, NULL), 0);
+    ASSERT_EQ(wp.lighting, 1);
     store_job_clear(&j);
     void *data;
     size_t len;
@@ -874,18 +879,18 @@ TEST(store_migrate_from_v2)
 
 TEST(store_refuses_newer_and_foreign)
 {
-    const char *path = fx_tmp_path("v4.db");
+    const char *path = fx_tmp_path("v5.db");
     sqlite3 *db = raw_open(path);
-    raw_exec(db, "CREATE TABLE future (x); PRAGMA user_version = 4;");
+    raw_exec(db, "CREATE TABLE future (x); PRAGMA user_version = 5;");
     sqlite3_close(db);
     rb_err_t err = {{0}};
     ASSERT(store_open(path, &err) == NULL);
-    ASSERT(strstr(err.msg, "schema version 4") && strstr(err.msg, "newer"));
+    ASSERT(strstr(err.msg, "schema version 5") && strstr(err.msg, "newer"));
     ASSERT(store_open_readonly(path, &err) == NULL);
     ASSERT(strstr(err.msg, "newer"));
-    /* Untouched: still version 4, no tables of ours. */
+    /* Untouched: still version 5, no tables of ours. */
     db = raw_open(path);
-    ASSERT_EQ(raw_int(db, "PRAGMA user_version"), 4);
+    ASSERT_EQ(raw_int(db, "PRAGMA user_version"), 5);
     ASSERT_EQ(raw_int(db, "SELECT count(*) FROM sqlite_schema"), 1);
     ASSERT(raw_text_is(db, "PRAGMA journal_mode", "delete"));
     sqlite3_close(db);
