@@ -161,8 +161,11 @@ $(O)/radbake-lmcheck: $(call obj,tools/lmcheck-main.c) $(LIBRB)
 $(O)/radbake-chart: $(call obj,tools/chart-main.c) $(LIBRB)
 	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
 
+# The bench wraps the tracer's entry points (bench/bench_luxel.c): it records
+# the luxel phase's rays to replay them alone. GNU ld / lld's --wrap.
+BENCH_WRAP := -Wl,--wrap=trace_occluded -Wl,--wrap=trace_occluded_many -Wl,--wrap=trace_first_hit
 $(O)/radbake-bench: $(call obj,$(BENCH_SRC)) $(LIBSERVER) $(LIBWORKER) $(LIBPROTO) $(LIBRB)
-	$(CC) $(LDFLAGS) -o $@ $^ $(SERVICE_LIBS) $(LDLIBS)
+	$(CC) $(LDFLAGS) $(BENCH_WRAP) -o $@ $^ $(SERVICE_LIBS) $(LDLIBS)
 
 # ---- tests ------------------------------------------------------------------
 # Two binaries, each tests/runner.c (fork per test under a timeout, one

@@ -4,12 +4,21 @@
  * the CSV at the end) and the run-repetition rules.
  *
  * bench.c measures the geometry stages (BSP, portals, PVS, tracing) and
- * owns main(); bench_bake.c measures the radiosity bake.
+ * owns main(); bench_bake.c measures the radiosity bake; bench_map.c
+ * E1M1 from the .map; bench_luxel.c the luxel phase after a solve.
  */
 #ifndef RB_BENCH_H
 #define RB_BENCH_H
 
 #include <stddef.h>
+#include <stdint.h>
+
+#include "bsp.h"
+#include "luxel.h"
+#include "patch.h"
+#include "pvs.h"
+#include "scene.h"
+#include "trace.h"
 
 #define BENCH_MAX_SIZES 32
 #define BENCH_MAX_RUNS 101
@@ -111,5 +120,43 @@ void bench_service(bench_t *B);
 /* The .map part (bench_map.c): E1M1 from the .map to converged lightmaps,
  * every phase timed. patch_size 0: the bake's default. */
 void bench_map(bench_t *B, double patch_size);
+
+/* ---- the luxel phase (bench_luxel.c) --------------------------------------------- */
+
+/* A solved bake to light per luxel; everything borrowed (pvs may be NULL). */
+typedef struct bench_luxel_in {
+    const scene_t *s;
+    const bsp_t *b;
+    const pvs_t *pvs;
+    const patch_set_t *ps;
+    const tracer_t *t;
+    const vec3_t *radiance; /* per patch: the solution */
+    double luxel_size;
+} bench_luxel_in_t;
+
+/* One run of luxel_lightmap: its stats, wall and CPU seconds. */
+typedef struct bench_luxel_run {
+    luxel_stats_t st;
+    uint64_t kernel_rays;   /* the lightmap kernel's visibility rays (not in st.rays) */
+    double wall_s, cpu_s;
+    int ok;
+} bench_luxel_run_t;
+
+/* Process CPU seconds, all threads. */
+double bench_cpu(void);
+
+/* Light the luxels once with lo and add the rows <prefix>_luxels,
+ * _samples, _gathered, _rays, _kernel_rays, _bounce_s, _s, _wall_s, _cpu_s,
+ * _rays_per_s and _peak_rss. Returns 0, or -1 after a failure row. */
+int bench_luxel(bench_t *B, const bench_luxel_in_t *in, const luxel_opts_t *lo, const char *prefix,
+                bench_luxel_run_t *r);
+
+/* The phase's rays against the tracer's raw throughput on the same rays:
+ * a run with lo but the gather off (luxel_shadow_* rows) recorded and
+ * replayed, row luxel_rays_vs_raw (target >= 0.80); with with_gather
+ * (a bench_luxel run with lo, lo->gather > 0) also that run's rays,
+ * luxel_all_rays_vs_raw (no target). Several extra runs of the phase. */
+void bench_luxel_rays(bench_t *B, const bench_luxel_in_t *in, const luxel_opts_t *lo,
+                      const bench_luxel_run_t *with_gather);
 
 #endif

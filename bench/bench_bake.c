@@ -11,6 +11,8 @@
  * ray rate against the raw rate of the same tracer on the same scene,
  * tracing the solver's ray pattern without the solver (below). After the
  * levels: the log-log slope of the time to 1e-2 against the patch count.
+ * On the Cornell box, after its memory rows: the luxel phase at the bake's
+ * default luxel and its rays against the raw trace (bench_luxel.c).
  *
  * Levels: genlevel with the default 8-unit rooms and a fixed patch size of
  * 2 (a quarter room), grown until the patch count lands near the size
@@ -51,6 +53,7 @@
 
 #include "bsp.h"
 #include "formfactor.h"
+#include "luxel.h"
 #include "genlevel.h"
 #include "obj.h"
 #include "patch.h"
@@ -467,6 +470,23 @@ static void bbake_rows(bench_t *B, const bbake_scene_t *sc, const bbake_result_t
 
 /* ---- one scene ------------------------------------------------------------------ */
 
+/* The luxel phase on a solved copy (bench_luxel.c): the bake's default
+ * luxel and gather, then its rays against the raw trace. */
+static void bbake_luxels(bench_t *B, const bbake_scene_t *sc)
+{
+    rad_state_t *st = rad_state_new(sc->rs);
+    rad_opts_t ro = rad_opts_default();
+    ro.threads = B->o.threads;
+    rad_solve(sc->rs, st, &ro, NULL, NULL);
+    bench_luxel_in_t in = {.s = sc->s, .b = sc->b, .pvs = sc->pvs, .ps = sc->ps, .t = sc->t,
+                           .radiance = st->radiance, .luxel_size = sc->patch_size / LUXEL_DEFAULT_DIV};
+    luxel_opts_t lo = {.threads = B->o.threads, .seed = 1, .gather = LUXEL_GATHER, .extra = 1};
+    bench_luxel_run_t r;
+    if (bench_luxel(B, &in, &lo, "luxel", &r) == 0)
+        bench_luxel_rays(B, &in, &lo, &r);
+    rad_state_free(st);
+}
+
 typedef struct bbake_point {
     double patches, t_all, t_1t;  /* times to BAKE_R1; NAN if not reached */
 } bbake_point_t;
@@ -557,6 +577,8 @@ static void bbake_scene(bench_t *B, bbake_scene_t *sc, int peak_ok, size_t rss0,
         bench_row(B, "bake_peak_rss", (double)rb_peak_rss(), "bytes", 1,
                   "process peak so far (high-water mark reset unavailable)");
     }
+    if (!sc->is_level)
+        bbake_luxels(B, sc);
     pt->patches = ps->n;
     pt->t_all = all.to[0];
     pt->t_1t = one.to[0];

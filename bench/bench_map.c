@@ -4,7 +4,10 @@
  * `radbake bake` runs it, every phase timed: parse, CSG (brushes to faces
  * and their union), the outside flood (a BSP + portals of the pieces),
  * then the final BSP, portals, PVS, patches, the solve and the lightmap;
- * with the faces, leaves, PVS density, patches and peak memory.
+ * with the faces, leaves, PVS density, patches and peak memory. Then the
+ * luxel phase (bench_luxel.c) at Quake's 16-unit luxels, extra 1 and 4,
+ * each chain's total (load to the solve plus the phase) against half of
+ * the reference chain, and the phase's shadow rays against the raw trace.
  *
  * The comparison is ericw-tools on the same 2-core machine: qbsp 3.0 s,
  * vis 5.2 s, light -bounce 4.7 s, 13 s together: the target is the whole
@@ -22,6 +25,7 @@
 #include "bake.h"
 #include "bsp.h"
 #include "lightmap.h"
+#include "luxel.h"
 #include "mapscene.h"
 #include "patch.h"
 #include "portal.h"
@@ -33,16 +37,11 @@
 #include "trace.h"
 
 #define TARGET_E1M1_S 13.0 /* ericw-tools qbsp + vis + light -bounce on 2 cores */
-
-/* Process CPU seconds (all threads): on a shared machine the wall clock
- * says little, and CPU / threads is what an idle machine would take at
- * best. */
-static double bmap_cpu(void)
-{
-    struct timespec ts;
-    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
-    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-}
+/* The luxel chains: half of the reference chain measured again on 2 cores,
+ * qbsp + vis + light -bounce 10.4 s, with light -extra4 -bounce 46 s. */
+#define TARGET_LUXEL_S 5.0
+#define TARGET_LUXEL_X4_S 23.0
+#define BMAP_LUXEL 16.0    /* Quake's luxel size, in map units */
 
 static void bmap_fail(bench_t *B, const char *what, const char *msg)
 {
@@ -50,6 +49,49 @@ static void bmap_fail(bench_t *B, const char *what, const char *msg)
     snprintf(note, sizeof note, "%s: %s", what, msg);
     bench_row(B, "total_s", NAN, "s", 0, note);
     B->failures++;
+}
+
+/* The luxel phase after the solve, as bake_write runs it but at Quake's
+ * 16-unit luxels: extra 1, then extra 4 (the issue's `light -extra4`
+ * comparison: ~20 s more on 2 cores), then the shadow rays against the raw
+ * trace. The chain's totals are the solve's (t_pre: load to the solve,
+ * c_pre its CPU seconds) plus the phase's. */
+static void bmap_luxels(bench_t *B, const scene_t *s, const bake_t *k, const vec3_t *radiance, int converged,
+                        double t_pre, double c_pre)
+{
+    bench_luxel_in_t in = {.s = s, .b = k->bsp, .pvs = k->pvs, .ps = k->patches, .t = k->tracer,
+                           .radiance = radiance, .luxel_size = BMAP_LUXEL};
+    static const struct {
+        int extra;
+        const char *prefix, *total, *target;
+        double goal;
+        const char *ref;
+    } run[2] = {
+        {1, "luxel", "luxel_total_s", "< 5 s", TARGET_LUXEL_S,
+         "half of the reference chain: qbsp + vis + light -bounce measured 10.4 s on 2 cores"},
+        {4, "luxel_x4", "luxel_x4_total_s", "< 23 s", TARGET_LUXEL_X4_S,
+         "half of qbsp + vis + light -extra4 -bounce, measured 46 s on 2 cores"},
+    };
+    bench_luxel_run_t r1 = {0};
+    for (int i = 0; i < 2; i++) {
+        char m[64], note[320];
+        luxel_opts_t lo = {.threads = B->o.threads, .seed = 1, .gather = LUXEL_GATHER, .extra = run[i].extra};
+        bench_luxel_run_t r;
+        if (bench_luxel(B, &in, &lo, run[i].prefix, &r) < 0)
+            continue;
+        if (i == 0)
+            r1 = r;
+        snprintf(note, sizeof note, "load + bsp + portals + pvs + patches + solve (%.2f s) + luxels (%.2f s); %s",
+                 t_pre, r.wall_s, run[i].ref);
+        bench_row_target(B, run[i].total, t_pre + r.wall_s, "s", 1, run[i].target, run[i].goal, 0,
+                         converged && B->nthreads == 2, note);
+        snprintf(m, sizeof m, "%s_total_cpu_s", run[i].prefix);
+        snprintf(note, sizeof note, "CPU seconds of that chain, all threads; / %d threads = %.1f s", B->nthreads,
+                 (c_pre + r.cpu_s) / B->nthreads);
+        bench_row(B, m, c_pre + r.cpu_s, "s", 1, note);
+    }
+    luxel_opts_t lo = {.threads = B->o.threads, .seed = 1, .gather = LUXEL_GATHER, .extra = 1};
+    bench_luxel_rays(B, &in, &lo, r1.ok ? &r1 : NULL);
 }
 
 void bench_map(bench_t *B, double patch_size)
@@ -66,7 +108,7 @@ void bench_map(bench_t *B, double patch_size)
     map_info_t info = {0};
     map_opts_t mo = {.info = &info};
     scene_t *s = scene_new();
-    double t0 = rb_now(), c0 = bmap_cpu();
+    double t0 = rb_now(), c0 = bench_cpu();
     int rc = map_load(s, path, &mo, &err);
     if (rc == 0)
         rc = scene_finish(s, &err);
@@ -82,11 +124,11 @@ void bench_map(bench_t *B, double patch_size)
      * first, then the rest of the way. */
     bake_opts_t bo = {.patch_size = patch_size, .trace = trace_default_backend(), .threads = B->o.threads};
     bake_t *k = bake_new(s, &bo);
-    double c = bmap_cpu();
+    double c = bench_cpu();
     rc = bake_prepare(k, BAKE_PORTALS, &err);
-    c = bmap_cpu();
+    c = bench_cpu();
     rc = rc ? rc : bake_prepare(k, BAKE_PVS, &err);
-    double c_pvs = bmap_cpu() - c;
+    double c_pvs = bench_cpu() - c;
     rc = rc ? rc : bake_prepare(k, BAKE_READY, &err);
     double t_bsp = k->t.bsp, t_portals = k->t.portals, t_pvs = k->t.pvs, t_patches = k->t.patches;
     double size = k->patch_size;
@@ -104,13 +146,15 @@ void bench_map(bench_t *B, double patch_size)
         rad_opts_t ro = rad_opts_default();
         ro.threads = B->o.threads;
         t = rb_now();
-        c = bmap_cpu();
+        c = bench_cpu();
         int why = rad_solve(rs, st, &ro, NULL, NULL);
-        double t_solve = rb_now() - t, c_solve = bmap_cpu() - c;
+        double t_solve = rb_now() - t, c_solve = bench_cpu() - c;
         t = rb_now();
+        c = bench_cpu();
         lightmap_t *lm = lightmap_build(s, b, ps, st->radiance, tr, lightmap_default_luxel(s, size), &err);
-        double t_lm = rb_now() - t;
-        double total = rb_now() - t0, c_total = bmap_cpu() - c0;
+        double t_lm = rb_now() - t, c_lm = bench_cpu() - c;
+        double total = rb_now() - t0, c_total = bench_cpu() - c0;
+        double t_pre = total - t_lm, c_pre = c_total - c_lm;
         char note[320];
         bench_row(B, "parse_s", info.t_parse, "s", 1, "");
         snprintf(note, sizeof note, "%d brushes used of %d, %d brush faces -> %d pieces", info.brushes_used,
@@ -145,6 +189,7 @@ void bench_map(bench_t *B, double patch_size)
         bench_row(B, "lights", s->nlights, "", 1, "");
         bench_row(B, "peak_rss", (double)rb_peak_rss() / (1 << 20), "MiB", 1, "process peak so far");
         lightmap_free(lm);
+        bmap_luxels(B, s, k, st->radiance, why == RAD_CONVERGED, t_pre, c_pre);
         rad_state_free(st);
     }
     bake_free(k); /* and s */

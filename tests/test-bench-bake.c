@@ -6,8 +6,10 @@
  * over the solve time, the ratio to the raw trace is the quotient of the
  * two rates, bytes per patch is rad_bytes_per_patch plus the patch storage
  * (recomputed here for the Cornell box from its own patch set), the solve
- * traces the same rays on 1 and on 2 threads, and the slope is finite.
- * Bad bake options exit 2 naming the option. Needs the binary: run
+ * traces the same rays on 1 and on 2 threads, the slope is finite, and
+ * the Cornell box's luxel rows (bench_luxel.c) hang together: counts,
+ * rates that are their quotients, every traced ray recorded and replayed
+ * with the phase's answers. Bad bake options exit 2 naming the option. Needs the binary: run
  * through `make test`.
  */
 #include "test.h"
@@ -169,6 +171,57 @@ TEST(bench_bake_quick_csv)
     patch_free(ps);
     bsp_free(b);
     scene_free(s);
+
+    /* The luxel phase on the Cornell box (bench_luxel.c): counts that hang
+     * together, every traced ray accounted for by the recording, the ratio
+     * the quotient of the two per-core rates, replayed answers the phase's. */
+    static const char *lux_prefix[] = {"luxel", "luxel_shadow"};
+    static const char *lux_rows[] = {"luxels", "samples", "gathered", "rays", "kernel_rays", "bounce_s", "s",
+                                     "wall_s", "cpu_s", "rays_per_s", "peak_rss"};
+    for (int p = 0; p < 2; p++) {
+        double v[sizeof lux_rows / sizeof *lux_rows];
+        for (size_t m = 0; m < sizeof lux_rows / sizeof *lux_rows; m++) {
+            char name[64];
+            snprintf(name, sizeof name, "%s_%s", lux_prefix[p], lux_rows[m]);
+            v[m] = bake_val(csv, "cornell", name);
+        }
+        ASSERT(v[0] > 0);                /* luxels */
+        ASSERT(v[1] >= v[0]);            /* samples: extra 1, one per lit luxel at least */
+        ASSERT(v[2] >= 0 && v[2] <= v[0]);
+        ASSERT(v[3] > 0);                /* rays */
+        ASSERT(v[4] >= 0);
+        ASSERT(v[5] >= 0 && v[6] > 0 && v[7] >= v[5] + v[6] - 1e-3);
+        ASSERT(v[8] >= 0);
+        ASSERT(bake_rel_close(v[9], (v[3] + v[4]) / (v[5] + v[6]), 1e-6));
+        ASSERT(v[10] > 0);
+    }
+    ASSERT(bake_val(csv, "cornell", "luxel_gathered") > 0);   /* the bake's gather is on */
+    ASSERT_EQ(bake_val(csv, "cornell", "luxel_shadow_gathered"), 0);
+    /* Gather off: fewer rays than with it, the same luxels. */
+    ASSERT(bake_val(csv, "cornell", "luxel_shadow_rays") < bake_val(csv, "cornell", "luxel_rays"));
+    ASSERT_EQ(bake_val(csv, "cornell", "luxel_shadow_luxels"), bake_val(csv, "cornell", "luxel_luxels"));
+    for (int p = 0; p < 2; p++) {
+        const char *pre = p ? "luxel_all" : "luxel_shadow";
+        char m[4][64];
+        snprintf(m[0], sizeof m[0], "%s_raw_rays", pre);
+        snprintf(m[1], sizeof m[1], "%s_raw_per_core", pre);
+        snprintf(m[2], sizeof m[2], "%s_phase_per_core", pre);
+        snprintf(m[3], sizeof m[3], "%s_replay_mismatch", pre);
+        ASSERT(bake_val(csv, "cornell", m[0]) > 0);
+        double raw = bake_val(csv, "cornell", m[1]), phase = bake_val(csv, "cornell", m[2]);
+        ASSERT(raw > 0 && phase > 0);
+        double ratio = bake_val(csv, "cornell", p ? "luxel_all_rays_vs_raw" : "luxel_rays_vs_raw");
+        ASSERT(bake_rel_close(ratio, phase / raw, 1e-6));
+        int found;
+        bake_csv(csv, "cornell", m[3], &found);
+        ASSERT(!found);
+    }
+    /* Without the gather every shadow ray is kept (well under the cap). */
+    ASSERT(bake_rel_close(bake_val(csv, "cornell", "luxel_shadow_raw_rays"),
+                          bake_val(csv, "cornell", "luxel_shadow_rays") +
+                              bake_val(csv, "cornell", "luxel_shadow_kernel_rays"), 1e-9));
+    ASSERT(strstr(csv, "(= rays + kernel_rays)"));
+    ASSERT(!strstr(csv, "UNLIKE rays + kernel_rays"));
 
     /* Two levels that reach 1e-2: a finite slope over both. */
     for (int k = 0; k < 2; k++) {
