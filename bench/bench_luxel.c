@@ -20,10 +20,10 @@
  * answers are the recorded ones (the tracer is deterministic). The ratio
  * is then (phase rays / phase seconds) / (recorded rays / replay seconds)
  * on the same thread count: what the phase delivers of what the tracer
- * could on its own rays. The phase's rays are luxel_stats_t.rays plus the
+ * could on its own rays. The phase's rays are luxel_stats_t.rays, the
  * lightmap kernel's visibility rays (lightmap_t.stats.traces, luxel to
- * patch centre), which luxel_stats_t leaves out; the recording checks that
- * the two add up to every call it saw. With the final gather off every
+ * patch centre) among them; the recording checks that they are every call
+ * it saw. With the final gather off every
  * ray is an occlusion test -- a shadow ray (point and spot lights, emitter
  * samples; a sun's is a first hit) or a kernel ray -- which is what
  * luxel_rays_vs_raw reports; with the gather on the rays also hold the
@@ -197,11 +197,11 @@ int bench_luxel(bench_t *B, const bench_luxel_in_t *in, const luxel_opts_t *lo, 
     bench_row(B, m, (double)st->gathered, "", 1, "luxels whose bounce came from a final gather");
     snprintf(m, sizeof m, "%s_rays", prefix);
     bench_row(B, m, (double)st->rays, "rays", 1,
-              lo->gather ? "shadow rays, gather probes and gather first hits, luxels and patches"
-                         : "shadow rays of the luxels and the patches");
+              lo->gather ? "every ray: shadow rays, gather probes and first hits, the kernel's (below)"
+                         : "every ray: shadow rays of the luxels and the patches, the kernel's (below)");
     snprintf(m, sizeof m, "%s_kernel_rays", prefix);
     bench_row(B, m, (double)r->kernel_rays, "rays", 1,
-              "the lightmap kernel's visibility rays (luxel to patch, lightmap.h): traced by the phase, not in _rays");
+              "of _rays, the lightmap kernel's visibility rays (luxel to patch, lightmap.h)");
     snprintf(m, sizeof m, "%s_bounce_s", prefix);
     bench_row(B, m, st->bounce_s, "s", 1, "the patches' direct estimates and bounce field");
     snprintf(m, sizeof m, "%s_s", prefix);
@@ -214,8 +214,8 @@ int bench_luxel(bench_t *B, const bench_luxel_in_t *in, const luxel_opts_t *lo, 
     bench_row(B, m, r->cpu_s, "s", 1, note);
     double t = st->bounce_s + st->luxel_s;
     snprintf(m, sizeof m, "%s_rays_per_s", prefix);
-    snprintf(note, sizeof note, "(rays + kernel_rays) / (bounce_s + luxel_s), %d threads", B->nthreads);
-    bench_row(B, m, t > 0 ? (double)(st->rays + r->kernel_rays) / t : NAN, "rays/s", 1, note);
+    snprintf(note, sizeof note, "rays / (bounce_s + luxel_s), %d threads", B->nthreads);
+    bench_row(B, m, t > 0 ? (double)st->rays / t : NAN, "rays/s", 1, note);
     snprintf(m, sizeof m, "%s_peak_rss", prefix);
     bench_row(B, m, (double)rb_peak_rss() / (1 << 20), "MiB", 1, "process peak so far");
     return 0;
@@ -310,7 +310,7 @@ static void blux_compare(bench_t *B, const bench_luxel_in_t *in, const luxel_opt
     blux_rec_t rec;
     double raw = blux_raw(B, in, lo, phase->st.rays, &runs, &differ, &rec);
     double t = phase->st.bounce_s + phase->st.luxel_s;
-    uint64_t all = phase->st.rays + phase->kernel_rays;
+    uint64_t all = phase->st.rays;
     double rate = t > 0 ? (double)all / t : NAN;
     uint64_t single = 0, many = 0, first = 0;
     for (size_t c = 0; c < rec.ncalls; c++) {
@@ -318,7 +318,7 @@ static void blux_compare(bench_t *B, const bench_luxel_in_t *in, const luxel_opt
         *(k->kind == BLUX_OCCLUDED ? &single : k->kind == BLUX_MANY ? &many : &first) += (uint64_t)k->n;
     }
     snprintf(m, sizeof m, "%s_raw_rays", prefix);
-    snprintf(note, sizeof note, "recorded of %llu traced in that run (%s rays + kernel_rays); %llu trace_occluded, "
+    snprintf(note, sizeof note, "recorded of %llu traced in that run (%s rays); %llu trace_occluded, "
              "%llu in trace_occluded_many, %llu trace_first_hit", (unsigned long long)rec.seen_rays,
              rec.seen_rays == all ? "=" : "UNLIKE", (unsigned long long)single, (unsigned long long)many,
              (unsigned long long)first);
@@ -330,7 +330,7 @@ static void blux_compare(bench_t *B, const bench_luxel_in_t *in, const luxel_opt
     snprintf(m, sizeof m, "%s_raw_per_core", prefix);
     bench_row(B, m, raw / B->nthreads, "rays/s", runs, "");
     snprintf(m, sizeof m, "%s_phase_per_core", prefix);
-    bench_row(B, m, rate / B->nthreads, "rays/s", 1, "(rays + kernel_rays) / (bounce_s + luxel_s) / threads");
+    bench_row(B, m, rate / B->nthreads, "rays/s", 1, "rays / (bounce_s + luxel_s) / threads");
     snprintf(target, sizeof target, ">= %.2f", BLUX_TARGET_VS_RAW);
     snprintf(note, sizeof note, "%s, %d threads; every ray the phase traced, over its bounce_s + luxel_s",
              lo->gather ? "shadow, kernel, gather probe and gather first-hit rays vs the same replayed"

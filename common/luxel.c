@@ -335,6 +335,7 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     if (lm && stats) {
         memset(stats, 0, sizeof *stats);
         stats->luxels = lm->stats.inside + lm->stats.edge;
+        stats->rays = (uint64_t)lm->stats.traces; /* the bounce kernel's visibility tests */
         for (int k = 0; k < nt; k++) {
             stats->rays += c.rays[k];
             stats->samples += c.samples[k];

@@ -63,7 +63,8 @@ typedef struct luxel_stats {
     long luxels;          /* texels lit (INSIDE and EDGE) */
     long samples;         /* footprint points lit */
     long gathered;        /* luxels whose bounce came from a final gather */
-    uint64_t rays;        /* shadow rays of the phase (luxels and patches) */
+    uint64_t rays;        /* every ray of the phase: shadow, probe and gather rays, the
+                           * patches' direct estimates and the bounce kernel's visibility */
     double bounce_s;      /* the patches' direct estimates and bounce field */
     double luxel_s;       /* lighting the texels */
     /* Per face: the mean of its INSIDE luxels against the area-weighted

@@ -189,10 +189,10 @@ TEST(bench_bake_quick_csv)
         ASSERT(v[1] >= v[0]);            /* samples: extra 1, one per lit luxel at least */
         ASSERT(v[2] >= 0 && v[2] <= v[0]);
         ASSERT(v[3] > 0);                /* rays */
-        ASSERT(v[4] >= 0);
+        ASSERT(v[4] >= 0 && v[4] <= v[3]); /* the kernel's rays, among them */
         ASSERT(v[5] >= 0 && v[6] > 0 && v[7] >= v[5] + v[6] - 1e-3);
         ASSERT(v[8] >= 0);
-        ASSERT(bake_rel_close(v[9], (v[3] + v[4]) / (v[5] + v[6]), 1e-6));
+        ASSERT(bake_rel_close(v[9], v[3] / (v[5] + v[6]), 1e-6));
         ASSERT(v[10] > 0);
     }
     ASSERT(bake_val(csv, "cornell", "luxel_gathered") > 0);   /* the bake's gather is on */
@@ -218,10 +218,10 @@ TEST(bench_bake_quick_csv)
     }
     /* Without the gather every shadow ray is kept (well under the cap). */
     ASSERT(bake_rel_close(bake_val(csv, "cornell", "luxel_shadow_raw_rays"),
-                          bake_val(csv, "cornell", "luxel_shadow_rays") +
-                              bake_val(csv, "cornell", "luxel_shadow_kernel_rays"), 1e-9));
-    ASSERT(strstr(csv, "(= rays + kernel_rays)"));
-    ASSERT(!strstr(csv, "UNLIKE rays + kernel_rays"));
+                          bake_val(csv, "cornell", "luxel_shadow_rays"), 1e-9));
+    ASSERT(bake_val(csv, "cornell", "luxel_shadow_kernel_rays") <= bake_val(csv, "cornell", "luxel_shadow_rays"));
+    ASSERT(strstr(csv, "(= rays)"));
+    ASSERT(!strstr(csv, "UNLIKE rays"));
 
     /* Two levels that reach 1e-2: a finite slope over both. */
     for (int k = 0; k < 2; k++) {

@@ -104,7 +104,7 @@ TEST(golden_cornell_default)
     golden("scenes/cornell/CornellBox-Original.obj", "", 
            "6ae03fd105382169f1a936904b288588ffc9b60b543d4d651d05a27b4bc44d03",
            "352763340a7b9d33fd73012f3301f750ce4e3e3fb0385a5006b81f2a2152af8d",
-           "beeff692a9d7bbd895f7c48cff29c28cc05329d60dd93e21cb7c30f0f06542e3");
+           "795884860917d16f76fddbcc833fa0371403bf289344cb22b0b3c0c378982355");
 }
 
 TEST(golden_rooms_default)
@@ -112,7 +112,7 @@ TEST(golden_rooms_default)
     golden("scenes/rooms/rooms.obj", "", 
            "16d5d7f7da9df522c5ca390b15639edbf6bc066ff3c3ac6ffaf64b0a2733acd3",
            "48c81314ad9e47aee8df14760a4f7c510422ec03d330977489b366b6c7df8102",
-           "fcf23791dcfb92403c3466a8eec3e5a1556ca0f756ed0a08369f7d5176dd19d9");
+           "13739c917a918ec4258b9a61814389c2782ba7611238d0b8e9d841903dfd22ea");
 }
 
 /* E1M1 at its default patches, the first 8 iterations (the whole bake is
@@ -126,7 +126,7 @@ TEST(golden_e1m1_default)
     golden("scenes/quake/E1M1-edited-ents.map", opts, 
            "82965034ad88999494f57e8b7ea03d9441b21b46ea3c463244ebe7c2f5ad1ad1",
            "f32021eea8633bfe5e4d659511294f06848640b8975f4430727e0e30d207dc29",
-           "b9920782b96fab736d704de2272635fe292d3bee563a1da1043b28e2b7e03a94");
+           "7013d6e221630656ea52064a869e7734ad89d43a818a142fc703a06ae90a3745");
 }
 
 /* The patch lighting of before the luxel phase, bit for bit: the same
