@@ -213,22 +213,6 @@ static int direct__sees(const direct_t *d, direct_scratch_t *sc, int src, int le
     return (sc->row[src >> 3] >> (src & 7)) & 1;
 }
 
-/* Solid angle of the convex polygon p[0..n) seen from x (Van Oosterom and
- * Strackee's triangle formula over the fan from p[0], as rad.c has it). */
-static double direct__solid_angle(vec3_t x, const vec3_t *p, int n)
-{
-    vec3_t a = v3_sub(p[0], x);
-    double la = v3_len(a), sum = 0;
-    for (int i = 1; i + 1 < n; i++) {
-        vec3_t b = v3_sub(p[i], x), c = v3_sub(p[i + 1], x);
-        double lb = v3_len(b), lc = v3_len(c);
-        double num = v3_dot(a, v3_cross(b, c));
-        double den = la * lb * lc + v3_dot(a, b) * lc + v3_dot(a, c) * lb + v3_dot(b, c) * la;
-        sum += 2 * atan2(num, den);
-    }
-    return fabs(sum);
-}
-
 /* Emitter samples for a point seeing solid angle omega of it. */
 static int direct__samples(double omega)
 {
@@ -331,7 +315,7 @@ static vec3_t direct__emitters(const direct_t *d, direct_scratch_t *sc, const di
             continue;
         double vis = 1;
         if (P->leaf != leaf) {
-            int K = direct__samples(direct__solid_angle(p->x, pts, P->npts));
+            int K = direct__samples(ff_solid_angle(p->x, pts, P->npts));
             ff_sample_polygon(pts, P->npts, K, rng_hash(key, (uint64_t)e, 0, 0, DIRECT__PURPOSE_EMIT),
                               sc->samples);
             trace_occluded_many(d->t, o, sc->samples, K, sc->out);
@@ -407,7 +391,7 @@ static vec3_t direct__patch_lights(const direct_t *d, direct_scratch_t *sc, cons
         if (L->falloff == SCENE_LIGHT_SUN || v3_dot(P->n, v3_sub(L->pos, P->c)) <= d->eps ||
             !direct__sees(d, sc, ll, P->leaf))
             continue;
-        double om = direct__solid_angle(L->pos, &d->ps->pts[P->first], P->npts);
+        double om = ff_solid_angle(L->pos, &d->ps->pts[P->first], P->npts);
         double ls = scene_light_scale(L, P->c);
         if (!(om > 0) || !(ls > 0))
             continue;

@@ -272,3 +272,17 @@ int ff_sample_polygon(const vec3_t *pts, int npts, int k, uint64_t key, vec3_t *
     }
     return k;
 }
+
+double ff_solid_angle(vec3_t x, const vec3_t *p, int n)
+{
+    vec3_t a = v3_sub(p[0], x);
+    double la = v3_len(a), sum = 0;
+    for (int i = 1; i + 1 < n; i++) {
+        vec3_t b = v3_sub(p[i], x), c = v3_sub(p[i + 1], x);
+        double lb = v3_len(b), lc = v3_len(c);
+        double num = v3_dot(a, v3_cross(b, c));
+        double den = la * lb * lc + v3_dot(a, b) * lc + v3_dot(a, c) * lb + v3_dot(b, c) * la;
+        sum += 2 * atan2(num, den);
+    }
+    return fabs(sum);
+}

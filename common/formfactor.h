@@ -70,6 +70,11 @@ double ff_point_polygon(vec3_t p, vec3_t n, const vec3_t *pts, int npts);
  * exceeds 1 when the patches are close compared with sqrt(aj). */
 double ff_point_point(vec3_t pi, vec3_t ni, vec3_t pj, vec3_t nj, double aj);
 
+/* The solid angle of the convex polygon pts[0..npts) seen from x, in
+ * steradians (Van Oosterom and Strackee's triangle formula over the fan
+ * from pts[0]): what a point light at x sends through it is I times this. */
+double ff_solid_angle(vec3_t x, const vec3_t *pts, int npts);
+
 /* ---- sampling ----------------------------------------------------------- */
 
 /* Write k points on the polygon to out[0..k-1], uniformly distributed by

@@ -781,22 +781,6 @@ static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int s, int 
     return sum;
 }
 
-/* Solid angle of the convex polygon p[0..n) seen from x (Van Oosterom and
- * Strackee's triangle formula over the fan from p[0]). */
-static double rad__solid_angle(vec3_t x, const vec3_t *p, int n)
-{
-    vec3_t a = v3_sub(p[0], x);
-    double la = v3_len(a), sum = 0;
-    for (int i = 1; i + 1 < n; i++) {
-        vec3_t b = v3_sub(p[i], x), c = v3_sub(p[i + 1], x);
-        double lb = v3_len(b), lc = v3_len(c);
-        double num = v3_dot(a, v3_cross(b, c));
-        double den = la * lb * lc + v3_dot(a, b) * lc + v3_dot(a, c) * lb + v3_dot(b, c) * la;
-        sum += 2 * atan2(num, den);
-    }
-    return fabs(sum);
-}
-
 static double rad__flush_light(rad__shoot_t *sh, rad__scratch_t *sc, int m, int K, vec3_t x, vec3_t I,
                                int mode, double c)
 {
@@ -912,7 +896,7 @@ static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int 
         const patch_t *R = &ps->p[i];
         if (v3_dot(R->n, v3_sub(x, R->c)) <= rs->eps)
             continue;
-        double om = rad__solid_angle(x, &ps->pts[R->first], R->npts);
+        double om = ff_solid_angle(x, &ps->pts[R->first], R->npts);
         /* falloff and cone, at the receiver's centre */
         double ls = physical ? 1 : scene_light_scale(L, R->c);
         if (!(om > 0) || !(ls > 0))

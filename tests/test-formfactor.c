@@ -1041,3 +1041,19 @@ TEST(formfactor_sample_uniform)
     fprintf(stderr, "  centroid from 64 points: rms error %.2e stratified, %.2e independent\n", rms, iid);
     ASSERT(rms < 0.5 * iid);
 }
+
+/* The solid angle of a square of side a seen from height h over its
+ * centre: 4 asin(a^2 / (a^2 + 4 h^2)); the whole plane tends to 2 pi. */
+TEST(ff_solid_angle_square)
+{
+    for (double h = 0.1; h < 10; h *= 3) {
+        double a = 1.3;
+        vec3_t q[4] = {v3(-a / 2, -a / 2, 0), v3(a / 2, -a / 2, 0), v3(a / 2, a / 2, 0), v3(-a / 2, a / 2, 0)};
+        double want = 4 * asin(a * a / (a * a + 4 * h * h));
+        ASSERT_NEAR(ff_solid_angle(v3(0, 0, h), q, 4), want, 1e-12 * want);
+        ASSERT_NEAR(ff_solid_angle(v3(0, 0, -h), q, 4), want, 1e-12 * want); /* unsigned */
+    }
+    double b = 1e6;
+    vec3_t big[4] = {v3(-b, -b, 0), v3(b, -b, 0), v3(b, b, 0), v3(-b, b, 0)};
+    ASSERT_NEAR(ff_solid_angle(v3(0, 0, 1), big, 4), 2 * M_PI, 1e-5);
+}
