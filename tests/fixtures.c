@@ -195,3 +195,22 @@ void fx_lmbake_free(fx_lmbake_t *k)
     bake_free(k->bk);
     memset(k, 0, sizeof *k);
 }
+
+fx_traced_t fx_traced_open(scene_t *s)
+{
+    fx_traced_t k = {s, NULL, NULL};
+    rb_err_t err = {{0}};
+    ASSERT(scene_finish(s, &err) == 0);
+    k.b = bsp_build(s, NULL, &err);
+    ASSERT(k.b);
+    k.t = trace_new(s, k.b, TRACE_BSP, &err);
+    ASSERT(k.t);
+    return k;
+}
+
+void fx_traced_close(fx_traced_t *k)
+{
+    trace_free(k->t);
+    bsp_free(k->b);
+    scene_free(k->s);
+}

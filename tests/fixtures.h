@@ -58,6 +58,18 @@ typedef struct fx_lmbake {
 void fx_lmbake_open(fx_lmbake_t *k, scene_t *s, double patch);
 void fx_lmbake_free(fx_lmbake_t *k); /* lm (if any), rad and the bake */
 
+/* A finished scene with a BSP-walk tracer over it (double precision; not
+ * the Embree default the solver uses): what the path tracer's tests
+ * trace against. fx_traced_close frees all three. */
+typedef struct fx_traced {
+    scene_t *s;
+    bsp_t *b;
+    tracer_t *t;
+} fx_traced_t;
+
+fx_traced_t fx_traced_open(scene_t *s);
+void fx_traced_close(fx_traced_t *k);
+
 /* scene_add_quad, asserting that it adds exactly one polygon. */
 void fx_quad(scene_t *s, vec3_t a, vec3_t b, vec3_t c, vec3_t d, int m);
 

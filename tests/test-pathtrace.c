@@ -57,35 +57,8 @@ static int samples(int n)
     return samples_div(n, 8);
 }
 
-/* A finished scene and a tracer over it (the BSP walk: double precision,
- * and not the Embree default the solver uses). */
-typedef struct ptt_scene {
-    scene_t *s;
-    bsp_t *b;
-    tracer_t *t;
-} ptt_scene_t;
-
-static ptt_scene_t ptt_open(scene_t *s)
-{
-    ptt_scene_t k = {s, NULL, NULL};
-    rb_err_t err = {{0}};
-    ASSERT(scene_finish(s, &err) == 0);
-    k.b = bsp_build(s, NULL, &err);
-    ASSERT(k.b);
-    k.t = trace_new(s, k.b, TRACE_BSP, &err);
-    ASSERT(k.t);
-    return k;
-}
-
-static void ptt_close(ptt_scene_t *k)
-{
-    trace_free(k->t);
-    bsp_free(k->b);
-    scene_free(k->s);
-}
-
 /* One group per polygon (the tests' scenes split nothing). */
-static void run_per_poly(const ptt_scene_t *k, const pt_opts_t *o, pt_result_t *res)
+static void run_per_poly(const fx_traced_t *k, const pt_opts_t *o, pt_result_t *res)
 {
     rb_err_t err = {{0}};
     int *group = malloc((size_t)k->s->npolys * sizeof *group);
@@ -96,7 +69,7 @@ static void run_per_poly(const ptt_scene_t *k, const pt_opts_t *o, pt_result_t *
 }
 
 /* Every polygon in one group. */
-static pt_result_t run_all(const ptt_scene_t *k, const pt_opts_t *o)
+static pt_result_t run_all(const fx_traced_t *k, const pt_opts_t *o)
 {
     rb_err_t err = {{0}};
     pt_result_t r;
@@ -123,7 +96,7 @@ TEST(pathtrace_furnace)
 {
     vec3_t e = v3(1, 2, 0.5), rho = v3(0.3, 0.6, 0.9);
     vec3_t want = v3(1 / 0.7, 2 / 0.4, 0.5 / 0.1);
-    ptt_scene_t k = ptt_open(fx_furnace_scene(e, rho));
+    fx_traced_t k = fx_traced_open(fx_furnace_scene(e, rho));
     pt_opts_t o = pt_opts_default();
     static const pt_strategy_t strat[] = {PT_MIS, PT_BSDF};
     static const char *const name[] = {"mis", "bsdf"};
@@ -159,7 +132,7 @@ TEST(pathtrace_furnace)
         for (int c = 0; c < 3; c++)
             ASSERT(v3_comp(all.se, c) / v3_comp(want, c) < 0.005 * widen);
     }
-    ptt_close(&k);
+    fx_traced_close(&k);
 }
 
 /* The reported standard error is honest: over independent seeds, the
@@ -168,7 +141,7 @@ TEST(pathtrace_standard_error_honest)
 {
     vec3_t e = v3(1, 2, 0.5), rho = v3(0.3, 0.6, 0.9);
     vec3_t want = v3(1 / 0.7, 2 / 0.4, 0.5 / 0.1);
-    ptt_scene_t k = ptt_open(fx_furnace_scene(e, rho));
+    fx_traced_t k = fx_traced_open(fx_furnace_scene(e, rho));
     pt_opts_t o = pt_opts_default();
     o.samples = samples(4096);
     enum { SEEDS = 40 };
@@ -188,7 +161,7 @@ TEST(pathtrace_standard_error_honest)
     printf("standard error: chi-square %.1f over %d seeds x 3 channels (expect about %d)\n", chi2, SEEDS,
            3 * SEEDS);
     ASSERT(chi2 > 0.5 * 3 * SEEDS && chi2 < 1.8 * 3 * SEEDS);
-    ptt_close(&k);
+    fx_traced_close(&k);
 }
 
 TEST(pathtrace_point_light_plane)
@@ -204,7 +177,7 @@ TEST(pathtrace_point_light_plane)
         fx_quad(s, v3(r[i][0], r[i][2], 0), v3(r[i][1], r[i][2], 0), v3(r[i][1], r[i][3], 0), v3(r[i][0], r[i][3], 0),
              m);
     ASSERT(scene_add_light(s, v3(0, 0, h), I) == 0);
-    ptt_scene_t k = ptt_open(s);
+    fx_traced_t k = fx_traced_open(s);
     pt_opts_t o = pt_opts_default();
     o.samples = samples(65536);
     pt_result_t res[5];
@@ -228,7 +201,7 @@ TEST(pathtrace_point_light_plane)
     }
     printf("point light: worst of the five pieces %.2f se\n", worst);
     ASSERT(worst <= 4);
-    ptt_close(&k);
+    fx_traced_close(&k);
 }
 
 /* A unit-square emitter (Ke 1, black) facing a unit-square receiver (rho),
@@ -244,12 +217,12 @@ static void two_squares(int parallel, pt_strategy_t strategy, int nsamples, pt_r
         fx_quad(s, v3(0, 0, 1), v3(0, 1, 1), v3(1, 1, 1), v3(1, 0, 1), em);
     else /* x = 0, facing +x */
         fx_quad(s, v3(0, 0, 0), v3(0, 1, 0), v3(0, 1, 1), v3(0, 0, 1), em);
-    ptt_scene_t k = ptt_open(s);
+    fx_traced_t k = fx_traced_open(s);
     pt_opts_t o = pt_opts_default();
     o.strategy = strategy;
     o.samples = nsamples;
     run_per_poly(&k, &o, res);
-    ptt_close(&k);
+    fx_traced_close(&k);
 }
 
 TEST(pathtrace_howell_squares)
@@ -289,7 +262,7 @@ TEST(pathtrace_threads_bit_identical)
     rb_err_t err = {{0}};
     ASSERT(obj_load(s, test_path("scenes/cornell/CornellBox-Original.obj"), &err) == 0);
     ASSERT(scene_add_light(s, v3(0.2, 1.0, 0.3), v3(0.5, 0.4, 0.3)) == 0);
-    ptt_scene_t k = ptt_open(s);
+    fx_traced_t k = fx_traced_open(s);
     int *group = malloc((size_t)s->npolys * sizeof *group);
     int ng = pt_groups_by_face(s, group);
     pt_result_t *r[3];
@@ -316,7 +289,7 @@ TEST(pathtrace_threads_bit_identical)
     for (int i = 0; i < 3; i++)
         free(r[i]);
     free(group);
-    ptt_close(&k);
+    fx_traced_close(&k);
 }
 
 TEST(pathtrace_bad_options)
@@ -339,7 +312,7 @@ TEST(pathtrace_bad_options)
     scene_t *s = scene_new();
     int m = scene_add_material(s, "m", v3(0.5, 0.5, 0.5), v3(0, 0, 0));
     fx_quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), m);
-    ptt_scene_t k = ptt_open(s);
+    fx_traced_t k = fx_traced_open(s);
     int group[1] = {3};
     pt_result_t res[2];
     o = pt_opts_default();
@@ -350,7 +323,7 @@ TEST(pathtrace_bad_options)
     ASSERT(pt_estimate(s, k.t, group, 2, &o, res, &err) == 0);
     ASSERT(res[0].samples == 100 && res[0].mean.x == 0 && res[0].se.x == 0 && res[0].area == 1);
     ASSERT(res[1].samples == 0 && res[1].area == 0);
-    ptt_close(&k);
+    fx_traced_close(&k);
 }
 
 TEST(pathtrace_cli)

@@ -23,31 +23,6 @@
 #include <stdio.h>
 #include <string.h>
 
-typedef struct ptp_scene {
-    scene_t *s;
-    bsp_t *b;
-    tracer_t *t;
-} ptp_scene_t;
-
-static ptp_scene_t ptp_open(scene_t *s)
-{
-    ptp_scene_t k = {s, NULL, NULL};
-    rb_err_t err = {{0}};
-    ASSERT(scene_finish(s, &err) == 0);
-    k.b = bsp_build(s, NULL, &err);
-    ASSERT(k.b);
-    k.t = trace_new(s, k.b, TRACE_BSP, &err);
-    ASSERT(k.t);
-    return k;
-}
-
-static void ptp_close(ptp_scene_t *k)
-{
-    trace_free(k->t);
-    bsp_free(k->b);
-    scene_free(k->s);
-}
-
 /* The worst |got - want| / se over the channels (se 0: exact or infinite). */
 static double ptp_z(vec3_t got, vec3_t se, vec3_t want)
 {
@@ -90,7 +65,7 @@ TEST(ptpoints_point_light_exact)
     int m = scene_add_material(s, "floor", v3(rho, rho, rho), v3(0, 0, 0));
     fx_quad(s, v3(-5, -5, 0), v3(5, -5, 0), v3(5, 5, 0), v3(-5, 5, 0), m);
     ASSERT(scene_add_light(s, v3(0.3, -0.2, h), I) == 0);
-    ptp_scene_t k = ptp_open(s);
+    fx_traced_t k = fx_traced_open(s);
     pt_point_t pts[4] = {{v3(0.3, -0.2, 0), 0}, {v3(0, 0, 0), 0}, {v3(2, 1, 0), 0}, {v3(-4.5, 4.9, 1e-9), 0}};
     pt_result_t res[4];
     pt_opts_t o = pt_opts_default();
@@ -109,7 +84,7 @@ TEST(ptpoints_point_light_exact)
             ASSERT(v3_comp(res[i].se, c) < 1e-12 * v3_comp(want, c));
         }
     }
-    ptp_close(&k);
+    fx_traced_close(&k);
 }
 
 TEST(ptpoints_square_emitter_closed_form)
@@ -123,7 +98,7 @@ TEST(ptpoints_square_emitter_closed_form)
     int em = scene_add_material(s, "light", v3(0, 0, 0), le);
     fx_quad(s, v3(-5, -5, 0), v3(5, -5, 0), v3(5, 5, 0), v3(-5, 5, 0), fl);
     fx_quad(s, v3(0, 0, h), v3(0, 1, h), v3(1, 1, h), v3(1, 0, h), em); /* facing -z */
-    ptp_scene_t k = ptp_open(s);
+    fx_traced_t k = fx_traced_open(s);
     enum { NP = 5 };
     pt_point_t pts[NP] = {{v3(0.5, 0.5, 0), 0}, {v3(0.1, 0.2, 0), 0}, {v3(-1, 0.5, 0), 0}, {v3(2, 3, 0), 0},
                           {v3(0.5, 0.5, h), 1}};
@@ -149,14 +124,14 @@ TEST(ptpoints_square_emitter_closed_form)
     }
     /* The black emitter reads exactly its emission. */
     ASSERT(hi[NP - 1].mean.x == le.x && hi[NP - 1].mean.z == le.z && hi[NP - 1].se.y == 0);
-    ptp_close(&k);
+    fx_traced_close(&k);
 }
 
 TEST(ptpoints_furnace)
 {
     vec3_t e = v3(1, 2, 0.5), rho = v3(0.3, 0.6, 0.9);
     vec3_t want = v3(1 / 0.7, 2 / 0.4, 0.5 / 0.1);
-    ptp_scene_t k = ptp_open(fx_furnace_scene(e, rho));
+    fx_traced_t k = fx_traced_open(fx_furnace_scene(e, rho));
     /* Per polygon: its centroid, and points 90% and 99% of the way to
      * its first vertex (close to the corner, where light sampling alone
      * would have infinite variance). */
@@ -190,7 +165,7 @@ TEST(ptpoints_furnace)
     ASSERT(worst_se < 0.03);
     free(res);
     free(pts);
-    ptp_close(&k);
+    fx_traced_close(&k);
 }
 
 TEST(ptpoints_threads_bit_identical)
@@ -199,7 +174,7 @@ TEST(ptpoints_threads_bit_identical)
     rb_err_t err = {{0}};
     ASSERT(obj_load(s, test_path(FX_CORNELL), &err) == 0);
     ASSERT(scene_add_light(s, v3(0.2, 1.0, 0.3), v3(0.5, 0.4, 0.3)) == 0);
-    ptp_scene_t k = ptp_open(s);
+    fx_traced_t k = fx_traced_open(s);
     enum { NP = 7 };
     pt_point_t pts[NP];
     for (int i = 0; i < NP; i++) { /* polygon i's first vertex pulled towards its second and third */
@@ -229,7 +204,7 @@ TEST(ptpoints_threads_bit_identical)
     pt_result_t other[NP];
     ASSERT(pt_points(s, k.t, pts, NP, &o, other, &err) == 0);
     ASSERT(memcmp(&other[0].mean, &r[0][0].mean, sizeof other[0].mean) != 0);
-    ptp_close(&k);
+    fx_traced_close(&k);
 }
 
 TEST(ptpoints_bad_input)
@@ -237,7 +212,7 @@ TEST(ptpoints_bad_input)
     scene_t *s = scene_new();
     int m = scene_add_material(s, "m", v3(0.5, 0.5, 0.5), v3(0, 0, 0));
     fx_quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), m);
-    ptp_scene_t k = ptp_open(s);
+    fx_traced_t k = fx_traced_open(s);
     rb_err_t err = {{0}};
     pt_opts_t o = pt_opts_default();
     pt_result_t res[2];
@@ -259,7 +234,7 @@ TEST(ptpoints_bad_input)
     ASSERT(pt_points(s, k.t, pts, 1, &o, res, &err) == 0);
     ASSERT(res[0].samples == 100 && res[0].mean.x == 0 && res[0].se.x == 0);
     ASSERT(pt_points(s, k.t, NULL, 0, &o, NULL, &err) == 0);
-    ptp_close(&k);
+    fx_traced_close(&k);
 }
 
 static void ptp_write(const char *path, const char *text)
