@@ -374,6 +374,10 @@ static wire_params_t test_params(int max_it)
     p.trace = 1 + TRACE_BSP;
     p.width = 64;
     p.height = 48;
+    /* The coordinator's behaviour is what these tests are about: the
+     * outputs lit from the patches, a fraction of the luxel phase's time
+     * (test-service compares luxel-lit outputs through the service). */
+    p.lighting = BAKE_LIGHTING_PATCH;
     return p;
 }
 
@@ -421,7 +425,8 @@ static uint8_t *reference(const scene_files_t *f, const wire_params_t *p, int ma
     char dir[600];
     snprintf(dir, sizeof dir, "%s/ref-%d", test_tmpdir(), max_it);
     mkdir(dir, 0700);
-    bake_out_opts_t oo = {.scene_label = "CornellBox-Original.obj", .width = 64, .height = 48, .rad = &o};
+    bake_out_opts_t oo = {.scene_label = "CornellBox-Original.obj", .width = 64, .height = 48, .rad = &o,
+                          .lighting = BAKE_LIGHTING_PATCH};
     ASSERT(bake_write_dir(j, st, RAD_MAX_ITERATIONS, &oo, dir, &err) == 0);
     char path[700];
     snprintf(path, sizeof path, "%s/patches.csv", dir);
