@@ -67,14 +67,13 @@ static int bake__patches(bake_t *b, rb_err_t *err)
     double scale = b->o.patch_scale > 0 ? b->o.patch_scale : 1;
     b->patch_size = b->o.patch_size > 0 ? b->o.patch_size : patch_default_size(b->scene) * scale;
     b->luxel_size = b->o.luxel_size > 0 ? b->o.luxel_size : lightmap_default_luxel(b->scene, b->patch_size);
-    b->luxel_default = !(b->o.luxel_size > 0);
     b->patches = patch_build(b->bsp, b->patch_size, err);
     return b->patches ? 0 : bake__failed(err);
 }
 
 static int bake__tracer(bake_t *b, rb_err_t *err)
 {
-    b->tracer = trace_new(b->scene, b->bsp, b->trace, err);
+    b->tracer = trace_new(b->scene, b->bsp, b->o.trace, err);
     return b->tracer ? 0 : bake__failed(err);
 }
 
@@ -137,7 +136,6 @@ static bake_t *bake__alloc(const bake_opts_t *o)
     bake_t *b = rb_calloc(1, sizeof *b);
     if (o)
         b->o = *o;
-    b->trace = b->o.trace;
     return b;
 }
 

@@ -84,9 +84,8 @@ typedef struct bake {
     tracer_t *tracer;
     rad_scene_t *rs;
     double patch_size, luxel_size; /* resolved once the patches exist (luxel_size: lightmap.h's default
-                                    * for patch lighting; bake_write halves a default one for luxels) */
-    int luxel_default;     /* 1: luxel_size was not given */
-    trace_backend_t trace;
+                                    * for patch lighting unless o.luxel_size; bake_write halves a default
+                                    * one for luxels) */
     int pvs_from_cache;    /* 1: the PVS came from opts.pvs_blob */
     bake_phase_t done;
     bake_times_t t;

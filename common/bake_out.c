@@ -51,12 +51,21 @@ static int bake__open(bake__mem_t *m, rb_err_t *err)
 
 /* Close m and, if rc is 0 and the stream took every byte, put it into k
  * as name. Returns the first failure. */
-static int bake__put(bake__mem_t *m, int rc, sink_t *k, const char *name, rb_err_t *err)
+/* Close m; the first failure of the writer (rc) or of the stream. m->buf
+ * then holds every byte written (the caller frees it). */
+static int bake__close(bake__mem_t *m, int rc, const char *name, rb_err_t *err)
 {
     int bad = ferror(m->f) != 0;
     bad |= fclose(m->f) != 0;
+    m->f = NULL;
     if (rc == 0 && bad)
         rc = rb_err_set(err, RB_EIO, "%s: cannot write it in memory", name);
+    return rc;
+}
+
+static int bake__put(bake__mem_t *m, int rc, sink_t *k, const char *name, rb_err_t *err)
+{
+    rc = bake__close(m, rc, name, err);
     if (rc == 0)
         rc = k->put(k, name, m->buf, m->len, err);
     free(m->buf);
@@ -116,7 +125,7 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
     json_int(&js, "threads", threads_count(ro.threads));
     json_int(&js, "seed", (long long)ro.seed);
     json_int(&js, "pvs", j->pvs != NULL);
-    json_str(&js, "trace", trace_backend_name(j->trace));
+    json_str(&js, "trace", trace_backend_name(j->o.trace));
     json_num(&js, "exposure", o->exposure);
     json_close(&js);
     json_obj(&js, "result");
@@ -217,7 +226,7 @@ static lightmap_t *bake__lightmap(const bake_t *j, const rad_state_t *st, const 
     }
     /* Luxels lit one by one resolve light finer than the patches do: by
      * default twice as fine as patch lighting's (an eighth of a patch). */
-    double luxel = j->luxel_default ? lightmap_fit_luxel(j->scene, j->patch_size / LUXEL_DEFAULT_DIV) : j->luxel_size;
+    double luxel = !(j->o.luxel_size > 0) ? lightmap_fit_luxel(j->scene, j->patch_size / LUXEL_DEFAULT_DIV) : j->luxel_size;
     rad_opts_t ro = o->rad ? *o->rad : rad_opts_default();
     luxel_opts_t lo = {.extra = o->extra, .threads = o->threads, .seed = ro.seed, .no_pvs = j->pvs == NULL,
                        .gather = o->gather < 0 ? 0 : o->gather > 0 ? o->gather : LUXEL_GATHER,
@@ -239,11 +248,7 @@ int bake_preview_png(bake_t *j, const rad_state_t *st, const bake_out_opts_t *o,
     bake__mem_t m;
     int rc = bake__open(&m, err);
     if (rc == 0) {
-        rc = bake__preview(j, lm, o, m.f, err);
-        int bad = ferror(m.f) != 0;
-        bad |= fclose(m.f) != 0;
-        if (rc == 0 && bad)
-            rc = rb_err_set(err, RB_EIO, "preview.png: cannot write it in memory");
+        rc = bake__close(&m, bake__preview(j, lm, o, m.f, err), "preview.png", err);
         if (rc == 0) {
             *png = m.buf;
             *len = m.len;

@@ -103,53 +103,58 @@ static int luxel__patch_at(const luxel__ctx_t *c, int poly, vec3_t p)
     return best;
 }
 
-/* A cosine-distributed direction around n (u, v its tangents) for the
- * unit-square point (r1, r2). */
-static vec3_t luxel__cosine_dir(vec3_t n, vec3_t u, vec3_t v, double r1, double r2)
+/* Where a luxel's rays leave from: its polygon's normal n and tangents
+ * (patch_basis), and its point lifted off the face. */
+typedef struct luxel__frame {
+    vec3_t n, u, v, o;
+} luxel__frame_t;
+
+static luxel__frame_t luxel__frame(const luxel__ctx_t *c, int poly, vec3_t x)
 {
-    double r = sqrt(r1), phi = 2 * M_PI * r2;
-    return v3_add(v3_add(v3_scale(u, r * cos(phi)), v3_scale(v, r * sin(phi))), v3_scale(n, sqrt(1 - r1)));
+    luxel__frame_t f;
+    f.n = c->s->polys[poly].plane.n;
+    patch_basis(f.n, &f.u, &f.v);
+    f.o = v3_add(x, v3_scale(f.n, c->lift));
+    return f;
 }
 
-/* How much of x's hemisphere is closed within c->near (a patch size):
- * the fraction of LUXEL_PROBES^2 stratified cosine rays of that length
- * that are blocked. Where it is 0 nothing stands close enough to shade
- * the bounce below what the patches' kernel gives. */
-static double luxel__closed(luxel__ctx_t *c, int poly, vec3_t x, uint64_t key, int thread)
+/* The cosine-distributed direction of stratum (a, b) of side^2, jittered
+ * by key: the unit square's cell mapped onto the hemisphere around n. */
+static vec3_t luxel__dir(const luxel__frame_t *f, uint64_t key, int side, int a, int b)
 {
-    vec3_t n = c->s->polys[poly].plane.n, u, v;
-    patch_basis(n, &u, &v);
-    vec3_t o = v3_add(x, v3_scale(n, c->lift));
+    uint64_t k = (uint64_t)(a * side + b);
+    double r1 = (a + rng_unit_at(key, 2 * k)) / side, r2 = (b + rng_unit_at(key, 2 * k + 1)) / side;
+    double r = sqrt(r1), phi = 2 * M_PI * r2;
+    return v3_add(v3_add(v3_scale(f->u, r * cos(phi)), v3_scale(f->v, r * sin(phi))), v3_scale(f->n, sqrt(1 - r1)));
+}
+
+/* How much of the luxel's hemisphere is closed within c->near (a few
+ * patch sizes): the fraction of LUXEL_PROBES^2 stratified cosine rays of
+ * that length that are blocked. Where it is 0 nothing stands close enough
+ * to shade the bounce below what the patches' kernel gives. */
+static double luxel__closed(luxel__ctx_t *c, const luxel__frame_t *f, uint64_t key, int thread)
+{
     int hits = 0, side = LUXEL_PROBES;
     for (int a = 0; a < side; a++)
-        for (int b = 0; b < side; b++) {
-            uint64_t k = (uint64_t)(a * side + b);
-            vec3_t d = luxel__cosine_dir(n, u, v, (a + rng_unit_at(key, 2 * k)) / side,
-                                         (b + rng_unit_at(key, 2 * k + 1)) / side);
-            hits += trace_occluded(c->t, o, v3_add(o, v3_scale(d, c->near)));
-        }
+        for (int b = 0; b < side; b++)
+            hits += trace_occluded(c->t, f->o, v3_add(f->o, v3_scale(luxel__dir(f, key, side, a, b), c->near)));
     c->rays[thread] += (uint64_t)side * side;
     return (double)hits / (side * side);
 }
 
-/* The final gather at x on polygon poly: the reflected radiance of the
- * patches first hit along side^2 cosine-distributed, stratified
- * directions, averaged (E / pi of the light reflected once by the scene,
- * with the visibility of x itself). Backs of polygons send nothing. */
-static vec3_t luxel__gather(luxel__ctx_t *c, int poly, vec3_t x, uint64_t key, int thread)
+/* The final gather at the luxel: the reflected radiance of the patches
+ * first hit along side^2 cosine-distributed, stratified directions,
+ * averaged (E / pi of the light reflected once by the scene, with the
+ * visibility of the luxel itself). Backs of polygons send nothing. */
+static vec3_t luxel__gather(luxel__ctx_t *c, const luxel__frame_t *f, uint64_t key, int thread)
 {
-    vec3_t n = c->s->polys[poly].plane.n, u, v;
-    patch_basis(n, &u, &v);
-    vec3_t o = v3_add(x, v3_scale(n, c->lift));
     int side = c->gather_side;
     vec3_t sum = v3(0, 0, 0);
     for (int a = 0; a < side; a++)
         for (int b = 0; b < side; b++) {
-            uint64_t k = (uint64_t)(a * side + b);
-            vec3_t d = luxel__cosine_dir(n, u, v, (a + rng_unit_at(key, 2 * k)) / side,
-                                         (b + rng_unit_at(key, 2 * k + 1)) / side);
+            vec3_t d = luxel__dir(f, key, side, a, b);
             trace_hit_t h;
-            if (!trace_first_hit(c->t, o, v3_add(o, v3_scale(d, c->far)), &h))
+            if (!trace_first_hit(c->t, f->o, v3_add(f->o, v3_scale(d, c->far)), &h))
                 continue;
             if (v3_dot(c->s->polys[h.poly].plane.n, d) >= 0)
                 continue; /* its back */
@@ -204,9 +209,10 @@ static vec3_t luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t bounce)
          * than the patches resolve: gather it there, blending in over the
          * first quarter of closure so that no seam marks the change. */
         uint64_t gk = rng_hash(c->seed, LUXEL__PURPOSE_GATHER, (uint64_t)x->poly, (uint64_t)x->texel, 0);
-        double w = fmin(1, 4 * luxel__closed(c, x->poly, x->pts[0], rng_at(gk, 1), x->thread));
+        luxel__frame_t f = luxel__frame(c, x->poly, x->pts[0]);
+        double w = fmin(1, 4 * luxel__closed(c, &f, rng_at(gk, 1), x->thread));
         if (w > 0) {
-            vec3_t g = luxel__gather(c, x->poly, x->pts[0], gk, x->thread);
+            vec3_t g = luxel__gather(c, &f, gk, x->thread);
             bounce = v3_add(v3_scale(bounce, 1 - w), v3_scale(g, w));
             c->gathered[x->thread]++;
         }

@@ -54,6 +54,26 @@ static char *report_physics(const char *json)
     return out;
 }
 
+/* 1 (and the digests printed) if dir/name's digest -- of its physics
+ * part for report.json -- is not want. */
+static int digest_differs(const char *scene, const char *dir, const char *name, int physics, const char *want)
+{
+    char path[1200], hex[65];
+    snprintf(path, sizeof path, "%s/%s", dir, name);
+    size_t n;
+    char *b = test_read_file(path, &n);
+    ASSERT(b);
+    char *part = physics ? report_physics(b) : NULL;
+    hex_of(part ? part : b, part ? strlen(part) : n, hex);
+    int bad = strcmp(hex, want) != 0;
+    if (bad)
+        fprintf(stderr, "%s: %s%s digest %s, pinned %s\n%s", scene, name, physics ? " physics" : "", hex, want,
+                part ? part : "");
+    free(part);
+    free(b);
+    return bad;
+}
+
 static void golden(const char *scene, const char *opts, const char *csv_hex, const char *hdr_hex,
                    const char *phys_hex)
 {
@@ -61,7 +81,7 @@ static void golden(const char *scene, const char *opts, const char *csv_hex, con
         fprintf(stderr, "skipped: the digests are for the Embree tracer, not built in\n");
         return;
     }
-    char dir[1024], cmd[8192], path[1200], hex[65];
+    char dir[1024], cmd[8192];
     snprintf(dir, sizeof dir, "%s/out", test_tmpdir());
     snprintf(cmd, sizeof cmd, "%s bake '%s' -o '%s' --quiet %s", test_bin("radbake"), test_path(scene), dir, opts);
     char *out = NULL;
@@ -71,31 +91,9 @@ static void golden(const char *scene, const char *opts, const char *csv_hex, con
     ASSERT_EQ(rc, 0);
     free(out);
 
-    size_t n;
-    int bad = 0;
-    snprintf(path, sizeof path, "%s/patches.csv", dir);
-    char *b = test_read_file(path, &n);
-    ASSERT(b);
-    hex_of(b, n, hex);
-    free(b);
-    if (strcmp(hex, csv_hex))
-        bad = 1, fprintf(stderr, "%s: patches.csv digest %s, pinned %s\n", scene, hex, csv_hex);
-    snprintf(path, sizeof path, "%s/lightmap.hdr", dir);
-    b = test_read_file(path, &n);
-    ASSERT(b);
-    hex_of(b, n, hex);
-    free(b);
-    if (strcmp(hex, hdr_hex))
-        bad = 1, fprintf(stderr, "%s: lightmap.hdr digest %s, pinned %s\n", scene, hex, hdr_hex);
-    snprintf(path, sizeof path, "%s/report.json", dir);
-    b = test_read_file(path, &n);
-    ASSERT(b);
-    char *phys = report_physics(b);
-    hex_of(phys, strlen(phys), hex);
-    if (strcmp(hex, phys_hex))
-        bad = 1, fprintf(stderr, "%s: report.json physics digest %s, pinned %s\n%s", scene, hex, phys_hex, phys);
-    free(phys);
-    free(b);
+    int bad = digest_differs(scene, dir, "patches.csv", 0, csv_hex);
+    bad |= digest_differs(scene, dir, "lightmap.hdr", 0, hdr_hex);
+    bad |= digest_differs(scene, dir, "report.json", 1, phys_hex);
     ASSERT(!bad);
 }
 

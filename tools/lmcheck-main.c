@@ -35,7 +35,6 @@
  */
 #include "bsp.h"
 #include "lmcheck.h"
-#include "obj.h"
 #include "pathtrace.h"
 #include "trace.h"
 
@@ -233,17 +232,8 @@ int main(int argc, char **argv)
         snprintf(g->label, sizeof g->label, "facing(%s)", facings[i]);
     }
 
-    /* The scene, as radbake loads it: OBJ, the lights, finish. */
     scene_t *s = scene_new();
-    int rc = obj_load(s, scene_path, &err);
-    for (int i = 0; rc == 0 && i < nlights; i++) {
-        scene_light_t l;
-        rc = scene_parse_light(lights[i], &l, &err);
-        if (rc == 0 && scene_add_light(s, l.pos, l.intensity) != 0)
-            rc = rb_err_set(&err, RB_ELIMIT, "--light: too many lights");
-    }
-    if (rc == 0)
-        rc = scene_finish(s, &err);
+    int rc = pt_load_obj(s, scene_path, lights, nlights, &err);
     lmc_bake_t *bk = NULL;
     if (rc == 0)
         rc = lmc_bake_read(dir, &bk, &err);

@@ -19,7 +19,6 @@
  * usage.
  */
 #include "bsp.h"
-#include "obj.h"
 #include "pathtrace.h"
 #include "trace.h"
 
@@ -310,17 +309,8 @@ int main(int argc, char **argv)
         goto usage_error;
     }
 
-    /* Load: OBJ, then the lights, then finish (as radbake does). */
     scene_t *s = scene_new();
-    int rc = obj_load(s, scene_path, &err);
-    for (int i = 0; rc == 0 && i < nlights; i++) {
-        scene_light_t l;
-        rc = scene_parse_light(lights[i], &l, &err);
-        if (rc == 0 && scene_add_light(s, l.pos, l.intensity) != 0)
-            rc = rb_err_set(&err, RB_ELIMIT, "--light: too many lights");
-    }
-    if (rc == 0)
-        rc = scene_finish(s, &err);
+    int rc = pt_load_obj(s, scene_path, lights, nlights, &err);
     free(lights);
     if (rc != 0) {
         fprintf(stderr, "radbake-pathtrace: %s\n", err.msg);

@@ -30,6 +30,8 @@
  */
 #include "pathtrace.h"
 
+#include "obj.h"
+
 #include "rng.h"
 #include "threads.h"
 
@@ -559,4 +561,16 @@ int pt_points(const scene_t *s, const tracer_t *t, const pt_point_t *pts, int n,
     free(c.cdf);
     free(c.emissive);
     return 0;
+}
+
+int pt_load_obj(scene_t *s, const char *path, const char *const *lights, int n, rb_err_t *err)
+{
+    int rc = obj_load(s, path, err);
+    for (int i = 0; rc == 0 && i < n; i++) {
+        scene_light_t l;
+        rc = scene_parse_light(lights[i], &l, err);
+        if (rc == 0 && scene_add_light(s, l.pos, l.intensity) != 0)
+            rc = rb_err_set(err, RB_ELIMIT, "--light: too many lights");
+    }
+    return rc == 0 ? scene_finish(s, err) : rc;
 }

@@ -153,4 +153,9 @@ int pt_points(const scene_t *s, const tracer_t *t, const pt_point_t *pts, int n,
 int pt_groups_by_face(const scene_t *s, int *group);
 int pt_groups_by_material(const scene_t *s, int *group);
 
+/* Load the OBJ at path into s as radbake does, then the point lights of
+ * lights[0..n) ("X,Y,Z,R,G,B", --light), then scene_finish: the scene both
+ * tools measure. Returns 0 or a negative RB_E* code with err set. */
+int pt_load_obj(scene_t *s, const char *path, const char *const *lights, int n, rb_err_t *err);
+
 #endif
