@@ -139,8 +139,8 @@ static int atlas__pack(lightmap_chart_t *charts, int n, double luxel, const ligh
                           bestW, bestH, luxel, o->max_size, o->max_size, want);
     }
     atlas__shelf(ord, n, bestW, charts);
-    *w = (int)bestW;
-    *h = (int)bestH;
+    *w = (int)RB_MAX(bestW, 1); /* a grid of empty charts still makes an image */
+    *h = (int)RB_MAX(bestH, 1);
     free(ord);
     return 0;
 }
@@ -157,6 +157,10 @@ int atlas_layout(const scene_t *s, double luxel_size, const lightmap_opts_t *opt
         atlas_poly_setup(s, i, luxel_size, p);
         double w, h;
         atlas_chart_dims(p, o.border, &w, &h);
+        if (o.grid) {
+            w = RB_MAX(o.grid[i].w, 0);
+            h = RB_MAX(o.grid[i].h, 0);
+        }
         double far = fmax(fmax(fabs(p->smin), fabs(p->smax)), fmax(fabs(p->tmin), fabs(p->tmax)));
         if (!(far < ATLAS__COORD_LIMIT) || w > o.max_size || h > o.max_size) {
             double want = luxel_size * fmax(w, h) / o.max_size * 1.25;
@@ -179,8 +183,8 @@ int atlas_layout(const scene_t *s, double luxel_size, const lightmap_opts_t *opt
         lightmap_chart_t *ch = &charts[i];
         double w, h;
         atlas_chart_dims(p, o.border, &w, &h);
-        ch->w = (int)w;
-        ch->h = (int)h;
+        ch->w = o.grid ? RB_MAX(o.grid[i].w, 0) : (int)w;
+        ch->h = o.grid ? RB_MAX(o.grid[i].h, 0) : (int)h;
         ch->s0 = (long)floor(p->smin) - o.border;
         ch->t0 = (long)floor(p->tmin) - o.border;
         ch->u = p->u;

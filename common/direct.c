@@ -65,7 +65,8 @@ struct direct {
     const tracer_t *t;
     direct_opts_t o;
     double eps, lift, far;
-    int *light;      /* scene light indices considered, ascending */
+    const scene_light_t *lights; /* the scene's, or direct_opts_t.lights */
+    int *light;      /* indices into lights considered, ascending */
     int *light_leaf; /* their leaves (bsp_point_leaf of the position), -1 for a sun */
     int nlights;
     int *emit;       /* emitting patch indices, ascending (so grouped by leaf) */
@@ -121,10 +122,12 @@ direct_t *direct_new(const scene_t *s, const bsp_t *b, const pvs_t *pvs, const p
     d->eps = b->eps;
     d->lift = DIRECT_LIFT * b->eps;
     d->far = 4 * v3_dist(s->mins, s->maxs) + 1; /* rad__shoot_sun's */
-    d->light = rb_malloc((size_t)RB_MAX(s->nlights, 1) * sizeof *d->light);
-    d->light_leaf = rb_malloc((size_t)RB_MAX(s->nlights, 1) * sizeof *d->light_leaf);
-    for (int l = 0; l < s->nlights; l++) {
-        const scene_light_t *L = &s->lights[l];
+    d->lights = o->lights ? o->lights : s->lights;
+    int nl = o->lights ? o->nlights : s->nlights;
+    d->light = rb_malloc((size_t)RB_MAX(nl, 1) * sizeof *d->light);
+    d->light_leaf = rb_malloc((size_t)RB_MAX(nl, 1) * sizeof *d->light_leaf);
+    for (int l = 0; l < nl; l++) {
+        const scene_light_t *L = &d->lights[l];
         /* rad_select shoots no light of zero intensity (for a sun, its
          * bookkeeping flux), so neither does the direct part. */
         if (!direct__nonzero(L->intensity))
@@ -234,7 +237,7 @@ static vec3_t direct__lights(const direct_t *d, direct_scratch_t *sc, const dire
     vec3_t q = v3(0, 0, 0);
     int m = 0, nr = 0; /* lights that deliver, and those of them waiting for a shadow ray */
     for (int j = 0; j < d->nlights; j++) {
-        const scene_light_t *L = &s->lights[d->light[j]];
+        const scene_light_t *L = &d->lights[d->light[j]];
         if (L->falloff == SCENE_LIGHT_SUN) {
             /* Sky polygons are where the sun comes in, not receivers; the
              * face must turn to the sun (rad__shoot_sun's cut-off) and the
@@ -262,7 +265,7 @@ static vec3_t direct__lights(const direct_t *d, direct_scratch_t *sc, const dire
         double d2 = v3_dot(v, v), cr = v3_dot(p->n, v);
         if (!(cr > 0) || !(d2 > 0))
             continue;
-        double ls = scene_light_scale(L, p->x);
+        double ls = scene_light_scale(L, p->x) * scene_light_angle(L, cr / sqrt(d2));
         if (!(ls > 0))
             continue;
         vec3_t add = v3_scale(L->intensity, cr / (d2 * sqrt(d2)) * ls / M_PI);
@@ -383,16 +386,16 @@ vec3_t direct_at(const direct_t *d, direct_scratch_t *sc, const direct_point_t *
 static vec3_t direct__patch_lights(const direct_t *d, direct_scratch_t *sc, const patch_t *P, const vec3_t *pts, int k,
                                    uint64_t *rays)
 {
-    const scene_t *s = d->s;
     vec3_t q = v3(0, 0, 0);
     for (int j = 0; j < d->nlights; j++) {
-        const scene_light_t *L = &s->lights[d->light[j]];
+        const scene_light_t *L = &d->lights[d->light[j]];
         int ll = d->light_leaf[j];
         if (L->falloff == SCENE_LIGHT_SUN || v3_dot(P->n, v3_sub(L->pos, P->c)) <= d->eps ||
             !direct__sees(d, sc, ll, P->leaf))
             continue;
         double om = ff_solid_angle(L->pos, &d->ps->pts[P->first], P->npts);
-        double ls = scene_light_scale(L, P->c);
+        vec3_t lc = v3_sub(L->pos, P->c);
+        double ls = scene_light_scale(L, P->c) * scene_light_angle(L, v3_dot(P->n, lc) / v3_len(lc));
         if (!(om > 0) || !(ls > 0))
             continue;
         double vis = 1;

@@ -67,6 +67,10 @@ typedef struct direct_opts {
     uint64_t seed;        /* the job's seed (rad_opts_t.seed) */
     int no_pvs;           /* 1: every leaf sees every leaf */
     int no_emitters;      /* 1: lights only (Ke surfaces left to the solution) */
+    /* Not NULL: these lights instead of the scene's (a Quake light style's
+     * own lights, which the solution does not carry); borrowed. */
+    const scene_light_t *lights;
+    int nlights;
 } direct_opts_t;
 
 /* A point to light: x on polygon poly (scene index), n the shading normal

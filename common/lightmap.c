@@ -75,6 +75,7 @@ typedef struct lm_ctx {
     lightmap_shade_fn shade; /* NULL: texels hold the interpolated values */
     void *shade_ud;
     int extra;
+    const lightmap_grid_t *grid; /* NULL: the atlas charts' own texels */
 } lm_ctx_t;
 
 /* ---- geometry helpers --------------------------------------------------- */
@@ -258,10 +259,14 @@ static vec3_t lm__shade(const lm_ctx_t *c, int P, int E, vec3_t x, vec3_t q, lon
     if (k <= 1) {
         pts[n++] = lm__nudge(c, E, q);
     } else {
+        /* The footprint: the texel's cell of the grid it lies on. */
+        vec3_t su = v3_scale(p->u, c->lm->luxel), sv = v3_scale(p->v, c->lm->luxel);
+        if (c->grid)
+            su = c->grid[P].du, sv = c->grid[P].dv;
         for (int b = 0; b < k; b++)
             for (int a = 0; a < k; a++) {
-                double du = ((a + 0.5) / k - 0.5) * c->lm->luxel, dv = ((b + 0.5) / k - 0.5) * c->lm->luxel;
-                vec3_t y = v3_add(x, v3_add(v3_scale(p->u, du), v3_scale(p->v, dv)));
+                double du = (a + 0.5) / k - 0.5, dv = (b + 0.5) / k - 0.5;
+                vec3_t y = v3_add(x, v3_add(v3_scale(su, du), v3_scale(sv, dv)));
                 y = v3_sub(y, v3_scale(e->n, plane_dist(c->s->polys[E].plane, y)));
                 int in;
                 pts[n++] = lm__nudge(c, E, lm__closest(c, E, y, &in));
@@ -336,14 +341,22 @@ static void lm__chart(void *ud, int P, int thread)
     const atlas_poly_t *p = &c->polys[P];
     lm_count_t *cnt = &c->counts[P];
     int *stage = rb_calloc((size_t)ch->w * (size_t)ch->h, sizeof *stage);
-    double reach = LM_SQRT2 * lm->luxel * (1 + 1e-9) + c->eps;
+    const lightmap_grid_t *g = c->grid ? &c->grid[P] : NULL;
+    double step = g ? fmax(v3_len(g->du), v3_len(g->dv)) : lm->luxel;
+    double reach = LM_SQRT2 * step * (1 + 1e-9) + c->eps;
     for (int j = 0; j < ch->h; j++)
         for (int i = 0; i < ch->w; i++) {
             size_t at = (size_t)(ch->y + j) * (size_t)lm->w + (size_t)(ch->x + i);
             lm->owner[at] = P;
-            vec3_t x = v3_add(v3_add(v3_scale(p->u, ((double)(ch->s0 + i) + 0.5) * lm->luxel),
-                                     v3_scale(p->v, ((double)(ch->t0 + j) + 0.5) * lm->luxel)),
-                              v3_scale(p->n, p->d));
+            vec3_t x;
+            if (g) /* the caller's grid, put exactly on the plane */
+                x = v3_add(g->o, v3_add(v3_scale(g->du, i), v3_scale(g->dv, j)));
+            else
+                x = v3_add(v3_add(v3_scale(p->u, ((double)(ch->s0 + i) + 0.5) * lm->luxel),
+                                  v3_scale(p->v, ((double)(ch->t0 + j) + 0.5) * lm->luxel)),
+                           v3_scale(p->n, p->d));
+            if (g)
+                x = v3_sub(x, v3_scale(p->n, v3_dot(p->n, x) - p->d));
             int inside;
             vec3_t q = lm__closest(c, P, x, &inside), val = v3(0, 0, 0);
             int ok, E = P; /* the polygon the value is evaluated on, at q */
@@ -745,6 +758,7 @@ lightmap_t *lightmap_build_opts(const scene_t *s, const bsp_t *b, const patch_se
     c.shade = o.shade;
     c.shade_ud = o.shade_ud;
     c.extra = o.extra > 0 ? o.extra : 1;
+    c.grid = o.grid;
     threads_run(n, o.threads, lm__chart, &c);
 
     /* UVs of the vertices. */

@@ -101,6 +101,20 @@ typedef struct lightmap_luxel {
  * same for any thread count. */
 typedef vec3_t (*lightmap_shade_fn)(void *ud, const lightmap_luxel_t *x, vec3_t interpolated);
 
+/* A caller's texel grid for one polygon (lightmap_opts_t.grid), for
+ * lightmaps whose layout a file format fixes (Quake's per-face grid on the
+ * texture axes): texel (i, j) of the w x h chart is centred at
+ * o + i du + j dv, on the polygon's plane; du and dv need not be
+ * orthogonal nor of the luxel's length (the luxel size is then only the
+ * nominal scale of the lifts and insets). Texels are classified and lit
+ * as on an atlas chart: INSIDE on the polygon, EDGE within one texel
+ * step of it (evaluated at the nearest point of its surface), FILL
+ * beyond (dilated). w or h 0: the polygon gets no texels. */
+typedef struct lightmap_grid {
+    vec3_t o, du, dv;
+    int w, h;
+} lightmap_grid_t;
+
 typedef struct lightmap_opts {
     int border;   /* texels around each chart, 1..4 (0: default 1) */
     int max_size; /* atlas side limit (0: LIGHTMAP_MAX_SIZE) */
@@ -112,6 +126,10 @@ typedef struct lightmap_opts {
     lightmap_shade_fn shade;
     void *shade_ud;
     int extra;
+    /* Optional, one per scene polygon: its chart's texels are this grid
+     * (no border), packed into the atlas as charts are. lightmap_sample,
+     * lightmap_texel_coords and the UVs do not apply to such charts. */
+    const lightmap_grid_t *grid;
 } lightmap_opts_t;
 
 typedef struct lightmap_chart {

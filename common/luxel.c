@@ -45,6 +45,7 @@ typedef struct luxel__ctx {
     vec3_t *reflected;     /* per patch: L - Ke, what a gather ray brings back */
     double far, lift, near;
     int gather_side;       /* strata a side; 0: no gather (the bounce interpolated) */
+    int incident;          /* luxel_opts_t.incident */
     atomic_long *progress;
 } luxel__ctx_t;
 
@@ -197,7 +198,7 @@ static vec3_t luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t bounce)
 {
     luxel__ctx_t *c = ud;
     const scene_material_t *m = luxel__mat(c->s, x->poly);
-    if (m->kd.x <= 0 && m->kd.y <= 0 && m->kd.z <= 0)
+    if (!c->incident && m->kd.x <= 0 && m->kd.y <= 0 && m->kd.z <= 0)
         return m->ke;
     direct_point_t pts[LIGHTMAP_MAX_EXTRA * LIGHTMAP_MAX_EXTRA];
     for (int k = 0; k < x->n; k++)
@@ -223,7 +224,7 @@ static vec3_t luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t bounce)
     /* The interpolated bounce may dip below zero where the patch's direct
      * estimate exceeded what the solver delivered; light does not. */
     vec3_t q = v3_max(v3_add(qd, bounce), v3(0, 0, 0));
-    return v3_add(m->ke, v3_mul(m->kd, q));
+    return c->incident ? q : v3_add(m->ke, v3_mul(m->kd, q));
 }
 
 static double luxel__grey(vec3_t v)
@@ -295,7 +296,8 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     luxel_opts_t lo = {0};
     if (o)
         lo = *o;
-    direct_opts_t dopt = {.seed = lo.seed, .no_pvs = lo.no_pvs};
+    direct_opts_t dopt = {.seed = lo.seed, .no_pvs = lo.no_pvs, .no_emitters = lo.no_emitters,
+                          .lights = lo.lights, .nlights = lo.nlights};
     direct_t *d = direct_new(s, b, pvs, ps, t, &dopt, err);
     if (!d)
         return NULL;
@@ -310,6 +312,7 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     c.bounce = rb_malloc((size_t)RB_MAX(ps->n, 1) * sizeof *c.bounce);
     c.t = t;
     c.gather_side = lo.gather;
+    c.incident = lo.incident;
     c.progress = lo.progress;
     c.far = 4 * v3_dist(s->mins, s->maxs) + 1;
     c.lift = DIRECT_LIFT * (b ? b->eps : scene_epsilon(s));
@@ -334,7 +337,8 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     threads_run(ps->n, lo.threads, luxel__patch, &c);
     double t1 = rb_now();
     /* every texel lit at its own footprint, the bounce interpolated */
-    lightmap_opts_t lmo = {.threads = lo.threads, .shade = luxel__shade, .shade_ud = &c, .extra = lo.extra};
+    lightmap_opts_t lmo = {
+        .threads = lo.threads, .shade = luxel__shade, .shade_ud = &c, .extra = lo.extra, .grid = lo.grid};
     lightmap_t *lm = lightmap_build_opts(s, b, ps, c.bounce, t, luxel_size, &lmo, err);
     double t2 = rb_now();
 

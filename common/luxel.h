@@ -57,6 +57,14 @@ typedef struct luxel_opts {
     int no_pvs;       /* 1: lights are not gated by the PVS */
     int gather;       /* final gather: gather^2 rays per luxel (0: the bounce interpolated) */
     atomic_long *progress; /* optional: increased by one per luxel lit, from any thread */
+    /* Added for Quake's lightmaps, which hold the light arriving and leave
+     * the texture to the engine: 1 makes each luxel q_direct + q_bounce
+     * (radiance-equivalent irradiance E / pi) instead of Ke + rho q. */
+    int incident;
+    const lightmap_grid_t *grid;        /* optional: the caller's texel grid per polygon (lightmap.h) */
+    const scene_light_t *lights;        /* optional: direct light from these instead of the scene's */
+    int nlights;
+    int no_emitters;                    /* 1: no direct light from emitting surfaces */
 } luxel_opts_t;
 
 typedef struct luxel_stats {

@@ -412,6 +412,103 @@ static void mapscene__left_out(map_info_t *info, const map_t *m, int e)
     L->line = m->ents[e].line;
 }
 
+/* The point entities: light entities into s (their entity numbers in
+ * pt->light_ent, by scene light), surface-light templates into surf, the
+ * player start as s's view, and every origin as a seed of the flood. */
+typedef struct mapscene__points {
+    vec3_t *pos;             /* seeds of the flood */
+    int *ent;
+    int n, cap_pos, cap_ent;
+    int *light_ent;          /* per scene light: the entity it came from (-1: not from one) */
+    int cap_le;
+    double angle_floor;      /* the lights' default (scene_light_t.angle_floor) */
+} mapscene__points_t;
+
+/* A light's angle_floor: its own _anglescale, else worldspawn's, else dflt. */
+static double mapscene__angle_floor(const map_t *m, int e, double dflt)
+{
+    double v[1];
+    if (map_numbers(m, e, "_anglescale", v, 1) == 1 || map_numbers(m, e, "_anglesense", v, 1) == 1 ||
+        map_numbers(m, 0, "_anglescale", v, 1) == 1 || map_numbers(m, 0, "_anglesense", v, 1) == 1)
+        if (v[0] >= 0 && v[0] <= 1)
+            return 1 - v[0];
+    return dflt;
+}
+
+static int mapscene__points(scene_t *s, const map_t *m, mapscene__surflights_t *surf, mapscene__points_t *pt,
+                            rb_err_t *err)
+{
+    int rc = 0;
+    for (int e = 0; e < m->nents; e++) {
+        if (mapscene__kind(m, e) != ENT_POINT)
+            continue;
+        const char *cls = map_classname(m, e);
+        if (mapscene__is_sun_entity(m, e))
+            continue; /* a sun (mapscene__sun), wherever it is parked */
+        const char *stex = map_value(m, e, "_surface");
+        if (!strncmp(cls, "light", 5) && stex && *stex) {
+            /* A template, often parked outside the level: no point light
+             * and no seed of the flood. Radiance color x L / 128: next to
+             * a large glowing face, Quake brightness ~L (docs/map.md). */
+            double v[3], L = MAPSCENE_DEFAULT_LIGHT;
+            if (map_numbers(m, e, "light", v, 1) == 1 || map_numbers(m, e, "_light", v, 1) == 1)
+                L = v[0];
+            vec3_t c = v3(1, 1, 1);
+            if (map_numbers(m, e, "_color", v, 3) == 3 && v[0] >= 0 && v[1] >= 0 && v[2] >= 0) {
+                if (v[0] > 1 || v[1] > 1 || v[2] > 1)
+                    v[0] /= 255, v[1] /= 255, v[2] /= 255;
+                c = v3(v[0], v[1], v[2]);
+            }
+            if (L > 0 && strlen(stex) < MAP_MAX_TEXTURE && surf->n < 4096) {
+                rb_grow(&surf->v, &surf->cap, surf->n + 1, sizeof *surf->v);
+                snprintf(surf->v[surf->n].texture, sizeof surf->v[surf->n].texture, "%s", stex);
+                surf->v[surf->n++].ke = v3_scale(c, L / MAP_LIGHT_REF);
+            }
+            continue;
+        }
+        double org[3];
+        if (!s->has_view && !strcmp(cls, "info_player_start") && map_numbers(m, e, "origin", org, 3) == 3) {
+            /* Quake's eye is 22 units above the origin; "angle" is the yaw
+             * in degrees (-1 up, -2 down), "mangle" pitch yaw roll. */
+            double a[3], yaw = 0, pitch = 0;
+            if (map_numbers(m, e, "mangle", a, 3) == 3) {
+                pitch = a[0];
+                yaw = a[1];
+            } else if (map_numbers(m, e, "angle", a, 1) == 1) {
+                yaw = a[0] == -1 ? 0 : a[0] == -2 ? 0 : a[0];
+                pitch = a[0] == -1 ? 89 : a[0] == -2 ? -89 : 0;
+            }
+            double y = yaw * M_PI / 180, p = pitch * M_PI / 180;
+            s->has_view = 1;
+            s->view_pos = v3(org[0], org[1], org[2] + 22);
+            s->view_dir = v3(cos(p) * cos(y), cos(p) * sin(y), sin(p));
+        }
+        if (map_numbers(m, e, "origin", org, 3) == 3) {
+            rb_grow(&pt->pos, &pt->cap_pos, pt->n + 1, sizeof *pt->pos);
+            rb_grow(&pt->ent, &pt->cap_ent, pt->n + 1, sizeof *pt->ent);
+            pt->pos[pt->n] = v3(org[0], org[1], org[2]);
+            pt->ent[pt->n++] = e;
+        }
+        if (!strncmp(cls, "light", 5)) {
+            scene_light_t L;
+            if (mapscene__light(s, m, e, &L)) {
+                L.angle_floor = mapscene__angle_floor(m, e, pt->angle_floor);
+                int lr = scene_add_light_full(s, &L);
+                if (lr == 0) {
+                    rb_grow(&pt->light_ent, &pt->cap_le, s->nlights, sizeof *pt->light_ent);
+                    pt->light_ent[s->nlights - 1] = e;
+                }
+                if (lr == RB_ELIMIT && rc == 0)
+                    rc = rb_err_set(err, RB_ELIMIT, "%s:%d: more than %d lights", m->name, m->ents[e].line,
+                                    SCENE_MAX_LIGHTS);
+                else if (lr < 0)
+                    scene_warn(s, "%s:%d: light %d has invalid values: ignored", m->name, m->ents[e].line, e);
+            }
+        }
+    }
+    return rc;
+}
+
 int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *err)
 {
     map_opts_t dflt = {0};
@@ -437,72 +534,13 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
 
     /* Lights, and the seeds of the flood: every point entity with an
      * origin. */
-    int rc = 0, nlights0 = s->nlights, npolys0 = s->npolys;
-    vec3_t *seed_pos = NULL;
-    int *seed_ent = NULL, nseeds = 0, cap_seed = 0, cap_se = 0;
+    int nlights0 = s->nlights, npolys0 = s->npolys;
     mapscene__surflights_t surf = {0};
-    for (int e = 0; e < m->nents; e++) {
-        if (mapscene__kind(m, e) != ENT_POINT)
-            continue;
-        const char *cls = map_classname(m, e);
-        if (mapscene__is_sun_entity(m, e))
-            continue; /* a sun (mapscene__sun), wherever it is parked */
-        const char *stex = map_value(m, e, "_surface");
-        if (!strncmp(cls, "light", 5) && stex && *stex) {
-            /* A template, often parked outside the level: no point light
-             * and no seed of the flood. Radiance color x L / 128: next to
-             * a large glowing face, Quake brightness ~L (docs/map.md). */
-            double v[3], L = MAPSCENE_DEFAULT_LIGHT;
-            if (map_numbers(m, e, "light", v, 1) == 1 || map_numbers(m, e, "_light", v, 1) == 1)
-                L = v[0];
-            vec3_t c = v3(1, 1, 1);
-            if (map_numbers(m, e, "_color", v, 3) == 3 && v[0] >= 0 && v[1] >= 0 && v[2] >= 0) {
-                if (v[0] > 1 || v[1] > 1 || v[2] > 1)
-                    v[0] /= 255, v[1] /= 255, v[2] /= 255;
-                c = v3(v[0], v[1], v[2]);
-            }
-            if (L > 0 && strlen(stex) < MAP_MAX_TEXTURE && surf.n < 4096) {
-                rb_grow(&surf.v, &surf.cap, surf.n + 1, sizeof *surf.v);
-                snprintf(surf.v[surf.n].texture, sizeof surf.v[surf.n].texture, "%s", stex);
-                surf.v[surf.n++].ke = v3_scale(c, L / MAP_LIGHT_REF);
-            }
-            continue;
-        }
-        double org[3];
-        if (!s->has_view && !strcmp(cls, "info_player_start") && map_numbers(m, e, "origin", org, 3) == 3) {
-            /* Quake's eye is 22 units above the origin; "angle" is the yaw
-             * in degrees (-1 up, -2 down), "mangle" pitch yaw roll. */
-            double a[3], yaw = 0, pitch = 0;
-            if (map_numbers(m, e, "mangle", a, 3) == 3) {
-                pitch = a[0];
-                yaw = a[1];
-            } else if (map_numbers(m, e, "angle", a, 1) == 1) {
-                yaw = a[0] == -1 ? 0 : a[0] == -2 ? 0 : a[0];
-                pitch = a[0] == -1 ? 89 : a[0] == -2 ? -89 : 0;
-            }
-            double y = yaw * M_PI / 180, p = pitch * M_PI / 180;
-            s->has_view = 1;
-            s->view_pos = v3(org[0], org[1], org[2] + 22);
-            s->view_dir = v3(cos(p) * cos(y), cos(p) * sin(y), sin(p));
-        }
-        if (map_numbers(m, e, "origin", org, 3) == 3) {
-            rb_grow(&seed_pos, &cap_seed, nseeds + 1, sizeof *seed_pos);
-            rb_grow(&seed_ent, &cap_se, nseeds + 1, sizeof *seed_ent);
-            seed_pos[nseeds] = v3(org[0], org[1], org[2]);
-            seed_ent[nseeds++] = e;
-        }
-        if (!strncmp(cls, "light", 5)) {
-            scene_light_t L;
-            if (mapscene__light(s, m, e, &L)) {
-                int lr = scene_add_light_full(s, &L);
-                if (lr == RB_ELIMIT && rc == 0)
-                    rc = rb_err_set(err, RB_ELIMIT, "%s:%d: more than %d lights", m->name, m->ents[e].line,
-                                    SCENE_MAX_LIGHTS);
-                else if (lr < 0)
-                    scene_warn(s, "%s:%d: light %d has invalid values: ignored", m->name, m->ents[e].line, e);
-            }
-        }
-    }
+    mapscene__points_t pt = {0};
+    int rc = mapscene__points(s, m, &surf, &pt, err);
+    vec3_t *seed_pos = pt.pos;
+    int *seed_ent = pt.ent, nseeds = pt.n;
+    free(pt.light_ent);
     info->lights = s->nlights - nlights0;
 
     brush_set_t set;
@@ -780,4 +818,39 @@ void map_info_free(map_info_t *info)
     free(info->left);
     info->left = NULL;
     info->nleft = 0;
+}
+
+int map_add_lights(scene_t *s, const map_t *m, int npolys0, const map_light_opts_t *o, int **light_ent,
+                   rb_err_t *err)
+{
+    mapscene__surflights_t surf = {0};
+    mapscene__points_t pt = {.angle_floor = o ? o->angle_floor : 0};
+    int nlights0 = s->nlights;
+    int rc = mapscene__points(s, m, &surf, &pt, err);
+    int nl = s->nlights;
+    /* Surface lights: the materials already named by their texture glow,
+     * unless the materials file gave them a Ke of their own. */
+    for (int i = 0; i < s->nmats && rc == 0; i++) {
+        scene_material_t *M = &s->mats[i];
+        if (M->ke.x > 0 || M->ke.y > 0 || M->ke.z > 0)
+            continue;
+        for (int k = 0; k < surf.n; k++)
+            if (!strcasecmp(surf.v[k].texture, M->name)) {
+                M->ke = surf.v[k].ke;
+                break;
+            }
+    }
+    if (rc == 0)
+        rc = mapscene__sun(s, m, npolys0, err);
+    if (light_ent) {
+        int *le = rb_malloc((size_t)RB_MAX(s->nlights, 1) * sizeof *le);
+        for (int l = 0; l < s->nlights; l++)
+            le[l] = l >= nlights0 && l < nl ? pt.light_ent[l] : -1;
+        *light_ent = le;
+    }
+    free(pt.light_ent);
+    free(pt.pos);
+    free(pt.ent);
+    free(surf.v);
+    return rc;
 }

@@ -74,6 +74,22 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
 
 void map_info_free(map_info_t *info);
 
+/* A compiled level's entities (a .bsp's entities lump, parsed by
+ * map_parse_mem: entities without brushes) as the lights of s, whose
+ * polygons are already loaded (from npolys0 on; materials named by their
+ * textures, sky materials marked): light entities as for a .map, the sun
+ * and sky dome through the sky polygons, surface lights as the Ke of the
+ * materials of their texture, the player start as the view. */
+typedef struct map_light_opts {
+    double angle_floor; /* point lights without their own _anglescale (scene_light_t) */
+} map_light_opts_t;
+
+/* o may be NULL. *light_ent (if light_ent is not NULL; free it) gets, per
+ * scene light, the entity it came from, -1 for suns and lights that were
+ * already in s. Returns 0 or a negative RB_E* code with err set. */
+int map_add_lights(scene_t *s, const map_t *m, int npolys0, const map_light_opts_t *o, int **light_ent,
+                   rb_err_t *err);
+
 /* The radiant intensity (W/sr) of a Quake light value L: the factor
  * MAP_LIGHT_SCALE, so that with inverse-square falloff a surface at
  * distance d facing the light gets irradiance pi L 128 / d^2, i.e. Quake's

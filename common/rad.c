@@ -292,7 +292,7 @@ rad_scene_t *rad_prepare(const scene_t *s, const bsp_t *b, const pvs_t *pvs, con
             continue;
         }
         int physical = L->falloff == SCENE_FALLOFF_INVERSE_SQUARE && L->spot_dir.x == 0 && L->spot_dir.y == 0 &&
-                       L->spot_dir.z == 0;
+                       L->spot_dir.z == 0 && L->angle_floor == 0;
         double bmax = 0;
         for (int i = 0; i < ps->n; i++) {
             double h = v3_dot(ps->p[i].n, v3_sub(x, ps->p[i].c));
@@ -885,7 +885,7 @@ static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int 
     vec3_t x = rs->s->lights[l].pos, I = rs->s->lights[l].intensity;
     const scene_light_t *L = &rs->s->lights[l];
     int physical = L->falloff == SCENE_FALLOFF_INVERSE_SQUARE && L->spot_dir.x == 0 && L->spot_dir.y == 0 &&
-                   L->spot_dir.z == 0;
+                   L->spot_dir.z == 0 && L->angle_floor == 0;
     int K = sh->o->vis_rays;
     int per = RB_MAX(1, RB_MIN(RAD__BATCH, RAD__LIGHT_POINTS / K));
     const int(*r)[2];
@@ -897,8 +897,9 @@ static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int 
         if (v3_dot(R->n, v3_sub(x, R->c)) <= rs->eps)
             continue;
         double om = ff_solid_angle(x, &ps->pts[R->first], R->npts);
-        /* falloff and cone, at the receiver's centre */
-        double ls = physical ? 1 : scene_light_scale(L, R->c);
+        /* falloff, cone and Quake's angle model, at the receiver's centre */
+        vec3_t xc = v3_sub(x, R->c);
+        double ls = physical ? 1 : scene_light_scale(L, R->c) * scene_light_angle(L, v3_dot(R->n, xc) / v3_len(xc));
         if (!(om > 0) || !(ls > 0))
             continue;
         if (R->leaf == rs->light_leaf[l]) {

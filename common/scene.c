@@ -230,7 +230,8 @@ int scene_add_light(scene_t *s, vec3_t pos, vec3_t intensity)
 int scene_add_light_full(scene_t *s, const scene_light_t *l)
 {
     if (!v3_finite(l->pos) || !v3_finite(l->intensity) || !v3_finite(l->spot_dir) || !isfinite(l->ref) ||
-        !isfinite(l->range) || !isfinite(l->spot_cos) || !isfinite(l->spot_soft_cos))
+        !isfinite(l->range) || !isfinite(l->spot_cos) || !isfinite(l->spot_soft_cos) ||
+        !(l->angle_floor >= 0 && l->angle_floor <= 1))
         return RB_EINVAL;
     if (l->falloff == SCENE_LIGHT_SUN) {
         if (!v3_finite(l->sun_e) || l->sun_e.x < 0 || l->sun_e.y < 0 || l->sun_e.z < 0 ||
@@ -282,6 +283,13 @@ double scene_light_scale(const scene_light_t *l, vec3_t p)
             m *= (c - l->spot_cos) / (l->spot_soft_cos - l->spot_cos);
     }
     return m;
+}
+
+double scene_light_angle(const scene_light_t *l, double c)
+{
+    if (l->angle_floor == 0 || !(c > 0))
+        return 1;
+    return (l->angle_floor + (1 - l->angle_floor) * c) / c;
 }
 
 int scene_parse_light(const char *spec, scene_light_t *out, rb_err_t *err)

@@ -76,6 +76,10 @@ typedef struct scene_light {
      * sun_e x their area across the beam, over 4 pi (so that 4 pi I is
      * what it emits); pos is any point in the level. */
     vec3_t sun_e;
+    /* Added for Quake's light model: the receiver's cosine enters as
+     * angle_floor + (1 - angle_floor) cos (Quake's anglescale a is
+     * 1 - angle_floor; 0.5 in its tools). 0: Lambert, the physical law. */
+    double angle_floor;
 } scene_light_t;
 
 typedef struct scene_stats {
@@ -168,6 +172,10 @@ int scene_add_light_full(scene_t *s, const scene_light_t *l);
 /* The factor on the inverse-square law of light l at point p: 1 for a
  * physical omni light; the falloff and the spot cone otherwise (>= 0). */
 double scene_light_scale(const scene_light_t *l, vec3_t p);
+
+/* The factor on Lambert's cos of a receiver at cosine c > 0 to light l:
+ * (angle_floor + (1 - angle_floor) c) / c; 1 for a physical light. */
+double scene_light_angle(const scene_light_t *l, double c);
 
 /* Parse "X,Y,Z,R,G,B" (the --light option). */
 int scene_parse_light(const char *spec, scene_light_t *out, rb_err_t *err);
