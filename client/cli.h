@@ -23,6 +23,7 @@
 #define CLI_HELP_SHOWN 1
 
 int cmd_inspect(int argc, char **argv);
+int cmd_light(int argc, char **argv);
 
 /* Load the scene at path (by extension: .obj, .map) and add the lights given as
  * --light specs; scene_finish is called. Returns NULL with err set. */

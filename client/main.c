@@ -18,6 +18,7 @@ static void usage(FILE *f)
             "on this machine:\n"
             "  bake SCENE -o OUTDIR [options]   bake lightmaps: embedded coordinator + local workers\n"
             "  inspect SCENE [options]          BSP, portals and PVS statistics of a scene\n"
+            "  light LEVEL.bsp [options]        light a compiled Quake level (after qbsp and vis)\n"
             "\n"
             "with a radbake-server (--server HOST:PORT or $RADBAKE_SERVER, default 127.0.0.1:7733):\n"
             "  submit SCENE [options] [--wait]  queue a bake; prints the job id\n"
@@ -42,7 +43,7 @@ typedef struct command {
 } command_t;
 
 static const command_t commands[] = {
-    {"bake", cmd_bake},       {"inspect", cmd_inspect}, {"submit", cmd_submit}, {"status", cmd_status},
+    {"bake", cmd_bake},       {"inspect", cmd_inspect}, {"light", cmd_light}, {"submit", cmd_submit}, {"status", cmd_status},
     {"list", cmd_list},       {"workers", cmd_workers}, {"watch", cmd_watch},   {"fetch", cmd_fetch},
     {"preview", cmd_preview}, {"stop", cmd_stop},       {"cancel", cmd_cancel}, {"resume", cmd_resume},
 };

@@ -250,7 +250,7 @@ static vec3_t direct__lights(const direct_t *d, direct_scratch_t *sc, const dire
             int h = trace_first_hit(d->t, o, v3_add(o, v3_scale(back, d->far)), &hit);
             (*rays)++;
             if (h && s->mats[s->polys[hit.poly].material].sky) {
-                sc->lq[m] = v3_scale(L->sun_e, c / M_PI);
+                sc->lq[m] = v3_scale(L->sun_e, c * scene_light_angle(L, c) / M_PI);
                 sc->lray[m++] = -1;
             }
             continue;

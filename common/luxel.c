@@ -311,7 +311,7 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
         c.sc[k] = direct_scratch_new(d);
     c.bounce = rb_malloc((size_t)RB_MAX(ps->n, 1) * sizeof *c.bounce);
     c.t = t;
-    c.gather_side = lo.gather;
+    c.gather_side = lo.no_bounce ? 0 : lo.gather;
     c.incident = lo.incident;
     c.progress = lo.progress;
     c.far = 4 * v3_dist(s->mins, s->maxs) + 1;
@@ -334,7 +334,10 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
 
     /* the bounce field: each patch's solution less its direct part */
     double t0 = rb_now();
-    threads_run(ps->n, lo.threads, luxel__patch, &c);
+    if (lo.no_bounce)
+        memset(c.bounce, 0, (size_t)RB_MAX(ps->n, 1) * sizeof *c.bounce);
+    else
+        threads_run(ps->n, lo.threads, luxel__patch, &c);
     double t1 = rb_now();
     /* every texel lit at its own footprint, the bounce interpolated */
     lightmap_opts_t lmo = {

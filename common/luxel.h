@@ -65,6 +65,7 @@ typedef struct luxel_opts {
     const scene_light_t *lights;        /* optional: direct light from these instead of the scene's */
     int nlights;
     int no_emitters;                    /* 1: no direct light from emitting surfaces */
+    int no_bounce;                      /* 1: direct light only (the solution is not read; no gather) */
 } luxel_opts_t;
 
 typedef struct luxel_stats {

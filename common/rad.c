@@ -869,7 +869,7 @@ static double rad__shoot_sun(rad__shoot_t *sh, rad__scratch_t *sc, int l, int fi
         sc->rays += (uint64_t)K;
         if (!seen)
             continue;
-        double f = cs * seen / K;
+        double f = cs * scene_light_angle(L, cs) * seen / K;
         sum += imax > 0 ? f * R->area * emax / imax : 0;
         rad__add(sh, i, v3_scale(E, f / M_PI), mode, c);
     });

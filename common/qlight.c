@@ -1,0 +1,685 @@
+/*
+ * qlight.c - the light step of a compiled Quake level (qlight.h).
+ *
+ * Workload: the bake of the level's faces (bake.h), one luxel pass for
+ * style 0 (direct light, bounce, final gather) and one direct-only pass
+ * per other style, whose lights are few. Memory: the bake, the luxel
+ * atlas (17 bytes a luxel) and the result (8 bytes a luxel with HDR).
+ */
+#include "qlight.h"
+
+#include "bake.h"
+#include "luxel.h"
+#include "map.h"
+#include "mapscene.h"
+#include "rad.h"
+#include "scene.h"
+
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <strings.h>
+
+#define QLIGHT__MAX_POINTS 1024 /* vertices of one face */
+#define QLIGHT__MAX_STYLE 63    /* styles a light may name */
+
+typedef struct qlight__style {
+    int style;
+    scene_light_t *lights;
+    int n, cap;
+} qlight__style_t;
+
+typedef struct qlight__ctx {
+    const bspfile_t *f;
+    const qlight_opts_t *o;
+    qlight_result_t *r;
+    void (*progress)(void *, const char *);
+    void *ud;
+    map_t *ents;          /* the entities lump parsed */
+    int *face_input;      /* per bsp face: its scene input face, -1 if not in the scene */
+    int *face_poly;       /* per bsp face: the scene polygon holding its grid, -1 none */
+    double *face_minlight; /* per bsp face */
+    qlight__style_t *styles; /* the styles besides 0 */
+    int nstyles;
+    int *ent_style;       /* per entity: the style given to it by targetname (0: none) */
+} qlight__ctx_t;
+
+static void qlight__say(qlight__ctx_t *c, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
+static void qlight__say(qlight__ctx_t *c, const char *fmt, ...)
+{
+    if (!c->progress)
+        return;
+    char line[256];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(line, sizeof line, fmt, ap);
+    va_end(ap);
+    c->progress(c->ud, line);
+}
+
+static void qlight__warn(qlight_result_t *r, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
+static void qlight__warn(qlight_result_t *r, const char *fmt, ...)
+{
+    if (r->nwarnings >= SCENE_MAX_WARNINGS)
+        return;
+    char line[256];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(line, sizeof line, fmt, ap);
+    va_end(ap);
+    r->warnings = rb_realloc(r->warnings, (size_t)(r->nwarnings + 1) * sizeof *r->warnings);
+    r->warnings[r->nwarnings++] = rb_strdup(line);
+}
+
+/* ---- the scene ---------------------------------------------------------------------- */
+
+static const char *qlight__texname(const bspfile_t *f, int face)
+{
+    return f->texinfo[f->faces[face].texinfo].name;
+}
+
+/* Liquids: no lightmap, and no occluder either (light reaches the floor
+ * of a pool, as the light tools let it). */
+static int qlight__liquid(const bspfile_t *f, int face)
+{
+    const char *n = qlight__texname(f, face);
+    if (f->format == BSPFILE_IBSP38)
+        return (f->texinfo[f->faces[face].texinfo].flags & 0x38) != 0; /* SURF_WARP | TRANS33 | TRANS66 */
+    return n[0] == '*';
+}
+
+static int qlight__sky(const bspfile_t *f, int face)
+{
+    if (f->format == BSPFILE_IBSP38)
+        return (f->texinfo[f->faces[face].texinfo].flags & 0x4) != 0; /* SURF_SKY */
+    return !strncasecmp(qlight__texname(f, face), "sky", 3);
+}
+
+/* Per model: 1 if its faces are left out (a trigger's: invisible in the
+ * game, and they would cast shadows). */
+static char *qlight__skipped_models(const qlight__ctx_t *c)
+{
+    const bspfile_t *f = c->f;
+    char *skip = rb_calloc((size_t)RB_MAX(f->nmodels, 1), 1);
+    for (int e = 0; c->ents && e < c->ents->nents; e++) {
+        const char *model = map_value(c->ents, e, "model");
+        if (!model || model[0] != '*')
+            continue;
+        int k = atoi(model + 1);
+        if (k > 0 && k < f->nmodels && !strncmp(map_classname(c->ents, e), "trigger_", 8))
+            skip[k] = 1;
+    }
+    return skip;
+}
+
+/* The material of a face's texture: the materials file, else the
+ * texture's mean colour, else grey; sky reflects nothing. */
+static int qlight__material(qlight__ctx_t *c, scene_t *s, int face)
+{
+    const bspfile_t *f = c->f;
+    const char *name = qlight__texname(f, face);
+    int mi = scene_find_material(s, name);
+    if (mi >= 0)
+        return mi;
+    vec3_t kd, ke;
+    int rule = materials_lookup(c->o->materials, name, &kd, &ke);
+    int tex = f->format == BSPFILE_IBSP38 ? -1 : f->texinfo[f->faces[face].texinfo].miptex;
+    if (rule < 0 && tex >= 0 && tex < f->ntextures && f->textures[tex].has_pixels)
+        kd = f->textures[tex].mean;
+    if (rule < 0 && qlight__sky(f, face))
+        kd = v3(0, 0, 0);
+    double bs = c->o->bounce_scale > 0 ? c->o->bounce_scale : 1;
+    kd = v3_min(v3_scale(kd, bs), v3(0.99, 0.99, 0.99));
+    mi = scene_add_material(s, name, kd, ke);
+    if (mi >= 0)
+        s->mats[mi].sky = qlight__sky(f, face);
+    return mi;
+}
+
+/* Every face of every model but triggers' and liquids' as a polygon,
+ * counter-clockwise seen from its front. */
+static int qlight__scene(qlight__ctx_t *c, scene_t *s, rb_err_t *err)
+{
+    const bspfile_t *f = c->f;
+    char *skip = qlight__skipped_models(c);
+    vec3_t *pts = rb_malloc(QLIGHT__MAX_POINTS * sizeof *pts);
+    int rc = 0, input = 0;
+    for (int k = 0; k < f->nfaces; k++)
+        c->face_input[k] = -1;
+    for (int m = 0; m < f->nmodels && rc == 0; m++) {
+        if (skip[m])
+            continue;
+        const bspfile_model_t *M = &f->models[m];
+        for (int k = M->firstface; k < M->firstface + M->numfaces && rc == 0; k++) {
+            if (c->face_input[k] >= 0 || qlight__liquid(f, k))
+                continue;
+            int n = bspfile_face_points(f, k, pts, QLIGHT__MAX_POINTS);
+            if (n < 3) {
+                qlight__warn(c->r, "%s: face %d has %d vertices: not lit", f->name, k, n);
+                continue;
+            }
+            const bspfile_face_t *F = &f->faces[k];
+            vec3_t fn = f->planes[F->plane].n;
+            if (F->side)
+                fn = v3_neg(fn);
+            vec3_t nw = v3(0, 0, 0); /* Newell's normal of the winding as stored */
+            for (int i = 0; i < n; i++) {
+                vec3_t a = pts[i], b = pts[(i + 1) % n];
+                nw.x += (a.y - b.y) * (a.z + b.z);
+                nw.y += (a.z - b.z) * (a.x + b.x);
+                nw.z += (a.x - b.x) * (a.y + b.y);
+            }
+            if (v3_dot(nw, fn) < 0)
+                for (int i = 0; i < n / 2; i++) {
+                    vec3_t t = pts[i];
+                    pts[i] = pts[n - 1 - i];
+                    pts[n - 1 - i] = t;
+                }
+            int mi = qlight__material(c, s, k);
+            if (mi < 0) {
+                rc = rb_err_set(err, RB_ELIMIT, "%s: more than %d textures", f->name, SCENE_MAX_MATERIALS);
+                break;
+            }
+            c->face_input[k] = input++;
+            int added = scene_add_face(s, pts, n, mi, k + 1);
+            if (added < 0)
+                rc = rb_err_set(err, added, "%s: face %d: rejected", f->name, k);
+        }
+    }
+    free(pts);
+    free(skip);
+    return rc;
+}
+
+/* ---- lights and styles ---------------------------------------------------------------- */
+
+static qlight__style_t *qlight__style(qlight__ctx_t *c, int style)
+{
+    for (int i = 0; i < c->nstyles; i++)
+        if (c->styles[i].style == style)
+            return &c->styles[i];
+    c->styles = rb_realloc(c->styles, (size_t)(c->nstyles + 1) * sizeof *c->styles);
+    qlight__style_t *S = &c->styles[c->nstyles++];
+    memset(S, 0, sizeof *S);
+    S->style = style;
+    return S;
+}
+
+static double qlight__range(const qlight_opts_t *o)
+{
+    return o->physical ? 1 : o->range_scale > 0 ? o->range_scale : QLIGHT_RANGESCALE;
+}
+
+/* Lights into s; those of a style other than 0 moved out of it into
+ * their style (the solution carries style 0 only). */
+static int qlight__lights(qlight__ctx_t *c, scene_t *s, rb_err_t *err)
+{
+    const map_t *m = c->ents;
+    if (!m)
+        return 0;
+    map_light_opts_t lo = {.angle_floor = c->o->physical ? 0 : 1 - QLIGHT_ANGLESCALE};
+    int *light_ent = NULL;
+    int rc = map_add_lights(s, m, 0, &lo, &light_ent, err);
+    if (rc < 0) {
+        free(light_ent);
+        return rc;
+    }
+    /* Switchable lights: a style per targetname, in the order of the file. */
+    int next = QLIGHT_FIRST_SWITCHABLE;
+    c->ent_style = rb_calloc((size_t)RB_MAX(m->nents, 1), sizeof *c->ent_style);
+    int keep = 0;
+    for (int l = 0; l < s->nlights; l++) {
+        scene_light_t L = s->lights[l];
+        int e = light_ent[l], style = 0;
+        if (L.falloff == SCENE_LIGHT_SUN)
+            L.angle_floor = lo.angle_floor; /* Quake's tools scale sunlight by anglescale too */
+        if (!c->o->physical && L.falloff != SCENE_LIGHT_SUN)
+            L.intensity = v3_scale(L.intensity, qlight__range(c->o));
+        if (c->o->physical && L.falloff != SCENE_LIGHT_SUN) {
+            /* The physical model: the light's value as an inverse-square
+             * intensity (docs/map.md: I = 128 pi L), Lambert's cosine. */
+            L.falloff = SCENE_FALLOFF_INVERSE_SQUARE;
+            L.ref = 0;
+            L.angle_floor = 0;
+        }
+        if (e >= 0) {
+            double v[1];
+            const char *tn = map_value(m, e, "targetname");
+            if (map_numbers(m, e, "style", v, 1) == 1 && v[0] >= 1 && v[0] <= QLIGHT__MAX_STYLE) {
+                style = (int)v[0];
+            } else if (tn && *tn) {
+                for (int p = 0; p < e && !style; p++) { /* an earlier light of the same name */
+                    const char *pn = map_value(m, p, "targetname");
+                    if (c->ent_style[p] && pn && !strcmp(pn, tn))
+                        style = c->ent_style[p];
+                }
+                if (!style) {
+                    if (next > QLIGHT__MAX_STYLE) {
+                        qlight__warn(c->r, "%s: light %d (targetname %s): more than %d switchable styles: always on",
+                                     c->f->name, e, tn, QLIGHT__MAX_STYLE - QLIGHT_FIRST_SWITCHABLE + 1);
+                    } else {
+                        style = next++;
+                    }
+                }
+                c->ent_style[e] = style;
+            }
+        }
+        if (style == 0) {
+            s->lights[keep++] = L;
+            continue;
+        }
+        qlight__style_t *S = qlight__style(c, style);
+        rb_grow(&S->lights, &S->cap, S->n + 1, sizeof *S->lights);
+        S->lights[S->n++] = L;
+    }
+    s->nlights = keep;
+    free(light_ent);
+    return 0;
+}
+
+/* The entities text with "style" "N" written into each switchable light
+ * that has none (the game switches the style its entity names). NULL if
+ * nothing changes. */
+static char *qlight__entities(const qlight__ctx_t *c)
+{
+    const map_t *m = c->ents;
+    int any = 0;
+    for (int e = 0; m && e < m->nents; e++)
+        any |= c->ent_style[e] >= QLIGHT_FIRST_SWITCHABLE && !map_value(m, e, "style");
+    if (!any)
+        return NULL;
+    const char *t = c->f->entities;
+    size_t n = c->f->entities_len, cap = n + 64 * (size_t)m->nents + 1, len = 0;
+    char *out = rb_malloc(cap);
+    int depth = 0, ent = -1, quoted = 0;
+    for (size_t i = 0; i < n; i++) {
+        char ch = t[i];
+        if (quoted) {
+            quoted = ch != '"';
+        } else if (ch == '"') {
+            quoted = 1;
+        } else if (ch == '{' && depth++ == 0) {
+            ent++;
+        } else if (ch == '}' && depth > 0 && --depth == 0 && ent >= 0 && ent < m->nents &&
+                   c->ent_style[ent] >= QLIGHT_FIRST_SWITCHABLE && !map_value(m, ent, "style")) {
+            len += (size_t)snprintf(out + len, cap - len, "\"style\" \"%d\"\n", c->ent_style[ent]);
+        }
+        out[len++] = ch;
+    }
+    out[len] = 0;
+    return out;
+}
+
+/* The file's own word on solid space (bake_opts_t.solid_at): the leaf
+ * of model 0's tree holding p. Sky leaves are outside the level. */
+static int qlight__solid_at(void *ud, vec3_t p)
+{
+    const bspfile_t *f = ud;
+    int leaf = bspfile_point_leaf(f, p);
+    if (leaf < 0 || leaf >= f->nleafs)
+        return 1;
+    int ct = f->leafs[leaf].contents;
+    if (f->format == BSPFILE_IBSP38)
+        return (ct & 1) != 0; /* CONTENTS_SOLID */
+    return ct == -2 || ct == -6; /* CONTENTS_SOLID, CONTENTS_SKY */
+}
+
+/* ---- the grid ---------------------------------------------------------------------------- */
+
+/* Face k's luxel grid in world space on its plane: luxel (i, j) at
+ * o + i du + j dv, where the texture axes put texture coordinates
+ * (texmins + 16 i, texmins + 16 j). 0, or -1 if the axes lie in the
+ * face's normal (no grid). */
+static int qlight__grid(const bspfile_t *f, int k, const int texmins[2], lightmap_grid_t *g)
+{
+    const bspfile_face_t *F = &f->faces[k];
+    const bspfile_texinfo_t *T = &f->texinfo[F->texinfo];
+    const bspfile_plane_t *P = &f->planes[F->plane];
+    vec3_t a = v3(T->vecs[0][0], T->vecs[0][1], T->vecs[0][2]);
+    vec3_t b = v3(T->vecs[1][0], T->vecs[1][1], T->vecs[1][2]);
+    vec3_t n = P->n;
+    double det = v3_dot(a, v3_cross(b, n));
+    if (!(fabs(det) > 1e-12 * v3_len(a) * v3_len(b)))
+        return -1;
+    /* Cramer: p = ((s - a3) (b x n) + (t - b3) (n x a) + d (a x b)) / det */
+    vec3_t bn = v3_scale(v3_cross(b, n), 1 / det), na = v3_scale(v3_cross(n, a), 1 / det);
+    vec3_t ab = v3_scale(v3_cross(a, b), P->d / det);
+    double s0 = texmins[0] - T->vecs[0][3], t0 = texmins[1] - T->vecs[1][3];
+    g->o = v3_add(v3_add(v3_scale(bn, s0), v3_scale(na, t0)), ab);
+    g->du = v3_scale(bn, 16);
+    g->dv = v3_scale(na, 16);
+    return 0;
+}
+
+/* ---- quantising ----------------------------------------------------------------------------- */
+
+static uint8_t qlight__byte(double B)
+{
+    if (!(B > 0))
+        return 0;
+    return B >= 255 ? 255 : (uint8_t)(B + 0.5);
+}
+
+uint32_t qlight_e5bgr9(double r, double g, double b)
+{
+    /* Shared exponent, 9-bit mantissas, bias 15 (OpenGL's RGB9_E5). */
+    r = r > 0 ? r : 0, g = g > 0 ? g : 0, b = b > 0 ? b : 0;
+    double mx = fmax(r, fmax(g, b));
+    if (!(mx > 0))
+        return 0;
+    int e = (int)floor(log2(mx)) + 1 + 15; /* so that mx / 2^(e-15-9) < 512 */
+    if (e < 0)
+        e = 0;
+    if (e > 31)
+        e = 31;
+    double scale = ldexp(1.0, e - 15 - 9);
+    if (floor(mx / scale + 0.5) > 511 && e < 31)
+        scale = ldexp(1.0, ++e - 15 - 9);
+    uint32_t ri = (uint32_t)fmin(511, floor(r / scale + 0.5)), gi = (uint32_t)fmin(511, floor(g / scale + 0.5));
+    uint32_t bi = (uint32_t)fmin(511, floor(b / scale + 0.5));
+    return ((uint32_t)e << 27) | (bi << 18) | (gi << 9) | ri;
+}
+
+static int qlight__dcmp(const void *x, const void *y)
+{
+    double a = *(const double *)x, b = *(const double *)y;
+    return a < b ? -1 : a > b;
+}
+
+/* ---- the whole step ---------------------------------------------------------------------------- */
+
+/* The luxels of face k in lm (its polygon's chart), Quake brightness. */
+static vec3_t qlight__luxel(const lightmap_t *lm, int poly, int i, int j)
+{
+    const lightmap_chart_t *ch = &lm->charts[poly];
+    const float *px = image_at(lm->atlas, ch->x + i, ch->y + j);
+    return v3(128.0 * px[0], 128.0 * px[1], 128.0 * px[2]);
+}
+
+static lightmap_t *qlight__pass(qlight__ctx_t *c, bake_t *b, const rad_state_t *st, const lightmap_grid_t *grid,
+                                const qlight__style_t *S, rb_err_t *err)
+{
+    const qlight_opts_t *o = c->o;
+    luxel_opts_t lo = {
+        .extra = o->extra,
+        .threads = o->threads,
+        .seed = o->seed ? o->seed : 1,
+        .gather = o->gather < 0 ? 0 : o->gather > 0 ? o->gather : LUXEL_GATHER,
+        .incident = 1,
+        .grid = grid,
+    };
+    if (S || o->no_bounce)
+        lo.no_bounce = 1;
+    if (S) {
+        lo.lights = S->lights;
+        lo.nlights = S->n;
+        lo.no_emitters = 1;
+    }
+    return luxel_lightmap(b->scene, b->bsp, b->pvs, b->patches, b->tracer, st->radiance, 16, &lo, NULL, err);
+}
+
+int qlight_bake(const bspfile_t *f, const qlight_opts_t *o, qlight_result_t *r, void (*progress)(void *, const char *),
+                void *ud, rb_err_t *err)
+{
+    memset(r, 0, sizeof *r);
+    qlight_opts_t dflt = {0};
+    if (!o)
+        o = &dflt;
+    double t0 = rb_now();
+    qlight__ctx_t c = {.f = f, .o = o, .r = r, .progress = progress, .ud = ud};
+    int nf = f->nfaces, rc = 0;
+    if (f->entities_len > 0 && map_parse_mem(f->entities, f->entities_len, f->name, &c.ents, err) < 0)
+        return RB_EPARSE;
+    c.face_input = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *c.face_input);
+    c.face_poly = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *c.face_poly);
+    c.face_minlight = rb_calloc((size_t)RB_MAX(nf, 1), sizeof *c.face_minlight);
+
+    scene_t *s = scene_new();
+    scene_set_name(s, f->name);
+    rc = qlight__scene(&c, s, err);
+    if (rc == 0)
+        rc = qlight__lights(&c, s, err);
+    bake_t *b = NULL;
+    rad_state_t *st = NULL;
+    lightmap_grid_t *grid = NULL;
+    lightmap_t **maps = NULL;
+    if (rc == 0) {
+        bake_opts_t bo = {.patch_size = o->patch_size, .trace = o->trace, .threads = o->threads,
+                          .solid_at = qlight__solid_at, .solid_ud = (void *)f};
+        b = bake_new(s, &bo); /* takes s */
+        s = NULL;
+        rc = bake_prepare(b, BAKE_READY, err);
+    }
+    r->st.t_scene = b ? b->t.load : 0;
+    if (rc == 0) {
+        r->st.faces = nf;
+        r->st.polys = b->scene->npolys;
+        r->st.patches = b->patches->n;
+        r->st.lights = b->scene->nlights;
+        for (int i = 0; i < c.nstyles; i++)
+            r->st.lights += c.styles[i].n;
+        r->st.styles = c.nstyles;
+        r->st.t_prepare = b->t.prepare;
+        for (int i = 0; i < b->scene->nwarnings; i++)
+            qlight__warn(r, "%s", b->scene->warnings[i]);
+        qlight__say(&c, "scene: %d faces, %d polygons, %d lights, %d switchable styles; %d patches", nf,
+                    r->st.polys, r->st.lights, c.nstyles, r->st.patches);
+        qlight__say(&c, "prepare: %.1f s (bsp %.1f, portals %.1f, pvs %.1f, patches %.1f, tracer %.1f)", b->t.prepare,
+                    b->t.bsp, b->t.portals, b->t.pvs, b->t.patches, b->t.tracer);
+        st = rad_state_new(b->rs);
+        if (!o->no_bounce) {
+            rad_opts_t ro = rad_opts_default();
+            ro.threads = o->threads;
+            if (o->threshold > 0)
+                ro.threshold = o->threshold;
+            ro.max_iterations = o->max_iterations;
+            double ts = rb_now();
+            int why = bake_solve(b, st, &ro, NULL, NULL);
+            r->st.t_solve = rb_now() - ts;
+            if (why < 0)
+                rc = rb_err_set(err, why, "%s: the radiosity solve failed", f->name);
+            r->st.iterations = st->iteration;
+            r->st.residual = rad_residual(st);
+            qlight__say(&c, "bounce: %d iterations, unshot %.2g, %.1f s", st->iteration, r->st.residual,
+                        r->st.t_solve);
+        }
+    }
+    if (rc == 0) {
+        /* Each lit face's grid on its first polygon (a face the scene
+         * split keeps its grid on one piece; the others' points are
+         * reached as EDGE texels of the same surface). */
+        const scene_t *S = b->scene;
+        grid = rb_calloc((size_t)RB_MAX(S->npolys, 1), sizeof *grid);
+        int *first_poly = rb_malloc((size_t)RB_MAX(S->stats.input_faces, 1) * sizeof *first_poly);
+        for (int i = 0; i < S->stats.input_faces; i++)
+            first_poly[i] = -1;
+        for (int p = S->npolys - 1; p >= 0; p--)
+            first_poly[S->poly_face[p]] = p;
+        double world_min = o->minlight > 0 ? o->minlight : -1;
+        double v[1];
+        if (world_min < 0 && c.ents &&
+            (map_numbers(c.ents, 0, "_minlight", v, 1) == 1 || map_numbers(c.ents, 0, "light", v, 1) == 1))
+            world_min = v[0] * qlight__range(o);
+        for (int k = 0; k < nf; k++) {
+            c.face_poly[k] = -1;
+            c.face_minlight[k] = fmax(world_min, 0);
+            if (c.face_input[k] < 0 || !bspfile_face_lit(f, k))
+                continue;
+            int tm[2], ext[2];
+            rb_err_t ferr = {{0}};
+            if (bspfile_face_extents(f, k, tm, ext, &ferr) < 0) {
+                qlight__warn(r, "%s", ferr.msg);
+                continue;
+            }
+            int p = first_poly[c.face_input[k]];
+            if (p < 0)
+                continue; /* dropped as degenerate: written black (or minlight) */
+            lightmap_grid_t g;
+            if (qlight__grid(f, k, tm, &g) < 0) {
+                qlight__warn(r, "%s: face %d: texture axes along its normal: not lit", f->name, k);
+                continue;
+            }
+            g.w = (ext[0] >> 4) + 1;
+            g.h = (ext[1] >> 4) + 1;
+            grid[p] = g;
+            c.face_poly[k] = p;
+        }
+        /* Brush entities' own _minlight (ericw-tools). */
+        for (int e = 1; c.ents && e < c.ents->nents; e++) {
+            const char *model = map_value(c.ents, e, "model");
+            if (!model || model[0] != '*' || map_numbers(c.ents, e, "_minlight", v, 1) != 1)
+                continue;
+            int mi = atoi(model + 1);
+            if (mi <= 0 || mi >= f->nmodels)
+                continue;
+            for (int k = f->models[mi].firstface; k < f->models[mi].firstface + f->models[mi].numfaces; k++)
+                c.face_minlight[k] = fmax(c.face_minlight[k], v[0]);
+        }
+        free(first_poly);
+        /* Style 0, then each other style's direct light. */
+        double tl = rb_now();
+        maps = rb_calloc((size_t)c.nstyles + 1, sizeof *maps);
+        for (int i = 0; i <= c.nstyles && rc == 0; i++) {
+            maps[i] = qlight__pass(&c, b, st, grid, i ? &c.styles[i - 1] : NULL, err);
+            if (!maps[i])
+                rc = err ? err->code : RB_EINVAL;
+            else
+                qlight__say(&c, "luxels: style %d lit (%.1f s)", i ? c.styles[i - 1].style : 0, rb_now() - tl);
+        }
+        r->st.t_luxels = rb_now() - tl;
+    }
+    if (rc == 0) {
+        /* The lump: faces in order, each its styles' maps one after another. */
+        r->styles = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *r->styles);
+        r->lightofs = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *r->lightofs);
+        size_t total = 0;
+        int (*pick)[BSPFILE_MAX_STYLES] = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *pick);
+        for (int k = 0; k < nf; k++) {
+            memset(r->styles[k], BSPFILE_NO_STYLE, BSPFILE_MAX_STYLES);
+            r->lightofs[k] = -1;
+            int p = c.face_poly[k];
+            if (p < 0)
+                continue;
+            int n = grid[p].w * grid[p].h, ns = 0;
+            pick[k][ns++] = 0;
+            /* The other styles that reach the face, brightest first. */
+            double peak[QLIGHT__MAX_STYLE + 1];
+            int cand[QLIGHT__MAX_STYLE + 1], nc = 0;
+            for (int i = 1; i <= c.nstyles; i++) {
+                double mx = 0;
+                for (int j = 0; j < grid[p].h; j++)
+                    for (int q = 0; q < grid[p].w; q++) {
+                        vec3_t L = qlight__luxel(maps[i], p, q, j);
+                        mx = fmax(mx, fmax(L.x, fmax(L.y, L.z)));
+                    }
+                if (mx >= 1) {
+                    int at = nc++;
+                    while (at > 0 && peak[at - 1] < mx) {
+                        peak[at] = peak[at - 1];
+                        cand[at] = cand[at - 1];
+                        at--;
+                    }
+                    peak[at] = mx;
+                    cand[at] = i;
+                }
+            }
+            if (nc > BSPFILE_MAX_STYLES - 1) {
+                r->st.too_many_styles++;
+                qlight__warn(r, "%s: face %d (%s): lit by %d light styles, more than the %d a face holds: the %d dimmest left out",
+                             f->name, k, qlight__texname(f, k), nc + 1, BSPFILE_MAX_STYLES, nc + 1 - BSPFILE_MAX_STYLES);
+                nc = BSPFILE_MAX_STYLES - 1;
+            }
+            for (int i = 0; i < nc; i++)
+                pick[k][ns++] = cand[i];
+            for (int i = 0; i < ns; i++)
+                r->styles[k][i] = (uint8_t)(pick[k][i] ? c.styles[pick[k][i] - 1].style : 0);
+            for (int i = ns; i < BSPFILE_MAX_STYLES; i++)
+                pick[k][i] = -1;
+            if (total + (size_t)n * ns > (size_t)INT32_MAX / 4) {
+                rc = rb_err_set(err, RB_ELIMIT, "%s: the lightmaps would exceed 2 GiB", f->name);
+                break;
+            }
+            r->lightofs[k] = (int32_t)total;
+            total += (size_t)n * ns;
+        }
+        r->greylen = total;
+        r->grey = rb_malloc(RB_MAX(total, 1));
+        r->rgb = rb_malloc(RB_MAX(total, 1) * 3);
+        if (o->bspx_hdr)
+            r->e5 = rb_malloc(RB_MAX(total, 1) * sizeof *r->e5);
+        double *median = rb_malloc(RB_MAX(total, 1) * sizeof *median);
+        size_t nmed = 0;
+        for (int k = 0; k < nf && rc == 0; k++) {
+            int p = c.face_poly[k];
+            if (p < 0)
+                continue;
+            r->st.faces_lit++;
+            size_t at = (size_t)r->lightofs[k];
+            for (int si = 0; si < BSPFILE_MAX_STYLES && pick[k][si] >= 0; si++) {
+                const lightmap_t *lm = maps[pick[k][si]];
+                for (int j = 0; j < grid[p].h; j++)
+                    for (int q = 0; q < grid[p].w; q++, at++) {
+                        vec3_t L = qlight__luxel(lm, p, q, j);
+                        if (si == 0) {
+                            double floor_ = c.face_minlight[k];
+                            L = v3_max(L, v3(floor_, floor_, floor_));
+                            median[nmed++] = (L.x + L.y + L.z) / 3;
+                        }
+                        r->rgb[3 * at] = qlight__byte(L.x);
+                        r->rgb[3 * at + 1] = qlight__byte(L.y);
+                        r->rgb[3 * at + 2] = qlight__byte(L.z);
+                        r->grey[at] = qlight__byte((L.x + L.y + L.z) / 3);
+                        if (r->e5)
+                            r->e5[at] = qlight_e5bgr9(L.x / 255, L.y / 255, L.z / 255);
+                    }
+            }
+        }
+        r->st.luxels = (long)total;
+        if (nmed) {
+            qsort(median, nmed, sizeof *median, qlight__dcmp);
+            r->st.median_brightness = median[nmed / 2];
+        }
+        free(median);
+        free(pick);
+        r->entities = qlight__entities(&c);
+    }
+    for (int i = 0; maps && i <= c.nstyles; i++)
+        lightmap_free(maps[i]);
+    free(maps);
+    free(grid);
+    rad_state_free(st);
+    bake_free(b);
+    scene_free(s);
+    for (int i = 0; i < c.nstyles; i++)
+        free(c.styles[i].lights);
+    free(c.styles);
+    free(c.ent_style);
+    free(c.face_input);
+    free(c.face_poly);
+    free(c.face_minlight);
+    map_free(c.ents);
+    r->st.t_total = rb_now() - t0;
+    if (rc < 0)
+        qlight_result_free(r);
+    return rc;
+}
+
+void qlight_result_free(qlight_result_t *r)
+{
+    if (!r)
+        return;
+    free(r->styles);
+    free(r->lightofs);
+    free(r->grey);
+    free(r->rgb);
+    free(r->e5);
+    free(r->entities);
+    for (int i = 0; i < r->nwarnings; i++)
+        free(r->warnings[i]);
+    free(r->warnings);
+    qlight_stats_t keep = r->st;
+    memset(r, 0, sizeof *r);
+    r->st = keep;
+}

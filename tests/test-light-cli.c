@@ -1,0 +1,203 @@
+/*
+ * test-light-cli.c - `radbake light` end to end, as a mapper's build runs
+ * it: in place after qbsp and vis, or to -o; the file it leaves must be the
+ * input with new lighting (every other lump's bytes as read, the entities
+ * only gaining styles), each lit face's maps inside the lump, the .lit in
+ * QLIT v1 layout at three times the lump; bad input fails with the file
+ * named and leaves it untouched; bad usage exits 2. In SERVICE_TEST_SRC:
+ * it runs build/radbake.
+ */
+#include "bspfile.h"
+#include "fixtures.h"
+#include "test.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#define LCT_BOX "tests/data/bsp/deprecated_light_near_wall.unlit.bsp"
+#define LCT_BOUNCE "tests/data/bsp/q1_light_bounce_noshadow.unlit.bsp"
+
+static void lct_copy(const char *from, const char *to)
+{
+    size_t n = 0;
+    char *d = fx_slurp(from, &n);
+    ASSERT(d);
+    FILE *f = fopen(to, "wb");
+    ASSERT(f && fwrite(d, 1, n, f) == n && fclose(f) == 0);
+    free(d);
+}
+
+static bspfile_t *lct_load(const char *path)
+{
+    bspfile_t *f = NULL;
+    rb_err_t err = {{0}};
+    if (bspfile_load(path, &f, &err) != 0)
+        fprintf(stderr, "%s\n", err.msg);
+    ASSERT(f);
+    return f;
+}
+
+/* Lump bytes of f by its directory (the standard lumps, in file order). */
+static int lct_lumps(const bspfile_t *f, size_t ofs[], size_t len[], int max)
+{
+    const uint8_t *d = f->data;
+    int n = f->format == BSPFILE_IBSP38 ? 19 : 15, at = f->format == BSPFILE_IBSP38 ? 8 : 4;
+    ASSERT(n <= max);
+    for (int i = 0; i < n; i++) {
+        const uint8_t *p = d + at + 8 * i;
+        ofs[i] = (size_t)(p[0] | p[1] << 8 | p[2] << 16 | (uint32_t)p[3] << 24);
+        len[i] = (size_t)(p[4] | p[5] << 8 | p[6] << 16 | (uint32_t)p[7] << 24);
+    }
+    return n;
+}
+
+/* out is in with new lighting: lumps other than entities (0), faces and
+ * lighting identical; face records identical but for styles and lightofs;
+ * lit faces' maps inside the lump. */
+static void lct_check_relit(const bspfile_t *in, const bspfile_t *out)
+{
+    size_t io[32], il[32], oo[32], ol[32];
+    int n = lct_lumps(in, io, il, 32);
+    ASSERT(lct_lumps(out, oo, ol, 32) == n);
+    int q2 = in->format == BSPFILE_IBSP38;
+    int faces = q2 ? 6 : 7, lighting = q2 ? 7 : 8;
+    for (int i = 1; i < n; i++) {
+        if (i == faces || i == lighting)
+            continue;
+        ASSERT(il[i] == ol[i]);
+        ASSERT(memcmp(in->data + io[i], out->data + oo[i], il[i]) == 0);
+    }
+    ASSERT(il[faces] == ol[faces] && in->nfaces == out->nfaces);
+    const int rec = 20; /* BSP29 and IBSP38 faces: styles at 12, lightofs at 16 */
+    if (in->format == BSPFILE_BSP29 || q2)
+        for (int k = 0; k < in->nfaces; k++) {
+            ASSERT(memcmp(in->data + io[faces] + (size_t)k * rec, out->data + oo[faces] + (size_t)k * rec, 12) == 0);
+        }
+    int lit = 0;
+    for (int k = 0; k < out->nfaces; k++) {
+        const bspfile_face_t *F = &out->faces[k];
+        if (F->lightofs < 0)
+            continue;
+        lit++;
+        int ns = 0;
+        while (ns < BSPFILE_MAX_STYLES && F->styles[ns] != BSPFILE_NO_STYLE)
+            ns++;
+        ASSERT(ns >= 1 && F->styles[0] == 0);
+        int tm[2], ext[2];
+        ASSERT(bspfile_face_extents(out, k, tm, ext, NULL) == 0);
+        size_t need = (size_t)((ext[0] >> 4) + 1) * (size_t)((ext[1] >> 4) + 1) * (size_t)ns * (q2 ? 3 : 1);
+        ASSERT((size_t)F->lightofs + need <= out->lightlen);
+        ASSERT(bspfile_face_lit(out, k));
+    }
+    ASSERT(lit > 0);
+    /* the entities: the input's, or the input's with styles added */
+    ASSERT(out->entities_len >= in->entities_len);
+}
+
+TEST(light_cli_in_place_and_lit_file)
+{
+    const char *tmp = test_tmpdir();
+    char bsp[4096], lit[4096], cmd[8192], *out = NULL;
+    snprintf(bsp, sizeof bsp, "%s/box.bsp", tmp);
+    snprintf(lit, sizeof lit, "%s/box.lit", tmp);
+    lct_copy(LCT_BOX, bsp);
+    snprintf(cmd, sizeof cmd, "%s light '%s' --threads 2", test_bin("radbake"), bsp);
+    int rc = test_run(cmd, &out);
+    if (rc != 0)
+        fprintf(stderr, "%s\n", out ? out : "");
+    ASSERT(rc == 0);
+    ASSERT(strstr(out, "radbake light: wrote"));
+    free(out);
+    bspfile_t *in = lct_load(LCT_BOX), *got = lct_load(bsp);
+    lct_check_relit(in, got);
+    size_t n = 0;
+    char *l = fx_slurp(lit, &n);
+    ASSERT(l && n == 8 + 3 * got->lightlen);
+    ASSERT(!memcmp(l, "QLIT", 4) && l[4] == 1 && l[5] == 0 && l[6] == 0 && l[7] == 0);
+    /* a white light: each luxel's three channels equal its grey byte */
+    for (size_t i = 0; i < got->lightlen; i++)
+        ASSERT((uint8_t)l[8 + 3 * i] == got->lighting[i] && (uint8_t)l[9 + 3 * i] == got->lighting[i]);
+    free(l);
+    bspfile_free(in);
+    bspfile_free(got);
+}
+
+TEST(light_cli_output_leaves_input_and_bspx)
+{
+    const char *tmp = test_tmpdir();
+    char src[4096], dst[4096], cmd[16384], *out = NULL;
+    snprintf(src, sizeof src, "%s/in.bsp", tmp);
+    snprintf(dst, sizeof dst, "%s/out.bsp", tmp);
+    lct_copy(LCT_BOUNCE, src);
+    snprintf(cmd, sizeof cmd, "%s light '%s' -o '%s' --bspx --no-lit --threads 2 -q", test_bin("radbake"), src, dst);
+    int rc = test_run(cmd, &out);
+    if (rc != 0)
+        fprintf(stderr, "%s\n", out ? out : "");
+    ASSERT(rc == 0);
+    free(out);
+    size_t a = 0, b = 0;
+    char *x = fx_slurp(src, &a), *y = fx_slurp(LCT_BOUNCE, &b);
+    ASSERT(a == b && !memcmp(x, y, a)); /* the input untouched */
+    free(x);
+    free(y);
+    char lit[4096];
+    snprintf(lit, sizeof lit, "%s/out.lit", tmp);
+    ASSERT(access(lit, F_OK) != 0); /* --no-lit */
+    bspfile_t *in = lct_load(LCT_BOUNCE), *got = lct_load(dst);
+    lct_check_relit(in, got);
+    int rgb = -1, hdr = -1;
+    for (int i = 0; i < got->nbspx; i++) {
+        if (!strcmp(got->bspx[i].name, "RGBLIGHTING"))
+            rgb = i;
+        if (!strcmp(got->bspx[i].name, "LIGHTING_E5BGR9"))
+            hdr = i;
+    }
+    ASSERT(rgb >= 0 && hdr >= 0);
+    ASSERT(got->bspx[rgb].len == 3 * got->lightlen && got->bspx[hdr].len == 4 * got->lightlen);
+    /* HDR against the bytes: decoded (2^(e-24) m, 1.0 = 255) within rounding */
+    const uint8_t *h = got->data + got->bspx[hdr].offset;
+    for (size_t i = 0; i < got->lightlen; i++) {
+        uint32_t p = (uint32_t)h[4 * i] | (uint32_t)h[4 * i + 1] << 8 | (uint32_t)h[4 * i + 2] << 16 |
+                     (uint32_t)h[4 * i + 3] << 24;
+        double v = (double)(p & 511) * ldexp(1.0, (int)(p >> 27) - 24) * 255;
+        if (got->lighting[i] < 255)
+            ASSERT(fabs(v - got->lighting[i]) <= 1.0 + got->lighting[i] / 200.0);
+    }
+    bspfile_free(in);
+    bspfile_free(got);
+}
+
+TEST(light_cli_bad_input_named_and_untouched)
+{
+    const char *tmp = test_tmpdir();
+    char bsp[4096], cmd[8192], *out = NULL;
+    snprintf(bsp, sizeof bsp, "%s/trunc.bsp", tmp);
+    size_t n = 0;
+    char *d = fx_slurp(LCT_BOX, &n);
+    FILE *f = fopen(bsp, "wb");
+    ASSERT(f && fwrite(d, 1, n / 2, f) == n / 2 && fclose(f) == 0);
+    snprintf(cmd, sizeof cmd, "%s light '%s'", test_bin("radbake"), bsp);
+    int rc = test_run(cmd, &out);
+    ASSERT(rc == 1);
+    ASSERT(strstr(out, "trunc.bsp") && strstr(out, "lump"));
+    free(out);
+    size_t m = 0;
+    char *e = fx_slurp(bsp, &m);
+    ASSERT(m == n / 2 && !memcmp(d, e, m));
+    free(e);
+    free(d);
+    /* usage */
+    snprintf(cmd, sizeof cmd, "%s light", test_bin("radbake"));
+    ASSERT(test_run(cmd, &out) == 2);
+    free(out);
+    snprintf(cmd, sizeof cmd, "%s light '%s' --extra 9", test_bin("radbake"), bsp);
+    ASSERT(test_run(cmd, &out) == 2);
+    free(out);
+    snprintf(cmd, sizeof cmd, "%s light '%s/none.bsp'", test_bin("radbake"), tmp);
+    ASSERT(test_run(cmd, &out) == 1);
+    ASSERT(strstr(out, "none.bsp"));
+    free(out);
+}
