@@ -39,6 +39,8 @@
 #define BSPFILE_MAX_STYLES 4                /* light styles a face can hold */
 #define BSPFILE_NO_STYLE 255                /* an unused style slot */
 #define BSPFILE_MAX_BSPX 64                 /* BSPX lumps kept */
+#define BSPFILE_MAX_LUMPS 19                /* standard lumps (Quake: 15, Quake 2: 19) */
+#define BSPFILE_MAX_EXTENT 2000             /* texture units: engines refuse a lit face beyond */
 
 typedef enum bspfile_format {
     BSPFILE_BSP29 = 0, /* Quake */
@@ -103,6 +105,11 @@ typedef struct bspfile_bspx {
     size_t offset, len; /* into bspfile_t.data */
 } bspfile_bspx_t;
 
+/* A standard lump as the file's directory has it (offset, len into data). */
+typedef struct bspfile_lump {
+    size_t offset, len;
+} bspfile_lump_t;
+
 typedef struct bspfile {
     char *name;               /* for messages; owned */
     bspfile_format_t format;
@@ -125,6 +132,7 @@ typedef struct bspfile {
     const uint8_t *lighting;  size_t lightlen;   /* into data */
     int nclusters;            /* Q2 visdata clusters (0 for Quake) */
     bspfile_bspx_t bspx[BSPFILE_MAX_BSPX]; int nbspx;
+    bspfile_lump_t lumps[BSPFILE_MAX_LUMPS]; int nlumps; /* the directory, in file index order */
 } bspfile_t;
 
 /* Parse len bytes (copied). name is used in messages. Returns 0 and *out
@@ -157,8 +165,26 @@ int bspfile_face_extents(const bspfile_t *f, int face, int texmins[2], int exten
 int bspfile_leaf_pvs(const bspfile_t *f, int leaf, uint8_t *row, int row_bytes);
 int bspfile_cluster_pvs(const bspfile_t *f, int cluster, uint8_t *row, int row_bytes);
 
-/* The leaf containing world point p (walking model 0's nodes). */
+/* The bytes of a decompressed row: (model 0's visleafs + 7) / 8 for
+ * Quake, (nclusters + 7) / 8 for Q2 (0 when the file has no visdata). A
+ * row_bytes smaller than this makes the two functions above return
+ * RB_EINVAL; bytes past it are zeroed. */
+int bspfile_pvs_row_bytes(const bspfile_t *f);
+
+/* The leaf containing world point p (walking model 0's nodes; on a plane
+ * goes to the back, as the engines do). -1 only if the nodes loop (a
+ * corrupt file: the walk is bounded by the node count). */
 int bspfile_point_leaf(const bspfile_t *f, vec3_t p);
+
+/* The face's lightmap size in luxels (w = (extents[0] >> 4) + 1, h
+ * likewise), as bspfile_face_extents computes and fails it. */
+int bspfile_face_grid(const bspfile_t *f, int face, int *w, int *h, rb_err_t *err);
+
+/* Bytes per luxel of the LIGHTING lump: 1 (Quake, grey) or 3 (Q2, RGB). */
+int bspfile_luxel_bytes(const bspfile_t *f);
+
+/* The name messages give standard lump i of f's format ("faces", ...). */
+const char *bspfile_lump_name(const bspfile_t *f, int lump);
 
 /* ---- writing ---------------------------------------------------------------------- */
 
@@ -169,13 +195,13 @@ int bspfile_point_leaf(const bspfile_t *f, vec3_t p);
  * input (others are kept) and are written after the standard lumps as
  * FTE's BSPX directory describes. */
 typedef struct bspfile_lump_out {
-    const char *name;          /* BSPX lump name, at most 24 bytes */
-    const uint8_t *data;
+    const char *name;          /* BSPX lump name, 1 to 24 bytes */
+    const uint8_t *data;       /* NULL: drop the input's lump of that name */
     size_t len;
 } bspfile_lump_out_t;
 
 typedef struct bspfile_out {
-    const uint8_t (*styles)[BSPFILE_MAX_STYLES];
+    const uint8_t (*styles)[BSPFILE_MAX_STYLES]; /* NULL: as read (likewise lightofs) */
     const int32_t *lightofs;
     const uint8_t *lighting;
     size_t lightlen;
@@ -185,7 +211,13 @@ typedef struct bspfile_out {
 } bspfile_out_t;
 
 /* Write f with the new lighting to path (temporary file, fsync, rename).
- * Returns 0 or RB_EIO with err naming path. */
+ * Returns 0 or RB_EIO with err naming path; RB_EINVAL (nothing written)
+ * if o does not fit f: a face's lightmap (its grid x its styles from
+ * lightofs) past the lighting, a BSPX name empty, over 24 bytes or given
+ * twice, more than BSPFILE_MAX_BSPX lumps; RB_ELIMIT past
+ * BSPFILE_MAX_BYTES. Lumps are written in the input's file order, each
+ * 4-byte aligned (zero padding); bytes of the input outside every lump
+ * and outside the BSPX directory are not kept. */
 int bspfile_write(const bspfile_t *f, const bspfile_out_t *o, const char *path, rb_err_t *err);
 
 /* The same into memory: *buf (malloc'd) of *len bytes. */
