@@ -29,6 +29,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -72,6 +73,7 @@ static const bspfile__fmt_t bspfile__fmts[4] = {
 #define BSPFILE__SURF_SKY 0x4
 #define BSPFILE__SURF_WARP 0x8
 #define BSPFILE__SURF_NODRAW 0x80
+#define BSPFILE__SURF_SKIP 0x200
 
 /* ---- little-endian fields ----------------------------------------------------- */
 
@@ -875,9 +877,32 @@ int bspfile_face_points(const bspfile_t *f, int face, vec3_t *out, int max)
     return fc->numedges;
 }
 
+/* Which faces get a lightmap is the light compiler's choice, and the
+ * engines read what it wrote; this is ericw-tools' rule (its
+ * surf_is_lightmapped), checked against its output in test-bspfile.c:
+ * Quake: not TEX_SPECIAL (sky, liquids) and not the "skip" or "trigger"
+ * texture; Q2: not SURF_NODRAW or SURF_SKIP, not a ".../trigger" texture
+ * (sky and warp faces do get one: models over the sky are lit from it). */
 int bspfile_face_lit(const bspfile_t *f, int face)
 {
     assert(face >= 0 && face < f->nfaces);
+    const bspfile_texinfo_t *ti = &f->texinfo[f->faces[face].texinfo];
+    if (f->format == BSPFILE_IBSP38) {
+        size_t n = strlen(ti->name);
+        if (n >= 8 && !strcmp(ti->name + n - 8, "/trigger"))
+            return 0;
+        return !(ti->flags & (BSPFILE__SURF_NODRAW | BSPFILE__SURF_SKIP));
+    }
+    if (!strcasecmp(ti->name, "skip") || !strcasecmp(ti->name, "trigger"))
+        return 0;
+    return !(ti->flags & BSPFILE__TEX_SPECIAL);
+}
+
+/* Faces whose extents the engines check: those they build a lightmap
+ * for. Quake: not TEX_SPECIAL (QuakeSpasm, Ironwail); Q2 engines never
+ * build one for sky, warp or nodraw faces. */
+static int bspfile__extents_checked(const bspfile_t *f, int face)
+{
     int flags = f->texinfo[f->faces[face].texinfo].flags;
     if (f->format == BSPFILE_IBSP38)
         return !(flags & (BSPFILE__SURF_SKY | BSPFILE__SURF_WARP | BSPFILE__SURF_NODRAW));
@@ -911,7 +936,7 @@ int bspfile_face_extents(const bspfile_t *f, int face, int texmins[2], int exten
             maxs[j] = val > maxs[j] ? val : maxs[j];
         }
     }
-    int lit = bspfile_face_lit(f, face);
+    int checked = bspfile__extents_checked(f, face);
     for (int j = 0; j < 2; j++) {
         double lo = floor(mins[j] / 16.0f), hi = ceil(maxs[j] / 16.0f);
         if (!(fabs(lo) < (1 << 26) && fabs(hi) < (1 << 26)))
@@ -921,7 +946,7 @@ int bspfile_face_extents(const bspfile_t *f, int face, int texmins[2], int exten
         extents[j] = ((int)hi - (int)lo) * 16;
     }
     for (int j = 0; j < 2; j++)
-        if (lit && extents[j] > BSPFILE_MAX_EXTENT)
+        if (checked && extents[j] > BSPFILE_MAX_EXTENT)
             return rb_err_set(err, RB_EPARSE,
                               "%s: face %d: %s extents %d texture units over the engines' limit of %d (texture '%s')",
                               f->name, face, j ? "t" : "s", extents[j], BSPFILE_MAX_EXTENT, ti->name);

@@ -145,8 +145,14 @@ void bspfile_free(bspfile_t *f);
  * to max; returns the count (numedges), or -1 if it exceeds max. */
 int bspfile_face_points(const bspfile_t *f, int face, vec3_t *out, int max);
 
-/* Does the face carry a lightmap? Not for sky and liquid (Quake: texinfo
- * flag TEX_SPECIAL; Q2: SURF_SKY | SURF_WARP | SURF_NODRAW). */
+/* Does the face carry a lightmap? The light compiler decides and the
+ * engines follow; this is ericw-tools' rule, checked against its output.
+ * Quake: not for sky and liquid (texinfo flag TEX_SPECIAL) nor the "skip"
+ * and "trigger" textures. Q2: not for SURF_NODRAW or SURF_SKIP faces nor
+ * ".../trigger" textures; sky and warp faces do get one (SURF_SKY and
+ * SURF_WARP: ericw-tools lights them, for models over the sky). A lit face
+ * may still be written without one (lightofs -1, styles all 255): light
+ * compilers drop lightmaps that are black in every style. */
 int bspfile_face_lit(const bspfile_t *f, int face);
 
 /* The face's lightmap grid as engines compute it: texmins[2] (texture
@@ -154,7 +160,10 @@ int bspfile_face_lit(const bspfile_t *f, int face);
  * (extents[k] >> 4) + 1 luxels along s and t, luxel (i, j) at texture
  * coordinates (texmins[0] + 16 i, texmins[1] + 16 j). Returns 0, or
  * RB_EPARSE if the extents are out of what engines accept (> 2000 units
- * for Quake at 16 units per luxel; the message names the face). */
+ * = BSPFILE_MAX_EXTENT at 16 units per luxel, on a face the engines build
+ * a lightmap for: Quake not TEX_SPECIAL, Q2 not sky, warp or nodraw; the
+ * message names the face; texmins and extents are still set) or a
+ * texture coordinate is beyond +-1e30 (texmins and extents undefined). */
 int bspfile_face_extents(const bspfile_t *f, int face, int texmins[2], int extents[2], rb_err_t *err);
 
 /* Quake: leaf's decompressed PVS, bit j set if leaf j + 1 is potentially
