@@ -11,6 +11,7 @@
 #                   QUICK=1: ~2 min); docs/accuracy.md reads the charts
 #   make fuzz       build the libFuzzer target for the OBJ loader (clang)
 #   make fuzz-map   build the libFuzzer target for the .map loader (clang)
+#   make fuzz-bsp   build the libFuzzer target for the .bsp reader (clang)
 #   make fuzz-wire  build the libFuzzer target for the frame reader + decoder (clang)
 #   make deps       install missing Debian packages (as root)
 
@@ -95,7 +96,7 @@ WIRE_OBJ  := $(call obj,$(WIRE_SRC))
 LIBPROTO  := $(O)/librbproto.a
 
 # ---- targets ----------------------------------------------------------------
-.PHONY: all test sample bench chart fuzz fuzz-map fuzz-wire deps check-deps clean
+.PHONY: all test sample bench chart fuzz fuzz-map fuzz-bsp fuzz-wire deps check-deps clean
 all: $(BINS)
 
 $(O)/obj/%.o: %.c
@@ -256,6 +257,16 @@ fuzz-map:
 	    $(if $(filter 1,$(EMBREE)),-DRB_HAVE_EMBREE=1 -lembree3,) -o build/fuzz/fuzz-map
 	@echo "run: build/fuzz/fuzz-map -artifact_prefix=build/fuzz/ -max_total_time=60 build/fuzz/map tests/corpus/map"
 	@echo "(new inputs go to build/fuzz/map; crash-/slow-unit-/leak-/timeout-/oom- files to build/fuzz/)"
+
+# libFuzzer build of the .bsp reader (tests/fuzz-bspfile.c), seeded by tests/corpus/bsp
+fuzz-bsp:
+	@mkdir -p build/fuzz/bsp
+	clang -std=c11 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all -DRB_FUZZ_LIBFUZZER=1 \
+	    -Icommon -Itools -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE \
+	    tests/fuzz-bspfile.c $(COMMON_SRC) -lpng -lm -pthread \
+	    $(if $(filter 1,$(EMBREE)),-DRB_HAVE_EMBREE=1 -lembree3,) -o build/fuzz/fuzz-bsp
+	@echo "run: build/fuzz/fuzz-bsp -artifact_prefix=build/fuzz/ -max_total_time=60 build/fuzz/bsp tests/corpus/bsp"
+	@echo "(new inputs go to build/fuzz/bsp; crash-/slow-unit-/leak-/timeout-/oom- files to build/fuzz/)"
 
 # libFuzzer build of the frame reader + decoder (tests/fuzz-wire.c), seeded by tests/corpus/wire
 fuzz-wire: $(PROTO_GEN) $(PROTO_HDR)

@@ -429,8 +429,8 @@ static int bspfile__faces(bspfile__parser_t *P)
         if (numedges < 3)
             return bspfile__fail(P, R_FACES, RB_EPARSE, "face %d has %lld edges (at least 3)", i, numedges);
         if (firstedge < 0 || firstedge + numedges > f->nsurfedges)
-            return bspfile__fail(P, R_FACES, RB_EPARSE, "face %d surfedges %lld..%lld out of range %s", i, firstedge,
-                                 firstedge + numedges - 1, bspfile__range(r, sizeof r, f->nsurfedges, "surfedges"));
+            return bspfile__fail(P, R_FACES, RB_EPARSE, "face %d surfedges %lld + %lld out of range %s", i, firstedge,
+                                 numedges, bspfile__range(r, sizeof r, f->nsurfedges, "surfedges"));
         if (texinfo < 0 || texinfo >= f->ntexinfo)
             return bspfile__fail(P, R_FACES, RB_EPARSE, "face %d texinfo %lld out of range %s", i, texinfo,
                                  bspfile__range(r, sizeof r, f->ntexinfo, "texinfo"));
@@ -553,7 +553,7 @@ static int bspfile__nodes(bspfile__parser_t *P)
                                             : bspfile__range(r, sizeof r, f->nleafs, "leafs"));
         }
         if (ff + nf > f->nfaces)
-            return bspfile__fail(P, R_NODES, RB_EPARSE, "node %d faces %lld..%lld out of range %s", i, ff, ff + nf - 1,
+            return bspfile__fail(P, R_NODES, RB_EPARSE, "node %d faces %lld + %lld out of range %s", i, ff, nf,
                                  bspfile__range(r, sizeof r, f->nfaces, "faces"));
         nd->firstface = (int)ff;
         nd->numfaces = (int)nf;
@@ -610,8 +610,8 @@ static int bspfile__leafs(bspfile__parser_t *P)
             lf->visofs = vo;
         }
         if (fm + nm > f->nmarksurfaces)
-            return bspfile__fail(P, R_LEAFS, RB_EPARSE, "leaf %d marksurfaces %lld..%lld out of range %s", i, fm,
-                                 fm + nm - 1, bspfile__range(r, sizeof r, f->nmarksurfaces, "marksurfaces"));
+            return bspfile__fail(P, R_LEAFS, RB_EPARSE, "leaf %d marksurfaces %lld + %lld out of range %s", i, fm,
+                                 nm, bspfile__range(r, sizeof r, f->nmarksurfaces, "marksurfaces"));
         lf->firstmarksurface = (int)fm;
         lf->nummarksurfaces = (int)nm;
     }
@@ -655,8 +655,8 @@ static int bspfile__models(bspfile__parser_t *P)
             return bspfile__fail(P, R_MODELS, RB_EPARSE, "model %d headnode %d out of range %s", i, h,
                                  bspfile__range(r, sizeof r, f->nnodes, "nodes"));
         if (ff < 0 || nf < 0 || ff + nf > f->nfaces)
-            return bspfile__fail(P, R_MODELS, RB_EPARSE, "model %d faces %lld..%lld out of range %s", i, ff,
-                                 ff + nf - 1, bspfile__range(r, sizeof r, f->nfaces, "faces"));
+            return bspfile__fail(P, R_MODELS, RB_EPARSE, "model %d faces %lld + %lld out of range %s", i, ff,
+                                 nf, bspfile__range(r, sizeof r, f->nfaces, "faces"));
         /* visleafs bits name leafs 1..visleafs */
         if (m->visleafs < 0 || m->visleafs > f->nleafs - 1)
             return bspfile__fail(P, R_MODELS, RB_EPARSE, "model %d visleafs %d out of range (0..%d)", i, m->visleafs,

@@ -94,7 +94,7 @@ static void t_list(t_names_t *L, const char *suffix)
         size_t nl = strlen(de->d_name), sl = strlen(suffix);
         if (nl < sl || strcmp(de->d_name + nl - sl, suffix) || L->n == 64)
             continue;
-        snprintf(L->name[L->n++], sizeof L->name[0], "tests/data/bsp/%s", de->d_name);
+        snprintf(L->name[L->n++], sizeof L->name[0], "tests/data/bsp/%.100s", de->d_name);
     }
     closedir(d);
     ASSERT(L->n > 0);
