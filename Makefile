@@ -258,13 +258,13 @@ fuzz-map:
 	@echo "run: build/fuzz/fuzz-map -artifact_prefix=build/fuzz/ -max_total_time=60 build/fuzz/map tests/corpus/map"
 	@echo "(new inputs go to build/fuzz/map; crash-/slow-unit-/leak-/timeout-/oom- files to build/fuzz/)"
 
-# libFuzzer build of the .bsp reader (tests/fuzz-bspfile.c), seeded by tests/corpus/bsp
+# libFuzzer build of the .bsp reader (tests/fuzz-bspfile.c), seeded by tests/corpus/bsp; it
+# links only what bspfile.c uses
 fuzz-bsp:
 	@mkdir -p build/fuzz/bsp
 	clang -std=c11 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all -DRB_FUZZ_LIBFUZZER=1 \
 	    -Icommon -Itools -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE \
-	    tests/fuzz-bspfile.c $(COMMON_SRC) -lpng -lm -pthread \
-	    $(if $(filter 1,$(EMBREE)),-DRB_HAVE_EMBREE=1 -lembree3,) -o build/fuzz/fuzz-bsp
+	    tests/fuzz-bspfile.c common/bspfile.c common/qpalette.c common/fs.c common/rb.c -lm -o build/fuzz/fuzz-bsp
 	@echo "run: build/fuzz/fuzz-bsp -artifact_prefix=build/fuzz/ -max_total_time=60 build/fuzz/bsp tests/corpus/bsp"
 	@echo "(new inputs go to build/fuzz/bsp; crash-/slow-unit-/leak-/timeout-/oom- files to build/fuzz/)"
 

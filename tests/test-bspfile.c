@@ -613,7 +613,10 @@ TEST(bspfile_relight_keeps_other_lumps)
         ASSERT_EQ(strcmp(g->entities, ents), 0);
         /* a lightmap past the lighting is refused, naming the face */
         o.lightlen = total - 1;
-        ASSERT_EQ(bspfile_write_mem(f, &o, &w, &wn, &err), RB_EINVAL);
+        uint8_t *w2;
+        size_t wn2;
+        ASSERT_EQ(bspfile_write_mem(f, &o, &w2, &wn2, &err), RB_EINVAL);
+        ASSERT(w2 == NULL);
         ASSERT(strstr(err.msg, "face ") && strstr(err.msg, "past the new lighting"));
         bspfile_free(g);
         free(w);
