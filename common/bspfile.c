@@ -1083,8 +1083,9 @@ static int bspfile__check_out(const bspfile_t *f, const bspfile_out_t *o, rb_err
         int ns = 0;
         for (int k = 0; k < BSPFILE_MAX_STYLES; k++)
             ns += st[k] != BSPFILE_NO_STYLE;
-        if (lo < -1)
-            return rb_err_set(err, RB_EINVAL, "%s: face %d: lightofs %d", f->name, i, lo);
+        if (lo < -1 || (lo >= 0 && (size_t)lo > o->lightlen))
+            return rb_err_set(err, RB_EINVAL, "%s: face %d: lightofs %d outside the new lighting (%zu bytes)", f->name,
+                              i, lo, o->lightlen);
         if (lo < 0 || ns == 0)
             continue;
         int w, h;

@@ -169,8 +169,11 @@ int bspfile_face_extents(const bspfile_t *f, int face, int texmins[2], int exten
 /* Quake: leaf's decompressed PVS, bit j set if leaf j + 1 is potentially
  * visible (the file's convention), row_bytes = (visleafs + 7) / 8 of model
  * 0. A leaf without visdata (visofs -1) sees everything. Q2: the same per
- * cluster (bspfile_cluster_pvs). Returns 0 or RB_EPARSE (never reads past
- * the lump, never writes past row_bytes). */
+ * cluster (bspfile_cluster_pvs), bit j for cluster j; bspfile_leaf_pvs
+ * of a Q2 leaf is its cluster's row (cluster -1: nothing; a file without
+ * visdata: everything). Returns 0 or RB_EPARSE (never reads past the
+ * lump, never writes past row_bytes); RB_EINVAL for a leaf or cluster out
+ * of range or a row_bytes below bspfile_pvs_row_bytes. */
 int bspfile_leaf_pvs(const bspfile_t *f, int leaf, uint8_t *row, int row_bytes);
 int bspfile_cluster_pvs(const bspfile_t *f, int cluster, uint8_t *row, int row_bytes);
 
