@@ -15,6 +15,7 @@
  */
 #include "image.h"
 
+#include <assert.h>
 #include <errno.h>
 #include <math.h>
 #include <png.h>
@@ -327,6 +328,87 @@ int image_write_png_stream(const image_t *im, FILE *f, double exposure_stops, co
     png_destroy_write_struct(&png, &info);
     free(bytes);
     return 0;
+}
+
+/* The reader's allocations, reached through a volatile pointer after a
+ * longjmp (locals changed after setjmp would be indeterminate there). */
+typedef struct image_png_read {
+    FILE *f;
+    uint8_t *bytes;   /* all rows: png_read_image handles interlacing */
+    png_bytep *rows;
+    image_t *im;
+} image_png_read_t;
+
+image_t *image_read_png(const char *path, rb_err_t *err)
+{
+    image_png_read_t r = {0};
+    r.f = fopen(path, "rb");
+    if (!r.f) {
+        rb_err_set(err, RB_EIO, "%s: cannot open: %s", path, strerror(errno));
+        return NULL;
+    }
+    uint8_t sig[8];
+    if (fread(sig, 1, sizeof sig, r.f) != sizeof sig || png_sig_cmp(sig, 0, sizeof sig) != 0) {
+        fclose(r.f);
+        rb_err_set(err, RB_EPARSE, "%s: not a PNG file (no PNG signature)", path);
+        return NULL;
+    }
+    image_png_err_t pe = {{0}};
+    png_structp png = png_create_read_struct(PNG_LIBPNG_VER_STRING, &pe, image__png_error, image__png_warning);
+    png_infop info = png ? png_create_info_struct(png) : NULL;
+    if (!info) {
+        png_destroy_read_struct(&png, NULL, NULL);
+        fclose(r.f);
+        rb_err_set(err, RB_EIO, "%s: libpng initialisation failed", path);
+        return NULL;
+    }
+    image_png_read_t *volatile rp = &r;
+    if (setjmp(png_jmpbuf(png))) {
+        png_destroy_read_struct(&png, &info, NULL);
+        free(rp->rows);
+        free(rp->bytes);
+        image_free(rp->im);
+        fclose(rp->f);
+        rb_err_set(err, RB_EPARSE, "%s: bad PNG: %s", path, pe.msg);
+        return NULL;
+    }
+    png_init_io(png, r.f);
+    png_set_sig_bytes(png, sizeof sig);
+    png_read_info(png, info);
+    png_uint_32 w = png_get_image_width(png, info), h = png_get_image_height(png, info);
+    if (w < 1 || h < 1 || w > IMAGE_MAX_DIM || h > IMAGE_MAX_DIM) {
+        png_destroy_read_struct(&png, &info, NULL);
+        fclose(r.f);
+        rb_err_set(err, RB_ELIMIT, "%s: %ux%u pixels, more than %d on a side", path, (unsigned)w, (unsigned)h,
+                   IMAGE_MAX_DIM);
+        return NULL;
+    }
+    /* Everything to 8-bit RGB. No gamma handling (png_set_gamma is never
+     * called), so the byte stored is the byte in the file. */
+    png_set_strip_16(png);
+    png_set_packing(png);
+    png_set_palette_to_rgb(png);
+    png_set_expand_gray_1_2_4_to_8(png);
+    png_set_gray_to_rgb(png);
+    png_set_strip_alpha(png);
+    (void)png_set_interlace_handling(png);
+    png_read_update_info(png, info);
+    size_t stride = png_get_rowbytes(png, info);
+    assert(stride == (size_t)w * 3);
+    rp->bytes = rb_malloc(stride * h);
+    rp->rows = rb_malloc(sizeof *rp->rows * h);
+    for (png_uint_32 y = 0; y < h; y++)
+        rp->rows[y] = rp->bytes + stride * y;
+    png_read_image(png, rp->rows);
+    png_read_end(png, NULL);
+    png_destroy_read_struct(&png, &info, NULL);
+    image_t *im = image_new((int)w, (int)h);
+    for (size_t i = 0; i < stride * h; i++)
+        im->px[i] = (float)(r.bytes[i] / 255.0);
+    free(r.rows);
+    free(r.bytes);
+    fclose(r.f);
+    return im;
 }
 
 int image_write_png(const image_t *im, const char *path, double exposure_stops, rb_err_t *err)

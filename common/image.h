@@ -67,4 +67,13 @@ int image_write_png(const image_t *im, const char *path, double exposure_stops, 
 /* The same bytes into an open stream; what names it in errors. */
 int image_write_png_stream(const image_t *im, FILE *f, double exposure_stops, const char *what, rb_err_t *err);
 
+/* Read a PNG as its display values, not radiance: each channel is its
+ * 8-bit sample / 255, so [0, 1] and exactly k / 255 (the tone curve is not
+ * inverted). 8-bit RGB and RGBA (alpha dropped) are what it is for (a
+ * screenshot); grey, palette and 16-bit files are converted to 8-bit RGB
+ * by libpng. Returns NULL with err set: RB_EIO if the file cannot be
+ * opened, RB_EPARSE if it is not a PNG or is corrupt, RB_ELIMIT if a side
+ * exceeds IMAGE_MAX_DIM. Caller frees with image_free. */
+image_t *image_read_png(const char *path, rb_err_t *err);
+
 #endif
