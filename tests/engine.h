@@ -40,9 +40,13 @@
  * worldspawn, info_player_start, light, light_fluoro, light_fluorospark
  * and brush entities (func_*). Every other entity precaches a model that
  * LibreQuake's minimal id1 lacks (a Host_Error that stops the map: E1M1's
- * items and monsters), and monsters would move between frames. The
- * LIGHTING lump, the faces and the light entities' style keys are the
- * input's bytes.
+ * items and monsters), and monsters would move between frames. And every
+ * texture is flat grey (a new texture lump, as many textures as before):
+ * our levels were compiled without a wad, and quakespasm draws a face
+ * whose texture has no pixels as a fullbright checkerboard, without its
+ * light; with one grey the shot is the light times a constant. The
+ * LIGHTING lump, the faces, the texture coordinates and the light
+ * entities' style keys are the input's bytes.
  *
  * Limits: BSP29, BSP2 and 2PSB levels (quakespasm's); a 640x480 shot from
  * the player start; one engine at a time per user.
@@ -119,15 +123,19 @@ void engine_light_colour(const image_t *lit, const image_t *unlit, double rgb[3]
 
 /* The whole oracle for a lit level: lit_bsp (its LIGHTING lump) and
  * lit_lit (its .lit) against unlit_bsp (the same level compiled without
- * light). Takes 5 shots (~7 s) and checks:
- *   (a) the lit shot differs from the unlit one;
+ * light). Takes 5 shots (~8 s) and checks (the thresholds, and the
+ * numbers measured on ericw-tools' E1M1 behind them, are in engine.c):
+ *   (a) the lit shot differs from the unlit one in > 50% of the pixels;
  *   (b) it has light pools: lit/unlit's 99th percentile > 1.5 x its
- *       median, and the lit shot's luminance spans p95 - p5 > 0.25;
+ *       median, and the lit shot's luminance p95 - p5 > 0.1;
  *   (c) the light is coloured through the .lit: with its green and blue
- *       bytes zeroed, the light's red/green is > 4 x the plain .lit's;
- *       without any .lit the light is grey (channels within 2%);
- *   (d) a .lit of the wrong size is refused with quakespasm's "Outdated
- *       .lit file" warning and the level drawn as without one.
+ *       bytes zeroed, the light's red/green is > 4 x the plain .lit's and
+ *       its red within 5% of it; without any .lit the light is grey
+ *       (channels within 2%);
+ *   (d) a .lit 3 bytes short is refused with quakespasm's "Outdated .lit
+ *       file" warning and the level drawn as without one (<= 2/255).
+ * A warning from the engine on any other shot fails too. The .lit
+ * variants are written into test_tmpdir().
  * Returns 0, or -1 with why naming the check and its numbers. Prints the
  * numbers measured. */
 int engine_check_lit_level(const char *lit_bsp, const char *lit_lit, const char *unlit_bsp, char *why, size_t n);
