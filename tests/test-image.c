@@ -1,7 +1,8 @@
 /*
  * test-image.c - the image files against independent truths: the RGBE
  * header and flat pixels decoded by hand here, a write/read round trip
- * within RGBE precision, PNGs read back by libpng's own reader, the tone
+ * within RGBE precision, PNGs read back by libpng's own reader (and
+ * libpng's RGB, RGBA, grey and 16-bit interlaced PNGs by ours), the tone
  * curve against its formula (monotonic, exposure = doubling), and failed
  * writes that name the path and leave no file behind.
  */
@@ -11,6 +12,7 @@
 
 #include <dirent.h>
 #include <png.h>
+#include <setjmp.h>
 #include <string.h>
 #include <sys/stat.h>
 
@@ -251,6 +253,101 @@ TEST(image_png_read_back_by_libpng)
         png_image_free(&pi);
     }
     image_free(im);
+}
+
+/* image_read_png against libpng's own writer: 8-bit RGB as written by
+ * image_write_png (each byte / 255 back), RGBA (alpha dropped), grey and
+ * 16-bit converted, interlaced rows in order; and the failures. */
+static void write_png_raw(const char *path, int w, int h, png_uint_32 format, const void *bytes)
+{
+    png_image pi;
+    memset(&pi, 0, sizeof pi);
+    pi.version = PNG_IMAGE_VERSION;
+    pi.width = (png_uint_32)w;
+    pi.height = (png_uint_32)h;
+    pi.format = format;
+    ASSERT(png_image_write_to_file(&pi, path, 0, bytes, 0, NULL));
+}
+
+TEST(image_png_read)
+{
+    int w = 13, h = 7;
+    char path[512];
+    snprintf(path, sizeof path, "%s/r.png", test_tmpdir());
+    /* Ours: the bytes are the tone curve's. */
+    image_t *im = make_image(w, h, 5);
+    ASSERT(image_write_png(im, path, 0.5, NULL) == 0);
+    rb_err_t err = {{0}};
+    image_t *back = image_read_png(path, &err);
+    ASSERT(back && back->w == w && back->h == h);
+    for (int i = 0; i < w * h * 3; i++)
+        ASSERT(back->px[i] == (float)(image_tonemap8(im->px[i], 0.5) / 255.0));
+    image_free(back);
+    image_free(im);
+    /* RGBA: alpha dropped, colour bytes as they are (no compositing). */
+    unsigned char rgba[13 * 7 * 4], grey[13 * 7];
+    for (int i = 0; i < w * h; i++) {
+        rgba[4 * i] = (unsigned char)i, rgba[4 * i + 1] = (unsigned char)(3 * i), rgba[4 * i + 2] = 255;
+        rgba[4 * i + 3] = (unsigned char)(i * 7 % 256);
+        grey[i] = (unsigned char)(255 - i);
+    }
+    write_png_raw(path, w, h, PNG_FORMAT_RGBA, rgba);
+    ASSERT((back = image_read_png(path, &err)));
+    for (int i = 0; i < w * h; i++)
+        for (int k = 0; k < 3; k++)
+            ASSERT(back->px[3 * i + k] == (float)(rgba[4 * i + k] / 255.0));
+    image_free(back);
+    /* Grey: three equal channels. */
+    write_png_raw(path, w, h, PNG_FORMAT_GRAY, grey);
+    ASSERT((back = image_read_png(path, &err)));
+    for (int i = 0; i < w * h; i++)
+        for (int k = 0; k < 3; k++)
+            ASSERT(back->px[3 * i + k] == (float)(grey[i] / 255.0));
+    image_free(back);
+    /* Interlaced 16-bit RGB (libpng's full writer): the high bytes, rows in order. */
+    FILE *f = fopen(path, "wb");
+    ASSERT(f);
+    png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, NULL, NULL, NULL);
+    png_infop info = png_create_info_struct(png);
+    ASSERT(png && info && !setjmp(png_jmpbuf(png)));
+    png_init_io(png, f);
+    png_set_IHDR(png, info, (png_uint_32)w, (png_uint_32)h, 16, PNG_COLOR_TYPE_RGB, PNG_INTERLACE_ADAM7,
+                 PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
+    png_write_info(png, info);
+    static unsigned char rows16[7][13 * 6];
+    png_bytep rp[7];
+    for (int y = 0; y < h; y++) {
+        for (int x = 0; x < w * 3; x++)
+            rows16[y][2 * x] = (unsigned char)(y * 30 + x), rows16[y][2 * x + 1] = 0xAB;
+        rp[y] = rows16[y];
+    }
+    png_write_image(png, rp);
+    png_write_end(png, info);
+    png_destroy_write_struct(&png, &info);
+    ASSERT(fclose(f) == 0);
+    ASSERT((back = image_read_png(path, &err)));
+    ASSERT(back->w == w && back->h == h);
+    for (int y = 0; y < h; y++)
+        for (int x = 0; x < w * 3; x++)
+            ASSERT(fabs(image_at(back, 0, y)[x] * 255 - rows16[y][2 * x]) <= 1); /* 16 -> 8 bits may round */
+    image_free(back);
+    /* Failures: missing (RB_EIO), not a PNG, truncated (RB_EPARSE); each names the path. */
+    snprintf(path, sizeof path, "%s/none.png", test_tmpdir());
+    ASSERT(image_read_png(path, &err) == NULL && err.code == RB_EIO && strstr(err.msg, path));
+    snprintf(path, sizeof path, "%s/text.png", test_tmpdir());
+    f = fopen(path, "w");
+    ASSERT(f && fputs("not a png at all\n", f) >= 0 && fclose(f) == 0);
+    ASSERT(image_read_png(path, &err) == NULL && err.code == RB_EPARSE && strstr(err.msg, "not a PNG"));
+    char full[512];
+    snprintf(full, sizeof full, "%s/r.png", test_tmpdir());
+    size_t len;
+    char *bytes = fx_slurp(full, &len);
+    snprintf(path, sizeof path, "%s/cut.png", test_tmpdir());
+    f = fopen(path, "wb");
+    ASSERT(f && fwrite(bytes, 1, len / 2, f) == len / 2 && fclose(f) == 0);
+    free(bytes);
+    memset(&err, 0, sizeof err);
+    ASSERT(image_read_png(path, &err) == NULL && err.code == RB_EPARSE && strstr(err.msg, path));
 }
 
 TEST(image_unwritable_paths)
