@@ -12,7 +12,8 @@
 #   make fuzz       build the libFuzzer target for the OBJ loader (clang)
 #   make fuzz-map   build the libFuzzer target for the .map loader (clang)
 #   make fuzz-wire  build the libFuzzer target for the frame reader + decoder (clang)
-#   make deps       install missing Debian packages (as root)
+#   make deps       install missing Debian packages (as root), the engine
+#                   test's (quakespasm, xvfb, ...) too
 
 # ---- settings ---------------------------------------------------------------
 CC       ?= cc
@@ -24,6 +25,9 @@ EMBREE   ?= $(shell printf '\043include <embree3/rtcore.h>\n' | $(CC) -E -x c - 
 
 DEB_PKGS := build-essential pkg-config libuv1-dev libprotobuf-c-dev protobuf-c-compiler \
             libsqlite3-dev libpng-dev libsodium-dev libembree-dev clang libclang-rt-dev gnuplot-nox
+# Optional: the real Quake engine the engine test (tests/test-engine.c)
+# loads levels in, headless. Not needed to build; make deps installs them.
+ENGINE_PKGS := quakespasm xvfb xauth libgl1-mesa-dri
 
 ifeq ($(SANITIZE),1)
 O        ?= build/asan
@@ -268,19 +272,36 @@ fuzz-wire: $(PROTO_GEN) $(PROTO_HDR)
 	@echo "(new inputs go to the first directory; tests/corpus/wire holds only the ok-/bad- seeds)"
 
 # Installs missing packages when root; otherwise prints the apt-get line.
-check-deps deps:
-	@missing=""; for p in $(DEB_PKGS); do \
-	    dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q 'ok installed' || missing="$$missing $$p"; \
-	done; \
-	if [ -n "$$missing" ]; then \
-	    if [ "$$(id -u)" = 0 ]; then \
-	        echo "installing:$$missing"; \
-	        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
-	    else \
-	        echo "missing packages; run as root:"; \
-	        echo "  apt-get update && apt-get install -y$$missing"; exit 1; \
-	    fi; \
-	fi
+# $(1): required (the build fails without them), $(2): optional (noted only).
+# make deps installs both lists; check-deps (before test, sample, bench,
+# chart) only the build's, and notes the engine's: without them the engine
+# test is skipped, nothing fails.
+define deps_sh
+missing=""; for p in $(1); do \
+    dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q 'ok installed' || missing="$$missing $$p"; \
+done; \
+optional=""; for p in $(2); do \
+    dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q 'ok installed' || optional="$$optional $$p"; \
+done; \
+if [ -n "$$optional" ]; then \
+    echo "note: not installed:$$optional (the engine test is skipped; make deps installs them)"; \
+fi; \
+if [ -n "$$missing" ]; then \
+    if [ "$$(id -u)" = 0 ]; then \
+        echo "installing:$$missing"; \
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
+    else \
+        echo "missing packages; run as root:"; \
+        echo "  apt-get update && apt-get install -y$$missing"; exit 1; \
+    fi; \
+fi
+endef
+
+check-deps:
+	@$(call deps_sh,$(DEB_PKGS),$(ENGINE_PKGS))
+
+deps:
+	@$(call deps_sh,$(DEB_PKGS) $(ENGINE_PKGS),)
 
 clean:
 	rm -rf build
