@@ -188,7 +188,9 @@ $(O)/radbake-bench: $(call obj,$(BENCH_SRC)) $(LIBSERVER) $(LIBWORKER) $(LIBPROT
 # add it to SERVICE_TEST_SRC (above, under sources) when it includes a
 # server/, worker/ or proto/ header or drives radbake / radbake-bench.
 # Test objects are linked directly (not from an archive) so that every
-# TEST() constructor is kept.
+# TEST() constructor is kept. TEST_SUPPORT_SRC is in both: the runner,
+# fixtures.c and engine.c (a real Quake engine as an oracle, tests/engine.h:
+# common/image.c and libpng only).
 $(O)/tests-common: $(call obj,$(TEST_SUPPORT_SRC) $(COMMON_TEST_SRC)) $(LIBRB)
 	$(CC) $(LDFLAGS) -o $@ $^ $(LDLIBS)
 
