@@ -341,8 +341,11 @@ static int engine__basedir(const char *dir, const char *bsp, const char *lit, co
                            size_t n)
 {
     char src[4096], p[4400], q[8400];
-    if (!realpath(test_path("tests/data/librequake/id1"), src))
-        return engine__fail(why, n, RB_EIO, "%s: %s", test_path("tests/data/librequake/id1"), strerror(errno));
+    /* Not test_path(): its one static buffer may hold bsp or lit. */
+    const char *root = getenv("RB_SRCDIR");
+    snprintf(p, sizeof p, "%s/tests/data/librequake/id1", root && *root ? root : ".");
+    if (!realpath(p, src))
+        return engine__fail(why, n, RB_EIO, "%s: %s", p, strerror(errno));
     snprintf(p, sizeof p, "%s/id1", dir);
     if (mkdir(p, 0755) < 0)
         return engine__fail(why, n, RB_EIO, "%s: cannot create: %s", p, strerror(errno));
@@ -384,7 +387,12 @@ static int engine__basedir(const char *dir, const char *bsp, const char *lit, co
         fprintf(f, "%s\n", extra_cfg);
     for (int i = 0; i < 20; i++)
         fputs("wait\n", f);
-    fputs("screenshot\nwait\nquit\n", f);
+    /* quit quits only from the console: elsewhere (key_dest is the game
+     * once the level is up, most runs) it opens the "really quit?" menu
+     * and the engine waits for a key that never comes (a hang, ~1 run in
+     * 25). menu_main always leaves us in the menu, and toggleconsole
+     * always goes from the menu to the console. */
+    fputs("screenshot\nwait\nmenu_main\ntoggleconsole\nquit\n", f);
     if (fclose(f) != 0)
         return engine__fail(why, n, RB_EIO, "%s: write error", p);
     return 0;
@@ -619,9 +627,13 @@ static char *engine__slurp(const char *dir, const char *name)
     return buf;
 }
 
-int engine_shot(const char *bsp, const char *lit, const char *extra_cfg, image_t **out, char *why, size_t n)
+int engine_shot(const char *bsp_arg, const char *lit_arg, const char *extra_cfg, image_t **out, char *why, size_t n)
 {
-    char tmpl[256], scratch[512];
+    char tmpl[256], scratch[512], bsp[4096], litbuf[4096], *lit = NULL;
+    /* Copies: a caller's test_path() buffer is overwritten by the next. */
+    snprintf(bsp, sizeof bsp, "%s", bsp_arg);
+    if (lit_arg)
+        lit = litbuf, snprintf(litbuf, sizeof litbuf, "%s", lit_arg);
     if (!why || n == 0) /* why is where warnings go: never lost */
         why = scratch, n = sizeof scratch;
     why[0] = 0;
