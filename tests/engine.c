@@ -531,17 +531,60 @@ static double engine__now(void)
     return ts.tv_sec + ts.tv_nsec * 1e-9;
 }
 
+/* SIGKILL the quakespasm processes of process group pg (found in /proc).
+ * The engine alone: xvfb-run then sees its child gone and cleans up as
+ * on any exit (stops its Xvfb, which removes its display lock). TERM would
+ * not do: SDL turns it into a quit event, which opens the quit menu. */
+static void engine__kill_engine(pid_t pg)
+{
+    DIR *d = opendir("/proc");
+    if (!d)
+        return;
+    struct dirent *de;
+    while ((de = readdir(d))) {
+        if (de->d_name[0] < '1' || de->d_name[0] > '9')
+            continue;
+        char p[300], stat[512];
+        snprintf(p, sizeof p, "/proc/%s/stat", de->d_name);
+        FILE *f = fopen(p, "r");
+        if (!f)
+            continue;
+        size_t len = fread(stat, 1, sizeof stat - 1, f);
+        fclose(f);
+        stat[len] = 0;
+        /* pid (comm) state ppid pgrp ...: comm may hold spaces, so from the last ')' */
+        const char *open = strchr(stat, '('), *close = strrchr(stat, ')');
+        int ppid, pgrp;
+        char state;
+        if (!open || !close || sscanf(close + 1, " %c %d %d", &state, &ppid, &pgrp) != 3 || pgrp != pg)
+            continue;
+        if (close - open - 1 == 10 && !memcmp(open + 1, "quakespasm", 10))
+            kill((pid_t)atoi(de->d_name), SIGKILL);
+    }
+    closedir(d);
+}
+
+/* The timeout: ENGINE_TIMEOUT_S, or $RB_ENGINE_TIMEOUT seconds (the tests
+ * set a short one to drive the kill path). */
+static double engine__timeout(void)
+{
+    const char *e = getenv("RB_ENGINE_TIMEOUT");
+    double t = e ? atof(e) : 0;
+    return t > 0 ? t : ENGINE_TIMEOUT_S;
+}
+
 /* Runs xvfb-run quakespasm ... in dir (its own process group), stdout
  * and stderr to dir/engine.out and dir/engine.err. Returns the exit
  * status (>= 0), 128 + signal, or RB_ETIMEOUT / RB_EIO. */
 static int engine__run(const char *dir, char *why, size_t n)
 {
-    char qs[4096], xr[4096], out[4200], err[4200], xerr[4200];
+    char qs[4096], xr[4096], out[4200], err[4200], xerr[4200], auth[4200];
     if (!engine__find("quakespasm", "/usr/games", qs, sizeof qs) || !engine__find("xvfb-run", NULL, xr, sizeof xr))
         return engine__fail(why, n, RB_EIO, "quakespasm or xvfb-run not found");
     snprintf(out, sizeof out, "%s/engine.out", dir);
     snprintf(err, sizeof err, "%s/engine.err", dir);
     snprintf(xerr, sizeof xerr, "%s/xvfb.err", dir);
+    snprintf(auth, sizeof auth, "%s/Xauthority", dir); /* else xvfb-run makes a directory in /tmp */
     fflush(stdout);
     fflush(stderr);
     pid_t pid = fork();
@@ -558,13 +601,13 @@ static int engine__run(const char *dir, char *why, size_t n)
         close(fe);
         /* The screen a little larger than the window (no window manager
          * places it); 24-bit, as the engine asks for. */
-        execl(xr, "xvfb-run", "-a", "-e", xerr, "-s", "-screen 0 800x600x24 -nolisten tcp", qs, "-nosound",
+        execl(xr, "xvfb-run", "-a", "-e", xerr, "-f", auth, "-s", "-screen 0 800x600x24 -nolisten tcp", qs, "-nosound",
               "-window", "-width", "640", "-height", "480", "-basedir", dir, "-condebug", "+map", ENGINE_MAP,
               "+exec", ENGINE_MAP ".cfg", (char *)NULL);
         _exit(127);
     }
     setpgid(pid, pid); /* either side may get there first */
-    double t0 = engine__now();
+    double t0 = engine__now(), limit = engine__timeout();
     int st = 0, signalled = 0;
     for (;;) {
         pid_t r = waitpid(pid, &st, WNOHANG);
@@ -573,12 +616,13 @@ static int engine__run(const char *dir, char *why, size_t n)
         if (r < 0 && errno != EINTR)
             return engine__fail(why, n, RB_EIO, "waitpid: %s", strerror(errno));
         double t = engine__now() - t0;
-        /* TERM first: xvfb-run's trap then stops its Xvfb and removes its
-         * auth file; KILL 2 s later if anything is left. */
-        if (t > ENGINE_TIMEOUT_S && signalled == 0) {
-            kill(-pid, SIGTERM);
+        /* The engine first (xvfb-run then cleans up); the whole group 5 s
+         * later if anything is left. */
+        if (t > limit && signalled <= 1) {
+            engine__kill_engine(pid); /* again each time: it may not have started yet */
             signalled = 1;
-        } else if (t > ENGINE_TIMEOUT_S + 2 && signalled == 1) {
+        }
+        if (t > limit + 5 && signalled == 1) {
             kill(-pid, SIGKILL);
             signalled = 2;
         }
@@ -586,8 +630,14 @@ static int engine__run(const char *dir, char *why, size_t n)
         nanosleep(&ts, NULL);
     }
     if (signalled) {
-        kill(-pid, SIGKILL); /* whatever of the group is still there */
-        return engine__fail(why, n, RB_ETIMEOUT, "the engine did not quit within %d s: killed", ENGINE_TIMEOUT_S);
+        /* xvfb-run has sent its Xvfb a TERM on the way out: let it remove
+         * its display lock (up to 2 s), then KILL whatever is left. */
+        for (int i = 0; i < 100 && kill(-pid, 0) == 0; i++) {
+            struct timespec ts = {0, 20 * 1000 * 1000};
+            nanosleep(&ts, NULL);
+        }
+        kill(-pid, SIGKILL);
+        return engine__fail(why, n, RB_ETIMEOUT, "the engine did not quit within %g s: killed", limit);
     }
     if (WIFSIGNALED(st))
         return 128 + WTERMSIG(st);

@@ -27,8 +27,10 @@
  * the .lit as id1/maps/rbshot.lit, and a rbshot.cfg of console commands
  * (the defaults below, extra_cfg, 20 waits, screenshot, wait, quit);
  * `xvfb-run quakespasm -nosound -window -width 640 -height 480 -basedir
- * DIR -condebug +map rbshot +exec rbshot.cfg`, run from DIR, killed after
- * ENGINE_TIMEOUT_S. The engine writes its screenshot (spasmNNNN.png) and
+ * DIR -condebug +map rbshot +exec rbshot.cfg`, run from DIR (xvfb-run's
+ * auth file in DIR too), killed after ENGINE_TIMEOUT_S ($RB_ENGINE_TIMEOUT
+ * seconds if set): the engine first, so that xvfb-run stops its X server
+ * cleanly, then anything left of the process group. The engine writes its screenshot (spasmNNNN.png) and
  * config.cfg into the user folder ~/.quakespasm/id1 (~ from the password
  * entry): runs of all processes of this user are serialised by a lock
  * file, the screenshot taken is the one that was not there before (read,

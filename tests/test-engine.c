@@ -68,6 +68,24 @@ TEST(engine_garbage_bsp)
     ASSERT(rc == RB_EIO && im == NULL && strstr(why, "nothing.bsp"));
 }
 
+/* The timeout's kill path (RB_ENGINE_TIMEOUT: 0.3 s, where a shot takes
+ * ~1.5 s): RB_ETIMEOUT, soon after, and no screenshot taken. */
+TEST(engine_timeout_kills)
+{
+    if (!engine_or_skip())
+        return;
+    ASSERT(setenv("RB_ENGINE_TIMEOUT", "0.3", 1) == 0);
+    char bsp[4096], why[1024];
+    snprintf(bsp, sizeof bsp, "%s", test_path(E1M1 "unlit.bsp"));
+    image_t *im = (image_t *)1;
+    double t0 = rb_now();
+    int rc = engine_shot(bsp, NULL, NULL, &im, why, sizeof why);
+    double dt = rb_now() - t0;
+    printf("timeout: %d in %.2f s: %s\n", rc, dt, why);
+    ASSERT(rc == RB_ETIMEOUT && im == NULL && strstr(why, "killed"));
+    ASSERT(dt < 5);
+}
+
 /* Without the programs on $PATH (quakespasm may still be in /usr/games):
  * not available, and why names what is missing. */
 TEST(engine_unavailable_says_why)
