@@ -406,6 +406,7 @@ typedef struct engine_user {
     char saved[4200];      /* dir/config.cfg.radbake-saved: the player's, during our run */
     unsigned char *before; /* ENGINE_MAX_SHOTS flags: spasmNNNN.png there before the run */
     int lock_fd;
+    int aside;             /* config.cfg is ours to delete (the player's, if any, is saved) */
 } engine_user_t;
 
 /* NNNN if name is spasmNNNN.png, else -1. */
@@ -464,6 +465,7 @@ static int engine__user_open(engine_user_t *u, char *why, size_t n)
         unlink(u->cfg);
     else if (rename(u->cfg, u->saved) < 0 && errno != ENOENT)
         return engine__fail(why, n, RB_EIO, "%s: cannot move aside: %s", u->cfg, strerror(errno));
+    u->aside = 1;
     u->before = rb_calloc(ENGINE_MAX_SHOTS, 1);
     DIR *d = opendir(u->dir);
     if (!d)
@@ -512,7 +514,7 @@ static int engine__user_take_shot(engine_user_t *u, image_t **out, char *why, si
 /* The engine's config.cfg deleted, the player's put back, the lock let go. */
 static void engine__user_close(engine_user_t *u)
 {
-    if (u->cfg[0]) {
+    if (u->aside) {
         unlink(u->cfg);
         if (rename(u->saved, u->cfg) < 0 && errno != ENOENT)
             fprintf(stderr, "warning: %s: cannot put back: %s\n", u->saved, strerror(errno));
