@@ -8,6 +8,7 @@
  * it runs build/radbake.
  */
 #include "bspfile.h"
+#include "engine.h"
 #include "fixtures.h"
 #include "test.h"
 
@@ -200,4 +201,75 @@ TEST(light_cli_bad_input_named_and_untouched)
     ASSERT(test_run(cmd, &out) == 1);
     ASSERT(strstr(out, "none.bsp"));
     free(out);
+}
+
+/* f's entities with "_color" "255 0 0" in every light, written to path. */
+static void lct_red_lights(const char *src, const char *path)
+{
+    bspfile_t *f = lct_load(src);
+    const char *key = "\"classname\" \"light\"";
+    size_t kl = strlen(key), n = f->entities_len, len = 0;
+    char *e = rb_malloc(2 * n + 64);
+    for (size_t i = 0; i < n;) {
+        if (!strncmp(f->entities + i, key, kl)) {
+            memcpy(e + len, key, kl);
+            len += kl;
+            i += kl;
+            len += (size_t)sprintf(e + len, "\n\"_color\" \"255 0 0\"");
+            continue;
+        }
+        e[len++] = f->entities[i++];
+    }
+    e[len] = 0;
+    bspfile_out_t o = {.entities = e, .lighting = f->lighting, .lightlen = f->lightlen};
+    rb_err_t err = {{0}};
+    ASSERT(bspfile_write(f, &o, path, &err) == 0);
+    free(e);
+    bspfile_free(f);
+}
+
+/* A real engine loads what `radbake light` wrote and draws its light
+ * (engine.h: lit against unlit differ, light pools, the .lit's colour
+ * used); a level whose light is red comes out red through the .lit and
+ * grey through the LIGHTING lump alone. */
+TEST(light_cli_engine_draws_radbake_light)
+{
+    char why[1024];
+    if (!engine_available(why, sizeof why)) {
+        printf("skipped: %s\n", why);
+        return;
+    }
+    const char *tmp = test_tmpdir();
+    char bsp[4096], lit[4096], red[4096], redlit[4096], cmd[16384], *out = NULL;
+    snprintf(bsp, sizeof bsp, "%s/lit.bsp", tmp);
+    snprintf(lit, sizeof lit, "%s/lit.lit", tmp);
+    snprintf(red, sizeof red, "%s/red.bsp", tmp);
+    snprintf(redlit, sizeof redlit, "%s/red.lit", tmp);
+    lct_copy(LCT_BOUNCE, bsp);
+    lct_red_lights(LCT_BOUNCE, red);
+    snprintf(cmd, sizeof cmd, "%s light '%s' --threads 2 -q && %s light '%s' --threads 2 -q", test_bin("radbake"), bsp,
+             test_bin("radbake"), red);
+    int rc = test_run(cmd, &out);
+    if (rc != 0)
+        fprintf(stderr, "%s\n", out ? out : "");
+    ASSERT(rc == 0);
+    free(out);
+    rc = engine_check_lit_level(bsp, lit, LCT_BOUNCE, why, sizeof why);
+    if (rc != 0)
+        fprintf(stderr, "%s\n", why);
+    ASSERT(rc == 0);
+    image_t *unlit = NULL, *shot = NULL, *grey = NULL;
+    ASSERT(engine_shot(LCT_BOUNCE, NULL, NULL, &unlit, why, sizeof why) == 0);
+    ASSERT(engine_shot(red, redlit, NULL, &shot, why, sizeof why) == 0 && !*why);
+    ASSERT(engine_shot(red, NULL, NULL, &grey, why, sizeof why) == 0);
+    double c[3], g[3];
+    engine_light_colour(shot, unlit, c);
+    engine_light_colour(grey, unlit, g);
+    printf("red light through the .lit: %.3f %.3f %.3f; without it: %.3f %.3f %.3f\n", c[0], c[1], c[2], g[0], g[1],
+           g[2]);
+    ASSERT(c[0] > 4 * c[1] && c[0] > 4 * c[2]); /* the .lit's red */
+    ASSERT(fabs(g[0] - g[1]) < 0.02 * g[0] + 1e-3 && fabs(g[1] - g[2]) < 0.02 * g[0] + 1e-3); /* the lump's grey */
+    image_free(unlit);
+    image_free(shot);
+    image_free(grey);
 }
