@@ -393,8 +393,10 @@ int bakeopts_file_read(const bakeopts_t *o, bakeopts_file_t *f, rb_err_t *err)
         f->format = JOB_FORMAT_OBJ;
     else if (bakeopts__ends_with(path, ".map"))
         f->format = JOB_FORMAT_MAP;
+    else if (bakeopts__ends_with(path, ".bsp"))
+        f->format = JOB_FORMAT_BSP;
     else
-        return rb_err_set(err, RB_EINVAL, "%s: unknown scene format (expected .obj or .map)", path);
+        return rb_err_set(err, RB_EINVAL, "%s: unknown scene format (expected .obj, .map or .bsp)", path);
     if ((rc = bakeopts__wire_name(path, f->name, err)))
         return rc;
     if ((rc = bakeopts__slurp(path, &f->data, &f->len, err)))
@@ -444,7 +446,7 @@ void bakeopts_submit_msg(const bakeopts_t *o, const bakeopts_file_t *f, scene_li
     m->type = WIRE_SUBMIT;
     wire_submit_t *s = &m->submit;
     memcpy(s->scene_name, f->name, sizeof s->scene_name);
-    s->format = f->format == JOB_FORMAT_MAP ? WIRE_FORMAT_MAP : WIRE_FORMAT_OBJ;
+    s->format = f->format == JOB_FORMAT_MAP ? WIRE_FORMAT_MAP : f->format == JOB_FORMAT_BSP ? WIRE_FORMAT_BSP : WIRE_FORMAT_OBJ;
     s->scene = (uint8_t *)f->data;
     s->scene_len = f->len;
     s->extra = (wire_file_t *)f->extra;

@@ -2,6 +2,9 @@
  * cli.c - helpers shared by the radbake subcommands (cli.h).
  */
 #include "cli.h"
+
+#include "bspfile.h"
+#include "qlight.h"
 #include "materials.h"
 #include "obj.h"
 
@@ -43,8 +46,26 @@ scene_t *cli_load_scene_opts(const char *path, char **light_specs, int nlights, 
             rc = map_load(s, path, &mo, err);
         }
         materials_free(mats);
+    } else if (cli__has_ext(path, ".bsp")) {
+        /* a compiled level: its faces and lights, as `radbake light` sees them */
+        materials_t *mats = NULL;
+        bspfile_t *f = NULL;
+        rc = o && o->materials ? materials_load(o->materials, &mats, err) : 0;
+        if (rc == 0)
+            rc = bspfile_load(path, &f, err);
+        if (rc == 0) {
+            qlight_opts_t qo = {.materials = mats};
+            scene_free(s);
+            qlight_level_t *L = qlight_level_new(f, &qo, &s, err);
+            rc = L ? 0 : RB_EPARSE;
+            if (!s)
+                s = scene_new();
+            qlight_level_free(L);
+        }
+        bspfile_free(f);
+        materials_free(mats);
     } else {
-        rc = rb_err_set(err, RB_EINVAL, "%s: unknown scene format (expected .obj or .map)", path);
+        rc = rb_err_set(err, RB_EINVAL, "%s: unknown scene format (expected .obj, .map or .bsp)", path);
     }
     for (int i = 0; rc == 0 && i < nlights; i++) {
         scene_light_t l;

@@ -169,7 +169,9 @@ static int cmd_bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
             sigaction(SIGINT, &old, NULL);
             if (rc == 0)
                 rc = remote_fetch(c, id, NULL, o->outdir, 0, 1);
-            if (rc == 0 && !o->quiet)
+            if (rc == 0 && !o->quiet && f->format == JOB_FORMAT_BSP)
+                fprintf(stderr, "bake: wrote %s/{%s, its .lit, report.json}\n", o->outdir, f->name);
+            else if (rc == 0 && !o->quiet)
                 fprintf(stderr,
                         "bake: wrote %s/{patches.csv,lightmap.hdr,lightmap.png,scene.obj,scene.mtl,preview.png,"
                         "report.json}\n",

@@ -8,6 +8,7 @@
  */
 #include "bspfile.h"
 #include "cli.h"
+#include "fs.h"
 #include "materials.h"
 #include "qlight.h"
 #include "rb.h"
@@ -174,38 +175,18 @@ static char *light__lit_path(const char *bsp)
 
 static int light__write(const light_args_t *a, const bspfile_t *f, const qlight_result_t *r, rb_err_t *err)
 {
-    int q2 = f->format == BSPFILE_IBSP38;
-    int32_t *ofs = rb_malloc((size_t)RB_MAX(f->nfaces, 1) * sizeof *ofs);
-    for (int k = 0; k < f->nfaces; k++)
-        ofs[k] = r->lightofs[k] < 0 ? -1 : r->lightofs[k] * (q2 ? 3 : 1); /* Quake 2's lump is RGB */
-    uint8_t *e5 = NULL;
-    bspfile_lump_out_t bx[2];
-    int nbx = 0;
-    if (a->bspx && !q2) {
-        bx[nbx++] = (bspfile_lump_out_t){"RGBLIGHTING", r->rgb, r->greylen * 3};
-        e5 = rb_malloc(RB_MAX(r->greylen, 1) * 4);
-        for (size_t i = 0; i < r->greylen; i++)
-            for (int b = 0; b < 4; b++)
-                e5[4 * i + (size_t)b] = (uint8_t)(r->e5[i] >> (8 * b)); /* little-endian */
-        bx[nbx++] = (bspfile_lump_out_t){"LIGHTING_E5BGR9", e5, r->greylen * 4};
+    uint8_t *bsp = NULL, *lit = NULL;
+    size_t bl = 0, ll = 0;
+    int rc = qlight_result_bytes(f, r, a->bspx, &bsp, &bl, a->lit ? &lit : NULL, &ll, err);
+    if (rc == 0)
+        rc = fs_write_atomic(a->out, bsp, bl, err);
+    if (rc == 0 && lit) {
+        char *path = light__lit_path(a->out);
+        rc = fs_write_atomic(path, lit, ll, err);
+        free(path);
     }
-    bspfile_out_t o = {
-        .styles = (const uint8_t(*)[BSPFILE_MAX_STYLES])r->styles,
-        .lightofs = ofs,
-        .lighting = q2 ? r->rgb : r->grey,
-        .lightlen = q2 ? 3 * r->greylen : r->greylen,
-        .entities = r->entities,
-        .bspx = nbx ? bx : NULL,
-        .nbspx = nbx,
-    };
-    int rc = bspfile_write(f, &o, a->out, err);
-    if (rc == 0 && a->lit && !q2) {
-        char *lit = light__lit_path(a->out);
-        rc = bspfile_write_lit(lit, r->rgb, r->greylen * 3, err);
-        free(lit);
-    }
-    free(e5);
-    free(ofs);
+    free(bsp);
+    free(lit);
     return rc;
 }
 

@@ -9,6 +9,9 @@
  */
 #include "bake.h"
 
+#include "bspfile.h"
+#include "qlight.h"
+
 #include "lightmap.h"
 #include "patch.h"
 
@@ -27,6 +30,14 @@ static int bake__failed(const rb_err_t *err)
 
 static int bake__scene(bake_t *b, rb_err_t *err)
 {
+    if (b->job && b->job->format == JOB_FORMAT_BSP) {
+        /* a compiled level: solid space is the file's word (bake__portals) */
+        int rc = job_load_level(b->job, &b->level_file, &b->level, &b->scene, err);
+        b->job = NULL;
+        b->o.solid_at = qlight_level_solid_at;
+        b->o.solid_ud = b->level;
+        return rc < 0 ? bake__failed(err) : 0;
+    }
     if (b->job) {
         b->scene = job_load_scene(b->job, err);
         b->job = NULL; /* borrowed until here */
@@ -216,6 +227,8 @@ void bake_free(bake_t *b)
     portal_free(b->portals);
     bsp_free(b->bsp);
     scene_free(b->scene);
+    qlight_level_free(b->level);
+    bspfile_free(b->level_file);
     free(b);
 }
 

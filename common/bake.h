@@ -99,6 +99,11 @@ typedef struct bake {
     bake_times_t t;
     bake_opts_t o;
     const job_input_t *job; /* the bytes the scene phase loads, or NULL; borrowed until BAKE_SCENE */
+    /* A compiled level's bake (JOB_FORMAT_BSP, or bake_new_level): its
+     * file and its level (qlight.h), owned; bake_write then writes the lit
+     * level and its .lit. NULL otherwise. */
+    struct bspfile *level_file;
+    struct qlight_level *level;
     char name[256];        /* a job's scene name, prefixed to phase errors ("box.obj: ..."); "" for bake_new */
 } bake_t;
 

@@ -11,6 +11,9 @@
  */
 #include "bake.h"
 
+#include "bspfile.h"
+#include "qlight.h"
+
 #include "export.h"
 #include "image.h"
 #include "json.h"
@@ -23,6 +26,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
 
 static const char *const bake__files[] = {"patches.csv", "lightmap.hdr", "lightmap.png", "scene.obj",
                                           "scene.mtl",   "preview.png",  "report.json"};
@@ -260,8 +264,85 @@ int bake_preview_png(bake_t *j, const rad_state_t *st, const bake_out_opts_t *o,
     return rc;
 }
 
+/* ---- a compiled level: the lit level, its .lit, the report ------------------------ */
+
+/* NAME.bsp's companion NAME.lit (any other name gets .lit added). */
+static void bake__lit_name(const char *bsp, char *out, size_t n)
+{
+    size_t l = strlen(bsp);
+    if (l > 4 && !strcasecmp(bsp + l - 4, ".bsp"))
+        l -= 4;
+    snprintf(out, n, "%.*s.lit", (int)l, bsp);
+}
+
+static void bake__level_report(const bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t *o,
+                               const qlight_result_t *r, double light_s, FILE *f)
+{
+    json_t js;
+    json_begin(&js, f);
+    json_str(&js, "scene", o->scene_label ? o->scene_label : "");
+    json_str(&js, "format", "bsp");
+    json_obj(&js, "stats");
+    json_int(&js, "faces", r->st.faces);
+    json_int(&js, "faces_lit", r->st.faces_lit);
+    json_int(&js, "polygons", r->st.polys);
+    json_int(&js, "lights", r->st.lights);
+    json_int(&js, "styles", r->st.styles);
+    json_int(&js, "faces_over_4_styles", r->st.too_many_styles);
+    json_int(&js, "luxels", r->st.luxels);
+    json_int(&js, "patches", j->patches->n);
+    json_num(&js, "median_brightness", r->st.median_brightness);
+    json_close(&js);
+    json_obj(&js, "result");
+    json_str(&js, "stopped_by", why == RAD_CONVERGED ? "converged" : why == RAD_STOPPED ? "caller" : "max_iterations");
+    json_int(&js, "iterations", st->iteration);
+    json_num(&js, "residual", rad_residual(st));
+    json_close(&js);
+    json_obj(&js, "time");
+    json_num(&js, "prepare", j->t.prepare);
+    json_num(&js, "pvs", j->t.pvs);
+    json_num(&js, "solve", o->solve_s);
+    json_num(&js, "luxels", light_s);
+    json_close(&js);
+    json_str_array(&js, "warnings", r->warnings, r->nwarnings);
+    json_end(&js);
+}
+
+static int bake__write_level(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t *o, sink_t *k,
+                             rb_err_t *err)
+{
+    qlight_light_opts_t lo = {.extra = o->extra, .gather = o->gather, .threads = o->threads};
+    qlight_result_t r;
+    double t0 = rb_now();
+    int rc = qlight_level_light(j->level, j, st, &lo, &r, NULL, NULL, err);
+    if (rc < 0)
+        return rc;
+    double light_s = rb_now() - t0;
+    uint8_t *bsp = NULL, *lit = NULL;
+    size_t bl = 0, ll = 0;
+    rc = qlight_result_bytes(j->level_file, &r, 0, &bsp, &bl, &lit, &ll, err);
+    const char *name = j->name[0] ? j->name : "level.bsp";
+    char litname[sizeof j->name + 8];
+    bake__lit_name(name, litname, sizeof litname);
+    if (rc == 0)
+        rc = k->put(k, name, bsp, bl, err);
+    if (rc == 0 && lit)
+        rc = k->put(k, litname, lit, ll, err);
+    bake__mem_t m;
+    if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
+        bake__level_report(j, st, why, o, &r, light_s, m.f);
+        rc = bake__put(&m, 0, k, "report.json", err);
+    }
+    free(bsp);
+    free(lit);
+    qlight_result_free(&r);
+    return rc;
+}
+
 int bake_write(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t *o, sink_t *k, rb_err_t *err)
 {
+    if (j->level)
+        return bake__write_level(j, st, why, o, k, err);
     bake__times_t t = {0};
     double t0 = rb_now();
     /* the luxel phase: direct light per luxel, the bounce from the patches */

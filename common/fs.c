@@ -11,6 +11,7 @@
 #include <dirent.h>
 #include <errno.h>
 #include <fcntl.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -97,3 +98,69 @@ int fs_rmtree(const char *dir)
         return 0;
     return RB_EIO;
 }
+
+int fs_write_atomic(const char *path, const void *bytes, size_t len, rb_err_t *err)
+{
+    const uint8_t *data = bytes;
+    size_t pl = strlen(path);
+    const char *slash = strrchr(path, '/');
+    size_t dl = slash ? (size_t)(slash - path) : 0;
+    const char *base = slash ? slash + 1 : path;
+    char *tmp = rb_malloc(pl + 16);
+    if (slash)
+        snprintf(tmp, pl + 16, "%.*s/.%s.XXXXXX", (int)dl, path, base);
+    else
+        snprintf(tmp, pl + 16, ".%s.XXXXXX", base);
+    int fd = mkstemp(tmp);
+    if (fd < 0) {
+        int e = errno;
+        free(tmp);
+        return rb_err_set(err, RB_EIO, "%s: cannot create a temporary file beside it: %s", path, strerror(e));
+    }
+    const char *what = NULL;
+    int e = 0;
+    struct stat st;
+    mode_t mode = stat(path, &st) == 0 ? (st.st_mode & 07777) : 0644;
+    size_t done = 0;
+    while (done < len) {
+        ssize_t w = write(fd, data + done, len - done);
+        if (w < 0 && errno == EINTR)
+            continue;
+        if (w <= 0) {
+            what = "write";
+            e = w < 0 ? errno : ENOSPC;
+            break;
+        }
+        done += (size_t)w;
+    }
+    if (!what && fchmod(fd, mode) != 0)
+        what = "chmod", e = errno;
+    if (!what && fsync(fd) != 0)
+        what = "fsync", e = errno;
+    if (close(fd) != 0 && !what)
+        what = "close", e = errno;
+    if (!what && rename(tmp, path) != 0)
+        what = "rename", e = errno;
+    if (what) {
+        unlink(tmp);
+        free(tmp);
+        return rb_err_set(err, RB_EIO, "%s: %s failed: %s", path, what, strerror(e));
+    }
+    free(tmp);
+    /* the rename is durable once the directory is: best effort */
+    char *dir = rb_malloc(dl + 2);
+    if (!slash)
+        snprintf(dir, dl + 2, ".");
+    else if (dl == 0)
+        snprintf(dir, dl + 2, "/");
+    else
+        snprintf(dir, dl + 2, "%.*s", (int)dl, path);
+    int dfd = open(dir, O_RDONLY);
+    if (dfd >= 0) {
+        (void)fsync(dfd);
+        close(dfd);
+    }
+    free(dir);
+    return 0;
+}
+

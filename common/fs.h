@@ -1,6 +1,6 @@
 /*
  * fs.h - the few file-system chores several modules share: reading a whole
- * file into memory and removing a directory of files.
+ * file into memory, writing one atomically and removing a directory of files.
  *
  * Errors are RB_E* codes with a message in the caller's rb_err_t; nothing
  * here exits or keeps state.
@@ -25,5 +25,11 @@ int fs_read_file(const char *path, size_t max, char **out, size_t *len, rb_err_t
  * never followed). Returns 0 if dir is gone afterwards (or was never
  * there), else RB_EIO. */
 int fs_rmtree(const char *dir);
+
+/* Write len bytes to path atomically: a temporary file beside it (mode
+ * copied from path if it exists, else 0644), fsync'd, renamed over path,
+ * then the directory fsync'd. On any failure the temporary is removed,
+ * path is as it was, and RB_EIO names path and the step that failed. */
+int fs_write_atomic(const char *path, const void *bytes, size_t len, rb_err_t *err);
 
 #endif

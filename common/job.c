@@ -11,6 +11,9 @@
  */
 #include "job.h"
 
+#include "bspfile.h"
+#include "qlight.h"
+
 #include "mapscene.h"
 #include "materials.h"
 #include "obj.h"
@@ -229,7 +232,7 @@ int job_input_unpack(const void *blob, size_t len, job_input_t *in, job_file_t *
     uint32_t leak = job__get_u32(&r, "allow_leak"), trace = job__get_u32(&r, "trace");
     if (r.failed)
         return RB_EPARSE;
-    if (o.format != JOB_FORMAT_OBJ && o.format != JOB_FORMAT_MAP)
+    if (o.format != JOB_FORMAT_OBJ && o.format != JOB_FORMAT_MAP && o.format != JOB_FORMAT_BSP)
         return job__fail(&r, "format", "is unknown");
     if (o.patch_size < 0 || o.luxel_size < 0)
         return job__fail(&r, "patch_size/luxel_size", "is negative");
@@ -401,8 +404,70 @@ static int job__open_extra(void *ud, const char *name, const void **data, size_t
 /* The scene from its bytes. The loaders get the job's extra files from
  * memory (an OBJ's mtllib, a map's materials table): nothing is written
  * to disk and no name in a scene reaches the host's filesystem. */
+/* The materials table of a .map or .bsp job: the extra file it names. */
+static int job__materials(const job_input_t *in, materials_t **mats, rb_err_t *err)
+{
+    *mats = NULL;
+    if (!in->materials)
+        return 0;
+    for (int i = 0; i < in->nextra; i++)
+        if (!strcmp(in->extra[i].name, in->materials))
+            return materials_parse_mem(in->extra[i].data, in->extra[i].len, in->extra[i].name, mats, err);
+    return rb_err_set(err, RB_EINVAL, "materials file '%s' is not among the job's files", in->materials);
+}
+
+int job_load_level(const job_input_t *in, bspfile_t **file, qlight_level_t **level, scene_t **scene, rb_err_t *err)
+{
+    *file = NULL;
+    *level = NULL;
+    *scene = NULL;
+    if (in->format != JOB_FORMAT_BSP)
+        return rb_err_set(err, RB_EINVAL, "%s: not a compiled level", in->scene_name);
+    materials_t *mats = NULL;
+    int rc = job__materials(in, &mats, err);
+    bspfile_t *f = NULL;
+    if (rc == 0)
+        rc = bspfile_parse(in->scene, in->scene_len, in->scene_name, &f, err);
+    scene_t *s = NULL;
+    qlight_level_t *L = NULL;
+    if (rc == 0) {
+        qlight_opts_t qo = {.materials = mats};
+        L = qlight_level_new(f, &qo, &s, err);
+        rc = L ? 0 : RB_EPARSE;
+    }
+    materials_free(mats);
+    if (rc == 0)
+        rc = scene_finish(s, err);
+    if (rc == RB_EEMPTY) {
+        char msg[sizeof err->msg];
+        snprintf(msg, sizeof msg, "%s", err->msg);
+        rb_err_set(err, rc, "%s: %s", in->scene_name, msg);
+    }
+    if (rc != 0) {
+        scene_free(s);
+        qlight_level_free(L);
+        bspfile_free(f);
+        return rc;
+    }
+    *file = f;
+    *level = L;
+    *scene = s;
+    return 0;
+}
+
 scene_t *job_load_scene(const job_input_t *in, rb_err_t *err)
 {
+    if (in->format == JOB_FORMAT_BSP) {
+        /* the scene alone: the file and the level are let go */
+        bspfile_t *f;
+        qlight_level_t *L;
+        scene_t *s;
+        if (job_load_level(in, &f, &L, &s, err) != 0)
+            return NULL;
+        qlight_level_free(L);
+        bspfile_free(f);
+        return s;
+    }
     scene_t *s = scene_new();
     int rc = 0;
     for (int i = 0; rc == 0 && i < in->nextra; i++)
@@ -417,14 +482,7 @@ scene_t *job_load_scene(const job_input_t *in, rb_err_t *err)
              * trail has nowhere useful to go here: the client writes the
              * pointfile beside the user's map before it submits. */
             materials_t *mats = NULL;
-            if (in->materials) {
-                const job_file_t *mf = NULL;
-                for (int i = 0; i < in->nextra; i++)
-                    if (!strcmp(in->extra[i].name, in->materials))
-                        mf = &in->extra[i];
-                rc = mf ? materials_parse_mem(mf->data, mf->len, mf->name, &mats, err)
-                        : rb_err_set(err, RB_EINVAL, "materials file '%s' is not among the job's files", in->materials);
-            }
+            rc = job__materials(in, &mats, err);
             map_opts_t mo = {.entities = in->entities, .allow_leak = in->allow_leak, .materials = mats};
             if (rc == 0)
                 rc = map_load_mem(s, in->scene, in->scene_len, in->scene_name, &mo, err);

@@ -24,7 +24,9 @@
 #include "scene.h"
 #include "trace.h"
 
-typedef enum job_format { JOB_FORMAT_OBJ = 1, JOB_FORMAT_MAP = 2 } job_format_t;
+/* JOB_FORMAT_BSP: a compiled Quake level (after qbsp and vis), lit by
+ * qlight.h's light step; its outputs are the lit level and its .lit. */
+typedef enum job_format { JOB_FORMAT_OBJ = 1, JOB_FORMAT_MAP = 2, JOB_FORMAT_BSP = 3 } job_format_t;
 
 typedef struct job_file {
     const char *name;      /* a plain file name (no '/'), e.g. "box.mtl" */
@@ -55,6 +57,17 @@ typedef struct job_input {
  * with in's lights added and finished (scene_finish). NULL with err
  * naming the scene file and line on failure. */
 scene_t *job_load_scene(const job_input_t *in, rb_err_t *err);
+
+/* A compiled level's job (JOB_FORMAT_BSP): the file parsed into *file,
+ * its level (qlight.h, Quake's conventions; a materials table among the
+ * extra files as for a .map) into *level, and its scene, finished, into
+ * *scene. Free in the reverse order: scene, level, file. Returns 0, or a
+ * negative RB_E* code with err naming the file (and lump) and nothing
+ * left. */
+struct bspfile;
+struct qlight_level;
+int job_load_level(const job_input_t *in, struct bspfile **file, struct qlight_level **level, scene_t **scene,
+                   rb_err_t *err);
 
 /* The PVS as bytes ("RBPV", leaf count, compressed rows, CRC-32), for the
  * PVS cache and for workers: malloc'd, *len its size. NULL if v is NULL. */

@@ -31,10 +31,13 @@ typedef struct qlight__style {
     int n, cap;
 } qlight__style_t;
 
-typedef struct qlight__ctx {
+/* The level between its scene and its lighting (qlight.h). */
+typedef struct qlight_level {
     const bspfile_t *f;
-    const qlight_opts_t *o;
-    qlight_result_t *r;
+    const qlight_opts_t *o; /* &oc */
+    qlight_opts_t oc;     /* the options the scene was made with (materials not kept) */
+    qlight_result_t *r;   /* where warnings go: &pending until the lighting */
+    qlight_result_t pending;
     void (*progress)(void *, const char *);
     void *ud;
     map_t *ents;          /* the entities lump parsed */
@@ -398,7 +401,7 @@ static vec3_t qlight__luxel(const lightmap_t *lm, int poly, int i, int j)
     return v3(128.0 * px[0], 128.0 * px[1], 128.0 * px[2]);
 }
 
-static lightmap_t *qlight__pass(qlight__ctx_t *c, bake_t *b, const rad_state_t *st, const lightmap_grid_t *grid,
+static lightmap_t *qlight__pass(qlight__ctx_t *c, const bake_t *b, const rad_state_t *st, const lightmap_grid_t *grid,
                                 const qlight__style_t *S, rb_err_t *err)
 {
     const qlight_opts_t *o = c->o;
@@ -420,6 +423,300 @@ static lightmap_t *qlight__pass(qlight__ctx_t *c, bake_t *b, const rad_state_t *
     return luxel_lightmap(b->scene, b->bsp, b->pvs, b->patches, b->tracer, st->radiance, 16, &lo, NULL, err);
 }
 
+static void qlight__level_clear(qlight__ctx_t *c)
+{
+    for (int i = 0; i < c->nstyles; i++)
+        free(c->styles[i].lights);
+    free(c->styles);
+    free(c->ent_style);
+    free(c->face_input);
+    free(c->face_poly);
+    free(c->face_minlight);
+    map_free(c->ents);
+    qlight_result_free(&c->pending);
+}
+
+qlight_level_t *qlight_level_new(const bspfile_t *f, const qlight_opts_t *o, scene_t **scene, rb_err_t *err)
+{
+    *scene = NULL;
+    qlight__ctx_t *c = rb_calloc(1, sizeof *c);
+    c->f = f;
+    if (o)
+        c->oc = *o;
+    c->o = &c->oc;
+    c->r = &c->pending;
+    int nf = f->nfaces, rc = 0;
+    if (f->entities_len > 0)
+        rc = map_parse_mem(f->entities, f->entities_len, f->name, &c->ents, err);
+    c->face_input = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *c->face_input);
+    c->face_poly = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *c->face_poly);
+    c->face_minlight = rb_calloc((size_t)RB_MAX(nf, 1), sizeof *c->face_minlight);
+    scene_t *s = scene_new();
+    scene_set_name(s, f->name);
+    if (rc == 0)
+        rc = qlight__scene(c, s, err);
+    if (rc == 0)
+        rc = qlight__lights(c, s, err);
+    c->oc.materials = NULL; /* used by the scene only; not kept */
+    if (rc < 0) {
+        scene_free(s);
+        qlight__level_clear(c);
+        free(c);
+        return NULL;
+    }
+    *scene = s;
+    return c;
+}
+
+void qlight_level_free(qlight_level_t *L)
+{
+    if (!L)
+        return;
+    qlight__level_clear(L);
+    free(L);
+}
+
+const bspfile_t *qlight_level_file(const qlight_level_t *L)
+{
+    return L->f;
+}
+
+int qlight_level_solid_at(void *level, vec3_t p)
+{
+    return qlight__solid_at((void *)((qlight__ctx_t *)level)->f, p);
+}
+
+/* Each lit face's grid on its polygon of b's scene; face_poly and
+ * face_minlight filled. */
+static lightmap_grid_t *qlight__grids(qlight__ctx_t *c, const scene_t *S)
+{
+    const bspfile_t *f = c->f;
+    const qlight_opts_t *o = c->o;
+    int nf = f->nfaces;
+    /* A face the scene split keeps its grid on one piece; the others'
+     * points are reached as EDGE texels of the same surface. */
+    lightmap_grid_t *grid = rb_calloc((size_t)RB_MAX(S->npolys, 1), sizeof *grid);
+    int *first_poly = rb_malloc((size_t)RB_MAX(S->stats.input_faces, 1) * sizeof *first_poly);
+    for (int i = 0; i < S->stats.input_faces; i++)
+        first_poly[i] = -1;
+    for (int p = S->npolys - 1; p >= 0; p--)
+        first_poly[S->poly_face[p]] = p;
+    double world_min = o->minlight > 0 ? o->minlight : -1;
+    double v[1];
+    if (world_min < 0 && c->ents &&
+        (map_numbers(c->ents, 0, "_minlight", v, 1) == 1 || map_numbers(c->ents, 0, "light", v, 1) == 1))
+        world_min = v[0] * qlight__range(o);
+    for (int k = 0; k < nf; k++) {
+        c->face_poly[k] = -1;
+        c->face_minlight[k] = fmax(world_min, 0);
+        if (c->face_input[k] < 0 || !bspfile_face_lit(f, k))
+            continue;
+        int tm[2], ext[2];
+        rb_err_t ferr = {{0}};
+        if (bspfile_face_extents(f, k, tm, ext, &ferr) < 0) {
+            qlight__warn(c->r, "%s", ferr.msg);
+            continue;
+        }
+        int p = first_poly[c->face_input[k]];
+        if (p < 0)
+            continue; /* dropped as degenerate: written black (or minlight) */
+        lightmap_grid_t g;
+        if (qlight__grid(f, k, tm, &g) < 0) {
+            qlight__warn(c->r, "%s: face %d: texture axes along its normal: not lit", f->name, k);
+            continue;
+        }
+        g.w = (ext[0] >> 4) + 1;
+        g.h = (ext[1] >> 4) + 1;
+        grid[p] = g;
+        c->face_poly[k] = p;
+    }
+    /* Brush entities' own _minlight (ericw-tools). */
+    for (int e = 1; c->ents && e < c->ents->nents; e++) {
+        const char *model = map_value(c->ents, e, "model");
+        if (!model || model[0] != '*' || map_numbers(c->ents, e, "_minlight", v, 1) != 1)
+            continue;
+        int mi = atoi(model + 1);
+        if (mi <= 0 || mi >= f->nmodels)
+            continue;
+        for (int k = f->models[mi].firstface; k < f->models[mi].firstface + f->models[mi].numfaces; k++)
+            c->face_minlight[k] = fmax(c->face_minlight[k], v[0]);
+    }
+    free(first_poly);
+    return grid;
+}
+
+/* Which styles each face holds (style 0 first, then the brightest that
+ * reach it, up to four) and where its maps go; r->styles, lightofs. */
+static int qlight__layout(qlight__ctx_t *c, lightmap_t **maps, const lightmap_grid_t *grid,
+                          int (*pick)[BSPFILE_MAX_STYLES], size_t *total_out, rb_err_t *err)
+{
+    const bspfile_t *f = c->f;
+    qlight_result_t *r = c->r;
+    int nf = f->nfaces;
+    size_t total = 0;
+    for (int k = 0; k < nf; k++) {
+        memset(r->styles[k], BSPFILE_NO_STYLE, BSPFILE_MAX_STYLES);
+        r->lightofs[k] = -1;
+        for (int i = 0; i < BSPFILE_MAX_STYLES; i++)
+            pick[k][i] = -1;
+        int p = c->face_poly[k];
+        if (p < 0)
+            continue;
+        int n = grid[p].w * grid[p].h, ns = 0;
+        pick[k][ns++] = 0;
+        double peak[QLIGHT__MAX_STYLE + 1];
+        int cand[QLIGHT__MAX_STYLE + 1], nc = 0;
+        for (int i = 1; i <= c->nstyles; i++) {
+            double mx = 0;
+            for (int j = 0; j < grid[p].h; j++)
+                for (int q = 0; q < grid[p].w; q++) {
+                    vec3_t L = qlight__luxel(maps[i], p, q, j);
+                    mx = fmax(mx, fmax(L.x, fmax(L.y, L.z)));
+                }
+            if (mx >= 1) {
+                int at = nc++;
+                while (at > 0 && peak[at - 1] < mx) {
+                    peak[at] = peak[at - 1];
+                    cand[at] = cand[at - 1];
+                    at--;
+                }
+                peak[at] = mx;
+                cand[at] = i;
+            }
+        }
+        if (nc > BSPFILE_MAX_STYLES - 1) {
+            r->st.too_many_styles++;
+            qlight__warn(r, "%s: face %d (%s): lit by %d light styles, more than the %d a face holds: the %d dimmest left out",
+                         f->name, k, qlight__texname(f, k), nc + 1, BSPFILE_MAX_STYLES, nc + 1 - BSPFILE_MAX_STYLES);
+            nc = BSPFILE_MAX_STYLES - 1;
+        }
+        for (int i = 0; i < nc; i++)
+            pick[k][ns++] = cand[i];
+        for (int i = 0; i < ns; i++)
+            r->styles[k][i] = (uint8_t)(pick[k][i] ? c->styles[pick[k][i] - 1].style : 0);
+        if (total + (size_t)n * ns > (size_t)INT32_MAX / 4)
+            return rb_err_set(err, RB_ELIMIT, "%s: the lightmaps would exceed 2 GiB", f->name);
+        r->lightofs[k] = (int32_t)total;
+        total += (size_t)n * ns;
+    }
+    *total_out = total;
+    return 0;
+}
+
+/* The luxels into the lump's bytes (grey, RGB, HDR), minlight applied to
+ * style 0. */
+static void qlight__quantise(qlight__ctx_t *c, lightmap_t **maps, const lightmap_grid_t *grid,
+                             int (*pick)[BSPFILE_MAX_STYLES], size_t total)
+{
+    const bspfile_t *f = c->f;
+    qlight_result_t *r = c->r;
+    r->greylen = total;
+    r->grey = rb_malloc(RB_MAX(total, 1));
+    r->rgb = rb_malloc(RB_MAX(total, 1) * 3);
+    if (c->o->bspx_hdr)
+        r->e5 = rb_malloc(RB_MAX(total, 1) * sizeof *r->e5);
+    double *median = rb_malloc(RB_MAX(total, 1) * sizeof *median);
+    size_t nmed = 0;
+    for (int k = 0; k < f->nfaces; k++) {
+        int p = c->face_poly[k];
+        if (p < 0)
+            continue;
+        r->st.faces_lit++;
+        size_t at = (size_t)r->lightofs[k];
+        for (int si = 0; si < BSPFILE_MAX_STYLES && pick[k][si] >= 0; si++) {
+            const lightmap_t *lm = maps[pick[k][si]];
+            for (int j = 0; j < grid[p].h; j++)
+                for (int q = 0; q < grid[p].w; q++, at++) {
+                    vec3_t L = qlight__luxel(lm, p, q, j);
+                    if (si == 0) {
+                        double floor_ = c->face_minlight[k];
+                        L = v3_max(L, v3(floor_, floor_, floor_));
+                        median[nmed++] = (L.x + L.y + L.z) / 3;
+                    }
+                    r->rgb[3 * at] = qlight__byte(L.x);
+                    r->rgb[3 * at + 1] = qlight__byte(L.y);
+                    r->rgb[3 * at + 2] = qlight__byte(L.z);
+                    r->grey[at] = qlight__byte((L.x + L.y + L.z) / 3);
+                    if (r->e5)
+                        r->e5[at] = qlight_e5bgr9(L.x / 255, L.y / 255, L.z / 255);
+                }
+        }
+    }
+    r->st.luxels = (long)total;
+    if (nmed) {
+        qsort(median, nmed, sizeof *median, qlight__dcmp);
+        r->st.median_brightness = median[nmed / 2];
+    }
+    free(median);
+}
+
+int qlight_level_light(qlight_level_t *c, const bake_t *b, const rad_state_t *st, const qlight_light_opts_t *lo,
+                       qlight_result_t *r, void (*progress)(void *, const char *), void *ud, rb_err_t *err)
+{
+    memset(r, 0, sizeof *r);
+    double t0 = rb_now();
+    if (lo) { /* what the lighting may change after the scene was made */
+        c->oc.extra = lo->extra;
+        c->oc.gather = lo->gather;
+        c->oc.minlight = lo->minlight;
+        c->oc.bspx_hdr = lo->bspx_hdr;
+        c->oc.threads = lo->threads;
+        c->oc.no_bounce |= lo->no_bounce;
+    }
+    c->progress = progress;
+    c->ud = ud;
+    /* the warnings of the scene first */
+    for (int i = 0; i < c->pending.nwarnings; i++)
+        qlight__warn(r, "%s", c->pending.warnings[i]);
+    for (int i = 0; i < b->scene->nwarnings; i++)
+        qlight__warn(r, "%s", b->scene->warnings[i]);
+    c->r = r;
+    const bspfile_t *f = c->f;
+    int nf = f->nfaces, rc = 0;
+    r->st.faces = nf;
+    r->st.polys = b->scene->npolys;
+    r->st.patches = b->patches->n;
+    r->st.lights = b->scene->nlights;
+    for (int i = 0; i < c->nstyles; i++)
+        r->st.lights += c->styles[i].n;
+    r->st.styles = c->nstyles;
+    r->st.iterations = st->iteration;
+    r->st.residual = rad_residual(st);
+    lightmap_grid_t *grid = qlight__grids(c, b->scene);
+    /* style 0, then each other style's direct light */
+    lightmap_t **maps = rb_calloc((size_t)c->nstyles + 1, sizeof *maps);
+    for (int i = 0; i <= c->nstyles && rc == 0; i++) {
+        maps[i] = qlight__pass(c, b, st, grid, i ? &c->styles[i - 1] : NULL, err);
+        if (!maps[i])
+            rc = err ? err->code : RB_EINVAL;
+        else
+            qlight__say(c, "luxels: style %d lit (%.1f s)", i ? c->styles[i - 1].style : 0, rb_now() - t0);
+    }
+    r->st.t_luxels = rb_now() - t0;
+    int(*pick)[BSPFILE_MAX_STYLES] = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *pick);
+    size_t total = 0;
+    if (rc == 0) {
+        r->styles = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *r->styles);
+        r->lightofs = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *r->lightofs);
+        rc = qlight__layout(c, maps, grid, pick, &total, err);
+    }
+    if (rc == 0) {
+        qlight__quantise(c, maps, grid, pick, total);
+        r->entities = qlight__entities(c);
+    }
+    free(pick);
+    for (int i = 0; i <= c->nstyles; i++)
+        lightmap_free(maps[i]);
+    free(maps);
+    free(grid);
+    c->r = &c->pending;
+    c->progress = NULL;
+    r->st.t_total = rb_now() - t0;
+    if (rc < 0)
+        qlight_result_free(r);
+    return rc;
+}
+
 int qlight_bake(const bspfile_t *f, const qlight_opts_t *o, qlight_result_t *r, void (*progress)(void *, const char *),
                 void *ud, rb_err_t *err)
 {
@@ -428,46 +725,21 @@ int qlight_bake(const bspfile_t *f, const qlight_opts_t *o, qlight_result_t *r, 
     if (!o)
         o = &dflt;
     double t0 = rb_now();
-    qlight__ctx_t c = {.f = f, .o = o, .r = r, .progress = progress, .ud = ud};
-    int nf = f->nfaces, rc = 0;
-    if (f->entities_len > 0 && map_parse_mem(f->entities, f->entities_len, f->name, &c.ents, err) < 0)
-        return RB_EPARSE;
-    c.face_input = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *c.face_input);
-    c.face_poly = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *c.face_poly);
-    c.face_minlight = rb_calloc((size_t)RB_MAX(nf, 1), sizeof *c.face_minlight);
-
-    scene_t *s = scene_new();
-    scene_set_name(s, f->name);
-    rc = qlight__scene(&c, s, err);
-    if (rc == 0)
-        rc = qlight__lights(&c, s, err);
-    bake_t *b = NULL;
+    scene_t *s = NULL;
+    qlight_level_t *L = qlight_level_new(f, o, &s, err);
+    if (!L)
+        return err ? err->code : RB_EINVAL;
+    L->progress = progress;
+    L->ud = ud;
+    bake_opts_t bo = {.patch_size = o->patch_size, .trace = o->trace, .threads = o->threads,
+                      .solid_at = qlight_level_solid_at, .solid_ud = L};
+    bake_t *b = bake_new(s, &bo); /* takes s */
+    int rc = bake_prepare(b, BAKE_READY, err);
     rad_state_t *st = NULL;
-    lightmap_grid_t *grid = NULL;
-    lightmap_t **maps = NULL;
+    double t_solve = 0;
     if (rc == 0) {
-        bake_opts_t bo = {.patch_size = o->patch_size, .trace = o->trace, .threads = o->threads,
-                          .solid_at = qlight__solid_at, .solid_ud = (void *)f};
-        b = bake_new(s, &bo); /* takes s */
-        s = NULL;
-        rc = bake_prepare(b, BAKE_READY, err);
-    }
-    r->st.t_scene = b ? b->t.load : 0;
-    if (rc == 0) {
-        r->st.faces = nf;
-        r->st.polys = b->scene->npolys;
-        r->st.patches = b->patches->n;
-        r->st.lights = b->scene->nlights;
-        for (int i = 0; i < c.nstyles; i++)
-            r->st.lights += c.styles[i].n;
-        r->st.styles = c.nstyles;
-        r->st.t_prepare = b->t.prepare;
-        for (int i = 0; i < b->scene->nwarnings; i++)
-            qlight__warn(r, "%s", b->scene->warnings[i]);
-        qlight__say(&c, "scene: %d faces, %d polygons, %d lights, %d switchable styles; %d patches", nf,
-                    r->st.polys, r->st.lights, c.nstyles, r->st.patches);
-        qlight__say(&c, "prepare: %.1f s (bsp %.1f, portals %.1f, pvs %.1f, patches %.1f, tracer %.1f)", b->t.prepare,
-                    b->t.bsp, b->t.portals, b->t.pvs, b->t.patches, b->t.tracer);
+        qlight__say(L, "scene: %d faces, %d polygons, %d patches; prepared in %.1f s (pvs %.1f)", f->nfaces,
+                    b->scene->npolys, b->patches->n, b->t.prepare, b->t.pvs);
         st = rad_state_new(b->rs);
         if (!o->no_bounce) {
             rad_opts_t ro = rad_opts_default();
@@ -477,192 +749,71 @@ int qlight_bake(const bspfile_t *f, const qlight_opts_t *o, qlight_result_t *r, 
             ro.max_iterations = o->max_iterations;
             double ts = rb_now();
             int why = bake_solve(b, st, &ro, NULL, NULL);
-            r->st.t_solve = rb_now() - ts;
+            t_solve = rb_now() - ts;
             if (why < 0)
                 rc = rb_err_set(err, why, "%s: the radiosity solve failed", f->name);
-            r->st.iterations = st->iteration;
-            r->st.residual = rad_residual(st);
-            qlight__say(&c, "bounce: %d iterations, unshot %.2g, %.1f s", st->iteration, r->st.residual,
-                        r->st.t_solve);
-        }
-    }
-    if (rc == 0) {
-        /* Each lit face's grid on its first polygon (a face the scene
-         * split keeps its grid on one piece; the others' points are
-         * reached as EDGE texels of the same surface). */
-        const scene_t *S = b->scene;
-        grid = rb_calloc((size_t)RB_MAX(S->npolys, 1), sizeof *grid);
-        int *first_poly = rb_malloc((size_t)RB_MAX(S->stats.input_faces, 1) * sizeof *first_poly);
-        for (int i = 0; i < S->stats.input_faces; i++)
-            first_poly[i] = -1;
-        for (int p = S->npolys - 1; p >= 0; p--)
-            first_poly[S->poly_face[p]] = p;
-        double world_min = o->minlight > 0 ? o->minlight : -1;
-        double v[1];
-        if (world_min < 0 && c.ents &&
-            (map_numbers(c.ents, 0, "_minlight", v, 1) == 1 || map_numbers(c.ents, 0, "light", v, 1) == 1))
-            world_min = v[0] * qlight__range(o);
-        for (int k = 0; k < nf; k++) {
-            c.face_poly[k] = -1;
-            c.face_minlight[k] = fmax(world_min, 0);
-            if (c.face_input[k] < 0 || !bspfile_face_lit(f, k))
-                continue;
-            int tm[2], ext[2];
-            rb_err_t ferr = {{0}};
-            if (bspfile_face_extents(f, k, tm, ext, &ferr) < 0) {
-                qlight__warn(r, "%s", ferr.msg);
-                continue;
-            }
-            int p = first_poly[c.face_input[k]];
-            if (p < 0)
-                continue; /* dropped as degenerate: written black (or minlight) */
-            lightmap_grid_t g;
-            if (qlight__grid(f, k, tm, &g) < 0) {
-                qlight__warn(r, "%s: face %d: texture axes along its normal: not lit", f->name, k);
-                continue;
-            }
-            g.w = (ext[0] >> 4) + 1;
-            g.h = (ext[1] >> 4) + 1;
-            grid[p] = g;
-            c.face_poly[k] = p;
-        }
-        /* Brush entities' own _minlight (ericw-tools). */
-        for (int e = 1; c.ents && e < c.ents->nents; e++) {
-            const char *model = map_value(c.ents, e, "model");
-            if (!model || model[0] != '*' || map_numbers(c.ents, e, "_minlight", v, 1) != 1)
-                continue;
-            int mi = atoi(model + 1);
-            if (mi <= 0 || mi >= f->nmodels)
-                continue;
-            for (int k = f->models[mi].firstface; k < f->models[mi].firstface + f->models[mi].numfaces; k++)
-                c.face_minlight[k] = fmax(c.face_minlight[k], v[0]);
-        }
-        free(first_poly);
-        /* Style 0, then each other style's direct light. */
-        double tl = rb_now();
-        maps = rb_calloc((size_t)c.nstyles + 1, sizeof *maps);
-        for (int i = 0; i <= c.nstyles && rc == 0; i++) {
-            maps[i] = qlight__pass(&c, b, st, grid, i ? &c.styles[i - 1] : NULL, err);
-            if (!maps[i])
-                rc = err ? err->code : RB_EINVAL;
             else
-                qlight__say(&c, "luxels: style %d lit (%.1f s)", i ? c.styles[i - 1].style : 0, rb_now() - tl);
+                qlight__say(L, "bounce: %d iterations, unshot %.2g, %.1f s", st->iteration, rad_residual(st), t_solve);
         }
-        r->st.t_luxels = rb_now() - tl;
     }
+    if (rc == 0)
+        rc = qlight_level_light(L, b, st, NULL, r, progress, ud, err);
     if (rc == 0) {
-        /* The lump: faces in order, each its styles' maps one after another. */
-        r->styles = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *r->styles);
-        r->lightofs = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *r->lightofs);
-        size_t total = 0;
-        int (*pick)[BSPFILE_MAX_STYLES] = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *pick);
-        for (int k = 0; k < nf; k++) {
-            memset(r->styles[k], BSPFILE_NO_STYLE, BSPFILE_MAX_STYLES);
-            r->lightofs[k] = -1;
-            int p = c.face_poly[k];
-            if (p < 0)
-                continue;
-            int n = grid[p].w * grid[p].h, ns = 0;
-            pick[k][ns++] = 0;
-            /* The other styles that reach the face, brightest first. */
-            double peak[QLIGHT__MAX_STYLE + 1];
-            int cand[QLIGHT__MAX_STYLE + 1], nc = 0;
-            for (int i = 1; i <= c.nstyles; i++) {
-                double mx = 0;
-                for (int j = 0; j < grid[p].h; j++)
-                    for (int q = 0; q < grid[p].w; q++) {
-                        vec3_t L = qlight__luxel(maps[i], p, q, j);
-                        mx = fmax(mx, fmax(L.x, fmax(L.y, L.z)));
-                    }
-                if (mx >= 1) {
-                    int at = nc++;
-                    while (at > 0 && peak[at - 1] < mx) {
-                        peak[at] = peak[at - 1];
-                        cand[at] = cand[at - 1];
-                        at--;
-                    }
-                    peak[at] = mx;
-                    cand[at] = i;
-                }
-            }
-            if (nc > BSPFILE_MAX_STYLES - 1) {
-                r->st.too_many_styles++;
-                qlight__warn(r, "%s: face %d (%s): lit by %d light styles, more than the %d a face holds: the %d dimmest left out",
-                             f->name, k, qlight__texname(f, k), nc + 1, BSPFILE_MAX_STYLES, nc + 1 - BSPFILE_MAX_STYLES);
-                nc = BSPFILE_MAX_STYLES - 1;
-            }
-            for (int i = 0; i < nc; i++)
-                pick[k][ns++] = cand[i];
-            for (int i = 0; i < ns; i++)
-                r->styles[k][i] = (uint8_t)(pick[k][i] ? c.styles[pick[k][i] - 1].style : 0);
-            for (int i = ns; i < BSPFILE_MAX_STYLES; i++)
-                pick[k][i] = -1;
-            if (total + (size_t)n * ns > (size_t)INT32_MAX / 4) {
-                rc = rb_err_set(err, RB_ELIMIT, "%s: the lightmaps would exceed 2 GiB", f->name);
-                break;
-            }
-            r->lightofs[k] = (int32_t)total;
-            total += (size_t)n * ns;
-        }
-        r->greylen = total;
-        r->grey = rb_malloc(RB_MAX(total, 1));
-        r->rgb = rb_malloc(RB_MAX(total, 1) * 3);
-        if (o->bspx_hdr)
-            r->e5 = rb_malloc(RB_MAX(total, 1) * sizeof *r->e5);
-        double *median = rb_malloc(RB_MAX(total, 1) * sizeof *median);
-        size_t nmed = 0;
-        for (int k = 0; k < nf && rc == 0; k++) {
-            int p = c.face_poly[k];
-            if (p < 0)
-                continue;
-            r->st.faces_lit++;
-            size_t at = (size_t)r->lightofs[k];
-            for (int si = 0; si < BSPFILE_MAX_STYLES && pick[k][si] >= 0; si++) {
-                const lightmap_t *lm = maps[pick[k][si]];
-                for (int j = 0; j < grid[p].h; j++)
-                    for (int q = 0; q < grid[p].w; q++, at++) {
-                        vec3_t L = qlight__luxel(lm, p, q, j);
-                        if (si == 0) {
-                            double floor_ = c.face_minlight[k];
-                            L = v3_max(L, v3(floor_, floor_, floor_));
-                            median[nmed++] = (L.x + L.y + L.z) / 3;
-                        }
-                        r->rgb[3 * at] = qlight__byte(L.x);
-                        r->rgb[3 * at + 1] = qlight__byte(L.y);
-                        r->rgb[3 * at + 2] = qlight__byte(L.z);
-                        r->grey[at] = qlight__byte((L.x + L.y + L.z) / 3);
-                        if (r->e5)
-                            r->e5[at] = qlight_e5bgr9(L.x / 255, L.y / 255, L.z / 255);
-                    }
-            }
-        }
-        r->st.luxels = (long)total;
-        if (nmed) {
-            qsort(median, nmed, sizeof *median, qlight__dcmp);
-            r->st.median_brightness = median[nmed / 2];
-        }
-        free(median);
-        free(pick);
-        r->entities = qlight__entities(&c);
+        r->st.t_scene = b->t.load;
+        r->st.t_prepare = b->t.prepare;
+        r->st.t_solve = t_solve;
+        r->st.t_total = rb_now() - t0;
     }
-    for (int i = 0; maps && i <= c.nstyles; i++)
-        lightmap_free(maps[i]);
-    free(maps);
-    free(grid);
     rad_state_free(st);
     bake_free(b);
-    scene_free(s);
-    for (int i = 0; i < c.nstyles; i++)
-        free(c.styles[i].lights);
-    free(c.styles);
-    free(c.ent_style);
-    free(c.face_input);
-    free(c.face_poly);
-    free(c.face_minlight);
-    map_free(c.ents);
-    r->st.t_total = rb_now() - t0;
-    if (rc < 0)
-        qlight_result_free(r);
+    qlight_level_free(L);
+    return rc;
+}
+
+int qlight_result_bytes(const bspfile_t *f, const qlight_result_t *r, int bspx, uint8_t **bsp, size_t *bsp_len,
+                        uint8_t **lit, size_t *lit_len, rb_err_t *err)
+{
+    *bsp = NULL;
+    *bsp_len = 0;
+    if (lit) {
+        *lit = NULL;
+        *lit_len = 0;
+    }
+    int q2 = f->format == BSPFILE_IBSP38;
+    int32_t *ofs = rb_malloc((size_t)RB_MAX(f->nfaces, 1) * sizeof *ofs);
+    for (int k = 0; k < f->nfaces; k++)
+        ofs[k] = r->lightofs[k] < 0 ? -1 : r->lightofs[k] * (q2 ? 3 : 1); /* Quake 2's lump is RGB */
+    uint8_t *e5 = NULL;
+    bspfile_lump_out_t bx[2];
+    int nbx = 0;
+    if (bspx && !q2) {
+        bx[nbx++] = (bspfile_lump_out_t){"RGBLIGHTING", r->rgb, r->greylen * 3};
+        if (r->e5) {
+            e5 = rb_malloc(RB_MAX(r->greylen, 1) * 4);
+            for (size_t i = 0; i < r->greylen; i++)
+                for (int k = 0; k < 4; k++)
+                    e5[4 * i + (size_t)k] = (uint8_t)(r->e5[i] >> (8 * k)); /* little-endian */
+            bx[nbx++] = (bspfile_lump_out_t){"LIGHTING_E5BGR9", e5, r->greylen * 4};
+        }
+    }
+    bspfile_out_t o = {
+        .styles = (const uint8_t(*)[BSPFILE_MAX_STYLES])r->styles,
+        .lightofs = ofs,
+        .lighting = q2 ? r->rgb : r->grey,
+        .lightlen = q2 ? 3 * r->greylen : r->greylen,
+        .entities = r->entities,
+        .bspx = nbx ? bx : NULL,
+        .nbspx = nbx,
+    };
+    int rc = bspfile_write_mem(f, &o, bsp, bsp_len, err);
+    free(e5);
+    free(ofs);
+    if (rc == 0 && lit && !q2) {
+        *lit_len = 8 + 3 * r->greylen;
+        *lit = rb_malloc(*lit_len);
+        memcpy(*lit, "QLIT\1\0\0\0", 8);
+        memcpy(*lit + 8, r->rgb, 3 * r->greylen);
+    }
     return rc;
 }
 

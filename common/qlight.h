@@ -37,6 +37,8 @@
 
 #include "bspfile.h"
 #include "materials.h"
+#include "rad.h"
+#include "scene.h"
 #include "rb.h"
 #include "trace.h"
 
@@ -87,12 +89,47 @@ typedef struct qlight_result {
     int nwarnings;
 } qlight_result_t;
 
-/* Light f. Returns 0 with *r filled (qlight_result_free), or a negative
- * RB_E* code with err set ("NAME: ..."). progress (may be NULL) gets one
- * line per phase. */
+/* Light f here, every phase in one call: the level's scene, the bake
+ * (bake.h), the solve, the lighting. Returns 0 with *r filled
+ * (qlight_result_free), or a negative RB_E* code with err set ("NAME:
+ * ..."). progress (may be NULL) gets one line per phase. */
 int qlight_bake(const bspfile_t *f, const qlight_opts_t *o, qlight_result_t *r, void (*progress)(void *, const char *),
                 void *ud, rb_err_t *err);
 void qlight_result_free(qlight_result_t *r);
+
+/* ---- the same in phases, for the bake pipeline (bake.h, the service) ---- */
+
+struct bake;
+typedef struct qlight_level qlight_level_t;
+
+/* The level of f (borrowed: it must outlive the level): *scene gets its
+ * faces and its style-0 lights, not finished (the bake's scene phase
+ * finishes it); the level keeps the rest (styles, the face map). o's
+ * materials are read here only. NULL with err set on failure. */
+qlight_level_t *qlight_level_new(const bspfile_t *f, const qlight_opts_t *o, scene_t **scene, rb_err_t *err);
+void qlight_level_free(qlight_level_t *L);
+const bspfile_t *qlight_level_file(const qlight_level_t *L);
+
+/* bake_opts_t.solid_at for the level's bake: the file's own contents. */
+int qlight_level_solid_at(void *level, vec3_t p);
+
+/* What the lighting may set after the scene was made (the output side of
+ * qlight_opts_t). */
+typedef struct qlight_light_opts {
+    int extra, gather, threads, no_bounce, bspx_hdr;
+    double minlight;
+} qlight_light_opts_t;
+
+/* Light the level's luxels from the bake b of its scene (prepared) and
+ * the solution st; lo NULL keeps qlight_level_new's options. */
+int qlight_level_light(qlight_level_t *L, const struct bake *b, const rad_state_t *st, const qlight_light_opts_t *lo,
+                       qlight_result_t *r, void (*progress)(void *, const char *), void *ud, rb_err_t *err);
+
+/* The lit level as bytes (f with r's lighting; bspx: RGBLIGHTING and,
+ * with r->e5, LIGHTING_E5BGR9) and, if lit is not NULL and f is a Quake
+ * level, its .lit; malloc'd. 0 or RB_E* with err set. */
+int qlight_result_bytes(const bspfile_t *f, const qlight_result_t *r, int bspx, uint8_t **bsp, size_t *bsp_len,
+                        uint8_t **lit, size_t *lit_len, rb_err_t *err);
 
 /* Pack linear RGB (Quake brightness / 255 as 1.0) as E5BGR9. */
 uint32_t qlight_e5bgr9(double r, double g, double b);

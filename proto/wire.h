@@ -113,7 +113,7 @@ typedef enum wire_job_state {
 
 typedef enum wire_worker_state { WIRE_WORKER_IDLE = 1, WIRE_WORKER_LOADING, WIRE_WORKER_RUNNING } wire_worker_state_t;
 
-typedef enum wire_format { WIRE_FORMAT_OBJ = 1, WIRE_FORMAT_MAP = 2 } wire_format_t;
+typedef enum wire_format { WIRE_FORMAT_OBJ = 1, WIRE_FORMAT_MAP = 2, WIRE_FORMAT_BSP = 3 } wire_format_t;
 
 /* A job's sizes, against which indices are checked. A zero member is
  * unknown: its indices are checked against the WIRE_MAX_* limits only. */

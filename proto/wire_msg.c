@@ -289,7 +289,7 @@ static int wire__submit(const wire_submit_t *s, rb_err_t *err)
     const char *msg = "Submit";
     int rc;
     if ((rc = wire__file_name(s->scene_name, 0, msg, "scene_name", err)) ||
-        (rc = wire__range(s->format, WIRE_FORMAT_OBJ, WIRE_FORMAT_MAP, msg, "format", err)))
+        (rc = wire__range(s->format, WIRE_FORMAT_OBJ, WIRE_FORMAT_BSP, msg, "format", err)))
         return rc;
     if (s->scene_len == 0 || !s->scene)
         return rb_err_set(err, RB_EINVAL, "Submit.scene is empty");

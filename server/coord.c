@@ -228,7 +228,7 @@ static void do_submit(struct coord *c, conn_t *conn, const wire_submit_t *s)
     p.trace = wire_trace_code(wire_trace_backend(s->params.trace));
     job_input_t in = {
         .scene = s->scene, .scene_len = s->scene_len, .scene_name = s->scene_name,
-        .format = s->format == WIRE_FORMAT_MAP ? JOB_FORMAT_MAP : JOB_FORMAT_OBJ,
+        .format = s->format == WIRE_FORMAT_MAP ? JOB_FORMAT_MAP : s->format == WIRE_FORMAT_BSP ? JOB_FORMAT_BSP : JOB_FORMAT_OBJ,
         .extra = extra, .nextra = s->nextra, .lights = s->lights, .nlights = s->nlights,
         .threads = 0,
     };

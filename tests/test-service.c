@@ -435,3 +435,56 @@ TEST(service_preview_of_a_running_bake)
     free(out);
     svc_done(&s);
 }
+
+/* A compiled Quake level through the service, as `radbake submit
+ * LEVEL.bsp` sends it: two workers, the coordinator killed mid-bake and
+ * restarted; the lit level and its .lit fetched are the bytes `radbake
+ * light` writes on this machine alone. */
+TEST(service_bsp_level_resumes_bit_identical)
+{
+    svc_t s;
+    svc_init(&s);
+    const char *level = "tests/data/bsp/q1_light_bounce_noshadow.unlit.bsp";
+    char ref[4200], src[4200], args[6000], *out = NULL;
+    snprintf(ref, sizeof ref, "%s/ref", s.dir);
+    mkdir(ref, 0777);
+    snprintf(src, sizeof src, "%s/q1.bsp", s.dir);
+    size_t n;
+    char *bytes = test_read_file(test_path(level), &n);
+    ASSERT(bytes);
+    FILE *f = fopen(src, "wb");
+    ASSERT(f && fwrite(bytes, 1, n, f) == n && fclose(f) == 0);
+    snprintf(args, sizeof args, "%s/q1.bsp", ref);
+    f = fopen(args, "wb");
+    ASSERT(f && fwrite(bytes, 1, n, f) == n && fclose(f) == 0);
+    free(bytes);
+    snprintf(args, sizeof args, "light %s/q1.bsp --threshold 1e-5 --threads 2 -q", ref);
+    ASSERT_EQ(svc_cli(&s, &out, args), 0);
+    free(out);
+    svc_add_worker(&s);
+    svc_add_worker(&s);
+    snprintf(args, sizeof args, "submit %s --threshold 1e-5 --quiet", src);
+    ASSERT_EQ(svc_cli(&s, &out, args), 0);
+    long id = strtol(out, NULL, 10);
+    free(out);
+    ASSERT(id > 0);
+    svc_wait_iteration(&s, id, 4);
+    kill(s.server, SIGKILL);
+    waitpid(s.server, NULL, 0);
+    svc_start_server(&s);
+    ASSERT_EQ(svc_watch(&s, id), 0);
+    char got[4200];
+    snprintf(got, sizeof got, "%s/out", s.dir);
+    svc_fetch(&s, id, got);
+    svc_same_file(ref, got, "q1.bsp");
+    svc_same_file(ref, got, "q1.lit");
+    size_t len;
+    char *log = test_read_file(s.log, &len);
+    const char *key = "resumes from its checkpoint at iteration ";
+    const char *at = log ? strstr(log, key) : NULL;
+    if (!at)
+        fprintf(stderr, "server log:\n%s\n", log ? log : "(none)");
+    ASSERT(at && atoi(at + strlen(key)) >= 1);
+    free(log);
+    svc_done(&s);
+}
