@@ -812,6 +812,7 @@ static void usage(FILE *f)
             "  --no-geometry     skip the geometry part (BSP, portals, PVS, tracing)\n"
             "  --no-bake         skip the bake part (radiosity solves)\n"
             "  --no-service      skip the service part (coordinator + workers on loopback)\n"
+            "  --no-light        skip the light step (E1M1's .bsp lit as radbake light does)\n"
             "  --no-map          skip the .map part (E1M1 from the .map to lightmaps; --quick and\n"
             "                    --no-samples skip it too)\n"
             "  --map-patch S     patch size of the E1M1 bake (default: the bake's default)\n"
@@ -896,6 +897,7 @@ int main(int argc, char **argv)
     o->geometry = 1;
     o->bake = 1;
     o->map = 1;
+    o->light = 1;
     parse_bake_sizes("1000,5000,20000,50000,200000", o);
     o->bake_full_patches = 10000;
     o->bake_cap_patches = 30000;
@@ -911,6 +913,10 @@ int main(int argc, char **argv)
         }
         if (!strcmp(a, "--quick")) {
             quick = 1;
+            continue;
+        }
+        if (!strcmp(a, "--no-light")) {
+            o->light = 0;
             continue;
         }
         if (!strcmp(a, "--no-map")) {
@@ -1045,6 +1051,8 @@ int main(int argc, char **argv)
     /* E1M1 is a full bake of ~20 s: not in the quick runs the tests make. */
     if (o->map && o->samples && !o->quick)
         bench_map(&B, o->map_patch);
+    if (o->light && o->samples && !o->quick)
+        bench_light(&B);
     int rc = B.failures ? 1 : 0;
     if (o->csv && bench_write_csv(&B, o->csv) < 0)
         rc = 1;

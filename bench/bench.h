@@ -5,7 +5,8 @@
  *
  * bench.c measures the geometry stages (BSP, portals, PVS, tracing) and
  * owns main(); bench_bake.c measures the radiosity bake; bench_map.c
- * E1M1 from the .map; bench_luxel.c the luxel phase after a solve.
+ * E1M1 from the .map; bench_luxel.c the luxel phase after a solve;
+ * bench_light.c the light step of E1M1's compiled .bsp.
  */
 #ifndef RB_BENCH_H
 #define RB_BENCH_H
@@ -51,6 +52,7 @@ typedef struct bench_opts {
     int bake_rays;          /* rays of the raw trace reference */
     int quick;
     int map;                /* 0: --no-map */
+    int light;              /* 0: --no-light */
     double map_patch;       /* --map-patch S, 0: the bake's default */
 } bench_opts_t;
 
@@ -120,6 +122,10 @@ void bench_service(bench_t *B);
 /* The .map part (bench_map.c): E1M1 from the .map to converged lightmaps,
  * every phase timed. patch_size 0: the bake's default. */
 void bench_map(bench_t *B, double patch_size);
+
+/* The light step (bench_light.c): E1M1's compiled .bsp lit as `radbake
+ * light` does, at extra 1 and 4, each in a child process (peak memory). */
+void bench_light(bench_t *B);
 
 /* ---- the luxel phase (bench_luxel.c) --------------------------------------------- */
 
