@@ -423,6 +423,37 @@ static lightmap_t *qlight__pass(qlight__ctx_t *c, const bake_t *b, const rad_sta
     return luxel_lightmap(b->scene, b->bsp, b->pvs, b->patches, b->tracer, st->radiance, 16, &lo, NULL, err);
 }
 
+/* grid, less the polygons no light of S can reach: behind every one of
+ * them, or beyond a linear light's range (its distance to the polygon's
+ * bounding sphere). */
+static lightmap_grid_t *qlight__reach(const scene_t *s, const lightmap_grid_t *grid, const qlight__style_t *S)
+{
+    lightmap_grid_t *g = rb_malloc((size_t)RB_MAX(s->npolys, 1) * sizeof *g);
+    for (int p = 0; p < s->npolys; p++) {
+        g[p] = grid[p];
+        if (!g[p].w)
+            continue;
+        const scene_poly_t *P = &s->polys[p];
+        vec3_t ctr = v3(0, 0, 0);
+        for (int k = 0; k < P->n; k++)
+            ctr = v3_add(ctr, s->verts[P->first + k]);
+        ctr = v3_scale(ctr, 1.0 / P->n);
+        double rad = 0;
+        for (int k = 0; k < P->n; k++)
+            rad = fmax(rad, v3_dist(ctr, s->verts[P->first + k]));
+        int reached = 0;
+        for (int l = 0; l < S->n && !reached; l++) {
+            const scene_light_t *L = &S->lights[l];
+            if (plane_dist(P->plane, L->pos) <= 0)
+                continue;
+            reached = L->falloff != SCENE_FALLOFF_LINEAR || v3_dist(L->pos, ctr) - rad <= L->range;
+        }
+        if (!reached)
+            g[p].w = g[p].h = 0;
+    }
+    return g;
+}
+
 static void qlight__level_clear(qlight__ctx_t *c)
 {
     for (int i = 0; i < c->nstyles; i++)
@@ -547,9 +578,10 @@ static lightmap_grid_t *qlight__grids(qlight__ctx_t *c, const scene_t *S)
 
 /* Which styles each face holds (style 0 first, then the brightest that
  * reach it, up to four) and where its maps go; r->styles, lightofs. */
-static int qlight__layout(qlight__ctx_t *c, lightmap_t **maps, const lightmap_grid_t *grid,
+static int qlight__layout(qlight__ctx_t *c, lightmap_t **maps, lightmap_grid_t *const *grids,
                           int (*pick)[BSPFILE_MAX_STYLES], size_t *total_out, rb_err_t *err)
 {
+    const lightmap_grid_t *grid = grids[0];
     const bspfile_t *f = c->f;
     qlight_result_t *r = c->r;
     int nf = f->nfaces;
@@ -568,6 +600,8 @@ static int qlight__layout(qlight__ctx_t *c, lightmap_t **maps, const lightmap_gr
         int cand[QLIGHT__MAX_STYLE + 1], nc = 0;
         for (int i = 1; i <= c->nstyles; i++) {
             double mx = 0;
+            if (!grids[i][p].w)
+                continue; /* out of the style's reach */
             for (int j = 0; j < grid[p].h; j++)
                 for (int q = 0; q < grid[p].w; q++) {
                     vec3_t L = qlight__luxel(maps[i], p, q, j);
@@ -683,10 +717,16 @@ int qlight_level_light(qlight_level_t *c, const bake_t *b, const rad_state_t *st
     r->st.iterations = st->iteration;
     r->st.residual = rad_residual(st);
     lightmap_grid_t *grid = qlight__grids(c, b->scene);
-    /* style 0, then each other style's direct light */
+    /* style 0, then each other style's direct light on the faces it can
+     * reach (a handful of switchable lights light a few rooms: the other
+     * faces get no luxels in their pass) */
     lightmap_t **maps = rb_calloc((size_t)c->nstyles + 1, sizeof *maps);
+    lightmap_grid_t **grids = rb_calloc((size_t)c->nstyles + 1, sizeof *grids);
+    grids[0] = grid;
+    for (int i = 1; i <= c->nstyles; i++)
+        grids[i] = qlight__reach(b->scene, grid, &c->styles[i - 1]);
     for (int i = 0; i <= c->nstyles && rc == 0; i++) {
-        maps[i] = qlight__pass(c, b, st, grid, i ? &c->styles[i - 1] : NULL, err);
+        maps[i] = qlight__pass(c, b, st, grids[i], i ? &c->styles[i - 1] : NULL, err);
         if (!maps[i])
             rc = err ? err->code : RB_EINVAL;
         else
@@ -698,16 +738,20 @@ int qlight_level_light(qlight_level_t *c, const bake_t *b, const rad_state_t *st
     if (rc == 0) {
         r->styles = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *r->styles);
         r->lightofs = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *r->lightofs);
-        rc = qlight__layout(c, maps, grid, pick, &total, err);
+        rc = qlight__layout(c, maps, grids, pick, &total, err);
     }
     if (rc == 0) {
         qlight__quantise(c, maps, grid, pick, total);
         r->entities = qlight__entities(c);
     }
     free(pick);
-    for (int i = 0; i <= c->nstyles; i++)
+    for (int i = 0; i <= c->nstyles; i++) {
         lightmap_free(maps[i]);
+        if (i)
+            free(grids[i]);
+    }
     free(maps);
+    free(grids);
     free(grid);
     c->r = &c->pending;
     c->progress = NULL;
