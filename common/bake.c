@@ -34,8 +34,6 @@ static int bake__scene(bake_t *b, rb_err_t *err)
         /* a compiled level: solid space is the file's word (bake__portals) */
         int rc = job_load_level(b->job, &b->level_file, &b->level, &b->scene, err);
         b->job = NULL;
-        b->o.solid_at = qlight_level_solid_at;
-        b->o.solid_ud = b->level;
         return rc < 0 ? bake__failed(err) : 0;
     }
     if (b->job) {
@@ -48,6 +46,10 @@ static int bake__scene(bake_t *b, rb_err_t *err)
 
 static int bake__bsp(bake_t *b, rb_err_t *err)
 {
+    if (b->level) { /* a compiled level: the compiler's tree, its leaves the visdata's */
+        b->bsp = qlight_level_tree(b->level, b->scene, err);
+        return b->bsp ? 0 : bake__failed(err);
+    }
     b->bsp = bsp_build(b->scene, NULL, err);
     return b->bsp ? 0 : bake__failed(err);
 }
@@ -79,6 +81,8 @@ static void bake__solid_from_input(bake_t *b)
 
 static int bake__portals(bake_t *b, rb_err_t *err)
 {
+    if (b->level)
+        return 0; /* solid and empty come with the compiled tree; no portals are needed */
     b->portals = portal_build(b->bsp, err);
     if (b->portals && b->o.solid_at)
         bake__solid_from_input(b);
@@ -89,6 +93,10 @@ static int bake__pvs(bake_t *b, rb_err_t *err)
 {
     if (b->o.no_pvs)
         return 0;
+    if (b->level) { /* vis's PVS, decompressed */
+        b->pvs = qlight_level_pvs(b->level, b->bsp, err);
+        return b->pvs ? 0 : bake__failed(err);
+    }
     if (b->o.pvs_blob) {
         b->pvs = job_unpack_pvs(b->o.pvs_blob, b->o.pvs_len, b->bsp->nleaves, err);
         b->pvs_from_cache = b->pvs != NULL;
@@ -181,6 +189,14 @@ bake_t *bake_new(scene_t *s, const bake_opts_t *o)
 {
     bake_t *b = bake__alloc(o);
     b->scene = s; /* unnamed: the caller names its errors */
+    return b;
+}
+
+bake_t *bake_new_level(struct qlight_level *L, scene_t *s, const bake_opts_t *o)
+{
+    bake_t *b = bake__alloc(o);
+    b->scene = s;
+    b->level = L;
     return b;
 }
 

@@ -100,7 +100,8 @@ typedef struct bake {
     bake_opts_t o;
     const job_input_t *job; /* the bytes the scene phase loads, or NULL; borrowed until BAKE_SCENE */
     /* A compiled level's bake (JOB_FORMAT_BSP, or bake_new_level): its
-     * file and its level (qlight.h), owned; bake_write then writes the lit
+     * level (qlight.h) and, for a job, its file, owned; the tree and the
+     * PVS are the file's, portals is NULL, and bake_write writes the lit
      * level and its .lit. NULL otherwise. */
     struct bspfile *level_file;
     struct qlight_level *level;
@@ -112,6 +113,13 @@ typedef struct bake {
 /* A bake of scene s (taken: freed by bake_free), loaded but not finished
  * (the scene phase runs scene_finish). o may be NULL. Nothing runs yet. */
 bake_t *bake_new(scene_t *s, const bake_opts_t *o);
+
+/* A bake of a compiled level (qlight.h): its scene s (not finished) and
+ * its level L, both taken (the level's file is the caller's and must
+ * outlive the bake). The BSP and PVS phases take the file's tree and
+ * visdata, the portal phase has nothing to do. */
+struct qlight_level;
+bake_t *bake_new_level(struct qlight_level *L, scene_t *s, const bake_opts_t *o);
 
 /* A bake of a job's bytes: the scene phase loads them (job.h). in, and
  * pvs_blob if not NULL, are borrowed until the scene and PVS phases ran.

@@ -329,8 +329,12 @@ static void bsp__push_all(bsp_t *b)
 {
     for (int f = 0; f < b->nfaces; f++) {
         const bsp_face_t *face = &b->faces[f];
-        const bsp_node_t *n = &b->nodes[face->node];
         vec3_t normal = b->scene->polys[face->poly].plane.n;
+        if (face->node < 0) { /* an adopted tree's polygon on no node: from the root */
+            bsp__push(b, b->root, winding_copy(face->w), f, normal);
+            continue;
+        }
+        const bsp_node_t *n = &b->nodes[face->node];
         bsp__push(b, n->child[face->flipped ? 1 : 0], winding_copy(face->w), f, normal);
     }
     /* Group by leaf; ties by face keep the order deterministic. */
@@ -384,6 +388,136 @@ bsp_t *bsp_build(const scene_t *s, const bsp_opts_t *opts, rb_err_t *err)
         bsp_free(b);
         return NULL;
     }
+    bsp__push_all(b);
+    b->stats.build_s = rb_now() - t0;
+    return b;
+}
+
+/* ---- a tree given whole ---------------------------------------------------- */
+
+static int bsp__cmp_face_node(const void *a, const void *b)
+{
+    const bsp_face_t *x = a, *y = b;
+    if (x->node != y->node)
+        return x->node < y->node ? -1 : 1;
+    return x->poly < y->poly ? -1 : x->poly > y->poly;
+}
+
+bsp_t *bsp_adopt(const scene_t *s, const bsp_given_t *g, rb_err_t *err)
+{
+    if (!s || s->npolys == 0 || !g || g->nleaves < 1) {
+        rb_err_set(err, RB_EEMPTY, "bsp: no polygons or no leaves to adopt");
+        return NULL;
+    }
+    double t0 = rb_now();
+    bsp_t *b = rb_calloc(1, sizeof *b);
+    b->scene = s;
+    b->eps = scene_epsilon(s);
+    double pad = 0.01 * v3_len(v3_sub(s->maxs, s->mins)) + 64 * b->eps;
+    b->world_mins = v3_sub(s->mins, v3(pad, pad, pad));
+    b->world_maxs = v3_add(s->maxs, v3(pad, pad, pad));
+    /* Nodes renumbered in the order a walk from the root meets them: a
+     * node met twice (a cycle, or a DAG) or a child out of range is an
+     * error, so every walk below ends. */
+    int *map = rb_malloc((size_t)RB_MAX(g->nnodes, 1) * sizeof *map);
+    for (int i = 0; i < g->nnodes; i++)
+        map[i] = -1;
+    int *stack = rb_malloc((size_t)(2 * g->nnodes + 2) * sizeof *stack), sp = 0;
+    int *leaf_seen = rb_calloc((size_t)g->nleaves, sizeof *leaf_seen);
+    const char *bad = NULL;
+    int root = g->root;
+    if (root >= g->nnodes || (root < 0 && BSP_LEAF(root) >= g->nleaves))
+        bad = "the root is out of range";
+    else if (root >= 0)
+        stack[sp++] = root;
+    while (sp && !bad) {
+        int ni = stack[--sp];
+        if (map[ni] >= 0) {
+            bad = "a node is reached twice";
+            break;
+        }
+        const bsp_given_node_t *n = &g->nodes[ni];
+        if (n->plane < 0 || n->plane >= g->nplanes) {
+            bad = "a node's plane is out of range";
+            break;
+        }
+        map[ni] = b->nnodes;
+        rb_grow(&b->nodes, &b->cap_nodes, b->nnodes + 1, sizeof *b->nodes);
+        b->nodes[b->nnodes++] = (bsp_node_t){.plane = n->plane, .parent = -1, .child = {n->child[0], n->child[1]}};
+        for (int c = 1; c >= 0; c--) {
+            int ch = n->child[c];
+            if (ch >= g->nnodes || (ch < 0 && BSP_LEAF(ch) >= g->nleaves)) {
+                bad = "a child is out of range";
+                break;
+            }
+            if (ch >= 0)
+                stack[sp++] = ch;
+            else if (leaf_seen[BSP_LEAF(ch)]++ && BSP_LEAF(ch) != g->shared_leaf)
+                bad = "a leaf is reached twice";
+        }
+        if (sp > 2 * g->nnodes)
+            bad = "the tree is not a tree";
+    }
+    free(stack);
+    free(leaf_seen);
+    if (!bad) {
+        for (int i = 0; i < b->nnodes; i++)
+            for (int c = 0; c < 2; c++)
+                if (b->nodes[i].child[c] >= 0)
+                    b->nodes[i].child[c] = map[b->nodes[i].child[c]];
+        for (int i = 0; i < b->nnodes; i++)
+            for (int c = 0; c < 2; c++)
+                if (b->nodes[i].child[c] >= 0)
+                    b->nodes[b->nodes[i].child[c]].parent = i;
+        b->root = root >= 0 ? map[root] : root;
+        /* the depth, bounded as bsp_build's */
+        for (int i = 0; i < b->nnodes && !bad; i++) {
+            int d = 0;
+            for (int k = i; k >= 0 && d <= BSP_MAX_DEPTH; k = b->nodes[k].parent)
+                d++;
+            if (d > BSP_MAX_DEPTH)
+                bad = "the tree is deeper than the limit";
+            b->stats.depth = RB_MAX(b->stats.depth, d);
+        }
+    }
+    if (bad) {
+        rb_err_set(err, RB_EPARSE, "bsp: the given tree is not usable: %s", bad);
+        free(map);
+        bsp_free(b);
+        return NULL;
+    }
+    b->planes = rb_malloc((size_t)RB_MAX(g->nplanes, 1) * sizeof *b->planes);
+    memcpy(b->planes, g->planes, (size_t)g->nplanes * sizeof *b->planes);
+    b->nplanes = b->cap_planes = g->nplanes;
+    b->leaves = rb_calloc((size_t)g->nleaves, sizeof *b->leaves);
+    b->nleaves = b->cap_leaves = g->nleaves;
+    for (int l = 0; l < g->nleaves; l++) {
+        b->leaves[l].solid = g->leaf_solid[l] != 0;
+        b->leaves[l].parent = -1;
+        b->leaves[l].mins = b->world_mins;
+        b->leaves[l].maxs = b->world_maxs;
+    }
+    for (int i = 0; i < b->nnodes; i++)
+        for (int c = 0; c < 2; c++)
+            if (b->nodes[i].child[c] < 0)
+                b->leaves[BSP_LEAF(b->nodes[i].child[c])].parent = i;
+    /* Faces on their nodes (grouped by node); polygons on none are pushed
+     * from the root. */
+    for (int p = 0; p < s->npolys; p++) {
+        int gn = g->poly_node[p];
+        int n = gn >= 0 && gn < g->nnodes ? map[gn] : -1;
+        int flipped = n >= 0 && v3_dot(s->polys[p].plane.n, b->planes[b->nodes[n].plane].n) < 0;
+        bsp__add_face(b, n, scene_poly_winding(s, p), p, flipped);
+    }
+    free(map);
+    qsort(b->faces, (size_t)b->nfaces, sizeof *b->faces, bsp__cmp_face_node);
+    for (int i = 0; i < b->nnodes; i++)
+        b->nodes[i].nfaces = 0;
+    for (int f = b->nfaces - 1; f >= 0; f--)
+        if (b->faces[f].node >= 0) {
+            b->nodes[b->faces[f].node].first_face = f;
+            b->nodes[b->faces[f].node].nfaces++;
+        }
     bsp__push_all(b);
     b->stats.build_s = rb_now() - t0;
     return b;

@@ -91,6 +91,34 @@ typedef struct bsp {
 /* Build the tree of s. opts may be NULL. Returns NULL with err set if the
  * scene has no polygons or the tree would exceed BSP_MAX_DEPTH. */
 bsp_t *bsp_build(const scene_t *s, const bsp_opts_t *opts, rb_err_t *err);
+/* A tree given whole instead of built (a compiled level's, whose leaves
+ * the level's own PVS numbers): planes, nodes in the child-code
+ * convention above, each leaf's solidity, and per scene polygon the node
+ * whose plane it lies on (-1: on none, e.g. a brush entity's face: pushed
+ * from the root). Only the nodes reachable from root are kept (renumbered);
+ * leaves keep their numbers. Faces are pushed into leaves as bsp_build
+ * does. A tree that is not one (a node or leaf reached twice, except
+ * shared_leaf, the one every solid child may share; an index out of
+ * range; deeper than BSP_MAX_DEPTH) fails with err, RB_EPARSE. */
+typedef struct bsp_given_node {
+    int plane;
+    int child[2];
+} bsp_given_node_t;
+
+typedef struct bsp_given {
+    const plane_t *planes;
+    int nplanes;
+    const bsp_given_node_t *nodes;
+    int nnodes;
+    int root;              /* child code */
+    const int *leaf_solid; /* nleaves */
+    int nleaves;
+    int shared_leaf;       /* a leaf many children may name (Quake's solid leaf 0), or -1 */
+    const int *poly_node;  /* per scene polygon: its node, or -1 */
+} bsp_given_t;
+
+bsp_t *bsp_adopt(const scene_t *s, const bsp_given_t *g, rb_err_t *err);
+
 void bsp_free(bsp_t *b);
 
 /* The leaf containing p (points on a plane go to its front). */

@@ -718,6 +718,69 @@ void pvs_free(pvs_t *v)
 
 /* ---- build ----------------------------------------------------------------- */
 
+/* The PVS of matrix m (nleaves rows of row_bytes, bit c of row a: a
+ * sees c), made symmetric, solid leaves' rows emptied, rows compressed. */
+static pvs_t *pvs__from_matrix(const bsp_t *b, uint8_t *m)
+{
+    int nl = b->nleaves, rb = (nl + 7) / 8;
+    for (int a = 0; a < nl; a++) {
+        const uint8_t *row = m + (size_t)a * rb;
+        for (int j = 0; j < rb; j++)
+            for (unsigned x = row[j]; x; x &= x - 1) {
+                int c = j * 8 + __builtin_ctz(x);
+                m[(size_t)c * rb + (a >> 3)] |= (uint8_t)(1u << (a & 7));
+            }
+    }
+
+    pvs_t *pv = rb_calloc(1, sizeof *pv);
+    pv->nleaves = nl;
+    pv->row_bytes = rb;
+    pv->row_offset = rb_malloc((size_t)(nl + 1) * sizeof *pv->row_offset);
+    size_t cap = 1024, len = 0;
+    pv->data = rb_malloc(cap);
+    uint8_t *tmp = rb_malloc((size_t)2 * rb + 2);
+    for (int l = 0; l < nl; l++) {
+        uint8_t *row = m + (size_t)l * rb;
+        if (b->leaves[l].solid)
+            memset(row, 0, (size_t)rb);
+        for (int j = 0; j < rb; j++)
+            pv->visible_pairs += __builtin_popcount(row[j]);
+        size_t n = pvs_compress_row(row, rb, tmp);
+        while (len + n > cap)
+            cap *= 2;
+        pv->data = rb_realloc(pv->data, cap);
+        memcpy(pv->data + len, tmp, n);
+        pv->row_offset[l] = len;
+        len += n;
+    }
+    pv->row_offset[nl] = len;
+    free(tmp);
+    return pv;
+}
+
+pvs_t *pvs_from_rows(const bsp_t *b, int (*row)(void *ud, int leaf, uint8_t *bits, int row_bytes), void *ud,
+                     rb_err_t *err)
+{
+    double t0 = rb_now();
+    int nl = b->nleaves, rb = (nl + 7) / 8;
+    uint8_t *m = rb_calloc((size_t)nl * rb, 1);
+    for (int l = 0; l < nl; l++) {
+        if (b->leaves[l].solid)
+            continue;
+        uint8_t *r = m + (size_t)l * rb;
+        if (row(ud, l, r, rb) < 0) {
+            free(m);
+            rb_err_set(err, RB_EPARSE, "pvs: the given row of leaf %d is malformed", l);
+            return NULL;
+        }
+        r[l >> 3] |= (uint8_t)(1u << (l & 7)); /* a leaf sees itself */
+    }
+    pvs_t *pv = pvs__from_matrix(b, m);
+    free(m);
+    pv->build_s = rb_now() - t0;
+    return pv;
+}
+
 pvs_t *pvs_build(const bsp_t *b, const portal_set_t *ps, const pvs_opts_t *opts, rb_err_t *err)
 {
     if (!b || !ps || ps->nleaves != b->nleaves) {
@@ -793,38 +856,7 @@ pvs_t *pvs_build(const bsp_t *b, const portal_set_t *ps, const pvs_opts_t *opts,
                 }
         }
     }
-    for (int a = 0; a < nl; a++) {
-        const uint8_t *row = m + (size_t)a * rb;
-        for (int j = 0; j < rb; j++)
-            for (unsigned x = row[j]; x; x &= x - 1) {
-                int c = j * 8 + __builtin_ctz(x);
-                m[(size_t)c * rb + (a >> 3)] |= (uint8_t)(1u << (a & 7));
-            }
-    }
-
-    pvs_t *pv = rb_calloc(1, sizeof *pv);
-    pv->nleaves = nl;
-    pv->row_bytes = rb;
-    pv->row_offset = rb_malloc((size_t)(nl + 1) * sizeof *pv->row_offset);
-    size_t cap = 1024, len = 0;
-    pv->data = rb_malloc(cap);
-    uint8_t *tmp = rb_malloc((size_t)2 * rb + 2);
-    for (int l = 0; l < nl; l++) {
-        uint8_t *row = m + (size_t)l * rb;
-        if (b->leaves[l].solid)
-            memset(row, 0, (size_t)rb);
-        for (int j = 0; j < rb; j++)
-            pv->visible_pairs += __builtin_popcount(row[j]);
-        size_t n = pvs_compress_row(row, rb, tmp);
-        while (len + n > cap)
-            cap *= 2;
-        pv->data = rb_realloc(pv->data, cap);
-        memcpy(pv->data + len, tmp, n);
-        pv->row_offset[l] = len;
-        len += n;
-    }
-    pv->row_offset[nl] = len;
-    free(tmp);
+    pvs_t *pv = pvs__from_matrix(b, m);
     free(m);
     vis__free(&v, nthreads);
     if (opts && opts->progress)

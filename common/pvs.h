@@ -39,6 +39,14 @@ typedef struct pvs_opts {
 } pvs_opts_t;
 
 pvs_t *pvs_build(const bsp_t *b, const portal_set_t *ps, const pvs_opts_t *opts, rb_err_t *err);
+/* A PVS given row by row (a compiled level's visdata, on a tree adopted
+ * from the same file: bsp_adopt): row(ud, leaf, bits, row_bytes) fills
+ * the empty leaf's row (bit c: it sees leaf c) and returns 0, or < 0 if
+ * it cannot (then NULL, err set). Made symmetric, each leaf seeing itself
+ * and solid leaves nothing, as pvs_build's rows are. */
+pvs_t *pvs_from_rows(const bsp_t *b, int (*row)(void *ud, int leaf, uint8_t *bits, int row_bytes), void *ud,
+                     rb_err_t *err);
+
 void pvs_free(pvs_t *v);
 
 /* Decompress leaf's row into row (row_bytes bytes). */

@@ -517,6 +517,118 @@ int qlight_level_solid_at(void *level, vec3_t p)
     return qlight__solid_at((void *)((qlight__ctx_t *)level)->f, p);
 }
 
+/* ---- the file's own tree and PVS ------------------------------------------------------ */
+
+bsp_t *qlight_level_tree(const qlight_level_t *c, const scene_t *s, rb_err_t *err)
+{
+    const bspfile_t *f = c->f;
+    if (f->nmodels < 1 || f->nleafs < 1)
+        return rb_err_set(err, RB_EPARSE, "%s: no world model to take the tree from", f->name), NULL;
+    plane_t *pl = rb_malloc((size_t)RB_MAX(f->nplanes, 1) * sizeof *pl);
+    for (int i = 0; i < f->nplanes; i++)
+        pl[i] = (plane_t){f->planes[i].n, f->planes[i].d};
+    bsp_given_node_t *nodes = rb_malloc((size_t)RB_MAX(f->nnodes, 1) * sizeof *nodes);
+    int *face_node = rb_malloc((size_t)RB_MAX(f->nfaces, 1) * sizeof *face_node);
+    for (int k = 0; k < f->nfaces; k++)
+        face_node[k] = -1;
+    for (int i = 0; i < f->nnodes; i++) {
+        const bspfile_node_t *n = &f->nodes[i];
+        nodes[i] = (bsp_given_node_t){.plane = n->plane, .child = {n->children[0], n->children[1]}};
+        for (int k = n->firstface; k < n->firstface + n->numfaces; k++)
+            face_node[k] = i;
+    }
+    int *solid = rb_malloc((size_t)f->nleafs * sizeof *solid);
+    for (int l = 0; l < f->nleafs; l++) {
+        int ct = f->leafs[l].contents;
+        solid[l] = f->format == BSPFILE_IBSP38 ? (ct & 1) != 0 : (ct == -2 || ct == -6);
+    }
+    /* the input face of each scene polygon back to its file face */
+    int *input_face = rb_malloc((size_t)RB_MAX(f->nfaces, 1) * sizeof *input_face);
+    for (int k = 0; k < f->nfaces; k++)
+        if (c->face_input[k] >= 0)
+            input_face[c->face_input[k]] = k;
+    int *poly_node = rb_malloc((size_t)RB_MAX(s->npolys, 1) * sizeof *poly_node);
+    for (int p = 0; p < s->npolys; p++) {
+        int in = s->poly_face[p];
+        poly_node[p] = in >= 0 && in < f->nfaces ? face_node[input_face[in]] : -1;
+    }
+    bsp_given_t g = {.planes = pl,
+                     .nplanes = f->nplanes,
+                     .nodes = nodes,
+                     .nnodes = f->nnodes,
+                     .root = f->models[0].headnode,
+                     .leaf_solid = solid,
+                     .nleaves = f->nleafs,
+                     .shared_leaf = 0,
+                     .poly_node = poly_node};
+    bsp_t *b = bsp_adopt(s, &g, err);
+    if (!b) {
+        char msg[sizeof err->msg];
+        snprintf(msg, sizeof msg, "%s", err->msg);
+        rb_err_set(err, RB_EPARSE, "%s: lump nodes: %s", f->name, msg);
+    }
+    free(pl);
+    free(nodes);
+    free(face_node);
+    free(solid);
+    free(input_face);
+    free(poly_node);
+    return b;
+}
+
+typedef struct qlight__vis {
+    const bspfile_t *f;
+    uint8_t *file_row;
+    int file_bytes;
+} qlight__vis_t;
+
+/* The row of leaf l in the tree's numbering (every leaf of the file) from
+ * the file's visdata: Quake's rows skip leaf 0 (bit j is leaf j + 1);
+ * Quake 2's are per cluster. */
+static int qlight__vis_row(void *ud, int l, uint8_t *bits, int row_bytes)
+{
+    qlight__vis_t *v = ud;
+    const bspfile_t *f = v->f;
+    if (f->format == BSPFILE_IBSP38) {
+        int cl = f->leafs[l].cluster;
+        if (cl < 0)
+            return 0; /* outside every cluster: sees nothing but itself */
+        if (bspfile_cluster_pvs(f, cl, v->file_row, v->file_bytes) < 0)
+            return -1;
+        for (int m = 0; m < f->nleafs; m++) {
+            int cm = f->leafs[m].cluster;
+            if (cm >= 0 && (v->file_row[cm >> 3] >> (cm & 7) & 1))
+                bits[m >> 3] |= (uint8_t)(1u << (m & 7));
+        }
+        return 0;
+    }
+    if (l == 0 || l > f->models[0].visleafs)
+        return 0; /* the shared solid leaf; brush models' own leaves */
+    if (bspfile_leaf_pvs(f, l, v->file_row, v->file_bytes) < 0)
+        return -1;
+    for (int j = 0; j < f->models[0].visleafs && j + 1 < f->nleafs; j++)
+        if (v->file_row[j >> 3] >> (j & 7) & 1)
+            bits[(j + 1) >> 3] |= (uint8_t)(1u << ((j + 1) & 7));
+    (void)row_bytes;
+    return 0;
+}
+
+pvs_t *qlight_level_pvs(const qlight_level_t *c, const bsp_t *b, rb_err_t *err)
+{
+    const bspfile_t *f = c->f;
+    qlight__vis_t v = {.f = f};
+    v.file_bytes = f->format == BSPFILE_IBSP38 ? (f->nclusters + 7) / 8 : (f->models[0].visleafs + 7) / 8;
+    v.file_row = rb_malloc((size_t)RB_MAX(v.file_bytes, 1));
+    pvs_t *pv = pvs_from_rows(b, qlight__vis_row, &v, err);
+    free(v.file_row);
+    if (!pv) {
+        char msg[sizeof err->msg];
+        snprintf(msg, sizeof msg, "%s", err->msg);
+        rb_err_set(err, RB_EPARSE, "%s: lump visibility: %s", f->name, msg);
+    }
+    return pv;
+}
+
 /* Each lit face's grid on its polygon of b's scene; face_poly and
  * face_minlight filled. */
 static lightmap_grid_t *qlight__grids(qlight__ctx_t *c, const scene_t *S)
@@ -775,9 +887,8 @@ int qlight_bake(const bspfile_t *f, const qlight_opts_t *o, qlight_result_t *r, 
         return err ? err->code : RB_EINVAL;
     L->progress = progress;
     L->ud = ud;
-    bake_opts_t bo = {.patch_size = o->patch_size, .trace = o->trace, .threads = o->threads,
-                      .solid_at = qlight_level_solid_at, .solid_ud = L};
-    bake_t *b = bake_new(s, &bo); /* takes s */
+    bake_opts_t bo = {.patch_size = o->patch_size, .trace = o->trace, .threads = o->threads};
+    bake_t *b = bake_new_level(L, s, &bo); /* takes s and L */
     int rc = bake_prepare(b, BAKE_READY, err);
     rad_state_t *st = NULL;
     double t_solve = 0;
@@ -809,8 +920,7 @@ int qlight_bake(const bspfile_t *f, const qlight_opts_t *o, qlight_result_t *r, 
         r->st.t_total = rb_now() - t0;
     }
     rad_state_free(st);
-    bake_free(b);
-    qlight_level_free(L);
+    bake_free(b); /* and L */
     return rc;
 }
 

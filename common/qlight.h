@@ -35,8 +35,10 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "bsp.h"
 #include "bspfile.h"
 #include "materials.h"
+#include "pvs.h"
 #include "rad.h"
 #include "scene.h"
 #include "rb.h"
@@ -112,6 +114,15 @@ const bspfile_t *qlight_level_file(const qlight_level_t *L);
 
 /* bake_opts_t.solid_at for the level's bake: the file's own contents. */
 int qlight_level_solid_at(void *level, vec3_t p);
+
+/* The bake's tree and PVS taken from the file (the BSP and PVS phases of
+ * a level's bake, bake.c): model 0's nodes with the file's leaves, solid
+ * where the file says, each scene polygon on the node its face lies on
+ * (bsp_adopt); the PVS from the visdata, decompressed per leaf (Quake 2:
+ * per cluster) and made symmetric (pvs_from_rows). NULL with err naming
+ * the file and lump. */
+bsp_t *qlight_level_tree(const qlight_level_t *L, const scene_t *s, rb_err_t *err);
+pvs_t *qlight_level_pvs(const qlight_level_t *L, const bsp_t *b, rb_err_t *err);
 
 /* What the lighting may set after the scene was made (the output side of
  * qlight_opts_t). */
