@@ -191,3 +191,32 @@ TEST(bsp_empty_scene_fails)
     ASSERT(strstr(err.msg, "no polygons"));
     scene_free(s);
 }
+
+/* A tree given whole (bsp_adopt): a cycle, an index out of range or a
+ * bad plane is refused; a good one gets its faces pushed into its leaves. */
+TEST(bsp_adopt_refuses_what_is_not_a_tree)
+{
+    scene_t *s = scene_new();
+    fx_quad(s, v3(0, 0, 0), v3(1, 0, 0), v3(1, 1, 0), v3(0, 1, 0), scene_add_material(s, "m", v3(.5, .5, .5), v3(0, 0, 0)));
+    rb_err_t err = {{0}};
+    ASSERT(scene_finish(s, &err) == 0);
+    plane_t pl[1] = {{v3(0, 0, 1), 0}};
+    int solid[2] = {0, 1}, on[1] = {0};
+    bsp_given_node_t cyc[2] = {{0, {1, -1}}, {0, {0, -2}}}; /* 0 -> 1 -> 0 */
+    bsp_given_t g = {.planes = pl, .nplanes = 1, .nodes = cyc, .nnodes = 2, .root = 0, .leaf_solid = solid,
+                     .nleaves = 2, .shared_leaf = -1, .poly_node = on};
+    ASSERT(!bsp_adopt(s, &g, &err) && err.code == RB_EPARSE && strstr(err.msg, "twice"));
+    bsp_given_node_t far[1] = {{0, {-1, -9}}}; /* leaf 8 of 2 */
+    g.nodes = far;
+    g.nnodes = 1;
+    ASSERT(!bsp_adopt(s, &g, &err) && strstr(err.msg, "out of range"));
+    bsp_given_node_t badpl[1] = {{3, {-1, -2}}};
+    g.nodes = badpl;
+    ASSERT(!bsp_adopt(s, &g, &err) && strstr(err.msg, "plane"));
+    bsp_given_node_t ok[1] = {{0, {-1, -2}}};
+    g.nodes = ok;
+    bsp_t *b = bsp_adopt(s, &g, &err);
+    ASSERT(b && b->nfrags == 1 && b->frags[0].leaf == 0 && b->leaves[1].solid);
+    bsp_free(b);
+    scene_free(s);
+}

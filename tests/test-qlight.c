@@ -265,3 +265,59 @@ TEST(qlight_e5bgr9_round_trips)
             ASSERT(fabs(got[c] - vals[i][c]) <= mx / 256 + 1e-12);
     }
 }
+
+/* The compiled tree adopted as the bake's (bsp_adopt through
+ * qlight_level_tree): the same leaf as the file's own walk at every point
+ * tried, fragments that add up to the scene's area, and vis's PVS kept
+ * (every pair the file says is visible still is; symmetric; a leaf sees
+ * itself). */
+TEST(qlight_level_tree_and_pvs_are_the_files)
+{
+    bspfile_t *f = qlt_load("tests/data/bsp/E1M1-edited-ents.unlit.bsp");
+    scene_t *s = NULL;
+    rb_err_t err = {{0}};
+    qlight_opts_t o = {0};
+    qlight_level_t *L = qlight_level_new(f, &o, &s, &err);
+    ASSERT(L && s);
+    ASSERT(scene_finish(s, &err) == 0);
+    bsp_t *b = qlight_level_tree(L, s, &err);
+    if (!b)
+        fprintf(stderr, "%s\n", err.msg);
+    ASSERT(b && b->nleaves == f->nleafs);
+    fx_rng_t rng = {12345};
+    for (int i = 0; i < 20000; i++) {
+        vec3_t p = v3(s->mins.x + fx_splitmix_unit(&rng) * (s->maxs.x - s->mins.x),
+                      s->mins.y + fx_splitmix_unit(&rng) * (s->maxs.y - s->mins.y),
+                      s->mins.z + fx_splitmix_unit(&rng) * (s->maxs.z - s->mins.z));
+        ASSERT_EQ(bsp_point_leaf(b, p), bspfile_point_leaf(f, p));
+    }
+    ASSERT(fabs(bsp_frag_area(b) - scene_area(s)) <= 1e-6 * scene_area(s));
+    pvs_t *v = qlight_level_pvs(L, b, &err);
+    ASSERT(v && v->nleaves == b->nleaves);
+    int vb = (f->models[0].visleafs + 7) / 8, rbytes = v->row_bytes;
+    uint8_t *file = rb_malloc((size_t)vb), *row = rb_malloc((size_t)rbytes), *col = rb_malloc((size_t)rbytes);
+    long kept = 0;
+    for (int l = 1; l <= f->models[0].visleafs; l++) {
+        if (b->leaves[l].solid)
+            continue;
+        ASSERT(bspfile_leaf_pvs(f, l, file, vb) == 0);
+        pvs_row(v, l, row);
+        ASSERT(row[l >> 3] >> (l & 7) & 1);
+        for (int j = 0; j < f->models[0].visleafs; j++)
+            if ((file[j >> 3] >> (j & 7) & 1) && !b->leaves[j + 1].solid) {
+                ASSERT(row[(j + 1) >> 3] >> ((j + 1) & 7) & 1);
+                kept++;
+            }
+        for (int m = 0; m < b->nleaves; m += 7) /* symmetric */
+            ASSERT((row[m >> 3] >> (m & 7) & 1) == pvs_visible(v, m, l));
+    }
+    ASSERT(kept > 1000);
+    free(file);
+    free(row);
+    free(col);
+    pvs_free(v);
+    bsp_free(b);
+    qlight_level_free(L);
+    scene_free(s);
+    bspfile_free(f);
+}
