@@ -44,6 +44,7 @@
  */
 #include "direct.h"
 
+#include "dirt.h"
 #include "ffkernel.h"
 #include "formfactor.h"
 #include "rng.h"
@@ -227,6 +228,18 @@ static int direct__samples(double omega)
 
 /* ---- one point ------------------------------------------------------------------ */
 
+/* Light q of light j (of d->light) at p, with its dirt if it uses any:
+ * untouched (the same bits) otherwise. */
+static vec3_t direct__dirt(const direct_t *d, int j, const direct_point_t *p, vec3_t q)
+{
+    if (!d->o.dirt || !(p->occlusion > 0))
+        return q;
+    const direct_dirt_t *D = &d->o.dirt[d->light[j]];
+    if (!(D->scale > 0))
+        return q;
+    return v3_scale(q, dirt_factor(p->occlusion, D->scale, D->gain));
+}
+
 /* What the lights deliver to point p (lifted to o, in leaf leaf). */
 static vec3_t direct__lights(const direct_t *d, direct_scratch_t *sc, const direct_point_t *p, vec3_t o, int leaf,
                              int points, uint64_t *rays)
@@ -250,7 +263,7 @@ static vec3_t direct__lights(const direct_t *d, direct_scratch_t *sc, const dire
             int h = trace_first_hit(d->t, o, v3_add(o, v3_scale(back, d->far)), &hit);
             (*rays)++;
             if (h && s->mats[s->polys[hit.poly].material].sky) {
-                sc->lq[m] = v3_scale(L->sun_e, c * scene_light_angle(L, c) / M_PI);
+                sc->lq[m] = direct__dirt(d, j, p, v3_scale(L->sun_e, c * scene_light_angle(L, c) / M_PI));
                 sc->lray[m++] = -1;
             }
             continue;
@@ -271,7 +284,7 @@ static vec3_t direct__lights(const direct_t *d, direct_scratch_t *sc, const dire
         vec3_t add = v3_scale(L->intensity, cr / (d2 * sqrt(d2)) * ls / M_PI);
         /* Another cell: one ray, traced below with the others. In the
          * point's own (convex, empty) cell nothing lies between. */
-        sc->lq[m] = add;
+        sc->lq[m] = direct__dirt(d, j, p, add);
         sc->lray[m++] = ll != leaf ? nr : -1;
         if (ll != leaf)
             sc->lpos[nr++] = L->pos;
@@ -437,6 +450,7 @@ vec3_t direct_patch(const direct_t *d, direct_scratch_t *sc, int i, int k, uint6
         sc->pts[j].n = P->n;
         sc->pts[j].poly = P->poly;
         sc->pts[j].leaf = P->leaf;
+        sc->pts[j].occlusion = 0; /* the solver's view: no dirt */
     }
     uint64_t nr = 0;
     vec3_t q = direct__patch_lights(d, sc, P, sc->pos, k, &nr);

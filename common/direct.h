@@ -63,6 +63,11 @@
 typedef struct direct direct_t;
 typedef struct direct_scratch direct_scratch_t;
 
+/* A light's response to dirt (direct_opts_t.dirt). */
+typedef struct direct_dirt {
+    double scale, gain; /* dirt.h's dirt_factor; scale 0: this light ignores dirt */
+} direct_dirt_t;
+
 typedef struct direct_opts {
     uint64_t seed;        /* the job's seed (rad_opts_t.seed) */
     int no_pvs;           /* 1: every leaf sees every leaf */
@@ -71,17 +76,27 @@ typedef struct direct_opts {
      * own lights, which the solution does not carry); borrowed. */
     const scene_light_t *lights;
     int nlights;
+    /* Added for Quake's dirtmapping (dirt.h): optional, one per light of
+     * the lights in use (o->lights, else the scene's); borrowed. A light
+     * whose scale is > 0 delivers its light (point, spot or sun) times
+     * dirt_factor(point's occlusion, scale, gain); scale 0: untouched.
+     * NULL: no light uses dirt. Emitters never do. */
+    const direct_dirt_t *dirt;
 } direct_opts_t;
+
 
 /* A point to light: x on polygon poly (scene index), n the shading normal
  * (unit; the polygon's or an interpolated vertex normal), leaf the BSP leaf
  * of x lifted a hair off the face along the polygon's normal (-1: direct_at
  * finds it). Shadow rays start from x lifted along the polygon's plane
- * normal, never through the face it lies on. */
+ * normal, never through the face it lies on; a light behind that plane
+ * gives nothing whatever n says. occlusion: the point's dirt (dirt.h, 0..1;
+ * 0, the zero value: none), read by the lights of direct_opts_t.dirt. */
 typedef struct direct_point {
     vec3_t x, n;
     int poly;
     int leaf;
+    double occlusion;
 } direct_point_t;
 
 /* Everything is borrowed and must outlive the result (o is copied); pvs

@@ -19,6 +19,7 @@
 #define LUXEL__PURPOSE_PATCH 0x6c757870u /* "luxp": a patch's direct estimate */
 #define LUXEL__PURPOSE_TEXEL 0x6c757874u /* "luxt": a texel's */
 #define LUXEL__PURPOSE_GATHER 0x6c757867u /* "luxg": a texel's final gather */
+#define LUXEL__PURPOSE_DIRT 0x6c757864u   /* "luxd": a texel's dirt rays */
 
 /* A patch by the grid cell of its centroid on its polygon's plane
  * (patch.h: cells of ps->size in patch_basis), for the gather's hits. */
@@ -47,6 +48,10 @@ typedef struct luxel__ctx {
     int gather_side;       /* strata a side; 0: no gather (the bounce interpolated) */
     int incident;          /* luxel_opts_t.incident */
     atomic_long *progress;
+    vec3_t (*normal_at)(void *ud, int poly, vec3_t p); /* luxel_opts_t's */
+    void *normal_ud;
+    const dirt_opts_t *dirt;   /* NULL: no luxel computes its occlusion */
+    const uint8_t *dirt_off;
 } luxel__ctx_t;
 
 static int luxel__cell_cmp(const void *x, const void *y)
@@ -194,6 +199,21 @@ static void luxel__patch(void *ud, int i, int thread)
                       luxel__bounce(L.z, m->ke.z, m->kd.z, qd.z));
 }
 
+/* The luxel's occlusion (dirt.h) into every one of its points: its rays
+ * spread over the points lifted off the face, the cone around the first
+ * point's shading normal, keyed by the texel. */
+static void luxel__dirt(luxel__ctx_t *c, const lightmap_luxel_t *x, direct_point_t *pts)
+{
+    vec3_t o[LIGHTMAP_MAX_EXTRA * LIGHTMAP_MAX_EXTRA];
+    vec3_t fn = c->s->polys[x->poly].plane.n;
+    for (int k = 0; k < x->n; k++)
+        o[k] = v3_add(x->pts[k], v3_scale(fn, c->lift));
+    uint64_t key = rng_hash(c->seed, LUXEL__PURPOSE_DIRT, (uint64_t)x->poly, (uint64_t)x->texel, 0);
+    double occ = dirt_occlusion(c->t, c->dirt, o, x->n, pts[0].n, fn, key, &c->rays[x->thread]);
+    for (int k = 0; k < x->n; k++)
+        pts[k].occlusion = occ;
+}
+
 static vec3_t luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t bounce)
 {
     luxel__ctx_t *c = ud;
@@ -203,6 +223,11 @@ static vec3_t luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t bounce)
     direct_point_t pts[LIGHTMAP_MAX_EXTRA * LIGHTMAP_MAX_EXTRA];
     for (int k = 0; k < x->n; k++)
         pts[k] = (direct_point_t){.x = x->pts[k], .n = x->normal, .poly = x->poly, .leaf = k ? -1 : x->leaf};
+    if (c->normal_at)
+        for (int k = 0; k < x->n; k++)
+            pts[k].n = c->normal_at(c->normal_ud, x->poly, x->pts[k]);
+    if (c->dirt && !(c->dirt_off && c->dirt_off[x->poly]))
+        luxel__dirt(c, x, pts);
     uint64_t key = rng_hash(c->seed, LUXEL__PURPOSE_TEXEL, (uint64_t)x->poly, (uint64_t)x->texel, 0);
     vec3_t qd = direct_at(c->d, c->sc[x->thread], pts, x->n, key, &c->rays[x->thread]);
     if (c->gather_side > 0) {
@@ -297,7 +322,7 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     if (o)
         lo = *o;
     direct_opts_t dopt = {.seed = lo.seed, .no_pvs = lo.no_pvs, .no_emitters = lo.no_emitters,
-                          .lights = lo.lights, .nlights = lo.nlights};
+                          .lights = lo.lights, .nlights = lo.nlights, .dirt = lo.dirt ? lo.light_dirt : NULL};
     direct_t *d = direct_new(s, b, pvs, ps, t, &dopt, err);
     if (!d)
         return NULL;
@@ -314,6 +339,10 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     c.gather_side = lo.no_bounce ? 0 : lo.gather;
     c.incident = lo.incident;
     c.progress = lo.progress;
+    c.normal_at = lo.normal_at;
+    c.normal_ud = lo.normal_ud;
+    c.dirt = lo.light_dirt ? lo.dirt : NULL; /* occlusion only for lights that read it */
+    c.dirt_off = lo.dirt_off;
     c.far = 4 * v3_dist(s->mins, s->maxs) + 1;
     c.lift = DIRECT_LIFT * (b ? b->eps : scene_epsilon(s));
     c.near = LUXEL_NEAR * ps->size;

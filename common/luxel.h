@@ -36,6 +36,8 @@
 #include <stdint.h>
 
 #include "bsp.h"
+#include "direct.h"
+#include "dirt.h"
 #include "lightmap.h"
 #include "patch.h"
 #include "pvs.h"
@@ -66,6 +68,21 @@ typedef struct luxel_opts {
     int nlights;
     int no_emitters;                    /* 1: no direct light from emitting surfaces */
     int no_bounce;                      /* 1: direct light only (the solution is not read; no gather) */
+    /* Added for Quake's phong shading: optional, the unit shading normal at
+     * point p of polygon poly (phong.h's phong_normal_at); NULL: the
+     * polygon's. Direct light takes its cosine from it (the shadow rays
+     * still leave from the face, direct.h); dirt's cone turns with it. */
+    vec3_t (*normal_at)(void *ud, int poly, vec3_t p);
+    void *normal_ud;
+    /* Added for Quake's dirtmapping: optional; with it each luxel's
+     * occlusion (dirt.h, its rays spread over the luxel's footprint points
+     * and keyed by its texel) dims the lights that light_dirt says use
+     * dirt (direct_opts_t.dirt: one per light of lights, else the
+     * scene's). dirt_off (optional, per polygon): 1 where the luxels take
+     * no dirt (a brush model's _dirt -1). The bounce is never dimmed. */
+    const dirt_opts_t *dirt;
+    const direct_dirt_t *light_dirt;
+    const uint8_t *dirt_off;
 } luxel_opts_t;
 
 typedef struct luxel_stats {

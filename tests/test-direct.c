@@ -41,7 +41,7 @@ static int find_poly(const scene_t *s, vec3_t x, vec3_t n)
 
 static direct_point_t point(const scene_t *s, vec3_t x, vec3_t n)
 {
-    direct_point_t p = {x, n, find_poly(s, x, n), -1};
+    direct_point_t p = {x, n, find_poly(s, x, n), -1, 0};
     return p;
 }
 
