@@ -203,6 +203,21 @@ static vec3_t mapscene__color(const map_t *m, int e, const char *key)
 static int mapscene__add_sun(scene_t *s, const map_t *m, int npolys0, double B, vec3_t color, vec3_t dir,
                              rb_err_t *err);
 
+/* Quake's dirt keys of entity e into L (scene_light_t.dirt): dirt_key
+ * (-1 / 1), and a light entity's own _dirtscale, _dirtgain. */
+static void mapscene__dirt(const map_t *m, int e, const char *dirt_key, scene_light_t *L)
+{
+    double v[1];
+    if (map_numbers(m, e, dirt_key, v, 1) == 1)
+        L->dirt = v[0] < 0 ? -1 : v[0] > 0 ? 1 : 0;
+    if (e == 0)
+        return; /* worldspawn's _dirtscale and _dirtgain are the level's, not its sun's */
+    if (map_numbers(m, e, "_dirtscale", v, 1) == 1 && v[0] > 0)
+        L->dirt_scale = v[0];
+    if (map_numbers(m, e, "_dirtgain", v, 1) == 1 && v[0] > 0)
+        L->dirt_gain = v[0];
+}
+
 /* The sky dome (_sunlight2) and worldspawn's sun; then the light entities
  * marked "_sun" "1" (ericw-tools), whose light value, _color and mangle
  * or target make a sun the same way. */
@@ -220,8 +235,11 @@ static int mapscene__sun(scene_t *s, const map_t *m, int npolys0, rb_err_t *err)
         double B = v[0], ang[3] = {0, -90, 0};
         if (map_numbers(m, 0, "_sun_mangle", v, 3) >= 2 || map_numbers(m, 0, "_sunlight_mangle", v, 3) >= 2)
             ang[0] = v[0], ang[1] = v[1];
+        int before = s->nlights;
         rc = mapscene__add_sun(s, m, npolys0, B, mapscene__color(m, 0, "_sunlight_color"),
                                mapscene__angles_dir(ang[0], ang[1]), err);
+        if (s->nlights > before)
+            mapscene__dirt(m, 0, "_sunlight_dirt", &s->lights[s->nlights - 1]);
     }
     for (int e = 1; e < m->nents && rc == 0; e++) {
         if (!mapscene__is_sun_entity(m, e))
@@ -232,7 +250,10 @@ static int mapscene__sun(scene_t *s, const map_t *m, int npolys0, rb_err_t *err)
         vec3_t dir = v3_len(L.spot_dir) > 0.5 ? L.spot_dir : v3(0, 0, -1);
         double B = L.intensity.x + L.intensity.y + L.intensity.z; /* L x color x scale, summed */
         vec3_t c = v3_scale(L.intensity, B > 0 ? 3 / B : 0);
+        int before = s->nlights;
         rc = mapscene__add_sun(s, m, npolys0, B / (3 * MAP_LIGHT_SCALE), c, dir, err);
+        if (s->nlights > before)
+            mapscene__dirt(m, e, "_dirt", &s->lights[s->nlights - 1]);
     }
     return rc;
 }
@@ -493,6 +514,7 @@ static int mapscene__points(scene_t *s, const map_t *m, mapscene__surflights_t *
             scene_light_t L;
             if (mapscene__light(s, m, e, &L)) {
                 L.angle_floor = mapscene__angle_floor(m, e, pt->angle_floor);
+                mapscene__dirt(m, e, "_dirt", &L);
                 int lr = scene_add_light_full(s, &L);
                 if (lr == 0) {
                     rb_grow(&pt->light_ent, &pt->cap_le, s->nlights, sizeof *pt->light_ent);

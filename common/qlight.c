@@ -12,6 +12,7 @@
 #include "luxel.h"
 #include "map.h"
 #include "mapscene.h"
+#include "phong.h"
 #include "rad.h"
 #include "scene.h"
 
@@ -44,6 +45,7 @@ typedef struct qlight__ctx {
     qlight__style_t *styles; /* the styles besides 0 */
     int nstyles;
     int *ent_style;       /* per entity: the style given to it by targetname (0: none) */
+    struct qlight__shade *shade; /* phong and dirt (qlight__shade_new) */
 } qlight__ctx_t;
 
 static void qlight__say(qlight__ctx_t *c, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
@@ -398,6 +400,140 @@ static vec3_t qlight__luxel(const lightmap_t *lm, int poly, int i, int j)
     return v3(128.0 * px[0], 128.0 * px[1], 128.0 * px[2]);
 }
 
+/* ---- phong and dirt ------------------------------------------------------------------------ */
+
+/* What the luxel passes take from the keys of docs/light.md: the phong
+ * normals of the models with _phong / _phong_angle, the dirt settings
+ * (command line over worldspawn over the defaults) and the polygons of
+ * models with _dirt -1. */
+typedef struct qlight__shade {
+    phong_t *phong;      /* NULL: no model is phong shaded */
+    int dirt;            /* dirt on for every light that does not opt out */
+    dirt_opts_t dopt;
+    double scale, gain;
+    uint8_t *dirt_off;   /* per polygon, or NULL */
+} qlight__shade_t;
+
+/* The entity of brush model k (worldspawn for 0), or -1. */
+static int qlight__model_ent(const qlight__ctx_t *c, int k)
+{
+    if (k == 0)
+        return c->ents && c->ents->nents > 0 ? 0 : -1;
+    for (int e = 1; c->ents && e < c->ents->nents; e++) {
+        const char *model = map_value(c->ents, e, "model");
+        if (model && model[0] == '*' && atoi(model + 1) == k)
+            return e;
+    }
+    return -1;
+}
+
+static double qlight__key(const qlight__ctx_t *c, int e, const char *key, double dflt)
+{
+    double v[1];
+    return e >= 0 && c->ents && map_numbers(c->ents, e, key, v, 1) == 1 ? v[0] : dflt;
+}
+
+static qlight__shade_t *qlight__shade_new(qlight__ctx_t *c, const scene_t *S, rb_err_t *err)
+{
+    const bspfile_t *f = c->f;
+    const qlight_opts_t *o = c->o;
+    qlight__shade_t *sh = rb_calloc(1, sizeof *sh);
+    sh->dirt = o->dirt > 0 || qlight__key(c, 0, "_dirt", 0) > 0;
+    double d = qlight__key(c, 0, "_dirtdepth", 0), a = qlight__key(c, 0, "_dirtangle", 0);
+    sh->dopt.depth = o->dirt_depth > 0 ? o->dirt_depth : d > 0 ? d : DIRT_DEFAULT_DEPTH;
+    sh->dopt.angle = o->dirt_angle > 0 ? o->dirt_angle : a > 0 ? a : DIRT_DEFAULT_ANGLE;
+    double sc = qlight__key(c, 0, "_dirtscale", 0), g = qlight__key(c, 0, "_dirtgain", 0);
+    sh->scale = o->dirt_scale > 0 ? o->dirt_scale : sc > 0 ? sc : 1;
+    sh->gain = o->dirt_gain > 0 ? o->dirt_gain : g > 0 ? g : 1;
+    /* _dirtmode 0 / 1 (ordered / random): one stratified, jittered
+     * pattern serves both (dirt.h). Per model: its phong group and angle,
+     * and whether it takes dirt. */
+    int *group = rb_malloc((size_t)RB_MAX(S->npolys, 1) * sizeof *group);
+    double *angle = rb_calloc((size_t)RB_MAX(S->npolys, 1), sizeof *angle);
+    int *input_face = rb_malloc((size_t)RB_MAX(S->stats.input_faces, 1) * sizeof *input_face);
+    int *face_model = rb_calloc((size_t)RB_MAX(f->nfaces, 1), sizeof *face_model);
+    double *model_angle = rb_calloc((size_t)RB_MAX(f->nmodels, 1), sizeof *model_angle);
+    uint8_t *model_nodirt = rb_calloc((size_t)RB_MAX(f->nmodels, 1), 1);
+    int any_phong = 0, any_nodirt = 0;
+    for (int k = 0; k < f->nmodels; k++) {
+        int e = qlight__model_ent(c, k);
+        double pa = qlight__key(c, e, "_phong_angle", 0);
+        model_angle[k] = pa > 0 ? pa : qlight__key(c, e, "_phong", 0) > 0 ? PHONG_DEFAULT_ANGLE : 0;
+        model_nodirt[k] = k > 0 && qlight__key(c, e, "_dirt", 0) < 0;
+        any_phong |= model_angle[k] > 0;
+        any_nodirt |= model_nodirt[k];
+        for (int j = f->models[k].firstface; j < f->models[k].firstface + f->models[k].numfaces; j++)
+            if (j >= 0 && j < f->nfaces)
+                face_model[j] = k;
+    }
+    for (int i = 0; i < S->stats.input_faces; i++)
+        input_face[i] = -1;
+    for (int k = 0; k < f->nfaces; k++)
+        if (c->face_input[k] >= 0 && c->face_input[k] < S->stats.input_faces)
+            input_face[c->face_input[k]] = k;
+    if (any_nodirt)
+        sh->dirt_off = rb_calloc((size_t)RB_MAX(S->npolys, 1), 1);
+    for (int p = 0; p < S->npolys; p++) {
+        int in = S->poly_face[p], k = in >= 0 && in < S->stats.input_faces ? input_face[in] : -1;
+        int mdl = k >= 0 ? face_model[k] : -1;
+        group[p] = mdl >= 0 && model_angle[mdl] > 0 ? mdl : -1;
+        angle[p] = mdl >= 0 ? model_angle[mdl] : 0;
+        if (sh->dirt_off && mdl >= 0)
+            sh->dirt_off[p] = model_nodirt[mdl];
+    }
+    if (any_phong)
+        sh->phong = phong_new(S, group, angle, err);
+    free(group);
+    free(angle);
+    free(input_face);
+    free(face_model);
+    free(model_angle);
+    free(model_nodirt);
+    if (any_phong && !sh->phong) {
+        free(sh->dirt_off);
+        free(sh);
+        return NULL;
+    }
+    return sh;
+}
+
+static void qlight__shade_free(qlight__shade_t *sh)
+{
+    if (!sh)
+        return;
+    phong_free(sh->phong);
+    free(sh->dirt_off);
+    free(sh);
+}
+
+/* Phong and dirt into a pass's options for its n lights L; returns the
+ * per-light dirt responses lo now points at (free it after the pass), or
+ * NULL if no light of the pass uses dirt. */
+static direct_dirt_t *qlight__shade_pass(const qlight__shade_t *sh, const scene_light_t *L, int n, luxel_opts_t *lo)
+{
+    if (sh->phong) {
+        lo->normal_at = phong_normal_at;
+        lo->normal_ud = sh->phong;
+    }
+    direct_dirt_t *dd = rb_calloc((size_t)RB_MAX(n, 1), sizeof *dd);
+    int any = 0;
+    for (int l = 0; l < n; l++) {
+        if (!(L[l].dirt > 0 || (L[l].dirt == 0 && sh->dirt)))
+            continue;
+        dd[l].scale = L[l].dirt_scale > 0 ? L[l].dirt_scale : sh->scale;
+        dd[l].gain = L[l].dirt_gain > 0 ? L[l].dirt_gain : sh->gain;
+        any = 1;
+    }
+    if (!any) {
+        free(dd);
+        return NULL;
+    }
+    lo->dirt = &sh->dopt;
+    lo->light_dirt = dd;
+    lo->dirt_off = sh->dirt_off;
+    return dd;
+}
+
 static lightmap_t *qlight__pass(qlight__ctx_t *c, bake_t *b, const rad_state_t *st, const lightmap_grid_t *grid,
                                 const qlight__style_t *S, rb_err_t *err)
 {
@@ -417,7 +553,10 @@ static lightmap_t *qlight__pass(qlight__ctx_t *c, bake_t *b, const rad_state_t *
         lo.nlights = S->n;
         lo.no_emitters = 1;
     }
-    return luxel_lightmap(b->scene, b->bsp, b->pvs, b->patches, b->tracer, st->radiance, 16, &lo, NULL, err);
+    direct_dirt_t *dd = qlight__shade_pass(c->shade, S ? S->lights : b->scene->lights, S ? S->n : b->scene->nlights, &lo);
+    lightmap_t *lm = luxel_lightmap(b->scene, b->bsp, b->pvs, b->patches, b->tracer, st->radiance, 16, &lo, NULL, err);
+    free(dd);
+    return lm;
 }
 
 int qlight_bake(const bspfile_t *f, const qlight_opts_t *o, qlight_result_t *r, void (*progress)(void *, const char *),
@@ -541,6 +680,9 @@ int qlight_bake(const bspfile_t *f, const qlight_opts_t *o, qlight_result_t *r, 
         /* Style 0, then each other style's direct light. */
         double tl = rb_now();
         maps = rb_calloc((size_t)c.nstyles + 1, sizeof *maps);
+        c.shade = qlight__shade_new(&c, b->scene, err);
+        if (!c.shade)
+            rc = err ? err->code : RB_EINVAL;
         for (int i = 0; i <= c.nstyles && rc == 0; i++) {
             maps[i] = qlight__pass(&c, b, st, grid, i ? &c.styles[i - 1] : NULL, err);
             if (!maps[i])
@@ -645,6 +787,7 @@ int qlight_bake(const bspfile_t *f, const qlight_opts_t *o, qlight_result_t *r, 
         free(pick);
         r->entities = qlight__entities(&c);
     }
+    qlight__shade_free(c.shade);
     for (int i = 0; maps && i <= c.nstyles; i++)
         lightmap_free(maps[i]);
     free(maps);

@@ -61,6 +61,12 @@ typedef struct qlight_opts {
     trace_backend_t trace;
     int bspx_hdr;          /* also make the E5BGR9 luxels */
     uint64_t seed;         /* 0: 1 */
+    /* Added for dirtmapping (ambient occlusion, docs/light.md): 1 turns it
+     * on for every light (as worldspawn's _dirt 1 does; a light's _dirt -1
+     * still opts out). The others > 0 win over worldspawn's _dirtdepth,
+     * _dirtscale, _dirtgain, _dirtangle (0: theirs, else 128, 1, 1, 88). */
+    int dirt;
+    double dirt_depth, dirt_scale, dirt_gain, dirt_angle;
 } qlight_opts_t;
 
 typedef struct qlight_stats {

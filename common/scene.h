@@ -80,6 +80,11 @@ typedef struct scene_light {
      * angle_floor + (1 - angle_floor) cos (Quake's anglescale a is
      * 1 - angle_floor; 0.5 in its tools). 0: Lambert, the physical law. */
     double angle_floor;
+    /* Added for Quake's dirtmapping (its _dirt, _dirtscale, _dirtgain keys,
+     * read by map_add_lights; only radbake light uses them): dirt -1 never
+     * dimmed, 1 always, 0 as the level says; dirt_scale and dirt_gain 0:
+     * the level's. */
+    double dirt, dirt_scale, dirt_gain;
 } scene_light_t;
 
 typedef struct scene_stats {
