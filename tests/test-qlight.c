@@ -14,8 +14,11 @@
  * style 0 then holds the other light alone -- each again the closed form.
  */
 #include "bspfile.h"
+#include "dirt.h"
 #include "fixtures.h"
+#include "phong.h"
 #include "qlight.h"
+#include "scene.h"
 #include "test.h"
 
 #include <math.h>
@@ -264,4 +267,317 @@ TEST(qlight_e5bgr9_round_trips)
         for (int c = 0; c < 3; c++)
             ASSERT(fabs(got[c] - vals[i][c]) <= mx / 256 + 1e-12);
     }
+}
+
+/* ---- dirt and phong ------------------------------------------------------------------ */
+
+/* The box's inside (deprecated_light_near_wall.map): walls x = -96, 192,
+ * y = -128, 96, floor z = 0, ceiling z = 128. */
+static const double qlt_box_lo[3] = {-96, -128, 0}, qlt_box_hi[3] = {192, 96, 128};
+
+static double qlt_c(vec3_t v, int a)
+{
+    return a == 0 ? v.x : a == 1 ? v.y : v.z;
+}
+
+/* Dirt's occlusion at p (normal n) in the box, brute force: the mean over
+ * the cone (half angle deg, equal solid angle) of 1 - t / depth of the
+ * nearest wall within depth; a midpoint rule in (cos theta, phi). */
+static double qlt_box_occlusion(vec3_t p, vec3_t n, double depth, double deg)
+{
+    const int NC = 60, NP = 120;
+    vec3_t u = fabs(n.x) < 0.9 ? v3_norm(v3_cross(n, v3(1, 0, 0))) : v3_norm(v3_cross(n, v3(0, 1, 0)));
+    vec3_t v = v3_cross(n, u);
+    double cosa = cos(deg * M_PI / 180), sum = 0;
+    for (int i = 0; i < NC; i++) {
+        double ct = 1 - (i + 0.5) / NC * (1 - cosa), st = sqrt(1 - ct * ct);
+        for (int j = 0; j < NP; j++) {
+            double phi = 2 * M_PI * (j + 0.5) / NP;
+            vec3_t d = v3_add(v3_add(v3_scale(u, st * cos(phi)), v3_scale(v, st * sin(phi))), v3_scale(n, ct));
+            double t = INFINITY;
+            for (int a = 0; a < 3; a++) {
+                double dd = qlt_c(d, a);
+                if (dd == 0)
+                    continue;
+                double tk = ((dd > 0 ? qlt_box_hi[a] : qlt_box_lo[a]) - qlt_c(p, a)) / dd;
+                if (tk > 1e-6 && tk < t)
+                    t = tk;
+            }
+            if (t < depth)
+                sum += 1 - t / depth;
+        }
+    }
+    return sum / (NC * NP);
+}
+
+/* Every luxel of style 0 lying well inside its face against want(k, p,
+ * face normal); tol is added to the byte's rounding and the 1% of the
+ * lift. Returns the number compared; *worst the largest excess, *mean the
+ * mean absolute error. */
+typedef double (*qlt_want_fn)(void *ud, int k, vec3_t p, vec3_t fn);
+
+static int qlt_check_fn(const bspfile_t *f, const qlight_result_t *r, qlt_want_fn want_fn, void *ud, double tol,
+                        double *worst, double *mean)
+{
+    int compared = 0;
+    double esum = 0;
+    *worst = 0;
+    for (int k = 0; k < f->nfaces; k++) {
+        if (r->lightofs[k] < 0)
+            continue;
+        int tm[2], ext[2];
+        ASSERT(bspfile_face_extents(f, k, tm, ext, NULL) == 0);
+        int w = (ext[0] >> 4) + 1, h = (ext[1] >> 4) + 1;
+        vec3_t fn = f->planes[f->faces[k].plane].n;
+        if (f->faces[k].side)
+            fn = v3_neg(fn);
+        for (int j = 0; j < h; j++)
+            for (int i = 0; i < w; i++) {
+                vec3_t p = qlt_luxel_point(f, k, tm, i, j);
+                if (!qlt_inside(f, k, p, 0.5))
+                    continue;
+                double want = fmin(255, want_fn(ud, k, p, fn));
+                int got = r->grey[(size_t)r->lightofs[k] + (size_t)(j * w + i)];
+                double e = fabs(got - want), excess = e - 0.5 - 0.01 * want - tol;
+                if (excess > 1e-9)
+                    fprintf(stderr, "face %d luxel %d,%d at (%g %g %g): got %d, want %.2f\n", k, i, j, p.x, p.y,
+                            p.z, got, want);
+                *worst = fmax(*worst, excess);
+                esum += e;
+                compared++;
+            }
+    }
+    *mean = compared ? esum / compared : 0;
+    return compared;
+}
+
+static qlight_result_t qlt_bake_opts(const bspfile_t *f, const qlight_opts_t *o0)
+{
+    qlight_opts_t o = *o0;
+    o.no_bounce = 1;
+    o.trace = TRACE_BSP;
+    qlight_result_t r;
+    rb_err_t err = {{0}};
+    int rc = qlight_bake(f, &o, &r, NULL, NULL, &err);
+    if (rc != 0)
+        fprintf(stderr, "%s\n", err.msg);
+    ASSERT(rc == 0);
+    return r;
+}
+
+typedef struct qlt_dirt_want {
+    double depth, angle;
+} qlt_dirt_want_t;
+
+static double qlt_want_dirt(void *ud, int k, vec3_t p, vec3_t fn)
+{
+    const qlt_dirt_want_t *w = ud;
+    double occ = qlt_box_occlusion(p, fn, w->depth, w->angle);
+    return qlt_quake(p, fn, v3(0, 0, 0.1), 300) * (1 - occ);
+}
+
+/* The grey byte of the style-0 luxel of face k nearest p. */
+static int qlt_byte_at(const bspfile_t *f, const qlight_result_t *r, vec3_t p, int *face)
+{
+    double best = INFINITY;
+    int got = -1;
+    for (int k = 0; k < f->nfaces; k++) {
+        if (r->lightofs[k] < 0)
+            continue;
+        int tm[2], ext[2];
+        ASSERT(bspfile_face_extents(f, k, tm, ext, NULL) == 0);
+        int w = (ext[0] >> 4) + 1, h = (ext[1] >> 4) + 1;
+        for (int j = 0; j < h; j++)
+            for (int i = 0; i < w; i++) {
+                vec3_t q = qlt_luxel_point(f, k, tm, i, j);
+                if (!qlt_inside(f, k, q, 0.5))
+                    continue;
+                double d = v3_dist(p, q);
+                if (d < best) {
+                    best = d;
+                    got = r->grey[(size_t)r->lightofs[k] + (size_t)(j * w + i)];
+                    if (face)
+                        *face = k;
+                }
+            }
+    }
+    return got;
+}
+
+TEST(qlight_dirt_darkens_corners_as_the_occlusion_integral_says)
+{
+    bspfile_t *f = qlt_load(QLT_BOX);
+    qlight_opts_t o = {.threads = 2};
+    qlight_result_t flat = qlt_bake_opts(f, &o);
+    /* -dirt with a 64-unit depth: the floor's middle (112 units from the
+     * nearest wall, 128 below the ceiling) sees nothing within it */
+    o.dirt = 1;
+    o.dirt_depth = 64;
+    qlight_result_t r = qlt_bake_opts(f, &o);
+    qlt_dirt_want_t w = {64, DIRT_DEFAULT_ANGLE};
+    double worst, mean;
+    /* 64 rays a luxel: up to 2 bytes of sampling noise beyond the byte (30 of the
+     * 822 luxels need more than 0.5 + 1%, one more than 1.5) */
+    int n = qlt_check_fn(f, &r, qlt_want_dirt, &w, 2, &worst, &mean);
+    fprintf(stderr, "dirt depth 64: %d luxels, mean |error| %.2f, worst excess %.2f\n", n, mean, worst);
+    ASSERT(n > 100 && worst <= 1e-9 && mean < 1.0);
+    /* unchanged in the open, darker in the corner by the integral's factor */
+    vec3_t mid = v3(48, -16, 0), corner = v3(-88, 88, 0);
+    int fm = qlt_byte_at(f, &flat, mid, NULL), dm = qlt_byte_at(f, &r, mid, NULL);
+    int fc = qlt_byte_at(f, &flat, corner, NULL), dc = qlt_byte_at(f, &r, corner, NULL);
+    fprintf(stderr, "floor middle %d -> %d, corner %d -> %d (occlusion there %.3f)\n", fm, dm, fc, dc,
+            qlt_box_occlusion(corner, v3(0, 0, 1), 64, 88));
+    ASSERT(fm == dm);
+    ASSERT(dc < fc);
+    /* the same bits for any thread count */
+    o.threads = 1;
+    qlight_result_t r1 = qlt_bake_opts(f, &o);
+    ASSERT(r1.greylen == r.greylen && !memcmp(r1.grey, r.grey, r.greylen));
+    qlight_result_free(&r1);
+    qlight_result_free(&r);
+    qlight_result_free(&flat);
+    bspfile_free(f);
+}
+
+TEST(qlight_dirt_keys_opt_lights_in_and_out)
+{
+    bspfile_t *f0 = qlt_load(QLT_BOX);
+    qlight_opts_t o = {.threads = 2};
+    qlight_result_t flat = qlt_bake_opts(f0, &o);
+    /* worldspawn _dirt 1 with the light opting out: as without dirt */
+    const char *out = "{\n\"classname\" \"worldspawn\"\n\"_dirt\" \"1\"\n}\n"
+                      "{\n\"classname\" \"light\"\n\"origin\" \"0 0 0.1\"\n\"_dirt\" \"-1\"\n}\n" QLT_TRIGGER;
+    bspfile_t *f = qlt_with_entities(f0, out);
+    qlight_result_t r = qlt_bake_opts(f, &o);
+    ASSERT(r.greylen == flat.greylen && !memcmp(r.grey, flat.grey, flat.greylen));
+    qlight_result_free(&r);
+    bspfile_free(f);
+    /* no global dirt, the light opting in, worldspawn's depth: as -dirt */
+    const char *in = "{\n\"classname\" \"worldspawn\"\n\"_dirtdepth\" \"64\"\n}\n"
+                     "{\n\"classname\" \"light\"\n\"origin\" \"0 0 0.1\"\n\"_dirt\" \"1\"\n}\n" QLT_TRIGGER;
+    f = qlt_with_entities(f0, in);
+    r = qlt_bake_opts(f, &o);
+    qlight_opts_t od = {.threads = 2, .dirt = 1, .dirt_depth = 64};
+    qlight_result_t want = qlt_bake_opts(f0, &od);
+    ASSERT(r.greylen == want.greylen && !memcmp(r.grey, want.grey, want.greylen));
+    ASSERT(memcmp(r.grey, flat.grey, flat.greylen) != 0);
+    qlight_result_free(&r);
+    qlight_result_free(&want);
+    bspfile_free(f);
+    /* the light's own _dirtscale 2: darker still in the corner */
+    const char *sc = "{\n\"classname\" \"worldspawn\"\n\"_dirt\" \"1\"\n\"_dirtdepth\" \"64\"\n}\n"
+                     "{\n\"classname\" \"light\"\n\"origin\" \"0 0 0.1\"\n\"_dirtscale\" \"2\"\n}\n" QLT_TRIGGER;
+    f = qlt_with_entities(f0, sc);
+    r = qlt_bake_opts(f, &o);
+    qlight_result_t one = qlt_bake_opts(f0, &od);
+    vec3_t corner = v3(-88, 88, 0);
+    ASSERT(qlt_byte_at(f, &r, corner, NULL) < qlt_byte_at(f0, &one, corner, NULL));
+    qlight_result_free(&r);
+    qlight_result_free(&one);
+    bspfile_free(f);
+    qlight_result_free(&flat);
+    bspfile_free(f0);
+}
+
+/* The expected phong normal: the box's model-0 faces as a scene of their
+ * own, smoothed by phong.c at the angle, evaluated at the luxel. */
+typedef struct qlt_phong_want {
+    scene_t *s;
+    phong_t *ph;
+    int *face_poly;
+} qlt_phong_want_t;
+
+static double qlt_want_phong(void *ud, int k, vec3_t p, vec3_t fn)
+{
+    const qlt_phong_want_t *w = ud;
+    ASSERT(w->face_poly[k] >= 0);
+    vec3_t n = phong_normal(w->ph, w->face_poly[k], p);
+    return qlt_quake(p, n, v3(0, 0, 0.1), 300);
+}
+
+static void qlt_phong_scene(const bspfile_t *f, double angle, qlt_phong_want_t *w)
+{
+    w->s = scene_new();
+    w->face_poly = rb_malloc((size_t)f->nfaces * sizeof *w->face_poly);
+    int m = scene_default_material(w->s);
+    for (int k = 0; k < f->nfaces; k++) {
+        w->face_poly[k] = -1;
+        if (k < f->models[0].firstface || k >= f->models[0].firstface + f->models[0].numfaces)
+            continue;
+        vec3_t pts[64];
+        int n = bspfile_face_points(f, k, pts, 64);
+        ASSERT(n >= 3);
+        vec3_t fn = f->planes[f->faces[k].plane].n;
+        if (f->faces[k].side)
+            fn = v3_neg(fn);
+        vec3_t c = v3_cross(v3_sub(pts[1], pts[0]), v3_sub(pts[2], pts[0]));
+        if (v3_dot(c, fn) < 0)
+            for (int i = 0; i < n / 2; i++) {
+                vec3_t t = pts[i];
+                pts[i] = pts[n - 1 - i];
+                pts[n - 1 - i] = t;
+            }
+        int before = w->s->npolys;
+        ASSERT(scene_add_face(w->s, pts, n, m, k + 1) == 1);
+        w->face_poly[k] = before;
+    }
+    rb_err_t err = {{0}};
+    ASSERT(scene_finish(w->s, &err) == 0);
+    int *group = rb_calloc((size_t)w->s->npolys, sizeof *group);
+    double *ang = rb_malloc((size_t)w->s->npolys * sizeof *ang);
+    for (int p = 0; p < w->s->npolys; p++)
+        ang[p] = angle;
+    w->ph = phong_new(w->s, group, ang, &err);
+    ASSERT(w->ph);
+    free(group);
+    free(ang);
+}
+
+TEST(qlight_phong_smooths_the_box_only_above_90_degrees)
+{
+    bspfile_t *f0 = qlt_load(QLT_BOX);
+    qlight_opts_t o = {.threads = 2};
+    qlight_result_t flat = qlt_bake_opts(f0, &o);
+    /* _phong 1 (89 degrees): every edge of the box is 90, nothing changes */
+    const char *on = "{\n\"classname\" \"worldspawn\"\n\"_phong\" \"1\"\n}\n"
+                     "{\n\"classname\" \"light\"\n\"origin\" \"0 0 0.1\"\n}\n" QLT_TRIGGER;
+    bspfile_t *f = qlt_with_entities(f0, on);
+    qlight_result_t r = qlt_bake_opts(f, &o);
+    ASSERT(r.greylen == flat.greylen && !memcmp(r.grey, flat.grey, flat.greylen));
+    qlight_result_free(&r);
+    bspfile_free(f);
+    /* _phong_angle 91: the box's edges smooth; every luxel is the closed
+     * form with the smoothed normal (the cosine's, the shadow rays from
+     * the face) */
+    const char *wide = "{\n\"classname\" \"worldspawn\"\n\"_phong_angle\" \"91\"\n}\n"
+                       "{\n\"classname\" \"light\"\n\"origin\" \"0 0 0.1\"\n}\n" QLT_TRIGGER;
+    f = qlt_with_entities(f0, wide);
+    r = qlt_bake_opts(f, &o);
+    qlt_phong_want_t w;
+    qlt_phong_scene(f, 91, &w);
+    double worst, mean;
+    int n = qlt_check_fn(f, &r, qlt_want_phong, &w, 0, &worst, &mean);
+    fprintf(stderr, "phong 91: %d luxels, mean |error| %.2f, worst excess %.2f\n", n, mean, worst);
+    ASSERT(n > 100 && worst <= 1e-9);
+    /* and it does matter: near the edges the bytes move, by how much */
+    int changed = 0, most = 0;
+    for (size_t i = 0; i < r.greylen; i++) {
+        int d = abs((int)r.grey[i] - (int)flat.grey[i]);
+        changed += d > 2;
+        most = d > most ? d : most;
+    }
+    /* the floor by a wall: the normal there leans 45 degrees off the
+     * floor's, towards the room */
+    vec3_t edge = v3(48, 95, 0);
+    int fe = -1, pe = qlt_byte_at(f, &r, edge, &fe), fl = qlt_byte_at(f0, &flat, edge, NULL);
+    fprintf(stderr, "phong 91: %d luxels moved by more than 2 (at most %d); floor by the +y wall %d -> %d\n",
+            changed, most, fl, pe);
+    ASSERT(changed > 50 && pe != fl);
+    phong_free(w.ph);
+    scene_free(w.s);
+    free(w.face_poly);
+    qlight_result_free(&r);
+    qlight_result_free(&flat);
+    bspfile_free(f);
+    bspfile_free(f0);
 }
