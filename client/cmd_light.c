@@ -46,6 +46,11 @@ static void light__usage(FILE *f)
             "  --max-iterations N       at most N radiosity iterations\n"
             "  --minlight B             the darkest a luxel gets (default: worldspawn's _minlight)\n"
             "  --patch-size S           radiosity patch size in world units (default: from the level)\n"
+            "  --dirt                   dirtmapping (ambient occlusion) on every light, as worldspawn's\n"
+            "                           _dirt 1; a light's _dirt -1 opts out\n"
+            "  --dirt-depth D           its rays' length (default: worldspawn's _dirtdepth, else 128)\n"
+            "  --dirt-scale X           --dirt-gain X --dirt-angle DEG: its scale, exponent and cone\n"
+            "                           (default: worldspawn's _dirtscale, _dirtgain, _dirtangle; 1, 1, 88)\n"
             "  --materials FILE         texture reflectances (docs/map.md); default: the textures' colours\n"
             "  --bspx                   also write the BSPX lumps RGBLIGHTING and LIGHTING_E5BGR9 (HDR)\n"
             "  --no-lit                 no .lit file\n"
@@ -59,7 +64,7 @@ static void light__usage(FILE *f)
 static int light__args(int argc, char **argv, light_args_t *a)
 {
     enum { O_PHYS = 256, O_EXTRA, O_GATHER, O_NOBOUNCE, O_BSCALE, O_THRESH, O_MAXIT, O_MINL, O_PATCH, O_MAT,
-           O_BSPX, O_NOLIT, O_THREADS, O_TRACE, O_HELP };
+           O_BSPX, O_NOLIT, O_THREADS, O_TRACE, O_HELP, O_DIRT, O_DDEPTH, O_DSCALE, O_DGAIN, O_DANGLE };
     static const struct option opts[] = {
         {"output", required_argument, 0, 'o'},      {"physical", no_argument, 0, O_PHYS},
         {"extra", required_argument, 0, O_EXTRA},   {"gather", required_argument, 0, O_GATHER},
@@ -69,6 +74,9 @@ static int light__args(int argc, char **argv, light_args_t *a)
         {"materials", required_argument, 0, O_MAT}, {"bspx", no_argument, 0, O_BSPX},
         {"no-lit", no_argument, 0, O_NOLIT},        {"threads", required_argument, 0, O_THREADS},
         {"trace", required_argument, 0, O_TRACE},   {"quiet", no_argument, 0, 'q'},
+        {"dirt", no_argument, 0, O_DIRT},           {"dirt-depth", required_argument, 0, O_DDEPTH},
+        {"dirt-scale", required_argument, 0, O_DSCALE}, {"dirt-gain", required_argument, 0, O_DGAIN},
+        {"dirt-angle", required_argument, 0, O_DANGLE},
         {"help", no_argument, 0, O_HELP},           {0, 0, 0, 0},
     };
     memset(a, 0, sizeof *a);
@@ -132,6 +140,23 @@ static int light__args(int argc, char **argv, light_args_t *a)
                         trace_available(TRACE_EMBREE) ? ", embree" : "");
                 return -1;
             }
+            break;
+        case O_DIRT: a->q.dirt = 1; break;
+        case O_DDEPTH:
+            if (cli_parse_double("--dirt-depth", optarg, 1e-3, 1e6, &a->q.dirt_depth) < 0)
+                return -1;
+            break;
+        case O_DSCALE:
+            if (cli_parse_double("--dirt-scale", optarg, 1e-3, 100, &a->q.dirt_scale) < 0)
+                return -1;
+            break;
+        case O_DGAIN:
+            if (cli_parse_double("--dirt-gain", optarg, 1e-3, 100, &a->q.dirt_gain) < 0)
+                return -1;
+            break;
+        case O_DANGLE:
+            if (cli_parse_double("--dirt-angle", optarg, 1, 90, &a->q.dirt_angle) < 0)
+                return -1;
             break;
         case O_HELP: light__usage(stdout); return CLI_HELP_SHOWN;
         case ':': fprintf(stderr, "radbake light: %s needs a value\n", argv[optind - 1]); return -1;

@@ -273,3 +273,35 @@ TEST(light_cli_engine_draws_radbake_light)
     image_free(shot);
     image_free(grey);
 }
+
+TEST(light_cli_dirt_darkens_and_checks_its_values)
+{
+    const char *tmp = test_tmpdir();
+    char a[4096], b[4096], cmd[16384], *out = NULL;
+    snprintf(a, sizeof a, "%s/plain.bsp", tmp);
+    snprintf(b, sizeof b, "%s/dirt.bsp", tmp);
+    snprintf(cmd, sizeof cmd, "%s light '%s' -o '%s' --no-bounce --no-lit --threads 2 -q", test_bin("radbake"),
+             LCT_BOX, a);
+    ASSERT(test_run(cmd, &out) == 0);
+    free(out);
+    snprintf(cmd, sizeof cmd, "%s light '%s' -o '%s' --no-bounce --no-lit --threads 2 -q --dirt --dirt-depth 64 "
+             "--dirt-scale 1.5 --dirt-gain 0.8 --dirt-angle 80", test_bin("radbake"), LCT_BOX, b);
+    int rc = test_run(cmd, &out);
+    if (rc != 0)
+        fprintf(stderr, "%s\n", out ? out : "");
+    ASSERT(rc == 0);
+    free(out);
+    bspfile_t *p = lct_load(a), *d = lct_load(b);
+    ASSERT(p->lightlen == d->lightlen);
+    long darker = 0, brighter = 0;
+    for (size_t i = 0; i < p->lightlen; i++) {
+        darker += d->lighting[i] < p->lighting[i];
+        brighter += d->lighting[i] > p->lighting[i];
+    }
+    ASSERT(darker > 100 && brighter == 0); /* dirt only ever takes light away */
+    bspfile_free(p);
+    bspfile_free(d);
+    snprintf(cmd, sizeof cmd, "%s light '%s' -o '%s' --dirt-angle 91", test_bin("radbake"), LCT_BOX, b);
+    ASSERT(test_run(cmd, &out) == 2);
+    free(out);
+}
