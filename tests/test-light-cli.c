@@ -305,3 +305,72 @@ TEST(light_cli_dirt_darkens_and_checks_its_values)
     ASSERT(test_run(cmd, &out) == 2);
     free(out);
 }
+
+/* The space a lit file gives face k's maps: from its offset to the next
+ * face's (the other tool packs faces in order, each rounded up to 4). */
+static size_t lct_space(const bspfile_t *f, int k)
+{
+    size_t next = f->lightlen;
+    for (int j = 0; j < f->nfaces; j++)
+        if (f->faces[j].lightofs > f->faces[k].lightofs && (size_t)f->faces[j].lightofs < next)
+            next = (size_t)f->faces[j].lightofs;
+    return next - (size_t)f->faces[k].lightofs;
+}
+
+/* Every bundled level through `radbake light` (direct light only: the
+ * layout does not depend on the bounce): each face both tools light gets
+ * the lightmap size the other tool gave it (its space holds our luxels
+ * for its styles, to its rounding up to 4), the rest of the file as read,
+ * the .lit three bytes per luxel. (The median brightness beside the other
+ * tool's is the benchmark's: make bench.) */
+TEST(light_cli_every_bundled_level)
+{
+    static const char *const names[] = {"E1M1-edited-ents", "deprecated_bouncecolorscaletest",
+                                        "deprecated_light_near_wall", "deprecated_nobounce",
+                                        "deprecated_testminlight", "q1_light_bounce_noshadow", "q1_sunlight",
+                                        "q2_base1"};
+    const char *tmp = test_tmpdir();
+    for (size_t i = 0; i < RB_COUNTOF(names); i++) {
+        char src[4096], dst[4096], lit[4096], ref[4096], cmd[16384], *out = NULL;
+        snprintf(src, sizeof src, "tests/data/bsp/%s.unlit.bsp", names[i]);
+        snprintf(dst, sizeof dst, "%s/%s.bsp", tmp, names[i]);
+        snprintf(lit, sizeof lit, "%s/%s.lit", tmp, names[i]);
+        int q2 = !strncmp(names[i], "q2_", 3);
+        snprintf(ref, sizeof ref, "tests/data/bsp/%s.%s.bsp", names[i], q2 ? "ericw-bounce" : "ericw-direct");
+        snprintf(cmd, sizeof cmd, "%s light '%s' -o '%s' --no-bounce --gather off --threads 2", test_bin("radbake"),
+                 src, dst);
+        int rc = test_run(cmd, &out);
+        if (rc != 0)
+            fprintf(stderr, "%s: %s\n", names[i], out ? out : "");
+        ASSERT(rc == 0);
+        free(out);
+        bspfile_t *in = lct_load(src), *got = lct_load(dst), *other = lct_load(ref);
+        lct_check_relit(in, got);
+        int both = 0;
+        for (int k = 0; k < got->nfaces; k++) {
+            if (got->faces[k].lightofs < 0 || other->faces[k].lightofs < 0)
+                continue;
+            int tm[2], ext[2];
+            ASSERT(bspfile_face_extents(got, k, tm, ext, NULL) == 0);
+            int ns = 0;
+            while (ns < BSPFILE_MAX_STYLES && other->faces[k].styles[ns] != BSPFILE_NO_STYLE)
+                ns++;
+            size_t ours = (size_t)((ext[0] >> 4) + 1) * (size_t)((ext[1] >> 4) + 1) * (size_t)ns * (q2 ? 3 : 1);
+            size_t theirs = lct_space(other, k);
+            if (!(ours <= theirs && theirs < ours + 4 * (q2 ? 3 : 1)))
+                fprintf(stderr, "%s face %d: %zu luxel bytes, the other tool's space %zu\n", names[i], k, ours, theirs);
+            ASSERT(ours <= theirs && theirs < ours + 4 * (q2 ? 3 : 1));
+            both++;
+        }
+        ASSERT(both > 0);
+        if (!q2) {
+            size_t n = 0;
+            char *l = fx_slurp(lit, &n);
+            ASSERT(l && n == 8 + 3 * got->lightlen && !memcmp(l, "QLIT", 4));
+            free(l);
+        }
+        bspfile_free(in);
+        bspfile_free(got);
+        bspfile_free(other);
+    }
+}
