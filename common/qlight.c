@@ -1046,6 +1046,8 @@ int qlight_bake(const bspfile_t *f, const qlight_opts_t *o, qlight_result_t *r, 
             if (o->threshold > 0)
                 ro.threshold = o->threshold;
             ro.max_iterations = o->max_iterations;
+            if (o->vis_rays > 0)
+                ro.vis_rays = o->vis_rays;
             double ts = rb_now();
             int why = bake_solve(b, st, &ro, NULL, NULL);
             t_solve = rb_now() - ts;
