@@ -352,6 +352,20 @@ static void bsp__push_all(bsp_t *b)
 
 /* ---- public -------------------------------------------------------------- */
 
+/* An empty tree of s: its epsilon, and the world box -- the scene's
+ * bounds with room around them, so that the outside of a closed level is
+ * a band of cells of its own. */
+static bsp_t *bsp__new_tree(const scene_t *s)
+{
+    bsp_t *b = rb_calloc(1, sizeof *b);
+    b->scene = s;
+    b->eps = scene_epsilon(s);
+    double pad = 0.01 * v3_len(v3_sub(s->maxs, s->mins)) + 64 * b->eps;
+    b->world_mins = v3_sub(s->mins, v3(pad, pad, pad));
+    b->world_maxs = v3_add(s->maxs, v3(pad, pad, pad));
+    return b;
+}
+
 bsp_t *bsp_build(const scene_t *s, const bsp_opts_t *opts, rb_err_t *err)
 {
     if (!s || s->npolys == 0) {
@@ -359,14 +373,7 @@ bsp_t *bsp_build(const scene_t *s, const bsp_opts_t *opts, rb_err_t *err)
         return NULL;
     }
     double t0 = rb_now();
-    bsp_t *b = rb_calloc(1, sizeof *b);
-    b->scene = s;
-    b->eps = scene_epsilon(s);
-    /* The world box: the scene's bounds with room around them, so that the
-     * outside of a closed level is a band of cells of its own. */
-    double pad = 0.01 * v3_len(v3_sub(s->maxs, s->mins)) + 64 * b->eps;
-    b->world_mins = v3_sub(s->mins, v3(pad, pad, pad));
-    b->world_maxs = v3_add(s->maxs, v3(pad, pad, pad));
+    bsp_t *b = bsp__new_tree(s);
 
     bsp_builder_t bb = {0};
     bb.b = b;
@@ -410,12 +417,7 @@ bsp_t *bsp_adopt(const scene_t *s, const bsp_given_t *g, rb_err_t *err)
         return NULL;
     }
     double t0 = rb_now();
-    bsp_t *b = rb_calloc(1, sizeof *b);
-    b->scene = s;
-    b->eps = scene_epsilon(s);
-    double pad = 0.01 * v3_len(v3_sub(s->maxs, s->mins)) + 64 * b->eps;
-    b->world_mins = v3_sub(s->mins, v3(pad, pad, pad));
-    b->world_maxs = v3_add(s->maxs, v3(pad, pad, pad));
+    bsp_t *b = bsp__new_tree(s);
     /* Nodes renumbered in the order a walk from the root meets them: a
      * node met twice (a cycle, or a DAG) or a child out of range is an
      * error, so every walk below ends. */
