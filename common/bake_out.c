@@ -235,6 +235,10 @@ static lightmap_t *bake__lightmap(const bake_t *j, const rad_state_t *st, const 
     luxel_opts_t lo = {.extra = o->extra, .threads = o->threads, .seed = ro.seed, .no_pvs = j->pvs == NULL,
                        .gather = o->gather < 0 ? 0 : o->gather > 0 ? o->gather : LUXEL_GATHER,
                        .progress = o->luxels_lit};
+    if (j->scene->vnormals) { /* OBJ vn: direct light's cosine from the interpolated vertex normals */
+        lo.normal_at = scene_shading_normal_at;
+        lo.normal_ud = j->scene;
+    }
     return luxel_lightmap(j->scene, j->bsp, j->pvs, j->patches, j->tracer, st->radiance, luxel, &lo, ls, err);
 }
 

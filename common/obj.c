@@ -7,9 +7,14 @@
  * positions (at most ~4 times the file, a vertex line being >= 7 bytes)
  * and one face's worth of scratch; lines may be of any length.
  *
- * Only what radiosity needs is kept: positions, faces and the Kd/Ke of
- * materials. Texture and normal indices are checked for syntax only (we
- * never use them, so a file is not refused over their range).
+ * Only what the bake needs is kept: positions, faces, vertex normals
+ * (vn, the shading normals of smooth surfaces: scene_t.vnormals) and the
+ * Kd/Ke of materials. Normal indices are checked like position indices (a
+ * face naming a normal that does not exist is refused); texture indices
+ * are checked for syntax only (we never use them, so a file is not
+ * refused over their range). A face vertex without a normal ("v",
+ * "v/vt") gets its face's; a vn of zero length is warned about and
+ * counts as none.
  *
  * Limits: files up to OBJ_MAX_FILE_BYTES, faces up to SCENE_MAX_POLY_VERTS
  * vertices, names up to SCENE_MAX_NAME - 1 bytes. Not supported: line
@@ -37,8 +42,11 @@ typedef struct obj__parser {
     const obj_files_t *files; /* where mtllib files come from, or NULL */
     vec3_t *v;        /* vertex positions so far */
     int nv, cap_v;
-    vec3_t *face;     /* scratch for one face */
-    int cap_face;
+    vec3_t *vn;       /* vertex normals so far, unnormalised; zero: unusable */
+    int nvn, cap_vn;
+    vec3_t *face;     /* scratch for one face: positions */
+    vec3_t *face_n;   /* and normals (zero: none) */
+    int cap_face, cap_face_n;
     int material;     /* current material, -1 until the default is needed */
     char **missing;   /* usemtl names already warned about */
     int nmissing, cap_missing;
@@ -320,6 +328,25 @@ static int obj__vertex(obj__parser_t *P, char *p)
     return 0;
 }
 
+/* A vertex normal "vn x y z": any length but zero (normalised where the
+ * scene stores it); a zero one is kept as a placeholder, so that later
+ * indices count right, and warned about. */
+static int obj__normal(obj__parser_t *P, char *p)
+{
+    vec3_t n;
+    int rc = obj__three(P, p, &n, "vn");
+    if (rc < 0)
+        return rc;
+    if (n.x == 0 && n.y == 0 && n.z == 0)
+        scene_warn(P->s, "%s:%d: zero-length vertex normal: faces using it get their own normal there", P->name,
+                   P->line);
+    if (P->nvn == INT_MAX)
+        return obj__fail(P, RB_ELIMIT, "too many vertex normals");
+    rb_grow(&P->vn, &P->cap_vn, P->nvn + 1, sizeof *P->vn);
+    P->vn[P->nvn++] = n;
+    return 0;
+}
+
 /* An optionally signed decimal integer at *pp; moves *pp past it. Values
  * beyond +-1e15 are clamped (they are out of range anyway). Returns 0 if
  * there are no digits. */
@@ -340,12 +367,14 @@ static int obj__int(const char **pp, long long *out)
     return 1;
 }
 
-/* One face vertex "v", "v/vt", "v//vn" or "v/vt/vn": the position index,
- * resolved (negative indices count back from the last vertex). */
-static int obj__face_vertex(obj__parser_t *P, const char *t, int *idx)
+/* One face vertex "v", "v/vt", "v//vn" or "v/vt/vn": the position index
+ * and the normal's (-1 if none), resolved (negative indices count back
+ * from the last vertex or normal). */
+static int obj__face_vertex(obj__parser_t *P, const char *t, int *idx, int *nidx)
 {
     const char *p = t;
-    long long v, aux;
+    long long v, aux, vn = 0;
+    int has_vn = 0;
     char b[48];
     if (!obj__int(&p, &v))
         goto bad;
@@ -355,8 +384,9 @@ static int obj__face_vertex(obj__parser_t *P, const char *t, int *idx)
             goto bad; /* "1/" */
         if (*p == '/') {
             p++;
-            if (!obj__int(&p, &aux))
+            if (!obj__int(&p, &vn))
                 goto bad; /* "1//", "1/2/" */
+            has_vn = 1;
         }
     }
     if (*p)
@@ -368,6 +398,17 @@ static int obj__face_vertex(obj__parser_t *P, const char *t, int *idx)
         return obj__fail(P, RB_EPARSE, "face index %s out of range (%d vertices so far)",
                          obj__show(b, sizeof b, t), P->nv);
     *idx = (int)i;
+    *nidx = -1;
+    if (has_vn) {
+        if (vn == 0)
+            return obj__fail(P, RB_EPARSE, "normal index 0 in '%s' is invalid (indices start at 1)",
+                             obj__show(b, sizeof b, t));
+        long long k = vn > 0 ? vn - 1 : P->nvn + vn;
+        if (k < 0 || k >= P->nvn)
+            return obj__fail(P, RB_EPARSE, "normal index in '%s' out of range (%d vertex normals so far)",
+                             obj__show(b, sizeof b, t), P->nvn);
+        *nidx = (int)k;
+    }
     return 0;
 bad:
     return obj__fail(P, RB_EPARSE, "bad face vertex '%s' (want v, v/vt, v//vn or v/vt/vn)",
@@ -383,17 +424,20 @@ static int obj__material(obj__parser_t *P)
 
 static int obj__face(obj__parser_t *P, char *p)
 {
-    int n = 0;
+    int n = 0, any_vn = 0;
     char *t;
     while ((t = obj__token(&p))) {
-        int idx = 0;
+        int idx = 0, nidx = -1;
         if (n >= SCENE_MAX_POLY_VERTS)
             return obj__fail(P, RB_ELIMIT, "face has more than %d vertices (limit)",
                              SCENE_MAX_POLY_VERTS);
-        int rc = obj__face_vertex(P, t, &idx);
+        int rc = obj__face_vertex(P, t, &idx, &nidx);
         if (rc < 0)
             return rc;
         rb_grow(&P->face, &P->cap_face, n + 1, sizeof *P->face);
+        rb_grow(&P->face_n, &P->cap_face_n, n + 1, sizeof *P->face_n);
+        P->face_n[n] = nidx >= 0 ? P->vn[nidx] : v3(0, 0, 0);
+        any_vn |= nidx >= 0;
         P->face[n++] = P->v[idx];
     }
     if (n == 0)
@@ -401,7 +445,7 @@ static int obj__face(obj__parser_t *P, char *p)
     int m = obj__material(P);
     if (m < 0)
         return obj__fail(P, RB_ELIMIT, "more than %d materials", SCENE_MAX_MATERIALS);
-    int rc = scene_add_face(P->s, P->face, n, m, P->line);
+    int rc = scene_add_face_vn(P->s, P->face, any_vn ? P->face_n : NULL, n, m, P->line);
     return rc < 0 ? obj__fail(P, rc, "face rejected") : 0;
 }
 
@@ -466,11 +510,13 @@ static int obj__line(obj__parser_t *P, char *p, void *ud)
         return obj__vertex(P, p);
     if (!strcmp(key, "f"))
         return obj__face(P, p);
+    if (!strcmp(key, "vn"))
+        return obj__normal(P, p);
     if (!strcmp(key, "usemtl"))
         return obj__usemtl(P, p);
     if (!strcmp(key, "mtllib"))
         return obj__mtllib(P, p);
-    static const char *const known[] = {"vt", "vn", "vp", "o", "g", "s", "l", "p", "mg",
+    static const char *const known[] = {"vt", "vp", "o", "g", "s", "l", "p", "mg",
                                         "cstype", "deg", "curv", "curv2", "surf", "end"};
     for (size_t i = 0; i < RB_COUNTOF(known); i++)
         if (!strcmp(key, known[i]))
@@ -494,7 +540,9 @@ static int obj__parse(scene_t *s, char *buf, size_t len, const char *name, const
     scene_set_name(s, P.name);
     int rc = obj__lines(&P, buf, len, obj__line, NULL);
     free(P.v);
+    free(P.vn);
     free(P.face);
+    free(P.face_n);
     for (int i = 0; i < P.nmissing; i++)
         free(P.missing[i]);
     free(P.missing);

@@ -1,8 +1,11 @@
 /*
  * obj.h - Wavefront OBJ + MTL loader.
  *
- * Reads v and f (every index form: v, v/vt, v//vn, v/vt/vn, negative
- * indices), usemtl, mtllib, accepts o/g/s/vt/vn and comments, LF or CRLF.
+ * Reads v, vn and f (every index form: v, v/vt, v//vn, v/vt/vn, negative
+ * indices), usemtl, mtllib, accepts o/g/s/vt and comments, LF or CRLF.
+ * A face's vn become its vertices' shading normals (scene_t.vnormals,
+ * scene_add_face_vn): a normal index out of range or a non-finite vn is
+ * an error, a zero-length vn a warning (the face's normal is used there).
  * MTL: newmtl, Kd, Ke (other keys ignored). A missing MTL file or an
  * undefined material falls back to the default material with a warning.
  * Malformed input fails with "file:line: what is wrong".

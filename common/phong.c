@@ -217,70 +217,12 @@ vec3_t phong_vertex_normal(const phong_t *ph, int poly, int k)
     return ph->vn[ph->off[poly] + k];
 }
 
-/* tan(alpha / 2) of the angle from a to b (lengths la, lb) signed about n,
- * in whichever form does not cancel. */
-static double phong__half_tan(vec3_t a, vec3_t b, double la, double lb, vec3_t n)
-{
-    double A = v3_dot(v3_cross(a, b), n), D = v3_dot(a, b), rr = la * lb;
-    if (D >= 0)
-        return A / (rr + D);
-    return (rr - D) / A;
-}
-
-/* Edge k of the polygon seen from x: its ends' offsets and lengths, and
- * the half-angle tangent; returns 1 if x lies on the edge (*f: where). */
-typedef struct phong__edge {
-    double t;
-    int on;
-    double f;
-} phong__edge_t;
-
-static phong__edge_t phong__edge(const scene_t *s, int poly, int k, vec3_t x)
-{
-    const scene_poly_t *P = &s->polys[poly];
-    vec3_t a = v3_sub(phong__vert(s, poly, k), x), b = v3_sub(phong__vert(s, poly, (k + 1) % P->n), x);
-    double ra = v3_len(a), rb = v3_len(b);
-    double A = v3_dot(v3_cross(a, b), P->plane.n), D = v3_dot(a, b);
-    phong__edge_t e = {0, 0, 0};
-    if (fabs(A) <= 1e-12 * ra * rb && D < 0) {
-        e.on = 1;
-        e.f = ra / (ra + rb);
-        return e;
-    }
-    e.t = phong__half_tan(a, b, ra, rb, P->plane.n);
-    return e;
-}
-
 vec3_t phong_normal(const phong_t *ph, int poly, vec3_t p)
 {
-    const scene_t *s = ph->s;
-    const scene_poly_t *P = &s->polys[poly];
     if (!ph->smooth[poly])
-        return P->plane.n;
-    const vec3_t *vn = &ph->vn[ph->off[poly]];
-    int n = P->n;
-    vec3_t x = v3_sub(p, v3_scale(P->plane.n, plane_dist(P->plane, p)));
-    double tiny = 1e-9 * sqrt(P->area);
-    for (int k = 0; k < n; k++)
-        if (v3_dist(phong__vert(s, poly, k), x) <= tiny)
-            return vn[k];
-    /* mean value weights: w_k = (tan(a_{k-1} / 2) + tan(a_k / 2)) / r_k */
-    phong__edge_t prev = phong__edge(s, poly, n - 1, x);
-    if (prev.on)
-        return v3_norm(v3_add(v3_scale(vn[n - 1], 1 - prev.f), v3_scale(vn[0], prev.f)));
-    vec3_t sum = v3(0, 0, 0);
-    for (int k = 0; k < n; k++) {
-        phong__edge_t e = phong__edge(s, poly, k, x);
-        if (e.on) /* on edge k: the blend of its two ends */
-            return v3_norm(v3_add(v3_scale(vn[k], 1 - e.f), v3_scale(vn[(k + 1) % n], e.f)));
-        double w = (prev.t + e.t) / v3_dist(phong__vert(s, poly, k), x);
-        sum = v3_add(sum, v3_scale(vn[k], w));
-        prev = e;
-    }
-    double l = v3_len(sum);
-    if (!(l > 0) || v3_dot(sum, P->plane.n) <= 0)
-        return P->plane.n;
-    return v3_scale(sum, 1 / l);
+        return ph->s->polys[poly].plane.n;
+    /* mean value interpolation of the polygon's vertex normals (scene.h) */
+    return scene_interp_normal(ph->s, poly, &ph->vn[ph->off[poly]], p);
 }
 
 vec3_t phong_normal_at(void *ud, int poly, vec3_t p)

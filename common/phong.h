@@ -19,7 +19,8 @@
  * faces meet at more than the angle is left sharp.
  *
  * Inside a polygon the normal is the mean value interpolation (Floater)
- * of its vertex normals, normalised: smooth, exact on the edges (the
+ * of its vertex normals, normalised (scene_interp_normal, which OBJ
+ * vertex normals use too): smooth, exact on the edges (the
  * linear blend of the edge's two vertices) and linear precision (vertex
  * values that are an affine function of position are interpolated
  * exactly), so on a strip of faces the normal turns linearly across each

@@ -50,6 +50,7 @@
 /* A face being validated: its cleaned points, projected onto its plane. */
 typedef struct polydecomp__face {
     const vec3_t *p; /* cleaned points */
+    const int *src;  /* per cleaned point: its index in the input face */
     int n;
     int start;       /* index of the lexicographically smallest point */
     double *x, *y;   /* projection, counter-clockwise (positive area) */
@@ -70,13 +71,16 @@ static double polydecomp__size(const vec3_t *p, int n)
 }
 
 /* Copy p to q without consecutive repeated points (the last/first pair
- * included); returns the count left. */
-static int polydecomp__dedupe(vec3_t *q, const vec3_t *p, int n, double tol)
+ * included), qi[k] the input index of q[k] (the first point of a run of
+ * repeated ones); returns the count left. */
+static int polydecomp__dedupe(vec3_t *q, int *qi, const vec3_t *p, int n, double tol)
 {
     int m = 0;
     for (int i = 0; i < n; i++)
-        if (m == 0 || v3_dist(p[i], q[m - 1]) > tol)
+        if (m == 0 || v3_dist(p[i], q[m - 1]) > tol) {
+            qi[m] = i;
             q[m++] = p[i];
+        }
     while (m > 1 && v3_dist(q[m - 1], q[0]) <= tol)
         m--;
     return m;
@@ -436,6 +440,7 @@ static int polydecomp__merge(const polydecomp__face_t *f, const int *tri, int nt
         keys[h].h = h;
     }
     vec3_t *pts = rb_malloc((size_t)f->n * sizeof *pts);
+    int *src = rb_malloc((size_t)f->n * sizeof *src);
     qsort(keys, (size_t)ne, sizeof *keys, polydecomp__cmp_edge);
     for (int k = 0; k + 1 < ne; k++) {
         int h = keys[k].h, g = keys[k + 1].h;
@@ -483,14 +488,16 @@ static int polydecomp__merge(const polydecomp__face_t *f, const int *tri, int nt
         int m = 0, e = h;
         do {
             assert(m < f->n);
+            src[m] = f->src[org[e]];
             pts[m++] = f->p[org[e]];
             dead[e] = 1;
             e = nxt[e];
         } while (e != h);
-        emit(ud, pts, m);
+        emit(ud, pts, src, m);
         pieces++;
     }
     free(pts);
+    free(src);
     free(org);
     free(nxt);
     free(prv);
@@ -512,7 +519,8 @@ static int polydecomp__split(const polydecomp__face_t *f, int planar, polydecomp
         /* Non-planar: keep the triangles, each of which is planar. */
         for (int t = 0; t < nt; t++) {
             vec3_t p[3] = {f->p[tri[3 * t]], f->p[tri[3 * t + 1]], f->p[tri[3 * t + 2]]};
-            emit(ud, p, 3);
+            int src[3] = {f->src[tri[3 * t]], f->src[tri[3 * t + 1]], f->src[tri[3 * t + 2]]};
+            emit(ud, p, src, 3);
         }
         pieces = nt;
     }
@@ -528,12 +536,12 @@ static void polydecomp__drop(polydecomp_result_t *r, const char *why)
 }
 
 /* Validate, clean and emit (or split) face p of n points, with scratch q
- * (n points) and xy (2n doubles); see polydecomp.h. */
-static void polydecomp__valid(const vec3_t *p, int n, polydecomp_emit_fn emit, void *ud, vec3_t *q, double *xy,
-                              polydecomp_result_t *r)
+ * (n points), qi (n ints) and xy (2n doubles); see polydecomp.h. */
+static void polydecomp__valid(const vec3_t *p, int n, polydecomp_emit_fn emit, void *ud, vec3_t *q, int *qi,
+                              double *xy, polydecomp_result_t *r)
 {
     double size = polydecomp__size(p, n);
-    int m = polydecomp__dedupe(q, p, n, size * POLYDECOMP__SAME_REL);
+    int m = polydecomp__dedupe(q, qi, p, n, size * POLYDECOMP__SAME_REL);
     if (m < 3)
         return polydecomp__drop(r, "fewer than 3 distinct vertices");
     int start = polydecomp__lexmin(q, m);
@@ -552,7 +560,7 @@ static void polydecomp__valid(const vec3_t *p, int n, polydecomp_emit_fn emit, v
     r->planar = planar;
 
     polydecomp_basis(nrm, &u, &v);
-    polydecomp__face_t f = {q, m, start, xy, xy + m, size * POLYDECOMP__SAME_REL,
+    polydecomp__face_t f = {q, qi, m, start, xy, xy + m, size * POLYDECOMP__SAME_REL,
                             POLYDECOMP__AREA_REL * size * size};
     for (int i = 0; i < m; i++) {
         vec3_t d = v3_sub(q[i], o);
@@ -560,7 +568,7 @@ static void polydecomp__valid(const vec3_t *p, int n, polydecomp_emit_fn emit, v
         f.y[i] = v3_dot(d, v);
     }
     if (planar && polydecomp__convex(&f)) {
-        emit(ud, q, m);
+        emit(ud, q, qi, m);
         r->pieces = 1;
         return;
     }
@@ -578,8 +586,10 @@ void polydecomp_face(const vec3_t *p, int n, polydecomp_emit_fn emit, void *ud, 
     memset(r, 0, sizeof *r);
     assert(n >= 3);
     vec3_t *q = rb_malloc((size_t)n * sizeof *q);
+    int *qi = rb_malloc((size_t)n * sizeof *qi);
     double *xy = rb_malloc((size_t)n * 2 * sizeof *xy);
-    polydecomp__valid(p, n, emit, ud, q, xy, r);
+    polydecomp__valid(p, n, emit, ud, q, qi, xy, r);
     free(q);
+    free(qi);
     free(xy);
 }

@@ -16,9 +16,13 @@
 
 #include "vec.h"
 
-/* Called once per piece: n >= 3 points, convex and planar; p is only
- * valid during the call. */
-typedef void (*polydecomp_emit_fn)(void *ud, const vec3_t *p, int n);
+/* Called once per piece: n >= 3 points, convex and planar, src[k] the
+ * index in the input face of point k (pieces only ever reuse the input's
+ * points, never make new ones, so whatever a caller keeps per input point
+ * -- a vertex normal -- follows them; of a run of consecutive repeated
+ * points the first is the one kept). p and src are only valid during the
+ * call. */
+typedef void (*polydecomp_emit_fn)(void *ud, const vec3_t *p, const int *src, int n);
 
 typedef struct polydecomp_result {
     int pieces;      /* pieces emitted; 0: the face was dropped */

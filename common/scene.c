@@ -6,7 +6,9 @@
  * faces are dropped here; polydecomp.c cleans, validates and splits the
  * rest into convex planar pieces, which are stored here. scene_finish
  * computes the bounds and has scenedup.c drop duplicate faces and report
- * coincident ones.
+ * coincident ones. Vertex normals (OBJ's vn) ride along with their
+ * points through the split; the shading normal inside a polygon is their
+ * mean value interpolation (scene_interp_normal, shared with phong.c).
  *
  * Cost: a face of n points costs O(n^2) at most (polydecomp.c); the
  * duplicate pass O(P log P) for real levels (scenedup.c).
@@ -32,6 +34,7 @@ void scene_free(scene_t *s)
     if (!s)
         return;
     free(s->verts);
+    free(s->vnormals);
     free(s->polys);
     free(s->poly_face);
     free(s->mats);
@@ -111,8 +114,61 @@ int scene_default_material(scene_t *s)
 
 /* ---- storing ------------------------------------------------------------ */
 
-/* Store one convex planar polygon (already validated). */
-static void scene__store(scene_t *s, const vec3_t *p, int n, int material, int src_line)
+/* v scaled to unit length, or zero if it has none (zero, non-finite, or
+ * beyond what doubles can normalise). Scaled by its largest component
+ * first, so that 1e-300 or 1e300 components normalise too. */
+static vec3_t scene__unit(vec3_t v)
+{
+    if (!v3_finite(v))
+        return v3(0, 0, 0);
+    double m = fmax(fabs(v.x), fmax(fabs(v.y), fabs(v.z)));
+    if (!(m > 0) || !isfinite(1 / m))
+        return v3(0, 0, 0);
+    v = v3_scale(v, 1 / m);
+    return v3_scale(v, 1 / v3_len(v));
+}
+
+static int scene__given(vec3_t v)
+{
+    return v.x != 0 || v.y != 0 || v.z != 0;
+}
+
+/* The vertex normals of the polygon just stored, from vn (unit or zero,
+ * indexed by src; NULL: none given) and facing its front (scene.h's rule
+ * for those that do not). */
+static void scene__store_normals(scene_t *s, const scene_poly_t *sp, const vec3_t *vn, const int *src)
+{
+    vec3_t *out = &s->vnormals[sp->first], np = sp->plane.n;
+    int given = 0, behind = 0, away = 0;
+    for (int k = 0; k < sp->n; k++) {
+        out[k] = vn ? vn[src[k]] : v3(0, 0, 0);
+        if (!scene__given(out[k]))
+            continue;
+        double d = v3_dot(out[k], np);
+        given++;
+        behind += d < 0;
+        away += !(d > 0);
+    }
+    int flip = given > 0 && behind == given;
+    for (int k = 0; k < sp->n; k++) {
+        if (!scene__given(out[k]))
+            out[k] = np;
+        else if (flip)
+            out[k] = v3_neg(out[k]);
+        else if (!(v3_dot(out[k], np) > 0))
+            out[k] = np;
+    }
+    if (flip)
+        scene_warn_at(s, sp->src_line, "vertex normals all face away from the face (wound against them?): flipped");
+    else if (away)
+        scene_warn_at(s, sp->src_line, "%d vertex normal%s facing away from the face replaced by its normal", away,
+                      away == 1 ? "" : "s");
+}
+
+/* Store one convex planar polygon (already validated); vn and src as
+ * scene__store_normals reads them. */
+static void scene__store(scene_t *s, const vec3_t *p, const vec3_t *vn, const int *src, int n, int material,
+                         int src_line)
 {
     winding_t *w = winding_from_points(p, n);
     rb_grow(&s->verts, &s->cap_verts, s->nverts + n, sizeof *s->verts);
@@ -127,20 +183,35 @@ static void scene__store(scene_t *s, const vec3_t *p, int n, int material, int s
     sp->plane = winding_plane(w);
     sp->area = winding_area(w);
     memcpy(&s->verts[s->nverts], p, (size_t)n * sizeof *p);
+    if (s->vnormals) {
+        rb_grow(&s->vnormals, &s->cap_vnormals, s->nverts + n, sizeof *s->vnormals);
+        scene__store_normals(s, sp, vn, src);
+    }
     s->nverts += n;
     winding_free(w);
+}
+
+/* Create s->vnormals: every polygon's vertices so far get its plane's
+ * normal. */
+static void scene__start_normals(scene_t *s)
+{
+    rb_grow(&s->vnormals, &s->cap_vnormals, RB_MAX(s->nverts, 1), sizeof *s->vnormals);
+    for (int i = 0; i < s->npolys; i++)
+        for (int k = 0; k < s->polys[i].n; k++)
+            s->vnormals[s->polys[i].first + k] = s->polys[i].plane.n;
 }
 
 /* Where the pieces of the face being added go. */
 typedef struct scene__piece_ctx {
     scene_t *s;
+    const vec3_t *vn; /* per input point, unit or zero; NULL: none */
     int material, src_line;
 } scene__piece_ctx_t;
 
-static void scene__store_piece(void *ud, const vec3_t *p, int n)
+static void scene__store_piece(void *ud, const vec3_t *p, const int *src, int n)
 {
     const scene__piece_ctx_t *c = ud;
-    scene__store(c->s, p, n, c->material, c->src_line);
+    scene__store(c->s, p, c->vn, src, n, c->material, c->src_line);
 }
 
 static int scene__drop(scene_t *s, int src_line, const char *why)
@@ -151,6 +222,11 @@ static int scene__drop(scene_t *s, int src_line, const char *why)
 }
 
 int scene_add_face(scene_t *s, const vec3_t *p, int n, int material, int src_line)
+{
+    return scene_add_face_vn(s, p, NULL, n, material, src_line);
+}
+
+int scene_add_face_vn(scene_t *s, const vec3_t *p, const vec3_t *vn, int n, int material, int src_line)
 {
     if (n > SCENE_MAX_POLY_VERTS)
         return RB_ELIMIT;
@@ -164,9 +240,19 @@ int scene_add_face(scene_t *s, const vec3_t *p, int n, int material, int src_lin
     }
     if (n < 3)
         return scene__drop(s, src_line, "fewer than 3 vertices");
-    scene__piece_ctx_t c = {s, material, src_line};
+    vec3_t *un = NULL;
+    if (vn) {
+        int any = 0;
+        un = rb_malloc((size_t)n * sizeof *un);
+        for (int i = 0; i < n; i++)
+            any |= scene__given(un[i] = scene__unit(vn[i]));
+        if (any && !s->vnormals)
+            scene__start_normals(s);
+    }
+    scene__piece_ctx_t c = {s, un, material, src_line};
     polydecomp_result_t r;
     polydecomp_face(p, n, scene__store_piece, &c, &r);
+    free(un);
     if (r.pieces == 0)
         return scene__drop(s, src_line, r.why);
     if (r.split) {
@@ -374,4 +460,91 @@ double scene_area(const scene_t *s)
     for (int i = 0; i < s->npolys; i++)
         a += s->polys[i].area;
     return a;
+}
+
+/* ---- shading normals ---------------------------------------------------- */
+
+static vec3_t scene__vert(const scene_t *s, int p, int k)
+{
+    return s->verts[s->polys[p].first + k];
+}
+
+/* tan(alpha / 2) of the angle from a to b (lengths la, lb) signed about n,
+ * in whichever form does not cancel. */
+static double scene__half_tan(vec3_t a, vec3_t b, double la, double lb, vec3_t n)
+{
+    double A = v3_dot(v3_cross(a, b), n), D = v3_dot(a, b), rr = la * lb;
+    if (D >= 0)
+        return A / (rr + D);
+    return (rr - D) / A;
+}
+
+/* Edge k of the polygon seen from x: the half-angle tangent, or on = 1 if
+ * x lies on the edge (f: where, 0 at vertex k, 1 at the next). */
+typedef struct scene__edge {
+    double t;
+    int on;
+    double f;
+} scene__edge_t;
+
+static scene__edge_t scene__edge(const scene_t *s, int poly, int k, vec3_t x)
+{
+    const scene_poly_t *P = &s->polys[poly];
+    vec3_t a = v3_sub(scene__vert(s, poly, k), x), b = v3_sub(scene__vert(s, poly, (k + 1) % P->n), x);
+    double ra = v3_len(a), rb = v3_len(b);
+    double A = v3_dot(v3_cross(a, b), P->plane.n), D = v3_dot(a, b);
+    scene__edge_t e = {0, 0, 0};
+    if (fabs(A) <= 1e-12 * ra * rb && D < 0) {
+        e.on = 1;
+        e.f = ra / (ra + rb);
+        return e;
+    }
+    e.t = scene__half_tan(a, b, ra, rb, P->plane.n);
+    return e;
+}
+
+vec3_t scene_interp_normal(const scene_t *s, int poly, const vec3_t *vn, vec3_t p)
+{
+    const scene_poly_t *P = &s->polys[poly];
+    int n = P->n;
+    vec3_t x = v3_sub(p, v3_scale(P->plane.n, plane_dist(P->plane, p)));
+    double tiny = 1e-9 * sqrt(P->area);
+    for (int k = 0; k < n; k++)
+        if (v3_dist(scene__vert(s, poly, k), x) <= tiny)
+            return vn[k];
+    /* mean value weights: w_k = (tan(a_{k-1} / 2) + tan(a_k / 2)) / r_k */
+    scene__edge_t prev = scene__edge(s, poly, n - 1, x);
+    if (prev.on)
+        return v3_norm(v3_add(v3_scale(vn[n - 1], 1 - prev.f), v3_scale(vn[0], prev.f)));
+    vec3_t sum = v3(0, 0, 0);
+    for (int k = 0; k < n; k++) {
+        scene__edge_t e = scene__edge(s, poly, k, x);
+        if (e.on) /* on edge k: the blend of its two ends */
+            return v3_norm(v3_add(v3_scale(vn[k], 1 - e.f), v3_scale(vn[(k + 1) % n], e.f)));
+        double w = (prev.t + e.t) / v3_dist(scene__vert(s, poly, k), x);
+        sum = v3_add(sum, v3_scale(vn[k], w));
+        prev = e;
+    }
+    double l = v3_len(sum);
+    if (!(l > 0) || v3_dot(sum, P->plane.n) <= 0)
+        return P->plane.n;
+    return v3_scale(sum, 1 / l);
+}
+
+vec3_t scene_shading_normal(const scene_t *s, int poly, vec3_t p)
+{
+    const scene_poly_t *P = &s->polys[poly];
+    if (!s->vnormals)
+        return P->plane.n;
+    const vec3_t *vn = &s->vnormals[P->first];
+    /* a polygon given no normals of its own keeps its plane's, bit for bit */
+    int k = 0;
+    while (k < P->n && vn[k].x == P->plane.n.x && vn[k].y == P->plane.n.y && vn[k].z == P->plane.n.z)
+        k++;
+    return k == P->n ? P->plane.n : scene_interp_normal(s, poly, vn, p);
+}
+
+vec3_t scene_shading_normal_at(void *ud, int poly, vec3_t p)
+{
+    return scene_shading_normal(ud, poly, p);
 }

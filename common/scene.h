@@ -122,6 +122,15 @@ typedef struct scene {
      * info_player_start): the preview's default camera. */
     int has_view;
     vec3_t view_pos, view_dir;
+    /* Added for OBJ's vn (smooth shading): per vertex, parallel to verts
+     * (capacity cap_vnormals), the unit shading normal the input gave that
+     * polygon vertex, on its polygon's front side (dot with the plane's
+     * normal > 0); the plane's normal where the input gave none. NULL when
+     * no face gave a usable normal (every scene without vn). Only direct
+     * light's cosine reads them (scene_shading_normal); geometry, the
+     * duplicate test and the solver never do. */
+    vec3_t *vnormals;
+    int cap_vnormals;
 } scene_t;
 
 /* Lifecycle. scene_free accepts NULL. */
@@ -155,6 +164,22 @@ int scene_default_material(scene_t *s);
  * Returns the number of polygons added (0 if dropped), or RB_ELIMIT if
  * n > SCENE_MAX_POLY_VERTS. */
 int scene_add_face(scene_t *s, const vec3_t *p, int n, int material, int src_line);
+
+/* scene_add_face with a shading normal per point: vn NULL (none, exactly
+ * scene_add_face), or n normals, each of any length (normalised here) or
+ * zero, non-finite or too small to normalise for "none given" (the piece's
+ * plane normal). The pieces' vertices keep their input points' normals
+ * (pieces reuse the input's points, polydecomp.h). Per stored polygon, a
+ * given normal facing away from its plane (dot with the plane's normal
+ * <= 0) is fixed, with a warning: if every given normal of the polygon
+ * points behind it (dot < 0: a face wound against its normals, which is
+ * what an exporter's mirrored or flipped face looks like) all are negated;
+ * otherwise each such normal is replaced by the plane's normal (a shading
+ * normal must face where the face does, and the light behind a face
+ * never reaches it: direct.h). The first face with a usable normal
+ * creates s->vnormals (every earlier polygon's vertices get their plane's
+ * normal). Returns as scene_add_face. */
+int scene_add_face_vn(scene_t *s, const vec3_t *p, const vec3_t *vn, int n, int material, int src_line);
 
 /* Add the quad p0..p3 (counter-clockwise seen from its front) of material
  * m: scene_add_face of four points, with its return value. */
@@ -198,5 +223,26 @@ winding_t *scene_poly_winding(const scene_t *s, int i);
 
 /* Total polygon area. */
 double scene_area(const scene_t *s);
+
+/* ---- shading normals ---------------------------------------------------- */
+
+/* The unit normal at p, a point of polygon poly (off its plane: projected
+ * onto it), interpolated from vn[0..n), one unit normal per vertex of the
+ * polygon (front-facing), by mean value coordinates (Floater), normalised:
+ * smooth inside, vn[k] at vertex k, on an edge the normalised linear blend
+ * of its two ends, and linear precision (vertex values that are an affine
+ * function of position are reproduced exactly before normalising). The
+ * plane's normal where the blend does not face the front. phong.c's
+ * interpolation and scene_shading_normal's. */
+vec3_t scene_interp_normal(const scene_t *s, int poly, const vec3_t *vn, vec3_t p);
+
+/* The shading normal at p on polygon poly: scene_interp_normal of the
+ * polygon's vnormals, or its plane's normal (bit for bit) when the scene
+ * has none. */
+vec3_t scene_shading_normal(const scene_t *s, int poly, vec3_t p);
+
+/* scene_shading_normal as luxel_opts_t.normal_at wants it (ud: the
+ * const scene_t). */
+vec3_t scene_shading_normal_at(void *ud, int poly, vec3_t p);
 
 #endif

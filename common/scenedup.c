@@ -9,6 +9,8 @@
  * one (starting anywhere, in either direction) is dropped; coplanar
  * polygons that overlap by more than a sliver are kept and reported once
  * per pair of input faces (the pieces of a split face count as that face).
+ * Vertex normals (scene_t.vnormals) play no part: the same points with
+ * other normals are a duplicate, dropped, the first face's normals kept.
  *
  * Cost: O(P log P) plus the number of overlapping-bounds pairs on a plane,
  * which is small for real levels but quadratic for a pile of polygons
@@ -374,7 +376,8 @@ static void scenedup__report(scene_t *s, scenedup__dupctx_t *c)
     }
 }
 
-/* Remove the dropped polygons, moving points and polygons down in order. */
+/* Remove the dropped polygons, moving points (and their vertex normals)
+ * and polygons down in order. */
 static void scenedup__compact(scene_t *s, const unsigned char *dropped)
 {
     int np = 0, nv = 0;
@@ -384,6 +387,8 @@ static void scenedup__compact(scene_t *s, const unsigned char *dropped)
         scene_poly_t p = s->polys[i];
         assert(nv <= p.first);
         memmove(&s->verts[nv], &s->verts[p.first], (size_t)p.n * sizeof *s->verts);
+        if (s->vnormals) /* they follow their points; no test here reads them */
+            memmove(&s->vnormals[nv], &s->vnormals[p.first], (size_t)p.n * sizeof *s->vnormals);
         p.first = nv;
         nv += p.n;
         s->poly_face[np] = s->poly_face[i];

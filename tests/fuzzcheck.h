@@ -1,7 +1,8 @@
 /*
  * fuzzcheck.h - what every loader's fuzz target asserts of a scene it
  * loaded: each polygon is planar, convex, finite and of positive area, and
- * every light is finite. A broken invariant aborts: a crash the fuzzer
+ * every light is finite, and vertex normals (if any) are unit and face
+ * their polygon's front. A broken invariant aborts: a crash the fuzzer
  * reports (and the corpus replay in make test fails on).
  */
 #ifndef RB_FUZZCHECK_H
@@ -36,6 +37,12 @@ static inline void fuzz_check_poly(const scene_t *s, int i)
         vec3_t e = v3_sub(b, a), f = v3_sub(c, b);
         if (v3_dot(v3_cross(e, f), p->plane.n) < -1e-6 * v3_len(e) * v3_len(f))
             abort();
+        /* vertex normals, where the input has them: unit, on the front */
+        if (s->vnormals) {
+            vec3_t vn = s->vnormals[p->first + k];
+            if (!v3_finite(vn) || fabs(v3_len(vn) - 1) > 1e-12 || !(v3_dot(vn, p->plane.n) > 0))
+                abort();
+        }
     }
 }
 
