@@ -114,17 +114,17 @@ int scene_default_material(scene_t *s)
 
 /* ---- storing ------------------------------------------------------------ */
 
-/* v scaled to unit length, or zero if it has none (zero, non-finite, or
- * beyond what doubles can normalise). Scaled by its largest component
- * first, so that 1e-300 or 1e300 components normalise too. */
+/* v scaled to unit length, or zero if it has none (zero or non-finite).
+ * Scaled by its largest component first, so that subnormal or 1e300
+ * components normalise too. */
 static vec3_t scene__unit(vec3_t v)
 {
     if (!v3_finite(v))
         return v3(0, 0, 0);
     double m = fmax(fabs(v.x), fmax(fabs(v.y), fabs(v.z)));
-    if (!(m > 0) || !isfinite(1 / m))
+    if (!(m > 0))
         return v3(0, 0, 0);
-    v = v3_scale(v, 1 / m);
+    v = v3(v.x / m, v.y / m, v.z / m); /* not 1 / m: a subnormal's inverse overflows */
     return v3_scale(v, 1 / v3_len(v));
 }
 

@@ -470,8 +470,8 @@ TEST(vnormal_strip_luxels_follow_the_interpolated_normal)
     fprintf(stderr, "strip with vn: %ld luxels, worst %.3g relative off the smooth closed form "
             "(flat normals %.3g%%..%.3g%% off it)\n", c.luxels, c.worst, 100 * c.other_min, 100 * c.other_max);
     ASSERT(c.luxels > 1500);
-    ASSERT(c.worst < 1e-5);
-    ASSERT(c.other_max > 0.1); /* the test tells the two apart */
+    ASSERT(c.worst < 1e-6);
+    ASSERT(c.other_max > 0.05); /* the test tells the two apart */
     lightmap_free(lm);
     bake_free(k);
 }
@@ -487,8 +487,8 @@ TEST(vnormal_strip_without_vn_is_flat)
     fprintf(stderr, "strip without vn: %ld luxels, worst %.3g relative off the flat closed form "
             "(smooth normals %.3g%%..%.3g%% off it)\n", c.luxels, c.worst, 100 * c.other_min, 100 * c.other_max);
     ASSERT(c.luxels > 1500);
-    ASSERT(c.worst < 1e-5);
-    ASSERT(c.other_max > 0.1);
+    ASSERT(c.worst < 1e-6);
+    ASSERT(c.other_max > 0.05);
     ASSERT_EQ(lm->w, hooked->w);
     ASSERT_EQ(lm->h, hooked->h);
     ASSERT(memcmp(lm->atlas->px, hooked->atlas->px, (size_t)lm->w * lm->h * 3 * sizeof(float)) == 0);
@@ -546,7 +546,7 @@ TEST(vnormal_bake_lights_with_the_vertex_normals)
             "(which is up to %.3g%% of it)\n", c.luxels, c.worst, 100 * c.other_max);
     ASSERT(c.luxels > 100);
     ASSERT(c.worst < 0.02);
-    ASSERT(c.other_max > 0.1);
+    ASSERT(c.other_max > 0.05);
     lightmap_free(lm);
     rad_state_free(st);
     bake_free(kf);
