@@ -15,6 +15,12 @@
 #include <string.h>
 #include <strings.h>
 
+static int bakeopts__ends_with(const char *s, const char *ext)
+{
+    size_t n = strlen(s), m = strlen(ext);
+    return n >= m && !strcasecmp(s + n - m, ext);
+}
+
 static const char *bakeopts__cmd_name(int cmd)
 {
     return cmd == BAKEOPTS_CMD_BAKE ? "bake" : "submit";
@@ -58,14 +64,24 @@ void bakeopts_usage(int cmd, FILE *f)
             "  --exposure STOPS         exposure of lightmap.png and preview.png (default 0)\n"
             "  --camera X,Y,Z,TX,TY,TZ,FOV  preview camera (default: framed on the bounds)\n"
             "  --size WxH               preview size (default 800x600)\n"
-            "  --quiet                  no progress line\n");
+            "  --quiet                  no progress line\n"
+            "A compiled level (LEVEL.bsp, the light step; as radbake light, docs/light.md):\n"
+            "  --physical               inverse-square, Lambertian lights (default: Quake's light model)\n"
+            "  --bounce-scale X         scale every reflectance for the bounce, (0, 100] (default 1)\n"
+            "  --minlight B             the darkest a luxel gets, 0..255 (default: worldspawn's _minlight)\n"
+            "  --dirt                   dirtmapping (ambient occlusion) on every light\n"
+            "  --dirt-depth D           --dirt-scale X --dirt-gain X --dirt-angle DEG: its rays' length,\n"
+            "                           scale, exponent and cone (default: worldspawn's; 128, 1, 1, 88)\n"
+            "  --bspx                   also the BSPX lumps RGBLIGHTING and LIGHTING_E5BGR9 (HDR)\n"
+            "  --no-lit                 no NAME.lit\n");
 }
 
 int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
 {
     enum { O_LIGHT = 256, O_PATCH, O_FF, O_VIS, O_THR, O_MAXIT, O_SPL, O_NOPVS, O_THREADS, O_SEED,
            O_TRACE, O_LUXEL, O_EXPO, O_CAM, O_SIZE, O_QUIET, O_HELP, O_MAT, O_ENT, O_LEAK, O_WORKERS,
-           O_WAIT, O_JSON, O_SERVER, O_TOKEN, O_LIGHTING, O_EXTRA, O_GATHER };
+           O_WAIT, O_JSON, O_SERVER, O_TOKEN, O_LIGHTING, O_EXTRA, O_GATHER, O_PHYS, O_BSCALE, O_MINL,
+           O_DIRT, O_DDEPTH, O_DSCALE, O_DGAIN, O_DANGLE, O_BSPX, O_NOLIT };
     static const struct option opts[] = {
         {"light", required_argument, NULL, O_LIGHT},
         {"patch-size", required_argument, NULL, O_PATCH},
@@ -95,6 +111,16 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
         {"json", no_argument, NULL, O_JSON},
         {"server", required_argument, NULL, O_SERVER},
         {"token-file", required_argument, NULL, O_TOKEN},
+        {"physical", no_argument, NULL, O_PHYS},
+        {"bounce-scale", required_argument, NULL, O_BSCALE},
+        {"minlight", required_argument, NULL, O_MINL},
+        {"dirt", no_argument, NULL, O_DIRT},
+        {"dirt-depth", required_argument, NULL, O_DDEPTH},
+        {"dirt-scale", required_argument, NULL, O_DSCALE},
+        {"dirt-gain", required_argument, NULL, O_DGAIN},
+        {"dirt-angle", required_argument, NULL, O_DANGLE},
+        {"bspx", no_argument, NULL, O_BSPX},
+        {"no-lit", no_argument, NULL, O_NOLIT},
         {NULL, 0, NULL, 0},
     };
     const char *name = bakeopts__cmd_name(cmd);
@@ -102,7 +128,8 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
     int c, v;
     optind = 1;
     opterr = 0;
-    while ((c = getopt_long(argc, argv, "o:h", opts, NULL)) != -1) {
+    int li = -1;
+    while ((c = getopt_long(argc, argv, "o:h", opts, &li)) != -1) {
         int bake_only = c == 'o' || c == O_WORKERS;
         int submit_only = c == O_WAIT || c == O_JSON || c == O_SERVER || c == O_TOKEN;
         if ((bake_only && cmd != BAKEOPTS_CMD_BAKE) || (submit_only && cmd != BAKEOPTS_CMD_SUBMIT)) {
@@ -110,9 +137,49 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
                     bake_only ? "bake" : "submit");
             return -1;
         }
+        if (c >= O_PHYS && c <= O_NOLIT && !o->level_flag && li >= 0)
+            o->level_flag = opts[li].name;
         switch (c) {
         case 'o':
             o->outdir = optarg;
+            break;
+        /* the bounds of radbake light's (cmd_light.c) and of job.h; a
+         * --bounce-scale of 0 (light's: no bounce) has no service form */
+        case O_PHYS:
+            o->level.physical = 1;
+            break;
+        case O_BSCALE:
+            if (cli_parse_double("--bounce-scale", optarg, 1e-6, 100, &o->level.bounce_scale) != 0)
+                return -1;
+            break;
+        case O_MINL:
+            if (cli_parse_double("--minlight", optarg, 0, 255, &o->minlight) != 0)
+                return -1;
+            break;
+        case O_DIRT:
+            o->level.dirt = 1;
+            break;
+        case O_DDEPTH:
+            if (cli_parse_double("--dirt-depth", optarg, 1e-3, 1e6, &o->level.dirt_depth) != 0)
+                return -1;
+            break;
+        case O_DSCALE:
+            if (cli_parse_double("--dirt-scale", optarg, 1e-3, 100, &o->level.dirt_scale) != 0)
+                return -1;
+            break;
+        case O_DGAIN:
+            if (cli_parse_double("--dirt-gain", optarg, 1e-3, 100, &o->level.dirt_gain) != 0)
+                return -1;
+            break;
+        case O_DANGLE:
+            if (cli_parse_double("--dirt-angle", optarg, 1, 90, &o->level.dirt_angle) != 0)
+                return -1;
+            break;
+        case O_BSPX:
+            o->bspx = 1;
+            break;
+        case O_NOLIT:
+            o->no_lit = 1;
             break;
         case O_LIGHT: {
             scene_light_t l;
@@ -276,6 +343,11 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
         return -1;
     }
     o->scene_path = argv[optind];
+    if (o->level_flag && !bakeopts__ends_with(o->scene_path, ".bsp")) {
+        fprintf(stderr, "radbake %s: --%s is for a compiled level (LEVEL.bsp), not %s\n", name, o->level_flag,
+                o->scene_path);
+        return -1;
+    }
     if (cmd == BAKEOPTS_CMD_BAKE && !o->outdir) {
         fprintf(stderr, "radbake bake: -o OUTDIR is required\n");
         return -1;
@@ -288,12 +360,6 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
 }
 
 /* ---- the scene file ------------------------------------------------------------ */
-
-static int bakeopts__ends_with(const char *s, const char *ext)
-{
-    size_t n = strlen(s), m = strlen(ext);
-    return n >= m && !strcasecmp(s + n - m, ext);
-}
 
 /* The wire's file names: 1..64 bytes of [A-Za-z0-9._+-], not starting with '.'. */
 static int bakeopts__wire_name(const char *path, char out[WIRE_MAX_NAME + 1], rb_err_t *err)
@@ -476,6 +542,10 @@ void bakeopts_submit_msg(const bakeopts_t *o, const bakeopts_file_t *f, scene_li
     }
     p->width = o->width;
     p->height = o->height;
+    p->level = o->level;
+    p->minlight = o->minlight;
+    p->bspx = o->bspx;
+    p->no_lit = o->no_lit;
 }
 
 int bakeopts_begin(int cmd, int argc, char **argv, bakeopts_t *o)

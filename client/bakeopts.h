@@ -38,6 +38,11 @@ typedef struct bakeopts {
     rad_opts_t rad;
     const char *materials;    /* --materials FILE (.map) */
     int entities, allow_leak; /* .map flags */
+    /* a compiled level's light step (.bsp only, as radbake light's flags) */
+    job_level_opts_t level;   /* --physical, --bounce-scale, --dirt, --dirt-depth/-scale/-gain/-angle */
+    double minlight;          /* --minlight B; 0: worldspawn's */
+    int bspx, no_lit;         /* --bspx, --no-lit */
+    const char *level_flag;   /* the first of those given, for the error on another format */
     /* bake only */
     int workers;              /* --workers N; 0: the number of cores */
     /* submit only */

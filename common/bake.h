@@ -174,6 +174,10 @@ typedef struct bake_out_opts {
     int checkpoints;
     double checkpoint_s;     /* time spent writing them */
     int redone;              /* worker shares redone after a failure */
+    /* A compiled level's outputs (ignored for other scenes): */
+    double minlight;         /* > 0: the darkest a luxel gets (Quake brightness); 0: worldspawn's */
+    int bspx;                /* 1: the lit level gets RGBLIGHTING and LIGHTING_E5BGR9 */
+    int no_lit;              /* 1: no NAME.lit */
 } bake_out_opts_t;
 
 /* The names of the outputs in the order bake_write puts them, report.json

@@ -311,7 +311,8 @@ static void bake__level_report(const bake_t *j, const rad_state_t *st, int why, 
 static int bake__write_level(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t *o, sink_t *k,
                              rb_err_t *err)
 {
-    qlight_light_opts_t lo = {.extra = o->extra, .gather = o->gather, .threads = o->threads};
+    qlight_light_opts_t lo = {.extra = o->extra, .gather = o->gather, .threads = o->threads,
+                              .bspx_hdr = o->bspx, .minlight = o->minlight};
     qlight_result_t r;
     double t0 = rb_now();
     int rc = qlight_level_light(j->level, j, st, &lo, &r, NULL, NULL, err);
@@ -320,7 +321,7 @@ static int bake__write_level(bake_t *j, const rad_state_t *st, int why, const ba
     double light_s = rb_now() - t0;
     uint8_t *bsp = NULL, *lit = NULL;
     size_t bl = 0, ll = 0;
-    rc = qlight_result_bytes(j->level_file, &r, 0, &bsp, &bl, &lit, &ll, err);
+    rc = qlight_result_bytes(j->level_file, &r, o->bspx, &bsp, &bl, o->no_lit ? NULL : &lit, &ll, err);
     const char *name = j->name[0] ? j->name : "level.bsp";
     char litname[sizeof j->name + 8];
     bake__lit_name(name, litname, sizeof litname);

@@ -25,7 +25,8 @@
 #include <string.h>
 
 #define JOB_INPUT_MAGIC "RBJI"
-#define JOB_INPUT_VERSION 1
+#define JOB_INPUT_VERSION 1   /* no level options */
+#define JOB_INPUT_VERSION_LEVEL 2 /* with job_level_opts_t after the tracer */
 #define JOB_PVS_MAGIC "RBPV"
 #define JOB_PVS_VERSION 1
 #define JOB_MAX_EXTRA 64
@@ -166,13 +167,51 @@ static int job__get_name(job__rd_t *r, char *out, size_t cap, int empty_ok, cons
     return 0;
 }
 
+/* ---- a level's options ------------------------------------------------------------ */
+
+int job_level_opts_any(const job_level_opts_t *o)
+{
+    return o->physical != 0 || o->bounce_scale != 0 || o->dirt != 0 || o->dirt_depth != 0 || o->dirt_scale != 0 ||
+           o->dirt_gain != 0 || o->dirt_angle != 0;
+}
+
+/* 0, or lo..hi and finite: else the message naming field. */
+static int job__opt_range(double v, double lo, double hi, const char *field, rb_err_t *err)
+{
+    if (v == 0 || (isfinite(v) && v >= lo && v <= hi))
+        return 0;
+    return rb_err_set(err, RB_EINVAL, "level.%s=%g: want 0 or %g..%g", field, v, lo, hi);
+}
+
+int job_level_opts_check(const job_level_opts_t *o, rb_err_t *err)
+{
+    if (o->physical != 0 && o->physical != 1)
+        return rb_err_set(err, RB_EINVAL, "level.physical=%d: want 0 or 1", o->physical);
+    if (o->dirt != 0 && o->dirt != 1)
+        return rb_err_set(err, RB_EINVAL, "level.dirt=%d: want 0 or 1", o->dirt);
+    /* the bounds of radbake light's flags (cmd_light.c); bounce_scale 0 is
+     * the default (1) here, not light's --bounce-scale 0 (no bounce) */
+    int rc;
+    if ((rc = job__opt_range(o->bounce_scale, 1e-6, 100, "bounce_scale", err)) ||
+        (rc = job__opt_range(o->dirt_depth, 1e-3, 1e6, "dirt_depth", err)) ||
+        (rc = job__opt_range(o->dirt_scale, 1e-3, 100, "dirt_scale", err)) ||
+        (rc = job__opt_range(o->dirt_gain, 1e-3, 100, "dirt_gain", err)) ||
+        (rc = job__opt_range(o->dirt_angle, 1, 90, "dirt_angle", err)))
+        return rc;
+    return 0;
+}
+
 /* ---- the input as bytes --------------------------------------------------------- */
 
 void *job_input_pack(const job_input_t *in, size_t *len)
 {
     job__buf_t b = {0};
+    /* Version 1 unless a level option is set: every job of before keeps
+     * its bytes, so its job_hash and its PVS cache entry. */
+    const job_level_opts_t *lv = &in->level;
+    int v2 = job_level_opts_any(lv);
     job__put(&b, JOB_INPUT_MAGIC, 4);
-    job__u32(&b, JOB_INPUT_VERSION);
+    job__u32(&b, v2 ? JOB_INPUT_VERSION_LEVEL : JOB_INPUT_VERSION);
     job__u32(&b, (uint32_t)in->format);
     job__f64(&b, in->patch_size);
     job__f64(&b, in->luxel_size);
@@ -180,6 +219,15 @@ void *job_input_pack(const job_input_t *in, size_t *len)
     job__u32(&b, (uint32_t)in->entities);
     job__u32(&b, (uint32_t)in->allow_leak);
     job__u32(&b, (uint32_t)in->trace);
+    if (v2) {
+        job__u32(&b, (uint32_t)lv->physical);
+        job__f64(&b, lv->bounce_scale);
+        job__u32(&b, (uint32_t)lv->dirt);
+        job__f64(&b, lv->dirt_depth);
+        job__f64(&b, lv->dirt_scale);
+        job__f64(&b, lv->dirt_gain);
+        job__f64(&b, lv->dirt_angle);
+    }
     job__str(&b, in->scene_name);
     job__bytes(&b, in->scene, in->scene_len);
     job__str(&b, in->materials);
@@ -221,8 +269,9 @@ int job_input_unpack(const void *blob, size_t len, job_input_t *in, job_file_t *
         return rb_err_set(err, RB_EPARSE, "job input: checksum mismatch");
     r.left = len - 4;
     job__take(&r, 4, "magic");
-    if (job__get_u32(&r, "version") != JOB_INPUT_VERSION)
-        return job__fail(&r, "version", "is not 1");
+    uint32_t version = job__get_u32(&r, "version");
+    if (version != JOB_INPUT_VERSION && version != JOB_INPUT_VERSION_LEVEL)
+        return job__fail(&r, "version", "is not 1 or 2");
     job_input_t o;
     memset(&o, 0, sizeof o);
     o.format = (job_format_t)job__get_u32(&r, "format");
@@ -244,6 +293,30 @@ int job_input_unpack(const void *blob, size_t len, job_input_t *in, job_file_t *
     o.entities = (int)ent;
     o.allow_leak = (int)leak;
     o.trace = (trace_backend_t)trace;
+    if (version == JOB_INPUT_VERSION_LEVEL) {
+        job_level_opts_t *lv = &o.level;
+        uint32_t phys = job__get_u32(&r, "level.physical");
+        lv->bounce_scale = job__get_f64(&r, "level.bounce_scale");
+        uint32_t dirt = job__get_u32(&r, "level.dirt");
+        lv->dirt_depth = job__get_f64(&r, "level.dirt_depth");
+        lv->dirt_scale = job__get_f64(&r, "level.dirt_scale");
+        lv->dirt_gain = job__get_f64(&r, "level.dirt_gain");
+        lv->dirt_angle = job__get_f64(&r, "level.dirt_angle");
+        if (r.failed)
+            return RB_EPARSE;
+        if (phys > 1 || dirt > 1)
+            return job__fail(&r, "level.physical/dirt", "are not 0 or 1");
+        lv->physical = (int)phys;
+        lv->dirt = (int)dirt;
+        rb_err_t e;
+        if (job_level_opts_check(lv, &e) != 0)
+            return rb_err_set(err, RB_EPARSE, "job input: %s", e.msg);
+        /* pack writes version 1 for these: a second form would be a second hash */
+        if (!job_level_opts_any(lv))
+            return job__fail(&r, "level options", "are all 0 in a version 2 input");
+        if (o.format != JOB_FORMAT_BSP)
+            return job__fail(&r, "level options", "are set on a job that is not a compiled level");
+    }
 
     /* One block: the file array, then the names (scene, materials, extras). */
     size_t names_at = sizeof(job_file_t) * JOB_MAX_EXTRA;
@@ -431,7 +504,10 @@ int job_load_level(const job_input_t *in, bspfile_t **file, qlight_level_t **lev
     scene_t *s = NULL;
     qlight_level_t *L = NULL;
     if (rc == 0) {
-        qlight_opts_t qo = {.materials = mats};
+        const job_level_opts_t *lv = &in->level;
+        qlight_opts_t qo = {.materials = mats, .physical = lv->physical, .bounce_scale = lv->bounce_scale,
+                            .dirt = lv->dirt, .dirt_depth = lv->dirt_depth, .dirt_scale = lv->dirt_scale,
+                            .dirt_gain = lv->dirt_gain, .dirt_angle = lv->dirt_angle};
         L = qlight_level_new(f, &qo, &s, err);
         rc = L ? 0 : RB_EPARSE;
     }

@@ -34,6 +34,28 @@ typedef struct job_file {
     size_t len;
 } job_file_t;
 
+/* A compiled level's light-step options that decide the scene and so the
+ * result (qlight_opts_t's of the same names; docs/light.md). All 0: the
+ * defaults (a job without them packs as version 1, bytes and job_hash
+ * as before they existed). Only a JOB_FORMAT_BSP job may set them. */
+typedef struct job_level_opts {
+    int physical;           /* 0 or 1: inverse-square, Lambertian lights */
+    double bounce_scale;    /* 0 (1), or (0, 100]: every reflectance scaled for the bounce */
+    int dirt;               /* 0 or 1: dirtmapping on every light (worldspawn's _dirt 1) */
+    double dirt_depth;      /* 0 (worldspawn's, else 128), or 1e-3..1e6 */
+    double dirt_scale;      /* 0 (worldspawn's, else 1), or 1e-3..100 */
+    double dirt_gain;       /* 0 (worldspawn's, else 1), or 1e-3..100 */
+    double dirt_angle;      /* 0 (worldspawn's, else 88), or 1..90 degrees */
+} job_level_opts_t;
+
+/* 1 if any field of o is set (the input then packs as version 2). */
+int job_level_opts_any(const job_level_opts_t *o);
+
+/* 0 if every field of o is within the bounds above and finite, else
+ * RB_EINVAL with err naming the field ("level.dirt_angle=120: want 0 or
+ * 1..90"). */
+int job_level_opts_check(const job_level_opts_t *o, rb_err_t *err);
+
 /* What decides a job's result. Everything is borrowed. */
 typedef struct job_input {
     const void *scene;
@@ -51,6 +73,7 @@ typedef struct job_input {
     int entities, allow_leak; /* .map loading flags */
     trace_backend_t trace;  /* the tracer; every peer of a job must use the same one */
     int threads;            /* for the PVS; 0: all cores */
+    job_level_opts_t level; /* JOB_FORMAT_BSP only: the light step's prepare side; zeroed: defaults */
 } job_input_t;
 
 /* The scene of in's bytes, loaded (OBJ or .map, with in's extra files)
@@ -59,8 +82,9 @@ typedef struct job_input {
 scene_t *job_load_scene(const job_input_t *in, rb_err_t *err);
 
 /* A compiled level's job (JOB_FORMAT_BSP): the file parsed into *file,
- * its level (qlight.h, Quake's conventions; a materials table among the
- * extra files as for a .map) into *level, and its scene, finished, into
+ * its level (qlight.h, Quake's conventions unless in->level.physical; a
+ * materials table among the extra files as for a .map; in->level's
+ * options) into *level, and its scene, finished, into
  * *scene. Free in the reverse order: scene, level, file. Returns 0, or a
  * negative RB_E* code with err naming the file (and lump) and nothing
  * left. */
@@ -84,13 +108,18 @@ void job_hash(const job_input_t *in, char hex[65]);
 
 /* The input as bytes (every field, the scene and extra files inline):
  * what a worker gets in Assign.geometry to prepare exactly the same job.
- * malloc'd, *len its size. */
+ * Version 1 when in->level is all zero (the bytes of every job packed
+ * before level options existed), else version 2: the level options
+ * follow the tracer. malloc'd, *len its size. */
 void *job_input_pack(const job_input_t *in, size_t *len);
 
-/* Parse job_input_pack's bytes into *in, whose pointers then point into
- * blob (keep it alive) except *extra and *lights, malloc'd into
- * *owned_extra / *owned_lights (free both). RB_EPARSE naming the field if
- * the bytes are short, long, or hold an out-of-range value. */
+/* Parse job_input_pack's bytes (version 1 or 2) into *in, whose pointers
+ * then point into blob (keep it alive) except *extra and *lights,
+ * malloc'd into *owned_extra / *owned_lights (free both). RB_EPARSE
+ * naming the field if the bytes are short, long, or hold an out-of-range
+ * value (a version 2 input's level options are checked as
+ * job_level_opts_check does; they must not be all zero, and only a
+ * compiled level may have them). */
 int job_input_unpack(const void *blob, size_t len, job_input_t *in, job_file_t **owned_extra,
                      scene_light_t **owned_lights, rb_err_t *err);
 

@@ -281,6 +281,13 @@ static int wire__params_in(const Radbake__BakeParams *p, wire_params_t *o, const
     o->seed = p->seed;
     o->patch_size = p->patch_size;
     o->luxel_size = p->luxel_size;
+    o->level = (job_level_opts_t){.physical = p->physical ? 1 : 0, .bounce_scale = p->bounce_scale,
+                                  .dirt = p->dirt ? 1 : 0, .dirt_depth = p->dirt_depth,
+                                  .dirt_scale = p->dirt_scale, .dirt_gain = p->dirt_gain,
+                                  .dirt_angle = p->dirt_angle};
+    o->minlight = p->minlight;
+    o->bspx = p->bspx ? 1 : 0;
+    o->no_lit = p->no_lit ? 1 : 0;
     return 0;
 }
 
@@ -644,6 +651,16 @@ static void wire__params_out(const wire_params_t *p, Radbake__BakeParams *o)
     o->camera = (double *)p->camera;
     o->width = (uint32_t)p->width;
     o->height = (uint32_t)p->height;
+    o->physical = p->level.physical != 0;
+    o->bounce_scale = p->level.bounce_scale;
+    o->dirt = p->level.dirt != 0;
+    o->dirt_depth = p->level.dirt_depth;
+    o->dirt_scale = p->level.dirt_scale;
+    o->dirt_gain = p->level.dirt_gain;
+    o->dirt_angle = p->level.dirt_angle;
+    o->minlight = p->minlight;
+    o->bspx = p->bspx != 0;
+    o->no_lit = p->no_lit != 0;
 }
 
 static void wire__job_info_out(const wire_job_info_t *j, Radbake__JobInfo *o)

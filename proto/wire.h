@@ -157,7 +157,8 @@ typedef struct wire_heartbeat {
 
 /* The bake parameters that decide the result: the solve side (rad_opts_t
  * less threads and overshoot), the prepare side (job_input_t's sizes,
- * flags and tracer) and the look of the outputs. shooters_per_leaf is
+ * flags, tracer and a compiled level's options) and the outputs (their
+ * look; a compiled level's minlight, BSPX lumps and .lit). shooters_per_leaf is
  * rad_opts_t's: RAD_SHOOTERS_AUTO, which travels as 0 (0 here is read as
  * auto too). Convert with wire_params_to_rad_opts / _to_job_input below,
  * never field by field. */
@@ -180,7 +181,18 @@ typedef struct wire_params {
     int extra;                        /* 0, or 1..LIGHTMAP_MAX_EXTRA */
     int gather;                       /* 0 (the default), or 1..LUXEL_MAX_GATHER */
     int no_gather;                    /* 0 or 1 */
+    /* A compiled level's light step (Submit.format BSP only; all 0
+     * otherwise, refused by the coordinator if not). The prepare side
+     * travels in the packed job (job_input_t.level), the rest in the
+     * params text: */
+    job_level_opts_t level;           /* physical, bounce_scale, dirt...: job_level_opts_check's bounds */
+    double minlight;                  /* 0 (worldspawn's), or 0..255: the darkest a luxel gets */
+    int bspx;                         /* 0 or 1: RGBLIGHTING + LIGHTING_E5BGR9 in the lit level */
+    int no_lit;                       /* 0 or 1: no .lit output */
 } wire_params_t;
+
+/* 1 if p sets any compiled-level option (level, minlight, bspx, no_lit). */
+int wire_params_level_any(const wire_params_t *p);
 
 typedef struct wire_file {
     char name[WIRE_MAX_NAME + 1];
@@ -442,7 +454,8 @@ void wire_params_from_rad_opts(wire_params_t *p, const rad_opts_t *o);
 
 /* The prepare-side fields of p into *in: patch_size, luxel_size, no_pvs,
  * materials (NULL for "", else pointing into p: keep p alive), entities,
- * allow_leak, and trace (wire_trace_backend). Nothing else of *in changes. */
+ * allow_leak, trace (wire_trace_backend) and level. Nothing else of *in
+ * changes. */
 void wire_params_to_job_input(const wire_params_t *p, job_input_t *in);
 
 /* The inverse: those fields of *p from in, trace as wire_trace_code. 0, or

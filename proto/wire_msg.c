@@ -254,6 +254,16 @@ static int wire__params(const wire_params_t *p, const char *msg, rb_err_t *err)
         p->height > 32767)
         return rb_err_set(err, RB_EINVAL, "%s.params: preview size %dx%d: want both 0 or both 1..32767", msg,
                           p->width, p->height);
+    /* a compiled level's options: the job's own bounds (job.h), so what
+     * the wire accepts is what the packed job accepts */
+    rb_err_t le;
+    if (job_level_opts_check(&p->level, &le) != 0)
+        return rb_err_set(err, RB_EINVAL, "%s.params.%s", msg, strncmp(le.msg, "level.", 6) ? le.msg : le.msg + 6);
+    if (!isfinite(p->minlight) || p->minlight < 0 || p->minlight > 255)
+        return rb_err_set(err, RB_EINVAL, "%s.params.minlight=%g: want 0..255", msg, p->minlight);
+    if ((rc = wire__range(p->bspx, 0, 1, msg, "params.bspx", err)) ||
+        (rc = wire__range(p->no_lit, 0, 1, msg, "params.no_lit", err)))
+        return rc;
     return 0;
 }
 

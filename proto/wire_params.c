@@ -65,6 +65,12 @@ void wire_params_to_job_input(const wire_params_t *p, job_input_t *in)
     in->entities = p->entities;
     in->allow_leak = p->allow_leak;
     in->trace = wire_trace_backend(p->trace);
+    in->level = p->level;
+}
+
+int wire_params_level_any(const wire_params_t *p)
+{
+    return job_level_opts_any(&p->level) || p->minlight != 0 || p->bspx != 0 || p->no_lit != 0;
 }
 
 int wire_params_from_job_input(wire_params_t *p, const job_input_t *in, rb_err_t *err)
@@ -80,6 +86,7 @@ int wire_params_from_job_input(wire_params_t *p, const job_input_t *in, rb_err_t
     p->entities = in->entities ? 1 : 0;
     p->allow_leak = in->allow_leak ? 1 : 0;
     p->trace = wire_trace_code(in->trace);
+    p->level = in->level;
     return 0;
 }
 
@@ -103,5 +110,19 @@ int wire_params_match_job_input(const wire_params_t *p, const job_input_t *in, r
     if (wire_trace_backend(p->trace) != in->trace)
         return rb_err_set(err, RB_EINVAL, "params.trace=%s but the job says %s",
                           trace_backend_name(wire_trace_backend(p->trace)), trace_backend_name(in->trace));
+    const job_level_opts_t *a = &p->level, *b = &in->level;
+    if (a->physical != b->physical)
+        return rb_err_set(err, RB_EINVAL, "params.physical=%d but the job says %d", a->physical, b->physical);
+    if (a->bounce_scale != b->bounce_scale)
+        return rb_err_set(err, RB_EINVAL, "params.bounce_scale=%g but the job says %g", a->bounce_scale,
+                          b->bounce_scale);
+    if (a->dirt != b->dirt)
+        return rb_err_set(err, RB_EINVAL, "params.dirt=%d but the job says %d", a->dirt, b->dirt);
+    if (a->dirt_depth != b->dirt_depth || a->dirt_scale != b->dirt_scale || a->dirt_gain != b->dirt_gain ||
+        a->dirt_angle != b->dirt_angle)
+        return rb_err_set(err, RB_EINVAL,
+                          "params.dirt_depth/scale/gain/angle=%g/%g/%g/%g but the job says %g/%g/%g/%g",
+                          a->dirt_depth, a->dirt_scale, a->dirt_gain, a->dirt_angle, b->dirt_depth, b->dirt_scale,
+                          b->dirt_gain, b->dirt_angle);
     return 0;
 }

@@ -219,6 +219,16 @@ static void reply_info(struct coord *c, conn_t *conn, int64_t id)
 
 static void do_submit(struct coord *c, conn_t *conn, const wire_submit_t *s)
 {
+    /* The light step's options mean nothing to a scene that is not a
+     * compiled level: refused, not ignored, so a job is never baked
+     * differently from what was asked. */
+    if (s->format != WIRE_FORMAT_BSP && wire_params_level_any(&s->params)) {
+        send_error(conn, WIRE_CODE_INVALID, 0,
+                   "%s: physical, bounce_scale, dirt*, minlight, bspx and no_lit are for a compiled level "
+                   "(.bsp) only",
+                   s->scene_name);
+        return;
+    }
     wire_params_t p = s->params;
     job_file_t *extra = rb_calloc((size_t)RB_MAX(s->nextra, 1), sizeof *extra);
     for (int i = 0; i < s->nextra; i++)

@@ -42,6 +42,11 @@ static const pfield_t fields[] = {
     F("extra", P_INT, extra),
     F("gather", P_INT, gather),
     F("no_gather", P_INT, no_gather),
+    /* a compiled level's outputs [v5]; its prepare-side options (physical,
+     * bounce_scale, dirt...) are the packed job's, as above */
+    F("minlight", P_DBL, minlight),
+    F("bspx", P_INT, bspx),
+    F("no_lit", P_INT, no_lit),
 };
 #undef F
 
@@ -188,6 +193,10 @@ int params_parse(const char *text, wire_params_t *p, rb_err_t *err)
     for (size_t i = 0; i < RB_COUNTOF(fields); i++)
         if (!(seen & (1u << i)))
             return rb_err_set(err, RB_EPARSE, "params: %s missing", fields[i].key);
+    if (!(p->minlight >= 0 && p->minlight <= 255))
+        return rb_err_set(err, RB_EPARSE, "params: minlight=%g: want 0..255", p->minlight);
+    if ((p->bspx != 0 && p->bspx != 1) || (p->no_lit != 0 && p->no_lit != 1))
+        return rb_err_set(err, RB_EPARSE, "params: bspx=%d no_lit=%d: want 0 or 1", p->bspx, p->no_lit);
     rad_opts_t o;
     wire_params_to_rad_opts(p, &o);
     return rad_opts_check(&o, err);
@@ -229,5 +238,8 @@ bake_out_opts_t params_out_opts(const wire_params_t *p)
         o.camera.target = (vec3_t){p->camera[3], p->camera[4], p->camera[5]};
         o.camera.fov = p->camera[6];
     }
+    o.minlight = p->minlight;
+    o.bspx = p->bspx;
+    o.no_lit = p->no_lit;
     return o;
 }

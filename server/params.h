@@ -43,7 +43,8 @@ int params_parse(const char *text, wire_params_t *p, rb_err_t *err);
  * as params_parse, or job_input_unpack's RB_EPARSE. */
 int params_load(const char *text, const void *job, size_t job_len, wire_params_t *p, rb_err_t *err);
 
-/* The output options of p (exposure, preview size and camera). */
+/* The output options of p (exposure, preview size and camera, the
+ * lighting; a compiled level's minlight, bspx and no_lit). */
 bake_out_opts_t params_out_opts(const wire_params_t *p);
 
 #endif

@@ -23,7 +23,7 @@
  * foreign_keys=ON, busy_timeout (default 5 s). Every write transaction is
  * BEGIN IMMEDIATE, so a busy database fails at BEGIN, never half way.
  *
- * ---- schema (user_version 4) ------------------------------------------------
+ * ---- schema (user_version 5) ------------------------------------------------
  *
  *   jobs        id INTEGER PRIMARY KEY AUTOINCREMENT  submission order, never reused
  *               state TEXT CHECK(one of the seven)
@@ -55,7 +55,9 @@
  * ("RBKS") marks the file. v1 was the first schema; v2 added the queue
  * order, the resume count and the cache's LRU order; v3 renamed what held
  * the packed job and the PVS cache, and moved the prepare-side parameters
- * out of the params text (the packed job holds them). Migrations run in
+ * out of the params text (the packed job holds them); v4 added the
+ * lighting keys to the params text, v5 a compiled level's output keys
+ * (minlight, bspx, no_lit). Migrations run in
  * one transaction on open; a newer user_version is refused untouched.
  *
  * ---- the state machine ----------------------------------------------------------
@@ -183,6 +185,12 @@ static const char *const migrations[STORE_SCHEMA_VERSION] = {
      * the lighting it was baked with (lighting=1: from the patches), so a
      * resume or a refetch gives what it gave. */
     "UPDATE jobs SET params = params || 'lighting=1\nextra=0\ngather=0\nno_gather=0\n';",
+
+    /* 4 -> 5: a compiled level's output keys minlight, bspx, no_lit in the
+     * params text, at their defaults (what every job of before was lit
+     * with); its prepare-side options are in the packed job, whose
+     * version 1 bytes mean none. */
+    "UPDATE jobs SET params = params || 'minlight=0x0p+0\nbspx=0\nno_lit=0\n';",
 };
 
 enum {
