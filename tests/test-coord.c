@@ -1381,3 +1381,85 @@ TEST(coord_params_lighting_roundtrip)
     q.no_gather = 0;
     ASSERT_EQ(params_out_opts(&q).gather, 7);
 }
+
+/* A compiled level's output options travel in the params text (minlight
+ * bit for bit as %a), become the outputs' options, and a value out of
+ * range in a stored row is a parse error naming it. */
+TEST(coord_params_level_outputs_roundtrip)
+{
+    wire_params_t p;
+    memset(&p, 0, sizeof p);
+    p.threshold = 1e-3;
+    p.vis_rays = 4;
+    p.minlight = 16.1;
+    p.bspx = 1;
+    p.no_lit = 1;
+    p.level.physical = 1; /* the prepare side: not in the text */
+    char buf[4096];
+    ASSERT(params_format(&p, buf, sizeof buf) > 0);
+    ASSERT(strstr(buf, "\nminlight=0x1.019999999999ap+4\n") && strstr(buf, "\nbspx=1\n") && strstr(buf, "\nno_lit=1\n"));
+    ASSERT(!strstr(buf, "physical"));
+    wire_params_t q;
+    rb_err_t err = {{0}};
+    ASSERT_EQ(params_parse(buf, &q, &err), 0);
+    ASSERT(!memcmp(&q.minlight, &p.minlight, sizeof p.minlight) && q.bspx == 1 && q.no_lit == 1);
+    ASSERT_EQ(q.level.physical, 0);
+    bake_out_opts_t o = params_out_opts(&q);
+    ASSERT(o.minlight == 16.1 && o.bspx == 1 && o.no_lit == 1);
+    p.minlight = 300;
+    ASSERT(params_format(&p, buf, sizeof buf) > 0);
+    ASSERT_EQ(params_parse(buf, &q, &err), RB_EPARSE);
+    ASSERT(strstr(err.msg, "minlight=300"));
+    p.minlight = 0;
+    p.bspx = 2;
+    ASSERT(params_format(&p, buf, sizeof buf) > 0);
+    ASSERT_EQ(params_parse(buf, &q, &err), RB_EPARSE);
+    ASSERT(strstr(err.msg, "bspx=2"));
+}
+
+/* The light step's options on a scene that is not a compiled level:
+ * refused by the coordinator (CODE_INVALID, naming the scene), each of
+ * them, and nothing is queued. */
+TEST(coord_level_options_refused_for_obj)
+{
+    srv_t s;
+    srv_start(&s);
+    peer_t c;
+    client_open(&c, s.port);
+    scene_files_t f;
+    cornell(&f);
+    for (int k = 0; k < 6; k++) {
+        wire_params_t p = test_params(TEST_MAX_IT);
+        switch (k) {
+        case 0: p.level.physical = 1; break;
+        case 1: p.level.bounce_scale = 2; break;
+        case 2: p.level.dirt_angle = 45; break;
+        case 3: p.minlight = 16; break;
+        case 4: p.bspx = 1; break;
+        case 5: p.no_lit = 1; break;
+        }
+        wire_msg_t m = {.type = WIRE_SUBMIT};
+        wire_submit_t *sb = &m.submit;
+        snprintf(sb->scene_name, sizeof sb->scene_name, "CornellBox-Original.obj");
+        sb->format = WIRE_FORMAT_OBJ;
+        sb->scene = f.obj;
+        sb->scene_len = f.obj_len;
+        wire_file_t extra = {.data = f.mtl, .len = f.mtl_len};
+        snprintf(extra.name, sizeof extra.name, "CornellBox-Original.mtl");
+        sb->extra = &extra;
+        sb->nextra = 1;
+        sb->params = p;
+        wire_msg_t r;
+        request(&c, &m, &r);
+        ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_INVALID);
+        ASSERT(strstr(r.error.text, "CornellBox-Original.obj") && strstr(r.error.text, "compiled level"));
+    }
+    wire_msg_t l = {.type = WIRE_LIST}, r;
+    request(&c, &l, &r);
+    ASSERT(r.type == WIRE_JOB_LIST && r.job_list.n == 0);
+    wire_msg_clear(&r);
+    free(f.obj);
+    free(f.mtl);
+    peer_free(&c);
+    srv_stop(&s);
+}

@@ -12,6 +12,7 @@
 #include "sha256.h"
 
 #include <dirent.h>
+#include <math.h>
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
@@ -117,6 +118,271 @@ TEST(job_input_round_trip_and_corruption)
     ASSERT(strcmp(h1, h2) != 0);
     free(p);
     cornell_free(&c);
+}
+
+/* ---- level options: version 2, and version 1 kept without them ---------------------- */
+
+/* The version 1 layout written out from its description (job.c's header
+ * and docs/store.md), independently of job_input_pack: the model the
+ * packer must still match for an input without level options. */
+typedef struct ref_buf {
+    uint8_t p[8192];
+    size_t n;
+} ref_buf_t;
+
+static void ref_u32(ref_buf_t *b, uint32_t v)
+{
+    for (int i = 0; i < 4; i++)
+        b->p[b->n++] = (uint8_t)(v >> (8 * i));
+}
+
+static void ref_u64(ref_buf_t *b, uint64_t v)
+{
+    for (int i = 0; i < 8; i++)
+        b->p[b->n++] = (uint8_t)(v >> (8 * i));
+}
+
+static void ref_f64(ref_buf_t *b, double v)
+{
+    uint64_t u;
+    memcpy(&u, &v, 8);
+    ref_u64(b, u);
+}
+
+static void ref_bytes(ref_buf_t *b, const void *d, size_t n)
+{
+    ref_u64(b, n);
+    memcpy(b->p + b->n, d, n);
+    b->n += n;
+}
+
+static void ref_pack_v1(const job_input_t *in, ref_buf_t *b)
+{
+    b->n = 0;
+    memcpy(b->p, "RBJI", 4);
+    b->n = 4;
+    ref_u32(b, 1);
+    ref_u32(b, (uint32_t)in->format);
+    ref_f64(b, in->patch_size);
+    ref_f64(b, in->luxel_size);
+    ref_u32(b, (uint32_t)in->no_pvs);
+    ref_u32(b, (uint32_t)in->entities);
+    ref_u32(b, (uint32_t)in->allow_leak);
+    ref_u32(b, (uint32_t)in->trace);
+    ref_bytes(b, in->scene_name, strlen(in->scene_name));
+    ref_bytes(b, in->scene, in->scene_len);
+    ref_bytes(b, in->materials ? in->materials : "", in->materials ? strlen(in->materials) : 0);
+    ref_u32(b, (uint32_t)in->nextra);
+    for (int i = 0; i < in->nextra; i++) {
+        ref_bytes(b, in->extra[i].name, strlen(in->extra[i].name));
+        ref_bytes(b, in->extra[i].data, in->extra[i].len);
+    }
+    ref_u32(b, (uint32_t)in->nlights);
+    for (int i = 0; i < in->nlights; i++) {
+        const scene_light_t *l = &in->lights[i];
+        double v[6] = {l->pos.x, l->pos.y, l->pos.z, l->intensity.x, l->intensity.y, l->intensity.z};
+        for (int k = 0; k < 6; k++)
+            ref_f64(b, v[k]);
+    }
+    ref_u32(b, rb_crc32(0, b->p, b->n));
+}
+
+static uint32_t le32_at(const uint8_t *p)
+{
+    return (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24;
+}
+
+/* A small input of every kind of field: two extra files, a materials
+ * name, two lights, flags set. */
+static job_input_t small_input(job_format_t format, const job_file_t *extra, const scene_light_t *lights)
+{
+    return (job_input_t){.scene = "v 0 0 0\n", .scene_len = 8, .scene_name = "s.map", .format = format,
+                         .extra = extra, .nextra = 2, .lights = lights, .nlights = 2, .patch_size = 0.75,
+                         .luxel_size = 0.125, .no_pvs = 1, .materials = "m.txt", .entities = 1,
+                         .allow_leak = 0, .trace = TRACE_BSP, .threads = 3};
+}
+
+TEST(job_input_level_options_pack_as_version_2)
+{
+    static const job_file_t extra[2] = {{"m.txt", "* Kd 1 1 1\n", 11}, {"b.bin", "\0\1\2", 3}};
+    static const scene_light_t lights[2] = {{.pos = {1, 2, 3}, .intensity = {4, 5, 6}},
+                                            {.pos = {-1, 0.5, 1e9}, .intensity = {0, 0, 0.25}}};
+    ref_buf_t ref;
+    /* Without level options, every format packs to the version 1 bytes of
+     * the model: the bytes, so the job_hash and PVS cache key, of every
+     * job of before. */
+    for (int f = JOB_FORMAT_OBJ; f <= JOB_FORMAT_BSP; f++) {
+        job_input_t in = small_input((job_format_t)f, extra, lights);
+        size_t len;
+        uint8_t *p = job_input_pack(&in, &len);
+        ref_pack_v1(&in, &ref);
+        ASSERT(len == ref.n && !memcmp(p, ref.p, len));
+        ASSERT_EQ(le32_at(p + 4), 1);
+        free(p);
+        /* threads do not decide the result: the hash is of the v1 bytes
+         * with threads 0, which the input does not carry anyway */
+        char h[65], want[65];
+        job_hash(&in, h);
+        uint8_t d[32];
+        sha256(ref.p, ref.n, d);
+        hex(d, want);
+        ASSERT(!strcmp(h, want));
+    }
+
+    /* With them (a compiled level): version 2, a round trip keeping every
+     * field bit for bit, the same bytes again, a new hash. */
+    job_input_t in = small_input(JOB_FORMAT_BSP, extra, lights);
+    char h0[65];
+    job_hash(&in, h0);
+    in.level = (job_level_opts_t){.physical = 1, .bounce_scale = 1.5, .dirt = 1, .dirt_depth = 64.25,
+                                  .dirt_scale = 0.1, .dirt_gain = 2.5, .dirt_angle = 60};
+    size_t len;
+    uint8_t *p = job_input_pack(&in, &len);
+    ASSERT_EQ(le32_at(p + 4), 2);
+    ref_pack_v1(&in, &ref);
+    ASSERT_EQ(len, ref.n + 4 + 8 + 4 + 4 * 8); /* the level block, after the tracer */
+    ASSERT(!memcmp(p + 8, ref.p + 8, 36));      /* format .. trace as in version 1 */
+    job_input_t o;
+    job_file_t *ex;
+    scene_light_t *li;
+    rb_err_t err = {{0}};
+    ASSERT_EQ(job_input_unpack(p, len, &o, &ex, &li, &err), 0);
+    ASSERT(!memcmp(&o.level, &in.level, sizeof o.level));
+    ASSERT(o.format == JOB_FORMAT_BSP && o.nextra == 2 && o.nlights == 2 && o.patch_size == 0.75);
+    size_t len2;
+    uint8_t *p2 = job_input_pack(&o, &len2);
+    ASSERT(len2 == len && !memcmp(p, p2, len));
+    free(p2);
+    free(ex);
+    free(li);
+    char h1[65];
+    job_hash(&in, h1);
+    ASSERT(strcmp(h0, h1) != 0);
+    /* each option alone is a version 2 input with its own hash */
+    for (int k = 0; k < 7; k++) {
+        job_input_t one = small_input(JOB_FORMAT_BSP, extra, lights);
+        double *d[] = {&one.level.bounce_scale, &one.level.dirt_depth, &one.level.dirt_scale,
+                       &one.level.dirt_gain, &one.level.dirt_angle};
+        if (k == 0)
+            one.level.physical = 1;
+        else if (k == 1)
+            one.level.dirt = 1;
+        else
+            *d[k - 2] = 2;
+        size_t n1;
+        uint8_t *q = job_input_pack(&one, &n1);
+        ASSERT_EQ(le32_at(q + 4), 2);
+        ASSERT_EQ(job_input_unpack(q, n1, &o, &ex, &li, &err), 0);
+        ASSERT(!memcmp(&o.level, &one.level, sizeof o.level));
+        free(ex);
+        free(li);
+        free(q);
+        char hk[65];
+        job_hash(&one, hk);
+        ASSERT(strcmp(hk, h0) != 0);
+    }
+    /* every truncation of a version 2 input is refused */
+    for (size_t n = 0; n < len; n += 1 + n / 64) {
+        ASSERT(job_input_unpack(p, n, &o, &ex, &li, &err) == RB_EPARSE);
+        ASSERT(ex == NULL && li == NULL);
+    }
+    free(p);
+}
+
+/* Pack in (its level options as given, however wrong) and expect unpack
+ * to refuse it with a message holding want. */
+static void expect_unpack_refused(const job_input_t *in, const char *want)
+{
+    size_t len;
+    uint8_t *p = job_input_pack(in, &len);
+    job_input_t o;
+    job_file_t *ex;
+    scene_light_t *li;
+    rb_err_t err = {{0}};
+    ASSERT_EQ(job_input_unpack(p, len, &o, &ex, &li, &err), RB_EPARSE);
+    ASSERT(ex == NULL && li == NULL);
+    if (!strstr(err.msg, want))
+        fprintf(stderr, "got \"%s\", want \"%s\"\n", err.msg, want);
+    ASSERT(strstr(err.msg, want));
+    free(p);
+}
+
+TEST(job_input_level_options_validated)
+{
+    static const job_file_t extra[2] = {{"m.txt", "* Kd 1 1 1\n", 11}, {"b.bin", "\0\1\2", 3}};
+    static const scene_light_t lights[2] = {{.pos = {1, 2, 3}, .intensity = {4, 5, 6}},
+                                            {.pos = {-1, 0.5, 1e9}, .intensity = {0, 0, 0.25}}};
+    job_input_t in = small_input(JOB_FORMAT_BSP, extra, lights);
+    /* out of range, not finite, not a flag */
+    in.level.dirt_angle = 120;
+    expect_unpack_refused(&in, "level.dirt_angle=120: want 0 or 1..90");
+    in.level.dirt_angle = 0.5;
+    expect_unpack_refused(&in, "level.dirt_angle=0.5");
+    in.level.dirt_angle = 0;
+    in.level.bounce_scale = -1;
+    expect_unpack_refused(&in, "level.bounce_scale=-1");
+    in.level.bounce_scale = 101;
+    expect_unpack_refused(&in, "level.bounce_scale=101");
+    in.level.bounce_scale = NAN;
+    expect_unpack_refused(&in, "level.bounce_scale is not a finite number");
+    in.level.bounce_scale = INFINITY;
+    expect_unpack_refused(&in, "level.bounce_scale is not a finite number");
+    in.level.bounce_scale = 0;
+    in.level.dirt_depth = 2e6;
+    expect_unpack_refused(&in, "level.dirt_depth");
+    in.level.dirt_depth = 0;
+    in.level.dirt_scale = 1e-4;
+    expect_unpack_refused(&in, "level.dirt_scale");
+    in.level.dirt_scale = 0;
+    in.level.dirt_gain = 1000;
+    expect_unpack_refused(&in, "level.dirt_gain");
+    in.level.dirt_gain = 0;
+    in.level.physical = 2;
+    expect_unpack_refused(&in, "level.physical/dirt are not 0 or 1");
+    in.level.physical = 0;
+    in.level.dirt = 7;
+    expect_unpack_refused(&in, "level.physical/dirt are not 0 or 1");
+    in.level.dirt = 0;
+    /* job_level_opts_check says the same, naming the field */
+    rb_err_t err = {{0}};
+    job_level_opts_t lo = {.dirt_angle = 91};
+    ASSERT_EQ(job_level_opts_check(&lo, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "level.dirt_angle=91"));
+    lo = (job_level_opts_t){.physical = 1, .bounce_scale = 100, .dirt = 1, .dirt_depth = 1e6, .dirt_scale = 1e-3,
+                            .dirt_gain = 100, .dirt_angle = 1};
+    ASSERT_EQ(job_level_opts_check(&lo, &err), 0);
+    /* only a compiled level has them */
+    for (int f = JOB_FORMAT_OBJ; f <= JOB_FORMAT_MAP; f++) {
+        job_input_t o = small_input((job_format_t)f, extra, lights);
+        o.level.physical = 1;
+        expect_unpack_refused(&o, "not a compiled level");
+    }
+    /* a version 2 input whose options are all 0 is not one pack writes
+     * (it would be a second form, so a second hash, of one job): the
+     * version 1 bytes with the version set to 2 and a zero level block
+     * spliced in after the tracer */
+    ref_buf_t ref, v2;
+    ref_pack_v1(&in, &ref);
+    memcpy(v2.p, ref.p, 44);
+    v2.p[4] = 2;
+    memset(v2.p + 44, 0, 48);
+    memcpy(v2.p + 92, ref.p + 44, ref.n - 4 - 44);
+    v2.n = ref.n - 4 + 48;
+    uint32_t crc = rb_crc32(0, v2.p, v2.n);
+    for (int i = 0; i < 4; i++)
+        v2.p[v2.n++] = (uint8_t)(crc >> (8 * i));
+    job_input_t o;
+    job_file_t *ex;
+    scene_light_t *li;
+    ASSERT_EQ(job_input_unpack(v2.p, v2.n, &o, &ex, &li, &err), RB_EPARSE);
+    ASSERT(strstr(err.msg, "all 0"));
+    /* and version 3 is nobody's */
+    ref.p[4] = 3;
+    crc = rb_crc32(0, ref.p, ref.n - 4);
+    for (int i = 0; i < 4; i++)
+        ref.p[ref.n - 4 + (size_t)i] = (uint8_t)(crc >> (8 * i));
+    ASSERT_EQ(job_input_unpack(ref.p, ref.n, &o, &ex, &li, &err), RB_EPARSE);
+    ASSERT(strstr(err.msg, "version"));
 }
 
 TEST(job_prepare_from_packed_pvs)

@@ -13,6 +13,7 @@
 #include "test.h"
 
 #include <math.h>
+#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -304,4 +305,103 @@ TEST(light_cli_dirt_darkens_and_checks_its_values)
     snprintf(cmd, sizeof cmd, "%s light '%s' -o '%s' --dirt-angle 91", test_bin("radbake"), LCT_BOX, b);
     ASSERT(test_run(cmd, &out) == 2);
     free(out);
+}
+
+/* Run `radbake ARGS` and expect exit status want (the output shown if not). */
+static char *lct_radbake(int want, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
+static char *lct_radbake(int want, const char *fmt, ...)
+{
+    char args[12000], cmd[16384], *out = NULL;
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(args, sizeof args, fmt, ap);
+    va_end(ap);
+    snprintf(cmd, sizeof cmd, "%s %s", test_bin("radbake"), args);
+    int rc = test_run(cmd, &out);
+    if (rc != want)
+        fprintf(stderr, "%s: exit %d, wanted %d\n%s\n", cmd, rc, want, out ? out : "");
+    ASSERT_EQ(rc, want);
+    return out;
+}
+
+static int lct_same(const char *a, const char *b)
+{
+    size_t na = 0, nb = 0;
+    char *x = fx_slurp(a, &na), *y = fx_slurp(b, &nb);
+    int same = x && y && na == nb && !memcmp(x, y, na);
+    free(x);
+    free(y);
+    return same;
+}
+
+/* The light step's options through the service: `radbake bake LEVEL.bsp
+ * --workers 2` (an embedded coordinator, two workers, the packed job and
+ * the params text) with radbake light's flags writes the bytes `radbake
+ * light` writes with the same flags on this machine alone. Two sets: the
+ * output side with --physical (--minlight, --bspx, --no-lit: no .lit,
+ * the BSPX lumps, a floor every luxel is at), and the rest of the
+ * prepare side (--bounce-scale, --dirt and its values) with a .lit. Each
+ * differs from the level lit with the defaults, so no option was dropped
+ * on the way. */
+TEST(light_cli_service_options_match_light)
+{
+    const char *tmp = test_tmpdir();
+    static const char *const sets[] = {"--physical --minlight 16 --bspx --no-lit",
+                                       "--bounce-scale 1.5 --dirt --dirt-depth 96 --dirt-scale 1.5 "
+                                       "--dirt-gain 0.75 --dirt-angle 60"};
+    char def[4096], src[4096];
+    snprintf(def, sizeof def, "%s/default.bsp", tmp);
+    snprintf(src, sizeof src, "%s/q1.bsp", tmp);
+    lct_copy(LCT_BOUNCE, def);
+    lct_copy(LCT_BOUNCE, src);
+    free(lct_radbake(0, "light '%s' --threads 2 -q", def));
+    for (int k = 0; k < 2; k++) {
+        char ref[4096], dir[4096], got[4200], lit[4200], reflit[4200];
+        snprintf(ref, sizeof ref, "%s/ref%d.bsp", tmp, k);
+        snprintf(dir, sizeof dir, "%s/out%d", tmp, k);
+        snprintf(got, sizeof got, "%s/q1.bsp", dir);
+        snprintf(lit, sizeof lit, "%s/q1.lit", dir);
+        snprintf(reflit, sizeof reflit, "%s/ref%d.lit", tmp, k);
+        lct_copy(LCT_BOUNCE, ref);
+        free(lct_radbake(0, "light '%s' %s --threads 2 -q", ref, sets[k]));
+        free(lct_radbake(0, "bake '%s' -o '%s' --workers 2 %s --quiet", src, dir, sets[k]));
+        ASSERT(lct_same(ref, got));
+        ASSERT(!lct_same(def, got));
+        if (k == 0) {
+            ASSERT(access(reflit, F_OK) != 0 && access(lit, F_OK) != 0);
+            bspfile_t *f = lct_load(got);
+            int rgb = 0, hdr = 0;
+            for (int i = 0; i < f->nbspx; i++) {
+                rgb |= !strcmp(f->bspx[i].name, "RGBLIGHTING");
+                hdr |= !strcmp(f->bspx[i].name, "LIGHTING_E5BGR9");
+            }
+            ASSERT(rgb && hdr);
+            for (size_t i = 0; i < f->lightlen; i++)
+                ASSERT(f->lighting[i] >= 16);
+            bspfile_free(f);
+        } else {
+            ASSERT(lct_same(reflit, lit));
+        }
+    }
+}
+
+/* They are a compiled level's: on an OBJ or a .map, bake and submit
+ * refuse them before anything runs (exit 2, the flag named), and a value
+ * out of radbake light's bounds is a usage error too. */
+TEST(light_cli_service_options_refused_elsewhere)
+{
+    const char *tmp = test_tmpdir();
+    char *out = lct_radbake(2, "bake '%s' -o '%s/o' --minlight 16", test_path("scenes/cornell/CornellBox-Original.obj"), tmp);
+    ASSERT(strstr(out, "--minlight is for a compiled level"));
+    free(out);
+    out = lct_radbake(2, "submit '%s/x.map' --physical", tmp);
+    ASSERT(strstr(out, "--physical is for a compiled level"));
+    free(out);
+    static const char *const bad[] = {"--minlight 300", "--minlight -1", "--bounce-scale 0", "--bounce-scale 101",
+                                      "--dirt-angle 0", "--dirt-depth 0", "--dirt-gain x", "--minlight"};
+    for (size_t i = 0; i < RB_COUNTOF(bad); i++)
+        free(lct_radbake(2, "bake '%s/q1.bsp' -o '%s/o' %s", tmp, tmp, bad[i]));
+    char o[4200];
+    snprintf(o, sizeof o, "%s/o", tmp);
+    ASSERT(access(o, F_OK) != 0); /* refused before OUTDIR was made */
 }

@@ -840,20 +840,23 @@ TEST(store_migrate_from_v2)
     sqlite3_close(db);
 
     store_t *st = open_ok(path);
-    ASSERT_EQ(store_schema_version(st), 4);
+    ASSERT_EQ(store_schema_version(st), 5);
     store_job_t j;
     ASSERT_EQ(store_job_get(st, 1, &j, NULL), 0);
     ASSERT(j.job_hash && !strcmp(j.job_hash, "h1"));
     ASSERT_EQ(j.job_size, 3);
     /* 2 -> 3: the prepare-side keys are gone from the text, the rest is
      * intact, in order, byte for byte; 3 -> 4: the lighting keys follow,
-     * pinning a job of before to the patch lighting it was baked with. */
+     * pinning a job of before to the patch lighting it was baked with;
+     * 4 -> 5: a compiled level's output keys, at their defaults. */
     ASSERT(!strcmp(j.params, "ff=0\nvis_rays=4\nshooters_per_leaf=-1\nmax_iterations=0\n"
                              "threshold=0x1.0624dd2f1a9fcp-10\nclamp=0\nseed=1\nexposure=0x0p+0\ncamera=\n"
-                             "width=0\nheight=0\nlighting=1\nextra=0\ngather=0\nno_gather=0\n"));
+                             "width=0\nheight=0\nlighting=1\nextra=0\ngather=0\nno_gather=0\n"
+                             "minlight=0x0p+0\nbspx=0\nno_lit=0\n"));
     wire_params_t wp;
     ASSERT_EQ(params_parse(j.params, &wp, NULL), 0);
     ASSERT_EQ(wp.lighting, 1);
+    ASSERT(wp.minlight == 0 && wp.bspx == 0 && wp.no_lit == 0);
     store_job_clear(&j);
     void *data;
     size_t len;
@@ -877,20 +880,66 @@ TEST(store_migrate_from_v2)
     sqlite3_close(db);
 }
 
+/* A job as schema v4 stored it (a v4 store is v5 less the params keys
+ * minlight, bspx, no_lit: made here from a current one, those keys
+ * removed and user_version set back): migrated, its text gains the keys
+ * at their defaults, loads with the packed job (version 1: no level
+ * options), and becomes what it was lit with before they existed. */
+TEST(store_migrate_from_v4)
+{
+    const char *path = fx_tmp_path("v4.db");
+    store_t *st = open_ok(path);
+    static const char v4_text[] = "ff=0\nvis_rays=4\nshooters_per_leaf=-1\nmax_iterations=0\n"
+                                  "threshold=0x1.0624dd2f1a9fcp-10\nclamp=0\nseed=1\nexposure=0x0p+0\ncamera=\n"
+                                  "width=0\nheight=0\nlighting=0\nextra=0\ngather=0\nno_gather=0\n";
+    /* the packed job of a compiled level with no level options */
+    job_input_t in = {.scene = "IBSP", .scene_len = 4, .scene_name = "e1m1.bsp", .format = JOB_FORMAT_BSP,
+                      .trace = TRACE_BSP};
+    size_t blen;
+    void *blob = job_input_pack(&in, &blen);
+    store_submit_t sub = {blob, blen, "e1m1.bsp", "h", v4_text};
+    int64_t id = 0;
+    ASSERT_EQ(store_job_submit(st, &sub, &id, NULL), 0);
+    store_close(st);
+    sqlite3 *db = raw_open(path);
+    raw_exec(db, "PRAGMA user_version = 4;");
+    sqlite3_close(db);
+
+    st = open_ok(path);
+    ASSERT_EQ(store_schema_version(st), 5);
+    store_job_t j;
+    ASSERT_EQ(store_job_get(st, id, &j, NULL), 0);
+    char want[1024];
+    snprintf(want, sizeof want, "%sminlight=0x0p+0\nbspx=0\nno_lit=0\n", v4_text);
+    ASSERT(!strcmp(j.params, want));
+    wire_params_t p;
+    rb_err_t err = {{0}};
+    ASSERT_EQ(params_load(j.params, blob, blen, &p, &err), 0);
+    ASSERT(p.minlight == 0 && p.bspx == 0 && p.no_lit == 0 && p.level.physical == 0 && p.level.dirt == 0);
+    bake_out_opts_t o = params_out_opts(&p);
+    ASSERT(o.minlight == 0 && o.bspx == 0 && o.no_lit == 0);
+    store_job_clear(&j);
+    store_close(st);
+    /* unmigrated v4 text is a corrupt row to the parser: named, not guessed */
+    ASSERT_EQ(params_parse(v4_text, &p, &err), RB_EPARSE);
+    ASSERT(strstr(err.msg, "minlight missing"));
+    free(blob);
+}
+
 TEST(store_refuses_newer_and_foreign)
 {
-    const char *path = fx_tmp_path("v5.db");
+    const char *path = fx_tmp_path("future.db");
     sqlite3 *db = raw_open(path);
-    raw_exec(db, "CREATE TABLE future (x); PRAGMA user_version = 5;");
+    raw_exec(db, "CREATE TABLE future (x); PRAGMA user_version = 6;");
     sqlite3_close(db);
     rb_err_t err = {{0}};
     ASSERT(store_open(path, &err) == NULL);
-    ASSERT(strstr(err.msg, "schema version 5") && strstr(err.msg, "newer"));
+    ASSERT(strstr(err.msg, "schema version 6") && strstr(err.msg, "newer"));
     ASSERT(store_open_readonly(path, &err) == NULL);
     ASSERT(strstr(err.msg, "newer"));
-    /* Untouched: still version 5, no tables of ours. */
+    /* Untouched: still version 6, no tables of ours. */
     db = raw_open(path);
-    ASSERT_EQ(raw_int(db, "PRAGMA user_version"), 5);
+    ASSERT_EQ(raw_int(db, "PRAGMA user_version"), 6);
     ASSERT_EQ(raw_int(db, "SELECT count(*) FROM sqlite_schema"), 1);
     ASSERT(raw_text_is(db, "PRAGMA journal_mode", "delete"));
     sqlite3_close(db);

@@ -108,6 +108,17 @@ static wire_params_t rnd_params(void)
     p.seed = rnd();
     p.patch_size = rndi(0, 1) ? 0 : rndd(1e-3, 1e3);
     p.luxel_size = rndi(0, 1) ? 0 : rndd(1e-3, 1e3);
+    /* a compiled level's options, each at its default half the time */
+    p.level.physical = rndi(0, 1);
+    p.level.bounce_scale = rndi(0, 1) ? 0 : rndd(1e-3, 100);
+    p.level.dirt = rndi(0, 1);
+    p.level.dirt_depth = rndi(0, 1) ? 0 : rndd(1e-3, 1e6);
+    p.level.dirt_scale = rndi(0, 1) ? 0 : rndd(1e-3, 100);
+    p.level.dirt_gain = rndi(0, 1) ? 0 : rndd(1e-3, 100);
+    p.level.dirt_angle = rndi(0, 1) ? 0 : rndd(1, 90);
+    p.minlight = rndi(0, 1) ? 0 : rndd(0, 255);
+    p.bspx = rndi(0, 1);
+    p.no_lit = rndi(0, 1);
     return p;
 }
 
@@ -293,7 +304,13 @@ static int same_params(const wire_params_t *a, const wire_params_t *b)
            a->max_iterations == b->max_iterations && !memcmp(&a->threshold, &b->threshold, sizeof(double)) &&
            a->clamp == b->clamp && a->no_pvs == b->no_pvs && a->seed == b->seed &&
            !memcmp(&a->patch_size, &b->patch_size, sizeof(double)) &&
-           !memcmp(&a->luxel_size, &b->luxel_size, sizeof(double));
+           !memcmp(&a->luxel_size, &b->luxel_size, sizeof(double)) && a->level.physical == b->level.physical &&
+           !memcmp(&a->level.bounce_scale, &b->level.bounce_scale, sizeof(double)) && a->level.dirt == b->level.dirt &&
+           !memcmp(&a->level.dirt_depth, &b->level.dirt_depth, sizeof(double)) &&
+           !memcmp(&a->level.dirt_scale, &b->level.dirt_scale, sizeof(double)) &&
+           !memcmp(&a->level.dirt_gain, &b->level.dirt_gain, sizeof(double)) &&
+           !memcmp(&a->level.dirt_angle, &b->level.dirt_angle, sizeof(double)) &&
+           !memcmp(&a->minlight, &b->minlight, sizeof(double)) && a->bspx == b->bspx && a->no_lit == b->no_lit;
 }
 
 static int same_ints(const int *a, int na, const int *b, int nb)
@@ -484,6 +501,18 @@ static void pb_sub(pb_t *p, int field, pb_t *sub)
     memset(sub, 0, sizeof *sub);
 }
 
+/* A double (wire type 1, little-endian bits). */
+static void pb_f64(pb_t *p, int field, double v)
+{
+    uint64_t u;
+    memcpy(&u, &v, 8);
+    uint8_t x[8];
+    for (int i = 0; i < 8; i++)
+        x[i] = (uint8_t)(u >> (8 * i));
+    pb_varint(p, (uint64_t)field << 3 | 1);
+    pb_raw(p, x, 8);
+}
+
 /* Packed varints (zz: zigzag them). */
 static void pb_packed(pb_t *p, int field, const int64_t *v, size_t n, int zz)
 {
@@ -543,6 +572,7 @@ TEST(wire_params_roundtrip_is_identity)
         in.entities = rndi(0, 1);
         in.allow_leak = rndi(0, 1);
         in.trace = backends[round % RB_COUNTOF(backends)];
+        in.level = rnd_params().level;
 
         wire_msg_t m = {.type = WIRE_SUBMIT};
         static uint8_t scene[] = "v 0 0 0\n";
@@ -567,6 +597,7 @@ TEST(wire_params_roundtrip_is_identity)
         ASSERT(!memcmp(&in.patch_size, &in2.patch_size, sizeof in.patch_size) &&
                !memcmp(&in.luxel_size, &in2.luxel_size, sizeof in.luxel_size) && in2.no_pvs == in.no_pvs &&
                in2.entities == in.entities && in2.allow_leak == in.allow_leak && in2.trace == in.trace);
+        ASSERT(!memcmp(&in2.level, &in.level, sizeof in.level));
         ASSERT(in.materials ? in2.materials && !strcmp(in.materials, in2.materials) : !in2.materials);
         wire_msg_clear(&got);
     }
@@ -594,6 +625,123 @@ TEST(wire_params_roundtrip_is_identity)
     ASSERT_EQ(wire_params_match_job_input(&p, &in, &err), RB_EINVAL);
     ASSERT(strstr(err.msg, "luxel_size"));
     ASSERT_EQ(err.code, RB_EINVAL);
+    in.luxel_size = 0;
+    in.level.physical = 1;
+    ASSERT_EQ(wire_params_match_job_input(&p, &in, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "params.physical=0 but the job says 1"));
+    in.level.physical = 0;
+    in.level.dirt_gain = 2;
+    ASSERT_EQ(wire_params_match_job_input(&p, &in, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "dirt_depth/scale/gain/angle"));
+}
+
+/* A compiled level's options on the wire: each bound refused with a
+ * message naming the field, the bounds themselves accepted, and a
+ * BakeParams from the proto's field numbers (23..32) decoded into them. */
+TEST(wire_params_level_options_checked)
+{
+    wire_msg_t a;
+    rb_err_t err = {{0}};
+    static const struct {
+        int field;        /* which to set */
+        double v;
+        const char *want;
+    } bad[] = {
+        {0, -1, "Submit.params.minlight=-1: want 0..255"},
+        {0, 255.5, "Submit.params.minlight=255.5"},
+        {0, NAN, "Submit.params.minlight=nan"},
+        {1, 2, "Submit.params.bspx=2 out of range"},
+        {2, -1, "Submit.params.no_lit=-1 out of range"},
+        {3, 2, "Submit.params.physical=2: want 0 or 1"},
+        {4, 100.5, "Submit.params.bounce_scale=100.5: want 0 or 1e-06..100"},
+        {4, -0.5, "Submit.params.bounce_scale=-0.5"},
+        {4, INFINITY, "Submit.params.bounce_scale=inf"},
+        {5, 3, "Submit.params.dirt=3: want 0 or 1"},
+        {6, 0.0001, "Submit.params.dirt_depth=0.0001"},
+        {7, 101, "Submit.params.dirt_scale=101"},
+        {8, NAN, "Submit.params.dirt_gain=nan"},
+        {9, 90.5, "Submit.params.dirt_angle=90.5: want 0 or 1..90"},
+    };
+    for (size_t i = 0; i < RB_COUNTOF(bad); i++) {
+        rnd_msg(WIRE_SUBMIT, &a);
+        wire_params_t *p = &a.submit.params;
+        switch (bad[i].field) {
+        case 0: p->minlight = bad[i].v; break;
+        case 1: p->bspx = (int)bad[i].v; break;
+        case 2: p->no_lit = (int)bad[i].v; break;
+        case 3: p->level.physical = (int)bad[i].v; break;
+        case 4: p->level.bounce_scale = bad[i].v; break;
+        case 5: p->level.dirt = (int)bad[i].v; break;
+        case 6: p->level.dirt_depth = bad[i].v; break;
+        case 7: p->level.dirt_scale = bad[i].v; break;
+        case 8: p->level.dirt_gain = bad[i].v; break;
+        case 9: p->level.dirt_angle = bad[i].v; break;
+        }
+        int rc = wire_check(&a, NULL, &err);
+        if (rc == 0 || !strstr(err.msg, bad[i].want))
+            fprintf(stderr, "case %zu: got \"%s\", want \"%s\"\n", i, rc ? err.msg : "(accepted)", bad[i].want);
+        ASSERT(rc < 0 && strstr(err.msg, bad[i].want));
+        /* the encoder refuses to send it too */
+        wire_buf_t b = {0};
+        ASSERT(wire_frame_encode(&a, NULL, 0, &b, &err) < 0);
+        wire_msg_clear(&a);
+    }
+    /* the bounds themselves pass, on Submit and on Assign */
+    rnd_msg(WIRE_SUBMIT, &a);
+    a.submit.params.minlight = 255;
+    a.submit.params.bspx = a.submit.params.no_lit = 1;
+    a.submit.params.level = (job_level_opts_t){.physical = 1, .bounce_scale = 100, .dirt = 1, .dirt_depth = 1e6,
+                                               .dirt_scale = 1e-3, .dirt_gain = 100, .dirt_angle = 1};
+    ASSERT_EQ(wire_check(&a, NULL, &err), 0);
+    wire_msg_clear(&a);
+    rnd_msg(WIRE_ASSIGN, &a);
+    a.assign.params.level.dirt_angle = 91;
+    ASSERT(wire_check(&a, &test_dims, &err) < 0 && strstr(err.msg, "Assign.params.dirt_angle=91"));
+    wire_msg_clear(&a);
+
+    /* From the proto's field numbers: BakeParams {vis_rays 4, physical 23,
+     * bounce_scale 24, dirt 25, dirt_angle 29, minlight 30, bspx 31,
+     * no_lit 32} inside Submit {scene_name, format BSP, scene, params}. */
+    pb_t bp = {0};
+    pb_uint(&bp, 2, 4);
+    pb_f64(&bp, 5, 1e-3);
+    pb_uint(&bp, 23, 1);
+    pb_f64(&bp, 24, 1.5);
+    pb_uint(&bp, 25, 1);
+    pb_f64(&bp, 29, 45);
+    pb_f64(&bp, 30, 16);
+    pb_uint(&bp, 31, 1);
+    pb_uint(&bp, 32, 1);
+    pb_t sub = {0};
+    pb_lenfield(&sub, 1, "q1.bsp", 6);
+    pb_uint(&sub, 2, 3);
+    pb_lenfield(&sub, 3, "IBSP", 4);
+    pb_sub(&sub, 5, &bp);
+    pb_t e = pb_envelope(1, 20, &sub);
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &a, &err), 0);
+    const wire_params_t *q = &a.submit.params;
+    ASSERT(a.submit.format == WIRE_FORMAT_BSP && q->level.physical == 1 && q->level.bounce_scale == 1.5 &&
+           q->level.dirt == 1 && q->level.dirt_depth == 0 && q->level.dirt_angle == 45 && q->minlight == 16 &&
+           q->bspx == 1 && q->no_lit == 1);
+    /* and our encoder writes those bytes back, field for field */
+    wire_buf_t b = {0};
+    ASSERT_EQ(wire_frame_encode(&a, NULL, 0, &b, &err), 0);
+    ASSERT(same_bytes(b.data + WIRE_HEADER_BYTES, b.len - WIRE_HEADER_BYTES, e.b, e.n));
+    wire_buf_free(&b);
+    wire_msg_clear(&a);
+    /* out of range on the wire: refused at decoding */
+    bp = (pb_t){0};
+    pb_uint(&bp, 2, 4);
+    pb_f64(&bp, 30, 300);
+    sub = (pb_t){0};
+    pb_lenfield(&sub, 1, "q1.bsp", 6);
+    pb_uint(&sub, 2, 3);
+    pb_lenfield(&sub, 3, "IBSP", 4);
+    pb_sub(&sub, 5, &bp);
+    free(e.b);
+    e = pb_envelope(1, 20, &sub);
+    expect_reject(e.b, e.n, NULL, "Submit.params.minlight=300: want 0..255");
+    free(e.b);
 }
 
 /* rb_err_set keeps the code beside the message, so a constructor that

@@ -344,9 +344,9 @@ TEST(worker_refuses_what_does_not_fit)
     expect_invalid(&p, 23, "geometry");
     /* every prepare-side parameter the Assign carries is checked against
      * the packed job: each mismatch is refused, naming the field */
-    for (int f = 0; f < 6; f++) {
+    for (int f = 0; f < 9; f++) {
         static const char *const field[] = {"patch_size", "luxel_size", "materials", "entities", "allow_leak",
-                                            "trace"};
+                                            "trace", "physical", "bounce_scale", "dirt_depth/scale/gain/angle"};
         a = room_assign(&r, 30 + (uint64_t)f);
         wire_params_t *q = &a.assign.params;
         switch (f) {
@@ -356,6 +356,10 @@ TEST(worker_refuses_what_does_not_fit)
         case 3: q->entities = !q->entities; break;
         case 4: q->allow_leak = !q->allow_leak; break;
         case 5: q->trace = wire_trace_code(wire_trace_backend(q->trace) == TRACE_BSP ? TRACE_EMBREE : TRACE_BSP); break;
+        /* a compiled level's options (the packed job has none here) */
+        case 6: q->level.physical = 1; break;
+        case 7: q->level.bounce_scale = 2; break;
+        case 8: q->level.dirt_angle = 45; break;
         }
         ASSERT_EQ(tp_send(&p, &a), 0);
         expect_invalid(&p, 30 + (uint64_t)f, field[f]);
