@@ -170,7 +170,8 @@ static int cmd_bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
             if (rc == 0)
                 rc = remote_fetch(c, id, NULL, o->outdir, 0, 1);
             if (rc == 0 && !o->quiet && f->format == JOB_FORMAT_BSP)
-                fprintf(stderr, "bake: wrote %s/{%s, its .lit, report.json}\n", o->outdir, f->name);
+                fprintf(stderr, "bake: wrote %s/{%s, %sreport.json}\n", o->outdir, f->name,
+                        o->no_lit ? "" : "its .lit, ");
             else if (rc == 0 && !o->quiet)
                 fprintf(stderr,
                         "bake: wrote %s/{patches.csv,lightmap.hdr,lightmap.png,scene.obj,scene.mtl,preview.png,"

@@ -2,11 +2,12 @@
  * params.h - a job's bake parameters (wire_params_t) as they are stored:
  * the solve-side and output fields as the text of the store's `params`
  * column, the prepare-side fields (no_pvs, patch and luxel size, the .map
- * flags, the tracer) in the packed job (the `job_inputs` blob, the bytes
- * of job_input_pack) and nowhere else, so that no field has two stored
- * copies that could disagree (docs/store.md). The text is one "key=value"
- * line per field; doubles are written as C99 hex floats ("%a") so that a
- * round trip is bit-exact, and every text field is always written.
+ * flags, the tracer, a compiled level's options) in the packed job (the
+ * `job_inputs` blob, the bytes of job_input_pack) and nowhere else, so
+ * that no field has two stored copies that could disagree
+ * (docs/store.md). The text is one "key=value" line per field; doubles
+ * are written as C99 hex floats ("%a") so that a round trip is
+ * bit-exact, and every text field is always written.
  * Conversion to the library's option structs is proto/'s
  * (wire_params_to_rad_opts, wire_params_to_job_input).
  *
