@@ -489,6 +489,18 @@ static int job__materials(const job_input_t *in, materials_t **mats, rb_err_t *e
     return rb_err_set(err, RB_EINVAL, "materials file '%s' is not among the job's files", in->materials);
 }
 
+/* scene_finish, an empty scene's message prefixed with the job's scene. */
+static int job__finish(const job_input_t *in, scene_t *s, rb_err_t *err)
+{
+    int rc = scene_finish(s, err);
+    if (rc == RB_EEMPTY) {
+        char msg[sizeof err->msg];
+        snprintf(msg, sizeof msg, "%s", err->msg);
+        rb_err_set(err, rc, "%s: %s", in->scene_name, msg);
+    }
+    return rc;
+}
+
 int job_load_level(const job_input_t *in, bspfile_t **file, qlight_level_t **level, scene_t **scene, rb_err_t *err)
 {
     *file = NULL;
@@ -513,12 +525,7 @@ int job_load_level(const job_input_t *in, bspfile_t **file, qlight_level_t **lev
     }
     materials_free(mats);
     if (rc == 0)
-        rc = scene_finish(s, err);
-    if (rc == RB_EEMPTY) {
-        char msg[sizeof err->msg];
-        snprintf(msg, sizeof msg, "%s", err->msg);
-        rb_err_set(err, rc, "%s: %s", in->scene_name, msg);
-    }
+        rc = job__finish(in, s, err);
     if (rc != 0) {
         scene_free(s);
         qlight_level_free(L);
@@ -569,12 +576,7 @@ scene_t *job_load_scene(const job_input_t *in, rb_err_t *err)
         if (scene_add_light(s, in->lights[i].pos, in->lights[i].intensity) != 0)
             rc = rb_err_set(err, RB_ELIMIT, "%s: too many lights", in->scene_name);
     if (rc == 0)
-        rc = scene_finish(s, err);
-    if (rc == RB_EEMPTY) {
-        char msg[sizeof err->msg];
-        snprintf(msg, sizeof msg, "%s", err->msg);
-        rb_err_set(err, rc, "%s: %s", in->scene_name, msg);
-    }
+        rc = job__finish(in, s, err);
     if (rc != 0) {
         scene_free(s);
         return NULL;

@@ -316,6 +316,20 @@ TEST(service_survives_worker_kill_and_join)
     svc_done(&s);
 }
 
+/* The server's log says a job resumed from a checkpoint past iteration 0
+ * (not from the start). */
+static void svc_assert_resumed(const svc_t *s)
+{
+    size_t len;
+    char *log = test_read_file(s->log, &len);
+    const char *key = "resumes from its checkpoint at iteration ";
+    const char *at = log ? strstr(log, key) : NULL;
+    if (!at)
+        fprintf(stderr, "server log:\n%s\n", log ? log : "(none)");
+    ASSERT(at && atoi(at + strlen(key)) >= 1);
+    free(log);
+}
+
 TEST(service_resumes_after_coordinator_kill)
 {
     svc_t s;
@@ -342,14 +356,7 @@ TEST(service_resumes_after_coordinator_kill)
     svc_fetch(&s, id, out);
     svc_same_as(ref, out);
     /* ... from its checkpoint, not from the start */
-    size_t len;
-    char *log = test_read_file(s.log, &len);
-    const char *key = "resumes from its checkpoint at iteration ";
-    const char *at = log ? strstr(log, key) : NULL;
-    if (!at)
-        fprintf(stderr, "server log:\n%s\n", log ? log : "(none)");
-    ASSERT(at && atoi(at + strlen(key)) >= 1);
-    free(log);
+    svc_assert_resumed(&s);
     svc_done(&s);
 }
 
@@ -478,13 +485,6 @@ TEST(service_bsp_level_resumes_bit_identical)
     svc_fetch(&s, id, got);
     svc_same_file(ref, got, "q1.bsp");
     svc_same_file(ref, got, "q1.lit");
-    size_t len;
-    char *log = test_read_file(s.log, &len);
-    const char *key = "resumes from its checkpoint at iteration ";
-    const char *at = log ? strstr(log, key) : NULL;
-    if (!at)
-        fprintf(stderr, "server log:\n%s\n", log ? log : "(none)");
-    ASSERT(at && atoi(at + strlen(key)) >= 1);
-    free(log);
+    svc_assert_resumed(&s);
     svc_done(&s);
 }
