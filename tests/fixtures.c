@@ -36,6 +36,20 @@ scene_t *fx_furnace_scene(vec3_t e, vec3_t rho)
     return s;
 }
 
+scene_t *fx_load_obj_text(const char *text, int want_rc, rb_err_t *err)
+{
+    scene_t *s = scene_new();
+    rb_err_t e;
+    if (!err)
+        err = &e;
+    err->msg[0] = 0;
+    int rc = obj_load_mem(s, text, strlen(text), "t.obj", NULL, err);
+    if (rc != want_rc)
+        fprintf(stderr, "load: rc %d, want %d: %s\n", rc, want_rc, err->msg);
+    ASSERT_EQ(rc, want_rc);
+    return s;
+}
+
 scene_t *fx_load_obj(const char *rel)
 {
     scene_t *s = scene_new();

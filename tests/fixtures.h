@@ -88,6 +88,10 @@ scene_t *fx_furnace_scene(vec3_t e, vec3_t rho);
  * not finished; prints the loader's message and fails if it does not load. */
 scene_t *fx_load_obj(const char *rel);
 
+/* OBJ text loaded as "t.obj" (no MTL lookup), asserting the loader returns
+ * want_rc; err (may be NULL) gets its message. Not finished. */
+scene_t *fx_load_obj_text(const char *text, int want_rc, rb_err_t *err);
+
 /* 1 if one of s's warnings contains text. */
 int fx_has_warning(const scene_t *s, const char *text);
 

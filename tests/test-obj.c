@@ -14,20 +14,6 @@
 #include "scene.h"
 #include "test.h"
 
-static scene_t *t_load_mem(const char *text, int want_rc, rb_err_t *err)
-{
-    scene_t *s = scene_new();
-    rb_err_t e;
-    if (!err)
-        err = &e;
-    err->msg[0] = 0;
-    int rc = obj_load_mem(s, text, strlen(text), "t.obj", NULL, err);
-    if (rc != want_rc)
-        fprintf(stderr, "load: rc %d, want %d: %s\n", rc, want_rc, err->msg);
-    ASSERT_EQ(rc, want_rc);
-    return s;
-}
-
 static void t_write(const char *path, const char *text)
 {
     FILE *f = fopen(path, "wb");
@@ -62,7 +48,7 @@ TEST(obj_index_forms_same_polygons)
         T_VERTS "f 1/1/1 2/2/1 3/3/1 4/1/1\nf 1/1/1 2/2/1 5/3/1\n",
         T_VERTS "f -5 -4 -3 -2\nf -5/-3/-1 -4//-1 -1/1\n", /* relative, mixed */
     };
-    scene_t *ref = t_load_mem(forms[0], 0, NULL);
+    scene_t *ref = fx_load_obj_text(forms[0], 0, NULL);
     /* By hand: the unit square in z = 0 and the triangle (0,0,0) (1,0,0)
      * (0,0,1) in y = 0, facing -y (counter-clockwise seen from -y). */
     ASSERT_EQ(ref->npolys, 2);
@@ -75,7 +61,7 @@ TEST(obj_index_forms_same_polygons)
     ASSERT_EQ(ref->polys[0].src_line, 10);
     ASSERT_EQ(ref->polys[1].src_line, 11);
     for (size_t i = 1; i < RB_COUNTOF(forms); i++) {
-        scene_t *s = t_load_mem(forms[i], 0, NULL);
+        scene_t *s = fx_load_obj_text(forms[i], 0, NULL);
         t_same_scene(ref, s);
         scene_free(s);
     }
@@ -85,7 +71,7 @@ TEST(obj_index_forms_same_polygons)
 TEST(obj_negative_indices)
 {
     /* Each face refers back to the three vertices just above it. */
-    scene_t *s = t_load_mem("v 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\n"
+    scene_t *s = fx_load_obj_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\n"
                             "v 5 0 0\nv 7 0 0\nv 5 2 0\nf -3 -2 -1\n"
                             "f -6 -5 -4\n", 0, NULL);
     ASSERT_EQ(s->stats.input_faces, 3);
@@ -106,7 +92,7 @@ TEST(obj_ngon)
         n += snprintf(buf + n, sizeof buf - (size_t)n, "v %.17g %.17g 2\n", cos(i * M_PI / 3),
                       sin(i * M_PI / 3));
     snprintf(buf + n, sizeof buf - (size_t)n, "f 1 2 3 4 5 6\n");
-    scene_t *s = t_load_mem(buf, 0, NULL);
+    scene_t *s = fx_load_obj_text(buf, 0, NULL);
     ASSERT_EQ(s->npolys, 1);
     ASSERT_EQ(s->polys[0].n, 6);
     ASSERT_EQ(s->stats.split_faces, 0);
@@ -122,7 +108,7 @@ TEST(obj_crlf_tabs_comments_same)
                        "g group\r\ns off\r\nf 1 2 3 4\r\n";
     const char *odd = "   # indented comment\r\nv\t0 0 0 # trailing comment\nv  2\t0   0\t\n"
                       "v 2 2 0\r\nv 0 2 0\nvp 0.5\nl 1 2\np 1\n\n\t\nf 1 2 3 4"; /* no final newline */
-    scene_t *a = t_load_mem(lf, 0, NULL), *b = t_load_mem(crlf, 0, NULL), *c = t_load_mem(odd, 0, NULL);
+    scene_t *a = fx_load_obj_text(lf, 0, NULL), *b = fx_load_obj_text(crlf, 0, NULL), *c = fx_load_obj_text(odd, 0, NULL);
     ASSERT_EQ(a->npolys, 1);
     t_same_scene(a, b);
     t_same_scene(a, c);
@@ -136,7 +122,7 @@ TEST(obj_crlf_tabs_comments_same)
 
 TEST(obj_unknown_keyword_warns_once)
 {
-    scene_t *s = t_load_mem("v 0 0 0\nv 1 0 0\nv 0 1 0\nfoo 1\nbar 2\nfoo 3\nf 1 2 3\n", 0, NULL);
+    scene_t *s = fx_load_obj_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nfoo 1\nbar 2\nfoo 3\nf 1 2 3\n", 0, NULL);
     ASSERT_EQ(s->npolys, 1);
     ASSERT_EQ(s->warnings_total, 1);
     ASSERT(fx_has_warning(s, "t.obj:4:") && fx_has_warning(s, "foo"));
@@ -145,7 +131,7 @@ TEST(obj_unknown_keyword_warns_once)
 
 TEST(obj_degenerate_faces_counted)
 {
-    scene_t *s = t_load_mem("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 2 0 0\n"
+    scene_t *s = fx_load_obj_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 2 0 0\n"
                             "f 1\nf 1 2\nf 1 2 4\nf 1 1 2\nf 1 2 3\n", 0, NULL);
     ASSERT_EQ(s->stats.input_faces, 5);
     ASSERT_EQ(s->stats.dropped, 4);
@@ -330,7 +316,7 @@ TEST(obj_mtllib_plain_names_only)
     }
     /* From memory too, with no files at all: the name is refused first. */
     rb_err_t err;
-    scene_t *s = t_load_mem("mtllib /etc/x.mtl\n", RB_EPARSE, &err);
+    scene_t *s = fx_load_obj_text("mtllib /etc/x.mtl\n", RB_EPARSE, &err);
     ASSERT(strstr(err.msg, "t.obj:1: mtllib '/etc/x.mtl': not a plain file name"));
     scene_free(s);
 }
@@ -425,7 +411,7 @@ TEST(obj_missing_materials_default)
     scene_free(s);
 
     /* From memory without files, mtllib is skipped with a warning. */
-    s = t_load_mem("mtllib x.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 0, NULL);
+    s = fx_load_obj_text("mtllib x.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 0, NULL);
     ASSERT(fx_has_warning(s, "t.obj:1: mtllib ignored"));
     scene_free(s);
 }

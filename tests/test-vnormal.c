@@ -24,20 +24,6 @@
 #include <string.h>
 #include <sys/stat.h>
 
-static scene_t *vn_load(const char *text, int want_rc, rb_err_t *err)
-{
-    scene_t *s = scene_new();
-    rb_err_t e;
-    if (!err)
-        err = &e;
-    err->msg[0] = 0;
-    int rc = obj_load_mem(s, text, strlen(text), "t.obj", NULL, err);
-    if (rc != want_rc)
-        fprintf(stderr, "load: rc %d, want %d: %s\n", rc, want_rc, err->msg);
-    ASSERT_EQ(rc, want_rc);
-    return s;
-}
-
 static void vn_near(vec3_t a, vec3_t b, double tol)
 {
     if (!(fabs(a.x - b.x) <= tol && fabs(a.y - b.y) <= tol && fabs(a.z - b.z) <= tol))
@@ -71,7 +57,7 @@ TEST(vnormal_obj_every_index_form_gives_the_normals)
         VN_TRI "vt 0 0\nf 1/1/-3 2//2 3/-1/3\n",
     };
     for (size_t i = 0; i < RB_COUNTOF(forms); i++) {
-        scene_t *s = vn_load(forms[i], 0, NULL);
+        scene_t *s = fx_load_obj_text(forms[i], 0, NULL);
         ASSERT_EQ(s->npolys, 1);
         ASSERT(s->vnormals);
         for (int k = 0; k < 3; k++)
@@ -81,7 +67,7 @@ TEST(vnormal_obj_every_index_form_gives_the_normals)
     }
     /* A vertex without a normal ("v", "v/vt") gets its face's; a face
      * with none among faces with some gets its plane's everywhere. */
-    scene_t *s = vn_load(VN_TRI "v 5 0 0\nv 6 0 0\nv 5 0 1\nf 1//2 2 3//3\nf 4 6 5\n", 0, NULL);
+    scene_t *s = fx_load_obj_text(VN_TRI "v 5 0 0\nv 6 0 0\nv 5 0 1\nf 1//2 2 3//3\nf 4 6 5\n", 0, NULL);
     ASSERT_EQ(s->npolys, 2);
     vn_near(vn_vertex(s, 0, 0), want[1], 1e-15);
     ASSERT(vn_same(vn_vertex(s, 0, 1), s->polys[0].plane.n));
@@ -90,7 +76,7 @@ TEST(vnormal_obj_every_index_form_gives_the_normals)
         ASSERT(vn_same(vn_vertex(s, 1, k), s->polys[1].plane.n));
     scene_free(s);
     /* A face before the first one with normals gets its plane's too. */
-    s = vn_load(VN_TRI "v 5 0 0\nv 6 0 0\nv 5 0 1\nf 4 6 5\nf 1//1 2//2 3//3\n", 0, NULL);
+    s = fx_load_obj_text(VN_TRI "v 5 0 0\nv 6 0 0\nv 5 0 1\nf 4 6 5\nf 1//1 2//2 3//3\n", 0, NULL);
     ASSERT(s->vnormals);
     for (int k = 0; k < 3; k++) {
         ASSERT(vn_same(vn_vertex(s, 0, k), s->polys[0].plane.n));
@@ -98,10 +84,10 @@ TEST(vnormal_obj_every_index_form_gives_the_normals)
     }
     scene_free(s);
     /* No face names a normal (vn lines or not): no normals at all. */
-    s = vn_load(VN_TRI "f 1 2 3\n", 0, NULL);
+    s = fx_load_obj_text(VN_TRI "f 1 2 3\n", 0, NULL);
     ASSERT(s->vnormals == NULL);
     scene_free(s);
-    s = vn_load("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 0, NULL);
+    s = fx_load_obj_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 0, NULL);
     ASSERT(s->vnormals == NULL);
     scene_free(s);
 }
@@ -125,7 +111,7 @@ TEST(vnormal_obj_bad_normals_name_the_line)
     };
     for (size_t i = 0; i < RB_COUNTOF(cases); i++) {
         rb_err_t err;
-        scene_t *s = vn_load(cases[i].text, RB_EPARSE, &err);
+        scene_t *s = fx_load_obj_text(cases[i].text, RB_EPARSE, &err);
         if (!strstr(err.msg, cases[i].want))
             fprintf(stderr, "case %zu: '%s', want '%s'\n", i, err.msg, cases[i].want);
         ASSERT(strstr(err.msg, cases[i].want));
@@ -133,7 +119,7 @@ TEST(vnormal_obj_bad_normals_name_the_line)
     }
     /* A zero-length normal: a warning naming its line, and the face's
      * normal where it is used; tiny and huge ones normalise. */
-    scene_t *s = vn_load("v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 0\nvn 1e-310 0 1e-310\nvn 1e300 1e300 1e300\n"
+    scene_t *s = fx_load_obj_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 0\nvn 1e-310 0 1e-310\nvn 1e300 1e300 1e300\n"
                          "f 1//1 2//2 3//3\n",
                          0, NULL);
     ASSERT(fx_has_warning(s, "t.obj:4: zero-length vertex normal"));
@@ -148,7 +134,7 @@ TEST(vnormal_obj_bad_normals_name_the_line)
  * normals), or each replaced by the plane's where only some are. */
 TEST(vnormal_back_facing_normals_flipped_or_replaced)
 {
-    scene_t *s = vn_load("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 3 0 0\nv 4 0 0\nv 3 1 0\n"
+    scene_t *s = fx_load_obj_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 3 0 0\nv 4 0 0\nv 3 1 0\n"
                          "vn 0 0.6 -0.8\nvn 0.6 0 -0.8\nvn 0 0 -1\nvn 1 0 0\nvn 0 0.6 0.8\n"
                          "f 1//1 2//2 3//3\n"   /* line 12: +z face, every normal behind */
                          "f 4//5 5//4 6//3\n",  /* line 13: one at 90 degrees, one behind */
@@ -191,7 +177,7 @@ TEST(vnormal_split_faces_keep_their_normals)
     for (int i = 0; i < 5; i++)
         len += snprintf(buf + len, sizeof buf - (size_t)len, "vn %.17g %.17g %.17g\n", nrm[i].x, nrm[i].y, nrm[i].z);
     snprintf(buf + len, sizeof buf - (size_t)len, "f 1//1 2//2 3//3 4//4 5//5\n");
-    scene_t *s = vn_load(buf, 0, NULL);
+    scene_t *s = fx_load_obj_text(buf, 0, NULL);
     ASSERT(s->npolys >= 2);
     ASSERT_EQ(s->stats.split_faces, 1);
     ASSERT(s->vnormals);
@@ -216,7 +202,7 @@ TEST(vnormal_split_faces_keep_their_normals)
         len += snprintf(buf + len, sizeof buf - (size_t)len, "v %.17g %.17g %.17g\nvn %.17g %.17g %.17g\n", q[i].x,
                         q[i].y, q[i].z, qn[i].x, qn[i].y, qn[i].z);
     snprintf(buf + len, sizeof buf - (size_t)len, "f 1//1 2//2 3//3 4//4\n");
-    s = vn_load(buf, 0, NULL);
+    s = fx_load_obj_text(buf, 0, NULL);
     ASSERT_EQ(s->npolys, 2);
     for (int p = 0; p < 2; p++)
         for (int k = 0; k < 3; k++) {
@@ -227,7 +213,7 @@ TEST(vnormal_split_faces_keep_their_normals)
     scene_free(s);
 
     /* A repeated point: the first of the run keeps its normal. */
-    s = vn_load("v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nvn 0.6 0 0.8\nvn 0 0.6 0.8\n"
+    s = fx_load_obj_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nvn 0.6 0 0.8\nvn 0 0.6 0.8\n"
                 "f 1//1 2//2 2//3 3//3\n",
                 0, NULL);
     ASSERT_EQ(s->npolys, 1);
@@ -242,7 +228,7 @@ TEST(vnormal_split_faces_keep_their_normals)
  * after it move down with their points. */
 TEST(vnormal_duplicates_ignore_normals)
 {
-    scene_t *s = vn_load("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 5 0 0\nv 6 0 0\nv 5 1 0\n"
+    scene_t *s = fx_load_obj_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 5 0 0\nv 6 0 0\nv 5 1 0\n"
                          "vn 0 0 1\nvn 0.6 0 0.8\nvn 0 0.6 0.8\n"
                          "f 1//1 2//1 3//1\nf 2//2 3//3 1//2\nf 4//2 5//3 6//2\n",
                          0, NULL);
@@ -272,7 +258,7 @@ TEST(vnormal_triangle_interpolation_is_barycentric)
              "v %.17g %.17g %.17g\nv %.17g %.17g %.17g\nv %.17g %.17g %.17g\n"
              "vn 0.2 -0.3 1\nvn 0.5 0.1 1\nvn -0.4 0.4 1\nf 1//1 2//2 3//3\n",
              a.x, a.y, a.z, b.x, b.y, b.z, c.x, c.y, c.z);
-    scene_t *s = vn_load(buf, 0, NULL);
+    scene_t *s = fx_load_obj_text(buf, 0, NULL);
     rb_err_t err = {{0}};
     ASSERT_EQ(scene_finish(s, &err), 0);
     ASSERT_EQ(s->npolys, 1);
