@@ -923,7 +923,7 @@ static void qlight__quantise(qlight__ctx_t *c, lightmap_t **maps, const lightmap
                     r->rgb[3 * at + 2] = qlight__byte(L.z);
                     r->grey[at] = qlight__byte((L.x + L.y + L.z) / 3);
                     if (r->e5)
-                        r->e5[at] = qlight_e5bgr9(L.x / 255, L.y / 255, L.z / 255);
+                        r->e5[at] = qlight_e5bgr9(L.x / 128, L.y / 128, L.z / 128); /* 1.0: identity */
                 }
         }
     }

@@ -149,7 +149,9 @@ int qlight_level_light(qlight_level_t *L, const struct bake *b, const rad_state_
 int qlight_result_bytes(const bspfile_t *f, const qlight_result_t *r, int bspx, uint8_t **bsp, size_t *bsp_len,
                         uint8_t **lit, size_t *lit_len, rb_err_t *err);
 
-/* Pack linear RGB (Quake brightness / 255 as 1.0) as E5BGR9. */
+/* Pack linear RGB as E5BGR9, 1.0 the identity (FTE's BSPX notes: the
+ * texture at its own colour, Quake brightness 128, where the byte lumps
+ * put 255 at twice that). */
 uint32_t qlight_e5bgr9(double r, double g, double b);
 
 #endif

@@ -159,12 +159,12 @@ TEST(light_cli_output_leaves_input_and_bspx)
     }
     ASSERT(rgb >= 0 && hdr >= 0);
     ASSERT(got->bspx[rgb].len == 3 * got->lightlen && got->bspx[hdr].len == 4 * got->lightlen);
-    /* HDR against the bytes: decoded (2^(e-24) m, 1.0 = 255) within rounding */
+    /* HDR against the bytes: decoded (2^(e-24) m; 1.0 the identity, byte 128) within rounding */
     const uint8_t *h = got->data + got->bspx[hdr].offset;
     for (size_t i = 0; i < got->lightlen; i++) {
         uint32_t p = (uint32_t)h[4 * i] | (uint32_t)h[4 * i + 1] << 8 | (uint32_t)h[4 * i + 2] << 16 |
                      (uint32_t)h[4 * i + 3] << 24;
-        double v = (double)(p & 511) * ldexp(1.0, (int)(p >> 27) - 24) * 255;
+        double v = (double)(p & 511) * ldexp(1.0, (int)(p >> 27) - 24) * 128;
         if (got->lighting[i] < 255)
             ASSERT(fabs(v - got->lighting[i]) <= 1.0 + got->lighting[i] / 200.0);
     }
