@@ -47,6 +47,8 @@ static void light__usage(FILE *f)
             "  --threshold T            stop bouncing when the unshot light is below T (default 1e-3)\n"
             "  --max-iterations N       at most N radiosity iterations\n"
             "  --vis-rays K             visibility rays per patch pair in the bounce (default 4)\n"
+            "  --luxel-size W           also a lightmap at W world units per luxel (BSPX DECOUPLED_LM, after\n"
+            "                           the standard 16-unit maps, for the engines that read it)\n"
             "  --minlight B             the darkest a luxel gets (default: worldspawn's _minlight)\n"
             "  --patch-size S           radiosity patch size in world units (default: from the level)\n"
             "  --dirt                   dirtmapping (ambient occlusion) on every light, as worldspawn's\n"
@@ -66,7 +68,7 @@ static void light__usage(FILE *f)
 
 static int light__args(int argc, char **argv, light_args_t *a)
 {
-    enum { O_PHYS = 256, O_EXTRA, O_GATHER, O_NOBOUNCE, O_BSCALE, O_THRESH, O_MAXIT, O_MINL, O_PATCH, O_MAT, O_VIS,
+    enum { O_PHYS = 256, O_EXTRA, O_GATHER, O_NOBOUNCE, O_BSCALE, O_THRESH, O_MAXIT, O_MINL, O_PATCH, O_MAT, O_VIS, O_LUXEL,
            O_BSPX, O_NOLIT, O_THREADS, O_TRACE, O_HELP, O_DIRT, O_DDEPTH, O_DSCALE, O_DGAIN, O_DANGLE };
     static const struct option opts[] = {
         {"output", required_argument, 0, 'o'},      {"physical", no_argument, 0, O_PHYS},
@@ -74,7 +76,7 @@ static int light__args(int argc, char **argv, light_args_t *a)
         {"no-bounce", no_argument, 0, O_NOBOUNCE},  {"bounce-scale", required_argument, 0, O_BSCALE},
         {"threshold", required_argument, 0, O_THRESH}, {"max-iterations", required_argument, 0, O_MAXIT},
         {"minlight", required_argument, 0, O_MINL}, {"patch-size", required_argument, 0, O_PATCH},
-        {"vis-rays", required_argument, 0, O_VIS},
+        {"vis-rays", required_argument, 0, O_VIS},  {"luxel-size", required_argument, 0, O_LUXEL},
         {"materials", required_argument, 0, O_MAT}, {"bspx", no_argument, 0, O_BSPX},
         {"no-lit", no_argument, 0, O_NOLIT},        {"threads", required_argument, 0, O_THREADS},
         {"trace", required_argument, 0, O_TRACE},   {"quiet", no_argument, 0, 'q'},
@@ -129,6 +131,10 @@ static int light__args(int argc, char **argv, light_args_t *a)
             break;
         case O_VIS:
             if (cli_parse_int("--vis-rays", optarg, 1, RAD_MAX_VIS_RAYS, &a->q.vis_rays) < 0)
+                return -1;
+            break;
+        case O_LUXEL:
+            if (cli_parse_double("--luxel-size", optarg, 0.25, 4096, &a->q.luxel_size) < 0)
                 return -1;
             break;
         case O_MAT: a->materials = optarg; break;

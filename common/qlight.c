@@ -890,24 +890,21 @@ static int qlight__layout(qlight__ctx_t *c, lightmap_t **maps, lightmap_grid_t *
 
 /* The luxels into the lump's bytes (grey, RGB, HDR), minlight applied to
  * style 0. */
+/* The luxels of maps (on grid) into the lump's bytes (grey, RGB, HDR)
+ * at each face's offset ofs[k], minlight applied to style 0; the median
+ * of style 0 into the stats when median is set. */
 static void qlight__quantise(qlight__ctx_t *c, lightmap_t **maps, const lightmap_grid_t *grid,
-                             int (*pick)[BSPFILE_MAX_STYLES], size_t total)
+                             int (*pick)[BSPFILE_MAX_STYLES], const int32_t *ofs, int median_stats)
 {
     const bspfile_t *f = c->f;
     qlight_result_t *r = c->r;
-    r->greylen = total;
-    r->grey = rb_malloc(RB_MAX(total, 1));
-    r->rgb = rb_malloc(RB_MAX(total, 1) * 3);
-    if (c->o->bspx_hdr)
-        r->e5 = rb_malloc(RB_MAX(total, 1) * sizeof *r->e5);
-    double *median = rb_malloc(RB_MAX(total, 1) * sizeof *median);
+    double *median = median_stats ? rb_malloc(RB_MAX(r->greylen, 1) * sizeof *median) : NULL;
     size_t nmed = 0;
     for (int k = 0; k < f->nfaces; k++) {
         int p = c->face_poly[k];
-        if (p < 0)
+        if (p < 0 || ofs[k] < 0)
             continue;
-        r->st.faces_lit++;
-        size_t at = (size_t)r->lightofs[k];
+        size_t at = (size_t)ofs[k];
         for (int si = 0; si < BSPFILE_MAX_STYLES && pick[k][si] >= 0; si++) {
             const lightmap_t *lm = maps[pick[k][si]];
             for (int j = 0; j < grid[p].h; j++)
@@ -916,7 +913,8 @@ static void qlight__quantise(qlight__ctx_t *c, lightmap_t **maps, const lightmap
                     if (si == 0) {
                         double floor_ = c->face_minlight[k];
                         L = v3_max(L, v3(floor_, floor_, floor_));
-                        median[nmed++] = (L.x + L.y + L.z) / 3;
+                        if (median)
+                            median[nmed++] = (L.x + L.y + L.z) / 3;
                     }
                     r->rgb[3 * at] = qlight__byte(L.x);
                     r->rgb[3 * at + 1] = qlight__byte(L.y);
@@ -927,12 +925,142 @@ static void qlight__quantise(qlight__ctx_t *c, lightmap_t **maps, const lightmap
                 }
         }
     }
-    r->st.luxels = (long)total;
     if (nmed) {
         qsort(median, nmed, sizeof *median, qlight__dcmp);
         r->st.median_brightness = median[nmed / 2];
     }
     free(median);
+}
+
+/* ---- decoupled lightmaps (BSPX DECOUPLED_LM) ------------------------------------------ */
+
+/* Face k's decoupled grid at luxel world units: the texture axes made unit
+ * and scaled to 1 / luxel, offset so the face starts at luxel 0, stored
+ * as the file stores them (floats) and the grid taken from the stored
+ * values, so the engine's mapping and ours are the same numbers. Luxel
+ * (i, j) is where the mapping reads (i, j). 0, or -1 (no grid). */
+static int qlight__decoupled(const bspfile_t *f, int k, double luxel, float m[2][4], lightmap_grid_t *g)
+{
+    const bspfile_face_t *F = &f->faces[k];
+    const bspfile_texinfo_t *T = &f->texinfo[F->texinfo];
+    vec3_t pts[QLIGHT__MAX_POINTS];
+    int n = bspfile_face_points(f, k, pts, QLIGHT__MAX_POINTS);
+    if (n < 3)
+        return -1;
+    vec3_t ax[2];
+    for (int a = 0; a < 2; a++) {
+        ax[a] = v3(T->vecs[a][0], T->vecs[a][1], T->vecs[a][2]);
+        double l = v3_len(ax[a]);
+        if (!(l > 0))
+            return -1;
+        ax[a] = v3_scale(ax[a], 1 / (l * luxel));
+    }
+    int size[2];
+    for (int a = 0; a < 2; a++) {
+        double lo = INFINITY, hi = -INFINITY;
+        for (int i = 0; i < n; i++) {
+            double v = (double)(float)ax[a].x * pts[i].x + (double)(float)ax[a].y * pts[i].y +
+                       (double)(float)ax[a].z * pts[i].z;
+            lo = fmin(lo, v);
+            hi = fmax(hi, v);
+        }
+        double s0 = floor(lo);
+        if (!(ceil(hi) - s0 + 1 <= QLIGHT_MAX_DECOUPLED))
+            return -1;
+        size[a] = (int)(ceil(hi) - s0) + 1;
+        m[a][0] = (float)ax[a].x;
+        m[a][1] = (float)ax[a].y;
+        m[a][2] = (float)ax[a].z;
+        m[a][3] = (float)-s0;
+    }
+    /* luxel (i, j): on the plane where the stored rows read (i, j) */
+    const bspfile_plane_t *P = &f->planes[F->plane];
+    vec3_t a = v3(m[0][0], m[0][1], m[0][2]), b = v3(m[1][0], m[1][1], m[1][2]), nn = P->n;
+    double det = v3_dot(a, v3_cross(b, nn));
+    if (!(fabs(det) > 1e-12 * v3_len(a) * v3_len(b)))
+        return -1;
+    vec3_t bn = v3_scale(v3_cross(b, nn), 1 / det), na = v3_scale(v3_cross(nn, a), 1 / det);
+    vec3_t ab = v3_scale(v3_cross(a, b), P->d / det);
+    g->o = v3_add(v3_add(v3_scale(bn, -(double)m[0][3]), v3_scale(na, -(double)m[1][3])), ab);
+    g->du = bn;
+    g->dv = na;
+    g->w = size[0];
+    g->h = size[1];
+    return 0;
+}
+
+/* The decoupled maps of every lit face, after the standard ones in the
+ * lump: their grids, passes (the styles each face chose), luxels and the
+ * DECOUPLED_LM records. */
+static int qlight__light_decoupled(qlight__ctx_t *c, const bake_t *b, const rad_state_t *st,
+                                   int (*pick)[BSPFILE_MAX_STYLES], size_t total, rb_err_t *err)
+{
+    const bspfile_t *f = c->f;
+    const scene_t *S = b->scene;
+    qlight_result_t *r = c->r;
+    int nf = f->nfaces, rc = 0;
+    lightmap_grid_t *dgrid = rb_calloc((size_t)RB_MAX(S->npolys, 1), sizeof *dgrid);
+    int32_t *dofs = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *dofs);
+    r->decoupled = rb_calloc((size_t)RB_MAX(nf, 1), QLIGHT_DECOUPLED_RECORD);
+    r->decoupled_len = (size_t)nf * QLIGHT_DECOUPLED_RECORD;
+    size_t dtotal = 0;
+    for (int k = 0; k < nf; k++) {
+        uint8_t *rec = r->decoupled + (size_t)k * QLIGHT_DECOUPLED_RECORD;
+        float m[2][4] = {{0}};
+        lightmap_grid_t g = {0};
+        int p = c->face_poly[k];
+        dofs[k] = -1;
+        if (p >= 0 && qlight__decoupled(f, k, c->o->luxel_size, m, &g) == 0) {
+            int ns = 0;
+            while (ns < BSPFILE_MAX_STYLES && pick[k][ns] >= 0)
+                ns++;
+            dofs[k] = (int32_t)(total + dtotal);
+            dtotal += (size_t)g.w * (size_t)g.h * (size_t)ns;
+            dgrid[p] = g;
+        } else if (p >= 0) {
+            qlight__warn(r, "%s: face %d: no decoupled lightmap (degenerate axes, or more than %d luxels a side)",
+                         f->name, k, QLIGHT_MAX_DECOUPLED);
+        }
+        uint16_t w = (uint16_t)(dofs[k] >= 0 ? g.w : 0), h = (uint16_t)(dofs[k] >= 0 ? g.h : 0);
+        int32_t o = dofs[k];
+        rec[0] = (uint8_t)w, rec[1] = (uint8_t)(w >> 8), rec[2] = (uint8_t)h, rec[3] = (uint8_t)(h >> 8);
+        for (int i = 0; i < 4; i++)
+            rec[4 + i] = (uint8_t)((uint32_t)o >> (8 * i));
+        for (int a = 0; a < 2; a++)
+            for (int q = 0; q < 4; q++) {
+                uint32_t u;
+                memcpy(&u, &m[a][q], 4);
+                for (int i = 0; i < 4; i++)
+                    rec[8 + 16 * a + 4 * q + i] = (uint8_t)(u >> (8 * i));
+            }
+    }
+    if (total + dtotal > (size_t)INT32_MAX / 4)
+        rc = rb_err_set(err, RB_ELIMIT, "%s: the lightmaps would exceed 2 GiB", f->name);
+    /* the lump grows by the decoupled maps */
+    if (rc == 0) {
+        r->greylen = total + dtotal;
+        r->grey = rb_realloc(r->grey, RB_MAX(r->greylen, 1));
+        r->rgb = rb_realloc(r->rgb, RB_MAX(r->greylen, 1) * 3);
+        if (r->e5)
+            r->e5 = rb_realloc(r->e5, RB_MAX(r->greylen, 1) * sizeof *r->e5);
+    }
+    lightmap_t **maps = rb_calloc((size_t)c->nstyles + 1, sizeof *maps);
+    for (int i = 0; i <= c->nstyles && rc == 0; i++) {
+        lightmap_grid_t *gi = i ? qlight__reach(S, dgrid, &c->styles[i - 1]) : dgrid;
+        maps[i] = qlight__pass(c, b, st, gi, i ? &c->styles[i - 1] : NULL, err);
+        if (i)
+            free(gi);
+        if (!maps[i])
+            rc = err ? err->code : RB_EINVAL;
+    }
+    if (rc == 0)
+        qlight__quantise(c, maps, dgrid, pick, dofs, 0);
+    for (int i = 0; i <= c->nstyles; i++)
+        lightmap_free(maps[i]);
+    free(maps);
+    free(dgrid);
+    free(dofs);
+    return rc;
 }
 
 int qlight_level_light(qlight_level_t *c, const bake_t *b, const rad_state_t *st, const qlight_light_opts_t *lo,
@@ -947,6 +1075,7 @@ int qlight_level_light(qlight_level_t *c, const bake_t *b, const rad_state_t *st
         c->oc.bspx_hdr = lo->bspx_hdr;
         c->oc.threads = lo->threads;
         c->oc.no_bounce |= lo->no_bounce;
+        c->oc.luxel_size = lo->luxel_size;
     }
     c->progress = progress;
     c->ud = ud;
@@ -995,9 +1124,21 @@ int qlight_level_light(qlight_level_t *c, const bake_t *b, const rad_state_t *st
         rc = qlight__layout(c, maps, grids, pick, &total, err);
     }
     if (rc == 0) {
-        qlight__quantise(c, maps, grid, pick, total);
+        r->greylen = total;
+        r->grey = rb_malloc(RB_MAX(total, 1));
+        r->rgb = rb_malloc(RB_MAX(total, 1) * 3);
+        if (c->o->bspx_hdr)
+            r->e5 = rb_malloc(RB_MAX(total, 1) * sizeof *r->e5);
+        for (int k = 0; k < nf; k++)
+            r->st.faces_lit += c->face_poly[k] >= 0;
+        qlight__quantise(c, maps, grid, pick, r->lightofs, 1);
         r->entities = qlight__entities(c);
     }
+    /* other luxel sizes: decoupled maps after the standard ones (engines
+     * that read DECOUPLED_LM take those, the others the standard grid) */
+    if (rc == 0 && c->o->luxel_size > 0 && c->o->luxel_size != 16)
+        rc = qlight__light_decoupled(c, b, st, pick, total, err);
+    r->st.luxels = (long)r->greylen;
     free(pick);
     for (int i = 0; i <= c->nstyles; i++) {
         lightmap_free(maps[i]);
@@ -1084,8 +1225,10 @@ int qlight_result_bytes(const bspfile_t *f, const qlight_result_t *r, int bspx, 
     for (int k = 0; k < f->nfaces; k++)
         ofs[k] = r->lightofs[k] < 0 ? -1 : r->lightofs[k] * (q2 ? 3 : 1); /* Quake 2's lump is RGB */
     uint8_t *e5 = NULL;
-    bspfile_lump_out_t bx[2];
+    bspfile_lump_out_t bx[3];
     int nbx = 0;
+    if (r->decoupled) /* always: the luxel size asked for is only there */
+        bx[nbx++] = (bspfile_lump_out_t){"DECOUPLED_LM", r->decoupled, r->decoupled_len};
     if (bspx && !q2) {
         bx[nbx++] = (bspfile_lump_out_t){"RGBLIGHTING", r->rgb, r->greylen * 3};
         if (r->e5) {
@@ -1127,6 +1270,7 @@ void qlight_result_free(qlight_result_t *r)
     free(r->rgb);
     free(r->e5);
     free(r->entities);
+    free(r->decoupled);
     for (int i = 0; i < r->nwarnings; i++)
         free(r->warnings[i]);
     free(r->warnings);

@@ -46,6 +46,8 @@
 
 #define QLIGHT_FIRST_SWITCHABLE 32 /* the first style given to a targetname */
 #define QLIGHT_ANGLESCALE 0.5      /* Quake's tools' default */
+#define QLIGHT_MAX_DECOUPLED 1024  /* decoupled luxels a side, at most */
+#define QLIGHT_DECOUPLED_RECORD 40 /* DECOUPLED_LM bytes per face */
 #define QLIGHT_RANGESCALE 0.5      /* their default brightness scale of a light's value (light -range) */
 
 typedef struct qlight_opts {
@@ -65,6 +67,8 @@ typedef struct qlight_opts {
     const materials_t *materials; /* NULL: texture colours, else 0.5 grey */
     trace_backend_t trace;
     int bspx_hdr;          /* also make the E5BGR9 luxels */
+    double luxel_size;     /* world units per luxel; 0 or 16: the engines' grid only; else also a decoupled
+                            * grid at that size (BSPX DECOUPLED_LM) after the standard maps */
     uint64_t seed;         /* 0: 1 */
     /* Added for dirtmapping (ambient occlusion, docs/light.md): 1 turns it
      * on for every light (as worldspawn's _dirt 1 does; a light's _dirt -1
@@ -93,6 +97,9 @@ typedef struct qlight_result {
     uint8_t *rgb;          /* greylen x 3: the .lit's body, RGBLIGHTING */
     uint32_t *e5;          /* greylen, with bspx_hdr: LIGHTING_E5BGR9 */
     char *entities;        /* the entities text with styles written in, or NULL if unchanged */
+    uint8_t *decoupled;    /* the DECOUPLED_LM lump (with luxel_size): per face u16 width, u16 height,
+                            * i32 offset into the lump (-1 none), float world_to_lm[2][4]; little-endian */
+    size_t decoupled_len;
     qlight_stats_t st;
     char **warnings;       /* owned */
     int nwarnings;
@@ -136,6 +143,7 @@ pvs_t *qlight_level_pvs(const qlight_level_t *L, const bsp_t *b, rb_err_t *err);
 typedef struct qlight_light_opts {
     int extra, gather, threads, no_bounce, bspx_hdr;
     double minlight;
+    double luxel_size; /* qlight_opts_t.luxel_size */
 } qlight_light_opts_t;
 
 /* Light the level's luxels from the bake b of its scene (prepared) and

@@ -273,6 +273,22 @@ TEST(light_cli_engine_draws_radbake_light)
     image_free(unlit);
     image_free(shot);
     image_free(grey);
+    /* With decoupled maps (--luxel-size 8) after the standard ones, an
+     * engine that does not read DECOUPLED_LM draws the standard grid: the
+     * same shot, the longer .lit accepted. */
+    char dec[4096], declit[4096];
+    snprintf(dec, sizeof dec, "%s/dec.bsp", tmp);
+    snprintf(declit, sizeof declit, "%s/dec.lit", tmp);
+    lct_copy(LCT_BOUNCE, dec);
+    snprintf(cmd, sizeof cmd, "%s light '%s' --threads 2 -q --luxel-size 8", test_bin("radbake"), dec);
+    ASSERT(test_run(cmd, &out) == 0);
+    free(out);
+    image_t *a = NULL, *b = NULL;
+    ASSERT(engine_shot(bsp, lit, NULL, &a, why, sizeof why) == 0 && !*why);
+    ASSERT(engine_shot(dec, declit, NULL, &b, why, sizeof why) == 0 && !*why);
+    ASSERT(a->w == b->w && a->h == b->h && !memcmp(a->px, b->px, (size_t)a->w * a->h * 3 * sizeof *a->px));
+    image_free(a);
+    image_free(b);
 }
 
 TEST(light_cli_dirt_darkens_and_checks_its_values)

@@ -637,3 +637,93 @@ TEST(qlight_phong_smooths_the_box_only_above_90_degrees)
     bspfile_free(f);
     bspfile_free(f0);
 }
+
+/* --luxel-size 4 on the box: a DECOUPLED_LM record per face whose stored
+ * world-to-luxel rows put every vertex inside its width x height and whose
+ * luxels -- found here by solving the stored rows with the face's plane --
+ * read the closed form; the standard 16-unit maps before them unchanged. */
+TEST(qlight_decoupled_luxels_read_the_closed_form)
+{
+    bspfile_t *f = qlt_load(QLT_BOX);
+    qlight_opts_t o = {.no_bounce = 1, .threads = 2, .trace = TRACE_BSP};
+    qlight_result_t std = qlt_bake_opts(f, &o);
+    o.luxel_size = 4;
+    qlight_result_t r = qlt_bake_opts(f, &o);
+    ASSERT(r.decoupled && r.decoupled_len == (size_t)f->nfaces * QLIGHT_DECOUPLED_RECORD);
+    ASSERT(r.greylen > std.greylen && !memcmp(r.grey, std.grey, std.greylen));
+    uint8_t *bytes = NULL;
+    size_t len = 0;
+    rb_err_t err = {{0}};
+    ASSERT(qlight_result_bytes(f, &r, 0, &bytes, &len, NULL, NULL, &err) == 0);
+    bspfile_t *g = NULL;
+    ASSERT(bspfile_parse(bytes, len, "dec.bsp", &g, &err) == 0);
+    const uint8_t *lump = NULL;
+    for (int i = 0; i < g->nbspx; i++)
+        if (!strcmp(g->bspx[i].name, "DECOUPLED_LM") && g->bspx[i].len == r.decoupled_len)
+            lump = g->data + g->bspx[i].offset;
+    ASSERT(lump);
+    int compared = 0;
+    double worst = 0;
+    for (int k = 0; k < g->nfaces; k++) {
+        const uint8_t *rec = lump + (size_t)k * QLIGHT_DECOUPLED_RECORD;
+        int w = rec[0] | rec[1] << 8, h = rec[2] | rec[3] << 8;
+        int32_t ofs = (int32_t)((uint32_t)rec[4] | (uint32_t)rec[5] << 8 | (uint32_t)rec[6] << 16 | (uint32_t)rec[7] << 24);
+        if (g->faces[k].lightofs < 0) {
+            ASSERT(ofs == -1);
+            continue;
+        }
+        float m[2][4];
+        memcpy(m, rec + 8, sizeof m); /* little-endian floats, as this machine's */
+        ASSERT(ofs >= (int32_t)std.greylen && (size_t)ofs + (size_t)w * h <= g->lightlen);
+        vec3_t pts[64];
+        int n = bspfile_face_points(g, k, pts, 64);
+        for (int i = 0; i < n; i++)
+            for (int a = 0; a < 2; a++) {
+                double v = m[a][0] * pts[i].x + m[a][1] * pts[i].y + m[a][2] * pts[i].z + m[a][3];
+                ASSERT(v >= -1e-3 && v <= (a ? h : w) - 1 + 1e-3);
+            }
+        vec3_t fn = g->planes[g->faces[k].plane].n;
+        double pd = g->planes[g->faces[k].plane].d;
+        if (g->faces[k].side)
+            fn = v3_neg(fn);
+        for (int j = 0; j < h; j++)
+            for (int i = 0; i < w; i++) {
+                /* the world point where the stored rows read (i, j) */
+                const bspfile_plane_t *P = &g->planes[g->faces[k].plane];
+                double A[3][4] = {{m[0][0], m[0][1], m[0][2], i - m[0][3]},
+                                  {m[1][0], m[1][1], m[1][2], j - m[1][3]},
+                                  {P->n.x, P->n.y, P->n.z, pd}};
+                for (int cidx = 0; cidx < 3; cidx++) {
+                    int piv = cidx;
+                    for (int q = cidx + 1; q < 3; q++)
+                        if (fabs(A[q][cidx]) > fabs(A[piv][cidx]))
+                            piv = q;
+                    for (int q = 0; q < 4; q++) {
+                        double t = A[cidx][q];
+                        A[cidx][q] = A[piv][q];
+                        A[piv][q] = t;
+                    }
+                    for (int q = 0; q < 3; q++)
+                        if (q != cidx) {
+                            double mm = A[q][cidx] / A[cidx][cidx];
+                            for (int z = 0; z < 4; z++)
+                                A[q][z] -= mm * A[cidx][z];
+                        }
+                }
+                vec3_t p = v3(A[0][3] / A[0][0], A[1][3] / A[1][1], A[2][3] / A[2][2]);
+                if (!qlt_inside(g, k, p, 0.5))
+                    continue;
+                double want = fmin(255, qlt_quake(p, fn, v3(0, 0, 0.1), 300));
+                int got = g->lighting[(size_t)ofs + (size_t)(j * w + i)];
+                worst = fmax(worst, fabs(got - want) - 0.01 * want);
+                compared++;
+            }
+    }
+    fprintf(stderr, "decoupled: %d luxels on their faces compared, worst %.2f beyond 1%%\n", compared, worst);
+    ASSERT(compared > 16 * 100 && worst <= 0.5 + 1e-9);
+    free(bytes);
+    bspfile_free(g);
+    qlight_result_free(&r);
+    qlight_result_free(&std);
+    bspfile_free(f);
+}
