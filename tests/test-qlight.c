@@ -41,19 +41,10 @@ static bspfile_t *qlt_load(const char *path)
     return f;
 }
 
-/* The world point of luxel (i, j) of face k: on the face's plane, where
- * the texture axes read (texmins + 16 i, texmins + 16 j). Solved here by
- * Gaussian elimination, independently of qlight's grid. */
-static vec3_t qlt_luxel_point(const bspfile_t *f, int k, const int tm[2], int i, int j)
+/* The solution of the 3 x 3 system A (augmented), by Gaussian
+ * elimination with partial pivoting. */
+static vec3_t qlt_solve3(double A[3][4])
 {
-    const bspfile_face_t *F = &f->faces[k];
-    const bspfile_texinfo_t *T = &f->texinfo[F->texinfo];
-    const bspfile_plane_t *P = &f->planes[F->plane];
-    double A[3][4] = {
-        {T->vecs[0][0], T->vecs[0][1], T->vecs[0][2], tm[0] + 16.0 * i - T->vecs[0][3]},
-        {T->vecs[1][0], T->vecs[1][1], T->vecs[1][2], tm[1] + 16.0 * j - T->vecs[1][3]},
-        {P->n.x, P->n.y, P->n.z, P->d},
-    };
     for (int c = 0; c < 3; c++) {
         int piv = c;
         for (int r = c + 1; r < 3; r++)
@@ -73,6 +64,22 @@ static vec3_t qlt_luxel_point(const bspfile_t *f, int k, const int tm[2], int i,
         }
     }
     return v3(A[0][3] / A[0][0], A[1][3] / A[1][1], A[2][3] / A[2][2]);
+}
+
+/* The world point of luxel (i, j) of face k: on the face's plane, where
+ * the texture axes read (texmins + 16 i, texmins + 16 j). Solved here,
+ * independently of qlight's grid. */
+static vec3_t qlt_luxel_point(const bspfile_t *f, int k, const int tm[2], int i, int j)
+{
+    const bspfile_face_t *F = &f->faces[k];
+    const bspfile_texinfo_t *T = &f->texinfo[F->texinfo];
+    const bspfile_plane_t *P = &f->planes[F->plane];
+    double A[3][4] = {
+        {T->vecs[0][0], T->vecs[0][1], T->vecs[0][2], tm[0] + 16.0 * i - T->vecs[0][3]},
+        {T->vecs[1][0], T->vecs[1][1], T->vecs[1][2], tm[1] + 16.0 * j - T->vecs[1][3]},
+        {P->n.x, P->n.y, P->n.z, P->d},
+    };
+    return qlt_solve3(A);
 }
 
 /* Is p on face k, at least margin inside each of its edges? */
@@ -693,24 +700,7 @@ TEST(qlight_decoupled_luxels_read_the_closed_form)
                 double A[3][4] = {{m[0][0], m[0][1], m[0][2], i - m[0][3]},
                                   {m[1][0], m[1][1], m[1][2], j - m[1][3]},
                                   {P->n.x, P->n.y, P->n.z, pd}};
-                for (int cidx = 0; cidx < 3; cidx++) {
-                    int piv = cidx;
-                    for (int q = cidx + 1; q < 3; q++)
-                        if (fabs(A[q][cidx]) > fabs(A[piv][cidx]))
-                            piv = q;
-                    for (int q = 0; q < 4; q++) {
-                        double t = A[cidx][q];
-                        A[cidx][q] = A[piv][q];
-                        A[piv][q] = t;
-                    }
-                    for (int q = 0; q < 3; q++)
-                        if (q != cidx) {
-                            double mm = A[q][cidx] / A[cidx][cidx];
-                            for (int z = 0; z < 4; z++)
-                                A[q][z] -= mm * A[cidx][z];
-                        }
-                }
-                vec3_t p = v3(A[0][3] / A[0][0], A[1][3] / A[1][1], A[2][3] / A[2][2]);
+                vec3_t p = qlt_solve3(A);
                 if (!qlt_inside(g, k, p, 0.5))
                     continue;
                 double want = fmin(255, qlt_quake(p, fn, v3(0, 0, 0.1), 300));
