@@ -717,3 +717,47 @@ TEST(qlight_decoupled_luxels_read_the_closed_form)
     qlight_result_free(&std);
     bspfile_free(f);
 }
+
+/* --overshoot reaches the answer the plain solve reaches (to a tighter
+ * threshold than either), no further from it than the plain solve is. */
+/* A bake with its bounce (qlt_bake_opts lights directly only). */
+static qlight_result_t qlt_bake_bounce(const bspfile_t *f, const qlight_opts_t *o)
+{
+    qlight_result_t r;
+    rb_err_t err = {{0}};
+    int rc = qlight_bake(f, o, &r, NULL, NULL, &err);
+    if (rc != 0)
+        fprintf(stderr, "%s\n", err.msg);
+    ASSERT(rc == 0);
+    return r;
+}
+
+TEST(qlight_overshoot_converges_to_the_same_light)
+{
+    bspfile_t *f = qlt_load("tests/data/bsp/q1_light_bounce_noshadow.unlit.bsp");
+    qlight_opts_t o = {.threads = 2, .threshold = 1e-3, .gather = -1, .trace = TRACE_BSP};
+    qlight_result_t plain = qlt_bake_bounce(f, &o);
+    o.overshoot = 1;
+    qlight_result_t over = qlt_bake_bounce(f, &o);
+    o.overshoot = 0;
+    o.threshold = 1e-5;
+    qlight_result_t ref = qlt_bake_bounce(f, &o);
+    ASSERT(plain.st.iterations > 0 && over.st.iterations > 0);
+    ASSERT(plain.greylen == ref.greylen && over.greylen == ref.greylen);
+    double ep = 0, eo = 0;
+    for (size_t i = 0; i < ref.greylen; i++) {
+        double dp = plain.grey[i] - ref.grey[i], d = over.grey[i] - ref.grey[i];
+        ep += dp * dp;
+        eo += d * d;
+    }
+    ep = sqrt(ep / (double)ref.greylen);
+    eo = sqrt(eo / (double)ref.greylen);
+    fprintf(stderr, "against 1e-5: plain %d iterations %.3f bytes RMS, overshoot %d iterations %.3f\n",
+            plain.st.iterations, ep, over.st.iterations, eo);
+    ASSERT(ep > 0); /* the plain solve stopped short of the reference: there is a gap to close */
+    ASSERT(eo <= fmax(ep, 0.5));
+    qlight_result_free(&plain);
+    qlight_result_free(&over);
+    qlight_result_free(&ref);
+    bspfile_free(f);
+}
