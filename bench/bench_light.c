@@ -41,7 +41,7 @@ typedef struct blight_run {
 
 /* One light step of path in a child process: its figures through a pipe,
  * its peak RSS from wait4. */
-static blight_run_t blight_child(const bench_t *B, const char *path, int extra)
+static blight_run_t blight_child(const bench_t *B, const char *path, int extra, int overshoot)
 {
     blight_run_t r = {0};
     int fd[2];
@@ -59,7 +59,7 @@ static blight_run_t blight_child(const bench_t *B, const char *path, int extra)
         bspfile_t *f = NULL;
         rb_err_t err = {{0}};
         qlight_result_t res;
-        qlight_opts_t o = {.threads = B->o.threads, .extra = extra, .trace = trace_default_backend()};
+        qlight_opts_t o = {.threads = B->o.threads, .extra = extra, .overshoot = overshoot, .trace = trace_default_backend()};
         double t0 = rb_now();
         if (bspfile_load(path, &f, &err) == 0 && qlight_bake(f, &o, &res, NULL, NULL, &err) == 0) {
             c.ok = 1;
@@ -138,18 +138,19 @@ void bench_light(bench_t *B)
            B->nthreads, BLIGHT_TARGET_S, BLIGHT_TARGET_MIB);
     bench_print_header();
     static const struct {
-        int extra;
+        int extra, overshoot;
         const char *prefix, *target;
         double goal;
         const char *ref;
-    } run[2] = {
-        {1, "light", "< 2.4 s", BLIGHT_TARGET_S, "half of the other tool's light -bounce (4.7 s on 2 cores)"},
-        {4, "light_x4", "< 20 s", BLIGHT_TARGET_X4_S,
+    } run[3] = {
+        {1, 0, "light", "< 2.4 s", BLIGHT_TARGET_S, "half of the other tool's light -bounce (4.7 s on 2 cores)"},
+        {4, 0, "light_x4", "< 20 s", BLIGHT_TARGET_X4_S,
          "half of its light -extra4 -bounce (about 40 s on 2 cores: 46 s with qbsp and vis, against 10.4 s without "
          "-extra4)"},
+        {1, 1, "light_overshoot", "< 2.4 s", BLIGHT_TARGET_S, "--overshoot (this machine only); target as light_total_s"},
     };
-    for (int i = 0; i < 2; i++) {
-        blight_run_t r = blight_child(B, path, run[i].extra);
+    for (int i = 0; i < 3; i++) {
+        blight_run_t r = blight_child(B, path, run[i].extra, run[i].overshoot);
         char m[64], note[320];
         snprintf(m, sizeof m, "%s_total_s", run[i].prefix);
         if (!r.ok) {
