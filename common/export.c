@@ -95,10 +95,16 @@ void export_obj_stream(const scene_t *s, const lightmap_t *lm, FILE *f, const ch
             fprintf(f, "vt %.8f %.8f\n", uv[0], 1.0 - uv[1]);
         }
     }
-    for (int i = 0; i < s->npolys; i++) {
-        vec3_t n = s->polys[i].plane.n;
-        fprintf(f, "vn %.8g %.8g %.8g\n", n.x, n.y, n.z);
-    }
+    /* Normals: the scene's vertex normals where it has them (one per
+     * polygon vertex), else one plane normal per polygon. */
+    if (s->vnormals)
+        for (int v = 0; v < s->nverts; v++)
+            fprintf(f, "vn %.10g %.10g %.10g\n", s->vnormals[v].x, s->vnormals[v].y, s->vnormals[v].z);
+    else
+        for (int i = 0; i < s->npolys; i++) {
+            vec3_t n = s->polys[i].plane.n;
+            fprintf(f, "vn %.8g %.8g %.8g\n", n.x, n.y, n.z);
+        }
     fprintf(f, "s off\n");
     int mat = -1;
     long base = 1; /* OBJ indices are 1-based */
@@ -110,7 +116,7 @@ void export_obj_stream(const scene_t *s, const lightmap_t *lm, FILE *f, const ch
         }
         fputc('f', f);
         for (int k = 0; k < p->n; k++)
-            fprintf(f, " %ld/%ld/%d", base + k, base + k, i + 1);
+            fprintf(f, " %ld/%ld/%ld", base + k, base + k, s->vnormals ? (long)(p->first + k + 1) : (long)(i + 1));
         fputc('\n', f);
         base += p->n;
     }

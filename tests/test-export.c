@@ -238,3 +238,32 @@ TEST(export_unwritable_paths)
     ASSERT_EQ(fx_count_entries(test_tmpdir()), 2); /* scene.obj/ and scene.mtl */
     fx_lmbake_free(&k);
 }
+
+/* A scene with vertex normals (OBJ vn) exports them, one per polygon
+ * vertex: the loader reads back the very normals the bake shaded with. */
+TEST(export_obj_keeps_vertex_normals)
+{
+    const char *text = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\n"
+                       "vn 0.1 0 1\nvn 0 0.2 1\nvn -0.1 0.1 1\nvn 0 0 1\nvn 0 1 0.1\nvn 0.2 1 0\n"
+                       "f 1//1 2//2 3//3 4//4\nf 1//5 5//6 6//5 2//6\n";
+    scene_t *s = fx_load_obj_text(text, 0, NULL);
+    rb_err_t err = {{0}};
+    ASSERT(scene_finish(s, &err) == 0 && s->vnormals);
+    fx_lmbake_t k;
+    fx_lmbake_open(&k, s, 0.25);
+    for (int i = 0; i < k.ps->n; i++)
+        k.rad[i] = v3(0.5, 0.5, 0.5);
+    k.lm = lightmap_build(k.s, k.b, k.ps, k.rad, NULL, 0.1, NULL);
+    ASSERT(k.lm);
+    const char *dir = test_tmpdir();
+    ASSERT(export_bake(k.s, k.lm, dir, 0, &err) == 0);
+    char path[4096];
+    snprintf(path, sizeof path, "%s/scene.obj", dir);
+    scene_t *back = scene_new();
+    ASSERT(obj_load(back, path, &err) == 0 && scene_finish(back, &err) == 0);
+    ASSERT(back->vnormals && back->npolys == k.s->npolys && back->nverts == k.s->nverts);
+    for (int v = 0; v < back->nverts; v++)
+        ASSERT(v3_dist(back->vnormals[v], k.s->vnormals[v]) < 1e-8);
+    scene_free(back);
+    fx_lmbake_free(&k);
+}
