@@ -80,9 +80,41 @@ static void qlight__warn(qlight_result_t *r, const char *fmt, ...)
 
 /* ---- the scene ---------------------------------------------------------------------- */
 
+/* What a Quake face with no texture name is: a file compiled without its
+ * wad keeps no names, but qbsp marked its sky and liquid faces special
+ * (TEX_SPECIAL) and put the contents behind them in the tree -- sky or a
+ * liquid -- so the leaf just behind the face's centre tells. */
+enum { QLIGHT__SOLID, QLIGHT__SKY, QLIGHT__LIQUID };
+
+static int qlight__unnamed(const bspfile_t *f, int face)
+{
+    if (!(f->texinfo[f->faces[face].texinfo].flags & 1))
+        return QLIGHT__SOLID;
+    vec3_t pts[QLIGHT__MAX_POINTS];
+    int n = bspfile_face_points(f, face, pts, QLIGHT__MAX_POINTS);
+    if (n < 3)
+        return QLIGHT__SOLID;
+    vec3_t c = v3(0, 0, 0);
+    for (int i = 0; i < n; i++)
+        c = v3_add(c, pts[i]);
+    c = v3_scale(c, 1.0 / n);
+    vec3_t nrm = f->planes[f->faces[face].plane].n;
+    if (f->faces[face].side)
+        nrm = v3_neg(nrm);
+    int leaf = bspfile_point_leaf(f, v3_sub(c, v3_scale(nrm, 0.5)));
+    int ct = leaf >= 0 && leaf < f->nleafs ? f->leafs[leaf].contents : -2;
+    return ct == -6 ? QLIGHT__SKY : (ct == -3 || ct == -4 || ct == -5) ? QLIGHT__LIQUID : QLIGHT__SOLID;
+}
+
+/* The face's texture name: the file's, or for an unnamed special face what
+ * it is ("(sky)", "(liquid)"), so that materials tell them apart. */
 static const char *qlight__texname(const bspfile_t *f, int face)
 {
-    return f->texinfo[f->faces[face].texinfo].name;
+    const char *n = f->texinfo[f->faces[face].texinfo].name;
+    if (n[0] || f->format == BSPFILE_IBSP38)
+        return n;
+    int k = qlight__unnamed(f, face);
+    return k == QLIGHT__SKY ? "(sky)" : k == QLIGHT__LIQUID ? "(liquid)" : n;
 }
 
 /* Liquids: no lightmap, and no occluder either (light reaches the floor
@@ -92,14 +124,15 @@ static int qlight__liquid(const bspfile_t *f, int face)
     const char *n = qlight__texname(f, face);
     if (f->format == BSPFILE_IBSP38)
         return (f->texinfo[f->faces[face].texinfo].flags & 0x38) != 0; /* SURF_WARP | TRANS33 | TRANS66 */
-    return n[0] == '*';
+    return n[0] == '*' || !strcmp(n, "(liquid)");
 }
 
 static int qlight__sky(const bspfile_t *f, int face)
 {
     if (f->format == BSPFILE_IBSP38)
         return (f->texinfo[f->faces[face].texinfo].flags & 0x4) != 0; /* SURF_SKY */
-    return !strncasecmp(qlight__texname(f, face), "sky", 3);
+    const char *n = qlight__texname(f, face);
+    return !strncasecmp(n, "sky", 3) || !strcmp(n, "(sky)");
 }
 
 /* Per model: 1 if its faces are left out (a trigger's: invisible in the

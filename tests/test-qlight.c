@@ -761,3 +761,40 @@ TEST(qlight_overshoot_converges_to_the_same_light)
     qlight_result_free(&ref);
     bspfile_free(f);
 }
+
+/* q1_sunlight was compiled without its wad: no texture names, but qbsp
+ * marked the sky face special with sky contents behind it. The sun
+ * (_sunlight 100, _sun_mangle 0 -80 0: travelling along (cos 80, 0,
+ * -sin 80)) comes in through it: the floor's brightest luxel reads
+ * 100 (0.5 + 0.5 sin 80) and the wall turned to the sun 100 (0.5 + 0.5
+ * cos 80), Quake's anglescale on a sun of brightness 100. */
+TEST(qlight_unnamed_sky_lets_the_sun_in)
+{
+    bspfile_t *f = qlt_load("tests/data/bsp/q1_sunlight.unlit.bsp");
+    qlight_opts_t o = {.threads = 2};
+    qlight_result_t r = qlt_bake_opts(f, &o);
+    vec3_t back = v3(-cos(80 * M_PI / 180), 0, sin(80 * M_PI / 180)); /* towards the sun */
+    int floor_max = -1, wall_max = -1;
+    for (int k = 0; k < f->nfaces; k++) {
+        if (r.lightofs[k] < 0)
+            continue;
+        vec3_t n = f->planes[f->faces[k].plane].n;
+        if (f->faces[k].side)
+            n = v3_neg(n);
+        int tm[2], ext[2];
+        ASSERT(bspfile_face_extents(f, k, tm, ext, NULL) == 0);
+        int cnt = ((ext[0] >> 4) + 1) * ((ext[1] >> 4) + 1), mx = 0;
+        for (int i = 0; i < cnt; i++)
+            mx = RB_MAX(mx, r.grey[(size_t)r.lightofs[k] + (size_t)i]);
+        if (n.z > 0.99)
+            floor_max = RB_MAX(floor_max, mx);
+        else if (fabs(n.z) < 0.01 && v3_dot(n, back) > 0.1)
+            wall_max = RB_MAX(wall_max, mx);
+    }
+    double want_floor = 100 * (0.5 + 0.5 * v3_dot(v3(0, 0, 1), back));
+    double want_wall = 100 * (0.5 + 0.5 * v3_dot(v3(-1, 0, 0), back));
+    fprintf(stderr, "floor %d (want %.1f), wall %d (want %.1f)\n", floor_max, want_floor, wall_max, want_wall);
+    ASSERT(fabs(floor_max - want_floor) <= 1 && fabs(wall_max - want_wall) <= 1);
+    qlight_result_free(&r);
+    bspfile_free(f);
+}
