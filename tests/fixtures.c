@@ -9,6 +9,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "bspfile.h"
 #include "obj.h"
 #include "test.h"
 
@@ -228,3 +229,53 @@ void fx_traced_close(fx_traced_t *k)
     bsp_free(k->b);
     scene_free(k->s);
 }
+
+struct bspfile *fx_load_lit_ref(const char *rel)
+{
+    rb_err_t err = {{0}};
+    bspfile_t *f = NULL;
+    size_t n = strlen(rel);
+    char faces[4096], unlit[4096];
+    const char *tail = ".ericw-bounce.bsp";
+    size_t tl = strlen(tail);
+    ASSERT(n > tl && n + 16 < sizeof faces);
+    snprintf(faces, sizeof faces, "%.*s.ericw-bounce.faces", (int)(n - tl), rel);
+    snprintf(unlit, sizeof unlit, "%.*s.unlit.bsp", (int)(n - tl), rel);
+    FILE *probe = fopen(test_path(rel), "rb");
+    if (probe || strcmp(rel + n - tl, tail) != 0) {
+        if (probe)
+            fclose(probe);
+        ASSERT(bspfile_load(test_path(rel), &f, &err) == 0);
+        return f;
+    }
+    size_t len = 0;
+    uint8_t *rec = (uint8_t *)fx_slurp(test_path(faces), &len);
+    ASSERT(rec && len >= 12 && !memcmp(rec, "RBLO", 4));
+    uint32_t nf = (uint32_t)rec[4] | (uint32_t)rec[5] << 8 | (uint32_t)rec[6] << 16 | (uint32_t)rec[7] << 24;
+    uint32_t ll = (uint32_t)rec[8] | (uint32_t)rec[9] << 8 | (uint32_t)rec[10] << 16 | (uint32_t)rec[11] << 24;
+    bspfile_t *u = NULL;
+    ASSERT(bspfile_load(test_path(unlit), &u, &err) == 0);
+    ASSERT(len == 12 + 8 * (size_t)nf && (int)nf == u->nfaces);
+    int32_t *ofs = rb_malloc((size_t)nf * sizeof *ofs);
+    uint8_t(*st)[BSPFILE_MAX_STYLES] = rb_malloc((size_t)nf * sizeof *st);
+    for (uint32_t k = 0; k < nf; k++) {
+        const uint8_t *r = rec + 12 + 8 * (size_t)k;
+        ofs[k] = (int32_t)((uint32_t)r[0] | (uint32_t)r[1] << 8 | (uint32_t)r[2] << 16 | (uint32_t)r[3] << 24);
+        memcpy(st[k], r + 4, BSPFILE_MAX_STYLES);
+    }
+    uint8_t *light = rb_calloc(RB_MAX(ll, 1), 1);
+    bspfile_out_t o = {.styles = (const uint8_t(*)[BSPFILE_MAX_STYLES])st, .lightofs = ofs, .lighting = light,
+                       .lightlen = ll};
+    uint8_t *buf = NULL;
+    size_t bl = 0;
+    ASSERT(bspfile_write_mem(u, &o, &buf, &bl, &err) == 0);
+    ASSERT(bspfile_parse(buf, bl, rel, &f, &err) == 0);
+    free(buf);
+    free(light);
+    free(st);
+    free(ofs);
+    free(rec);
+    bspfile_free(u);
+    return f;
+}
+

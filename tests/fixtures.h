@@ -88,6 +88,15 @@ scene_t *fx_furnace_scene(vec3_t e, vec3_t rho);
  * not finished; prints the loader's message and fails if it does not load. */
 scene_t *fx_load_obj(const char *rel);
 
+/* A lit reference level of tests/data/bsp by its name: the file itself,
+ * or -- for one kept small in the repository -- its unlit compile with the
+ * other tool's face records (styles, light offsets) and lighting lump
+ * length from NAME.faces ("RBLO", u32 faces, u32 lighting bytes, then per
+ * face i32 lightofs and 4 style bytes), the lighting zeroed: the layout
+ * of that tool's file, not its light. */
+struct bspfile;
+struct bspfile *fx_load_lit_ref(const char *rel);
+
 /* OBJ text loaded as "t.obj" (no MTL lookup), asserting the loader returns
  * want_rc; err (may be NULL) gets its message. Not finished. */
 scene_t *fx_load_obj_text(const char *text, int want_rc, rb_err_t *err);

@@ -17,6 +17,7 @@
 #include <unistd.h>
 
 #include "bspfile.h"
+#include "fixtures.h"
 #include "qpalette.h"
 #include "test.h"
 
@@ -153,7 +154,7 @@ TEST(bspfile_parse_bundled)
         }
         bspfile_free(f);
     }
-    ASSERT_EQ(q2, 2);
+    ASSERT_EQ(q2, 1); /* q2_base1.unlit.bsp (its lit reference is kept as face records) */
 }
 
 /* ---- the lightmap grid against ericw-tools' light ---------------------------------- */
@@ -219,7 +220,7 @@ static int t_lit_cmp(const void *a, const void *b)
 #define T_ALIGN4(x) (((x) + 3) & ~(size_t)3)
 static int t_check_grid(const char *rel)
 {
-    bspfile_t *f = t_load(rel);
+    bspfile_t *f = fx_load_lit_ref(rel);
     int bpp = bspfile_luxel_bytes(f);
     t_lit_t *lit = calloc((size_t)f->nfaces, sizeof *lit);
     int nlit = 0, off[3] = {0, 0, 0}, black = 0, special = 0;
@@ -290,12 +291,10 @@ TEST(bspfile_extents_match_ericw)
     for (int i = 0; i < L.n; i++)
         double_off += t_check_grid(L.name[i]);
     t_list(&L, ".ericw-bounce.bsp");
-    int q2 = 0;
-    for (int i = 0; i < L.n; i++) {
+    for (int i = 0; i < L.n; i++)
         double_off += t_check_grid(L.name[i]);
-        q2 += strstr(L.name[i], "q2_base1") != NULL;
-    }
-    ASSERT_EQ(q2, 1);
+    /* Quake 2's is kept as its face records (fx_load_lit_ref) */
+    double_off += t_check_grid("tests/data/bsp/q2_base1.ericw-bounce.bsp");
     /* the float store matters: keeping s and t in double gets some grids
      * wrong on these very files (10 faces when this was written) */
     ASSERT(double_off > 0);

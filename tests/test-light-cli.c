@@ -361,7 +361,7 @@ TEST(light_cli_every_bundled_level)
             fprintf(stderr, "%s: %s\n", names[i], out ? out : "");
         ASSERT(rc == 0);
         free(out);
-        bspfile_t *in = lct_load(src), *got = lct_load(dst), *other = lct_load(ref);
+        bspfile_t *in = lct_load(src), *got = lct_load(dst), *other = fx_load_lit_ref(ref);
         lct_check_relit(in, got);
         int both = 0;
         for (int k = 0; k < got->nfaces; k++) {
