@@ -54,38 +54,11 @@ static int bake__bsp(bake_t *b, rb_err_t *err)
     return b->bsp ? 0 : bake__failed(err);
 }
 
-/* Each leaf solid where o.solid_at says its cell's centroid (the mean of
- * its portals' vertices: inside the convex cell) is. */
-static void bake__solid_from_input(bake_t *b)
-{
-    bsp_t *t = b->bsp;
-    portal_set_t *ps = b->portals;
-    ps->solid_leaves = ps->empty_leaves = 0;
-    for (int l = 0; l < t->nleaves; l++) {
-        vec3_t c = v3(0, 0, 0);
-        int n = 0;
-        for (int k = ps->leaf_first[l]; k < ps->leaf_first[l + 1]; k++) {
-            const winding_t *w = ps->p[ps->leaf_portals[k]].w;
-            for (int i = 0; i < w->n; i++)
-                c = v3_add(c, w->p[i]);
-            n += w->n;
-        }
-        if (n > 0)
-            t->leaves[l].solid = b->o.solid_at(b->o.solid_ud, v3_scale(c, 1.0 / n)) != 0;
-        if (t->leaves[l].solid)
-            ps->solid_leaves++;
-        else
-            ps->empty_leaves++;
-    }
-}
-
 static int bake__portals(bake_t *b, rb_err_t *err)
 {
     if (b->level)
         return 0; /* solid and empty come with the compiled tree; no portals are needed */
     b->portals = portal_build(b->bsp, err);
-    if (b->portals && b->o.solid_at)
-        bake__solid_from_input(b);
     return b->portals ? 0 : bake__failed(err);
 }
 

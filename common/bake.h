@@ -67,14 +67,6 @@ typedef struct bake_opts {
     pvs_progress_fn pvs_progress; /* optional, passed to pvs_build */
     const void *pvs_blob; /* a packed PVS of this scene (job_pack_pvs): the PVS phase unpacks it */
     size_t pvs_len;
-    /* Optional: where space is solid, when the input says so itself (a
-     * compiled level's leaf contents). The portal phase then takes each
-     * leaf's solidity from it, asked at the centroid of the leaf's cell,
-     * instead of from which side of its walls the cell sees: a compiled
-     * level's faces are only the visible ones, split and T-joined, and
-     * the faintest crack would let that rule flood a room as outside. */
-    int (*solid_at)(void *ud, vec3_t p);
-    void *solid_ud;
 } bake_opts_t;
 
 typedef struct bake_times {

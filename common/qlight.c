@@ -350,20 +350,6 @@ static char *qlight__entities(const qlight__ctx_t *c)
     return out;
 }
 
-/* The file's own word on solid space (bake_opts_t.solid_at): the leaf
- * of model 0's tree holding p. Sky leaves are outside the level. */
-static int qlight__solid_at(void *ud, vec3_t p)
-{
-    const bspfile_t *f = ud;
-    int leaf = bspfile_point_leaf(f, p);
-    if (leaf < 0 || leaf >= f->nleafs)
-        return 1;
-    int ct = f->leafs[leaf].contents;
-    if (f->format == BSPFILE_IBSP38)
-        return (ct & 1) != 0; /* CONTENTS_SOLID */
-    return ct == -2 || ct == -6; /* CONTENTS_SOLID, CONTENTS_SKY */
-}
-
 /* ---- the grid ---------------------------------------------------------------------------- */
 
 /* Face k's luxel grid in world space on its plane: luxel (i, j) at
@@ -684,10 +670,6 @@ const bspfile_t *qlight_level_file(const qlight_level_t *L)
     return L->f;
 }
 
-int qlight_level_solid_at(void *level, vec3_t p)
-{
-    return qlight__solid_at((void *)((qlight__ctx_t *)level)->f, p);
-}
 
 /* ---- the file's own tree and PVS ------------------------------------------------------ */
 
@@ -710,6 +692,7 @@ bsp_t *qlight_level_tree(const qlight_level_t *c, const scene_t *s, rb_err_t *er
             face_node[k] = i;
     }
     int *solid = rb_malloc((size_t)f->nleafs * sizeof *solid);
+    /* solid and sky are outside the level (Quake 2: CONTENTS_SOLID) */
     for (int l = 0; l < f->nleafs; l++) {
         int ct = f->leafs[l].contents;
         solid[l] = f->format == BSPFILE_IBSP38 ? (ct & 1) != 0 : (ct == -2 || ct == -6);

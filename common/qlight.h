@@ -127,9 +127,6 @@ qlight_level_t *qlight_level_new(const bspfile_t *f, const qlight_opts_t *o, sce
 void qlight_level_free(qlight_level_t *L);
 const bspfile_t *qlight_level_file(const qlight_level_t *L);
 
-/* bake_opts_t.solid_at for the level's bake: the file's own contents. */
-int qlight_level_solid_at(void *level, vec3_t p);
-
 /* The bake's tree and PVS taken from the file (the BSP and PVS phases of
  * a level's bake, bake.c): model 0's nodes with the file's leaves, solid
  * where the file says, each scene polygon on the node its face lies on
