@@ -202,18 +202,6 @@ static void light__progress(void *ud, const char *line)
         fprintf(stderr, "radbake light: %s\n", line);
 }
 
-/* OUT.bsp -> OUT.lit (any other name gets .lit appended). */
-static char *light__lit_path(const char *bsp)
-{
-    size_t n = strlen(bsp);
-    char *p = rb_malloc(n + 5);
-    memcpy(p, bsp, n + 1);
-    if (n > 4 && !strcasecmp(p + n - 4, ".bsp"))
-        p[n - 4] = 0;
-    strcat(p, ".lit");
-    return p;
-}
-
 static int light__write(const light_args_t *a, const bspfile_t *f, const qlight_result_t *r, rb_err_t *err)
 {
     uint8_t *bsp = NULL, *lit = NULL;
@@ -222,7 +210,9 @@ static int light__write(const light_args_t *a, const bspfile_t *f, const qlight_
     if (rc == 0)
         rc = fs_write_atomic(a->out, bsp, bl, err);
     if (rc == 0 && lit) {
-        char *path = light__lit_path(a->out);
+        size_t pn = strlen(a->out) + 5;
+        char *path = rb_malloc(pn);
+        qlight_lit_name(a->out, path, pn);
         rc = fs_write_atomic(path, lit, ll, err);
         free(path);
     }

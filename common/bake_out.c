@@ -270,15 +270,6 @@ int bake_preview_png(bake_t *j, const rad_state_t *st, const bake_out_opts_t *o,
 
 /* ---- a compiled level: the lit level, its .lit, the report ------------------------ */
 
-/* NAME.bsp's companion NAME.lit (any other name gets .lit added). */
-static void bake__lit_name(const char *bsp, char *out, size_t n)
-{
-    size_t l = strlen(bsp);
-    if (l > 4 && !strcasecmp(bsp + l - 4, ".bsp"))
-        l -= 4;
-    snprintf(out, n, "%.*s.lit", (int)l, bsp);
-}
-
 static void bake__level_report(const bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t *o,
                                const qlight_result_t *r, double light_s, FILE *f)
 {
@@ -328,7 +319,7 @@ static int bake__write_level(bake_t *j, const rad_state_t *st, int why, const ba
     rc = qlight_result_bytes(j->level_file, &r, o->bspx, &bsp, &bl, o->no_lit ? NULL : &lit, &ll, err);
     const char *name = j->name[0] ? j->name : "level.bsp";
     char litname[sizeof j->name + 8];
-    bake__lit_name(name, litname, sizeof litname);
+    qlight_lit_name(name, litname, sizeof litname);
     if (rc == 0)
         rc = k->put(k, name, bsp, bl, err);
     if (rc == 0 && lit)

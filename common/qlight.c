@@ -386,6 +386,14 @@ static uint8_t qlight__byte(double B)
     return B >= 255 ? 255 : (uint8_t)(B + 0.5);
 }
 
+void qlight_lit_name(const char *bsp, char *out, size_t n)
+{
+    size_t l = strlen(bsp);
+    if (l > 4 && !strcasecmp(bsp + l - 4, ".bsp"))
+        l -= 4;
+    snprintf(out, n, "%.*s.lit", (int)l, bsp);
+}
+
 uint32_t qlight_e5bgr9(double r, double g, double b)
 {
     /* Shared exponent, 9-bit mantissas, bias 15 (OpenGL's RGB9_E5). */

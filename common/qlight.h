@@ -155,6 +155,10 @@ int qlight_level_light(qlight_level_t *L, const struct bake *b, const rad_state_
 int qlight_result_bytes(const bspfile_t *f, const qlight_result_t *r, int bspx, uint8_t **bsp, size_t *bsp_len,
                         uint8_t **lit, size_t *lit_len, rb_err_t *err);
 
+/* NAME.bsp's .lit beside it, NAME.lit (any other name gets .lit added),
+ * into out (n bytes, truncated to fit). */
+void qlight_lit_name(const char *bsp, char *out, size_t n);
+
 /* Pack linear RGB as E5BGR9, 1.0 the identity (FTE's BSPX notes: the
  * texture at its own colour, Quake brightness 128, where the byte lumps
  * put 255 at twice that). */
