@@ -7,6 +7,7 @@
 #include "fs.h"
 #include "lightmap.h"
 #include "luxel.h"
+#include "preview.h"
 
 #include <errno.h>
 #include <getopt.h>
@@ -295,6 +296,11 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
             if (sscanf(optarg, "%dx%d%c", &w, &h, &tail) != 2 || w < 1 || h < 1 || w > IMAGE_MAX_DIM ||
                 h > IMAGE_MAX_DIM) {
                 fprintf(stderr, "radbake: --size '%s': want WxH, each in [1, %d]\n", optarg, IMAGE_MAX_DIM);
+                return -1;
+            }
+            if ((long)w * h > PREVIEW_MAX_PIXELS) {
+                fprintf(stderr, "radbake: --size '%s': %ld pixels, at most %ld (4096x4096)\n", optarg, (long)w * h,
+                        PREVIEW_MAX_PIXELS);
                 return -1;
             }
             o->width = w;

@@ -9,6 +9,7 @@
  */
 #include "remote.h"
 
+#include "bake.h"
 #include "bakeopts.h"
 #include "cli.h"
 #include "json.h"
@@ -25,6 +26,7 @@
 
 #define REMOTE_REPLY_MS 30000   /* a reply to a request */
 #define REMOTE_FETCH_MS 300000  /* a chunk: the server may be rendering a preview */
+#define REMOTE_FETCH_MAX_FILES 16 /* a job has 9 outputs at most (a compiled level: its .bsp and .lit) */
 #define REMOTE_POLL_MS 250
 
 static const char *const remote__states[] = {"?", "queued", "preparing", "running", "stopping",
@@ -40,8 +42,11 @@ wire_conn_t *remote_connect(const char *server, const char *token_file)
     wire_conn_opts_t o = wire_conn_opts_default(WIRE_ROLE_CLIENT);
     o.server = wire_server_addr(server);
     o.token_file = token_file;
-    rb_err_t err = {{0}};
+    rb_err_t err = {{0}}, warn = {{0}};
+    o.warn = &warn;
     wire_conn_t *c = wire_conn_open(&o, &err);
+    if (warn.msg[0]) /* as the server warns: a token others can read is anyone's */
+        fprintf(stderr, "radbake: warning: %s\n", warn.msg);
     if (!c)
         fprintf(stderr, "radbake: %s\n", err.msg);
     return c;
@@ -221,6 +226,29 @@ int remote_fetch(wire_conn_t *c, uint64_t job, const char *file, const char *dir
                 rc = CLI_EXIT_FAIL;
                 break;
             }
+            /* The server names the file and its size: only a job's
+             * outputs, within a bound, are written (the server may be
+             * anyone's). */
+            if (!bake_output_name_ok(ch->file)) {
+                fprintf(stderr, "radbake: the server sent a file named '%s', which is not a job's output: refused\n",
+                        ch->file);
+                wire_msg_clear(&m);
+                rc = CLI_EXIT_FAIL;
+                break;
+            }
+            if (nfiles >= REMOTE_FETCH_MAX_FILES) {
+                fprintf(stderr, "radbake: the server sent more than %d files: refused\n", REMOTE_FETCH_MAX_FILES);
+                wire_msg_clear(&m);
+                rc = CLI_EXIT_FAIL;
+                break;
+            }
+            if (ch->total_size > BAKE_OUTPUT_MAX_BYTES) {
+                fprintf(stderr, "radbake: the server announced %s as %llu bytes, over the %llu-byte bound: refused\n",
+                        ch->file, (unsigned long long)ch->total_size, (unsigned long long)BAKE_OUTPUT_MAX_BYTES);
+                wire_msg_clear(&m);
+                rc = CLI_EXIT_FAIL;
+                break;
+            }
             char path[4096 + 128];
             if (to_file)
                 snprintf(path, sizeof path, "%s", dir);
@@ -236,7 +264,7 @@ int remote_fetch(wire_conn_t *c, uint64_t job, const char *file, const char *dir
             have = 0;
             total = ch->total_size;
         }
-        if (strcmp(cur, ch->file) != 0 || ch->offset != have || ch->total_size != total) {
+        if (strcmp(cur, ch->file) != 0 || ch->offset != have || ch->total_size != total || ch->len > total - have) {
             fprintf(stderr, "radbake: bad fetch stream (%s at %llu, expected %s at %llu)\n", ch->file,
                     (unsigned long long)ch->offset, cur, (unsigned long long)have);
             wire_msg_clear(&m);

@@ -176,6 +176,13 @@ typedef struct bake_out_opts {
  * last; *n their count. */
 const char *const *bake_output_names(int *n);
 
+/* Added for fetching from a server that may not be honest: 1 if name is
+ * one a job's outputs can have (bake_output_names, or a compiled level's
+ * NAME.bsp and NAME.lit with NAME of letters, digits and "._+-", not
+ * starting with '.'), else 0. A client writes nothing else. */
+int bake_output_name_ok(const char *name);
+#define BAKE_OUTPUT_MAX_BYTES (1ULL << 30) /* a bound on any one output: 4x the largest atlas's HDR */
+
 /* Build the lightmap of state st (why: RAD_CONVERGED, RAD_MAX_ITERATIONS
  * or RAD_STOPPED) and hand every output to sink, report.json last (a
  * report always describes outputs that exist). Returns 0, or the first

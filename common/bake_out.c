@@ -37,6 +37,22 @@ const char *const *bake_output_names(int *n)
     return bake__files;
 }
 
+int bake_output_name_ok(const char *name)
+{
+    for (size_t i = 0; i < RB_COUNTOF(bake__files); i++)
+        if (!strcmp(name, bake__files[i]))
+            return 1;
+    size_t n = strlen(name);
+    if (n < 5 || n > 255 || name[0] == '.' || (strcmp(name + n - 4, ".bsp") && strcmp(name + n - 4, ".lit")))
+        return 0;
+    for (size_t i = 0; i < n; i++) {
+        char c = name[i];
+        if (!((c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z') || (c >= '0' && c <= '9') || strchr("._+-", c)))
+            return 0;
+    }
+    return 1;
+}
+
 /* ---- one output in memory ---------------------------------------------------------- */
 
 typedef struct bake__mem {

@@ -153,8 +153,12 @@ patch_set_t *patch_build(const bsp_t *b, double size, rb_err_t *err)
         double e = v3_len(v3_sub(hi, lo)) / size + 2;
         estimate += fmin(e * e, winding_area(b->frags[i].w) / (size * size) * 4 + 4 * e);
     }
-    if (estimate > (double)INT_MAX / 2) {
-        rb_err_set(err, RB_ELIMIT, "patch size %g gives too many patches (~%.3g) for this scene", size, estimate);
+    if (estimate > PATCH_MAX_COUNT) {
+        /* The estimate scales as 1 / size^2 where it matters. */
+        rb_err_set(err, RB_ELIMIT,
+                   "patch size %g gives too many patches for this scene (up to ~%.3g, the limit is %d); use a "
+                   "larger patch size (about %.3g)",
+                   size, estimate, PATCH_MAX_COUNT, size * sqrt(estimate / PATCH_MAX_COUNT) * 1.25);
         return NULL;
     }
     patch_set_t *ps = rb_calloc(1, sizeof *ps);

@@ -22,6 +22,11 @@
 #include "scene.h"
 
 #define PATCH_MAX_POINTS 64 /* = FF_MAX_POINTS; larger cells are halved */
+/* At most this many patches, by an estimate that bounds the count from
+ * above (patch_build): about 1 GB of patches, solver state and lightmap
+ * bookkeeping, and far more solve time than any level needs. A submitted
+ * patch size is a client's choice, so it is bounded before cutting. */
+#define PATCH_MAX_COUNT (1 << 22)
 
 typedef struct patch {
     vec3_t c;       /* centroid */

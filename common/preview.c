@@ -254,6 +254,11 @@ image_t *preview_render(const lightmap_t *lm, const tracer_t *tr, const preview_
         rb_err_set(err, RB_EINVAL, "preview size %dx%d is outside 1..%d", o.width, o.height, IMAGE_MAX_DIM);
         return NULL;
     }
+    if ((long)o.width * o.height > PREVIEW_MAX_PIXELS) {
+        rb_err_set(err, RB_ELIMIT, "preview size %dx%d is %ld pixels, over the limit of %ld (4096x4096)", o.width,
+                   o.height, (long)o.width * o.height, PREVIEW_MAX_PIXELS);
+        return NULL;
+    }
     if (o.supersample != 1 && o.supersample != 2) {
         rb_err_set(err, RB_EINVAL, "preview supersampling must be 1 or 2 (got %d)", o.supersample);
         return NULL;

@@ -40,6 +40,11 @@
 #define PREVIEW_DEFAULT_W 800
 #define PREVIEW_DEFAULT_H 600
 #define PREVIEW_DEFAULT_FOV 50.0
+/* At most 4096 x 4096 pixels (or as many in another shape): the render
+ * holds a float RGB image, ~200 MB at this size. A client chooses the size
+ * and a server renders it, so it is bounded before anything is allocated
+ * (32767 x 32767 would take 12.9 GB). */
+#define PREVIEW_MAX_PIXELS (4096L * 4096L)
 
 typedef struct preview_camera {
     vec3_t pos, target;
@@ -47,7 +52,7 @@ typedef struct preview_camera {
 } preview_camera_t;
 
 typedef struct preview_opts {
-    int width, height;   /* 0: 800 x 600; at most IMAGE_MAX_DIM */
+    int width, height;   /* 0: 800 x 600; each at most IMAGE_MAX_DIM, together PREVIEW_MAX_PIXELS */
     int supersample;     /* 1 or 2 (0: 1) */
     int threads;         /* 0: all cores */
     double exposure;     /* stops, for the PNG */

@@ -474,7 +474,9 @@ wire_conn_t *wire_conn_open(const wire_conn_opts_t *o, rb_err_t *err)
     wire_token_t tok = {0};
     int have_tok = 0;
     if (tpath) {
-        if (wire_token_load(tpath, &tok, NULL, err) != 0)
+        if (o->warn)
+            o->warn->msg[0] = 0;
+        if (wire_token_load(tpath, &tok, o->warn, err) != 0)
             return NULL;
         have_tok = 1;
     }

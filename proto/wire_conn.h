@@ -55,6 +55,7 @@ typedef struct wire_conn_opts {
     const char *token_file;  /* NULL: wire_token_path(NULL) ($RADBAKE_TOKEN_FILE) or none */
     int timeout_ms;          /* connect and each handshake step; default 10000 */
     uint32_t max_frame;      /* the largest frame accepted from the server; 0: default */
+    rb_err_t *warn;          /* optional: the token file's warning (wire_token_load), else msg "" */
 } wire_conn_opts_t;
 
 wire_conn_opts_t wire_conn_opts_default(wire_role_t role);

@@ -13,6 +13,7 @@
 
 #include "lightmap.h"
 #include "luxel.h"
+#include "preview.h"
 
 #include <assert.h>
 #include <inttypes.h>
@@ -254,6 +255,9 @@ static int wire__params(const wire_params_t *p, const char *msg, rb_err_t *err)
         p->height > 32767)
         return rb_err_set(err, RB_EINVAL, "%s.params: preview size %dx%d: want both 0 or both 1..32767", msg,
                           p->width, p->height);
+    if ((long)p->width * p->height > PREVIEW_MAX_PIXELS)
+        return rb_err_set(err, RB_ELIMIT, "%s.params: preview size %dx%d is %ld pixels, over the limit of %ld", msg,
+                          p->width, p->height, (long)p->width * p->height, PREVIEW_MAX_PIXELS);
     /* a compiled level's options: the job's own bounds (job.h), so what
      * the wire accepts is what the packed job accepts */
     rb_err_t le;

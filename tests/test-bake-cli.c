@@ -169,7 +169,8 @@ TEST(bake_cli_bad_options_exit_2)
     const char *scene = test_path("scenes/cornell/CornellBox-Original.obj");
     const char *bad[] = {"--form-factor bogus", "--threshold abc", "--vis-rays 0", "--patch-size -1",
                          "--camera 1,2,3", "--size 10", "--trace nope", "--frobnicate", "--lighting flat",
-                         "--extra 9", "--extra 0", "--gather 0", "--gather 65", "--gather on"};
+                         "--extra 9", "--extra 0", "--gather 0", "--gather 65", "--gather on",
+                         "--size 32767x32767"};
     for (size_t i = 0; i < RB_COUNTOF(bad); i++) {
         char *out = NULL;
         ASSERT_EQ(bake(&out, scene, dir, bad[i]), 2);

@@ -95,6 +95,18 @@ TEST(patch_bad_size)
     ASSERT(strstr(err.msg, "patch size"));
     ASSERT(patch_build(b, 1e-9, &err) == NULL);
     ASSERT(strstr(err.msg, "too many"));
+    /* A unit square at 6e-4: ~2.8M patches in truth, but the upper bound
+     * (here the cells of its bounding diagonal, (sqrt 2 / size + 2)^2 =
+     * 5.6M) passes PATCH_MAX_COUNT, so it is refused before cutting, with
+     * a size suggested whose bound fits. */
+    memset(&err, 0, sizeof err);
+    ASSERT(patch_build(b, 6e-4, &err) == NULL);
+    ASSERT_EQ(err.code, RB_ELIMIT);
+    double want = 0;
+    const char *at = strstr(err.msg, "(about ");
+    ASSERT(at && sscanf(at, "(about %lf", &want) == 1);
+    double e = sqrt(2) / want + 2;
+    ASSERT(want > 6e-4 && e * e < PATCH_MAX_COUNT);
     bsp_free(b);
     scene_free(s);
 }

@@ -351,5 +351,10 @@ TEST(preview_unwritable_and_bad_options)
     o.supersample = 1;
     o.width = -5;
     ASSERT(preview_render(k.lm, k.tr, &cam, &o, &err) == NULL);
+    /* each side within IMAGE_MAX_DIM but 12.9 GB of pixels: refused before
+     * anything is allocated (under ASan the allocation itself would abort) */
+    o.width = o.height = IMAGE_MAX_DIM;
+    ASSERT(preview_render(k.lm, k.tr, &cam, &o, &err) == NULL);
+    ASSERT(strstr(err.msg, "1073676289 pixels, over the limit of 16777216"));
     fx_lmbake_free(&k);
 }

@@ -694,6 +694,17 @@ TEST(wire_params_level_options_checked)
                                                .dirt_scale = 1e-3, .dirt_gain = 100, .dirt_angle = 1};
     ASSERT_EQ(wire_check(&a, NULL, &err), 0);
     wire_msg_clear(&a);
+    /* a preview size a client chooses is bounded in pixels, not only per
+     * side: 32767 x 32767 passes each side's check and would take the
+     * server 12.9 GB to render */
+    rnd_msg(WIRE_SUBMIT, &a);
+    a.submit.params.width = a.submit.params.height = 32767;
+    ASSERT(wire_check(&a, NULL, &err) == RB_ELIMIT && strstr(err.msg, "Submit.params: preview size 32767x32767"));
+    a.submit.params.width = 4096, a.submit.params.height = 4097;
+    ASSERT(wire_check(&a, NULL, &err) == RB_ELIMIT && strstr(err.msg, "over the limit of 16777216"));
+    a.submit.params.width = 8192, a.submit.params.height = 2048; /* the same pixels in another shape */
+    ASSERT_EQ(wire_check(&a, NULL, &err), 0);
+    wire_msg_clear(&a);
     rnd_msg(WIRE_ASSIGN, &a);
     a.assign.params.level.dirt_angle = 91;
     ASSERT(wire_check(&a, &test_dims, &err) < 0 && strstr(err.msg, "Assign.params.dirt_angle=91"));

@@ -63,6 +63,7 @@ typedef struct worker_job {
 
 struct worker {
     char *server, *name, *token_file;
+    int warned_token; /* the token file's mode was reported */
     int threads, reconnect, quiet;
     FILE *log;
     atomic_int stop;
@@ -509,9 +510,14 @@ int worker_run(worker_t *w)
         o.threads = w->threads;
         o.token_file = w->token_file;
         o.timeout_ms = WORKER_CONNECT_MS;
-        rb_err_t err = {{0}};
+        rb_err_t err = {{0}}, warn = {{0}};
+        o.warn = &warn;
         int rc;
         wire_conn_t *c = wire_conn_open(&o, &err);
+        if (warn.msg[0] && !w->warned_token) { /* once, not per reconnect */
+            wlog(w, 1, "warning: %s", warn.msg);
+            w->warned_token = 1;
+        }
         if (!c) {
             /* err.code says which failure: RB_ECONN (unreachable),
              * RB_ETIMEOUT, RB_EINVAL (refused, bad token), ... */
