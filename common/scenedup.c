@@ -12,9 +12,16 @@
  * Vertex normals (scene_t.vnormals) play no part: the same points with
  * other normals are a duplicate, dropped, the first face's normals kept.
  *
- * Cost: O(P log P) plus the number of overlapping-bounds pairs on a plane,
- * which is small for real levels but quadratic for a pile of polygons
- * stacked onto one spot.
+ * Cost: O(P log P) for the duplicates, whatever the input: polygons with
+ * the same points have their smallest u within eps, so a window in u
+ * finds them, and once one copy of a pile is kept every later copy is
+ * dropped in the first one's window (a file of a million copies of one
+ * face costs a million comparisons, not half a million squared). Then the
+ * coincident check costs the number of overlapping-bounds pairs of the
+ * polygons left, small for real levels; a pile of distinct overlapping
+ * polygons would make it quadratic, so it stops after
+ * SCENEDUP__MAX_COMPARES comparisons with a warning (the reports are
+ * advice; nothing is dropped by them).
  */
 #include "scenedup.h"
 
@@ -30,6 +37,14 @@
  * one's area: faces that merely share an edge, or overlap by the rounding
  * of their vertices, are not reported. */
 #define SCENEDUP__OVERLAP_REL 1e-4
+
+/* The coincident check's budget, over the whole scene: far above any real
+ * level's, and about a second of work at most. */
+#define SCENEDUP__MAX_COMPARES (1L << 22)
+
+/* Findings named one by one, per kind; the rest summed up in one line, so
+ * that a pile of copies does not bury every other warning. */
+#define SCENEDUP__MAX_NAMED 16
 
 /* A plane representative: polygons within tolerance of it form a group. */
 typedef struct scenedup__rep {
@@ -180,6 +195,8 @@ typedef struct scenedup__dupctx {
     int npairs, cap_pairs;
     double *x, *y;   /* the current group's 2D points */
     double *clip;    /* scratch for scenedup__overlap */
+    long compares;   /* coincident checks so far (SCENEDUP__MAX_COMPARES) */
+    int stopped_line; /* a line of the group where the budget ran out, 0 if it did not */
 } scenedup__dupctx_t;
 
 /* Same points within eps, starting anywhere, in either direction. */
@@ -256,18 +273,34 @@ static double scenedup__overlap(const scenedup__dupctx_t *c, const scenedup__fla
     return 0.5 * area;
 }
 
-/* Compare two polygons of one plane group whose bounds overlap. */
+/* Do two polygons of one plane group have overlapping bounds (by more
+ * than eps)? Only those are compared. */
+static int scenedup__bounds_meet(const scenedup__flat_t *a, const scenedup__flat_t *b, double e)
+{
+    return b->umin < a->umax - e && b->umax > a->umin + e && b->vmin < a->vmax - e && a->vmin < b->vmax - e;
+}
+
+/* Two polygons of one plane group whose bounds overlap: the later one
+ * dropped if it has the earlier one's points. Returns 1 if one was. */
+static int scenedup__dedup(scenedup__dupctx_t *c, const scenedup__flat_t *fa, const scenedup__flat_t *fb)
+{
+    const scene_t *s = c->s;
+    int i = RB_MIN(fa->poly, fb->poly), j = RB_MAX(fa->poly, fb->poly);
+    if (c->dropped[i] || c->dropped[j] || s->poly_face[i] == s->poly_face[j] || !scenedup__same_poly(s, i, j, c->eps))
+        return 0;
+    c->dropped[j] = 1;
+    c->dup_of[j] = i;
+    return 1;
+}
+
+/* Two polygons of one plane group, neither a duplicate, whose bounds
+ * overlap: a coincident pair if they are coplanar and overlap. */
 static void scenedup__compare(scenedup__dupctx_t *c, const scenedup__flat_t *fa, const scenedup__flat_t *fb)
 {
     const scene_t *s = c->s;
     int i = RB_MIN(fa->poly, fb->poly), j = RB_MAX(fa->poly, fb->poly);
-    if (c->dropped[i] || c->dropped[j] || s->poly_face[i] == s->poly_face[j])
+    if (s->poly_face[i] == s->poly_face[j])
         return;
-    if (scenedup__same_poly(s, i, j, c->eps)) {
-        c->dropped[j] = 1;
-        c->dup_of[j] = i;
-        return;
-    }
     /* Coplanar within eps, allowing for each polygon's own deviation
      * from its plane (up to the planarity tolerance). */
     double tol = c->eps + scenedup__plane_dev(s, i, i) + scenedup__plane_dev(s, j, j);
@@ -323,11 +356,31 @@ static void scenedup__sweep_group(scenedup__dupctx_t *c, const int *members, int
     }
     qsort(fl, (size_t)m, sizeof *fl, scenedup__cmp_flat);
     double e = c->eps;
+    /* Duplicates: the same points put umin within e of each other. Pairs
+     * are met in the order a full sweep would meet them, so the same
+     * copies are dropped. */
+    for (int a = 0; a < m; a++) {
+        if (c->dropped[fl[a].poly])
+            continue;
+        for (int b = a + 1; b < m && fl[b].umin <= fl[a].umin + e && !c->dropped[fl[a].poly]; b++)
+            if (scenedup__bounds_meet(&fl[a], &fl[b], e))
+                scenedup__dedup(c, &fl[a], &fl[b]);
+    }
+    /* Coincident pairs among the polygons left, within the budget. */
+    int left = 0;
     for (int a = 0; a < m; a++)
-        for (int b = a + 1; b < m && fl[b].umin < fl[a].umax - e; b++)
-            if (fl[b].umax > fl[a].umin + e && fl[b].vmin < fl[a].vmax - e &&
-                fl[a].vmin < fl[b].vmax - e)
-                scenedup__compare(c, &fl[a], &fl[b]);
+        if (!c->dropped[fl[a].poly])
+            fl[left++] = fl[a];
+    for (int a = 0; a < left && !c->stopped_line; a++)
+        for (int b = a + 1; b < left && fl[b].umin < fl[a].umax - e; b++) {
+            if (!scenedup__bounds_meet(&fl[a], &fl[b], e))
+                continue;
+            if (++c->compares > SCENEDUP__MAX_COMPARES) {
+                c->stopped_line = s->polys[fl[a].poly].src_line;
+                break;
+            }
+            scenedup__compare(c, &fl[a], &fl[b]);
+        }
     free(fl);
     free(c->x);
     free(c->y);
@@ -353,10 +406,12 @@ static void scenedup__report(scene_t *s, scenedup__dupctx_t *c)
         if (!c->dropped[i] || s->poly_face[i] == last)
             continue;
         last = s->poly_face[i];
-        s->stats.duplicates++;
-        scene_warn_at(s, s->polys[i].src_line, "face duplicates line %d",
-                       s->polys[c->dup_of[i]].src_line);
+        if (++s->stats.duplicates <= SCENEDUP__MAX_NAMED)
+            scene_warn_at(s, s->polys[i].src_line, "face duplicates line %d", s->polys[c->dup_of[i]].src_line);
     }
+    if (s->stats.duplicates > SCENEDUP__MAX_NAMED)
+        scene_warn(s, "%s: %d more faces duplicate earlier ones (dropped)", s->name ? s->name : "scene",
+                   s->stats.duplicates - SCENEDUP__MAX_NAMED);
     int np = 0;
     for (int k = 0; k < c->npairs; k++) {
         scenedup__pair_t pr = c->pairs[k];
@@ -370,10 +425,13 @@ static void scenedup__report(scene_t *s, scenedup__dupctx_t *c)
         scenedup__pair_t *pr = &c->pairs[k];
         if (k > 0 && !scenedup__cmp_pair(pr, &c->pairs[k - 1]))
             continue;
-        s->stats.coincident++;
-        scene_warn_at(s, s->polys[pr->poly[0]].src_line,
-                       "face overlaps coplanar face at line %d", s->polys[pr->poly[1]].src_line);
+        if (++s->stats.coincident <= SCENEDUP__MAX_NAMED)
+            scene_warn_at(s, s->polys[pr->poly[0]].src_line, "face overlaps coplanar face at line %d",
+                          s->polys[pr->poly[1]].src_line);
     }
+    if (s->stats.coincident > SCENEDUP__MAX_NAMED)
+        scene_warn(s, "%s: %d more pairs of coplanar faces overlap", s->name ? s->name : "scene",
+                   s->stats.coincident - SCENEDUP__MAX_NAMED);
 }
 
 /* Remove the dropped polygons, moving points (and their vertex normals)
@@ -423,6 +481,10 @@ void scenedup_find(scene_t *s)
         if (start[g + 1] - start[g] >= 2)
             scenedup__sweep_group(&c, &members[start[g]], start[g + 1] - start[g]);
     scenedup__report(s, &c);
+    if (c.stopped_line)
+        scene_warn_at(s, c.stopped_line,
+                      "coincident faces not checked further: more than %ld pairs of overlapping faces on one plane",
+                      SCENEDUP__MAX_COMPARES);
     scenedup__compact(s, c.dropped);
     free(fill);
     free(members);

@@ -454,3 +454,38 @@ TEST(scene_duplicates_many)
     ASSERT(dt < 10); /* ~0.1 s when it is not quadratic */
     scene_free(s);
 }
+
+/* A pile: 400,000 copies of one face (the 10 MB OBJ of a hostile submit,
+ * which a sweep over every pair of overlapping bounds took ~25 minutes
+ * on), and beside it a stack of 3,000 distinct faces that all overlap
+ * (every pair a coincidence). The copies go in one pass, exactly one kept;
+ * the stack's coincident check stops at its budget with one warning,
+ * keeping every face (the check only advises). The runner's timeout is
+ * what a quadratic sweep would hit. */
+TEST(scene_duplicates_pile_not_quadratic)
+{
+    scene_t *s = scene_new();
+    vec3_t q[4] = {{0, 0, 0}, {1, 0, 0}, {1, 1, 0}, {0, 1, 0}};
+    int copies = 400000;
+    for (int k = 0; k < copies; k++)
+        ASSERT_EQ(scene_add_face(s, q, 4, 0, k + 1), 1);
+    int stack = 3000;
+    for (int k = 0; k < stack; k++) {
+        double d = 1e-3 * k; /* each a little wider: distinct, all overlapping */
+        vec3_t r[4] = {{5 - d, 0, 0}, {6 + d, 0, 0}, {6 + d, 1, 0}, {5 - d, 1, 0}};
+        ASSERT_EQ(scene_add_face(s, r, 4, 0, copies + k + 1), 1);
+    }
+    rb_err_t err;
+    ASSERT_EQ(scene_finish(s, &err), 0);
+    ASSERT_EQ(s->stats.duplicates, copies - 1);
+    ASSERT_EQ(s->npolys, 1 + stack);
+    /* stack^2 / 2 = 4.5M pairs are over the budget (2^22 = 4.19M): the
+     * check stopped short of them all, and said so once */
+    long pairs = (long)stack * (stack - 1) / 2;
+    ASSERT(s->stats.coincident > 0 && s->stats.coincident < pairs);
+    int said = 0;
+    for (int k = 0; k < s->nwarnings; k++)
+        said += strstr(s->warnings[k], "coincident faces not checked further") != NULL;
+    ASSERT_EQ(said, 1);
+    scene_free(s);
+}
