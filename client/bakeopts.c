@@ -443,9 +443,11 @@ static int bakeopts__mtllibs(bakeopts_file_t *f, const char *scene_path, rb_err_
                     char path[4096 + 1100];
                     snprintf(path, sizeof path, "%s/%.*s", dir, (int)(q - s), s);
                     int rc = bakeopts__add_extra(f, path, err);
-                    if (rc == RB_EIO)
-                        return rb_err_set(err, RB_EIO, "%s: mtllib %.*s: cannot read %s", f->name, (int)(q - s), s,
-                                          path);
+                    if (rc == RB_EIO) { /* the reason (missing, a FIFO, ...) kept */
+                        char why[sizeof err->msg];
+                        snprintf(why, sizeof why, "%s", err->msg);
+                        return rb_err_set(err, RB_EIO, "%s: mtllib %.*s: %s", f->name, (int)(q - s), s, why);
+                    }
                     if (rc)
                         return rc;
                 }

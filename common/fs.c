@@ -20,7 +20,10 @@
 
 int fs_read_file(const char *path, size_t max, char **out, size_t *len, rb_err_t *err)
 {
-    int fd = open(path, O_RDONLY);
+    /* Non-blocking, so that a FIFO (or a device) named where a file is
+     * expected is refused below instead of blocking the open until a
+     * writer comes; on a regular file the flag changes nothing. */
+    int fd = open(path, O_RDONLY | O_NONBLOCK | O_CLOEXEC);
     if (fd < 0)
         return rb_err_set(err, RB_EIO, "%s: cannot open: %s", path, strerror(errno));
     struct stat st;

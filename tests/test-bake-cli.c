@@ -189,6 +189,27 @@ TEST(bake_cli_bad_options_exit_2)
     free(out);
 }
 
+/* An OBJ whose mtllib names a FIFO: the bake refuses it at once, naming
+ * the file and why (it used to block in open() for ever, before any
+ * coordinator saw the job); nothing is written into OUTDIR. */
+TEST(bake_cli_mtllib_fifo_refused)
+{
+    char obj[1024], fifo[1024], dir[1024];
+    snprintf(fifo, sizeof fifo, "%s/pipe.mtl", test_tmpdir());
+    ASSERT(mkfifo(fifo, 0600) == 0);
+    snprintf(obj, sizeof obj, "%s/quad.obj", test_tmpdir());
+    FILE *f = fopen(obj, "w");
+    ASSERT(f);
+    fputs("mtllib pipe.mtl\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n", f);
+    fclose(f);
+    snprintf(dir, sizeof dir, "%s/out", test_tmpdir());
+    char *out = NULL;
+    ASSERT_EQ(bake(&out, obj, dir, "--light 0.5,0.5,1,1,1,1"), 1);
+    ASSERT(strstr(out, "mtllib pipe.mtl") && strstr(out, "not a regular file"));
+    free(out);
+    ASSERT(!exists(dir, "report.json") && !exists(dir, "lightmap.hdr"));
+}
+
 TEST(bake_cli_failures_leave_outdir_alone)
 {
     const char *scene = test_path("scenes/cornell/CornellBox-Original.obj");

@@ -36,6 +36,22 @@ TEST(fs_read_file_limits)
     ASSERT(strstr(err.msg, "cannot open"));
 }
 
+/* A FIFO where a file is expected (an OBJ's mtllib, a submitted scene):
+ * refused at once, not waited on until some writer opens it. Blocking
+ * would hang this test until the runner's timeout. */
+TEST(fs_read_file_refuses_fifo)
+{
+    char path[1024];
+    snprintf(path, sizeof path, "%s/pipe.mtl", test_tmpdir());
+    ASSERT(mkfifo(path, 0600) == 0);
+    char *buf = NULL;
+    size_t len = 0;
+    rb_err_t err = {{0}};
+    ASSERT_EQ(fs_read_file(path, 1024, &buf, &len, &err), RB_EIO);
+    ASSERT(strstr(err.msg, "pipe.mtl: not a regular file"));
+    ASSERT(buf == NULL);
+}
+
 TEST(fs_rmtree_nested)
 {
     char d[4096], p[4200];
