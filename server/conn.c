@@ -211,6 +211,7 @@ static void handshake(conn_t *c, const wire_msg_t *m)
     w.welcome.session = c->session;
     snprintf(w.welcome.software, sizeof w.welcome.software, "radbake-server 0.1");
     w.welcome.heartbeat_ms = (uint32_t)c->cfg->heartbeat_ms;
+    c->rd.max_frame = c->cfg->max_frame; /* authenticated: the server's full limit */
     w.welcome.max_frame = c->rd.max_frame;
     if (conn_send(c, &w, NULL) < 0)
         return;
@@ -267,7 +268,7 @@ static void on_read(uv_stream_t *s, ssize_t nread, const uv_buf_t *buf)
         close_handles(c);
         return;
     }
-    c->last_recv_ms = uv_now(s->loop);
+    uint64_t now = uv_now(s->loop);
     const uint8_t *p = (const uint8_t *)buf->base;
     size_t n = (size_t)nread;
     while (n > 0 && !c->closing) {
@@ -276,6 +277,16 @@ static void on_read(uv_stream_t *s, ssize_t nread, const uv_buf_t *buf)
         int rc = wire_reader_feed(&c->rd, p, n, &used, &err);
         p += used;
         n -= used;
+        if (rc == 1) { /* a whole frame: the peer is alive */
+            c->last_recv_ms = now;
+            c->frame_ms = 0;
+        } else if (rc == 0) {
+            /* Part of a frame: it earns 1 / CONN_MIN_RATE s per byte on top
+             * of its grace, so its deadline is bounded by its size. */
+            if (!c->frame_ms)
+                c->frame_ms = now + (uint64_t)(c->cfg->frame_grace_ms > 0 ? c->cfg->frame_grace_ms : CONN_FRAME_MS);
+            c->frame_ms += (uint64_t)used * 1000 / CONN_MIN_RATE;
+        }
         if (rc < 0) {
             conn_fail(c, WIRE_CODE_PROTOCOL, "%s", err.msg);
             return;
@@ -303,7 +314,11 @@ static void on_timer(uv_timer_t *t)
         return;
     }
     int limit = c->role == WIRE_ROLE_WORKER ? c->cfg->worker_timeout_ms : c->cfg->client_idle_ms;
-    if (now - c->last_recv_ms >= (uint64_t)limit) {
+    if (c->frame_ms && now >= c->frame_ms) {
+        conn_fail(c, WIRE_CODE_PROTOCOL, "a frame arriving slower than %u bytes/s: dropped", CONN_MIN_RATE);
+        return;
+    }
+    if (!c->frame_ms && now - c->last_recv_ms >= (uint64_t)limit) {
         conn_fail(c, 0, "%s \"%s\" silent for %d ms: dropped", c->role == WIRE_ROLE_WORKER ? "worker" : "client",
                   c->name, limit);
         return;
@@ -322,7 +337,7 @@ conn_t *conn_accept(uv_loop_t *loop, uv_stream_t *server, const conn_cfg_t *cfg,
     uv_timer_init(loop, &c->timer);
     c->tcp.data = c;
     c->timer.data = c;
-    wire_reader_init(&c->rd, cfg->max_frame);
+    wire_reader_init(&c->rd, CONN_HANDSHAKE_FRAME < cfg->max_frame ? CONN_HANDSHAKE_FRAME : cfg->max_frame);
     wire_order_init(&c->order, WIRE_SIDE_SERVER, WIRE_ROLE_CLIENT);
     if (uv_accept(server, (uv_stream_t *)&c->tcp) < 0) {
         close_handles(c);
@@ -335,10 +350,12 @@ conn_t *conn_accept(uv_loop_t *loop, uv_stream_t *server, const conn_cfg_t *cfg,
         int port = 0;
         if (ss.ss_family == AF_INET6) {
             uv_ip6_name((struct sockaddr_in6 *)&ss, host, sizeof host);
+            snprintf(c->addr, sizeof c->addr, "%s", host);
             port = ntohs(((struct sockaddr_in6 *)&ss)->sin6_port);
             snprintf(c->peer, sizeof c->peer, "[%s]:%d", host, port);
         } else {
             uv_ip4_name((struct sockaddr_in *)&ss, host, sizeof host);
+            snprintf(c->addr, sizeof c->addr, "%s", host);
             port = ntohs(((struct sockaddr_in *)&ss)->sin_port);
             snprintf(c->peer, sizeof c->peer, "%s:%d", host, port);
         }

@@ -14,8 +14,14 @@
  * write queue empties, closed exactly once just before the conn is freed
  * (in the handle's close callback).
  *
- * Limits: the reader holds at most max_frame bytes of one frame; reads go
- * through a fixed 64 KiB buffer per connection.
+ * Limits: the reader holds at most max_frame bytes of one frame, and
+ * before the handshake is done at most CONN_HANDSHAKE_FRAME (its frames are
+ * small: a peer that has not authenticated cannot make the server hold
+ * megabytes); reads go through a fixed 64 KiB buffer per connection.
+ * Liveness is counted in whole frames: a frame that has begun must keep
+ * arriving at CONN_MIN_RATE bytes/s on average, after CONN_FRAME_MS of
+ * grace, or the peer is dropped (a peer trickling one byte a second no
+ * longer holds a connection for ever).
  */
 #ifndef RB_CONN_H
 #define RB_CONN_H
@@ -25,6 +31,10 @@
 #include <uv.h>
 
 #include "wire.h"
+
+#define CONN_HANDSHAKE_FRAME (64u << 10) /* payload bytes of a frame before Welcome */
+#define CONN_FRAME_MS 30000             /* a frame's grace before its rate counts */
+#define CONN_MIN_RATE (64u << 10)       /* bytes/s a frame in progress must keep up */
 
 typedef struct conn conn_t;
 
@@ -43,6 +53,7 @@ typedef struct conn_cfg {
     int worker_timeout_ms;      /* a worker silent this long is dropped */
     int client_idle_ms;         /* a client silent this long is dropped */
     int handshake_ms;           /* the handshake must be done by then */
+    int frame_grace_ms;         /* 0: CONN_FRAME_MS */
     int quiet;
     FILE *log;
     const conn_cbs_t *cbs;
@@ -71,6 +82,8 @@ struct conn {
     int loopback;
     uint64_t hb_seq;
     uint64_t last_recv_ms, opened_ms, closing_ms;
+    uint64_t frame_ms;          /* a frame is in progress: when its credit runs out (0: none) */
+    char addr[64];              /* peer without the port, for per-address limits */
     char rbuf[65536];
     uv_shutdown_t shut;
 };

@@ -20,6 +20,7 @@
 
 #define FETCH_CHUNK (1u << 20)       /* bytes of file data per FetchChunk */
 #define FETCH_QUEUE (2u << 20)       /* keep at most this much queued per client */
+#define COORD_PENDING_PER_ADDR 32    /* connections in their handshake from one address */
 
 coord_opts_t coord_opts_default(void)
 {
@@ -470,7 +471,38 @@ static void on_connection(uv_stream_t *server, int status)
     conn_t *conn = conn_accept(&c->loop, server, &c->ccfg, ++c->next_session);
     if (!conn)
         return;
-    if (c->nconns >= c->o.max_conns) {
+    /* Connections still in their handshake may hold at most 3/4 of the
+     * slots, and COORD_PENDING_PER_ADDR from one address; past that, or
+     * when every slot is taken, the oldest of them makes room. A real peer
+     * finishes its handshake in milliseconds, so what is dropped is what
+     * sat idle longest: sockets opened and left silent cannot lock out
+     * the workers and clients that authenticate. */
+    int pending = 0, from_addr = 0;
+    conn_t *oldest = NULL, *oldest_here = NULL;
+    for (int i = 0; i < c->nconns; i++) {
+        conn_t *o = c->conns[i];
+        if (o->open || o->closing)
+            continue;
+        pending++;
+        if (!oldest || o->opened_ms < oldest->opened_ms)
+            oldest = o;
+        if (!strcmp(o->addr, conn->addr)) {
+            from_addr++;
+            if (!oldest_here || o->opened_ms < oldest_here->opened_ms)
+                oldest_here = o;
+        }
+    }
+    /* Closed at once (not after a grace for an Error): a flood of
+     * connections must not pile up closing ones. */
+    conn_t *evict = from_addr >= COORD_PENDING_PER_ADDR ? oldest_here
+                    : oldest && (pending >= c->o.max_conns - c->o.max_conns / 4 || c->nconns >= c->o.max_conns)
+                        ? oldest
+                        : NULL;
+    if (evict) {
+        conn_log(evict, "handshake not done, and more connections %s: dropped",
+                 evict == oldest_here && from_addr >= COORD_PENDING_PER_ADDR ? "from its address" : "waiting");
+        conn_close_now(evict);
+    } else if (c->nconns >= c->o.max_conns) {
         conn_fail(conn, WIRE_CODE_BUSY, "too many connections (%d)", c->o.max_conns);
         return;
     }
@@ -620,6 +652,7 @@ coord_t *coord_new(const coord_opts_t *o, rb_err_t *err)
     c->ccfg = (conn_cfg_t){
         .token = c->has_token ? &c->token : NULL, .max_frame = c->o.max_frame, .heartbeat_ms = c->o.heartbeat_ms,
         .worker_timeout_ms = c->o.worker_timeout_ms, .client_idle_ms = c->o.client_idle_ms, .handshake_ms = 10000,
+        .frame_grace_ms = c->o.frame_grace_ms,
         .quiet = c->o.quiet, .log = c->o.log, .cbs = &c->cbs, .ud = c,
     };
     coord__log(c, "listening on %s port %d, db %s%s", host, c->port, c->o.db, c->has_token ? ", token required" : ", loopback only");

@@ -45,7 +45,10 @@ typedef struct coord_opts {
     /* beyond the brief's fields (0: the default) */
     int client_idle_ms;           /* a client without a frame (heartbeats count) for this long is
                                    * dropped; default 600000 (10 minutes) */
-    int max_conns;                /* default 1024; further connections get Error{BUSY} */
+    int max_conns;                /* default 1024; further connections get Error{BUSY} (connections
+                                   * still in their handshake make room first, oldest first) */
+    int frame_grace_ms;           /* a frame in progress: its grace before CONN_MIN_RATE counts
+                                   * (default CONN_FRAME_MS, 30 s) */
 } coord_opts_t;
 
 coord_opts_t coord_opts_default(void);

@@ -1258,6 +1258,109 @@ TEST(coord_limits)
     srv_stop(&s);
 }
 
+/* Before its handshake a peer may announce 64 KiB at most (it used to be
+ * the full 64 MiB limit: 24 silent connections took a server to 1.5 GB);
+ * after Welcome the server's own limit applies. */
+TEST(coord_unauthenticated_frame_limit)
+{
+    srv_t s;
+    coord_opts_t o = coord_opts_default();
+    srv_start_opts(&s, &o);
+    peer_t x;
+    memset(&x, 0, sizeof x);
+    x.fd = tcp_connect(s.port);
+    wire_reader_init(&x.rd, 0);
+    wire_order_init(&x.order, WIRE_SIDE_PEER, WIRE_ROLE_CLIENT);
+    uint8_t head[4] = {0, 1, 0, 1}; /* 65,537 payload bytes */
+    ASSERT(write_all(x.fd, head, sizeof head) == 0);
+    int code = 0;
+    ASSERT(peer_closed(&x, 5000, &code));
+    ASSERT_EQ(code, WIRE_CODE_PROTOCOL);
+    peer_free(&x);
+    /* authenticated, the same announcement is only a large frame on its way */
+    peer_t a;
+    client_open(&a, s.port);
+    ASSERT(write_all(a.fd, head, sizeof head) == 0);
+    ASSERT(!peer_closed(&a, 300, NULL));
+    peer_free(&a);
+    srv_stop(&s);
+}
+
+/* A frame trickled in (20 bytes a second) is dropped once its grace is
+ * over: bytes alone no longer keep a connection (1 B/s used to hold one
+ * for ever). A frame that keeps up is not. */
+TEST(coord_slow_frame_dropped)
+{
+    srv_t s;
+    coord_opts_t o = coord_opts_default();
+    o.frame_grace_ms = 300;
+    o.heartbeat_ms = 100;
+    srv_start_opts(&s, &o);
+    peer_t a;
+    client_open(&a, s.port);
+    wire_msg_t l = {.type = WIRE_LIST};
+    wire_buf_t b = {0};
+    rb_err_t err;
+    ASSERT(wire_frame_encode(&l, NULL, 0, &b, &err) == 0);
+    /* a frame announcing more than it will ever send, one byte per 50 ms */
+    uint8_t head[4] = {0, 0, 4, 0};
+    ASSERT(write_all(a.fd, head, sizeof head) == 0);
+    double t0 = rb_now();
+    int closed = 0;
+    for (int k = 0; k < 60 && !closed; k++) {
+        uint8_t z = 0;
+        if (write_all(a.fd, &z, 1) != 0)
+            break;
+        closed = peer_closed(&a, 50, NULL);
+    }
+    ASSERT(closed || peer_closed(&a, 2000, NULL));
+    double dt = rb_now() - t0;
+    ASSERT(dt > 0.25); /* not before its grace */
+    peer_free(&a);
+    /* the same request sent whole is answered */
+    peer_t c;
+    client_open(&c, s.port);
+    wire_msg_t r;
+    request(&c, &l, &r);
+    ASSERT(r.type == WIRE_JOB_LIST);
+    wire_msg_clear(&r);
+    peer_free(&c);
+    wire_buf_free(&b);
+    srv_stop(&s);
+}
+
+/* Sockets opened and left silent: past 3/4 of the slots (or 32 from one
+ * address) the oldest of them makes room, so a client that completes its
+ * handshake still gets in while they keep coming. */
+TEST(coord_idle_handshakes_make_room)
+{
+    srv_t s;
+    coord_opts_t o = coord_opts_default();
+    o.max_conns = 8;
+    srv_start_opts(&s, &o);
+    int fds[40];
+    for (int i = 0; i < 40; i++) {
+        fds[i] = tcp_connect(s.port);
+        usleep(2000); /* in order: the oldest is the first */
+    }
+    /* a real client in the middle of the flood */
+    peer_t c;
+    ASSERT_EQ(peer_open(&c, s.port, WIRE_ROLE_CLIENT, "late", NULL), 0);
+    wire_msg_t l = {.type = WIRE_LIST}, r;
+    request(&c, &l, &r);
+    ASSERT(r.type == WIRE_JOB_LIST);
+    wire_msg_clear(&r);
+    /* the first silent ones were closed for it: reading them ends */
+    struct pollfd pf = {.fd = fds[0], .events = POLLIN};
+    ASSERT(poll(&pf, 1, 2000) == 1);
+    char buf[64];
+    ASSERT(recv(fds[0], buf, sizeof buf, 0) <= 0);
+    for (int i = 0; i < 40; i++)
+        close(fds[i]);
+    peer_free(&c);
+    srv_stop(&s);
+}
+
 /* A free loopback port (bound and released: another process could take it
  * meanwhile, which would fail the test loudly, not silently). */
 static int free_port(void)
