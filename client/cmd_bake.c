@@ -1,8 +1,9 @@
 /*
  * cmd_bake.c - `radbake bake SCENE -o OUTDIR`: the whole service on this
  * machine. An embedded coordinator (its database OUTDIR/radbake.db)
- * listens on an ephemeral loopback port, --workers local workers connect
- * to it, and the bake is submitted, watched and fetched through the same
+ * listens on an ephemeral loopback port and requires a token made for the
+ * run (any local user can reach a loopback port), --workers local workers
+ * connect to it with that token, and the bake is submitted, watched and fetched through the same
  * protocol and code paths as a LAN deployment; only the processes are
  * threads of this one.
  *
@@ -19,8 +20,10 @@
 #include "worker.h"
 
 #include <errno.h>
+#include <fcntl.h>
 #include <pthread.h>
 #include <signal.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
@@ -29,13 +32,29 @@
 static volatile sig_atomic_t cmd_bake__interrupted;
 static volatile int cmd_bake__stop;
 
+/* The run's token and its directory, for the second Ctrl-C's exit (unlink
+ * and rmdir are async-signal-safe). */
+static char cmd_bake__tok[4300], cmd_bake__tdir[4200];
+
 static void cmd_bake__on_sigint(int sig)
 {
     (void)sig;
-    if (cmd_bake__interrupted)
+    if (cmd_bake__interrupted) {
+        unlink(cmd_bake__tok);
+        rmdir(cmd_bake__tdir);
         _exit(130);
+    }
     cmd_bake__interrupted = 1;
     cmd_bake__stop = 1;
+}
+
+/* Before the solve and after it, Ctrl-C (or a TERM) exits at once, the
+ * run's token removed. */
+static void cmd_bake__on_exit_signal(int sig)
+{
+    unlink(cmd_bake__tok);
+    rmdir(cmd_bake__tdir);
+    _exit(128 + sig);
 }
 
 /* OUTDIR exists (created if missing, one level) and is writable. */
@@ -95,24 +114,82 @@ static int cmd_bake__cancel_leftovers(wire_conn_t *c, int quiet)
     return rc;
 }
 
+/* A token for this run only, in a private directory (0700, the file 0600):
+ * the embedded coordinator listens on loopback, where any local user could
+ * reach an open port, so it requires this token of its own workers and
+ * client and of nobody else. path gets the file; dir is removed after. */
+static int cmd_bake__token(char *dir, size_t dcap, char *path, size_t pcap)
+{
+    const char *tmp = getenv("TMPDIR");
+    snprintf(dir, dcap, "%s/radbake-XXXXXX", tmp && *tmp ? tmp : "/tmp");
+    if (!mkdtemp(dir)) {
+        fprintf(stderr, "radbake: cannot make a private directory for the run's token in %s: %s\n",
+                tmp && *tmp ? tmp : "/tmp", strerror(errno));
+        return CLI_EXIT_FAIL;
+    }
+    snprintf(path, pcap, "%s/token", dir);
+    uint8_t key[WIRE_NONCE_BYTES];
+    char hex[2 * WIRE_NONCE_BYTES + 2];
+    if (wire_nonce(key) != 0) {
+        fprintf(stderr, "radbake: no random bytes for the run's token\n");
+        rmdir(dir);
+        return CLI_EXIT_FAIL;
+    }
+    for (int i = 0; i < WIRE_NONCE_BYTES; i++)
+        snprintf(hex + 2 * i, 3, "%02x", key[i]);
+    hex[2 * WIRE_NONCE_BYTES] = '\n';
+    int fd = open(path, O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0600);
+    int ok = fd >= 0 && write(fd, hex, 2 * WIRE_NONCE_BYTES + 1) == 2 * WIRE_NONCE_BYTES + 1;
+    if (fd >= 0)
+        close(fd);
+    memset(key, 0, sizeof key);
+    memset(hex, 0, sizeof hex);
+    if (!ok) {
+        fprintf(stderr, "radbake: cannot write the run's token %s\n", path);
+        unlink(path);
+        rmdir(dir);
+        return CLI_EXIT_FAIL;
+    }
+    return 0;
+}
+
 static int cmd_bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
 {
     rb_err_t err = {{0}};
-    char db[4200], addr[64];
+    char db[4200], addr[64], *tdir = cmd_bake__tdir, *tok = cmd_bake__tok;
     snprintf(db, sizeof db, "%s/radbake.db", o->outdir);
+    struct sigaction ex, old_int, old_term;
+    memset(&ex, 0, sizeof ex);
+    ex.sa_handler = cmd_bake__on_exit_signal;
+    sigaction(SIGINT, &ex, &old_int);
+    sigaction(SIGTERM, &ex, &old_term);
+    if (cmd_bake__token(tdir, sizeof cmd_bake__tdir, tok, sizeof cmd_bake__tok) != 0) {
+        sigaction(SIGINT, &old_int, NULL);
+        sigaction(SIGTERM, &old_term, NULL);
+        return CLI_EXIT_FAIL;
+    }
     coord_opts_t co = coord_opts_default();
     co.listen = "127.0.0.1:0";
     co.db = db;
     co.quiet = 1;
+    co.token_file = tok;
     coord_t *coord = coord_new(&co, &err);
     if (!coord) {
         fprintf(stderr, "radbake: %s\n", err.msg);
+        unlink(tok);
+        rmdir(tdir);
+        sigaction(SIGINT, &old_int, NULL);
+        sigaction(SIGTERM, &old_term, NULL);
         return CLI_EXIT_FAIL;
     }
     pthread_t ct;
     if (pthread_create(&ct, NULL, cmd_bake__coord_main, coord) != 0) {
         coord_free(coord);
         fprintf(stderr, "radbake: cannot start the coordinator thread\n");
+        unlink(tok);
+        rmdir(tdir);
+        sigaction(SIGINT, &old_int, NULL);
+        sigaction(SIGTERM, &old_term, NULL);
         return CLI_EXIT_FAIL;
     }
     snprintf(addr, sizeof addr, "127.0.0.1:%d", coord_port(coord));
@@ -131,6 +208,7 @@ static int cmd_bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
         wo.threads = per;
         wo.reconnect = 0;
         wo.quiet = 1;
+        wo.token_file = tok;
         w[i] = worker_new(&wo);
         if (!w[i] || pthread_create(&wt[i], NULL, cmd_bake__worker_main, w[i]) != 0) {
             worker_free(w[i]);
@@ -143,7 +221,7 @@ static int cmd_bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
     int rc = started == nw ? 0 : CLI_EXIT_FAIL;
     if (rc)
         fprintf(stderr, "radbake: cannot start %d local workers\n", nw);
-    wire_conn_t *c = rc == 0 ? remote_connect(addr, NULL) : NULL;
+    wire_conn_t *c = rc == 0 ? remote_connect(addr, tok) : NULL;
     if (rc == 0 && !c)
         rc = CLI_EXIT_FAIL;
     if (rc == 0)
@@ -189,6 +267,10 @@ static int cmd_bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
     coord_stop(coord);
     pthread_join(ct, NULL);
     coord_free(coord);
+    unlink(tok);
+    rmdir(tdir);
+    sigaction(SIGINT, &old_int, NULL);
+    sigaction(SIGTERM, &old_term, NULL);
     free(w);
     free(wt);
     return rc;

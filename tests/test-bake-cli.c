@@ -6,9 +6,15 @@
 #include "fixtures.h"
 #include "rb.h"
 #include "test.h"
+#include "wire_conn.h"
 
+#include <dirent.h>
+#include <fcntl.h>
+#include <signal.h>
+#include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 static int bake(char **out, const char *scene, const char *outdir, const char *extra)
@@ -208,6 +214,113 @@ TEST(bake_cli_mtllib_fifo_refused)
     ASSERT(strstr(out, "mtllib pipe.mtl") && strstr(out, "not a regular file"));
     free(out);
     ASSERT(!exists(dir, "report.json") && !exists(dir, "lightmap.hdr"));
+}
+
+/* The loopback port process pid listens on (from /proc: its socket
+ * inodes against /proc/net/tcp's LISTEN rows), or 0. */
+static int listening_port(pid_t pid)
+{
+    char path[64], link[128];
+    long inodes[256];
+    int ni = 0;
+    snprintf(path, sizeof path, "/proc/%d/fd", (int)pid);
+    DIR *d = opendir(path);
+    if (!d)
+        return 0;
+    for (struct dirent *e; (e = readdir(d)) && ni < 256;) {
+        char fp[400];
+        snprintf(fp, sizeof fp, "%s/%s", path, e->d_name);
+        ssize_t n = readlink(fp, link, sizeof link - 1);
+        if (n > 0) {
+            link[n] = 0;
+            long ino;
+            if (sscanf(link, "socket:[%ld]", &ino) == 1)
+                inodes[ni++] = ino;
+        }
+    }
+    closedir(d);
+    FILE *f = fopen("/proc/net/tcp", "r");
+    if (!f)
+        return 0;
+    char line[512];
+    int port = 0;
+    while (!port && fgets(line, sizeof line, f)) {
+        unsigned addr, lport, st;
+        long ino;
+        if (sscanf(line, " %*d: %x:%x %*x:%*x %x %*s %*s %*s %*d %*d %ld", &addr, &lport, &st, &ino) != 4 ||
+            st != 0x0A)
+            continue;
+        for (int k = 0; k < ni; k++)
+            if (inodes[k] == ino)
+                port = (int)lport;
+    }
+    fclose(f);
+    return port;
+}
+
+/* radbake bake's embedded coordinator requires a token made for the run:
+ * another local user's client (no token) is refused while the bake runs,
+ * and the token's private directory is gone when the bake ends, even by a
+ * second Ctrl-C. */
+TEST(bake_cli_embedded_port_needs_the_runs_token)
+{
+    char dir[1024], tmp[1024];
+    snprintf(dir, sizeof dir, "%s/out", test_tmpdir());
+    snprintf(tmp, sizeof tmp, "%s/tmp", test_tmpdir());
+    ASSERT(mkdir(tmp, 0700) == 0);
+    pid_t pid = fork();
+    ASSERT(pid >= 0);
+    if (pid == 0) {
+        setenv("TMPDIR", tmp, 1);
+        unsetenv("RADBAKE_TOKEN_FILE");
+        int null = open("/dev/null", O_WRONLY);
+        dup2(null, 2);
+        execl(test_bin("radbake"), "radbake", "bake", test_path("scenes/cornell/CornellBox-Original.obj"), "-o", dir,
+              "--quiet", "--patch-size", "0.05", "--threshold", "1e-6", (char *)NULL);
+        _exit(127);
+    }
+    int port = 0;
+    double end = rb_now() + 20;
+    while (!(port = listening_port(pid)) && rb_now() < end)
+        usleep(20000);
+    ASSERT(port > 0);
+    /* the run's token is there, private */
+    DIR *d = opendir(tmp);
+    ASSERT(d);
+    int found = 0;
+    for (struct dirent *e; (e = readdir(d));)
+        if (!strncmp(e->d_name, "radbake-", 8)) {
+            char tf[2048];
+            snprintf(tf, sizeof tf, "%s/%s/token", tmp, e->d_name);
+            struct stat st;
+            ASSERT(stat(tf, &st) == 0 && (st.st_mode & 0777) == 0600);
+            found++;
+        }
+    closedir(d);
+    ASSERT_EQ(found, 1);
+    /* a client without it is refused */
+    char addr[64];
+    snprintf(addr, sizeof addr, "127.0.0.1:%d", port);
+    unsetenv("RADBAKE_TOKEN_FILE");
+    wire_conn_opts_t o = wire_conn_opts_default(WIRE_ROLE_CLIENT);
+    o.server = addr;
+    rb_err_t err = {{0}};
+    wire_conn_t *c = wire_conn_open(&o, &err);
+    ASSERT(c == NULL);
+    ASSERT(strstr(err.msg, "requires a token"));
+    /* two Ctrl-C: out at once, the token removed */
+    kill(pid, SIGINT);
+    usleep(100000);
+    kill(pid, SIGINT);
+    int st;
+    ASSERT(waitpid(pid, &st, 0) == pid);
+    d = opendir(tmp);
+    ASSERT(d);
+    found = 0;
+    for (struct dirent *e; (e = readdir(d));)
+        found += !strncmp(e->d_name, "radbake-", 8);
+    closedir(d);
+    ASSERT_EQ(found, 0);
 }
 
 TEST(bake_cli_failures_leave_outdir_alone)
