@@ -143,6 +143,8 @@ struct rad_scene {
     int nranges;
     int *light_leaf;
     double *light_bound; /* max over channels and receivers of q from the light */
+    double *light_smax;  /* max over receivers of its falloff and cone factor (rad_share_check) */
+    double total_area;   /* of every patch */
 };
 
 /* ---- options ------------------------------------------------------------------- */
@@ -276,6 +278,9 @@ rad_scene_t *rad_prepare(const scene_t *s, const bsp_t *b, const pvs_t *pvs, con
 
     rs->light_leaf = rb_calloc((size_t)RB_MAX(s->nlights, 1), sizeof *rs->light_leaf);
     rs->light_bound = rb_calloc((size_t)RB_MAX(s->nlights, 1), sizeof *rs->light_bound);
+    rs->light_smax = rb_calloc((size_t)RB_MAX(s->nlights, 1), sizeof *rs->light_smax);
+    for (int i = 0; i < ps->n; i++)
+        rs->total_area += ps->p[i].area;
     for (int l = 0; l < s->nlights; l++) {
         vec3_t x = s->lights[l].pos, I = s->lights[l].intensity;
         rs->light_leaf[l] = bsp_point_leaf(b, x);
@@ -286,6 +291,7 @@ rad_scene_t *rad_prepare(const scene_t *s, const bsp_t *b, const pvs_t *pvs, con
          * receiver's centre by rad__shoot_light) scales it: the bound is
          * the largest m / h^2. */
         const scene_light_t *L = &s->lights[l];
+        rs->light_smax[l] = 1;
         if (L->falloff == SCENE_LIGHT_SUN) {
             /* q = sun_e cos V / pi <= sun_e / pi */
             rs->light_bound[l] = fmax(L->sun_e.x, fmax(L->sun_e.y, L->sun_e.z)) / M_PI;
@@ -293,14 +299,16 @@ rad_scene_t *rad_prepare(const scene_t *s, const bsp_t *b, const pvs_t *pvs, con
         }
         int physical = L->falloff == SCENE_FALLOFF_INVERSE_SQUARE && L->spot_dir.x == 0 && L->spot_dir.y == 0 &&
                        L->spot_dir.z == 0 && L->angle_floor == 0;
-        double bmax = 0;
+        double bmax = 0, smax = 1;
         for (int i = 0; i < ps->n; i++) {
             double h = v3_dot(ps->p[i].n, v3_sub(x, ps->p[i].c));
             if (h > rs->eps) {
                 double m = physical ? 1 : scene_light_scale(L, ps->p[i].c);
                 bmax = fmax(bmax, m / (h * h));
+                smax = fmax(smax, m);
             }
         }
+        rs->light_smax[l] = smax;
         double imax = fmax(fabs(I.x), fmax(fabs(I.y), fabs(I.z)));
         rs->light_bound[l] = imax * bmax / M_PI;
     }
@@ -315,6 +323,7 @@ void rad_scene_free(rad_scene_t *rs)
     free(rs->range);
     free(rs->light_leaf);
     free(rs->light_bound);
+    free(rs->light_smax);
     free(rs);
 }
 
@@ -1059,6 +1068,83 @@ int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o,
     free(sh.corr);
     free(task_first);
     rad__delta_add_shooters(d, ids, n);
+    return 0;
+}
+
+/* ---- checking a share ------------------------------------------------------------------- */
+
+int rad_share_check(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o, vec3_t ambient,
+                    const int *ids, int n, int exp, const int *recv, const int64_t *acc, int nrecv, uint64_t rays,
+                    rb_err_t *err)
+{
+    const patch_set_t *ps = rs->ps;
+    double qmax = 0;      /* what one receiver can get from the share */
+    double cap[3] = {0};  /* the flux the share can deliver, per channel */
+    double rmax = 0;      /* the rays it can trace */
+    int K = o->ff == RAD_FF_AREA ? o->vis_rays : 1;
+    for (int i = 0; i < n; i++) {
+        const int(*r)[2];
+        int nr;
+        if (ids[i] >= 0) {
+            if (ids[i] >= ps->n)
+                return rb_err_set(err, RB_EINVAL, "shooter %d out of range (patches %d)", ids[i], ps->n);
+            /* f <= 1 per receiver (a form factor, clamped or scaled
+             * down), and the receivers together take at most 1 + RAD__OVER
+             * of what was shot (rad_shoot's clamp) */
+            vec3_t u = rad__shot_u(rs, st, ambient, ids[i]);
+            double a = M_PI * ps->p[ids[i]].area * (o->ff == RAD_FF_AREA ? 1 + RAD__OVER : 1);
+            qmax += fmax(fabs(u.x), fmax(fabs(u.y), fabs(u.z)));
+            cap[0] += a * fabs(u.x), cap[1] += a * fabs(u.y), cap[2] += a * fabs(u.z);
+            rad__ranges(rs, o->no_pvs, ps->p[ids[i]].leaf, &r, &nr);
+        } else {
+            int l = RAD_ID_LIGHT(ids[i]);
+            if (l >= rs->s->nlights)
+                return rb_err_set(err, RB_EINVAL, "light shooter %d out of range (lights %d)", l, rs->s->nlights);
+            const scene_light_t *L = &rs->s->lights[l];
+            vec3_t I = L->intensity;
+            qmax += rs->light_bound[l];
+            if (L->falloff == SCENE_LIGHT_SUN) { /* E cos V per unit area, over every patch at most */
+                vec3_t E = L->sun_e;
+                cap[0] += fabs(E.x) * rs->total_area, cap[1] += fabs(E.y) * rs->total_area,
+                    cap[2] += fabs(E.z) * rs->total_area;
+            } else { /* I times the solid angles (at most 4 pi) times the falloff */
+                double a = 4 * M_PI * rs->light_smax[l];
+                cap[0] += a * fabs(I.x), cap[1] += a * fabs(I.y), cap[2] += a * fabs(I.z);
+            }
+            rad__light_ranges(rs, o->no_pvs, l, &r, &nr);
+            K = RB_MAX(K, o->vis_rays);
+        }
+        for (int k = 0; k < nr; k++)
+            rmax += (double)(r[k][1] - r[k][0]);
+    }
+    /* one quantum and a hair of rounding on top of each bound */
+    double quantum = ldexp(1.0, -exp), tol = 1 + 1e-9;
+    double got[3] = {0};
+    for (int i = 0; i < nrecv; i++) {
+        int p = recv[i];
+        if (p < 0 || p >= ps->n)
+            return rb_err_set(err, RB_EINVAL, "receiver %d out of range (patches %d)", p, ps->n);
+        for (int c = 0; c < 3; c++) {
+            double q = ldexp((double)acc[3 * (size_t)i + (size_t)c], -exp);
+            if (!(q >= 0) || q > qmax * tol + quantum)
+                return rb_err_set(err, RB_EINVAL,
+                                  "receiver %d channel %d gets %.6g, over the %.6g its share's shooters can give one "
+                                  "patch",
+                                  p, c, q, qmax);
+            got[c] += M_PI * ps->p[p].area * q;
+        }
+    }
+    for (int c = 0; c < 3; c++)
+        if (got[c] > cap[c] * tol + quantum * M_PI * rs->total_area)
+            return rb_err_set(err, RB_EINVAL,
+                              "channel %d: the receivers get %.6g W, over the %.6g W its %d shooters can deliver", c,
+                              got[c], cap[c], n);
+    /* each receiver in a shooter's ranges: K rays, twice if the clamp's
+     * second pass retraced them */
+    double rlim = 2 * (double)K * rmax;
+    if ((double)rays > rlim)
+        return rb_err_set(err, RB_EINVAL, "%llu rays, over the %.0f its shooters can trace", (unsigned long long)rays,
+                          rlim);
     return 0;
 }
 

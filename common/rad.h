@@ -178,6 +178,22 @@ size_t rad_bytes_per_patch(void);
 #define RAD_LIGHT_ID(l) (-1 - (l))
 #define RAD_ID_LIGHT(id) (-1 - (id))
 
+/* Added for workers that may not be honest: could rad_shoot of shooters
+ * ids[0..n) on st (with the delta's ambient and exp) have given receivers
+ * recv[0..nrecv) the fixed-point values acc (3 each) and counted rays?
+ * Checks what the solver guarantees, not the exact bits: every value
+ * within what the shooters can give one patch (a form factor is at most
+ * 1, a light's q at most its bound), the flux per channel within what
+ * they shot (with the area method's tolerated over-count, RAD__OVER in
+ * rad.c; a light's 4 pi I times its largest falloff factor; a sun's
+ * irradiance over every patch), the rays within K per receiver in their
+ * PVS ranges (twice, for the clamp's second pass). Returns 0, or RB_EINVAL
+ * with err saying which bound was broken. A value forged below the bounds
+ * passes: a second worker's recomputation catches those (bit for bit). */
+int rad_share_check(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o, vec3_t ambient,
+                    const int *ids, int n, int exp, const int *recv, const int64_t *acc, int nrecv, uint64_t rays,
+                    rb_err_t *err);
+
 typedef struct rad_delta {
     int npatches;
     int iteration;       /* the state iteration it was computed against */

@@ -494,6 +494,22 @@ void coord__worker_msg(struct coord *c, conn_t *conn, wire_msg_t *m, size_t byte
             return;
         }
         rb_err_t err;
+        /* A worker is a peer like any other: its result must be one the
+         * solver could have produced for its share (rad_share_check's
+         * bounds), else it is dropped and the share redone elsewhere. */
+        int ns = res->nshooters + res->nlight_shooters;
+        int *ids = rb_malloc((size_t)RB_MAX(ns, 1) * sizeof *ids);
+        for (int i = 0; i < res->nlight_shooters; i++)
+            ids[i] = RAD_LIGHT_ID(res->light_shooters[i]);
+        memcpy(ids + res->nlight_shooters, res->shooters, (size_t)res->nshooters * sizeof *ids);
+        int ok = rad_share_check(r->job->rs, r->st, &r->ro, r->delta->ambient, ids, ns, res->exp, res->receivers,
+                                 res->acc, res->nreceivers, res->rays, &err);
+        free(ids);
+        if (ok < 0) {
+            conn_fail(conn, WIRE_CODE_PROTOCOL, "worker \"%s\": IterationResult for job %lld iteration %d refused: %s",
+                      conn->name, (long long)r->id, res->iteration, err.msg);
+            return;
+        }
         if (wire_result_merge(res, r->delta, &err) < 0) {
             conn_fail(conn, WIRE_CODE_PROTOCOL, "IterationResult: %s", err.msg);
             return;

@@ -443,6 +443,7 @@ typedef struct fake {
     int port;
     char name[32];
     int die_at_iterate;   /* close without answering the Nth Iterate (0: never) */
+    int forge;            /* lie in every result: 1 every value 2^62-1, 2 rays 2^64-1, 3 every value x 8 */
     volatile int quit;
     int iterates, results;
     int *gate, gate_n;    /* Ready only once gate_n workers have the job loaded (gate shared) */
@@ -534,6 +535,14 @@ static void *fake_main(void *arg)
             wire_msg_t r;
             rb_err_t err;
             ASSERT(wire_result_from_delta(d, job_id, &r, &err) == 0);
+            for (int i = 0; fw->forge && i < 3 * r.result.nreceivers; i++) {
+                if (fw->forge == 1)
+                    r.result.acc[i] = WIRE_ACC_LIMIT - 1;
+                else if (fw->forge == 3 && r.result.acc[i] < (WIRE_ACC_LIMIT - 1) / 8)
+                    r.result.acc[i] *= 8;
+            }
+            if (fw->forge == 2)
+                r.result.rays = UINT64_MAX;
             peer_send(&p, &r);
             wire_msg_clear(&r);
             rad_delta_free(d);
@@ -557,9 +566,10 @@ static void *fake_main(void *arg)
     return NULL;
 }
 
-static void fake_start_gated(fake_t *f, int port, const char *name, int die_at, int *gate, int gate_n)
+static void fake_start_gated(fake_t *f, int port, const char *name, int die_at, int *gate, int gate_n, int forge)
 {
     memset(f, 0, sizeof *f);
+    f->forge = forge;
     f->port = port;
     snprintf(f->name, sizeof f->name, "%s", name);
     f->die_at_iterate = die_at;
@@ -570,7 +580,7 @@ static void fake_start_gated(fake_t *f, int port, const char *name, int die_at, 
 
 static void fake_start(fake_t *f, int port, const char *name, int die_at)
 {
-    fake_start_gated(f, port, name, die_at, NULL, 0);
+    fake_start_gated(f, port, name, die_at, NULL, 0, 0);
 }
 
 static void fake_stop(fake_t *f)
@@ -780,7 +790,17 @@ static long long json_int_after(const char *p, const char *key)
     return q ? atoll(q + 1) : -1;
 }
 
+static void bake_with_workers_forging(int nworkers, int die_at, int forge);
+
 static void bake_with_workers(int nworkers, int die_at)
+{
+    bake_with_workers_forging(nworkers, die_at, 0);
+}
+
+/* forge: worker 1 lies in every result (fake_t.forge); it is dropped at
+ * its first, its shares redone by the others, and the bake is the same
+ * bits as the in-process solve. */
+static void bake_with_workers_forging(int nworkers, int die_at, int forge)
 {
     scene_files_t f;
     cornell(&f);
@@ -795,7 +815,7 @@ static void bake_with_workers(int nworkers, int die_at)
     for (int i = 0; i < nworkers; i++) {
         char name[16];
         snprintf(name, sizeof name, "w%d", i);
-        fake_start_gated(&w[i], s.port, name, i == 0 ? die_at : 0, &gate, nworkers);
+        fake_start_gated(&w[i], s.port, name, i == 0 ? die_at : 0, &gate, nworkers, i == 1 ? forge : 0);
     }
     peer_t c;
     client_open(&c, s.port);
@@ -823,10 +843,10 @@ static void bake_with_workers(int nworkers, int die_at)
     rep[len] = 0;
     const char *svc = strstr(rep, "\"service\"");
     ASSERT(svc);
-    ASSERT_EQ(json_int_after(svc, "workers"), nworkers);
+    ASSERT_EQ(json_int_after(svc, "workers"), forge ? nworkers - 1 : nworkers);
     ASSERT(json_int_after(svc, "bytes_sent") > 0 && json_int_after(svc, "bytes_received") > 0);
     ASSERT(json_int_after(svc, "checkpoints") >= 1);
-    if (die_at)
+    if (die_at || forge)
         ASSERT(json_int_after(svc, "redone_shares") >= 1);
     else
         ASSERT_EQ(json_int_after(svc, "redone_shares"), 0);
@@ -844,6 +864,8 @@ static void bake_with_workers(int nworkers, int die_at)
         fake_stop(&w[i]);
     if (die_at)
         ASSERT_EQ(w[0].results, die_at - 1);
+    else if (forge)
+        ASSERT(w[0].results > 0 && w[1].results == 1); /* dropped at its first lie */
     else
         for (int i = 0; i < nworkers; i++)
             ASSERT(w[i].results > 0);
@@ -864,7 +886,7 @@ static void bake_with_workers(int nworkers, int die_at)
             const char *q = strstr(ev[i].msg, "redone=");
             ASSERT(q);
             redone = atoi(q + 7);
-            ASSERT(die_at ? redone >= 1 : redone == 0);
+            ASSERT(die_at || forge ? redone >= 1 : redone == 0);
         }
     ASSERT(found);
     store_events_free(ev, nev);
@@ -887,6 +909,12 @@ TEST(coord_bake_two_workers)
 TEST(coord_bake_worker_dies)
 {
     bake_with_workers(2, 3);
+}
+
+TEST(coord_forging_worker_dropped)
+{
+    for (int forge = 1; forge <= 3; forge++)
+        bake_with_workers_forging(2, 0, forge);
 }
 
 TEST(coord_cancel_and_stop)

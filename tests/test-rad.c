@@ -716,3 +716,102 @@ TEST(rad_memory_per_patch)
     printf("solver bytes per patch: %zu\n", rad_bytes_per_patch());
     ASSERT(rad_bytes_per_patch() <= 256);
 }
+
+/* A share's part of a delta as a worker sends it: the receivers with
+ * something, their values. */
+typedef struct share_out {
+    int *recv;
+    int64_t *acc;
+    int n;
+} share_out_t;
+
+static share_out_t share_of(const rad_delta_t *d)
+{
+    share_out_t o = {rb_malloc((size_t)d->npatches * sizeof(int) + 1),
+                     rb_malloc((size_t)d->npatches * 3 * sizeof(int64_t) + 1), 0};
+    for (int p = 0; p < d->npatches; p++) {
+        const int64_t *a = &d->acc[3 * (size_t)p];
+        if (!a[0] && !a[1] && !a[2])
+            continue;
+        o.recv[o.n] = p;
+        memcpy(&o.acc[3 * (size_t)o.n], a, 3 * sizeof *a);
+        o.n++;
+    }
+    return o;
+}
+
+/* rad_share_check on a closed room with an occluder, lit by a point
+ * light: every honest share of every iteration passes (split in two, the
+ * way the coordinator splits shooters over workers), and a share forged
+ * past what its shooters can give fails: one value inflated, all values
+ * 1.25 x (the light's flux into a closed room is exactly 4 pi I, so any
+ * more is impossible), an impossible ray count. */
+TEST(rad_share_check_honest_and_forged)
+{
+    scene_t *s = scene_new();
+    int m = scene_add_material(s, "wall", v3(0.6, 0.5, 0.4), v3(0, 0, 0));
+    fx_box(s, v3(0, 0, 0), v3(3, 2, 4), m, 1, 0);
+    fx_box(s, v3(1, 0, 1.5), v3(2, 0.8, 2.5), m, 0, 0);
+    ASSERT(scene_add_light(s, v3(0.7, 1.6, 2.9), v3(3, 2, 1)) == 0);
+    bake_t *k = fx_bake(s, 0.4, 1, BAKE_READY);
+    rad_state_t *st = rad_state_new(k->rs);
+    rad_opts_t o = rad_opts_default();
+    o.threads = 2;
+    int *ids = rb_malloc((size_t)rad_select_max(k->rs, &o) * sizeof *ids);
+    int *half = rb_malloc((size_t)rad_select_max(k->rs, &o) * sizeof *half);
+    int checked = 0, forged = 0;
+    rb_err_t err = {{0}};
+    for (int it = 0; it < 12; it++) {
+        int n = rad_select(k->rs, st, &o, ids);
+        if (n == 0)
+            break;
+        rad_delta_t *all = rad_delta_new(k->rs, st);
+        for (int part = 0; part < 2; part++) {
+            int nh = 0;
+            for (int i = part; i < n; i += 2)
+                half[nh++] = ids[i];
+            if (!nh)
+                continue;
+            rad_delta_t *d = rad_delta_new(k->rs, st);
+            ASSERT_EQ(rad_shoot(k->rs, st, &o, half, nh, d), 0);
+            share_out_t so = share_of(d);
+            int rc = rad_share_check(k->rs, st, &o, d->ambient, half, nh, d->exp, so.recv, so.acc, so.n, d->rays, &err);
+            if (rc)
+                fprintf(stderr, "iteration %d share %d: %s\n", it, part, err.msg);
+            ASSERT_EQ(rc, 0);
+            checked++;
+            if (so.n > 0) {
+                /* one value a thousand times what it was */
+                so.acc[0] *= 1000;
+                ASSERT(rad_share_check(k->rs, st, &o, d->ambient, half, nh, d->exp, so.recv, so.acc, so.n, d->rays,
+                                       &err) == RB_EINVAL);
+                so.acc[0] /= 1000;
+                /* every value 1.25 x: only the light's iteration is that tight */
+                if (half[0] < 0) {
+                    int64_t *big = rb_malloc(3 * (size_t)so.n * sizeof *big);
+                    for (int i = 0; i < 3 * so.n; i++)
+                        big[i] = so.acc[i] + so.acc[i] / 4;
+                    ASSERT(rad_share_check(k->rs, st, &o, d->ambient, half, nh, d->exp, so.recv, big, so.n, d->rays,
+                                           &err) == RB_EINVAL);
+                    ASSERT(strstr(err.msg, "W, over the"));
+                    free(big);
+                    forged++;
+                }
+                ASSERT(rad_share_check(k->rs, st, &o, d->ambient, half, nh, d->exp, so.recv, so.acc, so.n, UINT64_MAX,
+                                       &err) == RB_EINVAL);
+                ASSERT(strstr(err.msg, "rays"));
+            }
+            free(so.recv);
+            free(so.acc);
+            rad_delta_free(d);
+        }
+        ASSERT_EQ(rad_shoot(k->rs, st, &o, ids, n, all), 0);
+        ASSERT_EQ(rad_apply(k->rs, st, all), 0);
+        rad_delta_free(all);
+    }
+    ASSERT(checked >= 12 && forged == 1);
+    free(ids);
+    free(half);
+    rad_state_free(st);
+    bake_free(k);
+}
