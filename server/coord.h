@@ -49,6 +49,8 @@ typedef struct coord_opts {
                                    * still in their handshake make room first, oldest first) */
     int frame_grace_ms;           /* a frame in progress: its grace before CONN_MIN_RATE counts
                                    * (default CONN_FRAME_MS, 30 s) */
+    double share_min_s;           /* the least a share is allowed against its peers' median
+                                   * (default COORD_SHARE_MIN_S, 5 s) */
 } coord_opts_t;
 
 coord_opts_t coord_opts_default(void);

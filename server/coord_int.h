@@ -15,6 +15,13 @@
  * for being able to resume; a resume redoes at most the iterations since,
  * to the same bits. */
 #define COORD_CHECKPOINT_SHARE 0.03
+/* A share is due COORD_SHARE_SLOWER x the median time of its iteration's
+ * shares done so far after it started, at least coord_opts_t.share_min_s
+ * (default COORD_SHARE_MIN_S): a worker that heartbeats but never answers
+ * is dropped and its share redone, instead of holding the iteration for
+ * the whole iteration timeout. */
+#define COORD_SHARE_SLOWER 10.0
+#define COORD_SHARE_MIN_S 5.0
 
 #include <stdatomic.h>
 #include <stdint.h>
@@ -36,6 +43,7 @@ typedef struct worker {
     int *fifo;        /* indices of its shares still out, in the order sent */
     int nfifo, cap_fifo;
     int took_part;    /* returned a result for the current job */
+    double last_result_s; /* when its last result came (rb_now), for its next share's start */
 } coord_worker_t;
 
 /* What coord keeps per client connection: a Fetch being sent. */
@@ -89,6 +97,7 @@ typedef struct run {
     int workers_seen;          /* workers that returned a result for this job */
     /* timing and figures */
     double t_run, base_elapsed, ck_total, last_ck;
+    double iter_start_s;       /* when the current iteration was handed out */
     int checkpoints, redone;
     uint64_t bytes_sent, bytes_received, receivers;
     int why;                   /* RAD_* when outputs are written */

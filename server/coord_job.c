@@ -188,6 +188,7 @@ static void send_share(run_t *r, int k)
         return;
     }
     fifo_push(w, k);
+    s->sent_s = rb_now();
     wire_msg_t m = {.type = WIRE_ITERATE};
     wire_iterate_t *it = &m.iterate;
     it->job_id = (uint64_t)r->id;
@@ -231,18 +232,80 @@ static int hand_out(run_t *r, const int *ids, int n)
 }
 
 
+static int cmp_double(const void *a, const void *b)
+{
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+/* The time its peers allow a share: COORD_SHARE_SLOWER x the median time
+ * of the shares of this iteration done so far, at least COORD_SHARE_MIN_S;
+ * 0 while none is done (then only the iteration's own timeout holds). */
+static double share_allowance(const run_t *r)
+{
+    double *t = rb_malloc((size_t)RB_MAX(r->it.n, 1) * sizeof *t);
+    int n = 0;
+    for (int k = 0; k < r->it.n; k++)
+        if (r->it.s[k].state == SHARE_DONE && r->it.s[k].took_s >= 0)
+            t[n++] = r->it.s[k].took_s;
+    double a = 0;
+    if (n > 0) {
+        qsort(t, (size_t)n, sizeof *t, cmp_double);
+        double med = n % 2 ? t[n / 2] : 0.5 * (t[n / 2 - 1] + t[n / 2]);
+        a = fmax(r->c->o.share_min_s > 0 ? r->c->o.share_min_s : COORD_SHARE_MIN_S, COORD_SHARE_SLOWER * med);
+    }
+    free(t);
+    return a;
+}
+
+/* When worker w's share at the head of its queue is due (its start: its
+ * sending or w's last result, whichever is later), given allowance a. */
+static double share_due(const run_t *r, const coord_worker_t *w, double a)
+{
+    const sched_share_t *s = &r->it.s[w->fifo[0]];
+    return fmax(s->sent_s, w->last_result_s) + a;
+}
+
+/* Arm the iteration timer for the earliest of the iteration's own
+ * timeout and every outstanding share's due time. */
+static void on_iter_timeout(uv_timer_t *t);
+static void arm_iter_timer(run_t *r)
+{
+    struct coord *c = r->c;
+    double now = rb_now(), when = r->iter_start_s + c->o.iteration_timeout_s, a = share_allowance(r);
+    for (int i = 0; a > 0 && i < c->nconns; i++) {
+        coord_worker_t *w = worker_of(c->conns[i]);
+        if (w && w->nfifo > 0)
+            when = fmin(when, share_due(r, w, a));
+    }
+    double ms = fmax(0, (when - now) * 1000) + 1;
+    uv_timer_start(&c->iter_timer, on_iter_timeout, (uint64_t)ms, 0);
+}
+
 static void on_iter_timeout(uv_timer_t *t)
 {
     struct coord *c = t->data;
     run_t *r = c->run;
     if (!r || !r->in_iter)
         return;
+    double now = rb_now(), a = share_allowance(r);
+    int all = now >= r->iter_start_s + c->o.iteration_timeout_s;
     for (int i = 0; i < c->nconns; i++) {
         coord_worker_t *w = worker_of(c->conns[i]);
-        if (w && w->nfifo > 0)
+        if (!w || w->nfifo == 0)
+            continue;
+        if (all)
             conn_fail(w->conn, 0, "worker \"%s\": no result for iteration %d of job %lld within %g s: dropped",
                       w->conn->name, r->st->iteration, (long long)r->id, c->o.iteration_timeout_s);
+        else if (a > 0 && now >= share_due(r, w, a))
+            conn_fail(w->conn, 0,
+                      "worker \"%s\": no result for iteration %d of job %lld within %.1f s (%g x its peers' median "
+                      "share, at least %g s): dropped",
+                      w->conn->name, r->st->iteration, (long long)r->id, a, COORD_SHARE_SLOWER,
+                      c->o.share_min_s > 0 ? c->o.share_min_s : COORD_SHARE_MIN_S);
     }
+    if (r->in_iter)
+        arm_iter_timer(r);
 }
 
 static void checkpoint(run_t *r)
@@ -398,8 +461,9 @@ static void iter_begin(run_t *r)
     r->waiting = 0;
     r->delta = rad_delta_new(r->job->rs, r->st);
     r->in_iter = 1;
+    r->iter_start_s = rb_now();
     hand_out(r, r->ids, n);
-    uv_timer_start(&c->iter_timer, on_iter_timeout, (uint64_t)(c->o.iteration_timeout_s * 1000), 0);
+    arm_iter_timer(r);
 }
 
 /* Void w's outstanding shares and hand their shooters out again. */
@@ -515,6 +579,9 @@ void coord__worker_msg(struct coord *c, conn_t *conn, wire_msg_t *m, size_t byte
             return;
         }
         memmove(w->fifo, w->fifo + 1, (size_t)(--w->nfifo) * sizeof *w->fifo);
+        double now = rb_now();
+        r->it.s[k].took_s = now - fmax(r->it.s[k].sent_s, w->last_result_s);
+        w->last_result_s = now;
         r->it.s[k].state = SHARE_DONE;
         r->it.out--;
         r->bytes_received += bytes;
@@ -523,6 +590,8 @@ void coord__worker_msg(struct coord *c, conn_t *conn, wire_msg_t *m, size_t byte
             r->workers_seen++;
         w->took_part = 1;
         maybe_iter_end(r);
+        if (c->run == r && r->in_iter)
+            arm_iter_timer(r); /* the shares still out are now timed by their peers */
         return;
     }
     default:

@@ -148,6 +148,7 @@ int sched_split(sched_iter_t *it, const bake_t *j, const int *light_leaf, const 
         qsort(s->patches, (size_t)s->npatches, sizeof(int), cmp_int);
         qsort(s->lights, (size_t)s->nlights, sizeof(int), cmp_int);
         s->state = SHARE_OUT;
+        s->took_s = -1;
         it->out++;
     }
     free(who);

@@ -46,6 +46,8 @@ typedef struct sched_share {
     int *lights;      /* strictly increasing */
     int nlights;
     share_state_t state;
+    double sent_s;    /* when it was sent (rb_now); the owner's to set */
+    double took_s;    /* once done: how long its worker spent on it (< 0: not done) */
 } sched_share_t;
 
 /* One iteration's shares. {0} is empty. */

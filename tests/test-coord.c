@@ -443,7 +443,8 @@ typedef struct fake {
     int port;
     char name[32];
     int die_at_iterate;   /* close without answering the Nth Iterate (0: never) */
-    int forge;            /* lie in every result: 1 every value 2^62-1, 2 rays 2^64-1, 3 every value x 8 */
+    int forge;            /* lie in every result: 1 every value 2^62-1, 2 rays 2^64-1, 3 every value x 8;
+                           * 4: never answer an Iterate (heartbeats go on) */
     volatile int quit;
     int iterates, results;
     int *gate, gate_n;    /* Ready only once gate_n workers have the job loaded (gate shared) */
@@ -521,6 +522,10 @@ static void *fake_main(void *arg)
             if (++fw->iterates == fw->die_at_iterate) {
                 wire_msg_clear(&m);
                 break;
+            }
+            if (fw->forge == 4) {
+                wire_msg_clear(&m);
+                continue;
             }
             st->iteration = it->iteration;
             for (int i = 0; i < it->nchanged; i++)
@@ -808,7 +813,9 @@ static void bake_with_workers_forging(int nworkers, int die_at, int forge)
     size_t ref_len;
     uint8_t *ref = reference(&f, &p, TEST_MAX_IT, &ref_len);
     srv_t s;
-    srv_start(&s);
+    coord_opts_t so = coord_opts_default();
+    so.share_min_s = 0.2; /* a mute worker is timed by its peer's shares, not the 600 s iteration timeout */
+    srv_start_opts(&s, &so);
     fake_t w[3];
     static int gate;
     gate = 0;
@@ -865,7 +872,7 @@ static void bake_with_workers_forging(int nworkers, int die_at, int forge)
     if (die_at)
         ASSERT_EQ(w[0].results, die_at - 1);
     else if (forge)
-        ASSERT(w[0].results > 0 && w[1].results == 1); /* dropped at its first lie */
+        ASSERT(w[0].results > 0 && w[1].results == (forge == 4 ? 0 : 1)); /* dropped at its first lie */
     else
         for (int i = 0; i < nworkers; i++)
             ASSERT(w[i].results > 0);
@@ -915,6 +922,16 @@ TEST(coord_forging_worker_dropped)
 {
     for (int forge = 1; forge <= 3; forge++)
         bake_with_workers_forging(2, 0, forge);
+}
+
+/* A worker that heartbeats but never answers: dropped once its share is
+ * 10 x its peer's median late (at least share_min_s), not after the 600 s
+ * iteration timeout; its share redone, the bake the same bits. */
+TEST(coord_mute_worker_timed_by_peers)
+{
+    double t0 = rb_now();
+    bake_with_workers_forging(2, 0, 4);
+    ASSERT(rb_now() - t0 < 60);
 }
 
 TEST(coord_cancel_and_stop)
