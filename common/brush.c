@@ -152,7 +152,8 @@ static void brush__cut(const brush_set_t *set, int ai, plane_t fp, int bi, windi
     winding_free(w); /* inside B */
 }
 
-int brush_csg(const brush_set_t *set, brush_piece_t **out)
+/* The union; bounds: also the faces that only bound a solid brush. */
+static int brush__csg(const brush_set_t *set, int bounds, brush_piece_t **out)
 {
     brush_piece_t *pieces = NULL;
     int np = 0, capp = 0;
@@ -164,7 +165,7 @@ int brush_csg(const brush_set_t *set, brush_piece_t **out)
         for (int k = 0; k < A->nfaces; k++) {
             int fi = A->first_face + k;
             const brush_face_t *F = &set->f[fi];
-            if (!F->emit)
+            if (!F->emit && !(bounds && A->hides))
                 continue;
             vec3_t fmin, fmax;
             winding_bounds(F->w, &fmin, &fmax);
@@ -206,6 +207,16 @@ int brush_csg(const brush_set_t *set, brush_piece_t **out)
     free(next);
     *out = pieces;
     return np;
+}
+
+int brush_csg(const brush_set_t *set, brush_piece_t **out)
+{
+    return brush__csg(set, 0, out);
+}
+
+int brush_csg_sealed(const brush_set_t *set, brush_piece_t **out)
+{
+    return brush__csg(set, 1, out);
 }
 
 void brush_pieces_free(brush_piece_t *p, int n)

@@ -77,6 +77,11 @@ int brush_add(brush_set_t *set, const plane_t *pl, const int *tags, const int *e
  * order. Returns the count and *out (free each w, then the array, or use
  * brush_pieces_free). */
 int brush_csg(const brush_set_t *set, brush_piece_t **out);
+/* The same, and the pieces of the solid brushes' faces that only bound
+ * (emit 0: skip, nodraw): with them the pieces are the whole boundary of
+ * the solid union, which the outside flood needs; the caller tells them
+ * by set->f[piece.face].emit. */
+int brush_csg_sealed(const brush_set_t *set, brush_piece_t **out);
 void brush_pieces_free(brush_piece_t *p, int n);
 
 /* Merge pieces that lie on the same plane, share an edge, have the same

@@ -281,10 +281,11 @@ static int map__side(map__parser_t *P, map_brush_t *b)
             if ((rc = map__number(L, &q[i], "surface field")))
                 return rc;
         }
-        if (fabs(q[0]) > 2147483647.0 || fabs(q[1]) > 2147483647.0)
+        if (fabs(q[0]) > 2147483647.0 || fabs(q[1]) > 2147483647.0 || fabs(q[2]) > 2147483647.0)
             return map__fail(L, line, RB_EPARSE, "surface field out of range");
         sd.contents = (int)q[0];
         sd.flags = (int)q[1];
+        sd.value = (int)q[2];
     }
     if (L->tline == line && L->type != TOK_EOF && !map__is(L, '}') && !map__is(L, '('))
         return map__fail(L, line, RB_EPARSE, "unexpected %s at the end of a brush side",

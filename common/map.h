@@ -36,7 +36,7 @@ typedef struct map_side {
     vec3_t p[3];               /* the three points as written */
     plane_t plane;             /* normal out of the brush; n = 0 if the points are collinear */
     char texture[MAP_MAX_TEXTURE];
-    int contents, flags;       /* Quake 2 extras, 0 if absent */
+    int contents, flags, value; /* Quake 2 extras (CONTENTS_*, SURF_*, light value), 0 if absent */
     int line;
 } map_side_t;
 

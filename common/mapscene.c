@@ -59,10 +59,93 @@ static int mapscene__nonsolid(const char *tex)
            !strcasecmp(b, "aaatrigger") || !strcasecmp(b, "playerclip") || !strcasecmp(b, "monsterclip");
 }
 
-static int mapscene__liquid(const map_side_t *sd)
+/* Quake 2's contents and surface flags, as its map tools define them
+ * (docs/map.md has what each does here). */
+#define Q2_CONTENTS_SOLID 0x1
+#define Q2_CONTENTS_WINDOW 0x2
+#define Q2_CONTENTS_AUX 0x4
+#define Q2_CONTENTS_LAVA 0x8
+#define Q2_CONTENTS_SLIME 0x10
+#define Q2_CONTENTS_WATER 0x20
+#define Q2_CONTENTS_MIST 0x40
+#define Q2_CONTENTS_VISIBLE 0x3f /* solid .. water: what qbsp3 calls the visible contents below mist */
+#define Q2_CONTENTS_PLAYERCLIP 0x10000
+#define Q2_CONTENTS_MONSTERCLIP 0x20000
+#define Q2_CONTENTS_ORIGIN 0x1000000
+#define Q2_CONTENTS_DETAIL 0x8000000
+#define Q2_SURF_LIGHT 0x1
+#define Q2_SURF_SKY 0x4
+#define Q2_SURF_TRANS33 0x10
+#define Q2_SURF_TRANS66 0x20
+#define Q2_SURF_NODRAW 0x80
+#define Q2_SURF_HINT 0x100
+#define Q2_SURF_SKIP 0x200
+
+/* qrad3's share of a surface light's value that it sends as direct light
+ * (its direct_scale): the emission of a SURF_LIGHT side below. */
+#define MAPSCENE_Q2_DIRECT_SCALE 0.4
+
+/* A side's contents after qbsp3's rules: translucent and clip sides are
+ * detail; a side with none of the visible, clip or mist contents is solid
+ * (a Quake 1 side, with no fields, is solid); hint and skip sides have
+ * none. */
+static int mapscene__side_contents(const map_side_t *sd)
 {
-    /* Quake: a leading '*'; Quake 2: CONTENTS_LAVA | SLIME | WATER. */
-    return mapscene__base(sd->texture)[0] == '*' || (sd->contents & (8 | 16 | 32)) != 0;
+    int c = sd->contents;
+    if (sd->flags & (Q2_SURF_TRANS33 | Q2_SURF_TRANS66))
+        c |= Q2_CONTENTS_DETAIL;
+    if (c & (Q2_CONTENTS_PLAYERCLIP | Q2_CONTENTS_MONSTERCLIP))
+        c |= Q2_CONTENTS_DETAIL;
+    if (!(c & (Q2_CONTENTS_VISIBLE | Q2_CONTENTS_PLAYERCLIP | Q2_CONTENTS_MONSTERCLIP | Q2_CONTENTS_MIST)))
+        c |= Q2_CONTENTS_SOLID;
+    if (sd->flags & (Q2_SURF_HINT | Q2_SURF_SKIP))
+        c = 0;
+    return c;
+}
+
+/* What a brush is in the level. */
+enum {
+    BR_NONE,   /* casts and receives nothing: clip, trigger, hint, skip, origin, areaportal */
+    BR_SOLID,  /* seals the level and hides the faces inside it (world, detail, sky) */
+    BR_LIQUID, /* water, slime, lava: two-sided surfaces, seal nothing, hide nothing solid */
+    BR_WINDOW  /* Quake 2 window, mist, translucent: one-sided surfaces that seal nothing */
+};
+
+/* The brush's kind from its sides: Quake's texture names, then Quake 2's
+ * contents (a brush's contents are its first side's, as in qbsp3, and a
+ * translucent side turns a solid brush into a window). */
+static int mapscene__brush_kind(const map_t *m, const map_brush_t *B)
+{
+    int named = 0, star = 0, trans = 0;
+    for (int k = 0; k < B->nsides; k++) {
+        const map_side_t *sd = &m->sides[B->first_side + k];
+        if (!strcasecmp(mapscene__base(sd->texture), "origin") || (sd->contents & Q2_CONTENTS_ORIGIN))
+            return BR_NONE;
+        named += !mapscene__nodraw(sd->texture) && !mapscene__nonsolid(sd->texture);
+        star |= mapscene__base(sd->texture)[0] == '*';
+        trans |= sd->flags & (Q2_SURF_TRANS33 | Q2_SURF_TRANS66);
+    }
+    if (named == 0 || B->nsides == 0)
+        return BR_NONE; /* only clip, trigger, skip, hint, nodraw ... sides */
+    int c = mapscene__side_contents(&m->sides[B->first_side]);
+    if (trans && (c & Q2_CONTENTS_SOLID))
+        c = (c & ~Q2_CONTENTS_SOLID) | Q2_CONTENTS_WINDOW;
+    if (c & (Q2_CONTENTS_PLAYERCLIP | Q2_CONTENTS_MONSTERCLIP))
+        return BR_NONE;
+    if (star || (c & (Q2_CONTENTS_LAVA | Q2_CONTENTS_SLIME | Q2_CONTENTS_WATER)))
+        return BR_LIQUID;
+    if (c & Q2_CONTENTS_SOLID)
+        return BR_SOLID;
+    if (c & (Q2_CONTENTS_WINDOW | Q2_CONTENTS_MIST | Q2_CONTENTS_AUX))
+        return BR_WINDOW;
+    return BR_NONE; /* no contents: hint and skip brushes */
+}
+
+/* 1 if the side is a surface of its brush (0: it only bounds it). */
+static int mapscene__side_drawn(const map_side_t *sd)
+{
+    return !mapscene__nodraw(sd->texture) && !mapscene__nonsolid(sd->texture) &&
+           !(sd->flags & (Q2_SURF_NODRAW | Q2_SURF_SKIP | Q2_SURF_HINT));
 }
 
 enum { ENT_POINT, ENT_STATIC, ENT_BRUSH, ENT_TRIGGER };
@@ -74,7 +157,8 @@ static int mapscene__kind(const map_t *m, int e)
         return ENT_POINT;
     if (e == 0 || !strcmp(c, "worldspawn") || !strcmp(c, "func_group") || !strncmp(c, "func_detail", 11))
         return ENT_STATIC;
-    if (!strncmp(c, "trigger_", 8))
+    /* A Quake 2 areaportal is a switch between two areas, never geometry. */
+    if (!strncmp(c, "trigger_", 8) || !strcmp(c, "func_areaportal"))
         return ENT_TRIGGER;
     return ENT_BRUSH;
 }
@@ -302,9 +386,12 @@ typedef struct mapscene__flood {
     int *queue;
 } mapscene__flood_t;
 
-/* Flood from the seed leaves; returns the portal into PORTAL_OUTSIDE that
- * was reached (>= 0), or -1 if sealed. */
-static int mapscene__flood(const bsp_t *b, const portal_set_t *ps, const int *seeds, int nseeds, mapscene__flood_t *f)
+/* Flood from the seed leaves through every portal between two leaves
+ * that are not solid (qbsp's rule: only solid stops the flood); returns
+ * the portal into PORTAL_OUTSIDE that was reached (>= 0), or -1 if
+ * sealed. */
+static int mapscene__flood(const bsp_t *b, const portal_set_t *ps, const char *solid, const int *seeds, int nseeds,
+                           mapscene__flood_t *f)
 {
     int head = 0, tail = 0;
     for (int l = 0; l < b->nleaves; l++)
@@ -319,11 +406,11 @@ static int mapscene__flood(const bsp_t *b, const portal_set_t *ps, const int *se
         for (int k = ps->leaf_first[l]; k < ps->leaf_first[l + 1]; k++) {
             int pi = ps->leaf_portals[k];
             const portal_t *p = &ps->p[pi];
-            if (!p->open)
-                continue;
             int other = p->leaf[0] == l ? p->leaf[1] : p->leaf[0];
             if (other == PORTAL_OUTSIDE)
                 return pi;
+            if (solid[other])
+                continue;
             if (f->from[other] != -2)
                 continue;
             f->from[other] = pi;
@@ -331,6 +418,48 @@ static int mapscene__flood(const bsp_t *b, const portal_set_t *ps, const int *se
         }
     }
     return -1;
+}
+
+/* Per leaf of b (the tree of the solid brushes' pieces): 1 if its cell
+ * lies inside a solid brush. No piece crosses a cell, so a cell is
+ * wholly inside the brushes' union or wholly outside it, and one point of
+ * it tells: the mean of its portals' corners, inside the convex cell.
+ * "Inside" includes a hair (1e-3 eps) outside the planes, for a cell
+ * whose point falls on the plane where two brushes touch. A cell without
+ * portals has no volume and counts as solid. This is qbsp's leaf contents,
+ * from the brushes rather than from which faces cover which portal (a
+ * test that cracks open at the seams of non-axial faces far from the
+ * origin). */
+static char *mapscene__solid_leaves(const bsp_t *b, const portal_set_t *ps, const brush_set_t *set)
+{
+    char *solid = rb_calloc((size_t)RB_MAX(b->nleaves, 1), 1);
+    double tol = 1e-3 * set->eps;
+    for (int l = 0; l < b->nleaves; l++) {
+        vec3_t c = v3(0, 0, 0);
+        int n = 0;
+        for (int k = ps->leaf_first[l]; k < ps->leaf_first[l + 1]; k++) {
+            const winding_t *w = ps->p[ps->leaf_portals[k]].w;
+            for (int i = 0; i < w->n; i++)
+                c = v3_add(c, w->p[i]);
+            n += w->n;
+        }
+        if (n == 0) {
+            solid[l] = 1;
+            continue;
+        }
+        c = v3_scale(c, 1.0 / n);
+        for (int bi = 0; bi < set->n && !solid[l]; bi++) {
+            const brush_t *B = &set->b[bi];
+            if (!B->hides || c.x < B->mins.x - tol || c.x > B->maxs.x + tol || c.y < B->mins.y - tol ||
+                c.y > B->maxs.y + tol || c.z < B->mins.z - tol || c.z > B->maxs.z + tol)
+                continue;
+            int in = 1;
+            for (int k = 0; k < B->nfaces && in; k++)
+                in = plane_dist(set->f[B->first_face + k].plane, c) <= tol;
+            solid[l] = (char)in;
+        }
+    }
+    return solid;
 }
 
 /* Write the trail from the seed to the outside: the seed, then the centre
@@ -399,23 +528,48 @@ typedef struct mapscene__surflights {
     int n, cap;
 } mapscene__surflights_t;
 
-static int mapscene__material(scene_t *s, const map_opts_t *o, const mapscene__surflights_t *sl, const char *tex)
+/* The material of a side: its texture's, or for a Quake 2 SURF_LIGHT side
+ * with a value, its own ("TEX@VALUE"): it emits as qrad3 lights it, the
+ * value times the texture's colour (here its Kd, 0.5 grey by default)
+ * scaled so its brightest channel is the colour's, times the share qrad3
+ * sends as direct light, read in radbake's units (B -> pi B / 128). */
+static int mapscene__material(scene_t *s, const map_opts_t *o, const mapscene__surflights_t *sl, const map_side_t *sd)
 {
-    int mi = scene_find_material(s, tex);
+    const char *tex = sd->texture;
+    char name[SCENE_MAX_NAME];
+    int q2light = (sd->flags & Q2_SURF_LIGHT) && sd->value > 0;
+    if (q2light)
+        snprintf(name, sizeof name, "%.50s@%d", tex, sd->value);
+    else
+        snprintf(name, sizeof name, "%s", tex);
+    int mi = scene_find_material(s, name);
     if (mi >= 0)
         return mi;
     vec3_t kd, ke;
     int rule = materials_lookup(o->materials, tex, &kd, &ke);
-    if (rule < 0 && mapscene__sky(tex))
+    vec3_t color = rule >= 0 ? kd : v3(0.5, 0.5, 0.5);
+    int sky = mapscene__sky(tex) || (sd->flags & Q2_SURF_SKY);
+    if (rule < 0 && sky)
         kd = v3(0, 0, 0); /* an opening onto the sky reflects nothing */
+    int explicit_ke = rule >= 0 && (ke.x != 0 || ke.y != 0 || ke.z != 0);
     /* An explicit Ke in the materials file wins over a surface light. */
-    if (rule < 0 || (ke.x == 0 && ke.y == 0 && ke.z == 0))
+    if (!explicit_ke)
         for (int i = 0; i < sl->n; i++)
             if (!strcasecmp(sl->v[i].texture, tex)) {
                 ke = sl->v[i].ke;
                 break;
             }
-    return scene_add_material(s, tex, kd, ke);
+    if (!explicit_ke && q2light) {
+        double top = fmax(color.x, fmax(color.y, color.z));
+        if (!(top > 0))
+            color = v3(0.5, 0.5, 0.5), top = 0.5; /* a black texture: qrad3's default grey */
+        double k = sd->value * MAPSCENE_Q2_DIRECT_SCALE * M_PI / MAP_LIGHT_REF / top;
+        ke = v3_add(ke, v3(color.x * color.x * k, color.y * color.y * k, color.z * color.z * k));
+    }
+    mi = scene_add_material(s, name, kd, ke);
+    if (mi >= 0 && sky)
+        s->mats[mi].sky = 1;
+    return mi;
 }
 
 static void mapscene__left_out(map_info_t *info, const map_t *m, int e)
@@ -569,6 +723,8 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
     brush_set_init(&set, eps);
     plane_t *pl = NULL;
     int *tags = NULL, *emit = NULL, cap = 0;
+    char *bkinds = NULL; /* per brush of set: BR_* */
+    int cap_bk = 0;
     for (int e = 0; e < m->nents; e++) {
         int kind = mapscene__kind(m, e);
         if (kind == ENT_POINT)
@@ -581,7 +737,11 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
         const map_entity_t *E = &m->ents[e];
         for (int bi = E->first_brush; bi < E->first_brush + E->nbrushes; bi++) {
             const map_brush_t *B = &m->brushes[bi];
-            int ns = B->nsides, nonsolid = 0, drawn = 0, liquid = 0;
+            int ns = B->nsides, bkind = mapscene__brush_kind(m, B);
+            if (bkind == BR_NONE) {
+                info->brushes_nonsolid++;
+                continue;
+            }
             rb_grow(&pl, &cap, ns, sizeof *pl);
             tags = rb_realloc(tags, (size_t)cap * sizeof *tags);
             emit = rb_realloc(emit, (size_t)cap * sizeof *emit);
@@ -589,17 +749,10 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
                 const map_side_t *sd = &m->sides[B->first_side + k];
                 pl[k] = sd->plane;
                 tags[k] = B->first_side + k;
-                emit[k] = !mapscene__nodraw(sd->texture) && !mapscene__nonsolid(sd->texture);
-                nonsolid |= !strcasecmp(mapscene__base(sd->texture), "origin");
-                drawn += emit[k];
-                liquid |= mapscene__liquid(sd);
-            }
-            if (nonsolid || drawn == 0) {
-                info->brushes_nonsolid++;
-                continue;
+                emit[k] = mapscene__side_drawn(sd);
             }
             char why[160];
-            int r = brush_add(&set, pl, tags, emit, ns, bi, !liquid, why, sizeof why);
+            int r = brush_add(&set, pl, tags, emit, ns, bi, bkind == BR_SOLID, why, sizeof why);
             if (r < 0) {
                 info->brushes_invalid++;
                 scene_warn(s, "%s:%d: entity %d (%s) brush %d %s: skipped", m->name, B->line, e,
@@ -607,6 +760,8 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
                 continue;
             }
             info->brushes_used++;
+            rb_grow(&bkinds, &cap_bk, r + 1, sizeof *bkinds);
+            bkinds[r] = (char)bkind;
             for (int k = 0; k < set.b[r].nfaces; k++)
                 info->faces_brush += set.f[set.b[r].first_face + k].emit;
         }
@@ -627,38 +782,35 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
             }
 
     brush_piece_t *pieces = NULL;
-    int np = brush_csg(&set, &pieces);
-    /* Per piece its material and kind (a liquid's pieces are two-sided):
-     * the group merging works within, after the flood. */
+    int np = brush_csg_sealed(&set, &pieces);
+    /* Per piece its material and its brush's kind (a liquid's pieces are
+     * two-sided): the group merging works within, after the flood. */
     scene_t *T = scene_new();
     scene_set_name(T, m->name);
     int *group = rb_malloc((size_t)RB_MAX(np, 1) * sizeof *group);
+    info->faces_csg = 0;
     for (int i = 0; i < np; i++) {
-        int mi = mapscene__material(T, o, &surf, m->sides[set.f[pieces[i].face].tag].texture);
+        int mi = mapscene__material(T, o, &surf, &m->sides[set.f[pieces[i].face].tag]);
         if (mi < 0 && rc == 0)
             rc = rb_err_set(err, RB_ELIMIT, "%s: more than %d textures", m->name, SCENE_MAX_MATERIALS);
-        group[i] = 2 * RB_MAX(mi, 0) + set.b[pieces[i].brush].hides;
+        group[i] = 4 * RB_MAX(mi, 0) + bkinds[pieces[i].brush];
+        info->faces_csg += set.f[pieces[i].face].emit;
     }
-    info->faces_csg = np;
     info->t_csg = rb_now() - t0;
 
-    /* The scratch scene of every piece, to find the outside. */
+    /* The scratch scene of the solid brushes' pieces (those that only
+     * bound a brush too: a nodraw or skip side seals as well as any), to
+     * find the outside. Liquids and windows seal nothing (qbsp floods
+     * through them): they are left out here and classified by a point
+     * beside them below. */
     double t1 = rb_now();
     int *face_piece = rb_malloc((size_t)RB_MAX(np, 1) * sizeof *face_piece); /* T input face -> piece */
     int nfaces_in = 0;
     for (int i = 0; i < np && rc == 0; i++) {
         int side = set.f[pieces[i].face].tag;
-        int liquid = !set.b[pieces[i].brush].hides;
-        int mi = mapscene__material(T, o, &surf, m->sides[side].texture);
-        if (mi < 0) {
-            rc = rb_err_set(err, RB_ELIMIT, "%s: more than %d textures", m->name, SCENE_MAX_MATERIALS);
-            break;
-        }
-        /* Liquids stop no flood (qbsp floods through water): they are
-         * left out here and classified by a point beside them below. */
-        if (liquid)
+        if (!set.b[pieces[i].brush].hides)
             continue;
-        int n = scene_add_face(T, pieces[i].w->p, pieces[i].w->n, mi, m->sides[side].line);
+        int n = scene_add_face(T, pieces[i].w->p, pieces[i].w->n, group[i] / 4, m->sides[side].line);
         face_piece[nfaces_in++] = i;
         if (n < 0) {
             rc = rb_err_set(err, n, "%s:%d: face rejected", m->name, m->sides[side].line);
@@ -669,76 +821,111 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
     if (rc == 0 && scene_finish(T, &ferr) != 0)
         rc = rb_err_set(err, RB_EEMPTY, "%s: no visible brush faces (every brush rejected or hidden)", m->name);
 
-    /* The flood. */
+    /* The seeds, by qbsp's rules: an entity at (0 0 0) is none (a brush
+     * model's), the point 1 unit above the origin ("so objects on the
+     * floor are ok"), the player start nudged by 16 units until it is
+     * clear, and an entity inside a solid brush occupies nothing. */
     char *keep = NULL;
+    bsp_t *b = NULL;
+    portal_set_t *ps = NULL;
+    char *solid = NULL;
+    int *seed_leaf = NULL, nin = 0;
     if (rc == 0 && nseeds > 0) {
-        bsp_t *b = bsp_build(T, NULL, err);
-        portal_set_t *ps = b ? portal_build(b, err) : NULL;
-        if (!ps) {
+        b = bsp_build(T, NULL, err);
+        ps = b ? portal_build_cells(b, err) : NULL;
+        if (!ps)
             rc = RB_EINVAL;
-        } else {
-            mapscene__flood_t f;
-            f.from = rb_malloc((size_t)b->nleaves * sizeof *f.from);
-            f.queue = rb_malloc((size_t)b->nleaves * sizeof *f.queue);
-            int *seed_leaf = rb_malloc((size_t)nseeds * sizeof *seed_leaf);
-            for (int i = 0; i < nseeds; i++)
-                seed_leaf[i] = bsp_point_leaf(b, seed_pos[i]);
-            int out = mapscene__flood(b, ps, seed_leaf, nseeds, &f);
-            if (out >= 0) {
-                info->leaked = 1;
-                int npts = 0;
-                int wr = mapscene__pointfile(o->pointfile, b, ps, &f, out, seed_pos, seed_leaf, nseeds, &npts, err);
-                /* Which entity: the seed whose leaf the trail starts in. */
-                int l = -1, who = -1;
-                const portal_t *p = &ps->p[out];
-                l = p->leaf[0] == PORTAL_OUTSIDE ? p->leaf[1] : p->leaf[0];
-                for (int guard = 0; l >= 0 && f.from[l] >= 0 && guard < b->nleaves; guard++) {
-                    const portal_t *q = &ps->p[f.from[l]];
-                    l = q->leaf[0] == l ? q->leaf[1] : q->leaf[0];
-                }
-                for (int i = 0; i < nseeds && who < 0; i++)
-                    if (seed_leaf[i] == l)
-                        who = i;
-                char msg[200];
-                snprintf(msg, sizeof msg, "leak: the outside is reachable from entity %d (%s) at (%g %g %g)%s%s",
-                         who >= 0 ? seed_ent[who] : -1, who >= 0 ? map_classname(m, seed_ent[who]) : "?",
-                         who >= 0 ? seed_pos[who].x : 0, who >= 0 ? seed_pos[who].y : 0,
-                         who >= 0 ? seed_pos[who].z : 0, o->pointfile && wr == 0 ? "; trail in " : "",
-                         o->pointfile && wr == 0 ? o->pointfile : "");
-                if (wr < 0) /* the leak is the news; an unwritable pointfile only a warning */
-                    scene_warn(s, "%s", err->msg);
-                if (!o->allow_leak)
-                    rc = rb_err_set(err, RB_EINVAL, "%s:%d: %s (--allow-leak bakes anyway)", m->name,
-                                    who >= 0 ? m->ents[seed_ent[who]].line : 1, msg);
-                else
-                    scene_warn(s, "%s: %s; baking anyway (--allow-leak): the outside is kept", m->name, msg);
-            } else {
-                /* Sealed: keep the pieces that face a reached leaf. */
-                keep = rb_calloc((size_t)RB_MAX(np, 1), 1);
-                for (int i = 0; i < b->nfrags; i++)
-                    if (f.from[b->frags[i].leaf] != -2)
-                        keep[face_piece[T->poly_face[b->frags[i].poly]]] = 1;
-                /* A liquid's piece is seen from both sides: kept if the
-                 * space on either side of its centre was reached. */
-                for (int i = 0; i < np; i++) {
-                    if (set.b[pieces[i].brush].hides)
-                        continue;
-                    vec3_t c = winding_centroid(pieces[i].w), n = set.f[pieces[i].face].plane.n;
-                    int l0 = bsp_point_leaf(b, v3_add(c, v3_scale(n, 4 * eps)));
-                    int l1 = bsp_point_leaf(b, v3_sub(c, v3_scale(n, 4 * eps)));
-                    keep[i] = f.from[l0] != -2 || f.from[l1] != -2;
-                }
-            }
-            free(seed_leaf);
-            free(f.from);
-            free(f.queue);
-        }
-        portal_free(ps);
-        bsp_free(b);
-    } else if (rc == 0) {
-        scene_warn(s, "%s: no point entities: the outside of the level cannot be told from its inside and is kept",
-                   m->name);
     }
+    if (ps) {
+        solid = mapscene__solid_leaves(b, ps, &set);
+        seed_leaf = rb_malloc((size_t)nseeds * sizeof *seed_leaf);
+        for (int i = 0; i < nseeds; i++) {
+            vec3_t q = seed_pos[i];
+            if (q.x == 0 && q.y == 0 && q.z == 0)
+                continue;
+            q.z += 1;
+            int l = bsp_point_leaf(b, q);
+            if (solid[l] && !strcmp(map_classname(m, seed_ent[i]), "info_player_start"))
+                for (int k = 0; k < 9 && solid[l]; k++) {
+                    vec3_t t = v3_add(q, v3(16 * (k / 3 - 1), 16 * (k % 3 - 1), 0));
+                    if (!solid[bsp_point_leaf(b, t)])
+                        q = t, l = bsp_point_leaf(b, t);
+                }
+            if (solid[l])
+                continue;
+            seed_pos[nin] = seed_pos[i]; /* the trail starts where the file puts the entity */
+            seed_ent[nin] = seed_ent[i];
+            seed_leaf[nin++] = l;
+        }
+    }
+
+    /* The flood. */
+    if (ps && nin > 0) {
+        mapscene__flood_t f;
+        f.from = rb_malloc((size_t)b->nleaves * sizeof *f.from);
+        f.queue = rb_malloc((size_t)b->nleaves * sizeof *f.queue);
+        int out = mapscene__flood(b, ps, solid, seed_leaf, nin, &f);
+        if (out >= 0) {
+            info->leaked = 1;
+            int npts = 0;
+            int wr = mapscene__pointfile(o->pointfile, b, ps, &f, out, seed_pos, seed_leaf, nin, &npts, err);
+            /* Which entity: the seed whose leaf the trail starts in. */
+            int l = -1, who = -1;
+            const portal_t *p = &ps->p[out];
+            l = p->leaf[0] == PORTAL_OUTSIDE ? p->leaf[1] : p->leaf[0];
+            for (int guard = 0; l >= 0 && f.from[l] >= 0 && guard < b->nleaves; guard++) {
+                const portal_t *q = &ps->p[f.from[l]];
+                l = q->leaf[0] == l ? q->leaf[1] : q->leaf[0];
+            }
+            for (int i = 0; i < nin && who < 0; i++)
+                if (seed_leaf[i] == l)
+                    who = i;
+            vec3_t at = who >= 0 ? seed_pos[who] : v3(0, 0, 0);
+            char msg[200];
+            snprintf(msg, sizeof msg, "leak: the outside is reachable from entity %d (%s) at (%g %g %g)%s%s",
+                     who >= 0 ? seed_ent[who] : -1, who >= 0 ? map_classname(m, seed_ent[who]) : "?", at.x, at.y,
+                     at.z, o->pointfile && wr == 0 ? "; trail in " : "", o->pointfile && wr == 0 ? o->pointfile : "");
+            if (wr < 0) /* the leak is the news; an unwritable pointfile only a warning */
+                scene_warn(s, "%s", err->msg);
+            if (!o->allow_leak)
+                rc = rb_err_set(err, RB_EINVAL, "%s:%d: %s (--allow-leak bakes anyway)", m->name,
+                                who >= 0 ? m->ents[seed_ent[who]].line : 1, msg);
+            else
+                scene_warn(s, "%s: %s; baking anyway (--allow-leak): the outside is kept", m->name, msg);
+        } else {
+            /* Sealed: keep the pieces that face a reached leaf. */
+            keep = rb_calloc((size_t)RB_MAX(np, 1), 1);
+            for (int i = 0; i < b->nfrags; i++)
+                if (f.from[b->frags[i].leaf] != -2)
+                    keep[face_piece[T->poly_face[b->frags[i].poly]]] = 1;
+            /* A liquid's piece is seen from both sides: kept if the space
+             * on either side of its centre was reached; a window's if the
+             * space in front of it was. */
+            for (int i = 0; i < np; i++) {
+                if (set.b[pieces[i].brush].hides)
+                    continue;
+                vec3_t c = winding_centroid(pieces[i].w), n = set.f[pieces[i].face].plane.n;
+                int l0 = bsp_point_leaf(b, v3_add(c, v3_scale(n, 4 * eps)));
+                int l1 = bsp_point_leaf(b, v3_sub(c, v3_scale(n, 4 * eps)));
+                keep[i] = f.from[l0] != -2 || (bkinds[pieces[i].brush] == BR_LIQUID && f.from[l1] != -2);
+            }
+        }
+        free(f.from);
+        free(f.queue);
+    } else if (rc == 0) {
+        scene_warn(s, "%s: no point entities%s: the outside of the level cannot be told from its inside and is kept",
+                   m->name, nseeds > 0 ? " in the open (every one is inside a solid brush)" : "");
+    }
+    free(seed_leaf);
+    free(solid);
+    portal_free(ps);
+    bsp_free(b);
+    /* Faces that only bound a brush (skip, nodraw) sealed; they show not. */
+    if (!keep && np > 0)
+        keep = memset(rb_malloc((size_t)np), 1, (size_t)np);
+    for (int i = 0; i < np; i++)
+        if (!set.f[pieces[i].face].emit)
+            keep[i] = 2;
     free(seed_pos);
     free(seed_ent);
     info->t_flood = rb_now() - t1;
@@ -748,9 +935,9 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
      * caller's scene. */
     int nkept = 0;
     for (int i = 0; i < np; i++) {
-        if (keep && !keep[i]) {
+        if (keep && keep[i] != 1) {
             winding_free(pieces[i].w);
-            info->faces_outside++;
+            info->faces_outside += keep[i] == 0;
             continue;
         }
         group[nkept] = group[i];
@@ -760,8 +947,8 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
     info->faces_merged = np;
     for (int i = 0; i < np && rc == 0; i++) {
         int side = set.f[pieces[i].face].tag;
-        int liquid = !set.b[pieces[i].brush].hides;
-        const scene_material_t *M = &T->mats[group[i] / 2];
+        int liquid = group[i] % 4 == BR_LIQUID;
+        const scene_material_t *M = &T->mats[group[i] / 4];
         int mi = scene_find_material(s, M->name);
         if (mi < 0)
             mi = scene_add_material(s, M->name, M->kd, M->ke);
@@ -769,6 +956,7 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
             rc = rb_err_set(err, RB_ELIMIT, "%s: more than %d materials", m->name, SCENE_MAX_MATERIALS);
             break;
         }
+        s->mats[mi].sky |= M->sky;
         for (int pass = 0; pass < 1 + liquid && rc == 0; pass++) {
             winding_t *w = pieces[i].w;
             if (pass) {
@@ -787,13 +975,12 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
                 rc = rb_err_set(err, n, "%s:%d: face rejected", m->name, m->sides[side].line);
         }
     }
-    for (int i = 0; i < s->nmats; i++)
-        s->mats[i].sky |= mapscene__sky(s->mats[i].name) && scene_find_material(T, s->mats[i].name) >= 0;
     if (rc == 0)
         rc = mapscene__sun(s, m, npolys0, err);
     brush_pieces_free(pieces, np);
     brush_set_free(&set);
     free(group);
+    free(bkinds);
     free(face_piece);
     free(surf.v);
     /* Pieces of one face were split by the union, not by the loader. */

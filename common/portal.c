@@ -385,7 +385,7 @@ static void portal__classify(bsp_t *b, portal_set_t *ps)
 
 /* ---- public -------------------------------------------------------------- */
 
-portal_set_t *portal_build(bsp_t *b, rb_err_t *err)
+portal_set_t *portal_build_cells(bsp_t *b, rb_err_t *err)
 {
     if (!b) {
         rb_err_set(err, RB_EINVAL, "portal_build: no tree");
@@ -436,17 +436,6 @@ portal_set_t *portal_build(bsp_t *b, rb_err_t *err)
     free(pb.p);
     free(pb.head);
 
-    /* Open or closed: covered by the faces on its plane. */
-    double ceps = b->eps * 1e-3;
-    for (int i = 0; i < ps->n; i++) {
-        portal_t *p = &ps->p[i];
-        if (p->node < 0 || b->nodes[p->node].nfaces == 0)
-            continue;
-        double area = winding_area(p->w);
-        double un = portal__uncovered(b, p, ceps);
-        p->open = !(un <= area * PORTAL_COVER_TOL);
-    }
-
     /* Per-leaf lists (CSR), in portal order. */
     ps->leaf_first = rb_calloc((size_t)b->nleaves + 1, sizeof *ps->leaf_first);
     for (int i = 0; i < ps->n; i++)
@@ -480,6 +469,24 @@ portal_set_t *portal_build(bsp_t *b, rb_err_t *err)
             lo = hi = b->world_mins;
         b->leaves[l].mins = lo;
         b->leaves[l].maxs = hi;
+    }
+    return ps;
+}
+
+portal_set_t *portal_build(bsp_t *b, rb_err_t *err)
+{
+    portal_set_t *ps = portal_build_cells(b, err);
+    if (!ps)
+        return NULL;
+    /* Open or closed: covered by the faces on its plane. */
+    double ceps = b->eps * 1e-3;
+    for (int i = 0; i < ps->n; i++) {
+        portal_t *p = &ps->p[i];
+        if (p->node < 0 || b->nodes[p->node].nfaces == 0)
+            continue;
+        double area = winding_area(p->w);
+        double un = portal__uncovered(b, p, ceps);
+        p->open = !(un <= area * PORTAL_COVER_TOL);
     }
 
     portal__classify(b, ps);

@@ -42,6 +42,11 @@ typedef struct portal_set {
 /* Build the portals of b, then mark b's solid leaves and set every leaf's
  * cell bounds. Returns NULL with err set on failure. */
 portal_set_t *portal_build(bsp_t *b, rb_err_t *err);
+
+/* The portals alone: every one open, the leaves' solidity left as it is,
+ * the cell bounds set. For a caller that knows which leaves are solid
+ * from elsewhere (a .map's brushes, mapscene.c's outside flood). */
+portal_set_t *portal_build_cells(bsp_t *b, rb_err_t *err);
 void portal_free(portal_set_t *ps);
 
 size_t portal_memory(const portal_set_t *ps);
