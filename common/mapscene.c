@@ -141,11 +141,14 @@ static int mapscene__brush_kind(const map_t *m, const map_brush_t *B)
     return BR_NONE; /* no contents: hint and skip brushes */
 }
 
-/* 1 if the side is a surface of its brush (0: it only bounds it). */
+/* 1 if the side is a surface of its brush (0: it only bounds it). A
+ * Quake 2 sky side is drawn even if marked nodraw: the engine draws the
+ * sky box through it, and qbsp keeps it (as sky) in the file. */
 static int mapscene__side_drawn(const map_side_t *sd)
 {
-    return !mapscene__nodraw(sd->texture) && !mapscene__nonsolid(sd->texture) &&
-           !(sd->flags & (Q2_SURF_NODRAW | Q2_SURF_SKIP | Q2_SURF_HINT));
+    int nodraw = (sd->flags & (Q2_SURF_SKIP | Q2_SURF_HINT)) ||
+                 ((sd->flags & Q2_SURF_NODRAW) && !(sd->flags & Q2_SURF_SKY));
+    return !mapscene__nodraw(sd->texture) && !mapscene__nonsolid(sd->texture) && !nodraw;
 }
 
 enum { ENT_POINT, ENT_STATIC, ENT_BRUSH, ENT_TRIGGER };
