@@ -11,7 +11,8 @@
  * costs O(candidates x sample) whatever its size. Classification uses the
  * scene's epsilon; a polygon that crosses a plane by less than
  * BSP_SLIVER x eps is not cut but sent whole to its larger side, which is
- * what keeps nearly coplanar input from leaving slivers.
+ * what keeps nearly coplanar input from leaving slivers; one that crosses
+ * it within BSP_SLIVER x eps on both sides lies on it.
  */
 #include "bsp.h"
 
@@ -145,6 +146,13 @@ static int bsp__side(const winding_t *w, plane_t pl, double eps)
     }
     int front = dmax > eps, back = dmin < -eps;
     if (front && back) {
+        /* Within BSP_SLIVER eps of the plane on both sides: a face meant to
+         * be coplanar that is not quite (planes through a level's integer
+         * points, a fraction of a degree apart). It lies on the plane:
+         * sent whole to one side, it would leave the plane uncovered where
+         * it crosses behind, and the portal there open into the brush. */
+        if (-dmin <= BSP_SLIVER * eps && dmax <= BSP_SLIVER * eps)
+            return WSIDE_ON;
         if (-dmin <= BSP_SLIVER * eps && dmax > -dmin)
             return WSIDE_FRONT;
         if (dmax <= BSP_SLIVER * eps && -dmin > dmax)

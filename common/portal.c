@@ -21,6 +21,8 @@
  */
 #include "portal.h"
 
+#include "trace.h"
+
 #include <assert.h>
 #include <limits.h>
 #include <stdlib.h>
@@ -30,6 +32,13 @@
 
 /* Relative coverage below which a portal counts as closed. */
 #define PORTAL_COVER_TOL 1e-6
+/* Uncovered slits narrower than this many plane epsilons (a millionth of
+ * the scene's size each) count as covered: 0.3 units on a Quake level
+ * 4,500 units across, 0.2 mm in a 3 m room. */
+#define PORTAL_SLIVER 64.0
+/* A solid region whose walls seen from in front are at least this share
+ * of those seen from behind is voted leaf by leaf. */
+#define PORTAL_MIXED 0.05
 
 /* A portal under construction: side[s] are child codes (nodes >= 0, leaves
  * < 0) or PB_OUTSIDE; next[s] links it into the list of side[s]. */
@@ -239,8 +248,14 @@ static void wlist_push(wlist_t *l, winding_t *w)
 
 /* Area of the part of portal p not covered by the faces of its node
  * (face windings subtracted from it piece by piece, so overlapping faces
- * are not counted twice). */
-static double portal__uncovered(const bsp_t *b, const portal_t *p, double eps)
+ * are not counted twice), leaving out the pieces thinner than sliver
+ * (twice the area over the perimeter: a strip's width). Such slits are
+ * the seams between faces meant to be coplanar that are not quite (a
+ * level's non-axial planes through integer points, a fraction of a
+ * degree apart, far from the origin): no player or light goes through
+ * them, and counted open they would join a level's inside to the inside
+ * of its walls. */
+static double portal__uncovered(const bsp_t *b, const portal_t *p, double eps, double sliver)
 {
     const bsp_node_t *node = &b->nodes[p->node];
     wlist_t rem = {0}, next = {0};
@@ -278,7 +293,12 @@ static double portal__uncovered(const bsp_t *b, const portal_t *p, double eps)
     }
     double a = 0;
     for (int r = 0; r < rem.n; r++) {
-        a += winding_area(rem.w[r]);
+        const winding_t *w = rem.w[r];
+        double area = winding_area(w), perim = 0;
+        for (int i = 0; i < w->n; i++)
+            perim += v3_dist(w->p[i], w->p[(i + 1) % w->n]);
+        if (2 * area > sliver * perim)
+            a += area;
         winding_free(rem.w[r]);
     }
     free(rem.w);
@@ -324,8 +344,43 @@ static void uf_union(int *par, int a, int b)
         par[a] = b;
 }
 
+/* 1 if leaf l, seen from a point inside its cell (the mean of its
+ * portals' corners), is mostly surrounded by the backs of polygons: of
+ * PORTAL_VOTE_RAYS rays in directions spread over the sphere (the 26 of a
+ * cube's faces, edges and corners, turned a little off the axes so as
+ * not to graze axial walls), more first hit a polygon from behind than
+ * hit one from in front. A ray that leaves the world counts as behind if
+ * miss_solid (beyond the polygons of a closed world is its outside). */
+static int portal__vote(const tracer_t *t, const bsp_t *b, const portal_set_t *ps, int l, double far, int miss_solid)
+{
+    vec3_t c = v3(0, 0, 0);
+    int n = 0;
+    for (int k = ps->leaf_first[l]; k < ps->leaf_first[l + 1]; k++) {
+        const winding_t *w = ps->p[ps->leaf_portals[k]].w;
+        for (int i = 0; i < w->n; i++)
+            c = v3_add(c, w->p[i]);
+        n += w->n;
+    }
+    c = v3_scale(c, 1.0 / n);
+    int behind = 0, other = 0;
+    for (int i = 0; i < 27; i++) {
+        if (i == 13)
+            continue; /* (0 0 0) */
+        vec3_t d = v3(i % 3 - 1 + 0.0123, i / 3 % 3 - 1 + 0.0371, i / 9 - 1 + 0.0217);
+        d = v3_norm(d);
+        trace_hit_t h;
+        int hit = trace_first_hit(t, c, v3_add(c, v3_scale(d, far)), &h);
+        if (hit ? v3_dot(b->scene->polys[h.poly].plane.n, d) > 0 : miss_solid)
+            behind++;
+        else
+            other++;
+    }
+    return behind > other;
+}
+
 /* Flood leaves through open portals and mark the regions that see the back
- * of their closed boundary as solid. */
+ * of their closed boundary as solid; a solid region that sees much of the
+ * fronts too (a crack) has each leaf voted by rays instead. */
 static void portal__classify(bsp_t *b, portal_set_t *ps)
 {
     int nl = b->nleaves, outside = nl;
@@ -366,18 +421,35 @@ static void portal__classify(bsp_t *b, portal_set_t *ps)
         }
     }
     ps->solid_leaves = ps->empty_leaves = 0;
+    tracer_t *t = NULL;
+    double far = 2 * v3_dist(b->world_mins, b->world_maxs);
     for (int l = 0; l < nl; l++) {
         int r = uf_find(par, l);
         /* A region seeing its walls from both sides equally (one region on
          * both sides of every closed portal) is empty; the margin keeps
          * rounding from tipping it. */
         int solid = back[r] > front[r] * (1 + 1e-9) + 1e-12 * b->eps * b->eps;
+        /* A solid region that also sees much of the walls' fronts is
+         * likely two joined by a crack (the inside of a level and the
+         * inside of its walls, where faces meant to meet do not quite):
+         * its leaves are told apart one by one, by rays, and those that
+         * see mostly fronts are empty. Only that way: an empty region
+         * stays empty (an open scene's outside is one with its inside). */
+        if (solid && front[r] > PORTAL_MIXED * back[r] && ps->leaf_first[l] < ps->leaf_first[l + 1]) {
+            if (!t) {
+                rb_err_t terr;
+                t = trace_new(b->scene, b, TRACE_BSP, &terr);
+            }
+            if (t)
+                solid = portal__vote(t, b, ps, l, far, 1);
+        }
         b->leaves[l].solid = solid;
         if (solid)
             ps->solid_leaves++;
         else
             ps->empty_leaves++;
     }
+    trace_free(t);
     free(front);
     free(back);
     free(par);
@@ -485,7 +557,7 @@ portal_set_t *portal_build(bsp_t *b, rb_err_t *err)
         if (p->node < 0 || b->nodes[p->node].nfaces == 0)
             continue;
         double area = winding_area(p->w);
-        double un = portal__uncovered(b, p, ceps);
+        double un = portal__uncovered(b, p, ceps, PORTAL_SLIVER * b->eps);
         p->open = !(un <= area * PORTAL_COVER_TOL);
     }
 
