@@ -600,6 +600,7 @@ typedef struct mapscene__points {
     int *light_ent;          /* per scene light: the entity it came from (-1: not from one) */
     int cap_le;
     double angle_floor;      /* the lights' default (scene_light_t.angle_floor) */
+    int view_named;          /* the view is a start with a targetname (an unnamed one wins) */
 } mapscene__points_t;
 
 /* A light's angle_floor: its own _anglescale, else worldspawn's, else dflt. */
@@ -645,7 +646,13 @@ static int mapscene__points(scene_t *s, const map_t *m, mapscene__surflights_t *
             continue;
         }
         double org[3];
-        if (!s->has_view && !strcmp(cls, "info_player_start") && map_numbers(m, e, "origin", org, 3) == 3) {
+        /* The start a new game spawns at: Quake 2 levels also hold starts
+         * for arrivals from other levels, named by a "targetname". */
+        const char *tn = map_value(m, e, "targetname");
+        int unnamed = !tn || !*tn;
+        if ((!s->has_view || (unnamed && pt->view_named)) && !strcmp(cls, "info_player_start") &&
+            map_numbers(m, e, "origin", org, 3) == 3) {
+            pt->view_named = !unnamed;
             /* Quake's eye is 22 units above the origin; "angle" is the yaw
              * in degrees (-1 up, -2 down), "mangle" pitch yaw roll. */
             double a[3], yaw = 0, pitch = 0;
