@@ -35,7 +35,7 @@
  * leaves beyond the eight corners of its world model. */
 static int ms_compiled_verdict(const char *name)
 {
-    char rel[256];
+    char rel[320];
     snprintf(rel, sizeof rel, "tests/data/bsp/%s.unlit.bsp", name);
     const char *path = test_path(rel);
     if (access(path, R_OK) != 0)
