@@ -748,6 +748,10 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
         for (int bi = E->first_brush; bi < E->first_brush + E->nbrushes; bi++) {
             const map_brush_t *B = &m->brushes[bi];
             int ns = B->nsides, bkind = mapscene__brush_kind(m, B);
+            /* ericw-tools' illusionary detail is seen but is not there:
+             * it seals nothing and hides nothing. */
+            if (bkind == BR_SOLID && !strcmp(map_classname(m, e), "func_detail_illusionary"))
+                bkind = BR_WINDOW;
             if (bkind == BR_NONE) {
                 info->brushes_nonsolid++;
                 continue;

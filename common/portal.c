@@ -17,7 +17,9 @@
  * eps of a bounding plane), which is a cell face of zero area.
  *
  * Workload: O(portals per cell) per node, so roughly O(n log n) for a
- * balanced tree; the list walk is linear in a cell's portal count.
+ * balanced tree; the list walk is linear in a cell's portal count. The
+ * classification adds 26 rays per leaf of a region that looks cracked
+ * (none on a sound one).
  */
 #include "portal.h"
 
@@ -346,7 +348,7 @@ static void uf_union(int *par, int a, int b)
 
 /* 1 if leaf l, seen from a point inside its cell (the mean of its
  * portals' corners), is mostly surrounded by the backs of polygons: of
- * PORTAL_VOTE_RAYS rays in directions spread over the sphere (the 26 of a
+ * 26 rays in directions spread over the sphere (the 26 of a
  * cube's faces, edges and corners, turned a little off the axes so as
  * not to graze axial walls), more first hit a polygon from behind than
  * hit one from in front. A ray that leaves the world counts as behind if

@@ -8,7 +8,11 @@
  * open portals into connected regions. A region whose closed boundary is
  * seen mostly from the back of its polygons (the inside of a closed object,
  * or the outside of a closed world) is solid; every other region, and an
- * open scene's outside, is empty space.
+ * open scene's outside, is empty space. Slits narrower than 64 plane
+ * epsilons do not open a portal, and a solid region that also sees many
+ * front faces (an inside joined to a wall's inside by a crack where faces
+ * meant to meet do not quite) is decided leaf by leaf: a leaf whose rays
+ * first meet mostly the fronts of polygons is empty.
  */
 #ifndef RB_PORTAL_H
 #define RB_PORTAL_H

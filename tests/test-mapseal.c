@@ -600,3 +600,40 @@ TEST(mapseal_q2_base1_tree_agrees_with_qbsp)
     bsp_free(t);
     scene_free(s);
 }
+
+TEST(mapseal_illusionary_detail_seals_nothing)
+{
+    /* The room's +x wall as a func_detail brush seals (ericw-tools' qbsp
+     * merges detail into the world); as func_detail_illusionary it is
+     * only seen, and the level leaks through it. */
+    static const char *const cls[2] = {"func_detail", "func_detail_illusionary"};
+    vec3_t lo = v3(0, 0, 0), hi = v3(256, 192, 128);
+    for (int c = 0; c < 2; c++) {
+        ms_buf_t b = {0};
+        ms_add(&b, "{\n\"classname\" \"worldspawn\"\n");
+        vec3_t L = v3_sub(lo, v3(16, 16, 16)), H = v3_add(hi, v3(16, 16, 16));
+        for (int k = 0; k < 6; k++) {
+            if (k == 1)
+                continue;
+            vec3_t l = L, h = H;
+            if (k % 2 == 0)
+                *(&h.x + k / 2) = v3_comp(lo, k / 2);
+            else
+                *(&l.x + k / 2) = v3_comp(hi, k / 2);
+            ms_box(&b, l, h, ms_solid);
+        }
+        ms_add(&b, "}\n{\n\"classname\" \"%s\"\n", cls[c]);
+        ms_box(&b, v3(hi.x, L.y, L.z), H, ms_solid);
+        ms_add(&b, "}\n{\n\"classname\" \"info_player_start\"\n\"origin\" \"128 96 40\"\n}\n");
+        scene_t *s = scene_new();
+        rb_err_t err;
+        map_info_t info = {0};
+        int rc = ms_load(s, b.p, &info, 1, &err);
+        ASSERT_EQ(rc, 0);
+        ASSERT_EQ(info.leaked, c);
+        ASSERT(ms_polys_on(s, v3(-1, 0, 0), -256) > 0); /* seen either way */
+        map_info_free(&info);
+        scene_free(s);
+        free(b.p);
+    }
+}
