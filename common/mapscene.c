@@ -423,20 +423,92 @@ static int mapscene__flood(const bsp_t *b, const portal_set_t *ps, const char *s
     return -1;
 }
 
+/* The solid brushes of set by the cells of a uniform grid over their
+ * bounds (about one brush per cell), so that a point is tested against
+ * the few brushes near it. */
+typedef struct mapscene__grid {
+    vec3_t lo, cell;
+    int dim[3];
+    int *first, *items; /* CSR: the brushes of cell c are items[first[c] .. first[c + 1]) */
+} mapscene__grid_t;
+
+static void mapscene__grid_range(const mapscene__grid_t *g, vec3_t lo, vec3_t hi, int a[3], int z[3])
+{
+    for (int k = 0; k < 3; k++) {
+        double l = (v3_comp(lo, k) - v3_comp(g->lo, k)) / v3_comp(g->cell, k);
+        double h = (v3_comp(hi, k) - v3_comp(g->lo, k)) / v3_comp(g->cell, k);
+        a[k] = (int)fmax(0, fmin(g->dim[k] - 1, floor(l)));
+        z[k] = (int)fmax(0, fmin(g->dim[k] - 1, floor(h)));
+    }
+}
+
+static void mapscene__grid_build(mapscene__grid_t *g, const brush_set_t *set, double tol)
+{
+    vec3_t lo = v3(INFINITY, INFINITY, INFINITY), hi = v3(-INFINITY, -INFINITY, -INFINITY);
+    int n = 0;
+    for (int i = 0; i < set->n; i++)
+        if (set->b[i].hides) {
+            lo = v3_min(lo, set->b[i].mins);
+            hi = v3_max(hi, set->b[i].maxs);
+            n++;
+        }
+    if (n == 0)
+        lo = hi = v3(0, 0, 0);
+    lo = v3_sub(lo, v3(tol, tol, tol));
+    hi = v3_add(hi, v3(tol, tol, tol));
+    int d = (int)fmin(64, fmax(1, ceil(cbrt((double)n))));
+    g->lo = lo;
+    g->dim[0] = g->dim[1] = g->dim[2] = d;
+    g->cell = v3_scale(v3_sub(hi, lo), 1.0 / d);
+    g->cell = v3_max(g->cell, v3(1e-9, 1e-9, 1e-9));
+    int ncells = d * d * d;
+    g->first = rb_calloc((size_t)ncells + 1, sizeof *g->first);
+    for (int pass = 0; pass < 2; pass++) {
+        for (int i = 0; i < set->n; i++) {
+            if (!set->b[i].hides)
+                continue;
+            int a[3], z[3];
+            mapscene__grid_range(g, v3_sub(set->b[i].mins, v3(tol, tol, tol)), v3_add(set->b[i].maxs, v3(tol, tol, tol)),
+                                 a, z);
+            for (int x = a[0]; x <= z[0]; x++)
+                for (int y = a[1]; y <= z[1]; y++)
+                    for (int w = a[2]; w <= z[2]; w++) {
+                        int c = (x * d + y) * d + w;
+                        if (pass == 0)
+                            g->first[c + 1]++;
+                        else
+                            g->items[g->first[c]++] = i;
+                    }
+        }
+        if (pass == 0) {
+            for (int c = 0; c < ncells; c++)
+                g->first[c + 1] += g->first[c];
+            g->items = rb_malloc((size_t)RB_MAX(g->first[ncells], 1) * sizeof *g->items);
+        } else {
+            /* the fill moved each first[c] to first[c + 1]: shift back */
+            for (int c = ncells; c > 0; c--)
+                g->first[c] = g->first[c - 1];
+            g->first[0] = 0;
+        }
+    }
+}
+
 /* Per leaf of b (the tree of the solid brushes' pieces): 1 if its cell
- * lies inside a solid brush. No piece crosses a cell, so a cell is
- * wholly inside the brushes' union or wholly outside it, and one point of
- * it tells: the mean of its portals' corners, inside the convex cell.
- * "Inside" includes a hair (1e-3 eps) outside the planes, for a cell
- * whose point falls on the plane where two brushes touch. A cell without
- * portals has no volume and counts as solid. This is qbsp's leaf contents,
- * from the brushes rather than from which faces cover which portal (a
- * test that cracks open at the seams of non-axial faces far from the
- * origin). */
+ * lies inside a solid (sealing) brush. No piece crosses a cell, so a
+ * cell is wholly inside the brushes' union or wholly outside it, and one
+ * point of it tells: the mean of its portals' corners, inside the convex
+ * cell. "Inside" includes a hair (1e-3 eps) outside the planes, for a
+ * cell whose point falls on the plane where two brushes touch. A cell
+ * without portals has no volume and counts as solid. This is qbsp's leaf
+ * contents, from the brushes rather than from which faces cover which
+ * portal (a test that cracks open at the seams of non-axial faces far
+ * from the origin). */
 static char *mapscene__solid_leaves(const bsp_t *b, const portal_set_t *ps, const brush_set_t *set)
 {
     char *solid = rb_calloc((size_t)RB_MAX(b->nleaves, 1), 1);
     double tol = 1e-3 * set->eps;
+    mapscene__grid_t g;
+    mapscene__grid_build(&g, set, tol);
     for (int l = 0; l < b->nleaves; l++) {
         vec3_t c = v3(0, 0, 0);
         int n = 0;
@@ -451,10 +523,13 @@ static char *mapscene__solid_leaves(const bsp_t *b, const portal_set_t *ps, cons
             continue;
         }
         c = v3_scale(c, 1.0 / n);
-        for (int bi = 0; bi < set->n && !solid[l]; bi++) {
-            const brush_t *B = &set->b[bi];
-            if (!B->hides || c.x < B->mins.x - tol || c.x > B->maxs.x + tol || c.y < B->mins.y - tol ||
-                c.y > B->maxs.y + tol || c.z < B->mins.z - tol || c.z > B->maxs.z + tol)
+        int a[3], z[3];
+        mapscene__grid_range(&g, c, c, a, z);
+        int cell = (a[0] * g.dim[1] + a[1]) * g.dim[2] + a[2];
+        for (int j = g.first[cell]; j < g.first[cell + 1] && !solid[l]; j++) {
+            const brush_t *B = &set->b[g.items[j]];
+            if (c.x < B->mins.x - tol || c.x > B->maxs.x + tol || c.y < B->mins.y - tol || c.y > B->maxs.y + tol ||
+                c.z < B->mins.z - tol || c.z > B->maxs.z + tol)
                 continue;
             int in = 1;
             for (int k = 0; k < B->nfaces && in; k++)
@@ -462,6 +537,8 @@ static char *mapscene__solid_leaves(const bsp_t *b, const portal_set_t *ps, cons
             solid[l] = (char)in;
         }
     }
+    free(g.first);
+    free(g.items);
     return solid;
 }
 
