@@ -456,11 +456,26 @@ static void mapscene__grid_build(mapscene__grid_t *g, const brush_set_t *set, do
         lo = hi = v3(0, 0, 0);
     lo = v3_sub(lo, v3(tol, tol, tol));
     hi = v3_add(hi, v3(tol, tol, tol));
-    int d = (int)fmin(64, fmax(1, ceil(cbrt((double)n))));
     g->lo = lo;
-    g->dim[0] = g->dim[1] = g->dim[2] = d;
-    g->cell = v3_scale(v3_sub(hi, lo), 1.0 / d);
-    g->cell = v3_max(g->cell, v3(1e-9, 1e-9, 1e-9));
+    /* About one brush per cell; coarser while the brushes would fill more
+     * than 16 entries each (large brushes overlapping, a hostile file):
+     * memory stays proportional to the brushes. */
+    int d = (int)fmin(64, fmax(1, ceil(cbrt((double)n))));
+    for (;; d = (d + 1) / 2) {
+        g->dim[0] = g->dim[1] = g->dim[2] = d;
+        g->cell = v3_max(v3_scale(v3_sub(hi, lo), 1.0 / d), v3(1e-9, 1e-9, 1e-9));
+        double total = 0;
+        for (int i = 0; i < set->n; i++) {
+            if (!set->b[i].hides)
+                continue;
+            int a[3], z[3];
+            mapscene__grid_range(g, v3_sub(set->b[i].mins, v3(tol, tol, tol)), v3_add(set->b[i].maxs, v3(tol, tol, tol)),
+                                 a, z);
+            total += (double)(z[0] - a[0] + 1) * (z[1] - a[1] + 1) * (z[2] - a[2] + 1);
+        }
+        if (d == 1 || total <= 16.0 * n + 4096)
+            break;
+    }
     int ncells = d * d * d;
     g->first = rb_calloc((size_t)ncells + 1, sizeof *g->first);
     for (int pass = 0; pass < 2; pass++) {
