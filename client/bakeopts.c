@@ -58,6 +58,8 @@ void bakeopts_usage(int cmd, FILE *f)
             "  --luxel-size S           lightmap texel size in world units (default: from the patch size)\n"
             "  --lighting luxel|patch   luxel: direct light per luxel, the bounce from the patches (default);\n"
             "                           patch: every luxel interpolated from the patches\n"
+            "  --lightmap radiance|irradiance  what lightmap.hdr/.png hold: the outgoing radiance, Kd applied\n"
+            "                           (default), or the light arriving, before Kd (scene.glb has both)\n"
             "  --extra N                N x N direct-light samples per luxel, 1..8 (default 1)\n"
             "  --gather N|off           N x N final-gather rays for the bounce near other surfaces, 1..64\n"
             "                           (default 16); off: the bounce interpolated from the patches\n"
@@ -80,7 +82,7 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
 {
     enum { O_LIGHT = 256, O_PATCH, O_FF, O_VIS, O_THR, O_MAXIT, O_SPL, O_NOPVS, O_THREADS, O_SEED,
            O_TRACE, O_LUXEL, O_EXPO, O_CAM, O_SIZE, O_QUIET, O_HELP, O_MAT, O_ENT, O_LEAK, O_WORKERS,
-           O_WAIT, O_JSON, O_SERVER, O_TOKEN, O_LIGHTING, O_EXTRA, O_GATHER, O_PHYS, O_BSCALE, O_MINL,
+           O_WAIT, O_JSON, O_SERVER, O_TOKEN, O_LIGHTING, O_LIGHTMAP, O_EXTRA, O_GATHER, O_PHYS, O_BSCALE, O_MINL,
            O_DIRT, O_DDEPTH, O_DSCALE, O_DGAIN, O_DANGLE, O_BSPX, O_NOLIT };
     static const struct option opts[] = {
         {"light", required_argument, NULL, O_LIGHT},
@@ -96,6 +98,7 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
         {"trace", required_argument, NULL, O_TRACE},
         {"luxel-size", required_argument, NULL, O_LUXEL},
         {"lighting", required_argument, NULL, O_LIGHTING},
+        {"lightmap", required_argument, NULL, O_LIGHTMAP},
         {"extra", required_argument, NULL, O_EXTRA},
         {"gather", required_argument, NULL, O_GATHER},
         {"exposure", required_argument, NULL, O_EXPO},
@@ -261,6 +264,16 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
                 o->lighting = BAKE_LIGHTING_PATCH;
             } else {
                 fprintf(stderr, "radbake: --lighting '%s': want luxel or patch\n", optarg);
+                return -1;
+            }
+            break;
+        case O_LIGHTMAP:
+            if (!strcmp(optarg, "radiance")) {
+                o->lightmap = BAKE_LIGHTMAP_RADIANCE;
+            } else if (!strcmp(optarg, "irradiance")) {
+                o->lightmap = BAKE_LIGHTMAP_IRRADIANCE;
+            } else {
+                fprintf(stderr, "radbake: --lightmap '%s': want radiance or irradiance\n", optarg);
                 return -1;
             }
             break;
@@ -531,6 +544,7 @@ void bakeopts_submit_msg(const bakeopts_t *o, const bakeopts_file_t *f, scene_li
     p->trace = o->has_trace ? wire_trace_code(o->trace) : 0;
     p->exposure = o->exposure;
     p->lighting = (int)o->lighting;
+    p->lightmap = (int)o->lightmap;
     p->extra = o->extra;
     p->gather = o->gather > 0 ? o->gather : 0;
     p->no_gather = o->gather < 0;

@@ -28,6 +28,7 @@ typedef struct bakeopts {
     double exposure;
     bake_lighting_t lighting; /* --lighting */
     int extra;                /* --extra N; 0: 1 */
+    bake_lightmap_t lightmap; /* --lightmap radiance|irradiance */
     int gather;               /* --gather N; 0: default; -1: off */
     int width, height;        /* preview; 0: default */
     preview_camera_t camera;

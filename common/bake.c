@@ -28,6 +28,25 @@ static int bake__failed(const rb_err_t *err)
     return err && err->code < 0 ? err->code : RB_EINVAL;
 }
 
+/* Copy the job's files that the scene's materials name as textures
+ * (scene.glb embeds them), each once. */
+static void bake__textures(bake_t *b)
+{
+    const job_input_t *in = b->job;
+    for (int i = 0; i < in->nextra; i++) {
+        int used = 0;
+        for (int m = 0; m < b->scene->nmats && !used; m++)
+            used = !strcmp(b->scene->mats[m].texture, in->extra[i].name);
+        if (!used)
+            continue;
+        rb_grow(&b->textures, &b->cap_textures, b->ntextures + 1, sizeof *b->textures);
+        void *d = rb_malloc(in->extra[i].len ? in->extra[i].len : 1);
+        if (in->extra[i].len)
+            memcpy(d, in->extra[i].data, in->extra[i].len);
+        b->textures[b->ntextures++] = (gltf_file_t){rb_strdup(in->extra[i].name), d, in->extra[i].len};
+    }
+}
+
 static int bake__scene(bake_t *b, rb_err_t *err)
 {
     if (b->job && b->job->format == JOB_FORMAT_BSP) {
@@ -37,7 +56,10 @@ static int bake__scene(bake_t *b, rb_err_t *err)
         return rc < 0 ? bake__failed(err) : 0;
     }
     if (b->job) {
+        b->format = b->job->format;
         b->scene = job_load_scene(b->job, err);
+        if (b->scene)
+            bake__textures(b);
         b->job = NULL; /* borrowed until here */
         return b->scene ? 0 : bake__failed(err);
     }
@@ -218,6 +240,11 @@ void bake_free(bake_t *b)
     scene_free(b->scene);
     qlight_level_free(b->level);
     bspfile_free(b->level_file);
+    for (int i = 0; i < b->ntextures; i++) {
+        free((void *)b->textures[i].name);
+        free((void *)b->textures[i].data);
+    }
+    free(b->textures);
     free(b);
 }
 

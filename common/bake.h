@@ -43,6 +43,7 @@
 #include "scene.h"
 #include "sink.h"
 #include "trace.h"
+#include "gltf.h"
 
 /* The phases in order; bake_t.done is the last one completed. */
 typedef enum bake_phase {
@@ -98,6 +99,12 @@ typedef struct bake {
     struct bspfile *level_file;
     struct qlight_level *level;
     char name[256];        /* a job's scene name, prefixed to phase errors ("box.obj: ..."); "" for bake_new */
+    /* Added for scene.glb: a job's format (0 for bake_new), and copies of
+     * the job's files that its materials name as textures (an MTL's
+     * map_Kd), owned; kept past BAKE_SCENE, when the job is let go. */
+    job_format_t format;
+    gltf_file_t *textures;
+    int ntextures, cap_textures;
 } bake_t;
 
 /* ---- prepare ------------------------------------------------------------------ */
@@ -145,6 +152,15 @@ typedef enum bake_lighting {
     BAKE_LIGHTING_PATCH = 1  /* every luxel interpolated from the patches (lightmap.h) */
 } bake_lighting_t;
 
+/* What the lightmap files hold: the outgoing radiance (Ke + Kd x the
+ * light arriving: what a camera sees) or the irradiance (the light
+ * arriving, radiance-equivalent E / pi, before Kd: what an engine
+ * multiplies its textures by). */
+typedef enum bake_lightmap {
+    BAKE_LIGHTMAP_RADIANCE = 0,
+    BAKE_LIGHTMAP_IRRADIANCE = 1
+} bake_lightmap_t;
+
 typedef struct bake_out_opts {
     const char *scene_label; /* what report.json names as the scene */
     bake_lighting_t lighting;
@@ -170,6 +186,9 @@ typedef struct bake_out_opts {
     double minlight;         /* > 0: the darkest a luxel gets (Quake brightness); 0: worldspawn's */
     int bspx;                /* 1: the lit level gets RGBLIGHTING and LIGHTING_E5BGR9 */
     int no_lit;              /* 1: no NAME.lit */
+    /* What lightmap.hdr and lightmap.png hold (scene.glb always has both,
+     * docs/formats.md): */
+    bake_lightmap_t lightmap;
 } bake_out_opts_t;
 
 /* The names of the outputs in the order bake_write puts them, report.json

@@ -1,7 +1,7 @@
 /*
  * bake_out.c - the write stage of the bake (bake.h): the lightmap, then
  * patches.csv, lightmap.hdr, lightmap.png, scene.obj + scene.mtl,
- * preview.png and report.json (docs/formats.md describes each), each made
+ * scene.glb, preview.png and report.json (docs/formats.md describes each), each made
  * in memory and handed to a sink (sink.h), report.json last, so a report
  * always describes outputs that exist.
  *
@@ -15,6 +15,7 @@
 #include "qlight.h"
 
 #include "export.h"
+#include "gltf.h"
 #include "image.h"
 #include "json.h"
 #include "lightmap.h"
@@ -28,8 +29,8 @@
 #include <string.h>
 #include <strings.h>
 
-static const char *const bake__files[] = {"patches.csv", "lightmap.hdr", "lightmap.png", "scene.obj",
-                                          "scene.mtl",   "preview.png",  "report.json"};
+static const char *const bake__files[] = {"patches.csv", "lightmap.hdr", "lightmap.png", "scene.obj", "scene.mtl",
+                                          "scene.glb",   "preview.png",  "report.json"};
 
 const char *const *bake_output_names(int *n)
 {
@@ -219,14 +220,53 @@ static int bake__preview(const bake_t *j, const lightmap_t *lm, const bake_out_o
 /* The luxel phase: the atlas lit from state st as o asks (luxel.h or
  * lightmap.h); *ls (if not NULL) gets the luxel figures, zero for patch
  * lighting. */
+/* Patch lighting's irradiance atlas: the patches' light arriving,
+ * (radiance - Ke) / Kd per channel, interpolated like their radiance. The
+ * solver keeps no incident light, so a channel a patch does not reflect
+ * (Kd 0) takes the grey of its other channels (what arrives at a grey
+ * surface beside it), and a patch reflecting nothing gets 0: defined
+ * everywhere, never a division by 0. Same layout as the radiance atlas
+ * (the same build, the same inputs but the values). */
+static image_t *bake__patch_incident(const bake_t *j, const rad_state_t *st, const lightmap_opts_t *lo)
+{
+    const patch_set_t *ps = j->patches;
+    vec3_t *q = rb_malloc((size_t)RB_MAX(ps->n, 1) * sizeof *q);
+    for (int i = 0; i < ps->n; i++) {
+        const scene_material_t *m = &j->scene->mats[j->scene->polys[ps->p[i].poly].material];
+        double r[3] = {st->radiance[i].x - m->ke.x, st->radiance[i].y - m->ke.y, st->radiance[i].z - m->ke.z};
+        double kd[3] = {m->kd.x, m->kd.y, m->kd.z}, out[3], sum = 0, ksum = 0;
+        for (int c = 0; c < 3; c++)
+            if (kd[c] > 0) {
+                sum += fmax(r[c], 0);
+                ksum += kd[c];
+            }
+        for (int c = 0; c < 3; c++)
+            out[c] = kd[c] > 0 ? fmax(r[c], 0) / kd[c] : ksum > 0 ? sum / ksum : 0;
+        q[i] = v3(out[0], out[1], out[2]);
+    }
+    rb_err_t e;
+    lightmap_t *lm = lightmap_build_opts(j->scene, j->bsp, j->patches, q, j->tracer, j->luxel_size, lo, &e);
+    free(q);
+    if (!lm)
+        return NULL; /* it built once with these inputs: not expected */
+    image_t *im = lm->atlas;
+    lm->atlas = NULL;
+    lightmap_free(lm);
+    return im;
+}
+
 static lightmap_t *bake__lightmap(const bake_t *j, const rad_state_t *st, const bake_out_opts_t *o,
-                                  luxel_stats_t *ls, rb_err_t *err)
+                                  luxel_stats_t *ls, int no_incident, rb_err_t *err)
 {
     if (ls)
         memset(ls, 0, sizeof *ls);
     if (o->lighting == BAKE_LIGHTING_PATCH) {
         lightmap_opts_t lo = {.threads = o->threads};
-        return lightmap_build_opts(j->scene, j->bsp, j->patches, st->radiance, j->tracer, j->luxel_size, &lo, err);
+        lightmap_t *lm = lightmap_build_opts(j->scene, j->bsp, j->patches, st->radiance, j->tracer, j->luxel_size,
+                                             &lo, err);
+        if (lm && !no_incident)
+            lm->incident = bake__patch_incident(j, st, &lo);
+        return lm;
     }
     /* Luxels lit one by one resolve light finer than the patches do: by
      * default twice as fine as patch lighting's (an eighth of a patch). */
@@ -234,7 +274,7 @@ static lightmap_t *bake__lightmap(const bake_t *j, const rad_state_t *st, const 
     rad_opts_t ro = o->rad ? *o->rad : rad_opts_default();
     luxel_opts_t lo = {.extra = o->extra, .threads = o->threads, .seed = ro.seed, .no_pvs = j->pvs == NULL,
                        .gather = o->gather < 0 ? 0 : o->gather > 0 ? o->gather : LUXEL_GATHER,
-                       .progress = o->luxels_lit};
+                       .progress = o->luxels_lit, .incident_atlas = !no_incident};
     if (j->scene->vnormals) { /* OBJ vn: direct light's cosine from the interpolated vertex normals */
         lo.normal_at = scene_shading_normal_at;
         lo.normal_ud = j->scene;
@@ -250,7 +290,7 @@ int bake_preview_png(bake_t *j, const rad_state_t *st, const bake_out_opts_t *o,
      * per luxel). */
     bake_out_opts_t po = *o;
     po.lighting = BAKE_LIGHTING_PATCH;
-    lightmap_t *lm = bake__lightmap(j, st, &po, NULL, err);
+    lightmap_t *lm = bake__lightmap(j, st, &po, NULL, 1, err);
     if (!lm)
         return RB_EINVAL;
     bake__mem_t m;
@@ -343,7 +383,7 @@ int bake_write(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t 
     double t0 = rb_now();
     /* the luxel phase: direct light per luxel, the bounce from the patches */
     luxel_stats_t ls;
-    lightmap_t *lm = bake__lightmap(j, st, o, &ls, err);
+    lightmap_t *lm = bake__lightmap(j, st, o, &ls, 0, err);
     t.lightmap = rb_now() - t0;
     if (!lm)
         return RB_EINVAL;
@@ -354,21 +394,38 @@ int bake_write(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t 
         bake__csv(j, st, m.f);
         rc = bake__put(&m, 0, k, "patches.csv", err);
     }
+    /* the lightmap files hold what --lightmap asks; scene.glb both */
+    int irr = o->lightmap == BAKE_LIGHTMAP_IRRADIANCE && lm->incident;
+    const image_t *files_im = irr ? lm->incident : lm->atlas;
     if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
-        image_write_hdr_stream(lm->atlas, m.f);
+        image_write_hdr_stream(files_im, m.f);
         rc = bake__put(&m, 0, k, "lightmap.hdr", err);
     }
-    if (rc == 0 && (rc = bake__open(&m, err)) == 0)
-        rc = bake__put(&m, image_write_png_stream(lm->atlas, m.f, o->exposure, "lightmap.png", err), k,
-                       "lightmap.png", err);
+    bake__mem_t rad = {0}, inc = {0}; /* the two atlases as PNG bytes, for the files and scene.glb */
+    if (rc == 0 && (rc = bake__open(&rad, err)) == 0)
+        rc = bake__close(&rad, image_write_png_stream(lm->atlas, rad.f, o->exposure, "lightmap.png", err),
+                         "lightmap.png", err);
+    if (rc == 0 && lm->incident && (rc = bake__open(&inc, err)) == 0)
+        rc = bake__close(&inc, image_write_png_stream(lm->incident, inc.f, o->exposure, "lightmap.png", err),
+                         "lightmap.png", err);
+    if (rc == 0)
+        rc = irr ? k->put(k, "lightmap.png", inc.buf, inc.len, err) : k->put(k, "lightmap.png", rad.buf, rad.len, err);
     if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
         export_obj_stream(j->scene, lm, m.f, "scene.mtl");
         rc = bake__put(&m, 0, k, "scene.obj", err);
     }
     if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
-        export_mtl_stream(j->scene, m.f, "lightmap.png");
+        export_mtl_stream(j->scene, m.f, "lightmap.png", irr);
         rc = bake__put(&m, 0, k, "scene.mtl", err);
     }
+    if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
+        gltf_opts_t go = {.radiance_png = rad.buf, .radiance_len = rad.len, .irradiance_png = inc.buf,
+                          .irradiance_len = inc.len, .files = j->textures, .nfiles = j->ntextures,
+                          .z_up = j->format == JOB_FORMAT_MAP};
+        rc = bake__put(&m, gltf_write_stream(j->scene, lm, &go, m.f, err), k, "scene.glb", err);
+    }
+    free(rad.buf);
+    free(inc.buf);
     if (rc == 0 && (rc = bake__open(&m, err)) == 0)
         rc = bake__put(&m, bake__preview(j, lm, o, m.f, err), k, "preview.png", err);
     t.outputs = rb_now() - t1;

@@ -32,11 +32,16 @@ static const char *export__base(const char *path)
     return b ? b + 1 : path;
 }
 
-void export_mtl_stream(const scene_t *s, FILE *f, const char *map_name)
+void export_mtl_stream(const scene_t *s, FILE *f, const char *map_name, int irradiance)
 {
-    fprintf(f, "# radbake lightmap bake\n"
-               "# map_Kd is the baked outgoing radiance (Kd already applied):\n"
-               "# show it unlit (emission / shadeless), not multiplied by Kd.\n");
+    if (irradiance)
+        fprintf(f, "# radbake lightmap bake\n"
+                   "# map_Kd is the baked irradiance (the light arriving, before Kd):\n"
+                   "# multiply it by the surface's own colour or texture.\n");
+    else
+        fprintf(f, "# radbake lightmap bake\n"
+                   "# map_Kd is the baked outgoing radiance (Kd already applied):\n"
+                   "# show it unlit (emission / shadeless), not multiplied by Kd.\n");
     for (int i = 0; i < s->nmats; i++) {
         const scene_material_t *m = &s->mats[i];
         fprintf(f, "\nnewmtl %s\n", m->name);
@@ -51,7 +56,7 @@ static int export__mtl(const scene_t *s, const char *path, const char *map_name,
     outfile_t of;
     if (outfile_open(&of, path, err) < 0)
         return RB_EIO;
-    export_mtl_stream(s, of.f, map_name);
+    export_mtl_stream(s, of.f, map_name, 0);
     return outfile_commit(&of, err);
 }
 

@@ -36,9 +36,10 @@ int export_obj(const scene_t *s, const lightmap_t *lm, const char *obj_path,
 
 /* The same files into open streams: the OBJ naming its MTL mtl_name, the
  * MTL naming its map map_name (the caller checks the streams for errors;
- * lm must belong to s). */
+ * lm must belong to s). irradiance: the map holds the light arriving
+ * (`--lightmap irradiance`), which the MTL's comment then says. */
 void export_obj_stream(const scene_t *s, const lightmap_t *lm, FILE *f, const char *mtl_name);
-void export_mtl_stream(const scene_t *s, FILE *f, const char *map_name);
+void export_mtl_stream(const scene_t *s, FILE *f, const char *map_name, int irradiance);
 
 /* Write dir/lightmap.hdr, dir/lightmap.png (tone mapped at exposure_stops),
  * dir/scene.mtl and dir/scene.obj. Stops at the first failure. */

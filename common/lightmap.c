@@ -251,7 +251,8 @@ static int lm__buried(const lm_ctx_t *c, int P, vec3_t x)
 /* The texel centred at x (on chart P's plane), evaluated on polygon E at
  * q, through the shade callback: its extra x extra footprint points, each
  * moved onto E and nudged in from E's edges. */
-static vec3_t lm__shade(const lm_ctx_t *c, int P, int E, vec3_t x, vec3_t q, long texel, int thread, vec3_t val)
+static vec3_t lm__shade(const lm_ctx_t *c, int P, int E, vec3_t x, vec3_t q, long texel, int thread, vec3_t val,
+                        vec3_t *incident)
 {
     vec3_t pts[LIGHTMAP_MAX_EXTRA * LIGHTMAP_MAX_EXTRA];
     const atlas_poly_t *p = &c->polys[P], *e = &c->polys[E];
@@ -280,16 +281,30 @@ static vec3_t lm__shade(const lm_ctx_t *c, int P, int E, vec3_t x, vec3_t q, lon
         .normal = e->n,
         .leaf = lm__leaf(c, v3_add(pts[0], v3_scale(e->n, c->delta))),
         .thread = thread,
+        .incident = incident,
     };
     return c->shade(c->shade_ud, &lx, val);
 }
 
-static void lm__put(lightmap_t *lm, int ax, int ay, vec3_t v)
+static void lm__put_image(image_t *im, int ax, int ay, vec3_t v)
 {
-    float *px = image_at(lm->atlas, ax, ay);
+    float *px = image_at(im, ax, ay);
     px[0] = (float)v.x;
     px[1] = (float)v.y;
     px[2] = (float)v.z;
+}
+
+static void lm__put(lightmap_t *lm, int ax, int ay, vec3_t v)
+{
+    lm__put_image(lm->atlas, ax, ay, v);
+}
+
+/* A texel of the incident atlas (if there is one): the dilation below and
+ * every fill treat it exactly as the atlas's. */
+static void lm__put_incident(lightmap_t *lm, int ax, int ay, vec3_t v)
+{
+    if (lm->incident)
+        lm__put_image(lm->incident, ax, ay, v);
 }
 
 /* Dilate into texels not yet set (stage[] == 0), pass by pass: a texel set
@@ -306,7 +321,7 @@ static int lm__dilate(lightmap_t *lm, const lightmap_chart_t *ch, int *stage)
             for (int i = 0; i < w; i++) {
                 if (stage[j * w + i])
                     continue;
-                double acc[3] = {0, 0, 0};
+                double acc[3] = {0, 0, 0}, inc[3] = {0, 0, 0};
                 int n = 0;
                 for (int dj = -1; dj <= 1; dj++)
                     for (int di = -1; di <= 1; di++) {
@@ -318,11 +333,16 @@ static int lm__dilate(lightmap_t *lm, const lightmap_chart_t *ch, int *stage)
                             continue;
                         const float *px = image_at(lm->atlas, ch->x + ii, ch->y + jj);
                         acc[0] += px[0], acc[1] += px[1], acc[2] += px[2];
+                        if (lm->incident) {
+                            const float *ip = image_at(lm->incident, ch->x + ii, ch->y + jj);
+                            inc[0] += ip[0], inc[1] += ip[1], inc[2] += ip[2];
+                        }
                         n++;
                     }
                 if (!n)
                     continue;
                 lm__put(lm, ch->x + i, ch->y + j, v3(acc[0] / n, acc[1] / n, acc[2] / n));
+                lm__put_incident(lm, ch->x + i, ch->y + j, v3(inc[0] / n, inc[1] / n, inc[2] / n));
                 stage[j * w + i] = pass;
                 set++;
             }
@@ -417,9 +437,11 @@ static void lm__chart(void *ud, int P, int thread)
                 continue;
             }
             if (ok) {
+                vec3_t inc = v3(0, 0, 0);
                 if (c->shade)
-                    val = lm__shade(c, P, E, x, q, (long)at, thread, val);
+                    val = lm__shade(c, P, E, x, q, (long)at, thread, val, lm->incident ? &inc : NULL);
                 lm__put(lm, ch->x + i, ch->y + j, val);
+                lm__put_incident(lm, ch->x + i, ch->y + j, inc);
                 stage[j * ch->w + i] = 1;
             } else {
                 cnt->dilated++;
@@ -435,13 +457,15 @@ static void lm__chart(void *ud, int P, int thread)
                 acc[0] += a * c->rad[k].x, acc[1] += a * c->rad[k].y, acc[2] += a * c->rad[k].z;
                 wsum += a;
             }
-        vec3_t m = wsum > 0 ? v3(acc[0] / wsum, acc[1] / wsum, acc[2] / wsum) : v3(0, 0, 0);
+        vec3_t m = wsum > 0 ? v3(acc[0] / wsum, acc[1] / wsum, acc[2] / wsum) : v3(0, 0, 0), inc = v3(0, 0, 0);
         if (c->shade) /* once, at the polygon's centroid */
-            m = lm__shade(c, P, P, p->c, p->c, (long)ch->y * lm->w + ch->x, thread, m);
+            m = lm__shade(c, P, P, p->c, p->c, (long)ch->y * lm->w + ch->x, thread, m, lm->incident ? &inc : NULL);
         for (int j = 0; j < ch->h; j++)
             for (int i = 0; i < ch->w; i++)
-                if (!stage[j * ch->w + i])
+                if (!stage[j * ch->w + i]) {
                     lm__put(lm, ch->x + i, ch->y + j, m);
+                    lm__put_incident(lm, ch->x + i, ch->y + j, inc);
+                }
     }
     free(stage);
 }
@@ -684,6 +708,10 @@ lightmap_t *lightmap_build_opts(const scene_t *s, const bsp_t *b, const patch_se
     lm->h = ah;
     lm->atlas = image_new(lm->w, lm->h);
     assert(lm->atlas);
+    if (o.incident && o.shade) {
+        lm->incident = image_new(lm->w, lm->h);
+        assert(lm->incident);
+    }
     size_t texels = (size_t)lm->w * (size_t)lm->h;
     lm->owner = rb_malloc(texels * sizeof *lm->owner);
     for (size_t i = 0; i < texels; i++)
@@ -801,6 +829,7 @@ void lightmap_free(lightmap_t *lm)
     if (!lm)
         return;
     image_free(lm->atlas);
+    image_free(lm->incident);
     free(lm->owner);
     free(lm->kind);
     free(lm->charts);

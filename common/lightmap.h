@@ -92,6 +92,10 @@ typedef struct lightmap_luxel {
     vec3_t normal;       /* poly's plane normal */
     int leaf;            /* BSP leaf of pts[0] lifted off the face (-1 without a tree) */
     int thread;          /* the calling thread, 0..threads-1 (threads_count) */
+    /* Added for the irradiance atlas (lightmap_opts_t.incident): where the
+     * callback puts the light arriving at the luxel, before its material
+     * (NULL: not wanted); it is (0, 0, 0) on entry. */
+    vec3_t *incident;
 } lightmap_luxel_t;
 
 /* What a texel holds: given the value interpolated from the patches at the
@@ -130,6 +134,10 @@ typedef struct lightmap_opts {
      * (no border), packed into the atlas as charts are. lightmap_sample,
      * lightmap_texel_coords and the UVs do not apply to such charts. */
     const lightmap_grid_t *grid;
+    /* Optional, with shade: 1 makes lm->incident a second atlas of what
+     * shade writes into x->incident, filled and dilated exactly as the
+     * atlas is (EMPTY texels black). */
+    int incident;
 } lightmap_opts_t;
 
 typedef struct lightmap_chart {
@@ -160,6 +168,7 @@ typedef struct lightmap {
     int border;
     int w, h;             /* atlas size */
     image_t *atlas;       /* w x h linear radiance */
+    image_t *incident;    /* NULL, or (lightmap_opts_t.incident) w x h: the light arriving */
     int *owner;           /* per texel: polygon, or -1 */
     uint8_t *kind;        /* per texel: LIGHTMAP_* */
     lightmap_chart_t *charts; /* per scene polygon */

@@ -218,7 +218,7 @@ static vec3_t luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t bounce)
 {
     luxel__ctx_t *c = ud;
     const scene_material_t *m = luxel__mat(c->s, x->poly);
-    if (!c->incident && m->kd.x <= 0 && m->kd.y <= 0 && m->kd.z <= 0)
+    if (!c->incident && !x->incident && m->kd.x <= 0 && m->kd.y <= 0 && m->kd.z <= 0)
         return m->ke;
     direct_point_t pts[LIGHTMAP_MAX_EXTRA * LIGHTMAP_MAX_EXTRA];
     for (int k = 0; k < x->n; k++)
@@ -249,6 +249,8 @@ static vec3_t luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t bounce)
     /* The interpolated bounce may dip below zero where the patch's direct
      * estimate exceeded what the solver delivered; light does not. */
     vec3_t q = v3_max(v3_add(qd, bounce), v3(0, 0, 0));
+    if (x->incident) /* the irradiance atlas (luxel_opts_t.incident_atlas) */
+        *x->incident = q;
     return c->incident ? q : v3_add(m->ke, v3_mul(m->kd, q));
 }
 
@@ -370,7 +372,8 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     double t1 = rb_now();
     /* every texel lit at its own footprint, the bounce interpolated */
     lightmap_opts_t lmo = {
-        .threads = lo.threads, .shade = luxel__shade, .shade_ud = &c, .extra = lo.extra, .grid = lo.grid};
+        .threads = lo.threads, .shade = luxel__shade, .shade_ud = &c, .extra = lo.extra, .grid = lo.grid,
+        .incident = lo.incident_atlas};
     lightmap_t *lm = lightmap_build_opts(s, b, ps, c.bounce, t, luxel_size, &lmo, err);
     double t2 = rb_now();
 

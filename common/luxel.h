@@ -63,6 +63,10 @@ typedef struct luxel_opts {
      * the texture to the engine: 1 makes each luxel q_direct + q_bounce
      * (radiance-equivalent irradiance E / pi) instead of Ke + rho q. */
     int incident;
+    /* Added for glTF output: 1 also makes lm->incident (lightmap.h) the
+     * incident atlas, q_direct + q_bounce per luxel, whatever the material
+     * (so well defined where Kd is 0), in the same pass. */
+    int incident_atlas;
     const lightmap_grid_t *grid;        /* optional: the caller's texel grid per polygon (lightmap.h) */
     const scene_light_t *lights;        /* optional: direct light from these instead of the scene's */
     int nlights;

@@ -7,14 +7,16 @@
  * positions (at most ~4 times the file, a vertex line being >= 7 bytes)
  * and one face's worth of scratch; lines may be of any length.
  *
- * Only what the bake needs is kept: positions, faces, vertex normals
- * (vn, the shading normals of smooth surfaces: scene_t.vnormals) and the
- * Kd/Ke of materials. Normal indices are checked like position indices (a
- * face naming a normal that does not exist is refused); texture indices
- * are checked for syntax only (we never use them, so a file is not
- * refused over their range). A face vertex without a normal ("v",
- * "v/vt") gets its face's; a vn of zero length is warned about and
- * counts as none.
+ * Only what the bake and its outputs need is kept: positions, faces,
+ * vertex normals (vn, the shading normals of smooth surfaces:
+ * scene_t.vnormals), texture coordinates (vt, carried to scene.glb:
+ * scene_t.texcoords) and the Kd/Ke/map_Kd of materials. Normal indices
+ * are checked like position indices (a face naming a normal that does
+ * not exist is refused); a texture index out of range is only warned
+ * about (once) and reads as none, since nothing in the bake depends on
+ * it and files that were accepted before still are. A face vertex
+ * without a normal ("v", "v/vt") gets its face's; a vn of zero length is
+ * warned about and counts as none.
  *
  * Limits: files up to OBJ_MAX_FILE_BYTES, faces up to SCENE_MAX_POLY_VERTS
  * vertices, names up to SCENE_MAX_NAME - 1 bytes. Not supported: line
@@ -44,6 +46,11 @@ typedef struct obj__parser {
     int nv, cap_v;
     vec3_t *vn;       /* vertex normals so far, unnormalised; zero: unusable */
     int nvn, cap_vn;
+    double (*vt)[2];  /* texture coordinates so far */
+    int nvt, cap_vt;
+    double (*face_t)[2]; /* one face's texture coordinates */
+    int cap_face_t;
+    int warned_vt;
     vec3_t *face;     /* scratch for one face: positions */
     vec3_t *face_n;   /* and normals (zero: none) */
     int cap_face, cap_face_n;
@@ -199,10 +206,13 @@ static int obj__three(obj__parser_t *P, char *p, vec3_t *out, const char *key)
 
 /* ---- MTL ----------------------------------------------------------------- */
 
+static int obj__plain_name(const char *t);
+
 typedef struct obj__mtl {
     int open;
     char name[SCENE_MAX_NAME];
     vec3_t kd, ke;
+    char map_kd[SCENE_MAX_NAME]; /* "" if none */
 } obj__mtl_t;
 
 static int obj__mtl_flush(obj__parser_t *P, obj__mtl_t *m)
@@ -214,8 +224,10 @@ static int obj__mtl_flush(obj__parser_t *P, obj__mtl_t *m)
         obj__warn(P, "material defined again, first definition kept:", m->name);
         return 0;
     }
-    if (scene_add_material(P->s, m->name, m->kd, m->ke) < 0)
+    int i = scene_add_material(P->s, m->name, m->kd, m->ke);
+    if (i < 0)
         return obj__fail(P, RB_ELIMIT, "more than %d materials", SCENE_MAX_MATERIALS);
+    memcpy(P->s->mats[i].texture, m->map_kd, sizeof m->map_kd);
     return 0;
 }
 
@@ -248,6 +260,24 @@ static int obj__mtl_line(obj__parser_t *P, char *p, void *ud)
         /* Unspecified Kd: the same grey as the default material. */
         m->kd = v3(0.5, 0.5, 0.5);
         m->ke = v3(0, 0, 0);
+        m->map_kd[0] = 0;
+        return 0;
+    }
+    if (!strcmp(key, "map_Kd")) {
+        /* "map_Kd [-options ...] file": the file is the last token. Only a
+         * plain name is kept (a job carries plain names only); others are
+         * left out of the outputs with a warning, never followed. */
+        char *t, *last = NULL;
+        while ((t = obj__token(&p)))
+            last = t;
+        if (!m->open)
+            return obj__fail(P, RB_EPARSE, "map_Kd before any newmtl");
+        if (!last)
+            return obj__fail(P, RB_EPARSE, "map_Kd needs a file name");
+        if (!obj__plain_name(last) || strlen(last) >= SCENE_MAX_NAME)
+            obj__warn(P, "map_Kd not a plain file name (shorter than 64 bytes), left out of the outputs:", last);
+        else
+            snprintf(m->map_kd, sizeof m->map_kd, "%s", last);
         return 0;
     }
     if (!strcmp(key, "Kd") || !strcmp(key, "Ke")) {
@@ -347,6 +377,29 @@ static int obj__normal(obj__parser_t *P, char *p)
     return 0;
 }
 
+/* A texture coordinate "vt u [v [w]]": v defaults to 0 and w is not
+ * used (the OBJ specification's defaults). */
+static int obj__texcoord(obj__parser_t *P, char *p)
+{
+    double c[3] = {0, 0, 0};
+    int k = 0, rc;
+    while (k < 3 && (rc = obj__number(P, &p, &c[k], "texture coordinate")) > 0)
+        k++;
+    if (k < 3 && rc < 0)
+        return rc;
+    if (k == 0)
+        return obj__fail(P, RB_EPARSE, "vt needs 1 to 3 numbers (u [v [w]])");
+    if (obj__token(&p))
+        return obj__fail(P, RB_EPARSE, "vt needs 1 to 3 numbers (u [v [w]])");
+    if (P->nvt == INT_MAX)
+        return obj__fail(P, RB_ELIMIT, "too many texture coordinates");
+    rb_grow(&P->vt, &P->cap_vt, P->nvt + 1, sizeof *P->vt);
+    P->vt[P->nvt][0] = c[0];
+    P->vt[P->nvt][1] = c[1];
+    P->nvt++;
+    return 0;
+}
+
 /* An optionally signed decimal integer at *pp; moves *pp past it. Values
  * beyond +-1e15 are clamped (they are out of range anyway). Returns 0 if
  * there are no digits. */
@@ -367,21 +420,24 @@ static int obj__int(const char **pp, long long *out)
     return 1;
 }
 
-/* One face vertex "v", "v/vt", "v//vn" or "v/vt/vn": the position index
- * and the normal's (-1 if none), resolved (negative indices count back
- * from the last vertex or normal). */
-static int obj__face_vertex(obj__parser_t *P, const char *t, int *idx, int *nidx)
+/* One face vertex "v", "v/vt", "v//vn" or "v/vt/vn": the position index,
+ * the texture coordinate's and the normal's (-1 if none), resolved
+ * (negative indices count back from the last vertex, vt or vn). */
+static int obj__face_vertex(obj__parser_t *P, const char *t, int *idx, int *tidx, int *nidx)
 {
     const char *p = t;
     long long v, aux, vn = 0;
-    int has_vn = 0;
+    int has_vn = 0, has_vt = 0;
     char b[48];
     if (!obj__int(&p, &v))
         goto bad;
     if (*p == '/') {
         p++;
-        if (*p != '/' && !obj__int(&p, &aux))
-            goto bad; /* "1/" */
+        if (*p != '/') {
+            if (!obj__int(&p, &aux))
+                goto bad; /* "1/" */
+            has_vt = 1;
+        }
         if (*p == '/') {
             p++;
             if (!obj__int(&p, &vn))
@@ -399,6 +455,15 @@ static int obj__face_vertex(obj__parser_t *P, const char *t, int *idx, int *nidx
                          obj__show(b, sizeof b, t), P->nv);
     *idx = (int)i;
     *nidx = -1;
+    *tidx = -1;
+    if (has_vt) {
+        long long k = aux > 0 ? aux - 1 : P->nvt + aux;
+        if (aux != 0 && k >= 0 && k < P->nvt)
+            *tidx = (int)k;
+        else if (!P->warned_vt++)
+            scene_warn(P->s, "%s:%d: texture index in '%s' out of range (%d vt so far): read as none (further ones not reported)",
+                       P->name, P->line, obj__show(b, sizeof b, t), P->nvt);
+    }
     if (has_vn) {
         if (vn == 0)
             return obj__fail(P, RB_EPARSE, "normal index 0 in '%s' is invalid (indices start at 1)",
@@ -424,18 +489,22 @@ static int obj__material(obj__parser_t *P)
 
 static int obj__face(obj__parser_t *P, char *p)
 {
-    int n = 0, any_vn = 0;
+    int n = 0, any_vn = 0, any_vt = 0;
     char *t;
     while ((t = obj__token(&p))) {
-        int idx = 0, nidx = -1;
+        int idx = 0, nidx = -1, tidx = -1;
         if (n >= SCENE_MAX_POLY_VERTS)
             return obj__fail(P, RB_ELIMIT, "face has more than %d vertices (limit)",
                              SCENE_MAX_POLY_VERTS);
-        int rc = obj__face_vertex(P, t, &idx, &nidx);
+        int rc = obj__face_vertex(P, t, &idx, &tidx, &nidx);
         if (rc < 0)
             return rc;
         rb_grow(&P->face, &P->cap_face, n + 1, sizeof *P->face);
         rb_grow(&P->face_n, &P->cap_face_n, n + 1, sizeof *P->face_n);
+        rb_grow(&P->face_t, &P->cap_face_t, n + 1, sizeof *P->face_t);
+        P->face_t[n][0] = tidx >= 0 ? P->vt[tidx][0] : 0;
+        P->face_t[n][1] = tidx >= 0 ? P->vt[tidx][1] : 0;
+        any_vt |= tidx >= 0;
         P->face_n[n] = nidx >= 0 ? P->vn[nidx] : v3(0, 0, 0);
         any_vn |= nidx >= 0;
         P->face[n++] = P->v[idx];
@@ -445,7 +514,8 @@ static int obj__face(obj__parser_t *P, char *p)
     int m = obj__material(P);
     if (m < 0)
         return obj__fail(P, RB_ELIMIT, "more than %d materials", SCENE_MAX_MATERIALS);
-    int rc = scene_add_face_vn(P->s, P->face, any_vn ? P->face_n : NULL, n, m, P->line);
+    int rc = scene_add_face_attr(P->s, P->face, any_vn ? P->face_n : NULL,
+                                 any_vt ? (const double(*)[2])P->face_t : NULL, n, m, P->line);
     return rc < 0 ? obj__fail(P, rc, "face rejected") : 0;
 }
 
@@ -512,11 +582,13 @@ static int obj__line(obj__parser_t *P, char *p, void *ud)
         return obj__face(P, p);
     if (!strcmp(key, "vn"))
         return obj__normal(P, p);
+    if (!strcmp(key, "vt"))
+        return obj__texcoord(P, p);
     if (!strcmp(key, "usemtl"))
         return obj__usemtl(P, p);
     if (!strcmp(key, "mtllib"))
         return obj__mtllib(P, p);
-    static const char *const known[] = {"vt", "vp", "o", "g", "s", "l", "p", "mg",
+    static const char *const known[] = {"vp", "o", "g", "s", "l", "p", "mg",
                                         "cstype", "deg", "curv", "curv2", "surf", "end"};
     for (size_t i = 0; i < RB_COUNTOF(known); i++)
         if (!strcmp(key, known[i]))
@@ -541,6 +613,8 @@ static int obj__parse(scene_t *s, char *buf, size_t len, const char *name, const
     int rc = obj__lines(&P, buf, len, obj__line, NULL);
     free(P.v);
     free(P.vn);
+    free(P.vt);
+    free(P.face_t);
     free(P.face);
     free(P.face_n);
     for (int i = 0; i < P.nmissing; i++)

@@ -35,6 +35,7 @@ void scene_free(scene_t *s)
         return;
     free(s->verts);
     free(s->vnormals);
+    free(s->texcoords);
     free(s->polys);
     free(s->poly_face);
     free(s->mats);
@@ -166,9 +167,9 @@ static void scene__store_normals(scene_t *s, const scene_poly_t *sp, const vec3_
 }
 
 /* Store one convex planar polygon (already validated); vn and src as
- * scene__store_normals reads them. */
-static void scene__store(scene_t *s, const vec3_t *p, const vec3_t *vn, const int *src, int n, int material,
-                         int src_line)
+ * scene__store_normals reads them, uv (or NULL) indexed by src too. */
+static void scene__store(scene_t *s, const vec3_t *p, const vec3_t *vn, const double (*uv)[2], const int *src, int n,
+                         int material, int src_line)
 {
     winding_t *w = winding_from_points(p, n);
     rb_grow(&s->verts, &s->cap_verts, s->nverts + n, sizeof *s->verts);
@@ -187,6 +188,14 @@ static void scene__store(scene_t *s, const vec3_t *p, const vec3_t *vn, const in
         rb_grow(&s->vnormals, &s->cap_vnormals, s->nverts + n, sizeof *s->vnormals);
         scene__store_normals(s, sp, vn, src);
     }
+    if (s->texcoords) {
+        rb_grow(&s->texcoords, &s->cap_texcoords, s->nverts + n, sizeof *s->texcoords);
+        for (int k = 0; k < n; k++) {
+            double a = uv ? uv[src[k]][0] : 0, b = uv ? uv[src[k]][1] : 0;
+            s->texcoords[s->nverts + k][0] = isfinite(a) ? a : 0;
+            s->texcoords[s->nverts + k][1] = isfinite(b) ? b : 0;
+        }
+    }
     s->nverts += n;
     winding_free(w);
 }
@@ -201,17 +210,25 @@ static void scene__start_normals(scene_t *s)
             s->vnormals[s->polys[i].first + k] = s->polys[i].plane.n;
 }
 
+/* Create s->texcoords: every vertex so far gets (0, 0). */
+static void scene__start_texcoords(scene_t *s)
+{
+    rb_grow(&s->texcoords, &s->cap_texcoords, RB_MAX(s->nverts, 1), sizeof *s->texcoords);
+    memset(s->texcoords, 0, (size_t)RB_MAX(s->nverts, 1) * sizeof *s->texcoords);
+}
+
 /* Where the pieces of the face being added go. */
 typedef struct scene__piece_ctx {
     scene_t *s;
     const vec3_t *vn; /* per input point, unit or zero; NULL: none */
+    const double (*uv)[2]; /* per input point; NULL: none */
     int material, src_line;
 } scene__piece_ctx_t;
 
 static void scene__store_piece(void *ud, const vec3_t *p, const int *src, int n)
 {
     const scene__piece_ctx_t *c = ud;
-    scene__store(c->s, p, c->vn, src, n, c->material, c->src_line);
+    scene__store(c->s, p, c->vn, c->uv, src, n, c->material, c->src_line);
 }
 
 static int scene__drop(scene_t *s, int src_line, const char *why)
@@ -223,10 +240,16 @@ static int scene__drop(scene_t *s, int src_line, const char *why)
 
 int scene_add_face(scene_t *s, const vec3_t *p, int n, int material, int src_line)
 {
-    return scene_add_face_vn(s, p, NULL, n, material, src_line);
+    return scene_add_face_attr(s, p, NULL, NULL, n, material, src_line);
 }
 
 int scene_add_face_vn(scene_t *s, const vec3_t *p, const vec3_t *vn, int n, int material, int src_line)
+{
+    return scene_add_face_attr(s, p, vn, NULL, n, material, src_line);
+}
+
+int scene_add_face_attr(scene_t *s, const vec3_t *p, const vec3_t *vn, const double (*uv)[2], int n, int material,
+                        int src_line)
 {
     if (n > SCENE_MAX_POLY_VERTS)
         return RB_ELIMIT;
@@ -249,7 +272,9 @@ int scene_add_face_vn(scene_t *s, const vec3_t *p, const vec3_t *vn, int n, int 
         if (any && !s->vnormals)
             scene__start_normals(s);
     }
-    scene__piece_ctx_t c = {s, un, material, src_line};
+    if (uv && !s->texcoords)
+        scene__start_texcoords(s);
+    scene__piece_ctx_t c = {s, un, uv, material, src_line};
     polydecomp_result_t r;
     polydecomp_face(p, n, scene__store_piece, &c, &r);
     free(un);

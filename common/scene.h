@@ -35,6 +35,12 @@ typedef struct scene_material {
     vec3_t kd; /* diffuse reflectance, each channel in [0, 0.99] */
     vec3_t ke; /* emitted radiance */
     int sky;   /* added for sun lights: 1 if a SCENE_LIGHT_SUN enters through it */
+    /* Added for glTF output: the diffuse texture the input names for it
+     * (an MTL's map_Kd, a plain file name), "" if none; and its size in
+     * texels where the input knows it (0 otherwise). Only writers read
+     * them. */
+    char texture[SCENE_MAX_NAME];
+    int tex_w, tex_h;
 } scene_material_t;
 
 typedef struct scene_poly {
@@ -131,6 +137,14 @@ typedef struct scene {
      * duplicate test and the solver never do. */
     vec3_t *vnormals;
     int cap_vnormals;
+    /* Added for glTF output: per vertex, parallel to verts (capacity
+     * cap_texcoords), the texture coordinates the input gave that polygon
+     * vertex (OBJ vt: u right, v up from the image's bottom; a .map's
+     * texture projection: texels, or the image's [0, 1] where its size is
+     * known); (0, 0) where the input gave none. NULL when no face gave any.
+     * Nothing but writers reads them. */
+    double (*texcoords)[2];
+    int cap_texcoords;
 } scene_t;
 
 /* Lifecycle. scene_free accepts NULL. */
@@ -180,6 +194,14 @@ int scene_add_face(scene_t *s, const vec3_t *p, int n, int material, int src_lin
  * creates s->vnormals (every earlier polygon's vertices get their plane's
  * normal). Returns as scene_add_face. */
 int scene_add_face_vn(scene_t *s, const vec3_t *p, const vec3_t *vn, int n, int material, int src_line);
+
+/* scene_add_face_vn with texture coordinates per point too: uv NULL
+ * (none), or n pairs (non-finite ones read as 0). The pieces' vertices
+ * keep their input points' pairs. The first face with uv creates
+ * s->texcoords (every earlier vertex gets (0, 0)). Returns as
+ * scene_add_face. */
+int scene_add_face_attr(scene_t *s, const vec3_t *p, const vec3_t *vn, const double (*uv)[2], int n, int material,
+                        int src_line);
 
 /* Add the quad p0..p3 (counter-clockwise seen from its front) of material
  * m: scene_add_face of four points, with its return value. */

@@ -389,6 +389,8 @@ static void scenedup__compact(scene_t *s, const unsigned char *dropped)
         memmove(&s->verts[nv], &s->verts[p.first], (size_t)p.n * sizeof *s->verts);
         if (s->vnormals) /* they follow their points; no test here reads them */
             memmove(&s->vnormals[nv], &s->vnormals[p.first], (size_t)p.n * sizeof *s->vnormals);
+        if (s->texcoords)
+            memmove(&s->texcoords[nv], &s->texcoords[p.first], (size_t)p.n * sizeof *s->texcoords);
         p.first = nv;
         nv += p.n;
         s->poly_face[np] = s->poly_face[i];

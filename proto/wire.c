@@ -264,6 +264,7 @@ static int wire__params_in(const Radbake__BakeParams *p, wire_params_t *o, const
     o->trace = (int)p->trace;
     o->exposure = p->exposure;
     o->lighting = (int)p->lighting;
+    o->lightmap = (int)p->lightmap;
     if ((rc = wire__int_in(p->extra, &o->extra, msg, "params.extra", err)) ||
         (rc = wire__int_in(p->gather, &o->gather, msg, "params.gather", err)))
         return rc;
@@ -644,6 +645,7 @@ static void wire__params_out(const wire_params_t *p, Radbake__BakeParams *o)
     o->trace = (Radbake__BakeParams__Trace)p->trace;
     o->exposure = p->exposure;
     o->lighting = (Radbake__BakeParams__Lighting)p->lighting;
+    o->lightmap = (Radbake__BakeParams__Lightmap)p->lightmap;
     o->extra = (uint32_t)p->extra;
     o->gather = (uint32_t)p->gather;
     o->no_gather = p->no_gather != 0;

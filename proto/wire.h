@@ -181,6 +181,7 @@ typedef struct wire_params {
     int extra;                        /* 0, or 1..LIGHTMAP_MAX_EXTRA */
     int gather;                       /* 0 (the default), or 1..LUXEL_MAX_GATHER */
     int no_gather;                    /* 0 or 1 */
+    int lightmap;                     /* bake_lightmap_t: 0 radiance, 1 irradiance */
     /* A compiled level's light step (Submit.format BSP only; all 0
      * otherwise, refused by the coordinator if not). The prepare side
      * travels in the packed job (job_input_t.level), the rest in the

@@ -42,6 +42,7 @@ static const pfield_t fields[] = {
     F("extra", P_INT, extra),
     F("gather", P_INT, gather),
     F("no_gather", P_INT, no_gather),
+    F("lightmap", P_INT, lightmap), /* [v6] */
     /* a compiled level's outputs [v5]; its prepare-side options (physical,
      * bounce_scale, dirt...) are the packed job's, as above */
     F("minlight", P_DBL, minlight),
@@ -228,6 +229,7 @@ bake_out_opts_t params_out_opts(const wire_params_t *p)
     memset(&o, 0, sizeof o);
     o.exposure = p->exposure;
     o.lighting = (bake_lighting_t)p->lighting;
+    o.lightmap = (bake_lightmap_t)p->lightmap;
     o.extra = p->extra;
     o.gather = p->no_gather ? -1 : p->gather;
     o.width = p->width;

@@ -23,7 +23,7 @@
  * foreign_keys=ON, busy_timeout (default 5 s). Every write transaction is
  * BEGIN IMMEDIATE, so a busy database fails at BEGIN, never half way.
  *
- * ---- schema (user_version 5) ------------------------------------------------
+ * ---- schema (user_version 6) ------------------------------------------------
  *
  *   jobs        id INTEGER PRIMARY KEY AUTOINCREMENT  submission order, never reused
  *               state TEXT CHECK(one of the seven)
@@ -57,7 +57,7 @@
  * the packed job and the PVS cache, and moved the prepare-side parameters
  * out of the params text (the packed job holds them); v4 added the
  * lighting keys to the params text, v5 a compiled level's output keys
- * (minlight, bspx, no_lit). Migrations run in
+ * (minlight, bspx, no_lit), v6 the lightmap key (--lightmap). Migrations run in
  * one transaction on open; a newer user_version is refused untouched.
  *
  * ---- the state machine ----------------------------------------------------------
@@ -191,6 +191,11 @@ static const char *const migrations[STORE_SCHEMA_VERSION] = {
      * with); its prepare-side options are in the packed job, whose
      * version 1 bytes mean none. */
     "UPDATE jobs SET params = params || 'minlight=0x0p+0\nbspx=0\nno_lit=0\n';",
+
+    /* 5 -> 6: the output key lightmap (what lightmap.hdr/.png hold) in the
+     * params text, at its default (radiance: what every job of before
+     * wrote). */
+    "UPDATE jobs SET params = params || 'lightmap=0\n';",
 };
 
 enum {
