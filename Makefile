@@ -66,7 +66,7 @@ COMMON_SRC := $(wildcard common/*.c)
 TOOLS_SRC  := $(filter-out tools/%-main.c,$(wildcard tools/*.c))
 CLIENT_SRC := $(wildcard client/*.c)
 # The tests: two binaries from one runner. See "---- tests" below.
-TEST_SUPPORT_SRC := tests/runner.c tests/fixtures.c tests/engine.c
+TEST_SUPPORT_SRC := tests/runner.c tests/fixtures.c tests/engine.c tests/glbread.c
 SERVICE_TEST_SRC := tests/test-coord.c tests/test-service.c tests/test-store.c tests/test-wire.c \
                     tests/test-wire-conn.c tests/test-worker.c tests/fuzz-wire.c \
                     tests/test-cli.c tests/test-bake-cli.c tests/test-golden.c tests/test-bench.c \

@@ -14,6 +14,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <strings.h>
+#include <unistd.h>
 
 static int bakeopts__ends_with(const char *s, const char *ext)
 {
@@ -424,8 +425,43 @@ static int bakeopts__add_extra(bakeopts_file_t *f, const char *path, rb_err_t *e
     return 0;
 }
 
-/* The mtllib names of an OBJ, looked up beside it. A name that is not a
- * plain file name is left to the loader, which reports it. */
+/* The textures an MTL (data, len bytes) names by map_Kd, looked up in
+ * dir: scene.glb embeds them. The file is the line's last token; one that
+ * is not a plain name, not a wire name, or missing is left out (the bake
+ * still runs: its materials keep their Kd colour). */
+static int bakeopts__textures(bakeopts_file_t *f, const char *dir, const char *data, size_t len, rb_err_t *err)
+{
+    const char *p = data, *end = data + len;
+    while (p < end) {
+        const char *eol = memchr(p, '\n', (size_t)(end - p));
+        if (!eol)
+            eol = end;
+        while (p < eol && (*p == ' ' || *p == '\t'))
+            p++;
+        if (eol - p > 7 && !strncmp(p, "map_Kd", 6) && (p[6] == ' ' || p[6] == '\t')) {
+            const char *e = eol;
+            while (e > p && (e[-1] == ' ' || e[-1] == '\t' || e[-1] == '\r'))
+                e--;
+            const char *s = e;
+            while (s > p + 6 && s[-1] != ' ' && s[-1] != '\t')
+                s--;
+            if (e > s && e - s < 1024 && !memchr(s, '/', (size_t)(e - s)) && !memchr(s, '\\', (size_t)(e - s))) {
+                char path[4096 + 1100];
+                snprintf(path, sizeof path, "%s/%.*s", dir, (int)(e - s), s);
+                rb_err_t ignore;
+                int rc = access(path, R_OK) == 0 ? bakeopts__add_extra(f, path, &ignore) : 0;
+                if (rc == RB_ELIMIT)
+                    return rb_err_set(err, rc, "%s", ignore.msg);
+            }
+        }
+        p = eol + 1;
+    }
+    return 0;
+}
+
+/* The mtllib names of an OBJ, looked up beside it (and the textures they
+ * name). A name that is not a plain file name is left to the loader,
+ * which reports it. */
 static int bakeopts__mtllibs(bakeopts_file_t *f, const char *scene_path, rb_err_t *err)
 {
     char dir[4096];
@@ -449,11 +485,16 @@ static int bakeopts__mtllibs(bakeopts_file_t *f, const char *scene_path, rb_err_
                 if (q > s && q - s < 1024 && !memchr(s, '/', (size_t)(q - s))) {
                     char path[4096 + 1100];
                     snprintf(path, sizeof path, "%s/%.*s", dir, (int)(q - s), s);
+                    int before = f->nextra;
                     int rc = bakeopts__add_extra(f, path, err);
                     if (rc == RB_EIO)
                         return rb_err_set(err, RB_EIO, "%s: mtllib %.*s: cannot read %s", f->name, (int)(q - s), s,
                                           path);
                     if (rc)
+                        return rc;
+                    if (f->nextra > before &&
+                        (rc = bakeopts__textures(f, dir, (const char *)f->extra[before].data, f->extra[before].len,
+                                                 err)))
                         return rc;
                 }
             }

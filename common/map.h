@@ -7,8 +7,9 @@
  * axes in brackets), Quake 2 extras (contents, flags and value after the
  * texture fields), // comments, quoted keys and values, any number of
  * entities and brushes. Quake 3 brushDef / brushDef3 / patchDef2 /
- * patchDef3 blocks are skipped and counted (map_t.skipped). Texture
- * projection is checked for syntax and dropped: radbake makes its own
+ * patchDef3 blocks are skipped and counted (map_t.skipped). A side's
+ * texture projection is kept as its texel axes (map_side_t.vecs, only
+ * scene.glb's texture coordinates read them): radbake makes its own
  * lightmap UVs.
  *
  * A face's plane is the Quake one: through its three points p0 p1 p2 with
@@ -38,6 +39,11 @@ typedef struct map_side {
     char texture[MAP_MAX_TEXTURE];
     int contents, flags;       /* Quake 2 extras, 0 if absent */
     int line;
+    /* The texture projection in texels, as Quake's tools make it (the
+     * standard format's axis from the face's plane, rotated and scaled;
+     * Valve 220's axes scaled): s = dot(p, vecs[0]) + vecs[0][3], t
+     * likewise with vecs[1], t running down the image. */
+    double vecs[2][4];
 } map_side_t;
 
 typedef struct map_brush {

@@ -395,7 +395,7 @@ static int obj__texcoord(obj__parser_t *P, char *p)
         return obj__fail(P, RB_ELIMIT, "too many texture coordinates");
     rb_grow(&P->vt, &P->cap_vt, P->nvt + 1, sizeof *P->vt);
     P->vt[P->nvt][0] = c[0];
-    P->vt[P->nvt][1] = c[1];
+    P->vt[P->nvt][1] = 1 - c[1]; /* OBJ's v is up from the bottom; the scene's down from the top */
     P->nvt++;
     return 0;
 }

@@ -139,10 +139,12 @@ typedef struct scene {
     int cap_vnormals;
     /* Added for glTF output: per vertex, parallel to verts (capacity
      * cap_texcoords), the texture coordinates the input gave that polygon
-     * vertex (OBJ vt: u right, v up from the image's bottom; a .map's
-     * texture projection: texels, or the image's [0, 1] where its size is
-     * known); (0, 0) where the input gave none. NULL when no face gave any.
-     * Nothing but writers reads them. */
+     * vertex, in the image's orientation (u to the right, v down from the
+     * top, as lightmap_t.uv and glTF have it: an OBJ vt (u, v) is stored
+     * as (u, 1 - v)); a .map's texture projection in texels, or over the
+     * texture's size where the material knows it (tex_w, tex_h); (0, 0)
+     * where the input gave none. NULL when no face gave any. Nothing but
+     * writers reads them. */
     double (*texcoords)[2];
     int cap_texcoords;
 } scene_t;
