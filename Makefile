@@ -70,7 +70,7 @@ TEST_SUPPORT_SRC := tests/runner.c tests/fixtures.c tests/engine.c tests/glbread
 SERVICE_TEST_SRC := tests/test-coord.c tests/test-service.c tests/test-store.c tests/test-wire.c \
                     tests/test-wire-conn.c tests/test-worker.c tests/fuzz-wire.c \
                     tests/test-cli.c tests/test-bake-cli.c tests/test-golden.c tests/test-bench.c \
-                    tests/test-bench-bake.c tests/test-lmcheck-cli.c tests/test-light-cli.c
+                    tests/test-bench-bake.c tests/test-lmcheck-cli.c tests/test-light-cli.c tests/test-gltf-cli.c
 COMMON_TEST_SRC  := $(filter-out $(SERVICE_TEST_SRC),$(wildcard tests/test-*.c tests/fuzz-*.c))
 BENCH_SRC  := $(wildcard bench/*.c)
 # The coordinator's and the worker's libraries: everything but their main.c

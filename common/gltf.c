@@ -96,10 +96,11 @@ static int gltf__floats(gltf__w_t *w, const float *v, int count, int ncomp)
 }
 
 /* The index accessor of idx[0..n), values < nverts, in the smallest type
- * that holds nverts - 1. */
+ * that holds nverts - 1 short of its largest value (255, 65535: the
+ * primitive restart value, which glTF forbids as an index). */
 static int gltf__indices(gltf__w_t *w, const uint32_t *idx, int n, int nverts)
 {
-    int ctype = nverts <= 256 ? GLTF__BYTE : nverts <= 65536 ? GLTF__SHORT : GLTF__INT;
+    int ctype = nverts <= 255 ? GLTF__BYTE : nverts <= 65535 ? GLTF__SHORT : GLTF__INT;
     size_t sz = ctype == GLTF__BYTE ? 1 : ctype == GLTF__SHORT ? 2 : 4;
     uint8_t *buf = rb_malloc((size_t)RB_MAX(n, 1) * sz);
     uint32_t lo = UINT32_MAX, hi = 0;

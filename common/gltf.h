@@ -31,7 +31,8 @@
  * with spaces and a BIN chunk padded with zeros, both to 4 bytes; every
  * buffer view starts at a multiple of 4; each accessor has min and max;
  * indices are the smallest unsigned type that holds the primitive's
- * largest index.
+ * largest index below the type's all-ones value (glTF reserves it for
+ * primitive restart).
  *
  * Limits: a primitive's vertex count fits uint32, the file 4 GiB
  * (RB_ELIMIT beyond).

@@ -46,7 +46,7 @@ TEST(bake_cli_cornell_outputs)
     ASSERT_EQ(rc, 0);
     free(out);
     const char *files[] = {"patches.csv", "lightmap.hdr", "lightmap.png", "scene.obj",
-                           "scene.mtl", "preview.png", "report.json"};
+                           "scene.mtl", "scene.glb", "preview.png", "report.json"};
     for (size_t i = 0; i < RB_COUNTOF(files); i++)
         ASSERT(exists(dir, files[i]));
     char p[4096];

@@ -188,7 +188,8 @@ TEST(gltf_round_trip_positions_uvs_and_lightmap)
         int ni, ncomp, ct;
         double *idx = glb_accessor(&g, jv_int(jv_get(p, "indices")), &ni, &ncomp, &ct);
         ASSERT(idx && ncomp == 1 && ni % 3 == 0);
-        ASSERT_EQ(ct, n <= 256 ? 5121 : n <= 65536 ? 5123 : 5125);
+        /* the smallest type whose all-ones value (primitive restart) is no index */
+        ASSERT_EQ(ct, n - 1 < 255 ? 5121 : n - 1 < 65535 ? 5123 : 5125);
         for (int t = 0; t < ni; t += 3) {
             vec3_t a = v3(pos[3 * (int)idx[t]], pos[3 * (int)idx[t] + 1], pos[3 * (int)idx[t] + 2]);
             vec3_t b = v3(pos[3 * (int)idx[t + 1]], pos[3 * (int)idx[t + 1] + 1], pos[3 * (int)idx[t + 1] + 2]);
