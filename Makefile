@@ -29,6 +29,11 @@ DEB_PKGS := build-essential pkg-config libuv1-dev libprotobuf-c-dev protobuf-c-c
 # Optional: the real Quake engine the engine test (tests/test-engine.c)
 # loads levels in, headless. Not needed to build; make deps installs them.
 ENGINE_PKGS := quakespasm xvfb xauth libgl1-mesa-dri
+# Optional: what checks scene.glb (tests/test-gltf-cli.c): node runs the
+# Khronos glTF validator and serves three.js to headless Chromium. The npm
+# modules (tests/web/package-lock.json) go into tests/web/node_modules,
+# installed by make deps only: nothing is downloaded by a build or a test.
+WEB_PKGS := nodejs chromium
 
 ifeq ($(SANITIZE),1)
 O        ?= build/asan
@@ -297,7 +302,7 @@ optional=""; for p in $(2); do \
     dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q 'ok installed' || optional="$$optional $$p"; \
 done; \
 if [ -n "$$optional" ]; then \
-    echo "note: not installed:$$optional (the engine test is skipped; make deps installs them)"; \
+    echo "note: not installed:$$optional (the tests that need them are skipped; make deps installs them)"; \
 fi; \
 if [ -n "$$missing" ]; then \
     if [ "$$(id -u)" = 0 ]; then \
@@ -311,10 +316,24 @@ fi
 endef
 
 check-deps:
-	@$(call deps_sh,$(DEB_PKGS),$(ENGINE_PKGS))
+	@$(call deps_sh,$(DEB_PKGS),$(ENGINE_PKGS) $(WEB_PKGS))
+	@test -d tests/web/node_modules/gltf-validator -a -d tests/web/node_modules/three || \
+	    echo "note: tests/web/node_modules missing (the glTF validator and browser tests are skipped; make deps installs them)"
 
+# npm comes with some nodejs builds (NodeSource's) and separately with
+# Debian's: installed only when missing, so as not to fight the other.
+# Without npm or the network the modules are noted missing, not an error.
 deps:
-	@$(call deps_sh,$(DEB_PKGS) $(ENGINE_PKGS),)
+	@$(call deps_sh,$(DEB_PKGS) $(ENGINE_PKGS) $(WEB_PKGS),)
+	@if ! command -v npm >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
+	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq npm || true; \
+	fi; \
+	if command -v npm >/dev/null 2>&1; then \
+	    npm ci --prefix tests/web --no-audit --no-fund --loglevel=error || \
+	        echo "note: npm ci in tests/web failed (the glTF validator and browser tests will be skipped)"; \
+	else \
+	    echo "note: no npm (the glTF validator and browser tests will be skipped)"; \
+	fi
 
 clean:
 	rm -rf build

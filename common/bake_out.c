@@ -132,6 +132,7 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
     json_int(&js, "pvs", j->pvs != NULL);
     json_str(&js, "trace", trace_backend_name(j->o.trace));
     json_num(&js, "exposure", o->exposure);
+    json_str(&js, "lightmap", o->lightmap == BAKE_LIGHTMAP_IRRADIANCE && lm->incident ? "irradiance" : "radiance");
     json_close(&js);
     json_obj(&js, "result");
     json_str(&js, "stopped_by", why == RAD_CONVERGED ? "converged" : why == RAD_STOPPED ? "caller" : "max_iterations");
