@@ -344,6 +344,47 @@ static void bake__level_report(const bake_t *j, const rad_state_t *st, int why, 
     json_end(&js);
 }
 
+/* scene.glb of scene s and its lightmap lm (with lm->incident when it
+ * has one): the radiance atlas as the emissive image, the irradiance atlas
+ * beside it, the job's textures. */
+static int bake__glb(const bake_t *j, const lightmap_t *lm, const bake_out_opts_t *o, sink_t *k, rb_err_t *err)
+{
+    bake__mem_t rad = {0}, inc = {0}, m;
+    int rc = bake__open(&rad, err);
+    if (rc == 0)
+        rc = bake__close(&rad, image_write_png_stream(lm->atlas, rad.f, o->exposure, "scene.glb", err), "scene.glb",
+                         err);
+    if (rc == 0 && lm->incident && (rc = bake__open(&inc, err)) == 0)
+        rc = bake__close(&inc, image_write_png_stream(lm->incident, inc.f, o->exposure, "scene.glb", err),
+                         "scene.glb", err);
+    if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
+        gltf_opts_t go = {.radiance_png = rad.buf, .radiance_len = rad.len, .irradiance_png = inc.buf,
+                          .irradiance_len = inc.len, .files = j->textures, .nfiles = j->ntextures,
+                          .z_up = j->format == JOB_FORMAT_MAP || j->level != NULL};
+        rc = bake__put(&m, gltf_write_stream(j->scene, lm, &go, m.f, err), k, "scene.glb", err);
+    }
+    free(rad.buf);
+    free(inc.buf);
+    return rc;
+}
+
+/* A compiled level's scene.glb: its faces with their texture coordinates
+ * (the texinfo's) and the solution's patches interpolated into an atlas
+ * (radiance and the light arriving), a look at the bake in any glTF
+ * viewer; the level's own lightmaps, on the engine's grid with its light
+ * styles, are the .bsp's and the .lit's. */
+static int bake__level_glb(bake_t *j, const rad_state_t *st, const bake_out_opts_t *o, sink_t *k, rb_err_t *err)
+{
+    bake_out_opts_t po = *o;
+    po.lighting = BAKE_LIGHTING_PATCH;
+    lightmap_t *lm = bake__lightmap(j, st, &po, NULL, 0, err);
+    if (!lm)
+        return RB_EINVAL;
+    int rc = bake__glb(j, lm, o, k, err);
+    lightmap_free(lm);
+    return rc;
+}
+
 static int bake__write_level(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t *o, sink_t *k,
                              rb_err_t *err)
 {
@@ -365,6 +406,8 @@ static int bake__write_level(bake_t *j, const rad_state_t *st, int why, const ba
         rc = k->put(k, name, bsp, bl, err);
     if (rc == 0 && lit)
         rc = k->put(k, litname, lit, ll, err);
+    if (rc == 0)
+        rc = bake__level_glb(j, st, o, k, err);
     bake__mem_t m;
     if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
         bake__level_report(j, st, why, o, &r, light_s, m.f);
@@ -402,15 +445,9 @@ int bake_write(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t 
         image_write_hdr_stream(files_im, m.f);
         rc = bake__put(&m, 0, k, "lightmap.hdr", err);
     }
-    bake__mem_t rad = {0}, inc = {0}; /* the two atlases as PNG bytes, for the files and scene.glb */
-    if (rc == 0 && (rc = bake__open(&rad, err)) == 0)
-        rc = bake__close(&rad, image_write_png_stream(lm->atlas, rad.f, o->exposure, "lightmap.png", err),
-                         "lightmap.png", err);
-    if (rc == 0 && lm->incident && (rc = bake__open(&inc, err)) == 0)
-        rc = bake__close(&inc, image_write_png_stream(lm->incident, inc.f, o->exposure, "lightmap.png", err),
-                         "lightmap.png", err);
-    if (rc == 0)
-        rc = irr ? k->put(k, "lightmap.png", inc.buf, inc.len, err) : k->put(k, "lightmap.png", rad.buf, rad.len, err);
+    if (rc == 0 && (rc = bake__open(&m, err)) == 0)
+        rc = bake__put(&m, image_write_png_stream(files_im, m.f, o->exposure, "lightmap.png", err), k,
+                       "lightmap.png", err);
     if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
         export_obj_stream(j->scene, lm, m.f, "scene.mtl");
         rc = bake__put(&m, 0, k, "scene.obj", err);
@@ -419,14 +456,8 @@ int bake_write(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t 
         export_mtl_stream(j->scene, m.f, "lightmap.png", irr);
         rc = bake__put(&m, 0, k, "scene.mtl", err);
     }
-    if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
-        gltf_opts_t go = {.radiance_png = rad.buf, .radiance_len = rad.len, .irradiance_png = inc.buf,
-                          .irradiance_len = inc.len, .files = j->textures, .nfiles = j->ntextures,
-                          .z_up = j->format == JOB_FORMAT_MAP};
-        rc = bake__put(&m, gltf_write_stream(j->scene, lm, &go, m.f, err), k, "scene.glb", err);
-    }
-    free(rad.buf);
-    free(inc.buf);
+    if (rc == 0)
+        rc = bake__glb(j, lm, o, k, err);
     if (rc == 0 && (rc = bake__open(&m, err)) == 0)
         rc = bake__put(&m, bake__preview(j, lm, o, m.f, err), k, "preview.png", err);
     t.outputs = rb_now() - t1;

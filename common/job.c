@@ -501,6 +501,35 @@ static int job__finish(const job_input_t *in, scene_t *s, rb_err_t *err)
     return rc;
 }
 
+/* A level's texture coordinates (scene_t.texcoords, for scene.glb): each
+ * polygon's face (qlight_level_new numbers a polygon's src_line face + 1)
+ * projected by its texinfo, in texels, over the miptex's size where the
+ * file has it (Quake; a Quake 2 level names .wal files it does not hold). */
+static void job__level_texcoords(const bspfile_t *f, scene_t *s)
+{
+    s->texcoords = rb_calloc((size_t)RB_MAX(s->nverts, 1), sizeof *s->texcoords);
+    s->cap_texcoords = RB_MAX(s->nverts, 1);
+    for (int i = 0; i < s->npolys; i++) {
+        const scene_poly_t *P = &s->polys[i];
+        int k = P->src_line - 1;
+        if (k < 0 || k >= f->nfaces || f->faces[k].texinfo < 0 || f->faces[k].texinfo >= f->ntexinfo)
+            continue;
+        const bspfile_texinfo_t *T = &f->texinfo[f->faces[k].texinfo];
+        double w = 1, h = 1;
+        scene_material_t *M = &s->mats[P->material];
+        if (f->format != BSPFILE_IBSP38 && T->miptex >= 0 && T->miptex < f->ntextures &&
+            f->textures[T->miptex].width > 0 && f->textures[T->miptex].height > 0) {
+            w = M->tex_w = f->textures[T->miptex].width;
+            h = M->tex_h = f->textures[T->miptex].height;
+        }
+        for (int j = 0; j < P->n; j++) {
+            vec3_t p = s->verts[P->first + j];
+            s->texcoords[P->first + j][0] = (T->vecs[0][0] * p.x + T->vecs[0][1] * p.y + T->vecs[0][2] * p.z + T->vecs[0][3]) / w;
+            s->texcoords[P->first + j][1] = (T->vecs[1][0] * p.x + T->vecs[1][1] * p.y + T->vecs[1][2] * p.z + T->vecs[1][3]) / h;
+        }
+    }
+}
+
 int job_load_level(const job_input_t *in, bspfile_t **file, qlight_level_t **level, scene_t **scene, rb_err_t *err)
 {
     *file = NULL;
@@ -526,6 +555,8 @@ int job_load_level(const job_input_t *in, bspfile_t **file, qlight_level_t **lev
     materials_free(mats);
     if (rc == 0)
         rc = job__finish(in, s, err);
+    if (rc == 0)
+        job__level_texcoords(f, s);
     if (rc != 0) {
         scene_free(s);
         qlight_level_free(L);

@@ -124,6 +124,7 @@ typedef struct qlight_level qlight_level_t;
  * finishes it); the level keeps the rest (styles, the face map). o's
  * materials are read here only. NULL with err set on failure. */
 qlight_level_t *qlight_level_new(const bspfile_t *f, const qlight_opts_t *o, scene_t **scene, rb_err_t *err);
+/* (Each polygon of *scene has its BSP face's index + 1 as src_line.) */
 void qlight_level_free(qlight_level_t *L);
 const bspfile_t *qlight_level_file(const qlight_level_t *L);
 

@@ -98,6 +98,18 @@ TEST(gltf_cli_validator_cornell_rooms_e1m1)
     ASSERT_NEAR(jv_num(jv_at(rot, 3)), sqrt(0.5), 1e-12);
     glb_close(&g);
     free(bytes);
+    /* E1M1 compiled: the light step's bake writes one too (the level's faces, their texinfo's UVs) */
+    char bsp[1100];
+    snprintf(dir, sizeof dir, "%s/e1m1-bsp", test_tmpdir());
+    snprintf(bsp, sizeof bsp, "%s/e1m1.bsp", test_tmpdir());
+    char cp[4096];
+    snprintf(cp, sizeof cp, "cp '%s' '%s'", test_path("tests/data/bsp/E1M1-edited-ents.unlit.bsp"), bsp);
+    ASSERT_EQ(test_run(cp, &out), 0);
+    free(out);
+    ASSERT_EQ(bake(&out, bsp, dir, "--patch-size 256 --max-iterations 2 --gather off"), 0);
+    free(out);
+    snprintf(glb, sizeof glb, "%s/scene.glb", dir);
+    validate_clean("e1m1.bsp", glb);
 }
 
 /* A corrupt file is what the validator is for: the test would be worth

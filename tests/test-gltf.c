@@ -12,6 +12,9 @@
 #include "glbread.h"
 
 #include "bake.h"
+#include "bspfile.h"
+#include "job.h"
+#include "qlight.h"
 #include "gltf.h"
 #include "image.h"
 #include "luxel.h"
@@ -443,4 +446,66 @@ TEST(gltf_irradiance_atlas_of_the_furnace)
         if (k.lm->kind[i] == LIGHTMAP_EMPTY)
             ASSERT(k.lm->incident->px[3 * i] == 0 && k.lm->atlas->px[3 * i] == 0);
     fx_lmbake_free(&k);
+}
+
+/* ---- texture coordinates of a compiled level ------------------------------------------- */
+
+/* A Quake level's polygons carry their faces' texinfo projection over the
+ * miptex's size where the file has it: in texels, each face's points must span the
+ * texture-space bounds the engines' lightmap rule finds for it
+ * (bspfile_face_extents, bspfile.c's own code): the smallest coordinate
+ * within [texmins, texmins + 16), the largest within 16 below texmins +
+ * extents. */
+TEST(gltf_level_texcoords_span_the_engine_extents)
+{
+    size_t len;
+    char *bytes = fx_slurp(test_path("tests/data/bsp/E1M1-edited-ents.unlit.bsp"), &len);
+    job_input_t in = {.scene = bytes, .scene_len = len, .scene_name = "e1m1.bsp", .format = JOB_FORMAT_BSP};
+    bspfile_t *f = NULL;
+    qlight_level_t *L = NULL;
+    scene_t *s = NULL;
+    rb_err_t err = {{0}};
+    ASSERT_EQ(job_load_level(&in, &f, &L, &s, &err), 0);
+    ASSERT(s->texcoords);
+    double *lo = malloc(2 * (size_t)f->nfaces * sizeof *lo), *hi = malloc(2 * (size_t)f->nfaces * sizeof *hi);
+    for (int k = 0; k < 2 * f->nfaces; k++)
+        lo[k] = INFINITY, hi[k] = -INFINITY;
+    int sized = 0;
+    for (int i = 0; i < s->npolys; i++) {
+        const scene_poly_t *P = &s->polys[i];
+        int k = P->src_line - 1;
+        ASSERT(k >= 0 && k < f->nfaces);
+        const scene_material_t *M = &s->mats[P->material];
+        const bspfile_texinfo_t *T = &f->texinfo[f->faces[k].texinfo];
+        ASSERT(M->tex_w == f->textures[T->miptex].width && M->tex_h == f->textures[T->miptex].height);
+        sized += M->tex_w > 0;
+        for (int j = 0; j < P->n; j++)
+            for (int a = 0; a < 2; a++) {
+                int size = a ? M->tex_h : M->tex_w; /* 0: unknown, the coordinates are texels */
+                double t = s->texcoords[P->first + j][a] * (size > 0 ? size : 1);
+                lo[2 * k + a] = fmin(lo[2 * k + a], t);
+                hi[2 * k + a] = fmax(hi[2 * k + a], t);
+            }
+    }
+    /* this E1M1 was compiled without its wad (tests/data/bsp/README.md):
+     * its miptex entries hold no size, the coordinates stay in texels */
+    fprintf(stderr, "%d of %d polygons with their texture's size\n", sized, s->npolys);
+    int faces = 0;
+    for (int k = 0; k < f->nfaces; k++) {
+        int tm[2], ext[2];
+        if (!(lo[2 * k] < INFINITY) || !bspfile_face_lit(f, k) || bspfile_face_extents(f, k, tm, ext, &err) < 0)
+            continue;
+        for (int a = 0; a < 2; a++) {
+            ASSERT(lo[2 * k + a] >= tm[a] - 1e-3 && lo[2 * k + a] < tm[a] + 16 + 1e-3);
+            ASSERT(hi[2 * k + a] <= tm[a] + ext[a] + 1e-3 && hi[2 * k + a] > tm[a] + ext[a] - 16 - 1e-3);
+        }
+        faces++;
+    }
+    ASSERT(faces > 1000);
+    free(lo);
+    free(hi);
+    scene_free(s);
+    qlight_level_free(L);
+    bspfile_free(f);
+    free(bytes);
 }
