@@ -42,12 +42,13 @@ static const pfield_t fields[] = {
     F("extra", P_INT, extra),
     F("gather", P_INT, gather),
     F("no_gather", P_INT, no_gather),
-    F("lightmap", P_INT, lightmap), /* [v6] */
     /* a compiled level's outputs [v5]; its prepare-side options (physical,
      * bounce_scale, dirt...) are the packed job's, as above */
     F("minlight", P_DBL, minlight),
     F("bspx", P_INT, bspx),
     F("no_lit", P_INT, no_lit),
+    /* what lightmap.hdr/.png hold [v6] */
+    F("lightmap", P_INT, lightmap),
 };
 #undef F
 

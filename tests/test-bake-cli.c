@@ -218,7 +218,7 @@ TEST(bake_cli_failures_leave_outdir_alone)
     snprintf(p, sizeof p, "ls -a '%s' | grep -v '^\\.\\.\\?$' | grep -c -v '^radbake\\.db'", dir);
     char *ls = NULL;
     test_run(p, &ls);
-    ASSERT_EQ(atoi(ls), 7); /* the seven outputs beside the embedded coordinator's database, no staging left */
+    ASSERT_EQ(atoi(ls), 8); /* the eight outputs beside the embedded coordinator's database, no staging left */
     free(ls);
     free(before);
     free(after);

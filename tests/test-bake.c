@@ -133,7 +133,7 @@ TEST(bake_failed_write_leaves_the_directory_as_it_was)
     bake_t *k = fx_bake(room(), -2, 0, BAKE_READY);
     rad_state_t *st = solve(k, 5);
     rad_opts_t ro = rad_opts_default();
-    /* patch lighting: what is tested is the sink, seven writes of it */
+    /* patch lighting: what is tested is the sink, eight writes of it */
     bake_out_opts_t oo = {.rad = &ro, .width = 32, .height = 24, .threads = 2, .lighting = BAKE_LIGHTING_PATCH};
     const char *dir = test_tmpdir();
     FILE *old = fopen(fx_tmp_path("patches.csv"), "w");

@@ -1364,9 +1364,10 @@ TEST(coord_params_lighting_roundtrip)
     p.extra = 3;
     p.gather = 7;
     p.no_gather = 1;
+    p.lightmap = BAKE_LIGHTMAP_IRRADIANCE;
     char buf[4096];
     ASSERT(params_format(&p, buf, sizeof buf) > 0);
-    ASSERT(strstr(buf, "lighting") && strstr(buf, "extra") && strstr(buf, "gather"));
+    ASSERT(strstr(buf, "lighting") && strstr(buf, "extra") && strstr(buf, "gather") && strstr(buf, "\nlightmap=1\n"));
     wire_params_t q;
     rb_err_t err = {{0}};
     ASSERT_EQ(params_parse(buf, &q, &err), 0);
@@ -1374,8 +1375,10 @@ TEST(coord_params_lighting_roundtrip)
     ASSERT_EQ(q.extra, 3);
     ASSERT_EQ(q.gather, 7);
     ASSERT_EQ(q.no_gather, 1);
+    ASSERT_EQ(q.lightmap, 1);
     bake_out_opts_t o = params_out_opts(&q);
     ASSERT_EQ(o.lighting, BAKE_LIGHTING_PATCH);
+    ASSERT_EQ(o.lightmap, BAKE_LIGHTMAP_IRRADIANCE);
     ASSERT_EQ(o.extra, 3);
     ASSERT(o.gather < 0);
     q.no_gather = 0;

@@ -263,9 +263,11 @@ TEST(gltf_cli_texture_and_lightmap_kinds)
  * full contrast. Measured here: 0.085 levels, 0.03% of samples more than
  * 16 levels apart. What the bound must catch is a picture that is not the
  * bake seen from that camera: moving the camera by three quarters of a
- * pixel gives 0.7 levels, a field of view 2% wider 2.9, and a flipped V,
- * the wrong UV set, an sRGB decode of the map or another tone curve tens.
- * 0.5 sits between the two, six times above what filtering gives. */
+ * pixel gives 0.7 levels, a field of view 2% wider 2.9, the lightmap
+ * read with V flipped 19.5, and decoded as sRGB (three.js's default for an
+ * emissive map) 24. 0.5 sits between, six times above what filtering
+ * gives. (The Cornell box has no vt: its TEXCOORD_0 is the lightmap's
+ * too, so which UV set is read is test-gltf.c's round trip to check.) */
 TEST(gltf_cli_three_js_in_chromium_matches_the_preview)
 {
     if (!node_or_skip("three"))

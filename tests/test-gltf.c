@@ -383,8 +383,6 @@ TEST(gltf_obj_vt_errors)
     s = fx_load_obj_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvt\nf 1 2 3\n", RB_EPARSE, &err);
     ASSERT(strstr(err.msg, ":4:") && strstr(err.msg, "vt needs"));
     scene_free(s);
-    s = fx_load_obj_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nmtllib m.mtl\nf 1 2 3\n", 0, &err);
-    scene_free(s);
     s = fx_load_obj_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0.5\nf 1/1 2/9 3/1\n", 0, &err);
     ASSERT(fx_has_warning(s, "texture index"));
     /* the point with the bad index reads (0, 0); the others the vt (0.5, default v 0 -> 1 flipped) */
@@ -508,4 +506,40 @@ TEST(gltf_level_texcoords_span_the_engine_extents)
     qlight_level_free(L);
     bspfile_free(f);
     free(bytes);
+}
+
+/* ---- map_Kd ------------------------------------------------------------------------------ */
+
+static const char *mtl_text;
+static int mtl_open(void *ud, const char *name, const void **data, size_t *len, rb_err_t *err)
+{
+    *data = mtl_text;
+    *len = strlen(mtl_text);
+    return 0;
+}
+
+/* The texture of a material is its map_Kd's last token (options before
+ * it), a plain name; a path is warned about and left out; map_Kd outside
+ * a material or without a file fails with file:line. */
+TEST(gltf_mtl_map_kd)
+{
+    const char *obj = "mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl a\nf 1 2 3\n";
+    obj_files_t files = {.open = mtl_open};
+    rb_err_t err = {{0}};
+    mtl_text = "newmtl a\nKd 0.5 0.5 0.5\nmap_Kd -s 1 1 1 -bm 0.5 wall.png\nnewmtl b\nmap_Kd ../up.png\nnewmtl c\n";
+    scene_t *s = scene_new();
+    ASSERT_EQ(obj_load_mem(s, obj, strlen(obj), "t.obj", &files, &err), 0);
+    ASSERT(!strcmp(s->mats[scene_find_material(s, "a")].texture, "wall.png"));
+    ASSERT(!strcmp(s->mats[scene_find_material(s, "b")].texture, ""));
+    ASSERT(!strcmp(s->mats[scene_find_material(s, "c")].texture, ""));
+    ASSERT(fx_has_warning(s, "map_Kd not a plain file name"));
+    scene_free(s);
+    const char *bad[] = {"map_Kd x.png\n", "newmtl a\nmap_Kd\n"};
+    for (int i = 0; i < 2; i++) {
+        mtl_text = bad[i];
+        s = scene_new();
+        ASSERT_EQ(obj_load_mem(s, obj, strlen(obj), "t.obj", &files, &err), RB_EPARSE);
+        ASSERT(strstr(err.msg, "map_Kd") && test_has_file_line(err.msg));
+        scene_free(s);
+    }
 }

@@ -582,7 +582,7 @@ TEST(job_outputs_are_complete)
     ASSERT_EQ(bake_write_dir(j, st, why, &oo, dir, &err), 0);
     int n;
     const char *const *names = bake_output_names(&n);
-    ASSERT_EQ(n, 7);
+    ASSERT_EQ(n, 8);
     for (int i = 0; i < n; i++) {
         char p[4096];
         snprintf(p, sizeof p, "%s/%s", dir, names[i]);

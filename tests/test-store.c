@@ -840,7 +840,7 @@ TEST(store_migrate_from_v2)
     sqlite3_close(db);
 
     store_t *st = open_ok(path);
-    ASSERT_EQ(store_schema_version(st), 5);
+    ASSERT_EQ(store_schema_version(st), 6);
     store_job_t j;
     ASSERT_EQ(store_job_get(st, 1, &j, NULL), 0);
     ASSERT(j.job_hash && !strcmp(j.job_hash, "h1"));
@@ -848,14 +848,16 @@ TEST(store_migrate_from_v2)
     /* 2 -> 3: the prepare-side keys are gone from the text, the rest is
      * intact, in order, byte for byte; 3 -> 4: the lighting keys follow,
      * pinning a job of before to the patch lighting it was baked with;
-     * 4 -> 5: a compiled level's output keys, at their defaults. */
+     * 4 -> 5: a compiled level's output keys, at their defaults; 5 -> 6:
+     * the lightmap key, radiance (what it wrote). */
     ASSERT(!strcmp(j.params, "ff=0\nvis_rays=4\nshooters_per_leaf=-1\nmax_iterations=0\n"
                              "threshold=0x1.0624dd2f1a9fcp-10\nclamp=0\nseed=1\nexposure=0x0p+0\ncamera=\n"
                              "width=0\nheight=0\nlighting=1\nextra=0\ngather=0\nno_gather=0\n"
-                             "minlight=0x0p+0\nbspx=0\nno_lit=0\n"));
+                             "minlight=0x0p+0\nbspx=0\nno_lit=0\nlightmap=0\n"));
     wire_params_t wp;
     ASSERT_EQ(params_parse(j.params, &wp, NULL), 0);
     ASSERT_EQ(wp.lighting, 1);
+    ASSERT_EQ(wp.lightmap, 0);
     ASSERT(wp.minlight == 0 && wp.bspx == 0 && wp.no_lit == 0);
     store_job_clear(&j);
     void *data;
@@ -906,11 +908,11 @@ TEST(store_migrate_from_v4)
     sqlite3_close(db);
 
     st = open_ok(path);
-    ASSERT_EQ(store_schema_version(st), 5);
+    ASSERT_EQ(store_schema_version(st), 6);
     store_job_t j;
     ASSERT_EQ(store_job_get(st, id, &j, NULL), 0);
     char want[1024];
-    snprintf(want, sizeof want, "%sminlight=0x0p+0\nbspx=0\nno_lit=0\n", v4_text);
+    snprintf(want, sizeof want, "%sminlight=0x0p+0\nbspx=0\nno_lit=0\nlightmap=0\n", v4_text);
     ASSERT(!strcmp(j.params, want));
     wire_params_t p;
     rb_err_t err = {{0}};
@@ -926,20 +928,62 @@ TEST(store_migrate_from_v4)
     free(blob);
 }
 
+/* A job as schema v5 stored it (v6 less the params key lightmap): its
+ * text gains lightmap=0, so its lightmap files stay the radiance they
+ * were; unmigrated, the text is refused naming the key. */
+TEST(store_migrate_from_v5)
+{
+    const char *path = fx_tmp_path("v5.db");
+    store_t *st = open_ok(path);
+    static const char v5_text[] = "ff=0\nvis_rays=4\nshooters_per_leaf=-1\nmax_iterations=0\n"
+                                  "threshold=0x1.0624dd2f1a9fcp-10\nclamp=0\nseed=1\nexposure=0x0p+0\ncamera=\n"
+                                  "width=0\nheight=0\nlighting=0\nextra=0\ngather=0\nno_gather=0\n"
+                                  "minlight=0x0p+0\nbspx=0\nno_lit=0\n";
+    job_input_t in = {.scene = "v 0 0 0", .scene_len = 7, .scene_name = "a.obj", .format = JOB_FORMAT_OBJ,
+                      .trace = TRACE_BSP};
+    size_t blen;
+    void *blob = job_input_pack(&in, &blen);
+    store_submit_t sub = {blob, blen, "a.obj", "h", v5_text};
+    int64_t id = 0;
+    ASSERT_EQ(store_job_submit(st, &sub, &id, NULL), 0);
+    store_close(st);
+    sqlite3 *db = raw_open(path);
+    raw_exec(db, "PRAGMA user_version = 5;");
+    sqlite3_close(db);
+
+    st = open_ok(path);
+    ASSERT_EQ(store_schema_version(st), STORE_SCHEMA_VERSION);
+    store_job_t j;
+    ASSERT_EQ(store_job_get(st, id, &j, NULL), 0);
+    char want[1024];
+    snprintf(want, sizeof want, "%slightmap=0\n", v5_text);
+    ASSERT(!strcmp(j.params, want));
+    wire_params_t p;
+    rb_err_t err = {{0}};
+    ASSERT_EQ(params_load(j.params, blob, blen, &p, &err), 0);
+    ASSERT_EQ(p.lightmap, 0);
+    ASSERT(params_out_opts(&p).lightmap == BAKE_LIGHTMAP_RADIANCE);
+    store_job_clear(&j);
+    store_close(st);
+    ASSERT_EQ(params_parse(v5_text, &p, &err), RB_EPARSE);
+    ASSERT(strstr(err.msg, "lightmap missing"));
+    free(blob);
+}
+
 TEST(store_refuses_newer_and_foreign)
 {
     const char *path = fx_tmp_path("future.db");
     sqlite3 *db = raw_open(path);
-    raw_exec(db, "CREATE TABLE future (x); PRAGMA user_version = 6;");
+    raw_exec(db, "CREATE TABLE future (x); PRAGMA user_version = 7;");
     sqlite3_close(db);
     rb_err_t err = {{0}};
     ASSERT(store_open(path, &err) == NULL);
-    ASSERT(strstr(err.msg, "schema version 6") && strstr(err.msg, "newer"));
+    ASSERT(strstr(err.msg, "schema version 7") && strstr(err.msg, "newer"));
     ASSERT(store_open_readonly(path, &err) == NULL);
     ASSERT(strstr(err.msg, "newer"));
-    /* Untouched: still version 6, no tables of ours. */
+    /* Untouched: still version 7, no tables of ours. */
     db = raw_open(path);
-    ASSERT_EQ(raw_int(db, "PRAGMA user_version"), 6);
+    ASSERT_EQ(raw_int(db, "PRAGMA user_version"), 7);
     ASSERT_EQ(raw_int(db, "SELECT count(*) FROM sqlite_schema"), 1);
     ASSERT(raw_text_is(db, "PRAGMA journal_mode", "delete"));
     sqlite3_close(db);

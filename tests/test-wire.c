@@ -635,6 +635,27 @@ TEST(wire_params_roundtrip_is_identity)
     ASSERT(strstr(err.msg, "dirt_depth/scale/gain/angle"));
 }
 
+/* --lightmap on the wire (BakeParams.lightmap, an output option): 0 and 1
+ * travel, anything else is refused naming the field. */
+TEST(wire_params_lightmap)
+{
+    wire_msg_t a;
+    rb_err_t err = {{0}};
+    rnd_msg(WIRE_SUBMIT, &a);
+    a.submit.params.lightmap = 2;
+    ASSERT(wire_check(&a, NULL, &err) < 0 && strstr(err.msg, "Submit.params.lightmap=2 out of range"));
+    a.submit.params.lightmap = 1;
+    ASSERT_EQ(wire_check(&a, NULL, &err), 0);
+    wire_buf_t b = {0};
+    ASSERT_EQ(wire_frame_encode(&a, NULL, 0, &b, &err), 0);
+    wire_msg_t got;
+    ASSERT_EQ(wire_decode(b.data + WIRE_HEADER_BYTES, b.len - WIRE_HEADER_BYTES, 1, NULL, &got, &err), 0);
+    ASSERT_EQ(got.submit.params.lightmap, 1);
+    wire_buf_free(&b);
+    wire_msg_clear(&got);
+    wire_msg_clear(&a);
+}
+
 /* A compiled level's options on the wire: each bound refused with a
  * message naming the field, the bounds themselves accepted, and a
  * BakeParams from the proto's field numbers (23..32) decoded into them. */
