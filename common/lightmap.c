@@ -908,6 +908,6 @@ size_t lightmap_memory(const lightmap_t *lm)
     if (!lm)
         return 0;
     size_t t = (size_t)lm->w * (size_t)lm->h;
-    return sizeof *lm + t * (12 + sizeof *lm->owner + 1) +
+    return sizeof *lm + t * (12 + sizeof *lm->owner + 1 + (lm->incident ? 12 : 0)) +
            (size_t)lm->scene->npolys * sizeof *lm->charts + (size_t)lm->scene->nverts * sizeof *lm->uv;
 }
