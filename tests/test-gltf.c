@@ -475,7 +475,9 @@ TEST(gltf_level_texcoords_span_the_engine_extents)
         ASSERT(k >= 0 && k < f->nfaces);
         const scene_material_t *M = &s->mats[P->material];
         const bspfile_texinfo_t *T = &f->texinfo[f->faces[k].texinfo];
-        ASSERT(M->tex_w == f->textures[T->miptex].width && M->tex_h == f->textures[T->miptex].height);
+        int known = T->miptex >= 0 && T->miptex < f->ntextures; /* -1: not in the lump */
+        ASSERT(M->tex_w == (known ? f->textures[T->miptex].width : 0));
+        ASSERT(M->tex_h == (known ? f->textures[T->miptex].height : 0));
         sized += M->tex_w > 0;
         for (int j = 0; j < P->n; j++)
             for (int a = 0; a < 2; a++) {
