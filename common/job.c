@@ -15,6 +15,7 @@
 #include "qlight.h"
 
 #include "mapscene.h"
+#include "maptex.h"
 #include "materials.h"
 #include "obj.h"
 #include "sha256.h"
@@ -515,18 +516,16 @@ static void job__level_texcoords(const bspfile_t *f, scene_t *s)
         if (k < 0 || k >= f->nfaces || f->faces[k].texinfo < 0 || f->faces[k].texinfo >= f->ntexinfo)
             continue;
         const bspfile_texinfo_t *T = &f->texinfo[f->faces[k].texinfo];
-        double w = 1, h = 1;
         scene_material_t *M = &s->mats[P->material];
         if (f->format != BSPFILE_IBSP38 && T->miptex >= 0 && T->miptex < f->ntextures &&
             f->textures[T->miptex].width > 0 && f->textures[T->miptex].height > 0) {
-            w = M->tex_w = f->textures[T->miptex].width;
-            h = M->tex_h = f->textures[T->miptex].height;
+            M->tex_w = f->textures[T->miptex].width;
+            M->tex_h = f->textures[T->miptex].height;
         }
-        for (int j = 0; j < P->n; j++) {
-            vec3_t p = s->verts[P->first + j];
-            s->texcoords[P->first + j][0] = (T->vecs[0][0] * p.x + T->vecs[0][1] * p.y + T->vecs[0][2] * p.z + T->vecs[0][3]) / w;
-            s->texcoords[P->first + j][1] = (T->vecs[1][0] * p.x + T->vecs[1][1] * p.y + T->vecs[1][2] * p.z + T->vecs[1][3]) / h;
-        }
+        /* the same projection as a .map side's, its axes in the file */
+        double(*uv)[2] = maptex_coords((const double(*)[4])T->vecs, M, &s->verts[P->first], P->n);
+        memcpy(&s->texcoords[P->first], uv, (size_t)P->n * sizeof *uv);
+        free(uv);
     }
 }
 

@@ -11,6 +11,7 @@
 #include "map.h"
 
 #include "fs.h"
+#include "maptex.h"
 
 #include <errno.h>
 #include <stdarg.h>
@@ -223,62 +224,6 @@ static plane_t map__plane(const vec3_t p[3])
     return pl;
 }
 
-/* The texel axes of side sd (map_side_t.vecs): Valve 220's axes (4
- * numbers each) with proj = rot sx sy, or (axes NULL) the standard
- * format's proj = xoff yoff rot sx sy, its axes those of the base
- * direction nearest the plane's normal (floor, ceiling, or one of four
- * walls; the first of equals), rotated. A scale of 0 counts as 1. */
-static void map__texvecs(map_side_t *sd, double axes[2][4], const double *proj)
-{
-    static const double base[6][3][3] = {
-        {{0, 0, 1}, {1, 0, 0}, {0, -1, 0}},  {{0, 0, -1}, {1, 0, 0}, {0, -1, 0}}, {{1, 0, 0}, {0, 1, 0}, {0, 0, -1}},
-        {{-1, 0, 0}, {0, 1, 0}, {0, 0, -1}}, {{0, 1, 0}, {1, 0, 0}, {0, 0, -1}},  {{0, -1, 0}, {1, 0, 0}, {0, 0, -1}},
-    };
-    const double *sc = axes ? proj + 1 : proj + 3;
-    double scale[2] = {sc[0] != 0 ? sc[0] : 1, sc[1] != 0 ? sc[1] : 1};
-    if (axes) {
-        for (int a = 0; a < 2; a++) {
-            for (int k = 0; k < 3; k++)
-                sd->vecs[a][k] = axes[a][k] / scale[a];
-            sd->vecs[a][3] = axes[a][3];
-        }
-        return;
-    }
-    int best = 0;
-    double bd = -2;
-    for (int i = 0; i < 6; i++) {
-        vec3_t b = v3(base[i][0][0], base[i][0][1], base[i][0][2]);
-        double d = v3_dot(sd->plane.n, b);
-        if (d > bd + 1e-12) {
-            bd = d;
-            best = i;
-        }
-    }
-    double v[2][3];
-    memcpy(v, base[best][1], sizeof v);
-    /* the rotation, exact at the right angles editors mostly use */
-    double r = proj[2], sn, cs;
-    if (r == 0)
-        sn = 0, cs = 1;
-    else if (r == 90)
-        sn = 1, cs = 0;
-    else if (r == 180)
-        sn = 0, cs = -1;
-    else if (r == 270)
-        sn = -1, cs = 0;
-    else
-        sn = sin(r * M_PI / 180), cs = cos(r * M_PI / 180);
-    int si = v[0][0] != 0 ? 0 : v[0][1] != 0 ? 1 : 2, ti = v[1][0] != 0 ? 0 : v[1][1] != 0 ? 1 : 2;
-    for (int a = 0; a < 2; a++) {
-        double ns = cs * v[a][si] - sn * v[a][ti], nt = sn * v[a][si] + cs * v[a][ti];
-        v[a][si] = ns;
-        v[a][ti] = nt;
-        for (int k = 0; k < 3; k++)
-            sd->vecs[a][k] = v[a][k] / scale[a];
-        sd->vecs[a][3] = proj[a];
-    }
-}
-
 /* One brush side: three points, a texture, its projection (standard or
  * Valve 220) and the optional Quake 2 fields, all on one line. */
 static int map__side(map__parser_t *P, map_brush_t *b)
@@ -346,7 +291,7 @@ static int map__side(map__parser_t *P, map_brush_t *b)
         return map__fail(L, line, RB_EPARSE, "unexpected %s at the end of a brush side",
                          map__describe(L, buf, sizeof buf));
     sd.plane = map__plane(sd.p);
-    map__texvecs(&sd, nums == 3 ? axes : NULL, proj);
+    maptex_axes(sd.plane.n, nums == 3 ? (const double(*)[4])axes : NULL, proj, sd.vecs);
     if (m->nsides == 0x7fffffff)
         return map__fail(L, line, RB_ELIMIT, "too many brush sides");
     rb_grow(&m->sides, &m->cap_sides, m->nsides + 1, sizeof *m->sides);

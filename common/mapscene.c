@@ -18,6 +18,7 @@
 #include "mapscene.h"
 
 #include "brush.h"
+#include "maptex.h"
 #include "fs.h"
 #include "bsp.h"
 #include "portal.h"
@@ -32,21 +33,6 @@
 #define MAPSCENE_DEFAULT_CONE 40.0 /* degrees, the whole cone */
 
 /* ---- textures and entities ---------------------------------------------------- */
-
-/* The texture coordinates of w's points on side sd (scene_t.texcoords,
- * for scene.glb): the side's projection in texels, over the texture's
- * size where the material knows it. malloc'd, w->n pairs. */
-static double (*mapscene__texcoords(const map_side_t *sd, const scene_material_t *M, const winding_t *w))[2]
-{
-    double(*uv)[2] = rb_malloc((size_t)w->n * sizeof *uv);
-    double sw = M->tex_w > 0 ? M->tex_w : 1, sh = M->tex_h > 0 ? M->tex_h : 1;
-    for (int k = 0; k < w->n; k++) {
-        vec3_t p = w->p[k];
-        uv[k][0] = (p.x * sd->vecs[0][0] + p.y * sd->vecs[0][1] + p.z * sd->vecs[0][2] + sd->vecs[0][3]) / sw;
-        uv[k][1] = (p.x * sd->vecs[1][0] + p.y * sd->vecs[1][1] + p.z * sd->vecs[1][2] + sd->vecs[1][3]) / sh;
-    }
-    return uv;
-}
 
 /* The texture's name without a Quake 2 "dir/" prefix. */
 static const char *mapscene__base(const char *tex)
@@ -795,7 +781,7 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
                 for (int k = 0; k < w->n; k++)
                     w->p[k] = v3_add(w->p[k], off);
             }
-            double(*uv)[2] = mapscene__texcoords(&m->sides[side], &s->mats[mi], w);
+            double(*uv)[2] = maptex_coords((const double(*)[4])m->sides[side].vecs, &s->mats[mi], w->p, w->n);
             int n = scene_add_face_attr(s, w->p, NULL, (const double(*)[2])uv, w->n, mi, m->sides[side].line);
             free(uv);
             if (pass)
