@@ -8,6 +8,7 @@
  * test says it skipped, in one line.
  */
 #include "fixtures.h"
+#include "vec.h"
 #include "glbread.h"
 #include "image.h"
 #include "rb.h"
@@ -94,8 +95,17 @@ TEST(gltf_cli_validator_cornell_rooms_e1m1)
     ASSERT_EQ(glb_open(&g, bytes, len, why, sizeof why), 0);
     const jv_t *rot = jv_get(jv_at(jv_get(g.json, "nodes"), 0), "rotation");
     ASSERT(rot && rot->n == 4);
-    ASSERT_NEAR(jv_num(jv_at(rot, 0)), -sqrt(0.5), 1e-12);
-    ASSERT_NEAR(jv_num(jv_at(rot, 3)), sqrt(0.5), 1e-12);
+    /* the unit quaternion (x, y, z, w) applied to Quake's up, +Z, and to
+     * its north, +Y: v' = v + 2w (q x v) + 2 q x (q x v) */
+    vec3_t q = v3(jv_num(jv_at(rot, 0)), jv_num(jv_at(rot, 1)), jv_num(jv_at(rot, 2)));
+    double qw = jv_num(jv_at(rot, 3));
+    ASSERT_NEAR(v3_dot(q, q) + qw * qw, 1, 1e-12);
+    vec3_t up = v3(0, 0, 1), north = v3(0, 1, 0);
+    vec3_t t = v3_scale(v3_cross(q, up), 2), up2 = v3_add(up, v3_add(v3_scale(t, qw), v3_cross(q, t)));
+    t = v3_scale(v3_cross(q, north), 2);
+    vec3_t north2 = v3_add(north, v3_add(v3_scale(t, qw), v3_cross(q, t)));
+    ASSERT(v3_dist(up2, v3(0, 1, 0)) < 1e-12);     /* up is glTF's up */
+    ASSERT(v3_dist(north2, v3(0, 0, -1)) < 1e-12); /* x kept, so (x, y, z) -> (x, z, -y): a turn, no mirror */
     glb_close(&g);
     free(bytes);
     /* E1M1 compiled: the light step's bake writes one too (the level's faces, their texinfo's UVs) */
