@@ -15,6 +15,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <strings.h>
+#include <unistd.h>
 
 static int bakeopts__ends_with(const char *s, const char *ext)
 {
@@ -59,6 +60,8 @@ void bakeopts_usage(int cmd, FILE *f)
             "  --luxel-size S           lightmap texel size in world units (default: from the patch size)\n"
             "  --lighting luxel|patch   luxel: direct light per luxel, the bounce from the patches (default);\n"
             "                           patch: every luxel interpolated from the patches\n"
+            "  --lightmap radiance|irradiance  what lightmap.hdr/.png hold: the outgoing radiance, Kd applied\n"
+            "                           (default), or the light arriving, before Kd (scene.glb has both)\n"
             "  --extra N                N x N direct-light samples per luxel, 1..8 (default 1)\n"
             "  --gather N|off           N x N final-gather rays for the bounce near other surfaces, 1..64\n"
             "                           (default 16); off: the bounce interpolated from the patches\n"
@@ -81,7 +84,7 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
 {
     enum { O_LIGHT = 256, O_PATCH, O_FF, O_VIS, O_THR, O_MAXIT, O_SPL, O_NOPVS, O_THREADS, O_SEED,
            O_TRACE, O_LUXEL, O_EXPO, O_CAM, O_SIZE, O_QUIET, O_HELP, O_MAT, O_ENT, O_LEAK, O_WORKERS,
-           O_WAIT, O_JSON, O_SERVER, O_TOKEN, O_LIGHTING, O_EXTRA, O_GATHER, O_PHYS, O_BSCALE, O_MINL,
+           O_WAIT, O_JSON, O_SERVER, O_TOKEN, O_LIGHTING, O_LIGHTMAP, O_EXTRA, O_GATHER, O_PHYS, O_BSCALE, O_MINL,
            O_DIRT, O_DDEPTH, O_DSCALE, O_DGAIN, O_DANGLE, O_BSPX, O_NOLIT };
     static const struct option opts[] = {
         {"light", required_argument, NULL, O_LIGHT},
@@ -97,6 +100,7 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
         {"trace", required_argument, NULL, O_TRACE},
         {"luxel-size", required_argument, NULL, O_LUXEL},
         {"lighting", required_argument, NULL, O_LIGHTING},
+        {"lightmap", required_argument, NULL, O_LIGHTMAP},
         {"extra", required_argument, NULL, O_EXTRA},
         {"gather", required_argument, NULL, O_GATHER},
         {"exposure", required_argument, NULL, O_EXPO},
@@ -265,6 +269,16 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
                 return -1;
             }
             break;
+        case O_LIGHTMAP:
+            if (!strcmp(optarg, "radiance")) {
+                o->lightmap = BAKE_LIGHTMAP_RADIANCE;
+            } else if (!strcmp(optarg, "irradiance")) {
+                o->lightmap = BAKE_LIGHTMAP_IRRADIANCE;
+            } else {
+                fprintf(stderr, "radbake: --lightmap '%s': want radiance or irradiance\n", optarg);
+                return -1;
+            }
+            break;
         case O_EXTRA:
             if (cli_parse_int("--extra", optarg, 1, LIGHTMAP_MAX_EXTRA, &v) != 0)
                 return -1;
@@ -417,8 +431,43 @@ static int bakeopts__add_extra(bakeopts_file_t *f, const char *path, rb_err_t *e
     return 0;
 }
 
-/* The mtllib names of an OBJ, looked up beside it. A name that is not a
- * plain file name is left to the loader, which reports it. */
+/* The textures an MTL (data, len bytes) names by map_Kd, looked up in
+ * dir: scene.glb embeds them. The file is the line's last token; one that
+ * is not a plain name, not a wire name, or missing is left out (the bake
+ * still runs: its materials keep their Kd colour). */
+static int bakeopts__textures(bakeopts_file_t *f, const char *dir, const char *data, size_t len, rb_err_t *err)
+{
+    const char *p = data, *end = data + len;
+    while (p < end) {
+        const char *eol = memchr(p, '\n', (size_t)(end - p));
+        if (!eol)
+            eol = end;
+        while (p < eol && (*p == ' ' || *p == '\t'))
+            p++;
+        if (eol - p > 7 && !strncmp(p, "map_Kd", 6) && (p[6] == ' ' || p[6] == '\t')) {
+            const char *e = eol;
+            while (e > p && (e[-1] == ' ' || e[-1] == '\t' || e[-1] == '\r'))
+                e--;
+            const char *s = e;
+            while (s > p + 6 && s[-1] != ' ' && s[-1] != '\t')
+                s--;
+            if (e > s && e - s < 1024 && !memchr(s, '/', (size_t)(e - s)) && !memchr(s, '\\', (size_t)(e - s))) {
+                char path[4096 + 1100];
+                snprintf(path, sizeof path, "%s/%.*s", dir, (int)(e - s), s);
+                rb_err_t ignore;
+                int rc = access(path, R_OK) == 0 ? bakeopts__add_extra(f, path, &ignore) : 0;
+                if (rc == RB_ELIMIT)
+                    return rb_err_set(err, rc, "%s", ignore.msg);
+            }
+        }
+        p = eol + 1;
+    }
+    return 0;
+}
+
+/* The mtllib names of an OBJ, looked up beside it (and the textures they
+ * name). A name that is not a plain file name is left to the loader,
+ * which reports it. */
 static int bakeopts__mtllibs(bakeopts_file_t *f, const char *scene_path, rb_err_t *err)
 {
     char dir[4096];
@@ -442,6 +491,7 @@ static int bakeopts__mtllibs(bakeopts_file_t *f, const char *scene_path, rb_err_
                 if (q > s && q - s < 1024 && !memchr(s, '/', (size_t)(q - s))) {
                     char path[4096 + 1100];
                     snprintf(path, sizeof path, "%s/%.*s", dir, (int)(q - s), s);
+                    int before = f->nextra;
                     int rc = bakeopts__add_extra(f, path, err);
                     if (rc == RB_EIO) { /* the reason (missing, a FIFO, ...) kept */
                         char why[sizeof err->msg];
@@ -449,6 +499,10 @@ static int bakeopts__mtllibs(bakeopts_file_t *f, const char *scene_path, rb_err_
                         return rb_err_set(err, RB_EIO, "%s: mtllib %.*s: %s", f->name, (int)(q - s), s, why);
                     }
                     if (rc)
+                        return rc;
+                    if (f->nextra > before &&
+                        (rc = bakeopts__textures(f, dir, (const char *)f->extra[before].data, f->extra[before].len,
+                                                 err)))
                         return rc;
                 }
             }
@@ -539,6 +593,7 @@ void bakeopts_submit_msg(const bakeopts_t *o, const bakeopts_file_t *f, scene_li
     p->trace = o->has_trace ? wire_trace_code(o->trace) : 0;
     p->exposure = o->exposure;
     p->lighting = (int)o->lighting;
+    p->lightmap = (int)o->lightmap;
     p->extra = o->extra;
     p->gather = o->gather > 0 ? o->gather : 0;
     p->no_gather = o->gather < 0;

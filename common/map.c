@@ -11,6 +11,7 @@
 #include "map.h"
 
 #include "fs.h"
+#include "maptex.h"
 
 #include <errno.h>
 #include <stdarg.h>
@@ -251,14 +252,14 @@ static int map__side(map__parser_t *P, map_brush_t *b)
         return rc;
     /* The projection: Valve 220 "[ ux uy uz uoff ] [ vx vy vz voff ] rot sx sy"
      * or standard "xoff yoff rot sx sy". */
-    double v;
+    double axes[2][4] = {{0}}, proj[5];
     int nums = 5;
     if (map__is(L, '[') && L->tline == line) {
         for (int a = 0; a < 2; a++) {
             if ((rc = map__expect(L, '[', "to open a Valve 220 texture axis")))
                 return rc;
             for (int i = 0; i < 4; i++)
-                if ((rc = map__number(L, &v, "texture axis")))
+                if ((rc = map__number(L, &axes[a][i], "texture axis")))
                     return rc;
             if ((rc = map__expect(L, ']', "after a texture axis's 4 numbers")))
                 return rc;
@@ -269,7 +270,7 @@ static int map__side(map__parser_t *P, map_brush_t *b)
         if (L->tline != line)
             return map__fail(L, line, RB_EPARSE, "texture projection needs %d numbers after the %s", nums,
                              nums == 5 ? "texture name" : "texture axes");
-        if ((rc = map__number(L, &v, "texture projection")))
+        if ((rc = map__number(L, &proj[i], "texture projection")))
             return rc;
     }
     /* Quake 2: contents, flags, value; all three or none. */
@@ -291,6 +292,7 @@ static int map__side(map__parser_t *P, map_brush_t *b)
         return map__fail(L, line, RB_EPARSE, "unexpected %s at the end of a brush side",
                          map__describe(L, buf, sizeof buf));
     sd.plane = map__plane(sd.p);
+    maptex_axes(sd.plane.n, nums == 3 ? (const double(*)[4])axes : NULL, proj, sd.vecs);
     if (m->nsides == 0x7fffffff)
         return map__fail(L, line, RB_ELIMIT, "too many brush sides");
     rb_grow(&m->sides, &m->cap_sides, m->nsides + 1, sizeof *m->sides);

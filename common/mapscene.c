@@ -18,6 +18,7 @@
 #include "mapscene.h"
 
 #include "brush.h"
+#include "maptex.h"
 #include "fs.h"
 #include "bsp.h"
 #include "portal.h"
@@ -1074,7 +1075,9 @@ int map_to_scene(scene_t *s, const map_t *m, const map_opts_t *opts, rb_err_t *e
                 for (int k = 0; k < w->n; k++)
                     w->p[k] = v3_add(w->p[k], off);
             }
-            int n = scene_add_face(s, w->p, w->n, mi, m->sides[side].line);
+            double(*uv)[2] = maptex_coords((const double(*)[4])m->sides[side].vecs, &s->mats[mi], w->p, w->n);
+            int n = scene_add_face_attr(s, w->p, NULL, (const double(*)[2])uv, w->n, mi, m->sides[side].line);
+            free(uv);
             if (pass)
                 winding_free(w);
             if (n < 0)

@@ -47,6 +47,8 @@ static const pfield_t fields[] = {
     F("minlight", P_DBL, minlight),
     F("bspx", P_INT, bspx),
     F("no_lit", P_INT, no_lit),
+    /* what lightmap.hdr/.png hold [v6] */
+    F("lightmap", P_INT, lightmap),
 };
 #undef F
 
@@ -228,6 +230,7 @@ bake_out_opts_t params_out_opts(const wire_params_t *p)
     memset(&o, 0, sizeof o);
     o.exposure = p->exposure;
     o.lighting = (bake_lighting_t)p->lighting;
+    o.lightmap = (bake_lightmap_t)p->lightmap;
     o.extra = p->extra;
     o.gather = p->no_gather ? -1 : p->gather;
     o.width = p->width;

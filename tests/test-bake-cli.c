@@ -52,7 +52,7 @@ TEST(bake_cli_cornell_outputs)
     ASSERT_EQ(rc, 0);
     free(out);
     const char *files[] = {"patches.csv", "lightmap.hdr", "lightmap.png", "scene.obj",
-                           "scene.mtl", "preview.png", "report.json"};
+                           "scene.mtl", "scene.glb", "preview.png", "report.json"};
     for (size_t i = 0; i < RB_COUNTOF(files); i++)
         ASSERT(exists(dir, files[i]));
     char p[4096];
@@ -353,7 +353,7 @@ TEST(bake_cli_failures_leave_outdir_alone)
     snprintf(p, sizeof p, "ls -a '%s' | grep -v '^\\.\\.\\?$' | grep -c -v '^radbake\\.db'", dir);
     char *ls = NULL;
     test_run(p, &ls);
-    ASSERT_EQ(atoi(ls), 7); /* the seven outputs beside the embedded coordinator's database, no staging left */
+    ASSERT_EQ(atoi(ls), 8); /* the eight outputs beside the embedded coordinator's database, no staging left */
     free(ls);
     free(before);
     free(after);
