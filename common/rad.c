@@ -143,7 +143,6 @@ struct rad_scene {
     int nranges;
     int *light_leaf;
     double *light_bound; /* max over channels and receivers of q from the light */
-    double *light_smax;  /* max over receivers of its falloff and cone factor (rad_share_check) */
     double total_area;   /* of every patch */
 };
 
@@ -278,7 +277,6 @@ rad_scene_t *rad_prepare(const scene_t *s, const bsp_t *b, const pvs_t *pvs, con
 
     rs->light_leaf = rb_calloc((size_t)RB_MAX(s->nlights, 1), sizeof *rs->light_leaf);
     rs->light_bound = rb_calloc((size_t)RB_MAX(s->nlights, 1), sizeof *rs->light_bound);
-    rs->light_smax = rb_calloc((size_t)RB_MAX(s->nlights, 1), sizeof *rs->light_smax);
     for (int i = 0; i < ps->n; i++)
         rs->total_area += ps->p[i].area;
     for (int l = 0; l < s->nlights; l++) {
@@ -291,7 +289,6 @@ rad_scene_t *rad_prepare(const scene_t *s, const bsp_t *b, const pvs_t *pvs, con
          * receiver's centre by rad__shoot_light) scales it: the bound is
          * the largest m / h^2. */
         const scene_light_t *L = &s->lights[l];
-        rs->light_smax[l] = 1;
         if (L->falloff == SCENE_LIGHT_SUN) {
             /* q = sun_e cos V / pi <= sun_e / pi */
             rs->light_bound[l] = fmax(L->sun_e.x, fmax(L->sun_e.y, L->sun_e.z)) / M_PI;
@@ -299,16 +296,14 @@ rad_scene_t *rad_prepare(const scene_t *s, const bsp_t *b, const pvs_t *pvs, con
         }
         int physical = L->falloff == SCENE_FALLOFF_INVERSE_SQUARE && L->spot_dir.x == 0 && L->spot_dir.y == 0 &&
                        L->spot_dir.z == 0 && L->angle_floor == 0;
-        double bmax = 0, smax = 1;
+        double bmax = 0;
         for (int i = 0; i < ps->n; i++) {
             double h = v3_dot(ps->p[i].n, v3_sub(x, ps->p[i].c));
             if (h > rs->eps) {
                 double m = physical ? 1 : scene_light_scale(L, ps->p[i].c);
                 bmax = fmax(bmax, m / (h * h));
-                smax = fmax(smax, m);
             }
         }
-        rs->light_smax[l] = smax;
         double imax = fmax(fabs(I.x), fmax(fabs(I.y), fabs(I.z)));
         rs->light_bound[l] = imax * bmax / M_PI;
     }
@@ -323,7 +318,6 @@ void rad_scene_free(rad_scene_t *rs)
     free(rs->range);
     free(rs->light_leaf);
     free(rs->light_bound);
-    free(rs->light_smax);
     free(rs);
 }
 
@@ -885,6 +879,18 @@ static double rad__shoot_sun(rad__shoot_t *sh, rad__scratch_t *sc, int l, int fi
     return sum;
 }
 
+/* Light L's factor at receiver R (rad.h "light"): its falloff, cone and
+ * Quake's angle model at R's centre; 1 for a physical light. */
+static double rad__light_factor(const scene_light_t *L, const patch_t *R)
+{
+    int physical = L->falloff == SCENE_FALLOFF_INVERSE_SQUARE && L->spot_dir.x == 0 && L->spot_dir.y == 0 &&
+                   L->spot_dir.z == 0 && L->angle_floor == 0;
+    if (physical)
+        return 1;
+    vec3_t xc = v3_sub(L->pos, R->c);
+    return scene_light_scale(L, R->c) * scene_light_angle(L, v3_dot(R->n, xc) / v3_len(xc));
+}
+
 static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int first, int mode, double c)
 {
     if (sh->rs->s->lights[l].falloff == SCENE_LIGHT_SUN)
@@ -893,8 +899,6 @@ static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int 
     const patch_set_t *ps = rs->ps;
     vec3_t x = rs->s->lights[l].pos, I = rs->s->lights[l].intensity;
     const scene_light_t *L = &rs->s->lights[l];
-    int physical = L->falloff == SCENE_FALLOFF_INVERSE_SQUARE && L->spot_dir.x == 0 && L->spot_dir.y == 0 &&
-                   L->spot_dir.z == 0 && L->angle_floor == 0;
     int K = sh->o->vis_rays;
     int per = RB_MAX(1, RB_MIN(RAD__BATCH, RAD__LIGHT_POINTS / K));
     const int(*r)[2];
@@ -906,9 +910,7 @@ static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int 
         if (v3_dot(R->n, v3_sub(x, R->c)) <= rs->eps)
             continue;
         double om = ff_solid_angle(x, &ps->pts[R->first], R->npts);
-        /* falloff, cone and Quake's angle model, at the receiver's centre */
-        vec3_t xc = v3_sub(x, R->c);
-        double ls = physical ? 1 : scene_light_scale(L, R->c) * scene_light_angle(L, v3_dot(R->n, xc) / v3_len(xc));
+        double ls = rad__light_factor(L, R); /* falloff, cone and Quake's angle model, at the receiver's centre */
         if (!(om > 0) || !(ls > 0))
             continue;
         if (R->leaf == rs->light_leaf[l]) {
@@ -1102,16 +1104,31 @@ int rad_share_check(const rad_scene_t *rs, const rad_state_t *st, const rad_opts
                 return rb_err_set(err, RB_EINVAL, "light shooter %d out of range (lights %d)", l, rs->s->nlights);
             const scene_light_t *L = &rs->s->lights[l];
             vec3_t I = L->intensity;
-            qmax += rs->light_bound[l];
-            if (L->falloff == SCENE_LIGHT_SUN) { /* E cos V per unit area, over every patch at most */
+            double imax = fmax(fabs(I.x), fmax(fabs(I.y), fabs(I.z)));
+            if (L->falloff == SCENE_LIGHT_SUN) {
+                qmax += rs->light_bound[l]; /* E cos V per unit area, over every patch at most */
                 vec3_t E = L->sun_e;
                 cap[0] += fabs(E.x) * rs->total_area, cap[1] += fabs(E.y) * rs->total_area,
                     cap[2] += fabs(E.z) * rs->total_area;
-            } else { /* I times the solid angles (at most 4 pi) times the falloff */
-                double a = 4 * M_PI * rs->light_smax[l];
-                cap[0] += a * fabs(I.x), cap[1] += a * fabs(I.y), cap[2] += a * fabs(I.z);
             }
             rad__light_ranges(rs, o->no_pvs, l, &r, &nr);
+            if (L->falloff != SCENE_LIGHT_SUN) {
+                /* I times the receivers' solid angles times its factor at
+                 * each: what it delivers unoccluded (at most 4 pi I for a
+                 * physical light), over the receivers it shoots to */
+                double a = 0, qm = 0;
+                for (int k = 0; k < nr; k++)
+                    for (int j = r[k][0]; j < r[k][1]; j++) {
+                        const patch_t *R = &ps->p[j];
+                        if (v3_dot(R->n, v3_sub(L->pos, R->c)) <= rs->eps)
+                            continue;
+                        double f = ff_solid_angle(L->pos, &ps->pts[R->first], R->npts) * rad__light_factor(L, R);
+                        a += f;
+                        qm = fmax(qm, f / (M_PI * R->area)); /* its q unoccluded, per unit of I */
+                    }
+                cap[0] += a * fabs(I.x), cap[1] += a * fabs(I.y), cap[2] += a * fabs(I.z);
+                qmax += qm * imax;
+            }
             K = RB_MAX(K, o->vis_rays);
         }
         for (int k = 0; k < nr; k++)

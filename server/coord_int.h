@@ -15,11 +15,13 @@
  * for being able to resume; a resume redoes at most the iterations since,
  * to the same bits. */
 #define COORD_CHECKPOINT_SHARE 0.03
-/* A share is due COORD_SHARE_SLOWER x the median time of its iteration's
- * shares done so far after it started, at least coord_opts_t.share_min_s
- * (default COORD_SHARE_MIN_S): a worker that heartbeats but never answers
- * is dropped and its share redone, instead of holding the iteration for
- * the whole iteration timeout. */
+/* A share is due COORD_SHARE_SLOWER x what its iteration's shares done so
+ * far took per unit of work (receivers over shooters, per thread: the
+ * median), times its own work, after it started; at least
+ * coord_opts_t.share_min_s (default COORD_SHARE_MIN_S). A worker that
+ * heartbeats but never answers is dropped and its share redone, instead
+ * of holding the iteration for the whole iteration timeout; the last
+ * worker of a job is never dropped for lateness (nothing could redo it). */
 #define COORD_SHARE_SLOWER 10.0
 #define COORD_SHARE_MIN_S 5.0
 

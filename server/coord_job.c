@@ -189,6 +189,16 @@ static void send_share(run_t *r, int k)
     }
     fifo_push(w, k);
     s->sent_s = rb_now();
+    /* its work: the receivers of its shooters (lights: theirs; a sun sees every patch) per thread */
+    double work = 0;
+    for (int i = 0; i < s->npatches; i++)
+        work += r->leaf_seen[r->job->patches->p[s->patches[i]].leaf];
+    for (int i = 0; i < s->nlights; i++) {
+        int l = r->light_leaf ? r->light_leaf[s->lights[i]] : -1;
+        work += r->job->scene->lights[s->lights[i]].falloff == SCENE_LIGHT_SUN || l < 0 ? r->job->patches->n
+                                                                                        : r->leaf_seen[l];
+    }
+    s->work = work / RB_MAX(1, conn->threads);
     wire_msg_t m = {.type = WIRE_ITERATE};
     wire_iterate_t *it = &m.iterate;
     it->job_id = (uint64_t)r->id;
@@ -238,32 +248,45 @@ static int cmp_double(const void *a, const void *b)
     return (x > y) - (x < y);
 }
 
-/* The time its peers allow a share: COORD_SHARE_SLOWER x the median time
- * of the shares of this iteration done so far, at least COORD_SHARE_MIN_S;
- * 0 while none is done (then only the iteration's own timeout holds). */
+/* What its peers allow per unit of work (sched_share_t.work):
+ * COORD_SHARE_SLOWER x the median time per unit of the shares of this
+ * iteration done so far; 0 while none is done (then only the iteration's
+ * own timeout holds). */
 static double share_allowance(const run_t *r)
 {
     double *t = rb_malloc((size_t)RB_MAX(r->it.n, 1) * sizeof *t);
     int n = 0;
     for (int k = 0; k < r->it.n; k++)
         if (r->it.s[k].state == SHARE_DONE && r->it.s[k].took_s >= 0)
-            t[n++] = r->it.s[k].took_s;
+            t[n++] = r->it.s[k].took_s / fmax(r->it.s[k].work, 1);
     double a = 0;
     if (n > 0) {
         qsort(t, (size_t)n, sizeof *t, cmp_double);
-        double med = n % 2 ? t[n / 2] : 0.5 * (t[n / 2 - 1] + t[n / 2]);
-        a = fmax(r->c->o.share_min_s > 0 ? r->c->o.share_min_s : COORD_SHARE_MIN_S, COORD_SHARE_SLOWER * med);
+        a = COORD_SHARE_SLOWER * (n % 2 ? t[n / 2] : 0.5 * (t[n / 2 - 1] + t[n / 2]));
     }
     free(t);
     return a;
 }
 
 /* When worker w's share at the head of its queue is due (its start: its
- * sending or w's last result, whichever is later), given allowance a. */
+ * sending or w's last result, whichever is later), given allowance a per
+ * unit of work (> 0). */
 static double share_due(const run_t *r, const coord_worker_t *w, double a)
 {
     const sched_share_t *s = &r->it.s[w->fifo[0]];
-    return fmax(s->sent_s, w->last_result_s) + a;
+    double min_s = r->c->o.share_min_s > 0 ? r->c->o.share_min_s : COORD_SHARE_MIN_S;
+    return fmax(s->sent_s, w->last_result_s) + fmax(min_s, a * fmax(s->work, 1));
+}
+
+/* The workers of r's job that are ready for it. */
+static int ready_count(const run_t *r)
+{
+    int n = 0;
+    for (int i = 0; i < r->c->nconns; i++) {
+        coord_worker_t *w = worker_of(r->c->conns[i]);
+        n += w && w->ready && !w->conn->closing && w->job_id == (uint64_t)r->id;
+    }
+    return n;
 }
 
 /* Arm the iteration timer for the earliest of the iteration's own
@@ -273,6 +296,8 @@ static void arm_iter_timer(run_t *r)
 {
     struct coord *c = r->c;
     double now = rb_now(), when = r->iter_start_s + c->o.iteration_timeout_s, a = share_allowance(r);
+    if (ready_count(r) < 2)
+        a = 0; /* nobody to redo a late share: only the iteration's timeout */
     for (int i = 0; a > 0 && i < c->nconns; i++) {
         coord_worker_t *w = worker_of(c->conns[i]);
         if (w && w->nfifo > 0)
@@ -297,11 +322,12 @@ static void on_iter_timeout(uv_timer_t *t)
         if (all)
             conn_fail(w->conn, 0, "worker \"%s\": no result for iteration %d of job %lld within %g s: dropped",
                       w->conn->name, r->st->iteration, (long long)r->id, c->o.iteration_timeout_s);
-        else if (a > 0 && now >= share_due(r, w, a))
+        else if (a > 0 && now >= share_due(r, w, a) && ready_count(r) > 1)
             conn_fail(w->conn, 0,
                       "worker \"%s\": no result for iteration %d of job %lld within %.1f s (%g x its peers' median "
-                      "share, at least %g s): dropped",
-                      w->conn->name, r->st->iteration, (long long)r->id, a, COORD_SHARE_SLOWER,
+                      "time for its share's work, at least %g s): dropped",
+                      w->conn->name, r->st->iteration, (long long)r->id,
+                      share_due(r, w, a) - fmax(r->it.s[w->fifo[0]].sent_s, w->last_result_s), COORD_SHARE_SLOWER,
                       c->o.share_min_s > 0 ? c->o.share_min_s : COORD_SHARE_MIN_S);
     }
     if (r->in_iter)

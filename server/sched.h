@@ -48,6 +48,7 @@ typedef struct sched_share {
     share_state_t state;
     double sent_s;    /* when it was sent (rb_now); the owner's to set */
     double took_s;    /* once done: how long its worker spent on it (< 0: not done) */
+    double work;      /* its receivers over its shooters, per thread of its worker (the owner's) */
 } sched_share_t;
 
 /* One iteration's shares. {0} is empty. */

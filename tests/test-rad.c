@@ -786,14 +786,14 @@ TEST(rad_share_check_honest_and_forged)
                 ASSERT(rad_share_check(k->rs, st, &o, d->ambient, half, nh, d->exp, so.recv, so.acc, so.n, d->rays,
                                        &err) == RB_EINVAL);
                 so.acc[0] /= 1000;
-                /* every value 1.25 x: only the light's iteration is that tight */
+                /* every value 1.25 x: past the light's unoccluded delivery (the light's iteration is that tight) */
                 if (half[0] < 0) {
                     int64_t *big = rb_malloc(3 * (size_t)so.n * sizeof *big);
                     for (int i = 0; i < 3 * so.n; i++)
                         big[i] = so.acc[i] + so.acc[i] / 4;
                     ASSERT(rad_share_check(k->rs, st, &o, d->ambient, half, nh, d->exp, so.recv, big, so.n, d->rays,
                                            &err) == RB_EINVAL);
-                    ASSERT(strstr(err.msg, "W, over the"));
+                    ASSERT(strstr(err.msg, ", over the")); /* a value, or the flux */
                     free(big);
                     forged++;
                 }
@@ -812,6 +812,58 @@ TEST(rad_share_check_honest_and_forged)
     ASSERT(checked >= 12 && forged == 1);
     free(ids);
     free(half);
+    rad_state_free(st);
+    bake_free(k);
+}
+
+/* The same check on Quake's light model (linear falloff, anglescale 0.5:
+ * a grazing receiver gets more than Lambert's cosine gives, so a light
+ * can deliver more than 4 pi I): every honest share of every iteration
+ * passes, and one value inflated past the unoccluded delivery fails. */
+TEST(rad_share_check_quake_lights)
+{
+    scene_t *s = scene_new();
+    int m = scene_add_material(s, "wall", v3(0.5, 0.5, 0.5), v3(0, 0, 0));
+    fx_box(s, v3(0, 0, 0), v3(300, 200, 400), m, 1, 0);
+    fx_box(s, v3(100, 0, 150), v3(200, 80, 250), m, 0, 0);
+    for (int k = 0; k < 3; k++) {
+        scene_light_t L = {.pos = v3(40 + 100 * k, 150, 60 + 130 * k), .intensity = v3(300, 250, 200),
+                           .falloff = SCENE_FALLOFF_LINEAR, .ref = 128, .range = 300 + 100 * k, .angle_floor = 0.5};
+        ASSERT_EQ(scene_add_light_full(s, &L), 0);
+    }
+    bake_t *k = fx_bake(s, 40, 1, BAKE_READY);
+    rad_state_t *st = rad_state_new(k->rs);
+    rad_opts_t o = rad_opts_default();
+    o.threads = 2;
+    int *ids = rb_malloc((size_t)rad_select_max(k->rs, &o) * sizeof *ids);
+    rb_err_t err = {{0}};
+    int checked = 0;
+    for (int it = 0; it < 8; it++) {
+        int n = rad_select(k->rs, st, &o, ids);
+        if (n == 0)
+            break;
+        rad_delta_t *d = rad_delta_new(k->rs, st);
+        ASSERT_EQ(rad_shoot(k->rs, st, &o, ids, n, d), 0);
+        share_out_t so = share_of(d);
+        int rc = rad_share_check(k->rs, st, &o, d->ambient, ids, n, d->exp, so.recv, so.acc, so.n, d->rays, &err);
+        if (rc)
+            fprintf(stderr, "iteration %d: %s\n", it, err.msg);
+        ASSERT_EQ(rc, 0);
+        checked++;
+        if (ids[0] < 0 && so.n > 0) { /* the lights' iteration: one value past any light's reach */
+            int64_t keep = so.acc[0];
+            so.acc[0] = (int64_t)1 << 50;
+            ASSERT(rad_share_check(k->rs, st, &o, d->ambient, ids, n, d->exp, so.recv, so.acc, so.n, d->rays, &err) ==
+                   RB_EINVAL);
+            so.acc[0] = keep;
+        }
+        ASSERT_EQ(rad_apply(k->rs, st, d), 0);
+        free(so.recv);
+        free(so.acc);
+        rad_delta_free(d);
+    }
+    ASSERT(checked >= 4);
+    free(ids);
     rad_state_free(st);
     bake_free(k);
 }
