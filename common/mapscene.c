@@ -526,19 +526,11 @@ static char *mapscene__solid_leaves(const bsp_t *b, const portal_set_t *ps, cons
     mapscene__grid_t g;
     mapscene__grid_build(&g, set, tol);
     for (int l = 0; l < b->nleaves; l++) {
-        vec3_t c = v3(0, 0, 0);
-        int n = 0;
-        for (int k = ps->leaf_first[l]; k < ps->leaf_first[l + 1]; k++) {
-            const winding_t *w = ps->p[ps->leaf_portals[k]].w;
-            for (int i = 0; i < w->n; i++)
-                c = v3_add(c, w->p[i]);
-            n += w->n;
-        }
-        if (n == 0) {
+        vec3_t c;
+        if (!portal_leaf_centre(ps, l, &c)) {
             solid[l] = 1;
             continue;
         }
-        c = v3_scale(c, 1.0 / n);
         int a[3], z[3];
         mapscene__grid_range(&g, c, c, a, z);
         int cell = (a[0] * g.dim[1] + a[1]) * g.dim[2] + a[2];

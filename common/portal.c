@@ -353,17 +353,27 @@ static void uf_union(int *par, int a, int b)
  * not to graze axial walls), more first hit a polygon from behind than
  * hit one from in front. A ray that leaves the world counts as behind if
  * miss_solid (beyond the polygons of a closed world is its outside). */
-static int portal__vote(const tracer_t *t, const bsp_t *b, const portal_set_t *ps, int l, double far, int miss_solid)
+int portal_leaf_centre(const portal_set_t *ps, int l, vec3_t *c)
 {
-    vec3_t c = v3(0, 0, 0);
+    vec3_t s = v3(0, 0, 0);
     int n = 0;
     for (int k = ps->leaf_first[l]; k < ps->leaf_first[l + 1]; k++) {
         const winding_t *w = ps->p[ps->leaf_portals[k]].w;
         for (int i = 0; i < w->n; i++)
-            c = v3_add(c, w->p[i]);
+            s = v3_add(s, w->p[i]);
         n += w->n;
     }
-    c = v3_scale(c, 1.0 / n);
+    if (n == 0)
+        return 0;
+    *c = v3_scale(s, 1.0 / n);
+    return 1;
+}
+
+static int portal__vote(const tracer_t *t, const bsp_t *b, const portal_set_t *ps, int l, double far, int miss_solid)
+{
+    vec3_t c;
+    if (!portal_leaf_centre(ps, l, &c))
+        return 1; /* no portals at all: nothing to see it from, as solid as a leaf can be */
     int behind = 0, other = 0;
     for (int i = 0; i < 27; i++) {
         if (i == 13)

@@ -53,6 +53,10 @@ portal_set_t *portal_build(bsp_t *b, rb_err_t *err);
 portal_set_t *portal_build_cells(bsp_t *b, rb_err_t *err);
 void portal_free(portal_set_t *ps);
 
+/* A point inside leaf l: the mean of its portals' corners (the leaf is
+ * convex). Returns 0 if it has no portals (*c unchanged). */
+int portal_leaf_centre(const portal_set_t *ps, int l, vec3_t *c);
+
 size_t portal_memory(const portal_set_t *ps);
 
 #endif
