@@ -789,6 +789,22 @@ pvs_t *pvs_build(const bsp_t *b, const portal_set_t *ps, const pvs_opts_t *opts,
     }
     double t0 = rb_now();
     int nthreads = threads_count(opts ? opts->threads : 0);
+    /* The memory the flow would take, before any of it is allocated. */
+    long long ndir = 0;
+    for (int i = 0; i < ps->n; i++) {
+        const portal_t *p = &ps->p[i];
+        ndir += 2 * (p->open && p->leaf[0] >= 0 && p->leaf[1] >= 0 && !b->leaves[p->leaf[0]].solid &&
+                     !b->leaves[p->leaf[1]].solid);
+    }
+    double need = 2.0 * (double)ndir * (double)((ndir + 63) / 64) * 8 + (double)b->nleaves * ((b->nleaves + 7) / 8);
+    unsigned long long cap = opts && opts->max_bytes ? opts->max_bytes : PVS_MAX_BYTES;
+    if (need > (double)cap) {
+        rb_err_set(err, RB_ELIMIT,
+                   "pvs: %d leaves and %lld directed portals would need %.3g GB for the portal flow (limit %.3g GB): "
+                   "the scene is cut into too many cells (intersecting polygons?); --no-pvs bakes without a PVS",
+                   b->nleaves, ndir, need / 1e9, (double)cap / 1e9);
+        return NULL;
+    }
     vis_t v;
     memset(&v, 0, sizeof v);
     vis__setup(&v, b, ps);

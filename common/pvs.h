@@ -32,8 +32,16 @@ typedef struct pvs {
 /* Progress callback: done of total work units; called from one thread. */
 typedef void (*pvs_progress_fn)(void *ud, int done, int total);
 
+/* The portal flow's matrices (two bits per pair of directed portals) and
+ * the leaf matrix (a bit per pair of leaves) together at most this many
+ * bytes by default: a scene cut into hundreds of thousands of cells (a
+ * soup of intersecting polygons: 800 random triangles would ask 76 GB) is
+ * refused with a message instead of exhausting memory. */
+#define PVS_MAX_BYTES (4ULL << 30)
+
 typedef struct pvs_opts {
     int threads;          /* 0: all cores */
+    unsigned long long max_bytes; /* 0: PVS_MAX_BYTES */
     pvs_progress_fn progress;
     void *progress_ud;
 } pvs_opts_t;

@@ -387,6 +387,37 @@ TEST(pvs_progress_reported)
     scene_free(s);
 }
 
+/* The flow's memory is bounded before anything is allocated: the same
+ * rooms refused under a budget below what their portals need (the
+ * matrices' size computed here from the portal count), accepted at it. */
+TEST(pvs_memory_bound_refuses_cleanly)
+{
+    grid_t g;
+    grid_from_plan(&g, plan_offset, 5, NULL, NULL, 0, 2.5);
+    scene_t *s = grid_scene(&g);
+    rb_err_t err = {{0}};
+    bsp_t *b = bsp_build(s, NULL, &err);
+    portal_set_t *ps = portal_build(b, &err);
+    long long ndir = 0;
+    for (int i = 0; i < ps->n; i++)
+        ndir += 2 * (ps->p[i].open && ps->p[i].leaf[0] >= 0 && ps->p[i].leaf[1] >= 0 &&
+                     !b->leaves[ps->p[i].leaf[0]].solid && !b->leaves[ps->p[i].leaf[1]].solid);
+    unsigned long long need = 2ULL * (unsigned long long)ndir * (unsigned long long)((ndir + 63) / 64) * 8 +
+                              (unsigned long long)b->nleaves * (unsigned long long)((b->nleaves + 7) / 8);
+    ASSERT(ndir >= 8);
+    pvs_opts_t o = {.threads = 2, .max_bytes = need - 1};
+    ASSERT(pvs_build(b, ps, &o, &err) == NULL);
+    ASSERT_EQ(err.code, RB_ELIMIT);
+    ASSERT(strstr(err.msg, "directed portals would need") && strstr(err.msg, "--no-pvs"));
+    o.max_bytes = need;
+    pvs_t *v = pvs_build(b, ps, &o, &err);
+    ASSERT(v);
+    pvs_free(v);
+    portal_free(ps);
+    bsp_free(b);
+    scene_free(s);
+}
+
 /* ---- compression ----------------------------------------------------------- */
 
 TEST(pvs_compress_roundtrip)
