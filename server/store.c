@@ -23,7 +23,7 @@
  * foreign_keys=ON, busy_timeout (default 5 s). Every write transaction is
  * BEGIN IMMEDIATE, so a busy database fails at BEGIN, never half way.
  *
- * ---- schema (user_version 6) ------------------------------------------------
+ * ---- schema (user_version 7) ------------------------------------------------
  *
  *   jobs        id INTEGER PRIMARY KEY AUTOINCREMENT  submission order, never reused
  *               state TEXT CHECK(one of the seven)
@@ -36,6 +36,8 @@
  *               queue_seq INTEGER  [v2] queue order: submission, or back of
  *                                  the queue when resumed
  *               resumes INTEGER    [v2] requeues by resume or recovery
+ *               stalls, stall_ckpt [v7] recoveries in a row at the checkpoint
+ *                                  of iteration stall_ckpt (-1: none; -2: never)
  *               index jobs_state(state), [v2] jobs_queue(state, queue_seq)
  *   job_inputs  job PRIMARY KEY -> jobs, data BLOB      the packed job (job_input_pack's
  *               bytes: scene, extra files, lights, prepare-side parameters)
@@ -57,7 +59,8 @@
  * the packed job and the PVS cache, and moved the prepare-side parameters
  * out of the params text (the packed job holds them); v4 added the
  * lighting keys to the params text, v5 a compiled level's output keys
- * (minlight, bspx, no_lit), v6 the lightmap key (--lightmap). Migrations run in
+ * (minlight, bspx, no_lit), v6 the lightmap key (--lightmap), v7 the
+ * recoveries in a row at one checkpoint. Migrations run in
  * one transaction on open; a newer user_version is refused untouched.
  *
  * ---- the state machine ----------------------------------------------------------
@@ -196,6 +199,12 @@ static const char *const migrations[STORE_SCHEMA_VERSION] = {
      * params text, at its default (radiance: what every job of before
      * wrote). */
     "UPDATE jobs SET params = params || 'lightmap=0\n';",
+
+    /* 6 -> 7: the recoveries in a row at one checkpoint (store_recover):
+     * a job that takes its coordinator down again and again is failed
+     * instead of requeued for ever. */
+    "ALTER TABLE jobs ADD COLUMN stalls INTEGER NOT NULL DEFAULT 0;"
+    "ALTER TABLE jobs ADD COLUMN stall_ckpt INTEGER NOT NULL DEFAULT -2;",
 };
 
 enum {
@@ -254,12 +263,12 @@ static const char *const sql_text[NSTMT] = {
     [S_JOB_LIST] = "SELECT id FROM jobs ORDER BY id",
     [S_JOB_NEXT] = "SELECT id FROM jobs WHERE state = 'queued' ORDER BY queue_seq, id LIMIT 1",
     [S_JOB_STATE] = "SELECT state, iteration, coalesce(npatches, -1), coalesce(nlights, -1),"
-                    " (SELECT iteration FROM checkpoints WHERE job = ?1) FROM jobs WHERE id = ?1",
+                    " (SELECT iteration FROM checkpoints WHERE job = ?1), stalls, stall_ckpt FROM jobs WHERE id = ?1",
     [S_JOB_SET_STATE] = "UPDATE jobs SET state = ?2, error = ?3,"
                         " started = CASE WHEN ?4 THEN coalesce(started, ?5) ELSE started END,"
                         " finished = CASE WHEN ?6 THEN ?5 ELSE NULL END, updated = ?5 WHERE id = ?1",
     [S_JOB_RESUME] = "UPDATE jobs SET state = 'queued', error = NULL, finished = NULL, updated = ?2,"
-                     " params = coalesce(?3, params), resumes = resumes + 1,"
+                     " params = coalesce(?3, params), resumes = resumes + 1, stalls = 0, stall_ckpt = -2,"
                      " queue_seq = (SELECT max(queue_seq) + 1 FROM jobs) WHERE id = ?1",
     [S_JOB_RESET_PROGRESS] =
         "UPDATE jobs SET"
@@ -274,7 +283,8 @@ static const char *const sql_text[NSTMT] = {
                            " npatches = coalesce(?7, npatches), nlights = coalesce(?8, nlights)"
                            " WHERE id = ?1",
     [S_JOB_ACTIVE] = "SELECT id FROM jobs WHERE state IN ('preparing', 'running') ORDER BY queue_seq, id",
-    [S_JOB_RECOVER] = "UPDATE jobs SET state = 'queued', resumes = resumes + 1, updated = ?2 WHERE id = ?1",
+    [S_JOB_RECOVER] = "UPDATE jobs SET state = 'queued', resumes = resumes + 1, updated = ?2, stalls = ?3,"
+                      " stall_ckpt = ?4 WHERE id = ?1",
     [S_EVENT_LIST] = "SELECT seq, t, kind, msg FROM events WHERE job = ?1 AND seq > ?2 ORDER BY seq LIMIT ?3",
     [S_RESULT_DELETE] = "DELETE FROM results WHERE job = ?1 AND name = ?2",
     [S_RESULT_INSERT] = "INSERT INTO results (job, name, size, created, data) VALUES (?1, ?2, ?3, ?4, zeroblob(?3))",
@@ -900,6 +910,7 @@ typedef struct job_row {
     store_state_t state;
     int iteration, npatches, nlights;
     int ckpt_iteration; /* -1: no checkpoint */
+    int stalls, stall_ckpt; /* [v7] */
 } job_row_t;
 
 static int job_row(store_t *st, int64_t id, job_row_t *r, rb_err_t *err, const char *what)
@@ -920,6 +931,8 @@ static int job_row(store_t *st, int64_t id, job_row_t *r, rb_err_t *err, const c
     r->npatches = sqlite3_column_int(s, 2);
     r->nlights = sqlite3_column_int(s, 3);
     r->ckpt_iteration = sqlite3_column_type(s, 4) == SQLITE_NULL ? -1 : sqlite3_column_int(s, 4);
+    r->stalls = sqlite3_column_int(s, 5);
+    r->stall_ckpt = sqlite3_column_int(s, 6);
     sqlite3_reset(s);
     assert((int)r->state >= 0);
     return 0;
@@ -1056,11 +1069,38 @@ int store_recover(store_t *st, int64_t **ids, int *n, rb_err_t *err)
     if ((rc = collect_ids(st, stm(st, S_JOB_ACTIVE), &v, &nv, err, "recover")) < 0)
         return tx_abort(st, rc);
     double t = now_unix();
+    int kept = 0;
     for (int i = 0; i < nv; i++) {
         job_row_t r;
         if ((rc = job_row(st, v[i], &r, err, "recover")) < 0)
             break;
-        char msg[200];
+        char msg[300];
+        /* Recovered again at the same checkpoint: the job got no further
+         * between two deaths of its coordinator (it may be what kills it:
+         * a size too large to write, a bug). The STORE_MAX_STALLS-th time
+         * it is failed, so that a restart is a restart and not a loop. */
+        int stalls = r.stall_ckpt == r.ckpt_iteration ? r.stalls + 1 : 1;
+        if (stalls >= STORE_MAX_STALLS) {
+            snprintf(msg, sizeof msg,
+                     "the coordinator stopped %d times in a row while this job was %s at %s%d: failed, so that it "
+                     "does not stop it again (radbake resume retries it)",
+                     stalls, store_state_name(r.state),
+                     r.ckpt_iteration >= 0 ? "its checkpoint of iteration " : "iteration ",
+                     r.ckpt_iteration >= 0 ? r.ckpt_iteration : r.iteration);
+            sqlite3_stmt *f = stm(st, S_JOB_SET_STATE);
+            if (f) {
+                sqlite3_bind_int64(f, 1, v[i]);
+                sqlite3_bind_text(f, 2, store_state_name(STORE_FAILED), -1, SQLITE_STATIC);
+                sqlite3_bind_text(f, 3, msg, -1, SQLITE_STATIC);
+                sqlite3_bind_int(f, 4, 0);
+                sqlite3_bind_double(f, 5, t);
+                sqlite3_bind_int(f, 6, 1);
+            }
+            if ((rc = exec1(st, f, err, "recover")) < 0 || (rc = reset_progress(st, v[i], err, "recover")) < 0 ||
+                (rc = event_insert(st, v[i], t, "state", msg, err)) < 0)
+                break;
+            continue;
+        }
         if (r.ckpt_iteration >= 0)
             snprintf(msg, sizeof msg,
                      "coordinator restarted while %s (iteration %d): requeued, resumes from the checkpoint at "
@@ -1073,17 +1113,20 @@ int store_recover(store_t *st, int64_t **ids, int *n, rb_err_t *err)
         if (s) {
             sqlite3_bind_int64(s, 1, v[i]);
             sqlite3_bind_double(s, 2, t);
+            sqlite3_bind_int(s, 3, stalls);
+            sqlite3_bind_int(s, 4, r.ckpt_iteration);
         }
         if ((rc = exec1(st, s, err, "recover")) < 0 || (rc = reset_progress(st, v[i], err, "recover")) < 0 ||
             (rc = event_insert(st, v[i], t, "recovered", msg, err)) < 0)
             break;
+        v[kept++] = v[i];
     }
     if (rc < 0 || (rc = tx_commit(st, err, "recover")) < 0) {
         free(v);
         return tx_abort(st, rc);
     }
     *ids = v;
-    *n = nv;
+    *n = kept;
     return 0;
 }
 

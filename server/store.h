@@ -56,7 +56,8 @@
 
 typedef struct store store_t;
 
-#define STORE_SCHEMA_VERSION 6
+#define STORE_SCHEMA_VERSION 7
+#define STORE_MAX_STALLS 3 /* recoveries in a row at one checkpoint, then the job fails */
 #define STORE_MAX_BLOB 1000000000 /* bytes; SQLite's default SQLITE_MAX_LENGTH */
 
 typedef struct store_opts {
@@ -196,7 +197,10 @@ int store_job_progress(store_t *st, int64_t id, const store_progress_t *p, rb_er
 /* On coordinator start: every job left preparing or running goes back to
  * queued at its old place, its progress reset to its checkpoint's (or to
  * zero without one), with a "recovered" event; all in one transaction.
- * *ids (malloc'd, NULL if none) and *n: the jobs recovered, in queue order. */
+ * A job recovered STORE_MAX_STALLS times in a row at the same checkpoint
+ * (its coordinator died each time before it got further) is failed
+ * instead, with an error saying so; a resume clears the count.
+ * *ids (malloc'd, NULL if none) and *n: the jobs requeued, in queue order. */
 int store_recover(store_t *st, int64_t **ids, int *n, rb_err_t *err);
 
 /* ---- the event log ------------------------------------------------------------------ */

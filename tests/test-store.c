@@ -840,7 +840,7 @@ TEST(store_migrate_from_v2)
     sqlite3_close(db);
 
     store_t *st = open_ok(path);
-    ASSERT_EQ(store_schema_version(st), 6);
+    ASSERT_EQ(store_schema_version(st), STORE_SCHEMA_VERSION);
     store_job_t j;
     ASSERT_EQ(store_job_get(st, 1, &j, NULL), 0);
     ASSERT(j.job_hash && !strcmp(j.job_hash, "h1"));
@@ -904,11 +904,13 @@ TEST(store_migrate_from_v4)
     ASSERT_EQ(store_job_submit(st, &sub, &id, NULL), 0);
     store_close(st);
     sqlite3 *db = raw_open(path);
-    raw_exec(db, "PRAGMA user_version = 4;");
+    /* v4's layout: without v7's columns */
+    raw_exec(db, "ALTER TABLE jobs DROP COLUMN stalls; ALTER TABLE jobs DROP COLUMN stall_ckpt;"
+                 "PRAGMA user_version = 4;");
     sqlite3_close(db);
 
     st = open_ok(path);
-    ASSERT_EQ(store_schema_version(st), 6);
+    ASSERT_EQ(store_schema_version(st), STORE_SCHEMA_VERSION);
     store_job_t j;
     ASSERT_EQ(store_job_get(st, id, &j, NULL), 0);
     char want[1024];
@@ -948,7 +950,8 @@ TEST(store_migrate_from_v5)
     ASSERT_EQ(store_job_submit(st, &sub, &id, NULL), 0);
     store_close(st);
     sqlite3 *db = raw_open(path);
-    raw_exec(db, "PRAGMA user_version = 5;");
+    raw_exec(db, "ALTER TABLE jobs DROP COLUMN stalls; ALTER TABLE jobs DROP COLUMN stall_ckpt;"
+                 "PRAGMA user_version = 5;");
     sqlite3_close(db);
 
     st = open_ok(path);
@@ -974,16 +977,16 @@ TEST(store_refuses_newer_and_foreign)
 {
     const char *path = fx_tmp_path("future.db");
     sqlite3 *db = raw_open(path);
-    raw_exec(db, "CREATE TABLE future (x); PRAGMA user_version = 7;");
+    raw_exec(db, "CREATE TABLE future (x); PRAGMA user_version = 8;");
     sqlite3_close(db);
     rb_err_t err = {{0}};
     ASSERT(store_open(path, &err) == NULL);
-    ASSERT(strstr(err.msg, "schema version 7") && strstr(err.msg, "newer"));
+    ASSERT(strstr(err.msg, "schema version 8") && strstr(err.msg, "newer"));
     ASSERT(store_open_readonly(path, &err) == NULL);
     ASSERT(strstr(err.msg, "newer"));
-    /* Untouched: still version 7, no tables of ours. */
+    /* Untouched: still version 8, no tables of ours. */
     db = raw_open(path);
-    ASSERT_EQ(raw_int(db, "PRAGMA user_version"), 7);
+    ASSERT_EQ(raw_int(db, "PRAGMA user_version"), 8);
     ASSERT_EQ(raw_int(db, "SELECT count(*) FROM sqlite_schema"), 1);
     ASSERT(raw_text_is(db, "PRAGMA journal_mode", "delete"));
     sqlite3_close(db);
@@ -1478,6 +1481,66 @@ TEST(store_recover_on_start)
     ASSERT_EQ(store_checkpoint_load_state(st, run, got, NULL), 0);
     ASSERT(fx_same_state(got, s));
     rad_state_free(got);
+    rad_state_free(s);
+    store_close(st);
+}
+
+/* A job whose coordinator dies again and again at the same checkpoint
+ * (something about the job takes it down: it would be recovered for ever)
+ * is requeued twice, then failed with an error saying why; a resume clears
+ * the count, and a checkpoint further on starts a new one. */
+TEST(store_recover_fails_a_job_that_stalls)
+{
+    const char *path = fx_tmp_path("stall.db");
+    store_t *st = open_ok(path);
+    int64_t run = running_job(st);
+    rad_state_t *s = gen_state(50, 2, 11, 0);
+    s->iteration = 6;
+    ASSERT_EQ(store_checkpoint_put_state(st, run, s, 2.0, NULL), 0);
+    int64_t *ids;
+    int n;
+    for (int death = 1; death <= STORE_MAX_STALLS; death++) {
+        store_close(st); /* the coordinator dies while running it */
+        st = open_ok(path);
+        ASSERT_EQ(store_recover(st, &ids, &n, NULL), 0);
+        free(ids);
+        if (death < STORE_MAX_STALLS) {
+            ASSERT_EQ(n, 1);
+            ASSERT_EQ(state_of(st, run), STORE_QUEUED);
+            set_state(st, run, STORE_PREPARING); /* taken up again */
+            set_state(st, run, STORE_RUNNING);
+        } else {
+            ASSERT_EQ(n, 0);
+        }
+    }
+    store_job_t j;
+    ASSERT_EQ(store_job_get(st, run, &j, NULL), 0);
+    ASSERT(j.state == STORE_FAILED && j.error && strstr(j.error, "stopped 3 times in a row") &&
+           strstr(j.error, "checkpoint of iteration 6") && strstr(j.error, "radbake resume"));
+    store_job_clear(&j);
+    /* resume: the count starts again */
+    ASSERT_EQ(store_job_resume(st, run, NULL, NULL), 0);
+    set_state(st, run, STORE_PREPARING);
+    set_state(st, run, STORE_RUNNING);
+    store_close(st);
+    st = open_ok(path);
+    ASSERT_EQ(store_recover(st, &ids, &n, NULL), 0);
+    free(ids);
+    ASSERT_EQ(n, 1);
+    /* getting further (a new checkpoint) starts a new count too */
+    set_state(st, run, STORE_PREPARING);
+    set_state(st, run, STORE_RUNNING);
+    for (int it = 7; it < 7 + 2 * STORE_MAX_STALLS; it++) {
+        s->iteration = it;
+        ASSERT_EQ(store_checkpoint_put_state(st, run, s, 2.0, NULL), 0);
+        store_close(st);
+        st = open_ok(path);
+        ASSERT_EQ(store_recover(st, &ids, &n, NULL), 0);
+        free(ids);
+        ASSERT_EQ(n, 1);
+        set_state(st, run, STORE_PREPARING);
+        set_state(st, run, STORE_RUNNING);
+    }
     rad_state_free(s);
     store_close(st);
 }
