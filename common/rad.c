@@ -229,6 +229,14 @@ static void rad__ranges(const rad_scene_t *rs, int no_pvs, int l, const int (**r
     }
 }
 
+/* An inverse-square omni light with Lambert's cosine: its delivery needs
+ * no factor. */
+static int rad__physical(const scene_light_t *L)
+{
+    return L->falloff == SCENE_FALLOFF_INVERSE_SQUARE && L->spot_dir.x == 0 && L->spot_dir.y == 0 &&
+           L->spot_dir.z == 0 && L->angle_floor == 0;
+}
+
 rad_scene_t *rad_prepare(const scene_t *s, const bsp_t *b, const pvs_t *pvs, const patch_set_t *ps,
                          const tracer_t *t, rb_err_t *err)
 {
@@ -294,8 +302,7 @@ rad_scene_t *rad_prepare(const scene_t *s, const bsp_t *b, const pvs_t *pvs, con
             rs->light_bound[l] = fmax(L->sun_e.x, fmax(L->sun_e.y, L->sun_e.z)) / M_PI;
             continue;
         }
-        int physical = L->falloff == SCENE_FALLOFF_INVERSE_SQUARE && L->spot_dir.x == 0 && L->spot_dir.y == 0 &&
-                       L->spot_dir.z == 0 && L->angle_floor == 0;
+        int physical = rad__physical(L);
         double bmax = 0;
         for (int i = 0; i < ps->n; i++) {
             double h = v3_dot(ps->p[i].n, v3_sub(x, ps->p[i].c));
@@ -880,11 +887,10 @@ static double rad__shoot_sun(rad__shoot_t *sh, rad__scratch_t *sc, int l, int fi
 }
 
 /* Light L's factor at receiver R (rad.h "light"): its falloff, cone and
- * Quake's angle model at R's centre; 1 for a physical light. */
-static double rad__light_factor(const scene_light_t *L, const patch_t *R)
+ * Quake's angle model at R's centre; 1 for a physical light
+ * (rad__physical(L), decided once per light, not per receiver). */
+static double rad__light_factor(const scene_light_t *L, int physical, const patch_t *R)
 {
-    int physical = L->falloff == SCENE_FALLOFF_INVERSE_SQUARE && L->spot_dir.x == 0 && L->spot_dir.y == 0 &&
-                   L->spot_dir.z == 0 && L->angle_floor == 0;
     if (physical)
         return 1;
     vec3_t xc = v3_sub(L->pos, R->c);
@@ -899,6 +905,7 @@ static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int 
     const patch_set_t *ps = rs->ps;
     vec3_t x = rs->s->lights[l].pos, I = rs->s->lights[l].intensity;
     const scene_light_t *L = &rs->s->lights[l];
+    int physical = rad__physical(L);
     int K = sh->o->vis_rays;
     int per = RB_MAX(1, RB_MIN(RAD__BATCH, RAD__LIGHT_POINTS / K));
     const int(*r)[2];
@@ -910,7 +917,7 @@ static double rad__shoot_light(rad__shoot_t *sh, rad__scratch_t *sc, int l, int 
         if (v3_dot(R->n, v3_sub(x, R->c)) <= rs->eps)
             continue;
         double om = ff_solid_angle(x, &ps->pts[R->first], R->npts);
-        double ls = rad__light_factor(L, R); /* falloff, cone and Quake's angle model, at the receiver's centre */
+        double ls = rad__light_factor(L, physical, R); /* falloff, cone and Quake's angle model, at the receiver's centre */
         if (!(om > 0) || !(ls > 0))
             continue;
         if (R->leaf == rs->light_leaf[l]) {
@@ -1117,12 +1124,13 @@ int rad_share_check(const rad_scene_t *rs, const rad_state_t *st, const rad_opts
                  * each: what it delivers unoccluded (at most 4 pi I for a
                  * physical light), over the receivers it shoots to */
                 double a = 0, qm = 0;
+                int physical = rad__physical(L);
                 for (int k = 0; k < nr; k++)
                     for (int j = r[k][0]; j < r[k][1]; j++) {
                         const patch_t *R = &ps->p[j];
                         if (v3_dot(R->n, v3_sub(L->pos, R->c)) <= rs->eps)
                             continue;
-                        double f = ff_solid_angle(L->pos, &ps->pts[R->first], R->npts) * rad__light_factor(L, R);
+                        double f = ff_solid_angle(L->pos, &ps->pts[R->first], R->npts) * rad__light_factor(L, physical, R);
                         a += f;
                         qm = fmax(qm, f / (M_PI * R->area)); /* its q unoccluded, per unit of I */
                     }
