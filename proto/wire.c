@@ -324,6 +324,9 @@ static int wire__body_in(const Radbake__Envelope *env, wire_msg_t *m, rb_err_t *
             (rc = wire__str_in(m->hello.software, sizeof m->hello.software, h->software, "Hello", "software", err)) ||
             (rc = wire__int_in(h->threads, &m->hello.threads, "Hello", "threads", err)))
             return rc;
+        if (h->kx.len != WIRE_KX_BYTES)
+            return rb_err_set(err, RB_EINVAL, "Hello.kx: %zu bytes, want %d", h->kx.len, WIRE_KX_BYTES);
+        memcpy(m->hello.kx, h->kx.data, WIRE_KX_BYTES);
         return 0;
     }
     case RADBAKE__ENVELOPE__BODY_CHALLENGE:
@@ -333,6 +336,13 @@ static int wire__body_in(const Radbake__Envelope *env, wire_msg_t *m, rb_err_t *
                               WIRE_NONCE_BYTES);
         memcpy(m->challenge.nonce, env->challenge->nonce.data, WIRE_NONCE_BYTES);
         m->challenge.token_required = env->challenge->token_required ? 1 : 0;
+        /* The server's key exchange value comes exactly when a token is. */
+        if (env->challenge->kx.len != (m->challenge.token_required ? WIRE_KX_BYTES : 0))
+            return rb_err_set(err, RB_EINVAL, "Challenge.kx: %zu bytes, want %d with token_required=%d",
+                              env->challenge->kx.len, m->challenge.token_required ? WIRE_KX_BYTES : 0,
+                              m->challenge.token_required);
+        if (m->challenge.token_required)
+            memcpy(m->challenge.kx, env->challenge->kx.data, WIRE_KX_BYTES);
         return 0;
     case RADBAKE__ENVELOPE__BODY_AUTH:
         m->type = WIRE_AUTH;
@@ -574,7 +584,8 @@ int wire_decode(const uint8_t *payload, size_t len, uint64_t frame_no, const wir
     const char *where = "?";
     uint32_t unknown;
     if (env->version != WIRE_VERSION)
-        rc = rb_err_set(&e, RB_EINVAL, "Envelope.version=%u, this peer speaks %d", env->version, WIRE_VERSION);
+        rc = rb_err_set(&e, RB_EINVAL, "protocol version %u, this peer speaks version %d (run the same radbake release on both sides)",
+                        env->version, WIRE_VERSION);
     else if ((unknown = wire__unknown(&env->base, &where)) != 0)
         rc = rb_err_set(&e, RB_EPARSE, "%s: unknown field %u", where, unknown);
     else if (env->body_case == RADBAKE__ENVELOPE__BODY__NOT_SET)
@@ -721,6 +732,7 @@ static void wire__env_out(const wire_msg_t *m, Radbake__Envelope *env, wire__bod
         b->hello.name = (char *)m->hello.name;
         b->hello.software = (char *)m->hello.software;
         b->hello.threads = (uint32_t)m->hello.threads;
+        b->hello.kx = wire__bin(m->hello.kx, WIRE_KX_BYTES);
         env->body_case = RADBAKE__ENVELOPE__BODY_HELLO;
         env->hello = &b->hello;
         break;
@@ -728,6 +740,8 @@ static void wire__env_out(const wire_msg_t *m, Radbake__Envelope *env, wire__bod
         radbake__challenge__init(&b->challenge);
         b->challenge.nonce = wire__bin(m->challenge.nonce, WIRE_NONCE_BYTES);
         b->challenge.token_required = m->challenge.token_required;
+        if (m->challenge.token_required)
+            b->challenge.kx = wire__bin(m->challenge.kx, WIRE_KX_BYTES);
         env->body_case = RADBAKE__ENVELOPE__BODY_CHALLENGE;
         env->challenge = &b->challenge;
         break;
@@ -998,8 +1012,8 @@ static void wire__put_be32(uint8_t *p, uint32_t v)
     p[3] = (uint8_t)v;
 }
 
-int wire_frame_encode(const wire_msg_t *m, const wire_dims_t *dims, uint32_t max_frame, wire_buf_t *out,
-                      rb_err_t *err)
+static int wire__encode(const wire_msg_t *m, const wire_dims_t *dims, uint32_t max_frame, uint32_t version,
+                        wire_buf_t *out, rb_err_t *err)
 {
     Radbake__Envelope env;
     wire__body_t b;
@@ -1008,6 +1022,7 @@ int wire_frame_encode(const wire_msg_t *m, const wire_dims_t *dims, uint32_t max
     int rc = wire__prepare(m, dims, max_frame, &env, &b, &s, &n, err);
     if (rc != 0)
         return rc;
+    env.version = version; /* the same size: a varint of 1 byte either way */
     size_t need = out->len + WIRE_HEADER_BYTES + n;
     if (need > out->cap) {
         size_t cap = out->cap ? out->cap : 256;
@@ -1023,6 +1038,33 @@ int wire_frame_encode(const wire_msg_t *m, const wire_dims_t *dims, uint32_t max
     out->len = need;
     wire__scratch_free(&s);
     return 0;
+}
+
+int wire_frame_encode(const wire_msg_t *m, const wire_dims_t *dims, uint32_t max_frame, wire_buf_t *out,
+                      rb_err_t *err)
+{
+    return wire__encode(m, dims, max_frame, WIRE_VERSION, out, err);
+}
+
+int wire_frame_encode_error(uint32_t version, const wire_msg_t *m, wire_buf_t *out, rb_err_t *err)
+{
+    if (m->type != WIRE_ERROR || version < 1 || version > 127)
+        return rb_err_set(err, RB_EINVAL, "an Error frame of version 1..127 only");
+    return wire__encode(m, NULL, 0, version, out, err);
+}
+
+uint32_t wire_frame_version(const uint8_t *payload, size_t len)
+{
+    if (wire__scan(payload, len, NULL) != 0)
+        return 0;
+    wire__budget_t budget = {0, 16 * (size_t)len + (64u << 10), 0};
+    ProtobufCAllocator alloc = {wire__alloc, wire__free, &budget};
+    Radbake__Envelope *env = radbake__envelope__unpack(&alloc, len, payload);
+    if (!env)
+        return 0;
+    uint32_t v = env->version;
+    radbake__envelope__free_unpacked(env, &alloc);
+    return v;
 }
 
 int wire_frame_encode_to(const wire_msg_t *m, const wire_dims_t *dims, uint32_t max_frame, uint8_t *buf, size_t cap,

@@ -3,7 +3,8 @@
  * length-prefixed frames, a streaming frame reader with a size limit,
  * decoding with validation of every field into plain C structs (no
  * protobuf-c type appears here), the sparse per-iteration delta, the
- * connection's message order, and the token handshake's HMAC.
+ * connection's message order, and the token file. Sealed sessions (the
+ * handshake's keys, sealing and opening frames) are wire_seal.h's.
  *
  * A frame is a 4-byte big-endian payload length, then one protobuf
  * Envelope (proto/radbake.proto: version + one body). docs/protocol.md
@@ -61,13 +62,14 @@
 
 /* ---- limits ------------------------------------------------------------------ */
 
-#define WIRE_VERSION 1
+#define WIRE_VERSION 2 /* 2: Hello/Challenge carry key exchange values; token sessions are sealed */
 #define WIRE_DEFAULT_MAX_FRAME (64u << 20) /* payload bytes; --max-frame */
 #define WIRE_MIN_FRAME 1024u               /* the smallest limit a peer may set */
 #define WIRE_MAX_FRAME_LIMIT (1u << 30)    /* the largest */
 #define WIRE_HEADER_BYTES 4
 #define WIRE_NONCE_BYTES 32
 #define WIRE_MAC_BYTES 32
+#define WIRE_KX_BYTES 32        /* an X25519 public key */
 #define WIRE_MAX_NAME 64        /* peer, software and file names, bytes */
 #define WIRE_MAX_TEXT 1024      /* error and job texts, bytes */
 #define WIRE_MAX_LIGHTS 4096    /* point lights of a job (= radbake bake's) */
@@ -126,16 +128,18 @@ typedef struct wire_hello {
     char name[WIRE_MAX_NAME + 1];     /* goes into the MAC */
     char software[WIRE_MAX_NAME + 1];
     int threads;                      /* workers 1..WIRE_MAX_THREADS, clients 0 */
+    uint8_t kx[WIRE_KX_BYTES];        /* the peer's ephemeral X25519 public key */
 } wire_hello_t;
 
 typedef struct wire_challenge {
     uint8_t nonce[WIRE_NONCE_BYTES];
     int token_required;
+    uint8_t kx[WIRE_KX_BYTES];        /* token_required: the server's ephemeral X25519 public key */
 } wire_challenge_t;
 
 typedef struct wire_auth {
     int has_mac;                      /* 0: no token (loopback only) */
-    uint8_t mac[WIRE_MAC_BYTES];
+    uint8_t mac[WIRE_MAC_BYTES];      /* the peer's proof (wire_seal.h) */
 } wire_auth_t;
 
 typedef struct wire_welcome {
@@ -366,6 +370,15 @@ int wire_frame_encode(const wire_msg_t *m, const wire_dims_t *dims, uint32_t max
 int wire_frame_encode_to(const wire_msg_t *m, const wire_dims_t *dims, uint32_t max_frame, uint8_t *buf,
                          size_t cap, size_t *len, rb_err_t *err);
 
+/* An Error frame in an Envelope of an older version (1..127): the one
+ * answer a peer of that version can still read ("protocol version 1,
+ * this server speaks version 2"). */
+int wire_frame_encode_error(uint32_t version, const wire_msg_t *m, wire_buf_t *out, rb_err_t *err);
+
+/* The Envelope.version of a payload that parses as an Envelope, else 0:
+ * which version to answer a refused peer in. */
+uint32_t wire_frame_version(const uint8_t *payload, size_t len);
+
 /* Decode one frame's payload (after the length) into out, which the
  * caller clears with wire_msg_clear. Checks: the Envelope parses, no field
  * of it appears twice (so a second body is caught, which protobuf would
@@ -532,16 +545,6 @@ void wire_token_wipe(wire_token_t *tok);
 /* WIRE_NONCE_BYTES random bytes (randombytes_buf). 0, or RB_EIO if
  * libsodium cannot initialise. */
 int wire_nonce(uint8_t nonce[WIRE_NONCE_BYTES]);
-
-/* HMAC-SHA256 keyed with the token over nonce || role (1 byte) ||
- * WIRE_VERSION (4 bytes, big-endian) || name. 0 or RB_EIO (libsodium). */
-int wire_auth_mac(const wire_token_t *tok, const uint8_t nonce[WIRE_NONCE_BYTES], wire_role_t role,
-                  const char *name, uint8_t mac[WIRE_MAC_BYTES]);
-
-/* 0 if mac is the MAC of (nonce, role, name) under tok (compared in
- * constant time), else RB_EINVAL. */
-int wire_auth_verify(const wire_token_t *tok, const uint8_t nonce[WIRE_NONCE_BYTES], wire_role_t role,
-                     const char *name, const uint8_t mac[WIRE_MAC_BYTES]);
 
 /* 1 if sa is a loopback address (127.0.0.0/8, ::1, ::ffff:127.0.0.0/104),
  * the only peers a server without a token accepts. */

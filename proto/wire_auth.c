@@ -1,14 +1,8 @@
 /*
- * wire_auth.c - the handshake's secrets (wire.h): the shared token file,
- * the server's nonce and the HMAC that proves a peer holds the token
- * without sending it, and the loopback rule for servers without a token.
- *
- * The MAC binds the nonce (fresh per connection, so a recorded MAC is
- * worthless on the next one), the role and the name the peer announced
- * (so a client's proof cannot be replayed as a worker's), and the protocol
- * version. libsodium does the cryptography: crypto_auth_hmacsha256 with a
- * key of any length, randombytes_buf, crypto_verify_32 (constant time),
- * sodium_memzero.
+ * wire_auth.c - the handshake's inputs (wire.h): the shared token file,
+ * the server's nonce, and the loopback rule for servers without a token.
+ * What is done with the token (the proofs, the session's keys) is
+ * wire_seal.c's. libsodium gives randombytes_buf and sodium_memzero.
  */
 #include "wire.h"
 
@@ -103,37 +97,6 @@ int wire_nonce(uint8_t nonce[WIRE_NONCE_BYTES])
         return RB_EIO;
     randombytes_buf(nonce, WIRE_NONCE_BYTES);
     return 0;
-}
-
-int wire_auth_mac(const wire_token_t *tok, const uint8_t nonce[WIRE_NONCE_BYTES], wire_role_t role,
-                  const char *name, uint8_t mac[WIRE_MAC_BYTES])
-{
-    if (wire__sodium() != 0)
-        return RB_EIO;
-    crypto_auth_hmacsha256_state st;
-    uint8_t head[1 + 4] = {(uint8_t)role, (uint8_t)(WIRE_VERSION >> 24), (uint8_t)(WIRE_VERSION >> 16),
-                           (uint8_t)(WIRE_VERSION >> 8), (uint8_t)WIRE_VERSION};
-    if (crypto_auth_hmacsha256_init(&st, tok->key, tok->len) != 0 ||
-        crypto_auth_hmacsha256_update(&st, nonce, WIRE_NONCE_BYTES) != 0 ||
-        crypto_auth_hmacsha256_update(&st, head, sizeof head) != 0 ||
-        crypto_auth_hmacsha256_update(&st, (const uint8_t *)name, strlen(name)) != 0 ||
-        crypto_auth_hmacsha256_final(&st, mac) != 0) {
-        sodium_memzero(&st, sizeof st);
-        return RB_EIO;
-    }
-    sodium_memzero(&st, sizeof st);
-    return 0;
-}
-
-int wire_auth_verify(const wire_token_t *tok, const uint8_t nonce[WIRE_NONCE_BYTES], wire_role_t role,
-                     const char *name, const uint8_t mac[WIRE_MAC_BYTES])
-{
-    uint8_t want[WIRE_MAC_BYTES];
-    if (wire_auth_mac(tok, nonce, role, name, want) != 0)
-        return RB_EINVAL;
-    int rc = crypto_verify_32(want, mac) == 0 ? 0 : RB_EINVAL;
-    sodium_memzero(want, sizeof want);
-    return rc;
 }
 
 int wire_peer_is_loopback(const struct sockaddr *sa)

@@ -16,6 +16,8 @@
  */
 #include "wire_conn.h"
 
+#include "wire_seal.h"
+
 #include <errno.h>
 #include <fcntl.h>
 #include <netdb.h>
@@ -41,6 +43,11 @@ struct wire_conn {
     int send_broken;            /* a frame was cut short: the stream is unusable */
     uint32_t peer_max_frame;    /* what the server accepts (Welcome) */
     wire_welcome_t welcome;
+    /* A token session: every frame after Auth sealed (wire_seal.h). tx is
+     * guarded by send_mu, rx belongs to the receiving thread. */
+    int sealed;
+    wire_session_t sess;
+    int hs_welcome;             /* the next frame is the handshake's first sealed one */
     /* receiving (one thread only) */
     wire_reader_t rd;
     wire_order_t order;
@@ -305,6 +312,7 @@ void wire_conn_close(wire_conn_t *c)
     if (c->fd >= 0)
         close(c->fd);
     pthread_mutex_destroy(&c->send_mu);
+    wire_session_wipe(&c->sess);
     wire_reader_free(&c->rd);
     free(c->in);
     free(c);
@@ -325,10 +333,16 @@ int wire_conn_fd(const wire_conn_t *c)
     return c->fd;
 }
 
+/* The largest Envelope a frame to the server may carry. */
+static uint32_t send_limit(const wire_conn_t *c)
+{
+    return c->sealed ? c->peer_max_frame - WIRE_SEAL_BYTES : c->peer_max_frame;
+}
+
 int wire_conn_send(wire_conn_t *c, const wire_msg_t *m, const wire_dims_t *dims, rb_err_t *err)
 {
     wire_buf_t b = {0};
-    int rc = wire_frame_encode(m, dims, c->peer_max_frame, &b, err);
+    int rc = wire_frame_encode(m, dims, send_limit(c), &b, err);
     if (rc) {
         wire_buf_free(&b);
         return rc;
@@ -336,7 +350,7 @@ int wire_conn_send(wire_conn_t *c, const wire_msg_t *m, const wire_dims_t *dims,
     pthread_mutex_lock(&c->send_mu);
     if (c->send_broken)
         rc = rb_err_set(err, RB_ECONN, "%s: connection unusable after a failed send", c->addr);
-    else
+    else if (!c->sealed || (rc = wire_seal_buf(&c->sess.tx, &b, 0, err)) == 0) /* the counter's order is the stream's */
         rc = write_all(c, b.data, b.len, err);
     pthread_mutex_unlock(&c->send_mu);
     wire_buf_free(&b);
@@ -346,11 +360,13 @@ int wire_conn_send(wire_conn_t *c, const wire_msg_t *m, const wire_dims_t *dims,
 int wire_conn_heartbeat(wire_conn_t *c, rb_err_t *err)
 {
     wire_msg_t m = {.type = WIRE_HEARTBEAT};
-    uint8_t buf[64];
+    uint8_t buf[64 + WIRE_SEAL_BYTES];
     size_t len;
     pthread_mutex_lock(&c->send_mu);
     m.heartbeat.seq = ++c->hb_seq;
-    int rc = wire_frame_encode_to(&m, NULL, c->peer_max_frame, buf, sizeof buf, &len, err);
+    int rc = wire_frame_encode_to(&m, NULL, send_limit(c), buf, sizeof buf, &len, err);
+    if (rc == 0 && c->sealed)
+        rc = wire_seal_to(&c->sess.tx, buf, sizeof buf, &len, err);
     if (rc == 0)
         rc = c->send_broken ? rb_err_set(err, RB_ECONN, "%s: connection unusable after a failed send", c->addr)
                             : write_all(c, buf, len, err);
@@ -364,6 +380,37 @@ static int recv_fail(wire_conn_t *c, int rc, rb_err_t *err)
     if (err)
         c->recv_err = *err;
     return rc;
+}
+
+/* Open the frame just read. The handshake's first sealed frame is the
+ * Welcome; a server that refuses the proof cannot seal its Error (it has
+ * no key that matches ours), so a frame there that does not open may be a
+ * clear Error: it is decoded from a copy and returned in *m (it can only
+ * make us give up, which any party on the path can do anyway). */
+static int open_frame(wire_conn_t *c, wire_msg_t *m, rb_err_t *err)
+{
+    size_t len;
+    const uint8_t *f = wire_reader_frame(&c->rd, &len);
+    uint8_t copy[4096];
+    int first = c->hs_welcome, have_copy = first && len <= sizeof copy;
+    c->hs_welcome = 0;
+    if (have_copy)
+        memcpy(copy, f, len);
+    rb_err_t oe;
+    int rc = wire_reader_open(&c->rd, &c->sess.rx, &oe);
+    if (rc == 0)
+        return 0;
+    if (have_copy && wire_decode(copy, len, c->rd.frames, NULL, m, err) == 0) {
+        if (m->type == WIRE_ERROR)
+            return 0;
+        wire_msg_clear(m);
+    }
+    if (first)
+        return rb_err_set(err, RB_EINVAL,
+                          "%s: the server's Welcome does not open with our token: it does not hold this token (a "
+                          "server that is not ours, or different token files on the two sides)",
+                          c->addr);
+    return rb_err_set(err, rc, "%s: %s", c->addr, oe.msg);
 }
 
 /* The next message of any type (Heartbeats included) within deadline. */
@@ -387,9 +434,13 @@ static int recv_any(wire_conn_t *c, const wire_dims_t *dims, double deadline, wi
                 return recv_fail(c, rc, err);
             }
             if (rc == 1) {
+                c->last_recv = rb_now();
+                if (c->sealed && (rc = open_frame(c, m, err)) != 0)
+                    return recv_fail(c, rc, err);
+                if (m->type == WIRE_ERROR) /* the server's refusal, in clear */
+                    return 0;
                 size_t len;
                 const uint8_t *f = wire_reader_frame(&c->rd, &len);
-                c->last_recv = rb_now();
                 rc = wire_decode(f, len, c->rd.frames, dims, m, err);
                 if (rc == 0 && (rc = wire_order_recv(&c->order, m, err)) != 0)
                     wire_msg_clear(m);
@@ -504,6 +555,16 @@ wire_conn_t *wire_conn_open(const wire_conn_opts_t *o, rb_err_t *err)
     wire_conn_t *c = conn_new(fd, server, o);
     c->timeout_ms = timeout_ms;
 
+    /* A fresh key pair per connection: its public half goes into the
+     * Hello even without a token (the Hello is the same either way). */
+    wire_kx_t kx;
+    if (wire_kx_new(&kx) != 0) {
+        wire_token_wipe(&tok);
+        wire_conn_close(c);
+        rb_err_set(err, RB_EIO, "%s: libsodium cannot initialise", server);
+        return NULL;
+    }
+    memcpy(m.hello.kx, kx.pk, WIRE_KX_BYTES);
     wire_msg_t r;
     if (wire_conn_send(c, &m, NULL, err) != 0 || hs_recv(c, WIRE_CHALLENGE, timeout_ms, &r, err) != 0)
         goto fail;
@@ -514,23 +575,42 @@ wire_conn_t *wire_conn_open(const wire_conn_opts_t *o, rb_err_t *err)
             rb_err_set(err, RB_EINVAL, "%s requires a token: give --token-file or set RADBAKE_TOKEN_FILE", server);
             goto fail;
         }
-        a.auth.has_mac = 1;
-        if (wire_auth_mac(&tok, r.challenge.nonce, o->role, name, a.auth.mac) != 0) {
+        if (wire_session_derive(&c->sess, WIRE_SIDE_PEER, &tok, &kx, &m.hello, &r.challenge, err) != 0) {
+            char why[sizeof err->msg];
+            snprintf(why, sizeof why, "%s", err->msg);
+            rb_err_set(err, RB_EINVAL, "%s: %s", server, why);
             wire_msg_clear(&r);
-            rb_err_set(err, RB_EIO, "%s: cannot compute the token's MAC (libsodium)", server);
             goto fail;
         }
+        a.auth.has_mac = 1;
+        memcpy(a.auth.mac, c->sess.proof, WIRE_MAC_BYTES);
+    } else if (have_tok) {
+        /* A server that asks for no token proves nothing: with a token in
+         * hand, talking to it would hand our job or our work to anyone
+         * who answers on that address. */
+        wire_msg_clear(&r);
+        rb_err_set(err, RB_EINVAL,
+                   "%s asks for no token, but this side has one (%s): refusing a server that cannot prove it "
+                   "holds the token",
+                   server, tpath);
+        goto fail;
     }
     wire_msg_clear(&r);
-    if (wire_conn_send(c, &a, NULL, err) != 0 || hs_recv(c, WIRE_WELCOME, timeout_ms, &r, err) != 0)
+    if (wire_conn_send(c, &a, NULL, err) != 0)
+        goto fail;
+    if (a.auth.has_mac) /* everything after our Auth is sealed, both ways */
+        c->sealed = c->hs_welcome = 1;
+    if (hs_recv(c, WIRE_WELCOME, timeout_ms, &r, err) != 0)
         goto fail;
     c->welcome = r.welcome;
     c->peer_max_frame = r.welcome.max_frame;
     wire_msg_clear(&r);
     wire_token_wipe(&tok);
+    wire_kx_wipe(&kx);
     return c;
 fail:
     wire_token_wipe(&tok);
+    wire_kx_wipe(&kx);
     wire_conn_close(c);
     return NULL;
 }

@@ -11,6 +11,8 @@
  */
 #include "conn.h"
 
+#include "wire_seal.h"
+
 #include <stdarg.h>
 #include <stdlib.h>
 #include <string.h>
@@ -46,6 +48,8 @@ static void on_handle_closed(uv_handle_t *h)
     if (c->cfg->cbs->closed)
         c->cfg->cbs->closed(c->cfg->ud, c);
     wire_reader_free(&c->rd);
+    wire_session_wipe(&c->sess);
+    wire_kx_wipe(&c->kx);
     free(c);
 }
 
@@ -102,10 +106,14 @@ static long send_raw(conn_t *c, const wire_msg_t *m, const wire_dims_t *dims, rb
 {
     wire_buf_t b = {0};
     /* The peer's own limit is not announced: WIRE_DEFAULT_MAX_FRAME is what
-     * every radbake peer accepts by default. */
-    int rc = wire_frame_encode(m, dims, WIRE_DEFAULT_MAX_FRAME, &b, err);
-    if (rc < 0)
+     * every radbake peer accepts by default (a sealed frame's tag counts). */
+    int rc = wire_frame_encode(m, dims, WIRE_DEFAULT_MAX_FRAME - (c->sealed ? WIRE_SEAL_BYTES : 0), &b, err);
+    if (rc == 0 && c->sealed)
+        rc = wire_seal_buf(&c->sess.tx, &b, 0, err);
+    if (rc < 0) {
+        wire_buf_free(&b);
         return rc;
+    }
     long n = (long)b.len;
     rc = queue(c, &b);
     if (rc < 0)
@@ -175,34 +183,50 @@ void conn_close_now(conn_t *c)
 
 /* ---- the handshake -------------------------------------------------------- */
 
+static const char *role_name(const conn_t *c)
+{
+    return c->role == WIRE_ROLE_WORKER ? "worker" : "client";
+}
+
 static void handshake(conn_t *c, const wire_msg_t *m)
 {
     if (m->type == WIRE_HELLO) {
         c->role = m->hello.role;
         snprintf(c->name, sizeof c->name, "%s", m->hello.name);
         c->threads = m->hello.threads;
-        if (wire_nonce(c->nonce) < 0) {
-            conn_fail(c, WIRE_CODE_INTERNAL, "cannot make a nonce");
+        wire_msg_t r = {.type = WIRE_CHALLENGE};
+        if (wire_nonce(r.challenge.nonce) < 0 || (c->cfg->token && wire_kx_new(&c->kx) != 0)) {
+            conn_fail(c, WIRE_CODE_INTERNAL, "cannot make a nonce or a key pair (libsodium)");
             return;
         }
-        wire_msg_t r = {.type = WIRE_CHALLENGE};
-        memcpy(r.challenge.nonce, c->nonce, WIRE_NONCE_BYTES);
         r.challenge.token_required = c->cfg->token != NULL;
+        if (c->cfg->token) {
+            /* The session's keys follow from the Hello and this Challenge;
+             * they are used once the peer's proof is checked. */
+            rb_err_t err;
+            memcpy(r.challenge.kx, c->kx.pk, WIRE_KX_BYTES);
+            int rc = wire_session_derive(&c->sess, WIRE_SIDE_SERVER, c->cfg->token, &c->kx, &m->hello, &r.challenge,
+                                         &err);
+            wire_kx_wipe(&c->kx);
+            if (rc != 0) {
+                conn_fail(c, WIRE_CODE_AUTH, "%s \"%s\": %s", role_name(c), c->name, err.msg);
+                return;
+            }
+        }
         conn_send(c, &r, NULL);
         return;
     }
     /* Auth (the order allows nothing else here) */
     if (c->cfg->token) {
         if (!m->auth.has_mac) {
-            conn_fail(c, WIRE_CODE_AUTH, "%s \"%s\": no token given, this server requires one",
-                      c->role == WIRE_ROLE_WORKER ? "worker" : "client", c->name);
+            conn_fail(c, WIRE_CODE_AUTH, "%s \"%s\": no token given, this server requires one", role_name(c), c->name);
             return;
         }
-        if (wire_auth_verify(c->cfg->token, c->nonce, c->role, c->name, m->auth.mac) < 0) {
-            conn_fail(c, WIRE_CODE_AUTH, "%s \"%s\": wrong token", c->role == WIRE_ROLE_WORKER ? "worker" : "client",
-                      c->name);
+        if (wire_session_verify(&c->sess, &m->auth) < 0) {
+            conn_fail(c, WIRE_CODE_AUTH, "%s \"%s\": wrong token", role_name(c), c->name);
             return;
         }
+        c->sealed = 1; /* from here on, every frame both ways */
     } else if (!c->loopback) {
         conn_fail(c, WIRE_CODE_AUTH, "this server has no token and accepts loopback peers only");
         return;
@@ -228,12 +252,43 @@ static void on_alloc(uv_handle_t *h, size_t suggested, uv_buf_t *buf)
     *buf = uv_buf_init(c->rbuf, sizeof c->rbuf);
 }
 
+/* A peer of an older version reads only Errors of its own version: the
+ * refusal goes out in its Envelope, then the connection closes. */
+static int refuse_version(conn_t *c, const uint8_t *f, size_t len, const rb_err_t *why)
+{
+    uint32_t v = c->open ? 0 : wire_frame_version(f, len);
+    if (v == 0 || v >= WIRE_VERSION)
+        return 0;
+    wire_msg_t e = {.type = WIRE_ERROR};
+    e.error.code = WIRE_CODE_VERSION;
+    snprintf(e.error.text, sizeof e.error.text,
+             "protocol version %u is not spoken here: this server speaks version %d (upgrade this radbake)", v,
+             WIRE_VERSION);
+    wire_buf_t b = {0};
+    rb_err_t err;
+    if (wire_frame_encode_error(v, &e, &b, &err) == 0 && queue(c, &b) == 0)
+        conn_fail(c, 0, "%s", why->msg);
+    else
+        conn_fail(c, WIRE_CODE_VERSION, "%s", why->msg);
+    wire_buf_free(&b);
+    return 1;
+}
+
 static void on_frame(conn_t *c, const uint8_t *f, size_t len)
 {
     rb_err_t err;
     wire_msg_t m;
+    size_t wire_len = len; /* as it came: sealed frames count their tag */
+    if (c->sealed) {
+        if (wire_reader_open(&c->rd, &c->sess.rx, &err) < 0) {
+            conn_fail(c, WIRE_CODE_PROTOCOL, "%s", err.msg);
+            return;
+        }
+        f = wire_reader_frame(&c->rd, &len);
+    }
     if (wire_decode(f, len, c->rd.frames, &c->dims, &m, &err) < 0) {
-        conn_fail(c, strstr(err.msg, "version") ? WIRE_CODE_VERSION : WIRE_CODE_PROTOCOL, "%s", err.msg);
+        if (!refuse_version(c, f, len, &err))
+            conn_fail(c, strstr(err.msg, "version") ? WIRE_CODE_VERSION : WIRE_CODE_PROTOCOL, "%s", err.msg);
         return;
     }
     if (wire_order_recv(&c->order, &m, &err) < 0) {
@@ -247,7 +302,7 @@ static void on_frame(conn_t *c, const uint8_t *f, size_t len)
         else
             handshake(c, &m);
     } else if (m.type != WIRE_HEARTBEAT) {
-        c->cfg->cbs->msg(c->cfg->ud, c, &m, len + WIRE_HEADER_BYTES);
+        c->cfg->cbs->msg(c->cfg->ud, c, &m, wire_len + WIRE_HEADER_BYTES);
     }
     wire_msg_clear(&m);
 }

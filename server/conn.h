@@ -1,8 +1,10 @@
 /*
  * conn.h - one TCP connection of the coordinator (libuv): the streaming
  * frame reader, decoding and the message order, the handshake (Hello,
- * Challenge with a fresh nonce, Auth checked by HMAC or by the loopback
- * rule, Welcome), a write queue whose buffers are freed in the write
+ * Challenge with a fresh nonce and, with a token, the server's key
+ * exchange value; Auth checked against the peer's proof or by the loopback
+ * rule; Welcome, sealed with a token), sealing and opening every later
+ * frame of a token session (wire_seal.h), a write queue whose buffers are freed in the write
  * callback, one timer for heartbeats and idle/handshake timeouts, and
  * closing with a logged reason.
  *
@@ -31,6 +33,7 @@
 #include <uv.h>
 
 #include "wire.h"
+#include "wire_seal.h"
 
 #define CONN_HANDSHAKE_FRAME (64u << 10) /* payload bytes of a frame before Welcome */
 #define CONN_FRAME_MS 30000             /* a frame's grace before its rate counts */
@@ -78,8 +81,10 @@ struct conn {
     int nclosed;
     wire_reader_t rd;
     wire_order_t order;
-    uint8_t nonce[WIRE_NONCE_BYTES];
     int loopback;
+    int sealed;                 /* a token session: every frame after Auth, both ways */
+    wire_kx_t kx;               /* the handshake's ephemeral key pair, wiped once used */
+    wire_session_t sess;
     uint64_t hb_seq;
     uint64_t last_recv_ms, opened_ms, closing_ms;
     uint64_t frame_ms;          /* a frame is in progress: when its credit runs out (0: none) */

@@ -21,6 +21,7 @@
 #include "store.h"
 #include "test.h"
 #include "wire.h"
+#include "wire_seal.h"
 #include "worker.h"
 
 #include <arpa/inet.h>
@@ -98,6 +99,8 @@ typedef struct peer {
     uint64_t session;
     uint8_t in[65536];   /* received, not yet fed */
     size_t inlen, inoff;
+    int sealed, hs_first; /* a token session; the next frame is the Welcome (or a clear refusal) */
+    wire_session_t sess;
 } peer_t;
 
 static int tcp_connect(int port)
@@ -129,10 +132,12 @@ static int peer_send(peer_t *p, const wire_msg_t *m)
 {
     wire_buf_t b = {0};
     rb_err_t err;
-    int rc = wire_frame_encode(m, &p->dims, 0, &b, &err);
+    int rc = wire_frame_encode(m, &p->dims, WIRE_DEFAULT_MAX_FRAME - WIRE_SEAL_BYTES, &b, &err);
     if (rc < 0)
         fprintf(stderr, "encode %s: %s\n", wire_type_name(m->type), err.msg);
     ASSERT(rc == 0);
+    if (p->sealed)
+        ASSERT(wire_seal_buf(&p->sess.tx, &b, 0, &err) == 0);
     rc = write_all(p->fd, b.data, b.len);
     wire_buf_free(&b);
     return rc;
@@ -155,6 +160,19 @@ static int peer_recv(peer_t *p, wire_msg_t *m, int timeout_ms)
             if (rc == 1) {
                 size_t len;
                 const uint8_t *f = wire_reader_frame(&p->rd, &len);
+                uint8_t copy[4096];
+                int first = p->hs_first && len <= sizeof copy;
+                p->hs_first = 0;
+                if (first)
+                    memcpy(copy, f, len);
+                if (p->sealed && wire_reader_open(&p->rd, &p->sess.rx, &err) < 0) {
+                    /* the server refuses a proof in clear: it has no key that matches ours */
+                    if (first && wire_decode(copy, len, p->rd.frames, NULL, m, &err) == 0 && m->type == WIRE_ERROR)
+                        return 0;
+                    fprintf(stderr, "open: %s\n", err.msg);
+                    ASSERT(0);
+                }
+                f = wire_reader_frame(&p->rd, &len);
                 if (wire_decode(f, len, p->rd.frames, &p->dims, m, &err) < 0) {
                     fprintf(stderr, "decode: %s\n", err.msg);
                     ASSERT(0);
@@ -222,6 +240,9 @@ static int peer_open(peer_t *p, int port, wire_role_t role, const char *name, co
     snprintf(m.hello.name, sizeof m.hello.name, "%s", name);
     snprintf(m.hello.software, sizeof m.hello.software, "test-coord");
     m.hello.threads = role == WIRE_ROLE_WORKER ? 1 : 0;
+    wire_kx_t kx;
+    ASSERT(wire_kx_new(&kx) == 0);
+    memcpy(m.hello.kx, kx.pk, WIRE_KX_BYTES);
     ASSERT(peer_send(p, &m) == 0);
     wire_msg_t r;
     if (peer_recv(p, &r, 5000) < 0)
@@ -232,10 +253,13 @@ static int peer_open(peer_t *p, int port, wire_role_t role, const char *name, co
     ASSERT(r.challenge.token_required == (tok != NULL));
     wire_msg_t a = {.type = WIRE_AUTH};
     if (tok) {
+        rb_err_t err;
+        ASSERT(wire_session_derive(&p->sess, WIRE_SIDE_PEER, tok, &kx, &m.hello, &r.challenge, &err) == 0);
         a.auth.has_mac = 1;
-        ASSERT(wire_auth_mac(tok, r.challenge.nonce, role, name, a.auth.mac) == 0);
+        memcpy(a.auth.mac, p->sess.proof, WIRE_MAC_BYTES);
     }
     ASSERT(peer_send(p, &a) == 0);
+    p->sealed = p->hs_first = tok != NULL; /* the Welcome is sealed */
     if (peer_recv(p, &r, 5000) < 0)
         return -1;
     if (r.type == WIRE_ERROR)
@@ -680,6 +704,9 @@ TEST(coord_token)
     wire_reader_init(&p.rd, 0);
     wire_order_init(&p.order, WIRE_SIDE_PEER, WIRE_ROLE_CLIENT);
     wire_msg_t h = {.type = WIRE_HELLO, .hello = {.role = WIRE_ROLE_CLIENT, .name = "x"}}, r;
+    wire_kx_t kx;
+    ASSERT(wire_kx_new(&kx) == 0);
+    memcpy(h.hello.kx, kx.pk, WIRE_KX_BYTES);
     ASSERT(peer_send(&p, &h) == 0);
     ASSERT(peer_recv(&p, &r, 5000) == 0 && r.type == WIRE_CHALLENGE && r.challenge.token_required);
     wire_msg_t a = {.type = WIRE_AUTH};
@@ -710,6 +737,53 @@ TEST(coord_token)
     ASSERT(strstr(err.msg, "loopback"));
 }
 
+/* A peer of protocol version 1 (before sealed sessions) is told so in an
+ * Envelope of its own version, the one it can read; the newer server does
+ * not go on with the handshake. */
+TEST(coord_older_protocol_version_told)
+{
+    srv_t s;
+    srv_start(&s);
+    /* a version-1 Hello: this version's frame with the version varint (one
+     * byte, right after the field key 0x08) set to 1 */
+    wire_msg_t h = {.type = WIRE_HELLO, .hello = {.role = WIRE_ROLE_WORKER, .name = "old", .threads = 1}};
+    wire_buf_t b = {0};
+    rb_err_t err;
+    ASSERT(wire_frame_encode(&h, NULL, 0, &b, &err) == 0);
+    ASSERT(b.data[4] == 0x08 && b.data[5] == WIRE_VERSION);
+    b.data[5] = 1;
+    int fd = tcp_connect(s.port);
+    ASSERT(write_all(fd, b.data, b.len) == 0);
+    wire_buf_free(&b);
+    /* the answer: one frame, then the close */
+    uint8_t in[4096];
+    size_t got = 0;
+    for (;;) {
+        struct pollfd pf = {.fd = fd, .events = POLLIN};
+        ASSERT(poll(&pf, 1, 5000) == 1);
+        ssize_t n = recv(fd, in + got, sizeof in - got, 0);
+        if (n <= 0)
+            break;
+        got += (size_t)n;
+        ASSERT(got < sizeof in);
+    }
+    close(fd);
+    ASSERT(got > 6);
+    uint32_t len = (uint32_t)in[0] << 24 | (uint32_t)in[1] << 16 | (uint32_t)in[2] << 8 | in[3];
+    ASSERT_EQ((size_t)len + 4, got);
+    ASSERT_EQ(wire_frame_version(in + 4, len), 1u);
+    /* read it as this version would (the Error's layout is the same in
+     * both): a version-1 peer shows this text */
+    ASSERT(in[4] == 0x08 && in[5] == 1);
+    in[5] = WIRE_VERSION;
+    wire_msg_t m;
+    ASSERT(wire_decode(in + 4, len, 1, NULL, &m, &err) == 0);
+    ASSERT(m.type == WIRE_ERROR && m.error.code == WIRE_CODE_VERSION);
+    ASSERT(strstr(m.error.text, "protocol version 1") && strstr(m.error.text, "version 2"));
+    wire_msg_clear(&m);
+    srv_stop(&s);
+}
+
 static void raw_then_expect_close(int port, const void *bytes, size_t n, int want_code)
 {
     peer_t p;
@@ -735,8 +809,8 @@ TEST(coord_bad_frames)
     /* oversized: announces 1 MiB against a 4 KiB limit */
     uint8_t big[] = {0, 0x10, 0, 0};
     raw_then_expect_close(s.port, big, sizeof big, WIRE_CODE_PROTOCOL);
-    /* version 2: Envelope{version = 2, list {}} */
-    uint8_t ver[] = {0, 0, 0, 5, 0x08, 0x02, 0xb2, 0x01, 0x00};
+    /* a newer version: Envelope{version = WIRE_VERSION + 1, list {}} */
+    uint8_t ver[] = {0, 0, 0, 5, 0x08, WIRE_VERSION + 1, 0xb2, 0x01, 0x00};
     raw_then_expect_close(s.port, ver, sizeof ver, WIRE_CODE_VERSION);
     /* a worker's message from a client */
     {

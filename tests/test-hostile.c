@@ -11,6 +11,7 @@
 #include "wirepeer.h"
 
 #include <dirent.h>
+#include <sodium.h>
 #include <stdlib.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
@@ -21,12 +22,12 @@ typedef struct liar_file {
     size_t len;     /* sent in one chunk (zeros) */
 } liar_file_t;
 
-/* The fake server's side: one client, its handshake, its Fetch, then the
- * files as one chunk each (the last marked done). */
-static void liar_serve(int lfd, const liar_file_t *f, int n)
+/* The fake server's side: one client, its handshake (with tok, or none),
+ * its Fetch, then the files as one chunk each (the last marked done). */
+static void liar_serve(int lfd, const wire_token_t *tok, const liar_file_t *f, int n)
 {
     tp_peer_t p;
-    if (tp_accept(lfd, 10000, &p) != 0 || tp_handshake(&p, NULL, 1000) != 0)
+    if (tp_accept(lfd, 10000, &p) != 0 || tp_handshake(&p, tok, 1000) != 0)
         _exit(1);
     wire_msg_t m;
     rb_err_t err;
@@ -63,7 +64,7 @@ static int fetch_from_liar(const liar_file_t *f, int n, const char *dir, char **
     pid_t pid = fork();
     ASSERT(pid >= 0);
     if (pid == 0)
-        liar_serve(lfd, f, n);
+        liar_serve(lfd, NULL, f, n);
     close(lfd);
     char cmd[2048];
     snprintf(cmd, sizeof cmd, "%s fetch 1 -o '%s' --server 127.0.0.1:%d", test_bin("radbake"), dir, port);
@@ -140,6 +141,9 @@ TEST(hostile_token_file_mode_warned)
     fputs("0123456789abcdef0123456789abcdef\n", f);
     fclose(f);
     liar_file_t ok[] = {{"report.json", 2, 2}};
+    wire_token_t t;
+    rb_err_t err;
+    ASSERT_EQ(wire_token_load(tok, &t, NULL, &err), 0);
     for (int mode = 0; mode < 2; mode++) {
         ASSERT(chmod(tok, mode ? 0644 : 0600) == 0);
         setenv("RADBAKE_TOKEN_FILE", tok, 1);
@@ -148,7 +152,7 @@ TEST(hostile_token_file_mode_warned)
         pid_t pid = fork();
         ASSERT(pid >= 0);
         if (pid == 0)
-            liar_serve(lfd, ok, 1);
+            liar_serve(lfd, &t, ok, 1);
         close(lfd);
         snprintf(dir, sizeof dir, "%s/tok%d", test_tmpdir(), mode);
         snprintf(cmd, sizeof cmd, "%s fetch 1 -o '%s' --server 127.0.0.1:%d", test_bin("radbake"), dir, port);
@@ -167,6 +171,89 @@ TEST(hostile_token_file_mode_warned)
         free(out);
     }
     unsetenv("RADBAKE_TOKEN_FILE");
+}
+
+/* A fake coordinator that does not hold the token, for each connection:
+ * mode 0 asks for no token; mode 1 asks for one, takes whatever proof
+ * comes, and sends a Welcome sealed with a key of its own making. */
+static void fake_serve(int lfd, int mode, int conns)
+{
+    for (int k = 0; k < conns; k++) {
+        tp_peer_t p;
+        if (tp_accept(lfd, 20000, &p) != 0)
+            _exit(1);
+        wire_msg_t m;
+        rb_err_t err;
+        if (tp_recv(&p, 5000, &m, &err) != 0 || m.type != WIRE_HELLO)
+            _exit(2);
+        wire_msg_clear(&m);
+        wire_msg_t c = {.type = WIRE_CHALLENGE};
+        wire_nonce(c.challenge.nonce);
+        c.challenge.token_required = mode == 1;
+        wire_kx_t kx;
+        wire_kx_new(&kx);
+        if (mode == 1)
+            memcpy(c.challenge.kx, kx.pk, WIRE_KX_BYTES);
+        tp_send(&p, &c);
+        /* mode 0: a peer with a token hangs up here, before any Auth */
+        if (tp_recv(&p, 5000, &m, &err) == 0) {
+            wire_msg_clear(&m);
+            if (mode == 1) {
+                randombytes_buf(p.sess.tx.k, sizeof p.sess.tx.k);
+                p.sealed = 1;
+            }
+            wire_msg_t w = {.type = WIRE_WELCOME};
+            w.welcome.session = 9;
+            snprintf(w.welcome.software, sizeof w.welcome.software, "fake");
+            w.welcome.heartbeat_ms = 1000;
+            w.welcome.max_frame = WIRE_DEFAULT_MAX_FRAME;
+            tp_send(&p, &w);
+            usleep(300000);
+        }
+        tp_close(&p);
+    }
+    _exit(0);
+}
+
+/* A peer that holds a token refuses a coordinator that cannot prove it
+ * holds the same: the CLI and the worker exit non-zero and say why,
+ * before any job or work is exchanged. */
+TEST(hostile_fake_server_without_the_token_refused)
+{
+    char tok[1024], cmd[4096];
+    snprintf(tok, sizeof tok, "%s/token", test_tmpdir());
+    FILE *f = fopen(tok, "w");
+    ASSERT(f && fputs("0123456789abcdef0123456789abcdef\n", f) >= 0 && fclose(f) == 0);
+    ASSERT(chmod(tok, 0600) == 0);
+    unsetenv("RADBAKE_TOKEN_FILE");
+    static const char *want[] = {"asks for no token, but this side has one",
+                                 "Welcome does not open with our token"};
+    for (int mode = 0; mode < 2; mode++) {
+        int port = 0, lfd = tp_listen(&port);
+        ASSERT(lfd >= 0);
+        pid_t pid = fork();
+        ASSERT(pid >= 0);
+        if (pid == 0)
+            fake_serve(lfd, mode, 2);
+        close(lfd);
+        char *out = NULL;
+        snprintf(cmd, sizeof cmd, "%s list --server 127.0.0.1:%d --token-file '%s'", test_bin("radbake"), port, tok);
+        ASSERT_EQ(test_run(cmd, &out), 1);
+        if (!strstr(out, want[mode]))
+            fprintf(stderr, "radbake list, mode %d: %s\n", mode, out);
+        ASSERT(strstr(out, want[mode]));
+        free(out);
+        snprintf(cmd, sizeof cmd, "%s --server 127.0.0.1:%d --once --token-file '%s'", test_bin("radbake-worker"), port,
+                 tok);
+        ASSERT(test_run(cmd, &out) != 0);
+        if (!strstr(out, want[mode]))
+            fprintf(stderr, "radbake-worker, mode %d: %s\n", mode, out);
+        ASSERT(strstr(out, want[mode]));
+        free(out);
+        int st;
+        ASSERT(waitpid(pid, &st, 0) == pid);
+        ASSERT(WIFEXITED(st) && WEXITSTATUS(st) == 0);
+    }
 }
 
 /* The rule itself, beside the names bake_write really produces. */

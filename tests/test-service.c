@@ -10,7 +10,9 @@
 #include "test.h"
 
 #include "bake.h"
+#include "relay.h"
 #include "store.h"
+#include "wire_conn.h"
 
 #include <arpa/inet.h>
 #include <errno.h>
@@ -74,6 +76,7 @@ static pid_t svc_spawn(const char *log, char *const argv[])
 
 typedef struct svc {
     char dir[4096], db[4200], addr[64], log[4200];
+    char token[4200]; /* "": no token (loopback); else the token file of a sealed service */
     int port;
     pid_t server;
     pid_t workers[8];
@@ -83,17 +86,26 @@ typedef struct svc {
 static void svc_start_server(svc_t *s)
 {
     char *argv[] = {"radbake-server", "--listen", s->addr, "--db", s->db, "--heartbeat-ms", "200",
-                    "--worker-timeout-ms", "2000", "--checkpoint-interval", "0", NULL};
+                    "--worker-timeout-ms", "2000", "--checkpoint-interval", "0",
+                    s->token[0] ? "--token-file" : NULL, s->token, NULL};
     s->server = svc_spawn(s->log, argv);
     for (int i = 0; i < 200 && !svc_port_open(s->port); i++)
         svc_sleep_ms(25);
     ASSERT(svc_port_open(s->port));
 }
 
-static void svc_init(svc_t *s)
+/* sealed: the server holds a token (every session sealed) and its peers
+ * are given the same token file; else loopback without a token. */
+static void svc_init2(svc_t *s, int sealed)
 {
     memset(s, 0, sizeof *s);
     snprintf(s->dir, sizeof s->dir, "%s", test_tmpdir());
+    if (sealed) {
+        snprintf(s->token, sizeof s->token, "%s/token", s->dir);
+        FILE *f = fopen(s->token, "w");
+        ASSERT(f && fputs("a LAN bake farm's shared secret, 41 bytes\n", f) >= 0 && fclose(f) == 0);
+        chmod(s->token, 0600);
+    }
     snprintf(s->db, sizeof s->db, "%s/radbake.db", s->dir);
     snprintf(s->log, sizeof s->log, "%s/service.log", s->dir);
     s->port = svc_free_port();
@@ -101,14 +113,26 @@ static void svc_init(svc_t *s)
     svc_start_server(s);
 }
 
-static pid_t svc_add_worker(svc_t *s)
+static void svc_init(svc_t *s)
+{
+    svc_init2(s, 0);
+}
+
+/* A worker connecting to addr (the server's, or a relay's). */
+static pid_t svc_add_worker_at(svc_t *s, const char *addr)
 {
     char name[32];
     snprintf(name, sizeof name, "w%d", s->nworkers + 1);
-    char *argv[] = {"radbake-worker", "--server", s->addr, "--threads", "1", "--name", name, "--quiet", NULL};
+    char *argv[] = {"radbake-worker", "--server", (char *)addr, "--threads", "1", "--name", name, "--quiet",
+                    s->token[0] ? "--token-file" : NULL, s->token, NULL};
     pid_t p = svc_spawn(s->log, argv);
     s->workers[s->nworkers++] = p;
     return p;
+}
+
+static pid_t svc_add_worker(svc_t *s)
+{
+    return svc_add_worker_at(s, s->addr);
 }
 
 static void svc_kill(pid_t p, int sig)
@@ -129,8 +153,9 @@ static void svc_done(svc_t *s)
 /* radbake ARGS against s; returns the exit status, output in *out. */
 static int svc_cli(const svc_t *s, char **out, const char *args)
 {
-    char cmd[8192];
-    snprintf(cmd, sizeof cmd, "RADBAKE_SERVER=%s %s %s", s->addr, test_bin("radbake"), args);
+    char cmd[16384];
+    snprintf(cmd, sizeof cmd, "RADBAKE_SERVER=%s RADBAKE_TOKEN_FILE='%s' %s %s", s->addr, s->token, test_bin("radbake"),
+             args);
     return test_run(cmd, out);
 }
 
@@ -487,4 +512,110 @@ TEST(service_bsp_level_resumes_bit_identical)
     svc_same_file(ref, got, "q1.lit");
     svc_assert_resumed(&s);
     svc_done(&s);
+}
+
+/* 1 if the service's log holds text. */
+static int svc_log_has(const svc_t *s, const char *text)
+{
+    size_t len;
+    char *log = test_read_file(s->log, &len);
+    int yes = log && strstr(log, text) != NULL;
+    free(log);
+    return yes;
+}
+
+/* A sealed service (the server holds a token), its one worker behind a
+ * relay that flips one bit inside a sealed frame: on the worker's first
+ * connection in a frame from it, on its second in a frame to it. Each
+ * time the receiver refuses the frame and drops the connection, the
+ * worker reconnects and its share is redone: the job ends bit-identical
+ * to the same job baked without a fault. */
+TEST(service_sealed_bit_flips_redone_identical)
+{
+    svc_t s;
+    svc_init2(&s, 1);
+    pid_t w = svc_add_worker(&s);
+    long id = svc_submit(&s, "--threshold 1e-4");
+    ASSERT_EQ(svc_watch(&s, id), 0);
+    char clean[4200], faulted[4200];
+    snprintf(clean, sizeof clean, "%s/clean", s.dir);
+    svc_fetch(&s, id, clean);
+    svc_kill(w, SIGTERM);
+    s.workers[0] = -1;
+
+    relay_t r;
+    memset(&r, 0, sizeof r);
+    /* frames up: Hello, Auth, then sealed ones (Ready, results,
+     * heartbeats); down: Challenge, then sealed (Welcome, Assign, Iterates) */
+    r.fault[0] = (relay_fault_t){.conn = 1, .dir = RELAY_UP, .frame = 6, .flip = 1};
+    r.fault[1] = (relay_fault_t){.conn = 2, .dir = RELAY_DOWN, .frame = 6, .flip = 1};
+    ASSERT_EQ(relay_start(&r, s.port), 0);
+    char raddr[64];
+    snprintf(raddr, sizeof raddr, "127.0.0.1:%d", r.port);
+    svc_add_worker_at(&s, raddr);
+    long id2 = svc_submit(&s, "--threshold 1e-4");
+    ASSERT_EQ(svc_watch(&s, id2), 0);
+    ASSERT(r.fault[0].done && r.fault[1].done);
+    ASSERT(r.conns >= 3);
+    snprintf(faulted, sizeof faulted, "%s/faulted", s.dir);
+    svc_fetch(&s, id2, faulted);
+    svc_same_as(clean, faulted);
+    /* the server said why it dropped the worker's first connection */
+    ASSERT(svc_log_has(&s, "does not open"));
+    svc_done(&s);
+    relay_stop(&r);
+}
+
+/* A relay between a client and a sealed server forwards the real
+ * handshake (it cannot read or change the session: it has no share of the
+ * key exchange), then adds a frame of its own: a replay of the client's
+ * sealed request, or a request in clear. The server answers the client's
+ * own request, refuses the added frame and closes the connection, with
+ * the reason in its log; the server goes on serving others. */
+TEST(service_sealed_relay_cannot_inject)
+{
+    svc_t s;
+    svc_init2(&s, 1);
+    wire_msg_t list = {.type = WIRE_LIST};
+    wire_buf_t clear = {0};
+    rb_err_t err;
+    ASSERT_EQ(wire_frame_encode(&list, NULL, 0, &clear, &err), 0);
+    relay_t r;
+    memset(&r, 0, sizeof r);
+    /* up: Hello, Auth, then the client's List: the third frame */
+    r.fault[0] = (relay_fault_t){.conn = 1, .dir = RELAY_UP, .frame = 3, .replay = 1};
+    r.fault[1] = (relay_fault_t){.conn = 2, .dir = RELAY_UP, .frame = 3, .inject = clear.data, .inject_len = clear.len};
+    ASSERT_EQ(relay_start(&r, s.port), 0);
+    char raddr[64];
+    snprintf(raddr, sizeof raddr, "127.0.0.1:%d", r.port);
+    for (int k = 0; k < 3; k++) {
+        wire_conn_opts_t o = wire_conn_opts_default(WIRE_ROLE_CLIENT);
+        o.server = k < 2 ? raddr : s.addr;
+        o.token_file = s.token;
+        wire_conn_t *c = wire_conn_open(&o, &err);
+        if (!c)
+            fprintf(stderr, "open: %s\n", err.msg);
+        ASSERT(c);
+        wire_msg_t m;
+        ASSERT_EQ(wire_conn_send(c, &list, NULL, &err), 0);
+        ASSERT_EQ(wire_conn_recv(c, NULL, 10000, &m, &err), 0);
+        ASSERT(m.type == WIRE_JOB_LIST);
+        wire_msg_clear(&m);
+        if (k < 2) {
+            /* then the server's Error and the close: nothing else */
+            int rc, saw_error = 0;
+            while ((rc = wire_conn_recv(c, NULL, 10000, &m, &err)) == 0) {
+                ASSERT(m.type == WIRE_ERROR && m.error.code == WIRE_CODE_PROTOCOL);
+                saw_error = 1;
+                wire_msg_clear(&m);
+            }
+            ASSERT(rc == RB_ECONN && saw_error);
+            ASSERT(r.fault[k].done);
+        }
+        wire_conn_close(c);
+    }
+    ASSERT(svc_log_has(&s, "frame 4: does not open"));
+    wire_buf_free(&clear);
+    svc_done(&s);
+    relay_stop(&r);
 }

@@ -30,6 +30,7 @@
 #include "rad.h"
 #include "wire.h"
 #include "wire_conn.h"
+#include "wire_seal.h"
 
 /* ---- helpers ------------------------------------------------------------------- */
 
@@ -135,11 +136,15 @@ static void rnd_msg(wire_type_t t, wire_msg_t *m)
         rnd_name(m->hello.name, 0);
         rnd_name(m->hello.software, 0);
         m->hello.threads = m->hello.role == WIRE_ROLE_WORKER ? rndi(1, WIRE_MAX_THREADS) : 0;
+        for (int i = 0; i < WIRE_KX_BYTES; i++)
+            m->hello.kx[i] = (uint8_t)rnd();
         break;
     case WIRE_CHALLENGE:
         for (int i = 0; i < WIRE_NONCE_BYTES; i++)
             m->challenge.nonce[i] = (uint8_t)rnd();
         m->challenge.token_required = rndi(0, 1);
+        for (int i = 0; m->challenge.token_required && i < WIRE_KX_BYTES; i++)
+            m->challenge.kx[i] = (uint8_t)rnd();
         break;
     case WIRE_AUTH:
         m->auth.has_mac = rndi(0, 1);
@@ -339,10 +344,12 @@ static int same_msg(const wire_msg_t *a, const wire_msg_t *b)
     switch (a->type) {
     case WIRE_HELLO:
         return a->hello.role == b->hello.role && !strcmp(a->hello.name, b->hello.name) &&
-               !strcmp(a->hello.software, b->hello.software) && a->hello.threads == b->hello.threads;
+               !strcmp(a->hello.software, b->hello.software) && a->hello.threads == b->hello.threads &&
+               !memcmp(a->hello.kx, b->hello.kx, WIRE_KX_BYTES);
     case WIRE_CHALLENGE:
         return !memcmp(a->challenge.nonce, b->challenge.nonce, WIRE_NONCE_BYTES) &&
-               a->challenge.token_required == b->challenge.token_required;
+               a->challenge.token_required == b->challenge.token_required &&
+               !memcmp(a->challenge.kx, b->challenge.kx, WIRE_KX_BYTES);
     case WIRE_AUTH:
         return a->auth.has_mac == b->auth.has_mac &&
                (!a->auth.has_mac || !memcmp(a->auth.mac, b->auth.mac, WIRE_MAC_BYTES));
@@ -749,7 +756,7 @@ TEST(wire_params_level_options_checked)
     pb_uint(&sub, 2, 3);
     pb_lenfield(&sub, 3, "IBSP", 4);
     pb_sub(&sub, 5, &bp);
-    pb_t e = pb_envelope(1, 20, &sub);
+    pb_t e = pb_envelope(WIRE_VERSION, 20, &sub);
     ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &a, &err), 0);
     const wire_params_t *q = &a.submit.params;
     ASSERT(a.submit.format == WIRE_FORMAT_BSP && q->level.physical == 1 && q->level.bounce_scale == 1.5 &&
@@ -771,7 +778,7 @@ TEST(wire_params_level_options_checked)
     pb_lenfield(&sub, 3, "IBSP", 4);
     pb_sub(&sub, 5, &bp);
     free(e.b);
-    e = pb_envelope(1, 20, &sub);
+    e = pb_envelope(WIRE_VERSION, 20, &sub);
     expect_reject(e.b, e.n, NULL, "Submit.params.minlight=300: want 0..255");
     free(e.b);
 }
@@ -851,7 +858,7 @@ TEST(wire_encoding_matches_the_proto)
     pb_packed(&r, 8, (int64_t[]){7, -3, 0}, 3, 1);
     pb_packed(&r, 9, (int64_t[]){0, WIRE_ACC_LIMIT - 1, 1 - (WIRE_ACC_LIMIT - 1)}, 3, 1);
     pb_packed(&r, 10, (int64_t[]){1, 0, 0}, 3, 1);
-    pb_t e = pb_envelope(1, 43, &r);
+    pb_t e = pb_envelope(WIRE_VERSION, 43, &r);
     wire_buf_t b = {0};
     rb_err_t err;
     ASSERT_EQ(wire_frame_encode(&m, NULL, 0, &b, &err), 0);
@@ -872,11 +879,13 @@ TEST(wire_encoding_matches_the_proto)
     m.hello.role = WIRE_ROLE_WORKER;
     strcpy(m.hello.name, "w1");
     m.hello.threads = 8;
+    memset(m.hello.kx, 0xa5, WIRE_KX_BYTES);
     pb_t h = {0};
     pb_uint(&h, 1, 2);
     pb_lenfield(&h, 2, "w1", 2);
     pb_uint(&h, 4, 8);
-    e = pb_envelope(1, 10, &h);
+    pb_lenfield(&h, 5, (const char *)m.hello.kx, WIRE_KX_BYTES);
+    e = pb_envelope(WIRE_VERSION, 10, &h);
     ASSERT_EQ(wire_frame_encode(&m, NULL, 0, &b, &err), 0);
     ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
     free(e.b);
@@ -1175,53 +1184,56 @@ TEST(wire_reject_version_and_body)
     /* Version 2, with a valid Heartbeat. */
     pb_t hb = {0};
     pb_uint(&hb, 1, 5);
-    pb_t e = pb_envelope(2, 15, &hb);
-    expect_reject(e.b, e.n, NULL, "Envelope.version=2, this peer speaks 1");
+    pb_t e = pb_envelope(WIRE_VERSION + 1, 15, &hb);
+    expect_reject(e.b, e.n, NULL, "protocol version 3, this peer speaks version 2");
+    free(e.b);
+    e = pb_envelope(1, 15, &hb); /* an older peer's */
+    expect_reject(e.b, e.n, NULL, "protocol version 1, this peer speaks version 2");
     free(e.b);
     /* Version 0: an empty frame. */
-    expect_reject((const uint8_t *)"", 0, NULL, "Envelope.version=0");
+    expect_reject((const uint8_t *)"", 0, NULL, "protocol version 0");
     /* No body. */
-    expect_reject((const uint8_t[]){0x08, 0x01}, 2, NULL, "no body");
+    expect_reject((const uint8_t[]){0x08, WIRE_VERSION}, 2, NULL, "no body");
     /* Two bodies: a Heartbeat and a Status; and one body twice. */
     pb_t a = {0}, b = {0};
     pb_uint(&a, 1, 5);
     pb_uint(&b, 1, 9);
-    e = pb_envelope(1, 15, &a);
+    e = pb_envelope(WIRE_VERSION, 15, &a);
     pb_sub(&e, 21, &b);
     expect_reject(e.b, e.n, NULL, "two bodies (heartbeat and status)");
     free(e.b);
     pb_uint(&a, 1, 5);
     pb_uint(&b, 1, 6);
-    e = pb_envelope(1, 15, &a);
+    e = pb_envelope(WIRE_VERSION, 15, &a);
     pb_sub(&e, 15, &b);
     expect_reject(e.b, e.n, NULL, "field heartbeat (15) appears twice");
     free(e.b);
     /* Version twice. */
     pb_uint(&a, 1, 5);
-    e = pb_envelope(1, 15, &a);
+    e = pb_envelope(WIRE_VERSION, 15, &a);
     pb_uint(&e, 1, 1);
     expect_reject(e.b, e.n, NULL, "field version (1) appears twice");
     free(e.b);
     /* An unknown body and an unknown field inside a known body. */
     pb_uint(&a, 1, 5);
-    e = pb_envelope(1, 16, &a);
+    e = pb_envelope(WIRE_VERSION, 16, &a);
     expect_reject(e.b, e.n, NULL, "Envelope: unknown field 16");
     free(e.b);
     pb_uint(&a, 1, 1);
     pb_lenfield(&a, 2, "a", 1);
     pb_uint(&a, 9, 5);
-    e = pb_envelope(1, 10, &a);
+    e = pb_envelope(WIRE_VERSION, 10, &a);
     expect_reject(e.b, e.n, NULL, "Hello: unknown field 9");
     free(e.b);
     /* Malformed protobuf: a length past the end, inside the body. */
-    expect_reject((const uint8_t[]){0x08, 0x01, 0x7a, 0x05, 0x08}, 5, NULL, "runs past the frame");
-    expect_reject((const uint8_t[]){0x08, 0x01, 0x7a, 0x02, 0x0a, 0x09}, 6, NULL, "malformed protobuf");
+    expect_reject((const uint8_t[]){0x08, WIRE_VERSION, 0x7a, 0x05, 0x08}, 5, NULL, "runs past the frame");
+    expect_reject((const uint8_t[]){0x08, WIRE_VERSION, 0x7a, 0x02, 0x0a, 0x09}, 6, NULL, "malformed protobuf");
     /* A body that is there but empty where content is required. */
     pb_t s = {0};
     pb_lenfield(&s, 1, "x.obj", 5);
     pb_uint(&s, 2, 1);
     pb_lenfield(&s, 3, "v", 1);
-    e = pb_envelope(1, 20, &s);
+    e = pb_envelope(WIRE_VERSION, 20, &s);
     expect_reject(e.b, e.n, NULL, "Submit.params missing");
     free(e.b);
 }
@@ -1240,7 +1252,7 @@ static pb_t raw_result(const int64_t *gaps, size_t n, size_t nvalues, int64_t va
     pb_packed(&r, 9, v, n, 1);
     pb_packed(&r, 10, v, n, 1);
     free(v);
-    return pb_envelope(1, 43, &r);
+    return pb_envelope(WIRE_VERSION, 43, &r);
 }
 
 TEST(wire_reject_bad_fields)
@@ -1299,29 +1311,29 @@ TEST(wire_reject_bad_fields)
     for (int i = 0; i < 5; i++)
         pb_raw(&d, &(double){1.0}, 8);
     pb_sub(&it, 7, &d);
-    e = pb_envelope(1, 42, &it);
+    e = pb_envelope(WIRE_VERSION, 42, &it);
     expect_reject(e.b, e.n, &dims, "Iterate.unshot: 5 values for 2 changed patches");
     free(e.b);
     pb_uint(&it, 1, 1);
     pb_packed(&it, 6, (int64_t[]){2}, 1, 0);
     double nan3[3] = {1, NAN, 2};
     pb_lenfield(&it, 7, nan3, sizeof nan3);
-    e = pb_envelope(1, 42, &it);
+    e = pb_envelope(WIRE_VERSION, 42, &it);
     expect_reject(e.b, e.n, &dims, "Iterate.unshot[0].g=nan");
     free(e.b);
     pb_uint(&it, 1, 1);
     pb_packed(&it, 5, (int64_t[]){2, 5}, 2, 0);
-    e = pb_envelope(1, 42, &it);
+    e = pb_envelope(WIRE_VERSION, 42, &it);
     expect_reject(e.b, e.n, &dims, "Iterate.light_shooters[1]=7 out of range (lights 7)");
     free(e.b);
     pb_uint(&it, 1, 1);
     pb_uint(&it, 3, zigzag(5000));
-    e = pb_envelope(1, 42, &it);
+    e = pb_envelope(WIRE_VERSION, 42, &it);
     expect_reject(e.b, e.n, &dims, "Iterate.exp=5000 out of range");
     free(e.b);
     /* job id 0. */
     pb_uint(&it, 2, 1);
-    e = pb_envelope(1, 42, &it);
+    e = pb_envelope(WIRE_VERSION, 42, &it);
     expect_reject(e.b, e.n, &dims, "Iterate.job_id is 0");
     free(e.b);
 
@@ -1331,20 +1343,20 @@ TEST(wire_reject_bad_fields)
     pb_t s = {0};
     for (int i = 0; i < 5000; i++)
         pb_lenfield(&s, 6, one_double, sizeof one_double);
-    e = pb_envelope(1, 20, &s);
+    e = pb_envelope(WIRE_VERSION, 20, &s);
     expect_reject(e.b, e.n, NULL, "Submit.lights: 5000, at most 4096");
     free(e.b);
     pb_t j = {0};
     uint8_t residual[9] = {0x29, 0, 0, 0, 0, 0, 0, 0xf0, 0x3f}; /* field 5 = 1.0 */
     for (int i = 0; i < 5000; i++)
         pb_lenfield(&j, 1, residual, sizeof residual);
-    e = pb_envelope(1, 31, &j);
+    e = pb_envelope(WIRE_VERSION, 31, &j);
     expect_reject(e.b, e.n, NULL, "JobList.jobs: 5000, at most 4096");
     free(e.b);
     /* 500000 empty lights: decoding them would take ~60 x the frame. */
     for (int i = 0; i < 500000; i++)
         pb_lenfield(&s, 6, "", 0);
-    e = pb_envelope(1, 20, &s);
+    e = pb_envelope(WIRE_VERSION, 20, &s);
     expect_reject(e.b, e.n, NULL, "decoding needs more than");
     free(e.b);
 
@@ -1514,64 +1526,279 @@ TEST(wire_token_file)
     ASSERT(!strcmp(wire_token_path("/x/opt"), "/x/opt"));
 }
 
-TEST(wire_hmac_handshake)
+/* Both sides of a handshake: peer and server key pairs, the Hello and
+ * the Challenge as they travel. */
+typedef struct hs_pair {
+    wire_kx_t pk, sk;           /* the peer's and the server's key pairs */
+    wire_hello_t h;
+    wire_challenge_t c;
+} hs_pair_t;
+
+static void hs_pair_new(hs_pair_t *p, const char *name)
 {
+    memset(p, 0, sizeof *p);
+    ASSERT_EQ(wire_kx_new(&p->pk), 0);
+    ASSERT_EQ(wire_kx_new(&p->sk), 0);
+    p->h.role = WIRE_ROLE_WORKER;
+    snprintf(p->h.name, sizeof p->h.name, "%s", name);
+    snprintf(p->h.software, sizeof p->h.software, "radbake/1");
+    p->h.threads = 3;
+    memcpy(p->h.kx, p->pk.pk, WIRE_KX_BYTES);
+    ASSERT_EQ(wire_nonce(p->c.nonce), 0);
+    p->c.token_required = 1;
+    memcpy(p->c.kx, p->sk.pk, WIRE_KX_BYTES);
+}
+
+static void put_str(uint8_t *buf, size_t *n, const char *s)
+{
+    buf[(*n)++] = (uint8_t)strlen(s);
+    memcpy(buf + *n, s, strlen(s));
+    *n += strlen(s);
+}
+
+/* The key schedule docs/protocol.md writes down, computed here with
+ * libsodium's one-shot functions from the documented byte layout. */
+static void hs_reference(const hs_pair_t *p, const wire_token_t *tok, uint8_t p2s[32], uint8_t s2p[32],
+                         uint8_t proof[32])
+{
+    uint8_t q[32], t[32], k[32], msg[512];
+    ASSERT_EQ(crypto_scalarmult(q, p->pk.sk, p->c.kx), 0);
+    size_t n = 0;
+    static const char tag[] = "radbake handshake v2";
+    memcpy(msg, tag, sizeof tag); /* with its NUL */
+    n = sizeof tag;
+    msg[n++] = (uint8_t)p->h.role;
+    msg[n++] = 0, msg[n++] = 0, msg[n++] = 0, msg[n++] = (uint8_t)p->h.threads;
+    put_str(msg, &n, p->h.name);
+    put_str(msg, &n, p->h.software);
+    memcpy(msg + n, p->h.kx, 32), n += 32;
+    memcpy(msg + n, p->c.nonce, 32), n += 32;
+    msg[n++] = 1;
+    memcpy(msg + n, p->c.kx, 32), n += 32;
+    crypto_generichash(t, 32, msg, n, NULL, 0);
+    uint8_t qt[64];
+    memcpy(qt, q, 32);
+    memcpy(qt + 32, t, 32);
+    crypto_auth_hmacsha256_state st;
+    crypto_auth_hmacsha256_init(&st, tok->key, tok->len);
+    crypto_auth_hmacsha256_update(&st, qt, sizeof qt);
+    crypto_auth_hmacsha256_final(&st, k);
+    crypto_kdf_derive_from_key(p2s, 32, 1, "radbake2", k);
+    crypto_kdf_derive_from_key(s2p, 32, 2, "radbake2", k);
+    crypto_kdf_derive_from_key(proof, 32, 3, "radbake2", k);
+}
+
+TEST(wire_seal_handshake_keys)
+{
+    ASSERT(sodium_init() >= 0);
     wire_token_t tok = {{0}, 0}, other;
     memcpy(tok.key, "0123456789abcdef0123456789abcdef", 32);
     tok.len = 32;
     other = tok;
     other.key[31] ^= 1;
-    uint8_t nonce[WIRE_NONCE_BYTES], nonce2[WIRE_NONCE_BYTES], mac[WIRE_MAC_BYTES];
-    ASSERT_EQ(wire_nonce(nonce), 0);
-    ASSERT_EQ(wire_nonce(nonce2), 0);
-    ASSERT(memcmp(nonce, nonce2, sizeof nonce) != 0); /* 2^-256 to fail */
-    ASSERT_EQ(wire_auth_mac(&tok, nonce, WIRE_ROLE_WORKER, "worker-7", mac), 0);
-
-    /* The MAC is HMAC-SHA256 over nonce || role || version (big-endian) ||
-     * name: libsodium's one-shot function over that concatenation (a key
-     * of exactly 32 bytes) agrees. */
-    uint8_t msg[WIRE_NONCE_BYTES + 5 + 8], want[WIRE_MAC_BYTES];
-    memcpy(msg, nonce, WIRE_NONCE_BYTES);
-    msg[32] = 2;
-    msg[33] = msg[34] = msg[35] = 0;
-    msg[36] = 1;
-    memcpy(msg + 37, "worker-7", 8);
-    ASSERT_EQ(sodium_init() >= 0, 1);
-    crypto_auth_hmacsha256(want, msg, sizeof msg, tok.key);
-    ASSERT(!memcmp(mac, want, sizeof mac));
-
-    ASSERT_EQ(wire_auth_verify(&tok, nonce, WIRE_ROLE_WORKER, "worker-7", mac), 0);
-    ASSERT_EQ(wire_auth_verify(&other, nonce, WIRE_ROLE_WORKER, "worker-7", mac), RB_EINVAL); /* wrong token */
-    ASSERT_EQ(wire_auth_verify(&tok, nonce2, WIRE_ROLE_WORKER, "worker-7", mac), RB_EINVAL);  /* replayed */
-    ASSERT_EQ(wire_auth_verify(&tok, nonce, WIRE_ROLE_CLIENT, "worker-7", mac), RB_EINVAL);   /* other role */
-    ASSERT_EQ(wire_auth_verify(&tok, nonce, WIRE_ROLE_WORKER, "worker-8", mac), RB_EINVAL);   /* other name */
-    mac[0] ^= 0x80;
-    ASSERT_EQ(wire_auth_verify(&tok, nonce, WIRE_ROLE_WORKER, "worker-7", mac), RB_EINVAL);
-
-    /* A token of any length (a short HMAC key is hashed by no one: it is
-     * padded), here the 16-byte minimum. */
-    tok.len = 16;
-    ASSERT_EQ(wire_auth_mac(&tok, nonce, WIRE_ROLE_CLIENT, "c", mac), 0);
-    ASSERT_EQ(wire_auth_verify(&tok, nonce, WIRE_ROLE_CLIENT, "c", mac), 0);
-    tok.len = 17;
-    ASSERT_EQ(wire_auth_verify(&tok, nonce, WIRE_ROLE_CLIENT, "c", mac), RB_EINVAL);
-
-    /* The whole exchange through frames: Challenge, then Auth. */
-    wire_msg_t ch = {.type = WIRE_CHALLENGE}, au = {.type = WIRE_AUTH}, d;
+    hs_pair_t p;
+    hs_pair_new(&p, "worker-7");
     rb_err_t err;
-    memcpy(ch.challenge.nonce, nonce, sizeof nonce);
-    ch.challenge.token_required = 1;
-    wire_buf_t b = {0};
-    ASSERT_EQ(wire_frame_encode(&ch, NULL, 0, &b, &err), 0);
-    ASSERT_EQ(decode_frame(&b, NULL, &d, &err), 0);
+    wire_session_t ps, ss;
+    ASSERT_EQ(wire_session_derive(&ps, WIRE_SIDE_PEER, &tok, &p.pk, &p.h, &p.c, &err), 0);
+    ASSERT_EQ(wire_session_derive(&ss, WIRE_SIDE_SERVER, &tok, &p.sk, &p.h, &p.c, &err), 0);
+    /* the documented schedule, computed independently */
+    uint8_t p2s[32], s2p[32], proof[32];
+    hs_reference(&p, &tok, p2s, s2p, proof);
+    ASSERT(!memcmp(ps.tx.k, p2s, 32) && !memcmp(ss.rx.k, p2s, 32));
+    ASSERT(!memcmp(ps.rx.k, s2p, 32) && !memcmp(ss.tx.k, s2p, 32));
+    ASSERT(!memcmp(ps.proof, proof, 32) && !memcmp(ss.proof, proof, 32));
+    ASSERT(memcmp(p2s, s2p, 32) != 0);
+    wire_auth_t a = {.has_mac = 1};
+    memcpy(a.mac, ps.proof, WIRE_MAC_BYTES);
+    ASSERT_EQ(wire_session_verify(&ss, &a), 0);
+    a.mac[5] ^= 0x10;
+    ASSERT_EQ(wire_session_verify(&ss, &a), RB_EINVAL);
+    a.mac[5] ^= 0x10;
+    a.has_mac = 0;
+    ASSERT_EQ(wire_session_verify(&ss, &a), RB_EINVAL);
+    a.has_mac = 1;
+
+    /* What an attacker changes, the server's expected proof follows: the
+     * peer's proof is accepted only for the very handshake it was made in. */
+    wire_session_t x;
+    ASSERT_EQ(wire_session_derive(&x, WIRE_SIDE_SERVER, &other, &p.sk, &p.h, &p.c, &err), 0); /* wrong token */
+    ASSERT_EQ(wire_session_verify(&x, &a), RB_EINVAL);
+    hs_pair_t q = p;
+    snprintf(q.h.name, sizeof q.h.name, "worker-8"); /* a renamed peer */
+    ASSERT_EQ(wire_session_derive(&x, WIRE_SIDE_SERVER, &tok, &q.sk, &q.h, &q.c, &err), 0);
+    ASSERT_EQ(wire_session_verify(&x, &a), RB_EINVAL);
+    q = p;
+    q.h.role = WIRE_ROLE_CLIENT; /* a worker's proof replayed as a client's */
+    ASSERT_EQ(wire_session_derive(&x, WIRE_SIDE_SERVER, &tok, &q.sk, &q.h, &q.c, &err), 0);
+    ASSERT_EQ(wire_session_verify(&x, &a), RB_EINVAL);
+    /* a recorded Hello and Auth replayed to a new connection: the server's
+     * nonce and key pair are fresh */
+    q = p;
+    ASSERT_EQ(wire_kx_new(&q.sk), 0);
+    ASSERT_EQ(wire_nonce(q.c.nonce), 0);
+    memcpy(q.c.kx, q.sk.pk, WIRE_KX_BYTES);
+    ASSERT_EQ(wire_session_derive(&x, WIRE_SIDE_SERVER, &tok, &q.sk, &q.h, &q.c, &err), 0);
+    ASSERT_EQ(wire_session_verify(&x, &a), RB_EINVAL);
+    /* a relay that puts its own key in the Hello (to read the session):
+     * the server's secret is then shared with the relay, not the peer, and
+     * the peer's proof does not match */
+    q = p;
+    wire_kx_t relay;
+    ASSERT_EQ(wire_kx_new(&relay), 0);
+    memcpy(q.h.kx, relay.pk, WIRE_KX_BYTES);
+    ASSERT_EQ(wire_session_derive(&x, WIRE_SIDE_SERVER, &tok, &q.sk, &q.h, &q.c, &err), 0);
+    ASSERT_EQ(wire_session_verify(&x, &a), RB_EINVAL);
+    /* a low-order point gives no secret: refused */
+    q = p;
+    memset(q.c.kx, 0, WIRE_KX_BYTES);
+    ASSERT_EQ(wire_session_derive(&x, WIRE_SIDE_PEER, &tok, &q.pk, &q.h, &q.c, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "Challenge.kx"));
+    /* no token, or a Challenge without one: nothing to seal with */
+    q.c.token_required = 0;
+    ASSERT_EQ(wire_session_derive(&x, WIRE_SIDE_PEER, &tok, &p.pk, &p.h, &q.c, &err), RB_EINVAL);
+    /* a 16-byte token (the minimum) works the same */
     tok.len = 16;
-    au.auth.has_mac = 1;
-    ASSERT_EQ(wire_auth_mac(&tok, d.challenge.nonce, WIRE_ROLE_CLIENT, "cli", au.auth.mac), 0);
-    wire_buf_free(&b);
-    ASSERT_EQ(wire_frame_encode(&au, NULL, 0, &b, &err), 0);
-    ASSERT_EQ(decode_frame(&b, NULL, &d, &err), 0);
-    ASSERT_EQ(wire_auth_verify(&tok, nonce, WIRE_ROLE_CLIENT, "cli", d.auth.mac), 0);
-    wire_buf_free(&b);
+    ASSERT_EQ(wire_session_derive(&ps, WIRE_SIDE_PEER, &tok, &p.pk, &p.h, &p.c, &err), 0);
+    hs_reference(&p, &tok, p2s, s2p, proof);
+    ASSERT(!memcmp(ps.proof, proof, 32));
+    wire_session_wipe(&ps);
+    wire_session_wipe(&ss);
+    wire_session_wipe(&x);
+}
+
+/* Feed a byte stream to a reader that opens every frame with rx; the
+ * number of frames that opened and decoded, and whether the stream failed. */
+static int feed_sealed(const uint8_t *p, size_t n, wire_key_t *rx, int *failed)
+{
+    wire_reader_t rd;
+    wire_reader_init(&rd, 0);
+    int ok = 0;
+    *failed = 0;
+    while (n > 0) {
+        size_t used;
+        rb_err_t err;
+        int rc = wire_reader_feed(&rd, p, n, &used, &err);
+        p += used, n -= used;
+        if (rc < 0) {
+            *failed = 1;
+            break;
+        }
+        if (rc == 1) {
+            if (wire_reader_open(&rd, rx, &err) != 0) {
+                ASSERT(strstr(err.msg, "does not open") || strstr(err.msg, "too short"));
+                *failed = 1;
+                break;
+            }
+            size_t len;
+            const uint8_t *f = wire_reader_frame(&rd, &len);
+            wire_msg_t m;
+            if (wire_decode(f, len, rd.frames, &test_dims, &m, &err) != 0) {
+                *failed = 1;
+                break;
+            }
+            wire_msg_clear(&m);
+            ok++;
+        }
+    }
+    wire_reader_free(&rd);
+    return ok;
+}
+
+TEST(wire_seal_frames)
+{
+    ASSERT(sodium_init() >= 0);
+    wire_key_t tx = {{0}, 0};
+    randombytes_buf(tx.k, sizeof tx.k);
+    /* three frames, sealed into one stream */
+    wire_buf_t s = {0};
+    size_t at[4];
+    rb_err_t err;
+    wire_msg_t ms[3];
+    rnd_msg(WIRE_HEARTBEAT, &ms[0]);
+    rnd_msg(WIRE_RESULT, &ms[1]);
+    rnd_msg(WIRE_STATUS, &ms[2]);
+    for (int i = 0; i < 3; i++) {
+        at[i] = s.len;
+        ASSERT_EQ(wire_frame_encode(&ms[i], &test_dims, 0, &s, &err), 0);
+        size_t plain = s.len - at[i];
+        ASSERT_EQ(wire_seal_buf(&tx, &s, at[i], &err), 0);
+        ASSERT_EQ(s.len - at[i], plain + WIRE_SEAL_BYTES);
+        wire_msg_clear(&ms[i]);
+    }
+    at[3] = s.len;
+    ASSERT_EQ(tx.n, 3u);
+    int failed;
+    /* the receiver with the same key opens all three, in order */
+    wire_key_t rx = tx;
+    rx.n = 0;
+    ASSERT_EQ(feed_sealed(s.data, s.len, &rx, &failed), 3);
+    ASSERT_EQ(failed, 0);
+    ASSERT_EQ(rx.n, 3u);
+    /* any single flipped bit, in a header or a payload, of any frame:
+     * that frame and everything after it never opens */
+    for (size_t bit = 0; bit < 8 * s.len; bit++) {
+        s.data[bit / 8] ^= (uint8_t)(1u << (bit % 8));
+        rx.n = 0;
+        int ok = feed_sealed(s.data, s.len, &rx, &failed);
+        size_t fr = bit / 8 >= at[2] ? 2 : bit / 8 >= at[1] ? 1 : 0;
+        ASSERT_EQ(ok, (int)fr);
+        s.data[bit / 8] ^= (uint8_t)(1u << (bit % 8));
+    }
+    /* replayed: frame 0 twice */
+    wire_buf_t r = {rb_malloc(2 * s.len), 0, 2 * s.len};
+    for (int k = 0; k < 2; k++) {
+        memcpy(r.data + r.len, s.data + at[0], at[1] - at[0]);
+        r.len += at[1] - at[0];
+    }
+    rx.n = 0;
+    ASSERT_EQ(feed_sealed(r.data, r.len, &rx, &failed), 1);
+    ASSERT(failed);
+    /* reordered: frame 1 first */
+    r.len = 0;
+    memcpy(r.data, s.data + at[1], at[2] - at[1]);
+    r.len = at[2] - at[1];
+    rx.n = 0;
+    ASSERT_EQ(feed_sealed(r.data, r.len, &rx, &failed), 0);
+    ASSERT(failed);
+    /* dropped: frames 0 and 2 (frame 2 is not frame 1) */
+    memcpy(r.data, s.data + at[0], at[1] - at[0]);
+    memcpy(r.data + (at[1] - at[0]), s.data + at[2], at[3] - at[2]);
+    r.len = (at[1] - at[0]) + (at[3] - at[2]);
+    rx.n = 0;
+    ASSERT_EQ(feed_sealed(r.data, r.len, &rx, &failed), 1);
+    ASSERT(failed);
+    /* truncated: frame 0 without its last byte, the header fixed to match */
+    size_t n0 = at[1] - at[0];
+    memcpy(r.data, s.data, n0 - 1);
+    uint32_t l = (uint32_t)(n0 - 1 - WIRE_HEADER_BYTES);
+    r.data[0] = (uint8_t)(l >> 24), r.data[1] = (uint8_t)(l >> 16), r.data[2] = (uint8_t)(l >> 8), r.data[3] = (uint8_t)l;
+    rx.n = 0;
+    ASSERT_EQ(feed_sealed(r.data, n0 - 1, &rx, &failed), 0);
+    ASSERT(failed);
+    /* reflected: a frame sent back to its sender, who opens with the other
+     * direction's key */
+    wire_key_t back = {{0}, 0};
+    randombytes_buf(back.k, sizeof back.k);
+    ASSERT_EQ(feed_sealed(s.data, s.len, &back, &failed), 0);
+    ASSERT(failed);
+    /* a clear frame where a sealed one is due */
+    wire_buf_t c = {0};
+    wire_msg_t hb = {.type = WIRE_HEARTBEAT, .heartbeat = {.seq = 1}};
+    ASSERT_EQ(wire_frame_encode(&hb, NULL, 0, &c, &err), 0);
+    rx.n = 0;
+    ASSERT_EQ(feed_sealed(c.data, c.len, &rx, &failed), 0);
+    ASSERT(failed);
+    /* a fixed buffer: the tag must fit */
+    uint8_t small[64];
+    size_t len = c.len;
+    memcpy(small, c.data, c.len);
+    ASSERT_EQ(wire_seal_to(&tx, small, c.len + WIRE_SEAL_BYTES - 1, &len, &err), RB_ELIMIT);
+    ASSERT_EQ(wire_seal_to(&tx, small, sizeof small, &len, &err), 0);
+    ASSERT_EQ(len, c.len + WIRE_SEAL_BYTES);
+    wire_buf_free(&c);
+    free(r.data);
+    wire_buf_free(&s);
 }
 
 TEST(wire_loopback_peers)

@@ -19,6 +19,7 @@
 #include <unistd.h>
 
 #include "wire.h"
+#include "wire_seal.h"
 
 typedef struct tp_peer {
     int fd;
@@ -28,6 +29,8 @@ typedef struct tp_peer {
     size_t pos, len;
     char name[WIRE_MAX_NAME + 1]; /* Hello.name */
     int threads;                  /* Hello.threads */
+    int sealed;                   /* a token session: frames after Auth sealed */
+    wire_session_t sess;
 } tp_peer_t;
 
 /* A listening socket on 127.0.0.1 with an ephemeral port; *port set. */
@@ -92,7 +95,9 @@ static inline int tp_send(tp_peer_t *p, const wire_msg_t *m)
 {
     wire_buf_t b = {0};
     rb_err_t err;
-    int rc = wire_frame_encode(m, NULL, 0, &b, &err);
+    int rc = wire_frame_encode(m, NULL, WIRE_DEFAULT_MAX_FRAME - WIRE_SEAL_BYTES, &b, &err);
+    if (rc == 0 && p->sealed)
+        rc = wire_seal_buf(&p->sess.tx, &b, 0, &err);
     if (rc == 0)
         rc = tp_write(p->fd, b.data, b.len);
     else
@@ -113,6 +118,8 @@ static inline int tp_recv2(tp_peer_t *p, int timeout_ms, int keep_hb, wire_msg_t
             if (rc < 0)
                 return rc;
             if (rc == 1) {
+                if (p->sealed && (rc = wire_reader_open(&p->rd, &p->sess.rx, err)) != 0)
+                    return rc;
                 size_t flen;
                 const uint8_t *f = wire_reader_frame(&p->rd, &flen);
                 if ((rc = wire_decode(f, flen, p->rd.frames, NULL, m, err)) != 0)
@@ -150,7 +157,8 @@ static inline int tp_recv(tp_peer_t *p, int timeout_ms, wire_msg_t *m, rb_err_t 
 }
 
 /* The server's half of the handshake. tok NULL: no token required. A
- * wrong MAC gets Error{AUTH, "bad token for NAME"} and returns -1. */
+ * wrong proof gets Error{AUTH, "bad token for NAME"} and returns -1; with
+ * a token the session is sealed from the Welcome on. */
 static inline int tp_handshake(tp_peer_t *p, const wire_token_t *tok, uint32_t heartbeat_ms)
 {
     wire_msg_t m;
@@ -159,14 +167,24 @@ static inline int tp_handshake(tp_peer_t *p, const wire_token_t *tok, uint32_t h
         return -1;
     snprintf(p->name, sizeof p->name, "%s", m.hello.name);
     p->threads = m.hello.threads;
-    wire_role_t role = m.hello.role;
+    wire_hello_t hello = m.hello;
     wire_msg_clear(&m);
     wire_msg_t c = {.type = WIRE_CHALLENGE};
     wire_nonce(c.challenge.nonce);
     c.challenge.token_required = tok != NULL;
+    if (tok) {
+        wire_kx_t kx;
+        if (wire_kx_new(&kx) != 0)
+            return -1;
+        memcpy(c.challenge.kx, kx.pk, WIRE_KX_BYTES);
+        int rc = wire_session_derive(&p->sess, WIRE_SIDE_SERVER, tok, &kx, &hello, &c.challenge, &err);
+        wire_kx_wipe(&kx);
+        if (rc != 0)
+            return -1;
+    }
     if (tp_send(p, &c) != 0 || tp_recv(p, 5000, &m, &err) != 0 || m.type != WIRE_AUTH)
         return -1;
-    int ok = !tok || (m.auth.has_mac && wire_auth_verify(tok, c.challenge.nonce, role, p->name, m.auth.mac) == 0);
+    int ok = !tok || wire_session_verify(&p->sess, &m.auth) == 0;
     wire_msg_clear(&m);
     if (!ok) {
         wire_msg_t e = {.type = WIRE_ERROR};
@@ -175,6 +193,7 @@ static inline int tp_handshake(tp_peer_t *p, const wire_token_t *tok, uint32_t h
         tp_send(p, &e);
         return -1;
     }
+    p->sealed = tok != NULL;
     wire_msg_t w = {.type = WIRE_WELCOME};
     w.welcome.session = 42;
     snprintf(w.welcome.software, sizeof w.welcome.software, "tp/1");

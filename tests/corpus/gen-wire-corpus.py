@@ -52,7 +52,10 @@ def packed_double(field, values):
     return s(field, b"".join(struct.pack("<d", v) for v in values))
 
 
-def env(body_field, body, version=1):
+VERSION = 2  # proto/wire.h WIRE_VERSION
+
+
+def env(body_field, body, version=VERSION):
     return u(1, version) + s(body_field, body)
 
 
@@ -67,11 +70,13 @@ def write(name, data):
 
 params = u(2, 4) + u(3, 1) + dbl(5, 1e-3) + u(8, 1)
 nonce = bytes(range(32))
+kx = bytes(range(100, 132))  # any 32 bytes decode; only the handshake checks the key
 
 ok = {
-    "hello-client": env(10, u(1, 1) + s(2, "cli host") + s(3, "radbake 0.1.0")),
-    "hello-worker": env(10, u(1, 2) + s(2, "w1") + u(4, 8)),
-    "challenge": env(11, s(1, nonce) + u(2, 1)),
+    "hello-client": env(10, u(1, 1) + s(2, "cli host") + s(3, "radbake 0.1.0") + s(5, kx)),
+    "hello-worker": env(10, u(1, 2) + s(2, "w1") + u(4, 8) + s(5, kx)),
+    "challenge": env(11, s(1, nonce) + u(2, 1) + s(3, kx)),
+    "challenge-no-token": env(11, s(1, nonce)),
     "auth-mac": env(12, s(1, bytes(32))),
     "auth-none": env(12, b""),
     "welcome": env(13, u(1, 7) + s(2, "radbaked") + u(3, 5000) + u(4, 64 << 20)),
@@ -109,15 +114,20 @@ write("ok-stream", b"".join(frame(ok[k]) for k in ("hello-worker", "welcome", "a
 write("ok-empty-stream", b"")
 
 bad = {
-    "version-2": frame(env(15, u(1, 1), version=2)),
+    "version-1": frame(env(15, u(1, 1), version=1)),
+    "version-3": frame(env(15, u(1, 1), version=3)),
+    "hello-no-kx": frame(env(10, u(1, 2) + s(2, "w1") + u(4, 8))),
+    "hello-short-kx": frame(env(10, u(1, 2) + s(2, "w1") + u(4, 8) + s(5, kx[:31]))),
+    "challenge-token-no-kx": frame(env(11, s(1, nonce) + u(2, 1))),
+    "challenge-kx-no-token": frame(env(11, s(1, nonce) + s(3, kx))),
     "version-0": frame(b""),
-    "no-body": frame(u(1, 1)),
+    "no-body": frame(u(1, VERSION)),
     "two-bodies": frame(env(15, u(1, 1)) + s(21, u(1, 2))),
     "body-twice": frame(env(15, u(1, 1)) + s(15, u(1, 2))),
     "unknown-body": frame(env(16, u(1, 1))),
     "unknown-field": frame(env(10, u(1, 1) + s(2, "a") + u(9, 5))),
-    "hello-no-role": frame(env(10, s(2, "a"))),
-    "hello-bad-name": frame(env(10, u(1, 1) + s(2, "a\x01b"))),
+    "hello-no-role": frame(env(10, s(2, "a") + s(5, kx))),
+    "hello-bad-name": frame(env(10, u(1, 1) + s(2, "a\x01b") + s(5, kx))),
     "challenge-short-nonce": frame(env(11, s(1, nonce[:31]))),
     "auth-short-mac": frame(env(12, s(1, bytes(31)))),
     "error-bad-utf8": frame(env(14, u(1, 1) + s(2, b"\xc3\x28"))),
@@ -143,13 +153,13 @@ bad = {
                                        packed(9, [0, 0], True) + packed(10, [0, 0], True))),
     "truncated-header": frame(ok["heartbeat"])[:3],
     "truncated-payload": frame(ok["submit"])[:-5],
-    "oversized-4gib": b"\xff\xff\xff\xff" + b"\x08\x01",
+    "oversized-4gib": b"\xff\xff\xff\xff" + b"\x08\x02",
     "oversized-1gib-plus": struct.pack(">I", (1 << 30) + 1) + b"\x08",
     "malformed-varint": frame(b"\x08\xff\xff\xff\xff\xff\xff\xff\xff\xff\xff\x01"),
-    "length-past-end": frame(b"\x08\x01\x7a\x05\x08"),
-    "group-wire-type": frame(b"\x08\x01\x7b\x7c"),
+    "length-past-end": frame(b"\x08\x02\x7a\x05\x08"),
+    "group-wire-type": frame(b"\x08\x02\x7b\x7c"),
     "garbage": bytes((i * 37 + 11) & 0xFF for i in range(300)),
-    "good-then-bad": frame(ok["hello-client"]) + frame(env(15, u(1, 1), version=3)),
+    "good-then-bad": frame(ok["hello-client"]) + frame(env(15, u(1, 1), version=1)),
 }
 for name, data in bad.items():
     write("bad-" + name, data)
