@@ -10,7 +10,11 @@
  *     distribution costs at most 10%);
  *   - bytes exchanged per receiving patch (target <= 16);
  *   - iterations per second on a small scene (the exchange's overhead);
- *   - checkpoint time.
+ *   - checkpoint time;
+ *   - the same with sealed sessions (a token on every side: every frame
+ *     encrypted and authenticated): the bytes and the 2-worker ratios
+ *     should stay within 5% of unsealed; and the handshake's time, sealed
+ *     and not.
  *
  * The figures come from the job's report.json (its "time.solve" and
  * "service" objects), fetched through the protocol like any client would.
@@ -28,6 +32,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #define SVC_MAX_WORKERS 8
@@ -87,9 +92,21 @@ static double bsvc_json_num(const char *js, const char *key)
     return p ? strtod(p + strlen(k), NULL) : NAN;
 }
 
-/* Submit s to a fresh coordinator with nw workers of nt threads, wait for
- * the end, fetch report.json. */
-static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, bsvc_result_t *r)
+/* A token file in dir (for sealed runs): path into out. */
+static int bsvc_token(const char *dir, char *out, size_t cap)
+{
+    snprintf(out, cap, "%s/token", dir);
+    FILE *f = fopen(out, "w");
+    if (!f)
+        return -1;
+    int ok = fputs("the bench's token, random enough for loopback\n", f) >= 0;
+    ok = fclose(f) == 0 && ok;
+    return ok && chmod(out, 0600) == 0 ? 0 : -1;
+}
+
+/* Submit s to a fresh coordinator with nw workers of nt threads (sealed:
+ * every side holds a token), wait for the end, fetch report.json. */
+static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int sealed, bsvc_result_t *r)
 {
     memset(r, 0, sizeof *r);
     char dir[256], db[300], addr[64];
@@ -98,10 +115,14 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, bsvc_result_t *r)
         return -1;
     snprintf(db, sizeof db, "%s/radbake.db", dir);
     rb_err_t err = {{0}};
+    char token[300];
+    if (sealed && bsvc_token(dir, token, sizeof token) != 0)
+        return -1;
     coord_opts_t co = coord_opts_default();
     co.listen = "127.0.0.1:0";
     co.db = db;
     co.quiet = 1;
+    co.token_file = sealed ? token : "";
     coord_t *c = coord_new(&co, &err);
     if (!c) {
         fprintf(stderr, "bench: coordinator: %s\n", err.msg);
@@ -117,11 +138,13 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, bsvc_result_t *r)
         wo.threads = nt;
         wo.quiet = 1;
         wo.reconnect = 0;
+        wo.token_file = sealed ? token : "";
         w[i] = worker_new(&wo);
         pthread_create(&wt[i], NULL, bsvc_worker_main, w[i]);
     }
     wire_conn_opts_t o = wire_conn_opts_default(WIRE_ROLE_CLIENT);
     o.server = addr;
+    o.token_file = sealed ? token : "";
     wire_conn_t *cn = wire_conn_open(&o, &err);
     int rc = cn ? 0 : -1;
     uint64_t id = 0;
@@ -231,6 +254,68 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, bsvc_result_t *r)
     return rc;
 }
 
+/* Connect and handshake n times (then close) to an idle embedded
+ * coordinator: the median milliseconds per connection. */
+static double bsvc_handshake_ms(int sealed, int n)
+{
+    char dir[256], db[300], addr[64], token[300];
+    snprintf(dir, sizeof dir, "/tmp/radbake-bench-hs.XXXXXX");
+    if (!mkdtemp(dir))
+        return NAN;
+    snprintf(db, sizeof db, "%s/radbake.db", dir);
+    double med = NAN;
+    rb_err_t err;
+    coord_opts_t co = coord_opts_default();
+    co.listen = "127.0.0.1:0";
+    co.db = db;
+    co.quiet = 1;
+    co.token_file = "";
+    coord_t *c = NULL;
+    if (!sealed || bsvc_token(dir, token, sizeof token) == 0) {
+        if (sealed)
+            co.token_file = token;
+        c = coord_new(&co, &err);
+    }
+    if (c) {
+        pthread_t ct;
+        pthread_create(&ct, NULL, bsvc_coord_main, c);
+        snprintf(addr, sizeof addr, "127.0.0.1:%d", coord_port(c));
+        double t[256];
+        int k = 0;
+        for (; k < n && k < 256; k++) {
+            wire_conn_opts_t o = wire_conn_opts_default(WIRE_ROLE_CLIENT);
+            o.server = addr;
+            o.token_file = sealed ? token : "";
+            double t0 = rb_now();
+            wire_conn_t *cn = wire_conn_open(&o, &err);
+            t[k] = 1e3 * (rb_now() - t0);
+            if (!cn)
+                break;
+            wire_conn_close(cn);
+        }
+        if (k == n)
+            med = bench_median(t, k);
+        else
+            fprintf(stderr, "bench: handshake: %s\n", err.msg);
+        coord_stop(c);
+        pthread_join(ct, NULL);
+        coord_free(c);
+    }
+    char cmd[400];
+    snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
+    if (system(cmd) != 0)
+        fprintf(stderr, "bench: could not remove %s\n", dir);
+    return med;
+}
+
+static void bsvc_handshakes(bench_t *B)
+{
+    const int n = 41;
+    double clear = bsvc_handshake_ms(0, n), sealed = bsvc_handshake_ms(1, n);
+    bench_row(B, "handshake_ms_clear", clear, "ms", n, "connect + Hello..Welcome on loopback, no token");
+    bench_row(B, "handshake_ms_sealed", sealed, "ms", n, "the same with a token: X25519, proofs, sealed Welcome");
+}
+
 /* The single-process solve of the same job, seconds. */
 static double bsvc_single(const bsvc_scene_t *s, int threads, int *iterations)
 {
@@ -255,13 +340,14 @@ static double bsvc_single(const bsvc_scene_t *s, int threads, int *iterations)
     return t;
 }
 
-static double bsvc_median_run(bench_t *B, const bsvc_scene_t *s, int nw, int nt, bsvc_result_t *last, int *runs)
+static double bsvc_median_run(bench_t *B, const bsvc_scene_t *s, int nw, int nt, int sealed, bsvc_result_t *last,
+                              int *runs)
 {
     double t[BENCH_MAX_RUNS];
     int n = 0;
     *runs = 0;
     while (n == 0 || bench_more_budget(B, t, n, B->o.bake_budget)) {
-        if (bsvc_run(s, nw, nt, last) != 0 || !last->ok)
+        if (bsvc_run(s, nw, nt, sealed, last) != 0 || !last->ok)
             return NAN;
         t[n++] = last->solve_s;
     }
@@ -302,9 +388,9 @@ void bench_service(bench_t *B)
     bench_row(B, "single_solve_s_2_threads", s2, "s", ns2, NULL);
     bsvc_result_t r11, r21, r12;
     int n11, n21, n12;
-    double t11 = bsvc_median_run(B, &big, 1, 1, &r11, &n11);
-    double t21 = bsvc_median_run(B, &big, 2, 1, &r21, &n21);
-    double t12 = bsvc_median_run(B, &big, 1, 2, &r12, &n12);
+    double t11 = bsvc_median_run(B, &big, 1, 1, 0, &r11, &n11);
+    double t21 = bsvc_median_run(B, &big, 2, 1, 0, &r21, &n21);
+    double t12 = bsvc_median_run(B, &big, 1, 2, 0, &r12, &n12);
     bench_row(B, "service_solve_s_1x1", t11, "s", n11, "one worker, 1 thread");
     bench_row(B, "service_solve_s_2x1", t21, "s", n21, "two workers, 1 thread each");
     bench_row(B, "service_solve_s_1x2", t12, "s", n12, "one worker, 2 threads");
@@ -317,11 +403,31 @@ void bench_service(bench_t *B)
     bench_row(B, "service_checkpoint_ms", r21.checkpoints ? 1e3 * r21.checkpoint_s / r21.checkpoints : NAN, "ms",
               r21.checkpoints, "mean per checkpoint");
 
+    /* Sealed: the same runs with a token on every side. */
+    bsvc_result_t q11, q21, q12;
+    int m11, m21, m12;
+    double u11 = bsvc_median_run(B, &big, 1, 1, 1, &q11, &m11);
+    double u21 = bsvc_median_run(B, &big, 2, 1, 1, &q21, &m21);
+    double u12 = bsvc_median_run(B, &big, 1, 2, 1, &q12, &m12);
+    bench_row(B, "sealed_solve_s_1x1", u11, "s", m11, "sealed sessions (a token on every side)");
+    bench_row(B, "sealed_solve_s_2x1", u21, "s", m21, NULL);
+    bench_row(B, "sealed_solve_s_1x2", u12, "s", m12, NULL);
+    bench_row(B, "sealed_speedup_2x1_vs_1x1", u11 / u21, "ratio", 1, NULL);
+    bench_row(B, "sealed_2x1_vs_1x2", u12 / u21, "ratio", 1, NULL);
+    bench_row_target(B, "sealed_vs_clear_speedup_2x1_vs_1x1", (u11 / u21) / (t11 / t21), "ratio", 1, ">= 0.95",
+                     0.95, 1, 1, "sealed ratio / clear ratio");
+    bench_row_target(B, "sealed_vs_clear_2x1_vs_1x2", (u12 / u21) / (t12 / t21), "ratio", 1, ">= 0.95", 0.95, 1,
+                     1, "sealed ratio / clear ratio");
+    bench_row(B, "sealed_bytes_per_receiving_patch", q21.bytes_per_patch, "B", 1, "2 workers, tags included");
+    bench_row_target(B, "sealed_vs_clear_bytes_per_patch", q21.bytes_per_patch / r21.bytes_per_patch,
+                     "ratio", 1, "<= 1.05", 1.05, 0, 1, NULL);
+    bsvc_handshakes(B);
+
     B->scene = small.label;
     B->polys = 32;
     bsvc_result_t rs;
     int ns;
-    double ts = bsvc_median_run(B, &small, 2, 1, &rs, &ns);
+    double ts = bsvc_median_run(B, &small, 2, 1, 0, &rs, &ns);
     bench_row(B, "service_iterations_per_s", ts > 0 ? rs.iterations / ts : NAN, "it/s", ns,
               "Cornell box, two 1-thread workers: the exchange's overhead");
     int its = 0;

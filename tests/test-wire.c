@@ -1187,6 +1187,7 @@ TEST(wire_reject_version_and_body)
     pb_t e = pb_envelope(WIRE_VERSION + 1, 15, &hb);
     expect_reject(e.b, e.n, NULL, "protocol version 3, this peer speaks version 2");
     free(e.b);
+    pb_uint(&hb, 1, 5); /* pb_envelope took the body */
     e = pb_envelope(1, 15, &hb); /* an older peer's */
     expect_reject(e.b, e.n, NULL, "protocol version 1, this peer speaks version 2");
     free(e.b);
