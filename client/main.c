@@ -31,6 +31,7 @@ static void usage(FILE *f)
             "  stop JOB                         finish now with the current solution\n"
             "  cancel JOB                       abandon a job (no outputs)\n"
             "  resume JOB [--threshold T]       continue from its checkpoint, or refine further\n"
+            "  delete JOB                       remove a finished job and all it holds from the server\n"
             "\n"
             "  help, version\n"
             "\n"
@@ -46,6 +47,7 @@ static const command_t commands[] = {
     {"bake", cmd_bake},       {"inspect", cmd_inspect}, {"light", cmd_light}, {"submit", cmd_submit}, {"status", cmd_status},
     {"list", cmd_list},       {"workers", cmd_workers}, {"watch", cmd_watch},   {"fetch", cmd_fetch},
     {"preview", cmd_preview}, {"stop", cmd_stop},       {"cancel", cmd_cancel}, {"resume", cmd_resume},
+    {"delete", cmd_delete},
 };
 
 int main(int argc, char **argv)

@@ -520,6 +520,11 @@ int cmd_cancel(int argc, char **argv)
     return remote__job_cmd("cancel", WIRE_CANCEL, RA_JOB | RA_JSON, argc, argv);
 }
 
+int cmd_delete(int argc, char **argv)
+{
+    return remote__job_cmd("delete", WIRE_DELETE, RA_JOB | RA_JSON, argc, argv);
+}
+
 int cmd_resume(int argc, char **argv)
 {
     return remote__job_cmd("resume", WIRE_RESUME, RA_JOB | RA_JSON | RA_RESUME | RA_WAIT, argc, argv);

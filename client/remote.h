@@ -44,6 +44,7 @@ int cmd_fetch(int argc, char **argv);
 int cmd_preview(int argc, char **argv);
 int cmd_stop(int argc, char **argv);
 int cmd_cancel(int argc, char **argv);
+int cmd_delete(int argc, char **argv);
 int cmd_resume(int argc, char **argv);
 
 #endif

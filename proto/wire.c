@@ -415,6 +415,10 @@ static int wire__body_in(const Radbake__Envelope *env, wire_msg_t *m, rb_err_t *
         m->type = WIRE_CANCEL;
         m->job_id = env->cancel->job_id;
         return 0;
+    case RADBAKE__ENVELOPE__BODY_DELETE:
+        m->type = WIRE_DELETE;
+        m->job_id = env->delete_->job_id;
+        return 0;
     case RADBAKE__ENVELOPE__BODY_RESUME:
         m->type = WIRE_RESUME;
         m->job_id = env->resume->job_id;
@@ -814,6 +818,7 @@ static void wire__env_out(const wire_msg_t *m, Radbake__Envelope *env, wire__bod
     case WIRE_STATUS:
     case WIRE_STOP:
     case WIRE_CANCEL:
+    case WIRE_DELETE:
     case WIRE_RESUME:
     case WIRE_READY:
     case WIRE_RELEASE:
@@ -826,6 +831,7 @@ static void wire__env_out(const wire_msg_t *m, Radbake__Envelope *env, wire__bod
         env->body_case = m->type == WIRE_STATUS   ? RADBAKE__ENVELOPE__BODY_STATUS
                          : m->type == WIRE_STOP   ? RADBAKE__ENVELOPE__BODY_STOP
                          : m->type == WIRE_CANCEL ? RADBAKE__ENVELOPE__BODY_CANCEL
+                         : m->type == WIRE_DELETE ? RADBAKE__ENVELOPE__BODY_DELETE
                          : m->type == WIRE_RESUME ? RADBAKE__ENVELOPE__BODY_RESUME
                          : m->type == WIRE_READY  ? RADBAKE__ENVELOPE__BODY_READY
                                                   : RADBAKE__ENVELOPE__BODY_RELEASE;

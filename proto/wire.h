@@ -94,6 +94,7 @@ typedef enum wire_type {
     WIRE_HELLO, WIRE_CHALLENGE, WIRE_AUTH, WIRE_WELCOME, WIRE_ERROR, WIRE_HEARTBEAT,
     /* client -> server */
     WIRE_SUBMIT, WIRE_STATUS, WIRE_LIST, WIRE_WORKERS, WIRE_STOP, WIRE_CANCEL, WIRE_RESUME, WIRE_FETCH,
+    WIRE_DELETE,
     /* server -> client */
     WIRE_JOB_INFO, WIRE_JOB_LIST, WIRE_WORKER_LIST, WIRE_FETCH_CHUNK,
     /* coordinator <-> worker */

@@ -30,6 +30,7 @@ static const char *const wire__names[WIRE_NTYPES] = {
     [WIRE_HEARTBEAT] = "Heartbeat",  [WIRE_SUBMIT] = "Submit",        [WIRE_STATUS] = "Status",
     [WIRE_LIST] = "List",            [WIRE_WORKERS] = "Workers",      [WIRE_STOP] = "Stop",
     [WIRE_CANCEL] = "Cancel",        [WIRE_RESUME] = "Resume",        [WIRE_FETCH] = "Fetch",
+    [WIRE_DELETE] = "Delete",
     [WIRE_JOB_INFO] = "JobInfo",     [WIRE_JOB_LIST] = "JobList",     [WIRE_WORKER_LIST] = "WorkerList",
     [WIRE_FETCH_CHUNK] = "FetchChunk", [WIRE_ASSIGN] = "Assign",      [WIRE_READY] = "Ready",
     [WIRE_ITERATE] = "Iterate",      [WIRE_RESULT] = "IterationResult", [WIRE_RELEASE] = "Release",
@@ -478,6 +479,7 @@ int wire_check(const wire_msg_t *m, const wire_dims_t *dims, rb_err_t *err)
     case WIRE_STATUS:
     case WIRE_STOP:
     case WIRE_CANCEL:
+    case WIRE_DELETE:
     case WIRE_READY:
     case WIRE_RELEASE:
         return wire__id(m->job_id, wire_type_name(m->type), "job_id", err);
@@ -568,7 +570,7 @@ static int wire__open_kind(wire_type_t t)
 {
     switch (t) {
     case WIRE_SUBMIT: case WIRE_STATUS: case WIRE_LIST: case WIRE_WORKERS:
-    case WIRE_STOP: case WIRE_CANCEL: case WIRE_RESUME: case WIRE_FETCH:
+    case WIRE_STOP: case WIRE_CANCEL: case WIRE_RESUME: case WIRE_FETCH: case WIRE_DELETE:
         return 10 + WIRE_ROLE_CLIENT;  /* from a client */
     case WIRE_READY: case WIRE_RESULT:
         return 10 + WIRE_ROLE_WORKER;  /* from a worker */

@@ -287,6 +287,32 @@ static void do_jobref(struct coord *c, conn_t *conn, const wire_msg_t *m)
         return;
     }
     store_state_t st = j.state;
+    const pending_state_t *pend = coord__pending(c, id);
+    if (pend) {
+        /* It has ended; only the store does not know yet. */
+        send_error(conn, WIRE_CODE_INVALID, m->job_id,
+                   "job %lld is %s, not yet recorded in the store (retrying every second: %s); %s", (long long)id,
+                   store_state_name(pend->to), pend->why,
+                   m->type == WIRE_RESUME ? "resume it once the store takes writes again" : "nothing to do");
+        store_job_clear(&j);
+        return;
+    }
+    if (m->type == WIRE_DELETE) {
+        wire_job_info_t ji;
+        if (c->run && c->run->id == id) {
+            send_error(conn, WIRE_CODE_INVALID, m->job_id, "job %lld is %s: only a finished job can be deleted (cancel or stop it first)",
+                       (long long)id, store_state_name(st));
+        } else if (coord__job_info(c, id, &ji, &err) < 0 || store_job_delete(c->store, id, &err) < 0) {
+            send_error(conn, WIRE_CODE_INVALID, m->job_id, "%s", err.msg);
+        } else {
+            coord__log(c, "job %lld deleted (it was %s) by %s", (long long)id, store_state_name(st), conn->peer);
+            snprintf(ji.text, sizeof ji.text, "deleted");
+            wire_msg_t r = {.type = WIRE_JOB_INFO, .job_info = ji};
+            conn_send(conn, &r, NULL);
+        }
+        store_job_clear(&j);
+        return;
+    }
     if (m->type == WIRE_STOP) {
         if (!coord__run_stop(c, id)) {
             send_error(conn, WIRE_CODE_INVALID, m->job_id, "job %lld is %s: only a preparing or running job can be stopped%s",
@@ -393,6 +419,7 @@ static void client_msg(struct coord *c, conn_t *conn, wire_msg_t *m)
     case WIRE_STATUS: reply_info(c, conn, (int64_t)m->job_id); break;
     case WIRE_STOP:
     case WIRE_CANCEL:
+    case WIRE_DELETE:
     case WIRE_RESUME: do_jobref(c, conn, m); break;
     case WIRE_LIST: do_list(c, conn); break;
     case WIRE_WORKERS: do_workers(c, conn); break;
@@ -513,6 +540,19 @@ static void on_connection(uv_stream_t *server, int status)
 
 /* ---- life -------------------------------------------------------------------- */
 
+/* Finished jobs past the retention go, with all they hold. */
+static void on_retention(uv_timer_t *t)
+{
+    struct coord *c = t->data;
+    int n = 0;
+    rb_err_t err;
+    if (store_jobs_expire(c->store, c->o.retention_days * 86400.0, &n, &err) < 0)
+        coord__log(c, "retention: %s", err.msg);
+    else if (n > 0)
+        coord__log(c, "retention: %d finished job%s older than %g days deleted", n, n == 1 ? "" : "s",
+                   c->o.retention_days);
+}
+
 static void on_async(uv_async_t *a)
 {
     struct coord *c = a->data;
@@ -526,7 +566,12 @@ static void on_async(uv_async_t *a)
     uv_close((uv_handle_t *)&c->tcp, NULL);
     uv_close((uv_handle_t *)&c->async, NULL);
     uv_close((uv_handle_t *)&c->iter_timer, NULL);
+    uv_close((uv_handle_t *)&c->pend_timer, NULL);
+    uv_close((uv_handle_t *)&c->retention_timer, NULL);
     uv_close((uv_handle_t *)&c->kick, NULL);
+    for (int i = 0; i < c->npend; i++) /* the store keeps them running: the next start recovers them */
+        coord__log(c, "job %lld: its end (%s) was never recorded; the next start recovers it", (long long)c->pend[i].id,
+                   store_state_name(c->pend[i].to));
 }
 
 static int parse_listen(const char *s, char *host, size_t cap, int *port, rb_err_t *err)
@@ -612,7 +657,11 @@ coord_t *coord_new(const coord_opts_t *o, rb_err_t *err)
                    c->o.listen);
         goto fail_token;
     }
-    c->store = store_open(c->o.db, err);
+    store_opts_t so = store_opts_default();
+    so.budget_bytes = c->o.store_budget > 0 ? c->o.store_budget : 0;
+    if (c->o.store_busy_ms > 0)
+        so.busy_timeout_ms = c->o.store_busy_ms;
+    c->store = store_open_opts(c->o.db, &so, err);
     if (!c->store)
         goto fail_token;
     int64_t *rec = NULL;
@@ -646,6 +695,12 @@ coord_t *coord_new(const coord_opts_t *o, rb_err_t *err)
     c->async.data = c;
     uv_timer_init(&c->loop, &c->iter_timer);
     c->iter_timer.data = c;
+    uv_timer_init(&c->loop, &c->pend_timer);
+    c->pend_timer.data = c;
+    uv_timer_init(&c->loop, &c->retention_timer);
+    c->retention_timer.data = c;
+    if (c->o.retention_days > 0)
+        uv_timer_start(&c->retention_timer, on_retention, 0, COORD_RETENTION_PERIOD_MS);
     uv_idle_init(&c->loop, &c->kick);
     c->kick.data = c;
     c->cbs = (conn_cbs_t){.open = on_open, .msg = on_msg, .drain = on_drain, .closed = on_closed};

@@ -51,6 +51,12 @@ typedef struct coord_opts {
                                    * (default CONN_FRAME_MS, 30 s) */
     double share_min_s;           /* the least a share is allowed against its peers' median
                                    * (default COORD_SHARE_MIN_S, 5 s) */
+    int64_t store_budget;         /* bytes the store may hold; 0: no bound but the disk's (submits and
+                                   * outputs past it are refused, saying so) */
+    int64_t job_bytes_max;        /* a job's outputs together; 0: COORD_JOB_BYTES_MAX (4 GiB) */
+    double retention_days;        /* finished jobs older than this are deleted (at start, then
+                                   * hourly); 0: kept until deleted */
+    int store_busy_ms;            /* how long a store write waits for a lock; 0: 5000 */
 } coord_opts_t;
 
 coord_opts_t coord_opts_default(void);

@@ -37,6 +37,23 @@
 #include "wire.h"
 
 /* What coord keeps per worker connection (conn->user). */
+/* A job's end (done, stopped, failed, cancelled) the store could not
+ * record: kept here and written again every COORD_PENDING_RETRY_MS, and
+ * reported to clients meanwhile, so the job never looks running with
+ * nothing running it. */
+#define COORD_JOB_BYTES_MAX ((int64_t)4 << 30)
+#define COORD_RETENTION_PERIOD_MS (3600 * 1000)
+
+#define COORD_MAX_PENDING 64
+#define COORD_PENDING_RETRY_MS 1000
+
+typedef struct pending_state {
+    int64_t id;
+    store_state_t to;
+    char msg[512];  /* the failure's text for STORE_FAILED, else "" */
+    char why[256];  /* why the store refused the last write */
+} pending_state_t;
+
 typedef struct worker {
     conn_t *conn;
     uint64_t job_id;  /* the job it was sent Assign for, 0: none */
@@ -128,6 +145,10 @@ struct coord {
     int stopping;
     int kick_pending;
     uv_idle_t kick;
+    pending_state_t pend[COORD_MAX_PENDING];
+    int npend;
+    uv_timer_t pend_timer;
+    uv_timer_t retention_timer;
 };
 
 /* ---- coord.c ---- */
@@ -139,6 +160,11 @@ void coord__fetch_pump(struct coord *c, coord_client_t *cl);
 void coord__send_file(struct coord *c, conn_t *conn, uint64_t job_id, const char *name, void *data, size_t len);
 
 /* ---- coord_job.c ---- */
+/* Record job id's end in the store; if the store refuses, keep it pending
+ * (retried every second, reported meanwhile). 0 recorded, 1 pending. */
+int coord__set_final(struct coord *c, int64_t id, store_state_t to, const char *msg);
+/* The pending end of job id, or NULL. */
+const pending_state_t *coord__pending(const struct coord *c, int64_t id);
 /* Start the next queued job if none is being worked on (deferred to an idle callback). */
 void coord__kick(struct coord *c);
 /* A worker's handshake is done / it sent msg / it is gone. */

@@ -93,12 +93,66 @@ static void end_run(run_t *r)
     coord__kick(c);
 }
 
-static void fail_run(run_t *r, const char *msg)
+/* ---- ends the store could not record ------------------------------------------------ */
+
+const pending_state_t *coord__pending(const struct coord *c, int64_t id)
+{
+    for (int i = 0; i < c->npend; i++)
+        if (c->pend[i].id == id)
+            return &c->pend[i];
+    return NULL;
+}
+
+static void pend_retry(uv_timer_t *t)
+{
+    struct coord *c = t->data;
+    for (int i = 0; i < c->npend;) {
+        pending_state_t *p = &c->pend[i];
+        rb_err_t err;
+        if (store_job_set_state(c->store, p->id, p->to, p->msg[0] ? p->msg : NULL, &err) == 0) {
+            coord__log(c, "job %lld: its end (%s) is now recorded in the store", (long long)p->id,
+                       store_state_name(p->to));
+            c->pend[i] = c->pend[--c->npend];
+            continue;
+        }
+        snprintf(p->why, sizeof p->why, "%s", err.msg);
+        i++;
+    }
+    if (c->npend == 0)
+        uv_timer_stop(&c->pend_timer);
+}
+
+int coord__set_final(struct coord *c, int64_t id, store_state_t to, const char *msg)
 {
     rb_err_t err;
+    if (store_job_set_state(c->store, id, to, msg, &err) == 0)
+        return 0;
+    coord__log(c, "job %lld: cannot record it as %s (retrying every %d ms): %s", (long long)id,
+               store_state_name(to), COORD_PENDING_RETRY_MS, err.msg);
+    pending_state_t *p = (pending_state_t *)coord__pending(c, id);
+    if (!p) {
+        if (c->npend == COORD_MAX_PENDING) {
+            /* A store that refuses this many writes: the job stays as the
+             * store has it, and a restart recovers it. */
+            coord__log(c, "job %lld: %d ends already wait for the store; this one is left to a restart",
+                       (long long)id, COORD_MAX_PENDING);
+            return 1;
+        }
+        p = &c->pend[c->npend++];
+    }
+    p->id = id;
+    p->to = to;
+    snprintf(p->msg, sizeof p->msg, "%s", msg ? msg : "");
+    snprintf(p->why, sizeof p->why, "%s", err.msg);
+    if (!uv_is_active((uv_handle_t *)&c->pend_timer))
+        uv_timer_start(&c->pend_timer, pend_retry, COORD_PENDING_RETRY_MS, COORD_PENDING_RETRY_MS);
+    return 1;
+}
+
+static void fail_run(run_t *r, const char *msg)
+{
     coord__log(r->c, "job %lld failed: %s", (long long)r->id, msg);
-    if (store_job_set_state(r->c->store, r->id, STORE_FAILED, msg, &err) < 0)
-        coord__log(r->c, "job %lld: %s", (long long)r->id, err.msg);
+    coord__set_final(r->c, r->id, STORE_FAILED, msg);
     end_run(r);
 }
 
@@ -677,6 +731,14 @@ static void out_done(uv_work_t *req, int status)
     int rc = r->out_rc;
     if (rc < 0)
         err = r->out_err;
+    /* A job's outputs together are bounded before any is stored: a
+     * client-chosen size cannot fill the store through one job. */
+    int64_t total = 0, bound = c->o.job_bytes_max > 0 ? c->o.job_bytes_max : COORD_JOB_BYTES_MAX;
+    for (int i = 0; i < r->out.n; i++)
+        total += (int64_t)r->out.files[i].len;
+    if (rc == 0 && total > bound)
+        rc = rb_err_set(&err, RB_ELIMIT, "the job's outputs come to %lld bytes, over the per-job bound of %lld "
+                        "(radbake-server --max-job-bytes)", (long long)total, (long long)bound);
     for (int i = 0; rc == 0 && i < r->out.n; i++) {
         const sink_file_t *f = &r->out.files[i];
         rc = store_result_put(c->store, r->id, f->name, f->data, f->len, &err);
@@ -693,8 +755,7 @@ static void out_done(uv_work_t *req, int status)
              (unsigned long long)r->receivers, r->checkpoints, r->ck_total, r->redone);
     store_event_add(c->store, r->id, "stats", stats, &err);
     store_state_t to = r->why == RAD_STOPPED ? STORE_STOPPED : STORE_DONE;
-    if (store_job_set_state(c->store, r->id, to, NULL, &err) < 0)
-        coord__log(c, "job %lld: %s", (long long)r->id, err.msg);
+    coord__set_final(c, r->id, to, NULL);
     coord__log(c, "job %lld %s after %d iterations (residual %.3g)", (long long)r->id, store_state_name(to),
                r->st->iteration, rad_residual(r->st));
     end_run(r);
@@ -784,8 +845,9 @@ static void prep_done(uv_work_t *req, int status)
         store_pvs_put(c->store, r->hash, PVS_CACHE_KEY, r->pvs, r->pvs_len, &err) < 0)
         coord__log(c, "job %lld: not cached: %s", (long long)r->id, err.msg);
     if (store_job_set_state(c->store, r->id, STORE_RUNNING, NULL, &err) < 0) {
-        coord__log(c, "job %lld: %s", (long long)r->id, err.msg);
-        end_run(r);
+        char msg[sizeof err.msg + 64];
+        snprintf(msg, sizeof msg, "cannot record the job as running: %s", err.msg);
+        fail_run(r, msg); /* not left preparing with nothing preparing it */
         return;
     }
     r->st = rad_state_new(r->job->rs);
@@ -889,13 +951,20 @@ int coord__job_info(struct coord *c, int64_t id, wire_job_info_t *ji, rb_err_t *
     memset(ji, 0, sizeof *ji);
     ji->job_id = (uint64_t)id;
     ji->state = map[j.state];
+    const pending_state_t *pend = coord__pending(c, id);
+    if (pend) {
+        /* what happened, not what the store still says */
+        ji->state = map[pend->to];
+        snprintf(ji->text, sizeof ji->text, "%s%snot yet recorded in the store (retrying): %s", pend->msg,
+                 pend->msg[0] ? "; " : "", pend->why);
+    }
     snprintf(ji->scene_name, sizeof ji->scene_name, "%s", j.scene_name);
     ji->iteration = j.progress.iteration;
     ji->residual = j.progress.residual;
     ji->rays = j.progress.rays;
     ji->patches = j.npatches > 0 ? j.npatches : 0;
     ji->submitted_unix = j.submitted > 0 ? (int64_t)j.submitted : 0;
-    if (j.state == STORE_FAILED && j.error)
+    if (!pend && j.state == STORE_FAILED && j.error)
         snprintf(ji->text, sizeof ji->text, "%s", j.error);
     wire_params_t p;
     if (params_parse(j.params, &p, NULL) == 0)
@@ -943,14 +1012,12 @@ int coord__run_cancel(struct coord *c, int64_t id)
     run_t *r = c->run;
     if (!r || r->id != id)
         return 0;
-    rb_err_t err;
     release_all(r);
     free(r->orphans);
     r->orphans = NULL;
     r->norphans = 0;
     r->cancel_req = 1;
-    if (store_job_set_state(c->store, id, STORE_CANCELLED, NULL, &err) < 0)
-        coord__log(c, "job %lld: %s", (long long)id, err.msg);
+    coord__set_final(c, id, STORE_CANCELLED, NULL);
     coord__log(c, "job %lld cancelled", (long long)id);
     end_run(r);
     return 1;

@@ -30,7 +30,8 @@ static void usage(FILE *f)
     fprintf(f,
             "usage: radbake-server [--listen HOST:PORT] [--db FILE] [--token-file F] [--max-frame N]\n"
             "                      [--heartbeat-ms N] [--worker-timeout-ms N] [--iteration-timeout S]\n"
-            "                      [--checkpoint-interval S] [--quiet] [--help]\n"
+            "                      [--checkpoint-interval S] [--store-budget BYTES] [--max-job-bytes BYTES]\n"
+            "                      [--retention-days D] [--quiet] [--help]\n"
             "\n"
             "  --listen HOST:PORT        address to listen on (default 127.0.0.1:7733; port 0: any)\n"
             "  --db FILE                 the job store (default radbake.db)\n"
@@ -41,7 +42,32 @@ static void usage(FILE *f)
             "  --iteration-timeout S     drop a worker whose result is this late (default 600)\n"
             "  --checkpoint-interval S   at most one checkpoint every S seconds (default 0: adaptive,\n"
             "                            checkpoints kept under 10%% of the solve time)\n"
+            "  --store-budget BYTES      the most the job store may hold (suffix K, M, G; default: no bound\n"
+            "                            but the disk's): submits and outputs past it are refused\n"
+            "  --max-job-bytes BYTES     the most one job's outputs may take together (default 4G)\n"
+            "  --retention-days D        delete finished jobs D days after they finished (default: keep)\n"
             "  --quiet                   no log lines\n");
+}
+
+/* BYTES with an optional K, M or G suffix (powers of 1024), 1 KiB..2^50. */
+static int bytes_opt(const char *opt, const char *v, int64_t *out)
+{
+    char *end = NULL;
+    double x = strtod(v, &end);
+    double k = 1;
+    if (end && (*end == 'K' || *end == 'k'))
+        k = 1024.0, end++;
+    else if (end && (*end == 'M' || *end == 'm'))
+        k = 1024.0 * 1024, end++;
+    else if (end && (*end == 'G' || *end == 'g'))
+        k = 1024.0 * 1024 * 1024, end++;
+    x *= k;
+    if (!end || end == v || *end || !(x >= 1024 && x <= 0x1p50)) {
+        fprintf(stderr, "radbake-server: %s %s: want a size from 1K to 1048576G (suffix K, M or G)\n", opt, v);
+        return -1;
+    }
+    *out = (int64_t)x;
+    return 0;
 }
 
 static int num(const char *opt, const char *v, double lo, double hi, double *out)
@@ -95,6 +121,16 @@ int main(int argc, char **argv)
             if (num(a, v, 0.001, 1e7, &x) < 0)
                 return 2;
             o.iteration_timeout_s = x;
+        } else if (!strcmp(a, "--store-budget")) {
+            if (bytes_opt(a, v, &o.store_budget) < 0)
+                return 2;
+        } else if (!strcmp(a, "--max-job-bytes")) {
+            if (bytes_opt(a, v, &o.job_bytes_max) < 0)
+                return 2;
+        } else if (!strcmp(a, "--retention-days")) {
+            if (num(a, v, 0.0001, 1e6, &x) < 0)
+                return 2;
+            o.retention_days = x;
         } else if (!strcmp(a, "--checkpoint-interval")) {
             if (num(a, v, 0, 1e7, &x) < 0)
                 return 2;

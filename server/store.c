@@ -475,7 +475,7 @@ static int query_rowid(store_t *st, sqlite3_stmt *s, int64_t *rowid, rb_err_t *e
 
 store_opts_t store_opts_default(void)
 {
-    store_opts_t o = {0, 5000, (int64_t)2 << 30};
+    store_opts_t o = {0, 5000, (int64_t)2 << 30, 0};
     return o;
 }
 
@@ -774,6 +774,36 @@ static int event_insert(store_t *st, int64_t id, double t, const char *kind, con
     return exec1(st, s, err, "log event");
 }
 
+int store_used_bytes(store_t *st, int64_t *bytes, rb_err_t *err)
+{
+    int64_t pages = 0, free_pages = 0, size = 0;
+    int rc;
+    if ((rc = query_int(st, "PRAGMA page_count", &pages, err, "used bytes")) < 0 ||
+        (rc = query_int(st, "PRAGMA freelist_count", &free_pages, err, "used bytes")) < 0 ||
+        (rc = query_int(st, "PRAGMA page_size", &size, err, "used bytes")) < 0)
+        return rc;
+    *bytes = (pages - free_pages) * size;
+    return 0;
+}
+
+/* The budget's check before a write of about more bytes: a refusal that
+ * says what to do, before anything is written. */
+static int budget_check(store_t *st, size_t more, rb_err_t *err, const char *what)
+{
+    if (st->opts.budget_bytes <= 0)
+        return 0;
+    int64_t used = 0;
+    int rc = store_used_bytes(st, &used, err);
+    if (rc < 0)
+        return rc;
+    if (used + (int64_t)more > st->opts.budget_bytes)
+        return rb_err_set(err, RB_ELIMIT,
+                          "%s: %s: the store's budget of %lld bytes would be exceeded (%lld used, %zu more): "
+                          "delete finished jobs (radbake delete JOB) or raise --store-budget",
+                          st->path, what, (long long)st->opts.budget_bytes, (long long)used, more);
+    return 0;
+}
+
 int store_job_submit(store_t *st, const store_submit_t *sub, int64_t *id, rb_err_t *err)
 {
     if (!sub || !sub->job || sub->job_len == 0)
@@ -783,7 +813,10 @@ int store_job_submit(store_t *st, const store_submit_t *sub, int64_t *id, rb_err
                           STORE_MAX_BLOB);
     if (!sub->scene_name || !*sub->scene_name)
         return rb_err_set(err, RB_EINVAL, "submit: no scene name");
-    int rc = tx_begin(st, 1, err, "submit");
+    int rc = budget_check(st, sub->job_len, err, "submit");
+    if (rc < 0)
+        return rc;
+    rc = tx_begin(st, 1, err, "submit");
     if (rc < 0)
         return rc;
     double t = now_unix();
@@ -984,6 +1017,58 @@ static int reset_progress(store_t *st, int64_t id, rb_err_t *err, const char *wh
     if (s)
         sqlite3_bind_int64(s, 1, id);
     return exec1(st, s, err, what);
+}
+
+int store_job_delete(store_t *st, int64_t id, rb_err_t *err)
+{
+    int rc = tx_begin(st, 1, err, "delete");
+    if (rc < 0)
+        return rc;
+    job_row_t r;
+    if ((rc = job_row(st, id, &r, err, "delete")) < 0)
+        return tx_abort(st, rc);
+    if (!is_final(r.state))
+        return tx_abort(st, rb_err_set(err, RB_EINVAL, "job %lld is %s: only a finished job can be deleted%s",
+                                       (long long)id, store_state_name(r.state),
+                                       r.state == STORE_QUEUED ? " (cancel it first)" : " (cancel or stop it first)"));
+    sqlite3_stmt *s = NULL;
+    rc = sqlite3_prepare_v2(st->db, "DELETE FROM jobs WHERE id = ?1", -1, &s, NULL);
+    if (rc != SQLITE_OK) {
+        sqlite3_finalize(s);
+        return tx_abort(st, db_fail(st, err, rc, "delete"));
+    }
+    sqlite3_bind_int64(s, 1, id);
+    rc = exec1(st, s, err, "delete"); /* the foreign keys cascade to what the job holds */
+    sqlite3_finalize(s);
+    if (rc < 0 || (rc = tx_commit(st, err, "delete")) < 0)
+        return tx_abort(st, rc);
+    return 0;
+}
+
+int store_jobs_expire(store_t *st, double age_s, int *n, rb_err_t *err)
+{
+    *n = 0;
+    int rc = tx_begin(st, 1, err, "expire");
+    if (rc < 0)
+        return rc;
+    sqlite3_stmt *s = NULL;
+    rc = sqlite3_prepare_v2(st->db,
+                            "DELETE FROM jobs WHERE state IN ('done', 'stopped', 'failed', 'cancelled')"
+                            " AND finished IS NOT NULL AND finished < ?1",
+                            -1, &s, NULL);
+    if (rc != SQLITE_OK) {
+        sqlite3_finalize(s);
+        return tx_abort(st, db_fail(st, err, rc, "expire"));
+    }
+    sqlite3_bind_double(s, 1, now_unix() - age_s);
+    rc = sqlite3_step(s);
+    sqlite3_finalize(s);
+    if (rc != SQLITE_DONE)
+        return tx_abort(st, db_fail(st, err, rc, "expire"));
+    *n = sqlite3_changes(st->db);
+    if ((rc = tx_commit(st, err, "expire")) < 0)
+        return tx_abort(st, rc);
+    return 0;
 }
 
 int store_job_resume(store_t *st, int64_t id, const char *params, rb_err_t *err)
@@ -1212,6 +1297,8 @@ int store_result_put(store_t *st, int64_t id, const char *name, const void *data
                           STORE_MAX_BLOB);
     if (len && !data)
         return rb_err_set(err, RB_EINVAL, "result %s: no data", name);
+    if ((rc = budget_check(st, len, err, "put result")) < 0)
+        return rc;
     if ((rc = tx_begin(st, 1, err, "put result")) < 0)
         return rc;
     job_row_t r;
@@ -1499,6 +1586,8 @@ int store_pvs_put(store_t *st, const char *job_hash, const char *params_hash, co
     if ((int64_t)len > st->opts.cache_max_bytes || len > STORE_MAX_BLOB)
         return rb_err_set(err, RB_ELIMIT, "PVS cache: %zu bytes exceeds the cache bound of %lld", len,
                           (long long)RB_MIN(st->opts.cache_max_bytes, (int64_t)STORE_MAX_BLOB));
+    if ((rc = budget_check(st, len, err, "cache put")) < 0)
+        return rc;
     if ((rc = tx_begin(st, 1, err, "cache put")) < 0)
         return rc;
     sqlite3_stmt *s = stm(st, S_PREP_DELETE);

@@ -64,6 +64,8 @@ typedef struct store_opts {
     int readonly;            /* 1: SQLITE_OPEN_READONLY; no schema changes */
     int busy_timeout_ms;     /* how long a write waits for a lock; default 5000 */
     int64_t cache_max_bytes; /* PVS cache bound; default 2 GiB */
+    int64_t budget_bytes;    /* 0: none; else submits, results and cached PVSs that would take the
+                              * database's used pages past it are refused (RB_ELIMIT) */
 } store_opts_t;
 
 store_opts_t store_opts_default(void);
@@ -227,6 +229,18 @@ void store_events_free(store_event_t *ev, int n);
  * name: 1..255 characters of [A-Za-z0-9._-]. */
 int store_result_put(store_t *st, int64_t id, const char *name, const void *data, size_t len,
                      rb_err_t *err);
+
+/* Delete a finished job (done, stopped, failed or cancelled) and all it
+ * holds: input, events, checkpoint, results; its pages are reused. RB_EINVAL
+ * naming the state if it is not finished, or if there is no such job. */
+int store_job_delete(store_t *st, int64_t id, rb_err_t *err);
+
+/* Delete every finished job that finished more than age_s seconds ago;
+ * *n how many. */
+int store_jobs_expire(store_t *st, double age_s, int *n, rb_err_t *err);
+
+/* Bytes the database's live pages take (its pages less the free ones). */
+int store_used_bytes(store_t *st, int64_t *bytes, rb_err_t *err);
 
 /* *data malloc'd (caller frees). RB_EEMPTY if the job has no such result. */
 int store_result_get(store_t *st, int64_t id, const char *name, void **data, size_t *len, rb_err_t *err);

@@ -25,6 +25,7 @@
 #include "worker.h"
 
 #include <arpa/inet.h>
+#include <sqlite3.h>
 #include <errno.h>
 #include <netinet/in.h>
 #include <poll.h>
@@ -1687,4 +1688,213 @@ TEST(coord_level_options_refused_for_obj)
     free(f.mtl);
     peer_free(&c);
     srv_stop(&s);
+}
+
+/* The store's own state of job id, read over a connection of our own
+ * (WAL: a read is never blocked by a writer's lock). */
+static void store_state_of(sqlite3 *db, uint64_t id, char *out, size_t cap)
+{
+    sqlite3_stmt *s = NULL;
+    ASSERT(sqlite3_prepare_v2(db, "SELECT state FROM jobs WHERE id = ?1", -1, &s, NULL) == SQLITE_OK);
+    sqlite3_bind_int64(s, 1, (sqlite3_int64)id);
+    ASSERT(sqlite3_step(s) == SQLITE_ROW);
+    snprintf(out, cap, "%s", (const char *)sqlite3_column_text(s, 0));
+    sqlite3_finalize(s);
+}
+
+/* Another process holds the store's write lock when a job ends: its
+ * outputs cannot be stored and its end cannot be recorded. The job is
+ * reported as it is (failed, saying why, and that the store has not
+ * recorded it yet), stop and resume say so instead of contradicting the
+ * state, and once the lock goes the end is recorded by itself: the store
+ * never keeps a job "running" with nothing running it. */
+TEST(coord_store_write_failure_at_the_end_not_wedged)
+{
+    scene_files_t f;
+    cornell(&f);
+    srv_t s;
+    coord_opts_t o = coord_opts_default();
+    o.store_busy_ms = 100;
+    srv_start_opts(&s, &o);
+    realw_t w;
+    realw_start(&w, s.port, "w");
+    peer_t c;
+    client_open(&c, s.port);
+    wire_params_t lp = test_params(0);
+    lp.threshold = 1e-12;
+    uint64_t id = submit(&c, &f, &lp);
+    wait_state(&c, id, pred_iter1);
+    sqlite3 *db = NULL;
+    ASSERT(sqlite3_open(fx_tmp_path("coord.db"), &db) == SQLITE_OK);
+    ASSERT(sqlite3_exec(db, "BEGIN IMMEDIATE", NULL, NULL, NULL) == SQLITE_OK);
+    wire_msg_t m = {.type = WIRE_STOP, .job_id = id}, r;
+    request(&c, &m, &r);
+    ASSERT(r.type == WIRE_JOB_INFO);
+    wire_job_info_t ji = wait_state(&c, id, pred_final);
+    ASSERT(ji.state == WIRE_JOB_FAILED);
+    ASSERT(strstr(ji.text, "busy") && strstr(ji.text, "not yet recorded in the store"));
+    char st[32];
+    store_state_of(db, id, st, sizeof st);
+    ASSERT(!strcmp(st, "running")); /* what the coordinator makes up for */
+    request(&c, &m, &r);            /* stop again */
+    ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_INVALID);
+    ASSERT(strstr(r.error.text, "is failed, not yet recorded in the store"));
+    wire_msg_t rs = {.type = WIRE_RESUME, .job_id = id};
+    request(&c, &rs, &r);
+    ASSERT(r.type == WIRE_ERROR && strstr(r.error.text, "resume it once the store takes writes again"));
+    /* the lock goes: the end is recorded within a retry or two */
+    ASSERT(sqlite3_exec(db, "ROLLBACK", NULL, NULL, NULL) == SQLITE_OK);
+    double end = rb_now() + DEADLINE_S;
+    do {
+        usleep(50000);
+        store_state_of(db, id, st, sizeof st);
+    } while (strcmp(st, "failed") != 0 && rb_now() < end);
+    ASSERT(!strcmp(st, "failed"));
+    ji = status(&c, id);
+    ASSERT(ji.state == WIRE_JOB_FAILED && strstr(ji.text, "busy") && !strstr(ji.text, "not yet recorded"));
+    /* and it can be resumed like any failed job */
+    request(&c, &rs, &r);
+    ASSERT(r.type == WIRE_JOB_INFO && r.job_info.state == WIRE_JOB_QUEUED);
+    wire_msg_t cancel = {.type = WIRE_CANCEL, .job_id = id};
+    request(&c, &cancel, &r);
+    ASSERT(r.type == WIRE_JOB_INFO);
+    sqlite3_close(db);
+    peer_free(&c);
+    realw_stop(&w);
+    srv_stop(&s);
+    integrity(fx_tmp_path("coord.db"));
+    free(f.obj);
+    free(f.mtl);
+}
+
+static int delete_job(peer_t *c, uint64_t id, wire_msg_t *r)
+{
+    wire_msg_t m = {.type = WIRE_DELETE, .job_id = id};
+    request(c, &m, r);
+    return r->type == WIRE_JOB_INFO ? 0 : (int)r->error.code;
+}
+
+/* A store budget refuses the submit that would pass it (saying what to
+ * do), `delete` frees what a finished job held so a submit fits again,
+ * and only a finished job can be deleted; a retention deletes the
+ * finished jobs past it when the coordinator starts. */
+TEST(coord_store_budget_delete_and_retention)
+{
+    scene_files_t f;
+    cornell(&f);
+    srv_t s;
+    coord_opts_t o = coord_opts_default();
+    o.store_budget = 256 << 10;
+    srv_start_opts(&s, &o);
+    peer_t c;
+    client_open(&c, s.port);
+    wire_params_t p = test_params(TEST_MAX_IT);
+    /* no worker: the jobs stay queued, and each holds its packed input */
+    uint64_t ids[400];
+    int n = 0;
+    wire_msg_t r;
+    for (;;) {
+        ASSERT(n < (int)RB_COUNTOF(ids));
+        wire_msg_t m = {.type = WIRE_SUBMIT};
+        wire_submit_t *sb = &m.submit;
+        snprintf(sb->scene_name, sizeof sb->scene_name, "CornellBox-Original.obj");
+        sb->format = WIRE_FORMAT_OBJ;
+        sb->scene = f.obj;
+        sb->scene_len = f.obj_len;
+        wire_file_t extra = {.data = f.mtl, .len = f.mtl_len};
+        snprintf(extra.name, sizeof extra.name, "CornellBox-Original.mtl");
+        sb->extra = &extra;
+        sb->nextra = 1;
+        sb->params = p;
+        request(&c, &m, &r);
+        if (r.type == WIRE_ERROR)
+            break;
+        ASSERT(r.type == WIRE_JOB_INFO);
+        ids[n++] = r.job_info.job_id;
+    }
+    ASSERT(n >= 2);
+    ASSERT(r.error.code == WIRE_CODE_BUSY && strstr(r.error.text, "budget of 262144 bytes") &&
+           strstr(r.error.text, "radbake delete"));
+    /* a queued job is not deleted (the first may be preparing already: the
+     * last is queued), nor the one being worked on; a cancelled one is,
+     * with all it holds */
+    ASSERT_EQ(delete_job(&c, ids[n - 1], &r), WIRE_CODE_INVALID);
+    ASSERT(strstr(r.error.text, "is queued: only a finished job can be deleted (cancel it first)"));
+    ASSERT_EQ(delete_job(&c, ids[0], &r), WIRE_CODE_INVALID);
+    ASSERT(strstr(r.error.text, "only a finished job can be deleted"));
+    wire_msg_t cancel = {.type = WIRE_CANCEL, .job_id = ids[0]};
+    request(&c, &cancel, &r);
+    ASSERT(r.type == WIRE_JOB_INFO && r.job_info.state == WIRE_JOB_CANCELLED);
+    ASSERT_EQ(delete_job(&c, ids[0], &r), 0);
+    ASSERT(r.job_info.state == WIRE_JOB_CANCELLED && !strcmp(r.job_info.text, "deleted"));
+    wire_msg_t st = {.type = WIRE_STATUS, .job_id = ids[0]};
+    request(&c, &st, &r);
+    ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_NOT_FOUND);
+    ASSERT_EQ(delete_job(&c, ids[0], &r), WIRE_CODE_NOT_FOUND); /* gone */
+    /* the room it freed takes one more job */
+    uint64_t again = submit(&c, &f, &p);
+    ASSERT(again > ids[n - 1]);
+    /* cancel two more: finished, so a retention deletes them */
+    for (int i = 1; i <= 2; i++) {
+        wire_msg_t cm = {.type = WIRE_CANCEL, .job_id = ids[i]};
+        request(&c, &cm, &r);
+        ASSERT(r.type == WIRE_JOB_INFO);
+    }
+    peer_free(&c);
+    srv_stop(&s);
+    usleep(200000);
+    coord_opts_t o2 = coord_opts_default();
+    o2.retention_days = 1e-6; /* 86 ms */
+    srv_start_opts(&s, &o2);
+    client_open(&c, s.port);
+    double end = rb_now() + DEADLINE_S;
+    int gone;
+    do {
+        usleep(20000);
+        wire_msg_t sm = {.type = WIRE_STATUS, .job_id = ids[1]};
+        request(&c, &sm, &r);
+        gone = r.type == WIRE_ERROR && r.error.code == WIRE_CODE_NOT_FOUND;
+        wire_msg_clear(&r);
+    } while (!gone && rb_now() < end);
+    ASSERT(gone);
+    request(&c, &(wire_msg_t){.type = WIRE_STATUS, .job_id = ids[2]}, &r);
+    ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_NOT_FOUND);
+    ASSERT(!is_final(status(&c, ids[3]).state)); /* not finished: kept */
+    peer_free(&c);
+    srv_stop(&s);
+    integrity(fx_tmp_path("coord.db"));
+    free(f.obj);
+    free(f.mtl);
+}
+
+/* A job's outputs together past the per-job bound fail that job, with
+ * the bound in the message; nothing of them is stored. */
+TEST(coord_job_outputs_bounded)
+{
+    scene_files_t f;
+    cornell(&f);
+    srv_t s;
+    coord_opts_t o = coord_opts_default();
+    o.job_bytes_max = 4096;
+    srv_start_opts(&s, &o);
+    realw_t w;
+    realw_start(&w, s.port, "w");
+    peer_t c;
+    client_open(&c, s.port);
+    wire_params_t p = test_params(2);
+    uint64_t id = submit(&c, &f, &p);
+    wire_job_info_t ji = wait_state(&c, id, pred_final);
+    ASSERT(ji.state == WIRE_JOB_FAILED && strstr(ji.text, "over the per-job bound of 4096"));
+    wire_msg_t m = {.type = WIRE_FETCH};
+    m.fetch.job_id = id;
+    snprintf(m.fetch.file, sizeof m.fetch.file, "patches.csv");
+    wire_msg_t r;
+    request(&c, &m, &r);
+    ASSERT(r.type == WIRE_ERROR);
+    wire_msg_clear(&r);
+    peer_free(&c);
+    realw_stop(&w);
+    srv_stop(&s);
+    free(f.obj);
+    free(f.mtl);
 }

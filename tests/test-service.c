@@ -432,6 +432,14 @@ TEST(service_stop_cancel_resume)
     ASSERT(svc_watch(&s, id2) != 0);
     svc_iteration(&s, id2, state, sizeof state);
     ASSERT(!strcmp(state, "cancelled"));
+    /* delete: the cancelled job goes, with all it holds */
+    snprintf(args, sizeof args, "delete %ld", id2);
+    ASSERT_EQ(svc_cli(&s, &out, args), 0);
+    ASSERT(strstr(out, "deleted"));
+    free(out);
+    snprintf(args, sizeof args, "status %ld", id2);
+    ASSERT_EQ(svc_cli(&s, &out, args), 1);
+    free(out);
     /* unknown job, bad usage, unreachable server */
     ASSERT_EQ(svc_cli(&s, &out, "status 999999"), 1);
     ASSERT(strstr(out, "999999"));

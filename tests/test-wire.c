@@ -188,7 +188,7 @@ static void rnd_msg(wire_type_t t, wire_msg_t *m)
         }
         break;
     }
-    case WIRE_STATUS: case WIRE_STOP: case WIRE_CANCEL: case WIRE_RESUME: case WIRE_READY: case WIRE_RELEASE:
+    case WIRE_STATUS: case WIRE_STOP: case WIRE_CANCEL: case WIRE_DELETE: case WIRE_RESUME: case WIRE_READY: case WIRE_RELEASE:
         m->job_id = rnd() | 1;
         break;
     case WIRE_LIST: case WIRE_WORKERS:
@@ -373,7 +373,7 @@ static int same_msg(const wire_msg_t *a, const wire_msg_t *b)
                 return 0;
         return x->nlights == 0 || !memcmp(x->lights, y->lights, (size_t)x->nlights * sizeof *x->lights);
     }
-    case WIRE_STATUS: case WIRE_STOP: case WIRE_CANCEL: case WIRE_RESUME: case WIRE_READY: case WIRE_RELEASE:
+    case WIRE_STATUS: case WIRE_STOP: case WIRE_CANCEL: case WIRE_DELETE: case WIRE_RESUME: case WIRE_READY: case WIRE_RELEASE:
         return a->job_id == b->job_id;
     case WIRE_LIST: case WIRE_WORKERS:
         return 1;
