@@ -377,7 +377,9 @@ double rad_residual(const rad_state_t *st)
     double u = st->unshot_power.x + st->unshot_power.y + st->unshot_power.z;
     if (st->overshot) /* positive and negative unshot must not cancel */
         u = st->unshot_abs;
-    return e > 0 ? u / e : 0;
+    /* The running sum is emitted less shot plus received: once everything
+     * is shot it is zero up to rounding, and may come out a few ulps below. */
+    return e > 0 ? fmax(u, 0.0) / e : 0;
 }
 
 void rad_patch_radiance(const rad_state_t *st, int i, double rgb[3])

@@ -206,6 +206,44 @@ TEST(rad_emitter_in_void)
     bake_free(k);
 }
 
+/* Emitters that see nothing, of powers whose sum rounds: once all is
+ * shot the unshot power is zero up to rounding, and the residual is never
+ * below zero (a negative one is refused on the wire: the service closed
+ * its clients' connections on a scene whose light escaped). */
+static int residual_not_negative(void *ud, int iteration, double residual, uint64_t rays, double elapsed)
+{
+    (void)ud, (void)iteration, (void)rays, (void)elapsed;
+    ASSERT(residual >= 0);
+    return 0;
+}
+
+TEST(rad_residual_never_negative)
+{
+    int negative_raw = 0;
+    for (int trial = 0; trial < 12; trial++) {
+        scene_t *s = scene_new();
+        for (int q = 0; q < 7; q++) {
+            double e = 0.1 + 0.37 * ((q * 5 + trial * 3) % 11) / 7.0;
+            char name[16];
+            snprintf(name, sizeof name, "e%d", q);
+            int m = scene_add_material(s, name, v3(0.5, 0.5, 0.5), v3(e, e * 0.7, e * 1.3));
+            double x = 3.0 * q, w = 0.3 + 0.11 * ((q + trial) % 5);
+            fx_quad(s, v3(x, 0, 0), v3(x + w, 0, 0), v3(x + w, 1.7, 0), v3(x, 1.7, 0), m);
+        }
+        bake_t *k = fx_bake(s, 0.05, 0, BAKE_READY);
+        rad_state_t *st = rad_state_new(k->rs);
+        rad_opts_t o = rad_opts_default();
+        o.threshold = 0;
+        o.max_iterations = 2000;
+        rad_solve(k->rs, st, &o, residual_not_negative, NULL);
+        ASSERT(rad_residual(st) >= 0 && rad_residual(st) < 1e-12);
+        negative_raw += st->unshot_power.x + st->unshot_power.y + st->unshot_power.z < 0;
+        rad_state_free(st);
+        bake_free(k);
+    }
+    printf("emitters in a void: %d of 12 runs end with the running unshot sum below zero\n", negative_raw);
+}
+
 /* ---- point lights ----------------------------------------------------------------- */
 
 /* Gauss-Legendre (8 points on [-1, 1]). */
