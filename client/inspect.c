@@ -140,6 +140,10 @@ static void inspect__json(const inspect_result_t *r, const char *path)
     json_num(&j, "mean_visible_leaves", pvs_density(r->pvs, b));
     json_int(&j, "visible_pairs", r->pvs->visible_pairs);
     json_int(&j, "compressed_bytes", (long long)r->pvs->row_offset[r->pvs->nleaves]);
+    json_int(&j, "flow_portals", r->pvs->flow_portals);
+    json_int(&j, "capped_portals", r->pvs->capped_portals);
+    json_int(&j, "most_flow_steps", r->pvs->most_flow_steps);
+    json_int(&j, "flow_steps", r->pvs->flow_steps);
     json_close(&j);
     json_obj(&j, "memory");
     json_int(&j, "bsp", (long long)bsp_memory(b));
@@ -265,7 +269,20 @@ int cmd_inspect(int argc, char **argv)
     r.t_pvs = k->t.pvs;
     if (prc < 0)
         r.pvs = NULL;
-    if (!r.pvs) {
+    if (prc == 0 && k->pvs_none) {
+        /* no PVS worth computing: say so, as the bake does */
+        fprintf(stderr, "radbake: %s: %s\n", path, k->scene->nwarnings ? k->scene->warnings[k->scene->nwarnings - 1] : "no PVS");
+        if (json) {
+            json_t j;
+            json_begin(&j, stdout);
+            json_str(&j, "scene", path);
+            json_int(&j, "leaves", k->bsp->nleaves);
+            json_int(&j, "pvs_none", 1);
+            json_end(&j);
+        } else {
+            printf("%s: no PVS (every leaf sees every leaf), %d leaves\n", path, k->bsp->nleaves);
+        }
+    } else if (!r.pvs) {
         fprintf(stderr, "radbake: %s: %s\n", path, err.msg);
         rc = CLI_EXIT_FAIL;
     } else {

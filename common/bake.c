@@ -99,6 +99,17 @@ static int bake__pvs(bake_t *b, rb_err_t *err)
     } else {
         pvs_opts_t po = {.threads = b->o.threads, .progress = b->o.pvs_progress};
         b->pvs = pvs_build(b->bsp, b->portals, &po, err);
+        if (!b->pvs && err && err->code == RB_EEMPTY) {
+            /* too many cells for a PVS to pay: every leaf sees every leaf */
+            scene_warn(b->scene, "%s", err->msg);
+            b->pvs_none = 1;
+            return 0;
+        }
+        if (b->pvs && b->pvs->capped_portals > 0)
+            scene_warn(b->scene,
+                       "pvs: %d of %d directed portals passed the flow's bound and keep a conservative set "
+                       "(the PVS is coarser, the bake right but slower; the scene is cut into very many cells)",
+                       b->pvs->capped_portals, b->pvs->flow_portals);
     }
     return b->pvs ? 0 : bake__failed(err);
 }

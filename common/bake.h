@@ -88,6 +88,8 @@ typedef struct bake {
                                     * for patch lighting unless o.luxel_size; bake_write halves a default
                                     * one for luxels) */
     int pvs_from_cache;    /* 1: the PVS came from opts.pvs_blob */
+    int pvs_none;          /* 1: too many portals for a PVS (pvs_build's RB_EEMPTY): pvs is NULL and
+                            * every leaf sees every leaf, with a warning on the scene */
     bake_phase_t done;
     bake_times_t t;
     bake_opts_t o;

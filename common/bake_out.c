@@ -129,6 +129,7 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
     json_int(&js, "empty_leaves", j->portals->empty_leaves);
     json_int(&js, "patches", j->patches->n);
     json_num(&js, "pvs_mean_visible_leaves", j->pvs ? pvs_density(j->pvs, j->bsp) : (double)j->portals->empty_leaves);
+    json_int(&js, "pvs_capped_portals", j->pvs ? j->pvs->capped_portals : 0);
     json_int(&js, "lightmap_width", lm->w);
     json_int(&js, "lightmap_height", lm->h);
     json_close(&js);

@@ -50,6 +50,17 @@
  * 5,765 in 2.6 s; an open four-storey dungeon of 1,831 empty leaves that
  * each see a quarter of the level, 20 s.
  *
+ * Bounds: that worst case is real for a soup of intersecting triangles
+ * (500 random ones took over 10 minutes). One portal's flow takes at
+ * most PVS_MAX_FLOW_WORK (frames x words); past it the portal keeps its base
+ * result. The waves run in chunks of PVS_CHUNK sources, and once the
+ * frames of all flows so far pass PVS_FLOW_BUDGET, the sources not yet
+ * flowed keep their base results too. Both bounds count frames, and a
+ * source's frames depend only on the base results and the earlier waves,
+ * so what is capped is the same on any machine and thread count. A base
+ * result is conservative (a superset of what the portal sees): the PVS
+ * becomes coarser, never wrong, and pvs_t says how many portals it cost.
+ *
  * Memory: two bit vectors over directed portals per directed portal (P^2/4
  * bytes: 100 MB at 20,000 directed portals), plus an uncompressed leaf
  * matrix while the rows are merged.
@@ -65,6 +76,9 @@
 /* Flow waves (see pvs_build). More waves prune more and cost one thread
  * start-up each. */
 #define PVS_WAVES 64
+
+/* Sources per chunk of a wave: the budget is looked at between chunks. */
+#define PVS_CHUNK 16
 
 /* A portal seen from the leaf it leaves. */
 typedef struct vportal {
@@ -86,6 +100,8 @@ typedef struct vthread {
     int ndepth;
     int *stack;       /* leaves to flood */
     uint64_t *tested, *passed; /* base-pass cache of the portal front test */
+    long long steps;  /* the current portal's flow: frames so far */
+    int over;         /* ... past the bound: the flow unwinds */
 } vthread_t;
 
 typedef struct vis {
@@ -106,6 +122,12 @@ typedef struct vis {
     int total, last_pct;
     pvs_progress_fn progress;
     void *progress_ud;
+    long long max_steps;       /* frames one portal's flow may take */
+    atomic_int capped;         /* portals whose flow passed it */
+    atomic_llong most_steps;   /* the most frames a finished flow took */
+    atomic_llong total_steps;  /* frames of every flow */
+    const volatile int *cancel;
+    int chunk_first;           /* the chunk being flowed starts at order[chunk_first] */
 } vis_t;
 
 static inline int bit_get(const uint64_t *v, int i)
@@ -417,6 +439,13 @@ static uint64_t *vis__might(vis_t *v, vthread_t *th, int depth)
 static void vis__flow(vis_t *v, vthread_t *th, const vportal_t *src, uint64_t *seen, int leaf,
                       int depth, const vstack_t *prev)
 {
+    /* A flow past its bound unwinds; its portal keeps the base pass's
+     * (conservative) set. Counted in frames, so the result does not
+     * depend on time or on the schedule. */
+    if (th->over || ++th->steps > v->max_steps || (v->cancel && *v->cancel)) {
+        th->over = 1;
+        return;
+    }
     uint64_t *might = vis__might(v, th, depth);
     const uint64_t *pm = prev->might;
     /* Anything to do here? A candidate portal leaving this leaf. */
@@ -518,11 +547,24 @@ static void vis__flow(vis_t *v, vthread_t *th, const vportal_t *src, uint64_t *s
 static void vis__flow_one(void *ud, int index, int thread)
 {
     vis_t *v = ud;
-    int pi = v->order[v->wave_first[v->cur_wave] + index];
+    int pi = v->order[v->chunk_first + index];
     const vportal_t *src = &v->vp[pi];
     uint64_t *seen = v->seen + (size_t)pi * v->words;
     vstack_t first = {src->w, NULL, src->pl, v->flood + (size_t)pi * v->words};
-    vis__flow(v, &v->th[thread], src, seen, src->to, 0, &first);
+    vthread_t *th = &v->th[thread];
+    th->steps = 0;
+    th->over = 0;
+    vis__flow(v, th, src, seen, src->to, 0, &first);
+    atomic_fetch_add(&v->total_steps, th->steps);
+    if (th->over) {
+        /* what the base pass found it might see: a superset of what it sees */
+        memcpy(seen, v->flood + (size_t)pi * v->words, (size_t)v->words * sizeof *seen);
+        atomic_fetch_add(&v->capped, 1);
+    } else {
+        long long m = atomic_load(&v->most_steps);
+        while (th->steps > m && !atomic_compare_exchange_weak(&v->most_steps, &m, th->steps))
+            ;
+    }
     vis__progress(v, thread);
 }
 
@@ -796,8 +838,20 @@ pvs_t *pvs_build(const bsp_t *b, const portal_set_t *ps, const pvs_opts_t *opts,
         ndir += 2 * (p->open && p->leaf[0] >= 0 && p->leaf[1] >= 0 && !b->leaves[p->leaf[0]].solid &&
                      !b->leaves[p->leaf[1]].solid);
     }
-    double need = 2.0 * (double)ndir * (double)((ndir + 63) / 64) * 8 + (double)b->nleaves * ((b->nleaves + 7) / 8);
+    /* The base pass alone is quadratic in the directed portals (4.3e9
+     * tests, 140 s, for a soup of 500 triangles cut into 65,852): past
+     * PVS_MAX_BASE_WORK there is no PVS to compute that would pay, and the
+     * caller bakes as with --no-pvs (bake.c does, with a warning). */
+    if ((double)ndir * (double)ndir > PVS_MAX_BASE_WORK) {
+        rb_err_set(err, RB_EEMPTY,
+                   "pvs: %lld directed portals, whose base pass alone would take %.3g tests (bound %.3g): "
+                   "every leaf sees every leaf, as with --no-pvs (the scene is cut into very many cells: "
+                   "intersecting polygons?)",
+                   ndir, (double)ndir * (double)ndir, PVS_MAX_BASE_WORK);
+        return NULL;
+    }
     unsigned long long cap = opts && opts->max_bytes ? opts->max_bytes : PVS_MAX_BYTES;
+    double need = 2.0 * (double)ndir * (double)((ndir + 63) / 64) * 8 + (double)b->nleaves * ((b->nleaves + 7) / 8);
     if (need > (double)cap) {
         rb_err_set(err, RB_ELIMIT,
                    "pvs: %d leaves and %lld directed portals would need %.3g GB for the portal flow (limit %.3g GB): "
@@ -810,6 +864,11 @@ pvs_t *pvs_build(const bsp_t *b, const portal_set_t *ps, const pvs_opts_t *opts,
     vis__setup(&v, b, ps);
     v.progress = opts ? opts->progress : NULL;
     v.progress_ud = opts ? opts->progress_ud : NULL;
+    v.max_steps = opts && opts->max_flow_steps > 0 ? opts->max_flow_steps : RB_MAX(1, PVS_MAX_FLOW_WORK / v.words);
+    v.cancel = opts ? opts->cancel : NULL;
+    atomic_init(&v.capped, 0);
+    atomic_init(&v.most_steps, 0);
+    atomic_init(&v.total_steps, 0);
     v.total = 2 * v.nvp;
     v.last_pct = -1;
     atomic_init(&v.done, 0);
@@ -847,8 +906,23 @@ pvs_t *pvs_build(const bsp_t *b, const portal_set_t *ps, const pvs_opts_t *opts,
     }
     v.wave_first[v.nwaves] = o;
     free(keys);
+    long long budget = opts && opts->flow_budget > 0 ? opts->flow_budget : RB_MAX(1, PVS_FLOW_BUDGET / v.words);
     for (v.cur_wave = 0; v.cur_wave < v.nwaves; v.cur_wave++)
-        threads_run(v.wave_first[v.cur_wave + 1] - v.wave_first[v.cur_wave], nthreads, vis__flow_one, &v);
+        for (int k = v.wave_first[v.cur_wave]; k < v.wave_first[v.cur_wave + 1]; k += PVS_CHUNK) {
+            int n = RB_MIN(PVS_CHUNK, v.wave_first[v.cur_wave + 1] - k);
+            if (atomic_load(&v.total_steps) >= budget || (v.cancel && *v.cancel)) {
+                /* over the budget: the rest keep their base results */
+                for (int i = 0; i < n; i++) {
+                    int pi = v.order[k + i];
+                    memcpy(v.seen + (size_t)pi * v.words, v.flood + (size_t)pi * v.words,
+                           (size_t)v.words * sizeof *v.seen);
+                }
+                atomic_fetch_add(&v.capped, n);
+                continue;
+            }
+            v.chunk_first = k;
+            threads_run(n, nthreads, vis__flow_one, &v);
+        }
 
     /* Leaf rows: the leaf, the leaves behind its portals, and every leaf
      * behind a portal its portals' flows reached; then made symmetric. */
@@ -872,8 +946,18 @@ pvs_t *pvs_build(const bsp_t *b, const portal_set_t *ps, const pvs_opts_t *opts,
                 }
         }
     }
+    if (v.cancel && *v.cancel) {
+        free(m);
+        vis__free(&v, nthreads);
+        rb_err_set(err, RB_ECANCEL, "pvs: cancelled");
+        return NULL;
+    }
     pvs_t *pv = pvs__from_matrix(b, m);
     free(m);
+    pv->capped_portals = atomic_load(&v.capped);
+    pv->flow_portals = v.nvp;
+    pv->most_flow_steps = atomic_load(&v.most_steps);
+    pv->flow_steps = atomic_load(&v.total_steps);
     vis__free(&v, nthreads);
     if (opts && opts->progress)
         opts->progress(opts->progress_ud, v.total, v.total);

@@ -27,6 +27,12 @@ typedef struct pvs {
     size_t *row_offset;   /* nleaves + 1 offsets into data */
     double build_s;
     long long visible_pairs; /* sum over empty leaves of PVS size */
+    int capped_portals;      /* directed portals past a flow bound (PVS_MAX_FLOW_WORK,
+                              * PVS_FLOW_BUDGET): they keep the base pass's conservative set (more
+                              * visible, never less) */
+    int flow_portals;        /* directed portals flowed */
+    long long most_flow_steps; /* the most frames an uncapped portal's flow took */
+    long long flow_steps;    /* frames of every portal's flow */
 } pvs_t;
 
 /* Progress callback: done of total work units; called from one thread. */
@@ -39,13 +45,37 @@ typedef void (*pvs_progress_fn)(void *ud, int done, int total);
  * refused with a message instead of exhausting memory. */
 #define PVS_MAX_BYTES (4ULL << 30)
 
+/* The flow's work is counted in frames (one step along a chain of
+ * portals) times the 64-bit words of a portal set, which is what a frame
+ * costs. One directed portal's flow may take PVS_MAX_FLOW_WORK before it
+ * gives up and keeps the base pass's set, which is conservative: the leaf
+ * then sees more than it would, never less. All flows together may take
+ * PVS_FLOW_BUDGET; past it the portals not yet flowed keep their base sets.
+ * Measured (frames x words): E1M1 at most 4.1e6 for one portal and 2.2e8
+ * in all, Quake 2's base1 7.9e6 and 1.5e9 (22 s on 2 cores); a soup of 500
+ * intersecting triangles would take over 5e10 (6 minutes here, more than
+ * 10 before the bound) and stops at the budget with most of its portals
+ * conservative. */
+#define PVS_MAX_FLOW_WORK 200000000LL
+/* Directed portals squared (the base pass's tests) past which pvs_build
+ * computes nothing and returns NULL with RB_EEMPTY: every empty leaf sees
+ * every empty leaf (44,721 directed portals; Quake 2's base1 has 13,202). */
+#define PVS_MAX_BASE_WORK 2e9
+#define PVS_FLOW_BUDGET 10000000000LL
+
 typedef struct pvs_opts {
     int threads;          /* 0: all cores */
     unsigned long long max_bytes; /* 0: PVS_MAX_BYTES */
+    long long max_flow_steps; /* frames one portal's flow may take; 0: PVS_MAX_FLOW_WORK / words */
+    long long flow_budget;    /* frames of all flows; 0: PVS_FLOW_BUDGET / words */
+    const volatile int *cancel; /* not NULL: the build stops (RB_ECANCEL) once *cancel is set */
     pvs_progress_fn progress;
     void *progress_ud;
 } pvs_opts_t;
 
+/* NULL with err: RB_ELIMIT past the memory bound, RB_ECANCEL when
+ * cancelled, RB_EEMPTY past PVS_MAX_BASE_WORK (no PVS worth computing:
+ * bake as if every leaf saw every leaf). */
 pvs_t *pvs_build(const bsp_t *b, const portal_set_t *ps, const pvs_opts_t *opts, rb_err_t *err);
 /* A PVS given row by row (a compiled level's visdata, on a tree adopted
  * from the same file: bsp_adopt): row(ud, leaf, bits, row_bytes) fills

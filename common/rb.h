@@ -23,7 +23,8 @@ enum {
     RB_ELIMIT = -5,  /* input exceeds a documented limit */
     RB_EEMPTY = -6,  /* nothing to work on (no polygons, ...) */
     RB_ETIMEOUT = -7, /* a peer did not answer in time */
-    RB_ECONN = -8     /* a connection could not be made, or closed */
+    RB_ECONN = -8,    /* a connection could not be made, or closed */
+    RB_ECANCEL = -9   /* the caller asked to stop (a cancelled job) */
 };
 
 /* What failed and why. code is the RB_E* code rb_err_set was given, so a

@@ -841,6 +841,12 @@ static void prep_done(uv_work_t *req, int status)
         fail_run(r, r->prep_err.msg);
         return;
     }
+    /* what the preparation warns of (a coarse or no PVS, a loader's
+     * notes) goes to the log and the job's events */
+    for (int i = 0; i < r->job->scene->nwarnings; i++) {
+        coord__log(c, "job %lld: warning: %s", (long long)r->id, r->job->scene->warnings[i]);
+        store_event_add(c->store, r->id, "warning", r->job->scene->warnings[i], NULL);
+    }
     if (r->pvs && !r->job->pvs_from_cache &&
         store_pvs_put(c->store, r->hash, PVS_CACHE_KEY, r->pvs, r->pvs_len, &err) < 0)
         coord__log(c, "job %lld: not cached: %s", (long long)r->id, err.msg);

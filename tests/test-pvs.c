@@ -549,3 +549,64 @@ TEST(pvs_room_with_cube)
     ASSERT(clear > 1000);
     world_free(&w);
 }
+
+/* The flow's bounds make the PVS coarser, never wrong: with a tiny
+ * per-portal frame cap, and with a tiny total budget, every leaf sees at
+ * least what the unbounded flow says it sees (a superset, so still
+ * conservative against sight lines), the portals that kept their base
+ * set are counted, and the cut is the same at 1 and 2 threads (it counts
+ * frames, not time). */
+TEST(pvs_flow_bounds_are_conservative_and_deterministic)
+{
+    static grid_t g;
+    grid_dungeon(&g, 24, 24, 2, 8, 101);
+    scene_t *s = grid_scene(&g);
+    rb_err_t err = {{0}};
+    bsp_t *b = bsp_build(s, NULL, &err);
+    portal_set_t *ps = portal_build(b, &err);
+    ASSERT(b && ps);
+    pvs_opts_t full = {.threads = 2};
+    pvs_t *exact = pvs_build(b, ps, &full, &err);
+    ASSERT(exact && exact->capped_portals == 0 && exact->most_flow_steps > 4);
+    int rb = (b->nleaves + 7) / 8;
+    uint8_t *re = malloc((size_t)rb), *rc = malloc((size_t)rb);
+    static const struct {
+        long long steps, budget;
+    } caps[] = {{4, 0}, {0, 1}, {0, 0}};
+    for (size_t k = 0; k < RB_COUNTOF(caps); k++) {
+        long long budget = caps[k].budget;
+        if (!caps[k].steps && !budget)
+            budget = exact->flow_steps / 2; /* the budget runs out half-way */
+        pvs_t *v[2];
+        for (int t = 0; t < 2; t++) {
+            pvs_opts_t o = {.threads = t + 1, .max_flow_steps = caps[k].steps, .flow_budget = budget};
+            v[t] = pvs_build(b, ps, &o, &err);
+            ASSERT(v[t]);
+        }
+        ASSERT(v[0]->capped_portals > 0 && v[0]->capped_portals == v[1]->capped_portals);
+        ASSERT(v[0]->row_offset[b->nleaves] == v[1]->row_offset[b->nleaves]);
+        ASSERT(!memcmp(v[0]->data, v[1]->data, v[0]->row_offset[b->nleaves]));
+        ASSERT(v[0]->visible_pairs >= exact->visible_pairs);
+        for (int l = 0; l < b->nleaves; l++) {
+            pvs_row(exact, l, re);
+            pvs_row(v[0], l, rc);
+            for (int i = 0; i < rb; i++)
+                ASSERT((re[i] & ~rc[i]) == 0); /* nothing the exact flow sees is lost */
+        }
+        printf("  cap %lld frames, budget %lld: %d of %d portals kept their base set, %lld visible pairs (exact %lld)\n",
+               caps[k].steps, budget, v[0]->capped_portals, v[0]->flow_portals, v[0]->visible_pairs,
+               exact->visible_pairs);
+        pvs_free(v[0]);
+        pvs_free(v[1]);
+    }
+    /* a cancelled build stops and says so */
+    volatile int stop = 1;
+    pvs_opts_t co = {.threads = 2, .cancel = &stop};
+    ASSERT(pvs_build(b, ps, &co, &err) == NULL && err.code == RB_ECANCEL);
+    free(re);
+    free(rc);
+    pvs_free(exact);
+    portal_free(ps);
+    bsp_free(b);
+    scene_free(s);
+}

@@ -287,13 +287,18 @@ static int on_assign(worker_t *w, wire_conn_t *c, const wire_assign_t *a)
         /* every prepare-side parameter the Assign carries must be the
          * packed job's: a mismatch is a coordinator bug or a mixed-up job */
         snprintf(why, sizeof why, "Assign: %s", err.msg);
-    } else if (!in.no_pvs && a->pvs_len == 0) {
-        snprintf(why, sizeof why, "Assign: no PVS for a job with one");
     } else {
         in.threads = w->threads;
         job = bake_open_job(&in, a->pvs_len ? a->pvs : NULL, a->pvs_len, &err);
-        if (!job)
+        if (!job) {
             snprintf(why, sizeof why, "preparing the job: %s", err.msg);
+        } else if (!in.no_pvs && a->pvs_len == 0 && !job->pvs_none) {
+            /* No PVS comes only with a scene too cut up for one, which
+             * this side finds as fast (pvs_build counts the portals first) */
+            snprintf(why, sizeof why, "Assign: no PVS for a job with one");
+            bake_free(job);
+            job = NULL;
+        }
     }
     free(extra);
     free(lights);
