@@ -97,7 +97,7 @@ static int bake__pvs(bake_t *b, rb_err_t *err)
         b->pvs_from_cache = b->pvs != NULL;
         b->o.pvs_blob = NULL; /* borrowed until here */
     } else {
-        pvs_opts_t po = {.threads = b->o.threads, .progress = b->o.pvs_progress};
+        pvs_opts_t po = {.threads = b->o.threads, .progress = b->o.pvs_progress, .cancel = b->o.cancel};
         b->pvs = pvs_build(b->bsp, b->portals, &po, err);
         if (!b->pvs && err && err->code == RB_EEMPTY) {
             /* too many cells for a PVS to pay: every leaf sees every leaf */
@@ -143,6 +143,8 @@ static int bake__step(bake_t *b, bake_phase_t until, bake_phase_t p, int (*fn)(b
 {
     if (b->done >= p || p > until)
         return 0;
+    if (b->o.cancel && *b->o.cancel)
+        return rb_err_set(err, RB_ECANCEL, "%s: preparation stopped", b->name);
     double t = rb_now();
     int rc = fn(b, err);
     *secs = rb_now() - t;
@@ -216,6 +218,7 @@ bake_t *bake_new_job(const job_input_t *in, const void *pvs_blob, size_t pvs_len
         .threads = in->threads,
         .pvs_blob = pvs_blob,
         .pvs_len = pvs_len,
+        .cancel = in->cancel,
     };
     bake_t *b = bake__alloc(&o);
     b->job = in;

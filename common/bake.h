@@ -68,6 +68,8 @@ typedef struct bake_opts {
     pvs_progress_fn pvs_progress; /* optional, passed to pvs_build */
     const void *pvs_blob; /* a packed PVS of this scene (job_pack_pvs): the PVS phase unpacks it */
     size_t pvs_len;
+    const volatile int *cancel; /* not NULL: once *cancel is set, preparation stops (RB_ECANCEL) before
+                                 * the next phase and inside the PVS flow */
 } bake_opts_t;
 
 typedef struct bake_times {

@@ -73,6 +73,7 @@ typedef struct job_input {
     int entities, allow_leak; /* .map loading flags */
     trace_backend_t trace;  /* the tracer; every peer of a job must use the same one */
     int threads;            /* for the PVS; 0: all cores */
+    const volatile int *cancel; /* not packed: bake_opts_t.cancel for bake_open_job */
     job_level_opts_t level; /* JOB_FORMAT_BSP only: the light step's prepare side; zeroed: defaults */
 } job_input_t;
 

@@ -57,6 +57,8 @@ typedef struct coord_opts {
     double retention_days;        /* finished jobs older than this are deleted (at start, then
                                    * hourly); 0: kept until deleted */
     int store_busy_ms;            /* how long a store write waits for a lock; 0: 5000 */
+    double prepare_timeout_s;     /* a job's preparation (scene, BSP, PVS...) longer than this fails
+                                   * it; 0: COORD_PREPARE_TIMEOUT_S (1 hour) */
 } coord_opts_t;
 
 coord_opts_t coord_opts_default(void);

@@ -42,6 +42,7 @@
  * reported to clients meanwhile, so the job never looks running with
  * nothing running it. */
 #define COORD_JOB_BYTES_MAX ((int64_t)4 << 30)
+#define COORD_PREPARE_TIMEOUT_S 3600.0
 #define COORD_RETENTION_PERIOD_MS (3600 * 1000)
 
 #define COORD_MAX_PENDING 64
@@ -85,6 +86,8 @@ typedef struct run {
     int64_t id;
     run_phase_t phase;
     int stop_req, cancel_req;
+    volatile int prep_stop;    /* set on the loop thread: the prepare work stops at its next check */
+    int prep_timed_out;        /* ... because it passed --prepare-timeout */
     int works;                 /* uv works in flight that use job (prepare, previews, outputs) */
     int dead;                  /* ended while works were in flight: freed by the last */
     char scene_name[WIRE_MAX_NAME + 1];

@@ -793,6 +793,24 @@ static void finish(run_t *r, int why)
 
 /* ---- prepare ---------------------------------------------------------------------- */
 
+static double prepare_timeout(const struct coord *c)
+{
+    return c->o.prepare_timeout_s > 0 ? c->o.prepare_timeout_s : COORD_PREPARE_TIMEOUT_S;
+}
+
+/* The preparation ran past its deadline: the work stops at its next check
+ * (between phases, inside the PVS flow) and prep_done fails the job. */
+static void on_prepare_timeout(uv_timer_t *t)
+{
+    struct coord *c = t->data;
+    run_t *r = c->run;
+    if (!r || r->phase != RUN_PREPARING)
+        return;
+    coord__log(c, "job %lld: preparation past %g s: stopping it", (long long)r->id, prepare_timeout(c));
+    r->prep_timed_out = 1;
+    r->prep_stop = 1;
+}
+
 typedef struct prep_work {
     uv_work_t req;
     run_t *r;
@@ -807,6 +825,7 @@ static void prep_work(uv_work_t *req)
     if (job_input_unpack(r->blob, r->blob_len, &in, &extra, &lights, &r->prep_err) < 0)
         return;
     in.threads = 0;
+    in.cancel = &r->prep_stop;
     r->job = bake_open_job(&in, r->cached_pvs, r->cached_pvs_len, &r->prep_err);
     free(extra);
     free(lights);
@@ -832,13 +851,22 @@ static void prep_done(uv_work_t *req, int status)
     free(pw);
     r->works--;
     if (r->dead) {
+        coord__log(c, "job %lld: its preparation %s", (long long)r->id,
+                   r->job ? "ended after the job did" : "stopped");
         if (r->works == 0)
             coord__run_free(r);
         return;
     }
     rb_err_t err;
+    uv_timer_stop(&c->iter_timer); /* the preparation's deadline */
     if (!r->job) {
-        fail_run(r, r->prep_err.msg);
+        char msg[sizeof r->prep_err.msg + 96];
+        if (r->prep_timed_out)
+            snprintf(msg, sizeof msg, "preparation took more than %g s (radbake-server --prepare-timeout)",
+                     prepare_timeout(c));
+        else
+            snprintf(msg, sizeof msg, "%s", r->prep_err.msg);
+        fail_run(r, msg);
         return;
     }
     /* what the preparation warns of (a coarse or no PVS, a loader's
@@ -926,7 +954,9 @@ static void start_next(struct coord *c)
         r->works--;
         free(pw);
         fail_run(r, "cannot queue the prepare work");
+        return;
     }
+    uv_timer_start(&c->iter_timer, on_prepare_timeout, (uint64_t)(prepare_timeout(c) * 1000.0), 0);
 }
 
 static void on_kick(uv_idle_t *h)
@@ -1023,6 +1053,7 @@ int coord__run_cancel(struct coord *c, int64_t id)
     r->orphans = NULL;
     r->norphans = 0;
     r->cancel_req = 1;
+    r->prep_stop = 1; /* a preparation in flight stops at its next check instead of running to its end */
     coord__set_final(c, id, STORE_CANCELLED, NULL);
     coord__log(c, "job %lld cancelled", (long long)id);
     end_run(r);

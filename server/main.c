@@ -31,7 +31,7 @@ static void usage(FILE *f)
             "usage: radbake-server [--listen HOST:PORT] [--db FILE] [--token-file F] [--max-frame N]\n"
             "                      [--heartbeat-ms N] [--worker-timeout-ms N] [--iteration-timeout S]\n"
             "                      [--checkpoint-interval S] [--store-budget BYTES] [--max-job-bytes BYTES]\n"
-            "                      [--retention-days D] [--quiet] [--help]\n"
+            "                      [--retention-days D] [--prepare-timeout S] [--quiet] [--help]\n"
             "\n"
             "  --listen HOST:PORT        address to listen on (default 127.0.0.1:7733; port 0: any)\n"
             "  --db FILE                 the job store (default radbake.db)\n"
@@ -46,6 +46,8 @@ static void usage(FILE *f)
             "                            but the disk's): submits and outputs past it are refused\n"
             "  --max-job-bytes BYTES     the most one job's outputs may take together (default 4G)\n"
             "  --retention-days D        delete finished jobs D days after they finished (default: keep)\n"
+            "  --prepare-timeout S       fail a job whose preparation (scene, BSP, PVS) takes longer\n"
+            "                            (default 3600)\n"
             "  --quiet                   no log lines\n");
 }
 
@@ -127,6 +129,10 @@ int main(int argc, char **argv)
         } else if (!strcmp(a, "--max-job-bytes")) {
             if (bytes_opt(a, v, &o.job_bytes_max) < 0)
                 return 2;
+        } else if (!strcmp(a, "--prepare-timeout")) {
+            if (num(a, v, 0.001, 1e7, &x) < 0)
+                return 2;
+            o.prepare_timeout_s = x;
         } else if (!strcmp(a, "--retention-days")) {
             if (num(a, v, 0.0001, 1e6, &x) < 0)
                 return 2;

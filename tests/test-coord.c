@@ -66,7 +66,7 @@ static void srv_start_opts(srv_t *s, coord_opts_t *o)
     o->listen = "127.0.0.1:0";
     if (!o->db || strcmp(o->db, coord_opts_default().db) == 0)
         o->db = fx_tmp_path("coord.db");
-    o->quiet = getenv("RB_TEST_VERBOSE") ? 0 : 1;
+    o->quiet = getenv("RB_TEST_VERBOSE") || o->log ? 0 : 1; /* a test that reads the log gets it */
     s->c = coord_new(o, &err);
     if (!s->c)
         fprintf(stderr, "coord_new: %s\n", err.msg);
@@ -1897,4 +1897,110 @@ TEST(coord_job_outputs_bounded)
     srv_stop(&s);
     free(f.obj);
     free(f.mtl);
+}
+
+/* A soup of n random triangles (a fixed generator) with Cornell's light
+ * above: its portal flow takes seconds (300: ~9 s on 2 cores), a
+ * preparation that is still running when a test acts on it. The MTL is
+ * Cornell's, under the name submit() gives it. */
+static void soup(scene_files_t *f, int n)
+{
+    size_t cap = 64 + (size_t)n * 128, len = 0;
+    char *o = malloc(cap);
+    len += (size_t)snprintf(o + len, cap - len,
+                            "mtllib CornellBox-Original.mtl\nusemtl light\nv -1 9.9 -1\nv 1 9.9 -1\nv 1 9.9 1\n"
+                            "v -1 9.9 1\nf 1 2 3 4\nusemtl floor\n");
+    uint64_t x = 12345;
+    for (int i = 0; i < n; i++) {
+        double c[3];
+        for (int a = 0; a < 3; a++) {
+            x = x * 6364136223846793005ull + 1442695040888963407ull;
+            c[a] = -8 + 16 * (double)(x >> 11) / 9007199254740992.0;
+        }
+        for (int v = 0; v < 3; v++) {
+            double p[3];
+            for (int a = 0; a < 3; a++) {
+                x = x * 6364136223846793005ull + 1442695040888963407ull;
+                p[a] = c[a] - 5 + 10 * (double)(x >> 11) / 9007199254740992.0;
+            }
+            len += (size_t)snprintf(o + len, cap - len, "v %.6f %.6f %.6f\n", p[0], p[1], p[2]);
+        }
+        len += (size_t)snprintf(o + len, cap - len, "f %d %d %d\n", 5 + 3 * i, 6 + 3 * i, 7 + 3 * i);
+    }
+    f->obj = o;
+    f->obj_len = len;
+    f->mtl = fx_slurp(test_path("scenes/cornell/CornellBox-Original.mtl"), &f->mtl_len);
+}
+
+static int pred_preparing(const wire_job_info_t *ji)
+{
+    return ji->state == WIRE_JOB_PREPARING;
+}
+
+/* A preparation stops when its job is cancelled (the PVS flow looks at
+ * the flag), instead of holding a thread to its end; one past the
+ * server's --prepare-timeout fails its job, saying so. */
+TEST(coord_preparation_cancelled_and_timed_out)
+{
+    scene_files_t f, small;
+    soup(&f, 300);
+    cornell(&small);
+    FILE *log = tmpfile();
+    ASSERT(log);
+    srv_t s;
+    coord_opts_t o = coord_opts_default();
+    o.log = log;
+    srv_start_opts(&s, &o);
+    peer_t c;
+    client_open(&c, s.port);
+    wire_params_t p = test_params(2);
+    p.patch_size = 0;
+    uint64_t id = submit(&c, &f, &p);
+    wait_state(&c, id, pred_preparing);
+    usleep(300000); /* into the PVS */
+    double t0 = rb_now();
+    wire_msg_t m = {.type = WIRE_CANCEL, .job_id = id}, r;
+    request(&c, &m, &r);
+    ASSERT(r.type == WIRE_JOB_INFO && r.job_info.state == WIRE_JOB_CANCELLED);
+    /* the log says the preparation stopped, well before the ~9 s it needs */
+    int stopped = 0;
+    while (!stopped && rb_now() - t0 < DEADLINE_S) {
+        usleep(20000);
+        fflush(log);
+        long at = ftell(log);
+        rewind(log);
+        char line[2048];
+        while (fgets(line, sizeof line, log))
+            stopped |= strstr(line, "its preparation stopped") != NULL;
+        fseek(log, at, SEEK_SET);
+    }
+    double took = rb_now() - t0;
+    printf("  cancelled preparation stopped %.2f s after the cancel\n", took);
+    ASSERT(stopped && took < 3.0);
+    peer_free(&c);
+    srv_stop(&s);
+    /* the same soup against a 1 s budget: failed, naming the option */
+    coord_opts_t o2 = coord_opts_default();
+    o2.prepare_timeout_s = 1.0;
+    srv_start_opts(&s, &o2);
+    client_open(&c, s.port);
+    id = submit(&c, &f, &p);
+    t0 = rb_now();
+    wire_job_info_t ji = wait_state(&c, id, pred_final);
+    ASSERT(ji.state == WIRE_JOB_FAILED && strstr(ji.text, "preparation took more than 1 s (radbake-server --prepare-timeout)"));
+    ASSERT(rb_now() - t0 < 5.0);
+    /* and the server goes on: a small job prepares and runs */
+    realw_t w;
+    realw_start(&w, s.port, "w");
+    wire_params_t sp = test_params(2);
+    uint64_t id2 = submit(&c, &small, &sp);
+    ASSERT(wait_state(&c, id2, pred_final).state == WIRE_JOB_DONE);
+    peer_free(&c);
+    realw_stop(&w);
+    srv_stop(&s);
+    fclose(log);
+    free(f.obj);
+    free(f.mtl);
+    free(small.obj);
+    free(small.mtl);
 }
