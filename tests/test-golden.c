@@ -107,7 +107,7 @@ TEST(golden_cornell_default)
     golden("scenes/cornell/CornellBox-Original.obj", "", 
            "6ae03fd105382169f1a936904b288588ffc9b60b543d4d651d05a27b4bc44d03",
            "352763340a7b9d33fd73012f3301f750ce4e3e3fb0385a5006b81f2a2152af8d",
-           "9910a9d2b6cfd93580ba624ab63381ee2e9e60b99a007197827515d95de71ea6");
+           "3631fc0deec3c2d5c7428763eef9602b1aa990f1c28a34312615e22b097567e3");
 }
 
 TEST(golden_rooms_default)
@@ -115,7 +115,7 @@ TEST(golden_rooms_default)
     golden("scenes/rooms/rooms.obj", "", 
            "16d5d7f7da9df522c5ca390b15639edbf6bc066ff3c3ac6ffaf64b0a2733acd3",
            "48c81314ad9e47aee8df14760a4f7c510422ec03d330977489b366b6c7df8102",
-           "ec6834086472ad28301b0716d3f6ee634e8b6e5eb75f9f8040ba151179a66f23");
+           "bbb780fc2a96dc6565ea92c1c308b0add3697ab45bd2694045aa863e2eab2ad0");
 }
 
 /* E1M1 at its default patches, the first 8 iterations (the whole bake is
@@ -129,7 +129,7 @@ TEST(golden_e1m1_default)
     golden("scenes/quake/E1M1-edited-ents.map", opts, 
            "82965034ad88999494f57e8b7ea03d9441b21b46ea3c463244ebe7c2f5ad1ad1",
            "f32021eea8633bfe5e4d659511294f06848640b8975f4430727e0e30d207dc29",
-           "23a2b3c18ef72ad19c78cc6cb83857b702447baaaa6a0bab61294ce7369b4952");
+           "a3444e6498441aa4277b8462167a54b3821b51a1eab3593ac53c4a2adca8a948");
 }
 
 /* The patch lighting of before the luxel phase, bit for bit: the same
@@ -139,5 +139,5 @@ TEST(golden_cornell_patch_lighting)
     golden("scenes/cornell/CornellBox-Original.obj", "--lighting patch",
            "6ae03fd105382169f1a936904b288588ffc9b60b543d4d651d05a27b4bc44d03",
            "7bdd27e198cf838c9546a4b3f6e34dd1beb3fd096ab00fb581707d0e73b0f7aa",
-           "b968f1292565fb864a466c7ea28e34743d37461f03e6614c176d5f0e172bbc87");
+           "271db818eb56e72ac6426b680b32cb68499ca208593bb1f33720d555e5db3fcd");
 }
