@@ -104,34 +104,71 @@ static int bsvc_token(const char *dir, char *out, size_t cap)
     return ok && chmod(out, 0600) == 0 ? 0 : -1;
 }
 
+/* An embedded coordinator in a thread, in a fresh temporary directory
+ * (sealed: with a token file there, which its peers use too). */
+typedef struct bsvc_coord {
+    char dir[256], db[300], addr[64], token[300];
+    coord_t *c;
+    pthread_t th;
+} bsvc_coord_t;
+
+static int bsvc_coord_start(bsvc_coord_t *k, int sealed)
+{
+    memset(k, 0, sizeof *k);
+    snprintf(k->dir, sizeof k->dir, "/tmp/radbake-bench-svc.XXXXXX");
+    if (!mkdtemp(k->dir))
+        return -1;
+    snprintf(k->db, sizeof k->db, "%s/radbake.db", k->dir);
+    rb_err_t err = {{0}};
+    coord_opts_t co = coord_opts_default();
+    co.listen = "127.0.0.1:0";
+    co.db = k->db;
+    co.quiet = 1;
+    co.token_file = "";
+    if (sealed) {
+        if (bsvc_token(k->dir, k->token, sizeof k->token) != 0)
+            return -1;
+        co.token_file = k->token;
+    }
+    k->c = coord_new(&co, &err);
+    if (!k->c) {
+        fprintf(stderr, "bench: coordinator: %s\n", err.msg);
+        return -1;
+    }
+    pthread_create(&k->th, NULL, bsvc_coord_main, k->c);
+    snprintf(k->addr, sizeof k->addr, "127.0.0.1:%d", coord_port(k->c));
+    return 0;
+}
+
+/* Stop and free it (if it started) and remove its directory. */
+static void bsvc_coord_stop(bsvc_coord_t *k)
+{
+    if (k->c) {
+        coord_stop(k->c);
+        pthread_join(k->th, NULL);
+        coord_free(k->c);
+        k->c = NULL;
+    }
+    char cmd[400];
+    snprintf(cmd, sizeof cmd, "rm -rf '%s'", k->dir);
+    if (k->dir[0] && system(cmd) != 0)
+        fprintf(stderr, "bench: could not remove %s\n", k->dir);
+}
+
 /* Submit s to a fresh coordinator with nw workers of nt threads (sealed:
  * every side holds a token), wait for the end, fetch report.json. */
 static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int sealed, bsvc_result_t *r)
 {
     memset(r, 0, sizeof *r);
-    char dir[256], db[300], addr[64];
-    snprintf(dir, sizeof dir, "/tmp/radbake-bench-svc.XXXXXX");
-    if (!mkdtemp(dir))
-        return -1;
-    snprintf(db, sizeof db, "%s/radbake.db", dir);
-    rb_err_t err = {{0}};
-    char token[300];
-    if (sealed && bsvc_token(dir, token, sizeof token) != 0)
-        return -1;
-    coord_opts_t co = coord_opts_default();
-    co.listen = "127.0.0.1:0";
-    co.db = db;
-    co.quiet = 1;
-    co.token_file = sealed ? token : "";
-    coord_t *c = coord_new(&co, &err);
-    if (!c) {
-        fprintf(stderr, "bench: coordinator: %s\n", err.msg);
+    bsvc_coord_t k;
+    if (bsvc_coord_start(&k, sealed) != 0) {
+        bsvc_coord_stop(&k);
         return -1;
     }
-    pthread_t ct, wt[SVC_MAX_WORKERS];
+    rb_err_t err = {{0}};
+    const char *addr = k.addr, *token = k.token;
+    pthread_t wt[SVC_MAX_WORKERS];
     worker_t *w[SVC_MAX_WORKERS];
-    pthread_create(&ct, NULL, bsvc_coord_main, c);
-    snprintf(addr, sizeof addr, "127.0.0.1:%d", coord_port(c));
     for (int i = 0; i < nw; i++) {
         worker_opts_t wo = worker_opts_default();
         wo.server = addr;
@@ -242,13 +279,7 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int sealed, bsvc_resu
         pthread_join(wt[i], NULL);
         worker_free(w[i]);
     }
-    coord_stop(c);
-    pthread_join(ct, NULL);
-    coord_free(c);
-    char cmd[400];
-    snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
-    if (system(cmd) != 0)
-        fprintf(stderr, "bench: could not remove %s\n", dir);
+    bsvc_coord_stop(&k);
     if (rc != 0)
         fprintf(stderr, "bench: service run failed: %s\n", err.msg);
     return rc;
@@ -258,53 +289,28 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int sealed, bsvc_resu
  * coordinator: the median milliseconds per connection. */
 static double bsvc_handshake_ms(int sealed, int n)
 {
-    char dir[256], db[300], addr[64], token[300];
-    snprintf(dir, sizeof dir, "/tmp/radbake-bench-hs.XXXXXX");
-    if (!mkdtemp(dir))
-        return NAN;
-    snprintf(db, sizeof db, "%s/radbake.db", dir);
-    double med = NAN;
-    rb_err_t err;
-    coord_opts_t co = coord_opts_default();
-    co.listen = "127.0.0.1:0";
-    co.db = db;
-    co.quiet = 1;
-    co.token_file = "";
-    coord_t *c = NULL;
-    if (!sealed || bsvc_token(dir, token, sizeof token) == 0) {
-        if (sealed)
-            co.token_file = token;
-        c = coord_new(&co, &err);
-    }
-    if (c) {
-        pthread_t ct;
-        pthread_create(&ct, NULL, bsvc_coord_main, c);
-        snprintf(addr, sizeof addr, "127.0.0.1:%d", coord_port(c));
-        double t[256];
-        int k = 0;
-        for (; k < n && k < 256; k++) {
+    double med = NAN, t[256];
+    bsvc_coord_t k;
+    rb_err_t err = {{0}};
+    if (bsvc_coord_start(&k, sealed) == 0) {
+        int i = 0;
+        for (; i < n && i < 256; i++) {
             wire_conn_opts_t o = wire_conn_opts_default(WIRE_ROLE_CLIENT);
-            o.server = addr;
-            o.token_file = sealed ? token : "";
+            o.server = k.addr;
+            o.token_file = sealed ? k.token : "";
             double t0 = rb_now();
             wire_conn_t *cn = wire_conn_open(&o, &err);
-            t[k] = 1e3 * (rb_now() - t0);
+            t[i] = 1e3 * (rb_now() - t0);
             if (!cn)
                 break;
             wire_conn_close(cn);
         }
-        if (k == n)
-            med = bench_median(t, k);
+        if (i == n)
+            med = bench_median(t, i);
         else
             fprintf(stderr, "bench: handshake: %s\n", err.msg);
-        coord_stop(c);
-        pthread_join(ct, NULL);
-        coord_free(c);
     }
-    char cmd[400];
-    snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
-    if (system(cmd) != 0)
-        fprintf(stderr, "bench: could not remove %s\n", dir);
+    bsvc_coord_stop(&k);
     return med;
 }
 
