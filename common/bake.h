@@ -186,6 +186,7 @@ typedef struct bake_out_opts {
     int checkpoints;
     double checkpoint_s;     /* time spent writing them */
     int redone;              /* worker shares redone after a failure */
+    int verified;            /* worker shares computed again and compared (radbake-server --verify) */
     /* A compiled level's outputs (ignored for other scenes): */
     double minlight;         /* > 0: the darkest a luxel gets (Quake brightness); 0: worldspawn's */
     int bspx;                /* 1: the lit level gets RGBLIGHTING and LIGHTING_E5BGR9 */

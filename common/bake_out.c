@@ -210,6 +210,7 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
         json_int(&js, "checkpoints", o->checkpoints);
         json_num(&js, "checkpoint_s", o->checkpoint_s);
         json_int(&js, "redone_shares", o->redone);
+        json_int(&js, "verified_shares", o->verified);
         json_close(&js);
     }
     json_obj(&js, "memory");

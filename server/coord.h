@@ -59,6 +59,9 @@ typedef struct coord_opts {
     int store_busy_ms;            /* how long a store write waits for a lock; 0: 5000 */
     double prepare_timeout_s;     /* a job's preparation (scene, BSP, PVS...) longer than this fails
                                    * it; 0: COORD_PREPARE_TIMEOUT_S (1 hour) */
+    double verify;                /* 0..1: the fraction of shares the coordinator computes again and
+                                   * compares bit for bit with the worker's (a worker that differs is
+                                   * named and dropped); 0: none */
 } coord_opts_t;
 
 coord_opts_t coord_opts_default(void);

@@ -121,6 +121,7 @@ typedef struct run {
     double t_run, base_elapsed, ck_total, last_ck;
     double iter_start_s;       /* when the current iteration was handed out */
     int checkpoints, redone;
+    int verified;              /* shares checked against the coordinator's own shot (--verify) */
     uint64_t bytes_sent, bytes_received, receivers;
     int why;                   /* RAD_* when outputs are written */
     sink_mem_t out;        /* the outputs, between the work thread and the store */

@@ -578,6 +578,131 @@ static void redo_worker(run_t *r, coord_worker_t *w)
     maybe_iter_end(r);
 }
 
+/* ---- verification: a fraction of the shares computed again here ------------------ */
+
+/* Whether share k of this iteration is verified: a hash of (job,
+ * iteration, share) under the fraction, so the choice is the same on a
+ * resumed run and unknown to the worker when it computes. */
+static int verify_pick(const run_t *r, int k)
+{
+    double f = r->c->o.verify;
+    if (f <= 0)
+        return 0;
+    uint64_t x = (uint64_t)r->id * 0x9e3779b97f4a7c15ull ^ (uint64_t)r->st->iteration * 0xbf58476d1ce4e5b9ull ^
+                 (uint64_t)k * 0x94d049bb133111ebull;
+    x ^= x >> 31;
+    x *= 0xd6e8feb86659fd93ull;
+    x ^= x >> 32;
+    return f >= 1 || (double)(x >> 11) / 9007199254740992.0 < f;
+}
+
+typedef struct verify_work {
+    uv_work_t req;
+    run_t *r;
+    int k, iteration;
+    uint64_t session;            /* the worker's connection */
+    char name[WIRE_MAX_NAME + 1];
+    int *ids;
+    int n;
+    rad_delta_t *theirs, *ours;
+    int rc;
+} verify_work_t;
+
+static void verify_work(uv_work_t *req)
+{
+    verify_work_t *v = req->data;
+    run_t *r = v->r;
+    rad_opts_t ro = r->ro;
+    ro.threads = 1; /* beside the loop and the other works, not over them */
+    /* The state is the iteration's: nothing applies until this share
+     * counts (it stays out). */
+    v->rc = rad_shoot(r->job->rs, r->st, &ro, v->ids, v->n, v->ours);
+}
+
+static void verify_free(verify_work_t *v)
+{
+    rad_delta_free(v->theirs);
+    rad_delta_free(v->ours);
+    free(v->ids);
+    free(v);
+}
+
+static void verify_done(uv_work_t *req, int status)
+{
+    (void)status;
+    verify_work_t *v = req->data;
+    run_t *r = v->r;
+    struct coord *c = r->c;
+    r->works--;
+    if (r->dead || !r->in_iter || r->st->iteration != v->iteration || r->it.s[v->k].state != SHARE_OUT) {
+        /* the iteration or the run ended meanwhile */
+        verify_free(v);
+        if (r->dead && r->works == 0)
+            coord__run_free(r);
+        return;
+    }
+    int same = v->rc == 0 && v->theirs->rays == v->ours->rays &&
+               !memcmp(v->theirs->acc, v->ours->acc, (size_t)v->ours->npatches * 3 * sizeof *v->ours->acc);
+    conn_t *conn = coord__find(c, v->session);
+    coord_worker_t *w = conn ? conn->user : NULL;
+    if (!same) {
+        coord__log(c, "job %lld iteration %d: worker \"%s\" returned a share that differs from the coordinator's "
+                   "recomputation (--verify): dropped, its share replaced by the coordinator's",
+                   (long long)r->id, v->iteration, v->name);
+        r->redone++;
+        if (conn)
+            conn_fail(conn, WIRE_CODE_PROTOCOL, "worker \"%s\": your result for job %lld iteration %d differs from the "
+                      "coordinator's recomputation of the same share", v->name, (long long)r->id, v->iteration);
+    } else if (w && !w->took_part) {
+        w->took_part = 1;
+        r->workers_seen++;
+    }
+    rb_err_t err;
+    if (v->rc != 0 || rad_delta_merge(r->delta, v->ours) < 0) {
+        rb_err_set(&err, RB_EINVAL, "job %lld iteration %d: the coordinator cannot recompute a share it verifies",
+                   (long long)r->id, v->iteration);
+        verify_free(v);
+        fail_run(r, err.msg);
+        return;
+    }
+    r->verified++;
+    r->it.s[v->k].state = SHARE_DONE;
+    r->it.out--;
+    verify_free(v);
+    maybe_iter_end(r);
+}
+
+static int verify_start(run_t *r, coord_worker_t *w, int k, const wire_result_t *res, rb_err_t *err)
+{
+    verify_work_t *v = rb_calloc(1, sizeof *v);
+    v->r = r;
+    v->k = k;
+    v->iteration = r->st->iteration;
+    v->session = w->conn->session;
+    snprintf(v->name, sizeof v->name, "%s", w->conn->name);
+    v->theirs = rad_delta_alloc(r->delta->npatches, r->delta->iteration, r->delta->exp);
+    v->theirs->ambient = r->delta->ambient;
+    v->ours = rad_delta_alloc(r->delta->npatches, r->delta->iteration, r->delta->exp);
+    v->ours->ambient = r->delta->ambient;
+    if (wire_result_merge(res, v->theirs, err) < 0) {
+        verify_free(v);
+        return RB_EINVAL;
+    }
+    v->n = res->nshooters + res->nlight_shooters;
+    v->ids = rb_malloc((size_t)RB_MAX(v->n, 1) * sizeof *v->ids);
+    memcpy(v->ids, res->shooters, (size_t)res->nshooters * sizeof *v->ids);
+    for (int i = 0; i < res->nlight_shooters; i++)
+        v->ids[res->nshooters + i] = RAD_LIGHT_ID(res->light_shooters[i]);
+    v->req.data = v;
+    r->works++;
+    if (uv_queue_work(&r->c->loop, &v->req, verify_work, verify_done) < 0) {
+        r->works--;
+        verify_free(v);
+        return rb_err_set(err, RB_EIO, "cannot queue the verification");
+    }
+    return 0;
+}
+
 void coord__worker_gone(struct coord *c, conn_t *conn)
 {
     coord_worker_t *w = conn->user;
@@ -654,6 +779,19 @@ void coord__worker_msg(struct coord *c, conn_t *conn, wire_msg_t *m, size_t byte
                       conn->name, (long long)r->id, res->iteration, err.msg);
             return;
         }
+        if (verify_pick(r, k)) {
+            /* checked bit for bit against the coordinator's own shot
+             * before it counts (verify_done) */
+            if (verify_start(r, w, k, res, &err) < 0) {
+                conn_fail(conn, WIRE_CODE_PROTOCOL, "IterationResult: %s", err.msg);
+                return;
+            }
+            memmove(w->fifo, w->fifo + 1, (size_t)(--w->nfifo) * sizeof *w->fifo);
+            w->last_result_s = rb_now();
+            r->bytes_received += bytes;
+            r->receivers += (uint64_t)res->nreceivers;
+            return;
+        }
         if (wire_result_merge(res, r->delta, &err) < 0) {
             conn_fail(conn, WIRE_CODE_PROTOCOL, "IterationResult: %s", err.msg);
             return;
@@ -699,6 +837,7 @@ static bake_out_opts_t out_opts(run_t *r)
     o.checkpoints = r->checkpoints;
     o.checkpoint_s = r->ck_total;
     o.redone = r->redone;
+    o.verified = r->verified;
     o.luxels_lit = &r->luxels_lit;
     return o;
 }

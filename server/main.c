@@ -31,7 +31,7 @@ static void usage(FILE *f)
             "usage: radbake-server [--listen HOST:PORT] [--db FILE] [--token-file F] [--max-frame N]\n"
             "                      [--heartbeat-ms N] [--worker-timeout-ms N] [--iteration-timeout S]\n"
             "                      [--checkpoint-interval S] [--store-budget BYTES] [--max-job-bytes BYTES]\n"
-            "                      [--retention-days D] [--prepare-timeout S] [--quiet] [--help]\n"
+            "                      [--retention-days D] [--prepare-timeout S] [--verify F] [--quiet] [--help]\n"
             "\n"
             "  --listen HOST:PORT        address to listen on (default 127.0.0.1:7733; port 0: any)\n"
             "  --db FILE                 the job store (default radbake.db)\n"
@@ -48,6 +48,8 @@ static void usage(FILE *f)
             "  --retention-days D        delete finished jobs D days after they finished (default: keep)\n"
             "  --prepare-timeout S       fail a job whose preparation (scene, BSP, PVS) takes longer\n"
             "                            (default 3600)\n"
+            "  --verify F                compute a fraction F (0..1) of the shares again here and compare\n"
+            "                            them bit for bit: a worker that differs is named and dropped\n"
             "  --quiet                   no log lines\n");
 }
 
@@ -129,6 +131,10 @@ int main(int argc, char **argv)
         } else if (!strcmp(a, "--max-job-bytes")) {
             if (bytes_opt(a, v, &o.job_bytes_max) < 0)
                 return 2;
+        } else if (!strcmp(a, "--verify")) {
+            if (num(a, v, 0, 1, &x) < 0)
+                return 2;
+            o.verify = x;
         } else if (!strcmp(a, "--prepare-timeout")) {
             if (num(a, v, 0.001, 1e7, &x) < 0)
                 return 2;

@@ -573,6 +573,8 @@ static void *fake_main(void *arg)
             }
             if (fw->forge == 2)
                 r.result.rays = UINT64_MAX;
+            if (fw->forge == 5 && r.result.nreceivers > 0 && r.result.acc[0] > 1)
+                r.result.acc[0] -= 1; /* a lie no bound can see: only a recomputation does */
             peer_send(&p, &r);
             wire_msg_clear(&r);
             rad_delta_free(d);
@@ -880,6 +882,8 @@ static void bake_with_workers(int nworkers, int die_at)
 /* forge: worker 1 lies in every result (fake_t.forge); it is dropped at
  * its first, its shares redone by the others, and the bake is the same
  * bits as the in-process solve. */
+static double test_verify; /* coord_opts_t.verify for the next bake_with_workers_forging */
+
 static void bake_with_workers_forging(int nworkers, int die_at, int forge)
 {
     scene_files_t f;
@@ -890,6 +894,7 @@ static void bake_with_workers_forging(int nworkers, int die_at, int forge)
     srv_t s;
     coord_opts_t so = coord_opts_default();
     so.share_min_s = 0.2; /* a mute worker is timed by its peer's shares, not the 600 s iteration timeout */
+    so.verify = test_verify;
     srv_start_opts(&s, &so);
     fake_t w[3];
     static int gate;
@@ -997,6 +1002,21 @@ TEST(coord_forging_worker_dropped)
 {
     for (int forge = 1; forge <= 3; forge++)
         bake_with_workers_forging(2, 0, forge);
+}
+
+/* A worker whose lie is within every bound (one receiver's value one
+ * unit low): only recomputing catches it. With --verify 1 every share is
+ * computed again by the coordinator; the liar is named and dropped at its
+ * first result, its share replaced by the coordinator's, and the bake is
+ * the same bits as the in-process solve. An honest pair under --verify 0.5
+ * bakes the same bits too. */
+TEST(coord_verify_catches_a_plausible_lie)
+{
+    test_verify = 1;
+    bake_with_workers_forging(2, 0, 5);
+    test_verify = 0.5;
+    bake_with_workers_forging(2, 0, 0);
+    test_verify = 0;
 }
 
 /* A worker that heartbeats but never answers: dropped once its share is
