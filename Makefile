@@ -255,7 +255,8 @@ fuzz:
 	@mkdir -p build/fuzz
 	clang -std=c11 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all -DRB_FUZZ_LIBFUZZER=1 \
 	    -Icommon -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE \
-	    tests/fuzz-obj.c common/obj.c common/scene.c common/polydecomp.c common/scenedup.c common/winding.c common/rb.c -lm -o build/fuzz/fuzz-obj
+	    tests/fuzz-obj.c common/obj.c common/scene.c common/polydecomp.c common/scenedup.c common/winding.c common/rb.c \
+	    common/fs.c -lm -o build/fuzz/fuzz-obj
 	@mkdir -p build/fuzz/corpus
 	@echo "run: build/fuzz/fuzz-obj -artifact_prefix=build/fuzz/ -max_total_time=60 build/fuzz/corpus tests/corpus/obj"
 	@echo "(new inputs go to build/fuzz/corpus; crash-/slow-unit-/leak-/timeout-/oom- files to build/fuzz/)"

@@ -143,8 +143,13 @@ static inline void ffkernel__atan2_4(ffkernel__v4 *out, const ffkernel__v4 *py, 
     *out = FFKERNEL__SEL(neg, M_PI - a, a);
 }
 
-/* out[j] = ffkernel_area(p[j], n[j], pts, np) for j < m, bit for bit. */
+/* out[j] = ffkernel_area(p[j], n[j], pts, np) for j < m, bit for bit.
+ * Clang 14 does not define the symbol of a target_clones function for
+ * callers in other files (it emits only the ifunc "name.ifunc"), so the
+ * clones are GCC's; a clang build (the fuzz targets) has the default one. */
+#if defined(__GNUC__) && !defined(__clang__)
 __attribute__((target_clones("avx2", "default")))
+#endif
 void ffkernel_area_many(const vec3_t *p, const vec3_t *n, int m, const vec3_t *pts, int np, double *out)
 {
     const ffkernel__v4 zero = {0, 0, 0, 0};

@@ -42,6 +42,9 @@
  * 2 m, 1.5e-3) is caught. A face that fails is only triangulated, which is
  * harmless, so erring towards "non-planar" costs a few extra triangles. */
 #define POLYDECOMP__PLANAR_REL 1e-5
+/* A planar face's corners must turn the normal's way in 3D at least down
+ * to this sine (scene invariants allow 1e-6; tighter here leaves margin). */
+#define POLYDECOMP__TURN3D_EPS 1e-7
 /* A turn whose sine is below this counts as straight (collinear points). */
 #define POLYDECOMP__SIN_EPS 1e-9
 
@@ -557,6 +560,16 @@ static void polydecomp__valid(const vec3_t *p, int n, polydecomp_emit_fn emit, v
     for (int i = 0; i < m; i++)
         dev = fmax(dev, fabs(v3_dot(nrm, v3_sub(q[i], o)) - mean));
     int planar = dev <= POLYDECOMP__PLANAR_REL * size;
+    /* Planar relative to the face's size is not enough next to a short
+     * edge: a point a few units off the plane of a face 300,000 long
+     * passes, yet the short edge beside it turns the wrong way about the
+     * normal (found by fuzzing). Every corner must turn the plane's way
+     * in 3D too, else the face is treated as non-planar (triangulated). */
+    for (int i = 0; planar && i < m; i++) {
+        vec3_t e = v3_sub(q[(i + 1) % m], q[i]), g = v3_sub(q[(i + 2) % m], q[(i + 1) % m]);
+        if (v3_dot(v3_cross(e, g), nrm) < -POLYDECOMP__TURN3D_EPS * v3_len(e) * v3_len(g))
+            planar = 0;
+    }
     r->planar = planar;
 
     polydecomp_basis(nrm, &u, &v);
