@@ -164,6 +164,18 @@ static int polydecomp__convex(const polydecomp__face_t *f)
     return fabs(total - 2 * M_PI) < 1.0;
 }
 
+/* Does every corner of q[0..m) turn the normal's way in 3D (the scene's
+ * invariant for a convex face, with margin)? */
+static int polydecomp__turns_in_3d(const vec3_t *q, int m, vec3_t nrm)
+{
+    for (int i = 0; i < m; i++) {
+        vec3_t e = v3_sub(q[(i + 1) % m], q[i]), g = v3_sub(q[(i + 2) % m], q[(i + 1) % m]);
+        if (v3_dot(v3_cross(e, g), nrm) < -POLYDECOMP__TURN3D_EPS * v3_len(e) * v3_len(g))
+            return 0;
+    }
+    return 1;
+}
+
 /* ---- self-intersection -------------------------------------------------- */
 
 typedef struct polydecomp__span {
@@ -387,7 +399,8 @@ static int polydecomp__uf_find(int *parent, int i)
 }
 
 /* Is the half-edge cycle through e planar within the tolerance relative to
- * its own size? pts is scratch for f->n points. */
+ * its own size, every corner turning its normal's way? pts is scratch for
+ * f->n points. */
 static int polydecomp__cycle_planar(const polydecomp__face_t *f, const int *org, const int *nxt, int e,
                                vec3_t *pts)
 {
@@ -405,8 +418,9 @@ static int polydecomp__cycle_planar(const polydecomp__face_t *f, const int *org,
         lo = fmin(lo, d);
         hi = fmax(hi, d);
     }
-    /* The spread about the best offset is half of hi - lo. */
-    return 0.5 * (hi - lo) <= POLYDECOMP__PLANAR_REL * polydecomp__size(pts, m);
+    /* The spread about the best offset is half of hi - lo; and a merged
+     * piece must turn the normal's way in 3D like a whole face must. */
+    return 0.5 * (hi - lo) <= POLYDECOMP__PLANAR_REL * polydecomp__size(pts, m) && polydecomp__turns_in_3d(pts, m, nrm);
 }
 
 /* Emit the triangles of a planar face merged greedily into convex pieces
@@ -560,16 +574,6 @@ static void polydecomp__valid(const vec3_t *p, int n, polydecomp_emit_fn emit, v
     for (int i = 0; i < m; i++)
         dev = fmax(dev, fabs(v3_dot(nrm, v3_sub(q[i], o)) - mean));
     int planar = dev <= POLYDECOMP__PLANAR_REL * size;
-    /* Planar relative to the face's size is not enough next to a short
-     * edge: a point a few units off the plane of a face 300,000 long
-     * passes, yet the short edge beside it turns the wrong way about the
-     * normal (found by fuzzing). Every corner must turn the plane's way
-     * in 3D too, else the face is treated as non-planar (triangulated). */
-    for (int i = 0; planar && i < m; i++) {
-        vec3_t e = v3_sub(q[(i + 1) % m], q[i]), g = v3_sub(q[(i + 2) % m], q[(i + 1) % m]);
-        if (v3_dot(v3_cross(e, g), nrm) < -POLYDECOMP__TURN3D_EPS * v3_len(e) * v3_len(g))
-            planar = 0;
-    }
     r->planar = planar;
 
     polydecomp_basis(nrm, &u, &v);
@@ -581,9 +585,16 @@ static void polydecomp__valid(const vec3_t *p, int n, polydecomp_emit_fn emit, v
         f.y[i] = v3_dot(d, v);
     }
     if (planar && polydecomp__convex(&f)) {
-        emit(ud, q, qi, m);
-        r->pieces = 1;
-        return;
+        if (polydecomp__turns_in_3d(q, m, nrm)) {
+            emit(ud, q, qi, m);
+            r->pieces = 1;
+            return;
+        }
+        /* Convex in its plane, planar relative to its size, yet a corner
+         * beside a short edge turns against the normal in 3D: a point a
+         * few units off the plane of a face 300,000 long (found by
+         * fuzzing). Its triangles are each planar and convex. */
+        planar = r->planar = 0;
     }
     if (polydecomp__self_crossing(&f))
         return polydecomp__drop(r, planar ? "self-intersecting" : "self-intersecting seen along its normal");
