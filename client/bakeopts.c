@@ -69,6 +69,10 @@ void bakeopts_usage(int cmd, FILE *f)
             "  --camera X,Y,Z,TX,TY,TZ,FOV  preview camera (default: framed on the bounds)\n"
             "  --size WxH               preview size (default 800x600)\n"
             "  --quiet                  no progress line\n"
+            "  --prepare-timeout S      fail the job if its preparation (scene, BSP, PVS, patches) takes\n"
+            "                           longer (default: the coordinator's, 3600; at most that)\n"
+            "  --prepare-memory BYTES   fail it if its preparation holds more (suffix K, M, G; default: the\n"
+            "                           coordinator's, half the machine's memory; at most that)\n"
             "A compiled level (LEVEL.bsp, the light step; as radbake light, docs/light.md):\n"
             "  --physical               inverse-square, Lambertian lights (default: Quake's light model)\n"
             "  --bounce-scale X         scale every reflectance for the bounce, (0, 100] (default 1)\n"
@@ -85,7 +89,7 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
     enum { O_LIGHT = 256, O_PATCH, O_FF, O_VIS, O_THR, O_MAXIT, O_SPL, O_NOPVS, O_THREADS, O_SEED,
            O_TRACE, O_LUXEL, O_EXPO, O_CAM, O_SIZE, O_QUIET, O_HELP, O_MAT, O_ENT, O_LEAK, O_WORKERS,
            O_WAIT, O_JSON, O_SERVER, O_TOKEN, O_LIGHTING, O_LIGHTMAP, O_EXTRA, O_GATHER, O_PHYS, O_BSCALE, O_MINL,
-           O_DIRT, O_DDEPTH, O_DSCALE, O_DGAIN, O_DANGLE, O_BSPX, O_NOLIT };
+           O_DIRT, O_DDEPTH, O_DSCALE, O_DGAIN, O_DANGLE, O_BSPX, O_NOLIT, O_PTIME, O_PMEM };
     static const struct option opts[] = {
         {"light", required_argument, NULL, O_LIGHT},
         {"patch-size", required_argument, NULL, O_PATCH},
@@ -126,6 +130,8 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
         {"dirt-angle", required_argument, NULL, O_DANGLE},
         {"bspx", no_argument, NULL, O_BSPX},
         {"no-lit", no_argument, NULL, O_NOLIT},
+        {"prepare-timeout", required_argument, NULL, O_PTIME},
+        {"prepare-memory", required_argument, NULL, O_PMEM},
         {NULL, 0, NULL, 0},
     };
     const char *name = bakeopts__cmd_name(cmd);
@@ -186,6 +192,20 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
         case O_NOLIT:
             o->no_lit = 1;
             break;
+        case O_PTIME:
+            if (cli_parse_double("--prepare-timeout", optarg, WIRE_MIN_PREPARE_TIMEOUT, WIRE_MAX_PREPARE_TIMEOUT,
+                                 &o->prepare_timeout) != 0)
+                return -1;
+            break;
+        case O_PMEM: {
+            rb_err_t e;
+            if (rb_parse_size("--prepare-memory", optarg, (double)WIRE_MIN_PREPARE_MEMORY,
+                              (double)WIRE_MAX_PREPARE_MEMORY, &o->prepare_memory, &e) != 0) {
+                fprintf(stderr, "radbake: %s\n", e.msg);
+                return -1;
+            }
+            break;
+        }
         case O_LIGHT: {
             scene_light_t l;
             if (o->nlights >= BAKEOPTS_MAX_LIGHTS) {
@@ -609,6 +629,8 @@ void bakeopts_submit_msg(const bakeopts_t *o, const bakeopts_file_t *f, scene_li
     p->minlight = o->minlight;
     p->bspx = o->bspx;
     p->no_lit = o->no_lit;
+    p->prepare_timeout = o->prepare_timeout;
+    p->prepare_memory = (uint64_t)o->prepare_memory;
 }
 
 int bakeopts_begin(int cmd, int argc, char **argv, bakeopts_t *o)

@@ -44,6 +44,8 @@ typedef struct bakeopts {
     double minlight;          /* --minlight B; 0: worldspawn's */
     int bspx, no_lit;         /* --bspx, --no-lit */
     const char *level_flag;   /* the first of those given, for the error on another format */
+    double prepare_timeout;   /* --prepare-timeout S; 0: the coordinator's */
+    int64_t prepare_memory;   /* --prepare-memory BYTES; 0: the coordinator's */
     /* bake only */
     int workers;              /* --workers N; 0: the number of cores */
     /* submit only */

@@ -173,6 +173,9 @@ static int cmd_bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
     co.db = db;
     co.quiet = 1;
     co.token_file = tok;
+    /* this machine's own coordinator: the budgets asked for are its limits */
+    co.prepare_timeout_s = o->prepare_timeout;
+    co.prepare_memory = o->prepare_memory;
     coord_t *coord = coord_new(&co, &err);
     if (!coord) {
         fprintf(stderr, "radbake: %s\n", err.msg);

@@ -66,13 +66,37 @@ static int bake__scene(bake_t *b, rb_err_t *err)
     return scene_finish(b->scene, err);
 }
 
+size_t bake_memory(const bake_t *b)
+{
+    size_t m = sizeof *b;
+    m += b->scene ? scene_memory(b->scene) : 0;
+    m += b->bsp ? bsp_memory(b->bsp) : 0;
+    m += b->portals ? portal_memory(b->portals) : 0;
+    m += b->pvs ? pvs_memory(b->pvs) : 0;
+    m += b->patches ? patch_memory(b->patches) + (size_t)b->patches->n * rad_bytes_per_patch() : 0;
+    m += b->tracer ? trace_memory(b->tracer) : 0;
+    m += b->rs ? rad_scene_memory(b->rs) : 0;
+    return m;
+}
+
+/* What of the memory budget is left for the next phase (0: no budget;
+ * 1 when it is spent, so that the phase's own check fails). */
+static size_t bake__budget_left(const bake_t *b)
+{
+    if (!b->o.max_bytes)
+        return 0;
+    size_t used = bake_memory(b);
+    return used < b->o.max_bytes ? b->o.max_bytes - used : 1;
+}
+
 static int bake__bsp(bake_t *b, rb_err_t *err)
 {
     if (b->level) { /* a compiled level: the compiler's tree, its leaves the visdata's */
         b->bsp = qlight_level_tree(b->level, b->scene, err);
         return b->bsp ? 0 : bake__failed(err);
     }
-    b->bsp = bsp_build(b->scene, NULL, err);
+    bsp_opts_t bo = {.max_bytes = bake__budget_left(b), .cancel = b->o.cancel};
+    b->bsp = bsp_build(b->scene, &bo, err);
     return b->bsp ? 0 : bake__failed(err);
 }
 
@@ -98,6 +122,9 @@ static int bake__pvs(bake_t *b, rb_err_t *err)
         b->o.pvs_blob = NULL; /* borrowed until here */
     } else {
         pvs_opts_t po = {.threads = b->o.threads, .progress = b->o.pvs_progress, .cancel = b->o.cancel};
+        size_t left = bake__budget_left(b);
+        if (left && left < PVS_MAX_BYTES)
+            po.max_bytes = left;
         b->pvs = pvs_build(b->bsp, b->portals, &po, err);
         if (!b->pvs && err && err->code == RB_EEMPTY) {
             /* too many cells for a PVS to pay: every leaf sees every leaf */
@@ -119,7 +146,11 @@ static int bake__patches(bake_t *b, rb_err_t *err)
     double scale = b->o.patch_scale > 0 ? b->o.patch_scale : 1;
     b->patch_size = b->o.patch_size > 0 ? b->o.patch_size : patch_default_size(b->scene) * scale;
     b->luxel_size = b->o.luxel_size > 0 ? b->o.luxel_size : lightmap_default_luxel(b->scene, b->patch_size);
-    b->patches = patch_build(b->bsp, b->patch_size, err);
+    /* with a budget: as many patches as what is left holds, each with the
+     * solver's state (the tracer and the solver's ranges come after) */
+    size_t left = bake__budget_left(b);
+    double room = left ? (double)left / (double)(sizeof(patch_t) + rad_bytes_per_patch()) : 0;
+    b->patches = patch_build(b->bsp, b->patch_size, left ? RB_MAX(room, 1e-9) : 0, err);
     return b->patches ? 0 : bake__failed(err);
 }
 
@@ -159,6 +190,14 @@ static int bake__step(bake_t *b, bake_phase_t until, bake_phase_t p, int (*fn)(b
         return rc;
     }
     b->done = p;
+    if (b->o.max_bytes && bake_memory(b) > b->o.max_bytes) {
+        static const char *const names[] = {[BAKE_SCENE] = "scene", [BAKE_BSP] = "BSP", [BAKE_PORTALS] = "portals",
+                                            [BAKE_PVS] = "PVS", [BAKE_PATCHES] = "patches", [BAKE_TRACER] = "tracer",
+                                            [BAKE_READY] = "solver"};
+        return rb_err_set(err, RB_ELIMIT, "%s%spreparation holds %.3g MiB after its %s phase, past its memory budget "
+                          "of %.3g MiB", b->name, b->name[0] ? ": " : "", (double)bake_memory(b) / 1048576.0,
+                          names[p], (double)b->o.max_bytes / 1048576.0);
+    }
     return 0;
 }
 
@@ -219,6 +258,7 @@ bake_t *bake_new_job(const job_input_t *in, const void *pvs_blob, size_t pvs_len
         .pvs_blob = pvs_blob,
         .pvs_len = pvs_len,
         .cancel = in->cancel,
+        .max_bytes = in->max_bytes,
     };
     bake_t *b = bake__alloc(&o);
     b->job = in;

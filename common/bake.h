@@ -69,7 +69,11 @@ typedef struct bake_opts {
     const void *pvs_blob; /* a packed PVS of this scene (job_pack_pvs): the PVS phase unpacks it */
     size_t pvs_len;
     const volatile int *cancel; /* not NULL: once *cancel is set, preparation stops (RB_ECANCEL) before
-                                 * the next phase and inside the PVS flow */
+                                 * the next phase, inside the BSP build and inside the PVS flow */
+    size_t max_bytes;    /* the preparation's memory budget, counted in what its structures hold
+                          * (bake_memory), 0: none. Past it, RB_ELIMIT naming the phase: checked
+                          * after every phase, as the BSP grows, and before the PVS and the
+                          * patches allocate (their size is known beforehand). */
 } bake_opts_t;
 
 typedef struct bake_times {
@@ -112,6 +116,11 @@ typedef struct bake {
 } bake_t;
 
 /* ---- prepare ------------------------------------------------------------------ */
+
+/* The bytes b's prepared structures hold (scene, tree, portals, PVS,
+ * patches, tracer, the solver's ranges and its per patch state): what
+ * bake_opts_t.max_bytes bounds. */
+size_t bake_memory(const bake_t *b);
 
 /* A bake of scene s (taken: freed by bake_free), loaded but not finished
  * (the scene phase runs scene_finish). o may be NULL. Nothing runs yet. */

@@ -215,6 +215,7 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
     }
     json_obj(&js, "memory");
     json_int(&js, "peak_rss", (long long)rb_peak_rss());
+    json_int(&js, "prepare_bytes", (long long)bake_memory(j)); /* what --prepare-memory bounds */
     json_int(&js, "solver_bytes_per_patch", (long long)rad_bytes_per_patch());
     json_close(&js);
     json_end(&js);

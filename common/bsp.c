@@ -46,7 +46,34 @@ typedef struct bsp_builder {
     int hash_cap;
     rb_err_t *err;
     int failed;
+    size_t max_bytes;           /* opts: 0 none */
+    const volatile int *cancel; /* opts: NULL none */
+    size_t bytes;               /* what the build holds, counted (never less: freed pieces stay counted) */
+    int last_frags;             /* bsp__push_all: fragments already counted */
 } bsp_builder_t;
+
+static size_t bsp__winding_bytes(const winding_t *w)
+{
+    return w ? sizeof *w + (size_t)w->cap * sizeof(vec3_t) : 0;
+}
+
+/* Past a bound (cancel, bytes), the build stops: every node after that
+ * becomes a leaf, and bsp_build frees the tree. */
+static int bsp__stopped(bsp_builder_t *bb)
+{
+    if (bb->failed)
+        return 1;
+    if (bb->cancel && *bb->cancel) {
+        rb_err_set(bb->err, RB_ECANCEL, "bsp: the build was stopped");
+        bb->failed = 1;
+    } else if (bb->max_bytes && bb->bytes > bb->max_bytes) {
+        rb_err_set(bb->err, RB_ELIMIT, "bsp: the tree outgrew the %.3g MiB the preparation's memory budget leaves it, "
+                   "after %d nodes and %d polygon splits", (double)bb->max_bytes / 1048576.0, bb->b->nnodes,
+                   bb->b->stats.splits);
+        bb->failed = 1;
+    }
+    return bb->failed;
+}
 
 static void list_push(bsp_list_t *l, bsp_bpoly_t p)
 {
@@ -237,7 +264,7 @@ static int bsp__build(bsp_builder_t *bb, bsp_list_t *l, int parent, int depth)
         free(l->p);
         return bsp__new_leaf(b, parent);
     }
-    if (depth >= BSP_MAX_DEPTH) {
+    if (depth >= BSP_MAX_DEPTH || bsp__stopped(bb)) {
         if (!bb->failed)
             rb_err_set(bb->err, RB_ELIMIT, "BSP deeper than %d levels: degenerate input?", BSP_MAX_DEPTH);
         bb->failed = 1;
@@ -251,6 +278,7 @@ static int bsp__build(bsp_builder_t *bb, bsp_list_t *l, int parent, int depth)
 
     rb_grow(&b->nodes, &b->cap_nodes, b->nnodes + 1, sizeof *b->nodes);
     int ni = b->nnodes++;
+    bb->bytes += sizeof *b->nodes + sizeof(bsp_leaf_t) + (size_t)l->n * sizeof *l->p;
     bsp_node_t *node = &b->nodes[ni];
     node->plane = pi;
     node->parent = parent;
@@ -265,6 +293,7 @@ static int bsp__build(bsp_builder_t *bb, bsp_list_t *l, int parent, int depth)
         int side = p.plane == pi ? WSIDE_ON : bsp__side(p.w, pl, b->eps);
         if (side == WSIDE_ON) {
             vec3_t pn = b->scene->polys[p.poly].plane.n;
+            bb->bytes += sizeof(bsp_face_t);
             bsp__add_face(b, ni, p.w, p.poly, v3_dot(pn, pl.n) < 0);
         } else if (side == WSIDE_FRONT) {
             list_push(&front, p);
@@ -275,6 +304,7 @@ static int bsp__build(bsp_builder_t *bb, bsp_list_t *l, int parent, int depth)
             winding_split(p.w, pl, b->eps, &f, &k);
             winding_free(p.w);
             b->stats.splits++;
+            bb->bytes += bsp__winding_bytes(f) + bsp__winding_bytes(k);
             if (f)
                 list_push(&front, (bsp_bpoly_t){f, p.poly, p.plane});
             if (k)
@@ -333,9 +363,18 @@ static int bsp__cmp_frag(const void *a, const void *b)
     return x->face < y->face ? -1 : x->face > y->face;
 }
 
-static void bsp__push_all(bsp_t *b)
+/* Push every face into the leaves; with bb (bsp_build), the pieces count
+ * against its bounds, checked per face: 0, or -1 with bb->err set. */
+static int bsp__push_all(bsp_t *b, bsp_builder_t *bb)
 {
     for (int f = 0; f < b->nfaces; f++) {
+        if (bb) {
+            /* a fragment: its entry and a winding of about 8 points */
+            bb->bytes += (size_t)(b->nfrags - bb->last_frags) * (sizeof *b->frags + sizeof(winding_t) + 8 * sizeof(vec3_t));
+            bb->last_frags = b->nfrags;
+            if (bsp__stopped(bb))
+                return -1;
+        }
         const bsp_face_t *face = &b->faces[f];
         vec3_t normal = b->scene->polys[face->poly].plane.n;
         if (face->node < 0) { /* an adopted tree's polygon on no node: from the root */
@@ -356,6 +395,7 @@ static void bsp__push_all(bsp_t *b)
         l->first_frag = i;
         l->nfrags++;
     }
+    return 0;
 }
 
 /* ---- public -------------------------------------------------------------- */
@@ -388,6 +428,8 @@ bsp_t *bsp_build(const scene_t *s, const bsp_opts_t *opts, rb_err_t *err)
     bb.err = err;
     bb.candidates = opts && opts->candidates > 0 ? opts->candidates : BSP_DEFAULT_CANDIDATES;
     bb.split_weight = opts && opts->split_weight > 0 ? opts->split_weight : BSP_DEFAULT_SPLIT_WEIGHT;
+    bb.max_bytes = opts ? opts->max_bytes : 0;
+    bb.cancel = opts ? opts->cancel : NULL;
 
     bsp_list_t all = {0};
     for (int i = 0; i < s->npolys; i++) {
@@ -395,6 +437,7 @@ bsp_t *bsp_build(const scene_t *s, const bsp_opts_t *opts, rb_err_t *err)
         p.w = scene_poly_winding(s, i);
         p.poly = i;
         p.plane = bsp__find_plane(&bb, s->polys[i].plane);
+        bb.bytes += bsp__winding_bytes(p.w);
         list_push(&all, p);
     }
     b->root = bsp__build(&bb, &all, -1, 0);
@@ -403,7 +446,10 @@ bsp_t *bsp_build(const scene_t *s, const bsp_opts_t *opts, rb_err_t *err)
         bsp_free(b);
         return NULL;
     }
-    bsp__push_all(b);
+    if (bsp__push_all(b, &bb) < 0) {
+        bsp_free(b);
+        return NULL;
+    }
     b->stats.build_s = rb_now() - t0;
     return b;
 }
@@ -528,7 +574,7 @@ bsp_t *bsp_adopt(const scene_t *s, const bsp_given_t *g, rb_err_t *err)
             b->nodes[b->faces[f].node].first_face = f;
             b->nodes[b->faces[f].node].nfaces++;
         }
-    bsp__push_all(b);
+    bsp__push_all(b, NULL);
     b->stats.build_s = rb_now() - t0;
     return b;
 }

@@ -62,6 +62,12 @@ typedef struct bsp_frag {
 typedef struct bsp_opts {
     int candidates;     /* splitter candidates examined per node (0: default 24) */
     double split_weight;  /* cost of one split against one unit of imbalance (0: default 4) */
+    /* A preparation's bounds (0 / NULL: none). The build counts the bytes
+     * its nodes, faces and polygon pieces take as it goes and fails with
+     * RB_ELIMIT past max_bytes; once *cancel is set it fails with
+     * RB_ECANCEL at its next node. */
+    size_t max_bytes;
+    const volatile int *cancel;
 } bsp_opts_t;
 
 typedef struct bsp_stats {
@@ -89,7 +95,8 @@ typedef struct bsp {
 } bsp_t;
 
 /* Build the tree of s. opts may be NULL. Returns NULL with err set if the
- * scene has no polygons or the tree would exceed BSP_MAX_DEPTH. */
+ * scene has no polygons or the tree would exceed BSP_MAX_DEPTH, or as
+ * opts' bounds say. */
 bsp_t *bsp_build(const scene_t *s, const bsp_opts_t *opts, rb_err_t *err);
 /* A tree given whole instead of built (a compiled level's, whose leaves
  * the level's own PVS numbers): planes, nodes in the child-code

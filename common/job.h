@@ -74,6 +74,7 @@ typedef struct job_input {
     trace_backend_t trace;  /* the tracer; every peer of a job must use the same one */
     int threads;            /* for the PVS; 0: all cores */
     const volatile int *cancel; /* not packed: bake_opts_t.cancel for bake_open_job */
+    size_t max_bytes;       /* not packed: bake_opts_t.max_bytes for bake_open_job (0: none) */
     job_level_opts_t level; /* JOB_FORMAT_BSP only: the light step's prepare side; zeroed: defaults */
 } job_input_t;
 

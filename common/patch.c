@@ -137,7 +137,7 @@ static int patch__cmp_leaf(const void *a, const void *b)
     return x->first < y->first ? -1 : x->first > y->first;
 }
 
-patch_set_t *patch_build(const bsp_t *b, double size, rb_err_t *err)
+patch_set_t *patch_build(const bsp_t *b, double size, double max_count, rb_err_t *err)
 {
     if (!(size > 0) || !isfinite(size)) {
         rb_err_set(err, RB_EINVAL, "patch size must be a positive number (got %g)", size);
@@ -159,6 +159,13 @@ patch_set_t *patch_build(const bsp_t *b, double size, rb_err_t *err)
                    "patch size %g gives too many patches for this scene (up to ~%.3g, the limit is %d); use a "
                    "larger patch size (about %.3g)",
                    size, estimate, PATCH_MAX_COUNT, size * sqrt(estimate / PATCH_MAX_COUNT) * 1.25);
+        return NULL;
+    }
+    if (max_count > 0 && estimate > max_count) {
+        rb_err_set(err, RB_ELIMIT,
+                   "patch size %g gives up to ~%.3g patches, past the ~%.3g the preparation's memory budget has "
+                   "room for; use a larger patch size (about %.3g) or a larger budget",
+                   size, estimate, max_count, size * sqrt(estimate / max_count) * 1.25);
         return NULL;
     }
     patch_set_t *ps = rb_calloc(1, sizeof *ps);

@@ -53,9 +53,10 @@ typedef struct patch_set {
 double patch_default_size(const scene_t *s);
 
 /* Cut every fragment of b into patches of at most size x size. Returns NULL
- * with err set if size is not positive or the patch count would exceed
- * INT32_MAX. */
-patch_set_t *patch_build(const bsp_t *b, double size, rb_err_t *err);
+ * with err set if size is not positive, or RB_ELIMIT if the count
+ * estimated before cutting passes PATCH_MAX_COUNT or max_count (> 0: a
+ * memory budget's room; 0: none but PATCH_MAX_COUNT). */
+patch_set_t *patch_build(const bsp_t *b, double size, double max_count, rb_err_t *err);
 void patch_free(patch_set_t *ps);
 
 /* The grid basis patch_build uses for a plane with unit normal n. */

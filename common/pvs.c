@@ -854,7 +854,8 @@ pvs_t *pvs_build(const bsp_t *b, const portal_set_t *ps, const pvs_opts_t *opts,
     double need = 2.0 * (double)ndir * (double)((ndir + 63) / 64) * 8 + (double)b->nleaves * ((b->nleaves + 7) / 8);
     if (need > (double)cap) {
         rb_err_set(err, RB_ELIMIT,
-                   "pvs: %d leaves and %lld directed portals would need %.3g GB for the portal flow (limit %.3g GB): "
+                   "pvs: %d leaves and %lld directed portals would need %.3g GB for the portal flow (limit %.3g GB, or "
+                   "what the preparation's memory budget has left): "
                    "the scene is cut into too many cells (intersecting polygons?); --no-pvs bakes without a PVS",
                    b->nleaves, ndir, need / 1e9, (double)cap / 1e9);
         return NULL;

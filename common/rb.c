@@ -166,6 +166,34 @@ int rb_parse_int(const char *opt, const char *val, long long lo, long long hi, l
     return 0;
 }
 
+int rb_parse_size(const char *opt, const char *val, double lo, double hi, int64_t *out, rb_err_t *err)
+{
+    if (!val)
+        return rb_err_set(err, RB_EINVAL, "%s needs a value", opt);
+    char *end = NULL;
+    errno = 0;
+    double x = strtod(val, &end);
+    double k = 1;
+    if (end != val && (*end == 'K' || *end == 'k'))
+        k = 1024.0, end++;
+    else if (end != val && (*end == 'M' || *end == 'm'))
+        k = 1048576.0, end++;
+    else if (end != val && (*end == 'G' || *end == 'g'))
+        k = 1073741824.0, end++;
+    x *= k;
+    if (errno || end == val || *end || !isfinite(x) || !(x >= lo && x <= hi)) {
+        char los[32];
+        if (lo >= 1048576.0 && fmod(lo, 1048576.0) == 0)
+            snprintf(los, sizeof los, "%.0fM", lo / 1048576.0);
+        else
+            snprintf(los, sizeof los, "%.0fK", lo / 1024.0);
+        return rb_err_set(err, RB_EINVAL, "%s '%s': want a size from %s to %.0fG (suffix K, M or G)", opt, val, los,
+                          hi / 1073741824.0);
+    }
+    *out = (int64_t)x;
+    return 0;
+}
+
 int rb_parse_double(const char *opt, const char *val, double lo, double hi, double *out, rb_err_t *err)
 {
     if (!val)

@@ -74,6 +74,10 @@ uint32_t rb_crc32(uint32_t crc, const void *data, size_t len);
 int rb_parse_int(const char *opt, const char *val, long long lo, long long hi, long long *out, rb_err_t *err);
 int rb_parse_double(const char *opt, const char *val, double lo, double hi, double *out, rb_err_t *err);
 
+/* A size in bytes: a number with an optional K, M or G suffix (powers of
+ * 1024), in [lo, hi] bytes. RB_EINVAL naming opt and the range otherwise. */
+int rb_parse_size(const char *opt, const char *val, double lo, double hi, int64_t *out, rb_err_t *err);
+
 #define RB_MIN(a, b) ((a) < (b) ? (a) : (b))
 #define RB_MAX(a, b) ((a) > (b) ? (a) : (b))
 #define RB_COUNTOF(a) (sizeof(a) / sizeof((a)[0]))

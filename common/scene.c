@@ -46,6 +46,19 @@ void scene_free(scene_t *s)
     free(s);
 }
 
+size_t scene_memory(const scene_t *s)
+{
+    size_t m = sizeof *s;
+    m += (size_t)s->cap_verts * sizeof *s->verts;
+    m += s->vnormals ? (size_t)s->cap_vnormals * sizeof *s->vnormals : 0;
+    m += s->texcoords ? (size_t)s->cap_texcoords * sizeof *s->texcoords : 0;
+    m += (size_t)s->cap_polys * sizeof *s->polys;
+    m += (size_t)s->cap_poly_face * sizeof *s->poly_face;
+    m += (size_t)s->cap_mats * sizeof *s->mats;
+    m += (size_t)s->cap_lights * sizeof *s->lights;
+    return m;
+}
+
 void scene_set_name(scene_t *s, const char *name)
 {
     free(s->name);

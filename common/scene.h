@@ -153,6 +153,10 @@ typedef struct scene {
 scene_t *scene_new(void);
 void scene_free(scene_t *s);
 
+/* Bytes s holds (its arrays at their capacity): what a preparation's
+ * memory budget counts for the scene. */
+size_t scene_memory(const scene_t *s);
+
 /* Set the file name used in warnings (copied; NULL clears it). */
 void scene_set_name(scene_t *s, const char *name);
 

@@ -289,6 +289,8 @@ static int wire__params_in(const Radbake__BakeParams *p, wire_params_t *o, const
     o->minlight = p->minlight;
     o->bspx = p->bspx ? 1 : 0;
     o->no_lit = p->no_lit ? 1 : 0;
+    o->prepare_timeout = p->prepare_timeout;
+    o->prepare_memory = p->prepare_memory;
     return 0;
 }
 
@@ -678,6 +680,8 @@ static void wire__params_out(const wire_params_t *p, Radbake__BakeParams *o)
     o->minlight = p->minlight;
     o->bspx = p->bspx != 0;
     o->no_lit = p->no_lit != 0;
+    o->prepare_timeout = p->prepare_timeout;
+    o->prepare_memory = p->prepare_memory;
 }
 
 static void wire__job_info_out(const wire_job_info_t *j, Radbake__JobInfo *o)

@@ -195,7 +195,16 @@ typedef struct wire_params {
     double minlight;                  /* 0 (worldspawn's), or 0..255: the darkest a luxel gets */
     int bspx;                         /* 0 or 1: RGBLIGHTING + LIGHTING_E5BGR9 in the lit level */
     int no_lit;                       /* 0 or 1: no .lit output */
+    /* The preparation's budget, within the coordinator's limits; not the
+     * result's (in neither the job hash nor the packed job): */
+    double prepare_timeout;           /* 0 (the coordinator's), or WIRE_MIN..MAX_PREPARE_TIMEOUT s */
+    uint64_t prepare_memory;          /* 0 (the coordinator's), or WIRE_MIN..MAX_PREPARE_MEMORY bytes */
 } wire_params_t;
+
+#define WIRE_MIN_PREPARE_TIMEOUT 0.001
+#define WIRE_MAX_PREPARE_TIMEOUT 1e7
+#define WIRE_MIN_PREPARE_MEMORY (1ULL << 20)
+#define WIRE_MAX_PREPARE_MEMORY (1ULL << 50)
 
 /* 1 if p sets any compiled-level option (level, minlight, bspx, no_lit). */
 int wire_params_level_any(const wire_params_t *p);

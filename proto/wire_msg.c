@@ -270,6 +270,14 @@ static int wire__params(const wire_params_t *p, const char *msg, rb_err_t *err)
     if ((rc = wire__range(p->bspx, 0, 1, msg, "params.bspx", err)) ||
         (rc = wire__range(p->no_lit, 0, 1, msg, "params.no_lit", err)))
         return rc;
+    if (p->prepare_timeout != 0 && !(p->prepare_timeout >= WIRE_MIN_PREPARE_TIMEOUT &&
+                                     p->prepare_timeout <= WIRE_MAX_PREPARE_TIMEOUT))
+        return rb_err_set(err, RB_EINVAL, "%s.params.prepare_timeout=%g: want 0 or %g..%g s", msg,
+                          p->prepare_timeout, WIRE_MIN_PREPARE_TIMEOUT, WIRE_MAX_PREPARE_TIMEOUT);
+    if (p->prepare_memory != 0 &&
+        (p->prepare_memory < WIRE_MIN_PREPARE_MEMORY || p->prepare_memory > WIRE_MAX_PREPARE_MEMORY))
+        return rb_err_set(err, RB_EINVAL, "%s.params.prepare_memory=%llu: want 0 or 1 MiB..2^50 bytes", msg,
+                          (unsigned long long)p->prepare_memory);
     return 0;
 }
 

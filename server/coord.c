@@ -15,6 +15,7 @@
 #include <stdarg.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 
 #include "params.h"
 
@@ -228,6 +229,21 @@ static void do_submit(struct coord *c, conn_t *conn, const wire_submit_t *s)
                    "%s: physical, bounce_scale, dirt*, minlight, bspx and no_lit are for a compiled level "
                    "(.bsp) only",
                    s->scene_name);
+        return;
+    }
+    /* A job may budget its preparation more tightly than this server,
+     * never more loosely: refused with both figures, not cut silently. */
+    if (s->params.prepare_timeout > c->o.prepare_timeout_s) {
+        send_error(conn, WIRE_CODE_INVALID, 0,
+                   "%s: prepare_timeout %g s is past this server's limit of %g s (radbake-server --prepare-timeout)",
+                   s->scene_name, s->params.prepare_timeout, c->o.prepare_timeout_s);
+        return;
+    }
+    if (s->params.prepare_memory > (uint64_t)c->o.prepare_memory) {
+        send_error(conn, WIRE_CODE_INVALID, 0,
+                   "%s: prepare_memory %llu bytes is past this server's limit of %lld (radbake-server "
+                   "--prepare-memory)",
+                   s->scene_name, (unsigned long long)s->params.prepare_memory, (long long)c->o.prepare_memory);
         return;
     }
     wire_params_t p = s->params;
@@ -616,6 +632,14 @@ coord_t *coord_new(const coord_opts_t *o, rb_err_t *err)
         c->o.client_idle_ms = d.client_idle_ms;
     if (c->o.max_conns <= 0)
         c->o.max_conns = d.max_conns;
+    if (c->o.prepare_timeout_s <= 0)
+        c->o.prepare_timeout_s = COORD_PREPARE_TIMEOUT_S;
+    if (c->o.prepare_memory <= 0) {
+        /* half the machine's memory: room for the solve and the outputs after */
+        long pages = sysconf(_SC_PHYS_PAGES), page = sysconf(_SC_PAGESIZE);
+        int64_t half = pages > 0 && page > 0 ? (int64_t)pages * page / 2 : 0;
+        c->o.prepare_memory = RB_MAX(half, COORD_PREPARE_MEMORY_MIN);
+    }
     if (c->o.max_frame == 0)
         c->o.max_frame = WIRE_DEFAULT_MAX_FRAME;
     if (c->o.max_frame < WIRE_MIN_FRAME || c->o.max_frame > WIRE_MAX_FRAME_LIMIT) {

@@ -58,7 +58,10 @@ typedef struct coord_opts {
                                    * hourly); 0: kept until deleted */
     int store_busy_ms;            /* how long a store write waits for a lock; 0: 5000 */
     double prepare_timeout_s;     /* a job's preparation (scene, BSP, PVS...) longer than this fails
-                                   * it; 0: COORD_PREPARE_TIMEOUT_S (1 hour) */
+                                   * it; 0: COORD_PREPARE_TIMEOUT_S (1 hour). A job may ask for less
+                                   * (its params.prepare_timeout), not more. */
+    int64_t prepare_memory;       /* the bytes a job's preparation may hold (bake_opts_t.max_bytes);
+                                   * 0: half the machine's memory. A job may ask for less, not more. */
     double verify;                /* 0..1: the fraction of shares the coordinator computes again and
                                    * compares bit for bit with the worker's (a worker that differs is
                                    * named and dropped); 0: none */

@@ -43,6 +43,7 @@
  * nothing running it. */
 #define COORD_JOB_BYTES_MAX ((int64_t)4 << 30)
 #define COORD_PREPARE_TIMEOUT_S 3600.0
+#define COORD_PREPARE_MEMORY_MIN (256LL << 20) /* the default's floor (half the machine's memory) */
 #define COORD_RETENTION_PERIOD_MS (3600 * 1000)
 
 #define COORD_MAX_PENDING 64

@@ -932,9 +932,32 @@ static void finish(run_t *r, int why)
 
 /* ---- prepare ---------------------------------------------------------------------- */
 
-static double prepare_timeout(const struct coord *c)
+/* A job's preparation budget: its own where it set one (at most the
+ * server's: do_submit), else the server's. A job stored before the
+ * server's limits were lowered keeps to the lower. */
+static double prepare_timeout(const run_t *r)
 {
-    return c->o.prepare_timeout_s > 0 ? c->o.prepare_timeout_s : COORD_PREPARE_TIMEOUT_S;
+    double t = r->c->o.prepare_timeout_s;
+    return r->params.prepare_timeout > 0 && r->params.prepare_timeout < t ? r->params.prepare_timeout : t;
+}
+
+static size_t prepare_memory(const run_t *r)
+{
+    uint64_t m = (uint64_t)r->c->o.prepare_memory;
+    if (r->params.prepare_memory > 0 && r->params.prepare_memory < m)
+        m = r->params.prepare_memory;
+    return m > SIZE_MAX ? SIZE_MAX : (size_t)m;
+}
+
+/* Whose budget it was, for the failure's message: the job's where it set
+ * one no looser than the server's (the one that applies), else the server's. */
+static const char *prepare_whose(const run_t *r, int memory)
+{
+    if (memory)
+        return r->params.prepare_memory > 0 && r->params.prepare_memory <= (uint64_t)r->c->o.prepare_memory
+                   ? "the job's --prepare-memory" : "radbake-server --prepare-memory";
+    return r->params.prepare_timeout > 0 && r->params.prepare_timeout <= r->c->o.prepare_timeout_s
+               ? "the job's --prepare-timeout" : "radbake-server --prepare-timeout";
 }
 
 /* The preparation ran past its deadline: the work stops at its next check
@@ -945,7 +968,7 @@ static void on_prepare_timeout(uv_timer_t *t)
     run_t *r = c->run;
     if (!r || r->phase != RUN_PREPARING)
         return;
-    coord__log(c, "job %lld: preparation past %g s: stopping it", (long long)r->id, prepare_timeout(c));
+    coord__log(c, "job %lld: preparation past %g s: stopping it", (long long)r->id, prepare_timeout(r));
     r->prep_timed_out = 1;
     r->prep_stop = 1;
 }
@@ -965,6 +988,7 @@ static void prep_work(uv_work_t *req)
         return;
     in.threads = 0;
     in.cancel = &r->prep_stop;
+    in.max_bytes = prepare_memory(r);
     r->job = bake_open_job(&in, r->cached_pvs, r->cached_pvs_len, &r->prep_err);
     free(extra);
     free(lights);
@@ -1001,8 +1025,11 @@ static void prep_done(uv_work_t *req, int status)
     if (!r->job) {
         char msg[sizeof r->prep_err.msg + 96];
         if (r->prep_timed_out)
-            snprintf(msg, sizeof msg, "preparation took more than %g s (radbake-server --prepare-timeout)",
-                     prepare_timeout(c));
+            snprintf(msg, sizeof msg, "preparation took more than %g s (%s)", prepare_timeout(r),
+                     prepare_whose(r, 0));
+        else if (r->prep_err.code == RB_ELIMIT && strstr(r->prep_err.msg, "memory budget"))
+            snprintf(msg, sizeof msg, "%s (%s %.3g MiB)", r->prep_err.msg, prepare_whose(r, 1),
+                     (double)prepare_memory(r) / 1048576.0);
         else
             snprintf(msg, sizeof msg, "%s", r->prep_err.msg);
         fail_run(r, msg);
@@ -1095,7 +1122,7 @@ static void start_next(struct coord *c)
         fail_run(r, "cannot queue the prepare work");
         return;
     }
-    uv_timer_start(&c->iter_timer, on_prepare_timeout, (uint64_t)(prepare_timeout(c) * 1000.0), 0);
+    uv_timer_start(&c->iter_timer, on_prepare_timeout, (uint64_t)(prepare_timeout(r) * 1000.0), 0);
 }
 
 static void on_kick(uv_idle_t *h)

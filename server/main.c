@@ -31,7 +31,8 @@ static void usage(FILE *f)
             "usage: radbake-server [--listen HOST:PORT] [--db FILE] [--token-file F] [--max-frame N]\n"
             "                      [--heartbeat-ms N] [--worker-timeout-ms N] [--iteration-timeout S]\n"
             "                      [--checkpoint-interval S] [--store-budget BYTES] [--max-job-bytes BYTES]\n"
-            "                      [--retention-days D] [--prepare-timeout S] [--verify F] [--quiet] [--help]\n"
+            "                      [--retention-days D] [--prepare-timeout S] [--prepare-memory BYTES]\n"
+            "                      [--verify F] [--quiet] [--help]\n"
             "\n"
             "  --listen HOST:PORT        address to listen on (default 127.0.0.1:7733; port 0: any)\n"
             "  --db FILE                 the job store (default radbake.db)\n"
@@ -47,7 +48,9 @@ static void usage(FILE *f)
             "  --max-job-bytes BYTES     the most one job's outputs may take together (default 4G)\n"
             "  --retention-days D        delete finished jobs D days after they finished (default: keep)\n"
             "  --prepare-timeout S       fail a job whose preparation (scene, BSP, PVS) takes longer\n"
-            "                            (default 3600)\n"
+            "                            (default 3600); a job may ask for less (submit --prepare-timeout)\n"
+            "  --prepare-memory BYTES    the most a job's preparation may hold: scene, tree, PVS, patches\n"
+            "                            (default: half the machine's memory); a job may ask for less\n"
             "  --verify F                compute a fraction F (0..1) of the shares again here and compare\n"
             "                            them bit for bit: a worker that differs is named and dropped\n"
             "  --quiet                   no log lines\n");
@@ -56,21 +59,11 @@ static void usage(FILE *f)
 /* BYTES with an optional K, M or G suffix (powers of 1024), 1 KiB..2^50. */
 static int bytes_opt(const char *opt, const char *v, int64_t *out)
 {
-    char *end = NULL;
-    double x = strtod(v, &end);
-    double k = 1;
-    if (end && (*end == 'K' || *end == 'k'))
-        k = 1024.0, end++;
-    else if (end && (*end == 'M' || *end == 'm'))
-        k = 1024.0 * 1024, end++;
-    else if (end && (*end == 'G' || *end == 'g'))
-        k = 1024.0 * 1024 * 1024, end++;
-    x *= k;
-    if (!end || end == v || *end || !(x >= 1024 && x <= 0x1p50)) {
-        fprintf(stderr, "radbake-server: %s %s: want a size from 1K to 1048576G (suffix K, M or G)\n", opt, v);
+    rb_err_t err;
+    if (rb_parse_size(opt, v, 1024, 0x1p50, out, &err) != 0) {
+        fprintf(stderr, "radbake-server: %s\n", err.msg);
         return -1;
     }
-    *out = (int64_t)x;
     return 0;
 }
 
@@ -139,6 +132,13 @@ int main(int argc, char **argv)
             if (num(a, v, 0.001, 1e7, &x) < 0)
                 return 2;
             o.prepare_timeout_s = x;
+        } else if (!strcmp(a, "--prepare-memory")) {
+            if (bytes_opt(a, v, &o.prepare_memory) < 0)
+                return 2;
+            if (o.prepare_memory < (1 << 20)) {
+                fprintf(stderr, "radbake-server: --prepare-memory %s: want at least 1M\n", v);
+                return 2;
+            }
         } else if (!strcmp(a, "--retention-days")) {
             if (num(a, v, 0.0001, 1e6, &x) < 0)
                 return 2;

@@ -49,6 +49,9 @@ static const pfield_t fields[] = {
     F("no_lit", P_INT, no_lit),
     /* what lightmap.hdr/.png hold [v6] */
     F("lightmap", P_INT, lightmap),
+    /* the preparation's budget [v8] */
+    F("prepare_timeout", P_DBL, prepare_timeout),
+    F("prepare_memory", P_U64, prepare_memory),
 };
 #undef F
 

@@ -23,7 +23,7 @@
  * foreign_keys=ON, busy_timeout (default 5 s). Every write transaction is
  * BEGIN IMMEDIATE, so a busy database fails at BEGIN, never half way.
  *
- * ---- schema (user_version 7) ------------------------------------------------
+ * ---- schema (user_version 8) ------------------------------------------------
  *
  *   jobs        id INTEGER PRIMARY KEY AUTOINCREMENT  submission order, never reused
  *               state TEXT CHECK(one of the seven)
@@ -60,7 +60,8 @@
  * out of the params text (the packed job holds them); v4 added the
  * lighting keys to the params text, v5 a compiled level's output keys
  * (minlight, bspx, no_lit), v6 the lightmap key (--lightmap), v7 the
- * recoveries in a row at one checkpoint. Migrations run in
+ * recoveries in a row at one checkpoint, v8 the job's preparation budget
+ * (prepare_timeout, prepare_memory). Migrations run in
  * one transaction on open; a newer user_version is refused untouched.
  *
  * ---- the state machine ----------------------------------------------------------
@@ -205,6 +206,10 @@ static const char *const migrations[STORE_SCHEMA_VERSION] = {
      * instead of requeued for ever. */
     "ALTER TABLE jobs ADD COLUMN stalls INTEGER NOT NULL DEFAULT 0;"
     "ALTER TABLE jobs ADD COLUMN stall_ckpt INTEGER NOT NULL DEFAULT -2;",
+
+    /* 7 -> 8: the job's own preparation budget in the params text, at
+     * 0 (the coordinator's limits: what every job of before had). */
+    "UPDATE jobs SET params = params || 'prepare_timeout=0x0p+0\nprepare_memory=0\n';",
 };
 
 enum {

@@ -13,8 +13,15 @@
 #include "sink.h"
 
 #include <errno.h>
+#include <malloc.h>
 #include <string.h>
 #include <sys/stat.h>
+
+#if defined(__SANITIZE_ADDRESS__)
+#define RB_TEST_ASAN 1 /* its allocator is not glibc's: mallinfo2 counts nothing */
+#else
+#define RB_TEST_ASAN 0
+#endif
 
 /* A small closed room with a light: every phase has work to do. */
 static scene_t *room(void)
@@ -186,4 +193,98 @@ TEST(bake_job_errors_keep_code_and_name)
     ASSERT_EQ(err.code, RB_EPARSE);
     ASSERT(!strncmp(err.msg, "box.obj: PVS", 12));
     free(obj);
+}
+
+/* ---- the preparation's memory budget ------------------------------------------- */
+
+/* The room with 24 boxes strewn in it (fixed seed): a tree with splits, a
+ * PVS with work, patches on many faces. */
+static scene_t *cluttered(void)
+{
+    scene_t *s = room();
+    fx_rng_t r = {0x5eed5eedULL};
+    int m = s->polys[0].material;
+    for (int i = 0; i < 24; i++) {
+        vec3_t lo = v3(0.2 + 3.2 * fx_splitmix_unit(&r), 0.1 + 2.4 * fx_splitmix_unit(&r), 0.2 + 4.2 * fx_splitmix_unit(&r));
+        double e = 0.1 + 0.3 * fx_splitmix_unit(&r);
+        fx_box(s, lo, v3_add(lo, v3(e, e * 0.7, e * 1.3)), m, 0, 0);
+    }
+    return s;
+}
+
+static bake_t *budget_bake(size_t max_bytes, const volatile int *cancel, int *rc, rb_err_t *err)
+{
+    bake_opts_t o = {.trace = trace_default_backend(), .threads = 2, .max_bytes = max_bytes, .cancel = cancel};
+    bake_t *k = bake_new(cluttered(), &o);
+    *rc = bake_prepare(k, BAKE_READY, err);
+    return k;
+}
+
+/* bake_memory counts what the preparation's structures hold, so a budget
+ * is a bound on them: at any budget the preparation either holds no more
+ * than it, or fails with RB_ELIMIT before or right after the phase that
+ * passes it, saying so; with the estimates' slack (patches, PVS) a budget
+ * of 1.5x what it holds always succeeds. Where glibc counts (not under
+ * ASan, which has its own allocator), what bake_memory says is checked
+ * against the heap's own count of what the preparation allocated. */
+TEST(bake_memory_budget_bounds_the_preparation)
+{
+    int rc;
+    rb_err_t err = {{0}};
+    scene_t *probe = cluttered();
+    size_t scene_bytes = scene_memory(probe);
+    scene_free(probe);
+#if !RB_TEST_ASAN
+    struct mallinfo2 m0 = mallinfo2();
+#endif
+    bake_t *full = budget_bake(0, NULL, &rc, &err);
+    ASSERT_EQ(rc, 0);
+    size_t need = bake_memory(full);
+#if !RB_TEST_ASAN
+    struct mallinfo2 m1 = mallinfo2();
+    double heap = (double)(m1.uordblks + m1.hblkhd) - (double)(m0.uordblks + m0.hblkhd);
+    printf("  prepared: bake_memory %zu bytes, the heap grew by %.0f (%.2fx)\n", need, heap, need / heap);
+    /* the tracer's and the threads' own bookkeeping is not counted: within 2x */
+    ASSERT(need > heap * 0.5 && need < heap * 2.0);
+#endif
+    ASSERT(need > scene_bytes && full->patches->n > 1000);
+    int seen_bsp = 0, seen_patch = 0, seen_after = 0;
+    for (int i = 1; i <= 16; i++) {
+        size_t budget = (size_t)((double)need * 1.6 * i / 16.0);
+        bake_t *k = budget_bake(budget, NULL, &rc, &err);
+        if (rc == 0) {
+            ASSERT(bake_memory(k) <= budget);
+            ASSERT_EQ(k->patches->n, full->patches->n);
+        } else {
+            ASSERT_EQ(rc, RB_ELIMIT);
+            ASSERT(strstr(err.msg, "memory budget") != NULL);
+            ASSERT(budget < need * 1.5);
+            seen_bsp |= strstr(err.msg, "bsp: the tree outgrew") != NULL;
+            seen_patch |= strstr(err.msg, "patches, past the") != NULL;
+            seen_after |= strstr(err.msg, "phase, past its memory budget") != NULL;
+        }
+        bake_free(k);
+    }
+    /* the build, the patches' estimate and the checks between phases all
+     * refused at some budget */
+    ASSERT(seen_bsp && seen_patch && seen_after);
+    bake_free(full);
+}
+
+/* A cancelled preparation stops inside the BSP build too, with nothing
+ * left allocated (the sanitizer suite checks for leaks). */
+TEST(bake_bsp_build_stops_when_cancelled)
+{
+    scene_t *s = cluttered();
+    ASSERT_EQ(scene_finish(s, NULL), 0);
+    volatile int stop = 1;
+    bsp_opts_t bo = {.cancel = &stop};
+    rb_err_t err = {{0}};
+    ASSERT(bsp_build(s, &bo, &err) == NULL);
+    ASSERT_EQ(err.code, RB_ECANCEL);
+    stop = 0;
+    bsp_t *b = bsp_build(s, &bo, &err);
+    ASSERT(b && b->nleaves > 1);
+    bsp_free(b);
+    scene_free(s);
 }

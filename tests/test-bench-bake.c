@@ -163,7 +163,7 @@ TEST(bench_bake_quick_csv)
     ASSERT_EQ(scene_finish(s, &err), 0);
     bsp_t *b = bsp_build(s, NULL, &err);
     ASSERT(b);
-    patch_set_t *ps = patch_build(b, 2 * patch_default_size(s), &err);
+    patch_set_t *ps = patch_build(b, 2 * patch_default_size(s), 0, &err);
     ASSERT(ps);
     ASSERT_EQ(bake_val(csv, "cornell", "bake_patches"), ps->n);
     ASSERT(bake_rel_close(bake_val(csv, "cornell", "bake_patch_bytes_per_patch"),

@@ -1957,6 +1957,80 @@ static int pred_preparing(const wire_job_info_t *ji)
     return ji->state == WIRE_JOB_PREPARING;
 }
 
+/* A submit whose request the coordinator refuses: the Error's text. */
+static void submit_refused(peer_t *p, const scene_files_t *f, const wire_params_t *params, const char *want)
+{
+    wire_msg_t m = {.type = WIRE_SUBMIT};
+    wire_submit_t *s = &m.submit;
+    snprintf(s->scene_name, sizeof s->scene_name, "CornellBox-Original.obj");
+    s->format = WIRE_FORMAT_OBJ;
+    s->scene = f->obj;
+    s->scene_len = f->obj_len;
+    wire_file_t extra = {.data = f->mtl, .len = f->mtl_len};
+    snprintf(extra.name, sizeof extra.name, "CornellBox-Original.mtl");
+    s->extra = &extra;
+    s->nextra = 1;
+    s->params = *params;
+    wire_msg_t r;
+    request(p, &m, &r);
+    ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_INVALID);
+    if (!strstr(r.error.text, want))
+        fprintf(stderr, "refused: %s\nwant: %s\n", r.error.text, want);
+    ASSERT(strstr(r.error.text, want) != NULL);
+}
+
+/* A job budgets its own preparation within the server's limits: asking
+ * for more is refused at submit with both figures; its own timeout and
+ * memory budget fail it, naming whose budget it was, and the server goes
+ * on with the next job. */
+TEST(coord_preparation_budget_set_by_the_job)
+{
+    scene_files_t f, small;
+    soup(&f, 300);
+    cornell(&small);
+    srv_t s;
+    coord_opts_t o = coord_opts_default();
+    o.prepare_timeout_s = 60;
+    o.prepare_memory = 64 << 20;
+    srv_start_opts(&s, &o);
+    peer_t c;
+    client_open(&c, s.port);
+    wire_params_t p = test_params(2);
+    p.patch_size = 0;
+    p.prepare_timeout = 61;
+    submit_refused(&c, &small, &p, "prepare_timeout 61 s is past this server's limit of 60 s");
+    p.prepare_timeout = 0;
+    p.prepare_memory = (64 << 20) + 1;
+    submit_refused(&c, &small, &p, "prepare_memory 67108865 bytes is past this server's limit of 67108864");
+    /* its own deadline, well under the ~9 s the soup's PVS takes */
+    p.prepare_memory = 0;
+    p.prepare_timeout = 0.5;
+    uint64_t id = submit(&c, &f, &p);
+    wire_job_info_t ji = wait_state(&c, id, pred_final);
+    ASSERT(ji.state == WIRE_JOB_FAILED);
+    ASSERT(strstr(ji.text, "preparation took more than 0.5 s (the job's --prepare-timeout)") != NULL);
+    /* its own memory budget: the soup's tree alone passes 1 MiB */
+    p.prepare_timeout = 0;
+    p.prepare_memory = 1 << 20;
+    id = submit(&c, &f, &p);
+    ji = wait_state(&c, id, pred_final);
+    ASSERT(ji.state == WIRE_JOB_FAILED);
+    printf("  %s\n", ji.text);
+    ASSERT(strstr(ji.text, "memory budget") && strstr(ji.text, "(the job's --prepare-memory 1 MiB)"));
+    /* the same budget holds the Cornell box, which then runs */
+    realw_t w;
+    realw_start(&w, s.port, "w");
+    id = submit(&c, &small, &p);
+    ASSERT(wait_state(&c, id, pred_final).state == WIRE_JOB_DONE);
+    peer_free(&c);
+    realw_stop(&w);
+    srv_stop(&s);
+    free(f.obj);
+    free(f.mtl);
+    free(small.obj);
+    free(small.mtl);
+}
+
 /* A preparation stops when its job is cancelled (the PVS flow looks at
  * the flag), instead of holding a thread to its end; one past the
  * server's --prepare-timeout fails its job, saying so. */

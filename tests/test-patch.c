@@ -14,7 +14,7 @@ static void check_patches(const scene_t *s, double size)
 {
     bsp_t *b = bsp_build(s, NULL, NULL);
     ASSERT(b);
-    patch_set_t *ps = patch_build(b, size, NULL);
+    patch_set_t *ps = patch_build(b, size, 0, NULL);
     ASSERT(ps);
     ASSERT_NEAR(patch_total_area(ps), scene_area(s), scene_area(s) * 1e-9);
     double *per_poly = calloc((size_t)s->npolys, sizeof *per_poly);
@@ -91,16 +91,16 @@ TEST(patch_bad_size)
     ASSERT(scene_finish(s, NULL) == 0);
     bsp_t *b = bsp_build(s, NULL, NULL);
     rb_err_t err = {{0}};
-    ASSERT(patch_build(b, 0, &err) == NULL);
+    ASSERT(patch_build(b, 0, 0, &err) == NULL);
     ASSERT(strstr(err.msg, "patch size"));
-    ASSERT(patch_build(b, 1e-9, &err) == NULL);
+    ASSERT(patch_build(b, 1e-9, 0, &err) == NULL);
     ASSERT(strstr(err.msg, "too many"));
     /* A unit square at 6e-4: ~2.8M patches in truth, but the upper bound
      * (here the cells of its bounding diagonal, (sqrt 2 / size + 2)^2 =
      * 5.6M) passes PATCH_MAX_COUNT, so it is refused before cutting, with
      * a size suggested whose bound fits. */
     memset(&err, 0, sizeof err);
-    ASSERT(patch_build(b, 6e-4, &err) == NULL);
+    ASSERT(patch_build(b, 6e-4, 0, &err) == NULL);
     ASSERT_EQ(err.code, RB_ELIMIT);
     double want = 0;
     const char *at = strstr(err.msg, "(about ");

@@ -26,6 +26,7 @@
 
 #include "fixtures.h"
 #include "obj.h"
+#include "params.h"
 #include "portal.h"
 #include "rad.h"
 #include "wire.h"
@@ -661,6 +662,65 @@ TEST(wire_params_lightmap)
     wire_buf_free(&b);
     wire_msg_clear(&got);
     wire_msg_clear(&a);
+}
+
+/* The job's preparation budget on the wire (BakeParams 34 and 35, by
+ * the proto's field numbers): the bounds travel, values past them are
+ * refused naming the field, and a params text round trip keeps them. */
+TEST(wire_params_prepare_budget)
+{
+    static const struct { double t; uint64_t m; const char *want; } bad[] = {
+        {0.0005, 0, "Submit.params.prepare_timeout=0.0005: want 0 or 0.001..1e+07 s"},
+        {2e7, 0, "prepare_timeout=2e+07"},
+        {-1, 0, "prepare_timeout=-1"},
+        {0, (1 << 20) - 1, "Submit.params.prepare_memory=1048575: want 0 or 1 MiB..2^50 bytes"},
+        {0, (1ULL << 50) + 1, "prepare_memory=1125899906842625"},
+    };
+    wire_msg_t a;
+    rb_err_t err = {{0}};
+    for (size_t i = 0; i < RB_COUNTOF(bad); i++) {
+        rnd_msg(WIRE_SUBMIT, &a);
+        a.submit.params.prepare_timeout = bad[i].t;
+        a.submit.params.prepare_memory = bad[i].m;
+        int rc = wire_check(&a, NULL, &err);
+        if (rc == 0 || !strstr(err.msg, bad[i].want))
+            fprintf(stderr, "case %zu: got \"%s\"\n", i, rc ? err.msg : "(accepted)");
+        ASSERT(rc < 0 && strstr(err.msg, bad[i].want));
+        wire_msg_clear(&a);
+    }
+    pb_t bp = {0};
+    pb_uint(&bp, 2, 4);
+    pb_f64(&bp, 5, 1e-3);
+    pb_f64(&bp, 34, 0.25);
+    pb_uint(&bp, 35, 3u << 20);
+    pb_t sub = {0};
+    pb_lenfield(&sub, 1, "a.obj", 5);
+    pb_uint(&sub, 2, 1);
+    pb_lenfield(&sub, 3, "v 0 0 0\n", 8);
+    pb_sub(&sub, 5, &bp);
+    pb_t e = pb_envelope(WIRE_VERSION, 20, &sub);
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &a, &err), 0);
+    ASSERT(a.submit.params.prepare_timeout == 0.25 && a.submit.params.prepare_memory == 3u << 20);
+    char text[PARAMS_TEXT_MAX];
+    ASSERT(params_format(&a.submit.params, text, sizeof text) > 0);
+    ASSERT(strstr(text, "prepare_timeout=0x1p-2\n") && strstr(text, "prepare_memory=3145728\n"));
+    wire_params_t q;
+    ASSERT_EQ(params_parse(text, &q, &err), 0);
+    ASSERT(q.prepare_timeout == 0.25 && q.prepare_memory == 3u << 20);
+    wire_msg_clear(&a);
+    free(e.b);
+    /* out of range on the wire: refused at decoding */
+    bp = (pb_t){0};
+    pb_uint(&bp, 2, 4);
+    pb_uint(&bp, 35, 12345);
+    sub = (pb_t){0};
+    pb_lenfield(&sub, 1, "a.obj", 5);
+    pb_uint(&sub, 2, 1);
+    pb_lenfield(&sub, 3, "v 0 0 0\n", 8);
+    pb_sub(&sub, 5, &bp);
+    e = pb_envelope(WIRE_VERSION, 20, &sub);
+    expect_reject(e.b, e.n, NULL, "Submit.params.prepare_memory=12345");
+    free(e.b);
 }
 
 /* A compiled level's options on the wire: each bound refused with a
