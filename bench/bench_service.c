@@ -35,7 +35,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
-#define SVC_MAX_WORKERS 8
+#define SVC_MAX_WORKERS 16
 
 typedef struct bsvc_file {
     char *data;
@@ -51,8 +51,10 @@ static int bsvc_slurp(const char *path, bsvc_file_t *f)
 typedef struct bsvc_scene {
     const char *label;
     char name[64], mtl_name[64];
-    bsvc_file_t obj, mtl;
+    bsvc_file_t obj, mtl;      /* mtl empty: none (a .map) */
     double patch_size, threshold;
+    int map;                   /* 1: obj holds a .map */
+    int max_iterations;        /* 0: to the threshold */
 } bsvc_scene_t;
 
 static int bsvc_scene_load(bsvc_scene_t *s, const char *dir, const char *obj, const char *mtl)
@@ -81,6 +83,7 @@ static void *bsvc_worker_main(void *ud)
 
 typedef struct bsvc_result {
     double solve_s, bytes_per_patch, checkpoint_s, wall_s;
+    double bytes, max_process_bytes; /* the coordinator's sent + received; the most of one process per iteration */
     int iterations, checkpoints, ok;
 } bsvc_result_t;
 
@@ -190,7 +193,7 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int sealed, bsvc_resu
         wire_msg_t m = {.type = WIRE_SUBMIT}, rep;
         wire_submit_t *sb = &m.submit;
         snprintf(sb->scene_name, sizeof sb->scene_name, "%s", s->name);
-        sb->format = WIRE_FORMAT_OBJ;
+        sb->format = s->map ? WIRE_FORMAT_MAP : WIRE_FORMAT_OBJ;
         sb->scene = (uint8_t *)s->obj.data;
         sb->scene_len = s->obj.len;
         wire_file_t ex;
@@ -199,7 +202,8 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int sealed, bsvc_resu
         ex.data = (uint8_t *)s->mtl.data;
         ex.len = s->mtl.len;
         sb->extra = &ex;
-        sb->nextra = 1;
+        sb->nextra = s->mtl.len ? 1 : 0;
+        sb->params.max_iterations = s->max_iterations;
         rad_opts_t ro = rad_opts_default();
         sb->params.ff = ro.ff;
         sb->params.vis_rays = ro.vis_rays;
@@ -269,6 +273,8 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int sealed, bsvc_resu
         r->checkpoint_s = bsvc_json_num(report, "checkpoint_s");
         r->checkpoints = (int)bsvc_json_num(report, "checkpoints");
         r->iterations = (int)bsvc_json_num(report, "iterations");
+        r->bytes = bsvc_json_num(report, "bytes_sent") + bsvc_json_num(report, "bytes_received");
+        r->max_process_bytes = bsvc_json_num(report, "max_process_bytes_per_iteration");
         r->ok = isfinite(r->solve_s);
     }
     free(report);
@@ -327,7 +333,8 @@ static double bsvc_single(const bsvc_scene_t *s, int threads, int *iterations)
 {
     job_file_t ex = {s->mtl_name, s->mtl.data, s->mtl.len};
     job_input_t in = {.scene = s->obj.data, .scene_len = s->obj.len, .scene_name = s->name,
-                      .format = JOB_FORMAT_OBJ, .extra = &ex, .nextra = 1, .patch_size = s->patch_size,
+                      .format = s->map ? JOB_FORMAT_MAP : JOB_FORMAT_OBJ, .extra = &ex, .nextra = s->mtl.len ? 1 : 0,
+                      .patch_size = s->patch_size,
                       .trace = trace_default_backend(), .threads = threads};
     rb_err_t err;
     bake_t *j = bake_open_job(&in, NULL, 0, &err);
@@ -337,6 +344,7 @@ static double bsvc_single(const bsvc_scene_t *s, int threads, int *iterations)
     rad_opts_t ro = rad_opts_default();
     ro.threads = threads;
     ro.threshold = s->threshold;
+    ro.max_iterations = s->max_iterations;
     double t = rb_now();
     rad_solve(j->rs, st, &ro, NULL, NULL);
     t = rb_now() - t;
@@ -359,6 +367,63 @@ static double bsvc_median_run(bench_t *B, const bsvc_scene_t *s, int nw, int nt,
     }
     *runs = n;
     return bench_median(t, n);
+}
+
+/* ---- the scaling model's inputs (docs/scaling.md) ----------------------------- */
+
+/* One scene's exchange at 1..16 one-thread workers (a fixed number of
+ * iterations: the figures are per iteration), then the model: an
+ * iteration takes C / N (its compute, measured at one worker, split N
+ * ways) + L (the per-iteration latency of the exchange, measured at one
+ * worker as service time less single-process time) + B(N) / bandwidth
+ * (the bytes of the busiest process, measured: exact even on 2 cores,
+ * fitted as a + b N to predict 64), and its efficiency is C / (N T(N)). */
+static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter)
+{
+    static const int ns[] = {1, 2, 4, 8, 16};
+    double n_[5], most[5], coord[5], per_iter_1 = NAN;
+    int k = 0;
+    for (size_t i = 0; i < RB_COUNTOF(ns); i++) {
+        bsvc_result_t r;
+        if (bsvc_run(s, ns[i], 1, 0, &r) != 0 || !r.ok || r.iterations <= 0)
+            break;
+        n_[k] = ns[i];
+        most[k] = r.max_process_bytes;
+        coord[k] = r.bytes / r.iterations;
+        if (ns[i] == 1)
+            per_iter_1 = r.solve_s / r.iterations;
+        char name[64], note[128];
+        snprintf(name, sizeof name, "scale_max_process_bytes_%dw", ns[i]);
+        snprintf(note, sizeof note, "%d one-thread workers, %d iterations; the coordinator's: %.0f", ns[i],
+                 r.iterations, coord[k]);
+        bench_row(B, name, most[k], "B/it", 1, note);
+        k++;
+    }
+    if (k < 3) {
+        fprintf(stderr, "bench: scaling runs of %s failed\n", s->label);
+        B->failures++;
+        return;
+    }
+    /* least squares B(N) = a + b N over the measured points */
+    double sx = 0, sy = 0, sxx = 0, sxy = 0;
+    for (int i = 0; i < k; i++)
+        sx += n_[i], sy += most[i], sxx += n_[i] * n_[i], sxy += n_[i] * most[i];
+    double b = (k * sxy - sx * sy) / (k * sxx - sx * sx), a = (sy - b * sx) / k;
+    double C = single_s_per_iter, L = fmax(0, per_iter_1 - single_s_per_iter);
+    bench_row(B, "model_compute_s_per_iter", C, "s", 1, "one thread, single process");
+    bench_row(B, "model_latency_s_per_iter", L, "s", 1, "one worker: service less single process");
+    bench_row(B, "model_bytes_fixed", a, "B/it", 1, "busiest process: a + b N, fitted");
+    bench_row(B, "model_bytes_per_worker", b, "B/it", 1, NULL);
+    static const int pn[] = {4, 16, 64};
+    static const double bw[] = {1e9 / 8, 1e10 / 8};
+    for (size_t i = 0; i < RB_COUNTOF(pn); i++)
+        for (size_t j = 0; j < RB_COUNTOF(bw); j++) {
+            int N = pn[i];
+            double T = C / N + L + (a + b * N) / bw[j];
+            char name[64];
+            snprintf(name, sizeof name, "model_efficiency_%dw_%dg", N, j ? 10 : 1);
+            bench_row(B, name, C / (N * T), "ratio", 1, j ? "10 Gb/s" : "1 Gb/s");
+        }
 }
 
 void bench_service(bench_t *B)
@@ -441,6 +506,30 @@ void bench_service(bench_t *B)
     bench_row(B, "single_iterations_per_s", single > 0 ? its / single : NAN, "it/s", 1, "single process, 2 threads");
     bench_row(B, "service_checkpoint_ms", rs.checkpoints ? 1e3 * rs.checkpoint_s / rs.checkpoints : NAN, "ms",
               rs.checkpoints, "mean per checkpoint");
+
+    /* The scaling model's inputs: rooms and E1M1 (.map), a fixed 8
+     * iterations each, at 1..16 one-thread workers. */
+    printf("\nscaling: the busiest process's bytes per iteration at 1..16 workers, and the model (docs/scaling.md)\n");
+    bench_print_header();
+    bsvc_scene_t e1 = {.label = "svc-e1m1", .map = 1, .max_iterations = 8};
+    char e1path[4200];
+    snprintf(e1path, sizeof e1path, "%s/scenes/quake/E1M1-edited-ents.map", B->o.scenes_dir);
+    snprintf(e1.name, sizeof e1.name, "E1M1-edited-ents.map");
+    big.max_iterations = 8;
+    struct { bsvc_scene_t *s; int polys; } sc[] = {{&big, 2047}, {&e1, 0}};
+    for (size_t i = 0; i < RB_COUNTOF(sc); i++) {
+        if (sc[i].s == &e1 && bsvc_slurp(e1path, &e1.obj) != 0) {
+            fprintf(stderr, "bench: cannot read %s\n", e1path);
+            B->failures++;
+            continue;
+        }
+        B->scene = sc[i].s->label;
+        B->polys = sc[i].polys;
+        int its1 = 0;
+        double one = bsvc_single(sc[i].s, 1, &its1);
+        bsvc_scaling(B, sc[i].s, its1 > 0 ? one / its1 : NAN);
+    }
+    free(e1.obj.data);
     free(big.obj.data);
     free(big.mtl.data);
     free(small.obj.data);

@@ -146,6 +146,20 @@ static int bake__patches(bake_t *b, rb_err_t *err)
     double scale = b->o.patch_scale > 0 ? b->o.patch_scale : 1;
     b->patch_size = b->o.patch_size > 0 ? b->o.patch_size : patch_default_size(b->scene) * scale;
     b->luxel_size = b->o.luxel_size > 0 ? b->o.luxel_size : lightmap_default_luxel(b->scene, b->patch_size);
+    /* A luxel size the job chose is checked here, not after the solve: an
+     * atlas past what the default ever gives (a quarter of the largest
+     * atlas) is refused with the smallest size that fits. A compiled
+     * level's luxels are the engine's grid (or its decoupled one). */
+    if (b->o.luxel_size > 0 && !b->level) {
+        double fit = lightmap_fit_luxel(b->scene, b->o.luxel_size);
+        if (fit > b->o.luxel_size)
+            return rb_err_set(err, RB_ELIMIT,
+                              "luxel size %g: the lightmap's charts would take more than %.3g million texels, "
+                              "past a quarter of the largest atlas (%dx%d); the smallest luxel size that fits is "
+                              "about %.3g",
+                              b->o.luxel_size, 0.25e-6 * LIGHTMAP_MAX_SIZE * LIGHTMAP_MAX_SIZE, LIGHTMAP_MAX_SIZE,
+                              LIGHTMAP_MAX_SIZE, fit);
+    }
     /* with a budget: as many patches as what is left holds, each with the
      * solver's state (the tracer and the solver's ranges come after) */
     size_t left = bake__budget_left(b);

@@ -192,6 +192,8 @@ typedef struct bake_out_opts {
     int workers;             /* workers that took part */
     uint64_t bytes_sent, bytes_received; /* coordinator <-> workers, all iterations */
     uint64_t receivers;      /* receiving patches summed over the iterations' results */
+    double max_process_bytes; /* per iteration, the most one process (coordinator or worker) sent plus
+                               * received, averaged over the iterations */
     int checkpoints;
     double checkpoint_s;     /* time spent writing them */
     int redone;              /* worker shares redone after a failure */

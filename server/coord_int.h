@@ -65,6 +65,7 @@ typedef struct worker {
     int nfifo, cap_fifo;
     int took_part;    /* returned a result for the current job */
     double last_result_s; /* when its last result came (rb_now), for its next share's start */
+    uint64_t iter_bytes;  /* frames to and from it in the current iteration */
 } coord_worker_t;
 
 /* What coord keeps per client connection: a Fetch being sent. */
@@ -124,6 +125,12 @@ typedef struct run {
     int checkpoints, redone;
     int verified;              /* shares checked against the coordinator's own shot (--verify) */
     uint64_t bytes_sent, bytes_received, receivers;
+    /* per iteration, the most any one process (this one or a worker) sent
+     * plus received: summed over the iterations (report.json's
+     * max_process_bytes_per_iteration is the mean) */
+    uint64_t iter_bytes;       /* this process's, in the current iteration */
+    double max_proc_bytes;
+    int max_proc_iters;
     int why;                   /* RAD_* when outputs are written */
     sink_mem_t out;        /* the outputs, between the work thread and the store */
     atomic_long luxels_lit; /* the output step's progress (its work thread counts) */

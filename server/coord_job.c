@@ -268,8 +268,11 @@ static void send_share(run_t *r, int k)
     for (int i = 0; i < s->npatches; i++)
         it->unshot[i] = r->st->unshot[s->patches[i]];
     long n = conn_send(conn, &m, &r->dims);
-    if (n > 0)
+    if (n > 0) {
         r->bytes_sent += (uint64_t)n;
+        r->iter_bytes += (uint64_t)n;
+        w->iter_bytes += (uint64_t)n;
+    }
     /* on failure conn.c is closing it: worker_gone redoes the share */
     free(it->unshot);
 }
@@ -430,6 +433,14 @@ static void iter_end(run_t *r)
 {
     struct coord *c = r->c;
     uv_timer_stop(&c->iter_timer);
+    uint64_t most = r->iter_bytes;
+    for (int i = 0; i < c->nconns; i++) {
+        coord_worker_t *w = worker_of(c->conns[i]);
+        if (w && w->iter_bytes > most)
+            most = w->iter_bytes;
+    }
+    r->max_proc_bytes += (double)most;
+    r->max_proc_iters++;
     int rc = rad_apply(r->job->rs, r->st, r->delta);
     rad_delta_free(r->delta);
     r->delta = NULL;
@@ -542,6 +553,12 @@ static void iter_begin(run_t *r)
     r->delta = rad_delta_new(r->job->rs, r->st);
     r->in_iter = 1;
     r->iter_start_s = rb_now();
+    r->iter_bytes = 0;
+    for (int i = 0; i < c->nconns; i++) {
+        coord_worker_t *w = worker_of(c->conns[i]);
+        if (w)
+            w->iter_bytes = 0;
+    }
     hand_out(r, r->ids, n);
     arm_iter_timer(r);
 }
@@ -789,6 +806,8 @@ void coord__worker_msg(struct coord *c, conn_t *conn, wire_msg_t *m, size_t byte
             memmove(w->fifo, w->fifo + 1, (size_t)(--w->nfifo) * sizeof *w->fifo);
             w->last_result_s = rb_now();
             r->bytes_received += bytes;
+            r->iter_bytes += bytes;
+            w->iter_bytes += bytes;
             r->receivers += (uint64_t)res->nreceivers;
             return;
         }
@@ -803,6 +822,8 @@ void coord__worker_msg(struct coord *c, conn_t *conn, wire_msg_t *m, size_t byte
         r->it.s[k].state = SHARE_DONE;
         r->it.out--;
         r->bytes_received += bytes;
+        r->iter_bytes += bytes;
+        w->iter_bytes += bytes;
         r->receivers += (uint64_t)res->nreceivers;
         if (!w->took_part)
             r->workers_seen++;
@@ -834,6 +855,7 @@ static bake_out_opts_t out_opts(run_t *r)
     o.bytes_sent = r->bytes_sent;
     o.bytes_received = r->bytes_received;
     o.receivers = r->receivers;
+    o.max_process_bytes = r->max_proc_iters ? r->max_proc_bytes / r->max_proc_iters : 0;
     o.checkpoints = r->checkpoints;
     o.checkpoint_s = r->ck_total;
     o.redone = r->redone;

@@ -10,10 +10,12 @@
 #include "test.h"
 
 #include "bake.h"
+#include "lightmap.h"
 #include "sink.h"
 
 #include <errno.h>
 #include <malloc.h>
+#include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
 
@@ -287,4 +289,33 @@ TEST(bake_bsp_build_stops_when_cancelled)
     ASSERT(b && b->nleaves > 1);
     bsp_free(b);
     scene_free(s);
+}
+
+/* A luxel size the job chose that no atlas holds is refused while the job
+ * prepares (not after its solve), with the smallest size that fits: the
+ * charts' area at that size, at least the polygons' area over its square,
+ * is within the quarter of the largest atlas that the default keeps to. */
+TEST(bake_luxel_size_past_the_atlas_refused_in_preparation)
+{
+    bake_opts_t o = {.trace = trace_default_backend(), .threads = 2, .luxel_size = 1e-4};
+    bake_t *k = bake_new(room(), &o);
+    rb_err_t err = {{0}};
+    ASSERT_EQ(bake_prepare(k, BAKE_READY, &err), RB_ELIMIT);
+    ASSERT(k->done == BAKE_PVS); /* refused in the patch phase, before any patch */
+    const char *at = strstr(err.msg, "the smallest luxel size that fits is about ");
+    ASSERT(strstr(err.msg, "luxel size 0.0001: the lightmap's charts would take more than") && at);
+    double fit = atof(at + strlen("the smallest luxel size that fits is about "));
+    double area = 0;
+    for (int i = 0; i < k->scene->npolys; i++)
+        area += k->scene->polys[i].area;
+    double budget = 0.25 * LIGHTMAP_MAX_SIZE * LIGHTMAP_MAX_SIZE;
+    printf("  area %.1f: refused %g (%.3g texels), fits %g (%.3g)\n", area, 1e-4, area / 1e-8, fit,
+           area / (fit * fit));
+    ASSERT(area / 1e-8 > budget && fit > 1e-4 && area / (fit * fit) <= budget);
+    bake_free(k);
+    /* and at (about) that size it prepares */
+    o.luxel_size = fit * 1.01;
+    k = bake_new(room(), &o);
+    ASSERT_EQ(bake_prepare(k, BAKE_READY, &err), 0);
+    bake_free(k);
 }

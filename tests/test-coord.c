@@ -932,6 +932,13 @@ static void bake_with_workers_forging(int nworkers, int die_at, int forge)
     ASSERT(svc);
     ASSERT_EQ(json_int_after(svc, "workers"), forge ? nworkers - 1 : nworkers);
     ASSERT(json_int_after(svc, "bytes_sent") > 0 && json_int_after(svc, "bytes_received") > 0);
+    /* in a star every iteration's frames pass through the coordinator, the
+     * process that carries most: at most its bytes per iteration (which
+     * also count the one-time Assigns), and more than half of them */
+    double per_iter = (double)(json_int_after(svc, "bytes_sent") + json_int_after(svc, "bytes_received")) /
+                      TEST_MAX_IT;
+    long long most = json_int_after(svc, "max_process_bytes_per_iteration");
+    ASSERT(most > per_iter / 2 && most <= per_iter);
     ASSERT(json_int_after(svc, "checkpoints") >= 1);
     if (die_at || forge)
         ASSERT(json_int_after(svc, "redone_shares") >= 1);
@@ -1832,7 +1839,7 @@ TEST(coord_store_budget_delete_and_retention)
         ASSERT(r.type == WIRE_JOB_INFO);
         ids[n++] = r.job_info.job_id;
     }
-    ASSERT(n >= 2);
+    ASSERT(n >= 5);
     ASSERT(r.error.code == WIRE_CODE_BUSY && strstr(r.error.text, "budget of 262144 bytes") &&
            strstr(r.error.text, "radbake delete"));
     /* a queued job is not deleted (the first may be preparing already: the
@@ -1851,7 +1858,11 @@ TEST(coord_store_budget_delete_and_retention)
     request(&c, &st, &r);
     ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_NOT_FOUND);
     ASSERT_EQ(delete_job(&c, ids[0], &r), WIRE_CODE_NOT_FOUND); /* gone */
-    /* the room it freed takes one more job */
+    /* one more deleted (rows share pages, so one job's delete may free a
+     * little less than a job takes): the room they freed takes a job */
+    request(&c, &(wire_msg_t){.type = WIRE_CANCEL, .job_id = ids[n - 2]}, &r);
+    ASSERT(r.type == WIRE_JOB_INFO && r.job_info.state == WIRE_JOB_CANCELLED);
+    ASSERT_EQ(delete_job(&c, ids[n - 2], &r), 0);
     uint64_t again = submit(&c, &f, &p);
     ASSERT(again > ids[n - 1]);
     /* cancel two more: finished, so a retention deletes them */
