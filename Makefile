@@ -34,6 +34,12 @@ ENGINE_PKGS := quakespasm xvfb xauth libgl1-mesa-dri
 # modules (tests/web/package-lock.json) go into tests/web/node_modules,
 # installed by make deps only: nothing is downloaded by a build or a test.
 WEB_PKGS := nodejs chromium
+# Optional: what checks deploy/k8s and deploy/slurm (tests/test-deploy.c):
+# kubectl decodes the manifests offline, PyYAML reads them for
+# tests/deploy-check.py, shellcheck lints the sbatch script. Debian's
+# kubectl is kubernetes-client; a kubectl from another package (which
+# would conflict with it) is used as it is.
+DEPLOY_PKGS := python3-yaml shellcheck $(if $(shell command -v kubectl 2>/dev/null),,kubernetes-client)
 
 ifeq ($(SANITIZE),1)
 O        ?= build/asan
@@ -76,7 +82,7 @@ SERVICE_TEST_SRC := tests/test-coord.c tests/test-service.c tests/test-store.c t
                     tests/test-wire-conn.c tests/test-worker.c tests/fuzz-wire.c \
                     tests/test-cli.c tests/test-bake-cli.c tests/test-golden.c tests/test-bench.c \
                     tests/test-bench-bake.c tests/test-lmcheck-cli.c tests/test-light-cli.c tests/test-hostile.c \
-                    tests/test-gltf-cli.c
+                    tests/test-gltf-cli.c tests/test-deploy.c
 COMMON_TEST_SRC  := $(filter-out $(SERVICE_TEST_SRC),$(wildcard tests/test-*.c tests/fuzz-*.c))
 BENCH_SRC  := $(wildcard bench/*.c)
 # The coordinator's and the worker's libraries: everything but their main.c
@@ -318,7 +324,7 @@ fi
 endef
 
 check-deps:
-	@$(call deps_sh,$(DEB_PKGS),$(ENGINE_PKGS) $(WEB_PKGS))
+	@$(call deps_sh,$(DEB_PKGS),$(ENGINE_PKGS) $(WEB_PKGS) $(DEPLOY_PKGS))
 	@test -d tests/web/node_modules/gltf-validator -a -d tests/web/node_modules/three || \
 	    echo "note: tests/web/node_modules missing (the glTF validator and browser tests are skipped; make deps installs them)"
 
@@ -326,7 +332,7 @@ check-deps:
 # Debian's: installed only when missing, so as not to fight the other.
 # Without npm or the network the modules are noted missing, not an error.
 deps:
-	@$(call deps_sh,$(DEB_PKGS) $(ENGINE_PKGS) $(WEB_PKGS),)
+	@$(call deps_sh,$(DEB_PKGS) $(ENGINE_PKGS) $(WEB_PKGS) $(DEPLOY_PKGS),)
 	@if ! command -v npm >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
 	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq npm || true; \
 	fi; \
