@@ -33,6 +33,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
+#include <sys/syscall.h>
 #include <unistd.h>
 
 #define SVC_MAX_WORKERS 16
@@ -75,15 +76,32 @@ static void *bsvc_coord_main(void *ud)
     return NULL;
 }
 
+/* A worker thread, pinned to one core when pin >= 0 (the threads it
+ * starts inherit the mask): on a small shared machine two one-thread
+ * workers then do not trade cores with each other, which is what made the
+ * 2-worker ratio swing between runs. */
+typedef struct bsvc_worker_arg {
+    worker_t *w;
+    int pin;
+} bsvc_worker_arg_t;
+
 static void *bsvc_worker_main(void *ud)
 {
-    worker_run(ud);
+    bsvc_worker_arg_t *a = ud;
+    if (a->pin >= 0 && a->pin < 64) {
+        /* the system call itself: -Iserver makes <sched.h> the
+         * coordinator's scheduler header, not the C library's */
+        unsigned long mask = 1UL << a->pin;
+        syscall(SYS_sched_setaffinity, 0, sizeof mask, &mask); /* best effort: unpinned if refused */
+    }
+    worker_run(a->w);
     return NULL;
 }
 
 typedef struct bsvc_result {
     double solve_s, bytes_per_patch, checkpoint_s, wall_s;
     double bytes, max_process_bytes; /* the coordinator's sent + received; the most of one process per iteration */
+    double serial_s;                 /* the coordinator's serial part per iteration */
     int iterations, checkpoints, ok;
 } bsvc_result_t;
 
@@ -172,6 +190,8 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int sealed, bsvc_resu
     const char *addr = k.addr, *token = k.token;
     pthread_t wt[SVC_MAX_WORKERS];
     worker_t *w[SVC_MAX_WORKERS];
+    bsvc_worker_arg_t wa[SVC_MAX_WORKERS];
+    long ncpu = sysconf(_SC_NPROCESSORS_ONLN);
     for (int i = 0; i < nw; i++) {
         worker_opts_t wo = worker_opts_default();
         wo.server = addr;
@@ -180,7 +200,9 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int sealed, bsvc_resu
         wo.reconnect = 0;
         wo.token_file = sealed ? token : "";
         w[i] = worker_new(&wo);
-        pthread_create(&wt[i], NULL, bsvc_worker_main, w[i]);
+        /* one-thread workers, as many as cores: one core each */
+        wa[i] = (bsvc_worker_arg_t){w[i], nt == 1 && nw <= ncpu ? i : -1};
+        pthread_create(&wt[i], NULL, bsvc_worker_main, &wa[i]);
     }
     wire_conn_opts_t o = wire_conn_opts_default(WIRE_ROLE_CLIENT);
     o.server = addr;
@@ -275,6 +297,7 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int sealed, bsvc_resu
         r->iterations = (int)bsvc_json_num(report, "iterations");
         r->bytes = bsvc_json_num(report, "bytes_sent") + bsvc_json_num(report, "bytes_received");
         r->max_process_bytes = bsvc_json_num(report, "max_process_bytes_per_iteration");
+        r->serial_s = bsvc_json_num(report, "coordinator_s_per_iteration");
         r->ok = isfinite(r->solve_s);
     }
     free(report);
@@ -371,17 +394,32 @@ static double bsvc_median_run(bench_t *B, const bsvc_scene_t *s, int nw, int nt,
 
 /* ---- the scaling model's inputs (docs/scaling.md) ----------------------------- */
 
+/* Least squares y = a + b x over n points. */
+static void bsvc_fit(const double *x, const double *y, int n, double *a, double *b)
+{
+    double sx = 0, sy = 0, sxx = 0, sxy = 0;
+    for (int i = 0; i < n; i++)
+        sx += x[i], sy += y[i], sxx += x[i] * x[i], sxy += x[i] * y[i];
+    *b = (n * sxy - sx * sy) / (n * sxx - sx * sx);
+    *a = (sy - *b * sx) / n;
+}
+
 /* One scene's exchange at 1..16 one-thread workers (a fixed number of
- * iterations: the figures are per iteration), then the model: an
- * iteration takes C / N (its compute, measured at one worker, split N
- * ways) + L (the per-iteration latency of the exchange, measured at one
- * worker as service time less single-process time) + B(N) / bandwidth
- * (the bytes of the busiest process, measured: exact even on 2 cores,
- * fitted as a + b N to predict 64), and its efficiency is C / (N T(N)). */
+ * iterations: the figures are per iteration), then the model of one
+ * iteration on N workers (docs/scaling.md):
+ *
+ *   T(N) = C / N + S(N) + B(N) / bandwidth + RTT,   efficiency C / (N T(N))
+ *
+ * C the iteration's compute (single process, one thread), S(N) the
+ * coordinator's serial part (report.json coordinator_s_per_iteration),
+ * B(N) the busiest process's bytes (max_process_bytes_per_iteration:
+ * exact even on 2 cores), S and B fitted as a + b N to predict 64, RTT a
+ * LAN round trip (0.2 ms). */
+#define BSVC_RTT_S 2e-4
 static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter)
 {
     static const int ns[] = {1, 2, 4, 8, 16};
-    double n_[5], most[5], coord[5], per_iter_1 = NAN;
+    double n_[5], most[5], ser[5];
     int k = 0;
     for (size_t i = 0; i < RB_COUNTOF(ns); i++) {
         bsvc_result_t r;
@@ -389,13 +427,11 @@ static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter)
             break;
         n_[k] = ns[i];
         most[k] = r.max_process_bytes;
-        coord[k] = r.bytes / r.iterations;
-        if (ns[i] == 1)
-            per_iter_1 = r.solve_s / r.iterations;
-        char name[64], note[128];
+        ser[k] = r.serial_s;
+        char name[64], note[160];
         snprintf(name, sizeof name, "scale_max_process_bytes_%dw", ns[i]);
-        snprintf(note, sizeof note, "%d one-thread workers, %d iterations; the coordinator's: %.0f", ns[i],
-                 r.iterations, coord[k]);
+        snprintf(note, sizeof note, "%d one-thread workers, %d iterations; coordinator %.0f B/it (Assigns "
+                 "included), serial %.2f ms/it", ns[i], r.iterations, r.bytes / r.iterations, 1e3 * r.serial_s);
         bench_row(B, name, most[k], "B/it", 1, note);
         k++;
     }
@@ -404,26 +440,76 @@ static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter)
         B->failures++;
         return;
     }
-    /* least squares B(N) = a + b N over the measured points */
-    double sx = 0, sy = 0, sxx = 0, sxy = 0;
-    for (int i = 0; i < k; i++)
-        sx += n_[i], sy += most[i], sxx += n_[i] * n_[i], sxy += n_[i] * most[i];
-    double b = (k * sxy - sx * sy) / (k * sxx - sx * sx), a = (sy - b * sx) / k;
-    double C = single_s_per_iter, L = fmax(0, per_iter_1 - single_s_per_iter);
-    bench_row(B, "model_compute_s_per_iter", C, "s", 1, "one thread, single process");
-    bench_row(B, "model_latency_s_per_iter", L, "s", 1, "one worker: service less single process");
-    bench_row(B, "model_bytes_fixed", a, "B/it", 1, "busiest process: a + b N, fitted");
-    bench_row(B, "model_bytes_per_worker", b, "B/it", 1, NULL);
+    double ba, bb, sa, sb;
+    bsvc_fit(n_, most, k, &ba, &bb);
+    bsvc_fit(n_, ser, k, &sa, &sb);
+    double C = single_s_per_iter;
+    bench_row(B, "model_compute_s_per_iter", C, "s", 1, "C: one thread, single process");
+    bench_row(B, "model_serial_s_fixed", sa, "s", 1, "S(N) = a + b N: the coordinator's serial part, fitted");
+    bench_row(B, "model_serial_s_per_worker", sb, "s", 1, NULL);
+    bench_row(B, "model_bytes_fixed", ba, "B/it", 1, "B(N) = a + b N: the busiest process, fitted");
+    bench_row(B, "model_bytes_per_worker", bb, "B/it", 1, NULL);
     static const int pn[] = {4, 16, 64};
     static const double bw[] = {1e9 / 8, 1e10 / 8};
     for (size_t i = 0; i < RB_COUNTOF(pn); i++)
         for (size_t j = 0; j < RB_COUNTOF(bw); j++) {
             int N = pn[i];
-            double T = C / N + L + (a + b * N) / bw[j];
+            double T = C / N + fmax(0, sa + sb * N) + (ba + bb * N) / bw[j] + BSVC_RTT_S;
             char name[64];
             snprintf(name, sizeof name, "model_efficiency_%dw_%dg", N, j ? 10 : 1);
             bench_row(B, name, C / (N * T), "ratio", 1, j ? "10 Gb/s" : "1 Gb/s");
         }
+}
+
+/* The three layouts (1x1, 2x1, 1x2) run in rounds, one of each per
+ * round, so that each round's ratios compare runs made side by side: the
+ * ratios' medians and their spread (max - min over the rounds) are
+ * reported, not ratios of medians taken minutes apart. */
+typedef struct bsvc_rounds {
+    double t11, t21, t12;      /* median solve seconds */
+    double speedup, vs12;      /* median per round of t11 / t21 and t12 / t21 */
+    double speedup_lo, speedup_hi, vs12_lo, vs12_hi;
+    int n;
+    bsvc_result_t r11, r21, r12; /* the last round's */
+} bsvc_rounds_t;
+
+static double bsvc_min(const double *v, int n)
+{
+    double m = v[0];
+    for (int i = 1; i < n; i++)
+        m = fmin(m, v[i]);
+    return m;
+}
+
+static double bsvc_max(const double *v, int n)
+{
+    double m = v[0];
+    for (int i = 1; i < n; i++)
+        m = fmax(m, v[i]);
+    return m;
+}
+
+static int bsvc_rounds(bench_t *B, const bsvc_scene_t *s, int sealed, bsvc_rounds_t *q)
+{
+    double a[BENCH_MAX_RUNS], b[BENCH_MAX_RUNS], c[BENCH_MAX_RUNS], sp[BENCH_MAX_RUNS], vs[BENCH_MAX_RUNS],
+        spent[BENCH_MAX_RUNS];
+    int n = 0;
+    memset(q, 0, sizeof *q);
+    while (n == 0 || bench_more_budget(B, spent, n, B->o.bake_budget)) {
+        if (bsvc_run(s, 1, 1, sealed, &q->r11) != 0 || !q->r11.ok || bsvc_run(s, 2, 1, sealed, &q->r21) != 0 ||
+            !q->r21.ok || bsvc_run(s, 1, 2, sealed, &q->r12) != 0 || !q->r12.ok)
+            return -1;
+        a[n] = q->r11.solve_s, b[n] = q->r21.solve_s, c[n] = q->r12.solve_s;
+        sp[n] = a[n] / b[n], vs[n] = c[n] / b[n];
+        spent[n] = a[n] + b[n] + c[n];
+        n++;
+    }
+    q->n = n;
+    q->speedup_lo = bsvc_min(sp, n), q->speedup_hi = bsvc_max(sp, n);
+    q->vs12_lo = bsvc_min(vs, n), q->vs12_hi = bsvc_max(vs, n);
+    q->t11 = bench_median(a, n), q->t21 = bench_median(b, n), q->t12 = bench_median(c, n);
+    q->speedup = bench_median(sp, n), q->vs12 = bench_median(vs, n);
+    return 0;
 }
 
 void bench_service(bench_t *B)
@@ -457,38 +543,44 @@ void bench_service(bench_t *B)
     snprintf(note, sizeof note, "single process, %d iterations to %g", it1, big.threshold);
     bench_row(B, "single_solve_s_1_thread", s1, "s", ns1, note);
     bench_row(B, "single_solve_s_2_threads", s2, "s", ns2, NULL);
-    bsvc_result_t r11, r21, r12;
-    int n11, n21, n12;
-    double t11 = bsvc_median_run(B, &big, 1, 1, 0, &r11, &n11);
-    double t21 = bsvc_median_run(B, &big, 2, 1, 0, &r21, &n21);
-    double t12 = bsvc_median_run(B, &big, 1, 2, 0, &r12, &n12);
-    bench_row(B, "service_solve_s_1x1", t11, "s", n11, "one worker, 1 thread");
-    bench_row(B, "service_solve_s_2x1", t21, "s", n21, "two workers, 1 thread each");
-    bench_row(B, "service_solve_s_1x2", t12, "s", n12, "one worker, 2 threads");
-    bench_row_target(B, "service_speedup_2x1_vs_1x1", t11 / t21, "ratio", 1, ">= 1.8", 1.8, 1, 1, NULL);
-    bench_row_target(B, "service_2x1_vs_1x2", t12 / t21, "ratio", 1, ">= 0.9", 0.9, 1, 1,
-                     "the distribution's cost: 1 - this");
-    bench_row(B, "service_1x1_vs_single_1t", s1 / t11, "ratio", 1, "the service's overhead on one worker");
+    bsvc_rounds_t cr = {0}, sr = {0};
+    if (bsvc_rounds(B, &big, 0, &cr) != 0) {
+        fprintf(stderr, "bench: service rounds failed\n");
+        B->failures++;
+    }
+    bsvc_result_t r21 = cr.r21;
+    char spread[128];
+    bench_row(B, "service_solve_s_1x1", cr.t11, "s", cr.n, "one worker, 1 thread (pinned)");
+    bench_row(B, "service_solve_s_2x1", cr.t21, "s", cr.n, "two workers, 1 thread each, one core each");
+    bench_row(B, "service_solve_s_1x2", cr.t12, "s", cr.n, "one worker, 2 threads");
+    snprintf(spread, sizeof spread, "median of %d rounds; spread %.3f..%.3f", cr.n, cr.speedup_lo, cr.speedup_hi);
+    bench_row_target(B, "service_speedup_2x1_vs_1x1", cr.speedup, "ratio", cr.n, ">= 1.8", 1.8, 1, 1, spread);
+    bench_row(B, "service_speedup_spread", cr.speedup_hi - cr.speedup_lo, "ratio", cr.n, "max - min over the rounds");
+    snprintf(spread, sizeof spread, "the distribution's cost: 1 - this; spread %.3f..%.3f", cr.vs12_lo,
+             cr.vs12_hi);
+    bench_row_target(B, "service_2x1_vs_1x2", cr.vs12, "ratio", cr.n, ">= 0.9", 0.9, 1, 1, spread);
+    bench_row(B, "service_1x1_vs_single_1t", s1 / cr.t11, "ratio", 1, "the service's overhead on one worker");
     bench_row_target(B, "service_bytes_per_receiving_patch", r21.bytes_per_patch, "B", 1, "<= 16", 16, 0, 1,
                      "coordinator <-> workers, both directions, 2 workers");
     bench_row(B, "service_checkpoint_ms", r21.checkpoints ? 1e3 * r21.checkpoint_s / r21.checkpoints : NAN, "ms",
               r21.checkpoints, "mean per checkpoint");
 
     /* Sealed: the same runs with a token on every side. */
-    bsvc_result_t q11, q21, q12;
-    int m11, m21, m12;
-    double u11 = bsvc_median_run(B, &big, 1, 1, 1, &q11, &m11);
-    double u21 = bsvc_median_run(B, &big, 2, 1, 1, &q21, &m21);
-    double u12 = bsvc_median_run(B, &big, 1, 2, 1, &q12, &m12);
-    bench_row(B, "sealed_solve_s_1x1", u11, "s", m11, "sealed sessions (a token on every side)");
-    bench_row(B, "sealed_solve_s_2x1", u21, "s", m21, NULL);
-    bench_row(B, "sealed_solve_s_1x2", u12, "s", m12, NULL);
-    bench_row(B, "sealed_speedup_2x1_vs_1x1", u11 / u21, "ratio", 1, NULL);
-    bench_row(B, "sealed_2x1_vs_1x2", u12 / u21, "ratio", 1, NULL);
-    bench_row_target(B, "sealed_vs_clear_speedup_2x1_vs_1x1", (u11 / u21) / (t11 / t21), "ratio", 1, ">= 0.95",
+    if (bsvc_rounds(B, &big, 1, &sr) != 0) {
+        fprintf(stderr, "bench: sealed service rounds failed\n");
+        B->failures++;
+    }
+    bsvc_result_t q21 = sr.r21;
+    bench_row(B, "sealed_solve_s_1x1", sr.t11, "s", sr.n, "sealed sessions (a token on every side)");
+    bench_row(B, "sealed_solve_s_2x1", sr.t21, "s", sr.n, NULL);
+    bench_row(B, "sealed_solve_s_1x2", sr.t12, "s", sr.n, NULL);
+    snprintf(spread, sizeof spread, "spread %.3f..%.3f", sr.speedup_lo, sr.speedup_hi);
+    bench_row(B, "sealed_speedup_2x1_vs_1x1", sr.speedup, "ratio", sr.n, spread);
+    bench_row(B, "sealed_2x1_vs_1x2", sr.vs12, "ratio", sr.n, NULL);
+    bench_row_target(B, "sealed_vs_clear_speedup_2x1_vs_1x1", sr.speedup / cr.speedup, "ratio", 1, ">= 0.95",
                      0.95, 1, 1, "sealed ratio / clear ratio");
-    bench_row_target(B, "sealed_vs_clear_2x1_vs_1x2", (u12 / u21) / (t12 / t21), "ratio", 1, ">= 0.95", 0.95, 1,
-                     1, "sealed ratio / clear ratio");
+    bench_row_target(B, "sealed_vs_clear_2x1_vs_1x2", sr.vs12 / cr.vs12, "ratio", 1, ">= 0.95", 0.95, 1, 1,
+                     "sealed ratio / clear ratio");
     bench_row(B, "sealed_bytes_per_receiving_patch", q21.bytes_per_patch, "B", 1, "2 workers, tags included");
     bench_row_target(B, "sealed_vs_clear_bytes_per_patch", q21.bytes_per_patch / r21.bytes_per_patch,
                      "ratio", 1, "<= 1.05", 1.05, 0, 1, NULL);

@@ -194,6 +194,8 @@ typedef struct bake_out_opts {
     uint64_t receivers;      /* receiving patches summed over the iterations' results */
     double max_process_bytes; /* per iteration, the most one process (coordinator or worker) sent plus
                                * received, averaged over the iterations */
+    double serial_s;          /* per iteration, the coordinator's own part between the last result and
+                               * the next Iterates (merge, apply, checkpoint, select), averaged */
     int checkpoints;
     double checkpoint_s;     /* time spent writing them */
     int redone;              /* worker shares redone after a failure */

@@ -131,6 +131,9 @@ typedef struct run {
     uint64_t iter_bytes;       /* this process's, in the current iteration */
     double max_proc_bytes;
     int max_proc_iters;
+    /* the coordinator's serial part of each iteration: from its last
+     * result to the next Iterates sent (merge, apply, checkpoint, select) */
+    double serial_s, serial_from;
     int why;                   /* RAD_* when outputs are written */
     sink_mem_t out;        /* the outputs, between the work thread and the store */
     atomic_long luxels_lit; /* the output step's progress (its work thread counts) */

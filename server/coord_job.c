@@ -441,6 +441,7 @@ static void iter_end(run_t *r)
     }
     r->max_proc_bytes += (double)most;
     r->max_proc_iters++;
+    r->serial_from = rb_now();
     int rc = rad_apply(r->job->rs, r->st, r->delta);
     rad_delta_free(r->delta);
     r->delta = NULL;
@@ -560,6 +561,9 @@ static void iter_begin(run_t *r)
             w->iter_bytes = 0;
     }
     hand_out(r, r->ids, n);
+    if (r->serial_from > 0)
+        r->serial_s += rb_now() - r->serial_from;
+    r->serial_from = 0;
     arm_iter_timer(r);
 }
 
@@ -856,6 +860,7 @@ static bake_out_opts_t out_opts(run_t *r)
     o.bytes_received = r->bytes_received;
     o.receivers = r->receivers;
     o.max_process_bytes = r->max_proc_iters ? r->max_proc_bytes / r->max_proc_iters : 0;
+    o.serial_s = r->max_proc_iters ? r->serial_s / r->max_proc_iters : 0;
     o.checkpoints = r->checkpoints;
     o.checkpoint_s = r->ck_total;
     o.redone = r->redone;
