@@ -76,7 +76,7 @@ SERVICE_TEST_SRC := tests/test-coord.c tests/test-service.c tests/test-store.c t
                     tests/test-wire-conn.c tests/test-worker.c tests/fuzz-wire.c \
                     tests/test-cli.c tests/test-bake-cli.c tests/test-golden.c tests/test-bench.c \
                     tests/test-bench-bake.c tests/test-lmcheck-cli.c tests/test-light-cli.c tests/test-hostile.c \
-                    tests/test-gltf-cli.c
+                    tests/test-gltf-cli.c tests/test-netns.c
 COMMON_TEST_SRC  := $(filter-out $(SERVICE_TEST_SRC),$(wildcard tests/test-*.c tests/fuzz-*.c))
 BENCH_SRC  := $(wildcard bench/*.c)
 # The coordinator's and the worker's libraries: everything but their main.c
@@ -93,7 +93,8 @@ LIBSERVER  := $(O)/libradserver.a
 LIBWORKER  := $(O)/libradworker.a
 
 BINS := $(O)/radbake $(O)/radbake-genlevel $(O)/radbake-pathtrace $(O)/radbake-lmcheck $(O)/radbake-chart $(O)/radbake-bench \
-        $(O)/tests-common $(O)/tests $(O)/librbproto.a $(LIBSERVER) $(LIBWORKER) $(O)/radbake-server $(O)/radbake-worker
+        $(O)/tests-common $(O)/tests $(O)/librbproto.a $(LIBSERVER) $(LIBWORKER) $(O)/radbake-server $(O)/radbake-worker \
+        $(O)/radbake-faultproxy
 
 # The wire messages: generated into build/proto at build time, never committed.
 # proto/*.c (the wire layer) include the generated header: it is made first
@@ -179,6 +180,13 @@ $(O)/radbake-bench: $(call obj,$(BENCH_SRC)) $(LIBSERVER) $(LIBWORKER) $(LIBPROT
 	$(CC) $(LDFLAGS) $(BENCH_WRAP) -o $@ $^ $(SERVICE_LIBS) $(LDLIBS)
 
 # ---- tests ------------------------------------------------------------------
+# A test tool, not part of the product (deploy/ installs none of it): the
+# fault-injecting TCP proxy the multi-host tests put between hosts
+# (tests/faultproxy.c, tests/test-netns.c). Built by make all, so the
+# tests find it beside the binaries they drive.
+$(O)/radbake-faultproxy: $(call obj,tests/faultproxy.c)
+	$(CC) $(LDFLAGS) -o $@ $^ -lm
+
 # Two binaries, each tests/runner.c (fork per test under a timeout, one
 # "N passed, N failed" line) with tests/fixtures.c and a set of test files:
 #
