@@ -480,7 +480,7 @@ static const nt_scn_t nt_scns[] = {
 
 typedef struct nt_run {
     const nt_scn_t *sc;
-    int faults; /* 0: RB_NETNS_FAULTS=0, the proxies only forward */
+    int faults; /* 2: all; 1: the latency only; 0: none (RB_NETNS_FAULTS) */
     char dir[4096], token[4200], db[4200], slog[4200], addr[64], ref[4200], got[4200];
     char plog[NT_HOSTS][4200], wlog[NT_HOSTS][4200];
     int port;
@@ -624,6 +624,8 @@ static void nt_scenario(const nt_scn_t *sc, int idx, const char *top, const char
         if (faults) {
             argv[n++] = "--delay-ms";
             argv[n++] = delay;
+        }
+        if (faults == 2) {
             snprintf(opts, sizeof opts, "%s", sc->proxy_opts);
             for (char *tok = strtok(opts, " "); tok && n < 22; tok = strtok(NULL, " "))
                 argv[n++] = tok;
@@ -634,7 +636,7 @@ static void nt_scenario(const nt_scn_t *sc, int idx, const char *top, const char
     for (int k = 0; k < NT_HOSTS; k++)
         ASSERT(nt_wait_text(r.plog[k], "listening on", 5000));
     for (int k = 0; k < NT_HOSTS; k++)
-        if (!(faults && sc->late_host == k + 1))
+        if (!(faults == 2 && sc->late_host == k + 1))
             nt_start_worker(&r, k);
 
     char *out = NULL;
@@ -660,7 +662,7 @@ static void nt_scenario(const nt_scn_t *sc, int idx, const char *top, const char
         if (!strcmp(state, "done") || !strcmp(state, "failed") || !strcmp(state, "stopped") ||
             !strcmp(state, "cancelled"))
             break;
-        if (faults && event_it < 0 && sc->at_iteration && it >= sc->at_iteration && !strcmp(state, "running")) {
+        if (faults == 2 && event_it < 0 && sc->at_iteration && it >= sc->at_iteration && !strcmp(state, "running")) {
             event_it = it;
             t_event = nt_now();
             if (sc->hold_host)
@@ -697,7 +699,7 @@ static void nt_scenario(const nt_scn_t *sc, int idx, const char *top, const char
 
     /* what the coordinator saw, per worker host */
     int joins[NT_HOSTS], silent[NT_HOSTS], lost[NT_HOSTS], again[NT_HOSTS], ready[NT_HOSTS];
-    if (sc->hold_host && faults && t_rejoin == 0) {
+    if (sc->hold_host && faults == 2 && t_rejoin == 0) {
         /* the partitioned worker comes back once the link is released
          * (it retries at most every 5 s, each try waiting 5 s for the
          * coordinator's answer): wait for that, even past the job's end */
@@ -755,7 +757,7 @@ static void nt_scenario(const nt_scn_t *sc, int idx, const char *top, const char
 
     /* Every scenario: the latency was there. An iteration is at least
      * one round trip through a proxy (Iterate down, result up). */
-    ASSERT(solve >= 0.9 * iters * 2 * NT_DELAY_MS * 1e-3);
+    ASSERT(faults == 0 || solve >= 0.9 * iters * 2 * NT_DELAY_MS * 1e-3);
     switch (sc->key) {
     case 'a':
         /* ... and the cap: each iteration also waits for the largest
@@ -808,8 +810,11 @@ TEST(netns_multi_host_faults)
         printf("skipped: network namespaces need root and ip netns (no working ip command)\n");
         return;
     }
+    /* RB_NETNS_FAULTS=0: no faults at all; =latency: the latency only,
+     * without each scenario's own fault. Either should fail: the test's
+     * check of itself. */
     const char *fe = getenv("RB_NETNS_FAULTS");
-    int faults = !(fe && !strcmp(fe, "0"));
+    int faults = !fe || !*fe ? 2 : !strcmp(fe, "latency") ? 1 : !strcmp(fe, "0") ? 0 : 2;
     nt_net_clean_stale();
     signal(SIGABRT, nt_on_fatal);
     signal(SIGALRM, nt_on_fatal);
@@ -838,8 +843,9 @@ TEST(netns_multi_host_faults)
         ASSERT_EQ(rc, 0);
     }
     double t_ref = nt_now() - t0;
-    if (!faults)
-        printf("RB_NETNS_FAULTS=0: the proxies only forward; the fault assertions should fail\n");
+    if (faults < 2)
+        printf("RB_NETNS_FAULTS=%s: %s; the fault assertions should fail\n", fe,
+               faults ? "the latency only" : "the proxies only forward");
 
     /* the four farms at once: the partition's 20 s bound the whole */
     for (int i = 0; i < NT_NSCN; i++) {
@@ -872,8 +878,8 @@ TEST(netns_multi_host_faults)
                 nt_children[i] = -1;
                 left--;
                 if (!WIFEXITED(st) || WEXITSTATUS(st) != 0) {
-                    fprintf(stderr, "netns (%c) %s failed; its logs are in %s/%c/\n", nt_scns[i].key,
-                            nt_scns[i].title, top, nt_scns[i].key);
+                    fprintf(stderr, "netns (%c) %s failed (RB_NETNS_KEEP=1 keeps its logs in /tmp/rbt-netns-logs/%c/)\n",
+                            nt_scns[i].key, nt_scns[i].title, nt_scns[i].key);
                     failed++;
                 }
             }
