@@ -685,6 +685,11 @@ static void nt_scenario(const nt_scn_t *sc, int idx, const char *top, const char
         fprintf(stderr, "(%c) fetch: %s\n", sc->key, out);
     free(out);
     ASSERT_EQ(rc, 0);
+    char mark[4200];
+    snprintf(mark, sizeof mark, "%s/ref-ok", top);
+    for (int i = 0; i < 1200 && access(mark, F_OK) != 0; i++)
+        nt_sleep_ms(100); /* the references bake meanwhile; a failure there fails the test anyway */
+    ASSERT(access(mark, F_OK) == 0);
     nt_same_file(r.ref, r.got, "patches.csv");
     nt_same_file(r.ref, r.got, "lightmap.hdr");
 
@@ -831,18 +836,38 @@ TEST(netns_multi_host_faults)
     ASSERT(f && fputs("the multi-host test farm's shared secret\n", f) >= 0 && fclose(f) == 0);
     ASSERT(chmod(token, 0600) == 0);
 
-    /* the truth: the same jobs baked on this machine alone */
+    /* the truth: the same jobs baked on this machine alone, in a process
+     * of their own while the farms bake (those mostly wait on the
+     * network), so the scenarios compare with them once they are there */
     double t0 = nt_now();
-    for (int conv = 0; conv < 2; conv++) {
-        snprintf(cmd, sizeof cmd, "%s bake %s -o %s/ref-%s %s%s --workers 1 --quiet", test_bin("radbake"),
-                 test_path(NT_SCENE), top, conv ? "converged" : "100", NT_JOB, conv ? "" : " --max-iterations 100");
-        int rc = test_run(cmd, &out);
-        if (rc != 0)
-            fprintf(stderr, "%s: %s\n", cmd, out);
-        free(out);
-        ASSERT_EQ(rc, 0);
+    fflush(stdout);
+    fflush(stderr);
+    pid_t ref = fork();
+    ASSERT(ref >= 0);
+    if (ref == 0) {
+        signal(SIGABRT, SIG_DFL);
+        signal(SIGALRM, SIG_DFL);
+        signal(SIGTERM, SIG_DFL);
+        prctl(PR_SET_PDEATHSIG, SIGKILL);
+        int ok = 1;
+        for (int conv = 0; conv < 2 && ok; conv++) {
+            snprintf(cmd, sizeof cmd, "%s bake %s -o %s/ref-%s %s%s --workers 1 --quiet", test_bin("radbake"),
+                     test_path(NT_SCENE), top, conv ? "converged" : "100", NT_JOB, conv ? "" : " --max-iterations 100");
+            int rc = test_run(cmd, &out);
+            if (rc != 0)
+                fprintf(stderr, "%s: %s\n", cmd, out);
+            free(out);
+            ok = rc == 0;
+        }
+        printf("netns: references baked in %.1f s\n", nt_now() - t0);
+        char mark[4200];
+        snprintf(mark, sizeof mark, "%s/ref-%s", top, ok ? "ok" : "failed");
+        FILE *m = fopen(mark, "w");
+        if (m)
+            fclose(m);
+        exit(ok ? 0 : 1);
     }
-    double t_ref = nt_now() - t0;
+    nt_children[nt_nchildren++] = ref;
     if (faults < 2)
         printf("RB_NETNS_FAULTS=%s: %s; the fault assertions should fail\n", fe,
                faults ? "the latency only" : "the proxies only forward");
@@ -859,8 +884,7 @@ TEST(netns_multi_host_faults)
             signal(SIGTERM, SIG_DFL);
             prctl(PR_SET_PDEATHSIG, SIGKILL);
             nt_scenario(&nt_scns[i], i, top, token, faults);
-            fflush(stdout);
-            _exit(0);
+            exit(0); /* not _exit: under ASan, the leak check runs here too */
         }
         nt_children[nt_nchildren++] = p;
     }
@@ -878,21 +902,24 @@ TEST(netns_multi_host_faults)
                 nt_children[i] = -1;
                 left--;
                 if (!WIFEXITED(st) || WEXITSTATUS(st) != 0) {
-                    fprintf(stderr, "netns (%c) %s failed (RB_NETNS_KEEP=1 keeps its logs in /tmp/rbt-netns-logs/%c/)\n",
-                            nt_scns[i].key, nt_scns[i].title, nt_scns[i].key);
+                    if (i == 0)
+                        fprintf(stderr, "netns: the reference bakes failed\n");
+                    else
+                        fprintf(stderr, "netns (%c) %s failed (RB_NETNS_KEEP=1 keeps its logs in /tmp/rbt-netns-logs/%c/)\n",
+                                nt_scns[i - 1].key, nt_scns[i - 1].title, nt_scns[i - 1].key);
                     failed++;
                 }
             }
     }
     for (int i = 0; i < nt_nchildren; i++)
         if (nt_children[i] > 0) {
-            fprintf(stderr, "netns (%c) did not end in time\n", nt_scns[i].key);
+            fprintf(stderr, "netns: %s did not end in time\n", i == 0 ? "the reference bakes" : nt_scns[i - 1].title);
             kill(nt_children[i], SIGKILL);
             waitpid(nt_children[i], NULL, 0);
             nt_children[i] = -1;
             failed++;
         }
-    printf("netns: references %.1f s, scenarios %.1f s\n", t_ref, nt_now() - t0 - t_ref);
+    printf("netns: %.1f s in all\n", nt_now() - t0);
     if (getenv("RB_NETNS_KEEP")) { /* the logs, for a look after the runner removed its tmpdir */
         snprintf(cmd, sizeof cmd, "rm -rf /tmp/rbt-netns-logs && cp -r %s /tmp/rbt-netns-logs", top);
         test_run(cmd, NULL);
