@@ -206,7 +206,7 @@ static pid_t nt_spawn(const char *ns, const char *log, char *const argv[])
     return pid;
 }
 
-/* Wait (at most 5 s) for text to appear in the file at path. */
+/* Wait at most ms for text to appear in the file at path. */
 static int nt_wait_text(const char *path, const char *text, int ms)
 {
     for (int i = 0; i < ms / 20; i++) {
@@ -726,6 +726,9 @@ static void nt_scenario(const nt_scn_t *sc, int idx, const char *top, const char
         /* a connection that ended: reset ("read: ..."), or closed */
         lost[k] = nt_host_lines(&r, k, "read: ") + nt_host_lines(&r, k, "disconnected");
     }
+    /* a worker logs the job's Release 50 ms after the coordinator sent it */
+    if (sc->late_host)
+        nt_wait_text(r.wlog[sc->late_host - 1], "released after ", 5000);
     for (int k = 0; k < NT_HOSTS; k++) {
         nt_stop(&r.worker[k], SIGTERM);
         nt_stop(&r.proxy[k], SIGTERM);
