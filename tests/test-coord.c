@@ -406,7 +406,8 @@ static wire_params_t test_params(int max_it)
     return p;
 }
 
-static uint64_t submit(peer_t *p, const scene_files_t *f, const wire_params_t *params)
+/* Submit f (as the Cornell box's files) with params; the reply into *r. */
+static void submit_reply(peer_t *p, const scene_files_t *f, const wire_params_t *params, wire_msg_t *r)
 {
     wire_msg_t m = {.type = WIRE_SUBMIT};
     wire_submit_t *s = &m.submit;
@@ -419,8 +420,13 @@ static uint64_t submit(peer_t *p, const scene_files_t *f, const wire_params_t *p
     s->extra = &extra;
     s->nextra = 1;
     s->params = *params;
+    request(p, &m, r);
+}
+
+static uint64_t submit(peer_t *p, const scene_files_t *f, const wire_params_t *params)
+{
     wire_msg_t r;
-    request(p, &m, &r);
+    submit_reply(p, f, params, &r);
     if (r.type == WIRE_ERROR)
         fprintf(stderr, "submit: %s\n", r.error.text);
     ASSERT(r.type == WIRE_JOB_INFO);
@@ -1822,18 +1828,7 @@ TEST(coord_store_budget_delete_and_retention)
     wire_msg_t r;
     for (;;) {
         ASSERT(n < (int)RB_COUNTOF(ids));
-        wire_msg_t m = {.type = WIRE_SUBMIT};
-        wire_submit_t *sb = &m.submit;
-        snprintf(sb->scene_name, sizeof sb->scene_name, "CornellBox-Original.obj");
-        sb->format = WIRE_FORMAT_OBJ;
-        sb->scene = f.obj;
-        sb->scene_len = f.obj_len;
-        wire_file_t extra = {.data = f.mtl, .len = f.mtl_len};
-        snprintf(extra.name, sizeof extra.name, "CornellBox-Original.mtl");
-        sb->extra = &extra;
-        sb->nextra = 1;
-        sb->params = p;
-        request(&c, &m, &r);
+        submit_reply(&c, &f, &p, &r);
         if (r.type == WIRE_ERROR)
             break;
         ASSERT(r.type == WIRE_JOB_INFO);
@@ -1968,22 +1963,11 @@ static int pred_preparing(const wire_job_info_t *ji)
     return ji->state == WIRE_JOB_PREPARING;
 }
 
-/* A submit whose request the coordinator refuses: the Error's text. */
+/* A submit the coordinator refuses as invalid, saying want. */
 static void submit_refused(peer_t *p, const scene_files_t *f, const wire_params_t *params, const char *want)
 {
-    wire_msg_t m = {.type = WIRE_SUBMIT};
-    wire_submit_t *s = &m.submit;
-    snprintf(s->scene_name, sizeof s->scene_name, "CornellBox-Original.obj");
-    s->format = WIRE_FORMAT_OBJ;
-    s->scene = f->obj;
-    s->scene_len = f->obj_len;
-    wire_file_t extra = {.data = f->mtl, .len = f->mtl_len};
-    snprintf(extra.name, sizeof extra.name, "CornellBox-Original.mtl");
-    s->extra = &extra;
-    s->nextra = 1;
-    s->params = *params;
     wire_msg_t r;
-    request(p, &m, &r);
+    submit_reply(p, f, params, &r);
     ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_INVALID);
     if (!strstr(r.error.text, want))
         fprintf(stderr, "refused: %s\nwant: %s\n", r.error.text, want);
