@@ -222,7 +222,9 @@ static int mapscene__light(scene_t *s, const map_t *m, int e, scene_light_t *out
     if (map_numbers(m, e, "delay", v, 1) == 1)
         delay = v[0];
     out->ref = MAP_LIGHT_REF;
-    switch ((int)delay) {
+    /* delay is a small integer; anything else (3e51, nan) is the default's
+     * case, not a conversion past int's range */
+    switch (delay >= -1 && delay < 16 ? (int)delay : -1) {
     case 0:
         out->falloff = SCENE_FALLOFF_LINEAR;
         out->range = L / wait;

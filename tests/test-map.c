@@ -582,6 +582,22 @@ TEST(map_light_entities)
     ASSERT_EQ(l[3].falloff, SCENE_FALLOFF_NONE);
     ASSERT_NEAR(l[3].spot_dir.x, 1, 1e-12);
     scene_free(s);
+    /* A delay far past int's range (found by fuzzing: converting it was
+     * undefined) or fractional past the known ones: the default, warned. */
+    static const char *const odd[] = {"3333333333333333333333333333333333333333333333333331", "-1e300", "15.5"};
+    for (size_t i = 0; i < RB_COUNTOF(odd); i++) {
+        char t[512];
+        snprintf(t, sizeof t, "{\n\"classname\" \"worldspawn\"\n}\n{\n\"classname\" \"light\"\n\"origin\" \"0 0 0\"\n"
+                 "\"delay\" \"%s\"\n}\n", odd[i]);
+        ASSERT_EQ(map_parse_mem(t, strlen(t), "t.map", &m, &err), 0);
+        s = scene_new();
+        ASSERT_EQ(map_to_scene(s, m, NULL, &err), RB_EEMPTY);
+        map_free(m);
+        ASSERT_EQ(s->nlights, 1);
+        ASSERT_EQ(s->lights[0].falloff, SCENE_FALLOFF_INVERSE_SQUARE);
+        ASSERT(fx_has_warning(s, "not supported, using inverse-square"));
+        scene_free(s);
+    }
 }
 
 /* A light 2 above a 16 x 16 floor in the void; each patch's radiance
