@@ -79,6 +79,21 @@ char *test_read_file(const char *path, size_t *len)
     return buf;
 }
 
+void test_same_file(const char *a_dir, const char *b_dir, const char *name)
+{
+    char pa[4300], pb[4300];
+    snprintf(pa, sizeof pa, "%s/%s", a_dir, name);
+    snprintf(pb, sizeof pb, "%s/%s", b_dir, name);
+    size_t la, lb;
+    char *a = test_read_file(pa, &la), *b = test_read_file(pb, &lb);
+    ASSERT(a && b);
+    if (la != lb || memcmp(a, b, la) != 0)
+        fprintf(stderr, "%s and %s differ\n", pa, pb);
+    ASSERT(la == lb && memcmp(a, b, la) == 0);
+    free(a);
+    free(b);
+}
+
 int test_has_file_line(const char *m)
 {
     for (const char *p = strchr(m, ':'); p; p = strchr(p + 1, ':')) {

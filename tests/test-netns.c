@@ -542,21 +542,6 @@ static double nt_json_num(const char *js, const char *key)
     return p ? atof(p + strlen(k)) : -1;
 }
 
-static void nt_same_file(const char *a_dir, const char *b_dir, const char *name)
-{
-    char pa[4300], pb[4300];
-    snprintf(pa, sizeof pa, "%s/%s", a_dir, name);
-    snprintf(pb, sizeof pb, "%s/%s", b_dir, name);
-    size_t la, lb;
-    char *a = test_read_file(pa, &la), *b = test_read_file(pb, &lb);
-    ASSERT(a && b);
-    if (la != lb || memcmp(a, b, la) != 0)
-        fprintf(stderr, "%s and %s differ\n", pa, pb);
-    ASSERT(la == lb && memcmp(a, b, la) == 0);
-    free(a);
-    free(b);
-}
-
 /* Lines of the coordinator's log about worker host k's connections: the
  * coordinator sees each worker at its host's address. */
 static int nt_host_lines(const nt_run_t *r, int k, const char *what)
@@ -690,8 +675,8 @@ static void nt_scenario(const nt_scn_t *sc, int idx, const char *top, const char
     for (int i = 0; i < 1200 && access(mark, F_OK) != 0; i++)
         nt_sleep_ms(100); /* the references bake meanwhile; a failure there fails the test anyway */
     ASSERT(access(mark, F_OK) == 0);
-    nt_same_file(r.ref, r.got, "patches.csv");
-    nt_same_file(r.ref, r.got, "lightmap.hdr");
+    test_same_file(r.ref, r.got, "patches.csv");
+    test_same_file(r.ref, r.got, "lightmap.hdr");
 
     char rp[4300];
     snprintf(rp, sizeof rp, "%s/report.json", r.got);

@@ -231,21 +231,6 @@ static void svc_fetch(const svc_t *s, long id, const char *dir)
 }
 
 
-static void svc_same_file(const char *a_dir, const char *b_dir, const char *name)
-{
-    char pa[4200], pb[4200];
-    snprintf(pa, sizeof pa, "%s/%s", a_dir, name);
-    snprintf(pb, sizeof pb, "%s/%s", b_dir, name);
-    size_t la, lb;
-    char *a = test_read_file(pa, &la), *b = test_read_file(pb, &lb);
-    ASSERT(a && b);
-    if (la != lb || memcmp(a, b, la) != 0)
-        fprintf(stderr, "%s and %s differ\n", pa, pb);
-    ASSERT(la == lb && memcmp(a, b, la) == 0);
-    free(a);
-    free(b);
-}
-
 /* The single-process result of the same job into dir. */
 static void svc_reference(const char *dir, double threshold)
 {
@@ -277,8 +262,8 @@ static void svc_reference(const char *dir, double threshold)
 
 static void svc_same_as(const char *ref, const char *got)
 {
-    svc_same_file(ref, got, "patches.csv");
-    svc_same_file(ref, got, "lightmap.hdr");
+    test_same_file(ref, got, "patches.csv");
+    test_same_file(ref, got, "lightmap.hdr");
 }
 
 TEST(service_identical_for_1_2_3_workers)
@@ -516,8 +501,8 @@ TEST(service_bsp_level_resumes_bit_identical)
     char got[4200];
     snprintf(got, sizeof got, "%s/out", s.dir);
     svc_fetch(&s, id, got);
-    svc_same_file(ref, got, "q1.bsp");
-    svc_same_file(ref, got, "q1.lit");
+    test_same_file(ref, got, "q1.bsp");
+    test_same_file(ref, got, "q1.lit");
     svc_assert_resumed(&s);
     svc_done(&s);
 }

@@ -73,6 +73,10 @@ const char *test_tmpdir(void);
  * without the NUL), or NULL if it cannot be opened. */
 char *test_read_file(const char *path, size_t *len);
 
+/* Assert that a_dir/name and b_dir/name hold the same bytes (naming both
+ * when they differ). */
+void test_same_file(const char *a_dir, const char *b_dir, const char *name);
+
 /* 1 if message m names a line: it contains ":<digits>:". */
 int test_has_file_line(const char *m);
 
