@@ -37,6 +37,8 @@
 #include <unistd.h>
 
 #define SVC_MAX_WORKERS 16
+#define BSVC_SEALED 1 /* bsvc_run flags: every side holds a token */
+#define BSVC_TREE 2   /* the coordinator runs --reduce tree */
 
 typedef struct bsvc_file {
     char *data;
@@ -133,8 +135,9 @@ typedef struct bsvc_coord {
     pthread_t th;
 } bsvc_coord_t;
 
-static int bsvc_coord_start(bsvc_coord_t *k, int sealed)
+static int bsvc_coord_start(bsvc_coord_t *k, int flags)
 {
+    int sealed = flags & BSVC_SEALED;
     memset(k, 0, sizeof *k);
     snprintf(k->dir, sizeof k->dir, "/tmp/radbake-bench-svc.XXXXXX");
     if (!mkdtemp(k->dir))
@@ -146,6 +149,7 @@ static int bsvc_coord_start(bsvc_coord_t *k, int sealed)
     co.db = k->db;
     co.quiet = 1;
     co.token_file = "";
+    co.reduce = flags & BSVC_TREE ? COORD_REDUCE_TREE : COORD_REDUCE_STAR;
     if (sealed) {
         if (bsvc_token(k->dir, k->token, sizeof k->token) != 0)
             return -1;
@@ -176,13 +180,15 @@ static void bsvc_coord_stop(bsvc_coord_t *k)
         fprintf(stderr, "bench: could not remove %s\n", k->dir);
 }
 
-/* Submit s to a fresh coordinator with nw workers of nt threads (sealed:
- * every side holds a token), wait for the end, fetch report.json. */
-static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int sealed, bsvc_result_t *r)
+/* Submit s to a fresh coordinator with nw workers of nt threads (flags:
+ * BSVC_SEALED, every side holds a token; BSVC_TREE, --reduce tree), wait
+ * for the end, fetch report.json. */
+static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int flags, bsvc_result_t *r)
 {
+    int sealed = flags & BSVC_SEALED;
     memset(r, 0, sizeof *r);
     bsvc_coord_t k;
-    if (bsvc_coord_start(&k, sealed) != 0) {
+    if (bsvc_coord_start(&k, flags) != 0) {
         bsvc_coord_stop(&k);
         return -1;
     }
@@ -199,6 +205,8 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int sealed, bsvc_resu
         wo.quiet = 1;
         wo.reconnect = 0;
         wo.token_file = sealed ? token : "";
+        wo.peer_listen = "127.0.0.1:0";
+        wo.no_peer = !(flags & BSVC_TREE);
         w[i] = worker_new(&wo);
         /* one-thread workers, as many as cores: one core each */
         wa[i] = (bsvc_worker_arg_t){w[i], nt == 1 && nw <= ncpu ? i : -1};
@@ -416,22 +424,24 @@ static void bsvc_fit(const double *x, const double *y, int n, double *a, double 
  * exact even on 2 cores), S and B fitted as a + b N to predict 64, RTT a
  * LAN round trip (0.2 ms). */
 #define BSVC_RTT_S 2e-4
-static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter)
+static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter, int tree)
 {
+    const char *pre = tree ? "tree_" : "";
     static const int ns[] = {1, 2, 4, 8, 16};
     double n_[5], most[5], ser[5];
     int k = 0;
     for (size_t i = 0; i < RB_COUNTOF(ns); i++) {
         bsvc_result_t r;
-        if (bsvc_run(s, ns[i], 1, 0, &r) != 0 || !r.ok || r.iterations <= 0)
+        if (bsvc_run(s, ns[i], 1, tree ? BSVC_TREE : 0, &r) != 0 || !r.ok || r.iterations <= 0)
             break;
         n_[k] = ns[i];
         most[k] = r.max_process_bytes;
         ser[k] = r.serial_s;
         char name[64], note[160];
-        snprintf(name, sizeof name, "scale_max_process_bytes_%dw", ns[i]);
-        snprintf(note, sizeof note, "%d one-thread workers, %d iterations; coordinator %.0f B/it (Assigns "
-                 "included), serial %.2f ms/it", ns[i], r.iterations, r.bytes / r.iterations, 1e3 * r.serial_s);
+        snprintf(name, sizeof name, "scale_%smax_process_bytes_%dw", pre, ns[i]);
+        snprintf(note, sizeof note, "%d one-thread workers%s, %d iterations; coordinator %.0f B/it (Assigns "
+                 "included), serial %.2f ms/it", ns[i], tree ? " in a reduction tree" : "", r.iterations,
+                 r.bytes / r.iterations, 1e3 * r.serial_s);
         bench_row(B, name, most[k], "B/it", 1, note);
         k++;
     }
@@ -444,19 +454,26 @@ static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter)
     bsvc_fit(n_, most, k, &ba, &bb);
     bsvc_fit(n_, ser, k, &sa, &sb);
     double C = single_s_per_iter;
-    bench_row(B, "model_compute_s_per_iter", C, "s", 1, "C: one thread, single process");
-    bench_row(B, "model_serial_s_fixed", sa, "s", 1, "S(N) = a + b N: the coordinator's serial part, fitted");
-    bench_row(B, "model_serial_s_per_worker", sb, "s", 1, NULL);
-    bench_row(B, "model_bytes_fixed", ba, "B/it", 1, "B(N) = a + b N: the busiest process, fitted");
-    bench_row(B, "model_bytes_per_worker", bb, "B/it", 1, NULL);
+    char name[64];
+    if (!tree)
+        bench_row(B, "model_compute_s_per_iter", C, "s", 1, "C: one thread, single process");
+    snprintf(name, sizeof name, "model_%sserial_s_fixed", pre);
+    bench_row(B, name, sa, "s", 1, "S(N) = a + b N: the coordinator's serial part, fitted");
+    snprintf(name, sizeof name, "model_%sserial_s_per_worker", pre);
+    bench_row(B, name, sb, "s", 1, NULL);
+    snprintf(name, sizeof name, "model_%sbytes_fixed", pre);
+    bench_row(B, name, ba, "B/it", 1, "B(N) = a + b N: the busiest process, fitted");
+    snprintf(name, sizeof name, "model_%sbytes_per_worker", pre);
+    bench_row(B, name, bb, "B/it", 1, NULL);
     static const int pn[] = {4, 16, 64};
     static const double bw[] = {1e9 / 8, 1e10 / 8};
     for (size_t i = 0; i < RB_COUNTOF(pn); i++)
         for (size_t j = 0; j < RB_COUNTOF(bw); j++) {
             int N = pn[i];
-            double T = C / N + fmax(0, sa + sb * N) + (ba + bb * N) / bw[j] + BSVC_RTT_S;
-            char name[64];
-            snprintf(name, sizeof name, "model_efficiency_%dw_%dg", N, j ? 10 : 1);
+            /* a tree adds a round trip per level */
+            double rtt = BSVC_RTT_S * (tree ? 1 + ceil(log2(N)) : 1);
+            double T = C / N + fmax(0, sa + sb * N) + fmax(0, ba + bb * N) / bw[j] + rtt;
+            snprintf(name, sizeof name, "model_%sefficiency_%dw_%dg", pre, N, j ? 10 : 1);
             bench_row(B, name, C / (N * T), "ratio", 1, j ? "10 Gb/s" : "1 Gb/s");
         }
 }
@@ -619,7 +636,8 @@ void bench_service(bench_t *B)
         B->polys = sc[i].polys;
         int its1 = 0;
         double one = bsvc_single(sc[i].s, 1, &its1);
-        bsvc_scaling(B, sc[i].s, its1 > 0 ? one / its1 : NAN);
+        bsvc_scaling(B, sc[i].s, its1 > 0 ? one / its1 : NAN, 0);
+        bsvc_scaling(B, sc[i].s, its1 > 0 ? one / its1 : NAN, 1);
     }
     free(e1.obj.data);
     free(big.obj.data);

@@ -33,7 +33,9 @@ void bakeopts_usage(int cmd, FILE *f)
     if (cmd == BAKEOPTS_CMD_BAKE)
         fprintf(f, "usage: radbake bake SCENE -o OUTDIR [options]\n"
                    "  bakes on this machine: an embedded coordinator (its database in OUTDIR) and local workers\n"
-                   "  --workers N              local worker processes (default: the number of cores)\n");
+                   "  --workers N              local worker processes (default: the number of cores)\n"
+                   "  --reduce star|tree       how the workers' results reach the coordinator: each its own\n"
+                   "                           (star, default) or added up in a binary tree (tree)\n");
     else
         fprintf(f, "usage: radbake submit SCENE [options]\n"
                    "  submits a bake job to a radbake-server and prints its id on stdout\n"
@@ -87,7 +89,7 @@ void bakeopts_usage(int cmd, FILE *f)
 int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
 {
     enum { O_LIGHT = 256, O_PATCH, O_FF, O_VIS, O_THR, O_MAXIT, O_SPL, O_NOPVS, O_THREADS, O_SEED,
-           O_TRACE, O_LUXEL, O_EXPO, O_CAM, O_SIZE, O_QUIET, O_HELP, O_MAT, O_ENT, O_LEAK, O_WORKERS,
+           O_TRACE, O_LUXEL, O_EXPO, O_CAM, O_SIZE, O_QUIET, O_HELP, O_MAT, O_ENT, O_LEAK, O_WORKERS, O_REDUCE,
            O_WAIT, O_JSON, O_SERVER, O_TOKEN, O_LIGHTING, O_LIGHTMAP, O_EXTRA, O_GATHER, O_PHYS, O_BSCALE, O_MINL,
            O_DIRT, O_DDEPTH, O_DSCALE, O_DGAIN, O_DANGLE, O_BSPX, O_NOLIT, O_PTIME, O_PMEM };
     static const struct option opts[] = {
@@ -116,6 +118,7 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
         {"entities", no_argument, NULL, O_ENT},
         {"allow-leak", no_argument, NULL, O_LEAK},
         {"workers", required_argument, NULL, O_WORKERS},
+        {"reduce", required_argument, NULL, O_REDUCE},
         {"wait", no_argument, NULL, O_WAIT},
         {"json", no_argument, NULL, O_JSON},
         {"server", required_argument, NULL, O_SERVER},
@@ -141,7 +144,7 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
     opterr = 0;
     int li = -1;
     while ((c = getopt_long(argc, argv, "o:h", opts, &li)) != -1) {
-        int bake_only = c == 'o' || c == O_WORKERS;
+        int bake_only = c == 'o' || c == O_WORKERS || c == O_REDUCE;
         int submit_only = c == O_WAIT || c == O_JSON || c == O_SERVER || c == O_TOKEN;
         if ((bake_only && cmd != BAKEOPTS_CMD_BAKE) || (submit_only && cmd != BAKEOPTS_CMD_SUBMIT)) {
             fprintf(stderr, "radbake %s: option '%s' belongs to radbake %s\n", name, argv[optind - 1],
@@ -356,6 +359,13 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
         case O_WORKERS:
             if (cli_parse_int("--workers", optarg, 1, 256, &o->workers) != 0)
                 return -1;
+            break;
+        case O_REDUCE:
+            if (strcmp(optarg, "star") && strcmp(optarg, "tree")) {
+                fprintf(stderr, "radbake: --reduce %s: want star or tree\n", optarg);
+                return -1;
+            }
+            o->reduce_tree = !strcmp(optarg, "tree");
             break;
         case O_WAIT:
             o->wait = 1;

@@ -48,6 +48,7 @@ typedef struct bakeopts {
     int64_t prepare_memory;   /* --prepare-memory BYTES; 0: the coordinator's */
     /* bake only */
     int workers;              /* --workers N; 0: the number of cores */
+    int reduce_tree;          /* --reduce tree */
     /* submit only */
     int wait;                 /* --wait */
     int json;                 /* --json */

@@ -176,6 +176,7 @@ static int cmd_bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
     /* this machine's own coordinator: the budgets asked for are its limits */
     co.prepare_timeout_s = o->prepare_timeout;
     co.prepare_memory = o->prepare_memory;
+    co.reduce = o->reduce_tree ? COORD_REDUCE_TREE : COORD_REDUCE_STAR;
     coord_t *coord = coord_new(&co, &err);
     if (!coord) {
         fprintf(stderr, "radbake: %s\n", err.msg);
@@ -212,6 +213,8 @@ static int cmd_bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
         wo.reconnect = 0;
         wo.quiet = 1;
         wo.token_file = tok;
+        wo.peer_listen = "127.0.0.1:0";
+        wo.no_peer = !o->reduce_tree;
         w[i] = worker_new(&wo);
         if (!w[i] || pthread_create(&wt[i], NULL, cmd_bake__worker_main, w[i]) != 0) {
             worker_free(w[i]);

@@ -200,6 +200,8 @@ typedef struct bake_out_opts {
     double checkpoint_s;     /* time spent writing them */
     int redone;              /* worker shares redone after a failure */
     int verified;            /* worker shares computed again and compared (radbake-server --verify) */
+    int tree_sums;           /* reduction-tree sums received (radbake-server --reduce tree); 0: none */
+    int tree_redone;         /* tree shares whose sum did not arrive, shot again without the tree */
     /* A compiled level's outputs (ignored for other scenes): */
     double minlight;         /* > 0: the darkest a luxel gets (Quake brightness); 0: worldspawn's */
     int bspx;                /* 1: the lit level gets RGBLIGHTING and LIGHTING_E5BGR9 */

@@ -213,6 +213,8 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
         json_num(&js, "checkpoint_s", o->checkpoint_s);
         json_int(&js, "redone_shares", o->redone);
         json_int(&js, "verified_shares", o->verified);
+        json_int(&js, "tree_sums", o->tree_sums);
+        json_int(&js, "tree_redone_shares", o->tree_redone);
         json_close(&js);
     }
     json_obj(&js, "memory");

@@ -194,6 +194,7 @@ static void handshake(conn_t *c, const wire_msg_t *m)
         c->role = m->hello.role;
         snprintf(c->name, sizeof c->name, "%s", m->hello.name);
         c->threads = m->hello.threads;
+        c->peer_port = m->hello.peer_port;
         wire_msg_t r = {.type = WIRE_CHALLENGE};
         if (wire_nonce(r.challenge.nonce) < 0 || (c->cfg->token && wire_kx_new(&c->kx) != 0)) {
             conn_fail(c, WIRE_CODE_INTERNAL, "cannot make a nonce or a key pair (libsodium)");

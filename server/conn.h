@@ -68,9 +68,11 @@ struct conn {
     uv_tcp_t tcp;
     uint64_t session;
     char peer[80];              /* "127.0.0.1:53422", "[::1]:53422" */
+    char addr[64];              /* peer without the port ("::1"): per-address limits, peer links */
     wire_role_t role;           /* valid once open */
     char name[WIRE_MAX_NAME + 1];
     int threads;
+    int peer_port;              /* Hello.peer_port (workers) */
     int open, closing;
     size_t write_pending;       /* bytes queued, not yet written */
     wire_dims_t dims;           /* what incoming frames are checked against (owner sets) */
@@ -88,7 +90,6 @@ struct conn {
     uint64_t hb_seq;
     uint64_t last_recv_ms, opened_ms, closing_ms;
     uint64_t frame_ms;          /* a frame is in progress: when its credit runs out (0: none) */
-    char addr[64];              /* peer without the port, for per-address limits */
     char rbuf[65536];
     uv_shutdown_t shut;
 };

@@ -453,6 +453,7 @@ static void on_open(void *ud, conn_t *conn)
     if (conn->role == WIRE_ROLE_WORKER) {
         coord_worker_t *w = rb_calloc(1, sizeof *w);
         w->conn = conn;
+        w->peer_port = conn->peer_port;
         conn->user = w;
         coord__log(c, "%s (session %llu): worker \"%s\" joined, %d threads", conn->peer,
                    (unsigned long long)conn->session, conn->name, conn->threads);

@@ -65,7 +65,14 @@ typedef struct coord_opts {
     double verify;                /* 0..1: the fraction of shares the coordinator computes again and
                                    * compares bit for bit with the worker's (a worker that differs is
                                    * named and dropped); 0: none */
+    int reduce;                   /* COORD_REDUCE_STAR (default): every result to the coordinator;
+                                   * COORD_REDUCE_TREE: workers with a peer listener add their results
+                                   * up in a binary tree and the root sends one sum (docs/protocol.md
+                                   * "The reduction tree") */
 } coord_opts_t;
+
+#define COORD_REDUCE_STAR 0
+#define COORD_REDUCE_TREE 1
 
 coord_opts_t coord_opts_default(void);
 

@@ -24,6 +24,17 @@
  * worker of a job is never dropped for lateness (nothing could redo it). */
 #define COORD_SHARE_SLOWER 10.0
 #define COORD_SHARE_MIN_S 5.0
+/* The reduction tree's waits (docs/protocol.md "The reduction tree"): a
+ * node waits for its children COORD_TREE_LEVELS_MS per level below it,
+ * that being COORD_TREE_SLOWER x the last iteration's wall time within
+ * [COORD_TREE_MIN_MS, COORD_TREE_MAX_MS] (COORD_TREE_FIRST_MS before any);
+ * a child waits for its parent's answer one level more and
+ * COORD_TREE_ACK_MS. */
+#define COORD_TREE_SLOWER 4.0
+#define COORD_TREE_MIN_MS 500
+#define COORD_TREE_MAX_MS 30000
+#define COORD_TREE_FIRST_MS 10000
+#define COORD_TREE_ACK_MS 1000
 
 #include <stdatomic.h>
 #include <stdint.h>
@@ -66,6 +77,7 @@ typedef struct worker {
     int took_part;    /* returned a result for the current job */
     double last_result_s; /* when its last result came (rb_now), for its next share's start */
     uint64_t iter_bytes;  /* frames to and from it in the current iteration */
+    int peer_port;    /* Hello.peer_port: its reduction-tree listener, 0 for none */
 } coord_worker_t;
 
 /* What coord keeps per client connection: a Fetch being sent. */
@@ -131,6 +143,13 @@ typedef struct run {
     uint64_t iter_bytes;       /* this process's, in the current iteration */
     double max_proc_bytes;
     int max_proc_iters;
+    /* the reduction tree (coord_opts_t.reduce): the iteration's key for
+     * peer links, and how long a node waits per level below it */
+    uint8_t tree_key[WIRE_TREE_KEY_BYTES];
+    int tree_base_ms;
+    double last_iter_s;        /* the last iteration's wall time, 0 before the first */
+    uint64_t iter_peer_max;    /* the most a tree's process reported moving this iteration */
+    int tree_sums, tree_lost;  /* tree sums merged; tree shares redone (lost or late) */
     /* the coordinator's serial part of each iteration: from its last
      * result to the next Iterates sent (merge, apply, checkpoint, select) */
     double serial_s, serial_from;

@@ -59,6 +59,27 @@ static void fifo_push(coord_worker_t *w, int k)
     w->fifo[w->nfifo++] = k;
 }
 
+/* Drop share k from w's queue, wherever it is. */
+static void fifo_remove(coord_worker_t *w, int k)
+{
+    for (int i = 0; i < w->nfifo; i++)
+        if (w->fifo[i] == k) {
+            memmove(w->fifo + i, w->fifo + i + 1, (size_t)(w->nfifo - i - 1) * sizeof *w->fifo);
+            w->nfifo--;
+            return;
+        }
+}
+
+/* The position in w's queue of its oldest share outside a reduction tree
+ * (what a result without shares answers), -1 if none. */
+static int fifo_star(const run_t *r, const coord_worker_t *w)
+{
+    for (int i = 0; i < w->nfifo; i++)
+        if (!r->it.s[w->fifo[i]].tree)
+            return i;
+    return -1;
+}
+
 void coord__run_free(run_t *r)
 {
     if (!r)
@@ -231,6 +252,62 @@ void coord__worker_open(struct coord *c, conn_t *conn)
 
 /* ---- one iteration -------------------------------------------------------------- */
 
+/* Where share k's worker takes partial sums: "HOST:PORT" into out. */
+static void peer_addr(run_t *r, int k, char *out, size_t cap)
+{
+    conn_t *conn = coord__find(r->c, r->it.s[k].worker);
+    coord_worker_t *w = conn ? conn->user : NULL;
+    if (!w) {
+        snprintf(out, cap, "0.0.0.0:1"); /* gone meanwhile: the child falls back to us */
+        return;
+    }
+    /* an IPv6 address is bracketed (wire_parse_hostport) */
+    snprintf(out, cap, strchr(conn->addr, ':') ? "[%s]:%d" : "%s:%d", conn->addr, w->peer_port);
+}
+
+/* The Iterate's tree fields for node k: its parent's address, its
+ * children, the iteration's key and its waits (coord_int.h). */
+static void tree_fields(run_t *r, int k, wire_iterate_t *it)
+{
+    const sched_share_t *s = &r->it.s[k];
+    it->tree = 1;
+    memcpy(it->tree_key, r->tree_key, sizeof it->tree_key);
+    it->nchildren = s->nchildren;
+    it->children = (int *)s->children; /* only read while encoding */
+    it->wait_ms = r->tree_base_ms * s->height;
+    if (s->parent >= 0) {
+        peer_addr(r, s->parent, it->parent, sizeof it->parent);
+        it->parent_share = s->parent;
+        it->parent_wait_ms = r->tree_base_ms * r->it.s[s->parent].height + COORD_TREE_ACK_MS;
+    }
+}
+
+/* Make the shares [first, end) of a first hand-out a reduction tree, of
+ * those whose workers take partial sums and that --verify does not pick
+ * (a verified share is compared alone), and set each node's due time: the
+ * root's waits, one more level and COORD_TREE_ACK_MS after it was sent. */
+static int verify_pick(const run_t *r, int k);
+static void plan_tree(run_t *r, int first, int end)
+{
+    int *nodes = rb_malloc((size_t)RB_MAX(end - first, 1) * sizeof *nodes);
+    int n = 0;
+    for (int k = first; k < end; k++) {
+        conn_t *conn = coord__find(r->c, r->it.s[k].worker);
+        coord_worker_t *w = conn ? conn->user : NULL;
+        if (w && w->peer_port > 0 && !verify_pick(r, k))
+            nodes[n++] = k;
+    }
+    if (n >= 2) {
+        wire_nonce(r->tree_key); /* fresh per iteration: the seal's nonce is the share */
+        sched_tree(&r->it, nodes, n);
+        int root = r->it.s[nodes[0]].height;
+        double due = rb_now() + (double)(r->tree_base_ms * (root + 1) + COORD_TREE_ACK_MS) / 1000.0;
+        for (int i = 0; i < n; i++)
+            r->it.s[nodes[i]].due_s = due;
+    }
+    free(nodes);
+}
+
 static void send_share(run_t *r, int k)
 {
     sched_share_t *s = &r->it.s[k];
@@ -264,6 +341,9 @@ static void send_share(run_t *r, int k)
     it->nlight_shooters = s->nlights;
     it->changed = s->patches;
     it->nchanged = s->npatches;
+    it->share = k;
+    if (s->tree)
+        tree_fields(r, k, it);
     it->unshot = rb_malloc((size_t)RB_MAX(s->npatches, 1) * sizeof(vec3_t));
     for (int i = 0; i < s->npatches; i++)
         it->unshot[i] = r->st->unshot[s->patches[i]];
@@ -277,8 +357,10 @@ static void send_share(run_t *r, int k)
     free(it->unshot);
 }
 
-/* Hand out ids[0..n) over the ready workers; 0 if there are none. */
-static int hand_out(run_t *r, const int *ids, int n)
+/* Hand out ids[0..n) over the ready workers; 0 if there are none. tree:
+ * the iteration's first hand-out, which may be a reduction tree (redone
+ * shares go straight to the coordinator). */
+static int hand_out(run_t *r, const int *ids, int n, int tree)
 {
     struct coord *c = r->c;
     uint64_t *sessions = rb_malloc((size_t)RB_MAX(c->nconns, 1) * sizeof *sessions);
@@ -289,6 +371,8 @@ static int hand_out(run_t *r, const int *ids, int n)
         sched_partition(r->leaf_cost, r->dims.nleaves, threads, nw, owner);
         int first = sched_split(&r->it, r->job, r->light_leaf, owner, r->leaf_seen, threads, sessions, nw, ids, n);
         int end = r->it.n;
+        if (tree && c->o.reduce == COORD_REDUCE_TREE)
+            plan_tree(r, first, end);
         for (int k = first; k < end; k++)
             send_share(r, k);
         free(owner);
@@ -330,7 +414,10 @@ static double share_allowance(const run_t *r)
  * unit of work (> 0). */
 static double share_due(const run_t *r, const coord_worker_t *w, double a)
 {
-    const sched_share_t *s = &r->it.s[w->fifo[0]];
+    int i = fifo_star(r, w);
+    if (i < 0)
+        return INFINITY; /* tree shares keep their own time (due_s) */
+    const sched_share_t *s = &r->it.s[w->fifo[i]];
     double min_s = r->c->o.share_min_s > 0 ? r->c->o.share_min_s : COORD_SHARE_MIN_S;
     return fmax(s->sent_s, w->last_result_s) + fmax(min_s, a * fmax(s->work, 1));
 }
@@ -349,6 +436,9 @@ static int ready_count(const run_t *r)
 /* Arm the iteration timer for the earliest of the iteration's own
  * timeout and every outstanding share's due time. */
 static void on_iter_timeout(uv_timer_t *t);
+static int redo_share(run_t *r, int k, const char *why);
+static void redo_orphans(run_t *r);
+static void maybe_iter_end(run_t *r);
 static void arm_iter_timer(run_t *r)
 {
     struct coord *c = r->c;
@@ -360,6 +450,9 @@ static void arm_iter_timer(run_t *r)
         if (w && w->nfifo > 0)
             when = fmin(when, share_due(r, w, a));
     }
+    for (int k = 0; k < r->it.n; k++)
+        if (r->it.s[k].tree && r->it.s[k].state == SHARE_OUT)
+            when = fmin(when, r->it.s[k].due_s);
     double ms = fmax(0, (when - now) * 1000) + 1;
     uv_timer_start(&c->iter_timer, on_iter_timeout, (uint64_t)ms, 0);
 }
@@ -384,10 +477,21 @@ static void on_iter_timeout(uv_timer_t *t)
                       "worker \"%s\": no result for iteration %d of job %lld within %.1f s (%g x its peers' median "
                       "time for its share's work, at least %g s): dropped",
                       w->conn->name, r->st->iteration, (long long)r->id,
-                      share_due(r, w, a) - fmax(r->it.s[w->fifo[0]].sent_s, w->last_result_s), COORD_SHARE_SLOWER,
+                      share_due(r, w, a) - fmax(r->it.s[w->fifo[fifo_star(r, w)]].sent_s, w->last_result_s),
+                      COORD_SHARE_SLOWER,
                       c->o.share_min_s > 0 ? c->o.share_min_s : COORD_SHARE_MIN_S);
     }
-    if (r->in_iter)
+    if (c->run != r || !r->in_iter)
+        return;
+    /* a tree node whose sum did not come in time (its parent lost it, a
+     * link failed, the tree is slow): shot again, without the tree */
+    int late = 0;
+    for (int k = 0; k < r->it.n; k++)
+        if (r->it.s[k].tree && r->it.s[k].state == SHARE_OUT && now >= r->it.s[k].due_s)
+            late += redo_share(r, k, "its sum did not reach the coordinator in time");
+    if (late)
+        redo_orphans(r), maybe_iter_end(r);
+    if (c->run == r && r->in_iter)
         arm_iter_timer(r);
 }
 
@@ -439,6 +543,9 @@ static void iter_end(run_t *r)
         if (w && w->iter_bytes > most)
             most = w->iter_bytes;
     }
+    if (r->iter_peer_max > most)
+        most = r->iter_peer_max; /* a tree's busiest worker, as its root reported it */
+    r->last_iter_s = rb_now() - r->iter_start_s;
     r->max_proc_bytes += (double)most;
     r->max_proc_iters++;
     r->serial_from = rb_now();
@@ -471,7 +578,7 @@ static void redo_orphans(run_t *r)
     int *ids = r->orphans;
     r->norphans = 0;
     r->orphans = NULL;
-    if (!hand_out(r, ids, n)) {
+    if (!hand_out(r, ids, n, 0)) {
         r->orphans = ids;
         r->norphans = n;
         return;
@@ -560,11 +667,51 @@ static void iter_begin(run_t *r)
         if (w)
             w->iter_bytes = 0;
     }
-    hand_out(r, r->ids, n);
+    r->iter_peer_max = 0;
+    double base = r->last_iter_s > 0 ? COORD_TREE_SLOWER * r->last_iter_s * 1000 : COORD_TREE_FIRST_MS;
+    r->tree_base_ms = (int)RB_MIN(RB_MAX(base, COORD_TREE_MIN_MS), COORD_TREE_MAX_MS);
+    hand_out(r, r->ids, n, 1);
     if (r->serial_from > 0)
         r->serial_s += rb_now() - r->serial_from;
     r->serial_from = 0;
     arm_iter_timer(r);
+}
+
+/* Void share k if it is still out, its shooters to the orphans (the caller
+ * hands them out: redo_orphans). Returns 1 if it was out. */
+static int redo_share(run_t *r, int k, const char *why)
+{
+    sched_share_t *s = &r->it.s[k];
+    if (s->state != SHARE_OUT)
+        return 0;
+    conn_t *conn = coord__find(r->c, s->worker);
+    coord_worker_t *w = conn ? worker_of(conn) : NULL;
+    if (w)
+        fifo_remove(w, k);
+    int n;
+    int *ids = sched_share_ids(&r->it, k, &n);
+    sched_void(&r->it, k);
+    if (s->tree)
+        r->tree_lost++;
+    coord__log(r->c, "job %lld iteration %d: share %d of %d shooters handed out again: %s", (long long)r->id,
+               r->st->iteration, k, n, why);
+    r->orphans = rb_realloc(r->orphans, (size_t)(r->norphans + n) * sizeof *r->orphans);
+    memcpy(r->orphans + r->norphans, ids, (size_t)n * sizeof *ids);
+    r->norphans += n;
+    free(ids);
+    return 1;
+}
+
+/* The tree nodes under share k still out: their sums went, or were going,
+ * to a worker that is gone. */
+static void redo_subtree(run_t *r, int k)
+{
+    const sched_share_t *s = &r->it.s[k];
+    for (int c = 0; c < s->nchildren; c++) {
+        int ch = s->children[c];
+        if (redo_share(r, ch, "its parent in the reduction tree is gone"))
+            redo_subtree(r, ch);
+    }
 }
 
 /* Void w's outstanding shares and hand their shooters out again. */
@@ -588,6 +735,10 @@ static void redo_worker(run_t *r, coord_worker_t *w)
         memcpy(r->orphans + r->norphans, ids, (size_t)n * sizeof *ids);
         r->norphans += n;
         free(ids);
+        if (r->it.s[fifo[i]].tree) {
+            r->tree_lost++;
+            redo_subtree(r, fifo[i]);
+        }
     }
     free(fifo);
     redo_orphans(r);
@@ -724,6 +875,120 @@ static int verify_start(run_t *r, coord_worker_t *w, int k, const wire_result_t 
     return 0;
 }
 
+/* ---- a reduction tree's sums ------------------------------------------------------ */
+
+/* A sum over tree nodes (IterationResult.shares): from the root, or from a
+ * node whose parent did not take it. It counts when every share it names
+ * is still out and one is the sender's; its shooters must be exactly
+ * theirs and pass rad_share_check like any result. A sum naming a share
+ * already done or redone is a race (a late fallback, a parent that gave up
+ * on a child), not a lie: it is dropped and the shares it named that are
+ * still out are redone, never counted twice. */
+static void on_tree_result(run_t *r, coord_worker_t *w, const wire_result_t *res, size_t bytes)
+{
+    conn_t *conn = w->conn;
+    r->bytes_received += bytes;
+    r->iter_bytes += bytes;
+    w->iter_bytes += bytes;
+    if (!r->in_iter || res->iteration < r->st->iteration) {
+        coord__log(r->c, "job %lld: a reduction-tree sum for iteration %d from \"%s\" came after it ended: dropped",
+                   (long long)r->id, res->iteration, conn->name);
+        return;
+    }
+    int mine = 0, stale = 0;
+    for (int i = 0; i < res->nshares; i++) {
+        int k = res->shares[i];
+        if (k >= r->it.n || !r->it.s[k].tree) {
+            conn_fail(conn, WIRE_CODE_PROTOCOL, "IterationResult for job %lld iteration %d names share %d, not a node "
+                      "of its reduction tree", (long long)r->id, res->iteration, k);
+            return;
+        }
+        mine |= r->it.s[k].worker == conn->session;
+        stale |= r->it.s[k].state != SHARE_OUT;
+    }
+    if (res->iteration != r->st->iteration || res->exp != r->delta->exp || !mine) {
+        conn_fail(conn, WIRE_CODE_PROTOCOL, "IterationResult (iteration %d, exp %d, %d shares) is not a sum of this "
+                  "worker's reduction tree (iteration %d, exp %d)", res->iteration, res->exp, res->nshares,
+                  r->st->iteration, r->delta->exp);
+        return;
+    }
+    if (stale) {
+        int n = 0;
+        for (int i = 0; i < res->nshares; i++)
+            n += redo_share(r, res->shares[i], "a sum that held it also held a share done or redone");
+        coord__log(r->c, "job %lld iteration %d: a sum of %d shares from \"%s\" overlaps shares done or redone: "
+                   "dropped (%d redone)", (long long)r->id, res->iteration, res->nshares, conn->name, n);
+        redo_orphans(r);
+        maybe_iter_end(r);
+        return;
+    }
+    int nids, np, nl, *patches, *lights;
+    int *ids = sched_tree_ids(&r->it, res->shares, res->nshares, &nids, &patches, &np, &lights, &nl);
+    rb_err_t err = {{0}};
+    int ok = np == res->nshooters && nl == res->nlight_shooters &&
+             !memcmp(patches, res->shooters, (size_t)np * sizeof *patches) &&
+             !memcmp(lights, res->light_shooters, (size_t)nl * sizeof *lights);
+    if (!ok)
+        rb_err_set(&err, RB_EINVAL, "its %d+%d shooters are not those of the %d shares it names (%d+%d)",
+                   res->nshooters, res->nlight_shooters, res->nshares, np, nl);
+    else
+        ok = rad_share_check(r->job->rs, r->st, &r->ro, r->delta->ambient, ids, nids, res->exp, res->receivers,
+                             res->acc, res->nreceivers, res->rays, &err) == 0 &&
+             wire_result_merge(res, r->delta, &err) == 0;
+    free(ids);
+    free(patches);
+    free(lights);
+    if (!ok) {
+        /* the sum holds other workers' shares: redo them all, and drop
+         * the one that sent it (its own go with it) */
+        for (int i = 0; i < res->nshares; i++)
+            if (r->it.s[res->shares[i]].worker != conn->session)
+                redo_share(r, res->shares[i], "a sum that held it was refused");
+        conn_fail(conn, WIRE_CODE_PROTOCOL, "worker \"%s\": IterationResult for job %lld iteration %d refused: %s",
+                  conn->name, (long long)r->id, res->iteration, err.msg);
+        redo_orphans(r); /* the sender is closing: not among the takers */
+        maybe_iter_end(r);
+        return;
+    }
+    double now = rb_now();
+    int root = 0;
+    for (int i = 0; i < res->nshares; i++) {
+        sched_share_t *s = &r->it.s[res->shares[i]];
+        conn_t *oc = coord__find(r->c, s->worker);
+        coord_worker_t *ow = oc ? worker_of(oc) : NULL;
+        if (ow) {
+            fifo_remove(ow, res->shares[i]);
+            if (!ow->took_part)
+                r->workers_seen++;
+            ow->took_part = 1;
+        }
+        s->state = SHARE_DONE;
+        s->took_s = now - s->sent_s;
+        r->it.out--;
+        root |= s->parent < 0;
+    }
+    w->last_result_s = now;
+    r->tree_sums++;
+    r->receivers += (uint64_t)res->nreceivers;
+    if (res->peer_bytes > r->iter_peer_max)
+        r->iter_peer_max = res->peer_bytes;
+    if (root) {
+        /* the root is in: a node still out now comes only by its own
+         * fallback, within its wait for its parent's answer */
+        for (int k = 0; k < r->it.n; k++) {
+            sched_share_t *s = &r->it.s[k];
+            if (s->tree && s->state == SHARE_OUT && s->parent >= 0) {
+                double by = s->sent_s + (double)(r->tree_base_ms * r->it.s[s->parent].height + COORD_TREE_ACK_MS) /
+                                            1000.0;
+                s->due_s = fmin(s->due_s, fmax(now + COORD_TREE_ACK_MS / 1000.0, by));
+            }
+        }
+    }
+    maybe_iter_end(r);
+    if (r->c->run == r && r->in_iter)
+        arm_iter_timer(r);
+}
+
 void coord__worker_gone(struct coord *c, conn_t *conn)
 {
     coord_worker_t *w = conn->user;
@@ -770,11 +1035,16 @@ void coord__worker_msg(struct coord *c, conn_t *conn, wire_msg_t *m, size_t byte
         const wire_result_t *res = &m->result;
         if (!ours || res->job_id != (uint64_t)r->id)
             return; /* a late result of a job released meanwhile */
-        if (!r->in_iter || w->nfifo == 0) {
+        if (res->nshares > 0) {
+            on_tree_result(r, w, res, bytes);
+            return;
+        }
+        int at = r->in_iter ? fifo_star(r, w) : -1;
+        if (at < 0) {
             conn_fail(conn, WIRE_CODE_PROTOCOL, "IterationResult for job %lld without an Iterate", (long long)r->id);
             return;
         }
-        int k = w->fifo[0];
+        int k = w->fifo[at];
         if (res->iteration != r->st->iteration || res->exp != r->delta->exp ||
             !sched_matches(&r->it, k, res->shooters, res->nshooters, res->light_shooters, res->nlight_shooters)) {
             conn_fail(conn, WIRE_CODE_PROTOCOL,
@@ -807,7 +1077,7 @@ void coord__worker_msg(struct coord *c, conn_t *conn, wire_msg_t *m, size_t byte
                 conn_fail(conn, WIRE_CODE_PROTOCOL, "IterationResult: %s", err.msg);
                 return;
             }
-            memmove(w->fifo, w->fifo + 1, (size_t)(--w->nfifo) * sizeof *w->fifo);
+            fifo_remove(w, k);
             w->last_result_s = rb_now();
             r->bytes_received += bytes;
             r->iter_bytes += bytes;
@@ -819,7 +1089,7 @@ void coord__worker_msg(struct coord *c, conn_t *conn, wire_msg_t *m, size_t byte
             conn_fail(conn, WIRE_CODE_PROTOCOL, "IterationResult: %s", err.msg);
             return;
         }
-        memmove(w->fifo, w->fifo + 1, (size_t)(--w->nfifo) * sizeof *w->fifo);
+        fifo_remove(w, k);
         double now = rb_now();
         r->it.s[k].took_s = now - fmax(r->it.s[k].sent_s, w->last_result_s);
         w->last_result_s = now;
@@ -860,6 +1130,8 @@ static bake_out_opts_t out_opts(run_t *r)
     o.bytes_received = r->bytes_received;
     o.receivers = r->receivers;
     o.max_process_bytes = r->max_proc_iters ? r->max_proc_bytes / r->max_proc_iters : 0;
+    o.tree_sums = r->tree_sums;
+    o.tree_redone = r->tree_lost;
     o.serial_s = r->max_proc_iters ? r->serial_s / r->max_proc_iters : 0;
     o.checkpoints = r->checkpoints;
     o.checkpoint_s = r->ck_total;

@@ -32,7 +32,7 @@ static void usage(FILE *f)
             "                      [--heartbeat-ms N] [--worker-timeout-ms N] [--iteration-timeout S]\n"
             "                      [--checkpoint-interval S] [--store-budget BYTES] [--max-job-bytes BYTES]\n"
             "                      [--retention-days D] [--prepare-timeout S] [--prepare-memory BYTES]\n"
-            "                      [--verify F] [--quiet] [--help]\n"
+            "                      [--verify F] [--reduce star|tree] [--quiet] [--help]\n"
             "\n"
             "  --listen HOST:PORT        address to listen on (default 127.0.0.1:7733; port 0: any)\n"
             "  --db FILE                 the job store (default radbake.db)\n"
@@ -53,6 +53,10 @@ static void usage(FILE *f)
             "                            (default: half the machine's memory); a job may ask for less\n"
             "  --verify F                compute a fraction F (0..1) of the shares again here and compare\n"
             "                            them bit for bit: a worker that differs is named and dropped\n"
+            "  --reduce star|tree        star (default): every worker sends its result here; tree: the\n"
+            "                            workers add their results up in a binary tree over direct links\n"
+            "                            (radbake-worker --peer-port) and one sum comes here, so no\n"
+            "                            process moves more than three results an iteration\n"
             "  --quiet                   no log lines\n");
 }
 
@@ -124,6 +128,13 @@ int main(int argc, char **argv)
         } else if (!strcmp(a, "--max-job-bytes")) {
             if (bytes_opt(a, v, &o.job_bytes_max) < 0)
                 return 2;
+        } else if (!strcmp(a, "--reduce")) {
+            if (!strcmp(v, "star") || !strcmp(v, "tree")) {
+                o.reduce = !strcmp(v, "tree") ? COORD_REDUCE_TREE : COORD_REDUCE_STAR;
+            } else {
+                fprintf(stderr, "radbake-server: --reduce %s: want star or tree\n", v);
+                return 2;
+            }
         } else if (!strcmp(a, "--verify")) {
             if (num(a, v, 0, 1, &x) < 0)
                 return 2;

@@ -182,6 +182,55 @@ int sched_matches(const sched_iter_t *it, int k, const int *patches, int npatche
            (nlights == 0 || memcmp(s->lights, lights, (size_t)nlights * sizeof(int)) == 0);
 }
 
+void sched_tree(sched_iter_t *it, const int *nodes, int n)
+{
+    for (int i = 0; i < n; i++) {
+        sched_share_t *s = &it->s[nodes[i]];
+        s->tree = 1;
+        s->parent = i > 0 ? nodes[(i - 1) / 2] : -1;
+        s->nchildren = 0;
+        for (int c = 2 * i + 1; c <= 2 * i + 2 && c < n; c++)
+            s->children[s->nchildren++] = nodes[c];
+    }
+    /* heights bottom up: a child's index is above its parent's */
+    for (int i = n - 1; i >= 0; i--) {
+        sched_share_t *s = &it->s[nodes[i]];
+        s->height = 0;
+        for (int c = 0; c < s->nchildren; c++)
+            s->height = RB_MAX(s->height, it->s[s->children[c]].height + 1);
+    }
+}
+
+int *sched_tree_ids(const sched_iter_t *it, const int *shares, int n, int *nids, int **patches, int *np, int **lights,
+                     int *nl)
+{
+    int tp = 0, tl = 0;
+    for (int i = 0; i < n; i++) {
+        if (shares[i] >= it->n || !it->s[shares[i]].tree)
+            return NULL;
+        tp += it->s[shares[i]].npatches;
+        tl += it->s[shares[i]].nlights;
+    }
+    *patches = rb_malloc((size_t)RB_MAX(tp, 1) * sizeof **patches);
+    *lights = rb_malloc((size_t)RB_MAX(tl, 1) * sizeof **lights);
+    *np = *nl = 0;
+    for (int i = 0; i < n; i++) {
+        const sched_share_t *s = &it->s[shares[i]];
+        memcpy(*patches + *np, s->patches, (size_t)s->npatches * sizeof **patches);
+        memcpy(*lights + *nl, s->lights, (size_t)s->nlights * sizeof **lights);
+        *np += s->npatches;
+        *nl += s->nlights;
+    }
+    qsort(*patches, (size_t)*np, sizeof **patches, cmp_int);
+    qsort(*lights, (size_t)*nl, sizeof **lights, cmp_int);
+    int *ids = rb_malloc((size_t)RB_MAX(tp + tl, 1) * sizeof *ids);
+    for (int i = 0; i < *nl; i++)
+        ids[i] = RAD_LIGHT_ID((*lights)[i]);
+    memcpy(ids + *nl, *patches, (size_t)*np * sizeof *ids);
+    *nids = tp + tl;
+    return ids;
+}
+
 void sched_iter_clear(sched_iter_t *it)
 {
     for (int k = 0; k < it->n; k++) {

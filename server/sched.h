@@ -49,6 +49,13 @@ typedef struct sched_share {
     double sent_s;    /* when it was sent (rb_now); the owner's to set */
     double took_s;    /* once done: how long its worker spent on it (< 0: not done) */
     double work;      /* its receivers over its shooters, per thread of its worker (the owner's) */
+    /* The reduction tree (sched_tree), if the share is one of its nodes. */
+    int tree;         /* 1: a node; its sum comes with its subtree's, through its parent */
+    int parent;       /* the parent share, -1 for the root */
+    int children[2];  /* the child shares */
+    int nchildren;
+    int height;       /* 0 for a leaf, else 1 + its children's highest */
+    double due_s;     /* a node still out at this time (rb_now) is redone (the owner's to set) */
 } sched_share_t;
 
 /* One iteration's shares. {0} is empty. */
@@ -76,6 +83,20 @@ void sched_void(sched_iter_t *it, int k);
 
 /* 1 if the result's shooter sets equal share k's exactly. */
 int sched_matches(const sched_iter_t *it, int k, const int *patches, int npatches, const int *lights, int nlights);
+
+/* Make the shares nodes[0..n) (indices into it, in that order) a binary
+ * reduction tree: nodes[0] the root, nodes[i]'s children nodes[2i + 1]
+ * and nodes[2i + 2] (the heap's layout: depth log2(n), so a sum crosses
+ * at most that many links and no node adds more than two others). Sets
+ * tree, parent, children and height; due_s is the caller's. */
+void sched_tree(sched_iter_t *it, const int *nodes, int n);
+
+/* The shooters of the tree nodes shares[0..n): ids (lights first, as
+ * RAD_LIGHT_ID, then patches), and both lists sorted, as a sum's
+ * IterationResult names them (malloc'd; *nids, *np, *nl their lengths).
+ * NULL if a share is not a node of it. */
+int *sched_tree_ids(const sched_iter_t *it, const int *shares, int n, int *nids, int **patches, int *np, int **lights,
+                    int *nl);
 
 /* Free the shares and zero it. */
 void sched_iter_clear(sched_iter_t *it);

@@ -81,12 +81,14 @@ typedef struct svc {
     pid_t server;
     pid_t workers[8];
     int nworkers;
+    int tree;         /* the server runs --reduce tree */
 } svc_t;
 
 static void svc_start_server(svc_t *s)
 {
     char *argv[] = {"radbake-server", "--listen", s->addr, "--db", s->db, "--heartbeat-ms", "200",
                     "--worker-timeout-ms", "2000", "--checkpoint-interval", "0",
+                    "--reduce", s->tree ? "tree" : "star",
                     s->token[0] ? "--token-file" : NULL, s->token, NULL};
     s->server = svc_spawn(s->log, argv);
     for (int i = 0; i < 200 && !svc_port_open(s->port); i++)
@@ -96,9 +98,10 @@ static void svc_start_server(svc_t *s)
 
 /* sealed: the server holds a token (every session sealed) and its peers
  * are given the same token file; else loopback without a token. */
-static void svc_init2(svc_t *s, int sealed)
+static void svc_init_with(svc_t *s, int sealed, int tree)
 {
     memset(s, 0, sizeof *s);
+    s->tree = tree;
     snprintf(s->dir, sizeof s->dir, "%s", test_tmpdir());
     if (sealed) {
         snprintf(s->token, sizeof s->token, "%s/token", s->dir);
@@ -113,9 +116,20 @@ static void svc_init2(svc_t *s, int sealed)
     svc_start_server(s);
 }
 
+static void svc_init2(svc_t *s, int sealed)
+{
+    svc_init_with(s, sealed, 0);
+}
+
 static void svc_init(svc_t *s)
 {
     svc_init2(s, 0);
+}
+
+/* A service whose server runs --reduce tree. */
+static void svc_init_tree(svc_t *s)
+{
+    svc_init_with(s, 0, 1);
 }
 
 /* A worker connecting to addr (the server's, or a relay's). */
@@ -297,6 +311,104 @@ TEST(service_identical_for_1_2_3_workers)
     ASSERT_EQ(svc_cli(&s, &out, "list"), 0);
     ASSERT(strstr(out, "done"));
     free(out);
+    svc_done(&s);
+}
+
+/* A number from report.json: the value after "key": */
+static double svc_report_num(const char *dir, const char *key)
+{
+    char rp[4300], k[128];
+    snprintf(rp, sizeof rp, "%s/report.json", dir);
+    snprintf(k, sizeof k, "\"%s\": ", key);
+    size_t len;
+    char *rep = test_read_file(rp, &len);
+    ASSERT(rep);
+    const char *at = strstr(rep, k);
+    if (!at)
+        fprintf(stderr, "report.json has no %s:\n%s\n", key, rep);
+    ASSERT(at);
+    double v = atof(at + strlen(k));
+    free(rep);
+    return v;
+}
+
+/* One bake of the Cornell box by n workers on a fresh service (star or
+ * tree) into dir, checked against the single-process reference ref. */
+static void svc_bake_n(int tree, int n, const char *ref, const char *dir)
+{
+    svc_t s;
+    if (tree)
+        svc_init_tree(&s);
+    else
+        svc_init(&s);
+    while (s.nworkers < n)
+        svc_add_worker(&s);
+    long id = svc_submit(&s, "");
+    ASSERT_EQ(svc_watch(&s, id), 0);
+    svc_fetch(&s, id, dir);
+    svc_same_as(ref, dir);
+    svc_done(&s);
+    /* the next service in this test starts on a store of its own */
+    char p[4300];
+    const char *ext[] = {"", "-wal", "-shm"};
+    for (int i = 0; i < 3; i++) {
+        snprintf(p, sizeof p, "%s%s", s.db, ext[i]);
+        unlink(p);
+    }
+}
+
+/* The reduction tree gives the star's bits, and the bytes that reach
+ * the busiest process no longer grow with the workers: at 7 workers the
+ * star's coordinator takes 7 deltas an iteration, the tree's root 2 and
+ * the coordinator 1 (docs/protocol.md "The reduction tree"). */
+TEST(service_tree_identical_and_bounded)
+{
+    char ref[4200], star[4200], tree[4200];
+    snprintf(ref, sizeof ref, "%s/ref", test_tmpdir());
+    snprintf(star, sizeof star, "%s/star7", test_tmpdir());
+    snprintf(tree, sizeof tree, "%s/tree7", test_tmpdir());
+    svc_reference(ref, 1e-3);
+    svc_bake_n(0, 7, ref, star);
+    svc_bake_n(1, 7, ref, tree);
+    double it = svc_report_num(tree, "iterations");
+    double sums = svc_report_num(tree, "tree_sums");
+    double redone = svc_report_num(tree, "tree_redone_shares");
+    double star_in = svc_report_num(star, "bytes_received"), tree_in = svc_report_num(tree, "bytes_received");
+    double star_most = svc_report_num(star, "max_process_bytes_per_iteration");
+    double tree_most = svc_report_num(tree, "max_process_bytes_per_iteration");
+    fprintf(stderr, "  7 workers: %g iterations, %g tree sums, %g redone; coordinator received %.0f (star) / %.0f "
+            "(tree) bytes; busiest process %.0f / %.0f bytes per iteration\n",
+            it, sums, redone, star_in, tree_in, star_most, tree_most);
+    ASSERT(sums >= 0.9 * it);              /* a sum per iteration, all but the odd fallback */
+    ASSERT(tree_in < 0.4 * star_in);       /* one sum (and the odd fallback) against 7 deltas */
+    ASSERT(tree_most < 0.7 * star_most);   /* the root's 3 against the coordinator's 7 */
+    ASSERT(svc_report_num(star, "tree_sums") == 0);
+}
+
+/* A tree node killed mid-bake: its subtree is redone without the tree,
+ * its parent sends on without it, and the bake is still the star's bits. */
+TEST(service_tree_survives_worker_kill)
+{
+    svc_t s;
+    svc_init_tree(&s);
+    char ref[4200];
+    snprintf(ref, sizeof ref, "%s/ref", s.dir);
+    svc_reference(ref, 1e-4);
+    for (int i = 0; i < 4; i++)
+        svc_add_worker(&s);
+    long id = svc_submit(&s, "--threshold 1e-4");
+    svc_wait_iteration(&s, id, 3);
+    kill(s.workers[1], SIGKILL);
+    waitpid(s.workers[1], NULL, 0);
+    s.workers[1] = -1;
+    int it = svc_iteration(&s, id, NULL, 0);
+    svc_wait_iteration(&s, id, it + 3);
+    ASSERT_EQ(svc_watch(&s, id), 0);
+    char out[4200];
+    snprintf(out, sizeof out, "%s/out", s.dir);
+    svc_fetch(&s, id, out);
+    svc_same_as(ref, out);
+    ASSERT(svc_report_num(out, "tree_sums") > 0);
     svc_done(&s);
 }
 

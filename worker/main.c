@@ -33,12 +33,15 @@ static void usage(FILE *f)
 {
     fprintf(f,
             "usage: radbake-worker [--server HOST:PORT] [--threads N] [--name NAME] [--token-file F]\n"
-            "                      [--once] [--quiet] [--help]\n"
+            "                      [--peer-listen HOST:PORT] [--no-peer] [--once] [--quiet] [--help]\n"
             "\n"
             "  --server HOST:PORT  the coordinator (default $RADBAKE_SERVER, else %s)\n"
             "  --threads N         threads for shooting and vis (default: all cores)\n"
             "  --name NAME         the name the coordinator shows (default: hostname-pid)\n"
             "  --token-file F      the shared token (default $RADBAKE_TOKEN_FILE; none: loopback only)\n"
+            "  --peer-listen HOST:PORT  where to take the partial sums of reduction-tree children\n"
+            "                      (radbake-server --reduce tree; default: every address, any free port)\n"
+            "  --no-peer           no such listener: this worker's results go to the coordinator only\n"
             "  --once              exit when the connection ends instead of reconnecting\n"
             "  --quiet             log errors only\n"
             "\n"
@@ -59,8 +62,10 @@ int main(int argc, char **argv)
             o.reconnect = 0;
         } else if (!strcmp(a, "--quiet")) {
             o.quiet = 1;
+        } else if (!strcmp(a, "--no-peer")) {
+            o.no_peer = 1;
         } else if (!strcmp(a, "--server") || !strcmp(a, "--threads") || !strcmp(a, "--name") ||
-                   !strcmp(a, "--token-file")) {
+                   !strcmp(a, "--token-file") || !strcmp(a, "--peer-listen")) {
             if (!v) {
                 fprintf(stderr, "radbake-worker: %s needs a value\n", a);
                 return 2;
@@ -85,6 +90,15 @@ int main(int argc, char **argv)
                 o.threads = (int)n;
             } else if (!strcmp(a, "--name")) {
                 o.name = v;
+            } else if (!strcmp(a, "--peer-listen")) {
+                char host[WIRE_MAX_PEER_ADDR + 1];
+                int port;
+                rb_err_t err;
+                if (!strchr(v, ':') || wire_parse_hostport(v, host, sizeof host, &port, &err) != 0) {
+                    fprintf(stderr, "radbake-worker: --peer-listen %s: want HOST:PORT\n", v);
+                    return 2;
+                }
+                o.peer_listen = v;
             } else {
                 o.token_file = v;
             }

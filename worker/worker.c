@@ -38,8 +38,10 @@
 #include "rad.h"
 #include "rb.h"
 #include "threads.h"
+#include "reduce.h"
 #include "wire.h"
 #include "wire_conn.h"
+#include "wire_peer.h"
 
 #define WORKER_POLL_MS 200          /* recv slice: how often stop is checked */
 /* Connect, each handshake step, and a send that makes no progress (the
@@ -69,6 +71,8 @@ struct worker {
     atomic_int stop;
     rb_err_t last;                  /* the last error logged */
     worker_job_t *slot;             /* NULL: idle */
+    int peer_fd;                    /* the reduction tree's listener, -1: none */
+    int peer_port;                  /* its port (Hello.peer_port), 0: none */
 };
 
 /* ---- options and logging ------------------------------------------------------- */
@@ -121,6 +125,26 @@ static char *default_name(void)
     return rb_strdup(out);
 }
 
+/* The reduction tree's listener on hostport (NULL: every address, any
+ * port). */
+static int peer_open(worker_t *w, const char *hostport)
+{
+    char host[WIRE_MAX_PEER_ADDR + 1] = "";
+    int port = 0;
+    rb_err_t err = {{0}};
+    if (hostport && wire_parse_hostport(hostport, host, sizeof host, &port, &err) < 0) {
+        fprintf(w->log, "radbake-worker: --peer-listen: %s\n", err.msg);
+        return -1;
+    }
+    w->peer_fd = wire_peer_listen(host, port, &w->peer_port, &err);
+    if (w->peer_fd < 0) {
+        fprintf(w->log, "radbake-worker: %s\n", err.msg);
+        w->peer_fd = -1;
+        return -1;
+    }
+    return 0;
+}
+
 worker_t *worker_new(const worker_opts_t *o)
 {
     FILE *log = o->log ? o->log : stderr;
@@ -137,6 +161,11 @@ worker_t *worker_new(const worker_opts_t *o)
     w->quiet = o->quiet;
     w->log = log;
     atomic_init(&w->stop, 0);
+    w->peer_fd = -1;
+    if (!o->no_peer && peer_open(w, o->peer_listen) < 0) {
+        worker_free(w);
+        return NULL;
+    }
     return w;
 }
 
@@ -164,6 +193,8 @@ void worker_free(worker_t *w)
     if (!w)
         return;
     slot_free(w->slot);
+    if (w->peer_fd >= 0)
+        close(w->peer_fd);
     free(w->server);
     free(w->name);
     free(w->token_file);
@@ -333,10 +364,68 @@ static int on_assign(worker_t *w, wire_conn_t *c, const wire_assign_t *a)
     return 0;
 }
 
-/* Iterate: shoot into a fresh delta, send it. A message that does not fit
- * the loaded job gets Error{INVALID} (the connection stays). */
+static void peer_log(void *ud, const char *line)
+{
+    wlog(ud, 1, "%s", line);
+}
+
+/* A reduction-tree node's part, after its own shot into d (r: its
+ * result): the children's sums added, then the sum to the parent, or left
+ * in r for the coordinator. Returns 1 when the parent took it. t0: when
+ * the Iterate came (the tree's waits count from there). */
+static int tree_node(worker_t *w, wire_conn_t *c, const worker_job_t *s, const wire_iterate_t *it, double t0,
+                     rad_delta_t *d, wire_msg_t *r)
+{
+    uint32_t max_frame = wire_conn_welcome(c)->max_frame; /* the peers share the coordinator's limit */
+    reduce_node_t nd;
+    reduce_node_init(&nd, it);
+    rb_err_t err = {{0}};
+    if (it->nchildren > 0) {
+        reduce_collect(w->peer_fd, it, &s->dims, max_frame, t0, d, &nd, peer_log, w);
+        wire_msg_t sum = {.type = WIRE_NONE};
+        if (nd.children_in == 0) {
+            /* r is already our own result */
+        } else if (wire_result_from_delta(d, it->job_id, &sum, &err) == 0) {
+            wire_msg_clear(r);
+            *r = sum;
+        } else {
+            /* r still holds our own shot alone: the coordinator redoes
+             * the children's shares it lacks */
+            wlog(w, 1, "job %llu iteration %d: the children's sums do not add to ours (%s): sending ours alone",
+                 (unsigned long long)it->job_id, it->iteration, err.msg);
+            reduce_node_free(&nd);
+            reduce_node_init(&nd, it);
+        }
+    }
+    r->result.shares = nd.shares;
+    r->result.nshares = nd.nshares;
+    nd.shares = NULL;
+    /* What this process moves this iteration: the Iterate, the peer links
+     * so far, and the sum about to go (its frame, sealing aside); the
+     * report takes the subtree's most. */
+    wire_buf_t b = {0};
+    uint64_t mine = wire_conn_last_frame_bytes(c) + nd.own;
+    if (wire_frame_encode(r, &s->dims, max_frame, &b, &err) == 0)
+        mine += b.len;
+    wire_buf_free(&b);
+    r->result.peer_bytes = RB_MAX(nd.bytes, mine);
+    int up = 0;
+    if (it->parent[0]) {
+        up = reduce_send_up(it, &r->result, &s->dims, max_frame, t0, &nd, &err) == 0;
+        if (!up)
+            wlog(w, 1, "job %llu iteration %d: parent %s did not take our sum (%s): sending it to the coordinator",
+                 (unsigned long long)it->job_id, it->iteration, it->parent, err.msg);
+    }
+    reduce_node_free(&nd);
+    return up;
+}
+
+/* Iterate: shoot into a fresh delta, send it (in a reduction tree: with
+ * the children's sums, to the parent). A message that does not fit the
+ * loaded job gets Error{INVALID} (the connection stays). */
 static int on_iterate(worker_t *w, wire_conn_t *c, const wire_msg_t *m)
 {
+    double t0 = rb_now();
     const wire_iterate_t *it = &m->iterate;
     worker_job_t *s = w->slot;
     rb_err_t err = {{0}};
@@ -386,7 +475,14 @@ static int on_iterate(worker_t *w, wire_conn_t *c, const wire_msg_t *m)
     else
         rb_err_set(&err, rc, "rad_shoot refused the shooters");
     uint64_t rays = d->rays;
+    int taken = rc == 0 && it->tree && tree_node(w, c, s, it, t0, d, &r);
     rad_delta_free(d);
+    if (taken) {
+        wire_msg_clear(&r);
+        s->iterations++;
+        s->rays += rays;
+        return 0;
+    }
     if (rc != 0) {
         snprintf(why, sizeof why, "job %llu iteration %d: %s", (unsigned long long)it->job_id, it->iteration,
                  err.msg);

@@ -44,16 +44,24 @@ typedef struct worker_opts {
                               * 0: return when the connection ends */
     int quiet;               /* 1: log only errors */
     FILE *log;               /* NULL: stderr */
+    /* The reduction tree (radbake-server --reduce tree): a listener for
+     * the partial sums of the worker's children in the tree. Its port goes
+     * to the coordinator in Hello; the parent's children connect to the
+     * address the coordinator sees for it, at that port. */
+    const char *peer_listen; /* "HOST:PORT" to bind; NULL: every address, any free port */
+    int no_peer;             /* 1: no listener (the coordinator then sends this worker's results
+                              * nowhere but to itself) */
 } worker_opts_t;
 
 /* server NULL, name NULL, threads 0, token_file NULL, reconnect 1,
- * quiet 0, log NULL. */
+ * quiet 0, log NULL, peer_listen NULL, no_peer 0. */
 worker_opts_t worker_opts_default(void);
 
 typedef struct worker worker_t;
 
-/* Copies o (and its strings). NULL if o is unusable (threads < 0 or
- * above WIRE_MAX_THREADS), with the reason logged. */
+/* Copies o (and its strings) and opens the peer listener. NULL if o is
+ * unusable (threads < 0 or above WIRE_MAX_THREADS, a peer_listen that
+ * cannot be bound), with the reason logged. */
 worker_t *worker_new(const worker_opts_t *o);
 
 /* Connect and serve until worker_stop (returns 0) or, without reconnect,
