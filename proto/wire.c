@@ -312,6 +312,33 @@ static int wire__job_info_in(const Radbake__JobInfo *j, wire_job_info_t *o, cons
     return 0;
 }
 
+/* An Iterate's share and tree fields. The key travels exactly when the
+ * share is a tree node (like Challenge.kx with a token): a key beside
+ * tree = false would be one the receiver ignores, so it is refused. */
+static int wire__tree_in(const Radbake__Iterate *it, wire_iterate_t *o, rb_err_t *err)
+{
+    int rc;
+    o->tree = it->tree ? 1 : 0;
+    if ((rc = wire__int_in(it->share, &o->share, "Iterate", "share", err)) ||
+        (rc = wire__str_in(o->parent, sizeof o->parent, it->parent, "Iterate", "parent", err)) ||
+        (rc = wire__int_in(it->parent_share, &o->parent_share, "Iterate", "parent_share", err)) ||
+        (rc = wire__int_in(it->wait_ms, &o->wait_ms, "Iterate", "wait_ms", err)) ||
+        (rc = wire__int_in(it->parent_wait_ms, &o->parent_wait_ms, "Iterate", "parent_wait_ms", err)))
+        return rc;
+    /* A node has at most WIRE_MAX_CHILDREN: say so before copying more. */
+    if (it->n_children > WIRE_MAX_CHILDREN)
+        return rb_err_set(err, RB_ELIMIT, "Iterate.children: %zu, at most %d", it->n_children, WIRE_MAX_CHILDREN);
+    if ((rc = wire__undelta(it->children, it->n_children, &o->children, &o->nchildren, "Iterate", "children", err)))
+        return rc;
+    size_t want = o->tree ? WIRE_TREE_KEY_BYTES : 0;
+    if (it->tree_key.len != want)
+        return rb_err_set(err, RB_EINVAL, "Iterate.tree_key: %zu bytes, want %zu with tree=%d", it->tree_key.len, want,
+                          o->tree);
+    if (o->tree)
+        memcpy(o->tree_key, it->tree_key.data, WIRE_TREE_KEY_BYTES);
+    return 0;
+}
+
 /* The body of env into m (m zeroed, m->type set first so that a failure
  * half-way can be cleared). */
 static int wire__body_in(const Radbake__Envelope *env, wire_msg_t *m, rb_err_t *err)
@@ -324,7 +351,8 @@ static int wire__body_in(const Radbake__Envelope *env, wire_msg_t *m, rb_err_t *
         m->hello.role = (wire_role_t)h->role;
         if ((rc = wire__str_in(m->hello.name, sizeof m->hello.name, h->name, "Hello", "name", err)) ||
             (rc = wire__str_in(m->hello.software, sizeof m->hello.software, h->software, "Hello", "software", err)) ||
-            (rc = wire__int_in(h->threads, &m->hello.threads, "Hello", "threads", err)))
+            (rc = wire__int_in(h->threads, &m->hello.threads, "Hello", "threads", err)) ||
+            (rc = wire__int_in(h->peer_port, &m->hello.peer_port, "Hello", "peer_port", err)))
             return rc;
         if (h->kx.len != WIRE_KX_BYTES)
             return rb_err_set(err, RB_EINVAL, "Hello.kx: %zu bytes, want %d", h->kx.len, WIRE_KX_BYTES);
@@ -533,7 +561,7 @@ static int wire__body_in(const Radbake__Envelope *env, wire_msg_t *m, rb_err_t *
         o->unshot = rb_malloc((it->n_changed ? it->n_changed : 1) * sizeof *o->unshot);
         for (size_t i = 0; i < it->n_changed; i++)
             o->unshot[i] = v3(it->unshot[3 * i], it->unshot[3 * i + 1], it->unshot[3 * i + 2]);
-        return 0;
+        return wire__tree_in(it, o, err);
     }
     case RADBAKE__ENVELOPE__BODY_RESULT: {
         const Radbake__IterationResult *r = env->result;
@@ -552,8 +580,10 @@ static int wire__body_in(const Radbake__Envelope *env, wire_msg_t *m, rb_err_t *
             (rc = wire__undelta(r->light_shooters, r->n_light_shooters, &o->light_shooters, &o->nlight_shooters,
                                 "IterationResult", "light_shooters", err)) ||
             (rc = wire__undelta(r->receivers, r->n_receivers, &o->receivers, &o->nreceivers, "IterationResult",
-                                "receivers", err)))
+                                "receivers", err)) ||
+            (rc = wire__undelta(r->shares, r->n_shares, &o->shares, &o->nshares, "IterationResult", "shares", err)))
             return rc;
+        o->peer_bytes = r->peer_bytes;
         o->acc = rb_malloc((r->n_receivers ? r->n_receivers : 1) * 3 * sizeof *o->acc);
         uint64_t prev[3] = {0, 0, 0};
         const int64_t *ch[3] = {r->r, r->g, r->b};
@@ -563,6 +593,25 @@ static int wire__body_in(const Radbake__Envelope *env, wire_msg_t *m, rb_err_t *
                 o->acc[3 * i + (size_t)c] = wire__u2i(prev[c]);
             }
         return 0;
+    }
+    case RADBAKE__ENVELOPE__BODY_PARTIAL: {
+        const Radbake__Partial *p = env->partial;
+        wire_partial_t *o = &m->partial;
+        m->type = WIRE_PARTIAL;
+        o->job_id = p->job_id;
+        if ((rc = wire__int_in(p->iteration, &o->iteration, "Partial", "iteration", err)) ||
+            (rc = wire__int_in(p->share, &o->share, "Partial", "share", err)) ||
+            (rc = wire__int_in(p->parent_share, &o->parent_share, "Partial", "parent_share", err)))
+            return rc;
+        return wire__bytes_in(p->sealed, &o->sealed, &o->nsealed);
+    }
+    case RADBAKE__ENVELOPE__BODY_PARTIAL_TAKEN: {
+        const Radbake__PartialTaken *p = env->partial_taken;
+        m->type = WIRE_PARTIAL_TAKEN;
+        m->partial_taken.job_id = p->job_id;
+        if ((rc = wire__int_in(p->iteration, &m->partial_taken.iteration, "PartialTaken", "iteration", err)))
+            return rc;
+        return wire__int_in(p->share, &m->partial_taken.share, "PartialTaken", "share", err);
     }
     case RADBAKE__ENVELOPE__BODY__NOT_SET:
     default:
@@ -726,6 +775,8 @@ typedef union wire__body {
     } assign;
     Radbake__Iterate iterate;
     Radbake__IterationResult result;
+    Radbake__Partial partial;
+    Radbake__PartialTaken partial_taken;
 } wire__body_t;
 
 /* Point env at m's content (borrowed: m and s must outlive the pack). */
@@ -741,6 +792,7 @@ static void wire__env_out(const wire_msg_t *m, Radbake__Envelope *env, wire__bod
         b->hello.software = (char *)m->hello.software;
         b->hello.threads = (uint32_t)m->hello.threads;
         b->hello.kx = wire__bin(m->hello.kx, WIRE_KX_BYTES);
+        b->hello.peer_port = (uint32_t)m->hello.peer_port;
         env->body_case = RADBAKE__ENVELOPE__BODY_HELLO;
         env->hello = &b->hello;
         break;
@@ -951,6 +1003,16 @@ static void wire__env_out(const wire_msg_t *m, Radbake__Envelope *env, wire__bod
             o->unshot[3 * i + 2] = it->unshot[i].z;
         }
         o->n_unshot = 3 * (size_t)it->nchanged;
+        o->share = (uint32_t)it->share;
+        o->tree = it->tree != 0;
+        o->parent = (char *)it->parent;
+        o->parent_share = (uint32_t)it->parent_share;
+        o->children = wire__gaps(s, it->children, it->nchildren);
+        o->n_children = (size_t)it->nchildren;
+        if (it->tree) /* without a tree the key is all zero (wire_check) and travels as none */
+            o->tree_key = wire__bin(it->tree_key, WIRE_TREE_KEY_BYTES);
+        o->wait_ms = (uint32_t)it->wait_ms;
+        o->parent_wait_ms = (uint32_t)it->parent_wait_ms;
         env->body_case = RADBAKE__ENVELOPE__BODY_ITERATE;
         env->iterate = o;
         break;
@@ -984,10 +1046,33 @@ static void wire__env_out(const wire_msg_t *m, Radbake__Envelope *env, wire__bod
         o->g = ch[1];
         o->b = ch[2];
         o->n_r = o->n_g = o->n_b = (size_t)r->nreceivers;
+        o->shares = wire__gaps(s, r->shares, r->nshares);
+        o->n_shares = (size_t)r->nshares;
+        o->peer_bytes = r->peer_bytes;
         env->body_case = RADBAKE__ENVELOPE__BODY_RESULT;
         env->result = o;
         break;
     }
+    case WIRE_PARTIAL: {
+        const wire_partial_t *p = &m->partial;
+        radbake__partial__init(&b->partial);
+        b->partial.job_id = p->job_id;
+        b->partial.iteration = (uint32_t)p->iteration;
+        b->partial.share = (uint32_t)p->share;
+        b->partial.parent_share = (uint32_t)p->parent_share;
+        b->partial.sealed = wire__bin(p->sealed, p->nsealed);
+        env->body_case = RADBAKE__ENVELOPE__BODY_PARTIAL;
+        env->partial = &b->partial;
+        break;
+    }
+    case WIRE_PARTIAL_TAKEN:
+        radbake__partial_taken__init(&b->partial_taken);
+        b->partial_taken.job_id = m->partial_taken.job_id;
+        b->partial_taken.iteration = (uint32_t)m->partial_taken.iteration;
+        b->partial_taken.share = (uint32_t)m->partial_taken.share;
+        env->body_case = RADBAKE__ENVELOPE__BODY_PARTIAL_TAKEN;
+        env->partial_taken = &b->partial_taken;
+        break;
     default:
         assert(0 && "wire_check passed an unknown type");
         break;

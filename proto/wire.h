@@ -4,7 +4,9 @@
  * decoding with validation of every field into plain C structs (no
  * protobuf-c type appears here), the sparse per-iteration delta, the
  * connection's message order, and the token file. Sealed sessions (the
- * handshake's keys, sealing and opening frames) are wire_seal.h's.
+ * handshake's keys, sealing and opening frames) are wire_seal.h's; the
+ * reduction tree's peer links between workers (sockets, sealed Partial
+ * frames) wire_peer.h's.
  *
  * A frame is a 4-byte big-endian payload length, then one protobuf
  * Envelope (proto/radbake.proto: version + one body). docs/protocol.md
@@ -85,6 +87,13 @@
 #define WIRE_ACC_LIMIT (INT64_C(1) << 62) /* rad.h: no fixed-point sum reaches it */
 #define WIRE_TOKEN_MIN 16       /* token file bytes (after trailing whitespace) */
 #define WIRE_TOKEN_MAX 4096
+/* The reduction tree (Iterate's tree fields, Partial, wire_peer.h): */
+#define WIRE_TREE_KEY_BYTES 32
+#define WIRE_MAX_CHILDREN 8        /* children of one reduction-tree node */
+#define WIRE_MAX_SHARES 65536      /* share indices 0..WIRE_MAX_SHARES-1 */
+#define WIRE_MAX_PEER_ADDR 300     /* "HOST:PORT" text, as wire_parse_hostport takes it */
+#define WIRE_MAX_WAIT_MS 3600000
+#define WIRE_PARTIAL_MIN_SEALED 17 /* Partial.sealed: the 16-byte tag and at least one byte */
 
 /* ---- messages ------------------------------------------------------------------ */
 
@@ -99,6 +108,8 @@ typedef enum wire_type {
     WIRE_JOB_INFO, WIRE_JOB_LIST, WIRE_WORKER_LIST, WIRE_FETCH_CHUNK,
     /* coordinator <-> worker */
     WIRE_ASSIGN, WIRE_READY, WIRE_ITERATE, WIRE_RESULT, WIRE_RELEASE,
+    /* worker <-> worker, on peer links only (wire_peer.h) */
+    WIRE_PARTIAL, WIRE_PARTIAL_TAKEN,
     WIRE_NTYPES
 } wire_type_t;
 
@@ -130,6 +141,7 @@ typedef struct wire_hello {
     char software[WIRE_MAX_NAME + 1];
     int threads;                      /* workers 1..WIRE_MAX_THREADS, clients 0 */
     uint8_t kx[WIRE_KX_BYTES];        /* the peer's ephemeral X25519 public key */
+    int peer_port;                    /* workers: reduction-tree listener 0..65535 (0: none); clients 0 */
 } wire_hello_t;
 
 typedef struct wire_challenge {
@@ -298,6 +310,18 @@ typedef struct wire_iterate {
     int *changed;                     /* patches, strictly increasing */
     int nchanged;
     vec3_t *unshot;                   /* nchanged: finite, >= 0 */
+    /* The share and its reduction tree. Without a tree every field after
+     * `tree` is 0 / "" / NULL and the key all zero; "tree with parent"
+     * fields are 0 at the root. */
+    int share;                            /* this share's index in the iteration, 0..WIRE_MAX_SHARES-1 */
+    int tree;                             /* 1: the share is a node of the iteration's reduction tree */
+    char parent[WIRE_MAX_PEER_ADDR + 1];  /* tree: "" = root (its sum goes to the coordinator), else HOST:PORT of the parent's listener */
+    int parent_share;                     /* tree with parent: the parent's share index (!= share) */
+    int *children;                        /* tree: shares whose sums come to this node: strictly increasing, each != share */
+    int nchildren;                        /* 0..WIRE_MAX_CHILDREN */
+    uint8_t tree_key[WIRE_TREE_KEY_BYTES];/* tree: the iteration's key for Partial frames (never all zero) */
+    int wait_ms;                          /* tree: from receiving the Iterate, how long to wait for the children's sums: 0..WIRE_MAX_WAIT_MS */
+    int parent_wait_ms;                   /* tree with parent: from receiving, how long to wait for the parent's PartialTaken: 0..WIRE_MAX_WAIT_MS */
 } wire_iterate_t;
 
 /* The sparse rad_delta_t of one worker. */
@@ -312,7 +336,27 @@ typedef struct wire_result {
     int *receivers;                   /* strictly increasing */
     int nreceivers;
     int64_t *acc;                     /* 3 per receiver, each 0..WIRE_ACC_LIMIT-1, not all 0 */
+    int *shares;                      /* a tree node's sum: the shares in it, strictly increasing, < WIRE_MAX_SHARES */
+    int nshares;                      /* 0..WIRE_MAX_SHARES */
+    uint64_t peer_bytes;              /* peer-link bytes of the sum's subtree; any value */
 } wire_result_t;
+
+/* A child's sum, sealed for its parent (wire_partial_seal / _open in
+ * wire_peer.h give the construction). */
+typedef struct wire_partial {
+    uint64_t job_id;        /* non-zero */
+    int iteration;          /* 0..WIRE_MAX_ITERATION */
+    int share, parent_share;/* 0..WIRE_MAX_SHARES-1, different */
+    uint8_t *sealed;        /* malloc'd */
+    size_t nsealed;         /* WIRE_PARTIAL_MIN_SEALED .. WIRE_MAX_FRAME_LIMIT */
+} wire_partial_t;
+
+/* The parent's receipt for the Partial of `share`. */
+typedef struct wire_partial_taken {
+    uint64_t job_id;        /* non-zero */
+    int iteration;          /* 0..WIRE_MAX_ITERATION */
+    int share;              /* 0..WIRE_MAX_SHARES-1 */
+} wire_partial_taken_t;
 
 /* One message. Which member is set follows type; job_id serves
  * WIRE_STATUS, WIRE_STOP, WIRE_CANCEL, WIRE_RESUME, WIRE_READY and
@@ -340,6 +384,8 @@ typedef struct wire_msg {
         wire_assign_t assign;
         wire_iterate_t iterate;
         wire_result_t result;
+        wire_partial_t partial;
+        wire_partial_taken_t partial_taken;
     };
 } wire_msg_t;
 
@@ -495,10 +541,12 @@ int wire_params_match_job_input(const wire_params_t *p, const job_input_t *in, r
 
 typedef enum wire_side { WIRE_SIDE_SERVER = 0, WIRE_SIDE_PEER = 1 } wire_side_t;
 
-/* Which message may come next on one connection, seen from one side: the
- * server expects Hello, then Auth, then its role's requests; a peer expects
- * Challenge, then Welcome, then its role's messages. Error is accepted at
- * any point, Heartbeat once the handshake is done. */
+/* Which message may come next on one connection to the coordinator, seen
+ * from one side: the server expects Hello, then Auth, then its role's
+ * requests; a peer expects Challenge, then Welcome, then its role's
+ * messages. Error is accepted at any point, Heartbeat once the handshake
+ * is done; Partial and PartialTaken never (they travel on peer links,
+ * which have no handshake and do not use wire_order). */
 typedef struct wire_order {
     wire_side_t side;
     wire_role_t role;   /* the peer's role (from Hello on the server side) */

@@ -10,6 +10,7 @@
  * 12)") so that the log line of a closed connection says what was wrong.
  */
 #include "wire.h"
+#include "wire_conn.h" /* wire_parse_hostport: Iterate.parent */
 
 #include "lightmap.h"
 #include "luxel.h"
@@ -34,6 +35,7 @@ static const char *const wire__names[WIRE_NTYPES] = {
     [WIRE_JOB_INFO] = "JobInfo",     [WIRE_JOB_LIST] = "JobList",     [WIRE_WORKER_LIST] = "WorkerList",
     [WIRE_FETCH_CHUNK] = "FetchChunk", [WIRE_ASSIGN] = "Assign",      [WIRE_READY] = "Ready",
     [WIRE_ITERATE] = "Iterate",      [WIRE_RESULT] = "IterationResult", [WIRE_RELEASE] = "Release",
+    [WIRE_PARTIAL] = "Partial",      [WIRE_PARTIAL_TAKEN] = "PartialTaken",
 };
 
 const char *wire_type_name(wire_type_t t)
@@ -75,12 +77,17 @@ void wire_msg_clear(wire_msg_t *m)
         free(m->iterate.light_shooters);
         free(m->iterate.changed);
         free(m->iterate.unshot);
+        free(m->iterate.children);
         break;
     case WIRE_RESULT:
         free(m->result.shooters);
         free(m->result.light_shooters);
         free(m->result.receivers);
         free(m->result.acc);
+        free(m->result.shares);
+        break;
+    case WIRE_PARTIAL:
+        free(m->partial.sealed);
         break;
     default:
         break;
@@ -397,6 +404,89 @@ static int wire__iter_head(const char *msg, uint64_t job_id, int iteration, int 
     return 0;
 }
 
+static int wire__all_zero(const uint8_t *p, size_t n)
+{
+    uint8_t acc = 0;
+    for (size_t i = 0; i < n; i++)
+        acc |= p[i];
+    return acc == 0;
+}
+
+/* Outside a tree: the first tree field that is set, or NULL. Each must be
+ * 0 there, so that a message has one meaning (and one encoding) and a
+ * coordinator that names a parent for a share outside any tree is caught
+ * where the mistake is made. */
+static const char *wire__tree_field_set(const wire_iterate_t *it)
+{
+    return it->parent[0] ? "parent"
+           : it->parent_share ? "parent_share"
+           : it->nchildren ? "children"
+           : it->wait_ms ? "wait_ms"
+           : it->parent_wait_ms ? "parent_wait_ms"
+           : !wire__all_zero(it->tree_key, WIRE_TREE_KEY_BYTES) ? "tree_key"
+                                                                : NULL;
+}
+
+/* A tree node's parent: "" at the root (parent_share and parent_wait_ms
+ * then 0), else an address wire_peer_connect can take and another share. */
+static int wire__tree_parent(const wire_iterate_t *it, rb_err_t *err)
+{
+    const char *msg = "Iterate";
+    int rc;
+    if (!it->parent[0]) {
+        if (it->parent_share || it->parent_wait_ms)
+            return rb_err_set(err, RB_EINVAL, "Iterate: parent_share=%d parent_wait_ms=%d at the root (no parent: want 0)",
+                              it->parent_share, it->parent_wait_ms);
+        return 0;
+    }
+    char host[WIRE_MAX_PEER_ADDR + 1];
+    int port;
+    rb_err_t e;
+    if (wire_parse_hostport(it->parent, host, sizeof host, &port, &e) != 0)
+        return rb_err_set(err, RB_EINVAL, "Iterate.parent: %s", e.msg);
+    if ((rc = wire__range(it->parent_share, 0, WIRE_MAX_SHARES - 1, msg, "parent_share", err)) ||
+        (rc = wire__range(it->parent_wait_ms, 0, WIRE_MAX_WAIT_MS, msg, "parent_wait_ms", err)))
+        return rc;
+    if (it->parent_share == it->share)
+        return rb_err_set(err, RB_EINVAL, "Iterate.parent_share=%d is the share itself", it->share);
+    return 0;
+}
+
+/* The share and its place in the reduction tree (Iterate 8..15). */
+static int wire__tree(const wire_iterate_t *it, rb_err_t *err)
+{
+    const char *msg = "Iterate";
+    int rc;
+    if ((rc = wire__range(it->share, 0, WIRE_MAX_SHARES - 1, msg, "share", err)) ||
+        (rc = wire__range(it->tree, 0, 1, msg, "tree", err)))
+        return rc;
+    if (strnlen(it->parent, sizeof it->parent) > WIRE_MAX_PEER_ADDR)
+        return rb_err_set(err, RB_ELIMIT, "Iterate.parent longer than %d bytes", WIRE_MAX_PEER_ADDR);
+    if (!it->tree) {
+        const char *set = wire__tree_field_set(it);
+        return set ? rb_err_set(err, RB_EINVAL, "Iterate.%s set with tree=0 (a share outside a tree has none)", set)
+                   : 0;
+    }
+    /* A key of zeros is one that was never drawn: Partials sealed with it
+     * would be open to anyone. */
+    if (wire__all_zero(it->tree_key, WIRE_TREE_KEY_BYTES))
+        return rb_err_set(err, RB_EINVAL, "Iterate.tree_key is all zero (a key never drawn)");
+    if ((rc = wire__range(it->wait_ms, 0, WIRE_MAX_WAIT_MS, msg, "wait_ms", err)) ||
+        (rc = wire__tree_parent(it, err)))
+        return rc;
+    if (it->nchildren > WIRE_MAX_CHILDREN)
+        return rb_err_set(err, RB_ELIMIT, "Iterate.children: %d, at most %d", it->nchildren, WIRE_MAX_CHILDREN);
+    if ((rc = wire__list(it->children, it->nchildren, WIRE_MAX_SHARES, 0, "shares", msg, "children", err)))
+        return rc;
+    for (int i = 0; i < it->nchildren; i++) {
+        if (it->children[i] == it->share)
+            return rb_err_set(err, RB_EINVAL, "Iterate.children[%d]=%d is the share itself", i, it->share);
+        if (it->parent[0] && it->children[i] == it->parent_share)
+            return rb_err_set(err, RB_EINVAL, "Iterate.children[%d]=%d is the parent's share", i, it->parent_share);
+    }
+    return 0;
+}
+
 static int wire__iterate(const wire_iterate_t *it, const wire_dims_t *dims, rb_err_t *err)
 {
     const char *msg = "Iterate";
@@ -416,7 +506,7 @@ static int wire__iterate(const wire_iterate_t *it, const wire_dims_t *dims, rb_e
             (rc = wire__finite_nonneg(u.z, msg, "unshot", i, "b", err)))
             return rc;
     }
-    return 0;
+    return wire__tree(it, err);
 }
 
 static int wire__result(const wire_result_t *r, const wire_dims_t *dims, rb_err_t *err)
@@ -442,7 +532,39 @@ static int wire__result(const wire_result_t *r, const wire_dims_t *dims, rb_err_
             return rb_err_set(err, RB_EINVAL, "IterationResult.receivers[%d]=%d received nothing (zero in r, g, b)", i,
                               r->receivers[i]);
     }
+    return wire__list(r->shares, r->nshares, WIRE_MAX_SHARES, 0, "shares", msg, "shares", err);
+}
+
+static int wire__partial(const wire_partial_t *p, rb_err_t *err)
+{
+    const char *msg = "Partial";
+    int rc;
+    if ((rc = wire__id(p->job_id, msg, "job_id", err)) ||
+        (rc = wire__range(p->iteration, 0, WIRE_MAX_ITERATION, msg, "iteration", err)) ||
+        (rc = wire__range(p->share, 0, WIRE_MAX_SHARES - 1, msg, "share", err)) ||
+        (rc = wire__range(p->parent_share, 0, WIRE_MAX_SHARES - 1, msg, "parent_share", err)))
+        return rc;
+    if (p->share == p->parent_share)
+        return rb_err_set(err, RB_EINVAL, "Partial.parent_share=%d is the sender's own share", p->share);
+    if (p->nsealed < WIRE_PARTIAL_MIN_SEALED)
+        return rb_err_set(err, RB_EINVAL, "Partial.sealed: %zu bytes, want at least %d (a frame and its 16-byte tag)",
+                          p->nsealed, WIRE_PARTIAL_MIN_SEALED);
+    if (p->nsealed > WIRE_MAX_FRAME_LIMIT)
+        return rb_err_set(err, RB_ELIMIT, "Partial.sealed: %zu bytes, over the %u-byte frame limit", p->nsealed,
+                          WIRE_MAX_FRAME_LIMIT);
+    if (!p->sealed)
+        return rb_err_set(err, RB_EINVAL, "Partial.sealed missing");
     return 0;
+}
+
+static int wire__partial_taken(const wire_partial_taken_t *p, rb_err_t *err)
+{
+    const char *msg = "PartialTaken";
+    int rc;
+    if ((rc = wire__id(p->job_id, msg, "job_id", err)) ||
+        (rc = wire__range(p->iteration, 0, WIRE_MAX_ITERATION, msg, "iteration", err)))
+        return rc;
+    return wire__range(p->share, 0, WIRE_MAX_SHARES - 1, msg, "share", err);
 }
 
 int wire_check(const wire_msg_t *m, const wire_dims_t *dims, rb_err_t *err)
@@ -455,9 +577,14 @@ int wire_check(const wire_msg_t *m, const wire_dims_t *dims, rb_err_t *err)
         if ((rc = wire__name(m->hello.name, 0, "Hello", "name", err)) ||
             (rc = wire__name(m->hello.software, 1, "Hello", "software", err)))
             return rc;
-        if (m->hello.role == WIRE_ROLE_WORKER)
-            return wire__range(m->hello.threads, 1, WIRE_MAX_THREADS, "Hello", "threads", err);
-        return wire__range(m->hello.threads, 0, 0, "Hello", "threads (a client's)", err);
+        if (m->hello.role == WIRE_ROLE_WORKER) {
+            if ((rc = wire__range(m->hello.threads, 1, WIRE_MAX_THREADS, "Hello", "threads", err)))
+                return rc;
+            return wire__range(m->hello.peer_port, 0, 65535, "Hello", "peer_port", err);
+        }
+        if ((rc = wire__range(m->hello.threads, 0, 0, "Hello", "threads (a client's)", err)))
+            return rc;
+        return wire__range(m->hello.peer_port, 0, 0, "Hello", "peer_port (a client's)", err);
     case WIRE_CHALLENGE:
         return wire__range(m->challenge.token_required, 0, 1, "Challenge", "token_required", err);
     case WIRE_AUTH:
@@ -551,6 +678,10 @@ int wire_check(const wire_msg_t *m, const wire_dims_t *dims, rb_err_t *err)
         return wire__iterate(&m->iterate, dims, err);
     case WIRE_RESULT:
         return wire__result(&m->result, dims, err);
+    case WIRE_PARTIAL:
+        return wire__partial(&m->partial, err);
+    case WIRE_PARTIAL_TAKEN:
+        return wire__partial_taken(&m->partial_taken, err);
     default:
         return rb_err_set(err, RB_EINVAL, "message type %d unknown", (int)m->type);
     }
@@ -596,6 +727,11 @@ int wire_order_recv(wire_order_t *o, const wire_msg_t *m, rb_err_t *err)
     const char *name = wire_type_name(m->type);
     if (m->type == WIRE_ERROR)
         return 0;
+    /* Partial sums travel on peer links between workers, which have no
+     * handshake and no order: here they are out of place in any phase,
+     * from either side. */
+    if (m->type == WIRE_PARTIAL || m->type == WIRE_PARTIAL_TAKEN)
+        return rb_err_set(err, RB_EINVAL, "%s on a coordinator connection: partial sums go between workers", name);
     switch (o->phase) {
     case WIRE__HELLO:
         if (m->type != WIRE_HELLO)

@@ -126,6 +126,65 @@ static wire_params_t rnd_params(void)
 
 static const wire_dims_t test_dims = {1200, 40, 7};
 
+/* A strictly increasing random list of up to max share indices, none in
+ * avoid[0..navoid), malloc'd. */
+static int *rnd_shares(int max, const int *avoid, int navoid, int *n)
+{
+    int *a = malloc((size_t)(max + 1) * sizeof *a), k = 0, want = rndi(0, max), v = rndi(-1, 40);
+    while (k < want) {
+        v += rndi(1, rndi(0, 1) ? 3 : 5000);
+        if (v >= WIRE_MAX_SHARES)
+            break;
+        int skip = 0;
+        for (int i = 0; i < navoid; i++)
+            skip |= v == avoid[i];
+        if (!skip)
+            a[k++] = v;
+    }
+    *n = k;
+    return a;
+}
+
+/* A random valid parent address: IPv4, IPv6 or a host name. */
+static void rnd_peer_addr(char *s, size_t cap)
+{
+    switch (rndi(0, 2)) {
+    case 0:
+        snprintf(s, cap, "10.%d.%d.%d:%d", rndi(0, 255), rndi(0, 255), rndi(1, 254), rndi(1, 65535));
+        break;
+    case 1:
+        snprintf(s, cap, "[fd00::%x:%x]:%d", rndi(0, 0xffff), rndi(1, 0xffff), rndi(1, 65535));
+        break;
+    default:
+        snprintf(s, cap, "worker-%d.farm.example:%d", rndi(0, 999), rndi(1, 65535));
+        break;
+    }
+}
+
+/* An Iterate's share and tree fields: outside a tree a third of the time,
+ * else a root or a node below a parent, with 0..8 children. */
+static void rnd_tree(wire_iterate_t *it)
+{
+    it->share = rndi(0, WIRE_MAX_SHARES - 1);
+    if (rndi(0, 2) == 0)
+        return;
+    it->tree = 1;
+    for (int i = 0; i < WIRE_TREE_KEY_BYTES; i++)
+        it->tree_key[i] = (uint8_t)rnd();
+    it->tree_key[rndi(0, WIRE_TREE_KEY_BYTES - 1)] |= 1; /* never all zero */
+    it->wait_ms = rndi(0, 1) ? rndi(0, 5000) : WIRE_MAX_WAIT_MS;
+    int avoid[2] = {it->share, -1};
+    if (rndi(0, 3)) {
+        rnd_peer_addr(it->parent, sizeof it->parent);
+        do
+            it->parent_share = rndi(0, WIRE_MAX_SHARES - 1);
+        while (it->parent_share == it->share);
+        avoid[1] = it->parent_share;
+        it->parent_wait_ms = rndi(0, WIRE_MAX_WAIT_MS);
+    }
+    it->children = rnd_shares(WIRE_MAX_CHILDREN, avoid, 2, &it->nchildren);
+}
+
 /* A random valid message of type t (arrays malloc'd, wire_msg_clear frees). */
 static void rnd_msg(wire_type_t t, wire_msg_t *m)
 {
@@ -139,6 +198,7 @@ static void rnd_msg(wire_type_t t, wire_msg_t *m)
         m->hello.threads = m->hello.role == WIRE_ROLE_WORKER ? rndi(1, WIRE_MAX_THREADS) : 0;
         for (int i = 0; i < WIRE_KX_BYTES; i++)
             m->hello.kx[i] = (uint8_t)rnd();
+        m->hello.peer_port = m->hello.role == WIRE_ROLE_WORKER && rndi(0, 1) ? rndi(0, 65535) : 0;
         break;
     case WIRE_CHALLENGE:
         for (int i = 0; i < WIRE_NONCE_BYTES; i++)
@@ -276,6 +336,7 @@ static void rnd_msg(wire_type_t t, wire_msg_t *m)
         it->unshot = malloc(((size_t)it->nchanged + 1) * sizeof *it->unshot);
         for (int i = 0; i < it->nchanged; i++)
             it->unshot[i] = v3(rndd(0, 50), rndi(0, 3) ? rndd(0, 1e-300) : 0, rndd(0, 1e300));
+        rnd_tree(it);
         break;
     }
     case WIRE_RESULT: {
@@ -297,8 +358,25 @@ static void rnd_msg(wire_type_t t, wire_msg_t *m)
             if (!a[0] && !a[1] && !a[2])
                 a[1] = WIRE_ACC_LIMIT - 1;
         }
+        r->shares = rnd_shares(rndi(0, 1) ? 3 : 300, NULL, 0, &r->nshares);
+        r->peer_bytes = rndi(0, 1) ? rnd() : 0;
         break;
     }
+    case WIRE_PARTIAL: {
+        wire_partial_t *p = &m->partial;
+        p->job_id = rnd() | 1;
+        p->iteration = rndi(0, WIRE_MAX_ITERATION);
+        p->share = rndi(0, WIRE_MAX_SHARES - 1);
+        p->parent_share = (p->share + rndi(1, WIRE_MAX_SHARES - 1)) % WIRE_MAX_SHARES;
+        p->nsealed = (size_t)rndi(WIRE_PARTIAL_MIN_SEALED, 5000);
+        p->sealed = rnd_bytes(p->nsealed);
+        break;
+    }
+    case WIRE_PARTIAL_TAKEN:
+        m->partial_taken.job_id = rnd() | 1;
+        m->partial_taken.iteration = rndi(0, WIRE_MAX_ITERATION);
+        m->partial_taken.share = rndi(0, WIRE_MAX_SHARES - 1);
+        break;
     default:
         ASSERT(0);
     }
@@ -346,7 +424,7 @@ static int same_msg(const wire_msg_t *a, const wire_msg_t *b)
     case WIRE_HELLO:
         return a->hello.role == b->hello.role && !strcmp(a->hello.name, b->hello.name) &&
                !strcmp(a->hello.software, b->hello.software) && a->hello.threads == b->hello.threads &&
-               !memcmp(a->hello.kx, b->hello.kx, WIRE_KX_BYTES);
+               !memcmp(a->hello.kx, b->hello.kx, WIRE_KX_BYTES) && a->hello.peer_port == b->hello.peer_port;
     case WIRE_CHALLENGE:
         return !memcmp(a->challenge.nonce, b->challenge.nonce, WIRE_NONCE_BYTES) &&
                a->challenge.token_required == b->challenge.token_required &&
@@ -419,7 +497,11 @@ static int same_msg(const wire_msg_t *a, const wire_msg_t *b)
                same_ints(x->shooters, x->nshooters, y->shooters, y->nshooters) &&
                same_ints(x->light_shooters, x->nlight_shooters, y->light_shooters, y->nlight_shooters) &&
                same_ints(x->changed, x->nchanged, y->changed, y->nchanged) &&
-               (x->nchanged == 0 || !memcmp(x->unshot, y->unshot, (size_t)x->nchanged * sizeof *x->unshot));
+               (x->nchanged == 0 || !memcmp(x->unshot, y->unshot, (size_t)x->nchanged * sizeof *x->unshot)) &&
+               x->share == y->share && x->tree == y->tree && !strcmp(x->parent, y->parent) &&
+               x->parent_share == y->parent_share && same_ints(x->children, x->nchildren, y->children, y->nchildren) &&
+               !memcmp(x->tree_key, y->tree_key, WIRE_TREE_KEY_BYTES) && x->wait_ms == y->wait_ms &&
+               x->parent_wait_ms == y->parent_wait_ms;
     }
     case WIRE_RESULT: {
         const wire_result_t *x = &a->result, *y = &b->result;
@@ -427,8 +509,18 @@ static int same_msg(const wire_msg_t *a, const wire_msg_t *b)
                same_ints(x->shooters, x->nshooters, y->shooters, y->nshooters) &&
                same_ints(x->light_shooters, x->nlight_shooters, y->light_shooters, y->nlight_shooters) &&
                same_ints(x->receivers, x->nreceivers, y->receivers, y->nreceivers) &&
-               (x->nreceivers == 0 || !memcmp(x->acc, y->acc, (size_t)x->nreceivers * 3 * sizeof *x->acc));
+               (x->nreceivers == 0 || !memcmp(x->acc, y->acc, (size_t)x->nreceivers * 3 * sizeof *x->acc)) &&
+               same_ints(x->shares, x->nshares, y->shares, y->nshares) && x->peer_bytes == y->peer_bytes;
     }
+    case WIRE_PARTIAL: {
+        const wire_partial_t *x = &a->partial, *y = &b->partial;
+        return x->job_id == y->job_id && x->iteration == y->iteration && x->share == y->share &&
+               x->parent_share == y->parent_share && same_bytes(x->sealed, x->nsealed, y->sealed, y->nsealed);
+    }
+    case WIRE_PARTIAL_TAKEN:
+        return a->partial_taken.job_id == b->partial_taken.job_id &&
+               a->partial_taken.iteration == b->partial_taken.iteration &&
+               a->partial_taken.share == b->partial_taken.share;
     default:
         return 0;
     }
@@ -950,6 +1042,140 @@ TEST(wire_encoding_matches_the_proto)
     ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
     free(e.b);
     wire_buf_free(&b);
+}
+
+/* The reduction tree's fields and messages, byte for byte as the proto
+ * numbers them (fields in number order, proto3 defaults left out). */
+TEST(wire_tree_fields_match_the_proto)
+{
+    rb_err_t err;
+    wire_buf_t b = {0};
+    wire_msg_t m, d;
+
+    /* Iterate {job 5, iteration 3, exp -7, share 4, tree, parent, parent_share 1,
+     * children 6, 9, 200 (gaps 6, 3, 191), key 1..32, wait 250, parent_wait 900} */
+    int children[] = {6, 9, 200};
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_ITERATE;
+    m.iterate = (wire_iterate_t){.job_id = 5, .iteration = 3, .exp = -7, .share = 4, .tree = 1, .parent_share = 1,
+                                 .children = children, .nchildren = 3, .wait_ms = 250, .parent_wait_ms = 900};
+    strcpy(m.iterate.parent, "10.0.0.2:7744");
+    for (int i = 0; i < WIRE_TREE_KEY_BYTES; i++)
+        m.iterate.tree_key[i] = (uint8_t)(i + 1);
+    pb_t it = {0};
+    pb_uint(&it, 1, 5);
+    pb_uint(&it, 2, 3);
+    pb_uint(&it, 3, zigzag(-7));
+    pb_uint(&it, 8, 4);
+    pb_uint(&it, 9, 1);
+    pb_lenfield(&it, 10, "10.0.0.2:7744", 13);
+    pb_uint(&it, 11, 1);
+    pb_packed(&it, 12, (int64_t[]){6, 3, 191}, 3, 0);
+    pb_lenfield(&it, 13, m.iterate.tree_key, WIRE_TREE_KEY_BYTES);
+    pb_uint(&it, 14, 250);
+    pb_uint(&it, 15, 900);
+    pb_t e = pb_envelope(WIRE_VERSION, 42, &it);
+    ASSERT_EQ(wire_frame_encode(&m, &test_dims, 0, &b, &err), 0);
+    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, &test_dims, &d, &err), 0);
+    ASSERT(same_msg(&m, &d));
+    wire_msg_clear(&d);
+    free(e.b);
+    wire_buf_free(&b);
+
+    /* Outside a tree only the share travels: no key, no tree fields. */
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_ITERATE;
+    m.iterate = (wire_iterate_t){.job_id = 5, .iteration = 3, .share = 12};
+    pb_uint(&it, 1, 5);
+    pb_uint(&it, 2, 3);
+    pb_uint(&it, 8, 12);
+    e = pb_envelope(WIRE_VERSION, 42, &it);
+    ASSERT_EQ(wire_frame_encode(&m, &test_dims, 0, &b, &err), 0);
+    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
+    free(e.b);
+    wire_buf_free(&b);
+
+    /* IterationResult {job 5, iteration 3, shares 2, 3, 65535 (gaps 2, 1, 65532),
+     * peer_bytes 123456789012} */
+    int shares[] = {2, 3, WIRE_MAX_SHARES - 1};
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_RESULT;
+    m.result = (wire_result_t){.job_id = 5, .iteration = 3, .shares = shares, .nshares = 3,
+                               .peer_bytes = 123456789012ull};
+    pb_t r = {0};
+    pb_uint(&r, 1, 5);
+    pb_uint(&r, 2, 3);
+    pb_packed(&r, 11, (int64_t[]){2, 1, 65532}, 3, 0);
+    pb_uint(&r, 12, 123456789012ull);
+    e = pb_envelope(WIRE_VERSION, 43, &r);
+    ASSERT_EQ(wire_frame_encode(&m, &test_dims, 0, &b, &err), 0);
+    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, &test_dims, &d, &err), 0);
+    ASSERT(same_msg(&m, &d));
+    wire_msg_clear(&d);
+    free(e.b);
+    wire_buf_free(&b);
+
+    /* Hello {worker "w1", threads 8, kx, peer_port 7744} */
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_HELLO;
+    m.hello.role = WIRE_ROLE_WORKER;
+    strcpy(m.hello.name, "w1");
+    m.hello.threads = 8;
+    memset(m.hello.kx, 0xa5, WIRE_KX_BYTES);
+    m.hello.peer_port = 7744;
+    pb_t h = {0};
+    pb_uint(&h, 1, 2);
+    pb_lenfield(&h, 2, "w1", 2);
+    pb_uint(&h, 4, 8);
+    pb_lenfield(&h, 5, (const char *)m.hello.kx, WIRE_KX_BYTES);
+    pb_uint(&h, 6, 7744);
+    e = pb_envelope(WIRE_VERSION, 10, &h);
+    ASSERT_EQ(wire_frame_encode(&m, NULL, 0, &b, &err), 0);
+    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &d, &err), 0);
+    ASSERT(same_msg(&m, &d));
+    wire_msg_clear(&d);
+    free(e.b);
+    wire_buf_free(&b);
+
+    /* Partial {job 5, iteration 3, share 2, parent_share 0 (left out), sealed 17 x 0xab}: body 45 */
+    uint8_t sealed[WIRE_PARTIAL_MIN_SEALED];
+    memset(sealed, 0xab, sizeof sealed);
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_PARTIAL;
+    m.partial = (wire_partial_t){.job_id = 5, .iteration = 3, .share = 2, .sealed = sealed, .nsealed = sizeof sealed};
+    pb_t p = {0};
+    pb_uint(&p, 1, 5);
+    pb_uint(&p, 2, 3);
+    pb_uint(&p, 3, 2);
+    pb_lenfield(&p, 5, sealed, sizeof sealed);
+    e = pb_envelope(WIRE_VERSION, 45, &p);
+    ASSERT_EQ(wire_frame_encode(&m, NULL, 0, &b, &err), 0);
+    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &d, &err), 0);
+    ASSERT(same_msg(&m, &d));
+    wire_msg_clear(&d);
+    free(e.b);
+    wire_buf_free(&b);
+
+    /* PartialTaken {job 5, iteration 3, share 65535}: body 46 */
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_PARTIAL_TAKEN;
+    m.partial_taken = (wire_partial_taken_t){.job_id = 5, .iteration = 3, .share = WIRE_MAX_SHARES - 1};
+    pb_uint(&p, 1, 5);
+    pb_uint(&p, 2, 3);
+    pb_uint(&p, 3, WIRE_MAX_SHARES - 1);
+    e = pb_envelope(WIRE_VERSION, 46, &p);
+    ASSERT_EQ(wire_frame_encode(&m, NULL, 0, &b, &err), 0);
+    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &d, &err), 0);
+    ASSERT(same_msg(&m, &d));
+    wire_msg_clear(&d);
+    free(e.b);
+    wire_buf_free(&b);
+    ASSERT(!strcmp(wire_type_name(WIRE_PARTIAL), "Partial") && !strcmp(wire_type_name(WIRE_PARTIAL_TAKEN), "PartialTaken"));
 }
 
 TEST(wire_encode_limits)
@@ -1527,6 +1753,232 @@ TEST(wire_order_of_a_connection)
     ASSERT_EQ(recv_type(&o, WIRE_JOB_LIST, 0, &err), 0);
     ASSERT_EQ(recv_type(&o, WIRE_FETCH_CHUNK, 0, &err), 0);
     ASSERT(recv_type(&o, WIRE_ITERATE, 0, &err) < 0);
+}
+
+/* ---- the reduction tree's fields ------------------------------------------------------ */
+
+/* A valid Iterate of a tree node below a parent (children borrowed). */
+static void tree_iterate(wire_msg_t *m, int *children, int nchildren)
+{
+    memset(m, 0, sizeof *m);
+    m->type = WIRE_ITERATE;
+    wire_iterate_t *it = &m->iterate;
+    it->job_id = 5;
+    it->iteration = 3;
+    it->share = 4;
+    it->tree = 1;
+    strcpy(it->parent, "127.0.0.1:7744");
+    it->parent_share = 1;
+    it->children = children;
+    it->nchildren = nchildren;
+    memset(it->tree_key, 0x5a, WIRE_TREE_KEY_BYTES);
+    it->wait_ms = 100;
+    it->parent_wait_ms = 200;
+}
+
+/* wire_check(m) fails with code and a message containing want. */
+static void expect_check(const wire_msg_t *m, int code, const char *want)
+{
+    rb_err_t err = {{0}};
+    int rc = wire_check(m, &test_dims, &err);
+    if (rc != code || !strstr(err.msg, want)) {
+        fprintf(stderr, "want %d \"%s\", got %d \"%s\"\n", code, want, rc, err.msg);
+        ASSERT(0);
+    }
+}
+
+TEST(wire_reject_tree_fields)
+{
+    int kids[9] = {2, 6, 9, 10, 11, 12, 13, 14, 15};
+    wire_msg_t m;
+    rb_err_t err;
+    tree_iterate(&m, kids, 3);
+    ASSERT_EQ(wire_check(&m, &test_dims, &err), 0);
+    /* a root: no parent, parent_share and parent_wait_ms 0 */
+    m.iterate.parent[0] = 0;
+    m.iterate.parent_share = m.iterate.parent_wait_ms = 0;
+    ASSERT_EQ(wire_check(&m, &test_dims, &err), 0);
+    m.iterate.parent_share = 1;
+    expect_check(&m, RB_EINVAL, "Iterate: parent_share=1 parent_wait_ms=0 at the root");
+    m.iterate.parent_share = 0, m.iterate.parent_wait_ms = 5;
+    expect_check(&m, RB_EINVAL, "at the root (no parent: want 0)");
+
+    /* outside a tree every tree field is 0 */
+    tree_iterate(&m, kids, 0);
+    m.iterate.tree = 0;
+    memset(m.iterate.tree_key, 0, WIRE_TREE_KEY_BYTES);
+    m.iterate.wait_ms = m.iterate.parent_wait_ms = m.iterate.parent_share = 0;
+    expect_check(&m, RB_EINVAL, "Iterate.parent set with tree=0");
+    m.iterate.parent[0] = 0;
+    ASSERT_EQ(wire_check(&m, &test_dims, &err), 0);
+    m.iterate.nchildren = 1;
+    expect_check(&m, RB_EINVAL, "Iterate.children set with tree=0");
+    m.iterate.nchildren = 0, m.iterate.wait_ms = 1;
+    expect_check(&m, RB_EINVAL, "Iterate.wait_ms set with tree=0");
+    m.iterate.wait_ms = 0, m.iterate.parent_share = 2;
+    expect_check(&m, RB_EINVAL, "Iterate.parent_share set with tree=0");
+    m.iterate.parent_share = 0, m.iterate.tree_key[31] = 1;
+    expect_check(&m, RB_EINVAL, "Iterate.tree_key set with tree=0");
+    m.iterate.tree_key[31] = 0, m.iterate.tree = 2;
+    expect_check(&m, RB_EINVAL, "Iterate.tree=2 out of range (0..1)");
+
+    /* in a tree: a drawn key, the children's order and who they are */
+    tree_iterate(&m, kids, 3);
+    memset(m.iterate.tree_key, 0, WIRE_TREE_KEY_BYTES);
+    expect_check(&m, RB_EINVAL, "Iterate.tree_key is all zero (a key never drawn)");
+    int same[2] = {3, 3}, down[2] = {5, 3}, self[2] = {2, 4}, parent[1] = {1}, far[1] = {WIRE_MAX_SHARES};
+    tree_iterate(&m, same, 2);
+    expect_check(&m, RB_EINVAL, "Iterate.children[1]=3 not above children[0]=3");
+    tree_iterate(&m, down, 2);
+    expect_check(&m, RB_EINVAL, "Iterate.children[1]=3 not above children[0]=5");
+    tree_iterate(&m, self, 2);
+    expect_check(&m, RB_EINVAL, "Iterate.children[1]=4 is the share itself");
+    tree_iterate(&m, parent, 1);
+    expect_check(&m, RB_EINVAL, "Iterate.children[0]=1 is the parent's share");
+    tree_iterate(&m, far, 1);
+    expect_check(&m, RB_EINVAL, "Iterate.children[0]=65536 out of range (shares at most 65535)");
+    tree_iterate(&m, kids, 9);
+    expect_check(&m, RB_ELIMIT, "Iterate.children: 9, at most 8");
+    tree_iterate(&m, kids + 1, 8);
+    ASSERT_EQ(wire_check(&m, &test_dims, &err), 0);
+
+    /* the parent: an address, another share */
+    tree_iterate(&m, kids, 3);
+    strcpy(m.iterate.parent, "not an address");
+    expect_check(&m, RB_EINVAL, "Iterate.parent: bad address \"not an address\"");
+    strcpy(m.iterate.parent, "10.0.0.1:99999");
+    expect_check(&m, RB_EINVAL, "port 99999 out of range");
+    strcpy(m.iterate.parent, "[fd00::1]:7744");
+    ASSERT_EQ(wire_check(&m, &test_dims, &err), 0);
+    m.iterate.parent_share = 4;
+    expect_check(&m, RB_EINVAL, "Iterate.parent_share=4 is the share itself");
+    m.iterate.parent_share = WIRE_MAX_SHARES;
+    expect_check(&m, RB_EINVAL, "Iterate.parent_share=65536 out of range");
+    m.iterate.parent_share = 1, m.iterate.share = WIRE_MAX_SHARES;
+    expect_check(&m, RB_EINVAL, "Iterate.share=65536 out of range (0..65535)");
+    m.iterate.share = 4, m.iterate.wait_ms = WIRE_MAX_WAIT_MS + 1;
+    expect_check(&m, RB_EINVAL, "Iterate.wait_ms=3600001 out of range (0..3600000)");
+    m.iterate.wait_ms = WIRE_MAX_WAIT_MS, m.iterate.parent_wait_ms = -1;
+    expect_check(&m, RB_EINVAL, "Iterate.parent_wait_ms=-1 out of range");
+
+    /* a sum's shares */
+    wire_msg_t r;
+    rnd_msg(WIRE_RESULT, &r);
+    free(r.result.shares);
+    r.result.shares = malloc(2 * sizeof *r.result.shares);
+    r.result.shares[0] = r.result.shares[1] = 3;
+    r.result.nshares = 2;
+    expect_check(&r, RB_EINVAL, "IterationResult.shares[1]=3 not above shares[0]=3");
+    r.result.shares[1] = WIRE_MAX_SHARES;
+    expect_check(&r, RB_EINVAL, "IterationResult.shares[1]=65536 out of range (shares at most 65535)");
+    r.result.nshares = 0;
+    ASSERT_EQ(wire_check(&r, &test_dims, &err), 0);
+    wire_msg_clear(&r);
+
+    /* Partial and PartialTaken */
+    uint8_t sealed[WIRE_PARTIAL_MIN_SEALED] = {0};
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_PARTIAL;
+    m.partial = (wire_partial_t){.job_id = 5, .iteration = 3, .share = 2, .parent_share = 1, .sealed = sealed,
+                                 .nsealed = sizeof sealed};
+    ASSERT_EQ(wire_check(&m, NULL, &err), 0);
+    m.partial.nsealed = WIRE_PARTIAL_MIN_SEALED - 1;
+    expect_check(&m, RB_EINVAL, "Partial.sealed: 16 bytes, want at least 17");
+    m.partial.nsealed = sizeof sealed, m.partial.parent_share = 2;
+    expect_check(&m, RB_EINVAL, "Partial.parent_share=2 is the sender's own share");
+    m.partial.parent_share = 1, m.partial.job_id = 0;
+    expect_check(&m, RB_EINVAL, "Partial.job_id is 0");
+    m.partial.job_id = 5, m.partial.iteration = WIRE_MAX_ITERATION + 1;
+    expect_check(&m, RB_EINVAL, "Partial.iteration=100000001 out of range");
+    m.partial.iteration = 3, m.partial.sealed = NULL;
+    expect_check(&m, RB_EINVAL, "Partial.sealed missing");
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_PARTIAL_TAKEN;
+    m.partial_taken = (wire_partial_taken_t){.job_id = 5, .iteration = 3, .share = WIRE_MAX_SHARES};
+    expect_check(&m, RB_EINVAL, "PartialTaken.share=65536 out of range");
+    m.partial_taken.share = 0, m.partial_taken.job_id = 0;
+    expect_check(&m, RB_EINVAL, "PartialTaken.job_id is 0");
+
+    /* Hello.peer_port: a worker's listener, never a client's */
+    rnd_msg(WIRE_HELLO, &m);
+    m.hello.role = WIRE_ROLE_CLIENT, m.hello.threads = 0, m.hello.peer_port = 7744;
+    expect_check(&m, RB_EINVAL, "Hello.peer_port (a client's)=7744 out of range (0..0)");
+    m.hello.role = WIRE_ROLE_WORKER, m.hello.threads = 2;
+    ASSERT_EQ(wire_check(&m, NULL, &err), 0);
+    m.hello.peer_port = 65536;
+    expect_check(&m, RB_EINVAL, "Hello.peer_port=65536 out of range (0..65535)");
+
+    /* What only the wire can get wrong: the key's length, a key without a
+     * tree, too many children before they are copied, a gap of 0 between
+     * shares, a short seal, a client's port. */
+    pb_t it = {0};
+    uint8_t key[WIRE_TREE_KEY_BYTES];
+    memset(key, 7, sizeof key);
+    pb_uint(&it, 1, 5);
+    pb_uint(&it, 9, 1);
+    pb_lenfield(&it, 13, key, 31);
+    pb_t e = pb_envelope(WIRE_VERSION, 42, &it);
+    expect_reject(e.b, e.n, &test_dims, "Iterate.tree_key: 31 bytes, want 32 with tree=1");
+    free(e.b);
+    pb_uint(&it, 1, 5);
+    pb_lenfield(&it, 13, key, 32);
+    e = pb_envelope(WIRE_VERSION, 42, &it);
+    expect_reject(e.b, e.n, &test_dims, "Iterate.tree_key: 32 bytes, want 0 with tree=0");
+    free(e.b);
+    pb_uint(&it, 1, 5);
+    pb_uint(&it, 9, 1);
+    pb_packed(&it, 12, (int64_t[]){1, 1, 1, 1, 1, 1, 1, 1, 1}, 9, 0);
+    pb_lenfield(&it, 13, key, 32);
+    e = pb_envelope(WIRE_VERSION, 42, &it);
+    expect_reject(e.b, e.n, &test_dims, "Iterate.children: 9, at most 8");
+    free(e.b);
+    pb_t res = {0};
+    pb_uint(&res, 1, 5);
+    pb_packed(&res, 11, (int64_t[]){5, 0}, 2, 0);
+    e = pb_envelope(WIRE_VERSION, 43, &res);
+    expect_reject(e.b, e.n, &test_dims, "IterationResult.shares[1]=5 not above shares[0]=5");
+    free(e.b);
+    pb_t p = {0};
+    pb_uint(&p, 1, 5);
+    pb_uint(&p, 3, 1);
+    pb_lenfield(&p, 5, key, 16);
+    e = pb_envelope(WIRE_VERSION, 45, &p);
+    expect_reject(e.b, e.n, NULL, "Partial.sealed: 16 bytes, want at least 17");
+    free(e.b);
+    pb_t h = {0};
+    pb_uint(&h, 1, 1);
+    pb_lenfield(&h, 2, "cli", 3);
+    pb_lenfield(&h, 5, key, 32);
+    pb_uint(&h, 6, 7744);
+    e = pb_envelope(WIRE_VERSION, 10, &h);
+    expect_reject(e.b, e.n, NULL, "Hello.peer_port (a client's)=7744");
+    free(e.b);
+}
+
+/* Partial sums never travel on a coordinator connection, in any phase,
+ * from either side. */
+TEST(wire_order_refuses_partials)
+{
+    rb_err_t err;
+    wire_order_t o;
+    for (int side = 0; side < 2; side++)
+        for (int phase = 0; phase < 3; phase++)
+            for (int t = WIRE_PARTIAL; t <= WIRE_PARTIAL_TAKEN; t++) {
+                wire_order_init(&o, side ? WIRE_SIDE_PEER : WIRE_SIDE_SERVER, WIRE_ROLE_WORKER);
+                if (phase >= 1)
+                    ASSERT_EQ(recv_type(&o, side ? WIRE_CHALLENGE : WIRE_HELLO, WIRE_ROLE_WORKER, &err), 0);
+                if (phase >= 2) {
+                    ASSERT_EQ(recv_type(&o, side ? WIRE_WELCOME : WIRE_AUTH, 0, &err), 0);
+                    ASSERT(wire_order_open(&o));
+                }
+                ASSERT_EQ(recv_type(&o, (wire_type_t)t, 0, &err), RB_EINVAL);
+                char want[96];
+                snprintf(want, sizeof want, "%s on a coordinator connection: partial sums go between workers",
+                         wire_type_name((wire_type_t)t));
+                ASSERT(!strcmp(err.msg, want));
+                /* and the connection's order is where it was */
+                ASSERT_EQ(wire_order_open(&o), phase >= 2);
+            }
 }
 
 /* ---- authentication ------------------------------------------------------------------------ */
