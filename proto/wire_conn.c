@@ -158,9 +158,9 @@ static void default_name(char *out, size_t cap)
     out[n] = 0;
 }
 
-/* ---- the socket ------------------------------------------------------------------ */
+/* ---- the socket (shared with wire_peer.c: wire_conn.h, internal) ------------------- */
 
-static int ms_left(double deadline)
+int wire_conn__ms_left(double deadline)
 {
     if (deadline < 0)
         return -1;
@@ -168,7 +168,7 @@ static int ms_left(double deadline)
     return left <= 0 ? 0 : left > 2e9 ? 2000000000 : (int)left + 1;
 }
 
-static double deadline_in(int timeout_ms)
+double wire_conn__deadline(int timeout_ms)
 {
     return timeout_ms < 0 ? -1.0 : rb_now() + timeout_ms / 1000.0;
 }
@@ -188,10 +188,10 @@ static int connect_one(const struct addrinfo *ai, int timeout_ms, int *why)
             close(fd);
             return -1;
         }
-        double dl = deadline_in(timeout_ms);
+        double dl = wire_conn__deadline(timeout_ms);
         for (;;) {
             struct pollfd p = {.fd = fd, .events = POLLOUT};
-            int r = poll(&p, 1, ms_left(dl));
+            int r = poll(&p, 1, wire_conn__ms_left(dl));
             if (r < 0 && errno == EINTR)
                 continue;
             if (r < 0) {
@@ -222,7 +222,7 @@ static int connect_one(const struct addrinfo *ai, int timeout_ms, int *why)
     return fd;
 }
 
-static int conn_connect(const char *server, int timeout_ms, rb_err_t *err)
+int wire_conn__connect(const char *server, int timeout_ms, const char *hint, rb_err_t *err)
 {
     char host[256];
     int port;
@@ -244,21 +244,35 @@ static int conn_connect(const char *server, int timeout_ms, rb_err_t *err)
     freeaddrinfo(res);
     if (fd >= 0)
         return fd;
+    char tail[160] = "";
+    if (hint && (why == ETIMEDOUT || why == ECONNREFUSED))
+        snprintf(tail, sizeof tail, " (%s)", hint);
     if (why == ETIMEDOUT)
-        return rb_err_set(err, RB_ECONN, "cannot connect to %s: no answer within %d ms (is radbake-server running? set --server or RADBAKE_SERVER)",
-                          server, timeout_ms);
-    if (why == ECONNREFUSED)
-        return rb_err_set(err, RB_ECONN, "cannot connect to %s: %s (is radbake-server running? set --server or RADBAKE_SERVER)",
-                          server, strerror(why));
-    return rb_err_set(err, RB_ECONN, "cannot connect to %s: %s", server, strerror(why));
+        return rb_err_set(err, RB_ETIMEOUT, "cannot connect to %s: no answer within %d ms%s", server, timeout_ms, tail);
+    return rb_err_set(err, RB_ECONN, "cannot connect to %s: %s%s", server, strerror(why), tail);
 }
 
-/* Write all of buf, waiting up to timeout_ms each time no byte can go. */
-static int write_all(wire_conn_t *c, const uint8_t *buf, size_t len, rb_err_t *err)
+/* The coordinator, with the hint a user needs; one that does not answer
+ * is RB_ECONN like one that refuses (the callers retry both alike). */
+static int conn_connect(const char *server, int timeout_ms, rb_err_t *err)
+{
+    int fd = wire_conn__connect(server, timeout_ms, "is radbake-server running? set --server or RADBAKE_SERVER", err);
+    if (fd == RB_ETIMEOUT) {
+        if (err)
+            err->code = RB_ECONN;
+        return RB_ECONN;
+    }
+    return fd;
+}
+
+int wire_conn__send_all(int fd, const uint8_t *buf, size_t len, int idle_ms, double deadline, size_t *sent, int *why)
 {
     size_t off = 0;
+    int rc = 0;
+    *why = 0;
     while (off < len) {
-        ssize_t w = send(c->fd, buf + off, len - off, MSG_NOSIGNAL);
+        /* MSG_DONTWAIT: a blocking socket too waits in poll, never in send. */
+        ssize_t w = send(fd, buf + off, len - off, MSG_NOSIGNAL | MSG_DONTWAIT);
         if (w > 0) {
             off += (size_t)w;
             continue;
@@ -266,27 +280,47 @@ static int write_all(wire_conn_t *c, const uint8_t *buf, size_t len, rb_err_t *e
         if (w < 0 && errno == EINTR)
             continue;
         if (w < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) {
-            struct pollfd p = {.fd = c->fd, .events = POLLOUT};
-            int r = poll(&p, 1, c->timeout_ms);
+            int wait = wire_conn__ms_left(deadline);
+            if (wait < 0 || (idle_ms >= 0 && idle_ms < wait))
+                wait = idle_ms;
+            struct pollfd p = {.fd = fd, .events = POLLOUT};
+            int r = poll(&p, 1, wait);
             if (r < 0 && errno == EINTR)
                 continue;
             if (r == 0) {
-                if (off)
-                    c->send_broken = 1;
-                return rb_err_set(err, RB_ETIMEOUT, "%s: send stalled for %d ms (the server is not reading)", c->addr,
-                                  c->timeout_ms);
+                rc = RB_ETIMEOUT;
+                break;
             }
             if (r < 0) {
-                c->send_broken = 1;
-                return rb_err_set(err, RB_ECONN, "%s: poll: %s", c->addr, strerror(errno));
+                *why = errno;
+                rc = RB_ECONN;
+                break;
             }
             continue;
         }
-        c->send_broken = 1;
-        return rb_err_set(err, RB_ECONN, "%s: connection lost while sending: %s", c->addr,
-                          w < 0 ? strerror(errno) : "no progress");
+        *why = w < 0 ? errno : EPIPE;
+        rc = RB_ECONN;
+        break;
     }
-    return 0;
+    *sent = off;
+    return rc;
+}
+
+/* Write all of buf, waiting up to timeout_ms each time no byte can go. A
+ * frame cut short leaves the stream unusable. */
+static int write_all(wire_conn_t *c, const uint8_t *buf, size_t len, rb_err_t *err)
+{
+    size_t sent;
+    int why;
+    int rc = wire_conn__send_all(c->fd, buf, len, c->timeout_ms, -1, &sent, &why);
+    if (rc == 0)
+        return 0;
+    if (rc != RB_ETIMEOUT || sent > 0)
+        c->send_broken = 1;
+    if (rc == RB_ETIMEOUT)
+        return rb_err_set(err, RB_ETIMEOUT, "%s: send stalled for %d ms (the server is not reading)", c->addr,
+                          c->timeout_ms);
+    return rb_err_set(err, RB_ECONN, "%s: connection lost while sending: %s", c->addr, strerror(why));
 }
 
 /* ---- the connection --------------------------------------------------------------- */
@@ -455,7 +489,7 @@ static int recv_any(wire_conn_t *c, const wire_dims_t *dims, double deadline, wi
         }
         c->inpos = c->inlen = 0;
         struct pollfd p = {.fd = c->fd, .events = POLLIN};
-        int r = poll(&p, 1, ms_left(deadline));
+        int r = poll(&p, 1, wire_conn__ms_left(deadline));
         if (r < 0 && errno == EINTR)
             continue;
         if (r < 0)
@@ -480,7 +514,7 @@ static int recv_any(wire_conn_t *c, const wire_dims_t *dims, double deadline, wi
 
 int wire_conn_recv(wire_conn_t *c, const wire_dims_t *dims, int timeout_ms, wire_msg_t *m, rb_err_t *err)
 {
-    double dl = deadline_in(timeout_ms);
+    double dl = wire_conn__deadline(timeout_ms);
     for (;;) {
         int rc = recv_any(c, dims, dl, m, err);
         if (rc)
@@ -494,7 +528,7 @@ int wire_conn_recv(wire_conn_t *c, const wire_dims_t *dims, int timeout_ms, wire
 /* A handshake step's message: want, or the server's Error as RB_EINVAL. */
 static int hs_recv(wire_conn_t *c, wire_type_t want, int timeout_ms, wire_msg_t *m, rb_err_t *err)
 {
-    int rc = recv_any(c, NULL, deadline_in(timeout_ms), m, err);
+    int rc = recv_any(c, NULL, wire_conn__deadline(timeout_ms), m, err);
     if (rc == RB_ETIMEOUT)
         return rb_err_set(err, RB_ETIMEOUT, "%s: no %s from the server within %d ms (is it a radbake-server?)", c->addr,
                           wire_type_name(want), timeout_ms);

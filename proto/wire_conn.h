@@ -93,4 +93,28 @@ double wire_conn_last_recv(const wire_conn_t *c);
 /* The socket, for poll() (readable = a frame may be coming). */
 int wire_conn_fd(const wire_conn_t *c);
 
+/* ---- internal: the socket helpers wire_peer.c shares ---------------------------- */
+
+/* rb_now() + timeout_ms, or -1 (no deadline) for timeout_ms < 0. */
+double wire_conn__deadline(int timeout_ms);
+
+/* What is left of deadline as a poll() timeout: -1 for no deadline, 0
+ * once passed. */
+int wire_conn__ms_left(double deadline);
+
+/* Resolve "HOST:PORT" (wire_parse_hostport) and connect to the first of
+ * its addresses that answers, each within timeout_ms (< 0: no limit).
+ * Returns a non-blocking CLOEXEC socket with TCP_NODELAY, or RB_EINVAL /
+ * RB_ELIMIT (a malformed address), RB_ECONN (cannot resolve, refused, ...)
+ * or RB_ETIMEOUT (no answer), err naming the address; hint (may be NULL)
+ * is added in parentheses to a refusal or a timeout. */
+int wire_conn__connect(const char *hostport, int timeout_ms, const char *hint, rb_err_t *err);
+
+/* Write buf[0..len) to fd in any blocking mode (MSG_DONTWAIT, waiting in
+ * poll for room), each wait at most idle_ms (< 0: no limit) and all by
+ * deadline (< 0: none). *sent is what went. Returns 0, RB_ETIMEOUT, or
+ * RB_ECONN with *why the errno; the caller words the message (it knows
+ * whom it writes to). */
+int wire_conn__send_all(int fd, const uint8_t *buf, size_t len, int idle_ms, double deadline, size_t *sent, int *why);
+
 #endif
