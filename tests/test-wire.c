@@ -18,8 +18,10 @@
 #include <arpa/inet.h>
 #include <fcntl.h>
 #include <netinet/in.h>
+#include <pthread.h>
 #include <sodium.h>
 #include <string.h>
+#include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/un.h>
 #include <unistd.h>
@@ -31,6 +33,7 @@
 #include "rad.h"
 #include "wire.h"
 #include "wire_conn.h"
+#include "wire_peer.h"
 #include "wire_seal.h"
 
 /* ---- helpers ------------------------------------------------------------------- */
@@ -2339,6 +2342,491 @@ TEST(wire_loopback_peers)
     struct sockaddr_un un = {.sun_family = AF_UNIX};
     ASSERT_EQ(wire_peer_is_loopback((struct sockaddr *)&un), 0);
     ASSERT_EQ(wire_peer_is_loopback(NULL), 0);
+}
+
+/* ---- peer links: the seal of a partial sum ------------------------------------------------ */
+
+static void be32(uint8_t *p, uint32_t v)
+{
+    p[0] = (uint8_t)(v >> 24), p[1] = (uint8_t)(v >> 16), p[2] = (uint8_t)(v >> 8), p[3] = (uint8_t)v;
+}
+
+/* The seal docs/protocol.md writes down, from libsodium directly: frame
+ * (header and Envelope) into out (n + 16 bytes). */
+static void seal_by_hand(const uint8_t key[WIRE_TREE_KEY_BYTES], const uint8_t *frame, size_t n, uint64_t job,
+                         uint32_t iteration, uint32_t share, uint32_t parent, uint8_t *out)
+{
+    uint8_t nonce[12] = {0}, ad[20];
+    be32(nonce, share);
+    be32(ad, (uint32_t)(job >> 32));
+    be32(ad + 4, (uint32_t)job);
+    be32(ad + 8, iteration);
+    be32(ad + 12, share);
+    be32(ad + 16, parent);
+    unsigned long long clen;
+    ASSERT_EQ(crypto_aead_chacha20poly1305_ietf_encrypt(out, &clen, frame, n, ad, sizeof ad, NULL, nonce, key), 0);
+    ASSERT_EQ(clen, n + 16);
+}
+
+/* A Partial {job, iteration, share, parent} around bytes sealed by hand
+ * (p->sealed malloc'd). */
+static void partial_by_hand(const uint8_t key[WIRE_TREE_KEY_BYTES], const uint8_t *frame, size_t n, uint64_t job,
+                            int iteration, int share, int parent, wire_partial_t *p)
+{
+    *p = (wire_partial_t){.job_id = job, .iteration = iteration, .share = share, .parent_share = parent,
+                          .sealed = malloc(n + 16), .nsealed = n + 16};
+    seal_by_hand(key, frame, n, job, (uint32_t)iteration, (uint32_t)share, (uint32_t)parent, p->sealed);
+}
+
+/* open(p) fails with code and a message containing want, out left empty. */
+static void expect_no_open(const uint8_t key[WIRE_TREE_KEY_BYTES], const wire_partial_t *p, const wire_dims_t *dims,
+                           uint32_t max_frame, int code, const char *want)
+{
+    wire_msg_t out;
+    rb_err_t err = {{0}};
+    int rc = wire_partial_open(key, p, dims, max_frame, &out, &err);
+    if (rc != code || !strstr(err.msg, want)) {
+        fprintf(stderr, "want %d \"%s\", got %d \"%s\"\n", code, want, rc, err.msg);
+        ASSERT(0);
+    }
+    ASSERT_EQ(out.type, WIRE_NONE);
+}
+
+/* open(seal(r)) is r field for field, and the seal is the documented
+ * construction byte for byte. */
+TEST(wire_partial_seal_opens_to_the_same_result)
+{
+    ASSERT(sodium_init() >= 0);
+    uint8_t key[WIRE_TREE_KEY_BYTES];
+    for (int round = 0; round < 60; round++) {
+        randombytes_buf(key, sizeof key);
+        wire_msg_t r, p, o;
+        rb_err_t err;
+        rnd_msg(WIRE_RESULT, &r);
+        if (round == 0) { /* an empty sum seals too */
+            r.result.nreceivers = r.result.nshooters = r.result.nlight_shooters = r.result.nshares = 0;
+        }
+        int share = rndi(0, WIRE_MAX_SHARES - 1), parent = (share + rndi(1, 100)) % WIRE_MAX_SHARES;
+        ASSERT_EQ(wire_partial_seal(key, &r.result, share, parent, &test_dims, 0, &p, &err), 0);
+        ASSERT_EQ(p.type, WIRE_PARTIAL);
+        ASSERT(p.partial.job_id == r.result.job_id && p.partial.iteration == r.result.iteration);
+        ASSERT(p.partial.share == share && p.partial.parent_share == parent);
+        ASSERT_EQ(wire_check(&p, NULL, &err), 0);
+        wire_buf_t f = {0};
+        ASSERT_EQ(wire_frame_encode(&r, &test_dims, 0, &f, &err), 0);
+        ASSERT_EQ(p.partial.nsealed, f.len + 16);
+        uint8_t *want = malloc(f.len + 16);
+        seal_by_hand(key, f.data, f.len, r.result.job_id, (uint32_t)r.result.iteration, (uint32_t)share,
+                     (uint32_t)parent, want);
+        ASSERT(!memcmp(want, p.partial.sealed, f.len + 16));
+        ASSERT_EQ(wire_partial_open(key, &p.partial, &test_dims, 0, &o, &err), 0);
+        ASSERT_EQ(o.type, WIRE_RESULT);
+        ASSERT(same_msg(&r, &o));
+        free(want);
+        wire_buf_free(&f);
+        wire_msg_clear(&o);
+        wire_msg_clear(&p);
+        wire_msg_clear(&r);
+    }
+}
+
+TEST(wire_partial_refuses_what_does_not_open)
+{
+    ASSERT(sodium_init() >= 0);
+    uint8_t key[WIRE_TREE_KEY_BYTES], other[WIRE_TREE_KEY_BYTES], zero[WIRE_TREE_KEY_BYTES] = {0};
+    randombytes_buf(key, sizeof key);
+    memcpy(other, key, sizeof key);
+    other[17] ^= 0x40;
+    wire_msg_t r, p, o;
+    rb_err_t err;
+    rnd_msg(WIRE_RESULT, &r);
+    r.result.job_id = 5, r.result.iteration = 9;
+    ASSERT_EQ(wire_partial_seal(key, &r.result, 3, 1, &test_dims, 0, &p, &err), 0);
+    wire_partial_t *pp = &p.partial;
+    ASSERT_EQ(wire_partial_open(key, pp, &test_dims, 0, &o, &err), 0);
+    wire_msg_clear(&o);
+
+    /* a flipped bit in any byte of the sealed bytes (ciphertext or tag) */
+    for (size_t i = 0; i < pp->nsealed; i++) {
+        uint8_t bit = (uint8_t)(1u << rndi(0, 7));
+        pp->sealed[i] ^= bit;
+        expect_no_open(key, pp, &test_dims, 0, RB_EINVAL, "Partial from share 3: the seal does not open (wrong key or altered)");
+        pp->sealed[i] ^= bit;
+    }
+    /* another key; and the clear fields, each bound by the seal */
+    expect_no_open(other, pp, &test_dims, 0, RB_EINVAL, "does not open");
+    pp->share = 2;
+    expect_no_open(key, pp, &test_dims, 0, RB_EINVAL, "Partial from share 2: the seal does not open");
+    pp->share = 3, pp->parent_share = 0;
+    expect_no_open(key, pp, &test_dims, 0, RB_EINVAL, "does not open");
+    pp->parent_share = 1, pp->iteration = 10;
+    expect_no_open(key, pp, &test_dims, 0, RB_EINVAL, "does not open");
+    pp->iteration = 9, pp->job_id = 6;
+    expect_no_open(key, pp, &test_dims, 0, RB_EINVAL, "does not open");
+    pp->job_id = 5;
+    /* cut short by a byte (the tag no longer matches) */
+    pp->nsealed--;
+    expect_no_open(key, pp, &test_dims, 0, RB_EINVAL, "does not open");
+    pp->nsealed++;
+    ASSERT_EQ(wire_partial_open(key, pp, &test_dims, 0, &o, &err), 0);
+    wire_msg_clear(&o);
+    /* a key of zeros was never drawn: it neither seals nor opens */
+    expect_no_open(zero, pp, &test_dims, 0, RB_EINVAL, "the tree key is all zero");
+    wire_msg_t q;
+    ASSERT_EQ(wire_partial_seal(zero, &r.result, 3, 1, &test_dims, 0, &q, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "all zero") && q.type == WIRE_NONE);
+    /* the frame limit: a sum too big is neither sealed nor opened */
+    wire_buf_t f = {0};
+    ASSERT_EQ(wire_frame_encode(&r, &test_dims, 0, &f, &err), 0);
+    uint32_t payload = (uint32_t)(f.len - 4);
+    ASSERT_EQ(wire_partial_seal(key, &r.result, 3, 1, &test_dims, payload - 1, &q, &err), RB_ELIMIT);
+    ASSERT_EQ(q.type, WIRE_NONE);
+    expect_no_open(key, pp, &test_dims, payload - 1, RB_ELIMIT, "Partial from share 3: a sum of");
+    ASSERT_EQ(wire_partial_open(key, pp, &test_dims, payload, &o, &err), 0);
+    wire_msg_clear(&o);
+    /* a Partial's own fields: checked before sealing */
+    ASSERT_EQ(wire_partial_seal(key, &r.result, 3, 3, &test_dims, 0, &q, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "Partial.parent_share=3 is the sender's own share"));
+    ASSERT_EQ(wire_partial_seal(key, &r.result, WIRE_MAX_SHARES, 3, &test_dims, 0, &q, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "Partial.share=65536"));
+    wire_msg_clear(&p);
+    /* the sum is validated against the job: a receiver past its patches */
+    int recv9[] = {3, 9};
+    int64_t acc9[] = {1, 1, 1, 2, 2, 2};
+    wire_result_t r9 = {.job_id = 5, .iteration = 9, .receivers = recv9, .nreceivers = 2, .acc = acc9};
+    ASSERT_EQ(wire_partial_seal(key, &r9, 3, 1, &test_dims, 0, &p, &err), 0);
+    wire_dims_t tiny = {8, 4, 0};
+    expect_no_open(key, &p.partial, &tiny, 0, RB_EINVAL,
+                   "Partial from share 3: frame 1: IterationResult.receivers[1]=9 out of range (patches 8)");
+    wire_msg_clear(&p);
+
+    /* Sealed right by a key holder, but not the sum the Partial announces:
+     * a Heartbeat; the sum of another job or iteration; bytes that are no
+     * frame. */
+    wire_msg_t hb = {.type = WIRE_HEARTBEAT, .heartbeat = {.seq = 77}};
+    wire_buf_t h = {0};
+    ASSERT_EQ(wire_frame_encode(&hb, NULL, 0, &h, &err), 0);
+    wire_partial_t x;
+    partial_by_hand(key, h.data, h.len, 5, 9, 3, 1, &x);
+    expect_no_open(key, &x, &test_dims, 0, RB_EINVAL, "Partial from share 3: holds a Heartbeat, not an IterationResult");
+    free(x.sealed);
+    partial_by_hand(key, f.data, f.len, 6, 9, 3, 1, &x);
+    expect_no_open(key, &x, &test_dims, 0, RB_EINVAL, "holds the sum of job 5 iteration 9, the Partial says job 6 iteration 9");
+    free(x.sealed);
+    partial_by_hand(key, f.data, f.len, 5, 8, 3, 1, &x);
+    expect_no_open(key, &x, &test_dims, 0, RB_EINVAL, "the Partial says job 5 iteration 8");
+    free(x.sealed);
+    partial_by_hand(key, f.data, f.len - 1, 5, 9, 3, 1, &x);
+    expect_no_open(key, &x, &test_dims, 0, RB_EPARSE, "the sealed bytes are not one frame");
+    free(x.sealed);
+    partial_by_hand(key, (const uint8_t *)"\0\0", 2, 5, 9, 3, 1, &x);
+    expect_no_open(key, &x, &test_dims, 0, RB_EPARSE, "a sum of 2 frame bytes");
+    free(x.sealed);
+    /* a Partial that fails its own checks is refused before anything is opened */
+    partial_by_hand(key, f.data, f.len, 5, 9, 3, 3, &x);
+    expect_no_open(key, &x, &test_dims, 0, RB_EINVAL, "Partial.parent_share=3 is the sender's own share");
+    free(x.sealed);
+    wire_buf_free(&h);
+    wire_buf_free(&f);
+    wire_msg_clear(&r);
+}
+
+/* WIRE_PARTIAL_OVERHEAD covers what a Partial adds to the frame it seals,
+ * measured with every clear field at its largest. */
+TEST(wire_partial_overhead_is_enough)
+{
+    ASSERT(sodium_init() >= 0);
+    uint8_t key[WIRE_TREE_KEY_BYTES];
+    randombytes_buf(key, sizeof key);
+    rb_err_t err;
+    wire_msg_t r, p;
+    rnd_msg(WIRE_RESULT, &r);
+    r.result.job_id = UINT64_MAX;
+    r.result.iteration = WIRE_MAX_ITERATION;
+    wire_buf_t f = {0}, b = {0};
+    ASSERT_EQ(wire_frame_encode(&r, &test_dims, 0, &f, &err), 0);
+    ASSERT_EQ(wire_partial_seal(key, &r.result, WIRE_MAX_SHARES - 1, WIRE_MAX_SHARES - 2, &test_dims,
+                                (uint32_t)(f.len - 4), &p, &err), 0);
+    ASSERT_EQ(wire_frame_encode(&p, NULL, 0, &b, &err), 0);
+    size_t over = (b.len - 4) - (f.len - 4);
+    /* Two length varints (the body's, the sealed bytes') each grow by at
+     * most 2 bytes more on the way to a 1 GiB frame (5 bytes at most). */
+    size_t grow = 0;
+    for (size_t v = b.len; v >= 128; v >>= 7)
+        grow++;
+    printf("a Partial adds %zu bytes to the %zu-byte frame it seals (up to %zu at 1 GiB)\n", over, f.len - 4,
+           over + 2 * (4 - grow));
+    ASSERT(over + 2 * (4 - grow) <= WIRE_PARTIAL_OVERHEAD);
+    ASSERT_EQ(wire_frame_encode(&p, NULL, (uint32_t)(f.len - 4) + WIRE_PARTIAL_OVERHEAD, &b, &err), 0);
+    wire_buf_free(&f);
+    wire_buf_free(&b);
+    wire_msg_clear(&p);
+    wire_msg_clear(&r);
+}
+
+/* ---- peer links: sockets ------------------------------------------------------------------ */
+
+static int fd_blocking(int fd)
+{
+    return !(fcntl(fd, F_GETFL) & O_NONBLOCK);
+}
+
+static int fd_cloexec(int fd)
+{
+    return (fcntl(fd, F_GETFD) & FD_CLOEXEC) != 0;
+}
+
+/* A listener on 127.0.0.1 and one link to it: *cfd the child's end, *afd
+ * the parent's. */
+static int link_open(int *cfd, int *afd, char *addr, size_t cap)
+{
+    rb_err_t err;
+    int port = 0, lfd = wire_peer_listen("127.0.0.1", 0, &port, &err);
+    ASSERT(lfd >= 0 && port > 0);
+    snprintf(addr, cap, "127.0.0.1:%d", port);
+    *cfd = wire_peer_connect(addr, 2000, &err);
+    ASSERT(*cfd >= 0);
+    *afd = wire_peer_accept(lfd, 2000, &err);
+    ASSERT(*afd >= 0);
+    return lfd;
+}
+
+/* A Partial sent, received, opened, and its PartialTaken back, over
+ * loopback in one process; the byte counts are the encoded sizes. */
+TEST(wire_peer_link_over_loopback)
+{
+    ASSERT(sodium_init() >= 0);
+    rb_err_t err;
+    int port = 0;
+    int lfd = wire_peer_listen("127.0.0.1", 0, &port, &err);
+    ASSERT(lfd >= 0 && port > 0);
+    ASSERT(!fd_blocking(lfd) && fd_cloexec(lfd));
+    char addr[64];
+    snprintf(addr, sizeof addr, "127.0.0.1:%d", port);
+    int cfd = wire_peer_connect(addr, 2000, &err);
+    ASSERT(cfd >= 0);
+    int afd = wire_peer_accept(lfd, 2000, &err);
+    ASSERT(afd >= 0);
+    ASSERT(fd_blocking(cfd) && fd_cloexec(cfd) && fd_blocking(afd) && fd_cloexec(afd));
+
+    uint8_t key[WIRE_TREE_KEY_BYTES];
+    randombytes_buf(key, sizeof key);
+    wire_msg_t r, p, got, sum, back;
+    rnd_msg(WIRE_RESULT, &r);
+    ASSERT_EQ(wire_partial_seal(key, &r.result, 3, 1, &test_dims, 0, &p, &err), 0);
+    wire_buf_t b = {0};
+    ASSERT_EQ(wire_frame_encode(&p, NULL, 0, &b, &err), 0);
+    ASSERT_EQ(wire_peer_send(cfd, &p, NULL, 0, 2000, &err), (long)b.len);
+    size_t bytes = 0;
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 0, 2000, &got, &bytes, &err), 0);
+    ASSERT_EQ(bytes, b.len);
+    ASSERT(same_msg(&p, &got));
+    ASSERT_EQ(wire_partial_open(key, &got.partial, &test_dims, 0, &sum, &err), 0);
+    ASSERT(same_msg(&r, &sum));
+    wire_msg_t t = {.type = WIRE_PARTIAL_TAKEN,
+                    .partial_taken = {got.partial.job_id, got.partial.iteration, got.partial.share}};
+    wire_buf_t tb = {0};
+    ASSERT_EQ(wire_frame_encode(&t, NULL, 0, &tb, &err), 0);
+    ASSERT_EQ(wire_peer_send(afd, &t, NULL, WIRE_MIN_FRAME, 2000, &err), (long)tb.len);
+    ASSERT_EQ(wire_peer_recv(cfd, NULL, WIRE_MIN_FRAME, 2000, &back, &bytes, &err), 0);
+    ASSERT_EQ(bytes, tb.len);
+    ASSERT(same_msg(&t, &back));
+    /* the parent closes: the child's next receive is a closed link */
+    close(afd);
+    ASSERT_EQ(wire_peer_recv(cfd, NULL, 0, 2000, &got, &bytes, &err), RB_ECONN);
+    ASSERT(strstr(err.msg, "closed the link before a frame") && bytes == 0 && got.type == WIRE_NONE);
+    close(cfd);
+
+    /* Two frames back to back: each receive takes exactly its own. */
+    cfd = wire_peer_connect(addr, 2000, &err);
+    afd = wire_peer_accept(lfd, 2000, &err);
+    ASSERT(cfd >= 0 && afd >= 0);
+    ASSERT_EQ(wire_peer_send(cfd, &t, NULL, 0, 2000, &err), (long)tb.len);
+    ASSERT_EQ(wire_peer_send(cfd, &p, NULL, 0, 2000, &err), (long)b.len);
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 0, 2000, &back, &bytes, &err), 0);
+    ASSERT(same_msg(&t, &back) && bytes == tb.len);
+    wire_msg_clear(&got);
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 0, 2000, &got, &bytes, &err), 0);
+    ASSERT(same_msg(&p, &got) && bytes == b.len);
+    close(cfd);
+    close(afd);
+
+    /* every IPv4 address (NULL host) takes a loopback connection too */
+    int any = 0, lfd2 = wire_peer_listen(NULL, 0, &any, &err);
+    ASSERT(lfd2 >= 0 && any > 0);
+    snprintf(addr, sizeof addr, "127.0.0.1:%d", any);
+    cfd = wire_peer_connect(addr, 2000, &err);
+    afd = wire_peer_accept(lfd2, 2000, &err);
+    ASSERT(cfd >= 0 && afd >= 0);
+    close(cfd);
+    close(afd);
+    close(lfd2);
+    close(lfd);
+    wire_buf_free(&b);
+    wire_buf_free(&tb);
+    wire_msg_clear(&got);
+    wire_msg_clear(&sum);
+    wire_msg_clear(&p);
+    wire_msg_clear(&r);
+}
+
+static void write_raw(int fd, const void *p, size_t n)
+{
+    ASSERT_EQ(send(fd, p, n, MSG_NOSIGNAL), (long)n);
+}
+
+TEST(wire_peer_timeouts_and_refusals)
+{
+    rb_err_t err;
+    char addr[64];
+    int cfd, afd, lfd = link_open(&cfd, &afd, addr, sizeof addr);
+    wire_msg_t m;
+    size_t bytes;
+
+    /* nothing sent: a timeout, on time */
+    double t0 = rb_now();
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 0, 300, &m, &bytes, &err), RB_ETIMEOUT);
+    double dt = rb_now() - t0;
+    printf("recv timed out after %.3f s (timeout 0.3 s)\n", dt);
+    ASSERT(dt >= 0.29 && dt <= 0.45);
+    ASSERT(strstr(err.msg, "127.0.0.1:") && strstr(err.msg, "no frame within 300 ms") && bytes == 0);
+    /* nobody connects: the same */
+    t0 = rb_now();
+    ASSERT_EQ(wire_peer_accept(lfd, 200, &err), RB_ETIMEOUT);
+    dt = rb_now() - t0;
+    ASSERT(dt >= 0.19 && dt <= 0.3);
+    ASSERT(strstr(err.msg, "within 200 ms"));
+    /* half a header, then silence */
+    write_raw(cfd, "\0\0", 2);
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 0, 100, &m, &bytes, &err), RB_ETIMEOUT);
+    ASSERT(strstr(err.msg, "2 of 4 frame bytes") && bytes == 2);
+    close(cfd);
+    close(afd);
+
+    /* a header over the limit is refused before its payload is read: the
+     * payload is still in the socket afterwards */
+    cfd = wire_peer_connect(addr, 2000, &err);
+    afd = wire_peer_accept(lfd, 2000, &err);
+    uint8_t big[4 + 100] = {0, 0, 0x10, 0}; /* 4096 announced */
+    memset(big + 4, 0x5c, 100);
+    write_raw(cfd, big, sizeof big);
+    usleep(20000);
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 1024, 2000, &m, &bytes, &err), RB_ELIMIT);
+    ASSERT(strstr(err.msg, "frame announces 4096 bytes, over the 1024-byte limit") && bytes == 4);
+    ASSERT_EQ(m.type, WIRE_NONE);
+    uint8_t rest[200];
+    ASSERT_EQ(recv(afd, rest, sizeof rest, MSG_DONTWAIT), 100);
+    close(cfd);
+    close(afd);
+
+    /* a frame cut short by a close; a frame that is no Envelope */
+    cfd = wire_peer_connect(addr, 2000, &err);
+    afd = wire_peer_accept(lfd, 2000, &err);
+    uint8_t cut[14] = {0, 0, 0, 100};
+    write_raw(cfd, cut, sizeof cut);
+    close(cfd);
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 0, 2000, &m, &bytes, &err), RB_ECONN);
+    ASSERT(strstr(err.msg, "closed the link 14 bytes into a 104-byte frame") && bytes == 14);
+    close(afd);
+    cfd = wire_peer_connect(addr, 2000, &err);
+    afd = wire_peer_accept(lfd, 2000, &err);
+    write_raw(cfd, "\0\0\0\3\x08\x02\xff", 7);
+    ASSERT(wire_peer_recv(afd, NULL, 0, 2000, &m, &bytes, &err) < 0);
+    ASSERT(!strncmp(err.msg, "127.0.0.1:", 10) && strstr(err.msg, ": frame 1: ") && bytes == 7);
+    ASSERT_EQ(m.type, WIRE_NONE);
+
+    /* what the limit or the checks refuse is not sent at all */
+    wire_msg_t p;
+    rnd_msg(WIRE_PARTIAL, &p);
+    free(p.partial.sealed);
+    p.partial.nsealed = 5000;
+    p.partial.sealed = calloc(5000, 1);
+    ASSERT_EQ(wire_peer_send(cfd, &p, NULL, 4096, 2000, &err), RB_ELIMIT);
+    ASSERT(strstr(err.msg, "Partial") && strstr(err.msg, "4096"));
+    p.partial.parent_share = p.partial.share;
+    ASSERT_EQ(wire_peer_send(cfd, &p, NULL, 0, 2000, &err), RB_EINVAL);
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 0, 100, &m, &bytes, &err), RB_ETIMEOUT);
+    ASSERT_EQ(bytes, 0);
+    wire_msg_clear(&p);
+    close(cfd);
+    close(afd);
+
+    /* a port in use; a port out of range; a closed port; not an address */
+    int port = atoi(strchr(addr, ':') + 1);
+    ASSERT_EQ(wire_peer_listen("127.0.0.1", port, NULL, &err), RB_ECONN);
+    char want[160];
+    snprintf(want, sizeof want, "cannot listen on %s: ", addr);
+    ASSERT(strstr(err.msg, want) && strstr(err.msg, "in use"));
+    ASSERT_EQ(wire_peer_listen(NULL, 65536, NULL, &err), RB_EINVAL);
+    close(lfd);
+    t0 = rb_now();
+    ASSERT_EQ(wire_peer_connect(addr, 2000, &err), RB_ECONN);
+    snprintf(want, sizeof want, "cannot connect to %s: Connection refused", addr);
+    ASSERT(!strcmp(err.msg, want));
+    ASSERT(rb_now() - t0 < 1.0);
+    ASSERT_EQ(wire_peer_connect("not an address", 2000, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "not an address"));
+}
+
+typedef struct send_job {
+    int fd;
+    const wire_msg_t *m;
+    uint32_t max_frame;
+    int timeout_ms;
+    long rc;
+    rb_err_t err;
+} send_job_t;
+
+static void *send_thread(void *arg)
+{
+    send_job_t *j = arg;
+    j->rc = wire_peer_send(j->fd, j->m, NULL, j->max_frame, j->timeout_ms, &j->err);
+    return NULL;
+}
+
+/* A Partial larger than the sockets hold: sent in many writes that resume
+ * while the other side reads, received whole; and with nobody reading, the
+ * send gives up on time. */
+TEST(wire_peer_large_frames)
+{
+    rb_err_t err;
+    char addr[64];
+    int cfd, afd, lfd = link_open(&cfd, &afd, addr, sizeof addr);
+    wire_msg_t p, got;
+    rnd_msg(WIRE_PARTIAL, &p);
+    free(p.partial.sealed);
+    p.partial.nsealed = 24u << 20;
+    p.partial.sealed = malloc(p.partial.nsealed);
+    for (size_t i = 0; i < p.partial.nsealed; i++)
+        p.partial.sealed[i] = (uint8_t)(i * 131 + (i >> 12));
+    wire_buf_t b = {0};
+    ASSERT_EQ(wire_frame_encode(&p, NULL, 64u << 20, &b, &err), 0);
+    send_job_t j = {.fd = cfd, .m = &p, .max_frame = 64u << 20, .timeout_ms = 20000};
+    pthread_t th;
+    ASSERT_EQ(pthread_create(&th, NULL, send_thread, &j), 0);
+    size_t bytes;
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 64u << 20, 20000, &got, &bytes, &err), 0);
+    pthread_join(th, NULL);
+    ASSERT_EQ(j.rc, (long)b.len);
+    ASSERT_EQ(bytes, b.len);
+    ASSERT(same_msg(&p, &got));
+    wire_msg_clear(&got);
+
+    /* nobody reads: the send times out within ~1.5 x its timeout (the
+     * sockets take a few MiB, then it stalls) */
+    p.partial.nsealed = 12u << 20;
+    double t0 = rb_now();
+    long rc = wire_peer_send(cfd, &p, NULL, 64u << 20, 300, &err);
+    double dt = rb_now() - t0;
+    printf("a send to a peer that does not read gave up after %.3f s: %s\n", dt, err.msg);
+    ASSERT_EQ(rc, RB_ETIMEOUT);
+    ASSERT(dt >= 0.29 && dt <= 0.45);
+    ASSERT(strstr(err.msg, "Partial not sent within 300 ms") && strstr(err.msg, "bytes went"));
+    close(cfd);
+    close(afd);
+    close(lfd);
+    wire_buf_free(&b);
+    wire_msg_clear(&p);
 }
 
 /* ---- the delta ---------------------------------------------------------------------------- */
