@@ -55,8 +55,11 @@ static void wire__transcript(uint8_t t[32], const wire_hello_t *h, const wire_ch
     crypto_generichash_state st;
     crypto_generichash_init(&st, NULL, 0, 32);
     crypto_generichash_update(&st, (const uint8_t *)tag, sizeof tag);
-    uint8_t head[5] = {(uint8_t)h->role, (uint8_t)((uint32_t)h->threads >> 24), (uint8_t)((uint32_t)h->threads >> 16),
-                       (uint8_t)((uint32_t)h->threads >> 8), (uint8_t)h->threads};
+    /* peer_port too: a relay that changed it would send a worker's
+     * children elsewhere. */
+    uint8_t head[7] = {(uint8_t)h->role, (uint8_t)((uint32_t)h->threads >> 24), (uint8_t)((uint32_t)h->threads >> 16),
+                       (uint8_t)((uint32_t)h->threads >> 8), (uint8_t)h->threads,
+                       (uint8_t)((uint32_t)h->peer_port >> 8), (uint8_t)h->peer_port};
     crypto_generichash_update(&st, head, sizeof head);
     wire__hash_str(&st, h->name);
     wire__hash_str(&st, h->software);

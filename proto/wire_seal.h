@@ -6,7 +6,7 @@
  * The handshake (a server with a token; without one nothing is sealed and
  * only loopback peers are let in):
  *
- *     peer   -> server  Hello     {role, name, software, threads, kx = peer's X25519 key}
+ *     peer   -> server  Hello     {role, name, software, threads, kx = peer's X25519 key, peer_port}
  *     server -> peer    Challenge {nonce, token_required = 1, kx = server's X25519 key}
  *         both:  q = X25519(own secret, the other's kx)
  *                T = BLAKE2b-256(every field of Hello and Challenge)

@@ -2059,6 +2059,7 @@ static void hs_pair_new(hs_pair_t *p, const char *name)
     snprintf(p->h.name, sizeof p->h.name, "%s", name);
     snprintf(p->h.software, sizeof p->h.software, "radbake/1");
     p->h.threads = 3;
+    p->h.peer_port = 7744;
     memcpy(p->h.kx, p->pk.pk, WIRE_KX_BYTES);
     ASSERT_EQ(wire_nonce(p->c.nonce), 0);
     p->c.token_required = 1;
@@ -2085,6 +2086,7 @@ static void hs_reference(const hs_pair_t *p, const wire_token_t *tok, uint8_t p2
     n = sizeof tag;
     msg[n++] = (uint8_t)p->h.role;
     msg[n++] = 0, msg[n++] = 0, msg[n++] = 0, msg[n++] = (uint8_t)p->h.threads;
+    msg[n++] = (uint8_t)(p->h.peer_port >> 8), msg[n++] = (uint8_t)p->h.peer_port;
     put_str(msg, &n, p->h.name);
     put_str(msg, &n, p->h.software);
     memcpy(msg + n, p->h.kx, 32), n += 32;
@@ -2142,6 +2144,10 @@ TEST(wire_seal_handshake_keys)
     ASSERT_EQ(wire_session_verify(&x, &a), RB_EINVAL);
     hs_pair_t q = p;
     snprintf(q.h.name, sizeof q.h.name, "worker-8"); /* a renamed peer */
+    ASSERT_EQ(wire_session_derive(&x, WIRE_SIDE_SERVER, &tok, &q.sk, &q.h, &q.c, &err), 0);
+    ASSERT_EQ(wire_session_verify(&x, &a), RB_EINVAL);
+    q = p;
+    q.h.peer_port = 7745; /* a relay pointing the worker's children elsewhere */
     ASSERT_EQ(wire_session_derive(&x, WIRE_SIDE_SERVER, &tok, &q.sk, &q.h, &q.c, &err), 0);
     ASSERT_EQ(wire_session_verify(&x, &a), RB_EINVAL);
     q = p;
