@@ -18,8 +18,10 @@
 #include <arpa/inet.h>
 #include <fcntl.h>
 #include <netinet/in.h>
+#include <pthread.h>
 #include <sodium.h>
 #include <string.h>
+#include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/un.h>
 #include <unistd.h>
@@ -31,6 +33,7 @@
 #include "rad.h"
 #include "wire.h"
 #include "wire_conn.h"
+#include "wire_peer.h"
 #include "wire_seal.h"
 
 /* ---- helpers ------------------------------------------------------------------- */
@@ -126,6 +129,65 @@ static wire_params_t rnd_params(void)
 
 static const wire_dims_t test_dims = {1200, 40, 7};
 
+/* A strictly increasing random list of up to max share indices, none in
+ * avoid[0..navoid), malloc'd. */
+static int *rnd_shares(int max, const int *avoid, int navoid, int *n)
+{
+    int *a = malloc((size_t)(max + 1) * sizeof *a), k = 0, want = rndi(0, max), v = rndi(-1, 40);
+    while (k < want) {
+        v += rndi(1, rndi(0, 1) ? 3 : 5000);
+        if (v >= WIRE_MAX_SHARES)
+            break;
+        int skip = 0;
+        for (int i = 0; i < navoid; i++)
+            skip |= v == avoid[i];
+        if (!skip)
+            a[k++] = v;
+    }
+    *n = k;
+    return a;
+}
+
+/* A random valid parent address: IPv4, IPv6 or a host name. */
+static void rnd_peer_addr(char *s, size_t cap)
+{
+    switch (rndi(0, 2)) {
+    case 0:
+        snprintf(s, cap, "10.%d.%d.%d:%d", rndi(0, 255), rndi(0, 255), rndi(1, 254), rndi(1, 65535));
+        break;
+    case 1:
+        snprintf(s, cap, "[fd00::%x:%x]:%d", rndi(0, 0xffff), rndi(1, 0xffff), rndi(1, 65535));
+        break;
+    default:
+        snprintf(s, cap, "worker-%d.farm.example:%d", rndi(0, 999), rndi(1, 65535));
+        break;
+    }
+}
+
+/* An Iterate's share and tree fields: outside a tree a third of the time,
+ * else a root or a node below a parent, with 0..8 children. */
+static void rnd_tree(wire_iterate_t *it)
+{
+    it->share = rndi(0, WIRE_MAX_SHARES - 1);
+    if (rndi(0, 2) == 0)
+        return;
+    it->tree = 1;
+    for (int i = 0; i < WIRE_TREE_KEY_BYTES; i++)
+        it->tree_key[i] = (uint8_t)rnd();
+    it->tree_key[rndi(0, WIRE_TREE_KEY_BYTES - 1)] |= 1; /* never all zero */
+    it->wait_ms = rndi(0, 1) ? rndi(0, 5000) : WIRE_MAX_WAIT_MS;
+    int avoid[2] = {it->share, -1};
+    if (rndi(0, 3)) {
+        rnd_peer_addr(it->parent, sizeof it->parent);
+        do
+            it->parent_share = rndi(0, WIRE_MAX_SHARES - 1);
+        while (it->parent_share == it->share);
+        avoid[1] = it->parent_share;
+        it->parent_wait_ms = rndi(0, WIRE_MAX_WAIT_MS);
+    }
+    it->children = rnd_shares(WIRE_MAX_CHILDREN, avoid, 2, &it->nchildren);
+}
+
 /* A random valid message of type t (arrays malloc'd, wire_msg_clear frees). */
 static void rnd_msg(wire_type_t t, wire_msg_t *m)
 {
@@ -139,6 +201,7 @@ static void rnd_msg(wire_type_t t, wire_msg_t *m)
         m->hello.threads = m->hello.role == WIRE_ROLE_WORKER ? rndi(1, WIRE_MAX_THREADS) : 0;
         for (int i = 0; i < WIRE_KX_BYTES; i++)
             m->hello.kx[i] = (uint8_t)rnd();
+        m->hello.peer_port = m->hello.role == WIRE_ROLE_WORKER && rndi(0, 1) ? rndi(0, 65535) : 0;
         break;
     case WIRE_CHALLENGE:
         for (int i = 0; i < WIRE_NONCE_BYTES; i++)
@@ -276,6 +339,7 @@ static void rnd_msg(wire_type_t t, wire_msg_t *m)
         it->unshot = malloc(((size_t)it->nchanged + 1) * sizeof *it->unshot);
         for (int i = 0; i < it->nchanged; i++)
             it->unshot[i] = v3(rndd(0, 50), rndi(0, 3) ? rndd(0, 1e-300) : 0, rndd(0, 1e300));
+        rnd_tree(it);
         break;
     }
     case WIRE_RESULT: {
@@ -297,8 +361,25 @@ static void rnd_msg(wire_type_t t, wire_msg_t *m)
             if (!a[0] && !a[1] && !a[2])
                 a[1] = WIRE_ACC_LIMIT - 1;
         }
+        r->shares = rnd_shares(rndi(0, 1) ? 3 : 300, NULL, 0, &r->nshares);
+        r->peer_bytes = rndi(0, 1) ? rnd() : 0;
         break;
     }
+    case WIRE_PARTIAL: {
+        wire_partial_t *p = &m->partial;
+        p->job_id = rnd() | 1;
+        p->iteration = rndi(0, WIRE_MAX_ITERATION);
+        p->share = rndi(0, WIRE_MAX_SHARES - 1);
+        p->parent_share = (p->share + rndi(1, WIRE_MAX_SHARES - 1)) % WIRE_MAX_SHARES;
+        p->nsealed = (size_t)rndi(WIRE_PARTIAL_MIN_SEALED, 5000);
+        p->sealed = rnd_bytes(p->nsealed);
+        break;
+    }
+    case WIRE_PARTIAL_TAKEN:
+        m->partial_taken.job_id = rnd() | 1;
+        m->partial_taken.iteration = rndi(0, WIRE_MAX_ITERATION);
+        m->partial_taken.share = rndi(0, WIRE_MAX_SHARES - 1);
+        break;
     default:
         ASSERT(0);
     }
@@ -346,7 +427,7 @@ static int same_msg(const wire_msg_t *a, const wire_msg_t *b)
     case WIRE_HELLO:
         return a->hello.role == b->hello.role && !strcmp(a->hello.name, b->hello.name) &&
                !strcmp(a->hello.software, b->hello.software) && a->hello.threads == b->hello.threads &&
-               !memcmp(a->hello.kx, b->hello.kx, WIRE_KX_BYTES);
+               !memcmp(a->hello.kx, b->hello.kx, WIRE_KX_BYTES) && a->hello.peer_port == b->hello.peer_port;
     case WIRE_CHALLENGE:
         return !memcmp(a->challenge.nonce, b->challenge.nonce, WIRE_NONCE_BYTES) &&
                a->challenge.token_required == b->challenge.token_required &&
@@ -419,7 +500,11 @@ static int same_msg(const wire_msg_t *a, const wire_msg_t *b)
                same_ints(x->shooters, x->nshooters, y->shooters, y->nshooters) &&
                same_ints(x->light_shooters, x->nlight_shooters, y->light_shooters, y->nlight_shooters) &&
                same_ints(x->changed, x->nchanged, y->changed, y->nchanged) &&
-               (x->nchanged == 0 || !memcmp(x->unshot, y->unshot, (size_t)x->nchanged * sizeof *x->unshot));
+               (x->nchanged == 0 || !memcmp(x->unshot, y->unshot, (size_t)x->nchanged * sizeof *x->unshot)) &&
+               x->share == y->share && x->tree == y->tree && !strcmp(x->parent, y->parent) &&
+               x->parent_share == y->parent_share && same_ints(x->children, x->nchildren, y->children, y->nchildren) &&
+               !memcmp(x->tree_key, y->tree_key, WIRE_TREE_KEY_BYTES) && x->wait_ms == y->wait_ms &&
+               x->parent_wait_ms == y->parent_wait_ms;
     }
     case WIRE_RESULT: {
         const wire_result_t *x = &a->result, *y = &b->result;
@@ -427,8 +512,18 @@ static int same_msg(const wire_msg_t *a, const wire_msg_t *b)
                same_ints(x->shooters, x->nshooters, y->shooters, y->nshooters) &&
                same_ints(x->light_shooters, x->nlight_shooters, y->light_shooters, y->nlight_shooters) &&
                same_ints(x->receivers, x->nreceivers, y->receivers, y->nreceivers) &&
-               (x->nreceivers == 0 || !memcmp(x->acc, y->acc, (size_t)x->nreceivers * 3 * sizeof *x->acc));
+               (x->nreceivers == 0 || !memcmp(x->acc, y->acc, (size_t)x->nreceivers * 3 * sizeof *x->acc)) &&
+               same_ints(x->shares, x->nshares, y->shares, y->nshares) && x->peer_bytes == y->peer_bytes;
     }
+    case WIRE_PARTIAL: {
+        const wire_partial_t *x = &a->partial, *y = &b->partial;
+        return x->job_id == y->job_id && x->iteration == y->iteration && x->share == y->share &&
+               x->parent_share == y->parent_share && same_bytes(x->sealed, x->nsealed, y->sealed, y->nsealed);
+    }
+    case WIRE_PARTIAL_TAKEN:
+        return a->partial_taken.job_id == b->partial_taken.job_id &&
+               a->partial_taken.iteration == b->partial_taken.iteration &&
+               a->partial_taken.share == b->partial_taken.share;
     default:
         return 0;
     }
@@ -950,6 +1045,140 @@ TEST(wire_encoding_matches_the_proto)
     ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
     free(e.b);
     wire_buf_free(&b);
+}
+
+/* The reduction tree's fields and messages, byte for byte as the proto
+ * numbers them (fields in number order, proto3 defaults left out). */
+TEST(wire_tree_fields_match_the_proto)
+{
+    rb_err_t err;
+    wire_buf_t b = {0};
+    wire_msg_t m, d;
+
+    /* Iterate {job 5, iteration 3, exp -7, share 4, tree, parent, parent_share 1,
+     * children 6, 9, 200 (gaps 6, 3, 191), key 1..32, wait 250, parent_wait 900} */
+    int children[] = {6, 9, 200};
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_ITERATE;
+    m.iterate = (wire_iterate_t){.job_id = 5, .iteration = 3, .exp = -7, .share = 4, .tree = 1, .parent_share = 1,
+                                 .children = children, .nchildren = 3, .wait_ms = 250, .parent_wait_ms = 900};
+    strcpy(m.iterate.parent, "10.0.0.2:7744");
+    for (int i = 0; i < WIRE_TREE_KEY_BYTES; i++)
+        m.iterate.tree_key[i] = (uint8_t)(i + 1);
+    pb_t it = {0};
+    pb_uint(&it, 1, 5);
+    pb_uint(&it, 2, 3);
+    pb_uint(&it, 3, zigzag(-7));
+    pb_uint(&it, 8, 4);
+    pb_uint(&it, 9, 1);
+    pb_lenfield(&it, 10, "10.0.0.2:7744", 13);
+    pb_uint(&it, 11, 1);
+    pb_packed(&it, 12, (int64_t[]){6, 3, 191}, 3, 0);
+    pb_lenfield(&it, 13, m.iterate.tree_key, WIRE_TREE_KEY_BYTES);
+    pb_uint(&it, 14, 250);
+    pb_uint(&it, 15, 900);
+    pb_t e = pb_envelope(WIRE_VERSION, 42, &it);
+    ASSERT_EQ(wire_frame_encode(&m, &test_dims, 0, &b, &err), 0);
+    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, &test_dims, &d, &err), 0);
+    ASSERT(same_msg(&m, &d));
+    wire_msg_clear(&d);
+    free(e.b);
+    wire_buf_free(&b);
+
+    /* Outside a tree only the share travels: no key, no tree fields. */
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_ITERATE;
+    m.iterate = (wire_iterate_t){.job_id = 5, .iteration = 3, .share = 12};
+    pb_uint(&it, 1, 5);
+    pb_uint(&it, 2, 3);
+    pb_uint(&it, 8, 12);
+    e = pb_envelope(WIRE_VERSION, 42, &it);
+    ASSERT_EQ(wire_frame_encode(&m, &test_dims, 0, &b, &err), 0);
+    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
+    free(e.b);
+    wire_buf_free(&b);
+
+    /* IterationResult {job 5, iteration 3, shares 2, 3, 65535 (gaps 2, 1, 65532),
+     * peer_bytes 123456789012} */
+    int shares[] = {2, 3, WIRE_MAX_SHARES - 1};
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_RESULT;
+    m.result = (wire_result_t){.job_id = 5, .iteration = 3, .shares = shares, .nshares = 3,
+                               .peer_bytes = 123456789012ull};
+    pb_t r = {0};
+    pb_uint(&r, 1, 5);
+    pb_uint(&r, 2, 3);
+    pb_packed(&r, 11, (int64_t[]){2, 1, 65532}, 3, 0);
+    pb_uint(&r, 12, 123456789012ull);
+    e = pb_envelope(WIRE_VERSION, 43, &r);
+    ASSERT_EQ(wire_frame_encode(&m, &test_dims, 0, &b, &err), 0);
+    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, &test_dims, &d, &err), 0);
+    ASSERT(same_msg(&m, &d));
+    wire_msg_clear(&d);
+    free(e.b);
+    wire_buf_free(&b);
+
+    /* Hello {worker "w1", threads 8, kx, peer_port 7744} */
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_HELLO;
+    m.hello.role = WIRE_ROLE_WORKER;
+    strcpy(m.hello.name, "w1");
+    m.hello.threads = 8;
+    memset(m.hello.kx, 0xa5, WIRE_KX_BYTES);
+    m.hello.peer_port = 7744;
+    pb_t h = {0};
+    pb_uint(&h, 1, 2);
+    pb_lenfield(&h, 2, "w1", 2);
+    pb_uint(&h, 4, 8);
+    pb_lenfield(&h, 5, (const char *)m.hello.kx, WIRE_KX_BYTES);
+    pb_uint(&h, 6, 7744);
+    e = pb_envelope(WIRE_VERSION, 10, &h);
+    ASSERT_EQ(wire_frame_encode(&m, NULL, 0, &b, &err), 0);
+    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &d, &err), 0);
+    ASSERT(same_msg(&m, &d));
+    wire_msg_clear(&d);
+    free(e.b);
+    wire_buf_free(&b);
+
+    /* Partial {job 5, iteration 3, share 2, parent_share 0 (left out), sealed 17 x 0xab}: body 45 */
+    uint8_t sealed[WIRE_PARTIAL_MIN_SEALED];
+    memset(sealed, 0xab, sizeof sealed);
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_PARTIAL;
+    m.partial = (wire_partial_t){.job_id = 5, .iteration = 3, .share = 2, .sealed = sealed, .nsealed = sizeof sealed};
+    pb_t p = {0};
+    pb_uint(&p, 1, 5);
+    pb_uint(&p, 2, 3);
+    pb_uint(&p, 3, 2);
+    pb_lenfield(&p, 5, sealed, sizeof sealed);
+    e = pb_envelope(WIRE_VERSION, 45, &p);
+    ASSERT_EQ(wire_frame_encode(&m, NULL, 0, &b, &err), 0);
+    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &d, &err), 0);
+    ASSERT(same_msg(&m, &d));
+    wire_msg_clear(&d);
+    free(e.b);
+    wire_buf_free(&b);
+
+    /* PartialTaken {job 5, iteration 3, share 65535}: body 46 */
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_PARTIAL_TAKEN;
+    m.partial_taken = (wire_partial_taken_t){.job_id = 5, .iteration = 3, .share = WIRE_MAX_SHARES - 1};
+    pb_uint(&p, 1, 5);
+    pb_uint(&p, 2, 3);
+    pb_uint(&p, 3, WIRE_MAX_SHARES - 1);
+    e = pb_envelope(WIRE_VERSION, 46, &p);
+    ASSERT_EQ(wire_frame_encode(&m, NULL, 0, &b, &err), 0);
+    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &d, &err), 0);
+    ASSERT(same_msg(&m, &d));
+    wire_msg_clear(&d);
+    free(e.b);
+    wire_buf_free(&b);
+    ASSERT(!strcmp(wire_type_name(WIRE_PARTIAL), "Partial") && !strcmp(wire_type_name(WIRE_PARTIAL_TAKEN), "PartialTaken"));
 }
 
 TEST(wire_encode_limits)
@@ -1529,6 +1758,232 @@ TEST(wire_order_of_a_connection)
     ASSERT(recv_type(&o, WIRE_ITERATE, 0, &err) < 0);
 }
 
+/* ---- the reduction tree's fields ------------------------------------------------------ */
+
+/* A valid Iterate of a tree node below a parent (children borrowed). */
+static void tree_iterate(wire_msg_t *m, int *children, int nchildren)
+{
+    memset(m, 0, sizeof *m);
+    m->type = WIRE_ITERATE;
+    wire_iterate_t *it = &m->iterate;
+    it->job_id = 5;
+    it->iteration = 3;
+    it->share = 4;
+    it->tree = 1;
+    strcpy(it->parent, "127.0.0.1:7744");
+    it->parent_share = 1;
+    it->children = children;
+    it->nchildren = nchildren;
+    memset(it->tree_key, 0x5a, WIRE_TREE_KEY_BYTES);
+    it->wait_ms = 100;
+    it->parent_wait_ms = 200;
+}
+
+/* wire_check(m) fails with code and a message containing want. */
+static void expect_check(const wire_msg_t *m, int code, const char *want)
+{
+    rb_err_t err = {{0}};
+    int rc = wire_check(m, &test_dims, &err);
+    if (rc != code || !strstr(err.msg, want)) {
+        fprintf(stderr, "want %d \"%s\", got %d \"%s\"\n", code, want, rc, err.msg);
+        ASSERT(0);
+    }
+}
+
+TEST(wire_reject_tree_fields)
+{
+    int kids[9] = {2, 6, 9, 10, 11, 12, 13, 14, 15};
+    wire_msg_t m;
+    rb_err_t err;
+    tree_iterate(&m, kids, 3);
+    ASSERT_EQ(wire_check(&m, &test_dims, &err), 0);
+    /* a root: no parent, parent_share and parent_wait_ms 0 */
+    m.iterate.parent[0] = 0;
+    m.iterate.parent_share = m.iterate.parent_wait_ms = 0;
+    ASSERT_EQ(wire_check(&m, &test_dims, &err), 0);
+    m.iterate.parent_share = 1;
+    expect_check(&m, RB_EINVAL, "Iterate: parent_share=1 parent_wait_ms=0 at the root");
+    m.iterate.parent_share = 0, m.iterate.parent_wait_ms = 5;
+    expect_check(&m, RB_EINVAL, "at the root (no parent: want 0)");
+
+    /* outside a tree every tree field is 0 */
+    tree_iterate(&m, kids, 0);
+    m.iterate.tree = 0;
+    memset(m.iterate.tree_key, 0, WIRE_TREE_KEY_BYTES);
+    m.iterate.wait_ms = m.iterate.parent_wait_ms = m.iterate.parent_share = 0;
+    expect_check(&m, RB_EINVAL, "Iterate.parent set with tree=0");
+    m.iterate.parent[0] = 0;
+    ASSERT_EQ(wire_check(&m, &test_dims, &err), 0);
+    m.iterate.nchildren = 1;
+    expect_check(&m, RB_EINVAL, "Iterate.children set with tree=0");
+    m.iterate.nchildren = 0, m.iterate.wait_ms = 1;
+    expect_check(&m, RB_EINVAL, "Iterate.wait_ms set with tree=0");
+    m.iterate.wait_ms = 0, m.iterate.parent_share = 2;
+    expect_check(&m, RB_EINVAL, "Iterate.parent_share set with tree=0");
+    m.iterate.parent_share = 0, m.iterate.tree_key[31] = 1;
+    expect_check(&m, RB_EINVAL, "Iterate.tree_key set with tree=0");
+    m.iterate.tree_key[31] = 0, m.iterate.tree = 2;
+    expect_check(&m, RB_EINVAL, "Iterate.tree=2 out of range (0..1)");
+
+    /* in a tree: a drawn key, the children's order and who they are */
+    tree_iterate(&m, kids, 3);
+    memset(m.iterate.tree_key, 0, WIRE_TREE_KEY_BYTES);
+    expect_check(&m, RB_EINVAL, "Iterate.tree_key is all zero (a key never drawn)");
+    int same[2] = {3, 3}, down[2] = {5, 3}, self[2] = {2, 4}, parent[1] = {1}, far[1] = {WIRE_MAX_SHARES};
+    tree_iterate(&m, same, 2);
+    expect_check(&m, RB_EINVAL, "Iterate.children[1]=3 not above children[0]=3");
+    tree_iterate(&m, down, 2);
+    expect_check(&m, RB_EINVAL, "Iterate.children[1]=3 not above children[0]=5");
+    tree_iterate(&m, self, 2);
+    expect_check(&m, RB_EINVAL, "Iterate.children[1]=4 is the share itself");
+    tree_iterate(&m, parent, 1);
+    expect_check(&m, RB_EINVAL, "Iterate.children[0]=1 is the parent's share");
+    tree_iterate(&m, far, 1);
+    expect_check(&m, RB_EINVAL, "Iterate.children[0]=65536 out of range (shares at most 65535)");
+    tree_iterate(&m, kids, 9);
+    expect_check(&m, RB_ELIMIT, "Iterate.children: 9, at most 8");
+    tree_iterate(&m, kids + 1, 8);
+    ASSERT_EQ(wire_check(&m, &test_dims, &err), 0);
+
+    /* the parent: an address, another share */
+    tree_iterate(&m, kids, 3);
+    strcpy(m.iterate.parent, "not an address");
+    expect_check(&m, RB_EINVAL, "Iterate.parent: bad address \"not an address\"");
+    strcpy(m.iterate.parent, "10.0.0.1:99999");
+    expect_check(&m, RB_EINVAL, "port 99999 out of range");
+    strcpy(m.iterate.parent, "[fd00::1]:7744");
+    ASSERT_EQ(wire_check(&m, &test_dims, &err), 0);
+    m.iterate.parent_share = 4;
+    expect_check(&m, RB_EINVAL, "Iterate.parent_share=4 is the share itself");
+    m.iterate.parent_share = WIRE_MAX_SHARES;
+    expect_check(&m, RB_EINVAL, "Iterate.parent_share=65536 out of range");
+    m.iterate.parent_share = 1, m.iterate.share = WIRE_MAX_SHARES;
+    expect_check(&m, RB_EINVAL, "Iterate.share=65536 out of range (0..65535)");
+    m.iterate.share = 4, m.iterate.wait_ms = WIRE_MAX_WAIT_MS + 1;
+    expect_check(&m, RB_EINVAL, "Iterate.wait_ms=3600001 out of range (0..3600000)");
+    m.iterate.wait_ms = WIRE_MAX_WAIT_MS, m.iterate.parent_wait_ms = -1;
+    expect_check(&m, RB_EINVAL, "Iterate.parent_wait_ms=-1 out of range");
+
+    /* a sum's shares */
+    wire_msg_t r;
+    rnd_msg(WIRE_RESULT, &r);
+    free(r.result.shares);
+    r.result.shares = malloc(2 * sizeof *r.result.shares);
+    r.result.shares[0] = r.result.shares[1] = 3;
+    r.result.nshares = 2;
+    expect_check(&r, RB_EINVAL, "IterationResult.shares[1]=3 not above shares[0]=3");
+    r.result.shares[1] = WIRE_MAX_SHARES;
+    expect_check(&r, RB_EINVAL, "IterationResult.shares[1]=65536 out of range (shares at most 65535)");
+    r.result.nshares = 0;
+    ASSERT_EQ(wire_check(&r, &test_dims, &err), 0);
+    wire_msg_clear(&r);
+
+    /* Partial and PartialTaken */
+    uint8_t sealed[WIRE_PARTIAL_MIN_SEALED] = {0};
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_PARTIAL;
+    m.partial = (wire_partial_t){.job_id = 5, .iteration = 3, .share = 2, .parent_share = 1, .sealed = sealed,
+                                 .nsealed = sizeof sealed};
+    ASSERT_EQ(wire_check(&m, NULL, &err), 0);
+    m.partial.nsealed = WIRE_PARTIAL_MIN_SEALED - 1;
+    expect_check(&m, RB_EINVAL, "Partial.sealed: 16 bytes, want at least 17");
+    m.partial.nsealed = sizeof sealed, m.partial.parent_share = 2;
+    expect_check(&m, RB_EINVAL, "Partial.parent_share=2 is the sender's own share");
+    m.partial.parent_share = 1, m.partial.job_id = 0;
+    expect_check(&m, RB_EINVAL, "Partial.job_id is 0");
+    m.partial.job_id = 5, m.partial.iteration = WIRE_MAX_ITERATION + 1;
+    expect_check(&m, RB_EINVAL, "Partial.iteration=100000001 out of range");
+    m.partial.iteration = 3, m.partial.sealed = NULL;
+    expect_check(&m, RB_EINVAL, "Partial.sealed missing");
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_PARTIAL_TAKEN;
+    m.partial_taken = (wire_partial_taken_t){.job_id = 5, .iteration = 3, .share = WIRE_MAX_SHARES};
+    expect_check(&m, RB_EINVAL, "PartialTaken.share=65536 out of range");
+    m.partial_taken.share = 0, m.partial_taken.job_id = 0;
+    expect_check(&m, RB_EINVAL, "PartialTaken.job_id is 0");
+
+    /* Hello.peer_port: a worker's listener, never a client's */
+    rnd_msg(WIRE_HELLO, &m);
+    m.hello.role = WIRE_ROLE_CLIENT, m.hello.threads = 0, m.hello.peer_port = 7744;
+    expect_check(&m, RB_EINVAL, "Hello.peer_port (a client's)=7744 out of range (0..0)");
+    m.hello.role = WIRE_ROLE_WORKER, m.hello.threads = 2;
+    ASSERT_EQ(wire_check(&m, NULL, &err), 0);
+    m.hello.peer_port = 65536;
+    expect_check(&m, RB_EINVAL, "Hello.peer_port=65536 out of range (0..65535)");
+
+    /* What only the wire can get wrong: the key's length, a key without a
+     * tree, too many children before they are copied, a gap of 0 between
+     * shares, a short seal, a client's port. */
+    pb_t it = {0};
+    uint8_t key[WIRE_TREE_KEY_BYTES];
+    memset(key, 7, sizeof key);
+    pb_uint(&it, 1, 5);
+    pb_uint(&it, 9, 1);
+    pb_lenfield(&it, 13, key, 31);
+    pb_t e = pb_envelope(WIRE_VERSION, 42, &it);
+    expect_reject(e.b, e.n, &test_dims, "Iterate.tree_key: 31 bytes, want 32 with tree=1");
+    free(e.b);
+    pb_uint(&it, 1, 5);
+    pb_lenfield(&it, 13, key, 32);
+    e = pb_envelope(WIRE_VERSION, 42, &it);
+    expect_reject(e.b, e.n, &test_dims, "Iterate.tree_key: 32 bytes, want 0 with tree=0");
+    free(e.b);
+    pb_uint(&it, 1, 5);
+    pb_uint(&it, 9, 1);
+    pb_packed(&it, 12, (int64_t[]){1, 1, 1, 1, 1, 1, 1, 1, 1}, 9, 0);
+    pb_lenfield(&it, 13, key, 32);
+    e = pb_envelope(WIRE_VERSION, 42, &it);
+    expect_reject(e.b, e.n, &test_dims, "Iterate.children: 9, at most 8");
+    free(e.b);
+    pb_t res = {0};
+    pb_uint(&res, 1, 5);
+    pb_packed(&res, 11, (int64_t[]){5, 0}, 2, 0);
+    e = pb_envelope(WIRE_VERSION, 43, &res);
+    expect_reject(e.b, e.n, &test_dims, "IterationResult.shares[1]=5 not above shares[0]=5");
+    free(e.b);
+    pb_t p = {0};
+    pb_uint(&p, 1, 5);
+    pb_uint(&p, 3, 1);
+    pb_lenfield(&p, 5, key, 16);
+    e = pb_envelope(WIRE_VERSION, 45, &p);
+    expect_reject(e.b, e.n, NULL, "Partial.sealed: 16 bytes, want at least 17");
+    free(e.b);
+    pb_t h = {0};
+    pb_uint(&h, 1, 1);
+    pb_lenfield(&h, 2, "cli", 3);
+    pb_lenfield(&h, 5, key, 32);
+    pb_uint(&h, 6, 7744);
+    e = pb_envelope(WIRE_VERSION, 10, &h);
+    expect_reject(e.b, e.n, NULL, "Hello.peer_port (a client's)=7744");
+    free(e.b);
+}
+
+/* Partial sums never travel on a coordinator connection, in any phase,
+ * from either side. */
+TEST(wire_order_refuses_partials)
+{
+    rb_err_t err;
+    wire_order_t o;
+    for (int side = 0; side < 2; side++)
+        for (int phase = 0; phase < 3; phase++)
+            for (int t = WIRE_PARTIAL; t <= WIRE_PARTIAL_TAKEN; t++) {
+                wire_order_init(&o, side ? WIRE_SIDE_PEER : WIRE_SIDE_SERVER, WIRE_ROLE_WORKER);
+                if (phase >= 1)
+                    ASSERT_EQ(recv_type(&o, side ? WIRE_CHALLENGE : WIRE_HELLO, WIRE_ROLE_WORKER, &err), 0);
+                if (phase >= 2) {
+                    ASSERT_EQ(recv_type(&o, side ? WIRE_WELCOME : WIRE_AUTH, 0, &err), 0);
+                    ASSERT(wire_order_open(&o));
+                }
+                ASSERT_EQ(recv_type(&o, (wire_type_t)t, 0, &err), RB_EINVAL);
+                char want[96];
+                snprintf(want, sizeof want, "%s on a coordinator connection: partial sums go between workers",
+                         wire_type_name((wire_type_t)t));
+                ASSERT(!strcmp(err.msg, want));
+                /* and the connection's order is where it was */
+                ASSERT_EQ(wire_order_open(&o), phase >= 2);
+            }
+}
+
 /* ---- authentication ------------------------------------------------------------------------ */
 
 static void write_file(const char *path, const void *data, size_t n, mode_t mode)
@@ -1604,6 +2059,7 @@ static void hs_pair_new(hs_pair_t *p, const char *name)
     snprintf(p->h.name, sizeof p->h.name, "%s", name);
     snprintf(p->h.software, sizeof p->h.software, "radbake/1");
     p->h.threads = 3;
+    p->h.peer_port = 7744;
     memcpy(p->h.kx, p->pk.pk, WIRE_KX_BYTES);
     ASSERT_EQ(wire_nonce(p->c.nonce), 0);
     p->c.token_required = 1;
@@ -1630,6 +2086,7 @@ static void hs_reference(const hs_pair_t *p, const wire_token_t *tok, uint8_t p2
     n = sizeof tag;
     msg[n++] = (uint8_t)p->h.role;
     msg[n++] = 0, msg[n++] = 0, msg[n++] = 0, msg[n++] = (uint8_t)p->h.threads;
+    msg[n++] = (uint8_t)(p->h.peer_port >> 8), msg[n++] = (uint8_t)p->h.peer_port;
     put_str(msg, &n, p->h.name);
     put_str(msg, &n, p->h.software);
     memcpy(msg + n, p->h.kx, 32), n += 32;
@@ -1687,6 +2144,10 @@ TEST(wire_seal_handshake_keys)
     ASSERT_EQ(wire_session_verify(&x, &a), RB_EINVAL);
     hs_pair_t q = p;
     snprintf(q.h.name, sizeof q.h.name, "worker-8"); /* a renamed peer */
+    ASSERT_EQ(wire_session_derive(&x, WIRE_SIDE_SERVER, &tok, &q.sk, &q.h, &q.c, &err), 0);
+    ASSERT_EQ(wire_session_verify(&x, &a), RB_EINVAL);
+    q = p;
+    q.h.peer_port = 7745; /* a relay pointing the worker's children elsewhere */
     ASSERT_EQ(wire_session_derive(&x, WIRE_SIDE_SERVER, &tok, &q.sk, &q.h, &q.c, &err), 0);
     ASSERT_EQ(wire_session_verify(&x, &a), RB_EINVAL);
     q = p;
@@ -1887,6 +2348,491 @@ TEST(wire_loopback_peers)
     struct sockaddr_un un = {.sun_family = AF_UNIX};
     ASSERT_EQ(wire_peer_is_loopback((struct sockaddr *)&un), 0);
     ASSERT_EQ(wire_peer_is_loopback(NULL), 0);
+}
+
+/* ---- peer links: the seal of a partial sum ------------------------------------------------ */
+
+static void be32(uint8_t *p, uint32_t v)
+{
+    p[0] = (uint8_t)(v >> 24), p[1] = (uint8_t)(v >> 16), p[2] = (uint8_t)(v >> 8), p[3] = (uint8_t)v;
+}
+
+/* The seal docs/protocol.md writes down, from libsodium directly: frame
+ * (header and Envelope) into out (n + 16 bytes). */
+static void seal_by_hand(const uint8_t key[WIRE_TREE_KEY_BYTES], const uint8_t *frame, size_t n, uint64_t job,
+                         uint32_t iteration, uint32_t share, uint32_t parent, uint8_t *out)
+{
+    uint8_t nonce[12] = {0}, ad[20];
+    be32(nonce, share);
+    be32(ad, (uint32_t)(job >> 32));
+    be32(ad + 4, (uint32_t)job);
+    be32(ad + 8, iteration);
+    be32(ad + 12, share);
+    be32(ad + 16, parent);
+    unsigned long long clen;
+    ASSERT_EQ(crypto_aead_chacha20poly1305_ietf_encrypt(out, &clen, frame, n, ad, sizeof ad, NULL, nonce, key), 0);
+    ASSERT_EQ(clen, n + 16);
+}
+
+/* A Partial {job, iteration, share, parent} around bytes sealed by hand
+ * (p->sealed malloc'd). */
+static void partial_by_hand(const uint8_t key[WIRE_TREE_KEY_BYTES], const uint8_t *frame, size_t n, uint64_t job,
+                            int iteration, int share, int parent, wire_partial_t *p)
+{
+    *p = (wire_partial_t){.job_id = job, .iteration = iteration, .share = share, .parent_share = parent,
+                          .sealed = malloc(n + 16), .nsealed = n + 16};
+    seal_by_hand(key, frame, n, job, (uint32_t)iteration, (uint32_t)share, (uint32_t)parent, p->sealed);
+}
+
+/* open(p) fails with code and a message containing want, out left empty. */
+static void expect_no_open(const uint8_t key[WIRE_TREE_KEY_BYTES], const wire_partial_t *p, const wire_dims_t *dims,
+                           uint32_t max_frame, int code, const char *want)
+{
+    wire_msg_t out;
+    rb_err_t err = {{0}};
+    int rc = wire_partial_open(key, p, dims, max_frame, &out, &err);
+    if (rc != code || !strstr(err.msg, want)) {
+        fprintf(stderr, "want %d \"%s\", got %d \"%s\"\n", code, want, rc, err.msg);
+        ASSERT(0);
+    }
+    ASSERT_EQ(out.type, WIRE_NONE);
+}
+
+/* open(seal(r)) is r field for field, and the seal is the documented
+ * construction byte for byte. */
+TEST(wire_partial_seal_opens_to_the_same_result)
+{
+    ASSERT(sodium_init() >= 0);
+    uint8_t key[WIRE_TREE_KEY_BYTES];
+    for (int round = 0; round < 60; round++) {
+        randombytes_buf(key, sizeof key);
+        wire_msg_t r, p, o;
+        rb_err_t err;
+        rnd_msg(WIRE_RESULT, &r);
+        if (round == 0) { /* an empty sum seals too */
+            r.result.nreceivers = r.result.nshooters = r.result.nlight_shooters = r.result.nshares = 0;
+        }
+        int share = rndi(0, WIRE_MAX_SHARES - 1), parent = (share + rndi(1, 100)) % WIRE_MAX_SHARES;
+        ASSERT_EQ(wire_partial_seal(key, &r.result, share, parent, &test_dims, 0, &p, &err), 0);
+        ASSERT_EQ(p.type, WIRE_PARTIAL);
+        ASSERT(p.partial.job_id == r.result.job_id && p.partial.iteration == r.result.iteration);
+        ASSERT(p.partial.share == share && p.partial.parent_share == parent);
+        ASSERT_EQ(wire_check(&p, NULL, &err), 0);
+        wire_buf_t f = {0};
+        ASSERT_EQ(wire_frame_encode(&r, &test_dims, 0, &f, &err), 0);
+        ASSERT_EQ(p.partial.nsealed, f.len + 16);
+        uint8_t *want = malloc(f.len + 16);
+        seal_by_hand(key, f.data, f.len, r.result.job_id, (uint32_t)r.result.iteration, (uint32_t)share,
+                     (uint32_t)parent, want);
+        ASSERT(!memcmp(want, p.partial.sealed, f.len + 16));
+        ASSERT_EQ(wire_partial_open(key, &p.partial, &test_dims, 0, &o, &err), 0);
+        ASSERT_EQ(o.type, WIRE_RESULT);
+        ASSERT(same_msg(&r, &o));
+        free(want);
+        wire_buf_free(&f);
+        wire_msg_clear(&o);
+        wire_msg_clear(&p);
+        wire_msg_clear(&r);
+    }
+}
+
+TEST(wire_partial_refuses_what_does_not_open)
+{
+    ASSERT(sodium_init() >= 0);
+    uint8_t key[WIRE_TREE_KEY_BYTES], other[WIRE_TREE_KEY_BYTES], zero[WIRE_TREE_KEY_BYTES] = {0};
+    randombytes_buf(key, sizeof key);
+    memcpy(other, key, sizeof key);
+    other[17] ^= 0x40;
+    wire_msg_t r, p, o;
+    rb_err_t err;
+    rnd_msg(WIRE_RESULT, &r);
+    r.result.job_id = 5, r.result.iteration = 9;
+    ASSERT_EQ(wire_partial_seal(key, &r.result, 3, 1, &test_dims, 0, &p, &err), 0);
+    wire_partial_t *pp = &p.partial;
+    ASSERT_EQ(wire_partial_open(key, pp, &test_dims, 0, &o, &err), 0);
+    wire_msg_clear(&o);
+
+    /* a flipped bit in any byte of the sealed bytes (ciphertext or tag) */
+    for (size_t i = 0; i < pp->nsealed; i++) {
+        uint8_t bit = (uint8_t)(1u << rndi(0, 7));
+        pp->sealed[i] ^= bit;
+        expect_no_open(key, pp, &test_dims, 0, RB_EINVAL, "Partial from share 3: the seal does not open (wrong key or altered)");
+        pp->sealed[i] ^= bit;
+    }
+    /* another key; and the clear fields, each bound by the seal */
+    expect_no_open(other, pp, &test_dims, 0, RB_EINVAL, "does not open");
+    pp->share = 2;
+    expect_no_open(key, pp, &test_dims, 0, RB_EINVAL, "Partial from share 2: the seal does not open");
+    pp->share = 3, pp->parent_share = 0;
+    expect_no_open(key, pp, &test_dims, 0, RB_EINVAL, "does not open");
+    pp->parent_share = 1, pp->iteration = 10;
+    expect_no_open(key, pp, &test_dims, 0, RB_EINVAL, "does not open");
+    pp->iteration = 9, pp->job_id = 6;
+    expect_no_open(key, pp, &test_dims, 0, RB_EINVAL, "does not open");
+    pp->job_id = 5;
+    /* cut short by a byte (the tag no longer matches) */
+    pp->nsealed--;
+    expect_no_open(key, pp, &test_dims, 0, RB_EINVAL, "does not open");
+    pp->nsealed++;
+    ASSERT_EQ(wire_partial_open(key, pp, &test_dims, 0, &o, &err), 0);
+    wire_msg_clear(&o);
+    /* a key of zeros was never drawn: it neither seals nor opens */
+    expect_no_open(zero, pp, &test_dims, 0, RB_EINVAL, "the tree key is all zero");
+    wire_msg_t q;
+    ASSERT_EQ(wire_partial_seal(zero, &r.result, 3, 1, &test_dims, 0, &q, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "all zero") && q.type == WIRE_NONE);
+    /* the frame limit: a sum too big is neither sealed nor opened */
+    wire_buf_t f = {0};
+    ASSERT_EQ(wire_frame_encode(&r, &test_dims, 0, &f, &err), 0);
+    uint32_t payload = (uint32_t)(f.len - 4);
+    ASSERT_EQ(wire_partial_seal(key, &r.result, 3, 1, &test_dims, payload - 1, &q, &err), RB_ELIMIT);
+    ASSERT_EQ(q.type, WIRE_NONE);
+    expect_no_open(key, pp, &test_dims, payload - 1, RB_ELIMIT, "Partial from share 3: a sum of");
+    ASSERT_EQ(wire_partial_open(key, pp, &test_dims, payload, &o, &err), 0);
+    wire_msg_clear(&o);
+    /* a Partial's own fields: checked before sealing */
+    ASSERT_EQ(wire_partial_seal(key, &r.result, 3, 3, &test_dims, 0, &q, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "Partial.parent_share=3 is the sender's own share"));
+    ASSERT_EQ(wire_partial_seal(key, &r.result, WIRE_MAX_SHARES, 3, &test_dims, 0, &q, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "Partial.share=65536"));
+    wire_msg_clear(&p);
+    /* the sum is validated against the job: a receiver past its patches */
+    int recv9[] = {3, 9};
+    int64_t acc9[] = {1, 1, 1, 2, 2, 2};
+    wire_result_t r9 = {.job_id = 5, .iteration = 9, .receivers = recv9, .nreceivers = 2, .acc = acc9};
+    ASSERT_EQ(wire_partial_seal(key, &r9, 3, 1, &test_dims, 0, &p, &err), 0);
+    wire_dims_t tiny = {8, 4, 0};
+    expect_no_open(key, &p.partial, &tiny, 0, RB_EINVAL,
+                   "Partial from share 3: frame 1: IterationResult.receivers[1]=9 out of range (patches 8)");
+    wire_msg_clear(&p);
+
+    /* Sealed right by a key holder, but not the sum the Partial announces:
+     * a Heartbeat; the sum of another job or iteration; bytes that are no
+     * frame. */
+    wire_msg_t hb = {.type = WIRE_HEARTBEAT, .heartbeat = {.seq = 77}};
+    wire_buf_t h = {0};
+    ASSERT_EQ(wire_frame_encode(&hb, NULL, 0, &h, &err), 0);
+    wire_partial_t x;
+    partial_by_hand(key, h.data, h.len, 5, 9, 3, 1, &x);
+    expect_no_open(key, &x, &test_dims, 0, RB_EINVAL, "Partial from share 3: holds a Heartbeat, not an IterationResult");
+    free(x.sealed);
+    partial_by_hand(key, f.data, f.len, 6, 9, 3, 1, &x);
+    expect_no_open(key, &x, &test_dims, 0, RB_EINVAL, "holds the sum of job 5 iteration 9, the Partial says job 6 iteration 9");
+    free(x.sealed);
+    partial_by_hand(key, f.data, f.len, 5, 8, 3, 1, &x);
+    expect_no_open(key, &x, &test_dims, 0, RB_EINVAL, "the Partial says job 5 iteration 8");
+    free(x.sealed);
+    partial_by_hand(key, f.data, f.len - 1, 5, 9, 3, 1, &x);
+    expect_no_open(key, &x, &test_dims, 0, RB_EPARSE, "the sealed bytes are not one frame");
+    free(x.sealed);
+    partial_by_hand(key, (const uint8_t *)"\0\0", 2, 5, 9, 3, 1, &x);
+    expect_no_open(key, &x, &test_dims, 0, RB_EPARSE, "a sum of 2 frame bytes");
+    free(x.sealed);
+    /* a Partial that fails its own checks is refused before anything is opened */
+    partial_by_hand(key, f.data, f.len, 5, 9, 3, 3, &x);
+    expect_no_open(key, &x, &test_dims, 0, RB_EINVAL, "Partial.parent_share=3 is the sender's own share");
+    free(x.sealed);
+    wire_buf_free(&h);
+    wire_buf_free(&f);
+    wire_msg_clear(&r);
+}
+
+/* WIRE_PARTIAL_OVERHEAD covers what a Partial adds to the frame it seals,
+ * measured with every clear field at its largest. */
+TEST(wire_partial_overhead_is_enough)
+{
+    ASSERT(sodium_init() >= 0);
+    uint8_t key[WIRE_TREE_KEY_BYTES];
+    randombytes_buf(key, sizeof key);
+    rb_err_t err;
+    wire_msg_t r, p;
+    rnd_msg(WIRE_RESULT, &r);
+    r.result.job_id = UINT64_MAX;
+    r.result.iteration = WIRE_MAX_ITERATION;
+    wire_buf_t f = {0}, b = {0};
+    ASSERT_EQ(wire_frame_encode(&r, &test_dims, 0, &f, &err), 0);
+    ASSERT_EQ(wire_partial_seal(key, &r.result, WIRE_MAX_SHARES - 1, WIRE_MAX_SHARES - 2, &test_dims,
+                                (uint32_t)(f.len - 4), &p, &err), 0);
+    ASSERT_EQ(wire_frame_encode(&p, NULL, 0, &b, &err), 0);
+    size_t over = (b.len - 4) - (f.len - 4);
+    /* Two length varints (the body's, the sealed bytes') each grow by at
+     * most 2 bytes more on the way to a 1 GiB frame (5 bytes at most). */
+    size_t grow = 0;
+    for (size_t v = b.len; v >= 128; v >>= 7)
+        grow++;
+    printf("a Partial adds %zu bytes to the %zu-byte frame it seals (up to %zu at 1 GiB)\n", over, f.len - 4,
+           over + 2 * (4 - grow));
+    ASSERT(over + 2 * (4 - grow) <= WIRE_PARTIAL_OVERHEAD);
+    ASSERT_EQ(wire_frame_encode(&p, NULL, (uint32_t)(f.len - 4) + WIRE_PARTIAL_OVERHEAD, &b, &err), 0);
+    wire_buf_free(&f);
+    wire_buf_free(&b);
+    wire_msg_clear(&p);
+    wire_msg_clear(&r);
+}
+
+/* ---- peer links: sockets ------------------------------------------------------------------ */
+
+static int fd_blocking(int fd)
+{
+    return !(fcntl(fd, F_GETFL) & O_NONBLOCK);
+}
+
+static int fd_cloexec(int fd)
+{
+    return (fcntl(fd, F_GETFD) & FD_CLOEXEC) != 0;
+}
+
+/* A listener on 127.0.0.1 and one link to it: *cfd the child's end, *afd
+ * the parent's. */
+static int link_open(int *cfd, int *afd, char *addr, size_t cap)
+{
+    rb_err_t err;
+    int port = 0, lfd = wire_peer_listen("127.0.0.1", 0, &port, &err);
+    ASSERT(lfd >= 0 && port > 0);
+    snprintf(addr, cap, "127.0.0.1:%d", port);
+    *cfd = wire_peer_connect(addr, 2000, &err);
+    ASSERT(*cfd >= 0);
+    *afd = wire_peer_accept(lfd, 2000, &err);
+    ASSERT(*afd >= 0);
+    return lfd;
+}
+
+/* A Partial sent, received, opened, and its PartialTaken back, over
+ * loopback in one process; the byte counts are the encoded sizes. */
+TEST(wire_peer_link_over_loopback)
+{
+    ASSERT(sodium_init() >= 0);
+    rb_err_t err;
+    int port = 0;
+    int lfd = wire_peer_listen("127.0.0.1", 0, &port, &err);
+    ASSERT(lfd >= 0 && port > 0);
+    ASSERT(!fd_blocking(lfd) && fd_cloexec(lfd));
+    char addr[64];
+    snprintf(addr, sizeof addr, "127.0.0.1:%d", port);
+    int cfd = wire_peer_connect(addr, 2000, &err);
+    ASSERT(cfd >= 0);
+    int afd = wire_peer_accept(lfd, 2000, &err);
+    ASSERT(afd >= 0);
+    ASSERT(fd_blocking(cfd) && fd_cloexec(cfd) && fd_blocking(afd) && fd_cloexec(afd));
+
+    uint8_t key[WIRE_TREE_KEY_BYTES];
+    randombytes_buf(key, sizeof key);
+    wire_msg_t r, p, got, sum, back;
+    rnd_msg(WIRE_RESULT, &r);
+    ASSERT_EQ(wire_partial_seal(key, &r.result, 3, 1, &test_dims, 0, &p, &err), 0);
+    wire_buf_t b = {0};
+    ASSERT_EQ(wire_frame_encode(&p, NULL, 0, &b, &err), 0);
+    ASSERT_EQ(wire_peer_send(cfd, &p, NULL, 0, 2000, &err), (long)b.len);
+    size_t bytes = 0;
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 0, 2000, &got, &bytes, &err), 0);
+    ASSERT_EQ(bytes, b.len);
+    ASSERT(same_msg(&p, &got));
+    ASSERT_EQ(wire_partial_open(key, &got.partial, &test_dims, 0, &sum, &err), 0);
+    ASSERT(same_msg(&r, &sum));
+    wire_msg_t t = {.type = WIRE_PARTIAL_TAKEN,
+                    .partial_taken = {got.partial.job_id, got.partial.iteration, got.partial.share}};
+    wire_buf_t tb = {0};
+    ASSERT_EQ(wire_frame_encode(&t, NULL, 0, &tb, &err), 0);
+    ASSERT_EQ(wire_peer_send(afd, &t, NULL, WIRE_MIN_FRAME, 2000, &err), (long)tb.len);
+    ASSERT_EQ(wire_peer_recv(cfd, NULL, WIRE_MIN_FRAME, 2000, &back, &bytes, &err), 0);
+    ASSERT_EQ(bytes, tb.len);
+    ASSERT(same_msg(&t, &back));
+    /* the parent closes: the child's next receive is a closed link */
+    close(afd);
+    ASSERT_EQ(wire_peer_recv(cfd, NULL, 0, 2000, &got, &bytes, &err), RB_ECONN);
+    ASSERT(strstr(err.msg, "closed the link before a frame") && bytes == 0 && got.type == WIRE_NONE);
+    close(cfd);
+
+    /* Two frames back to back: each receive takes exactly its own. */
+    cfd = wire_peer_connect(addr, 2000, &err);
+    afd = wire_peer_accept(lfd, 2000, &err);
+    ASSERT(cfd >= 0 && afd >= 0);
+    ASSERT_EQ(wire_peer_send(cfd, &t, NULL, 0, 2000, &err), (long)tb.len);
+    ASSERT_EQ(wire_peer_send(cfd, &p, NULL, 0, 2000, &err), (long)b.len);
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 0, 2000, &back, &bytes, &err), 0);
+    ASSERT(same_msg(&t, &back) && bytes == tb.len);
+    wire_msg_clear(&got);
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 0, 2000, &got, &bytes, &err), 0);
+    ASSERT(same_msg(&p, &got) && bytes == b.len);
+    close(cfd);
+    close(afd);
+
+    /* every IPv4 address (NULL host) takes a loopback connection too */
+    int any = 0, lfd2 = wire_peer_listen(NULL, 0, &any, &err);
+    ASSERT(lfd2 >= 0 && any > 0);
+    snprintf(addr, sizeof addr, "127.0.0.1:%d", any);
+    cfd = wire_peer_connect(addr, 2000, &err);
+    afd = wire_peer_accept(lfd2, 2000, &err);
+    ASSERT(cfd >= 0 && afd >= 0);
+    close(cfd);
+    close(afd);
+    close(lfd2);
+    close(lfd);
+    wire_buf_free(&b);
+    wire_buf_free(&tb);
+    wire_msg_clear(&got);
+    wire_msg_clear(&sum);
+    wire_msg_clear(&p);
+    wire_msg_clear(&r);
+}
+
+static void write_raw(int fd, const void *p, size_t n)
+{
+    ASSERT_EQ(send(fd, p, n, MSG_NOSIGNAL), (long)n);
+}
+
+TEST(wire_peer_timeouts_and_refusals)
+{
+    rb_err_t err;
+    char addr[64];
+    int cfd, afd, lfd = link_open(&cfd, &afd, addr, sizeof addr);
+    wire_msg_t m;
+    size_t bytes;
+
+    /* nothing sent: a timeout, on time */
+    double t0 = rb_now();
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 0, 300, &m, &bytes, &err), RB_ETIMEOUT);
+    double dt = rb_now() - t0;
+    printf("recv timed out after %.3f s (timeout 0.3 s)\n", dt);
+    ASSERT(dt >= 0.29 && dt <= 0.45);
+    ASSERT(strstr(err.msg, "127.0.0.1:") && strstr(err.msg, "no frame within 300 ms") && bytes == 0);
+    /* nobody connects: the same */
+    t0 = rb_now();
+    ASSERT_EQ(wire_peer_accept(lfd, 200, &err), RB_ETIMEOUT);
+    dt = rb_now() - t0;
+    ASSERT(dt >= 0.19 && dt <= 0.3);
+    ASSERT(strstr(err.msg, "within 200 ms"));
+    /* half a header, then silence */
+    write_raw(cfd, "\0\0", 2);
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 0, 100, &m, &bytes, &err), RB_ETIMEOUT);
+    ASSERT(strstr(err.msg, "2 of 4 frame bytes") && bytes == 2);
+    close(cfd);
+    close(afd);
+
+    /* a header over the limit is refused before its payload is read: the
+     * payload is still in the socket afterwards */
+    cfd = wire_peer_connect(addr, 2000, &err);
+    afd = wire_peer_accept(lfd, 2000, &err);
+    uint8_t big[4 + 100] = {0, 0, 0x10, 0}; /* 4096 announced */
+    memset(big + 4, 0x5c, 100);
+    write_raw(cfd, big, sizeof big);
+    usleep(20000);
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 1024, 2000, &m, &bytes, &err), RB_ELIMIT);
+    ASSERT(strstr(err.msg, "frame announces 4096 bytes, over the 1024-byte limit") && bytes == 4);
+    ASSERT_EQ(m.type, WIRE_NONE);
+    uint8_t rest[200];
+    ASSERT_EQ(recv(afd, rest, sizeof rest, MSG_DONTWAIT), 100);
+    close(cfd);
+    close(afd);
+
+    /* a frame cut short by a close; a frame that is no Envelope */
+    cfd = wire_peer_connect(addr, 2000, &err);
+    afd = wire_peer_accept(lfd, 2000, &err);
+    uint8_t cut[14] = {0, 0, 0, 100};
+    write_raw(cfd, cut, sizeof cut);
+    close(cfd);
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 0, 2000, &m, &bytes, &err), RB_ECONN);
+    ASSERT(strstr(err.msg, "closed the link 14 bytes into a 104-byte frame") && bytes == 14);
+    close(afd);
+    cfd = wire_peer_connect(addr, 2000, &err);
+    afd = wire_peer_accept(lfd, 2000, &err);
+    write_raw(cfd, "\0\0\0\3\x08\x02\xff", 7);
+    ASSERT(wire_peer_recv(afd, NULL, 0, 2000, &m, &bytes, &err) < 0);
+    ASSERT(!strncmp(err.msg, "127.0.0.1:", 10) && strstr(err.msg, ": frame 1: ") && bytes == 7);
+    ASSERT_EQ(m.type, WIRE_NONE);
+
+    /* what the limit or the checks refuse is not sent at all */
+    wire_msg_t p;
+    rnd_msg(WIRE_PARTIAL, &p);
+    free(p.partial.sealed);
+    p.partial.nsealed = 5000;
+    p.partial.sealed = calloc(5000, 1);
+    ASSERT_EQ(wire_peer_send(cfd, &p, NULL, 4096, 2000, &err), RB_ELIMIT);
+    ASSERT(strstr(err.msg, "Partial") && strstr(err.msg, "4096"));
+    p.partial.parent_share = p.partial.share;
+    ASSERT_EQ(wire_peer_send(cfd, &p, NULL, 0, 2000, &err), RB_EINVAL);
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 0, 100, &m, &bytes, &err), RB_ETIMEOUT);
+    ASSERT_EQ(bytes, 0);
+    wire_msg_clear(&p);
+    close(cfd);
+    close(afd);
+
+    /* a port in use; a port out of range; a closed port; not an address */
+    int port = atoi(strchr(addr, ':') + 1);
+    ASSERT_EQ(wire_peer_listen("127.0.0.1", port, NULL, &err), RB_ECONN);
+    char want[160];
+    snprintf(want, sizeof want, "cannot listen on %s: ", addr);
+    ASSERT(strstr(err.msg, want) && strstr(err.msg, "in use"));
+    ASSERT_EQ(wire_peer_listen(NULL, 65536, NULL, &err), RB_EINVAL);
+    close(lfd);
+    t0 = rb_now();
+    ASSERT_EQ(wire_peer_connect(addr, 2000, &err), RB_ECONN);
+    snprintf(want, sizeof want, "cannot connect to %s: Connection refused", addr);
+    ASSERT(!strcmp(err.msg, want));
+    ASSERT(rb_now() - t0 < 1.0);
+    ASSERT_EQ(wire_peer_connect("not an address", 2000, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "not an address"));
+}
+
+typedef struct send_job {
+    int fd;
+    const wire_msg_t *m;
+    uint32_t max_frame;
+    int timeout_ms;
+    long rc;
+    rb_err_t err;
+} send_job_t;
+
+static void *send_thread(void *arg)
+{
+    send_job_t *j = arg;
+    j->rc = wire_peer_send(j->fd, j->m, NULL, j->max_frame, j->timeout_ms, &j->err);
+    return NULL;
+}
+
+/* A Partial larger than the sockets hold: sent in many writes that resume
+ * while the other side reads, received whole; and with nobody reading, the
+ * send gives up on time. */
+TEST(wire_peer_large_frames)
+{
+    rb_err_t err;
+    char addr[64];
+    int cfd, afd, lfd = link_open(&cfd, &afd, addr, sizeof addr);
+    wire_msg_t p, got;
+    rnd_msg(WIRE_PARTIAL, &p);
+    free(p.partial.sealed);
+    p.partial.nsealed = 24u << 20;
+    p.partial.sealed = malloc(p.partial.nsealed);
+    for (size_t i = 0; i < p.partial.nsealed; i++)
+        p.partial.sealed[i] = (uint8_t)(i * 131 + (i >> 12));
+    wire_buf_t b = {0};
+    ASSERT_EQ(wire_frame_encode(&p, NULL, 64u << 20, &b, &err), 0);
+    send_job_t j = {.fd = cfd, .m = &p, .max_frame = 64u << 20, .timeout_ms = 20000};
+    pthread_t th;
+    ASSERT_EQ(pthread_create(&th, NULL, send_thread, &j), 0);
+    size_t bytes;
+    ASSERT_EQ(wire_peer_recv(afd, NULL, 64u << 20, 20000, &got, &bytes, &err), 0);
+    pthread_join(th, NULL);
+    ASSERT_EQ(j.rc, (long)b.len);
+    ASSERT_EQ(bytes, b.len);
+    ASSERT(same_msg(&p, &got));
+    wire_msg_clear(&got);
+
+    /* nobody reads: the send times out within ~1.5 x its timeout (the
+     * sockets take a few MiB, then it stalls) */
+    p.partial.nsealed = 12u << 20;
+    double t0 = rb_now();
+    long rc = wire_peer_send(cfd, &p, NULL, 64u << 20, 300, &err);
+    double dt = rb_now() - t0;
+    printf("a send to a peer that does not read gave up after %.3f s: %s\n", dt, err.msg);
+    ASSERT_EQ(rc, RB_ETIMEOUT);
+    ASSERT(dt >= 0.29 && dt <= 0.45);
+    ASSERT(strstr(err.msg, "Partial not sent within 300 ms") && strstr(err.msg, "bytes went"));
+    close(cfd);
+    close(afd);
+    close(lfd);
+    wire_buf_free(&b);
+    wire_msg_clear(&p);
 }
 
 /* ---- the delta ---------------------------------------------------------------------------- */
