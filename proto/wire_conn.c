@@ -42,6 +42,7 @@ struct wire_conn {
     uint64_t hb_seq;
     int send_broken;            /* a frame was cut short: the stream is unusable */
     uint32_t peer_max_frame;    /* what the server accepts (Welcome) */
+    size_t last_frame;          /* the last frame received, header and seal included */
     wire_welcome_t welcome;
     /* A token session: every frame after Auth sealed (wire_seal.h). tx is
      * guarded by send_mu, rx belongs to the receiving thread. */
@@ -362,6 +363,11 @@ double wire_conn_last_recv(const wire_conn_t *c)
     return c->last_recv;
 }
 
+size_t wire_conn_last_frame_bytes(const wire_conn_t *c)
+{
+    return c->last_frame;
+}
+
 int wire_conn_fd(const wire_conn_t *c)
 {
     return c->fd;
@@ -469,6 +475,9 @@ static int recv_any(wire_conn_t *c, const wire_dims_t *dims, double deadline, wi
             }
             if (rc == 1) {
                 c->last_recv = rb_now();
+                size_t wl;
+                wire_reader_frame(&c->rd, &wl);
+                c->last_frame = 4 + wl;
                 if (c->sealed && (rc = open_frame(c, m, err)) != 0)
                     return recv_fail(c, rc, err);
                 if (m->type == WIRE_ERROR) /* the server's refusal, in clear */
@@ -574,6 +583,7 @@ wire_conn_t *wire_conn_open(const wire_conn_opts_t *o, rb_err_t *err)
         default_name(m.hello.name, sizeof m.hello.name);
     snprintf(m.hello.software, sizeof m.hello.software, "%s", WIRE_CONN_SOFTWARE);
     m.hello.threads = o->role == WIRE_ROLE_WORKER ? RB_MIN(RB_MAX(o->threads, 1), WIRE_MAX_THREADS) : 0;
+    m.hello.peer_port = o->role == WIRE_ROLE_WORKER ? o->peer_port : 0;
     if (wire_check(&m, NULL, err) != 0) { /* a bad --name: say so before connecting */
         wire_token_wipe(&tok);
         return NULL;

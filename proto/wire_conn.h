@@ -56,6 +56,7 @@ typedef struct wire_conn_opts {
     int timeout_ms;          /* connect and each handshake step; default 10000 */
     uint32_t max_frame;      /* the largest frame accepted from the server; 0: default */
     rb_err_t *warn;          /* optional: the token file's warning (wire_token_load), else msg "" */
+    int peer_port;           /* workers: Hello.peer_port, the reduction tree's listener (0: none) */
 } wire_conn_opts_t;
 
 wire_conn_opts_t wire_conn_opts_default(wire_role_t role);
@@ -89,6 +90,11 @@ int wire_conn_recv(wire_conn_t *c, const wire_dims_t *dims, int timeout_ms, wire
  * a silent server compares it with the heartbeat period. Read by the
  * receiving thread. */
 double wire_conn_last_recv(const wire_conn_t *c);
+
+/* The bytes of the last frame wire_conn_recv returned, as they came
+ * (header and sealing included): what the message cost the link. Read by
+ * the receiving thread. */
+size_t wire_conn_last_frame_bytes(const wire_conn_t *c);
 
 /* The socket, for poll() (readable = a frame may be coming). */
 int wire_conn_fd(const wire_conn_t *c);

@@ -13,6 +13,7 @@
 #include "relay.h"
 #include "store.h"
 #include "wire_conn.h"
+#include "wire_peer.h"
 
 #include <arpa/inet.h>
 #include <errno.h>
@@ -20,6 +21,7 @@
 #include <netinet/in.h>
 #include <signal.h>
 #include <string.h>
+#include <sys/prctl.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
@@ -147,6 +149,19 @@ static pid_t svc_add_worker_at(svc_t *s, const char *addr)
 static pid_t svc_add_worker(svc_t *s)
 {
     return svc_add_worker_at(s, s->addr);
+}
+
+/* A worker whose reduction-tree listener is at 127.0.0.1:port. */
+static pid_t svc_add_worker_peer(svc_t *s, int port)
+{
+    char name[32], listen[32];
+    snprintf(name, sizeof name, "w%d", s->nworkers + 1);
+    snprintf(listen, sizeof listen, "127.0.0.1:%d", port);
+    char *argv[] = {"radbake-worker", "--server", s->addr, "--threads", "1", "--name", name, "--quiet",
+                    "--peer-listen", listen, NULL};
+    pid_t p = svc_spawn(s->log, argv);
+    s->workers[s->nworkers++] = p;
+    return p;
 }
 
 static void svc_kill(pid_t p, int sig)
@@ -398,12 +413,80 @@ TEST(service_tree_survives_worker_kill)
         svc_add_worker(&s);
     long id = svc_submit(&s, "--threshold 1e-4");
     svc_wait_iteration(&s, id, 3);
+    char state[32] = "";
+    svc_iteration(&s, id, state, sizeof state);
+    ASSERT(!strcmp(state, "running")); /* the kill lands mid-bake */
     kill(s.workers[1], SIGKILL);
     waitpid(s.workers[1], NULL, 0);
     s.workers[1] = -1;
-    int it = svc_iteration(&s, id, NULL, 0);
-    svc_wait_iteration(&s, id, it + 3);
     ASSERT_EQ(svc_watch(&s, id), 0);
+    char out[4200];
+    snprintf(out, sizeof out, "%s/out", s.dir);
+    svc_fetch(&s, id, out);
+    svc_same_as(ref, out);
+    ASSERT(svc_report_num(out, "tree_sums") > 0);
+    svc_done(&s);
+}
+
+/* Anyone on the network can reach a worker's peer listener: junk, empty
+ * connections and Partials that look right but were not sealed with the
+ * iteration's key, sent to every worker all through the bake, change
+ * nothing (docs/protocol.md "The reduction tree", Trust). */
+TEST(service_tree_ignores_forged_partials)
+{
+    svc_t s;
+    svc_init_tree(&s);
+    char ref[4200];
+    snprintf(ref, sizeof ref, "%s/ref", s.dir);
+    svc_reference(ref, 1e-3);
+    int ports[3];
+    for (int i = 0; i < 3; i++) {
+        ports[i] = svc_free_port();
+        svc_add_worker_peer(&s, ports[i]);
+    }
+    pid_t forger = fork();
+    ASSERT(forger >= 0);
+    if (forger == 0) {
+        prctl(PR_SET_PDEATHSIG, SIGKILL); /* never outlives the test */
+        uint8_t junk[300];
+        time_t end = time(NULL) + 300;
+        for (unsigned k = 0; time(NULL) < end; k++) {
+            char addr[32];
+            snprintf(addr, sizeof addr, "127.0.0.1:%d", ports[k % 3]);
+            rb_err_t err;
+            int fd = wire_peer_connect(addr, 200, &err);
+            if (fd < 0) {
+                svc_sleep_ms(5);
+                continue;
+            }
+            if (k % 3 == 0) {
+                for (size_t i = 0; i < sizeof junk; i++)
+                    junk[i] = (uint8_t)(k * 131 + i * 7);
+                ssize_t w = write(fd, junk, sizeof junk);
+                (void)w;
+            } else if (k % 3 == 1) {
+                /* a Partial for job 1, any recent iteration, to any parent,
+                 * sealed with nothing */
+                uint8_t sealed[96];
+                for (size_t i = 0; i < sizeof sealed; i++)
+                    sealed[i] = (uint8_t)(k + i);
+                wire_msg_t m = {.type = WIRE_PARTIAL};
+                m.partial.job_id = 1;
+                m.partial.iteration = (int)(k / 3 % 300);
+                m.partial.share = 1 + (int)(k % 5);
+                m.partial.parent_share = 0;
+                m.partial.sealed = sealed;
+                m.partial.nsealed = sizeof sealed;
+                wire_peer_send(fd, &m, NULL, 0, 200, &err);
+            }
+            close(fd);
+        }
+        _exit(0);
+    }
+    long id = svc_submit(&s, "");
+    ASSERT_EQ(svc_watch(&s, id), 0);
+    kill(forger, SIGKILL);
+    waitpid(forger, NULL, 0);
     char out[4200];
     snprintf(out, sizeof out, "%s/out", s.dir);
     svc_fetch(&s, id, out);

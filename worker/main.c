@@ -91,10 +91,8 @@ int main(int argc, char **argv)
             } else if (!strcmp(a, "--name")) {
                 o.name = v;
             } else if (!strcmp(a, "--peer-listen")) {
-                char host[WIRE_MAX_PEER_ADDR + 1];
-                int port;
-                rb_err_t err;
-                if (!strchr(v, ':') || wire_parse_hostport(v, host, sizeof host, &port, &err) != 0) {
+                /* the address itself is checked when it is bound (worker_new) */
+                if (!strchr(v, ':')) {
                     fprintf(stderr, "radbake-worker: --peer-listen %s: want HOST:PORT\n", v);
                     return 2;
                 }

@@ -21,6 +21,7 @@
 #include "wire_peer.h"
 
 #define REDUCE_TAKEN_MS 1000 /* the parent's answer to one child, once its sum is added */
+#define REDUCE_FRAME_MS 2000 /* a child's Partial, from its connection (64 MiB at 256 Mb/s) */
 
 void reduce_node_init(reduce_node_t *nd, const wire_iterate_t *it)
 {
@@ -92,7 +93,10 @@ static int take_one(int fd, const wire_iterate_t *it, const wire_dims_t *dims, u
 {
     wire_msg_t m = {.type = WIRE_NONE}, r = {.type = WIRE_NONE};
     size_t nb = 0;
-    int rc = wire_peer_recv(fd, dims, max_frame, ms_until(deadline), &m, &nb, err);
+    /* A child connects with its sum ready: the frame follows at once. A
+     * connection that sends nothing holds the node REDUCE_FRAME_MS at
+     * most, not its whole wait. */
+    int rc = wire_peer_recv(fd, dims, max_frame, RB_MIN(ms_until(deadline), REDUCE_FRAME_MS), &m, &nb, err);
     nd->own += nb;
     if (rc < 0)
         return rc;
@@ -173,7 +177,8 @@ int reduce_send_up(const wire_iterate_t *it, const wire_result_t *res, const wir
 {
     double deadline = t0 + it->parent_wait_ms / 1000.0;
     wire_msg_t p = {.type = WIRE_NONE}, a = {.type = WIRE_NONE};
-    int rc = wire_partial_seal(it->tree_key, res, it->share, it->parent_share, dims, max_frame, &p, err);
+    int rc = wire_partial_seal(it->tree_key, res, it->share, it->parent_share, dims,
+                               max_frame - WIRE_PARTIAL_OVERHEAD, &p, err);
     if (rc < 0)
         return rc;
     int fd = wire_peer_connect(it->parent, RB_MAX(ms_until(deadline), 1), err);
@@ -189,7 +194,7 @@ int reduce_send_up(const wire_iterate_t *it, const wire_result_t *res, const wir
     }
     nd->own += (uint64_t)sent;
     size_t nb = 0;
-    rc = wire_peer_recv(fd, NULL, max_frame, RB_MAX(ms_until(deadline), 1), &a, &nb, err);
+    rc = wire_peer_recv(fd, NULL, WIRE_MIN_FRAME, RB_MAX(ms_until(deadline), 1), &a, &nb, err);
     nd->own += nb;
     close(fd);
     if (rc == 0 && (a.type != WIRE_PARTIAL_TAKEN || a.partial_taken.job_id != it->job_id ||

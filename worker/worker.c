@@ -132,7 +132,12 @@ static int peer_open(worker_t *w, const char *hostport)
     char host[WIRE_MAX_PEER_ADDR + 1] = "";
     int port = 0;
     rb_err_t err = {{0}};
-    if (hostport && wire_parse_hostport(hostport, host, sizeof host, &port, &err) < 0) {
+    size_t n = hostport ? strlen(hostport) : 0;
+    if (n >= 2 && !strcmp(hostport + n - 2, ":0") && n - 2 < sizeof host) {
+        /* port 0, any free one, which wire_parse_hostport does not take */
+        memcpy(host, hostport + (hostport[0] == '['), n - 2 - 2 * (hostport[0] == '['));
+        host[n - 2 - 2 * (hostport[0] == '[')] = 0;
+    } else if (hostport && wire_parse_hostport(hostport, host, sizeof host, &port, &err) < 0) {
         fprintf(w->log, "radbake-worker: --peer-listen: %s\n", err.msg);
         return -1;
     }
@@ -611,6 +616,7 @@ int worker_run(worker_t *w)
         o.threads = w->threads;
         o.token_file = w->token_file;
         o.timeout_ms = WORKER_CONNECT_MS;
+        o.peer_port = w->peer_port;
         rb_err_t err = {{0}}, warn = {{0}};
         o.warn = &warn;
         int rc;
