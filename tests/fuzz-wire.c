@@ -9,13 +9,22 @@
  * must decode, or fail with a "frame N: " message; whatever decodes must
  * pass wire_check and re-encode to a frame that decodes and encodes again
  * to the same bytes; the reader never holds more than its limit.
+ *
+ * Each frame is also sealed as a peer link's Partial (wire_peer.h, with a
+ * fixed key, by the documented construction) and opened again: the open
+ * must give back exactly what the decoder gave when that was an
+ * IterationResult and refuse anything else, naming the share. This
+ * reaches what wire_partial_open does after the tag, which bytes from the
+ * network cannot reach without the iteration's key.
  */
+#include <sodium.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "wire.h"
+#include "wire_peer.h"
 
 #define FUZZ_MAX_FRAMES 64
 
@@ -37,6 +46,57 @@ static uint64_t fuzz__sum(const uint8_t *p, size_t n)
     return h | 1;
 }
 
+static void fuzz__be32(uint8_t *p, uint32_t v)
+{
+    p[0] = (uint8_t)(v >> 24), p[1] = (uint8_t)(v >> 16), p[2] = (uint8_t)(v >> 8), p[3] = (uint8_t)v;
+}
+
+/* The frame with payload f[0..len) sealed as a Partial of share 2 for
+ * share 1 (job and iteration those of the result it decoded to, if it
+ * did), opened again. decoded: the frame's re-encoding, or NULL if it did
+ * not decode. */
+static void fuzz__partial(const uint8_t *f, size_t len, const wire_msg_t *m, const wire_buf_t *decoded)
+{
+    static const uint8_t key[WIRE_TREE_KEY_BYTES] = {0x52, 0x61, 0x64, 0x62, 0x61, 0x6b, 0x65, 1};
+    int is_result = decoded && m->type == WIRE_RESULT;
+    wire_partial_t p = {.job_id = is_result ? m->result.job_id : 1, .iteration = is_result ? m->result.iteration : 0,
+                        .share = 2, .parent_share = 1};
+    size_t n = WIRE_HEADER_BYTES + len;
+    uint8_t *plain = malloc(n), nonce[12] = {0}, ad[20];
+    fuzz__be32(plain, (uint32_t)len);
+    memcpy(plain + WIRE_HEADER_BYTES, f, len);
+    fuzz__be32(nonce, (uint32_t)p.share);
+    fuzz__be32(ad, (uint32_t)(p.job_id >> 32));
+    fuzz__be32(ad + 4, (uint32_t)p.job_id);
+    fuzz__be32(ad + 8, (uint32_t)p.iteration);
+    fuzz__be32(ad + 12, (uint32_t)p.share);
+    fuzz__be32(ad + 16, (uint32_t)p.parent_share);
+    p.nsealed = n + crypto_aead_chacha20poly1305_IETF_ABYTES;
+    p.sealed = malloc(p.nsealed);
+    if (sodium_init() < 0 ||
+        crypto_aead_chacha20poly1305_ietf_encrypt(p.sealed, NULL, plain, n, ad, sizeof ad, NULL, nonce, key) != 0)
+        abort();
+    free(plain);
+    wire_msg_t out;
+    rb_err_t err;
+    err.msg[0] = 0;
+    int rc = wire_partial_open(key, &p, &fuzz_dims, WIRE_MAX_FRAME_LIMIT, &out, &err);
+    if ((rc == 0) != is_result)
+        abort(); /* opens exactly the IterationResults */
+    if (rc != 0) {
+        if (strncmp(err.msg, "Partial from share 2: ", 22) != 0 || out.type != WIRE_NONE)
+            abort();
+    } else {
+        wire_buf_t b = {0};
+        if (wire_frame_encode(&out, &fuzz_dims, WIRE_MAX_FRAME_LIMIT, &b, &err) != 0 || b.len != decoded->len ||
+            memcmp(b.data, decoded->data, b.len) != 0)
+            abort(); /* and gives back what the decoder gave */
+        wire_buf_free(&b);
+        wire_msg_clear(&out);
+    }
+    free(p.sealed);
+}
+
 /* One decoded frame: checks, re-encode, decode, encode again. */
 static uint64_t fuzz__frame(const uint8_t *f, size_t len, uint64_t no, int *ok)
 {
@@ -48,6 +108,7 @@ static uint64_t fuzz__frame(const uint8_t *f, size_t len, uint64_t no, int *ok)
         snprintf(want, sizeof want, "frame %llu: ", (unsigned long long)no);
         if (strncmp(err.msg, want, strlen(want)) != 0 || m.type != WIRE_NONE)
             abort(); /* a failure must say which frame, and leave nothing */
+        fuzz__partial(f, len, &m, NULL);
         *ok = 0;
         return 0;
     }
@@ -62,6 +123,7 @@ static uint64_t fuzz__frame(const uint8_t *f, size_t len, uint64_t no, int *ok)
         abort();
     if (b1.len != b2.len || memcmp(b1.data, b2.data, b1.len) != 0)
         abort();
+    fuzz__partial(f, len, &m, &b1);
     uint64_t h = fuzz__sum(b1.data, b1.len);
     wire_buf_free(&b1);
     wire_buf_free(&b2);

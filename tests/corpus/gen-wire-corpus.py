@@ -71,6 +71,12 @@ def write(name, data):
 params = u(2, 4) + u(3, 1) + dbl(5, 1e-3) + u(8, 1)
 nonce = bytes(range(32))
 kx = bytes(range(100, 132))  # any 32 bytes decode; only the handshake checks the key
+tree_key = bytes(range(1, 33))  # Iterate.tree_key: 32 bytes, not all zero
+iterate_head = (u(1, 5) + u(2, 3) + u(3, zz(-7)) + packed(4, [10, 1, 1]) + packed(5, [0]) +
+                packed(6, [10, 2]) + packed_double(7, [0.5, 0.25, 0, 0, 0, 1e-3]))
+result_head = (u(1, 5) + u(2, 3) + u(3, zz(-7)) + packed(4, [10, 1, 1]) + u(6, 4000) +
+               packed(7, [3, 2, 5]) + packed(8, [7, -3, 0], True) + packed(9, [0, 9, 1], True) +
+               packed(10, [1, 0, -1], True))
 
 ok = {
     "hello-client": env(10, u(1, 1) + s(2, "cli host") + s(3, "radbake 0.1.0") + s(5, kx)),
@@ -100,18 +106,26 @@ ok = {
     "assign": env(40, u(1, 5) + u(2, 1200) + u(3, 40) + u(4, 2) + packed(5, [0, 1, 1, 7]) +
                   packed(6, [1]) + s(7, params) + s(8, b"\x00geometry") + s(9, b"pvs")),
     "ready": env(41, u(1, 5)),
-    "iterate": env(42, u(1, 5) + u(2, 3) + u(3, zz(-7)) + packed(4, [10, 1, 1]) + packed(5, [0]) +
-                   packed(6, [10, 2]) + packed_double(7, [0.5, 0.25, 0, 0, 0, 1e-3])),
-    "result": env(43, u(1, 5) + u(2, 3) + u(3, zz(-7)) + packed(4, [10, 1, 1]) + u(6, 4000) +
-                  packed(7, [3, 2, 5]) + packed(8, [7, -3, 0], True) + packed(9, [0, 9, 1], True) +
-                  packed(10, [1, 0, -1], True)),
+    "iterate": env(42, iterate_head),
+    "result": env(43, result_head),
     "release": env(44, u(1, 5)),
+    # the reduction tree: a worker's listener, a node below a parent, a
+    # root, a sum of several shares, and a peer link's two frames
+    "hello-worker-peer-port": env(10, u(1, 2) + s(2, "w2") + u(4, 4) + s(5, kx) + u(6, 7744)),
+    "iterate-tree-node": env(42, iterate_head + u(8, 4) + u(9, 1) + s(10, "10.0.0.2:7744") + u(11, 1) +
+                             packed(12, [6, 3, 191]) + s(13, tree_key) + u(14, 250) + u(15, 900)),
+    "iterate-tree-root": env(42, u(1, 5) + u(2, 3) + u(8, 2) + u(9, 1) + packed(12, [0, 1, 3]) +
+                             s(13, tree_key) + u(14, 1000)),
+    "result-tree-sum": env(43, result_head + packed(11, [0, 1, 1, 5]) + u(12, 48213)),
+    "partial": env(45, u(1, 5) + u(2, 3) + u(3, 2) + u(4, 1) + s(5, bytes(range(40)))),
+    "partial-taken": env(46, u(1, 5) + u(2, 3) + u(3, 2)),
 }
 for name, p in ok.items():
     write("ok-" + name, frame(p))
 write("ok-stream", b"".join(frame(ok[k]) for k in ("hello-worker", "welcome", "assign", "iterate",
                                                      "result", "heartbeat", "release")))
 write("ok-empty-stream", b"")
+write("ok-peer-link-stream", frame(ok["partial"]) + frame(ok["partial-taken"]))
 
 bad = {
     "version-1": frame(env(15, u(1, 1), version=1)),
@@ -160,6 +174,20 @@ bad = {
     "group-wire-type": frame(b"\x08\x02\x7b\x7c"),
     "garbage": bytes((i * 37 + 11) & 0xFF for i in range(300)),
     "good-then-bad": frame(ok["hello-client"]) + frame(env(15, u(1, 1), version=1)),
+    "hello-client-peer-port": frame(env(10, u(1, 1) + s(2, "cli") + s(5, kx) + u(6, 7744))),
+    "iterate-tree-short-key": frame(env(42, u(1, 5) + u(9, 1) + s(13, tree_key[:31]))),
+    "iterate-tree-zero-key": frame(env(42, u(1, 5) + u(9, 1) + s(13, bytes(32)))),
+    "iterate-key-without-tree": frame(env(42, u(1, 5) + s(13, tree_key))),
+    "iterate-parent-without-tree": frame(env(42, u(1, 5) + s(10, "10.0.0.2:7744"))),
+    "iterate-parent-not-an-address": frame(env(42, u(1, 5) + u(9, 1) + s(10, "not an address") + u(11, 1) +
+                                               s(13, tree_key))),
+    "iterate-child-is-share": frame(env(42, u(1, 5) + u(8, 4) + u(9, 1) + packed(12, [2, 2]) + s(13, tree_key))),
+    "iterate-children-repeat": frame(env(42, u(1, 5) + u(9, 1) + packed(12, [3, 0]) + s(13, tree_key))),
+    "iterate-nine-children": frame(env(42, u(1, 5) + u(9, 1) + packed(12, [1] * 9) + s(13, tree_key))),
+    "result-shares-repeat": frame(env(43, result_head + packed(11, [5, 0]))),
+    "partial-short-sealed": frame(env(45, u(1, 5) + u(3, 2) + u(4, 1) + s(5, bytes(16)))),
+    "partial-same-share": frame(env(45, u(1, 5) + u(3, 2) + u(4, 2) + s(5, bytes(40)))),
+    "partial-taken-zero-id": frame(env(46, u(3, 2))),
 }
 for name, data in bad.items():
     write("bad-" + name, data)
