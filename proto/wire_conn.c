@@ -574,6 +574,7 @@ wire_conn_t *wire_conn_open(const wire_conn_opts_t *o, rb_err_t *err)
         default_name(m.hello.name, sizeof m.hello.name);
     snprintf(m.hello.software, sizeof m.hello.software, "%s", WIRE_CONN_SOFTWARE);
     m.hello.threads = o->role == WIRE_ROLE_WORKER ? RB_MIN(RB_MAX(o->threads, 1), WIRE_MAX_THREADS) : 0;
+    m.hello.peer_port = o->role == WIRE_ROLE_WORKER ? o->peer_port : 0;
     if (wire_check(&m, NULL, err) != 0) { /* a bad --name: say so before connecting */
         wire_token_wipe(&tok);
         return NULL;

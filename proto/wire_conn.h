@@ -52,6 +52,8 @@ typedef struct wire_conn_opts {
     wire_role_t role;
     const char *name;        /* Hello.name; NULL: the host name */
     int threads;             /* Hello.threads: workers 1..4096, clients 0 */
+    int peer_port;           /* Hello.peer_port: a worker's reduction-tree listener (wire_peer_listen's
+                                port), 0: none; ignored for a client */
     const char *token_file;  /* NULL: wire_token_path(NULL) ($RADBAKE_TOKEN_FILE) or none */
     int timeout_ms;          /* connect and each handshake step; default 10000 */
     uint32_t max_frame;      /* the largest frame accepted from the server; 0: default */

@@ -22,7 +22,7 @@ typedef struct srv {
     const wire_token_t *tok;
     int handshake_ok;   /* result of tp_handshake */
     char name[WIRE_MAX_NAME + 1];
-    int threads;
+    int threads, peer_port;
     int got_status;     /* job_id of the Status received */
     pthread_t th;
 } srv_t;
@@ -99,6 +99,7 @@ static void *srv_main(void *ud)
     s->handshake_ok = tp_handshake(&p, s->tok, 1000) == 0;
     snprintf(s->name, sizeof s->name, "%s", p.name);
     s->threads = p.threads;
+    s->peer_port = p.peer_port;
     if (s->handshake_ok && s->mode == SRV_ECHO) {
         wire_msg_t m;
         rb_err_t err;
@@ -168,6 +169,7 @@ TEST(wire_conn_handshake_and_request)
     o.role = WIRE_ROLE_WORKER;
     o.name = "w-test";
     o.threads = 3;
+    o.peer_port = 7744;
     rb_err_t err = {{0}};
     wire_conn_t *c = wire_conn_open(&o, &err);
     if (!c)
@@ -183,10 +185,12 @@ TEST(wire_conn_handshake_and_request)
     ASSERT(s.handshake_ok);
     ASSERT(!strcmp(s.name, "w-test"));
     ASSERT_EQ(s.threads, 3);
+    ASSERT_EQ(s.peer_port, 7744); /* the worker's reduction-tree listener, in its Hello */
 
     /* a client: Status -> (Heartbeat skipped) JobInfo */
     srv_start(&s, SRV_ECHO, NULL);
     o = opts_for(&s, addr, sizeof addr);
+    o.peer_port = 9; /* not a client's: its Hello says 0 */
     c = wire_conn_open(&o, &err);
     ASSERT(c);
     wire_msg_t m = {.type = WIRE_STATUS, .job_id = 7}, r;
@@ -203,7 +207,14 @@ TEST(wire_conn_handshake_and_request)
     ASSERT_EQ(s.got_status, 7);
     /* no hostname given: Hello.name is the host's */
     ASSERT(s.name[0]);
+    ASSERT_EQ(s.peer_port, 0);
     wire_conn_close(c);
+
+    /* a listener port no Hello can carry: refused before connecting */
+    o.role = WIRE_ROLE_WORKER;
+    o.peer_port = 65536;
+    ASSERT(wire_conn_open(&o, &err) == NULL);
+    ASSERT(err.code == RB_EINVAL && strstr(err.msg, "Hello.peer_port=65536 out of range"));
 }
 
 TEST(wire_conn_token)
@@ -231,6 +242,22 @@ TEST(wire_conn_token)
     wire_conn_close(c);
     srv_join(&s);
     ASSERT(s.handshake_ok);
+
+    /* a worker with a reduction-tree listener: its port is in the
+     * transcript on both sides, so the sealed session opens */
+    srv_start(&s, SRV_ECHO, &tok);
+    o = opts_for(&s, addr, sizeof addr);
+    o.token_file = good;
+    o.role = WIRE_ROLE_WORKER;
+    o.peer_port = 40000;
+    c = wire_conn_open(&o, &err);
+    if (!c)
+        fprintf(stderr, "%s\n", err.msg);
+    ASSERT(c);
+    ASSERT_EQ(wire_conn_heartbeat(c, &err), 0);
+    wire_conn_close(c);
+    srv_join(&s);
+    ASSERT(s.handshake_ok && s.peer_port == 40000);
 
     /* the right token, through $RADBAKE_TOKEN_FILE */
     setenv("RADBAKE_TOKEN_FILE", good, 1);

@@ -29,6 +29,7 @@ typedef struct tp_peer {
     size_t pos, len;
     char name[WIRE_MAX_NAME + 1]; /* Hello.name */
     int threads;                  /* Hello.threads */
+    int peer_port;                /* Hello.peer_port */
     int sealed;                   /* a token session: frames after Auth sealed */
     wire_session_t sess;
 } tp_peer_t;
@@ -167,6 +168,7 @@ static inline int tp_handshake(tp_peer_t *p, const wire_token_t *tok, uint32_t h
         return -1;
     snprintf(p->name, sizeof p->name, "%s", m.hello.name);
     p->threads = m.hello.threads;
+    p->peer_port = m.hello.peer_port;
     wire_hello_t hello = m.hello;
     wire_msg_clear(&m);
     wire_msg_t c = {.type = WIRE_CHALLENGE};
