@@ -2639,6 +2639,7 @@ TEST(wire_peer_link_over_loopback)
     ASSERT(same_msg(&t, &back));
     /* the parent closes: the child's next receive is a closed link */
     close(afd);
+    wire_msg_clear(&got);
     ASSERT_EQ(wire_peer_recv(cfd, NULL, 0, 2000, &got, &bytes, &err), RB_ECONN);
     ASSERT(strstr(err.msg, "closed the link before a frame") && bytes == 0 && got.type == WIRE_NONE);
     close(cfd);
@@ -2651,7 +2652,6 @@ TEST(wire_peer_link_over_loopback)
     ASSERT_EQ(wire_peer_send(cfd, &p, NULL, 0, 2000, &err), (long)b.len);
     ASSERT_EQ(wire_peer_recv(afd, NULL, 0, 2000, &back, &bytes, &err), 0);
     ASSERT(same_msg(&t, &back) && bytes == tb.len);
-    wire_msg_clear(&got);
     ASSERT_EQ(wire_peer_recv(afd, NULL, 0, 2000, &got, &bytes, &err), 0);
     ASSERT(same_msg(&p, &got) && bytes == b.len);
     close(cfd);
