@@ -58,7 +58,6 @@ typedef struct wire_conn_opts {
     int timeout_ms;          /* connect and each handshake step; default 10000 */
     uint32_t max_frame;      /* the largest frame accepted from the server; 0: default */
     rb_err_t *warn;          /* optional: the token file's warning (wire_token_load), else msg "" */
-    int peer_port;           /* workers: Hello.peer_port, the reduction tree's listener (0: none) */
 } wire_conn_opts_t;
 
 wire_conn_opts_t wire_conn_opts_default(wire_role_t role);
