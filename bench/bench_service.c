@@ -424,6 +424,7 @@ static void bsvc_fit(const double *x, const double *y, int n, double *a, double 
  * exact even on 2 cores), S and B fitted as a + b N to predict 64, RTT a
  * LAN round trip (0.2 ms). */
 #define BSVC_RTT_S 2e-4
+static double bsvc_max(const double *v, int n);
 static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter, int tree)
 {
     const char *pre = tree ? "tree_" : "";
@@ -461,18 +462,33 @@ static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter, 
     bench_row(B, name, sa, "s", 1, "S(N) = a + b N: the coordinator's serial part, fitted");
     snprintf(name, sizeof name, "model_%sserial_s_per_worker", pre);
     bench_row(B, name, sb, "s", 1, NULL);
-    snprintf(name, sizeof name, "model_%sbytes_fixed", pre);
-    bench_row(B, name, ba, "B/it", 1, "B(N) = a + b N: the busiest process, fitted");
-    snprintf(name, sizeof name, "model_%sbytes_per_worker", pre);
-    bench_row(B, name, bb, "B/it", 1, NULL);
+    if (!tree) {
+        bench_row(B, "model_bytes_fixed", ba, "B/it", 1, "B(N) = a + b N: the busiest process, fitted");
+        bench_row(B, "model_bytes_per_worker", bb, "B/it", 1, NULL);
+    } else {
+        bench_row(B, "model_tree_sum_bytes", bsvc_max(most, k) / 3, "B", 1,
+                  "d: one sum, a third of the busiest node's most (its Iterate, two sums in, one out)");
+    }
     static const int pn[] = {4, 16, 64};
     static const double bw[] = {1e9 / 8, 1e10 / 8};
     for (size_t i = 0; i < RB_COUNTOF(pn); i++)
         for (size_t j = 0; j < RB_COUNTOF(bw); j++) {
             int N = pn[i];
-            /* a tree adds a round trip per level */
-            double rtt = BSVC_RTT_S * (tree ? 1 + ceil(log2(N)) : 1);
-            double T = C / N + fmax(0, sa + sb * N) + fmax(0, ba + bb * N) / bw[j] + rtt;
+            double T;
+            if (!tree) {
+                /* every delta into the coordinator's one link */
+                T = C / N + fmax(0, sa + sb * N) + fmax(0, ba + bb * N) / bw[j] + BSVC_RTT_S;
+            } else {
+                /* The busiest node moves its Iterate and three sums, whatever
+                 * N: d, a sum, is a third of the most measured. On the
+                 * critical path, each level's parent takes two sums in turn
+                 * over its link and the root sends one: (2 depth + 1) d,
+                 * with no transfer overlapping any compute (the workers
+                 * finish together), and a round trip per level. */
+                double d = bsvc_max(most, k) / 3;
+                int depth = (int)floor(log2(N));
+                T = C / N + fmax(0, sa + sb * N) + (2 * depth + 1) * d / bw[j] + (depth + 1) * BSVC_RTT_S;
+            }
             snprintf(name, sizeof name, "model_%sefficiency_%dw_%dg", pre, N, j ? 10 : 1);
             bench_row(B, name, C / (N * T), "ratio", 1, j ? "10 Gb/s" : "1 Gb/s");
         }

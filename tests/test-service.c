@@ -492,6 +492,11 @@ TEST(service_tree_ignores_forged_partials)
     svc_fetch(&s, id, out);
     svc_same_as(ref, out);
     ASSERT(svc_report_num(out, "tree_sums") > 0);
+    /* the forgeries did reach nodes taking their children's sums */
+    size_t len;
+    char *log = test_read_file(s.log, &len);
+    ASSERT(log && strstr(log, "a partial sum refused"));
+    free(log);
     svc_done(&s);
 }
 
