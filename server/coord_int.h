@@ -25,8 +25,9 @@
 #define COORD_SHARE_SLOWER 10.0
 #define COORD_SHARE_MIN_S 5.0
 /* The reduction tree's waits (docs/protocol.md "The reduction tree"): a
- * node waits for its children COORD_TREE_LEVELS_MS per level below it,
- * that being COORD_TREE_SLOWER x the last iteration's wall time within
+ * node waits for its children a base per level below it, the base being
+ * COORD_TREE_SLOWER x the last iteration's wall time (scaled up by this
+ * iteration's largest share's work over that one's) within
  * [COORD_TREE_MIN_MS, COORD_TREE_MAX_MS] (COORD_TREE_FIRST_MS before any);
  * a child waits for its parent's answer one level more and
  * COORD_TREE_ACK_MS. */
@@ -148,6 +149,7 @@ typedef struct run {
     uint8_t tree_key[WIRE_TREE_KEY_BYTES];
     int tree_base_ms;
     double last_iter_s;        /* the last iteration's wall time, 0 before the first */
+    double last_most_work;     /* the largest share's work (share_work) of the last tree */
     uint64_t iter_peer_max;    /* the most a tree's process reported moving this iteration */
     int tree_sums, tree_lost;  /* tree sums merged; tree shares redone (lost or late) */
     /* the coordinator's serial part of each iteration: from its last

@@ -252,6 +252,22 @@ void coord__worker_open(struct coord *c, conn_t *conn)
 
 /* ---- one iteration -------------------------------------------------------------- */
 
+/* Share k's work: the receivers of its shooters (lights: theirs; a sun
+ * sees every patch) per thread of its worker. */
+static double share_work(const run_t *r, int k, int threads)
+{
+    const sched_share_t *s = &r->it.s[k];
+    double work = 0;
+    for (int i = 0; i < s->npatches; i++)
+        work += r->leaf_seen[r->job->patches->p[s->patches[i]].leaf];
+    for (int i = 0; i < s->nlights; i++) {
+        int l = r->light_leaf ? r->light_leaf[s->lights[i]] : -1;
+        work += r->job->scene->lights[s->lights[i]].falloff == SCENE_LIGHT_SUN || l < 0 ? r->job->patches->n
+                                                                                        : r->leaf_seen[l];
+    }
+    return work / RB_MAX(1, threads);
+}
+
 /* Where share k's worker takes partial sums: "HOST:PORT" into out. */
 static void peer_addr(run_t *r, int k, char *out, size_t cap)
 {
@@ -291,12 +307,23 @@ static void plan_tree(run_t *r, int first, int end)
 {
     int *nodes = rb_malloc((size_t)RB_MAX(end - first, 1) * sizeof *nodes);
     int n = 0;
+    double most = 0;
     for (int k = first; k < end; k++) {
         conn_t *conn = coord__find(r->c, r->it.s[k].worker);
         coord_worker_t *w = conn ? conn->user : NULL;
+        if (w)
+            most = fmax(most, share_work(r, k, conn->threads));
         if (w && w->peer_port > 0 && !verify_pick(r, k))
             nodes[n++] = k;
     }
+    /* The waits scale with the last iteration's time, by this one's work
+     * against that one's: the lights' iteration and the patches' after it
+     * differ by far more than COORD_TREE_SLOWER. */
+    double base = COORD_TREE_FIRST_MS;
+    if (r->last_iter_s > 0 && r->last_most_work > 0)
+        base = COORD_TREE_SLOWER * r->last_iter_s * 1000 * fmax(1, most / r->last_most_work);
+    r->tree_base_ms = (int)RB_MIN(RB_MAX(base, COORD_TREE_MIN_MS), COORD_TREE_MAX_MS);
+    r->last_most_work = most;
     if (n >= 2) {
         wire_nonce(r->tree_key); /* fresh per iteration: the seal's nonce is the share */
         sched_tree(&r->it, nodes, n);
@@ -320,16 +347,7 @@ static void send_share(run_t *r, int k)
     }
     fifo_push(w, k);
     s->sent_s = rb_now();
-    /* its work: the receivers of its shooters (lights: theirs; a sun sees every patch) per thread */
-    double work = 0;
-    for (int i = 0; i < s->npatches; i++)
-        work += r->leaf_seen[r->job->patches->p[s->patches[i]].leaf];
-    for (int i = 0; i < s->nlights; i++) {
-        int l = r->light_leaf ? r->light_leaf[s->lights[i]] : -1;
-        work += r->job->scene->lights[s->lights[i]].falloff == SCENE_LIGHT_SUN || l < 0 ? r->job->patches->n
-                                                                                        : r->leaf_seen[l];
-    }
-    s->work = work / RB_MAX(1, conn->threads);
+    s->work = share_work(r, k, conn->threads);
     wire_msg_t m = {.type = WIRE_ITERATE};
     wire_iterate_t *it = &m.iterate;
     it->job_id = (uint64_t)r->id;
@@ -668,8 +686,6 @@ static void iter_begin(run_t *r)
             w->iter_bytes = 0;
     }
     r->iter_peer_max = 0;
-    double base = r->last_iter_s > 0 ? COORD_TREE_SLOWER * r->last_iter_s * 1000 : COORD_TREE_FIRST_MS;
-    r->tree_base_ms = (int)RB_MIN(RB_MAX(base, COORD_TREE_MIN_MS), COORD_TREE_MAX_MS);
     hand_out(r, r->ids, n, 1);
     if (r->serial_from > 0)
         r->serial_s += rb_now() - r->serial_from;
