@@ -480,7 +480,7 @@ static int query_rowid(store_t *st, sqlite3_stmt *s, int64_t *rowid, rb_err_t *e
 
 store_opts_t store_opts_default(void)
 {
-    store_opts_t o = {0, 5000, (int64_t)2 << 30, 0};
+    store_opts_t o = {.busy_timeout_ms = 5000, .cache_max_bytes = (int64_t)2 << 30};
     return o;
 }
 
@@ -1477,6 +1477,12 @@ int store_checkpoint_put_state(store_t *st, int64_t id, const rad_state_t *s, do
         src = src2;
     if (src != SQLITE_OK)
         return tx_abort(st, db_fail(st, err, src, "checkpoint: write"));
+    if (st->opts.test_checkpoint_delay_ms > 0) {
+        /* tests: a slow commit, the write lock held meanwhile */
+        struct timespec ts = {st->opts.test_checkpoint_delay_ms / 1000,
+                              (long)(st->opts.test_checkpoint_delay_ms % 1000) * 1000000L};
+        nanosleep(&ts, NULL);
+    }
     if ((rc = tx_commit(st, err, "checkpoint")) < 0)
         return tx_abort(st, rc);
     return 0;

@@ -37,8 +37,12 @@
  * Limits: one blob (packed job, checkpoint, result, cached PVS) is at most
  * STORE_MAX_BLOB bytes (SQLite's SQLITE_MAX_LENGTH); blobs are written and
  * read in place with incremental blob I/O, so the store never holds a
- * second copy of one. One store_t per thread; several processes may open
- * one database (SQLite locking), writers wait up to busy_timeout_ms.
+ * second copy of one. A store_t is one SQLite connection with its own
+ * prepared statements: it is used by one thread at a time (it may move
+ * between threads, as the coordinator's checkpoint writer does), and
+ * several store_t, threads or processes may open one database (SQLite
+ * locking: WAL readers never wait; a writer waits up to busy_timeout_ms
+ * for another's write transaction).
  *
  * The schema, the state machine and the resume rules are described at the
  * top of store.c and in docs/store.md.
@@ -66,6 +70,9 @@ typedef struct store_opts {
     int64_t cache_max_bytes; /* PVS cache bound; default 2 GiB */
     int64_t budget_bytes;    /* 0: none; else submits, results and cached PVSs that would take the
                               * database's used pages past it are refused (RB_ELIMIT) */
+    int test_checkpoint_delay_ms; /* tests only (0 in production): store_checkpoint_put_state sleeps
+                                   * this long before its commit, holding the write lock, as a slow
+                                   * disk's fsync would */
 } store_opts_t;
 
 store_opts_t store_opts_default(void);

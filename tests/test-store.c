@@ -18,6 +18,7 @@
 
 #include <errno.h>
 #include <fcntl.h>
+#include <pthread.h>
 #include <signal.h>
 #include <sqlite3.h>
 #include <stdint.h>
@@ -553,6 +554,80 @@ TEST(store_checkpoint_latest_wins)
     rad_state_free(wrong);
     rad_state_free(small);
     rad_state_free(got);
+    store_close(st);
+}
+
+/* The coordinator's checkpoint writer: a second store_t on the same
+ * database, used from another thread while the first goes on. */
+typedef struct ck_writer {
+    store_t *st;
+    int64_t id;
+    const rad_state_t *s;
+    volatile int started;
+    int rc;
+} ck_writer_t;
+
+static void *ck_writer_main(void *p)
+{
+    ck_writer_t *w = p;
+    __atomic_store_n(&w->started, 1, __ATOMIC_SEQ_CST);
+    w->rc = store_checkpoint_put_state(w->st, w->id, w->s, 2.5, NULL);
+    return NULL;
+}
+
+/* While the writer's connection holds a slow checkpoint transaction
+ * (store_opts_t.test_checkpoint_delay_ms), the other connection reads
+ * without waiting and sees the last commit (no checkpoint yet, the old
+ * progress), and its write waits for the writer's commit and then goes
+ * through (no interleaving, nothing busy within the timeout); afterwards
+ * both see the checkpoint and its progress, bit for bit. */
+TEST(store_checkpoint_from_a_second_connection)
+{
+    const int delay_ms = 500;
+    const char *path = fx_tmp_path("w.db");
+    store_t *st = open_ok(path);
+    int64_t id = running_job(st);
+    store_opts_t o = store_opts_default();
+    o.test_checkpoint_delay_ms = delay_ms;
+    rb_err_t err = {{0}};
+    store_t *wr = store_open_opts(path, &o, &err);
+    ASSERT(wr);
+    rad_state_t *s = gen_state(2000, 2, 11, 0);
+    s->iteration = 12;
+    ck_writer_t w = {.st = wr, .id = id, .s = s};
+    double t0 = now_s();
+    pthread_t th;
+    ASSERT(pthread_create(&th, NULL, ck_writer_main, &w) == 0);
+    while (!__atomic_load_n(&w.started, __ATOMIC_SEQ_CST))
+        usleep(1000);
+    usleep(100000); /* into its transaction's delay */
+    store_job_t j;
+    double t1 = now_s();
+    ASSERT_EQ(store_job_get(st, id, &j, NULL), 0);
+    ASSERT(now_s() - t1 < 0.25 * delay_ms / 1000.0);
+    ASSERT_EQ(j.progress.iteration, 0);
+    store_job_clear(&j);
+    rad_state_t *got = blank_state(2000, 2);
+    ASSERT_EQ(store_checkpoint_load_state(st, id, got, NULL), RB_EEMPTY);
+    ASSERT_EQ(store_event_add(st, id, "note", "written while a checkpoint commits", &err), 0);
+    double waited = now_s() - t0;
+    ASSERT(pthread_join(th, NULL) == 0);
+    ASSERT_EQ(w.rc, 0);
+    ASSERT(waited >= 0.8 * delay_ms / 1000.0); /* it waited for the writer's commit */
+    ASSERT_EQ(store_checkpoint_load_state(st, id, got, NULL), 0);
+    ASSERT(fx_same_state(got, s));
+    ASSERT_EQ(store_job_get(st, id, &j, NULL), 0);
+    ASSERT(j.progress.iteration == 12 && j.progress.elapsed_s == 2.5 && j.progress.residual == rad_residual(s));
+    store_job_clear(&j);
+    store_event_t *ev;
+    int nev;
+    ASSERT_EQ(store_event_list(st, id, 0, 0, &ev, &nev, NULL), 0);
+    ASSERT(nev >= 1 && !strcmp(ev[nev - 1].kind, "note"));
+    store_events_free(ev, nev);
+    ASSERT_EQ(store_integrity_check(st, NULL), 0);
+    rad_state_free(s);
+    rad_state_free(got);
+    store_close(wr);
     store_close(st);
 }
 
