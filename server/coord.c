@@ -5,8 +5,10 @@
  * coord_job.c.
  *
  * Everything runs on the loop's thread; only store-free work (preparing a
- * scene, writing outputs, rendering a preview) goes to uv work threads.
- * Replies to requests that change a job are sent after the store commit.
+ * scene, writing outputs, rendering a preview) goes to uv work threads,
+ * and the running job's checkpoints, which a work thread writes through a
+ * connection of its own (c->ck_store, coord_ckpt.c). Replies to requests
+ * that change a job are sent after the store commit.
  */
 #include "coord_int.h"
 
@@ -695,6 +697,12 @@ coord_t *coord_new(const coord_opts_t *o, rb_err_t *err)
     for (int i = 0; i < nrec; i++)
         coord__log(c, "job %lld recovered: it resumes from its last checkpoint", (long long)rec[i]);
     free(rec);
+    /* The checkpoint writer's own connection (coord_ckpt.c says why not
+     * the loop's), opened once the schema is current. */
+    so.test_checkpoint_delay_ms = c->o.test_checkpoint_delay_ms;
+    c->ck_store = store_open_opts(c->o.db, &so, err);
+    if (!c->ck_store)
+        goto fail_store;
     if (uv_loop_init(&c->loop) < 0) {
         rb_err_set(err, RB_EIO, "uv_loop_init failed");
         goto fail_store;
@@ -738,6 +746,7 @@ coord_t *coord_new(const coord_opts_t *o, rb_err_t *err)
     coord__kick(c);
     return c;
 fail_store:
+    store_close(c->ck_store);
     store_close(c->store);
 fail_token:
     wire_token_wipe(&c->token);
@@ -773,6 +782,7 @@ void coord_free(coord_t *c)
     uv_loop_close(&c->loop);
     if (c->run)
         coord__run_free(c->run);
+    store_close(c->ck_store); /* no checkpoint is in flight: uv_run waited for every work */
     store_close(c->store);
     wire_token_wipe(&c->token);
     free(c->conns);

@@ -39,7 +39,9 @@ typedef struct coord_opts {
     double iteration_timeout_s;   /* default 600 */
     double checkpoint_interval_s; /* 0 (default): every iteration while checkpoints take < 3% of the
                                    * solve time, else spaced so they do; > 0: at most every S seconds;
-                                   * always at the end and on a graceful stop */
+                                   * always at the end and on a graceful stop. Written on a work
+                                   * thread while the next iterations run, one at a time (a
+                                   * checkpoint due while one is written is skipped) */
     int quiet;
     FILE *log;                    /* NULL: stderr */
     /* beyond the brief's fields (0: the default) */
@@ -65,6 +67,9 @@ typedef struct coord_opts {
     double verify;                /* 0..1: the fraction of shares the coordinator computes again and
                                    * compares bit for bit with the worker's (a worker that differs is
                                    * named and dropped); 0: none */
+    int test_checkpoint_delay_ms; /* tests only (0 in production): every checkpoint's commit takes this
+                                   * much longer (store_opts_t.test_checkpoint_delay_ms), to show
+                                   * that the iterations go on meanwhile */
 } coord_opts_t;
 
 coord_opts_t coord_opts_default(void);

@@ -10,10 +10,11 @@
 #define COORD_LOAD_GRACE_MS 5000
 
 /* The share of the solve time checkpoints may take with the default
- * --checkpoint-interval 0. The workers wait while one is written (the
- * iterations are bulk-synchronous), so this is what the distribution pays
- * for being able to resume; a resume redoes at most the iterations since,
- * to the same bits. */
+ * --checkpoint-interval 0, counted in the writer thread's time. The
+ * workers no longer wait while one is written (coord_ckpt.c writes a copy
+ * of the state while the next iterations run), so this bounds what the
+ * disk takes (its fsyncs, the WAL's growth), not the workers' idle time;
+ * a resume redoes at most the iterations since, to the same bits. */
 #define COORD_CHECKPOINT_SHARE 0.03
 /* A share is due COORD_SHARE_SLOWER x what its iteration's shares done so
  * far took per unit of work (receivers over shooters, per thread: the
@@ -90,7 +91,8 @@ typedef struct run {
     int stop_req, cancel_req;
     volatile int prep_stop;    /* set on the loop thread: the prepare work stops at its next check */
     int prep_timed_out;        /* ... because it passed --prepare-timeout */
-    int works;                 /* uv works in flight that use job (prepare, previews, outputs) */
+    int works;                 /* uv works in flight that use job or run (prepare, previews, outputs,
+                                * checkpoints) */
     int dead;                  /* ended while works were in flight: freed by the last */
     char scene_name[WIRE_MAX_NAME + 1];
     wire_params_t params;
@@ -119,8 +121,13 @@ typedef struct run {
     int *orphans;              /* shooters of voided shares nobody could take yet */
     int norphans;
     int workers_seen;          /* workers that returned a result for this job */
+    /* the checkpoint writer (coord_ckpt.c); loop thread only */
+    struct ckpt_work *ck;      /* the write in flight, or NULL */
+    struct ckpt_work *ck_next; /* a write that must follow it (the end's, a graceful stop's), or NULL */
+    void (*ck_then)(struct run *r); /* called once nothing is in flight (the end: its outputs) */
     /* timing and figures */
-    double t_run, base_elapsed, ck_total, last_ck;
+    double t_run, base_elapsed, ck_total, last_ck; /* ck_total: the writer's seconds; last_ck: when
+                                                    * the last checkpoint landed */
     double iter_start_s;       /* when the current iteration was handed out */
     int checkpoints, redone;
     int verified;              /* shares checked against the coordinator's own shot (--verify) */
@@ -132,7 +139,8 @@ typedef struct run {
     double max_proc_bytes;
     int max_proc_iters;
     /* the coordinator's serial part of each iteration: from its last
-     * result to the next Iterates sent (merge, apply, checkpoint, select) */
+     * result to the next Iterates sent (merge, apply, the checkpoint's
+     * copy of the state, select; not the checkpoint's write) */
     double serial_s, serial_from;
     int why;                   /* RAD_* when outputs are written */
     sink_mem_t out;        /* the outputs, between the work thread and the store */
@@ -152,6 +160,11 @@ struct coord {
     wire_token_t token;
     int has_token;
     store_t *store;
+    /* A second connection to the same database, used only by the
+     * checkpoint writer's work thread (coord_ckpt.c): its own prepared
+     * statements and transactions, so nothing it does interleaves with
+     * the loop's use of store. */
+    store_t *ck_store;
     int port;
     uint64_t next_session;
     conn_t **conns;
@@ -197,5 +210,30 @@ int coord__run_preview(struct coord *c, conn_t *conn, int64_t id);
 /* Graceful stop: checkpoint the running job and drop it from memory. */
 void coord__run_shutdown(struct coord *c);
 void coord__run_free(run_t *r);
+
+/* ---- coord_ckpt.c ---- */
+/* A copy of s (a state of rs's scene), for a work thread to read while
+ * the loop goes on changing s. The caller frees it (rad_state_free). */
+rad_state_t *coord__state_copy(const rad_scene_t *rs, const rad_state_t *s);
+/* Checkpoint r's current state (a copy, taken now) with elapsed_s solve
+ * seconds, written on a work thread through c->ck_store. One write is in
+ * flight at a time: while one is, this one waits behind it, replacing a
+ * write already waiting (the newer state supersedes it). announce: log
+ * "checkpointed ... resumes on the next start" once it has landed (a
+ * graceful stop's). A failure is logged, never fatal. */
+void coord__ckpt_write(run_t *r, double elapsed_s, int announce);
+/* Record p as r's progress row (store_job_progress) the same way, between
+ * checkpoints; only while no write is in flight (coord__ckpt_busy). */
+void coord__ckpt_progress(run_t *r, const store_progress_t *p);
+/* 1 while a write is in flight or waiting. */
+int coord__ckpt_busy(const run_t *r);
+/* Call then(r) once no checkpoint is in flight or waiting: now if none
+ * is, else when the last lands (unless the run ended meanwhile). */
+void coord__ckpt_then(run_t *r, void (*then)(run_t *r));
+/* Forget a write that waits behind the one in flight (a cancelled job's:
+ * nothing more of it is to be written). */
+void coord__ckpt_drop(run_t *r);
+/* Free what coord__run_free must (a waiting write; none is in flight by then). */
+void coord__ckpt_free(run_t *r);
 
 #endif

@@ -8,10 +8,13 @@
  *             cached after);
  *   running:  Assign to every worker; each iteration rad_select, split over
  *             the ready workers (sched.c), Iterate, merge the results
- *             (wire_result_merge), rad_apply, checkpoint or progress;
+ *             (wire_result_merge), rad_apply, checkpoint (a copy of the
+ *             state, written on a work thread while the next iterations
+ *             run: coord_ckpt.c) or progress;
  *   the end:  converged / max_iterations / stop -> Release, a final
- *             checkpoint, bake_write in a work thread into a memory sink,
- *             each file from it into the store, done or stopped;
+ *             checkpoint (after any in flight), once it has landed
+ *             bake_write in a work thread into a memory sink, each file
+ *             from it into the store, done or stopped;
  *             cancel -> Release, cancelled, nothing written.
  *
  * A worker that fails while it holds shares (gone, dropped for silence,
@@ -76,6 +79,7 @@ void coord__run_free(run_t *r)
     free(r->leaf_cost);
     free(r->leaf_seen);
     free(r->light_leaf);
+    coord__ckpt_free(r);
     free(r);
 }
 
@@ -391,41 +395,32 @@ static void on_iter_timeout(uv_timer_t *t)
         arm_iter_timer(r);
 }
 
-static void checkpoint(run_t *r)
-{
-    rb_err_t err;
-    double t0 = rb_now();
-    if (store_checkpoint_put_state(r->c->store, r->id, r->st, solve_elapsed(r), &err) < 0) {
-        coord__log(r->c, "job %lld: checkpoint failed: %s", (long long)r->id, err.msg);
-        return;
-    }
-    double dt = rb_now() - t0;
-    r->ck_total += dt;
-    r->checkpoints++;
-    r->last_ck = rb_now();
-}
-
 static void after_apply(run_t *r)
 {
     struct coord *c = r->c;
+    if (coord__ckpt_busy(r)) {
+        /* One write at a time: this state's checkpoint (or progress row)
+         * is skipped, a later one takes its place. */
+        return;
+    }
     double now = rb_now();
     int due;
     if (c->o.checkpoint_interval_s > 0)
         due = now - r->last_ck >= c->o.checkpoint_interval_s;
-    else /* every iteration while checkpoints cost < COORD_CHECKPOINT_SHARE of the solve time */
+    else /* every iteration while checkpoints take < COORD_CHECKPOINT_SHARE of the solve time (the
+          * writer's time: the workers do not wait for it) */
         due = r->ck_total <= COORD_CHECKPOINT_SHARE * (now - r->t_run);
     if (due) {
-        checkpoint(r);
+        coord__ckpt_write(r, solve_elapsed(r), 0);
     } else if (now - r->last_progress >= 1.0) {
-        /* Progress between checkpoints is a commit (an fsync) too, and a
-         * crash rolls it back to the checkpoint's anyway: clients read the
-         * live state, so once a second is plenty. */
+        /* Progress between checkpoints is a commit (an fsync) too, so the
+         * writer makes it, off the loop; a crash rolls it back to the
+         * checkpoint's anyway, and clients read the live state, so once a
+         * second is plenty. */
         r->last_progress = now;
         store_progress_t p = {.iteration = r->st->iteration, .residual = rad_residual(r->st), .rays = r->st->rays,
                               .elapsed_s = solve_elapsed(r)};
-        rb_err_t err;
-        if (store_job_progress(c->store, r->id, &p, &err) < 0)
-            coord__log(c, "job %lld: %s", (long long)r->id, err.msg);
+        coord__ckpt_progress(r, &p);
     }
 }
 
@@ -927,6 +922,20 @@ static void out_done(uv_work_t *req, int status)
     end_run(r);
 }
 
+/* The outputs' work, once the final checkpoint has landed. */
+static void start_outputs(run_t *r)
+{
+    out_work_t *ow = rb_calloc(1, sizeof *ow);
+    ow->r = r;
+    ow->req.data = ow;
+    r->works++;
+    if (uv_queue_work(&r->c->loop, &ow->req, out_work, out_done) < 0) {
+        r->works--;
+        free(ow);
+        fail_run(r, "cannot queue the output work");
+    }
+}
+
 static void finish(run_t *r, int why)
 {
     struct coord *c = r->c;
@@ -943,18 +952,13 @@ static void finish(run_t *r, int why)
     r->orphans = NULL;
     r->norphans = 0;
     r->waiting = 0;
-    checkpoint(r);
     r->why = why;
     r->phase = RUN_OUTPUT;
-    out_work_t *ow = rb_calloc(1, sizeof *ow);
-    ow->r = r;
-    ow->req.data = ow;
-    r->works++;
-    if (uv_queue_work(&c->loop, &ow->req, out_work, out_done) < 0) {
-        r->works--;
-        free(ow);
-        fail_run(r, "cannot queue the output work");
-    }
+    /* The final state's checkpoint lands (after any in flight) before the
+     * outputs and the job's end are written: the store never holds an end
+     * newer than its checkpoint, and report.json counts every checkpoint. */
+    coord__ckpt_write(r, solve_elapsed(r), 0);
+    coord__ckpt_then(r, start_outputs);
 }
 
 /* ---- prepare ---------------------------------------------------------------------- */
@@ -1247,6 +1251,7 @@ int coord__run_cancel(struct coord *c, int64_t id)
     r->norphans = 0;
     r->cancel_req = 1;
     r->prep_stop = 1; /* a preparation in flight stops at its next check instead of running to its end */
+    coord__ckpt_drop(r); /* a checkpoint still waiting to be written: nothing more of the job is */
     coord__set_final(c, id, STORE_CANCELLED, NULL);
     coord__log(c, "job %lld cancelled", (long long)id);
     end_run(r);
@@ -1299,23 +1304,6 @@ static void prev_done(uv_work_t *req, int status)
         coord__run_free(r);
 }
 
-static rad_state_t *state_copy(const rad_scene_t *rs, const rad_state_t *s)
-{
-    rad_state_t *d = rad_state_new(rs);
-    memcpy(d->radiance, s->radiance, (size_t)s->npatches * sizeof *d->radiance);
-    memcpy(d->unshot, s->unshot, (size_t)s->npatches * sizeof *d->unshot);
-    if (s->nlights)
-        memcpy(d->light_shot, s->light_shot, (size_t)s->nlights);
-    d->iteration = s->iteration;
-    d->rays = s->rays;
-    d->emitted = s->emitted;
-    d->absorbed = s->absorbed;
-    d->unshot_power = s->unshot_power;
-    d->shot = s->shot;
-    d->escaped = s->escaped;
-    return d;
-}
-
 int coord__run_preview(struct coord *c, conn_t *conn, int64_t id)
 {
     run_t *r = c->run;
@@ -1323,7 +1311,7 @@ int coord__run_preview(struct coord *c, conn_t *conn, int64_t id)
         return 0;
     prev_work_t *pw = rb_calloc(1, sizeof *pw);
     pw->r = r;
-    pw->st = state_copy(r->job->rs, r->st);
+    pw->st = coord__state_copy(r->job->rs, r->st);
     pw->session = conn->session;
     pw->req.data = pw;
     r->works++;
@@ -1344,9 +1332,9 @@ void coord__run_shutdown(struct coord *c)
     if (!r)
         return;
     if (r->phase == RUN_RUNNING && r->st) {
-        checkpoint(r);
-        coord__log(c, "job %lld checkpointed at iteration %d; it resumes on the next start", (long long)r->id,
-                   r->st->iteration);
+        /* written after any in flight; the loop runs until it has landed
+         * (the run is dead by then, freed by its last work) */
+        coord__ckpt_write(r, solve_elapsed(r), 1);
     }
     free(r->orphans);
     r->orphans = NULL;

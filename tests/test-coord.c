@@ -12,7 +12,10 @@
  * connection; a bake with 1 and 2 workers, with a worker dying mid-job,
  * and across a coordinator restart gives patches.csv byte-identical to
  * the in-process reference (bake_open_job + rad_solve + bake_write_dir);
- * cancel; stop with complete outputs; the store's integrity afterwards.
+ * cancel; stop with complete outputs; the store's integrity afterwards;
+ * checkpoints written off the loop (their commits made slow: the
+ * iterations go on meanwhile, and a Stop, a graceful stop or a cancel
+ * with one in flight ends with the newest state written).
  */
 #include "coord.h"
 #include "bake.h"
@@ -1759,6 +1762,9 @@ TEST(coord_store_write_failure_at_the_end_not_wedged)
     wait_state(&c, id, pred_iter1);
     sqlite3 *db = NULL;
     ASSERT(sqlite3_open(fx_tmp_path("coord.db"), &db) == SQLITE_OK);
+    /* A checkpoint may be being written while the iterations go on: the
+     * other process waits for its commit, as any writer would. */
+    sqlite3_busy_timeout(db, (int)(DEADLINE_S * 1000));
     ASSERT(sqlite3_exec(db, "BEGIN IMMEDIATE", NULL, NULL, NULL) == SQLITE_OK);
     wire_msg_t m = {.type = WIRE_STOP, .job_id = id}, r;
     request(&c, &m, &r);
@@ -2092,4 +2098,279 @@ TEST(coord_preparation_cancelled_and_timed_out)
     free(f.mtl);
     free(small.obj);
     free(small.mtl);
+}
+
+/* ---- checkpoints off the loop ---------------------------------------------------- */
+
+#define SLOW_CKPT_MS 400 /* coord_opts_t.test_checkpoint_delay_ms: every checkpoint's commit this much slower */
+
+/* The number after the last "key" in the log (-1 if absent). */
+static int log_int_after(FILE *log, const char *key)
+{
+    fflush(log);
+    long at = ftell(log);
+    rewind(log);
+    char line[2048];
+    int v = -1;
+    while (fgets(line, sizeof line, log)) {
+        const char *q = strstr(line, key);
+        if (q)
+            v = atoi(q + strlen(key));
+    }
+    fseek(log, at, SEEK_SET);
+    return v;
+}
+
+/* The value of "key" after p in a JSON text (NaN if absent). */
+static double json_num_after(const char *p, const char *key)
+{
+    char k[64];
+    snprintf(k, sizeof k, "\"%s\"", key);
+    const char *q = strstr(p, k);
+    if (!q || !(q = strchr(q + strlen(k), ':')))
+        return NAN;
+    return strtod(q + 1, NULL);
+}
+
+/* Job id's checkpoint in the store, over a connection of our own (WAL: it
+ * never waits for the writer): its iteration (-1: none) and whether it was
+ * created no later than the job's end was recorded (1; 0 if not, or if
+ * the job has not ended). */
+static int store_ckpt_of(sqlite3 *db, uint64_t id, int *before_end)
+{
+    sqlite3_stmt *s = NULL;
+    ASSERT(sqlite3_prepare_v2(db,
+                              "SELECT c.iteration, j.finished IS NOT NULL AND c.created <= j.finished"
+                              " FROM checkpoints c JOIN jobs j ON j.id = c.job WHERE c.job = ?1",
+                              -1, &s, NULL) == SQLITE_OK);
+    sqlite3_bind_int64(s, 1, (sqlite3_int64)id);
+    int it = -1, rc = sqlite3_step(s);
+    ASSERT(rc == SQLITE_ROW || rc == SQLITE_DONE);
+    if (rc == SQLITE_ROW) {
+        it = sqlite3_column_int(s, 0);
+        if (before_end)
+            *before_end = sqlite3_column_int(s, 1);
+    }
+    sqlite3_finalize(s);
+    return it;
+}
+
+static sqlite3 *store_reader(void)
+{
+    sqlite3 *db = NULL;
+    ASSERT(sqlite3_open_v2(fx_tmp_path("coord.db"), &db, SQLITE_OPEN_READONLY, NULL) == SQLITE_OK);
+    sqlite3_busy_timeout(db, (int)(DEADLINE_S * 1000));
+    return db;
+}
+
+/* Wait until a checkpoint of job id is being written: until one lands
+ * (the store's changes), then two iterations more. A checkpoint is due
+ * every iteration, so the first after_apply after the landing started the
+ * next write, which takes SLOW_CKPT_MS. Returns the live iteration. */
+static int wait_ckpt_in_flight(peer_t *c, sqlite3 *db, uint64_t id)
+{
+    double end = rb_now() + DEADLINE_S;
+    int ck0 = store_ckpt_of(db, id, NULL), landed = -1;
+    for (;;) {
+        wire_job_info_t ji = status(c, id);
+        if (is_final(ji.state))
+            fprintf(stderr, "job %llu: ended (state %d, iteration %d, '%s') before a checkpoint was seen in flight\n",
+                    (unsigned long long)id, ji.state, ji.iteration, ji.text);
+        ASSERT(!is_final(ji.state));
+        if (landed < 0 && store_ckpt_of(db, id, NULL) != ck0)
+            landed = ji.iteration;
+        if (landed >= 0 && ji.iteration >= landed + 2)
+            return ji.iteration;
+        ASSERT(rb_now() < end);
+        usleep(5000);
+    }
+}
+
+/* A checkpoint's write no longer holds the loop: with every commit made
+ * SLOW_CKPT_MS slower and a checkpoint due every iteration, iterations go
+ * on while one is written (the checkpoints the store holds, one after
+ * another, lie several iterations apart; with a blocking write they would
+ * be consecutive), the writer's time is what the 3% rule counts
+ * (checkpoint_s), the serial part leaves it out (coordinator_s_per_iteration),
+ * and the bake is the same bits as the in-process solve. */
+TEST(coord_checkpoint_written_while_iterating)
+{
+    const int its = 24;
+    scene_files_t f;
+    cornell(&f);
+    wire_params_t p = test_params(its);
+    size_t ref_len;
+    uint8_t *ref = reference(&f, &p, its, &ref_len);
+    srv_t s;
+    coord_opts_t o = coord_opts_default();
+    o.test_checkpoint_delay_ms = SLOW_CKPT_MS;
+    o.checkpoint_interval_s = 1e-6; /* due after every iteration */
+    srv_start_opts(&s, &o);
+    fake_t w;
+    fake_start(&w, s.port, "w", 0);
+    peer_t c;
+    client_open(&c, s.port);
+    sqlite3 *db = store_reader();
+    uint64_t id = submit(&c, &f, &p);
+    /* the checkpoints as they land (each stays SLOW_CKPT_MS at least) */
+    int seen[64], nseen = 0, gap = 0;
+    wire_job_info_t ji;
+    double end = rb_now() + DEADLINE_S;
+    do {
+        int ck = store_ckpt_of(db, id, NULL);
+        if (ck >= 0 && (nseen == 0 || ck != seen[nseen - 1]) && nseen < 64) {
+            if (nseen > 0)
+                gap = RB_MAX(gap, ck - seen[nseen - 1]);
+            seen[nseen++] = ck;
+        }
+        ji = status(&c, id);
+        ASSERT(rb_now() < end);
+        usleep(10000);
+    } while (!is_final(ji.state));
+    ASSERT(ji.state == WIRE_JOB_DONE && ji.iteration == its);
+    printf("  %d iterations; checkpoints landed at", its);
+    for (int i = 0; i < nseen; i++)
+        printf(" %d", seen[i]);
+    printf("\n");
+    /* more than one iteration went by during one write */
+    ASSERT(gap >= 3);
+    int before_end = 0;
+    ASSERT_EQ(store_ckpt_of(db, id, &before_end), its);
+    ASSERT(before_end); /* the final state landed before the job's end was recorded */
+    size_t len;
+    uint8_t *got = fetch(&c, id, "patches.csv", &len, NULL);
+    ASSERT(got && len == ref_len && memcmp(got, ref, len) == 0);
+    free(got);
+    char *rep = (char *)fetch(&c, id, "report.json", &len, NULL);
+    rep = realloc(rep, len + 1);
+    rep[len] = 0;
+    const char *svc = strstr(rep, "\"service\"");
+    ASSERT(svc);
+    long long k = json_int_after(svc, "checkpoints");
+    double ck_s = json_num_after(svc, "checkpoint_s"), serial = json_num_after(svc, "coordinator_s_per_iteration");
+    printf("  %lld checkpoints, %.3f s writing them; serial part %.2f ms per iteration\n", k, ck_s, serial * 1e3);
+    ASSERT(k >= 2 && k <= its / 2);
+    ASSERT(ck_s >= 0.9 * (double)k * SLOW_CKPT_MS / 1000.0);
+    ASSERT(serial * its < SLOW_CKPT_MS / 1000.0); /* the whole run's serial part is less than one write */
+    free(rep);
+    sqlite3_close(db);
+    peer_free(&c);
+    fake_stop(&w);
+    srv_stop(&s);
+    integrity(fx_tmp_path("coord.db"));
+    free(ref);
+    free(f.obj);
+    free(f.mtl);
+}
+
+/* A run that ends with a checkpoint in flight ends with its newest state
+ * written, and a resume continues from exactly there to the same bits:
+ *  - Stop: the job's final checkpoint is its stopping iteration, created
+ *    before its end was recorded; its outputs are that iteration's, and
+ *    resumed to two more iterations it ends where the in-process solve does;
+ *  - a graceful stop of the coordinator: it waits for the write in flight
+ *    and then writes the state reached; the next start resumes from that
+ *    iteration (not an older one) and ends bit-identical;
+ *  - Cancel: the job is cancelled, the store consistent. */
+TEST(coord_checkpoint_in_flight_at_the_end)
+{
+    scene_files_t f;
+    cornell(&f);
+    FILE *log = tmpfile();
+    ASSERT(log);
+    srv_t s;
+    coord_opts_t o = coord_opts_default();
+    o.test_checkpoint_delay_ms = SLOW_CKPT_MS;
+    o.checkpoint_interval_s = 1e-6;
+    o.log = log;
+    srv_start_opts(&s, &o);
+    fake_t w;
+    fake_start(&w, s.port, "w", 0);
+    peer_t c;
+    client_open(&c, s.port);
+    sqlite3 *db = store_reader();
+
+    /* Stop */
+    wire_params_t lp = test_params(0);
+    lp.threshold = 1e-9;
+    uint64_t a = submit(&c, &f, &lp);
+    wait_ckpt_in_flight(&c, db, a);
+    wire_msg_t m = {.type = WIRE_STOP, .job_id = a}, r;
+    request(&c, &m, &r);
+    ASSERT(r.type == WIRE_JOB_INFO);
+    wire_job_info_t ji = wait_state(&c, a, pred_final);
+    ASSERT(ji.state == WIRE_JOB_STOPPED);
+    int stopped_at = ji.iteration, before_end = 0;
+    ASSERT_EQ(store_ckpt_of(db, a, &before_end), stopped_at);
+    ASSERT(before_end);
+    size_t len, ref_len;
+    uint8_t *got = fetch(&c, a, "patches.csv", &len, NULL);
+    lp.max_iterations = stopped_at;
+    uint8_t *ref = reference(&f, &lp, stopped_at, &ref_len);
+    ASSERT(got && len == ref_len && memcmp(got, ref, len) == 0);
+    free(got);
+    free(ref);
+    wire_msg_t rs = {.type = WIRE_RESUME, .job_id = a, .ref_max_iterations = stopped_at + 2};
+    request(&c, &rs, &r);
+    ASSERT(r.type == WIRE_JOB_INFO && r.job_info.state == WIRE_JOB_QUEUED);
+    ji = wait_state(&c, a, pred_final);
+    ASSERT(ji.state == WIRE_JOB_DONE && ji.iteration == stopped_at + 2);
+    ASSERT_EQ(log_int_after(log, "resumes from its checkpoint at iteration "), stopped_at);
+    got = fetch(&c, a, "patches.csv", &len, NULL);
+    lp.max_iterations = stopped_at + 2;
+    ref = reference(&f, &lp, stopped_at + 2, &ref_len);
+    ASSERT(got && len == ref_len && memcmp(got, ref, len) == 0);
+    free(got);
+    free(ref);
+
+    /* a graceful stop of the coordinator */
+    const int its = 60; /* past the first checkpoint's landing (SLOW_CKPT_MS) and two more */
+    wire_params_t p = test_params(its);
+    uint64_t b = submit(&c, &f, &p);
+    int live = wait_ckpt_in_flight(&c, db, b);
+    peer_free(&c);
+    double t0 = rb_now();
+    srv_stop(&s);
+    double took = rb_now() - t0;
+    fake_stop(&w);
+    int at = log_int_after(log, "checkpointed at iteration ");
+    printf("  Stop at iteration %d; graceful stop at iteration %d (at least %d), %.2f s to stop\n", stopped_at, at,
+           live, took);
+    ASSERT(at >= live);
+    ASSERT(took >= 1.5 * SLOW_CKPT_MS / 1000.0); /* the rest of the write in flight, then its own */
+    ASSERT_EQ(store_ckpt_of(db, b, NULL), at);   /* the newest state, not the one that was in flight */
+    char st[32];
+    store_state_of(db, b, st, sizeof st);
+    ASSERT(!strcmp(st, "running"));
+    integrity(fx_tmp_path("coord.db"));
+    srv_start_opts(&s, &o);
+    fake_start(&w, s.port, "w2", 0);
+    client_open(&c, s.port);
+    ji = wait_state(&c, b, pred_final);
+    ASSERT(ji.state == WIRE_JOB_DONE && ji.iteration == its);
+    ASSERT_EQ(log_int_after(log, "resumes from its checkpoint at iteration "), at);
+    got = fetch(&c, b, "patches.csv", &len, NULL);
+    ref = reference(&f, &p, its, &ref_len);
+    ASSERT(got && len == ref_len && memcmp(got, ref, len) == 0);
+    free(got);
+    free(ref);
+
+    /* Cancel */
+    lp.max_iterations = 0;
+    uint64_t d = submit(&c, &f, &lp);
+    wait_ckpt_in_flight(&c, db, d);
+    wire_msg_t cancel = {.type = WIRE_CANCEL, .job_id = d};
+    request(&c, &cancel, &r);
+    ASSERT(r.type == WIRE_JOB_INFO && r.job_info.state == WIRE_JOB_CANCELLED);
+    store_state_of(db, d, st, sizeof st);
+    ASSERT(!strcmp(st, "cancelled"));
+
+    sqlite3_close(db);
+    peer_free(&c);
+    fake_stop(&w);
+    srv_stop(&s);
+    integrity(fx_tmp_path("coord.db"));
+    fclose(log);
+    free(f.obj);
+    free(f.mtl);
 }
