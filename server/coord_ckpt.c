@@ -57,9 +57,9 @@ typedef struct ckpt_work {
     rb_err_t err;
 } ckpt_work_t;
 
-rad_state_t *coord__state_copy(const rad_scene_t *rs, const rad_state_t *s)
+/* Copy s into d, a state of the same scene. */
+static void state_assign(rad_state_t *d, const rad_state_t *s)
 {
-    rad_state_t *d = rad_state_new(rs);
     assert(d->npatches == s->npatches && d->nlights == s->nlights);
     memcpy(d->radiance, s->radiance, (size_t)s->npatches * sizeof *d->radiance);
     memcpy(d->unshot, s->unshot, (size_t)s->npatches * sizeof *d->unshot);
@@ -75,6 +75,12 @@ rad_state_t *coord__state_copy(const rad_scene_t *rs, const rad_state_t *s)
     /* rad_residual reads these: the checkpoint's progress row records it */
     d->overshot = s->overshot;
     d->unshot_abs = s->unshot_abs;
+}
+
+rad_state_t *coord__state_copy(const rad_scene_t *rs, const rad_state_t *s)
+{
+    rad_state_t *d = rad_state_new(rs);
+    state_assign(d, s);
     return d;
 }
 
@@ -137,6 +143,10 @@ static void ckpt_done(uv_work_t *req, int status)
         /* (a cancelled job refuses it, as it should: nothing to say) */
         coord__log(r->c, "job %lld: checkpoint failed: %s", (long long)r->id, w->err.msg);
     }
+    if (w->st && !r->ck_spare) {
+        r->ck_spare = w->st; /* the next checkpoint's copy goes there */
+        w->st = NULL;
+    }
     ckpt_free(w);
     if (r->ck_next) {
         ckpt_work_t *next = r->ck_next;
@@ -164,7 +174,12 @@ void coord__ckpt_write(run_t *r, double elapsed_s, int announce)
     w->r = r;
     w->store = r->c->ck_store;
     w->id = r->id;
-    w->st = coord__state_copy(r->job->rs, r->st);
+    /* Into the last write's buffer when there is one: a fresh state is an
+     * allocation, a pass over the patches and a page fault per 4 KiB
+     * (E1M1, 12k patches: about 1 ms, against 0.05 ms for the copy alone). */
+    w->st = r->ck_spare ? r->ck_spare : rad_state_new(r->job->rs);
+    r->ck_spare = NULL;
+    state_assign(w->st, r->st);
     w->elapsed_s = elapsed_s;
     w->announce = announce;
     if (r->ck) {
@@ -214,4 +229,6 @@ void coord__ckpt_free(run_t *r)
 {
     assert(!r->ck); /* the write in flight holds a work: the run is freed after it */
     coord__ckpt_drop(r);
+    rad_state_free(r->ck_spare);
+    r->ck_spare = NULL;
 }

@@ -125,6 +125,8 @@ typedef struct run {
     struct ckpt_work *ck;      /* the write in flight, or NULL */
     struct ckpt_work *ck_next; /* a write that must follow it (the end's, a graceful stop's), or NULL */
     void (*ck_then)(struct run *r); /* called once nothing is in flight (the end: its outputs) */
+    rad_state_t *ck_spare;     /* the last write's copy, for the next one's (or NULL): one state more
+                                * for the run's life, so that a copy does not allocate */
     /* timing and figures */
     double t_run, base_elapsed, ck_total, last_ck; /* ck_total: the writer's seconds; last_ck: when
                                                     * the last checkpoint landed */
