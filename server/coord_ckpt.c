@@ -6,9 +6,10 @@
  * the last result of an iteration and the next Iterates, every worker
  * waits for. A checkpoint is a SQLite write transaction of the whole
  * state and its commit, an fsync (E1M1, 12k patches: 12 ms of a 20 ms
- * serial part). So the loop only copies the state (48 bytes a patch plus
- * one a light, two memcpys) and a uv work thread packs the copy into the
- * store and commits it while the next iterations run.
+ * serial part when the loop wrote it). So the loop only copies the state
+ * (48 bytes a patch plus one a light, into the last checkpoint's buffer:
+ * 0.05 ms for E1M1) and a uv work thread packs the copy into the store
+ * and commits it while the next iterations run.
  *
  * The writer has a database connection of its own (c->ck_store, opened
  * by coord.c on the same file). A store_t is one sqlite3 handle with its
