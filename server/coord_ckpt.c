@@ -168,13 +168,21 @@ static void ckpt_done(uv_work_t *req, int status)
     }
 }
 
-void coord__ckpt_write(run_t *r, double elapsed_s, int announce)
+/* A write of r's job through the writer's connection (its state, if
+ * any, for the caller to set). */
+static ckpt_work_t *ckpt_new(run_t *r)
 {
     ckpt_work_t *w = rb_calloc(1, sizeof *w);
     w->req.data = w;
     w->r = r;
     w->store = r->c->ck_store;
     w->id = r->id;
+    return w;
+}
+
+void coord__ckpt_write(run_t *r, double elapsed_s, int announce)
+{
+    ckpt_work_t *w = ckpt_new(r);
     /* Into the last write's buffer when there is one: a fresh state is an
      * allocation, a pass over the patches and a page fault per 4 KiB
      * (E1M1, 12k patches: about 1 ms, against 0.05 ms for the copy alone). */
@@ -196,11 +204,7 @@ void coord__ckpt_write(run_t *r, double elapsed_s, int announce)
 void coord__ckpt_progress(run_t *r, const store_progress_t *p)
 {
     assert(!coord__ckpt_busy(r));
-    ckpt_work_t *w = rb_calloc(1, sizeof *w);
-    w->req.data = w;
-    w->r = r;
-    w->store = r->c->ck_store;
-    w->id = r->id;
+    ckpt_work_t *w = ckpt_new(r);
     w->p = *p;
     ckpt_start(r, w);
 }
