@@ -58,6 +58,7 @@ typedef struct bsvc_scene {
     double patch_size, threshold;
     int map;                   /* 1: obj holds a .map */
     int max_iterations;        /* 0: to the threshold */
+    int shooters_per_leaf;     /* 0: the solve's default */
 } bsvc_scene_t;
 
 static int bsvc_scene_load(bsvc_scene_t *s, const char *dir, const char *obj, const char *mtl)
@@ -104,6 +105,7 @@ typedef struct bsvc_result {
     double solve_s, bytes_per_patch, checkpoint_s, wall_s;
     double bytes, max_process_bytes; /* the coordinator's sent + received; the most of one process per iteration */
     double serial_s;                 /* the coordinator's serial part per iteration */
+    double handout_s;                /* its part handing the shares out */
     int iterations, checkpoints, ok;
 } bsvc_result_t;
 
@@ -237,7 +239,7 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int flags, bsvc_resul
         rad_opts_t ro = rad_opts_default();
         sb->params.ff = ro.ff;
         sb->params.vis_rays = ro.vis_rays;
-        sb->params.shooters_per_leaf = ro.shooters_per_leaf;
+        sb->params.shooters_per_leaf = s->shooters_per_leaf ? s->shooters_per_leaf : ro.shooters_per_leaf;
         sb->params.threshold = s->threshold;
         sb->params.clamp = ro.clamp;
         sb->params.seed = ro.seed;
@@ -306,6 +308,7 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int flags, bsvc_resul
         r->bytes = bsvc_json_num(report, "bytes_sent") + bsvc_json_num(report, "bytes_received");
         r->max_process_bytes = bsvc_json_num(report, "max_process_bytes_per_iteration");
         r->serial_s = bsvc_json_num(report, "coordinator_s_per_iteration");
+        r->handout_s = bsvc_json_num(report, "coordinator_handout_s_per_iteration");
         r->ok = isfinite(r->solve_s);
     }
     free(report);
@@ -376,6 +379,8 @@ static double bsvc_single(const bsvc_scene_t *s, int threads, int *iterations)
     ro.threads = threads;
     ro.threshold = s->threshold;
     ro.max_iterations = s->max_iterations;
+    if (s->shooters_per_leaf)
+        ro.shooters_per_leaf = s->shooters_per_leaf;
     double t = rb_now();
     rad_solve(j->rs, st, &ro, NULL, NULL);
     t = rb_now() - t;
@@ -441,8 +446,8 @@ static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter, 
         char name[64], note[160];
         snprintf(name, sizeof name, "scale_%smax_process_bytes_%dw", pre, ns[i]);
         snprintf(note, sizeof note, "%d one-thread workers%s, %d iterations; coordinator %.0f B/it (Assigns "
-                 "included), serial %.2f ms/it", ns[i], tree ? " in a reduction tree" : "", r.iterations,
-                 r.bytes / r.iterations, 1e3 * r.serial_s);
+                 "included), serial %.2f ms/it (hand-out %.2f)", ns[i], tree ? " in a reduction tree" : "",
+                 r.iterations, r.bytes / r.iterations, 1e3 * r.serial_s, 1e3 * r.handout_s);
         bench_row(B, name, most[k], "B/it", 1, note);
         k++;
     }
@@ -641,12 +646,22 @@ void bench_service(bench_t *B)
     snprintf(e1path, sizeof e1path, "%s/scenes/quake/E1M1-edited-ents.map", B->o.scenes_dir);
     snprintf(e1.name, sizeof e1.name, "E1M1-edited-ents.map");
     big.max_iterations = 8;
-    struct { bsvc_scene_t *s; int polys; } sc[] = {{&big, 2047}, {&e1, 0}};
+    /* E1M1 again with 4 shooters per leaf: iterations 4 or more times
+     * longer for sums of about the same size (docs/scaling.md) */
+    bsvc_scene_t e1s4 = e1;
+    e1s4.label = "svc-e1m1-spl4";
+    e1s4.shooters_per_leaf = 4;
+    struct { bsvc_scene_t *s; int polys; } sc[] = {{&big, 2047}, {&e1, 0}, {&e1s4, 0}};
     for (size_t i = 0; i < RB_COUNTOF(sc); i++) {
         if (sc[i].s == &e1 && bsvc_slurp(e1path, &e1.obj) != 0) {
             fprintf(stderr, "bench: cannot read %s\n", e1path);
             B->failures++;
             continue;
+        }
+        if (sc[i].s == &e1s4) {
+            if (!e1.obj.data)
+                continue;
+            e1s4.obj = e1.obj; /* e1's bytes, freed once below */
         }
         B->scene = sc[i].s->label;
         B->polys = sc[i].polys;

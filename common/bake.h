@@ -196,6 +196,7 @@ typedef struct bake_out_opts {
                                * received, averaged over the iterations */
     double serial_s;          /* per iteration, the coordinator's own part between the last result and
                                * the next Iterates (merge, apply, checkpoint, select), averaged */
+    double handout_s;         /* the part of serial_s that splits the shooters and sends the Iterates */
     int checkpoints;
     double checkpoint_s;     /* time spent writing them */
     int redone;              /* worker shares redone after a failure */

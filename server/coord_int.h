@@ -165,6 +165,7 @@ typedef struct run {
      * result to the next Iterates sent (merge, apply, the checkpoint's
      * copy of the state, select; not the checkpoint's write) */
     double serial_s, serial_from;
+    double handout_s;          /* the part of serial_s spent handing the shares out */
     int why;                   /* RAD_* when outputs are written */
     sink_mem_t out;        /* the outputs, between the work thread and the store */
     atomic_long luxels_lit; /* the output step's progress (its work thread counts) */

@@ -681,9 +681,15 @@ static void iter_begin(run_t *r)
             w->iter_bytes = 0;
     }
     r->iter_peer_max = 0;
+    double t_hand = rb_now();
     hand_out(r, r->ids, n, 1);
-    if (r->serial_from > 0)
+    if (r->serial_from > 0) {
         r->serial_s += rb_now() - r->serial_from;
+        /* the split and the Iterates' sends: on a machine with fewer
+         * cores than workers, mostly the scheduler running the workers
+         * the first sends woke (docs/scaling.md) */
+        r->handout_s += rb_now() - t_hand;
+    }
     r->serial_from = 0;
     arm_iter_timer(r);
 }
@@ -1144,6 +1150,7 @@ static bake_out_opts_t out_opts(run_t *r)
     o.tree_sums = r->tree_sums;
     o.tree_redone = r->tree_lost;
     o.serial_s = r->max_proc_iters ? r->serial_s / r->max_proc_iters : 0;
+    o.handout_s = r->max_proc_iters ? r->handout_s / r->max_proc_iters : 0;
     o.checkpoints = r->checkpoints;
     o.checkpoint_s = r->ck_total;
     o.redone = r->redone;
