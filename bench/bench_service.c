@@ -430,7 +430,9 @@ static void bsvc_fit(const double *x, const double *y, int n, double *a, double 
  * LAN round trip (0.2 ms). */
 #define BSVC_RTT_S 2e-4
 static double bsvc_max(const double *v, int n);
-static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter, int tree)
+/* The star's fit of B(N) = a + b N (star_fit[0..1]): the tree's model
+ * takes one worker's delta at N workers from it. */
+static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter, int tree, double star_fit[2])
 {
     const char *pre = tree ? "tree_" : "";
     static const int ns[] = {1, 2, 4, 8, 16};
@@ -459,6 +461,8 @@ static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter, 
     double ba, bb, sa, sb;
     bsvc_fit(n_, most, k, &ba, &bb);
     bsvc_fit(n_, ser, k, &sa, &sb);
+    if (!tree)
+        star_fit[0] = ba, star_fit[1] = bb;
     double C = single_s_per_iter;
     char name[64];
     if (!tree)
@@ -485,14 +489,21 @@ static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter, 
                 T = C / N + fmax(0, sa + sb * N) + fmax(0, ba + bb * N) / bw[j] + BSVC_RTT_S;
             } else {
                 /* The busiest node moves its Iterate and three sums, whatever
-                 * N: d, a sum, is a third of the most measured. On the
-                 * critical path, each level's parent takes two sums in turn
-                 * over its link and the root sends one: (2 depth + 1) d,
-                 * with no transfer overlapping any compute (the workers
-                 * finish together), and a round trip per level. */
+                 * N: d, the largest sum, is a third of the most measured.
+                 * A sum over m workers is at most m single deltas (one
+                 * worker's at N workers, delta = B_star(N) / N) and at most
+                 * d. On the critical path each level's parent takes its two
+                 * children's sums in turn over its link, the root sends
+                 * one, and no transfer overlaps any compute (the workers
+                 * finish together: the worst case), with a round trip a
+                 * level. */
                 double d = bsvc_max(most, k) / 3;
+                double delta = fmax(0, star_fit[0] + star_fit[1] * N) / N;
                 int depth = (int)floor(log2(N));
-                T = C / N + fmax(0, sa + sb * N) + (2 * depth + 1) * d / bw[j] + (depth + 1) * BSVC_RTT_S;
+                double path = fmin(d, N * delta);
+                for (int h = 1; h <= depth; h++)
+                    path += 2 * fmin(d, (pow(2, h) - 1) * delta);
+                T = C / N + fmax(0, sa + sb * N) + path / bw[j] + (depth + 1) * BSVC_RTT_S;
             }
             snprintf(name, sizeof name, "model_%sefficiency_%dw_%dg", pre, N, j ? 10 : 1);
             bench_row(B, name, C / (N * T), "ratio", 1, j ? "10 Gb/s" : "1 Gb/s");
@@ -667,8 +678,9 @@ void bench_service(bench_t *B)
         B->polys = sc[i].polys;
         int its1 = 0;
         double one = bsvc_single(sc[i].s, 1, &its1);
-        bsvc_scaling(B, sc[i].s, its1 > 0 ? one / its1 : NAN, 0);
-        bsvc_scaling(B, sc[i].s, its1 > 0 ? one / its1 : NAN, 1);
+        double star_fit[2] = {0, 0};
+        bsvc_scaling(B, sc[i].s, its1 > 0 ? one / its1 : NAN, 0, star_fit);
+        bsvc_scaling(B, sc[i].s, its1 > 0 ? one / its1 : NAN, 1, star_fit);
     }
     free(e1.obj.data);
     free(big.obj.data);

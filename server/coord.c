@@ -12,6 +12,8 @@
  */
 #include "coord_int.h"
 
+#include "wire_peer.h"
+
 #include <errno.h>
 #include <netdb.h>
 #include <stdarg.h>
@@ -447,6 +449,62 @@ static void client_msg(struct coord *c, conn_t *conn, wire_msg_t *m)
     }
 }
 
+/* ---- the reduction tree: can a worker's listener be reached? -------------------- */
+
+void coord__peer_addr(const conn_t *conn, int port, char *out, size_t cap)
+{
+    /* an IPv6 address is bracketed (wire_parse_hostport) */
+    snprintf(out, cap, strchr(conn->addr, ':') ? "[%s]:%d" : "%s:%d", conn->addr, port);
+}
+
+typedef struct probe {
+    uv_work_t req;
+    struct coord *c;
+    uint64_t session;
+    char addr[WIRE_MAX_PEER_ADDR + 1];
+    int ok;
+    rb_err_t err;
+} probe_t;
+
+static void probe_work(uv_work_t *req)
+{
+    probe_t *p = req->data;
+    int fd = wire_peer_connect(p->addr, COORD_PROBE_MS, &p->err);
+    p->ok = fd >= 0;
+    if (fd >= 0)
+        close(fd);
+}
+
+static void probe_done(uv_work_t *req, int status)
+{
+    probe_t *p = req->data;
+    conn_t *conn = coord__find(p->c, p->session);
+    coord_worker_t *w = conn && conn->open && !conn->closing && conn->role == WIRE_ROLE_WORKER ? conn->user : NULL;
+    if (w && p->ok && status == 0)
+        w->peer_port = conn->peer_port;
+    else if (w)
+        coord__log(p->c, "%s (session %llu): worker \"%s\": its peer listener %s cannot be reached from here (%s): "
+                   "its results come straight here", conn->peer, (unsigned long long)conn->session, conn->name,
+                   p->addr, status == 0 ? p->err.msg : "cancelled");
+    free(p);
+}
+
+/* A worker becomes a tree node only once its listener answered a connect
+ * from here at the address its children will use: a listener bound
+ * elsewhere, or a firewall between, would cost every iteration its
+ * children's waits. (A firewall between two workers alone shows in the
+ * tree itself: coord_job.c demotes a parent its children cannot reach.) */
+static void probe_start(struct coord *c, conn_t *conn)
+{
+    probe_t *p = rb_calloc(1, sizeof *p);
+    p->req.data = p;
+    p->c = c;
+    p->session = conn->session;
+    coord__peer_addr(conn, conn->peer_port, p->addr, sizeof p->addr);
+    if (uv_queue_work(&c->loop, &p->req, probe_work, probe_done) < 0)
+        free(p);
+}
+
 /* ---- connections ------------------------------------------------------------- */
 
 static void on_open(void *ud, conn_t *conn)
@@ -455,8 +513,9 @@ static void on_open(void *ud, conn_t *conn)
     if (conn->role == WIRE_ROLE_WORKER) {
         coord_worker_t *w = rb_calloc(1, sizeof *w);
         w->conn = conn;
-        w->peer_port = conn->peer_port;
         conn->user = w;
+        if (c->o.reduce == COORD_REDUCE_TREE && conn->peer_port > 0)
+            probe_start(c, conn); /* w->peer_port once it answers */
         coord__log(c, "%s (session %llu): worker \"%s\" joined, %d threads", conn->peer,
                    (unsigned long long)conn->session, conn->name, conn->threads);
         coord__worker_open(c, conn);

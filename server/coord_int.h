@@ -37,6 +37,11 @@
 #define COORD_TREE_MAX_MS 30000
 #define COORD_TREE_FIRST_MS 10000
 #define COORD_TREE_ACK_MS 1000
+/* A worker's listener must answer a connect from the coordinator within
+ * this to make it a tree node; a parent its children fell back from
+ * COORD_TREE_STRIKES times is one no more. */
+#define COORD_PROBE_MS 2000
+#define COORD_TREE_STRIKES 3
 
 #include <stdatomic.h>
 #include <stdint.h>
@@ -79,7 +84,8 @@ typedef struct worker {
     int took_part;    /* returned a result for the current job */
     double last_result_s; /* when its last result came (rb_now), for its next share's start */
     uint64_t iter_bytes;  /* frames to and from it in the current iteration */
-    int peer_port;    /* Hello.peer_port: its reduction-tree listener, 0 for none */
+    int peer_port;    /* its reduction-tree listener, reached from here (Hello.peer_port once probed), 0: none */
+    int peer_strikes; /* sums its children sent here because it did not take them */
 } coord_worker_t;
 
 /* What coord keeps per client connection: a Fetch being sent. */
@@ -207,6 +213,9 @@ struct coord {
 void coord__log(struct coord *c, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
 /* The conn with this session, or NULL. */
 conn_t *coord__find(struct coord *c, uint64_t session);
+
+/* "HOST:PORT" of port on conn's peer address (IPv6 bracketed). */
+void coord__peer_addr(const conn_t *conn, int port, char *out, size_t cap);
 /* Pump the client's Fetch (called on drain too). */
 void coord__fetch_pump(struct coord *c, coord_client_t *cl);
 void coord__send_file(struct coord *c, conn_t *conn, uint64_t job_id, const char *name, void *data, size_t len);

@@ -281,8 +281,7 @@ static void peer_addr(run_t *r, int k, char *out, size_t cap)
         snprintf(out, cap, "0.0.0.0:1"); /* gone meanwhile: the child falls back to us */
         return;
     }
-    /* an IPv6 address is bracketed (wire_parse_hostport) */
-    snprintf(out, cap, strchr(conn->addr, ':') ? "[%s]:%d" : "%s:%d", conn->addr, w->peer_port);
+    coord__peer_addr(conn, w->peer_port, out, cap);
 }
 
 /* The Iterate's tree fields for node k: its parent's address, its
@@ -894,6 +893,28 @@ static int verify_start(run_t *r, coord_worker_t *w, int k, const wire_result_t 
 
 /* ---- a reduction tree's sums ------------------------------------------------------ */
 
+/* A sum from a node with a parent came here: its parent did not take it
+ * (unreachable, or too slow). A parent that strikes out is a tree node no
+ * more: its waits for children that never come would hold every
+ * iteration. */
+static void demote_parent(run_t *r, coord_worker_t *w, const wire_result_t *res)
+{
+    for (int i = 0; i < res->nshares; i++) {
+        const sched_share_t *s = &r->it.s[res->shares[i]];
+        if (s->worker != w->conn->session || s->parent < 0)
+            continue;
+        conn_t *pc = coord__find(r->c, r->it.s[s->parent].worker);
+        coord_worker_t *pw = pc ? worker_of(pc) : NULL;
+        if (pw && pw->peer_port > 0 && ++pw->peer_strikes >= COORD_TREE_STRIKES) {
+            pw->peer_port = 0;
+            coord__log(r->c, "%s (session %llu): worker \"%s\": %d sums of its children came here instead: no "
+                       "longer a node of the reduction tree", pc->peer, (unsigned long long)pc->session, pc->name,
+                       pw->peer_strikes);
+        }
+        return;
+    }
+}
+
 /* A sum over tree nodes (IterationResult.shares): from the root, or from a
  * node whose parent did not take it. It counts when every share it names
  * is still out and one is the sender's; its shooters must be exactly
@@ -986,6 +1007,7 @@ static void on_tree_result(run_t *r, coord_worker_t *w, const wire_result_t *res
     }
     w->last_result_s = now;
     r->tree_sums++;
+    demote_parent(r, w, res);
     r->receivers += (uint64_t)res->nreceivers;
     if (res->peer_bytes > r->iter_peer_max)
         r->iter_peer_max = res->peer_bytes;

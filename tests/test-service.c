@@ -260,8 +260,9 @@ static void svc_fetch(const svc_t *s, long id, const char *dir)
 }
 
 
-/* The single-process result of the same job into dir. */
-static void svc_reference(const char *dir, double threshold)
+/* The single-process result of the same job into dir (max_it: 0, to the
+ * threshold). */
+static void svc_reference_it(const char *dir, double threshold, int max_it)
 {
     size_t ol, ml;
     char *obj = test_read_file(test_path(SVC_SCENE), &ol);
@@ -278,8 +279,9 @@ static void svc_reference(const char *dir, double threshold)
     rad_opts_t ro = rad_opts_default();
     ro.threads = 2;
     ro.threshold = threshold;
+    ro.max_iterations = max_it;
     int why = rad_solve(j->rs, st, &ro, NULL, NULL);
-    ASSERT(why == RAD_CONVERGED);
+    ASSERT(why == (max_it ? RAD_MAX_ITERATIONS : RAD_CONVERGED));
     bake_out_opts_t oo = {.rad = &ro};
     mkdir(dir, 0777);
     ASSERT_EQ(bake_write_dir(j, st, why, &oo, dir, &err), 0);
@@ -287,6 +289,11 @@ static void svc_reference(const char *dir, double threshold)
     bake_free(j);
     free(obj);
     free(mtl);
+}
+
+static void svc_reference(const char *dir, double threshold)
+{
+    svc_reference_it(dir, threshold, 0);
 }
 
 static void svc_same_as(const char *ref, const char *got)
@@ -496,6 +503,39 @@ TEST(service_tree_ignores_forged_partials)
     size_t len;
     char *log = test_read_file(s.log, &len);
     ASSERT(log && strstr(log, "a partial sum refused"));
+    free(log);
+    svc_done(&s);
+}
+
+/* Workers whose peer listeners cannot be reached at the address the
+ * coordinator sees (bound elsewhere, as behind a NAT or a firewall): the
+ * coordinator's probe keeps them out of the tree, so no iteration waits
+ * for children that cannot come, and the bake is the same bits. */
+TEST(service_tree_unreachable_listeners_left_out)
+{
+    svc_t s;
+    svc_init_tree(&s);
+    char ref[4200];
+    snprintf(ref, sizeof ref, "%s/ref", s.dir);
+    svc_reference_it(ref, 1e-3, 4);
+    for (int i = 0; i < 3; i++) {
+        char name[32], listen[32];
+        snprintf(name, sizeof name, "w%d", s.nworkers + 1);
+        snprintf(listen, sizeof listen, "127.0.0.2:%d", svc_free_port());
+        char *argv[] = {"radbake-worker", "--server", s.addr, "--threads", "1", "--name", name,
+                        "--peer-listen", listen, NULL};
+        s.workers[s.nworkers++] = svc_spawn(s.log, argv);
+    }
+    long id = svc_submit(&s, "--max-iterations 4");
+    ASSERT_EQ(svc_watch(&s, id), 0);
+    char out[4200];
+    snprintf(out, sizeof out, "%s/out", s.dir);
+    svc_fetch(&s, id, out);
+    svc_same_as(ref, out);
+    size_t len;
+    char *log = test_read_file(s.log, &len);
+    ASSERT(log && strstr(log, "cannot be reached from here"));
+    ASSERT(svc_report_num(out, "tree_sums") == 0);
     free(log);
     svc_done(&s);
 }

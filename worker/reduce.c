@@ -158,12 +158,13 @@ void reduce_collect(int lfd, const wire_iterate_t *it, const wire_dims_t *dims, 
             break;
         }
         int slot = -1;
+        uint64_t before = nd->own;
         if (take_one(fd, it, dims, max_frame, deadline, d, nd, got, &slot, &err) == 0) {
             got[slot] = 1;
             nd->children_in++;
-        } else {
+        } else if (err.code != RB_ECONN || nd->own != before) {
             say(log, ud, "iteration %d: a partial sum refused: %s", it->iteration, err.msg);
-        }
+        } /* else closed without a byte: the coordinator's probe, a port scan */
         close(fd);
     }
     for (int c = 0; c < it->nchildren; c++)
