@@ -27,19 +27,17 @@
 #define COORD_SHARE_MIN_S 5.0
 /* The reduction tree's waits (docs/protocol.md "The reduction tree"): a
  * node waits for its children a base per level below it, the base being
- * COORD_TREE_SLOWER x the last iteration's wall time (scaled up by this
- * iteration's largest share's work over that one's) within
- * [COORD_TREE_MIN_MS, COORD_TREE_MAX_MS] (COORD_TREE_FIRST_MS before any);
- * a child waits for its parent's answer one level more and
- * COORD_TREE_ACK_MS. */
+ * COORD_TREE_SLOWER x what the iteration's largest share would take at
+ * the time per unit of work of the shares last timed straight here
+ * (run_t.unit_s), within [COORD_TREE_MIN_MS, COORD_TREE_MAX_MS]; a child
+ * waits for its parent's answer one level more and COORD_TREE_ACK_MS. */
 #define COORD_TREE_SLOWER 4.0
 #define COORD_TREE_MIN_MS 500
 #define COORD_TREE_MAX_MS 30000
-#define COORD_TREE_FIRST_MS 10000
 #define COORD_TREE_ACK_MS 1000
 /* A worker's listener must answer a connect from the coordinator within
  * this to make it a tree node; a parent its children fell back from
- * COORD_TREE_STRIKES times is one no more. */
+ * COORD_TREE_STRIKES times in a row is one no more. */
 #define COORD_PROBE_MS 2000
 #define COORD_TREE_STRIKES 3
 
@@ -163,8 +161,10 @@ typedef struct run {
      * peer links, and how long a node waits per level below it */
     uint8_t tree_key[WIRE_TREE_KEY_BYTES];
     int tree_base_ms;
-    double last_iter_s;        /* the last iteration's wall time, 0 before the first */
-    double last_most_work;     /* the largest share's work (share_work) of the last tree */
+    double unit_s;             /* seconds per unit of work (sched_share_t.work) of the slowest share sent
+                                * straight here in the last iteration that had one; 0: none yet */
+    double unit_s_iter;        /* the same for the current iteration so far */
+    int tree_iter;             /* the current iteration's first hand-out was a tree */
     uint64_t iter_peer_max;    /* the most a tree's process reported moving this iteration */
     int tree_sums, tree_lost;  /* tree sums merged; tree shares redone (lost or late) */
     /* the coordinator's serial part of each iteration: from its last

@@ -319,19 +319,19 @@ static void plan_tree(run_t *r, int first, int end)
         if (w && w->peer_port > 0 && !verify_pick(r, k))
             nodes[n++] = k;
     }
-    /* The waits scale with the last iteration's time, by this one's work
-     * against that one's: the lights' iteration and the patches' after it
-     * differ by far more than COORD_TREE_SLOWER. */
-    double base = COORD_TREE_FIRST_MS;
-    if (r->last_iter_s > 0 && r->last_most_work > 0)
-        base = COORD_TREE_SLOWER * r->last_iter_s * 1000 * fmax(1, most / r->last_most_work);
+    /* The waits come from the time per unit of work that shares sent
+     * straight here took (a tree's sums time its waits too, not just its
+     * shots), times this iteration's largest share: the lights' iteration
+     * and the patches' after it differ by far more than COORD_TREE_SLOWER.
+     * Until one such share is timed (the run's first iteration), no tree. */
+    double base = COORD_TREE_SLOWER * r->unit_s * most * 1000;
     r->tree_base_ms = (int)RB_MIN(RB_MAX(base, COORD_TREE_MIN_MS), COORD_TREE_MAX_MS);
-    r->last_most_work = most;
-    if (n >= 2) {
+    if (n >= 2 && r->unit_s > 0) {
+        r->tree_iter = 1;
         wire_nonce(r->tree_key); /* fresh per iteration: the seal's nonce is the share */
         sched_tree(&r->it, nodes, n);
         int root = r->it.s[nodes[0]].height;
-        double due = rb_now() + (double)(r->tree_base_ms * (root + 1) + COORD_TREE_ACK_MS) / 1000.0;
+        double due = rb_now() + (double)(r->tree_base_ms * (root + 1) + 2 * COORD_TREE_ACK_MS) / 1000.0;
         for (int i = 0; i < n; i++)
             r->it.s[nodes[i]].due_s = due;
     }
@@ -557,7 +557,14 @@ static void iter_end(run_t *r)
     }
     if (r->iter_peer_max > most)
         most = r->iter_peer_max; /* a tree's busiest worker, as its root reported it */
-    r->last_iter_s = rb_now() - r->iter_start_s;
+    /* The time per unit of work, from an iteration without a tree only:
+     * a share redone after a tree's failure waited behind its worker's
+     * tree wait, and timing the next tree by it would stretch its waits
+     * from one failure to the next. */
+    if (r->unit_s_iter > 0 && !r->tree_iter)
+        r->unit_s = r->unit_s_iter; /* this iteration's slowest share, per unit of work */
+    r->unit_s_iter = 0;
+    r->tree_iter = 0;
     r->max_proc_bytes += (double)most;
     r->max_proc_iters++;
     r->serial_from = rb_now();
@@ -899,6 +906,8 @@ static int verify_start(run_t *r, coord_worker_t *w, int k, const wire_result_t 
  * iteration. */
 static void demote_parent(run_t *r, coord_worker_t *w, const wire_result_t *res)
 {
+    if (res->nshares > 1)
+        w->peer_strikes = 0; /* it took a child's sum: the strikes count in a row */
     for (int i = 0; i < res->nshares; i++) {
         const sched_share_t *s = &r->it.s[res->shares[i]];
         if (s->worker != w->conn->session || s->parent < 0)
@@ -907,8 +916,8 @@ static void demote_parent(run_t *r, coord_worker_t *w, const wire_result_t *res)
         coord_worker_t *pw = pc ? worker_of(pc) : NULL;
         if (pw && pw->peer_port > 0 && ++pw->peer_strikes >= COORD_TREE_STRIKES) {
             pw->peer_port = 0;
-            coord__log(r->c, "%s (session %llu): worker \"%s\": %d sums of its children came here instead: no "
-                       "longer a node of the reduction tree", pc->peer, (unsigned long long)pc->session, pc->name,
+            coord__log(r->c, "%s (session %llu): worker \"%s\": %d sums of its children in a row came here "
+                       "instead: no longer a node of the reduction tree", pc->peer, (unsigned long long)pc->session, pc->name,
                        pw->peer_strikes);
         }
         return;
@@ -1017,8 +1026,9 @@ static void on_tree_result(run_t *r, coord_worker_t *w, const wire_result_t *res
         for (int k = 0; k < r->it.n; k++) {
             sched_share_t *s = &r->it.s[k];
             if (s->tree && s->state == SHARE_OUT && s->parent >= 0) {
-                double by = s->sent_s + (double)(r->tree_base_ms * r->it.s[s->parent].height + COORD_TREE_ACK_MS) /
-                                            1000.0;
+                /* its wait for the parent's answer, and as long again to send */
+                double by = s->sent_s +
+                            (double)(r->tree_base_ms * r->it.s[s->parent].height + 2 * COORD_TREE_ACK_MS) / 1000.0;
                 s->due_s = fmin(s->due_s, fmax(now + COORD_TREE_ACK_MS / 1000.0, by));
             }
         }
@@ -1131,6 +1141,7 @@ void coord__worker_msg(struct coord *c, conn_t *conn, wire_msg_t *m, size_t byte
         fifo_remove(w, k);
         double now = rb_now();
         r->it.s[k].took_s = now - fmax(r->it.s[k].sent_s, w->last_result_s);
+        r->unit_s_iter = fmax(r->unit_s_iter, r->it.s[k].took_s / fmax(r->it.s[k].work, 1));
         w->last_result_s = now;
         r->it.s[k].state = SHARE_DONE;
         r->it.out--;

@@ -24,6 +24,7 @@
 #include "store.h"
 #include "test.h"
 #include "wire.h"
+#include "wire_peer.h"
 #include "wire_seal.h"
 #include "worker.h"
 
@@ -233,7 +234,16 @@ static void peer_free(peer_t *p)
 
 /* Connect and handshake. tok NULL: no MAC. Returns 0 with the Welcome
  * received, or the Error code the server refused with (> 0), or -1. */
+static int peer_open_as(peer_t *p, int port, wire_role_t role, const char *name, const wire_token_t *tok,
+                        int peer_port);
 static int peer_open(peer_t *p, int port, wire_role_t role, const char *name, const wire_token_t *tok)
+{
+    return peer_open_as(p, port, role, name, tok, 0);
+}
+
+/* The same announcing a reduction-tree listener (Hello.peer_port). */
+static int peer_open_as(peer_t *p, int port, wire_role_t role, const char *name, const wire_token_t *tok,
+                        int peer_port)
 {
     memset(p, 0, sizeof *p);
     p->fd = tcp_connect(port);
@@ -244,6 +254,7 @@ static int peer_open(peer_t *p, int port, wire_role_t role, const char *name, co
     snprintf(m.hello.name, sizeof m.hello.name, "%s", name);
     snprintf(m.hello.software, sizeof m.hello.software, "test-coord");
     m.hello.threads = role == WIRE_ROLE_WORKER ? 1 : 0;
+    m.hello.peer_port = peer_port;
     wire_kx_t kx;
     ASSERT(wire_kx_new(&kx) == 0);
     memcpy(m.hello.kx, kx.pk, WIRE_KX_BYTES);
@@ -482,14 +493,24 @@ typedef struct fake {
     volatile int quit;
     int iterates, results;
     int *gate, gate_n;    /* Ready only once gate_n workers have the job loaded (gate shared) */
+    int black_hole;       /* announce a peer listener that takes connections and never reads them,
+                           * and send every tree share's own result straight to the coordinator */
 } fake_t;
 
 static void *fake_main(void *arg)
 {
     fake_t *fw = arg;
     peer_t p;
-    if (peer_open(&p, fw->port, WIRE_ROLE_WORKER, fw->name, NULL) != 0) {
+    int hole = -1, hole_port = 0;
+    if (fw->black_hole) {
+        rb_err_t err;
+        hole = wire_peer_listen("127.0.0.1", 0, &hole_port, &err);
+        ASSERT(hole >= 0);
+    }
+    if (peer_open_as(&p, fw->port, WIRE_ROLE_WORKER, fw->name, NULL, hole_port) != 0) {
         peer_free(&p);
+        if (hole >= 0)
+            close(hole);
         return NULL;
     }
     bake_t *job = NULL;
@@ -582,6 +603,12 @@ static void *fake_main(void *arg)
             }
             if (fw->forge == 2)
                 r.result.rays = UINT64_MAX;
+            if (it->tree) {
+                /* its own sum alone, as a root or a node whose parent did not take it */
+                r.result.shares = malloc(sizeof *r.result.shares);
+                r.result.shares[0] = it->share;
+                r.result.nshares = 1;
+            }
             if (fw->forge == 5 && r.result.nreceivers > 0 && r.result.acc[0] > 1)
                 r.result.acc[0] -= 1; /* a lie no bound can see: only a recomputation does */
             peer_send(&p, &r);
@@ -604,6 +631,8 @@ static void *fake_main(void *arg)
     free(ox);
     free(ol);
     peer_free(&p);
+    if (hole >= 0)
+        close(hole);
     return NULL;
 }
 
@@ -1204,6 +1233,65 @@ static void realw_stop(realw_t *r)
     worker_stop(r->w);
     ASSERT(pthread_join(r->th, NULL) == 0);
     worker_free(r->w);
+}
+
+/* A tree node whose listener takes connections (the coordinator's probe
+ * passes) but never reads them: its children wait for its answer, send
+ * their sums straight to the coordinator, and after COORD_TREE_STRIKES
+ * iterations of that it is a tree node no more; the bake is the
+ * single-process bits throughout. */
+TEST(coord_tree_black_hole_parent_demoted)
+{
+    scene_files_t f;
+    cornell(&f);
+    int max_it = 8;
+    wire_params_t p = test_params(max_it);
+    FILE *log = tmpfile();
+    ASSERT(log);
+    srv_t s;
+    coord_opts_t o = coord_opts_default();
+    o.log = log;
+    o.reduce = COORD_REDUCE_TREE;
+    srv_start_opts(&s, &o);
+    /* the black hole first: it joins first, so it is the first share's
+     * worker and the tree's root, the parent of the first two real ones */
+    fake_t hole;
+    memset(&hole, 0, sizeof hole);
+    hole.port = s.port;
+    hole.black_hole = 1;
+    snprintf(hole.name, sizeof hole.name, "hole");
+    ASSERT(pthread_create(&hole.th, NULL, fake_main, &hole) == 0);
+    realw_t w[3];
+    for (int i = 0; i < 3; i++) {
+        char name[16];
+        snprintf(name, sizeof name, "real%d", i);
+        realw_start(&w[i], s.port, name);
+    }
+    peer_t c;
+    client_open(&c, s.port);
+    uint64_t id = submit(&c, &f, &p);
+    wire_job_info_t ji = wait_state(&c, id, pred_final);
+    ASSERT(ji.state == WIRE_JOB_DONE);
+    size_t len, ref_len;
+    uint8_t *got = fetch(&c, id, "patches.csv", &len, NULL);
+    uint8_t *ref = reference(&f, &p, max_it, &ref_len);
+    ASSERT(len == ref_len && memcmp(got, ref, len) == 0);
+    free(got);
+    free(ref);
+    peer_free(&c);
+    for (int i = 0; i < 3; i++)
+        realw_stop(&w[i]);
+    fake_stop(&hole);
+    srv_stop(&s);
+    char text[1 << 16];
+    rewind(log);
+    size_t n = fread(text, 1, sizeof text - 1, log);
+    text[n] = 0;
+    fclose(log);
+    const char *want = "\"hole\": 3 sums of its children in a row came here instead";
+    if (!strstr(text, want))
+        fprintf(stderr, "%s\n", text);
+    ASSERT(strstr(text, want));
 }
 
 static int pred_iter1(const wire_job_info_t *ji)
