@@ -1049,11 +1049,27 @@ TEST(wire_encoding_matches_the_proto)
 
 /* The reduction tree's fields and messages, byte for byte as the proto
  * numbers them (fields in number order, proto3 defaults left out). */
-TEST(wire_tree_fields_match_the_proto)
+/* m encodes to exactly the Envelope with body field `field` holding the
+ * hand-built body (which is then reset), and that Envelope decodes back to
+ * m; dims as both sides check it. */
+static void same_as_proto(const wire_msg_t *m, const wire_dims_t *dims, int field, pb_t *body)
 {
     rb_err_t err;
     wire_buf_t b = {0};
-    wire_msg_t m, d;
+    wire_msg_t d;
+    pb_t e = pb_envelope(WIRE_VERSION, field, body);
+    ASSERT_EQ(wire_frame_encode(m, dims, 0, &b, &err), 0);
+    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, dims, &d, &err), 0);
+    ASSERT(same_msg(m, &d));
+    wire_msg_clear(&d);
+    free(e.b);
+    wire_buf_free(&b);
+}
+
+TEST(wire_tree_fields_match_the_proto)
+{
+    wire_msg_t m;
 
     /* Iterate {job 5, iteration 3, exp -7, share 4, tree, parent, parent_share 1,
      * children 6, 9, 200 (gaps 6, 3, 191), key 1..32, wait 250, parent_wait 900} */
@@ -1077,14 +1093,7 @@ TEST(wire_tree_fields_match_the_proto)
     pb_lenfield(&it, 13, m.iterate.tree_key, WIRE_TREE_KEY_BYTES);
     pb_uint(&it, 14, 250);
     pb_uint(&it, 15, 900);
-    pb_t e = pb_envelope(WIRE_VERSION, 42, &it);
-    ASSERT_EQ(wire_frame_encode(&m, &test_dims, 0, &b, &err), 0);
-    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
-    ASSERT_EQ(wire_decode(e.b, e.n, 1, &test_dims, &d, &err), 0);
-    ASSERT(same_msg(&m, &d));
-    wire_msg_clear(&d);
-    free(e.b);
-    wire_buf_free(&b);
+    same_as_proto(&m, &test_dims, 42, &it);
 
     /* Outside a tree only the share travels: no key, no tree fields. */
     memset(&m, 0, sizeof m);
@@ -1093,11 +1102,7 @@ TEST(wire_tree_fields_match_the_proto)
     pb_uint(&it, 1, 5);
     pb_uint(&it, 2, 3);
     pb_uint(&it, 8, 12);
-    e = pb_envelope(WIRE_VERSION, 42, &it);
-    ASSERT_EQ(wire_frame_encode(&m, &test_dims, 0, &b, &err), 0);
-    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
-    free(e.b);
-    wire_buf_free(&b);
+    same_as_proto(&m, &test_dims, 42, &it);
 
     /* IterationResult {job 5, iteration 3, shares 2, 3, 65535 (gaps 2, 1, 65532),
      * peer_bytes 123456789012} */
@@ -1111,14 +1116,7 @@ TEST(wire_tree_fields_match_the_proto)
     pb_uint(&r, 2, 3);
     pb_packed(&r, 11, (int64_t[]){2, 1, 65532}, 3, 0);
     pb_uint(&r, 12, 123456789012ull);
-    e = pb_envelope(WIRE_VERSION, 43, &r);
-    ASSERT_EQ(wire_frame_encode(&m, &test_dims, 0, &b, &err), 0);
-    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
-    ASSERT_EQ(wire_decode(e.b, e.n, 1, &test_dims, &d, &err), 0);
-    ASSERT(same_msg(&m, &d));
-    wire_msg_clear(&d);
-    free(e.b);
-    wire_buf_free(&b);
+    same_as_proto(&m, &test_dims, 43, &r);
 
     /* Hello {worker "w1", threads 8, kx, peer_port 7744} */
     memset(&m, 0, sizeof m);
@@ -1134,14 +1132,7 @@ TEST(wire_tree_fields_match_the_proto)
     pb_uint(&h, 4, 8);
     pb_lenfield(&h, 5, (const char *)m.hello.kx, WIRE_KX_BYTES);
     pb_uint(&h, 6, 7744);
-    e = pb_envelope(WIRE_VERSION, 10, &h);
-    ASSERT_EQ(wire_frame_encode(&m, NULL, 0, &b, &err), 0);
-    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
-    ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &d, &err), 0);
-    ASSERT(same_msg(&m, &d));
-    wire_msg_clear(&d);
-    free(e.b);
-    wire_buf_free(&b);
+    same_as_proto(&m, NULL, 10, &h);
 
     /* Partial {job 5, iteration 3, share 2, parent_share 0 (left out), sealed 17 x 0xab}: body 45 */
     uint8_t sealed[WIRE_PARTIAL_MIN_SEALED];
@@ -1154,14 +1145,7 @@ TEST(wire_tree_fields_match_the_proto)
     pb_uint(&p, 2, 3);
     pb_uint(&p, 3, 2);
     pb_lenfield(&p, 5, sealed, sizeof sealed);
-    e = pb_envelope(WIRE_VERSION, 45, &p);
-    ASSERT_EQ(wire_frame_encode(&m, NULL, 0, &b, &err), 0);
-    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
-    ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &d, &err), 0);
-    ASSERT(same_msg(&m, &d));
-    wire_msg_clear(&d);
-    free(e.b);
-    wire_buf_free(&b);
+    same_as_proto(&m, NULL, 45, &p);
 
     /* PartialTaken {job 5, iteration 3, share 65535}: body 46 */
     memset(&m, 0, sizeof m);
@@ -1170,14 +1154,7 @@ TEST(wire_tree_fields_match_the_proto)
     pb_uint(&p, 1, 5);
     pb_uint(&p, 2, 3);
     pb_uint(&p, 3, WIRE_MAX_SHARES - 1);
-    e = pb_envelope(WIRE_VERSION, 46, &p);
-    ASSERT_EQ(wire_frame_encode(&m, NULL, 0, &b, &err), 0);
-    ASSERT(same_bytes(b.data + 4, b.len - 4, e.b, e.n));
-    ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &d, &err), 0);
-    ASSERT(same_msg(&m, &d));
-    wire_msg_clear(&d);
-    free(e.b);
-    wire_buf_free(&b);
+    same_as_proto(&m, NULL, 46, &p);
     ASSERT(!strcmp(wire_type_name(WIRE_PARTIAL), "Partial") && !strcmp(wire_type_name(WIRE_PARTIAL_TAKEN), "PartialTaken"));
 }
 
