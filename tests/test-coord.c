@@ -1235,6 +1235,20 @@ static void realw_stop(realw_t *r)
     worker_free(r->w);
 }
 
+/* Job id ends done, its patches.csv the single-process bake's of max_it
+ * iterations to the byte. */
+static void done_as_reference(peer_t *c, const scene_files_t *f, const wire_params_t *p, uint64_t id, int max_it)
+{
+    wire_job_info_t ji = wait_state(c, id, pred_final);
+    ASSERT(ji.state == WIRE_JOB_DONE);
+    size_t len, ref_len;
+    uint8_t *got = fetch(c, id, "patches.csv", &len, NULL);
+    uint8_t *ref = reference(f, p, max_it, &ref_len);
+    ASSERT(len == ref_len && memcmp(got, ref, len) == 0);
+    free(got);
+    free(ref);
+}
+
 /* A tree node whose listener takes connections (the coordinator's probe
  * passes) but never reads them: its children wait for its answer, send
  * their sums straight to the coordinator, and after COORD_TREE_STRIKES
@@ -1270,14 +1284,7 @@ TEST(coord_tree_black_hole_parent_demoted)
     peer_t c;
     client_open(&c, s.port);
     uint64_t id = submit(&c, &f, &p);
-    wire_job_info_t ji = wait_state(&c, id, pred_final);
-    ASSERT(ji.state == WIRE_JOB_DONE);
-    size_t len, ref_len;
-    uint8_t *got = fetch(&c, id, "patches.csv", &len, NULL);
-    uint8_t *ref = reference(&f, &p, max_it, &ref_len);
-    ASSERT(len == ref_len && memcmp(got, ref, len) == 0);
-    free(got);
-    free(ref);
+    done_as_reference(&c, &f, &p, id, max_it);
     peer_free(&c);
     for (int i = 0; i < 3; i++)
         realw_stop(&w[i]);
@@ -1312,14 +1319,10 @@ TEST(coord_real_workers_resume_preview)
     peer_t c;
     client_open(&c, s.port);
     uint64_t id = submit(&c, &f, &p);
-    wire_job_info_t ji = wait_state(&c, id, pred_final);
-    ASSERT(ji.state == WIRE_JOB_DONE);
+    done_as_reference(&c, &f, &p, id, TEST_MAX_IT);
+    wire_job_info_t ji;
     size_t len, ref_len;
-    uint8_t *got = fetch(&c, id, "patches.csv", &len, NULL);
-    uint8_t *ref = reference(&f, &p, TEST_MAX_IT, &ref_len);
-    ASSERT(len == ref_len && memcmp(got, ref, len) == 0);
-    free(got);
-    free(ref);
+    uint8_t *got, *ref;
     /* Resume the done job with a higher iteration limit: it continues from
      * its checkpoint and ends where a longer in-process solve ends */
     wire_msg_t m = {.type = WIRE_RESUME, .job_id = id, .ref_max_iterations = TEST_MAX_IT + 2}, r;
