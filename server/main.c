@@ -55,7 +55,7 @@ static void usage(FILE *f)
             "                            them bit for bit: a worker that differs is named and dropped\n"
             "  --reduce star|tree        star (default): every worker sends its result here; tree: the\n"
             "                            workers add their results up in a binary tree over direct links\n"
-            "                            (radbake-worker --peer-port) and one sum comes here, so no\n"
+            "                            (radbake-worker --peer-listen) and one sum comes here, so no\n"
             "                            process moves more than three results an iteration\n"
             "  --quiet                   no log lines\n");
 }
