@@ -1290,6 +1290,8 @@ TEST(coord_tree_black_hole_parent_demoted)
         realw_stop(&w[i]);
     fake_stop(&hole);
     srv_stop(&s);
+    free(f.obj);
+    free(f.mtl);
     char text[1 << 16];
     rewind(log);
     size_t n = fread(text, 1, sizeof text - 1, log);
