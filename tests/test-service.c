@@ -19,9 +19,10 @@
 #include <errno.h>
 #include <fcntl.h>
 #include <netinet/in.h>
+#include <pthread.h>
 #include <signal.h>
+#include <stdatomic.h>
 #include <string.h>
-#include <sys/prctl.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
@@ -435,6 +436,55 @@ TEST(service_tree_survives_worker_kill)
     svc_done(&s);
 }
 
+/* Connections to the workers' peer listeners, round robin, until stop:
+ * junk, a Partial sealed with nothing, and empty ones. */
+typedef struct svc_forger {
+    const int *ports;
+    atomic_int stop;
+    atomic_ulong sent;
+} svc_forger_t;
+
+static void *svc_forger_main(void *arg)
+{
+    svc_forger_t *fg = arg;
+    uint8_t junk[300];
+    for (unsigned k = 0; !atomic_load(&fg->stop); k++) {
+        char addr[32];
+        snprintf(addr, sizeof addr, "127.0.0.1:%d", fg->ports[k % 3]);
+        rb_err_t err;
+        int fd = wire_peer_connect(addr, 200, &err);
+        if (fd < 0) {
+            svc_sleep_ms(5);
+            continue;
+        }
+        /* the kind goes round independently of the port: every listener
+         * gets every kind */
+        unsigned kind = k / 3 % 3;
+        if (kind == 0) {
+            for (size_t i = 0; i < sizeof junk; i++)
+                junk[i] = (uint8_t)(k * 131 + i * 7);
+            ssize_t w = write(fd, junk, sizeof junk);
+            (void)w;
+        } else if (kind == 1) {
+            /* a Partial for job 1, any recent iteration, to any parent */
+            uint8_t sealed[96];
+            for (size_t i = 0; i < sizeof sealed; i++)
+                sealed[i] = (uint8_t)(k + i);
+            wire_msg_t m = {.type = WIRE_PARTIAL};
+            m.partial.job_id = 1;
+            m.partial.iteration = (int)(k / 9 % 300);
+            m.partial.share = 1 + (int)(k % 5);
+            m.partial.parent_share = 0;
+            m.partial.sealed = sealed;
+            m.partial.nsealed = sizeof sealed;
+            wire_peer_send(fd, &m, NULL, 0, 200, &err);
+        }
+        close(fd);
+        atomic_fetch_add(&fg->sent, 1);
+    }
+    return NULL;
+}
+
 /* Anyone on the network can reach a worker's peer listener: junk, empty
  * connections and Partials that look right but were not sealed with the
  * iteration's key, sent to every worker all through the bake, change
@@ -451,49 +501,16 @@ TEST(service_tree_ignores_forged_partials)
         ports[i] = svc_free_port();
         svc_add_worker_peer(&s, ports[i]);
     }
-    pid_t forger = fork();
-    ASSERT(forger >= 0);
-    if (forger == 0) {
-        prctl(PR_SET_PDEATHSIG, SIGKILL); /* never outlives the test */
-        uint8_t junk[300];
-        time_t end = time(NULL) + 300;
-        for (unsigned k = 0; time(NULL) < end; k++) {
-            char addr[32];
-            snprintf(addr, sizeof addr, "127.0.0.1:%d", ports[k % 3]);
-            rb_err_t err;
-            int fd = wire_peer_connect(addr, 200, &err);
-            if (fd < 0) {
-                svc_sleep_ms(5);
-                continue;
-            }
-            if (k % 3 == 0) {
-                for (size_t i = 0; i < sizeof junk; i++)
-                    junk[i] = (uint8_t)(k * 131 + i * 7);
-                ssize_t w = write(fd, junk, sizeof junk);
-                (void)w;
-            } else if (k % 3 == 1) {
-                /* a Partial for job 1, any recent iteration, to any parent,
-                 * sealed with nothing */
-                uint8_t sealed[96];
-                for (size_t i = 0; i < sizeof sealed; i++)
-                    sealed[i] = (uint8_t)(k + i);
-                wire_msg_t m = {.type = WIRE_PARTIAL};
-                m.partial.job_id = 1;
-                m.partial.iteration = (int)(k / 3 % 300);
-                m.partial.share = 1 + (int)(k % 5);
-                m.partial.parent_share = 0;
-                m.partial.sealed = sealed;
-                m.partial.nsealed = sizeof sealed;
-                wire_peer_send(fd, &m, NULL, 0, 200, &err);
-            }
-            close(fd);
-        }
-        _exit(0);
-    }
+    /* A thread, not a fork: a child forked from this process (whose
+     * solver threads may hold locks) could hang in its first connect. */
+    svc_forger_t fg = {.ports = ports};
+    pthread_t ft;
+    ASSERT(pthread_create(&ft, NULL, svc_forger_main, &fg) == 0);
     long id = svc_submit(&s, "");
     ASSERT_EQ(svc_watch(&s, id), 0);
-    kill(forger, SIGKILL);
-    waitpid(forger, NULL, 0);
+    atomic_store(&fg.stop, 1);
+    ASSERT(pthread_join(ft, NULL) == 0);
+    fprintf(stderr, "  forger: %lu connections\n", (unsigned long)atomic_load(&fg.sent));
     char out[4200];
     snprintf(out, sizeof out, "%s/out", s.dir);
     svc_fetch(&s, id, out);
@@ -502,6 +519,8 @@ TEST(service_tree_ignores_forged_partials)
     /* the forgeries did reach nodes taking their children's sums */
     size_t len;
     char *log = test_read_file(s.log, &len);
+    if (!log || !strstr(log, "a partial sum refused"))
+        fprintf(stderr, "service log:\n%s\n", log ? log : "(none)");
     ASSERT(log && strstr(log, "a partial sum refused"));
     free(log);
     svc_done(&s);
