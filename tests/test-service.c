@@ -23,6 +23,7 @@
 #include <signal.h>
 #include <stdatomic.h>
 #include <string.h>
+#include <sys/prctl.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
@@ -65,6 +66,9 @@ static pid_t svc_spawn(const char *log, char *const argv[])
     pid_t pid = fork();
     ASSERT(pid >= 0);
     if (pid == 0) {
+        /* a failed assertion ends the test's process before svc_done:
+         * its server and workers go with it */
+        prctl(PR_SET_PDEATHSIG, SIGTERM);
         int fd = open(log, O_WRONLY | O_CREAT | O_APPEND, 0644);
         if (fd >= 0) {
             dup2(fd, 1);
