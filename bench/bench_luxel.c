@@ -195,6 +195,10 @@ int bench_luxel(bench_t *B, const bench_luxel_in_t *in, const luxel_opts_t *lo, 
     bench_row(B, m, (double)st->samples, "", 1, "footprint points lit");
     snprintf(m, sizeof m, "%s_gathered", prefix);
     bench_row(B, m, (double)st->gathered, "", 1, "luxels whose bounce came from a final gather");
+    snprintf(m, sizeof m, "%s_gather_nodes", prefix);
+    bench_row(B, m, (double)st->gather_nodes, "", 1, "nodes the gather was taken at (luxel.h)");
+    snprintf(m, sizeof m, "%s_gathered_self", prefix);
+    bench_row(B, m, (double)st->gathered_self, "", 1, "of _gathered, luxels whose nodes were unusable (own gather)");
     snprintf(m, sizeof m, "%s_rays", prefix);
     bench_row(B, m, (double)st->rays, "rays", 1,
               lo->gather ? "every ray: shadow rays, gather probes and first hits, the kernel's (below)"

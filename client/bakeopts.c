@@ -51,6 +51,8 @@ void bakeopts_usage(int cmd, FILE *f)
             "  --patch-size S           patch size in world units (default: from the scene's size)\n"
             "  --form-factor area|point form factor method (default area)\n"
             "  --vis-rays K             visibility rays per patch pair, area method (default 4)\n"
+            "  --vis-adapt F|off        one ray for a pair whose form factor is below F (default: 0.01\n"
+            "                           for a .bsp, off for .obj and .map)\n"
             "  --threshold T            stop when unshot < T x emitted (default 1e-3)\n"
             "  --max-iterations N       stop after N iterations (default: no limit)\n"
             "  --shooters-per-leaf N|auto  shooters per leaf per iteration (default auto: the patches\n"
@@ -88,7 +90,7 @@ void bakeopts_usage(int cmd, FILE *f)
 
 int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
 {
-    enum { O_LIGHT = 256, O_PATCH, O_FF, O_VIS, O_THR, O_MAXIT, O_SPL, O_NOPVS, O_THREADS, O_SEED,
+    enum { O_LIGHT = 256, O_PATCH, O_FF, O_VIS, O_ADAPT, O_THR, O_MAXIT, O_SPL, O_NOPVS, O_THREADS, O_SEED,
            O_TRACE, O_LUXEL, O_EXPO, O_CAM, O_SIZE, O_QUIET, O_HELP, O_MAT, O_ENT, O_LEAK, O_WORKERS, O_REDUCE,
            O_WAIT, O_JSON, O_SERVER, O_TOKEN, O_LIGHTING, O_LIGHTMAP, O_EXTRA, O_GATHER, O_PHYS, O_BSCALE, O_MINL,
            O_DIRT, O_DDEPTH, O_DSCALE, O_DGAIN, O_DANGLE, O_BSPX, O_NOLIT, O_PTIME, O_PMEM };
@@ -97,6 +99,7 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
         {"patch-size", required_argument, NULL, O_PATCH},
         {"form-factor", required_argument, NULL, O_FF},
         {"vis-rays", required_argument, NULL, O_VIS},
+        {"vis-adapt", required_argument, NULL, O_ADAPT},
         {"threshold", required_argument, NULL, O_THR},
         {"max-iterations", required_argument, NULL, O_MAXIT},
         {"shooters-per-leaf", required_argument, NULL, O_SPL},
@@ -238,6 +241,12 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
             break;
         case O_VIS:
             if (cli_parse_int("--vis-rays", optarg, 1, RAD_MAX_VIS_RAYS, &o->rad.vis_rays) != 0)
+                return -1;
+            break;
+        case O_ADAPT:
+            if (!strcmp(optarg, "off"))
+                o->vis_adapt = -1;
+            else if (cli_parse_double("--vis-adapt", optarg, WIRE_MIN_VIS_ADAPT, 1, &o->vis_adapt) != 0)
                 return -1;
             break;
         case O_THR:
@@ -615,6 +624,10 @@ void bakeopts_submit_msg(const bakeopts_t *o, const bakeopts_file_t *f, scene_li
     s->nlights = o->nlights;
     wire_params_t *p = &s->params;
     wire_params_from_rad_opts(p, &o->rad);
+    p->vis_adapt = o->vis_adapt < 0    ? 0
+                   : o->vis_adapt > 0  ? o->vis_adapt
+                   : f->format == JOB_FORMAT_BSP ? RAD_VIS_ADAPT_LEVEL
+                                                 : 0;
     p->patch_size = o->patch_size;
     p->luxel_size = o->luxel_size;
     memcpy(p->materials, f->materials, sizeof p->materials);

@@ -46,6 +46,8 @@ typedef struct bakeopts {
     const char *level_flag;   /* the first of those given, for the error on another format */
     double prepare_timeout;   /* --prepare-timeout S; 0: the coordinator's */
     int64_t prepare_memory;   /* --prepare-memory BYTES; 0: the coordinator's */
+    double vis_adapt;         /* --vis-adapt F|off; 0: the format's default (RAD_VIS_ADAPT_LEVEL
+                               * for a .bsp, else off), < 0: off */
     /* bake only */
     int workers;              /* --workers N; 0: the number of cores */
     int reduce_tree;          /* --reduce tree */

@@ -136,6 +136,7 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
     json_obj(&js, "parameters");
     json_str(&js, "form_factor", ro.ff == RAD_FF_AREA ? "area" : "point");
     json_int(&js, "vis_rays", ro.vis_rays);
+    json_num(&js, "vis_adapt", ro.vis_adapt);
     json_num(&js, "patch_size", j->patch_size);
     json_num(&js, "luxel_size", lm->luxel);
     json_num(&js, "threshold", ro.threshold);
@@ -165,6 +166,8 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
         json_int(&js, "luxels", ls->luxels);
         json_int(&js, "samples", ls->samples);
         json_int(&js, "gathered", ls->gathered);
+        json_int(&js, "gather_nodes", ls->gather_nodes);
+        json_int(&js, "gathered_self", ls->gathered_self);
         json_int(&js, "rays", (long long)ls->rays);
         json_int(&js, "faces", ls->faces);
         json_num(&js, "face_mean_rms", ls->face_rms);

@@ -20,6 +20,11 @@
 #define LUXEL__PURPOSE_TEXEL 0x6c757874u /* "luxt": a texel's */
 #define LUXEL__PURPOSE_GATHER 0x6c757867u /* "luxg": a texel's final gather */
 #define LUXEL__PURPOSE_DIRT 0x6c757864u   /* "luxd": a texel's dirt rays */
+#define LUXEL__PURPOSE_NODE 0x6c75786eu   /* "luxn": a gather node's probes and rays */
+/* A luxel interpolates its nodes' gathers only where they agree: their
+ * weighted gathers (grey) spread by at most this fraction of their mean. */
+#define LUXEL__NODE_SPREAD 0.25
+#define LUXEL__MAX_NODES (1L << 28) /* 18 GB of nodes: beyond any atlas's luxels */
 
 /* A patch by the grid cell of its centroid on its polygon's plane
  * (patch.h: cells of ps->size in patch_basis), for the gather's hits. */
@@ -28,6 +33,16 @@ typedef struct luxel__cell {
     long i, j;
     int patch;
 } luxel__cell_t;
+
+/* One node of the gather (luxel.h): where it sits (lifted off its
+ * polygon), its leaf, and what it found. */
+typedef struct luxel__node {
+    vec3_t o;
+    vec3_t g;     /* the gather, where w > 0 */
+    float w;      /* the gather's weight: min(1, 4 x closure) */
+    int leaf;     /* -1 without a tree */
+    int ok;       /* 0: in solid space, never used */
+} luxel__node_t;
 
 typedef struct luxel__ctx {
     const scene_t *s;
@@ -38,6 +53,7 @@ typedef struct luxel__ctx {
     uint64_t *rays;        /* per thread */
     long *samples;         /* per thread */
     long *gathered;        /* per thread: luxels that gathered */
+    long *gathered_self;   /* per thread: of them, those that gathered themselves */
     vec3_t *bounce;        /* per patch: q_bounce */
     uint64_t seed;
     const tracer_t *t;
@@ -52,6 +68,17 @@ typedef struct luxel__ctx {
     void *normal_ud;
     const dirt_opts_t *dirt;   /* NULL: no luxel computes its occlusion */
     const uint8_t *dirt_off;
+    const bsp_t *b;
+    /* The gather's nodes (luxel.h), when gather_side > 0 and step > 0:
+     * polygon f's are node_first[f] .. node_first[f + 1], na x nb of them
+     * (a fastest) from grid cell (a0, b0), spacing step world units. */
+    double step;
+    int *node_first;
+    long *node_a0, *node_b0;
+    int *node_na;
+    luxel__node_t *nodes;
+    int *node_poly;        /* per node: its polygon (for the parallel pass) */
+    long nnodes;
 } luxel__ctx_t;
 
 static int luxel__cell_cmp(const void *x, const void *y)
@@ -177,6 +204,177 @@ static const scene_material_t *luxel__mat(const scene_t *s, int poly)
     return &s->mats[s->polys[poly].material];
 }
 
+static double luxel__grey(vec3_t v)
+{
+    return (v.x + v.y + v.z) / 3;
+}
+
+/* x (on poly's plane) moved onto the polygon if it lies off it, then in
+ * from the edges by c->lift towards the centroid where it is closer than
+ * that, as the lightmap moves its texels' points (lightmap.h). */
+static vec3_t luxel__onto(const luxel__ctx_t *c, int poly, vec3_t x)
+{
+    const scene_poly_t *sp = &c->s->polys[poly];
+    const vec3_t *pv = c->s->verts + sp->first;
+    vec3_t n = sp->plane.n, cen = v3(0, 0, 0);
+    double dmin = INFINITY;
+    for (int i = 0; i < sp->n; i++) {
+        vec3_t a = pv[i], e = v3_sub(pv[(i + 1) % sp->n], a);
+        vec3_t in = v3_cross(n, e); /* inward for a counter-clockwise polygon about n */
+        double l = v3_len(in);
+        dmin = fmin(dmin, l > 0 ? v3_dot(in, v3_sub(x, a)) / l : 0);
+        cen = v3_add(cen, a);
+    }
+    cen = v3_scale(cen, 1.0 / sp->n);
+    if (dmin < 0) { /* off the polygon: its nearest point */
+        double best = INFINITY;
+        vec3_t bq = x;
+        for (int i = 0; i < sp->n; i++) {
+            vec3_t a = pv[i], e = v3_sub(pv[(i + 1) % sp->n], a);
+            double ee = v3_dot(e, e), t = ee > 0 ? v3_dot(v3_sub(x, a), e) / ee : 0;
+            vec3_t q = v3_add(a, v3_scale(e, t < 0 ? 0 : t > 1 ? 1 : t));
+            double d2 = v3_dot(v3_sub(x, q), v3_sub(x, q));
+            if (d2 < best)
+                best = d2, bq = q;
+        }
+        x = bq;
+        dmin = 0;
+    }
+    if (dmin < c->lift) {
+        vec3_t w = v3_sub(cen, x);
+        double l = v3_len(w);
+        if (l > 0)
+            x = v3_add(x, v3_scale(w, fmin(0.5, c->lift / l)));
+    }
+    return v3_sub(x, v3_scale(n, plane_dist(sp->plane, x)));
+}
+
+/* Node k of the gather (luxel.h): its probes, and its gather if any of
+ * them is blocked; keyed by its polygon and grid cell. */
+static void luxel__node(void *ud, int k, int thread)
+{
+    luxel__ctx_t *c = ud;
+    int f = c->node_poly[k], i = k - c->node_first[f];
+    long a = c->node_a0[f] + i % c->node_na[f], bb = c->node_b0[f] + i / c->node_na[f];
+    luxel__node_t *nd = &c->nodes[k];
+    const scene_poly_t *sp = &c->s->polys[f];
+    vec3_t u, v;
+    patch_basis(sp->plane.n, &u, &v);
+    vec3_t x = v3_add(v3_add(v3_scale(u, (double)a * c->step), v3_scale(v, (double)bb * c->step)),
+                      v3_scale(sp->plane.n, sp->plane.d));
+    luxel__frame_t fr = luxel__frame(c, f, luxel__onto(c, f, x));
+    nd->o = fr.o;
+    nd->leaf = c->b ? bsp_point_leaf(c->b, fr.o) : -1;
+    nd->ok = !(nd->leaf >= 0 && c->b->leaves[nd->leaf].solid);
+    nd->w = 0;
+    nd->g = v3(0, 0, 0);
+    if (!nd->ok)
+        return;
+    uint64_t gk = rng_hash(c->seed, LUXEL__PURPOSE_NODE, (uint64_t)f, (uint64_t)a, (uint64_t)bb);
+    double w = fmin(1, 4 * luxel__closed(c, &fr, rng_at(gk, 1), thread));
+    nd->w = (float)w;
+    if (w > 0)
+        nd->g = luxel__gather(c, &fr, gk, thread);
+}
+
+/* The nodes of every polygon that has luxels and reflects (or, lighting
+ * incident light, any), and their gathers, in parallel. None (every luxel
+ * gathers itself) if they would be more than LUXEL__MAX_NODES. */
+static void luxel__nodes(luxel__ctx_t *c, const luxel_opts_t *lo, double luxel, int step)
+{
+    const scene_t *s = c->s;
+    c->step = step * luxel;
+    c->node_first = rb_calloc((size_t)s->npolys + 1, sizeof *c->node_first);
+    c->node_a0 = rb_calloc((size_t)RB_MAX(s->npolys, 1), sizeof *c->node_a0);
+    c->node_b0 = rb_calloc((size_t)RB_MAX(s->npolys, 1), sizeof *c->node_b0);
+    c->node_na = rb_calloc((size_t)RB_MAX(s->npolys, 1), sizeof *c->node_na);
+    long total = 0;
+    for (int f = 0; f < s->npolys; f++) {
+        c->node_first[f] = (int)RB_MIN(total, LUXEL__MAX_NODES);
+        const scene_material_t *m = luxel__mat(s, f);
+        int lit = c->incident || lo->incident_atlas || m->kd.x > 0 || m->kd.y > 0 || m->kd.z > 0;
+        if (!lit || (lo->grid && (lo->grid[f].w <= 0 || lo->grid[f].h <= 0)))
+            continue;
+        const scene_poly_t *sp = &s->polys[f];
+        vec3_t u, v;
+        patch_basis(sp->plane.n, &u, &v);
+        double u0 = INFINITY, u1 = -INFINITY, v0 = INFINITY, v1 = -INFINITY;
+        for (int i = 0; i < sp->n; i++) {
+            vec3_t p = s->verts[sp->first + i];
+            u0 = fmin(u0, v3_dot(p, u)), u1 = fmax(u1, v3_dot(p, u));
+            v0 = fmin(v0, v3_dot(p, v)), v1 = fmax(v1, v3_dot(p, v));
+        }
+        long a0 = (long)floor(u0 / c->step), a1 = (long)ceil(u1 / c->step);
+        long b0 = (long)floor(v0 / c->step), b1 = (long)ceil(v1 / c->step);
+        c->node_a0[f] = a0, c->node_b0[f] = b0;
+        c->node_na[f] = (int)(a1 - a0 + 1);
+        total += (a1 - a0 + 1) * (b1 - b0 + 1);
+    }
+    if (total > LUXEL__MAX_NODES) {
+        free(c->node_first), free(c->node_a0), free(c->node_b0), free(c->node_na);
+        c->node_first = NULL, c->node_a0 = c->node_b0 = NULL, c->node_na = NULL;
+        return;
+    }
+    c->node_first[s->npolys] = (int)total;
+    c->nnodes = total;
+    c->nodes = rb_malloc((size_t)RB_MAX(total, 1) * sizeof *c->nodes);
+    c->node_poly = rb_malloc((size_t)RB_MAX(total, 1) * sizeof *c->node_poly);
+    for (int f = 0; f < s->npolys; f++)
+        for (int k = c->node_first[f]; k < c->node_first[f + 1]; k++)
+            c->node_poly[k] = f;
+    threads_run((int)total, lo->threads, luxel__node, c);
+}
+
+/* The gather at luxel x from its polygon's nodes: the bilinear weights of
+ * the four around its first point, less the nodes in solid space or
+ * hidden from it; into *w and *g the interpolated weight and weighted
+ * gather. Returns 0 if no node is left (the luxel gathers itself). */
+static int luxel__from_nodes(luxel__ctx_t *c, const lightmap_luxel_t *x, double *w, vec3_t *wg)
+{
+    int f = x->poly, na = c->node_na[f];
+    int nn = c->node_first[f + 1] - c->node_first[f];
+    if (nn <= 0 || na <= 0)
+        return 0;
+    int nb = nn / na;
+    vec3_t u, v;
+    patch_basis(c->s->polys[f].plane.n, &u, &v);
+    vec3_t p = x->pts[0];
+    double su = v3_dot(p, u) / c->step - (double)c->node_a0[f], sv = v3_dot(p, v) / c->step - (double)c->node_b0[f];
+    int a = (int)floor(su), b = (int)floor(sv);
+    a = a < 0 ? 0 : a > na - 2 ? RB_MAX(na - 2, 0) : a;
+    b = b < 0 ? 0 : b > nb - 2 ? RB_MAX(nb - 2, 0) : b;
+    double fu = fmin(1, fmax(0, su - a)), fv = fmin(1, fmax(0, sv - b));
+    vec3_t o = v3_add(p, v3_scale(c->s->polys[f].plane.n, c->lift));
+    double sw = 0, ww = 0, lo = INFINITY, hi = -INFINITY;
+    vec3_t sg = v3(0, 0, 0);
+    for (int k = 0; k < 4; k++) {
+        int da = k & 1, db = k >> 1;
+        if (a + da >= na || b + db >= nb)
+            continue;
+        double bw = (da ? fu : 1 - fu) * (db ? fv : 1 - fv);
+        const luxel__node_t *nd = &c->nodes[c->node_first[f] + (b + db) * na + a + da];
+        if (!(bw > 0))
+            continue;
+        if (!nd->ok)
+            return 0;
+        if (!(nd->leaf >= 0 && nd->leaf == x->leaf)) {
+            c->rays[x->thread]++;
+            if (trace_occluded(c->t, o, nd->o))
+                return 0;
+        }
+        double gw = nd->w * luxel__grey(nd->g);
+        lo = fmin(lo, gw), hi = fmax(hi, gw);
+        sw += bw;
+        ww += bw * nd->w;
+        sg = v3_add(sg, v3_scale(nd->g, bw * nd->w));
+    }
+    if (!(sw > 0) || hi - lo > LUXEL__NODE_SPREAD * 0.5 * (hi + lo))
+        return 0;
+    *w = ww / sw;
+    *wg = v3_scale(sg, 1 / sw);
+    return 1;
+}
+
 /* (L - Ke) / rho - q_direct per channel, 0 where rho is 0. */
 static double luxel__bounce(double L, double ke, double rho, double qd)
 {
@@ -234,12 +432,17 @@ static vec3_t luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t bounce)
         /* Near other surfaces (contact, corners) the bounce varies faster
          * than the patches resolve: gather it there, blending in over the
          * first quarter of closure so that no seam marks the change. */
-        uint64_t gk = rng_hash(c->seed, LUXEL__PURPOSE_GATHER, (uint64_t)x->poly, (uint64_t)x->texel, 0);
-        luxel__frame_t f = luxel__frame(c, x->poly, x->pts[0]);
-        double w = fmin(1, 4 * luxel__closed(c, &f, rng_at(gk, 1), x->thread));
+        double w;
+        vec3_t wg;
+        if (!c->nodes || !luxel__from_nodes(c, x, &w, &wg)) {
+            uint64_t gk = rng_hash(c->seed, LUXEL__PURPOSE_GATHER, (uint64_t)x->poly, (uint64_t)x->texel, 0);
+            luxel__frame_t f = luxel__frame(c, x->poly, x->pts[0]);
+            w = fmin(1, 4 * luxel__closed(c, &f, rng_at(gk, 1), x->thread));
+            wg = w > 0 ? v3_scale(luxel__gather(c, &f, gk, x->thread), w) : v3(0, 0, 0);
+            c->gathered_self[x->thread] += w > 0 && c->nodes;
+        }
         if (w > 0) {
-            vec3_t g = luxel__gather(c, &f, gk, x->thread);
-            bounce = v3_add(v3_scale(bounce, 1 - w), v3_scale(g, w));
+            bounce = v3_add(v3_scale(bounce, 1 - w), wg);
             c->gathered[x->thread]++;
         }
     }
@@ -254,10 +457,6 @@ static vec3_t luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t bounce)
     return c->incident ? q : v3_add(m->ke, v3_mul(m->kd, q));
 }
 
-static double luxel__grey(vec3_t v)
-{
-    return (v.x + v.y + v.z) / 3;
-}
 
 /* Face means of the INSIDE luxels against the patches' (luxel.h). */
 static void luxel__faces(const scene_t *s, const bsp_t *b, const patch_set_t *ps, const vec3_t *radiance,
@@ -329,11 +528,12 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     if (!d)
         return NULL;
     int nt = threads_count(lo.threads);
-    luxel__ctx_t c = {.s = s, .ps = ps, .radiance = radiance, .d = d, .seed = lo.seed};
+    luxel__ctx_t c = {.s = s, .ps = ps, .radiance = radiance, .d = d, .seed = lo.seed, .b = b};
     c.sc = rb_calloc((size_t)nt, sizeof *c.sc);
     c.rays = rb_calloc((size_t)nt, sizeof *c.rays);
     c.samples = rb_calloc((size_t)nt, sizeof *c.samples);
     c.gathered = rb_calloc((size_t)nt, sizeof *c.gathered);
+    c.gathered_self = rb_calloc((size_t)nt, sizeof *c.gathered_self);
     for (int k = 0; k < nt; k++)
         c.sc[k] = direct_scratch_new(d);
     c.bounce = rb_malloc((size_t)RB_MAX(ps->n, 1) * sizeof *c.bounce);
@@ -370,6 +570,8 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     else
         threads_run(ps->n, lo.threads, luxel__patch, &c);
     double t1 = rb_now();
+    if (c.gather_side > 0 && lo.gather_step >= 0)
+        luxel__nodes(&c, &lo, luxel_size, lo.gather_step ? lo.gather_step : LUXEL_GATHER_STEP);
     /* every texel lit at its own footprint, the bounce interpolated */
     lightmap_opts_t lmo = {
         .threads = lo.threads, .shade = luxel__shade, .shade_ud = &c, .extra = lo.extra, .grid = lo.grid,
@@ -385,7 +587,9 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
             stats->rays += c.rays[k];
             stats->samples += c.samples[k];
             stats->gathered += c.gathered[k];
+            stats->gathered_self += c.gathered_self[k];
         }
+        stats->gather_nodes = c.nnodes;
         stats->bounce_s = t1 - t0;
         stats->luxel_s = t2 - t1;
         luxel__faces(s, b, ps, radiance, lm, stats);
@@ -396,10 +600,17 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     free(c.rays);
     free(c.samples);
     free(c.gathered);
+    free(c.gathered_self);
     free(c.bounce);
     free(c.cells);
     free(c.reflected);
     free(c.poly_first);
+    free(c.node_first);
+    free(c.node_a0);
+    free(c.node_b0);
+    free(c.node_na);
+    free(c.nodes);
+    free(c.node_poly);
     direct_free(d);
     return lm;
 }

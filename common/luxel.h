@@ -22,6 +22,14 @@
  *             reflected radiance (L - Ke) of the patch it first hits,
  *             the backs of polygons nothing -- blended in over the first
  *             quarter of closure so no seam marks the change.
+ *             The bounce varies slowly even there, so the probes and the
+ *             gather are taken at nodes LUXEL_GATHER_STEP luxels apart on
+ *             each polygon's plane grid (patch_basis), each moved onto its
+ *             polygon, and interpolated bilinearly to the luxels; a node
+ *             in solid space, or hidden from the luxel (a wall standing on
+ *             the polygon between them), is left out of the luxel's
+ *             weights, and a luxel left with no node gathers itself. On
+ *             E1M1 that is a fifth of the rays of a gather per luxel.
  *
  * Where a channel has rho = 0 there is nothing to reflect: L = Ke.
  *
@@ -50,6 +58,7 @@
 #define LUXEL_NEAR 3.0         /* their length, in patch sizes */
 #define LUXEL_GATHER 16        /* the bake's gather: 16 x 16 rays */
 #define LUXEL_MAX_GATHER 64    /* at most 64 x 64 */
+#define LUXEL_GATHER_STEP 2    /* the gather's nodes: every 2 luxels */
 #define LUXEL_DEFAULT_DIV 8    /* the bake's default luxel: an eighth of the patch size */
 
 typedef struct luxel_opts {
@@ -58,6 +67,10 @@ typedef struct luxel_opts {
     uint64_t seed;    /* the job's seed */
     int no_pvs;       /* 1: lights are not gated by the PVS */
     int gather;       /* final gather: gather^2 rays per luxel (0: the bounce interpolated) */
+    /* Where the gather is taken: > 0, at nodes this many luxels apart on
+     * each polygon's plane grid, interpolated to the luxels (0:
+     * LUXEL_GATHER_STEP); < 0, at every luxel itself. */
+    int gather_step;
     atomic_long *progress; /* optional: increased by one per luxel lit, from any thread */
     /* Added for Quake's lightmaps, which hold the light arriving and leave
      * the texture to the engine: 1 makes each luxel q_direct + q_bounce
@@ -93,6 +106,8 @@ typedef struct luxel_stats {
     long luxels;          /* texels lit (INSIDE and EDGE) */
     long samples;         /* footprint points lit */
     long gathered;        /* luxels whose bounce came from a final gather */
+    long gather_nodes;    /* the gather's nodes (luxel.h) */
+    long gathered_self;   /* luxels that gathered themselves, their nodes unusable */
     uint64_t rays;        /* every ray of the phase: shadow, probe and gather rays, the
                            * patches' direct estimates and the bounce kernel's visibility */
     double bounce_s;      /* the patches' direct estimates and bounce field */

@@ -1213,6 +1213,7 @@ int qlight_bake(const bspfile_t *f, const qlight_opts_t *o, qlight_result_t *r, 
             ro.max_iterations = o->max_iterations;
             if (o->vis_rays > 0)
                 ro.vis_rays = o->vis_rays;
+            ro.vis_adapt = o->vis_adapt < 0 ? 0 : o->vis_adapt > 0 ? o->vis_adapt : RAD_VIS_ADAPT_LEVEL;
             ro.overshoot = o->overshoot;
             double ts = rb_now();
             int why = bake_solve(b, st, &ro, NULL, NULL);

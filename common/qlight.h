@@ -60,6 +60,7 @@ typedef struct qlight_opts {
     int max_iterations;    /* 0: no limit */
     int vis_rays;          /* visibility rays per patch pair in the solve (0: rad.h's default, 4) */
     int overshoot;         /* 1: the solve overshoots (rad_opts_t.overshoot; this machine only) */
+    double vis_adapt;      /* rad_opts_t.vis_adapt (0: RAD_VIS_ADAPT_LEVEL; < 0: off, every pair all rays) */
     int no_bounce;         /* 1: direct light only (no radiosity solve) */
     double bounce_scale;   /* scales every reflectance for the bounce (0: 1) */
     double minlight;       /* > 0: this floor (Quake brightness); 0: worldspawn's _minlight or light */

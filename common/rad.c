@@ -119,6 +119,7 @@
 #define RAD__ALL UINT64_MAX     /* key word: shared by all receivers */
 #define RAD__PURPOSE_VIS 1
 #define RAD__PURPOSE_LIGHT 2
+#define RAD__PURPOSE_ADAPT 3    /* vis_adapt's choices per pair */
 #define RAD__MARGIN (1 - 1e-12) /* deliveries scaled to at most this x shot */
 #define RAD__OVER 0.1            /* area method: over-count tolerated before scaling */
 /* Bits of the fixed point below the iteration's bound (rad_delta_exp): the
@@ -161,6 +162,7 @@ rad_opts_t rad_opts_default(void)
         .no_pvs = 0,
         .seed = 1,
         .overshoot = 0,
+        .vis_adapt = 0,
     };
     return o;
 }
@@ -182,6 +184,8 @@ int rad_opts_check(const rad_opts_t *o, rb_err_t *err)
         return rb_err_set(err, RB_EINVAL, "rad: max_iterations must be >= 0 (got %d)", o->max_iterations);
     if (o->overshoot != 0 && o->overshoot != 1)
         return rb_err_set(err, RB_EINVAL, "rad: overshoot must be 0 or 1 (got %d)", o->overshoot);
+    if (!(o->vis_adapt >= 0 && o->vis_adapt <= 1))
+        return rb_err_set(err, RB_EINVAL, "rad: vis_adapt must be in [0, 1] (got %g)", o->vis_adapt);
     if (!(o->threshold >= 0) || !isfinite(o->threshold))
         return rb_err_set(err, RB_EINVAL, "rad: threshold must be a number >= 0 (got %g)", o->threshold);
     return 0;
@@ -592,6 +596,11 @@ typedef struct rad__scratch {
     double f[RAD__BATCH];      /* form factor (area, point) or solid angle (light) */
     vec3_t tgt[RAD__BATCH];
     int cnt[RAD__BATCH];
+    int pick[RAD__BATCH];      /* area method: -1, every sample; else the one sample traced */
+    uint64_t adapt_key;        /* vis_adapt: the shot's key for its choices */
+    int tj[RAD__BATCH];        /* a batch's receivers traced for one sample */
+    vec3_t tt[RAD__BATCH];
+    uint8_t tout[RAD__BATCH];
     uint8_t out[RAD__BATCH * RAD_MAX_VIS_RAYS]; /* sample k of receiver j: out[k * m + j] */
     vec3_t pts[RAD__LIGHT_POINTS]; /* light: sample points of a batch of receivers */
     double lscale[RAD__BATCH];     /* light: falloff and cone factor (scene_light_scale) */
@@ -677,20 +686,33 @@ static double rad__flush_patch(rad__shoot_t *sh, rad__scratch_t *sc, int m, int 
     for (int j = 0; j < m; j++)
         sc->cnt[j] = 0;
     for (int k = 0; k < nsamp; k++) {
-        uint8_t *out = &sc->out[k * m];
-        trace_occluded_many(sh->rs->t, sc->samples[k], sc->tgt, m, out);
+        /* The receivers that trace sample k: every one with all samples,
+         * and those whose one sample (vis_adapt) it is. */
+        int nt = 0;
         for (int j = 0; j < m; j++)
-            sc->cnt[j] += !out[j];
+            if (sc->pick[j] < 0 || sc->pick[j] == k) {
+                sc->tj[nt] = j;
+                sc->tt[nt++] = sc->tgt[j];
+            }
+        if (!nt)
+            continue;
+        trace_occluded_many(sh->rs->t, sc->samples[k], sc->tt, nt, sc->tout);
+        uint8_t *out = &sc->out[k * m];
+        for (int q = 0; q < nt; q++) {
+            out[sc->tj[q]] = sc->tout[q];
+            sc->cnt[sc->tj[q]] += !sc->tout[q];
+        }
+        sc->rays += (uint64_t)nt;
     }
-    sc->rays += (uint64_t)m * (uint64_t)nsamp;
     double sum = 0;
     for (int j = 0; j < m; j++) {
         int cnt = sc->cnt[j];
         if (!cnt)
             continue;
         const patch_t *R = &p[sc->idx[j]];
-        double vis = cnt == nsamp ? 1
-                                  : rad__weighted_fraction(R->c, R->n, sc->samples, P->n, &sc->out[j], m, nsamp, cnt);
+        double vis = sc->pick[j] >= 0 || cnt == nsamp
+                         ? 1
+                         : rad__weighted_fraction(R->c, R->n, sc->samples, P->n, &sc->out[j], m, nsamp, cnt);
         double f = sc->f[j] * vis;
         sum += f * R->area;
         rad__add(sh, sc->idx[j], v3_scale(u, f), mode, c);
@@ -724,6 +746,11 @@ static double rad__receive(rad__shoot_t *sh, rad__scratch_t *sc, int *m, int nsa
          * boundary, so every segment between them is clear. */
         rad__add(sh, i, v3_scale(u, f), mode, c);
         return f * R->area;
+    }
+    sc->pick[*m] = -1;
+    if (nsamp > 1 && f < sh->o->vis_adapt) { /* vis_adapt (rad.h): one ray */
+        int k = (int)(rng_unit_at(sc->adapt_key, (uint64_t)i) * nsamp);
+        sc->pick[*m] = RB_MIN(k, nsamp - 1);
     }
     sc->idx[*m] = i;
     sc->f[*m] = f;
@@ -761,6 +788,8 @@ static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int s, int 
         uint64_t key = rng_hash(sh->o->seed, (uint64_t)sh->st->iteration, (uint64_t)s, RAD__ALL,
                                 RAD__PURPOSE_VIS);
         ff_sample_polygon(pts, P->npts, nsamp, key, sc->samples);
+        sc->adapt_key = rng_hash(sh->o->seed, (uint64_t)sh->st->iteration, (uint64_t)s, RAD__ALL,
+                                 RAD__PURPOSE_ADAPT);
     } else {
         sc->samples[0] = P->c;
     }

@@ -81,6 +81,7 @@ typedef enum rad_clamp {
 
 #define RAD_MAX_VIS_RAYS 1024
 #define RAD_MAX_SHOOTERS_PER_LEAF 64
+#define RAD_VIS_ADAPT_LEVEL 1e-2 /* vis_adapt for compiled game levels (radbake light, a .bsp job) */
 #define RAD_SHOOTERS_AUTO (-1) /* shooters_per_leaf: chosen from the unshot power */
 
 typedef struct rad_opts {
@@ -104,10 +105,25 @@ typedef struct rad_opts {
      * service does not carry it yet. Default 0: off, and with it off every
      * result is the same bits as without the option. */
     int overshoot;
+    /* Added for large levels, where most pairs are far apart and carry
+     * little (E1M1: 62% of the pairs below F = 1e-3 hold 9% of the light):
+     * a pair whose form factor F (at the receiver, rad.c) is at least
+     * vis_adapt gets vis_rays rays; one below it a single ray, from one of
+     * the shooter's vis_rays sample points picked at random (each is
+     * uniform on the shooter, so the estimate stays unbiased). A pair in
+     * plain sight is exact either way; what it costs is noise where far
+     * pairs are partly blocked, which each receiver sums over many
+     * shooters. The pick is keyed by (seed, iteration, shooter,
+     * receiver): the same bits for any thread count, worker split or PVS.
+     * Only the area method with vis_rays >= 2 adapts. 0: every pair gets
+     * vis_rays rays. In [0, 1]. (Russian roulette below a hundredth of it
+     * was tried and dropped: it cut E1M1's rays by another 12% but left
+     * single patches of a furnace at rho 0.9 1.8% off.) */
+    double vis_adapt;
 } rad_opts_t;
 
 /* The defaults: area method, 4 rays, shooters per leaf auto, all cores,
- * no iteration limit, threshold 1e-3, clamp auto, seed 1. */
+ * no iteration limit, threshold 1e-3, clamp auto, seed 1, vis_adapt 0. */
 rad_opts_t rad_opts_default(void);
 
 /* 0, or RB_EINVAL with err naming the bad field. */

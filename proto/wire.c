@@ -291,6 +291,7 @@ static int wire__params_in(const Radbake__BakeParams *p, wire_params_t *o, const
     o->no_lit = p->no_lit ? 1 : 0;
     o->prepare_timeout = p->prepare_timeout;
     o->prepare_memory = p->prepare_memory;
+    o->vis_adapt = p->vis_adapt;
     return 0;
 }
 
@@ -730,6 +731,7 @@ static void wire__params_out(const wire_params_t *p, Radbake__BakeParams *o)
     o->bspx = p->bspx != 0;
     o->no_lit = p->no_lit != 0;
     o->prepare_timeout = p->prepare_timeout;
+    o->vis_adapt = p->vis_adapt;
     o->prepare_memory = p->prepare_memory;
 }
 

@@ -211,12 +211,14 @@ typedef struct wire_params {
      * result's (in neither the job hash nor the packed job): */
     double prepare_timeout;           /* 0 (the coordinator's), or WIRE_MIN..MAX_PREPARE_TIMEOUT s */
     uint64_t prepare_memory;          /* 0 (the coordinator's), or WIRE_MIN..MAX_PREPARE_MEMORY bytes */
+    double vis_adapt;                 /* rad_opts_t.vis_adapt: 0 (off), or WIRE_MIN_VIS_ADAPT..1 */
 } wire_params_t;
 
 #define WIRE_MIN_PREPARE_TIMEOUT 0.001
 #define WIRE_MAX_PREPARE_TIMEOUT 1e7
 #define WIRE_MIN_PREPARE_MEMORY (1ULL << 20)
 #define WIRE_MAX_PREPARE_MEMORY (1ULL << 50)
+#define WIRE_MIN_VIS_ADAPT 1e-9
 
 /* 1 if p sets any compiled-level option (level, minlight, bspx, no_lit). */
 int wire_params_level_any(const wire_params_t *p);

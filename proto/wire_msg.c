@@ -285,6 +285,9 @@ static int wire__params(const wire_params_t *p, const char *msg, rb_err_t *err)
         (p->prepare_memory < WIRE_MIN_PREPARE_MEMORY || p->prepare_memory > WIRE_MAX_PREPARE_MEMORY))
         return rb_err_set(err, RB_EINVAL, "%s.params.prepare_memory=%llu: want 0 or 1 MiB..2^50 bytes", msg,
                           (unsigned long long)p->prepare_memory);
+    if (p->vis_adapt != 0 && !(p->vis_adapt >= WIRE_MIN_VIS_ADAPT && p->vis_adapt <= 1))
+        return rb_err_set(err, RB_EINVAL, "%s.params.vis_adapt=%g: want 0 (off) or %g..1", msg, p->vis_adapt,
+                          WIRE_MIN_VIS_ADAPT);
     return 0;
 }
 

@@ -42,6 +42,7 @@ void wire_params_to_rad_opts(const wire_params_t *p, rad_opts_t *o)
     o->clamp = p->clamp;
     o->no_pvs = p->no_pvs ? 1 : 0;
     o->seed = p->seed;
+    o->vis_adapt = p->vis_adapt;
 }
 
 void wire_params_from_rad_opts(wire_params_t *p, const rad_opts_t *o)
@@ -54,6 +55,7 @@ void wire_params_from_rad_opts(wire_params_t *p, const rad_opts_t *o)
     p->clamp = o->clamp;
     p->no_pvs = o->no_pvs ? 1 : 0;
     p->seed = o->seed;
+    p->vis_adapt = o->vis_adapt;
 }
 
 void wire_params_to_job_input(const wire_params_t *p, job_input_t *in)

@@ -52,6 +52,8 @@ static const pfield_t fields[] = {
     /* the preparation's budget [v8] */
     F("prepare_timeout", P_DBL, prepare_timeout),
     F("prepare_memory", P_U64, prepare_memory),
+    /* the solve's rays per pair by form factor [v9] */
+    F("vis_adapt", P_DBL, vis_adapt),
 };
 #undef F
 

@@ -210,6 +210,11 @@ static const char *const migrations[STORE_SCHEMA_VERSION] = {
     /* 7 -> 8: the job's own preparation budget in the params text, at
      * 0 (the coordinator's limits: what every job of before had). */
     "UPDATE jobs SET params = params || 'prepare_timeout=0x0p+0\nprepare_memory=0\n';",
+
+    /* 8 -> 9: vis_adapt in the params text, at 0 (every pair all its
+     * rays: what every job of before was solved with, so it resumes to
+     * the same bits). */
+    "UPDATE jobs SET params = params || 'vis_adapt=0x0p+0\n';",
 };
 
 enum {

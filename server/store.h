@@ -60,7 +60,7 @@
 
 typedef struct store store_t;
 
-#define STORE_SCHEMA_VERSION 8
+#define STORE_SCHEMA_VERSION 9
 #define STORE_MAX_STALLS 3 /* recoveries in a row at one checkpoint, then the job fails */
 #define STORE_MAX_BLOB 1000000000 /* bytes; SQLite's default SQLITE_MAX_LENGTH */
 

@@ -177,7 +177,8 @@ TEST(bake_cli_bad_options_exit_2)
                          "--camera 1,2,3", "--size 10", "--trace nope", "--frobnicate", "--lighting flat",
                          "--extra 9", "--extra 0", "--gather 0", "--gather 65", "--gather on",
                          "--size 32767x32767", "--prepare-timeout 0", "--prepare-memory 1000K",
-                         "--prepare-memory 2X", "--prepare-timeout 1e8"};
+                         "--prepare-memory 2X", "--prepare-timeout 1e8", "--vis-adapt 2",
+                         "--vis-adapt on", "--vis-adapt 0"};
     for (size_t i = 0; i < RB_COUNTOF(bad); i++) {
         char *out = NULL;
         ASSERT_EQ(bake(&out, scene, dir, bad[i]), 2);

@@ -19,7 +19,12 @@
  * parameters gained "lightmap" (what the lightmap files hold), and the
  * luxel phase now lights the luxels of materials that reflect nothing
  * too (E1M1's sky), for the irradiance atlas, so its samples and rays
- * count them; their radiance is Ke as before.
+ * count them; their radiance is Ke as before. The default lightmaps moved
+ * again when the final gather went to nodes two luxels apart (luxel.h),
+ * and the report.json pins with them, which also gained
+ * parameters.vis_adapt and lighting.gather_nodes/gathered_self;
+ * patches.csv and the patch lighting's lightmap.hdr did not (vis_adapt is
+ * off for OBJ and .map bakes).
  */
 #include "sha256.h"
 #include "test.h"
@@ -106,16 +111,16 @@ TEST(golden_cornell_default)
 {
     golden("scenes/cornell/CornellBox-Original.obj", "", 
            "6ae03fd105382169f1a936904b288588ffc9b60b543d4d651d05a27b4bc44d03",
-           "352763340a7b9d33fd73012f3301f750ce4e3e3fb0385a5006b81f2a2152af8d",
-           "3631fc0deec3c2d5c7428763eef9602b1aa990f1c28a34312615e22b097567e3");
+           "e0fc7b928c69b8d235badd0e8c7464617f3921ed71d5024707236da25ac1706f",
+           "7ddd3b398b5235d78f43b469c43f8fb6bdc2710e8f1ac0c2fdf01420de183dda");
 }
 
 TEST(golden_rooms_default)
 {
     golden("scenes/rooms/rooms.obj", "", 
            "16d5d7f7da9df522c5ca390b15639edbf6bc066ff3c3ac6ffaf64b0a2733acd3",
-           "48c81314ad9e47aee8df14760a4f7c510422ec03d330977489b366b6c7df8102",
-           "bbb780fc2a96dc6565ea92c1c308b0add3697ab45bd2694045aa863e2eab2ad0");
+           "1e17ad18c8a59a1b33909169a86ef25e01e6eef2a1c051158f85b1f2cbdd0eda",
+           "8055446e05d58f29ad130638d96ed5b0422361bb255c0786af3676670fa05e5c");
 }
 
 /* E1M1 at its default patches, the first 8 iterations (the whole bake is
@@ -128,8 +133,8 @@ TEST(golden_e1m1_default)
              test_path("scenes/quake/quake.mat"));
     golden("scenes/quake/E1M1-edited-ents.map", opts, 
            "82965034ad88999494f57e8b7ea03d9441b21b46ea3c463244ebe7c2f5ad1ad1",
-           "f32021eea8633bfe5e4d659511294f06848640b8975f4430727e0e30d207dc29",
-           "a3444e6498441aa4277b8462167a54b3821b51a1eab3593ac53c4a2adca8a948");
+           "bfe02785ef1ce653e37e968a04231cc47b54650e8ffe866d25aad434a5156f2e",
+           "ea8fb3c5290a832d38d329775013a820e6d22dacfa79d1e49546af2e8b6ba903");
 }
 
 /* The patch lighting of before the luxel phase, bit for bit: the same
@@ -139,5 +144,5 @@ TEST(golden_cornell_patch_lighting)
     golden("scenes/cornell/CornellBox-Original.obj", "--lighting patch",
            "6ae03fd105382169f1a936904b288588ffc9b60b543d4d651d05a27b4bc44d03",
            "7bdd27e198cf838c9546a4b3f6e34dd1beb3fd096ab00fb581707d0e73b0f7aa",
-           "271db818eb56e72ac6426b680b32cb68499ca208593bb1f33720d555e5db3fcd");
+           "c1b3ca95ddbb23925b9c53d8fcdf27442ba60276d024aba65c564e9829a99569");
 }

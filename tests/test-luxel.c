@@ -180,3 +180,51 @@ TEST(luxel_face_means_and_threads)
     rad_state_free(st);
     bake_free(k);
 }
+
+/* The gather at nodes two luxels apart (luxel.h), against every luxel
+ * gathering itself (the brute-force answer it stands for): the same
+ * light to within the gathers' own noise over the Cornell box's lit
+ * luxels, with fewer rays; luxels whose nodes disagree or are hidden
+ * gathered themselves. */
+TEST(luxel_gather_nodes_match_own_gather)
+{
+    scene_t *s = fx_load_obj(FX_CORNELL);
+    bake_t *k = fx_bake(s, -2, 1, BAKE_READY);
+    rad_state_t *st = solve(k);
+    luxel_stats_t a, b;
+    luxel_opts_t lo = {.threads = 2, .seed = 1, .gather = LUXEL_GATHER};
+    rb_err_t err = {{0}};
+    lightmap_t *ln = luxel_lightmap(k->scene, k->bsp, k->pvs, k->patches, k->tracer, st->radiance, k->luxel_size,
+                                    &lo, &a, &err);
+    lo.gather_step = -1;
+    lightmap_t *lp = luxel_lightmap(k->scene, k->bsp, k->pvs, k->patches, k->tracer, st->radiance, k->luxel_size,
+                                    &lo, &b, &err);
+    ASSERT(ln && lp && ln->w == lp->w && ln->h == lp->h);
+    double se = 0, sr = 0, worst = 0;
+    long n = 0;
+    for (long t = 0; t < (long)ln->w * ln->h; t++) {
+        if (ln->kind[t] != LIGHTMAP_INSIDE)
+            continue;
+        const float *p = ln->atlas->px + 3 * t, *q = lp->atlas->px + 3 * t;
+        double x = (p[0] + p[1] + p[2]) / 3, y = (q[0] + q[1] + q[2]) / 3;
+        se += (x - y) * (x - y);
+        sr += y * y;
+        worst = fmax(worst, fabs(x - y) / fmax(y, 1e-9));
+        n++;
+    }
+    double rel = sqrt(se / sr);
+    fprintf(stderr, "gather at nodes: %ld nodes for %ld luxels (%ld gathered, %ld themselves), rays %llu against "
+                    "%llu; %.2f%% RMS from every luxel gathering itself (worst %.1f%%)\n",
+            a.gather_nodes, a.luxels, a.gathered, a.gathered_self, (unsigned long long)a.rays,
+            (unsigned long long)b.rays, 100 * rel, 100 * worst);
+    ASSERT(n > 1000);
+    ASSERT(b.gather_nodes == 0 && b.gathered_self == 0);
+    ASSERT(a.gather_nodes > 0 && a.gathered_self < a.gathered);
+    ASSERT(a.rays < b.rays);
+    ASSERT(rel < 0.02);
+    ASSERT(fabs(a.face_rms - b.face_rms) < 0.01);
+    lightmap_free(ln);
+    lightmap_free(lp);
+    rad_state_free(st);
+    bake_free(k);
+}

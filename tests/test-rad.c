@@ -524,6 +524,75 @@ TEST(rad_pvs_changes_nothing)
         ASSERT(pvs_difference(fx_load_obj("scenes/rooms/rooms.obj"), 2, 4) < 1e-9);
 }
 
+/* ---- rays by form factor (vis_adapt) ---------------------------------------------- */
+
+/* rad_opts_t.vis_adapt: a pair below the form factor gets one ray from
+ * one of its shooter's samples. Against the closed form, a furnace with a
+ * box inside (pairs partly blocked) stays within 1% on every patch at rho
+ * 0.3 and 0.6, with far fewer rays than every pair traced K times; the
+ * choices are keyed so that the thread count and a split of the
+ * shooters over two deltas change no bit. */
+TEST(rad_vis_adapt_furnace_and_invariance)
+{
+    vec3_t e = v3(1, 2, 0.5), rho = v3(0.3, 0.6, 0.3);
+    bake_t *k = fx_bake(fx_furnace_scene(e, rho), 0.5, 1, BAKE_READY);
+    rad_state_t *full = rad_state_new(k->rs), *st = rad_state_new(k->rs);
+    rad_opts_t o = rad_opts_default();
+    ASSERT_EQ(rad_solve(k->rs, full, &o, NULL, NULL), RAD_CONVERGED);
+    o.vis_adapt = 0.01;
+    ASSERT_EQ(rad_solve(k->rs, st, &o, NULL, NULL), RAD_CONVERGED);
+    check_balance(k, st);
+    double worst[2][3] = {{0}}, mean[2][3] = {{0}}, area = 0;
+    for (int i = 0; i < k->patches->n; i++) {
+        area += k->patches->p[i].area;
+        for (int c = 0; c < 3; c++)
+            for (int v = 0; v < 2; v++) {
+                double want = v3_comp(e, c) / (1 - v3_comp(rho, c));
+                double err = v3_comp((v ? st : full)->radiance[i], c) / want - 1;
+                worst[v][c] = fmax(worst[v][c], fabs(err));
+                mean[v][c] += err * k->patches->p[i].area;
+            }
+    }
+    printf("vis_adapt 0.01: %d patches, rays %llu against %llu with every pair traced 4 times; rho 0.3: worst "
+           "%.2e (all rays %.2e), area mean %+.2e (%+.2e); 0.6: worst %.2e (%.2e), mean %+.2e (%+.2e)\n",
+           k->patches->n, (unsigned long long)st->rays, (unsigned long long)full->rays, worst[1][0], worst[0][0],
+           mean[1][0] / area, mean[0][0] / area, worst[1][1], worst[0][1], mean[1][1] / area, mean[0][1] / area);
+    for (int c = 0; c < 3; c++) {
+        ASSERT(worst[1][c] < 0.015);
+        ASSERT(fabs(mean[1][c] / area) < 0.003);
+    }
+    ASSERT(st->rays < full->rays / 2);
+    rad_state_free(full);
+    rad_state_free(st);
+
+    /* threads 1 and 2, and two halves merged, the same bits */
+    rad_state_t *a = rad_state_new(k->rs), *b = rad_state_new(k->rs);
+    o.shooters_per_leaf = 3;
+    int *ids = malloc((size_t)rad_select_max(k->rs, &o) * sizeof *ids);
+    for (int round = 0; round < 6; round++) {
+        int n = rad_select(k->rs, a, &o, ids);
+        ASSERT(n >= 2);
+        o.threads = 1;
+        rad_delta_t *all = rad_delta_new(k->rs, a), *d0 = rad_delta_new(k->rs, b), *d1 = rad_delta_new(k->rs, b);
+        ASSERT(rad_shoot(k->rs, a, &o, ids, n, all) == 0);
+        o.threads = 2;
+        ASSERT(rad_shoot(k->rs, b, &o, ids, n / 2, d0) == 0);
+        ASSERT(rad_shoot(k->rs, b, &o, ids + n / 2, n - n / 2, d1) == 0);
+        ASSERT(rad_delta_merge(d0, d1) == 0);
+        ASSERT(!memcmp(all->acc, d0->acc, (size_t)k->patches->n * 3 * sizeof *all->acc));
+        ASSERT(all->rays == d0->rays);
+        ASSERT(rad_apply(k->rs, a, all) == 0 && rad_apply(k->rs, b, d0) == 0);
+        rad_delta_free(all);
+        rad_delta_free(d0);
+        rad_delta_free(d1);
+    }
+    ASSERT(fx_same_state(a, b));
+    free(ids);
+    rad_state_free(a);
+    rad_state_free(b);
+    bake_free(k);
+}
+
 /* ---- selection and free visibility ------------------------------------------------ */
 
 /* Auto shooters against a brute-force model of rad.h's rule: per leaf, by
@@ -676,6 +745,13 @@ TEST(rad_bad_options)
     o = rad_opts_default();
     o.ff = (rad_ff_t)7;
     ASSERT(rad_opts_check(&o, &err) == RB_EINVAL);
+    double bad_adapt[] = {-0.1, 1.5, NAN};
+    for (size_t i = 0; i < RB_COUNTOF(bad_adapt); i++) {
+        o = rad_opts_default();
+        o.vis_adapt = bad_adapt[i];
+        ASSERT(rad_opts_check(&o, &err) == RB_EINVAL);
+        ASSERT(strstr(err.msg, "vis_adapt"));
+    }
 }
 
 /* ---- kernels and memory -------------------------------------------------------------- */

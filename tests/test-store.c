@@ -924,12 +924,13 @@ TEST(store_migrate_from_v2)
      * intact, in order, byte for byte; 3 -> 4: the lighting keys follow,
      * pinning a job of before to the patch lighting it was baked with;
      * 4 -> 5: a compiled level's output keys, at their defaults; 5 -> 6:
-     * the lightmap key, radiance (what it wrote). */
+     * the lightmap key, radiance (what it wrote); 7 -> 8: the preparation
+     * budget, the coordinator's; 8 -> 9: vis_adapt off, as it was solved. */
     ASSERT(!strcmp(j.params, "ff=0\nvis_rays=4\nshooters_per_leaf=-1\nmax_iterations=0\n"
                              "threshold=0x1.0624dd2f1a9fcp-10\nclamp=0\nseed=1\nexposure=0x0p+0\ncamera=\n"
                              "width=0\nheight=0\nlighting=1\nextra=0\ngather=0\nno_gather=0\n"
                              "minlight=0x0p+0\nbspx=0\nno_lit=0\nlightmap=0\n"
-                             "prepare_timeout=0x0p+0\nprepare_memory=0\n"));
+                             "prepare_timeout=0x0p+0\nprepare_memory=0\nvis_adapt=0x0p+0\n"));
     wire_params_t wp;
     ASSERT_EQ(params_parse(j.params, &wp, NULL), 0);
     ASSERT_EQ(wp.lighting, 1);
@@ -990,7 +991,8 @@ TEST(store_migrate_from_v4)
     store_job_t j;
     ASSERT_EQ(store_job_get(st, id, &j, NULL), 0);
     char want[1024];
-    snprintf(want, sizeof want, "%sminlight=0x0p+0\nbspx=0\nno_lit=0\nlightmap=0\nprepare_timeout=0x0p+0\nprepare_memory=0\n",
+    snprintf(want, sizeof want,
+             "%sminlight=0x0p+0\nbspx=0\nno_lit=0\nlightmap=0\nprepare_timeout=0x0p+0\nprepare_memory=0\nvis_adapt=0x0p+0\n",
              v4_text);
     ASSERT(!strcmp(j.params, want));
     wire_params_t p;
@@ -1036,7 +1038,7 @@ TEST(store_migrate_from_v5)
     store_job_t j;
     ASSERT_EQ(store_job_get(st, id, &j, NULL), 0);
     char want[1024];
-    snprintf(want, sizeof want, "%slightmap=0\nprepare_timeout=0x0p+0\nprepare_memory=0\n", v5_text);
+    snprintf(want, sizeof want, "%slightmap=0\nprepare_timeout=0x0p+0\nprepare_memory=0\nvis_adapt=0x0p+0\n", v5_text);
     ASSERT(!strcmp(j.params, want));
     wire_params_t p;
     rb_err_t err = {{0}};
@@ -1054,16 +1056,16 @@ TEST(store_refuses_newer_and_foreign)
 {
     const char *path = fx_tmp_path("future.db");
     sqlite3 *db = raw_open(path);
-    raw_exec(db, "CREATE TABLE future (x); PRAGMA user_version = 9;");
+    raw_exec(db, "CREATE TABLE future (x); PRAGMA user_version = 10;");
     sqlite3_close(db);
     rb_err_t err = {{0}};
     ASSERT(store_open(path, &err) == NULL);
-    ASSERT(strstr(err.msg, "schema version 9") && strstr(err.msg, "newer"));
+    ASSERT(strstr(err.msg, "schema version 10") && strstr(err.msg, "newer"));
     ASSERT(store_open_readonly(path, &err) == NULL);
     ASSERT(strstr(err.msg, "newer"));
-    /* Untouched: still version 9, no tables of ours. */
+    /* Untouched: still version 10, no tables of ours. */
     db = raw_open(path);
-    ASSERT_EQ(raw_int(db, "PRAGMA user_version"), 9);
+    ASSERT_EQ(raw_int(db, "PRAGMA user_version"), 10);
     ASSERT_EQ(raw_int(db, "SELECT count(*) FROM sqlite_schema"), 1);
     ASSERT(raw_text_is(db, "PRAGMA journal_mode", "delete"));
     sqlite3_close(db);

@@ -818,6 +818,51 @@ TEST(wire_params_prepare_budget)
     free(e.b);
 }
 
+/* vis_adapt on the wire (BakeParams 36, by the proto's field number):
+ * 0 and 1e-9..1 accepted, anything else refused naming the field; a
+ * params text round trip keeps its bits; to and from rad_opts_t. */
+TEST(wire_params_vis_adapt)
+{
+    static const double bad[] = {-1, 1e-10, 1.0000001, NAN, INFINITY};
+    wire_msg_t a;
+    rb_err_t err = {{0}};
+    for (size_t i = 0; i < RB_COUNTOF(bad); i++) {
+        rnd_msg(WIRE_SUBMIT, &a);
+        a.submit.params.vis_adapt = bad[i];
+        int rc = wire_check(&a, NULL, &err);
+        if (rc == 0 || !strstr(err.msg, "Submit.params") || !strstr(err.msg, "vis_adapt"))
+            fprintf(stderr, "case %zu: got \"%s\"\n", i, rc ? err.msg : "(accepted)");
+        ASSERT(rc < 0 && strstr(err.msg, "Submit.params") && strstr(err.msg, "vis_adapt"));
+        wire_msg_clear(&a);
+    }
+    pb_t bp = {0};
+    pb_uint(&bp, 2, 4);
+    pb_f64(&bp, 5, 1e-3);
+    pb_f64(&bp, 36, 0.01);
+    pb_t sub = {0};
+    pb_lenfield(&sub, 1, "a.obj", 5);
+    pb_uint(&sub, 2, 1);
+    pb_lenfield(&sub, 3, "v 0 0 0\n", 8);
+    pb_sub(&sub, 5, &bp);
+    pb_t e = pb_envelope(WIRE_VERSION, 20, &sub);
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &a, &err), 0);
+    ASSERT(a.submit.params.vis_adapt == 0.01);
+    char text[PARAMS_TEXT_MAX];
+    ASSERT(params_format(&a.submit.params, text, sizeof text) > 0);
+    ASSERT(strstr(text, "vis_adapt=0x1.47ae147ae147bp-7\n"));
+    wire_params_t q;
+    ASSERT_EQ(params_parse(text, &q, &err), 0);
+    ASSERT(q.vis_adapt == 0.01);
+    rad_opts_t ro;
+    wire_params_to_rad_opts(&q, &ro);
+    ASSERT(ro.vis_adapt == 0.01);
+    ro.vis_adapt = 0.25;
+    wire_params_from_rad_opts(&q, &ro);
+    ASSERT(q.vis_adapt == 0.25);
+    wire_msg_clear(&a);
+    free(e.b);
+}
+
 /* A compiled level's options on the wire: each bound refused with a
  * message naming the field, the bounds themselves accepted, and a
  * BakeParams from the proto's field numbers (23..32) decoded into them. */
