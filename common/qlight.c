@@ -565,7 +565,7 @@ static direct_dirt_t *qlight__shade_pass(const qlight__shade_t *sh, const scene_
 }
 
 static lightmap_t *qlight__pass(qlight__ctx_t *c, const bake_t *b, const rad_state_t *st, const lightmap_grid_t *grid,
-                                const qlight__style_t *S, rb_err_t *err)
+                                const qlight__style_t *S, luxel_stats_t *ls, rb_err_t *err)
 {
     const qlight_opts_t *o = c->o;
     luxel_opts_t lo = {
@@ -584,7 +584,7 @@ static lightmap_t *qlight__pass(qlight__ctx_t *c, const bake_t *b, const rad_sta
         lo.no_emitters = 1;
     }
     direct_dirt_t *dd = qlight__shade_pass(c->shade, S ? S->lights : b->scene->lights, S ? S->n : b->scene->nlights, &lo);
-    lightmap_t *lm = luxel_lightmap(b->scene, b->bsp, b->pvs, b->patches, b->tracer, st->radiance, 16, &lo, NULL, err);
+    lightmap_t *lm = luxel_lightmap(b->scene, b->bsp, b->pvs, b->patches, b->tracer, st->radiance, 16, &lo, ls, err);
     free(dd);
     return lm;
 }
@@ -1071,7 +1071,7 @@ static int qlight__light_decoupled(qlight__ctx_t *c, const bake_t *b, const rad_
     lightmap_t **maps = rb_calloc((size_t)c->nstyles + 1, sizeof *maps);
     for (int i = 0; i <= c->nstyles && rc == 0; i++) {
         lightmap_grid_t *gi = i ? qlight__reach(S, dgrid, &c->styles[i - 1]) : dgrid;
-        maps[i] = qlight__pass(c, b, st, gi, i ? &c->styles[i - 1] : NULL, err);
+        maps[i] = qlight__pass(c, b, st, gi, i ? &c->styles[i - 1] : NULL, NULL, err);
         if (i)
             free(gi);
         if (!maps[i])
@@ -1133,11 +1133,16 @@ int qlight_level_light(qlight_level_t *c, const bake_t *b, const rad_state_t *st
     for (int i = 1; i <= c->nstyles; i++)
         grids[i] = qlight__reach(b->scene, grid, &c->styles[i - 1]);
     for (int i = 0; i <= c->nstyles && rc == 0; i++) {
-        maps[i] = qlight__pass(c, b, st, grids[i], i ? &c->styles[i - 1] : NULL, err);
+        luxel_stats_t ls;
+        maps[i] = qlight__pass(c, b, st, grids[i], i ? &c->styles[i - 1] : NULL, &ls, err);
         if (!maps[i])
             rc = err ? err->code : RB_EINVAL;
+        else if (i == 0)
+            qlight__say(c, "luxels: style 0 lit (%.1f s): %ld luxels, %.1fM rays, the bounce gathered at %ld nodes "
+                           "and %ld luxels",
+                        rb_now() - t0, ls.luxels, (double)ls.rays / 1e6, ls.gather_nodes, ls.gathered_self);
         else
-            qlight__say(c, "luxels: style %d lit (%.1f s)", i ? c->styles[i - 1].style : 0, rb_now() - t0);
+            qlight__say(c, "luxels: style %d lit (%.1f s)", c->styles[i - 1].style, rb_now() - t0);
     }
     r->st.t_luxels = rb_now() - t0;
     int(*pick)[BSPFILE_MAX_STYLES] = rb_malloc((size_t)RB_MAX(nf, 1) * sizeof *pick);
