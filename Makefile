@@ -354,4 +354,6 @@ deps:
 clean:
 	rm -rf build
 
--include $(shell find build -name '*.d' 2>/dev/null)
+# The headers each object was built from, in whichever tree O names (a
+# side build in O=/tmp/x must rebuild after a header change too).
+-include $(shell find $(O) -name '*.d' 2>/dev/null)

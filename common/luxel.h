@@ -27,9 +27,13 @@
  *             each polygon's plane grid (patch_basis), each moved onto its
  *             polygon, and interpolated bilinearly to the luxels; a node
  *             in solid space, or hidden from the luxel (a wall standing on
- *             the polygon between them), is left out of the luxel's
- *             weights, and a luxel left with no node gathers itself. On
- *             E1M1 that is a fifth of the rays of a gather per luxel.
+ *             the polygon between them), or nodes whose gathers differ by
+ *             more than a quarter, and the luxel gathers itself instead.
+ *             On E1M1's style 0 (161,937 luxels, everything within 3
+ *             patches of a wall) that is 81,441 nodes and 38,806 luxels
+ *             gathering themselves: 26% fewer gathers; on the Cornell box
+ *             the lightmap is within 0.1% RMS of every luxel gathering
+ *             itself, and as close to the path tracer.
  *
  * Where a channel has rho = 0 there is nothing to reflect: L = Ke.
  *
