@@ -110,6 +110,7 @@
 #include "threads.h"
 
 #include <assert.h>
+#include <stdatomic.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -131,6 +132,20 @@
 #define RAD__AUTO_FRAC 0.3      /* auto shooters: at least this share of the largest unshot power */
 #define RAD__AUTO_CAP 4         /* auto shooters: at most this many per leaf and iteration */
 
+/* vis_adapt's reuse (rad.h): per shooter patch, the blocked bits of its
+ * samples towards every receiver of its PVS list that it traces, one
+ * nibble each (bit k: sample k blocked), filled by the first rad_shoot
+ * that claims it and read by every later one. */
+enum { RAD__VC_EMPTY, RAD__VC_FILLING, RAD__VC_READY };
+typedef struct rad__vcache {
+    _Atomic int state;
+    int no_pvs;             /* the receiver list it was filled for */
+    _Atomic uint8_t *bits;  /* (count + 1) / 2 bytes */
+} rad__vcache_t;
+
+#define RAD__VC_BUDGET ((size_t)24 << 20) /* bytes of reuse per prepared scene, at most */
+#define RAD__VC_MAX_RAYS 4                /* rays per pair a nibble holds */
+
 struct rad_scene {
     const scene_t *s;
     const bsp_t *b;
@@ -145,6 +160,11 @@ struct rad_scene {
     int *light_leaf;
     double *light_bound; /* max over channels and receivers of q from the light */
     double total_area;   /* of every patch */
+    int *range_off;      /* per range: receivers before it in its leaf's list */
+    int *pvs_count;      /* per leaf: receivers in its list */
+    rad__vcache_t *vc;   /* per patch (vis_adapt's reuse) */
+    atomic_size_t vc_bytes;
+    atomic_ullong vc_reused; /* rays read back instead of traced */
 };
 
 /* ---- options ------------------------------------------------------------------- */
@@ -286,6 +306,18 @@ rad_scene_t *rad_prepare(const scene_t *s, const bsp_t *b, const pvs_t *pvs, con
     rs->range[rs->nranges][1] = ps->n;
     rs->nranges++;
     free(row);
+    rs->range_off = rb_calloc((size_t)rs->nranges, sizeof *rs->range_off);
+    rs->pvs_count = rb_calloc((size_t)rs->nleaves + 1, sizeof *rs->pvs_count);
+    for (int l = 0; l < rs->nleaves; l++)
+        for (int k = rs->range_first[l]; k < rs->range_first[l + 1]; k++) {
+            rs->range_off[k] = rs->pvs_count[l];
+            rs->pvs_count[l] += rs->range[k][1] - rs->range[k][0];
+        }
+    rs->vc = rb_calloc((size_t)RB_MAX(ps->n, 1), sizeof *rs->vc);
+    for (int i = 0; i < ps->n; i++)
+        atomic_init(&rs->vc[i].state, RAD__VC_EMPTY);
+    atomic_init(&rs->vc_bytes, 0);
+    atomic_init(&rs->vc_reused, 0);
 
     rs->light_leaf = rb_calloc((size_t)RB_MAX(s->nlights, 1), sizeof *rs->light_leaf);
     rs->light_bound = rb_calloc((size_t)RB_MAX(s->nlights, 1), sizeof *rs->light_bound);
@@ -325,6 +357,11 @@ void rad_scene_free(rad_scene_t *rs)
 {
     if (!rs)
         return;
+    for (int i = 0; i < rs->ps->n; i++)
+        free((void *)rs->vc[i].bits);
+    free(rs->vc);
+    free(rs->range_off);
+    free(rs->pvs_count);
     free(rs->range_first);
     free(rs->range);
     free(rs->light_leaf);
@@ -332,10 +369,16 @@ void rad_scene_free(rad_scene_t *rs)
     free(rs);
 }
 
+uint64_t rad_scene_rays_reused(const rad_scene_t *rs)
+{
+    return atomic_load(&((rad_scene_t *)rs)->vc_reused);
+}
+
 size_t rad_scene_memory(const rad_scene_t *rs)
 {
-    return sizeof *rs + ((size_t)rs->nleaves + 1) * sizeof *rs->range_first +
-           (size_t)rs->nranges * sizeof *rs->range +
+    return sizeof *rs + ((size_t)rs->nleaves + 1) * (sizeof *rs->range_first + sizeof *rs->pvs_count) +
+           (size_t)rs->nranges * (sizeof *rs->range + sizeof *rs->range_off) +
+           (size_t)RB_MAX(rs->ps->n, 1) * sizeof *rs->vc + atomic_load(&rs->vc_bytes) +
            (size_t)RB_MAX(rs->s->nlights, 1) * (sizeof *rs->light_leaf + sizeof *rs->light_bound);
 }
 
@@ -598,6 +641,10 @@ typedef struct rad__scratch {
     int cnt[RAD__BATCH];
     int pick[RAD__BATCH];      /* area method: -1, every sample; else the one sample traced */
     uint64_t adapt_key;        /* vis_adapt: the shot's key for its choices */
+    int pos[RAD__BATCH];       /* receiver's place in the shooter's PVS list (reuse) */
+    int cand_pos[RAD__BATCH];
+    _Atomic uint8_t *vc;       /* the shooter's reuse bits, or NULL */
+    int vc_fill;               /* 1: write them; 0: read them */
     int tj[RAD__BATCH];        /* a batch's receivers traced for one sample */
     vec3_t tt[RAD__BATCH];
     uint8_t tout[RAD__BATCH];
@@ -629,6 +676,7 @@ typedef struct rad__shoot {
     int *window_first;   /* work item w: by_window[window_first[w] .. window_first[w + 1]) */
     double *partial;     /* per pair: sum of f A (patch) or Omega V (light) */
     double *corr;        /* per shooter: 1, or the scale of the second pass */
+    int *vmode;          /* per shooter: 0 no reuse, 1 fill its bits, 2 read them */
     int mode;            /* 0: first pass; 1: corrections */
     rad__scratch_t **scratch;
 } rad__shoot_t;
@@ -683,26 +731,43 @@ static double rad__flush_patch(rad__shoot_t *sh, rad__scratch_t *sc, int m, int 
                                int mode, double c)
 {
     const patch_t *p = sh->rs->ps->p;
-    for (int j = 0; j < m; j++)
+    uint64_t rays = 0;
+    for (int j = 0; j < m; j++) {
         sc->cnt[j] = 0;
+        rays += sc->pick[j] < 0 ? (uint64_t)nsamp : 1; /* traced or reused alike */
+    }
+    sc->rays += rays;
+    if (sc->vc && !sc->vc_fill)
+        atomic_fetch_add_explicit(&((rad_scene_t *)sh->rs)->vc_reused, rays, memory_order_relaxed);
     for (int k = 0; k < nsamp; k++) {
         /* The receivers that trace sample k: every one with all samples,
-         * and those whose one sample (vis_adapt) it is. */
+         * and those whose one sample (vis_adapt) it is; with reuse bits
+         * to read, none. */
         int nt = 0;
-        for (int j = 0; j < m; j++)
-            if (sc->pick[j] < 0 || sc->pick[j] == k) {
-                sc->tj[nt] = j;
-                sc->tt[nt++] = sc->tgt[j];
+        uint8_t *out = &sc->out[k * m];
+        for (int j = 0; j < m; j++) {
+            if (sc->pick[j] >= 0 && sc->pick[j] != k)
+                continue;
+            if (sc->vc && !sc->vc_fill) {
+                out[j] = atomic_load_explicit(&sc->vc[sc->pos[j] >> 1], memory_order_relaxed) >>
+                             (4 * (sc->pos[j] & 1) + k) & 1;
+                sc->cnt[j] += !out[j];
+                continue;
             }
+            sc->tj[nt] = j;
+            sc->tt[nt++] = sc->tgt[j];
+        }
         if (!nt)
             continue;
         trace_occluded_many(sh->rs->t, sc->samples[k], sc->tt, nt, sc->tout);
-        uint8_t *out = &sc->out[k * m];
         for (int q = 0; q < nt; q++) {
-            out[sc->tj[q]] = sc->tout[q];
-            sc->cnt[sc->tj[q]] += !sc->tout[q];
+            int j = sc->tj[q];
+            out[j] = sc->tout[q];
+            sc->cnt[j] += !sc->tout[q];
+            if (sc->vc && out[j]) /* filling: only set bits, so threads sharing a byte do not race */
+                atomic_fetch_or_explicit(&sc->vc[sc->pos[j] >> 1], (uint8_t)(1u << (4 * (sc->pos[j] & 1) + k)),
+                                         memory_order_relaxed);
         }
-        sc->rays += (uint64_t)nt;
     }
     double sum = 0;
     for (int j = 0; j < m; j++) {
@@ -736,7 +801,7 @@ static double rad__flush_patch(rad__shoot_t *sh, rad__scratch_t *sc, int m, int 
  * shares the shooter's cell, else queued for rays (flushing full batches).
  * Returns what was delivered (sum of f A). */
 static double rad__receive(rad__shoot_t *sh, rad__scratch_t *sc, int *m, int nsamp, const patch_t *P, vec3_t u,
-                           int i, double f, int mode, double c)
+                           int i, int pos, double f, int mode, double c)
 {
     const patch_t *R = &sh->rs->ps->p[i];
     if (!(f > 0))
@@ -753,6 +818,7 @@ static double rad__receive(rad__shoot_t *sh, rad__scratch_t *sc, int *m, int nsa
         sc->pick[*m] = RB_MIN(k, nsamp - 1);
     }
     sc->idx[*m] = i;
+    sc->pos[*m] = pos;
     sc->f[*m] = f;
     sc->tgt[*m] = R->c;
     if (++*m < RAD__BATCH)
@@ -770,12 +836,19 @@ static double rad__flush_candidates(rad__shoot_t *sh, rad__scratch_t *sc, int *m
     ffkernel_area_many(sc->cand_c, sc->cand_n, sc->ncand, pts, P->npts, sc->cand_f);
     double sum = 0;
     for (int j = 0; j < sc->ncand; j++)
-        sum += rad__receive(sh, sc, m, nsamp, P, u, sc->cand_idx[j], sc->cand_f[j], mode, c);
+        sum += rad__receive(sh, sc, m, nsamp, P, u, sc->cand_idx[j], sc->cand_pos[j], sc->cand_f[j], mode, c);
     sc->ncand = 0;
     return sum;
 }
 
-static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int s, int first, int mode, double c)
+/* vis_adapt's reuse applies to this solve (rad.h): the area method with
+ * 2..RAD__VC_MAX_RAYS rays. */
+static int rad__reuse(const rad_opts_t *o)
+{
+    return o->vis_adapt > 0 && o->ff == RAD_FF_AREA && o->vis_rays >= 2 && o->vis_rays <= RAD__VC_MAX_RAYS;
+}
+
+static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int si, int s, int first, int mode, double c)
 {
     const rad_scene_t *rs = sh->rs;
     const patch_set_t *ps = rs->ps;
@@ -784,37 +857,47 @@ static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int s, int 
     vec3_t u = rad__shot_u(rs, sh->st, sh->d->ambient, s);
     int area = sh->o->ff == RAD_FF_AREA;
     int nsamp = area ? sh->o->vis_rays : 1;
+    /* With reuse a shooter's samples and picks are the same at every
+     * shot, so that what its first shot traced holds for the next. */
+    uint64_t it = rad__reuse(sh->o) ? 0 : (uint64_t)sh->st->iteration;
     if (area) {
-        uint64_t key = rng_hash(sh->o->seed, (uint64_t)sh->st->iteration, (uint64_t)s, RAD__ALL,
-                                RAD__PURPOSE_VIS);
+        uint64_t key = rng_hash(sh->o->seed, it, (uint64_t)s, RAD__ALL, RAD__PURPOSE_VIS);
         ff_sample_polygon(pts, P->npts, nsamp, key, sc->samples);
-        sc->adapt_key = rng_hash(sh->o->seed, (uint64_t)sh->st->iteration, (uint64_t)s, RAD__ALL,
-                                 RAD__PURPOSE_ADAPT);
+        sc->adapt_key = rng_hash(sh->o->seed, it, (uint64_t)s, RAD__ALL, RAD__PURPOSE_ADAPT);
     } else {
         sc->samples[0] = P->c;
     }
+    sc->vc = sh->vmode[si] ? rs->vc[s].bits : NULL;
+    sc->vc_fill = sh->vmode[si] == 1;
     double ds = v3_dot(P->n, P->c), eps = rs->eps, sum = 0;
     const int(*r)[2];
     int nr, m = 0;
     sc->ncand = 0;
     rad__ranges(rs, sh->o->no_pvs, P->leaf, &r, &nr);
-    RAD__FOR_WINDOW(r, nr, first, i, {
-        const patch_t *R = &ps->p[i];
-        /* Receivers whose centre is not in front of the shooter get
-         * nothing from either kernel. */
-        if (i == s || v3_dot(P->n, R->c) - ds <= eps)
-            continue;
-        if (!area) {
-            sum += rad__receive(sh, sc, &m, nsamp, P, u, i,
-                                fmin(1.0, ff_point_point(R->c, R->n, P->c, P->n, P->area)), mode, c);
-        } else {
-            sc->cand_idx[sc->ncand] = i;
-            sc->cand_c[sc->ncand] = R->c;
-            sc->cand_n[sc->ncand] = R->n;
-            if (++sc->ncand == RAD__BATCH)
-                sum += rad__flush_candidates(sh, sc, &m, nsamp, P, u, mode, c);
+    const int *off = nr > 0 ? rs->range_off + (r - (const int(*)[2])rs->range) : NULL;
+    int w1 = first + RAD__CHUNK;
+    for (int k = 0; k < nr; k++) {
+        int lo = RB_MAX(r[k][0], first), hi = RB_MIN(r[k][1], w1);
+        for (int i = lo; i < hi; i++) {
+            const patch_t *R = &ps->p[i];
+            int pos = off[k] + (i - r[k][0]); /* i's place in the list */
+            /* Receivers whose centre is not in front of the shooter get
+             * nothing from either kernel. */
+            if (i == s || v3_dot(P->n, R->c) - ds <= eps)
+                continue;
+            if (!area) {
+                sum += rad__receive(sh, sc, &m, nsamp, P, u, i, pos,
+                                    fmin(1.0, ff_point_point(R->c, R->n, P->c, P->n, P->area)), mode, c);
+            } else {
+                sc->cand_idx[sc->ncand] = i;
+                sc->cand_pos[sc->ncand] = pos;
+                sc->cand_c[sc->ncand] = R->c;
+                sc->cand_n[sc->ncand] = R->n;
+                if (++sc->ncand == RAD__BATCH)
+                    sum += rad__flush_candidates(sh, sc, &m, nsamp, P, u, mode, c);
+            }
         }
-    });
+    }
     if (sc->ncand)
         sum += rad__flush_candidates(sh, sc, &m, nsamp, P, u, mode, c);
     if (m)
@@ -985,7 +1068,7 @@ static void rad__task(void *ud, int index, int thread)
         if (sh->mode && c == 1)
             continue; /* this shooter needs no correction */
         if (id >= 0)
-            sh->partial[pair] = rad__shoot_patch(sh, sc, id, t->first, sh->mode, c);
+            sh->partial[pair] = rad__shoot_patch(sh, sc, t->shooter, id, t->first, sh->mode, c);
         else
             sh->partial[pair] = rad__shoot_light(sh, sc, RAD_ID_LIGHT(id), t->first, sh->mode, c);
     }
@@ -1014,6 +1097,48 @@ static void rad__add_tasks(const rad_scene_t *rs, const rad_opts_t *o, int si, i
         }
 }
 
+/* Per shooter, how this shot uses vis_adapt's reuse: 2 if its bits are
+ * ready for this receiver list, 1 if this call claimed them to fill (the
+ * budget allowing), else 0 (another call is filling them, or no room). */
+static int *rad__vc_claim(const rad_scene_t *rs_, const rad_opts_t *o, const int *ids, int n)
+{
+    rad_scene_t *rs = (rad_scene_t *)rs_; /* the reuse bits only (rad.h: thread safety) */
+    int *vm = rb_calloc((size_t)RB_MAX(n, 1), sizeof *vm);
+    if (!rad__reuse(o))
+        return vm;
+    for (int i = 0; i < n; i++) {
+        if (ids[i] < 0)
+            continue;
+        rad__vcache_t *v = &rs->vc[ids[i]];
+        int state = atomic_load_explicit(&v->state, memory_order_acquire);
+        if (state == RAD__VC_READY) {
+            vm[i] = v->no_pvs == (o->no_pvs ? 1 : 0) ? 2 : 0;
+            continue;
+        }
+        int leaf = rs->ps->p[ids[i]].leaf;
+        const int(*r)[2];
+        int nr;
+        rad__ranges(rs, o->no_pvs, leaf, &r, &nr);
+        size_t count = nr > 0 ? (size_t)(o->no_pvs ? rs->ps->n : rs->pvs_count[leaf]) : 0;
+        size_t need = (count + 1) / 2;
+        int empty = RAD__VC_EMPTY;
+        if (state != RAD__VC_EMPTY || !need ||
+            atomic_fetch_add(&rs->vc_bytes, need) + need > RAD__VC_BUDGET) {
+            if (state == RAD__VC_EMPTY && need)
+                atomic_fetch_sub(&rs->vc_bytes, need);
+            continue;
+        }
+        if (!atomic_compare_exchange_strong(&v->state, &empty, RAD__VC_FILLING)) {
+            atomic_fetch_sub(&rs->vc_bytes, need);
+            continue;
+        }
+        v->no_pvs = o->no_pvs ? 1 : 0;
+        v->bits = rb_calloc(need, 1);
+        vm[i] = 1;
+    }
+    return vm;
+}
+
 int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o, const int *ids, int n,
               rad_delta_t *d)
 {
@@ -1035,7 +1160,7 @@ int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o,
     } else if (d->nshooters && !rad__eq_bits(v3(0, 0, 0), d->ambient)) {
         return RB_EINVAL;
     }
-    rad__shoot_t sh = {rs, st, o, ids, d, ldexp(1.0, d->exp), NULL, NULL, NULL, NULL, NULL, 0, NULL};
+    rad__shoot_t sh = {rs, st, o, ids, d, ldexp(1.0, d->exp), NULL, NULL, NULL, NULL, NULL, NULL, 0, NULL};
     /* Tasks: (shooter, slice), shooters in the order given. */
     int ntasks = 0, cap = 0;
     int *task_first = rb_malloc(((size_t)n + 1) * sizeof *task_first);
@@ -1065,6 +1190,7 @@ int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o,
     sh.corr = rb_malloc((size_t)n * sizeof *sh.corr);
     for (int i = 0; i < n; i++)
         sh.corr[i] = 1;
+    sh.vmode = rad__vc_claim(rs, o, ids, n);
     int nt = RB_MAX(1, RB_MIN(threads_count(o->threads), nitems));
     sh.scratch = rb_malloc((size_t)nt * sizeof *sh.scratch);
     for (int i = 0; i < nt; i++) {
@@ -1092,6 +1218,13 @@ int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o,
             ncorr++;
         }
     }
+    /* The bits filled are complete: publish them, and read them in the
+     * second pass. */
+    for (int i = 0; i < n; i++)
+        if (sh.vmode[i] == 1) {
+            atomic_store_explicit(&rs->vc[ids[i]].state, RAD__VC_READY, memory_order_release);
+            sh.vmode[i] = 2;
+        }
     if (ncorr) {
         sh.mode = 1;
         threads_run(nitems, nt, rad__task, &sh);
@@ -1106,6 +1239,7 @@ int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o,
     free(sh.window_first);
     free(sh.partial);
     free(sh.corr);
+    free(sh.vmode);
     free(task_first);
     rad__delta_add_shooters(d, ids, n);
     return 0;

@@ -40,8 +40,10 @@
  * shooters over workers; rad_apply sorts the shooters before it does any
  * floating-point bookkeeping. See rad.c for the energy bookkeeping.
  *
- * Thread safety: rad_scene_t is read-only after rad_prepare; rad_shoot on
- * different deltas may run concurrently on one state.
+ * Thread safety: rad_scene_t is read-only after rad_prepare, but for
+ * vis_adapt's reuse bits, which each shooter's first rad_shoot fills
+ * after claiming them atomically (a concurrent call traces instead);
+ * rad_shoot on different deltas may run concurrently on one state.
  */
 #ifndef RB_RAD_H
 #define RB_RAD_H
@@ -113,12 +115,16 @@ typedef struct rad_opts {
      * uniform on the shooter, so the estimate stays unbiased). A pair in
      * plain sight is exact either way; what it costs is noise where far
      * pairs are partly blocked, which each receiver sums over many
-     * shooters. The pick is keyed by (seed, iteration, shooter,
-     * receiver): the same bits for any thread count, worker split or PVS.
-     * Only the area method with vis_rays >= 2 adapts. 0: every pair gets
-     * vis_rays rays. In [0, 1]. (Russian roulette below a hundredth of it
-     * was tried and dropped: it cut E1M1's rays by another 12% but left
-     * single patches of a furnace at rho 0.9 1.8% off.) */
+     * shooters. With 2..4 rays a shooter's samples and picks are then
+     * keyed by (seed, shooter) alone, the same at every shot, and what its
+     * first shot traced is kept (rad_scene_t, up to 24 MiB, a nibble per
+     * receiver) and read back by its later ones: E1M1's patches shoot 2.4
+     * times each. The picks are keyed by receiver too: the same bits for
+     * any thread count, worker split, PVS, or what was kept. Only the area
+     * method with vis_rays >= 2 adapts. 0: every pair gets vis_rays rays,
+     * keyed by iteration as before. In [0, 1]. (Russian roulette below a
+     * hundredth of it was tried and dropped: it cut E1M1's rays by another
+     * 12% but left single patches of a furnace at rho 0.9 1.8% off.) */
     double vis_adapt;
 } rad_opts_t;
 
@@ -142,8 +148,12 @@ rad_scene_t *rad_prepare(const scene_t *s, const bsp_t *b, const pvs_t *pvs, con
                          const tracer_t *t, rb_err_t *err);
 void rad_scene_free(rad_scene_t *rs);
 
-/* Heap bytes held by rs (per leaf ranges; no per patch data). */
+/* Heap bytes held by rs (per leaf ranges, and vis_adapt's reuse bits). */
 size_t rad_scene_memory(const rad_scene_t *rs);
+
+/* Rays rad_shoot read back from vis_adapt's reuse instead of tracing,
+ * over rs's life (they are counted in every ray figure as if traced). */
+uint64_t rad_scene_rays_reused(const rad_scene_t *rs);
 
 /* ---- the state ---------------------------------------------------------------- */
 

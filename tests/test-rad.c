@@ -590,6 +590,34 @@ TEST(rad_vis_adapt_furnace_and_invariance)
     free(ids);
     rad_state_free(a);
     rad_state_free(b);
+
+    /* The reuse of a shooter's rays (rad.h): a solve on one prepared
+     * scene, whose shooters' later shots read what their first traced,
+     * against one that prepares a new scene for every iteration, so that
+     * every shot traces: the same bits, and the same ray count. */
+    o = rad_opts_default();
+    o.vis_adapt = 0.01;
+    o.threads = 2;
+    rb_err_t err = {{0}};
+    rad_scene_t *one = rad_prepare(k->scene, k->bsp, k->pvs, k->patches, k->tracer, &err);
+    ASSERT(one);
+    a = rad_state_new(one);
+    b = rad_state_new(one);
+    for (int it = 0; it < 40; it++) {
+        ASSERT(rad_iterate(one, a, &o) > 0);
+        rad_scene_t *fresh = rad_prepare(k->scene, k->bsp, k->pvs, k->patches, k->tracer, &err);
+        ASSERT(fresh);
+        ASSERT(rad_iterate(fresh, b, &o) > 0);
+        rad_scene_free(fresh);
+    }
+    ASSERT(fx_same_state(a, b));
+    ASSERT(a->rays == b->rays);
+    printf("reuse: %llu of %llu rays read back, %zu bytes kept\n", (unsigned long long)rad_scene_rays_reused(one),
+           (unsigned long long)a->rays, rad_scene_memory(one));
+    ASSERT(rad_scene_rays_reused(one) > a->rays / 4);
+    rad_scene_free(one);
+    rad_state_free(a);
+    rad_state_free(b);
     bake_free(k);
 }
 
