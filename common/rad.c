@@ -100,7 +100,10 @@
  * Memory: state 48 bytes per patch (radiance, unshot), a delta 24 (the
  * fixed point, written without atomics: see RAD__CHUNK), per thread a
  * batch of RAD__BATCH receivers and their candidates; per leaf its
- * PVS as patch ranges. Limits: at most RAD_MAX_VIS_RAYS rays per pair.
+ * PVS as patch ranges; with vis_adapt, a nibble per (shooter, receiver of
+ * its PVS list) once the shooter has shot, RAD__VC_BUDGET at most (past
+ * it, shooters trace every time). Limits: at most RAD_MAX_VIS_RAYS rays
+ * per pair.
  */
 #include "rad.h"
 
