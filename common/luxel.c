@@ -69,6 +69,7 @@ typedef struct luxel__ctx {
     const dirt_opts_t *dirt;   /* NULL: no luxel computes its occlusion */
     const uint8_t *dirt_off;
     const bsp_t *b;
+    vec3_t (*basis)[2];    /* per polygon: patch_basis of its normal (u, v), asked per gather ray */
     /* The gather's nodes (luxel.h), when gather_side > 0 and step > 0:
      * polygon f's are node_first[f] .. node_first[f + 1], na x nb of them
      * (a fastest) from grid cell (a0, b0), spacing step world units. */
@@ -95,8 +96,7 @@ static int luxel__cell_cmp(const void *x, const void *y)
 
 static void luxel__cell_of(const luxel__ctx_t *c, int poly, vec3_t p, long *i, long *j)
 {
-    vec3_t u, v;
-    patch_basis(c->s->polys[poly].plane.n, &u, &v);
+    vec3_t u = c->basis[poly][0], v = c->basis[poly][1];
     *i = (long)floor(v3_dot(p, u) / c->ps->size);
     *j = (long)floor(v3_dot(p, v) / c->ps->size);
 }
@@ -146,7 +146,7 @@ static luxel__frame_t luxel__frame(const luxel__ctx_t *c, int poly, vec3_t x)
 {
     luxel__frame_t f;
     f.n = c->s->polys[poly].plane.n;
-    patch_basis(f.n, &f.u, &f.v);
+    f.u = c->basis[poly][0], f.v = c->basis[poly][1];
     f.o = v3_add(x, v3_scale(f.n, c->lift));
     return f;
 }
@@ -258,8 +258,7 @@ static void luxel__node(void *ud, int k, int thread)
     long a = c->node_a0[f] + i % c->node_na[f], bb = c->node_b0[f] + i / c->node_na[f];
     luxel__node_t *nd = &c->nodes[k];
     const scene_poly_t *sp = &c->s->polys[f];
-    vec3_t u, v;
-    patch_basis(sp->plane.n, &u, &v);
+    vec3_t u = c->basis[f][0], v = c->basis[f][1];
     vec3_t x = v3_add(v3_add(v3_scale(u, (double)a * c->step), v3_scale(v, (double)bb * c->step)),
                       v3_scale(sp->plane.n, sp->plane.d));
     luxel__frame_t fr = luxel__frame(c, f, luxel__onto(c, f, x));
@@ -336,8 +335,7 @@ static int luxel__from_nodes(luxel__ctx_t *c, const lightmap_luxel_t *x, double 
     if (nn <= 0 || na <= 0)
         return 0;
     int nb = nn / na;
-    vec3_t u, v;
-    patch_basis(c->s->polys[f].plane.n, &u, &v);
+    vec3_t u = c->basis[f][0], v = c->basis[f][1];
     vec3_t p = x->pts[0];
     double su = v3_dot(p, u) / c->step - (double)c->node_a0[f], sv = v3_dot(p, v) / c->step - (double)c->node_b0[f];
     int a = (int)floor(su), b = (int)floor(sv);
@@ -551,6 +549,9 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     c.cells = rb_malloc((size_t)RB_MAX(ps->n, 1) * sizeof *c.cells);
     c.reflected = rb_malloc((size_t)RB_MAX(ps->n, 1) * sizeof *c.reflected);
     c.poly_first = rb_calloc((size_t)s->npolys + 1, sizeof *c.poly_first);
+    c.basis = rb_malloc((size_t)RB_MAX(s->npolys, 1) * sizeof *c.basis);
+    for (int f = 0; f < s->npolys; f++)
+        patch_basis(s->polys[f].plane.n, &c.basis[f][0], &c.basis[f][1]);
     for (int i = 0; i < ps->n; i++) {
         const patch_t *P = &ps->p[i];
         c.cells[i].poly = P->poly;
@@ -605,6 +606,7 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     free(c.cells);
     free(c.reflected);
     free(c.poly_first);
+    free(c.basis);
     free(c.node_first);
     free(c.node_a0);
     free(c.node_b0);
