@@ -759,6 +759,17 @@ TEST(wire_params_lightmap)
     wire_msg_clear(&a);
 }
 
+/* A Submit envelope of a one-vertex OBJ with the BakeParams bp. */
+static pb_t submit_envelope(pb_t *bp)
+{
+    pb_t sub = {0};
+    pb_lenfield(&sub, 1, "a.obj", 5);
+    pb_uint(&sub, 2, 1);
+    pb_lenfield(&sub, 3, "v 0 0 0\n", 8);
+    pb_sub(&sub, 5, bp);
+    return pb_envelope(WIRE_VERSION, 20, &sub);
+}
+
 /* The job's preparation budget on the wire (BakeParams 34 and 35, by
  * the proto's field numbers): the bounds travel, values past them are
  * refused naming the field, and a params text round trip keeps them. */
@@ -788,12 +799,7 @@ TEST(wire_params_prepare_budget)
     pb_f64(&bp, 5, 1e-3);
     pb_f64(&bp, 34, 0.25);
     pb_uint(&bp, 35, 3u << 20);
-    pb_t sub = {0};
-    pb_lenfield(&sub, 1, "a.obj", 5);
-    pb_uint(&sub, 2, 1);
-    pb_lenfield(&sub, 3, "v 0 0 0\n", 8);
-    pb_sub(&sub, 5, &bp);
-    pb_t e = pb_envelope(WIRE_VERSION, 20, &sub);
+    pb_t e = submit_envelope(&bp);
     ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &a, &err), 0);
     ASSERT(a.submit.params.prepare_timeout == 0.25 && a.submit.params.prepare_memory == 3u << 20);
     char text[PARAMS_TEXT_MAX];
@@ -808,12 +814,7 @@ TEST(wire_params_prepare_budget)
     bp = (pb_t){0};
     pb_uint(&bp, 2, 4);
     pb_uint(&bp, 35, 12345);
-    sub = (pb_t){0};
-    pb_lenfield(&sub, 1, "a.obj", 5);
-    pb_uint(&sub, 2, 1);
-    pb_lenfield(&sub, 3, "v 0 0 0\n", 8);
-    pb_sub(&sub, 5, &bp);
-    e = pb_envelope(WIRE_VERSION, 20, &sub);
+    e = submit_envelope(&bp);
     expect_reject(e.b, e.n, NULL, "Submit.params.prepare_memory=12345");
     free(e.b);
 }
@@ -839,12 +840,7 @@ TEST(wire_params_vis_adapt)
     pb_uint(&bp, 2, 4);
     pb_f64(&bp, 5, 1e-3);
     pb_f64(&bp, 36, 0.01);
-    pb_t sub = {0};
-    pb_lenfield(&sub, 1, "a.obj", 5);
-    pb_uint(&sub, 2, 1);
-    pb_lenfield(&sub, 3, "v 0 0 0\n", 8);
-    pb_sub(&sub, 5, &bp);
-    pb_t e = pb_envelope(WIRE_VERSION, 20, &sub);
+    pb_t e = submit_envelope(&bp);
     ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &a, &err), 0);
     ASSERT(a.submit.params.vis_adapt == 0.01);
     char text[PARAMS_TEXT_MAX];
