@@ -315,7 +315,7 @@ static void plan_tree(run_t *r, int first, int end)
         conn_t *conn = coord__find(r->c, r->it.s[k].worker);
         coord_worker_t *w = conn ? conn->user : NULL;
         if (w)
-            most = fmax(most, share_work(r, k, conn->threads));
+            most = fmax(most, r->it.s[k].work);
         if (w && w->peer_port > 0 && !verify_pick(r, k))
             nodes[n++] = k;
     }
@@ -350,7 +350,6 @@ static void send_share(run_t *r, int k)
     }
     fifo_push(w, k);
     s->sent_s = rb_now();
-    s->work = share_work(r, k, conn->threads);
     wire_msg_t m = {.type = WIRE_ITERATE};
     wire_iterate_t *it = &m.iterate;
     it->job_id = (uint64_t)r->id;
@@ -392,6 +391,10 @@ static int hand_out(run_t *r, const int *ids, int n, int tree)
         sched_partition(r->leaf_cost, r->dims.nleaves, threads, nw, owner);
         int first = sched_split(&r->it, r->job, r->light_leaf, owner, r->leaf_seen, threads, sessions, nw, ids, n);
         int end = r->it.n;
+        for (int k = first; k < end; k++) { /* once: the tree's waits and the shares' allowance read it */
+            conn_t *conn = coord__find(c, r->it.s[k].worker);
+            r->it.s[k].work = conn ? share_work(r, k, conn->threads) : 0;
+        }
         if (tree && c->o.reduce == COORD_REDUCE_TREE)
             plan_tree(r, first, end);
         for (int k = first; k < end; k++)
