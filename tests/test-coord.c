@@ -1268,21 +1268,35 @@ TEST(coord_tree_black_hole_parent_demoted)
     o.reduce = COORD_REDUCE_TREE;
     srv_start_opts(&s, &o);
     /* the black hole first: it joins first, so it is the first share's
-     * worker and the tree's root, the parent of the first two real ones */
+     * worker and the tree's root, the parent of the first two real ones.
+     * Shares follow the order of the connections, so the real workers
+     * connect only once the server lists the hole (a race that once made
+     * the hole a leaf, which is never demoted). */
     fake_t hole;
     memset(&hole, 0, sizeof hole);
     hole.port = s.port;
     hole.black_hole = 1;
     snprintf(hole.name, sizeof hole.name, "hole");
     ASSERT(pthread_create(&hole.th, NULL, fake_main, &hole) == 0);
+    peer_t c;
+    client_open(&c, s.port);
+    double end = rb_now() + DEADLINE_S;
+    for (int listed = 0; !listed;) {
+        wire_msg_t wk = {.type = WIRE_WORKERS}, r;
+        request(&c, &wk, &r);
+        ASSERT(r.type == WIRE_WORKER_LIST);
+        listed = r.worker_list.n == 1;
+        wire_msg_clear(&r);
+        ASSERT(rb_now() < end);
+        if (!listed)
+            usleep(10000);
+    }
     realw_t w[3];
     for (int i = 0; i < 3; i++) {
         char name[16];
         snprintf(name, sizeof name, "real%d", i);
         realw_start(&w[i], s.port, name);
     }
-    peer_t c;
-    client_open(&c, s.port);
     uint64_t id = submit(&c, &f, &p);
     done_as_reference(&c, &f, &p, id, max_it);
     peer_free(&c);
