@@ -35,6 +35,7 @@
 
 #include "bsp.h"
 #include "job.h"
+#include "lmpart.h"
 #include "portal.h"
 #include "preview.h"
 #include "pvs.h"
@@ -210,6 +211,10 @@ typedef struct bake_out_opts {
     /* What lightmap.hdr and lightmap.png hold (scene.glb always has both,
      * docs/formats.md): */
     bake_lightmap_t lightmap;
+    /* Optional: the luxel phase in parts (lmpart.h): recording, only the
+     * wanted polygons are lit (bake_light); replaying, the charts held are
+     * copied and the rest lit here. */
+    lmpart_t *part;
 } bake_out_opts_t;
 
 /* The names of the outputs in the order bake_write puts them, report.json
@@ -236,6 +241,26 @@ int bake_write(bake_t *b, const rad_state_t *st, int why, const bake_out_opts_t 
  * failure leaves dir as it was. */
 int bake_write_dir(bake_t *b, const rad_state_t *st, int why, const bake_out_opts_t *o, const char *dir,
                    rb_err_t *err);
+
+/* ---- the luxel phase in parts (lmpart.h) ------------------------------------------ */
+
+#define BAKE_LIGHT_MAX_PARTS 1024
+#define BAKE_LIGHT_PART_LUXELS 8192 /* the plan's aim: about this many luxels per part */
+
+/* 1 if the output step of b with o has a luxel phase to share out (luxel
+ * lighting; patch lighting has none). */
+int bake_light_parted(const bake_t *b, const bake_out_opts_t *o);
+
+/* The ranges of polygons b's luxel phase is split into, the same for any
+ * process and any worker count (a function of the scene and o's
+ * lighting): part k is polygons first[k] .. first[k + 1] - 1, first
+ * malloc'd with n + 1 entries. Returns n, 1..BAKE_LIGHT_MAX_PARTS. */
+int bake_light_plan(const bake_t *b, const bake_out_opts_t *o, int **first);
+
+/* The luxel phase alone: every lightmap bake_write lights for st with o,
+ * in its order, into o->part (recording: lmpart_want first); nothing is
+ * written. Returns 0, or a negative RB_E* code with err set. */
+int bake_light(bake_t *b, const rad_state_t *st, const bake_out_opts_t *o, rb_err_t *err);
 
 /* The preview of state st as PNG bytes (malloc'd into *png, *len), for a
  * look at a running bake: lit from the patches (--lighting patch), which

@@ -302,7 +302,7 @@ static lightmap_t *bake__lightmap(const bake_t *j, const rad_state_t *st, const 
     rad_opts_t ro = o->rad ? *o->rad : rad_opts_default();
     luxel_opts_t lo = {.extra = o->extra, .threads = o->threads, .seed = ro.seed, .no_pvs = j->pvs == NULL,
                        .gather = o->gather < 0 ? 0 : o->gather > 0 ? o->gather : LUXEL_GATHER,
-                       .progress = o->luxels_lit, .incident_atlas = !no_incident};
+                       .progress = o->luxels_lit, .incident_atlas = !no_incident, .part = o->part};
     if (j->scene->vnormals) { /* OBJ vn: direct light's cosine from the interpolated vertex normals */
         lo.normal_at = scene_shading_normal_at;
         lo.normal_ud = j->scene;
@@ -416,7 +416,7 @@ static int bake__write_level(bake_t *j, const rad_state_t *st, int why, const ba
                              rb_err_t *err)
 {
     qlight_light_opts_t lo = {.extra = o->extra, .gather = o->gather, .threads = o->threads,
-                              .bspx_hdr = o->bspx, .minlight = o->minlight};
+                              .bspx_hdr = o->bspx, .minlight = o->minlight, .part = o->part};
     qlight_result_t r;
     double t0 = rb_now();
     int rc = qlight_level_light(j->level, j, st, &lo, &r, NULL, NULL, err);
@@ -495,6 +495,74 @@ int bake_write(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t 
     }
     lightmap_free(lm);
     return rc;
+}
+
+/* ---- the luxel phase in parts ------------------------------------------------------- */
+
+int bake_light_parted(const bake_t *b, const bake_out_opts_t *o)
+{
+    return b && b->scene && b->scene->npolys > 0 && (b->level || o->lighting == BAKE_LIGHTING_LUXEL);
+}
+
+/* The luxel length the phase lights b at (bake__lightmap's, Quake's 16). */
+static double bake__luxel_of(const bake_t *b)
+{
+    if (b->level)
+        return 16;
+    return !(b->o.luxel_size > 0) ? lightmap_fit_luxel(b->scene, b->patch_size / LUXEL_DEFAULT_DIV) : b->luxel_size;
+}
+
+int bake_light_plan(const bake_t *b, const bake_out_opts_t *o, int **first)
+{
+    (void)o;
+    int n = b->scene->npolys;
+    double l = bake__luxel_of(b), total = 0;
+    double *w = rb_malloc((size_t)RB_MAX(n, 1) * sizeof *w);
+    /* A polygon's weight: its luxels, and a few for its border and its
+     * fixed costs, so that many small polygons count too. */
+    for (int i = 0; i < n; i++) {
+        w[i] = b->scene->polys[i].area / (l * l) + 4;
+        total += w[i];
+    }
+    double want = ceil(total / BAKE_LIGHT_PART_LUXELS);
+    int parts = (int)RB_MIN(RB_MIN(want, (double)BAKE_LIGHT_MAX_PARTS), (double)n);
+    parts = RB_MAX(parts, 1);
+    int *f = rb_malloc((size_t)(parts + 1) * sizeof *f);
+    f[0] = 0;
+    double acc = 0;
+    int k = 1;
+    for (int i = 0; i < n && k < parts; i++) {
+        acc += w[i];
+        /* cut after polygon i once the part is full, leaving a polygon for each part still to come */
+        if (acc >= total * k / parts && i + 1 <= n - (parts - k))
+            f[k++] = i + 1;
+    }
+    for (; k < parts; k++) /* not reached by the rule above, kept for safety */
+        f[k] = RB_MIN(f[k - 1] + 1, n);
+    f[parts] = n;
+    free(w);
+    *first = f;
+    return parts;
+}
+
+int bake_light(bake_t *b, const rad_state_t *st, const bake_out_opts_t *o, rb_err_t *err)
+{
+    if (b->level) {
+        qlight_light_opts_t lo = {.extra = o->extra, .gather = o->gather, .threads = o->threads,
+                                  .bspx_hdr = o->bspx, .minlight = o->minlight, .part = o->part};
+        qlight_result_t r;
+        int rc = qlight_level_light(b->level, b, st, &lo, &r, NULL, NULL, err);
+        if (rc < 0)
+            return rc;
+        qlight_result_free(&r);
+        return 0;
+    }
+    luxel_stats_t ls;
+    lightmap_t *lm = bake__lightmap(b, st, o, &ls, 0, err);
+    if (!lm)
+        return RB_EINVAL;
+    lightmap_free(lm);
+    return 0;
 }
 
 int bake_write_dir(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t *o, const char *dir,

@@ -36,6 +36,7 @@
 #include <string.h>
 
 #include "atlas.h"
+#include "lmpart.h"
 #include "threads.h"
 
 #define LM_SQRT2 1.4142135623730951
@@ -76,6 +77,8 @@ typedef struct lm_ctx {
     void *shade_ud;
     int extra;
     const lightmap_grid_t *grid; /* NULL: the atlas charts' own texels */
+    struct lmpart *part;         /* lightmap_opts_t's */
+    int part_pass;
 } lm_ctx_t;
 
 /* ---- geometry helpers --------------------------------------------------- */
@@ -282,6 +285,7 @@ static vec3_t lm__shade(const lm_ctx_t *c, int P, int E, vec3_t x, vec3_t q, lon
         .leaf = lm__leaf(c, v3_add(pts[0], v3_scale(e->n, c->delta))),
         .thread = thread,
         .incident = incident,
+        .chart = P,
     };
     return c->shade(c->shade_ud, &lx, val);
 }
@@ -353,9 +357,84 @@ static int lm__dilate(lightmap_t *lm, const lightmap_chart_t *ch, int *stage)
     return left;
 }
 
+static void lm__chart_lit(lm_ctx_t *c, int P, int thread);
+
+/* The counters of a chart as lmpart.h carries them, in lm_count_t's order. */
+static void lm__counts_out(const lm_count_t *n, int64_t *o)
+{
+    const long v[7] = {n->inside, n->edge, n->fill, n->widened, n->dilated, n->traces, n->buried};
+    for (int k = 0; k < LMPART_LUXEL_AT; k++)
+        o[k] = k < 7 ? v[k] : 0;
+}
+
+/* Chart P copied from c->part into the atlas: 1, or 0 if it holds none. */
+static int lm__chart_copy(lm_ctx_t *c, int P)
+{
+    lightmap_t *lm = c->lm;
+    const lightmap_chart_t *ch = &lm->charts[P];
+    const uint8_t *kind;
+    const float *atlas, *inc;
+    const int64_t *n;
+    if (!lmpart_chart(c->part, c->part_pass, P, ch->w, ch->h, lm->incident != NULL, &kind, &atlas, &inc, &n))
+        return 0;
+    for (int j = 0; j < ch->h; j++) {
+        size_t at = (size_t)(ch->y + j) * (size_t)lm->w + (size_t)ch->x, from = (size_t)j * (size_t)ch->w;
+        for (int i = 0; i < ch->w; i++) {
+            lm->owner[at + i] = P;
+            lm->kind[at + i] = kind[from + i];
+        }
+        memcpy(lm->atlas->px + at * 3, atlas + from * 3, (size_t)ch->w * 3 * sizeof(float));
+        if (lm->incident)
+            memcpy(lm->incident->px + at * 3, inc + from * 3, (size_t)ch->w * 3 * sizeof(float));
+    }
+    lm_count_t *cnt = &c->counts[P];
+    cnt->inside = (long)n[0], cnt->edge = (long)n[1], cnt->fill = (long)n[2], cnt->widened = (long)n[3];
+    cnt->dilated = (long)n[4], cnt->traces = (long)n[5], cnt->buried = (long)n[6];
+    return 1;
+}
+
+/* Chart P lit and kept, as lmpart.h records it. */
+static void lm__chart_keep(lm_ctx_t *c, int P)
+{
+    lightmap_t *lm = c->lm;
+    const lightmap_chart_t *ch = &lm->charts[P];
+    size_t n = (size_t)ch->w * (size_t)ch->h;
+    if (n == 0)
+        return;
+    uint8_t *kind = rb_malloc(n);
+    float *atlas = rb_malloc(n * 3 * sizeof *atlas), *inc = lm->incident ? rb_malloc(n * 3 * sizeof *inc) : NULL;
+    for (int j = 0; j < ch->h; j++) {
+        size_t at = (size_t)(ch->y + j) * (size_t)lm->w + (size_t)ch->x, to = (size_t)j * (size_t)ch->w;
+        memcpy(kind + to, lm->kind + at, (size_t)ch->w);
+        memcpy(atlas + to * 3, lm->atlas->px + at * 3, (size_t)ch->w * 3 * sizeof(float));
+        if (inc)
+            memcpy(inc + to * 3, lm->incident->px + at * 3, (size_t)ch->w * 3 * sizeof(float));
+    }
+    int64_t cn[LMPART_LUXEL_AT];
+    lm__counts_out(&c->counts[P], cn);
+    lmpart_keep(c->part, c->part_pass, P, ch->w, ch->h, kind, atlas, inc, cn);
+    free(kind);
+    free(atlas);
+    free(inc);
+}
+
 static void lm__chart(void *ud, int P, int thread)
 {
     lm_ctx_t *c = ud;
+    if (c->part && c->shade) {
+        if (lmpart_recording(c->part) && !lmpart_lights(c->part, c->part_pass, P))
+            return; /* another process's: left EMPTY */
+        if (lm__chart_copy(c, P))
+            return;
+        lm__chart_lit(c, P, thread);
+        lm__chart_keep(c, P);
+        return;
+    }
+    lm__chart_lit(c, P, thread);
+}
+
+static void lm__chart_lit(lm_ctx_t *c, int P, int thread)
+{
     lightmap_t *lm = c->lm;
     const lightmap_chart_t *ch = &lm->charts[P];
     const atlas_poly_t *p = &c->polys[P];
@@ -787,6 +866,8 @@ lightmap_t *lightmap_build_opts(const scene_t *s, const bsp_t *b, const patch_se
     c.shade_ud = o.shade_ud;
     c.extra = o.extra > 0 ? o.extra : 1;
     c.grid = o.grid;
+    c.part = o.part;
+    c.part_pass = o.part_pass;
     threads_run(n, o.threads, lm__chart, &c);
 
     /* UVs of the vertices. */

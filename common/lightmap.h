@@ -96,6 +96,10 @@ typedef struct lightmap_luxel {
      * callback puts the light arriving at the luxel, before its material
      * (NULL: not wanted); it is (0, 0, 0) on entry. */
     vec3_t *incident;
+    /* Added for the luxel phase in parts (lmpart.h): the chart being lit
+     * (poly's, or a neighbour's whose edge texel is evaluated on poly);
+     * one thread lights a chart, so per-chart counts need no lock. */
+    int chart;
 } lightmap_luxel_t;
 
 /* What a texel holds: given the value interpolated from the patches at the
@@ -138,6 +142,11 @@ typedef struct lightmap_opts {
      * shade writes into x->incident, filled and dilated exactly as the
      * atlas is (EMPTY texels black). */
     int incident;
+    /* Optional, with shade: the luxel phase in parts (lmpart.h), this
+     * build being its pass part_pass: charts it holds are copied, charts
+     * it does not want are left EMPTY, the rest are lit (and kept). */
+    struct lmpart *part;
+    int part_pass;
 } lightmap_opts_t;
 
 typedef struct lightmap_chart {

@@ -9,10 +9,12 @@
 #include "luxel.h"
 
 #include "direct.h"
+#include "lmpart.h"
 #include "rng.h"
 #include "threads.h"
 
 #include <math.h>
+#include <sched.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -42,7 +44,15 @@ typedef struct luxel__node {
     float w;      /* the gather's weight: min(1, 4 x closure) */
     int leaf;     /* -1 without a tree */
     int ok;       /* 0: in solid space, never used */
+    uint32_t rays; /* its probes and gather */
 } luxel__node_t;
+
+/* What one chart's luxels cost and did (per chart, not per thread, so that
+ * a chart lit elsewhere brings its own: lmpart.h). */
+typedef struct luxel__pc {
+    uint64_t rays;
+    long samples, gathered, gathered_self;
+} luxel__pc_t;
 
 typedef struct luxel__ctx {
     const scene_t *s;
@@ -50,10 +60,9 @@ typedef struct luxel__ctx {
     const vec3_t *radiance;
     const direct_t *d;
     direct_scratch_t **sc; /* per thread */
-    uint64_t *rays;        /* per thread */
-    long *samples;         /* per thread */
-    long *gathered;        /* per thread: luxels that gathered */
-    long *gathered_self;   /* per thread: of them, those that gathered themselves */
+    uint64_t *rays;        /* per thread: the patches' direct estimates */
+    int nthreads;
+    luxel__pc_t *pc;       /* per chart (lightmap_luxel_t.chart) */
     vec3_t *bounce;        /* per patch: q_bounce */
     uint64_t seed;
     const tracer_t *t;
@@ -80,6 +89,13 @@ typedef struct luxel__ctx {
     luxel__node_t *nodes;
     int *node_poly;        /* per node: its polygon (for the parallel pass) */
     long nnodes;
+    /* Per polygon, its nodes: 0 not computed, 1 being computed, 2 ready.
+     * The parallel pass computes those of the charts lit here; a chart's
+     * edge texels may read a neighbour's, computed then (same bits). */
+    atomic_int *node_state;
+    int *node_list;        /* the parallel pass's nodes */
+    struct lmpart *part;
+    int pass;
 } luxel__ctx_t;
 
 static int luxel__cell_cmp(const void *x, const void *y)
@@ -165,13 +181,13 @@ static vec3_t luxel__dir(const luxel__frame_t *f, uint64_t key, int side, int a,
  * patch sizes): the fraction of LUXEL_PROBES^2 stratified cosine rays of
  * that length that are blocked. Where it is 0 nothing stands close enough
  * to shade the bounce below what the patches' kernel gives. */
-static double luxel__closed(luxel__ctx_t *c, const luxel__frame_t *f, uint64_t key, int thread)
+static double luxel__closed(luxel__ctx_t *c, const luxel__frame_t *f, uint64_t key, uint64_t *rays)
 {
     int hits = 0, side = LUXEL_PROBES;
     for (int a = 0; a < side; a++)
         for (int b = 0; b < side; b++)
             hits += trace_occluded(c->t, f->o, v3_add(f->o, v3_scale(luxel__dir(f, key, side, a, b), c->near)));
-    c->rays[thread] += (uint64_t)side * side;
+    *rays += (uint64_t)side * side;
     return (double)hits / (side * side);
 }
 
@@ -179,7 +195,7 @@ static double luxel__closed(luxel__ctx_t *c, const luxel__frame_t *f, uint64_t k
  * first hit along side^2 cosine-distributed, stratified directions,
  * averaged (E / pi of the light reflected once by the scene, with the
  * visibility of the luxel itself). Backs of polygons send nothing. */
-static vec3_t luxel__gather(luxel__ctx_t *c, const luxel__frame_t *f, uint64_t key, int thread)
+static vec3_t luxel__gather(luxel__ctx_t *c, const luxel__frame_t *f, uint64_t key, uint64_t *rays)
 {
     int side = c->gather_side;
     vec3_t sum = v3(0, 0, 0);
@@ -195,7 +211,7 @@ static vec3_t luxel__gather(luxel__ctx_t *c, const luxel__frame_t *f, uint64_t k
             if (pi >= 0)
                 sum = v3_add(sum, c->reflected[pi]);
         }
-    c->rays[thread] += (uint64_t)side * (uint64_t)side;
+    *rays += (uint64_t)side * (uint64_t)side;
     return v3_scale(sum, 1.0 / (side * side));
 }
 
@@ -251,9 +267,8 @@ static vec3_t luxel__onto(const luxel__ctx_t *c, int poly, vec3_t x)
 
 /* Node k of the gather (luxel.h): its probes, and its gather if any of
  * them is blocked; keyed by its polygon and grid cell. */
-static void luxel__node(void *ud, int k, int thread)
+static void luxel__node_at(luxel__ctx_t *c, int k)
 {
-    luxel__ctx_t *c = ud;
     int f = c->node_poly[k], i = k - c->node_first[f];
     long a = c->node_a0[f] + i % c->node_na[f], bb = c->node_b0[f] + i / c->node_na[f];
     luxel__node_t *nd = &c->nodes[k];
@@ -267,13 +282,42 @@ static void luxel__node(void *ud, int k, int thread)
     nd->ok = !(nd->leaf >= 0 && c->b->leaves[nd->leaf].solid);
     nd->w = 0;
     nd->g = v3(0, 0, 0);
+    nd->rays = 0;
     if (!nd->ok)
         return;
     uint64_t gk = rng_hash(c->seed, LUXEL__PURPOSE_NODE, (uint64_t)f, (uint64_t)a, (uint64_t)bb);
-    double w = fmin(1, 4 * luxel__closed(c, &fr, rng_at(gk, 1), thread));
+    uint64_t rays = 0;
+    double w = fmin(1, 4 * luxel__closed(c, &fr, rng_at(gk, 1), &rays));
     nd->w = (float)w;
     if (w > 0)
-        nd->g = luxel__gather(c, &fr, gk, thread);
+        nd->g = luxel__gather(c, &fr, gk, &rays);
+    nd->rays = (uint32_t)rays;
+}
+
+static void luxel__node(void *ud, int i, int thread)
+{
+    luxel__ctx_t *c = ud;
+    (void)thread;
+    luxel__node_at(c, c->node_list[i]);
+}
+
+/* Polygon f's nodes, computed now by this thread unless ready; a thread
+ * that finds another computing them waits for it. */
+static void luxel__nodes_of(luxel__ctx_t *c, int f)
+{
+    int st = atomic_load_explicit(&c->node_state[f], memory_order_acquire);
+    if (st == 2)
+        return;
+    int zero = 0;
+    if (atomic_compare_exchange_strong_explicit(&c->node_state[f], &zero, 1, memory_order_acq_rel,
+                                                memory_order_acquire)) {
+        for (int k = c->node_first[f]; k < c->node_first[f + 1]; k++)
+            luxel__node_at(c, k);
+        atomic_store_explicit(&c->node_state[f], 2, memory_order_release);
+        return;
+    }
+    while (atomic_load_explicit(&c->node_state[f], memory_order_acquire) != 2)
+        sched_yield();
 }
 
 /* The nodes of every polygon that has luxels and reflects (or, lighting
@@ -318,10 +362,26 @@ static void luxel__nodes(luxel__ctx_t *c, const luxel_opts_t *lo, double luxel, 
     c->nnodes = total;
     c->nodes = rb_malloc((size_t)RB_MAX(total, 1) * sizeof *c->nodes);
     c->node_poly = rb_malloc((size_t)RB_MAX(total, 1) * sizeof *c->node_poly);
+    c->node_state = rb_calloc((size_t)RB_MAX(s->npolys, 1), sizeof *c->node_state);
     for (int f = 0; f < s->npolys; f++)
         for (int k = c->node_first[f]; k < c->node_first[f + 1]; k++)
             c->node_poly[k] = f;
-    threads_run((int)total, lo->threads, luxel__node, c);
+    /* The parallel pass: the nodes of the charts this process lights, in
+     * one list (others' wait until an edge texel asks: luxel__nodes_of). */
+    c->node_list = rb_malloc((size_t)RB_MAX(total, 1) * sizeof *c->node_list);
+    long m = 0;
+    for (int f = 0; f < s->npolys; f++) {
+        if (!lmpart_lights(c->part, c->pass, f))
+            continue;
+        for (int k = c->node_first[f]; k < c->node_first[f + 1]; k++)
+            c->node_list[m++] = k;
+    }
+    threads_run((int)m, lo->threads, luxel__node, c);
+    for (int f = 0; f < s->npolys; f++)
+        if (lmpart_lights(c->part, c->pass, f))
+            atomic_store_explicit(&c->node_state[f], 2, memory_order_relaxed);
+    free(c->node_list);
+    c->node_list = NULL;
 }
 
 /* The gather at luxel x from its polygon's nodes: the bilinear weights of
@@ -335,6 +395,7 @@ static int luxel__from_nodes(luxel__ctx_t *c, const lightmap_luxel_t *x, double 
     if (nn <= 0 || na <= 0)
         return 0;
     int nb = nn / na;
+    luxel__nodes_of(c, f);
     vec3_t u = c->basis[f][0], v = c->basis[f][1];
     vec3_t p = x->pts[0];
     double su = v3_dot(p, u) / c->step - (double)c->node_a0[f], sv = v3_dot(p, v) / c->step - (double)c->node_b0[f];
@@ -356,7 +417,7 @@ static int luxel__from_nodes(luxel__ctx_t *c, const lightmap_luxel_t *x, double 
         if (!nd->ok)
             return 0;
         if (!(nd->leaf >= 0 && nd->leaf == x->leaf)) {
-            c->rays[x->thread]++;
+            c->pc[x->chart].rays++;
             if (trace_occluded(c->t, o, nd->o))
                 return 0;
         }
@@ -405,7 +466,7 @@ static void luxel__dirt(luxel__ctx_t *c, const lightmap_luxel_t *x, direct_point
     for (int k = 0; k < x->n; k++)
         o[k] = v3_add(x->pts[k], v3_scale(fn, c->lift));
     uint64_t key = rng_hash(c->seed, LUXEL__PURPOSE_DIRT, (uint64_t)x->poly, (uint64_t)x->texel, 0);
-    double occ = dirt_occlusion(c->t, c->dirt, o, x->n, pts[0].n, fn, key, &c->rays[x->thread]);
+    double occ = dirt_occlusion(c->t, c->dirt, o, x->n, pts[0].n, fn, key, &c->pc[x->chart].rays);
     for (int k = 0; k < x->n; k++)
         pts[k].occlusion = occ;
 }
@@ -425,7 +486,8 @@ static vec3_t luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t bounce)
     if (c->dirt && !(c->dirt_off && c->dirt_off[x->poly]))
         luxel__dirt(c, x, pts);
     uint64_t key = rng_hash(c->seed, LUXEL__PURPOSE_TEXEL, (uint64_t)x->poly, (uint64_t)x->texel, 0);
-    vec3_t qd = direct_at(c->d, c->sc[x->thread], pts, x->n, key, &c->rays[x->thread]);
+    luxel__pc_t *pc = &c->pc[x->chart];
+    vec3_t qd = direct_at(c->d, c->sc[x->thread], pts, x->n, key, &pc->rays);
     if (c->gather_side > 0) {
         /* Near other surfaces (contact, corners) the bounce varies faster
          * than the patches resolve: gather it there, blending in over the
@@ -435,16 +497,16 @@ static vec3_t luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t bounce)
         if (!c->nodes || !luxel__from_nodes(c, x, &w, &wg)) {
             uint64_t gk = rng_hash(c->seed, LUXEL__PURPOSE_GATHER, (uint64_t)x->poly, (uint64_t)x->texel, 0);
             luxel__frame_t f = luxel__frame(c, x->poly, x->pts[0]);
-            w = fmin(1, 4 * luxel__closed(c, &f, rng_at(gk, 1), x->thread));
-            wg = w > 0 ? v3_scale(luxel__gather(c, &f, gk, x->thread), w) : v3(0, 0, 0);
-            c->gathered_self[x->thread] += w > 0 && c->nodes;
+            w = fmin(1, 4 * luxel__closed(c, &f, rng_at(gk, 1), &pc->rays));
+            wg = w > 0 ? v3_scale(luxel__gather(c, &f, gk, &pc->rays), w) : v3(0, 0, 0);
+            pc->gathered_self += w > 0 && c->nodes;
         }
         if (w > 0) {
             bounce = v3_add(v3_scale(bounce, 1 - w), wg);
-            c->gathered[x->thread]++;
+            pc->gathered++;
         }
     }
-    c->samples[x->thread] += x->n;
+    pc->samples += x->n;
     if (c->progress)
         atomic_fetch_add_explicit(c->progress, 1, memory_order_relaxed);
     /* The interpolated bounce may dip below zero where the patch's direct
@@ -513,6 +575,48 @@ static void luxel__faces(const scene_t *s, const bsp_t *b, const patch_set_t *ps
     free(lcount);
 }
 
+/* The phase's counts into stats (if not NULL): per chart, its own (its
+ * luxels' and its nodes') or, for a chart copied from c->part, the ones it
+ * came with; recording, each kept chart's go with it (lmpart.h). */
+static void luxel__counts(luxel__ctx_t *c, const lightmap_t *lm, luxel_stats_t *stats)
+{
+    luxel_stats_t z;
+    if (!stats)
+        stats = &z;
+    memset(stats, 0, sizeof *stats);
+    stats->rays = (uint64_t)lm->stats.traces; /* the bounce kernel's visibility tests */
+    for (int k = 0; k < c->nthreads; k++)
+        stats->rays += c->rays[k]; /* the patches' direct estimates, done by every process */
+    for (int f = 0; f < c->s->npolys; f++) {
+        const lightmap_chart_t *ch = &lm->charts[f];
+        const uint8_t *kind;
+        const float *atlas, *inc;
+        const int64_t *n;
+        if (c->part && lmpart_chart(c->part, c->pass, f, ch->w, ch->h, lm->incident != NULL, &kind, &atlas, &inc, &n)) {
+            stats->rays += (uint64_t)n[LMPART_LUXEL_AT];
+            stats->samples += (long)n[LMPART_LUXEL_AT + 1];
+            stats->gathered += (long)n[LMPART_LUXEL_AT + 2];
+            stats->gathered_self += (long)n[LMPART_LUXEL_AT + 3];
+            continue;
+        }
+        if (!lmpart_lights(c->part, c->pass, f))
+            continue; /* recording: another process's */
+        luxel__pc_t pc = c->pc[f];
+        if (c->nodes && atomic_load_explicit(&c->node_state[f], memory_order_acquire) == 2)
+            for (int k = c->node_first[f]; k < c->node_first[f + 1]; k++)
+                pc.rays += c->nodes[k].rays;
+        if (lmpart_recording(c->part)) {
+            int64_t v[LMPART_COUNTERS - LMPART_LUXEL_AT] = {(int64_t)pc.rays, pc.samples, pc.gathered,
+                                                            pc.gathered_self};
+            lmpart_keep_luxel(c->part, c->pass, f, v);
+        }
+        stats->rays += pc.rays;
+        stats->samples += pc.samples;
+        stats->gathered += pc.gathered;
+        stats->gathered_self += pc.gathered_self;
+    }
+}
+
 lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, const patch_set_t *ps,
                            const tracer_t *t, const vec3_t *radiance, double luxel_size, const luxel_opts_t *o,
                            luxel_stats_t *stats, rb_err_t *err)
@@ -528,10 +632,11 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     int nt = threads_count(lo.threads);
     luxel__ctx_t c = {.s = s, .ps = ps, .radiance = radiance, .d = d, .seed = lo.seed, .b = b};
     c.sc = rb_calloc((size_t)nt, sizeof *c.sc);
+    c.nthreads = nt;
     c.rays = rb_calloc((size_t)nt, sizeof *c.rays);
-    c.samples = rb_calloc((size_t)nt, sizeof *c.samples);
-    c.gathered = rb_calloc((size_t)nt, sizeof *c.gathered);
-    c.gathered_self = rb_calloc((size_t)nt, sizeof *c.gathered_self);
+    c.pc = rb_calloc((size_t)RB_MAX(s->npolys, 1), sizeof *c.pc);
+    c.part = lo.part;
+    c.pass = lmpart_pass(lo.part);
     for (int k = 0; k < nt; k++)
         c.sc[k] = direct_scratch_new(d);
     c.bounce = rb_malloc((size_t)RB_MAX(ps->n, 1) * sizeof *c.bounce);
@@ -576,20 +681,14 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     /* every texel lit at its own footprint, the bounce interpolated */
     lightmap_opts_t lmo = {
         .threads = lo.threads, .shade = luxel__shade, .shade_ud = &c, .extra = lo.extra, .grid = lo.grid,
-        .incident = lo.incident_atlas};
+        .incident = lo.incident_atlas, .part = lo.part, .part_pass = c.pass};
     lightmap_t *lm = lightmap_build_opts(s, b, ps, c.bounce, t, luxel_size, &lmo, err);
     double t2 = rb_now();
 
+    if (lm)
+        luxel__counts(&c, lm, stats);
     if (lm && stats) {
-        memset(stats, 0, sizeof *stats);
         stats->luxels = lm->stats.inside + lm->stats.edge;
-        stats->rays = (uint64_t)lm->stats.traces; /* the bounce kernel's visibility tests */
-        for (int k = 0; k < nt; k++) {
-            stats->rays += c.rays[k];
-            stats->samples += c.samples[k];
-            stats->gathered += c.gathered[k];
-            stats->gathered_self += c.gathered_self[k];
-        }
         stats->gather_nodes = c.nnodes;
         stats->bounce_s = t1 - t0;
         stats->luxel_s = t2 - t1;
@@ -599,9 +698,8 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
         direct_scratch_free(c.sc[k]);
     free(c.sc);
     free(c.rays);
-    free(c.samples);
-    free(c.gathered);
-    free(c.gathered_self);
+    free(c.pc);
+    free(c.node_state);
     free(c.bounce);
     free(c.cells);
     free(c.reflected);

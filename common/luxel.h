@@ -104,6 +104,9 @@ typedef struct luxel_opts {
     const dirt_opts_t *dirt;
     const direct_dirt_t *light_dirt;
     const uint8_t *dirt_off;
+    /* Optional: the luxel phase in parts (lmpart.h); each call is one
+     * pass. The result, the counts included, is the same bits as without. */
+    struct lmpart *part;
 } luxel_opts_t;
 
 typedef struct luxel_stats {

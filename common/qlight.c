@@ -575,6 +575,7 @@ static lightmap_t *qlight__pass(qlight__ctx_t *c, const bake_t *b, const rad_sta
         .gather = o->gather < 0 ? 0 : o->gather > 0 ? o->gather : LUXEL_GATHER,
         .incident = 1,
         .grid = grid,
+        .part = o->part,
     };
     if (S || o->no_bounce)
         lo.no_bounce = 1;
@@ -1100,6 +1101,7 @@ int qlight_level_light(qlight_level_t *c, const bake_t *b, const rad_state_t *st
         c->oc.threads = lo->threads;
         c->oc.no_bounce |= lo->no_bounce;
         c->oc.luxel_size = lo->luxel_size;
+        c->oc.part = lo->part;
     }
     c->progress = progress;
     c->ud = ud;

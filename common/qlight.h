@@ -52,6 +52,7 @@
 
 typedef struct qlight_opts {
     int physical;          /* 1: inverse-square + Lambert for every light */
+    struct lmpart *part;   /* optional: the luxel passes in parts (lmpart.h) */
     double patch_size;     /* 0: the scene's default */
     int extra;             /* supersamples a side per luxel (0: 1) */
     int gather;            /* final gather strata a side (0: luxel.h's default; < 0: off) */
@@ -144,6 +145,7 @@ typedef struct qlight_light_opts {
     int extra, gather, threads, no_bounce, bspx_hdr;
     double minlight;
     double luxel_size; /* qlight_opts_t.luxel_size */
+    struct lmpart *part; /* qlight_opts_t.part */
 } qlight_light_opts_t;
 
 /* Light the level's luxels from the bake b of its scene (prepared) and
