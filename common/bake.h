@@ -215,6 +215,7 @@ typedef struct bake_out_opts {
      * wanted polygons are lit (bake_light); replaying, the charts held are
      * copied and the rest lit here. */
     lmpart_t *part;
+    int part_luxels;         /* bake_light_plan's luxels per part (0: BAKE_LIGHT_PART_LUXELS) */
 } bake_out_opts_t;
 
 /* The names of the outputs in the order bake_write puts them, report.json

@@ -514,8 +514,8 @@ static double bake__luxel_of(const bake_t *b)
 
 int bake_light_plan(const bake_t *b, const bake_out_opts_t *o, int **first)
 {
-    (void)o;
     int n = b->scene->npolys;
+    double aim = o && o->part_luxels > 0 ? o->part_luxels : BAKE_LIGHT_PART_LUXELS;
     double l = bake__luxel_of(b), total = 0;
     double *w = rb_malloc((size_t)RB_MAX(n, 1) * sizeof *w);
     /* A polygon's weight: its luxels, and a few for its border and its
@@ -524,7 +524,7 @@ int bake_light_plan(const bake_t *b, const bake_out_opts_t *o, int **first)
         w[i] = b->scene->polys[i].area / (l * l) + 4;
         total += w[i];
     }
-    double want = ceil(total / BAKE_LIGHT_PART_LUXELS);
+    double want = ceil(total / aim);
     int parts = (int)RB_MIN(RB_MIN(want, (double)BAKE_LIGHT_MAX_PARTS), (double)n);
     parts = RB_MAX(parts, 1);
     int *f = rb_malloc((size_t)(parts + 1) * sizeof *f);

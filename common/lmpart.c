@@ -40,7 +40,7 @@ struct lmpart {
     void **blobs;                             /* replaying: the bytes put, which charts point into */
     int nblobs;
     int cap_blobs;
-    atomic_long refused;
+    atomic_long refused, copied;
 };
 
 lmpart_t *lmpart_new(int npolys)
@@ -158,7 +158,23 @@ int lmpart_chart(lmpart_t *p, int pass, int poly, int w, int h, int has_incident
     *atlas = c->atlas;
     *incident = c->inc;
     *counters = c->cnt;
+    atomic_fetch_add(&p->copied, 1);
     return 1;
+}
+
+const int64_t *lmpart_counters(const lmpart_t *p, int pass, int poly, int w, int h, int has_incident)
+{
+    if (!p || p->recording || pass < 0 || poly < 0 || poly >= p->npolys || !p->pass[pass])
+        return NULL;
+    const lmpart__chart_t *c = &p->pass[pass][poly];
+    if (!c->held || c->w != w || c->h != h || c->has_inc != (has_incident != 0))
+        return NULL;
+    return c->cnt;
+}
+
+long lmpart_copied(const lmpart_t *p)
+{
+    return p ? atomic_load(&((lmpart_t *)p)->copied) : 0;
 }
 
 /* ---- bytes ---------------------------------------------------------------------- */

@@ -58,6 +58,9 @@ int lmpart_take(const lmpart_t *p, int first, int end, void **bytes, size_t *len
 /* Charts held but not used, their size not the pass's (replaying). */
 long lmpart_refused(const lmpart_t *p);
 
+/* Charts copied into the lightmaps (replaying). */
+long lmpart_copied(const lmpart_t *p);
+
 /* ---- for the lighting code (lightmap.c, luxel.c) ------------------------------ */
 
 /* The next lightmap build's pass number (0, 1, ...); -1 past
@@ -86,5 +89,9 @@ void lmpart_keep_luxel(lmpart_t *p, int pass, int poly, const int64_t *counters)
  * (and a size mismatch counted as refused). */
 int lmpart_chart(lmpart_t *p, int pass, int poly, int w, int h, int has_incident, const uint8_t **kind,
                  const float **atlas, const float **incident, const int64_t **counters);
+
+/* Replaying: the counters of a chart lmpart_chart gave (NULL if none),
+ * without counting it again. */
+const int64_t *lmpart_counters(const lmpart_t *p, int pass, int poly, int w, int h, int has_incident);
 
 #endif

@@ -589,18 +589,16 @@ static void luxel__counts(luxel__ctx_t *c, const lightmap_t *lm, luxel_stats_t *
         stats->rays += c->rays[k]; /* the patches' direct estimates, done by every process */
     for (int f = 0; f < c->s->npolys; f++) {
         const lightmap_chart_t *ch = &lm->charts[f];
-        const uint8_t *kind;
-        const float *atlas, *inc;
-        const int64_t *n;
-        if (c->part && lmpart_chart(c->part, c->pass, f, ch->w, ch->h, lm->incident != NULL, &kind, &atlas, &inc, &n)) {
+        const int64_t *n = lmpart_counters(c->part, c->pass, f, ch->w, ch->h, lm->incident != NULL);
+        if (n) {
             stats->rays += (uint64_t)n[LMPART_LUXEL_AT];
             stats->samples += (long)n[LMPART_LUXEL_AT + 1];
             stats->gathered += (long)n[LMPART_LUXEL_AT + 2];
             stats->gathered_self += (long)n[LMPART_LUXEL_AT + 3];
             continue;
         }
-        if (!lmpart_lights(c->part, c->pass, f))
-            continue; /* recording: another process's */
+        if (lmpart_recording(c->part) && !lmpart_lights(c->part, c->pass, f))
+            continue; /* another process's */
         luxel__pc_t pc = c->pc[f];
         if (c->nodes && atomic_load_explicit(&c->node_state[f], memory_order_acquire) == 2)
             for (int k = c->node_first[f]; k < c->node_first[f + 1]; k++)
