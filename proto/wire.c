@@ -240,6 +240,30 @@ static int wire__undelta(const uint32_t *g, size_t n, int **out, int *nout, cons
     return 0;
 }
 
+/* The same into uint32 values (LightWork.parts), each at most UINT32_MAX;
+ * the bounds against the plan are wire_check's. */
+static int wire__undelta_u32(const uint32_t *g, size_t n, uint32_t **out, int *nout, const char *msg,
+                             const char *field, rb_err_t *err)
+{
+    *out = NULL;
+    *nout = 0;
+    if (n > INT_MAX)
+        return rb_err_set(err, RB_ELIMIT, "%s.%s: %zu entries", msg, field, n);
+    uint32_t *a = rb_malloc((n ? n : 1) * sizeof *a);
+    uint64_t v = 0;
+    for (size_t i = 0; i < n; i++) {
+        v += g[i];
+        if (v > UINT32_MAX) {
+            free(a);
+            return rb_err_set(err, RB_EINVAL, "%s.%s[%zu]=%" PRIu64 " out of range", msg, field, i, v);
+        }
+        a[i] = (uint32_t)v;
+    }
+    *out = a;
+    *nout = (int)n;
+    return 0;
+}
+
 static int64_t wire__u2i(uint64_t u)
 {
     return u <= (uint64_t)INT64_MAX ? (int64_t)u : -(int64_t)(~u) - 1;
@@ -614,6 +638,29 @@ static int wire__body_in(const Radbake__Envelope *env, wire_msg_t *m, rb_err_t *
             return rc;
         return wire__int_in(p->share, &m->partial_taken.share, "PartialTaken", "share", err);
     }
+    case RADBAKE__ENVELOPE__BODY_LIGHT_WORK: {
+        const Radbake__LightWork *l = env->light_work;
+        wire_light_work_t *o = &m->light_work;
+        m->type = WIRE_LIGHT_WORK;
+        o->job_id = l->job_id;
+        o->nparts = l->nparts;
+        /* a LightWork names at most every part of a plan: say so before copying more */
+        if (l->n_parts > BAKE_LIGHT_MAX_PARTS)
+            return rb_err_set(err, RB_ELIMIT, "LightWork.parts: %zu entries, at most %d", l->n_parts,
+                              BAKE_LIGHT_MAX_PARTS);
+        if ((rc = wire__undelta_u32(l->parts, l->n_parts, &o->parts, &o->nsent, "LightWork", "parts", err)))
+            return rc;
+        return wire__bytes_in(l->radiance, &o->radiance, &o->radiance_len);
+    }
+    case RADBAKE__ENVELOPE__BODY_LIGHT_RESULT: {
+        const Radbake__LightResult *l = env->light_result;
+        wire_light_result_t *o = &m->light_result;
+        m->type = WIRE_LIGHT_RESULT;
+        o->job_id = l->job_id;
+        o->part = l->part;
+        o->seconds = l->seconds;
+        return wire__bytes_in(l->charts, &o->charts, &o->charts_len);
+    }
     case RADBAKE__ENVELOPE__BODY__NOT_SET:
     default:
         return rb_err_set(err, RB_EPARSE, "Envelope: no body");
@@ -779,6 +826,8 @@ typedef union wire__body {
     Radbake__IterationResult result;
     Radbake__Partial partial;
     Radbake__PartialTaken partial_taken;
+    Radbake__LightWork light_work;
+    Radbake__LightResult light_result;
 } wire__body_t;
 
 /* Point env at m's content (borrowed: m and s must outlive the pack). */
@@ -1075,6 +1124,34 @@ static void wire__env_out(const wire_msg_t *m, Radbake__Envelope *env, wire__bod
         env->body_case = RADBAKE__ENVELOPE__BODY_PARTIAL_TAKEN;
         env->partial_taken = &b->partial_taken;
         break;
+    case WIRE_LIGHT_WORK: {
+        const wire_light_work_t *l = &m->light_work;
+        Radbake__LightWork *o = &b->light_work;
+        radbake__light_work__init(o);
+        o->job_id = l->job_id;
+        o->nparts = l->nparts;
+        uint32_t *g = wire__tmp(s, (size_t)l->nsent * sizeof *g);
+        for (int i = 0; i < l->nsent; i++) /* strictly increasing (wire_check) */
+            g[i] = l->parts[i] - (i ? l->parts[i - 1] : 0);
+        o->parts = g;
+        o->n_parts = (size_t)l->nsent;
+        o->radiance = wire__bin(l->radiance, l->radiance_len);
+        env->body_case = RADBAKE__ENVELOPE__BODY_LIGHT_WORK;
+        env->light_work = o;
+        break;
+    }
+    case WIRE_LIGHT_RESULT: {
+        const wire_light_result_t *l = &m->light_result;
+        Radbake__LightResult *o = &b->light_result;
+        radbake__light_result__init(o);
+        o->job_id = l->job_id;
+        o->part = l->part;
+        o->charts = wire__bin(l->charts, l->charts_len);
+        o->seconds = l->seconds;
+        env->body_case = RADBAKE__ENVELOPE__BODY_LIGHT_RESULT;
+        env->light_result = o;
+        break;
+    }
     default:
         assert(0 && "wire_check passed an unknown type");
         break;

@@ -56,6 +56,7 @@
 #include <stdint.h>
 #include <sys/socket.h>
 
+#include "bake.h"
 #include "job.h"
 #include "rad.h"
 #include "rb.h"
@@ -94,6 +95,9 @@
 #define WIRE_MAX_PEER_ADDR 300     /* "HOST:PORT" text, as wire_parse_hostport takes it */
 #define WIRE_MAX_WAIT_MS 3600000
 #define WIRE_PARTIAL_MIN_SEALED 17 /* Partial.sealed: the 16-byte tag and at least one byte */
+/* The luxel phase (LightWork, LightResult): parts up to BAKE_LIGHT_MAX_PARTS
+ * (bake.h), charts up to LMPART_MAX_BYTES (lmpart.h). */
+#define WIRE_RADIANCE_BYTES 24     /* LightWork.radiance per patch: R, G, B little-endian doubles */
 
 /* ---- messages ------------------------------------------------------------------ */
 
@@ -108,6 +112,7 @@ typedef enum wire_type {
     WIRE_JOB_INFO, WIRE_JOB_LIST, WIRE_WORKER_LIST, WIRE_FETCH_CHUNK,
     /* coordinator <-> worker */
     WIRE_ASSIGN, WIRE_READY, WIRE_ITERATE, WIRE_RESULT, WIRE_RELEASE,
+    WIRE_LIGHT_WORK, WIRE_LIGHT_RESULT,
     /* worker <-> worker, on peer links only (wire_peer.h) */
     WIRE_PARTIAL, WIRE_PARTIAL_TAKEN,
     WIRE_NTYPES
@@ -343,6 +348,29 @@ typedef struct wire_result {
     uint64_t peer_bytes;              /* peer-link bytes of the sum's subtree; any value */
 } wire_result_t;
 
+/* The luxel phase in parts (docs/protocol.md "The luxel phase"): light
+ * parts[0..nsent) of the job's bake_light_plan, which splits it into
+ * nparts, from the solution in radiance (per patch R, G, B as
+ * little-endian doubles), or from the one an earlier LightWork of the job
+ * carried when radiance_len is 0. */
+typedef struct wire_light_work {
+    uint64_t job_id;
+    uint32_t nparts;        /* 1..BAKE_LIGHT_MAX_PARTS */
+    uint32_t *parts;        /* decoded: malloc'd (wire_msg_clear frees); sending: borrowed */
+    int nsent;              /* entries of parts: 1..nparts, strictly increasing, each < nparts */
+    uint8_t *radiance;      /* as parts */
+    size_t radiance_len;    /* 0, or 24 x the job's npatches (a multiple of 24 without dims); each double finite */
+} wire_light_work_t;
+
+/* One part lit: its charts, lmpart_take's bytes (lmpart_put checks them). */
+typedef struct wire_light_result {
+    uint64_t job_id;
+    uint32_t part;          /* the part's number in the plan: < BAKE_LIGHT_MAX_PARTS */
+    uint8_t *charts;        /* as wire_light_work_t.parts */
+    size_t charts_len;      /* 1..LMPART_MAX_BYTES */
+    double seconds;         /* the worker's time for the whole LightWork: finite, >= 0 */
+} wire_light_result_t;
+
 /* A child's sum, sealed for its parent (wire_partial_seal / _open in
  * wire_peer.h give the construction). */
 typedef struct wire_partial {
@@ -388,6 +416,8 @@ typedef struct wire_msg {
         wire_result_t result;
         wire_partial_t partial;
         wire_partial_taken_t partial_taken;
+        wire_light_work_t light_work;
+        wire_light_result_t light_result;
     };
 } wire_msg_t;
 
@@ -539,6 +569,13 @@ int wire_params_from_job_input(wire_params_t *p, const job_input_t *in, rb_err_t
  * that differs: "params.patch_size=0.5 but the job says 0.25". */
 int wire_params_match_job_input(const wire_params_t *p, const job_input_t *in, rb_err_t *err);
 
+/* The output options p carries (exposure, lighting, lightmap, extra,
+ * gather (no_gather as -1), preview size and camera, minlight, bspx,
+ * no_lit); every other field of the result is 0 / NULL. The coordinator's
+ * outputs and a worker's part of the luxel phase both start from it, so
+ * they light alike; the caller adds threads, rad and the rest. */
+bake_out_opts_t wire_params_to_out_opts(const wire_params_t *p);
+
 /* ---- the message order of a connection ----------------------------------------- */
 
 typedef enum wire_side { WIRE_SIDE_SERVER = 0, WIRE_SIDE_PEER = 1 } wire_side_t;
@@ -580,6 +617,18 @@ int wire_result_from_delta(const rad_delta_t *d, uint64_t job_id, wire_msg_t *ou
  * to another iteration or exponent, or names a patch >= d->npatches, or a
  * sum would reach WIRE_ACC_LIMIT. */
 int wire_result_merge(const wire_result_t *r, rad_delta_t *d, rb_err_t *err);
+
+/* ---- the luxel phase's radiance ------------------------------------------------- */
+
+/* The solution as LightWork.radiance: WIRE_RADIANCE_BYTES x npatches bytes
+ * (malloc'd, *len their count) of radiance[i].x, .y, .z as little-endian
+ * doubles. Never fails (out of memory aborts). */
+uint8_t *wire_radiance_pack(const vec3_t *radiance, int npatches, size_t *len);
+
+/* The inverse into out[0..npatches): 0, or RB_EINVAL / RB_ELIMIT with err
+ * naming the field when bytes is not exactly npatches' worth of finite
+ * doubles (out is then untouched). */
+int wire_radiance_unpack(const uint8_t *bytes, size_t len, int npatches, vec3_t *out, rb_err_t *err);
 
 /* ---- authentication ----------------------------------------------------------------- */
 

@@ -2,7 +2,8 @@
  * wire_msg.c - the plain C side of the wire layer (wire.h): message names,
  * freeing, the field checks every decoded and every encoded message goes
  * through, the message order of a connection, and the conversion between a
- * rad_delta_t and the sparse IterationResult. No protobuf here: wire.c
+ * rad_delta_t and the sparse IterationResult, and the luxel phase's
+ * radiance bytes (LightWork.radiance). No protobuf here: wire.c
  * alone sees the generated structs.
  *
  * The checks follow the bounds written in radbake.proto; a failure names
@@ -35,6 +36,7 @@ static const char *const wire__names[WIRE_NTYPES] = {
     [WIRE_JOB_INFO] = "JobInfo",     [WIRE_JOB_LIST] = "JobList",     [WIRE_WORKER_LIST] = "WorkerList",
     [WIRE_FETCH_CHUNK] = "FetchChunk", [WIRE_ASSIGN] = "Assign",      [WIRE_READY] = "Ready",
     [WIRE_ITERATE] = "Iterate",      [WIRE_RESULT] = "IterationResult", [WIRE_RELEASE] = "Release",
+    [WIRE_LIGHT_WORK] = "LightWork", [WIRE_LIGHT_RESULT] = "LightResult",
     [WIRE_PARTIAL] = "Partial",      [WIRE_PARTIAL_TAKEN] = "PartialTaken",
 };
 
@@ -88,6 +90,13 @@ void wire_msg_clear(wire_msg_t *m)
         break;
     case WIRE_PARTIAL:
         free(m->partial.sealed);
+        break;
+    case WIRE_LIGHT_WORK:
+        free(m->light_work.parts);
+        free(m->light_work.radiance);
+        break;
+    case WIRE_LIGHT_RESULT:
+        free(m->light_result.charts);
         break;
     default:
         break;
@@ -570,6 +579,95 @@ static int wire__partial_taken(const wire_partial_taken_t *p, rb_err_t *err)
     return wire__range(p->share, 0, WIRE_MAX_SHARES - 1, msg, "share", err);
 }
 
+/* A little-endian IEEE double at p (the byte order radbake.proto fixes
+ * for LightWork.radiance, whatever the host's). */
+static double wire__le_double(const uint8_t *p)
+{
+    uint64_t u = 0;
+    for (int i = 7; i >= 0; i--)
+        u = u << 8 | p[i];
+    double d;
+    memcpy(&d, &u, sizeof d);
+    return d;
+}
+
+static void wire__put_le_double(uint8_t *p, double d)
+{
+    uint64_t u;
+    memcpy(&u, &d, sizeof u);
+    for (int i = 0; i < 8; i++, u >>= 8)
+        p[i] = (uint8_t)u;
+}
+
+/* LightWork.radiance: empty, or 24 bytes a patch (exactly the job's
+ * patches when dims knows them), every double finite. */
+static int wire__radiance(const uint8_t *r, size_t len, const wire_dims_t *dims, rb_err_t *err)
+{
+    int np = dims ? dims->npatches : 0;
+    if (len == 0)
+        return 0;
+    if (!r)
+        return rb_err_set(err, RB_EINVAL, "LightWork.radiance missing");
+    if (len % WIRE_RADIANCE_BYTES)
+        return rb_err_set(err, RB_EINVAL, "LightWork.radiance: %zu bytes, not a multiple of %d (R, G, B doubles a patch)",
+                          len, WIRE_RADIANCE_BYTES);
+    if (len / WIRE_RADIANCE_BYTES > (size_t)WIRE_MAX_PATCHES)
+        return rb_err_set(err, RB_ELIMIT, "LightWork.radiance: %zu patches, more than %d",
+                          len / WIRE_RADIANCE_BYTES, WIRE_MAX_PATCHES);
+    if (np > 0 && len != (size_t)WIRE_RADIANCE_BYTES * (size_t)np)
+        return rb_err_set(err, RB_EINVAL, "LightWork.radiance: %zu bytes, want %zu (24 x %d patches) or none", len,
+                          (size_t)WIRE_RADIANCE_BYTES * (size_t)np, np);
+    static const char ch[3] = {'r', 'g', 'b'};
+    for (size_t i = 0; i < len / 8; i++) {
+        double v = wire__le_double(r + 8 * i);
+        if (!isfinite(v))
+            return rb_err_set(err, RB_EINVAL, "LightWork.radiance[%zu].%c=%g not finite", i / 3, ch[i % 3], v);
+    }
+    return 0;
+}
+
+static int wire__light_work(const wire_light_work_t *l, const wire_dims_t *dims, rb_err_t *err)
+{
+    const char *msg = "LightWork";
+    int rc;
+    if ((rc = wire__id(l->job_id, msg, "job_id", err)) ||
+        (rc = wire__range(l->nparts, 1, BAKE_LIGHT_MAX_PARTS, msg, "nparts", err)))
+        return rc;
+    if (l->nsent < 1 || (uint32_t)l->nsent > l->nparts)
+        return rb_err_set(err, l->nsent > 0 ? RB_ELIMIT : RB_EINVAL, "LightWork.parts: %d entries, want 1..nparts (%u)",
+                          l->nsent, l->nparts);
+    if (!l->parts)
+        return rb_err_set(err, RB_EINVAL, "LightWork.parts missing");
+    for (int i = 0; i < l->nsent; i++) {
+        if (l->parts[i] >= l->nparts)
+            return rb_err_set(err, RB_EINVAL, "LightWork.parts[%d]=%u out of range (nparts %u)", i, l->parts[i],
+                              l->nparts);
+        if (i > 0 && l->parts[i] <= l->parts[i - 1])
+            return rb_err_set(err, RB_EINVAL, "LightWork.parts[%d]=%u not above parts[%d]=%u", i, l->parts[i], i - 1,
+                              l->parts[i - 1]);
+    }
+    return wire__radiance(l->radiance, l->radiance_len, dims, err);
+}
+
+static int wire__light_result(const wire_light_result_t *l, rb_err_t *err)
+{
+    const char *msg = "LightResult";
+    int rc;
+    if ((rc = wire__id(l->job_id, msg, "job_id", err)) ||
+        (rc = wire__range(l->part, 0, BAKE_LIGHT_MAX_PARTS - 1, msg, "part", err)))
+        return rc;
+    if (l->charts_len == 0)
+        return rb_err_set(err, RB_EINVAL, "LightResult.charts is empty");
+    if (l->charts_len > LMPART_MAX_BYTES)
+        return rb_err_set(err, RB_ELIMIT, "LightResult.charts: %zu bytes, over the %u-byte limit", l->charts_len,
+                          LMPART_MAX_BYTES);
+    if (!l->charts)
+        return rb_err_set(err, RB_EINVAL, "LightResult.charts missing");
+    if (!isfinite(l->seconds) || l->seconds < 0)
+        return rb_err_set(err, RB_EINVAL, "LightResult.seconds=%g: want a finite number >= 0", l->seconds);
+    return 0;
+}
+
 int wire_check(const wire_msg_t *m, const wire_dims_t *dims, rb_err_t *err)
 {
     int rc;
@@ -685,6 +783,10 @@ int wire_check(const wire_msg_t *m, const wire_dims_t *dims, rb_err_t *err)
         return wire__partial(&m->partial, err);
     case WIRE_PARTIAL_TAKEN:
         return wire__partial_taken(&m->partial_taken, err);
+    case WIRE_LIGHT_WORK:
+        return wire__light_work(&m->light_work, dims, err);
+    case WIRE_LIGHT_RESULT:
+        return wire__light_result(&m->light_result, err);
     default:
         return rb_err_set(err, RB_EINVAL, "message type %d unknown", (int)m->type);
     }
@@ -714,11 +816,11 @@ static int wire__open_kind(wire_type_t t)
     case WIRE_SUBMIT: case WIRE_STATUS: case WIRE_LIST: case WIRE_WORKERS:
     case WIRE_STOP: case WIRE_CANCEL: case WIRE_RESUME: case WIRE_FETCH: case WIRE_DELETE:
         return 10 + WIRE_ROLE_CLIENT;  /* from a client */
-    case WIRE_READY: case WIRE_RESULT:
+    case WIRE_READY: case WIRE_RESULT: case WIRE_LIGHT_RESULT:
         return 10 + WIRE_ROLE_WORKER;  /* from a worker */
     case WIRE_JOB_INFO: case WIRE_JOB_LIST: case WIRE_WORKER_LIST: case WIRE_FETCH_CHUNK:
         return 20 + WIRE_ROLE_CLIENT;  /* to a client */
-    case WIRE_ASSIGN: case WIRE_ITERATE: case WIRE_RELEASE:
+    case WIRE_ASSIGN: case WIRE_ITERATE: case WIRE_RELEASE: case WIRE_LIGHT_WORK:
         return 20 + WIRE_ROLE_WORKER;  /* to a worker */
     default:
         return 0;
@@ -874,5 +976,38 @@ int wire_result_merge(const wire_result_t *r, rad_delta_t *d, rb_err_t *err)
     for (int i = 0; i < r->nshooters; i++)
         d->shooters[d->nshooters++] = r->shooters[i];
     d->rays += r->rays;
+    return 0;
+}
+
+/* ---- the luxel phase's radiance ------------------------------------------------------ */
+
+uint8_t *wire_radiance_pack(const vec3_t *radiance, int npatches, size_t *len)
+{
+    assert(npatches >= 0);
+    *len = (size_t)WIRE_RADIANCE_BYTES * (size_t)npatches;
+    uint8_t *b = rb_malloc(*len ? *len : 1);
+    for (int i = 0; i < npatches; i++) {
+        uint8_t *p = b + (size_t)WIRE_RADIANCE_BYTES * (size_t)i;
+        wire__put_le_double(p, radiance[i].x);
+        wire__put_le_double(p + 8, radiance[i].y);
+        wire__put_le_double(p + 16, radiance[i].z);
+    }
+    return b;
+}
+
+int wire_radiance_unpack(const uint8_t *bytes, size_t len, int npatches, vec3_t *out, rb_err_t *err)
+{
+    wire_dims_t dims = {npatches, 0, 0};
+    int rc;
+    if (npatches < 1)
+        return rb_err_set(err, RB_EINVAL, "LightWork.radiance for a job of %d patches", npatches);
+    if (len == 0)
+        return rb_err_set(err, RB_EINVAL, "LightWork.radiance is empty");
+    if ((rc = wire__radiance(bytes, len, &dims, err)))
+        return rc;
+    for (int i = 0; i < npatches; i++) {
+        const uint8_t *p = bytes + (size_t)WIRE_RADIANCE_BYTES * (size_t)i;
+        out[i] = v3(wire__le_double(p), wire__le_double(p + 8), wire__le_double(p + 16));
+    }
     return 0;
 }

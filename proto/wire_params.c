@@ -1,7 +1,8 @@
 /*
  * wire_params.c - the one conversion between a job's bake parameters as
  * they travel (wire_params_t) and the library's option structs (rad_opts_t
- * for the solve, job_input_t for the prepare side), see wire.h. The
+ * for the solve, job_input_t for the prepare side, bake_out_opts_t for the
+ * outputs), see wire.h. The
  * coordinator, the workers and the CLI convert only through here, so the
  * auto-shooters mapping and the tracer's encoding cannot disagree between
  * them. No protobuf here.
@@ -127,4 +128,27 @@ int wire_params_match_job_input(const wire_params_t *p, const job_input_t *in, r
                           a->dirt_depth, a->dirt_scale, a->dirt_gain, a->dirt_angle, b->dirt_depth, b->dirt_scale,
                           b->dirt_gain, b->dirt_angle);
     return 0;
+}
+
+bake_out_opts_t wire_params_to_out_opts(const wire_params_t *p)
+{
+    bake_out_opts_t o;
+    memset(&o, 0, sizeof o);
+    o.exposure = p->exposure;
+    o.lighting = (bake_lighting_t)p->lighting;
+    o.lightmap = (bake_lightmap_t)p->lightmap;
+    o.extra = p->extra;
+    o.gather = p->no_gather ? -1 : p->gather;
+    o.width = p->width;
+    o.height = p->height;
+    o.has_camera = p->has_camera;
+    if (p->has_camera) {
+        o.camera.pos = (vec3_t){p->camera[0], p->camera[1], p->camera[2]};
+        o.camera.target = (vec3_t){p->camera[3], p->camera[4], p->camera[5]};
+        o.camera.fov = p->camera[6];
+    }
+    o.minlight = p->minlight;
+    o.bspx = p->bspx;
+    o.no_lit = p->no_lit;
+    return o;
 }

@@ -231,23 +231,5 @@ int params_load(const char *text, const void *job, size_t job_len, wire_params_t
 
 bake_out_opts_t params_out_opts(const wire_params_t *p)
 {
-    bake_out_opts_t o;
-    memset(&o, 0, sizeof o);
-    o.exposure = p->exposure;
-    o.lighting = (bake_lighting_t)p->lighting;
-    o.lightmap = (bake_lightmap_t)p->lightmap;
-    o.extra = p->extra;
-    o.gather = p->no_gather ? -1 : p->gather;
-    o.width = p->width;
-    o.height = p->height;
-    o.has_camera = p->has_camera;
-    if (p->has_camera) {
-        o.camera.pos = (vec3_t){p->camera[0], p->camera[1], p->camera[2]};
-        o.camera.target = (vec3_t){p->camera[3], p->camera[4], p->camera[5]};
-        o.camera.fov = p->camera[6];
-    }
-    o.minlight = p->minlight;
-    o.bspx = p->bspx;
-    o.no_lit = p->no_lit;
-    return o;
+    return wire_params_to_out_opts(p); /* one conversion, shared with the workers' luxel parts */
 }
