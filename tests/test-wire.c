@@ -380,6 +380,35 @@ static void rnd_msg(wire_type_t t, wire_msg_t *m)
         m->partial_taken.iteration = rndi(0, WIRE_MAX_ITERATION);
         m->partial_taken.share = rndi(0, WIRE_MAX_SHARES - 1);
         break;
+    case WIRE_LIGHT_WORK: {
+        wire_light_work_t *l = &m->light_work;
+        l->job_id = rnd() | 1;
+        l->nparts = (uint32_t)(rndi(0, 1) ? rndi(1, 20) : rndi(1, BAKE_LIGHT_MAX_PARTS));
+        int *ids = rnd_list((int)l->nparts, &l->nsent);
+        if (l->nsent == 0)
+            ids[l->nsent++] = rndi(0, (int)l->nparts - 1);
+        l->parts = malloc((size_t)l->nsent * sizeof *l->parts);
+        for (int i = 0; i < l->nsent; i++)
+            l->parts[i] = (uint32_t)ids[i];
+        free(ids);
+        if (rndi(0, 1)) { /* the solution: test_dims' patches */
+            vec3_t *rad = malloc((size_t)test_dims.npatches * sizeof *rad);
+            for (int i = 0; i < test_dims.npatches; i++)
+                rad[i] = v3(rndd(0, 50), rndi(0, 3) ? rndd(-1e-300, 1e-300) : 0, rndd(-1e300, 1e300));
+            l->radiance = wire_radiance_pack(rad, test_dims.npatches, &l->radiance_len);
+            free(rad);
+        }
+        break;
+    }
+    case WIRE_LIGHT_RESULT: {
+        wire_light_result_t *l = &m->light_result;
+        l->job_id = rnd() | 1;
+        l->part = (uint32_t)rndi(0, BAKE_LIGHT_MAX_PARTS - 1);
+        l->charts_len = (size_t)rndi(1, 5000);
+        l->charts = rnd_bytes(l->charts_len);
+        l->seconds = rndi(0, 3) ? rndd(0, 1e4) : 0;
+        break;
+    }
     default:
         ASSERT(0);
     }
@@ -524,6 +553,18 @@ static int same_msg(const wire_msg_t *a, const wire_msg_t *b)
         return a->partial_taken.job_id == b->partial_taken.job_id &&
                a->partial_taken.iteration == b->partial_taken.iteration &&
                a->partial_taken.share == b->partial_taken.share;
+    case WIRE_LIGHT_WORK: {
+        const wire_light_work_t *x = &a->light_work, *y = &b->light_work;
+        return x->job_id == y->job_id && x->nparts == y->nparts && x->nsent == y->nsent &&
+               !memcmp(x->parts, y->parts, (size_t)x->nsent * sizeof *x->parts) &&
+               same_bytes(x->radiance, x->radiance_len, y->radiance, y->radiance_len);
+    }
+    case WIRE_LIGHT_RESULT: {
+        const wire_light_result_t *x = &a->light_result, *y = &b->light_result;
+        return x->job_id == y->job_id && x->part == y->part &&
+               same_bytes(x->charts, x->charts_len, y->charts, y->charts_len) &&
+               !memcmp(&x->seconds, &y->seconds, sizeof x->seconds);
+    }
     default:
         return 0;
     }
@@ -1756,7 +1797,9 @@ TEST(wire_order_of_a_connection)
     ASSERT_EQ(recv_type(&o, WIRE_AUTH, 0, &err), 0);
     ASSERT_EQ(recv_type(&o, WIRE_READY, 0, &err), 0);
     ASSERT_EQ(recv_type(&o, WIRE_RESULT, 0, &err), 0);
+    ASSERT_EQ(recv_type(&o, WIRE_LIGHT_RESULT, 0, &err), 0);
     ASSERT(recv_type(&o, WIRE_SUBMIT, 0, &err) < 0 && strstr(err.msg, "Submit not expected from a worker"));
+    ASSERT(recv_type(&o, WIRE_LIGHT_WORK, 0, &err) < 0 && strstr(err.msg, "LightWork not expected from a worker"));
 
     wire_order_init(&o, WIRE_SIDE_PEER, WIRE_ROLE_WORKER);
     ASSERT(recv_type(&o, WIRE_WELCOME, 0, &err) < 0 && strstr(err.msg, "Welcome before Challenge"));
@@ -1766,7 +1809,10 @@ TEST(wire_order_of_a_connection)
     ASSERT_EQ(recv_type(&o, WIRE_ASSIGN, 0, &err), 0);
     ASSERT_EQ(recv_type(&o, WIRE_ITERATE, 0, &err), 0);
     ASSERT_EQ(recv_type(&o, WIRE_RELEASE, 0, &err), 0);
+    ASSERT_EQ(recv_type(&o, WIRE_LIGHT_WORK, 0, &err), 0);
     ASSERT(recv_type(&o, WIRE_JOB_LIST, 0, &err) < 0 && strstr(err.msg, "JobList not expected from the server to a worker"));
+    ASSERT(recv_type(&o, WIRE_LIGHT_RESULT, 0, &err) < 0 &&
+           strstr(err.msg, "LightResult not expected from the server to a worker"));
 
     wire_order_init(&o, WIRE_SIDE_PEER, WIRE_ROLE_CLIENT);
     ASSERT_EQ(recv_type(&o, WIRE_CHALLENGE, 0, &err), 0);
@@ -1774,6 +1820,7 @@ TEST(wire_order_of_a_connection)
     ASSERT_EQ(recv_type(&o, WIRE_JOB_LIST, 0, &err), 0);
     ASSERT_EQ(recv_type(&o, WIRE_FETCH_CHUNK, 0, &err), 0);
     ASSERT(recv_type(&o, WIRE_ITERATE, 0, &err) < 0);
+    ASSERT(recv_type(&o, WIRE_LIGHT_WORK, 0, &err) < 0);
 }
 
 /* ---- the reduction tree's fields ------------------------------------------------------ */
@@ -2000,6 +2047,170 @@ TEST(wire_order_refuses_partials)
                 /* and the connection's order is where it was */
                 ASSERT_EQ(wire_order_open(&o), phase >= 2);
             }
+}
+
+/* ---- the luxel phase: LightWork and LightResult ----------------------------------------- */
+
+TEST(wire_light_messages_match_the_proto)
+{
+    /* LightWork {job 12, nparts 9, parts 2, 3, 7 as gaps 2, 1, 4, radiance of 2 patches} */
+    vec3_t rad[2] = {{0.5, 1, -0}, {1e-300, 3, 7}};
+    uint32_t parts[3] = {2, 3, 7};
+    wire_msg_t m = {.type = WIRE_LIGHT_WORK};
+    m.light_work = (wire_light_work_t){.job_id = 12, .nparts = 9, .parts = parts, .nsent = 3};
+    m.light_work.radiance = wire_radiance_pack(rad, 2, &m.light_work.radiance_len);
+    ASSERT_EQ(m.light_work.radiance_len, 48);
+    uint8_t want[48];
+    for (int i = 0; i < 6; i++) { /* little-endian doubles, R G B a patch */
+        double v = i < 3 ? (&rad[0].x)[i] : (&rad[1].x)[i - 3];
+        uint64_t u;
+        memcpy(&u, &v, 8);
+        for (int k = 0; k < 8; k++)
+            want[8 * i + k] = (uint8_t)(u >> (8 * k));
+    }
+    ASSERT(!memcmp(m.light_work.radiance, want, 48));
+    vec3_t back[2];
+    rb_err_t err;
+    ASSERT_EQ(wire_radiance_unpack(m.light_work.radiance, 48, 2, back, &err), 0);
+    ASSERT(!memcmp(back, rad, sizeof rad));
+    ASSERT(wire_radiance_unpack(m.light_work.radiance, 48, 3, back, &err) < 0 &&
+           strstr(err.msg, "LightWork.radiance: 48 bytes, want 72 (24 x 3 patches)"));
+    wire_dims_t two = {2, 1, 0};
+    pb_t b = {0};
+    pb_uint(&b, 1, 12);
+    pb_uint(&b, 2, 9);
+    pb_packed(&b, 3, (int64_t[]){2, 1, 4}, 3, 0);
+    pb_lenfield(&b, 4, (const char *)want, 48);
+    same_as_proto(&m, &two, 47, &b);
+    /* without the solution: field 4 left out */
+    free(m.light_work.radiance);
+    m.light_work.radiance = NULL;
+    m.light_work.radiance_len = 0;
+    pb_uint(&b, 1, 12);
+    pb_uint(&b, 2, 9);
+    pb_packed(&b, 3, (int64_t[]){2, 1, 4}, 3, 0);
+    same_as_proto(&m, &test_dims, 47, &b);
+
+    /* LightResult {job 12, part 7, charts "abc", seconds 1.5} */
+    uint8_t charts[3] = {'a', 'b', 'c'};
+    m = (wire_msg_t){.type = WIRE_LIGHT_RESULT};
+    m.light_result = (wire_light_result_t){.job_id = 12, .part = 7, .charts = charts, .charts_len = 3, .seconds = 1.5};
+    pb_uint(&b, 1, 12);
+    pb_uint(&b, 2, 7);
+    pb_lenfield(&b, 3, "abc", 3);
+    pb_f64(&b, 4, 1.5);
+    same_as_proto(&m, &test_dims, 48, &b);
+    ASSERT(!strcmp(wire_type_name(WIRE_LIGHT_WORK), "LightWork") &&
+           !strcmp(wire_type_name(WIRE_LIGHT_RESULT), "LightResult"));
+}
+
+TEST(wire_reject_light_fields)
+{
+    uint32_t parts[4] = {0, 3, 7, 9};
+    vec3_t *rad = calloc((size_t)test_dims.npatches, sizeof *rad);
+    size_t rad_len;
+    uint8_t *rb = wire_radiance_pack(rad, test_dims.npatches, &rad_len);
+    wire_msg_t m = {.type = WIRE_LIGHT_WORK};
+    m.light_work = (wire_light_work_t){.job_id = 5, .nparts = 10, .parts = parts, .nsent = 4, .radiance = rb,
+                                       .radiance_len = rad_len};
+    rb_err_t err;
+    ASSERT_EQ(wire_check(&m, &test_dims, &err), 0);
+    m.light_work.job_id = 0;
+    expect_check(&m, RB_EINVAL, "LightWork.job_id is 0");
+    m.light_work.job_id = 5;
+    /* parts not increasing, out of range, too many or none */
+    parts[2] = 3;
+    expect_check(&m, RB_EINVAL, "LightWork.parts[2]=3 not above parts[1]=3");
+    parts[2] = 7;
+    parts[3] = 10;
+    expect_check(&m, RB_EINVAL, "LightWork.parts[3]=10 out of range (nparts 10)");
+    parts[3] = 9;
+    m.light_work.nparts = 3;
+    expect_check(&m, RB_ELIMIT, "LightWork.parts: 4 entries, want 1..nparts (3)");
+    m.light_work.nparts = 10;
+    m.light_work.nsent = 0;
+    expect_check(&m, RB_EINVAL, "LightWork.parts: 0 entries");
+    m.light_work.nsent = 4;
+    /* nparts 0 or past the plan's bound */
+    m.light_work.nparts = 0;
+    expect_check(&m, RB_EINVAL, "LightWork.nparts=0 out of range (1..1024)");
+    m.light_work.nparts = BAKE_LIGHT_MAX_PARTS + 1;
+    expect_check(&m, RB_EINVAL, "LightWork.nparts=1025 out of range (1..1024)");
+    m.light_work.nparts = 10;
+    /* the radiance: 24 x the job's patches, or none; every double finite */
+    m.light_work.radiance_len = rad_len - 24;
+    expect_check(&m, RB_EINVAL, "LightWork.radiance: 28776 bytes, want 28800 (24 x 1200 patches) or none");
+    ASSERT_EQ(wire_check(&m, NULL, &err), 0); /* without dims: any multiple of 24 */
+    m.light_work.radiance_len = rad_len - 1;
+    ASSERT(wire_check(&m, NULL, &err) == RB_EINVAL && strstr(err.msg, "LightWork.radiance: 28799 bytes, not a multiple of 24"));
+    m.light_work.radiance_len = 0;
+    ASSERT_EQ(wire_check(&m, &test_dims, &err), 0);
+    m.light_work.radiance_len = rad_len;
+    rad[17].y = NAN;
+    free(rb);
+    rb = m.light_work.radiance = wire_radiance_pack(rad, test_dims.npatches, &rad_len);
+    expect_check(&m, RB_EINVAL, "LightWork.radiance[17].g=nan not finite");
+    rad[17].y = 0;
+    rad[3].z = -INFINITY;
+    free(rb);
+    rb = m.light_work.radiance = wire_radiance_pack(rad, test_dims.npatches, &rad_len);
+    expect_check(&m, RB_EINVAL, "LightWork.radiance[3].b=-inf not finite");
+    vec3_t out[1];
+    ASSERT(wire_radiance_unpack(rb, rad_len, test_dims.npatches, out, &err) < 0 && strstr(err.msg, "[3].b=-inf"));
+    /* the same through the decoder, from bytes built by hand */
+    pb_t b = {0};
+    pb_uint(&b, 1, 5);
+    pb_uint(&b, 2, 10);
+    pb_packed(&b, 3, (int64_t[]){0, 4, 0}, 3, 0);
+    pb_t e = pb_envelope(WIRE_VERSION, 47, &b);
+    expect_reject(e.b, e.n, &test_dims, "LightWork.parts[2]=4 not above parts[1]=4");
+    free(e.b);
+    pb_uint(&b, 1, 5);
+    pb_uint(&b, 2, 10);
+    pb_packed(&b, 3, (int64_t[]){0, 0xffffffffu, 2}, 3, 0);
+    e = pb_envelope(WIRE_VERSION, 47, &b);
+    expect_reject(e.b, e.n, &test_dims, "LightWork.parts[2]=4294967297 out of range");
+    free(e.b);
+    pb_uint(&b, 1, 5);
+    pb_uint(&b, 2, 10);
+    pb_packed(&b, 3, (int64_t[]){1}, 1, 0);
+    pb_lenfield(&b, 4, "0123456789abcdef01234567", 24);
+    e = pb_envelope(WIRE_VERSION, 47, &b);
+    expect_reject(e.b, e.n, &test_dims, "LightWork.radiance: 24 bytes, want 28800");
+    free(e.b);
+    free(rb);
+    free(rad);
+
+    /* LightResult: part, charts 1..LMPART_MAX_BYTES, seconds finite >= 0 */
+    uint8_t one = 1;
+    m = (wire_msg_t){.type = WIRE_LIGHT_RESULT};
+    m.light_result = (wire_light_result_t){.job_id = 5, .part = BAKE_LIGHT_MAX_PARTS - 1, .charts = &one,
+                                           .charts_len = 1, .seconds = 0};
+    ASSERT_EQ(wire_check(&m, &test_dims, &err), 0);
+    m.light_result.part = BAKE_LIGHT_MAX_PARTS;
+    expect_check(&m, RB_EINVAL, "LightResult.part=1024 out of range (0..1023)");
+    m.light_result.part = 3;
+    m.light_result.charts_len = 0;
+    expect_check(&m, RB_EINVAL, "LightResult.charts is empty");
+    m.light_result.charts_len = (size_t)LMPART_MAX_BYTES + 1; /* refused on its length, before any byte is read */
+    expect_check(&m, RB_ELIMIT, "LightResult.charts: 50331649 bytes, over the 50331648-byte limit");
+    m.light_result.charts_len = 1;
+    m.light_result.seconds = -0.5;
+    expect_check(&m, RB_EINVAL, "LightResult.seconds=-0.5: want a finite number >= 0");
+    m.light_result.seconds = NAN;
+    expect_check(&m, RB_EINVAL, "LightResult.seconds=nan");
+    m.light_result.seconds = INFINITY;
+    expect_check(&m, RB_EINVAL, "LightResult.seconds=inf");
+    m.light_result.job_id = 0;
+    m.light_result.seconds = 1;
+    expect_check(&m, RB_EINVAL, "LightResult.job_id is 0");
+    /* an empty charts field decodes to nothing: refused */
+    pb_uint(&b, 1, 5);
+    pb_uint(&b, 2, 3);
+    pb_f64(&b, 4, 2);
+    e = pb_envelope(WIRE_VERSION, 48, &b);
+    expect_reject(e.b, e.n, &test_dims, "LightResult.charts is empty");
+    free(e.b);
 }
 
 /* ---- authentication ------------------------------------------------------------------------ */

@@ -7,12 +7,19 @@
  * shooters split over two; an Assign whose dims do not match is refused
  * with Error{INVALID} and the connection kept; Iterates that do not fit the
  * loaded job are refused the same way; Release and Error{CANCELLED} free the
- * job; heartbeats flow while idle; worker_stop returns promptly.
+ * job; heartbeats flow while idle; worker_stop returns promptly. The luxel
+ * phase in parts: LightWork for every part of the plan comes back as one
+ * LightResult a part, the bytes a local recording of that part gives, and
+ * the outputs written from them are the local bake's byte for byte; a
+ * LightWork that does not fit (no solution yet, another job, the wrong
+ * part count or radiance size) is refused and the worker keeps serving.
  */
 #include "fixtures.h"
 #include "test.h"
 
 #include "bake.h"
+#include "lmpart.h"
+#include "sink.h"
 #include "wire.h"
 #include "wire_conn.h"
 #include "wirepeer.h"
@@ -54,7 +61,8 @@ typedef struct room {
     int *leaves, lights[1];         /* Assign's initial share: everything */
 } room_t;
 
-static void room_open(room_t *r)
+/* luxel: the job's luxel size (0: the default). */
+static void room_open_luxel(room_t *r, double luxel)
 {
     memset(r, 0, sizeof *r);
     size_t len = 0;
@@ -67,7 +75,7 @@ static void room_open(room_t *r)
     r->light = (scene_light_t){.pos = v3(0.7, 2.4, 0.8), .intensity = v3(3, 2, 1)};
     r->in = (job_input_t){.scene = r->obj, .scene_len = len, .scene_name = "room.obj", .format = JOB_FORMAT_OBJ,
                           .extra = r->extra, .nextra = 1, .lights = &r->light, .nlights = 1, .patch_size = 0.5,
-                          .trace = TRACE_BSP, .threads = 2};
+                          .luxel_size = luxel, .trace = TRACE_BSP, .threads = 2};
     rb_err_t err;
     r->job = bake_open_job(&r->in, NULL, 0, &err);
     if (!r->job)
@@ -83,6 +91,11 @@ static void room_open(room_t *r)
     r->leaves = malloc(sizeof *r->leaves * (size_t)r->job->bsp->nleaves);
     for (int i = 0; i < r->job->bsp->nleaves; i++)
         r->leaves[i] = i;
+}
+
+static void room_open(room_t *r)
+{
+    room_open_luxel(r, 0);
 }
 
 static void room_close(room_t *r)
@@ -107,7 +120,7 @@ static wire_msg_t room_assign(room_t *r, uint64_t job_id)
     a->params = (wire_params_t){.ff = r->ro.ff, .vis_rays = r->ro.vis_rays, .shooters_per_leaf = r->ro.shooters_per_leaf,
                                 .max_iterations = r->ro.max_iterations, .threshold = r->ro.threshold,
                                 .clamp = r->ro.clamp, .no_pvs = 0, .seed = r->ro.seed, .patch_size = 0.5,
-                                .trace = 1 + TRACE_BSP};
+                                .luxel_size = r->in.luxel_size, .trace = 1 + TRACE_BSP};
     a->leaves = r->leaves;
     a->nleaves = r->job->bsp->nleaves;
     a->lights = r->lights;
@@ -487,6 +500,171 @@ TEST(worker_release_and_cancel_free_the_job)
     wthread_join(&wt);
     ASSERT_EQ(wt.rc, 0);
     close(lfd);
+    room_close(&r);
+}
+
+/* ---- the luxel phase in parts ------------------------------------------------------------ */
+
+static wire_msg_t light_work(uint64_t job_id, int nparts, uint32_t *parts, int nsent, uint8_t *rad, size_t rad_len)
+{
+    wire_msg_t m = {.type = WIRE_LIGHT_WORK};
+    m.light_work = (wire_light_work_t){.job_id = job_id, .nparts = (uint32_t)nparts, .parts = parts, .nsent = nsent,
+                                       .radiance = rad, .radiance_len = rad_len};
+    return m;
+}
+
+/* Every output but report.json (it holds times) of a and b the same bytes. */
+static void same_outputs(const sink_mem_t *a, const sink_mem_t *b)
+{
+    ASSERT_EQ(a->n, b->n);
+    ASSERT(a->n >= 3);
+    for (int i = 0; i < a->n; i++) {
+        ASSERT(!strcmp(a->files[i].name, b->files[i].name));
+        if (!strcmp(a->files[i].name, "report.json"))
+            continue;
+        if (a->files[i].len != b->files[i].len || memcmp(a->files[i].data, b->files[i].data, a->files[i].len))
+            fprintf(stderr, "%s differs\n", a->files[i].name);
+        ASSERT_EQ(a->files[i].len, b->files[i].len);
+        ASSERT(!memcmp(a->files[i].data, b->files[i].data, a->files[i].len));
+    }
+}
+
+TEST(worker_lights_parts_as_the_local_bake_does)
+{
+    unsetenv("RADBAKE_TOKEN_FILE");
+    room_t r;
+    room_open_luxel(&r, 0.06); /* fine enough for several parts */
+    rad_state_t *ref = rad_state_new(r.job->rs);
+    int why = rad_solve(r.job->rs, ref, &r.ro, NULL, NULL);
+    ASSERT(why >= 0);
+    int np = ref->npatches;
+
+    int port = 0, lfd = tp_listen(&port);
+    ASSERT(lfd >= 0);
+    wthread_t wt;
+    tp_peer_t p;
+    wthread_start(&wt, port, 0, "w-light");
+    ASSERT_EQ(tp_accept(lfd, 5000, &p), 0);
+    ASSERT_EQ(tp_handshake(&p, NULL, 1000), 0);
+    wire_msg_t a = room_assign(&r, 41);
+    ASSERT_EQ(tp_send(&p, &a), 0);
+    wire_msg_t m = expect(&p, WIRE_READY);
+    ASSERT_EQ(m.job_id, 41);
+
+    /* the plan, as the coordinator makes it */
+    bake_out_opts_t o = wire_params_to_out_opts(&a.assign.params);
+    o.threads = 2;
+    o.rad = &r.ro;
+    ASSERT(bake_light_parted(r.job, &o));
+    int *first = NULL;
+    int n = bake_light_plan(r.job, &o, &first);
+    ASSERT(n >= 3);
+    size_t rad_len;
+    uint8_t *rad = wire_radiance_pack(ref->radiance, np, &rad_len);
+    ASSERT_EQ(rad_len, 24 * (size_t)np);
+    uint32_t *parts = malloc(sizeof *parts * (size_t)n);
+
+    /* refusals, each answered with the connection kept */
+    parts[0] = 0;
+    wire_msg_t lw = light_work(41, n, parts, 1, NULL, 0);
+    ASSERT_EQ(tp_send(&p, &lw), 0);
+    expect_invalid(&p, 41, "LightWork for job 41 without the solution");
+    lw = light_work(42, n, parts, 1, rad, rad_len);
+    ASSERT_EQ(tp_send(&p, &lw), 0);
+    expect_invalid(&p, 42, "LightWork for job 42, but job 41 is loaded");
+    lw = light_work(41, n, parts, 1, rad, rad_len - 24); /* valid on the wire without dims */
+    ASSERT_EQ(tp_send(&p, &lw), 0);
+    expect_invalid(&p, 41, "LightWork.radiance");
+    lw = light_work(41, n, parts, 1, NULL, 0); /* nothing was kept from the refused ones */
+    ASSERT_EQ(tp_send(&p, &lw), 0);
+    expect_invalid(&p, 41, "without the solution");
+    char text[128];
+    snprintf(text, sizeof text, "job 41 splits into %d parts here, the coordinator says %d", n, n + 1);
+    lw = light_work(41, n + 1, parts, 1, rad, rad_len);
+    ASSERT_EQ(tp_send(&p, &lw), 0);
+    expect_invalid(&p, 41, text);
+
+    /* the even parts with the solution, then the odd ones without it
+     * (the worker kept it): one LightResult a part, in order */
+    lmpart_t *replay = lmpart_new(r.job->scene->npolys);
+    void *held = NULL; /* part 1's bytes, compared with a local recording below */
+    size_t held_len = 0;
+    int got = 0;
+    for (int odd = 0; odd < 2; odd++) {
+        int k = 0;
+        for (int i = odd; i < n; i += 2)
+            parts[k++] = (uint32_t)i;
+        lw = light_work(41, n, parts, k, odd ? NULL : rad, odd ? 0 : rad_len);
+        ASSERT_EQ(tp_send(&p, &lw), 0);
+        for (int i = 0; i < k; i++) {
+            m = expect(&p, WIRE_LIGHT_RESULT);
+            const wire_light_result_t *lr = &m.light_result;
+            ASSERT_EQ(lr->job_id, 41);
+            ASSERT_EQ(lr->part, parts[i]);
+            ASSERT(lr->seconds >= 0 && lr->seconds < 600);
+            rb_err_t err = {{0}};
+            int rc = lmpart_put(replay, first[lr->part], first[lr->part + 1], lr->charts, lr->charts_len, &err);
+            if (rc)
+                fprintf(stderr, "lmpart_put part %u: %s\n", lr->part, err.msg);
+            ASSERT_EQ(rc, 0);
+            if (lr->part == 1) {
+                held = malloc(lr->charts_len);
+                memcpy(held, lr->charts, lr->charts_len);
+                held_len = lr->charts_len;
+            }
+            got++;
+            wire_msg_clear(&m);
+        }
+    }
+    ASSERT_EQ(got, n);
+    ASSERT(held);
+
+    /* part 1 is what a recording here gives, to the byte */
+    rb_err_t err = {{0}};
+    lmpart_t *rec = lmpart_new(r.job->scene->npolys);
+    lmpart_want(rec, first[1], first[2]);
+    bake_out_opts_t ro = o;
+    ro.part = rec;
+    ASSERT_EQ(bake_light(r.job, ref, &ro, &err), 0);
+    void *mine = NULL;
+    size_t mine_len = 0;
+    ASSERT_EQ(lmpart_take(rec, first[1], first[2], &mine, &mine_len, &err), 0);
+    ASSERT_EQ(mine_len, held_len);
+    ASSERT(!memcmp(mine, held, held_len));
+    free(mine);
+    free(held);
+    lmpart_free(rec);
+
+    /* the outputs from the worker's charts are the local bake's */
+    sink_mem_t plain, parted;
+    sink_mem_init(&plain);
+    sink_mem_init(&parted);
+    ASSERT_EQ(bake_write(r.job, ref, why, &o, &plain.base, &err), 0);
+    bake_out_opts_t po = o;
+    po.part = replay;
+    ASSERT_EQ(bake_write(r.job, ref, why, &po, &parted.base, &err), 0);
+    ASSERT_EQ(lmpart_refused(replay), 0);
+    same_outputs(&plain, &parted);
+    sink_mem_clear(&plain);
+    sink_mem_clear(&parted);
+    lmpart_free(replay);
+
+    /* Release frees the solution with the job */
+    wire_msg_t rel = {.type = WIRE_RELEASE, .job_id = 41};
+    ASSERT_EQ(tp_send(&p, &rel), 0);
+    parts[0] = 0;
+    lw = light_work(41, n, parts, 1, NULL, 0);
+    ASSERT_EQ(tp_send(&p, &lw), 0);
+    expect_invalid(&p, 41, "no job is loaded");
+
+    tp_close(&p);
+    wthread_join(&wt);
+    ASSERT_EQ(wt.rc, 0);
+    close(lfd);
+    free(parts);
+    free(rad);
+    free(first);
+    rad_state_free(ref);
     room_close(&r);
 }
 

@@ -1,14 +1,19 @@
 /*
  * worker.c - the worker side of the service (worker.h,
  * /work/briefs/service-protocol.md): connect, load the assigned job, shoot
- * what each Iterate names, send the delta back; reconnect with backoff.
+ * what each Iterate names, send the delta back; light the parts of the
+ * lightmaps each LightWork names and send their charts back; reconnect
+ * with backoff.
  *
  * Workload: one job at a time, held whole (scene, BSP, PVS, patches,
  * tracer, a rad_state_t of which only the shooters' unshot radiance and the
  * iteration are ever read). An Iterate is stateless: it carries the
  * iteration, the fixed-point exponent and the shooters' unshot radiance,
  * so the delta is a pure function of the message and the job and is the
- * same bits on every worker (rad.h).
+ * same bits on every worker (rad.h). A LightWork is stateless too but for
+ * the solution, which comes once per job (the first LightWork) and is kept
+ * in the slot: the charts are a function of it, the job and the Assign's
+ * output parameters (lmpart.h), so any worker lights a part to the bit.
  *
  * Threads: the thread in worker_run receives and computes; a heartbeat
  * thread per connection sends Heartbeat every heartbeat_ms / 2 (sends are
@@ -58,7 +63,10 @@ typedef struct worker_job {
     rad_state_t *st;
     rad_opts_t ro;
     wire_dims_t dims;
+    wire_params_t params;           /* the Assign's: the luxel phase's output options */
+    vec3_t *radiance;               /* the final solution, per patch (a LightWork's), or NULL */
     int iterations;                 /* Iterates answered */
+    int parts_lit;                  /* luxel parts sent back */
     uint64_t rays;
     double t_start;
 } worker_job_t;
@@ -190,6 +198,7 @@ static void slot_free(worker_job_t *j)
         return;
     rad_state_free(j->st);
     bake_free(j->job);
+    free(j->radiance);
     free(j);
 }
 
@@ -358,6 +367,7 @@ static int on_assign(worker_t *w, wire_conn_t *c, const wire_assign_t *a)
     wire_params_to_rad_opts(&a->params, &s->ro);
     s->ro.threads = w->threads;
     s->dims = a->dims;
+    s->params = a->params;
     s->t_start = rb_now();
     w->slot = s;
     wlog(w, 0, "job %llu: ready in %.2f s", (unsigned long long)a->job_id, rb_now() - t0);
@@ -510,13 +520,115 @@ static int on_iterate(worker_t *w, wire_conn_t *c, const wire_msg_t *m)
     return 0;
 }
 
+/* Refuse a LightWork (Error{code}, the connection kept). */
+static int light_refuse(worker_t *w, wire_conn_t *c, wire_code_t code, uint64_t job_id, const char *fmt, ...)
+    __attribute__((format(printf, 5, 6)));
+
+static int light_refuse(worker_t *w, wire_conn_t *c, wire_code_t code, uint64_t job_id, const char *fmt, ...)
+{
+    char why[WIRE_MAX_TEXT + 1];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(why, sizeof why, fmt, ap);
+    va_end(ap);
+    wlog(w, 1, "%s", why);
+    return send_error(w, c, code, job_id, why);
+}
+
+/* LightWork: light the named parts of the job's bake_light_plan into a
+ * recording lmpart from the solution (this message's, or the one kept
+ * from the job's first LightWork), then send one LightResult per part in
+ * order. What does not fit the loaded job gets Error{INVALID}, a failure
+ * to light or to carry a part Error{INTERNAL}; the connection stays. */
+static int on_light_work(worker_t *w, wire_conn_t *c, const wire_msg_t *m)
+{
+    double t0 = rb_now();
+    const wire_light_work_t *lw = &m->light_work;
+    unsigned long long id = (unsigned long long)lw->job_id;
+    worker_job_t *s = w->slot;
+    rb_err_t err = {{0}};
+    if (!s)
+        return light_refuse(w, c, WIRE_CODE_INVALID, lw->job_id, "LightWork for job %llu, but no job is loaded", id);
+    if (s->id != lw->job_id)
+        return light_refuse(w, c, WIRE_CODE_INVALID, lw->job_id, "LightWork for job %llu, but job %llu is loaded", id,
+                            (unsigned long long)s->id);
+    if (wire_check(m, &s->dims, &err) != 0)
+        return light_refuse(w, c, WIRE_CODE_INVALID, lw->job_id, "job %llu: %s", id, err.msg);
+    if (lw->radiance_len) {
+        vec3_t *rad = rb_malloc(sizeof *rad * (size_t)s->dims.npatches);
+        if (wire_radiance_unpack(lw->radiance, lw->radiance_len, s->dims.npatches, rad, &err) != 0) {
+            free(rad);
+            return light_refuse(w, c, WIRE_CODE_INVALID, lw->job_id, "job %llu: %s", id, err.msg);
+        }
+        free(s->radiance); /* a later solution replaces the earlier */
+        s->radiance = rad;
+    } else if (!s->radiance) {
+        return light_refuse(w, c, WIRE_CODE_INVALID, lw->job_id, "LightWork for job %llu without the solution", id);
+    }
+
+    bake_t *b = s->job;
+    bake_out_opts_t o = wire_params_to_out_opts(&s->params);
+    o.threads = w->threads;
+    o.rad = &s->ro; /* the solve's options, the seed among them: the coordinator lights with the same */
+    int *first = NULL;
+    int n = bake_light_plan(b, &o, &first);
+    if ((uint32_t)n != lw->nparts) {
+        free(first);
+        return light_refuse(w, c, WIRE_CODE_INVALID, lw->job_id,
+                            "job %llu splits into %d parts here, the coordinator says %u", id, n, lw->nparts);
+    }
+    lmpart_t *p = lmpart_new(b->scene->npolys);
+    for (int i = 0; i < lw->nsent; i++)
+        lmpart_want(p, first[lw->parts[i]], first[lw->parts[i] + 1]);
+    o.part = p;
+    rad_state_t *st = rad_state_new(b->rs);
+    memcpy(st->radiance, s->radiance, sizeof *st->radiance * (size_t)s->dims.npatches);
+    int rc = bake_light(b, st, &o, &err);
+    rad_state_free(st);
+    double secs = rb_now() - t0;
+    if (rc != 0) {
+        lmpart_free(p);
+        free(first);
+        return light_refuse(w, c, WIRE_CODE_INTERNAL, lw->job_id, "job %llu: lighting parts: %s", id, err.msg);
+    }
+    rc = 0;
+    for (int i = 0; i < lw->nsent && rc == 0; i++) {
+        uint32_t k = lw->parts[i];
+        void *bytes = NULL;
+        size_t len = 0;
+        if (lmpart_take(p, first[k], first[k + 1], &bytes, &len, &err) != 0) {
+            rc = light_refuse(w, c, WIRE_CODE_INTERNAL, lw->job_id, "job %llu part %u: %s", id, k, err.msg);
+            break;
+        }
+        wire_msg_t r = {.type = WIRE_LIGHT_RESULT};
+        r.light_result = (wire_light_result_t){.job_id = lw->job_id, .part = k, .charts = bytes, .charts_len = len,
+                                               .seconds = secs};
+        int sr = wire_conn_send(c, &r, &s->dims, &err);
+        free(bytes);
+        if (sr != 0) {
+            wlog(w, 1, "job %llu part %u: cannot send the charts: %s", id, k, err.msg);
+            /* a part too large for the server's frame limit is the job's
+             * problem, not the connection's */
+            rc = sr == RB_ELIMIT || sr == RB_EINVAL ? send_error(w, c, WIRE_CODE_INTERNAL, lw->job_id, err.msg) : sr;
+            break;
+        }
+        s->parts_lit++;
+    }
+    if (rc == 0)
+        wlog(w, 0, "job %llu: lit parts %u..%u (%d parts) in %.2f s", id, lw->parts[0], lw->parts[lw->nsent - 1],
+             lw->nsent, secs);
+    lmpart_free(p);
+    free(first);
+    return rc;
+}
+
 static void release(worker_t *w, uint64_t job_id, const char *how)
 {
     worker_job_t *s = w->slot;
     if (!s || s->id != job_id)
         return; /* not ours (an old job, or one we failed to load) */
-    wlog(w, 0, "job %llu: %s after %d iterations, %llu rays, %.1f s", (unsigned long long)s->id, how, s->iterations,
-         (unsigned long long)s->rays, rb_now() - s->t_start);
+    wlog(w, 0, "job %llu: %s after %d iterations, %llu rays, %d luxel parts, %.1f s", (unsigned long long)s->id, how,
+         s->iterations, (unsigned long long)s->rays, s->parts_lit, rb_now() - s->t_start);
     slot_free(s);
     w->slot = NULL;
 }
@@ -571,6 +683,9 @@ static int serve(worker_t *w, wire_conn_t *c)
             break;
         case WIRE_ITERATE:
             rc = on_iterate(w, c, &m);
+            break;
+        case WIRE_LIGHT_WORK:
+            rc = on_light_work(w, c, &m);
             break;
         case WIRE_RELEASE:
             release(w, m.job_id, "released");

@@ -18,7 +18,11 @@
  * Protocol (docs/protocol.md, "Worker"): Assign -> job_input_unpack +
  * bake_open_job + dims check -> Ready (or Error{INVALID}, staying idle);
  * Iterate -> rad_shoot -> IterationResult (or Error{INVALID} when it does
- * not fit the loaded job; the connection is kept); Release or
+ * not fit the loaded job; the connection is kept); LightWork -> its parts
+ * of bake_light_plan lit (bake_light, recording into an lmpart) from the
+ * solution it carries or the one kept from the job's first LightWork ->
+ * one LightResult per part, in order (or Error{INVALID} when it does not
+ * fit: no solution yet, another job, another part count); Release or
  * Error{CANCELLED} -> the job is freed. Heartbeats go out from a thread of
  * their own every Welcome.heartbeat_ms / 2, also while a job loads or a
  * shot runs. A server silent (not even a heartbeat) for 10 heartbeat
