@@ -119,6 +119,12 @@ ok = {
     "result-tree-sum": env(43, result_head + packed(11, [0, 1, 1, 5]) + u(12, 48213)),
     "partial": env(45, u(1, 5) + u(2, 3) + u(3, 2) + u(4, 1) + s(5, bytes(range(40)))),
     "partial-taken": env(46, u(1, 5) + u(2, 3) + u(3, 2)),
+    # the luxel phase: parts 0, 2, 3 of 9, with the solution (1200 patches,
+    # as the replay's dims) and without; one part's charts back
+    "light-work": env(47, u(1, 5) + u(2, 9) + packed(3, [0, 2, 1]) +
+                      s(4, b"".join(struct.pack("<ddd", 0.5 * i, 1e-3, i % 7) for i in range(1200)))),
+    "light-work-no-radiance": env(47, u(1, 5) + u(2, 9) + packed(3, [4, 4])),
+    "light-result": env(48, u(1, 5) + u(2, 3) + s(3, bytes(range(64))) + dbl(4, 1.25)),
 }
 for name, p in ok.items():
     write("ok-" + name, frame(p))
@@ -188,6 +194,18 @@ bad = {
     "partial-short-sealed": frame(env(45, u(1, 5) + u(3, 2) + u(4, 1) + s(5, bytes(16)))),
     "partial-same-share": frame(env(45, u(1, 5) + u(3, 2) + u(4, 2) + s(5, bytes(40)))),
     "partial-taken-zero-id": frame(env(46, u(3, 2))),
+    "light-work-parts-repeat": frame(env(47, u(1, 5) + u(2, 9) + packed(3, [1, 0]))),
+    "light-work-part-past-nparts": frame(env(47, u(1, 5) + u(2, 9) + packed(3, [2, 7]))),
+    "light-work-nparts-0": frame(env(47, u(1, 5) + packed(3, [0]))),
+    "light-work-nparts-1025": frame(env(47, u(1, 5) + u(2, 1025) + packed(3, [0]))),
+    "light-work-no-parts": frame(env(47, u(1, 5) + u(2, 9))),
+    "light-work-radiance-short": frame(env(47, u(1, 5) + u(2, 9) + packed(3, [0]) + s(4, bytes(24 * 1199)))),
+    "light-work-radiance-nan": frame(env(47, u(1, 5) + u(2, 9) + packed(3, [0]) +
+                                         s(4, bytes(24 * 17) + struct.pack("<d", float("nan")) +
+                                           bytes(24 * 1200 - 24 * 17 - 8)))),
+    "light-result-no-charts": frame(env(48, u(1, 5) + u(2, 3) + dbl(4, 1))),
+    "light-result-negative-seconds": frame(env(48, u(1, 5) + u(2, 3) + s(3, "c") + dbl(4, -1))),
+    "light-result-part-1024": frame(env(48, u(1, 5) + u(2, 1024) + s(3, "c"))),
 }
 for name, data in bad.items():
     write("bad-" + name, data)
