@@ -84,6 +84,12 @@ typedef struct worker {
     uint64_t iter_bytes;  /* frames to and from it in the current iteration */
     int peer_port;    /* its reduction-tree listener, reached from here (Hello.peer_port once probed), 0: none */
     int peer_strikes; /* sums its children sent here because it did not take them */
+    /* the luxel phase (coord_light.c) */
+    uint64_t light_job;   /* the job whose solution it was sent, 0: none */
+    int light_out;        /* parts of its batch still out */
+    int light_batch;      /* its batch's size */
+    double light_sent_s;  /* when the batch went */
+    int light_late;       /* a batch of it was late: it gets no more */
 } coord_worker_t;
 
 /* What coord keeps per client connection: a Fetch being sent. */
@@ -98,7 +104,7 @@ typedef struct client {
     int started;      /* the current file's first chunk is out */
 } coord_client_t;
 
-typedef enum run_phase { RUN_PREPARING = 1, RUN_RUNNING, RUN_OUTPUT } run_phase_t;
+typedef enum run_phase { RUN_PREPARING = 1, RUN_RUNNING, RUN_LIGHT, RUN_OUTPUT } run_phase_t;
 
 /* The job being worked on (one at a time). */
 typedef struct run {
@@ -175,6 +181,20 @@ typedef struct run {
     int why;                   /* RAD_* when outputs are written */
     sink_mem_t out;        /* the outputs, between the work thread and the store */
     atomic_long luxels_lit; /* the output step's progress (its work thread counts) */
+    /* the luxel phase shared out (coord_light.c): bake_light_plan's parts */
+    int light_n, light_done;
+    int *light_first;          /* light_n + 1 */
+    uint8_t *light_state;      /* per part: to do, out, done */
+    uint64_t *light_owner;     /* per part out: its worker's session */
+    double *light_sent_s;
+    double *light_per;         /* seconds per part of the batches back (a ring of light_n) */
+    int light_nper;
+    lmpart_t *light_part;      /* the parts back, checked; the outputs copy them */
+    uint8_t *light_rad;        /* LightWork.radiance */
+    size_t light_rad_len;
+    double light_t0, light_s;
+    char light_key[65];        /* the solution's name for the store's parts: SHA-256 of radiance and plan */
+    int light_stored;          /* parts found in the store at the phase's start */
     rb_err_t out_err;
     int out_rc;
 } run_t;
@@ -220,7 +240,19 @@ void coord__peer_addr(const conn_t *conn, int port, char *out, size_t cap);
 void coord__fetch_pump(struct coord *c, coord_client_t *cl);
 void coord__send_file(struct coord *c, conn_t *conn, uint64_t job_id, const char *name, void *data, size_t len);
 
+/* ---- coord_light.c ---- */
+/* The luxel phase, once the final checkpoint landed: shared out over the
+ * ready workers, else straight to the outputs. */
+void coord__light_start(run_t *r);
+void coord__light_msg(run_t *r, conn_t *conn, const wire_msg_t *m, size_t bytes);
+void coord__light_gone(run_t *r, conn_t *conn);
+void coord__light_free(run_t *r);
+
 /* ---- coord_job.c ---- */
+/* Release every worker of r's job. */
+void coord__release_all(run_t *r);
+/* The outputs' work (bake_write in a work thread, then the store). */
+void coord__start_outputs(run_t *r);
 /* Record job id's end in the store; if the store refuses, keep it pending
  * (retried every second, reported meanwhile). 0 recorded, 1 pending. */
 int coord__set_final(struct coord *c, int64_t id, store_state_t to, const char *msg);

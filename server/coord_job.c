@@ -100,6 +100,7 @@ void coord__run_free(run_t *r)
     free(r->leaf_cost);
     free(r->leaf_seen);
     free(r->light_leaf);
+    coord__light_free(r);
     coord__ckpt_free(r);
     free(r);
 }
@@ -182,7 +183,7 @@ static void fail_run(run_t *r, const char *msg)
 }
 
 /* Release the job on every worker that holds it. */
-static void release_all(run_t *r)
+void coord__release_all(run_t *r)
 {
     struct coord *c = r->c;
     for (int i = 0; i < c->nconns; i++) {
@@ -1045,6 +1046,10 @@ void coord__worker_gone(struct coord *c, conn_t *conn)
 {
     coord_worker_t *w = conn->user;
     run_t *r = c->run;
+    if (r && r->phase == RUN_LIGHT && w->job_id == (uint64_t)r->id) {
+        coord__light_gone(r, conn);
+        return;
+    }
     if (!r || r->phase != RUN_RUNNING || w->job_id != (uint64_t)r->id) {
         w->nfifo = 0;
         return;
@@ -1059,6 +1064,10 @@ void coord__worker_msg(struct coord *c, conn_t *conn, wire_msg_t *m, size_t byte
     coord_worker_t *w = conn->user;
     run_t *r = c->run;
     int ours = r && r->phase == RUN_RUNNING && w->job_id == (uint64_t)r->id;
+    if (r && r->phase == RUN_LIGHT && w->job_id == (uint64_t)r->id) {
+        coord__light_msg(r, conn, m, bytes);
+        return;
+    }
     switch (m->type) {
     case WIRE_READY:
         if (!ours || m->job_id != (uint64_t)r->id)
@@ -1160,6 +1169,8 @@ void coord__worker_msg(struct coord *c, conn_t *conn, wire_msg_t *m, size_t byte
             arm_iter_timer(r); /* the shares still out are now timed by their peers */
         return;
     }
+    case WIRE_LIGHT_RESULT:
+        return; /* a part of a luxel phase over (or handed on): nothing to count */
     default:
         conn_fail(conn, WIRE_CODE_PROTOCOL, "unexpected %s from a worker", wire_type_name(m->type));
         return;
@@ -1192,6 +1203,7 @@ static bake_out_opts_t out_opts(run_t *r)
     o.redone = r->redone;
     o.verified = r->verified;
     o.luxels_lit = &r->luxels_lit;
+    o.part = r->light_part; /* the charts the workers lit */
     return o;
 }
 
@@ -1247,6 +1259,8 @@ static void out_done(uv_work_t *req, int status)
              (unsigned long long)r->receivers, r->checkpoints, r->ck_total, r->redone);
     store_event_add(c->store, r->id, "stats", stats, &err);
     store_state_t to = r->why == RAD_STOPPED ? STORE_STOPPED : STORE_DONE;
+    if (r->light_n > 0 && store_light_parts_clear(c->store, r->id, &err) < 0)
+        coord__log(c, "job %lld: its luxel parts stay in the store: %s", (long long)r->id, err.msg);
     coord__set_final(c, r->id, to, NULL);
     coord__log(c, "job %lld %s after %d iterations (residual %.3g)", (long long)r->id, store_state_name(to),
                r->st->iteration, rad_residual(r->st));
@@ -1254,7 +1268,7 @@ static void out_done(uv_work_t *req, int status)
 }
 
 /* The outputs' work, once the final checkpoint has landed. */
-static void start_outputs(run_t *r)
+void coord__start_outputs(run_t *r)
 {
     out_work_t *ow = rb_calloc(1, sizeof *ow);
     ow->r = r;
@@ -1270,7 +1284,6 @@ static void start_outputs(run_t *r)
 static void finish(run_t *r, int why)
 {
     struct coord *c = r->c;
-    release_all(r);
     uv_timer_stop(&c->iter_timer);
     if (r->in_iter) {
         rad_delta_free(r->delta);
@@ -1289,7 +1302,7 @@ static void finish(run_t *r, int why)
      * outputs and the job's end are written: the store never holds an end
      * newer than its checkpoint, and report.json counts every checkpoint. */
     coord__ckpt_write(r, solve_elapsed(r), 0);
-    coord__ckpt_then(r, start_outputs);
+    coord__ckpt_then(r, coord__light_start);
 }
 
 /* ---- prepare ---------------------------------------------------------------------- */
@@ -1544,13 +1557,16 @@ int coord__job_info(struct coord *c, int64_t id, wire_job_info_t *ji, rb_err_t *
         }
         uint64_t *s = rb_malloc((size_t)RB_MAX(c->nconns, 1) * sizeof *s);
         int *t = rb_malloc((size_t)RB_MAX(c->nconns, 1) * sizeof *t);
-        ji->workers = r->phase == RUN_RUNNING ? ready_workers(r, s, t) : 0;
+        ji->workers = r->phase == RUN_RUNNING || r->phase == RUN_LIGHT ? ready_workers(r, s, t) : 0;
         free(s);
         free(t);
         if (r->stop_req)
             ji->state = WIRE_JOB_STOPPING;
         if (r->waiting || (r->in_iter && r->norphans > 0))
             snprintf(ji->text, sizeof ji->text, "waiting for workers");
+        if (r->phase == RUN_LIGHT)
+            snprintf(ji->text, sizeof ji->text, "lighting luxels: %d of %d parts lit by the workers", r->light_done,
+                     r->light_n);
         if (r->phase == RUN_OUTPUT)
             snprintf(ji->text, sizeof ji->text, "lighting luxels: %ld lit",
                      atomic_load_explicit(&r->luxels_lit, memory_order_relaxed));
@@ -1576,7 +1592,7 @@ int coord__run_cancel(struct coord *c, int64_t id)
     run_t *r = c->run;
     if (!r || r->id != id)
         return 0;
-    release_all(r);
+    coord__release_all(r);
     free(r->orphans);
     r->orphans = NULL;
     r->norphans = 0;

@@ -23,7 +23,7 @@
  * foreign_keys=ON, busy_timeout (default 5 s). Every write transaction is
  * BEGIN IMMEDIATE, so a busy database fails at BEGIN, never half way.
  *
- * ---- schema (user_version 8) ------------------------------------------------
+ * ---- schema (user_version 10) -----------------------------------------------
  *
  *   jobs        id INTEGER PRIMARY KEY AUTOINCREMENT  submission order, never reused
  *               state TEXT CHECK(one of the seven)
@@ -52,6 +52,10 @@
  *               last_used [v2] (a counter: LRU order), UNIQUE(job_hash, params_hash)
  *               [v3] index pvs_cache_lru(last_used) (was prepared_lru)
  *   pvs_cache_data  id PRIMARY KEY -> pvs_cache, data BLOB  [v3, was prepared_data]
+ *   light_parts id PRIMARY KEY, job -> jobs, part, key, size, data BLOB,  [v10]
+ *               UNIQUE(job, part): the luxel phase's parts back from the
+ *               workers (lmpart.h bytes), key naming the solution they
+ *               were lit from; cleared once the job's outputs are stored
  *
  * Every -> is a foreign key ON DELETE CASCADE. application_id 0x52424b53
  * ("RBKS") marks the file. v1 was the first schema; v2 added the queue
@@ -61,7 +65,8 @@
  * lighting keys to the params text, v5 a compiled level's output keys
  * (minlight, bspx, no_lit), v6 the lightmap key (--lightmap), v7 the
  * recoveries in a row at one checkpoint, v8 the job's preparation budget
- * (prepare_timeout, prepare_memory). Migrations run in
+ * (prepare_timeout, prepare_memory), v9 the vis_adapt key, v10 the
+ * luxel phase's parts (light_parts). Migrations run in
  * one transaction on open; a newer user_version is refused untouched.
  *
  * ---- the state machine ----------------------------------------------------------
@@ -215,6 +220,18 @@ static const char *const migrations[STORE_SCHEMA_VERSION] = {
      * rays: what every job of before was solved with, so it resumes to
      * the same bits). */
     "UPDATE jobs SET params = params || 'vis_adapt=0x0p+0\n';",
+
+    /* 9 -> 10: the luxel phase's parts the workers lit, kept until the
+     * job's outputs are stored, so a coordinator restarted in that phase
+     * hands out only the parts still missing (store_light_part_put). */
+    "CREATE TABLE light_parts ("
+    "  id INTEGER PRIMARY KEY,"
+    "  job INTEGER NOT NULL REFERENCES jobs(id) ON DELETE CASCADE,"
+    "  part INTEGER NOT NULL,"
+    "  key TEXT NOT NULL,"
+    "  size INTEGER NOT NULL,"
+    "  data BLOB NOT NULL,"
+    "  UNIQUE(job, part));",
 };
 
 enum {
@@ -252,6 +269,10 @@ enum {
     S_PREP_STATS,
     S_PREP_OLDEST,
     S_PREP_DELETE_ID,
+    S_LIGHT_DELETE,
+    S_LIGHT_INSERT,
+    S_LIGHT_LIST,
+    S_LIGHT_CLEAR,
     NSTMT
 };
 
@@ -312,6 +333,10 @@ static const char *const sql_text[NSTMT] = {
     [S_PREP_STATS] = "SELECT count(*), coalesce(sum(size), 0) FROM pvs_cache",
     [S_PREP_OLDEST] = "SELECT id FROM pvs_cache WHERE id != ?1 ORDER BY last_used LIMIT 1",
     [S_PREP_DELETE_ID] = "DELETE FROM pvs_cache WHERE id = ?1",
+    [S_LIGHT_DELETE] = "DELETE FROM light_parts WHERE job = ?1 AND part = ?2",
+    [S_LIGHT_INSERT] = "INSERT INTO light_parts (job, part, key, size, data) VALUES (?1, ?2, ?3, ?4, zeroblob(?4))",
+    [S_LIGHT_LIST] = "SELECT id, part FROM light_parts WHERE job = ?1 AND (?2 IS NULL OR key = ?2) ORDER BY part",
+    [S_LIGHT_CLEAR] = "DELETE FROM light_parts WHERE job = ?1",
 };
 
 struct store {
@@ -1695,4 +1720,117 @@ int store_pvs_get(store_t *st, const char *job_hash, const char *params_hash, vo
 int store_pvs_stats(store_t *st, int *count, int64_t *bytes, rb_err_t *err)
 {
     return prep_stats(st, count, bytes, err);
+}
+
+/* ---- the luxel phase's parts ---------------------------------------------------------------------------------- */
+
+int store_light_part_put(store_t *st, int64_t id, int part, const char *key, const void *data, size_t len,
+                         rb_err_t *err)
+{
+    const char *what = "put luxel part";
+    if (len > STORE_MAX_BLOB)
+        return rb_err_set(err, RB_ELIMIT, "luxel part %d: %zu bytes exceeds the limit of %d", part, len,
+                          STORE_MAX_BLOB);
+    if (!key || !*key || (len && !data))
+        return rb_err_set(err, RB_EINVAL, "luxel part %d: no key or no data", part);
+    int rc = budget_check(st, len, err, what);
+    if (rc < 0 || (rc = tx_begin(st, 1, err, what)) < 0)
+        return rc;
+    job_row_t r;
+    if ((rc = job_row(st, id, &r, err, what)) < 0)
+        return tx_abort(st, rc);
+    sqlite3_stmt *s = stm(st, S_LIGHT_DELETE);
+    if (s) {
+        sqlite3_bind_int64(s, 1, id);
+        sqlite3_bind_int(s, 2, part);
+    }
+    if ((rc = exec1(st, s, err, what)) < 0)
+        return tx_abort(st, rc);
+    s = stm(st, S_LIGHT_INSERT);
+    if (s) {
+        sqlite3_bind_int64(s, 1, id);
+        sqlite3_bind_int(s, 2, part);
+        sqlite3_bind_text(s, 3, key, -1, SQLITE_STATIC);
+        sqlite3_bind_int64(s, 4, (sqlite3_int64)len);
+    }
+    if ((rc = exec1(st, s, err, what)) < 0)
+        return tx_abort(st, rc);
+    int64_t rowid = sqlite3_last_insert_rowid(st->db);
+    if ((rc = blob_fill(st, "light_parts", rowid, data, len, err, what)) < 0 || (rc = tx_commit(st, err, what)) < 0)
+        return tx_abort(st, rc);
+    return 0;
+}
+
+void store_light_parts_free(store_light_part_t *p, int n)
+{
+    for (int i = 0; i < n; i++)
+        free(p[i].data);
+    free(p);
+}
+
+int store_light_parts_get(store_t *st, int64_t id, const char *key, store_light_part_t **parts, int *n,
+                          rb_err_t *err)
+{
+    const char *what = "get luxel parts";
+    *parts = NULL;
+    *n = 0;
+    int rc = tx_begin(st, 0, err, what);
+    if (rc < 0)
+        return rc;
+    sqlite3_stmt *s = stm(st, S_LIGHT_LIST);
+    if (!s)
+        return tx_abort(st, db_fail(st, err, sqlite3_errcode(st->db), what));
+    sqlite3_bind_int64(s, 1, id);
+    if (key)
+        sqlite3_bind_text(s, 2, key, -1, SQLITE_STATIC);
+    else
+        sqlite3_bind_null(s, 2);
+    int64_t *rows = NULL;
+    int *idx = NULL, cap = 0, capi = 0, m = 0, step;
+    while ((step = sqlite3_step(s)) == SQLITE_ROW) {
+        rb_grow(&rows, &cap, m + 1, sizeof *rows);
+        rb_grow(&idx, &capi, m + 1, sizeof *idx);
+        rows[m] = sqlite3_column_int64(s, 0);
+        idx[m] = sqlite3_column_int(s, 1);
+        m++;
+    }
+    sqlite3_reset(s);
+    if (step != SQLITE_DONE) {
+        free(rows);
+        free(idx);
+        return tx_abort(st, db_fail(st, err, step, what));
+    }
+    store_light_part_t *p = rb_calloc((size_t)RB_MAX(m, 1), sizeof *p);
+    for (int i = 0; i < m; i++) {
+        p[i].part = idx[i];
+        if ((rc = blob_slurp(st, "light_parts", rows[i], &p[i].data, &p[i].len, err, what)) < 0) {
+            store_light_parts_free(p, i);
+            free(rows);
+            free(idx);
+            return tx_abort(st, rc);
+        }
+    }
+    free(rows);
+    free(idx);
+    if ((rc = tx_commit(st, err, what)) < 0) {
+        store_light_parts_free(p, m);
+        return tx_abort(st, rc);
+    }
+    *parts = p;
+    *n = m;
+    return 0;
+}
+
+int store_light_parts_clear(store_t *st, int64_t id, rb_err_t *err)
+{
+    const char *what = "clear luxel parts";
+    int rc = tx_begin(st, 1, err, what);
+    if (rc < 0)
+        return rc;
+    sqlite3_stmt *s = stm(st, S_LIGHT_CLEAR);
+    if (s)
+        sqlite3_bind_int64(s, 1, id);
+    if ((rc = exec1(st, s, err, what)) < 0 || (rc = tx_commit(st, err, what)) < 0)
+        return tx_abort(st, rc);
+    return 0;
 }

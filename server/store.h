@@ -60,7 +60,7 @@
 
 typedef struct store store_t;
 
-#define STORE_SCHEMA_VERSION 9
+#define STORE_SCHEMA_VERSION 10
 #define STORE_MAX_STALLS 3 /* recoveries in a row at one checkpoint, then the job fails */
 #define STORE_MAX_BLOB 1000000000 /* bytes; SQLite's default SQLITE_MAX_LENGTH */
 
@@ -321,5 +321,28 @@ int store_pvs_get(store_t *st, const char *job_hash, const char *params_hash, vo
 
 /* Entries and total bytes in the cache. */
 int store_pvs_stats(store_t *st, int *count, int64_t *bytes, rb_err_t *err);
+
+/* ---- the luxel phase's parts (docs/protocol.md "The luxel phase") ---- */
+
+/* Keep part `part` of job id's luxel phase (lmpart.h bytes, already
+ * checked by the caller), lit from the solution named key (replacing any
+ * earlier one of that part). Counts against the store's budget. */
+int store_light_part_put(store_t *st, int64_t id, int part, const char *key, const void *data, size_t len,
+                         rb_err_t *err);
+
+typedef struct store_light_part {
+    int part;
+    void *data;
+    size_t len;
+} store_light_part_t;
+
+/* Job id's parts lit from solution key (NULL: any), by part (malloc'd;
+ * free with store_light_parts_free). Parts of another key are left out. */
+int store_light_parts_get(store_t *st, int64_t id, const char *key, store_light_part_t **parts, int *n,
+                          rb_err_t *err);
+void store_light_parts_free(store_light_part_t *p, int n);
+
+/* Forget job id's parts (its outputs are stored, or its solution moved on). */
+int store_light_parts_clear(store_t *st, int64_t id, rb_err_t *err);
 
 #endif

@@ -331,6 +331,15 @@ TEST(service_identical_for_1_2_3_workers)
         ASSERT(rep && strstr(rep, "\"service\""));
         free(rep);
     }
+    /* ... and the luxel phase was the workers': every part, the last job over 3 */
+    size_t ll;
+    char *log = test_read_file(s.log, &ll);
+    ASSERT(log);
+    const char *at = strstr(log, "over 3 workers");
+    ASSERT(at);
+    const char *lit = strstr(at, "parts lit by the workers");
+    ASSERT(lit && !strstr(lit, "lit here"));
+    free(log);
     char *out = NULL;
     ASSERT_EQ(svc_cli(&s, &out, "workers"), 0);
     ASSERT(strstr(out, "w1") && strstr(out, "w3"));
@@ -630,6 +639,77 @@ TEST(service_resumes_after_coordinator_kill)
     svc_same_as(ref, out);
     /* ... from its checkpoint, not from the start */
     svc_assert_resumed(&s);
+    svc_done(&s);
+}
+
+/* The job's status text (`status --json`), or "" (malloc'd). */
+static char *svc_text(const svc_t *s, long id)
+{
+    char args[64], *out = NULL;
+    snprintf(args, sizeof args, "status %ld --json", id);
+    if (svc_cli(s, &out, args) != 0) {
+        free(out);
+        return rb_strdup("");
+    }
+    return out;
+}
+
+/* Killed in the luxel phase once the workers have lit some of its parts,
+ * the coordinator restarted on its database hands out only the parts the
+ * store does not hold, and the outputs are the single-process ones. */
+TEST(service_luxel_phase_resumes_from_stored_parts)
+{
+    svc_t s;
+    svc_init(&s);
+    char ref[4200];
+    snprintf(ref, sizeof ref, "%s/ref", s.dir);
+    svc_reference(ref, 1e-3);
+    svc_add_worker(&s);
+    svc_add_worker(&s);
+    long id = svc_submit(&s, "");
+    int seen = 0;
+    for (int i = 0; i < 24000 && !seen; i++) {
+        char *t = svc_text(&s, id);
+        const char *at = strstr(t, "lighting luxels: ");
+        seen = at && atoi(at + strlen("lighting luxels: ")) >= 1 && strstr(at, "parts lit by the workers");
+        int over = strstr(t, "\"done\"") != NULL;
+        free(t);
+        ASSERT(!over); /* the phase must be seen under way */
+        if (!seen)
+            svc_sleep_ms(5);
+    }
+    ASSERT(seen);
+    kill(s.server, SIGKILL);
+    waitpid(s.server, NULL, 0);
+    svc_start_server(&s);
+    ASSERT_EQ(svc_watch(&s, id), 0);
+    char out[4200];
+    snprintf(out, sizeof out, "%s/out", s.dir);
+    svc_fetch(&s, id, out);
+    svc_same_as(ref, out);
+    size_t ll;
+    char *log = test_read_file(s.log, &ll);
+    ASSERT(log);
+    const char *key = "parts from the store)";
+    const char *at = strstr(log, key);
+    ASSERT(at);
+    while (strstr(at + 1, key)) /* the restarted coordinator's line is the last */
+        at = strstr(at + 1, key);
+    const char *open = at;
+    while (open > log && *open != '(')
+        open--;
+    ASSERT(atoi(open + 1) >= 1);
+    free(log);
+    /* nothing of the phase is left in the store once the outputs are */
+    rb_err_t err;
+    store_t *st = store_open(s.db, &err);
+    ASSERT(st);
+    store_light_part_t *parts;
+    int n = -1;
+    ASSERT_EQ(store_light_parts_get(st, id, NULL, &parts, &n, &err), 0);
+    store_light_parts_free(parts, n);
+    ASSERT_EQ(n, 0);
+    store_close(st);
     svc_done(&s);
 }
 

@@ -983,7 +983,7 @@ TEST(store_migrate_from_v4)
     sqlite3 *db = raw_open(path);
     /* v4's layout: without v7's columns */
     raw_exec(db, "ALTER TABLE jobs DROP COLUMN stalls; ALTER TABLE jobs DROP COLUMN stall_ckpt;"
-                 "PRAGMA user_version = 4;");
+                 "DROP TABLE light_parts; PRAGMA user_version = 4;");
     sqlite3_close(db);
 
     st = open_ok(path);
@@ -1030,7 +1030,7 @@ TEST(store_migrate_from_v5)
     store_close(st);
     sqlite3 *db = raw_open(path);
     raw_exec(db, "ALTER TABLE jobs DROP COLUMN stalls; ALTER TABLE jobs DROP COLUMN stall_ckpt;"
-                 "PRAGMA user_version = 5;");
+                 "DROP TABLE light_parts; PRAGMA user_version = 5;");
     sqlite3_close(db);
 
     st = open_ok(path);
@@ -1056,16 +1056,16 @@ TEST(store_refuses_newer_and_foreign)
 {
     const char *path = fx_tmp_path("future.db");
     sqlite3 *db = raw_open(path);
-    raw_exec(db, "CREATE TABLE future (x); PRAGMA user_version = 10;");
+    raw_exec(db, "CREATE TABLE future (x); PRAGMA user_version = 11;");
     sqlite3_close(db);
     rb_err_t err = {{0}};
     ASSERT(store_open(path, &err) == NULL);
-    ASSERT(strstr(err.msg, "schema version 10") && strstr(err.msg, "newer"));
+    ASSERT(strstr(err.msg, "schema version 11") && strstr(err.msg, "newer"));
     ASSERT(store_open_readonly(path, &err) == NULL);
     ASSERT(strstr(err.msg, "newer"));
-    /* Untouched: still version 10, no tables of ours. */
+    /* Untouched: still version 11, no tables of ours. */
     db = raw_open(path);
-    ASSERT_EQ(raw_int(db, "PRAGMA user_version"), 10);
+    ASSERT_EQ(raw_int(db, "PRAGMA user_version"), 11);
     ASSERT_EQ(raw_int(db, "SELECT count(*) FROM sqlite_schema"), 1);
     ASSERT(raw_text_is(db, "PRAGMA journal_mode", "delete"));
     sqlite3_close(db);
@@ -1470,6 +1470,59 @@ TEST(store_results)
     ASSERT_EQ(store_result_put(st, 999, "a.csv", "x", 1, &err), RB_EINVAL);
     ASSERT(strstr(err.msg, "no job 999"));
     free(big);
+    store_close(st);
+}
+
+/* The luxel phase's parts: kept per (job, part), read back by the
+ * solution's key (or any), replaced, counted against the budget, gone
+ * with store_light_parts_clear and with the job; a v9 store gets the
+ * table on open. */
+TEST(store_light_parts)
+{
+    const char *path = fx_tmp_path("lp.db");
+    store_t *st = open_ok(path);
+    int64_t id = running_job(st), other = running_job(st);
+    rb_err_t err;
+    ASSERT_EQ(store_light_part_put(st, id, 3, "k1", "three", 5, NULL), 0);
+    ASSERT_EQ(store_light_part_put(st, id, 0, "k1", "zero", 4, NULL), 0);
+    ASSERT_EQ(store_light_part_put(st, id, 1, "k0", "old", 3, NULL), 0);
+    ASSERT_EQ(store_light_part_put(st, other, 0, "k1", "other", 5, NULL), 0);
+    store_light_part_t *p;
+    int n;
+    ASSERT_EQ(store_light_parts_get(st, id, "k1", &p, &n, NULL), 0);
+    ASSERT(n == 2 && p[0].part == 0 && p[1].part == 3);
+    ASSERT(p[0].len == 4 && !memcmp(p[0].data, "zero", 4) && p[1].len == 5 && !memcmp(p[1].data, "three", 5));
+    store_light_parts_free(p, n);
+    ASSERT_EQ(store_light_parts_get(st, id, NULL, &p, &n, NULL), 0);
+    ASSERT_EQ(n, 3);
+    store_light_parts_free(p, n);
+    /* the same part again, lit from another solution, replaces it */
+    ASSERT_EQ(store_light_part_put(st, id, 3, "k2", "new3", 4, NULL), 0);
+    ASSERT_EQ(store_light_parts_get(st, id, "k1", &p, &n, NULL), 0);
+    ASSERT(n == 1 && p[0].part == 0);
+    store_light_parts_free(p, n);
+    ASSERT_EQ(store_light_part_put(st, 999, 0, "k1", "x", 1, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "no job 999"));
+    ASSERT_EQ(store_light_part_put(st, id, 0, "", "x", 1, &err), RB_EINVAL);
+    ASSERT_EQ(store_light_parts_clear(st, id, NULL), 0);
+    ASSERT_EQ(store_light_parts_get(st, id, NULL, &p, &n, NULL), 0);
+    ASSERT_EQ(n, 0);
+    store_light_parts_free(p, n);
+    ASSERT_EQ(store_light_parts_get(st, other, NULL, &p, &n, NULL), 0);
+    ASSERT_EQ(n, 1);
+    store_light_parts_free(p, n);
+    /* deleting the job takes its parts */
+    ASSERT_EQ(store_job_set_state(st, other, STORE_DONE, NULL, NULL), 0);
+    ASSERT_EQ(store_job_delete(st, other, NULL), 0);
+    store_close(st);
+    sqlite3 *db = raw_open(path);
+    ASSERT_EQ(raw_int(db, "SELECT count(*) FROM light_parts"), 0);
+    /* v9's layout: no light_parts */
+    raw_exec(db, "DROP TABLE light_parts; PRAGMA user_version = 9;");
+    sqlite3_close(db);
+    st = open_ok(path);
+    ASSERT_EQ(store_schema_version(st), STORE_SCHEMA_VERSION);
+    ASSERT_EQ(store_light_part_put(st, id, 2, "k", "two", 3, NULL), 0);
     store_close(st);
 }
 
