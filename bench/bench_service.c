@@ -92,8 +92,7 @@ static void *bsvc_worker_main(void *ud)
 {
     bsvc_worker_arg_t *a = ud;
     if (a->pin >= 0 && a->pin < 64) {
-        /* the system call itself: -Iserver makes <sched.h> the
-         * coordinator's scheduler header, not the C library's */
+        /* the system call itself: this thread only, without _GNU_SOURCE */
         unsigned long mask = 1UL << a->pin;
         syscall(SYS_sched_setaffinity, 0, sizeof mask, &mask); /* best effort: unpinned if refused */
     }

@@ -204,6 +204,11 @@ typedef struct bake_out_opts {
     int verified;            /* worker shares computed again and compared (radbake-server --verify) */
     int tree_sums;           /* reduction-tree sums received (radbake-server --reduce tree); 0: none */
     int tree_redone;         /* tree shares whose sum did not arrive, shot again without the tree */
+    /* The luxel phase shared out (0 when it was not): its parts, those
+     * the workers lit (before a coordinator restart too), of them those
+     * read back from the store, and the phase's seconds on the workers. */
+    int light_parts, light_parts_workers, light_parts_stored;
+    double light_s;
     /* A compiled level's outputs (ignored for other scenes): */
     double minlight;         /* > 0: the darkest a luxel gets (Quake brightness); 0: worldspawn's */
     int bspx;                /* 1: the lit level gets RGBLIGHTING and LIGHTING_E5BGR9 */

@@ -202,7 +202,7 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
     json_num(&js, "outputs", t->outputs);
     json_num(&js, "total", t->total);
     json_close(&js);
-    if (o->workers > 0) {
+    if (o->workers > 0 || o->light_parts > 0) {
         json_obj(&js, "service");
         json_int(&js, "workers", o->workers);
         json_int(&js, "bytes_sent", (long long)o->bytes_sent);
@@ -219,6 +219,10 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
         json_int(&js, "verified_shares", o->verified);
         json_int(&js, "tree_sums", o->tree_sums);
         json_int(&js, "tree_redone_shares", o->tree_redone);
+        json_int(&js, "luxel_parts", o->light_parts);
+        json_int(&js, "luxel_parts_by_workers", o->light_parts_workers);
+        json_int(&js, "luxel_parts_from_store", o->light_parts_stored);
+        json_num(&js, "luxel_parts_s", o->light_s);
         json_close(&js);
     }
     json_obj(&js, "memory");

@@ -2,7 +2,7 @@
  * coord.h - the radbake coordinator, embeddable: a libuv loop that accepts
  * clients and workers (conn.c), keeps every job in the SQLite store
  * (store.c), runs the queued jobs one at a time in queue order, splits each
- * iteration's shooters over the ready workers (sched.c) and merges their
+ * iteration's shooters over the ready workers (schedule.c) and merges their
  * deltas into the state it owns (docs/protocol.md). `radbake-server`
  * (server/main.c) is argv around it; `radbake bake` runs it in a thread.
  *

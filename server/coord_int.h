@@ -48,7 +48,7 @@
 #include "conn.h"
 #include "coord.h"
 #include "bake.h"
-#include "sched.h"
+#include "schedule.h"
 #include "store.h"
 #include "wire.h"
 

@@ -7,7 +7,7 @@
  *             cache when the job's hash is there, else computed and
  *             cached after);
  *   running:  Assign to every worker; each iteration rad_select, split over
- *             the ready workers (sched.c), Iterate, merge the results
+ *             the ready workers (schedule.c), Iterate, merge the results
  *             (wire_result_merge), rad_apply, checkpoint (a copy of the
  *             state, written on a work thread while the next iterations
  *             run: coord_ckpt.c) or progress;
@@ -240,6 +240,7 @@ static void send_assign(run_t *r, coord_worker_t *w)
     w->job_id = (uint64_t)r->id;
     w->ready = w->failed = w->took_part = 0;
     w->nfifo = 0;
+    w->light_out = w->light_late = 0;
     w->conn->dims = r->dims;
     long n = conn_send(w->conn, &m, &r->dims);
     if (n > 0)
@@ -251,8 +252,8 @@ static void send_assign(run_t *r, coord_worker_t *w)
 void coord__worker_open(struct coord *c, conn_t *conn)
 {
     run_t *r = c->run;
-    if (r && r->phase == RUN_RUNNING)
-        send_assign(r, conn->user);
+    if (r && (r->phase == RUN_RUNNING || r->phase == RUN_LIGHT))
+        send_assign(r, conn->user); /* in the luxel phase too: it takes parts once ready */
 }
 
 /* ---- one iteration -------------------------------------------------------------- */
@@ -1204,6 +1205,10 @@ static bake_out_opts_t out_opts(run_t *r)
     o.verified = r->verified;
     o.luxels_lit = &r->luxels_lit;
     o.part = r->light_part; /* the charts the workers lit */
+    o.light_parts = r->light_n;
+    o.light_parts_workers = r->light_done;
+    o.light_parts_stored = r->light_stored;
+    o.light_s = r->light_s;
     return o;
 }
 

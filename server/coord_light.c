@@ -27,6 +27,9 @@
  * workers so far (per part, the median), or the iteration timeout before
  * any came back; at least share_min_s. */
 #define COORD_LIGHT_SLOWER 10.0
+/* With no worker ready (a restarted coordinator's reconnect and load
+ * again), the phase waits this long for one before lighting alone. */
+#define COORD_LIGHT_GRACE_S 5.0
 
 enum { PART_TODO = 0, PART_OUT = 1, PART_DONE = 2 };
 
@@ -148,8 +151,12 @@ static void light_pump(run_t *r)
     int out = 0;
     for (int k = 0; k < r->light_n; k++)
         out += r->light_state[k] == PART_OUT;
-    if (r->light_done == r->light_n || out == 0) {
+    if (r->light_done == r->light_n) {
         light_end(r);
+        return;
+    }
+    if (out == 0 && (light_ready(r) > 0 || rb_now() >= r->light_t0 + COORD_LIGHT_GRACE_S)) {
+        light_end(r); /* every worker late, or none came: the rest is lit here */
         return;
     }
     light_arm(r);
@@ -208,6 +215,8 @@ static void light_arm(run_t *r)
 {
     struct coord *c = r->c;
     double now = rb_now(), when = now + c->o.iteration_timeout_s;
+    if (light_ready(r) == 0)
+        when = fmin(when, r->light_t0 + COORD_LIGHT_GRACE_S);
     for (int i = 0; i < c->nconns; i++) {
         coord_worker_t *w = light_worker(r, c->conns[i]);
         if (w && w->light_out > 0)
@@ -262,6 +271,20 @@ void coord__light_start(run_t *r)
 void coord__light_msg(run_t *r, conn_t *conn, const wire_msg_t *m, size_t bytes)
 {
     coord_worker_t *w = conn->user;
+    if (m->type == WIRE_READY) { /* one assigned during the phase (coord__worker_open) */
+        if (m->job_id != (uint64_t)r->id || w->ready)
+            return;
+        w->ready = 1;
+        coord__log(r->c, "%s (session %llu): worker \"%s\" ready for job %lld's luxel phase", conn->peer,
+                   (unsigned long long)conn->session, conn->name, (long long)r->id);
+        light_pump(r);
+        return;
+    }
+    if (m->type == WIRE_ERROR && !w->ready) {
+        w->failed = 1;
+        conn_log(conn, "worker \"%s\" cannot load job %lld: %s", conn->name, (long long)r->id, m->error.text);
+        return;
+    }
     if (m->type == WIRE_ERROR) {
         conn_fail(conn, 0, "worker \"%s\" failed in job %lld's luxel phase: %s", conn->name, (long long)r->id,
                   m->error.text);

@@ -687,6 +687,11 @@ TEST(service_luxel_phase_resumes_from_stored_parts)
     snprintf(out, sizeof out, "%s/out", s.dir);
     svc_fetch(&s, id, out);
     svc_same_as(ref, out);
+    /* report.json: every part the workers', some of them from the store */
+    double nparts = svc_report_num(out, "luxel_parts");
+    ASSERT(nparts >= 2);
+    ASSERT_EQ(svc_report_num(out, "luxel_parts_by_workers"), nparts);
+    ASSERT(svc_report_num(out, "luxel_parts_from_store") >= 1);
     size_t ll;
     char *log = test_read_file(s.log, &ll);
     ASSERT(log);

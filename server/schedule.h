@@ -1,5 +1,5 @@
 /*
- * sched.h - the coordinator's partition of a job over its workers and the
+ * schedule.h - the coordinator's partition of a job over its workers and the
  * bookkeeping of one iteration: which worker holds which share of the
  * shooters, which shares are still out, and the redo of a share whose
  * worker failed.

@@ -1,9 +1,9 @@
 /*
- * sched.c - leaf partition and per-iteration share bookkeeping (sched.h).
+ * schedule.c - leaf partition and per-iteration share bookkeeping (schedule.h).
  * Workload: a partition is O(leaves); the costs are O(leaves^2 / 8) once
  * per job (one PVS row per leaf); a split is O(shooters log shooters).
  */
-#include "sched.h"
+#include "schedule.h"
 
 #include <assert.h>
 #include <stdlib.h>
