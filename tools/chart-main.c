@@ -41,6 +41,8 @@
  */
 #include "chart.h"
 #include "genlevel.h"
+#include "lmcheck.h"
+#include "luxel.h"
 #include "obj.h"
 #include "pathtrace.h"
 
@@ -125,7 +127,19 @@ typedef struct row {
     double balance, escaped;
     double peak_mb;
     int is_default;
+    /* The lightmap as a viewer reads it (the luxel phase at the bake's
+     * default luxel) against the path tracer at points of the Cornell
+     * box's floor and back wall: RMS relative error and the fraction
+     * within 5%; NAN where not measured (luxel_t). */
+    double luxel_rms, luxel_within5;
 } row_t;
+
+/* The luxel measure's points and their path-traced radiance (Cornell). */
+typedef struct luxref {
+    lmc_point_t *p;
+    pt_result_t *ref;
+    int n;
+} luxref_t;
 
 typedef struct chart {
     int quick;
@@ -135,6 +149,7 @@ typedef struct chart {
     int nrows, cap;
     FILE *conv;
     const char *only;
+    luxref_t lux;          /* n 0: no luxel measure for the scene being swept */
 } chart_t;
 
 static const char *method_name(const cfg_t *c, char *buf, size_t n)
@@ -176,6 +191,53 @@ typedef struct run {
     char method[32];
 } run_t;
 
+/* The luxel measure of the solution st of bake k (chart_t.lux's points):
+ * the luxel phase as a bake lights it, read through the UVs a viewer
+ * uses (lmcheck.h), against the path tracer. */
+static void luxel_measure(const chart_t *ch, const bake_t *k, const rad_state_t *st, double *rms, double *within5)
+{
+    *rms = *within5 = NAN;
+    const scene_t *s = k->scene;
+    double luxel = lightmap_fit_luxel(s, k->patch_size / LUXEL_DEFAULT_DIV);
+    luxel_opts_t lo = {.threads = ch->threads, .seed = rad_opts_default().seed, .gather = LUXEL_GATHER,
+                       .no_pvs = k->pvs == NULL};
+    rb_err_t err;
+    lightmap_t *lm = luxel_lightmap(s, k->bsp, k->pvs, k->patches, k->tracer, st->radiance, luxel, &lo, NULL, &err);
+    if (!lm) {
+        fprintf(stderr, "  luxels: %s\n", err.msg);
+        return;
+    }
+    /* the bake's scene.obj as lmc_bake_read would hold it: one face per
+     * polygon, its corners' vt (OBJ: v up) */
+    lmc_bake_t bk = {.nfaces = s->npolys, .atlas = lm->atlas, .luxel = luxel};
+    bk.first = rb_malloc((size_t)s->npolys * sizeof *bk.first);
+    bk.n = rb_malloc((size_t)s->npolys * sizeof *bk.n);
+    bk.pos = rb_malloc((size_t)RB_MAX(s->nverts, 1) * sizeof *bk.pos);
+    bk.uv = rb_malloc((size_t)RB_MAX(s->nverts, 1) * sizeof *bk.uv);
+    for (int i = 0; i < s->npolys; i++) {
+        bk.first[i] = s->polys[i].first;
+        bk.n[i] = s->polys[i].n;
+    }
+    for (int v = 0; v < s->nverts; v++) {
+        bk.pos[v] = s->verts[v];
+        bk.uv[v][0] = lm->uv[v][0];
+        bk.uv[v][1] = 1.0 - lm->uv[v][1];
+    }
+    vec3_t *got = rb_malloc((size_t)ch->lux.n * sizeof *got);
+    for (int i = 0; i < ch->lux.n; i++)
+        lmc_lookup(&bk, ch->lux.p[i].poly, ch->lux.p[i].x, &got[i]);
+    lmc_summary_t sum, all;
+    lmc_summarize(ch->lux.p, ch->lux.n, got, ch->lux.ref, 1, &sum, &all);
+    *rms = all.rms;
+    *within5 = all.within5;
+    free(got);
+    free(bk.first);
+    free(bk.n);
+    free(bk.pos);
+    free(bk.uv);
+    lightmap_free(lm);
+}
+
 static void run_row(run_t *r, double threshold, double elapsed)
 {
     chart_t *ch = r->ch;
@@ -198,6 +260,10 @@ static void run_row(run_t *r, double threshold, double elapsed)
     w->escaped = (x.x + x.y + x.z) / (e.x + e.y + e.z);
     w->peak_mb = (double)chart_peak_rss() / (1 << 20);
     w->is_default = r->is_default && threshold == rad_opts_default().threshold;
+    w->luxel_rms = w->luxel_within5 = NAN;
+    /* The luxels at the default threshold (quick: at the default patch size only). */
+    if (ch->lux.n > 0 && threshold == rad_opts_default().threshold && (!ch->quick || r->c->size == 1))
+        luxel_measure(ch, r->k, r->st, &w->luxel_rms, &w->luxel_within5);
 }
 
 static int run_progress(void *ud, int iteration, double residual, uint64_t rays, double elapsed)
@@ -385,6 +451,103 @@ out:
     return rc;
 }
 
+/* ---- the luxel measure's reference ------------------------------------------------- */
+
+#define LUXREF_MAGIC 0x4c555831u /* "LUX1" */
+
+/* The points of the Cornell box's floor and back wall (lmcheck.h's grid,
+ * 24 a side, a default luxel off the outlines) and the path tracer's
+ * radiance at each, from the cache under ch->out when it holds the same
+ * points, else traced and cached. Returns 0, or the failure code with err
+ * set (ch->lux empty). */
+static int luxref_build(chart_t *ch, const reference_t *ref, rb_err_t *err)
+{
+    const bake_t *k = ref->k;
+    const scene_t *s = k->scene;
+    int nfaces = lmc_face_count(s), fl = scene_find_material(s, "floor"), bw = scene_find_material(s, "backWall");
+    int *face_group = rb_malloc((size_t)RB_MAX(nfaces, 1) * sizeof *face_group);
+    for (int f = 0; f < nfaces; f++)
+        face_group[f] = -1;
+    for (int i = 0; i < s->npolys; i++)
+        if (s->polys[i].material == fl || s->polys[i].material == bw)
+            face_group[s->poly_face ? s->poly_face[i] : i] = 0;
+    /* the margin: one luxel of the default bake's (the patch size here is the reference's) */
+    double luxel = lightmap_fit_luxel(s, patch_default_size(s) * SCENES[0].base / LUXEL_DEFAULT_DIV);
+    lmc_grid_opts_t go = {.grid = 24, .margin = luxel};
+    lmc_grid_stats_t gs;
+    luxref_t *L = &ch->lux;
+    int rc = lmc_grid(s, k->tracer, face_group, nfaces, &go, &L->p, &L->n, &gs, err);
+    free(face_group);
+    if (rc < 0 || L->n == 0) {
+        free(L->p);
+        memset(L, 0, sizeof *L);
+        return rc < 0 ? fail(err, rc, "luxel points") : rb_err_set(err, RB_EEMPTY, "luxel points: none");
+    }
+    for (int i = 0; i < L->n; i++)
+        L->p[i].group = 0;
+    L->ref = rb_calloc((size_t)L->n, sizeof *L->ref);
+    pt_opts_t o = pt_opts_default();
+    o.samples = ch->quick ? 1 << 12 : 1 << 14;
+    o.threads = ch->threads;
+    o.seed = 13;
+    char path[4096];
+    snprintf(path, sizeof path, "%s/ref/cornell-points-g%d-s%d.bin", ch->out, go.grid, o.samples);
+    FILE *f = fopen(path, "rb");
+    if (f) {
+        uint32_t magic = 0, n = 0;
+        int ok = fread(&magic, 4, 1, f) == 1 && fread(&n, 4, 1, f) == 1 && magic == LUXREF_MAGIC &&
+                 n == (uint32_t)L->n;
+        for (int i = 0; ok && i < L->n; i++) {
+            vec3_t x;
+            ok = fread(&x, sizeof x, 1, f) == 1 && fread(&L->ref[i].mean, sizeof(vec3_t), 1, f) == 1 &&
+                 fread(&L->ref[i].se, sizeof(vec3_t), 1, f) == 1 && v3_dist(x, L->p[i].x) == 0;
+            L->ref[i].samples = o.samples;
+        }
+        fclose(f);
+        if (ok) {
+            fprintf(stderr, "  cornell: luxel reference from %s (%d points)\n", path, L->n);
+            return 0;
+        }
+    }
+    double t0 = rb_now();
+    pt_point_t *pp = rb_malloc((size_t)L->n * sizeof *pp);
+    for (int i = 0; i < L->n; i++)
+        pp[i] = (pt_point_t){L->p[i].x, L->p[i].poly};
+    rc = pt_points(s, k->tracer, pp, L->n, &o, L->ref, err);
+    free(pp);
+    if (rc < 0) {
+        free(L->p);
+        free(L->ref);
+        memset(L, 0, sizeof *L);
+        return fail(err, rc, "luxel reference");
+    }
+    double rse = 0;
+    for (int i = 0; i < L->n; i++) {
+        double y = lmc_luminance(L->ref[i].mean);
+        rse += y > 0 ? lmc_luminance(L->ref[i].se) / y : 0;
+    }
+    fprintf(stderr, "  cornell: luxel reference, %d points x %d paths, %.1f s, noise %.2f%% -> %s\n", L->n, o.samples,
+            rb_now() - t0, 100 * rse / L->n, path);
+    f = fopen(path, "wb");
+    if (f) {
+        uint32_t magic = LUXREF_MAGIC, n = (uint32_t)L->n;
+        int ok = fwrite(&magic, 4, 1, f) == 1 && fwrite(&n, 4, 1, f) == 1;
+        for (int i = 0; ok && i < L->n; i++)
+            ok = fwrite(&L->p[i].x, sizeof(vec3_t), 1, f) == 1 && fwrite(&L->ref[i].mean, sizeof(vec3_t), 1, f) == 1 &&
+                 fwrite(&L->ref[i].se, sizeof(vec3_t), 1, f) == 1;
+        if (fclose(f) != 0 || !ok)
+            remove(path); /* a cache that did not land is traced again next time */
+    }
+    return 0;
+}
+
+static void luxref_free(luxref_t *L)
+{
+    free(L->p);
+    free(L->ref);
+    memset(L, 0, sizeof *L);
+}
+
 /* ---- the sweep ------------------------------------------------------------------------ */
 
 static cfg_t cfg_default(void)
@@ -405,6 +568,8 @@ static int sweep_scene(chart_t *ch, int si, rb_err_t *err)
     if (rc < 0)
         return rc;
     if (!strcmp(SCENES[si].name, "cornell") && (rc = cornell_pathtrace(ch, &ref, err)) < 0)
+        goto out;
+    if (!strcmp(SCENES[si].name, "cornell") && (rc = luxref_build(ch, &ref, err)) < 0)
         goto out;
     static const double sizes_full[] = {2, 1.4, 1, 0.7}, sizes_quick[] = {2, 1};
     static const int rays_full[] = {1, 4, 16}, rays_quick[] = {1, 4};
@@ -458,6 +623,7 @@ static int sweep_scene(chart_t *ch, int si, rb_err_t *err)
             goto out;
     }
 out:
+    luxref_free(&ch->lux);
     ref_free(&ref);
     return rc;
 }
@@ -475,7 +641,7 @@ static int write_sweep(chart_t *ch, rb_err_t *err)
         return fail_errno(err, path);
     fprintf(f, "scene,method,ff,overshoot,vis_rays,patch_factor,pvs,trace,threads,shooters_per_leaf,vary,threshold,"
                "time_s,setup_s,rays,patches,iterations,residual,rms,max,face_rms,face_max,balance,escaped,peak_mb,"
-               "is_default,on_front\n");
+               "is_default,on_front,luxel_rms,luxel_within5\n");
     int *front = rb_calloc((size_t)RB_MAX(ch->nrows, 1), sizeof *front);
     double *t = rb_malloc((size_t)RB_MAX(ch->nrows, 1) * sizeof *t);
     double *e = rb_malloc((size_t)RB_MAX(ch->nrows, 1) * sizeof *e);
@@ -503,12 +669,13 @@ static int write_sweep(chart_t *ch, rb_err_t *err)
             snprintf(sp, sizeof sp, "auto");
         else
             snprintf(sp, sizeof sp, "%d", w->c.spl);
-        fprintf(f, "%s,%s,%s,%d,%d,%g,%d,%s,%d,%s,%s,%g,%.6g,%.6g,%.0f,%d,%d,%.4g,%.6g,%.6g,%.6g,%.6g,%.3g,%.4g,%.1f,%d,%d\n",
+        fprintf(f, "%s,%s,%s,%d,%d,%g,%d,%s,%d,%s,%s,%g,%.6g,%.6g,%.0f,%d,%d,%.4g,%.6g,%.6g,%.6g,%.6g,%.3g,%.4g,%.1f,%d,%d,"
+                   "%.4g,%.4g\n",
                 SCENES[w->scene].name, w->method, w->c.ff == RAD_FF_AREA ? "area" : "point", w->c.overshoot,
                 w->c.vis_rays, w->c.size * SCENES[w->scene].base, w->c.pvs, trace_backend_name(w->c.be), w->c.threads, sp,
                 w->c.vary[0] ? w->c.vary : "-", w->threshold, w->time, w->setup, w->rays, w->patches, w->iterations,
                 w->residual, w->e.rms, w->e.max, w->e.face_rms, w->e.face_max, w->balance, w->escaped, w->peak_mb,
-                w->is_default, front[i]);
+                w->is_default, front[i], w->luxel_rms, w->luxel_within5);
     }
     fclose(f);
     /* The front, per scene by time, and the summary. */

@@ -51,3 +51,23 @@ do for [s in scenes] {
             with lines dt 2 lc rgb word(colors,i) notitle
 }
 unset multiplot
+
+# luxels.png: the Cornell box's lightmap as a viewer reads it (the luxel
+# phase at the default luxel, bilinear through the UVs) against the path
+# tracer at points of its floor and back wall, beside the patches' and the
+# faces' error of the same bakes (threshold 1e-3): columns 6 patch_factor,
+# 21 face_rms, 28 luxel_rms.
+set output dir.'/luxels.png'
+set terminal pngcairo size 700,500 font ",10" noenhanced
+set title "cornell: error against time at threshold 1e-3, per method"
+set xlabel "time, s (setup + solve; the luxel phase not counted)"
+set ylabel "RMS relative error"
+plot for [i=1:words(methods)] sweep using \
+        ((strcol(1) eq "cornell" && strcol(2) eq word(methods,i) && $28 == $28) ? $13 : NaN):28 \
+        with points pt 7 ps 1 lc rgb word(colors,i) title word(methods,i).': luxels (viewer vs path tracer)', \
+     for [i=1:words(methods)] sweep using \
+        ((strcol(1) eq "cornell" && strcol(2) eq word(methods,i) && $28 == $28) ? $13 : NaN):19 \
+        with points pt 6 ps 1 lc rgb word(colors,i) title word(methods,i).': patches', \
+     for [i=1:words(methods)] sweep using \
+        ((strcol(1) eq "cornell" && strcol(2) eq word(methods,i) && $28 == $28) ? $13 : NaN):21 \
+        with points pt 4 ps 1 lc rgb word(colors,i) title word(methods,i).': faces'
