@@ -3,8 +3,10 @@
  * written by hand: the viewer's lookup (barycentric -> vt -> bilinear,
  * v flipped, clamped at the image's edges) against texels picked by hand,
  * a bake that is not the scene's refused, the grid's margin and buried
- * points, the summary's arithmetic. The end-to-end run on a real bake is
- * in test-lmcheck-cli.c (it runs build/radbake).
+ * points, the summary's arithmetic, and the chart's reading of a
+ * lightmap in memory against the reading of the files a bake writes of
+ * it. The end-to-end run on a real bake is in test-lmcheck-cli.c (it runs
+ * build/radbake).
  */
 #include "bsp.h"
 #include "fixtures.h"
@@ -170,4 +172,62 @@ TEST(lmcheck_summary)
     ASSERT(all.points == 3 && all.black == 1 && all.worst[0] == 2 && all.worst[1] == 0 && all.worst[2] == 1);
     ASSERT_NEAR(all.rms, sqrt((0.01 + 0.0009 + 1) / 3), 1e-9);
     ASSERT(isnan(lmc_rel_error(v3(1, 1, 1), v3(0, 0, 0))));
+}
+
+/* The chart's reading of a lightmap in memory (lmc_bake_from_lightmap) is
+ * the reading of the files a bake writes of it (lmc_bake_read), at points
+ * all over a room with a block: the same faces, corners and texels, the
+ * UVs within what scene.obj's 8 digits keep. */
+TEST(lmcheck_lightmap_in_memory_reads_as_its_files)
+{
+    scene_t *s = fx_furnace_scene(v3(0, 0, 0), v3(0.6, 0.5, 0.4));
+    fx_box(s, v3(0.3, 0, 0.3), v3(0.6, 0.4, 0.5), 0, 0, 0);
+    ASSERT_EQ(scene_add_light(s, v3(0.6, 2.5, 0.7), v3(3, 3, 3)), 0);
+    bake_t *k = fx_bake(s, -2, 1, BAKE_READY);
+    rad_state_t *st = rad_state_new(k->rs);
+    rad_opts_t ro = rad_opts_default();
+    ro.threads = 2;
+    ro.max_iterations = 30;
+    bake_solve(k, st, &ro, NULL, NULL);
+    rb_err_t err = {{0}};
+    bake_out_opts_t oo = {.rad = &ro, .threads = 2, .lighting = BAKE_LIGHTING_PATCH, .width = 16, .height = 16};
+    const char *dir = test_tmpdir();
+    ASSERT_EQ(bake_write_dir(k, st, RAD_MAX_ITERATIONS, &oo, dir, &err), 0);
+    lmc_bake_t *files = NULL;
+    ASSERT_EQ(lmc_bake_read(dir, &files, &err), 0);
+    /* the lightmap bake_write made: patch lighting, the bake's luxel */
+    lightmap_opts_t lo = {.threads = 2};
+    lightmap_t *lm = lightmap_build_opts(k->scene, k->bsp, k->patches, st->radiance, k->tracer, k->luxel_size, &lo, &err);
+    ASSERT(lm);
+    lmc_bake_t *mem = lmc_bake_from_lightmap(k->scene, lm, k->luxel_size);
+    ASSERT_EQ(mem->nfaces, files->nfaces);
+    ASSERT(mem->atlas->w == files->atlas->w && mem->atlas->h == files->atlas->h);
+    fx_rng_t rng = {7};
+    int tried = 0;
+    for (int i = 0; i < 4000; i++) {
+        int poly = (int)(fx_splitmix_unit(&rng) * k->scene->npolys);
+        const scene_poly_t *sp = &k->scene->polys[poly];
+        /* a random point of the polygon: a mix of its corners */
+        vec3_t x = v3(0, 0, 0);
+        double wsum = 0;
+        for (int c = 0; c < sp->n; c++) {
+            double w = fx_splitmix_unit(&rng);
+            x = v3_add(x, v3_scale(k->scene->verts[sp->first + c], w));
+            wsum += w;
+        }
+        x = v3_scale(x, 1 / wsum);
+        vec3_t a, b;
+        ASSERT_EQ(lmc_lookup(mem, poly, x, &a), 0);
+        ASSERT_EQ(lmc_lookup(files, poly, x, &b), 0);
+        /* RGBE keeps 8 bits of mantissa: within a step of the texels read */
+        double ya = lmc_luminance(a), yb = lmc_luminance(b);
+        ASSERT(fabs(ya - yb) <= 1.0 / 64 * fmax(ya, yb) + 1e-9);
+        tried++;
+    }
+    ASSERT(tried == 4000);
+    lmc_bake_free(mem);
+    lmc_bake_free(files);
+    lightmap_free(lm);
+    rad_state_free(st);
+    bake_free(k);
 }

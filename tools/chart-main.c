@@ -207,34 +207,16 @@ static void luxel_measure(const chart_t *ch, const bake_t *k, const rad_state_t 
         fprintf(stderr, "  luxels: %s\n", err.msg);
         return;
     }
-    /* the bake's scene.obj as lmc_bake_read would hold it: one face per
-     * polygon, its corners' vt (OBJ: v up) */
-    lmc_bake_t bk = {.nfaces = s->npolys, .atlas = lm->atlas, .luxel = luxel};
-    bk.first = rb_malloc((size_t)s->npolys * sizeof *bk.first);
-    bk.n = rb_malloc((size_t)s->npolys * sizeof *bk.n);
-    bk.pos = rb_malloc((size_t)RB_MAX(s->nverts, 1) * sizeof *bk.pos);
-    bk.uv = rb_malloc((size_t)RB_MAX(s->nverts, 1) * sizeof *bk.uv);
-    for (int i = 0; i < s->npolys; i++) {
-        bk.first[i] = s->polys[i].first;
-        bk.n[i] = s->polys[i].n;
-    }
-    for (int v = 0; v < s->nverts; v++) {
-        bk.pos[v] = s->verts[v];
-        bk.uv[v][0] = lm->uv[v][0];
-        bk.uv[v][1] = 1.0 - lm->uv[v][1];
-    }
+    lmc_bake_t *bk = lmc_bake_from_lightmap(s, lm, luxel); /* the files' reading, without the files */
     vec3_t *got = rb_malloc((size_t)ch->lux.n * sizeof *got);
     for (int i = 0; i < ch->lux.n; i++)
-        lmc_lookup(&bk, ch->lux.p[i].poly, ch->lux.p[i].x, &got[i]);
+        lmc_lookup(bk, ch->lux.p[i].poly, ch->lux.p[i].x, &got[i]);
     lmc_summary_t sum, all;
     lmc_summarize(ch->lux.p, ch->lux.n, got, ch->lux.ref, 1, &sum, &all);
     *rms = all.rms;
     *within5 = all.within5;
     free(got);
-    free(bk.first);
-    free(bk.n);
-    free(bk.pos);
-    free(bk.uv);
+    lmc_bake_free(bk);
     lightmap_free(lm);
 }
 

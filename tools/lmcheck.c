@@ -9,6 +9,7 @@
  */
 #include "lmcheck.h"
 
+#include "lightmap.h"
 #include "patch.h"
 
 #include <assert.h>
@@ -30,6 +31,29 @@ void lmc_bake_free(lmc_bake_t *bk)
     free(bk->uv);
     image_free(bk->atlas);
     free(bk);
+}
+
+lmc_bake_t *lmc_bake_from_lightmap(const scene_t *s, const lightmap_t *lm, double luxel)
+{
+    lmc_bake_t *bk = rb_calloc(1, sizeof *bk);
+    bk->nfaces = s->npolys;
+    bk->luxel = luxel;
+    bk->first = rb_malloc((size_t)RB_MAX(s->npolys, 1) * sizeof *bk->first);
+    bk->n = rb_malloc((size_t)RB_MAX(s->npolys, 1) * sizeof *bk->n);
+    bk->pos = rb_malloc((size_t)RB_MAX(s->nverts, 1) * sizeof *bk->pos);
+    bk->uv = rb_malloc((size_t)RB_MAX(s->nverts, 1) * sizeof *bk->uv);
+    for (int i = 0; i < s->npolys; i++) {
+        bk->first[i] = s->polys[i].first;
+        bk->n[i] = s->polys[i].n;
+    }
+    for (int v = 0; v < s->nverts; v++) {
+        bk->pos[v] = s->verts[v];
+        bk->uv[v][0] = lm->uv[v][0];
+        bk->uv[v][1] = 1.0 - lm->uv[v][1]; /* export.c's vt: v up */
+    }
+    bk->atlas = image_new(lm->atlas->w, lm->atlas->h);
+    memcpy(bk->atlas->px, lm->atlas->px, (size_t)lm->atlas->w * (size_t)lm->atlas->h * 3 * sizeof *lm->atlas->px);
+    return bk;
 }
 
 /* A growable array of T: *p with *n used of *cap. */

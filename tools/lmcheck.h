@@ -78,6 +78,13 @@ typedef struct lmc_bake {
 int lmc_bake_read(const char *dir, lmc_bake_t **out, rb_err_t *err);
 void lmc_bake_free(lmc_bake_t *bk);
 
+struct lightmap;
+/* What lmc_bake_read would read from the files bake_write makes of lm (the
+ * lightmap of s): one face per polygon, its corners' UVs as scene.obj's vt,
+ * the atlas (copied). For measuring a lightmap without writing it (make
+ * chart); free with lmc_bake_free. */
+lmc_bake_t *lmc_bake_from_lightmap(const scene_t *s, const struct lightmap *lm, double luxel);
+
 /* 0 if bk's faces are s's polygons in order (same corner count, same
  * positions within LMC_MATCH_TOL of the diagonal); RB_EINVAL naming the
  * first face that differs otherwise. */
