@@ -41,6 +41,9 @@ struct lmpart {
     int nblobs;
     int cap_blobs;
     atomic_long refused, copied;
+    vec3_t *bounce[LMPART_MAX_PASSES]; /* lmpart_keep_bounce's, per pass */
+    int nbounce[LMPART_MAX_PASSES];
+    uint64_t bounce_rays[LMPART_MAX_PASSES];
 };
 
 lmpart_t *lmpart_new(int npolys)
@@ -62,6 +65,8 @@ void lmpart_free(lmpart_t *p)
             free(p->pass[k][i].own);
         free(p->pass[k]);
     }
+    for (int k = 0; k < LMPART_MAX_PASSES; k++)
+        free(p->bounce[k]);
     for (int i = 0; i < p->nblobs; i++)
         free(p->blobs[i]);
     free(p->blobs);
@@ -81,6 +86,38 @@ void lmpart_want(lmpart_t *p, int first, int end)
     p->recording = 1;
     for (int i = RB_MAX(first, 0); i < end && i < p->npolys; i++)
         p->want[i] = 1;
+}
+
+void lmpart_rewind(lmpart_t *p)
+{
+    memset(p->want, 0, (size_t)RB_MAX(p->npolys, 1));
+    for (int k = 0; k < LMPART_MAX_PASSES; k++) {
+        if (!p->pass[k])
+            continue;
+        for (int i = 0; i < p->npolys; i++)
+            free(p->pass[k][i].own);
+        memset(p->pass[k], 0, (size_t)RB_MAX(p->npolys, 1) * sizeof *p->pass[k]);
+    }
+    p->npasses = 0;
+}
+
+const vec3_t *lmpart_bounce(const lmpart_t *p, int pass, int n, uint64_t *rays)
+{
+    if (!p || pass < 0 || pass >= LMPART_MAX_PASSES || !p->bounce[pass] || p->nbounce[pass] != n)
+        return NULL;
+    *rays = p->bounce_rays[pass];
+    return p->bounce[pass];
+}
+
+void lmpart_keep_bounce(lmpart_t *p, int pass, const vec3_t *v, int n, uint64_t rays)
+{
+    if (!p || pass < 0 || pass >= LMPART_MAX_PASSES || n < 0)
+        return;
+    free(p->bounce[pass]);
+    p->bounce[pass] = rb_malloc((size_t)RB_MAX(n, 1) * sizeof *v);
+    memcpy(p->bounce[pass], v, (size_t)n * sizeof *v);
+    p->nbounce[pass] = n;
+    p->bounce_rays[pass] = rays;
 }
 
 long lmpart_refused(const lmpart_t *p)

@@ -30,6 +30,7 @@
 #include <stdint.h>
 
 #include "rb.h"
+#include "vec.h"
 
 #define LMPART_MAX_PASSES 64      /* lightmaps one output step builds */
 #define LMPART_COUNTERS 16        /* per chart: lightmap.c's first, then luxel.c's (LMPART_LUXEL_AT) */
@@ -44,6 +45,11 @@ void lmpart_free(lmpart_t *p); /* accepts NULL */
 
 /* Recording: polygons [first, end) are this process's to light and keep. */
 void lmpart_want(lmpart_t *p, int first, int end);
+
+/* Recording again with the same solution (a worker's next batch): no
+ * polygon wanted, no chart kept, passes counted from 0; what the passes
+ * computed for every polygon alike (lmpart_bounce) is kept. */
+void lmpart_rewind(lmpart_t *p);
 
 /* Replaying: the bytes lmpart_take gave for polygons [first, end). Returns
  * 0, or RB_EINVAL with err naming the field when they do not parse or a
@@ -89,6 +95,12 @@ void lmpart_keep_luxel(lmpart_t *p, int pass, int poly, const int64_t *counters)
  * (and a size mismatch counted as refused). */
 int lmpart_chart(lmpart_t *p, int pass, int poly, int w, int h, int has_incident, const uint8_t **kind,
                  const float **atlas, const float **incident, const int64_t **counters);
+
+/* Per pass, what it computes for every polygon alike whoever lights
+ * them (luxel.c's bounce field: n values and the rays they took), kept
+ * across lmpart_rewind: the cached values (NULL if none of n) and *rays. */
+const vec3_t *lmpart_bounce(const lmpart_t *p, int pass, int n, uint64_t *rays);
+void lmpart_keep_bounce(lmpart_t *p, int pass, const vec3_t *v, int n, uint64_t rays);
 
 /* Replaying: the counters of a chart lmpart_chart gave (NULL if none),
  * without counting it again. */

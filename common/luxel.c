@@ -669,10 +669,22 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
 
     /* the bounce field: each patch's solution less its direct part */
     double t0 = rb_now();
-    if (lo.no_bounce)
+    uint64_t cached_rays = 0;
+    const vec3_t *cached = lmpart_bounce(lo.part, c.pass, ps->n, &cached_rays);
+    if (lo.no_bounce) {
         memset(c.bounce, 0, (size_t)RB_MAX(ps->n, 1) * sizeof *c.bounce);
-    else
+    } else if (cached) { /* a worker's earlier batch of the same solution */
+        memcpy(c.bounce, cached, (size_t)ps->n * sizeof *c.bounce);
+        c.rays[0] += cached_rays;
+    } else {
         threads_run(ps->n, lo.threads, luxel__patch, &c);
+        if (lo.part) {
+            uint64_t r = 0;
+            for (int k = 0; k < nt; k++)
+                r += c.rays[k];
+            lmpart_keep_bounce(lo.part, c.pass, c.bounce, ps->n, r);
+        }
+    }
     double t1 = rb_now();
     if (c.gather_side > 0 && lo.gather_step >= 0)
         luxel__nodes(&c, &lo, luxel_size, lo.gather_step ? lo.gather_step : LUXEL_GATHER_STEP);

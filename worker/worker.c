@@ -65,6 +65,8 @@ typedef struct worker_job {
     wire_dims_t dims;
     wire_params_t params;           /* the Assign's: the luxel phase's output options */
     vec3_t *radiance;               /* the final solution, per patch (a LightWork's), or NULL */
+    lmpart_t *light;                /* its luxel parts' recorder, kept across LightWorks: what
+                                     * every batch computes alike is computed once (lmpart.h) */
     int iterations;                 /* Iterates answered */
     int parts_lit;                  /* luxel parts sent back */
     uint64_t rays;
@@ -199,6 +201,7 @@ static void slot_free(worker_job_t *j)
     rad_state_free(j->st);
     bake_free(j->job);
     free(j->radiance);
+    lmpart_free(j->light);
     free(j);
 }
 
@@ -560,8 +563,10 @@ static int on_light_work(worker_t *w, wire_conn_t *c, const wire_msg_t *m)
             free(rad);
             return light_refuse(w, c, WIRE_CODE_INVALID, lw->job_id, "job %llu: %s", id, err.msg);
         }
-        free(s->radiance); /* a later solution replaces the earlier */
+        free(s->radiance); /* a later solution replaces the earlier, and what was computed from it */
         s->radiance = rad;
+        lmpart_free(s->light);
+        s->light = NULL;
     } else if (!s->radiance) {
         return light_refuse(w, c, WIRE_CODE_INVALID, lw->job_id, "LightWork for job %llu without the solution", id);
     }
@@ -577,7 +582,10 @@ static int on_light_work(worker_t *w, wire_conn_t *c, const wire_msg_t *m)
         return light_refuse(w, c, WIRE_CODE_INVALID, lw->job_id,
                             "job %llu splits into %d parts here, the coordinator says %u", id, n, lw->nparts);
     }
-    lmpart_t *p = lmpart_new(b->scene->npolys);
+    if (!s->light)
+        s->light = lmpart_new(b->scene->npolys);
+    lmpart_t *p = s->light;
+    lmpart_rewind(p);
     for (int i = 0; i < lw->nsent; i++)
         lmpart_want(p, first[lw->parts[i]], first[lw->parts[i] + 1]);
     o.part = p;
@@ -587,7 +595,7 @@ static int on_light_work(worker_t *w, wire_conn_t *c, const wire_msg_t *m)
     rad_state_free(st);
     double secs = rb_now() - t0;
     if (rc != 0) {
-        lmpart_free(p);
+        lmpart_rewind(p); /* nothing half recorded stays */
         free(first);
         return light_refuse(w, c, WIRE_CODE_INTERNAL, lw->job_id, "job %llu: lighting parts: %s", id, err.msg);
     }
@@ -617,7 +625,7 @@ static int on_light_work(worker_t *w, wire_conn_t *c, const wire_msg_t *m)
     if (rc == 0)
         wlog(w, 0, "job %llu: lit parts %u..%u (%d parts) in %.2f s", id, lw->parts[0], lw->parts[lw->nsent - 1],
              lw->nsent, secs);
-    lmpart_free(p);
+    lmpart_rewind(p); /* the charts went out: only the caches stay */
     free(first);
     return rc;
 }
