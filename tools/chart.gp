@@ -57,8 +57,9 @@ unset multiplot
 # tracer at points of its floor and back wall, beside the patches' and the
 # faces' error of the same bakes (threshold 1e-3): columns 6 patch_factor,
 # 21 face_rms, 28 luxel_rms.
+set terminal pngcairo size 1100,500 font ",10" noenhanced
 set output dir.'/luxels.png'
-set terminal pngcairo size 700,500 font ",10" noenhanced
+set key outside right top font ",9"
 set title "cornell: error against time at threshold 1e-3, per method"
 set xlabel "time, s (setup + solve; the luxel phase not counted)"
 set ylabel "RMS relative error"
