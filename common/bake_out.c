@@ -369,8 +369,17 @@ static void bake__level_report(const bake_t *j, const rad_state_t *st, int why, 
     json_num(&js, "prepare", j->t.prepare);
     json_num(&js, "pvs", j->t.pvs);
     json_num(&js, "solve", o->solve_s);
-    json_num(&js, "luxels", light_s);
+    json_num(&js, "luxels", light_s); /* here: with the phase shared out, copying the workers' charts */
     json_close(&js);
+    if (o->light_parts > 0) { /* the luxel phase shared out (docs/protocol.md "The luxel phase") */
+        json_obj(&js, "service");
+        json_int(&js, "workers", o->workers);
+        json_int(&js, "luxel_parts", o->light_parts);
+        json_int(&js, "luxel_parts_by_workers", o->light_parts_workers);
+        json_int(&js, "luxel_parts_from_store", o->light_parts_stored);
+        json_num(&js, "luxel_parts_s", o->light_s);
+        json_close(&js);
+    }
     json_str_array(&js, "warnings", r->warnings, r->nwarnings);
     json_end(&js);
 }
