@@ -112,6 +112,15 @@ typedef struct bake__times {
     double lightmap, outputs, total;
 } bake__times_t;
 
+/* report.json's figures of the luxel phase shared out, in its service object. */
+static void bake__json_parts(json_t *js, const bake_out_opts_t *o)
+{
+    json_int(js, "luxel_parts", o->light_parts);
+    json_int(js, "luxel_parts_by_workers", o->light_parts_workers);
+    json_int(js, "luxel_parts_from_store", o->light_parts_stored);
+    json_num(js, "luxel_parts_s", o->light_s);
+}
+
 static void bake__report(const bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t *o,
                          const lightmap_t *lm, const luxel_stats_t *ls, const bake__times_t *t, FILE *f)
 {
@@ -219,10 +228,7 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
         json_int(&js, "verified_shares", o->verified);
         json_int(&js, "tree_sums", o->tree_sums);
         json_int(&js, "tree_redone_shares", o->tree_redone);
-        json_int(&js, "luxel_parts", o->light_parts);
-        json_int(&js, "luxel_parts_by_workers", o->light_parts_workers);
-        json_int(&js, "luxel_parts_from_store", o->light_parts_stored);
-        json_num(&js, "luxel_parts_s", o->light_s);
+        bake__json_parts(&js, o);
         json_close(&js);
     }
     json_obj(&js, "memory");
@@ -374,10 +380,7 @@ static void bake__level_report(const bake_t *j, const rad_state_t *st, int why, 
     if (o->light_parts > 0) { /* the luxel phase shared out (docs/protocol.md "The luxel phase") */
         json_obj(&js, "service");
         json_int(&js, "workers", o->workers);
-        json_int(&js, "luxel_parts", o->light_parts);
-        json_int(&js, "luxel_parts_by_workers", o->light_parts_workers);
-        json_int(&js, "luxel_parts_from_store", o->light_parts_stored);
-        json_num(&js, "luxel_parts_s", o->light_s);
+        bake__json_parts(&js, o);
         json_close(&js);
     }
     json_str_array(&js, "warnings", r->warnings, r->nwarnings);
