@@ -209,6 +209,8 @@ typedef struct bake_out_opts {
      * read back from the store, and the phase's seconds on the workers. */
     int light_parts, light_parts_workers, light_parts_stored;
     double light_s;
+    int light_verified, light_refused; /* parts lit again by the coordinator (--verify), and of them those
+                                        * that differed (lit there instead) */
     /* A compiled level's outputs (ignored for other scenes): */
     double minlight;         /* > 0: the darkest a luxel gets (Quake brightness); 0: worldspawn's */
     int bspx;                /* 1: the lit level gets RGBLIGHTING and LIGHTING_E5BGR9 */

@@ -119,6 +119,8 @@ static void bake__json_parts(json_t *js, const bake_out_opts_t *o)
     json_int(js, "luxel_parts_by_workers", o->light_parts_workers);
     json_int(js, "luxel_parts_from_store", o->light_parts_stored);
     json_num(js, "luxel_parts_s", o->light_s);
+    json_int(js, "luxel_parts_verified", o->light_verified);
+    json_int(js, "luxel_parts_refused", o->light_refused);
 }
 
 static void bake__report(const bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t *o,

@@ -209,6 +209,38 @@ const int64_t *lmpart_counters(const lmpart_t *p, int pass, int poly, int w, int
     return c->cnt;
 }
 
+int lmpart_same(const lmpart_t *a, const lmpart_t *b, int first, int end)
+{
+    if (!a || !b || a->npolys != b->npolys)
+        return 0;
+    first = RB_MAX(first, 0);
+    end = RB_MIN(end, a->npolys);
+    for (int k = 0; k < LMPART_MAX_PASSES; k++)
+        for (int i = first; i < end; i++) {
+            const lmpart__chart_t *x = a->pass[k] ? &a->pass[k][i] : NULL, *y = b->pass[k] ? &b->pass[k][i] : NULL;
+            int hx = x && x->held, hy = y && y->held;
+            if (hx != hy)
+                return 0;
+            if (!hx)
+                continue;
+            size_t n = (size_t)x->w * (size_t)x->h;
+            if (x->w != y->w || x->h != y->h || x->has_inc != y->has_inc || memcmp(x->cnt, y->cnt, sizeof x->cnt) ||
+                memcmp(x->kind, y->kind, n) || memcmp(x->atlas, y->atlas, n * 3 * sizeof(float)) ||
+                (x->has_inc && memcmp(x->inc, y->inc, n * 3 * sizeof(float))))
+                return 0;
+        }
+    return 1;
+}
+
+void lmpart_drop(lmpart_t *p, int first, int end)
+{
+    for (int k = 0; k < LMPART_MAX_PASSES; k++)
+        for (int i = RB_MAX(first, 0); p->pass[k] && i < end && i < p->npolys; i++) {
+            free(p->pass[k][i].own);
+            memset(&p->pass[k][i], 0, sizeof p->pass[k][i]);
+        }
+}
+
 long lmpart_copied(const lmpart_t *p)
 {
     return p ? atomic_load(&((lmpart_t *)p)->copied) : 0;

@@ -67,6 +67,15 @@ long lmpart_refused(const lmpart_t *p);
 /* Charts copied into the lightmaps (replaying). */
 long lmpart_copied(const lmpart_t *p);
 
+/* 1 if a and b hold the same charts of polygons [first, end) in every
+ * pass, bit for bit, counters included (a worker's part against the
+ * coordinator's own recording of it: radbake-server --verify). */
+int lmpart_same(const lmpart_t *a, const lmpart_t *b, int first, int end);
+
+/* Replaying: forget the charts of polygons [first, end) (a part that did
+ * not verify): the writer lights them itself. */
+void lmpart_drop(lmpart_t *p, int first, int end);
+
 /* ---- for the lighting code (lightmap.c, luxel.c) ------------------------------ */
 
 /* The next lightmap build's pass number (0, 1, ...); -1 past

@@ -195,6 +195,9 @@ typedef struct run {
     double light_t0, light_s;
     char light_key[65];        /* the solution's name for the store's parts: SHA-256 of radiance and plan */
     int light_stored;          /* parts found in the store at the phase's start */
+    char (*light_who)[WIRE_MAX_NAME + 1]; /* per part done: the worker that lit it ("" from the store) */
+    uint8_t *light_bad;        /* per part: it did not verify (set by the outputs' work thread) */
+    int light_verified, light_refused;
     rb_err_t out_err;
     int out_rc;
 } run_t;
@@ -247,6 +250,14 @@ void coord__light_start(run_t *r);
 void coord__light_msg(run_t *r, conn_t *conn, const wire_msg_t *m, size_t bytes);
 void coord__light_gone(run_t *r, conn_t *conn);
 void coord__light_free(run_t *r);
+/* radbake-server --verify: the fraction of the parts back that the
+ * coordinator lights again (in the outputs' work thread, before they are
+ * copied), each compared bit for bit; a part that differs is dropped from
+ * what the outputs copy (they light it here). o: the outputs' options. */
+void coord__light_verify(run_t *r, const bake_out_opts_t *o);
+/* On the loop thread after it: the parts that did not verify, named with
+ * their workers in the log and the job's events. */
+void coord__light_verified(run_t *r);
 
 /* ---- coord_job.c ---- */
 /* Release every worker of r's job. */

@@ -1218,6 +1218,9 @@ static void out_work(uv_work_t *req)
     run_t *r = ow->r;
     bake_out_opts_t o = out_opts(r);
     o.workers = r->workers_seen;
+    coord__light_verify(r, &o); /* --verify: some of the workers' parts lit again and compared */
+    o.light_verified = r->light_verified;
+    o.light_refused = r->light_refused;
     /* In memory: the loop thread hands the files to the store, which
      * alone may touch SQLite. */
     r->out_rc = bake_write(r->job, r->st, r->why, &o, &r->out.base, &r->out_err);
@@ -1240,6 +1243,7 @@ static void out_done(uv_work_t *req, int status)
     int rc = r->out_rc;
     if (rc < 0)
         err = r->out_err;
+    coord__light_verified(r);
     /* A job's outputs together are bounded before any is stored: a
      * client-chosen size cannot fill the store through one job. */
     int64_t total = 0, bound = c->o.job_bytes_max > 0 ? c->o.job_bytes_max : COORD_JOB_BYTES_MAX;

@@ -253,6 +253,8 @@ void coord__light_start(run_t *r)
     r->light_sent_s = rb_calloc((size_t)r->light_n, sizeof *r->light_sent_s);
     r->light_per = rb_calloc((size_t)r->light_n, sizeof *r->light_per);
     r->light_part = lmpart_new(r->job->scene->npolys);
+    r->light_who = rb_calloc((size_t)r->light_n, sizeof *r->light_who);
+    r->light_bad = rb_calloc((size_t)r->light_n, 1);
     r->light_rad = wire_radiance_pack(r->st->radiance, r->dims.npatches, &r->light_rad_len);
     light_key(r);
     light_restore(r);
@@ -311,6 +313,7 @@ void coord__light_msg(run_t *r, conn_t *conn, const wire_msg_t *m, size_t bytes)
     }
     r->light_state[k] = PART_DONE;
     r->light_done++;
+    snprintf(r->light_who[k], sizeof r->light_who[k], "%s", conn->name);
     /* Kept, so that a coordinator restarted before the outputs are
      * stored does not light it again; a store that refuses costs only that. */
     if (store_light_part_put(r->c->store, r->id, k, r->light_key, lr->charts, lr->charts_len, &err) < 0)
@@ -333,8 +336,68 @@ void coord__light_gone(run_t *r, conn_t *conn)
     light_pump(r);
 }
 
+/* Whether part k is checked under --verify: a hash of the job and the
+ * part against the fraction, so a resumed job checks the same parts. */
+static int light_pick(const run_t *r, int k)
+{
+    double f = r->c->o.verify;
+    if (f <= 0)
+        return 0;
+    uint64_t x = (uint64_t)r->id * 0x9e3779b97f4a7c15ull ^ (uint64_t)k * 0x94d049bb133111ebull ^ 0x6c69676874ull;
+    x ^= x >> 31;
+    x *= 0xd6e8feb86659fd93ull;
+    x ^= x >> 32;
+    return f >= 1 || (double)(x >> 11) / 9007199254740992.0 < f;
+}
+
+void coord__light_verify(run_t *r, const bake_out_opts_t *o)
+{
+    if (r->light_n <= 0 || r->c->o.verify <= 0)
+        return;
+    lmpart_t *rec = lmpart_new(r->job->scene->npolys);
+    int any = 0;
+    for (int k = 0; k < r->light_n; k++)
+        if (r->light_state[k] == PART_DONE && light_pick(r, k)) {
+            lmpart_want(rec, r->light_first[k], r->light_first[k + 1]);
+            any = 1;
+        }
+    bake_out_opts_t vo = *o;
+    vo.part = rec;
+    vo.luxels_lit = NULL;
+    rb_err_t err;
+    /* one recording for every part checked: the passes' set-up once */
+    if (any && bake_light(r->job, r->st, &vo, &err) == 0)
+        for (int k = 0; k < r->light_n; k++) {
+            if (r->light_state[k] != PART_DONE || !light_pick(r, k))
+                continue;
+            r->light_verified++;
+            if (!lmpart_same(rec, r->light_part, r->light_first[k], r->light_first[k + 1])) {
+                lmpart_drop(r->light_part, r->light_first[k], r->light_first[k + 1]);
+                r->light_bad[k] = 1;
+                r->light_refused++;
+            }
+        }
+    lmpart_free(rec);
+}
+
+void coord__light_verified(run_t *r)
+{
+    for (int k = 0; k < r->light_n; k++) {
+        if (!r->light_bad[k])
+            continue;
+        char msg[256];
+        snprintf(msg, sizeof msg, "luxel part %d from worker \"%s\" differs from the coordinator's own: lit here",
+                 k, r->light_who[k][0] ? r->light_who[k] : "(the store)");
+        coord__log(r->c, "job %lld: %s", (long long)r->id, msg);
+        rb_err_t err;
+        store_event_add(r->c->store, r->id, "verify", msg, &err);
+    }
+}
+
 void coord__light_free(run_t *r)
 {
+    free(r->light_who);
+    free(r->light_bad);
     free(r->light_first);
     free(r->light_state);
     free(r->light_owner);

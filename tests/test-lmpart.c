@@ -294,3 +294,56 @@ TEST(lmpart_refuses_what_is_not_a_part)
     rad_state_free(st);
     bake_free(b);
 }
+
+/* A part whose bytes hold one texel changed, still within every bound:
+ * only lighting it again finds it (lmpart_same, what radbake-server
+ * --verify does); dropped, it is lit by the writer, to the same bytes. An
+ * honest part compares the same. */
+TEST(lmpart_same_finds_a_plausible_lie)
+{
+    bake_t *b = fx_bake(lp_room(), -2, 1, BAKE_READY);
+    rad_state_t *st = lp_solve(b, 20);
+    rad_opts_t ro = rad_opts_default();
+    bake_out_opts_t o = {.rad = &ro, .threads = 2, .part_luxels = 300, .width = 16, .height = 16};
+    sink_mem_t whole;
+    lp_write(b, st, &o, &whole);
+    lp_parts_t P = lp_record(b, st, &o, 2);
+    int f0 = P.first[0], e0 = P.first[1];
+    /* the coordinator's own recording of part 0 */
+    lmpart_t *mine = lmpart_new(b->scene->npolys);
+    lmpart_want(mine, f0, e0);
+    bake_out_opts_t mo = o;
+    mo.part = mine;
+    rb_err_t err = {{0}};
+    ASSERT_EQ(bake_light(b, st, &mo, &err), 0);
+    lmpart_t *honest = lp_replay(b, &P, -1);
+    ASSERT(lmpart_same(mine, honest, f0, e0));
+    lmpart_free(honest);
+    /* the lie: the first chart's first atlas texel's red, 1.5x + 0.01 */
+    size_t at = 20 + 8 + 13 + 8 * LMPART_COUNTERS;
+    uint32_t w = 0, h = 0;
+    memcpy(&w, (uint8_t *)P.bytes[0] + 28 + 4, 4);
+    memcpy(&h, (uint8_t *)P.bytes[0] + 28 + 8, 4);
+    at += (size_t)w * h;
+    float v;
+    memcpy(&v, (uint8_t *)P.bytes[0] + at, 4);
+    v = v * 1.5f + 0.01f;
+    memcpy((uint8_t *)P.bytes[0] + at, &v, 4);
+    lmpart_t *rp = lp_replay(b, &P, -1); /* every bound holds: it is taken */
+    ASSERT(!lmpart_same(mine, rp, f0, e0));
+    ASSERT(lmpart_same(mine, rp, P.first[1], P.first[1])); /* an empty range is the same */
+    lmpart_drop(rp, f0, e0);
+    ASSERT_EQ(lmpart_lights(rp, 0, f0), 1);
+    bake_out_opts_t oo = o;
+    oo.part = rp;
+    sink_mem_t from;
+    lp_write(b, st, &oo, &from);
+    lp_same(&whole, &from);
+    sink_mem_clear(&from);
+    sink_mem_clear(&whole);
+    lmpart_free(rp);
+    lmpart_free(mine);
+    lp_parts_free(&P);
+    rad_state_free(st);
+    bake_free(b);
+}

@@ -89,6 +89,7 @@ typedef struct svc {
     pid_t workers[8];
     int nworkers;
     int tree;         /* the server runs --reduce tree */
+    const char *verify; /* the server's --verify fraction, or NULL */
 } svc_t;
 
 static void svc_start_server(svc_t *s)
@@ -96,6 +97,7 @@ static void svc_start_server(svc_t *s)
     char *argv[] = {"radbake-server", "--listen", s->addr, "--db", s->db, "--heartbeat-ms", "200",
                     "--worker-timeout-ms", "2000", "--checkpoint-interval", "0",
                     "--reduce", s->tree ? "tree" : "star",
+                    "--verify", s->verify ? (char *)s->verify : "0",
                     s->token[0] ? "--token-file" : NULL, s->token, NULL};
     s->server = svc_spawn(s->log, argv);
     for (int i = 0; i < 200 && !svc_port_open(s->port); i++)
@@ -715,6 +717,36 @@ TEST(service_luxel_phase_resumes_from_stored_parts)
     store_light_parts_free(parts, n);
     ASSERT_EQ(n, 0);
     store_close(st);
+    svc_done(&s);
+}
+
+/* radbake-server --verify 1: the coordinator lights every part the
+ * workers sent again and compares them bit for bit before copying them
+ * (an honest pair: all verified, none refused); the lightmap is the
+ * single-process one. The refusal of a part that differs is
+ * lmpart_same_finds_a_plausible_lie's (tests/test-lmpart.c). */
+TEST(service_luxel_parts_verified)
+{
+    svc_t s;
+    svc_init(&s);
+    svc_kill(s.server, SIGTERM); /* again, verifying */
+    s.verify = "1";
+    svc_start_server(&s);
+    char ref[4200];
+    snprintf(ref, sizeof ref, "%s/ref", s.dir);
+    svc_reference(ref, 1e-3);
+    svc_add_worker(&s);
+    svc_add_worker(&s);
+    long id = svc_submit(&s, "");
+    ASSERT_EQ(svc_watch(&s, id), 0);
+    char out[4200];
+    snprintf(out, sizeof out, "%s/out", s.dir);
+    svc_fetch(&s, id, out);
+    svc_same_as(ref, out);
+    double n = svc_report_num(out, "luxel_parts");
+    ASSERT(n >= 2);
+    ASSERT_EQ(svc_report_num(out, "luxel_parts_verified"), svc_report_num(out, "luxel_parts_by_workers"));
+    ASSERT_EQ(svc_report_num(out, "luxel_parts_refused"), 0);
     svc_done(&s);
 }
 
