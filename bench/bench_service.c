@@ -105,6 +105,8 @@ typedef struct bsvc_result {
     double bytes, max_process_bytes; /* the coordinator's sent + received; the most of one process per iteration */
     double serial_s;                 /* the coordinator's serial part per iteration */
     double handout_s;                /* its part handing the shares out */
+    double light_s;                  /* the luxel phase on the workers (report.json luxel_parts_s) */
+    int light_parts;
     int iterations, checkpoints, ok;
 } bsvc_result_t;
 
@@ -308,6 +310,8 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int flags, bsvc_resul
         r->max_process_bytes = bsvc_json_num(report, "max_process_bytes_per_iteration");
         r->serial_s = bsvc_json_num(report, "coordinator_s_per_iteration");
         r->handout_s = bsvc_json_num(report, "coordinator_handout_s_per_iteration");
+        r->light_s = bsvc_json_num(report, "luxel_parts_s");
+        r->light_parts = (int)bsvc_json_num(report, "luxel_parts");
         r->ok = isfinite(r->solve_s);
     }
     free(report);
@@ -612,6 +616,15 @@ void bench_service(bench_t *B)
                      "coordinator <-> workers, both directions, 2 workers");
     bench_row(B, "service_checkpoint_ms", r21.checkpoints ? 1e3 * r21.checkpoint_s / r21.checkpoints : NAN, "ms",
               r21.checkpoints, "mean per checkpoint");
+    /* The luxel phase on the workers (docs/protocol.md "The luxel phase"),
+     * the last round's jobs: its parts lit by 1 and 2 one-thread workers
+     * and by one two-thread worker. */
+    snprintf(note, sizeof note, "the luxel phase on one 1-thread worker, %d parts", cr.r11.light_parts);
+    bench_row(B, "service_luxel_s_1x1", cr.r11.light_s, "s", 1, note);
+    bench_row(B, "service_luxel_s_2x1", cr.r21.light_s, "s", 1, "two 1-thread workers");
+    bench_row(B, "service_luxel_s_1x2", cr.r12.light_s, "s", 1, "one 2-thread worker");
+    bench_row(B, "service_luxel_speedup_2x1_vs_1x1", cr.r11.light_s / cr.r21.light_s, "ratio", 1,
+              "its batches' set-up is paid per batch");
 
     /* Sealed: the same runs with a token on every side. */
     if (bsvc_rounds(B, &big, 1, &sr) != 0) {
