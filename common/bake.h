@@ -255,6 +255,11 @@ int bake_write_dir(bake_t *b, const rad_state_t *st, int why, const bake_out_opt
 #define BAKE_LIGHT_MAX_PARTS 1024
 #define BAKE_LIGHT_PART_LUXELS 8192 /* the plan's aim: about this many luxels per part */
 
+/* The luxel length an OBJ or .map bake's luxel phase lights b at: the
+ * job's luxel size, else an eighth of its patch (LUXEL_DEFAULT_DIV) fitted
+ * to the scene (a compiled level's luxels are Quake's 16 units). */
+double bake_luxel_size(const bake_t *b);
+
 /* 1 if the output step of b with o has a luxel phase to share out (luxel
  * lighting; patch lighting has none). */
 int bake_light_parted(const bake_t *b, const bake_out_opts_t *o);

@@ -310,7 +310,7 @@ static lightmap_t *bake__lightmap(const bake_t *j, const rad_state_t *st, const 
     }
     /* Luxels lit one by one resolve light finer than the patches do: by
      * default twice as fine as patch lighting's (an eighth of a patch). */
-    double luxel = !(j->o.luxel_size > 0) ? lightmap_fit_luxel(j->scene, j->patch_size / LUXEL_DEFAULT_DIV) : j->luxel_size;
+    double luxel = bake_luxel_size(j);
     rad_opts_t ro = o->rad ? *o->rad : rad_opts_default();
     luxel_opts_t lo = {.extra = o->extra, .threads = o->threads, .seed = ro.seed, .no_pvs = j->pvs == NULL,
                        .gather = o->gather < 0 ? 0 : o->gather > 0 ? o->gather : LUXEL_GATHER,
@@ -430,11 +430,18 @@ static int bake__level_glb(bake_t *j, const rad_state_t *st, const bake_out_opts
     return rc;
 }
 
+/* The light step's options for a compiled level's outputs: bake_write's
+ * and bake_light's are the same, so the two build the same passes. */
+static qlight_light_opts_t bake__qlight_opts(const bake_out_opts_t *o)
+{
+    return (qlight_light_opts_t){.extra = o->extra, .gather = o->gather, .threads = o->threads,
+                                 .bspx_hdr = o->bspx, .minlight = o->minlight, .part = o->part};
+}
+
 static int bake__write_level(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t *o, sink_t *k,
                              rb_err_t *err)
 {
-    qlight_light_opts_t lo = {.extra = o->extra, .gather = o->gather, .threads = o->threads,
-                              .bspx_hdr = o->bspx, .minlight = o->minlight, .part = o->part};
+    qlight_light_opts_t lo = bake__qlight_opts(o);
     qlight_result_t r;
     double t0 = rb_now();
     int rc = qlight_level_light(j->level, j, st, &lo, &r, NULL, NULL, err);
@@ -517,24 +524,22 @@ int bake_write(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t 
 
 /* ---- the luxel phase in parts ------------------------------------------------------- */
 
+double bake_luxel_size(const bake_t *b)
+{
+    return !(b->o.luxel_size > 0) ? lightmap_fit_luxel(b->scene, b->patch_size / LUXEL_DEFAULT_DIV) : b->luxel_size;
+}
+
 int bake_light_parted(const bake_t *b, const bake_out_opts_t *o)
 {
     return b && b->scene && b->scene->npolys > 0 && (b->level || o->lighting == BAKE_LIGHTING_LUXEL);
 }
 
-/* The luxel length the phase lights b at (bake__lightmap's, Quake's 16). */
-static double bake__luxel_of(const bake_t *b)
-{
-    if (b->level)
-        return 16;
-    return !(b->o.luxel_size > 0) ? lightmap_fit_luxel(b->scene, b->patch_size / LUXEL_DEFAULT_DIV) : b->luxel_size;
-}
 
 int bake_light_plan(const bake_t *b, const bake_out_opts_t *o, int **first)
 {
     int n = b->scene->npolys;
     double aim = o && o->part_luxels > 0 ? o->part_luxels : BAKE_LIGHT_PART_LUXELS;
-    double l = bake__luxel_of(b), total = 0;
+    double l = b->level ? 16 : bake_luxel_size(b), total = 0; /* Quake's luxels are 16 units */
     double *w = rb_malloc((size_t)RB_MAX(n, 1) * sizeof *w);
     /* A polygon's weight: its luxels, and a few for its border and its
      * fixed costs, so that many small polygons count too. */
@@ -566,8 +571,7 @@ int bake_light_plan(const bake_t *b, const bake_out_opts_t *o, int **first)
 int bake_light(bake_t *b, const rad_state_t *st, const bake_out_opts_t *o, rb_err_t *err)
 {
     if (b->level) {
-        qlight_light_opts_t lo = {.extra = o->extra, .gather = o->gather, .threads = o->threads,
-                                  .bspx_hdr = o->bspx, .minlight = o->minlight, .part = o->part};
+        qlight_light_opts_t lo = bake__qlight_opts(o);
         qlight_result_t r;
         int rc = qlight_level_light(b->level, b, st, &lo, &r, NULL, NULL, err);
         if (rc < 0)

@@ -186,7 +186,6 @@ typedef struct run {
     int *light_first;          /* light_n + 1 */
     uint8_t *light_state;      /* per part: to do, out, done */
     uint64_t *light_owner;     /* per part out: its worker's session */
-    double *light_sent_s;
     double *light_per;         /* seconds per part of the batches back (a ring of light_n) */
     int light_nper;
     lmpart_t *light_part;      /* the parts back, checked; the outputs copy them */
@@ -260,6 +259,8 @@ void coord__light_verify(run_t *r, const bake_out_opts_t *o);
 void coord__light_verified(run_t *r);
 
 /* ---- coord_job.c ---- */
+/* qsort's order of doubles, ascending. */
+int coord__cmp_double(const void *a, const void *b);
 /* Release every worker of r's job. */
 void coord__release_all(run_t *r);
 /* The outputs' work (bake_write in a work thread, then the store). */

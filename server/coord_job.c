@@ -409,7 +409,7 @@ static int hand_out(run_t *r, const int *ids, int n, int tree)
 }
 
 
-static int cmp_double(const void *a, const void *b)
+int coord__cmp_double(const void *a, const void *b)
 {
     double x = *(const double *)a, y = *(const double *)b;
     return (x > y) - (x < y);
@@ -428,7 +428,7 @@ static double share_allowance(const run_t *r)
             t[n++] = r->it.s[k].took_s / fmax(r->it.s[k].work, 1);
     double a = 0;
     if (n > 0) {
-        qsort(t, (size_t)n, sizeof *t, cmp_double);
+        qsort(t, (size_t)n, sizeof *t, coord__cmp_double);
         a = COORD_SHARE_SLOWER * (n % 2 ? t[n / 2] : 0.5 * (t[n / 2 - 1] + t[n / 2]));
     }
     free(t);

@@ -120,19 +120,18 @@ static int light_hand(run_t *r, coord_worker_t *w)
     lw->radiance = first ? r->light_rad : NULL;
     lw->radiance_len = first ? r->light_rad_len : 0;
     long sent = conn_send(w->conn, &m, &r->dims);
-    free(ids);
-    if (sent <= 0)
+    if (sent <= 0) {
+        free(ids);
         return 0; /* conn.c is closing it: coord__light_gone gives the parts back */
+    }
     r->bytes_sent += (uint64_t)sent;
     w->light_job = (uint64_t)r->id;
     double now = rb_now();
-    for (int i = 0, k = 0; k < r->light_n && i < n; k++)
-        if (r->light_state[k] == PART_TODO) {
-            r->light_state[k] = PART_OUT;
-            r->light_owner[k] = w->conn->session;
-            r->light_sent_s[k] = now;
-            i++;
-        }
+    for (int i = 0; i < n; i++) {
+        r->light_state[ids[i]] = PART_OUT;
+        r->light_owner[ids[i]] = w->conn->session;
+    }
+    free(ids);
     w->light_out = n;
     w->light_batch = n;
     w->light_sent_s = now;
@@ -169,12 +168,6 @@ static void light_give_back(run_t *r, uint64_t session)
             r->light_state[k] = PART_TODO;
 }
 
-static int cmp_dbl(const void *a, const void *b)
-{
-    double x = *(const double *)a, y = *(const double *)b;
-    return (x > y) - (x < y);
-}
-
 /* When w's batch is late (rb_now seconds). */
 static double light_due(const run_t *r, const coord_worker_t *w)
 {
@@ -182,7 +175,7 @@ static double light_due(const run_t *r, const coord_worker_t *w)
     if (r->light_nper > 0) {
         double *s = rb_malloc((size_t)r->light_nper * sizeof *s);
         memcpy(s, r->light_per, (size_t)r->light_nper * sizeof *s);
-        qsort(s, (size_t)r->light_nper, sizeof *s, cmp_dbl);
+        qsort(s, (size_t)r->light_nper, sizeof *s, coord__cmp_double);
         double med = s[r->light_nper / 2];
         free(s);
         allow = fmin(allow, fmax(r->c->o.share_min_s > 0 ? r->c->o.share_min_s : COORD_SHARE_MIN_S,
@@ -250,7 +243,6 @@ void coord__light_start(run_t *r)
     r->light_n = bake_light_plan(r->job, &o, &r->light_first);
     r->light_state = rb_calloc((size_t)r->light_n, 1);
     r->light_owner = rb_calloc((size_t)r->light_n, sizeof *r->light_owner);
-    r->light_sent_s = rb_calloc((size_t)r->light_n, sizeof *r->light_sent_s);
     r->light_per = rb_calloc((size_t)r->light_n, sizeof *r->light_per);
     r->light_part = lmpart_new(r->job->scene->npolys);
     r->light_who = rb_calloc((size_t)r->light_n, sizeof *r->light_who);
@@ -401,7 +393,6 @@ void coord__light_free(run_t *r)
     free(r->light_first);
     free(r->light_state);
     free(r->light_owner);
-    free(r->light_sent_s);
     free(r->light_per);
     free(r->light_rad);
     lmpart_free(r->light_part);

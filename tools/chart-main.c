@@ -198,7 +198,7 @@ static void luxel_measure(const chart_t *ch, const bake_t *k, const rad_state_t 
 {
     *rms = *within5 = NAN;
     const scene_t *s = k->scene;
-    double luxel = lightmap_fit_luxel(s, k->patch_size / LUXEL_DEFAULT_DIV);
+    double luxel = bake_luxel_size(k);
     luxel_opts_t lo = {.threads = ch->threads, .seed = rad_opts_default().seed, .gather = LUXEL_GATHER,
                        .no_pvs = k->pvs == NULL};
     rb_err_t err;
