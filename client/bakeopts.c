@@ -3,6 +3,7 @@
  * scene file with the files it refers to, and the Submit message.
  */
 #include "bakeopts.h"
+#include "refine.h"
 #include "cli.h"
 #include "fs.h"
 #include "lightmap.h"
@@ -49,6 +50,8 @@ void bakeopts_usage(int cmd, FILE *f)
             "  --entities               .map scenes: bake brush entities (doors, platforms) too\n"
             "  --allow-leak             .map scenes: bake a map that leaks\n"
             "  --patch-size S           patch size in world units (default: from the scene's size)\n"
+            "  --adaptive N             adaptive patches, 0..4: cells start 2^N patch sizes and split where the\n"
+            "                           light varies across them, down to the patch size (default 0: uniform)\n"
             "  --form-factor area|point form factor method (default area)\n"
             "  --vis-rays K             visibility rays per patch pair, area method (default 4)\n"
             "  --vis-adapt F|off        one ray for a pair whose form factor is below F (default: 0.01\n"
@@ -93,10 +96,11 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
     enum { O_LIGHT = 256, O_PATCH, O_FF, O_VIS, O_ADAPT, O_THR, O_MAXIT, O_SPL, O_NOPVS, O_THREADS, O_SEED,
            O_TRACE, O_LUXEL, O_EXPO, O_CAM, O_SIZE, O_QUIET, O_HELP, O_MAT, O_ENT, O_LEAK, O_WORKERS, O_REDUCE,
            O_WAIT, O_JSON, O_SERVER, O_TOKEN, O_LIGHTING, O_LIGHTMAP, O_EXTRA, O_GATHER, O_PHYS, O_BSCALE, O_MINL,
-           O_DIRT, O_DDEPTH, O_DSCALE, O_DGAIN, O_DANGLE, O_BSPX, O_NOLIT, O_PTIME, O_PMEM };
+           O_DIRT, O_DDEPTH, O_DSCALE, O_DGAIN, O_DANGLE, O_BSPX, O_NOLIT, O_PTIME, O_PMEM, O_PADAPT };
     static const struct option opts[] = {
         {"light", required_argument, NULL, O_LIGHT},
         {"patch-size", required_argument, NULL, O_PATCH},
+        {"adaptive", required_argument, NULL, O_PADAPT},
         {"form-factor", required_argument, NULL, O_FF},
         {"vis-rays", required_argument, NULL, O_VIS},
         {"vis-adapt", required_argument, NULL, O_ADAPT},
@@ -315,6 +319,11 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
             if (cli_parse_int("--extra", optarg, 1, LIGHTMAP_MAX_EXTRA, &v) != 0)
                 return -1;
             o->extra = v;
+            break;
+        case O_PADAPT:
+            if (cli_parse_int("--adaptive", optarg, 0, REFINE_MAX_LEVELS, &v) != 0)
+                return -1;
+            o->patch_adapt = v;
             break;
         case O_GATHER:
             if (!strcmp(optarg, "off")) {
@@ -629,6 +638,7 @@ void bakeopts_submit_msg(const bakeopts_t *o, const bakeopts_file_t *f, scene_li
                    : f->format == JOB_FORMAT_BSP ? RAD_VIS_ADAPT_LEVEL
                                                  : 0;
     p->patch_size = o->patch_size;
+    p->patch_adapt = o->patch_adapt;
     p->luxel_size = o->luxel_size;
     memcpy(p->materials, f->materials, sizeof p->materials);
     p->entities = o->entities;

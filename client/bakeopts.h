@@ -24,6 +24,7 @@ typedef struct bakeopts {
     const char **lights;      /* --light specs, validated */
     int nlights;
     double patch_size;        /* 0: default */
+    int patch_adapt;          /* --adaptive N: 0 uniform, else refine.h's levels */
     double luxel_size;        /* 0: default */
     double exposure;
     bake_lighting_t lighting; /* --lighting */

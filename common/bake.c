@@ -164,12 +164,35 @@ static int bake__patches(bake_t *b, rb_err_t *err)
      * solver's state (the tracer and the solver's ranges come after) */
     size_t left = bake__budget_left(b);
     double room = left ? (double)left / (double)(sizeof(patch_t) + rad_bytes_per_patch()) : 0;
-    b->patches = patch_build(b->bsp, b->patch_size, left ? RB_MAX(room, 1e-9) : 0, err);
-    return b->patches ? 0 : bake__failed(err);
+    if (b->o.adapt <= 0) {
+        b->patches = patch_build(b->bsp, b->patch_size, left ? RB_MAX(room, 1e-9) : 0, err);
+        return b->patches ? 0 : bake__failed(err);
+    }
+    /* Adaptive: the base grid at 2^adapt patch sizes, split by what the
+     * direct light and the near surfaces ask for (refine.h), which traces
+     * rays: the tracer is built here, before its own phase. The splits
+     * make at most the uniform grid's count, which the budget bounds. */
+    if (b->o.adapt > REFINE_MAX_LEVELS)
+        return rb_err_set(err, RB_EINVAL, "adaptive patches: %d levels, want 0..%d", b->o.adapt, REFINE_MAX_LEVELS);
+    double base = ldexp(b->patch_size, b->o.adapt);
+    if (patch_check_count(b->bsp, b->patch_size, left ? RB_MAX(room, 1e-9) : 0, err) < 0)
+        return bake__failed(err);
+    b->patches = patch_build(b->bsp, base, 0, err);
+    if (!b->patches)
+        return bake__failed(err);
+    b->tracer = trace_new(b->scene, b->bsp, b->o.trace, err);
+    if (!b->tracer)
+        return bake__failed(err);
+    if (refine_patches(b->patches, b->scene, b->bsp, b->pvs, b->tracer, b->o.adapt, b->o.threads, &b->refine,
+                       err) < 0)
+        return bake__failed(err);
+    return 0;
 }
 
 static int bake__tracer(bake_t *b, rb_err_t *err)
 {
+    if (b->tracer)
+        return 0; /* built by the adaptive patches */
     b->tracer = trace_new(b->scene, b->bsp, b->o.trace, err);
     return b->tracer ? 0 : bake__failed(err);
 }
@@ -266,6 +289,7 @@ bake_t *bake_new_job(const job_input_t *in, const void *pvs_blob, size_t pvs_len
     bake_opts_t o = {
         .patch_size = in->patch_size,
         .luxel_size = in->luxel_size,
+        .adapt = in->patch_adapt,
         .no_pvs = in->no_pvs,
         .trace = in->trace,
         .threads = in->threads,

@@ -41,6 +41,7 @@
 #include "pvs.h"
 #include "rad.h"
 #include "rb.h"
+#include "refine.h"
 #include "scene.h"
 #include "sink.h"
 #include "trace.h"
@@ -63,6 +64,8 @@ typedef struct bake_opts {
     double patch_size;   /* > 0: world units; 0: patch_default_size x patch_scale */
     double patch_scale;  /* with patch_size 0: the default size times this; 0: 1 */
     double luxel_size;   /* 0: lightmap_default_luxel */
+    int adapt;           /* 0: uniform patches; 1..REFINE_MAX_LEVELS: cells start 2^adapt x the patch size
+                          * and split where the light varies (refine.h) */
     int no_pvs;          /* 1: no PVS (every leaf sees every leaf) */
     trace_backend_t trace; /* 0 (TRACE_BSP) is a valid backend: set it */
     int threads;         /* PVS threads; 0: all cores */
@@ -94,6 +97,7 @@ typedef struct bake {
     double patch_size, luxel_size; /* resolved once the patches exist (luxel_size: lightmap.h's default
                                     * for patch lighting unless o.luxel_size; bake_write halves a default
                                     * one for luxels) */
+    refine_stats_t refine; /* o.adapt > 0: what the adaptive patches did (refine.h) */
     int pvs_from_cache;    /* 1: the PVS came from opts.pvs_blob */
     int pvs_none;          /* 1: too many portals for a PVS (pvs_build's RB_EEMPTY): pvs is NULL and
                             * every leaf sees every leaf, with a warning on the scene */

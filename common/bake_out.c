@@ -139,6 +139,12 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
     json_int(&js, "leaves", j->bsp->nleaves);
     json_int(&js, "empty_leaves", j->portals->empty_leaves);
     json_int(&js, "patches", j->patches->n);
+    if (j->o.adapt > 0) { /* what the adaptive patches did (refine.h) */
+        json_int(&js, "patches_before_splits", j->refine.before);
+        json_int(&js, "patch_splits_light", j->refine.split_light);
+        json_int(&js, "patch_splits_contact", j->refine.split_contact);
+        json_num(&js, "patch_split_rays", (double)j->refine.rays);
+    }
     json_num(&js, "pvs_mean_visible_leaves", j->pvs ? pvs_density(j->pvs, j->bsp) : (double)j->portals->empty_leaves);
     json_int(&js, "pvs_capped_portals", j->pvs ? j->pvs->capped_portals : 0);
     json_int(&js, "lightmap_width", lm->w);
@@ -149,6 +155,7 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
     json_int(&js, "vis_rays", ro.vis_rays);
     json_num(&js, "vis_adapt", ro.vis_adapt);
     json_num(&js, "patch_size", j->patch_size);
+    json_int(&js, "adaptive", j->o.adapt);
     json_num(&js, "luxel_size", lm->luxel);
     json_num(&js, "threshold", ro.threshold);
     json_int(&js, "max_iterations", ro.max_iterations);

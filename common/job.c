@@ -13,6 +13,7 @@
 
 #include "bspfile.h"
 #include "qlight.h"
+#include "refine.h"
 
 #include "mapscene.h"
 #include "maptex.h"
@@ -28,6 +29,8 @@
 #define JOB_INPUT_MAGIC "RBJI"
 #define JOB_INPUT_VERSION 1   /* no level options */
 #define JOB_INPUT_VERSION_LEVEL 2 /* with job_level_opts_t after the tracer */
+#define JOB_INPUT_VERSION_ADAPT 3 /* with patch_adapt and a level flag after the tracer, the level options
+                                   * after them when the flag is 1 */
 #define JOB_PVS_MAGIC "RBPV"
 #define JOB_PVS_VERSION 1
 #define JOB_MAX_EXTRA 64
@@ -211,8 +214,9 @@ void *job_input_pack(const job_input_t *in, size_t *len)
      * its bytes, so its job_hash and its PVS cache entry. */
     const job_level_opts_t *lv = &in->level;
     int v2 = job_level_opts_any(lv);
+    int v3 = in->patch_adapt != 0; /* likewise: version 3 only for adaptive patches */
     job__put(&b, JOB_INPUT_MAGIC, 4);
-    job__u32(&b, v2 ? JOB_INPUT_VERSION_LEVEL : JOB_INPUT_VERSION);
+    job__u32(&b, v3 ? JOB_INPUT_VERSION_ADAPT : v2 ? JOB_INPUT_VERSION_LEVEL : JOB_INPUT_VERSION);
     job__u32(&b, (uint32_t)in->format);
     job__f64(&b, in->patch_size);
     job__f64(&b, in->luxel_size);
@@ -220,6 +224,10 @@ void *job_input_pack(const job_input_t *in, size_t *len)
     job__u32(&b, (uint32_t)in->entities);
     job__u32(&b, (uint32_t)in->allow_leak);
     job__u32(&b, (uint32_t)in->trace);
+    if (v3) {
+        job__u32(&b, (uint32_t)in->patch_adapt);
+        job__u32(&b, (uint32_t)v2);
+    }
     if (v2) {
         job__u32(&b, (uint32_t)lv->physical);
         job__f64(&b, lv->bounce_scale);
@@ -271,8 +279,8 @@ int job_input_unpack(const void *blob, size_t len, job_input_t *in, job_file_t *
     r.left = len - 4;
     job__take(&r, 4, "magic");
     uint32_t version = job__get_u32(&r, "version");
-    if (version != JOB_INPUT_VERSION && version != JOB_INPUT_VERSION_LEVEL)
-        return job__fail(&r, "version", "is not 1 or 2");
+    if (version != JOB_INPUT_VERSION && version != JOB_INPUT_VERSION_LEVEL && version != JOB_INPUT_VERSION_ADAPT)
+        return job__fail(&r, "version", "is not 1, 2 or 3");
     job_input_t o;
     memset(&o, 0, sizeof o);
     o.format = (job_format_t)job__get_u32(&r, "format");
@@ -294,7 +302,19 @@ int job_input_unpack(const void *blob, size_t len, job_input_t *in, job_file_t *
     o.entities = (int)ent;
     o.allow_leak = (int)leak;
     o.trace = (trace_backend_t)trace;
-    if (version == JOB_INPUT_VERSION_LEVEL) {
+    int has_level = version == JOB_INPUT_VERSION_LEVEL;
+    if (version == JOB_INPUT_VERSION_ADAPT) {
+        uint32_t adapt = job__get_u32(&r, "patch_adapt"), lf = job__get_u32(&r, "level flag");
+        if (r.failed)
+            return RB_EPARSE;
+        if (adapt < 1 || adapt > REFINE_MAX_LEVELS)
+            return job__fail(&r, "patch_adapt", "is not 1..4 in a version 3 input");
+        if (lf > 1)
+            return job__fail(&r, "level flag", "is not 0 or 1");
+        o.patch_adapt = (int)adapt;
+        has_level = lf == 1;
+    }
+    if (has_level) {
         job_level_opts_t *lv = &o.level;
         uint32_t phys = job__get_u32(&r, "level.physical");
         lv->bounce_scale = job__get_f64(&r, "level.bounce_scale");

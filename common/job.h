@@ -68,6 +68,7 @@ typedef struct job_input {
     int nlights;
     double patch_size;      /* 0: patch_default_size */
     double luxel_size;      /* 0: lightmap_default_luxel */
+    int patch_adapt;        /* 0: uniform patches; 1..REFINE_MAX_LEVELS: adaptive (bake_opts_t.adapt) */
     int no_pvs;             /* 1: no PVS (every leaf sees every leaf) */
     const char *materials;  /* .map: the name of the extra file holding the materials table, or NULL */
     int entities, allow_leak; /* .map loading flags */

@@ -812,7 +812,9 @@ lightmap_t *lightmap_build_opts(const scene_t *s, const bsp_t *b, const patch_se
         lm->charts[i].surface = c.surface[i];
 
     /* Patch cells and lifted centres. */
-    double size = ps->size > 0 ? ps->size : luxel_size;
+    /* The kernel follows the finest patches (adaptive ones: refine.h): a
+     * texel among large patches finds none at that radius and widens. */
+    double size = patch_finest(ps) > 0 ? patch_finest(ps) : luxel_size;
     c.radius = LIGHTMAP_RADIUS * size;
     c.cell = c.radius;
     c.delta = fmax(fmin(1e-3 * size, 1e-3 * luxel_size), 16 * c.eps);

@@ -648,7 +648,7 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     c.dirt_off = lo.dirt_off;
     c.far = 4 * v3_dist(s->mins, s->maxs) + 1;
     c.lift = DIRECT_LIFT * (b ? b->eps : scene_epsilon(s));
-    c.near = LUXEL_NEAR * ps->size;
+    c.near = LUXEL_NEAR * patch_finest(ps); /* the finest patches: uniform ones, or adaptive ones where they split */
     c.cells = rb_malloc((size_t)RB_MAX(ps->n, 1) * sizeof *c.cells);
     c.reflected = rb_malloc((size_t)RB_MAX(ps->n, 1) * sizeof *c.reflected);
     c.poly_first = rb_calloc((size_t)s->npolys + 1, sizeof *c.poly_first);

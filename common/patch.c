@@ -137,13 +137,10 @@ static int patch__cmp_leaf(const void *a, const void *b)
     return x->first < y->first ? -1 : x->first > y->first;
 }
 
-patch_set_t *patch_build(const bsp_t *b, double size, double max_count, rb_err_t *err)
+int patch_check_count(const bsp_t *b, double size, double max_count, rb_err_t *err)
 {
-    if (!(size > 0) || !isfinite(size)) {
-        rb_err_set(err, RB_EINVAL, "patch size must be a positive number (got %g)", size);
-        return NULL;
-    }
-    const scene_t *s = b->scene;
+    if (!(size > 0) || !isfinite(size))
+        return rb_err_set(err, RB_EINVAL, "patch size must be a positive number (got %g)", size);
     /* Bound the count before cutting: each fragment yields at most
      * (extent/size + 2)^2 cells. */
     double estimate = 0;
@@ -159,17 +156,26 @@ patch_set_t *patch_build(const bsp_t *b, double size, double max_count, rb_err_t
                    "patch size %g gives too many patches for this scene (up to ~%.3g, the limit is %d); use a "
                    "larger patch size (about %.3g)",
                    size, estimate, PATCH_MAX_COUNT, size * sqrt(estimate / PATCH_MAX_COUNT) * 1.25);
-        return NULL;
+        return RB_ELIMIT;
     }
     if (max_count > 0 && estimate > max_count) {
         rb_err_set(err, RB_ELIMIT,
                    "patch size %g gives up to ~%.3g patches, past the ~%.3g the preparation's memory budget has "
                    "room for; use a larger patch size (about %.3g) or a larger budget",
                    size, estimate, max_count, size * sqrt(estimate / max_count) * 1.25);
-        return NULL;
+        return RB_ELIMIT;
     }
+    return 0;
+}
+
+patch_set_t *patch_build(const bsp_t *b, double size, double max_count, rb_err_t *err)
+{
+    if (patch_check_count(b, size, max_count, err) < 0)
+        return NULL;
+    const scene_t *s = b->scene;
     patch_set_t *ps = rb_calloc(1, sizeof *ps);
     ps->size = size;
+    ps->fine = size;
     ps->nleaves = b->nleaves;
     for (int i = 0; i < b->nfrags; i++) {
         const bsp_frag_t *f = &b->frags[i];
@@ -203,7 +209,108 @@ void patch_free(patch_set_t *ps)
     free(ps->p);
     free(ps->pts);
     free(ps->leaf_first);
+    free(ps->level);
     free(ps);
+}
+
+double patch_finest(const patch_set_t *ps)
+{
+    return ps->fine > 0 ? ps->fine : ps->size;
+}
+
+double patch_cell(const patch_set_t *ps, int i)
+{
+    return ps->level ? ldexp(ps->size, -ps->level[i]) : ps->size;
+}
+
+int patch_quarters(const patch_set_t *ps, int i, double eps, winding_t *out[4])
+{
+    const patch_t *p = &ps->p[i];
+    vec3_t u, v;
+    patch_basis(p->n, &u, &v);
+    /* The centroid lies inside the (convex) piece of the cell it was cut
+     * from, so it names the cell. */
+    double cell = patch_cell(ps, i);
+    double mu = (floor(v3_dot(p->c, u) / cell) + 0.5) * cell;
+    double mv = (floor(v3_dot(p->c, v) / cell) + 0.5) * cell;
+    winding_t *w = winding_from_points(&ps->pts[p->first], p->npts);
+    winding_t *half[2] = {NULL, NULL};
+    winding_split(w, (plane_t){u, mu}, eps, &half[0], &half[1]);
+    winding_free(w);
+    int n = 0;
+    double least = 1e-9 * p->area;
+    for (int h = 0; h < 2; h++) {
+        if (!half[h])
+            continue;
+        winding_t *q[2] = {NULL, NULL};
+        winding_split(half[h], (plane_t){v, mv}, eps, &q[0], &q[1]);
+        winding_free(half[h]);
+        for (int k = 0; k < 2; k++) {
+            if (q[k] && q[k]->n >= 3 && winding_area(q[k]) > least) {
+                winding_clean(q[k], eps * 1e-3);
+                out[n++] = q[k];
+            } else {
+                winding_free(q[k]);
+            }
+        }
+    }
+    return n;
+}
+
+void patch_split(patch_set_t *ps, const uint8_t *split, double eps)
+{
+    patch_set_t out = {.size = ps->size, .fine = ps->fine, .nleaves = ps->nleaves};
+    uint8_t *level = NULL;
+    int cap_level = 0;
+    for (int i = 0; i < ps->n; i++) {
+        const patch_t *p = &ps->p[i];
+        int lv = ps->level ? ps->level[i] : 0;
+        winding_t *q[4];
+        int nq = 0;
+        if (split[i] && lv < 30)
+            nq = patch_quarters(ps, i, eps, q);
+        if (nq == 0) { /* kept (or nothing to cut: kept whole) */
+            winding_t *w = winding_from_points(&ps->pts[p->first], p->npts);
+            q[nq++] = w;
+        } else {
+            lv++;
+            out.fine = fmin(out.fine, ldexp(ps->size, -lv));
+        }
+        for (int k = 0; k < nq; k++) {
+            int before = out.n;
+            vec3_t u, v;
+            patch_basis(p->n, &u, &v);
+            patch__add_split(&out, q[k], p->poly, p->leaf, p->n, u, eps);
+            rb_grow(&level, &cap_level, out.n > 0 ? out.n : 1, 1);
+            memset(level + before, lv, (size_t)(out.n - before));
+        }
+    }
+    free(ps->p);
+    free(ps->pts);
+    free(ps->level);
+    ps->p = out.p;
+    ps->n = out.n;
+    ps->cap = out.cap;
+    ps->pts = out.pts;
+    ps->npts = out.npts;
+    ps->cap_pts = out.cap_pts;
+    ps->fine = out.fine;
+    ps->level = level;
+    if (ps->n > 0 && ps->cap > ps->n) { /* as patch_build: the count is final here */
+        ps->p = rb_realloc(ps->p, (size_t)ps->n * sizeof *ps->p);
+        ps->cap = ps->n;
+        ps->level = rb_realloc(ps->level, (size_t)ps->n);
+    }
+    if (ps->npts > 0 && ps->cap_pts > ps->npts) {
+        ps->pts = rb_realloc(ps->pts, (size_t)ps->npts * sizeof *ps->pts);
+        ps->cap_pts = ps->npts;
+    }
+    /* Splits stay within their patch, so the leaf order holds. */
+    memset(ps->leaf_first, 0, ((size_t)ps->nleaves + 1) * sizeof *ps->leaf_first);
+    for (int i = 0; i < ps->n; i++)
+        ps->leaf_first[ps->p[i].leaf + 1]++;
+    for (int l = 0; l < ps->nleaves; l++)
+        ps->leaf_first[l + 1] += ps->leaf_first[l];
 }
 
 double patch_total_area(const patch_set_t *ps)
@@ -217,5 +324,5 @@ double patch_total_area(const patch_set_t *ps)
 size_t patch_memory(const patch_set_t *ps)
 {
     return sizeof *ps + (size_t)ps->cap * sizeof *ps->p + (size_t)ps->cap_pts * sizeof *ps->pts +
-           ((size_t)ps->nleaves + 1) * sizeof *ps->leaf_first;
+           ((size_t)ps->nleaves + 1) * sizeof *ps->leaf_first + (ps->level ? (size_t)ps->cap : 0);
 }

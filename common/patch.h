@@ -20,6 +20,9 @@
 #include "bsp.h"
 #include "rb.h"
 #include "scene.h"
+#include "winding.h"
+
+#include <stdint.h>
 
 #define PATCH_MAX_POINTS 64 /* = FF_MAX_POINTS; larger cells are halved */
 /* At most this many patches, by an estimate that bounds the count from
@@ -43,7 +46,9 @@ typedef struct patch_set {
     int n, cap;
     vec3_t *pts;
     int npts, cap_pts;
-    double size;        /* the grid spacing used */
+    double size;        /* the grid spacing used: level 0's cells */
+    double fine;        /* the smallest cell any patch may have: size, or size / 2^levels once split */
+    uint8_t *level;     /* per patch, its cell's level (cells of size / 2^level): NULL while all are 0 */
     int nleaves;
     int *leaf_first;    /* nleaves + 1 entries: leaf l's patches are [leaf_first[l], leaf_first[l+1]) */
 } patch_set_t;
@@ -57,10 +62,34 @@ double patch_default_size(const scene_t *s);
  * estimated before cutting passes PATCH_MAX_COUNT or max_count (> 0: a
  * memory budget's room; 0: none but PATCH_MAX_COUNT). */
 patch_set_t *patch_build(const bsp_t *b, double size, double max_count, rb_err_t *err);
+
+/* patch_build's checks alone: 0 if size is positive and the count
+ * estimated for it fits PATCH_MAX_COUNT and max_count, else RB_EINVAL or
+ * RB_ELIMIT with err set as patch_build sets it. */
+int patch_check_count(const bsp_t *b, double size, double max_count, rb_err_t *err);
 void patch_free(patch_set_t *ps);
 
 /* The grid basis patch_build uses for a plane with unit normal n. */
 void patch_basis(vec3_t n, vec3_t *u, vec3_t *v);
+
+/* The smallest cell a patch of ps may have: ps->fine, or ps->size for a
+ * set that does not say (fine 0). */
+double patch_finest(const patch_set_t *ps);
+
+/* The side of patch i's grid cell: ps->size / 2^level. */
+double patch_cell(const patch_set_t *ps, int i);
+
+/* The pieces patch i would be split into: its polygon cut by the two
+ * lines through the middle of its grid cell (the next level's cells),
+ * at most 4, each with more than a negligible area, into out[] (the
+ * caller frees each with winding_free). Returns how many. */
+int patch_quarters(const patch_set_t *ps, int i, double eps, winding_t *out[4]);
+
+/* Replace every patch i with split[i] != 0 by patch_quarters' pieces, one
+ * level finer, in its place (so the set stays sorted by leaf and the order
+ * is a function of the splits alone), and set ps->fine to at most the
+ * finest cell made. Areas are kept exactly. */
+void patch_split(patch_set_t *ps, const uint8_t *split, double eps);
 
 /* Sum of patch areas. */
 double patch_total_area(const patch_set_t *ps);

@@ -285,6 +285,8 @@ static int wire__params_in(const Radbake__BakeParams *p, wire_params_t *o, const
         return rc;
     o->entities = p->entities ? 1 : 0;
     o->allow_leak = p->allow_leak ? 1 : 0;
+    if ((rc = wire__int_in(p->patch_adapt, &o->patch_adapt, msg, "params.patch_adapt", err)))
+        return rc;
     o->trace = (int)p->trace;
     o->exposure = p->exposure;
     o->lighting = (int)p->lighting;
@@ -756,6 +758,7 @@ static void wire__params_out(const wire_params_t *p, Radbake__BakeParams *o)
     o->materials = (char *)p->materials;
     o->entities = p->entities ? 1 : 0;
     o->allow_leak = p->allow_leak ? 1 : 0;
+    o->patch_adapt = (uint32_t)p->patch_adapt;
     o->trace = (Radbake__BakeParams__Trace)p->trace;
     o->exposure = p->exposure;
     o->lighting = (Radbake__BakeParams__Lighting)p->lighting;

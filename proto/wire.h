@@ -194,6 +194,7 @@ typedef struct wire_params {
     double patch_size, luxel_size;    /* 0: default, else 1e-9..1e12 */
     char materials[WIRE_MAX_NAME + 1]; /* an extra file's name, or "" */
     int entities, allow_leak;         /* 0 or 1 */
+    int patch_adapt;                  /* 0, or 1..REFINE_MAX_LEVELS: adaptive patches (job_input_t's) */
     int trace;                        /* 0 default, 1 + trace_backend_t */
     double exposure;                  /* -64..64 */
     int has_camera;                   /* 0, or camera[] holds X,Y,Z,TX,TY,TZ,FOV */

@@ -12,6 +12,7 @@
  */
 #include "wire.h"
 #include "wire_conn.h" /* wire_parse_hostport: Iterate.parent */
+#include "refine.h"
 
 #include "lightmap.h"
 #include "luxel.h"
@@ -246,6 +247,9 @@ static int wire__params(const wire_params_t *p, const char *msg, rb_err_t *err)
         return rb_err_set(err, RB_EINVAL, "%s.params.no_pvs=%d: want 0 or 1", msg, p->no_pvs);
     if ((p->entities != 0 && p->entities != 1) || (p->allow_leak != 0 && p->allow_leak != 1))
         return rb_err_set(err, RB_EINVAL, "%s.params: entities and allow_leak want 0 or 1", msg);
+    if (p->patch_adapt < 0 || p->patch_adapt > REFINE_MAX_LEVELS)
+        return rb_err_set(err, RB_EINVAL, "%s.params.patch_adapt=%d: want 0..%d", msg, p->patch_adapt,
+                          REFINE_MAX_LEVELS);
     if ((rc = wire__file_name(p->materials, 1, msg, "params.materials", err)))
         return rc;
     if ((rc = wire__range(p->trace, 0, 2, msg, "params.trace", err)))

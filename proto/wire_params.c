@@ -67,6 +67,7 @@ void wire_params_to_job_input(const wire_params_t *p, job_input_t *in)
     in->materials = p->materials[0] ? p->materials : NULL;
     in->entities = p->entities;
     in->allow_leak = p->allow_leak;
+    in->patch_adapt = p->patch_adapt;
     in->trace = wire_trace_backend(p->trace);
     in->level = p->level;
 }
@@ -88,6 +89,7 @@ int wire_params_from_job_input(wire_params_t *p, const job_input_t *in, rb_err_t
     snprintf(p->materials, sizeof p->materials, "%s", mat);
     p->entities = in->entities ? 1 : 0;
     p->allow_leak = in->allow_leak ? 1 : 0;
+    p->patch_adapt = in->patch_adapt;
     p->trace = wire_trace_code(in->trace);
     p->level = in->level;
     return 0;
@@ -110,6 +112,9 @@ int wire_params_match_job_input(const wire_params_t *p, const job_input_t *in, r
         return rb_err_set(err, RB_EINVAL, "params.entities=%d but the job says %d", p->entities, in->entities);
     if ((p->allow_leak ? 1 : 0) != (in->allow_leak ? 1 : 0))
         return rb_err_set(err, RB_EINVAL, "params.allow_leak=%d but the job says %d", p->allow_leak, in->allow_leak);
+    if (p->patch_adapt != in->patch_adapt)
+        return rb_err_set(err, RB_EINVAL, "params.patch_adapt=%d but the job says %d", p->patch_adapt,
+                          in->patch_adapt);
     if (wire_trace_backend(p->trace) != in->trace)
         return rb_err_set(err, RB_EINVAL, "params.trace=%s but the job says %s",
                           trace_backend_name(wire_trace_backend(p->trace)), trace_backend_name(in->trace));

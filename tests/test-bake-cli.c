@@ -178,7 +178,7 @@ TEST(bake_cli_bad_options_exit_2)
                          "--extra 9", "--extra 0", "--gather 0", "--gather 65", "--gather on",
                          "--size 32767x32767", "--prepare-timeout 0", "--prepare-memory 1000K",
                          "--prepare-memory 2X", "--prepare-timeout 1e8", "--vis-adapt 2",
-                         "--vis-adapt on", "--vis-adapt 0"};
+                         "--vis-adapt on", "--vis-adapt 0", "--adaptive 5", "--adaptive -1", "--adaptive two"};
     for (size_t i = 0; i < RB_COUNTOF(bad); i++) {
         char *out = NULL;
         ASSERT_EQ(bake(&out, scene, dir, bad[i]), 2);
@@ -385,5 +385,56 @@ TEST(bake_cli_lighting_options)
         if (i > 0)
             ASSERT(strstr(json, "\"extra\": 2"));
         free(json);
+    }
+}
+
+/* --adaptive: the coordinator and every worker prepare the job (its packed
+ * input carries the level count), so the patches, and with them every
+ * output byte, are the same for one worker and for two; the report says
+ * what the splits did, and there are fewer patches than the uniform grid
+ * of the same patch size. */
+TEST(bake_cli_adaptive_patches_any_worker_count)
+{
+    const char *scene = test_path("scenes/cornell/CornellBox-Original.obj");
+    const char *runs[] = {"--adaptive 2 --workers 1 --threads 1", "--adaptive 2 --workers 2 --threads 1",
+                          "--workers 1"};
+    double patches[3], before = 0;
+    for (size_t i = 0; i < RB_COUNTOF(runs); i++) {
+        char dir[1024], opts[256], *out = NULL;
+        snprintf(dir, sizeof dir, "%s/out%zu", test_tmpdir(), i);
+        snprintf(opts, sizeof opts, "--patch-size 0.2 --threshold 1e-2 --size 32x24 %s", runs[i]);
+        int rc = bake(&out, scene, dir, opts);
+        if (rc != 0)
+            fprintf(stderr, "%s\n", out);
+        ASSERT_EQ(rc, 0);
+        free(out);
+        char p[1200];
+        snprintf(p, sizeof p, "%s/report.json", dir);
+        char *json = fx_slurp(p, NULL);
+        patches[i] = json_num(json, "patches");
+        if (i < 2) {
+            ASSERT(json_num(json, "adaptive") == 2);
+            before = json_num(json, "patches_before_splits");
+            ASSERT(before > 0 && before < patches[i]);
+            ASSERT(json_num(json, "patch_splits_light") + json_num(json, "patch_splits_contact") > 0);
+        } else {
+            ASSERT(json_num(json, "adaptive") == 0);
+            ASSERT(!strstr(json, "patches_before_splits"));
+        }
+        free(json);
+    }
+    fprintf(stderr, "adaptive: %.0f patches from %.0f (uniform at the patch size: %.0f)\n", patches[0], before,
+            patches[2]);
+    ASSERT(patches[0] == patches[1] && patches[0] < patches[2]);
+    const char *same[] = {"lightmap.hdr", "patches.csv"};
+    for (size_t k = 0; k < RB_COUNTOF(same); k++) {
+        char a[1200], b[1200];
+        snprintf(a, sizeof a, "%s/out0/%s", test_tmpdir(), same[k]);
+        snprintf(b, sizeof b, "%s/out1/%s", test_tmpdir(), same[k]);
+        size_t na, nb;
+        char *x = fx_slurp(a, &na), *y = fx_slurp(b, &nb);
+        ASSERT(na == nb && !memcmp(x, y, na));
+        free(x);
+        free(y);
     }
 }

@@ -24,7 +24,9 @@
  * and the report.json pins with them, which also gained
  * parameters.vis_adapt and lighting.gather_nodes/gathered_self;
  * patches.csv and the patch lighting's lightmap.hdr did not (vis_adapt is
- * off for OBJ and .map bakes).
+ * off for OBJ and .map bakes). The report.json pins moved once more when
+ * its parameters gained "adaptive" (0 here: uniform patches, refine.h);
+ * nothing else in them did.
  */
 #include "sha256.h"
 #include "test.h"
@@ -112,7 +114,7 @@ TEST(golden_cornell_default)
     golden("scenes/cornell/CornellBox-Original.obj", "", 
            "6ae03fd105382169f1a936904b288588ffc9b60b543d4d651d05a27b4bc44d03",
            "e0fc7b928c69b8d235badd0e8c7464617f3921ed71d5024707236da25ac1706f",
-           "7ddd3b398b5235d78f43b469c43f8fb6bdc2710e8f1ac0c2fdf01420de183dda");
+           "1666b36ef79121ad45c42580fed915f859dfaba741e68cb47b9e6783234d92fb");
 }
 
 TEST(golden_rooms_default)
@@ -120,7 +122,7 @@ TEST(golden_rooms_default)
     golden("scenes/rooms/rooms.obj", "", 
            "16d5d7f7da9df522c5ca390b15639edbf6bc066ff3c3ac6ffaf64b0a2733acd3",
            "1e17ad18c8a59a1b33909169a86ef25e01e6eef2a1c051158f85b1f2cbdd0eda",
-           "8055446e05d58f29ad130638d96ed5b0422361bb255c0786af3676670fa05e5c");
+           "e2271e7cb003a04fa490f945dbadb8d2f8a60c7d7b45221b9dad8b1d791ca1bb");
 }
 
 /* E1M1 at its default patches, the first 8 iterations (the whole bake is
@@ -134,7 +136,7 @@ TEST(golden_e1m1_default)
     golden("scenes/quake/E1M1-edited-ents.map", opts, 
            "82965034ad88999494f57e8b7ea03d9441b21b46ea3c463244ebe7c2f5ad1ad1",
            "bfe02785ef1ce653e37e968a04231cc47b54650e8ffe866d25aad434a5156f2e",
-           "ea8fb3c5290a832d38d329775013a820e6d22dacfa79d1e49546af2e8b6ba903");
+           "cb1c1df435deb1f3fafd783ca3e17ae859c0d9b992407c382c577ac8641ffc99");
 }
 
 /* The patch lighting of before the luxel phase, bit for bit: the same
@@ -144,5 +146,5 @@ TEST(golden_cornell_patch_lighting)
     golden("scenes/cornell/CornellBox-Original.obj", "--lighting patch",
            "6ae03fd105382169f1a936904b288588ffc9b60b543d4d651d05a27b4bc44d03",
            "7bdd27e198cf838c9546a4b3f6e34dd1beb3fd096ab00fb581707d0e73b0f7aa",
-           "c1b3ca95ddbb23925b9c53d8fcdf27442ba60276d024aba65c564e9829a99569");
+           "05fdfed3200f70cbea10d030d2e79fc084b9c261ffe63adb8d8e07402c708673");
 }

@@ -6,6 +6,7 @@
  * its referenced files from the job alone, never from the host.
  */
 #include "fixtures.h"
+#include "refine.h"
 #include "test.h"
 
 #include "bake.h"
@@ -287,6 +288,80 @@ TEST(job_input_level_options_pack_as_version_2)
         ASSERT(ex == NULL && li == NULL);
     }
     free(p);
+}
+
+/* Adaptive patches pack as version 3: the other fields as in versions 1
+ * and 2, patch_adapt and a level flag after the tracer, the level block
+ * after them when the flag says so; each round trip keeps every field and
+ * each level count has its own hash. Out-of-range values are refused. */
+TEST(job_input_adaptive_patches_pack_as_version_3)
+{
+    static const job_file_t extra[2] = {{"m.txt", "* Kd 1 1 1\n", 11}, {"b.bin", "\0\1\2", 3}};
+    static const scene_light_t lights[2] = {{.pos = {1, 2, 3}, .intensity = {4, 5, 6}},
+                                            {.pos = {-1, 0.5, 1e9}, .intensity = {0, 0, 0.25}}};
+    ref_buf_t ref;
+    char h[REFINE_MAX_LEVELS + 1][65];
+    for (int lv = 0; lv <= 1; lv++)
+        for (int a = 0; a <= REFINE_MAX_LEVELS; a++) {
+            job_input_t in = small_input(lv ? JOB_FORMAT_BSP : JOB_FORMAT_OBJ, extra, lights);
+            if (lv)
+                in.level.dirt = 1;
+            in.patch_adapt = a;
+            size_t len;
+            uint8_t *p = job_input_pack(&in, &len);
+            ASSERT_EQ(le32_at(p + 4), a ? 3 : lv ? 2 : 1);
+            ref_pack_v1(&in, &ref);
+            ASSERT(!memcmp(p + 8, ref.p + 8, 36)); /* format .. trace as in version 1 */
+            if (a) {
+                ASSERT_EQ(len, ref.n + 8 + (lv ? 4 + 8 + 4 + 4 * 8 : 0));
+                ASSERT_EQ(le32_at(p + 44), a);
+                ASSERT_EQ(le32_at(p + 48), lv);
+            }
+            job_input_t o;
+            job_file_t *ex;
+            scene_light_t *li;
+            rb_err_t err = {{0}};
+            ASSERT_EQ(job_input_unpack(p, len, &o, &ex, &li, &err), 0);
+            ASSERT_EQ(o.patch_adapt, a);
+            ASSERT(!memcmp(&o.level, &in.level, sizeof o.level));
+            size_t len2;
+            uint8_t *p2 = job_input_pack(&o, &len2);
+            ASSERT(len2 == len && !memcmp(p, p2, len));
+            free(p2);
+            free(ex);
+            free(li);
+            if (!lv) {
+                job_hash(&in, h[a]);
+                for (int b = 0; b < a; b++)
+                    ASSERT(strcmp(h[a], h[b]) != 0);
+            }
+            for (size_t n = 0; a && n < len; n += 1 + n / 64)
+                ASSERT(job_input_unpack(p, n, &o, &ex, &li, &err) == RB_EPARSE);
+            free(p);
+        }
+    /* a level count or flag out of range, with the checksum made right */
+    static const struct { int at; uint32_t v; const char *want; } bad[] = {
+        {44, 0, "patch_adapt"}, {44, REFINE_MAX_LEVELS + 1, "patch_adapt"}, {48, 2, "level flag"}};
+    for (size_t i = 0; i < sizeof bad / sizeof bad[0]; i++) {
+        job_input_t in = small_input(JOB_FORMAT_OBJ, extra, lights);
+        in.patch_adapt = 2;
+        size_t len;
+        uint8_t *p = job_input_pack(&in, &len);
+        for (int k = 0; k < 4; k++)
+            p[bad[i].at + k] = (uint8_t)(bad[i].v >> (8 * k));
+        uint32_t crc = rb_crc32(0, p, len - 4);
+        for (int k = 0; k < 4; k++)
+            p[len - 4 + k] = (uint8_t)(crc >> (8 * k));
+        job_input_t o;
+        job_file_t *ex;
+        scene_light_t *li;
+        rb_err_t err = {{0}};
+        ASSERT_EQ(job_input_unpack(p, len, &o, &ex, &li, &err), RB_EPARSE);
+        if (!strstr(err.msg, bad[i].want))
+            fprintf(stderr, "got \"%s\"\n", err.msg);
+        ASSERT(strstr(err.msg, bad[i].want));
+        free(p);
+    }
 }
 
 /* Pack in (its level options as given, however wrong) and expect unpack

@@ -25,7 +25,7 @@
 static bake_t *open_scene(scene_t *s, double size_factor)
 {
     rb_err_t err = {{0}};
-    bake_t *k = chart_bake_open(s, size_factor, 1, trace_default_backend(), &err);
+    bake_t *k = chart_bake_open(s, size_factor, 0, 1, trace_default_backend(), &err);
     if (!k)
         fprintf(stderr, "%s\n", err.msg);
     ASSERT(k);
@@ -402,7 +402,7 @@ TEST(stability_tjunction_leak)
                 ASSERT(scene_add_light(s, P(1.9, 1.0, 1.0), v3(5 * sc * sc, 5 * sc * sc, 5 * sc * sc)) == 0);
 #undef P
                 rb_err_t err = {{0}};
-                bake_t *k = chart_bake_open(s, 2.5, !nopvs, be, &err);
+                bake_t *k = chart_bake_open(s, 2.5, 0, !nopvs, be, &err);
                 ASSERT(k);
                 rad_state_t *st = rad_state_new(k->rs);
                 rad_opts_t o = rad_opts_default();
@@ -465,7 +465,7 @@ TEST(stability_narrow_slit)
                 }
             ASSERT(scene_add_light(s, Lp, v3(I, I, I)) == 0);
             rb_err_t err = {{0}};
-            bake_t *k = chart_bake_open(s, 1.0, !nopvs, trace_default_backend(), &err);
+            bake_t *k = chart_bake_open(s, 1.0, 0, !nopvs, trace_default_backend(), &err);
             ASSERT(k);
             rad_state_t *st = rad_state_new(k->rs);
             rad_opts_t o = rad_opts_default();
@@ -526,7 +526,7 @@ TEST(stability_point_light_close_and_grazing)
         rb_err_t err = {{0}};
         /* patch size 2: the default is 0.04 of the diagonal */
         double diag = v3_len(v3(8, 8, h));
-        bake_t *k = chart_bake_open(s, 2.0 / (0.04 * diag), 0, trace_default_backend(), &err);
+        bake_t *k = chart_bake_open(s, 2.0 / (0.04 * diag), 0, 0, trace_default_backend(), &err);
         ASSERT(k);
         rad_state_t *st = rad_state_new(k->rs);
         rad_opts_t o = rad_opts_default();

@@ -13,6 +13,7 @@
  * libsodium's one-shot function over the concatenation the protocol
  * specifies; deltas merged by rad_delta_merge.
  */
+#include "refine.h"
 #include "test.h"
 
 #include <arpa/inet.h>
@@ -715,6 +716,7 @@ TEST(wire_params_roundtrip_is_identity)
         in.materials = rndi(0, 1) ? "mat.txt" : NULL;
         in.entities = rndi(0, 1);
         in.allow_leak = rndi(0, 1);
+        in.patch_adapt = rndi(0, REFINE_MAX_LEVELS);
         in.trace = backends[round % RB_COUNTOF(backends)];
         in.level = rnd_params().level;
 
@@ -740,7 +742,8 @@ TEST(wire_params_roundtrip_is_identity)
         ASSERT_EQ(wire_params_match_job_input(&got.submit.params, &in, &err), 0);
         ASSERT(!memcmp(&in.patch_size, &in2.patch_size, sizeof in.patch_size) &&
                !memcmp(&in.luxel_size, &in2.luxel_size, sizeof in.luxel_size) && in2.no_pvs == in.no_pvs &&
-               in2.entities == in.entities && in2.allow_leak == in.allow_leak && in2.trace == in.trace);
+               in2.entities == in.entities && in2.allow_leak == in.allow_leak && in2.trace == in.trace &&
+               in2.patch_adapt == in.patch_adapt);
         ASSERT(!memcmp(&in2.level, &in.level, sizeof in.level));
         ASSERT(in.materials ? in2.materials && !strcmp(in.materials, in2.materials) : !in2.materials);
         wire_msg_clear(&got);
@@ -897,6 +900,47 @@ TEST(wire_params_vis_adapt)
     wire_params_from_rad_opts(&q, &ro);
     ASSERT(q.vis_adapt == 0.25);
     wire_msg_clear(&a);
+    free(e.b);
+}
+
+/* patch_adapt on the wire (BakeParams 37): 0..REFINE_MAX_LEVELS accepted,
+ * past it refused naming the field, decoded from the proto's field number,
+ * and carried to and from the job input (which is what workers prepare). */
+TEST(wire_params_patch_adapt)
+{
+    wire_msg_t a;
+    rb_err_t err = {{0}};
+    static const int bad[] = {-1, REFINE_MAX_LEVELS + 1, 1 << 20};
+    for (size_t i = 0; i < RB_COUNTOF(bad); i++) {
+        rnd_msg(WIRE_SUBMIT, &a);
+        a.submit.params.patch_adapt = bad[i];
+        int rc = wire_check(&a, NULL, &err);
+        ASSERT(rc < 0 && strstr(err.msg, "Submit.params.patch_adapt"));
+        wire_msg_clear(&a);
+    }
+    pb_t bp = {0};
+    pb_uint(&bp, 2, 4);
+    pb_f64(&bp, 5, 1e-3);
+    pb_uint(&bp, 37, 3);
+    pb_t e = submit_envelope(&bp);
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &a, &err), 0);
+    ASSERT_EQ(a.submit.params.patch_adapt, 3);
+    job_input_t in = {0};
+    wire_params_to_job_input(&a.submit.params, &in);
+    ASSERT_EQ(in.patch_adapt, 3);
+    ASSERT_EQ(wire_params_match_job_input(&a.submit.params, &in, &err), 0);
+    in.patch_adapt = 2;
+    ASSERT(wire_params_match_job_input(&a.submit.params, &in, &err) < 0 && strstr(err.msg, "patch_adapt"));
+    wire_params_t q = a.submit.params;
+    ASSERT_EQ(wire_params_from_job_input(&q, &in, &err), 0);
+    ASSERT_EQ(q.patch_adapt, 2);
+    wire_msg_clear(&a);
+    free(e.b);
+    bp = (pb_t){0};
+    pb_uint(&bp, 2, 4);
+    pb_uint(&bp, 37, REFINE_MAX_LEVELS + 1);
+    e = submit_envelope(&bp);
+    expect_reject(e.b, e.n, NULL, "Submit.params.patch_adapt");
     free(e.b);
 }
 

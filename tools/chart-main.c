@@ -65,6 +65,7 @@ typedef struct cfg {
     trace_backend_t be;
     int threads;
     int spl;            /* shooters per leaf */
+    int adapt;          /* 0 uniform patches, else bake_opts_t.adapt's levels */
     const char *vary;   /* what this run changes from its method's grid ("" for grid runs) */
 } cfg_t;
 
@@ -149,6 +150,7 @@ typedef struct chart {
     int nrows, cap;
     FILE *conv;
     const char *only;
+    int adaptive_only;     /* --adaptive: only uniform against adaptive patches */
     luxref_t lux;          /* n 0: no luxel measure for the scene being swept */
 } chart_t;
 
@@ -281,7 +283,7 @@ static int run_one(chart_t *ch, int si, const cfg_t *c, const reference_t *ref, 
     scene_t *s = SCENES[si].make(ch->src, err);
     if (!s)
         return fail(err, err->code, SCENES[si].name);
-    bake_t *k = chart_bake_open(s, c->size * SCENES[si].base, c->pvs, c->be, err);
+    bake_t *k = chart_bake_open(s, c->size * SCENES[si].base, c->adapt, c->pvs, c->be, err);
     if (!k)
         return fail(err, err->code, SCENES[si].name);
     vec3_t *rv = rb_malloc((size_t)RB_MAX(k->patches->n, 1) * sizeof *rv);
@@ -331,7 +333,7 @@ static int ref_build(chart_t *ch, int si, reference_t *ref, rb_err_t *err)
     scene_t *s = SCENES[si].make(ch->src, err);
     if (!s)
         return fail(err, err->code, SCENES[si].name);
-    ref->k = chart_bake_open(s, size * SCENES[si].base, 1, trace_default_backend(), err);
+    ref->k = chart_bake_open(s, size * SCENES[si].base, 0, 1, trace_default_backend(), err);
     if (!ref->k)
         return fail(err, err->code, SCENES[si].name);
     ref->ps = ref->k->patches;
@@ -536,7 +538,7 @@ static cfg_t cfg_default(void)
 {
     rad_opts_t o = rad_opts_default();
     cfg_t c = {o.ff, o.overshoot, o.vis_rays, 1.0, !o.no_pvs, trace_default_backend(), o.threads,
-               o.shooters_per_leaf, ""};
+               o.shooters_per_leaf, 0, ""};
     return c;
 }
 
@@ -560,6 +562,8 @@ static int sweep_scene(chart_t *ch, int si, rb_err_t *err)
     int nsizes = ch->quick ? 2 : 4, nrays = ch->quick ? 2 : 3;
     cfg_t d = cfg_default();
     d.threads = ch->threads;
+    if (ch->adaptive_only)
+        goto adaptive;
     for (int ff = 0; ff < 2; ff++)
         for (int os = 0; os < 2; os++)
             for (int ri = 0; ri < (ff == RAD_FF_AREA ? nrays : 1); ri++)
@@ -604,6 +608,33 @@ static int sweep_scene(chart_t *ch, int si, rb_err_t *err)
         if ((rc = run_one(ch, si, &c, &ref, 0, 0, err)) < 0)
             goto out;
     }
+adaptive:
+    /* Uniform against adaptive patches (refine.h), at the default method:
+     * adaptive runs start 2^levels times the patch size and split down to
+     * it; the uniform sizes are the grid's (and, with --adaptive alone,
+     * run here). Not the furnace: its light is uniform by construction. */
+    if (SCENES[si].closed_form)
+        goto out;
+    static const double asizes_full[] = {1, 0.7, 0.5}, asizes_quick[] = {1};
+    static const int alevels_full[] = {1, 2, 3}, alevels_quick[] = {2};
+    static char anames[4][16];
+    int naz = ch->quick ? 1 : 3, nal = ch->quick ? 1 : 3;
+    if (ch->adaptive_only)
+        for (int zi = 0; zi < nsizes; zi++) {
+            c = d, c.size = sizes[zi];
+            if ((rc = run_one(ch, si, &c, &ref, 0, c.size == 1, err)) < 0)
+                goto out;
+        }
+    for (int li = 0; li < nal; li++)
+        for (int zi = 0; zi < naz; zi++) {
+            c = d;
+            c.adapt = ch->quick ? alevels_quick[li] : alevels_full[li];
+            c.size = ch->quick ? asizes_quick[zi] : asizes_full[zi];
+            snprintf(anames[c.adapt], sizeof anames[c.adapt], "adapt-%d", c.adapt);
+            c.vary = anames[c.adapt];
+            if ((rc = run_one(ch, si, &c, &ref, 0, 0, err)) < 0)
+                goto out;
+        }
 out:
     luxref_free(&ch->lux);
     ref_free(&ref);
@@ -623,7 +654,7 @@ static int write_sweep(chart_t *ch, rb_err_t *err)
         return fail_errno(err, path);
     fprintf(f, "scene,method,ff,overshoot,vis_rays,patch_factor,pvs,trace,threads,shooters_per_leaf,vary,threshold,"
                "time_s,setup_s,rays,patches,iterations,residual,rms,max,face_rms,face_max,balance,escaped,peak_mb,"
-               "is_default,on_front,luxel_rms,luxel_within5\n");
+               "is_default,on_front,luxel_rms,luxel_within5,adapt\n");
     int *front = rb_calloc((size_t)RB_MAX(ch->nrows, 1), sizeof *front);
     double *t = rb_malloc((size_t)RB_MAX(ch->nrows, 1) * sizeof *t);
     double *e = rb_malloc((size_t)RB_MAX(ch->nrows, 1) * sizeof *e);
@@ -652,12 +683,12 @@ static int write_sweep(chart_t *ch, rb_err_t *err)
         else
             snprintf(sp, sizeof sp, "%d", w->c.spl);
         fprintf(f, "%s,%s,%s,%d,%d,%g,%d,%s,%d,%s,%s,%g,%.6g,%.6g,%.0f,%d,%d,%.4g,%.6g,%.6g,%.6g,%.6g,%.3g,%.4g,%.1f,%d,%d,"
-                   "%.4g,%.4g\n",
+                   "%.4g,%.4g,%d\n",
                 SCENES[w->scene].name, w->method, w->c.ff == RAD_FF_AREA ? "area" : "point", w->c.overshoot,
                 w->c.vis_rays, w->c.size * SCENES[w->scene].base, w->c.pvs, trace_backend_name(w->c.be), w->c.threads, sp,
                 w->c.vary[0] ? w->c.vary : "-", w->threshold, w->time, w->setup, w->rays, w->patches, w->iterations,
                 w->residual, w->e.rms, w->e.max, w->e.face_rms, w->e.face_max, w->balance, w->escaped, w->peak_mb,
-                w->is_default, front[i], w->luxel_rms, w->luxel_within5);
+                w->is_default, front[i], w->luxel_rms, w->luxel_within5, w->c.adapt);
     }
     fclose(f);
     /* The front, per scene by time, and the summary. */
@@ -727,7 +758,8 @@ static int write_sweep(chart_t *ch, rb_err_t *err)
 
 static void usage(void)
 {
-    fprintf(stderr, "usage: radbake-chart [--quick] [--out DIR] [--src DIR] [--threads N] [--scene NAME]\n");
+    fprintf(stderr, "usage: radbake-chart [--quick] [--out DIR] [--src DIR] [--threads N] [--scene NAME] [--adaptive]\n"
+                    "  --adaptive  only the uniform against adaptive patches runs (the uniform sizes, then each level)\n");
 }
 
 int main(int argc, char **argv)
@@ -753,6 +785,8 @@ int main(int argc, char **argv)
             ch.threads = (int)n;
             i++;
         }
+        else if (!strcmp(argv[i], "--adaptive"))
+            ch.adaptive_only = 1;
         else if (!strcmp(argv[i], "--scene") && i + 1 < argc)
             ch.only = argv[++i];
         else {

@@ -41,9 +41,9 @@ scene_t *chart_scene_furnace(double rho, double e)
 
 /* ---- the pipeline ------------------------------------------------------------- */
 
-bake_t *chart_bake_open(scene_t *s, double size_factor, int with_pvs, trace_backend_t be, rb_err_t *err)
+bake_t *chart_bake_open(scene_t *s, double size_factor, int adapt, int with_pvs, trace_backend_t be, rb_err_t *err)
 {
-    bake_opts_t o = {.patch_scale = size_factor, .no_pvs = !with_pvs, .trace = be};
+    bake_opts_t o = {.patch_scale = size_factor, .adapt = adapt, .no_pvs = !with_pvs, .trace = be};
     bake_t *k = bake_new(s, &o);
     if (bake_prepare(k, BAKE_READY, err) < 0) {
         bake_free(k);

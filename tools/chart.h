@@ -48,9 +48,10 @@ void chart_quad(scene_t *s, vec3_t p0, vec3_t p1, vec3_t p2, vec3_t p3, int m);
 void chart_box(scene_t *s, vec3_t lo, vec3_t hi, int m, int inward, int skip_mask);
 
 /* A bake of s (taken: freed by bake_free, or here on failure) ready to
- * solve: patches of size_factor x patch_default_size, the PVS when
+ * solve: patches of size_factor x patch_default_size (adaptive from
+ * 2^adapt times that when adapt > 0: bake_opts_t.adapt), the PVS when
  * with_pvs, the tracer be. NULL with err set on failure. */
-bake_t *chart_bake_open(scene_t *s, double size_factor, int with_pvs, trace_backend_t be, rb_err_t *err);
+bake_t *chart_bake_open(scene_t *s, double size_factor, int adapt, int with_pvs, trace_backend_t be, rb_err_t *err);
 
 /* ---- references and metrics ----------------------------------------------- */
 
