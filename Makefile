@@ -262,7 +262,7 @@ chart:
 	@mkdir -p $(CHART_DIR)
 	$(O)/radbake-chart --out $(CHART_DIR) $(if $(filter 1,$(QUICK)),--quick) $(CHART_ARGS)
 	gnuplot -e "dir='$(CHART_DIR)'" tools/chart.gp
-	@echo "charts: $(CHART_DIR)/speed-accuracy.png $(CHART_DIR)/convergence.png (docs/ holds the committed copies)"
+	@echo "charts: $(CHART_DIR)/speed-accuracy.png $(CHART_DIR)/convergence.png $(CHART_DIR)/luxels.png $(CHART_DIR)/adaptive.png (docs/ holds the committed copies)"
 
 # libFuzzer build of the OBJ loader: build/fuzz/fuzz-obj tests/corpus/obj
 fuzz:

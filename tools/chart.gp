@@ -72,3 +72,29 @@ plot for [i=1:words(methods)] sweep using \
      for [i=1:words(methods)] sweep using \
         ((strcol(1) eq "cornell" && strcol(2) eq word(methods,i) && $28 == $28) ? $13 : NaN):21 \
         with points pt 4 ps 1 lc rgb word(colors,i) title word(methods,i).': faces'
+
+# adaptive.png: uniform against adaptive patches (refine.h), at the default
+# method and threshold 1e-3: face error (what a face's brightness shows)
+# against the patch count, per scene; the Cornell box's lightmap error
+# (luxels read through the UVs against the path tracer) beside it.
+set terminal pngcairo size 1500,500 font ",10" noenhanced
+set output dir.'/adaptive.png'
+set multiplot layout 1,3 title "radbake: uniform against adaptive patches, area method, 4 rays, threshold 1e-3"
+set key top right font ",9"
+set xlabel "patches"
+set ylabel "RMS relative error of face means"
+lcolors = "#2ca02c #9467bd #8c564b"
+do for [s in "cornell level"] {
+    set title s.": face error"
+    plot sweep using ((strcol(1) eq s && strcol(2) eq "area" && $5 == 4 && $12 == 0.001 && $30 == 0 && strcol(11) eq "-") ? $16 : NaN):21 \
+            with points pt 7 ps 1.3 lc rgb "#1f77b4" title "uniform (patch size x2, 1.4, 1, 0.7)", \
+         for [i=1:3] sweep using ((strcol(1) eq s && $12 == 0.001 && $30 == i+0) ? $16 : NaN):21 \
+            with points pt 5 ps 1.3 lc rgb word(lcolors,i) title "adaptive ".i." levels (x1, 0.7, 0.5)"
+}
+set title "cornell: lightmap error (luxels vs path tracer)"
+set ylabel "RMS relative error of luxels"
+plot sweep using ((strcol(1) eq "cornell" && strcol(2) eq "area" && $5 == 4 && $12 == 0.001 && $30 == 0 && strcol(11) eq "-" && $28 == $28) ? $16 : NaN):28 \
+        with points pt 7 ps 1.3 lc rgb "#1f77b4" title "uniform", \
+     for [i=1:3] sweep using ((strcol(1) eq "cornell" && $12 == 0.001 && $30 == i+0 && $28 == $28) ? $16 : NaN):28 \
+        with points pt 5 ps 1.3 lc rgb word(lcolors,i) title "adaptive ".i." levels"
+unset multiplot
