@@ -2,8 +2,9 @@
  * test-luxel.c - the luxel phase (common/luxel.h) against closed forms:
  * the light under a point light per luxel (where the patch lightmap only
  * has patch means), a shadow edge where the geometry puts it (within one
- * luxel), each face's luxels integrating to its patches' mean, and the
- * atlas the same bits for any thread count.
+ * luxel), each face's luxels integrating to its patches' mean, the sky
+ * as an area emitter (a soft shadow under an opening), and the atlas the
+ * same bits for any thread count.
  */
 #include "fixtures.h"
 #include "test.h"
@@ -227,4 +228,76 @@ TEST(luxel_gather_nodes_match_own_gather)
     lightmap_free(lp);
     rad_state_free(st);
     bake_free(k);
+}
+
+/* The sky as an area emitter (a map's _sunlight2 dome: docs/map.md): a
+ * 4 x 4 sky opening at height 4 over the floor, emitting radiance KE, and
+ * a black bar across it at height 2. Nothing reflects back (the sky and
+ * the bar are black), so a floor luxel's radiance is rho x KE x the form
+ * factor of the part of the opening the bar does not hide; a quadrature
+ * of cos cos / (pi d^2) over the opening, the bar's shadow traced by hand,
+ * is the truth. Its penumbra is soft: no stratum noise may show. */
+#define SKY_KE 2.0
+#define BAR_Z 2.0
+#define BAR_HALF 0.3 /* the bar: |x - 0.4| < BAR_HALF at z = BAR_Z, every y */
+
+static double sky_truth(double px, double py)
+{
+    int n = 400;
+    double h = 4.0 / n, sum = 0;
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) {
+            double x = -2 + (i + 0.5) * h, y = -2 + (j + 0.5) * h;
+            /* the segment from the floor point to the sky point crosses
+             * z = BAR_Z at t = BAR_Z / 4 */
+            double xb = px + (x - px) * (BAR_Z / 4);
+            if (fabs(xb - 0.4) < BAR_HALF)
+                continue;
+            double dx = x - px, dy = y - py, d2 = dx * dx + dy * dy + 16;
+            sum += 16 / (d2 * d2) / M_PI * h * h; /* cos = 4 / d at both ends */
+        }
+    return RHO * SKY_KE * sum;
+}
+
+TEST(luxel_sky_dome_soft_shadow)
+{
+    scene_t *s = scene_new();
+    int m = scene_add_material(s, "floor", v3(RHO, RHO, RHO), v3(0, 0, 0));
+    int sky = scene_add_material(s, "sky1", v3(0, 0, 0), v3(SKY_KE, SKY_KE, SKY_KE));
+    int k = scene_add_material(s, "black", v3(0, 0, 0), v3(0, 0, 0));
+    s->mats[sky].sky = 1;
+    double h = PLANE / 2;
+    fx_quad(s, v3(-h, -h, 0), v3(h, -h, 0), v3(h, h, 0), v3(-h, h, 0), m);
+    fx_quad(s, v3(-2, -2, 4), v3(-2, 2, 4), v3(2, 2, 4), v3(2, -2, 4), sky); /* facing down */
+    /* the bar: its underside (facing down) and top (facing up), past the opening in y */
+    fx_quad(s, v3(0.4 - BAR_HALF, -3, BAR_Z), v3(0.4 - BAR_HALF, 3, BAR_Z), v3(0.4 + BAR_HALF, 3, BAR_Z),
+            v3(0.4 + BAR_HALF, -3, BAR_Z), k);
+    fx_quad(s, v3(0.4 - BAR_HALF, -3, BAR_Z), v3(0.4 + BAR_HALF, -3, BAR_Z), v3(0.4 + BAR_HALF, 3, BAR_Z),
+            v3(0.4 - BAR_HALF, 3, BAR_Z), k);
+    bake_t *bk = fx_bake(s, 0.5, 1, BAKE_READY);
+    rad_state_t *st;
+    luxel_stats_t ls;
+    lightmap_t *lm = light(bk, &st, 0.0625, 1, 2, &ls);
+    double worst = 0, peak = sky_truth(-1.5, 0);
+    int n = 0;
+    for (double x = -3.3; x <= 3.3; x += 0.11)
+        for (double y = -1.5; y <= 1.5; y += 0.75) {
+            vec3_t v;
+            ASSERT_EQ(lightmap_sample(lm, 0, v3(x, y, 0), &v), 0);
+            double want = sky_truth(x, y);
+            worst = fmax(worst, fabs(v.x - want) / peak);
+            n++;
+        }
+    fprintf(stderr, "sky dome: %d floor points, worst %.3g%% of the unshadowed peak off the quadrature; %ld luxels, "
+                    "%llu rays\n",
+            n, 100 * worst, ls.luxels, (unsigned long long)ls.rays);
+    /* Not to the last percent: the bounce a luxel adds is its patches'
+     * solution less their direct estimate, and the solver lights a 0.5
+     * patch as its centre sees the opening (a value above the patch's mean
+     * under this dome), so about +1% comes back as bounce that is not
+     * there. Stratum noise would show as much larger, scattered errors. */
+    ASSERT(worst < 0.03);
+    lightmap_free(lm);
+    rad_state_free(st);
+    bake_free(bk);
 }

@@ -1032,3 +1032,41 @@ TEST(map_player_start_is_the_view)
     scene_free(s);
     free(b.p);
 }
+
+/* Worldspawn's _sunlight2 (the sky dome) makes every sky material emit
+ * _sunlight2_color x value / 128 (docs/map.md; the luxel phase lights it
+ * as an area emitter: test-luxel.c luxel_sky_dome_soft_shadow), and no
+ * other material; 0..255 colours are scaled to 0..1. */
+TEST(map_sky_dome_is_the_sky_emission)
+{
+    t_buf_t b = {0};
+    t_add(&b, "{\n\"classname\" \"worldspawn\"\n\"_sunlight2\" \"64\"\n\"_sunlight2_color\" \"255 128 0\"\n");
+    t_box(&b, v3(0, 0, 0), v3(256, 256, 16), "floor");
+    t_box(&b, v3(0, 0, 240), v3(256, 256, 256), "sky4");
+    t_box(&b, v3(0, 0, 16), v3(16, 256, 240), "wall");
+    t_box(&b, v3(240, 0, 16), v3(256, 256, 240), "wall");
+    t_box(&b, v3(16, 0, 16), v3(240, 16, 240), "wall");
+    t_box(&b, v3(16, 240, 16), v3(240, 256, 240), "wall");
+    t_add(&b, "}\n");
+    scene_t *s = scene_new();
+    rb_err_t err = {{0}};
+    int rc = map_load_mem(s, b.p, b.n, "dome.map", NULL, &err);
+    if (rc != 0)
+        fprintf(stderr, "%s\n", err.msg);
+    ASSERT_EQ(rc, 0);
+    int skies = 0;
+    for (int i = 0; i < s->nmats; i++) {
+        const scene_material_t *m = &s->mats[i];
+        if (m->sky) {
+            skies++;
+            ASSERT_NEAR(m->ke.x, 64.0 / 128, 1e-12);
+            ASSERT_NEAR(m->ke.y, 64.0 / 128 * 128 / 255, 1e-12);
+            ASSERT_NEAR(m->ke.z, 0, 1e-12);
+        } else {
+            ASSERT(m->ke.x == 0 && m->ke.y == 0 && m->ke.z == 0);
+        }
+    }
+    ASSERT_EQ(skies, 1);
+    scene_free(s);
+    free(b.p);
+}
