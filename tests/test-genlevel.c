@@ -14,6 +14,7 @@
 #include <string.h>
 #include <sys/stat.h>
 
+#include "bsp.h"
 #include "genlevel.h"
 #include "scene.h"
 #include "vec.h"
@@ -667,6 +668,9 @@ TEST(genlevel_bad_options)
     ASSERT(strstr(err.msg, "room_size"));
     genlevel_opts_t n = {.room_size = NAN};
     ASSERT_EQ(genlevel_build(s, &n, &err), RB_EINVAL);
+    genlevel_opts_t t = {.tessellate = GENLEVEL_MAX_TESSELLATE + 1};
+    ASSERT_EQ(genlevel_build(s, &t, &err), RB_EINVAL);
+    ASSERT(strstr(err.msg, "tessellate"));
     genlevel_opts_t big = {.rooms_x = 4096, .rooms_y = 4096};
     ASSERT_EQ(genlevel_build(s, &big, &err), RB_ELIMIT);
     ASSERT_EQ(s->npolys, 0);
@@ -850,4 +854,35 @@ TEST(genlevel_cli_and_sample)
     ASSERT_EQ(test_run(cmd, &out), 2);
     ASSERT(strstr(out, "-o"));
     free(out);
+}
+
+/* Tessellated: each rectangle as T x T coplanar pieces, so T^2 times the
+ * polygons over the same area, on the same planes: the BSP's cells follow
+ * the planes, not the polygons (the split order its heuristic picks may
+ * differ, not the count's order). With only a polygon target the grid is
+ * sized by the pieces. */
+TEST(genlevel_tessellated_same_cells)
+{
+    genlevel_opts_t a = {.rooms_x = 3, .rooms_y = 2, .seed = 5}, b = a;
+    b.tessellate = 4;
+    scene_t *sa = scene_new(), *sb = scene_new();
+    rb_err_t err = {{0}};
+    ASSERT_EQ(genlevel_build(sa, &a, &err), 0);
+    ASSERT_EQ(genlevel_build(sb, &b, &err), 0);
+    ASSERT_EQ(sb->npolys, 16 * sa->npolys);
+    ASSERT_NEAR(scene_area(sb), scene_area(sa), scene_area(sa) * 1e-12);
+    bsp_t *ba = bsp_build(sa, NULL, NULL), *bb = bsp_build(sb, NULL, NULL);
+    ASSERT(ba && bb);
+    fprintf(stderr, "tessellated 4x4: %d polygons, %d leaves (whole: %d polygons, %d leaves)\n", sb->npolys,
+            bb->nleaves, sa->npolys, ba->nleaves);
+    ASSERT(bb->nleaves <= 2 * ba->nleaves && bb->nleaves * 8 < sb->npolys);
+    bsp_free(ba);
+    bsp_free(bb);
+    scene_free(sa);
+    scene_free(sb);
+    genlevel_opts_t c = {.target_polys = 20000, .tessellate = 8, .seed = 1};
+    scene_t *sc = scene_new();
+    ASSERT_EQ(genlevel_build(sc, &c, &err), 0);
+    ASSERT(sc->npolys > 15000 && sc->npolys < 25000);
+    scene_free(sc);
 }

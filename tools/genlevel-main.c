@@ -19,14 +19,16 @@
 static void usage(FILE *f)
 {
     fprintf(f, "usage: radbake-genlevel [--polys N] [--rooms NXxNY] [--floors F] [--seed S]\n"
-               "                        [--room-size U] -o FILE.obj\n"
+               "                        [--room-size U] [--tessellate T] -o FILE.obj\n"
                "  --polys N       approximate polygon count (default %d)\n"
                "  --rooms NXxNY   room grid (default: sized from --polys)\n"
                "  --floors F      storeys (default 1)\n"
                "  --seed S        layout seed (default 1)\n"
                "  --room-size U   room pitch in world units (default 8)\n"
+               "  --tessellate T  cut each rectangle into T x T coplanar pieces, 1..%d (default 1):\n"
+               "                  many polygons on few planes, so few BSP cells\n"
                "  -o FILE.obj     output; FILE.mtl is written next to it\n",
-            GENLEVEL_DEFAULT_POLYS);
+            GENLEVEL_DEFAULT_POLYS, GENLEVEL_MAX_TESSELLATE);
 }
 
 static int bad(const char *opt, const char *val, const char *want)
@@ -46,7 +48,8 @@ int main(int argc, char **argv)
             return 0;
         }
         int known = !strcmp(a, "--polys") || !strcmp(a, "--rooms") || !strcmp(a, "--floors") ||
-                    !strcmp(a, "--seed") || !strcmp(a, "--room-size") || !strcmp(a, "-o");
+                    !strcmp(a, "--seed") || !strcmp(a, "--room-size") || !strcmp(a, "--tessellate") ||
+                    !strcmp(a, "-o");
         if (!known) {
             fprintf(stderr, "radbake-genlevel: unknown option '%s'\n", a);
             usage(stderr);
@@ -82,6 +85,10 @@ int main(int argc, char **argv)
             if (rb_parse_int(a, v, 0, UINT_MAX, &n, NULL))
                 return bad(a, v, "want an unsigned integer");
             o.seed = (unsigned)n;
+        } else if (!strcmp(a, "--tessellate")) {
+            if (rb_parse_int(a, v, 1, GENLEVEL_MAX_TESSELLATE, &n, NULL))
+                return bad(a, v, "want a piece count a side in 1..64");
+            o.tessellate = (int)n;
         } else if (!strcmp(a, "--room-size")) {
             double u;
             if (rb_parse_double(a, v, 0, 1e6, &u, NULL) || !(u > 0))

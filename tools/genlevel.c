@@ -52,6 +52,7 @@ typedef struct gl_dims {
     double panel;    /* side of a room's ceiling panel (S/4) */
     double panel_gap; /* panel below ceiling (S/64) */
     double pillar_wall; /* pillar to wall, at least (S/8) */
+    int tess;        /* genlevel_opts_t.tessellate */
 } gl_dims_t;
 
 static void gl__dims(gl_dims_t *d, double S)
@@ -370,6 +371,7 @@ static void gl__layout(gl_layout_t *L, const gl_dims_t *d, int nx, int ny, int s
 typedef struct gl_emit {
     scene_t *s;          /* NULL: only count */
     int mat[GL_NMATS];
+    int tess;            /* genlevel_opts_t.tessellate: each rectangle as tess x tess (0, 1: whole) */
     long long count;
     int err;             /* first scene_add_face error */
 } gl_emit_t;
@@ -377,7 +379,7 @@ typedef struct gl_emit {
 /* The rectangle on the plane x[axis] = c spanning lo..hi on the other two
  * axes, facing +axis (sign > 0) or -axis. Corners go counter-clockwise
  * seen from the side it faces. */
-static void gl__rect(gl_emit_t *e, int axis, double c, int sign, const double *lo, const double *hi, int mat)
+static void gl__rect1(gl_emit_t *e, int axis, double c, int sign, const double *lo, const double *hi, int mat)
 {
     e->count++;
     if (!e->s)
@@ -398,6 +400,27 @@ static void gl__rect(gl_emit_t *e, int axis, double c, int sign, const double *l
     if (rc < 0 && !e->err)
         e->err = rc;
     assert(rc != 0); /* the layout never makes a degenerate rectangle */
+}
+
+/* gl__rect1, or its tess x tess pieces (coplanar: the same planes, so the
+ * same BSP leaves, with tess^2 times the polygons). */
+static void gl__rect(gl_emit_t *e, int axis, double c, int sign, const double *lo, const double *hi, int mat)
+{
+    int n = e->tess > 1 ? e->tess : 1;
+    if (n == 1) {
+        gl__rect1(e, axis, c, sign, lo, hi, mat);
+        return;
+    }
+    int b = (axis + 1) % 3, cc = (axis + 2) % 3;
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) {
+            double l[3] = {lo[0], lo[1], lo[2]}, h[3] = {hi[0], hi[1], hi[2]};
+            l[b] = lo[b] + (hi[b] - lo[b]) * i / n;
+            h[b] = i + 1 == n ? hi[b] : lo[b] + (hi[b] - lo[b]) * (i + 1) / n;
+            l[cc] = lo[cc] + (hi[cc] - lo[cc]) * j / n;
+            h[cc] = j + 1 == n ? hi[cc] : lo[cc] + (hi[cc] - lo[cc]) * (j + 1) / n;
+            gl__rect1(e, axis, c, sign, l, h, mat);
+        }
 }
 
 /* Helper: a rect given as two 2-D ranges on the axes other than `axis`. */
@@ -589,7 +612,7 @@ static void gl__emit_level(gl_emit_t *e, const gl_dims_t *d, int nx, int ny, int
 
 static long long gl__count(const gl_dims_t *d, int nx, int ny, int floors, unsigned seed)
 {
-    gl_emit_t e = {0};
+    gl_emit_t e = {.tess = d->tess};
     gl__emit_level(&e, d, nx, ny, floors, seed);
     return e.count;
 }
@@ -660,11 +683,15 @@ int genlevel_build(scene_t *s, const genlevel_opts_t *o, rb_err_t *err)
                           o->rooms_y);
     if (o->floors < 0)
         return rb_err_set(err, RB_EINVAL, "genlevel: floors %d is negative", o->floors);
+    if (o->tessellate < 0 || o->tessellate > GENLEVEL_MAX_TESSELLATE)
+        return rb_err_set(err, RB_EINVAL, "genlevel: tessellate %d is not in 0..%d", o->tessellate,
+                          GENLEVEL_MAX_TESSELLATE);
     if (!(o->room_size >= 0) || o->room_size > 1e6)
         return rb_err_set(err, RB_EINVAL, "genlevel: room_size %g is not in (0, 1e6]", o->room_size);
     int floors = o->floors ? o->floors : 1;
     gl_dims_t d;
     gl__dims(&d, o->room_size > 0 ? o->room_size : 8);
+    d.tess = o->tessellate;
     long long target = o->target_polys ? o->target_polys : GENLEVEL_DEFAULT_POLYS;
     int nx = o->rooms_x, ny = o->rooms_y;
     if (floors > GENLEVEL_MAX_CELLS || (nx && ny && (long long)nx * ny * floors > GENLEVEL_MAX_CELLS) ||
@@ -674,7 +701,7 @@ int genlevel_build(scene_t *s, const genlevel_opts_t *o, rb_err_t *err)
     if (!nx || !ny)
         gl__choose_grid(&d, target, floors, o->seed, nx, ny, &nx, &ny);
 
-    gl_emit_t e = {.s = s};
+    gl_emit_t e = {.s = s, .tess = o->tessellate};
     static const struct {
         const char *name;
         double kd[3], ke[3];

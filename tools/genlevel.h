@@ -28,9 +28,10 @@
  * Guarantees: the surface is closed and consistently oriented; every
  * polygon is an axis-aligned rectangle facing into the air (counter-
  * clockwise from its front, the air side); outside the level is solid; no
- * two polygons overlap; no polygon is thinner than S/64. The layout is a
- * pure function of (seed, grid, storeys); coordinates are multiples of
- * S/128, so with a power-of-two room size they are exact in binary.
+ * two polygons overlap; no polygon is thinner than S/64 (S/(64 t) with
+ * tessellate t). The layout is a pure function of (seed, grid, storeys);
+ * untessellated, coordinates are multiples of S/128, so with a
+ * power-of-two room size they are exact in binary.
  *
  * Limits: at most GENLEVEL_MAX_CELLS cells over all storeys (about 25 M
  * polygons), room_size in (0, 1e6].
@@ -43,6 +44,7 @@
 
 #define GENLEVEL_MAX_CELLS (1 << 20)
 #define GENLEVEL_DEFAULT_POLYS 2000
+#define GENLEVEL_MAX_TESSELLATE 64
 
 typedef struct genlevel_opts {
     int target_polys;   /* approximate polygon count wanted (0: default 2000); the level grows rooms to reach it */
@@ -50,6 +52,12 @@ typedef struct genlevel_opts {
     int floors;         /* storeys (0: 1) */
     unsigned seed;      /* layout choices (doorways, corridors, pillars) are a pure function of the seed */
     double room_size;   /* world units (0: 8) */
+    /* Each rectangle cut into tessellate x tessellate coplanar pieces (0, 1:
+     * whole): tessellate^2 times the polygons on the same planes, so the
+     * same BSP cells (a level of many polygons whose cells a PVS can take,
+     * as a mesh exported from a modelling tool is). target_polys then counts
+     * the pieces. At most GENLEVEL_MAX_TESSELLATE. */
+    int tessellate;
 } genlevel_opts_t;
 
 /* Build the level into s (which should be empty): materials "wall",
