@@ -80,7 +80,7 @@ plot for [i=1:words(methods)] sweep using \
 set terminal pngcairo size 1500,500 font ",10" noenhanced
 set output dir.'/adaptive.png'
 set multiplot layout 1,3 title "radbake: uniform against adaptive patches, area method, 4 rays, threshold 1e-3"
-set key top right font ",9"
+set key inside top right font ",9"
 set xlabel "patches"
 set ylabel "RMS relative error of face means"
 lcolors = "#2ca02c #9467bd #8c564b"
