@@ -273,6 +273,8 @@ enum {
     S_LIGHT_INSERT,
     S_LIGHT_LIST,
     S_LIGHT_CLEAR,
+    S_JOB_DELETE,
+    S_JOBS_EXPIRE,
     NSTMT
 };
 
@@ -337,6 +339,10 @@ static const char *const sql_text[NSTMT] = {
     [S_LIGHT_INSERT] = "INSERT INTO light_parts (job, part, key, size, data) VALUES (?1, ?2, ?3, ?4, zeroblob(?4))",
     [S_LIGHT_LIST] = "SELECT id, part FROM light_parts WHERE job = ?1 AND (?2 IS NULL OR key = ?2) ORDER BY part",
     [S_LIGHT_CLEAR] = "DELETE FROM light_parts WHERE job = ?1",
+    /* the foreign keys cascade to what the job holds */
+    [S_JOB_DELETE] = "DELETE FROM jobs WHERE id = ?1",
+    [S_JOBS_EXPIRE] = "DELETE FROM jobs WHERE state IN ('done', 'stopped', 'failed', 'cancelled')"
+                      " AND finished IS NOT NULL AND finished < ?1",
 };
 
 struct store {
@@ -1066,16 +1072,10 @@ int store_job_delete(store_t *st, int64_t id, rb_err_t *err)
         return tx_abort(st, rb_err_set(err, RB_EINVAL, "job %lld is %s: only a finished job can be deleted%s",
                                        (long long)id, store_state_name(r.state),
                                        r.state == STORE_QUEUED ? " (cancel it first)" : " (cancel or stop it first)"));
-    sqlite3_stmt *s = NULL;
-    rc = sqlite3_prepare_v2(st->db, "DELETE FROM jobs WHERE id = ?1", -1, &s, NULL);
-    if (rc != SQLITE_OK) {
-        sqlite3_finalize(s);
-        return tx_abort(st, db_fail(st, err, rc, "delete"));
-    }
-    sqlite3_bind_int64(s, 1, id);
-    rc = exec1(st, s, err, "delete"); /* the foreign keys cascade to what the job holds */
-    sqlite3_finalize(s);
-    if (rc < 0 || (rc = tx_commit(st, err, "delete")) < 0)
+    sqlite3_stmt *s = stm(st, S_JOB_DELETE);
+    if (s)
+        sqlite3_bind_int64(s, 1, id);
+    if ((rc = exec1(st, s, err, "delete")) < 0 || (rc = tx_commit(st, err, "delete")) < 0)
         return tx_abort(st, rc);
     return 0;
 }
@@ -1086,20 +1086,11 @@ int store_jobs_expire(store_t *st, double age_s, int *n, rb_err_t *err)
     int rc = tx_begin(st, 1, err, "expire");
     if (rc < 0)
         return rc;
-    sqlite3_stmt *s = NULL;
-    rc = sqlite3_prepare_v2(st->db,
-                            "DELETE FROM jobs WHERE state IN ('done', 'stopped', 'failed', 'cancelled')"
-                            " AND finished IS NOT NULL AND finished < ?1",
-                            -1, &s, NULL);
-    if (rc != SQLITE_OK) {
-        sqlite3_finalize(s);
-        return tx_abort(st, db_fail(st, err, rc, "expire"));
-    }
-    sqlite3_bind_double(s, 1, now_unix() - age_s);
-    rc = sqlite3_step(s);
-    sqlite3_finalize(s);
-    if (rc != SQLITE_DONE)
-        return tx_abort(st, db_fail(st, err, rc, "expire"));
+    sqlite3_stmt *s = stm(st, S_JOBS_EXPIRE);
+    if (s)
+        sqlite3_bind_double(s, 1, now_unix() - age_s);
+    if ((rc = exec1(st, s, err, "expire")) < 0)
+        return tx_abort(st, rc);
     *n = sqlite3_changes(st->db);
     if ((rc = tx_commit(st, err, "expire")) < 0)
         return tx_abort(st, rc);

@@ -1852,3 +1852,34 @@ TEST(store_large_blob_memory)
     free(scene);
     store_close(st);
 }
+
+/* Expiry (radbake-server --retention-days): only finished jobs older than
+ * the age go, with what they hold; running and queued ones stay, whatever
+ * their age; the count is what went. */
+TEST(store_jobs_expire_finished_only)
+{
+    store_t *st = open_ok(fx_tmp_path("exp.db"));
+    int64_t q = job_in(st, Q), r = job_in(st, R), d = job_in(st, D), f = job_in(st, F), c = job_in(st, C);
+    ASSERT_EQ(store_result_put(st, d, "a.csv", "x", 1, NULL), 0);
+    int n = -1;
+    ASSERT_EQ(store_jobs_expire(st, 3600, &n, NULL), 0); /* all finished just now: none is an hour old */
+    ASSERT_EQ(n, 0);
+    ASSERT_EQ(store_jobs_expire(st, -10, &n, NULL), 0); /* every finished one is "older" than 10 s from now */
+    ASSERT_EQ(n, 3);
+    store_job_t j;
+    ASSERT_EQ(store_job_get(st, q, &j, NULL), 0);
+    store_job_clear(&j);
+    ASSERT_EQ(store_job_get(st, r, &j, NULL), 0);
+    store_job_clear(&j);
+    rb_err_t err = {{0}};
+    ASSERT(store_job_get(st, d, &j, &err) < 0);
+    ASSERT(store_job_get(st, f, &j, &err) < 0 && store_job_get(st, c, &j, &err) < 0);
+    char **names;
+    int nn = -1;
+    ASSERT(store_result_names(st, d, &names, &nn, &err) < 0 || nn == 0);
+    if (nn == 0)
+        free(names);
+    ASSERT_EQ(store_jobs_expire(st, -10, &n, NULL), 0);
+    ASSERT_EQ(n, 0);
+    store_close(st);
+}
