@@ -96,11 +96,6 @@ static int direct__nonzero(vec3_t v)
     return v.x != 0 || v.y != 0 || v.z != 0;
 }
 
-static int direct__emits(vec3_t ke)
-{
-    return ke.x > 0 || ke.y > 0 || ke.z > 0;
-}
-
 direct_t *direct_new(const scene_t *s, const bsp_t *b, const pvs_t *pvs, const patch_set_t *ps,
                      const tracer_t *t, const direct_opts_t *o, rb_err_t *err)
 {
@@ -142,7 +137,7 @@ direct_t *direct_new(const scene_t *s, const bsp_t *b, const pvs_t *pvs, const p
     d->emit = rb_malloc((size_t)RB_MAX(ps->n, 1) * sizeof *d->emit);
     if (!o->no_emitters)
         for (int i = 0; i < ps->n; i++)
-            if (direct__emits(s->mats[s->polys[ps->p[i].poly].material].ke))
+            if (v3_any_positive(s->mats[s->polys[ps->p[i].poly].material].ke))
                 d->emit[d->nemit++] = i;
     return d;
 }

@@ -29,6 +29,8 @@
 #define JOB_INPUT_MAGIC "RBJI"
 #define JOB_INPUT_VERSION 1   /* no level options */
 #define JOB_INPUT_VERSION_LEVEL 2 /* with job_level_opts_t after the tracer */
+/* the refusal below names the range: keep it REFINE_MAX_LEVELS's */
+_Static_assert(REFINE_MAX_LEVELS == 4, "job input: patch_adapt's message says 1..4");
 #define JOB_INPUT_VERSION_ADAPT 3 /* with patch_adapt and a level flag after the tracer, the level options
                                    * after them when the flag is 1 */
 #define JOB_PVS_MAGIC "RBPV"

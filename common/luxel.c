@@ -220,11 +220,6 @@ static const scene_material_t *luxel__mat(const scene_t *s, int poly)
     return &s->mats[s->polys[poly].material];
 }
 
-static double luxel__grey(vec3_t v)
-{
-    return (v.x + v.y + v.z) / 3;
-}
-
 /* x (on poly's plane) moved onto the polygon if it lies off it, then in
  * from the edges by c->lift towards the centroid where it is closer than
  * that, as the lightmap moves its texels' points (lightmap.h). */
@@ -421,7 +416,7 @@ static int luxel__from_nodes(luxel__ctx_t *c, const lightmap_luxel_t *x, double 
             if (trace_occluded(c->t, o, nd->o))
                 return 0;
         }
-        double gw = nd->w * luxel__grey(nd->g);
+        double gw = nd->w * v3_grey(nd->g);
         lo = fmin(lo, gw), hi = fmax(hi, gw);
         sw += bw;
         ww += bw * nd->w;
@@ -536,7 +531,7 @@ static void luxel__faces(const scene_t *s, const bsp_t *b, const patch_set_t *ps
     for (int i = 0; i < ps->n; i++) {
         if (b->leaves[ps->p[i].leaf].solid)
             continue; /* under a box: its luxels are filled, not lit */
-        psum[ps->p[i].poly] += ps->p[i].area * luxel__grey(radiance[i]);
+        psum[ps->p[i].poly] += ps->p[i].area * v3_grey(radiance[i]);
         parea[ps->p[i].poly] += ps->p[i].area;
     }
     /* Relative to the face's patch mean, but never to less than a

@@ -1144,7 +1144,7 @@ int map_add_lights(scene_t *s, const map_t *m, int npolys0, const map_light_opts
      * unless the materials file gave them a Ke of their own. */
     for (int i = 0; i < s->nmats && rc == 0; i++) {
         scene_material_t *M = &s->mats[i];
-        if (M->ke.x > 0 || M->ke.y > 0 || M->ke.z > 0)
+        if (v3_any_positive(M->ke))
             continue;
         for (int k = 0; k < surf.n; k++)
             if (!strcasecmp(surf.v[k].texture, M->name)) {

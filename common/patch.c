@@ -276,10 +276,10 @@ void patch_split(patch_set_t *ps, const uint8_t *split, double eps)
             lv++;
             out.fine = fmin(out.fine, ldexp(ps->size, -lv));
         }
+        vec3_t u, v;
+        patch_basis(p->n, &u, &v);
         for (int k = 0; k < nq; k++) {
             int before = out.n;
-            vec3_t u, v;
-            patch_basis(p->n, &u, &v);
             patch__add_split(&out, q[k], p->poly, p->leaf, p->n, u, eps);
             rb_grow(&level, &cap_level, out.n > 0 ? out.n : 1, 1);
             memset(level + before, lv, (size_t)(out.n - before));

@@ -42,21 +42,16 @@ typedef struct refine__ctx {
     int level;
 } refine__ctx_t;
 
-static double refine__grey(vec3_t v)
-{
-    return (v.x + v.y + v.z) / 3;
-}
-
 static int refine__reflects(const scene_t *s, int poly)
 {
     const scene_material_t *m = &s->mats[s->polys[poly].material];
-    return refine__grey(m->kd) > 0 && !(m->ke.x > 0 || m->ke.y > 0 || m->ke.z > 0);
+    return v3_grey(m->kd) > 0 && !v3_any_positive(m->ke);
 }
 
 static double refine__direct(const refine__ctx_t *c, int thread, const patch_t *p, vec3_t x, uint64_t key)
 {
     direct_point_t pt = {.x = x, .n = p->n, .poly = p->poly, .leaf = -1};
-    return refine__grey(direct_at(c->d, c->sc[thread], &pt, 1, key, &c->rays[thread]));
+    return v3_grey(direct_at(c->d, c->sc[thread], &pt, 1, key, &c->rays[thread]));
 }
 
 /* Does a short ray from x (on patch p) in one of the fixed directions meet

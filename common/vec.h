@@ -53,6 +53,10 @@ static inline vec3_t v3_norm(vec3_t a)
 }
 static inline double v3_comp(vec3_t a, int axis) { return axis == 0 ? a.x : axis == 1 ? a.y : a.z; }
 static inline int v3_finite(vec3_t a) { return isfinite(a.x) && isfinite(a.y) && isfinite(a.z); }
+/* The grey value of an RGB triple: the mean of its channels. */
+static inline double v3_grey(vec3_t a) { return (a.x + a.y + a.z) / 3; }
+/* Does any channel exceed 0 (an emission, a colour that is not black)? */
+static inline int v3_any_positive(vec3_t a) { return a.x > 0 || a.y > 0 || a.z > 0; }
 
 /* Signed distance of p from the plane (positive in front). */
 static inline double plane_dist(plane_t pl, vec3_t p) { return v3_dot(pl.n, p) - pl.d; }

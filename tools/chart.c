@@ -56,7 +56,7 @@ bake_t *chart_bake_open(scene_t *s, double size_factor, int adapt, int with_pvs,
 
 double chart_grey(vec3_t v)
 {
-    return (v.x + v.y + v.z) / 3;
+    return v3_grey(v);
 }
 
 /* Is x (on the plane of the convex polygon p[0..n), normal nrm) inside it
