@@ -181,7 +181,8 @@ $(O)/radbake-chart: $(call obj,tools/chart-main.c) $(LIBRB)
 
 # The bench wraps the tracer's entry points (bench/bench_luxel.c): it records
 # the luxel phase's rays to replay them alone. GNU ld / lld's --wrap.
-BENCH_WRAP := -Wl,--wrap=trace_occluded -Wl,--wrap=trace_occluded_many -Wl,--wrap=trace_first_hit
+BENCH_WRAP := -Wl,--wrap=trace_occluded -Wl,--wrap=trace_occluded_many -Wl,--wrap=trace_first_hit \
+              -Wl,--wrap=trace_first_hit_many
 $(O)/radbake-bench: $(call obj,$(BENCH_SRC)) $(LIBSERVER) $(LIBWORKER) $(LIBPROTO) $(LIBRB)
 	$(CC) $(LDFLAGS) $(BENCH_WRAP) -o $@ $^ $(SERVICE_LIBS) $(LDLIBS)
 

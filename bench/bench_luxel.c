@@ -5,7 +5,8 @@
  * throughput on exactly the same segments.
  *
  * The same segments: radbake-bench is linked with --wrap=trace_occluded,
- * --wrap=trace_occluded_many and --wrap=trace_first_hit (Makefile), so the
+ * --wrap=trace_occluded_many, --wrap=trace_first_hit and
+ * --wrap=trace_first_hit_many (Makefile), so the
  * calls that common/ (direct.c, luxel.c, rad.c, ...) and the rest of the
  * bench make go through the wrappers below. They pass straight through (one
  * relaxed atomic load) unless a recording is on; a recording copies each
@@ -48,10 +49,11 @@
 #define BLUX_TARGET_VS_RAW 0.80  /* the issue's: phase shadow rays/s >= 80% of raw */
 #define BLUX_MAX_RAYS 2000000    /* rays kept by a recording, about (~75 bytes each) */
 #define BLUX_WINDOW 4096         /* consecutive calls kept together */
+#define BLUX_MAX_BATCH 256       /* a trace_first_hit_many call's answers noted at once (luxel.c's batch) */
 
 /* ---- the recording ------------------------------------------------------------ */
 
-enum { BLUX_OCCLUDED = 0, BLUX_MANY = 1, BLUX_FIRST_HIT = 2 };
+enum { BLUX_OCCLUDED = 0, BLUX_MANY = 1, BLUX_FIRST_HIT = 2, BLUX_FIRST_MANY = 3 };
 
 typedef struct blux_call {
     uint8_t kind;
@@ -78,6 +80,8 @@ static blux_rec_t *blux_rec;
 int __real_trace_occluded(const tracer_t *t, vec3_t a, vec3_t b);
 int __real_trace_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *hit);
 void __real_trace_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, uint8_t *out);
+void __real_trace_first_hit_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, trace_hit_t *hit);
+void __wrap_trace_first_hit_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, trace_hit_t *hit);
 int __wrap_trace_occluded(const tracer_t *t, vec3_t a, vec3_t b);
 int __wrap_trace_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *hit);
 void __wrap_trace_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, uint8_t *out);
@@ -140,6 +144,20 @@ void __wrap_trace_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, in
     __real_trace_occluded_many(t, a, b, n, out);
     if (n > 0 && atomic_load_explicit(&blux_on, memory_order_relaxed))
         blux_note(BLUX_MANY, a, b, n, out);
+}
+
+void __wrap_trace_first_hit_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, trace_hit_t *hit)
+{
+    __real_trace_first_hit_many(t, a, b, n, hit);
+    if (n > 0 && atomic_load_explicit(&blux_on, memory_order_relaxed)) {
+        uint8_t ans[BLUX_MAX_BATCH];
+        for (int a0 = 0; a0 < n; a0 += BLUX_MAX_BATCH) { /* noted in calls of at most BLUX_MAX_BATCH */
+            int m = RB_MIN(BLUX_MAX_BATCH, n - a0);
+            for (int i = 0; i < m; i++)
+                ans[i] = (uint8_t)(hit[a0 + i].poly >= 0);
+            blux_note(BLUX_FIRST_MANY, a, b + a0, m, ans);
+        }
+    }
 }
 
 static void blux_rec_free(blux_rec_t *r)
@@ -251,6 +269,11 @@ static void blux_slice(void *ud, int index, int thread)
         } else if (k->kind == BLUX_FIRST_HIT) {
             trace_hit_t h;
             differ += (uint8_t)(__real_trace_first_hit(j->t, p[0], p[1], &h) != 0) != ans[0];
+        } else if (k->kind == BLUX_FIRST_MANY) {
+            trace_hit_t h[BLUX_MAX_BATCH];
+            __real_trace_first_hit_many(j->t, p[0], &p[1], k->n, h);
+            for (int i = 0; i < k->n; i++)
+                differ += (uint8_t)(h[i].poly >= 0) != ans[i];
         } else {
             /* In chunks of 64 (direct.c asks for at most DIRECT_MAX_SAMPLES = 64 at once). */
             for (int a = 0; a < k->n; a += 64) {
@@ -316,16 +339,19 @@ static void blux_compare(bench_t *B, const bench_luxel_in_t *in, const luxel_opt
     double t = phase->st.bounce_s + phase->st.luxel_s;
     uint64_t all = phase->st.rays;
     double rate = t > 0 ? (double)all / t : NAN;
-    uint64_t single = 0, many = 0, first = 0;
+    uint64_t single = 0, many = 0, first = 0, first_many = 0;
     for (size_t c = 0; c < rec.ncalls; c++) {
         const blux_call_t *k = &rec.calls[c];
-        *(k->kind == BLUX_OCCLUDED ? &single : k->kind == BLUX_MANY ? &many : &first) += (uint64_t)k->n;
+        *(k->kind == BLUX_OCCLUDED  ? &single
+          : k->kind == BLUX_MANY    ? &many
+          : k->kind == BLUX_FIRST_HIT ? &first
+                                    : &first_many) += (uint64_t)k->n;
     }
     snprintf(m, sizeof m, "%s_raw_rays", prefix);
     snprintf(note, sizeof note, "recorded of %llu traced in that run (%s rays); %llu trace_occluded, "
-             "%llu in trace_occluded_many, %llu trace_first_hit", (unsigned long long)rec.seen_rays,
-             rec.seen_rays == all ? "=" : "UNLIKE", (unsigned long long)single, (unsigned long long)many,
-             (unsigned long long)first);
+             "%llu in trace_occluded_many, %llu trace_first_hit, %llu in trace_first_hit_many",
+             (unsigned long long)rec.seen_rays, rec.seen_rays == all ? "=" : "UNLIKE", (unsigned long long)single,
+             (unsigned long long)many, (unsigned long long)first, (unsigned long long)first_many);
     bench_row(B, m, (double)rec.rays, "rays", 1, note);
     snprintf(m, sizeof m, "%s_raw_per_s", prefix);
     snprintf(note, sizeof note, "the recorded calls replayed alone, %d threads (a contiguous slice each)",

@@ -26,6 +26,7 @@
 /* A luxel interpolates its nodes' gathers only where they agree: their
  * weighted gathers (grey) spread by at most this fraction of their mean. */
 #define LUXEL__NODE_SPREAD 0.25
+#define LUXEL__GATHER_BATCH 256 /* gather rays traced per trace_first_hit_many */
 #define LUXEL__MAX_NODES (1L << 28) /* 18 GB of nodes: beyond any atlas's luxels */
 
 /* A patch by the grid cell of its centroid on its polygon's plane
@@ -184,9 +185,13 @@ static vec3_t luxel__dir(const luxel__frame_t *f, uint64_t key, int side, int a,
 static double luxel__closed(luxel__ctx_t *c, const luxel__frame_t *f, uint64_t key, uint64_t *rays)
 {
     int hits = 0, side = LUXEL_PROBES;
-    for (int a = 0; a < side; a++)
-        for (int b = 0; b < side; b++)
-            hits += trace_occluded(c->t, f->o, v3_add(f->o, v3_scale(luxel__dir(f, key, side, a, b), c->near)));
+    vec3_t b[LUXEL_PROBES * LUXEL_PROBES];
+    uint8_t blocked[LUXEL_PROBES * LUXEL_PROBES];
+    for (int k = 0; k < side * side; k++)
+        b[k] = v3_add(f->o, v3_scale(luxel__dir(f, key, side, k / side, k % side), c->near));
+    trace_occluded_many(c->t, f->o, b, side * side, blocked);
+    for (int k = 0; k < side * side; k++)
+        hits += blocked[k];
     *rays += (uint64_t)side * side;
     return (double)hits / (side * side);
 }
@@ -197,21 +202,26 @@ static double luxel__closed(luxel__ctx_t *c, const luxel__frame_t *f, uint64_t k
  * visibility of the luxel itself). Backs of polygons send nothing. */
 static vec3_t luxel__gather(luxel__ctx_t *c, const luxel__frame_t *f, uint64_t key, uint64_t *rays)
 {
-    int side = c->gather_side;
+    int side = c->gather_side, n = side * side;
     vec3_t sum = v3(0, 0, 0);
-    for (int a = 0; a < side; a++)
-        for (int b = 0; b < side; b++) {
-            vec3_t d = luxel__dir(f, key, side, a, b);
-            trace_hit_t h;
-            if (!trace_first_hit(c->t, f->o, v3_add(f->o, v3_scale(d, c->far)), &h))
-                continue;
-            if (v3_dot(c->s->polys[h.poly].plane.n, d) >= 0)
-                continue; /* its back */
-            int pi = luxel__patch_at(c, h.poly, h.point);
+    vec3_t d[LUXEL__GATHER_BATCH], b[LUXEL__GATHER_BATCH];
+    trace_hit_t h[LUXEL__GATHER_BATCH];
+    for (int k0 = 0; k0 < n; k0 += LUXEL__GATHER_BATCH) {
+        int m = RB_MIN(LUXEL__GATHER_BATCH, n - k0);
+        for (int k = 0; k < m; k++) {
+            d[k] = luxel__dir(f, key, side, (k0 + k) / side, (k0 + k) % side);
+            b[k] = v3_add(f->o, v3_scale(d[k], c->far));
+        }
+        trace_first_hit_many(c->t, f->o, b, m, h);
+        for (int k = 0; k < m; k++) {
+            if (h[k].poly < 0 || v3_dot(c->s->polys[h[k].poly].plane.n, d[k]) >= 0)
+                continue; /* nothing, or its back */
+            int pi = luxel__patch_at(c, h[k].poly, h[k].point);
             if (pi >= 0)
                 sum = v3_add(sum, c->reflected[pi]);
         }
-    *rays += (uint64_t)side * (uint64_t)side;
+    }
+    *rays += (uint64_t)n;
     return v3_scale(sum, 1.0 / (side * side));
 }
 

@@ -626,3 +626,14 @@ void trace_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, ui
         return;
     }
 }
+
+void trace_first_hit_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, trace_hit_t *hit)
+{
+    if (t->be == TRACE_EMBREE) {
+        trace__embree_first_hit_many(t, a, b, n, hit);
+        return;
+    }
+    for (int i = 0; i < n; i++)
+        if (!trace_first_hit(t, a, b[i], &hit[i]))
+            hit[i].poly = -1;
+}

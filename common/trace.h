@@ -70,6 +70,10 @@ int trace_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *hit);
  * a-b[i] is blocked. Backends use packets or streams where they have them. */
 void trace_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, uint8_t *out);
 
+/* One origin, many segments (a final gather): hit[i] as trace_first_hit
+ * fills it for a-b[i], with hit[i].poly = -1 where nothing is hit. */
+void trace_first_hit_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, trace_hit_t *hit);
+
 size_t trace_memory(const tracer_t *t);
 
 #endif

@@ -251,6 +251,24 @@ int trace__embree_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *
 /* Targets handled per batch of trace__embree_occluded_many. */
 #define TRACE_EMBREE_BATCH 1024
 
+/* The batch of n (<= TRACE_EMBREE_BATCH) targets as indices into b, in
+ * order[], sorted by the octant of their direction from a, so that a
+ * packet's rays head the same way. */
+static void trace__embree_octants(vec3_t a, const vec3_t *b, int n, int *order)
+{
+    unsigned char oct[TRACE_EMBREE_BATCH];
+    int start[9] = {0};
+    for (int j = 0; j < n; j++) {
+        vec3_t d = v3_sub(b[j], a);
+        oct[j] = (unsigned char)((d.x < 0) | (d.y < 0) << 1 | (d.z < 0) << 2);
+        start[oct[j] + 1]++;
+    }
+    for (int k = 0; k < 8; k++)
+        start[k + 1] += start[k];
+    for (int j = 0; j < n; j++)
+        order[start[oct[j]]++] = j;
+}
+
 void trace__embree_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, uint8_t *out)
 {
     /* One origin, many targets, as 16-wide packets (measured on a level of
@@ -261,17 +279,9 @@ void trace__embree_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, i
     int order[TRACE_EMBREE_BATCH];
     for (int i0 = 0; i0 < n; i0 += TRACE_EMBREE_BATCH) {
         int m = RB_MIN(TRACE_EMBREE_BATCH, n - i0);
-        unsigned char oct[TRACE_EMBREE_BATCH];
-        int start[9] = {0};
-        for (int j = 0; j < m; j++) {
-            vec3_t d = v3_sub(b[i0 + j], a);
-            oct[j] = (unsigned char)((d.x < 0) | (d.y < 0) << 1 | (d.z < 0) << 2);
-            start[oct[j] + 1]++;
-        }
-        for (int k = 0; k < 8; k++)
-            start[k + 1] += start[k];
+        trace__embree_octants(a, b + i0, m, order);
         for (int j = 0; j < m; j++)
-            order[start[oct[j]]++] = i0 + j;
+            order[j] += i0;
 
         for (int q0 = 0; q0 < m; q0 += 16) {
             int np = RB_MIN(16, m - q0);
@@ -309,6 +319,61 @@ void trace__embree_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, i
     }
 }
 
+void trace__embree_first_hit_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, trace_hit_t *hit)
+{
+    /* The final gather's pattern: one origin, rays over a hemisphere. As
+     * 16-wide packets of one octant each, like trace__embree_occluded_many. */
+    const struct trace__embree *e = t->emb;
+    int order[TRACE_EMBREE_BATCH];
+    for (int i0 = 0; i0 < n; i0 += TRACE_EMBREE_BATCH) {
+        int m = RB_MIN(TRACE_EMBREE_BATCH, n - i0);
+        trace__embree_octants(a, b + i0, m, order);
+        for (int q0 = 0; q0 < m; q0 += 16) {
+            int np = RB_MIN(16, m - q0);
+            struct RTCRayHit16 p;
+            _Alignas(64) int valid[16];
+            vec3_t tb[16];
+            double tmin[16];
+            for (int j = 0; j < 16; j++) {
+                struct RTCRay r;
+                tb[j] = j < np ? b[i0 + order[q0 + j]] : a;
+                valid[j] = j < np && trace__embree_ray(t, a, tb[j], &r, &tmin[j]) ? -1 : 0;
+                if (!valid[j]) {
+                    memset(&r, 0, sizeof r);
+                    r.tfar = 1;
+                }
+                p.ray.org_x[j] = r.org_x;
+                p.ray.org_y[j] = r.org_y;
+                p.ray.org_z[j] = r.org_z;
+                p.ray.dir_x[j] = r.dir_x;
+                p.ray.dir_y[j] = r.dir_y;
+                p.ray.dir_z[j] = r.dir_z;
+                p.ray.tnear[j] = r.tnear;
+                p.ray.tfar[j] = r.tfar;
+                p.ray.time[j] = 0;
+                p.ray.mask[j] = 0xffffffffu;
+                p.ray.id[j] = (unsigned)j;
+                p.ray.flags[j] = 0;
+                p.hit.geomID[j] = RTC_INVALID_GEOMETRY_ID;
+                p.hit.primID[j] = RTC_INVALID_GEOMETRY_ID;
+                p.hit.instID[0][j] = RTC_INVALID_GEOMETRY_ID;
+            }
+            trace__ectx_t c;
+            trace__embree_ctx(&c, t, a, tb, tmin, 1);
+            rtcIntersect16(valid, e->scene, &c.ctx, &p);
+            for (int j = 0; j < np; j++) {
+                trace_hit_t *h = &hit[i0 + order[q0 + j]];
+                if (!valid[j] || p.hit.geomID[j] == RTC_INVALID_GEOMETRY_ID || p.hit.primID[j] >= (unsigned)e->ntris) {
+                    h->poly = -1;
+                    continue;
+                }
+                h->t = p.ray.tfar[j];
+                trace__refine_hit(t, a, tb[j], e->tri_poly[p.hit.primID[j]], h);
+            }
+        }
+    }
+}
+
 #else /* !RB_HAVE_EMBREE */
 
 int trace__embree_available(void)
@@ -339,6 +404,12 @@ int trace__embree_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *
 void trace__embree_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, uint8_t *out)
 {
     memset(out, 0, (size_t)(n > 0 ? n : 0));
+}
+
+void trace__embree_first_hit_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, trace_hit_t *hit)
+{
+    for (int i = 0; i < n; i++)
+        hit[i].poly = -1;
 }
 
 size_t trace__embree_memory(const tracer_t *t)

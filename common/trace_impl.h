@@ -89,6 +89,7 @@ void trace__embree_free(tracer_t *t);
 int trace__embree_occluded(const tracer_t *t, vec3_t a, vec3_t b);
 int trace__embree_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *hit);
 void trace__embree_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, uint8_t *out);
+void trace__embree_first_hit_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, trace_hit_t *hit);
 size_t trace__embree_memory(const tracer_t *t);
 
 /* The rule every backend applies to a polygon's own plane, da and db being

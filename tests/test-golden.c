@@ -26,7 +26,11 @@
  * patches.csv and the patch lighting's lightmap.hdr did not (vis_adapt is
  * off for OBJ and .map bakes). The report.json pins moved once more when
  * its parameters gained "adaptive" (0 here: uniform patches, refine.h);
- * nothing else in them did.
+ * nothing else in them did. The rooms' and E1M1's default lightmaps moved
+ * by a few grazing rays when the final gather went to 16-wide packets
+ * (trace_first_hit_many): Embree's packet traversal decides a ray along
+ * an edge unlike its single-ray one (3 bytes of rooms' lightmap.hdr, by 1;
+ * face_mean_rms in the last digit); Cornell's did not move.
  */
 #include "sha256.h"
 #include "test.h"
@@ -121,8 +125,8 @@ TEST(golden_rooms_default)
 {
     golden("scenes/rooms/rooms.obj", "", 
            "16d5d7f7da9df522c5ca390b15639edbf6bc066ff3c3ac6ffaf64b0a2733acd3",
-           "1e17ad18c8a59a1b33909169a86ef25e01e6eef2a1c051158f85b1f2cbdd0eda",
-           "e2271e7cb003a04fa490f945dbadb8d2f8a60c7d7b45221b9dad8b1d791ca1bb");
+           "0b0d06c413572187754fcd57f09b384c564054192485ba0457eb72f79412403d",
+           "c903cab18bc4f69ad0fe5efe5a245b3ba64af2f3eda2783fff3ffc52dbd23ef1");
 }
 
 /* E1M1 at its default patches, the first 8 iterations (the whole bake is
@@ -135,8 +139,8 @@ TEST(golden_e1m1_default)
              test_path("scenes/quake/quake.mat"));
     golden("scenes/quake/E1M1-edited-ents.map", opts, 
            "82965034ad88999494f57e8b7ea03d9441b21b46ea3c463244ebe7c2f5ad1ad1",
-           "bfe02785ef1ce653e37e968a04231cc47b54650e8ffe866d25aad434a5156f2e",
-           "cb1c1df435deb1f3fafd783ca3e17ae859c0d9b992407c382c577ac8641ffc99");
+           "03afff8df4cc34c2bd3d461ff5b2595dcf1bd38fbc3c39726d07458d38feb712",
+           "5a6dd32dae4a727fe37bc6f5988154fe6bbbf3429bffe90295b14a3708afe314");
 }
 
 /* The patch lighting of before the luxel phase, bit for bit: the same

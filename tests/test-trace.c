@@ -570,6 +570,59 @@ TEST(trace_occluded_many_matches_single)
     scene_free(s);
 }
 
+/* The final gather's call: one origin, many segments; each answer is the
+ * single call's (the same polygon, the same point), misses included. */
+TEST(trace_first_hit_many_matches_single)
+{
+    scene_t *s = scene_scaled(1);
+    rb_err_t err = {{0}};
+    bsp_t *b = bsp_build(s, NULL, &err);
+    ASSERT(b);
+    tracer_t *t[3];
+    int n = nbackends(s, b, t);
+    enum { M = 2500 }; /* more than one Embree batch */
+    vec3_t *tg = malloc(M * sizeof *tg);
+    trace_hit_t *h = malloc((M + 1) * sizeof *h);
+    fx_rng_t r = {4242};
+    long hits = 0, misses = 0;
+    for (int rep = 0; rep < 20; rep++) {
+        vec3_t a, dummy;
+        rnd_segment(s, &r, 1, &a, &dummy);
+        int m = rep == 0 ? 0 : rep == 1 ? 1 : rep == 2 ? 17 : M;
+        for (int i = 0; i < m; i++)
+            rnd_segment(s, &r, i % 2 ? 2 : 0, &dummy, &tg[i]);
+        if (m > 3)
+            tg[3] = a; /* zero length: nothing */
+        for (int k = 0; k < n; k++) {
+            h[m].poly = 12345; /* beyond the n answers: untouched */
+            trace_first_hit_many(t[k], a, tg, m, h);
+            ASSERT_EQ(h[m].poly, 12345);
+            for (int i = 0; i < m; i++) {
+                trace_hit_t one;
+                int ok = trace_first_hit(t[k], a, tg[i], &one);
+                ASSERT_EQ(h[i].poly >= 0, ok);
+                if (!ok) {
+                    misses++;
+                    continue;
+                }
+                hits++;
+                ASSERT_EQ(h[i].poly, one.poly);
+                ASSERT_NEAR(h[i].t, one.t, 1e-9);
+                ASSERT_NEAR(v3_dist(h[i].point, one.point), 0, 1e-9);
+            }
+            if (m > 3)
+                ASSERT_EQ(h[3].poly, -1);
+        }
+    }
+    ASSERT(hits > 1000 && misses > 1000); /* both kinds of answer were checked */
+    for (int k = 0; k < n; k++)
+        trace_free(t[k]);
+    free(tg);
+    free(h);
+    bsp_free(b);
+    scene_free(s);
+}
+
 typedef struct mt_job {
     const tracer_t *t;
     const vec3_t *a, *b;
