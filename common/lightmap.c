@@ -182,6 +182,7 @@ static int lm__lower(const lm_ctx_t *c, long ix, long iy, long iz)
 static int lm__gather(const lm_ctx_t *c, int surf, vec3_t q, vec3_t o, int oleaf, double r,
                       vec3_t *out, lm_count_t *cnt)
 {
+    /* out NULL: only whether one counts (at the first that does). */
     long x0 = (long)floor((q.x - r) / c->cell), x1 = (long)floor((q.x + r) / c->cell);
     long y0 = (long)floor((q.y - r) / c->cell), y1 = (long)floor((q.y + r) / c->cell);
     long z0 = (long)floor((q.z - r) / c->cell), z1 = (long)floor((q.z + r) / c->cell);
@@ -203,6 +204,8 @@ static int lm__gather(const lm_ctx_t *c, int surf, vec3_t q, vec3_t o, int oleaf
                     continue;
                 if (!lm__visible(c, o, oleaf, c->lift[ce->patch], c->pleaf ? c->pleaf[ce->patch] : -1, cnt))
                     continue;
+                if (!out)
+                    return 1;
                 double f = 1 - d2 / r2;
                 double w = pt->area * f * f;
                 vec3_t rk = c->rad[ce->patch];
@@ -221,8 +224,8 @@ static int lm__gather(const lm_ctx_t *c, int surf, vec3_t q, vec3_t o, int oleaf
     return 1;
 }
 
-/* Radiance at point x of polygon P. Returns 0 if no patch is visible
- * even at the widest radius. */
+/* Radiance at point x of polygon P (out NULL: none, only whether there is
+ * one). Returns 0 if no patch is visible even at the widest radius. */
 static int lm__value(const lm_ctx_t *c, int P, vec3_t x, vec3_t *out, lm_count_t *cnt)
 {
     vec3_t q = lm__nudge(c, P, x);
@@ -231,7 +234,7 @@ static int lm__value(const lm_ctx_t *c, int P, vec3_t x, vec3_t *out, lm_count_t
     double r = c->radius;
     for (int i = 0; i <= LM_WIDENINGS; i++, r *= 2) {
         if (lm__gather(c, c->surface[P], q, o, oleaf, r, out, cnt)) {
-            if (i > 0)
+            if (i > 0 && out)
                 cnt->widened++;
             return 1;
         }
@@ -252,10 +255,12 @@ static int lm__buried(const lm_ctx_t *c, int P, vec3_t x)
 }
 
 /* The texel centred at x (on chart P's plane), evaluated on polygon E at
- * q, through the shade callback: its extra x extra footprint points, each
- * moved onto E and nudged in from E's edges. */
-static vec3_t lm__shade(const lm_ctx_t *c, int P, int E, vec3_t x, vec3_t q, long texel, int thread, vec3_t val,
-                        vec3_t *incident)
+ * q, through the shade callback into *out (0: to be dilated): its extra x
+ * extra footprint points, each moved onto E and nudged in from E's edges.
+ * val: the interpolated value if known, NULL to leave it to the callback
+ * (lightmap_luxel_interpolated, at q on E). */
+static int lm__shade(const lm_ctx_t *c, int P, int E, vec3_t x, vec3_t q, long texel, int thread, const vec3_t *val,
+                     lm_count_t *cnt, vec3_t *incident, vec3_t *out)
 {
     vec3_t pts[LIGHTMAP_MAX_EXTRA * LIGHTMAP_MAX_EXTRA];
     const atlas_poly_t *p = &c->polys[P], *e = &c->polys[E];
@@ -286,8 +291,26 @@ static vec3_t lm__shade(const lm_ctx_t *c, int P, int E, vec3_t x, vec3_t q, lon
         .thread = thread,
         .incident = incident,
         .chart = P,
+        .interp_ = {.ctx = c, .ready = val != NULL, .ok = val != NULL, .value = val ? *val : v3(0, 0, 0), .at = q,
+                    .count = cnt},
     };
-    return c->shade(c->shade_ud, &lx, val);
+    return c->shade(c->shade_ud, &lx, out);
+}
+
+int lightmap_luxel_interpolated(const lightmap_luxel_t *x, vec3_t *out)
+{
+    if (x->interp_.ready) {
+        *out = x->interp_.value;
+        return x->interp_.ok;
+    }
+    return lm__value(x->interp_.ctx, x->poly, x->interp_.at, out, x->interp_.count);
+}
+
+int lightmap_luxel_sees_patch(const lightmap_luxel_t *x)
+{
+    if (x->interp_.ready)
+        return x->interp_.ok;
+    return lm__value(x->interp_.ctx, x->poly, x->interp_.at, NULL, x->interp_.count);
 }
 
 static void lm__put_image(image_t *im, int ax, int ay, vec3_t v)
@@ -468,11 +491,15 @@ static void lm__chart_lit(lm_ctx_t *c, int P, int thread)
                 cnt->buried++;
                 continue;
             }
+            int known = 1; /* val is the interpolated value (else the shade asks for it) */
             if (inside) {
                 lm->kind[at] = LIGHTMAP_INSIDE;
                 cnt->inside++;
-                ok = lm__value(c, P, x, &val, cnt);
                 q = x;
+                if (c->shade)
+                    ok = 1, known = 0;
+                else
+                    ok = lm__value(c, P, x, &val, cnt);
             } else if (v3_dist(q, x) <= reach) {
                 lm->kind[at] = LIGHTMAP_EDGE;
                 cnt->edge++;
@@ -515,10 +542,11 @@ static void lm__chart_lit(lm_ctx_t *c, int P, int thread)
                 cnt->fill++;
                 continue;
             }
+            vec3_t inc = v3(0, 0, 0);
+            if (ok && c->shade)
+                ok = lm__shade(c, P, E, x, q, (long)at, thread, known ? &val : NULL, cnt, lm->incident ? &inc : NULL,
+                               &val);
             if (ok) {
-                vec3_t inc = v3(0, 0, 0);
-                if (c->shade)
-                    val = lm__shade(c, P, E, x, q, (long)at, thread, val, lm->incident ? &inc : NULL);
                 lm__put(lm, ch->x + i, ch->y + j, val);
                 lm__put_incident(lm, ch->x + i, ch->y + j, inc);
                 stage[j * ch->w + i] = 1;
@@ -537,8 +565,12 @@ static void lm__chart_lit(lm_ctx_t *c, int P, int thread)
                 wsum += a;
             }
         vec3_t m = wsum > 0 ? v3(acc[0] / wsum, acc[1] / wsum, acc[2] / wsum) : v3(0, 0, 0), inc = v3(0, 0, 0);
-        if (c->shade) /* once, at the polygon's centroid */
-            m = lm__shade(c, P, P, p->c, p->c, (long)ch->y * lm->w + ch->x, thread, m, lm->incident ? &inc : NULL);
+        if (c->shade) { /* once, at the polygon's centroid */
+            vec3_t sm = m;
+            if (lm__shade(c, P, P, p->c, p->c, (long)ch->y * lm->w + ch->x, thread, &sm, cnt,
+                          lm->incident ? &inc : NULL, &m) == 0)
+                m = sm; /* the callback declined: the patches' mean as it is */
+        }
         for (int j = 0; j < ch->h; j++)
             for (int i = 0; i < ch->w; i++)
                 if (!stage[j * ch->w + i]) {

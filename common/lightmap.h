@@ -100,14 +100,36 @@ typedef struct lightmap_luxel {
      * (poly's, or a neighbour's whose edge texel is evaluated on poly);
      * one thread lights a chart, so per-chart counts need no lock. */
     int chart;
+    /* Private to lightmap.c: what lightmap_luxel_interpolated reads. */
+    struct {
+        const void *ctx;
+        int ready, ok; /* ready: the value below is known (ok: one exists) */
+        vec3_t value;
+        vec3_t at;     /* else: where to evaluate it, on poly */
+        void *count;
+    } interp_;
 } lightmap_luxel_t;
 
-/* What a texel holds: given the value interpolated from the patches at the
- * luxel (the kernel average below of the per-patch values passed to
- * lightmap_build), the texel's final value. Called from several threads at
- * once; must be a pure function of its arguments for the atlas to be the
- * same for any thread count. */
-typedef vec3_t (*lightmap_shade_fn)(void *ud, const lightmap_luxel_t *x, vec3_t interpolated);
+/* The value interpolated from the patches at the luxel (the kernel
+ * average below of the per-patch values passed to lightmap_build) into
+ * *out; returns 0 if no patch is visible from the luxel. Asked for only
+ * by a shade callback that needs it, because it traces a visibility ray
+ * per patch in reach (EDGE texels have it computed already, to choose the
+ * polygon they are evaluated on). */
+int lightmap_luxel_interpolated(const lightmap_luxel_t *x, vec3_t *out);
+
+/* Whether lightmap_luxel_interpolated would find a value, at the cost of
+ * the rays up to the first patch seen: for a callback that replaces the
+ * value but keeps the rule that a texel no patch sees is dilated. */
+int lightmap_luxel_sees_patch(const lightmap_luxel_t *x);
+
+/* What a texel holds: its final value into *out, returning 1; or 0 to
+ * leave it to be dilated from its neighbours, as a texel no patch sees is
+ * (the callback returns 0 when lightmap_luxel_interpolated, which it
+ * needed, did). Called from several threads at once; must be a pure
+ * function of its arguments for the atlas to be the same for any thread
+ * count. */
+typedef int (*lightmap_shade_fn)(void *ud, const lightmap_luxel_t *x, vec3_t *out);
 
 /* A caller's texel grid for one polygon (lightmap_opts_t.grid), for
  * lightmaps whose layout a file format fixes (Quake's per-face grid on the

@@ -476,12 +476,14 @@ static void luxel__dirt(luxel__ctx_t *c, const lightmap_luxel_t *x, direct_point
         pts[k].occlusion = occ;
 }
 
-static vec3_t luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t bounce)
+static int luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t *out)
 {
     luxel__ctx_t *c = ud;
     const scene_material_t *m = luxel__mat(c->s, x->poly);
-    if (!c->incident && !x->incident && m->kd.x <= 0 && m->kd.y <= 0 && m->kd.z <= 0)
-        return m->ke;
+    if (!c->incident && !x->incident && m->kd.x <= 0 && m->kd.y <= 0 && m->kd.z <= 0) {
+        *out = m->ke;
+        return 1;
+    }
     direct_point_t pts[LIGHTMAP_MAX_EXTRA * LIGHTMAP_MAX_EXTRA];
     for (int k = 0; k < x->n; k++)
         pts[k] = (direct_point_t){.x = x->pts[k], .n = x->normal, .poly = x->poly, .leaf = k ? -1 : x->leaf};
@@ -492,13 +494,15 @@ static vec3_t luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t bounce)
         luxel__dirt(c, x, pts);
     uint64_t key = rng_hash(c->seed, LUXEL__PURPOSE_TEXEL, (uint64_t)x->poly, (uint64_t)x->texel, 0);
     luxel__pc_t *pc = &c->pc[x->chart];
-    vec3_t qd = direct_at(c->d, c->sc[x->thread], pts, x->n, key, &pc->rays);
+    /* The bounce interpolated from the patches, unless the gather below
+     * replaces it whole (its kernel traces a ray per patch in reach). */
+    vec3_t bounce = v3(0, 0, 0);
+    double w = 0;
+    vec3_t wg = v3(0, 0, 0);
     if (c->gather_side > 0) {
         /* Near other surfaces (contact, corners) the bounce varies faster
          * than the patches resolve: gather it there, blending in over the
          * first quarter of closure so that no seam marks the change. */
-        double w;
-        vec3_t wg;
         if (!c->nodes || !luxel__from_nodes(c, x, &w, &wg)) {
             uint64_t gk = rng_hash(c->seed, LUXEL__PURPOSE_GATHER, (uint64_t)x->poly, (uint64_t)x->texel, 0);
             luxel__frame_t f = luxel__frame(c, x->poly, x->pts[0]);
@@ -506,11 +510,16 @@ static vec3_t luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t bounce)
             wg = w > 0 ? v3_scale(luxel__gather(c, &f, gk, &pc->rays), w) : v3(0, 0, 0);
             pc->gathered_self += w > 0 && c->nodes;
         }
-        if (w > 0) {
-            bounce = v3_add(v3_scale(bounce, 1 - w), wg);
-            pc->gathered++;
-        }
     }
+    /* A texel no patch sees (in a crevice, behind a wall standing on its
+     * face) is dilated from its neighbours, as the lightmap does. */
+    if (w >= 1 ? !lightmap_luxel_sees_patch(x) : !lightmap_luxel_interpolated(x, &bounce))
+        return 0;
+    if (w > 0) {
+        bounce = v3_add(v3_scale(bounce, 1 - w), wg);
+        pc->gathered++;
+    }
+    vec3_t qd = direct_at(c->d, c->sc[x->thread], pts, x->n, key, &pc->rays);
     pc->samples += x->n;
     if (c->progress)
         atomic_fetch_add_explicit(c->progress, 1, memory_order_relaxed);
@@ -519,7 +528,8 @@ static vec3_t luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t bounce)
     vec3_t q = v3_max(v3_add(qd, bounce), v3(0, 0, 0));
     if (x->incident) /* the irradiance atlas (luxel_opts_t.incident_atlas) */
         *x->incident = q;
-    return c->incident ? q : v3_add(m->ke, v3_mul(m->kd, q));
+    *out = c->incident ? q : v3_add(m->ke, v3_mul(m->kd, q));
+    return 1;
 }
 
 

@@ -30,7 +30,11 @@
  * by a few grazing rays when the final gather went to 16-wide packets
  * (trace_first_hit_many): Embree's packet traversal decides a ray along
  * an edge unlike its single-ray one (3 bytes of rooms' lightmap.hdr, by 1;
- * face_mean_rms in the last digit); Cornell's did not move.
+ * face_mean_rms in the last digit); Cornell's did not move. The three
+ * report.json pins then moved for lighting.rays alone, when a luxel the
+ * gather lights whole stopped tracing the patch kernel's rays (it only
+ * checks that one patch sees it, lightmap_luxel_sees_patch); every
+ * lightmap stayed.
  */
 #include "sha256.h"
 #include "test.h"
@@ -118,7 +122,7 @@ TEST(golden_cornell_default)
     golden("scenes/cornell/CornellBox-Original.obj", "", 
            "6ae03fd105382169f1a936904b288588ffc9b60b543d4d651d05a27b4bc44d03",
            "e0fc7b928c69b8d235badd0e8c7464617f3921ed71d5024707236da25ac1706f",
-           "1666b36ef79121ad45c42580fed915f859dfaba741e68cb47b9e6783234d92fb");
+           "8291e28c653b56fb3d07293cdbdb5467600305039e4e3046aa154d4cd0eef6d9");
 }
 
 TEST(golden_rooms_default)
@@ -126,7 +130,7 @@ TEST(golden_rooms_default)
     golden("scenes/rooms/rooms.obj", "", 
            "16d5d7f7da9df522c5ca390b15639edbf6bc066ff3c3ac6ffaf64b0a2733acd3",
            "0b0d06c413572187754fcd57f09b384c564054192485ba0457eb72f79412403d",
-           "c903cab18bc4f69ad0fe5efe5a245b3ba64af2f3eda2783fff3ffc52dbd23ef1");
+           "0320dbbc4acf8de6d5d25091e6edeb90bf651338d9e2513c4234db5172610285");
 }
 
 /* E1M1 at its default patches, the first 8 iterations (the whole bake is
@@ -140,7 +144,7 @@ TEST(golden_e1m1_default)
     golden("scenes/quake/E1M1-edited-ents.map", opts, 
            "82965034ad88999494f57e8b7ea03d9441b21b46ea3c463244ebe7c2f5ad1ad1",
            "03afff8df4cc34c2bd3d461ff5b2595dcf1bd38fbc3c39726d07458d38feb712",
-           "5a6dd32dae4a727fe37bc6f5988154fe6bbbf3429bffe90295b14a3708afe314");
+           "a93ccfd718e6d173e3585721361fabe852e8e406e4c412ff92608dc8142bdc15");
 }
 
 /* The patch lighting of before the luxel phase, bit for bit: the same
