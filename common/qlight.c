@@ -651,6 +651,7 @@ qlight_level_t *qlight_level_new(const bspfile_t *f, const qlight_opts_t *o, sce
     c->face_minlight = rb_calloc((size_t)RB_MAX(nf, 1), sizeof *c->face_minlight);
     scene_t *s = scene_new();
     scene_set_name(s, f->name);
+    s->src_faces = 1; /* warnings name faces by their index in the faces lump */
     if (rc == 0)
         rc = qlight__scene(c, s, err);
     if (rc == 0)

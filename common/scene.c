@@ -90,7 +90,16 @@ void scene_warn_at(scene_t *s, int line, const char *fmt, ...)
     va_start(ap, fmt);
     vsnprintf(what, sizeof what, fmt, ap);
     va_end(ap);
-    scene_warn(s, "%s:%d: %s", s->name ? s->name : "scene", line, what);
+    if (s->src_faces)
+        scene_warn(s, "%s: face %d: %s", s->name ? s->name : "scene", line - 1, what);
+    else
+        scene_warn(s, "%s:%d: %s", s->name ? s->name : "scene", line, what);
+}
+
+const char *scene_src_ref(const scene_t *s, int src_line, char buf[32])
+{
+    snprintf(buf, 32, s->src_faces ? "face %d" : "line %d", s->src_faces ? src_line - 1 : src_line);
+    return buf;
 }
 
 int scene_find_material(const scene_t *s, const char *name)

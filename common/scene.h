@@ -120,6 +120,7 @@ typedef struct scene {
     int warnings_total; /* including the ones not kept */
     /* Added for duplicate detection (scenedup.c) and messages. */
     char *name;     /* input file name used in warnings, or NULL; owned */
+    int src_faces;  /* 1: src_line is an input face's index + 1 (a .bsp has no lines) */
     int *poly_face; /* per polygon: index of the input face it came from
                      * (the pieces of one split face share it); parallel
                      * to polys, capacity cap_poly_face */
@@ -165,8 +166,12 @@ void scene_set_name(scene_t *s, const char *name);
 void scene_warn(scene_t *s, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
 
 /* The same about input line `line`, prefixed "name:line: " (the name set
- * by scene_set_name, else "scene"). */
+ * by scene_set_name, else "scene"); with src_faces, "name: face N: ". */
 void scene_warn_at(scene_t *s, int line, const char *fmt, ...) __attribute__((format(printf, 3, 4)));
+
+/* What src_line names, for a message: "line 12", or with src_faces
+ * "face 11"; into buf, which it returns. */
+const char *scene_src_ref(const scene_t *s, int src_line, char buf[32]);
 
 /* Add a material; returns its index, or an existing one with the same name.
  * Kd above 0.99 is clamped (counted, and warned once per material). Returns

@@ -406,8 +406,11 @@ static void scenedup__report(scene_t *s, scenedup__dupctx_t *c)
         if (!c->dropped[i] || s->poly_face[i] == last)
             continue;
         last = s->poly_face[i];
-        if (++s->stats.duplicates <= SCENEDUP__MAX_NAMED)
-            scene_warn_at(s, s->polys[i].src_line, "face duplicates line %d", s->polys[c->dup_of[i]].src_line);
+        if (++s->stats.duplicates <= SCENEDUP__MAX_NAMED) {
+            char ref[32];
+            scene_warn_at(s, s->polys[i].src_line, "face duplicates %s",
+                          scene_src_ref(s, s->polys[c->dup_of[i]].src_line, ref));
+        }
     }
     if (s->stats.duplicates > SCENEDUP__MAX_NAMED)
         scene_warn(s, "%s: %d more faces duplicate earlier ones (dropped)", s->name ? s->name : "scene",
@@ -425,9 +428,11 @@ static void scenedup__report(scene_t *s, scenedup__dupctx_t *c)
         scenedup__pair_t *pr = &c->pairs[k];
         if (k > 0 && !scenedup__cmp_pair(pr, &c->pairs[k - 1]))
             continue;
-        if (++s->stats.coincident <= SCENEDUP__MAX_NAMED)
-            scene_warn_at(s, s->polys[pr->poly[0]].src_line, "face overlaps coplanar face at line %d",
-                          s->polys[pr->poly[1]].src_line);
+        if (++s->stats.coincident <= SCENEDUP__MAX_NAMED) {
+            char ref[32];
+            scene_warn_at(s, s->polys[pr->poly[0]].src_line, "face overlaps coplanar %s%s",
+                          s->src_faces ? "" : "face at ", scene_src_ref(s, s->polys[pr->poly[1]].src_line, ref));
+        }
     }
     if (s->stats.coincident > SCENEDUP__MAX_NAMED)
         scene_warn(s, "%s: %d more pairs of coplanar faces overlap", s->name ? s->name : "scene",

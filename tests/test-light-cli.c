@@ -360,8 +360,25 @@ TEST(light_cli_every_bundled_level)
         if (rc != 0)
             fprintf(stderr, "%s: %s\n", names[i], out ? out : "");
         ASSERT(rc == 0);
-        free(out);
         bspfile_t *in = lct_load(src), *got = lct_load(dst), *other = fx_load_lit_ref(ref);
+        /* A .bsp has no lines: its warnings name faces of the faces lump,
+         * and a pair said to overlap lies on one plane. */
+        const char *w = strstr(out, ".unlit.bsp: face ");
+        ASSERT(!strstr(out, ".unlit.bsp:1") && !strstr(out, ".unlit.bsp:2") && !strstr(out, ".unlit.bsp:3"));
+        if (!strcmp(names[i], "E1M1-edited-ents")) {
+            ASSERT(w);
+            const char *ov = strstr(out, "face overlaps coplanar face ");
+            ASSERT(ov);
+            const char *line = ov;
+            while (line > out && line[-1] != '\n')
+                line--;
+            const char *at = strstr(line, ".unlit.bsp: face ");
+            ASSERT(at && at < ov);
+            int fa = atoi(at + strlen(".unlit.bsp: face ")), fb = atoi(ov + strlen("face overlaps coplanar face "));
+            ASSERT(fa >= 0 && fa < in->nfaces && fb >= 0 && fb < in->nfaces && fa != fb);
+            ASSERT_EQ(in->faces[fa].plane, in->faces[fb].plane);
+        }
+        free(out);
         lct_check_relit(in, got);
         int both = 0;
         for (int k = 0; k < got->nfaces; k++) {
