@@ -147,7 +147,8 @@ void bench_light(bench_t *B)
         {4, 0, "light_x4", "< 20 s", BLIGHT_TARGET_X4_S,
          "half of its light -extra4 -bounce (about 40 s on 2 cores: 46 s with qbsp and vis, against 10.4 s without "
          "-extra4)"},
-        {1, 1, "light_overshoot", "< 2.4 s", BLIGHT_TARGET_S, "--overshoot (this machine only); target as light_total_s"},
+        {1, -1, "light_no_overshoot", "< 2.4 s", BLIGHT_TARGET_S,
+         "--no-overshoot (the plain solve; the default overshoots); target as light_total_s"},
     };
     for (int i = 0; i < 3; i++) {
         blight_run_t r = blight_child(B, path, run[i].extra, run[i].overshoot);

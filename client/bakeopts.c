@@ -57,6 +57,10 @@ void bakeopts_usage(int cmd, FILE *f)
             "  --vis-adapt F|off        one ray for a pair whose form factor is below F (default: 0.01\n"
             "                           for a .bsp, off for .obj and .map)\n"
             "  --threshold T            stop when unshot < T x emitted (default 1e-3)\n"
+            "  --overshoot              overshooting: a shooter also sends an estimate of the light it will\n"
+            "                           get back, fewer iterations to the same threshold (default: on for\n"
+            "                           a .bsp, as radbake light; off for .obj and .map)\n"
+            "  --no-overshoot           the plain solve\n"
             "  --max-iterations N       stop after N iterations (default: no limit)\n"
             "  --shooters-per-leaf N|auto  shooters per leaf per iteration (default auto: the patches\n"
             "                           holding a good share of the largest unshot power, a few per leaf)\n"
@@ -96,7 +100,7 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
     enum { O_LIGHT = 256, O_PATCH, O_FF, O_VIS, O_ADAPT, O_THR, O_MAXIT, O_SPL, O_NOPVS, O_THREADS, O_SEED,
            O_TRACE, O_LUXEL, O_EXPO, O_CAM, O_SIZE, O_QUIET, O_HELP, O_MAT, O_ENT, O_LEAK, O_WORKERS, O_REDUCE,
            O_WAIT, O_JSON, O_SERVER, O_TOKEN, O_LIGHTING, O_LIGHTMAP, O_EXTRA, O_GATHER, O_PHYS, O_BSCALE, O_MINL,
-           O_DIRT, O_DDEPTH, O_DSCALE, O_DGAIN, O_DANGLE, O_BSPX, O_NOLIT, O_PTIME, O_PMEM, O_PADAPT };
+           O_DIRT, O_DDEPTH, O_DSCALE, O_DGAIN, O_DANGLE, O_BSPX, O_NOLIT, O_PTIME, O_PMEM, O_PADAPT, O_OVER, O_NOOVER };
     static const struct option opts[] = {
         {"light", required_argument, NULL, O_LIGHT},
         {"patch-size", required_argument, NULL, O_PATCH},
@@ -105,6 +109,8 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
         {"vis-rays", required_argument, NULL, O_VIS},
         {"vis-adapt", required_argument, NULL, O_ADAPT},
         {"threshold", required_argument, NULL, O_THR},
+        {"overshoot", no_argument, NULL, O_OVER},
+        {"no-overshoot", no_argument, NULL, O_NOOVER},
         {"max-iterations", required_argument, NULL, O_MAXIT},
         {"shooters-per-leaf", required_argument, NULL, O_SPL},
         {"no-pvs", no_argument, NULL, O_NOPVS},
@@ -256,6 +262,12 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
         case O_THR:
             if (cli_parse_double("--threshold", optarg, 0, 1, &o->rad.threshold) != 0)
                 return -1;
+            break;
+        case O_OVER:
+            o->overshoot = 1;
+            break;
+        case O_NOOVER:
+            o->overshoot = -1;
             break;
         case O_MAXIT:
             if (cli_parse_int("--max-iterations", optarg, 1, WIRE_MAX_ITERATION, &o->rad.max_iterations) != 0)
@@ -633,6 +645,7 @@ void bakeopts_submit_msg(const bakeopts_t *o, const bakeopts_file_t *f, scene_li
     s->nlights = o->nlights;
     wire_params_t *p = &s->params;
     wire_params_from_rad_opts(p, &o->rad);
+    p->overshoot = o->overshoot > 0 || (o->overshoot == 0 && f->format == JOB_FORMAT_BSP);
     p->vis_adapt = o->vis_adapt < 0    ? 0
                    : o->vis_adapt > 0  ? o->vis_adapt
                    : f->format == JOB_FORMAT_BSP ? RAD_VIS_ADAPT_LEVEL

@@ -49,6 +49,8 @@ typedef struct bakeopts {
     int64_t prepare_memory;   /* --prepare-memory BYTES; 0: the coordinator's */
     double vis_adapt;         /* --vis-adapt F|off; 0: the format's default (RAD_VIS_ADAPT_LEVEL
                                * for a .bsp, else off), < 0: off */
+    int overshoot;            /* --overshoot 1, --no-overshoot -1; 0: the format's default (on for
+                               * a .bsp, as radbake light; off for .obj and .map) */
     /* bake only */
     int workers;              /* --workers N; 0: the number of cores */
     int reduce_tree;          /* --reduce tree */

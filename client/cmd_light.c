@@ -49,7 +49,8 @@ static void light__usage(FILE *f)
             "  --vis-rays K             visibility rays per patch pair in the bounce (default 4)\n"
             "  --vis-adapt F|off        rays per pair by form factor F: all K at F or more, one below\n"
             "                           (default 0.01; off: K rays for every pair)\n"
-            "  --overshoot              overshooting in the bounce: fewer iterations to the same threshold\n"
+            "  --no-overshoot           the plain solve: no overshooting in the bounce (default: overshooting,\n"
+            "                           fewer iterations to the same threshold; --overshoot says so)\n"
             "  --luxel-size W           also a lightmap at W world units per luxel (BSPX DECOUPLED_LM, after\n"
             "                           the standard 16-unit maps, for the engines that read it)\n"
             "  --minlight B             the darkest a luxel gets (default: worldspawn's _minlight)\n"
@@ -71,7 +72,7 @@ static void light__usage(FILE *f)
 
 static int light__args(int argc, char **argv, light_args_t *a)
 {
-    enum { O_PHYS = 256, O_EXTRA, O_GATHER, O_NOBOUNCE, O_BSCALE, O_THRESH, O_MAXIT, O_MINL, O_PATCH, O_MAT, O_VIS, O_LUXEL, O_OVER,
+    enum { O_PHYS = 256, O_EXTRA, O_GATHER, O_NOBOUNCE, O_BSCALE, O_THRESH, O_MAXIT, O_MINL, O_PATCH, O_MAT, O_VIS, O_LUXEL, O_OVER, O_NOOVER,
            O_ADAPT, O_BSPX, O_NOLIT, O_THREADS, O_TRACE, O_HELP, O_DIRT, O_DDEPTH, O_DSCALE, O_DGAIN, O_DANGLE };
     static const struct option opts[] = {
         {"output", required_argument, 0, 'o'},      {"physical", no_argument, 0, O_PHYS},
@@ -80,7 +81,8 @@ static int light__args(int argc, char **argv, light_args_t *a)
         {"threshold", required_argument, 0, O_THRESH}, {"max-iterations", required_argument, 0, O_MAXIT},
         {"minlight", required_argument, 0, O_MINL}, {"patch-size", required_argument, 0, O_PATCH},
         {"vis-rays", required_argument, 0, O_VIS},  {"luxel-size", required_argument, 0, O_LUXEL},
-        {"overshoot", no_argument, 0, O_OVER},     {"vis-adapt", required_argument, 0, O_ADAPT},
+        {"overshoot", no_argument, 0, O_OVER},      {"no-overshoot", no_argument, 0, O_NOOVER},
+        {"vis-adapt", required_argument, 0, O_ADAPT},
         {"materials", required_argument, 0, O_MAT}, {"bspx", no_argument, 0, O_BSPX},
         {"no-lit", no_argument, 0, O_NOLIT},        {"threads", required_argument, 0, O_THREADS},
         {"trace", required_argument, 0, O_TRACE},   {"quiet", no_argument, 0, 'q'},
@@ -112,6 +114,7 @@ static int light__args(int argc, char **argv, light_args_t *a)
             break;
         case O_NOBOUNCE: a->q.no_bounce = 1; break;
         case O_OVER: a->q.overshoot = 1; break;
+        case O_NOOVER: a->q.overshoot = -1; break;
         case O_ADAPT:
             if (!strcmp(optarg, "off"))
                 a->q.vis_adapt = -1;

@@ -154,6 +154,7 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
     json_str(&js, "form_factor", ro.ff == RAD_FF_AREA ? "area" : "point");
     json_int(&js, "vis_rays", ro.vis_rays);
     json_num(&js, "vis_adapt", ro.vis_adapt);
+    json_int(&js, "overshoot", ro.overshoot);
     json_num(&js, "patch_size", j->patch_size);
     json_int(&js, "adaptive", j->o.adapt);
     json_num(&js, "luxel_size", lm->luxel);

@@ -1222,7 +1222,7 @@ int qlight_bake(const bspfile_t *f, const qlight_opts_t *o, qlight_result_t *r, 
             if (o->vis_rays > 0)
                 ro.vis_rays = o->vis_rays;
             ro.vis_adapt = o->vis_adapt < 0 ? 0 : o->vis_adapt > 0 ? o->vis_adapt : RAD_VIS_ADAPT_LEVEL;
-            ro.overshoot = o->overshoot;
+            ro.overshoot = o->overshoot >= 0;
             double ts = rb_now();
             int why = bake_solve(b, st, &ro, NULL, NULL);
             t_solve = rb_now() - ts;

@@ -60,7 +60,8 @@ typedef struct qlight_opts {
     double threshold;      /* radiosity stop: unshot below this fraction (0: 1e-3) */
     int max_iterations;    /* 0: no limit */
     int vis_rays;          /* visibility rays per patch pair in the solve (0: rad.h's default, 4) */
-    int overshoot;         /* 1: the solve overshoots (rad_opts_t.overshoot; this machine only) */
+    int overshoot;         /* rad_opts_t.overshoot: 0 the default (on: fewer iterations, as close to the
+                            * answer, docs/light.md), 1 on, < 0 off (the plain solve) */
     double vis_adapt;      /* rad_opts_t.vis_adapt (0: RAD_VIS_ADAPT_LEVEL; < 0: off, every pair all rays) */
     int no_bounce;         /* 1: direct light only (no radiosity solve) */
     double bounce_scale;   /* scales every reflectance for the bounce (0: 1) */

@@ -478,9 +478,7 @@ static vec3_t rad__shot_u(const rad_scene_t *rs, const rad_state_t *st, vec3_t a
               u.z + rho.z * fmax(0, fmin(a.z, u.z)));
 }
 
-/* The overshooting ambient of st: the area-weighted mean of the positive
- * unshot radiance, per channel. */
-static vec3_t rad__ambient(const rad_scene_t *rs, const rad_state_t *st)
+vec3_t rad_ambient(const rad_scene_t *rs, const rad_state_t *st)
 {
     vec3_t sum = v3(0, 0, 0);
     double area = 0;
@@ -1145,6 +1143,12 @@ static int *rad__vc_claim(const rad_scene_t *rs_, const rad_opts_t *o, const int
 int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o, const int *ids, int n,
               rad_delta_t *d)
 {
+    return rad_shoot_ambient(rs, st, o, ids, n, o->overshoot ? rad_ambient(rs, st) : v3(0, 0, 0), d);
+}
+
+int rad_shoot_ambient(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o, const int *ids, int n,
+                      vec3_t ambient, rad_delta_t *d)
+{
     if (rad_opts_check(o, NULL) || d->iteration != st->iteration || d->npatches != st->npatches)
         return RB_EINVAL;
     for (int i = 0; i < n; i++) {
@@ -1156,11 +1160,11 @@ int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o,
         return 0;
     if (o->overshoot) {
         /* Every delta of an iteration must shoot with the same ambient. */
-        vec3_t a = rad__ambient(rs, st);
-        if (d->nshooters && !rad__eq_bits(a, d->ambient))
+        if (!(ambient.x >= 0 && ambient.y >= 0 && ambient.z >= 0 && v3_finite(ambient)) ||
+            (d->nshooters && !rad__eq_bits(ambient, d->ambient)))
             return RB_EINVAL;
-        d->ambient = a;
-    } else if (d->nshooters && !rad__eq_bits(v3(0, 0, 0), d->ambient)) {
+        d->ambient = ambient;
+    } else if (!rad__eq_bits(v3(0, 0, 0), ambient) || (d->nshooters && !rad__eq_bits(v3(0, 0, 0), d->ambient))) {
         return RB_EINVAL;
     }
     rad__shoot_t sh = {rs, st, o, ids, d, ldexp(1.0, d->exp), NULL, NULL, NULL, NULL, NULL, NULL, 0, NULL};
@@ -1319,12 +1323,13 @@ int rad_share_check(const rad_scene_t *rs, const rad_state_t *st, const rad_opts
             return rb_err_set(err, RB_EINVAL, "receiver %d out of range (patches %d)", p, ps->n);
         for (int c = 0; c < 3; c++) {
             double q = ldexp((double)acc[3 * (size_t)i + (size_t)c], -exp);
-            if (!(q >= 0) || q > qmax * tol + quantum)
+            /* overshooting shoots negative unshot back: negative light */
+            if (!(o->overshoot ? fabs(q) <= qmax * tol + quantum : q >= 0 && q <= qmax * tol + quantum))
                 return rb_err_set(err, RB_EINVAL,
-                                  "receiver %d channel %d gets %.6g, over the %.6g its share's shooters can give one "
+                                  "receiver %d channel %d gets %.6g, %s the %.6g its share's shooters can give one "
                                   "patch",
-                                  p, c, q, qmax);
-            got[c] += M_PI * ps->p[p].area * q;
+                                  p, c, q, q < 0 && !o->overshoot ? "below 0, not within" : "over", qmax);
+            got[c] += M_PI * ps->p[p].area * fabs(q);
         }
     }
     for (int c = 0; c < 3; c++)

@@ -102,10 +102,11 @@ typedef struct rad_opts {
      * unshot U plus rho x min(U, the scene's mean unshot) per channel, an
      * estimate of the light it will get back; what it sent beyond U stays
      * as negative unshot and is shot back later (shooters are then chosen
-     * by |unshot| and the residual counts |unshot|). Needs the whole state
-     * in rad_shoot (the ambient is a mean over every patch), so the
-     * service does not carry it yet. Default 0: off, and with it off every
-     * result is the same bits as without the option. */
+     * by |unshot| and the residual counts |unshot|). The ambient is a mean
+     * over every patch (rad_ambient): the service's coordinator computes
+     * it and sends it with each Iterate (rad_shoot_ambient). Default 0:
+     * off, and with it off every result is the same bits as without the
+     * option. */
     int overshoot;
     /* Added for large levels, where most pairs are far apart and carry
      * little (E1M1: 62% of the pairs below F = 1e-3 hold 9% of the light):
@@ -272,6 +273,18 @@ void rad_delta_free(rad_delta_t *d);
  * if d was not made for st's iteration or an id is out of range. */
 int rad_shoot(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o, const int *ids, int n,
               rad_delta_t *d);
+
+/* The overshooting ambient of st (rad_opts_t.overshoot): the area-weighted
+ * mean of the positive unshot radiance over every patch, per channel. */
+vec3_t rad_ambient(const rad_scene_t *rs, const rad_state_t *st);
+
+/* rad_shoot with the iteration's ambient given: for a worker, whose state
+ * holds only its shooters' unshot radiance, while the ambient is a mean
+ * over every patch (the coordinator's rad_ambient, sent with the
+ * Iterate). It must be (0, 0, 0) without o->overshoot, finite and >= 0
+ * with it (else RB_EINVAL); rad_shoot is this with rad_ambient(rs, st). */
+int rad_shoot_ambient(const rad_scene_t *rs, const rad_state_t *st, const rad_opts_t *o, const int *ids, int n,
+                      vec3_t ambient, rad_delta_t *d);
 
 /* dst += src (exact). Returns RB_EINVAL if they belong to different
  * iterations or scales. */

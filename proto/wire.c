@@ -318,6 +318,7 @@ static int wire__params_in(const Radbake__BakeParams *p, wire_params_t *o, const
     o->prepare_timeout = p->prepare_timeout;
     o->prepare_memory = p->prepare_memory;
     o->vis_adapt = p->vis_adapt;
+    o->overshoot = p->overshoot ? 1 : 0;
     return 0;
 }
 
@@ -588,6 +589,10 @@ static int wire__body_in(const Radbake__Envelope *env, wire_msg_t *m, rb_err_t *
         o->unshot = rb_malloc((it->n_changed ? it->n_changed : 1) * sizeof *o->unshot);
         for (size_t i = 0; i < it->n_changed; i++)
             o->unshot[i] = v3(it->unshot[3 * i], it->unshot[3 * i + 1], it->unshot[3 * i + 2]);
+        if (it->n_ambient != 0 && it->n_ambient != 3)
+            return rb_err_set(err, RB_EINVAL, "Iterate.ambient: %zu values (want 3, or none)", it->n_ambient);
+        o->has_ambient = it->n_ambient == 3;
+        o->ambient = o->has_ambient ? v3(it->ambient[0], it->ambient[1], it->ambient[2]) : v3(0, 0, 0);
         return wire__tree_in(it, o, err);
     }
     case RADBAKE__ENVELOPE__BODY_RESULT: {
@@ -782,6 +787,7 @@ static void wire__params_out(const wire_params_t *p, Radbake__BakeParams *o)
     o->no_lit = p->no_lit != 0;
     o->prepare_timeout = p->prepare_timeout;
     o->vis_adapt = p->vis_adapt;
+    o->overshoot = p->overshoot != 0;
     o->prepare_memory = p->prepare_memory;
 }
 
@@ -1057,6 +1063,11 @@ static void wire__env_out(const wire_msg_t *m, Radbake__Envelope *env, wire__bod
             o->unshot[3 * i + 2] = it->unshot[i].z;
         }
         o->n_unshot = 3 * (size_t)it->nchanged;
+        if (it->has_ambient) {
+            o->ambient = wire__tmp(s, 3 * sizeof *o->ambient);
+            o->ambient[0] = it->ambient.x, o->ambient[1] = it->ambient.y, o->ambient[2] = it->ambient.z;
+            o->n_ambient = 3;
+        }
         o->share = (uint32_t)it->share;
         o->tree = it->tree != 0;
         o->parent = (char *)it->parent;

@@ -178,7 +178,7 @@ typedef struct wire_heartbeat {
 } wire_heartbeat_t;
 
 /* The bake parameters that decide the result: the solve side (rad_opts_t
- * less threads and overshoot), the prepare side (job_input_t's sizes,
+ * less threads), the prepare side (job_input_t's sizes,
  * flags, tracer and a compiled level's options) and the outputs (their
  * look; a compiled level's minlight, BSPX lumps and .lit). shooters_per_leaf is
  * rad_opts_t's: RAD_SHOOTERS_AUTO, which travels as 0 (0 here is read as
@@ -218,6 +218,7 @@ typedef struct wire_params {
     double prepare_timeout;           /* 0 (the coordinator's), or WIRE_MIN..MAX_PREPARE_TIMEOUT s */
     uint64_t prepare_memory;          /* 0 (the coordinator's), or WIRE_MIN..MAX_PREPARE_MEMORY bytes */
     double vis_adapt;                 /* rad_opts_t.vis_adapt: 0 (off), or WIRE_MIN_VIS_ADAPT..1 */
+    int overshoot;                    /* rad_opts_t.overshoot: 0 or 1 */
 } wire_params_t;
 
 #define WIRE_MIN_PREPARE_TIMEOUT 0.001
@@ -317,7 +318,11 @@ typedef struct wire_iterate {
     int nlight_shooters;
     int *changed;                     /* patches, strictly increasing */
     int nchanged;
-    vec3_t *unshot;                   /* nchanged: finite, >= 0 */
+    vec3_t *unshot;                   /* nchanged: finite; >= 0 unless has_ambient */
+    /* An overshooting job's iteration: its ambient (rad_ambient), finite
+     * and >= 0; has_ambient 0 (and ambient zero) for any other job. */
+    int has_ambient;
+    vec3_t ambient;
     /* The share and its reduction tree. Without a tree every field after
      * `tree` is 0 / "" / NULL and the key all zero; "tree with parent"
      * fields are 0 at the root. */
@@ -548,7 +553,7 @@ int wire_trace_code(trace_backend_t b);
 
 /* *o = rad_opts_default() with every solve field p carries: ff, vis_rays,
  * shooters_per_leaf (wire_shooters_to_rad), max_iterations, threshold,
- * clamp, no_pvs, seed. threads (0) and overshoot (0) do not travel. */
+ * clamp, no_pvs, seed, vis_adapt, overshoot. threads (0) does not travel. */
 void wire_params_to_rad_opts(const wire_params_t *p, rad_opts_t *o);
 
 /* The inverse: those fields of *p from o (shooters as RAD_SHOOTERS_AUTO
@@ -609,15 +614,16 @@ int wire_order_open(const wire_order_t *o);
  * patches and lights, its rays, and the receivers with any non-zero
  * channel. out's arrays are malloc'd (wire_msg_clear). Returns 0, or
  * RB_EINVAL (out WIRE_NONE) if d names a shooter twice or holds a value
- * outside 0..WIRE_ACC_LIMIT-1. */
+ * outside -(WIRE_ACC_LIMIT-1)..WIRE_ACC_LIMIT-1. */
 int wire_result_from_delta(const rad_delta_t *d, uint64_t job_id, wire_msg_t *out, rb_err_t *err);
 
 /* d += r, exactly (integer adds; results of disjoint shooter sets may be
  * merged in any order with the same bits): acc, shooters (lights as
  * RAD_LIGHT_ID), rays. Returns 0, or RB_EINVAL (d unchanged) if r belongs
  * to another iteration or exponent, or names a patch >= d->npatches, or a
- * sum would reach WIRE_ACC_LIMIT. */
-int wire_result_merge(const wire_result_t *r, rad_delta_t *d, rb_err_t *err);
+ * sum would reach +-WIRE_ACC_LIMIT, or (signed_ok 0: a job that does not
+ * overshoot) a value is negative. */
+int wire_result_merge(const wire_result_t *r, rad_delta_t *d, int signed_ok, rb_err_t *err);
 
 /* ---- the luxel phase's radiance ------------------------------------------------- */
 

@@ -301,6 +301,8 @@ static int wire__params(const wire_params_t *p, const char *msg, rb_err_t *err)
     if (p->vis_adapt != 0 && !(p->vis_adapt >= WIRE_MIN_VIS_ADAPT && p->vis_adapt <= 1))
         return rb_err_set(err, RB_EINVAL, "%s.params.vis_adapt=%g: want 0 (off) or %g..1", msg, p->vis_adapt,
                           WIRE_MIN_VIS_ADAPT);
+    if (p->overshoot != 0 && p->overshoot != 1)
+        return rb_err_set(err, RB_EINVAL, "%s.params.overshoot=%d: want 0 or 1", msg, p->overshoot);
     return 0;
 }
 
@@ -515,8 +517,27 @@ static int wire__iterate(const wire_iterate_t *it, const wire_dims_t *dims, rb_e
         return rc;
     if (it->nchanged && !it->unshot)
         return rb_err_set(err, RB_EINVAL, "Iterate.unshot missing");
+    if (it->has_ambient != 0 && it->has_ambient != 1)
+        return rb_err_set(err, RB_EINVAL, "Iterate.has_ambient=%d: want 0 or 1", it->has_ambient);
+    if (it->has_ambient) {
+        if ((rc = wire__finite_nonneg(it->ambient.x, msg, "ambient", 0, "r", err)) ||
+            (rc = wire__finite_nonneg(it->ambient.y, msg, "ambient", 0, "g", err)) ||
+            (rc = wire__finite_nonneg(it->ambient.z, msg, "ambient", 0, "b", err)))
+            return rc;
+    } else if (it->ambient.x != 0 || it->ambient.y != 0 || it->ambient.z != 0) {
+        return rb_err_set(err, RB_EINVAL, "Iterate.ambient set without has_ambient");
+    }
     for (int i = 0; i < it->nchanged; i++) {
+        /* An overshooting job's shooters keep what they sent beyond their
+         * unshot as negative unshot (rad.h): only its Iterates, the ones
+         * with an ambient, carry negative values. */
         const vec3_t u = it->unshot[i];
+        if (it->has_ambient) {
+            if (!v3_finite(u))
+                return rb_err_set(err, RB_EINVAL, "Iterate.unshot[%d]=(%g, %g, %g): want finite numbers", i, u.x, u.y,
+                                  u.z);
+            continue;
+        }
         if ((rc = wire__finite_nonneg(u.x, msg, "unshot", i, "r", err)) ||
             (rc = wire__finite_nonneg(u.y, msg, "unshot", i, "g", err)) ||
             (rc = wire__finite_nonneg(u.z, msg, "unshot", i, "b", err)))
@@ -541,8 +562,9 @@ static int wire__result(const wire_result_t *r, const wire_dims_t *dims, rb_err_
     for (int i = 0; i < r->nreceivers; i++) {
         const int64_t *a = r->acc + 3 * (size_t)i;
         for (int c = 0; c < 3; c++)
-            if (a[c] < 0 || a[c] >= WIRE_ACC_LIMIT)
-                return rb_err_set(err, RB_EINVAL, "IterationResult.%c[%d]=%" PRId64 " (receiver %d) out of range (0..2^62-1)",
+            if (a[c] <= -WIRE_ACC_LIMIT || a[c] >= WIRE_ACC_LIMIT)
+                return rb_err_set(err, RB_EINVAL,
+                                  "IterationResult.%c[%d]=%" PRId64 " (receiver %d) out of range (-(2^62-1)..2^62-1)",
                                   ch[c], i, a[c], r->receivers[i]);
         if (!a[0] && !a[1] && !a[2])
             return rb_err_set(err, RB_EINVAL, "IterationResult.receivers[%d]=%d received nothing (zero in r, g, b)", i,
@@ -918,11 +940,12 @@ int wire_result_from_delta(const rad_delta_t *d, uint64_t job_id, wire_msg_t *ou
     for (int i = 0; i < d->npatches; i++) {
         const int64_t *a = d->acc + 3 * (size_t)i;
         for (int c = 0; c < 3; c++)
-            if (a[c] < 0 || a[c] >= WIRE_ACC_LIMIT) {
+            if (a[c] <= -WIRE_ACC_LIMIT || a[c] >= WIRE_ACC_LIMIT) {
                 out->type = WIRE_RESULT;
                 wire_msg_clear(out);
-                return rb_err_set(err, RB_EINVAL, "delta: patch %d channel %d holds %" PRId64 ", out of 0..2^62-1",
-                                  i, c, a[c]);
+                return rb_err_set(err, RB_EINVAL,
+                                  "delta: patch %d channel %d holds %" PRId64 ", out of -(2^62-1)..2^62-1", i, c,
+                                  a[c]);
             }
         nr += (a[0] | a[1] | a[2]) != 0;
     }
@@ -947,7 +970,7 @@ int wire_result_from_delta(const rad_delta_t *d, uint64_t job_id, wire_msg_t *ou
     return 0;
 }
 
-int wire_result_merge(const wire_result_t *r, rad_delta_t *d, rb_err_t *err)
+int wire_result_merge(const wire_result_t *r, rad_delta_t *d, int signed_ok, rb_err_t *err)
 {
     if (r->iteration != d->iteration || r->exp != d->exp)
         return rb_err_set(err, RB_EINVAL, "IterationResult for iteration %d exp %d merged into iteration %d exp %d",
@@ -960,7 +983,13 @@ int wire_result_merge(const wire_result_t *r, rad_delta_t *d, rb_err_t *err)
                               d->npatches);
         for (int c = 0; c < 3; c++) {
             int64_t a = d->acc[3 * (size_t)p + (size_t)c], b = r->acc[3 * (size_t)i + (size_t)c];
-            if (a < 0 || b < 0 || a >= WIRE_ACC_LIMIT - b)
+            /* both within +-(2^62-1) (else refused here), so a + b cannot
+             * overflow; negative only for an overshooting job */
+            if (a <= -WIRE_ACC_LIMIT || a >= WIRE_ACC_LIMIT || b <= -WIRE_ACC_LIMIT || b >= WIRE_ACC_LIMIT ||
+                (!signed_ok && (a < 0 || b < 0)))
+                return rb_err_set(err, RB_EINVAL, "IterationResult: patch %d channel %d holds %" PRId64 "%s", p, c, b,
+                                  signed_ok ? ", out of -(2^62-1)..2^62-1" : ": below 0 for a job that does not overshoot");
+            if (a + b <= -WIRE_ACC_LIMIT || a + b >= WIRE_ACC_LIMIT)
                 return rb_err_set(err, RB_EINVAL, "IterationResult: patch %d channel %d sum reaches 2^62", p, c);
         }
     }

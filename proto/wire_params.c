@@ -44,6 +44,7 @@ void wire_params_to_rad_opts(const wire_params_t *p, rad_opts_t *o)
     o->no_pvs = p->no_pvs ? 1 : 0;
     o->seed = p->seed;
     o->vis_adapt = p->vis_adapt;
+    o->overshoot = p->overshoot ? 1 : 0;
 }
 
 void wire_params_from_rad_opts(wire_params_t *p, const rad_opts_t *o)
@@ -57,6 +58,7 @@ void wire_params_from_rad_opts(wire_params_t *p, const rad_opts_t *o)
     p->no_pvs = o->no_pvs ? 1 : 0;
     p->seed = o->seed;
     p->vis_adapt = o->vis_adapt;
+    p->overshoot = o->overshoot ? 1 : 0;
 }
 
 void wire_params_to_job_input(const wire_params_t *p, job_input_t *in)

@@ -357,6 +357,8 @@ static void send_share(run_t *r, int k)
     it->job_id = (uint64_t)r->id;
     it->iteration = r->st->iteration;
     it->exp = r->delta->exp;
+    it->has_ambient = r->ro.overshoot != 0;
+    it->ambient = r->delta->ambient;
     it->shooters = s->patches;
     it->nshooters = s->npatches;
     it->light_shooters = s->lights;
@@ -683,6 +685,8 @@ static void iter_begin(run_t *r)
     }
     r->waiting = 0;
     r->delta = rad_delta_new(r->job->rs, r->st);
+    if (r->ro.overshoot) /* every share shoots with this one (the workers hold only their patches) */
+        r->delta->ambient = rad_ambient(r->job->rs, r->st);
     r->in_iter = 1;
     r->iter_start_s = rb_now();
     r->iter_bytes = 0;
@@ -884,7 +888,7 @@ static int verify_start(run_t *r, coord_worker_t *w, int k, const wire_result_t 
     v->theirs->ambient = r->delta->ambient;
     v->ours = rad_delta_alloc(r->delta->npatches, r->delta->iteration, r->delta->exp);
     v->ours->ambient = r->delta->ambient;
-    if (wire_result_merge(res, v->theirs, err) < 0) {
+    if (wire_result_merge(res, v->theirs, r->ro.overshoot, err) < 0) {
         verify_free(v);
         return RB_EINVAL;
     }
@@ -986,7 +990,7 @@ static void on_tree_result(run_t *r, coord_worker_t *w, const wire_result_t *res
     else
         ok = rad_share_check(r->job->rs, r->st, &r->ro, r->delta->ambient, ids, nids, res->exp, res->receivers,
                              res->acc, res->nreceivers, res->rays, &err) == 0 &&
-             wire_result_merge(res, r->delta, &err) == 0;
+             wire_result_merge(res, r->delta, r->ro.overshoot, &err) == 0;
     free(ids);
     free(patches);
     free(lights);
@@ -1147,7 +1151,7 @@ void coord__worker_msg(struct coord *c, conn_t *conn, wire_msg_t *m, size_t byte
             r->receivers += (uint64_t)res->nreceivers;
             return;
         }
-        if (wire_result_merge(res, r->delta, &err) < 0) {
+        if (wire_result_merge(res, r->delta, r->ro.overshoot, &err) < 0) {
             conn_fail(conn, WIRE_CODE_PROTOCOL, "IterationResult: %s", err.msg);
             return;
         }

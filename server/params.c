@@ -54,6 +54,8 @@ static const pfield_t fields[] = {
     F("prepare_memory", P_U64, prepare_memory),
     /* the solve's rays per pair by form factor [v9] */
     F("vis_adapt", P_DBL, vis_adapt),
+    /* overshooting in the solve [v11] */
+    F("overshoot", P_INT, overshoot),
 };
 #undef F
 

@@ -23,7 +23,7 @@
  * foreign_keys=ON, busy_timeout (default 5 s). Every write transaction is
  * BEGIN IMMEDIATE, so a busy database fails at BEGIN, never half way.
  *
- * ---- schema (user_version 10) -----------------------------------------------
+ * ---- schema (user_version 11) -----------------------------------------------
  *
  *   jobs        id INTEGER PRIMARY KEY AUTOINCREMENT  submission order, never reused
  *               state TEXT CHECK(one of the seven)
@@ -66,7 +66,7 @@
  * (minlight, bspx, no_lit), v6 the lightmap key (--lightmap), v7 the
  * recoveries in a row at one checkpoint, v8 the job's preparation budget
  * (prepare_timeout, prepare_memory), v9 the vis_adapt key, v10 the
- * luxel phase's parts (light_parts). Migrations run in
+ * luxel phase's parts (light_parts), v11 the overshoot key. Migrations run in
  * one transaction on open; a newer user_version is refused untouched.
  *
  * ---- the state machine ----------------------------------------------------------
@@ -232,6 +232,10 @@ static const char *const migrations[STORE_SCHEMA_VERSION] = {
     "  size INTEGER NOT NULL,"
     "  data BLOB NOT NULL,"
     "  UNIQUE(job, part));",
+
+    /* 10 -> 11: overshoot in the params text, at 0 (what every job of
+     * before was solved with, so it resumes to the same bits). */
+    "UPDATE jobs SET params = params || 'overshoot=0\n';",
 };
 
 enum {
@@ -1476,7 +1480,7 @@ int store_checkpoint_put_state(store_t *st, int64_t id, const rad_state_t *s, do
     int rc = check_progress(&p, err, "checkpoint");
     if (rc < 0)
         return rc;
-    size_t len = store_pack_size(s->npatches, s->nlights);
+    size_t len = store_pack_state_size(s);
     if (len > STORE_MAX_BLOB)
         return rb_err_set(err, RB_ELIMIT, "checkpoint: %d patches make %zu bytes, past the limit of %d",
                           s->npatches, len, STORE_MAX_BLOB);

@@ -60,7 +60,7 @@
 
 typedef struct store store_t;
 
-#define STORE_SCHEMA_VERSION 10
+#define STORE_SCHEMA_VERSION 11
 #define STORE_MAX_STALLS 3 /* recoveries in a row at one checkpoint, then the job fails */
 #define STORE_MAX_BLOB 1000000000 /* bytes; SQLite's default SQLITE_MAX_LENGTH */
 
@@ -290,11 +290,18 @@ int store_checkpoint_load_state(store_t *st, int64_t id, rad_state_t *s, rb_err_
  * ("RBCK", version, counts, iteration, rays, total size, the five power
  * vectors), radiance and unshot per patch, light_shot per light, CRC-32. */
 #define STORE_PACK_VERSION 1
+/* A state that overshot (rad_state_t.overshot): version 1's header, then
+ * the flag (1), a zero word and unshot_abs, which rad_residual reads: 176
+ * bytes. Written only then, so other states keep version 1's bytes. */
+#define STORE_PACK_VERSION_OVERSHOT 2
 
-/* Bytes of a packed state with these counts. */
+/* Bytes of a packed version-1 state with these counts. */
 size_t store_pack_size(int npatches, int nlights);
 
-/* The packed state: malloc'd, *len = store_pack_size(...). */
+/* Bytes of s packed (version 1, or 2 once it overshot). */
+size_t store_pack_state_size(const rad_state_t *s);
+
+/* The packed state: malloc'd, *len = store_pack_state_size(s). */
 void *store_pack_state(const rad_state_t *s, size_t *len);
 
 /* Unpack into s, whose npatches and nlights say what is expected.

@@ -20,11 +20,25 @@
 
 #define PACK_MAGIC "RBCK"
 #define PACK_HEADER 160
+/* Version 2 (a state that overshot): the overshot flag, a zero word and
+ * unshot_abs after version 1's header. */
+#define PACK_HEADER_OVERSHOT 176
+
+static size_t pack_size(uint32_t ver, int npatches, int nlights)
+{
+    assert(npatches >= 0 && nlights >= 0);
+    return (ver == STORE_PACK_VERSION_OVERSHOT ? PACK_HEADER_OVERSHOT : PACK_HEADER) + (size_t)npatches * 48 +
+           (size_t)nlights + 4;
+}
 
 size_t store_pack_size(int npatches, int nlights)
 {
-    assert(npatches >= 0 && nlights >= 0);
-    return PACK_HEADER + (size_t)npatches * 48 + (size_t)nlights + 4;
+    return pack_size(STORE_PACK_VERSION, npatches, nlights);
+}
+
+size_t store_pack_state_size(const rad_state_t *s)
+{
+    return pack_size(s->overshot ? STORE_PACK_VERSION_OVERSHOT : STORE_PACK_VERSION, s->npatches, s->nlights);
 }
 
 
@@ -83,13 +97,16 @@ static void put_vec3(store__sink_t *k, vec3_t v)
 int store__pack(store__sink_t *k, const rad_state_t *s)
 {
     assert(s->npatches >= 0 && s->nlights >= 0 && s->iteration >= 0);
-    size_t total = store_pack_size(s->npatches, s->nlights);
+    size_t total = store_pack_state_size(s);
+    /* A state that never overshot keeps version 1's bytes (every job of
+     * before, and every job that does not overshoot). */
+    int v2 = s->overshot != 0;
     sink_bytes(k, PACK_MAGIC, 4, 1);
-    put_u32(k, STORE_PACK_VERSION);
+    put_u32(k, v2 ? STORE_PACK_VERSION_OVERSHOT : STORE_PACK_VERSION);
     put_u32(k, (uint32_t)s->npatches);
     put_u32(k, (uint32_t)s->nlights);
     put_u32(k, (uint32_t)s->iteration);
-    put_u32(k, PACK_HEADER);
+    put_u32(k, v2 ? PACK_HEADER_OVERSHOT : PACK_HEADER);
     put_u64(k, s->rays);
     put_u64(k, total);
     put_vec3(k, s->emitted);
@@ -97,7 +114,12 @@ int store__pack(store__sink_t *k, const rad_state_t *s)
     put_vec3(k, s->unshot_power);
     put_vec3(k, s->shot);
     put_vec3(k, s->escaped);
-    assert(k->off + k->n == PACK_HEADER);
+    if (v2) {
+        put_u32(k, 1);
+        put_u32(k, 0);
+        put_f64(k, s->unshot_abs);
+    }
+    assert(k->off + k->n == (v2 ? PACK_HEADER_OVERSHOT : PACK_HEADER));
     for (int i = 0; i < s->npatches; i++)
         put_vec3(k, s->radiance[i]);
     for (int i = 0; i < s->npatches; i++)
@@ -119,7 +141,7 @@ static int flush_mem(store__sink_t *k, const uint8_t *p, size_t n, size_t off)
 
 void *store_pack_state(const rad_state_t *s, size_t *len)
 {
-    size_t n = store_pack_size(s->npatches, s->nlights);
+    size_t n = store_pack_state_size(s);
     store__sink_t *k = rb_calloc(1, sizeof *k);
     k->ud = rb_malloc(n);
     k->flush = flush_mem;
@@ -209,14 +231,16 @@ static int unpack_pass(store__source_t *r, const rad_state_t *s, rad_state_t *ou
         return RB_EIO;
     if (memcmp(magic, PACK_MAGIC, 4))
         return rb_err_set(err, RB_EPARSE, "checkpoint: bad magic (not a packed radiosity state)");
-    if (ver != STORE_PACK_VERSION)
-        return rb_err_set(err, RB_EPARSE, "checkpoint: format version %u, expected %d", ver, STORE_PACK_VERSION);
-    if (hdr != PACK_HEADER)
-        return rb_err_set(err, RB_EPARSE, "checkpoint: header size %u, expected %d", hdr, PACK_HEADER);
+    if (ver != STORE_PACK_VERSION && ver != STORE_PACK_VERSION_OVERSHOT)
+        return rb_err_set(err, RB_EPARSE, "checkpoint: format version %u, expected %d or %d", ver, STORE_PACK_VERSION,
+                          STORE_PACK_VERSION_OVERSHOT);
+    uint32_t want_hdr = ver == STORE_PACK_VERSION_OVERSHOT ? PACK_HEADER_OVERSHOT : PACK_HEADER;
+    if (hdr != want_hdr)
+        return rb_err_set(err, RB_EPARSE, "checkpoint: header size %u, expected %u", hdr, want_hdr);
     if (np != (uint32_t)s->npatches || nl != (uint32_t)s->nlights)
         return rb_err_set(err, RB_EPARSE, "checkpoint: %u patches and %u lights, the job has %d and %d", np, nl,
                           s->npatches, s->nlights);
-    size_t want = store_pack_size(s->npatches, s->nlights);
+    size_t want = pack_size(ver, s->npatches, s->nlights);
     if (total != want || r->total != want)
         return rb_err_set(err, RB_EPARSE, "checkpoint: %zu bytes (header says %llu), expected %zu", r->total,
                           (unsigned long long)total, want);
@@ -226,6 +250,14 @@ static int unpack_pass(store__source_t *r, const rad_state_t *s, rad_state_t *ou
     vec3_t pw[5];
     for (int i = 0; i < 5; i++)
         pw[i] = get_vec3(r, &bad);
+    uint32_t overshot = 0, zero = 0;
+    double unshot_abs = 0;
+    if (ver == STORE_PACK_VERSION_OVERSHOT) {
+        overshot = get_u32(r);
+        zero = get_u32(r);
+        uint64_t v = get_u64(r);
+        memcpy(&unshot_abs, &v, 8);
+    }
     /* Patches, then lights, decoded straight into out (if any). */
     for (int i = 0; i < s->npatches; i++) {
         vec3_t v = get_vec3(r, &bad);
@@ -259,7 +291,12 @@ static int unpack_pass(store__source_t *r, const rad_state_t *s, rad_state_t *ou
         return rb_err_set(err, RB_EPARSE, "checkpoint: %d non-finite values", bad);
     if (badflag)
         return rb_err_set(err, RB_EPARSE, "checkpoint: %d light flags not 0 or 1", badflag);
+    if (ver == STORE_PACK_VERSION_OVERSHOT && (overshot != 1 || zero != 0 || !isfinite(unshot_abs) || unshot_abs < 0))
+        return rb_err_set(err, RB_EPARSE, "checkpoint: version %d with overshot %u, word %u, unshot_abs %g (want 1, 0, "
+                          "a finite number >= 0)", STORE_PACK_VERSION_OVERSHOT, overshot, zero, unshot_abs);
     if (out) {
+        out->overshot = (int)overshot;
+        out->unshot_abs = unshot_abs;
         out->iteration = (int)it;
         out->rays = rays;
         out->emitted = pw[0];

@@ -164,7 +164,8 @@ int fx_same_state(const rad_state_t *a, const rad_state_t *b)
            !memcmp(&a->shot, &b->shot, sizeof a->shot) && !memcmp(&a->escaped, &b->escaped, sizeof a->escaped) &&
            !memcmp(a->radiance, b->radiance, sizeof(vec3_t) * (size_t)a->npatches) &&
            !memcmp(a->unshot, b->unshot, sizeof(vec3_t) * (size_t)a->npatches) &&
-           !memcmp(a->light_shot, b->light_shot, (size_t)a->nlights);
+           !memcmp(a->light_shot, b->light_shot, (size_t)a->nlights) && a->overshot == b->overshot &&
+           !memcmp(&a->unshot_abs, &b->unshot_abs, sizeof a->unshot_abs);
 }
 
 int fx_cmp_int(const void *a, const void *b)

@@ -12,6 +12,7 @@
 #include <fcntl.h>
 #include <signal.h>
 #include <stdlib.h>
+#include <math.h>
 #include <string.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
@@ -393,6 +394,58 @@ TEST(bake_cli_lighting_options)
  * output byte, are the same for one worker and for two; the report says
  * what the splits did, and there are fewer patches than the uniform grid
  * of the same patch size. */
+/* Overshooting through the service (--overshoot): every worker shoots with
+ * the coordinator's ambient, so 1 and 3 workers give the same bits; it
+ * reaches the threshold in fewer iterations than the plain solve, the
+ * energy still balances, and what the walls absorb is the plain solve's
+ * within 0.5% (both converge on the same answer). */
+TEST(bake_cli_overshoot_any_worker_count)
+{
+    const char *scene = test_path("scenes/cornell/CornellBox-Original.obj");
+    const char *runs[] = {"--overshoot --workers 1 --threads 1", "--overshoot --workers 3 --threads 1",
+                          "--workers 1"};
+    double it[3], absorbed[3];
+    for (size_t i = 0; i < RB_COUNTOF(runs); i++) {
+        char dir[1024], opts[256], *out = NULL;
+        snprintf(dir, sizeof dir, "%s/over%zu", test_tmpdir(), i);
+        snprintf(opts, sizeof opts, "--patch-size 0.15 --size 32x24 %s", runs[i]);
+        int rc = bake(&out, scene, dir, opts);
+        if (rc != 0)
+            fprintf(stderr, "%s\n", out);
+        ASSERT_EQ(rc, 0);
+        free(out);
+        char p[1200];
+        snprintf(p, sizeof p, "%s/report.json", dir);
+        char *json = fx_slurp(p, NULL);
+        ASSERT(json_num(json, "overshoot") == (i < 2));
+        it[i] = json_num(json, "iterations");
+        const char *a = strstr(json, "\"absorbed\": [");
+        ASSERT(a);
+        absorbed[i] = strtod(a + strlen("\"absorbed\": ["), NULL);
+        ASSERT(json_num(json, "balance_error") < 1e-9);
+        ASSERT(json_num(json, "residual") < 1e-3);
+        free(json);
+    }
+    fprintf(stderr, "overshoot: %.0f iterations (plain %.0f), absorbed %.6g (plain %.6g)\n", it[0], it[2], absorbed[0],
+            absorbed[2]);
+    ASSERT(it[0] == it[1] && it[0] < 0.8 * it[2]);
+    ASSERT(fabs(absorbed[0] - absorbed[2]) < 5e-3 * absorbed[2]);
+    const char *same[] = {"lightmap.hdr", "patches.csv"};
+    for (size_t k = 0; k < RB_COUNTOF(same); k++) {
+        char a[1200], b[1200], c[1200];
+        snprintf(a, sizeof a, "%s/over0/%s", test_tmpdir(), same[k]);
+        snprintf(b, sizeof b, "%s/over1/%s", test_tmpdir(), same[k]);
+        snprintf(c, sizeof c, "%s/over2/%s", test_tmpdir(), same[k]);
+        size_t na, nb, nc;
+        char *x = fx_slurp(a, &na), *y = fx_slurp(b, &nb), *z = fx_slurp(c, &nc);
+        ASSERT(na == nb && !memcmp(x, y, na));
+        ASSERT(na != nc || memcmp(x, z, na)); /* and not the plain solve's */
+        free(x);
+        free(y);
+        free(z);
+    }
+}
+
 TEST(bake_cli_adaptive_patches_any_worker_count)
 {
     const char *scene = test_path("scenes/cornell/CornellBox-Original.obj");

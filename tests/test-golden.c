@@ -34,7 +34,9 @@
  * report.json pins then moved for lighting.rays alone, when a luxel the
  * gather lights whole stopped tracing the patch kernel's rays (it only
  * checks that one patch sees it, lightmap_luxel_sees_patch); every
- * lightmap stayed.
+ * lightmap stayed. They moved again when the parameters gained
+ * "overshoot" (0 here: .obj and .map bakes solve plainly by default);
+ * filtering that line out gives the pins of before.
  */
 #include "sha256.h"
 #include "test.h"
@@ -122,7 +124,7 @@ TEST(golden_cornell_default)
     golden("scenes/cornell/CornellBox-Original.obj", "", 
            "6ae03fd105382169f1a936904b288588ffc9b60b543d4d651d05a27b4bc44d03",
            "e0fc7b928c69b8d235badd0e8c7464617f3921ed71d5024707236da25ac1706f",
-           "8291e28c653b56fb3d07293cdbdb5467600305039e4e3046aa154d4cd0eef6d9");
+           "94de1224d71ce328c60d4917eb5e1e163ddbb43df67dadab438763f342b283a5");
 }
 
 TEST(golden_rooms_default)
@@ -130,7 +132,7 @@ TEST(golden_rooms_default)
     golden("scenes/rooms/rooms.obj", "", 
            "16d5d7f7da9df522c5ca390b15639edbf6bc066ff3c3ac6ffaf64b0a2733acd3",
            "0b0d06c413572187754fcd57f09b384c564054192485ba0457eb72f79412403d",
-           "0320dbbc4acf8de6d5d25091e6edeb90bf651338d9e2513c4234db5172610285");
+           "ace2160855ba4599b40f6333df70aaa554dd3f217d39c6ed1b81e9cfb7e34861");
 }
 
 /* E1M1 at its default patches, the first 8 iterations (the whole bake is
@@ -144,7 +146,7 @@ TEST(golden_e1m1_default)
     golden("scenes/quake/E1M1-edited-ents.map", opts, 
            "82965034ad88999494f57e8b7ea03d9441b21b46ea3c463244ebe7c2f5ad1ad1",
            "03afff8df4cc34c2bd3d461ff5b2595dcf1bd38fbc3c39726d07458d38feb712",
-           "a93ccfd718e6d173e3585721361fabe852e8e406e4c412ff92608dc8142bdc15");
+           "add20df1ea072bef4e5a0f621c201705e57ac7b24f630aa7c0a003a0e3079241");
 }
 
 /* The patch lighting of before the luxel phase, bit for bit: the same
@@ -154,5 +156,5 @@ TEST(golden_cornell_patch_lighting)
     golden("scenes/cornell/CornellBox-Original.obj", "--lighting patch",
            "6ae03fd105382169f1a936904b288588ffc9b60b543d4d651d05a27b4bc44d03",
            "7bdd27e198cf838c9546a4b3f6e34dd1beb3fd096ab00fb581707d0e73b0f7aa",
-           "05fdfed3200f70cbea10d030d2e79fc084b9c261ffe63adb8d8e07402c708673");
+           "f7a1820031f7777f77c11e4027aab32f16cd5ae0c6f5d412e4596e4f6a253b74");
 }

@@ -439,10 +439,11 @@ static int lct_same(const char *a, const char *b)
 /* The light step's options through the service: `radbake bake LEVEL.bsp
  * --workers 2` (an embedded coordinator, two workers, the packed job and
  * the params text) with radbake light's flags writes the bytes `radbake
- * light` writes with the same flags on this machine alone. Two sets: the
+ * light` writes with the same flags on this machine alone. Three sets: the
  * output side with --physical (--minlight, --bspx, --no-lit: no .lit,
- * the BSPX lumps, a floor every luxel is at), and the rest of the
- * prepare side (--bounce-scale, --dirt and its values) with a .lit. Each
+ * the BSPX lumps, a floor every luxel is at), the rest of the prepare
+ * side (--bounce-scale, --dirt and its values) with a .lit, and the solve
+ * (--no-overshoot: the plain solve; both overshoot by default). Each
  * differs from the level lit with the defaults, so no option was dropped
  * on the way. */
 TEST(light_cli_service_options_match_light)
@@ -450,14 +451,15 @@ TEST(light_cli_service_options_match_light)
     const char *tmp = test_tmpdir();
     static const char *const sets[] = {"--physical --minlight 16 --bspx --no-lit",
                                        "--bounce-scale 1.5 --dirt --dirt-depth 96 --dirt-scale 1.5 "
-                                       "--dirt-gain 0.75 --dirt-angle 60"};
+                                       "--dirt-gain 0.75 --dirt-angle 60",
+                                       "--no-overshoot"};
     char def[4096], src[4096];
     snprintf(def, sizeof def, "%s/default.bsp", tmp);
     snprintf(src, sizeof src, "%s/q1.bsp", tmp);
     lct_copy(LCT_BOUNCE, def);
     lct_copy(LCT_BOUNCE, src);
     free(lct_radbake(0, "light '%s' --threads 2 -q", def));
-    for (int k = 0; k < 2; k++) {
+    for (int k = 0; k < (int)RB_COUNTOF(sets); k++) {
         char ref[4096], dir[4096], got[4200], lit[4200], reflit[4200];
         snprintf(ref, sizeof ref, "%s/ref%d.bsp", tmp, k);
         snprintf(dir, sizeof dir, "%s/out%d", tmp, k);

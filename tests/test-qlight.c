@@ -718,8 +718,9 @@ TEST(qlight_decoupled_luxels_read_the_closed_form)
     bspfile_free(f);
 }
 
-/* --overshoot reaches the answer the plain solve reaches (to a tighter
- * threshold than either), no further from it than the plain solve is. */
+/* Overshooting (the light step's default) reaches the answer the plain
+ * solve (--no-overshoot) reaches to a tighter threshold than either, no
+ * further from it than the plain solve is, in fewer iterations. */
 /* A bake with its bounce (qlt_bake_opts lights directly only). */
 static qlight_result_t qlt_bake_bounce(const bspfile_t *f, const qlight_opts_t *o)
 {
@@ -735,11 +736,11 @@ static qlight_result_t qlt_bake_bounce(const bspfile_t *f, const qlight_opts_t *
 TEST(qlight_overshoot_converges_to_the_same_light)
 {
     bspfile_t *f = qlt_load("tests/data/bsp/q1_light_bounce_noshadow.unlit.bsp");
-    qlight_opts_t o = {.threads = 2, .threshold = 1e-3, .gather = -1, .trace = TRACE_BSP};
+    qlight_opts_t o = {.threads = 2, .threshold = 1e-3, .gather = -1, .trace = TRACE_BSP, .overshoot = -1};
     qlight_result_t plain = qlt_bake_bounce(f, &o);
-    o.overshoot = 1;
+    o.overshoot = 0; /* the default: on */
     qlight_result_t over = qlt_bake_bounce(f, &o);
-    o.overshoot = 0;
+    o.overshoot = -1;
     o.threshold = 1e-5;
     qlight_result_t ref = qlt_bake_bounce(f, &o);
     ASSERT(plain.st.iterations > 0 && over.st.iterations > 0);
@@ -756,6 +757,7 @@ TEST(qlight_overshoot_converges_to_the_same_light)
             plain.st.iterations, ep, over.st.iterations, eo);
     ASSERT(ep > 0); /* the plain solve stopped short of the reference: there is a gap to close */
     ASSERT(eo <= fmax(ep, 0.5));
+    ASSERT(over.st.iterations < plain.st.iterations);
     qlight_result_free(&plain);
     qlight_result_free(&over);
     qlight_result_free(&ref);

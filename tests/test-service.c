@@ -9,6 +9,8 @@
  */
 #include "test.h"
 
+#include <sqlite3.h>
+
 #include "bake.h"
 #include "relay.h"
 #include "store.h"
@@ -21,6 +23,7 @@
 #include <netinet/in.h>
 #include <pthread.h>
 #include <signal.h>
+#include <sqlite3.h>
 #include <stdatomic.h>
 #include <string.h>
 #include <sys/prctl.h>
@@ -269,7 +272,7 @@ static void svc_fetch(const svc_t *s, long id, const char *dir)
 
 /* The single-process result of the same job into dir (max_it: 0, to the
  * threshold). */
-static void svc_reference_it(const char *dir, double threshold, int max_it)
+static void svc_reference_ro(const char *dir, double threshold, int max_it, int overshoot)
 {
     size_t ol, ml;
     char *obj = test_read_file(test_path(SVC_SCENE), &ol);
@@ -287,6 +290,7 @@ static void svc_reference_it(const char *dir, double threshold, int max_it)
     ro.threads = 2;
     ro.threshold = threshold;
     ro.max_iterations = max_it;
+    ro.overshoot = overshoot;
     int why = rad_solve(j->rs, st, &ro, NULL, NULL);
     ASSERT(why == (max_it ? RAD_MAX_ITERATIONS : RAD_CONVERGED));
     bake_out_opts_t oo = {.rad = &ro};
@@ -296,6 +300,11 @@ static void svc_reference_it(const char *dir, double threshold, int max_it)
     bake_free(j);
     free(obj);
     free(mtl);
+}
+
+static void svc_reference_it(const char *dir, double threshold, int max_it)
+{
+    svc_reference_ro(dir, threshold, max_it, 0);
 }
 
 static void svc_reference(const char *dir, double threshold)
@@ -640,6 +649,59 @@ TEST(service_resumes_after_coordinator_kill)
     svc_fetch(&s, id, out);
     svc_same_as(ref, out);
     /* ... from its checkpoint, not from the start */
+    svc_assert_resumed(&s);
+    svc_done(&s);
+}
+
+/* Overshooting through the service: the coordinator sends each
+ * iteration's ambient, the workers shoot with it, negative light travels,
+ * and the checkpoint of a state that overshot (version 2: the flag and
+ * |unshot|) resumes it. Killed mid-bake with such a checkpoint stored, the
+ * restarted coordinator finishes with the single-process overshooting
+ * solve's bits, in fewer iterations than the plain solve takes. */
+TEST(service_overshoot_resumes_after_coordinator_kill)
+{
+    svc_t s;
+    svc_init(&s);
+    char ref[4200], plain[4200];
+    snprintf(ref, sizeof ref, "%s/ref", s.dir);
+    snprintf(plain, sizeof plain, "%s/plain", s.dir);
+    svc_reference_ro(ref, 1e-4, 0, 1);
+    svc_reference(plain, 1e-4);
+    double it_over = svc_report_num(ref, "iterations"), it_plain = svc_report_num(plain, "iterations");
+    ASSERT(it_over > 0 && it_over < 0.9 * it_plain);
+    svc_add_worker(&s);
+    svc_add_worker(&s);
+    long id = svc_submit(&s, "--threshold 1e-4 --overshoot");
+    /* until a checkpoint of a state that overshot is stored */
+    int v2 = 0;
+    for (int tries = 0; tries < 600 && !v2; tries++) {
+        sqlite3 *db = NULL;
+        if (sqlite3_open_v2(s.db, &db, SQLITE_OPEN_READONLY, NULL) == SQLITE_OK) {
+            sqlite3_busy_timeout(db, 2000);
+            sqlite3_stmt *q = NULL;
+            if (sqlite3_prepare_v2(db, "SELECT substr(data, 5, 1) FROM checkpoints WHERE job = ?", -1, &q, NULL) ==
+                SQLITE_OK) {
+                sqlite3_bind_int64(q, 1, id);
+                if (sqlite3_step(q) == SQLITE_ROW && sqlite3_column_bytes(q, 0) == 1)
+                    v2 = ((const uint8_t *)sqlite3_column_blob(q, 0))[0] == STORE_PACK_VERSION_OVERSHOT;
+            }
+            sqlite3_finalize(q);
+        }
+        sqlite3_close(db);
+        if (!v2)
+            svc_sleep_ms(50);
+    }
+    ASSERT(v2);
+    kill(s.server, SIGKILL);
+    waitpid(s.server, NULL, 0);
+    svc_start_server(&s);
+    ASSERT_EQ(svc_watch(&s, id), 0);
+    char out[4200];
+    snprintf(out, sizeof out, "%s/out", s.dir);
+    svc_fetch(&s, id, out);
+    svc_same_as(ref, out);
+    ASSERT_EQ(svc_report_num(out, "iterations"), it_over);
     svc_assert_resumed(&s);
     svc_done(&s);
 }

@@ -695,6 +695,70 @@ static void fix_crc(unsigned char *b, size_t len)
         b[len - 4 + (size_t)i] = (unsigned char)(c >> (8 * i));
 }
 
+/* A state that overshot (negative unshot, rad.h) packs as version 2: version
+ * 1's header, then the flag, a zero word and unshot_abs (what rad_residual
+ * reads), so that it resumes with the residual it had; a state that never
+ * overshot keeps version 1's bytes. */
+TEST(store_pack_overshot_version_2)
+{
+    rad_state_t *a = gen_state(5, 2, 77, 0);
+    a->unshot[1].y = -0.25;
+    a->overshot = 1;
+    a->unshot_abs = 3.0625;
+    size_t len = 0;
+    unsigned char *b = store_pack_state(a, &len);
+    ASSERT_EQ(len, 176 + 48 * 5 + 2 + 4);
+    ASSERT_EQ(len, store_pack_state_size(a));
+    ASSERT_EQ(le32(b + 4), STORE_PACK_VERSION_OVERSHOT);
+    ASSERT_EQ(le32(b + 20), 176);
+    ASSERT(le64(b + 32) == len);
+    ASSERT_EQ(le32(b + 160), 1);
+    ASSERT_EQ(le32(b + 164), 0);
+    uint64_t bits;
+    memcpy(&bits, &a->unshot_abs, 8);
+    ASSERT(le64(b + 168) == bits);
+    memcpy(&bits, &a->radiance[0].x, 8);
+    ASSERT(le64(b + 176) == bits);
+    rad_state_t *c = blank_state(5, 2);
+    rb_err_t err;
+    ASSERT_EQ(store_unpack_state(b, len, c, &err), 0);
+    ASSERT(fx_same_state(a, c));
+    ASSERT(c->overshot == 1 && c->unshot[1].y == -0.25);
+    /* the flag must say so, the word be zero, unshot_abs finite and >= 0 */
+    static const size_t at[] = {160, 164, 168};
+    for (int k = 0; k < 3; k++) {
+        unsigned char *bad = malloc(len);
+        memcpy(bad, b, len);
+        if (k < 2)
+            bad[at[k]] = 2;
+        else {
+            double neg = -1;
+            memcpy(bad + at[k], &neg, 8);
+        }
+        fix_crc(bad, len);
+        rad_state_t *d = blank_state(5, 2);
+        ASSERT_EQ(store_unpack_state(bad, len, d, &err), RB_EPARSE);
+        ASSERT(strstr(err.msg, "overshot"));
+        ASSERT(d->overshot == 0 && d->iteration == 0); /* unchanged */
+        rad_state_free(d);
+        free(bad);
+    }
+    /* one byte short of version 2's size, header intact: refused */
+    ASSERT_EQ(store_unpack_state(b, len - 1, c, &err), RB_EPARSE);
+    free(b);
+    /* the same state before it overshot: version 1, 16 bytes less */
+    a->overshot = 0;
+    a->unshot_abs = 0;
+    b = store_pack_state(a, &len);
+    ASSERT_EQ(len, store_pack_size(5, 2));
+    ASSERT_EQ(le32(b + 4), STORE_PACK_VERSION);
+    ASSERT_EQ(store_unpack_state(b, len, c, &err), 0);
+    ASSERT(fx_same_state(a, c));
+    free(b);
+    rad_state_free(a);
+    rad_state_free(c);
+}
+
 TEST(store_pack_rejects_corruption)
 {
     rad_state_t *a = gen_state(3, 2, 42, 0);
@@ -725,7 +789,7 @@ TEST(store_pack_rejects_corruption)
     ASSERT_EQ(store_unpack_state(NULL, 0, c, &err), RB_EPARSE);
     ASSERT(fx_same_state(c, ref));
     /* Well-formed but wrong: counts of another job, a NaN, an infinity, a
-     * light flag of 2, a future version, a negative iteration (all with a
+     * light flag of 2, a future version (3), a negative iteration (all with a
      * valid checksum). */
     rad_state_t *other = blank_state(4, 2);
     ASSERT_EQ(store_unpack_state(good, len, other, &err), RB_EPARSE);
@@ -744,7 +808,7 @@ TEST(store_pack_rejects_corruption)
         {40, 0x7ff0000000000000ull, 8, "non-finite"},        /* emitted.x = inf */
         {160 + 48 * 3 - 8, 0xfff0000000000000ull, 8, "non-finite"}, /* unshot[2].z = -inf */
         {160 + 48 * 3 + 1, 2, 1, "light flag"},
-        {4, 2, 4, "version"},
+        {4, 3, 4, "version"},
         {16, 0x80000000u, 4, "iteration"},
         {20, 161, 4, "header"},
     };
@@ -930,7 +994,7 @@ TEST(store_migrate_from_v2)
                              "threshold=0x1.0624dd2f1a9fcp-10\nclamp=0\nseed=1\nexposure=0x0p+0\ncamera=\n"
                              "width=0\nheight=0\nlighting=1\nextra=0\ngather=0\nno_gather=0\n"
                              "minlight=0x0p+0\nbspx=0\nno_lit=0\nlightmap=0\n"
-                             "prepare_timeout=0x0p+0\nprepare_memory=0\nvis_adapt=0x0p+0\n"));
+                             "prepare_timeout=0x0p+0\nprepare_memory=0\nvis_adapt=0x0p+0\novershoot=0\n"));
     wire_params_t wp;
     ASSERT_EQ(params_parse(j.params, &wp, NULL), 0);
     ASSERT_EQ(wp.lighting, 1);
@@ -992,7 +1056,7 @@ TEST(store_migrate_from_v4)
     ASSERT_EQ(store_job_get(st, id, &j, NULL), 0);
     char want[1024];
     snprintf(want, sizeof want,
-             "%sminlight=0x0p+0\nbspx=0\nno_lit=0\nlightmap=0\nprepare_timeout=0x0p+0\nprepare_memory=0\nvis_adapt=0x0p+0\n",
+             "%sminlight=0x0p+0\nbspx=0\nno_lit=0\nlightmap=0\nprepare_timeout=0x0p+0\nprepare_memory=0\nvis_adapt=0x0p+0\novershoot=0\n",
              v4_text);
     ASSERT(!strcmp(j.params, want));
     wire_params_t p;
@@ -1038,7 +1102,7 @@ TEST(store_migrate_from_v5)
     store_job_t j;
     ASSERT_EQ(store_job_get(st, id, &j, NULL), 0);
     char want[1024];
-    snprintf(want, sizeof want, "%slightmap=0\nprepare_timeout=0x0p+0\nprepare_memory=0\nvis_adapt=0x0p+0\n", v5_text);
+    snprintf(want, sizeof want, "%slightmap=0\nprepare_timeout=0x0p+0\nprepare_memory=0\nvis_adapt=0x0p+0\novershoot=0\n", v5_text);
     ASSERT(!strcmp(j.params, want));
     wire_params_t p;
     rb_err_t err = {{0}};
@@ -1056,16 +1120,16 @@ TEST(store_refuses_newer_and_foreign)
 {
     const char *path = fx_tmp_path("future.db");
     sqlite3 *db = raw_open(path);
-    raw_exec(db, "CREATE TABLE future (x); PRAGMA user_version = 11;");
+    raw_exec(db, "CREATE TABLE future (x); PRAGMA user_version = 12;");
     sqlite3_close(db);
     rb_err_t err = {{0}};
     ASSERT(store_open(path, &err) == NULL);
-    ASSERT(strstr(err.msg, "schema version 11") && strstr(err.msg, "newer"));
+    ASSERT(strstr(err.msg, "schema version 12") && strstr(err.msg, "newer"));
     ASSERT(store_open_readonly(path, &err) == NULL);
     ASSERT(strstr(err.msg, "newer"));
-    /* Untouched: still version 11, no tables of ours. */
+    /* Untouched: still version 12, no tables of ours. */
     db = raw_open(path);
-    ASSERT_EQ(raw_int(db, "PRAGMA user_version"), 11);
+    ASSERT_EQ(raw_int(db, "PRAGMA user_version"), 12);
     ASSERT_EQ(raw_int(db, "SELECT count(*) FROM sqlite_schema"), 1);
     ASSERT(raw_text_is(db, "PRAGMA journal_mode", "delete"));
     sqlite3_close(db);

@@ -338,8 +338,12 @@ static void rnd_msg(wire_type_t t, wire_msg_t *m)
         it->light_shooters = rnd_list(test_dims.nlights, &it->nlight_shooters);
         it->changed = rnd_list(test_dims.npatches, &it->nchanged);
         it->unshot = malloc(((size_t)it->nchanged + 1) * sizeof *it->unshot);
+        it->has_ambient = rndi(0, 3) == 0; /* an overshooting job's: negative unshot allowed */
+        if (it->has_ambient)
+            it->ambient = v3(rndd(0, 2), 0, rndd(0, 1e300));
         for (int i = 0; i < it->nchanged; i++)
-            it->unshot[i] = v3(rndd(0, 50), rndi(0, 3) ? rndd(0, 1e-300) : 0, rndd(0, 1e300));
+            it->unshot[i] = v3((it->has_ambient && rndi(0, 1) ? -1 : 1) * rndd(0, 50), rndi(0, 3) ? rndd(0, 1e-300) : 0,
+                               rndd(0, 1e300));
         rnd_tree(it);
         break;
     }
@@ -358,6 +362,8 @@ static void rnd_msg(wire_type_t t, wire_msg_t *m)
             for (int c = 0; c < 3; c++) {
                 int kind = rndi(0, 3);
                 a[c] = kind == 0 ? 0 : kind == 1 ? (int64_t)(rnd() % 1000) : (int64_t)(rnd() >> 2);
+                if (rndi(0, 7) == 0)
+                    a[c] = -a[c]; /* an overshooting job's negative light */
             }
             if (!a[0] && !a[1] && !a[2])
                 a[1] = WIRE_ACC_LIMIT - 1;
@@ -534,7 +540,8 @@ static int same_msg(const wire_msg_t *a, const wire_msg_t *b)
                x->share == y->share && x->tree == y->tree && !strcmp(x->parent, y->parent) &&
                x->parent_share == y->parent_share && same_ints(x->children, x->nchildren, y->children, y->nchildren) &&
                !memcmp(x->tree_key, y->tree_key, WIRE_TREE_KEY_BYTES) && x->wait_ms == y->wait_ms &&
-               x->parent_wait_ms == y->parent_wait_ms;
+               x->parent_wait_ms == y->parent_wait_ms && x->has_ambient == y->has_ambient &&
+               !memcmp(&x->ambient, &y->ambient, sizeof x->ambient);
     }
     case WIRE_RESULT: {
         const wire_result_t *x = &a->result, *y = &b->result;
@@ -901,6 +908,95 @@ TEST(wire_params_vis_adapt)
     ASSERT(q.vis_adapt == 0.25);
     wire_msg_clear(&a);
     free(e.b);
+}
+
+/* Overshooting on the wire: BakeParams.overshoot (38) 0/1 through the
+ * params text and rad_opts_t; an Iterate's ambient (16) exactly 3 finite
+ * values >= 0 or none, and negative unshot only beside one; negative
+ * received light decoded within +-(2^62-1) and merged only where the job
+ * overshoots (signed_ok), its sums bounded either way. */
+TEST(wire_overshoot_fields)
+{
+    wire_msg_t a;
+    rb_err_t err = {{0}};
+    rnd_msg(WIRE_SUBMIT, &a);
+    a.submit.params.overshoot = 2;
+    ASSERT(wire_check(&a, NULL, &err) < 0 && strstr(err.msg, "Submit.params.overshoot"));
+    wire_msg_clear(&a);
+    pb_t bp = {0};
+    pb_uint(&bp, 2, 4);
+    pb_f64(&bp, 5, 1e-3);
+    pb_uint(&bp, 38, 1);
+    pb_t e = submit_envelope(&bp);
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, NULL, &a, &err), 0);
+    ASSERT_EQ(a.submit.params.overshoot, 1);
+    char text[PARAMS_TEXT_MAX];
+    ASSERT(params_format(&a.submit.params, text, sizeof text) > 0);
+    ASSERT(strstr(text, "\novershoot=1\n"));
+    wire_params_t q;
+    ASSERT_EQ(params_parse(text, &q, &err), 0);
+    ASSERT_EQ(q.overshoot, 1);
+    rad_opts_t ro;
+    wire_params_to_rad_opts(&q, &ro);
+    ASSERT_EQ(ro.overshoot, 1);
+    ro.overshoot = 0;
+    wire_params_from_rad_opts(&q, &ro);
+    ASSERT_EQ(q.overshoot, 0);
+    wire_msg_clear(&a);
+    free(e.b);
+
+    /* Iterate: the ambient round trips; negative unshot only with it */
+    wire_msg_t it, back;
+    rnd_msg(WIRE_ITERATE, &it);
+    it.iterate.has_ambient = 1;
+    it.iterate.ambient = v3(0.5, 0, 1e-300);
+    if (it.iterate.nchanged == 0) {
+        wire_msg_clear(&it);
+        rnd_msg(WIRE_ITERATE, &it);
+        it.iterate.has_ambient = 1;
+        it.iterate.ambient = v3(0.5, 0, 1e-300);
+    }
+    ASSERT(it.iterate.nchanged > 0);
+    it.iterate.unshot[0] = v3(-0.125, 2, -1e-9);
+    ASSERT_EQ(wire_check(&it, &test_dims, &err), 0);
+    wire_buf_t wb = {0};
+    ASSERT_EQ(wire_frame_encode(&it, &test_dims, 0, &wb, &err), 0);
+    ASSERT_EQ(wire_decode(wb.data + WIRE_HEADER_BYTES, wb.len - WIRE_HEADER_BYTES, 1, &test_dims, &back, &err), 0);
+    ASSERT(back.iterate.has_ambient == 1 && back.iterate.ambient.x == 0.5 && back.iterate.ambient.z == 1e-300);
+    ASSERT(back.iterate.unshot[0].x == -0.125 && back.iterate.unshot[0].z == -1e-9);
+    wire_msg_clear(&back);
+    wire_buf_free(&wb);
+    it.iterate.has_ambient = 0;
+    it.iterate.ambient = v3(0, 0, 0);
+    ASSERT(wire_check(&it, &test_dims, &err) < 0 && strstr(err.msg, "unshot"));
+    it.iterate.unshot[0] = v3(1, 2, 3);
+    ASSERT_EQ(wire_check(&it, &test_dims, &err), 0);
+    it.iterate.has_ambient = 1;
+    it.iterate.ambient = v3(-1, 0, 0);
+    ASSERT(wire_check(&it, &test_dims, &err) < 0 && strstr(err.msg, "ambient"));
+    it.iterate.ambient = v3(NAN, 0, 0);
+    ASSERT(wire_check(&it, &test_dims, &err) < 0 && strstr(err.msg, "ambient"));
+    it.iterate.has_ambient = 0;
+    it.iterate.ambient = v3(1, 0, 0);
+    ASSERT(wire_check(&it, &test_dims, &err) < 0 && strstr(err.msg, "ambient"));
+    wire_msg_clear(&it);
+
+    /* IterationResult: negative values within +-(2^62-1); merged only
+     * with signed_ok, and never to a sum of 2^62 in magnitude */
+    rad_delta_t *d = rad_delta_alloc(test_dims.npatches, 7, 40);
+    int recv[2] = {1, 3};
+    int64_t acc[6] = {-5, 0, 9, -(WIRE_ACC_LIMIT - 1), 1, 0};
+    wire_msg_t r = {.type = WIRE_RESULT};
+    r.result = (wire_result_t){.job_id = 1, .iteration = 7, .exp = 40, .receivers = recv, .nreceivers = 2, .acc = acc};
+    ASSERT_EQ(wire_check(&r, &test_dims, &err), 0);
+    ASSERT(wire_result_merge(&r.result, d, 0, &err) < 0 && strstr(err.msg, "below 0"));
+    ASSERT(d->acc[3] == 0 && d->acc[9] == 0); /* unchanged */
+    ASSERT_EQ(wire_result_merge(&r.result, d, 1, &err), 0);
+    ASSERT(d->acc[3] == -5 && d->acc[5] == 9 && d->acc[9] == -(WIRE_ACC_LIMIT - 1));
+    ASSERT(wire_result_merge(&r.result, d, 1, &err) < 0 && strstr(err.msg, "2^62")); /* -2 x (2^62 - 1) */
+    acc[3] = -WIRE_ACC_LIMIT;
+    ASSERT(wire_check(&r, &test_dims, &err) < 0 && strstr(err.msg, "out of range"));
+    rad_delta_free(d);
 }
 
 /* patch_adapt on the wire (BakeParams 37): 0..REFINE_MAX_LEVELS accepted,
@@ -1685,9 +1781,9 @@ TEST(wire_reject_bad_fields)
     e = raw_result(gaps, 10, 10, 5);
     expect_reject(e.b, e.n, &tiny, "IterationResult.receivers: 10 entries, more than the patches 8");
     free(e.b);
-    /* Values: negative, 2^62, all zero. */
-    e = raw_result(gaps, 3, 3, -1);
-    expect_reject(e.b, e.n, &dims, "IterationResult.r[0]=-1 (receiver 1) out of range");
+    /* Values: -2^62, 2^62, all zero (-1 is an overshooting job's, decoded). */
+    e = raw_result(gaps, 3, 3, -WIRE_ACC_LIMIT);
+    expect_reject(e.b, e.n, &dims, "IterationResult.r[0]=-4611686018427387904 (receiver 1) out of range");
     free(e.b);
     e = raw_result(gaps, 3, 3, WIRE_ACC_LIMIT);
     expect_reject(e.b, e.n, &dims, "IterationResult.r[0]=4611686018427387904");
@@ -3153,7 +3249,7 @@ static size_t delta_roundtrip(const rad_delta_t *d, const wire_dims_t *dims, int
     ASSERT_EQ(decode_frame(&b, dims, &back, &err), 0);
     ASSERT(same_msg(&m, &back));
     rad_delta_t *z = delta_new(d->npatches, d->iteration, d->exp);
-    ASSERT_EQ(wire_result_merge(&back.result, z, &err), 0);
+    ASSERT_EQ(wire_result_merge(&back.result, z, 0, &err), 0);
     ASSERT(same_delta(d, z));
     *nrecv = m.result.nreceivers;
     size_t n = b.len;
@@ -3220,17 +3316,17 @@ TEST(wire_delta_roundtrip_exact)
     ASSERT_EQ(m.result.light_shooters[0], 0);
     ASSERT_EQ(m.result.nshooters, 1);
     rad_delta_t *other = delta_new(4, 4, 10);
-    ASSERT_EQ(wire_result_merge(&m.result, other, &err), RB_EINVAL);
+    ASSERT_EQ(wire_result_merge(&m.result, other, 0, &err), RB_EINVAL);
     ASSERT(strstr(err.msg, "iteration 3"));
     rad_delta_free(other);
     other = delta_new(4, 3, 10);
-    ASSERT_EQ(wire_result_merge(&m.result, other, &err), 0);
-    ASSERT_EQ(wire_result_merge(&m.result, other, &err), RB_EINVAL); /* the same again: 2 x (2^62 - 1) */
+    ASSERT_EQ(wire_result_merge(&m.result, other, 0, &err), 0);
+    ASSERT_EQ(wire_result_merge(&m.result, other, 0, &err), RB_EINVAL); /* the same again: 2 x (2^62 - 1) */
     ASSERT(strstr(err.msg, "reaches 2^62"));
     ASSERT_EQ(other->acc[5], WIRE_ACC_LIMIT - 1); /* unchanged by the refusal */
     ASSERT_EQ(other->nshooters, 2);
     rad_delta_t *few = delta_new(1, 3, 10);
-    ASSERT_EQ(wire_result_merge(&m.result, few, &err), RB_EINVAL);
+    ASSERT_EQ(wire_result_merge(&m.result, few, 0, &err), RB_EINVAL);
     ASSERT(strstr(err.msg, "out of range (patches 1)"));
     rad_delta_free(few);
     rad_delta_free(other);
@@ -3297,10 +3393,10 @@ TEST(wire_delta_cornell_bytes_per_patch)
         ASSERT_EQ(wire_result_from_delta(h1, 1, &r1, &err), 0);
         ASSERT_EQ(wire_result_from_delta(h2, 1, &r2, &err), 0);
         rad_delta_t *ab = delta_new(d->npatches, d->iteration, d->exp), *ba = delta_new(d->npatches, d->iteration, d->exp);
-        ASSERT_EQ(wire_result_merge(&r1.result, ab, &err), 0);
-        ASSERT_EQ(wire_result_merge(&r2.result, ab, &err), 0);
-        ASSERT_EQ(wire_result_merge(&r2.result, ba, &err), 0);
-        ASSERT_EQ(wire_result_merge(&r1.result, ba, &err), 0);
+        ASSERT_EQ(wire_result_merge(&r1.result, ab, 0, &err), 0);
+        ASSERT_EQ(wire_result_merge(&r2.result, ab, 0, &err), 0);
+        ASSERT_EQ(wire_result_merge(&r2.result, ba, 0, &err), 0);
+        ASSERT_EQ(wire_result_merge(&r1.result, ba, 0, &err), 0);
         ASSERT(same_delta(ab, d));
         ASSERT(same_delta(ba, d));
         printf("iteration %d: %d shooters, %d of %d patches receive, %zu bytes: %.2f bytes per receiving patch "

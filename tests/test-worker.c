@@ -232,7 +232,7 @@ static rad_state_t *bake_over(room_t *r, tp_peer_t *peers, int nw, int iteration
             ASSERT_EQ(m.result.iteration, st->iteration);
             ASSERT_EQ(m.result.exp, exp);
             rb_err_t err;
-            ASSERT_EQ(wire_result_merge(&m.result, d, &err), 0);
+            ASSERT_EQ(wire_result_merge(&m.result, d, 0, &err), 0);
             wire_msg_clear(&m);
         }
         ASSERT_EQ(d->nshooters, n);
@@ -415,6 +415,17 @@ TEST(worker_refuses_what_does_not_fit)
     ASSERT_EQ(tp_send(&p, &it), 0);
     expect_invalid(&p, 24, "no unshot");
     it.iterate.nchanged = 2;
+    /* an overshooting Iterate (an ambient, negative unshot) for a job that
+     * does not overshoot: valid on the wire, refused by the job */
+    vec3_t neg[2] = {{1, -1, 1}, {1, 1, 1}};
+    it.iterate.has_ambient = 1;
+    it.iterate.ambient = v3(0.25, 0.25, 0.25);
+    it.iterate.unshot = neg;
+    ASSERT_EQ(tp_send(&p, &it), 0);
+    expect_invalid(&p, 24, "does not overshoot");
+    it.iterate.has_ambient = 0;
+    it.iterate.ambient = v3(0, 0, 0);
+    it.iterate.unshot = un;
     /* and still serving: a valid Iterate is answered */
     ASSERT_EQ(tp_send(&p, &it), 0);
     m = expect(&p, WIRE_RESULT);

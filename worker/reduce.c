@@ -117,7 +117,7 @@ static int take_one(int fd, const wire_iterate_t *it, const wire_dims_t *dims, u
         if (res->exp != it->exp || !has || overlap(res->shares, res->nshares, nd->shares, nd->nshares))
             rc = rb_err_set(err, RB_EINVAL, "the sum from share %d does not fit (exponent %d, %d shares)", p->share,
                             res->exp, res->nshares);
-        else if ((rc = wire_result_merge(res, d, err)) == 0) {
+        else if ((rc = wire_result_merge(res, d, it->has_ambient, err)) == 0) {
             add_shares(nd, res->shares, res->nshares);
             if (res->peer_bytes > nd->bytes)
                 nd->bytes = res->peer_bytes;

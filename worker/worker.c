@@ -462,6 +462,14 @@ static int on_iterate(worker_t *w, wire_conn_t *c, const wire_msg_t *m)
         wlog(w, 1, "%s", why);
         return send_error(w, c, WIRE_CODE_INVALID, it->job_id, why);
     }
+    /* An overshooting job's Iterates, and only those, carry the ambient
+     * (and may carry negative unshot radiance). */
+    if ((it->has_ambient != 0) != (s->ro.overshoot != 0)) {
+        snprintf(why, sizeof why, "job %llu: Iterate %s an ambient, but the job %s", (unsigned long long)it->job_id,
+                 it->has_ambient ? "carries" : "lacks", s->ro.overshoot ? "overshoots" : "does not overshoot");
+        wlog(w, 1, "%s", why);
+        return send_error(w, c, WIRE_CODE_INVALID, it->job_id, why);
+    }
     /* Every patch shooter's unshot radiance must come with the message
      * (changed is a superset of shooters, both increasing): the stale
      * value of an earlier iteration would give a wrong delta silently. */
@@ -485,7 +493,7 @@ static int on_iterate(worker_t *w, wire_conn_t *c, const wire_msg_t *m)
     for (int i = 0; i < it->nlight_shooters; i++)
         ids[it->nshooters + i] = RAD_LIGHT_ID(it->light_shooters[i]);
     rad_delta_t *d = rad_delta_alloc(s->dims.npatches, it->iteration, it->exp);
-    int rc = rad_shoot(s->job->rs, s->st, &s->ro, ids, n, d);
+    int rc = rad_shoot_ambient(s->job->rs, s->st, &s->ro, ids, n, it->ambient, d);
     free(ids);
     wire_msg_t r = {.type = WIRE_NONE};
     if (rc == 0)

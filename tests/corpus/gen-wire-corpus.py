@@ -125,6 +125,12 @@ ok = {
                       s(4, b"".join(struct.pack("<ddd", 0.5 * i, 1e-3, i % 7) for i in range(1200)))),
     "light-work-no-radiance": env(47, u(1, 5) + u(2, 9) + packed(3, [4, 4])),
     "light-result": env(48, u(1, 5) + u(2, 3) + s(3, bytes(range(64))) + dbl(4, 1.25)),
+    # an overshooting job: an Iterate with its ambient and a negative
+    # unshot, a result with negative light
+    "iterate-overshoot": env(42, u(1, 5) + packed(6, [1]) + packed_double(7, [1, -2, 3]) +
+                             packed_double(16, [0.25, 0, 1e-3])),
+    "result-negative-value": env(43, u(1, 5) + packed(7, [4]) + packed(8, [-1], True) +
+                                 packed(9, [0], True) + packed(10, [0], True)),
 }
 for name, p in ok.items():
     write("ok-" + name, frame(p))
@@ -167,8 +173,10 @@ bad = {
                                          packed(9, [0, 0], True) + packed(10, [0, 0], True))),
     "result-zero-receiver": frame(env(43, u(1, 5) + packed(7, [4]) + packed(8, [0], True) +
                                       packed(9, [0], True) + packed(10, [0], True))),
-    "result-negative-value": frame(env(43, u(1, 5) + packed(7, [4]) + packed(8, [-1], True) +
-                                       packed(9, [0], True) + packed(10, [0], True))),
+    "result-value-below-range": frame(env(43, u(1, 5) + packed(7, [4]) + packed(8, [-(1 << 62)], True) +
+                                          packed(9, [0], True) + packed(10, [0], True))),
+    "iterate-ambient-two-values": frame(env(42, u(1, 5) + packed_double(16, [0.25, 0]))),
+    "iterate-negative-ambient": frame(env(42, u(1, 5) + packed_double(16, [0.25, -1, 0]))),
     "result-count-mismatch": frame(env(43, u(1, 5) + packed(7, [4, 1]) + packed(8, [1], True) +
                                        packed(9, [0, 0], True) + packed(10, [0, 0], True))),
     "truncated-header": frame(ok["heartbeat"])[:3],
