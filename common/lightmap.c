@@ -43,7 +43,11 @@
 #define LM_COORD_LIMIT 1e15 /* patch cells are held in longs */
 #define LM_WIDENINGS 2  /* retries at 2R and 4R */
 
+/* A patch by its surface, then its grid cell: the kernel averages one
+ * surface's patches, so a lookup walks only those (in a level most
+ * patches within reach lie on other surfaces). */
 typedef struct lm_cell {
+    int surf;
     long ix, iy, iz;
     int patch;
 } lm_cell_t;
@@ -152,8 +156,10 @@ static int lm__visible(const lm_ctx_t *c, vec3_t o, int oleaf, vec3_t t, int tle
 
 /* ---- the kernel average -------------------------------------------------- */
 
-static int lm__cell_cmp3(const lm_cell_t *a, long ix, long iy, long iz)
+static int lm__cell_cmp3(const lm_cell_t *a, int surf, long ix, long iy, long iz)
 {
+    if (a->surf != surf)
+        return a->surf < surf ? -1 : 1;
     if (a->ix != ix)
         return a->ix < ix ? -1 : 1;
     if (a->iy != iy)
@@ -163,13 +169,13 @@ static int lm__cell_cmp3(const lm_cell_t *a, long ix, long iy, long iz)
     return 0;
 }
 
-/* First cell entry >= (ix, iy, iz). */
-static int lm__lower(const lm_ctx_t *c, long ix, long iy, long iz)
+/* First cell entry >= (surf, ix, iy, iz). */
+static int lm__lower(const lm_ctx_t *c, int surf, long ix, long iy, long iz)
 {
     int lo = 0, hi = c->ncells;
     while (lo < hi) {
         int mid = lo + (hi - lo) / 2;
-        if (lm__cell_cmp3(&c->cells[mid], ix, iy, iz) < 0)
+        if (lm__cell_cmp3(&c->cells[mid], surf, ix, iy, iz) < 0)
             lo = mid + 1;
         else
             hi = mid;
@@ -191,13 +197,11 @@ static int lm__gather(const lm_ctx_t *c, int surf, vec3_t q, vec3_t o, int oleaf
     int have = 0;
     for (long ix = x0; ix <= x1; ix++)
         for (long iy = y0; iy <= y1; iy++)
-            for (int k = lm__lower(c, ix, iy, z0); k < c->ncells; k++) {
+            for (int k = lm__lower(c, surf, ix, iy, z0); k < c->ncells; k++) {
                 const lm_cell_t *ce = &c->cells[k];
-                if (ce->ix != ix || ce->iy != iy || ce->iz > z1)
+                if (ce->surf != surf || ce->ix != ix || ce->iy != iy || ce->iz > z1)
                     break;
                 const patch_t *pt = &c->ps->p[ce->patch];
-                if (c->surface[pt->poly] != surf)
-                    continue;
                 vec3_t dv = v3_sub(pt->c, q);
                 double d2 = v3_dot(dv, dv);
                 if (d2 >= r2)
@@ -742,7 +746,7 @@ static int lm__surfaces(lm_ctx_t *c, double margin)
 static int lm__cell_cmp(const void *x, const void *y)
 {
     const lm_cell_t *a = x, *b = y;
-    int r = lm__cell_cmp3(a, b->ix, b->iy, b->iz);
+    int r = lm__cell_cmp3(a, b->surf, b->ix, b->iy, b->iz);
     return r ? r : (a->patch > b->patch) - (a->patch < b->patch);
 }
 
@@ -867,6 +871,7 @@ lightmap_t *lightmap_build_opts(const scene_t *s, const bsp_t *b, const patch_se
         c.lift[k] = v3_add(pt->c, v3_scale(pt->n, c.delta));
         if (b)
             c.pleaf[k] = bsp_point_leaf(b, c.lift[k]);
+        c.cells[k].surf = c.surface[pt->poly];
         c.cells[k].ix = (long)floor(pt->c.x / c.cell);
         c.cells[k].iy = (long)floor(pt->c.y / c.cell);
         c.cells[k].iz = (long)floor(pt->c.z / c.cell);
