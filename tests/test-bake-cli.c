@@ -394,6 +394,23 @@ TEST(bake_cli_lighting_options)
  * output byte, are the same for one worker and for two; the report says
  * what the splits did, and there are fewer patches than the uniform grid
  * of the same patch size. */
+/* bake scene into dir with opts, which must succeed; its report.json
+ * (malloc'd). */
+static char *bake_report(const char *scene, const char *dir, const char *opts)
+{
+    char *out = NULL;
+    int rc = bake(&out, scene, dir, opts);
+    if (rc != 0)
+        fprintf(stderr, "%s\n", out);
+    ASSERT_EQ(rc, 0);
+    free(out);
+    char p[1200];
+    snprintf(p, sizeof p, "%s/report.json", dir);
+    char *json = fx_slurp(p, NULL);
+    ASSERT(json);
+    return json;
+}
+
 /* Overshooting through the service (--overshoot): every worker shoots with
  * the coordinator's ambient, so 1 and 3 workers give the same bits; it
  * reaches the threshold in fewer iterations than the plain solve, the
@@ -406,17 +423,10 @@ TEST(bake_cli_overshoot_any_worker_count)
                           "--workers 1"};
     double it[3], absorbed[3];
     for (size_t i = 0; i < RB_COUNTOF(runs); i++) {
-        char dir[1024], opts[256], *out = NULL;
+        char dir[1024], opts[256];
         snprintf(dir, sizeof dir, "%s/over%zu", test_tmpdir(), i);
         snprintf(opts, sizeof opts, "--patch-size 0.15 --size 32x24 %s", runs[i]);
-        int rc = bake(&out, scene, dir, opts);
-        if (rc != 0)
-            fprintf(stderr, "%s\n", out);
-        ASSERT_EQ(rc, 0);
-        free(out);
-        char p[1200];
-        snprintf(p, sizeof p, "%s/report.json", dir);
-        char *json = fx_slurp(p, NULL);
+        char *json = bake_report(scene, dir, opts);
         ASSERT(json_num(json, "overshoot") == (i < 2));
         it[i] = json_num(json, "iterations");
         const char *a = strstr(json, "\"absorbed\": [");
@@ -453,17 +463,10 @@ TEST(bake_cli_adaptive_patches_any_worker_count)
                           "--workers 1"};
     double patches[3], before = 0;
     for (size_t i = 0; i < RB_COUNTOF(runs); i++) {
-        char dir[1024], opts[256], *out = NULL;
+        char dir[1024], opts[256];
         snprintf(dir, sizeof dir, "%s/out%zu", test_tmpdir(), i);
         snprintf(opts, sizeof opts, "--patch-size 0.2 --threshold 1e-2 --size 32x24 %s", runs[i]);
-        int rc = bake(&out, scene, dir, opts);
-        if (rc != 0)
-            fprintf(stderr, "%s\n", out);
-        ASSERT_EQ(rc, 0);
-        free(out);
-        char p[1200];
-        snprintf(p, sizeof p, "%s/report.json", dir);
-        char *json = fx_slurp(p, NULL);
+        char *json = bake_report(scene, dir, opts);
         patches[i] = json_num(json, "patches");
         if (i < 2) {
             ASSERT(json_num(json, "adaptive") == 2);

@@ -609,6 +609,20 @@ TEST(service_survives_worker_kill_and_join)
     svc_done(&s);
 }
 
+/* Kill the coordinator (SIGKILL), start it again on its database, let
+ * job id finish (the workers reconnect by themselves), fetch its outputs
+ * into out (s->dir/out) and check them against the reference in ref. */
+static void svc_restart_finish(svc_t *s, long id, const char *ref, char *out, size_t cap)
+{
+    kill(s->server, SIGKILL);
+    waitpid(s->server, NULL, 0);
+    svc_start_server(s);
+    ASSERT_EQ(svc_watch(s, id), 0);
+    snprintf(out, cap, "%s/out", s->dir);
+    svc_fetch(s, id, out);
+    svc_same_as(ref, out);
+}
+
 /* The server's log says a job resumed from a checkpoint past iteration 0
  * (not from the start). */
 static void svc_assert_resumed(const svc_t *s)
@@ -693,14 +707,8 @@ TEST(service_overshoot_resumes_after_coordinator_kill)
             svc_sleep_ms(50);
     }
     ASSERT(v2);
-    kill(s.server, SIGKILL);
-    waitpid(s.server, NULL, 0);
-    svc_start_server(&s);
-    ASSERT_EQ(svc_watch(&s, id), 0);
     char out[4200];
-    snprintf(out, sizeof out, "%s/out", s.dir);
-    svc_fetch(&s, id, out);
-    svc_same_as(ref, out);
+    svc_restart_finish(&s, id, ref, out, sizeof out);
     ASSERT_EQ(svc_report_num(out, "iterations"), it_over);
     svc_assert_resumed(&s);
     svc_done(&s);
@@ -743,14 +751,8 @@ TEST(service_luxel_phase_resumes_from_stored_parts)
             svc_sleep_ms(5);
     }
     ASSERT(seen);
-    kill(s.server, SIGKILL);
-    waitpid(s.server, NULL, 0);
-    svc_start_server(&s);
-    ASSERT_EQ(svc_watch(&s, id), 0);
     char out[4200];
-    snprintf(out, sizeof out, "%s/out", s.dir);
-    svc_fetch(&s, id, out);
-    svc_same_as(ref, out);
+    svc_restart_finish(&s, id, ref, out, sizeof out);
     /* report.json: every part the workers', some of them from the store */
     double nparts = svc_report_num(out, "luxel_parts");
     ASSERT(nparts >= 2);
