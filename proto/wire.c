@@ -1279,6 +1279,20 @@ int wire_frame_encode_to(const wire_msg_t *m, const wire_dims_t *dims, uint32_t 
     return 0;
 }
 
+int wire_frame_size(const wire_msg_t *m, const wire_dims_t *dims, uint32_t max_frame, size_t *len, rb_err_t *err)
+{
+    Radbake__Envelope env;
+    wire__body_t b;
+    wire__scratch_t s = {{0}, 0};
+    size_t n;
+    int rc = wire__prepare(m, dims, max_frame, &env, &b, &s, &n, err);
+    if (rc != 0)
+        return rc;
+    *len = WIRE_HEADER_BYTES + n;
+    wire__scratch_free(&s);
+    return 0;
+}
+
 void wire_buf_free(wire_buf_t *b)
 {
     if (!b)

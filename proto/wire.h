@@ -464,6 +464,10 @@ int wire_frame_encode(const wire_msg_t *m, const wire_dims_t *dims, uint32_t max
 int wire_frame_encode_to(const wire_msg_t *m, const wire_dims_t *dims, uint32_t max_frame, uint8_t *buf,
                          size_t cap, size_t *len, rb_err_t *err);
 
+/* The size wire_frame_encode would append for m, without packing it:
+ * 0 and *len, or its errors. */
+int wire_frame_size(const wire_msg_t *m, const wire_dims_t *dims, uint32_t max_frame, size_t *len, rb_err_t *err);
+
 /* An Error frame in an Envelope of an older version (1..127): the one
  * answer a peer of that version can still read ("protocol version 1,
  * this server speaks version 2"). */

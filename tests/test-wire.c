@@ -1189,6 +1189,9 @@ TEST(wire_roundtrip_every_type)
             }
             wire_buf_t b = {0};
             ASSERT_EQ(wire_frame_encode(&m, &test_dims, 0, &b, &err), 0);
+            size_t sized = 0; /* what the frame will take, without packing it */
+            ASSERT_EQ(wire_frame_size(&m, &test_dims, 0, &sized, &err), 0);
+            ASSERT_EQ(sized, b.len);
             int rc = decode_frame(&b, &test_dims, &d, &err);
             if (rc != 0)
                 fprintf(stderr, "%s: %s\n", wire_type_name((wire_type_t)t), err.msg);

@@ -421,11 +421,10 @@ static int tree_node(worker_t *w, wire_conn_t *c, const worker_job_t *s, const w
     /* What this process moves this iteration: the Iterate, the peer links
      * so far, and the sum about to go (its frame, sealing aside); the
      * report takes the subtree's most. */
-    wire_buf_t b = {0};
     uint64_t mine = wire_conn_last_frame_bytes(c) + nd.own;
-    if (wire_frame_encode(r, &s->dims, max_frame, &b, &err) == 0)
-        mine += b.len;
-    wire_buf_free(&b);
+    size_t len;
+    if (wire_frame_size(r, &s->dims, max_frame, &len, &err) == 0)
+        mine += len;
     r->result.peer_bytes = RB_MAX(nd.bytes, mine);
     int up = 0;
     if (it->parent[0]) {
