@@ -274,16 +274,16 @@ static double share_work(const run_t *r, int k, int threads)
     return work / RB_MAX(1, threads);
 }
 
-/* Where share k's worker takes partial sums: "HOST:PORT" into out. */
-static void peer_addr(run_t *r, int k, char *out, size_t cap)
+/* Where share k's worker takes partial sums: "HOST:PORT" into out;
+ * 0 if that worker is gone meanwhile. */
+static int peer_addr(run_t *r, int k, char *out, size_t cap)
 {
     conn_t *conn = coord__find(r->c, r->it.s[k].worker);
     coord_worker_t *w = conn ? conn->user : NULL;
-    if (!w) {
-        snprintf(out, cap, "0.0.0.0:1"); /* gone meanwhile: the child falls back to us */
-        return;
-    }
+    if (!w)
+        return 0;
     coord__peer_addr(conn, w->peer_port, out, cap);
+    return 1;
 }
 
 /* The Iterate's tree fields for node k: its parent's address, its
@@ -296,8 +296,10 @@ static void tree_fields(run_t *r, int k, wire_iterate_t *it)
     it->nchildren = s->nchildren;
     it->children = (int *)s->children; /* only read while encoding */
     it->wait_ms = r->tree_base_ms * s->height;
-    if (s->parent >= 0) {
-        peer_addr(r, s->parent, it->parent, sizeof it->parent);
+    /* A node whose parent's worker is gone meanwhile is sent as a root:
+     * its subtree's sum comes here, where the parent's would have taken
+     * it (the parent's own share is redone as any orphan is). */
+    if (s->parent >= 0 && peer_addr(r, s->parent, it->parent, sizeof it->parent)) {
         it->parent_share = s->parent;
         it->parent_wait_ms = r->tree_base_ms * r->it.s[s->parent].height + COORD_TREE_ACK_MS;
     }
