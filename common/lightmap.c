@@ -42,6 +42,7 @@
 #define LM_SQRT2 1.4142135623730951
 #define LM_COORD_LIMIT 1e15 /* patch cells are held in longs */
 #define LM_WIDENINGS 2  /* retries at 2R and 4R */
+#define LM_BATCH 64     /* the kernel's visibility rays traced together */
 
 /* A patch by its surface, then its grid cell: the kernel averages one
  * surface's patches, so a lookup walks only those (in a level most
@@ -183,22 +184,73 @@ static int lm__lower(const lm_ctx_t *c, int surf, long ix, long iy, long iz)
     return lo;
 }
 
+/* The kernel's sums over one batch of candidate patches (in reach, in
+ * lookup order): their visibility from o traced together, then added in
+ * that order, so the sums are the bits of testing them one by one. */
+typedef struct lm_kernel {
+    int patch[LM_BATCH];
+    double d2[LM_BATCH];
+    int n;
+    double wsum;
+    vec3_t acc, r0;
+    int have;
+} lm_kernel_t;
+
+static void lm__kernel_flush(const lm_ctx_t *c, vec3_t o, int oleaf, double r2, lm_kernel_t *k, lm_count_t *cnt)
+{
+    vec3_t tgt[LM_BATCH];
+    uint8_t blocked[LM_BATCH] = {0};
+    int idx[LM_BATCH], m = 0;
+    for (int i = 0; i < k->n; i++) {
+        int p = k->patch[i];
+        int same = oleaf >= 0 && c->pleaf && oleaf == c->pleaf[p];
+        if (!same && c->tr) {
+            idx[m] = i;
+            tgt[m++] = c->lift[p];
+        }
+    }
+    if (m) {
+        uint8_t got[LM_BATCH];
+        trace_occluded_many(c->tr, o, tgt, m, got);
+        for (int i = 0; i < m; i++)
+            blocked[idx[i]] = got[i];
+        cnt->traces += m;
+    }
+    for (int i = 0; i < k->n; i++) {
+        if (blocked[i])
+            continue;
+        const patch_t *pt = &c->ps->p[k->patch[i]];
+        double f = 1 - k->d2[i] / r2;
+        double w = pt->area * f * f;
+        vec3_t rk = c->rad[k->patch[i]];
+        if (!k->have) {
+            /* Offsetting by the first value makes a constant field
+             * come out exactly, not just to rounding. */
+            k->r0 = rk;
+            k->have = 1;
+        }
+        k->acc = v3_add(k->acc, v3_scale(v3_sub(rk, k->r0), w));
+        k->wsum += w;
+    }
+    k->n = 0;
+}
+
 /* Kernel average at q over surface surf's patches within r that the
  * lifted point o sees. Returns 1 and sets *out, or 0 if none counts. */
 static int lm__gather(const lm_ctx_t *c, int surf, vec3_t q, vec3_t o, int oleaf, double r,
                       vec3_t *out, lm_count_t *cnt)
 {
-    /* out NULL: only whether one counts (at the first that does). */
+    /* out NULL: only whether one counts (at the first that does, so one
+     * by one). */
     long x0 = (long)floor((q.x - r) / c->cell), x1 = (long)floor((q.x + r) / c->cell);
     long y0 = (long)floor((q.y - r) / c->cell), y1 = (long)floor((q.y + r) / c->cell);
     long z0 = (long)floor((q.z - r) / c->cell), z1 = (long)floor((q.z + r) / c->cell);
-    double r2 = r * r, wsum = 0;
-    vec3_t acc = v3(0, 0, 0), r0 = v3(0, 0, 0);
-    int have = 0;
+    double r2 = r * r;
+    lm_kernel_t k = {.n = 0, .wsum = 0, .acc = v3(0, 0, 0), .r0 = v3(0, 0, 0), .have = 0};
     for (long ix = x0; ix <= x1; ix++)
         for (long iy = y0; iy <= y1; iy++)
-            for (int k = lm__lower(c, surf, ix, iy, z0); k < c->ncells; k++) {
-                const lm_cell_t *ce = &c->cells[k];
+            for (int e = lm__lower(c, surf, ix, iy, z0); e < c->ncells; e++) {
+                const lm_cell_t *ce = &c->cells[e];
                 if (ce->surf != surf || ce->ix != ix || ce->iy != iy || ce->iz > z1)
                     break;
                 const patch_t *pt = &c->ps->p[ce->patch];
@@ -206,25 +258,22 @@ static int lm__gather(const lm_ctx_t *c, int surf, vec3_t q, vec3_t o, int oleaf
                 double d2 = v3_dot(dv, dv);
                 if (d2 >= r2)
                     continue;
-                if (!lm__visible(c, o, oleaf, c->lift[ce->patch], c->pleaf ? c->pleaf[ce->patch] : -1, cnt))
+                if (!out) {
+                    if (lm__visible(c, o, oleaf, c->lift[ce->patch], c->pleaf ? c->pleaf[ce->patch] : -1, cnt))
+                        return 1;
                     continue;
-                if (!out)
-                    return 1;
-                double f = 1 - d2 / r2;
-                double w = pt->area * f * f;
-                vec3_t rk = c->rad[ce->patch];
-                if (!have) {
-                    /* Offsetting by the first value makes a constant field
-                     * come out exactly, not just to rounding. */
-                    r0 = rk;
-                    have = 1;
                 }
-                acc = v3_add(acc, v3_scale(v3_sub(rk, r0), w));
-                wsum += w;
+                k.patch[k.n] = ce->patch;
+                k.d2[k.n++] = d2;
+                if (k.n == LM_BATCH)
+                    lm__kernel_flush(c, o, oleaf, r2, &k, cnt);
             }
-    if (!(wsum > 0))
+    if (!out)
         return 0;
-    *out = v3_add(r0, v3_scale(acc, 1.0 / wsum));
+    lm__kernel_flush(c, o, oleaf, r2, &k, cnt);
+    if (!(k.wsum > 0))
+        return 0;
+    *out = v3_add(k.r0, v3_scale(k.acc, 1.0 / k.wsum));
     return 1;
 }
 
