@@ -490,8 +490,6 @@ static int luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t *out)
     if (c->normal_at)
         for (int k = 0; k < x->n; k++)
             pts[k].n = c->normal_at(c->normal_ud, x->poly, x->pts[k]);
-    if (c->dirt && !(c->dirt_off && c->dirt_off[x->poly]))
-        luxel__dirt(c, x, pts);
     uint64_t key = rng_hash(c->seed, LUXEL__PURPOSE_TEXEL, (uint64_t)x->poly, (uint64_t)x->texel, 0);
     luxel__pc_t *pc = &c->pc[x->chart];
     /* The bounce interpolated from the patches, unless the gather below
@@ -515,6 +513,8 @@ static int luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t *out)
      * face) is dilated from its neighbours, as the lightmap does. */
     if (w >= 1 ? !lightmap_luxel_sees_patch(x) : !lightmap_luxel_interpolated(x, &bounce))
         return 0;
+    if (c->dirt && !(c->dirt_off && c->dirt_off[x->poly]))
+        luxel__dirt(c, x, pts); /* for the direct light, so not for a texel that is dilated */
     if (w > 0) {
         bounce = v3_add(v3_scale(bounce, 1 - w), wg);
         pc->gathered++;

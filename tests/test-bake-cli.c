@@ -362,38 +362,6 @@ TEST(bake_cli_failures_leave_outdir_alone)
     free(after);
 }
 
-/* The lighting options reach report.json through the service: the
- * method, the footprint samples and the gather as given. */
-TEST(bake_cli_lighting_options)
-{
-    const char *scene = test_path("scenes/cornell/CornellBox-Original.obj");
-    const char *runs[][2] = {{"--lighting patch", "\"method\": \"patch\""},
-                             {"--extra 2 --gather off", "\"gather\": 0"},
-                             {"--extra 2 --gather 4", "\"gather\": 4"}};
-    for (size_t i = 0; i < RB_COUNTOF(runs); i++) {
-        char dir[1024], opts[256], *out = NULL;
-        snprintf(dir, sizeof dir, "%s/out%zu", test_tmpdir(), i);
-        snprintf(opts, sizeof opts, "--patch-size 0.4 --threshold 1e-2 --size 32x24 %s", runs[i][0]);
-        int rc = bake(&out, scene, dir, opts);
-        if (rc != 0)
-            fprintf(stderr, "%s\n", out);
-        ASSERT_EQ(rc, 0);
-        free(out);
-        char p[1200];
-        snprintf(p, sizeof p, "%s/report.json", dir);
-        char *json = fx_slurp(p, NULL);
-        ASSERT(strstr(json, runs[i][1]));
-        if (i > 0)
-            ASSERT(strstr(json, "\"extra\": 2"));
-        free(json);
-    }
-}
-
-/* --adaptive: the coordinator and every worker prepare the job (its packed
- * input carries the level count), so the patches, and with them every
- * output byte, are the same for one worker and for two; the report says
- * what the splits did, and there are fewer patches than the uniform grid
- * of the same patch size. */
 /* bake scene into dir with opts, which must succeed; its report.json
  * (malloc'd). */
 static char *bake_report(const char *scene, const char *dir, const char *opts)
@@ -409,6 +377,26 @@ static char *bake_report(const char *scene, const char *dir, const char *opts)
     char *json = fx_slurp(p, NULL);
     ASSERT(json);
     return json;
+}
+
+/* The lighting options reach report.json through the service: the
+ * method, the footprint samples and the gather as given. */
+TEST(bake_cli_lighting_options)
+{
+    const char *scene = test_path("scenes/cornell/CornellBox-Original.obj");
+    const char *runs[][2] = {{"--lighting patch", "\"method\": \"patch\""},
+                             {"--extra 2 --gather off", "\"gather\": 0"},
+                             {"--extra 2 --gather 4", "\"gather\": 4"}};
+    for (size_t i = 0; i < RB_COUNTOF(runs); i++) {
+        char dir[1024], opts[256];
+        snprintf(dir, sizeof dir, "%s/out%zu", test_tmpdir(), i);
+        snprintf(opts, sizeof opts, "--patch-size 0.4 --threshold 1e-2 --size 32x24 %s", runs[i][0]);
+        char *json = bake_report(scene, dir, opts);
+        ASSERT(strstr(json, runs[i][1]));
+        if (i > 0)
+            ASSERT(strstr(json, "\"extra\": 2"));
+        free(json);
+    }
 }
 
 /* Overshooting through the service (--overshoot): every worker shoots with
@@ -456,6 +444,11 @@ TEST(bake_cli_overshoot_any_worker_count)
     }
 }
 
+/* --adaptive: the coordinator and every worker prepare the job (its packed
+ * input carries the level count), so the patches, and with them every
+ * output byte, are the same for one worker and for two; the report says
+ * what the splits did, and there are fewer patches than the uniform grid
+ * of the same patch size. */
 TEST(bake_cli_adaptive_patches_any_worker_count)
 {
     const char *scene = test_path("scenes/cornell/CornellBox-Original.obj");

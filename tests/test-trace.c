@@ -534,6 +534,21 @@ TEST(trace_bsp_face_beyond_its_cell)
 
 /* ---- many, threads, errors ----------------------------------------------- */
 
+/* Round rep of the "many" tests: one origin *a and the count of targets
+ * put in tg (0, 1, 17, then max: more than one Embree batch), the fourth
+ * the origin itself (a segment of zero length). */
+static int many_targets(const scene_t *s, fx_rng_t *r, int rep, int max, vec3_t *a, vec3_t *tg)
+{
+    vec3_t dummy;
+    rnd_segment(s, r, 1, a, &dummy);
+    int m = rep == 0 ? 0 : rep == 1 ? 1 : rep == 2 ? 17 : max;
+    for (int i = 0; i < m; i++)
+        rnd_segment(s, r, i % 2 ? 2 : 0, &dummy, &tg[i]);
+    if (m > 3)
+        tg[3] = *a;
+    return m;
+}
+
 TEST(trace_occluded_many_matches_single)
 {
     scene_t *s = scene_scaled(1);
@@ -547,13 +562,8 @@ TEST(trace_occluded_many_matches_single)
     uint8_t *out = malloc(M);
     fx_rng_t r = {12345};
     for (int rep = 0; rep < 20; rep++) {
-        vec3_t a, dummy;
-        rnd_segment(s, &r, 1, &a, &dummy);
-        int m = rep == 0 ? 0 : rep == 1 ? 1 : rep == 2 ? 17 : M;
-        for (int i = 0; i < m; i++)
-            rnd_segment(s, &r, i % 2 ? 2 : 0, &dummy, &tg[i]);
-        if (m > 3)
-            tg[3] = a; /* zero length */
+        vec3_t a;
+        int m = many_targets(s, &r, rep, M, &a, tg);
         for (int k = 0; k < n; k++) {
             memset(out, 7, M);
             trace_occluded_many(t[k], a, tg, m, out);
@@ -586,13 +596,8 @@ TEST(trace_first_hit_many_matches_single)
     fx_rng_t r = {4242};
     long hits = 0, misses = 0;
     for (int rep = 0; rep < 20; rep++) {
-        vec3_t a, dummy;
-        rnd_segment(s, &r, 1, &a, &dummy);
-        int m = rep == 0 ? 0 : rep == 1 ? 1 : rep == 2 ? 17 : M;
-        for (int i = 0; i < m; i++)
-            rnd_segment(s, &r, i % 2 ? 2 : 0, &dummy, &tg[i]);
-        if (m > 3)
-            tg[3] = a; /* zero length: nothing */
+        vec3_t a;
+        int m = many_targets(s, &r, rep, M, &a, tg);
         for (int k = 0; k < n; k++) {
             h[m].poly = 12345; /* beyond the n answers: untouched */
             trace_first_hit_many(t[k], a, tg, m, h);
@@ -611,7 +616,7 @@ TEST(trace_first_hit_many_matches_single)
                 ASSERT_NEAR(v3_dist(h[i].point, one.point), 0, 1e-9);
             }
             if (m > 3)
-                ASSERT_EQ(h[3].poly, -1);
+                ASSERT_EQ(h[3].poly, -1); /* the zero-length segment: nothing */
         }
     }
     ASSERT(hits > 1000 && misses > 1000); /* both kinds of answer were checked */
