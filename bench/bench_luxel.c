@@ -18,10 +18,13 @@
  *
  * The replay traces the recorded calls, each with the function the phase
  * called, cut into one contiguous slice per thread, and checks that the
- * answers are the recorded ones (the tracer is deterministic). The ratio
- * is then (phase rays / phase seconds) / (recorded rays / replay seconds)
- * on the same thread count: what the phase delivers of what the tracer
- * could on its own rays. The phase's rays are luxel_stats_t.rays, the
+ * answers are the recorded ones (the tracer is deterministic); then it
+ * traces the same rays again one by one (a batch of a few rays runs faster
+ * alone than in a mostly empty packet; a packet's answers on a grazing ray
+ * may differ from a single ray's, which is counted, not a failure). The
+ * ratio is then (phase rays / phase seconds) / (recorded rays / the faster
+ * replay's seconds) on the same thread count: what the phase delivers of
+ * what the tracer could on its own rays, however they are traced. The phase's rays are luxel_stats_t.rays, the
  * lightmap kernel's visibility rays (lightmap_t.stats.traces, luxel to
  * patch centre) among them; the recording checks that they are every call
  * it saw. With the final gather off every
@@ -192,12 +195,38 @@ static int blux_once(const bench_luxel_in_t *in, const luxel_opts_t *lo, bench_l
     return r->ok ? 0 : -1;
 }
 
-int bench_luxel(bench_t *B, const bench_luxel_in_t *in, const luxel_opts_t *lo, const char *prefix,
-                bench_luxel_run_t *r)
+/* The run of median phase time (bounce_s + luxel_s) of as many as the
+ * budget allows (B->o.runs), into r; *runs how many. */
+static int blux_median_run(bench_t *B, const bench_luxel_in_t *in, const luxel_opts_t *lo, bench_luxel_run_t *r,
+                           int *runs, rb_err_t *err)
+{
+    bench_luxel_run_t all[BENCH_MAX_RUNS];
+    double tm[BENCH_MAX_RUNS];
+    int n = 0;
+    while (bench_more_budget(B, tm, n, B->o.budget)) {
+        if (blux_once(in, lo, &all[n], err) < 0)
+            return -1;
+        tm[n] = all[n].st.bounce_s + all[n].st.luxel_s;
+        n++;
+    }
+    double med = bench_median(tm, n);
+    int pick = 0;
+    for (int k = 0; k < n; k++)
+        if (fabs(tm[k] - med) < fabs(tm[pick] - med))
+            pick = k;
+    *r = all[pick];
+    *runs = n;
+    return 0;
+}
+
+/* bench_luxel, the phase run once, or (repeat) as blux_median_run. */
+static int blux_luxel(bench_t *B, const bench_luxel_in_t *in, const luxel_opts_t *lo, const char *prefix,
+                      bench_luxel_run_t *r, int repeat)
 {
     rb_err_t err = {{0}};
     char m[64], note[320];
-    if (blux_once(in, lo, r, &err) < 0) {
+    int runs = 1;
+    if ((repeat ? blux_median_run(B, in, lo, r, &runs, &err) : blux_once(in, lo, r, &err)) < 0) {
         snprintf(m, sizeof m, "%s_s", prefix);
         snprintf(note, sizeof note, "luxel_lightmap failed: %s", err.msg);
         bench_row(B, m, NAN, "s", 0, note);
@@ -225,9 +254,10 @@ int bench_luxel(bench_t *B, const bench_luxel_in_t *in, const luxel_opts_t *lo, 
     bench_row(B, m, (double)r->kernel_rays, "rays", 1,
               "of _rays, the lightmap kernel's visibility rays (luxel to patch, lightmap.h)");
     snprintf(m, sizeof m, "%s_bounce_s", prefix);
-    bench_row(B, m, st->bounce_s, "s", 1, "the patches' direct estimates and bounce field");
+    bench_row(B, m, st->bounce_s, "s", runs, "the patches' direct estimates and bounce field");
     snprintf(m, sizeof m, "%s_s", prefix);
-    bench_row(B, m, st->luxel_s, "s", 1, "lighting the texels");
+    bench_row(B, m, st->luxel_s, "s", runs, runs > 1 ? "lighting the texels (the run of median bounce_s + luxel_s)"
+                                                     : "lighting the texels");
     snprintf(m, sizeof m, "%s_wall_s", prefix);
     bench_row(B, m, r->wall_s, "s", 1, "the whole luxel_lightmap call (atlas, bounce field, texels, face check)");
     snprintf(m, sizeof m, "%s_cpu_s", prefix);
@@ -243,12 +273,19 @@ int bench_luxel(bench_t *B, const bench_luxel_in_t *in, const luxel_opts_t *lo, 
     return 0;
 }
 
+int bench_luxel(bench_t *B, const bench_luxel_in_t *in, const luxel_opts_t *lo, const char *prefix,
+                bench_luxel_run_t *r)
+{
+    return blux_luxel(B, in, lo, prefix, r, 0);
+}
+
 /* ---- the replay -------------------------------------------------------------------- */
 
 typedef struct blux_job {
     const tracer_t *t;
     const blux_rec_t *r;
     int slices;
+    int single;         /* 1: every ray alone (trace_occluded, trace_first_hit), batches too */
     uint64_t *differ;   /* per slice: answers unlike the recorded ones */
     uint8_t (*out)[64]; /* per slice: trace_occluded_many's answers, in chunks */
 } blux_job_t;
@@ -269,6 +306,13 @@ static void blux_slice(void *ud, int index, int thread)
         } else if (k->kind == BLUX_FIRST_HIT) {
             trace_hit_t h;
             differ += (uint8_t)(__real_trace_first_hit(j->t, p[0], p[1], &h) != 0) != ans[0];
+        } else if (j->single) {
+            for (int i = 0; i < k->n; i++) {
+                trace_hit_t h;
+                int got = k->kind == BLUX_FIRST_MANY ? __real_trace_first_hit(j->t, p[0], p[1 + i], &h) != 0
+                                                     : __real_trace_occluded(j->t, p[0], p[1 + i]) != 0;
+                differ += (uint8_t)got != (ans[i] != 0);
+            }
         } else if (k->kind == BLUX_FIRST_MANY) {
             trace_hit_t h[BLUX_MAX_BATCH];
             __real_trace_first_hit_many(j->t, p[0], &p[1], k->n, h);
@@ -287,12 +331,37 @@ static void blux_slice(void *ud, int index, int thread)
     j->differ[index] = differ;
 }
 
-/* Record one run of the phase with lo (at most about BLUX_MAX_RAYS rays of
- * the expected `rays`), then replay it: the median raw rate in rays/s on
- * B->nthreads threads; *runs, *differ, *kept filled. NAN on failure. */
-static double blux_raw(bench_t *B, const bench_luxel_in_t *in, const luxel_opts_t *lo, uint64_t rays, int *runs,
-                       uint64_t *differ, blux_rec_t *rec)
+/* The median seconds of replaying the recording as j says, on B->nthreads
+ * threads; *runs filled, answers unlike the recorded ones added to
+ * *differ (each run counts them again: any is a failure). */
+static double blux_replay(bench_t *B, blux_job_t *j, int *runs, uint64_t *differ)
 {
+    int nt = B->nthreads;
+    double tm[BENCH_MAX_RUNS];
+    int n = 0;
+    while (bench_more_budget(B, tm, n, B->o.budget)) {
+        double t0 = rb_now();
+        threads_run(nt, nt, blux_slice, j);
+        tm[n++] = rb_now() - t0;
+    }
+    for (int k = 0; k < nt; k++)
+        *differ += j->differ[k];
+    *runs = n;
+    return bench_median(tm, n);
+}
+
+/* Record one run of the phase with lo (at most about BLUX_MAX_RAYS rays of
+ * the expected `rays`), then replay it twice: the calls as the phase made
+ * them, and every ray alone. The tracer's raw rate on those rays is the
+ * faster of the two medians (rays/s on B->nthreads threads: a batch of a
+ * few rays runs faster alone, a full one as packets); *per_call and
+ * *per_ray get both, *runs filled, answers unlike the recorded ones added
+ * to *differ (as called) and *single_differ (one by one). NAN on failure. */
+static double blux_raw(bench_t *B, const bench_luxel_in_t *in, const luxel_opts_t *lo, uint64_t rays, int *runs,
+                       uint64_t *differ, uint64_t *single_differ, blux_rec_t *rec, double *per_call,
+                       double *per_ray)
+{
+    *per_call = *per_ray = NAN;
     memset(rec, 0, sizeof *rec);
     /* Calls carry one ray each but for emitter samples (up to 64): the
      * stride over calls is a bound, not an exact share. */
@@ -305,26 +374,21 @@ static double blux_raw(bench_t *B, const bench_luxel_in_t *in, const luxel_opts_
     atomic_store(&blux_on, 0);
     blux_rec = NULL;
     *runs = 0;
-    *differ = 0;
+    *differ = *single_differ = 0;
     if (rc < 0 || rec->ncalls == 0)
         return NAN;
-    int nt = B->nthreads;
+    int nt = B->nthreads, runs1;
     blux_job_t j = {.t = in->t, .r = rec, .slices = nt, .differ = rb_calloc((size_t)nt, sizeof *j.differ),
                     .out = rb_malloc((size_t)nt * sizeof *j.out)};
-    double tm[BENCH_MAX_RUNS];
-    int n = 0;
-    while (bench_more_budget(B, tm, n, B->o.budget)) {
-        double t0 = rb_now();
-        threads_run(nt, nt, blux_slice, &j);
-        tm[n++] = rb_now() - t0;
-    }
-    for (int k = 0; k < nt; k++)
-        *differ += j.differ[k];
+    double t = blux_replay(B, &j, runs, differ);
+    j.single = 1;
+    double t1 = blux_replay(B, &j, &runs1, single_differ);
     free(j.differ);
     free(j.out);
-    *runs = n;
-    double t = bench_median(tm, n);
-    return t > 0 ? (double)rec->rays / t : NAN;
+    *per_call = t > 0 ? (double)rec->rays / t : NAN;
+    *per_ray = t1 > 0 ? (double)rec->rays / t1 : NAN;
+    *runs = RB_MIN(*runs, runs1);
+    return fmax(*per_call, *per_ray);
 }
 
 /* The rows of one comparison: the phase's rate (phase) against the replay. */
@@ -333,9 +397,10 @@ static void blux_compare(bench_t *B, const bench_luxel_in_t *in, const luxel_opt
 {
     char m[64], note[320], target[32];
     int runs;
-    uint64_t differ;
+    uint64_t differ, single_differ;
     blux_rec_t rec;
-    double raw = blux_raw(B, in, lo, phase->st.rays, &runs, &differ, &rec);
+    double per_call, per_ray;
+    double raw = blux_raw(B, in, lo, phase->st.rays, &runs, &differ, &single_differ, &rec, &per_call, &per_ray);
     double t = phase->st.bounce_s + phase->st.luxel_s;
     uint64_t all = phase->st.rays;
     double rate = t > 0 ? (double)all / t : NAN;
@@ -353,9 +418,14 @@ static void blux_compare(bench_t *B, const bench_luxel_in_t *in, const luxel_opt
              (unsigned long long)rec.seen_rays, rec.seen_rays == all ? "=" : "UNLIKE", (unsigned long long)single,
              (unsigned long long)many, (unsigned long long)first, (unsigned long long)first_many);
     bench_row(B, m, (double)rec.rays, "rays", 1, note);
+    snprintf(m, sizeof m, "%s_raw_calls_per_core", prefix);
+    bench_row(B, m, per_call / B->nthreads, "rays/s", runs, "the recorded calls replayed alone as the phase made them");
+    snprintf(m, sizeof m, "%s_raw_rays_per_core", prefix);
+    snprintf(note, sizeof note, "the same rays replayed one by one (%llu answered unlike their packet's, per run)",
+             (unsigned long long)(single_differ / (uint64_t)RB_MAX(runs, 1)));
+    bench_row(B, m, per_ray / B->nthreads, "rays/s", runs, note);
     snprintf(m, sizeof m, "%s_raw_per_s", prefix);
-    snprintf(note, sizeof note, "the recorded calls replayed alone, %d threads (a contiguous slice each)",
-             B->nthreads);
+    snprintf(note, sizeof note, "the faster of the two replays, %d threads (a contiguous slice each)", B->nthreads);
     bench_row(B, m, raw, "rays/s", runs, note);
     snprintf(m, sizeof m, "%s_raw_per_core", prefix);
     bench_row(B, m, raw / B->nthreads, "rays/s", runs, "");
@@ -384,7 +454,7 @@ void bench_luxel_rays(bench_t *B, const bench_luxel_in_t *in, const luxel_opts_t
     luxel_opts_t so = *lo;
     so.gather = 0;
     bench_luxel_run_t shadow;
-    if (bench_luxel(B, in, &so, "luxel_shadow", &shadow) == 0)
+    if (blux_luxel(B, in, &so, "luxel_shadow", &shadow, 1) == 0)
         blux_compare(B, in, &so, &shadow, "luxel_shadow", "luxel_rays_vs_raw", 1);
     if (with_gather && with_gather->ok && lo->gather > 0)
         blux_compare(B, in, lo, with_gather, "luxel_all", "luxel_all_rays_vs_raw", 0);

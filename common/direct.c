@@ -87,6 +87,12 @@ struct direct_scratch {
     vec3_t *lpos, *lq;
     uint8_t *lout;
     int *lray;       /* per entry of lq: its ray in lpos/lout, or -1 (none needed) */
+    /* The lights a point in leaf lit_leaf may get light from (suns, and
+     * the lights whose leaf reaches it: direct__sees), ascending: most
+     * levels' lights are mostly out of any one leaf's sight, and luxels
+     * come leaf after leaf. lit_leaf -2: none held. */
+    int *lit;
+    int nlit, lit_leaf;
 };
 
 /* ---- lifecycle ------------------------------------------------------------------ */
@@ -162,6 +168,8 @@ direct_scratch_t *direct_scratch_new(const direct_t *d)
     sc->lq = rb_malloc(nl * sizeof *sc->lq);
     sc->lout = rb_malloc(nl);
     sc->lray = rb_malloc(nl * sizeof *sc->lray);
+    sc->lit = rb_malloc(nl * sizeof *sc->lit);
+    sc->lit_leaf = -2;
     return sc;
 }
 
@@ -176,6 +184,7 @@ void direct_scratch_free(direct_scratch_t *sc)
     free(sc->lq);
     free(sc->lout);
     free(sc->lray);
+    free(sc->lit);
     free(sc);
 }
 
@@ -244,7 +253,15 @@ static vec3_t direct__lights(const direct_t *d, direct_scratch_t *sc, const dire
     int sky = s->mats[s->polys[p->poly].material].sky;
     vec3_t q = v3(0, 0, 0);
     int m = 0, nr = 0; /* lights that deliver, and those of them waiting for a shadow ray */
-    for (int j = 0; j < d->nlights; j++) {
+    if (sc->lit_leaf != leaf) {
+        sc->nlit = 0;
+        for (int j = 0; j < d->nlights; j++)
+            if (d->lights[d->light[j]].falloff == SCENE_LIGHT_SUN || direct__sees(d, sc, d->light_leaf[j], leaf))
+                sc->lit[sc->nlit++] = j;
+        sc->lit_leaf = leaf;
+    }
+    for (int jj = 0; jj < sc->nlit; jj++) {
+        int j = sc->lit[jj];
         const scene_light_t *L = &d->lights[d->light[j]];
         if (L->falloff == SCENE_LIGHT_SUN) {
             /* Sky polygons are where the sun comes in, not receivers; the
@@ -267,7 +284,7 @@ static vec3_t direct__lights(const direct_t *d, direct_scratch_t *sc, const dire
             continue;
         int ll = d->light_leaf[j];
         /* Light behind (or on) the face's plane: none through the face. */
-        if (plane_dist(pl, L->pos) <= d->eps || !direct__sees(d, sc, ll, leaf))
+        if (plane_dist(pl, L->pos) <= d->eps) /* (and the leaf sees it: sc->lit) */
             continue;
         vec3_t v = v3_sub(L->pos, p->x);
         double d2 = v3_dot(v, v), cr = v3_dot(p->n, v);

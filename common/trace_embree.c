@@ -250,6 +250,7 @@ int trace__embree_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *
 
 /* Targets handled per batch of trace__embree_occluded_many. */
 #define TRACE_EMBREE_BATCH 1024
+#define TRACE_EMBREE_FEW 16
 
 /* The batch of n (<= TRACE_EMBREE_BATCH) targets as indices into b, in
  * order[], sorted by the octant of their direction from a, so that a
@@ -276,6 +277,11 @@ void trace__embree_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, i
      * ~6 M/s, rtcOccluded1M streams ~5.7, single rays ~5.4, 8-wide ~4.6).
      * Sorting each batch by the octant of the direction first, so that a
      * packet's rays head the same way, brings packets to ~7 M/s. */
+    if (n < TRACE_EMBREE_FEW) {
+        for (int j = 0; j < n; j++)
+            out[j] = (uint8_t)trace__embree_occluded(t, a, b[j]);
+        return;
+    }
     int order[TRACE_EMBREE_BATCH];
     for (int i0 = 0; i0 < n; i0 += TRACE_EMBREE_BATCH) {
         int m = RB_MIN(TRACE_EMBREE_BATCH, n - i0);

@@ -148,7 +148,8 @@ static double lmct_rms(const char *out, const char *group)
  * (scene.obj's UVs into lightmap.hdr, bilinear) against the path tracer
  * at 1,000 points of its floor and back wall: within 3% RMS (issue 11's
  * target; the patch lightmap of before was 15%). The reference's own
- * noise at 16,384 samples is about 0.7% (printed). */
+ * noise at 16,384 samples is about 0.7% (printed). Then the same bake's
+ * contact shadows (below). */
 TEST(lmcheck_cornell_luxels_within_3_percent)
 {
     const char *tmp = test_tmpdir();
@@ -171,5 +172,30 @@ TEST(lmcheck_cornell_luxels_within_3_percent)
             100 * all, 100 * floor_, 100 * wall);
     ASSERT(all < 0.03);
     ASSERT(wall < 0.025);
+    free(out);
+
+    /* The contact shadows: the floor within four luxels (0.07; the
+     * default luxel is 0.0174) of another surface standing on it, the
+     * boxes' feet and the walls, on a grid fine enough to put about 1,600
+     * points there. Within 10% RMS (issue 11's target; the patch lightmap
+     * of before read them up to 2.5x too bright). The reference's noise
+     * at 4,096 samples is about 2% (printed), well inside the bound. */
+    snprintf(cmd, sizeof cmd,
+             "%s '%s/cb' '%s' --material floor --grid 96 --contact 0.07 --samples 4096 --threads 2",
+             test_bin("radbake-lmcheck"), tmp, test_path(FX_CORNELL));
+    out = NULL;
+    rc = test_run(cmd, &out);
+    if (rc != 0)
+        fprintf(stderr, "%s\n", out ? out : "");
+    ASSERT(rc == 0);
+    int pts = 0;
+    const char *row = strstr(out, "\nfloor ");
+    ASSERT(row && sscanf(row + 7, "%d", &pts) == 1);
+    double contact = lmct_rms(out, "floor");
+    fprintf(stderr, "Cornell contact shadows (floor within 0.07 of a box or wall, %d points): %.2f%% RMS\n", pts,
+            100 * contact);
+    ASSERT(strstr(out, "contact: only the points within 0.07"));
+    ASSERT(pts > 1000);
+    ASSERT(contact < 0.10);
     free(out);
 }

@@ -144,6 +144,33 @@ TEST(lmcheck_grid_margin_buried)
     for (int i = 0; i < n; i++)
         ASSERT(fabs(fabs(p[i].x.x) - 0.675) < 1e-9 || fabs(fabs(p[i].x.x) - 0.225) < 1e-9);
     free(p);
+    /* Contact: the distance to the box's sides (the floor's own plane
+     * and the box's top, far above, are not it); within 0.3, the eight
+     * points beside the box's sides, not the four off its corners
+     * (sqrt(0.125) from its vertical edges). */
+    ASSERT_NEAR(lmc_contact_distance(s, 0, v3(0.75, 0.25, 0)), 0.25, 1e-12);
+    ASSERT_NEAR(lmc_contact_distance(s, 0, v3(0.75, 0.75, 0)), sqrt(0.125), 1e-12);
+    ASSERT_NEAR(lmc_contact_distance(s, 0, v3(0.5, 0.1, 0)), 0, 1e-12);
+    go.margin = 0;
+    go.contact = 0.3;
+    ASSERT(lmc_grid(s, t, fg, nf, &go, &p, &n, &st, &err) == 0);
+    ASSERT(n == 8 && st.far == 4 && st.buried == 4);
+    for (int i = 0; i < n; i++)
+        ASSERT(fabs(p[i].x.x) < 0.5 || fabs(p[i].x.y) < 0.5);
+    free(p);
+    /* The box's faces: nothing stands in front of its top, and in front
+     * of a side only the floor (the neighbouring sides lie behind its
+     * plane): of each side's 4 x 4, the row at z = 0.125. */
+    for (int f = 0; f < nf; f++)
+        fg[f] = f == 0 ? -1 : 0;
+    ASSERT(lmc_grid(s, t, fg, nf, &go, &p, &n, &st, &err) == 0);
+    ASSERT(n == 16 && st.far == 4 * 12 + 16);
+    for (int i = 0; i < n; i++)
+        ASSERT_NEAR(p[i].x.z, 0.125, 1e-9);
+    free(p);
+    go.contact = -1;
+    ASSERT(lmc_grid(s, t, fg, nf, &go, &p, &n, &st, &err) == RB_EINVAL && strstr(err.msg, "contact"));
+    go.contact = 0;
     go.grid = 0;
     ASSERT(lmc_grid(s, t, fg, nf, &go, &p, &n, &st, &err) == RB_EINVAL && strstr(err.msg, "grid"));
     free(fg);

@@ -5,7 +5,7 @@
  *   radbake-lmcheck BAKEDIR SCENE.obj [--material NAME ...] [--facing X,Y,Z ...]
  *                   [--grid N] [--margin M] [--samples N] [--threads N]
  *                   [--seed S] [--light X,Y,Z,R,G,B ...] [--trace bsp|embree|brute]
- *                   [--csv FILE] [--points-out FILE]
+ *                   [--csv FILE] [--points-out FILE] [--contact D]
  *
  * BAKEDIR is what `radbake bake SCENE -o BAKEDIR` wrote (scene.obj with its
  * vt, lightmap.hdr); SCENE the scene it baked, with the same --light
@@ -55,6 +55,8 @@ static void usage(FILE *f)
                "                        (neither: one group per material)\n"
                "  --grid N              points a side per face (default 24)\n"
                "  --margin M            world units kept off a face's outline (default: one luxel)\n"
+               "  --contact D           only points within D world units of another surface in front of\n"
+               "                        their face (a box's foot, a corner): the contact shadows\n"
                "  --samples N           reference paths per point (default 16384)\n"
                "  --threads N           threads (default: all cores)\n"
                "  --seed S              reference seed (default 1)\n"
@@ -136,7 +138,7 @@ int main(int argc, char **argv)
         }
         static const char *const known[] = {"--material", "--facing", "--grid",  "--margin", "--samples",
                                             "--threads",  "--seed",   "--light", "--trace",  "--csv",
-                                            "--points-out"};
+                                            "--points-out", "--contact"};
         int k = -1;
         for (int j = 0; j < (int)(sizeof known / sizeof known[0]); j++)
             if (!strcmp(a, known[j]))
@@ -207,7 +209,15 @@ int main(int argc, char **argv)
         case 9:
             csv = val;
             break;
-        default:
+        case 11:
+            errno = 0;
+            go.contact = strtod(val, &end);
+            if (errno || end == val || *end || !(go.contact > 0) || !isfinite(go.contact)) {
+                fprintf(stderr, "radbake-lmcheck: --contact '%s': want a distance > 0\n", val);
+                goto usage_error;
+            }
+            break;
+        case 10:
             points_out = val;
             break;
         }
@@ -321,6 +331,10 @@ int main(int argc, char **argv)
                "buried), atlas %dx%d\n",
                dir, scene_path, n, gs.faces, go.grid, go.grid, go.margin, gs.outside, gs.buried, bk->atlas->w,
                bk->atlas->h);
+        if (go.contact > 0)
+            printf("contact: only the points within %.4g of another surface in front of their face (%d further "
+                   "left out)\n",
+                   go.contact, gs.far);
         printf("reference: %d samples per point, %s tracer, %.2f s\n", o.samples, trace_backend_name(be), t1 - t0);
         printf("%-16s %6s %5s %9s %9s %9s %9s %10s %10s\n", "group", "points", "black", "rms", "mean", "within5",
                "ref_rse", "lm_Y", "ref_Y");

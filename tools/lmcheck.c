@@ -308,6 +308,41 @@ static int lmc__which(const scene_t *s, const int *polys, int n, vec3_t x, doubl
     return -1;
 }
 
+/* The distance from x to segment a-b. */
+static double lmc__seg_dist(vec3_t x, vec3_t a, vec3_t b)
+{
+    vec3_t e = v3_sub(b, a);
+    double ee = v3_dot(e, e), t = ee > 0 ? v3_dot(v3_sub(x, a), e) / ee : 0;
+    t = t < 0 ? 0 : t > 1 ? 1 : t;
+    return v3_dist(x, v3_add(a, v3_scale(e, t)));
+}
+
+double lmc_contact_distance(const scene_t *s, int poly, vec3_t x)
+{
+    const plane_t *pl = &s->polys[poly].plane;
+    double diag = v3_len(v3_sub(s->maxs, s->mins)), tol = 1e-6 * diag, best = INFINITY;
+    for (int q = 0; q < s->npolys; q++) {
+        const scene_poly_t *Q = &s->polys[q];
+        const vec3_t *qv = s->verts + Q->first;
+        int front = 0, off = 0;
+        for (int k = 0; k < Q->n; k++) {
+            double h = plane_dist(*pl, qv[k]);
+            front |= h > tol;
+            off |= fabs(h) > tol;
+        }
+        if (!front || !off) /* behind the face, or on its plane (its own pieces, a coplanar neighbour) */
+            continue;
+        /* x's nearest point of Q: its projection if inside, else an edge's. */
+        double h = plane_dist(Q->plane, x);
+        vec3_t y = v3_sub(x, v3_scale(Q->plane.n, h));
+        double d = lmc__inside(s, Q, y, 0) ? fabs(h) : INFINITY;
+        for (int k = 0; k < Q->n && d > fabs(h); k++)
+            d = fmin(d, lmc__seg_dist(x, qv[k], qv[(k + 1) % Q->n]));
+        best = fmin(best, d);
+    }
+    return best;
+}
+
 #define LMC__RING 16 /* points around a grid point at distance margin */
 
 int lmc_grid(const scene_t *s, const tracer_t *t, const int *face_group, int nfaces, const lmc_grid_opts_t *o,
@@ -320,6 +355,8 @@ int lmc_grid(const scene_t *s, const tracer_t *t, const int *face_group, int nfa
         return rb_err_set(err, RB_EINVAL, "lmcheck: grid must be in 1..%d (got %d)", LMC_MAX_GRID, o->grid);
     if (!(o->margin >= 0) || !isfinite(o->margin))
         return rb_err_set(err, RB_EINVAL, "lmcheck: margin must be >= 0 (got %g)", o->margin);
+    if (!(o->contact >= 0) || !isfinite(o->contact))
+        return rb_err_set(err, RB_EINVAL, "lmcheck: contact distance must be >= 0 (got %g)", o->contact);
     double diag = v3_len(v3_sub(s->maxs, s->mins)), tol = 1e-9 * diag, far = 2 * diag + 1e-300;
     /* Polygons bucketed by face, in index order. */
     int *start = rb_calloc((size_t)nfaces + 1, sizeof *start), *polys = rb_malloc((size_t)RB_MAX(s->npolys, 1) * sizeof *polys);
@@ -386,6 +423,10 @@ int lmc_grid(const scene_t *s, const tracer_t *t, const int *face_group, int nfa
                 if (trace_first_hit(t, x, v3_add(x, v3_scale(pl->n, far)), &hit) &&
                     v3_dot(s->polys[hit.poly].plane.n, pl->n) > 0) {
                     st->buried++;
+                    continue;
+                }
+                if (o->contact > 0 && !(lmc_contact_distance(s, poly, x) <= o->contact)) {
+                    st->far++;
                     continue;
                 }
                 LMC__PUSH(p, np, cap);

@@ -33,7 +33,10 @@
  * margin lie on the face's polygons (so it is at least about margin from
  * the face's outline), and if the ray along the normal from it does not
  * first meet the back of a polygon (a point under a box standing on the
- * floor is buried, not seen by any viewer).
+ * floor is buried, not seen by any viewer). With a contact distance, only
+ * the points that close to another surface in front of their face are
+ * kept: the band along a box's foot and a room's corners, where a contact
+ * shadow falls off faster than anywhere else.
  *
  * The measure. Per point, the relative error of luminance
  * Y = 0.2126 r + 0.7152 g + 0.0722 b: (Y_lightmap - Y_ref) / Y_ref (points
@@ -107,6 +110,10 @@ typedef struct lmc_point {
 typedef struct lmc_grid_opts {
     int grid;      /* points a side per face, 1..LMC_MAX_GRID */
     double margin; /* world units kept off the face's outline, >= 0 */
+    /* > 0: only the points within this many world units of another
+     * surface standing in front of their face (a box's foot, a wall's
+     * corner): where contact shadows are. 0: every point. */
+    double contact;
 } lmc_grid_opts_t;
 
 typedef struct lmc_grid_stats {
@@ -114,6 +121,7 @@ typedef struct lmc_grid_stats {
     int tried;   /* grid points */
     int outside; /* off the face or within the margin of its outline */
     int buried;  /* their normal ray meets a back face first */
+    int far;     /* with contact: further than it from any other surface */
 } lmc_grid_stats_t;
 
 /* Points for the input faces f with face_group[f] >= 0 (face_group has one
@@ -123,6 +131,11 @@ typedef struct lmc_grid_stats {
  * options. */
 int lmc_grid(const scene_t *s, const tracer_t *t, const int *face_group, int nfaces, const lmc_grid_opts_t *o,
              lmc_point_t **out, int *n, lmc_grid_stats_t *st, rb_err_t *err);
+
+/* The distance from x, on polygon poly, to the nearest polygon of s that
+ * is not on poly's plane and reaches in front of it (INFINITY if none):
+ * what --contact compares. Brute force over the polygons. */
+double lmc_contact_distance(const scene_t *s, int poly, vec3_t x);
 
 /* Input faces of s: 1 + the largest s->poly_face (s->npolys without it). */
 int lmc_face_count(const scene_t *s);
