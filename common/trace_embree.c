@@ -250,7 +250,11 @@ int trace__embree_first_hit(const tracer_t *t, vec3_t a, vec3_t b, trace_hit_t *
 
 /* Targets handled per batch of trace__embree_occluded_many. */
 #define TRACE_EMBREE_BATCH 1024
-#define TRACE_EMBREE_FEW 16
+/* Fewer targets than this go one by one: a packet of a few live rays
+ * costs about what 16 do (the lightmap kernel's and direct light's short
+ * batches; measured on E1M1's luxel phase, the replay of its shadow rays
+ * went from 5.8 to 6.9 M rays/s per core). */
+#define TRACE_EMBREE_FEW 8
 
 /* The batch of n (<= TRACE_EMBREE_BATCH) targets as indices into b, in
  * order[], sorted by the octant of their direction from a, so that a
