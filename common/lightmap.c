@@ -308,62 +308,20 @@ static int lm__buried_leaf(const lm_ctx_t *c, int P, vec3_t x, int *leaf_out)
     return leaf >= 0 && c->b->leaves[leaf].solid;
 }
 
-static int lm__buried(const lm_ctx_t *c, int P, vec3_t x)
-{
-    int leaf;
-    return lm__buried_leaf(c, P, x, &leaf);
-}
-
-/* Where a buried texel centred at x (on P) is lit instead: the nearest
- * point out of the solid towards one of its 8 neighbours' centres (su, sv
- * apart), the boundary found by bisection and stepped LM_UNBURY_OUT of a
- * step beyond it. A bilinear lookup between the box's foot and the texel
- * outside it then blends the light at the foot itself with the light a
- * texel out, not a copy of the latter. Returns 0 if no neighbour's centre
- * is on P out of the solid (deep under the box: filled as before). */
-#define LM_UNBURY_STEPS 10
-#define LM_UNBURY_OUT 0.0625
-static int lm__unbury(const lm_ctx_t *c, int P, vec3_t x, vec3_t su, vec3_t sv, vec3_t *out)
-{
-    double best = INFINITY;
-    for (int k = 0; k < 9; k++) {
-        int du = k % 3 - 1, dv = k / 3 - 1, in;
-        if (!du && !dv)
-            continue;
-        vec3_t y = v3_add(x, v3_add(v3_scale(su, du), v3_scale(sv, dv)));
-        lm__closest(c, P, y, &in);
-        if (!in || lm__buried(c, P, y))
-            continue;
-        double lo = 0, hi = 1; /* x + t (y - x): buried at lo, not at hi */
-        for (int i = 0; i < LM_UNBURY_STEPS; i++) {
-            double mid = 0.5 * (lo + hi);
-            if (lm__buried(c, P, v3_lerp(x, y, mid)))
-                lo = mid;
-            else
-                hi = mid;
-        }
-        double t = fmin(1, hi + LM_UNBURY_OUT);
-        vec3_t q = v3_lerp(x, y, t);
-        double d = v3_dist(x, q);
-        if (d < best && !lm__buried(c, P, q))
-            best = d, *out = q;
-    }
-    return best < INFINITY;
-}
 
 /* The texel centred at x (on chart P's plane), evaluated on polygon E at
- * q, through the shade callback into *out (0: to be dilated): its k x k
- * footprint points (k = 1: q alone), each moved onto E and nudged in from
- * E's edges. leaf0: the leaf of q's one point if already looked up
+ * q, through the shade callback into *out (0: to be dilated): its extra x
+ * extra footprint points, each moved onto E and nudged in from E's edges.
+ * leaf0: the leaf of q's one point if already looked up
  * (lm__buried_leaf at q on E), else -2.
  * val: the interpolated value if known, NULL to leave it to the callback
  * (lightmap_luxel_interpolated, at q on E). */
-static int lm__shade(const lm_ctx_t *c, int P, int E, vec3_t x, vec3_t q, int k, int leaf0, long texel, int thread,
+static int lm__shade(const lm_ctx_t *c, int P, int E, vec3_t x, vec3_t q, int leaf0, long texel, int thread,
                      const vec3_t *val, lm_count_t *cnt, vec3_t *incident, vec3_t *out)
 {
     vec3_t pts[LIGHTMAP_MAX_EXTRA * LIGHTMAP_MAX_EXTRA];
     const atlas_poly_t *p = &c->polys[P], *e = &c->polys[E];
-    int n = 0;
+    int k = c->extra, n = 0;
     if (k <= 1) {
         pts[n++] = lm__nudge(c, E, q);
     } else {
@@ -582,24 +540,15 @@ static void lm__chart_lit(lm_ctx_t *c, int P, int thread)
             vec3_t q = lm__closest(c, P, x, &inside), val = v3(0, 0, 0);
             int ok, E = P; /* the polygon the value is evaluated on, at q */
             int known = 1; /* val is the interpolated value (else the shade asks for it) */
-            int unburied = 0; /* lit at the foot of what buries it: its one point, q */
-            int leaf0 = -2;   /* x's point's leaf, looked up by the buried test */
+            int leaf0 = -2; /* x's point's leaf, looked up by the buried test */
             if (inside && c->shade && lm__buried_leaf(c, P, x, &leaf0)) {
-                /* Under a box standing on the floor: no light reaches it.
-                 * Next to the box's foot it is lit at the foot (the
-                 * nearest point out of the solid), which is what a
-                 * bilinear lookup beside the box should blend towards;
-                 * deeper under it, filled from its lit neighbours
-                 * (dilation) like the chart's border. */
+                /* Under a box standing on the floor: no light reaches it
+                 * and no darkness should leak out of it into bilinear
+                 * lookups beside the box, so the texel is filled from its
+                 * lit neighbours (dilation) like the chart's border. */
+                lm->kind[at] = LIGHTMAP_FILL;
                 cnt->buried++;
-                vec3_t su = g ? g->du : v3_scale(p->u, lm->luxel), sv = g ? g->dv : v3_scale(p->v, lm->luxel);
-                if (!lm__unbury(c, P, x, su, sv, &q)) {
-                    lm->kind[at] = LIGHTMAP_FILL;
-                    continue;
-                }
-                lm->kind[at] = LIGHTMAP_EDGE;
-                cnt->edge++;
-                ok = 1, known = 0, unburied = 1;
+                continue;
             } else if (inside) {
                 lm->kind[at] = LIGHTMAP_INSIDE;
                 cnt->inside++;
@@ -652,9 +601,8 @@ static void lm__chart_lit(lm_ctx_t *c, int P, int thread)
             }
             vec3_t inc = v3(0, 0, 0);
             if (ok && c->shade)
-                ok = lm__shade(c, P, E, x, q, unburied ? 1 : c->extra,
-                               lm->kind[at] == LIGHTMAP_INSIDE ? leaf0 : -2, (long)at, thread, known ? &val : NULL,
-                               cnt, lm->incident ? &inc : NULL, &val);
+                ok = lm__shade(c, P, E, x, q, lm->kind[at] == LIGHTMAP_INSIDE ? leaf0 : -2, (long)at, thread,
+                               known ? &val : NULL, cnt, lm->incident ? &inc : NULL, &val);
             if (ok) {
                 lm__put(lm, ch->x + i, ch->y + j, val);
                 lm__put_incident(lm, ch->x + i, ch->y + j, inc);
@@ -676,7 +624,7 @@ static void lm__chart_lit(lm_ctx_t *c, int P, int thread)
         vec3_t m = wsum > 0 ? v3(acc[0] / wsum, acc[1] / wsum, acc[2] / wsum) : v3(0, 0, 0), inc = v3(0, 0, 0);
         if (c->shade) { /* once, at the polygon's centroid */
             vec3_t sm = m;
-            if (lm__shade(c, P, P, p->c, p->c, c->extra, -2, (long)ch->y * lm->w + ch->x, thread, &sm, cnt,
+            if (lm__shade(c, P, P, p->c, p->c, -2, (long)ch->y * lm->w + ch->x, thread, &sm, cnt,
                           lm->incident ? &inc : NULL, &m) == 0)
                 m = sm; /* the callback declined: the patches' mean as it is */
         }

@@ -83,10 +83,7 @@ enum {
  * the texel is evaluated on (the texel's own, or for an EDGE texel the
  * neighbour of its surface that holds the point) and nudged in from its
  * edges, so that no sample lies off the face, in solid space, or behind a
- * wall standing on an edge. A texel whose centre is in solid space (the
- * floor under a box) next to the solid's foot has one point, the nearest
- * out of the solid: a bilinear lookup beside the box then blends the light
- * at its foot. */
+ * wall standing on an edge. */
 typedef struct lightmap_luxel {
     int poly;            /* the polygon the points lie on */
     long texel;          /* atlas texel index (y * w + x): a key for the caller's samples */
@@ -189,9 +186,8 @@ typedef struct lightmap_stats {
     long widened;       /* texels that needed a wider kernel radius */
     long dilated;       /* INSIDE/EDGE texels that saw no patch at all */
     long traces;        /* visibility rays cast */
-    long buried;        /* texels on their polygon but in solid space (with a shade callback
-                         * only; not counted in inside): next to the solid's foot lit at the
-                         * nearest point out of it and counted in edge, else made FILL */
+    long buried;        /* texels on their polygon but in solid space, made FILL (with a shade
+                         * callback only; not counted in inside) */
     int surfaces;
     double fill_ratio;  /* chart texels / atlas texels */
     double build_s;

@@ -36,11 +36,10 @@
  * checks that one patch sees it, lightmap_luxel_sees_patch); every
  * lightmap stayed. They moved again when the parameters gained
  * "overshoot" (0 here: .obj and .map bakes solve plainly by default);
- * filtering that line out gives the pins of before. Cornell's and E1M1's
- * default lightmaps moved when a texel buried under a box next to its foot
- * got lit at the foot instead of filled from its neighbours (lightmap.c
- * lm__unbury; 334 such texels on the Cornell box), and their report.json
- * pins with the luxel counts; rooms has no such texel and did not move.
+ * filtering that line out gives the pins of before. E1M1's lightmap moved
+ * by 3 bytes of lightmap.hdr when batches of fewer than 8 occlusion rays
+ * went to Embree one by one instead of as a packet (TRACE_EMBREE_FEW):
+ * again a grazing ray decided the other way; nothing else moved.
  */
 #include "sha256.h"
 #include "test.h"
@@ -127,8 +126,8 @@ TEST(golden_cornell_default)
 {
     golden("scenes/cornell/CornellBox-Original.obj", "", 
            "6ae03fd105382169f1a936904b288588ffc9b60b543d4d651d05a27b4bc44d03",
-           "5308985124493f16e9568703c673da1fc2bb3444f48d1f04a27c4c080665dd09",
-           "3b219d9fad1c9f9106c87028b0ed1925d0c22f14fb315ca22d336636bae9a12e");
+           "e0fc7b928c69b8d235badd0e8c7464617f3921ed71d5024707236da25ac1706f",
+           "94de1224d71ce328c60d4917eb5e1e163ddbb43df67dadab438763f342b283a5");
 }
 
 TEST(golden_rooms_default)
@@ -149,8 +148,8 @@ TEST(golden_e1m1_default)
              test_path("scenes/quake/quake.mat"));
     golden("scenes/quake/E1M1-edited-ents.map", opts, 
            "82965034ad88999494f57e8b7ea03d9441b21b46ea3c463244ebe7c2f5ad1ad1",
-           "e9e658f52448655f07c19d91c9186420978b9981434e4f3229a3ee8183908e21",
-           "e9e85de4fcd5e6b11d84dee63ca23bb94d1dc0c5f51fc7b89999e19bac0d246d");
+           "fc7a9c22f198f85597ade47ea40aae4b466577b758198a187dfffaca7a245e4f",
+           "add20df1ea072bef4e5a0f621c201705e57ac7b24f630aa7c0a003a0e3079241");
 }
 
 /* The patch lighting of before the luxel phase, bit for bit: the same
