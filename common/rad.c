@@ -871,6 +871,15 @@ static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int si, int
     sc->vc = sh->vmode[si] ? rs->vc[s].bits : NULL;
     sc->vc_fill = sh->vmode[si] == 1;
     double ds = v3_dot(P->n, P->c), eps = rs->eps, sum = 0;
+    /* The shooter's radius about its centroid, a hair over: a receiver
+     * whose plane has the whole ball behind it has every shooter vertex
+     * below its horizon, where the area kernel gives exactly 0 (a third
+     * of a level's candidates: box tops seen from the floor). Skipping
+     * those is the same result, without their kernel. */
+    double prad = 0;
+    for (int k = 0; k < P->npts; k++)
+        prad = fmax(prad, v3_dist(pts[k], P->c));
+    prad = prad * (1 + 1e-9) + eps;
     const int(*r)[2];
     int nr, m = 0;
     sc->ncand = 0;
@@ -890,6 +899,8 @@ static double rad__shoot_patch(rad__shoot_t *sh, rad__scratch_t *sc, int si, int
                 sum += rad__receive(sh, sc, &m, nsamp, P, u, i, pos,
                                     fmin(1.0, ff_point_point(R->c, R->n, P->c, P->n, P->area)), mode, c);
             } else {
+                if (v3_dot(R->n, v3_sub(P->c, R->c)) < -prad)
+                    continue; /* faces away from the whole shooter: the kernel's 0 */
                 sc->cand_idx[sc->ncand] = i;
                 sc->cand_pos[sc->ncand] = pos;
                 sc->cand_c[sc->ncand] = R->c;
