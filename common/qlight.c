@@ -16,6 +16,7 @@
 #include "rad.h"
 #include "scene.h"
 
+#include <float.h>
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -176,6 +177,33 @@ static int qlight__material(qlight__ctx_t *c, scene_t *s, int face)
     return mi;
 }
 
+/* A compiled face is convex by construction (qbsp clips it from a
+ * brush's convex side), but its points are stored as floats: a point on
+ * a straight edge may land a float's rounding inside the line through its
+ * neighbours (E1M1: 14 faces, each by about 3e-5 units), and the scene
+ * then splits the face into exact convex pieces. That split is harmless
+ * and not the mapper's to mend, so it is not warned about: 1 if every
+ * point that turns against fn lies closer to the line through its
+ * neighbours than a few floats' rounding at the face's coordinates (at
+ * least QLIGHT__STRAIGHT units). Dropping those points instead was tried:
+ * it moved E1M1's light by 1.7 bytes RMS, up to 20 on a face beside one. */
+#define QLIGHT__STRAIGHT 1e-3
+static int qlight__rounding_only(const vec3_t *pts, int n, vec3_t fn)
+{
+    double big = 0;
+    for (int i = 0; i < n; i++)
+        big = fmax(big, fmax(fabs(pts[i].x), fmax(fabs(pts[i].y), fabs(pts[i].z))));
+    double tol = fmax(QLIGHT__STRAIGHT, 64 * FLT_EPSILON * big);
+    for (int i = 0; i < n; i++) {
+        vec3_t a = pts[(i + n - 1) % n], b = pts[i], c = pts[(i + 1) % n];
+        vec3_t cr = v3_cross(v3_sub(b, a), v3_sub(c, b));
+        double ac = v3_len(v3_sub(c, a));
+        if (v3_dot(cr, fn) < 0 && !(ac > 0 && v3_len(cr) / ac < tol))
+            return 0;
+    }
+    return 1;
+}
+
 /* Every face of every model but triggers' and liquids' as a polygon,
  * counter-clockwise seen from its front. */
 static int qlight__scene(qlight__ctx_t *c, scene_t *s, rb_err_t *err)
@@ -221,7 +249,9 @@ static int qlight__scene(qlight__ctx_t *c, scene_t *s, rb_err_t *err)
                 break;
             }
             c->face_input[k] = input++;
+            s->quiet_rounding = qlight__rounding_only(pts, n, fn);
             int added = scene_add_face(s, pts, n, mi, k + 1);
+            s->quiet_rounding = 0;
             if (added < 0)
                 rc = rb_err_set(err, added, "%s: face %d: rejected", f->name, k);
         }

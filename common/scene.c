@@ -304,8 +304,9 @@ int scene_add_face_attr(scene_t *s, const vec3_t *p, const vec3_t *vn, const dou
         return scene__drop(s, src_line, r.why);
     if (r.split) {
         s->stats.split_faces++;
-        scene_warn_at(s, src_line, "%s face split into %d %s", r.planar ? "non-convex" : "non-planar",
-                      r.pieces, r.planar ? "convex pieces" : "triangles");
+        if (!(r.planar && s->quiet_rounding))
+            scene_warn_at(s, src_line, "%s face split into %d %s", r.planar ? "non-convex" : "non-planar",
+                          r.pieces, r.planar ? "convex pieces" : "triangles");
     }
     return r.pieces;
 }

@@ -118,6 +118,10 @@ typedef struct scene {
     char *warnings[SCENE_MAX_WARNINGS];
     int nwarnings;      /* kept in warnings[] */
     int warnings_total; /* including the ones not kept */
+    /* Set by a loader around one scene_add_face* call: the face is convex
+     * but for its points' rounding, so a planar split of it (into exact
+     * convex pieces) is counted in stats.split_faces but not warned. */
+    int quiet_rounding;
     /* Added for duplicate detection (scenedup.c) and messages. */
     char *name;     /* input file name used in warnings, or NULL; owned */
     int src_faces;  /* 1: src_line is an input face's index + 1 (a .bsp has no lines) */

@@ -365,6 +365,11 @@ TEST(light_cli_every_bundled_level)
          * and a pair said to overlap lies on one plane. */
         const char *w = strstr(out, ".unlit.bsp: face ");
         ASSERT(!strstr(out, ".unlit.bsp:1") && !strstr(out, ".unlit.bsp:2") && !strstr(out, ".unlit.bsp:3"));
+        /* Faces whose points only round off a straight edge (E1M1 has 14,
+         * bouncecolorscaletest 2) are split without a warning: qbsp made
+         * them convex and the mapper has nothing to mend. */
+        if (!q2)
+            ASSERT(!strstr(out, "non-convex face split"));
         if (!strcmp(names[i], "E1M1-edited-ents")) {
             ASSERT(w);
             const char *ov = strstr(out, "face overlaps coplanar face ");
