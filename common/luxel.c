@@ -137,6 +137,9 @@ static int luxel__patch_at(const luxel__ctx_t *c, int poly, vec3_t p)
         else
             b = m;
     }
+    const luxel__cell_t *e = &c->cells[a];
+    if (a < hi && e->i == i && e->j == j && (a + 1 == hi || e[1].i != i || e[1].j != j))
+        return e->patch; /* the cell's one patch (uniform patches: every cell), chosen without its distance */
     int best = -1;
     double bd = INFINITY;
     for (int k = a; k < hi && c->cells[k].i == i && c->cells[k].j == j; k++) {
