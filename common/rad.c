@@ -738,23 +738,30 @@ static double rad__flush_patch(rad__shoot_t *sh, rad__scratch_t *sc, int m, int 
         rays += sc->pick[j] < 0 ? (uint64_t)nsamp : 1; /* traced or reused alike */
     }
     sc->rays += rays;
-    if (sc->vc && !sc->vc_fill)
+    int reuse = sc->vc && !sc->vc_fill;
+    if (reuse) {
         atomic_fetch_add_explicit(&((rad_scene_t *)sh->rs)->vc_reused, rays, memory_order_relaxed);
-    for (int k = 0; k < nsamp; k++) {
+        /* Every answer from the bits: each receiver's nibble read once. */
+        for (int j = 0; j < m; j++) {
+            unsigned nib = (unsigned)atomic_load_explicit(&sc->vc[sc->pos[j] >> 1], memory_order_relaxed) >>
+                           (4 * (sc->pos[j] & 1));
+            for (int k = 0; k < nsamp; k++) {
+                if (sc->pick[j] >= 0 && sc->pick[j] != k)
+                    continue;
+                uint8_t o = (uint8_t)(nib >> k & 1);
+                sc->out[k * m + j] = o;
+                sc->cnt[j] += !o;
+            }
+        }
+    }
+    for (int k = 0; !reuse && k < nsamp; k++) { /* else traced, filling the bits if claimed */
         /* The receivers that trace sample k: every one with all samples,
-         * and those whose one sample (vis_adapt) it is; with reuse bits
-         * to read, none. */
+         * and those whose one sample (vis_adapt) it is. */
         int nt = 0;
         uint8_t *out = &sc->out[k * m];
         for (int j = 0; j < m; j++) {
             if (sc->pick[j] >= 0 && sc->pick[j] != k)
                 continue;
-            if (sc->vc && !sc->vc_fill) {
-                out[j] = atomic_load_explicit(&sc->vc[sc->pos[j] >> 1], memory_order_relaxed) >>
-                             (4 * (sc->pos[j] & 1) + k) & 1;
-                sc->cnt[j] += !out[j];
-                continue;
-            }
             sc->tj[nt] = j;
             sc->tt[nt++] = sc->tgt[j];
         }
