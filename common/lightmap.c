@@ -298,7 +298,8 @@ static int lm__value(const lm_ctx_t *c, int P, vec3_t x, vec3_t *out, lm_count_t
 /* ---- texels of one chart ------------------------------------------------- */
 
 /* Is the point x of polygon P in solid space (its front, lifted a hair,
- * in a solid leaf: the floor under a box)? */
+ * in a solid leaf: the floor under a box)? *leaf_out gets that leaf (with
+ * a tree). */
 static int lm__buried_leaf(const lm_ctx_t *c, int P, vec3_t x, int *leaf_out)
 {
     if (!c->b)
@@ -307,7 +308,6 @@ static int lm__buried_leaf(const lm_ctx_t *c, int P, vec3_t x, int *leaf_out)
     *leaf_out = leaf; /* the leaf lm__shade's one point at x would look up */
     return leaf >= 0 && c->b->leaves[leaf].solid;
 }
-
 
 /* The texel centred at x (on chart P's plane), evaluated on polygon E at
  * q, through the shade callback into *out (0: to be dilated): its extra x
