@@ -24,7 +24,8 @@
  * may differ from a single ray's, which is counted, not a failure). The
  * ratio is then (phase rays / phase seconds) / (recorded rays / the faster
  * replay's seconds) on the same thread count: what the phase delivers of
- * what the tracer could on its own rays, however they are traced. The phase's rays are luxel_stats_t.rays, the
+ * what the tracer could on its own rays, however they are traced. The
+ * phase's rays are luxel_stats_t.rays, the
  * lightmap kernel's visibility rays (lightmap_t.stats.traces, luxel to
  * patch centre) among them; the recording checks that they are every call
  * it saw. With the final gather off every
@@ -356,7 +357,8 @@ static double blux_replay(bench_t *B, blux_job_t *j, int *runs, uint64_t *differ
  * faster of the two medians (rays/s on B->nthreads threads: a batch of a
  * few rays runs faster alone, a full one as packets); *per_call and
  * *per_ray get both, *runs filled, answers unlike the recorded ones added
- * to *differ (as called) and *single_differ (one by one). NAN on failure. */
+ * to *differ (as called, over every run) and *single_differ (one by one,
+ * per run). NAN on failure. */
 static double blux_raw(bench_t *B, const bench_luxel_in_t *in, const luxel_opts_t *lo, uint64_t rays, int *runs,
                        uint64_t *differ, uint64_t *single_differ, blux_rec_t *rec, double *per_call,
                        double *per_ray)
@@ -388,6 +390,7 @@ static double blux_raw(bench_t *B, const bench_luxel_in_t *in, const luxel_opts_
     *per_call = t > 0 ? (double)rec->rays / t : NAN;
     *per_ray = t1 > 0 ? (double)rec->rays / t1 : NAN;
     *runs = RB_MIN(*runs, runs1);
+    *single_differ /= (uint64_t)RB_MAX(runs1, 1); /* the same rays each run: per run */
     return fmax(*per_call, *per_ray);
 }
 
@@ -422,7 +425,7 @@ static void blux_compare(bench_t *B, const bench_luxel_in_t *in, const luxel_opt
     bench_row(B, m, per_call / B->nthreads, "rays/s", runs, "the recorded calls replayed alone as the phase made them");
     snprintf(m, sizeof m, "%s_raw_rays_per_core", prefix);
     snprintf(note, sizeof note, "the same rays replayed one by one (%llu answered unlike their packet's, per run)",
-             (unsigned long long)(single_differ / (uint64_t)RB_MAX(runs, 1)));
+             (unsigned long long)single_differ);
     bench_row(B, m, per_ray / B->nthreads, "rays/s", runs, note);
     snprintf(m, sizeof m, "%s_raw_per_s", prefix);
     snprintf(note, sizeof note, "the faster of the two replays, %d threads (a contiguous slice each)", B->nthreads);
