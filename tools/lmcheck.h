@@ -134,8 +134,8 @@ int lmc_grid(const scene_t *s, const tracer_t *t, const int *face_group, int nfa
 
 /* The distance from x, on polygon poly, to the nearest polygon of s that
  * is not on poly's plane and reaches in front of it (INFINITY if none):
- * what --contact compares. Brute force over the polygons: points x
- * polygons: E1M1 (3,805 polygons) takes about 1.5 s per 16,000 points. */
+ * what --contact compares. Brute force, points x polygons: E1M1
+ * (3,805 polygons) takes about 1.5 s per 16,000 points. */
 double lmc_contact_distance(const scene_t *s, int poly, vec3_t x);
 
 /* Input faces of s: 1 + the largest s->poly_face (s->npolys without it). */
