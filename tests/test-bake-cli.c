@@ -42,6 +42,28 @@ static int exists(const char *dir, const char *name)
     return stat(p, &st) == 0 && st.st_size > 0;
 }
 
+/* bake scene into dir with opts, which must succeed; its output `name`
+ * (malloc'd). */
+static char *bake_output(const char *scene, const char *dir, const char *opts, const char *name)
+{
+    char *out = NULL;
+    int rc = bake(&out, scene, dir, opts);
+    if (rc != 0)
+        fprintf(stderr, "%s\n", out);
+    ASSERT_EQ(rc, 0);
+    free(out);
+    char p[4200];
+    snprintf(p, sizeof p, "%s/%s", dir, name);
+    char *text = fx_slurp(p, NULL);
+    ASSERT(text);
+    return text;
+}
+
+static char *bake_report(const char *scene, const char *dir, const char *opts)
+{
+    return bake_output(scene, dir, opts, "report.json");
+}
+
 TEST(bake_cli_cornell_outputs)
 {
     char dir[1024];
@@ -137,15 +159,8 @@ TEST(bake_cli_point_light_inverse_square)
     fprintf(f, "newmtl grey\nKd 0.5 0.5 0.5\n");
     fclose(f);
     const double h = 2, I = 10, rho = 0.5;
-    char *out = NULL;
-    int rc = bake(&out, obj, dir, "--light 0,2,0,10,10,10 --patch-size 0.25 --size 64x48 --max-iterations 1");
-    if (rc != 0)
-        fprintf(stderr, "%s\n", out);
-    ASSERT_EQ(rc, 0);
-    free(out);
-    char p[4096];
-    snprintf(p, sizeof p, "%s/patches.csv", dir);
-    char *csv = fx_slurp(p, NULL);
+    char *csv = bake_output(obj, dir, "--light 0,2,0,10,10,10 --patch-size 0.25 --size 64x48 --max-iterations 1",
+                            "patches.csv");
     int checked = 0;
     double worst = 0;
     for (char *line = strchr(csv, '\n') + 1; *line; line = strchr(line, '\n') + 1) {
@@ -362,22 +377,6 @@ TEST(bake_cli_failures_leave_outdir_alone)
     free(after);
 }
 
-/* bake scene into dir with opts, which must succeed; its report.json
- * (malloc'd). */
-static char *bake_report(const char *scene, const char *dir, const char *opts)
-{
-    char *out = NULL;
-    int rc = bake(&out, scene, dir, opts);
-    if (rc != 0)
-        fprintf(stderr, "%s\n", out);
-    ASSERT_EQ(rc, 0);
-    free(out);
-    char p[1200];
-    snprintf(p, sizeof p, "%s/report.json", dir);
-    char *json = fx_slurp(p, NULL);
-    ASSERT(json);
-    return json;
-}
 
 /* The lighting options reach report.json through the service: the
  * method, the footprint samples and the gather as given. */
