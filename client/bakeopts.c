@@ -69,8 +69,9 @@ void bakeopts_usage(int cmd, FILE *f)
             "  --seed N                 random seed of the visibility rays (default 1)\n"
             "  --trace bsp|embree       ray tracer (default: embree when built in)\n"
             "  --luxel-size S           lightmap texel size in world units (default: from the patch size)\n"
-            "  --lighting luxel|patch   luxel: direct light per luxel, the bounce from the patches (default);\n"
-            "                           patch: every luxel interpolated from the patches\n"
+            "  --lighting luxel|patch|none  luxel: direct light per luxel, the bounce from the patches\n"
+            "                           (default); patch: every luxel interpolated from the patches;\n"
+            "                           none: no lightmap, the solution only (patches.csv, report.json)\n"
             "  --lightmap radiance|irradiance  what lightmap.hdr/.png hold: the outgoing radiance, Kd applied\n"
             "                           (default), or the light arriving, before Kd (scene.glb has both)\n"
             "  --extra N                N x N direct-light samples per luxel, 1..8 (default 1)\n"
@@ -312,8 +313,10 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
                 o->lighting = BAKE_LIGHTING_LUXEL;
             } else if (!strcmp(optarg, "patch")) {
                 o->lighting = BAKE_LIGHTING_PATCH;
+            } else if (!strcmp(optarg, "none")) {
+                o->lighting = BAKE_LIGHTING_NONE;
             } else {
-                fprintf(stderr, "radbake: --lighting '%s': want luxel or patch\n", optarg);
+                fprintf(stderr, "radbake: --lighting '%s': want luxel, patch or none\n", optarg);
                 return -1;
             }
             break;
@@ -425,6 +428,11 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
     o->scene_path = argv[optind];
     if (o->level_flag && !bakeopts__ends_with(o->scene_path, ".bsp")) {
         fprintf(stderr, "radbake %s: --%s is for a compiled level (LEVEL.bsp), not %s\n", name, o->level_flag,
+                o->scene_path);
+        return -1;
+    }
+    if (o->lighting == BAKE_LIGHTING_NONE && bakeopts__ends_with(o->scene_path, ".bsp")) {
+        fprintf(stderr, "radbake %s: --lighting none: a compiled level's output is its lightmaps (%s)\n", name,
                 o->scene_path);
         return -1;
     }

@@ -257,10 +257,10 @@ static int cmd_bake__run(const bakeopts_t *o, const bakeopts_file_t *f)
                 fprintf(stderr, "bake: wrote %s/{%s, %sreport.json}\n", o->outdir, f->name,
                         o->no_lit ? "" : "its .lit, ");
             else if (rc == 0 && !o->quiet)
-                fprintf(stderr,
-                        "bake: wrote %s/{patches.csv,lightmap.hdr,lightmap.png,scene.obj,scene.mtl,preview.png,"
-                        "report.json}\n",
-                        o->outdir);
+                fprintf(stderr, "bake: wrote %s/{patches.csv,%sreport.json}\n", o->outdir,
+                        o->lighting == BAKE_LIGHTING_NONE
+                            ? ""
+                            : "lightmap.hdr,lightmap.png,scene.obj,scene.mtl,scene.glb,preview.png,");
         }
     }
     wire_conn_close(c);

@@ -167,7 +167,10 @@ int bake_solve(bake_t *b, rad_state_t *st, const rad_opts_t *o, rad_progress_fn 
 /* How the lightmap is lit from the solution. */
 typedef enum bake_lighting {
     BAKE_LIGHTING_LUXEL = 0, /* direct light per luxel, the bounce from the patches (luxel.h) */
-    BAKE_LIGHTING_PATCH = 1  /* every luxel interpolated from the patches (lightmap.h) */
+    BAKE_LIGHTING_PATCH = 1, /* every luxel interpolated from the patches (lightmap.h) */
+    BAKE_LIGHTING_NONE = 2   /* no lightmap: the solution alone (patches.csv and report.json), for
+                              * a job that wants the radiosity answer or only the solve's figures
+                              * (the bench's scaling runs); not for a compiled level */
 } bake_lighting_t;
 
 /* What the lightmap files hold: the outgoing radiance (Ke + Kd x the

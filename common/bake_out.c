@@ -123,6 +123,12 @@ static void bake__json_parts(json_t *js, const bake_out_opts_t *o)
     json_int(js, "luxel_parts_refused", o->light_refused);
 }
 
+static const char *bake__lighting_name(bake_lighting_t l)
+{
+    return l == BAKE_LIGHTING_PATCH ? "patch" : l == BAKE_LIGHTING_NONE ? "none" : "luxel";
+}
+
+/* lm and ls are zero for a bake without a lightmap (BAKE_LIGHTING_NONE). */
 static void bake__report(const bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t *o,
                          const lightmap_t *lm, const luxel_stats_t *ls, const bake__times_t *t, FILE *f)
 {
@@ -178,8 +184,8 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
     json_int(&js, "rays", (long long)st->rays);
     json_close(&js);
     json_obj(&js, "lighting");
-    json_str(&js, "method", o->lighting == BAKE_LIGHTING_PATCH ? "patch" : "luxel");
-    if (o->lighting != BAKE_LIGHTING_PATCH) {
+    json_str(&js, "method", bake__lighting_name(o->lighting));
+    if (o->lighting == BAKE_LIGHTING_LUXEL) {
         json_int(&js, "extra", o->extra > 0 ? o->extra : 1);
         json_int(&js, "gather", o->gather < 0 ? 0 : o->gather > 0 ? o->gather : LUXEL_GATHER);
         json_int(&js, "luxels", ls->luxels);
@@ -214,7 +220,7 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
     json_num(&js, "patches", j->t.patches);
     json_num(&js, "solve", o->solve_s);
     json_num(&js, "lightmap", t->lightmap);
-    if (o->lighting != BAKE_LIGHTING_PATCH) {
+    if (o->lighting == BAKE_LIGHTING_LUXEL) {
         json_num(&js, "bounce", ls->bounce_s);
         json_num(&js, "luxels", ls->luxel_s);
     }
@@ -485,6 +491,23 @@ int bake_write(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t 
         return bake__write_level(j, st, why, o, k, err);
     bake__times_t t = {0};
     double t0 = rb_now();
+    bake__mem_t m;
+    int rc;
+    if (o->lighting == BAKE_LIGHTING_NONE) { /* the solution alone */
+        static const lightmap_t none;
+        static const luxel_stats_t nols;
+        if ((rc = bake__open(&m, err)) == 0) {
+            bake__csv(j, st, m.f);
+            rc = bake__put(&m, 0, k, "patches.csv", err);
+        }
+        t.outputs = rb_now() - t0;
+        t.total = j->t.prepare + o->solve_s + t.outputs;
+        if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
+            bake__report(j, st, why, o, &none, &nols, &t, m.f);
+            rc = bake__put(&m, 0, k, "report.json", err);
+        }
+        return rc;
+    }
     /* the luxel phase: direct light per luxel, the bounce from the patches */
     luxel_stats_t ls;
     lightmap_t *lm = bake__lightmap(j, st, o, &ls, 0, err);
@@ -492,8 +515,7 @@ int bake_write(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t 
     if (!lm)
         return RB_EINVAL;
     double t1 = rb_now();
-    bake__mem_t m;
-    int rc = bake__open(&m, err);
+    rc = bake__open(&m, err);
     if (rc == 0) {
         bake__csv(j, st, m.f);
         rc = bake__put(&m, 0, k, "patches.csv", err);

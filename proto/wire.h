@@ -200,7 +200,7 @@ typedef struct wire_params {
     int has_camera;                   /* 0, or camera[] holds X,Y,Z,TX,TY,TZ,FOV */
     double camera[7];
     int width, height;                /* 0 0, or both 1..32767 */
-    int lighting;                     /* bake_lighting_t: 0 luxel, 1 patch */
+    int lighting;                     /* bake_lighting_t: 0 luxel, 1 patch, 2 none */
     int extra;                        /* 0, or 1..LIGHTMAP_MAX_EXTRA */
     int gather;                       /* 0 (the default), or 1..LUXEL_MAX_GATHER */
     int no_gather;                    /* 0 or 1 */

@@ -256,7 +256,7 @@ static int wire__params(const wire_params_t *p, const char *msg, rb_err_t *err)
         return rc;
     if (!isfinite(p->exposure) || p->exposure < -64 || p->exposure > 64)
         return rb_err_set(err, RB_EINVAL, "%s.params.exposure=%g: want -64..64", msg, p->exposure);
-    if ((rc = wire__range(p->lighting, 0, 1, msg, "params.lighting", err)) ||
+    if ((rc = wire__range(p->lighting, 0, 2, msg, "params.lighting", err)) ||
         (rc = wire__range(p->lightmap, 0, 1, msg, "params.lightmap", err)) ||
         (rc = wire__range(p->extra, 0, LIGHTMAP_MAX_EXTRA, msg, "params.extra", err)) ||
         (rc = wire__range(p->gather, 0, LUXEL_MAX_GATHER, msg, "params.gather", err)) ||

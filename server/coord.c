@@ -235,6 +235,11 @@ static void do_submit(struct coord *c, conn_t *conn, const wire_submit_t *s)
                    s->scene_name);
         return;
     }
+    if (s->format == WIRE_FORMAT_BSP && s->params.lighting == BAKE_LIGHTING_NONE) {
+        send_error(conn, WIRE_CODE_INVALID, 0, "%s: lighting none: a compiled level's output is its lightmaps",
+                   s->scene_name);
+        return;
+    }
     /* A job may budget its preparation more tightly than this server,
      * never more loosely: refused with both figures, not cut silently. */
     if (s->params.prepare_timeout > c->o.prepare_timeout_s) {

@@ -206,6 +206,8 @@ int params_parse(const char *text, wire_params_t *p, rb_err_t *err)
         return rb_err_set(err, RB_EPARSE, "params: minlight=%g: want 0..255", p->minlight);
     if ((p->bspx != 0 && p->bspx != 1) || (p->no_lit != 0 && p->no_lit != 1))
         return rb_err_set(err, RB_EPARSE, "params: bspx=%d no_lit=%d: want 0 or 1", p->bspx, p->no_lit);
+    if (p->lighting < BAKE_LIGHTING_LUXEL || p->lighting > BAKE_LIGHTING_NONE)
+        return rb_err_set(err, RB_EPARSE, "params: lighting=%d: want 0 (luxel), 1 (patch) or 2 (none)", p->lighting);
     rad_opts_t o;
     wire_params_to_rad_opts(p, &o);
     return rad_opts_check(&o, err);

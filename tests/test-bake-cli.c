@@ -398,6 +398,53 @@ TEST(bake_cli_lighting_options)
     }
 }
 
+/* --lighting none: the solution alone. The outputs are patches.csv and
+ * report.json, nothing else; the solve does not depend on how a lightmap
+ * would be lit, so patches.csv is the luxel bake's byte for byte; a
+ * compiled level, whose output is its lightmaps, is refused (exit 2). */
+TEST(bake_cli_lighting_none_solution_only)
+{
+    const char *scene = test_path("scenes/cornell/CornellBox-Original.obj");
+    const char *opts = "--patch-size 0.4 --threshold 1e-2 --size 32x24 --workers 2 --threads 1";
+    char none[1024], lit[1024], o2[512];
+    snprintf(none, sizeof none, "%s/none", test_tmpdir());
+    snprintf(lit, sizeof lit, "%s/lit", test_tmpdir());
+    snprintf(o2, sizeof o2, "%s --lighting none", opts);
+    char *json = bake_report(scene, none, o2);
+    ASSERT(strstr(json, "\"method\": \"none\""));
+    ASSERT(json_num(json, "lightmap_width") == 0);
+    ASSERT(json_num(json, "iterations") > 0);
+    free(json);
+    DIR *d = opendir(none);
+    ASSERT(d);
+    int files = 0;
+    for (struct dirent *e; (e = readdir(d));) {
+        if (e->d_name[0] == '.' || !strcmp(e->d_name, "radbake.db") || !strncmp(e->d_name, "radbake.db-", 11))
+            continue;
+        if (strcmp(e->d_name, "patches.csv") && strcmp(e->d_name, "report.json"))
+            fprintf(stderr, "unexpected output %s\n", e->d_name);
+        ASSERT(!strcmp(e->d_name, "patches.csv") || !strcmp(e->d_name, "report.json"));
+        files++;
+    }
+    closedir(d);
+    ASSERT_EQ(files, 2);
+    char *csv_lit = bake_output(scene, lit, opts, "patches.csv");
+    ASSERT(exists(lit, "lightmap.hdr"));
+    char p[1200];
+    snprintf(p, sizeof p, "%s/patches.csv", none);
+    size_t n;
+    char *csv_none = fx_slurp(p, &n);
+    ASSERT(csv_none && n == strlen(csv_lit) && !memcmp(csv_none, csv_lit, n));
+    free(csv_none);
+    free(csv_lit);
+    char *out = NULL, dir[1024];
+    snprintf(dir, sizeof dir, "%s/bspnone", test_tmpdir());
+    ASSERT_EQ(bake(&out, test_path("tests/data/bsp/deprecated_nobounce.unlit.bsp"), dir, "--lighting none"), 2);
+    ASSERT(strstr(out, "--lighting none"));
+    ASSERT(!exists(dir, "report.json"));
+    free(out);
+}
+
 /* Overshooting through the service (--overshoot): every worker shoots with
  * the coordinator's ambient, so 1 and 3 workers give the same bits; it
  * reaches the threshold in fewer iterations than the plain solve, the

@@ -1784,6 +1784,15 @@ TEST(coord_params_level_outputs_roundtrip)
     ASSERT(params_format(&p, buf, sizeof buf) > 0);
     ASSERT_EQ(params_parse(buf, &q, &err), RB_EPARSE);
     ASSERT(strstr(err.msg, "bspx=2"));
+    p.bspx = 0;
+    p.lighting = BAKE_LIGHTING_NONE; /* the solution alone: kept */
+    ASSERT(params_format(&p, buf, sizeof buf) > 0);
+    ASSERT_EQ(params_parse(buf, &q, &err), 0);
+    ASSERT_EQ(q.lighting, BAKE_LIGHTING_NONE);
+    p.lighting = 3;
+    ASSERT(params_format(&p, buf, sizeof buf) > 0);
+    ASSERT_EQ(params_parse(buf, &q, &err), RB_EPARSE);
+    ASSERT(strstr(err.msg, "lighting=3"));
 }
 
 /* The light step's options on a scene that is not a compiled level:
@@ -1822,6 +1831,20 @@ TEST(coord_level_options_refused_for_obj)
         request(&c, &m, &r);
         ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_INVALID);
         ASSERT(strstr(r.error.text, "CornellBox-Original.obj") && strstr(r.error.text, "compiled level"));
+    }
+    /* and the other way round: a compiled level's output is its
+     * lightmaps, so it cannot ask for none (refused before it is read) */
+    {
+        wire_msg_t m = {.type = WIRE_SUBMIT}, r;
+        snprintf(m.submit.scene_name, sizeof m.submit.scene_name, "level.bsp");
+        m.submit.format = WIRE_FORMAT_BSP;
+        m.submit.scene = f.obj;
+        m.submit.scene_len = f.obj_len;
+        m.submit.params = test_params(TEST_MAX_IT);
+        m.submit.params.lighting = BAKE_LIGHTING_NONE;
+        request(&c, &m, &r);
+        ASSERT(r.type == WIRE_ERROR && r.error.code == WIRE_CODE_INVALID);
+        ASSERT(strstr(r.error.text, "level.bsp") && strstr(r.error.text, "lighting none"));
     }
     wire_msg_t l = {.type = WIRE_LIST}, r;
     request(&c, &l, &r);
