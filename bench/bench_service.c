@@ -24,6 +24,7 @@
 #include "coord.h"
 #include "bake.h"
 #include "fs.h"
+#include "genlevel.h"
 #include "worker.h"
 #include "wire_conn.h"
 
@@ -59,6 +60,7 @@ typedef struct bsvc_scene {
     int map;                   /* 1: obj holds a .map */
     int max_iterations;        /* 0: to the threshold */
     int shooters_per_leaf;     /* 0: the solve's default */
+    int solve_only;            /* 1: --lighting none (the scaling runs: the exchange, not the outputs) */
 } bsvc_scene_t;
 
 static int bsvc_scene_load(bsvc_scene_t *s, const char *dir, const char *obj, const char *mtl)
@@ -105,6 +107,7 @@ typedef struct bsvc_result {
     double bytes, max_process_bytes; /* the coordinator's sent + received; the most of one process per iteration */
     double serial_s;                 /* the coordinator's serial part per iteration */
     double handout_s;                /* its part handing the shares out */
+    double serial_cpu_s;             /* serial_s in the coordinator loop's CPU time */
     double light_s;                  /* the luxel phase on the workers (report.json luxel_parts_s) */
     int light_parts;
     int iterations, checkpoints, ok;
@@ -247,6 +250,8 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int flags, bsvc_resul
         sb->params.patch_size = s->patch_size;
         sb->params.width = 64;
         sb->params.height = 48;
+        if (s->solve_only)
+            sb->params.lighting = BAKE_LIGHTING_NONE;
         rc = wire_conn_send(cn, &m, NULL, &err) == 0 && wire_conn_recv(cn, NULL, 30000, &rep, &err) == 0 &&
                      rep.type == WIRE_JOB_INFO
                  ? 0
@@ -310,6 +315,7 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int flags, bsvc_resul
         r->max_process_bytes = bsvc_json_num(report, "max_process_bytes_per_iteration");
         r->serial_s = bsvc_json_num(report, "coordinator_s_per_iteration");
         r->handout_s = bsvc_json_num(report, "coordinator_handout_s_per_iteration");
+        r->serial_cpu_s = bsvc_json_num(report, "coordinator_cpu_s_per_iteration");
         r->light_s = bsvc_json_num(report, "luxel_parts_s");
         r->light_parts = (int)bsvc_json_num(report, "luxel_parts");
         r->ok = isfinite(r->solve_s);
@@ -410,6 +416,32 @@ static double bsvc_median_run(bench_t *B, const bsvc_scene_t *s, int nw, int nt,
 
 /* ---- the scaling model's inputs (docs/scaling.md) ----------------------------- */
 
+/* The scaling block's largest scene: radbake-genlevel --polys 200000
+ * --tessellate 16 (200,704 polygons on the planes of 10 x 16 rooms, so a
+ * PVS of 1,117 leaves), written as OBJ + MTL into a fresh directory (its
+ * path into dir, to remove) and read back into s. */
+static int bsvc_gen200k(bsvc_scene_t *s, char *dir, size_t cap, int *polys)
+{
+    snprintf(dir, cap, "/tmp/radbake-bench-gen.XXXXXX");
+    if (!mkdtemp(dir)) {
+        dir[0] = 0;
+        return -1;
+    }
+    genlevel_opts_t go = {.target_polys = 200000, .seed = 1, .tessellate = 16};
+    scene_t *sc = scene_new();
+    rb_err_t err = {{0}};
+    char obj[128];
+    snprintf(obj, sizeof obj, "%s/gen200k.obj", dir);
+    int rc = genlevel_build(sc, &go, &err) == 0 && genlevel_write_obj(sc, obj, &err) == 0 ? 0 : -1;
+    *polys = sc->npolys;
+    scene_free(sc);
+    if (rc != 0) {
+        fprintf(stderr, "bench: %s\n", err.msg);
+        return -1;
+    }
+    return bsvc_scene_load(s, dir, "gen200k.obj", "gen200k.mtl");
+}
+
 /* Least squares y = a + b x over n points. */
 static void bsvc_fit(const double *x, const double *y, int n, double *a, double *b)
 {
@@ -427,10 +459,22 @@ static void bsvc_fit(const double *x, const double *y, int n, double *a, double 
  *   T(N) = C / N + S(N) + B(N) / bandwidth + RTT,   efficiency C / (N T(N))
  *
  * C the iteration's compute (single process, one thread), S(N) the
- * coordinator's serial part (report.json coordinator_s_per_iteration),
- * B(N) the busiest process's bytes (max_process_bytes_per_iteration:
- * exact even on 2 cores), S and B fitted as a + b N to predict 64, RTT a
- * LAN round trip (0.2 ms). */
+ * coordinator's serial part in its loop thread's CPU time (report.json
+ * coordinator_cpu_s_per_iteration: what a coordinator with a core of its
+ * own spends; the wall time, coordinator_s_per_iteration, also holds the
+ * waits for a core of a machine with fewer cores than processes, as this
+ * one has), B(N) the busiest process's bytes
+ * (max_process_bytes_per_iteration: exact even on 2 cores), S and B fitted
+ * as a + b N to predict 64, RTT a LAN round trip (0.2 ms).
+ *
+ * Beside star and tree, the model of an exchange not built yet, the
+ * partition (docs/scaling.md "The partition"): each worker owns the
+ * receivers of a share of the leaves and holds their state, sends each
+ * owner the part of its delta that owner holds and takes the parts for its
+ * own receivers, and the coordinator receives only each leaf's shooter
+ * candidates. Its busiest process moves one worker's delta each way,
+ * delta(N) = B_star(N) / N, if the owners' shares of the receivers are
+ * even. */
 #define BSVC_RTT_S 2e-4
 static double bsvc_max(const double *v, int n);
 /* The star's fit of B(N) = a + b N (star_fit[0..1]): the tree's model
@@ -439,7 +483,7 @@ static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter, 
 {
     const char *pre = tree ? "tree_" : "";
     static const int ns[] = {1, 2, 4, 8, 16};
-    double n_[5], most[5], ser[5];
+    double n_[5], most[5], ser[5], wall[5];
     int k = 0;
     for (size_t i = 0; i < RB_COUNTOF(ns); i++) {
         bsvc_result_t r;
@@ -447,12 +491,14 @@ static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter, 
             break;
         n_[k] = ns[i];
         most[k] = r.max_process_bytes;
-        ser[k] = r.serial_s;
+        ser[k] = r.serial_cpu_s;
+        wall[k] = r.serial_s;
         char name[64], note[160];
         snprintf(name, sizeof name, "scale_%smax_process_bytes_%dw", pre, ns[i]);
         snprintf(note, sizeof note, "%d one-thread workers%s, %d iterations; coordinator %.0f B/it (Assigns "
-                 "included), serial %.2f ms/it (hand-out %.2f)", ns[i], tree ? " in a reduction tree" : "",
-                 r.iterations, r.bytes / r.iterations, 1e3 * r.serial_s, 1e3 * r.handout_s);
+                 "included), serial %.2f ms/it CPU, %.2f wall (hand-out %.2f)", ns[i],
+                 tree ? " in a reduction tree" : "", r.iterations, r.bytes / r.iterations, 1e3 * r.serial_cpu_s,
+                 1e3 * r.serial_s, 1e3 * r.handout_s);
         bench_row(B, name, most[k], "B/it", 1, note);
         k++;
     }
@@ -461,9 +507,10 @@ static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter, 
         B->failures++;
         return;
     }
-    double ba, bb, sa, sb;
+    double ba, bb, sa, sb, wa, wb;
     bsvc_fit(n_, most, k, &ba, &bb);
     bsvc_fit(n_, ser, k, &sa, &sb);
+    bsvc_fit(n_, wall, k, &wa, &wb);
     if (!tree)
         star_fit[0] = ba, star_fit[1] = bb;
     double C = single_s_per_iter;
@@ -471,9 +518,13 @@ static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter, 
     if (!tree)
         bench_row(B, "model_compute_s_per_iter", C, "s", 1, "C: one thread, single process");
     snprintf(name, sizeof name, "model_%sserial_s_fixed", pre);
-    bench_row(B, name, sa, "s", 1, "S(N) = a + b N: the coordinator's serial part, fitted");
+    bench_row(B, name, sa, "s", 1, "S(N) = a + b N: the coordinator's serial part, its CPU time, fitted");
     snprintf(name, sizeof name, "model_%sserial_s_per_worker", pre);
     bench_row(B, name, sb, "s", 1, NULL);
+    snprintf(name, sizeof name, "model_%sserial_wall_s_fixed", pre);
+    bench_row(B, name, wa, "s", 1, "the same in wall time, waits for a core included (not in the model)");
+    snprintf(name, sizeof name, "model_%sserial_wall_s_per_worker", pre);
+    bench_row(B, name, wb, "s", 1, NULL);
     if (!tree) {
         bench_row(B, "model_bytes_fixed", ba, "B/it", 1, "B(N) = a + b N: the busiest process, fitted");
         bench_row(B, "model_bytes_per_worker", bb, "B/it", 1, NULL);
@@ -510,6 +561,17 @@ static void bsvc_scaling(bench_t *B, bsvc_scene_t *s, double single_s_per_iter, 
             }
             snprintf(name, sizeof name, "model_%sefficiency_%dw_%dg", pre, N, j ? 10 : 1);
             bench_row(B, name, C / (N * T), "ratio", 1, j ? "10 Gb/s" : "1 Gb/s");
+            if (!tree) {
+                /* the partition: one delta each way over a full-duplex
+                 * link, the candidates to the coordinator and the
+                 * shooters back (two round trips), S as the star's (an
+                 * upper bound: its merge and apply move to the owners) */
+                double delta = fmax(0, ba + bb * N) / N;
+                double Tp = C / N + fmax(0, sa + sb * N) + delta / bw[j] + 2 * BSVC_RTT_S;
+                snprintf(name, sizeof name, "model_partition_efficiency_%dw_%dg", N, j ? 10 : 1);
+                bench_row(B, name, C / (N * Tp), "ratio", 1,
+                          j ? "10 Gb/s; not built: docs/scaling.md \"The partition\"" : "1 Gb/s; not built");
+            }
         }
 }
 
@@ -661,7 +723,9 @@ void bench_service(bench_t *B)
               rs.checkpoints, "mean per checkpoint");
 
     /* The scaling model's inputs: rooms and E1M1 (.map), a fixed 8
-     * iterations each, at 1..16 one-thread workers. */
+     * iterations each, and a generated level of 200k polygons (4: each of
+     * its iterations is over a second of compute), at 1..16 one-thread
+     * workers. Solve-only jobs: the outputs are not what is measured. */
     printf("\nscaling: the busiest process's bytes per iteration at 1..16 workers, and the model (docs/scaling.md)\n");
     bench_print_header();
     bsvc_scene_t e1 = {.label = "svc-e1m1", .map = 1, .max_iterations = 8};
@@ -669,13 +733,24 @@ void bench_service(bench_t *B)
     snprintf(e1path, sizeof e1path, "%s/scenes/quake/E1M1-edited-ents.map", B->o.scenes_dir);
     snprintf(e1.name, sizeof e1.name, "E1M1-edited-ents.map");
     big.max_iterations = 8;
+    big.solve_only = 1;
+    e1.solve_only = 1;
     /* E1M1 again with 4 shooters per leaf: iterations 4 or more times
      * longer for sums of about the same size (docs/scaling.md) */
     bsvc_scene_t e1s4 = e1;
     e1s4.label = "svc-e1m1-spl4";
     e1s4.shooters_per_leaf = 4;
-    struct { bsvc_scene_t *s; int polys; } sc[] = {{&big, 2047}, {&e1, 0}, {&e1s4, 0}};
+    bsvc_scene_t g200 = {.label = "svc-gen200k", .threshold = 1e-3, .max_iterations = 4, .solve_only = 1};
+    char gdir[64] = "";
+    int g200_polys = 0;
+    if (!B->o.quick && bsvc_gen200k(&g200, gdir, sizeof gdir, &g200_polys) != 0) {
+        fprintf(stderr, "bench: cannot generate the 200k-polygon level\n");
+        B->failures++;
+    }
+    struct { bsvc_scene_t *s; int polys; } sc[] = {{&big, 2047}, {&e1, 0}, {&e1s4, 0}, {&g200, g200_polys}};
     for (size_t i = 0; i < RB_COUNTOF(sc); i++) {
+        if (sc[i].s == &g200 && !g200.obj.data)
+            continue;
         if (sc[i].s == &e1 && bsvc_slurp(e1path, &e1.obj) != 0) {
             fprintf(stderr, "bench: cannot read %s\n", e1path);
             B->failures++;
@@ -695,6 +770,14 @@ void bench_service(bench_t *B)
         bsvc_scaling(B, sc[i].s, its1 > 0 ? one / its1 : NAN, 1, star_fit);
     }
     free(e1.obj.data);
+    free(g200.obj.data);
+    free(g200.mtl.data);
+    if (gdir[0]) {
+        char cmd[128];
+        snprintf(cmd, sizeof cmd, "rm -rf '%s'", gdir);
+        if (system(cmd) != 0)
+            fprintf(stderr, "bench: could not remove %s\n", gdir);
+    }
     free(big.obj.data);
     free(big.mtl.data);
     free(small.obj.data);

@@ -205,6 +205,8 @@ typedef struct bake_out_opts {
     double serial_s;          /* per iteration, the coordinator's own part between the last result and
                                * the next Iterates (merge, apply, checkpoint, select), averaged */
     double handout_s;         /* the part of serial_s that splits the shooters and sends the Iterates */
+    double serial_cpu_s;      /* serial_s in the coordinator's loop thread's CPU time: without the
+                               * waits for a core of a machine with fewer cores than processes */
     int checkpoints;
     double checkpoint_s;     /* time spent writing them */
     int redone;              /* worker shares redone after a failure */

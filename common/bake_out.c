@@ -238,6 +238,7 @@ static void bake__report(const bake_t *j, const rad_state_t *st, int why, const 
         json_num(&js, "max_process_bytes_per_iteration", o->max_process_bytes);
         json_num(&js, "coordinator_s_per_iteration", o->serial_s);
         json_num(&js, "coordinator_handout_s_per_iteration", o->handout_s);
+        json_num(&js, "coordinator_cpu_s_per_iteration", o->serial_cpu_s);
         json_int(&js, "checkpoints", o->checkpoints);
         json_num(&js, "checkpoint_s", o->checkpoint_s);
         json_int(&js, "redone_shares", o->redone);

@@ -58,6 +58,10 @@ void rb_grow(void *pp, int *cap, int need, size_t elem);
 
 /* Monotonic wall clock in seconds, for phase timings. */
 double rb_now(void);
+/* The calling thread's CPU time in seconds (user and system): what a part
+ * of one thread's work costs, without the waits for a core that a loaded
+ * machine adds to its wall time. */
+double rb_thread_cpu_now(void);
 
 /* Peak resident set size of this process in bytes (0 if unknown). */
 size_t rb_peak_rss(void);

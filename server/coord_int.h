@@ -178,6 +178,7 @@ typedef struct run {
      * copy of the state, select; not the checkpoint's write) */
     double serial_s, serial_from;
     double handout_s;          /* the part of serial_s spent handing the shares out */
+    double serial_cpu_s, serial_cpu_from; /* the same part in the loop thread's CPU time */
     int why;                   /* RAD_* when outputs are written */
     sink_mem_t out;        /* the outputs, between the work thread and the store */
     atomic_long luxels_lit; /* the output step's progress (its work thread counts) */

@@ -577,6 +577,7 @@ static void iter_end(run_t *r)
     r->max_proc_bytes += (double)most;
     r->max_proc_iters++;
     r->serial_from = rb_now();
+    r->serial_cpu_from = rb_thread_cpu_now();
     int rc = rad_apply(r->job->rs, r->st, r->delta);
     rad_delta_free(r->delta);
     r->delta = NULL;
@@ -706,6 +707,7 @@ static void iter_begin(run_t *r)
          * cores than workers, mostly the scheduler running the workers
          * the first sends woke (docs/scaling.md) */
         r->handout_s += rb_now() - t_hand;
+        r->serial_cpu_s += rb_thread_cpu_now() - r->serial_cpu_from;
     }
     r->serial_from = 0;
     arm_iter_timer(r);
@@ -1205,6 +1207,7 @@ static bake_out_opts_t out_opts(run_t *r)
     o.tree_redone = r->tree_lost;
     o.serial_s = r->max_proc_iters ? r->serial_s / r->max_proc_iters : 0;
     o.handout_s = r->max_proc_iters ? r->handout_s / r->max_proc_iters : 0;
+    o.serial_cpu_s = r->max_proc_iters ? r->serial_cpu_s / r->max_proc_iters : 0;
     o.checkpoints = r->checkpoints;
     o.checkpoint_s = r->ck_total;
     o.redone = r->redone;
