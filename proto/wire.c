@@ -269,6 +269,20 @@ static int64_t wire__u2i(uint64_t u)
     return u <= (uint64_t)INT64_MAX ? (int64_t)u : -(int64_t)(~u) - 1;
 }
 
+/* IterationResult.coding 1's prediction of a receiver's g (or b) from its
+ * r and the previous receiver's (pr, pc): r x pc / pr truncated, mod
+ * 2^64, or r where there is no ratio to go by. Any int64 inputs are
+ * defined: the product fits 127 bits, and the quotient is reduced mod
+ * 2^64 as unsigned, so a peer's garbage decodes to garbage, never to
+ * undefined behaviour (the values' bounds are checked after). */
+static uint64_t wire__predict(int64_t r, int64_t pr, int64_t pc, int first)
+{
+    if (first || pr == 0)
+        return (uint64_t)r;
+    __int128 q = (__int128)r * (__int128)pc / (__int128)pr;
+    return (uint64_t)(unsigned __int128)q;
+}
+
 static int wire__params_in(const Radbake__BakeParams *p, wire_params_t *o, const char *msg, rb_err_t *err)
 {
     if (!p)
@@ -616,14 +630,23 @@ static int wire__body_in(const Radbake__Envelope *env, wire_msg_t *m, rb_err_t *
             (rc = wire__undelta(r->shares, r->n_shares, &o->shares, &o->nshares, "IterationResult", "shares", err)))
             return rc;
         o->peer_bytes = r->peer_bytes;
+        if (r->coding > WIRE_CODING_RATIO)
+            return rb_err_set(err, RB_EINVAL, "IterationResult.coding=%u: want 0 or 1", r->coding);
         o->acc = rb_malloc((r->n_receivers ? r->n_receivers : 1) * 3 * sizeof *o->acc);
         uint64_t prev[3] = {0, 0, 0};
         const int64_t *ch[3] = {r->r, r->g, r->b};
-        for (size_t i = 0; i < r->n_receivers; i++)
+        for (size_t i = 0; i < r->n_receivers; i++) {
+            int64_t *a = o->acc + 3 * i;
             for (int c = 0; c < 3; c++) {
-                prev[c] += (uint64_t)ch[c][i]; /* mod 2^64, the encoder's inverse */
-                o->acc[3 * i + (size_t)c] = wire__u2i(prev[c]);
+                if (c == 0 || r->coding == WIRE_CODING_NEIGHBOUR) {
+                    prev[c] += (uint64_t)ch[c][i]; /* mod 2^64, the encoder's inverse */
+                } else {
+                    const int64_t *pa = a - 3; /* the previous receiver's, decoded */
+                    prev[c] = wire__predict(a[0], i ? pa[0] : 0, i ? pa[c] : 0, i == 0) + (uint64_t)ch[c][i];
+                }
+                a[c] = wire__u2i(prev[c]);
             }
+        }
         return 0;
     }
     case RADBAKE__ENVELOPE__BODY_PARTIAL: {
@@ -1099,14 +1122,17 @@ static void wire__env_out(const wire_msg_t *m, Radbake__Envelope *env, wire__bod
         int64_t *ch[3];
         for (int c = 0; c < 3; c++)
             ch[c] = wire__tmp(s, (size_t)r->nreceivers * sizeof *ch[c]);
-        /* Each value minus the previous receiver's, mod 2^64. */
-        uint64_t prev[3] = {0, 0, 0};
-        for (int i = 0; i < r->nreceivers; i++)
-            for (int c = 0; c < 3; c++) {
-                uint64_t v = (uint64_t)r->acc[3 * (size_t)i + (size_t)c];
-                ch[c][i] = wire__u2i(v - prev[c]);
-                prev[c] = v;
-            }
+        /* r: each value minus the previous receiver's, mod 2^64; g and b:
+         * minus their prediction from r (coding 1, the proto's). */
+        uint64_t prev = 0;
+        for (int i = 0; i < r->nreceivers; i++) {
+            const int64_t *a = r->acc + 3 * (size_t)i, *pa = a - 3;
+            ch[0][i] = wire__u2i((uint64_t)a[0] - prev);
+            prev = (uint64_t)a[0];
+            for (int c = 1; c < 3; c++)
+                ch[c][i] = wire__u2i((uint64_t)a[c] - wire__predict(a[0], i ? pa[0] : 0, i ? pa[c] : 0, i == 0));
+        }
+        o->coding = r->nreceivers ? WIRE_CODING_RATIO : 0; /* nothing to say without receivers */
         o->r = ch[0];
         o->g = ch[1];
         o->b = ch[2];

@@ -337,6 +337,12 @@ typedef struct wire_iterate {
     int parent_wait_ms;                   /* tree with parent: from receiving, how long to wait for the parent's PartialTaken: 0..WIRE_MAX_WAIT_MS */
 } wire_iterate_t;
 
+/* IterationResult.coding: how g and b travel (docs/protocol.md "Deltas").
+ * Both are decoded; the encoder writes WIRE_CODING_RATIO. The values
+ * decoded are the same either way: only the bytes differ. */
+#define WIRE_CODING_NEIGHBOUR 0 /* each minus the previous receiver's, as r */
+#define WIRE_CODING_RATIO 1     /* each minus its prediction from r and the previous receiver's ratio */
+
 /* The sparse rad_delta_t of one worker. */
 typedef struct wire_result {
     uint64_t job_id;

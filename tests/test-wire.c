@@ -1218,7 +1218,11 @@ TEST(wire_roundtrip_every_type)
 TEST(wire_encoding_matches_the_proto)
 {
     /* IterationResult: receivers 3, 5, 10 as gaps 3, 2, 5; r values 7, 4, 4
-     * as differences 7, -3, 0; g 0, 2^62-1, 1; b 1, 1, 1. */
+     * as differences 7, -3, 0; g 0, 2^62-1, 1 and b 1, 1, 1 (L = 2^62):
+     * coding 1, each minus its prediction r[i] x c[i-1] / r[i-1] (r[0]
+     * for the first), truncated: g's predictions 7, 4 x 0 / 7 = 0,
+     * 4 x (L-1) / 4 = L-1, so -7, L-1, 2-L; b's 7, 4 x 1 / 7 = 0,
+     * 4 x 1 / 4 = 1, so -6, 1, 0. */
     wire_msg_t m;
     memset(&m, 0, sizeof m);
     m.type = WIRE_RESULT;
@@ -1235,9 +1239,14 @@ TEST(wire_encoding_matches_the_proto)
     pb_packed(&r, 5, (int64_t[]){1}, 1, 0);
     pb_uint(&r, 6, 1000);
     pb_packed(&r, 7, (int64_t[]){3, 2, 5}, 3, 0);
+    pb_t r0 = r; /* the fields before the values, for coding 0 below */
+    r0.b = malloc(r.n);
+    memcpy(r0.b, r.b, r.n);
+    r0.cap = r.n;
     pb_packed(&r, 8, (int64_t[]){7, -3, 0}, 3, 1);
-    pb_packed(&r, 9, (int64_t[]){0, WIRE_ACC_LIMIT - 1, 1 - (WIRE_ACC_LIMIT - 1)}, 3, 1);
-    pb_packed(&r, 10, (int64_t[]){1, 0, 0}, 3, 1);
+    pb_packed(&r, 9, (int64_t[]){-7, WIRE_ACC_LIMIT - 1, 2 - WIRE_ACC_LIMIT}, 3, 1);
+    pb_packed(&r, 10, (int64_t[]){-6, 1, 0}, 3, 1);
+    pb_uint(&r, 13, 1);
     pb_t e = pb_envelope(WIRE_VERSION, 43, &r);
     wire_buf_t b = {0};
     rb_err_t err;
@@ -1250,6 +1259,24 @@ TEST(wire_encoding_matches_the_proto)
     ASSERT(same_msg(&m, &d));
     wire_msg_clear(&d);
     free(e.b);
+    /* Coding 0 (field 13 left out): g and b as r, each minus the previous
+     * receiver's; the same values decode. */
+    pb_packed(&r0, 8, (int64_t[]){7, -3, 0}, 3, 1);
+    pb_packed(&r0, 9, (int64_t[]){0, WIRE_ACC_LIMIT - 1, 1 - (WIRE_ACC_LIMIT - 1)}, 3, 1);
+    pb_packed(&r0, 10, (int64_t[]){1, 0, 0}, 3, 1);
+    e = pb_envelope(WIRE_VERSION, 43, &r0);
+    ASSERT_EQ(wire_decode(e.b, e.n, 1, &test_dims, &d, &err), 0);
+    ASSERT(same_msg(&m, &d));
+    wire_msg_clear(&d);
+    free(e.b);
+    /* Coding 2 is nobody's: refused, naming the field (pb_envelope took
+     * r0's bytes, so this body is the coding alone). */
+    pb_uint(&r0, 13, 2);
+    e = pb_envelope(WIRE_VERSION, 43, &r0);
+    ASSERT(wire_decode(e.b, e.n, 1, &test_dims, &d, &err) != 0);
+    ASSERT(strstr(err.msg, "IterationResult.coding=2"));
+    free(e.b);
+    free(r0.b);
     wire_buf_free(&b);
 
     /* Hello {role worker, name "w1", software "", threads 8}: proto3 leaves
@@ -3337,6 +3364,69 @@ TEST(wire_delta_roundtrip_exact)
     wire_msg_clear(&m);
 }
 
+/* Coding 1's predictions on any values the wire allows (negative ones,
+ * as an overshooting job sends, the bounds, r of 0 beside g and b that
+ * are not): encoded and decoded, every value comes back. And a grey delta
+ * (g = b = r) costs one byte a receiver for each of g and b. */
+TEST(wire_delta_ratio_coding_any_values)
+{
+    rb_err_t err;
+    for (int round = 0; round < 200; round++) {
+        int n = rndi(1, 400);
+        wire_msg_t m;
+        memset(&m, 0, sizeof m);
+        m.type = WIRE_RESULT;
+        m.result.job_id = 1;
+        m.result.receivers = malloc((size_t)n * sizeof(int));
+        m.result.acc = malloc((size_t)n * 3 * sizeof(int64_t));
+        for (int i = 0; i < n; i++) {
+            m.result.receivers[i] = i;
+            for (int c = 0; c < 3; c++) {
+                int64_t v;
+                switch (rndi(0, 5)) {
+                case 0: v = 0; break;
+                case 1: v = rndi(0, 1) ? WIRE_ACC_LIMIT - 1 : -(WIRE_ACC_LIMIT - 1); break;
+                case 2: v = rndi(-3, 3); break;
+                default: v = (int64_t)(rnd() % (uint64_t)(WIRE_ACC_LIMIT - 1)) * (rndi(0, 1) ? 1 : -1); break;
+                }
+                m.result.acc[3 * i + c] = v;
+            }
+            if ((m.result.acc[3 * i] | m.result.acc[3 * i + 1] | m.result.acc[3 * i + 2]) == 0)
+                m.result.acc[3 * i + 2] = 1; /* no receiver has all three 0 */
+        }
+        m.result.nreceivers = n;
+        wire_dims_t dims = {n, 10, 0};
+        wire_buf_t b = {0};
+        ASSERT_EQ(wire_frame_encode(&m, &dims, 0, &b, &err), 0);
+        wire_msg_t back;
+        ASSERT_EQ(decode_frame(&b, &dims, &back, &err), 0);
+        ASSERT(same_msg(&m, &back));
+        wire_msg_clear(&back);
+        wire_buf_free(&b);
+        if (round == 0) {
+            /* grey (g = b = r, r odd so never 0): every prediction is r
+             * itself, so g and b are n zero residuals, a byte each. With
+             * g = b = 0 instead, every residual but the first is 0 as well
+             * (r x 0 / r), and the first is -r[0]: no shorter. */
+            for (int i = 0; i < n; i++) {
+                int64_t *a = m.result.acc + 3 * i;
+                a[0] |= 1;
+                a[1] = a[2] = a[0];
+            }
+            ASSERT_EQ(wire_frame_encode(&m, &dims, 0, &b, &err), 0);
+            size_t grey = b.len;
+            wire_buf_free(&b);
+            for (int i = 0; i < n; i++)
+                m.result.acc[3 * i + 1] = m.result.acc[3 * i + 2] = 0;
+            ASSERT_EQ(wire_frame_encode(&m, &dims, 0, &b, &err), 0);
+            ASSERT(grey <= b.len);
+            ASSERT(b.len - grey <= 2 * 9); /* the first residual's varint, at most 9 bytes more each */
+            wire_buf_free(&b);
+        }
+        wire_msg_clear(&m);
+    }
+}
+
 /* The Cornell box as radbake bake prepares it (default patch size, PVS). */
 static bake_t *cornell_open(void)
 {
@@ -3444,10 +3534,12 @@ TEST(wire_delta_cornell_bytes_per_patch)
            "%.2f at 2^42 headroom\n",
            (double)total / total_recv, worst, worst_shifted);
     /* rad.c's scale leaves ~50 significant bits per channel: 3 x 50 bits
-     * is 19 bytes before any framing, so 16 cannot be met losslessly at
-     * that scale (see docs/protocol.md). The compact coding must still beat
-     * fixed width (4 + 3 x 8 bytes), and meets 16 on the coarser scale. */
-    ASSERT(worst < 24);
+     * would be 19 bytes before any framing. g and b go as their error
+     * against r's colour ratio of the receiver before (coding 1), which
+     * the Cornell box's walls share with their neighbours, so the frame
+     * meets 16 on rad.c's scale too (it took 15.7 with every channel
+     * coded as r). */
+    ASSERT(worst <= 16);
     ASSERT(worst_shifted <= 16);
     free(ids);
     rad_state_free(st);
