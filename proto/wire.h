@@ -337,7 +337,7 @@ typedef struct wire_iterate {
     int parent_wait_ms;                   /* tree with parent: from receiving, how long to wait for the parent's PartialTaken: 0..WIRE_MAX_WAIT_MS */
 } wire_iterate_t;
 
-/* IterationResult.coding: how g and b travel (docs/protocol.md "Deltas").
+/* IterationResult.coding: how g and b travel (docs/protocol.md "Size of the delta").
  * Both are decoded; the encoder writes WIRE_CODING_RATIO. The values
  * decoded are the same either way: only the bytes differ. */
 #define WIRE_CODING_NEIGHBOUR 0 /* each minus the previous receiver's, as r */
