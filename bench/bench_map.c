@@ -1,7 +1,7 @@
 /*
  * bench_map.c - radbake-bench's .map part: id's E1M1 (scenes/quake/) taken
- * from the .map to lightmaps converged to a residual of 1e-3, the way
- * `radbake bake` runs it, every phase timed: parse, CSG (brushes to faces
+ * from the .map to lightmaps with `radbake bake`'s defaults for a .map
+ * (overshooting to a residual of 5e-4: bake_default_threshold), every phase timed: parse, CSG (brushes to faces
  * and their union), the outside flood (a BSP + portals of the pieces),
  * then the final BSP, portals, PVS, patches, the solve and the lightmap;
  * with the faces, leaves, PVS density, patches and peak memory. Then the
@@ -100,9 +100,9 @@ void bench_map(bench_t *B, double patch_size)
     snprintf(path, sizeof path, "%s/scenes/quake/E1M1-edited-ents.map", B->o.scenes_dir);
     B->scene = "e1m1";
     B->polys = 0;
-    printf("\n.map: E1M1 from the .map to lightmaps at residual 1e-3, %d threads; target < %.0f s "
+    printf("\n.map: E1M1 from the .map to lightmaps, overshooting to a residual of %g, %d threads; target < %.0f s "
            "(ericw-tools qbsp 3.0 + vis 5.2 + light -bounce 4.7 s)\n\n",
-           B->nthreads, TARGET_E1M1_S);
+           bake_default_threshold(JOB_FORMAT_MAP, bake_default_overshoot(JOB_FORMAT_MAP)), B->nthreads, TARGET_E1M1_S);
     bench_print_header();
     rb_err_t err = {{0}};
     map_info_t info = {0};
@@ -143,8 +143,11 @@ void bench_map(bench_t *B, double patch_size)
         bmap_fail(B, "pipeline", err.msg);
     } else {
         rad_state_t *st = rad_state_new(rs);
-        rad_opts_t ro = rad_opts_default();
+        rad_opts_t ro = rad_opts_default(); /* what radbake bake gives a .map (bakeopts.c) */
         ro.threads = B->o.threads;
+        ro.overshoot = bake_default_overshoot(JOB_FORMAT_MAP);
+        ro.threshold = bake_default_threshold(JOB_FORMAT_MAP, ro.overshoot);
+        ro.vis_adapt = bake_default_vis_adapt(JOB_FORMAT_MAP);
         t = rb_now();
         c = bench_cpu();
         int why = rad_solve(rs, st, &ro, NULL, NULL);

@@ -56,10 +56,11 @@ void bakeopts_usage(int cmd, FILE *f)
             "  --vis-rays K             visibility rays per patch pair, area method (default 4)\n"
             "  --vis-adapt F|off        one ray for a pair whose form factor is below F (default: 0.01\n"
             "                           for a .bsp, off for .obj and .map)\n"
-            "  --threshold T            stop when unshot < T x emitted (default 1e-3)\n"
+            "  --threshold T            stop when unshot < T x emitted (default 1e-3; 5e-4 for a .map,\n"
+            "                           which overshoots: its residual counts the light owed back)\n"
             "  --overshoot              overshooting: a shooter also sends an estimate of the light it will\n"
             "                           get back, fewer iterations to the same threshold (default: on for\n"
-            "                           a .bsp, as radbake light; off for .obj and .map)\n"
+            "                           a .bsp, as radbake light, and a .map; off for .obj)\n"
             "  --no-overshoot           the plain solve\n"
             "  --max-iterations N       stop after N iterations (default: no limit)\n"
             "  --shooters-per-leaf N|auto  shooters per leaf per iteration (default auto: the patches\n"
@@ -261,6 +262,7 @@ int bakeopts_parse(int cmd, int argc, char **argv, bakeopts_t *o)
                 return -1;
             break;
         case O_THR:
+            o->has_threshold = 1;
             if (cli_parse_double("--threshold", optarg, 0, 1, &o->rad.threshold) != 0)
                 return -1;
             break;
@@ -653,11 +655,10 @@ void bakeopts_submit_msg(const bakeopts_t *o, const bakeopts_file_t *f, scene_li
     s->nlights = o->nlights;
     wire_params_t *p = &s->params;
     wire_params_from_rad_opts(p, &o->rad);
-    p->overshoot = o->overshoot > 0 || (o->overshoot == 0 && f->format == JOB_FORMAT_BSP);
-    p->vis_adapt = o->vis_adapt < 0    ? 0
-                   : o->vis_adapt > 0  ? o->vis_adapt
-                   : f->format == JOB_FORMAT_BSP ? RAD_VIS_ADAPT_LEVEL
-                                                 : 0;
+    p->overshoot = o->overshoot > 0 || (o->overshoot == 0 && bake_default_overshoot(f->format));
+    if (!o->has_threshold)
+        p->threshold = bake_default_threshold(f->format, p->overshoot);
+    p->vis_adapt = o->vis_adapt < 0 ? 0 : o->vis_adapt > 0 ? o->vis_adapt : bake_default_vis_adapt(f->format);
     p->patch_size = o->patch_size;
     p->patch_adapt = o->patch_adapt;
     p->luxel_size = o->luxel_size;

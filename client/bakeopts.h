@@ -36,6 +36,7 @@ typedef struct bakeopts {
     int has_camera;
     int quiet;
     int has_trace;            /* --trace given */
+    int has_threshold;        /* --threshold given (else the format's default, bake_default_threshold) */
     trace_backend_t trace;
     rad_opts_t rad;
     const char *materials;    /* --materials FILE (.map) */
@@ -50,7 +51,7 @@ typedef struct bakeopts {
     double vis_adapt;         /* --vis-adapt F|off; 0: the format's default (RAD_VIS_ADAPT_LEVEL
                                * for a .bsp, else off), < 0: off */
     int overshoot;            /* --overshoot 1, --no-overshoot -1; 0: the format's default (on for
-                               * a .bsp, as radbake light; off for .obj and .map) */
+                               * a .bsp, as radbake light, and a .map; off for .obj) */
     /* bake only */
     int workers;              /* --workers N; 0: the number of cores */
     int reduce_tree;          /* --reduce tree */

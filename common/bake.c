@@ -342,6 +342,21 @@ void bake_free(bake_t *b)
 
 /* ---- solve ---------------------------------------------------------------------------- */
 
+int bake_default_overshoot(job_format_t f)
+{
+    return f == JOB_FORMAT_BSP || f == JOB_FORMAT_MAP;
+}
+
+double bake_default_threshold(job_format_t f, int overshoot)
+{
+    return overshoot && f == JOB_FORMAT_MAP ? BAKE_OVERSHOOT_THRESHOLD : rad_opts_default().threshold;
+}
+
+double bake_default_vis_adapt(job_format_t f)
+{
+    return f == JOB_FORMAT_BSP ? RAD_VIS_ADAPT_LEVEL : 0;
+}
+
 int bake_solve(bake_t *b, rad_state_t *st, const rad_opts_t *o, rad_progress_fn cb, void *ud)
 {
     if (b->done < BAKE_READY)

@@ -157,6 +157,24 @@ void bake_free(bake_t *b);
 
 /* ---- solve ----------------------------------------------------------------------- */
 
+/* The solve's defaults that depend on the scene's format, for the options
+ * a submitter leaves unset (the client applies them; a job carries what
+ * was chosen). Overshooting is on for a compiled level and a .map. Its
+ * residual counts the light owed back too, so where it is the default it
+ * goes to BAKE_OVERSHOOT_THRESHOLD, lower than rad_opts_default's 1e-3:
+ * E1M1's .map lands 2.84% from a 1e-4 reference in 30 iterations and
+ * 59.5M rays, against 2.99%, 36 and 89.6M for the plain solve to 1e-3
+ * (docs/map.md). A compiled level keeps 1e-3 (its luxels read 0.84 bytes
+ * RMS from the reference either way: docs/light.md). */
+#define BAKE_OVERSHOOT_THRESHOLD 5e-4
+int bake_default_overshoot(job_format_t f);
+/* The threshold for a job of format f that does (overshoot 1) or does not
+ * overshoot. */
+double bake_default_threshold(job_format_t f, int overshoot);
+/* rad_opts_t.vis_adapt: RAD_VIS_ADAPT_LEVEL for a compiled level, else 0
+ * (off: the accuracy suite's 1% holds for every pair traced). */
+double bake_default_vis_adapt(job_format_t f);
+
 /* Progressive refinement on this machine until rad_stop says stop or cb
  * returns non-zero (rad_solve); b must be ready. Returns RAD_CONVERGED,
  * RAD_MAX_ITERATIONS, RAD_STOPPED or a negative RB_E* code. */

@@ -445,6 +445,79 @@ TEST(bake_cli_lighting_none_solution_only)
     free(out);
 }
 
+/* patches.csv's radiance sums (r + g + b) and areas, n rows into *n. */
+static double *csv_radiance(const char *csv, double **area, int *n)
+{
+    int cap = 1024, k = 0;
+    double *rad = malloc(cap * sizeof *rad), *ar = malloc(cap * sizeof *ar);
+    for (const char *line = strchr(csv, '\n') + 1; *line; line = strchr(line, '\n') + 1) {
+        int id, face;
+        char mat[64];
+        double v[10];
+        ASSERT(sscanf(line, "%d,%d,%63[^,],%lf,%lf,%lf,%lf,%lf,%lf,%lf,%lf,%lf,%lf", &id, &face, mat, &v[0],
+                      &v[1], &v[2], &v[3], &v[4], &v[5], &v[6], &v[7], &v[8], &v[9]) == 13);
+        if (k == cap) {
+            cap *= 2;
+            rad = realloc(rad, cap * sizeof *rad);
+            ar = realloc(ar, cap * sizeof *ar);
+        }
+        rad[k] = v[7] + v[8] + v[9];
+        ar[k++] = v[6];
+    }
+    *area = ar;
+    *n = k;
+    return rad;
+}
+
+/* The area-weighted RMS of a's radiance against ref's, relative to ref's. */
+static double csv_rms(const char *a, const char *ref)
+{
+    double *wa, *wr;
+    int na, nr;
+    double *x = csv_radiance(a, &wa, &na), *y = csv_radiance(ref, &wr, &nr);
+    ASSERT(na == nr && na > 0);
+    double s = 0, t = 0;
+    for (int i = 0; i < na; i++) {
+        s += wr[i] * (x[i] - y[i]) * (x[i] - y[i]);
+        t += wr[i] * y[i] * y[i];
+    }
+    free(x), free(y), free(wa), free(wr);
+    return sqrt(s / t);
+}
+
+/* A .map overshoots by default, to 5e-4 (bake_default_threshold): its
+ * patches land nearer the converged answer (the plain solve to 1e-5)
+ * than the plain solve to 1e-3 does. --no-overshoot gives the plain solve
+ * to 1e-3, and --threshold keeps what it is given. */
+TEST(bake_cli_map_overshoots_by_default)
+{
+    const char *map = test_path("scenes/quake/deprecated_bouncecolorscaletest.map");
+    const char *runs[] = {"--no-overshoot --threshold 1e-5", "", "--no-overshoot", "--threshold 2e-3"};
+    const double thr[] = {1e-5, 5e-4, 1e-3, 2e-3};
+    const int over[] = {0, 1, 0, 1};
+    char *csv[4];
+    for (int i = 0; i < 4; i++) {
+        char dir[1024], opts[256];
+        snprintf(dir, sizeof dir, "%s/map%d", test_tmpdir(), i);
+        snprintf(opts, sizeof opts, "--lighting none %s", runs[i]);
+        char *json = bake_report(map, dir, opts);
+        ASSERT(json_num(json, "overshoot") == over[i]);
+        ASSERT(fabs(json_num(json, "threshold") - thr[i]) < 1e-12);
+        free(json);
+        char p[1200];
+        snprintf(p, sizeof p, "%s/patches.csv", dir);
+        csv[i] = fx_slurp(p, NULL);
+        ASSERT(csv[i]);
+    }
+    double def = csv_rms(csv[1], csv[0]), plain = csv_rms(csv[2], csv[0]);
+    fprintf(stderr, "  from the converged answer: the default %.3f%%, the plain solve to 1e-3 %.3f%%\n", 100 * def,
+            100 * plain);
+    ASSERT(def < plain);
+    ASSERT(def < 0.005);
+    for (int i = 0; i < 4; i++)
+        free(csv[i]);
+}
+
 /* Overshooting through the service (--overshoot): every worker shoots with
  * the coordinator's ambient, so 1 and 3 workers give the same bits; it
  * reaches the threshold in fewer iterations than the plain solve, the

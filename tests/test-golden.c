@@ -39,7 +39,10 @@
  * filtering that line out gives the pins of before. E1M1's lightmap moved
  * by 3 bytes of lightmap.hdr when batches of fewer than 8 occlusion rays
  * went to Embree one by one instead of as a packet (TRACE_EMBREE_FEW):
- * again a grazing ray decided the other way; nothing else moved.
+ * again a grazing ray decided the other way; nothing else moved. E1M1's
+ * three pins moved when a .map bake began to overshoot by default (to
+ * 5e-4, bake_default_threshold): with --no-overshoot the same options
+ * still give the patches.csv and lightmap.hdr pinned before.
  */
 #include "sha256.h"
 #include "test.h"
@@ -147,9 +150,9 @@ TEST(golden_e1m1_default)
     snprintf(opts, sizeof opts, "--materials '%s' --max-iterations 8 --luxel-size 48",
              test_path("scenes/quake/quake.mat"));
     golden("scenes/quake/E1M1-edited-ents.map", opts, 
-           "82965034ad88999494f57e8b7ea03d9441b21b46ea3c463244ebe7c2f5ad1ad1",
-           "fc7a9c22f198f85597ade47ea40aae4b466577b758198a187dfffaca7a245e4f",
-           "add20df1ea072bef4e5a0f621c201705e57ac7b24f630aa7c0a003a0e3079241");
+           "02c5c010fe94018ff3d7a9db3b408c6d39ceffcfb03551e7654b59666233806d",
+           "e085d0ac4a42eb7c1cc010c4756b89ddc458df6f9d0e8dc9faf76c67cad27db7",
+           "b6d9ebc07db5ea23b93f84579a41c2336579bd0d46c11b65b7147e69954f9b37");
 }
 
 /* The patch lighting of before the luxel phase, bit for bit: the same
