@@ -269,17 +269,21 @@ static int64_t wire__u2i(uint64_t u)
     return u <= (uint64_t)INT64_MAX ? (int64_t)u : -(int64_t)(~u) - 1;
 }
 
-/* IterationResult.coding 1's prediction of a receiver's g (or b) from its
- * r and the previous receiver's (pr, pc): r x pc / pr truncated, mod
- * 2^64, or r where there is no ratio to go by. Any int64 inputs are
- * defined: the product fits 127 bits, and the quotient is reduced mod
- * 2^64 as unsigned, so a peer's garbage decodes to garbage, never to
- * undefined behaviour (the values' bounds are checked after). */
-static uint64_t wire__predict(int64_t r, int64_t pr, int64_t pc, int first)
+/* IterationResult.coding 1's prediction of channel c (1 g, 2 b) of
+ * receiver i of acc (3 values a receiver) from its r and the previous
+ * receiver's: r x c / r truncated, mod 2^64, or r where there is no ratio
+ * to go by (the first receiver, or an r of 0 before). The encoder and the
+ * decoder call it on the same values (the decoder's own, decoded). Any
+ * int64 inputs are defined: the product fits 127 bits, and the quotient
+ * is reduced mod 2^64 as unsigned, so a peer's garbage decodes to
+ * garbage, never to undefined behaviour (the values' bounds are checked
+ * after). */
+static uint64_t wire__predict(const int64_t *acc, size_t i, int c)
 {
-    if (first || pr == 0)
+    int64_t r = acc[3 * i];
+    if (i == 0 || acc[3 * (i - 1)] == 0)
         return (uint64_t)r;
-    __int128 q = (__int128)r * (__int128)pc / (__int128)pr;
+    __int128 q = (__int128)r * (__int128)acc[3 * (i - 1) + (size_t)c] / (__int128)acc[3 * (i - 1)];
     return (uint64_t)(unsigned __int128)q;
 }
 
@@ -638,12 +642,10 @@ static int wire__body_in(const Radbake__Envelope *env, wire_msg_t *m, rb_err_t *
         for (size_t i = 0; i < r->n_receivers; i++) {
             int64_t *a = o->acc + 3 * i;
             for (int c = 0; c < 3; c++) {
-                if (c == 0 || r->coding == WIRE_CODING_NEIGHBOUR) {
+                if (c == 0 || r->coding == WIRE_CODING_NEIGHBOUR)
                     prev[c] += (uint64_t)ch[c][i]; /* mod 2^64, the encoder's inverse */
-                } else {
-                    const int64_t *pa = a - 3; /* the previous receiver's, decoded */
-                    prev[c] = wire__predict(a[0], i ? pa[0] : 0, i ? pa[c] : 0, i == 0) + (uint64_t)ch[c][i];
-                }
+                else /* from this receiver's r and the one before, decoded */
+                    prev[c] = wire__predict(o->acc, i, c) + (uint64_t)ch[c][i];
                 a[c] = wire__u2i(prev[c]);
             }
         }
@@ -1126,11 +1128,11 @@ static void wire__env_out(const wire_msg_t *m, Radbake__Envelope *env, wire__bod
          * minus their prediction from r (coding 1, the proto's). */
         uint64_t prev = 0;
         for (int i = 0; i < r->nreceivers; i++) {
-            const int64_t *a = r->acc + 3 * (size_t)i, *pa = a - 3;
+            const int64_t *a = r->acc + 3 * (size_t)i;
             ch[0][i] = wire__u2i((uint64_t)a[0] - prev);
             prev = (uint64_t)a[0];
             for (int c = 1; c < 3; c++)
-                ch[c][i] = wire__u2i((uint64_t)a[c] - wire__predict(a[0], i ? pa[0] : 0, i ? pa[c] : 0, i == 0));
+                ch[c][i] = wire__u2i((uint64_t)a[c] - wire__predict(r->acc, (size_t)i, c));
         }
         o->coding = r->nreceivers ? WIRE_CODING_RATIO : 0; /* nothing to say without receivers */
         o->r = ch[0];
