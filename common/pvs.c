@@ -100,6 +100,9 @@ typedef struct vthread {
     int ndepth;
     int *stack;       /* leaves to flood */
     uint64_t *tested, *passed; /* base-pass cache of the portal front test */
+    int *cand;        /* the pruning's candidates, and their centres, radii and distances to a
+                       * separator (SoA: cx, cy, cz, r, d; v->nvp each) */
+    double *cd;
     long long steps;  /* the current portal's flow: frames so far */
     int over;         /* ... past the bound: the flow unwinds */
 } vthread_t;
@@ -436,6 +439,20 @@ static uint64_t *vis__might(vis_t *v, vthread_t *th, int depth)
     return th->might[depth];
 }
 
+/* d[j] = plane_dist(s, (x[j], y[j], z[j])), the same operations in the
+ * same order (so the same bits), over arrays the compiler may vectorise. */
+static void vis__dists(plane_t s, const double *restrict x, const double *restrict y, const double *restrict z,
+                       double *restrict d, int n)
+{
+    int j = 0;
+    for (; j + 2 <= n; j += 2) { /* in pairs, which -O2's block vectoriser packs */
+        d[j] = s.n.x * x[j] + s.n.y * y[j] + s.n.z * z[j] - s.d;
+        d[j + 1] = s.n.x * x[j + 1] + s.n.y * y[j + 1] + s.n.z * z[j + 1] - s.d;
+    }
+    for (; j < n; j++)
+        d[j] = s.n.x * x[j] + s.n.y * y[j] + s.n.z * z[j] - s.d;
+}
+
 static void vis__flow(vis_t *v, vthread_t *th, const vportal_t *src, uint64_t *seen, int leaf,
                       int depth, const vstack_t *prev)
 {
@@ -467,31 +484,53 @@ static void vis__flow(vis_t *v, vthread_t *th, const vportal_t *src, uint64_t *s
          * more than the margin) cannot be seen through this pass nor any
          * pass beyond it, since those lines are a subset of these. */
         if (sep->n) {
+            /* A candidate goes if some separator has it wholly behind:
+             * the same set whatever order the separators are tried in, so
+             * they are taken one at a time over the candidates still
+             * kept, their centres in arrays (the distances are the same
+             * operations as plane_dist's, so the same bits). */
             uint64_t *fm = th->fmight[depth];
+            int nc = 0, nvp = v->nvp;
+            int *cand = th->cand;
+            double *cx = th->cd, *cy = cx + nvp, *cz = cy + nvp, *cr = cz + nvp, *dd = cr + nvp;
             for (int w = 0; w < v->words; w++) {
-                uint64_t x = pm[w], keep = x;
-                for (; x; x &= x - 1) {
+                fm[w] = pm[w];
+                for (uint64_t x = pm[w]; x; x &= x - 1) {
                     int q = w * 64 + __builtin_ctzll(x);
                     const vportal_t *vq = &v->vp[q];
-                    for (int i = 0; i < sep->n; i++) {
-                        double dc = plane_dist(sep->pl[i], vq->center);
-                        if (dc + vq->radius < -v->margin) {
-                            keep &= ~(1ull << (q & 63));
-                            break;
-                        }
-                        if (dc - vq->radius > -v->margin)
-                            continue;
+                    cand[nc] = q;
+                    cx[nc] = vq->center.x, cy[nc] = vq->center.y, cz[nc] = vq->center.z, cr[nc] = vq->radius;
+                    nc++;
+                }
+            }
+            double m = -v->margin;
+            for (int i = 0; i < sep->n && nc; i++) {
+                plane_t s = sep->pl[i];
+                vis__dists(s, cx, cy, cz, dd, nc);
+                int kept = 0;
+                for (int j = 0; j < nc; j++) {
+                    int q = cand[j], drop;
+                    if (dd[j] + cr[j] < m) {
+                        drop = 1;
+                    } else if (dd[j] - cr[j] > m) {
+                        drop = 0;
+                    } else {
+                        const winding_t *wq = v->vp[q].w;
                         int k;
-                        for (k = 0; k < vq->w->n; k++)
-                            if (plane_dist(sep->pl[i], vq->w->p[k]) >= -v->margin)
+                        for (k = 0; k < wq->n; k++)
+                            if (plane_dist(s, wq->p[k]) >= m)
                                 break;
-                        if (k == vq->w->n) {
-                            keep &= ~(1ull << (q & 63));
-                            break;
-                        }
+                        drop = k == wq->n;
+                    }
+                    if (drop) {
+                        fm[q >> 6] &= ~(1ull << (q & 63));
+                    } else {
+                        cand[kept] = q;
+                        cx[kept] = cx[j], cy[kept] = cy[j], cz[kept] = cz[j], cr[kept] = cr[j];
+                        kept++;
                     }
                 }
-                fm[w] = keep;
+                nc = kept;
             }
             pm = fm;
         }
@@ -657,6 +696,8 @@ static void vis__free(vis_t *v, int nthreads)
             free(v->th[t].sep);
             free(v->th[t].stack);
             free(v->th[t].tested);
+            free(v->th[t].cand);
+            free(v->th[t].cd);
             free(v->th[t].passed);
         }
     free(v->th);
@@ -877,6 +918,8 @@ pvs_t *pvs_build(const bsp_t *b, const portal_set_t *ps, const pvs_opts_t *opts,
     for (int t = 0; t < nthreads; t++) {
         v.th[t].stack = rb_malloc((size_t)(v.nvp + 2) * sizeof *v.th[t].stack);
         v.th[t].tested = rb_calloc((size_t)v.words, sizeof(uint64_t));
+        v.th[t].cand = rb_malloc((size_t)(v.nvp + 1) * sizeof *v.th[t].cand);
+        v.th[t].cd = rb_malloc((size_t)(v.nvp + 1) * 5 * sizeof *v.th[t].cd);
         v.th[t].passed = rb_calloc((size_t)v.words, sizeof(uint64_t));
     }
 
