@@ -724,8 +724,9 @@ void bench_service(bench_t *B)
 
     /* The scaling model's inputs: rooms and E1M1 (.map), a fixed 8
      * iterations each, and a generated level of 200k polygons (4: each of
-     * its iterations is over a second of compute), at 1..16 one-thread
-     * workers. Solve-only jobs: the outputs are not what is measured. */
+     * its iterations is most of a second of compute), at 1..16 one-thread
+     * workers. Solve-only jobs, the plain solve (rad_opts_default, as the
+     * figures in docs/scaling.md): the outputs are not what is measured. */
     printf("\nscaling: the busiest process's bytes per iteration at 1..16 workers, and the model (docs/scaling.md)\n");
     bench_print_header();
     bsvc_scene_t e1 = {.label = "svc-e1m1", .map = 1, .max_iterations = 8};
