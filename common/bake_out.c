@@ -486,45 +486,16 @@ static int bake__write_level(bake_t *j, const rad_state_t *st, int why, const ba
     return rc;
 }
 
-int bake_write(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t *o, sink_t *k, rb_err_t *err)
+/* The files of lightmap lm: lightmap.hdr and .png (what --lightmap asks),
+ * scene.obj + scene.mtl, scene.glb (both atlases) and preview.png. */
+static int bake__lightmap_files(const bake_t *j, const lightmap_t *lm, const bake_out_opts_t *o, sink_t *k,
+                                rb_err_t *err)
 {
-    if (j->level)
-        return bake__write_level(j, st, why, o, k, err);
-    bake__times_t t = {0};
-    double t0 = rb_now();
-    bake__mem_t m;
-    int rc;
-    if (o->lighting == BAKE_LIGHTING_NONE) { /* the solution alone */
-        static const lightmap_t none;
-        static const luxel_stats_t nols;
-        if ((rc = bake__open(&m, err)) == 0) {
-            bake__csv(j, st, m.f);
-            rc = bake__put(&m, 0, k, "patches.csv", err);
-        }
-        t.outputs = rb_now() - t0;
-        t.total = j->t.prepare + o->solve_s + t.outputs;
-        if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
-            bake__report(j, st, why, o, &none, &nols, &t, m.f);
-            rc = bake__put(&m, 0, k, "report.json", err);
-        }
-        return rc;
-    }
-    /* the luxel phase: direct light per luxel, the bounce from the patches */
-    luxel_stats_t ls;
-    lightmap_t *lm = bake__lightmap(j, st, o, &ls, 0, err);
-    t.lightmap = rb_now() - t0;
-    if (!lm)
-        return RB_EINVAL;
-    double t1 = rb_now();
-    rc = bake__open(&m, err);
-    if (rc == 0) {
-        bake__csv(j, st, m.f);
-        rc = bake__put(&m, 0, k, "patches.csv", err);
-    }
-    /* the lightmap files hold what --lightmap asks; scene.glb both */
     int irr = o->lightmap == BAKE_LIGHTMAP_IRRADIANCE && lm->incident;
     const image_t *files_im = irr ? lm->incident : lm->atlas;
-    if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
+    bake__mem_t m;
+    int rc = bake__open(&m, err);
+    if (rc == 0) {
         image_write_hdr_stream(files_im, m.f);
         rc = bake__put(&m, 0, k, "lightmap.hdr", err);
     }
@@ -543,10 +514,39 @@ int bake_write(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t 
         rc = bake__glb(j, lm, o, k, err);
     if (rc == 0 && (rc = bake__open(&m, err)) == 0)
         rc = bake__put(&m, bake__preview(j, lm, o, m.f, err), k, "preview.png", err);
+    return rc;
+}
+
+int bake_write(bake_t *j, const rad_state_t *st, int why, const bake_out_opts_t *o, sink_t *k, rb_err_t *err)
+{
+    if (j->level)
+        return bake__write_level(j, st, why, o, k, err);
+    bake__times_t t = {0};
+    double t0 = rb_now();
+    /* the luxel phase: direct light per luxel, the bounce from the patches
+     * (none with --lighting none: the report then has a zero lightmap) */
+    static const lightmap_t no_lightmap;
+    luxel_stats_t ls = {0};
+    lightmap_t *lm = NULL;
+    if (o->lighting != BAKE_LIGHTING_NONE) {
+        lm = bake__lightmap(j, st, o, &ls, 0, err);
+        t.lightmap = rb_now() - t0;
+        if (!lm)
+            return RB_EINVAL;
+    }
+    double t1 = rb_now();
+    bake__mem_t m;
+    int rc = bake__open(&m, err);
+    if (rc == 0) {
+        bake__csv(j, st, m.f);
+        rc = bake__put(&m, 0, k, "patches.csv", err);
+    }
+    if (rc == 0 && lm)
+        rc = bake__lightmap_files(j, lm, o, k, err);
     t.outputs = rb_now() - t1;
     t.total = j->t.prepare + o->solve_s + (rb_now() - t0);
     if (rc == 0 && (rc = bake__open(&m, err)) == 0) {
-        bake__report(j, st, why, o, lm, &ls, &t, m.f);
+        bake__report(j, st, why, o, lm ? lm : &no_lightmap, &ls, &t, m.f);
         rc = bake__put(&m, 0, k, "report.json", err);
     }
     lightmap_free(lm);

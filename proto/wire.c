@@ -639,16 +639,15 @@ static int wire__body_in(const Radbake__Envelope *env, wire_msg_t *m, rb_err_t *
         o->acc = rb_malloc((r->n_receivers ? r->n_receivers : 1) * 3 * sizeof *o->acc);
         uint64_t prev[3] = {0, 0, 0};
         const int64_t *ch[3] = {r->r, r->g, r->b};
-        for (size_t i = 0; i < r->n_receivers; i++) {
-            int64_t *a = o->acc + 3 * i;
+        for (size_t i = 0; i < r->n_receivers; i++)
             for (int c = 0; c < 3; c++) {
+                uint64_t u;
                 if (c == 0 || r->coding == WIRE_CODING_NEIGHBOUR)
-                    prev[c] += (uint64_t)ch[c][i]; /* mod 2^64, the encoder's inverse */
-                else /* from this receiver's r and the one before, decoded */
-                    prev[c] = wire__predict(o->acc, i, c) + (uint64_t)ch[c][i];
-                a[c] = wire__u2i(prev[c]);
+                    u = prev[c] += (uint64_t)ch[c][i]; /* mod 2^64, the encoder's inverse */
+                else /* from this receiver's r, decoded just before, and the receiver before */
+                    u = wire__predict(o->acc, i, c) + (uint64_t)ch[c][i];
+                o->acc[3 * i + (size_t)c] = wire__u2i(u);
             }
-        }
         return 0;
     }
     case RADBAKE__ENVELOPE__BODY_PARTIAL: {
