@@ -55,7 +55,7 @@ void bakeopts_usage(int cmd, FILE *f)
             "  --form-factor area|point form factor method (default area)\n"
             "  --vis-rays K             visibility rays per patch pair, area method (default 4)\n"
             "  --vis-adapt F|off        one ray for a pair whose form factor is below F (default: 0.01\n"
-            "                           for a .bsp, off for .obj and .map)\n"
+            "                           for a .bsp or .map, off for .obj)\n"
             "  --threshold T            stop when unshot < T x emitted (default 1e-3; 5e-4 for a .map,\n"
             "                           which overshoots: its residual counts the light owed back)\n"
             "  --overshoot              overshooting: a shooter also sends an estimate of the light it will\n"

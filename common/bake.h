@@ -171,8 +171,10 @@ int bake_default_overshoot(job_format_t f);
 /* The threshold for a job of format f that does (overshoot 1) or does not
  * overshoot. */
 double bake_default_threshold(job_format_t f, int overshoot);
-/* rad_opts_t.vis_adapt: RAD_VIS_ADAPT_LEVEL for a compiled level, else 0
- * (off: the accuracy suite's 1% holds for every pair traced). */
+/* rad_opts_t.vis_adapt: RAD_VIS_ADAPT_LEVEL for a Quake level (a .bsp or
+ * a .map: measured as accurate as every pair traced against an independent
+ * reference, docs/map.md), else 0 (off: the accuracy suite's 1% holds for
+ * every pair traced, and a furnace's single patches stray past it). */
 double bake_default_vis_adapt(job_format_t f);
 
 /* Progressive refinement on this machine until rad_stop says stop or cb

@@ -42,7 +42,10 @@
  * again a grazing ray decided the other way; nothing else moved. E1M1's
  * three pins moved when a .map bake began to overshoot by default (to
  * 5e-4, bake_default_threshold): with --no-overshoot the same options
- * still give the patches.csv and lightmap.hdr pinned before.
+ * still give the patches.csv and lightmap.hdr pinned before. They moved
+ * again when a .map bake took the light step's rays by form factor
+ * (vis_adapt 0.01, bake_default_vis_adapt): with --vis-adapt off the same
+ * options still give all three pins of before.
  */
 #include "sha256.h"
 #include "test.h"
@@ -150,9 +153,9 @@ TEST(golden_e1m1_default)
     snprintf(opts, sizeof opts, "--materials '%s' --max-iterations 8 --luxel-size 48",
              test_path("scenes/quake/quake.mat"));
     golden("scenes/quake/E1M1-edited-ents.map", opts, 
-           "02c5c010fe94018ff3d7a9db3b408c6d39ceffcfb03551e7654b59666233806d",
-           "e085d0ac4a42eb7c1cc010c4756b89ddc458df6f9d0e8dc9faf76c67cad27db7",
-           "b6d9ebc07db5ea23b93f84579a41c2336579bd0d46c11b65b7147e69954f9b37");
+           "b8244e0766dba337f8d2e236443e295c8deffd3a1af87543a348f7b6a9cb6d29",
+           "ac2a0c656327dd55e7e036f0d1b1ae00fd045e3613f3eebeff7b663e41d1ca69",
+           "2554fe619ad031c8c5ef77897eaa77399f6dbcdaeedc4e334742e42bc3db96ed");
 }
 
 /* The patch lighting of before the luxel phase, bit for bit: the same
