@@ -503,6 +503,7 @@ TEST(bake_cli_map_overshoots_by_default)
         char *json = bake_report(map, dir, opts);
         ASSERT(json_num(json, "overshoot") == over[i]);
         ASSERT(fabs(json_num(json, "threshold") - thr[i]) < 1e-12);
+        ASSERT(json_num(json, "vis_adapt") == 0.01); /* a Quake level's rays by form factor */
         free(json);
         char p[1200];
         snprintf(p, sizeof p, "%s/patches.csv", dir);
@@ -535,6 +536,7 @@ TEST(bake_cli_overshoot_any_worker_count)
         snprintf(opts, sizeof opts, "--patch-size 0.15 --size 32x24 %s", runs[i]);
         char *json = bake_report(scene, dir, opts);
         ASSERT(json_num(json, "overshoot") == (i < 2));
+        ASSERT(json_num(json, "vis_adapt") == 0); /* an OBJ traces every pair */
         it[i] = json_num(json, "iterations");
         const char *a = strstr(json, "\"absorbed\": [");
         ASSERT(a);
