@@ -61,6 +61,7 @@ typedef struct bsvc_scene {
     int max_iterations;        /* 0: to the threshold */
     int shooters_per_leaf;     /* 0: the solve's default */
     int solve_only;            /* 1: --lighting none (the scaling runs: the exchange, not the outputs) */
+    double vis_adapt;          /* rad_opts_t.vis_adapt: 0 every pair all its rays (rad_opts_default) */
 } bsvc_scene_t;
 
 static int bsvc_scene_load(bsvc_scene_t *s, const char *dir, const char *obj, const char *mtl)
@@ -244,6 +245,7 @@ static int bsvc_run(const bsvc_scene_t *s, int nw, int nt, int flags, bsvc_resul
         sb->params.ff = ro.ff;
         sb->params.vis_rays = ro.vis_rays;
         sb->params.shooters_per_leaf = s->shooters_per_leaf ? s->shooters_per_leaf : ro.shooters_per_leaf;
+        sb->params.vis_adapt = s->vis_adapt;
         sb->params.threshold = s->threshold;
         sb->params.clamp = ro.clamp;
         sb->params.seed = ro.seed;
@@ -390,6 +392,7 @@ static double bsvc_single(const bsvc_scene_t *s, int threads, int *iterations)
     ro.max_iterations = s->max_iterations;
     if (s->shooters_per_leaf)
         ro.shooters_per_leaf = s->shooters_per_leaf;
+    ro.vis_adapt = s->vis_adapt;
     double t = rb_now();
     rad_solve(j->rs, st, &ro, NULL, NULL);
     t = rb_now() - t;
@@ -741,6 +744,12 @@ void bench_service(bench_t *B)
     bsvc_scene_t e1s4 = e1;
     e1s4.label = "svc-e1m1-spl4";
     e1s4.shooters_per_leaf = 4;
+    /* E1M1 once more with a .map's default rays by form factor
+     * (bake_default_vis_adapt): about a third of the compute per iteration
+     * for the same sums */
+    bsvc_scene_t e1va = e1;
+    e1va.label = "svc-e1m1-adapt";
+    e1va.vis_adapt = bake_default_vis_adapt(JOB_FORMAT_MAP);
     bsvc_scene_t g200 = {.label = "svc-gen200k", .threshold = 1e-3, .max_iterations = 4, .solve_only = 1};
     char gdir[64] = "";
     int g200_polys = 0;
@@ -748,7 +757,7 @@ void bench_service(bench_t *B)
         fprintf(stderr, "bench: cannot generate the 200k-polygon level\n");
         B->failures++;
     }
-    struct { bsvc_scene_t *s; int polys; } sc[] = {{&big, 2047}, {&e1, 0}, {&e1s4, 0}, {&g200, g200_polys}};
+    struct { bsvc_scene_t *s; int polys; } sc[] = {{&big, 2047}, {&e1, 0}, {&e1va, 0}, {&e1s4, 0}, {&g200, g200_polys}};
     for (size_t i = 0; i < RB_COUNTOF(sc); i++) {
         if (sc[i].s == &g200 && !g200.obj.data)
             continue;
@@ -757,10 +766,10 @@ void bench_service(bench_t *B)
             B->failures++;
             continue;
         }
-        if (sc[i].s == &e1s4) {
+        if (sc[i].s == &e1s4 || sc[i].s == &e1va) {
             if (!e1.obj.data)
                 continue;
-            e1s4.obj = e1.obj; /* e1's bytes, freed once below */
+            sc[i].s->obj = e1.obj; /* e1's bytes, freed once below */
         }
         B->scene = sc[i].s->label;
         B->polys = sc[i].polys;

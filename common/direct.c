@@ -56,6 +56,7 @@
 
 #define DIRECT__PURPOSE_EMIT 0x656d6974u  /* emitter samples of one point */
 #define DIRECT__PURPOSE_PATCH 0x70617463u /* direct_patch: its points, and their key */
+#define DIRECT__PURPOSE_SOURCE 0x73726365u /* direct_patches_at: one point's samples */
 #define DIRECT__DENSITY (16 * DIRECT_MAX_SAMPLES / (2 * M_PI)) /* emitter samples per sr */
 
 struct direct {
@@ -313,17 +314,18 @@ static vec3_t direct__lights(const direct_t *d, direct_scratch_t *sc, const dire
     return q;
 }
 
-/* What the emitter patches deliver to point p (lifted to o, in leaf
- * leaf); sample positions keyed by key. */
-static vec3_t direct__emitters(const direct_t *d, direct_scratch_t *sc, const direct_point_t *p, vec3_t o,
-                               int leaf, uint64_t key, uint64_t *rays)
+/* What the patches list[0..n) deliver to point p (lifted to o, in leaf
+ * leaf) as emitters of radiance L[e] (L NULL: their material's Ke);
+ * sample positions keyed by key. */
+static vec3_t direct__sources(const direct_t *d, direct_scratch_t *sc, const direct_point_t *p, vec3_t o, int leaf,
+                              const int *list, int n, const vec3_t *L, uint64_t key, uint64_t *rays)
 {
     const scene_t *s = d->s;
     const patch_set_t *ps = d->ps;
     plane_t pl = s->polys[p->poly].plane;
     vec3_t q = v3(0, 0, 0);
-    for (int j = 0; j < d->nemit; j++) {
-        int e = d->emit[j];
+    for (int j = 0; j < n; j++) {
+        int e = list[j];
         const patch_t *P = &ps->p[e];
         const vec3_t *pts = &ps->pts[P->first];
         if (P->poly == p->poly || !direct__sees(d, sc, P->leaf, leaf))
@@ -368,7 +370,7 @@ static vec3_t direct__emitters(const direct_t *d, direct_scratch_t *sc, const di
             if (cnt < K)
                 vis = all > 0 ? seen / all : (double)cnt / K;
         }
-        q = v3_add(q, v3_scale(s->mats[s->polys[P->poly].material].ke, f * vis));
+        q = v3_add(q, v3_scale(L ? L[e] : s->mats[s->polys[P->poly].material].ke, f * vis));
     }
     return q;
 }
@@ -390,7 +392,7 @@ static vec3_t direct__at(const direct_t *d, direct_scratch_t *sc, const direct_p
         uint64_t k = rng_hash(d->o.seed, key, (uint64_t)i, 0, 0);
         vec3_t q = direct__lights(d, sc, p, o, leaf, points, &nr);
         if (d->nemit)
-            q = v3_add(q, direct__emitters(d, sc, p, o, leaf, k, &nr));
+            q = v3_add(q, direct__sources(d, sc, p, o, leaf, d->emit, d->nemit, NULL, k, &nr));
         sum = v3_add(sum, q);
     }
     if (rays)
@@ -402,6 +404,20 @@ vec3_t direct_at(const direct_t *d, direct_scratch_t *sc, const direct_point_t *
                  uint64_t *rays)
 {
     return direct__at(d, sc, pts, n, key, 1, rays);
+}
+
+vec3_t direct_patches_at(const direct_t *d, direct_scratch_t *sc, const direct_point_t *p, const int *list, int n,
+                         const vec3_t *L, uint64_t key, uint64_t *rays)
+{
+    assert(p->poly >= 0 && p->poly < d->s->npolys);
+    vec3_t o = v3_add(p->x, v3_scale(d->s->polys[p->poly].plane.n, d->lift));
+    int leaf = p->leaf >= 0 ? p->leaf : bsp_point_leaf(d->b, o);
+    uint64_t nr = 0;
+    vec3_t q = direct__sources(d, sc, p, o, leaf, list, n, L, rng_hash(d->o.seed, key, 0, 0, DIRECT__PURPOSE_SOURCE),
+                               &nr);
+    if (rays)
+        *rays += nr;
+    return q;
 }
 
 /* What the point lights deliver to patch i as the solver delivers it

@@ -119,6 +119,17 @@ void direct_scratch_free(direct_scratch_t *sc);
 vec3_t direct_at(const direct_t *d, direct_scratch_t *sc, const direct_point_t *pts, int n, uint64_t key,
                  uint64_t *rays);
 
+/* What the patches list[0..n) (indices into the patch set) send point p,
+ * each as an emitter of radiance L[list[k]] would (the emitters' rule and
+ * estimator above: the PVS, the point in front of the patch, the exact
+ * unoccluded form factor times the weighted visible fraction of
+ * stratified samples, their count by solid angle), as q (E / pi). For
+ * the final gather's brightest patches (luxel.h), which its cosine rays
+ * would hit too rarely to average. key tells this point apart (samples
+ * are a function of seed, key and the patch). */
+vec3_t direct_patches_at(const direct_t *d, direct_scratch_t *sc, const direct_point_t *p, const int *list, int n,
+                         const vec3_t *L, uint64_t key, uint64_t *rays);
+
 /* The direct part of what the solver's patch i received, estimated over
  * k stratified points of it (ff_sample_polygon, keyed by key): point and
  * spot lights as the solver shoots them (the patch's exact solid angle

@@ -70,6 +70,10 @@ typedef struct luxel__ctx {
     luxel__cell_t *cells;  /* every patch, sorted by (poly, i, j) */
     int *poly_first;       /* per polygon + 1: its range of cells */
     vec3_t *reflected;     /* per patch: L - Ke, what a gather ray brings back */
+    int *hot;              /* the patches the gather samples directly (luxel.h), by polygon */
+    int nhot;
+    int *hot_first;        /* per polygon + 1: its range of hot */
+    uint8_t *is_hot;       /* per patch: 1 if in hot */
     double far, lift, near;
     int gather_side;       /* strata a side; 0: no gather (the bounce interpolated) */
     int incident;          /* luxel_opts_t.incident */
@@ -199,11 +203,63 @@ static double luxel__closed(luxel__ctx_t *c, const luxel__frame_t *f, uint64_t k
     return (double)hits / (side * side);
 }
 
+/* Does point p of polygon poly lie in one of its hot patches? On the
+ * patch's own outline (convex, counter-clockwise about its normal), not
+ * by luxel__patch_at's nearest centroid: what the direct sampling of the
+ * hot patches covers is their outlines, so the rays must leave out
+ * exactly those, or light near their edges would be counted twice or
+ * not at all. */
+static int luxel__inside(const luxel__ctx_t *c, int i, vec3_t p)
+{
+    const patch_t *P = &c->ps->p[i];
+    const vec3_t *v = &c->ps->pts[P->first];
+    for (int e = 0; e < P->npts; e++)
+        if (v3_dot(v3_cross(v3_sub(v[(e + 1) % P->npts], v[e]), v3_sub(p, v[e])), P->n) < 0)
+            return 0;
+    return 1;
+}
+
+static int luxel__in_hot(const luxel__ctx_t *c, int poly, vec3_t p)
+{
+    for (int k = c->hot_first[poly]; k < c->hot_first[poly + 1]; k++)
+        if (luxel__inside(c, c->hot[k], p))
+            return 1;
+    return 0;
+}
+
+/* The patch of polygon poly holding p, which lies in none of its hot
+ * patches: luxel__patch_at's, unless that is a hot one (its nearest
+ * centroid is not its outline); then the one whose outline holds p, else
+ * the nearest centroid of a patch not hot. */
+static int luxel__patch_cool(const luxel__ctx_t *c, int poly, vec3_t p)
+{
+    int pi = luxel__patch_at(c, poly, p);
+    if (pi < 0 || !c->is_hot[pi])
+        return pi;
+    int best = -1;
+    double bd = INFINITY;
+    for (int m = c->poly_first[poly]; m < c->poly_first[poly + 1]; m++) {
+        int q = c->cells[m].patch;
+        if (c->is_hot[q])
+            continue;
+        if (luxel__inside(c, q, p))
+            return q;
+        double d = v3_dist(c->ps->p[q].c, p);
+        if (d < bd)
+            bd = d, best = q;
+    }
+    return best;
+}
+
 /* The final gather at the luxel: the reflected radiance of the patches
  * first hit along side^2 cosine-distributed, stratified directions,
  * averaged (E / pi of the light reflected once by the scene, with the
- * visibility of the luxel itself). Backs of polygons send nothing. */
-static vec3_t luxel__gather(luxel__ctx_t *c, const luxel__frame_t *f, uint64_t key, uint64_t *rays)
+ * visibility of the luxel itself). Backs of polygons send nothing. The
+ * hot patches (luxel.h) are left to the rays: they are sampled on their
+ * own area, as emitters, from x (the gather's point on polygon poly,
+ * below f->o; leaf its leaf or -1), with scratch sc. */
+static vec3_t luxel__gather(luxel__ctx_t *c, direct_scratch_t *sc, const luxel__frame_t *f, vec3_t x, int poly,
+                            int leaf, uint64_t key, uint64_t *rays)
 {
     int side = c->gather_side, n = side * side;
     vec3_t sum = v3(0, 0, 0);
@@ -219,13 +275,24 @@ static vec3_t luxel__gather(luxel__ctx_t *c, const luxel__frame_t *f, uint64_t k
         for (int k = 0; k < m; k++) {
             if (h[k].poly < 0 || v3_dot(c->s->polys[h[k].poly].plane.n, d[k]) >= 0)
                 continue; /* nothing, or its back */
-            int pi = luxel__patch_at(c, h[k].poly, h[k].point);
+            int pi;
+            if (!c->nhot || c->hot_first[h[k].poly] == c->hot_first[h[k].poly + 1])
+                pi = luxel__patch_at(c, h[k].poly, h[k].point);
+            else if (luxel__in_hot(c, h[k].poly, h[k].point))
+                continue; /* sampled on its own below */
+            else
+                pi = luxel__patch_cool(c, h[k].poly, h[k].point);
             if (pi >= 0)
                 sum = v3_add(sum, c->reflected[pi]);
         }
     }
     *rays += (uint64_t)n;
-    return v3_scale(sum, 1.0 / (side * side));
+    vec3_t q = v3_scale(sum, 1.0 / (side * side));
+    if (c->nhot) {
+        direct_point_t pt = {.x = x, .n = f->n, .poly = poly, .leaf = leaf};
+        q = v3_add(q, direct_patches_at(c->d, sc, &pt, c->hot, c->nhot, c->reflected, key, rays));
+    }
+    return q;
 }
 
 static const scene_material_t *luxel__mat(const scene_t *s, int poly)
@@ -275,7 +342,7 @@ static vec3_t luxel__onto(const luxel__ctx_t *c, int poly, vec3_t x)
 
 /* Node k of the gather (luxel.h): its probes, and its gather if any of
  * them is blocked; keyed by its polygon and grid cell. */
-static void luxel__node_at(luxel__ctx_t *c, int k)
+static void luxel__node_at(luxel__ctx_t *c, int k, direct_scratch_t *sc)
 {
     int f = c->node_poly[k], i = k - c->node_first[f];
     long a = c->node_a0[f] + i % c->node_na[f], bb = c->node_b0[f] + i / c->node_na[f];
@@ -284,7 +351,8 @@ static void luxel__node_at(luxel__ctx_t *c, int k)
     vec3_t u = c->basis[f][0], v = c->basis[f][1];
     vec3_t x = v3_add(v3_add(v3_scale(u, (double)a * c->step), v3_scale(v, (double)bb * c->step)),
                       v3_scale(sp->plane.n, sp->plane.d));
-    luxel__frame_t fr = luxel__frame(c, f, luxel__onto(c, f, x));
+    vec3_t on = luxel__onto(c, f, x);
+    luxel__frame_t fr = luxel__frame(c, f, on);
     nd->o = fr.o;
     nd->leaf = c->b ? bsp_point_leaf(c->b, fr.o) : -1;
     nd->ok = !(nd->leaf >= 0 && c->b->leaves[nd->leaf].solid);
@@ -298,20 +366,19 @@ static void luxel__node_at(luxel__ctx_t *c, int k)
     double w = fmin(1, 4 * luxel__closed(c, &fr, rng_at(gk, 1), &rays));
     nd->w = (float)w;
     if (w > 0)
-        nd->g = luxel__gather(c, &fr, gk, &rays);
+        nd->g = luxel__gather(c, sc, &fr, on, f, nd->leaf, gk, &rays);
     nd->rays = (uint32_t)rays;
 }
 
 static void luxel__node(void *ud, int i, int thread)
 {
     luxel__ctx_t *c = ud;
-    (void)thread;
-    luxel__node_at(c, c->node_list[i]);
+    luxel__node_at(c, c->node_list[i], c->sc[thread]);
 }
 
 /* Polygon f's nodes, computed now by this thread unless ready; a thread
  * that finds another computing them waits for it. */
-static void luxel__nodes_of(luxel__ctx_t *c, int f)
+static void luxel__nodes_of(luxel__ctx_t *c, int f, direct_scratch_t *sc)
 {
     int st = atomic_load_explicit(&c->node_state[f], memory_order_acquire);
     if (st == 2)
@@ -320,7 +387,7 @@ static void luxel__nodes_of(luxel__ctx_t *c, int f)
     if (atomic_compare_exchange_strong_explicit(&c->node_state[f], &zero, 1, memory_order_acq_rel,
                                                 memory_order_acquire)) {
         for (int k = c->node_first[f]; k < c->node_first[f + 1]; k++)
-            luxel__node_at(c, k);
+            luxel__node_at(c, k, sc);
         atomic_store_explicit(&c->node_state[f], 2, memory_order_release);
         return;
     }
@@ -403,7 +470,7 @@ static int luxel__from_nodes(luxel__ctx_t *c, const lightmap_luxel_t *x, double 
     if (nn <= 0 || na <= 0)
         return 0;
     int nb = nn / na;
-    luxel__nodes_of(c, f);
+    luxel__nodes_of(c, f, c->sc[x->thread]);
     vec3_t u = c->basis[f][0], v = c->basis[f][1];
     vec3_t p = x->pts[0];
     double su = v3_dot(p, u) / c->step - (double)c->node_a0[f], sv = v3_dot(p, v) / c->step - (double)c->node_b0[f];
@@ -508,7 +575,8 @@ static int luxel__shade(void *ud, const lightmap_luxel_t *x, vec3_t *out)
             uint64_t gk = rng_hash(c->seed, LUXEL__PURPOSE_GATHER, (uint64_t)x->poly, (uint64_t)x->texel, 0);
             luxel__frame_t f = luxel__frame(c, x->poly, x->pts[0]);
             w = fmin(1, 4 * luxel__closed(c, &f, rng_at(gk, 1), &pc->rays));
-            wg = w > 0 ? v3_scale(luxel__gather(c, &f, gk, &pc->rays), w) : v3(0, 0, 0);
+            wg = w > 0 ? v3_scale(luxel__gather(c, c->sc[x->thread], &f, x->pts[0], x->poly, x->leaf, gk, &pc->rays), w)
+                       : v3(0, 0, 0);
             pc->gathered_self += w > 0 && c->nodes;
         }
     }
@@ -633,6 +701,49 @@ static void luxel__counts(luxel__ctx_t *c, const lightmap_t *lm, luxel_stats_t *
     }
 }
 
+/* The gather's hot patches (luxel.h): reflected radiance, summed over the
+ * channels, above LUXEL_HOT times its area-weighted mean over every
+ * patch. A pure function of the solution, so the same set on every
+ * worker. */
+static double luxel__sum3(vec3_t v)
+{
+    return v.x + v.y + v.z;
+}
+
+static void luxel__hot(luxel__ctx_t *c)
+{
+    const patch_set_t *ps = c->ps;
+    int np = c->s->npolys;
+    c->hot_first = rb_calloc((size_t)np + 1, sizeof *c->hot_first);
+    c->is_hot = rb_calloc((size_t)RB_MAX(ps->n, 1), 1);
+    c->hot = NULL;
+    c->nhot = 0;
+    if (c->gather_side <= 0)
+        return;
+    double sum = 0, area = 0;
+    for (int i = 0; i < ps->n; i++) {
+        sum += luxel__sum3(c->reflected[i]) * ps->p[i].area;
+        area += ps->p[i].area;
+    }
+    double cut = area > 0 ? LUXEL_HOT * sum / area : 0;
+    if (!(cut > 0))
+        return;
+    for (int i = 0; i < ps->n; i++)
+        c->hot_first[ps->p[i].poly + 1] += luxel__sum3(c->reflected[i]) > cut;
+    for (int f = 0; f < np; f++)
+        c->hot_first[f + 1] += c->hot_first[f];
+    c->nhot = c->hot_first[np];
+    c->hot = rb_malloc((size_t)RB_MAX(c->nhot, 1) * sizeof *c->hot);
+    int *at = rb_malloc((size_t)RB_MAX(np, 1) * sizeof *at);
+    memcpy(at, c->hot_first, (size_t)np * sizeof *at);
+    for (int i = 0; i < ps->n; i++)
+        if (luxel__sum3(c->reflected[i]) > cut) {
+            c->hot[at[ps->p[i].poly]++] = i;
+            c->is_hot[i] = 1;
+        }
+    free(at);
+}
+
 lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, const patch_set_t *ps,
                            const tracer_t *t, const vec3_t *radiance, double luxel_size, const luxel_opts_t *o,
                            luxel_stats_t *stats, rb_err_t *err)
@@ -684,6 +795,7 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     for (int f = 0; f < s->npolys; f++)
         c.poly_first[f + 1] += c.poly_first[f];
     qsort(c.cells, (size_t)ps->n, sizeof *c.cells, luxel__cell_cmp);
+    luxel__hot(&c);
 
     /* the bounce field: each patch's solution less its direct part */
     double t0 = rb_now();
@@ -731,6 +843,9 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     free(c.bounce);
     free(c.cells);
     free(c.reflected);
+    free(c.hot);
+    free(c.hot_first);
+    free(c.is_hot);
     free(c.poly_first);
     free(c.basis);
     free(c.node_first);

@@ -34,6 +34,18 @@
  *             gathering themselves: 26% fewer gathers; on the Cornell box
  *             the lightmap is within 0.1% RMS of every luxel gathering
  *             itself, and as close to the path tracer.
+ *             Hot patches: a patch reflecting more than LUXEL_HOT times
+ *             the area-weighted mean (a spot light's pool on a ceiling,
+ *             a light against a wall) is hit by a few of the gather's
+ *             rays or by none, and the bounce it gives comes out as
+ *             speckles. The gather leaves such patches to direct
+ *             sampling instead (direct_patches_at: the exact form factor
+ *             times the visible fraction of samples on the patch, as an
+ *             emitter's), and its rays skip the points inside their
+ *             outlines, so each part of the hemisphere is counted once.
+ *             Two seeds' lightmaps of such a level went from 34% of the
+ *             mean apart to 3.7%; a level with no patch that bright
+ *             (E1M1 at its defaults) keeps its bits.
  *
  * Where a channel has rho = 0 there is nothing to reflect: L = Ke.
  *
@@ -63,6 +75,7 @@
 #define LUXEL_GATHER 16        /* the bake's gather: 16 x 16 rays */
 #define LUXEL_MAX_GATHER 64    /* at most 64 x 64 */
 #define LUXEL_GATHER_STEP 2    /* the gather's nodes: every 2 luxels */
+#define LUXEL_HOT 8.0          /* a patch reflecting 8 x the mean is sampled directly by the gather */
 #define LUXEL_DEFAULT_DIV 8    /* the bake's default luxel: an eighth of the patch size */
 
 typedef struct luxel_opts {

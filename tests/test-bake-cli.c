@@ -4,6 +4,7 @@
  * and what bad options and failing outputs do to OUTDIR.
  */
 #include "fixtures.h"
+#include "image.h"
 #include "rb.h"
 #include "test.h"
 #include "wire_conn.h"
@@ -607,4 +608,43 @@ TEST(bake_cli_adaptive_patches_any_worker_count)
         free(x);
         free(y);
     }
+}
+
+/* A spot light aimed at the ceiling (deprecated_bouncecolorscaletest)
+ * lights a few patches 300 times brighter than the level's mean, and the
+ * whole room's bounce comes from them. Cosine rays alone hit them a few
+ * times a gather or not at all: the walls came out speckled, and two
+ * seeds' lightmaps differed by 34% of their mean. Sampled on their own
+ * area (luxel.h, LUXEL_HOT), two seeds must agree within 6%. */
+TEST(bake_cli_map_hot_bounce_not_speckled)
+{
+    const char *map = test_path("scenes/quake/deprecated_bouncecolorscaletest.map");
+    image_t *im[2];
+    for (int i = 0; i < 2; i++) {
+        char dir[1024], opts[64], p[1200];
+        snprintf(dir, sizeof dir, "%s/hot%d", test_tmpdir(), i);
+        snprintf(opts, sizeof opts, "--seed %d --size 32x24", 3 + 4 * i);
+        free(bake_report(map, dir, opts));
+        snprintf(p, sizeof p, "%s/lightmap.hdr", dir);
+        rb_err_t err = {{0}};
+        im[i] = image_read_hdr(p, &err);
+        ASSERT(im[i]);
+    }
+    ASSERT(im[0]->w == im[1]->w && im[0]->h == im[1]->h);
+    double se = 0, sum = 0;
+    long n = 0;
+    for (long t = 0; t < 3L * im[0]->w * im[0]->h; t++) {
+        double a = im[0]->px[t], b = im[1]->px[t];
+        if (a <= 0 && b <= 0)
+            continue;
+        se += (a - b) * (a - b);
+        sum += b;
+        n++;
+    }
+    double rel = sqrt(se / n) / (sum / n);
+    fprintf(stderr, "hot bounce: two seeds %.2f%% RMS of the mean apart over %ld texel channels\n", 100 * rel, n);
+    ASSERT(n > 10000);
+    ASSERT(rel < 0.06);
+    image_free(im[0]);
+    image_free(im[1]);
 }

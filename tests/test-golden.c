@@ -45,7 +45,11 @@
  * still give the patches.csv and lightmap.hdr pinned before. They moved
  * again when a .map bake took the light step's rays by form factor
  * (vis_adapt 0.01, bake_default_vis_adapt): with --vis-adapt off the same
- * options still give all three pins of before.
+ * options still give all three pins of before. The Cornell box's and
+ * E1M1's default lightmaps (and their report.json pins) moved when the
+ * final gather began to sample its hot patches on their own area
+ * (luxel.h, LUXEL_HOT); patches.csv did not, and with no patch hot (the
+ * rooms; LUXEL_HOT set past any patch) every pin of before holds.
  */
 #include "sha256.h"
 #include "test.h"
@@ -132,8 +136,8 @@ TEST(golden_cornell_default)
 {
     golden("scenes/cornell/CornellBox-Original.obj", "", 
            "6ae03fd105382169f1a936904b288588ffc9b60b543d4d651d05a27b4bc44d03",
-           "e0fc7b928c69b8d235badd0e8c7464617f3921ed71d5024707236da25ac1706f",
-           "94de1224d71ce328c60d4917eb5e1e163ddbb43df67dadab438763f342b283a5");
+           "b50edbb72c3039434dc7cae9ac56db6e17587d1b993e0d1e1e1e9f12df292a69",
+           "144d91668b243cb30243634500a882b26998c82f16b44c27a15f677d47a0afee");
 }
 
 TEST(golden_rooms_default)
@@ -154,8 +158,8 @@ TEST(golden_e1m1_default)
              test_path("scenes/quake/quake.mat"));
     golden("scenes/quake/E1M1-edited-ents.map", opts, 
            "b8244e0766dba337f8d2e236443e295c8deffd3a1af87543a348f7b6a9cb6d29",
-           "ac2a0c656327dd55e7e036f0d1b1ae00fd045e3613f3eebeff7b663e41d1ca69",
-           "2554fe619ad031c8c5ef77897eaa77399f6dbcdaeedc4e334742e42bc3db96ed");
+           "28835a7f076fcf3ab12bd9f15493acbb8e3a37906d7dea5d0619fea16c8dd50e",
+           "52f94b7a5981d84523547746ce006c1ffd66e0b7abe83d42f4459ec40cedc221");
 }
 
 /* The patch lighting of before the luxel phase, bit for bit: the same

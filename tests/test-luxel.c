@@ -301,3 +301,76 @@ TEST(luxel_sky_dome_soft_shadow)
     rad_state_free(st);
     bake_free(bk);
 }
+
+/* The final gather's hot patches (luxel.h, LUXEL_HOT): a floor under a
+ * ceiling plate 0.5 above it (so every floor luxel gathers: the plate
+ * closes most of its hemisphere within LUXEL_NEAR patch sizes), the
+ * solution set by hand to one bright 0.5 x 0.5 patch of the plate and
+ * nothing else. A floor luxel's radiance is then rho L F(x -> patch),
+ * F the point-to-rectangle form factor, here a midpoint quadrature of
+ * cos cos / (pi d^2) over the patch. 256 cosine rays would see a patch of
+ * F ~ 0.2 about 50 times, 14% noise a gather; sampled on its own area it
+ * is exact up to the nodes' interpolation. */
+#define HOT_L 40.0
+
+static double hot_truth(const patch_set_t *ps, int j, double px, double py)
+{
+    const patch_t *P = &ps->p[j];
+    double x0 = INFINITY, x1 = -INFINITY, y0 = INFINITY, y1 = -INFINITY, z = P->c.z;
+    for (int k = 0; k < P->npts; k++) {
+        vec3_t v = ps->pts[P->first + k];
+        x0 = fmin(x0, v.x), x1 = fmax(x1, v.x), y0 = fmin(y0, v.y), y1 = fmax(y1, v.y);
+    }
+    int n = 200;
+    double hx = (x1 - x0) / n, hy = (y1 - y0) / n, sum = 0;
+    for (int a = 0; a < n; a++)
+        for (int b = 0; b < n; b++) {
+            double dx = x0 + (a + 0.5) * hx - px, dy = y0 + (b + 0.5) * hy - py, d2 = dx * dx + dy * dy + z * z;
+            sum += z * z / (d2 * d2) / M_PI * hx * hy; /* cos = z / d at both ends */
+        }
+    return RHO * HOT_L * sum;
+}
+
+TEST(luxel_gather_samples_hot_patches)
+{
+    scene_t *s = scene_new();
+    int m = scene_add_material(s, "floor", v3(RHO, RHO, RHO), v3(0, 0, 0));
+    fx_quad(s, v3(-2, -2, 0), v3(2, -2, 0), v3(2, 2, 0), v3(-2, 2, 0), m);
+    fx_quad(s, v3(-2, -2, 0.5), v3(-2, 2, 0.5), v3(2, 2, 0.5), v3(2, -2, 0.5), m); /* facing down */
+    bake_t *bk = fx_bake(s, 0.5, 1, BAKE_READY);
+    const patch_set_t *ps = bk->patches;
+    vec3_t *rad = calloc((size_t)ps->n, sizeof *rad);
+    ASSERT(rad);
+    int hot = -1;
+    for (int i = 0; i < ps->n; i++)
+        if (ps->p[i].poly == 1 && fabs(ps->p[i].c.x - 0.25) < 1e-9 && fabs(ps->p[i].c.y - 0.25) < 1e-9)
+            hot = i;
+    ASSERT(hot >= 0);
+    rad[hot] = v3(HOT_L, HOT_L, HOT_L);
+    luxel_opts_t lo = {.threads = 2, .seed = 1, .gather = LUXEL_GATHER};
+    luxel_stats_t ls;
+    rb_err_t err = {{0}};
+    lightmap_t *lm = luxel_lightmap(bk->scene, bk->bsp, bk->pvs, ps, bk->tracer, rad, 0.0625, &lo, &ls, &err);
+    ASSERT(lm);
+    double peak = hot_truth(ps, hot, 0.25, 0.25), worst = 0, se = 0, sw = 0;
+    int n = 0;
+    for (double x = -0.75; x <= 1.25; x += 0.0625 * 1.3)
+        for (double y = -0.75; y <= 1.25; y += 0.0625 * 1.7) {
+            vec3_t v;
+            ASSERT_EQ(lightmap_sample(lm, 0, v3(x, y, 0), &v), 0);
+            double want = hot_truth(ps, hot, x, y);
+            worst = fmax(worst, fabs(v.x - want) / peak);
+            se += (v.x - want) * (v.x - want);
+            sw += want * want;
+            n++;
+        }
+    fprintf(stderr, "hot patch over the floor: %d points, %.2f%% RMS, worst %.2f%% of the peak off the quadrature; "
+                    "%ld of %ld luxels gathered, %llu rays\n",
+            n, 100 * sqrt(se / sw), 100 * worst, ls.gathered, ls.luxels, (unsigned long long)ls.rays);
+    ASSERT(ls.gathered > ls.luxels / 2);
+    ASSERT(sqrt(se / sw) < 0.02);
+    ASSERT(worst < 0.04);
+    free(rad);
+    lightmap_free(lm);
+    bake_free(bk);
+}
