@@ -203,12 +203,8 @@ static double luxel__closed(luxel__ctx_t *c, const luxel__frame_t *f, uint64_t k
     return (double)hits / (side * side);
 }
 
-/* Does point p of polygon poly lie in one of its hot patches? On the
- * patch's own outline (convex, counter-clockwise about its normal), not
- * by luxel__patch_at's nearest centroid: what the direct sampling of the
- * hot patches covers is their outlines, so the rays must leave out
- * exactly those, or light near their edges would be counted twice or
- * not at all. */
+/* Does p (on patch i's plane) lie within its outline (convex,
+ * counter-clockwise about its normal)? */
 static int luxel__inside(const luxel__ctx_t *c, int i, vec3_t p)
 {
     const patch_t *P = &c->ps->p[i];
@@ -219,6 +215,11 @@ static int luxel__inside(const luxel__ctx_t *c, int i, vec3_t p)
     return 1;
 }
 
+/* Does point p of polygon poly lie in one of its hot patches? By their
+ * outlines, not by luxel__patch_at's nearest centroid: the direct
+ * sampling of the hot patches covers their outlines, so the rays must
+ * leave out exactly those, or the light near their edges would be
+ * counted twice or not at all. */
 static int luxel__in_hot(const luxel__ctx_t *c, int poly, vec3_t p)
 {
     for (int k = c->hot_first[poly]; k < c->hot_first[poly + 1]; k++)
@@ -255,9 +256,9 @@ static int luxel__patch_cool(const luxel__ctx_t *c, int poly, vec3_t p)
  * first hit along side^2 cosine-distributed, stratified directions,
  * averaged (E / pi of the light reflected once by the scene, with the
  * visibility of the luxel itself). Backs of polygons send nothing. The
- * hot patches (luxel.h) are left to the rays: they are sampled on their
- * own area, as emitters, from x (the gather's point on polygon poly,
- * below f->o; leaf its leaf or -1), with scratch sc. */
+ * hot patches (luxel.h) are not left to the rays: they are sampled on
+ * their own area, as emitters, from x (the gather's point on polygon
+ * poly, below f->o; leaf its leaf or -1), with scratch sc. */
 static vec3_t luxel__gather(luxel__ctx_t *c, direct_scratch_t *sc, const luxel__frame_t *f, vec3_t x, int poly,
                             int leaf, uint64_t key, uint64_t *rays)
 {
