@@ -53,9 +53,10 @@
  * Bounds: that worst case is real for a soup of intersecting triangles
  * (500 random ones took over 10 minutes). One portal's flow takes at
  * most PVS_MAX_FLOW_WORK (frames x words); past it the portal keeps its base
- * result. The waves run in chunks of PVS_CHUNK sources, and once the
- * frames of all flows so far pass PVS_FLOW_BUDGET, the sources not yet
- * flowed keep their base results too. Both bounds count frames, and a
+ * result. The waves run in chunks of sources (at least PVS_CHUNK, more
+ * while the budget left has room for them), and once the frames of all
+ * flows so far pass PVS_FLOW_BUDGET, the sources not yet flowed keep
+ * their base results too. Both bounds count frames, and a
  * source's frames depend only on the base results and the earlier waves,
  * so what is capped is the same on any machine and thread count. A base
  * result is conservative (a superset of what the portal sees): the PVS
@@ -77,7 +78,8 @@
  * start-up each. */
 #define PVS_WAVES 64
 
-/* Sources per chunk of a wave: the budget is looked at between chunks. */
+/* Sources per chunk of a wave, at the least: the budget is looked at
+ * between chunks (pvs_build). */
 #define PVS_CHUNK 16
 
 /* A portal seen from the leaf it leaves. */
@@ -952,8 +954,17 @@ pvs_t *pvs_build(const bsp_t *b, const portal_set_t *ps, const pvs_opts_t *opts,
     free(keys);
     long long budget = opts && opts->flow_budget > 0 ? opts->flow_budget : RB_MAX(1, PVS_FLOW_BUDGET / v.words);
     for (v.cur_wave = 0; v.cur_wave < v.nwaves; v.cur_wave++)
-        for (int k = v.wave_first[v.cur_wave]; k < v.wave_first[v.cur_wave + 1]; k += PVS_CHUNK) {
-            int n = RB_MIN(PVS_CHUNK, v.wave_first[v.cur_wave + 1] - k);
+        for (int k = v.wave_first[v.cur_wave], n; k < v.wave_first[v.cur_wave + 1]; k += n) {
+            /* A chunk holds as many sources as the budget left has room
+             * for, each flow taking at most max_steps + 1 frames, and at
+             * least PVS_CHUNK: so it passes the budget by no more than
+             * PVS_CHUNK flows, as fixed chunks did, with fewer barriers,
+             * at each of which one long flow holds up the threads (E1M1:
+             * 3.0 to 2.8 s on 2 cores). The frames so far are the same on
+             * any machine, and so are the chunks. */
+            long long used = atomic_load(&v.total_steps);
+            long long room = used < budget ? (budget - used) / (v.max_steps + 1) : 0;
+            n = (int)RB_MIN((long long)(v.wave_first[v.cur_wave + 1] - k), RB_MAX((long long)PVS_CHUNK, room));
             if (atomic_load(&v.total_steps) >= budget || (v.cancel && *v.cancel)) {
                 /* over the budget: the rest keep their base results */
                 for (int i = 0; i < n; i++) {
