@@ -745,8 +745,8 @@ void bench_service(bench_t *B)
     e1s4.label = "svc-e1m1-spl4";
     e1s4.shooters_per_leaf = 4;
     /* E1M1 once more with a .map's default rays by form factor
-     * (bake_default_vis_adapt): about a third of the compute per iteration
-     * for the same sums */
+     * (bake_default_vis_adapt): less compute per iteration for the same
+     * sums (its first 8 iterations: 127 ms against 188, one thread) */
     bsvc_scene_t e1va = e1;
     e1va.label = "svc-e1m1-adapt";
     e1va.vis_adapt = bake_default_vis_adapt(JOB_FORMAT_MAP);
