@@ -706,6 +706,20 @@ static void luxel__counts(luxel__ctx_t *c, const lightmap_t *lm, luxel_stats_t *
  * channels, above LUXEL_HOT times its area-weighted mean over every
  * patch. A pure function of the solution, so the same set on every
  * worker. */
+typedef struct luxel__rank {
+    double v;
+    int i;
+} luxel__rank_t;
+
+/* Brightest first, then the lower index. */
+static int luxel__rank_cmp(const void *x, const void *y)
+{
+    const luxel__rank_t *a = x, *b = y;
+    if (a->v != b->v)
+        return a->v > b->v ? -1 : 1;
+    return (a->i > b->i) - (a->i < b->i);
+}
+
 static double luxel__sum3(vec3_t v)
 {
     return v.x + v.y + v.z;
@@ -729,8 +743,22 @@ static void luxel__hot(luxel__ctx_t *c)
     double cut = area > 0 ? LUXEL_HOT * sum / area : 0;
     if (!(cut > 0))
         return;
+    /* At most LUXEL_MAX_HOT of them, the brightest (ties to the lower
+     * index: the same set on any machine): each gather visits every hot
+     * patch its leaf sees. */
+    int nc = 0;
+    luxel__rank_t *r = rb_malloc((size_t)RB_MAX(ps->n, 1) * sizeof *r);
     for (int i = 0; i < ps->n; i++)
-        c->hot_first[ps->p[i].poly + 1] += luxel__sum3(c->reflected[i]) > cut;
+        if (luxel__sum3(c->reflected[i]) > cut)
+            r[nc++] = (luxel__rank_t){luxel__sum3(c->reflected[i]), i};
+    if (nc > LUXEL_MAX_HOT)
+        qsort(r, (size_t)nc, sizeof *r, luxel__rank_cmp);
+    nc = RB_MIN(nc, LUXEL_MAX_HOT);
+    for (int k = 0; k < nc; k++)
+        c->is_hot[r[k].i] = 1;
+    free(r);
+    for (int i = 0; i < ps->n; i++)
+        c->hot_first[ps->p[i].poly + 1] += c->is_hot[i];
     for (int f = 0; f < np; f++)
         c->hot_first[f + 1] += c->hot_first[f];
     c->nhot = c->hot_first[np];
@@ -738,10 +766,8 @@ static void luxel__hot(luxel__ctx_t *c)
     int *at = rb_malloc((size_t)RB_MAX(np, 1) * sizeof *at);
     memcpy(at, c->hot_first, (size_t)np * sizeof *at);
     for (int i = 0; i < ps->n; i++)
-        if (luxel__sum3(c->reflected[i]) > cut) {
+        if (c->is_hot[i])
             c->hot[at[ps->p[i].poly]++] = i;
-            c->is_hot[i] = 1;
-        }
     free(at);
 }
 
@@ -831,6 +857,7 @@ lightmap_t *luxel_lightmap(const scene_t *s, const bsp_t *b, const pvs_t *pvs, c
     if (lm && stats) {
         stats->luxels = lm->stats.inside + lm->stats.edge;
         stats->gather_nodes = c.nnodes;
+        stats->hot_patches = c.nhot;
         stats->bounce_s = t1 - t0;
         stats->luxel_s = t2 - t1;
         luxel__faces(s, b, ps, radiance, lm, stats);

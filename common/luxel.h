@@ -35,7 +35,8 @@
  *             the lightmap is within 0.1% RMS of every luxel gathering
  *             itself, and as close to the path tracer.
  *             Hot patches: a patch reflecting more than LUXEL_HOT times
- *             the area-weighted mean (a spot light's pool on a ceiling,
+ *             the area-weighted mean (the brightest LUXEL_MAX_HOT of
+ *             them; a spot light's pool on a ceiling,
  *             a light against a wall) is hit by a few of the gather's
  *             rays or by none, and the bounce it gives comes out as
  *             speckles. The gather leaves such patches to direct
@@ -76,6 +77,7 @@
 #define LUXEL_MAX_GATHER 64    /* at most 64 x 64 */
 #define LUXEL_GATHER_STEP 2    /* the gather's nodes: every 2 luxels */
 #define LUXEL_HOT 8.0          /* a patch reflecting 8 x the mean is sampled directly by the gather */
+#define LUXEL_MAX_HOT 256      /* the brightest 256 of them at the most */
 #define LUXEL_DEFAULT_DIV 8    /* the bake's default luxel: an eighth of the patch size */
 
 typedef struct luxel_opts {
@@ -128,6 +130,7 @@ typedef struct luxel_stats {
     long gathered;        /* luxels whose bounce came from a final gather */
     long gather_nodes;    /* the gather's nodes (luxel.h) */
     long gathered_self;   /* luxels that gathered themselves, their nodes unusable */
+    int hot_patches;      /* patches the gather sampled directly (LUXEL_HOT, at most LUXEL_MAX_HOT) */
     uint64_t rays;        /* every ray of the phase: shadow, probe and gather rays, the
                            * patches' direct estimates and the bounce kernel's visibility */
     double bounce_s;      /* the patches' direct estimates and bounce field */

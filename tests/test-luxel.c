@@ -313,7 +313,8 @@ TEST(luxel_sky_dome_soft_shadow)
  * is exact up to the nodes' interpolation. */
 #define HOT_L 40.0
 
-static double hot_truth(const patch_set_t *ps, int j, double px, double py)
+/* rho HOT_L F(floor point -> patch j), an n x n midpoint rule */
+static double hot_truth(const patch_set_t *ps, int j, double px, double py, int n)
 {
     const patch_t *P = &ps->p[j];
     double x0 = INFINITY, x1 = -INFINITY, y0 = INFINITY, y1 = -INFINITY, z = P->c.z;
@@ -321,7 +322,6 @@ static double hot_truth(const patch_set_t *ps, int j, double px, double py)
         vec3_t v = ps->pts[P->first + k];
         x0 = fmin(x0, v.x), x1 = fmax(x1, v.x), y0 = fmin(y0, v.y), y1 = fmax(y1, v.y);
     }
-    int n = 200;
     double hx = (x1 - x0) / n, hy = (y1 - y0) / n, sum = 0;
     for (int a = 0; a < n; a++)
         for (int b = 0; b < n; b++) {
@@ -352,13 +352,13 @@ TEST(luxel_gather_samples_hot_patches)
     rb_err_t err = {{0}};
     lightmap_t *lm = luxel_lightmap(bk->scene, bk->bsp, bk->pvs, ps, bk->tracer, rad, 0.0625, &lo, &ls, &err);
     ASSERT(lm);
-    double peak = hot_truth(ps, hot, 0.25, 0.25), worst = 0, se = 0, sw = 0;
+    double peak = hot_truth(ps, hot, 0.25, 0.25, 200), worst = 0, se = 0, sw = 0;
     int n = 0;
     for (double x = -0.75; x <= 1.25; x += 0.0625 * 1.3)
         for (double y = -0.75; y <= 1.25; y += 0.0625 * 1.7) {
             vec3_t v;
             ASSERT_EQ(lightmap_sample(lm, 0, v3(x, y, 0), &v), 0);
-            double want = hot_truth(ps, hot, x, y);
+            double want = hot_truth(ps, hot, x, y, 200);
             worst = fmax(worst, fabs(v.x - want) / peak);
             se += (v.x - want) * (v.x - want);
             sw += want * want;
@@ -371,6 +371,57 @@ TEST(luxel_gather_samples_hot_patches)
     ASSERT(sqrt(se / sw) < 0.02);
     ASSERT(worst < 0.04);
     free(rad);
+    lightmap_free(lm);
+    bake_free(bk);
+}
+
+/* Past LUXEL_MAX_HOT candidates the brightest are sampled and the rest
+ * left to the rays: 300 bright patches of 0.1 on a plate 0.2 over the
+ * floor (each above 8 times the mean), their radiance rising with their
+ * index. The floor's
+ * mean still follows the sum of their form factors, within what the
+ * rays' noise averages to over the floor. */
+TEST(luxel_gather_hot_patches_capped)
+{
+    scene_t *s = scene_new();
+    int m = scene_add_material(s, "floor", v3(RHO, RHO, RHO), v3(0, 0, 0));
+    fx_quad(s, v3(-2, -2, 0), v3(2, -2, 0), v3(2, 2, 0), v3(-2, 2, 0), m);
+    fx_quad(s, v3(-2, -2, 0.2), v3(-2, 2, 0.2), v3(2, 2, 0.2), v3(2, -2, 0.2), m); /* within LUXEL_NEAR patches */
+    bake_t *bk = fx_bake(s, 0.1, 1, BAKE_READY);
+    const patch_set_t *ps = bk->patches;
+    vec3_t *rad = calloc((size_t)ps->n, sizeof *rad);
+    int *bright = calloc((size_t)ps->n, sizeof *bright);
+    ASSERT(rad && bright);
+    int nb = 0;
+    for (int i = 0; i < ps->n && nb < 300; i++)
+        if (ps->p[i].poly == 1 && i % 5 == 0) {
+            double L = HOT_L * (1 + 1e-3 * nb);
+            rad[i] = v3(L, L, L);
+            bright[nb++] = i;
+        }
+    ASSERT_EQ(nb, 300);
+    luxel_opts_t lo = {.threads = 2, .seed = 1, .gather = LUXEL_GATHER};
+    luxel_stats_t ls;
+    rb_err_t err = {{0}};
+    lightmap_t *lm = luxel_lightmap(bk->scene, bk->bsp, bk->pvs, ps, bk->tracer, rad, 0.0625, &lo, &ls, &err);
+    ASSERT(lm);
+    ASSERT_EQ(ls.hot_patches, LUXEL_MAX_HOT);
+    double got = 0, want = 0;
+    int n = 0;
+    for (double x = -1.5; x <= 1.5; x += 0.19)
+        for (double y = -1.5; y <= 1.5; y += 0.23) {
+            vec3_t v;
+            ASSERT_EQ(lightmap_sample(lm, 0, v3(x, y, 0), &v), 0);
+            got += v.x;
+            for (int k = 0; k < nb; k++)
+                want += hot_truth(ps, bright[k], x, y, 8) * rad[bright[k]].x / HOT_L;
+            n++;
+        }
+    fprintf(stderr, "capped hot patches: %d of %d sampled; floor mean %.5g against %.5g (%+.2f%%) over %d points\n",
+            ls.hot_patches, nb, got / n, want / n, 100 * (got / want - 1), n);
+    ASSERT(fabs(got / want - 1) < 0.03);
+    free(rad);
+    free(bright);
     lightmap_free(lm);
     bake_free(bk);
 }
