@@ -375,6 +375,15 @@ static vec3_t direct__sources(const direct_t *d, direct_scratch_t *sc, const dir
     return q;
 }
 
+/* Point p lifted off its face into *o, as every shadow ray from it
+ * starts; returns its leaf (p->leaf, else the lifted point's). */
+static int direct__lift(const direct_t *d, const direct_point_t *p, vec3_t *o)
+{
+    assert(p->poly >= 0 && p->poly < d->s->npolys);
+    *o = v3_add(p->x, v3_scale(d->s->polys[p->poly].plane.n, d->lift));
+    return p->leaf >= 0 ? p->leaf : bsp_point_leaf(d->b, *o);
+}
+
 /* direct_at, the point lights left out unless points. */
 static vec3_t direct__at(const direct_t *d, direct_scratch_t *sc, const direct_point_t *pts, int n, uint64_t key,
                          int points, uint64_t *rays)
@@ -385,9 +394,8 @@ static vec3_t direct__at(const direct_t *d, direct_scratch_t *sc, const direct_p
         return sum;
     for (int i = 0; i < n; i++) {
         const direct_point_t *p = &pts[i];
-        assert(p->poly >= 0 && p->poly < d->s->npolys);
-        vec3_t o = v3_add(p->x, v3_scale(d->s->polys[p->poly].plane.n, d->lift));
-        int leaf = p->leaf >= 0 ? p->leaf : bsp_point_leaf(d->b, o);
+        vec3_t o;
+        int leaf = direct__lift(d, p, &o);
         /* Sample i's own stream: supersamples of one luxel are independent. */
         uint64_t k = rng_hash(d->o.seed, key, (uint64_t)i, 0, 0);
         vec3_t q = direct__lights(d, sc, p, o, leaf, points, &nr);
@@ -409,9 +417,8 @@ vec3_t direct_at(const direct_t *d, direct_scratch_t *sc, const direct_point_t *
 vec3_t direct_patches_at(const direct_t *d, direct_scratch_t *sc, const direct_point_t *p, const int *list, int n,
                          const vec3_t *L, uint64_t key, uint64_t *rays)
 {
-    assert(p->poly >= 0 && p->poly < d->s->npolys);
-    vec3_t o = v3_add(p->x, v3_scale(d->s->polys[p->poly].plane.n, d->lift));
-    int leaf = p->leaf >= 0 ? p->leaf : bsp_point_leaf(d->b, o);
+    vec3_t o;
+    int leaf = direct__lift(d, p, &o);
     uint64_t nr = 0;
     vec3_t q = direct__sources(d, sc, p, o, leaf, list, n, L, rng_hash(d->o.seed, key, 0, 0, DIRECT__PURPOSE_SOURCE),
                                &nr);

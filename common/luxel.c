@@ -277,7 +277,7 @@ static vec3_t luxel__gather(luxel__ctx_t *c, direct_scratch_t *sc, const luxel__
             if (h[k].poly < 0 || v3_dot(c->s->polys[h[k].poly].plane.n, d[k]) >= 0)
                 continue; /* nothing, or its back */
             int pi;
-            if (!c->nhot || c->hot_first[h[k].poly] == c->hot_first[h[k].poly + 1])
+            if (c->hot_first[h[k].poly] == c->hot_first[h[k].poly + 1]) /* no hot patch on it */
                 pi = luxel__patch_at(c, h[k].poly, h[k].point);
             else if (luxel__in_hot(c, h[k].poly, h[k].point))
                 continue; /* sampled on its own below */
@@ -702,10 +702,6 @@ static void luxel__counts(luxel__ctx_t *c, const lightmap_t *lm, luxel_stats_t *
     }
 }
 
-/* The gather's hot patches (luxel.h): reflected radiance, summed over the
- * channels, above LUXEL_HOT times its area-weighted mean over every
- * patch. A pure function of the solution, so the same set on every
- * worker. */
 typedef struct luxel__rank {
     double v;
     int i;
@@ -725,6 +721,10 @@ static double luxel__sum3(vec3_t v)
     return v.x + v.y + v.z;
 }
 
+/* The gather's hot patches (luxel.h): reflected radiance, summed over the
+ * channels, above LUXEL_HOT times its area-weighted mean over every
+ * patch. A pure function of the solution, so the same set on every
+ * worker. */
 static void luxel__hot(luxel__ctx_t *c)
 {
     const patch_set_t *ps = c->ps;
@@ -748,9 +748,11 @@ static void luxel__hot(luxel__ctx_t *c)
      * patch its leaf sees. */
     int nc = 0;
     luxel__rank_t *r = rb_malloc((size_t)RB_MAX(ps->n, 1) * sizeof *r);
-    for (int i = 0; i < ps->n; i++)
-        if (luxel__sum3(c->reflected[i]) > cut)
-            r[nc++] = (luxel__rank_t){luxel__sum3(c->reflected[i]), i};
+    for (int i = 0; i < ps->n; i++) {
+        double v = luxel__sum3(c->reflected[i]);
+        if (v > cut)
+            r[nc++] = (luxel__rank_t){v, i};
+    }
     if (nc > LUXEL_MAX_HOT)
         qsort(r, (size_t)nc, sizeof *r, luxel__rank_cmp);
     nc = RB_MIN(nc, LUXEL_MAX_HOT);
