@@ -37,6 +37,13 @@
  *   - the separators of a step are computed once and shared by every
  *     portal of the leaf that does not cut the source.
  *
+ * Stopping early (this one does coarsen the PVS, never wrongly): a chain
+ * is not followed further once at most v->few of the portals it might
+ * still lead to are unseen; they are taken as seen. Most of a flow's
+ * frames are spent deep in chains confirming the last few portals, and a
+ * leaf seen too many costs the solve a ray per patch pair at most (pvs.h,
+ * PVS_FEW, for the measured trade).
+ *
  * Determinism: the flow runs in PVS_WAVES waves of source portals, ordered
  * by base-result size; within a wave the sources run in parallel, each
  * reading only the base results and the final results of earlier waves and
@@ -128,6 +135,7 @@ typedef struct vis {
     pvs_progress_fn progress;
     void *progress_ud;
     long long max_steps;       /* frames one portal's flow may take */
+    int few;                   /* a chain stops with at most this many candidates unseen (0: never) */
     atomic_int capped;         /* portals whose flow passed it */
     atomic_llong most_steps;   /* the most frames a finished flow took */
     atomic_llong total_steps;  /* frames of every flow */
@@ -537,6 +545,18 @@ static void vis__flow(vis_t *v, vthread_t *th, const vportal_t *src, uint64_t *s
             pm = fm;
         }
     }
+    /* Little left to find (pvs.h, PVS_FEW): the few candidates not yet
+     * seen are taken as seen, a superset of what the chain would find. */
+    if (v->few > 0) {
+        int unseen = 0;
+        for (int w = 0; w < v->words && unseen <= v->few; w++)
+            unseen += __builtin_popcountll(pm[w] & ~seen[w]);
+        if (unseen <= v->few) {
+            for (int w = 0; w < v->words; w++)
+                seen[w] |= pm[w];
+            return;
+        }
+    }
     for (int k = v->leaf_first[leaf]; k < v->leaf_first[leaf + 1]; k++) {
         int pi = v->leaf_vp[k];
         if (!bit_get(pm, pi))
@@ -910,6 +930,7 @@ pvs_t *pvs_build(const bsp_t *b, const portal_set_t *ps, const pvs_opts_t *opts,
     v.progress_ud = opts ? opts->progress_ud : NULL;
     v.max_steps = opts && opts->max_flow_steps > 0 ? opts->max_flow_steps : RB_MAX(1, PVS_MAX_FLOW_WORK / v.words);
     v.cancel = opts ? opts->cancel : NULL;
+    v.few = !opts || opts->few == 0 ? (v.nvp >= PVS_FEW_PORTALS ? PVS_FEW : 0) : RB_MAX(opts->few, 0);
     atomic_init(&v.capped, 0);
     atomic_init(&v.most_steps, 0);
     atomic_init(&v.total_steps, 0);

@@ -62,12 +62,24 @@ typedef void (*pvs_progress_fn)(void *ud, int done, int total);
  * every empty leaf (44,721 directed portals; Quake 2's base1 has 13,202). */
 #define PVS_MAX_BASE_WORK 2e9
 #define PVS_FLOW_BUDGET 10000000000LL
+/* A flow stops following a chain once at most PVS_FEW of the portals it
+ * might still lead to are unseen, and takes them as seen (pvs.c): a
+ * trade of the PVS's time against the solve's and the luxels' (docs/map.md
+ * "Chains stopped with little left to find"). */
+#define PVS_FEW 8
+/* ... on levels of at least this many directed portals: on smaller ones
+ * the full flow takes a fraction of a second, and a few portals are a
+ * large part of what a leaf sees (E1M1 has 7,246). */
+#define PVS_FEW_PORTALS 2048
 
 typedef struct pvs_opts {
     int threads;          /* 0: all cores */
     unsigned long long max_bytes; /* 0: PVS_MAX_BYTES */
     long long max_flow_steps; /* frames one portal's flow may take; 0: PVS_MAX_FLOW_WORK / words */
     long long flow_budget;    /* frames of all flows; 0: PVS_FLOW_BUDGET / words */
+    int few;                  /* a chain stops with at most this many portals unseen (pvs.c);
+                               * 0: PVS_FEW from PVS_FEW_PORTALS on, else never;
+                               * < 0: never (the full flow) */
     const volatile int *cancel; /* not NULL: the build stops (RB_ECANCEL) once *cancel is set */
     pvs_progress_fn progress;
     void *progress_ud;

@@ -50,6 +50,12 @@
  * final gather began to sample its hot patches on their own area
  * (luxel.h, LUXEL_HOT); patches.csv did not, and with no patch hot (the
  * rooms; LUXEL_HOT set past any patch) every pin of before holds.
+ * The rooms' and E1M1's report.json pins moved when the PVS's flow began
+ * to stop chains with few portals left unseen (pvs.h, PVS_FEW): more
+ * leaves seen, so more rays (stats.pvs_mean_visible_leaves, result.rays,
+ * lighting.rays); the pairs it adds see nothing, and patches.csv and
+ * lightmap.hdr kept their bytes. With PVS_FEW_PORTALS set past their
+ * portal counts every pin of before holds.
  */
 #include "sha256.h"
 #include "test.h"
@@ -145,7 +151,7 @@ TEST(golden_rooms_default)
     golden("scenes/rooms/rooms.obj", "", 
            "16d5d7f7da9df522c5ca390b15639edbf6bc066ff3c3ac6ffaf64b0a2733acd3",
            "0b0d06c413572187754fcd57f09b384c564054192485ba0457eb72f79412403d",
-           "ace2160855ba4599b40f6333df70aaa554dd3f217d39c6ed1b81e9cfb7e34861");
+           "8b5e22f6ab368d70eb5daea0ba4e7e270d2aa42895e309cee2e5ccc14b4f3ff7");
 }
 
 /* E1M1 at its default patches, the first 8 iterations (the whole bake is
@@ -159,7 +165,7 @@ TEST(golden_e1m1_default)
     golden("scenes/quake/E1M1-edited-ents.map", opts, 
            "b8244e0766dba337f8d2e236443e295c8deffd3a1af87543a348f7b6a9cb6d29",
            "28835a7f076fcf3ab12bd9f15493acbb8e3a37906d7dea5d0619fea16c8dd50e",
-           "52f94b7a5981d84523547746ce006c1ffd66e0b7abe83d42f4459ec40cedc221");
+           "59f04bf4d07ade453bdb56cbf258c02eee68f465a5b096571a2fffc58f8d83bc");
 }
 
 /* The patch lighting of before the luxel phase, bit for bit: the same

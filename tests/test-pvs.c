@@ -565,7 +565,7 @@ TEST(pvs_flow_bounds_are_conservative_and_deterministic)
     bsp_t *b = bsp_build(s, NULL, &err);
     portal_set_t *ps = portal_build(b, &err);
     ASSERT(b && ps);
-    pvs_opts_t full = {.threads = 2};
+    pvs_opts_t full = {.threads = 2, .few = -1};
     pvs_t *exact = pvs_build(b, ps, &full, &err);
     ASSERT(exact && exact->capped_portals == 0 && exact->most_flow_steps > 4);
     int rb = (b->nleaves + 7) / 8;
@@ -579,7 +579,7 @@ TEST(pvs_flow_bounds_are_conservative_and_deterministic)
             budget = exact->flow_steps / 2; /* the budget runs out half-way */
         pvs_t *v[2];
         for (int t = 0; t < 2; t++) {
-            pvs_opts_t o = {.threads = t + 1, .max_flow_steps = caps[k].steps, .flow_budget = budget};
+            pvs_opts_t o = {.threads = t + 1, .max_flow_steps = caps[k].steps, .flow_budget = budget, .few = -1};
             v[t] = pvs_build(b, ps, &o, &err);
             ASSERT(v[t]);
         }
@@ -609,4 +609,66 @@ TEST(pvs_flow_bounds_are_conservative_and_deterministic)
     portal_free(ps);
     bsp_free(b);
     scene_free(s);
+}
+
+/* Is every leaf a sees in x also seen in y? */
+static int pvs_subset(const pvs_t *x, const pvs_t *y, uint8_t *rx, uint8_t *ry)
+{
+    for (int l = 0; l < x->nleaves; l++) {
+        pvs_row(x, l, rx);
+        pvs_row(y, l, ry);
+        for (int i = 0; i < x->row_bytes; i++)
+            if (rx[i] & ~ry[i])
+                return 0;
+    }
+    return 1;
+}
+
+/* Stopping a chain with few portals left unseen (pvs.h, few): the PVS
+ * lies between the full flow's and the base pass's (few past every
+ * portal: the first frame stops), it takes fewer frames than the full
+ * flow and keeps most of its culling, it is the same at 1 and 2 threads,
+ * and clear sight lines join leaves it says see each other. */
+TEST(pvs_few_left_stops_early_conservatively)
+{
+    static grid_t g;
+    grid_dungeon(&g, 24, 24, 2, 8, 101);
+    world_t w = world_build(grid_scene(&g), 2);
+    rb_err_t err = {{0}};
+    pvs_opts_t fo = {.threads = 2, .few = -1}, bo = {.threads = 2, .few = 1 << 30};
+    pvs_t *exact = pvs_build(w.b, w.ps, &fo, &err), *base = pvs_build(w.b, w.ps, &bo, &err);
+    ASSERT(exact && base);
+    ASSERT(base->visible_pairs > exact->visible_pairs); /* the flow culls here */
+    uint8_t *rx = malloc((size_t)exact->row_bytes), *ry = malloc((size_t)exact->row_bytes);
+    pvs_t *one = NULL;
+    for (int t = 2; t >= 1; t--) {
+        pvs_opts_t o = {.threads = t, .few = 8};
+        pvs_t *v = pvs_build(w.b, w.ps, &o, &err);
+        ASSERT(v);
+        if (!one) {
+            one = v;
+            continue;
+        }
+        ASSERT(v->row_offset[w.b->nleaves] == one->row_offset[w.b->nleaves]);
+        ASSERT(!memcmp(v->data, one->data, v->row_offset[w.b->nleaves]));
+        pvs_free(v);
+    }
+    ASSERT(pvs_subset(exact, one, rx, ry) && pvs_subset(one, base, rx, ry));
+    ASSERT(one->flow_steps < exact->flow_steps);
+    ASSERT(one->visible_pairs < base->visible_pairs);
+    printf("  %d directed portals: visible pairs %lld full flow (%lld frames), %lld few=8 (%lld frames), "
+           "%lld base pass\n",
+           one->flow_portals, exact->visible_pairs, exact->flow_steps, one->visible_pairs, one->flow_steps,
+           base->visible_pairs);
+    pvs_t *dflt = w.v; /* sight lines against the few=8 PVS */
+    w.v = one;
+    fx_rng_t r = {31};
+    ASSERT(check_random_pairs(&g, &w, 3000, &r) > 100);
+    w.v = dflt;
+    free(rx);
+    free(ry);
+    pvs_free(one);
+    pvs_free(exact);
+    pvs_free(base);
+    world_free(&w);
 }
