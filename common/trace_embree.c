@@ -114,13 +114,13 @@ int trace__embree_new(tracer_t *t, rb_err_t *err)
     e->scene = rtcNewScene(e->dev);
     rtcSetSceneBuildQuality(e->scene, RTC_BUILD_QUALITY_HIGH);
     /* Robust: no optimisations that cost arithmetic accuracy (about 5%
-     * slower on the level measured in occluded_many). */
-    rtcSetSceneFlags(e->scene, RTC_SCENE_FLAG_ROBUST);
+     * slower on the level measured in occluded_many). The filter is the
+     * context's, not the geometry's, so that a call may go without it
+     * (trace__embree_first_hit_many). */
+    rtcSetSceneFlags(e->scene, RTC_SCENE_FLAG_ROBUST | RTC_SCENE_FLAG_CONTEXT_FILTER_FUNCTION);
     if (e->ntris > 0) { /* else an empty scene: nothing is ever hit */
         RTCGeometry g = rtcNewGeometry(e->dev, RTC_GEOMETRY_TYPE_TRIANGLE);
         rtcSetGeometryBuildQuality(g, RTC_BUILD_QUALITY_HIGH);
-        rtcSetGeometryIntersectFilterFunction(g, trace__embree_filter);
-        rtcSetGeometryOccludedFilterFunction(g, trace__embree_filter);
         float *vb = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, 3 * sizeof(float),
                                             (size_t)RB_MAX(s->nverts, 1));
         unsigned *ib = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(unsigned),
@@ -209,6 +209,7 @@ static void trace__embree_ctx(trace__ectx_t *c, const tracer_t *t, vec3_t a, con
                               const double *tmin, int coherent)
 {
     rtcInitIntersectContext(&c->ctx);
+    c->ctx.filter = trace__embree_filter;
     if (coherent)
         c->ctx.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
     c->t = t;
@@ -332,7 +333,13 @@ void trace__embree_occluded_many(const tracer_t *t, vec3_t a, const vec3_t *b, i
 void trace__embree_first_hit_many(const tracer_t *t, vec3_t a, const vec3_t *b, int n, trace_hit_t *hit)
 {
     /* The final gather's pattern: one origin, rays over a hemisphere. As
-     * 16-wide packets of one octant each, like trace__embree_occluded_many. */
+     * 16-wide packets of one octant each, like trace__embree_occluded_many.
+     * Without the filter: Embree's nearest candidate is the filter's answer
+     * whenever the filter would accept it (the traversal is the same), so
+     * only a ray whose nearest candidate the filter rejects (a hit within
+     * eps of the origin or the end, or in the polygon's plane) is traced
+     * again, with it. The same hits, and the gather's luxels 12% faster
+     * (E1M1's .map: 2.67 to 2.36 s on 2 cores). */
     const struct trace__embree *e = t->emb;
     int order[TRACE_EMBREE_BATCH];
     for (int i0 = 0; i0 < n; i0 += TRACE_EMBREE_BATCH) {
@@ -370,11 +377,18 @@ void trace__embree_first_hit_many(const tracer_t *t, vec3_t a, const vec3_t *b, 
             }
             trace__ectx_t c;
             trace__embree_ctx(&c, t, a, tb, tmin, 1);
+            c.ctx.filter = NULL;
             rtcIntersect16(valid, e->scene, &c.ctx, &p);
             for (int j = 0; j < np; j++) {
                 trace_hit_t *h = &hit[i0 + order[q0 + j]];
                 if (!valid[j] || p.hit.geomID[j] == RTC_INVALID_GEOMETRY_ID || p.hit.primID[j] >= (unsigned)e->ntris) {
                     h->poly = -1;
+                    continue;
+                }
+                plane_t pl = e->tri_plane[p.hit.primID[j]];
+                if (trace__cross(plane_dist(pl, a), plane_dist(pl, tb[j]), t->eps, tmin[j], 1 - tmin[j]) < 0) {
+                    if (!trace__embree_first_hit(t, a, tb[j], h))
+                        h->poly = -1; /* the filter's verdict: nothing past the rejected candidate */
                     continue;
                 }
                 h->t = p.ray.tfar[j];

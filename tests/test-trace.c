@@ -620,6 +620,38 @@ TEST(trace_first_hit_many_matches_single)
         }
     }
     ASSERT(hits > 1000 && misses > 1000); /* both kinds of answer were checked */
+    /* Segments that end within eps beyond a polygon: Embree's nearest
+     * candidate, which the many call takes without the filter, is one the
+     * filter rejects (the open end), so the answer is the filtered single
+     * call's, traced again. */
+    int ends = 0;
+    for (int rep = 0; rep < 4; rep++) {
+        vec3_t a, dummy;
+        rnd_segment(s, &r, 1, &a, &dummy);
+        int m = 0;
+        for (int p = 0; p < s->npolys && m < M; p++) {
+            plane_t pl = s->polys[p].plane;
+            if (plane_dist(pl, a) < 10 * b->eps)
+                continue;
+            vec3_t c = v3(0, 0, 0);
+            for (int i = 0; i < s->polys[p].n; i++)
+                c = v3_add(c, s->verts[s->polys[p].first + i]);
+            c = v3_scale(c, 1.0 / s->polys[p].n);
+            tg[m++] = v3_sub(c, v3_scale(pl.n, 0.75 * b->eps));
+        }
+        for (int k = 0; k < n; k++) {
+            trace_first_hit_many(t[k], a, tg, m, h);
+            for (int i = 0; i < m; i++) {
+                trace_hit_t one;
+                int ok = trace_first_hit(t[k], a, tg[i], &one);
+                ASSERT_EQ(h[i].poly >= 0, ok);
+                if (ok)
+                    ASSERT_EQ(h[i].poly, one.poly);
+            }
+        }
+        ends += m;
+    }
+    ASSERT(ends > 100);
     for (int k = 0; k < n; k++)
         trace_free(t[k]);
     free(tg);
