@@ -175,14 +175,41 @@ static luxel__frame_t luxel__frame(const luxel__ctx_t *c, int poly, vec3_t x)
     return f;
 }
 
+/* cos and sin of `turns` full turns. libm's sincos was 5% of a .map
+ * bake's profile, most of it its general range reduction: a turn reduces
+ * exactly to an eighth of one (dyadic steps), and there Taylor series to
+ * x^17 and x^18 are exact to below the last bit, so the result is
+ * within about one ulp of libm's (E1M1's lightmaps keep their bytes:
+ * the rays are handed to Embree in floats). */
+static void luxel__cossin(double turns, double *co, double *si)
+{
+    double y = turns - nearbyint(turns);      /* [-1/2, 1/2] */
+    double k = nearbyint(4 * y);              /* quarter turns: -2..2 */
+    double x = 2 * M_PI * (y - 0.25 * k);     /* [-pi/4, pi/4] */
+    double x2 = x * x;
+    double s = x * (1 + x2 * (-1.0 / 6 + x2 * (1.0 / 120 + x2 * (-1.0 / 5040 + x2 * (1.0 / 362880 +
+               x2 * (-1.0 / 39916800 + x2 * (1.0 / 6227020800 + x2 * (-1.0 / 1307674368000 +
+               x2 * (1.0 / 355687428096000)))))))));
+    double c = 1 + x2 * (-0.5 + x2 * (1.0 / 24 + x2 * (-1.0 / 720 + x2 * (1.0 / 40320 +
+               x2 * (-1.0 / 3628800 + x2 * (1.0 / 479001600 + x2 * (-1.0 / 87178291200 +
+               x2 * (1.0 / 20922789888000 + x2 * (-1.0 / 6402373705728000)))))))));
+    switch (((int)k + 4) & 3) {
+    case 0: *co = c, *si = s; break;
+    case 1: *co = -s, *si = c; break;
+    case 2: *co = -c, *si = -s; break;
+    default: *co = s, *si = -c; break;
+    }
+}
+
 /* The cosine-distributed direction of stratum (a, b) of side^2, jittered
  * by key: the unit square's cell mapped onto the hemisphere around n. */
 static vec3_t luxel__dir(const luxel__frame_t *f, uint64_t key, int side, int a, int b)
 {
     uint64_t k = (uint64_t)(a * side + b);
     double r1 = (a + rng_unit_at(key, 2 * k)) / side, r2 = (b + rng_unit_at(key, 2 * k + 1)) / side;
-    double r = sqrt(r1), phi = 2 * M_PI * r2;
-    return v3_add(v3_add(v3_scale(f->u, r * cos(phi)), v3_scale(f->v, r * sin(phi))), v3_scale(f->n, sqrt(1 - r1)));
+    double r = sqrt(r1), cp, sp;
+    luxel__cossin(r2, &cp, &sp);
+    return v3_add(v3_add(v3_scale(f->u, r * cp), v3_scale(f->v, r * sp)), v3_scale(f->n, sqrt(1 - r1)));
 }
 
 /* How much of the luxel's hemisphere is closed within c->near (a few
