@@ -15,6 +15,7 @@
 #include "bench.h"
 
 #include "bspfile.h"
+#include "luxel.h"
 #include "qlight.h"
 #include "rb.h"
 #include "trace.h"
@@ -59,7 +60,8 @@ static blight_run_t blight_child(const bench_t *B, const char *path, int extra, 
         bspfile_t *f = NULL;
         rb_err_t err = {{0}};
         qlight_result_t res;
-        qlight_opts_t o = {.threads = B->o.threads, .extra = extra, .overshoot = overshoot, .trace = trace_default_backend()};
+        qlight_opts_t o = {.threads = B->o.threads, .extra = extra, .overshoot = overshoot, .trace = trace_default_backend(),
+                           .gather = LUXEL_GATHER_QUAKE}; /* radbake light's */
         double t0 = rb_now();
         if (bspfile_load(path, &f, &err) == 0 && qlight_bake(f, &o, &res, NULL, NULL, &err) == 0) {
             c.ok = 1;

@@ -75,7 +75,8 @@ static void bmap_luxels(bench_t *B, const scene_t *s, const bake_t *k, const vec
     bench_luxel_run_t r1 = {0};
     for (int i = 0; i < 2; i++) {
         char m[64], note[320];
-        luxel_opts_t lo = {.threads = B->o.threads, .seed = 1, .gather = LUXEL_GATHER, .extra = run[i].extra};
+        luxel_opts_t lo = {.threads = B->o.threads, .seed = 1, .gather = bake_default_gather(JOB_FORMAT_MAP),
+                           .extra = run[i].extra};
         bench_luxel_run_t r;
         if (bench_luxel(B, &in, &lo, run[i].prefix, &r) < 0)
             continue;
@@ -90,7 +91,7 @@ static void bmap_luxels(bench_t *B, const scene_t *s, const bake_t *k, const vec
                  (c_pre + r.cpu_s) / B->nthreads);
         bench_row(B, m, c_pre + r.cpu_s, "s", 1, note);
     }
-    luxel_opts_t lo = {.threads = B->o.threads, .seed = 1, .gather = LUXEL_GATHER, .extra = 1};
+    luxel_opts_t lo = {.threads = B->o.threads, .seed = 1, .gather = bake_default_gather(JOB_FORMAT_MAP), .extra = 1};
     bench_luxel_rays(B, &in, &lo, r1.ok ? &r1 : NULL);
 }
 

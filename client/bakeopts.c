@@ -77,7 +77,8 @@ void bakeopts_usage(int cmd, FILE *f)
             "                           (default), or the light arriving, before Kd (scene.glb has both)\n"
             "  --extra N                N x N direct-light samples per luxel, 1..8 (default 1)\n"
             "  --gather N|off           N x N final-gather rays for the bounce near other surfaces, 1..64\n"
-            "                           (default 16); off: the bounce interpolated from the patches\n"
+            "                           (default 16; 14 for a .map or .bsp); off: the bounce interpolated\n"
+            "                           from the patches\n"
             "  --exposure STOPS         exposure of lightmap.png and preview.png (default 0)\n"
             "  --camera X,Y,Z,TX,TY,TZ,FOV  preview camera (default: framed on the bounds)\n"
             "  --size WxH               preview size (default 800x600)\n"
@@ -670,7 +671,9 @@ void bakeopts_submit_msg(const bakeopts_t *o, const bakeopts_file_t *f, scene_li
     p->lighting = (int)o->lighting;
     p->lightmap = (int)o->lightmap;
     p->extra = o->extra;
-    p->gather = o->gather > 0 ? o->gather : 0;
+    /* Explicit in the job, so that a job stored before a default changed
+     * resumes as it began (the service reads 0 as LUXEL_GATHER). */
+    p->gather = o->gather > 0 ? o->gather : o->gather < 0 ? 0 : bake_default_gather(f->format);
     p->no_gather = o->gather < 0;
     p->has_camera = o->has_camera;
     if (o->has_camera) {

@@ -9,6 +9,7 @@
 #include "bspfile.h"
 #include "cli.h"
 #include "fs.h"
+#include "luxel.h"
 #include "materials.h"
 #include "qlight.h"
 #include "rad.h"
@@ -41,7 +42,7 @@ static void light__usage(FILE *f)
             "  --physical               inverse-square, Lambertian lights (default: Quake's light model:\n"
             "                           each light's falloff, linear by default, anglescale 0.5)\n"
             "  --extra N                N x N samples per luxel, 1..8 (default 1)\n"
-            "  --gather N|off           final gather of the bounce, N x N rays (default 16)\n"
+            "  --gather N|off           final gather of the bounce, N x N rays (default 14)\n"
             "  --no-bounce              direct light only\n"
             "  --bounce-scale X         scale every reflectance for the bounce (default 1)\n"
             "  --threshold T            stop bouncing when the unshot light is below T (default 1e-3)\n"
@@ -94,6 +95,7 @@ static int light__args(int argc, char **argv, light_args_t *a)
     memset(a, 0, sizeof *a);
     a->lit = 1;
     a->q.trace = trace_available(TRACE_EMBREE) ? TRACE_EMBREE : TRACE_BSP;
+    a->q.gather = LUXEL_GATHER_QUAKE;
     optind = 1;
     opterr = 0;
     int ch;

@@ -13,6 +13,7 @@
 #include "qlight.h"
 
 #include "lightmap.h"
+#include "luxel.h"
 #include "patch.h"
 
 #include <stdio.h>
@@ -355,6 +356,11 @@ double bake_default_threshold(job_format_t f, int overshoot)
 double bake_default_vis_adapt(job_format_t f)
 {
     return f == JOB_FORMAT_BSP || f == JOB_FORMAT_MAP ? RAD_VIS_ADAPT_LEVEL : 0;
+}
+
+int bake_default_gather(job_format_t f)
+{
+    return f == JOB_FORMAT_BSP || f == JOB_FORMAT_MAP ? LUXEL_GATHER_QUAKE : LUXEL_GATHER;
 }
 
 int bake_solve(bake_t *b, rad_state_t *st, const rad_opts_t *o, rad_progress_fn cb, void *ud)

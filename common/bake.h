@@ -176,6 +176,9 @@ double bake_default_threshold(job_format_t f, int overshoot);
  * reference, docs/map.md), else 0 (off: the accuracy suite's 1% holds for
  * every pair traced, and a furnace's single patches stray past it). */
 double bake_default_vis_adapt(job_format_t f);
+/* The final gather's strata a side: LUXEL_GATHER_QUAKE for a Quake level
+ * (its lightmaps end in 8 bits: luxel.h), else LUXEL_GATHER. */
+int bake_default_gather(job_format_t f);
 
 /* Progressive refinement on this machine until rad_stop says stop or cb
  * returns non-zero (rad_solve); b must be ready. Returns RAD_CONVERGED,

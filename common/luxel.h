@@ -74,6 +74,12 @@
 #define LUXEL_PROBES 4         /* probe rays a side deciding whether a luxel gathers */
 #define LUXEL_NEAR 3.0         /* their length, in patch sizes */
 #define LUXEL_GATHER 16        /* the bake's gather: 16 x 16 rays */
+/* A Quake level's (a .map's, a .bsp's: bake_default_gather, radbake
+ * light): 14 x 14, 23% fewer rays. Its lightmaps end in an engine's 8
+ * bits, and there the gather's noise stays under one level: E1M1's light
+ * step lands 0.86 bytes RMS from a converged 32 x 32 gather, against 0.77
+ * at 16 and 0.99 at 12 (docs/light.md). */
+#define LUXEL_GATHER_QUAKE 14
 #define LUXEL_MAX_GATHER 64    /* at most 64 x 64 */
 #define LUXEL_GATHER_STEP 2    /* the gather's nodes: every 2 luxels */
 #define LUXEL_HOT 8.0          /* a patch reflecting 8 x the mean is sampled directly by the gather */

@@ -55,7 +55,10 @@
  * leaves seen, so more rays (stats.pvs_mean_visible_leaves, result.rays,
  * lighting.rays); the pairs it adds see nothing, and patches.csv and
  * lightmap.hdr kept their bytes. With PVS_FEW_PORTALS set past their
- * portal counts every pin of before holds.
+ * portal counts every pin of before holds. E1M1's lightmap.hdr and
+ * report.json pins moved when a Quake level's final gather went to 14 x
+ * 14 rays (bake_default_gather, LUXEL_GATHER_QUAKE); with --gather 16 the
+ * same options give the lightmap.hdr pinned before.
  */
 #include "sha256.h"
 #include "test.h"
@@ -164,8 +167,8 @@ TEST(golden_e1m1_default)
              test_path("scenes/quake/quake.mat"));
     golden("scenes/quake/E1M1-edited-ents.map", opts, 
            "b8244e0766dba337f8d2e236443e295c8deffd3a1af87543a348f7b6a9cb6d29",
-           "28835a7f076fcf3ab12bd9f15493acbb8e3a37906d7dea5d0619fea16c8dd50e",
-           "59f04bf4d07ade453bdb56cbf258c02eee68f465a5b096571a2fffc58f8d83bc");
+           "3719a275c98d99b9416523bdde37c89e18c15588b8b2e488f2e43fc610b0b028",
+           "59aabf673d001017995da5674d7b797f6ff9034da4381cafa23e2e6b1b9ed496");
 }
 
 /* The patch lighting of before the luxel phase, bit for bit: the same
