@@ -5,6 +5,7 @@
  */
 #include "fixtures.h"
 #include "image.h"
+#include "luxel.h"
 #include "rb.h"
 #include "test.h"
 #include "wire_conn.h"
@@ -538,6 +539,7 @@ TEST(bake_cli_overshoot_any_worker_count)
         char *json = bake_report(scene, dir, opts);
         ASSERT(json_num(json, "overshoot") == (i < 2));
         ASSERT(json_num(json, "vis_adapt") == 0); /* an OBJ traces every pair */
+        ASSERT(json_num(json, "gather") == LUXEL_GATHER);
         it[i] = json_num(json, "iterations");
         const char *a = strstr(json, "\"absorbed\": [");
         ASSERT(a);
@@ -624,7 +626,9 @@ TEST(bake_cli_map_hot_bounce_not_speckled)
         char dir[1024], opts[64], p[1200];
         snprintf(dir, sizeof dir, "%s/hot%d", test_tmpdir(), i);
         snprintf(opts, sizeof opts, "--seed %d --size 32x24", 3 + 4 * i);
-        free(bake_report(map, dir, opts));
+        char *json = bake_report(map, dir, opts);
+        ASSERT(json_num(json, "gather") == LUXEL_GATHER_QUAKE); /* a Quake level's (bake_default_gather) */
+        free(json);
         snprintf(p, sizeof p, "%s/lightmap.hdr", dir);
         rb_err_t err = {{0}};
         im[i] = image_read_hdr(p, &err);
