@@ -40,9 +40,9 @@
  * Stopping early (this one does coarsen the PVS, never wrongly): a chain
  * is not followed further once at most v->few of the portals it might
  * still lead to are unseen; they are taken as seen. Most of a flow's
- * frames are spent deep in chains confirming the last few portals, and a
- * leaf seen too many costs the solve a ray per patch pair at most (pvs.h,
- * PVS_FEW, for the measured trade).
+ * frames are spent deep in chains confirming the last few portals; a
+ * leaf seen too many only costs the solve and the luxels rays that find
+ * nothing (pvs.h, PVS_FEW, for the measured trade).
  *
  * Determinism: the flow runs in PVS_WAVES waves of source portals, ordered
  * by base-result size; within a wave the sources run in parallel, each
