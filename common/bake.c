@@ -343,9 +343,15 @@ void bake_free(bake_t *b)
 
 /* ---- solve ---------------------------------------------------------------------------- */
 
-int bake_default_overshoot(job_format_t f)
+/* A Quake level (compiled or not): the formats whose defaults differ. */
+static int bake__quake(job_format_t f)
 {
     return f == JOB_FORMAT_BSP || f == JOB_FORMAT_MAP;
+}
+
+int bake_default_overshoot(job_format_t f)
+{
+    return bake__quake(f);
 }
 
 double bake_default_threshold(job_format_t f, int overshoot)
@@ -355,12 +361,12 @@ double bake_default_threshold(job_format_t f, int overshoot)
 
 double bake_default_vis_adapt(job_format_t f)
 {
-    return f == JOB_FORMAT_BSP || f == JOB_FORMAT_MAP ? RAD_VIS_ADAPT_LEVEL : 0;
+    return bake__quake(f) ? RAD_VIS_ADAPT_LEVEL : 0;
 }
 
 int bake_default_gather(job_format_t f)
 {
-    return f == JOB_FORMAT_BSP || f == JOB_FORMAT_MAP ? LUXEL_GATHER_QUAKE : LUXEL_GATHER;
+    return bake__quake(f) ? LUXEL_GATHER_QUAKE : LUXEL_GATHER;
 }
 
 int bake_solve(bake_t *b, rad_state_t *st, const rad_opts_t *o, rad_progress_fn cb, void *ud)

@@ -41,8 +41,9 @@
  * The emitters a point's leaf sees are listed once per leaf in the
  * scratch (points come leaf after leaf), in the emitters' order, so the
  * sum is the same; each is then a few dozen operations before the form
- * factor. On Quake 2's base1 the scan of all of them had been 7% of the
- * bake's profile; the list takes its luxel phase from 20.2 to 19.5 s.
+ * factor. On Quake 2's base1, where scanning all of them and asking the
+ * PVS about each was most of the 7% of the bake's profile that this loop
+ * took, the list takes its luxel phase from 20.2 to 19.5 s.
  */
 #include "direct.h"
 
@@ -386,6 +387,19 @@ static vec3_t direct__sources(const direct_t *d, direct_scratch_t *sc, const dir
     return q;
 }
 
+/* sc->elist: the emitters a point in leaf leaf may get light from
+ * (direct__sees), in d->emit's order; kept while points share a leaf. */
+static void direct__emitters_of(const direct_t *d, direct_scratch_t *sc, int leaf)
+{
+    if (sc->emit_leaf == leaf)
+        return;
+    sc->nelist = 0;
+    for (int j = 0; j < d->nemit; j++)
+        if (direct__sees(d, sc, d->ps->p[d->emit[j]].leaf, leaf))
+            sc->elist[sc->nelist++] = d->emit[j];
+    sc->emit_leaf = leaf;
+}
+
 /* Point p lifted off its face into *o, as every shadow ray from it
  * starts; returns its leaf (p->leaf, else the lifted point's). */
 static int direct__lift(const direct_t *d, const direct_point_t *p, vec3_t *o)
@@ -411,13 +425,7 @@ static vec3_t direct__at(const direct_t *d, direct_scratch_t *sc, const direct_p
         uint64_t k = rng_hash(d->o.seed, key, (uint64_t)i, 0, 0);
         vec3_t q = direct__lights(d, sc, p, o, leaf, points, &nr);
         if (d->nemit) {
-            if (sc->emit_leaf != leaf) {
-                sc->nelist = 0;
-                for (int j = 0; j < d->nemit; j++)
-                    if (direct__sees(d, sc, d->ps->p[d->emit[j]].leaf, leaf))
-                        sc->elist[sc->nelist++] = d->emit[j];
-                sc->emit_leaf = leaf;
-            }
+            direct__emitters_of(d, sc, leaf);
             q = v3_add(q, direct__sources(d, sc, p, o, leaf, sc->elist, sc->nelist, NULL, k, &nr));
         }
         sum = v3_add(sum, q);

@@ -550,6 +550,19 @@ TEST(pvs_room_with_cube)
     world_free(&w);
 }
 
+/* Does every leaf see in y at least what it sees in x? */
+static int pvs_subset(const pvs_t *x, const pvs_t *y, uint8_t *rx, uint8_t *ry)
+{
+    for (int l = 0; l < x->nleaves; l++) {
+        pvs_row(x, l, rx);
+        pvs_row(y, l, ry);
+        for (int i = 0; i < x->row_bytes; i++)
+            if (rx[i] & ~ry[i])
+                return 0;
+    }
+    return 1;
+}
+
 /* The flow's bounds make the PVS coarser, never wrong: with a tiny
  * per-portal frame cap, and with a tiny total budget, every leaf sees at
  * least what the unbounded flow says it sees (a superset, so still
@@ -587,12 +600,7 @@ TEST(pvs_flow_bounds_are_conservative_and_deterministic)
         ASSERT(v[0]->row_offset[b->nleaves] == v[1]->row_offset[b->nleaves]);
         ASSERT(!memcmp(v[0]->data, v[1]->data, v[0]->row_offset[b->nleaves]));
         ASSERT(v[0]->visible_pairs >= exact->visible_pairs);
-        for (int l = 0; l < b->nleaves; l++) {
-            pvs_row(exact, l, re);
-            pvs_row(v[0], l, rc);
-            for (int i = 0; i < rb; i++)
-                ASSERT((re[i] & ~rc[i]) == 0); /* nothing the exact flow sees is lost */
-        }
+        ASSERT(pvs_subset(exact, v[0], re, rc)); /* nothing the exact flow sees is lost */
         printf("  cap %lld frames, budget %lld: %d of %d portals kept their base set, %lld visible pairs (exact %lld)\n",
                caps[k].steps, budget, v[0]->capped_portals, v[0]->flow_portals, v[0]->visible_pairs,
                exact->visible_pairs);
@@ -609,19 +617,6 @@ TEST(pvs_flow_bounds_are_conservative_and_deterministic)
     portal_free(ps);
     bsp_free(b);
     scene_free(s);
-}
-
-/* Is every leaf a sees in x also seen in y? */
-static int pvs_subset(const pvs_t *x, const pvs_t *y, uint8_t *rx, uint8_t *ry)
-{
-    for (int l = 0; l < x->nleaves; l++) {
-        pvs_row(x, l, rx);
-        pvs_row(y, l, ry);
-        for (int i = 0; i < x->row_bytes; i++)
-            if (rx[i] & ~ry[i])
-                return 0;
-    }
-    return 1;
 }
 
 /* Stopping a chain with few portals left unseen (pvs.h, few): the PVS
